@@ -1,0 +1,176 @@
+"""Feedback linearization of attitude and altitude, Eqs. (9)-(15).
+
+Everything here is *derived* by CasADi from the controller model of
+:mod:`tiltcas.model`; nothing of Eqs. (10)-(12) is transcribed. For the output
+y = (phi, theta, psi, Z) of Eq. (9) and the controller-model dynamics
+x' = f(x, alpha) + g U (Eqs. (1)-(6), (8)):
+
+* y' = L_f y and y'' = L_f^2 y do not depend on U (relative degree three in each
+  output, checked at build time);
+* y''' = Delta(x, alpha) U + Ma(x, alpha) (Eq. (12)) with the decoupling matrix
+  Delta = d y''' / d U and the drift Ma = y'''|_{U=0};
+* the law U = Delta^-1 (v - Ma) (Eq. (13)) with the third-order PD of Eq. (14) for the
+  attitude and its altitude counterpart (Eq. (15) as intended):
+  v = y_r''' + K1 (y_r'' - y'') + K2 (y_r' - y') + K3 (y_r - y).
+
+The reference is passed as the 16-vector ``ref = [y_r, y_r', y_r'', y_r''']`` (four
+entries each, in the order of Eq. (9)); gains as the 12-vector of
+:meth:`tiltcas.params.Gains.as_vector`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+
+from tiltcas.model import N_CTRL, build_model
+from tiltcas.params import Vehicle
+
+__all__ = ["FeedbackLaw", "build_feedback", "output_indices", "condition_number_1"]
+
+#: Indices of y = (phi, theta, psi, Z) in the controller-model state.
+output_indices: tuple[int, int, int, int] = (0, 1, 2, 5)
+
+
+def condition_number_1(A: ca.SX, A_inv: ca.SX) -> ca.SX:
+    """1-norm condition number ||A||_1 ||A^-1||_1 (largest absolute column sum).
+
+    Parameters
+    ----------
+    A, A_inv : casadi.SX
+        A square matrix and its inverse.
+
+    Returns
+    -------
+    casadi.SX
+        Scalar condition number (exact, not an estimate).
+    """
+
+    def norm1(M: ca.SX) -> ca.SX:
+        return ca.mmax(ca.sum1(ca.fabs(M)))
+
+    return norm1(A) * norm1(A_inv)
+
+
+@dataclass(frozen=True)
+class FeedbackLaw:
+    """CasADi functions of the gait feedback-linearization controller.
+
+    Attributes
+    ----------
+    vehicle : Vehicle
+        The parameters the law was derived for.
+    outputs : casadi.Function
+        ``fl_outputs(x, alpha) -> (y, y1, y2)``: y of Eq. (9) and its first two
+        derivatives along the controller model (Eq. (10) is y2).
+    decoupling : casadi.Function
+        ``fl_decoupling(x, alpha) -> (Delta, Ma)`` of Eq. (12).
+    ydddot : casadi.Function
+        ``fl_ydddot(x, u, alpha) -> y3``, the third derivative along the controller model.
+    control : casadi.Function
+        ``fl_control(x, ref, alpha, gains) -> (u, det_delta, cond_delta, v)``:
+        the law of Eqs. (13)-(15); ``v`` is the commanded third derivative.
+    control_ft : casadi.Function
+        ``fl_control_ft(x, ref, F, tau, gains)``: the same law with the allocation
+        matrices F(alpha) (Eq. (3)) and tau(alpha) (Eq. (5)) as inputs.
+    """
+
+    vehicle: Vehicle
+    outputs: ca.Function
+    decoupling: ca.Function
+    ydddot: ca.Function
+    control: ca.Function
+    control_ft: ca.Function
+
+
+def _lie(expr: ca.SX, x: ca.SX, xdot: ca.SX) -> ca.SX:
+    """Time derivative of ``expr(x)`` along ``x' = xdot``."""
+    return ca.jtimes(expr, x, xdot)
+
+
+@lru_cache(maxsize=16)
+def build_feedback(vehicle: Vehicle = Vehicle()) -> FeedbackLaw:
+    """Derive the feedback-linearization law for one vehicle.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Physical parameters (the result is cached per vehicle).
+
+    Returns
+    -------
+    FeedbackLaw
+
+    Raises
+    ------
+    RuntimeError
+        If an output derivative below the third depends on U (the relative degree
+        is not (3, 3, 3, 3)); this would be a modelling error.
+    """
+    model = build_model(vehicle)
+    x = ca.SX.sym("x", N_CTRL)
+    u = ca.SX.sym("u", 4)
+    alpha = ca.SX.sym("alpha", 4)
+    Fm = ca.SX.sym("F", 3, 4)
+    Tm = ca.SX.sym("tau", 3, 4)
+    # Derive on generic allocation matrices: the gait enters only through F and tau.
+    xdot = model.controller_model_ft(x, u, Fm, Tm)
+
+    y = ca.vertcat(*[x[i] for i in output_indices])
+    y1 = _lie(y, x, xdot)
+    y2 = _lie(y1, x, xdot)
+    for order, expr in ((1, y1), (2, y2)):
+        if ca.depends_on(expr, u):
+            raise RuntimeError(f"y derivative of order {order} depends on U: relative degree < 3")
+    y3 = _lie(y2, x, xdot)
+    delta = ca.jacobian(y3, u)
+    ma = ca.substitute(y3, u, ca.DM.zeros(4))
+    if ca.depends_on(delta, u):
+        raise RuntimeError("the third derivative of y is not affine in U")
+
+    ref = ca.SX.sym("ref", 16)
+    gains = ca.SX.sym("gains", 12)
+    r0, r1, r2, r3 = ref[0:4], ref[4:8], ref[8:12], ref[12:16]
+    k1 = ca.vertcat(gains[0:3], gains[9])
+    k2 = ca.vertcat(gains[3:6], gains[10])
+    k3 = ca.vertcat(gains[6:9], gains[11])
+    v = r3 + k1 * (r2 - y2) + k2 * (r1 - y1) + k3 * (r0 - y)  # Eqs. (14), (15)
+    # One QR of Delta serves the command and the inverse (condition number).
+    sol = ca.solve(delta, ca.horzcat(v - ma, ca.DM.eye(4)))
+    u_cmd = sol[:, 0]
+    cond = condition_number_1(delta, sol[:, 1:5])
+    control_ft = ca.Function(
+        "fl_control_ft",
+        [x, ref, Fm, Tm, gains],
+        [u_cmd, ca.det(delta), cond, v],
+        ["x", "ref", "F", "tau", "gains"],
+        ["u", "det_delta", "cond_delta", "v"],
+    )
+
+    # The same functions of alpha (Eqs. (3), (5) substituted).
+    F_a, T_a = model.F(alpha), model.tau(alpha)
+
+    def of_alpha(expr: ca.SX) -> ca.SX:
+        return ca.substitute([expr], [Fm, Tm], [F_a, T_a])[0]
+
+    outputs = ca.Function(
+        "fl_outputs", [x, alpha], [of_alpha(y), of_alpha(y1), of_alpha(y2)],
+        ["x", "alpha"], ["y", "y1", "y2"],
+    )  # fmt: skip
+    decoupling = ca.Function(
+        "fl_decoupling", [x, alpha], [of_alpha(delta), of_alpha(ma)],
+        ["x", "alpha"], ["Delta", "Ma"],
+    )  # fmt: skip
+    ydddot = ca.Function(
+        "fl_ydddot", [x, u, alpha], [of_alpha(y3)], ["x", "u", "alpha"], ["y3"]
+    )
+    control = ca.Function(
+        "fl_control",
+        [x, ref, alpha, gains],
+        control_ft(x, ref, F_a, T_a, gains),
+        ["x", "ref", "alpha", "gains"],
+        ["u", "det_delta", "cond_delta", "v"],
+    )
+    return FeedbackLaw(vehicle, outputs, decoupling, ydddot, control, control_ft)

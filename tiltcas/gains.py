@@ -1,0 +1,116 @@
+"""Closed-loop error dynamics of the third-order PD loops (Eqs. (14), (15)).
+
+With the decoupling exact, each output error e = y_r - y obeys
+e''' + k1 e'' + k2 e' + k3 e = 0. Its characteristic polynomial is
+s^3 + k1 s^2 + k2 s + k3; by the Routh-Hurwitz criterion it is Hurwitz if and only if
+k1 > 0, k3 > 0 and k1 k2 > k3. On the boundary (k1 k2 = k3 with k1, k2 > 0, or
+k3 = 0 with k1, k2 > 0) the loop is *marginal*: poles on the imaginary axis, an
+excited error neither grows nor decays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tiltcas.params import Gains
+
+__all__ = ["LoopAnalysis", "analyse_loop", "analyse_gains"]
+
+#: Relative tolerance of the boundary test k1 k2 = k3 (floating-point gains).
+BOUNDARY_RTOL = 1e-12
+
+
+@dataclass(frozen=True)
+class LoopAnalysis:
+    """Characteristic polynomial, poles and verdict of one loop.
+
+    Attributes
+    ----------
+    loop : str
+        ``phi``, ``theta``, ``psi`` or ``Z``.
+    gains : tuple of 3 float
+        (k1, k2, k3).
+    polynomial : tuple of 4 float
+        Coefficients of s^3 + k1 s^2 + k2 s + k3, highest power first.
+    poles : tuple of complex
+        Roots of the polynomial (``numpy.roots``).
+    verdict : str
+        ``"hurwitz"``, ``"marginal"`` or ``"unstable"`` (decided by Routh-Hurwitz,
+        not by the floating-point poles).
+    """
+
+    loop: str
+    gains: tuple[float, float, float]
+    polynomial: tuple[float, float, float, float]
+    poles: tuple[complex, ...]
+    verdict: str
+
+    def to_dict(self) -> dict:
+        """JSON-ready form: poles as [re, im] pairs."""
+        return {
+            "gains": list(self.gains),
+            "polynomial": list(self.polynomial),
+            "poles": [[float(p.real), float(p.imag)] for p in self.poles],
+            "verdict": self.verdict,
+        }
+
+
+def routh_verdict(k1: float, k2: float, k3: float) -> str:
+    """Routh-Hurwitz verdict of s^3 + k1 s^2 + k2 s + k3.
+
+    Parameters
+    ----------
+    k1, k2, k3 : float
+        Coefficients.
+
+    Returns
+    -------
+    str
+        ``"hurwitz"``, ``"marginal"`` or ``"unstable"``.
+    """
+    margin = k1 * k2 - k3
+    scale = max(abs(k1 * k2), abs(k3), 1e-300)
+    on_boundary = abs(margin) <= BOUNDARY_RTOL * scale
+    if k1 > 0 and k2 > 0 and k3 > 0 and margin > 0 and not on_boundary:
+        return "hurwitz"
+    if k1 > 0 and k2 > 0 and k3 >= 0 and (on_boundary or k3 == 0):
+        return "marginal"
+    return "unstable"
+
+
+def analyse_loop(loop: str, k1: float, k2: float, k3: float) -> LoopAnalysis:
+    """Analyse one third-order loop.
+
+    Parameters
+    ----------
+    loop : str
+        Name of the loop.
+    k1, k2, k3 : float
+        Gains on e'', e' and e.
+
+    Returns
+    -------
+    LoopAnalysis
+    """
+    poly = (1.0, float(k1), float(k2), float(k3))
+    poles = tuple(complex(p) for p in np.roots(poly))
+    poles = tuple(sorted(poles, key=lambda p: (p.real, p.imag)))
+    return LoopAnalysis(loop, (k1, k2, k3), poly, poles, routh_verdict(k1, k2, k3))
+
+
+def analyse_gains(gains: Gains = Gains()) -> dict[str, LoopAnalysis]:
+    """Analyse the four loops of a gain set.
+
+    Parameters
+    ----------
+    gains : Gains
+        Controller gains.
+
+    Returns
+    -------
+    dict
+        ``{"phi": LoopAnalysis, "theta": ..., "psi": ..., "Z": ...}``.
+    """
+    return {name: analyse_loop(name, *k) for name, k in gains.loops().items()}

@@ -1,0 +1,565 @@
+"""Closed-loop simulation: plant (Eqs. (1)-(7)) under the gait FL law (Eqs. (9)-(15)).
+
+The closed loop is one continuous-time ODE: at every evaluation the controller
+measures the plant state (Euler angles extracted from W_R), applies the law of
+:mod:`tiltcas.feedback` and the plant integrates ``U``. Two integrators solve it:
+
+* ``rk4``: classical fixed-step Runge-Kutta, one step a CasADi Function, whole chunks
+  of steps one ``mapaccum`` Function and many gaits at once one ``map`` over threads:
+  no Python loop over steps;
+* ``cvodes``: SUNDIALS' adaptive BDF through :func:`casadi.integrator`, tight
+  tolerances, the accuracy reference.
+
+A flight is judged by the one criterion of :mod:`tiltcas.stability`; the simulation
+stops at the first event, reports it, and never raises on a bad trajectory.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.errors import ParameterError
+from tiltcas.feedback import build_feedback
+from tiltcas.gains import LoopAnalysis, analyse_gains
+from tiltcas.model import N_PLANT, build_model, plant_state
+from tiltcas.params import (
+    PAPER_INITIAL_SPEED,
+    REQUIRED_SIGNS,
+    Gains,
+    SimulationConfig,
+    StabilityCriteria,
+    Vehicle,
+    as_gait,
+)
+from tiltcas.reference import Reference
+from tiltcas.stability import Monitor, Verdict
+
+__all__ = ["FlightResult", "Simulator", "paper_initial_state", "simulate"]
+
+N_OUT = 6  # u (4), det, cond
+
+
+def paper_initial_state(speed: float = PAPER_INITIAL_SPEED) -> np.ndarray:
+    """Initial plant state of Section 5.3.
+
+    Zero attitude, body rates, position and velocity; |varpi_i| = ``speed`` with
+    varpi_1,3 < 0 and varpi_2,4 > 0.
+
+    Parameters
+    ----------
+    speed : float
+        Magnitude of each propeller speed, rad/s.
+
+    Returns
+    -------
+    numpy.ndarray
+        The 22-entry plant state.
+    """
+    return np.array(plant_state(tuple(s * speed for s in REQUIRED_SIGNS)))
+
+
+def _euler_from_states(x: np.ndarray) -> np.ndarray:
+    """(phi, theta, psi) from plant states (N, 22), as :func:`tiltcas.model.euler_zyx`."""
+    r11, r21, r31, r32, r33 = x[:, 6], x[:, 7], x[:, 8], x[:, 11], x[:, 14]
+    phi = np.arctan2(r32, r33)
+    theta = np.arctan2(-r31, np.sqrt(r32**2 + r33**2))
+    psi = np.arctan2(r21, r11)
+    return np.column_stack([phi, theta, psi])
+
+
+@dataclass(frozen=True)
+class FlightResult:
+    """Time series and verdict of one closed-loop flight.
+
+    The series stop at the sample of the first stability event (included).
+
+    Attributes
+    ----------
+    gait : tuple of 4 float
+        Tilt angles, rad.
+    t : ndarray (N,)
+        Sample times, s.
+    x : ndarray (N, 22)
+        Plant states (layout of :data:`tiltcas.model.PLANT_STATES`).
+    attitude : ndarray (N, 3)
+        (phi, theta, psi) extracted from W_R, rad.
+    z : ndarray (N,)
+        Altitude Z, m.
+    varpi : ndarray (N, 4)
+        Propeller speeds, rad/s.
+    u : ndarray (N, 4)
+        Command U = d varpi / dt, rad/s^2.
+    det_delta, cond_delta : ndarray (N,)
+        Determinant and 1-norm condition number of Delta at the samples.
+    reference : ndarray (N, 4)
+        y_r at the samples.
+    verdict : Verdict
+        Outcome of the stability criterion (on every integration sample, even when
+        the stored series is decimated).
+    max_abs_attitude : ndarray (3,)
+        Largest |phi|, |theta|, |psi| up to the event, rad.
+    min_abs_varpi : ndarray (4,)
+        Smallest |varpi_i| up to the event, rad/s.
+    sign_change : bool
+        Whether some varpi_i left the required sign pattern.
+    gains : Gains
+    config : SimulationConfig
+    criteria : StabilityCriteria
+    reference_name : str
+    """
+
+    gait: tuple[float, float, float, float]
+    t: np.ndarray
+    x: np.ndarray
+    attitude: np.ndarray
+    z: np.ndarray
+    varpi: np.ndarray
+    u: np.ndarray
+    det_delta: np.ndarray
+    cond_delta: np.ndarray
+    reference: np.ndarray
+    verdict: Verdict
+    max_abs_attitude: np.ndarray
+    min_abs_varpi: np.ndarray
+    sign_change: bool
+    gains: Gains = field(default_factory=Gains)
+    config: SimulationConfig = field(default_factory=SimulationConfig)
+    criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
+    reference_name: str = "constant"
+
+    @property
+    def stable(self) -> bool:
+        """Shortcut for ``verdict.stable``."""
+        return self.verdict.stable
+
+    def gain_analysis(self) -> dict[str, LoopAnalysis]:
+        """Poles and verdict of each error loop for the gains of this flight."""
+        return analyse_gains(self.gains)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the contract of ``tiltcas simulate --json``).
+
+        Returns
+        -------
+        dict
+            Keys ``gait``, ``verdict``, ``cause``, ``detail``, ``t_fail``, ``final``,
+            ``max_abs_attitude``, ``min_abs_varpi``, ``sign_change``, ``gain_analysis``,
+            ``integrator``, ``dt``, ``duration``, ``t_end``, ``min_det_delta``,
+            ``max_cond_delta``.
+        """
+        final = {
+            "phi": float(self.attitude[-1, 0]),
+            "theta": float(self.attitude[-1, 1]),
+            "psi": float(self.attitude[-1, 2]),
+            "Z": float(self.z[-1]),
+        }
+        with np.errstate(invalid="ignore"):
+            finite_det = np.abs(self.det_delta[np.isfinite(self.det_delta)])
+            finite_cond = self.cond_delta[np.isfinite(self.cond_delta)]
+        return {
+            "gait": list(self.gait),
+            "verdict": self.verdict.label,
+            "cause": self.verdict.cause,
+            "detail": self.verdict.detail,
+            "t_fail": self.verdict.t_fail,
+            "final": final,
+            "max_abs_attitude": dict(zip(("phi", "theta", "psi"),
+                                         map(float, self.max_abs_attitude), strict=True)),
+            "min_abs_varpi": [float(v) for v in self.min_abs_varpi],
+            "sign_change": bool(self.sign_change),
+            "gain_analysis": {k: a.to_dict() for k, a in self.gain_analysis().items()},
+            "integrator": self.config.integrator,
+            "dt": self.config.dt,
+            "duration": self.config.duration,
+            "t_end": float(self.t[-1]),
+            "min_abs_det_delta": float(finite_det.min()) if finite_det.size else None,
+            "max_cond_delta": float(finite_cond.max()) if finite_cond.size else None,
+        }  # fmt: skip
+
+
+class Simulator:
+    """Closed-loop simulator of one vehicle and one reference, built once.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Physical parameters.
+    reference : Reference, optional
+        Reference trajectory; default the constant reference (Section 5.3: zero).
+    criteria : StabilityCriteria
+        Thresholds of the stability criterion.
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle = Vehicle(),
+        reference: Reference | None = None,
+        criteria: StabilityCriteria = StabilityCriteria(),
+    ) -> None:
+        self.vehicle = vehicle
+        self.reference = reference if reference is not None else Reference.constant()
+        self.criteria = criteria
+        self.model = build_model(vehicle)
+        self.law = build_feedback(vehicle)
+        self.closed_loop, self.closed_loop_ft = self._build_closed_loop()
+        self.step = self._build_rk4_step()
+        self._chunks: dict[tuple[int, int, int], ca.Function] = {}
+        self._cvodes: dict[tuple[int, float, float, float], ca.Function] = {}
+
+    # ------------------------------------------------------------------ building
+    def _build_closed_loop(self) -> tuple[ca.Function, ca.Function]:
+        t = ca.SX.sym("t")
+        x = ca.SX.sym("x", N_PLANT)
+        alpha = ca.SX.sym("alpha", 4)
+        alloc = ca.SX.sym("alloc", 24)  # [vec(F); vec(tau)]
+        gains = ca.SX.sym("gains", 12)
+        offset = ca.SX.sym("offset", 4)
+        Fm, Tm = ca.reshape(alloc[0:12], 3, 4), ca.reshape(alloc[12:24], 3, 4)
+        xc = self.model.measure(x)
+        ref = self.reference.function(t, offset)
+        u, det, cond, _ = self.law.control_ft(xc, ref, Fm, Tm, gains)
+        xdot = self.model.plant_ft(x, u, Fm, Tm)
+        names = ["t", "x", "alloc", "gains", "offset"]
+        cl_ft = ca.Function(
+            "closed_loop_ft", [t, x, alloc, gains, offset], [xdot, ca.vertcat(u, det, cond)],
+            names, ["xdot", "out"],
+        )  # fmt: skip
+        alloc_a = ca.vertcat(ca.vec(self.model.F(alpha)), ca.vec(self.model.tau(alpha)))
+        cl = ca.Function(
+            "closed_loop", [t, x, alpha, gains, offset], cl_ft(t, x, alloc_a, gains, offset),
+            ["t", "x", "alpha", "gains", "offset"], ["xdot", "out"],
+        )  # fmt: skip
+        return cl, cl_ft
+
+    def allocation(self, gait: Sequence[float]) -> np.ndarray:
+        """The 24-vector [vec(F(alpha)); vec(tau(alpha))] of a gait (Eqs. (3), (5))."""
+        F = np.asarray(self.model.F(gait)).ravel(order="F")
+        T = np.asarray(self.model.tau(gait)).ravel(order="F")
+        return np.concatenate([F, T])
+
+    def _build_rk4_step(self) -> ca.Function:
+        z = ca.SX.sym("z", 1 + N_PLANT)  # [t; x]
+        alloc = ca.SX.sym("alloc", 24)
+        gains = ca.SX.sym("gains", 12)
+        offset = ca.SX.sym("offset", 4)
+        h = ca.SX.sym("dt")
+        t, x = z[0], z[1:]
+
+        def f(tt: ca.SX, xx: ca.SX) -> tuple[ca.SX, ca.SX]:
+            xdot, out = self.closed_loop_ft(tt, xx, alloc, gains, offset)
+            return xdot, out
+
+        k1, out = f(t, x)
+        k2, _ = f(t + h / 2, x + h / 2 * k1)
+        k3, _ = f(t + h / 2, x + h / 2 * k2)
+        k4, _ = f(t + h, x + h * k3)
+        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function(
+            "rk4_step",
+            [z, alloc, gains, offset, h],
+            [ca.vertcat(t + h, x_next), out],
+            ["z", "alloc", "gains", "offset", "dt"],
+            ["z_next", "out"],
+        )
+
+    def chunk_function(self, n_steps: int, batch: int, threads: int = 1) -> ca.Function:
+        """``n_steps`` RK4 steps for ``batch`` flights at once (``mapaccum`` + ``map``).
+
+        Parameters
+        ----------
+        n_steps : int
+            Steps per call.
+        batch : int
+            Number of flights (columns).
+        threads : int
+            Threads of the ``map`` (1: serial).
+
+        Returns
+        -------
+        casadi.Function
+            ``(z0[23 x B], alloc[24 x B], gains[12 x B], offset[4 x B], dt)`` to
+            ``(Z[23 x n B], OUT[6 x n B])``: per flight, the states after each step
+            and the outputs (U, det, cond) at the start of each step.
+        """
+        key = (n_steps, batch, threads)
+        if key not in self._chunks:
+            fn = self.step.mapaccum(f"rk4_chunk_{n_steps}", n_steps)
+            if batch > 1:
+                mode = "thread" if threads > 1 else "serial"
+                fn = fn.map(batch, mode, threads) if mode == "thread" else fn.map(batch)
+            self._chunks[key] = fn
+        return self._chunks[key]
+
+    def _cvodes_function(self, n_steps: int, dt: float, config: SimulationConfig) -> ca.Function:
+        key = (n_steps, dt, config.rtol, config.atol)
+        if key not in self._cvodes:
+            t = ca.SX.sym("t")
+            x = ca.SX.sym("x", N_PLANT)
+            p = ca.SX.sym("p", 4 + 12 + 4 + 1)  # alpha, gains, offset, t0
+            xdot, _ = self.closed_loop(p[20] + t, x, p[0:4], p[4:16], p[16:20])
+            grid = [dt * (k + 1) for k in range(n_steps)]
+            opts = {
+                "abstol": config.atol,
+                "reltol": config.rtol,
+                "max_num_steps": 200000,
+                "print_stats": False,
+            }
+            self._cvodes[key] = ca.integrator(
+                "cvodes_chunk", "cvodes", {"t": t, "x": x, "p": p, "ode": xdot}, 0.0, grid, opts
+            )
+        return self._cvodes[key]
+
+    # ------------------------------------------------------------------ running
+    def run(
+        self,
+        gait: Sequence[float],
+        gains: Gains = Gains(),
+        x0: Sequence[float] | None = None,
+        config: SimulationConfig = SimulationConfig(),
+        offset: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        record_every: int = 1,
+    ) -> FlightResult:
+        """Simulate one flight.
+
+        Parameters
+        ----------
+        gait : sequence of 4 float
+            Tilt angles, rad.
+        gains : Gains
+            Controller gains.
+        x0 : sequence of 22 float, optional
+            Initial plant state; default :func:`paper_initial_state`.
+        config : SimulationConfig
+            Duration, step and integrator.
+        offset : sequence of 4 float
+            Constant part of the reference (phi_r, theta_r, psi_r, Z_r).
+        record_every : int
+            Keep every k-th sample in the result (the verdict uses all).
+
+        Returns
+        -------
+        FlightResult
+        """
+        return self.run_batch([gait], gains, None if x0 is None else [x0], config, offset,
+                              record_every=record_every)[0]  # fmt: skip
+
+    def run_batch(
+        self,
+        gaits: Sequence[Sequence[float]],
+        gains: Gains | Sequence[Gains] = Gains(),
+        x0s: Sequence[Sequence[float]] | None = None,
+        config: SimulationConfig = SimulationConfig(),
+        offset: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        threads: int | None = None,
+        record_every: int = 1,
+    ) -> list[FlightResult]:
+        """Simulate many flights at once (same duration and step).
+
+        Parameters
+        ----------
+        gaits : sequence of gaits
+            One gait (4 tilt angles, rad) per flight.
+        gains : Gains or sequence of Gains
+            One gain set for all, or one per flight.
+        x0s : sequence of initial states, optional
+            One 22-entry plant state per flight; default the paper's start for all.
+        config : SimulationConfig
+            Duration, step and integrator.
+        offset : sequence of 4 float
+            Constant part of the reference.
+        threads : int, optional
+            Threads for the RK4 ``map`` (default: all cores); results do not depend on it.
+        record_every : int
+            Keep every k-th sample in the results.
+
+        Returns
+        -------
+        list of FlightResult
+        """
+        gaits_t = [as_gait(g, f"gaits[{i}]") for i, g in enumerate(gaits)]
+        n = len(gaits_t)
+        if n == 0:
+            return []
+        gain_list = list(gains) if not isinstance(gains, Gains) else [gains] * n
+        if len(gain_list) != n:
+            raise ParameterError("gains", len(gain_list), f"one Gains or {n} of them")
+        if x0s is None:
+            x0_arr = np.tile(paper_initial_state(), (n, 1))
+        else:
+            x0_arr = np.asarray(x0s, dtype=float)
+            if x0_arr.shape != (n, N_PLANT):
+                raise ParameterError("x0s", x0_arr.shape, f"shape ({n}, {N_PLANT})")
+            if not np.all(np.isfinite(x0_arr)):
+                raise ParameterError("x0s", "non-finite entries", "finite initial states")
+        if int(record_every) < 1:
+            raise ParameterError("record_every", record_every, "an integer >= 1")
+        offset_v = np.asarray(offset, dtype=float).reshape(4)
+        if config.integrator == "rk4":
+            series = self._run_rk4(gaits_t, gain_list, x0_arr, config, offset_v, threads,
+                                   int(record_every))  # fmt: skip
+        else:
+            series = [
+                self._run_cvodes(g, k, x0, config, offset_v, int(record_every))
+                for g, k, x0 in zip(gaits_t, gain_list, x0_arr, strict=True)
+            ]
+        return [
+            self._result(g, k, config, s, m)
+            for g, k, (s, m) in zip(gaits_t, gain_list, series, strict=True)
+        ]
+
+    # ------------------------------------------------------------------ internals
+    def _samples(self, t: np.ndarray, x: np.ndarray, out: np.ndarray, ref: np.ndarray) -> dict:
+        """Derived sample arrays of one flight chunk (x: (n, 22), out: (n, 6), ref: (n, 4))."""
+        attitude = _euler_from_states(x)
+        finite = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(out), axis=1)
+        return {
+            "t": t, "x": x, "u": out[:, 0:4], "det": out[:, 4], "cond": out[:, 5],
+            "attitude": attitude, "z": x[:, 2], "varpi": x[:, 18:22], "omega": x[:, 15:18],
+            "finite": finite, "reference": ref,
+        }  # fmt: skip
+
+    def _feed(self, mon: Monitor, s: dict) -> int:
+        """Give samples to the monitor; return how many to keep (up to the event)."""
+        k = mon.update(
+            s["t"], attitude=s["attitude"], z=s["z"], varpi=s["varpi"], omega=s["omega"],
+            det=s["det"], cond=s["cond"], finite=s["finite"], reference=s["reference"],
+        )  # fmt: skip
+        return len(s["t"]) if k is None else k + 1
+
+    def _final_out(self, t: float, x: np.ndarray, gait, gains: Gains, offset) -> np.ndarray:
+        _, out = self.closed_loop(t, x, gait, gains.as_vector(), offset)
+        return np.asarray(out).ravel()
+
+    def _run_rk4(self, gaits, gain_list, x0_arr, config, offset, threads, record_every):
+        n, dt, n_total = len(gaits), config.dt, config.n_steps
+        n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
+        threads = threads or os.cpu_count() or 1
+        z = np.vstack([np.zeros((1, n)), x0_arr.T])
+        alpha = np.column_stack([self.allocation(g) for g in gaits])
+        gmat = np.array([k.as_vector() for k in gain_list]).T
+        offs = np.tile(offset.reshape(4, 1), (1, n))
+        mons = [Monitor(self.criteria, n_total * dt) for _ in range(n)]
+        kept: list[list[dict]] = [[] for _ in range(n)]
+        done_steps = 0
+        while done_steps < n_total:
+            alive = [i for i in range(n) if not mons[i].done]
+            if not alive:
+                break
+            m = min(n_chunk, n_total - done_steps)
+            fn = self.chunk_function(m, len(alive), min(threads, len(alive)))
+            zs, outs = fn(z[:, alive], alpha[:, alive], gmat[:, alive], offs[:, alive], dt)
+            zs = np.asarray(zs).reshape(1 + N_PLANT, len(alive), m)
+            outs = np.asarray(outs).reshape(N_OUT, len(alive), m)
+            t = done_steps * dt + dt * np.arange(m)
+            ref = self.reference.evaluate(t, offset)[:, 0:4]
+            for j, i in enumerate(alive):
+                states = np.concatenate([z[:, i : i + 1], zs[:, j, : m - 1]], axis=1).T
+                s = self._samples(t, states[:, 1:], outs[:, j, :].T, ref)
+                keep = self._feed(mons[i], s)
+                kept[i].append({k: v[:keep] for k, v in s.items()})
+                z[:, i] = zs[:, j, m - 1]
+            done_steps += m
+        for i in range(n):
+            if not mons[i].done:  # the final sample, t = duration
+                x_end = z[1:, i]
+                t_end = np.array([n_total * dt])
+                out = self._final_out(t_end[0], x_end, gaits[i], gain_list[i], offset)
+                ref = self.reference.evaluate(t_end, offset)[:, 0:4]
+                s = self._samples(t_end, x_end[None, :], out[None, :], ref)
+                keep = self._feed(mons[i], s)
+                kept[i].append({k: v[:keep] for k, v in s.items()})
+        return [(self._concat(kept[i], record_every), mons[i]) for i in range(n)]
+
+    def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
+        dt, n_total = config.dt, config.n_steps
+        n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
+        mon = Monitor(self.criteria, n_total * dt)
+        gv = gains.as_vector()
+        x = np.asarray(x0, dtype=float)
+        out0 = self._final_out(0.0, x, gait, gains, offset)
+        ref0 = self.reference.evaluate(np.array([0.0]), offset)[:, 0:4]
+        s = self._samples(np.array([0.0]), x[None, :], out0[None, :], ref0)
+        kept = [{k: v[: self._feed(mon, s)] for k, v in s.items()}]
+        done_steps = 0
+        while done_steps < n_total and not mon.done:
+            m = min(n_chunk, n_total - done_steps)
+            integ = self._cvodes_function(m, dt, config)
+            t0 = done_steps * dt
+            try:
+                xs = np.asarray(integ(x0=x, p=np.concatenate([gait, gv, offset, [t0]]))["xf"])
+            except RuntimeError as exc:
+                mon.fail("integrator_failure", t0, f"CVODES failed after t = {t0:g} s: {exc}")
+                break
+            t = t0 + dt * np.arange(1, m + 1)
+            outs = np.asarray(
+                self.closed_loop.map(m)(t[None, :], xs, gait, gv, offset)[1]
+            ).T
+            s = self._samples(t, xs.T, outs, self.reference.evaluate(t, offset)[:, 0:4])
+            kept.append({k: v[: self._feed(mon, s)] for k, v in s.items()})
+            x = xs[:, -1]
+            done_steps += m
+        return self._concat(kept, record_every), mon
+
+    @staticmethod
+    def _concat(parts: list[dict], record_every: int) -> dict:
+        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        if record_every > 1:
+            n = len(out["t"])
+            idx = np.unique(np.r_[np.arange(0, n, record_every), n - 1])
+            out = {k: v[idx] for k, v in out.items()}
+        return out
+
+    def _result(self, gait, gains, config, s: dict, mon: Monitor) -> FlightResult:
+        return FlightResult(
+            gait=gait, t=s["t"], x=s["x"], attitude=s["attitude"], z=s["z"],
+            varpi=s["varpi"], u=s["u"], det_delta=s["det"], cond_delta=s["cond"],
+            reference=s["reference"], verdict=mon.verdict(),
+            max_abs_attitude=mon.max_abs_attitude, min_abs_varpi=mon.min_abs_varpi,
+            sign_change=mon.sign_change, gains=gains, config=config,
+            criteria=self.criteria, reference_name=self.reference.name,
+        )  # fmt: skip
+
+
+_DEFAULT: dict[tuple[Vehicle, StabilityCriteria], Simulator] = {}
+
+
+def simulate(
+    gait: Sequence[float],
+    gains: Gains = Gains(),
+    x0: Sequence[float] | None = None,
+    config: SimulationConfig = SimulationConfig(),
+    vehicle: Vehicle = Vehicle(),
+    criteria: StabilityCriteria = StabilityCriteria(),
+) -> FlightResult:
+    """Simulate one flight with the constant zero reference of Section 5.3.
+
+    Convenience wrapper around a cached :class:`Simulator`.
+
+    Parameters
+    ----------
+    gait : sequence of 4 float
+        Tilt angles, rad.
+    gains : Gains
+        Controller gains.
+    x0 : sequence of 22 float, optional
+        Initial plant state (default: Section 5.3).
+    config : SimulationConfig
+        Duration, step, integrator.
+    vehicle : Vehicle
+        Physical parameters.
+    criteria : StabilityCriteria
+        Thresholds of the verdict.
+
+    Returns
+    -------
+    FlightResult
+    """
+    key = (vehicle, criteria)
+    if key not in _DEFAULT:
+        _DEFAULT[key] = Simulator(vehicle, None, criteria)
+    return _DEFAULT[key].run(gait, gains, x0, config)
