@@ -308,6 +308,7 @@ class Simulator:
                 "reltol": config.rtol,
                 "max_num_steps": 200000,
                 "print_stats": False,
+                "disable_internal_warnings": True,
             }
             self._cvodes[key] = ca.integrator(
                 "cvodes_chunk", "cvodes", {"t": t, "x": x, "p": p, "ode": xdot}, 0.0, grid, opts
@@ -484,7 +485,8 @@ class Simulator:
         out0 = self._final_out(0.0, x, gait, gains, offset)
         ref0 = self.reference.evaluate(np.array([0.0]), offset)[:, 0:4]
         s = self._samples(np.array([0.0]), x[None, :], out0[None, :], ref0)
-        kept = [{k: v[: self._feed(mon, s)] for k, v in s.items()}]
+        keep = self._feed(mon, s)
+        kept = [{k: v[:keep] for k, v in s.items()}]
         done_steps = 0
         while done_steps < n_total and not mon.done:
             m = min(n_chunk, n_total - done_steps)
@@ -493,14 +495,19 @@ class Simulator:
             try:
                 xs = np.asarray(integ(x0=x, p=np.concatenate([gait, gv, offset, [t0]]))["xf"])
             except RuntimeError as exc:
-                mon.fail("integrator_failure", t0, f"CVODES failed after t = {t0:g} s: {exc}")
+                if m > 1:  # localise the failure: retry this stretch in shorter chunks
+                    n_chunk = max(1, m // 8)
+                    continue
+                msg = str(exc).strip().splitlines()[-1][-200:]
+                mon.fail("integrator_failure", t0, f"CVODES gave up after t = {t0:g} s: {msg}")
                 break
             t = t0 + dt * np.arange(1, m + 1)
             outs = np.asarray(
                 self.closed_loop.map(m)(t[None, :], xs, gait, gv, offset)[1]
             ).T
             s = self._samples(t, xs.T, outs, self.reference.evaluate(t, offset)[:, 0:4])
-            kept.append({k: v[: self._feed(mon, s)] for k, v in s.items()})
+            keep = self._feed(mon, s)
+            kept.append({k: v[:keep] for k, v in s.items()})
             x = xs[:, -1]
             done_steps += m
         return self._concat(kept, record_every), mon
@@ -563,3 +570,35 @@ def simulate(
     if key not in _DEFAULT:
         _DEFAULT[key] = Simulator(vehicle, None, criteria)
     return _DEFAULT[key].run(gait, gains, x0, config)
+
+
+#: Names of the initial conditions :func:`initial_state` knows.
+START_KINDS: tuple[str, ...] = ("paper",)
+
+
+def initial_state(kind: str, gait: Sequence[float], vehicle: Vehicle = Vehicle()) -> np.ndarray:
+    """Initial plant state by name.
+
+    Parameters
+    ----------
+    kind : str
+        ``"paper"``: Section 5.3 (zero attitude, rates, position, velocity;
+        |varpi| = 300 rad/s with the required signs).
+    gait : sequence of 4 float
+        The gait (used by starts that depend on it).
+    vehicle : Vehicle
+        Physical parameters.
+
+    Returns
+    -------
+    numpy.ndarray
+        22-entry plant state.
+
+    Raises
+    ------
+    ParameterError
+        If ``kind`` is unknown.
+    """
+    if kind == "paper":
+        return paper_initial_state()
+    raise ParameterError("start", kind, "one of " + ", ".join(START_KINDS))

@@ -1,0 +1,124 @@
+"""Helpers shared by the command modules: argument types, gains, JSON output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import fields
+from typing import Any
+
+import numpy as np
+
+from tiltcas.params import Gains, SimulationConfig, StabilityCriteria
+
+__all__ = [
+    "finite_float",
+    "positive_float",
+    "add_gain_options",
+    "gains_from_args",
+    "add_criteria_options",
+    "criteria_from_args",
+    "add_simulation_options",
+    "config_from_args",
+    "print_json",
+]
+
+
+def finite_float(text: str) -> float:
+    """Argparse type: a finite real number."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return x
+
+
+def positive_float(text: str) -> float:
+    """Argparse type: a finite number > 0."""
+    x = finite_float(text)
+    if x <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return x
+
+
+def add_gain_options(parser: argparse.ArgumentParser) -> None:
+    """``--kp K1 K2 K3`` (attitude, all axes) and ``--kpz K1 K2 K3`` (altitude)."""
+    g = Gains()
+    parser.add_argument(
+        "--kp", nargs=3, type=finite_float, metavar=("KP1", "KP2", "KP3"),
+        default=[g.kp1[0], g.kp2[0], g.kp3[0]],
+        help="attitude gains K_P1 K_P2 K_P3 of Eq. (14), same on every axis "
+        f"(default: {g.kp1[0]:g} {g.kp2[0]:g} {g.kp3[0]:g}, Section 3.2)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--kpz", nargs=3, type=finite_float, metavar=("KPZ1", "KPZ2", "KPZ3"),
+        default=[g.kpz1, g.kpz2, g.kpz3],
+        help=f"altitude gains of Eq. (15) (default: {g.kpz1:g} {g.kpz2:g} {g.kpz3:g})",
+    )  # fmt: skip
+
+
+def gains_from_args(args: argparse.Namespace) -> Gains:
+    """The :class:`Gains` given by :func:`add_gain_options`."""
+    k1, k2, k3 = args.kp
+    return Gains((k1,) * 3, (k2,) * 3, (k3,) * 3, *args.kpz)
+
+
+def add_criteria_options(parser: argparse.ArgumentParser) -> None:
+    """One option per :class:`StabilityCriteria` field, ``--varpi-min`` etc."""
+    group = parser.add_argument_group("stability criterion (docs/stability.md)")
+    for f in fields(StabilityCriteria):
+        group.add_argument(
+            "--" + f.name.replace("_", "-"), type=finite_float, default=f.default,
+            dest=f"crit_{f.name}", metavar="X", help=f"(default: {f.default:g})",
+        )  # fmt: skip
+
+
+def criteria_from_args(args: argparse.Namespace) -> StabilityCriteria:
+    """The :class:`StabilityCriteria` given by :func:`add_criteria_options`."""
+    return StabilityCriteria(**{f.name: getattr(args, f"crit_{f.name}") for f in fields(StabilityCriteria)})
+
+
+def add_simulation_options(parser: argparse.ArgumentParser) -> None:
+    """``--duration``, ``--dt``, ``--integrator``."""
+    c = SimulationConfig()
+    parser.add_argument("--duration", type=finite_float, default=c.duration, metavar="T",
+                        help=f"simulated time, s (default: {c.duration:g})")
+    parser.add_argument("--dt", type=finite_float, default=c.dt, metavar="DT",
+                        help=f"fixed step and output sample time, s (default: {c.dt:g})")
+    parser.add_argument("--integrator", choices=("rk4", "cvodes"), default=c.integrator,
+                        help=f"integrator (default: {c.integrator})")  # fmt: skip
+
+
+def config_from_args(args: argparse.Namespace) -> SimulationConfig:
+    """The :class:`SimulationConfig` given by :func:`add_simulation_options`."""
+    return SimulationConfig(duration=args.duration, dt=args.dt, integrator=args.integrator)
+
+
+def _default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def print_json(obj: Any) -> None:
+    """Print an object as indented JSON (NaN and infinities as null)."""
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+
+    json.dump(clean(json.loads(json.dumps(obj, default=_default))), sys.stdout, indent=2)
+    sys.stdout.write("\n")

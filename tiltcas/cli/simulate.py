@@ -1,0 +1,71 @@
+"""``tiltcas simulate``: one closed-loop flight of a gait, with its verdict."""
+
+from __future__ import annotations
+
+import argparse
+
+from tiltcas.cli.common import (
+    add_criteria_options,
+    add_gain_options,
+    add_simulation_options,
+    config_from_args,
+    criteria_from_args,
+    finite_float,
+    gains_from_args,
+    print_json,
+)
+from tiltcas.params import as_gait
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``simulate`` command."""
+    p = sub.add_parser(
+        "simulate",
+        help="simulate one gait under the FL controller and judge its stability",
+        description="Closed-loop flight from the initial condition of Section 5.3 "
+        "(or another start) to the zero attitude-altitude reference.",
+    )
+    p.add_argument("--gait", nargs=4, type=finite_float, required=True,
+                   metavar=("A1", "A2", "A3", "A4"), help="tilt angles alpha1..alpha4, rad")
+    from tiltcas.simulate import START_KINDS
+
+    p.add_argument("--start", choices=START_KINDS, default="paper",
+                   help="initial condition (default: paper, Section 5.3)")
+    add_simulation_options(p)
+    add_gain_options(p)
+    add_criteria_options(p)
+    p.add_argument("--plot", metavar="FILE", help="write the attitude/altitude/speed histories")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run)  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``tiltcas simulate``."""
+    from tiltcas.simulate import Simulator, initial_state
+
+    gait = as_gait(args.gait)
+    config = config_from_args(args)
+    gains = gains_from_args(args)
+    sim = Simulator(criteria=criteria_from_args(args))
+    x0 = initial_state(args.start, gait, sim.vehicle)
+    result = sim.run(gait, gains, x0, config)
+    if args.plot:
+        from tiltcas.plots import save_flight
+
+        save_flight(result, args.plot)
+    if args.json:
+        out = result.to_dict()
+        out["start"] = args.start
+        print_json(out)
+    else:
+        d = result.to_dict()
+        print(f"gait {tuple(gait)}: {d['verdict']}"
+              + (f" ({d['cause']} at t = {d['t_fail']:.3f} s: {d['detail']})" if d["cause"] else ""))
+        f = d["final"]
+        print(f"final phi={f['phi']:.4g} theta={f['theta']:.4g} psi={f['psi']:.4g} rad, Z={f['Z']:.4g} m")
+        print("min |varpi|: " + " ".join(f"{v:.1f}" for v in d["min_abs_varpi"]) + " rad/s")
+        for loop, a in d["gain_analysis"].items():
+            print(f"loop {loop}: {a['verdict']}")
+    return 0

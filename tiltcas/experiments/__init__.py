@@ -1,0 +1,9 @@
+"""Experiments that reproduce the paper's figures and claims.
+
+Each module has ``run(out, quick=False, **kwargs) -> tiltcas.report.StageResult``;
+``tiltcas reproduce`` calls them in the order of :data:`STAGES`. The scripts in the
+repository's ``experiments/`` folder are thin command-line wrappers around them.
+"""
+
+#: Stage modules, in the order of the paper.
+STAGES: tuple[str, ...] = ("flight_history",)

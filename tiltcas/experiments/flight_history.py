@@ -1,0 +1,163 @@
+"""Figs. 14-19: attitude, altitude and propeller-speed histories of Gaits 1 and 2 (Section 6.1).
+
+The paper reports both gaits stable with no propeller speed touching zero. We fly them
+with the paper's gains and start, judge them with the one criterion of
+:mod:`tiltcas.stability`, cross-check each flight with CVODES, and explain what we see
+from the gain analysis: with K_P1 = K_P2 = K_P3 = 1 every attitude error obeys
+e''' + e'' + e' + e = (s + 1)(s^2 + 1) e = 0, so the angular acceleration that the
+tilted rotors produce at the start (equal |varpi|, unequal lever arms) leaves an
+undamped 1 rad/s oscillation of amplitude |y''(0)| / sqrt(2).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tiltcas.feedback import build_feedback
+from tiltcas.gains import analyse_gains
+from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig
+from tiltcas.plots import flight_figures
+from tiltcas.report import Claim, StageResult
+from tiltcas.simulate import FlightResult, Simulator, paper_initial_state
+
+__all__ = ["run", "HURWITZ_DIAGNOSTIC_GAINS"]
+
+#: Diagnostic gains (not the paper's): a triple pole at -1, (s + 1)^3, on each attitude axis.
+HURWITZ_DIAGNOSTIC_GAINS = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+
+
+def initial_output_acceleration(gait) -> np.ndarray:
+    """y''(0) of (phi, theta, psi, Z) at the start of Section 5.3 (controller model)."""
+    x = np.zeros(16)
+    x[12:16] = paper_initial_state()[18:22]
+    return np.asarray(build_feedback().outputs(x, gait)[2]).ravel()
+
+
+def _summary(r: FlightResult) -> str:
+    v = r.verdict
+    if v.stable:
+        return "stable"
+    return f"unstable: {v.cause} at t = {v.t_fail:.2f} s ({v.detail})"
+
+
+def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) -> StageResult:
+    """Fly Gaits 1 and 2 and write Figs. 14-19 with the data behind them.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output directory.
+    quick : bool
+        Accepted for a uniform interface; this stage is already fast.
+    duration : float
+        Flight time, s (the paper does not state it; 20 s shows the steady behaviour).
+
+    Returns
+    -------
+    StageResult
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    res = StageResult("flight_history", "Section 6.1: flight histories of Gaits 1 and 2 (Figs. 14-19)")
+    sim = Simulator()
+    cfg = SimulationConfig(duration=duration)
+    cfg_ref = SimulationConfig(duration=duration, integrator="cvodes")
+    paper = Gains()
+    loops = analyse_gains(paper)
+    lines = [
+        "Paper gains (Section 3.2): K_P1 = K_P2 = K_P3 = I, K_PZ = (10, 5, 10). "
+        "Characteristic polynomials of the error loops (Eqs. (14), (15)):",
+        "",
+        "| loop | polynomial | poles | verdict |",
+        "|---|---|---|---|",
+    ]
+    for name, a in loops.items():
+        poles = ", ".join(f"{p.real:+.4f}{p.imag:+.4f}j" for p in a.poles)
+        lines.append(f"| {name} | s^3 + {a.gains[0]:g} s^2 + {a.gains[1]:g} s + {a.gains[2]:g} "
+                     f"| {poles} | {a.verdict} |")  # fmt: skip
+    lines.append("")
+    claims: list[Claim] = []
+    arrays: dict[str, np.ndarray] = {}
+    gaits = (("Gait 1", GAIT_1, (14, 15, 16)), ("Gait 2", GAIT_2, (17, 18, 19)))
+    for name, gait, numbers in gaits:
+        r = sim.run(gait, paper, None, cfg)
+        ref = sim.run(gait, paper, None, cfg_ref)
+        n = min(len(r.t), len(ref.t))
+        dev = float(np.max(np.abs(r.x[:n] - ref.x[:n]) / (1.0 + np.abs(ref.x[:n]))))
+        diag = sim.run(gait, HURWITZ_DIAGNOSTIC_GAINS, None, cfg)
+        acc = initial_output_acceleration(gait)
+        res.figures += flight_figures(r, numbers, out, name)
+        key = name.replace(" ", "").lower()
+        for label, flight in (("paper", r), ("cvodes", ref), ("hurwitz", diag)):
+            arrays[f"{key}_{label}_t"] = flight.t
+            arrays[f"{key}_{label}_attitude"] = flight.attitude
+            arrays[f"{key}_{label}_z"] = flight.z
+            arrays[f"{key}_{label}_varpi"] = flight.varpi
+        amp = np.abs(acc[:3]) / np.sqrt(2.0)
+        touched = bool(np.any(r.min_abs_varpi <= sim.criteria.varpi_min) or r.sign_change)
+        lines += [
+            f"### {name} {gait}",
+            "",
+            f"- RK4 (dt = {cfg.dt:g} s): **{_summary(r)}**; CVODES (rtol = atol = "
+            f"{cfg_ref.rtol:g}): {_summary(ref)}; largest relative state deviation between "
+            f"the two over the common samples: {dev:.2e}.",
+            f"- Largest |phi|, |theta|, |psi|: {', '.join(f'{v:.3f}' for v in r.max_abs_attitude)} rad; "
+            f"smallest |varpi_i|: {', '.join(f'{v:.1f}' for v in r.min_abs_varpi)} rad/s.",
+            f"- Initial angular acceleration y''(0) = ({acc[0]:.3f}, {acc[1]:.3f}, {acc[2]:.3f}) rad/s^2: "
+            f"the marginal loops predict a sustained oscillation of amplitude "
+            f"({amp[0]:.3f}, {amp[1]:.3f}, {amp[2]:.3f}) rad in phi, theta, psi.",
+            f"- Diagnostic, not the paper's gains: with attitude gains (3, 3, 1), poles (s + 1)^3, "
+            f"the same flight is **{_summary(diag)}**.",
+            "",
+        ]  # fmt: skip
+        claims.append(Claim(
+            claim=f"{name} {gait} is stable (attitude and altitude regulated to zero)",
+            source="Section 6.1, Figs. 14-19",
+            ours=_summary(r),
+            config=f"paper gains and start, RK4 dt = {cfg.dt:g} s, {duration:g} s; CVODES agrees "
+                   f"(max rel. deviation {dev:.1e})",
+            verdict="reproduced" if r.stable else "differs",
+            reason="" if r.stable else (
+                "Genuine disagreement explained by the gains: with K_P1 = K_P2 = K_P3 = 1 the "
+                "attitude error loops are (s + 1)(s^2 + 1), marginally stable (poles +-j). The "
+                "tilted rotors at equal |varpi| = 300 rad/s give a nonzero initial angular "
+                f"acceleration ({acc[0]:.2f}, {acc[1]:.2f}, {acc[2]:.2f}) rad/s^2, which the loops "
+                "turn into an undamped oscillation; on the plant (Eq. (7)) the Euler-rate "
+                "approximation of Eq. (8) couples the axes at these amplitudes. With Hurwitz "
+                f"attitude gains the flight is {_summary(diag)}."
+            ),
+        ))  # fmt: skip
+        claims.append(Claim(
+            claim=f"{name}: no propeller speed touches 0",
+            source="Section 6.1",
+            ours=f"min |varpi_i| = {r.min_abs_varpi.min():.1f} rad/s, sign change: {r.sign_change}"
+                 + ("" if r.stable else f" (up to t = {r.t[-1]:.2f} s)"),
+            config=f"paper gains and start, RK4 dt = {cfg.dt:g} s",
+            verdict="differs" if touched else "reproduced",
+            reason=("A propeller speed reached zero or changed sign before the flight ended."
+                    if touched else ""),
+        ))  # fmt: skip
+    att = loops["phi"]
+    claims.insert(0, Claim(
+        claim="The third-order PD controllers of Eqs. (14)-(15) with the Section 3.2 gains stabilise "
+              "the linearised outputs",
+        source="Section 3.2",
+        ours=f"attitude loops {att.verdict} (poles " + ", ".join(
+            f"{p.real:+.2f}{p.imag:+.2f}j" for p in att.poles) + f"); altitude loop {loops['Z'].verdict}",
+        config="Routh-Hurwitz on s^3 + k1 s^2 + k2 s + k3",
+        verdict="reproduced" if att.verdict == "hurwitz" else "differs",
+        reason="" if att.verdict == "hurwitz" else (
+            "k1 k2 = k3 = 1 puts two poles on the imaginary axis: the attitude errors are only "
+            "marginally stable, never asymptotically."),
+    ))  # fmt: skip
+    data = out / "data" / "fig14_19_flight_history.npz"
+    data.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(data, **arrays)
+    res.data.append(data)
+    res.claims = claims
+    res.markdown = "\n".join(lines)
+    res.seconds = time.perf_counter() - t0
+    return res
