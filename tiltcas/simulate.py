@@ -288,7 +288,14 @@ class Simulator:
         """
         key = (n_steps, batch, threads)
         if key not in self._chunks:
-            fn = self.step.mapaccum(f"rk4_chunk_{n_steps}", n_steps)
+            acc = self.step.mapaccum(f"rk4_acc_{n_steps}", n_steps)
+            # Wrap so that the per-flight constants are single columns: mapping ``acc``
+            # directly would make CasADi repeat a (24 x B) input over the n steps.
+            args = [ca.MX.sym(name, self.step.size1_in(i))
+                    for i, name in enumerate(self.step.name_in())]  # fmt: skip
+            fn = ca.Function(
+                f"rk4_chunk_{n_steps}", args, acc.call(args), self.step.name_in(), ["Z", "OUT"]
+            )
             if batch > 1:
                 mode = "thread" if threads > 1 else "serial"
                 fn = fn.map(batch, mode, threads) if mode == "thread" else fn.map(batch)

@@ -1,0 +1,129 @@
+import casadi as ca
+import numpy as np
+import pytest
+
+from tests.conftest import TOL
+from tiltcas import baseline
+from tiltcas.errors import ParameterError
+from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
+from tiltcas.reference import Reference
+from tiltcas.simulate import Simulator, paper_initial_state, simulate
+
+HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return Simulator()
+
+
+def test_paper_initial_state():
+    x0 = paper_initial_state()
+    np.testing.assert_array_equal(x0[18:22], [-300, 300, -300, 300])
+    np.testing.assert_array_equal(x0[6:15], np.eye(3).ravel())
+    assert not np.any(x0[[0, 1, 2, 3, 4, 5, 15, 16, 17]])
+
+
+@pytest.mark.slow
+def test_rk4_matches_cvodes_on_gait1_over_20s(sim):
+    r = sim.run(GAIT_1)
+    ref = sim.run(GAIT_1, config=SimulationConfig(integrator="cvodes", rtol=1e-11, atol=1e-11))
+    assert len(r.t) == len(ref.t) == 2001
+    d = np.abs(r.x - ref.x)
+    assert d[:, 18:22].max() < TOL["rk4_vs_cvodes_varpi"]
+    assert d[:, 6:15].max() < TOL["rk4_vs_cvodes_rot"]
+    assert d[:, 2].max() < TOL["rk4_vs_cvodes_z"]
+    assert r.verdict == ref.verdict  # same cause, same detail
+
+
+def test_rk4_matches_the_scipy_baseline(sim):
+    """A second, independent implementation (hand-derived law, solve_ivp)."""
+    cfg = SimulationConfig(duration=5.0)
+    r = sim.run(GAIT_1, HURWITZ, config=cfg)
+    sol = baseline.simulate_scipy(GAIT_1, paper_initial_state(), 5.0, HURWITZ, rtol=1e-10, atol=1e-10,
+                                  t_eval=r.t)  # fmt: skip
+    np.testing.assert_allclose(r.x, sol.y.T, atol=2e-4)
+    np.testing.assert_allclose(r.x[:, 6:15], sol.y.T[:, 6:15], atol=1e-7)
+
+
+def test_rotation_stays_orthonormal(sim):
+    r = sim.run(GAIT_1, config=SimulationConfig(duration=10.0))
+    R = r.x[:, 6:15].reshape(-1, 3, 3)
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max()
+    assert err < 1e-8
+
+
+def test_hurwitz_gains_stabilise_gaits_1_and_2(sim):
+    for g in (GAIT_1, GAIT_2):
+        r = sim.run(g, HURWITZ)
+        assert r.stable, r.verdict
+        assert abs(r.z[-1]) < 0.01 and np.abs(r.attitude[-1]).max() < 1e-3
+        assert r.min_abs_varpi.min() > 250.0 and not r.sign_change
+
+
+def test_paper_gains_gait2_fails_and_stops_at_the_event(sim):
+    r = sim.run(GAIT_2)
+    assert not r.stable and r.verdict.cause in ("attitude_limit", "sign_change", "propeller_zero")
+    assert 4.0 < r.verdict.t_fail < 5.0
+    assert r.t[-1] == pytest.approx(r.verdict.t_fail)  # series truncated at the event
+
+
+def test_batch_equals_single_runs_and_is_thread_count_independent(sim):
+    gaits = [GAIT_1, GAIT_2, (0.0, 0.0, 0.0, 0.0), (0.1, -0.3, 0.2, 0.3)]
+    cfg = SimulationConfig(duration=6.0)
+    b1 = sim.run_batch(gaits, config=cfg, threads=1)
+    b2 = sim.run_batch(gaits, config=cfg, threads=2)
+    singles = [sim.run(g, config=cfg) for g in gaits]
+    for a, b, c in zip(b1, b2, singles, strict=True):
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.x, c.x)
+        assert a.verdict == b.verdict == c.verdict
+
+
+def test_singular_gait_is_reported_not_raised(sim):
+    """All tilts at pi/2: F has a zero third row, Delta is singular from t = 0."""
+    r = sim.run((np.pi / 2,) * 4, config=SimulationConfig(duration=1.0))
+    assert not r.stable and r.verdict.cause == "delta_ill_conditioned" and r.verdict.t_fail == 0.0
+    r2 = sim.run((np.pi / 2,) * 4, config=SimulationConfig(duration=1.0, integrator="cvodes"))
+    assert not r2.stable and r2.verdict.t_fail == 0.0
+
+
+def test_record_every_keeps_the_full_resolution_verdict(sim):
+    full = sim.run(GAIT_2)
+    thin = sim.run(GAIT_2, record_every=10)
+    assert thin.verdict == full.verdict
+    assert len(thin.t) < len(full.t) / 9
+    np.testing.assert_array_equal(thin.min_abs_varpi, full.min_abs_varpi)
+
+
+def test_time_varying_reference_is_tracked():
+    ref = Reference.from_expression(lambda t: [0.05 * ca.sin(t), 0, 0, 0.2 * (1 - ca.cos(t))], "sine")
+    sim = Simulator(reference=ref)
+    fast = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3, 6.0, 12.0, 8.0)  # (s + 1)^3, (s + 2)^3
+    r = sim.run((0.0, 0.0, 0.0, 0.0), fast, config=SimulationConfig(duration=15.0))
+    tail = r.t > 10.0
+    np.testing.assert_allclose(r.attitude[tail, 0], 0.05 * np.sin(r.t[tail]), atol=2e-3)
+    np.testing.assert_allclose(r.z[tail], 0.2 * (1 - np.cos(r.t[tail])), atol=2e-3)
+    # derivatives derived by CasADi
+    vals = ref.evaluate(np.array([0.3]))[0]
+    np.testing.assert_allclose(vals[[0, 4, 8, 12]], 0.05 * np.array(
+        [np.sin(0.3), np.cos(0.3), -np.sin(0.3), -np.cos(0.3)]), rtol=1e-14)  # fmt: skip
+
+
+def test_bad_inputs_raise_parameter_errors(sim):
+    with pytest.raises(ParameterError, match="gaits"):
+        sim.run((0.0, 0.0, 0.0))
+    with pytest.raises(ParameterError, match="x0s"):
+        sim.run(GAIT_1, x0=np.zeros(5))
+    with pytest.raises(ParameterError, match="x0s"):
+        sim.run(GAIT_1, x0=np.full(22, np.nan))
+
+
+def test_simulate_wrapper_and_json(sim):
+    r = simulate(GAIT_1, config=SimulationConfig(duration=2.0), vehicle=Vehicle())
+    d = r.to_dict()
+    for key in ("gait", "verdict", "cause", "t_fail", "final", "max_abs_attitude", "min_abs_varpi",
+                "sign_change", "gain_analysis"):  # fmt: skip
+        assert key in d
+    assert set(d["final"]) == {"phi", "theta", "psi", "Z"}
+    assert d["gain_analysis"]["phi"]["verdict"] == "marginal"
