@@ -1,0 +1,207 @@
+"""Eight-input model of the tilt-rotor: the tilt angles become states (Section 6.3).
+
+The same physics as :mod:`tiltcas.model` (Eqs. (1)-(5), (7); no gyroscopic term),
+with two changes of variables that the authors' over-actuated simulator makes:
+
+* the thrust-producing quantities w_i = varpi_i |varpi_i| are states, with inputs
+  d w_i / dt, and varpi_i = sign(w_i) sqrt(|w_i|);
+* the tilt angles alpha_i are states (Eq. (6) no longer holds), with inputs
+  d alpha_i / dt.
+
+State and input layouts::
+
+    plant       x = [X Y Z, vX vY vZ, R (9, column-major), p q r, w1..4, alpha1..4]   (26)
+    euler       x_e = [phi theta psi, X Y Z, vX vY vZ, p q r, w1..4, alpha1..4]      (24)
+    input       u = [dw1..4/dt, dalpha1..4/dt]                                          (8)
+
+The *euler* model replaces Eq. (7) by the approximation of Eq. (8)
+(d(phi, theta, psi)/dt = omega_B): it is the controller model of the gait experiments
+with eight inputs, used by the attitude-altitude output choice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.model import euler_zyx, hat, rotation_zyx, thrust_matrix, torque_matrix
+from tiltcas.params import Vehicle
+
+__all__ = [
+    "STATES",
+    "EULER_STATES",
+    "INPUTS",
+    "N_X",
+    "N_XE",
+    "N_U",
+    "OAModel",
+    "build_oa_model",
+    "oa_state",
+    "from_gait_state",
+    "varpi_of_w",
+]
+
+#: Plant state names and units (26).
+STATES: tuple[tuple[str, str], ...] = (
+    ("X", "m"), ("Y", "m"), ("Z", "m"),
+    ("vX", "m/s"), ("vY", "m/s"), ("vZ", "m/s"),
+    ("R11", "-"), ("R21", "-"), ("R31", "-"),
+    ("R12", "-"), ("R22", "-"), ("R32", "-"),
+    ("R13", "-"), ("R23", "-"), ("R33", "-"),
+    ("p", "rad/s"), ("q", "rad/s"), ("r", "rad/s"),
+    ("w1", "rad^2/s^2"), ("w2", "rad^2/s^2"), ("w3", "rad^2/s^2"), ("w4", "rad^2/s^2"),
+    ("alpha1", "rad"), ("alpha2", "rad"), ("alpha3", "rad"), ("alpha4", "rad"),
+)  # fmt: skip
+#: Euler-model state names and units (24).
+EULER_STATES: tuple[tuple[str, str], ...] = (
+    ("phi", "rad"), ("theta", "rad"), ("psi", "rad"),
+    *STATES[0:6], *STATES[15:26],
+)  # fmt: skip
+#: Input names and units (8).
+INPUTS: tuple[tuple[str, str], ...] = tuple(
+    [(f"dw{i}", "rad^2/s^3") for i in range(1, 5)] + [(f"dalpha{i}", "rad/s") for i in range(1, 5)]
+)
+N_X, N_XE, N_U = len(STATES), len(EULER_STATES), len(INPUTS)
+#: Slices of the plant layout.
+POS, VEL, ROT, OMEGA, W, ALPHA = (slice(0, 3), slice(3, 6), slice(6, 15), slice(15, 18),
+                                  slice(18, 22), slice(22, 26))  # fmt: skip
+
+
+def varpi_of_w(w):
+    """Propeller speeds from w: varpi_i = sign(w_i) sqrt(|w_i|) (CasADi or numpy)."""
+    if isinstance(w, (ca.SX, ca.MX, ca.DM)):
+        return ca.sign(w) * ca.sqrt(ca.fabs(w))
+    w = np.asarray(w, dtype=float)
+    return np.sign(w) * np.sqrt(np.abs(w))
+
+
+def wrench_matrix(alpha: ca.SX, vehicle: Vehicle) -> ca.SX:
+    """[F; tau](alpha), the 6x4 body-frame force and torque map of Eqs. (3) and (5)."""
+    return ca.vertcat(thrust_matrix(alpha, vehicle), torque_matrix(alpha, vehicle))
+
+
+@dataclass(frozen=True)
+class OAModel:
+    """Named CasADi functions of the eight-input model.
+
+    Attributes
+    ----------
+    vehicle : Vehicle
+    plant : casadi.Function
+        ``oa_plant(x, u) -> xdot`` on the 26-state layout (Eqs. (1), (4), (7)).
+    euler_model : casadi.Function
+        ``oa_euler_model(x_e, u) -> xdot`` on the 24-state layout (Eqs. (1), (4), (8)).
+    to_euler : casadi.Function
+        ``oa_to_euler(x) -> x_e``: Euler angles extracted from R (the controller's
+        view of the plant).
+    wrench : casadi.Function
+        ``oa_wrench(alpha) -> B`` the 6x4 [F; tau](alpha).
+    """
+
+    vehicle: Vehicle
+    plant: ca.Function
+    euler_model: ca.Function
+    to_euler: ca.Function
+    wrench: ca.Function
+
+
+@lru_cache(maxsize=8)
+def build_oa_model(vehicle: Vehicle = Vehicle()) -> OAModel:
+    """Build the eight-input model functions for one vehicle (cached).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+
+    Returns
+    -------
+    OAModel
+    """
+    inv_inertia = ca.diag(ca.DM([1.0 / i for i in vehicle.inertia]))
+    gravity = ca.DM([0.0, 0.0, -vehicle.g])
+    u = ca.SX.sym("u", N_U)
+
+    x = ca.SX.sym("x", N_X)
+    R = ca.reshape(x[ROT], 3, 3)
+    omega, w, alpha = x[OMEGA], x[W], x[ALPHA]
+    F, T = thrust_matrix(alpha, vehicle), torque_matrix(alpha, vehicle)
+    xdot = ca.vertcat(
+        x[VEL],
+        gravity + R @ F @ w / vehicle.m,  # Eq. (1)
+        ca.vec(R @ hat(omega)),  # Eq. (7)
+        inv_inertia @ T @ w,  # Eq. (4)
+        u[0:4],
+        u[4:8],
+    )
+    plant = ca.Function("oa_plant", [x, u], [xdot], ["x", "u"], ["xdot"])
+
+    xe = ca.SX.sym("x", N_XE)
+    eta, vel, om, we, al = xe[0:3], xe[6:9], xe[9:12], xe[12:16], xe[16:20]
+    Re = rotation_zyx(eta[0], eta[1], eta[2])
+    Fe, Te = thrust_matrix(al, vehicle), torque_matrix(al, vehicle)
+    xe_dot = ca.vertcat(
+        om,  # Eq. (8)
+        vel,
+        gravity + Re @ Fe @ we / vehicle.m,
+        inv_inertia @ Te @ we,
+        u[0:4],
+        u[4:8],
+    )
+    euler_model = ca.Function("oa_euler_model", [xe, u], [xe_dot], ["x", "u"], ["xdot"])
+    to_euler = ca.Function(
+        "oa_to_euler", [x], [ca.vertcat(euler_zyx(R), x[0:6], omega, w, alpha)], ["x"], ["x_e"]
+    )
+    a = ca.SX.sym("alpha", 4)
+    wrench = ca.Function("oa_wrench", [a], [wrench_matrix(a, vehicle)], ["alpha"], ["B"])
+    return OAModel(vehicle, plant, euler_model, to_euler, wrench)
+
+
+def oa_state(
+    varpi: tuple[float, ...],
+    alpha: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0),
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    attitude: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    omega: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """Assemble a 26-entry plant state.
+
+    Parameters
+    ----------
+    varpi : tuple of 4 float
+        Propeller speeds, rad/s (converted to w = varpi |varpi|).
+    alpha : tuple of 4 float
+        Tilt angles, rad.
+    position, velocity, attitude, omega : tuple of 3 float
+        As in :func:`tiltcas.model.plant_state`; attitude (phi, theta, psi) by Eq. (2).
+
+    Returns
+    -------
+    numpy.ndarray
+    """
+    eta = ca.DM(attitude)
+    R = np.asarray(ca.evalf(rotation_zyx(eta[0], eta[1], eta[2])))
+    v = np.asarray(varpi, dtype=float)
+    return np.concatenate([position, velocity, R.ravel(order="F"), omega, v * np.abs(v), alpha])
+
+
+def from_gait_state(x22: np.ndarray, alpha) -> np.ndarray:
+    """The 26-entry state of a gait-simulator plant state (22 entries) and tilt angles.
+
+    Parameters
+    ----------
+    x22 : array_like (22,)
+        State in the layout of :data:`tiltcas.model.PLANT_STATES`.
+    alpha : array_like (4,)
+        Tilt angles, rad.
+
+    Returns
+    -------
+    numpy.ndarray
+    """
+    x22 = np.asarray(x22, dtype=float)
+    v = x22[18:22]
+    return np.concatenate([x22[0:18], v * np.abs(v), np.asarray(alpha, float)])

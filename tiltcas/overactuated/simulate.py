@@ -1,0 +1,380 @@
+"""Closed loops of the eight-input controllers, with fixed-step and CVODES integrators.
+
+Two kinds of loop:
+
+* **continuous FL** (:class:`FLLoop`): the over-actuated FL law of
+  :mod:`tiltcas.overactuated.fl` is evaluated inside the ODE (as the gait simulator of
+  :mod:`tiltcas.simulate` does), so the closed loop is one ODE. ``rk4`` compiles a
+  chunk of fixed steps into one ``mapaccum`` Function; ``cvodes`` integrates the same
+  ODE adaptively (BDF, tight tolerances) as the accuracy reference.
+* **sampled controllers** (:class:`SampledLoop`): a controller that solves a QP or an
+  NLP per sample (the bounded allocation, the NMPC) holds its command over the sample
+  time (zero-order hold); the plant is integrated between samples by RK4 steps of
+  ``config.dt`` (one compiled ``mapaccum`` per sample) or by CVODES.
+
+Every flight is judged by the one criterion of :mod:`tiltcas.stability` on samples
+spaced ``config.dt``, with varpi = sign(w) sqrt(|w|), and stops at the first event.
+One event is added for the sampled controllers: ``solver_failure`` (documented in
+:data:`SOLVER_FAILURE`). The FL laws feed the ``delta_ill_conditioned`` event with the
+condition number of the unit-balanced Gram matrix (see :class:`~.fl.OAFeedback`); the
+NMPC inverts nothing and reports 1.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.errors import ParameterError
+from tiltcas.overactuated.config import OAGains
+from tiltcas.overactuated.fl import build_oa_feedback
+from tiltcas.overactuated.flight import OAFlight, euler_from_oa_states
+from tiltcas.overactuated.model import N_U, N_X, build_oa_model, varpi_of_w
+from tiltcas.params import SimulationConfig, StabilityCriteria, Vehicle
+from tiltcas.stability import Monitor
+
+__all__ = ["FLLoop", "SampledLoop", "Command", "SOLVER_FAILURE", "MAX_FALLBACKS"]
+
+#: Extra verdict cause of the sampled loops: the controller produced no usable command
+#: (solver failure, infeasible problem or NaN) for more than MAX_FALLBACKS samples in a
+#: row, or at the first sample (when there is no earlier plan to fall back on).
+SOLVER_FAILURE = "solver_failure"
+#: Consecutive failed samples a sampled loop bridges with its fallback before stopping.
+MAX_FALLBACKS = 5
+
+
+def _feed(mon: Monitor, t: np.ndarray, x: np.ndarray, u: np.ndarray, det: np.ndarray,
+          cond: np.ndarray) -> int:  # fmt: skip
+    """Give samples to the monitor; return how many to keep (up to the event)."""
+    finite = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(u), axis=1)
+    k = mon.update(
+        t, attitude=euler_from_oa_states(x), z=x[:, 2], varpi=varpi_of_w(x[:, 18:22]),
+        omega=x[:, 15:18], det=det, cond=cond, finite=finite,
+        reference=np.zeros((len(t), 4)),
+    )  # fmt: skip
+    return len(t) if k is None else k + 1
+
+
+def _rk4(f: Callable, x: ca.SX, h: float | ca.SX) -> ca.SX:
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+class FLLoop:
+    """The plant under a continuous-time over-actuated FL law (built once).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    outputs : str
+        ``"position_attitude"`` or ``"attitude_altitude"``.
+    chain : str
+        Attitude derivative chain (see :func:`~.fl.build_oa_feedback`).
+    criteria : StabilityCriteria
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle = Vehicle(),
+        outputs: str = "position_attitude",
+        chain: str = "authors",
+        criteria: StabilityCriteria = StabilityCriteria(),
+    ) -> None:
+        self.vehicle, self.criteria = vehicle, criteria
+        self.law = build_oa_feedback(vehicle, outputs, chain)
+        self.model = build_oa_model(vehicle)
+        n_y = self.law.n_y
+        x = ca.SX.sym("x", N_X)
+        p = ca.SX.sym("p", 4 * n_y + 6 + N_U)  # ref, gains, weights
+        ref, gains, weights = p[0 : 4 * n_y], p[4 * n_y : 4 * n_y + 6], p[4 * n_y + 6 :]
+        u, det, cond, _ = self.law.control(x, ref, gains, weights)
+        xdot = self.model.plant(x, u)
+        self.n_p = p.numel()
+        self.closed_loop = ca.Function(
+            "oa_fl_closed_loop", [x, p], [xdot, ca.vertcat(u, det, cond)], ["x", "p"], ["xdot", "out"]
+        )
+        h = ca.SX.sym("h")
+        x_next = _rk4(lambda xx: self.closed_loop(xx, p)[0], x, h)
+        self.step = ca.Function(
+            "oa_fl_rk4_step", [x, p, h], [x_next, ca.vertcat(u, det, cond)],
+            ["x", "p", "dt"], ["x_next", "out"],
+        )  # fmt: skip
+        self._chunks: dict[int, ca.Function] = {}
+        self._cvodes: dict[tuple, ca.Function] = {}
+
+    def parameters(self, gains: OAGains, weights: Sequence[float] | None = None,
+                   ref: Sequence[float] | None = None) -> np.ndarray:  # fmt: skip
+        """Pack the reference (default zero), gains and allocation weights (default 1)."""
+        n_y = self.law.n_y
+        r = np.zeros(4 * n_y) if ref is None else np.asarray(ref, float).reshape(4 * n_y)
+        w = np.ones(N_U) if weights is None else np.asarray(weights, float).reshape(N_U)
+        if not np.all(np.isfinite(w)) or np.any(w <= 0):
+            raise ParameterError("weights", w.tolist(), "8 finite positive allocation weights")
+        return np.concatenate([r, gains.as_vector(), w])
+
+    def _chunk(self, m: int) -> ca.Function:
+        if m not in self._chunks:
+            self._chunks[m] = self.step.mapaccum(f"oa_fl_rk4_chunk_{m}", m)
+        return self._chunks[m]
+
+    def _cvodes_fn(self, m: int, dt: float, config: SimulationConfig) -> ca.Function:
+        key = (m, dt, config.rtol, config.atol)
+        if key not in self._cvodes:
+            x = ca.SX.sym("x", N_X)
+            p = ca.SX.sym("p", self.n_p)
+            xdot, _ = self.closed_loop(x, p)
+            opts = {"abstol": config.atol, "reltol": config.rtol, "max_num_steps": 500000,
+                    "disable_internal_warnings": True}  # fmt: skip
+            grid = [dt * (k + 1) for k in range(m)]
+            self._cvodes[key] = ca.integrator("oa_fl_cvodes", "cvodes", {"x": x, "p": p, "ode": xdot},
+                                              0.0, grid, opts)  # fmt: skip
+        return self._cvodes[key]
+
+    def run(
+        self,
+        x0: Sequence[float],
+        gains: OAGains | None = None,
+        config: SimulationConfig = SimulationConfig(duration=6.0, dt=1e-4),
+        weights: Sequence[float] | None = None,
+        name: str = "oafl",
+        record_every: int = 1,
+    ) -> OAFlight:
+        """Fly once from ``x0`` to the zero reference.
+
+        Parameters
+        ----------
+        x0 : sequence of 26 float
+            Initial state (:func:`~.model.oa_state`).
+        gains : OAGains, optional
+            Default :class:`OAGains` (the authors' gains).
+        config : SimulationConfig
+            Duration, step, integrator (``rk4`` or ``cvodes``), tolerances, chunk.
+        weights : sequence of 8 float, optional
+            Allocation weights W (default 1: the Moore-Penrose pseudo-inverse).
+        name : str
+            Controller name recorded in the result.
+        record_every : int
+            Keep every k-th sample (the verdict uses all).
+
+        Returns
+        -------
+        OAFlight
+        """
+        x = np.asarray(x0, dtype=float).reshape(-1)
+        if x.size != N_X or not np.all(np.isfinite(x)):
+            raise ParameterError("x0", x.shape, f"{N_X} finite entries")
+        p = self.parameters(OAGains() if gains is None else gains, weights)
+        dt, n_total = config.dt, config.n_steps
+        n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
+        mon = Monitor(self.criteria, n_total * dt)
+        ts, xs, outs = [], [], []
+        done = 0
+        while done < n_total and not mon.done:
+            m = min(n_chunk, n_total - done)
+            t = done * dt + dt * np.arange(m)
+            if config.integrator == "rk4":
+                xk, ok = self._chunk(m)(x, p, dt)
+                xk, ok = np.asarray(xk), np.asarray(ok)
+                states = np.column_stack([x, xk[:, : m - 1]]).T
+                out = ok.T
+                x_last = xk[:, m - 1]
+            else:
+                try:
+                    xk = np.asarray(self._cvodes_fn(m, dt, config)(x0=x, p=p)["xf"])
+                except RuntimeError as exc:
+                    msg = str(exc).strip().splitlines()[-1][-160:]
+                    mon.fail("integrator_failure", t[0], f"CVODES gave up after t = {t[0]:g} s: {msg}")
+                    break
+                states = np.column_stack([x, xk[:, : m - 1]]).T
+                out = np.asarray(self.closed_loop.map(m)(states.T, p)[1]).T
+                x_last = xk[:, m - 1]
+            keep = _feed(mon, t, states, out[:, 0:8], out[:, 8], out[:, 9])
+            ts.append(t[:keep])
+            xs.append(states[:keep])
+            outs.append(out[:keep])
+            x = x_last
+            done += m
+        if not mon.done:  # final sample t = duration
+            out = np.asarray(self.closed_loop(x, p)[1]).ravel()[None, :]
+            t = np.array([n_total * dt])
+            keep = _feed(mon, t, x[None, :], out[:, 0:8], out[:, 8], out[:, 9])
+            ts.append(t[:keep])
+            xs.append(x[None, :][:keep])
+            outs.append(out[:keep])
+        t_all, x_all, o_all = np.concatenate(ts), np.concatenate(xs), np.concatenate(outs)
+        if record_every > 1:
+            idx = np.unique(np.r_[np.arange(0, len(t_all), record_every), len(t_all) - 1])
+            t_all, x_all, o_all = t_all[idx], x_all[idx], o_all[idx]
+        return OAFlight.from_states(name, config.integrator, t_all, x_all, o_all[:, 0:8],
+                                    o_all[:, 9], mon.verdict())  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Command:
+    """What a sampled controller returns for one sample.
+
+    Attributes
+    ----------
+    u : ndarray (8,)
+        The command to hold over the sample (already the fallback when ``ok`` is False
+        and a fallback exists; None when there is none).
+    ok : bool
+        Whether the solve produced a usable command.
+    status : str
+        The solver's status string.
+    solve_ms : float
+        Wall time of the solve, ms.
+    """
+
+    u: np.ndarray | None
+    ok: bool
+    status: str
+    solve_ms: float
+
+
+class SampledLoop:
+    """The plant under a sampled controller with zero-order hold (built once).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    criteria : StabilityCriteria
+    """
+
+    def __init__(self, vehicle: Vehicle = Vehicle(),
+                 criteria: StabilityCriteria = StabilityCriteria()) -> None:  # fmt: skip
+        self.vehicle, self.criteria = vehicle, criteria
+        self.model = build_oa_model(vehicle)
+        x = ca.SX.sym("x", N_X)
+        u = ca.SX.sym("u", N_U)
+        h = ca.SX.sym("h")
+        x_next = _rk4(lambda xx: self.model.plant(xx, u), x, h)
+        self.step = ca.Function("oa_zoh_rk4_step", [x, u, h], [x_next], ["x", "u", "dt"], ["x_next"])
+        self._chunks: dict[int, ca.Function] = {}
+        self._cvodes: dict[tuple, ca.Function] = {}
+
+    def _advance(self, x: np.ndarray, u: np.ndarray, m: int, config: SimulationConfig) -> np.ndarray:
+        """States after 1..m steps of ``config.dt`` under the held u, shape (26, m)."""
+        if config.integrator == "rk4":
+            if m not in self._chunks:
+                fn = self.step.mapaccum(f"oa_zoh_chunk_{m}", m)
+                self._chunks[m] = fn
+            return np.asarray(self._chunks[m](x, u, config.dt))
+        key = (m, config.dt, config.rtol, config.atol)
+        if key not in self._cvodes:
+            xs = ca.SX.sym("x", N_X)
+            us = ca.SX.sym("u", N_U)
+            opts = {"abstol": config.atol, "reltol": config.rtol, "max_num_steps": 200000,
+                    "disable_internal_warnings": True}  # fmt: skip
+            grid = [config.dt * (k + 1) for k in range(m)]
+            self._cvodes[key] = ca.integrator(
+                "oa_zoh_cvodes", "cvodes", {"x": xs, "p": us, "ode": self.model.plant(xs, us)},
+                0.0, grid, opts,
+            )  # fmt: skip
+        return np.asarray(self._cvodes[key](x0=x, p=u)["xf"])
+
+    def run(
+        self,
+        controller,
+        x0: Sequence[float],
+        config: SimulationConfig = SimulationConfig(duration=6.0, dt=1e-4),
+        name: str = "sampled",
+        record_every: int = 1,
+    ) -> OAFlight:
+        """Fly once under ``controller``.
+
+        Parameters
+        ----------
+        controller : object
+            Has ``sample_time`` (s), ``reset()`` and ``command(t, x) -> Command``; on a
+            failed solve it returns its documented fallback in ``Command.u`` (or None).
+        x0 : sequence of 26 float
+        config : SimulationConfig
+            ``dt`` is the plant step and the verdict's sample spacing; the controller
+            sample time must be a multiple of it.
+        name : str
+        record_every : int
+
+        Returns
+        -------
+        OAFlight
+            With ``solve_ms`` (every sample) and ``faults`` (each failed sample: step,
+            t, status, action).
+        """
+        x = np.asarray(x0, dtype=float).reshape(-1)
+        if x.size != N_X or not np.all(np.isfinite(x)):
+            raise ParameterError("x0", x.shape, f"{N_X} finite entries")
+        ts_ctrl = float(controller.sample_time)
+        m = int(round(ts_ctrl / config.dt))
+        if m < 1 or abs(m * config.dt - ts_ctrl) > 1e-9 * ts_ctrl:
+            raise ParameterError("sample_time", ts_ctrl, f"a multiple of dt = {config.dt:g}")
+        n_total = config.n_steps
+        n_samples = int(np.ceil(n_total / m))
+        mon = Monitor(self.criteria, n_total * config.dt)
+        controller.reset()
+        ts, xs, us, solve_ms, faults = [], [], [], [], []
+        bad_run = 0
+        for k in range(n_samples):
+            t0 = k * m * config.dt
+            cmd: Command = controller.command(t0, x)
+            solve_ms.append(cmd.solve_ms)
+            u = cmd.u
+            if not cmd.ok or u is None or not np.all(np.isfinite(u)):
+                bad_run += 1
+                usable = u is not None and np.all(np.isfinite(u)) and bad_run <= MAX_FALLBACKS
+                faults.append({"step": k, "t": t0, "status": cmd.status,
+                               "action": "fallback" if usable else "stop"})  # fmt: skip
+                if not usable:
+                    mon.fail(SOLVER_FAILURE, t0,
+                             f"sample {k} (t = {t0:g} s): status {cmd.status!r}, "
+                             f"{bad_run} failed sample(s) in a row")  # fmt: skip
+                    break
+            else:
+                bad_run = 0
+            steps = min(m, n_total - k * m)
+            try:
+                xk = self._advance(x, u, steps, config)
+            except RuntimeError as exc:
+                msg = str(exc).strip().splitlines()[-1][-160:]
+                mon.fail("integrator_failure", t0, f"CVODES gave up after t = {t0:g} s: {msg}")
+                break
+            t = t0 + config.dt * np.arange(steps)
+            states = np.column_stack([x, xk[:, : steps - 1]]).T
+            uu = np.tile(u, (steps, 1))
+            keep = _feed(mon, t, states, uu, np.ones(steps), np.ones(steps))
+            ts.append(t[:keep])
+            xs.append(states[:keep])
+            us.append(uu[:keep])
+            x = xk[:, steps - 1]
+            if mon.done:
+                break
+        if not mon.done and ts:
+            t = np.array([n_total * config.dt])
+            keep = _feed(mon, t, x[None, :], us[-1][-1:], np.ones(1), np.ones(1))
+            ts.append(t[:keep])
+            xs.append(x[None, :][:keep])
+            us.append(us[-1][-1:][:keep])
+        if not ts:  # stopped at the very first sample
+            ts, xs, us = [np.array([0.0])], [x[None, :]], [np.full((1, N_U), np.nan)]
+        t_all, x_all, u_all = np.concatenate(ts), np.concatenate(xs), np.concatenate(us)
+        if record_every > 1:
+            idx = np.unique(np.r_[np.arange(0, len(t_all), record_every), len(t_all) - 1])
+            t_all, x_all, u_all = t_all[idx], x_all[idx], u_all[idx]
+        return OAFlight.from_states(
+            name, config.integrator, t_all, x_all, u_all, np.ones(len(t_all)), mon.verdict(),
+            sample_time=ts_ctrl, solve_ms=np.asarray(solve_ms), faults=faults,
+        )  # fmt: skip
+
+
+def timed(fn: Callable, *args, **kw):
+    """Call ``fn`` and return (result, wall time in ms)."""
+    t0 = time.perf_counter()
+    r = fn(*args, **kw)
+    return r, 1e3 * (time.perf_counter() - t0)
