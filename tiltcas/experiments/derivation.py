@@ -1,0 +1,61 @@
+"""The derivation checked against the print: Eqs. (10)-(15) errata as claims.
+
+Every printed equation of the FL design that differs from the CasADi derivation becomes a
+claims-table row with the evidence of :func:`tiltcas.errata.model_errata`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from tiltcas.errata import model_errata
+from tiltcas.report import Claim, StageResult
+
+__all__ = ["run"]
+
+
+def run(out: str | Path = "out", quick: bool = False) -> StageResult:
+    """Build the errata of the model and the FL law and write them as JSON.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output directory.
+    quick : bool
+        Accepted for a uniform interface (this stage is instant).
+
+    Returns
+    -------
+    StageResult
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    errata = model_errata()
+    data = out / "data" / "errata_model.json"
+    data.parent.mkdir(parents=True, exist_ok=True)
+    data.write_text(json.dumps([e.to_dict() for e in errata], indent=2))
+    claims = [
+        Claim(
+            claim=f"{e.equation} as printed: {e.printed}",
+            source=e.equation,
+            ours=e.derived,
+            config="CasADi derivation along the controller model (Eqs. (1)-(6), (8))",
+            verdict="differs",
+            reason=f"{e.kind}: {e.evidence}",
+        )
+        for e in errata
+        if e.equation.startswith("Eq.")
+    ]
+    lines = ["| where | printed | derived | kind |", "|---|---|---|---|"]
+    lines += [f"| {e.equation} | {e.printed} | {e.derived} | {e.kind} |" for e in errata]
+    md = (
+        "tiltcas derives y', y'', y''', Delta and Ma with CasADi; the printed equations are "
+        "evaluated beside the derivation (`tiltcas.errata`). Full list with evidence: "
+        "`data/errata_model.json` and docs/errata.md.\n\n" + "\n".join(lines)
+    )
+    return StageResult(
+        "derivation", "Derivation vs print: Eqs. (10)-(15)", [], [data], claims, md,
+        time.perf_counter() - t0,
+    )  # fmt: skip
