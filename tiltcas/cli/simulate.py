@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p.add_argument("--start", choices=START_KINDS, default="paper",
                    help="initial condition (default: paper, Section 5.3)")
+    p.add_argument("--reference", nargs=4, type=finite_float, default=[0.0, 0.0, 0.0, 0.0],
+                   metavar=("PHI", "THETA", "PSI", "Z"),
+                   help="constant reference y_r, rad and m (default: 0 0 0 0, Section 5.3)")
     add_simulation_options(p)
     add_gain_options(p)
     add_criteria_options(p)
@@ -50,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     gains = gains_from_args(args)
     sim = Simulator(criteria=criteria_from_args(args))
     x0 = initial_state(args.start, gait, sim.vehicle)
-    result = sim.run(gait, gains, x0, config)
+    result = sim.run(gait, gains, x0, config, offset=args.reference)
     if args.plot:
         from tiltcas.plots import save_flight
 
@@ -58,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         out = result.to_dict()
         out["start"] = args.start
+        out["reference"] = list(args.reference)
         print_json(out)
     else:
         d = result.to_dict()
