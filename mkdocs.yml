@@ -1,0 +1,33 @@
+site_name: tiltcas
+site_description: Tilt-rotor gait analysis and control with CasADi
+strict: true
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+markdown_extensions:
+  - tables
+  - admonition
+  - toc:
+      permalink: true
+hooks:
+  - docs/hooks/cli_reference.py
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            members_order: source
+nav:
+  - Getting started: index.md
+  - Theory: theory.md
+  - Stability criterion: stability.md
+  - Errata: errata.md
+  - CLI reference: cli.md
+  - Python API: api.md
+  - Benchmarks: benchmarks.md
