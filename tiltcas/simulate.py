@@ -193,6 +193,10 @@ class Simulator:
         Reference trajectory; default the constant reference (Section 5.3: zero).
     criteria : StabilityCriteria
         Thresholds of the stability criterion.
+    backend : str
+        ``"sx"``: RK4 chunks run in CasADi's SX virtual machine; ``"compiled"``: the
+        chunks are generated in C, compiled and cached by :mod:`tiltcas.codegen`
+        (needs a C compiler; see ``docs/codegen.md``). Results agree to round-off.
     """
 
     def __init__(
@@ -200,7 +204,11 @@ class Simulator:
         vehicle: Vehicle = Vehicle(),
         reference: Reference | None = None,
         criteria: StabilityCriteria = StabilityCriteria(),
+        backend: str = "sx",
     ) -> None:
+        if backend not in ("sx", "compiled"):
+            raise ParameterError("backend", backend, "'sx' or 'compiled'")
+        self.backend = backend
         self.vehicle = vehicle
         self.reference = reference if reference is not None else Reference.constant()
         self.criteria = criteria
@@ -287,6 +295,10 @@ class Simulator:
             and the outputs (U, det, cond) at the start of each step.
         """
         key = (n_steps, batch, threads)
+        if key not in self._chunks and self.backend == "compiled":
+            from tiltcas.codegen import compiled_chunk  # same layout, NumPy in and out
+
+            self._chunks[key] = compiled_chunk(self.step, n_steps, batch, threads)
         if key not in self._chunks:
             acc = self.step.mapaccum(f"rk4_acc_{n_steps}", n_steps)
             # Wrap so that the per-flight constants are single columns: mapping ``acc``
