@@ -592,7 +592,7 @@ def simulate(
 
 
 #: Names of the initial conditions :func:`initial_state` knows.
-START_KINDS: tuple[str, ...] = ("paper",)
+START_KINDS: tuple[str, ...] = ("paper", "trim")
 
 
 def initial_state(kind: str, gait: Sequence[float], vehicle: Vehicle = Vehicle()) -> np.ndarray:
@@ -620,4 +620,8 @@ def initial_state(kind: str, gait: Sequence[float], vehicle: Vehicle = Vehicle()
     """
     if kind == "paper":
         return paper_initial_state()
+    if kind == "trim":  # level hover trim of the gait (tiltcas.trim), zero rates
+        from tiltcas.trim import trim_state
+
+        return trim_state(gait, vehicle)
     raise ParameterError("start", kind, "one of " + ", ".join(START_KINDS))
