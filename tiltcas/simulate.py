@@ -39,7 +39,14 @@ from tiltcas.params import (
 from tiltcas.reference import Reference
 from tiltcas.stability import Monitor, Verdict
 
-__all__ = ["FlightResult", "Simulator", "paper_initial_state", "simulate"]
+__all__ = [
+    "FlightResult",
+    "Simulator",
+    "paper_initial_state",
+    "simulate",
+    "simulate_controller_model",
+    "initial_state",
+]
 
 N_OUT = 6  # u (4), det, cond
 
@@ -625,3 +632,56 @@ def initial_state(kind: str, gait: Sequence[float], vehicle: Vehicle = Vehicle()
 
         return trim_state(gait, vehicle)
     raise ParameterError("start", kind, "one of " + ", ".join(START_KINDS))
+
+
+def simulate_controller_model(
+    gait: Sequence[float],
+    gains: Gains = Gains(),
+    x0: Sequence[float] | None = None,
+    duration: float = 20.0,
+    dt: float = 0.01,
+    vehicle: Vehicle = Vehicle(),
+    tol: float = 1e-12,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fly the FL law on its own design model (Eq. (8) in place of Eq. (7)).
+
+    On this model the decoupling is exact, so each output error follows the designed
+    linear error dynamics; comparing with the plant isolates what the Euler-rate
+    approximation of Eq. (8) does. Integrated with CVODES at tolerance ``tol``.
+
+    Parameters
+    ----------
+    gait : sequence of 4 float
+        Tilt angles, rad.
+    gains : Gains
+    x0 : sequence of 16 float, optional
+        Controller-model state (default: the start of Section 5.3).
+    duration, dt : float
+        Flight time and output sample time, s.
+    vehicle : Vehicle
+    tol : float
+        CVODES relative and absolute tolerance.
+
+    Returns
+    -------
+    t : ndarray (N,)
+    x : ndarray (N, 16)
+        Controller-model states (phi, theta, psi, X, Y, Z, vX, vY, vZ, p, q, r, varpi1..4).
+    """
+    gait = as_gait(gait)
+    if x0 is None:
+        x0 = np.zeros(16)
+        x0[12:16] = paper_initial_state()[18:22]
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape != (16,) or not np.all(np.isfinite(x0)):
+        raise ParameterError("x0", x0.shape, "16 finite controller-model states")
+    model, law = build_model(vehicle), build_feedback(vehicle)
+    x = ca.SX.sym("x", 16)
+    u = law.control(x, ca.DM.zeros(16), gait, gains.as_vector())[0]
+    n = int(round(duration / dt))
+    grid = [dt * (k + 1) for k in range(n)]
+    integ = ca.integrator("controller_model_cl", "cvodes",
+                          {"x": x, "ode": model.controller_model(x, u, gait)}, 0.0, grid,
+                          {"abstol": tol, "reltol": tol, "max_num_steps": 200000})  # fmt: skip
+    xs = np.asarray(integ(x0=x0)["xf"]).T
+    return np.concatenate([[0.0], np.asarray(grid)]), np.vstack([x0, xs])

@@ -21,7 +21,7 @@ from tiltcas.gains import analyse_gains
 from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig
 from tiltcas.plots import flight_figures
 from tiltcas.report import Claim, StageResult
-from tiltcas.simulate import FlightResult, Simulator, paper_initial_state
+from tiltcas.simulate import FlightResult, Simulator, paper_initial_state, simulate_controller_model
 
 __all__ = ["run", "HURWITZ_DIAGNOSTIC_GAINS"]
 
@@ -85,8 +85,12 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
     for name, gait, numbers in gaits:
         r = sim.run(gait, paper, None, cfg)
         ref = sim.run(gait, paper, None, cfg_ref)
-        n = min(len(r.t), len(ref.t))
+        # Compare the two integrators away from a failure (its last 0.1 s is violent).
+        t_cmp = min(r.t[-1], ref.t[-1]) - (0.0 if (r.stable or r.verdict.cause == "not_settled") else 0.1)
+        n = int(np.searchsorted(r.t, t_cmp, side="right"))
         dev = float(np.max(np.abs(r.x[:n] - ref.x[:n]) / (1.0 + np.abs(ref.x[:n]))))
+        early = r.t <= t_cmp
+        min_varpi_before = float(np.abs(r.varpi[early]).min())
         diag = sim.run(gait, HURWITZ_DIAGNOSTIC_GAINS, None, cfg)
         acc = initial_output_acceleration(gait)
         res.figures += flight_figures(r, numbers, out, name)
@@ -97,18 +101,27 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
             arrays[f"{key}_{label}_z"] = flight.z
             arrays[f"{key}_{label}_varpi"] = flight.varpi
         amp = np.abs(acc[:3]) / np.sqrt(2.0)
+        tc, xc = simulate_controller_model(gait, paper, duration=duration)
+        cm_late = np.abs(xc[tc > duration / 2, 0:3]).max(axis=0)
+        arrays[f"{key}_controller_model_t"] = tc
+        arrays[f"{key}_controller_model_attitude"] = xc[:, 0:3]
         touched = bool(np.any(r.min_abs_varpi <= sim.criteria.varpi_min) or r.sign_change)
         lines += [
             f"### {name} {gait}",
             "",
             f"- RK4 (dt = {cfg.dt:g} s): **{_summary(r)}**; CVODES (rtol = atol = "
             f"{cfg_ref.rtol:g}): {_summary(ref)}; largest relative state deviation between "
-            f"the two over the common samples: {dev:.2e}.",
+            f"the two up to t = {t_cmp:.2f} s: {dev:.2e}.",
             f"- Largest |phi|, |theta|, |psi|: {', '.join(f'{v:.3f}' for v in r.max_abs_attitude)} rad; "
             f"smallest |varpi_i|: {', '.join(f'{v:.1f}' for v in r.min_abs_varpi)} rad/s.",
             f"- Initial angular acceleration y''(0) = ({acc[0]:.3f}, {acc[1]:.3f}, {acc[2]:.3f}) rad/s^2: "
             f"the marginal loops predict a sustained oscillation of amplitude "
             f"({amp[0]:.3f}, {amp[1]:.3f}, {amp[2]:.3f}) rad in phi, theta, psi.",
+            f"- The same law on its own design model (Eq. (8) in place of Eq. (7), CVODES 1e-12): "
+            f"no event, and over the second half of the flight |phi|, |theta|, |psi| reach "
+            f"({cm_late[0]:.3f}, {cm_late[1]:.3f}, {cm_late[2]:.3f}) rad, the predicted amplitudes: "
+            "the exact decoupling leaves a pure marginal oscillation, which the plant's kinematics "
+            "then distort.",
             f"- Diagnostic, not the paper's gains: with attitude gains (3, 3, 1), poles (s + 1)^3, "
             f"the same flight is **{_summary(diag)}**.",
             "",
@@ -117,17 +130,20 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
             claim=f"{name} {gait} is stable (attitude and altitude regulated to zero)",
             source="Section 6.1, Figs. 14-19",
             ours=_summary(r),
-            config=f"paper gains and start, RK4 dt = {cfg.dt:g} s, {duration:g} s; CVODES agrees "
-                   f"(max rel. deviation {dev:.1e})",
+            config=f"paper gains and start, RK4 dt = {cfg.dt:g} s, {duration:g} s; CVODES: "
+                   f"{ref.verdict.label} ({ref.verdict.cause}), max rel. deviation from RK4 {dev:.1e} "
+                   f"up to t = {t_cmp:.2f} s",
             verdict="reproduced" if r.stable else "differs",
             reason="" if r.stable else (
                 "Genuine disagreement explained by the gains: with K_P1 = K_P2 = K_P3 = 1 the "
                 "attitude error loops are (s + 1)(s^2 + 1), marginally stable (poles +-j). The "
                 "tilted rotors at equal |varpi| = 300 rad/s give a nonzero initial angular "
                 f"acceleration ({acc[0]:.2f}, {acc[1]:.2f}, {acc[2]:.2f}) rad/s^2, which the loops "
-                "turn into an undamped oscillation; on the plant (Eq. (7)) the Euler-rate "
-                "approximation of Eq. (8) couples the axes at these amplitudes. With Hurwitz "
-                f"attitude gains the flight is {_summary(diag)}."
+                "turn into an undamped oscillation of predicted amplitude "
+                f"({amp[0]:.2f}, {amp[1]:.2f}, {amp[2]:.2f}) rad; on the design model (Eq. (8)) the "
+                f"simulated amplitudes are ({cm_late[0]:.2f}, {cm_late[1]:.2f}, {cm_late[2]:.2f}) rad, "
+                "and on the plant (Eq. (7)) the Euler-rate approximation couples the axes at such "
+                f"angles. With Hurwitz attitude gains (3, 3, 1) the flight is {_summary(diag)}."
             ),
         ))  # fmt: skip
         claims.append(Claim(
@@ -137,7 +153,9 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
                  + ("" if r.stable else f" (up to t = {r.t[-1]:.2f} s)"),
             config=f"paper gains and start, RK4 dt = {cfg.dt:g} s",
             verdict="differs" if touched else "reproduced",
-            reason=("A propeller speed reached zero or changed sign before the flight ended."
+            reason=(f"The speeds stay above {min_varpi_before:.0f} rad/s in magnitude until "
+                    f"t = {t_cmp:.2f} s; the sign change comes with the failure itself, when the "
+                    "attitude approaches pi/2 and the command U explodes."
                     if touched else ""),
         ))  # fmt: skip
     att = loops["phi"]
