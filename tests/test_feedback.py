@@ -1,7 +1,6 @@
 """The FL law derived by CasADi, against hand derivations, finite differences and the
 designed linear error dynamics."""
 
-import casadi as ca
 import numpy as np
 import pytest
 from scipy.linalg import expm
@@ -11,6 +10,7 @@ from tiltcas import baseline
 from tiltcas.feedback import build_feedback
 from tiltcas.model import build_model
 from tiltcas.params import REQUIRED_SIGNS, Gains, Vehicle
+from tiltcas.simulate import simulate_controller_model
 
 RNG = np.random.default_rng(7)
 V = Vehicle()
@@ -99,21 +99,14 @@ def test_closed_controller_model_follows_the_designed_error_dynamics():
     """On the controller model (Eq. (8)), y''' = v exactly, so e = y_r - y obeys
     e''' + k1 e'' + k2 e' + k3 e = 0 per output: compare with the matrix exponential."""
     fb = build_feedback(V)
-    model = build_model(V)
     g = Gains((3, 4, 5), (3, 6, 8), (1, 2, 3), 10, 5, 10)  # Hurwitz on every loop
     alpha = np.array([-0.1, 0.1, -0.2, 0.1])
-    x = ca.SX.sym("x", 16)
-    u = fb.control(x, ca.DM.zeros(16), alpha, g.as_vector())[0]
-    ode = model.controller_model(x, u, alpha)
-    T = 3.0
-    grid = np.linspace(0.0, T, 31)
-    integ = ca.integrator("cl", "cvodes", {"x": x, "ode": ode}, 0.0, grid[1:],
-                          {"abstol": 1e-12, "reltol": 1e-12})  # fmt: skip
     x0 = np.zeros(16)
     x0[0:3] = [0.05, -0.04, 0.03]
     x0[9:12] = [0.01, 0.02, -0.01]
     x0[12:16] = np.array(REQUIRED_SIGNS) * 360.0
-    traj = np.hstack([x0[:, None], np.asarray(integ(x0=x0)["xf"])])
+    grid, traj = simulate_controller_model(alpha, g, x0, duration=3.0, dt=0.1, vehicle=V)
+    traj = traj.T
     y0, y10, y20 = (np.asarray(a).ravel() for a in fb.outputs(x0, alpha))
     for i, (k1, k2, k3) in enumerate(g.loops().values()):
         A = np.array([[0, 1, 0], [0, 0, 1], [-k3, -k2, -k1]])
