@@ -1,0 +1,190 @@
+"""``tiltcas explore``: alpha2M of Eq. (26) along the directions (23)-(25), per case.
+
+Also home of the options every sweep command shares (cases, configuration, executor,
+results store), which ``tiltcas atlas`` reuses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from tiltcas.cli.common import (
+    add_criteria_options,
+    add_gain_options,
+    add_simulation_options,
+    config_from_args,
+    criteria_from_args,
+    finite_float,
+    gains_from_args,
+    positive_float,
+    print_json,
+)
+
+__all__ = ["register", "add_sweep_options", "cases_from_args", "sweep_config_from_args", "open_sweep"]
+
+DEFAULT_STORE = "out/store/sweeps.sqlite"
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return n
+
+
+def add_sweep_options(p: argparse.ArgumentParser) -> None:
+    """Cases, configuration, executor and store options shared by the sweep commands."""
+    from tiltcas.families import FAMILIES
+    from tiltcas.simulate import START_KINDS
+
+    g = p.add_argument_group("cases (Section 5.1; default: all 20)")
+    g.add_argument("--family", nargs="+", choices=list(FAMILIES), metavar="NAME",
+                   help="families: " + ", ".join(FAMILIES))
+    g.add_argument("--case", nargs=2, type=finite_float, action="append", metavar=("A1", "A3"),
+                   help="one (alpha1, alpha3) case, rad (repeatable)")
+    c = p.add_argument_group("configuration (recorded with the results)")
+    c.add_argument("--start", choices=START_KINDS, default="paper",
+                   help="initial condition: paper (Section 5.3, |varpi| = 300 rad/s) or trim "
+                        "(default: paper)")
+    add_simulation_options(c)
+    add_gain_options(c)
+    add_criteria_options(p)
+    from tiltcas.executors import EXECUTORS
+
+    e = p.add_argument_group("execution and results store (docs/sweeps.md)")
+    e.add_argument("--executor", choices=EXECUTORS, default="processes",
+                   help="serial, processes (local pool) or dask (default: processes)")
+    e.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="processes or local Dask workers (default: all cores)")
+    e.add_argument("--dask-address", metavar="ADDR",
+                   help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)")
+    e.add_argument("--threads", type=_positive_int, default=1, metavar="N",
+                   help="CasADi map threads of the serial executor (default: 1)")
+    e.add_argument("--batch", type=_positive_int, default=8, metavar="N",
+                   help="gaits per Simulator.run_batch call (default: 8; no effect on results)")
+    e.add_argument("--chunk", type=_positive_int, default=16, metavar="N",
+                   help="largest number of gaits per task (default: 16)")
+    e.add_argument("--store", default=DEFAULT_STORE, metavar="PATH",
+                   help=f"SQLite results store; finished flights are reused (default: {DEFAULT_STORE})")
+    e.add_argument("--no-store", action="store_true", help="keep results in memory only")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")  # fmt: skip
+
+
+def cases_from_args(args: argparse.Namespace):
+    """The cases selected by ``--family`` and ``--case`` (default: all 20)."""
+    from tiltcas.families import Case, all_cases, family
+
+    if not args.family and not args.case:
+        return all_cases()
+    cases = [c for name in (args.family or []) for c in family(name).cases()]
+    for a1, a3 in args.case or []:
+        match = [c for c in all_cases() if abs(c.alpha1 - a1) < 1e-9 and abs(c.alpha3 - a3) < 1e-9]
+        cases.append(match[0] if match else Case("custom", a1, a3))
+    return list(dict.fromkeys(cases))
+
+
+def sweep_config_from_args(args: argparse.Namespace):
+    """The :class:`tiltcas.gait.SweepConfig` of the options."""
+    from tiltcas.gait import SweepConfig
+
+    return SweepConfig(start=args.start, gains=gains_from_args(args), simulation=config_from_args(args),
+                       criteria=criteria_from_args(args), batch=args.batch)  # fmt: skip
+
+
+def open_sweep(args: argparse.Namespace, desc: str):
+    """Store, executor and runner of the options; close them with ``close()`` of the triple.
+
+    Returns
+    -------
+    tuple
+        ``(runner, close)``.
+    """
+    from tiltcas.executors import Runner, make_executor
+    from tiltcas.store import ResultStore
+
+    config = sweep_config_from_args(args)
+    store = None if args.no_store else ResultStore(args.store)
+    executor = make_executor(args.executor, args.workers, args.dask_address, args.threads)
+    runner = Runner(config, executor, store, args.chunk, progress=not args.no_progress, desc=desc)
+
+    def close() -> None:
+        runner.close()
+        executor.close()
+        if store is not None:
+            store.close()
+
+    return runner, close
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``explore`` command."""
+    p = sub.add_parser(
+        "explore",
+        help="critical alpha2M (Eq. 26) along the directions (23)-(25) of each case",
+        description="From |alpha2| = 0 outwards along Eqs. (23)-(25), the largest |alpha2| up to "
+        "which every gait is stable (Eq. (26)), and why the next gait fails.",
+    )
+    p.add_argument("--direction", nargs="+", choices=("23", "24", "25"), metavar="EQ",
+                   help="directions by equation number (default: 23 24 25)")
+    p.add_argument("--resolution", type=positive_float, default=0.01, metavar="R",
+                   help="step of |alpha2|, rad (default: 0.01)")
+    p.add_argument("--method", choices=("bisect", "scan"), default="bisect",
+                   help="bisect: coarse pass + bisection; scan: every step (default: bisect)")
+    p.add_argument("--coarse", type=_positive_int, default=5, metavar="N",
+                   help="stride of the coarse pass, in resolution steps (default: 5)")
+    add_sweep_options(p)
+    p.set_defaults(func=run)  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``tiltcas explore``."""
+    from tiltcas.gait import DIRECTIONS, direction, explore
+    from tiltcas.gait import exploration_covers_triangle as covers
+    from tiltcas.gait import paper_expects_triangle as expects
+
+    dirs = [direction(d) for d in args.direction] if args.direction else list(DIRECTIONS)
+    for d in dirs:
+        d.n_steps(args.resolution)  # validate before starting workers
+    cases = cases_from_args(args)
+    t0 = time.perf_counter()
+    runner, close = open_sweep(args, "explore")
+    try:
+        results = explore(cases, runner, args.resolution, dirs, args.method, args.coarse)
+    finally:
+        close()
+    seconds = time.perf_counter() - t0
+    per_case = []
+    for i, case in enumerate(cases):
+        rows = results[i * len(dirs) : (i + 1) * len(dirs)]
+        per_case.append({
+            "family": case.family, "alpha1": case.alpha1, "alpha3": case.alpha3, "label": case.label,
+            "covers_triangle_62": covers(rows) if len(dirs) == 3 else None,
+            "paper_expects_triangle": expects(case),
+            "directions": [r.to_dict() for r in rows],
+        })  # fmt: skip
+    if args.json:
+        print_json({
+            "config": runner.config.to_dict(), "config_key": runner.key, "resolution": args.resolution,
+            "method": args.method, "coarse": args.coarse, "simulations": runner.describe(),
+            "seconds": seconds, "cases": per_case,
+        })  # fmt: skip
+        return 0
+    print(f"configuration {runner.key}: {runner.config.label}; resolution {args.resolution:g} rad, "
+          f"{args.method}")  # fmt: skip
+    for c in per_case:
+        for d in c["directions"]:
+            a = "none (alpha2 = 0 unstable)" if d["alpha2M"] is None else f"{d['alpha2M']:+.3f}"
+            why = "whole direction stable" if d["reached_end"] else (
+                f"first unstable alpha2 = {d['first_unstable_alpha2']:+.3f}: {d['cause']}"
+                + ("" if d["t_fail"] is None else f" at t = {d['t_fail']:.2f} s") + f" ({d['detail']})")
+            print(f"{c['label']:<24} {d['equation']}: alpha2M = {a:<8} {why}")
+    s = runner.describe()
+    print(f"{s['computed']} flights simulated, {s['from_store']} from the store, {seconds:.1f} s",
+          file=sys.stderr)  # fmt: skip
+    return 0

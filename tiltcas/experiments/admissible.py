@@ -1,0 +1,357 @@
+"""Figs. 20-23: admissible (alpha2, alpha4) of the 20 cases, and the Section 6.2 claim.
+
+For each configuration of :data:`CONFIGURATIONS` (paper start or hover trim; the paper's
+gains or the Hurwitz diagnostic set (3, 3, 1)) we
+
+* search alpha2M of Eq. (26) along the directions (23)-(25) of every case
+  (:func:`tiltcas.gait.explore`), the paper's own method;
+* simulate every gait of a grid over region (22) and a margin beyond it
+  (:func:`tiltcas.gait.atlas`) and draw it family by family as Figs. 20-23, with the
+  triangles of region (22) and of Section 6.2, the exploration end points, the singular
+  curves of Condition (19) and the trim-feasible boundary where those are available;
+* check the claim of Section 6.2, case by case (:func:`tiltcas.gait.check_triangle`):
+  all cases but (alpha1, alpha3) = (0.2, 0.4) stable on the triangle (-1.3, 1.3),
+  (1.3, -1.3), (1, 1).
+
+Nothing is tuned: thresholds, gains and starts are those of the configuration. All
+flights go through the results store in ``<out>/store/admissible.sqlite``, so a rerun
+(or a run interrupted and restarted) simulates only what is missing.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from tiltcas.executors import Runner, make_executor
+from tiltcas.families import FAMILIES, REGION_22, TRIANGLE_62, Case, all_cases
+from tiltcas.gait import (
+    AtlasCase,
+    Exploration,
+    SweepConfig,
+    atlas,
+    check_triangle,
+    exploration_covers_triangle,
+    explore,
+)
+from tiltcas.params import Gains, SimulationConfig
+from tiltcas.report import Claim, StageResult
+from tiltcas.store import ResultStore
+
+__all__ = ["run", "CONFIGURATIONS", "configurations", "atlas_figure", "CAUSE_COLOURS"]
+
+#: Diagnostic attitude gains (not the paper's): (s + 1)^3 on each axis.
+HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+
+#: (name, start, gains) of the configurations compared with the paper.
+CONFIGURATIONS: tuple[tuple[str, str, Gains], ...] = (
+    ("paper", "paper", Gains()),
+    ("paper-hurwitz", "paper", HURWITZ),
+    ("trim", "trim", Gains()),
+    ("trim-hurwitz", "trim", HURWITZ),
+)
+
+#: Colour of each cell by verdict / cause.
+CAUSE_COLOURS: dict[str, str] = {
+    "stable": "#2ca02c", "not_settled": "#f2d33c", "sign_change": "#d62728",
+    "propeller_zero": "#ff7f0e", "attitude_limit": "#9467bd", "diverged": "#7f7f7f",
+    "delta_ill_conditioned": "#000000", "not_finite": "#8c564b", "integrator_failure": "#e377c2",
+    "start_failed": "#dddddd", "simulation_error": "#17becf",
+}  # fmt: skip
+
+
+def configurations(duration: float = 20.0) -> list[tuple[str, SweepConfig]]:
+    """The configurations of :data:`CONFIGURATIONS` whose start the simulator knows."""
+    from tiltcas.simulate import START_KINDS
+
+    sim = SimulationConfig(duration=duration)
+    return [(name, SweepConfig(start=start, gains=gains, simulation=sim))
+            for name, start, gains in CONFIGURATIONS if start in START_KINDS]  # fmt: skip
+
+
+# --------------------------------------------------------------------------- overlays
+def _singular_curves(case: Case, window: tuple[float, float]) -> list[np.ndarray]:
+    """Zero curves of Condition (19) for the case, if :mod:`tiltcas.regions` provides them."""
+    try:
+        from tiltcas.regions import case_slice_of, zero_curves
+    except ImportError:
+        return []
+    return zero_curves(case_slice_of(case), window, n=241)
+
+
+def _trim_margin(case: Case, window: tuple[float, float]):
+    """Trim margin over the window from :mod:`tiltcas.trim` (its zero level is the boundary)."""
+    try:
+        from tiltcas.trim import trim_region
+    except ImportError:
+        return None
+    return trim_region(case, n=161, window=window)
+
+
+# --------------------------------------------------------------------------- figures
+def _grid_image(result: AtlasCase) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    r = result.resolution
+    idx = np.round(result.points / r).astype(int)
+    lo, hi = idx.min(axis=0), idx.max(axis=0)
+    names = list(CAUSE_COLOURS)
+    img = np.full((hi[1] - lo[1] + 1, hi[0] - lo[0] + 1), np.nan)
+    for (i, j), c in zip(idx - lo, result.causes, strict=True):
+        img[j, i] = names.index(c) if c in names else names.index("simulation_error")
+    x = (np.arange(lo[0], hi[0] + 2) - 0.5) * r
+    y = (np.arange(lo[1], hi[1] + 2) - 0.5) * r
+    return x, y, img, names
+
+
+def atlas_figure(
+    results: Sequence[AtlasCase], path: str | Path, title: str,
+    explorations: Sequence[Exploration] = (), formats: Sequence[str] = ("png", "pdf"),
+) -> list[Path]:  # fmt: skip
+    """One figure, a panel per case: each grid gait coloured by verdict or cause (Figs. 20-23).
+
+    Drawn on the same axes: region (22) (dashed), the Section 6.2 triangle (blue), the
+    alpha2M end points of Eq. (26) (white diamonds), the singular curves of
+    Condition (19) (black) and the trim-feasible boundary (cyan) when available.
+
+    Parameters
+    ----------
+    results : sequence of AtlasCase
+        One per panel.
+    path : str or Path
+        Output file (suffix replaced by each format).
+    title : str
+        Figure title.
+    explorations : sequence of Exploration
+        End points to mark (matched to the panels by case).
+    formats : sequence of str
+        File formats.
+
+    Returns
+    -------
+    list of Path
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    from tiltcas.plots import save_figure
+
+    n = len(results)
+    ncol = min(n, 3)
+    nrow = math.ceil(n / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 4.0 * nrow + 0.8), squeeze=False)
+    used: set[str] = set()
+    names = list(CAUSE_COLOURS)
+    cmap = ListedColormap([CAUSE_COLOURS[k] for k in names])
+    for ax, res in zip(axes.flat, results, strict=False):
+        x, y, img, _ = _grid_image(res)
+        ax.pcolormesh(x, y, np.ma.masked_invalid(img), cmap=cmap, vmin=-0.5, vmax=len(names) - 0.5)
+        used.update(res.causes)
+        window = (float(min(x[0], y[0])), float(max(x[-1], y[-1])))
+        for curve in _singular_curves(res.case, window):
+            ax.plot(curve[:, 0], curve[:, 1], "k-", lw=1.0)
+        trim = _trim_margin(res.case, window)
+        if trim is not None and np.nanmin(trim.margin) < 0 < np.nanmax(trim.margin):
+            ax.contour(trim.alpha2, trim.alpha4, trim.margin, levels=[0.0], colors="c", linewidths=1.4)
+        for tri, style in ((REGION_22, "k--"), (TRIANGLE_62, "b-")):
+            t = np.array([*tri, tri[0]])
+            ax.plot(t[:, 0], t[:, 1], style, lw=1.2)
+        for e in explorations:
+            if e.case == res.case and e.alpha2M is not None:
+                ax.plot([0, e.alpha2M], [0, e.alpha4M], "w-", lw=0.8)
+                ax.plot(e.alpha2M, e.alpha4M, "wD", ms=5, mec="k")
+        chk = check_triangle(res)
+        ax.set_title(f"({res.case.alpha1:g}, {res.case.alpha3:g}): {chk.n_stable}/{chk.n_points} "
+                     "stable in the 6.2 triangle", fontsize=9)  # fmt: skip
+        ax.set_xlim(window)
+        ax.set_ylim(window)
+        ax.set_aspect("equal")
+        ax.set_xlabel(r"$\alpha_2$ [rad]")
+        ax.set_ylabel(r"$\alpha_4$ [rad]")
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    handles = [Patch(color=CAUSE_COLOURS[k], label=k) for k in names if k in used]
+    handles += [plt.Line2D([], [], color="k", ls="--", label="region (22)"),
+                plt.Line2D([], [], color="b", label="Section 6.2 triangle"),
+                plt.Line2D([], [], color="k", label="Condition (19) = 0"),
+                plt.Line2D([], [], color="c", label="trim feasibility boundary"),
+                plt.Line2D([], [], marker="D", color="w", mec="k", ls="", label=r"$\alpha_{2M}$, Eq. (26)")]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.96))
+    return save_figure(fig, path, formats)
+
+
+# --------------------------------------------------------------------------- data
+def _write_atlas_csv(path: Path, results: Sequence[AtlasCase]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["family", "alpha1", "alpha3", "alpha2", "alpha4", "stable", "cause", "propeller",
+                    "t_fail", "detail"])  # fmt: skip
+        for res in results:
+            for (a2, a4), o in zip(res.points, res.outcomes, strict=True):
+                w.writerow([res.case.family, res.case.alpha1, res.case.alpha3, f"{a2:.6g}", f"{a4:.6g}",
+                            int(o.stable), o.cause or "", o.propeller or "",
+                            "" if o.t_fail is None else f"{o.t_fail:.4g}", o.detail])  # fmt: skip
+    return path
+
+
+def _fmt(a: float | None) -> str:
+    return "none" if a is None else f"{a:+.2f}"
+
+
+def _why(checks, explorations: Sequence[Exploration]) -> str:
+    causes: Counter = Counter()
+    for c in checks:
+        causes.update(c.causes)
+    top = ", ".join(f"{k} x{v}" for k, v in causes.most_common(4))
+    first = Counter(e.first_unstable.reason for e in explorations if e.first_unstable is not None)
+    return (f"Unstable gaits inside the triangle fail by: {top or 'none'}. The first unstable gait "
+            f"along Eqs. (23)-(25) fails by: "
+            + ", ".join(f"{k} x{v}" for k, v in first.most_common(4)) + ".")  # fmt: skip
+
+
+def _gain_note(gains: Gains) -> str:
+    if gains == Gains():
+        return ("With the paper's gains the attitude error loops are (s + 1)(s^2 + 1), only marginally "
+                "stable: any initial angular acceleration (tilted rotors at the paper's equal "
+                "|varpi| = 300 rad/s) leaves an undamped 1 rad/s oscillation, which the settling test "
+                "rejects (not_settled) or which grows on the plant through the Euler-rate approximation "
+                "of Eq. (8) until a propeller speed crosses zero (sign_change) or the attitude reaches "
+                "pi/2.")  # fmt: skip
+    return ("With Hurwitz attitude gains the loops are asymptotically stable; the failures left are "
+            "those of the nonlinear plant under the gait (a propeller speed driven through zero, "
+            "divergence of the speeds, or an attitude that does not settle within the flight).")
+
+
+def run(
+    out: str | Path = "out", quick: bool = False, executor: str = "processes", workers: int | None = None,
+    duration: float = 20.0, resolution: float | None = None, explore_resolution: float | None = None,
+    margin: float = 0.1, progress: bool = True, names: Sequence[str] | None = None,
+) -> StageResult:  # fmt: skip
+    """Explorations, atlases, Figs. 20-23 and the Section 6.2 claim per configuration.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output directory (figures, data, and the store ``store/admissible.sqlite``).
+    quick : bool
+        Coarse grids (atlas 0.25 rad, exploration 0.05 rad) for CI.
+    executor : str
+        ``serial``, ``processes`` or ``dask``.
+    workers : int, optional
+        Processes (default: all cores).
+    duration : float
+        Flight time, s.
+    resolution : float, optional
+        Atlas grid step (default 0.05 rad; quick 0.25).
+    explore_resolution : float, optional
+        Exploration step (default 0.01 rad; quick 0.05).
+    margin : float
+        How far the atlas reaches beyond region (22), rad.
+    progress : bool
+        Progress bars.
+    names : sequence of str, optional
+        Configurations to run (default: all of :func:`configurations`).
+
+    Returns
+    -------
+    StageResult
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    res = StageResult("admissible", "Section 6.2: admissible gaits (Figs. 20-23) and the triangle claim")
+    atlas_res = resolution or (0.25 if quick else 0.05)
+    expl_res = explore_resolution or (0.05 if quick else 0.01)
+    cases = all_cases()
+    lines = [
+        f"Atlas: every gait of a {atlas_res:g} rad grid within {margin:g} rad of region (22), "
+        f"{duration:g} s flights, one stability criterion (docs/stability.md). Exploration: Eq. (26) "
+        f"along Eqs. (23)-(25) at {expl_res:g} rad (coarse pass + bisection). Cells coloured by "
+        "verdict or cause; blue: the Section 6.2 triangle; dashed: region (22).", "",
+    ]  # fmt: skip
+    summary: dict[str, dict] = {}
+    store = ResultStore(out / "store" / "admissible.sqlite")
+    ex = make_executor(executor, workers)
+    try:
+        for name, config in configurations(duration):
+            if names and name not in names:
+                continue
+            tc = time.perf_counter()
+            runner = Runner(config, ex, store, progress=progress, desc=f"admissible {name}")
+            try:
+                expl = explore(cases, runner, expl_res)
+                t_expl = time.perf_counter() - tc
+                grid = atlas(cases, runner, atlas_res, margin)
+            finally:
+                runner.close()
+            secs = time.perf_counter() - tc
+            checks = [check_triangle(g) for g in grid]
+            by_case = {c: [e for e in expl if e.case == c] for c in cases}
+            suffix = "" if name == "paper" else f"_{name}"
+            for fam in FAMILIES.values():
+                part = [g for g in grid if g.case.family == fam.name]
+                num = fam.figures[3]
+                title = (f"Fig. {num}: admissible (alpha2, alpha4), {fam.name} family (alpha1 = "
+                         f"{fam.ratio:g} alpha3) - configuration {name}: {config.label}")  # fmt: skip
+                res.figures += atlas_figure(part, out / f"fig{num}_admissible_{fam.name}{suffix}", title,
+                                            expl)  # fmt: skip
+            res.data.append(_write_atlas_csv(out / "data" / f"fig20_23_atlas_{name}.csv", grid))
+            agree = [c for c in checks if c.agrees]
+            differ = [c for c in checks if not c.agrees]
+            covers = {c: exploration_covers_triangle(by_case[c]) for c in cases}
+            summary[name] = {
+                "config": config.to_dict(), "config_key": runner.key, "seconds": secs,
+                "explore_seconds": t_expl, "simulations": runner.describe(),
+                "cases": [{"label": c.case.label, **c.to_dict(), "exploration_covers": covers[c.case],
+                           "explorations": [e.to_dict() for e in by_case[c.case]]} for c in checks],
+            }  # fmt: skip
+            lines += [
+                f"### Configuration `{name}`: {config.label}", "",
+                f"{runner.computed} flights simulated, {runner.reused} from the store, {secs:.1f} s "
+                f"(exploration {t_expl:.1f} s). Our atlas agrees with Section 6.2 on {len(agree)} of "
+                f"{len(checks)} cases.", "",
+                "| case | alpha2M (23) | (24) | (25) | first failure along (23)/(24)/(25) | triangle "
+                "stable | contains | paper | agrees | causes in the triangle |",
+                "|---|---|---|---|---|---|---|---|---|---|",
+            ]  # fmt: skip
+            for c in checks:
+                ex3 = by_case[c.case]
+                first = " / ".join(e.first_unstable.reason if e.first_unstable else "-" for e in ex3)
+                lines.append(
+                    f"| {c.case.label} | " + " | ".join(_fmt(e.alpha2M) for e in ex3)
+                    + f" | {first} | {c.n_stable}/{c.n_points} | {c.contains} | {c.expected} | "
+                    f"{'yes' if c.agrees else '**no**'} | "
+                    + ", ".join(f"{k} x{v}" for k, v in list(c.causes.items())[:3]) + " |"
+                )  # fmt: skip
+            lines.append("")
+            res.claims.append(Claim(
+                claim="All 20 cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
+                      "(-1.3, 1.3), (1.3, -1.3), (1, 1)",
+                source="Section 6.2, Figs. 20-23",
+                ours=(f"{sum(c.contains for c in checks)}/20 cases stable on the whole triangle; agrees on "
+                      f"{len(agree)}/20" + (f"; differs on {', '.join(c.case.label for c in differ)}"
+                                            if differ else "")
+                      + f"; exploration (Eq. 26) reaches all three vertices for "
+                      f"{sum(covers.values())}/20 cases"),
+                config=f"{name}: {config.label}, atlas {atlas_res:g} rad, exploration {expl_res:g} rad",
+                verdict="reproduced" if not differ else "differs",
+                reason="" if not differ else _gain_note(config.gains) + " " + _why(differ, expl),
+            ))  # fmt: skip
+    finally:
+        ex.close()
+        store.close()
+    data = out / "data" / "fig20_23_admissible.json"
+    data.parent.mkdir(parents=True, exist_ok=True)
+    data.write_text(json.dumps(summary, indent=1, default=str))
+    res.data.append(data)
+    res.markdown = "\n".join(lines)
+    res.seconds = time.perf_counter() - t0
+    return res

@@ -1,0 +1,747 @@
+"""Gait exploration and the admissible-gait atlas (Sections 5.2.2 and 6.2, Eqs. (23)-(26)).
+
+For each (alpha1, alpha3) case of Section 5.1 (:mod:`tiltcas.families`) the paper walks
+three *directions of exploration* in the (alpha2, alpha4) plane outwards from
+|alpha2| = 0,
+
+* Eq. (23): alpha4 = -alpha2, alpha2 in [-3/2, 0];
+* Eq. (24): alpha4 = -alpha2, alpha2 in [0, 3/2];
+* Eq. (25): alpha4 = alpha2,  alpha2 in [0, 1];
+
+and stops at the critical alpha2M of Eq. (26): the largest |alpha2| such that every gait
+with a smaller or equal |alpha2| on that direction is stable. Section 6.2 then reports
+that for 19 of the 20 cases the admissible set contains the triangle (-1.3, 1.3),
+(1.3, -1.3), (1, 1) (:data:`tiltcas.families.TRIANGLE_62`), the exception being
+(alpha1, alpha3) = (0.2, 0.4).
+
+This module is the science and stays serial: the searches are pure functions of the
+outcomes known so far (:func:`plan_direction`), and every sweep takes an ``evaluate``
+callable that turns gaits into :class:`Outcome` s. Running the simulations in parallel
+and keeping them in a results store is the business of :mod:`tiltcas.executors` and
+:mod:`tiltcas.store`, which build such a callable. :func:`simulate_gaits` is the
+serial evaluator (one process, one :class:`~tiltcas.simulate.Simulator`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import inspect
+import json
+import math
+import re
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tiltcas.errors import ParameterError, TiltcasError
+from tiltcas.families import REGION_22, TRIANGLE_62, Case
+from tiltcas.params import Gains, SimulationConfig, StabilityCriteria, Vehicle, as_gait
+
+__all__ = [
+    "Direction",
+    "DIRECTIONS",
+    "direction",
+    "SweepConfig",
+    "Outcome",
+    "SWEEP_CAUSES",
+    "gait_key",
+    "simulate_gaits",
+    "DirectionPlan",
+    "plan_direction",
+    "Exploration",
+    "explore",
+    "atlas_points",
+    "AtlasCase",
+    "atlas",
+    "in_triangle",
+    "paper_expects_triangle",
+    "TriangleCheck",
+    "check_triangle",
+    "exploration_covers_triangle",
+    "propeller_of",
+]
+
+Gait = tuple[float, float, float, float]
+Evaluate = Callable[[Sequence[Gait]], Sequence["Outcome"]]
+
+#: Causes a sweep can record: those of the criterion and two for a flight that could
+#: not be simulated (the start could not be built, or the simulator raised).
+SWEEP_CAUSES: tuple[str, ...] = (
+    "not_finite", "propeller_zero", "sign_change", "delta_ill_conditioned", "attitude_limit",
+    "diverged", "not_settled", "integrator_failure", "start_failed", "simulation_error",
+)  # fmt: skip
+
+_DECIMALS = 9  # gaits are rounded to this many decimals, so grid values compare exactly
+
+
+def _round(x: float) -> float:
+    return round(float(x), _DECIMALS) + 0.0  # + 0.0 turns -0.0 into 0.0
+
+
+def gait_key(gait: Sequence[float]) -> str:
+    """Canonical text key of a gait (rounded to 1e-9 rad), used by the results store."""
+    return ",".join(f"{_round(a):.9f}" for a in as_gait(gait))
+
+
+# --------------------------------------------------------------------------- directions
+@dataclass(frozen=True)
+class Direction:
+    """One direction of exploration, Eqs. (23)-(25).
+
+    Attributes
+    ----------
+    name : str
+        ``"23"``, ``"24"`` or ``"25"`` (the equation number).
+    sign : int
+        Sign of alpha2 along the direction.
+    ratio : float
+        alpha4 = ratio * alpha2.
+    length : float
+        Largest |alpha2| of the direction, rad.
+    """
+
+    name: str
+    sign: int
+    ratio: float
+    length: float
+
+    @property
+    def equation(self) -> str:
+        """e.g. ``"Eq. (23)"``."""
+        return f"Eq. ({self.name})"
+
+    def n_steps(self, resolution: float) -> int:
+        """Number of resolution steps from |alpha2| = 0 to the end of the direction.
+
+        Raises
+        ------
+        ParameterError
+            If the resolution is not positive or does not divide the length (to 1e-9).
+        """
+        if not (math.isfinite(resolution) and resolution > 0):
+            raise ParameterError("resolution", resolution, "a finite number > 0")
+        n = round(self.length / resolution)
+        if n < 1 or abs(n * resolution - self.length) > 1e-9:
+            raise ParameterError(
+                "resolution", resolution, f"a step dividing the length {self.length:g} of {self.equation}"
+            )
+        return int(n)
+
+    def alpha2(self, k: int, resolution: float) -> float:
+        """alpha2 of the k-th point (|alpha2| = k * resolution)."""
+        return _round(self.sign * k * resolution)
+
+    def gait(self, case: Case, k: int, resolution: float) -> Gait:
+        """The gait of the k-th point of this direction for a case."""
+        a2 = self.alpha2(k, resolution)
+        return as_gait((case.alpha1, a2, case.alpha3, _round(self.ratio * a2)))
+
+
+#: The three directions of exploration, Eqs. (23), (24), (25).
+DIRECTIONS: tuple[Direction, ...] = (
+    Direction("23", -1, -1.0, 1.5),
+    Direction("24", +1, -1.0, 1.5),
+    Direction("25", +1, +1.0, 1.0),
+)
+
+
+def direction(name: str) -> Direction:
+    """Look up a direction by its equation number (``"23"``, ``"24"``, ``"25"``).
+
+    Raises
+    ------
+    ParameterError
+        If the name is unknown.
+    """
+    for d in DIRECTIONS:
+        if d.name == str(name):
+            return d
+    raise ParameterError("direction", name, "one of " + ", ".join(d.name for d in DIRECTIONS))
+
+
+# --------------------------------------------------------------------------- configuration
+@dataclass(frozen=True)
+class SweepConfig:
+    """Everything a flight's verdict depends on apart from the gait.
+
+    Recorded with every result and hashed into the key of the results store, so results
+    of different configurations never mix.
+
+    Attributes
+    ----------
+    start : str
+        Initial condition, a name of :data:`tiltcas.simulate.START_KINDS` (``"paper"``:
+        Section 5.3, |varpi| = 300 rad/s; ``"trim"``: hover trim of the gait).
+    gains : Gains
+        Controller gains (default: the paper's, Section 3.2).
+    simulation : SimulationConfig
+        Duration, step and integrator.
+    criteria : StabilityCriteria
+        Thresholds of the one stability criterion.
+    vehicle : Vehicle
+        Physical parameters.
+    backend : str or None
+        Simulator backend, if the simulator offers several (None: its default).
+    batch : int
+        Gaits simulated at once by one ``Simulator.run_batch`` call (CasADi ``map``);
+        does not change any result, so it is not part of the key.
+    """
+
+    start: str = "paper"
+    gains: Gains = field(default_factory=Gains)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    backend: str | None = None
+    batch: int = 8
+
+    def __post_init__(self) -> None:
+        from tiltcas.simulate import START_KINDS
+
+        if self.start not in START_KINDS:
+            raise ParameterError("start", self.start, "one of " + ", ".join(START_KINDS))
+        if not isinstance(self.batch, int) or self.batch < 1:
+            raise ParameterError("batch", self.batch, "an integer >= 1")
+
+    def to_dict(self) -> dict:
+        """JSON-ready description (every field except ``batch``)."""
+        d = {
+            "start": self.start,
+            "gains": dataclasses.asdict(self.gains),
+            "simulation": dataclasses.asdict(self.simulation),
+            "criteria": dataclasses.asdict(self.criteria),
+            "vehicle": dataclasses.asdict(self.vehicle),
+            "backend": self.backend,
+        }
+        return json.loads(json.dumps(d))  # tuples -> lists
+
+    def key(self) -> str:
+        """Content hash of :meth:`to_dict` (16 hex digits), the store's configuration key."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def label(self) -> str:
+        """Short description, e.g. ``start=paper kp=(1,1,1) T=20s``."""
+        g = self.gains
+        return (f"start={self.start} kp=({g.kp1[0]:g},{g.kp2[0]:g},{g.kp3[0]:g}) "
+                f"T={self.simulation.duration:g}s")  # fmt: skip
+
+
+# --------------------------------------------------------------------------- outcomes
+@dataclass(frozen=True)
+class Outcome:
+    """Summary of one gait's flight, what the results store keeps.
+
+    Attributes
+    ----------
+    gait : tuple of 4 float
+        Tilt angles, rad.
+    stable : bool
+        Verdict of the criterion.
+    cause : str or None
+        One of :data:`SWEEP_CAUSES`, None when stable.
+    t_fail : float or None
+        Time of the first event, s.
+    detail : str
+        Which propeller or output failed, with its value.
+    max_abs_attitude : tuple of 3 float
+        Largest |phi|, |theta|, |psi| up to the event, rad (NaN if not simulated).
+    min_abs_varpi : tuple of 4 float
+        Smallest |varpi_i| up to the event, rad/s (NaN if not simulated).
+    sign_change : bool
+        Whether a propeller speed left the required sign pattern.
+    """
+
+    gait: Gait
+    stable: bool
+    cause: str | None = None
+    t_fail: float | None = None
+    detail: str = ""
+    max_abs_attitude: tuple[float, float, float] = (math.nan,) * 3
+    min_abs_varpi: tuple[float, float, float, float] = (math.nan,) * 4
+    sign_change: bool = False
+
+    @property
+    def propeller(self) -> int | None:
+        """The propeller (1-4) named by the verdict's detail, if any."""
+        return propeller_of(self.detail)
+
+    @property
+    def reason(self) -> str:
+        """``"stable"`` or e.g. ``"sign_change (varpi3)"``."""
+        if self.stable:
+            return "stable"
+        p = self.propeller
+        return f"{self.cause}" + (f" (varpi{p})" if p else "")
+
+
+def propeller_of(detail: str) -> int | None:
+    """The propeller number in a verdict detail such as ``"varpi3 = -12 rad/s"``."""
+    m = re.search(r"varpi(\d)", detail or "")
+    return int(m.group(1)) if m else None
+
+
+_SIMULATORS: dict[tuple, object] = {}
+
+
+def _simulator(config: SweepConfig):
+    """A cached :class:`~tiltcas.simulate.Simulator` for the configuration (one per process)."""
+    from tiltcas.simulate import Simulator
+
+    key = (config.vehicle, config.criteria, config.backend)
+    if key not in _SIMULATORS:
+        kwargs = {}
+        if config.backend is not None:
+            if "backend" not in inspect.signature(Simulator).parameters:
+                raise ParameterError("backend", config.backend, "None (this Simulator has one backend)")
+            kwargs["backend"] = config.backend
+        _SIMULATORS[key] = Simulator(config.vehicle, None, config.criteria, **kwargs)
+    return _SIMULATORS[key]
+
+
+def _failed(gait: Gait, cause: str, exc: BaseException) -> Outcome:
+    return Outcome(gait, False, cause, None, f"{type(exc).__name__}: {exc}"[:500])
+
+
+def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, threads: int = 1) -> list[Outcome]:
+    """Simulate gaits serially (in batches of ``config.batch``) and summarise each flight.
+
+    A gait whose start cannot be built (e.g. no hover trim) is recorded with cause
+    ``start_failed``, one whose simulation raises with ``simulation_error``; neither
+    stops the others.
+
+    Parameters
+    ----------
+    gaits : sequence of gaits
+        Tilt angles (alpha1..alpha4), rad.
+    config : SweepConfig
+        Start, gains, duration, thresholds.
+    threads : int
+        Threads of the simulator's ``map`` (1 inside worker processes).
+
+    Returns
+    -------
+    list of Outcome
+        One per gait, in order.
+    """
+    from tiltcas.simulate import initial_state
+
+    sim = _simulator(config)
+    todo: list[tuple[int, Gait, np.ndarray]] = []
+    out: list[Outcome | None] = [None] * len(gaits)
+    for i, g in enumerate(gaits):
+        gait = as_gait(g)
+        try:
+            todo.append((i, gait, np.asarray(initial_state(config.start, gait, config.vehicle), float)))
+        except Exception as exc:  # noqa: BLE001 - any failure of the start is recorded
+            out[i] = _failed(gait, "start_failed", exc)
+    # The whole simulation length is one chunk of samples kept: only the summaries are needed.
+    keep = config.simulation.n_steps + 1
+    for j in range(0, len(todo), config.batch):
+        part = todo[j : j + config.batch]
+        try:
+            results = sim.run_batch([p[1] for p in part], config.gains, [p[2] for p in part],
+                                    config.simulation, threads=threads, record_every=keep)  # fmt: skip
+        except Exception:  # noqa: BLE001 - retry one by one to isolate the failing gait
+            results = None
+        for n, (i, gait, x0) in enumerate(part):
+            try:
+                r = results[n] if results is not None else sim.run_batch(
+                    [gait], config.gains, [x0], config.simulation, threads=1, record_every=keep)[0]
+            except Exception as exc:  # noqa: BLE001 - recorded, the sweep goes on
+                out[i] = _failed(gait, "simulation_error", exc)
+                continue
+            v = r.verdict
+            out[i] = Outcome(
+                gait, bool(v.stable), v.cause, None if v.t_fail is None else float(v.t_fail), v.detail,
+                tuple(float(a) for a in r.max_abs_attitude), tuple(float(a) for a in r.min_abs_varpi),
+                bool(r.sign_change),
+            )  # fmt: skip
+    return [o for o in out if o is not None]
+
+
+# --------------------------------------------------------------------------- Eq. (26)
+@dataclass(frozen=True)
+class DirectionPlan:
+    """State of the search along one direction, given the outcomes known so far.
+
+    Attributes
+    ----------
+    done : bool
+        Whether alpha2M is determined.
+    last_stable : int or None
+        Index k (|alpha2| = k * resolution) of alpha2M; None if alpha2 = 0 is unstable.
+    first_unstable : int or None
+        Index of the unstable gait that ends the search; None if the whole direction is stable.
+    need : tuple of int
+        Indices to evaluate next (empty when done).
+    """
+
+    done: bool
+    last_stable: int | None
+    first_unstable: int | None
+    need: tuple[int, ...] = ()
+
+
+def plan_direction(
+    n: int, known: Mapping[int, bool], method: str = "bisect", coarse: int = 5, lookahead: int = 1
+) -> DirectionPlan:
+    """Next step of the search for alpha2M on one direction (Eq. (26)); a pure function.
+
+    ``method="scan"`` evaluates k = 0, 1, 2, ... until the first unstable gait, exactly
+    as Eq. (26) reads. ``method="bisect"`` scans every ``coarse``-th index (and the last)
+    and bisects between the last stable and the first unstable coarse point. It assumes
+    no unstable gait hides between two stable coarse points; where that holds it gives
+    the scan's answer with fewer flights (``tests/test_gait.py`` checks it does).
+
+    Parameters
+    ----------
+    n : int
+        Last index of the direction (its length / resolution).
+    known : mapping of int to bool
+        Stability of the indices evaluated so far (others are ignored).
+    method : str
+        ``"scan"`` or ``"bisect"``.
+    coarse : int
+        Stride of the coarse pass, in resolution steps (bisect only).
+    lookahead : int
+        Points requested at a time by the scans (more: fewer rounds, maybe wasted flights).
+
+    Returns
+    -------
+    DirectionPlan
+    """
+    if method not in ("scan", "bisect"):
+        raise ParameterError("method", method, "'scan' or 'bisect'")
+    if coarse < 1 or lookahead < 1:
+        raise ParameterError("coarse/lookahead", (coarse, lookahead), "integers >= 1")
+    stride = 1 if method == "scan" else coarse
+    points = list(range(0, n + 1, stride))
+    if points[-1] != n:
+        points.append(n)
+    for pos, k in enumerate(points):
+        if k not in known:
+            return DirectionPlan(False, None, None, tuple(points[pos : pos + lookahead]))
+        if not known[k]:
+            break
+    else:
+        return DirectionPlan(True, n, None)
+    if pos == 0:
+        return DirectionPlan(True, None, 0)
+    lo, hi = points[pos - 1], k
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if mid not in known:
+            return DirectionPlan(False, None, None, (mid,))
+        lo, hi = (mid, hi) if known[mid] else (lo, mid)
+    return DirectionPlan(True, lo, hi)
+
+
+@dataclass(frozen=True)
+class Exploration:
+    """Result of the search along one direction for one case (Eq. (26)).
+
+    Attributes
+    ----------
+    case : Case
+    direction : Direction
+    resolution : float
+        Step of |alpha2|, rad.
+    method : str
+        ``"scan"`` or ``"bisect"``.
+    alpha2M : float or None
+        The critical alpha2 of Eq. (26) (signed); None if alpha2 = 0 is already unstable.
+    first_unstable : Outcome or None
+        The unstable gait that ends the search (its cause says why); None if the whole
+        direction is stable.
+    n_evaluated : int
+        Distinct gaits the search looked at.
+    """
+
+    case: Case
+    direction: Direction
+    resolution: float
+    method: str
+    alpha2M: float | None
+    first_unstable: Outcome | None
+    n_evaluated: int
+
+    @property
+    def alpha4M(self) -> float | None:
+        """alpha4 at alpha2M."""
+        return None if self.alpha2M is None else _round(self.direction.ratio * self.alpha2M)
+
+    @property
+    def reached_end(self) -> bool:
+        """True if every gait of the direction is stable."""
+        return self.first_unstable is None
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the contract of ``tiltcas explore --json``)."""
+        u = self.first_unstable
+        return {
+            "direction": self.direction.name,
+            "equation": self.direction.equation,
+            "alpha2M": self.alpha2M,
+            "alpha4M": self.alpha4M,
+            "reached_end": self.reached_end,
+            "first_unstable_alpha2": None if u is None else u.gait[1],
+            "cause": None if u is None else u.cause,
+            "propeller": None if u is None else u.propeller,
+            "t_fail": None if u is None else u.t_fail,
+            "detail": "" if u is None else u.detail,
+            "n_evaluated": self.n_evaluated,
+        }
+
+
+def explore(
+    cases: Sequence[Case],
+    evaluate: Evaluate,
+    resolution: float = 0.01,
+    directions: Sequence[Direction] = DIRECTIONS,
+    method: str = "bisect",
+    coarse: int = 5,
+    lookahead: int = 1,
+) -> list[Exploration]:
+    """alpha2M of Eq. (26) for every case and direction, searched in rounds.
+
+    Each round asks every unfinished search for its next gaits (:func:`plan_direction`),
+    evaluates all of them with one call of ``evaluate`` (so an executor can run them in
+    parallel), and feeds the outcomes back.
+
+    Parameters
+    ----------
+    cases : sequence of Case
+        (alpha1, alpha3) cases, e.g. :func:`tiltcas.families.all_cases`.
+    evaluate : callable
+        Gaits to outcomes (e.g. ``lambda g: simulate_gaits(g, config)`` or a
+        :class:`tiltcas.executors.Runner`).
+    resolution : float
+        Step of |alpha2|, rad (default 0.01).
+    directions : sequence of Direction
+        Default: Eqs. (23)-(25).
+    method, coarse, lookahead :
+        See :func:`plan_direction`.
+
+    Returns
+    -------
+    list of Exploration
+        Case by case, direction by direction.
+    """
+    searches = [(c, d, d.n_steps(resolution)) for c in cases for d in directions]
+    known: list[dict[int, Outcome]] = [{} for _ in searches]
+    while True:
+        plans = [plan_direction(n, {k: o.stable for k, o in kn.items()}, method, coarse, lookahead)
+                 for (_, _, n), kn in zip(searches, known, strict=True)]  # fmt: skip
+        asks = [(i, k, searches[i][1].gait(searches[i][0], k, resolution))
+                for i, p in enumerate(plans) for k in p.need]  # fmt: skip
+        if not asks:
+            break
+        outcomes = list(evaluate([g for _, _, g in asks]))
+        if len(outcomes) != len(asks):
+            raise TiltcasError(f"evaluate returned {len(outcomes)} outcomes for {len(asks)} gaits")
+        for (i, k, _), o in zip(asks, outcomes, strict=True):
+            known[i][k] = o
+    results = []
+    for (case, d, _), kn, p in zip(searches, known, plans, strict=True):
+        results.append(Exploration(
+            case, d, float(resolution), method,
+            None if p.last_stable is None else d.alpha2(p.last_stable, resolution),
+            None if p.first_unstable is None else kn[p.first_unstable], len(kn),
+        ))  # fmt: skip
+    return results
+
+
+def exploration_covers_triangle(explorations: Sequence[Exploration]) -> bool:
+    """Whether the three alpha2M of a case reach the vertices of the Section 6.2 triangle.
+
+    (23) must reach alpha2 <= -1.3, (24) alpha2 >= 1.3 and (25) alpha2 >= 1.0.
+    """
+    need = {"23": TRIANGLE_62[0][0], "24": TRIANGLE_62[1][0], "25": TRIANGLE_62[2][0]}
+    got = {e.direction.name: e.alpha2M for e in explorations}
+    for name, target in need.items():
+        a = got.get(name)
+        if a is None or abs(a) < abs(target) - 1e-9:
+            return False
+    return True
+
+
+# --------------------------------------------------------------------------- atlas
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+def _triangle_distance(p: np.ndarray, tri: Sequence[np.ndarray]) -> np.ndarray:
+    a, b, c = tri
+    d = [_segment_distance(p, a, b), _segment_distance(p, b, c), _segment_distance(p, c, a)]
+    return np.min(d, axis=0)
+
+
+def in_triangle(points: np.ndarray, triangle: Sequence[Sequence[float]], tol: float = 1e-9) -> np.ndarray:
+    """Which points (N, 2) lie within or on a triangle (edges included to ``tol``)."""
+    p = np.atleast_2d(np.asarray(points, float))
+    a, b, c = (np.asarray(v, float) for v in triangle)
+    m = np.column_stack([b - a, c - a])
+    lam = np.linalg.solve(m, (p - a).T).T
+    l1, l2 = lam[:, 0], lam[:, 1]
+    inside = (l1 >= -tol) & (l2 >= -tol) & (l1 + l2 <= 1 + tol)
+    return inside | (_triangle_distance(p, (a, b, c)) <= tol)
+
+
+def atlas_points(resolution: float = 0.05, margin: float = 0.1,
+                 triangle: Sequence[Sequence[float]] = REGION_22) -> np.ndarray:  # fmt: skip
+    """Grid points (alpha2, alpha4) within ``margin`` of the triangle of region (22).
+
+    The grid is the multiples of ``resolution`` (so it contains (0, 0) and, at 0.05 rad,
+    every vertex of region (22) and of the Section 6.2 triangle).
+
+    Parameters
+    ----------
+    resolution : float
+        Grid step, rad (default 0.05).
+    margin : float
+        How far beyond the triangle the grid reaches, rad (0: the triangle only).
+    triangle : sequence of 3 points
+        Default region (22), U(-1.5, 1.5), V(1.5, -1.5), M(1, 1).
+
+    Returns
+    -------
+    ndarray (N, 2)
+        Sorted by alpha2, then alpha4.
+    """
+    if not (math.isfinite(resolution) and resolution > 0):
+        raise ParameterError("resolution", resolution, "a finite number > 0")
+    if not (math.isfinite(margin) and margin >= 0):
+        raise ParameterError("margin", margin, "a finite number >= 0")
+    tri = np.asarray(triangle, float)
+    lo = np.floor((tri.min(axis=0) - margin) / resolution - 1e-9).astype(int)
+    hi = np.ceil((tri.max(axis=0) + margin) / resolution + 1e-9).astype(int)
+    a2, a4 = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), indexing="ij")
+    pts = np.round(np.column_stack([a2.ravel(), a4.ravel()]) * resolution, _DECIMALS) + 0.0
+    return pts[in_triangle(pts, tri) | (_triangle_distance(pts, tri) <= margin + 1e-9)]
+
+
+@dataclass(frozen=True)
+class AtlasCase:
+    """The admissible (alpha2, alpha4) set of one case on a grid (Figs. 20-23).
+
+    Attributes
+    ----------
+    case : Case
+    points : ndarray (N, 2)
+        (alpha2, alpha4) of the grid, rad.
+    outcomes : tuple of Outcome
+        One per point.
+    resolution : float
+        Grid step, rad.
+    """
+
+    case: Case
+    points: np.ndarray
+    outcomes: tuple[Outcome, ...]
+    resolution: float
+
+    @property
+    def stable(self) -> np.ndarray:
+        """Boolean array, one per point."""
+        return np.array([o.stable for o in self.outcomes], dtype=bool)
+
+    @property
+    def causes(self) -> list[str]:
+        """``"stable"`` or the cause of each point."""
+        return ["stable" if o.stable else str(o.cause) for o in self.outcomes]
+
+
+def atlas(
+    cases: Sequence[Case], evaluate: Evaluate, resolution: float = 0.05, margin: float = 0.1
+) -> list[AtlasCase]:
+    """The verdict of every grid gait of every case (one call of ``evaluate``).
+
+    Parameters
+    ----------
+    cases : sequence of Case
+    evaluate : callable
+        Gaits to outcomes.
+    resolution, margin : float
+        See :func:`atlas_points`.
+
+    Returns
+    -------
+    list of AtlasCase
+    """
+    pts = atlas_points(resolution, margin)
+    gaits = [c.gait(a2, a4) for c in cases for a2, a4 in pts]
+    outcomes = list(evaluate(gaits))
+    if len(outcomes) != len(gaits):
+        raise TiltcasError(f"evaluate returned {len(outcomes)} outcomes for {len(gaits)} gaits")
+    n = len(pts)
+    return [AtlasCase(c, pts, tuple(outcomes[i * n : (i + 1) * n]), float(resolution))
+            for i, c in enumerate(cases)]  # fmt: skip
+
+
+# --------------------------------------------------------------------------- Section 6.2
+def paper_expects_triangle(case: Case) -> bool:
+    """Section 6.2: every case but (alpha1, alpha3) = (0.2, 0.4) is stable on the triangle."""
+    return not (abs(case.alpha1 - 0.2) < 1e-9 and abs(case.alpha3 - 0.4) < 1e-9)
+
+
+@dataclass(frozen=True)
+class TriangleCheck:
+    """Our atlas against the Section 6.2 claim, for one case.
+
+    Attributes
+    ----------
+    case : Case
+    n_points, n_stable : int
+        Grid points within or on the triangle (-1.3, 1.3), (1.3, -1.3), (1, 1), and how
+        many of them are stable.
+    contains : bool
+        All of them stable.
+    expected : bool
+        What the paper says (:func:`paper_expects_triangle`).
+    causes : dict of str to int
+        Reasons (cause and propeller) of the unstable points in the triangle.
+    nearest_failure : Outcome or None
+        The unstable point of the triangle nearest to (0, 0).
+    """
+
+    case: Case
+    n_points: int
+    n_stable: int
+    contains: bool
+    expected: bool
+    causes: dict[str, int]
+    nearest_failure: Outcome | None
+
+    @property
+    def agrees(self) -> bool:
+        """Whether our verdict on the triangle equals the paper's."""
+        return self.contains == self.expected
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary."""
+        f = self.nearest_failure
+        return {
+            "n_points": self.n_points, "n_stable": self.n_stable, "contains": self.contains,
+            "paper": self.expected, "agrees": self.agrees, "causes": dict(self.causes),
+            "nearest_failure": None if f is None else {
+                "alpha2": f.gait[1], "alpha4": f.gait[3], "cause": f.cause,
+                "propeller": f.propeller, "t_fail": f.t_fail, "detail": f.detail},
+        }  # fmt: skip
+
+
+def check_triangle(result: AtlasCase, triangle: Sequence[Sequence[float]] = TRIANGLE_62) -> TriangleCheck:
+    """Check the Section 6.2 claim on one case's atlas."""
+    mask = in_triangle(result.points, triangle)
+    inside = [o for o, m in zip(result.outcomes, mask, strict=True) if m]
+    bad = [o for o in inside if not o.stable]
+    nearest = min(bad, key=lambda o: (math.hypot(o.gait[1], o.gait[3]), o.gait[1], o.gait[3]), default=None)
+    causes = dict(sorted(Counter(o.reason for o in bad).items(), key=lambda kv: (-kv[1], kv[0])))
+    return TriangleCheck(result.case, len(inside), len(inside) - len(bad), not bad,
+                         paper_expects_triangle(result.case), causes, nearest)  # fmt: skip
