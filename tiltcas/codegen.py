@@ -109,7 +109,7 @@ class CompileError(CodegenError):
         The full standard error of the command.
     """
 
-    def __init__(self, command: Sequence[str], returncode: int, stderr: str) -> None:
+    def __init__(self, command: Sequence[str], returncode: int, stderr: str, hint: str = "") -> None:
         self.command = list(command)
         self.returncode = returncode
         self.stderr = stderr
@@ -118,7 +118,7 @@ class CompileError(CodegenError):
         super().__init__(
             f"command failed with exit status {returncode}: {shlex.join(self.command)}\n"
             f"{excerpt or '(no output on stderr)'}\n"
-            "check the flags (--cflags / CompilerOptions.flags) and the compiler installation"
+            + (hint or "check the compiler flags (CompilerOptions.flags) and the compiler installation")
         )
 
 
@@ -149,7 +149,10 @@ def default_build_dir() -> Path:
 
 
 def find_compiler(cc: str | None = None) -> str:
-    """Absolute path of the C compiler: ``cc`` if given, else ``$CC``, ``cc``, ``gcc``, ``clang``.
+    """Absolute path of the C compiler: ``cc`` if given, else ``$CC``, else ``cc``, ``gcc``, ``clang``.
+
+    A compiler named explicitly (argument or ``$CC``) must exist: there is no silent
+    fallback to another one.
 
     Parameters
     ----------
@@ -165,7 +168,8 @@ def find_compiler(cc: str | None = None) -> str:
     CompilerNotFoundError
         If none is found on PATH.
     """
-    candidates = [cc] if cc else [c for c in (os.environ.get("CC"), "cc", "gcc", "clang") if c]
+    env = os.environ.get("CC")
+    candidates = [cc] if cc else [env] if env else ["cc", "gcc", "clang"]
     for name in candidates:
         path = shutil.which(name)
         if path:
@@ -765,13 +769,16 @@ def run_make(directory: Path | str, target: str = "test", timeout: float = 600.0
     make = shutil.which("make")
     if make is None:
         raise CompilerNotFoundError(f"'make' not found; {_INSTALL_HINT}")
-    command = [make, "-C", str(directory), target]
+    find_compiler()  # the Makefile uses $CC (default cc): say what is missing before make does
+    command = [make, "-s", "--no-print-directory", "-C", str(directory), target]
     try:
         run = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         raise CompileError(command, -1, f"timed out after {timeout:g} s") from None
     if run.returncode != 0:
-        raise CompileError(command, run.returncode, (run.stderr + "\n" + run.stdout).strip())
+        raise CompileError(command, run.returncode, (run.stderr + "\n" + run.stdout).strip(),
+                           f"the exported folder needs a C99 compiler ($CC, default cc) and make; "
+                           f"if one is missing, {_INSTALL_HINT}")  # fmt: skip
     return run.stdout
 
 
@@ -786,7 +793,6 @@ const char* {name}_tiltcas_digest(void);
 """
 
 _REF_UNITS = ("rad", "rad", "rad", "m")
-_GAIN_UNITS = ("1/s", "1/s^2", "1/s^3")
 
 
 def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[str, int, str]]]:

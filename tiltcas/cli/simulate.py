@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_simulation_options(p)
     add_gain_options(p)
     add_criteria_options(p)
+    p.add_argument("--backend", choices=("sx", "compiled"), default="sx",
+                   help="RK4 in CasADi's SX virtual machine or in generated, compiled C "
+                   "(needs a C compiler; cached, see docs/codegen.md) (default: sx)")
     p.add_argument("--plot", metavar="FILE", help="write the attitude/altitude/speed histories")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)  # fmt: skip
@@ -51,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     gait = as_gait(args.gait)
     config = config_from_args(args)
     gains = gains_from_args(args)
-    sim = Simulator(criteria=criteria_from_args(args))
+    sim = Simulator(criteria=criteria_from_args(args), backend=args.backend)
     x0 = initial_state(args.start, gait, sim.vehicle)
     result = sim.run(gait, gains, x0, config, offset=args.reference)
     if args.plot:

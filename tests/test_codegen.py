@@ -1,0 +1,257 @@
+"""Generated C: compiled vs symbolic, the exported folder's own test, cache and failures."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tiltcas import codegen
+from tiltcas.cli import main
+from tiltcas.errors import ParameterError
+from tiltcas.feedback import build_feedback
+from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
+from tiltcas.simulate import Simulator
+
+#: Tolerances of this file (relative error |a - b| / max(1, |b|) unless stated).
+TOL = {
+    "compiled_vs_sx": 1e-12,  # one controller call, 200 random states
+    "backend_states": 1e-10,  # compiled vs SX RK4, 2 s of flight, every state entry
+}
+
+HAVE_CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+HAVE_MAKE = shutil.which("make")
+needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
+needs_make = pytest.mark.skipif(not (HAVE_CC and HAVE_MAKE), reason="no C compiler or make on PATH")
+HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+
+
+def rel_err(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b))))
+
+
+def sx_reference(n: int, seed: int, gait=None) -> dict:
+    """Foundation SX fl_control on random inputs: the independent reference."""
+    d = codegen.random_controller_inputs(n, seed, gait)
+    u, det, cond, _ = build_feedback().control.map(n)(d["x"].T, d["ref"].T, d["alpha"].T, d["gains"].T)
+    return d | {"u": np.asarray(u), "det": np.asarray(det), "cond": np.asarray(cond)}
+
+
+@pytest.fixture(scope="module")
+def build_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("codegen-build")
+
+
+@pytest.fixture(scope="module")
+def controller_artifact(build_dir):
+    if not HAVE_CC:
+        pytest.skip("no C compiler on PATH")
+    return codegen.build([codegen.controller_function()], "ctl", build_dir=build_dir)
+
+
+# ------------------------------------------------------------------ no compiler needed
+def test_build_dir_is_absolute(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv(codegen.BUILD_DIR_ENV, "rel/cache")
+    assert codegen.default_build_dir() == tmp_path.resolve() / "rel" / "cache"
+    monkeypatch.delenv(codegen.BUILD_DIR_ENV)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert codegen.default_build_dir() == (tmp_path / "xdg" / "tiltcas" / "codegen").resolve()
+
+
+def test_options_and_backend_are_validated():
+    with pytest.raises(ParameterError, match="flags"):
+        codegen.CompilerOptions(flags="-O3 -fPIC")
+    with pytest.raises(ParameterError, match="backend"):
+        Simulator(backend="gpu")
+
+
+def test_missing_compiler_is_one_clear_error(monkeypatch):
+    with pytest.raises(codegen.CompilerNotFoundError, match="install a C compiler"):
+        codegen.find_compiler("no-such-cc-tiltcas")
+    monkeypatch.setenv("CC", "no-such-cc-tiltcas")  # a named compiler never falls back
+    with pytest.raises(codegen.CompilerNotFoundError, match="no-such-cc-tiltcas"):
+        codegen.find_compiler()
+
+
+@pytest.mark.parametrize("gait", [None, GAIT_2])
+def test_exported_function_is_the_fl_law(gait):
+    """The CSE'd (and gait-folded) Function equals the foundation's fl_control."""
+    fn = codegen.controller_function(gait=gait)
+    ref = sx_reference(100, seed=3, gait=gait)
+    args = [ref["x"].T, ref["ref"].T] + ([ref["alpha"].T] if gait is None else []) + [ref["gains"].T]
+    u, det, cond = fn.map(100)(*args)
+    assert fn.name() == codegen.CONTROLLER_NAME
+    assert fn.name_in() == (["x", "ref", "alpha", "gains"] if gait is None else ["x", "ref", "gains"])
+    assert rel_err(u, ref["u"]) <= TOL["compiled_vs_sx"]
+    assert np.max(np.abs(np.asarray(det) - ref["det"]) / np.abs(ref["det"])) <= TOL["compiled_vs_sx"]
+    assert rel_err(cond, ref["cond"]) <= TOL["compiled_vs_sx"]
+
+
+def test_export_folder_is_complete(tmp_path):
+    res = codegen.export_controller(tmp_path / "ctl", n_tests=120, seed=1)
+    names = {p.name for p in res.directory.iterdir()}
+    expected = {"tiltcas_fl_control.c", "tiltcas_fl_control.h", "tiltcas_controller.c",
+                "tiltcas_controller.h", "README.md", "Makefile", "main.c", "test_controller.c",
+                "reference_data.h", "bench_controller.c", codegen.EXPORT_MANIFEST}  # fmt: skip
+    assert names == expected == set(res.files)
+    manifest = json.loads((res.directory / codegen.EXPORT_MANIFEST).read_text())
+    assert manifest["digest"] == res.digest and manifest["n_tests"] == 120 and manifest["gait"] is None
+    readme = (res.directory / "README.md").read_text()
+    for word in ("`x` | 16", "`ref` | 16", "`alpha` | 4", "`gains` | 12", "`u` | 4", "`det_delta`",
+                 "`cond_delta`", "make test", "varpi4 [rad/s]"):  # fmt: skip
+        assert word in readme
+    data = (res.directory / "reference_data.h").read_text()
+    assert "#define TILTCAS_N_TESTS 120" in data and "REF_ALPHA" in data
+    assert [p.name for p in tmp_path.iterdir()] == ["ctl"]  # no partial folder left
+
+
+def test_export_with_gait_bakes_alpha(tmp_path):
+    res = codegen.export_controller(tmp_path / "g1", gait=GAIT_1, n_tests=100)
+    header = (res.directory / "tiltcas_controller.h").read_text()
+    assert "#define TILTCAS_GAIT_FIXED 1" in header and "alpha[4]" not in header
+    assert "REF_ALPHA" not in (res.directory / "reference_data.h").read_text()
+    assert res.gait == GAIT_1
+
+
+def test_export_failures_leave_nothing_half_written(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    with pytest.raises(codegen.ExportError, match="cannot write"):
+        codegen.export_controller(blocker / "out", n_tests=100)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(codegen.ExportError, match="not empty"):
+        codegen.export_controller(foreign, n_tests=100)
+    assert [p.name for p in foreign.iterdir()] == ["notes.txt"]
+    # A crash while writing: the previous export stays complete, no partial folder appears.
+    good = codegen.export_controller(tmp_path / "ctl", n_tests=100)
+    before = {p.name: p.read_bytes() for p in good.directory.iterdir()}
+
+    def broken(directory, *args, **kwargs):
+        (directory / "README.md").write_text("half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(codegen, "_write_export", broken)
+    with pytest.raises(codegen.ExportError, match="No space left"):
+        codegen.export_controller(tmp_path / "ctl", n_tests=100, seed=5)
+    assert {p.name: p.read_bytes() for p in good.directory.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "ctl", "foreign"]
+
+
+def test_cli_error_is_one_line(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    assert main(["codegen", "--out", str(tmp_path / "f" / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("tiltcas codegen: error: cannot write") and len(err.splitlines()) == 1
+
+
+# ------------------------------------------------------------------ compiler needed
+@pytest.mark.compiler
+def test_compiled_controller_matches_sx(controller_artifact):
+    ext = controller_artifact.load()
+    ref = sx_reference(200, seed=11)
+    u, det, cond = ext.map(200)(ref["x"].T, ref["ref"].T, ref["alpha"].T, ref["gains"].T)
+    assert rel_err(u, ref["u"]) <= TOL["compiled_vs_sx"]
+    assert np.max(np.abs(np.asarray(det) - ref["det"]) / np.abs(ref["det"])) <= TOL["compiled_vs_sx"]
+    assert rel_err(cond, ref["cond"]) <= TOL["compiled_vs_sx"]
+
+
+@pytest.mark.compiler
+def test_loaded_artifact_is_the_one_built(controller_artifact, build_dir):
+    art = controller_artifact
+    fn = codegen.controller_function()
+    assert art.digest == codegen.formulation_digest([fn], codegen.CompilerOptions())
+    assert art.embedded_digest() == art.digest  # read from the library itself
+    assert art.directory.parent == build_dir and art.library.is_file()
+    # Another formulation's library in this artifact's place is refused, not loaded.
+    other = codegen.build([codegen.controller_function(Vehicle(m=0.5))], "ctl", build_dir=build_dir)
+    assert other.digest != art.digest and other.directory != art.directory
+    impostor = codegen.Artifact("ctl", other.directory, art.digest, art.functions, cached=True)
+    with pytest.raises(codegen.ArtifactMismatchError):
+        impostor.load()
+
+
+@pytest.mark.compiler
+def test_cache_hit_and_invalidation(controller_artifact, build_dir):
+    art = controller_artifact
+    mtime = art.library.stat().st_mtime_ns
+    again = codegen.build([codegen.controller_function()], "ctl", build_dir=build_dir)
+    assert again.cached and again.directory == art.directory
+    assert again.library.stat().st_mtime_ns == mtime  # not rebuilt
+    o2 = codegen.CompilerOptions(flags=("-O2", "-fPIC", "-shared"))
+    flags_changed = codegen.build([codegen.controller_function()], "ctl", o2, build_dir)
+    assert not flags_changed.cached and flags_changed.digest != art.digest
+    gait_changed = codegen.build([codegen.controller_function(gait=GAIT_1)], "ctl", build_dir=build_dir)
+    assert not gait_changed.cached and gait_changed.digest not in (art.digest, flags_changed.digest)
+    # Both builds are still correct (the loaded library matches its own formulation).
+    ref = sx_reference(20, seed=2, gait=GAIT_1)
+    u = gait_changed.load().map(20)(ref["x"].T, ref["ref"].T, ref["gains"].T)[0]
+    assert rel_err(u, ref["u"]) <= TOL["compiled_vs_sx"]
+
+
+@pytest.mark.compiler
+def test_compiler_error_is_reported_and_not_cached(build_dir):
+    bad = codegen.CompilerOptions(flags=("-O3", "-fPIC", "-shared", "-fno-such-flag-tiltcas"))
+    with pytest.raises(codegen.CompileError) as info:
+        codegen.build([codegen.controller_function()], "bad", bad, build_dir)
+    msg = str(info.value)
+    assert "-fno-such-flag-tiltcas" in msg and "exit status" in msg and info.value.stderr
+    assert not any(p.name.startswith(("bad-", ".bad-")) for p in build_dir.iterdir())
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_compiled_backend_matches_sx(monkeypatch, build_dir):
+    monkeypatch.setenv(codegen.BUILD_DIR_ENV, str(build_dir))
+    config = SimulationConfig(duration=2.0)
+    gaits = [GAIT_1, GAIT_2, (0.0, 0.0, 0.0, 0.0)]
+    sx = Simulator().run_batch(gaits, HURWITZ, config=config, threads=2)
+    cc = Simulator(backend="compiled").run_batch(gaits, HURWITZ, config=config, threads=2)
+    for a, b in zip(cc, sx, strict=True):
+        assert a.x.shape == b.x.shape == (201, 22)
+        assert rel_err(a.x, b.x) <= TOL["backend_states"]
+        assert rel_err(a.u, b.u) <= TOL["backend_states"]
+        assert a.verdict == b.verdict
+    assert any(p.name.startswith("tiltcas_rk4_chunk_200-") for p in build_dir.iterdir())
+
+
+@pytest.mark.compiler
+@needs_make
+@pytest.mark.parametrize("gait", [None, GAIT_1])
+def test_exported_folder_make_test_passes(tmp_path, gait):
+    res = codegen.export_controller(tmp_path / "ctl", gait=gait, n_tests=150, seed=7)
+    out = codegen.run_make(res.directory, "test")
+    assert "150 reference vectors" in out and out.strip().endswith("PASS")
+    example = codegen.run_make(res.directory, "example")
+    assert example == "" and (res.directory / "example").is_file()
+
+
+@pytest.mark.compiler
+@needs_make
+def test_exported_test_detects_a_wrong_reference(tmp_path):
+    """The C test is not vacuous: perturb one reference value by 1e-9 and it fails."""
+    res = codegen.export_controller(tmp_path / "ctl", n_tests=100)
+    path = res.directory / "reference_data.h"
+    text = path.read_text()
+    marker = "REF_U[TILTCAS_N_TESTS][4] = {\n  {"
+    head, tail = text.split(marker, 1)
+    first, rest = tail.split(",", 1)
+    path.write_text(head + marker + repr(float(first) * (1 + 1e-9)) + "," + rest)
+    with pytest.raises(codegen.CompileError, match="FAIL"):
+        codegen.run_make(res.directory, "test")
+
+
+def test_numpy_caller_broadcasts_like_casadi():
+    x = ca.SX.sym("x", 2, 3)
+    f = ca.Function("f", [x, ca.SX.sym("s")], [x * 2], ["x", "s"], ["y"])
+    call = codegen.NumpyCaller(f)
+    (y,) = call(np.array([1.0, 2.0]), 0.0)
+    np.testing.assert_array_equal(y, [[2, 2, 2], [4, 4, 4]])
+    with pytest.raises(ParameterError):
+        call(np.ones(5), 0.0)

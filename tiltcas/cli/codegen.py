@@ -1,0 +1,82 @@
+"""``tiltcas codegen``: export the gait FL controller as a self-contained C99 folder."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from tiltcas.cli.common import finite_float, print_json
+
+__all__ = ["register"]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return n
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``codegen`` command."""
+    p = sub.add_parser(
+        "codegen",
+        help="export the FL controller as C99 sources with a Makefile and a reference test",
+        description="Write a self-contained folder: the CasADi-generated controller "
+        "(Eqs. (13)-(15)), a plain-array wrapper, README (signature, units, layouts), "
+        "Makefile, example main.c and a C test whose reference vectors come from the SX "
+        "Functions now. Build and check it with `make -C DIR test` (no Python needed). "
+        "See docs/codegen.md.",
+    )
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder to create (must be empty, absent, or a previous export)")
+    p.add_argument("--gait", nargs=4, type=finite_float, metavar=("A1", "A2", "A3", "A4"),
+                   help="bake these tilt angles (rad) in as constants; without it alpha "
+                   "is an input of the C function")
+    p.add_argument("--tests", type=_positive_int, default=200, metavar="N",
+                   help="number of random reference vectors in the C test (default: 200)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the reference vectors (default: 0)")
+    p.add_argument("--force", action="store_true",
+                   help="replace a non-empty folder that is not a previous export")
+    p.add_argument("--check", action="store_true",
+                   help="run `make -C DIR test` after exporting (needs cc and make)")
+    p.add_argument("--json", action="store_true", help="print what was written as JSON")
+    p.set_defaults(func=run)  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``tiltcas codegen``.
+
+    Returns
+    -------
+    int
+        0 on success; 1 if ``--check`` found no compiler or the build or test failed
+        (one message on stderr); bad input raises and exits with 2.
+    """
+    from tiltcas.codegen import CompileError, CompilerNotFoundError, export_controller, run_make
+
+    result = export_controller(args.out, gait=args.gait, n_tests=args.tests, seed=args.seed,
+                               force=args.force)  # fmt: skip
+    out = result.to_dict()
+    status = 0
+    if args.check:
+        try:
+            out["check"] = run_make(result.directory, "test").strip().splitlines()[-2:]
+        except (CompilerNotFoundError, CompileError) as exc:
+            print(f"tiltcas codegen: exported to {result.directory}, but the check failed: {exc}",
+                  file=sys.stderr)  # fmt: skip
+            status = 1
+    if args.json:
+        print_json(out)
+    else:
+        mode = "alpha is an input" if result.gait is None else f"gait {tuple(result.gait)} baked in"
+        print(f"exported the FL controller to {result.directory} "
+              f"({mode}, {result.n_tests} reference vectors)")  # fmt: skip
+        for line in out.get("check", []):
+            print(line)
+        print(f"build and test: make -C {shlex.quote(str(result.directory))} test")
+    return status
