@@ -45,7 +45,9 @@ from tiltcas.params import Gains, SimulationConfig
 from tiltcas.report import Claim, StageResult
 from tiltcas.store import ResultStore
 
-__all__ = ["run", "CONFIGURATIONS", "configurations", "atlas_figure", "CAUSE_COLOURS"]
+__all__ = [
+    "run", "CONFIGURATIONS", "configurations", "atlas_figure", "write_atlas_csv", "CAUSE_COLOURS", "HURWITZ",
+]
 
 #: Diagnostic attitude gains (not the paper's): (s + 1)^3 on each axis.
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
@@ -189,7 +191,8 @@ def atlas_figure(
 
 
 # --------------------------------------------------------------------------- data
-def _write_atlas_csv(path: Path, results: Sequence[AtlasCase]) -> Path:
+def write_atlas_csv(path: Path, results: Sequence[AtlasCase]) -> Path:
+    """One row per grid gait: case, (alpha2, alpha4), verdict, cause, propeller, t_fail, detail."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -303,7 +306,7 @@ def run(
                          f"{fam.ratio:g} alpha3) - configuration {name}: {config.label}")  # fmt: skip
                 res.figures += atlas_figure(part, out / f"fig{num}_admissible_{fam.name}{suffix}", title,
                                             expl)  # fmt: skip
-            res.data.append(_write_atlas_csv(out / "data" / f"fig20_23_atlas_{name}.csv", grid))
+            res.data.append(write_atlas_csv(out / "data" / f"fig20_23_atlas_{name}.csv", grid))
             agree = [c for c in checks if c.agrees]
             differ = [c for c in checks if not c.agrees]
             covers = {c: exploration_covers_triangle(by_case[c]) for c in cases}
