@@ -153,6 +153,7 @@ def test_cli_error_is_one_line(tmp_path, capsys):
 
 # ------------------------------------------------------------------ compiler needed
 @pytest.mark.compiler
+@needs_cc
 def test_compiled_controller_matches_sx(controller_artifact):
     ext = controller_artifact.load()
     ref = sx_reference(200, seed=11)
@@ -163,6 +164,7 @@ def test_compiled_controller_matches_sx(controller_artifact):
 
 
 @pytest.mark.compiler
+@needs_cc
 def test_loaded_artifact_is_the_one_built(controller_artifact, build_dir):
     art = controller_artifact
     fn = codegen.controller_function()
@@ -178,6 +180,7 @@ def test_loaded_artifact_is_the_one_built(controller_artifact, build_dir):
 
 
 @pytest.mark.compiler
+@needs_cc
 def test_cache_hit_and_invalidation(controller_artifact, build_dir):
     art = controller_artifact
     mtime = art.library.stat().st_mtime_ns
@@ -196,6 +199,7 @@ def test_cache_hit_and_invalidation(controller_artifact, build_dir):
 
 
 @pytest.mark.compiler
+@needs_cc
 def test_compiler_error_is_reported_and_not_cached(build_dir):
     bad = codegen.CompilerOptions(flags=("-O3", "-fPIC", "-shared", "-fno-such-flag-tiltcas"))
     with pytest.raises(codegen.CompileError) as info:
@@ -255,3 +259,25 @@ def test_numpy_caller_broadcasts_like_casadi():
     np.testing.assert_array_equal(y, [[2, 2, 2], [4, 4, 4]])
     with pytest.raises(ParameterError):
         call(np.ones(5), 0.0)
+
+
+def test_compiled_backend_without_compiler_is_one_line(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("CC", "no-such-cc-tiltcas")
+    monkeypatch.setenv(codegen.BUILD_DIR_ENV, str(tmp_path))
+    argv = ["simulate", "--gait", *map(str, GAIT_1), "--duration", "0.1", "--backend", "compiled"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no C compiler found" in err and "apt-get install gcc" in err
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_cli_simulate_backend_compiled(monkeypatch, build_dir, capsys):
+    monkeypatch.setenv(codegen.BUILD_DIR_ENV, str(build_dir))
+    argv = ["simulate", "--gait", *map(str, GAIT_1), "--duration", "2", "--kp", "3", "3", "1", "--json"]
+    assert main(argv) == 0
+    sx = json.loads(capsys.readouterr().out)
+    assert main([*argv, "--backend", "compiled"]) == 0
+    compiled = json.loads(capsys.readouterr().out)
+    assert compiled["final"] == pytest.approx(sx["final"], rel=1e-10, abs=1e-12)
+    assert compiled["verdict"] == sx["verdict"]
