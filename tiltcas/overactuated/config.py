@@ -183,6 +183,8 @@ class NMPCConfig:
         iteration per sample: real-time iteration).
     max_iter : int
         Iteration limit of ``ipopt`` and ``sqp``.
+    qp_tol : float
+        Absolute and relative tolerance of OSQP in ``sqp`` and ``rti``.
     q_position, q_velocity, q_attitude, q_rate : tuple of 3 float
         Least-squares weights on p (m), v (m/s), the attitude error e_R (-) and the body
         rates (rad/s).
@@ -198,11 +200,12 @@ class NMPCConfig:
         Bounds on propeller speeds and signs, tilt angles and tilt rates.
     """
 
-    horizon: int = 20
+    horizon: int = 10
     sample_time: float = 0.02
-    substeps: int = 2
+    substeps: int = 1
     solver: str = "rti"
     max_iter: int = 50
+    qp_tol: float = 1.0e-4
     q_position: tuple[float, float, float] = (10.0, 10.0, 20.0)
     q_velocity: tuple[float, float, float] = (2.0, 2.0, 4.0)
     q_attitude: tuple[float, float, float] = (20.0, 20.0, 20.0)
@@ -225,6 +228,7 @@ class NMPCConfig:
             raise ParameterError("max_iter", self.max_iter, "an integer >= 1")
         object.__setattr__(self, "max_iter", int(self.max_iter))
         object.__setattr__(self, "sample_time", _positive("sample_time", self.sample_time))
+        object.__setattr__(self, "qp_tol", _positive("qp_tol", self.qp_tol))
         if self.solver not in ("ipopt", "sqp", "rti"):
             raise ParameterError("solver", self.solver, "'ipopt', 'sqp' or 'rti'")
         for name in ("q_position", "q_velocity", "q_attitude", "q_rate"):
