@@ -13,6 +13,7 @@ from tiltcas import codegen
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError
 from tiltcas.feedback import build_feedback
+from tiltcas.model import plant_state
 from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
 from tiltcas.simulate import Simulator
 
@@ -281,3 +282,23 @@ def test_cli_simulate_backend_compiled(monkeypatch, build_dir, capsys):
     compiled = json.loads(capsys.readouterr().out)
     assert compiled["final"] == pytest.approx(sx["final"], rel=1e-10, abs=1e-12)
     assert compiled["verdict"] == sx["verdict"]
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_compiled_step_matches_sx_step(build_dir):
+    sim = Simulator()
+    ext = codegen.compiled_step(sim.step, build_dir=build_dir)
+    rng = np.random.default_rng(4)
+    n = 50
+    z = np.array([[0.0, *plant_state(
+        tuple(rng.uniform(250, 400, 4) * (-1, 1, -1, 1)), tuple(rng.uniform(-3, 3, 3)),
+        tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-0.4, 0.4, 3)), tuple(rng.uniform(-1, 1, 3)),
+    )] for _ in range(n)]).T  # fmt: skip
+    alloc = np.column_stack([sim.allocation(g) for g in [GAIT_1, GAIT_2] * (n // 2)])
+    gains = np.tile(HURWITZ.as_vector()[:, None], (1, n))
+    args = (z, alloc, gains, np.zeros((4, n)), 0.01)
+    zs, outs = sim.step.map(n)(*args)
+    zc, oc = ext.map(n)(*args)
+    assert ext.name() == "tiltcas_rk4_step"
+    assert rel_err(zc, zs) <= TOL["compiled_vs_sx"] and rel_err(oc, outs) <= TOL["compiled_vs_sx"]

@@ -66,7 +66,9 @@ __all__ = [
     "chunk_function",
     "formulation_digest",
     "build",
+    "compiled_step",
     "compiled_chunk",
+    "run_make",
     "random_controller_inputs",
     "export_controller",
 ]
@@ -540,6 +542,30 @@ class NumpyCaller:
         if buf.ret() != 0:
             raise CodegenError(f"{self.function.name()} returned error status {buf.ret()}")
         return tuple(outs)
+
+
+def compiled_step(
+    step: ca.Function,
+    options: CompilerOptions = CompilerOptions(),
+    build_dir: Path | str | None = None,
+) -> ca.Function:
+    """One closed-loop RK4 step as its own generated, compiled and loaded library.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        The SX ``rk4_step(z[23], alloc[24], gains[12], offset[4], dt) -> (z_next, out[6])``
+        of :class:`tiltcas.simulate.Simulator` (plant Eqs. (1)-(7) under Eqs. (13)-(15)).
+    options : CompilerOptions
+    build_dir : path, optional
+
+    Returns
+    -------
+    casadi.Function
+        ``tiltcas_rk4_step`` loaded with :func:`casadi.external`, same signature.
+    """
+    fn = with_cse(step, "tiltcas_rk4_step")
+    return build([fn], "tiltcas_rk4_step", options, build_dir).load(fn.name())
 
 
 def compiled_chunk(
