@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import inspect
 import json
 import math
 import re
@@ -163,6 +162,17 @@ def direction(name: str) -> Direction:
 
 
 # --------------------------------------------------------------------------- configuration
+def _default_backend() -> str:
+    """``"compiled"`` if a C compiler is available, else ``"sx"``."""
+    try:
+        from tiltcas.codegen import find_compiler
+
+        find_compiler()
+    except (ImportError, TiltcasError):
+        return "sx"
+    return "compiled"
+
+
 @dataclass(frozen=True)
 class SweepConfig:
     """Everything a flight's verdict depends on apart from the gait.
@@ -183,8 +193,10 @@ class SweepConfig:
         Thresholds of the one stability criterion.
     vehicle : Vehicle
         Physical parameters.
-    backend : str or None
-        Simulator backend, if the simulator offers several (None: its default).
+    backend : str
+        Simulator backend: ``"sx"`` (CasADi virtual machine), ``"compiled"`` (generated C,
+        :mod:`tiltcas.codegen`) or ``"auto"`` (compiled if a C compiler is found),
+        resolved on construction, so the key records the backend actually used.
     batch : int
         Gaits simulated at once by one ``Simulator.run_batch`` call (CasADi ``map``);
         does not change any result, so it is not part of the key.
@@ -195,7 +207,7 @@ class SweepConfig:
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
     vehicle: Vehicle = field(default_factory=Vehicle)
-    backend: str | None = None
+    backend: str = "auto"
     batch: int = 8
 
     def __post_init__(self) -> None:
@@ -203,6 +215,10 @@ class SweepConfig:
 
         if self.start not in START_KINDS:
             raise ParameterError("start", self.start, "one of " + ", ".join(START_KINDS))
+        if self.backend == "auto":
+            object.__setattr__(self, "backend", _default_backend())
+        if self.backend not in ("sx", "compiled"):
+            raise ParameterError("backend", self.backend, "'auto', 'sx' or 'compiled'")
         if not isinstance(self.batch, int) or self.batch < 1:
             raise ParameterError("batch", self.batch, "an integer >= 1")
 
@@ -294,12 +310,7 @@ def _simulator(config: SweepConfig):
 
     key = (config.vehicle, config.criteria, config.backend)
     if key not in _SIMULATORS:
-        kwargs = {}
-        if config.backend is not None:
-            if "backend" not in inspect.signature(Simulator).parameters:
-                raise ParameterError("backend", config.backend, "None (this Simulator has one backend)")
-            kwargs["backend"] = config.backend
-        _SIMULATORS[key] = Simulator(config.vehicle, None, config.criteria, **kwargs)
+        _SIMULATORS[key] = Simulator(config.vehicle, None, config.criteria, backend=config.backend)
     return _SIMULATORS[key]
 
 

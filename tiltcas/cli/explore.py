@@ -65,6 +65,9 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
                    help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)")
     e.add_argument("--threads", type=_positive_int, default=1, metavar="N",
                    help="CasADi map threads of the serial executor (default: 1)")
+    e.add_argument("--backend", choices=("auto", "sx", "compiled"), default="auto",
+                   help="simulator: auto (compiled C if a compiler is found), sx or compiled "
+                        "(default: auto)")
     e.add_argument("--batch", type=_positive_int, default=8, metavar="N",
                    help="gaits per Simulator.run_batch call (default: 8; no effect on results)")
     e.add_argument("--chunk", type=_positive_int, default=16, metavar="N",
@@ -94,7 +97,8 @@ def sweep_config_from_args(args: argparse.Namespace):
     from tiltcas.gait import SweepConfig
 
     return SweepConfig(start=args.start, gains=gains_from_args(args), simulation=config_from_args(args),
-                       criteria=criteria_from_args(args), batch=args.batch)  # fmt: skip
+                       criteria=criteria_from_args(args), backend=args.backend,
+                       batch=args.batch)  # fmt: skip
 
 
 def open_sweep(args: argparse.Namespace, desc: str):
