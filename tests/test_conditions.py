@@ -246,3 +246,19 @@ def test_cli_conditions_bad_file_exits_2(capsys):
     assert cli_main(["conditions", "--printed", "/nonexistent.json"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "nonexistent" in err
+
+
+@pytest.mark.slow
+def test_stage_writes_figures_2_to_13(tmp_path):
+    from tiltcas.experiments import conditions as stage
+
+    res = stage.run(tmp_path, quick=True)
+    names = {p.name for p in res.figures}
+    for n in range(2, 14):
+        assert any(x.startswith(f"fig{n:02d}_") and x.endswith(".png") for x in names), n
+        assert any(x.startswith(f"fig{n:02d}_") and x.endswith(".pdf") for x in names), n
+    assert all(p.exists() for p in res.figures + res.data)
+    by_source = {c.source: c for c in res.claims}
+    # The stage's verdict on Eq. (17) follows the comparison, whatever it finds.
+    n_disc = len(C.compare(C.load_printed()["17"], C.condition_17(VEH)))
+    assert by_source["Eq. (17)"].verdict == ("differs" if n_disc else "reproduced")

@@ -42,6 +42,7 @@ __all__ = [
     "zero_curves",
     "RegionCertificate",
     "certify_polygon",
+    "inside_polygon",
     "PathCheck",
     "switching_path",
     "switching_via",
@@ -283,6 +284,23 @@ def _edges(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _inside(pts: np.ndarray, n: np.ndarray, d: np.ndarray, tol: float = 0.0) -> np.ndarray:
     return np.all(pts @ n.T <= d + tol, axis=1)
+
+
+def inside_polygon(points: np.ndarray, polygon: Sequence[Sequence[float]]) -> np.ndarray:
+    """Which points lie in the closed convex polygon.
+
+    Parameters
+    ----------
+    points : array_like (N, 2)
+    polygon : sequence of (x, y)
+        Vertices of a convex polygon.
+
+    Returns
+    -------
+    ndarray (N,) of bool
+    """
+    n, d = _edges(_check_polygon(polygon))
+    return _inside(np.asarray(points, dtype=float).reshape(-1, 2), n, d, 1e-12)
 
 
 def _meets(centres: np.ndarray, h: float, P: np.ndarray, n: np.ndarray, d: np.ndarray) -> np.ndarray:
