@@ -1,0 +1,144 @@
+"""Executors and runner: identical results everywhere, store reuse, resuming after SIGKILL, CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tiltcas.cli import main
+from tiltcas.errors import ParameterError
+from tiltcas.executors import EXECUTORS, Runner, SerialExecutor, make_executor
+from tiltcas.families import family
+from tiltcas.gait import SweepConfig, atlas, atlas_points, explore, simulate_gaits
+from tiltcas.params import Gains, SimulationConfig
+from tiltcas.store import ResultStore
+
+HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+CASES = [*family("half").cases()[:2], family("negative").cases()[4]]
+CONFIG = SweepConfig(gains=HURWITZ)
+
+
+def _atlas_rows(path, executor):
+    with ResultStore(path) as st:
+        runner = Runner(CONFIG, executor, st, chunk=4, progress=False)
+        try:
+            grid = atlas(CASES, runner, 0.5, 0.0)
+        finally:
+            executor.close()
+        return st.rows(runner.key), grid, runner
+
+
+@pytest.mark.slow
+def test_serial_processes_and_dask_store_identical_results(tmp_path):
+    pytest.importorskip("dask.distributed")
+    n = len(CASES) * len(atlas_points(0.5, 0.0))
+    ref_rows, ref_grid, r0 = _atlas_rows(tmp_path / "serial.sqlite", SerialExecutor())
+    assert r0.computed == n and len(ref_rows) == n
+    assert 0 < sum(o.stable for g in ref_grid for o in g.outcomes) < n  # both verdicts occur
+    for name in ("processes", "dask"):
+        rows, grid, runner = _atlas_rows(tmp_path / f"{name}.sqlite", make_executor(name, workers=2))
+        assert runner.computed == n
+        assert rows == ref_rows, name  # every stored column, bit for bit
+        assert [g.causes for g in grid] == [g.causes for g in ref_grid]
+
+
+def test_runner_reuses_the_store_and_simulates_duplicates_once(tmp_path):
+    config = SweepConfig(simulation=SimulationConfig(duration=2.0))
+    gaits = [(0.0, 0.0, 0.0, 0.0), (0.0, 0.1, 0.0, -0.1), (0.0, -0.0, 0.0, 0.0), (0.1, 0.0, 0.2, 0.0)]
+    with ResultStore(tmp_path / "s.sqlite") as st:
+        r1 = Runner(config, SerialExecutor(), st, progress=False)
+        first = r1(gaits)
+        assert r1.computed == 3 and r1.reused == 0 and st.count(r1.key) == 3
+        assert first[0] == first[2]
+        r2 = Runner(config, SerialExecutor(), st, progress=False)
+        again = r2(gaits[::-1])
+        assert r2.computed == 0 and r2.reused == 3
+        assert [o.gait for o in again] == [o.gait for o in first[::-1]]
+        direct = simulate_gaits(gaits[:2], config)
+        summary = [(o.cause, o.t_fail, o.detail) for o in direct]
+        assert summary == [(o.cause, o.t_fail, o.detail) for o in first[:2]]
+
+
+def test_exploration_through_the_runner_counts_each_gait_once(tmp_path):
+    config = SweepConfig(simulation=SimulationConfig(duration=2.0))
+    cases = family("equal").cases()[2:3]
+    with ResultStore(tmp_path / "s.sqlite") as st:
+        r = Runner(config, SerialExecutor(), st, progress=False)
+        res = explore(cases, r, 0.5)
+        assert r.computed == st.count(r.key) == len({o.gait for o in r._memory.values()})
+        assert all(e.n_evaluated >= 1 for e in res)
+
+
+def test_unknown_executor_is_a_parameter_error():
+    assert EXECUTORS == ("serial", "processes", "dask")
+    with pytest.raises(ParameterError):
+        make_executor("threads")
+
+
+def test_cli_explore_json_contract(capsys):
+    code = main(["explore", "--case", "0", "0", "--resolution", "0.5", "--duration", "2", "--executor",
+                 "serial", "--no-store", "--no-progress", "--json"])  # fmt: skip
+    assert code == 0
+    d = json.loads(capsys.readouterr().out)
+    assert {"config", "config_key", "resolution", "method", "simulations", "seconds", "cases"} <= set(d)
+    (case,) = d["cases"]
+    assert case["label"] == "equal (0, 0)"
+    assert [x["direction"] for x in case["directions"]] == ["23", "24", "25"]
+    for x in case["directions"]:
+        assert {"alpha2M", "cause", "propeller", "t_fail", "detail", "reached_end", "n_evaluated"} <= set(x)
+    assert d["config"]["start"] == "paper" and d["config"]["simulation"]["duration"] == 2.0
+
+
+def test_cli_bad_resolution_exits_2_with_one_line(capsys):
+    code = main(["explore", "--case", "0", "0", "--resolution", "0.07", "--executor", "serial", "--no-store"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "resolution" in err
+
+
+def _atlas_cmd(store, out):
+    return ["atlas", "--family", "half", "--resolution", "0.25", "--start", "trim", "--kp", "3", "3", "1",
+            "--executor", "serial", "--batch", "1", "--chunk", "2", "--store", str(store), "--out", str(out),
+            "--no-figures", "--no-progress", "--json"]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_sweep_killed_with_sigkill_resumes_and_recomputes_nothing(tmp_path, capsys):
+    store, out = tmp_path / "s.sqlite", tmp_path / "atlas"
+    total = 5 * len(atlas_points(0.25, 0.1))
+    proc = subprocess.Popen([sys.executable, "-m", "tiltcas", *_atlas_cmd(store, out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    n_killed = 0
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+            try:
+                n_killed = sqlite3.connect(store).execute("SELECT COUNT(*) FROM flights").fetchone()[0]
+            except sqlite3.Error:
+                continue
+            if n_killed >= 40:
+                break
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    with ResultStore(store) as st:
+        n_before = st.count()
+    assert 40 <= n_before < total, "the sweep must be killed mid-way"
+    assert main(_atlas_cmd(store, out)) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["simulations"]["from_store"] == n_before
+    assert d["simulations"]["computed"] == total - n_before
+    with ResultStore(store) as st:
+        assert st.count() == total
+    assert main(_atlas_cmd(store, out)) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["simulations"]["computed"] == 0 and d["simulations"]["from_store"] == total
+    assert d["agree"] == 5  # trim start: (0.2, 0.4) has no feasible trim, the others hold the triangle
