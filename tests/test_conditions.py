@@ -102,6 +102,14 @@ def test_expansion_reproduces_casadi_det_at_random_points():
     assert np.max(np.abs(e.evaluate(pts) - ref)) < TOL["residual"] * e.abs_sum()
 
 
+def test_expansion_rejects_a_function_of_higher_degree():
+    with pytest.raises(RuntimeError, match="not of degree"):
+        C.expand(lambda pts: np.sin(2 * pts[0]) * np.cos(pts[1]), 2)
+    e = C.expand(lambda pts: 3 * np.sin(pts[0]) * np.cos(pts[1]) - 0.5 + np.cos(pts[1]), 2)
+    assert {t.monomial: t.coefficient for t in e.terms} == pytest.approx(
+        {"s1*c2": 3.0, "1": -0.5, "c2": 1.0})
+
+
 def _m18_numpy(alpha, phi, theta):
     """Eq. (18) typed from the print with numpy (independent of tiltcas.model)."""
     s, c = np.sin(alpha), np.cos(alpha)
