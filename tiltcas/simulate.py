@@ -37,7 +37,7 @@ from tiltcas.params import (
     as_gait,
 )
 from tiltcas.reference import Reference
-from tiltcas.stability import Monitor, Verdict
+from tiltcas.stability import BatchMonitor, Monitor, Verdict
 
 __all__ = [
     "FlightResult",
@@ -467,40 +467,63 @@ class Simulator:
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
         threads = threads or os.cpu_count() or 1
         z = np.vstack([np.zeros((1, n)), x0_arr.T])
-        alpha = np.column_stack([self.allocation(g) for g in gaits])
+        alloc = np.column_stack([self.allocation(g) for g in gaits])
         gmat = np.array([k.as_vector() for k in gain_list]).T
         offs = np.tile(offset.reshape(4, 1), (1, n))
-        mons = [Monitor(self.criteria, n_total * dt) for _ in range(n)]
-        kept: list[list[dict]] = [[] for _ in range(n)]
+        mon = BatchMonitor(self.criteria, n_total * dt, n)
+        pieces: list[tuple[np.ndarray, dict, np.ndarray]] = []  # (flights, samples, keep)
         done_steps = 0
         while done_steps < n_total:
-            alive = [i for i in range(n) if not mons[i].done]
-            if not alive:
+            alive = np.flatnonzero(~mon.done)
+            if alive.size == 0:
                 break
             m = min(n_chunk, n_total - done_steps)
-            fn = self.chunk_function(m, len(alive), min(threads, len(alive)))
-            zs, outs = fn(z[:, alive], alpha[:, alive], gmat[:, alive], offs[:, alive], dt)
-            zs = np.asarray(zs).reshape(1 + N_PLANT, len(alive), m)
-            outs = np.asarray(outs).reshape(N_OUT, len(alive), m)
+            b = alive.size
+            fn = self.chunk_function(m, b, min(threads, b))
+            zs, outs = fn(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
+            zs = np.asarray(zs).reshape(1 + N_PLANT, b, m)
+            outs = np.asarray(outs).reshape(N_OUT, b, m)
             t = done_steps * dt + dt * np.arange(m)
-            ref = self.reference.evaluate(t, offset)[:, 0:4]
-            for j, i in enumerate(alive):
-                states = np.concatenate([z[:, i : i + 1], zs[:, j, : m - 1]], axis=1).T
-                s = self._samples(t, states[:, 1:], outs[:, j, :].T, ref)
-                keep = self._feed(mons[i], s)
-                kept[i].append({k: v[:keep] for k, v in s.items()})
-                z[:, i] = zs[:, j, m - 1]
+            # Samples at the start of each step: the chunk's initial state, then all but the last.
+            x = np.concatenate([z[1:, alive].T[:, None, :], zs[1:, :, : m - 1].transpose(1, 2, 0)], axis=1)
+            pieces.append(self._feed_batch(mon, alive, t, x, outs.transpose(1, 2, 0), offset))
+            z[:, alive] = zs[:, :, m - 1]
             done_steps += m
+        alive = np.flatnonzero(~mon.done)
+        if alive.size:  # the final sample, t = duration
+            t_end = float(n_total * dt)
+            outs = self.closed_loop_ft.map(alive.size)(t_end, z[1:, alive], alloc[:, alive], gmat[:, alive],
+                                                       offs[:, alive])[1]  # fmt: skip
+            x = z[1:, alive].T[:, None, :]
+            pieces.append(self._feed_batch(mon, alive, np.array([t_end]), x,
+                                           np.asarray(outs).T[:, None, :], offset))  # fmt: skip
+        results = []
         for i in range(n):
-            if not mons[i].done:  # the final sample, t = duration
-                x_end = z[1:, i]
-                t_end = np.array([n_total * dt])
-                out = self._final_out(t_end[0], x_end, gaits[i], gain_list[i], offset)
-                ref = self.reference.evaluate(t_end, offset)[:, 0:4]
-                s = self._samples(t_end, x_end[None, :], out[None, :], ref)
-                keep = self._feed(mons[i], s)
-                kept[i].append({k: v[:keep] for k, v in s.items()})
-        return [(self._concat(kept[i], record_every), mons[i]) for i in range(n)]
+            parts = []
+            for flights, s, keep in pieces:
+                j = np.searchsorted(flights, i)
+                if j < flights.size and flights[j] == i:
+                    k = keep[j]
+                    parts.append({key: (v[:k] if v.ndim == 1 or key == "reference" else v[j, :k])
+                                  for key, v in s.items()})  # fmt: skip
+            results.append((self._concat(parts, record_every), _Single(mon, i)))
+        return results
+
+    def _feed_batch(self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, x: np.ndarray,
+                    out: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, dict, np.ndarray]:  # fmt: skip
+        """Judge the samples of a batch chunk (x: (b, n, 22), out: (b, n, 6)); return the piece."""
+        b, m = x.shape[0], x.shape[1]
+        attitude = _euler_from_states(x.reshape(b * m, N_PLANT)).reshape(b, m, 3)
+        ref = self.reference.evaluate(t, offset)[:, 0:4]
+        finite = np.all(np.isfinite(x), axis=2) & np.all(np.isfinite(out), axis=2)
+        s = {
+            "t": t, "x": x, "u": out[..., 0:4], "det": out[..., 4], "cond": out[..., 5],
+            "attitude": attitude, "z": x[..., 2], "varpi": x[..., 18:22], "omega": x[..., 15:18],
+            "finite": finite, "reference": ref,
+        }  # fmt: skip
+        keep = mon.update(t, flights, attitude=attitude, z=s["z"], varpi=s["varpi"], omega=s["omega"],
+                          det=s["det"], cond=s["cond"], finite=finite, reference=ref)  # fmt: skip
+        return flights, s, keep
 
     def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
         dt, n_total = config.dt, config.n_steps
@@ -556,6 +579,19 @@ class Simulator:
             sign_change=mon.sign_change, gains=gains, config=config,
             criteria=self.criteria, reference_name=self.reference.name,
         )  # fmt: skip
+
+
+class _Single:
+    """One flight's view of a :class:`BatchMonitor`, with the interface of :class:`Monitor`."""
+
+    def __init__(self, mon: BatchMonitor, i: int) -> None:
+        self.max_abs_attitude = mon.max_abs_attitude[i].copy()
+        self.min_abs_varpi = mon.min_abs_varpi[i].copy()
+        self.sign_change = bool(mon.sign_change[i])
+        self._verdict = mon.verdict(i)
+
+    def verdict(self) -> Verdict:
+        return self._verdict
 
 
 _DEFAULT: dict[tuple[Vehicle, StabilityCriteria], Simulator] = {}

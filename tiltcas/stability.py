@@ -30,7 +30,7 @@ import numpy as np
 
 from tiltcas.params import REQUIRED_SIGNS, StabilityCriteria
 
-__all__ = ["Verdict", "CAUSES", "Monitor", "assess", "event_masks", "wrap_angle"]
+__all__ = ["Verdict", "CAUSES", "Monitor", "BatchMonitor", "assess", "event_masks", "wrap_angle"]
 
 #: Every cause a verdict can name, in the order of precedence.
 CAUSES: tuple[str, ...] = (
@@ -80,11 +80,6 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return -((-np.asarray(a) + np.pi) % (2 * np.pi) - np.pi)
 
 
-def _first(mask: np.ndarray) -> int | None:
-    idx = np.flatnonzero(mask)
-    return int(idx[0]) if idx.size else None
-
-
 def event_masks(
     *,
     attitude: np.ndarray,
@@ -98,19 +93,22 @@ def event_masks(
 ) -> dict[str, np.ndarray]:
     """Boolean event arrays (one entry per sample) of the criterion, events 1-6.
 
+    Leading dimensions are free: ``(N, 3)`` attitude for one flight or ``(B, N, 3)``
+    for a batch; the last axis of the vector quantities is reduced.
+
     Parameters
     ----------
-    attitude : ndarray (N, 3)
+    attitude : ndarray (..., 3)
         (phi, theta, psi), rad.
-    z_error : ndarray (N,)
+    z_error : ndarray (...)
         Z - Z_r, m.
-    varpi : ndarray (N, 4)
+    varpi : ndarray (..., 4)
         Propeller speeds, rad/s.
-    omega : ndarray (N, 3)
+    omega : ndarray (..., 3)
         Body rates, rad/s.
-    det, cond : ndarray (N,)
+    det, cond : ndarray (...)
         Determinant and 1-norm condition number of Delta.
-    finite : ndarray (N,) of bool
+    finite : ndarray (...) of bool
         Whether the state and command of each sample are finite.
     criteria : StabilityCriteria
         Thresholds.
@@ -118,46 +116,197 @@ def event_masks(
     Returns
     -------
     dict of str to ndarray of bool
+        One array of the leading shape per cause, in the order of :data:`CAUSES`.
     """
     with np.errstate(invalid="ignore"):
         signs = np.asarray(REQUIRED_SIGNS, dtype=float)
-        bad_delta = (det == 0.0) | ~(cond <= criteria.cond_max)
+        abs_varpi = np.abs(varpi)
         return {
             "not_finite": ~finite,
-            "propeller_zero": np.any(np.abs(varpi) <= criteria.varpi_min, axis=1),
-            "sign_change": np.any(varpi * signs < 0.0, axis=1),
-            "delta_ill_conditioned": bad_delta,
-            "attitude_limit": np.any(np.abs(attitude[:, :2]) >= criteria.attitude_max, axis=1),
+            "propeller_zero": np.any(abs_varpi <= criteria.varpi_min, axis=-1),
+            "sign_change": np.any(varpi * signs < 0.0, axis=-1),
+            "delta_ill_conditioned": (det == 0.0) | ~(cond <= criteria.cond_max),
+            "attitude_limit": np.any(np.abs(attitude[..., :2]) >= criteria.attitude_max, axis=-1),
             "diverged": (
-                np.any(np.abs(varpi) > criteria.varpi_max, axis=1)
-                | (np.linalg.norm(omega, axis=1) > criteria.omega_max)
+                np.any(abs_varpi > criteria.varpi_max, axis=-1)
+                | (np.sqrt(np.sum(omega**2, axis=-1)) > criteria.omega_max)
                 | (np.abs(z_error) > criteria.z_max)
             ),
         }
 
 
-def _describe(cause: str, k: int, data: dict[str, np.ndarray], criteria: StabilityCriteria) -> str:
-    varpi, att = data["varpi"][k], data["attitude"][k]
-    if cause in ("propeller_zero", "sign_change", "diverged"):
-        i = int(np.argmin(np.abs(varpi))) if cause != "diverged" else int(np.argmax(np.abs(varpi)))
-        if cause == "sign_change":
-            bad = np.flatnonzero(varpi * np.asarray(REQUIRED_SIGNS) < 0)
-            i = int(bad[0]) if bad.size else i
+def _describe(cause: str, varpi: np.ndarray, att: np.ndarray, omega: np.ndarray, z_err: float,
+              det: float, cond: float, criteria: StabilityCriteria) -> str:  # fmt: skip
+    """Human-readable detail of an event at one sample."""
+    if cause == "propeller_zero":
+        i = int(np.argmin(np.abs(varpi)))
         return f"varpi{i + 1} = {varpi[i]:.6g} rad/s"
+    if cause == "sign_change":
+        bad = np.flatnonzero(varpi * np.asarray(REQUIRED_SIGNS) < 0)
+        i = int(bad[0]) if bad.size else int(np.argmin(np.abs(varpi)))
+        return f"varpi{i + 1} = {varpi[i]:.6g} rad/s"
+    if cause == "diverged":
+        i = int(np.argmax(np.abs(varpi)))
+        if abs(varpi[i]) > criteria.varpi_max:
+            return f"varpi{i + 1} = {varpi[i]:.6g} rad/s (limit {criteria.varpi_max:g})"
+        w = float(np.sqrt(np.sum(omega**2)))
+        if w > criteria.omega_max:
+            return f"|omega| = {w:.6g} rad/s (limit {criteria.omega_max:g})"
+        return f"|Z - Z_r| = {abs(z_err):.6g} m (limit {criteria.z_max:g})"
     if cause == "delta_ill_conditioned":
-        return f"det = {data['det'][k]:.3e}, cond_1 = {data['cond'][k]:.3e} > {criteria.cond_max:g}"
+        return f"det = {det:.3e}, cond_1 = {cond:.3e} > {criteria.cond_max:g}"
     if cause == "attitude_limit":
         return f"phi = {att[0]:.4f}, theta = {att[1]:.4f} rad (limit {criteria.attitude_max:.4f})"
     return "state or command not finite"
 
 
-class Monitor:
-    """Incremental form of the criterion: feed the samples of a flight chunk by chunk.
+class BatchMonitor:
+    """Incremental, vectorised form of the criterion for many flights on one time grid.
 
-    It checks events 1-6 on every sample it is given, keeps the running summaries
-    (largest |attitude|, smallest |varpi|, whether a sign changed) up to the first event,
-    and the samples of the final ``settle_window`` for the settling test, so a caller
-    may store a decimated series and still get the verdict of the full-resolution one.
+    Feed the samples chunk by chunk, for all or some of the flights (those still
+    flying). It checks events 1-6 on every sample, keeps the running summaries (largest
+    |attitude|, smallest |varpi|, whether a sign changed) up to each flight's first
+    event, and the errors over the final ``settle_window`` for the settling test, so a
+    caller may store decimated series and still get the verdict of the full-resolution
+    ones.
+
+    Parameters
+    ----------
+    criteria : StabilityCriteria
+        Thresholds.
+    t_end : float
+        Planned end time of the flights, s.
+    batch : int
+        Number of flights.
+    """
+
+    def __init__(self, criteria: StabilityCriteria, t_end: float, batch: int) -> None:
+        self.criteria = criteria
+        self.t_end = float(t_end)
+        self.batch = int(batch)
+        self.events: list[Verdict | None] = [None] * self.batch
+        self.max_abs_attitude = np.zeros((self.batch, 3))
+        self.min_abs_varpi = np.full((self.batch, 4), np.inf)
+        self.sign_change = np.zeros(self.batch, dtype=bool)
+        self.n_seen = np.zeros(self.batch, dtype=int)
+        self.last_t = np.full(self.batch, -np.inf)
+        self._tail_att = np.zeros((self.batch, 3))  # max |error| over the settling window
+        self._tail_z = np.zeros(self.batch)
+        self._tail_seen = np.zeros(self.batch, dtype=bool)
+
+    @property
+    def done(self) -> np.ndarray:
+        """Boolean array: which flights have had an event."""
+        return np.array([e is not None for e in self.events], dtype=bool)
+
+    def update(
+        self,
+        t: np.ndarray,
+        idx: np.ndarray,
+        *,
+        attitude: np.ndarray,
+        z: np.ndarray,
+        varpi: np.ndarray,
+        omega: np.ndarray,
+        det: np.ndarray,
+        cond: np.ndarray,
+        finite: np.ndarray,
+        reference: np.ndarray,
+    ) -> np.ndarray:
+        """Check the next samples of the flights ``idx``.
+
+        Parameters
+        ----------
+        t : ndarray (n,)
+            Sample times, s, after those of earlier calls.
+        idx : ndarray (b,) of int
+            Which flights the rows belong to (none of them done).
+        attitude : ndarray (b, n, 3)
+        z : ndarray (b, n)
+        varpi : ndarray (b, n, 4)
+        omega : ndarray (b, n, 3)
+        det, cond : ndarray (b, n)
+        finite : ndarray (b, n) of bool
+        reference : ndarray (n, 4)
+            y_r at the samples (the same for every flight).
+
+        Returns
+        -------
+        ndarray (b,) of int
+            Per row, how many samples to keep: up to and including the first event
+            (``n`` when none occurred).
+        """
+        idx = np.asarray(idx, dtype=int)
+        n = len(t)
+        z_err = z - reference[None, :, 3]
+        masks = event_masks(attitude=attitude, z_error=z_err, varpi=varpi, omega=omega, det=det,
+                            cond=cond, finite=finite, criteria=self.criteria)  # fmt: skip
+        stacked = np.stack([masks[c] for c in CAUSES[:6]])  # (6, b, n)
+        first = np.where(stacked.any(axis=2), stacked.argmax(axis=2), n)  # (6, b)
+        k_event = first.min(axis=0)  # (b,)
+        keep = np.minimum(k_event + 1, n)
+        valid = np.arange(n)[None, :] < keep[:, None]  # (b, n)
+        with np.errstate(invalid="ignore"):
+            att_abs = np.where(valid[..., None], np.abs(attitude), 0.0)
+            self.max_abs_attitude[idx] = np.fmax(self.max_abs_attitude[idx], np.nanmax(att_abs, axis=1))
+            vp_abs = np.where(valid[..., None], np.abs(varpi), np.inf)
+            self.min_abs_varpi[idx] = np.fmin(self.min_abs_varpi[idx], np.nanmin(vp_abs, axis=1))
+            self.sign_change[idx] |= np.any(masks["sign_change"] & valid, axis=1)
+            in_tail = (t >= self.t_end - self.criteria.settle_window - 1e-12)[None, :] & valid
+            if np.any(in_tail):
+                err = np.abs(wrap_angle(attitude - reference[None, :, 0:3]))
+                err_att = np.where(in_tail[..., None], err, 0.0).max(axis=1)
+                err_z = np.where(in_tail, np.abs(z_err), 0.0).max(axis=1)
+                self._tail_att[idx] = np.fmax(self._tail_att[idx], err_att)
+                self._tail_z[idx] = np.fmax(self._tail_z[idx], err_z)
+                self._tail_seen[idx] |= in_tail.any(axis=1)
+        for j in np.flatnonzero(k_event < n):
+            k = int(k_event[j])
+            cause = CAUSES[int(np.flatnonzero(first[:, j] == k)[0])]
+            i = int(idx[j])
+            self.events[i] = Verdict(
+                False, cause, float(t[k]), int(self.n_seen[i]) + k,
+                _describe(cause, varpi[j, k], attitude[j, k], omega[j, k], float(z_err[j, k]),
+                          float(det[j, k]), float(cond[j, k]), self.criteria),
+            )  # fmt: skip
+        self.n_seen[idx] += keep
+        self.last_t[idx] = t[keep - 1]
+        return keep
+
+    def fail(self, i: int, cause: str, t: float, detail: str) -> None:
+        """Record an event of flight ``i`` found outside the samples (``integrator_failure``)."""
+        if self.events[i] is None:
+            self.events[i] = Verdict(False, cause, float(t), int(self.n_seen[i]), detail)
+
+    def verdict(self, i: int) -> Verdict:
+        """The verdict of flight ``i`` (call after its last update).
+
+        Returns
+        -------
+        Verdict
+        """
+        if self.events[i] is not None:
+            return self.events[i]
+        crit = self.criteria
+        last = float(self.last_t[i])
+        if last < self.t_end - 1e-9 or not self._tail_seen[i]:
+            return Verdict(
+                False, "not_settled", last, max(int(self.n_seen[i]) - 1, 0),
+                f"flight ended at t = {last:g} s before {self.t_end:g} s",
+            )  # fmt: skip
+        names = ("phi", "theta", "psi")
+        bad = [f"|{n} error| up to {e:.4g} rad" for n, e in zip(names, self._tail_att[i], strict=True)
+               if e > crit.attitude_tol]  # fmt: skip
+        if self._tail_z[i] > crit.z_tol:
+            bad.append(f"|Z error| up to {self._tail_z[i]:.4g} m")
+        if bad:
+            detail = "; ".join(bad) + f" over the last {crit.settle_window:g} s"
+            return Verdict(False, "not_settled", last, int(self.n_seen[i]) - 1, detail)
+        return Verdict(True)
+
+
+class Monitor:
+    """The criterion for one flight, fed chunk by chunk (a :class:`BatchMonitor` of one).
 
     Parameters
     ----------
@@ -170,20 +319,37 @@ class Monitor:
     def __init__(self, criteria: StabilityCriteria, t_end: float) -> None:
         self.criteria = criteria
         self.t_end = float(t_end)
-        self.event: Verdict | None = None
-        self.max_abs_attitude = np.zeros(3)
-        self.min_abs_varpi = np.full(4, np.inf)
-        self.sign_change = False
-        self.n_seen = 0
-        self._tail_t = np.empty(0)
-        self._tail_att = np.empty((0, 3))
-        self._tail_z = np.empty(0)
-        self._last_t = -np.inf
+        self._b = BatchMonitor(criteria, t_end, 1)
 
     @property
     def done(self) -> bool:
         """True once an event has been found."""
-        return self.event is not None
+        return self._b.events[0] is not None
+
+    @property
+    def event(self) -> Verdict | None:
+        """The first event, if any."""
+        return self._b.events[0]
+
+    @property
+    def max_abs_attitude(self) -> np.ndarray:
+        """Largest |phi|, |theta|, |psi| up to the event, rad."""
+        return self._b.max_abs_attitude[0]
+
+    @property
+    def min_abs_varpi(self) -> np.ndarray:
+        """Smallest |varpi_i| up to the event, rad/s."""
+        return self._b.min_abs_varpi[0]
+
+    @property
+    def sign_change(self) -> bool:
+        """Whether some varpi_i left the required sign pattern."""
+        return bool(self._b.sign_change[0])
+
+    @property
+    def n_seen(self) -> int:
+        """Number of samples accepted so far."""
+        return int(self._b.n_seen[0])
 
     def update(
         self,
@@ -215,44 +381,16 @@ class Monitor:
         """
         if self.done or len(t) == 0:
             return None
-        masks = event_masks(
-            attitude=attitude, z_error=z - reference[:, 3], varpi=varpi, omega=omega,
-            det=det, cond=cond, finite=finite, criteria=self.criteria,
+        keep = self._b.update(
+            np.asarray(t), np.array([0]), attitude=attitude[None], z=z[None], varpi=varpi[None],
+            omega=omega[None], det=det[None], cond=cond[None], finite=finite[None],
+            reference=reference,
         )  # fmt: skip
-        hits = [(k, CAUSES.index(c), c) for c, m in masks.items() if (k := _first(m)) is not None]
-        stop = len(t)
-        if hits:
-            k, _, cause = min(hits)
-            data = {"varpi": varpi, "attitude": attitude, "det": det, "cond": cond}
-            self.event = Verdict(
-                False, cause, float(t[k]), self.n_seen + k,
-                _describe(cause, k, data, self.criteria),
-            )  # fmt: skip
-            stop = k + 1
-        with np.errstate(invalid="ignore"):
-            self.max_abs_attitude = np.fmax(
-                self.max_abs_attitude, np.nanmax(np.abs(attitude[:stop]), axis=0)
-            )
-            self.min_abs_varpi = np.fmin(
-                self.min_abs_varpi, np.nanmin(np.abs(varpi[:stop]), axis=0)
-            )
-            signs = np.asarray(REQUIRED_SIGNS, dtype=float)
-            self.sign_change |= bool(np.any(varpi[:stop] * signs < 0.0))
-        self.n_seen += stop
-        self._last_t = float(t[stop - 1])
-        keep_from = self.t_end - self.criteria.settle_window
-        sel = t[:stop] >= keep_from - 1e-12
-        if np.any(sel):
-            self._tail_t = np.concatenate([self._tail_t, t[:stop][sel]])
-            err_att = attitude[:stop][sel] - reference[:stop][sel, :3]
-            self._tail_att = np.concatenate([self._tail_att, err_att])
-            self._tail_z = np.concatenate([self._tail_z, (z - reference[:, 3])[:stop][sel]])
-        return None if stop == len(t) else stop - 1
+        return None if not self.done else int(keep[0]) - 1
 
     def fail(self, cause: str, t: float, detail: str) -> None:
         """Record an event found outside the samples (e.g. ``integrator_failure``)."""
-        if not self.done:
-            self.event = Verdict(False, cause, float(t), self.n_seen, detail)
+        self._b.fail(0, cause, t, detail)
 
     def verdict(self) -> Verdict:
         """The verdict of the flight seen so far (call after the last update).
@@ -261,26 +399,7 @@ class Monitor:
         -------
         Verdict
         """
-        if self.event is not None:
-            return self.event
-        crit = self.criteria
-        complete = self._last_t >= self.t_end - 1e-9
-        if not complete or self._tail_t.size == 0:
-            return Verdict(
-                False, "not_settled", self._last_t, max(self.n_seen - 1, 0),
-                f"flight ended at t = {self._last_t:g} s before {self.t_end:g} s",
-            )  # fmt: skip
-        att_err = np.max(np.abs(wrap_angle(self._tail_att)), axis=0)
-        z_err = float(np.max(np.abs(self._tail_z)))
-        names = ("phi", "theta", "psi")
-        bad = [f"|{n} error| up to {e:.4g} rad" for n, e in zip(names, att_err, strict=True)
-               if e > crit.attitude_tol]  # fmt: skip
-        if z_err > crit.z_tol:
-            bad.append(f"|Z error| up to {z_err:.4g} m")
-        if bad:
-            detail = "; ".join(bad) + f" over the last {crit.settle_window:g} s"
-            return Verdict(False, "not_settled", self._last_t, self.n_seen - 1, detail)
-        return Verdict(True)
+        return self._b.verdict(0)
 
 
 def assess(
