@@ -189,6 +189,9 @@ class FLLoop:
                 try:
                     xk = np.asarray(self._cvodes_fn(m, dt, config)(x0=x, p=p)["xf"])
                 except RuntimeError as exc:
+                    if m > 1:  # localise the failure: retry this stretch in shorter chunks
+                        n_chunk = max(1, m // 8)
+                        continue
                     msg = str(exc).strip().splitlines()[-1][-160:]
                     mon.fail("integrator_failure", t[0], f"CVODES gave up after t = {t[0]:g} s: {msg}")
                     break
@@ -208,6 +211,9 @@ class FLLoop:
             ts.append(t[:keep])
             xs.append(x[None, :][:keep])
             outs.append(out[:keep])
+        if not ts:  # failed before the first sample was stored
+            out = np.asarray(self.closed_loop(x, p)[1]).ravel()[None, :]
+            ts, xs, outs = [np.array([done * dt])], [x[None, :]], [out]
         t_all, x_all, o_all = np.concatenate(ts), np.concatenate(xs), np.concatenate(outs)
         if record_every > 1:
             idx = np.unique(np.r_[np.arange(0, len(t_all), record_every), len(t_all) - 1])
