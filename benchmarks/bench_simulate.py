@@ -58,7 +58,7 @@ def main() -> None:
     err_rk4 = float(np.abs(rk4.x - ref.x).max())
 
     chosen = None
-    for tol in (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10):
+    for tol in 10.0 ** -np.arange(5.0, 10.01, 0.25):  # four tolerances per decade
         sol = simulate_scipy(GAIT_1, x0, 20.0, rtol=tol, atol=tol, t_eval=ref.t)
         err = float(np.abs(sol.y.T - ref.x).max())
         if err <= err_rk4:
@@ -70,8 +70,9 @@ def main() -> None:
     w_sp, c_sp, _ = timed(lambda: simulate_scipy(GAIT_1, x0, 20.0, rtol=tol, atol=tol, t_eval=ref.t),
                           max(3, args.repeat // 2))  # fmt: skip
     print(f"accuracy vs CVODES (1e-12), max abs state error: RK4 dt=0.01 {err_rk4:.2e}, "
-          f"SciPy RK45 rtol=atol={tol:g} {err_sp:.2e}")
-    print(f"baseline  scipy solve_ivp, one flight: median wall {w_sp * 1e3:8.2f} ms, cpu {c_sp * 1e3:8.2f} ms")
+          f"SciPy RK45 rtol=atol={tol:.3g} {err_sp:.2e}")
+    print(f"baseline  scipy solve_ivp, one flight: median wall {w_sp * 1e3:8.2f} ms, "
+          f"cpu {c_sp * 1e3:8.2f} ms")
 
     gaits = [GAIT_1] * args.batch
     for name, s in backends():

@@ -122,3 +122,25 @@ def test_law_is_cached_and_relative_degree_checked():
     fb = build_feedback(V)
     assert fb.control.name_in() == ["x", "ref", "alpha", "gains"]
     assert fb.control.name_out() == ["u", "det_delta", "cond_delta", "v"]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_trig_form_of_the_law_equals_the_angle_form(seed):
+    """control_trig (sines/cosines as states, read off W_R) == control_ft (angles)."""
+    import casadi as ca
+
+    from tiltcas.model import rotation_zyx, trig_from_rotation
+
+    rng = np.random.default_rng(100 + seed)
+    fb = build_feedback(V)
+    x, alpha = random_state(rng, attitude=1.2), rng.uniform(-1.0, 1.0, 4)
+    F, T = baseline.allocation_matrices(alpha, V)
+    ref, g = rng.normal(size=16), Gains((2, 3, 4), (5, 6, 7), (1, 2, 3), 10, 5, 10).as_vector()
+    R = ca.evalf(rotation_zyx(*x[0:3]))
+    trig = np.asarray(ca.evalf(trig_from_rotation(R))).ravel()
+    np.testing.assert_allclose(trig, [np.sin(x[0]), np.cos(x[0]), np.sin(x[1]), np.cos(x[1]),
+                                      np.sin(x[2]), np.cos(x[2])], atol=1e-15)  # fmt: skip
+    a = [np.asarray(o).ravel() for o in fb.control_ft(x, ref, F, T, g)]
+    b = [np.asarray(o).ravel() for o in fb.control_trig(x, trig, ref, F, T, g)]
+    for p, q in zip(a, b, strict=True):
+        np.testing.assert_allclose(q, p, rtol=1e-11, atol=1e-12 * max(1.0, np.abs(p).max()))

@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import casadi as ca
 
-from tiltcas.model import N_CTRL, build_model
+from tiltcas.model import N_CTRL, build_model, rotation_from_trig, signed_square, trig_rates
 from tiltcas.params import Vehicle
 
 __all__ = ["FeedbackLaw", "build_feedback", "output_indices", "condition_number_1"]
@@ -75,6 +75,10 @@ class FeedbackLaw:
     control_ft : casadi.Function
         ``fl_control_ft(x, ref, F, tau, gains)``: the same law with the allocation
         matrices F(alpha) (Eq. (3)) and tau(alpha) (Eq. (5)) as inputs.
+    control_trig : casadi.Function
+        ``fl_control_trig(x, trig, ref, F, tau, gains)``: the same law derived with
+        trig = (sin phi, cos phi, sin theta, cos theta, sin psi, cos psi) as extra states
+        of the controller model; equal to ``control_ft`` when trig is consistent with x.
     """
 
     vehicle: Vehicle
@@ -83,11 +87,40 @@ class FeedbackLaw:
     ydddot: ca.Function
     control: ca.Function
     control_ft: ca.Function
+    control_trig: ca.Function
 
 
 def _lie(expr: ca.SX, x: ca.SX, xdot: ca.SX) -> ca.SX:
     """Time derivative of ``expr(x)`` along ``x' = xdot``."""
     return ca.jtimes(expr, x, xdot)
+
+
+def _derive(x: ca.SX, xdot: ca.SX, u: ca.SX) -> tuple[ca.SX, ...]:
+    """Output y of Eq. (9), its derivatives along ``x' = xdot``, Delta and Ma (Eq. (12))."""
+    y = ca.vertcat(*[x[i] for i in output_indices])
+    y1 = _lie(y, x, xdot)
+    y2 = _lie(y1, x, xdot)
+    for order, expr in ((1, y1), (2, y2)):
+        if ca.depends_on(expr, u):
+            raise RuntimeError(f"y derivative of order {order} depends on U: relative degree < 3")
+    y3 = _lie(y2, x, xdot)
+    delta = ca.jacobian(y3, u)
+    ma = ca.substitute(y3, u, ca.DM.zeros(4))
+    if ca.depends_on(delta, u):
+        raise RuntimeError("the third derivative of y is not affine in U")
+    return y, y1, y2, y3, delta, ma
+
+
+def _law(y, y1, y2, delta, ma, ref: ca.SX, gains: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """U = Delta^-1 (v - Ma) with the PD of Eqs. (14), (15); det and cond of Delta."""
+    r0, r1, r2, r3 = ref[0:4], ref[4:8], ref[8:12], ref[12:16]
+    k1 = ca.vertcat(gains[0:3], gains[9])
+    k2 = ca.vertcat(gains[3:6], gains[10])
+    k3 = ca.vertcat(gains[6:9], gains[11])
+    v = r3 + k1 * (r2 - y2) + k2 * (r1 - y1) + k3 * (r0 - y)  # Eqs. (14), (15)
+    # One QR of Delta serves the command and the inverse (condition number).
+    sol = ca.solve(delta, ca.horzcat(v - ma, ca.DM.eye(4)))
+    return sol[:, 0], ca.det(delta), condition_number_1(delta, sol[:, 1:5]), v
 
 
 @lru_cache(maxsize=16)
@@ -113,41 +146,37 @@ def build_feedback(vehicle: Vehicle = Vehicle()) -> FeedbackLaw:
     x = ca.SX.sym("x", N_CTRL)
     u = ca.SX.sym("u", 4)
     alpha = ca.SX.sym("alpha", 4)
-    Fm = ca.SX.sym("F", 3, 4)
-    Tm = ca.SX.sym("tau", 3, 4)
-    # Derive on generic allocation matrices: the gait enters only through F and tau.
-    xdot = model.controller_model_ft(x, u, Fm, Tm)
-
-    y = ca.vertcat(*[x[i] for i in output_indices])
-    y1 = _lie(y, x, xdot)
-    y2 = _lie(y1, x, xdot)
-    for order, expr in ((1, y1), (2, y2)):
-        if ca.depends_on(expr, u):
-            raise RuntimeError(f"y derivative of order {order} depends on U: relative degree < 3")
-    y3 = _lie(y2, x, xdot)
-    delta = ca.jacobian(y3, u)
-    ma = ca.substitute(y3, u, ca.DM.zeros(4))
-    if ca.depends_on(delta, u):
-        raise RuntimeError("the third derivative of y is not affine in U")
-
+    Fm = ca.SX.sym("F", model.F.sparsity_out(0))  # structural zeros of Eq. (3)
+    Tm = ca.SX.sym("tau", model.tau.sparsity_out(0))  # and of Eq. (5)
     ref = ca.SX.sym("ref", 16)
     gains = ca.SX.sym("gains", 12)
-    r0, r1, r2, r3 = ref[0:4], ref[4:8], ref[8:12], ref[12:16]
-    k1 = ca.vertcat(gains[0:3], gains[9])
-    k2 = ca.vertcat(gains[3:6], gains[10])
-    k3 = ca.vertcat(gains[6:9], gains[11])
-    v = r3 + k1 * (r2 - y2) + k2 * (r1 - y1) + k3 * (r0 - y)  # Eqs. (14), (15)
-    # One QR of Delta serves the command and the inverse (condition number).
-    sol = ca.solve(delta, ca.horzcat(v - ma, ca.DM.eye(4)))
-    u_cmd = sol[:, 0]
-    cond = condition_number_1(delta, sol[:, 1:5])
+    # Derive on generic allocation matrices: the gait enters only through F and tau.
+    xdot = model.controller_model_ft(x, u, Fm, Tm)
+    y, y1, y2, y3, delta, ma = _derive(x, xdot, u)
+    u_cmd, det, cond, v = _law(y, y1, y2, delta, ma, ref, gains)
     control_ft = ca.Function(
-        "fl_control_ft",
-        [x, ref, Fm, Tm, gains],
-        [u_cmd, ca.det(delta), cond, v],
-        ["x", "ref", "F", "tau", "gains"],
-        ["u", "det_delta", "cond_delta", "v"],
-    )
+        "fl_control_ft", [x, ref, Fm, Tm, gains], [u_cmd, det, cond, v],
+        ["x", "ref", "F", "tau", "gains"], ["u", "det_delta", "cond_delta", "v"],
+    )  # fmt: skip
+
+    # The same derivation with the sines and cosines of the Euler angles as extra states
+    # (their rates by Eq. (8)): identical values, but a caller that has W_R can supply
+    # them without trigonometric calls (tiltcas.model.trig_from_rotation).
+    trig = ca.SX.sym("trig", 6)
+    xa = ca.vertcat(x, trig)
+    w = signed_square(x[12:16])
+    R = rotation_from_trig(trig)
+    inv_i = ca.diag(ca.DM([1.0 / i for i in vehicle.inertia]))
+    xa_dot = ca.vertcat(
+        x[9:12], x[6:9], ca.vertcat(0, 0, -vehicle.g) + R @ Fm @ w / vehicle.m,
+        inv_i @ Tm @ w, u, trig_rates(trig, x[9:12]),
+    )  # fmt: skip
+    ya, ya1, ya2, _, delta_a, ma_a = _derive(xa, xa_dot, u)
+    control_trig = ca.Function(
+        "fl_control_trig", [x, trig, ref, Fm, Tm, gains],
+        list(_law(ya, ya1, ya2, delta_a, ma_a, ref, gains)),
+        ["x", "trig", "ref", "F", "tau", "gains"], ["u", "det_delta", "cond_delta", "v"],
+    )  # fmt: skip
 
     # The same functions of alpha (Eqs. (3), (5) substituted).
     F_a, T_a = model.F(alpha), model.tau(alpha)
@@ -173,4 +202,4 @@ def build_feedback(vehicle: Vehicle = Vehicle()) -> FeedbackLaw:
         ["x", "ref", "alpha", "gains"],
         ["u", "det_delta", "cond_delta", "v"],
     )
-    return FeedbackLaw(vehicle, outputs, decoupling, ydddot, control, control_ft)
+    return FeedbackLaw(vehicle, outputs, decoupling, ydddot, control, control_ft, control_trig)

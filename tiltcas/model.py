@@ -42,6 +42,9 @@ __all__ = [
     "hat",
     "signed_square",
     "euler_zyx",
+    "rotation_from_trig",
+    "trig_from_rotation",
+    "trig_rates",
 ]
 
 #: Plant state names, units.
@@ -146,14 +149,57 @@ def rotation_zyx(phi: ca.SX, theta: ca.SX, psi: ca.SX) -> ca.SX:
     casadi.SX
         3x3 rotation matrix.
     """
-    sf, cf = ca.sin(phi), ca.cos(phi)
-    st, ct = ca.sin(theta), ca.cos(theta)
-    sp, cp = ca.sin(psi), ca.cos(psi)
+    trig = ca.vertcat(ca.sin(phi), ca.cos(phi), ca.sin(theta), ca.cos(theta), ca.sin(psi), ca.cos(psi))
+    return rotation_from_trig(trig)
+
+
+def rotation_from_trig(trig: ca.SX) -> ca.SX:
+    """W_R of Eq. (2) from the sines and cosines of the Euler angles.
+
+    Parameters
+    ----------
+    trig : casadi.SX
+        (sin phi, cos phi, sin theta, cos theta, sin psi, cos psi).
+
+    Returns
+    -------
+    casadi.SX
+        3x3 rotation matrix, polynomial in ``trig``.
+    """
+    sf, cf, st, ct, sp, cp = (trig[i] for i in range(6))
     return ca.vertcat(
         ca.horzcat(ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
         ca.horzcat(ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
         ca.horzcat(-st, sf * ct, cf * ct),
     )
+
+
+def trig_from_rotation(R: ca.SX) -> ca.SX:
+    """Sines and cosines of the Euler angles of R, without trigonometric calls.
+
+    For |theta| < pi/2: cos theta = sqrt(R32^2 + R33^2), sin theta = -R31,
+    sin phi = R32 / cos theta, cos phi = R33 / cos theta, sin psi = R21 / cos theta,
+    cos psi = R11 / cos theta. Equal to ``sin(euler_zyx(R))`` etc. for orthonormal R.
+
+    Parameters
+    ----------
+    R : casadi.SX
+        3x3 rotation matrix.
+
+    Returns
+    -------
+    casadi.SX
+        (sin phi, cos phi, sin theta, cos theta, sin psi, cos psi).
+    """
+    ct = ca.sqrt(R[2, 1] ** 2 + R[2, 2] ** 2)
+    return ca.vertcat(R[2, 1] / ct, R[2, 2] / ct, -R[2, 0], ct, R[1, 0] / ct, R[0, 0] / ct)
+
+
+def trig_rates(trig: ca.SX, omega: ca.SX) -> ca.SX:
+    """Time derivative of ``trig`` along Eq. (8), (phi, theta, psi)' = omega_B."""
+    sf, cf, st, ct, sp, cp = (trig[i] for i in range(6))
+    return ca.vertcat(cf * omega[0], -sf * omega[0], ct * omega[1], -st * omega[1],
+                      cp * omega[2], -sp * omega[2])  # fmt: skip
 
 
 def euler_zyx(R: ca.SX) -> ca.SX:
@@ -280,10 +326,11 @@ def build_model(vehicle: Vehicle = Vehicle()) -> Model:
     """
     alpha = ca.SX.sym("alpha", 4)
     u = ca.SX.sym("u", 4)
-    Fm = ca.SX.sym("F", 3, 4)
-    Tm = ca.SX.sym("tau", 3, 4)
-    F_alpha = thrust_matrix(alpha, vehicle)
-    T_alpha = torque_matrix(alpha, vehicle)
+    # Structural zeros of Eqs. (3) and (5) kept: the generic F and tau have 8 entries each.
+    F_alpha = ca.sparsify(thrust_matrix(alpha, vehicle))
+    T_alpha = ca.sparsify(torque_matrix(alpha, vehicle))
+    Fm = ca.SX.sym("F", F_alpha.sparsity())
+    Tm = ca.SX.sym("tau", T_alpha.sparsity())
 
     F = ca.Function("F", [alpha], [F_alpha], ["alpha"], ["F"])
     tau = ca.Function("tau", [alpha], [T_alpha], ["alpha"], ["tau"])

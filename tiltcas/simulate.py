@@ -26,7 +26,7 @@ import numpy as np
 from tiltcas.errors import ParameterError
 from tiltcas.feedback import build_feedback
 from tiltcas.gains import LoopAnalysis, analyse_gains
-from tiltcas.model import N_PLANT, build_model, plant_state
+from tiltcas.model import N_PLANT, build_model, plant_state, trig_from_rotation
 from tiltcas.params import (
     PAPER_INITIAL_SPEED,
     REQUIRED_SIGNS,
@@ -73,9 +73,10 @@ def paper_initial_state(speed: float = PAPER_INITIAL_SPEED) -> np.ndarray:
 def _euler_from_states(x: np.ndarray) -> np.ndarray:
     """(phi, theta, psi) from plant states (N, 22), as :func:`tiltcas.model.euler_zyx`."""
     r11, r21, r31, r32, r33 = x[:, 6], x[:, 7], x[:, 8], x[:, 11], x[:, 14]
-    phi = np.arctan2(r32, r33)
-    theta = np.arctan2(-r31, np.sqrt(r32**2 + r33**2))
-    psi = np.arctan2(r21, r11)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged state is judged, not fatal
+        phi = np.arctan2(r32, r33)
+        theta = np.arctan2(-r31, np.sqrt(r32**2 + r33**2))
+        psi = np.arctan2(r21, r11)
     return np.column_stack([phi, theta, psi])
 
 
@@ -231,20 +232,25 @@ class Simulator:
         t = ca.SX.sym("t")
         x = ca.SX.sym("x", N_PLANT)
         alpha = ca.SX.sym("alpha", 4)
-        alloc = ca.SX.sym("alloc", 24)  # [vec(F); vec(tau)]
+        sp_f, sp_t = self.model.F.sparsity_out(0), self.model.tau.sparsity_out(0)
+        nf, nt = sp_f.nnz(), sp_t.nnz()
+        alloc = ca.SX.sym("alloc", nf + nt)  # nonzeros of F(alpha), then of tau(alpha)
         gains = ca.SX.sym("gains", 12)
         offset = ca.SX.sym("offset", 4)
-        Fm, Tm = ca.reshape(alloc[0:12], 3, 4), ca.reshape(alloc[12:24], 3, 4)
+        Fm, Tm = ca.SX(sp_f, alloc[0:nf]), ca.SX(sp_t, alloc[nf : nf + nt])
         xc = self.model.measure(x)
         ref = self.reference.function(t, offset)
-        u, det, cond, _ = self.law.control_ft(xc, ref, Fm, Tm, gains)
+        # The sines and cosines of the measured Euler angles, read off W_R algebraically
+        # (no sin/cos of atan2): same values as control_ft, a third fewer transcendentals.
+        trig = trig_from_rotation(ca.reshape(x[6:15], 3, 3))
+        u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
         xdot = self.model.plant_ft(x, u, Fm, Tm)
         names = ["t", "x", "alloc", "gains", "offset"]
         cl_ft = ca.Function(
             "closed_loop_ft", [t, x, alloc, gains, offset], [xdot, ca.vertcat(u, det, cond)],
             names, ["xdot", "out"],
         )  # fmt: skip
-        alloc_a = ca.vertcat(ca.vec(self.model.F(alpha)), ca.vec(self.model.tau(alpha)))
+        alloc_a = ca.vertcat(self.model.F(alpha).nz[:], self.model.tau(alpha).nz[:])
         cl = ca.Function(
             "closed_loop", [t, x, alpha, gains, offset], cl_ft(t, x, alloc_a, gains, offset),
             ["t", "x", "alpha", "gains", "offset"], ["xdot", "out"],
@@ -252,14 +258,14 @@ class Simulator:
         return cl, cl_ft
 
     def allocation(self, gait: Sequence[float]) -> np.ndarray:
-        """The 24-vector [vec(F(alpha)); vec(tau(alpha))] of a gait (Eqs. (3), (5))."""
-        F = np.asarray(self.model.F(gait)).ravel(order="F")
-        T = np.asarray(self.model.tau(gait)).ravel(order="F")
+        """The structural nonzeros of F(alpha) and tau(alpha) of a gait (Eqs. (3), (5)), 16 values."""
+        F = np.asarray(self.model.F(gait).nonzeros())
+        T = np.asarray(self.model.tau(gait).nonzeros())
         return np.concatenate([F, T])
 
     def _build_rk4_step(self) -> ca.Function:
         z = ca.SX.sym("z", 1 + N_PLANT)  # [t; x]
-        alloc = ca.SX.sym("alloc", 24)
+        alloc = ca.SX.sym("alloc", self.closed_loop_ft.size1_in(2))
         gains = ca.SX.sym("gains", 12)
         offset = ca.SX.sym("offset", 4)
         h = ca.SX.sym("dt")
@@ -297,7 +303,7 @@ class Simulator:
         Returns
         -------
         casadi.Function
-            ``(z0[23 x B], alloc[24 x B], gains[12 x B], offset[4 x B], dt)`` to
+            ``(z0[23 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt)`` to
             ``(Z[23 x n B], OUT[6 x n B])``: per flight, the states after each step
             and the outputs (U, det, cond) at the start of each step.
         """
@@ -309,7 +315,7 @@ class Simulator:
         if key not in self._chunks:
             acc = self.step.mapaccum(f"rk4_acc_{n_steps}", n_steps)
             # Wrap so that the per-flight constants are single columns: mapping ``acc``
-            # directly would make CasADi repeat a (24 x B) input over the n steps.
+            # directly would make CasADi repeat a (16 x B) input over the n steps.
             args = [ca.MX.sym(name, self.step.size1_in(i))
                     for i, name in enumerate(self.step.name_in())]  # fmt: skip
             fn = ca.Function(

@@ -118,7 +118,7 @@ def event_masks(
     dict of str to ndarray of bool
         One array of the leading shape per cause, in the order of :data:`CAUSES`.
     """
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         signs = np.asarray(REQUIRED_SIGNS, dtype=float)
         abs_varpi = np.abs(varpi)
         return {
