@@ -21,7 +21,9 @@ from tiltcas.errors import TiltcasError
 __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: Command modules, in the order of ``tiltcas --help``.
-COMMANDS: tuple[str, ...] = ("simulate", "reproduce", "codegen", "conditions", "trim", "explore", "atlas")
+COMMANDS: tuple[str, ...] = (
+    "simulate", "reproduce", "codegen", "conditions", "trim", "explore", "atlas", "compare",
+)  # fmt: skip
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -6,4 +6,4 @@ repository's ``experiments/`` folder are thin command-line wrappers around them.
 """
 
 #: Stage modules, in the order of the paper.
-STAGES: tuple[str, ...] = ("derivation", "conditions", "flight_history", "admissible")
+STAGES: tuple[str, ...] = ("derivation", "conditions", "flight_history", "admissible", "overactuated")

@@ -117,7 +117,7 @@ class QPAllocator:
         if w.shape != (N_U,) or np.any(~np.isfinite(w)) or np.any(w <= 0):
             raise ParameterError("weights", w.tolist(), "8 finite positive weights")
         self.W = w
-        settings = {"verbose": False, "eps_abs": tol, "eps_rel": tol, "polish": True,
+        settings = {"verbose": False, "eps_abs": tol, "eps_rel": tol, "polishing": True,
                     "max_iter": 20000}  # fmt: skip
         n = N_U
         a_pat = sp.vstack([_dense_csc(self.n_y, n), sp.eye(n)], format="csc")
@@ -171,14 +171,14 @@ class QPAllocator:
             return None, "failed:non-finite Delta or v - b"
         ax = np.concatenate([np.concatenate([delta_s[:, j], [1.0]]) for j in range(N_U)])
         self._hard.update(Ax=ax, l=np.r_[rhs, lo], u=np.r_[rhs, hi])
-        res = self._hard.solve()
+        res = self._hard.solve(raise_error=False)
         hard = str(res.info.status)
         if hard == "solved" and np.all(np.isfinite(res.x)):
             return res.x * self.D, "solved"
         p = np.diag(self.W) + SOFT_PENALTY * delta_s.T @ delta_s
         self._soft.update(Px=p[self._triu[0], self._triu[1]][np.lexsort(self._triu)],
                           q=-SOFT_PENALTY * delta_s.T @ rhs, l=lo, u=hi)  # fmt: skip
-        res = self._soft.solve()
+        res = self._soft.solve(raise_error=False)
         soft = str(res.info.status)
         if soft == "solved" and np.all(np.isfinite(res.x)):
             return res.x * self.D, f"soft:{hard}"

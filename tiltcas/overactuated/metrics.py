@@ -14,6 +14,11 @@ overshoot of an output
     excursion of the opposite sign after t*: max(0, max_{t > t*} -sign(e*) e(t)), in
     the output's unit. For a start at rest on the reference (the paper's start) e* is
     the first deviation and the overshoot is how far the output swings back past zero;
+excursion of an output
+    how far |e| grows beyond its initial value: max(0, max_t |e(t)| - |e(0)|); for the
+    paper's start (e(0) = 0) it is the peak deviation, for a perturbed start the part of
+    an oscillation that exceeds the initial error (the overshoot above misses it when
+    the response keeps oscillating with growing amplitude);
 peak |alpha|, peak |d alpha/dt|
     over all rotors and samples (a peak faster than the sample spacing is missed:
     the peak tilt rate is a lower bound);
@@ -101,6 +106,8 @@ class FlightMetrics:
         Per output, rad or m.
     peak_error : dict of str to float
         max |e| per output.
+    excursion : dict of str to float
+        max(0, max |e| - |e(0)|) per output.
     max_abs_alpha, max_abs_alpha_dot, tilt_travel, control_effort : float
     verdict : str
         ``stable`` or ``unstable``.
@@ -119,6 +126,7 @@ class FlightMetrics:
     settling_time_abs: dict
     overshoot: dict
     peak_error: dict
+    excursion: dict
     max_abs_alpha: float
     max_abs_alpha_dot: float
     tilt_travel: float
@@ -182,6 +190,7 @@ def flight_metrics(
             settling_time=st, settling_time_abs=st_abs,
             overshoot={n: overshoot(e) for n, e in errors.items()},
             peak_error={n: float(np.nanmax(np.abs(e))) for n, e in errors.items()},
+            excursion={n: float(max(0.0, np.nanmax(np.abs(e)) - abs(e[0]))) for n, e in errors.items()},
             max_abs_alpha=float(np.nanmax(np.abs(flight.alpha))),
             max_abs_alpha_dot=float(np.nanmax(np.abs(flight.alpha_dot))),
             tilt_travel=travel, control_effort=effort,

@@ -119,6 +119,27 @@ class FLLoop:
             raise ParameterError("weights", w.tolist(), "8 finite positive allocation weights")
         return np.concatenate([r, gains.as_vector(), w])
 
+    def eigenvalues(self, x: Sequence[float], gains: OAGains | None = None) -> np.ndarray:
+        """Eigenvalues of the closed-loop Jacobian d xdot / d x at a state (stiffness check).
+
+        An explicit RK4 step h is stable on a mode lambda only if |h lambda| <~ 2.8.
+
+        Parameters
+        ----------
+        x : sequence of 26 float
+        gains : OAGains, optional
+
+        Returns
+        -------
+        ndarray of complex (26,)
+        """
+        if not hasattr(self, "_jac"):
+            xs = ca.SX.sym("x", N_X)
+            ps = ca.SX.sym("p", self.n_p)
+            self._jac = ca.Function("oa_fl_jac", [xs, ps], [ca.jacobian(self.closed_loop(xs, ps)[0], xs)])
+        p = self.parameters(OAGains() if gains is None else gains)
+        return np.linalg.eigvals(np.asarray(self._jac(np.asarray(x, float), p)))
+
     def _chunk(self, m: int) -> ca.Function:
         if m not in self._chunks:
             self._chunks[m] = self.step.mapaccum(f"oa_fl_rk4_chunk_{m}", m)

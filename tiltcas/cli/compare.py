@@ -1,0 +1,94 @@
+"""``tiltcas compare``: the Section 6.3 comparison of the gait FL and the eight-input controllers."""
+
+from __future__ import annotations
+
+import argparse
+
+from tiltcas.cli.common import positive_float, print_json
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``compare`` command."""
+    from tiltcas.overactuated.compare import CONTROLLERS, DEFAULT_CONTROLLERS, STARTS
+    from tiltcas.overactuated.config import AUTHORS_DURATION, NMPCConfig
+
+    n = NMPCConfig()
+    p = sub.add_parser(
+        "compare",
+        help="fly the gait FL and the eight-input controllers on the same task (Section 6.3)",
+        description="Attitude-altitude regulation from the start of Section 5.3 and a perturbed "
+        "attitude; every flight with RK4 and CVODES, judged by the one stability criterion. "
+        "Controllers: " + "; ".join(f"{k}: {v}" for k, v in CONTROLLERS.items()),
+    )
+    p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), default=list(DEFAULT_CONTROLLERS),
+                   metavar="NAME", help="controllers to fly (default: " + " ".join(DEFAULT_CONTROLLERS) + ")")
+    p.add_argument("--starts", nargs="+", choices=STARTS, default=list(STARTS),
+                   help="initial conditions (default: both)")
+    p.add_argument("--integrators", nargs="+", choices=("rk4", "cvodes"), default=["rk4", "cvodes"],
+                   help="integrators (default: both)")
+    p.add_argument("--duration", type=positive_float, default=AUTHORS_DURATION, metavar="T",
+                   help=f"flight time, s (default: {AUTHORS_DURATION:g}, the authors')")
+    p.add_argument("--horizon", type=int, default=n.horizon, metavar="N",
+                   help=f"NMPC shooting intervals (default: {n.horizon})")
+    p.add_argument("--sample-time", type=positive_float, default=n.sample_time, metavar="TS",
+                   help=f"NMPC sample time, s (default: {n.sample_time:g})")
+    p.add_argument("--compiled", action="store_true",
+                   help="compile the NMPC derivatives to C (needs a compiler; cached)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.set_defaults(func=run)  # fmt: skip
+
+
+def _row(m) -> dict:
+    out = {
+        "controller": m.controller,
+        "start": m.start,
+        "integrator": m.integrator,
+        "settling_time": m.settling_time,
+        "settling_time_abs": m.settling_time_abs,
+        "overshoot": m.overshoot,
+        "peak_error": m.peak_error,
+        "excursion": m.excursion,
+        "max_abs_alpha": m.max_abs_alpha,
+        "max_abs_alpha_dot": m.max_abs_alpha_dot,
+        "tilt_travel": m.tilt_travel,
+        "control_effort": m.control_effort,
+        "verdict": m.verdict,
+        "cause": m.cause,
+        "t_fail": m.t_fail,
+        "t_end": m.t_end,
+        "n_faults": m.n_faults,
+    }
+    if m.solve_ms is not None:
+        out["solve_ms"] = m.solve_ms
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``tiltcas compare``."""
+    from dataclasses import replace
+
+    from tiltcas.errors import ParameterError
+    from tiltcas.overactuated.compare import Comparison
+    from tiltcas.overactuated.config import NMPCConfig
+
+    if args.horizon < 1:
+        raise ParameterError("horizon", args.horizon, "an integer >= 1")
+    conf = replace(NMPCConfig(), horizon=args.horizon, sample_time=args.sample_time)
+    runs = Comparison(nmpc_config=conf, compiled=args.compiled).run(
+        args.controllers, args.starts, args.integrators, args.duration
+    )
+    rows = [_row(r.metrics) for r in runs]
+    if args.json:
+        print_json({"duration": args.duration, "runs": rows})
+        return 0
+    for m in (r.metrics for r in runs):
+        st = m.settling_time["all"]
+        extra = "" if not m.solve_ms or "median" not in m.solve_ms else \
+            f", solve {m.solve_ms['median']:.2f} ms median / {m.solve_ms['max']:.2f} max"
+        print(f"{m.start:9s} {m.controller:24s} {m.integrator:6s} {m.verdict:8s}"
+              f"{'' if m.cause is None else ' (' + m.cause + ')'}: settling "
+              f"{'-' if st is None else f'{st:.3g} s'}, max|alpha| {m.max_abs_alpha:.3g} rad, "
+              f"max|alpha-dot| {m.max_abs_alpha_dot:.3g} rad/s, travel {m.tilt_travel:.3g} rad{extra}")
+    return 0
