@@ -23,8 +23,9 @@ Solvers (:attr:`NMPCConfig.solver`):
     the same SQP, one iteration per sample (real-time iteration), warm-started from
     the shifted previous solution; the first sample is solved to convergence.
 
-Faults: a solve whose status is not accepted, or whose first input is not finite,
-is reported (``Command.ok = False`` with the status) and the command falls back to
+Faults: a solve whose status is not accepted, whose primal residual exceeds
+:data:`FEASIBILITY_TOL` (an infeasible QP inside ``sqpmethod`` only shows there), or whose
+solution is not finite, is reported (``Command.ok = False`` with the status) and the command falls back to
 the next input of the last accepted plan (shifted); :class:`~.simulate.SampledLoop`
 stops the flight with ``solver_failure`` after ``MAX_FALLBACKS`` failures in a row.
 """
@@ -43,7 +44,7 @@ from tiltcas.overactuated.model import N_U, N_X, build_oa_model
 from tiltcas.overactuated.simulate import Command
 from tiltcas.params import REQUIRED_SIGNS, Vehicle
 
-__all__ = ["NMPC", "ACCEPTED_STATUS"]
+__all__ = ["NMPC", "ACCEPTED_STATUS", "FEASIBILITY_TOL"]
 
 #: Solver statuses accepted as a usable solution, per solver setting.
 ACCEPTED_STATUS: dict[str, tuple[str, ...]] = {
@@ -51,6 +52,12 @@ ACCEPTED_STATUS: dict[str, tuple[str, ...]] = {
     "sqp": ("Solve_Succeeded",),
     "rti": ("Solve_Succeeded", "Maximum_Iterations_Exceeded"),
 }
+
+#: Largest primal residual (shooting defects and bound violations, scaled units) of an
+#: accepted solution. The solver status alone does not reveal an infeasible QP inside
+#: ``sqpmethod`` (it then reports the iteration limit); RTI returns a one-step iterate whose
+#: defects are of second order in the step, hence its looser bound.
+FEASIBILITY_TOL: dict[str, float] = {"ipopt": 1e-6, "sqp": 1e-5, "rti": 1e-2}
 
 
 @dataclass
@@ -211,6 +218,7 @@ class NMPC:
                 opts_full = dict(opts, max_iter=c.max_iter)
                 self._first = ca.nlpsol("nmpc_rti_init", "sqpmethod", nlp, opts_full)
         self._lbg = np.zeros(self.n_g)
+        self._g = ca.Function("nmpc_g", [w, x0], [g])
 
     # ------------------------------------------------------------------ running
     def reset(self) -> None:
@@ -281,7 +289,11 @@ class NMPC:
         if sol is not None:
             wv = np.asarray(sol["x"]).ravel()
             u = wv[self._idx_u0] * self.u_scale
-            ok = status in accepted and np.all(np.isfinite(wv))
+            residual = self.primal_residual(wv, xs)
+            ok = status in accepted and np.isfinite(residual) and \
+                residual <= FEASIBILITY_TOL[self.config.solver]
+            if status in accepted and not ok:
+                status = f"{status} (primal residual {residual:.3g})"
         else:
             ok, u = False, None
         if ok:
@@ -289,6 +301,13 @@ class NMPC:
                                used=1)  # fmt: skip
             return Command(u, True, status, ms)
         return Command(self._fallback(), False, status, ms)
+
+    def primal_residual(self, wv: np.ndarray, xs: np.ndarray) -> float:
+        """Largest shooting defect or bound violation of a solution (scaled units)."""
+        with np.errstate(invalid="ignore"):
+            g = np.abs(np.asarray(self._g(wv, xs)).ravel())
+            bound = np.maximum(self.lbw - wv, wv - self.ubw)
+            return float(max(np.max(g), np.max(bound), 0.0)) if np.all(np.isfinite(wv)) else np.inf
 
     def solve_once(self, x: np.ndarray) -> tuple[np.ndarray, str, np.ndarray]:
         """Solve from a cold start at ``x`` (for tests): (first input, status, trajectory).

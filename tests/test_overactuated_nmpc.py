@@ -1,0 +1,158 @@
+"""NMPC (ipopt vs sqpmethod+OSQP vs RTI), sampled loop faults, comparison runs and the CLI."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tiltcas.cli import main
+from tiltcas.overactuated.compare import Comparison, _oa_x0
+from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
+from tiltcas.overactuated.model import N_X, build_oa_model
+from tiltcas.overactuated.nmpc import NMPC
+from tiltcas.overactuated.simulate import MAX_FALLBACKS, SOLVER_FAILURE, Command, SampledLoop
+from tiltcas.params import SimulationConfig
+
+#: Named tolerances of this file.
+TOL = {
+    "ipopt_vs_sqp_u": 2e-3,  # first input, relative to its largest entry (Ipopt tol 1e-8, OSQP 1e-4)
+    "dynamics": 1e-6,  # multiple-shooting defects of the returned trajectory (scaled units)
+    # rad, authors' FL, 0.3 s: RK4 does not resolve the stiff first steps (|lambda| ~ 1e12)
+    "rk4_vs_cvodes_attitude": 1e-4,
+}
+
+SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
+
+
+@pytest.fixture(scope="module")
+def x0():
+    return _oa_x0("perturbed")
+
+
+def test_ipopt_and_gauss_newton_sqp_agree(x0):
+    """Two solvers of the same NLP: exact-Hessian Ipopt and Gauss-Newton SQP with OSQP."""
+    u_ip, st_ip, traj_ip = NMPC(config=replace(SMALL, solver="ipopt")).solve_once(x0)
+    u_sq, st_sq, traj_sq = NMPC(config=replace(SMALL, solver="sqp", qp_tol=1e-7)).solve_once(x0)
+    assert st_ip == "Solve_Succeeded" and st_sq == "Solve_Succeeded"
+    scale = np.r_[np.full(4, np.abs(u_ip[:4]).max()), np.full(4, np.abs(u_ip[4:]).max())]
+    np.testing.assert_allclose(u_sq / scale, u_ip / scale, atol=TOL["ipopt_vs_sqp_u"])
+    # the predicted trajectory satisfies the RK4 shooting equations and the bounds
+    mpc = NMPC(config=replace(SMALL, solver="ipopt"))
+    phi = mpc._scaled_dynamics()
+    nb = N_X + 8
+    w = mpc._plan.w if mpc._plan is not None else None
+    mpc.solve_once(x0)
+    w = mpc._plan.w
+    for k in range(SMALL.horizon):
+        xk, uk = w[k * nb : k * nb + N_X], w[k * nb + N_X : (k + 1) * nb]
+        defect = np.asarray(phi(xk, uk)).ravel() - w[(k + 1) * nb : (k + 1) * nb + N_X]
+        assert np.abs(defect).max() < TOL["dynamics"]
+    lim = SMALL.limits
+    assert np.all(np.abs(traj_ip[1:, 22:26]) <= lim.alpha_max + 1e-6)
+    signs = np.array([-1, 1, -1, 1])
+    assert np.all(signs * traj_ip[1:, 18:22] >= lim.varpi_min**2 * (1 - 1e-6))
+    np.testing.assert_allclose(traj_ip[0], x0, rtol=1e-9, atol=1e-9)
+
+
+def test_rti_iterations_converge_to_the_sqp_solution(x0):
+    """Repeated RTI steps at a fixed state are SQP iterations: they reach the converged solution."""
+    conf = replace(SMALL, qp_tol=1e-7)
+    u_sq, _, _ = NMPC(config=replace(conf, solver="sqp")).solve_once(x0)
+    rti = NMPC(config=replace(conf, solver="rti", max_iter=1))  # first solve: one iteration too
+    rti.reset()
+    first = rti.command(0.0, x0).u
+    for _ in range(15):
+        rti._plan.used = 0
+        # warm start from the unshifted plan: same state, so no shift
+        plan = rti._plan
+        sol = rti.solver(x0=plan.w, lam_x0=plan.lam_x, lam_g0=plan.lam_g, p=x0 / rti.x_scale,
+                         lbx=rti.lbw, ubx=rti.ubw, lbg=0, ubg=0)  # fmt: skip
+        plan.w, plan.lam_x, plan.lam_g = (np.asarray(sol[k]).ravel() for k in ("x", "lam_x", "lam_g"))
+    u_rti = plan.w[N_X : N_X + 8] * rti.u_scale
+    scale = np.r_[np.full(4, np.abs(u_sq[:4]).max()), np.full(4, np.abs(u_sq[4:]).max())]
+    np.testing.assert_allclose(u_rti / scale, u_sq / scale, atol=1e-3)
+    assert np.abs((first - u_sq) / scale).max() > 1e-3  # one iteration alone is not converged
+
+
+class _NaNController:
+    sample_time = 0.01
+
+    def reset(self):
+        self.k = 0
+
+    def command(self, t, x):
+        self.k += 1
+        if self.k == 1:
+            return Command(np.zeros(8), True, "ok", 0.0)
+        return Command(np.zeros(8), False, "nan in solve", 0.0)  # fallback given
+
+
+def test_sampled_loop_bridges_then_stops_on_solver_failure(x0):
+    f = SampledLoop().run(_NaNController(), x0, SimulationConfig(duration=0.2, dt=1e-3), name="stub")
+    assert f.verdict.cause == SOLVER_FAILURE
+    assert [x["action"] for x in f.faults] == ["fallback"] * MAX_FALLBACKS + ["stop"]
+    assert f.faults[0]["step"] == 1 and f.faults[0]["status"] == "nan in solve"
+    assert f.verdict.t_fail == pytest.approx((MAX_FALLBACKS + 1) * 0.01)
+
+
+def test_infeasible_nmpc_reports_status_and_stops(x0):
+    """A propeller-speed bound out of reach in one sample: the first QP is infeasible."""
+    lim = AllocationLimits(varpi_min=340.0, w_rate_max=1e4)  # w must jump from 9e4 to 1.16e5
+    mpc = NMPC(config=replace(SMALL, solver="rti", limits=lim))
+    f = SampledLoop().run(mpc, x0, SimulationConfig(duration=0.1, dt=1e-3), name="nmpc")
+    assert f.verdict.cause == SOLVER_FAILURE
+    assert f.faults[0]["step"] == 0 and f.faults[0]["action"] == "stop"
+    assert "Solve_Succeeded" not in f.faults[0]["status"]
+    assert len(f.t) == 1  # nothing was flown on garbage
+
+
+def test_nmpc_closed_loop_keeps_its_bounds(x0):
+    conf = replace(SMALL, solver="rti")
+    f = SampledLoop().run(NMPC(config=conf), x0, SimulationConfig(duration=0.4, dt=1e-3), name="nmpc")
+    lim = conf.limits
+    assert f.verdict.cause in (None, "not_settled")
+    assert np.abs(f.alpha_dot).max() <= lim.alpha_rate_max * (1 + 1e-3)
+    assert np.abs(f.alpha).max() <= lim.alpha_max + 1e-3
+    assert np.abs(f.attitude[-1]).max() < np.abs(f.attitude[0]).max()  # regulating
+    assert f.solve_ms.size == 20 and not f.faults
+
+
+@pytest.mark.slow
+def test_authors_fl_rk4_and_cvodes_agree_on_the_outputs(x0):
+    cmp = Comparison()
+    rk = cmp.fly("oafl", "perturbed", "rk4", 0.3)
+    cv = cmp.fly("oafl", "perturbed", "cvodes", 0.3)
+    n = min(len(rk.t), len(cv.t))
+    np.testing.assert_allclose(rk.attitude[:n], cv.attitude[:n], atol=TOL["rk4_vs_cvodes_attitude"])
+    # the tilt angles agree to the stiff transient's resolution only (see docs/overactuated.md)
+    assert np.abs(rk.alpha[-1] - cv.alpha[-1]).max() < 2e-2
+
+
+def test_paper_start_never_tilts_the_authors_fl():
+    """Symmetric start: the pinv commands no tilt rate (exactly, in exact-symmetry arithmetic)."""
+    f = Comparison().fly("oafl", "paper", "rk4", 0.05)
+    assert np.abs(f.alpha).max() < 1e-12 and np.abs(f.alpha_dot).max() < 1e-9
+    # and the model used is the eight-input one
+    assert build_oa_model().plant.size1_in(0) == N_X
+
+
+def test_cli_compare_json(capsys):
+    rc = main(["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--integrators", "rk4",
+               "--duration", "0.1", "--json"])  # fmt: skip
+    assert rc == 0
+    data = json.loads(capsys.readouterr().out)
+    assert [r["controller"] for r in data["runs"]] == ["gait1", "oafl"]
+    for r in data["runs"]:
+        keys = ("settling_time", "overshoot", "max_abs_alpha", "max_abs_alpha_dot", "tilt_travel", "verdict")
+        assert all(k in r for k in keys)
+    assert data["runs"][0]["max_abs_alpha_dot"] == 0.0  # a gait does not tilt
+
+
+def test_cli_compare_bad_input(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["compare", "--duration", "0"])
+    assert exc.value.code == 2
+    assert main(["compare", "--horizon", "0", "--controllers", "oafl", "--duration", "0.1"]) == 2
