@@ -133,7 +133,7 @@ def _speed_claim(runs: list[Run], duration: float) -> Claim:
                          f"Z {wo['Z']:.2g} vs {wg['Z']:.2g} m")  # fmt: skip
     gg = _get(runs, "oafl_attalt_gait_gains", "perturbed", "cvodes")
     why = ("The speed comes from the gains, not from the four extra inputs: the authors' loops are "
-           "Hurwitz with dominant poles near -1.25+-0.76j (position) and -1.0+-1.6j (attitude), "
+           "Hurwitz with dominant poles near -1.25+-0.72j (position) and -1.0+-1.6j (attitude), "
            "the gait gains give marginal attitude loops (s+1)(s^2+1) and a slow altitude pair; the "
            "eight-input FL on the gait outputs with the gait gains "
            + (f"is {gg.metrics.verdict} ({gg.metrics.cause}) like the gait FL." if gg else "was not flown."))

@@ -5,7 +5,8 @@ Definitions (all on the stored samples, spaced ``config.dt``):
 settling time of an output
     the earliest time after which |e(t)| <= band for every later sample, with e the
     output error (attitude errors wrapped to (-pi, pi]) and band = 5 % of the peak
-    |e| (:data:`SETTLING_FRACTION`; 0 when the output never moves); None when the
+    |e| (:data:`SETTLING_FRACTION`), at least :data:`SETTLING_FLOOR` (1e-6 rad or m, so
+    that round-off of an output that never moves is not timed); None when the
     output has not settled by the end of the flight or the flight stopped on an event.
     ``settling_time_abs`` uses instead the settling tolerance of the stability
     criterion (``attitude_tol`` rad, ``z_tol`` m), which a small excursion never leaves;
@@ -40,10 +41,13 @@ from tiltcas.overactuated.flight import OAFlight
 from tiltcas.params import StabilityCriteria
 from tiltcas.stability import wrap_angle
 
-__all__ = ["FlightMetrics", "flight_metrics", "settling_time", "overshoot", "OUTPUTS", "SETTLING_FRACTION"]
+__all__ = ["FlightMetrics", "flight_metrics", "settling_time", "overshoot", "OUTPUTS", "SETTLING_FRACTION",
+           "SETTLING_FLOOR"]
 
 #: Settling band as a fraction of the peak error.
 SETTLING_FRACTION: float = 0.05
+#: Smallest settling band, rad or m: errors below it are round-off, not a response.
+SETTLING_FLOOR: float = 1.0e-6
 
 #: Outputs of the common task (attitude-altitude of Section 5.3).
 OUTPUTS: tuple[str, ...] = ("phi", "theta", "psi", "Z")
@@ -176,8 +180,8 @@ def flight_metrics(
     st_abs: dict[str, float | None] = {}
     for name, e in errors.items():
         peak = float(np.nanmax(np.abs(e)))
-        band = SETTLING_FRACTION * peak
-        st[name] = None if failed_event else (float(t[0]) if peak == 0.0 else settling_time(t, e, band))
+        band = max(SETTLING_FRACTION * peak, SETTLING_FLOOR)
+        st[name] = None if failed_event else settling_time(t, e, band)
         st_abs[name] = None if failed_event else settling_time(t, e, tols[name])
     for d in (st, st_abs):
         d["all"] = None if any(d[n] is None for n in OUTPUTS) else max(d[n] for n in OUTPUTS)
