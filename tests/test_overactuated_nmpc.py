@@ -43,7 +43,6 @@ def test_ipopt_and_gauss_newton_sqp_agree(x0):
     mpc = NMPC(config=replace(SMALL, solver="ipopt"))
     phi = mpc._scaled_dynamics()
     nb = N_X + 8
-    w = mpc._plan.w if mpc._plan is not None else None
     mpc.solve_once(x0)
     w = mpc._plan.w
     for k in range(SMALL.horizon):
@@ -65,9 +64,7 @@ def test_rti_iterations_converge_to_the_sqp_solution(x0):
     rti.reset()
     first = rti.command(0.0, x0).u
     for _ in range(15):
-        rti._plan.used = 0
-        # warm start from the unshifted plan: same state, so no shift
-        plan = rti._plan
+        plan = rti._plan  # warm start from the unshifted plan: same state, no shift
         sol = rti.solver(x0=plan.w, lam_x0=plan.lam_x, lam_g0=plan.lam_g, p=x0 / rti.x_scale,
                          lbx=rti.lbw, ubx=rti.ubw, lbg=0, ubg=0)  # fmt: skip
         plan.w, plan.lam_x, plan.lam_g = (np.asarray(sol[k]).ravel() for k in ("x", "lam_x", "lam_g"))

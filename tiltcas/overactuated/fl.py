@@ -35,7 +35,7 @@ from functools import lru_cache
 import casadi as ca
 
 from tiltcas.feedback import condition_number_1
-from tiltcas.overactuated.model import N_U, N_X, N_XE, OMEGA, POS, ROT, VEL, build_oa_model
+from tiltcas.overactuated.model import N_U, N_X, N_XE, OMEGA, POS, ROT, build_oa_model
 from tiltcas.params import Vehicle
 
 __all__ = ["OUTPUT_CHOICES", "OUTPUT_NAMES", "OAFeedback", "build_oa_feedback", "vee", "attitude_error"]
@@ -182,7 +182,6 @@ def build_oa_feedback(
         y3 = _lie(y2, xc, xdot)
         k_index = (1, 1, 1, 0)
         x_ctrl = model.to_euler(x)
-    _ = VEL  # layout documented in the model module
     n_y = y.numel()
     delta = ca.jacobian(y3, u)
     b = ca.substitute(y3, u, ca.DM.zeros(N_U))

@@ -22,7 +22,6 @@ NMPC inverts nothing and reports 1.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -399,9 +398,3 @@ class SampledLoop:
             sample_time=ts_ctrl, solve_ms=np.asarray(solve_ms), faults=faults,
         )  # fmt: skip
 
-
-def timed(fn: Callable, *args, **kw):
-    """Call ``fn`` and return (result, wall time in ms)."""
-    t0 = time.perf_counter()
-    r = fn(*args, **kw)
-    return r, 1e3 * (time.perf_counter() - t0)
