@@ -35,7 +35,9 @@ from tiltcas.families import FAMILIES, REGION_22, TRIANGLE_62, Case, all_cases
 from tiltcas.gait import (
     AtlasCase,
     Exploration,
+    Outcome,
     SweepConfig,
+    TriangleCheck,
     atlas,
     check_triangle,
     exploration_covers_triangle,
@@ -52,12 +54,15 @@ __all__ = [
 #: Diagnostic attitude gains (not the paper's): (s + 1)^3 on each axis.
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 
-#: (name, start, gains) of the configurations compared with the paper.
-CONFIGURATIONS: tuple[tuple[str, str, Gains], ...] = (
-    ("paper", "paper", Gains()),
-    ("paper-hurwitz", "paper", HURWITZ),
-    ("trim", "trim", Gains()),
-    ("trim-hurwitz", "trim", HURWITZ),
+#: (name, start, gains, duration) of the configurations compared with the paper; a duration
+#: of None is the stage's ``duration`` (20 s). ``paper-hurwitz-40s`` is a sensitivity check
+#: of the settling test (the paper does not state its flight time), not a tuning.
+CONFIGURATIONS: tuple[tuple[str, str, Gains, float | None], ...] = (
+    ("paper", "paper", Gains(), None),
+    ("paper-hurwitz", "paper", HURWITZ, None),
+    ("paper-hurwitz-40s", "paper", HURWITZ, 40.0),
+    ("trim", "trim", Gains(), None),
+    ("trim-hurwitz", "trim", HURWITZ, None),
 )
 
 #: Colour of each cell by verdict / cause.
@@ -73,28 +78,27 @@ def configurations(duration: float = 20.0) -> list[tuple[str, SweepConfig]]:
     """The configurations of :data:`CONFIGURATIONS` whose start the simulator knows."""
     from tiltcas.simulate import START_KINDS
 
-    sim = SimulationConfig(duration=duration)
-    return [(name, SweepConfig(start=start, gains=gains, simulation=sim))
-            for name, start, gains in CONFIGURATIONS if start in START_KINDS]  # fmt: skip
+    return [(name, SweepConfig(start=start, gains=gains, simulation=SimulationConfig(duration=d or duration)))
+            for name, start, gains, d in CONFIGURATIONS if start in START_KINDS]  # fmt: skip
 
 
 # --------------------------------------------------------------------------- overlays
-def _singular_curves(case: Case, window: tuple[float, float]) -> list[np.ndarray]:
+def _singular_curves(case: Case, window: tuple[float, float], n: int = 241) -> list[np.ndarray]:
     """Zero curves of Condition (19) for the case, if :mod:`tiltcas.regions` provides them."""
     try:
         from tiltcas.regions import case_slice_of, zero_curves
     except ImportError:
         return []
-    return zero_curves(case_slice_of(case), window, n=241)
+    return zero_curves(case_slice_of(case), window, n=n)
 
 
-def _trim_margin(case: Case, window: tuple[float, float]):
+def _trim_margin(case: Case, window: tuple[float, float], n: int = 161):
     """Trim margin over the window from :mod:`tiltcas.trim` (its zero level is the boundary)."""
     try:
         from tiltcas.trim import trim_region
     except ImportError:
         return None
-    return trim_region(case, n=161, window=window)
+    return trim_region(case, n=n, window=window)
 
 
 # --------------------------------------------------------------------------- figures
@@ -114,6 +118,7 @@ def _grid_image(result: AtlasCase) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 def atlas_figure(
     results: Sequence[AtlasCase], path: str | Path, title: str,
     explorations: Sequence[Exploration] = (), formats: Sequence[str] = ("png", "pdf"),
+    overlay_points: int = 161,
 ) -> list[Path]:  # fmt: skip
     """One figure, a panel per case: each grid gait coloured by verdict or cause (Figs. 20-23).
 
@@ -133,6 +138,8 @@ def atlas_figure(
         End points to mark (matched to the panels by case).
     formats : sequence of str
         File formats.
+    overlay_points : int
+        Grid points per axis of the singular curves and the trim boundary.
 
     Returns
     -------
@@ -156,9 +163,9 @@ def atlas_figure(
         ax.pcolormesh(x, y, np.ma.masked_invalid(img), cmap=cmap, vmin=-0.5, vmax=len(names) - 0.5)
         used.update(res.causes)
         window = (float(min(x[0], y[0])), float(max(x[-1], y[-1])))
-        for curve in _singular_curves(res.case, window):
+        for curve in _singular_curves(res.case, window, int(1.5 * overlay_points)):
             ax.plot(curve[:, 0], curve[:, 1], "k-", lw=1.0)
-        trim = _trim_margin(res.case, window)
+        trim = _trim_margin(res.case, window, overlay_points)
         if trim is not None and np.nanmin(trim.margin) < 0 < np.nanmax(trim.margin):
             ax.contour(trim.alpha2, trim.alpha4, trim.margin, levels=[0.0], colors="c", linewidths=1.4)
         for tri, style in ((REGION_22, "k--"), (TRIANGLE_62, "b-")):
@@ -210,34 +217,63 @@ def _fmt(a: float | None) -> str:
     return "none" if a is None else f"{a:+.2f}"
 
 
-def _why(checks, explorations: Sequence[Exploration]) -> str:
+def _examples(outcomes: Sequence[tuple[str, Outcome]]) -> list[str]:
+    """One example (case label, gait, time, detail) per distinct failure reason."""
+    seen: dict[str, str] = {}
+    for label, o in outcomes:
+        if o.stable or o.reason in seen:
+            continue
+        when = "" if o.t_fail is None else f" at t = {o.t_fail:.2f} s"
+        seen[o.reason] = (f"**{o.reason}** e.g. {label}, (alpha2, alpha4) = ({o.gait[1]:g}, {o.gait[3]:g})"
+                          f"{when}: {o.detail[:160]}")  # fmt: skip
+    return list(seen.values())
+
+
+def _trim_caveat(checks: Sequence[TriangleCheck]) -> str:
+    """What a trim start means for the verdicts, with the evidence of the failing case."""
+    bad = [c for c in checks if not c.contains and c.nearest_failure is not None]
+    text = ("; caveat: from the trim every flight starts at its gait's closed-loop equilibrium, so this "
+            "checks where a hover trim with varpi_1,3 < 0, varpi_2,4 > 0 exists (and is held), not "
+            "convergence from a disturbed start")  # fmt: skip
+    for c in bad[:2]:
+        text += f"; {c.case.label}: {c.nearest_failure.detail.split('expected ')[-1][:180]}"
+    return text
+
+
+def _why(config: SweepConfig, checks: Sequence[TriangleCheck], explorations: Sequence[Exploration]) -> str:
+    """Why our atlas differs from Section 6.2, from the configuration and the recorded causes."""
     causes: Counter = Counter()
     for c in checks:
         causes.update(c.causes)
     top = ", ".join(f"{k} x{v}" for k, v in causes.most_common(4))
     first = Counter(e.first_unstable.reason for e in explorations if e.first_unstable is not None)
-    return (f"Unstable gaits inside the triangle fail by: {top or 'none'}. The first unstable gait "
-            f"along Eqs. (23)-(25) fails by: "
-            + ", ".join(f"{k} x{v}" for k, v in first.most_common(4)) + ".")  # fmt: skip
-
-
-def _gain_note(gains: Gains) -> str:
-    if gains == Gains():
-        return ("With the paper's gains the attitude error loops are (s + 1)(s^2 + 1), only marginally "
-                "stable: any initial angular acceleration (tilted rotors at the paper's equal "
-                "|varpi| = 300 rad/s) leaves an undamped 1 rad/s oscillation, which the settling test "
-                "rejects (not_settled) or which grows on the plant through the Euler-rate approximation "
-                "of Eq. (8) until a propeller speed crosses zero (sign_change) or the attitude reaches "
-                "pi/2.")  # fmt: skip
-    return ("With Hurwitz attitude gains the loops are asymptotically stable; the failures left are "
-            "those of the nonlinear plant under the gait (a propeller speed driven through zero, "
-            "divergence of the speeds, or an attitude that does not settle within the flight).")
+    if config.start == "trim":
+        note = ("From the hover trim every flight starts at the closed-loop equilibrium of its gait, so a "
+                "gait with a feasible trim holds it; the cells that fail have no trim with the sign pattern "
+                "varpi_1,3 < 0, varpi_2,4 > 0 (start_failed).")  # fmt: skip
+    elif config.gains == Gains():
+        note = ("With the paper's gains the attitude error loops are (s + 1)(s^2 + 1), only marginally "
+                "stable: the initial angular acceleration of a tilted gait at the paper's equal "
+                "|varpi| = 300 rad/s leaves an undamped 1 rad/s oscillation (not_settled, mostly in psi), "
+                "which on the plant grows through the Euler-rate approximation of Eq. (8) until a "
+                "propeller speed crosses zero (sign_change) or the attitude reaches pi/2 (attitude_limit).")
+    else:
+        k = config.gains.loops()["Z"]
+        slow = min((p for p in np.roots([1.0, *k])), key=lambda p: -p.real)
+        slow_z = (f", so after {config.simulation.duration:g} s |Z error| can still exceed z_tol = "
+                  f"{config.criteria.z_tol:g} m (not_settled)") if "not_settled" in causes | first else ""
+        note = (f"With Hurwitz attitude gains the attitude loops converge. The altitude loop is slow (poles "
+                f"{slow.real:.2f} +- {abs(slow.imag):.2f}j for K_PZ = {k}){slow_z}. Away from the origin "
+                "propeller speeds are driven through zero or diverge and attitudes reach pi/2.")
+    return (f"{note} Unstable gaits inside the triangle fail by: {top or 'none'}; the first unstable gait "
+            "along Eqs. (23)-(25) by: " + ", ".join(f"{k} x{v}" for k, v in first.most_common(4)) + ".")
 
 
 def run(
     out: str | Path = "out", quick: bool = False, executor: str = "processes", workers: int | None = None,
-    duration: float = 20.0, resolution: float | None = None, explore_resolution: float | None = None,
-    margin: float = 0.1, progress: bool = True, names: Sequence[str] | None = None,
+    duration: float = 20.0, resolution: float | None = None, compare_resolution: float | None = None,
+    explore_resolution: float | None = None, margin: float = 0.1, progress: bool = True,
+    names: Sequence[str] | None = None,
 ) -> StageResult:  # fmt: skip
     """Explorations, atlases, Figs. 20-23 and the Section 6.2 claim per configuration.
 
@@ -252,9 +288,12 @@ def run(
     workers : int, optional
         Processes (default: all cores).
     duration : float
-        Flight time, s.
+        Flight time of the configurations that do not fix their own, s.
     resolution : float, optional
-        Atlas grid step (default 0.05 rad; quick 0.25).
+        Atlas grid step of the paper's configuration, Figs. 20-23 proper (default 0.05 rad;
+        quick 0.25).
+    compare_resolution : float, optional
+        Atlas grid step of the other configurations (default 0.1 rad; quick 0.25).
     explore_resolution : float, optional
         Exploration step (default 0.01 rad; quick 0.05).
     margin : float
@@ -271,14 +310,19 @@ def run(
     t0 = time.perf_counter()
     out = Path(out)
     res = StageResult("admissible", "Section 6.2: admissible gaits (Figs. 20-23) and the triangle claim")
-    atlas_res = resolution or (0.25 if quick else 0.05)
+    paper_res = resolution or (0.25 if quick else 0.05)
+    other_res = compare_resolution or (0.25 if quick else 0.1)
     expl_res = explore_resolution or (0.05 if quick else 0.01)
     cases = all_cases()
     lines = [
-        f"Atlas: every gait of a {atlas_res:g} rad grid within {margin:g} rad of region (22), "
-        f"{duration:g} s flights, one stability criterion (docs/stability.md). Exploration: Eq. (26) "
-        f"along Eqs. (23)-(25) at {expl_res:g} rad (coarse pass + bisection). Cells coloured by "
-        "verdict or cause; blue: the Section 6.2 triangle; dashed: region (22).", "",
+        f"Atlas: every gait of a grid within {margin:g} rad of region (22) ({paper_res:g} rad for the "
+        f"paper's configuration, {other_res:g} rad for the others), one stability criterion "
+        f"(docs/stability.md). Exploration: Eq. (26) along Eqs. (23)-(25) at {expl_res:g} rad (coarse pass "
+        "+ bisection, equal to the plain scan: tests/test_gait.py). Cells coloured by verdict or cause; "
+        "blue: the Section 6.2 triangle; dashed: region (22); black: Condition (19) = 0; cyan: trim "
+        "feasibility boundary. Configurations: paper or trim start, paper gains or the Hurwitz "
+        "diagnostic set (3, 3, 1) (poles (s + 1)^3), and a 40 s flight as a check of the settling test.",
+        "",
     ]  # fmt: skip
     summary: dict[str, dict] = {}
     store = ResultStore(out / "store" / "admissible.sqlite")
@@ -287,6 +331,7 @@ def run(
         for name, config in configurations(duration):
             if names and name not in names:
                 continue
+            atlas_res = paper_res if name == "paper" else other_res
             tc = time.perf_counter()
             runner = Runner(config, ex, store, progress=progress, desc=f"admissible {name}")
             try:
@@ -305,23 +350,23 @@ def run(
                 title = (f"Fig. {num}: admissible (alpha2, alpha4), {fam.name} family (alpha1 = "
                          f"{fam.ratio:g} alpha3) - configuration {name}: {config.label}")  # fmt: skip
                 res.figures += atlas_figure(part, out / f"fig{num}_admissible_{fam.name}{suffix}", title,
-                                            expl)  # fmt: skip
+                                            expl, overlay_points=81 if quick else 161)  # fmt: skip
             res.data.append(write_atlas_csv(out / "data" / f"fig20_23_atlas_{name}.csv", grid))
             agree = [c for c in checks if c.agrees]
             differ = [c for c in checks if not c.agrees]
             covers = {c: exploration_covers_triangle(by_case[c]) for c in cases}
             summary[name] = {
-                "config": config.to_dict(), "config_key": runner.key, "seconds": secs,
-                "explore_seconds": t_expl, "simulations": runner.describe(),
+                "config": config.to_dict(), "config_key": runner.key, "resolution": atlas_res,
+                "seconds": secs, "explore_seconds": t_expl, "simulations": runner.describe(),
                 "cases": [{"label": c.case.label, **c.to_dict(), "exploration_covers": covers[c.case],
                            "explorations": [e.to_dict() for e in by_case[c.case]]} for c in checks],
             }  # fmt: skip
             lines += [
                 f"### Configuration `{name}`: {config.label}", "",
-                f"{runner.computed} flights simulated, {runner.reused} from the store, {secs:.1f} s "
-                f"(exploration {t_expl:.1f} s). Our atlas agrees with Section 6.2 on {len(agree)} of "
-                f"{len(checks)} cases.", "",
-                "| case | alpha2M (23) | (24) | (25) | first failure along (23)/(24)/(25) | triangle "
+                f"Atlas at {atlas_res:g} rad. {runner.computed} flights simulated, {runner.reused} from the "
+                f"store, {secs:.1f} s (exploration {t_expl:.1f} s). Our atlas agrees with Section 6.2 on "
+                f"{len(agree)} of {len(checks)} cases.", "",
+                "| case | alpha2M (23) | (24) | (25) | first failure along (23) / (24) / (25) | triangle "
                 "stable | contains | paper | agrees | causes in the triangle |",
                 "|---|---|---|---|---|---|---|---|---|---|",
             ]  # fmt: skip
@@ -334,19 +379,25 @@ def run(
                     f"{'yes' if c.agrees else '**no**'} | "
                     + ", ".join(f"{k} x{v}" for k, v in list(c.causes.items())[:3]) + " |"
                 )  # fmt: skip
-            lines.append("")
+            failures = [(e.case.label + f" along Eq. ({e.direction.name})", e.first_unstable)
+                        for e in expl if e.first_unstable is not None]  # fmt: skip
+            failures += [(c.case.label + " in the triangle", c.nearest_failure)
+                         for c in checks if c.nearest_failure is not None]  # fmt: skip
+            lines += ["", "What fails, one example per cause (cause and detail of the verdict):", ""]
+            lines += [f"- {x}" for x in _examples(failures)] + [""]
+            ours = (f"{sum(c.contains for c in checks)}/20 cases stable on the whole triangle; agrees on "
+                    f"{len(agree)}/20" + (f"; differs on {', '.join(c.case.label for c in differ)}"
+                                          if differ else "")
+                    + f"; exploration (Eq. 26) reaches all three vertices for {sum(covers.values())}/20 cases"
+                    + (_trim_caveat(checks) if config.start == "trim" else ""))  # fmt: skip
             res.claims.append(Claim(
                 claim="All 20 cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
                       "(-1.3, 1.3), (1.3, -1.3), (1, 1)",
                 source="Section 6.2, Figs. 20-23",
-                ours=(f"{sum(c.contains for c in checks)}/20 cases stable on the whole triangle; agrees on "
-                      f"{len(agree)}/20" + (f"; differs on {', '.join(c.case.label for c in differ)}"
-                                            if differ else "")
-                      + f"; exploration (Eq. 26) reaches all three vertices for "
-                      f"{sum(covers.values())}/20 cases"),
+                ours=ours,
                 config=f"{name}: {config.label}, atlas {atlas_res:g} rad, exploration {expl_res:g} rad",
                 verdict="reproduced" if not differ else "differs",
-                reason="" if not differ else _gain_note(config.gains) + " " + _why(differ, expl),
+                reason="" if not differ else _why(config, differ, expl),
             ))  # fmt: skip
     finally:
         ex.close()
