@@ -236,7 +236,8 @@ def _trim_caveat(checks: Sequence[TriangleCheck]) -> str:
             "checks where a hover trim with varpi_1,3 < 0, varpi_2,4 > 0 exists (and is held), not "
             "convergence from a disturbed start")  # fmt: skip
     for c in bad[:2]:
-        text += f"; {c.case.label}: {c.nearest_failure.detail.split('expected ')[-1][:180]}"
+        example = c.nearest_failure.detail.split(": gait ")[-1][:170]
+        text += f"; {c.case.label} has no such trim, e.g. gait {example}"
     return text
 
 
