@@ -26,7 +26,12 @@ plugins:
 nav:
   - Getting started: index.md
   - Theory: theory.md
+  - Invertibility conditions: conditions.md
   - Stability criterion: stability.md
+  - Gait sweeps: sweeps.md
+  - Over-actuated comparison: overactuated.md
+  - Code generation: codegen.md
+  - Reproduction report: reproduction.md
   - Errata: errata.md
   - CLI reference: cli.md
   - Python API: api.md

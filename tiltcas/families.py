@@ -51,7 +51,8 @@ class Family:
 
     def cases(self) -> list[Case]:
         """The five (alpha1, alpha3) cases of this family."""
-        return [Case(self.name, a1, a1 / self.ratio) for a1 in self.alpha1_values]
+        # "+ 0.0" turns the -0.0 of 0 / (negative ratio) into 0.0 (labels, store keys).
+        return [Case(self.name, a1, a1 / self.ratio + 0.0) for a1 in self.alpha1_values]
 
 
 @dataclass(frozen=True)
