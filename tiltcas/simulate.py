@@ -18,18 +18,14 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
 from tiltcas.feedback import build_feedback
-from tiltcas.gains import LoopAnalysis, analyse_gains
-from tiltcas.model import N_PLANT, build_model, plant_state, trig_from_rotation
+from tiltcas.model import N_PLANT, build_model, trig_from_rotation
 from tiltcas.params import (
-    PAPER_INITIAL_SPEED,
-    REQUIRED_SIGNS,
     Gains,
     SimulationConfig,
     StabilityCriteria,
@@ -37,7 +33,9 @@ from tiltcas.params import (
     as_gait,
 )
 from tiltcas.reference import Reference
+from tiltcas.results import FlightResult
 from tiltcas.stability import BatchMonitor, Monitor, Verdict
+from tiltcas.starts import START_KINDS, initial_state, paper_initial_state
 
 __all__ = [
     "FlightResult",
@@ -45,29 +43,12 @@ __all__ = [
     "paper_initial_state",
     "simulate",
     "simulate_controller_model",
+    # re-exported from tiltcas.starts and tiltcas.results for convenience
     "initial_state",
+    "START_KINDS",
 ]
 
 N_OUT = 6  # u (4), det, cond
-
-
-def paper_initial_state(speed: float = PAPER_INITIAL_SPEED) -> np.ndarray:
-    """Initial plant state of Section 5.3.
-
-    Zero attitude, body rates, position and velocity; |varpi_i| = ``speed`` with
-    varpi_1,3 < 0 and varpi_2,4 > 0.
-
-    Parameters
-    ----------
-    speed : float
-        Magnitude of each propeller speed, rad/s.
-
-    Returns
-    -------
-    numpy.ndarray
-        The 22-entry plant state.
-    """
-    return np.array(plant_state(tuple(s * speed for s in REQUIRED_SIGNS)))
 
 
 def _euler_from_states(x: np.ndarray) -> np.ndarray:
@@ -78,116 +59,6 @@ def _euler_from_states(x: np.ndarray) -> np.ndarray:
         theta = np.arctan2(-r31, np.sqrt(r32**2 + r33**2))
         psi = np.arctan2(r21, r11)
     return np.column_stack([phi, theta, psi])
-
-
-@dataclass(frozen=True)
-class FlightResult:
-    """Time series and verdict of one closed-loop flight.
-
-    The series stop at the sample of the first stability event (included).
-
-    Attributes
-    ----------
-    gait : tuple of 4 float
-        Tilt angles, rad.
-    t : ndarray (N,)
-        Sample times, s.
-    x : ndarray (N, 22)
-        Plant states (layout of :data:`tiltcas.model.PLANT_STATES`).
-    attitude : ndarray (N, 3)
-        (phi, theta, psi) extracted from W_R, rad.
-    z : ndarray (N,)
-        Altitude Z, m.
-    varpi : ndarray (N, 4)
-        Propeller speeds, rad/s.
-    u : ndarray (N, 4)
-        Command U = d varpi / dt, rad/s^2.
-    det_delta, cond_delta : ndarray (N,)
-        Determinant and 1-norm condition number of Delta at the samples.
-    reference : ndarray (N, 4)
-        y_r at the samples.
-    verdict : Verdict
-        Outcome of the stability criterion (on every integration sample, even when
-        the stored series is decimated).
-    max_abs_attitude : ndarray (3,)
-        Largest |phi|, |theta|, |psi| up to the event, rad.
-    min_abs_varpi : ndarray (4,)
-        Smallest |varpi_i| up to the event, rad/s.
-    sign_change : bool
-        Whether some varpi_i left the required sign pattern.
-    gains : Gains
-    config : SimulationConfig
-    criteria : StabilityCriteria
-    reference_name : str
-    """
-
-    gait: tuple[float, float, float, float]
-    t: np.ndarray
-    x: np.ndarray
-    attitude: np.ndarray
-    z: np.ndarray
-    varpi: np.ndarray
-    u: np.ndarray
-    det_delta: np.ndarray
-    cond_delta: np.ndarray
-    reference: np.ndarray
-    verdict: Verdict
-    max_abs_attitude: np.ndarray
-    min_abs_varpi: np.ndarray
-    sign_change: bool
-    gains: Gains = field(default_factory=Gains)
-    config: SimulationConfig = field(default_factory=SimulationConfig)
-    criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
-    reference_name: str = "constant"
-
-    @property
-    def stable(self) -> bool:
-        """Shortcut for ``verdict.stable``."""
-        return self.verdict.stable
-
-    def gain_analysis(self) -> dict[str, LoopAnalysis]:
-        """Poles and verdict of each error loop for the gains of this flight."""
-        return analyse_gains(self.gains)
-
-    def to_dict(self) -> dict:
-        """JSON-ready summary (the contract of ``tiltcas simulate --json``).
-
-        Returns
-        -------
-        dict
-            Keys ``gait``, ``verdict``, ``cause``, ``detail``, ``t_fail``, ``final``,
-            ``max_abs_attitude``, ``min_abs_varpi``, ``sign_change``, ``gain_analysis``,
-            ``integrator``, ``dt``, ``duration``, ``t_end``, ``min_det_delta``,
-            ``max_cond_delta``.
-        """
-        final = {
-            "phi": float(self.attitude[-1, 0]),
-            "theta": float(self.attitude[-1, 1]),
-            "psi": float(self.attitude[-1, 2]),
-            "Z": float(self.z[-1]),
-        }
-        with np.errstate(invalid="ignore"):
-            finite_det = np.abs(self.det_delta[np.isfinite(self.det_delta)])
-            finite_cond = self.cond_delta[np.isfinite(self.cond_delta)]
-        return {
-            "gait": list(self.gait),
-            "verdict": self.verdict.label,
-            "cause": self.verdict.cause,
-            "detail": self.verdict.detail,
-            "t_fail": self.verdict.t_fail,
-            "final": final,
-            "max_abs_attitude": dict(zip(("phi", "theta", "psi"),
-                                         map(float, self.max_abs_attitude), strict=True)),
-            "min_abs_varpi": [float(v) for v in self.min_abs_varpi],
-            "sign_change": bool(self.sign_change),
-            "gain_analysis": {k: a.to_dict() for k, a in self.gain_analysis().items()},
-            "integrator": self.config.integrator,
-            "dt": self.config.dt,
-            "duration": self.config.duration,
-            "t_end": float(self.t[-1]),
-            "min_abs_det_delta": float(finite_det.min()) if finite_det.size else None,
-            "max_cond_delta": float(finite_cond.max()) if finite_cond.size else None,
-        }  # fmt: skip
 
 
 class Simulator:
@@ -638,42 +509,6 @@ def simulate(
     if key not in _DEFAULT:
         _DEFAULT[key] = Simulator(vehicle, None, criteria)
     return _DEFAULT[key].run(gait, gains, x0, config)
-
-
-#: Names of the initial conditions :func:`initial_state` knows.
-START_KINDS: tuple[str, ...] = ("paper", "trim")
-
-
-def initial_state(kind: str, gait: Sequence[float], vehicle: Vehicle = Vehicle()) -> np.ndarray:
-    """Initial plant state by name.
-
-    Parameters
-    ----------
-    kind : str
-        ``"paper"``: Section 5.3 (zero attitude, rates, position, velocity;
-        |varpi| = 300 rad/s with the required signs).
-    gait : sequence of 4 float
-        The gait (used by starts that depend on it).
-    vehicle : Vehicle
-        Physical parameters.
-
-    Returns
-    -------
-    numpy.ndarray
-        22-entry plant state.
-
-    Raises
-    ------
-    ParameterError
-        If ``kind`` is unknown.
-    """
-    if kind == "paper":
-        return paper_initial_state()
-    if kind == "trim":  # level hover trim of the gait (tiltcas.trim), zero rates
-        from tiltcas.trim import trim_state
-
-        return trim_state(gait, vehicle)
-    raise ParameterError("start", kind, "one of " + ", ".join(START_KINDS))
 
 
 def simulate_controller_model(
