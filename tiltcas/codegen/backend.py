@@ -1,0 +1,132 @@
+"""Compiled backend of the simulator: the RK4 step and chunk as loaded C libraries.
+
+Used by :class:`tiltcas.simulate.Simulator` with ``backend="compiled"``; the libraries
+are built and cached by :func:`tiltcas.codegen.builder.build`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.codegen.builder import CompilerOptions, build
+from tiltcas.codegen.functions import chunk_function, with_cse
+from tiltcas.errors import CodegenError, ParameterError
+
+__all__ = ["NumpyCaller", "compiled_step", "compiled_chunk"]
+
+#: Default of ``options`` (frozen, so one shared instance is safe, as ``build``'s own default).
+_DEFAULT_OPTIONS = CompilerOptions()
+
+
+class NumpyCaller:
+    """Call a CasADi Function on NumPy arrays without DM conversions (``Function.buffer``).
+
+    Inputs are broadcast like CasADi does (a single column to all columns, a scalar to
+    every entry); outputs are fresh Fortran-ordered arrays of the output shapes.
+    Returning NumPy directly saves the DM to NumPy conversion, which costs more than the
+    compiled arithmetic for a long chunk.
+
+    Parameters
+    ----------
+    function : casadi.Function
+        Any Function with dense inputs and outputs.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self._in = [(function.size1_in(i), function.size2_in(i)) for i in range(function.n_in())]
+        self._out = [(function.size1_out(i), function.size2_out(i)) for i in range(function.n_out())]
+
+    def __repr__(self) -> str:
+        return f"NumpyCaller({self.function})"
+
+    def _arg(self, i: int, value: object) -> np.ndarray:
+        n1, n2 = self._in[i]
+        a = np.asarray(value, dtype=float)
+        if a.size == n1 * n2:
+            return np.asfortranarray(a.reshape((n1, n2), order="F"))
+        if a.size == 1:
+            return np.full((n1, n2), float(a.ravel()[0]), order="F")
+        if a.size == n1:
+            return np.asfortranarray(np.repeat(a.reshape(n1, 1), n2, axis=1))
+        raise ParameterError(f"{self.function.name()}.{self.function.name_in(i)}", a.shape,
+                             f"{n1} x {n2} entries (or {n1} x 1, or a scalar)")  # fmt: skip
+
+    def __call__(self, *args: object) -> tuple[np.ndarray, ...]:
+        """Evaluate; returns one array per output."""
+        if len(args) != len(self._in):
+            raise ParameterError("args", len(args), f"{len(self._in)} inputs")
+        ins = [self._arg(i, a) for i, a in enumerate(args)]
+        outs = [np.empty(shape, order="F") for shape in self._out]
+        buf, evaluate = self.function.buffer()
+        for i, a in enumerate(ins):
+            buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
+        for i, a in enumerate(outs):
+            buf.set_res(i, memoryview(a.reshape(-1, order="F")))
+        evaluate()
+        if buf.ret() != 0:
+            raise CodegenError(f"{self.function.name()} returned error status {buf.ret()}")
+        return tuple(outs)
+
+
+def compiled_step(
+    step: ca.Function,
+    options: CompilerOptions = _DEFAULT_OPTIONS,
+    build_dir: Path | str | None = None,
+) -> ca.Function:
+    """One closed-loop RK4 step as its own generated, compiled and loaded library.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        The SX ``rk4_step(z[23], alloc[24], gains[12], offset[4], dt) -> (z_next, out[6])``
+        of :class:`tiltcas.simulate.Simulator` (plant Eqs. (1)-(7) under Eqs. (13)-(15)).
+    options : CompilerOptions
+    build_dir : path, optional
+
+    Returns
+    -------
+    casadi.Function
+        ``tiltcas_rk4_step`` loaded with :func:`casadi.external`, same signature.
+    """
+    fn = with_cse(step, "tiltcas_rk4_step")
+    return build([fn], "tiltcas_rk4_step", options, build_dir).load(fn.name())
+
+
+def compiled_chunk(
+    step: ca.Function,
+    n_steps: int,
+    batch: int = 1,
+    threads: int = 1,
+    options: CompilerOptions = _DEFAULT_OPTIONS,
+    build_dir: Path | str | None = None,
+) -> NumpyCaller:
+    """The compiled counterpart of :meth:`tiltcas.simulate.Simulator.chunk_function`.
+
+    The whole chunk (``n_steps`` RK4 steps of the closed loop, loop included) is
+    generated in C and compiled once per ``(formulation, n_steps, flags)``; the batch is
+    a CasADi ``map`` over threads of the loaded library.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        The SX ``rk4_step`` of the simulator (its formulation is hashed).
+    n_steps, batch, threads : int
+        Steps per call, flights per call, threads of the ``map``.
+    options : CompilerOptions
+    build_dir : path, optional
+
+    Returns
+    -------
+    NumpyCaller
+        ``(z0[23 x B], alloc[24 x B], gains[12 x B], offset[4 x B], dt) -> (Z[23 x n B],
+        OUT[6 x n B])`` as NumPy arrays, the layout of the SX chunk function.
+    """
+    chunk = chunk_function(step, n_steps)
+    ext = build([chunk], chunk.name(), options, build_dir).load(chunk.name())
+    if batch > 1:
+        ext = ext.map(batch, "thread", threads) if threads > 1 else ext.map(batch)
+    return NumpyCaller(ext)

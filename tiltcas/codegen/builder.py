@@ -1,0 +1,343 @@
+"""Shared libraries of CasADi Functions: generate, compile, cache by digest, load.
+
+The pipeline runs one way::
+
+    named casadi.Functions (CSE on)
+      -> digest (serialized Functions + compiler identity + flags + casadi version)
+      -> cache hit?  <build_dir>/<name>-<digest16>/  -> load
+      -> else generate C with casadi.CodeGenerator into a fresh temporary directory,
+         compile with an argument list (never a shell string), rename the directory
+         into place atomically, load with casadi.external
+      -> check that the loaded library carries the digest it was built for.
+
+The build directory is one absolute directory (:func:`default_build_dir`,
+``$TILTCAS_BUILD_DIR`` or the user cache dir). See ``docs/codegen.md``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+
+from tiltcas.codegen.templates import DIGEST_DECLARATION, DIGEST_FUNCTION
+from tiltcas.errors import (
+    ArtifactMismatchError,
+    CodegenError,
+    CompileError,
+    CompilerNotFoundError,
+    ParameterError,
+)
+
+__all__ = [
+    "BUILD_DIR_ENV",
+    "DEFAULT_FLAGS",
+    "CODEGEN_REVISION",
+    "CompilerOptions",
+    "Artifact",
+    "default_build_dir",
+    "find_compiler",
+    "formulation_digest",
+    "build",
+]
+
+#: Environment variable naming the build (cache) directory of compiled artifacts.
+BUILD_DIR_ENV = "TILTCAS_BUILD_DIR"
+#: Default compiler flags (the issue's -O3 -fPIC -shared).
+DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-fPIC", "-shared")
+#: Bump when the generated layout or templates change: part of every digest.
+CODEGEN_REVISION = 1
+#: How to get a C compiler (ends every message about a missing one).
+INSTALL_HINT = (
+    "install a C compiler (Debian/Ubuntu: apt-get install gcc make; Fedora: dnf install gcc "
+    "make; macOS: xcode-select --install) or point $CC at one"
+)
+
+
+def default_build_dir() -> Path:
+    """Absolute directory of the compiled-artifact cache.
+
+    ``$TILTCAS_BUILD_DIR`` if set (made absolute against the working directory), else
+    ``$XDG_CACHE_HOME/tiltcas/codegen``, else ``~/.cache/tiltcas/codegen``. Nothing in
+    it belongs in git; deleting it only costs a rebuild.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    env = os.environ.get(BUILD_DIR_ENV)
+    if env:
+        return Path(env).expanduser().resolve()
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return (Path(cache).expanduser() / "tiltcas" / "codegen").resolve()
+
+
+def find_compiler(cc: str | None = None) -> str:
+    """Absolute path of the C compiler: ``cc`` if given, else ``$CC``, else ``cc``, ``gcc``, ``clang``.
+
+    A compiler named explicitly (argument or ``$CC``) must exist: there is no silent
+    fallback to another one.
+
+    Parameters
+    ----------
+    cc : str, optional
+        A compiler name or path.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    CompilerNotFoundError
+        If none is found on PATH.
+    """
+    env = os.environ.get("CC")
+    candidates = [cc] if cc else [env] if env else ["cc", "gcc", "clang"]
+    for name in candidates:
+        path = shutil.which(name)
+        if path:
+            return path
+    raise CompilerNotFoundError(f"no C compiler found (tried {', '.join(candidates)}); {INSTALL_HINT}")
+
+
+@lru_cache(maxsize=8)
+def _compiler_identity(path: str) -> str:
+    """First line of ``<cc> --version`` (part of the digest)."""
+    try:
+        run = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=30)
+    except OSError as exc:
+        raise CompilerNotFoundError(f"cannot run the C compiler {path}: {exc}; {INSTALL_HINT}") from None
+    return (run.stdout.strip().splitlines() or [path])[0]
+
+
+@dataclass(frozen=True)
+class CompilerOptions:
+    """How shared libraries are compiled.
+
+    Attributes
+    ----------
+    cc : str, optional
+        Compiler name or path (default: ``$CC``, then ``cc``, ``gcc``, ``clang``).
+    flags : tuple of str
+        Compiler flags, default ``-O3 -fPIC -shared``. Part of the cache digest.
+    libs : tuple of str
+        Libraries linked after the source, default ``-lm``.
+    """
+
+    cc: str | None = None
+    flags: tuple[str, ...] = DEFAULT_FLAGS
+    libs: tuple[str, ...] = ("-lm",)
+
+    def __post_init__(self) -> None:
+        for name in ("flags", "libs"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                raise ParameterError(name, value, "a tuple of strings, one argument each")
+            object.__setattr__(self, name, tuple(value))
+        if self.cc is not None and not isinstance(self.cc, str):
+            raise ParameterError("cc", self.cc, "a compiler name or path")
+
+
+def formulation_digest(functions: Sequence[ca.Function], options: CompilerOptions) -> str:
+    """SHA-256 of everything the compiled library depends on.
+
+    The serialized Functions (expression graphs, names, sparsities), the compiler path
+    and ``--version`` line, the flags and libraries, the CasADi version and
+    :data:`CODEGEN_REVISION`. Two formulations with the same digest build the same code.
+
+    Parameters
+    ----------
+    functions : sequence of casadi.Function
+    options : CompilerOptions
+
+    Returns
+    -------
+    str
+        64 hex digits.
+    """
+    cc = find_compiler(options.cc)
+    h = hashlib.sha256()
+    header = {
+        "revision": CODEGEN_REVISION, "casadi": ca.__version__, "cc": cc,
+        "cc_version": _compiler_identity(cc), "flags": list(options.flags), "libs": list(options.libs),
+    }  # fmt: skip
+    h.update(json.dumps(header, sort_keys=True).encode())
+    for fn in functions:
+        h.update(fn.name().encode() + b"\0" + fn.serialize().encode() + b"\0")
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """A compiled shared library in the build directory.
+
+    Attributes
+    ----------
+    name : str
+        Base name (``<name>.c``, ``<name>.h``, ``lib<name>.so``).
+    directory : pathlib.Path
+        ``<build_dir>/<name>-<digest[:16]>``.
+    digest : str
+        :func:`formulation_digest` of the functions and options it was built from.
+    functions : tuple of str
+        Names of the CasADi Functions in the library.
+    cached : bool
+        Whether this call found it in the cache (no generation, no compilation).
+    """
+
+    name: str
+    directory: Path
+    digest: str
+    functions: tuple[str, ...]
+    cached: bool
+
+    @property
+    def source(self) -> Path:
+        """The generated C file."""
+        return self.directory / f"{self.name}.c"
+
+    @property
+    def library(self) -> Path:
+        """The shared library."""
+        return self.directory / f"lib{self.name}.so"
+
+    def embedded_digest(self) -> str:
+        """The digest compiled into the library (``<name>_tiltcas_digest()``), read with ctypes."""
+        lib = ctypes.CDLL(str(self.library))
+        fn = getattr(lib, f"{self.name}_tiltcas_digest")
+        fn.restype = ctypes.c_char_p
+        return fn().decode()
+
+    def load(self, function: str | None = None) -> ca.Function:
+        """Load one Function with :func:`casadi.external`, after checking the embedded digest.
+
+        Parameters
+        ----------
+        function : str, optional
+            Function name (default: the first one of the library).
+
+        Returns
+        -------
+        casadi.Function
+
+        Raises
+        ------
+        ArtifactMismatchError
+            If the library carries another digest than this artifact's.
+        """
+        fname = function or self.functions[0]
+        if fname not in self.functions:
+            raise ParameterError("function", fname, "one of " + ", ".join(self.functions))
+        found = self.embedded_digest()
+        if found != self.digest:
+            raise ArtifactMismatchError(
+                f"{self.library} was built for digest {found[:16]}, expected {self.digest[:16]}; "
+                f"delete {self.directory} to rebuild"
+            )
+        return ca.external(fname, str(self.library))
+
+
+def _generate(functions: Sequence[ca.Function], name: str, directory: Path, digest: str) -> None:
+    """Write ``<name>.c`` and ``<name>.h`` with CasADi's CodeGenerator, digest symbol appended."""
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
+    for fn in functions:
+        cg.add(fn)
+    cg.generate(str(directory) + os.sep)
+    with open(directory / f"{name}.c", "a", encoding="utf-8") as f:
+        f.write(DIGEST_FUNCTION.format(name=name, digest=digest))
+    with open(directory / f"{name}.h", "a", encoding="utf-8") as f:
+        f.write(DIGEST_DECLARATION.format(name=name))
+
+
+def _run(command: list[str], cwd: Path | None = None, timeout: float = 600.0) -> None:
+    """Run an argument list; raise :class:`CompileError` with its stderr on failure."""
+    try:
+        run = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    except FileNotFoundError:
+        raise CompilerNotFoundError(f"cannot run {command[0]!r}: not found; {INSTALL_HINT}") from None
+    except subprocess.TimeoutExpired:
+        raise CompileError(command, -1, f"timed out after {timeout:g} s") from None
+    if run.returncode != 0:
+        raise CompileError(command, run.returncode, run.stderr or run.stdout)
+
+
+def build(
+    functions: Sequence[ca.Function],
+    name: str,
+    options: CompilerOptions = CompilerOptions(),
+    build_dir: Path | str | None = None,
+) -> Artifact:
+    """Generate, compile and cache a shared library of CasADi Functions.
+
+    Rebuilt only when :func:`formulation_digest` changes (formulation, compiler, flags).
+    The library is built in a temporary directory and renamed into place, so a cache
+    entry is either complete or absent.
+
+    Parameters
+    ----------
+    functions : sequence of casadi.Function
+        Functions to generate (their names become C symbols).
+    name : str
+        Base name of the C file and library (a C identifier).
+    options : CompilerOptions
+        Compiler and flags.
+    build_dir : path, optional
+        Cache directory (default :func:`default_build_dir`); made absolute.
+
+    Returns
+    -------
+    Artifact
+
+    Raises
+    ------
+    CompilerNotFoundError, CompileError, CodegenError
+    """
+    if not name.isidentifier():
+        raise ParameterError("name", name, "a C identifier")
+    root = Path(build_dir).resolve() if build_dir is not None else default_build_dir()
+    digest = formulation_digest(functions, options)
+    names = tuple(fn.name() for fn in functions)
+    final = root / f"{name}-{digest[:16]}"
+    manifest = final / "manifest.json"
+    if manifest.is_file():
+        try:
+            if json.loads(manifest.read_text()).get("digest") == digest:
+                return Artifact(name, final, digest, names, cached=True)
+        except (OSError, ValueError):
+            pass
+        shutil.rmtree(final, ignore_errors=True)  # damaged entry: rebuild
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=root))
+    except OSError as exc:
+        raise CodegenError(f"cannot write the build directory {root}: {exc.strerror}; "
+                           f"set ${BUILD_DIR_ENV} to a writable directory") from None  # fmt: skip
+    try:
+        _generate(functions, name, tmp, digest)
+        cc = find_compiler(options.cc)
+        command = [cc, *options.flags, "-o", str(tmp / f"lib{name}.so"), str(tmp / f"{name}.c"),
+                   *options.libs]  # fmt: skip
+        _run(command)
+        info = {"digest": digest, "functions": list(names), "command": command,
+                "casadi": ca.__version__, "cc_version": _compiler_identity(cc)}  # fmt: skip
+        (tmp / "manifest.json").write_text(json.dumps(info, indent=2) + "\n")
+        try:
+            os.rename(tmp, final)
+        except OSError:  # built concurrently by another process: keep theirs
+            if not manifest.is_file():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return Artifact(name, final, digest, names, cached=False)
+

@@ -1,0 +1,378 @@
+"""Export of the gait FL controller as a self-contained C99 folder (``tiltcas codegen``).
+
+The folder (sources, header, README, Makefile, example, test program with reference
+vectors from the SX Functions, benchmark) needs no Python to build or run. It is written
+into a temporary sibling and renamed into place: complete or absent. See
+``docs/codegen.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.codegen.builder import INSTALL_HINT, find_compiler
+from tiltcas.codegen.functions import CONTROLLER_NAME, controller_function
+from tiltcas.codegen.templates import BENCH_C, MAIN_C, MAKEFILE, README, TEST_C, WRAPPER_C, WRAPPER_H
+from tiltcas.errors import CodegenError, CompileError, CompilerNotFoundError, ExportError, ParameterError
+from tiltcas.feedback import build_feedback
+from tiltcas.params import Vehicle, as_gait
+
+__all__ = [
+    "EXPORT_MANIFEST",
+    "EXPORT_TOLERANCE",
+    "ExportResult",
+    "random_controller_inputs",
+    "export_controller",
+    "run_make",
+]
+
+#: File that marks a finished export folder (written last, inside the temporary folder).
+EXPORT_MANIFEST = "tiltcas_export.json"
+#: Tolerance of the exported C test: max relative error against the SX reference.
+EXPORT_TOLERANCE = 1e-12
+
+
+def random_controller_inputs(
+    n: int, seed: int = 0, gait: Sequence[float] | None = None
+) -> dict[str, np.ndarray]:
+    """Random, well-conditioned inputs of the controller (test and benchmark vectors).
+
+    Attitude |phi|, |theta| <= 0.5 rad, psi in [-pi, pi], positions within 5 m, speeds
+    within 2 m/s, rates within 1 rad/s, propeller speeds 200-600 rad/s with the signs of
+    Eq. (1), references within 0.3 rad / 1 m (derivatives within 0.5), tilt angles within
+    0.3 rad (or ``gait``), gains in [0.5, 12].
+
+    Parameters
+    ----------
+    n : int
+        Number of input sets.
+    seed : int
+        Seed of :func:`numpy.random.default_rng`.
+    gait : sequence of 4 float, optional
+        Use this alpha for all sets.
+
+    Returns
+    -------
+    dict
+        ``x`` (n, 16), ``ref`` (n, 16), ``alpha`` (n, 4), ``gains`` (n, 12).
+    """
+    rng = np.random.default_rng(seed)
+    x = np.empty((n, 16))
+    x[:, 0:2] = rng.uniform(-0.5, 0.5, (n, 2))
+    x[:, 2] = rng.uniform(-np.pi, np.pi, n)
+    x[:, 3:6] = rng.uniform(-5.0, 5.0, (n, 3))
+    x[:, 6:9] = rng.uniform(-2.0, 2.0, (n, 3))
+    x[:, 9:12] = rng.uniform(-1.0, 1.0, (n, 3))
+    x[:, 12:16] = rng.uniform(200.0, 600.0, (n, 4)) * np.array([-1.0, 1.0, -1.0, 1.0])
+    ref = rng.uniform(-0.5, 0.5, (n, 16))
+    ref[:, 0:4] = rng.uniform(-0.3, 0.3, (n, 4)) * np.array([1.0, 1.0, 1.0, 3.0])
+    alpha = np.tile(as_gait(gait), (n, 1)) if gait is not None else rng.uniform(-0.3, 0.3, (n, 4))
+    gains = rng.uniform(0.5, 12.0, (n, 12))
+    return {"x": x, "ref": ref, "alpha": alpha, "gains": gains}
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What :func:`export_controller` wrote.
+
+    Attributes
+    ----------
+    directory : pathlib.Path
+        The export folder (absolute).
+    files : tuple of str
+        File names written.
+    gait : tuple of 4 float or None
+        The baked-in gait, or None when alpha is an input.
+    n_tests : int
+        Number of reference vectors in the C test.
+    digest : str
+        SHA-256 of the controller's serialized formulation.
+    """
+
+    directory: Path
+    files: tuple[str, ...]
+    gait: tuple[float, float, float, float] | None
+    n_tests: int
+    digest: str
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary."""
+        return {"directory": str(self.directory), "files": list(self.files),
+                "gait": None if self.gait is None else list(self.gait),
+                "n_tests": self.n_tests, "digest": self.digest}  # fmt: skip
+
+
+def _reference_vectors(fn: ca.Function, vehicle: Vehicle, gait, n: int, seed: int) -> dict:
+    """Inputs and outputs of the foundation's SX ``fl_control`` on random inputs."""
+    law = build_feedback(vehicle)
+    data = random_controller_inputs(4 * n, seed, gait)
+    u, det, cond, _ = law.control.map(4 * n)(data["x"].T, data["ref"].T, data["alpha"].T, data["gains"].T)
+    det, cond = np.asarray(det).ravel(), np.asarray(cond).ravel()
+    keep = np.flatnonzero(np.isfinite(cond) & (cond < 1e6))[:n]
+    if keep.size < n:
+        raise CodegenError(f"only {keep.size} of {4 * n} random states are well conditioned")
+    out = {k: v[keep] for k, v in data.items()}
+    out.update(u=np.asarray(u).T[keep], det_delta=det[keep], cond_delta=cond[keep])
+    return out
+
+
+def export_controller(
+    out: Path | str,
+    vehicle: Vehicle = Vehicle(),
+    gait: Sequence[float] | None = None,
+    n_tests: int = 200,
+    seed: int = 0,
+    force: bool = False,
+) -> ExportResult:
+    """Write a self-contained C99 folder of the gait FL controller.
+
+    The folder holds the generated ``tiltcas_fl_control.c/.h``, a plain-array wrapper
+    ``tiltcas_controller.c/.h``, ``README.md`` (signature, units, layouts), a
+    ``Makefile`` (``make``, ``make test``, ``make bench``), ``main.c``,
+    ``test_controller.c`` with ``reference_data.h`` (outputs of the SX Function
+    ``fl_control`` at export time) and ``bench_controller.c``. It is written into a
+    temporary sibling and renamed into place: it is complete or absent.
+
+    Parameters
+    ----------
+    out : path
+        Folder to create. If it exists it must be empty or a previous export
+        (it is then replaced).
+    vehicle : Vehicle
+        Physical parameters, baked in.
+    gait : sequence of 4 float, optional
+        Bake alpha in (the function has no alpha input); default alpha is an input.
+    n_tests : int
+        Number of reference vectors (>= 100 recommended).
+    seed : int
+        Seed of the reference inputs.
+    force : bool
+        Replace a non-empty folder that is not a previous export.
+
+    Returns
+    -------
+    ExportResult
+
+    Raises
+    ------
+    ExportError
+        If the folder cannot be written or would overwrite other files.
+    """
+    if int(n_tests) != n_tests or n_tests < 1:
+        raise ParameterError("n_tests", n_tests, "an integer >= 1")
+    g = None if gait is None else as_gait(gait)
+    target = Path(out).expanduser().resolve()
+    if target.exists():
+        if not target.is_dir():
+            raise ExportError(f"{target} exists and is not a directory")
+        previous = (target / EXPORT_MANIFEST).is_file()
+        if any(target.iterdir()) and not (previous or force):
+            raise ExportError(f"{target} is not empty and not a previous export; choose another --out")
+    fn = controller_function(vehicle, g)
+    digest = hashlib.sha256(fn.serialize().encode()).hexdigest()
+    vectors = _reference_vectors(fn, vehicle, g, int(n_tests), seed)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+    except OSError as exc:
+        raise ExportError(
+            f"cannot write to {target.parent}: {exc.strerror}; choose a writable --out"
+        ) from None
+    try:
+        tmp.chmod(0o755)  # mkdtemp makes it private; an export is meant to be shared
+        cg = ca.CodeGenerator(f"{CONTROLLER_NAME}.c", {"with_header": True})
+        cg.add(fn)
+        cg.generate(str(tmp) + os.sep)
+        files = _writer()(tmp, fn, vehicle, g, vectors, digest, seed)
+        _replace_dir(tmp, target)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise ExportError(f"cannot write the export to {target}: {exc.strerror or exc}") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    names = tuple(sorted([f"{CONTROLLER_NAME}.c", f"{CONTROLLER_NAME}.h", *files]))
+    return ExportResult(target, names, g, int(n_tests), digest)
+
+
+def _writer():
+    """:func:`_write_export` as :mod:`tiltcas.codegen` exposes it.
+
+    Looked up there at call time, so that replacing ``tiltcas.codegen._write_export``
+    (as the tests do, to simulate a crash half-way through writing) takes effect.
+    """
+    import tiltcas.codegen as package
+
+    return package._write_export
+
+
+def _replace_dir(new: Path, target: Path) -> None:
+    """Move a finished folder into place, replacing an old one, never leaving a mix."""
+    if target.exists():
+        old = target.with_name(f".{target.name}.old-{os.getpid()}")
+        os.rename(target, old)
+        try:
+            os.rename(new, target)
+        except OSError:
+            os.rename(old, target)
+            raise
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.rename(new, target)
+
+
+def run_make(directory: Path | str, target: str = "test", timeout: float = 600.0) -> str:
+    """Run ``make -C directory target`` (argument list); return its standard output.
+
+    Raises
+    ------
+    CompilerNotFoundError
+        If ``make`` is not installed.
+    CompileError
+        If make fails (the message has its stderr excerpt).
+    """
+    make = shutil.which("make")
+    if make is None:
+        raise CompilerNotFoundError(f"'make' not found; {INSTALL_HINT}")
+    find_compiler()  # the Makefile uses $CC (default cc): say what is missing before make does
+    command = [make, "-s", "--no-print-directory", "-C", str(directory), target]
+    try:
+        run = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise CompileError(command, -1, f"timed out after {timeout:g} s") from None
+    if run.returncode != 0:
+        raise CompileError(command, run.returncode, (run.stderr + "\n" + run.stdout).strip(),
+                           f"the exported folder needs a C99 compiler ($CC, default cc) and make; "
+                           f"if one is missing, {INSTALL_HINT}")  # fmt: skip
+    return run.stdout
+
+
+_REF_UNITS = ("rad", "rad", "rad", "m")
+
+
+def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[str, int, str]]]:
+    """(name, size, layout with units) of each controller input and output."""
+    from tiltcas.model import CONTROLLER_STATES
+
+    deriv, prime = ("", "/s", "/s^2", "/s^3"), "'"
+    describe = {
+        "x": "controller-model state: " + ", ".join(f"{n} [{u}]" for n, u in CONTROLLER_STATES),
+        "ref": "reference and its derivatives [y_r, y_r', y_r'', y_r'''], each (phi, theta, "
+        "psi, Z): " + "; ".join(
+            ", ".join(f"{o}{prime * k} [{u}{deriv[k]}]" for o, u in zip(
+                ("phi_r", "theta_r", "psi_r", "Z_r"), _REF_UNITS, strict=True))
+            for k in range(4)),
+        "alpha": "tilt angles alpha1..alpha4 [rad] (the gait, Eqs. (3), (5))",
+        "gains": "kp1 (phi, theta, psi) [1/s], kp2 (3) [1/s^2], kp3 (3) [1/s^3], "
+        "kpz1 [1/s], kpz2 [1/s^2], kpz3 [1/s^3] (Eqs. (14), (15))",
+        "u": "U = d varpi / dt, propellers 1..4 [rad/s^2] (Eq. (13))",
+        "det_delta": "determinant of the decoupling matrix Delta of Eq. (12) (rows in "
+        "rad/s^3 or m/s^3 per rad/s^2); 0 means singular",
+        "cond_delta": "1-norm condition number norm1(Delta) norm1(inv(Delta)) [-]; inf or huge "
+        "means the command is not to be trusted",
+    }  # fmt: skip
+    ins = [(fn.name_in(i), fn.nnz_in(i), describe[fn.name_in(i)]) for i in range(fn.n_in())]
+    outs = [(fn.name_out(i), fn.nnz_out(i), describe[fn.name_out(i)]) for i in range(fn.n_out())]
+    return ins, outs
+
+
+def _c_params(fn: ca.Function) -> str:
+    ins, outs = _io_table(fn)
+    params = [f"const double {n}[{k}]" for n, k, _ in ins]
+    params += [f"double {n}[{k}]" if k > 1 else f"double *{n}" for n, k, _ in outs]
+    return ", ".join(params)
+
+
+def _c_array(values: np.ndarray) -> str:
+    rows = np.atleast_2d(values)
+    return ",\n".join("  {" + ", ".join(repr(float(v)) for v in row) + "}" for row in rows)
+
+
+def _write_export(directory: Path, fn: ca.Function, vehicle: Vehicle, gait, vectors: dict,
+                  digest: str, seed: int) -> list[str]:  # fmt: skip
+    """Write everything but the CasADi sources into ``directory``; return the file names."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        tiltcas_version = version("tiltcas")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        tiltcas_version = "unknown"
+    ins, outs = _io_table(fn)
+    has_alpha = "alpha" in fn.name_in()
+    params = _c_params(fn)
+    sizes = {"sz_arg": max(1, fn.sz_arg()), "sz_res": max(1, fn.sz_res()),
+             "sz_iw": max(1, fn.sz_iw()), "sz_w": max(1, fn.sz_w())}  # fmt: skip
+    assign = [f"  arg[{i}] = {n};" for i, (n, _, _) in enumerate(ins)]
+    assign += [f"  res[{i}] = {n};" for i, (n, _, _) in enumerate(outs)]
+    ref_args = ["REF_X[i]", "REF_REF[i]"] + (["REF_ALPHA[i]"] if has_alpha else []) + ["REF_GAINS[i]"]
+    call = ", ".join([*ref_args, "u", "&det_delta", "&cond_delta"])
+    gait_c = "none" if gait is None else " ".join(f"{a:g}" for a in gait)
+    files: dict[str, str] = {}
+    files["tiltcas_controller.h"] = WRAPPER_H.format(
+        version=tiltcas_version, fixed=int(not has_alpha), gait=gait_c, params=params,
+        stack=8 * (sizes["sz_w"] + sizes["sz_iw"] + sizes["sz_arg"] + sizes["sz_res"]), **sizes,
+    )  # fmt: skip
+    files["tiltcas_controller.c"] = WRAPPER_C.format(params=params, assign="\n".join(assign))
+    example_alpha = "  const double alpha[4] = {-0.1, 0.1, -0.2, 0.1}; /* Gait 1 */\n" if has_alpha else ""
+    files["main.c"] = MAIN_C.format(
+        alpha=example_alpha, gains="1, 1, 1, 1, 1, 1, 1, 1, 1, 10, 5, 10",
+        call=", ".join(["x", "ref"] + (["alpha"] if has_alpha else []) + ["gains", "u", "&det_delta",
+                                                                         "&cond_delta"]),
+    )  # fmt: skip
+    files["test_controller.c"] = TEST_C.format(call=call)
+    files["bench_controller.c"] = BENCH_C.format(call=call)
+    n = len(vectors["det_delta"])
+    data = [
+        "/* Reference vectors: inputs and outputs of the CasADi SX Function fl_control at",
+        f" * export time (seed {seed}). Generated by tiltcas; do not edit. */",
+        f"#define TILTCAS_N_TESTS {n}", f"#define TILTCAS_TOLERANCE {EXPORT_TOLERANCE!r}",
+    ]  # fmt: skip
+    arrays = [("REF_X", "x", 16), ("REF_REF", "ref", 16), ("REF_ALPHA", "alpha", 4),
+              ("REF_GAINS", "gains", 12), ("REF_U", "u", 4)]  # fmt: skip
+    for cname, key, width in arrays:
+        if key == "alpha" and not has_alpha:
+            continue
+        data.append(f"static const double {cname}[TILTCAS_N_TESTS][{width}] = {{\n"
+                    f"{_c_array(vectors[key])}\n}};")  # fmt: skip
+    for cname, key in (("REF_DET", "det_delta"), ("REF_COND", "cond_delta")):
+        body = ",\n".join("  " + repr(float(v)) for v in vectors[key])
+        data.append(f"static const double {cname}[TILTCAS_N_TESTS] = {{\n{body}\n}};")
+    files["reference_data.h"] = "\n".join(data) + "\n"
+    files["Makefile"] = MAKEFILE
+
+    def rows(items):
+        return "\n".join(f"| `{nm}` | {k} | {d} |" for nm, k, d in items)
+
+    gait_text = (
+        "alpha is an input (`alpha[4]`, rad)." if gait is None else
+        f"alpha = ({', '.join(f'{a:g}' for a in gait)}) rad is baked in as constants "
+        "(F(alpha), tau(alpha) of Eqs. (3), (5) folded); there is no alpha input."
+    )  # fmt: skip
+    files["README.md"] = README.format(
+        version=tiltcas_version, casadi=ca.__version__, digest=digest, gait_text=gait_text,
+        m=vehicle.m, L=vehicle.L, g=vehicle.g, inertia=", ".join(f"{v:g}" for v in vehicle.inertia),
+        Kf=vehicle.Kf, Km=vehicle.Km, n_tests=n, tol=EXPORT_TOLERANCE, params=params,
+        sz_w=sizes["sz_w"], name=CONTROLLER_NAME, inputs=rows(ins), outputs=rows(outs),
+        seed=seed, manifest=EXPORT_MANIFEST,
+    )  # fmt: skip
+    for fname, text in files.items():
+        (directory / fname).write_text(text, encoding="utf-8")
+    manifest = {
+        "tiltcas": tiltcas_version, "casadi": ca.__version__, "digest": digest,
+        "gait": None if gait is None else list(gait), "vehicle": vehicle.__dict__ | {},
+        "n_tests": n, "seed": seed, "tolerance": EXPORT_TOLERANCE,
+        "files": sorted([*files, f"{CONTROLLER_NAME}.c", f"{CONTROLLER_NAME}.h", EXPORT_MANIFEST]),
+    }  # fmt: skip
+    (directory / EXPORT_MANIFEST).write_text(json.dumps(manifest, indent=2, default=list) + "\n")
+    return [*files, EXPORT_MANIFEST]

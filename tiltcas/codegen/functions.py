@@ -1,0 +1,106 @@
+"""The named CasADi Functions that tiltcas generates as C.
+
+The gait FL controller of Eqs. (13)-(15) (exported, and compiled for tests and
+benchmarks) and the closed-loop RK4 chunk of the simulator (compiled backend), both
+rebuilt with common-subexpression elimination (``{"cse": True}``). Their names become C
+symbols.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+
+from tiltcas.errors import ParameterError
+from tiltcas.feedback import build_feedback
+from tiltcas.model import build_model
+from tiltcas.params import Vehicle, as_gait
+
+__all__ = ["CONTROLLER_NAME", "with_cse", "controller_function", "chunk_function"]
+
+#: C symbol of the exported controller.
+CONTROLLER_NAME = "tiltcas_fl_control"
+
+
+def with_cse(fn: ca.Function, name: str | None = None) -> ca.Function:
+    """The same SX Function rebuilt with common-subexpression elimination (``{"cse": True}``).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        An SX Function (input and output names are kept).
+    name : str, optional
+        New name (default: the same).
+
+    Returns
+    -------
+    casadi.Function
+    """
+    if not fn.is_a("SXFunction"):
+        raise ParameterError("fn", fn.name(), "an SX Function")
+    ins = fn.sx_in()
+    return ca.Function(name or fn.name(), ins, fn.call(ins), fn.name_in(), fn.name_out(), {"cse": True})
+
+
+def controller_function(
+    vehicle: Vehicle = Vehicle(), gait: Sequence[float] | None = None
+) -> ca.Function:
+    """The gait FL controller to export, Eqs. (13)-(15), with CSE.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Physical parameters (baked into the code as constants).
+    gait : sequence of 4 float, optional
+        If given, alpha (rad) is baked in as constants (F(alpha), tau(alpha) of Eqs. (3),
+        (5) folded) and the Function has no ``alpha`` input.
+
+    Returns
+    -------
+    casadi.Function
+        ``tiltcas_fl_control(x[16], ref[16], alpha[4], gains[12]) -> (u[4], det_delta,
+        cond_delta)``, or without ``alpha`` when ``gait`` is given.
+    """
+    law = build_feedback(vehicle)
+    x, ref = ca.SX.sym("x", 16), ca.SX.sym("ref", 16)
+    gains = ca.SX.sym("gains", 12)
+    if gait is None:
+        alpha = ca.SX.sym("alpha", 4)
+        ins, names = [x, ref, alpha, gains], ["x", "ref", "alpha", "gains"]
+        outs = law.control(x, ref, alpha, gains)[:3]
+    else:
+        model = build_model(vehicle)
+        g = as_gait(gait)
+        ins, names = [x, ref, gains], ["x", "ref", "gains"]
+        outs = law.control_ft(x, ref, model.F(g), model.tau(g), gains)[:3]
+    return ca.Function(
+        CONTROLLER_NAME, ins, list(outs), names, ["u", "det_delta", "cond_delta"], {"cse": True}
+    )
+
+
+def chunk_function(step: ca.Function, n_steps: int) -> ca.Function:
+    """``n_steps`` RK4 steps as one Function, the loop to be generated in C.
+
+    The same formulation as :meth:`tiltcas.simulate.Simulator.chunk_function` for one
+    flight: per-flight constants are single columns, repeated inside.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        ``rk4_step(z[23], alloc[24], gains[12], offset[4], dt) -> (z_next, out[6])``.
+    n_steps : int
+        Steps per call (>= 1).
+
+    Returns
+    -------
+    casadi.Function
+        ``tiltcas_rk4_chunk_<n>(z, alloc, gains, offset, dt) -> (Z[23 x n], OUT[6 x n])``.
+    """
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ParameterError("n_steps", n_steps, "an integer >= 1")
+    n = int(n_steps)
+    cse_step = with_cse(step, "tiltcas_rk4_step")
+    acc = cse_step.mapaccum(f"tiltcas_rk4_acc_{n}", n)
+    args = [ca.MX.sym(nm, step.size1_in(i)) for i, nm in enumerate(step.name_in())]
+    return ca.Function(f"tiltcas_rk4_chunk_{n}", args, acc.call(args), step.name_in(), ["Z", "OUT"])
