@@ -25,10 +25,11 @@ import time
 
 import numpy as np
 
+from tiltcas.atlas import atlas
 from tiltcas.baseline import simulate_scipy
 from tiltcas.executors import Runner, make_executor
 from tiltcas.families import all_cases
-from tiltcas.gait import SweepConfig, atlas, explore
+from tiltcas.gait import SweepConfig, explore
 from tiltcas.params import Gains, SimulationConfig
 from tiltcas.simulate import Simulator, initial_state
 

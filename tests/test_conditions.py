@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tiltcas import conditions as C
+from tiltcas import conditions_print as CP
+from tiltcas import expansion as E
 from tiltcas.cli import main as cli_main
 from tiltcas.errors import ParameterError
 from tiltcas.feedback import build_feedback
@@ -49,7 +52,7 @@ def sym():
     terms = {}
     for monom, coef in poly.terms():
         factors = [names[i] for i, e in enumerate(monom) for _ in range(e)]
-        terms[C.monomial_name(C.parse_monomial("*".join(factors)))] = coef
+        terms[E.monomial_name(E.parse_monomial("*".join(factors)))] = coef
     return terms, a, b
 
 
@@ -104,8 +107,8 @@ def test_expansion_reproduces_casadi_det_at_random_points():
 
 def test_expansion_rejects_a_function_of_higher_degree():
     with pytest.raises(RuntimeError, match="not of degree"):
-        C.expand(lambda pts: np.sin(2 * pts[0]) * np.cos(pts[1]), 2)
-    e = C.expand(lambda pts: 3 * np.sin(pts[0]) * np.cos(pts[1]) - 0.5 + np.cos(pts[1]), 2)
+        E.expand(lambda pts: np.sin(2 * pts[0]) * np.cos(pts[1]), 2)
+    e = E.expand(lambda pts: 3 * np.sin(pts[0]) * np.cos(pts[1]) - 0.5 + np.cos(pts[1]), 2)
     assert {t.monomial: t.coefficient for t in e.terms} == pytest.approx(
         {"s1*c2": 3.0, "1": -0.5, "c2": 1.0})
 
@@ -166,11 +169,11 @@ def _printed_mismatches(printed, terms, a, b, norm_mono, norm_val, hover):
 
 def test_comparison_with_print_flags_exactly_the_terms_sympy_disagrees_with(sym):
     terms, a, b = sym
-    printed = C.load_printed()
+    printed = CP.load_printed()
     for eq, hover, mono, val in (("17", False, "c1*c2*c3*s4*stheta", 1.0),
                                  ("19", True, "c1*c2*c3*c4*cphi*ctheta", 4.0)):  # fmt: skip
         derived = C.condition_19(VEH) if hover else C.condition_17(VEH)
-        disc = C.compare(printed[eq], derived)
+        disc = CP.compare(printed[eq], derived)
         flagged = {d.printed.monomial for d in disc if d.printed is not None}
         assert flagged == _printed_mismatches(printed[eq], terms, a, b, mono, val, hover)
         for d in disc:
@@ -180,15 +183,15 @@ def test_comparison_with_print_flags_exactly_the_terms_sympy_disagrees_with(sym)
                     ref / (_num(terms[mono], a, b) / val), rel=1e-9)
     # The print of Eq. (17) has as many terms as the derivation; (19) agrees term by term.
     assert len(printed["17"].terms) == len(C.condition_17(VEH).terms)
-    assert C.compare(printed["19"], C.condition_19(VEH)) == []
+    assert CP.compare(printed["19"], C.condition_19(VEH)) == []
 
 
 def _corrupt(tmp_path, edit):
-    raw = json.loads((C.Path(C.__file__).parent / "data" / "printed_conditions.json").read_text())
+    raw = json.loads((Path(CP.__file__).parent / "data" / "printed_conditions.json").read_text())
     edit(raw["eq17"]["groups"])
     p = tmp_path / "corrupt.json"
     p.write_text(json.dumps(raw))
-    return C.compare(C.load_printed(p)["17"], C.condition_17(VEH))
+    return CP.compare(CP.load_printed(p)["17"], C.condition_17(VEH))
 
 
 def _key(d):
@@ -212,7 +215,7 @@ CORRUPTIONS = {
 @pytest.mark.parametrize("name", sorted(CORRUPTIONS))
 def test_corrupted_transcription_is_caught(tmp_path, name):
     edit, (kind, printed_mono) = CORRUPTIONS[name]
-    base = {_key(d) for d in C.compare(C.load_printed()["17"], C.condition_17(VEH))}
+    base = {_key(d) for d in CP.compare(CP.load_printed()["17"], C.condition_17(VEH))}
     new = [d for d in _corrupt(tmp_path, edit) if _key(d) not in base]
     assert len(new) == 1, [d.describe() for d in new]
     assert new[0].kind == kind
@@ -220,18 +223,18 @@ def test_corrupted_transcription_is_caught(tmp_path, name):
 
 
 def test_rounding_within_print_precision_is_not_flagged(tmp_path):
-    base = {_key(d) for d in C.compare(C.load_printed()["17"], C.condition_17(VEH))}
+    base = {_key(d) for d in CP.compare(CP.load_printed()["17"], C.condition_17(VEH))}
     new = [d for d in _corrupt(tmp_path, lambda g: g[2].update(coefficient="-2.88")) if _key(d) not in base]
     assert new == []
 
 
 def test_bad_monomials_and_files():
     with pytest.raises(ParameterError, match="x1"):
-        C.parse_monomial("c1*x1")
+        E.parse_monomial("c1*x1")
     with pytest.raises(ParameterError, match="at most one factor"):
-        C.parse_monomial("c1*s1")
+        E.parse_monomial("c1*s1")
     with pytest.raises(ParameterError, match="readable JSON"):
-        C.load_printed("/nonexistent/printed.json")
+        CP.load_printed("/nonexistent/printed.json")
 
 
 def test_cli_conditions_json(capsys):
@@ -244,7 +247,7 @@ def test_cli_conditions_json(capsys):
         assert set(d) == {"printed", "derived", "kind"}
         for side in ("printed", "derived"):
             if d[side] is not None:
-                assert all(f in C.FACTOR_NAMES for f in d[side]["monomial"].split("*"))
+                assert all(f in E.FACTOR_NAMES for f in d[side]["monomial"].split("*"))
     assert cli_main(["conditions", "--hover", "--json", "--no-meanings"]) == 0
     hover = json.loads(capsys.readouterr().out)
     assert {t["monomial"]: t["coefficient"] for t in hover["terms"]}["c1*c2*c3*c4"] == pytest.approx(4.0)
@@ -268,5 +271,5 @@ def test_stage_writes_figures_2_to_13(tmp_path):
     assert all(p.exists() for p in res.figures + res.data)
     by_source = {c.source: c for c in res.claims}
     # The stage's verdict on Eq. (17) follows the comparison, whatever it finds.
-    n_disc = len(C.compare(C.load_printed()["17"], C.condition_17(VEH)))
+    n_disc = len(CP.compare(CP.load_printed()["17"], C.condition_17(VEH)))
     assert by_source["Eq. (17)"].verdict == ("differs" if n_disc else "reproduced")

@@ -12,11 +12,12 @@ import time
 
 import pytest
 
+from tiltcas.atlas import atlas, atlas_points
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError
 from tiltcas.executors import EXECUTORS, Runner, SerialExecutor, make_executor
 from tiltcas.families import family
-from tiltcas.gait import SweepConfig, atlas, atlas_points, explore, simulate_gaits
+from tiltcas.gait import SweepConfig, explore, simulate_gaits
 from tiltcas.params import Gains, SimulationConfig
 from tiltcas.store import ResultStore
 

@@ -1,4 +1,4 @@
-"""Exploration (Eqs. 23-26), atlas grid and the Section 6.2 check of tiltcas.gait."""
+"""Exploration (Eqs. 23-26) of tiltcas.gait; atlas grid and the Section 6.2 check of tiltcas.atlas."""
 
 from __future__ import annotations
 
@@ -9,21 +9,23 @@ import pytest
 from matplotlib.path import Path as MplPath
 
 from tiltcas import gait as gait_mod
+from tiltcas.atlas import (
+    atlas,
+    atlas_points,
+    check_triangle,
+    exploration_covers_triangle,
+    in_triangle,
+    paper_expects_triangle,
+)
 from tiltcas.errors import ParameterError
 from tiltcas.families import REGION_22, TRIANGLE_62, Case, all_cases, family
 from tiltcas.gait import (
     DIRECTIONS,
     Outcome,
     SweepConfig,
-    atlas,
-    atlas_points,
-    check_triangle,
     direction,
-    exploration_covers_triangle,
     explore,
     gait_key,
-    in_triangle,
-    paper_expects_triangle,
     plan_direction,
     simulate_gaits,
 )

@@ -40,10 +40,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas atlas``."""
+    from tiltcas.atlas import atlas, check_triangle
     from tiltcas.errors import ParameterError
     from tiltcas.experiments.admissible import atlas_figure, write_atlas_csv
     from tiltcas.families import FAMILIES
-    from tiltcas.gait import atlas, check_triangle
 
     if args.margin < 0:
         raise ParameterError("margin", args.margin, "a number >= 0")

@@ -31,7 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas conditions``."""
-    from tiltcas.conditions import identity_check, report
+    from tiltcas.conditions import identity_check
+    from tiltcas.conditions_print import report
 
     rep = report(hover=args.hover, printed_path=args.printed, meanings=not args.no_meanings)
     if args.json:

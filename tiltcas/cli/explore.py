@@ -148,9 +148,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas explore``."""
+    from tiltcas.atlas import exploration_covers_triangle as covers
+    from tiltcas.atlas import paper_expects_triangle as expects
     from tiltcas.gait import DIRECTIONS, direction, explore
-    from tiltcas.gait import exploration_covers_triangle as covers
-    from tiltcas.gait import paper_expects_triangle as expects
 
     dirs = [direction(d) for d in args.direction] if args.direction else list(DIRECTIONS)
     for d in dirs:

@@ -6,10 +6,10 @@ gains or the Hurwitz diagnostic set (3, 3, 1)) we
 * search alpha2M of Eq. (26) along the directions (23)-(25) of every case
   (:func:`tiltcas.gait.explore`), the paper's own method;
 * simulate every gait of a grid over region (22) and a margin beyond it
-  (:func:`tiltcas.gait.atlas`) and draw it family by family as Figs. 20-23, with the
+  (:func:`tiltcas.atlas.atlas`) and draw it family by family as Figs. 20-23, with the
   triangles of region (22) and of Section 6.2, the exploration end points, the singular
   curves of Condition (19) and the trim-feasible boundary where those are available;
-* check the claim of Section 6.2, case by case (:func:`tiltcas.gait.check_triangle`):
+* check the claim of Section 6.2, case by case (:func:`tiltcas.atlas.check_triangle`):
   all cases but (alpha1, alpha3) = (0.2, 0.4) stable on the triangle (-1.3, 1.3),
   (1.3, -1.3), (1, 1).
 
@@ -30,19 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
+from tiltcas.atlas import AtlasCase, TriangleCheck, atlas, check_triangle, exploration_covers_triangle
 from tiltcas.executors import Runner, make_executor
 from tiltcas.families import FAMILIES, REGION_22, TRIANGLE_62, Case, all_cases
-from tiltcas.gait import (
-    AtlasCase,
-    Exploration,
-    Outcome,
-    SweepConfig,
-    TriangleCheck,
-    atlas,
-    check_triangle,
-    exploration_covers_triangle,
-    explore,
-)
+from tiltcas.gait import Exploration, Outcome, SweepConfig, explore
 from tiltcas.params import Gains, SimulationConfig
 from tiltcas.report import Claim, StageResult
 from tiltcas.store import ResultStore

@@ -19,7 +19,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tiltcas.conditions import condition_17, identity_check, printed_expansion, report
+from tiltcas.conditions import condition_17, identity_check
+from tiltcas.conditions_print import printed_expansion, report
 from tiltcas.families import FAMILIES, REGION_22, Case, all_cases
 from tiltcas.params import GAIT_1, GAIT_2, PAPER_INITIAL_SPEED, Vehicle
 from tiltcas.plots import save_figure
