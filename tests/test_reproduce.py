@@ -44,3 +44,12 @@ def test_section_61_figures(reproduced):
     for n, kind in ((14, "attitude"), (15, "altitude"), (16, "speeds"), (17, "attitude"),
                     (18, "altitude"), (19, "speeds")):  # fmt: skip
         assert (reproduced / f"fig{n:02d}_{kind}.png").exists()
+
+
+def test_docs_page_lists_every_claim(reproduced):
+    from tiltcas.report import docs_page
+
+    page = docs_page(reproduced)
+    claims = json.loads((reproduced / "claims.json").read_text())
+    assert page.startswith("# Reproduction report")
+    assert page.count("\n| ") >= len(claims)

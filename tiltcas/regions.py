@@ -30,8 +30,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import brentq
 
-from tiltcas.conditions import Expansion, check_attitude, condition_17, condition_19
+from tiltcas.conditions import check_attitude, condition_17, condition_19
 from tiltcas.errors import ParameterError, SingularGaitError
+from tiltcas.expansion import Expansion
 from tiltcas.families import Case
 from tiltcas.params import Vehicle, as_gait
 

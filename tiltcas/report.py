@@ -176,3 +176,42 @@ def write_report(out: str | Path, stages: list[StageResult], total_seconds: floa
     paths[1].write_text(_md_to_html(md))
     paths[2].write_text(json.dumps([asdict(c) for c in claims], indent=2))
     return paths
+
+
+def docs_page(out: str | Path) -> str:
+    """The docs page ``docs/reproduction.md`` from the ``claims.json`` of a run.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output directory of ``tiltcas reproduce`` (holding ``claims.json``).
+
+    Returns
+    -------
+    str
+        Markdown: how to reproduce, then the claims table of that run.
+    """
+    claims = [Claim(**c) for c in json.loads((Path(out) / "claims.json").read_text())]
+    n_diff = sum(c.verdict == "differs" for c in claims)
+    return "\n".join([
+        "# Reproduction report",
+        "",
+        "`tiltcas reproduce --out DIR` (embedded defaults, all cores, no network) writes every",
+        "figure of the paper (Figs. 2-27, PNG and PDF, numbered as in the paper), the data",
+        "behind each (`DIR/data/`), and `report.md` / `report.html`: the claims table below",
+        "followed by one section per stage with its figures. `--quick` runs the same stages",
+        "at reduced resolution (CI runs it). The report is rewritten after every stage, so an",
+        "interrupted run keeps what it finished.",
+        "",
+        f"The table below is the one of the full default run ({len(claims)} claims, "
+        f"{len(claims) - n_diff} reproduced, {n_diff} differ); regenerate this page with",
+        "`python -m tiltcas.report DIR > docs/reproduction.md`.",
+        "",
+        _table_md(claims),
+    ]) + "\n"  # fmt: skip
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.stdout.write(docs_page(sys.argv[1] if len(sys.argv) > 1 else "out/reproduce"))
