@@ -94,6 +94,20 @@ def test_record_every_keeps_the_full_resolution_verdict(sim):
     assert thin.verdict == full.verdict
     assert len(thin.t) < len(full.t) / 9
     np.testing.assert_array_equal(thin.min_abs_varpi, full.min_abs_varpi)
+    idx = np.r_[np.arange(0, len(full.t), 10), len(full.t) - 1]
+    idx = np.unique(idx)
+    np.testing.assert_array_equal(thin.t, full.t[idx])
+    np.testing.assert_array_equal(thin.x, full.x[idx])
+    np.testing.assert_array_equal(thin.u, full.u[idx])
+    np.testing.assert_array_equal(thin.reference, full.reference[idx])
+    # the same in a batch whose flights end at different times
+    both = sim.run_batch([GAIT_2, GAIT_1], record_every=7)
+    for r in both:
+        ref = sim.run(r.gait)
+        k = np.unique(np.r_[np.arange(0, len(ref.t), 7), len(ref.t) - 1])
+        np.testing.assert_array_equal(r.t, ref.t[k])
+        np.testing.assert_array_equal(r.x, ref.x[k])
+        assert r.verdict == ref.verdict
 
 
 def test_time_varying_reference_is_tracked():

@@ -348,7 +348,7 @@ class Simulator:
         gmat = np.array([k.as_vector() for k in gain_list]).T
         offs = np.tile(offset.reshape(4, 1), (1, n))
         mon = BatchMonitor(self.criteria, n_total * dt, n)
-        pieces: list[tuple[np.ndarray, dict, np.ndarray]] = []  # (flights, samples, keep)
+        rec = _Recorder(n, n_total + 1, record_every)
         done_steps = 0
         while done_steps < n_total:
             alive = np.flatnonzero(~mon.done)
@@ -363,7 +363,7 @@ class Simulator:
             t = done_steps * dt + dt * np.arange(m)
             # Samples at the start of each step: the chunk's initial state, then all but the last.
             x = np.concatenate([z[1:, alive].T[:, None, :], zs[1:, :, : m - 1].transpose(1, 2, 0)], axis=1)
-            pieces.append(self._feed_batch(mon, alive, t, x, outs.transpose(1, 2, 0), offset))
+            rec.add(done_steps, alive, *self._feed_batch(mon, alive, t, x, outs.transpose(1, 2, 0), offset))
             z[:, alive] = zs[:, :, m - 1]
             done_steps += m
         alive = np.flatnonzero(~mon.done)
@@ -372,23 +372,17 @@ class Simulator:
             outs = self.closed_loop_ft.map(alive.size)(t_end, z[1:, alive], alloc[:, alive], gmat[:, alive],
                                                        offs[:, alive])[1]  # fmt: skip
             x = z[1:, alive].T[:, None, :]
-            pieces.append(self._feed_batch(mon, alive, np.array([t_end]), x,
-                                           np.asarray(outs).T[:, None, :], offset))  # fmt: skip
-        results = []
-        for i in range(n):
-            parts = []
-            for flights, s, keep in pieces:
-                j = np.searchsorted(flights, i)
-                if j < flights.size and flights[j] == i:
-                    k = keep[j]
-                    parts.append({key: (v[:k] if v.ndim == 1 or key == "reference" else v[j, :k])
-                                  for key, v in s.items()})  # fmt: skip
-            results.append((self._concat(parts, record_every), _Single(mon, i)))
-        return results
+            rec.add(n_total, alive, *self._feed_batch(mon, alive, np.array([t_end]), x,
+                                                      np.asarray(outs).T[:, None, :], offset))  # fmt: skip
+        return [(rec.series(i), _Single(mon, i)) for i in range(n)]
 
     def _feed_batch(self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, x: np.ndarray,
-                    out: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, dict, np.ndarray]:  # fmt: skip
-        """Judge the samples of a batch chunk (x: (b, n, 22), out: (b, n, 6)); return the piece."""
+                    out: np.ndarray, offset: np.ndarray) -> tuple[dict, np.ndarray]:  # fmt: skip
+        """Judge the samples of a batch chunk (x: (b, n, 22), out: (b, n, 6)).
+
+        Returns the sample arrays (leading axes (b, n); ``t`` and ``reference`` shared)
+        and, per flight, how many samples to keep (up to its first event).
+        """
         b, m = x.shape[0], x.shape[1]
         attitude = _euler_from_states(x.reshape(b * m, N_PLANT)).reshape(b, m, 3)
         ref = self.reference.evaluate(t, offset)[:, 0:4]
@@ -400,7 +394,7 @@ class Simulator:
         }  # fmt: skip
         keep = mon.update(t, flights, attitude=attitude, z=s["z"], varpi=s["varpi"], omega=s["omega"],
                           det=s["det"], cond=s["cond"], finite=finite, reference=ref)  # fmt: skip
-        return flights, s, keep
+        return s, keep
 
     def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
         dt, n_total = config.dt, config.n_steps
@@ -456,6 +450,73 @@ class Simulator:
             sign_change=mon.sign_change, gains=gains, config=config,
             criteria=self.criteria, reference_name=self.reference.name,
         )  # fmt: skip
+
+
+class _Recorder:
+    """Preallocated series of a batch: every ``every``-th sample plus each flight's last.
+
+    Chunks write into (B, slots, ...) buffers and each flight's series is a view of its
+    row, so no per-flight concatenation is needed. ``t`` and ``reference`` are shared by
+    all flights (one row), except for each flight's own off-grid last sample.
+    """
+
+    SHARED = ("t", "reference")
+
+    def __init__(self, batch: int, n_samples: int, every: int) -> None:
+        self.batch, self.every = batch, every
+        self.slots = (n_samples - 1) // every + 2  # grid samples + one off-grid last
+        self.buf: dict[str, np.ndarray] = {}
+        self.last: dict[str, np.ndarray] = {}  # shared keys: each flight's off-grid last sample
+        self.count = np.zeros(batch, dtype=int)  # slots in use per flight
+        self.off_grid = np.zeros(batch, dtype=bool)  # whether the last slot is off the grid
+
+    def add(self, k0: int, flights: np.ndarray, s: dict, keep: np.ndarray) -> None:
+        """Record samples ``k0, k0 + 1, ...`` of a chunk for ``flights``, ``keep[j]`` each."""
+        g = k0 + np.arange(len(s["t"]))  # global sample indices
+        grid = g % self.every == 0
+        slots = g[grid] // self.every
+        # Basic slices (plain copies) where possible: all flights of a range, every sample.
+        contiguous = flights[-1] - flights[0] + 1 == flights.size
+        rows = slice(int(flights[0]), int(flights[-1]) + 1) if contiguous else flights
+        cols, sel = (slice(k0, k0 + len(g)), slice(None)) if self.every == 1 else (slots, grid)
+        index = (rows[:, None], cols[None, :]) if not (contiguous or self.every == 1) else (rows, cols)
+        for key, v in s.items():
+            if key not in self.buf:
+                shape = v.shape[1:] if key in self.SHARED else v.shape[2:]
+                lead = (self.slots,) if key in self.SHARED else (self.batch, self.slots)
+                self.buf[key] = np.zeros(lead + shape, dtype=v.dtype)
+                if key in self.SHARED:
+                    self.last[key] = np.zeros((self.batch,) + shape, dtype=v.dtype)
+            if key in self.SHARED:
+                self.buf[key][slots] = v[grid]
+            else:
+                self.buf[key][index] = v[:, sel]
+        for j, i in enumerate(flights):  # the last kept sample of each flight in this chunk
+            loc = int(keep[j]) - 1
+            k_last = k0 + loc
+            n_grid = k_last // self.every + 1
+            self.off_grid[i] = k_last % self.every != 0
+            self.count[i] = n_grid + int(self.off_grid[i])
+            if self.off_grid[i]:
+                for key, v in s.items():
+                    if key in self.SHARED:
+                        self.last[key][i] = v[loc]
+                    else:
+                        self.buf[key][i, n_grid] = v[j, loc]
+
+    def series(self, i: int) -> dict:
+        """The recorded series of flight ``i`` (views of the buffers, shared keys copied)."""
+        n = int(self.count[i])
+        out = {}
+        for key, buf in self.buf.items():
+            if key in self.SHARED:
+                v = buf[:n].copy()
+                if self.off_grid[i]:
+                    v[n - 1] = self.last[key][i]
+                out[key] = v
+            else:
+                out[key] = buf[i, :n]
+        return out
 
 
 class _Single:
