@@ -43,12 +43,18 @@ __all__ = [
     "paper_initial_state",
     "simulate",
     "simulate_controller_model",
+    "SIMULATOR_REVISION",
     # re-exported from tiltcas.starts and tiltcas.results for convenience
     "initial_state",
     "START_KINDS",
 ]
 
 N_OUT = 6  # u (4), det, cond
+
+#: Revision of the closed-loop formulation; results stores include it in their keys so
+#: that a change of the simulated equations never reuses results of the old ones.
+#: 2: the controller's yaw is continuous across +-pi (unwrapped), not atan2's branch.
+SIMULATOR_REVISION = 2
 
 
 def _euler_from_states(x: np.ndarray) -> np.ndarray:
