@@ -141,3 +141,24 @@ def test_simulate_wrapper_and_json(sim):
         assert key in d
     assert set(d["final"]) == {"phi", "theta", "psi", "Z"}
     assert d["gain_analysis"]["phi"]["verdict"] == "marginal"
+
+
+def test_yaw_is_continuous_across_pi_for_the_controller():
+    """A yaw ramp through +-pi: atan2 of W_R jumps by 2 pi there, the controller's yaw must not
+    (else U would jump by 2 pi K_P3); RK4 and CVODES agree through the crossing."""
+    ref = Reference.from_expression(lambda t: [0, 0, 0.4 * t, 0], "yaw ramp")
+    sim = Simulator(reference=ref)
+    fast = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3, 6.0, 12.0, 8.0)
+    cfg = SimulationConfig(duration=12.0)
+    r = sim.run((0.0, 0.0, 0.0, 0.0), fast, config=cfg)
+    assert r.attitude[-1, 2] > 1.3 * np.pi  # went through +pi, continuing past it
+    assert np.abs(np.diff(r.attitude[:, 2])).max() < 0.1  # no 2 pi jump in the reported yaw
+    # The command decays smoothly through the crossing of +pi (t ~ 7.85 s): no step there.
+    du = np.abs(np.diff(r.u, axis=0)).max(axis=1)
+    window = (r.t[1:] > 7.5) & (r.t[1:] < 8.2)
+    assert r.attitude[np.flatnonzero(window)[0], 2] < np.pi < r.attitude[np.flatnonzero(window)[-1], 2]
+    assert du[window].max() <= 1.01 * du[window][0]
+    tail = r.t > 10.0
+    np.testing.assert_allclose(r.attitude[tail, 2], 0.4 * r.t[tail], atol=2e-3)
+    c = sim.run((0.0, 0.0, 0.0, 0.0), fast, config=SimulationConfig(duration=12.0, integrator="cvodes"))
+    np.testing.assert_allclose(c.attitude[:, 2], r.attitude[:, 2], atol=1e-6)

@@ -45,6 +45,7 @@ __all__ = [
     "rotation_from_trig",
     "trig_from_rotation",
     "trig_rates",
+    "euler_yaw_rate",
 ]
 
 #: Plant state names, units.
@@ -193,6 +194,27 @@ def trig_from_rotation(R: ca.SX) -> ca.SX:
     """
     ct = ca.sqrt(R[2, 1] ** 2 + R[2, 2] ** 2)
     return ca.vertcat(R[2, 1] / ct, R[2, 2] / ct, -R[2, 0], ct, R[1, 0] / ct, R[0, 0] / ct)
+
+
+def euler_yaw_rate(trig: ca.SX, omega: ca.SX) -> ca.SX:
+    """Rate of the Z-Y-X yaw angle of the plant, psi' = (q sin phi + r cos phi) / cos theta.
+
+    The exact kinematics of the yaw of W_R (Eq. (7)); integrating it gives a yaw that is
+    continuous across +-pi, which atan2 of W_R is not.
+
+    Parameters
+    ----------
+    trig : casadi.SX
+        (sin phi, cos phi, sin theta, cos theta, sin psi, cos psi).
+    omega : casadi.SX
+        Body rates (p, q, r), rad/s.
+
+    Returns
+    -------
+    casadi.SX
+        psi', rad/s.
+    """
+    return (omega[1] * trig[0] + omega[2] * trig[1]) / trig[3]
 
 
 def trig_rates(trig: ca.SX, omega: ca.SX) -> ca.SX:

@@ -24,7 +24,7 @@ import numpy as np
 
 from tiltcas.errors import ParameterError
 from tiltcas.feedback import build_feedback
-from tiltcas.model import N_PLANT, build_model, trig_from_rotation
+from tiltcas.model import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.params import (
     Gains,
     SimulationConfig,
@@ -34,7 +34,7 @@ from tiltcas.params import (
 )
 from tiltcas.reference import Reference
 from tiltcas.results import FlightResult
-from tiltcas.stability import BatchMonitor, Monitor, Verdict
+from tiltcas.stability import BatchMonitor, Verdict
 from tiltcas.starts import START_KINDS, initial_state, paper_initial_state
 
 __all__ = [
@@ -57,14 +57,32 @@ N_OUT = 6  # u (4), det, cond
 SIMULATOR_REVISION = 2
 
 
-def _euler_from_states(x: np.ndarray) -> np.ndarray:
-    """(phi, theta, psi) from plant states (N, 22), as :func:`tiltcas.model.euler_zyx`."""
-    r11, r21, r31, r32, r33 = x[:, 6], x[:, 7], x[:, 8], x[:, 11], x[:, 14]
+#: Size of the closed-loop state: the plant state and the controller's continuous yaw.
+N_CL = N_PLANT + 1
+
+
+def _unwrap_near(psi_wrapped, psi_cont, floor=np.floor):
+    """The branch of ``psi_wrapped`` (mod 2 pi) nearest to the continuous ``psi_cont``."""
+    return psi_wrapped + 2 * np.pi * floor((psi_cont - psi_wrapped) / (2 * np.pi) + 0.5)
+
+
+def _attitude(x: np.ndarray) -> np.ndarray:
+    """(phi, theta, psi) of closed-loop states (..., 23), psi continuous across +-pi.
+
+    phi and theta as :func:`tiltcas.model.euler_zyx`; psi is atan2(R21, R11) moved to the
+    branch of the integrated yaw (the last state), exactly as the controller sees it.
+    """
+    r11, r21, r31, r32, r33 = x[..., 6], x[..., 7], x[..., 8], x[..., 11], x[..., 14]
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged state is judged, not fatal
         phi = np.arctan2(r32, r33)
         theta = np.arctan2(-r31, np.sqrt(r32**2 + r33**2))
-        psi = np.arctan2(r21, r11)
-    return np.column_stack([phi, theta, psi])
+        psi = _unwrap_near(np.arctan2(r21, r11), x[..., N_PLANT])
+    return np.stack([phi, theta, psi], axis=-1)
+
+
+def _closed_loop_state(x0: np.ndarray) -> np.ndarray:
+    """Append the initial continuous yaw (atan2 of W_R) to plant states (..., 22)."""
+    return np.concatenate([x0, np.arctan2(x0[..., 7], x0[..., 6])[..., None]], axis=-1)
 
 
 class Simulator:
@@ -103,11 +121,13 @@ class Simulator:
         self.step = self._build_rk4_step()
         self._chunks: dict[tuple[int, int, int], ca.Function] = {}
         self._cvodes: dict[tuple[int, float, float, float], ca.Function] = {}
+        self._maps: dict[tuple[str, int], ca.Function] = {}
 
     # ------------------------------------------------------------------ building
     def _build_closed_loop(self) -> tuple[ca.Function, ca.Function]:
         t = ca.SX.sym("t")
-        x = ca.SX.sym("x", N_PLANT)
+        x = ca.SX.sym("x", N_CL)  # plant state (Eqs. (1)-(7)) and the continuous yaw
+        xp, psi_c = x[0:N_PLANT], x[N_PLANT]
         alpha = ca.SX.sym("alpha", 4)
         sp_f, sp_t = self.model.F.sparsity_out(0), self.model.tau.sparsity_out(0)
         nf, nt = sp_f.nnz(), sp_t.nnz()
@@ -115,13 +135,17 @@ class Simulator:
         gains = ca.SX.sym("gains", 12)
         offset = ca.SX.sym("offset", 4)
         Fm, Tm = ca.SX(sp_f, alloc[0:nf]), ca.SX(sp_t, alloc[nf : nf + nt])
-        xc = self.model.measure(x)
+        xc = self.model.measure(xp)
+        # The controller's yaw y3 must be continuous: atan2 of W_R jumps by 2 pi at +-pi,
+        # which would make U jump by 2 pi K_P3. Take the branch nearest the integrated yaw.
+        psi = _unwrap_near(xc[2], psi_c, ca.floor)
+        xc = ca.vertcat(xc[0:2], psi, xc[3:])
         ref = self.reference.function(t, offset)
         # The sines and cosines of the measured Euler angles, read off W_R algebraically
         # (no sin/cos of atan2): same values as control_ft, a third fewer transcendentals.
-        trig = trig_from_rotation(ca.reshape(x[6:15], 3, 3))
+        trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
         u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
-        xdot = self.model.plant_ft(x, u, Fm, Tm)
+        xdot = ca.vertcat(self.model.plant_ft(xp, u, Fm, Tm), euler_yaw_rate(trig, xp[15:18]))
         names = ["t", "x", "alloc", "gains", "offset"]
         cl_ft = ca.Function(
             "closed_loop_ft", [t, x, alloc, gains, offset], [xdot, ca.vertcat(u, det, cond)],
@@ -141,7 +165,7 @@ class Simulator:
         return np.concatenate([F, T])
 
     def _build_rk4_step(self) -> ca.Function:
-        z = ca.SX.sym("z", 1 + N_PLANT)  # [t; x]
+        z = ca.SX.sym("z", 1 + N_CL)  # [t; x; psi_c]
         alloc = ca.SX.sym("alloc", self.closed_loop_ft.size1_in(2))
         gains = ca.SX.sym("gains", 12)
         offset = ca.SX.sym("offset", 4)
@@ -208,7 +232,7 @@ class Simulator:
         key = (n_steps, dt, config.rtol, config.atol)
         if key not in self._cvodes:
             t = ca.SX.sym("t")
-            x = ca.SX.sym("x", N_PLANT)
+            x = ca.SX.sym("x", N_CL)
             p = ca.SX.sym("p", 4 + 12 + 4 + 1)  # alpha, gains, offset, t0
             xdot, _ = self.closed_loop(p[20] + t, x, p[0:4], p[4:16], p[16:20])
             grid = [dt * (k + 1) for k in range(n_steps)]
@@ -323,33 +347,11 @@ class Simulator:
         ]
 
     # ------------------------------------------------------------------ internals
-    def _samples(self, t: np.ndarray, x: np.ndarray, out: np.ndarray, ref: np.ndarray) -> dict:
-        """Derived sample arrays of one flight chunk (x: (n, 22), out: (n, 6), ref: (n, 4))."""
-        attitude = _euler_from_states(x)
-        finite = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(out), axis=1)
-        return {
-            "t": t, "x": x, "u": out[:, 0:4], "det": out[:, 4], "cond": out[:, 5],
-            "attitude": attitude, "z": x[:, 2], "varpi": x[:, 18:22], "omega": x[:, 15:18],
-            "finite": finite, "reference": ref,
-        }  # fmt: skip
-
-    def _feed(self, mon: Monitor, s: dict) -> int:
-        """Give samples to the monitor; return how many to keep (up to the event)."""
-        k = mon.update(
-            s["t"], attitude=s["attitude"], z=s["z"], varpi=s["varpi"], omega=s["omega"],
-            det=s["det"], cond=s["cond"], finite=s["finite"], reference=s["reference"],
-        )  # fmt: skip
-        return len(s["t"]) if k is None else k + 1
-
-    def _final_out(self, t: float, x: np.ndarray, gait, gains: Gains, offset) -> np.ndarray:
-        _, out = self.closed_loop(t, x, gait, gains.as_vector(), offset)
-        return np.asarray(out).ravel()
-
     def _run_rk4(self, gaits, gain_list, x0_arr, config, offset, threads, record_every):
         n, dt, n_total = len(gaits), config.dt, config.n_steps
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
         threads = threads or os.cpu_count() or 1
-        z = np.vstack([np.zeros((1, n)), x0_arr.T])
+        z = np.vstack([np.zeros((1, n)), _closed_loop_state(x0_arr).T])
         alloc = np.column_stack([self.allocation(g) for g in gaits])
         gmat = np.array([k.as_vector() for k in gain_list]).T
         offs = np.tile(offset.reshape(4, 1), (1, n))
@@ -364,7 +366,7 @@ class Simulator:
             b = alive.size
             fn = self.chunk_function(m, b, min(threads, b))
             zs, outs = fn(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
-            zs = np.asarray(zs).reshape(1 + N_PLANT, b, m)
+            zs = np.asarray(zs).reshape(1 + N_CL, b, m)
             outs = np.asarray(outs).reshape(N_OUT, b, m)
             t = done_steps * dt + dt * np.arange(m)
             # Samples at the start of each step: the chunk's initial state, then all but the last.
@@ -375,8 +377,8 @@ class Simulator:
         alive = np.flatnonzero(~mon.done)
         if alive.size:  # the final sample, t = duration
             t_end = float(n_total * dt)
-            outs = self.closed_loop_ft.map(alive.size)(t_end, z[1:, alive], alloc[:, alive], gmat[:, alive],
-                                                       offs[:, alive])[1]  # fmt: skip
+            final = self._mapped(self.closed_loop_ft, alive.size)
+            outs = final(t_end, z[1:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
             x = z[1:, alive].T[:, None, :]
             rec.add(n_total, alive, *self._feed_batch(mon, alive, np.array([t_end]), x,
                                                       np.asarray(outs).T[:, None, :], offset))  # fmt: skip
@@ -384,17 +386,16 @@ class Simulator:
 
     def _feed_batch(self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, x: np.ndarray,
                     out: np.ndarray, offset: np.ndarray) -> tuple[dict, np.ndarray]:  # fmt: skip
-        """Judge the samples of a batch chunk (x: (b, n, 22), out: (b, n, 6)).
+        """Judge the samples of a batch chunk (x: (b, n, 23) closed-loop states, out: (b, n, 6)).
 
         Returns the sample arrays (leading axes (b, n); ``t`` and ``reference`` shared)
         and, per flight, how many samples to keep (up to its first event).
         """
-        b, m = x.shape[0], x.shape[1]
-        attitude = _euler_from_states(x.reshape(b * m, N_PLANT)).reshape(b, m, 3)
+        attitude = _attitude(x)
         ref = self.reference.evaluate(t, offset)[:, 0:4]
         finite = np.all(np.isfinite(x), axis=2) & np.all(np.isfinite(out), axis=2)
         s = {
-            "t": t, "x": x, "u": out[..., 0:4], "det": out[..., 4], "cond": out[..., 5],
+            "t": t, "x": x[..., :N_PLANT], "u": out[..., 0:4], "det": out[..., 4], "cond": out[..., 5],
             "attitude": attitude, "z": x[..., 2], "varpi": x[..., 18:22], "omega": x[..., 15:18],
             "finite": finite, "reference": ref,
         }  # fmt: skip
@@ -405,16 +406,16 @@ class Simulator:
     def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
         dt, n_total = config.dt, config.n_steps
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
-        mon = Monitor(self.criteria, n_total * dt)
+        mon = BatchMonitor(self.criteria, n_total * dt, 1)
+        rec = _Recorder(1, n_total + 1, record_every)
+        one = np.array([0])
         gv = gains.as_vector()
-        x = np.asarray(x0, dtype=float)
-        out0 = self._final_out(0.0, x, gait, gains, offset)
-        ref0 = self.reference.evaluate(np.array([0.0]), offset)[:, 0:4]
-        s = self._samples(np.array([0.0]), x[None, :], out0[None, :], ref0)
-        keep = self._feed(mon, s)
-        kept = [{k: v[:keep] for k, v in s.items()}]
+        x = _closed_loop_state(np.asarray(x0, dtype=float))
+        _, out0 = self.closed_loop(0.0, x, gait, gv, offset)
+        rec.add(0, one, *self._feed_batch(mon, one, np.array([0.0]), x[None, None, :],
+                                          np.asarray(out0).T[None, :, :], offset))  # fmt: skip
         done_steps = 0
-        while done_steps < n_total and not mon.done:
+        while done_steps < n_total and not mon.done[0]:
             m = min(n_chunk, n_total - done_steps)
             integ = self._cvodes_function(m, dt, config)
             t0 = done_steps * dt
@@ -425,29 +426,23 @@ class Simulator:
                     n_chunk = max(1, m // 8)
                     continue
                 msg = str(exc).strip().splitlines()[-1][-200:]
-                mon.fail("integrator_failure", t0, f"CVODES gave up after t = {t0:g} s: {msg}")
+                mon.fail(0, "integrator_failure", t0, f"CVODES gave up after t = {t0:g} s: {msg}")
                 break
             t = t0 + dt * np.arange(1, m + 1)
-            outs = np.asarray(
-                self.closed_loop.map(m)(t[None, :], xs, gait, gv, offset)[1]
-            ).T
-            s = self._samples(t, xs.T, outs, self.reference.evaluate(t, offset)[:, 0:4])
-            keep = self._feed(mon, s)
-            kept.append({k: v[:keep] for k, v in s.items()})
+            outs = np.asarray(self._mapped(self.closed_loop, m)(t[None, :], xs, gait, gv, offset)[1])
+            rec.add(done_steps + 1, one, *self._feed_batch(mon, one, t, xs.T[None], outs.T[None], offset))
             x = xs[:, -1]
             done_steps += m
-        return self._concat(kept, record_every), mon
+        return rec.series(0), _Single(mon, 0)
 
-    @staticmethod
-    def _concat(parts: list[dict], record_every: int) -> dict:
-        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        if record_every > 1:
-            n = len(out["t"])
-            idx = np.unique(np.r_[np.arange(0, n, record_every), n - 1])
-            out = {k: v[idx] for k, v in out.items()}
-        return out
+    def _mapped(self, fn: ca.Function, n: int) -> ca.Function:
+        """``fn.map(n)``, built once per (function, n)."""
+        key = (fn.name(), n)
+        if key not in self._maps:
+            self._maps[key] = fn.map(n)
+        return self._maps[key]
 
-    def _result(self, gait, gains, config, s: dict, mon: Monitor) -> FlightResult:
+    def _result(self, gait, gains, config, s: dict, mon: _Single) -> FlightResult:
         return FlightResult(
             gait=gait, t=s["t"], x=s["x"], attitude=s["attitude"], z=s["z"],
             varpi=s["varpi"], u=s["u"], det_delta=s["det"], cond_delta=s["cond"],
