@@ -294,7 +294,7 @@ def test_compiled_step_matches_sx_step(build_dir):
     z = np.array([[0.0, *plant_state(
         tuple(rng.uniform(250, 400, 4) * (-1, 1, -1, 1)), tuple(rng.uniform(-3, 3, 3)),
         tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-0.4, 0.4, 3)), tuple(rng.uniform(-1, 1, 3)),
-    )] for _ in range(n)]).T  # fmt: skip
+    ), rng.uniform(-3, 3)] for _ in range(n)]).T  # [t; plant state; controller's continuous yaw]
     alloc = np.column_stack([sim.allocation(g) for g in [GAIT_1, GAIT_2] * (n // 2)])
     gains = np.tile(HURWITZ.as_vector()[:, None], (1, n))
     args = (z, alloc, gains, np.zeros((4, n)), 0.01)

@@ -204,8 +204,8 @@ class Simulator:
         Returns
         -------
         casadi.Function
-            ``(z0[23 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt)`` to
-            ``(Z[23 x n B], OUT[6 x n B])``: per flight, the states after each step
+            ``(z0[24 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt)`` to
+            ``(Z[24 x n B], OUT[6 x n B])``: per flight, [t; plant state; yaw] after each step
             and the outputs (U, det, cond) at the start of each step.
         """
         key = (n_steps, batch, threads)

@@ -82,7 +82,7 @@ def compiled_step(
     Parameters
     ----------
     step : casadi.Function
-        The SX ``rk4_step(z[23], alloc[24], gains[12], offset[4], dt) -> (z_next, out[6])``
+        The SX ``rk4_step(z[24], alloc[16], gains[12], offset[4], dt) -> (z_next, out[6])``
         of :class:`tiltcas.simulate.Simulator` (plant Eqs. (1)-(7) under Eqs. (13)-(15)).
     options : CompilerOptions
     build_dir : path, optional
@@ -122,7 +122,7 @@ def compiled_chunk(
     Returns
     -------
     NumpyCaller
-        ``(z0[23 x B], alloc[24 x B], gains[12 x B], offset[4 x B], dt) -> (Z[23 x n B],
+        ``(z0[24 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt) -> (Z[24 x n B],
         OUT[6 x n B])`` as NumPy arrays, the layout of the SX chunk function.
     """
     chunk = chunk_function(step, n_steps)

@@ -88,14 +88,14 @@ def chunk_function(step: ca.Function, n_steps: int) -> ca.Function:
     Parameters
     ----------
     step : casadi.Function
-        ``rk4_step(z[23], alloc[24], gains[12], offset[4], dt) -> (z_next, out[6])``.
+        ``rk4_step(z[24], alloc[16], gains[12], offset[4], dt) -> (z_next, out[6])``.
     n_steps : int
         Steps per call (>= 1).
 
     Returns
     -------
     casadi.Function
-        ``tiltcas_rk4_chunk_<n>(z, alloc, gains, offset, dt) -> (Z[23 x n], OUT[6 x n])``.
+        ``tiltcas_rk4_chunk_<n>(z, alloc, gains, offset, dt) -> (Z[24 x n], OUT[6 x n])``.
     """
     if int(n_steps) != n_steps or n_steps < 1:
         raise ParameterError("n_steps", n_steps, "an integer >= 1")
