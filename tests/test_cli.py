@@ -63,3 +63,21 @@ def test_simulate_gait2_reports_failure_and_plot(tmp_path):
 def test_help_lists_commands():
     p = run_cli(["--help"])
     assert p.returncode == 0 and "simulate" in p.stdout and "reproduce" in p.stdout
+
+
+def test_plot_errors_are_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        raise SystemExit(main(["simulate", *GAIT1, "--duration", "1", "--plot", "x.xyz"]))
+    assert exc.value.code == 2 and ".png" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    code = main(["simulate", *GAIT1, "--duration", "1", "--plot", str(blocker / "sub" / "g.png")])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_reference_and_step_count_are_validated(capsys):
+    assert main(["simulate", *GAIT1, "--reference", "2.0", "0", "0", "0"]) == 2
+    assert "phi_r" in capsys.readouterr().err
+    assert main(["simulate", *GAIT1, "--duration", "1e9", "--dt", "1e-9"]) == 2
+    assert "steps" in capsys.readouterr().err

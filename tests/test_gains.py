@@ -45,3 +45,11 @@ def test_verdicts_follow_routh_hurwitz_and_agree_with_poles_off_the_boundary():
         re_max = np.roots([1, *k]).real.max()
         if abs(re_max) > 1e-6:
             assert (v == "hurwitz") == (re_max < 0)
+
+
+def test_boundary_cases_of_the_verdict():
+    assert routh_verdict(0, 4, 0) == "marginal"  # s (s^2 + 4): 0, +-2j, all simple
+    assert routh_verdict(0, 0, 0) == "unstable"  # s^3: triple root at 0
+    assert routh_verdict(2, 0, 0) == "unstable"  # s^2 (s + 2): double root at 0
+    assert routh_verdict(2, 3, 0) == "marginal"  # s (s^2 + 2 s + 3)
+    assert routh_verdict(0, 1, 1) == "unstable"  # k1 = 0 < k3 / k2: right half-plane pair

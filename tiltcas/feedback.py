@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import casadi as ca
 
-from tiltcas.model import N_CTRL, build_model, rotation_from_trig, signed_square, trig_rates
+from tiltcas.model import N_CTRL, build_model, controller_rates, rotation_from_trig, trig_rates
 from tiltcas.params import Vehicle
 
 __all__ = ["FeedbackLaw", "build_feedback", "output_indices", "condition_number_1"]
@@ -164,13 +164,9 @@ def build_feedback(vehicle: Vehicle = Vehicle()) -> FeedbackLaw:
     # them without trigonometric calls (tiltcas.model.trig_from_rotation).
     trig = ca.SX.sym("trig", 6)
     xa = ca.vertcat(x, trig)
-    w = signed_square(x[12:16])
-    R = rotation_from_trig(trig)
-    inv_i = ca.diag(ca.DM([1.0 / i for i in vehicle.inertia]))
     xa_dot = ca.vertcat(
-        x[9:12], x[6:9], ca.vertcat(0, 0, -vehicle.g) + R @ Fm @ w / vehicle.m,
-        inv_i @ Tm @ w, u, trig_rates(trig, x[9:12]),
-    )  # fmt: skip
+        controller_rates(x, rotation_from_trig(trig), u, Fm, Tm, vehicle), trig_rates(trig, x[9:12])
+    )
     ya, ya1, ya2, _, delta_a, ma_a = _derive(xa, xa_dot, u)
     control_trig = ca.Function(
         "fl_control_trig", [x, trig, ref, Fm, Tm, gains],

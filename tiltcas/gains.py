@@ -75,8 +75,17 @@ def routh_verdict(k1: float, k2: float, k3: float) -> str:
     on_boundary = abs(margin) <= BOUNDARY_RTOL * scale
     if k1 > 0 and k2 > 0 and k3 > 0 and margin > 0 and not on_boundary:
         return "hurwitz"
-    if k1 > 0 and k2 > 0 and k3 >= 0 and (on_boundary or k3 == 0):
-        return "marginal"
+    # Not Hurwitz: marginal iff no root in the open right half-plane and the roots on the
+    # imaginary axis are simple. On the axis are s = 0 (k3 = 0) and s = +-j sqrt(k2)
+    # (k1 k2 = k3, k2 > 0); s^3 + k1 s^2 + k2 s factors as s (s^2 + k1 s + k2).
+    if k3 == 0:
+        if k1 > 0 and k2 > 0:
+            return "marginal"  # s (s^2 + k1 s + k2): 0 simple, the rest stable
+        if k1 == 0 and k2 > 0:
+            return "marginal"  # s (s^2 + k2): 0, +-j sqrt(k2), all simple
+        return "unstable"  # a right-half-plane root or a repeated root at 0
+    if on_boundary and k2 > 0 and k1 > 0:
+        return "marginal"  # (s + k1)(s^2 + k2)
     return "unstable"
 
 

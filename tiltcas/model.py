@@ -46,6 +46,7 @@ __all__ = [
     "trig_from_rotation",
     "trig_rates",
     "euler_yaw_rate",
+    "controller_rates",
 ]
 
 #: Plant state names, units.
@@ -329,6 +330,37 @@ def _rotational(tau: ca.SX, w: ca.SX, vehicle: Vehicle) -> ca.SX:
     return inv_inertia @ tau @ w
 
 
+def controller_rates(x: ca.SX, R: ca.SX, u: ca.SX, F: ca.SX, tau: ca.SX, vehicle: Vehicle) -> ca.SX:
+    """Right-hand side of the controller model, Eqs. (1), (4), (6), (8), for a given W_R.
+
+    Parameters
+    ----------
+    x : casadi.SX
+        Controller-model state (16, layout of :data:`CONTROLLER_STATES`).
+    R : casadi.SX
+        W_R as an expression of the state (from the Euler angles, or from their sines
+        and cosines when those are states too).
+    u : casadi.SX
+        U = varpi' (4).
+    F, tau : casadi.SX
+        Allocation matrices (Eqs. (3), (5)).
+    vehicle : Vehicle
+
+    Returns
+    -------
+    casadi.SX
+        x' (16).
+    """
+    w = signed_square(x[12:16])
+    return ca.vertcat(
+        x[9:12],  # Eq. (8): (phi, theta, psi)' = omega_B
+        x[6:9],
+        _translational(R, F, w, vehicle),
+        _rotational(tau, w, vehicle),
+        u,
+    )
+
+
 @lru_cache(maxsize=16)
 def build_model(vehicle: Vehicle = Vehicle()) -> Model:
     """Build the named CasADi functions of the model for one vehicle.
@@ -386,16 +418,7 @@ def build_model(vehicle: Vehicle = Vehicle()) -> Model:
     # Controller model, Eqs. (1)-(6) and (8).
     xc = ca.SX.sym("x", N_CTRL)
     eta = xc[0:3]
-    vel_c, omega_c, varpi_c = xc[6:9], xc[9:12], xc[12:16]
-    w_c = signed_square(varpi_c)
-    Rc = rotation_zyx(eta[0], eta[1], eta[2])
-    xc_dot = ca.vertcat(
-        omega_c,
-        vel_c,
-        _translational(Rc, Fm, w_c, vehicle),
-        _rotational(Tm, w_c, vehicle),
-        u,
-    )
+    xc_dot = controller_rates(xc, rotation_zyx(eta[0], eta[1], eta[2]), u, Fm, Tm, vehicle)
     controller_model_ft = ca.Function(
         "controller_model_ft", [xc, u, Fm, Tm], [xc_dot], ["x", "u", "F", "tau"], ["xdot"]
     )

@@ -90,7 +90,7 @@ class FlightResult:
         dict
             Keys ``gait``, ``verdict``, ``cause``, ``detail``, ``t_fail``, ``final``,
             ``max_abs_attitude``, ``min_abs_varpi``, ``sign_change``, ``gain_analysis``,
-            ``integrator``, ``dt``, ``duration``, ``t_end``, ``min_det_delta``,
+            ``integrator``, ``dt``, ``duration``, ``t_end``, ``min_abs_det_delta``,
             ``max_cond_delta``.
         """
         final = {

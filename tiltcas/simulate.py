@@ -333,6 +333,9 @@ class Simulator:
         if int(record_every) < 1:
             raise ParameterError("record_every", record_every, "an integer >= 1")
         offset_v = np.asarray(offset, dtype=float).reshape(4)
+        if not np.all(np.isfinite(offset_v)) or np.any(np.abs(offset_v[0:2]) >= np.pi / 2):
+            raise ParameterError("reference", offset_v.tolist(),
+                                 "finite values with |phi_r|, |theta_r| < pi/2")  # fmt: skip
         if config.integrator == "rk4":
             series = self._run_rk4(gaits_t, gain_list, x0_arr, config, offset_v, threads,
                                    int(record_every))  # fmt: skip

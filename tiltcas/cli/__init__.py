@@ -71,6 +71,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except TiltcasError as exc:
         print(f"tiltcas {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # e.g. an output file that cannot be written
+        print(f"tiltcas {args.command}: error: {exc.strerror or exc}"
+              + (f": {exc.filename}" if exc.filename else ""), file=sys.stderr)  # fmt: skip
+        return 1
     except KeyboardInterrupt:
         print(f"tiltcas {args.command}: interrupted", file=sys.stderr)
         return 130

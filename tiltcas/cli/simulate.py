@@ -18,6 +18,17 @@ from tiltcas.params import as_gait
 
 __all__ = ["register"]
 
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def plot_file(text: str) -> str:
+    """Argparse type: a figure path with a suffix matplotlib writes."""
+    from pathlib import Path
+
+    if Path(text).suffix.lower() not in PLOT_SUFFIXES:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a file ending in " + ", ".join(PLOT_SUFFIXES))
+    return text
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` command."""
@@ -42,7 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", choices=("sx", "compiled"), default="sx",
                    help="RK4 in CasADi's SX virtual machine or in generated, compiled C "
                    "(needs a C compiler; cached, see docs/codegen.md) (default: sx)")
-    p.add_argument("--plot", metavar="FILE", help="write the attitude/altitude/speed histories")
+    p.add_argument("--plot", metavar="FILE", type=plot_file,
+                   help="write the attitude/altitude/speed histories (.png, .pdf or .svg)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)  # fmt: skip
 
