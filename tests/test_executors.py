@@ -9,9 +9,11 @@ import sqlite3
 import subprocess
 import sys
 import time
+from collections import Counter
 
 import pytest
 
+from tiltcas import gait as gait_mod
 from tiltcas.atlas import atlas, atlas_points
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError
@@ -65,6 +67,39 @@ def test_runner_reuses_the_store_and_simulates_duplicates_once(tmp_path):
         direct = simulate_gaits(gaits[:2], config)
         summary = [(o.cause, o.t_fail, o.detail) for o in direct]
         assert summary == [(o.cause, o.t_fail, o.detail) for o in first[:2]]
+
+
+def test_a_simulation_error_is_reported_not_stored_and_the_rerun_recomputes_it(tmp_path, monkeypatch):
+    config = SweepConfig(simulation=SimulationConfig(duration=1.0), backend="sx")
+    gaits = [(0.0, 0.0, 0.0, 0.0), (0.0, 0.1, 0.0, 0.1), (0.1, 0.0, 0.2, 0.0)]
+    bad = gaits[1]
+    sim = gait_mod._simulator(config)
+    original = sim.run_batch
+    simulated: Counter = Counter()
+    broken = {"on": True}
+
+    def flaky(batch, *a, **k):
+        if broken["on"] and any(tuple(g) == bad for g in batch):
+            raise MemoryError("transient")
+        out = original(batch, *a, **k)
+        simulated.update(tuple(g) for g in batch)
+        return out
+
+    monkeypatch.setattr(sim, "run_batch", flaky)
+    with ResultStore(tmp_path / "s.sqlite") as st:
+        r1 = Runner(config, SerialExecutor(), st, progress=False)
+        first = r1(gaits)
+        assert [o.cause for o in first][1] == "simulation_error" and "transient" in first[1].detail
+        assert first[0].cause != "simulation_error" and first[2].cause != "simulation_error"
+        assert r1.computed == 3 and st.count(r1.key) == 2  # reported, not stored
+        assert simulated == Counter({gaits[0]: 1, gaits[2]: 1})
+        broken["on"] = False  # the error was transient
+        r2 = Runner(config, SerialExecutor(), st, progress=False)
+        again = r2(gaits)
+        assert r2.computed == 1 and r2.reused == 2 and st.count(r2.key) == 3
+        assert simulated == Counter({gaits[0]: 1, gaits[1]: 1, gaits[2]: 1})
+        assert again[1].cause != "simulation_error" and again[1].gait == bad
+        assert again[0] == first[0] and again[2] == first[2]
 
 
 def test_exploration_through_the_runner_counts_each_gait_once(tmp_path):

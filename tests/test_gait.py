@@ -208,6 +208,19 @@ def test_paper_expects_the_triangle_for_19_of_20_cases():
 
 
 # ------------------------------------------------------------------ configuration and flights
+def test_sweep_config_key_includes_the_simulator_revision(monkeypatch):
+    import tiltcas.simulate
+
+    base = SweepConfig(backend="sx")
+    assert base.to_dict()["simulator_revision"] == tiltcas.simulate.SIMULATOR_REVISION
+    before = base.key()
+    monkeypatch.setattr(tiltcas.simulate, "SIMULATOR_REVISION", tiltcas.simulate.SIMULATOR_REVISION + 1)
+    assert base.to_dict()["simulator_revision"] == tiltcas.simulate.SIMULATOR_REVISION
+    assert base.key() != before
+    monkeypatch.undo()
+    assert base.key() == before
+
+
 def test_sweep_config_key_changes_with_everything_that_changes_a_verdict():
     base = SweepConfig(backend="sx")
     assert base.key() == SweepConfig(backend="sx").key() == SweepConfig(backend="sx", batch=1).key()

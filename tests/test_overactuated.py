@@ -222,3 +222,33 @@ def test_configs_validate():
     lo, hi = AllocationLimits(varpi_min=10, varpi_max=20).w_bounds()
     np.testing.assert_array_equal(lo, [-400, 100, -400, 100])
     np.testing.assert_array_equal(hi, [-100, 400, -100, 400])
+    # validators shared with tiltcas.params; inf means "no bound" for the allocation limits
+    assert AllocationLimits.none().alpha_rate_max == np.inf
+    for bad in (-1.0, np.nan, "x"):
+        with pytest.raises(ParameterError):
+            AllocationLimits(alpha_rate_max=bad)
+    with pytest.raises(ParameterError):
+        NMPCConfig(sample_time=np.inf)
+    assert OAGains(position=[1, 2, 3]).position == (1.0, 2.0, 3.0)
+
+
+def _run(controller, start, settling, overshoot_value, verdict="stable", cause=None):
+    from types import SimpleNamespace
+
+    outputs = ("phi", "theta", "psi", "Z")
+    m = SimpleNamespace(settling_time={"all": settling}, overshoot=dict.fromkeys(outputs, overshoot_value),
+                        excursion=dict.fromkeys(outputs, overshoot_value), verdict=verdict, cause=cause)
+    return SimpleNamespace(controller=controller, start=start, integrator="rk4", metrics=m)
+
+
+def test_speed_claim_says_when_the_gait_controller_does_not_settle():
+    from tiltcas.experiments.overactuated import _speed_claim
+
+    runs = [_run("oafl", "paper", 3.35, 0.0), _run("gait1", "paper", None, 2.3, "unstable", "not_settled"),
+            _run("gait2", "paper", 5.0, 0.5)]
+    c = _speed_claim(runs, 6.0)
+    assert c.verdict == "reproduced"
+    assert "settles (5% band) in 3.35 s where the gait controller does not settle (unstable, not_settled)" \
+        in c.ours
+    assert "settling (5% band) 3.35 s vs 5 s" in c.ours
+    assert "1 of 2 comparison" in c.reason and "-1.25+-0.72j" in c.reason  # poles from analyse_loop

@@ -63,6 +63,20 @@ def test_lookup_is_by_configuration_and_canonical_gait(tmp_path):
         assert st.configs()[ka] == a.to_dict()
 
 
+def test_transient_outcomes_are_never_stored_nor_reused(tmp_path):
+    error = Outcome((0.3, 0.3, 0.3, 0.3), False, "simulation_error", None, "MemoryError: ")
+    with ResultStore(tmp_path / "s.sqlite") as st:
+        assert st.put_many("k", [*OUTCOMES, error]) == 4  # start_failed is a verdict, kept
+        assert st.count("k") == 4 and gait_key(error.gait) not in st.get_many("k", [error.gait])
+        with st._db:  # a row written by an older version that did store it
+            st._db.execute(f"INSERT INTO flights VALUES ({','.join('?' * len(COLUMNS))})",
+                           ("k", gait_key(error.gait), *error.gait, 0, error.cause, None, error.detail,
+                            *(None,) * 7, 0))  # fmt: skip
+        assert st.count("k") == 5
+        found = st.get_many("k", [error.gait, OUTCOMES[2].gait])
+        assert list(found) == [gait_key(OUTCOMES[2].gait)]  # the old error row is ignored
+
+
 def test_store_persists_across_reopening(tmp_path):
     path = tmp_path / "deep" / "dir" / "s.sqlite"
     with ResultStore(path) as st:

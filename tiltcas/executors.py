@@ -13,7 +13,9 @@ sends the rest, in chunks, to an executor:
 Every chunk is simulated by :func:`tiltcas.gait.simulate_gaits`, and each flight is
 independent of the others and of the batching, so the three executors give identical
 outcomes. The runner writes each chunk to the store as soon as it is back, and keeps a
-tqdm progress bar.
+tqdm progress bar. A flight whose simulation raised (cause ``simulation_error``, see
+:data:`tiltcas.gait.TRANSIENT_CAUSES`) is returned to the sweep but neither stored nor
+remembered, so the next call or run simulates it again.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
 from tiltcas.errors import ParameterError, TiltcasError
-from tiltcas.gait import Outcome, SweepConfig, gait_key, simulate_gaits
+from tiltcas.gait import Outcome, SweepConfig, gait_key, is_transient, simulate_gaits
 from tiltcas.store import ResultStore
 
 __all__ = [
@@ -306,13 +308,13 @@ class Runner:
             chunks = [list(missing[i : i + size]) for i in range(0, len(missing), size)]
             for _, outs in self.executor.run(chunks, self.config):
                 if self.store is not None:
-                    self.store.put_many(self.key, outs)
+                    self.store.put_many(self.key, [o for o in outs if not is_transient(o)])
                 for o in outs:
                     known[gait_key(o.gait)] = o
                 self.computed += len(outs)
                 bar.update(len(outs))
                 bar.set_postfix(stored=self.reused, refresh=False)
-        self._memory.update(known)
+        self._memory.update({k: o for k, o in known.items() if not is_transient(o)})
         return [known[k] for k in keys]
 
     def close(self) -> None:

@@ -46,6 +46,8 @@ __all__ = [
     "SweepConfig",
     "Outcome",
     "SWEEP_CAUSES",
+    "TRANSIENT_CAUSES",
+    "is_transient",
     "gait_key",
     "simulate_gaits",
     "DirectionPlan",
@@ -65,6 +67,18 @@ SWEEP_CAUSES: tuple[str, ...] = (
     "not_finite", "propeller_zero", "sign_change", "delta_ill_conditioned", "attitude_limit",
     "diverged", "not_settled", "integrator_failure", "start_failed", "simulation_error",
 )  # fmt: skip
+
+#: Causes that say nothing about the gait, only that this attempt to simulate it failed
+#: (the simulator raised: a compile, disk or memory error, ...). An outcome with such a
+#: cause is reported by the sweep that met it but never stored nor reused
+#: (:mod:`tiltcas.store`, :class:`tiltcas.executors.Runner`): a rerun simulates the gait again.
+TRANSIENT_CAUSES: tuple[str, ...] = ("simulation_error",)
+
+
+def is_transient(outcome: Outcome) -> bool:
+    """Whether an outcome records a failed attempt (:data:`TRANSIENT_CAUSES`), not a verdict."""
+    return outcome.cause in TRANSIENT_CAUSES
+
 
 #: Gaits are rounded to this many decimals (1e-9 rad), so grid values compare exactly.
 GAIT_DECIMALS = 9
@@ -171,8 +185,9 @@ def _default_backend() -> str:
 class SweepConfig:
     """Everything a flight's verdict depends on apart from the gait.
 
-    Recorded with every result and hashed into the key of the results store, so results
-    of different configurations never mix.
+    Recorded with every result and hashed into the key of the results store (together
+    with the simulator's formulation revision, see :meth:`to_dict`), so results of
+    different configurations never mix.
 
     Attributes
     ----------
@@ -217,8 +232,15 @@ class SweepConfig:
             raise ParameterError("batch", self.batch, "an integer >= 1")
 
     def to_dict(self) -> dict:
-        """JSON-ready description (every field except ``batch``)."""
+        """JSON-ready description (every field except ``batch``).
+
+        It also records :data:`tiltcas.simulate.SIMULATOR_REVISION`, the revision of the
+        closed-loop formulation, so results of an older formulation get another key.
+        """
+        from tiltcas import simulate
+
         d = {
+            "simulator_revision": int(simulate.SIMULATOR_REVISION),
             "start": self.start,
             "gains": dataclasses.asdict(self.gains),
             "simulation": dataclasses.asdict(self.simulation),
@@ -317,7 +339,8 @@ def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, thread
 
     A gait whose start cannot be built (e.g. no hover trim) is recorded with cause
     ``start_failed``, one whose simulation raises with ``simulation_error``; neither
-    stops the others.
+    stops the others. ``simulation_error`` is transient (:data:`TRANSIENT_CAUSES`):
+    it is returned, so the sweep reports it, but never stored.
 
     Parameters
     ----------

@@ -15,6 +15,10 @@ max_phi, max_theta, max_psi, min_varpi1..4, sign_change)``, primary key
 ``(config_key, gait_key)``
     One :class:`tiltcas.gait.Outcome` per gait and configuration.
 
+Outcomes with a transient cause (:data:`tiltcas.gait.TRANSIENT_CAUSES`: the simulator
+raised, which says nothing about the gait) are never written, and rows with such a
+cause written by an older version are ignored on lookup, so a rerun simulates them again.
+
 Only one process writes (the one running the sweep; workers return their outcomes to
 it), so no locking between writers is needed.
 """
@@ -28,7 +32,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from tiltcas.errors import TiltcasError
-from tiltcas.gait import Outcome, SweepConfig, gait_key
+from tiltcas.gait import TRANSIENT_CAUSES, Outcome, SweepConfig, gait_key, is_transient
 
 __all__ = ["ResultStore", "StoreError", "COLUMNS"]
 
@@ -132,19 +136,27 @@ class ResultStore:
 
     # ----------------------------------------------------------------- flights
     def get_many(self, config_key: str, gaits: Iterable[Sequence[float]]) -> dict[str, Outcome]:
-        """Stored outcomes of those gaits that are in the store, by gait key."""
+        """Stored outcomes of those gaits that are in the store, by gait key.
+
+        Rows with a transient cause (:data:`tiltcas.gait.TRANSIENT_CAUSES`) are ignored.
+        """
         keys = list(dict.fromkeys(gait_key(g) for g in gaits))
         found: dict[str, Outcome] = {}
         for i in range(0, len(keys), 500):
             part = keys[i : i + 500]
             q = (f"SELECT * FROM flights WHERE config_key = ? AND gait_key IN ({','.join('?' * len(part))})")
             for r in self._db.execute(q, (config_key, *part)):
-                found[r[1]] = _outcome(r)
+                if r[7] not in TRANSIENT_CAUSES:
+                    found[r[1]] = _outcome(r)
         return found
 
     def put_many(self, config_key: str, outcomes: Iterable[Outcome]) -> int:
-        """Write outcomes in one transaction (replacing those of the same gait); return how many."""
-        rows = [_row(config_key, o) for o in outcomes]
+        """Write outcomes in one transaction (replacing those of the same gait); return how many.
+
+        Outcomes with a transient cause (:func:`tiltcas.gait.is_transient`) are skipped and
+        not counted.
+        """
+        rows = [_row(config_key, o) for o in outcomes if not is_transient(o)]
         with self._db:
             self._db.executemany(_INSERT, rows)
         return len(rows)

@@ -4,7 +4,11 @@ For each configuration of :data:`CONFIGURATIONS` (paper start or hover trim; the
 gains or the Hurwitz diagnostic set (3, 3, 1)) we
 
 * search alpha2M of Eq. (26) along the directions (23)-(25) of every case
-  (:func:`tiltcas.gait.explore`), the paper's own method;
+  (:func:`tiltcas.gait.explore`), the paper's own method, with the plain scan
+  (``method="scan"``: k = 0, 1, 2, ... until the first unstable gait, Eq. (26) as
+  written), and measure how the faster coarse-pass + bisection search
+  (``method="bisect"``, which assumes no unstable island between stable coarse points)
+  compares with it on the same flights;
 * simulate every gait of a grid over region (22) and a margin beyond it
   (:func:`tiltcas.atlas.atlas`) and draw it family by family as Figs. 20-23, with the
   triangles of region (22) and of Section 6.2, the exploration end points, the singular
@@ -12,6 +16,13 @@ gains or the Hurwitz diagnostic set (3, 3, 1)) we
 * check the claim of Section 6.2, case by case (:func:`tiltcas.atlas.check_triangle`):
   all cases but (alpha1, alpha3) = (0.2, 0.4) stable on the triangle (-1.3, 1.3),
   (1.3, -1.3), (1, 1).
+
+The claim is about the paper's set-up, whose start is |varpi| = 300 rad/s
+(Section 5.3), so the claims table has one row per configuration with the paper's
+start. From the hover trim every flight starts at its own gait's equilibrium, which
+makes the check close to tautological (it tests where a trim with the required signs
+exists and is held); what the trim configurations show is reported in the stage's
+text and in the reason of the paper-start row with the same gains and flight time.
 
 Nothing is tuned: thresholds, gains and starts are those of the configuration. All
 flights go through the results store in ``<out>/store/admissible.sqlite``, so a rerun
@@ -33,6 +44,7 @@ import numpy as np
 from tiltcas.atlas import AtlasCase, TriangleCheck, atlas, check_triangle, exploration_covers_triangle
 from tiltcas.executors import Runner, make_executor
 from tiltcas.families import FAMILIES, REGION_22, TRIANGLE_62, Case, all_cases
+from tiltcas.gains import analyse_gains
 from tiltcas.gait import Exploration, Outcome, SweepConfig, explore
 from tiltcas.params import Gains, SimulationConfig
 from tiltcas.report import Claim, StageResult
@@ -232,6 +244,41 @@ def _trim_caveat(checks: Sequence[TriangleCheck]) -> str:
     return text
 
 
+def _case_failures(checks: Sequence[TriangleCheck]) -> str:
+    """e.g. ``half (0.2, 0.4): start_failed x441/441``, for the cases that fail the triangle."""
+    parts = []
+    for c in checks:
+        if not c.contains:
+            top = ", ".join(f"{k} x{v}" for k, v in list(c.causes.items())[:2])
+            parts.append(f"{c.case.label}: {top} of {c.n_points} triangle gaits")
+    return "; ".join(parts) or "none"
+
+
+def _trim_note(name: str, config: SweepConfig, checks: Sequence[TriangleCheck], paper_contains: int) -> str:
+    """What the trim configuration with the same gains and flight time shows, for a paper-start row."""
+    n = sum(c.contains for c in checks)
+    agree = sum(c.agrees for c in checks)
+    no_trim = [c for c in checks if not c.contains and all(k.startswith("start_failed") for k in c.causes)]
+    text = (f"From the hover trim instead (configuration `{name}`, same gains and flight time) "
+            f"{n}/{len(checks)} cases hold the whole triangle (agreeing with Section 6.2 on "
+            f"{agree}/{len(checks)})")  # fmt: skip
+    for c in no_trim:
+        text += (f"; {c.case.label} has no feasible hover trim (start_failed) at "
+                 f"{c.n_points - c.n_stable} of its {c.n_points} triangle gaits, its only cause")  # fmt: skip
+    others = [c for c in checks if not c.contains and c not in no_trim]
+    if others:
+        text += "; failing from the trim: " + _case_failures(others)
+    text += (". Each trim flight starts at its gait's closed-loop equilibrium, so this shows where a trim "
+             "with varpi_1,3 < 0 < varpi_2,4 exists and is held, not convergence")  # fmt: skip
+    if n > paper_contains:
+        loops = {a.verdict for k, a in analyse_gains(config.gains).items() if k != "Z"}
+        what = ("the start's excitation of the marginal attitude loops" if loops == {"marginal"}
+                else "the transient the start excites")  # fmt: skip
+        text += (f": with the same gains, gaits and criterion, the failures from the paper start "
+                 f"(|varpi| = 300 rad/s) come from {what}, not from the gaits' equilibria")  # fmt: skip
+    return text + "."
+
+
 def _why(config: SweepConfig, checks: Sequence[TriangleCheck], explorations: Sequence[Exploration]) -> str:
     """Why our atlas differs from Section 6.2, from the configuration and the recorded causes."""
     causes: Counter = Counter()
@@ -309,14 +356,19 @@ def run(
     lines = [
         f"Atlas: every gait of a grid within {margin:g} rad of region (22) ({paper_res:g} rad for the "
         f"paper's configuration, {other_res:g} rad for the others), one stability criterion "
-        f"(docs/stability.md). Exploration: Eq. (26) along Eqs. (23)-(25) at {expl_res:g} rad (coarse pass "
-        "+ bisection, equal to the plain scan: tests/test_gait.py). Cells coloured by verdict or cause; "
+        f"(docs/stability.md). Exploration: Eq. (26) along Eqs. (23)-(25) at {expl_res:g} rad, plain scan "
+        "(k = 0, 1, 2, ... until the first unstable gait, Eq. (26) as written); the coarse-pass + bisection "
+        "search (`tiltcas explore --method bisect`, which assumes no unstable gait between stable coarse "
+        "points) was also run on each configuration, and each section says how often it gave the scan's "
+        "alpha2M. The claims table has one row per paper-start configuration; the trim configurations "
+        "are reported below and in the reason of those rows. Cells coloured by verdict or cause; "
         "blue: the Section 6.2 triangle; dashed: region (22); black: Condition (19) = 0; cyan: trim "
         "feasibility boundary. Configurations: paper or trim start, paper gains or the Hurwitz "
         "diagnostic set (3, 3, 1) (poles (s + 1)^3), and a 40 s flight as a check of the settling test.",
         "",
     ]  # fmt: skip
     summary: dict[str, dict] = {}
+    done: dict[str, tuple] = {}
     store = ResultStore(out / "store" / "admissible.sqlite")
     ex = make_executor(executor, workers)
     try:
@@ -327,8 +379,10 @@ def run(
             tc = time.perf_counter()
             runner = Runner(config, ex, store, progress=progress, desc=f"admissible {name}")
             try:
-                expl = explore(cases, runner, expl_res)
+                expl = explore(cases, runner, expl_res, method="scan")
                 t_expl = time.perf_counter() - tc
+                n_scan = runner.computed + runner.reused
+                bisect = explore(cases, runner, expl_res, method="bisect")  # measured comparison only
                 grid = atlas(cases, runner, atlas_res, margin)
             finally:
                 runner.close()
@@ -347,17 +401,32 @@ def run(
             agree = [c for c in checks if c.agrees]
             differ = [c for c in checks if not c.agrees]
             covers = {c: exploration_covers_triangle(by_case[c]) for c in cases}
+            same = [a.alpha2M == b.alpha2M for a, b in zip(expl, bisect, strict=True)]
+            missed = [(a, b) for a, b, ok in zip(expl, bisect, same, strict=True) if not ok]
+            compare = {"directions": len(same), "same_alpha2M": sum(same),
+                       "scan_gaits": sum(e.n_evaluated for e in expl),
+                       "bisect_gaits": sum(e.n_evaluated for e in bisect),
+                       "differ": [{"case": a.case.label, "direction": a.direction.name, "scan": a.alpha2M,
+                                   "bisect": b.alpha2M} for a, b in missed]}  # fmt: skip
             summary[name] = {
                 "config": config.to_dict(), "config_key": runner.key, "resolution": atlas_res,
                 "seconds": secs, "explore_seconds": t_expl, "simulations": runner.describe(),
+                "explore_method": "scan", "bisect_comparison": compare,
                 "cases": [{"label": c.case.label, **c.to_dict(), "exploration_covers": covers[c.case],
                            "explorations": [e.to_dict() for e in by_case[c.case]]} for c in checks],
             }  # fmt: skip
             lines += [
                 f"### Configuration `{name}`: {config.label}", "",
                 f"Atlas at {atlas_res:g} rad. {runner.computed} flights simulated, {runner.reused} from the "
-                f"store, {secs:.1f} s (exploration {t_expl:.1f} s). Our atlas agrees with Section 6.2 on "
-                f"{len(agree)} of {len(checks)} cases.", "",
+                f"store, {secs:.1f} s (scan exploration {t_expl:.1f} s, {n_scan} flights). Our atlas agrees "
+                f"with Section 6.2 on {len(agree)} of {len(checks)} cases.", "",
+                f"Bisection (coarse pass every 5 steps) against the scan, measured here: the same alpha2M on "
+                f"{sum(same)} of {len(same)} directions, with {compare['bisect_gaits']} gaits looked at "
+                f"instead of {compare['scan_gaits']}"
+                + ("" if not missed else "; it differs on " + ", ".join(
+                    f"{a.case.label} Eq. ({a.direction.name}) (scan {_fmt(a.alpha2M)}, bisect "
+                    f"{_fmt(b.alpha2M)})" for a, b in missed[:6]) + (" ..." if len(missed) > 6 else ""))
+                + ". The table uses the scan.", "",
                 "| case | alpha2M (23) | (24) | (25) | first failure along (23) / (24) / (25) | triangle "
                 "stable | contains | paper | agrees | causes in the triangle |",
                 "|---|---|---|---|---|---|---|---|---|---|",
@@ -380,20 +449,33 @@ def run(
             ours = (f"{sum(c.contains for c in checks)}/20 cases stable on the whole triangle; agrees on "
                     f"{len(agree)}/20" + (f"; differs on {', '.join(c.case.label for c in differ)}"
                                           if differ else "")
-                    + f"; exploration (Eq. 26) reaches all three vertices for {sum(covers.values())}/20 cases"
-                    + (_trim_caveat(checks) if config.start == "trim" else ""))  # fmt: skip
-            res.claims.append(Claim(
-                claim="All 20 cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
-                      "(-1.3, 1.3), (1.3, -1.3), (1, 1)",
-                source="Section 6.2, Figs. 20-23",
-                ours=ours,
-                config=f"{name}: {config.label}, atlas {atlas_res:g} rad, exploration {expl_res:g} rad",
-                verdict="reproduced" if not differ else "differs",
-                reason="" if not differ else _why(config, differ, expl),
-            ))  # fmt: skip
+                    + "; exploration (Eq. 26, scan) reaches all three vertices for "
+                    f"{sum(covers.values())}/20 cases")  # fmt: skip
+            if config.start == "trim":
+                lines += [
+                    f"Not a row of the claims table (the claim is about the paper's start): {ours}"
+                    f"{_trim_caveat(checks)}. Cases failing the triangle: {_case_failures(checks)}.", "",
+                ]  # fmt: skip
+            done[name] = (config, checks, differ, expl, ours, atlas_res)
     finally:
         ex.close()
         store.close()
+    for name, (config, checks, differ, expl, ours, atlas_res) in done.items():
+        if config.start == "trim":
+            continue
+        trim = [(n, d) for n, d in done.items() if d[0].start == "trim" and d[0].gains == config.gains
+                and d[0].simulation == config.simulation]  # fmt: skip
+        notes = [_trim_note(n, d[0], d[1], sum(c.contains for c in checks)) for n, d in trim]
+        reason = " ".join(([_why(config, differ, expl)] if differ else []) + notes)
+        res.claims.append(Claim(
+            claim="All 20 cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
+                  "(-1.3, 1.3), (1.3, -1.3), (1, 1)",
+            source="Section 6.2, Figs. 20-23",
+            ours=ours,
+            config=f"{name}: {config.label}, atlas {atlas_res:g} rad, exploration {expl_res:g} rad (scan)",
+            verdict="reproduced" if not differ else "differs",
+            reason=reason,
+        ))  # fmt: skip
     data = out / "data" / "fig20_23_admissible.json"
     data.parent.mkdir(parents=True, exist_ok=True)
     data.write_text(json.dumps(summary, indent=1, default=str))

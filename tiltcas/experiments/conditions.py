@@ -38,9 +38,25 @@ from tiltcas.regions import (
 from tiltcas.report import Claim, StageResult
 from tiltcas.trim import hover_trim, trim_region
 
-__all__ = ["run"]
+__all__ = ["run", "TOLERANCES"]
 
 FORMATS = ("png", "pdf")
+#: Tolerances of the numerical checks that decide the verdicts of this stage: relative
+#: error of det(Delta) = k(varpi) det(M18) and of Delta = P M Q at random states, largest
+#: coefficient difference between two derived expansions, and the rounding of the
+#: print (4 significant digits) when two printed conditions are compared.
+TOLERANCES: dict[str, float] = {"det_rel": 1e-11, "matrix_rel": 1e-13, "coefficient": 1e-9,
+                                "print_rounding": 1e-3}  # fmt: skip
+
+
+def _span(values) -> str:
+    """``98`` or ``97-99`` (percent, of fractions)."""
+    lo, hi = f"{100 * min(values):.0f}", f"{100 * max(values):.0f}"
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def _ordinal(n: int) -> str:
+    return f"{n}{'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')}"
 #: Gaits of the attitude-dependence figure: the paper's two, a generic one, the untilted one.
 ATTITUDE_GAITS = (("Gait 1", GAIT_1), ("Gait 2", GAIT_2), ("(0.2, 0.5, 0.4, -0.3)", (0.2, 0.5, 0.4, -0.3)),
                   ("(0, 0, 0, 0)", (0.0, 0.0, 0.0, 0.0)))  # fmt: skip
@@ -235,15 +251,24 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
         path.write_text(json.dumps(r.to_dict(), indent=2))
         res.data.append(path)
     claims: list[Claim] = []
+    ident_bad = [f"{what} {err:.1e} > {TOLERANCES[key]:g}" for what, err, key in (
+        ("det(Delta) relative error", ident.max_rel_error_det, "det_rel"),
+        ("Delta = P M Q relative error", ident.max_rel_error_matrix, "matrix_rel"),
+        ("expansion coefficient difference", ident.max_coefficient_difference, "coefficient"),
+    ) if not err <= TOLERANCES[key]]  # fmt: skip
     claims.append(Claim(
-        claim="Proposition 1: the decoupling matrix is invertible iff Condition (17) holds (Eq. (16))",
+        claim="Proposition 1: the decoupling matrix is invertible iff Condition (17) holds (Eq. (16)), "
+              "provided every propeller speed varpi_i is nonzero (implicit in the paper)",
         source="Section 4, Eqs. (16)-(18)",
         ours=f"det(Delta) = {ident.factor_expression} * det(M18), max rel. error "
              f"{ident.max_rel_error_det:.1e} "
-             f"at {ident.n_points} random states; Delta = P M Q to {ident.max_rel_error_matrix:.1e}",
-        config="CasADi Delta of Eq. (12) (tiltcas.feedback) vs. the matrix of Eq. (18)",
-        verdict="reproduced",
-        reason="",
+             f"at {ident.n_points} random states; Delta = P M Q to {ident.max_rel_error_matrix:.1e}; "
+             "the factor vanishes when any varpi_i = 0, so Delta is then singular whatever Condition (17) "
+             "says",
+        config="CasADi Delta of Eq. (12) (tiltcas.feedback) vs. the matrix of Eq. (18); tolerances "
+               f"{TOLERANCES['det_rel']:g} (det), {TOLERANCES['matrix_rel']:g} (P M Q)",
+        verdict="reproduced" if not ident_bad else "differs",
+        reason="" if not ident_bad else "the identity check fails: " + "; ".join(ident_bad),
     ))  # fmt: skip
     n17 = len(r17.printed.terms)
     disc17 = "; ".join(d.describe() for d in r17.discrepancies)
@@ -270,18 +295,40 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
     ))  # fmt: skip
     e17 = condition_17(veh)
     hov = e17.restrict({4: 0.0, 5: 0.0})
-    diff = max(abs(hov.coefficient(t.monomial) - t.coefficient) for t in r19.derived.terms)
+    monos = {t.monomial for t in hov.terms} | {t.monomial for t in r19.derived.terms}
+    diff = max(abs(hov.coefficient(m) - r19.derived.coefficient(m)) for m in monos)
+    derived_ok = diff <= TOLERANCES["coefficient"]
     p17 = printed_expansion(r17.printed).restrict({4: 0.0, 5: 0.0})
-    missing = [t.monomial for t in r19.derived.terms
-               if abs(p17.coefficient(t.monomial) - t.coefficient) > 1e-3]  # fmt: skip
+    p19 = printed_expansion(r19.printed)
+    pmonos = sorted({t.monomial for t in p17.terms} | {t.monomial for t in p19.terms})
+    off = [(m, p17.coefficient(m), p19.coefficient(m)) for m in pmonos
+           if abs(p17.coefficient(m) - p19.coefficient(m)) > TOLERANCES["print_rounding"]]  # fmt: skip
+    printed_ok = not off
+    # Misprints of (17) that survive theta = phi = 0 (derived monomial without sphi, stheta).
+    order = [t.monomial for t in r17.printed.terms]
+    culprits = [f"its {_ordinal(order.index(d.printed.monomial) + 1)} term, printed "
+                f"{d.printed.coefficient:+.4g} {d.printed.monomial} where the derivation has "
+                f"{d.derived.coefficient:+.4g} {d.derived.monomial}"
+                for d in r17.discrepancies if d.printed is not None and d.derived is not None
+                and d.printed.monomial in order
+                and not {"sphi", "stheta"} & set(d.derived.monomial.split("*"))]  # fmt: skip
+    printed_text = ("the printed (17) at zero attitude gives the printed (19)" if printed_ok else
+                    "the printed (17) at zero attitude does not give the printed (19): it "
+                    + ", ".join(f"lacks its term {b:+.4g} {m}" if a == 0 else
+                                f"has {a:+.4g} {m} where (19) has {b:+.4g}" for m, a, b in off)
+                    + (" because of " + "; ".join(culprits) if culprits else ""))  # fmt: skip
     claims.append(Claim(
         claim="Substituting theta = 0, phi = 0 (Eqs. (20), (21)) into Condition (17) yields Condition (19)",
         source="Proof of Proposition 2",
-        ours=f"derived: yes (max coefficient difference {diff:.1e}); the printed (17) at zero attitude "
-             f"lacks {', '.join(missing) or 'nothing'} of the printed (19)",
-        config="restriction of the derived Eq. (17) expansion vs. the independent Eq. (19) expansion",
-        verdict="reproduced",
-        reason="",
+        ours=f"derived (17) at zero attitude vs derived (19): max coefficient difference {diff:.1e} over "
+             f"{len(monos)} monomials; {printed_text}",
+        config="restriction of the derived Eq. (17) expansion vs. the independent Eq. (19) expansion; "
+               f"tolerance {TOLERANCES['coefficient']:g}; printed ones compared to "
+               f"{TOLERANCES['print_rounding']:g}",
+        verdict="reproduced" if derived_ok else "differs",
+        reason=("" if printed_ok else "The derivation holds; the print's (17) misprint (docs/errata.md) "
+                "breaks it for the printed equations.") if derived_ok else (
+               f"the derived (17) at zero attitude differs from the derived (19) by {diff:.1e}"),
     ))  # fmt: skip
     zero = e17.restrict({0: 0.0, 1: 0.0, 2: 0.0, 3: 0.0})
     zero_terms = " + ".join(f"{t.coefficient:g}*{t.monomial}" for t in zero.terms)
@@ -394,18 +441,21 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
     trim_lines, share22 = _trim_figures(out, res, n_trim, curves)
     worst = min(share22, key=share22.get)
     others = [v for k, v in share22.items() if k != worst]
+    exceptional = worst == "half (0.2, 0.4)" and share22[worst] == 0.0 and min(others) > 0.0
     claims.append(Claim(
-        claim="Of the 20 cases only (alpha1, alpha3) = (0.2, 0.4) led to instability; the other 19 share a "
-              "stable triangle",
+        claim="(alpha1, alpha3) = (0.2, 0.4) is the exceptional case of the 20 (Section 6.2 singles it out "
+              "as the only one that led to instability)",
         source="Section 6.2",
         ours=f"hover trim (zero attitude, required signs) is feasible on {100 * share22[worst]:.0f} % of "
-             f"region (22) for {worst}, and on {100 * min(others):.0f}-{100 * max(others):.0f} % for each "
-             "of the 19 others: the trim singles out the same case (a necessary-condition argument, not a "
-             "flight; the flights are another stage's)",
-        config=f"tiltcas.trim.trim_region, {n_trim} x {n_trim} grid of the window, points in the triangle",
-        verdict="reproduced" if worst == "half (0.2, 0.4)" and share22[worst] < min(others) else "differs",
-        reason="" if worst == "half (0.2, 0.4)" and share22[worst] < min(others) else (
-            f"the trim's worst case is {worst}, not (0.2, 0.4)"),
+             f"region (22) for {worst}, and on {_span(others)} % for each of the 19 others"
+             + (": (0.2, 0.4) is the only case with no feasible hover trim anywhere in region (22) (on the "
+                "grid). Trim feasibility is a necessary-condition proxy, not a flight: whether the other 19 "
+                "share a stable triangle is the admissible stage's claim" if exceptional else ""),
+        config=f"tiltcas.trim.trim_region, {n_trim} x {n_trim} grid of the window, points in region (22)",
+        verdict="reproduced" if exceptional else "differs",
+        reason="" if exceptional else (
+            f"proxy, not a flight, and it does not single out (0.2, 0.4) alone: the trim's worst case is "
+            f"{worst} ({100 * share22[worst]:.0f} % feasible), the others {100 * min(others):.0f} % or more"),
     ))  # fmt: skip
     trims = [(n, hover_trim(g)) for n, g in (("Gait 1", GAIT_1), ("Gait 2", GAIT_2))]
     md = [

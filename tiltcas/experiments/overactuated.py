@@ -108,8 +108,32 @@ def _get(runs: list[Run], c: str, s: str, i: str = "rk4") -> Run | None:
     return next((r for r in runs if (r.controller, r.start, r.integrator) == (c, s, i)), None)
 
 
+def _pole(p: complex) -> str:
+    """e.g. ``-1.25+-0.72j`` (parts below 1e-9 of the modulus shown as 0)."""
+    tiny = 1e-9 * max(abs(p), 1.0)
+    re = 0.0 if abs(p.real) < tiny else p.real
+    return f"{re:.3g}" + ("" if abs(p.imag) < tiny else f"+-{abs(p.imag):.2g}j")
+
+
+def _dominant(k: tuple[float, float, float]) -> complex:
+    """The slowest pole (largest real part) of s^3 + k1 s^2 + k2 s + k3 (:func:`analyse_loop`)."""
+    return max(analyse_loop("", *k).poles, key=lambda p: (p.real, abs(p.imag)))
+
+
+def _loops_text() -> str:
+    """The loops behind the speed comparison, poles from :func:`tiltcas.gains.analyse_loop`."""
+    g, gait = OAGains(), Gains().loops()
+    att, alt = analyse_loop("phi", *gait["phi"]), analyse_loop("Z", *gait["Z"])
+    authors = [analyse_loop(n, *k) for n, k in (("position", g.position), ("attitude", g.attitude))]
+    verdicts = "/".join(sorted({a.verdict for a in authors}))
+    return (f"the authors' loops are {verdicts} with dominant poles {_pole(_dominant(g.position))} "
+            f"(position) and {_pole(_dominant(g.attitude))} (attitude); the gait gains give {att.verdict} "
+            f"attitude loops (poles {', '.join(_pole(p) for p in att.poles if p.imag >= 0)}) and a "
+            f"{alt.verdict} altitude loop whose dominant pair is {_pole(_dominant(gait['Z']))}")  # fmt: skip
+
+
 def _speed_claim(runs: list[Run], duration: float) -> Claim:
-    parts, ok = [], True
+    parts, ok, unsettled, neither, n = [], True, 0, 0, 0
     for s in ("paper", "perturbed"):
         oa = _get(runs, "oafl", s)
         for g in ("gait1", "gait2"):
@@ -126,17 +150,37 @@ def _speed_claim(runs: list[Run], duration: float) -> Claim:
             faster = so is not None and (sg is None or so < sg)
             less = all(wo[k] <= wg[k] + 1e-12 for k in wo)
             ok &= faster and less
+            n += 1
             cause = "" if mg.cause is None else ", " + mg.cause
-            parts.append(f"{s} vs {g}: settling (5% band) {_fmt(so)} s vs {_fmt(sg)} ({mg.verdict}{cause}); "
-                         f"worst overshoot/excursion attitude {max(list(wo.values())[:3]):.2g} vs "
-                         f"{max(list(wg.values())[:3]):.2g} rad, "
+            if so is not None and sg is None:
+                unsettled += 1
+                speed = (f"the over-actuated FL settles (5% band) in {_fmt(so)} s where the gait controller "
+                         f"does not settle ({mg.verdict}{cause})")  # fmt: skip
+            elif so is None and sg is None:
+                neither += 1
+                speed = (f"neither settles (5% band) within the {duration:g} s flight (over-actuated FL: "
+                         f"{mo.verdict}; gait controller: {mg.verdict}{cause})")  # fmt: skip
+            elif so is None:
+                speed = (f"the over-actuated FL does not settle within the {duration:g} s flight "
+                         f"({mo.verdict}), the gait controller settles in {_fmt(sg)} s")  # fmt: skip
+            else:
+                speed = f"settling (5% band) {_fmt(so)} s vs {_fmt(sg)} s ({mg.verdict}{cause})"
+            parts.append(f"{s} vs {g}: {speed}; worst overshoot/excursion attitude "
+                         f"{max(list(wo.values())[:3]):.2g} vs {max(list(wg.values())[:3]):.2g} rad, "
                          f"Z {wo['Z']:.2g} vs {wg['Z']:.2g} m")  # fmt: skip
     gg = _get(runs, "oafl_attalt_gait_gains", "perturbed", "cvodes")
-    why = ("The speed comes from the gains, not from the four extra inputs: the authors' loops are "
-           "Hurwitz with dominant poles near -1.25+-0.72j (position) and -1.0+-1.6j (attitude), "
-           "the gait gains give marginal attitude loops (s+1)(s^2+1) and a slow altitude pair; the "
+    why = ("The speed comes from the gains, not from the four extra inputs: " + _loops_text() + "; the "
            "eight-input FL on the gait outputs with the gait gains "
            + (f"is {gg.metrics.verdict} ({gg.metrics.cause}) like the gait FL." if gg else "was not flown."))
+    if neither:
+        what = "any" if neither == n else f"{neither} of {n}"
+        why = (f"No settling time to compare in {what} comparison: neither controller settles within the "
+               f"{duration:g} s flight, so 'faster' is not shown. " + why)  # fmt: skip
+    if unsettled:
+        what = "every" if unsettled == n else f"{unsettled} of {n}"
+        why = (f"'Faster' in {what} comparison means only that the over-actuated FL settles within "
+               f"{duration:g} s where the gait controller does not settle at all; no two settling times "
+               "are compared there. " + why)  # fmt: skip
     return Claim(
         claim="The over-actuated controller answers faster, with less overshoot, than the gait FL",
         source="Section 6.3, Section 7, Figs. 24-25",

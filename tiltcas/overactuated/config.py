@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from tiltcas.errors import ParameterError
-from tiltcas.params import Vehicle
+from tiltcas.params import Vehicle, _finite, _positive, _vector
 
 __all__ = ["OAGains", "AllocationLimits", "NMPCConfig", "AUTHORS_DT", "AUTHORS_DURATION"]
 
@@ -27,35 +27,14 @@ AUTHORS_DT: float = 1.0e-4
 AUTHORS_DURATION: float = 6.0
 
 
-def _finite(name: str, value: float) -> float:
+def _positive_or_inf(name: str, value: float) -> float:
+    """A number > 0 where +inf means "no bound" (:func:`tiltcas.params._positive` otherwise)."""
     try:
-        x = float(value)
+        if float(value) == math.inf:
+            return math.inf
     except (TypeError, ValueError):
-        raise ParameterError(name, value, "a finite real number") from None
-    if not math.isfinite(x):
-        raise ParameterError(name, value, "a finite real number")
-    return x
-
-
-def _positive(name: str, value: float, allow_inf: bool = False) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, value, "a number > 0") from None
-    if math.isnan(x) or x <= 0.0 or (math.isinf(x) and not allow_inf):
-        raise ParameterError(name, value, "a number > 0" + (" (inf allowed)" if allow_inf else ""))
-    return x
-
-
-def _triple(name: str, value) -> tuple[float, float, float]:
-    try:
-        items = tuple(value)
-    except TypeError:
-        raise ParameterError(name, value, "a sequence of 3 finite numbers") from None
-    if len(items) != 3:
-        raise ParameterError(name, value, "a sequence of 3 finite numbers")
-    a, b, c = (_finite(f"{name}[{i}]", v) for i, v in enumerate(items))
-    return (a, b, c)
+        pass  # _positive raises the ParameterError
+    return _positive(name, value)
 
 
 @dataclass(frozen=True)
@@ -78,8 +57,8 @@ class OAGains:
     attitude: tuple[float, float, float] = (750.0, 1500.0, 2577.3)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position", _triple("position", self.position))
-        object.__setattr__(self, "attitude", _triple("attitude", self.attitude))
+        object.__setattr__(self, "position", _vector("position", self.position, 3))
+        object.__setattr__(self, "attitude", _vector("attitude", self.attitude, 3))
 
     @classmethod
     def from_gait_gains(cls, gains) -> OAGains:
@@ -135,7 +114,7 @@ class AllocationLimits:
                     raise ParameterError(f.name, x, "a number >= 0")
                 object.__setattr__(self, f.name, x)
             else:
-                object.__setattr__(self, f.name, _positive(f.name, getattr(self, f.name), True))
+                object.__setattr__(self, f.name, _positive_or_inf(f.name, getattr(self, f.name)))
         if self.varpi_max <= self.varpi_min:
             raise ParameterError("varpi_max", self.varpi_max, f"a number > varpi_min = {self.varpi_min}")
 
@@ -232,7 +211,7 @@ class NMPCConfig:
         if self.solver not in ("ipopt", "sqp", "rti"):
             raise ParameterError("solver", self.solver, "'ipopt', 'sqp' or 'rti'")
         for name in ("q_position", "q_velocity", "q_attitude", "q_rate"):
-            v = _triple(name, getattr(self, name))
+            v = _vector(name, getattr(self, name), 3)
             if min(v) < 0:
                 raise ParameterError(name, v, "non-negative weights")
             object.__setattr__(self, name, v)
