@@ -107,7 +107,8 @@ def simulation_part(repeat: int, batch: int, threads: int) -> None:
     n = 2000
     sx_sim, cc_sim = Simulator(), Simulator(backend="compiled")
     alloc = sx_sim.allocation(GAIT_1)
-    z0 = np.r_[0.0, paper_initial_state()]
+    x0 = paper_initial_state()
+    z0 = np.r_[0.0, x0, np.arctan2(x0[7], x0[6])]  # [t; plant state; controller's continuous yaw]
     args = (np.tile(z0[:, None], (1, batch)), np.tile(alloc[:, None], (1, batch)),
             np.tile(HURWITZ.as_vector()[:, None], (1, batch)), np.zeros((4, batch)), 0.01)  # fmt: skip
     sx_fn = sx_sim.chunk_function(n, batch, threads)
