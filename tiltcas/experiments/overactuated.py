@@ -257,7 +257,7 @@ def run(
     rk4 = [r for r in runs if r.integrator == "rk4"]
     for fig, name in ((fig_attitude(rk4), "fig24_attitude"), (fig_altitude(rk4), "fig25_altitude"),
                       (fig_speeds(rk4), "fig26_speeds"), (fig_tilt(rk4), "fig27_tilt")):  # fmt: skip
-        res.figures += save_figure(fig, out / "figures" / name, ("png", "pdf"))
+        res.figures += save_figure(fig, out / name, ("png", "pdf"))  # beside Figs. 2-23
     res.data += _write_data(out, runs)
 
     g = OAGains()
