@@ -23,19 +23,37 @@ def test_report_and_claims_exist(reproduced):
     assert md.startswith("# tiltcas reproduction report") and "<table>" in html
     assert claims and all(c["verdict"] in VERDICTS for c in claims)
     assert all(c["reason"] for c in claims if c["verdict"] == "differs")
-    for c in claims:  # every claim is a row of the report's table
-        assert c["source"] in md
+    rows = [line for line in md.split("## Claims of the paper")[1].split("\n## ")[0].splitlines()
+            if line.startswith("| ") and not line.startswith("| Claim")]  # fmt: skip
+    assert len(rows) == len(claims)  # one table row per claim, in order
+    for row, c in zip(rows, claims, strict=True):
+        assert row.startswith("| " + c["claim"].replace("|", "\\|")[:40])
+
+
+REQUIRED_CLAIMS = {  # issue 7: the claims the table must cover (by their source)
+    "Eq. (17)": 1, "Eq. (19)": 1, "Eq. (22)": 1, "Section 6.1": 4, "Section 6.2": 1, "Section 6.3": 2,
+}  # fmt: skip
+
+
+def test_required_claims_have_rows(reproduced):
+    claims = json.loads((reproduced / "claims.json").read_text())
+    for source, n in REQUIRED_CLAIMS.items():
+        found = [c for c in claims if source in c["source"]]
+        assert len(found) >= n, (source, [c["source"] for c in claims])
+    gait_rows = [c["claim"] for c in claims if "Section 6.1" in c["source"]]
+    assert any("Gait 1" in g for g in gait_rows) and any("Gait 2" in g for g in gait_rows)
 
 
 def test_every_figure_and_data_file_is_non_empty(reproduced):
     md = (reproduced / "report.md").read_text()
     for stage in STAGES:
         assert f"Stage `{stage}`" in md
-    figures = sorted(reproduced.glob("fig*.png"))
-    assert figures
-    for png in figures:
-        assert png.stat().st_size > 5_000, png
-        assert png.with_suffix(".pdf").stat().st_size > 1_000, png
+    for number in range(2, 28):  # Figs. 2-27 of the paper, each as PNG and PDF
+        pngs = sorted(reproduced.glob(f"fig{number:02d}_*.png"))
+        assert pngs, f"Fig. {number} missing"
+        for png in pngs:
+            assert png.stat().st_size > 5_000, png
+            assert png.with_suffix(".pdf").stat().st_size > 1_000, png
     for data in (reproduced / "data").iterdir():
         assert data.stat().st_size > 0
 
