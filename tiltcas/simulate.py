@@ -465,6 +465,8 @@ class _Recorder:
     """
 
     SHARED = ("t", "reference")
+    #: What is stored; ``z`` and ``varpi`` are views of ``x`` (see :meth:`series`).
+    KEYS = ("t", "reference", "x", "u", "det", "cond", "attitude")
 
     def __init__(self, batch: int, n_samples: int, every: int) -> None:
         self.batch, self.every = batch, every
@@ -484,13 +486,14 @@ class _Recorder:
         rows = slice(int(flights[0]), int(flights[-1]) + 1) if contiguous else flights
         cols, sel = (slice(k0, k0 + len(g)), slice(None)) if self.every == 1 else (slots, grid)
         index = (rows[:, None], cols[None, :]) if not (contiguous or self.every == 1) else (rows, cols)
+        s = {key: s[key] for key in self.KEYS}
         for key, v in s.items():
             if key not in self.buf:
                 shape = v.shape[1:] if key in self.SHARED else v.shape[2:]
                 lead = (self.slots,) if key in self.SHARED else (self.batch, self.slots)
-                self.buf[key] = np.zeros(lead + shape, dtype=v.dtype)
+                self.buf[key] = np.empty(lead + shape, dtype=v.dtype)
                 if key in self.SHARED:
-                    self.last[key] = np.zeros((self.batch,) + shape, dtype=v.dtype)
+                    self.last[key] = np.empty((self.batch,) + shape, dtype=v.dtype)
             if key in self.SHARED:
                 self.buf[key][slots] = v[grid]
             else:
@@ -520,6 +523,7 @@ class _Recorder:
                 out[key] = v
             else:
                 out[key] = buf[i, :n]
+        out["z"], out["varpi"] = out["x"][:, 2], out["x"][:, 18:22]
         return out
 
 
