@@ -34,6 +34,8 @@ class Reference:
     name: str
     function: ca.Function
     _maps: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    #: True for :meth:`constant` (lets :meth:`evaluate` skip the CasADi call).
+    constant_value: bool = field(default=False, init=False, repr=False, compare=False)
 
     @classmethod
     def constant(cls) -> Reference:
@@ -46,7 +48,9 @@ class Reference:
         t = ca.SX.sym("t")
         off = ca.SX.sym("offset", 4)
         r = ca.vertcat(off, ca.DM.zeros(12)) + 0 * t
-        return cls("constant", ca.Function("ref", [t, off], [r], ["t", "offset"], ["r"]))
+        ref = cls("constant", ca.Function("ref", [t, off], [r], ["t", "offset"], ["r"]))
+        object.__setattr__(ref, "constant_value", True)
+        return ref
 
     @classmethod
     def from_expression(cls, f: Callable[[ca.SX], Sequence], name: str = "custom") -> Reference:
@@ -117,6 +121,10 @@ class Reference:
             Shape (N, 16): [y_r, y_r', y_r'', y_r'''] per sample.
         """
         t = np.atleast_1d(np.asarray(t, dtype=float))
+        if self.constant_value:  # y_r = offset, zero derivatives: no CasADi call needed
+            out = np.zeros((t.size, 16))
+            out[:, 0:4] = np.asarray(offset, float)
+            return out
         fn = self._maps.get(t.size)
         if fn is None:
             fn = self._maps[t.size] = self.function.map(t.size)

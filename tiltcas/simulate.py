@@ -396,10 +396,14 @@ class Simulator:
         """
         attitude = _attitude(x)
         ref = self.reference.evaluate(t, offset)[:, 0:4]
-        finite = np.all(np.isfinite(x), axis=2) & np.all(np.isfinite(out), axis=2)
-        s = {
+        # A NaN or an infinity anywhere in a sample makes the sum of its entries non-finite
+        # (the states are bounded by the divergence thresholds long before a sum overflows).
+        finite = np.isfinite(x.reshape(-1, x.shape[-1]) @ np.ones(x.shape[-1])).reshape(x.shape[:2])
+        finite &= np.isfinite(out.reshape(-1, out.shape[-1]) @ np.ones(out.shape[-1])).reshape(x.shape[:2])
+        s = {  # contiguous copies of the columns the criterion reads many times
             "t": t, "x": x[..., :N_PLANT], "u": out[..., 0:4], "det": out[..., 4], "cond": out[..., 5],
-            "attitude": attitude, "z": x[..., 2], "varpi": x[..., 18:22], "omega": x[..., 15:18],
+            "attitude": attitude, "z": np.ascontiguousarray(x[..., 2]),
+            "varpi": np.ascontiguousarray(x[..., 18:22]), "omega": np.ascontiguousarray(x[..., 15:18]),
             "finite": finite, "reference": ref,
         }  # fmt: skip
         keep = mon.update(t, flights, attitude=attitude, z=s["z"], varpi=s["varpi"], omega=s["omega"],

@@ -118,18 +118,26 @@ def event_masks(
     dict of str to ndarray of bool
         One array of the leading shape per cause, in the order of :data:`CAUSES`.
     """
+    # Written column by column: numpy's reductions over a short last axis are slow, and
+    # this runs on every sample of every flight of a sweep.
     with np.errstate(invalid="ignore", over="ignore"):
-        signs = np.asarray(REQUIRED_SIGNS, dtype=float)
-        abs_varpi = np.abs(varpi)
+        av = np.abs(varpi)
+        av_min = np.minimum(np.minimum(av[..., 0], av[..., 1]), np.minimum(av[..., 2], av[..., 3]))
+        av_max = np.maximum(np.maximum(av[..., 0], av[..., 1]), np.maximum(av[..., 2], av[..., 3]))
+        wrong_sign = np.zeros(av_min.shape, dtype=bool)
+        for i, sign in enumerate(REQUIRED_SIGNS):
+            wrong_sign |= varpi[..., i] * sign < 0.0
+        lim = criteria.attitude_max
+        omega2 = omega[..., 0] ** 2 + omega[..., 1] ** 2 + omega[..., 2] ** 2
         return {
             "not_finite": ~finite,
-            "propeller_zero": np.any(abs_varpi <= criteria.varpi_min, axis=-1),
-            "sign_change": np.any(varpi * signs < 0.0, axis=-1),
+            "propeller_zero": av_min <= criteria.varpi_min,
+            "sign_change": wrong_sign,
             "delta_ill_conditioned": (det == 0.0) | ~(cond <= criteria.cond_max),
-            "attitude_limit": np.any(np.abs(attitude[..., :2]) >= criteria.attitude_max, axis=-1),
+            "attitude_limit": (np.abs(attitude[..., 0]) >= lim) | (np.abs(attitude[..., 1]) >= lim),
             "diverged": (
-                np.any(abs_varpi > criteria.varpi_max, axis=-1)
-                | (np.sqrt(np.sum(omega**2, axis=-1)) > criteria.omega_max)
+                (av_max > criteria.varpi_max)
+                | (omega2 > criteria.omega_max**2)
                 | (np.abs(z_error) > criteria.z_max)
             ),
         }
@@ -245,13 +253,15 @@ class BatchMonitor:
         first = np.where(stacked.any(axis=2), stacked.argmax(axis=2), n)  # (6, b)
         k_event = first.min(axis=0)  # (b,)
         keep = np.minimum(k_event + 1, n)
+        all_valid = bool(np.all(keep == n))  # the common case: no event in this chunk
         valid = np.arange(n)[None, :] < keep[:, None]  # (b, n)
         with np.errstate(invalid="ignore"):
-            att_abs = np.where(valid[..., None], np.abs(attitude), 0.0)
+            att_abs = np.abs(attitude) if all_valid else np.where(valid[..., None], np.abs(attitude), 0.0)
             self.max_abs_attitude[idx] = np.fmax(self.max_abs_attitude[idx], np.nanmax(att_abs, axis=1))
-            vp_abs = np.where(valid[..., None], np.abs(varpi), np.inf)
+            vp_abs = np.abs(varpi) if all_valid else np.where(valid[..., None], np.abs(varpi), np.inf)
             self.min_abs_varpi[idx] = np.fmin(self.min_abs_varpi[idx], np.nanmin(vp_abs, axis=1))
-            self.sign_change[idx] |= np.any(masks["sign_change"] & valid, axis=1)
+            wrong = masks["sign_change"] if all_valid else masks["sign_change"] & valid
+            self.sign_change[idx] |= np.any(wrong, axis=1)
             in_tail = (t >= self.t_end - self.criteria.settle_window - 1e-12)[None, :] & valid
             if np.any(in_tail):
                 err = np.abs(wrap_angle(attitude - reference[None, :, 0:3]))
