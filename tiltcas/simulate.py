@@ -398,8 +398,10 @@ class Simulator:
         ref = self.reference.evaluate(t, offset)[:, 0:4]
         # A NaN or an infinity anywhere in a sample makes the sum of its entries non-finite
         # (the states are bounded by the divergence thresholds long before a sum overflows).
-        finite = np.isfinite(x.reshape(-1, x.shape[-1]) @ np.ones(x.shape[-1])).reshape(x.shape[:2])
-        finite &= np.isfinite(out.reshape(-1, out.shape[-1]) @ np.ones(out.shape[-1])).reshape(x.shape[:2])
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = np.isfinite(x.reshape(-1, x.shape[-1]) @ np.ones(x.shape[-1])).reshape(x.shape[:2])
+            finite &= np.isfinite(out.reshape(-1, out.shape[-1]) @ np.ones(out.shape[-1])).reshape(
+                x.shape[:2])  # fmt: skip
         s = {  # contiguous copies of the columns the criterion reads many times
             "t": t, "x": x[..., :N_PLANT], "u": out[..., 0:4], "det": out[..., 4], "cond": out[..., 5],
             "attitude": attitude, "z": np.ascontiguousarray(x[..., 2]),
