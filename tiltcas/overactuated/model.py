@@ -27,7 +27,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from tiltcas.model import euler_zyx, hat, rotation_zyx, thrust_matrix, torque_matrix
+from tiltcas.model import PLANT_STATES, euler_zyx, hat, rotation_zyx, thrust_matrix, torque_matrix
 from tiltcas.params import Vehicle
 
 __all__ = [
@@ -46,15 +46,10 @@ __all__ = [
 
 #: Plant state names and units (26).
 STATES: tuple[tuple[str, str], ...] = (
-    ("X", "m"), ("Y", "m"), ("Z", "m"),
-    ("vX", "m/s"), ("vY", "m/s"), ("vZ", "m/s"),
-    ("R11", "-"), ("R21", "-"), ("R31", "-"),
-    ("R12", "-"), ("R22", "-"), ("R32", "-"),
-    ("R13", "-"), ("R23", "-"), ("R33", "-"),
-    ("p", "rad/s"), ("q", "rad/s"), ("r", "rad/s"),
-    ("w1", "rad^2/s^2"), ("w2", "rad^2/s^2"), ("w3", "rad^2/s^2"), ("w4", "rad^2/s^2"),
-    ("alpha1", "rad"), ("alpha2", "rad"), ("alpha3", "rad"), ("alpha4", "rad"),
-)  # fmt: skip
+    *PLANT_STATES[0:18],  # position, velocity, W_R, body rates: as the gait plant
+    *((f"w{i}", "rad^2/s^2") for i in range(1, 5)),
+    *((f"alpha{i}", "rad") for i in range(1, 5)),
+)
 #: Euler-model state names and units (24).
 EULER_STATES: tuple[tuple[str, str], ...] = (
     ("phi", "rad"), ("theta", "rad"), ("psi", "rad"),
