@@ -50,7 +50,7 @@ STATES: tuple[tuple[str, str], ...] = (
     *((f"w{i}", "rad^2/s^2") for i in range(1, 5)),
     *((f"alpha{i}", "rad") for i in range(1, 5)),
 )
-#: Euler-model state names and units (24).
+#: Euler-model state names and units (20).
 EULER_STATES: tuple[tuple[str, str], ...] = (
     ("phi", "rad"), ("theta", "rad"), ("psi", "rad"),
     *STATES[0:6], *STATES[15:26],
@@ -88,7 +88,7 @@ class OAModel:
     plant : casadi.Function
         ``oa_plant(x, u) -> xdot`` on the 26-state layout (Eqs. (1), (4), (7)).
     euler_model : casadi.Function
-        ``oa_euler_model(x_e, u) -> xdot`` on the 24-state layout (Eqs. (1), (4), (8)).
+        ``oa_euler_model(x_e, u) -> xdot`` on the 20-state layout (Eqs. (1), (4), (8)).
     to_euler : casadi.Function
         ``oa_to_euler(x) -> x_e``: Euler angles extracted from R (the controller's
         view of the plant).
