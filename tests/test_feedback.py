@@ -144,3 +144,21 @@ def test_trig_form_of_the_law_equals_the_angle_form(seed):
     b = [np.asarray(o).ravel() for o in fb.control_trig(x, trig, ref, F, T, g)]
     for p, q in zip(a, b, strict=True):
         np.testing.assert_allclose(q, p, rtol=1e-11, atol=1e-12 * max(1.0, np.abs(p).max()))
+
+
+def test_printed_drift_variant_agrees_level_and_differs_tilted():
+    from tiltcas.errors import ParameterError
+
+    fb, fp = build_feedback(V), build_feedback(V, "printed")
+    alpha, g, ref = np.array([-0.1, 0.1, -0.2, 0.1]), Gains().as_vector(), np.zeros(16)
+    x = random_state(np.random.default_rng(5))
+    level = x.copy()
+    level[0:2] = 0.0
+    u_d, u_p = (np.asarray(f.control(level, ref, alpha, g)[0]).ravel() for f in (fb, fp))
+    np.testing.assert_allclose(u_p, u_d, rtol=1e-12, atol=1e-12)  # same at phi = theta = 0
+    x[0:2] = [0.4, -0.3]
+    x[9:12] = [0.5, -0.4, 0.3]
+    u_d, u_p = (np.asarray(f.control(x, ref, alpha, g)[0]).ravel() for f in (fb, fp))
+    assert np.max(np.abs(u_p - u_d)) > 1e-3 * np.max(np.abs(u_d))
+    with pytest.raises(ParameterError, match="drift"):
+        build_feedback(V, "eq7")

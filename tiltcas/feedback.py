@@ -25,7 +25,17 @@ from functools import lru_cache
 
 import casadi as ca
 
-from tiltcas.model import N_CTRL, build_model, controller_rates, rotation_from_trig, trig_rates
+from tiltcas.errors import ParameterError
+from tiltcas.model import (
+    N_CTRL,
+    build_model,
+    controller_rates,
+    hat,
+    rotation_from_trig,
+    rotation_zyx,
+    signed_square,
+    trig_rates,
+)
 from tiltcas.params import Vehicle
 
 __all__ = ["FeedbackLaw", "build_feedback", "output_indices", "condition_number_1"]
@@ -124,13 +134,20 @@ def _law(y, y1, y2, delta, ma, ref: ca.SX, gains: ca.SX) -> tuple[ca.SX, ca.SX, 
 
 
 @lru_cache(maxsize=16)
-def build_feedback(vehicle: Vehicle = Vehicle()) -> FeedbackLaw:
+def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> FeedbackLaw:
     """Derive the feedback-linearization law for one vehicle.
 
     Parameters
     ----------
     vehicle : Vehicle
-        Physical parameters (the result is cached per vehicle).
+        Physical parameters (the result is cached per vehicle and drift).
+    drift : str
+        ``"derived"`` (default): Ma as CasADi derives it along the controller model,
+        Eq. (8), so that the third derivative of y equals v exactly on that model.
+        ``"printed"``: the altitude drift as Eq. (12) prints it,
+        [0 0 1] W_R hat(omega_B) F w / m (Eq. (7) kinematics; without the print's extra
+        K_f, see errata), for sensitivity checks only: the command then no longer
+        linearises the controller model exactly.
 
     Returns
     -------
@@ -142,6 +159,8 @@ def build_feedback(vehicle: Vehicle = Vehicle()) -> FeedbackLaw:
         If an output derivative below the third depends on U (the relative degree
         is not (3, 3, 3, 3)); this would be a modelling error.
     """
+    if drift not in ("derived", "printed"):
+        raise ParameterError("drift", drift, "'derived' or 'printed'")
     model = build_model(vehicle)
     x = ca.SX.sym("x", N_CTRL)
     u = ca.SX.sym("u", 4)
@@ -153,6 +172,15 @@ def build_feedback(vehicle: Vehicle = Vehicle()) -> FeedbackLaw:
     # Derive on generic allocation matrices: the gait enters only through F and tau.
     xdot = model.controller_model_ft(x, u, Fm, Tm)
     y, y1, y2, y3, delta, ma = _derive(x, xdot, u)
+    w = signed_square(x[12:16])
+
+    def used_drift(ma_derived: ca.SX, R: ca.SX) -> ca.SX:
+        if drift == "derived":
+            return ma_derived
+        printed = (R @ hat(x[9:12]) @ Fm @ w)[2] / vehicle.m  # Eq. (12) as printed, no extra K_f
+        return ca.vertcat(ma_derived[0:3], printed)
+
+    ma = used_drift(ma, rotation_zyx(x[0], x[1], x[2]))
     u_cmd, det, cond, v = _law(y, y1, y2, delta, ma, ref, gains)
     control_ft = ca.Function(
         "fl_control_ft", [x, ref, Fm, Tm, gains], [u_cmd, det, cond, v],
@@ -168,6 +196,7 @@ def build_feedback(vehicle: Vehicle = Vehicle()) -> FeedbackLaw:
         controller_rates(x, rotation_from_trig(trig), u, Fm, Tm, vehicle), trig_rates(trig, x[9:12])
     )
     ya, ya1, ya2, _, delta_a, ma_a = _derive(xa, xa_dot, u)
+    ma_a = used_drift(ma_a, rotation_from_trig(trig))
     control_trig = ca.Function(
         "fl_control_trig", [x, trig, ref, Fm, Tm, gains],
         list(_law(ya, ya1, ya2, delta_a, ma_a, ref, gains)),

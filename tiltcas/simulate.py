@@ -100,6 +100,9 @@ class Simulator:
         ``"sx"``: RK4 chunks run in CasADi's SX virtual machine; ``"compiled"``: the
         chunks are generated in C, compiled and cached by :mod:`tiltcas.codegen`
         (needs a C compiler; see ``docs/codegen.md``). Results agree to round-off.
+    drift : str
+        Drift term of the law, ``"derived"`` (default) or ``"printed"`` (Eq. (12) as
+        printed, a sensitivity check; :func:`tiltcas.feedback.build_feedback`).
     """
 
     def __init__(
@@ -108,15 +111,17 @@ class Simulator:
         reference: Reference | None = None,
         criteria: StabilityCriteria = StabilityCriteria(),
         backend: str = "sx",
+        drift: str = "derived",
     ) -> None:
         if backend not in ("sx", "compiled"):
             raise ParameterError("backend", backend, "'sx' or 'compiled'")
+        self.drift = drift
         self.backend = backend
         self.vehicle = vehicle
         self.reference = reference if reference is not None else Reference.constant()
         self.criteria = criteria
         self.model = build_model(vehicle)
-        self.law = build_feedback(vehicle)
+        self.law = build_feedback(vehicle, drift)
         self.closed_loop, self.closed_loop_ft = self._build_closed_loop()
         self.step = self._build_rk4_step()
         self._chunks: dict[tuple[int, int, int], ca.Function] = {}

@@ -63,6 +63,7 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
     out = Path(out)
     res = StageResult("flight_history", "Section 6.1: flight histories of Gaits 1 and 2 (Figs. 14-19)")
     sim = Simulator()
+    sim_printed = Simulator(drift="printed")  # sensitivity to the errata of Eq. (12)
     cfg = SimulationConfig(duration=duration)
     cfg_ref = SimulationConfig(duration=duration, integrator="cvodes")
     paper = Gains()
@@ -92,6 +93,7 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
         early = r.t <= t_cmp
         min_varpi_before = float(np.abs(r.varpi[early]).min())
         diag = sim.run(gait, HURWITZ_DIAGNOSTIC_GAINS, None, cfg)
+        printed = sim_printed.run(gait, paper, None, cfg)  # Eq. (12)'s drift as printed
         acc = initial_output_acceleration(gait)
         res.figures += flight_figures(r, numbers, out, name)
         key = name.replace(" ", "").lower()
@@ -122,6 +124,8 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
             f"({cm_late[0]:.3f}, {cm_late[1]:.3f}, {cm_late[2]:.3f}) rad, the predicted amplitudes: "
             "the exact decoupling leaves a pure marginal oscillation, which the plant's kinematics "
             "then distort.",
+            f"- Sensitivity to our choice of drift (Eq. (12), see errata): with the drift as "
+            f"printed (Eq. (7) kinematics) the same flight is {_summary(printed)}.",
             f"- Diagnostic, not the paper's gains: with attitude gains (3, 3, 1), poles (s + 1)^3, "
             f"the same flight is **{_summary(diag)}**.",
             "",
