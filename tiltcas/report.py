@@ -98,8 +98,18 @@ def _table_md(claims: list[Claim]) -> str:
     return head + "\n".join(rows) + "\n"
 
 
+def _inline(text: str) -> str:
+    """Escape a line of Markdown and render its inline marks (bold, code, escaped pipes)."""
+    import re
+
+    s = html.escape(text).replace("\\|", "|")
+    s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
+    s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
+    return re.sub(r"(?<![\w])_([^_]+)_(?![\w])", r"<em>\1</em>", s)
+
+
 def _md_to_html(md: str) -> str:
-    """Minimal Markdown rendering (headings, images, tables, paragraphs) for the report."""
+    """Minimal Markdown rendering (headings, images, tables, lists, paragraphs) for the report."""
     out: list[str] = []
     lines = md.splitlines()
     i = 0
@@ -107,7 +117,7 @@ def _md_to_html(md: str) -> str:
         line = lines[i]
         if line.startswith("#"):
             level = len(line) - len(line.lstrip("#"))
-            out.append(f"<h{level}>{html.escape(line[level:].strip())}</h{level}>")
+            out.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
         elif line.startswith("!["):
             alt, src = line[2:].split("](", 1)
             out.append(f'<p><img src="{html.escape(src.rstrip(")"))}" alt="{html.escape(alt)}" '
@@ -117,20 +127,25 @@ def _md_to_html(md: str) -> str:
             while i < len(lines) and lines[i].startswith("|"):
                 rows.append(lines[i])
                 i += 1
-            cells = [[c.strip() for c in r.strip("|").split(" | ")] for r in rows]
-            body = "".join(
-                "<tr>" + "".join(f"<td>{html.escape(c).replace('**', '')}</td>" for c in r) + "</tr>"
-                for r in cells[2:]
-            )  # fmt: skip
-            header = "".join(f"<th>{html.escape(c)}</th>" for c in cells[0])
+            cells = [[c.strip() for c in r.strip().strip("|").split(" | ")] for r in rows]
+            body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>"
+                           for r in cells[2:])  # fmt: skip
+            header = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
             out.append(f"<table><tr>{header}</tr>{body}</table>")
             continue
+        elif line.startswith("- "):
+            items = []
+            while i < len(lines) and lines[i].startswith("- "):
+                items.append(f"<li>{_inline(lines[i][2:])}</li>")
+                i += 1
+            out.append("<ul>" + "".join(items) + "</ul>")
+            continue
         elif line.strip():
-            out.append(f"<p>{html.escape(line)}</p>")
+            out.append(f"<p>{_inline(line)}</p>")
         i += 1
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}"
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;line-height:1.4}"
              "table{border-collapse:collapse}td,th{border:1px solid #999;padding:4px;"
-             "font-size:13px;vertical-align:top}")  # fmt: skip
+             "font-size:13px;vertical-align:top}code{background:#f3f3f3}")  # fmt: skip
     return f"<!doctype html><html><head><meta charset='utf-8'><title>tiltcas report</title>" \
            f"<style>{style}</style></head><body>{''.join(out)}</body></html>\n"
 
