@@ -104,6 +104,7 @@ def _inline(text: str) -> str:
 
     s = html.escape(text).replace("\\|", "|")
     s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
+    s = re.sub(r"(?<![\w*])\*([^*\s][^*]*)\*(?![\w*])", r"<em>\1</em>", s)
     s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
     return re.sub(r"(?<![\w])_([^_]+)_(?![\w])", r"<em>\1</em>", s)
 
