@@ -6,19 +6,9 @@ import argparse
 import shlex
 import sys
 
-from tiltcas.cli.common import finite_float, print_json
+from tiltcas.cli.common import finite_float, positive_int, print_json
 
 __all__ = ["register"]
-
-
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return n
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gait", nargs=4, type=finite_float, metavar=("A1", "A2", "A3", "A4"),
                    help="bake these tilt angles (rad) in as constants; without it alpha "
                    "is an input of the C function")
-    p.add_argument("--tests", type=_positive_int, default=200, metavar="N",
+    p.add_argument("--tests", type=positive_int, default=200, metavar="N",
                    help="number of random reference vectors in the C test (default: 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the reference vectors (default: 0)")
     p.add_argument("--force", action="store_true",

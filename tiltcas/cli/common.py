@@ -16,6 +16,7 @@ from tiltcas.params import Gains, SimulationConfig, StabilityCriteria
 __all__ = [
     "finite_float",
     "positive_float",
+    "positive_int",
     "add_gain_options",
     "gains_from_args",
     "add_criteria_options",
@@ -35,6 +36,17 @@ def finite_float(text: str) -> float:
     if not math.isfinite(x):
         raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
     return x
+
+
+def positive_int(text: str) -> int:
+    """Argparse type: an integer >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return n
 
 
 def positive_float(text: str) -> float:

@@ -19,22 +19,13 @@ from tiltcas.cli.common import (
     finite_float,
     gains_from_args,
     positive_float,
+    positive_int,
     print_json,
 )
 
 __all__ = ["register", "add_sweep_options", "cases_from_args", "sweep_config_from_args", "open_sweep"]
 
 DEFAULT_STORE = "out/store/sweeps.sqlite"
-
-
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return n
 
 
 def add_sweep_options(p: argparse.ArgumentParser) -> None:
@@ -59,18 +50,18 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
     e = p.add_argument_group("execution and results store (docs/sweeps.md)")
     e.add_argument("--executor", choices=EXECUTORS, default="processes",
                    help="serial, processes (local pool) or dask (default: processes)")
-    e.add_argument("--workers", type=_positive_int, metavar="N",
+    e.add_argument("--workers", type=positive_int, metavar="N",
                    help="processes or local Dask workers (default: all cores)")
     e.add_argument("--dask-address", metavar="ADDR",
                    help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)")
-    e.add_argument("--threads", type=_positive_int, default=1, metavar="N",
+    e.add_argument("--threads", type=positive_int, default=1, metavar="N",
                    help="CasADi map threads of the serial executor (default: 1)")
     e.add_argument("--backend", choices=("auto", "sx", "compiled"), default="auto",
                    help="simulator: auto (compiled C if a compiler is found), sx or compiled "
                         "(default: auto)")
-    e.add_argument("--batch", type=_positive_int, default=8, metavar="N",
+    e.add_argument("--batch", type=positive_int, default=8, metavar="N",
                    help="gaits per Simulator.run_batch call (default: 8; no effect on results)")
-    e.add_argument("--chunk", type=_positive_int, default=16, metavar="N",
+    e.add_argument("--chunk", type=positive_int, default=16, metavar="N",
                    help="largest number of gaits per task (default: 16)")
     e.add_argument("--store", default=DEFAULT_STORE, metavar="PATH",
                    help=f"SQLite results store; finished flights are reused (default: {DEFAULT_STORE})")
@@ -140,7 +131,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="step of |alpha2|, rad (default: 0.01)")
     p.add_argument("--method", choices=("bisect", "scan"), default="bisect",
                    help="bisect: coarse pass + bisection; scan: every step (default: bisect)")
-    p.add_argument("--coarse", type=_positive_int, default=5, metavar="N",
+    p.add_argument("--coarse", type=positive_int, default=5, metavar="N",
                    help="stride of the coarse pass, in resolution steps (default: 5)")
     add_sweep_options(p)
     p.set_defaults(func=run)  # fmt: skip
