@@ -155,8 +155,9 @@ def main() -> None:
     ap.add_argument("--skip-controller", action="store_true")
     ap.add_argument("--skip-simulation", action="store_true")
     args = ap.parse_args()
-    flags = " ".join(codegen.DEFAULT_FLAGS)
-    print(f"casadi {ca.__version__}; compiler {codegen.find_compiler()}; flags {flags}")
+    flags, sim_flags = " ".join(codegen.DEFAULT_FLAGS), " ".join(codegen.SIMULATOR_FLAGS)
+    print(f"casadi {ca.__version__}; compiler {codegen.find_compiler()}; flags {flags} "
+          f"(simulator libraries: {sim_flags})")
     with tempfile.TemporaryDirectory(prefix="tiltcas-bench-") as tmp:
         if not args.skip_controller:
             controller_part(args.repeat, Path(tmp))

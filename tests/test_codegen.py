@@ -302,3 +302,30 @@ def test_compiled_step_matches_sx_step(build_dir):
     zc, oc = ext.map(n)(*args)
     assert ext.name() == "tiltcas_rk4_step"
     assert rel_err(zc, zs) <= TOL["compiled_vs_sx"] and rel_err(oc, outs) <= TOL["compiled_vs_sx"]
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_simulator_libraries_use_their_flags_and_fall_back(monkeypatch, tmp_path):
+    """The chunk is built with SIMULATOR_FLAGS; a compiler that rejects them gets the defaults."""
+    import tiltcas.codegen.backend as backend
+
+    sim = Simulator()
+    args = (np.zeros((24, 1)), sim._allocations([GAIT_1]), HURWITZ.as_vector(), np.zeros(4), 0.01)
+    args[0][1:, 0] = np.concatenate([plant_state((-300.0, 300.0, -300.0, 300.0)), [0.0]])
+    ref = [np.asarray(v) for v in sim.chunk_function(3, 1)(*args)]
+
+    def flags_of(directory):
+        (manifest,) = directory.glob("tiltcas_rk4_chunk_3-*/manifest.json")
+        return json.loads(manifest.read_text())
+
+    ok = codegen.compiled_chunk(sim.step, 3, build_dir=tmp_path / "ok")
+    assert "-fno-semantic-interposition" in json.dumps(flags_of(tmp_path / "ok"))
+    monkeypatch.setattr(backend, "SIMULATOR_FLAGS", (*codegen.DEFAULT_FLAGS, "-fno-such-flag-tiltcas"))
+    fallback = codegen.compiled_chunk(sim.step, 3, build_dir=tmp_path / "fallback")
+    manifest = json.dumps(flags_of(tmp_path / "fallback"))
+    assert "-fno-such-flag-tiltcas" not in manifest and "-fno-semantic-interposition" not in manifest
+    for fn in (ok, fallback):  # same numbers either way, and as the SX chunk
+        out = fn(*args)
+        for a, b in zip(out, ref, strict=True):
+            assert rel_err(a, b) <= TOL["compiled_vs_sx"]

@@ -162,3 +162,31 @@ def test_yaw_is_continuous_across_pi_for_the_controller():
     np.testing.assert_allclose(r.attitude[tail, 2], 0.4 * r.t[tail], atol=2e-3)
     c = sim.run((0.0, 0.0, 0.0, 0.0), fast, config=SimulationConfig(duration=12.0, integrator="cvodes"))
     np.testing.assert_allclose(c.attitude[:, 2], r.attitude[:, 2], atol=1e-6)
+
+
+def test_chunk_samples_are_the_steps_states_and_outputs(sim):
+    """The chunk's sample block, read as the simulator reads it, against one step at a time."""
+    from tiltcas.model import euler_zyx
+    from tiltcas.simulate import N_SAMPLE, _closed_loop_state
+
+    n, b, dt = 7, 3, 0.01
+    x0 = np.array([paper_initial_state()] * b)
+    x0[1, 15:18] = (0.3, -0.2, 0.1)  # different flights, different samples
+    x0[2, 18:22] *= 1.1
+    z = np.vstack([np.zeros((1, b)), _closed_loop_state(x0).T])
+    alloc = sim._allocations([GAIT_1, GAIT_2, GAIT_1])
+    gains = np.column_stack([HURWITZ.as_vector()] * b)
+    z_end, samples = sim.chunk_function(n, b)(z, alloc, gains, np.zeros((4, b)), dt)
+    block = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, n)
+    for i in range(b):
+        np.testing.assert_array_equal(alloc[:, i], sim.allocation([GAIT_1, GAIT_2, GAIT_1][i]))
+        zi = z[:, i]
+        for j in range(n):
+            z_next, out = (np.asarray(v).ravel() for v in sim.step(zi, alloc[:, i], gains[:, i], 0.0, dt))
+            np.testing.assert_array_equal(block[i, :, j], out)  # sample j: state and outputs at t_j
+            assert out[0:23] == pytest.approx(zi[1:], abs=0)
+            att = np.asarray(euler_zyx(ca.DM(zi[7:16].reshape(3, 3, order="F")))).ravel()
+            assert np.allclose(out[29:31], att[0:2], atol=1e-15)  # phi, theta as measured
+            assert abs(np.cos(out[31] - att[2]) - 1) < 1e-15  # psi on the continuous branch
+            zi = z_next
+        np.testing.assert_array_equal(np.asarray(z_end)[:, i], zi)

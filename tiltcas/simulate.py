@@ -44,12 +44,18 @@ __all__ = [
     "simulate",
     "simulate_controller_model",
     "SIMULATOR_REVISION",
+    "rk4_chunk",
     # re-exported from tiltcas.starts and tiltcas.results for convenience
     "initial_state",
     "START_KINDS",
 ]
 
-N_OUT = 6  # u (4), det, cond
+#: Outputs of the closed loop at a sample: U (4), det Delta, cond_1 Delta, (phi, theta, psi).
+N_OUT = 9
+#: Rows of one sample of the RK4 chunk: the closed-loop state (23), then the outputs.
+N_SAMPLE = 23 + N_OUT
+#: Column slices of a sample row (closed-loop state, then outputs).
+_X, _U, _DET, _COND, _ATT = slice(0, N_PLANT), slice(23, 27), 27, 28, slice(29, 32)
 
 #: Revision of the closed-loop formulation; results stores include it in their keys so
 #: that a change of the simulated equations never reuses results of the old ones.
@@ -66,18 +72,34 @@ def _unwrap_near(psi_wrapped, psi_cont, floor=np.floor):
     return psi_wrapped + 2 * np.pi * floor((psi_cont - psi_wrapped) / (2 * np.pi) + 0.5)
 
 
-def _attitude(x: np.ndarray) -> np.ndarray:
-    """(phi, theta, psi) of closed-loop states (..., 23), psi continuous across +-pi.
+def rk4_chunk(step: ca.Function, n_steps: int, name: str) -> ca.Function:
+    """``n_steps`` calls of ``step`` as one Function: the last state and every sample.
 
-    phi and theta as :func:`tiltcas.model.euler_zyx`; psi is atan2(R21, R11) moved to the
-    branch of the integrated yaw (the last state), exactly as the controller sees it.
+    Parameters
+    ----------
+    step : casadi.Function
+        ``(z[24], alloc, gains, offset, dt) -> (z_next, sample[32])``, as
+        :meth:`Simulator._build_rk4_step` makes it.
+    n_steps : int
+        Steps per call (>= 1).
+    name : str
+        Name of the Function.
+
+    Returns
+    -------
+    casadi.Function
+        ``(z, alloc, gains, offset, dt) -> (z_end[24], S[n x 32])``: sample j is row j
+        (component-major in memory, so each quantity's series is contiguous). The
+        per-flight constants are single columns, repeated inside (mapping the
+        ``mapaccum`` directly would make CasADi repeat them over the n steps).
     """
-    r11, r21, r31, r32, r33 = x[..., 6], x[..., 7], x[..., 8], x[..., 11], x[..., 14]
-    with np.errstate(over="ignore", invalid="ignore"):  # a diverged state is judged, not fatal
-        phi = np.arctan2(r32, r33)
-        theta = np.arctan2(-r31, np.sqrt(r32**2 + r33**2))
-        psi = _unwrap_near(np.arctan2(r21, r11), x[..., N_PLANT])
-    return np.stack([phi, theta, psi], axis=-1)
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ParameterError("n_steps", n_steps, "an integer >= 1")
+    n = int(n_steps)
+    acc = step.mapaccum(f"{name}_acc", n)
+    args = [ca.MX.sym(nm, step.size1_in(i)) for i, nm in enumerate(step.name_in())]
+    z_all, samples = acc.call(args)
+    return ca.Function(name, args, [z_all[:, n - 1], samples.T], step.name_in(), ["z_end", "S"])
 
 
 def _closed_loop_state(x0: np.ndarray) -> np.ndarray:
@@ -152,8 +174,11 @@ class Simulator:
         u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
         xdot = ca.vertcat(self.model.plant_ft(xp, u, Fm, Tm), euler_yaw_rate(trig, xp[15:18]))
         names = ["t", "x", "alloc", "gains", "offset"]
+        # The sample outputs carry the attitude the controller measured (phi, theta as
+        # euler_zyx, psi on the integrated yaw's branch): read off here, not recomputed.
+        out = ca.vertcat(u, det, cond, xc[0], xc[1], psi)
         cl_ft = ca.Function(
-            "closed_loop_ft", [t, x, alloc, gains, offset], [xdot, ca.vertcat(u, det, cond)],
+            "closed_loop_ft", [t, x, alloc, gains, offset], [xdot, out],
             names, ["xdot", "out"],
         )  # fmt: skip
         alloc_a = ca.vertcat(self.model.F(alpha).nz[:], self.model.tau(alpha).nz[:])
@@ -186,12 +211,14 @@ class Simulator:
         k3, _ = f(t + h / 2, x + h / 2 * k2)
         k4, _ = f(t + h, x + h * k3)
         x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        # The sample at the start of the step: its state and the outputs there, one column,
+        # so that a chunk's samples come out as one (N_SAMPLE x n) block per flight.
         return ca.Function(
             "rk4_step",
             [z, alloc, gains, offset, h],
-            [ca.vertcat(t + h, x_next), out],
+            [ca.vertcat(t + h, x_next), ca.vertcat(x, out)],
             ["z", "alloc", "gains", "offset", "dt"],
-            ["z_next", "out"],
+            ["z_next", "sample"],
         )
 
     def chunk_function(self, n_steps: int, batch: int, threads: int = 1) -> ca.Function:
@@ -210,8 +237,10 @@ class Simulator:
         -------
         casadi.Function
             ``(z0[24 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt)`` to
-            ``(Z[24 x n B], OUT[6 x n B])``: per flight, [t; plant state; yaw] after each step
-            and the outputs (U, det, cond) at the start of each step.
+            ``(z_end[24 x B], S[n x 32 B])``: per flight, [t; plant state; yaw] after the
+            last step, and the n samples at the start of each step, one row each:
+            closed-loop state (23), U (4), det, cond, (phi, theta, psi). Flight-major and
+            then component-major, so ``S.T.reshape(B, 32, n)`` is a view.
         """
         key = (n_steps, batch, threads)
         if key not in self._chunks and self.backend == "compiled":
@@ -219,14 +248,7 @@ class Simulator:
 
             self._chunks[key] = compiled_chunk(self.step, n_steps, batch, threads)
         if key not in self._chunks:
-            acc = self.step.mapaccum(f"rk4_acc_{n_steps}", n_steps)
-            # Wrap so that the per-flight constants are single columns: mapping ``acc``
-            # directly would make CasADi repeat a (16 x B) input over the n steps.
-            args = [ca.MX.sym(name, self.step.size1_in(i))
-                    for i, name in enumerate(self.step.name_in())]  # fmt: skip
-            fn = ca.Function(
-                f"rk4_chunk_{n_steps}", args, acc.call(args), self.step.name_in(), ["Z", "OUT"]
-            )
+            fn = rk4_chunk(self.step, n_steps, f"rk4_chunk_{n_steps}")
             if batch > 1:
                 mode = "thread" if threads > 1 else "serial"
                 fn = fn.map(batch, mode, threads) if mode == "thread" else fn.map(batch)
@@ -360,7 +382,7 @@ class Simulator:
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
         threads = threads or os.cpu_count() or 1
         z = np.vstack([np.zeros((1, n)), _closed_loop_state(x0_arr).T])
-        alloc = np.column_stack([self.allocation(g) for g in gaits])
+        alloc = self._allocations(gaits)
         gmat = np.array([k.as_vector() for k in gain_list]).T
         offs = np.tile(offset.reshape(4, 1), (1, n))
         mon = BatchMonitor(self.criteria, n_total * dt, n)
@@ -373,49 +395,53 @@ class Simulator:
             m = min(n_chunk, n_total - done_steps)
             b = alive.size
             fn = self.chunk_function(m, b, min(threads, b))
-            zs, outs = fn(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
-            zs = np.asarray(zs).reshape(1 + N_CL, b, m)
-            outs = np.asarray(outs).reshape(N_OUT, b, m)
+            z_end, samples = fn(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
+            # Flight-major, then component-major: a (b, 32, m) view for the compiled backend
+            # (Fortran-ordered output), one copy for the DM of the SX backend.
+            samples = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, m)
             t = done_steps * dt + dt * np.arange(m)
-            # Samples at the start of each step: the chunk's initial state, then all but the last.
-            x = np.concatenate([z[1:, alive].T[:, None, :], zs[1:, :, : m - 1].transpose(1, 2, 0)], axis=1)
-            rec.add(done_steps, alive, *self._feed_batch(mon, alive, t, x, outs.transpose(1, 2, 0), offset))
-            z[:, alive] = zs[:, :, m - 1]
+            rec.add(done_steps, alive, t, *self._feed_batch(mon, alive, t, samples, offset))
+            z[:, alive] = np.asarray(z_end)
             done_steps += m
         alive = np.flatnonzero(~mon.done)
         if alive.size:  # the final sample, t = duration
-            t_end = float(n_total * dt)
+            t_end = np.array([float(n_total * dt)])
             final = self._mapped(self.closed_loop_ft, alive.size)
-            outs = final(t_end, z[1:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
-            x = z[1:, alive].T[:, None, :]
-            rec.add(n_total, alive, *self._feed_batch(mon, alive, np.array([t_end]), x,
-                                                      np.asarray(outs).T[:, None, :], offset))  # fmt: skip
+            outs = final(t_end[0], z[1:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
+            samples = np.concatenate([z[1:, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
+            rec.add(n_total, alive, t_end, *self._feed_batch(mon, alive, t_end, samples, offset))
         return [(rec.series(i), _Single(mon, i)) for i in range(n)]
 
-    def _feed_batch(self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, x: np.ndarray,
-                    out: np.ndarray, offset: np.ndarray) -> tuple[dict, np.ndarray]:  # fmt: skip
-        """Judge the samples of a batch chunk (x: (b, n, 23) closed-loop states, out: (b, n, 6)).
+    def _allocations(self, gaits: Sequence[Sequence[float]]) -> np.ndarray:
+        """:meth:`allocation` of many gaits, one column each (16 x n), in one mapped call."""
+        key = ("allocation", len(gaits))
+        if key not in self._maps:
+            alpha = ca.SX.sym("alpha", 4)
+            nz = ca.vertcat(self.model.F(alpha).nz[:], self.model.tau(alpha).nz[:])
+            self._maps[key] = ca.Function("allocation", [alpha], [nz]).map(len(gaits))
+        return np.asarray(self._maps[key](np.asarray(gaits, dtype=float).T))
 
-        Returns the sample arrays (leading axes (b, n); ``t`` and ``reference`` shared)
-        and, per flight, how many samples to keep (up to its first event).
+    def _feed_batch(self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, samples: np.ndarray,
+                    offset: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """Judge the samples (b, 32, n) of a chunk: closed-loop state, U, det, cond, attitude.
+
+        Returns the samples, the reference y_r at ``t`` (n, 4; shared by all flights) and,
+        per flight, how many samples to keep (up to its first event).
         """
-        attitude = _attitude(x)
         ref = self.reference.evaluate(t, offset)[:, 0:4]
         # A NaN or an infinity anywhere in a sample makes the sum of its entries non-finite
         # (the states are bounded by the divergence thresholds long before a sum overflows).
+        # (einsum, not a matmul: OpenBLAS's threads would spin against the C map's.)
         with np.errstate(invalid="ignore", over="ignore"):
-            finite = np.isfinite(x.reshape(-1, x.shape[-1]) @ np.ones(x.shape[-1])).reshape(x.shape[:2])
-            finite &= np.isfinite(out.reshape(-1, out.shape[-1]) @ np.ones(out.shape[-1])).reshape(
-                x.shape[:2])  # fmt: skip
-        s = {  # contiguous copies of the columns the criterion reads many times
-            "t": t, "x": x[..., :N_PLANT], "u": out[..., 0:4], "det": out[..., 4], "cond": out[..., 5],
-            "attitude": attitude, "z": np.ascontiguousarray(x[..., 2]),
-            "varpi": np.ascontiguousarray(x[..., 18:22]), "omega": np.ascontiguousarray(x[..., 15:18]),
-            "finite": finite, "reference": ref,
-        }  # fmt: skip
-        keep = mon.update(t, flights, attitude=attitude, z=s["z"], varpi=s["varpi"], omega=s["omega"],
-                          det=s["det"], cond=s["cond"], finite=finite, reference=ref)  # fmt: skip
-        return s, keep
+            finite = np.isfinite(np.einsum("bkn->bn", samples))  # (b, n)
+        # (b, n, k) views of the component-major rows: each component is contiguous.
+        def vec(cols: slice) -> np.ndarray:
+            return samples[:, cols, :].transpose(0, 2, 1)
+
+        keep = mon.update(t, flights, attitude=vec(_ATT), z=samples[:, 2, :], varpi=vec(slice(18, 22)),
+                          omega=vec(slice(15, 18)), det=samples[:, _DET, :], cond=samples[:, _COND, :],
+                          finite=finite, reference=ref)  # fmt: skip
+        return samples, ref, keep
 
     def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
         dt, n_total = config.dt, config.n_steps
@@ -426,25 +452,27 @@ class Simulator:
         gv = gains.as_vector()
         x = _closed_loop_state(np.asarray(x0, dtype=float))
         _, out0 = self.closed_loop(0.0, x, gait, gv, offset)
-        rec.add(0, one, *self._feed_batch(mon, one, np.array([0.0]), x[None, None, :],
-                                          np.asarray(out0).T[None, :, :], offset))  # fmt: skip
+        t0 = np.array([0.0])
+        first = np.concatenate([x, np.asarray(out0).ravel()])[None, :, None]
+        rec.add(0, one, t0, *self._feed_batch(mon, one, t0, first, offset))
         done_steps = 0
         while done_steps < n_total and not mon.done[0]:
             m = min(n_chunk, n_total - done_steps)
             integ = self._cvodes_function(m, dt, config)
-            t0 = done_steps * dt
+            t_start = done_steps * dt
             try:
-                xs = np.asarray(integ(x0=x, p=np.concatenate([gait, gv, offset, [t0]]))["xf"])
+                xs = np.asarray(integ(x0=x, p=np.concatenate([gait, gv, offset, [t_start]]))["xf"])
             except RuntimeError as exc:
                 if m > 1:  # localise the failure: retry this stretch in shorter chunks
                     n_chunk = max(1, m // 8)
                     continue
                 msg = str(exc).strip().splitlines()[-1][-200:]
-                mon.fail(0, "integrator_failure", t0, f"CVODES gave up after t = {t0:g} s: {msg}")
+                mon.fail(0, "integrator_failure", t_start, f"CVODES gave up after t = {t_start:g} s: {msg}")
                 break
-            t = t0 + dt * np.arange(1, m + 1)
+            t = t_start + dt * np.arange(1, m + 1)
             outs = np.asarray(self._mapped(self.closed_loop, m)(t[None, :], xs, gait, gv, offset)[1])
-            rec.add(done_steps + 1, one, *self._feed_batch(mon, one, t, xs.T[None], outs.T[None], offset))
+            samples = np.concatenate([xs, outs])[None]
+            rec.add(done_steps + 1, one, t, *self._feed_batch(mon, one, t, samples, offset))
             x = xs[:, -1]
             done_steps += m
         return rec.series(0), _Single(mon, 0)
@@ -470,72 +498,63 @@ class Simulator:
 class _Recorder:
     """Preallocated series of a batch: every ``every``-th sample plus each flight's last.
 
-    Chunks write into (B, slots, ...) buffers and each flight's series is a view of its
-    row, so no per-flight concatenation is needed. ``t`` and ``reference`` are shared by
-    all flights (one row), except for each flight's own off-grid last sample.
+    Chunks write their samples (closed-loop state and outputs, :data:`N_SAMPLE`
+    components) into one component-major (B, 32, slots) buffer, and each flight's series
+    are (transposed) views of its row, so no per-flight concatenation is needed. ``t``
+    and ``reference`` are shared by all flights (one row), except for each flight's own
+    off-grid last sample.
     """
-
-    SHARED = ("t", "reference")
-    #: What is stored; ``z`` and ``varpi`` are views of ``x`` (see :meth:`series`).
-    KEYS = ("t", "reference", "x", "u", "det", "cond", "attitude")
 
     def __init__(self, batch: int, n_samples: int, every: int) -> None:
         self.batch, self.every = batch, every
         self.slots = (n_samples - 1) // every + 2  # grid samples + one off-grid last
-        self.buf: dict[str, np.ndarray] = {}
-        self.last: dict[str, np.ndarray] = {}  # shared keys: each flight's off-grid last sample
+        self.samples = np.empty((batch, N_SAMPLE, self.slots))
+        self.t = np.empty(self.slots)
+        self.reference = np.empty((self.slots, 4))
+        self.last_t = np.empty(batch)  # each flight's off-grid last sample (shared keys)
+        self.last_reference = np.empty((batch, 4))
         self.count = np.zeros(batch, dtype=int)  # slots in use per flight
         self.off_grid = np.zeros(batch, dtype=bool)  # whether the last slot is off the grid
 
-    def add(self, k0: int, flights: np.ndarray, s: dict, keep: np.ndarray) -> None:
-        """Record samples ``k0, k0 + 1, ...`` of a chunk for ``flights``, ``keep[j]`` each."""
-        g = k0 + np.arange(len(s["t"]))  # global sample indices
+    def add(self, k0: int, flights: np.ndarray, t: np.ndarray, samples: np.ndarray, ref: np.ndarray,
+            keep: np.ndarray) -> None:  # fmt: skip
+        """Record samples ``k0, k0 + 1, ...`` (b, 32, n) of ``flights``, the first ``keep[j]`` of row j."""
+        n = len(t)
+        g = k0 + np.arange(n)  # global sample indices
         grid = g % self.every == 0
         slots = g[grid] // self.every
+        self.t[slots], self.reference[slots] = t[grid], ref[grid]
         # Basic slices (plain copies) where possible: all flights of a range, every sample.
         contiguous = flights[-1] - flights[0] + 1 == flights.size
         rows = slice(int(flights[0]), int(flights[-1]) + 1) if contiguous else flights
-        cols, sel = (slice(k0, k0 + len(g)), slice(None)) if self.every == 1 else (slots, grid)
-        index = (rows[:, None], cols[None, :]) if not (contiguous or self.every == 1) else (rows, cols)
-        s = {key: s[key] for key in self.KEYS}
-        for key, v in s.items():
-            if key not in self.buf:
-                shape = v.shape[1:] if key in self.SHARED else v.shape[2:]
-                lead = (self.slots,) if key in self.SHARED else (self.batch, self.slots)
-                self.buf[key] = np.empty(lead + shape, dtype=v.dtype)
-                if key in self.SHARED:
-                    self.last[key] = np.empty((self.batch,) + shape, dtype=v.dtype)
-            if key in self.SHARED:
-                self.buf[key][slots] = v[grid]
-            else:
-                self.buf[key][index] = v[:, sel]
-        for j, i in enumerate(flights):  # the last kept sample of each flight in this chunk
-            loc = int(keep[j]) - 1
-            k_last = k0 + loc
-            n_grid = k_last // self.every + 1
-            self.off_grid[i] = k_last % self.every != 0
-            self.count[i] = n_grid + int(self.off_grid[i])
-            if self.off_grid[i]:
-                for key, v in s.items():
-                    if key in self.SHARED:
-                        self.last[key][i] = v[loc]
-                    else:
-                        self.buf[key][i, n_grid] = v[j, loc]
+        if self.every == 1:
+            self.samples[rows, :, k0 : k0 + n] = samples
+        elif contiguous:
+            self.samples[rows, :, slots] = samples[:, :, grid]
+        else:
+            # Two index arrays split by a slice: NumPy puts their (b, k) dimensions first.
+            self.samples[rows[:, None], :, slots[None, :]] = samples[:, :, grid].transpose(0, 2, 1)
+        k_last = k0 + np.asarray(keep, dtype=int) - 1  # the last kept sample of each flight
+        n_grid = k_last // self.every + 1
+        off = k_last % self.every != 0
+        self.off_grid[flights] = off
+        self.count[flights] = n_grid + off
+        for j in np.flatnonzero(off):  # an event between grid samples: keep it as well
+            i, loc = int(flights[j]), int(keep[j]) - 1
+            self.samples[i, :, n_grid[j]] = samples[j, :, loc]
+            self.last_t[i], self.last_reference[i] = t[loc], ref[loc]
 
     def series(self, i: int) -> dict:
-        """The recorded series of flight ``i`` (views of the buffers, shared keys copied)."""
+        """The recorded series of flight ``i`` (views of the buffer, shared keys copied)."""
         n = int(self.count[i])
-        out = {}
-        for key, buf in self.buf.items():
-            if key in self.SHARED:
-                v = buf[:n].copy()
-                if self.off_grid[i]:
-                    v[n - 1] = self.last[key][i]
-                out[key] = v
-            else:
-                out[key] = buf[i, :n]
-        out["z"], out["varpi"] = out["x"][:, 2], out["x"][:, 18:22]
-        return out
+        t, ref = self.t[:n].copy(), self.reference[:n].copy()
+        if self.off_grid[i]:
+            t[n - 1], ref[n - 1] = self.last_t[i], self.last_reference[i]
+        s = self.samples[i, :, :n].T  # (n, 32) view
+        return {
+            "t": t, "reference": ref, "x": s[:, _X], "u": s[:, _U], "det": s[:, _DET],
+            "cond": s[:, _COND], "attitude": s[:, _ATT], "z": s[:, 2], "varpi": s[:, 18:22],
+        }  # fmt: skip
 
 
 class _Single:

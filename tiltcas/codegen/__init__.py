@@ -25,7 +25,7 @@ from __future__ import annotations
 
 # Re-exported with "as" but not in __all__, as before: CODEGEN_REVISION, EXPORT_MANIFEST,
 # EXPORT_TOLERANCE, and _write_export (the tests replace it here; see export._writer).
-from tiltcas.codegen.backend import NumpyCaller, compiled_chunk, compiled_step
+from tiltcas.codegen.backend import SIMULATOR_FLAGS, NumpyCaller, compiled_chunk, compiled_step
 from tiltcas.codegen.builder import (
     BUILD_DIR_ENV,
     DEFAULT_FLAGS,
@@ -58,6 +58,7 @@ from tiltcas.errors import (
 __all__ = [
     "BUILD_DIR_ENV",
     "DEFAULT_FLAGS",
+    "SIMULATOR_FLAGS",
     "CONTROLLER_NAME",
     "CodegenError",
     "CompilerNotFoundError",

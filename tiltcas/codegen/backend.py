@@ -11,14 +11,31 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from tiltcas.codegen.builder import CompilerOptions, build
+from tiltcas.codegen.builder import DEFAULT_FLAGS, Artifact, CompilerOptions, build
 from tiltcas.codegen.functions import chunk_function, with_cse
-from tiltcas.errors import CodegenError, ParameterError
+from tiltcas.errors import CodegenError, CompileError, ParameterError
 
-__all__ = ["NumpyCaller", "compiled_step", "compiled_chunk"]
+__all__ = ["NumpyCaller", "compiled_step", "compiled_chunk", "SIMULATOR_FLAGS"]
 
-#: Default of ``options`` (frozen, so one shared instance is safe, as ``build``'s own default).
-_DEFAULT_OPTIONS = CompilerOptions()
+#: Flags of the simulator's libraries: the builder's defaults and
+#: ``-fno-semantic-interposition``. CasADi's generated helpers (``casadi_sq``,
+#: ``casadi_fabs``, ``casadi_sign``, ...) are global functions, and in a ``-fPIC`` library
+#: the compiler must assume that another library interposes them, so it calls each one
+#: through the PLT instead of inlining it. The flag lets it inline them: 18 % less CPU per
+#: RK4 step on gcc 12, with bit-identical results (``docs/benchmarks.md``). A compiler
+#: that rejects the flag gets the defaults alone.
+SIMULATOR_FLAGS: tuple[str, ...] = (*DEFAULT_FLAGS, "-fno-semantic-interposition")
+
+
+def _build(functions: list[ca.Function], name: str, options: CompilerOptions | None,
+           build_dir: Path | str | None) -> Artifact:  # fmt: skip
+    """``build`` with the given options, or with :data:`SIMULATOR_FLAGS` (then the defaults)."""
+    if options is not None:
+        return build(functions, name, options, build_dir)
+    try:
+        return build(functions, name, CompilerOptions(flags=SIMULATOR_FLAGS), build_dir)
+    except CompileError:
+        return build(functions, name, CompilerOptions(), build_dir)
 
 
 class NumpyCaller:
@@ -74,7 +91,7 @@ class NumpyCaller:
 
 def compiled_step(
     step: ca.Function,
-    options: CompilerOptions = _DEFAULT_OPTIONS,
+    options: CompilerOptions | None = None,
     build_dir: Path | str | None = None,
 ) -> ca.Function:
     """One closed-loop RK4 step as its own generated, compiled and loaded library.
@@ -82,9 +99,10 @@ def compiled_step(
     Parameters
     ----------
     step : casadi.Function
-        The SX ``rk4_step(z[24], alloc[16], gains[12], offset[4], dt) -> (z_next, out[6])``
+        The SX ``rk4_step(z[24], alloc[16], gains[12], offset[4], dt) -> (z_next, sample[32])``
         of :class:`tiltcas.simulate.Simulator` (plant Eqs. (1)-(7) under Eqs. (13)-(15)).
-    options : CompilerOptions
+    options : CompilerOptions, optional
+        Default: :data:`SIMULATOR_FLAGS` (falling back to the builder's defaults).
     build_dir : path, optional
 
     Returns
@@ -93,7 +111,7 @@ def compiled_step(
         ``tiltcas_rk4_step`` loaded with :func:`casadi.external`, same signature.
     """
     fn = with_cse(step, "tiltcas_rk4_step")
-    return build([fn], "tiltcas_rk4_step", options, build_dir).load(fn.name())
+    return _build([fn], "tiltcas_rk4_step", options, build_dir).load(fn.name())
 
 
 def compiled_chunk(
@@ -101,7 +119,7 @@ def compiled_chunk(
     n_steps: int,
     batch: int = 1,
     threads: int = 1,
-    options: CompilerOptions = _DEFAULT_OPTIONS,
+    options: CompilerOptions | None = None,
     build_dir: Path | str | None = None,
 ) -> NumpyCaller:
     """The compiled counterpart of :meth:`tiltcas.simulate.Simulator.chunk_function`.
@@ -116,17 +134,18 @@ def compiled_chunk(
         The SX ``rk4_step`` of the simulator (its formulation is hashed).
     n_steps, batch, threads : int
         Steps per call, flights per call, threads of the ``map``.
-    options : CompilerOptions
+    options : CompilerOptions, optional
+        Default: :data:`SIMULATOR_FLAGS` (falling back to the builder's defaults).
     build_dir : path, optional
 
     Returns
     -------
     NumpyCaller
-        ``(z0[24 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt) -> (Z[24 x n B],
-        OUT[6 x n B])`` as NumPy arrays, the layout of the SX chunk function.
+        ``(z0[24 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt) -> (z_end[24 x B],
+        S[32 x n B])`` as NumPy arrays, the layout of the SX chunk function.
     """
     chunk = chunk_function(step, n_steps)
-    ext = build([chunk], chunk.name(), options, build_dir).load(chunk.name())
+    ext = _build([chunk], chunk.name(), options, build_dir).load(chunk.name())
     if batch > 1:
         ext = ext.map(batch, "thread", threads) if threads > 1 else ext.map(batch)
     return NumpyCaller(ext)

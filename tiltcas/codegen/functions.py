@@ -82,25 +82,24 @@ def controller_function(
 def chunk_function(step: ca.Function, n_steps: int) -> ca.Function:
     """``n_steps`` RK4 steps as one Function, the loop to be generated in C.
 
-    The same formulation as :meth:`tiltcas.simulate.Simulator.chunk_function` for one
-    flight: per-flight constants are single columns, repeated inside.
+    The formulation of :meth:`tiltcas.simulate.Simulator.chunk_function` for one flight
+    (:func:`tiltcas.simulate.rk4_chunk`), built on the CSE'd step.
 
     Parameters
     ----------
     step : casadi.Function
-        ``rk4_step(z[24], alloc[16], gains[12], offset[4], dt) -> (z_next, out[6])``.
+        ``rk4_step(z[24], alloc[16], gains[12], offset[4], dt) -> (z_next, sample[32])``.
     n_steps : int
         Steps per call (>= 1).
 
     Returns
     -------
     casadi.Function
-        ``tiltcas_rk4_chunk_<n>(z, alloc, gains, offset, dt) -> (Z[24 x n], OUT[6 x n])``.
+        ``tiltcas_rk4_chunk_<n>(z, alloc, gains, offset, dt) -> (z_end[24], S[32 x n])``.
     """
+    from tiltcas.simulate import rk4_chunk  # the simulator's own layout, one definition
+
     if int(n_steps) != n_steps or n_steps < 1:
         raise ParameterError("n_steps", n_steps, "an integer >= 1")
     n = int(n_steps)
-    cse_step = with_cse(step, "tiltcas_rk4_step")
-    acc = cse_step.mapaccum(f"tiltcas_rk4_acc_{n}", n)
-    args = [ca.MX.sym(nm, step.size1_in(i)) for i, nm in enumerate(step.name_in())]
-    return ca.Function(f"tiltcas_rk4_chunk_{n}", args, acc.call(args), step.name_in(), ["Z", "OUT"])
+    return rk4_chunk(with_cse(step, "tiltcas_rk4_step"), n, f"tiltcas_rk4_chunk_{n}")
