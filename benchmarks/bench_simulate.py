@@ -7,8 +7,10 @@ reference (rtol = atol = 1e-12) is no worse than the RK4 simulator's.
 Candidate: :class:`tiltcas.simulate.Simulator` (RK4, dt = 0.01 s), one flight, and a
 batch of many gaits at once (CasADi ``map`` over threads), with each available backend.
 
-Run: ``python benchmarks/bench_simulate.py [--repeat 5] [--batch 64]``. Prints medians
-and ratios; CPU time is process time (all threads), wall time is elapsed time.
+Run: ``python benchmarks/bench_simulate.py [--repeat 9] [--batch 64]``. Prints medians
+and ratios; CPU time is process time (all threads), wall time is elapsed time. The
+headline ratio comes from interleaved pairs (one baseline flight, then one batch), the
+median of the per-pair ratios, so that drifts of the machine's speed cancel.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def backends():
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=9)
     ap.add_argument("--batch", type=int, default=64)
     args = ap.parse_args()
 
@@ -67,17 +69,32 @@ def main() -> None:
     if chosen is None:
         raise SystemExit("no SciPy tolerance matched the RK4 accuracy")
     tol, err_sp = chosen
-    w_sp, c_sp, _ = timed(lambda: simulate_scipy(GAIT_1, x0, 20.0, rtol=tol, atol=tol, t_eval=ref.t),
-                          max(3, args.repeat // 2))  # fmt: skip
+
+    def baseline():
+        return simulate_scipy(GAIT_1, x0, 20.0, rtol=tol, atol=tol, t_eval=ref.t)
+
     print(f"accuracy vs CVODES (1e-12), max abs state error: RK4 dt=0.01 {err_rk4:.2e}, "
           f"SciPy RK45 rtol=atol={tol:.3g} {err_sp:.2e}")
+    gaits = [GAIT_1] * args.batch
+    runs = list(backends())
+    for _, s in runs:  # build and warm the single and batch functions
+        s.run(GAIT_1, config=cfg)
+        s.run_batch(gaits, config=cfg)
+
+    # The headline pair, interleaved: this VM's speed drifts by tens of per cent between
+    # seconds, so each baseline flight is timed next to one batch and the ratio is taken
+    # per pair; the median of the pair ratios is the speed-up.
+    best = runs[-1]
+    pairs = []
+    for _ in range(args.repeat):
+        wb, cb, _ = timed(baseline, 1)
+        wc, cc, _ = timed(lambda s=best[1]: s.run_batch(gaits, config=cfg), 1)
+        pairs.append((wb, cb, wc / args.batch, cc / args.batch))
+    w_sp, c_sp = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
     print(f"baseline  scipy solve_ivp, one flight: median wall {w_sp * 1e3:8.2f} ms, "
           f"cpu {c_sp * 1e3:8.2f} ms")
 
-    gaits = [GAIT_1] * args.batch
-    for name, s in backends():
-        s.run(GAIT_1, config=cfg)
-        s.run_batch(gaits, config=cfg)  # build and warm the batch functions
+    for name, s in runs:
         w1, c1, _ = timed(lambda s=s: s.run(GAIT_1, config=cfg), args.repeat)
         wb, cb, res = timed(lambda s=s: s.run_batch(gaits, config=cfg), args.repeat)
         wb, cb = wb / args.batch, cb / args.batch
@@ -87,6 +104,16 @@ def main() -> None:
         print(f"{name:9s} batch of {args.batch}, per flight: median wall {wb * 1e3:8.2f} ms, "
               f"cpu {cb * 1e3:8.2f} ms   speed-up (wall) {w_sp / wb:6.1f}x, (cpu) {c_sp / cb:6.1f}x"
               f"   batch == single: {same}")  # fmt: skip
+
+    ratio_w = statistics.median(p[0] / p[2] for p in pairs)
+    ratio_c = statistics.median(p[1] / p[3] for p in pairs)
+    lo, hi = min(p[0] / p[2] for p in pairs), max(p[0] / p[2] for p in pairs)
+    cpu_flight = statistics.median(p[3] for p in pairs)
+    print(f"{best[0]} batch of {args.batch} vs baseline, {args.repeat} interleaved pairs: median speed-up "
+          f"{ratio_w:.1f}x wall (pairs {lo:.0f}-{hi:.0f}x), {ratio_c:.1f}x CPU; "
+          f"{cpu_flight * 1e3:.2f} ms CPU per flight")
+    print(f"targets: >= 100x faster (wall): {'met' if ratio_w >= 100 else 'NOT met'}; "
+          f"<= 5 ms CPU per flight: {'met' if cpu_flight <= 5e-3 else 'NOT met'}")
 
 
 if __name__ == "__main__":
