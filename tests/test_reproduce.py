@@ -71,3 +71,13 @@ def test_docs_page_lists_every_claim(reproduced):
     claims = json.loads((reproduced / "claims.json").read_text())
     assert page.startswith("# Reproduction report")
     assert page.count("\n| ") >= len(claims)
+
+
+def test_report_module_cli(reproduced, tmp_path, capsys):
+    from tiltcas.report import docs_page, main
+
+    assert main([str(reproduced)]) == 0
+    assert capsys.readouterr().out == docs_page(reproduced)
+    with pytest.raises(SystemExit) as info:  # not a reproduce directory: usage error, no traceback
+        main([str(tmp_path)])
+    assert info.value.code == 2 and "no claims.json" in capsys.readouterr().err

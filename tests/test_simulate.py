@@ -179,7 +179,9 @@ def test_chunk_samples_are_the_steps_states_and_outputs(sim):
     z_end, samples = sim.chunk_function(n, b)(z, alloc, gains, np.zeros((4, b)), dt)
     block = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, n)
     for i in range(b):
-        np.testing.assert_array_equal(alloc[:, i], sim.allocation([GAIT_1, GAIT_2, GAIT_1][i]))
+        g = [GAIT_1, GAIT_2, GAIT_1][i]  # the mapped allocation against F(alpha), tau(alpha) themselves
+        np.testing.assert_array_equal(alloc[:, i], np.concatenate([np.asarray(sim.model.F(g).nonzeros()),
+                                                                   np.asarray(sim.model.tau(g).nonzeros())]))
         zi = z[:, i]
         for j in range(n):
             z_next, out = (np.asarray(v).ravel() for v in sim.step(zi, alloc[:, i], gains[:, i], 0.0, dt))

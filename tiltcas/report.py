@@ -227,7 +227,22 @@ def docs_page(out: str | Path) -> str:
     ]) + "\n"  # fmt: skip
 
 
-if __name__ == "__main__":  # pragma: no cover
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tiltcas.report [DIR]``: print :func:`docs_page` of a reproduce directory."""
+    import argparse
     import sys
 
-    sys.stdout.write(docs_page(sys.argv[1] if len(sys.argv) > 1 else "out/reproduce"))
+    ap = argparse.ArgumentParser(
+        prog="python -m tiltcas.report",
+        description="Print docs/reproduction.md for the output of `tiltcas reproduce`.",
+    )
+    ap.add_argument("out", nargs="?", default="out/reproduce", help="the --out DIR of tiltcas reproduce")
+    args = ap.parse_args(argv)
+    if not (Path(args.out) / "claims.json").is_file():
+        ap.error(f"{args.out}: no claims.json (expected the --out directory of `tiltcas reproduce`)")
+    sys.stdout.write(docs_page(args.out))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

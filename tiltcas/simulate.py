@@ -72,7 +72,7 @@ def _unwrap_near(psi_wrapped, psi_cont, floor=np.floor):
     return psi_wrapped + 2 * np.pi * floor((psi_cont - psi_wrapped) / (2 * np.pi) + 0.5)
 
 
-def rk4_chunk(step: ca.Function, n_steps: int, name: str) -> ca.Function:
+def rk4_chunk(step: ca.Function, n_steps: int, prefix: str = "rk4_chunk") -> ca.Function:
     """``n_steps`` calls of ``step`` as one Function: the last state and every sample.
 
     Parameters
@@ -82,8 +82,8 @@ def rk4_chunk(step: ca.Function, n_steps: int, name: str) -> ca.Function:
         :meth:`Simulator._build_rk4_step` makes it.
     n_steps : int
         Steps per call (>= 1).
-    name : str
-        Name of the Function.
+    prefix : str
+        The Function is named ``<prefix>_<n_steps>``.
 
     Returns
     -------
@@ -96,6 +96,7 @@ def rk4_chunk(step: ca.Function, n_steps: int, name: str) -> ca.Function:
     if int(n_steps) != n_steps or n_steps < 1:
         raise ParameterError("n_steps", n_steps, "an integer >= 1")
     n = int(n_steps)
+    name = f"{prefix}_{n}"
     acc = step.mapaccum(f"{name}_acc", n)
     args = [ca.MX.sym(nm, step.size1_in(i)) for i, nm in enumerate(step.name_in())]
     z_all, samples = acc.call(args)
@@ -190,9 +191,7 @@ class Simulator:
 
     def allocation(self, gait: Sequence[float]) -> np.ndarray:
         """The structural nonzeros of F(alpha) and tau(alpha) of a gait (Eqs. (3), (5)), 16 values."""
-        F = np.asarray(self.model.F(gait).nonzeros())
-        T = np.asarray(self.model.tau(gait).nonzeros())
-        return np.concatenate([F, T])
+        return self._allocations([gait])[:, 0]
 
     def _build_rk4_step(self) -> ca.Function:
         z = ca.SX.sym("z", 1 + N_CL)  # [t; x; psi_c]
@@ -248,7 +247,7 @@ class Simulator:
 
             self._chunks[key] = compiled_chunk(self.step, n_steps, batch, threads)
         if key not in self._chunks:
-            fn = rk4_chunk(self.step, n_steps, f"rk4_chunk_{n_steps}")
+            fn = rk4_chunk(self.step, n_steps)
             if batch > 1:
                 mode = "thread" if threads > 1 else "serial"
                 fn = fn.map(batch, mode, threads) if mode == "thread" else fn.map(batch)

@@ -99,7 +99,4 @@ def chunk_function(step: ca.Function, n_steps: int) -> ca.Function:
     """
     from tiltcas.simulate import rk4_chunk  # the simulator's own layout, one definition
 
-    if int(n_steps) != n_steps or n_steps < 1:
-        raise ParameterError("n_steps", n_steps, "an integer >= 1")
-    n = int(n_steps)
-    return rk4_chunk(with_cse(step, "tiltcas_rk4_step"), n, f"tiltcas_rk4_chunk_{n}")
+    return rk4_chunk(with_cse(step, "tiltcas_rk4_step"), n_steps, "tiltcas_rk4_chunk")
