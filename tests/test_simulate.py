@@ -167,7 +167,8 @@ def test_yaw_is_continuous_across_pi_for_the_controller():
 def test_chunk_samples_are_the_steps_states_and_outputs(sim):
     """The chunk's sample block, read as the simulator reads it, against one step at a time."""
     from tiltcas.model import euler_zyx
-    from tiltcas.simulate import N_SAMPLE, _closed_loop_state
+    from tiltcas.samples import N_SAMPLE
+    from tiltcas.simulate import _closed_loop_state
 
     n, b, dt = 7, 3, 0.01
     x0 = np.array([paper_initial_state()] * b)

@@ -34,6 +34,7 @@ from tiltcas.params import (
 )
 from tiltcas.reference import Reference
 from tiltcas.results import FlightResult
+from tiltcas.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
 from tiltcas.stability import BatchMonitor, Verdict
 from tiltcas.starts import START_KINDS, initial_state, paper_initial_state
 
@@ -50,21 +51,11 @@ __all__ = [
     "START_KINDS",
 ]
 
-#: Outputs of the closed loop at a sample: U (4), det Delta, cond_1 Delta, (phi, theta, psi).
-N_OUT = 9
-#: Rows of one sample of the RK4 chunk: the closed-loop state (23), then the outputs.
-N_SAMPLE = 23 + N_OUT
-#: Column slices of a sample row (closed-loop state, then outputs).
-_X, _U, _DET, _COND, _ATT = slice(0, N_PLANT), slice(23, 27), 27, 28, slice(29, 32)
-
 #: Revision of the closed-loop formulation; results stores include it in their keys so
 #: that a change of the simulated equations never reuses results of the old ones.
 #: 2: the controller's yaw is continuous across +-pi (unwrapped), not atan2's branch.
 SIMULATOR_REVISION = 2
 
-
-#: Size of the closed-loop state: the plant state and the controller's continuous yaw.
-N_CL = N_PLANT + 1
 
 
 def _unwrap_near(psi_wrapped, psi_cont, floor=np.floor):
@@ -385,7 +376,7 @@ class Simulator:
         gmat = np.array([k.as_vector() for k in gain_list]).T
         offs = np.tile(offset.reshape(4, 1), (1, n))
         mon = BatchMonitor(self.criteria, n_total * dt, n)
-        rec = _Recorder(n, n_total + 1, record_every)
+        rec = SeriesRecorder(n, n_total + 1, record_every)
         done_steps = 0
         while done_steps < n_total:
             alive = np.flatnonzero(~mon.done)
@@ -437,8 +428,8 @@ class Simulator:
         def vec(cols: slice) -> np.ndarray:
             return samples[:, cols, :].transpose(0, 2, 1)
 
-        keep = mon.update(t, flights, attitude=vec(_ATT), z=samples[:, 2, :], varpi=vec(slice(18, 22)),
-                          omega=vec(slice(15, 18)), det=samples[:, _DET, :], cond=samples[:, _COND, :],
+        keep = mon.update(t, flights, attitude=vec(ATTITUDE), z=samples[:, Z, :], varpi=vec(VARPI),
+                          omega=vec(OMEGA), det=samples[:, DET, :], cond=samples[:, COND, :],
                           finite=finite, reference=ref)  # fmt: skip
         return samples, ref, keep
 
@@ -446,7 +437,7 @@ class Simulator:
         dt, n_total = config.dt, config.n_steps
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
         mon = BatchMonitor(self.criteria, n_total * dt, 1)
-        rec = _Recorder(1, n_total + 1, record_every)
+        rec = SeriesRecorder(1, n_total + 1, record_every)
         one = np.array([0])
         gv = gains.as_vector()
         x = _closed_loop_state(np.asarray(x0, dtype=float))
@@ -492,68 +483,6 @@ class Simulator:
             sign_change=mon.sign_change, gains=gains, config=config,
             criteria=self.criteria, reference_name=self.reference.name,
         )  # fmt: skip
-
-
-class _Recorder:
-    """Preallocated series of a batch: every ``every``-th sample plus each flight's last.
-
-    Chunks write their samples (closed-loop state and outputs, :data:`N_SAMPLE`
-    components) into one component-major (B, 32, slots) buffer, and each flight's series
-    are (transposed) views of its row, so no per-flight concatenation is needed. ``t``
-    and ``reference`` are shared by all flights (one row), except for each flight's own
-    off-grid last sample.
-    """
-
-    def __init__(self, batch: int, n_samples: int, every: int) -> None:
-        self.batch, self.every = batch, every
-        self.slots = (n_samples - 1) // every + 2  # grid samples + one off-grid last
-        self.samples = np.empty((batch, N_SAMPLE, self.slots))
-        self.t = np.empty(self.slots)
-        self.reference = np.empty((self.slots, 4))
-        self.last_t = np.empty(batch)  # each flight's off-grid last sample (shared keys)
-        self.last_reference = np.empty((batch, 4))
-        self.count = np.zeros(batch, dtype=int)  # slots in use per flight
-        self.off_grid = np.zeros(batch, dtype=bool)  # whether the last slot is off the grid
-
-    def add(self, k0: int, flights: np.ndarray, t: np.ndarray, samples: np.ndarray, ref: np.ndarray,
-            keep: np.ndarray) -> None:  # fmt: skip
-        """Record samples ``k0, k0 + 1, ...`` (b, 32, n) of ``flights``, the first ``keep[j]`` of row j."""
-        n = len(t)
-        g = k0 + np.arange(n)  # global sample indices
-        grid = g % self.every == 0
-        slots = g[grid] // self.every
-        self.t[slots], self.reference[slots] = t[grid], ref[grid]
-        # Basic slices (plain copies) where possible: all flights of a range, every sample.
-        contiguous = flights[-1] - flights[0] + 1 == flights.size
-        rows = slice(int(flights[0]), int(flights[-1]) + 1) if contiguous else flights
-        if self.every == 1:
-            self.samples[rows, :, k0 : k0 + n] = samples
-        elif contiguous:
-            self.samples[rows, :, slots] = samples[:, :, grid]
-        else:
-            # Two index arrays split by a slice: NumPy puts their (b, k) dimensions first.
-            self.samples[rows[:, None], :, slots[None, :]] = samples[:, :, grid].transpose(0, 2, 1)
-        k_last = k0 + np.asarray(keep, dtype=int) - 1  # the last kept sample of each flight
-        n_grid = k_last // self.every + 1
-        off = k_last % self.every != 0
-        self.off_grid[flights] = off
-        self.count[flights] = n_grid + off
-        for j in np.flatnonzero(off):  # an event between grid samples: keep it as well
-            i, loc = int(flights[j]), int(keep[j]) - 1
-            self.samples[i, :, n_grid[j]] = samples[j, :, loc]
-            self.last_t[i], self.last_reference[i] = t[loc], ref[loc]
-
-    def series(self, i: int) -> dict:
-        """The recorded series of flight ``i`` (views of the buffer, shared keys copied)."""
-        n = int(self.count[i])
-        t, ref = self.t[:n].copy(), self.reference[:n].copy()
-        if self.off_grid[i]:
-            t[n - 1], ref[n - 1] = self.last_t[i], self.last_reference[i]
-        s = self.samples[i, :, :n].T  # (n, 32) view
-        return {
-            "t": t, "reference": ref, "x": s[:, _X], "u": s[:, _U], "det": s[:, _DET],
-            "cond": s[:, _COND], "attitude": s[:, _ATT], "z": s[:, 2], "varpi": s[:, 18:22],
-        }  # fmt: skip
 
 
 class _Single:
