@@ -273,3 +273,64 @@ def test_stage_writes_figures_2_to_13(tmp_path):
     # The stage's verdict on Eq. (17) follows the comparison, whatever it finds.
     n_disc = len(CP.compare(CP.load_printed()["17"], C.condition_17(VEH)))
     assert by_source["Eq. (17)"].verdict == ("differs" if n_disc else "reproduced")
+
+
+OTHER_VEHICLE = Vehicle(L=0.31, Kf=3.1e-5, Km=7.7e-7, inertia=(0.02, 0.03, 0.05), m=1.7)
+
+
+@pytest.mark.parametrize("vehicle", [Vehicle(), OTHER_VEHICLE])
+def test_mirror_symmetries_of_the_conditions(vehicle):
+    checks = C.symmetry_check(vehicle)
+    assert [c.name for c in checks] == [s[0] for s in C.SYMMETRIES]
+    for c in checks:
+        assert c.holds and c.difference_17 <= 1e-12 and c.difference_19 <= 1e-12, c
+    # Independently of the expansions: the CasADi det of Eq. (18) at random angles.
+    det = C.build_conditions(vehicle).det_reduced
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        a = rng.uniform(-1.5, 1.5, 6)
+        ref = float(det(a))
+        for _, perm, negate in C.SYMMETRIES:
+            b = a[list(perm)].copy()
+            b[list(negate)] *= -1
+            assert float(det(b)) == pytest.approx(ref, rel=1e-12, abs=1e-14 * abs(ref))
+
+
+def test_near_symmetries_are_not_symmetries():
+    """The check can fail: other exchanges, or an exchange without its attitude flip."""
+    e17, e19 = C.condition_17(), C.condition_19()
+    assert e19.substituted((1, 0, 2, 3)).difference(e19) > 0.1  # alpha1 <-> alpha2
+    assert e17.substituted((2, 1, 0, 3, 4, 5)).difference(e17) > 0.1  # alpha1 <-> alpha3, phi kept
+    assert e17.substituted((0, 3, 2, 1, 4, 5)).difference(e17) > 0.1  # alpha2 <-> alpha4, theta kept
+
+
+def test_substituted_expansion_evaluates_as_the_substitution():
+    e = C.condition_17()
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-2, 2, (50, 6))
+    perm, negate = (3, 0, 5, 1, 2, 4), (1, 4)
+    y = x[:, list(perm)].copy()
+    y[:, list(negate)] *= -1
+    np.testing.assert_allclose(e.substituted(perm, negate).evaluate(x), e.evaluate(y), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ParameterError, match="perm"):
+        e.substituted((0, 0, 1, 2, 3, 4))
+
+
+def test_symmetry_consequences_for_the_figures():
+    """Figs. 2-9: each surface is symmetric about alpha2 = alpha4; in Fig. 6 (alpha1 = -alpha3)
+    the cases (a, -a) and (-a, a) have the same surface, so five cases give three surfaces."""
+    from tiltcas.families import FAMILIES
+    from tiltcas.regions import surface
+
+    for fam in FAMILIES.values():
+        for case in fam.cases():
+            v = surface(case, n=41).values
+            np.testing.assert_allclose(v, v.T, rtol=0, atol=1e-12 * np.abs(v).max())
+    cases = FAMILIES["negative"].cases()
+    values = [surface(c, n=41).values for c in cases]
+    distinct: list[np.ndarray] = []
+    for v in values:
+        if not any(np.allclose(v, w, rtol=0, atol=1e-12) for w in distinct):
+            distinct.append(v)
+    assert len(cases) == 5 and len(distinct) == 3
+    np.testing.assert_allclose(values[0], values[4], rtol=0, atol=1e-12)  # (-1.4, 1.4) and (1.4, -1.4)

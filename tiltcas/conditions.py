@@ -56,6 +56,9 @@ __all__ = [
     "condition_19",
     "coefficient_meanings",
     "check_attitude",
+    "SYMMETRIES",
+    "SymmetryCheck",
+    "symmetry_check",
 ]
 
 
@@ -211,6 +214,65 @@ def condition_19(vehicle: Vehicle = Vehicle(), normalise: bool = True) -> Expans
     """
     exp = expand(_mapped(build_conditions(vehicle).det_hover), 4)
     return exp.normalised(*NORMALISATION_19) if normalise else exp
+
+
+# ----------------------------------------------------------------------------- symmetries
+#: Mirror maps of the angles (alpha1..4, phi, theta) under which det(M) of Eq. (18)
+#: is unchanged: (name, permutation, negated angles). Exchanging the tilts of rotors 1
+#: and 3 is the mirror image of the vehicle that also reverses the roll; rotors 2 and 4
+#: and the pitch likewise. At zero attitude (Condition (19)) both are pure exchanges.
+SYMMETRIES: tuple[tuple[str, tuple[int, ...], tuple[int, ...]], ...] = (
+    ("alpha1 <-> alpha3, phi -> -phi", (2, 1, 0, 3, 4, 5), (4,)),
+    ("alpha2 <-> alpha4, theta -> -theta", (0, 3, 2, 1, 4, 5), (5,)),
+)
+
+
+@dataclass(frozen=True)
+class SymmetryCheck:
+    """How exactly one mirror map of :data:`SYMMETRIES` leaves the conditions unchanged.
+
+    Attributes
+    ----------
+    name : str
+        The map.
+    difference_17, difference_19 : float
+        Largest coefficient difference of the normalised expansions of Condition (17)
+        (the map on all six angles) and Condition (19) (its tilt part), relative to
+        the largest coefficient: round-off when the map is a symmetry.
+    holds : bool
+        Both differences are within the tolerance of :func:`symmetry_check`.
+    """
+
+    name: str
+    difference_17: float
+    difference_19: float
+    holds: bool
+
+
+def symmetry_check(vehicle: Vehicle = Vehicle(), tol: float = 1e-10) -> list[SymmetryCheck]:
+    """Test the mirror maps of :data:`SYMMETRIES` on the derived Conditions (17) and (19).
+
+    A consequence for Figs. 2-13: every surface of Condition (19) over (alpha2, alpha4)
+    is symmetric about the diagonal alpha2 = alpha4, and the cases (alpha1, alpha3) and
+    (alpha3, alpha1) have the same surface.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    tol : float
+        Largest relative coefficient difference counted as equal.
+
+    Returns
+    -------
+    list of SymmetryCheck
+    """
+    e17, e19 = condition_17(vehicle), condition_19(vehicle)
+    out = []
+    for name, perm, negate in SYMMETRIES:
+        d17 = e17.substituted(perm, negate).difference(e17)
+        d19 = e19.substituted(perm[:4]).difference(e19)
+        out.append(SymmetryCheck(name, d17, d19, d17 <= tol and d19 <= tol))
+    return out
 
 
 # ----------------------------------------------------------------------------- the factor

@@ -261,6 +261,44 @@ class Expansion:
             merged[tuple(key)] = merged.get(tuple(key), 0.0) + weight
         return from_coefficients(merged, self.n_angles, self.residual, self.scale)
 
+    def substituted(self, perm: Sequence[int], negate: Sequence[int] = ()) -> Expansion:
+        """The expansion of g(x) = f(y) with y_i = x_perm[i], or -x_perm[i] for i in ``negate``.
+
+        Exact on the coefficients: a factor of angle i moves to angle ``perm[i]``, and a
+        sine of a negated angle changes the sign of its term (cosines are even).
+
+        Parameters
+        ----------
+        perm : sequence of int
+            A permutation of ``range(n_angles)``.
+        negate : sequence of int
+            Angles (indices of y) whose sign is flipped.
+
+        Returns
+        -------
+        Expansion
+        """
+        perm = [int(i) for i in perm]
+        if sorted(perm) != list(range(self.n_angles)):
+            raise ParameterError("perm", perm, f"a permutation of 0..{self.n_angles - 1}")
+        if not set(negate) <= set(range(self.n_angles)):
+            raise ParameterError("negate", list(negate), f"angle indices in 0..{self.n_angles - 1}")
+        kinds = np.zeros_like(self.kinds)
+        kinds[:, perm] = self.kinds
+        flips = np.sum(self.kinds[:, list(negate)] == 1, axis=1) if len(negate) else 0
+        coefficients = self.coefficients * (-1.0) ** flips
+        merged: dict[tuple[int, ...], float] = {}
+        for k, c in zip(kinds, coefficients, strict=True):
+            merged[tuple(int(v) for v in k)] = merged.get(tuple(int(v) for v in k), 0.0) + float(c)
+        return from_coefficients(merged, self.n_angles, self.residual, self.scale)
+
+    def difference(self, other: Expansion) -> float:
+        """Largest coefficient difference over both monomial sets, relative to the largest |coefficient|."""
+        mine = {tuple(k): float(c) for k, c in zip(self.kinds, self.coefficients, strict=True)}
+        theirs = {tuple(k): float(c) for k, c in zip(other.kinds, other.coefficients, strict=True)}
+        top = max([abs(c) for c in (*mine.values(), *theirs.values())] or [1.0])
+        return max(abs(mine.get(m, 0.0) - theirs.get(m, 0.0)) for m in mine.keys() | theirs.keys()) / top
+
     def to_dicts(self) -> list[dict]:
         """Terms as ``[{"monomial": ..., "coefficient": ...}, ...]``."""
         return [t.to_dict() for t in self.terms]

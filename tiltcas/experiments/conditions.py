@@ -19,7 +19,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tiltcas.conditions import condition_17, identity_check
+from tiltcas.conditions import condition_17, identity_check, symmetry_check
 from tiltcas.conditions_print import printed_expansion, report
 from tiltcas.families import FAMILIES, REGION_22, Case, all_cases
 from tiltcas.params import GAIT_1, GAIT_2, PAPER_INITIAL_SPEED, Vehicle
@@ -101,14 +101,33 @@ def _family_figures(name: str, cases: list[Case], out: Path, n_surf: int, n_curv
     fam = FAMILIES[name]
     f_surf, f_zero, f_tri, _ = fam.figures
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(cases)))
-    # Surfaces (Figs. 2, 4, 6, 8).
-    fig = plt.figure(figsize=(7, 5.5))
-    ax3 = fig.add_subplot(projection="3d")
-    arrays = {}
+    # Surfaces (Figs. 2, 4, 6, 8). The five surfaces of a family nearly coincide, so the 3-D
+    # view (as in the paper) hides most of them; the right panel shows their sections
+    # through alpha4 = 0, where the cases can be told apart. The surfaces are symmetric
+    # about alpha2 = alpha4 (conditions.symmetry_check), so the section through alpha2 = 0
+    # is the same curve; it is drawn only for a surface that is not.
+    fig = plt.figure(figsize=(11.5, 5.2))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax2 = fig.add_subplot(1, 2, 2)
+    fig.subplots_adjust(wspace=0.3)
+    arrays: dict[str, np.ndarray] = {}
+    seen: list[tuple[Case, np.ndarray]] = []
+    symmetric = True
     for k, (case, col) in enumerate(zip(cases, colors, strict=True)):
         s = surface(case, n=n_surf)
         A2, A4 = np.meshgrid(s.alpha2, s.alpha4)
         ax3.plot_surface(A2, A4, s.values, color=col, alpha=0.55, linewidth=0, label=case.label)
+        i2, i4 = np.argmin(np.abs(s.alpha2)), np.argmin(np.abs(s.alpha4))
+        atol = 1e-12 * max(np.abs(s.values).max(), 1.0)
+        twin = next((c for c, v in seen if np.allclose(v, s.values, rtol=0, atol=atol)), None)
+        seen.append((case, s.values))
+        label = case.label if twin is None else f"{case.label} = ({twin.alpha1:g}, {twin.alpha3:g})"
+        ax2.plot(s.alpha2, s.values[i4, :], color=col, lw=1.4, ls="-" if twin is None else (0, (4, 3)),
+                 label=label)  # fmt: skip
+        if not np.allclose(s.values, s.values.T, rtol=0, atol=atol):
+            symmetric = False
+            ax2.plot(s.alpha4, s.values[:, i2], color=col, lw=1.0, ls=":",
+                     label=rf"{case.label}, along $\alpha_4$ at $\alpha_2 = 0$")  # fmt: skip
         arrays[f"case{k}_values"] = s.values
         arrays[f"case{k}_alpha13"] = np.array([case.alpha1, case.alpha3])
         arrays["alpha2"], arrays["alpha4"] = s.alpha2, s.alpha4
@@ -117,6 +136,14 @@ def _family_figures(name: str, cases: list[Case], out: Path, n_surf: int, n_curv
     ax3.set_zlabel("left side of (19)")
     ax3.set_title(f"Fig. {f_surf}: surfaces of the determinant ({_family_title(name)})", fontsize=9)
     ax3.legend(fontsize=7, loc="upper left")
+    ax2.axhline(0.0, color="k", lw=0.8)
+    at4 = f"{s.alpha4[i4]:.3g}" if abs(s.alpha4[i4]) > 1e-12 else "0"
+    ax2.set_xlabel(rf"$\alpha_2$ [rad], at $\alpha_4 = {at4}$")
+    ax2.set_ylabel("left side of (19)")
+    ax2.set_title(r"sections (every surface is symmetric about $\alpha_2 = \alpha_4$)" if symmetric
+                  else "sections", fontsize=9)  # fmt: skip
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=7, loc="lower right")
     res.figures += save_figure(fig, out / f"fig{f_surf:02d}_surfaces_{name}", FORMATS)
     data = out / "data" / f"fig{f_surf:02d}_surfaces_{name}.npz"
     data.parent.mkdir(parents=True, exist_ok=True)
@@ -458,6 +485,7 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
             f"{worst} ({100 * share22[worst]:.0f} % feasible), the others {100 * min(others):.0f} % or more"),
     ))  # fmt: skip
     trims = [(n, hover_trim(g)) for n, g in (("Gait 1", GAIT_1), ("Gait 2", GAIT_2))]
+    symmetries = symmetry_check(veh)
     md = [
         "Every condition here is derived by CasADi from the model; the print is only compared.",
         "",
@@ -468,6 +496,14 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
         f"{r17.derived.scale:.6e}; the same scale gives Eq. (19)'s 4.000.",
         "- Discrepancies of the print (see docs/errata.md):",
         *[f"  - Eq. ({r.equation}): {d.describe()}" for r in (r17, r19) for d in r.discrepancies],
+        "- Mirror symmetries (derived, not stated in the paper): det(M18) is unchanged by "
+        + "; by ".join(f"{c.name} ({'holds' if c.holds else 'FAILS'}, coefficient difference "
+                       f"{max(c.difference_17, c.difference_19):.1e})" for c in symmetries)
+        + (". At zero attitude both are plain exchanges, so every surface of Figs. 2-9 is symmetric "
+           "about the diagonal alpha2 = alpha4, and the cases (alpha1, alpha3) and (alpha3, alpha1) have "
+           "the same surface: in Figs. 6-7 (alpha1 = -alpha3) the five cases give three distinct surfaces "
+           "and zero-curve sets ((-1.4, 1.4) = (1.4, -1.4), (-0.7, 0.7) = (0.7, -0.7))."
+           if all(c.holds for c in symmetries) else "."),
         "",
         "| derived term of (17) | coefficient | meaning (rho = L Kf / Km) |",
         "|---|---|---|",
