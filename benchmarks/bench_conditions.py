@@ -56,7 +56,8 @@ def warm_derivation(repeat: int) -> float:
 
 def regions(repeat: int) -> tuple[float, float, int]:
     from tiltcas.families import REGION_22, all_cases
-    from tiltcas.regions import case_slice_of, certify_polygon, switching_path
+    from tiltcas.regions import case_slice_of, certify_polygon
+    from tiltcas.switching import switching_path
 
     cases = all_cases()
     t_reg, t_path = [], []

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tiltcas import regions as R
+from tiltcas import switching as S
 from tiltcas.conditions import build_conditions, condition_17, condition_19
 from tiltcas.errors import ParameterError, SingularGaitError
 from tiltcas.families import REGION_22, all_cases, family
@@ -115,7 +116,7 @@ def test_polygon_validation():
 def test_switching_path_agrees_with_dense_sampling():
     case = family("equal").cases()[2]
     g0, g1 = case.gait(1, 1), case.gait(-1, -1)
-    res = R.switching_path(g0, g1)
+    res = S.switching_path(g0, g1)
     t = np.linspace(0, 1, 20001)
     path = np.outer(1 - t, g0) + np.outer(t, g1)
     vals = _casadi_hover(*path.T)
@@ -130,7 +131,7 @@ def test_switching_path_agrees_with_dense_sampling():
 def test_switching_path_free_when_dense_sampling_stays_positive():
     case = family("negative").cases()[0]  # alpha1 = -1.4, alpha3 = 1.4
     g0, g1 = case.gait(1, 1), case.gait(-1, -1)
-    res = R.switching_path(g0, g1)
+    res = S.switching_path(g0, g1)
     t = np.linspace(0, 1, 5001)
     vals = _casadi_hover(*(np.outer(1 - t, g0) + np.outer(t, g1)).T)
     assert res.crosses == bool(np.any(np.sign(vals) != np.sign(vals[0])))
@@ -139,13 +140,13 @@ def test_switching_path_free_when_dense_sampling_stays_positive():
 
 def test_switching_path_singular_end_and_bad_input():
     case = family("equal").cases()[2]
-    crossing = R.switching_path(case.gait(1, 1), case.gait(-1, -1)).crossings[0]["gait"]
+    crossing = S.switching_path(case.gait(1, 1), case.gait(-1, -1)).crossings[0]["gait"]
     with pytest.raises(SingularGaitError, match="singular"):
-        R.switching_path(crossing, (0, 0, 0, 0))
+        S.switching_path(crossing, (0, 0, 0, 0))
     with pytest.raises(ParameterError):
-        R.switching_path((0, 0, 0), (0, 0, 0, 0))
+        S.switching_path((0, 0, 0), (0, 0, 0, 0))
     with pytest.raises(ParameterError, match="theta"):
-        R.switching_path((0, 0, 0, 0), (0, 1, 0, 1), attitude=(0.0, math.pi / 2))
+        S.switching_path((0, 0, 0, 0), (0, 1, 0, 1), attitude=(0.0, math.pi / 2))
 
 
 def test_attitude_singular_set_is_on_the_determinant():
@@ -177,3 +178,12 @@ def test_attitude_singular_rolls_when_alpha2_equals_alpha4():
     assert aset.distance == pytest.approx(abs(phi))
     level = R.attitude_singular_set((0, 0, 0, 0))
     assert level.nearest is None and level.singular_rolls.size == 0
+
+
+def test_switching_checks_are_still_importable_from_regions():
+    """They moved to tiltcas.switching; the old import path gives the same objects."""
+    from tiltcas.regions import PathCheck, switching_path, switching_via
+
+    assert (PathCheck, switching_path, switching_via) == (S.PathCheck, S.switching_path, S.switching_via)
+    with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
+        R.nonexistent  # noqa: B018

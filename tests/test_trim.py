@@ -15,8 +15,8 @@ from tiltcas.errors import ParameterError, SingularGaitError
 from tiltcas.families import family
 from tiltcas.model import build_model, plant_state
 from tiltcas.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Vehicle
-from tiltcas.regions import switching_path
 from tiltcas.simulate import initial_state
+from tiltcas.switching import switching_path
 
 VEH = Vehicle()
 HELD = [5, 15, 16, 17]  # vZ', p', q', r' in the plant layout

@@ -31,11 +31,10 @@ from tiltcas.regions import (
     certify_polygon,
     inside_polygon,
     surface,
-    switching_path,
-    switching_via,
     zero_curves,
 )
 from tiltcas.report import Claim, StageResult
+from tiltcas.switching import switching_path, switching_via
 from tiltcas.trim import hover_trim, trim_region
 
 __all__ = ["run", "TOLERANCES"]
@@ -417,7 +416,7 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
         source="Section 5.2",
         ours=f"the straight switch crosses a singular curve in {sum(direct)} of 20 cases; not in "
              + (", ".join(no_cross) or "none"),
-        config="certified 1-D bound along the segment (tiltcas.regions.switching_path)",
+        config="certified 1-D bound along the segment (tiltcas.switching.switching_path)",
         verdict="reproduced" if all(direct) else "differs",
         reason="" if all(direct) else (
             "Genuine disagreement for the listed cases: det stays positive along the whole segment (proved "
