@@ -57,7 +57,6 @@ __all__ = [
 SIMULATOR_REVISION = 2
 
 
-
 def _unwrap_near(psi_wrapped, psi_cont, floor=np.floor):
     """The branch of ``psi_wrapped`` (mod 2 pi) nearest to the continuous ``psi_cont``."""
     return psi_wrapped + 2 * np.pi * floor((psi_cont - psi_wrapped) / (2 * np.pi) + 0.5)
@@ -390,7 +389,7 @@ class Simulator:
             # (Fortran-ordered output), one copy for the DM of the SX backend.
             samples = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, m)
             t = done_steps * dt + dt * np.arange(m)
-            rec.add(done_steps, alive, t, *self._feed_batch(mon, alive, t, samples, offset))
+            rec.add(done_steps, alive, t, samples, *self._feed_batch(mon, alive, t, samples, offset))
             z[:, alive] = np.asarray(z_end)
             done_steps += m
         alive = np.flatnonzero(~mon.done)
@@ -399,7 +398,7 @@ class Simulator:
             final = self._mapped(self.closed_loop_ft, alive.size)
             outs = final(t_end[0], z[1:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
             samples = np.concatenate([z[1:, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
-            rec.add(n_total, alive, t_end, *self._feed_batch(mon, alive, t_end, samples, offset))
+            rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
         return [(rec.series(i), _Single(mon, i)) for i in range(n)]
 
     def _allocations(self, gaits: Sequence[Sequence[float]]) -> np.ndarray:
@@ -412,11 +411,11 @@ class Simulator:
         return np.asarray(self._maps[key](np.asarray(gaits, dtype=float).T))
 
     def _feed_batch(self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, samples: np.ndarray,
-                    offset: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+                    offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """Judge the samples (b, 32, n) of a chunk: closed-loop state, U, det, cond, attitude.
 
-        Returns the samples, the reference y_r at ``t`` (n, 4; shared by all flights) and,
-        per flight, how many samples to keep (up to its first event).
+        Returns the reference y_r at ``t`` (n, 4; shared by all flights) and, per flight,
+        how many samples to keep (up to its first event).
         """
         ref = self.reference.evaluate(t, offset)[:, 0:4]
         # A NaN or an infinity anywhere in a sample makes the sum of its entries non-finite
@@ -431,7 +430,7 @@ class Simulator:
         keep = mon.update(t, flights, attitude=vec(ATTITUDE), z=samples[:, Z, :], varpi=vec(VARPI),
                           omega=vec(OMEGA), det=samples[:, DET, :], cond=samples[:, COND, :],
                           finite=finite, reference=ref)  # fmt: skip
-        return samples, ref, keep
+        return ref, keep
 
     def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
         dt, n_total = config.dt, config.n_steps
@@ -444,7 +443,7 @@ class Simulator:
         _, out0 = self.closed_loop(0.0, x, gait, gv, offset)
         t0 = np.array([0.0])
         first = np.concatenate([x, np.asarray(out0).ravel()])[None, :, None]
-        rec.add(0, one, t0, *self._feed_batch(mon, one, t0, first, offset))
+        rec.add(0, one, t0, first, *self._feed_batch(mon, one, t0, first, offset))
         done_steps = 0
         while done_steps < n_total and not mon.done[0]:
             m = min(n_chunk, n_total - done_steps)
@@ -462,7 +461,7 @@ class Simulator:
             t = t_start + dt * np.arange(1, m + 1)
             outs = np.asarray(self._mapped(self.closed_loop, m)(t[None, :], xs, gait, gv, offset)[1])
             samples = np.concatenate([xs, outs])[None]
-            rec.add(done_steps + 1, one, t, *self._feed_batch(mon, one, t, samples, offset))
+            rec.add(done_steps + 1, one, t, samples, *self._feed_batch(mon, one, t, samples, offset))
             x = xs[:, -1]
             done_steps += m
         return rec.series(0), _Single(mon, 0)

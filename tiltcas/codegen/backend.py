@@ -142,7 +142,7 @@ def compiled_chunk(
     -------
     NumpyCaller
         ``(z0[24 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt) -> (z_end[24 x B],
-        S[32 x n B])`` as NumPy arrays, the layout of the SX chunk function.
+        S[n x 32 B])`` as NumPy arrays, the layout of the SX chunk function.
     """
     chunk = chunk_function(step, n_steps)
     ext = _build([chunk], chunk.name(), options, build_dir).load(chunk.name())

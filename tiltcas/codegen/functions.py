@@ -95,7 +95,7 @@ def chunk_function(step: ca.Function, n_steps: int) -> ca.Function:
     Returns
     -------
     casadi.Function
-        ``tiltcas_rk4_chunk_<n>(z, alloc, gains, offset, dt) -> (z_end[24], S[32 x n])``.
+        ``tiltcas_rk4_chunk_<n>(z, alloc, gains, offset, dt) -> (z_end[24], S[n x 32])``.
     """
     from tiltcas.simulate import rk4_chunk  # the simulator's own layout, one definition
 
