@@ -81,3 +81,14 @@ def test_reference_and_step_count_are_validated(capsys):
     assert "phi_r" in capsys.readouterr().err
     assert main(["simulate", *GAIT1, "--duration", "1e9", "--dt", "1e-9"]) == 2
     assert "steps" in capsys.readouterr().err
+
+
+def test_version_is_the_installed_distribution(capsys):
+    from importlib.metadata import version
+
+    import tiltcas
+
+    assert tiltcas.__version__ == version("tiltcas")
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0 and capsys.readouterr().out.strip() == f"tiltcas {version('tiltcas')}"

@@ -45,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="tiltcas",
         description="Tilt-rotor gait analysis and control with CasADi.",
     )
+    from tiltcas import __version__
+
+    parser.add_argument("--version", action="version", version=f"tiltcas {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     sub.required = True
     for name in COMMANDS:

@@ -302,12 +302,7 @@ def _c_array(values: np.ndarray) -> str:
 def _write_export(directory: Path, fn: ca.Function, vehicle: Vehicle, gait, vectors: dict,
                   digest: str, seed: int) -> list[str]:  # fmt: skip
     """Write everything but the CasADi sources into ``directory``; return the file names."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        tiltcas_version = version("tiltcas")
-    except PackageNotFoundError:  # pragma: no cover - running from a source tree
-        tiltcas_version = "unknown"
+    from tiltcas import __version__ as tiltcas_version
     ins, outs = _io_table(fn)
     has_alpha = "alpha" in fn.name_in()
     params = _c_params(fn)
