@@ -410,7 +410,17 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
                                ["family", "alpha1", "alpha3", "direct_crosses", "n_crossings", "t",
                                 "lower_bound", "unavoidable", "via0_leg1_crosses", "via0_leg2_crosses"],
                                rows))  # fmt: skip
-    no_cross = [c.label for c, d in zip(all_cases(), direct, strict=True) if not d]
+    symmetries = symmetry_check(veh)
+    no_cross_cases = [c for c, d in zip(all_cases(), direct, strict=True) if not d]
+    no_cross = [c.label for c in no_cross_cases]
+    pairs = {(c.alpha1, c.alpha3) for c in no_cross_cases}
+    mirrored = sorted(p for p in pairs if p[0] < p[1] and (p[1], p[0]) in pairs)
+    mirror_note = (
+        " " + ", ".join(f"({a:g}, {b:g}) and ({b:g}, {a:g})" for a, b in mirrored)
+        + " are one case: the exchange alpha1 <-> alpha3 leaves Condition (19) unchanged "
+        "(docs/conditions.md, mirror symmetries)."
+        if mirrored and all(c.holds for c in symmetries) else ""
+    )
     claims.append(Claim(
         claim="Switching from (alpha2, alpha4) = (1, 1) to (-1, -1) violates Condition (19) for any case",
         source="Section 5.2",
@@ -421,7 +431,7 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
         reason="" if all(direct) else (
             "Genuine disagreement for the listed cases: det stays positive along the whole segment (proved "
             "lower bound in data/gait_switching.csv); there (1, 1) and (-1, -1) lie in the same region "
-            "of Fig. 7. The paper's statement holds for the other cases."),
+            "of Fig. 7. The paper's statement holds for the other cases." + mirror_note),
     ))  # fmt: skip
     claims.append(Claim(
         claim="Returning to the gait (0, 0, 0, 0) as a middle step may avoid crossing the singular curves",
@@ -484,7 +494,6 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
             f"{worst} ({100 * share22[worst]:.0f} % feasible), the others {100 * min(others):.0f} % or more"),
     ))  # fmt: skip
     trims = [(n, hover_trim(g)) for n, g in (("Gait 1", GAIT_1), ("Gait 2", GAIT_2))]
-    symmetries = symmetry_check(veh)
     md = [
         "Every condition here is derived by CasADi from the model; the print is only compared.",
         "",
