@@ -386,7 +386,8 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
         claim="Any (alpha2, alpha4) within or on the triangle of region (22) satisfies Condition (19), "
               "in each of the 20 cases",
         source="Section 5.2.1, Eq. (22), Figs. 10-13",
-        ours=f"proved free for {n_free} of 20 cases (certified Taylor bound, {t_cert:.2f} s in all); the "
+        ours=f"proved free for {n_free} of 20 cases (certified Taylor bound, "
+             f"{sum(c.cells for c in certs.values())} cells in all); the "
              f"smallest |det| seen is {closest.min_sampled:.3f} ({closest.label}), the normalised det is "
              "4 at the origin",
         config="branch-and-bound over the triangle, |f(x) - f(c)| <= (|f_2| + |f_4|) h + 2 S h^2",
@@ -519,7 +520,7 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
           for t in r17.derived.terms],
         "",
         "Region (22): certified check per case (free = proved no zero of Condition (19) on the closed "
-        "triangle).",
+        f"triangle; {t_cert:.2f} s for all 20).",
         "",
         "| case | verdict | proved min abs det | smallest sampled | cells |",
         "|---|---|---|---|---|",
