@@ -329,3 +329,43 @@ def test_simulator_libraries_use_their_flags_and_fall_back(monkeypatch, tmp_path
         out = fn(*args)
         for a, b in zip(out, ref, strict=True):
             assert rel_err(a, b) <= TOL["compiled_vs_sx"]
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_cached_library_serves_a_machine_without_compiler(monkeypatch, tmp_path):
+    """A shared cache built where gcc exists is used as it is where none does."""
+    fn = codegen.controller_function()
+    built = codegen.build([fn], "ctl_nocc", build_dir=tmp_path)
+    manifest = json.loads((built.directory / "manifest.json").read_text())
+    assert manifest["formulation_key"] == codegen.formulation_key([fn], codegen.CompilerOptions())
+    monkeypatch.setenv("PATH", str(tmp_path / "empty-bin"))  # no cc, gcc or clang on PATH
+    monkeypatch.delenv("CC", raising=False)
+    with pytest.raises(codegen.CompilerNotFoundError):
+        codegen.find_compiler()
+    found = codegen.build([fn], "ctl_nocc", build_dir=tmp_path)
+    assert found.cached and found.directory == built.directory and found.digest == built.digest
+    d = sx_reference(20, seed=3)
+    u = found.load().map(20)(d["x"].T, d["ref"].T, d["alpha"].T, d["gains"].T)[0]
+    assert rel_err(u, d["u"]) <= TOL["compiled_vs_sx"]
+    # Another formulation (other flags) is not in the cache: the usual one-line error, saying so.
+    other = codegen.CompilerOptions(flags=("-O2", "-fPIC", "-shared"))
+    with pytest.raises(codegen.CompilerNotFoundError, match="no cached ctl_nocc of this formulation"):
+        codegen.build([fn], "ctl_nocc", other, build_dir=tmp_path)
+    # A compiler named explicitly never falls back to another compiler's library.
+    monkeypatch.setenv("CC", "no-such-cc-tiltcas")
+    with pytest.raises(codegen.CompilerNotFoundError, match="no-such-cc-tiltcas"):
+        codegen.build([fn], "ctl_nocc", build_dir=tmp_path)
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_compiled_backend_runs_from_a_shared_cache_without_compiler(monkeypatch, tmp_path):
+    monkeypatch.setenv(codegen.BUILD_DIR_ENV, str(tmp_path))
+    config = SimulationConfig(duration=2.0)
+    with_cc = Simulator(backend="compiled").run(GAIT_2, HURWITZ, config=config)  # fills the cache
+    monkeypatch.setenv("PATH", str(tmp_path / "empty-bin"))
+    monkeypatch.delenv("CC", raising=False)
+    without = Simulator(backend="compiled").run(GAIT_2, HURWITZ, config=config)
+    np.testing.assert_array_equal(without.x, with_cc.x)
+    assert without.verdict == with_cc.verdict

@@ -35,6 +35,7 @@ from tiltcas.codegen.builder import (
     default_build_dir,
     find_compiler,
     formulation_digest,
+    formulation_key,
 )
 from tiltcas.codegen.builder import CODEGEN_REVISION as CODEGEN_REVISION
 from tiltcas.codegen.export import EXPORT_MANIFEST as EXPORT_MANIFEST
@@ -75,6 +76,7 @@ __all__ = [
     "controller_function",
     "chunk_function",
     "formulation_digest",
+    "formulation_key",
     "build",
     "compiled_step",
     "compiled_chunk",

@@ -13,7 +13,7 @@ import numpy as np
 
 from tiltcas.codegen.builder import DEFAULT_FLAGS, Artifact, CompilerOptions, build
 from tiltcas.codegen.functions import chunk_function, with_cse
-from tiltcas.errors import CodegenError, CompileError, ParameterError
+from tiltcas.errors import CodegenError, CompileError, CompilerNotFoundError, ParameterError
 
 __all__ = ["NumpyCaller", "compiled_step", "compiled_chunk", "SIMULATOR_FLAGS"]
 
@@ -36,6 +36,11 @@ def _build(functions: list[ca.Function], name: str, options: CompilerOptions | N
         return build(functions, name, CompilerOptions(flags=SIMULATOR_FLAGS), build_dir)
     except CompileError:
         return build(functions, name, CompilerOptions(), build_dir)
+    except CompilerNotFoundError as first:  # no compiler: a cached build with either flags serves
+        try:
+            return build(functions, name, CompilerOptions(), build_dir)
+        except CompilerNotFoundError:
+            raise first from None
 
 
 class NumpyCaller:

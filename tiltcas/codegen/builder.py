@@ -48,6 +48,7 @@ __all__ = [
     "default_build_dir",
     "find_compiler",
     "formulation_digest",
+    "formulation_key",
     "build",
 ]
 
@@ -56,7 +57,8 @@ BUILD_DIR_ENV = "TILTCAS_BUILD_DIR"
 #: Default compiler flags (the issue's -O3 -fPIC -shared).
 DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-fPIC", "-shared")
 #: Bump when the generated layout or templates change: part of every digest.
-CODEGEN_REVISION = 1
+#: 2: manifests record the formulation key (libraries found without a compiler).
+CODEGEN_REVISION = 2
 #: How to get a C compiler (ends every message about a missing one).
 INSTALL_HINT = (
     "install a C compiler (Debian/Ubuntu: apt-get install gcc make; Fedora: dnf install gcc "
@@ -149,12 +151,13 @@ class CompilerOptions:
             raise ParameterError("cc", self.cc, "a compiler name or path")
 
 
-def formulation_digest(functions: Sequence[ca.Function], options: CompilerOptions) -> str:
-    """SHA-256 of everything the compiled library depends on.
+def formulation_key(functions: Sequence[ca.Function], options: CompilerOptions) -> str:
+    """SHA-256 of the formulation alone: :func:`formulation_digest` without the compiler.
 
-    The serialized Functions (expression graphs, names, sparsities), the compiler path
-    and ``--version`` line, the flags and libraries, the CasADi version and
-    :data:`CODEGEN_REVISION`. Two formulations with the same digest build the same code.
+    The serialized Functions, the flags and libraries, the CasADi version and
+    :data:`CODEGEN_REVISION`. Recorded in every manifest, so that a machine without a
+    compiler can still find a library built elsewhere from the same formulation
+    (:func:`build`).
 
     Parameters
     ----------
@@ -166,16 +169,57 @@ def formulation_digest(functions: Sequence[ca.Function], options: CompilerOption
     str
         64 hex digits.
     """
-    cc = find_compiler(options.cc)
     h = hashlib.sha256()
-    header = {
-        "revision": CODEGEN_REVISION, "casadi": ca.__version__, "cc": cc,
-        "cc_version": _compiler_identity(cc), "flags": list(options.flags), "libs": list(options.libs),
-    }  # fmt: skip
+    header = {"revision": CODEGEN_REVISION, "casadi": ca.__version__, "flags": list(options.flags),
+              "libs": list(options.libs)}  # fmt: skip
     h.update(json.dumps(header, sort_keys=True).encode())
     for fn in functions:
         h.update(fn.name().encode() + b"\0" + fn.serialize().encode() + b"\0")
     return h.hexdigest()
+
+
+def _cached_without_compiler(root: Path, name: str, key: str) -> tuple[Path, str] | None:
+    """Directory and digest of the newest entry ``<root>/<name>-*`` whose manifest records ``key``."""
+    found = []
+    for manifest in root.glob(f"{name}-*/manifest.json"):
+        try:
+            info = json.loads(manifest.read_text())
+        except (OSError, ValueError):
+            continue
+        if info.get("formulation_key") == key and (manifest.parent / f"lib{name}.so").is_file():
+            found.append((manifest.stat().st_mtime, manifest.parent, info["digest"]))
+    return max(found)[1:] if found else None
+
+
+def formulation_digest(functions: Sequence[ca.Function], options: CompilerOptions,
+                       key: str | None = None) -> str:  # fmt: skip
+    """SHA-256 of everything the compiled library depends on.
+
+    The :func:`formulation_key` (serialized Functions: expression graphs, names,
+    sparsities; flags and libraries; CasADi version; :data:`CODEGEN_REVISION`) and the
+    compiler path and ``--version`` line. Two formulations with the same digest build
+    the same code.
+
+    Parameters
+    ----------
+    functions : sequence of casadi.Function
+    options : CompilerOptions
+    key : str, optional
+        Their :func:`formulation_key`, if already computed.
+
+    Returns
+    -------
+    str
+        64 hex digits.
+
+    Raises
+    ------
+    CompilerNotFoundError
+    """
+    cc = find_compiler(options.cc)
+    header = {"formulation": key or formulation_key(functions, options), "cc": cc,
+              "cc_version": _compiler_identity(cc)}  # fmt: skip
+    return hashlib.sha256(json.dumps(header, sort_keys=True).encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -282,7 +326,10 @@ def build(
 
     Rebuilt only when :func:`formulation_digest` changes (formulation, compiler, flags).
     The library is built in a temporary directory and renamed into place, so a cache
-    entry is either complete or absent.
+    entry is either complete or absent. On a machine without a C compiler (and none
+    named by ``options.cc`` or ``$CC``), a cached library with the same
+    :func:`formulation_key` is used as it is: built by another compiler, from the same
+    formulation and flags.
 
     Parameters
     ----------
@@ -306,8 +353,17 @@ def build(
     if not name.isidentifier():
         raise ParameterError("name", name, "a C identifier")
     root = Path(build_dir).resolve() if build_dir is not None else default_build_dir()
-    digest = formulation_digest(functions, options)
     names = tuple(fn.name() for fn in functions)
+    key = formulation_key(functions, options)
+    try:
+        digest = formulation_digest(functions, options, key)
+    except CompilerNotFoundError as exc:
+        # No compiler here. A library of the same formulation built on another machine
+        # (a shared cache) still serves, unless a compiler was named (cc or $CC).
+        entry = None if (options.cc or os.environ.get("CC")) else _cached_without_compiler(root, name, key)
+        if entry is None:
+            raise CompilerNotFoundError(f"{exc} (no cached {name} of this formulation in {root})") from None
+        return Artifact(name, entry[0], entry[1], names, cached=True)
     final = root / f"{name}-{digest[:16]}"
     manifest = final / "manifest.json"
     if manifest.is_file():
@@ -329,7 +385,7 @@ def build(
         command = [cc, *options.flags, "-o", str(tmp / f"lib{name}.so"), str(tmp / f"{name}.c"),
                    *options.libs]  # fmt: skip
         _run(command)
-        info = {"digest": digest, "functions": list(names), "command": command,
+        info = {"digest": digest, "formulation_key": key, "functions": list(names), "command": command,
                 "casadi": ca.__version__, "cc_version": _compiler_identity(cc)}  # fmt: skip
         (tmp / "manifest.json").write_text(json.dumps(info, indent=2) + "\n")
         try:
