@@ -273,6 +273,9 @@ def test_stage_writes_figures_2_to_13(tmp_path):
     # The stage's verdict on Eq. (17) follows the comparison, whatever it finds.
     n_disc = len(CP.compare(CP.load_printed()["17"], C.condition_17(VEH)))
     assert by_source["Eq. (17)"].verdict == ("differs" if n_disc else "reproduced")
+    # Same inputs, same claims (no run time in them): a second run in another directory.
+    again = stage.run(tmp_path / "again", quick=True)
+    assert again.claims == res.claims
 
 
 OTHER_VEHICLE = Vehicle(L=0.31, Kf=3.1e-5, Km=7.7e-7, inertia=(0.02, 0.03, 0.05), m=1.7)
