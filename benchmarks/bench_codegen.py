@@ -94,12 +94,14 @@ def controller_part(repeat: int, out: Path) -> None:
         ("SX VM, one call from Python", per_call_ns(law, rows, repeat)),
         ("SX VM, map(1000) via buffer", timed(lambda: buf_sx(*cols), repeat)[0] / 1000 * 1e9),
         ("NumPy baseline, one call", per_call_ns(baseline.control, nrows, repeat)),
-    ]  # fmt: skip
+    ]
     for name, ns in table:
         print(f"  {name:42s} {ns:10.1f} ns   {ns / c_ns:8.1f} x C")
     sx_amortised, ext_amortised = table[4][1], table[2][1]
-    print(f"  target <= 300 ns from C: {'met' if c_ns <= 300 else 'NOT met'} ({c_ns:.0f} ns); "
-          f"SX VM / compiled (amortised) = {sx_amortised / ext_amortised:.1f}")  # fmt: skip
+    print(
+        f"  target <= 300 ns from C: {'met' if c_ns <= 300 else 'NOT met'} ({c_ns:.0f} ns); "
+        f"SX VM / compiled (amortised) = {sx_amortised / ext_amortised:.1f}"
+    )
 
 
 def simulation_part(repeat: int, batch: int, threads: int) -> None:
@@ -109,8 +111,13 @@ def simulation_part(repeat: int, batch: int, threads: int) -> None:
     alloc = sx_sim.allocation(GAIT_1)
     x0 = paper_initial_state()
     z0 = np.r_[0.0, x0, np.arctan2(x0[7], x0[6])]  # [t; plant state; controller's continuous yaw]
-    args = (np.tile(z0[:, None], (1, batch)), np.tile(alloc[:, None], (1, batch)),
-            np.tile(HURWITZ.as_vector()[:, None], (1, batch)), np.zeros((4, batch)), 0.01)  # fmt: skip
+    args = (
+        np.tile(z0[:, None], (1, batch)),
+        np.tile(alloc[:, None], (1, batch)),
+        np.tile(HURWITZ.as_vector()[:, None], (1, batch)),
+        np.zeros((4, batch)),
+        0.01,
+    )
     sx_fn = sx_sim.chunk_function(n, batch, threads)
     cc_fn = cc_sim.chunk_function(n, batch, threads)  # compiles once (cached on disk)
     sx_buf = codegen.NumpyCaller(sx_fn)
@@ -130,19 +137,26 @@ def simulation_part(repeat: int, batch: int, threads: int) -> None:
     cfg = SimulationConfig(duration=20.0)
     gaits = [GAIT_1] * batch
     rows += [
-        ("Simulator.run_batch, backend sx", timed(lambda: sx_sim.run_batch(gaits, HURWITZ, config=cfg,
-                                                                          threads=threads), repeat)),
-        ("Simulator.run_batch, backend compiled", timed(lambda: cc_sim.run_batch(gaits, HURWITZ, config=cfg,
-                                                                                threads=threads), repeat)),
-    ]  # fmt: skip
+        (
+            "Simulator.run_batch, backend sx",
+            timed(lambda: sx_sim.run_batch(gaits, HURWITZ, config=cfg, threads=threads), repeat),
+        ),
+        (
+            "Simulator.run_batch, backend compiled",
+            timed(lambda: cc_sim.run_batch(gaits, HURWITZ, config=cfg, threads=threads), repeat),
+        ),
+    ]
     for name, (wall, cpu) in rows:
-        print(f"  {name:40s} wall {wall / batch * 1e3:7.3f} ms/flight   "
-              f"CPU {cpu / batch * 1e3:7.3f} ms/flight")  # fmt: skip
+        print(
+            f"  {name:40s} wall {wall / batch * 1e3:7.3f} ms/flight   CPU {cpu / batch * 1e3:7.3f} ms/flight"
+        )
     chunk_ratio = rows[0][1][1] / rows[2][1][1]
     compute_ratio = rows[1][1][1] / rows[2][1][1]
     e2e_ratio = rows[3][1][1] / rows[4][1][1]
-    print(f"  CPU ratio SX/compiled: chunk as called {chunk_ratio:.1f}, compute only {compute_ratio:.1f}, "
-          f"end to end {e2e_ratio:.1f} (target >= 4 for the batched simulation)")
+    print(
+        f"  CPU ratio SX/compiled: chunk as called {chunk_ratio:.1f}, compute only {compute_ratio:.1f}, "
+        f"end to end {e2e_ratio:.1f} (target >= 4 for the batched simulation)"
+    )
     print(f"  compiled vs SX states after 20 s: max |a-b|/max(1,|b|) = {err:.1e}")
     print(f"  <= 5 ms CPU per flight (compiled, end to end): {rows[4][1][1] / batch * 1e3:.2f} ms")
 
@@ -156,8 +170,10 @@ def main() -> None:
     ap.add_argument("--skip-simulation", action="store_true")
     args = ap.parse_args()
     flags, sim_flags = " ".join(codegen.DEFAULT_FLAGS), " ".join(codegen.SIMULATOR_FLAGS)
-    print(f"casadi {ca.__version__}; compiler {codegen.find_compiler()}; flags {flags} "
-          f"(simulator libraries: {sim_flags})")
+    print(
+        f"casadi {ca.__version__}; compiler {codegen.find_compiler()}; flags {flags} "
+        f"(simulator libraries: {sim_flags})"
+    )
     with tempfile.TemporaryDirectory(prefix="tiltcas-bench-") as tmp:
         if not args.skip_controller:
             controller_part(args.repeat, Path(tmp))

@@ -77,14 +77,18 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=5)
     args = p.parse_args()
     imp, work = cold(args.repeat)
-    print(f"cold start (fresh interpreter, median of {args.repeat}): import casadi/numpy/scipy {imp:.3f} s; "
-          f"tiltcas import + derivation + expansion of (17) and (19) {work:.3f} s (target < 2 s: "
-          f"{'met' if work < 2 else 'MISSED'})")  # fmt: skip
+    print(
+        f"cold start (fresh interpreter, median of {args.repeat}): import casadi/numpy/scipy {imp:.3f} s; "
+        f"tiltcas import + derivation + expansion of (17) and (19) {work:.3f} s (target < 2 s: "
+        f"{'met' if work < 2 else 'MISSED'})"
+    )
     warm = warm_derivation(args.repeat)
     print(f"in-process, caches cleared: derivation + expansion {warm:.3f} s")
     t_reg, t_path, free = regions(args.repeat)
-    print(f"certified region (22) check, 20 cases: {t_reg:.3f} s ({free}/20 free; target < 10 s: "
-          f"{'met' if t_reg < 10 else 'MISSED'}, ratio to target {t_reg / 10:.4f})")  # fmt: skip
+    print(
+        f"certified region (22) check, 20 cases: {t_reg:.3f} s ({free}/20 free; target < 10 s: "
+        f"{'met' if t_reg < 10 else 'MISSED'}, ratio to target {t_reg / 10:.4f})"
+    )
     print(f"certified switching paths (1,1) -> (-1,-1), 20 cases: {t_path:.3f} s")
 
 

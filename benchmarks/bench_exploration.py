@@ -86,9 +86,11 @@ def main() -> None:
             n = min(len(a.t), len(b.t)) - 1
             dev = float(np.max(np.abs(a.x[:n] - b.x[:n]) / (1.0 + np.abs(b.x[:n])))) if n > 0 else 0.0
             kp = "hurwitz" if gains == HURWITZ else "paper"
-            print(f"accuracy {str(tuple(g)):28s} {kp:7s}: rk4 {a.verdict.cause or 'stable':13s} "
-                  f"cvodes {b.verdict.cause or 'stable':18s} same verdict {a.stable == b.stable}, "
-                  f"same cause {a.verdict.cause == b.verdict.cause}, max rel. deviation {dev:.1e}")
+            print(
+                f"accuracy {str(tuple(g)):28s} {kp:7s}: rk4 {a.verdict.cause or 'stable':13s} "
+                f"cvodes {b.verdict.cause or 'stable':18s} same verdict {a.stable == b.stable}, "
+                f"same cause {a.verdict.cause == b.verdict.cause}, max rel. deviation {dev:.1e}"
+            )
 
     # 2. throughput on full 20 s flights
     gaits = stable_sample(args.flights)
@@ -100,8 +102,10 @@ def main() -> None:
 
     w_sp, _ = median_time(scipy_serial, max(1, args.repeat - 1))
     sp_rate = len(base) / w_sp
-    print(f"baseline  scipy solve_ivp RK45 1e-8, serial: {sp_rate:7.1f} flights/s "
-          f"({w_sp / len(base) * 1e3:.0f} ms per 20 s flight)")
+    print(
+        f"baseline  scipy solve_ivp RK45 1e-8, serial: {sp_rate:7.1f} flights/s "
+        f"({w_sp / len(base) * 1e3:.0f} ms per 20 s flight)"
+    )
     for name in ("serial", "processes"):
         ex = make_executor(name)
         try:
@@ -111,9 +115,11 @@ def main() -> None:
             ex.close()
         n_stable = sum(o.stable for o in outs)
         rate = len(gaits) / w
-        print(f"ours      {name:9s} ({ex.workers} worker{'s' if ex.workers > 1 else ''}): {rate:7.1f} "
-              f"flights/s, {n_stable}/{len(gaits)} flew the full 20 s stably; speed-up over the "
-              f"serial scipy baseline {rate / sp_rate:6.1f}x")  # fmt: skip
+        print(
+            f"ours      {name:9s} ({ex.workers} worker{'s' if ex.workers > 1 else ''}): {rate:7.1f} "
+            f"flights/s, {n_stable}/{len(gaits)} flew the full 20 s stably; speed-up over the "
+            f"serial scipy baseline {rate / sp_rate:6.1f}x"
+        )
 
     # 3. end to end
     ex = make_executor("processes")
@@ -121,20 +127,25 @@ def main() -> None:
         sweep(paper, ex, lambda r: r(gaits[:4]))
         for label, cfg in (("paper", paper), ("hurwitz", hurwitz)):
             for method in ("bisect", "scan"):
+
                 def run(cfg=cfg, m=method):
                     return sweep(cfg, ex, lambda r: explore(all_cases(), r, 0.01, method=m))
 
                 w, (_, runner) = median_time(run, args.repeat)
-                print(f"exploration 20 cases x 3 directions at 0.01 rad, {label:7s} {method:6s}: "
-                      f"{w:6.1f} s, {runner.computed} flights")
+                print(
+                    f"exploration 20 cases x 3 directions at 0.01 rad, {label:7s} {method:6s}: "
+                    f"{w:6.1f} s, {runner.computed} flights"
+                )
         if not args.skip_atlas:
             for label, cfg in (("paper", paper), ("hurwitz", hurwitz)):
                 t0 = time.perf_counter()
                 grid, runner = sweep(cfg, ex, lambda r: atlas(all_cases(), r, 0.05, 0.1))
                 w = time.perf_counter() - t0
                 n = sum(len(g.points) for g in grid)
-                print(f"atlas 20 cases at 0.05 rad ({n} grid gaits, {runner.computed} distinct), {label}: "
-                      f"{w:6.1f} s, {runner.computed / w:.0f} flights/s")
+                print(
+                    f"atlas 20 cases at 0.05 rad ({n} grid gaits, {runner.computed} distinct), {label}: "
+                    f"{w:6.1f} s, {runner.computed / w:.0f} flights/s"
+                )
     finally:
         ex.close()
 

@@ -39,13 +39,22 @@ def bench_nmpc(solvers, duration, compiled):
         build = time.perf_counter() - t0
         f = SampledLoop().run(mpc, x0, SimulationConfig(duration=duration, dt=1e-3), name=solver)
         ms = f.solve_ms[1:]
-        stats[solver] = {"median": np.median(ms), "p95": np.percentile(ms, 95), "max": ms.max(),
-                         "first": f.solve_ms[0], "n": ms.size, "build_s": build,
-                         "verdict": f.verdict.label, "faults": len(f.faults)}  # fmt: skip
+        stats[solver] = {
+            "median": np.median(ms),
+            "p95": np.percentile(ms, 95),
+            "max": ms.max(),
+            "first": f.solve_ms[0],
+            "n": ms.size,
+            "build_s": build,
+            "verdict": f.verdict.label,
+            "faults": len(f.faults),
+        }
         s = stats[solver]
-        print(f"NMPC {solver:6s} N={conf.horizon} Ts={conf.sample_time:g}s: median {s['median']:.3f} ms, "
-              f"p95 {s['p95']:.3f} ms, max {s['max']:.3f} ms (first {s['first']:.1f} ms, {s['n']} solves, "
-              f"build {build:.1f} s, {s['verdict']}, {s['faults']} faults)")  # fmt: skip
+        print(
+            f"NMPC {solver:6s} N={conf.horizon} Ts={conf.sample_time:g}s: median {s['median']:.3f} ms, "
+            f"p95 {s['p95']:.3f} ms, max {s['max']:.3f} ms (first {s['first']:.1f} ms, {s['n']} solves, "
+            f"build {build:.1f} s, {s['verdict']}, {s['faults']} faults)"
+        )
     names = list(stats)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
@@ -68,8 +77,10 @@ def bench_fl(repeat, compiled):
     x = _oa_x0("perturbed")
     ref, gains, w = np.zeros(24), OAGains().as_vector(), np.ones(8)
     vm = _time_calls(law.control, (x, ref, gains, w), 2000, repeat)
-    print(f"OA FL law, SX VM (Python call, DM conversion included): {1e6 * vm:.1f} us per call, "
-          f"{law.control.n_instructions()} instructions")  # fmt: skip
+    print(
+        f"OA FL law, SX VM (Python call, DM conversion included): {1e6 * vm:.1f} us per call, "
+        f"{law.control.n_instructions()} instructions"
+    )
     # the same inside a compiled loop: many calls per Python call (mapaccum of RK4 steps)
     loop = FLLoop()
     p = loop.parameters(OAGains())
@@ -83,16 +94,19 @@ def bench_fl(repeat, compiled):
         try:
             from tiltcas import codegen
 
-            fn = ca.Function("oa_fl_law", law.control.sx_in(), law.control.call(law.control.sx_in()),
-                             {"cse": True})  # fmt: skip
+            fn = ca.Function(
+                "oa_fl_law", law.control.sx_in(), law.control.call(law.control.sx_in()), {"cse": True}
+            )
             art = codegen.build([fn, loop.step], "tiltcas_oa_fl_bench")
             ext = art.load("oa_fl_law")
             c = _time_calls(ext, (x, ref, gains, w), 2000, repeat)
             step_ext = art.load("oa_fl_rk4_step").mapaccum("oa_ext_chunk", m)
             step_ext(x, p, 1e-4)
             cs = _time_calls(step_ext, (x, p, 1e-4), 1, repeat) / m
-            print(f"OA FL law, compiled C (Python call): {1e6 * c:.1f} us per call; closed loop "
-                  f"compiled: {1e6 * cs:.2f} us per RK4 step; ratio VM/compiled per step {per / cs:.1f}")
+            print(
+                f"OA FL law, compiled C (Python call): {1e6 * c:.1f} us per call; closed loop "
+                f"compiled: {1e6 * cs:.2f} us per RK4 step; ratio VM/compiled per step {per / cs:.1f}"
+            )
             out.update(compiled_call_us=1e6 * c, compiled_step_us=1e6 * cs)
         except Exception as exc:  # noqa: BLE001 - report and carry on without the compiled numbers
             print(f"compiled FL skipped: {exc}")

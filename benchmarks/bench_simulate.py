@@ -73,8 +73,10 @@ def main() -> None:
     def baseline():
         return simulate_scipy(GAIT_1, x0, 20.0, rtol=tol, atol=tol, t_eval=ref.t)
 
-    print(f"accuracy vs CVODES (1e-12), max abs state error: RK4 dt=0.01 {err_rk4:.2e}, "
-          f"SciPy RK45 rtol=atol={tol:.3g} {err_sp:.2e}")
+    print(
+        f"accuracy vs CVODES (1e-12), max abs state error: RK4 dt=0.01 {err_rk4:.2e}, "
+        f"SciPy RK45 rtol=atol={tol:.3g} {err_sp:.2e}"
+    )
     gaits = [GAIT_1] * args.batch
     runs = list(backends())
     for _, s in runs:  # build and warm the single and batch functions
@@ -91,29 +93,38 @@ def main() -> None:
         wc, cc, _ = timed(lambda s=best[1]: s.run_batch(gaits, config=cfg), 1)
         pairs.append((wb, cb, wc / args.batch, cc / args.batch))
     w_sp, c_sp = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
-    print(f"baseline  scipy solve_ivp, one flight: median wall {w_sp * 1e3:8.2f} ms, "
-          f"cpu {c_sp * 1e3:8.2f} ms")
+    print(
+        f"baseline  scipy solve_ivp, one flight: median wall {w_sp * 1e3:8.2f} ms, cpu {c_sp * 1e3:8.2f} ms"
+    )
 
     for name, s in runs:
         w1, c1, _ = timed(lambda s=s: s.run(GAIT_1, config=cfg), args.repeat)
         wb, cb, res = timed(lambda s=s: s.run_batch(gaits, config=cfg), args.repeat)
         wb, cb = wb / args.batch, cb / args.batch
         same = np.array_equal(res[0].x, s.run(GAIT_1, config=cfg).x)
-        print(f"{name:9s} one flight:            median wall {w1 * 1e3:8.2f} ms, cpu {c1 * 1e3:8.2f} ms"
-              f"   speed-up over baseline (wall) {w_sp / w1:6.1f}x")
-        print(f"{name:9s} batch of {args.batch}, per flight: median wall {wb * 1e3:8.2f} ms, "
-              f"cpu {cb * 1e3:8.2f} ms   speed-up (wall) {w_sp / wb:6.1f}x, (cpu) {c_sp / cb:6.1f}x"
-              f"   batch == single: {same}")  # fmt: skip
+        print(
+            f"{name:9s} one flight:            median wall {w1 * 1e3:8.2f} ms, cpu {c1 * 1e3:8.2f} ms"
+            f"   speed-up over baseline (wall) {w_sp / w1:6.1f}x"
+        )
+        print(
+            f"{name:9s} batch of {args.batch}, per flight: median wall {wb * 1e3:8.2f} ms, "
+            f"cpu {cb * 1e3:8.2f} ms   speed-up (wall) {w_sp / wb:6.1f}x, (cpu) {c_sp / cb:6.1f}x"
+            f"   batch == single: {same}"
+        )
 
     ratio_w = statistics.median(p[0] / p[2] for p in pairs)
     ratio_c = statistics.median(p[1] / p[3] for p in pairs)
     lo, hi = min(p[0] / p[2] for p in pairs), max(p[0] / p[2] for p in pairs)
     cpu_flight = statistics.median(p[3] for p in pairs)
-    print(f"{best[0]} batch of {args.batch} vs baseline, {args.repeat} interleaved pairs: median speed-up "
-          f"{ratio_w:.1f}x wall (pairs {lo:.0f}-{hi:.0f}x), {ratio_c:.1f}x CPU; "
-          f"{cpu_flight * 1e3:.2f} ms CPU per flight")
-    print(f"targets: >= 100x faster (wall): {'met' if ratio_w >= 100 else 'NOT met'}; "
-          f"<= 5 ms CPU per flight: {'met' if cpu_flight <= 5e-3 else 'NOT met'}")
+    print(
+        f"{best[0]} batch of {args.batch} vs baseline, {args.repeat} interleaved pairs: median speed-up "
+        f"{ratio_w:.1f}x wall (pairs {lo:.0f}-{hi:.0f}x), {ratio_c:.1f}x CPU; "
+        f"{cpu_flight * 1e3:.2f} ms CPU per flight"
+    )
+    print(
+        f"targets: >= 100x faster (wall): {'met' if ratio_w >= 100 else 'NOT met'}; "
+        f"<= 5 ms CPU per flight: {'met' if cpu_flight <= 5e-3 else 'NOT met'}"
+    )
 
 
 if __name__ == "__main__":

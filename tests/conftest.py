@@ -24,3 +24,9 @@ TOL = {
 def _close_figures():
     yield
     plt.close("all")
+
+
+@pytest.fixture
+def tol() -> dict[str, float]:
+    """The named tolerance table, as a fixture (test modules do not import each other)."""
+    return TOL

@@ -11,8 +11,9 @@ GAIT1 = ["--gait", "-0.1", "0.1", "-0.2", "0.1"]
 
 def run_cli(args):
     """Run the CLI in a subprocess, as a user would."""
-    return subprocess.run([sys.executable, "-m", "tiltcas", *args], capture_output=True, text=True,
-                          timeout=120)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "tiltcas", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 @pytest.mark.parametrize(

@@ -96,15 +96,34 @@ def test_exported_function_is_the_fl_law(gait):
 def test_export_folder_is_complete(tmp_path):
     res = codegen.export_controller(tmp_path / "ctl", n_tests=120, seed=1)
     names = {p.name for p in res.directory.iterdir()}
-    expected = {"tiltcas_fl_control.c", "tiltcas_fl_control.h", "tiltcas_controller.c",
-                "tiltcas_controller.h", "README.md", "Makefile", "main.c", "test_controller.c",
-                "reference_data.h", "bench_controller.c", codegen.EXPORT_MANIFEST}  # fmt: skip
+    expected = {
+        "tiltcas_fl_control.c",
+        "tiltcas_fl_control.h",
+        "tiltcas_controller.c",
+        "tiltcas_controller.h",
+        "README.md",
+        "Makefile",
+        "main.c",
+        "test_controller.c",
+        "reference_data.h",
+        "bench_controller.c",
+        codegen.EXPORT_MANIFEST,
+    }
     assert names == expected == set(res.files)
     manifest = json.loads((res.directory / codegen.EXPORT_MANIFEST).read_text())
     assert manifest["digest"] == res.digest and manifest["n_tests"] == 120 and manifest["gait"] is None
     readme = (res.directory / "README.md").read_text()
-    for word in ("`x` | 16", "`ref` | 16", "`alpha` | 4", "`gains` | 12", "`u` | 4", "`det_delta`",
-                 "`cond_delta`", "make test", "varpi4 [rad/s]"):  # fmt: skip
+    for word in (
+        "`x` | 16",
+        "`ref` | 16",
+        "`alpha` | 4",
+        "`gains` | 12",
+        "`u` | 4",
+        "`det_delta`",
+        "`cond_delta`",
+        "make test",
+        "varpi4 [rad/s]",
+    ):
         assert word in readme
     data = (res.directory / "reference_data.h").read_text()
     assert "#define TILTCAS_N_TESTS 120" in data and "REF_ALPHA" in data
@@ -291,10 +310,22 @@ def test_compiled_step_matches_sx_step(build_dir):
     ext = codegen.compiled_step(sim.step, build_dir=build_dir)
     rng = np.random.default_rng(4)
     n = 50
-    z = np.array([[0.0, *plant_state(
-        tuple(rng.uniform(250, 400, 4) * (-1, 1, -1, 1)), tuple(rng.uniform(-3, 3, 3)),
-        tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-0.4, 0.4, 3)), tuple(rng.uniform(-1, 1, 3)),
-    ), rng.uniform(-3, 3)] for _ in range(n)]).T  # [t; plant state; controller's continuous yaw]
+    z = np.array(
+        [
+            [
+                0.0,
+                *plant_state(
+                    tuple(rng.uniform(250, 400, 4) * (-1, 1, -1, 1)),
+                    tuple(rng.uniform(-3, 3, 3)),
+                    tuple(rng.uniform(-1, 1, 3)),
+                    tuple(rng.uniform(-0.4, 0.4, 3)),
+                    tuple(rng.uniform(-1, 1, 3)),
+                ),
+                rng.uniform(-3, 3),
+            ]
+            for _ in range(n)
+        ]
+    ).T  # [t; plant state; controller's continuous yaw]
     alloc = np.column_stack([sim.allocation(g) for g in [GAIT_1, GAIT_2] * (n // 2)])
     gains = np.tile(HURWITZ.as_vector()[:, None], (1, n))
     args = (z, alloc, gains, np.zeros((4, n)), 0.01)

@@ -31,11 +31,13 @@ def _sympy_det():
     c = sympy.symbols("c1:5")
     sf, cf, st, ct = sympy.symbols("sphi cphi stheta ctheta")
     a, b = sympy.symbols("a b", positive=True)  # a = L Kf, b = Km
-    tau = sympy.Matrix([
-        [0, a * c[1] - b * s[1], 0, -a * c[3] + b * s[3]],
-        [a * c[0] + b * s[0], 0, -a * c[2] - b * s[2], 0],
-        [a * s[0] - b * c[0], -a * s[1] - b * c[1], a * s[2] - b * c[2], -a * s[3] - b * c[3]],
-    ])  # fmt: skip
+    tau = sympy.Matrix(
+        [
+            [0, a * c[1] - b * s[1], 0, -a * c[3] + b * s[3]],
+            [a * c[0] + b * s[0], 0, -a * c[2] - b * s[2], 0],
+            [a * s[0] - b * c[0], -a * s[1] - b * c[1], a * s[2] - b * c[2], -a * s[3] - b * c[3]],
+        ]
+    )
     F = sympy.Matrix([[0, s[1], 0, -s[3]], [s[0], 0, -s[2], 0], [-c[0], c[1], -c[2], c[3]]])  # F / Kf
     row = sympy.Matrix([[-st, sf * ct, cf * ct]]) * F  # [0 0 1] W_R, Eq. (2)
     M = tau.col_join(row)
@@ -75,8 +77,13 @@ def test_symbolic_meanings_match_sympy(sym):
     rho = sympy.Symbol("rho", positive=True)
     norm = terms["c1*c2*c3*s4*stheta"]
     meanings = C.coefficient_meanings(VEH)
-    assert sympy.simplify(sympy.sympify(meanings["_normaliser"].replace("^", "**"),
-                                        locals={"L": a, "Kf": 1, "Km": b}) - norm) == 0  # fmt: skip
+    assert (
+        sympy.simplify(
+            sympy.sympify(meanings["_normaliser"].replace("^", "**"), locals={"L": a, "Kf": 1, "Km": b})
+            - norm
+        )
+        == 0
+    )
     for mono, expr in terms.items():
         mine = sympy.sympify(meanings[mono].replace("^", "**"), locals={"rho": rho})
         assert sympy.simplify(mine.subs(rho, a / b) - expr / norm) == 0, mono
@@ -109,8 +116,7 @@ def test_expansion_rejects_a_function_of_higher_degree():
     with pytest.raises(RuntimeError, match="not of degree"):
         E.expand(lambda pts: np.sin(2 * pts[0]) * np.cos(pts[1]), 2)
     e = E.expand(lambda pts: 3 * np.sin(pts[0]) * np.cos(pts[1]) - 0.5 + np.cos(pts[1]), 2)
-    assert {t.monomial: t.coefficient for t in e.terms} == pytest.approx(
-        {"s1*c2": 3.0, "1": -0.5, "c2": 1.0})
+    assert {t.monomial: t.coefficient for t in e.terms} == pytest.approx({"s1*c2": 3.0, "1": -0.5, "c2": 1.0})
 
 
 def _m18_numpy(alpha, phi, theta):
@@ -118,13 +124,19 @@ def _m18_numpy(alpha, phi, theta):
     s, c = np.sin(alpha), np.cos(alpha)
     a, b = VEH.L * VEH.Kf, VEH.Km
     sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
-    return np.array([
-        [0, a * c[1] - b * s[1], 0, -a * c[3] + b * s[3]],
-        [a * c[0] + b * s[0], 0, -a * c[2] - b * s[2], 0],
-        [a * s[0] - b * c[0], -a * s[1] - b * c[1], a * s[2] - b * c[2], -a * s[3] - b * c[3]],
-        [ct * sf * s[0] - ct * cf * c[0], -st * s[1] + ct * cf * c[1],
-         -ct * sf * s[2] - ct * cf * c[2], st * s[3] + ct * cf * c[3]],
-    ])  # fmt: skip
+    return np.array(
+        [
+            [0, a * c[1] - b * s[1], 0, -a * c[3] + b * s[3]],
+            [a * c[0] + b * s[0], 0, -a * c[2] - b * s[2], 0],
+            [a * s[0] - b * c[0], -a * s[1] - b * c[1], a * s[2] - b * c[2], -a * s[3] - b * c[3]],
+            [
+                ct * sf * s[0] - ct * cf * c[0],
+                -st * s[1] + ct * cf * c[1],
+                -ct * sf * s[2] - ct * cf * c[2],
+                st * s[3] + ct * cf * c[3],
+            ],
+        ]
+    )
 
 
 def test_det_delta_identity_at_random_points():
@@ -170,8 +182,10 @@ def _printed_mismatches(printed, terms, a, b, norm_mono, norm_val, hover):
 def test_comparison_with_print_flags_exactly_the_terms_sympy_disagrees_with(sym):
     terms, a, b = sym
     printed = CP.load_printed()
-    for eq, hover, mono, val in (("17", False, "c1*c2*c3*s4*stheta", 1.0),
-                                 ("19", True, "c1*c2*c3*c4*cphi*ctheta", 4.0)):  # fmt: skip
+    for eq, hover, mono, val in (
+        ("17", False, "c1*c2*c3*s4*stheta", 1.0),
+        ("19", True, "c1*c2*c3*c4*cphi*ctheta", 4.0),
+    ):
         derived = C.condition_19(VEH) if hover else C.condition_17(VEH)
         disc = CP.compare(printed[eq], derived)
         flagged = {d.printed.monomial for d in disc if d.printed is not None}
@@ -179,8 +193,7 @@ def test_comparison_with_print_flags_exactly_the_terms_sympy_disagrees_with(sym)
         for d in disc:
             if d.derived is not None:  # what the derivation has instead is sympy's term
                 ref = _num(terms[d.derived.monomial + ("*cphi*ctheta" if hover else "")], a, b)
-                assert d.derived.coefficient == pytest.approx(
-                    ref / (_num(terms[mono], a, b) / val), rel=1e-9)
+                assert d.derived.coefficient == pytest.approx(ref / (_num(terms[mono], a, b) / val), rel=1e-9)
     # The print of Eq. (17) has as many terms as the derivation; (19) agrees term by term.
     assert len(printed["17"].terms) == len(C.condition_17(VEH).terms)
     assert CP.compare(printed["19"], C.condition_19(VEH)) == []
@@ -203,13 +216,17 @@ CORRUPTIONS = {
     "rounding": (lambda g: g[14].update(coefficient="+0.9717"), ("coefficient", "c1*c2*s3*s4*cphi*ctheta")),
     "sign": (lambda g: g[1].update(coefficient="+1.000"), ("sign", "c1*s2*c3*c4*stheta")),
     "dropped": (lambda g: g[2].update(terms=["+c1*c2*s4*stheta"]), ("missing_factor", "c1*c2*s4*stheta")),
-    "extra_factor": (lambda g: g[0].update(terms=["+c1*c2*c3*s4*cphi*stheta"]),
-                     ("extra_factor", "c1*c2*c3*s4*cphi*stheta")),
+    "extra_factor": (
+        lambda g: g[0].update(terms=["+c1*c2*c3*s4*cphi*stheta"]),
+        ("extra_factor", "c1*c2*c3*s4*cphi*stheta"),
+    ),
     "swapped": (lambda g: g[3].update(terms=["+c1*s2*s3*c4*ctheta"]), ("wrong_factor", "c1*s2*s3*c4*ctheta")),
     "deleted": (lambda g: g.pop(5), ("missing_term", None)),
-    "added": (lambda g: g.append({"coefficient": "+3.000", "terms": ["+s1*s2*s3*s4*stheta"]}),
-              ("extra_term", "s1*s2*s3*s4*stheta")),
-}  # fmt: skip
+    "added": (
+        lambda g: g.append({"coefficient": "+3.000", "terms": ["+s1*s2*s3*s4*stheta"]}),
+        ("extra_term", "s1*s2*s3*s4*stheta"),
+    ),
+}
 
 
 @pytest.mark.parametrize("name", sorted(CORRUPTIONS))

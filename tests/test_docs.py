@@ -11,8 +11,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.skipif(shutil.which("mkdocs") is None and not (Path(sys.executable).parent / "mkdocs").exists(),
-                    reason="mkdocs not installed (pip install '.[test]')")  # fmt: skip
+@pytest.mark.skipif(
+    shutil.which("mkdocs") is None and not (Path(sys.executable).parent / "mkdocs").exists(),
+    reason="mkdocs not installed (pip install '.[test]')",
+)
 def test_mkdocs_build_strict(tmp_path):
     exe = Path(sys.executable).parent / "mkdocs"
     cmd = [str(exe) if exe.exists() else "mkdocs", "build", "--strict", "-d", str(tmp_path / "site")]

@@ -119,8 +119,23 @@ def test_unknown_executor_is_a_parameter_error():
 
 
 def test_cli_explore_json_contract(capsys):
-    code = main(["explore", "--case", "0", "0", "--resolution", "0.5", "--duration", "2", "--executor",
-                 "serial", "--no-store", "--no-progress", "--json"])  # fmt: skip
+    code = main(
+        [
+            "explore",
+            "--case",
+            "0",
+            "0",
+            "--resolution",
+            "0.5",
+            "--duration",
+            "2",
+            "--executor",
+            "serial",
+            "--no-store",
+            "--no-progress",
+            "--json",
+        ]
+    )
     assert code == 0
     d = json.loads(capsys.readouterr().out)
     assert {"config", "config_key", "resolution", "method", "simulations", "seconds", "cases"} <= set(d)
@@ -139,17 +154,44 @@ def test_cli_bad_resolution_exits_2_with_one_line(capsys):
 
 
 def _atlas_cmd(store, out):
-    return ["atlas", "--family", "half", "--resolution", "0.25", "--start", "trim", "--kp", "3", "3", "1",
-            "--executor", "serial", "--batch", "1", "--chunk", "2", "--store", str(store), "--out", str(out),
-            "--no-figures", "--no-progress", "--json"]  # fmt: skip
+    return [
+        "atlas",
+        "--family",
+        "half",
+        "--resolution",
+        "0.25",
+        "--start",
+        "trim",
+        "--kp",
+        "3",
+        "3",
+        "1",
+        "--executor",
+        "serial",
+        "--batch",
+        "1",
+        "--chunk",
+        "2",
+        "--store",
+        str(store),
+        "--out",
+        str(out),
+        "--no-figures",
+        "--no-progress",
+        "--json",
+    ]
 
 
 @pytest.mark.slow
 def test_sweep_killed_with_sigkill_resumes_and_recomputes_nothing(tmp_path, capsys):
     store, out = tmp_path / "s.sqlite", tmp_path / "atlas"
     total = 5 * len(atlas_points(0.25, 0.1))
-    proc = subprocess.Popen([sys.executable, "-m", "tiltcas", *_atlas_cmd(store, out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tiltcas", *_atlas_cmd(store, out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     n_killed = 0
     try:
         deadline = time.monotonic() + 120

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from tests.conftest import TOL
 from tiltcas import baseline
 from tiltcas.feedback import build_feedback
 from tiltcas.model import build_model
@@ -24,18 +23,18 @@ def random_state(rng=RNG, attitude=0.6):
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_delta_and_ma_match_the_hand_derivation(seed):
+def test_delta_and_ma_match_the_hand_derivation(tol, seed):
     rng = np.random.default_rng(seed)
     fb = build_feedback(V)
     x, alpha = random_state(rng), rng.uniform(-1.2, 1.2, 4)
     D, Ma = (np.asarray(a) for a in fb.decoupling(x, alpha))
     F, T = baseline.allocation_matrices(alpha, V)
     D_ref, Ma_ref = baseline.decoupling(x, F, T, V)
-    np.testing.assert_allclose(D, D_ref, rtol=TOL["symbolic_vs_hand"], atol=1e-14 * np.abs(D_ref).max())
-    np.testing.assert_allclose(Ma.ravel(), Ma_ref, rtol=TOL["symbolic_vs_hand"], atol=1e-14)
+    np.testing.assert_allclose(D, D_ref, rtol=tol["symbolic_vs_hand"], atol=1e-14 * np.abs(D_ref).max())
+    np.testing.assert_allclose(Ma.ravel(), Ma_ref, rtol=tol["symbolic_vs_hand"], atol=1e-14)
 
 
-def test_delta_and_ma_against_central_differences_of_yddot():
+def test_delta_and_ma_against_central_differences_of_yddot(tol):
     """y''' = Ma + Delta U: differentiate y'' along the flow numerically."""
     fb = build_feedback(V)
     model = build_model(V)
@@ -51,7 +50,7 @@ def test_delta_and_ma_against_central_differences_of_yddot():
 
     base = y3_fd(np.zeros(4))
     scale = np.abs(D).max()
-    np.testing.assert_allclose(base, Ma.ravel(), rtol=TOL["fd_rel"], atol=TOL["fd_rel"] * np.abs(Ma).max())
+    np.testing.assert_allclose(base, Ma.ravel(), rtol=tol["fd_rel"], atol=tol["fd_rel"] * np.abs(Ma).max())
     for j in range(4):
         e = np.zeros(4)
         e[j] = 100.0
@@ -68,12 +67,14 @@ def test_delta_at_zero_tilt_and_attitude_is_the_quadrotor_case():
     a = 2 * np.abs(varpi)
     Ix, Iy, Iz = V.inertia
     lk, kf, km = V.L * V.Kf, V.Kf, V.Km
-    expected = np.array([
-        [0, lk * a[1] / Ix, 0, -lk * a[3] / Ix],
-        [lk * a[0] / Iy, 0, -lk * a[2] / Iy, 0],
-        [-km * a[0] / Iz, -km * a[1] / Iz, -km * a[2] / Iz, -km * a[3] / Iz],
-        [-kf * a[0] / V.m, kf * a[1] / V.m, -kf * a[2] / V.m, kf * a[3] / V.m],
-    ])  # fmt: skip
+    expected = np.array(
+        [
+            [0, lk * a[1] / Ix, 0, -lk * a[3] / Ix],
+            [lk * a[0] / Iy, 0, -lk * a[2] / Iy, 0],
+            [-km * a[0] / Iz, -km * a[1] / Iz, -km * a[2] / Iz, -km * a[3] / Iz],
+            [-kf * a[0] / V.m, kf * a[1] / V.m, -kf * a[2] / V.m, kf * a[3] / V.m],
+        ]
+    )
     np.testing.assert_allclose(D, expected, rtol=1e-14, atol=1e-18)
 
 
@@ -95,7 +96,7 @@ def test_command_inverts_the_decoupling():
     np.testing.assert_allclose(np.asarray(v).ravel(), v_ref, rtol=1e-13)
 
 
-def test_closed_controller_model_follows_the_designed_error_dynamics():
+def test_closed_controller_model_follows_the_designed_error_dynamics(tol):
     """On the controller model (Eq. (8)), y''' = v exactly, so e = y_r - y obeys
     e''' + k1 e'' + k2 e' + k3 e = 0 per output: compare with the matrix exponential."""
     fb = build_feedback(V)
@@ -113,7 +114,7 @@ def test_closed_controller_model_follows_the_designed_error_dynamics():
         e0 = -np.array([y0[i], y10[i], y20[i]])
         e = np.array([(expm(A * t) @ e0)[0] for t in grid])
         y_sim = traj[[0, 1, 2, 5][i], :]
-        np.testing.assert_allclose(-y_sim, e, atol=TOL["error_dynamics"])
+        np.testing.assert_allclose(-y_sim, e, atol=tol["error_dynamics"])
 
 
 def test_law_is_cached_and_relative_degree_checked():
@@ -138,8 +139,9 @@ def test_trig_form_of_the_law_equals_the_angle_form(seed):
     ref, g = rng.normal(size=16), Gains((2, 3, 4), (5, 6, 7), (1, 2, 3), 10, 5, 10).as_vector()
     R = ca.evalf(rotation_zyx(*x[0:3]))
     trig = np.asarray(ca.evalf(trig_from_rotation(R))).ravel()
-    np.testing.assert_allclose(trig, [np.sin(x[0]), np.cos(x[0]), np.sin(x[1]), np.cos(x[1]),
-                                      np.sin(x[2]), np.cos(x[2])], atol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(
+        trig, [np.sin(x[0]), np.cos(x[0]), np.sin(x[1]), np.cos(x[1]), np.sin(x[2]), np.cos(x[2])], atol=1e-15
+    )
     a = [np.asarray(o).ravel() for o in fb.control_ft(x, ref, F, T, g)]
     b = [np.asarray(o).ravel() for o in fb.control_trig(x, trig, ref, F, T, g)]
     for p, q in zip(a, b, strict=True):

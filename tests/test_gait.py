@@ -156,9 +156,25 @@ def test_exploration_bisection_equals_plain_scan_on_simulated_flights():
 # ------------------------------------------------------------------ atlas
 def test_atlas_points_on_region_22_at_half_a_radian():
     pts = {tuple(p) for p in atlas_points(0.5, 0.0)}
-    expected = {(-1.5, 1.5), (-1.0, 1.0), (-0.5, 0.5), (-0.5, 1.0), (0.0, 0.0), (0.0, 0.5), (0.0, 1.0),
-                (0.5, -0.5), (0.5, 0.0), (0.5, 0.5), (0.5, 1.0), (1.0, -1.0), (1.0, -0.5), (1.0, 0.0),
-                (1.0, 0.5), (1.0, 1.0), (1.5, -1.5)}
+    expected = {
+        (-1.5, 1.5),
+        (-1.0, 1.0),
+        (-0.5, 0.5),
+        (-0.5, 1.0),
+        (0.0, 0.0),
+        (0.0, 0.5),
+        (0.0, 1.0),
+        (0.5, -0.5),
+        (0.5, 0.0),
+        (0.5, 0.5),
+        (0.5, 1.0),
+        (1.0, -1.0),
+        (1.0, -0.5),
+        (1.0, 0.0),
+        (1.0, 0.5),
+        (1.0, 1.0),
+        (1.5, -1.5),
+    }
     assert pts == expected
 
 
@@ -168,12 +184,17 @@ def test_atlas_points_with_margin_match_a_brute_force_reference():
     ax = np.round(np.arange(-34, 35) * res, 9)
     grid = np.array([(a, b) for a in ax for b in ax])
     tri = np.array(REGION_22)
-    inside = MplPath(np.vstack([tri, tri[0]])).contains_points(grid, radius=1e-9) | \
-        MplPath(np.vstack([tri, tri[0]])).contains_points(grid, radius=-1e-9)
+    inside = MplPath(np.vstack([tri, tri[0]])).contains_points(grid, radius=1e-9) | MplPath(
+        np.vstack([tri, tri[0]])
+    ).contains_points(grid, radius=-1e-9)
     s = np.linspace(0, 1, 2001)[:, None]
     edge_pts = np.vstack([tri[i] + s * (tri[(i + 1) % 3] - tri[i]) for i in range(3)])
-    dist = np.concatenate([np.min(np.linalg.norm(part[:, None, :] - edge_pts[None], axis=2), axis=1)
-                           for part in np.array_split(grid, 20)])
+    dist = np.concatenate(
+        [
+            np.min(np.linalg.norm(part[:, None, :] - edge_pts[None], axis=2), axis=1)
+            for part in np.array_split(grid, 20)
+        ]
+    )
     expected = {tuple(p) for p in grid[inside | (dist <= margin)]}
     assert pts == expected
     for v in (*REGION_22, *TRIANGLE_62, (0.0, 0.0)):
@@ -224,10 +245,13 @@ def test_sweep_config_key_includes_the_simulator_revision(monkeypatch):
 def test_sweep_config_key_changes_with_everything_that_changes_a_verdict():
     base = SweepConfig(backend="sx")
     assert base.key() == SweepConfig(backend="sx").key() == SweepConfig(backend="sx", batch=1).key()
-    others = [SweepConfig(start="trim", backend="sx"), SweepConfig(gains=HURWITZ, backend="sx"),
-              SweepConfig(simulation=SimulationConfig(duration=10.0), backend="sx"),
-              SweepConfig(criteria=StabilityCriteria(attitude_tol=0.05), backend="sx"),
-              SweepConfig(backend="compiled")]
+    others = [
+        SweepConfig(start="trim", backend="sx"),
+        SweepConfig(gains=HURWITZ, backend="sx"),
+        SweepConfig(simulation=SimulationConfig(duration=10.0), backend="sx"),
+        SweepConfig(criteria=StabilityCriteria(attitude_tol=0.05), backend="sx"),
+        SweepConfig(backend="compiled"),
+    ]
     keys = {c.key() for c in others}
     assert base.key() not in keys and len(keys) == len(others)
     with pytest.raises(ParameterError):

@@ -28,8 +28,9 @@ def test_rotation_matrix_is_rz_ry_rx_and_euler_inverts_it():
         ry = np.array([[np.cos(theta), 0, np.sin(theta)], [0, 1, 0], [-np.sin(theta), 0, np.cos(theta)]])
         rz = np.array([[np.cos(psi), -np.sin(psi), 0], [np.sin(psi), np.cos(psi), 0], [0, 0, 1]])
         np.testing.assert_allclose(R, rz @ ry @ rx, atol=1e-15)
-        np.testing.assert_allclose(np.asarray(ca.evalf(euler_zyx(ca.DM(R)))).ravel(), [phi, theta, psi],
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(ca.evalf(euler_zyx(ca.DM(R)))).ravel(), [phi, theta, psi], atol=1e-12
+        )
 
 
 def test_plant_rotation_kinematics_and_translational_dynamics():

@@ -32,8 +32,14 @@ VEH = Vehicle()
 def random_state(rng=RNG, tilt=0.3, speed=(330.0, 400.0)) -> np.ndarray:
     att = rng.uniform(-0.4, 0.4, 3)
     varpi = np.array([-1, 1, -1, 1]) * rng.uniform(*speed, 4)
-    return oa_state(tuple(varpi), tuple(rng.uniform(-tilt, tilt, 4)), tuple(rng.normal(0, 0.3, 3)),
-                    tuple(rng.normal(0, 0.5, 3)), tuple(att), tuple(rng.normal(0, 0.5, 3)))  # fmt: skip
+    return oa_state(
+        tuple(varpi),
+        tuple(rng.uniform(-tilt, tilt, 4)),
+        tuple(rng.normal(0, 0.3, 3)),
+        tuple(rng.normal(0, 0.5, 3)),
+        tuple(att),
+        tuple(rng.normal(0, 0.5, 3)),
+    )
 
 
 def test_model_matches_foundation_plant():
@@ -141,14 +147,16 @@ def test_law_is_the_moore_penrose_pseudo_inverse():
     """With W = I the command is numpy.linalg.pinv(Delta) (v - b) (well-conditioned scaled test)."""
     fb = build_oa_feedback(VEH, "attitude_altitude")
     x = random_state()
-    u, _, _, v = (np.asarray(a).ravel() for a in fb.control(x, np.zeros(16), OAGains().as_vector(),
-                                                             np.ones(8)))  # fmt: skip
+    u, _, _, v = (
+        np.asarray(a).ravel() for a in fb.control(x, np.zeros(16), OAGains().as_vector(), np.ones(8))
+    )
     D, b = (np.asarray(a) for a in fb.decoupling(x))
     expected = np.linalg.pinv(D) @ (v - b.ravel())
     np.testing.assert_allclose(u, expected, rtol=TOL["pinv"] * 1e3, atol=TOL["pinv"] * np.abs(expected).max())
     # min_norm with W = I is the same
-    np.testing.assert_allclose(min_norm(D, v - b.ravel()), expected, rtol=1e-6,
-                               atol=1e-9 * np.abs(expected).max())  # fmt: skip
+    np.testing.assert_allclose(
+        min_norm(D, v - b.ravel()), expected, rtol=1e-6, atol=1e-9 * np.abs(expected).max()
+    )
 
 
 def test_weighted_min_norm_closed_form():
@@ -236,19 +244,29 @@ def _run(controller, start, settling, overshoot_value, verdict="stable", cause=N
     from types import SimpleNamespace
 
     outputs = ("phi", "theta", "psi", "Z")
-    m = SimpleNamespace(settling_time={"all": settling}, overshoot=dict.fromkeys(outputs, overshoot_value),
-                        excursion=dict.fromkeys(outputs, overshoot_value), verdict=verdict, cause=cause)
+    m = SimpleNamespace(
+        settling_time={"all": settling},
+        overshoot=dict.fromkeys(outputs, overshoot_value),
+        excursion=dict.fromkeys(outputs, overshoot_value),
+        verdict=verdict,
+        cause=cause,
+    )
     return SimpleNamespace(controller=controller, start=start, integrator="rk4", metrics=m)
 
 
 def test_speed_claim_says_when_the_gait_controller_does_not_settle():
     from tiltcas.experiments.overactuated import _speed_claim
 
-    runs = [_run("oafl", "paper", 3.35, 0.0), _run("gait1", "paper", None, 2.3, "unstable", "not_settled"),
-            _run("gait2", "paper", 5.0, 0.5)]
+    runs = [
+        _run("oafl", "paper", 3.35, 0.0),
+        _run("gait1", "paper", None, 2.3, "unstable", "not_settled"),
+        _run("gait2", "paper", 5.0, 0.5),
+    ]
     c = _speed_claim(runs, 6.0)
     assert c.verdict == "reproduced"
-    assert "settles (5% band) in 3.35 s where the gait controller does not settle (unstable, not_settled)" \
+    assert (
+        "settles (5% band) in 3.35 s where the gait controller does not settle (unstable, not_settled)"
         in c.ours
+    )
     assert "settling (5% band) 3.35 s vs 5 s" in c.ours
     assert "1 of 2 comparison" in c.reason and "-1.25+-0.72j" in c.reason  # poles from analyse_loop

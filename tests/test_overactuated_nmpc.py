@@ -65,8 +65,16 @@ def test_rti_iterations_converge_to_the_sqp_solution(x0):
     first = rti.command(0.0, x0).u
     for _ in range(15):
         plan = rti._plan  # warm start from the unshifted plan: same state, no shift
-        sol = rti.solver(x0=plan.w, lam_x0=plan.lam_x, lam_g0=plan.lam_g, p=x0 / rti.x_scale,
-                         lbx=rti.lbw, ubx=rti.ubw, lbg=0, ubg=0)  # fmt: skip
+        sol = rti.solver(
+            x0=plan.w,
+            lam_x0=plan.lam_x,
+            lam_g0=plan.lam_g,
+            p=x0 / rti.x_scale,
+            lbx=rti.lbw,
+            ubx=rti.ubw,
+            lbg=0,
+            ubg=0,
+        )
         plan.w, plan.lam_x, plan.lam_g = (np.asarray(sol[k]).ravel() for k in ("x", "lam_x", "lam_g"))
     u_rti = plan.w[N_X : N_X + 8] * rti.u_scale
     scale = np.r_[np.full(4, np.abs(u_sq[:4]).max()), np.full(4, np.abs(u_sq[4:]).max())]
@@ -137,8 +145,21 @@ def test_paper_start_never_tilts_the_authors_fl():
 
 
 def test_cli_compare_json(capsys):
-    rc = main(["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--integrators", "rk4",
-               "--duration", "0.1", "--json"])  # fmt: skip
+    rc = main(
+        [
+            "compare",
+            "--controllers",
+            "gait1",
+            "oafl",
+            "--starts",
+            "perturbed",
+            "--integrators",
+            "rk4",
+            "--duration",
+            "0.1",
+            "--json",
+        ]
+    )
     assert rc == 0
     data = json.loads(capsys.readouterr().out)
     assert [r["controller"] for r in data["runs"]] == ["gait1", "oafl"]

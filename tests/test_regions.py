@@ -156,8 +156,9 @@ def test_attitude_singular_set_is_on_the_determinant():
     ok = np.isfinite(aset.theta)
     assert ok.sum() > 100
     scale = condition_17(VEH).scale
-    for phi, th in zip(np.broadcast_to(aset.phi[:, None], ok.shape)[ok][::10], aset.theta[ok][::10],
-                       strict=True):  # fmt: skip
+    for phi, th in zip(
+        np.broadcast_to(aset.phi[:, None], ok.shape)[ok][::10], aset.theta[ok][::10], strict=True
+    ):
         assert abs(float(det([*gait, phi, th]))) / scale < 1e-12
     # Sign change across the curve, from the CasADi determinant.
     i = int(np.argmax(ok[:, 0]))

@@ -23,16 +23,24 @@ def test_report_and_claims_exist(reproduced):
     assert md.startswith("# tiltcas reproduction report") and "<table>" in html
     assert claims and all(c["verdict"] in VERDICTS for c in claims)
     assert all(c["reason"] for c in claims if c["verdict"] == "differs")
-    rows = [line for line in md.split("## Claims of the paper")[1].split("\n## ")[0].splitlines()
-            if line.startswith("| ") and not line.startswith("| Claim")]  # fmt: skip
+    rows = [
+        line
+        for line in md.split("## Claims of the paper")[1].split("\n## ")[0].splitlines()
+        if line.startswith("| ") and not line.startswith("| Claim")
+    ]
     assert len(rows) == len(claims)  # one table row per claim, in order
     for row, c in zip(rows, claims, strict=True):
         assert row.startswith("| " + c["claim"].replace("|", "\\|")[:40])
 
 
 REQUIRED_CLAIMS = {  # issue 7: the claims the table must cover (by their source)
-    "Eq. (17)": 1, "Eq. (19)": 1, "Eq. (22)": 1, "Section 6.1": 4, "Section 6.2": 1, "Section 6.3": 2,
-}  # fmt: skip
+    "Eq. (17)": 1,
+    "Eq. (19)": 1,
+    "Eq. (22)": 1,
+    "Section 6.1": 4,
+    "Section 6.2": 1,
+    "Section 6.3": 2,
+}
 
 
 def test_required_claims_have_rows(reproduced):
@@ -59,8 +67,14 @@ def test_every_figure_and_data_file_is_non_empty(reproduced):
 
 
 def test_section_61_figures(reproduced):
-    for n, kind in ((14, "attitude"), (15, "altitude"), (16, "speeds"), (17, "attitude"),
-                    (18, "altitude"), (19, "speeds")):  # fmt: skip
+    for n, kind in (
+        (14, "attitude"),
+        (15, "altitude"),
+        (16, "speeds"),
+        (17, "attitude"),
+        (18, "altitude"),
+        (19, "speeds"),
+    ):
         assert (reproduced / f"fig{n:02d}_{kind}.png").exists()
 
 

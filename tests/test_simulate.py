@@ -2,7 +2,6 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tests.conftest import TOL
 from tiltcas import baseline
 from tiltcas.errors import ParameterError
 from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
@@ -25,14 +24,14 @@ def test_paper_initial_state():
 
 
 @pytest.mark.slow
-def test_rk4_matches_cvodes_on_gait1_over_20s(sim):
+def test_rk4_matches_cvodes_on_gait1_over_20s(tol, sim):
     r = sim.run(GAIT_1)
     ref = sim.run(GAIT_1, config=SimulationConfig(integrator="cvodes", rtol=1e-11, atol=1e-11))
     assert len(r.t) == len(ref.t) == 2001
     d = np.abs(r.x - ref.x)
-    assert d[:, 18:22].max() < TOL["rk4_vs_cvodes_varpi"]
-    assert d[:, 6:15].max() < TOL["rk4_vs_cvodes_rot"]
-    assert d[:, 2].max() < TOL["rk4_vs_cvodes_z"]
+    assert d[:, 18:22].max() < tol["rk4_vs_cvodes_varpi"]
+    assert d[:, 6:15].max() < tol["rk4_vs_cvodes_rot"]
+    assert d[:, 2].max() < tol["rk4_vs_cvodes_z"]
     assert r.verdict == ref.verdict  # same cause, same detail
 
 
@@ -40,8 +39,9 @@ def test_rk4_matches_the_scipy_baseline(sim):
     """A second, independent implementation (hand-derived law, solve_ivp)."""
     cfg = SimulationConfig(duration=5.0)
     r = sim.run(GAIT_1, HURWITZ, config=cfg)
-    sol = baseline.simulate_scipy(GAIT_1, paper_initial_state(), 5.0, HURWITZ, rtol=1e-10, atol=1e-10,
-                                  t_eval=r.t)  # fmt: skip
+    sol = baseline.simulate_scipy(
+        GAIT_1, paper_initial_state(), 5.0, HURWITZ, rtol=1e-10, atol=1e-10, t_eval=r.t
+    )
     np.testing.assert_allclose(r.x, sol.y.T, atol=2e-4)
     np.testing.assert_allclose(r.x[:, 6:15], sol.y.T[:, 6:15], atol=1e-7)
 
@@ -120,8 +120,11 @@ def test_time_varying_reference_is_tracked():
     np.testing.assert_allclose(r.z[tail], 0.2 * (1 - np.cos(r.t[tail])), atol=2e-3)
     # derivatives derived by CasADi
     vals = ref.evaluate(np.array([0.3]))[0]
-    np.testing.assert_allclose(vals[[0, 4, 8, 12]], 0.05 * np.array(
-        [np.sin(0.3), np.cos(0.3), -np.sin(0.3), -np.cos(0.3)]), rtol=1e-14)  # fmt: skip
+    np.testing.assert_allclose(
+        vals[[0, 4, 8, 12]],
+        0.05 * np.array([np.sin(0.3), np.cos(0.3), -np.sin(0.3), -np.cos(0.3)]),
+        rtol=1e-14,
+    )
 
 
 def test_bad_inputs_raise_parameter_errors(sim):
@@ -136,8 +139,17 @@ def test_bad_inputs_raise_parameter_errors(sim):
 def test_simulate_wrapper_and_json(sim):
     r = simulate(GAIT_1, config=SimulationConfig(duration=2.0), vehicle=Vehicle())
     d = r.to_dict()
-    for key in ("gait", "verdict", "cause", "t_fail", "final", "max_abs_attitude", "min_abs_varpi",
-                "sign_change", "gain_analysis"):  # fmt: skip
+    for key in (
+        "gait",
+        "verdict",
+        "cause",
+        "t_fail",
+        "final",
+        "max_abs_attitude",
+        "min_abs_varpi",
+        "sign_change",
+        "gain_analysis",
+    ):
         assert key in d
     assert set(d["final"]) == {"phi", "theta", "psi", "Z"}
     assert d["gain_analysis"]["phi"]["verdict"] == "marginal"
@@ -181,8 +193,10 @@ def test_chunk_samples_are_the_steps_states_and_outputs(sim):
     block = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, n)
     for i in range(b):
         g = [GAIT_1, GAIT_2, GAIT_1][i]  # the mapped allocation against F(alpha), tau(alpha) themselves
-        np.testing.assert_array_equal(alloc[:, i], np.concatenate([np.asarray(sim.model.F(g).nonzeros()),
-                                                                   np.asarray(sim.model.tau(g).nonzeros())]))
+        np.testing.assert_array_equal(
+            alloc[:, i],
+            np.concatenate([np.asarray(sim.model.F(g).nonzeros()), np.asarray(sim.model.tau(g).nonzeros())]),
+        )
         zi = z[:, i]
         for j in range(n):
             z_next, out = (np.asarray(v).ravel() for v in sim.step(zi, alloc[:, i], gains[:, i], 0.0, dt))

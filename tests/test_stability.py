@@ -104,5 +104,6 @@ def test_monitor_chunked_equals_whole():
 
 
 def test_wrap_angle():
-    np.testing.assert_allclose(wrap_angle([0.0, 2 * np.pi + 0.1, -np.pi - 0.1, np.pi]),
-                               [0.0, 0.1, np.pi - 0.1, np.pi], atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        wrap_angle([0.0, 2 * np.pi + 0.1, -np.pi - 0.1, np.pi]), [0.0, 0.1, np.pi - 0.1, np.pi], atol=1e-12
+    )

@@ -19,20 +19,45 @@ from tiltcas.store import COLUMNS, ResultStore
 
 def _plain(o: Outcome) -> tuple:
     """Outcome as a tuple with NaN replaced by None (NaN != NaN)."""
+
     def f(v):
         return None if isinstance(v, float) and math.isnan(v) else v
 
-    return (o.gait, o.stable, o.cause, o.t_fail, o.detail, tuple(map(f, o.max_abs_attitude)),
-            tuple(map(f, o.min_abs_varpi)), o.sign_change)
+    return (
+        o.gait,
+        o.stable,
+        o.cause,
+        o.t_fail,
+        o.detail,
+        tuple(map(f, o.max_abs_attitude)),
+        tuple(map(f, o.min_abs_varpi)),
+        o.sign_change,
+    )
 
 
 OUTCOMES = [
     Outcome((0.0, 0.0, 0.0, 0.0), True, None, None, "", (0.0, 0.0, 0.0), (300.0, 300.0, 300.0, 300.0)),
-    Outcome((-0.1, 0.1, -0.2, 0.1), False, "not_settled", 20.0, "|phi error| up to 0.5 rad",
-            (0.5, 0.4, 2.6), (120.5, 250.0, 99.25, 310.0), False),
+    Outcome(
+        (-0.1, 0.1, -0.2, 0.1),
+        False,
+        "not_settled",
+        20.0,
+        "|phi error| up to 0.5 rad",
+        (0.5, 0.4, 2.6),
+        (120.5, 250.0, 99.25, 310.0),
+        False,
+    ),
     Outcome((0.2, -1.5, 0.4, 1.5), False, "start_failed", None, "ParameterError: no trim"),
-    Outcome((-0.15, -0.1, 0.3, -0.1), False, "sign_change", 4.65, "varpi4 = -1.2 rad/s",
-            (0.9, 1.1, 0.3), (10.0, 20.0, 30.0, -1.2), True),
+    Outcome(
+        (-0.15, -0.1, 0.3, -0.1),
+        False,
+        "sign_change",
+        4.65,
+        "varpi4 = -1.2 rad/s",
+        (0.9, 1.1, 0.3),
+        (10.0, 20.0, 30.0, -1.2),
+        True,
+    ),
 ]
 
 
@@ -69,9 +94,10 @@ def test_transient_outcomes_are_never_stored_nor_reused(tmp_path):
         assert st.put_many("k", [*OUTCOMES, error]) == 4  # start_failed is a verdict, kept
         assert st.count("k") == 4 and gait_key(error.gait) not in st.get_many("k", [error.gait])
         with st._db:  # a row written by an older version that did store it
-            st._db.execute(f"INSERT INTO flights VALUES ({','.join('?' * len(COLUMNS))})",
-                           ("k", gait_key(error.gait), *error.gait, 0, error.cause, None, error.detail,
-                            *(None,) * 7, 0))  # fmt: skip
+            st._db.execute(
+                f"INSERT INTO flights VALUES ({','.join('?' * len(COLUMNS))})",
+                ("k", gait_key(error.gait), *error.gait, 0, error.cause, None, error.detail, *(None,) * 7, 0),
+            )
         assert st.count("k") == 5
         found = st.get_many("k", [error.gait, OUTCOMES[2].gait])
         assert list(found) == [gait_key(OUTCOMES[2].gait)]  # the old error row is ignored

@@ -37,13 +37,16 @@ def _direct_trim(gait, attitude=(0.0, 0.0)):
     return sol
 
 
-@pytest.mark.parametrize("gait,attitude", [
-    ((0.0, 0.0, 0.0, 0.0), (0.0, 0.0)),
-    (GAIT_1, (0.0, 0.0)),
-    (GAIT_2, (0.0, 0.0)),
-    (GAIT_2, (0.1, -0.2)),
-    ((0.3, -0.4, -0.2, 0.5), (-0.3, 0.25)),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "gait,attitude",
+    [
+        ((0.0, 0.0, 0.0, 0.0), (0.0, 0.0)),
+        (GAIT_1, (0.0, 0.0)),
+        (GAIT_2, (0.0, 0.0)),
+        (GAIT_2, (0.1, -0.2)),
+        ((0.3, -0.4, -0.2, 0.5), (-0.3, 0.25)),
+    ],
+)
 def test_trim_matches_direct_solve(gait, attitude):
     t = T.hover_trim(gait, attitude)
     np.testing.assert_allclose(t.varpi, _direct_trim(gait, attitude), rtol=1e-9)
@@ -75,13 +78,16 @@ def test_singular_gait_is_reported():
         T.hover_trim(on_curve)
 
 
-@pytest.mark.parametrize("gait,attitude,match", [
-    ((0, 0, 0), (0, 0), "gait"),
-    ((0, 0, float("nan"), 0), (0, 0), r"gait\[2\]"),
-    ((0, 0, 0, 0), (math.pi / 2, 0), "phi"),
-    ((0, 0, 0, 0), (0, -2.0), "theta"),
-    ((0, 0, 0, 0), (0,), "attitude"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "gait,attitude,match",
+    [
+        ((0, 0, 0), (0, 0), "gait"),
+        ((0, 0, float("nan"), 0), (0, 0), r"gait\[2\]"),
+        ((0, 0, 0, 0), (math.pi / 2, 0), "phi"),
+        ((0, 0, 0, 0), (0, -2.0), "theta"),
+        ((0, 0, 0, 0), (0,), "attitude"),
+    ],
+)
 def test_bad_input(gait, attitude, match):
     with pytest.raises(ParameterError, match=match):
         T.hover_trim(gait, attitude)

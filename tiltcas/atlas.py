@@ -60,8 +60,9 @@ def in_triangle(points: np.ndarray, triangle: Sequence[Sequence[float]], tol: fl
     return inside | (_triangle_distance(p, (a, b, c)) <= tol)
 
 
-def atlas_points(resolution: float = 0.05, margin: float = 0.1,
-                 triangle: Sequence[Sequence[float]] = REGION_22) -> np.ndarray:  # fmt: skip
+def atlas_points(
+    resolution: float = 0.05, margin: float = 0.1, triangle: Sequence[Sequence[float]] = REGION_22
+) -> np.ndarray:
     """Grid points (alpha2, alpha4) within ``margin`` of the triangle of region (22).
 
     The grid is the multiples of ``resolution`` (so it contains (0, 0) and, at 0.05 rad,
@@ -147,8 +148,10 @@ def atlas(
     if len(outcomes) != len(gaits):
         raise TiltcasError(f"evaluate returned {len(outcomes)} outcomes for {len(gaits)} gaits")
     n = len(pts)
-    return [AtlasCase(c, pts, tuple(outcomes[i * n : (i + 1) * n]), float(resolution))
-            for i, c in enumerate(cases)]  # fmt: skip
+    return [
+        AtlasCase(c, pts, tuple(outcomes[i * n : (i + 1) * n]), float(resolution))
+        for i, c in enumerate(cases)
+    ]
 
 
 # --------------------------------------------------------------------------- Section 6.2
@@ -208,12 +211,23 @@ class TriangleCheck:
         """JSON-ready summary."""
         f = self.nearest_failure
         return {
-            "n_points": self.n_points, "n_stable": self.n_stable, "contains": self.contains,
-            "paper": self.expected, "agrees": self.agrees, "causes": dict(self.causes),
-            "nearest_failure": None if f is None else {
-                "alpha2": f.gait[1], "alpha4": f.gait[3], "cause": f.cause,
-                "propeller": f.propeller, "t_fail": f.t_fail, "detail": f.detail},
-        }  # fmt: skip
+            "n_points": self.n_points,
+            "n_stable": self.n_stable,
+            "contains": self.contains,
+            "paper": self.expected,
+            "agrees": self.agrees,
+            "causes": dict(self.causes),
+            "nearest_failure": None
+            if f is None
+            else {
+                "alpha2": f.gait[1],
+                "alpha4": f.gait[3],
+                "cause": f.cause,
+                "propeller": f.propeller,
+                "t_fail": f.t_fail,
+                "detail": f.detail,
+            },
+        }
 
 
 def check_triangle(result: AtlasCase, triangle: Sequence[Sequence[float]] = TRIANGLE_62) -> TriangleCheck:
@@ -223,5 +237,12 @@ def check_triangle(result: AtlasCase, triangle: Sequence[Sequence[float]] = TRIA
     bad = [o for o in inside if not o.stable]
     nearest = min(bad, key=lambda o: (math.hypot(o.gait[1], o.gait[3]), o.gait[1], o.gait[3]), default=None)
     causes = dict(sorted(Counter(o.reason for o in bad).items(), key=lambda kv: (-kv[1], kv[0])))
-    return TriangleCheck(result.case, len(inside), len(inside) - len(bad), not bad,
-                         paper_expects_triangle(result.case), causes, nearest)  # fmt: skip
+    return TriangleCheck(
+        result.case,
+        len(inside),
+        len(inside) - len(bad),
+        not bad,
+        paper_expects_triangle(result.case),
+        causes,
+        nearest,
+    )

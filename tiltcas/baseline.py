@@ -29,16 +29,20 @@ def allocation_matrices(alpha: np.ndarray, v: Vehicle) -> tuple[np.ndarray, np.n
     """F(alpha) of Eq. (3) and tau(alpha) of Eq. (5) as NumPy arrays."""
     s, c = np.sin(alpha), np.cos(alpha)
     kf, lk, km = v.Kf, v.L * v.Kf, v.Km
-    F = np.array([
-        [0.0, kf * s[1], 0.0, -kf * s[3]],
-        [kf * s[0], 0.0, -kf * s[2], 0.0],
-        [-kf * c[0], kf * c[1], -kf * c[2], kf * c[3]],
-    ])  # fmt: skip
-    T = np.array([
-        [0.0, lk * c[1] - km * s[1], 0.0, -lk * c[3] + km * s[3]],
-        [lk * c[0] + km * s[0], 0.0, -lk * c[2] - km * s[2], 0.0],
-        [lk * s[0] - km * c[0], -lk * s[1] - km * c[1], lk * s[2] - km * c[2], -lk * s[3] - km * c[3]],
-    ])  # fmt: skip
+    F = np.array(
+        [
+            [0.0, kf * s[1], 0.0, -kf * s[3]],
+            [kf * s[0], 0.0, -kf * s[2], 0.0],
+            [-kf * c[0], kf * c[1], -kf * c[2], kf * c[3]],
+        ]
+    )
+    T = np.array(
+        [
+            [0.0, lk * c[1] - km * s[1], 0.0, -lk * c[3] + km * s[3]],
+            [lk * c[0] + km * s[0], 0.0, -lk * c[2] - km * s[2], 0.0],
+            [lk * s[0] - km * c[0], -lk * s[1] - km * c[1], lk * s[2] - km * c[2], -lk * s[3] - km * c[3]],
+        ]
+    )
     return F, T
 
 
@@ -137,9 +141,16 @@ def closed_loop_rhs(
 
 
 def simulate_scipy(
-    gait, x0: np.ndarray, duration: float, gains: Gains = Gains(), vehicle: Vehicle = Vehicle(),
-    rtol: float = 1e-8, atol: float = 1e-8, t_eval: np.ndarray | None = None, method: str = "RK45",
-):  # fmt: skip
+    gait,
+    x0: np.ndarray,
+    duration: float,
+    gains: Gains = Gains(),
+    vehicle: Vehicle = Vehicle(),
+    rtol: float = 1e-8,
+    atol: float = 1e-8,
+    t_eval: np.ndarray | None = None,
+    method: str = "RK45",
+):
     """Integrate the closed loop with ``scipy.integrate.solve_ivp`` (the baseline).
 
     Returns
@@ -148,6 +159,12 @@ def simulate_scipy(
     """
     F, T = allocation_matrices(np.asarray(gait, float), vehicle)
     return solve_ivp(
-        closed_loop_rhs, (0.0, duration), np.asarray(x0, float), method=method, rtol=rtol,
-        atol=atol, t_eval=t_eval, args=(F, T, gains, vehicle),
-    )  # fmt: skip
+        closed_loop_rhs,
+        (0.0, duration),
+        np.asarray(x0, float),
+        method=method,
+        rtol=rtol,
+        atol=atol,
+        t_eval=t_eval,
+        args=(F, T, gains, vehicle),
+    )

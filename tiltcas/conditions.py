@@ -158,10 +158,12 @@ def build_conditions(vehicle: Vehicle = Vehicle()) -> Conditions:
     factor = ca.Function("delta_factor", [varpi], [k], ["varpi"], ["k"])
     P = ca.diag(ca.DM([1.0 / ix, 1.0 / iy, 1.0 / iz, vehicle.Kf / vehicle.m]))
     row_scaling = ca.Function("delta_row_scaling", [], [P], [], ["P"])
-    column_scaling = ca.Function("delta_column_scaling", [varpi], [ca.diag(2 * ca.fabs(varpi))],
-                                 ["varpi"], ["Q"])  # fmt: skip
-    return Conditions(vehicle, reduced, det_reduced, det_hover, det_delta, factor, row_scaling,
-                      column_scaling)  # fmt: skip
+    column_scaling = ca.Function(
+        "delta_column_scaling", [varpi], [ca.diag(2 * ca.fabs(varpi))], ["varpi"], ["Q"]
+    )
+    return Conditions(
+        vehicle, reduced, det_reduced, det_hover, det_delta, factor, row_scaling, column_scaling
+    )
 
 
 def _mapped(fn: ca.Function) -> Callable[[np.ndarray], np.ndarray]:
@@ -387,10 +389,13 @@ def coefficient_meanings(vehicle: Vehicle = Vehicle(), hover: bool = False) -> d
     scales = np.array([0.5, 1.0, 2.0, 4.0])
     a, b = vehicle.L * vehicle.Kf, vehicle.Km
     fn = condition_19 if hover else condition_17
-    exps = [fn(Vehicle(vehicle.m, vehicle.L, vehicle.g, vehicle.inertia, vehicle.Kf, b * t), False)
-            for t in scales]  # fmt: skip
-    monomials = sorted({t.monomial for e in exps for t in e.terms},
-                       key=lambda m: term_order(parse_monomial(m)))  # fmt: skip
+    exps = [
+        fn(Vehicle(vehicle.m, vehicle.L, vehicle.g, vehicle.inertia, vehicle.Kf, b * t), False)
+        for t in scales
+    ]
+    monomials = sorted(
+        {t.monomial for e in exps for t in e.terms}, key=lambda m: term_order(parse_monomial(m))
+    )
     vander = np.array([[a ** (3 - j) * (b * t) ** j for j in range(4)] for t in scales])
     ints: dict[str, np.ndarray] = {}
     for mono in monomials:

@@ -283,20 +283,27 @@ class ConditionReport:
         norm = NORMALISATION_19 if self.equation == "19" else NORMALISATION_17
         return {
             "equation": self.equation,
-            "normalisation": {"monomial": norm[0], "coefficient": norm[1],
-                              "raw_coefficient": self.meanings.get("_normaliser", ""),
-                              "divided_by": self.derived.scale,
-                              "divided_by_symbolic": self.meanings.get("_divided_by", "")},
+            "normalisation": {
+                "monomial": norm[0],
+                "coefficient": norm[1],
+                "raw_coefficient": self.meanings.get("_normaliser", ""),
+                "divided_by": self.derived.scale,
+                "divided_by_symbolic": self.meanings.get("_divided_by", ""),
+            },
             "terms": self.derived.to_dicts(),
             "meanings": {k: v for k, v in self.meanings.items() if not k.startswith("_")},
             "discrepancies": [d.to_dict() for d in self.discrepancies],
             "n_printed_terms": len(self.printed.terms),
             "expansion_residual": self.derived.residual,
-        }  # fmt: skip
+        }
 
 
-def report(hover: bool = False, vehicle: Vehicle = Vehicle(), printed_path: str | Path | None = None,
-           meanings: bool = True) -> ConditionReport:  # fmt: skip
+def report(
+    hover: bool = False,
+    vehicle: Vehicle = Vehicle(),
+    printed_path: str | Path | None = None,
+    meanings: bool = True,
+) -> ConditionReport:
     """Derive Condition (17) (or (19)), compare it with the print.
 
     Parameters

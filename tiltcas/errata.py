@@ -113,8 +113,8 @@ def model_errata(vehicle: Vehicle = Vehicle()) -> list[Erratum]:
     level[:, 0:2] = 0.0  # phi = theta = 0
     ma_der0 = np.array([float(fb.decoupling(x, a)[1][3]) for x, a in zip(level, gaits, strict=True)])
     ma_pr0 = np.array([float(ma_fn(x, a)) for x, a in zip(level, gaits, strict=True)])
-    thrust = (z2_der + vehicle.g)
-    printed_thrust = (z2_pr + vehicle.g)
+    thrust = z2_der + vehicle.g
+    printed_thrust = z2_pr + vehicle.g
     ratio = np.median(printed_thrust / thrust)
 
     vp = ca.SX.sym("varpi")

@@ -175,8 +175,13 @@ class DaskExecutor:
                 self._client = Client(address, timeout="30s")
             else:
                 n = workers or os.cpu_count() or 1
-                self._cluster = LocalCluster(n_workers=int(n), threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs=40)  # fmt: skip
+                self._cluster = LocalCluster(
+                    n_workers=int(n),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=40,
+                )
                 self._client = Client(self._cluster)
         except OSError as exc:
             raise TiltcasError(f"cannot connect to the Dask scheduler {address!r}: {exc}") from None
@@ -265,9 +270,14 @@ class Runner:
     """
 
     def __init__(
-        self, config: SweepConfig, executor, store: ResultStore | None = None, chunk: int = 16,
-        progress: bool = True, desc: str = "flights",
-    ) -> None:  # fmt: skip
+        self,
+        config: SweepConfig,
+        executor,
+        store: ResultStore | None = None,
+        chunk: int = 16,
+        progress: bool = True,
+        desc: str = "flights",
+    ) -> None:
         if chunk < 1:
             raise ParameterError("chunk", chunk, "an integer >= 1")
         self.config = config
@@ -286,8 +296,14 @@ class Runner:
         if self._bar is None:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=0, desc=self._desc, unit="flight", file=sys.stderr,
-                             disable=not self._progress, dynamic_ncols=True)  # fmt: skip
+            self._bar = tqdm(
+                total=0,
+                desc=self._desc,
+                unit="flight",
+                file=sys.stderr,
+                disable=not self._progress,
+                dynamic_ncols=True,
+            )
         return self._bar
 
     def __call__(self, gaits: Sequence[Sequence[float]]) -> list[Outcome]:
@@ -325,5 +341,10 @@ class Runner:
 
     def describe(self) -> dict:
         """JSON-ready summary of what this runner did."""
-        return {**self.executor.describe(), "computed": self.computed, "from_store": self.reused,
-                "config_key": self.key, "store": None if self.store is None else self.store.path}  # fmt: skip
+        return {
+            **self.executor.describe(),
+            "computed": self.computed,
+            "from_store": self.reused,
+            "config_key": self.key,
+            "store": None if self.store is None else self.store.path,
+        }

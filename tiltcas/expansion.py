@@ -182,8 +182,9 @@ class Expansion:
         if c == 0.0:
             raise ParameterError("normalising monomial", monomial, "a monomial present in the expansion")
         factor = c / value
-        return Expansion(self.kinds, self.coefficients / factor, self.n_angles, self.residual,
-                         self.scale * factor)  # fmt: skip
+        return Expansion(
+            self.kinds, self.coefficients / factor, self.n_angles, self.residual, self.scale * factor
+        )
 
     def evaluate(self, angles: np.ndarray) -> np.ndarray:
         """Value at points.
@@ -338,8 +339,9 @@ def term_order(kinds: Sequence[int]) -> tuple:
     return (att_rank, tuple(kinds[4:]), tuple(2 - k if k else 3 for k in kinds[:4]))
 
 
-def expand(fn: Callable[[np.ndarray], np.ndarray], n_angles: int, seed: int = 0,
-           n_check: int = 64) -> Expansion:  # fmt: skip
+def expand(
+    fn: Callable[[np.ndarray], np.ndarray], n_angles: int, seed: int = 0, n_check: int = 64
+) -> Expansion:
     """Monomial expansion of a trigonometric polynomial of degree <= 1 per angle.
 
     Parameters
@@ -378,6 +380,8 @@ def expand(fn: Callable[[np.ndarray], np.ndarray], n_angles: int, seed: int = 0,
     big = float(np.max(np.abs(exp.coefficients))) if exp.coefficients.size else 1.0
     residual = float(np.max(np.abs(exp.evaluate(pts) - ref))) / big
     if residual > CHECK_RTOL:
-        raise RuntimeError(f"expansion residual {residual:.2e} > {CHECK_RTOL:g}: the function is not "
-                           "of degree <= 1 in each angle")  # fmt: skip
+        raise RuntimeError(
+            f"expansion residual {residual:.2e} > {CHECK_RTOL:g}: the function is not "
+            "of degree <= 1 in each angle"
+        )
     return Expansion(exp.kinds, exp.coefficients, n_angles, residual, 1.0)

@@ -183,9 +183,12 @@ def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> Feed
     ma = used_drift(ma, rotation_zyx(x[0], x[1], x[2]))
     u_cmd, det, cond, v = _law(y, y1, y2, delta, ma, ref, gains)
     control_ft = ca.Function(
-        "fl_control_ft", [x, ref, Fm, Tm, gains], [u_cmd, det, cond, v],
-        ["x", "ref", "F", "tau", "gains"], ["u", "det_delta", "cond_delta", "v"],
-    )  # fmt: skip
+        "fl_control_ft",
+        [x, ref, Fm, Tm, gains],
+        [u_cmd, det, cond, v],
+        ["x", "ref", "F", "tau", "gains"],
+        ["u", "det_delta", "cond_delta", "v"],
+    )
 
     # The same derivation with the sines and cosines of the Euler angles as extra states
     # (their rates by Eq. (8)): identical values, but a caller that has W_R can supply
@@ -198,10 +201,12 @@ def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> Feed
     ya, ya1, ya2, _, delta_a, ma_a = _derive(xa, xa_dot, u)
     ma_a = used_drift(ma_a, rotation_from_trig(trig))
     control_trig = ca.Function(
-        "fl_control_trig", [x, trig, ref, Fm, Tm, gains],
+        "fl_control_trig",
+        [x, trig, ref, Fm, Tm, gains],
         list(_law(ya, ya1, ya2, delta_a, ma_a, ref, gains)),
-        ["x", "trig", "ref", "F", "tau", "gains"], ["u", "det_delta", "cond_delta", "v"],
-    )  # fmt: skip
+        ["x", "trig", "ref", "F", "tau", "gains"],
+        ["u", "det_delta", "cond_delta", "v"],
+    )
 
     # The same functions of alpha (Eqs. (3), (5) substituted).
     F_a, T_a = model.F(alpha), model.tau(alpha)
@@ -210,16 +215,20 @@ def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> Feed
         return ca.substitute([expr], [Fm, Tm], [F_a, T_a])[0]
 
     outputs = ca.Function(
-        "fl_outputs", [x, alpha], [of_alpha(y), of_alpha(y1), of_alpha(y2)],
-        ["x", "alpha"], ["y", "y1", "y2"],
-    )  # fmt: skip
-    decoupling = ca.Function(
-        "fl_decoupling", [x, alpha], [of_alpha(delta), of_alpha(ma)],
-        ["x", "alpha"], ["Delta", "Ma"],
-    )  # fmt: skip
-    ydddot = ca.Function(
-        "fl_ydddot", [x, u, alpha], [of_alpha(y3)], ["x", "u", "alpha"], ["y3"]
+        "fl_outputs",
+        [x, alpha],
+        [of_alpha(y), of_alpha(y1), of_alpha(y2)],
+        ["x", "alpha"],
+        ["y", "y1", "y2"],
     )
+    decoupling = ca.Function(
+        "fl_decoupling",
+        [x, alpha],
+        [of_alpha(delta), of_alpha(ma)],
+        ["x", "alpha"],
+        ["Delta", "Ma"],
+    )
+    ydddot = ca.Function("fl_ydddot", [x, u, alpha], [of_alpha(y3)], ["x", "u", "alpha"], ["y3"])
     control = ca.Function(
         "fl_control",
         [x, ref, alpha, gains],

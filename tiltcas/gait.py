@@ -64,9 +64,17 @@ Evaluate = Callable[[Sequence[Gait]], Sequence["Outcome"]]
 #: Causes a sweep can record: those of the criterion and two for a flight that could
 #: not be simulated (the start could not be built, or the simulator raised).
 SWEEP_CAUSES: tuple[str, ...] = (
-    "not_finite", "propeller_zero", "sign_change", "delta_ill_conditioned", "attitude_limit",
-    "diverged", "not_settled", "integrator_failure", "start_failed", "simulation_error",
-)  # fmt: skip
+    "not_finite",
+    "propeller_zero",
+    "sign_change",
+    "delta_ill_conditioned",
+    "attitude_limit",
+    "diverged",
+    "not_settled",
+    "integrator_failure",
+    "start_failed",
+    "simulation_error",
+)
 
 #: Causes that say nothing about the gait, only that this attempt to simulate it failed
 #: (the simulator raised: a compile, disk or memory error, ...). An outcome with such a
@@ -259,8 +267,9 @@ class SweepConfig:
     def label(self) -> str:
         """Short description, e.g. ``start=paper kp=(1,1,1) T=20s``."""
         g = self.gains
-        return (f"start={self.start} kp=({g.kp1[0]:g},{g.kp2[0]:g},{g.kp3[0]:g}) "
-                f"T={self.simulation.duration:g}s")  # fmt: skip
+        return (
+            f"start={self.start} kp=({g.kp1[0]:g},{g.kp2[0]:g},{g.kp3[0]:g}) T={self.simulation.duration:g}s"
+        )
 
 
 # --------------------------------------------------------------------------- outcomes
@@ -372,23 +381,39 @@ def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, thread
     for j in range(0, len(todo), config.batch):
         part = todo[j : j + config.batch]
         try:
-            results = sim.run_batch([p[1] for p in part], config.gains, [p[2] for p in part],
-                                    config.simulation, threads=threads, record_every=keep)  # fmt: skip
+            results = sim.run_batch(
+                [p[1] for p in part],
+                config.gains,
+                [p[2] for p in part],
+                config.simulation,
+                threads=threads,
+                record_every=keep,
+            )
         except Exception:  # noqa: BLE001 - retry one by one to isolate the failing gait
             results = None
         for n, (i, gait, x0) in enumerate(part):
             try:
-                r = results[n] if results is not None else sim.run_batch(
-                    [gait], config.gains, [x0], config.simulation, threads=1, record_every=keep)[0]
+                r = (
+                    results[n]
+                    if results is not None
+                    else sim.run_batch(
+                        [gait], config.gains, [x0], config.simulation, threads=1, record_every=keep
+                    )[0]
+                )
             except Exception as exc:  # noqa: BLE001 - recorded, the sweep goes on
                 out[i] = _failed(gait, "simulation_error", exc)
                 continue
             v = r.verdict
             out[i] = Outcome(
-                gait, bool(v.stable), v.cause, None if v.t_fail is None else float(v.t_fail), v.detail,
-                tuple(float(a) for a in r.max_abs_attitude), tuple(float(a) for a in r.min_abs_varpi),
+                gait,
+                bool(v.stable),
+                v.cause,
+                None if v.t_fail is None else float(v.t_fail),
+                v.detail,
+                tuple(float(a) for a in r.max_abs_attitude),
+                tuple(float(a) for a in r.min_abs_varpi),
                 bool(r.sign_change),
-            )  # fmt: skip
+            )
     return [o for o in out if o is not None]
 
 
@@ -563,10 +588,15 @@ def explore(
     searches = [(c, d, d.n_steps(resolution)) for c in cases for d in directions]
     known: list[dict[int, Outcome]] = [{} for _ in searches]
     while True:
-        plans = [plan_direction(n, {k: o.stable for k, o in kn.items()}, method, coarse, lookahead)
-                 for (_, _, n), kn in zip(searches, known, strict=True)]  # fmt: skip
-        asks = [(i, k, searches[i][1].gait(searches[i][0], k, resolution))
-                for i, p in enumerate(plans) for k in p.need]  # fmt: skip
+        plans = [
+            plan_direction(n, {k: o.stable for k, o in kn.items()}, method, coarse, lookahead)
+            for (_, _, n), kn in zip(searches, known, strict=True)
+        ]
+        asks = [
+            (i, k, searches[i][1].gait(searches[i][0], k, resolution))
+            for i, p in enumerate(plans)
+            for k in p.need
+        ]
         if not asks:
             break
         outcomes = list(evaluate([g for _, _, g in asks]))
@@ -576,9 +606,15 @@ def explore(
             known[i][k] = o
     results = []
     for (case, d, _), kn, p in zip(searches, known, plans, strict=True):
-        results.append(Exploration(
-            case, d, float(resolution), method,
-            None if p.last_stable is None else d.alpha2(p.last_stable, resolution),
-            None if p.first_unstable is None else kn[p.first_unstable], len(kn),
-        ))  # fmt: skip
+        results.append(
+            Exploration(
+                case,
+                d,
+                float(resolution),
+                method,
+                None if p.last_stable is None else d.alpha2(p.last_stable, resolution),
+                None if p.first_unstable is None else kn[p.first_unstable],
+                len(kn),
+            )
+        )
     return results

@@ -51,22 +51,48 @@ __all__ = [
 
 #: Plant state names, units.
 PLANT_STATES: tuple[tuple[str, str], ...] = (
-    ("X", "m"), ("Y", "m"), ("Z", "m"),
-    ("vX", "m/s"), ("vY", "m/s"), ("vZ", "m/s"),
-    ("R11", "-"), ("R21", "-"), ("R31", "-"),
-    ("R12", "-"), ("R22", "-"), ("R32", "-"),
-    ("R13", "-"), ("R23", "-"), ("R33", "-"),
-    ("p", "rad/s"), ("q", "rad/s"), ("r", "rad/s"),
-    ("varpi1", "rad/s"), ("varpi2", "rad/s"), ("varpi3", "rad/s"), ("varpi4", "rad/s"),
-)  # fmt: skip
+    ("X", "m"),
+    ("Y", "m"),
+    ("Z", "m"),
+    ("vX", "m/s"),
+    ("vY", "m/s"),
+    ("vZ", "m/s"),
+    ("R11", "-"),
+    ("R21", "-"),
+    ("R31", "-"),
+    ("R12", "-"),
+    ("R22", "-"),
+    ("R32", "-"),
+    ("R13", "-"),
+    ("R23", "-"),
+    ("R33", "-"),
+    ("p", "rad/s"),
+    ("q", "rad/s"),
+    ("r", "rad/s"),
+    ("varpi1", "rad/s"),
+    ("varpi2", "rad/s"),
+    ("varpi3", "rad/s"),
+    ("varpi4", "rad/s"),
+)
 #: Controller-model state names, units.
 CONTROLLER_STATES: tuple[tuple[str, str], ...] = (
-    ("phi", "rad"), ("theta", "rad"), ("psi", "rad"),
-    ("X", "m"), ("Y", "m"), ("Z", "m"),
-    ("vX", "m/s"), ("vY", "m/s"), ("vZ", "m/s"),
-    ("p", "rad/s"), ("q", "rad/s"), ("r", "rad/s"),
-    ("varpi1", "rad/s"), ("varpi2", "rad/s"), ("varpi3", "rad/s"), ("varpi4", "rad/s"),
-)  # fmt: skip
+    ("phi", "rad"),
+    ("theta", "rad"),
+    ("psi", "rad"),
+    ("X", "m"),
+    ("Y", "m"),
+    ("Z", "m"),
+    ("vX", "m/s"),
+    ("vY", "m/s"),
+    ("vZ", "m/s"),
+    ("p", "rad/s"),
+    ("q", "rad/s"),
+    ("r", "rad/s"),
+    ("varpi1", "rad/s"),
+    ("varpi2", "rad/s"),
+    ("varpi3", "rad/s"),
+    ("varpi4", "rad/s"),
+)
 #: Input names, units: U = d varpi / dt.
 INPUTS: tuple[tuple[str, str], ...] = tuple((f"U{i}", "rad/s^2") for i in range(1, 5))
 #: Output names of Eq. (9), units, LaTeX.
@@ -221,8 +247,9 @@ def euler_yaw_rate(trig: ca.SX, omega: ca.SX) -> ca.SX:
 def trig_rates(trig: ca.SX, omega: ca.SX) -> ca.SX:
     """Time derivative of ``trig`` along Eq. (8), (phi, theta, psi)' = omega_B."""
     sf, cf, st, ct, sp, cp = (trig[i] for i in range(6))
-    return ca.vertcat(cf * omega[0], -sf * omega[0], ct * omega[1], -st * omega[1],
-                      cp * omega[2], -sp * omega[2])  # fmt: skip
+    return ca.vertcat(
+        cf * omega[0], -sf * omega[0], ct * omega[1], -st * omega[1], cp * omega[2], -sp * omega[2]
+    )
 
 
 def euler_zyx(R: ca.SX) -> ca.SX:
@@ -390,9 +417,12 @@ def build_model(vehicle: Vehicle = Vehicle()) -> Model:
     tau = ca.Function("tau", [alpha], [T_alpha], ["alpha"], ["tau"])
     ang = ca.SX.sym("eta", 3)
     W_R = ca.Function(
-        "W_R", [ang[0], ang[1], ang[2]], [rotation_zyx(ang[0], ang[1], ang[2])],
-        ["phi", "theta", "psi"], ["R"],
-    )  # fmt: skip
+        "W_R",
+        [ang[0], ang[1], ang[2]],
+        [rotation_zyx(ang[0], ang[1], ang[2])],
+        ["phi", "theta", "psi"],
+        ["R"],
+    )
 
     # Plant, Eqs. (1)-(7).
     xp = ca.SX.sym("x", N_PLANT)
@@ -407,13 +437,14 @@ def build_model(vehicle: Vehicle = Vehicle()) -> Model:
         _rotational(Tm, w, vehicle),
         u,
     )
-    plant_ft = ca.Function(
-        "plant_ft", [xp, u, Fm, Tm], [xp_dot], ["x", "u", "F", "tau"], ["xdot"]
-    )
+    plant_ft = ca.Function("plant_ft", [xp, u, Fm, Tm], [xp_dot], ["x", "u", "F", "tau"], ["xdot"])
     plant = ca.Function(
-        "plant", [xp, u, alpha], [plant_ft(xp, u, F_alpha, T_alpha)], ["x", "u", "alpha"],
+        "plant",
+        [xp, u, alpha],
+        [plant_ft(xp, u, F_alpha, T_alpha)],
+        ["x", "u", "alpha"],
         ["xdot"],
-    )  # fmt: skip
+    )
 
     # Controller model, Eqs. (1)-(6) and (8).
     xc = ca.SX.sym("x", N_CTRL)
@@ -423,15 +454,16 @@ def build_model(vehicle: Vehicle = Vehicle()) -> Model:
         "controller_model_ft", [xc, u, Fm, Tm], [xc_dot], ["x", "u", "F", "tau"], ["xdot"]
     )
     controller_model = ca.Function(
-        "controller_model", [xc, u, alpha], [controller_model_ft(xc, u, F_alpha, T_alpha)],
-        ["x", "u", "alpha"], ["xdot"],
-    )  # fmt: skip
+        "controller_model",
+        [xc, u, alpha],
+        [controller_model_ft(xc, u, F_alpha, T_alpha)],
+        ["x", "u", "alpha"],
+        ["xdot"],
+    )
 
     xm = ca.vertcat(euler_zyx(R), xp[0:6], omega, varpi)
     measure = ca.Function("measure", [xp], [xm], ["x_plant"], ["x_ctrl"])
-    return Model(
-        vehicle, F, tau, W_R, plant, controller_model, measure, plant_ft, controller_model_ft
-    )
+    return Model(vehicle, F, tau, W_R, plant, controller_model, measure, plant_ft, controller_model_ft)
 
 
 def plant_state(

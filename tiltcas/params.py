@@ -308,9 +308,11 @@ class SimulationConfig:
         object.__setattr__(self, "chunk", _positive("chunk", self.chunk))
         if self.duration / self.dt > self.MAX_STEPS:
             raise ParameterError(
-                "dt", self.dt, f"a step giving at most {self.MAX_STEPS} steps over duration = "
+                "dt",
+                self.dt,
+                f"a step giving at most {self.MAX_STEPS} steps over duration = "
                 f"{self.duration:g} s (got {self.duration / self.dt:.3g})",
-            )  # fmt: skip
+            )
 
     #: Largest number of fixed steps of one flight (about 2 GB of stored samples).
     MAX_STEPS = 10_000_000

@@ -36,8 +36,15 @@ def _mark_failure(ax: Axes, result: FlightResult) -> None:
     v = result.verdict
     if v.t_fail is not None and v.cause not in (None, "not_settled"):
         ax.axvline(v.t_fail, color="k", ls=":", lw=1)
-        ax.annotate(v.cause, (v.t_fail, 0.97), xycoords=("data", "axes fraction"),
-                    ha="right", va="top", fontsize=8, rotation=90)  # fmt: skip
+        ax.annotate(
+            v.cause,
+            (v.t_fail, 0.97),
+            xycoords=("data", "axes fraction"),
+            ha="right",
+            va="top",
+            fontsize=8,
+            rotation=90,
+        )
 
 
 def plot_attitude(result: FlightResult, ax: Axes, label_prefix: str = "") -> Axes:
@@ -136,9 +143,12 @@ def save_flight(result: FlightResult, path: str | Path) -> list[Path]:
 
 
 def flight_figures(
-    result: FlightResult, numbers: Sequence[int], out: str | Path, name: str,
+    result: FlightResult,
+    numbers: Sequence[int],
+    out: str | Path,
+    name: str,
     formats: Iterable[str] = ("png", "pdf"),
-) -> list[Path]:  # fmt: skip
+) -> list[Path]:
     """The paper's three figures of one flight (attitude, altitude, speeds).
 
     Parameters

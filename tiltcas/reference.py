@@ -80,9 +80,7 @@ class Reference:
         return cls(name, ca.Function("ref", [t, off], [r], ["t", "offset"], ["r"]))
 
     @classmethod
-    def from_derivatives(
-        cls, f: Callable[[ca.SX], Sequence[Sequence]], name: str = "custom"
-    ) -> Reference:
+    def from_derivatives(cls, f: Callable[[ca.SX], Sequence[Sequence]], name: str = "custom") -> Reference:
         """A reference with user-given derivatives.
 
         Parameters

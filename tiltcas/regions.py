@@ -127,8 +127,9 @@ def _roots_deg1(w0: float, w1: float, w2: float, scale: float) -> np.ndarray:
     return np.array(sorted(roots))
 
 
-def case_slice(alpha1: float, alpha3: float, attitude: tuple[float, float] = (0.0, 0.0),
-               vehicle: Vehicle = Vehicle()) -> Slice:  # fmt: skip
+def case_slice(
+    alpha1: float, alpha3: float, attitude: tuple[float, float] = (0.0, 0.0), vehicle: Vehicle = Vehicle()
+) -> Slice:
     """Condition (19) (or (17) at an attitude) as a function of (alpha2, alpha4).
 
     Parameters
@@ -154,8 +155,9 @@ def case_slice(alpha1: float, alpha3: float, attitude: tuple[float, float] = (0.
     K = np.zeros((3, 3))
     for k, c in zip(exp.kinds, exp.coefficients, strict=True):
         K[k[1], k[3]] += c
-    label = f"alpha1 = {a1:g}, alpha3 = {a3:g}" + (f", phi = {phi:g}, theta = {theta:g}"
-                                                   if (phi, theta) != (0.0, 0.0) else "")  # fmt: skip
+    label = f"alpha1 = {a1:g}, alpha3 = {a3:g}" + (
+        f", phi = {phi:g}, theta = {theta:g}" if (phi, theta) != (0.0, 0.0) else ""
+    )
     return Slice(K, label)
 
 
@@ -185,8 +187,9 @@ class Surface:
     label: str = ""
 
 
-def surface(case: Case, n: int = 121, window: tuple[float, float] = WINDOW,
-            vehicle: Vehicle = Vehicle()) -> Surface:  # fmt: skip
+def surface(
+    case: Case, n: int = 121, window: tuple[float, float] = WINDOW, vehicle: Vehicle = Vehicle()
+) -> Surface:
     """Evaluate the left side of Condition (19) on an n x n grid (CasADi determinant).
 
     Parameters
@@ -313,8 +316,12 @@ def _meets(centres: np.ndarray, h: float, P: np.ndarray, n: np.ndarray, d: np.nd
 def _clip_point(centre: np.ndarray, h: float, P: np.ndarray) -> np.ndarray:
     """A point of (square cell) intersected with (polygon): centroid of the clipped polygon."""
     poly = [tuple(p) for p in P]
-    for axis, bound, keep_le in ((0, centre[0] + h, True), (0, centre[0] - h, False),
-                                 (1, centre[1] + h, True), (1, centre[1] - h, False)):  # fmt: skip
+    for axis, bound, keep_le in (
+        (0, centre[0] + h, True),
+        (0, centre[0] - h, False),
+        (1, centre[1] + h, True),
+        (1, centre[1] - h, False),
+    ):
         out = []
         for i in range(len(poly)):
             a, b = np.array(poly[i]), np.array(poly[(i + 1) % len(poly)])
@@ -370,10 +377,16 @@ class RegionCertificate:
     def to_dict(self) -> dict:
         """JSON-ready dict."""
         return {
-            "verdict": self.verdict, "sign": self.sign, "lower_bound": self.lower_bound,
-            "min_sampled": self.min_sampled, "witness": self.witness, "zero": self.zero,
-            "cells": self.cells, "depth": self.depth, "label": self.label,
-        }  # fmt: skip
+            "verdict": self.verdict,
+            "sign": self.sign,
+            "lower_bound": self.lower_bound,
+            "min_sampled": self.min_sampled,
+            "witness": self.witness,
+            "zero": self.zero,
+            "cells": self.cells,
+            "depth": self.depth,
+            "label": self.label,
+        }
 
 
 def _bisect_zero(sl: Slice, p: np.ndarray, q: np.ndarray) -> tuple[float, float]:
@@ -428,8 +441,9 @@ def certify_polygon(sl: Slice, polygon: Sequence[Sequence[float]], max_depth: in
         if np.any(ok):
             lower = min(lower, float(np.min(np.abs(f[ok]) - bound[ok])))
         inside = _inside(cells, n, d)
-        samples += [(c, float(v)) for c, v in zip(cells[inside], f[inside], strict=True)
-                    if abs(v) > fp][:2000]  # fmt: skip
+        samples += [(c, float(v)) for c, v in zip(cells[inside], f[inside], strict=True) if abs(v) > fp][
+            :2000
+        ]
         pos = next((c for c, v in samples if v > fp), None)
         neg = next((c for c, v in samples if v < -fp), None)
         if pos is None and 1 in cert_sign:
@@ -441,18 +455,27 @@ def certify_polygon(sl: Slice, polygon: Sequence[Sequence[float]], max_depth: in
         if pos is not None and neg is not None and sl(pos[0], pos[1]) > fp and sl(neg[0], neg[1]) < -fp:
             zero = _bisect_zero(sl, np.asarray(pos), np.asarray(neg))
             return RegionCertificate(
-                "crossed", 0, 0.0, min(abs(v) for _, v in samples), (tuple(map(float, pos)),
-                tuple(map(float, neg))), zero, n_cells, depth, sl.label,
-            )  # fmt: skip
+                "crossed",
+                0,
+                0.0,
+                min(abs(v) for _, v in samples),
+                (tuple(map(float, pos)), tuple(map(float, neg))),
+                zero,
+                n_cells,
+                depth,
+                sl.label,
+            )
         rest = cells[~ok]
         if rest.size == 0:
             sign = next(iter(cert_sign))
-            return RegionCertificate("free", sign, lower, min(abs(v) for _, v in samples), None, None,
-                                     n_cells, depth, sl.label)  # fmt: skip
+            return RegionCertificate(
+                "free", sign, lower, min(abs(v) for _, v in samples), None, None, n_cells, depth, sl.label
+            )
         h /= 2.0
         cells = np.concatenate([rest + np.array([sx, sy]) * h for sx in (-1, 1) for sy in (-1, 1)])
-    return RegionCertificate("undecided", 0, 0.0, min(abs(v) for _, v in samples), None, None,
-                             n_cells, depth, sl.label)  # fmt: skip
+    return RegionCertificate(
+        "undecided", 0, 0.0, min(abs(v) for _, v in samples), None, None, n_cells, depth, sl.label
+    )
 
 
 # ----------------------------------------------------------------------------- attitude
@@ -498,8 +521,11 @@ def _identically_zero_rolls(K: np.ndarray, half: float) -> np.ndarray:
         return np.array([])
     cand = _roots_deg1(K[0, cols[0]], K[1, cols[0]], K[2, cols[0]], scale)
     cand = cand[np.isfinite(cand) & (np.abs(cand) < half)]
-    keep = [p for p in cand
-            if all(abs(float(_basis(np.array(p)) @ K[:, k])) <= 1e3 * FP_RTOL * scale for k in cols)]
+    keep = [
+        p
+        for p in cand
+        if all(abs(float(_basis(np.array(p)) @ K[:, k])) <= 1e3 * FP_RTOL * scale for k in cols)
+    ]
     return np.array(keep)
 
 

@@ -89,12 +89,14 @@ class StageResult:
 def _table_md(claims: list[Claim]) -> str:
     head = "| Claim | Source | Ours | Configuration | Verdict | Reason |\n|---|---|---|---|---|---|\n"
     rows = [
-        "| " + " | ".join(
+        "| "
+        + " | ".join(
             s.replace("|", "\\|").replace("\n", " ")
             for s in (c.claim, c.source, c.ours, c.config, f"**{c.verdict}**", c.reason)
-        ) + " |"
+        )
+        + " |"
         for c in claims
-    ]  # fmt: skip
+    ]
     return head + "\n".join(rows) + "\n"
 
 
@@ -121,16 +123,17 @@ def _md_to_html(md: str) -> str:
             out.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
         elif line.startswith("!["):
             alt, src = line[2:].split("](", 1)
-            out.append(f'<p><img src="{html.escape(src.rstrip(")"))}" alt="{html.escape(alt)}" '
-                       'style="max-width:48%"></p>')  # fmt: skip
+            out.append(
+                f'<p><img src="{html.escape(src.rstrip(")"))}" alt="{html.escape(alt)}" '
+                'style="max-width:48%"></p>'
+            )
         elif line.startswith("|"):
             rows = []
             while i < len(lines) and lines[i].startswith("|"):
                 rows.append(lines[i])
                 i += 1
             cells = [[c.strip() for c in r.strip().strip("|").split(" | ")] for r in rows]
-            body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>"
-                           for r in cells[2:])  # fmt: skip
+            body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in cells[2:])
             header = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
             out.append(f"<table><tr>{header}</tr>{body}</table>")
             continue
@@ -144,11 +147,15 @@ def _md_to_html(md: str) -> str:
         elif line.strip():
             out.append(f"<p>{_inline(line)}</p>")
         i += 1
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;line-height:1.4}"
-             "table{border-collapse:collapse}td,th{border:1px solid #999;padding:4px;"
-             "font-size:13px;vertical-align:top}code{background:#f3f3f3}")  # fmt: skip
-    return f"<!doctype html><html><head><meta charset='utf-8'><title>tiltcas report</title>" \
-           f"<style>{style}</style></head><body>{''.join(out)}</body></html>\n"
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:auto;line-height:1.4}"
+        "table{border-collapse:collapse}td,th{border:1px solid #999;padding:4px;"
+        "font-size:13px;vertical-align:top}code{background:#f3f3f3}"
+    )
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>tiltcas report</title>"
+        f"<style>{style}</style></head><body>{''.join(out)}</body></html>\n"
+    )
 
 
 def write_report(out: str | Path, stages: list[StageResult], total_seconds: float) -> list[Path]:
@@ -172,8 +179,7 @@ def write_report(out: str | Path, stages: list[StageResult], total_seconds: floa
         "# tiltcas reproduction report",
         "",
         "Z. Shen and T. Tsuchiya, *Gait Analysis for a Tiltrotor: The Dynamic Invertible Gait*.",
-        f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M UTC} in "
-        f"{total_seconds:.1f} s.",
+        f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M UTC} in {total_seconds:.1f} s.",
         "",
         "## Claims of the paper and our numbers",
         "",
@@ -209,22 +215,27 @@ def docs_page(out: str | Path) -> str:
     """
     claims = [Claim(**c) for c in json.loads((Path(out) / "claims.json").read_text())]
     n_diff = sum(c.verdict == "differs" for c in claims)
-    return "\n".join([
-        "# Reproduction report",
-        "",
-        "`tiltcas reproduce --out DIR` (embedded defaults, all cores, no network) writes every",
-        "figure of the paper (Figs. 2-27, PNG and PDF, numbered as in the paper), the data",
-        "behind each (`DIR/data/`), and `report.md` / `report.html`: the claims table below",
-        "followed by one section per stage with its figures. `--quick` runs the same stages",
-        "at reduced resolution (CI runs it). The report is rewritten after every stage, so an",
-        "interrupted run keeps what it finished.",
-        "",
-        f"The table below is the one of the full default run ({len(claims)} claims, "
-        f"{len(claims) - n_diff} reproduced, {n_diff} differ); regenerate this page with",
-        "`python -m tiltcas.report DIR > docs/reproduction.md`.",
-        "",
-        _table_md(claims),
-    ]) + "\n"  # fmt: skip
+    return (
+        "\n".join(
+            [
+                "# Reproduction report",
+                "",
+                "`tiltcas reproduce --out DIR` (embedded defaults, all cores, no network) writes every",
+                "figure of the paper (Figs. 2-27, PNG and PDF, numbered as in the paper), the data",
+                "behind each (`DIR/data/`), and `report.md` / `report.html`: the claims table below",
+                "followed by one section per stage with its figures. `--quick` runs the same stages",
+                "at reduced resolution (CI runs it). The report is rewritten after every stage, so an",
+                "interrupted run keeps what it finished.",
+                "",
+                f"The table below is the one of the full default run ({len(claims)} claims, "
+                f"{len(claims) - n_diff} reproduced, {n_diff} differ); regenerate this page with",
+                "`python -m tiltcas.report DIR > docs/reproduction.md`.",
+                "",
+                _table_md(claims),
+            ]
+        )
+        + "\n"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -109,8 +109,9 @@ class FlightResult:
             "detail": self.verdict.detail,
             "t_fail": self.verdict.t_fail,
             "final": final,
-            "max_abs_attitude": dict(zip(("phi", "theta", "psi"),
-                                         map(float, self.max_abs_attitude), strict=True)),
+            "max_abs_attitude": dict(
+                zip(("phi", "theta", "psi"), map(float, self.max_abs_attitude), strict=True)
+            ),
             "min_abs_varpi": [float(v) for v in self.min_abs_varpi],
             "sign_change": bool(self.sign_change),
             "gain_analysis": {k: a.to_dict() for k, a in self.gain_analysis().items()},
@@ -120,4 +121,4 @@ class FlightResult:
             "t_end": float(self.t[-1]),
             "min_abs_det_delta": float(finite_det.min()) if finite_det.size else None,
             "max_cond_delta": float(finite_cond.max()) if finite_cond.size else None,
-        }  # fmt: skip
+        }

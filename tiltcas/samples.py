@@ -16,9 +16,20 @@ import numpy as np
 from tiltcas.model import N_PLANT
 
 __all__ = [
-    "N_CL", "N_OUT", "N_SAMPLE", "X", "Z", "OMEGA", "VARPI", "PSI_CONTINUOUS", "U", "DET",
-    "COND", "ATTITUDE", "SeriesRecorder",
-]  # fmt: skip
+    "N_CL",
+    "N_OUT",
+    "N_SAMPLE",
+    "X",
+    "Z",
+    "OMEGA",
+    "VARPI",
+    "PSI_CONTINUOUS",
+    "U",
+    "DET",
+    "COND",
+    "ATTITUDE",
+    "SeriesRecorder",
+]
 
 #: Size of the closed-loop state: the plant state and the controller's continuous yaw.
 N_CL = N_PLANT + 1
@@ -60,8 +71,15 @@ class SeriesRecorder:
         self.count = np.zeros(batch, dtype=int)  # slots in use per flight
         self.off_grid = np.zeros(batch, dtype=bool)  # whether the last slot is off the grid
 
-    def add(self, k0: int, flights: np.ndarray, t: np.ndarray, samples: np.ndarray, ref: np.ndarray,
-            keep: np.ndarray) -> None:  # fmt: skip
+    def add(
+        self,
+        k0: int,
+        flights: np.ndarray,
+        t: np.ndarray,
+        samples: np.ndarray,
+        ref: np.ndarray,
+        keep: np.ndarray,
+    ) -> None:
         """Record samples ``k0, k0 + 1, ...`` (b, 32, n) of ``flights``, the first ``keep[j]`` of row j."""
         n = len(t)
         g = k0 + np.arange(n)  # global sample indices
@@ -96,6 +114,13 @@ class SeriesRecorder:
             t[n - 1], ref[n - 1] = self.last_t[i], self.last_reference[i]
         s = self.samples[i, :, :n].T  # (n, 32) view
         return {
-            "t": t, "reference": ref, "x": s[:, X], "u": s[:, U], "det": s[:, DET],
-            "cond": s[:, COND], "attitude": s[:, ATTITUDE], "z": s[:, Z], "varpi": s[:, VARPI],
-        }  # fmt: skip
+            "t": t,
+            "reference": ref,
+            "x": s[:, X],
+            "u": s[:, U],
+            "det": s[:, DET],
+            "cond": s[:, COND],
+            "attitude": s[:, ATTITUDE],
+            "z": s[:, Z],
+            "varpi": s[:, VARPI],
+        }

@@ -169,14 +169,20 @@ class Simulator:
         # euler_zyx, psi on the integrated yaw's branch): read off here, not recomputed.
         out = ca.vertcat(u, det, cond, xc[0], xc[1], psi)
         cl_ft = ca.Function(
-            "closed_loop_ft", [t, x, alloc, gains, offset], [xdot, out],
-            names, ["xdot", "out"],
-        )  # fmt: skip
+            "closed_loop_ft",
+            [t, x, alloc, gains, offset],
+            [xdot, out],
+            names,
+            ["xdot", "out"],
+        )
         alloc_a = ca.vertcat(self.model.F(alpha).nz[:], self.model.tau(alpha).nz[:])
         cl = ca.Function(
-            "closed_loop", [t, x, alpha, gains, offset], cl_ft(t, x, alloc_a, gains, offset),
-            ["t", "x", "alpha", "gains", "offset"], ["xdot", "out"],
-        )  # fmt: skip
+            "closed_loop",
+            [t, x, alpha, gains, offset],
+            cl_ft(t, x, alloc_a, gains, offset),
+            ["t", "x", "alpha", "gains", "offset"],
+            ["xdot", "out"],
+        )
         return cl, cl_ft
 
     def allocation(self, gait: Sequence[float]) -> np.ndarray:
@@ -295,8 +301,9 @@ class Simulator:
         -------
         FlightResult
         """
-        return self.run_batch([gait], gains, None if x0 is None else [x0], config, offset,
-                              record_every=record_every)[0]  # fmt: skip
+        return self.run_batch(
+            [gait], gains, None if x0 is None else [x0], config, offset, record_every=record_every
+        )[0]
 
     def run_batch(
         self,
@@ -350,19 +357,18 @@ class Simulator:
             raise ParameterError("record_every", record_every, "an integer >= 1")
         offset_v = np.asarray(offset, dtype=float).reshape(4)
         if not np.all(np.isfinite(offset_v)) or np.any(np.abs(offset_v[0:2]) >= np.pi / 2):
-            raise ParameterError("reference", offset_v.tolist(),
-                                 "finite values with |phi_r|, |theta_r| < pi/2")  # fmt: skip
+            raise ParameterError(
+                "reference", offset_v.tolist(), "finite values with |phi_r|, |theta_r| < pi/2"
+            )
         if config.integrator == "rk4":
-            series = self._run_rk4(gaits_t, gain_list, x0_arr, config, offset_v, threads,
-                                   int(record_every))  # fmt: skip
+            series = self._run_rk4(gaits_t, gain_list, x0_arr, config, offset_v, threads, int(record_every))
         else:
             series = [
                 self._run_cvodes(g, k, x0, config, offset_v, int(record_every))
                 for g, k, x0 in zip(gaits_t, gain_list, x0_arr, strict=True)
             ]
         return [
-            self._result(g, k, config, s, m)
-            for g, k, (s, m) in zip(gaits_t, gain_list, series, strict=True)
+            self._result(g, k, config, s, m) for g, k, (s, m) in zip(gaits_t, gain_list, series, strict=True)
         ]
 
     # ------------------------------------------------------------------ internals
@@ -410,8 +416,9 @@ class Simulator:
             self._maps[key] = ca.Function("allocation", [alpha], [nz]).map(len(gaits))
         return np.asarray(self._maps[key](np.asarray(gaits, dtype=float).T))
 
-    def _feed_batch(self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, samples: np.ndarray,
-                    offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    def _feed_batch(
+        self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, samples: np.ndarray, offset: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Judge the samples (b, 32, n) of a chunk: closed-loop state, U, det, cond, attitude.
 
         Returns the reference y_r at ``t`` (n, 4; shared by all flights) and, per flight,
@@ -423,13 +430,23 @@ class Simulator:
         # (einsum, not a matmul: OpenBLAS's threads would spin against the C map's.)
         with np.errstate(invalid="ignore", over="ignore"):
             finite = np.isfinite(np.einsum("bkn->bn", samples))  # (b, n)
+
         # (b, n, k) views of the component-major rows: each component is contiguous.
         def vec(cols: slice) -> np.ndarray:
             return samples[:, cols, :].transpose(0, 2, 1)
 
-        keep = mon.update(t, flights, attitude=vec(ATTITUDE), z=samples[:, Z, :], varpi=vec(VARPI),
-                          omega=vec(OMEGA), det=samples[:, DET, :], cond=samples[:, COND, :],
-                          finite=finite, reference=ref)  # fmt: skip
+        keep = mon.update(
+            t,
+            flights,
+            attitude=vec(ATTITUDE),
+            z=samples[:, Z, :],
+            varpi=vec(VARPI),
+            omega=vec(OMEGA),
+            det=samples[:, DET, :],
+            cond=samples[:, COND, :],
+            finite=finite,
+            reference=ref,
+        )
         return ref, keep
 
     def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
@@ -475,13 +492,25 @@ class Simulator:
 
     def _result(self, gait, gains, config, s: dict, mon: _Single) -> FlightResult:
         return FlightResult(
-            gait=gait, t=s["t"], x=s["x"], attitude=s["attitude"], z=s["z"],
-            varpi=s["varpi"], u=s["u"], det_delta=s["det"], cond_delta=s["cond"],
-            reference=s["reference"], verdict=mon.verdict(),
-            max_abs_attitude=mon.max_abs_attitude, min_abs_varpi=mon.min_abs_varpi,
-            sign_change=mon.sign_change, gains=gains, config=config,
-            criteria=self.criteria, reference_name=self.reference.name,
-        )  # fmt: skip
+            gait=gait,
+            t=s["t"],
+            x=s["x"],
+            attitude=s["attitude"],
+            z=s["z"],
+            varpi=s["varpi"],
+            u=s["u"],
+            det_delta=s["det"],
+            cond_delta=s["cond"],
+            reference=s["reference"],
+            verdict=mon.verdict(),
+            max_abs_attitude=mon.max_abs_attitude,
+            min_abs_varpi=mon.min_abs_varpi,
+            sign_change=mon.sign_change,
+            gains=gains,
+            config=config,
+            criteria=self.criteria,
+            reference_name=self.reference.name,
+        )
 
 
 class _Single:
@@ -583,8 +612,13 @@ def simulate_controller_model(
     u = law.control(x, ca.DM.zeros(16), gait, gains.as_vector())[0]
     n = int(round(duration / dt))
     grid = [dt * (k + 1) for k in range(n)]
-    integ = ca.integrator("controller_model_cl", "cvodes",
-                          {"x": x, "ode": model.controller_model(x, u, gait)}, 0.0, grid,
-                          {"abstol": tol, "reltol": tol, "max_num_steps": 200000})  # fmt: skip
+    integ = ca.integrator(
+        "controller_model_cl",
+        "cvodes",
+        {"x": x, "ode": model.controller_model(x, u, gait)},
+        0.0,
+        grid,
+        {"abstol": tol, "reltol": tol, "max_num_steps": 200000},
+    )
     xs = np.asarray(integ(x0=x0)["xf"]).T
     return np.concatenate([[0.0], np.asarray(grid)]), np.vstack([x0, xs])

@@ -143,8 +143,16 @@ def event_masks(
         }
 
 
-def _describe(cause: str, varpi: np.ndarray, att: np.ndarray, omega: np.ndarray, z_err: float,
-              det: float, cond: float, criteria: StabilityCriteria) -> str:  # fmt: skip
+def _describe(
+    cause: str,
+    varpi: np.ndarray,
+    att: np.ndarray,
+    omega: np.ndarray,
+    z_err: float,
+    det: float,
+    cond: float,
+    criteria: StabilityCriteria,
+) -> str:
     """Human-readable detail of an event at one sample."""
     if cause == "propeller_zero":
         i = int(np.argmin(np.abs(varpi)))
@@ -247,8 +255,16 @@ class BatchMonitor:
         idx = np.asarray(idx, dtype=int)
         n = len(t)
         z_err = z - reference[None, :, 3]
-        masks = event_masks(attitude=attitude, z_error=z_err, varpi=varpi, omega=omega, det=det,
-                            cond=cond, finite=finite, criteria=self.criteria)  # fmt: skip
+        masks = event_masks(
+            attitude=attitude,
+            z_error=z_err,
+            varpi=varpi,
+            omega=omega,
+            det=det,
+            cond=cond,
+            finite=finite,
+            criteria=self.criteria,
+        )
         stacked = np.stack([masks[c] for c in CAUSES[:6]])  # (6, b, n)
         first = np.where(stacked.any(axis=2), stacked.argmax(axis=2), n)  # (6, b)
         k_event = first.min(axis=0)  # (b,)
@@ -275,10 +291,21 @@ class BatchMonitor:
             cause = CAUSES[int(np.flatnonzero(first[:, j] == k)[0])]
             i = int(idx[j])
             self.events[i] = Verdict(
-                False, cause, float(t[k]), int(self.n_seen[i]) + k,
-                _describe(cause, varpi[j, k], attitude[j, k], omega[j, k], float(z_err[j, k]),
-                          float(det[j, k]), float(cond[j, k]), self.criteria),
-            )  # fmt: skip
+                False,
+                cause,
+                float(t[k]),
+                int(self.n_seen[i]) + k,
+                _describe(
+                    cause,
+                    varpi[j, k],
+                    attitude[j, k],
+                    omega[j, k],
+                    float(z_err[j, k]),
+                    float(det[j, k]),
+                    float(cond[j, k]),
+                    self.criteria,
+                ),
+            )
         self.n_seen[idx] += keep
         self.last_t[idx] = t[keep - 1]
         return keep
@@ -301,12 +328,18 @@ class BatchMonitor:
         last = float(self.last_t[i])
         if last < self.t_end - 1e-9 or not self._tail_seen[i]:
             return Verdict(
-                False, "not_settled", last, max(int(self.n_seen[i]) - 1, 0),
+                False,
+                "not_settled",
+                last,
+                max(int(self.n_seen[i]) - 1, 0),
                 f"flight ended at t = {last:g} s before {self.t_end:g} s",
-            )  # fmt: skip
+            )
         names = ("phi", "theta", "psi")
-        bad = [f"|{n} error| up to {e:.4g} rad" for n, e in zip(names, self._tail_att[i], strict=True)
-               if e > crit.attitude_tol]  # fmt: skip
+        bad = [
+            f"|{n} error| up to {e:.4g} rad"
+            for n, e in zip(names, self._tail_att[i], strict=True)
+            if e > crit.attitude_tol
+        ]
         if self._tail_z[i] > crit.z_tol:
             bad.append(f"|Z error| up to {self._tail_z[i]:.4g} m")
         if bad:
@@ -392,10 +425,17 @@ class Monitor:
         if self.done or len(t) == 0:
             return None
         keep = self._b.update(
-            np.asarray(t), np.array([0]), attitude=attitude[None], z=z[None], varpi=varpi[None],
-            omega=omega[None], det=det[None], cond=cond[None], finite=finite[None],
+            np.asarray(t),
+            np.array([0]),
+            attitude=attitude[None],
+            z=z[None],
+            varpi=varpi[None],
+            omega=omega[None],
+            det=det[None],
+            cond=cond[None],
+            finite=finite[None],
             reference=reference,
-        )  # fmt: skip
+        )
         return None if not self.done else int(keep[0]) - 1
 
     def fail(self, cause: str, t: float, detail: str) -> None:
@@ -457,7 +497,14 @@ def assess(
     """
     mon = Monitor(criteria, t[-1] if t_end is None else t_end)
     mon.update(
-        t, attitude=attitude, z=z, varpi=varpi, omega=omega, det=det, cond=cond,
-        finite=finite, reference=reference,
-    )  # fmt: skip
+        t,
+        attitude=attitude,
+        z=z,
+        varpi=varpi,
+        omega=omega,
+        det=det,
+        cond=cond,
+        finite=finite,
+        reference=reference,
+    )
     return mon.verdict()

@@ -38,10 +38,25 @@ __all__ = ["ResultStore", "StoreError", "COLUMNS"]
 
 #: Columns of the ``flights`` table, in order.
 COLUMNS: tuple[str, ...] = (
-    "config_key", "gait_key", "alpha1", "alpha2", "alpha3", "alpha4", "stable", "cause",
-    "t_fail", "detail", "max_phi", "max_theta", "max_psi",
-    "min_varpi1", "min_varpi2", "min_varpi3", "min_varpi4", "sign_change",
-)  # fmt: skip
+    "config_key",
+    "gait_key",
+    "alpha1",
+    "alpha2",
+    "alpha3",
+    "alpha4",
+    "stable",
+    "cause",
+    "t_fail",
+    "detail",
+    "max_phi",
+    "max_theta",
+    "max_psi",
+    "min_varpi1",
+    "min_varpi2",
+    "min_varpi3",
+    "min_varpi4",
+    "sign_change",
+)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS configs (config_key TEXT PRIMARY KEY, json TEXT NOT NULL);
@@ -73,16 +88,31 @@ def _nan(x: float | None) -> float:
 
 
 def _row(key: str, o: Outcome) -> tuple:
-    return (key, gait_key(o.gait), *o.gait, int(o.stable), o.cause, _num(o.t_fail), o.detail,
-            *(_num(a) for a in o.max_abs_attitude), *(_num(v) for v in o.min_abs_varpi),
-            int(o.sign_change))  # fmt: skip
+    return (
+        key,
+        gait_key(o.gait),
+        *o.gait,
+        int(o.stable),
+        o.cause,
+        _num(o.t_fail),
+        o.detail,
+        *(_num(a) for a in o.max_abs_attitude),
+        *(_num(v) for v in o.min_abs_varpi),
+        int(o.sign_change),
+    )
 
 
 def _outcome(r: Sequence) -> Outcome:
     return Outcome(
-        (r[2], r[3], r[4], r[5]), bool(r[6]), r[7], r[8], r[9] or "",
-        tuple(_nan(v) for v in r[10:13]), tuple(_nan(v) for v in r[13:17]), bool(r[17]),
-    )  # fmt: skip
+        (r[2], r[3], r[4], r[5]),
+        bool(r[6]),
+        r[7],
+        r[8],
+        r[9] or "",
+        tuple(_nan(v) for v in r[10:13]),
+        tuple(_nan(v) for v in r[13:17]),
+        bool(r[17]),
+    )
 
 
 class ResultStore:
@@ -126,8 +156,10 @@ class ResultStore:
         """Record a configuration and return its key."""
         key = config.key()
         with self._db:
-            self._db.execute("INSERT OR IGNORE INTO configs VALUES (?, ?)",
-                             (key, json.dumps(config.to_dict(), sort_keys=True)))  # fmt: skip
+            self._db.execute(
+                "INSERT OR IGNORE INTO configs VALUES (?, ?)",
+                (key, json.dumps(config.to_dict(), sort_keys=True)),
+            )
         return key
 
     def configs(self) -> dict[str, dict]:
@@ -144,7 +176,7 @@ class ResultStore:
         found: dict[str, Outcome] = {}
         for i in range(0, len(keys), 500):
             part = keys[i : i + 500]
-            q = (f"SELECT * FROM flights WHERE config_key = ? AND gait_key IN ({','.join('?' * len(part))})")
+            q = f"SELECT * FROM flights WHERE config_key = ? AND gait_key IN ({','.join('?' * len(part))})"
             for r in self._db.execute(q, (config_key, *part)):
                 if r[7] not in TRANSIENT_CAUSES:
                     found[r[1]] = _outcome(r)

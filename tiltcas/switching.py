@@ -68,11 +68,15 @@ class PathCheck:
     def to_dict(self) -> dict:
         """JSON-ready dict."""
         return {
-            "start": list(self.start), "end": list(self.end), "attitude": list(self.attitude),
-            "crosses": self.crosses, "crossings": self.crossings, "touches": self.touches,
+            "start": list(self.start),
+            "end": list(self.end),
+            "attitude": list(self.attitude),
+            "crosses": self.crosses,
+            "crossings": self.crossings,
+            "touches": self.touches,
             "lower_bound": self.lower_bound,
             "unavoidable": self.unavoidable,
-        }  # fmt: skip
+        }
 
 
 def _condition_at(attitude: tuple[float, float], vehicle: Vehicle) -> Expansion:
@@ -82,8 +86,13 @@ def _condition_at(attitude: tuple[float, float], vehicle: Vehicle) -> Expansion:
     return condition_17(vehicle).restrict({4: phi, 5: theta})
 
 
-def switching_path(start: Sequence[float], end: Sequence[float], attitude: tuple[float, float] = (0.0, 0.0),
-                   vehicle: Vehicle = Vehicle(), tol: float = 1e-10) -> PathCheck:  # fmt: skip
+def switching_path(
+    start: Sequence[float],
+    end: Sequence[float],
+    attitude: tuple[float, float] = (0.0, 0.0),
+    vehicle: Vehicle = Vehicle(),
+    tol: float = 1e-10,
+) -> PathCheck:
     """Whether the straight switch from one gait to another crosses a singular gait.
 
     Along g(t) = start + t (end - start) every monomial of the condition has
@@ -125,8 +134,9 @@ def switching_path(start: Sequence[float], end: Sequence[float], attitude: tuple
     ends = exp.evaluate(np.vstack([g0, g1]))
     for name, g, v in (("start", g0, ends[0]), ("end", g1, ends[1])):
         if abs(float(v)) <= 1e3 * fp:
-            raise SingularGaitError(f"{name} gait {tuple(g)} is on a singular curve of Condition (19)"
-                                    f" at attitude {att}")  # fmt: skip
+            raise SingularGaitError(
+                f"{name} gait {tuple(g)} is on a singular curve of Condition (19) at attitude {att}"
+            )
     h = 0.5
     centres = np.array([0.5])
     lower = math.inf
@@ -154,10 +164,16 @@ def switching_path(start: Sequence[float], end: Sequence[float], attitude: tuple
             crossings.append({"t": float(t), "gait": at(np.array([t]))[0].tolist()})
         else:
             tm = 0.5 * (a + b)
-            touches.append({"t": tm, "gait": at(np.array([tm]))[0].tolist(),
-                            "value": float(exp.evaluate(at(np.array([tm])))[0])})  # fmt: skip
-    return PathCheck(as_gait(g0), as_gait(g1), att, crossings, touches, lower,
-                     bool(np.sign(ends[0]) != np.sign(ends[1])))  # fmt: skip
+            touches.append(
+                {
+                    "t": tm,
+                    "gait": at(np.array([tm]))[0].tolist(),
+                    "value": float(exp.evaluate(at(np.array([tm])))[0]),
+                }
+            )
+    return PathCheck(
+        as_gait(g0), as_gait(g1), att, crossings, touches, lower, bool(np.sign(ends[0]) != np.sign(ends[1]))
+    )
 
 
 def _clusters(ts: list[float], gap: float) -> list[list[float]]:
@@ -170,10 +186,13 @@ def _clusters(ts: list[float], gap: float) -> list[list[float]]:
     return out
 
 
-def switching_via(start: Sequence[float], end: Sequence[float],
-                  via: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
-                  attitude: tuple[float, float] = (0.0, 0.0),
-                  vehicle: Vehicle = Vehicle()) -> list[PathCheck]:  # fmt: skip
+def switching_via(
+    start: Sequence[float],
+    end: Sequence[float],
+    via: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+    attitude: tuple[float, float] = (0.0, 0.0),
+    vehicle: Vehicle = Vehicle(),
+) -> list[PathCheck]:
     """Two straight switches through an intermediate gait (Section 7: via (0, 0, 0, 0)).
 
     Returns

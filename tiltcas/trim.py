@@ -105,8 +105,9 @@ def _hadamard(M: np.ndarray) -> np.ndarray:
         return np.where(norms > 0, np.abs(np.linalg.det(M)) / np.where(norms > 0, norms, 1.0), 0.0)
 
 
-def hover_trim(gait: Sequence[float], attitude: Sequence[float] = (0.0, 0.0),
-               vehicle: Vehicle = Vehicle()) -> Trim:  # fmt: skip
+def hover_trim(
+    gait: Sequence[float], attitude: Sequence[float] = (0.0, 0.0), vehicle: Vehicle = Vehicle()
+) -> Trim:
     """Propeller speeds that hold zero angular and vertical acceleration.
 
     Parameters
@@ -170,10 +171,12 @@ def trim_state(gait: Sequence[float], vehicle: Vehicle = Vehicle()) -> np.ndarra
     t = hover_trim(gait, (0.0, 0.0), vehicle)
     if not t.feasible:
         raise ParameterError(
-            "start", "trim", f"a gait with a feasible hover trim: gait {t.gait} needs varpi = "
+            "start",
+            "trim",
+            f"a gait with a feasible hover trim: gait {t.gait} needs varpi = "
             f"({', '.join(f'{v:.1f}' for v in t.varpi)}) rad/s, which breaks the sign pattern "
             f"{REQUIRED_SIGNS} (margin {t.margin:.1f} rad/s)",
-        )  # fmt: skip
+        )
     return np.array(plant_state(tuple(t.varpi)))
 
 
@@ -215,9 +218,12 @@ class TrimRegion:
 
 
 def trim_region(
-    case: Case, n: int = 121, window: tuple[float, float] = (-math.pi / 2, math.pi / 2),
-    attitude: tuple[float, float] = (0.0, 0.0), vehicle: Vehicle = Vehicle(),
-) -> TrimRegion:  # fmt: skip
+    case: Case,
+    n: int = 121,
+    window: tuple[float, float] = (-math.pi / 2, math.pi / 2),
+    attitude: tuple[float, float] = (0.0, 0.0),
+    vehicle: Vehicle = Vehicle(),
+) -> TrimRegion:
     """Hover trim on an n x n grid over (alpha2, alpha4) for one case.
 
     Parameters
@@ -251,5 +257,6 @@ def trim_region(
         w[~sing] = np.linalg.solve(Ms[~sing], np.broadcast_to(b, (int(np.sum(~sing)), 4))[..., None])[..., 0]
     varpi = np.sign(w) * np.sqrt(np.abs(w))
     margin = np.min(np.array(REQUIRED_SIGNS, dtype=float) * varpi, axis=1)
-    return TrimRegion(ax, ax, margin.reshape(A2.shape), sing.reshape(A2.shape),
-                      varpi.reshape(*A2.shape, 4), case.label)  # fmt: skip
+    return TrimRegion(
+        ax, ax, margin.reshape(A2.shape), sing.reshape(A2.shape), varpi.reshape(*A2.shape, 4), case.label
+    )

@@ -23,8 +23,15 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: Command modules, in the order of ``tiltcas --help``.
 COMMANDS: tuple[str, ...] = (
-    "simulate", "reproduce", "codegen", "conditions", "trim", "explore", "atlas", "compare",
-)  # fmt: skip
+    "simulate",
+    "reproduce",
+    "codegen",
+    "conditions",
+    "trim",
+    "explore",
+    "atlas",
+    "compare",
+)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -79,8 +86,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except OSError as exc:  # e.g. an output file that cannot be written
-        print(f"tiltcas {args.command}: error: {exc.strerror or exc}"
-              + (f": {exc.filename}" if exc.filename else ""), file=sys.stderr)  # fmt: skip
+        print(
+            f"tiltcas {args.command}: error: {exc.strerror or exc}"
+            + (f": {exc.filename}" if exc.filename else ""),
+            file=sys.stderr,
+        )
         return 1
     except KeyboardInterrupt:
         print(f"tiltcas {args.command}: interrupted", file=sys.stderr)

@@ -23,19 +23,37 @@ def register(sub: argparse._SubParsersAction) -> None:
         "beyond it, record each verdict and cause, check the Section 6.2 triangle claim, and draw "
         "the atlas with the singular curves and the trim boundary.",
     )
-    p.add_argument("--resolution", type=positive_float, default=0.05, metavar="R",
-                   help="grid step, rad (default: 0.05)")
-    p.add_argument("--margin", type=float, default=0.1, metavar="M",
-                   help="how far the grid reaches beyond region (22), rad (default: 0.1)")
-    p.add_argument("--out", default="out/atlas", metavar="DIR",
-                   help="directory of the grid (CSV), summary (JSON) and figures (default: out/atlas)")
-    p.add_argument("--formats", nargs="+", default=["png", "pdf"], metavar="FMT",
-                   help="figure formats (default: png pdf)")
+    p.add_argument(
+        "--resolution", type=positive_float, default=0.05, metavar="R", help="grid step, rad (default: 0.05)"
+    )
+    p.add_argument(
+        "--margin",
+        type=float,
+        default=0.1,
+        metavar="M",
+        help="how far the grid reaches beyond region (22), rad (default: 0.1)",
+    )
+    p.add_argument(
+        "--out",
+        default="out/atlas",
+        metavar="DIR",
+        help="directory of the grid (CSV), summary (JSON) and figures (default: out/atlas)",
+    )
+    p.add_argument(
+        "--formats",
+        nargs="+",
+        default=["png", "pdf"],
+        metavar="FMT",
+        help="figure formats (default: png pdf)",
+    )
     p.add_argument("--no-figures", action="store_true", help="write the data only")
-    p.add_argument("--parquet", action="store_true",
-                   help="also export this configuration's stored flights to Parquet (needs pyarrow)")
+    p.add_argument(
+        "--parquet",
+        action="store_true",
+        help="also export this configuration's stored flights to Parquet (needs pyarrow)",
+    )
     add_sweep_options(p)
-    p.set_defaults(func=run)  # fmt: skip
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,30 +82,51 @@ def run(args: argparse.Namespace) -> int:
             part = [g for g in grid if g.case.family == fam]
             num = FAMILIES[fam].figures[3] if fam in FAMILIES else None
             name = f"fig{num}_admissible_{fam}" if num else f"atlas_{fam}"
-            title = (f"{'Fig. ' + str(num) + ': ' if num else ''}admissible (alpha2, alpha4), {fam} - "
-                     f"{runner.config.label}")  # fmt: skip
+            title = (
+                f"{'Fig. ' + str(num) + ': ' if num else ''}admissible (alpha2, alpha4), {fam} - "
+                f"{runner.config.label}"
+            )
             files += atlas_figure(part, out / name, title, formats=args.formats)
     checks = [check_triangle(g) for g in grid]
     summary = {
-        "config": runner.config.to_dict(), "config_key": runner.key, "resolution": args.resolution,
-        "margin": args.margin, "simulations": runner.describe(), "seconds": seconds,
-        "agree": sum(c.agrees for c in checks), "n_cases": len(checks),
-        "cases": [{"family": c.case.family, "alpha1": c.case.alpha1, "alpha3": c.case.alpha3,
-                   "label": c.case.label, "n_grid": len(g.points), "n_grid_stable": int(g.stable.sum()),
-                   "triangle_62": c.to_dict()} for c, g in zip(checks, grid, strict=True)],
+        "config": runner.config.to_dict(),
+        "config_key": runner.key,
+        "resolution": args.resolution,
+        "margin": args.margin,
+        "simulations": runner.describe(),
+        "seconds": seconds,
+        "agree": sum(c.agrees for c in checks),
+        "n_cases": len(checks),
+        "cases": [
+            {
+                "family": c.case.family,
+                "alpha1": c.case.alpha1,
+                "alpha3": c.case.alpha3,
+                "label": c.case.label,
+                "n_grid": len(g.points),
+                "n_grid_stable": int(g.stable.sum()),
+                "triangle_62": c.to_dict(),
+            }
+            for c, g in zip(checks, grid, strict=True)
+        ],
         "files": [str(f) for f in files],
-    }  # fmt: skip
+    }
     out.mkdir(parents=True, exist_ok=True)
     (out / "atlas.json").write_text(json.dumps(summary, indent=1))
     if args.json:
         print_json(summary)
         return 0
     for c, g in zip(checks, grid, strict=True):
-        print(f"{c.case.label:<26} grid {int(g.stable.sum())}/{len(g.points)} stable; 6.2 triangle "
-              f"{c.n_stable}/{c.n_points} (paper: {'contains' if c.expected else 'does not'}) "
-              f"{'agrees' if c.agrees else 'DIFFERS'}"
-              + (f"; {', '.join(f'{k} x{v}' for k, v in list(c.causes.items())[:3])}" if c.causes else ""))
+        print(
+            f"{c.case.label:<26} grid {int(g.stable.sum())}/{len(g.points)} stable; 6.2 triangle "
+            f"{c.n_stable}/{c.n_points} (paper: {'contains' if c.expected else 'does not'}) "
+            f"{'agrees' if c.agrees else 'DIFFERS'}"
+            + (f"; {', '.join(f'{k} x{v}' for k, v in list(c.causes.items())[:3])}" if c.causes else "")
+        )
     s = runner.describe()
-    print(f"{s['computed']} flights simulated, {s['from_store']} from the store, {seconds:.1f} s; "
-          f"files in {out}", file=sys.stderr)  # fmt: skip
+    print(
+        f"{s['computed']} flights simulated, {s['from_store']} from the store, {seconds:.1f} s; "
+        f"files in {out}",
+        file=sys.stderr,
+    )
     return 0

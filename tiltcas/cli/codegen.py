@@ -22,20 +22,35 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Functions now. Build and check it with `make -C DIR test` (no Python needed). "
         "See docs/codegen.md.",
     )
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help="folder to create (must be empty, absent, or a previous export)")
-    p.add_argument("--gait", nargs=4, type=finite_float, metavar=("A1", "A2", "A3", "A4"),
-                   help="bake these tilt angles (rad) in as constants; without it alpha "
-                   "is an input of the C function")
-    p.add_argument("--tests", type=positive_int, default=200, metavar="N",
-                   help="number of random reference vectors in the C test (default: 200)")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="folder to create (must be empty, absent, or a previous export)",
+    )
+    p.add_argument(
+        "--gait",
+        nargs=4,
+        type=finite_float,
+        metavar=("A1", "A2", "A3", "A4"),
+        help="bake these tilt angles (rad) in as constants; without it alpha is an input of the C function",
+    )
+    p.add_argument(
+        "--tests",
+        type=positive_int,
+        default=200,
+        metavar="N",
+        help="number of random reference vectors in the C test (default: 200)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the reference vectors (default: 0)")
-    p.add_argument("--force", action="store_true",
-                   help="replace a non-empty folder that is not a previous export")
-    p.add_argument("--check", action="store_true",
-                   help="run `make -C DIR test` after exporting (needs cc and make)")
+    p.add_argument(
+        "--force", action="store_true", help="replace a non-empty folder that is not a previous export"
+    )
+    p.add_argument(
+        "--check", action="store_true", help="run `make -C DIR test` after exporting (needs cc and make)"
+    )
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
-    p.set_defaults(func=run)  # fmt: skip
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,23 +64,25 @@ def run(args: argparse.Namespace) -> int:
     """
     from tiltcas.codegen import CompileError, CompilerNotFoundError, export_controller, run_make
 
-    result = export_controller(args.out, gait=args.gait, n_tests=args.tests, seed=args.seed,
-                               force=args.force)  # fmt: skip
+    result = export_controller(args.out, gait=args.gait, n_tests=args.tests, seed=args.seed, force=args.force)
     out = result.to_dict()
     status = 0
     if args.check:
         try:
             out["check"] = run_make(result.directory, "test").strip().splitlines()[-2:]
         except (CompilerNotFoundError, CompileError) as exc:
-            print(f"tiltcas codegen: exported to {result.directory}, but the check failed: {exc}",
-                  file=sys.stderr)  # fmt: skip
+            print(
+                f"tiltcas codegen: exported to {result.directory}, but the check failed: {exc}",
+                file=sys.stderr,
+            )
             status = 1
     if args.json:
         print_json(out)
     else:
         mode = "alpha is an input" if result.gait is None else f"gait {tuple(result.gait)} baked in"
-        print(f"exported the FL controller to {result.directory} "
-              f"({mode}, {result.n_tests} reference vectors)")  # fmt: skip
+        print(
+            f"exported the FL controller to {result.directory} ({mode}, {result.n_tests} reference vectors)"
+        )
         for line in out.get("check", []):
             print(line)
         print(f"build and test: make -C {shlex.quote(str(result.directory))} test")

@@ -61,16 +61,22 @@ def add_gain_options(parser: argparse.ArgumentParser) -> None:
     """``--kp K1 K2 K3`` (attitude, all axes) and ``--kpz K1 K2 K3`` (altitude)."""
     g = Gains()
     parser.add_argument(
-        "--kp", nargs=3, type=finite_float, metavar=("KP1", "KP2", "KP3"),
+        "--kp",
+        nargs=3,
+        type=finite_float,
+        metavar=("KP1", "KP2", "KP3"),
         default=[g.kp1[0], g.kp2[0], g.kp3[0]],
         help="attitude gains K_P1 K_P2 K_P3 of Eq. (14), same on every axis "
         f"(default: {g.kp1[0]:g} {g.kp2[0]:g} {g.kp3[0]:g}, Section 3.2)",
-    )  # fmt: skip
+    )
     parser.add_argument(
-        "--kpz", nargs=3, type=finite_float, metavar=("KPZ1", "KPZ2", "KPZ3"),
+        "--kpz",
+        nargs=3,
+        type=finite_float,
+        metavar=("KPZ1", "KPZ2", "KPZ3"),
         default=[g.kpz1, g.kpz2, g.kpz3],
         help=f"altitude gains of Eq. (15) (default: {g.kpz1:g} {g.kpz2:g} {g.kpz3:g})",
-    )  # fmt: skip
+    )
 
 
 def gains_from_args(args: argparse.Namespace) -> Gains:
@@ -84,9 +90,13 @@ def add_criteria_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("stability criterion (docs/stability.md)")
     for f in fields(StabilityCriteria):
         group.add_argument(
-            "--" + f.name.replace("_", "-"), type=finite_float, default=f.default,
-            dest=f"crit_{f.name}", metavar="X", help=f"(default: {f.default:g})",
-        )  # fmt: skip
+            "--" + f.name.replace("_", "-"),
+            type=finite_float,
+            default=f.default,
+            dest=f"crit_{f.name}",
+            metavar="X",
+            help=f"(default: {f.default:g})",
+        )
 
 
 def criteria_from_args(args: argparse.Namespace) -> StabilityCriteria:
@@ -97,12 +107,26 @@ def criteria_from_args(args: argparse.Namespace) -> StabilityCriteria:
 def add_simulation_options(parser: argparse.ArgumentParser) -> None:
     """``--duration``, ``--dt``, ``--integrator``."""
     c = SimulationConfig()
-    parser.add_argument("--duration", type=finite_float, default=c.duration, metavar="T",
-                        help=f"simulated time, s (default: {c.duration:g})")
-    parser.add_argument("--dt", type=finite_float, default=c.dt, metavar="DT",
-                        help=f"fixed step and output sample time, s (default: {c.dt:g})")
-    parser.add_argument("--integrator", choices=("rk4", "cvodes"), default=c.integrator,
-                        help=f"integrator (default: {c.integrator})")  # fmt: skip
+    parser.add_argument(
+        "--duration",
+        type=finite_float,
+        default=c.duration,
+        metavar="T",
+        help=f"simulated time, s (default: {c.duration:g})",
+    )
+    parser.add_argument(
+        "--dt",
+        type=finite_float,
+        default=c.dt,
+        metavar="DT",
+        help=f"fixed step and output sample time, s (default: {c.dt:g})",
+    )
+    parser.add_argument(
+        "--integrator",
+        choices=("rk4", "cvodes"),
+        default=c.integrator,
+        help=f"integrator (default: {c.integrator})",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> SimulationConfig:

@@ -22,22 +22,50 @@ def register(sub: argparse._SubParsersAction) -> None:
         "attitude; every flight with RK4 and CVODES, judged by the one stability criterion. "
         "Controllers: " + "; ".join(f"{k}: {v}" for k, v in CONTROLLERS.items()),
     )
-    p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), default=list(DEFAULT_CONTROLLERS),
-                   metavar="NAME", help="controllers to fly (default: " + " ".join(DEFAULT_CONTROLLERS) + ")")
-    p.add_argument("--starts", nargs="+", choices=STARTS, default=list(STARTS),
-                   help="initial conditions (default: both)")
-    p.add_argument("--integrators", nargs="+", choices=("rk4", "cvodes"), default=["rk4", "cvodes"],
-                   help="integrators (default: both)")
-    p.add_argument("--duration", type=positive_float, default=AUTHORS_DURATION, metavar="T",
-                   help=f"flight time, s (default: {AUTHORS_DURATION:g}, the authors')")
-    p.add_argument("--horizon", type=int, default=n.horizon, metavar="N",
-                   help=f"NMPC shooting intervals (default: {n.horizon})")
-    p.add_argument("--sample-time", type=positive_float, default=n.sample_time, metavar="TS",
-                   help=f"NMPC sample time, s (default: {n.sample_time:g})")
-    p.add_argument("--compiled", action="store_true",
-                   help="compile the NMPC derivatives to C (needs a compiler; cached)")
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        choices=list(CONTROLLERS),
+        default=list(DEFAULT_CONTROLLERS),
+        metavar="NAME",
+        help="controllers to fly (default: " + " ".join(DEFAULT_CONTROLLERS) + ")",
+    )
+    p.add_argument(
+        "--starts", nargs="+", choices=STARTS, default=list(STARTS), help="initial conditions (default: both)"
+    )
+    p.add_argument(
+        "--integrators",
+        nargs="+",
+        choices=("rk4", "cvodes"),
+        default=["rk4", "cvodes"],
+        help="integrators (default: both)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        default=AUTHORS_DURATION,
+        metavar="T",
+        help=f"flight time, s (default: {AUTHORS_DURATION:g}, the authors')",
+    )
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=n.horizon,
+        metavar="N",
+        help=f"NMPC shooting intervals (default: {n.horizon})",
+    )
+    p.add_argument(
+        "--sample-time",
+        type=positive_float,
+        default=n.sample_time,
+        metavar="TS",
+        help=f"NMPC sample time, s (default: {n.sample_time:g})",
+    )
+    p.add_argument(
+        "--compiled", action="store_true", help="compile the NMPC derivatives to C (needs a compiler; cached)"
+    )
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    p.set_defaults(func=run)  # fmt: skip
+    p.set_defaults(func=run)
 
 
 def _row(m) -> dict:
@@ -85,10 +113,15 @@ def run(args: argparse.Namespace) -> int:
         return 0
     for m in (r.metrics for r in runs):
         st = m.settling_time["all"]
-        extra = "" if not m.solve_ms or "median" not in m.solve_ms else \
-            f", solve {m.solve_ms['median']:.2f} ms median / {m.solve_ms['max']:.2f} max"
-        print(f"{m.start:9s} {m.controller:24s} {m.integrator:6s} {m.verdict:8s}"
-              f"{'' if m.cause is None else ' (' + m.cause + ')'}: settling "
-              f"{'-' if st is None else f'{st:.3g} s'}, max|alpha| {m.max_abs_alpha:.3g} rad, "
-              f"max|alpha-dot| {m.max_abs_alpha_dot:.3g} rad/s, travel {m.tilt_travel:.3g} rad{extra}")
+        extra = (
+            ""
+            if not m.solve_ms or "median" not in m.solve_ms
+            else f", solve {m.solve_ms['median']:.2f} ms median / {m.solve_ms['max']:.2f} max"
+        )
+        print(
+            f"{m.start:9s} {m.controller:24s} {m.integrator:6s} {m.verdict:8s}"
+            f"{'' if m.cause is None else ' (' + m.cause + ')'}: settling "
+            f"{'-' if st is None else f'{st:.3g} s'}, max|alpha| {m.max_abs_alpha:.3g} rad, "
+            f"max|alpha-dot| {m.max_abs_alpha_dot:.3g} rad/s, travel {m.tilt_travel:.3g} rad{extra}"
+        )
     return 0

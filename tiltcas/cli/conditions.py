@@ -19,14 +19,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(coefficient of c1*c2*c3*s4*stheta = 1) or Eq. (19) (c1*c2*c3*c4 = 4), and list "
         "every printed term that differs.",
     )
-    p.add_argument("--hover", action="store_true",
-                   help="Condition (19): phi = theta = 0 (Eqs. (20), (21))")
-    p.add_argument("--printed", metavar="FILE",
-                   help="transcription to compare with (default: tiltcas/data/printed_conditions.json)")
-    p.add_argument("--no-meanings", action="store_true",
-                   help="skip the symbolic meaning of the coefficients (faster)")
+    p.add_argument("--hover", action="store_true", help="Condition (19): phi = theta = 0 (Eqs. (20), (21))")
+    p.add_argument(
+        "--printed",
+        metavar="FILE",
+        help="transcription to compare with (default: tiltcas/data/printed_conditions.json)",
+    )
+    p.add_argument(
+        "--no-meanings", action="store_true", help="skip the symbolic meaning of the coefficients (faster)"
+    )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(func=run)  # fmt: skip
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,9 +45,12 @@ def run(args: argparse.Namespace) -> int:
         return 0
     d = rep.to_dict()
     norm = d["normalisation"]
-    print(f"Condition ({rep.equation}) derived from det of Eq. (18), {len(d['terms'])} terms, "
-          f"normalised by {norm['divided_by']:.6e}"
-          + (f" = {norm['divided_by_symbolic']}" if norm["divided_by_symbolic"] else "") + ":")
+    print(
+        f"Condition ({rep.equation}) derived from det of Eq. (18), {len(d['terms'])} terms, "
+        f"normalised by {norm['divided_by']:.6e}"
+        + (f" = {norm['divided_by_symbolic']}" if norm["divided_by_symbolic"] else "")
+        + ":"
+    )
     for t in d["terms"]:
         meaning = d["meanings"].get(t["monomial"], "")
         print(f"  {t['coefficient']:+.4f} * {t['monomial']}" + (f"    [{meaning}]" if meaning else ""))

@@ -34,40 +34,83 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
     from tiltcas.simulate import START_KINDS
 
     g = p.add_argument_group("cases (Section 5.1; default: all 20)")
-    g.add_argument("--family", nargs="+", choices=list(FAMILIES), metavar="NAME",
-                   help="families: " + ", ".join(FAMILIES))
-    g.add_argument("--case", nargs=2, type=finite_float, action="append", metavar=("A1", "A3"),
-                   help="one (alpha1, alpha3) case, rad (repeatable)")
+    g.add_argument(
+        "--family", nargs="+", choices=list(FAMILIES), metavar="NAME", help="families: " + ", ".join(FAMILIES)
+    )
+    g.add_argument(
+        "--case",
+        nargs=2,
+        type=finite_float,
+        action="append",
+        metavar=("A1", "A3"),
+        help="one (alpha1, alpha3) case, rad (repeatable)",
+    )
     c = p.add_argument_group("configuration (recorded with the results)")
-    c.add_argument("--start", choices=START_KINDS, default="paper",
-                   help="initial condition: paper (Section 5.3, |varpi| = 300 rad/s) or trim "
-                        "(default: paper)")
+    c.add_argument(
+        "--start",
+        choices=START_KINDS,
+        default="paper",
+        help="initial condition: paper (Section 5.3, |varpi| = 300 rad/s) or trim (default: paper)",
+    )
     add_simulation_options(c)
     add_gain_options(c)
     add_criteria_options(p)
     from tiltcas.executors import EXECUTORS
 
     e = p.add_argument_group("execution and results store (docs/sweeps.md)")
-    e.add_argument("--executor", choices=EXECUTORS, default="processes",
-                   help="serial, processes (local pool) or dask (default: processes)")
-    e.add_argument("--workers", type=positive_int, metavar="N",
-                   help="processes or local Dask workers (default: all cores)")
-    e.add_argument("--dask-address", metavar="ADDR",
-                   help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)")
-    e.add_argument("--threads", type=positive_int, default=1, metavar="N",
-                   help="CasADi map threads of the serial executor (default: 1)")
-    e.add_argument("--backend", choices=("auto", "sx", "compiled"), default="auto",
-                   help="simulator: auto (compiled C if a compiler is found), sx or compiled "
-                        "(default: auto)")
-    e.add_argument("--batch", type=positive_int, default=8, metavar="N",
-                   help="gaits per Simulator.run_batch call (default: 8; no effect on results)")
-    e.add_argument("--chunk", type=positive_int, default=16, metavar="N",
-                   help="largest number of gaits per task (default: 16)")
-    e.add_argument("--store", default=DEFAULT_STORE, metavar="PATH",
-                   help=f"SQLite results store; finished flights are reused (default: {DEFAULT_STORE})")
+    e.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default="processes",
+        help="serial, processes (local pool) or dask (default: processes)",
+    )
+    e.add_argument(
+        "--workers",
+        type=positive_int,
+        metavar="N",
+        help="processes or local Dask workers (default: all cores)",
+    )
+    e.add_argument(
+        "--dask-address",
+        metavar="ADDR",
+        help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)",
+    )
+    e.add_argument(
+        "--threads",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="CasADi map threads of the serial executor (default: 1)",
+    )
+    e.add_argument(
+        "--backend",
+        choices=("auto", "sx", "compiled"),
+        default="auto",
+        help="simulator: auto (compiled C if a compiler is found), sx or compiled (default: auto)",
+    )
+    e.add_argument(
+        "--batch",
+        type=positive_int,
+        default=8,
+        metavar="N",
+        help="gaits per Simulator.run_batch call (default: 8; no effect on results)",
+    )
+    e.add_argument(
+        "--chunk",
+        type=positive_int,
+        default=16,
+        metavar="N",
+        help="largest number of gaits per task (default: 16)",
+    )
+    e.add_argument(
+        "--store",
+        default=DEFAULT_STORE,
+        metavar="PATH",
+        help=f"SQLite results store; finished flights are reused (default: {DEFAULT_STORE})",
+    )
     e.add_argument("--no-store", action="store_true", help="keep results in memory only")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
 def cases_from_args(args: argparse.Namespace):
@@ -87,9 +130,14 @@ def sweep_config_from_args(args: argparse.Namespace):
     """The :class:`tiltcas.gait.SweepConfig` of the options."""
     from tiltcas.gait import SweepConfig
 
-    return SweepConfig(start=args.start, gains=gains_from_args(args), simulation=config_from_args(args),
-                       criteria=criteria_from_args(args), backend=args.backend,
-                       batch=args.batch)  # fmt: skip
+    return SweepConfig(
+        start=args.start,
+        gains=gains_from_args(args),
+        simulation=config_from_args(args),
+        criteria=criteria_from_args(args),
+        backend=args.backend,
+        batch=args.batch,
+    )
 
 
 def open_sweep(args: argparse.Namespace, desc: str):
@@ -125,16 +173,35 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="From |alpha2| = 0 outwards along Eqs. (23)-(25), the largest |alpha2| up to "
         "which every gait is stable (Eq. (26)), and why the next gait fails.",
     )
-    p.add_argument("--direction", nargs="+", choices=("23", "24", "25"), metavar="EQ",
-                   help="directions by equation number (default: 23 24 25)")
-    p.add_argument("--resolution", type=positive_float, default=0.01, metavar="R",
-                   help="step of |alpha2|, rad (default: 0.01)")
-    p.add_argument("--method", choices=("bisect", "scan"), default="bisect",
-                   help="bisect: coarse pass + bisection; scan: every step (default: bisect)")
-    p.add_argument("--coarse", type=positive_int, default=5, metavar="N",
-                   help="stride of the coarse pass, in resolution steps (default: 5)")
+    p.add_argument(
+        "--direction",
+        nargs="+",
+        choices=("23", "24", "25"),
+        metavar="EQ",
+        help="directions by equation number (default: 23 24 25)",
+    )
+    p.add_argument(
+        "--resolution",
+        type=positive_float,
+        default=0.01,
+        metavar="R",
+        help="step of |alpha2|, rad (default: 0.01)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("bisect", "scan"),
+        default="bisect",
+        help="bisect: coarse pass + bisection; scan: every step (default: bisect)",
+    )
+    p.add_argument(
+        "--coarse",
+        type=positive_int,
+        default=5,
+        metavar="N",
+        help="stride of the coarse pass, in resolution steps (default: 5)",
+    )
     add_sweep_options(p)
-    p.set_defaults(func=run)  # fmt: skip
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -157,29 +224,51 @@ def run(args: argparse.Namespace) -> int:
     per_case = []
     for i, case in enumerate(cases):
         rows = results[i * len(dirs) : (i + 1) * len(dirs)]
-        per_case.append({
-            "family": case.family, "alpha1": case.alpha1, "alpha3": case.alpha3, "label": case.label,
-            "covers_triangle_62": covers(rows) if len(dirs) == 3 else None,
-            "paper_expects_triangle": expects(case),
-            "directions": [r.to_dict() for r in rows],
-        })  # fmt: skip
+        per_case.append(
+            {
+                "family": case.family,
+                "alpha1": case.alpha1,
+                "alpha3": case.alpha3,
+                "label": case.label,
+                "covers_triangle_62": covers(rows) if len(dirs) == 3 else None,
+                "paper_expects_triangle": expects(case),
+                "directions": [r.to_dict() for r in rows],
+            }
+        )
     if args.json:
-        print_json({
-            "config": runner.config.to_dict(), "config_key": runner.key, "resolution": args.resolution,
-            "method": args.method, "coarse": args.coarse, "simulations": runner.describe(),
-            "seconds": seconds, "cases": per_case,
-        })  # fmt: skip
+        print_json(
+            {
+                "config": runner.config.to_dict(),
+                "config_key": runner.key,
+                "resolution": args.resolution,
+                "method": args.method,
+                "coarse": args.coarse,
+                "simulations": runner.describe(),
+                "seconds": seconds,
+                "cases": per_case,
+            }
+        )
         return 0
-    print(f"configuration {runner.key}: {runner.config.label}; resolution {args.resolution:g} rad, "
-          f"{args.method}")  # fmt: skip
+    print(
+        f"configuration {runner.key}: {runner.config.label}; resolution {args.resolution:g} rad, "
+        f"{args.method}"
+    )
     for c in per_case:
         for d in c["directions"]:
             a = "none (alpha2 = 0 unstable)" if d["alpha2M"] is None else f"{d['alpha2M']:+.3f}"
-            why = "whole direction stable" if d["reached_end"] else (
-                f"first unstable alpha2 = {d['first_unstable_alpha2']:+.3f}: {d['cause']}"
-                + ("" if d["t_fail"] is None else f" at t = {d['t_fail']:.2f} s") + f" ({d['detail']})")
+            why = (
+                "whole direction stable"
+                if d["reached_end"]
+                else (
+                    f"first unstable alpha2 = {d['first_unstable_alpha2']:+.3f}: {d['cause']}"
+                    + ("" if d["t_fail"] is None else f" at t = {d['t_fail']:.2f} s")
+                    + f" ({d['detail']})"
+                )
+            )
             print(f"{c['label']:<24} {d['equation']}: alpha2M = {a:<8} {why}")
     s = runner.describe()
-    print(f"{s['computed']} flights simulated, {s['from_store']} from the store, {seconds:.1f} s",
-          file=sys.stderr)  # fmt: skip
+    print(
+        f"{s['computed']} flights simulated, {s['from_store']} from the store, {seconds:.1f} s",
+        file=sys.stderr,
+    )
     return 0

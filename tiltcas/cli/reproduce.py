@@ -19,12 +19,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         "reproduce",
         help="reproduce the paper's figures and claims and write report.md/report.html",
     )
-    p.add_argument("--out", default="out/reproduce", metavar="DIR",
-                   help="output directory (default: out/reproduce)")
+    p.add_argument(
+        "--out", default="out/reproduce", metavar="DIR", help="output directory (default: out/reproduce)"
+    )
     p.add_argument("--quick", action="store_true", help="reduced resolution (CI)")
-    p.add_argument("--only", nargs="+", choices=STAGES, metavar="STAGE",
-                   help="run only these stages: " + ", ".join(STAGES))
-    p.set_defaults(func=run)  # fmt: skip
+    p.add_argument(
+        "--only",
+        nargs="+",
+        choices=STAGES,
+        metavar="STAGE",
+        help="run only these stages: " + ", ".join(STAGES),
+    )
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -38,25 +38,48 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Closed-loop flight from the initial condition of Section 5.3 "
         "(or another start) to the zero attitude-altitude reference.",
     )
-    p.add_argument("--gait", nargs=4, type=finite_float, required=True,
-                   metavar=("A1", "A2", "A3", "A4"), help="tilt angles alpha1..alpha4, rad")
+    p.add_argument(
+        "--gait",
+        nargs=4,
+        type=finite_float,
+        required=True,
+        metavar=("A1", "A2", "A3", "A4"),
+        help="tilt angles alpha1..alpha4, rad",
+    )
     from tiltcas.simulate import START_KINDS
 
-    p.add_argument("--start", choices=START_KINDS, default="paper",
-                   help="initial condition (default: paper, Section 5.3)")
-    p.add_argument("--reference", nargs=4, type=finite_float, default=[0.0, 0.0, 0.0, 0.0],
-                   metavar=("PHI", "THETA", "PSI", "Z"),
-                   help="constant reference y_r, rad and m (default: 0 0 0 0, Section 5.3)")
+    p.add_argument(
+        "--start",
+        choices=START_KINDS,
+        default="paper",
+        help="initial condition (default: paper, Section 5.3)",
+    )
+    p.add_argument(
+        "--reference",
+        nargs=4,
+        type=finite_float,
+        default=[0.0, 0.0, 0.0, 0.0],
+        metavar=("PHI", "THETA", "PSI", "Z"),
+        help="constant reference y_r, rad and m (default: 0 0 0 0, Section 5.3)",
+    )
     add_simulation_options(p)
     add_gain_options(p)
     add_criteria_options(p)
-    p.add_argument("--backend", choices=("sx", "compiled"), default="sx",
-                   help="RK4 in CasADi's SX virtual machine or in generated, compiled C "
-                   "(needs a C compiler; cached, see docs/codegen.md) (default: sx)")
-    p.add_argument("--plot", metavar="FILE", type=plot_file,
-                   help="write the attitude/altitude/speed histories (.png, .pdf or .svg)")
+    p.add_argument(
+        "--backend",
+        choices=("sx", "compiled"),
+        default="sx",
+        help="RK4 in CasADi's SX virtual machine or in generated, compiled C "
+        "(needs a C compiler; cached, see docs/codegen.md) (default: sx)",
+    )
+    p.add_argument(
+        "--plot",
+        metavar="FILE",
+        type=plot_file,
+        help="write the attitude/altitude/speed histories (.png, .pdf or .svg)",
+    )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(func=run)  # fmt: skip
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,8 +103,10 @@ def run(args: argparse.Namespace) -> int:
         print_json(out)
     else:
         d = result.to_dict()
-        print(f"gait {tuple(gait)}: {d['verdict']}"
-              + (f" ({d['cause']} at t = {d['t_fail']:.3f} s: {d['detail']})" if d["cause"] else ""))
+        print(
+            f"gait {tuple(gait)}: {d['verdict']}"
+            + (f" ({d['cause']} at t = {d['t_fail']:.3f} s: {d['detail']})" if d["cause"] else "")
+        )
         f = d["final"]
         print(f"final phi={f['phi']:.4g} theta={f['theta']:.4g} psi={f['psi']:.4g} rad, Z={f['Z']:.4g} m")
         print("min |varpi|: " + " ".join(f"{v:.1f}" for v in d["min_abs_varpi"]) + " rad/s")

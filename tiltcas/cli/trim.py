@@ -18,12 +18,24 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Solve tau(alpha) w = 0, [0 0 1] W_R F(alpha) w = m g for w = varpi |varpi| "
         f"and check the signs against the required pattern {REQUIRED_SIGNS} (Eq. (1)).",
     )
-    p.add_argument("--gait", nargs=4, type=finite_float, required=True,
-                   metavar=("A1", "A2", "A3", "A4"), help="tilt angles alpha1..alpha4, rad")
-    p.add_argument("--attitude", nargs=2, type=finite_float, default=[0.0, 0.0],
-                   metavar=("PHI", "THETA"), help="roll and pitch in (-pi/2, pi/2), rad (default: 0 0)")
+    p.add_argument(
+        "--gait",
+        nargs=4,
+        type=finite_float,
+        required=True,
+        metavar=("A1", "A2", "A3", "A4"),
+        help="tilt angles alpha1..alpha4, rad",
+    )
+    p.add_argument(
+        "--attitude",
+        nargs=2,
+        type=finite_float,
+        default=[0.0, 0.0],
+        metavar=("PHI", "THETA"),
+        help="roll and pitch in (-pi/2, pi/2), rad (default: 0 0)",
+    )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(func=run)  # fmt: skip
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

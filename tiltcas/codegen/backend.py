@@ -27,8 +27,9 @@ __all__ = ["NumpyCaller", "compiled_step", "compiled_chunk", "SIMULATOR_FLAGS"]
 SIMULATOR_FLAGS: tuple[str, ...] = (*DEFAULT_FLAGS, "-fno-semantic-interposition")
 
 
-def _build(functions: list[ca.Function], name: str, options: CompilerOptions | None,
-           build_dir: Path | str | None) -> Artifact:  # fmt: skip
+def _build(
+    functions: list[ca.Function], name: str, options: CompilerOptions | None, build_dir: Path | str | None
+) -> Artifact:
     """``build`` with the given options, or with :data:`SIMULATOR_FLAGS` (then the defaults)."""
     if options is not None:
         return build(functions, name, options, build_dir)
@@ -74,8 +75,11 @@ class NumpyCaller:
             return np.full((n1, n2), float(a.ravel()[0]), order="F")
         if a.size == n1:
             return np.asfortranarray(np.repeat(a.reshape(n1, 1), n2, axis=1))
-        raise ParameterError(f"{self.function.name()}.{self.function.name_in(i)}", a.shape,
-                             f"{n1} x {n2} entries (or {n1} x 1, or a scalar)")  # fmt: skip
+        raise ParameterError(
+            f"{self.function.name()}.{self.function.name_in(i)}",
+            a.shape,
+            f"{n1} x {n2} entries (or {n1} x 1, or a scalar)",
+        )
 
     def __call__(self, *args: object) -> tuple[np.ndarray, ...]:
         """Evaluate; returns one array per output."""

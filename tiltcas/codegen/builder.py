@@ -170,8 +170,12 @@ def formulation_key(functions: Sequence[ca.Function], options: CompilerOptions) 
         64 hex digits.
     """
     h = hashlib.sha256()
-    header = {"revision": CODEGEN_REVISION, "casadi": ca.__version__, "flags": list(options.flags),
-              "libs": list(options.libs)}  # fmt: skip
+    header = {
+        "revision": CODEGEN_REVISION,
+        "casadi": ca.__version__,
+        "flags": list(options.flags),
+        "libs": list(options.libs),
+    }
     h.update(json.dumps(header, sort_keys=True).encode())
     for fn in functions:
         h.update(fn.name().encode() + b"\0" + fn.serialize().encode() + b"\0")
@@ -191,8 +195,9 @@ def _cached_without_compiler(root: Path, name: str, key: str) -> tuple[Path, str
     return max(found)[1:] if found else None
 
 
-def formulation_digest(functions: Sequence[ca.Function], options: CompilerOptions,
-                       key: str | None = None) -> str:  # fmt: skip
+def formulation_digest(
+    functions: Sequence[ca.Function], options: CompilerOptions, key: str | None = None
+) -> str:
     """SHA-256 of everything the compiled library depends on.
 
     The :func:`formulation_key` (serialized Functions: expression graphs, names,
@@ -217,8 +222,11 @@ def formulation_digest(functions: Sequence[ca.Function], options: CompilerOption
     CompilerNotFoundError
     """
     cc = find_compiler(options.cc)
-    header = {"formulation": key or formulation_key(functions, options), "cc": cc,
-              "cc_version": _compiler_identity(cc)}  # fmt: skip
+    header = {
+        "formulation": key or formulation_key(functions, options),
+        "cc": cc,
+        "cc_version": _compiler_identity(cc),
+    }
     return hashlib.sha256(json.dumps(header, sort_keys=True).encode()).hexdigest()
 
 
@@ -377,16 +385,30 @@ def build(
         root.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=root))
     except OSError as exc:
-        raise CodegenError(f"cannot write the build directory {root}: {exc.strerror}; "
-                           f"set ${BUILD_DIR_ENV} to a writable directory") from None  # fmt: skip
+        raise CodegenError(
+            f"cannot write the build directory {root}: {exc.strerror}; "
+            f"set ${BUILD_DIR_ENV} to a writable directory"
+        ) from None
     try:
         _generate(functions, name, tmp, digest)
         cc = find_compiler(options.cc)
-        command = [cc, *options.flags, "-o", str(tmp / f"lib{name}.so"), str(tmp / f"{name}.c"),
-                   *options.libs]  # fmt: skip
+        command = [
+            cc,
+            *options.flags,
+            "-o",
+            str(tmp / f"lib{name}.so"),
+            str(tmp / f"{name}.c"),
+            *options.libs,
+        ]
         _run(command)
-        info = {"digest": digest, "formulation_key": key, "functions": list(names), "command": command,
-                "casadi": ca.__version__, "cc_version": _compiler_identity(cc)}  # fmt: skip
+        info = {
+            "digest": digest,
+            "formulation_key": key,
+            "functions": list(names),
+            "command": command,
+            "casadi": ca.__version__,
+            "cc_version": _compiler_identity(cc),
+        }
         (tmp / "manifest.json").write_text(json.dumps(info, indent=2) + "\n")
         try:
             os.rename(tmp, final)
@@ -396,4 +418,3 @@ def build(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return Artifact(name, final, digest, names, cached=False)
-

@@ -108,9 +108,13 @@ class ExportResult:
 
     def to_dict(self) -> dict:
         """JSON-ready summary."""
-        return {"directory": str(self.directory), "files": list(self.files),
-                "gait": None if self.gait is None else list(self.gait),
-                "n_tests": self.n_tests, "digest": self.digest}  # fmt: skip
+        return {
+            "directory": str(self.directory),
+            "files": list(self.files),
+            "gait": None if self.gait is None else list(self.gait),
+            "n_tests": self.n_tests,
+            "digest": self.digest,
+        }
 
 
 def _reference_vectors(fn: ca.Function, vehicle: Vehicle, gait, n: int, seed: int) -> dict:
@@ -252,9 +256,13 @@ def run_make(directory: Path | str, target: str = "test", timeout: float = 600.0
     except subprocess.TimeoutExpired:
         raise CompileError(command, -1, f"timed out after {timeout:g} s") from None
     if run.returncode != 0:
-        raise CompileError(command, run.returncode, (run.stderr + "\n" + run.stdout).strip(),
-                           f"the exported folder needs a C99 compiler ($CC, default cc) and make; "
-                           f"if one is missing, {INSTALL_HINT}")  # fmt: skip
+        raise CompileError(
+            command,
+            run.returncode,
+            (run.stderr + "\n" + run.stdout).strip(),
+            f"the exported folder needs a C99 compiler ($CC, default cc) and make; "
+            f"if one is missing, {INSTALL_HINT}",
+        )
     return run.stdout
 
 
@@ -269,10 +277,14 @@ def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[s
     describe = {
         "x": "controller-model state: " + ", ".join(f"{n} [{u}]" for n, u in CONTROLLER_STATES),
         "ref": "reference and its derivatives [y_r, y_r', y_r'', y_r'''], each (phi, theta, "
-        "psi, Z): " + "; ".join(
-            ", ".join(f"{o}{prime * k} [{u}{deriv[k]}]" for o, u in zip(
-                ("phi_r", "theta_r", "psi_r", "Z_r"), _REF_UNITS, strict=True))
-            for k in range(4)),
+        "psi, Z): "
+        + "; ".join(
+            ", ".join(
+                f"{o}{prime * k} [{u}{deriv[k]}]"
+                for o, u in zip(("phi_r", "theta_r", "psi_r", "Z_r"), _REF_UNITS, strict=True)
+            )
+            for k in range(4)
+        ),
         "alpha": "tilt angles alpha1..alpha4 [rad] (the gait, Eqs. (3), (5))",
         "gains": "kp1 (phi, theta, psi) [1/s], kp2 (3) [1/s^2], kp3 (3) [1/s^3], "
         "kpz1 [1/s], kpz2 [1/s^2], kpz3 [1/s^3] (Eqs. (14), (15))",
@@ -281,7 +293,7 @@ def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[s
         "rad/s^3 or m/s^3 per rad/s^2); 0 means singular",
         "cond_delta": "1-norm condition number norm1(Delta) norm1(inv(Delta)) [-]; inf or huge "
         "means the command is not to be trusted",
-    }  # fmt: skip
+    }
     ins = [(fn.name_in(i), fn.nnz_in(i), describe[fn.name_in(i)]) for i in range(fn.n_in())]
     outs = [(fn.name_out(i), fn.nnz_out(i), describe[fn.name_out(i)]) for i in range(fn.n_out())]
     return ins, outs
@@ -299,15 +311,21 @@ def _c_array(values: np.ndarray) -> str:
     return ",\n".join("  {" + ", ".join(repr(float(v)) for v in row) + "}" for row in rows)
 
 
-def _write_export(directory: Path, fn: ca.Function, vehicle: Vehicle, gait, vectors: dict,
-                  digest: str, seed: int) -> list[str]:  # fmt: skip
+def _write_export(
+    directory: Path, fn: ca.Function, vehicle: Vehicle, gait, vectors: dict, digest: str, seed: int
+) -> list[str]:
     """Write everything but the CasADi sources into ``directory``; return the file names."""
     from tiltcas import __version__ as tiltcas_version
+
     ins, outs = _io_table(fn)
     has_alpha = "alpha" in fn.name_in()
     params = _c_params(fn)
-    sizes = {"sz_arg": max(1, fn.sz_arg()), "sz_res": max(1, fn.sz_res()),
-             "sz_iw": max(1, fn.sz_iw()), "sz_w": max(1, fn.sz_w())}  # fmt: skip
+    sizes = {
+        "sz_arg": max(1, fn.sz_arg()),
+        "sz_res": max(1, fn.sz_res()),
+        "sz_iw": max(1, fn.sz_iw()),
+        "sz_w": max(1, fn.sz_w()),
+    }
     assign = [f"  arg[{i}] = {n};" for i, (n, _, _) in enumerate(ins)]
     assign += [f"  res[{i}] = {n};" for i, (n, _, _) in enumerate(outs)]
     ref_args = ["REF_X[i]", "REF_REF[i]"] + (["REF_ALPHA[i]"] if has_alpha else []) + ["REF_GAINS[i]"]
@@ -315,31 +333,44 @@ def _write_export(directory: Path, fn: ca.Function, vehicle: Vehicle, gait, vect
     gait_c = "none" if gait is None else " ".join(f"{a:g}" for a in gait)
     files: dict[str, str] = {}
     files["tiltcas_controller.h"] = WRAPPER_H.format(
-        version=tiltcas_version, fixed=int(not has_alpha), gait=gait_c, params=params,
-        stack=8 * (sizes["sz_w"] + sizes["sz_iw"] + sizes["sz_arg"] + sizes["sz_res"]), **sizes,
-    )  # fmt: skip
+        version=tiltcas_version,
+        fixed=int(not has_alpha),
+        gait=gait_c,
+        params=params,
+        stack=8 * (sizes["sz_w"] + sizes["sz_iw"] + sizes["sz_arg"] + sizes["sz_res"]),
+        **sizes,
+    )
     files["tiltcas_controller.c"] = WRAPPER_C.format(params=params, assign="\n".join(assign))
     example_alpha = "  const double alpha[4] = {-0.1, 0.1, -0.2, 0.1}; /* Gait 1 */\n" if has_alpha else ""
     files["main.c"] = MAIN_C.format(
-        alpha=example_alpha, gains="1, 1, 1, 1, 1, 1, 1, 1, 1, 10, 5, 10",
-        call=", ".join(["x", "ref"] + (["alpha"] if has_alpha else []) + ["gains", "u", "&det_delta",
-                                                                         "&cond_delta"]),
-    )  # fmt: skip
+        alpha=example_alpha,
+        gains="1, 1, 1, 1, 1, 1, 1, 1, 1, 10, 5, 10",
+        call=", ".join(
+            ["x", "ref"] + (["alpha"] if has_alpha else []) + ["gains", "u", "&det_delta", "&cond_delta"]
+        ),
+    )
     files["test_controller.c"] = TEST_C.format(call=call)
     files["bench_controller.c"] = BENCH_C.format(call=call)
     n = len(vectors["det_delta"])
     data = [
         "/* Reference vectors: inputs and outputs of the CasADi SX Function fl_control at",
         f" * export time (seed {seed}). Generated by tiltcas; do not edit. */",
-        f"#define TILTCAS_N_TESTS {n}", f"#define TILTCAS_TOLERANCE {EXPORT_TOLERANCE!r}",
-    ]  # fmt: skip
-    arrays = [("REF_X", "x", 16), ("REF_REF", "ref", 16), ("REF_ALPHA", "alpha", 4),
-              ("REF_GAINS", "gains", 12), ("REF_U", "u", 4)]  # fmt: skip
+        f"#define TILTCAS_N_TESTS {n}",
+        f"#define TILTCAS_TOLERANCE {EXPORT_TOLERANCE!r}",
+    ]
+    arrays = [
+        ("REF_X", "x", 16),
+        ("REF_REF", "ref", 16),
+        ("REF_ALPHA", "alpha", 4),
+        ("REF_GAINS", "gains", 12),
+        ("REF_U", "u", 4),
+    ]
     for cname, key, width in arrays:
         if key == "alpha" and not has_alpha:
             continue
-        data.append(f"static const double {cname}[TILTCAS_N_TESTS][{width}] = {{\n"
-                    f"{_c_array(vectors[key])}\n}};")  # fmt: skip
+        data.append(
+            f"static const double {cname}[TILTCAS_N_TESTS][{width}] = {{\n{_c_array(vectors[key])}\n}};"
+        )
     for cname, key in (("REF_DET", "det_delta"), ("REF_COND", "cond_delta")):
         body = ",\n".join("  " + repr(float(v)) for v in vectors[key])
         data.append(f"static const double {cname}[TILTCAS_N_TESTS] = {{\n{body}\n}};")
@@ -350,24 +381,44 @@ def _write_export(directory: Path, fn: ca.Function, vehicle: Vehicle, gait, vect
         return "\n".join(f"| `{nm}` | {k} | {d} |" for nm, k, d in items)
 
     gait_text = (
-        "alpha is an input (`alpha[4]`, rad)." if gait is None else
-        f"alpha = ({', '.join(f'{a:g}' for a in gait)}) rad is baked in as constants "
+        "alpha is an input (`alpha[4]`, rad)."
+        if gait is None
+        else f"alpha = ({', '.join(f'{a:g}' for a in gait)}) rad is baked in as constants "
         "(F(alpha), tau(alpha) of Eqs. (3), (5) folded); there is no alpha input."
-    )  # fmt: skip
+    )
     files["README.md"] = README.format(
-        version=tiltcas_version, casadi=ca.__version__, digest=digest, gait_text=gait_text,
-        m=vehicle.m, L=vehicle.L, g=vehicle.g, inertia=", ".join(f"{v:g}" for v in vehicle.inertia),
-        Kf=vehicle.Kf, Km=vehicle.Km, n_tests=n, tol=EXPORT_TOLERANCE, params=params,
-        sz_w=sizes["sz_w"], name=CONTROLLER_NAME, inputs=rows(ins), outputs=rows(outs),
-        seed=seed, manifest=EXPORT_MANIFEST,
-    )  # fmt: skip
+        version=tiltcas_version,
+        casadi=ca.__version__,
+        digest=digest,
+        gait_text=gait_text,
+        m=vehicle.m,
+        L=vehicle.L,
+        g=vehicle.g,
+        inertia=", ".join(f"{v:g}" for v in vehicle.inertia),
+        Kf=vehicle.Kf,
+        Km=vehicle.Km,
+        n_tests=n,
+        tol=EXPORT_TOLERANCE,
+        params=params,
+        sz_w=sizes["sz_w"],
+        name=CONTROLLER_NAME,
+        inputs=rows(ins),
+        outputs=rows(outs),
+        seed=seed,
+        manifest=EXPORT_MANIFEST,
+    )
     for fname, text in files.items():
         (directory / fname).write_text(text, encoding="utf-8")
     manifest = {
-        "tiltcas": tiltcas_version, "casadi": ca.__version__, "digest": digest,
-        "gait": None if gait is None else list(gait), "vehicle": vehicle.__dict__ | {},
-        "n_tests": n, "seed": seed, "tolerance": EXPORT_TOLERANCE,
+        "tiltcas": tiltcas_version,
+        "casadi": ca.__version__,
+        "digest": digest,
+        "gait": None if gait is None else list(gait),
+        "vehicle": vehicle.__dict__ | {},
+        "n_tests": n,
+        "seed": seed,
+        "tolerance": EXPORT_TOLERANCE,
         "files": sorted([*files, f"{CONTROLLER_NAME}.c", f"{CONTROLLER_NAME}.h", EXPORT_MANIFEST]),
-    }  # fmt: skip
+    }
     (directory / EXPORT_MANIFEST).write_text(json.dumps(manifest, indent=2, default=list) + "\n")
     return [*files, EXPORT_MANIFEST]

@@ -43,9 +43,7 @@ def with_cse(fn: ca.Function, name: str | None = None) -> ca.Function:
     return ca.Function(name or fn.name(), ins, fn.call(ins), fn.name_in(), fn.name_out(), {"cse": True})
 
 
-def controller_function(
-    vehicle: Vehicle = Vehicle(), gait: Sequence[float] | None = None
-) -> ca.Function:
+def controller_function(vehicle: Vehicle = Vehicle(), gait: Sequence[float] | None = None) -> ca.Function:
     """The gait FL controller to export, Eqs. (13)-(15), with CSE.
 
     Parameters

@@ -51,7 +51,13 @@ from tiltcas.report import Claim, StageResult
 from tiltcas.store import ResultStore
 
 __all__ = [
-    "run", "CONFIGURATIONS", "configurations", "atlas_figure", "write_atlas_csv", "CAUSE_COLOURS", "HURWITZ",
+    "run",
+    "CONFIGURATIONS",
+    "configurations",
+    "atlas_figure",
+    "write_atlas_csv",
+    "CAUSE_COLOURS",
+    "HURWITZ",
 ]
 
 #: Diagnostic attitude gains (not the paper's): (s + 1)^3 on each axis.
@@ -70,19 +76,29 @@ CONFIGURATIONS: tuple[tuple[str, str, Gains, float | None], ...] = (
 
 #: Colour of each cell by verdict / cause.
 CAUSE_COLOURS: dict[str, str] = {
-    "stable": "#2ca02c", "not_settled": "#f2d33c", "sign_change": "#d62728",
-    "propeller_zero": "#ff7f0e", "attitude_limit": "#9467bd", "diverged": "#7f7f7f",
-    "delta_ill_conditioned": "#000000", "not_finite": "#8c564b", "integrator_failure": "#e377c2",
-    "start_failed": "#dddddd", "simulation_error": "#17becf",
-}  # fmt: skip
+    "stable": "#2ca02c",
+    "not_settled": "#f2d33c",
+    "sign_change": "#d62728",
+    "propeller_zero": "#ff7f0e",
+    "attitude_limit": "#9467bd",
+    "diverged": "#7f7f7f",
+    "delta_ill_conditioned": "#000000",
+    "not_finite": "#8c564b",
+    "integrator_failure": "#e377c2",
+    "start_failed": "#dddddd",
+    "simulation_error": "#17becf",
+}
 
 
 def configurations(duration: float = 20.0) -> list[tuple[str, SweepConfig]]:
     """The configurations of :data:`CONFIGURATIONS` whose start the simulator knows."""
     from tiltcas.simulate import START_KINDS
 
-    return [(name, SweepConfig(start=start, gains=gains, simulation=SimulationConfig(duration=d or duration)))
-            for name, start, gains, d in CONFIGURATIONS if start in START_KINDS]  # fmt: skip
+    return [
+        (name, SweepConfig(start=start, gains=gains, simulation=SimulationConfig(duration=d or duration)))
+        for name, start, gains, d in CONFIGURATIONS
+        if start in START_KINDS
+    ]
 
 
 # --------------------------------------------------------------------------- overlays
@@ -119,10 +135,13 @@ def _grid_image(result: AtlasCase) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 
 
 def atlas_figure(
-    results: Sequence[AtlasCase], path: str | Path, title: str,
-    explorations: Sequence[Exploration] = (), formats: Sequence[str] = ("png", "pdf"),
+    results: Sequence[AtlasCase],
+    path: str | Path,
+    title: str,
+    explorations: Sequence[Exploration] = (),
+    formats: Sequence[str] = ("png", "pdf"),
     overlay_points: int = 161,
-) -> list[Path]:  # fmt: skip
+) -> list[Path]:
     """One figure, a panel per case: each grid gait coloured by verdict or cause (Figs. 20-23).
 
     Drawn on the same axes: region (22) (dashed), the Section 6.2 triangle (blue), the
@@ -179,8 +198,11 @@ def atlas_figure(
                 ax.plot([0, e.alpha2M], [0, e.alpha4M], "w-", lw=0.8)
                 ax.plot(e.alpha2M, e.alpha4M, "wD", ms=5, mec="k")
         chk = check_triangle(res)
-        ax.set_title(f"({res.case.alpha1:g}, {res.case.alpha3:g}): {chk.n_stable}/{chk.n_points} "
-                     "stable in the 6.2 triangle", fontsize=9)  # fmt: skip
+        ax.set_title(
+            f"({res.case.alpha1:g}, {res.case.alpha3:g}): {chk.n_stable}/{chk.n_points} "
+            "stable in the 6.2 triangle",
+            fontsize=9,
+        )
         ax.set_xlim(window)
         ax.set_ylim(window)
         ax.set_aspect("equal")
@@ -189,11 +211,13 @@ def atlas_figure(
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     handles = [Patch(color=CAUSE_COLOURS[k], label=k) for k in names if k in used]
-    handles += [plt.Line2D([], [], color="k", ls="--", label="region (22)"),
-                plt.Line2D([], [], color="b", label="Section 6.2 triangle"),
-                plt.Line2D([], [], color="k", label="Condition (19) = 0"),
-                plt.Line2D([], [], color="c", label="trim feasibility boundary"),
-                plt.Line2D([], [], marker="D", color="w", mec="k", ls="", label=r"$\alpha_{2M}$, Eq. (26)")]
+    handles += [
+        plt.Line2D([], [], color="k", ls="--", label="region (22)"),
+        plt.Line2D([], [], color="b", label="Section 6.2 triangle"),
+        plt.Line2D([], [], color="k", label="Condition (19) = 0"),
+        plt.Line2D([], [], color="c", label="trim feasibility boundary"),
+        plt.Line2D([], [], marker="D", color="w", mec="k", ls="", label=r"$\alpha_{2M}$, Eq. (26)"),
+    ]
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 0.96))
@@ -206,13 +230,36 @@ def write_atlas_csv(path: Path, results: Sequence[AtlasCase]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["family", "alpha1", "alpha3", "alpha2", "alpha4", "stable", "cause", "propeller",
-                    "t_fail", "detail"])  # fmt: skip
+        w.writerow(
+            [
+                "family",
+                "alpha1",
+                "alpha3",
+                "alpha2",
+                "alpha4",
+                "stable",
+                "cause",
+                "propeller",
+                "t_fail",
+                "detail",
+            ]
+        )
         for res in results:
             for (a2, a4), o in zip(res.points, res.outcomes, strict=True):
-                w.writerow([res.case.family, res.case.alpha1, res.case.alpha3, f"{a2:.6g}", f"{a4:.6g}",
-                            int(o.stable), o.cause or "", o.propeller or "",
-                            "" if o.t_fail is None else f"{o.t_fail:.4g}", o.detail])  # fmt: skip
+                w.writerow(
+                    [
+                        res.case.family,
+                        res.case.alpha1,
+                        res.case.alpha3,
+                        f"{a2:.6g}",
+                        f"{a4:.6g}",
+                        int(o.stable),
+                        o.cause or "",
+                        o.propeller or "",
+                        "" if o.t_fail is None else f"{o.t_fail:.4g}",
+                        o.detail,
+                    ]
+                )
     return path
 
 
@@ -227,17 +274,21 @@ def _examples(outcomes: Sequence[tuple[str, Outcome]]) -> list[str]:
         if o.stable or o.reason in seen:
             continue
         when = "" if o.t_fail is None else f" at t = {o.t_fail:.2f} s"
-        seen[o.reason] = (f"**{o.reason}** e.g. {label}, (alpha2, alpha4) = ({o.gait[1]:g}, {o.gait[3]:g})"
-                          f"{when}: {o.detail[:160]}")  # fmt: skip
+        seen[o.reason] = (
+            f"**{o.reason}** e.g. {label}, (alpha2, alpha4) = ({o.gait[1]:g}, {o.gait[3]:g})"
+            f"{when}: {o.detail[:160]}"
+        )
     return list(seen.values())
 
 
 def _trim_caveat(checks: Sequence[TriangleCheck]) -> str:
     """What a trim start means for the verdicts, with the evidence of the failing case."""
     bad = [c for c in checks if not c.contains and c.nearest_failure is not None]
-    text = ("; caveat: from the trim every flight starts at its gait's closed-loop equilibrium, so this "
-            "checks where a hover trim with varpi_1,3 < 0, varpi_2,4 > 0 exists (and is held), not "
-            "convergence from a disturbed start")  # fmt: skip
+    text = (
+        "; caveat: from the trim every flight starts at its gait's closed-loop equilibrium, so this "
+        "checks where a hover trim with varpi_1,3 < 0, varpi_2,4 > 0 exists (and is held), not "
+        "convergence from a disturbed start"
+    )
     for c in bad[:2]:
         example = c.nearest_failure.detail.split(": gait ")[-1][:170]
         text += f"; {c.case.label} has no such trim, e.g. gait {example}"
@@ -259,23 +310,34 @@ def _trim_note(name: str, config: SweepConfig, checks: Sequence[TriangleCheck], 
     n = sum(c.contains for c in checks)
     agree = sum(c.agrees for c in checks)
     no_trim = [c for c in checks if not c.contains and all(k.startswith("start_failed") for k in c.causes)]
-    text = (f"From the hover trim instead (configuration `{name}`, same gains and flight time) "
-            f"{n}/{len(checks)} cases hold the whole triangle (agreeing with Section 6.2 on "
-            f"{agree}/{len(checks)})")  # fmt: skip
+    text = (
+        f"From the hover trim instead (configuration `{name}`, same gains and flight time) "
+        f"{n}/{len(checks)} cases hold the whole triangle (agreeing with Section 6.2 on "
+        f"{agree}/{len(checks)})"
+    )
     for c in no_trim:
-        text += (f"; {c.case.label} has no feasible hover trim (start_failed) at "
-                 f"{c.n_points - c.n_stable} of its {c.n_points} triangle gaits, its only cause")  # fmt: skip
+        text += (
+            f"; {c.case.label} has no feasible hover trim (start_failed) at "
+            f"{c.n_points - c.n_stable} of its {c.n_points} triangle gaits, its only cause"
+        )
     others = [c for c in checks if not c.contains and c not in no_trim]
     if others:
         text += "; failing from the trim: " + _case_failures(others)
-    text += (". Each trim flight starts at its gait's closed-loop equilibrium, so this shows where a trim "
-             "with varpi_1,3 < 0 < varpi_2,4 exists and is held, not convergence")  # fmt: skip
+    text += (
+        ". Each trim flight starts at its gait's closed-loop equilibrium, so this shows where a trim "
+        "with varpi_1,3 < 0 < varpi_2,4 exists and is held, not convergence"
+    )
     if n > paper_contains:
         loops = {a.verdict for k, a in analyse_gains(config.gains).items() if k != "Z"}
-        what = ("the start's excitation of the marginal attitude loops" if loops == {"marginal"}
-                else "the transient the start excites")  # fmt: skip
-        text += (f": with the same gains, gaits and criterion, the failures from the paper start "
-                 f"(|varpi| = 300 rad/s) come from {what}, not from the gaits' equilibria")  # fmt: skip
+        what = (
+            "the start's excitation of the marginal attitude loops"
+            if loops == {"marginal"}
+            else "the transient the start excites"
+        )
+        text += (
+            f": with the same gains, gaits and criterion, the failures from the paper start "
+            f"(|varpi| = 300 rad/s) come from {what}, not from the gaits' equilibria"
+        )
     return text + "."
 
 
@@ -287,33 +349,54 @@ def _why(config: SweepConfig, checks: Sequence[TriangleCheck], explorations: Seq
     top = ", ".join(f"{k} x{v}" for k, v in causes.most_common(4))
     first = Counter(e.first_unstable.reason for e in explorations if e.first_unstable is not None)
     if config.start == "trim":
-        note = ("From the hover trim every flight starts at the closed-loop equilibrium of its gait, so a "
-                "gait with a feasible trim holds it; the cells that fail have no trim with the sign pattern "
-                "varpi_1,3 < 0, varpi_2,4 > 0 (start_failed).")  # fmt: skip
+        note = (
+            "From the hover trim every flight starts at the closed-loop equilibrium of its gait, so a "
+            "gait with a feasible trim holds it; the cells that fail have no trim with the sign pattern "
+            "varpi_1,3 < 0, varpi_2,4 > 0 (start_failed)."
+        )
     elif config.gains == Gains():
-        note = ("With the paper's gains the attitude error loops are (s + 1)(s^2 + 1), only marginally "
-                "stable: the initial angular acceleration of a tilted gait at the paper's equal "
-                "|varpi| = 300 rad/s leaves an undamped 1 rad/s oscillation (not_settled, mostly in psi), "
-                "which on the plant grows through the Euler-rate approximation of Eq. (8) until a "
-                "propeller speed crosses zero (sign_change) or the attitude reaches pi/2 (attitude_limit).")
+        note = (
+            "With the paper's gains the attitude error loops are (s + 1)(s^2 + 1), only marginally "
+            "stable: the initial angular acceleration of a tilted gait at the paper's equal "
+            "|varpi| = 300 rad/s leaves an undamped 1 rad/s oscillation (not_settled, mostly in psi), "
+            "which on the plant grows through the Euler-rate approximation of Eq. (8) until a "
+            "propeller speed crosses zero (sign_change) or the attitude reaches pi/2 (attitude_limit)."
+        )
     else:
         k = config.gains.loops()["Z"]
         slow = min((p for p in np.roots([1.0, *k])), key=lambda p: -p.real)
-        slow_z = (f", so after {config.simulation.duration:g} s |Z error| can still exceed z_tol = "
-                  f"{config.criteria.z_tol:g} m (not_settled)") if "not_settled" in causes | first else ""
-        note = (f"With Hurwitz attitude gains the attitude loops converge. The altitude loop is slow (poles "
-                f"{slow.real:.2f} +- {abs(slow.imag):.2f}j for K_PZ = {k}){slow_z}. Away from the origin "
-                "propeller speeds are driven through zero or diverge and attitudes reach pi/2.")
-    return (f"{note} Unstable gaits inside the triangle fail by: {top or 'none'}; the first unstable gait "
-            "along Eqs. (23)-(25) by: " + ", ".join(f"{k} x{v}" for k, v in first.most_common(4)) + ".")
+        slow_z = (
+            (
+                f", so after {config.simulation.duration:g} s |Z error| can still exceed z_tol = "
+                f"{config.criteria.z_tol:g} m (not_settled)"
+            )
+            if "not_settled" in causes | first
+            else ""
+        )
+        note = (
+            f"With Hurwitz attitude gains the attitude loops converge. The altitude loop is slow (poles "
+            f"{slow.real:.2f} +- {abs(slow.imag):.2f}j for K_PZ = {k}){slow_z}. Away from the origin "
+            "propeller speeds are driven through zero or diverge and attitudes reach pi/2."
+        )
+    return (
+        f"{note} Unstable gaits inside the triangle fail by: {top or 'none'}; the first unstable gait "
+        "along Eqs. (23)-(25) by: " + ", ".join(f"{k} x{v}" for k, v in first.most_common(4)) + "."
+    )
 
 
 def run(
-    out: str | Path = "out", quick: bool = False, executor: str = "processes", workers: int | None = None,
-    duration: float = 20.0, resolution: float | None = None, compare_resolution: float | None = None,
-    explore_resolution: float | None = None, margin: float = 0.1, progress: bool = True,
+    out: str | Path = "out",
+    quick: bool = False,
+    executor: str = "processes",
+    workers: int | None = None,
+    duration: float = 20.0,
+    resolution: float | None = None,
+    compare_resolution: float | None = None,
+    explore_resolution: float | None = None,
+    margin: float = 0.1,
+    progress: bool = True,
     names: Sequence[str] | None = None,
-) -> StageResult:  # fmt: skip
+) -> StageResult:
     """Explorations, atlases, Figs. 20-23 and the Section 6.2 claim per configuration.
 
     Parameters
@@ -366,7 +449,7 @@ def run(
         "feasibility boundary. Configurations: paper or trim start, paper gains or the Hurwitz "
         "diagnostic set (3, 3, 1) (poles (s + 1)^3), and a 40 s flight as a check of the settling test.",
         "",
-    ]  # fmt: skip
+    ]
     summary: dict[str, dict] = {}
     done: dict[str, tuple] = {}
     store = ResultStore(out / "store" / "admissible.sqlite")
@@ -393,69 +476,120 @@ def run(
             for fam in FAMILIES.values():
                 part = [g for g in grid if g.case.family == fam.name]
                 num = fam.figures[3]
-                title = (f"Fig. {num}: admissible (alpha2, alpha4), {fam.name} family (alpha1 = "
-                         f"{fam.ratio:g} alpha3) - configuration {name}: {config.label}")  # fmt: skip
-                res.figures += atlas_figure(part, out / f"fig{num}_admissible_{fam.name}{suffix}", title,
-                                            expl, overlay_points=81 if quick else 161)  # fmt: skip
+                title = (
+                    f"Fig. {num}: admissible (alpha2, alpha4), {fam.name} family (alpha1 = "
+                    f"{fam.ratio:g} alpha3) - configuration {name}: {config.label}"
+                )
+                res.figures += atlas_figure(
+                    part,
+                    out / f"fig{num}_admissible_{fam.name}{suffix}",
+                    title,
+                    expl,
+                    overlay_points=81 if quick else 161,
+                )
             res.data.append(write_atlas_csv(out / "data" / f"fig20_23_atlas_{name}.csv", grid))
             agree = [c for c in checks if c.agrees]
             differ = [c for c in checks if not c.agrees]
             covers = {c: exploration_covers_triangle(by_case[c]) for c in cases}
             same = [a.alpha2M == b.alpha2M for a, b in zip(expl, bisect, strict=True)]
             missed = [(a, b) for a, b, ok in zip(expl, bisect, same, strict=True) if not ok]
-            compare = {"directions": len(same), "same_alpha2M": sum(same),
-                       "scan_gaits": sum(e.n_evaluated for e in expl),
-                       "bisect_gaits": sum(e.n_evaluated for e in bisect),
-                       "differ": [{"case": a.case.label, "direction": a.direction.name, "scan": a.alpha2M,
-                                   "bisect": b.alpha2M} for a, b in missed]}  # fmt: skip
+            compare = {
+                "directions": len(same),
+                "same_alpha2M": sum(same),
+                "scan_gaits": sum(e.n_evaluated for e in expl),
+                "bisect_gaits": sum(e.n_evaluated for e in bisect),
+                "differ": [
+                    {
+                        "case": a.case.label,
+                        "direction": a.direction.name,
+                        "scan": a.alpha2M,
+                        "bisect": b.alpha2M,
+                    }
+                    for a, b in missed
+                ],
+            }
             summary[name] = {
-                "config": config.to_dict(), "config_key": runner.key, "resolution": atlas_res,
-                "seconds": secs, "explore_seconds": t_expl, "simulations": runner.describe(),
-                "explore_method": "scan", "bisect_comparison": compare,
-                "cases": [{"label": c.case.label, **c.to_dict(), "exploration_covers": covers[c.case],
-                           "explorations": [e.to_dict() for e in by_case[c.case]]} for c in checks],
-            }  # fmt: skip
+                "config": config.to_dict(),
+                "config_key": runner.key,
+                "resolution": atlas_res,
+                "seconds": secs,
+                "explore_seconds": t_expl,
+                "simulations": runner.describe(),
+                "explore_method": "scan",
+                "bisect_comparison": compare,
+                "cases": [
+                    {
+                        "label": c.case.label,
+                        **c.to_dict(),
+                        "exploration_covers": covers[c.case],
+                        "explorations": [e.to_dict() for e in by_case[c.case]],
+                    }
+                    for c in checks
+                ],
+            }
             lines += [
-                f"### Configuration `{name}`: {config.label}", "",
+                f"### Configuration `{name}`: {config.label}",
+                "",
                 f"Atlas at {atlas_res:g} rad. {runner.computed} flights simulated, {runner.reused} from the "
                 f"store, {secs:.1f} s (scan exploration {t_expl:.1f} s, {n_scan} flights). Our atlas agrees "
-                f"with Section 6.2 on {len(agree)} of {len(checks)} cases.", "",
+                f"with Section 6.2 on {len(agree)} of {len(checks)} cases.",
+                "",
                 f"Bisection (coarse pass every 5 steps) against the scan, measured here: the same alpha2M on "
                 f"{sum(same)} of {len(same)} directions, with {compare['bisect_gaits']} gaits looked at "
                 f"instead of {compare['scan_gaits']}"
-                + ("" if not missed else "; it differs on " + ", ".join(
-                    f"{a.case.label} Eq. ({a.direction.name}) (scan {_fmt(a.alpha2M)}, bisect "
-                    f"{_fmt(b.alpha2M)})" for a, b in missed[:6]) + (" ..." if len(missed) > 6 else ""))
-                + ". The table uses the scan.", "",
+                + (
+                    ""
+                    if not missed
+                    else "; it differs on "
+                    + ", ".join(
+                        f"{a.case.label} Eq. ({a.direction.name}) (scan {_fmt(a.alpha2M)}, bisect "
+                        f"{_fmt(b.alpha2M)})"
+                        for a, b in missed[:6]
+                    )
+                    + (" ..." if len(missed) > 6 else "")
+                )
+                + ". The table uses the scan.",
+                "",
                 "| case | alpha2M (23) | (24) | (25) | first failure along (23) / (24) / (25) | triangle "
                 "stable | contains | paper | agrees | causes in the triangle |",
                 "|---|---|---|---|---|---|---|---|---|---|",
-            ]  # fmt: skip
+            ]
             for c in checks:
                 ex3 = by_case[c.case]
                 first = " / ".join(e.first_unstable.reason if e.first_unstable else "-" for e in ex3)
                 lines.append(
-                    f"| {c.case.label} | " + " | ".join(_fmt(e.alpha2M) for e in ex3)
+                    f"| {c.case.label} | "
+                    + " | ".join(_fmt(e.alpha2M) for e in ex3)
                     + f" | {first} | {c.n_stable}/{c.n_points} | {c.contains} | {c.expected} | "
                     f"{'yes' if c.agrees else '**no**'} | "
-                    + ", ".join(f"{k} x{v}" for k, v in list(c.causes.items())[:3]) + " |"
-                )  # fmt: skip
-            failures = [(e.case.label + f" along Eq. ({e.direction.name})", e.first_unstable)
-                        for e in expl if e.first_unstable is not None]  # fmt: skip
-            failures += [(c.case.label + " in the triangle", c.nearest_failure)
-                         for c in checks if c.nearest_failure is not None]  # fmt: skip
+                    + ", ".join(f"{k} x{v}" for k, v in list(c.causes.items())[:3])
+                    + " |"
+                )
+            failures = [
+                (e.case.label + f" along Eq. ({e.direction.name})", e.first_unstable)
+                for e in expl
+                if e.first_unstable is not None
+            ]
+            failures += [
+                (c.case.label + " in the triangle", c.nearest_failure)
+                for c in checks
+                if c.nearest_failure is not None
+            ]
             lines += ["", "What fails, one example per cause (cause and detail of the verdict):", ""]
             lines += [f"- {x}" for x in _examples(failures)] + [""]
-            ours = (f"{sum(c.contains for c in checks)}/20 cases stable on the whole triangle; agrees on "
-                    f"{len(agree)}/20" + (f"; differs on {', '.join(c.case.label for c in differ)}"
-                                          if differ else "")
-                    + "; exploration (Eq. 26, scan) reaches all three vertices for "
-                    f"{sum(covers.values())}/20 cases")  # fmt: skip
+            ours = (
+                f"{sum(c.contains for c in checks)}/20 cases stable on the whole triangle; agrees on "
+                f"{len(agree)}/20"
+                + (f"; differs on {', '.join(c.case.label for c in differ)}" if differ else "")
+                + "; exploration (Eq. 26, scan) reaches all three vertices for "
+                f"{sum(covers.values())}/20 cases"
+            )
             if config.start == "trim":
                 lines += [
                     f"Not a row of the claims table (the claim is about the paper's start): {ours}"
-                    f"{_trim_caveat(checks)}. Cases failing the triangle: {_case_failures(checks)}.", "",
-                ]  # fmt: skip
+                    f"{_trim_caveat(checks)}. Cases failing the triangle: {_case_failures(checks)}.",
+                    "",
+                ]
             done[name] = (config, checks, differ, expl, ours, atlas_res)
     finally:
         ex.close()
@@ -463,19 +597,25 @@ def run(
     for name, (config, checks, differ, expl, ours, atlas_res) in done.items():
         if config.start == "trim":
             continue
-        trim = [(n, d) for n, d in done.items() if d[0].start == "trim" and d[0].gains == config.gains
-                and d[0].simulation == config.simulation]  # fmt: skip
+        trim = [
+            (n, d)
+            for n, d in done.items()
+            if d[0].start == "trim" and d[0].gains == config.gains and d[0].simulation == config.simulation
+        ]
         notes = [_trim_note(n, d[0], d[1], sum(c.contains for c in checks)) for n, d in trim]
         reason = " ".join(([_why(config, differ, expl)] if differ else []) + notes)
-        res.claims.append(Claim(
-            claim="All 20 cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
-                  "(-1.3, 1.3), (1.3, -1.3), (1, 1)",
-            source="Section 6.2, Figs. 20-23",
-            ours=ours,
-            config=f"{name}: {config.label}, atlas {atlas_res:g} rad, exploration {expl_res:g} rad (scan)",
-            verdict="reproduced" if not differ else "differs",
-            reason=reason,
-        ))  # fmt: skip
+        res.claims.append(
+            Claim(
+                claim="All 20 cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
+                "(-1.3, 1.3), (1.3, -1.3), (1, 1)",
+                source="Section 6.2, Figs. 20-23",
+                ours=ours,
+                config=f"{name}: {config.label}, atlas {atlas_res:g} rad, exploration {expl_res:g} "
+                "rad (scan)",
+                verdict="reproduced" if not differ else "differs",
+                reason=reason,
+            )
+        )
     data = out / "data" / "fig20_23_admissible.json"
     data.parent.mkdir(parents=True, exist_ok=True)
     data.write_text(json.dumps(summary, indent=1, default=str))

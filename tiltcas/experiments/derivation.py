@@ -56,6 +56,11 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
         "`data/errata_model.json` and docs/errata.md.\n\n" + "\n".join(lines)
     )
     return StageResult(
-        "derivation", "Derivation vs print: Eqs. (10)-(15)", [], [data], claims, md,
+        "derivation",
+        "Derivation vs print: Eqs. (10)-(15)",
+        [],
+        [data],
+        claims,
+        md,
         time.perf_counter() - t0,
-    )  # fmt: skip
+    )

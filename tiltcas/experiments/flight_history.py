@@ -77,8 +77,10 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
     ]
     for name, a in loops.items():
         poles = ", ".join(f"{p.real:+.4f}{p.imag:+.4f}j" for p in a.poles)
-        lines.append(f"| {name} | s^3 + {a.gains[0]:g} s^2 + {a.gains[1]:g} s + {a.gains[2]:g} "
-                     f"| {poles} | {a.verdict} |")  # fmt: skip
+        lines.append(
+            f"| {name} | s^3 + {a.gains[0]:g} s^2 + {a.gains[1]:g} s + {a.gains[2]:g} "
+            f"| {poles} | {a.verdict} |"
+        )
     lines.append("")
     claims: list[Claim] = []
     arrays: dict[str, np.ndarray] = {}
@@ -129,52 +131,68 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
             f"- Diagnostic, not the paper's gains: with attitude gains (3, 3, 1), poles (s + 1)^3, "
             f"the same flight is **{_summary(diag)}**.",
             "",
-        ]  # fmt: skip
-        claims.append(Claim(
-            claim=f"{name} {gait} is stable (attitude and altitude regulated to zero)",
-            source="Section 6.1, Figs. 14-19",
-            ours=_summary(r),
-            config=f"paper gains and start, RK4 dt = {cfg.dt:g} s, {duration:g} s; CVODES: "
-                   f"{ref.verdict.label} ({ref.verdict.cause}), max rel. deviation from RK4 {dev:.1e} "
-                   f"up to t = {t_cmp:.2f} s",
-            verdict="reproduced" if r.stable else "differs",
-            reason="" if r.stable else (
-                "Genuine disagreement explained by the gains: with K_P1 = K_P2 = K_P3 = 1 the "
-                "attitude error loops are (s + 1)(s^2 + 1), marginally stable (poles +-j). The "
-                "tilted rotors at equal |varpi| = 300 rad/s give a nonzero initial angular "
-                f"acceleration ({acc[0]:.2f}, {acc[1]:.2f}, {acc[2]:.2f}) rad/s^2, which the loops "
-                "turn into an undamped oscillation of predicted amplitude "
-                f"({amp[0]:.2f}, {amp[1]:.2f}, {amp[2]:.2f}) rad; on the design model (Eq. (8)) the "
-                f"simulated amplitudes are ({cm_late[0]:.2f}, {cm_late[1]:.2f}, {cm_late[2]:.2f}) rad, "
-                "and on the plant (Eq. (7)) the Euler-rate approximation couples the axes at such "
-                f"angles. With Hurwitz attitude gains (3, 3, 1) the flight is {_summary(diag)}."
-            ),
-        ))  # fmt: skip
-        claims.append(Claim(
-            claim=f"{name}: no propeller speed touches 0",
-            source="Section 6.1",
-            ours=f"min |varpi_i| = {r.min_abs_varpi.min():.1f} rad/s, sign change: {r.sign_change}"
-                 + ("" if r.stable else f" (up to t = {r.t[-1]:.2f} s)"),
-            config=f"paper gains and start, RK4 dt = {cfg.dt:g} s",
-            verdict="differs" if touched else "reproduced",
-            reason=(f"The speeds stay above {min_varpi_before:.0f} rad/s in magnitude until "
+        ]
+        claims.append(
+            Claim(
+                claim=f"{name} {gait} is stable (attitude and altitude regulated to zero)",
+                source="Section 6.1, Figs. 14-19",
+                ours=_summary(r),
+                config=f"paper gains and start, RK4 dt = {cfg.dt:g} s, {duration:g} s; CVODES: "
+                f"{ref.verdict.label} ({ref.verdict.cause}), max rel. deviation from RK4 {dev:.1e} "
+                f"up to t = {t_cmp:.2f} s",
+                verdict="reproduced" if r.stable else "differs",
+                reason=""
+                if r.stable
+                else (
+                    "Genuine disagreement explained by the gains: with K_P1 = K_P2 = K_P3 = 1 the "
+                    "attitude error loops are (s + 1)(s^2 + 1), marginally stable (poles +-j). The "
+                    "tilted rotors at equal |varpi| = 300 rad/s give a nonzero initial angular "
+                    f"acceleration ({acc[0]:.2f}, {acc[1]:.2f}, {acc[2]:.2f}) rad/s^2, which the loops "
+                    "turn into an undamped oscillation of predicted amplitude "
+                    f"({amp[0]:.2f}, {amp[1]:.2f}, {amp[2]:.2f}) rad; on the design model (Eq. (8)) the "
+                    f"simulated amplitudes are ({cm_late[0]:.2f}, {cm_late[1]:.2f}, {cm_late[2]:.2f}) rad, "
+                    "and on the plant (Eq. (7)) the Euler-rate approximation couples the axes at such "
+                    f"angles. With Hurwitz attitude gains (3, 3, 1) the flight is {_summary(diag)}."
+                ),
+            )
+        )
+        claims.append(
+            Claim(
+                claim=f"{name}: no propeller speed touches 0",
+                source="Section 6.1",
+                ours=f"min |varpi_i| = {r.min_abs_varpi.min():.1f} rad/s, sign change: {r.sign_change}"
+                + ("" if r.stable else f" (up to t = {r.t[-1]:.2f} s)"),
+                config=f"paper gains and start, RK4 dt = {cfg.dt:g} s",
+                verdict="differs" if touched else "reproduced",
+                reason=(
+                    f"The speeds stay above {min_varpi_before:.0f} rad/s in magnitude until "
                     f"t = {t_cmp:.2f} s; the sign change comes with the failure itself, when the "
                     "attitude approaches pi/2 and the command U explodes."
-                    if touched else ""),
-        ))  # fmt: skip
+                    if touched
+                    else ""
+                ),
+            )
+        )
     att = loops["phi"]
-    claims.insert(0, Claim(
-        claim="The third-order PD controllers of Eqs. (14)-(15) with the Section 3.2 gains stabilise "
-              "the linearised outputs",
-        source="Section 3.2",
-        ours=f"attitude loops {att.verdict} (poles " + ", ".join(
-            f"{p.real:+.2f}{p.imag:+.2f}j" for p in att.poles) + f"); altitude loop {loops['Z'].verdict}",
-        config="Routh-Hurwitz on s^3 + k1 s^2 + k2 s + k3",
-        verdict="reproduced" if att.verdict == "hurwitz" else "differs",
-        reason="" if att.verdict == "hurwitz" else (
-            "k1 k2 = k3 = 1 puts two poles on the imaginary axis: the attitude errors are only "
-            "marginally stable, never asymptotically."),
-    ))  # fmt: skip
+    claims.insert(
+        0,
+        Claim(
+            claim="The third-order PD controllers of Eqs. (14)-(15) with the Section 3.2 gains stabilise "
+            "the linearised outputs",
+            source="Section 3.2",
+            ours=f"attitude loops {att.verdict} (poles "
+            + ", ".join(f"{p.real:+.2f}{p.imag:+.2f}j" for p in att.poles)
+            + f"); altitude loop {loops['Z'].verdict}",
+            config="Routh-Hurwitz on s^3 + k1 s^2 + k2 s + k3",
+            verdict="reproduced" if att.verdict == "hurwitz" else "differs",
+            reason=""
+            if att.verdict == "hurwitz"
+            else (
+                "k1 k2 = k3 = 1 puts two poles on the imaginary axis: the attitude errors are only "
+                "marginally stable, never asymptotically."
+            ),
+        ),
+    )
     data = out / "data" / "fig14_19_flight_history.npz"
     data.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(data, **arrays)

@@ -50,11 +50,13 @@ def _fmt(v, digits: int = 3) -> str:
 
 def metrics_table(runs: list[Run]) -> str:
     """Markdown table of the metrics, one row per flight (both integrators)."""
-    head = ("| start | controller | integrator | verdict | settling 5% phi/theta/psi/Z [s] | "
-            "overshoot phi/theta/psi [rad], Z [m] | excursion phi/theta/psi/Z | max abs alpha [rad] | "
-            "max abs alpha-dot [rad/s] | "
-            "tilt travel [rad] | effort [rad/s] | solve ms median/p95/max |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")  # fmt: skip
+    head = (
+        "| start | controller | integrator | verdict | settling 5% phi/theta/psi/Z [s] | "
+        "overshoot phi/theta/psi [rad], Z [m] | excursion phi/theta/psi/Z | max abs alpha [rad] | "
+        "max abs alpha-dot [rad/s] | "
+        "tilt travel [rad] | effort [rad/s] | solve ms median/p95/max |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    )
     rows = []
     for r in runs:
         m = r.metrics
@@ -62,11 +64,16 @@ def metrics_table(runs: list[Run]) -> str:
         ov = "/".join(_fmt(m.overshoot[k], 2) for k in ("phi", "theta", "psi", "Z"))
         ex = "/".join(_fmt(m.excursion[k], 2) for k in ("phi", "theta", "psi", "Z"))
         verdict = m.verdict + ("" if m.cause is None else f" ({m.cause} at {m.t_fail:.3g} s)")
-        sm = "-" if not m.solve_ms or "median" not in m.solve_ms else \
-            f"{m.solve_ms['median']:.2f}/{m.solve_ms['p95']:.2f}/{m.solve_ms['max']:.2f}"
-        rows.append(f"| {m.start} | {m.controller} | {m.integrator} | {verdict} | {st} | {ov} | {ex} | "
-                    f"{_fmt(m.max_abs_alpha)} | {_fmt(m.max_abs_alpha_dot)} | {_fmt(m.tilt_travel)} | "
-                    f"{_fmt(m.control_effort, 4)} | {sm} |")  # fmt: skip
+        sm = (
+            "-"
+            if not m.solve_ms or "median" not in m.solve_ms
+            else f"{m.solve_ms['median']:.2f}/{m.solve_ms['p95']:.2f}/{m.solve_ms['max']:.2f}"
+        )
+        rows.append(
+            f"| {m.start} | {m.controller} | {m.integrator} | {verdict} | {st} | {ov} | {ex} | "
+            f"{_fmt(m.max_abs_alpha)} | {_fmt(m.max_abs_alpha_dot)} | {_fmt(m.tilt_travel)} | "
+            f"{_fmt(m.control_effort, 4)} | {sm} |"
+        )
     return head + "\n".join(rows) + "\n"
 
 
@@ -83,22 +90,48 @@ def _write_data(out: Path, runs: list[Run]) -> list[Path]:
     npz = data_dir / "fig24_27_overactuated.npz"
     np.savez_compressed(npz, **arrays)
     csv_path = data_dir / "fig24_27_metrics.csv"
-    fields = ["start", "controller", "integrator", "verdict", "cause", "t_fail",
-              *[f"settling_{k}" for k in ("phi", "theta", "psi", "Z", "all")],
-              *[f"overshoot_{k}" for k in ("phi", "theta", "psi", "Z")],
-              "max_abs_alpha", "max_abs_alpha_dot", "tilt_travel", "control_effort",
-              "solve_ms_median", "solve_ms_p95", "solve_ms_max"]  # fmt: skip
+    fields = [
+        "start",
+        "controller",
+        "integrator",
+        "verdict",
+        "cause",
+        "t_fail",
+        *[f"settling_{k}" for k in ("phi", "theta", "psi", "Z", "all")],
+        *[f"overshoot_{k}" for k in ("phi", "theta", "psi", "Z")],
+        "max_abs_alpha",
+        "max_abs_alpha_dot",
+        "tilt_travel",
+        "control_effort",
+        "solve_ms_median",
+        "solve_ms_p95",
+        "solve_ms_max",
+    ]
     with open(csv_path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(fields)
         for r in runs:
             m = r.metrics
             sm = m.solve_ms or {}
-            w.writerow([m.start, m.controller, m.integrator, m.verdict, m.cause, m.t_fail,
-                        *[m.settling_time[k] for k in ("phi", "theta", "psi", "Z", "all")],
-                        *[m.overshoot[k] for k in ("phi", "theta", "psi", "Z")],
-                        m.max_abs_alpha, m.max_abs_alpha_dot, m.tilt_travel, m.control_effort,
-                        sm.get("median"), sm.get("p95"), sm.get("max")])  # fmt: skip
+            w.writerow(
+                [
+                    m.start,
+                    m.controller,
+                    m.integrator,
+                    m.verdict,
+                    m.cause,
+                    m.t_fail,
+                    *[m.settling_time[k] for k in ("phi", "theta", "psi", "Z", "all")],
+                    *[m.overshoot[k] for k in ("phi", "theta", "psi", "Z")],
+                    m.max_abs_alpha,
+                    m.max_abs_alpha_dot,
+                    m.tilt_travel,
+                    m.control_effort,
+                    sm.get("median"),
+                    sm.get("p95"),
+                    sm.get("max"),
+                ]
+            )
     js = data_dir / "fig24_27_metrics.json"
     js.write_text(json.dumps([r.metrics.to_dict() for r in runs], indent=1, default=float))
     return [npz, csv_path, js]
@@ -126,10 +159,12 @@ def _loops_text() -> str:
     att, alt = analyse_loop("phi", *gait["phi"]), analyse_loop("Z", *gait["Z"])
     authors = [analyse_loop(n, *k) for n, k in (("position", g.position), ("attitude", g.attitude))]
     verdicts = "/".join(sorted({a.verdict for a in authors}))
-    return (f"the authors' loops are {verdicts} with dominant poles {_pole(_dominant(g.position))} "
-            f"(position) and {_pole(_dominant(g.attitude))} (attitude); the gait gains give {att.verdict} "
-            f"attitude loops (poles {', '.join(_pole(p) for p in att.poles if p.imag >= 0)}) and a "
-            f"{alt.verdict} altitude loop whose dominant pair is {_pole(_dominant(gait['Z']))}")  # fmt: skip
+    return (
+        f"the authors' loops are {verdicts} with dominant poles {_pole(_dominant(g.position))} "
+        f"(position) and {_pole(_dominant(g.attitude))} (attitude); the gait gains give {att.verdict} "
+        f"attitude loops (poles {', '.join(_pole(p) for p in att.poles if p.imag >= 0)}) and a "
+        f"{alt.verdict} altitude loop whose dominant pair is {_pole(_dominant(gait['Z']))}"
+    )
 
 
 def _speed_claim(runs: list[Run], duration: float) -> Claim:
@@ -154,39 +189,53 @@ def _speed_claim(runs: list[Run], duration: float) -> Claim:
             cause = "" if mg.cause is None else ", " + mg.cause
             if so is not None and sg is None:
                 unsettled += 1
-                speed = (f"the over-actuated FL settles (5% band) in {_fmt(so)} s where the gait controller "
-                         f"does not settle ({mg.verdict}{cause})")  # fmt: skip
+                speed = (
+                    f"the over-actuated FL settles (5% band) in {_fmt(so)} s where the gait controller "
+                    f"does not settle ({mg.verdict}{cause})"
+                )
             elif so is None and sg is None:
                 neither += 1
-                speed = (f"neither settles (5% band) within the {duration:g} s flight (over-actuated FL: "
-                         f"{mo.verdict}; gait controller: {mg.verdict}{cause})")  # fmt: skip
+                speed = (
+                    f"neither settles (5% band) within the {duration:g} s flight (over-actuated FL: "
+                    f"{mo.verdict}; gait controller: {mg.verdict}{cause})"
+                )
             elif so is None:
-                speed = (f"the over-actuated FL does not settle within the {duration:g} s flight "
-                         f"({mo.verdict}), the gait controller settles in {_fmt(sg)} s")  # fmt: skip
+                speed = (
+                    f"the over-actuated FL does not settle within the {duration:g} s flight "
+                    f"({mo.verdict}), the gait controller settles in {_fmt(sg)} s"
+                )
             else:
                 speed = f"settling (5% band) {_fmt(so)} s vs {_fmt(sg)} s ({mg.verdict}{cause})"
-            parts.append(f"{s} vs {g}: {speed}; worst overshoot/excursion attitude "
-                         f"{max(list(wo.values())[:3]):.2g} vs {max(list(wg.values())[:3]):.2g} rad, "
-                         f"Z {wo['Z']:.2g} vs {wg['Z']:.2g} m")  # fmt: skip
+            parts.append(
+                f"{s} vs {g}: {speed}; worst overshoot/excursion attitude "
+                f"{max(list(wo.values())[:3]):.2g} vs {max(list(wg.values())[:3]):.2g} rad, "
+                f"Z {wo['Z']:.2g} vs {wg['Z']:.2g} m"
+            )
     gg = _get(runs, "oafl_attalt_gait_gains", "perturbed", "cvodes")
-    why = ("The speed comes from the gains, not from the four extra inputs: " + _loops_text() + "; the "
-           "eight-input FL on the gait outputs with the gait gains "
-           + (f"is {gg.metrics.verdict} ({gg.metrics.cause}) like the gait FL." if gg else "was not flown."))
+    why = (
+        "The speed comes from the gains, not from the four extra inputs: " + _loops_text() + "; the "
+        "eight-input FL on the gait outputs with the gait gains "
+        + (f"is {gg.metrics.verdict} ({gg.metrics.cause}) like the gait FL." if gg else "was not flown.")
+    )
     if neither:
         what = "any" if neither == n else f"{neither} of {n}"
-        why = (f"No settling time to compare in {what} comparison: neither controller settles within the "
-               f"{duration:g} s flight, so 'faster' is not shown. " + why)  # fmt: skip
+        why = (
+            f"No settling time to compare in {what} comparison: neither controller settles within the "
+            f"{duration:g} s flight, so 'faster' is not shown. " + why
+        )
     if unsettled:
         what = "every" if unsettled == n else f"{unsettled} of {n}"
-        why = (f"'Faster' in {what} comparison means only that the over-actuated FL settles within "
-               f"{duration:g} s where the gait controller does not settle at all; no two settling times "
-               "are compared there. " + why)  # fmt: skip
+        why = (
+            f"'Faster' in {what} comparison means only that the over-actuated FL settles within "
+            f"{duration:g} s where the gait controller does not settle at all; no two settling times "
+            "are compared there. " + why
+        )
     return Claim(
         claim="The over-actuated controller answers faster, with less overshoot, than the gait FL",
         source="Section 6.3, Section 7, Figs. 24-25",
         ours="; ".join(parts),
         config=f"authors' FL (pinv, 1e-4 s RK4) vs gait FL (paper gains, 1e-2 s RK4), {duration:g} s; "
-               "CVODES agrees on every output metric",
+        "CVODES agrees on every output metric",
         verdict="reproduced" if ok else "differs",
         reason=why if ok else "At least one comparison is not faster or has more overshoot. " + why,
     )
@@ -201,34 +250,42 @@ def _tilt_claims(runs: list[Run], duration: float) -> list[Claim]:
         m, mc = rk.metrics, cv.metrics
         fast = mc.max_abs_alpha_dot > FAST_TILT_RATE and m.max_abs_alpha_dot > FAST_TILT_RATE
         final = np.abs(cv.flight.alpha[-1]).max()
-        ours = (f"{s} start: max|alpha| {m.max_abs_alpha:.3g} rad (CVODES {mc.max_abs_alpha:.3g}), "
-                f"max|alpha-dot| {m.max_abs_alpha_dot:.3g} rad/s at the 1e-4 s samples "
-                f"(CVODES {mc.max_abs_alpha_dot:.3g}), tilt travel {m.tilt_travel:.3g} rad, "
-                f"final max|alpha| {final:.3g} rad")  # fmt: skip
+        ours = (
+            f"{s} start: max|alpha| {m.max_abs_alpha:.3g} rad (CVODES {mc.max_abs_alpha:.3g}), "
+            f"max|alpha-dot| {m.max_abs_alpha_dot:.3g} rad/s at the 1e-4 s samples "
+            f"(CVODES {mc.max_abs_alpha_dot:.3g}), tilt travel {m.tilt_travel:.3g} rad, "
+            f"final max|alpha| {final:.3g} rad"
+        )
         if s == "paper":
-            reason = ("Our paper start is exactly symmetric (equal |varpi|, zero tilt, level): the "
-                      "tilt columns of Delta produce no net force or torque there and the pinv never "
-                      "commands a tilt rate (exactly zero with RK4; CVODES round-off below 1e-6 rad). "
-                      "The paper's Fig. 27 shows tilts moving, so its model or start breaks this "
-                      "symmetry in a way the paper does not state. The perturbed start reproduces it.")
+            reason = (
+                "Our paper start is exactly symmetric (equal |varpi|, zero tilt, level): the "
+                "tilt columns of Delta produce no net force or torque there and the pinv never "
+                "commands a tilt rate (exactly zero with RK4; CVODES round-off below 1e-6 rad). "
+                "The paper's Fig. 27 shows tilts moving, so its model or start breaks this "
+                "symmetry in a way the paper does not state. The perturbed start reproduces it."
+            )
         else:
             reason = "" if fast else "The tilt rates stay below the servo-like limit."
-        claims.append(Claim(
-            claim="The over-actuated controller's tilt angles change over-rapidly and intensively",
-            source="Section 6.3, Section 7, Fig. 27",
-            ours=ours,
-            config=f"authors' FL, RK4 1e-4 s and CVODES, {duration:g} s; 'over-rapid' = above "
-                   f"{FAST_TILT_RATE:g} rad/s",
-            verdict="reproduced" if (fast and s == "perturbed") else "differs",
-            reason=reason if (s == "paper" or not fast) else "",
-        ))  # fmt: skip
+        claims.append(
+            Claim(
+                claim="The over-actuated controller's tilt angles change over-rapidly and intensively",
+                source="Section 6.3, Section 7, Fig. 27",
+                ours=ours,
+                config=f"authors' FL, RK4 1e-4 s and CVODES, {duration:g} s; 'over-rapid' = above "
+                f"{FAST_TILT_RATE:g} rad/s",
+                verdict="reproduced" if (fast and s == "perturbed") else "differs",
+                reason=reason if (s == "paper" or not fast) else "",
+            )
+        )
     return claims
 
 
 def run(
-    out: str | Path = "out", quick: bool = False, duration: float | None = None,
+    out: str | Path = "out",
+    quick: bool = False,
+    duration: float | None = None,
     controllers: tuple[str, ...] = DEFAULT_CONTROLLERS,
-) -> StageResult:  # fmt: skip
+) -> StageResult:
     """Fly the comparison and write Figs. 24-27, the data and the metrics table.
 
     Parameters
@@ -255,15 +312,23 @@ def run(
     res = StageResult("overactuated", "Section 6.3: the eight-input comparison controllers (Figs. 24-27)")
     runs = Comparison().run(controllers, duration=duration)
     rk4 = [r for r in runs if r.integrator == "rk4"]
-    for fig, name in ((fig_attitude(rk4), "fig24_attitude"), (fig_altitude(rk4), "fig25_altitude"),
-                      (fig_speeds(rk4), "fig26_speeds"), (fig_tilt(rk4), "fig27_tilt")):  # fmt: skip
+    for fig, name in (
+        (fig_attitude(rk4), "fig24_attitude"),
+        (fig_altitude(rk4), "fig25_altitude"),
+        (fig_speeds(rk4), "fig26_speeds"),
+        (fig_tilt(rk4), "fig27_tilt"),
+    ):
         res.figures += save_figure(fig, out / name, ("png", "pdf"))  # beside Figs. 2-23
     res.data += _write_data(out, runs)
 
     g = OAGains()
     gait = Gains().loops()
-    loops = [("authors position", *g.position), ("authors attitude", *g.attitude),
-             ("gait attitude", *gait["phi"]), ("gait altitude", *gait["Z"])]  # fmt: skip
+    loops = [
+        ("authors position", *g.position),
+        ("authors attitude", *g.attitude),
+        ("gait attitude", *gait["phi"]),
+        ("gait altitude", *gait["Z"]),
+    ]
     lines = [
         "Task: attitude-altitude regulation to zero (Section 5.3) from the paper's start and from the "
         f"perturbed attitude {PERTURBED_ATTITUDE} rad (same speeds). Metrics and definitions: "
@@ -289,9 +354,11 @@ def run(
     for outputs, label in (("position_attitude", "oafl"), ("attitude_altitude", "oafl_attalt")):
         ev = FLLoop(outputs=outputs).eigenvalues(_oa_x0("perturbed"))
         lam = ev[np.argmax(np.abs(ev))]
-        lines.append(f"- {label}: largest closed-loop eigenvalue at the perturbed start {lam.real:.3g} "
-                     f"1/s: RK4 with h = 1e-4 s is stable only for |h lambda| < 2.8, so the first "
-                     "steps of the fixed-step runs are not resolved.")  # fmt: skip
+        lines.append(
+            f"- {label}: largest closed-loop eigenvalue at the perturbed start {lam.real:.3g} "
+            f"1/s: RK4 with h = 1e-4 s is stable only for |h lambda| < 2.8, so the first "
+            "steps of the fixed-step runs are not resolved."
+        )
     lines += ["", metrics_table(runs)]
     res.claims = [_speed_claim(runs, duration), *_tilt_claims(runs, duration)]
     res.markdown = "\n".join(lines)

@@ -117,18 +117,22 @@ class QPAllocator:
         if w.shape != (N_U,) or np.any(~np.isfinite(w)) or np.any(w <= 0):
             raise ParameterError("weights", w.tolist(), "8 finite positive weights")
         self.W = w
-        settings = {"verbose": False, "eps_abs": tol, "eps_rel": tol, "polishing": True,
-                    "max_iter": 20000}  # fmt: skip
+        settings = {"verbose": False, "eps_abs": tol, "eps_rel": tol, "polishing": True, "max_iter": 20000}
         n = N_U
         a_pat = sp.vstack([_dense_csc(self.n_y, n), sp.eye(n)], format="csc")
         self._a_pattern = a_pat
         self._hard = osqp.OSQP()
-        self._hard.setup(sp.diags(w, format="csc"), np.zeros(n), a_pat,
-                         -np.ones(self.n_y + n), np.ones(self.n_y + n), **settings)  # fmt: skip
+        self._hard.setup(
+            sp.diags(w, format="csc"),
+            np.zeros(n),
+            a_pat,
+            -np.ones(self.n_y + n),
+            np.ones(self.n_y + n),
+            **settings,
+        )
         self._soft = osqp.OSQP()
         p_pat = sp.triu(_dense_csc(n, n), format="csc")
-        self._soft.setup(p_pat, np.zeros(n), sp.eye(n, format="csc"), -np.ones(n), np.ones(n),
-                         **settings)  # fmt: skip
+        self._soft.setup(p_pat, np.zeros(n), sp.eye(n, format="csc"), -np.ones(n), np.ones(n), **settings)
         self._triu = np.triu_indices(n)
 
     def box(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -137,10 +141,14 @@ class QPAllocator:
         w, alpha = x[18:22], x[22:26]
         w_lo, w_hi = lim.w_bounds()
         with np.errstate(invalid="ignore"):
-            lo = np.r_[np.maximum(-lim.w_rate_max, (w_lo - w) / T),
-                       np.maximum(-lim.alpha_rate_max, (-lim.alpha_max - alpha) / T)]
-            hi = np.r_[np.minimum(lim.w_rate_max, (w_hi - w) / T),
-                       np.minimum(lim.alpha_rate_max, (lim.alpha_max - alpha) / T)]  # fmt: skip
+            lo = np.r_[
+                np.maximum(-lim.w_rate_max, (w_lo - w) / T),
+                np.maximum(-lim.alpha_rate_max, (-lim.alpha_max - alpha) / T),
+            ]
+            hi = np.r_[
+                np.minimum(lim.w_rate_max, (w_hi - w) / T),
+                np.minimum(lim.alpha_rate_max, (lim.alpha_max - alpha) / T),
+            ]
         lo, hi = lo / D, hi / D
         # A state already beyond a limit: allow only the move back towards the range.
         lo = np.minimum(lo, np.where(hi < lo, hi, lo))
@@ -176,8 +184,12 @@ class QPAllocator:
         if hard == "solved" and np.all(np.isfinite(res.x)):
             return res.x * self.D, "solved"
         p = np.diag(self.W) + SOFT_PENALTY * delta_s.T @ delta_s
-        self._soft.update(Px=p[self._triu[0], self._triu[1]][np.lexsort(self._triu)],
-                          q=-SOFT_PENALTY * delta_s.T @ rhs, l=lo, u=hi)  # fmt: skip
+        self._soft.update(
+            Px=p[self._triu[0], self._triu[1]][np.lexsort(self._triu)],
+            q=-SOFT_PENALTY * delta_s.T @ rhs,
+            l=lo,
+            u=hi,
+        )
         res = self._soft.solve(raise_error=False)
         soft = str(res.info.status)
         if soft == "solved" and np.all(np.isfinite(res.x)):

@@ -40,8 +40,16 @@ from tiltcas.params import (
     Vehicle,
 )
 
-__all__ = ["CONTROLLERS", "DEFAULT_CONTROLLERS", "STARTS", "PERTURBED_ATTITUDE", "Run", "Comparison",
-           "GAIT_DT", "QP_SAMPLE_TIME"]  # fmt: skip
+__all__ = [
+    "CONTROLLERS",
+    "DEFAULT_CONTROLLERS",
+    "STARTS",
+    "PERTURBED_ATTITUDE",
+    "Run",
+    "Comparison",
+    "GAIT_DT",
+    "QP_SAMPLE_TIME",
+]
 
 #: Initial attitude (phi, theta, psi) of the perturbed start, rad.
 PERTURBED_ATTITUDE: tuple[float, float, float] = (0.2, -0.15, 0.1)
@@ -60,8 +68,15 @@ CONTROLLERS: dict[str, str] = {
     "nmpc_ipopt": "NMPC, Ipopt to convergence",
 }
 #: Controllers of ``tiltcas compare`` and of the reproduce stage by default.
-DEFAULT_CONTROLLERS: tuple[str, ...] = ("gait1", "gait2", "oafl", "oafl_attalt", "oafl_attalt_gait_gains",
-                                        "oafl_qp", "nmpc")  # fmt: skip
+DEFAULT_CONTROLLERS: tuple[str, ...] = (
+    "gait1",
+    "gait2",
+    "oafl",
+    "oafl_attalt",
+    "oafl_attalt_gait_gains",
+    "oafl_qp",
+    "nmpc",
+)
 #: Fixed step of the gait-FL runs (the configuration of the gait experiments), s.
 GAIT_DT: float = 1.0e-2
 #: Sample time of the QP-allocation FL, s.
@@ -166,8 +181,9 @@ class Comparison:
         if controller == "oafl_qp":
             from tiltcas.overactuated.allocation import QPFLController
 
-            ctrl = self._get("qp", lambda: QPFLController(self.vehicle, limits=self.limits,
-                                                           sample_time=QP_SAMPLE_TIME))  # fmt: skip
+            ctrl = self._get(
+                "qp", lambda: QPFLController(self.vehicle, limits=self.limits, sample_time=QP_SAMPLE_TIME)
+            )
         else:
             from tiltcas.overactuated.nmpc import NMPC
 

@@ -223,8 +223,9 @@ class NMPCConfig:
         if not isinstance(self.limits, AllocationLimits):
             raise ParameterError("limits", self.limits, "an AllocationLimits")
         if not math.isfinite(self.limits.w_rate_max):
-            raise ParameterError("limits.w_rate_max", self.limits.w_rate_max,
-                                 "a finite rate limit (it scales the NMPC inputs)")  # fmt: skip
+            raise ParameterError(
+                "limits.w_rate_max", self.limits.w_rate_max, "a finite rate limit (it scales the NMPC inputs)"
+            )
 
     def hover_w(self, vehicle: Vehicle) -> float:
         """|w| of each rotor of the untilted hover, m g / (4 Kf)."""

@@ -215,10 +215,10 @@ def build_oa_feedback(
         return ca.substitute([expr], [xc], [x_ctrl])[0]
 
     prefix = f"oa_{outputs}"
-    f_out = ca.Function(f"{prefix}_outputs", [x], [on_plant(y), on_plant(y1), on_plant(y2)],
-                        ["x"], ["y", "y1", "y2"])  # fmt: skip
-    f_dec = ca.Function(f"{prefix}_decoupling", [x], [on_plant(delta), on_plant(b)],
-                        ["x"], ["Delta", "b"])  # fmt: skip
+    f_out = ca.Function(
+        f"{prefix}_outputs", [x], [on_plant(y), on_plant(y1), on_plant(y2)], ["x"], ["y", "y1", "y2"]
+    )
+    f_dec = ca.Function(f"{prefix}_decoupling", [x], [on_plant(delta), on_plant(b)], ["x"], ["Delta", "b"])
     f_y3 = ca.Function(f"{prefix}_ydddot", [xc, u], [y3], ["x", "u"], ["y3"])
     f_ctl = ca.Function(
         f"{prefix}_control",

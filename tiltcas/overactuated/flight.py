@@ -89,24 +89,51 @@ class OAFlight:
 
     @classmethod
     def from_states(
-        cls, controller: str, integrator: str, t: np.ndarray, x: np.ndarray, u: np.ndarray,
-        cond: np.ndarray, verdict: Verdict, **kw,
-    ) -> OAFlight:  # fmt: skip
+        cls,
+        controller: str,
+        integrator: str,
+        t: np.ndarray,
+        x: np.ndarray,
+        u: np.ndarray,
+        cond: np.ndarray,
+        verdict: Verdict,
+        **kw,
+    ) -> OAFlight:
         """Build from 26-entry states (N, 26) and 8-entry commands (N, 8)."""
         varpi = varpi_of_w(x[:, 18:22])
         with np.errstate(divide="ignore", invalid="ignore"):
             varpi_dot = u[:, 0:4] / (2.0 * np.abs(varpi))  # d w/dt = 2 |varpi| d varpi/dt
         return cls(
-            controller, integrator, t, x[:, 0:3], euler_from_oa_states(x), x[:, 15:18], varpi,
-            x[:, 22:26], varpi_dot, u[:, 4:8], verdict, cond, **kw,
-        )  # fmt: skip
+            controller,
+            integrator,
+            t,
+            x[:, 0:3],
+            euler_from_oa_states(x),
+            x[:, 15:18],
+            varpi,
+            x[:, 22:26],
+            varpi_dot,
+            u[:, 4:8],
+            verdict,
+            cond,
+            **kw,
+        )
 
     @classmethod
     def from_gait(cls, controller: str, r: FlightResult) -> OAFlight:
         """Convert a gait-FL flight (fixed tilt angles, inputs d varpi/dt)."""
         n = len(r.t)
         return cls(
-            controller, r.config.integrator, r.t, r.x[:, 0:3], r.attitude, r.x[:, 15:18], r.varpi,
-            np.tile(np.asarray(r.gait, float), (n, 1)), r.u, np.zeros((n, 4)), r.verdict,
+            controller,
+            r.config.integrator,
+            r.t,
+            r.x[:, 0:3],
+            r.attitude,
+            r.x[:, 15:18],
+            r.varpi,
+            np.tile(np.asarray(r.gait, float), (n, 1)),
+            r.u,
+            np.zeros((n, 4)),
+            r.verdict,
             r.cond_delta,
-        )  # fmt: skip
+        )

@@ -41,8 +41,15 @@ from tiltcas.overactuated.flight import OAFlight
 from tiltcas.params import StabilityCriteria
 from tiltcas.stability import wrap_angle
 
-__all__ = ["FlightMetrics", "flight_metrics", "settling_time", "overshoot", "OUTPUTS", "SETTLING_FRACTION",
-           "SETTLING_FLOOR"]
+__all__ = [
+    "FlightMetrics",
+    "flight_metrics",
+    "settling_time",
+    "overshoot",
+    "OUTPUTS",
+    "SETTLING_FRACTION",
+    "SETTLING_FLOOR",
+]
 
 #: Settling band as a fraction of the peak error.
 SETTLING_FRACTION: float = 0.05
@@ -172,8 +179,12 @@ def flight_metrics(
         "psi": wrap_angle(flight.attitude[:, 2]),
         "Z": flight.z,
     }
-    tols = {"phi": criteria.attitude_tol, "theta": criteria.attitude_tol,
-            "psi": criteria.attitude_tol, "Z": criteria.z_tol}  # fmt: skip
+    tols = {
+        "phi": criteria.attitude_tol,
+        "theta": criteria.attitude_tol,
+        "psi": criteria.attitude_tol,
+        "Z": criteria.z_tol,
+    }
     v = flight.verdict
     failed_event = not v.stable and v.cause != "not_settled"
     st: dict[str, float | None] = {}
@@ -190,14 +201,22 @@ def flight_metrics(
         vd = np.abs(flight.varpi_dot)
         effort = float(np.nansum(0.5 * (vd[1:] + vd[:-1]).sum(axis=1) * np.diff(t))) if len(t) > 1 else 0.0
         return FlightMetrics(
-            controller=flight.controller, start=start, integrator=flight.integrator,
-            settling_time=st, settling_time_abs=st_abs,
+            controller=flight.controller,
+            start=start,
+            integrator=flight.integrator,
+            settling_time=st,
+            settling_time_abs=st_abs,
             overshoot={n: overshoot(e) for n, e in errors.items()},
             peak_error={n: float(np.nanmax(np.abs(e))) for n, e in errors.items()},
             excursion={n: float(max(0.0, np.nanmax(np.abs(e)) - abs(e[0]))) for n, e in errors.items()},
             max_abs_alpha=float(np.nanmax(np.abs(flight.alpha))),
             max_abs_alpha_dot=float(np.nanmax(np.abs(flight.alpha_dot))),
-            tilt_travel=travel, control_effort=effort,
-            verdict=v.label, cause=v.cause, t_fail=v.t_fail, t_end=float(t[-1]),
-            solve_ms=_solve_stats(flight.solve_ms), n_faults=len(flight.faults),
-        )  # fmt: skip
+            tilt_travel=travel,
+            control_effort=effort,
+            verdict=v.label,
+            cause=v.cause,
+            t_fail=v.t_fail,
+            t_end=float(t[-1]),
+            solve_ms=_solve_stats(flight.solve_ms),
+            n_faults=len(flight.faults),
+        )

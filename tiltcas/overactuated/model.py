@@ -52,17 +52,26 @@ STATES: tuple[tuple[str, str], ...] = (
 )
 #: Euler-model state names and units (20).
 EULER_STATES: tuple[tuple[str, str], ...] = (
-    ("phi", "rad"), ("theta", "rad"), ("psi", "rad"),
-    *STATES[0:6], *STATES[15:26],
-)  # fmt: skip
+    ("phi", "rad"),
+    ("theta", "rad"),
+    ("psi", "rad"),
+    *STATES[0:6],
+    *STATES[15:26],
+)
 #: Input names and units (8).
 INPUTS: tuple[tuple[str, str], ...] = tuple(
     [(f"dw{i}", "rad^2/s^3") for i in range(1, 5)] + [(f"dalpha{i}", "rad/s") for i in range(1, 5)]
 )
 N_X, N_XE, N_U = len(STATES), len(EULER_STATES), len(INPUTS)
 #: Slices of the plant layout.
-POS, VEL, ROT, OMEGA, W, ALPHA = (slice(0, 3), slice(3, 6), slice(6, 15), slice(15, 18),
-                                  slice(18, 22), slice(22, 26))  # fmt: skip
+POS, VEL, ROT, OMEGA, W, ALPHA = (
+    slice(0, 3),
+    slice(3, 6),
+    slice(6, 15),
+    slice(15, 18),
+    slice(18, 22),
+    slice(22, 26),
+)
 
 
 def varpi_of_w(w):

@@ -179,24 +179,38 @@ class NMPC:
         nlp = {"x": w, "p": x0, "f": f, "g": g}
         if c.solver == "ipopt":
             opts = {
-                "ipopt": {"print_level": 0, "max_iter": c.max_iter, "tol": 1e-8,
-                          "warm_start_init_point": "yes", "mu_init": 1e-3,
-                          "sb": "yes"},
-                "print_time": False, "error_on_fail": False,
-            }  # fmt: skip
+                "ipopt": {
+                    "print_level": 0,
+                    "max_iter": c.max_iter,
+                    "tol": 1e-8,
+                    "warm_start_init_point": "yes",
+                    "mu_init": 1e-3,
+                    "sb": "yes",
+                },
+                "print_time": False,
+                "error_on_fail": False,
+            }
             self.solver = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
         else:
             lam_f = ca.SX.sym("lam_f")
             lam_g = ca.SX.sym("lam_g", self.n_g)
             jr = ca.jacobian(r, w)
             hess = ca.Function(
-                "nmpc_gn_hess", [w, x0, lam_f, lam_g], [lam_f * (jr.T @ jr)],
-                ["x", "p", "lam_f", "lam_g"], ["hess"], {"cse": True},
-            )  # fmt: skip
+                "nmpc_gn_hess",
+                [w, x0, lam_f, lam_g],
+                [lam_f * (jr.T @ jr)],
+                ["x", "p", "lam_f", "lam_g"],
+                ["hess"],
+                {"cse": True},
+            )
             jac_fg = ca.Function(
-                "nmpc_jac_fg", [w, x0], [f, ca.gradient(f, w), g, ca.jacobian(g, w)],
-                ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"], {"cse": True},
-            )  # fmt: skip
+                "nmpc_jac_fg",
+                [w, x0],
+                [f, ca.gradient(f, w), g, ca.jacobian(g, w)],
+                ["x", "p"],
+                ["f", "grad_f_x", "g", "jac_g_x"],
+                {"cse": True},
+            )
             extra = {"hess_lag": hess}
             if self.compiled:
                 from tiltcas import codegen
@@ -204,15 +218,27 @@ class NMPC:
                 opts_cc = codegen.CompilerOptions(flags=("-O1", "-fPIC", "-shared"))
                 art = codegen.build([jac_fg, hess], f"tiltcas_nmpc_n{n}", opts_cc)
                 extra = {"hess_lag": art.load("nmpc_gn_hess"), "jac_fg": art.load("nmpc_jac_fg")}
-            osqp_opts = {"verbose": False, "eps_abs": c.qp_tol, "eps_rel": c.qp_tol, "max_iter": 4000,
-                         "polish": False}  # fmt: skip
+            osqp_opts = {
+                "verbose": False,
+                "eps_abs": c.qp_tol,
+                "eps_rel": c.qp_tol,
+                "max_iter": 4000,
+                "polish": False,
+            }
             opts = {
-                **extra, "qpsol": "osqp", "max_iter": 1 if c.solver == "rti" else c.max_iter,
+                **extra,
+                "qpsol": "osqp",
+                "max_iter": 1 if c.solver == "rti" else c.max_iter,
                 "qpsol_options": {"osqp": osqp_opts, "error_on_fail": False},
-                "print_header": False, "print_iteration": False, "print_status": False,
-                "print_time": False, "error_on_fail": False, "max_iter_ls": 0,
-                "tol_pr": 1e-6, "tol_du": 1e-6,
-            }  # fmt: skip
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "print_time": False,
+                "error_on_fail": False,
+                "max_iter_ls": 0,
+                "tol_pr": 1e-6,
+                "tol_du": 1e-6,
+            }
             self.solver = ca.nlpsol(f"nmpc_{c.solver}", "sqpmethod", nlp, opts)
             if c.solver == "rti":
                 opts_full = dict(opts, max_iter=c.max_iter)
@@ -276,29 +302,42 @@ class NMPC:
         solver = self._first if (first and self.config.solver == "rti") else self.solver
         t0 = time.perf_counter()
         try:
-            sol = solver(x0=w0, lam_x0=lam_x0, lam_g0=lam_g0, p=xs, lbx=self.lbw, ubx=self.ubw,
-                         lbg=self._lbg, ubg=self._lbg)  # fmt: skip
+            sol = solver(
+                x0=w0,
+                lam_x0=lam_x0,
+                lam_g0=lam_g0,
+                p=xs,
+                lbx=self.lbw,
+                ubx=self.ubw,
+                lbg=self._lbg,
+                ubg=self._lbg,
+            )
             status = str(solver.stats().get("return_status", "unknown"))
         except RuntimeError as exc:  # a plugin raising despite error_on_fail=False
             sol, status = None, f"exception: {str(exc).strip().splitlines()[-1][-120:]}"
         ms = 1e3 * (time.perf_counter() - t0)
-        accepted = ACCEPTED_STATUS[self.config.solver if not first else
-                                   ("sqp" if self.config.solver == "rti" else self.config.solver)]
+        accepted = ACCEPTED_STATUS[
+            self.config.solver
+            if not first
+            else ("sqp" if self.config.solver == "rti" else self.config.solver)
+        ]
         if first and self.config.solver == "rti":
             accepted = ACCEPTED_STATUS["rti"]  # converged or iteration-limited init is usable
         if sol is not None:
             wv = np.asarray(sol["x"]).ravel()
             u = wv[self._idx_u0] * self.u_scale
             residual = self.primal_residual(wv, xs)
-            ok = status in accepted and np.isfinite(residual) and \
-                residual <= FEASIBILITY_TOL[self.config.solver]
+            ok = (
+                status in accepted
+                and np.isfinite(residual)
+                and residual <= FEASIBILITY_TOL[self.config.solver]
+            )
             if status in accepted and not ok:
                 status = f"{status} (primal residual {residual:.3g})"
         else:
             ok, u = False, None
         if ok:
-            self._plan = _Plan(wv, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                               used=1)  # fmt: skip
+            self._plan = _Plan(wv, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(), used=1)
             return Command(u, True, status, ms)
         return Command(self._fallback(), False, status, ms)
 
@@ -324,6 +363,5 @@ class NMPC:
         cmd = self.command(0.0, x)
         nb = N_X + N_U
         wv = self._plan.w if self._plan is not None else np.full(self.n_w, np.nan)
-        states = np.array([wv[k * nb : k * nb + N_X] * self.x_scale
-                           for k in range(self.config.horizon + 1)])  # fmt: skip
+        states = np.array([wv[k * nb : k * nb + N_X] * self.x_scale for k in range(self.config.horizon + 1)])
         return cmd.u, cmd.status, states

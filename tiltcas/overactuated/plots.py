@@ -81,8 +81,9 @@ def fig_altitude(runs: Sequence[Run]) -> Figure:
 
 def _per_controller(runs: Sequence[Run], key: str, ylabel: str, title: str, zero: bool) -> Figure:
     starts, ctrls = _grid(runs)
-    fig, axes = plt.subplots(len(ctrls), len(starts), figsize=(5.5 * len(starts), 1.9 * len(ctrls)),
-                             sharex=True, squeeze=False)  # fmt: skip
+    fig, axes = plt.subplots(
+        len(ctrls), len(starts), figsize=(5.5 * len(starts), 1.9 * len(ctrls)), sharex=True, squeeze=False
+    )
     for i, c in enumerate(ctrls):
         for j, s in enumerate(starts):
             ax = axes[i, j]

@@ -46,15 +46,22 @@ SOLVER_FAILURE = "solver_failure"
 MAX_FALLBACKS = 5
 
 
-def _feed(mon: Monitor, t: np.ndarray, x: np.ndarray, u: np.ndarray, det: np.ndarray,
-          cond: np.ndarray) -> int:  # fmt: skip
+def _feed(
+    mon: Monitor, t: np.ndarray, x: np.ndarray, u: np.ndarray, det: np.ndarray, cond: np.ndarray
+) -> int:
     """Give samples to the monitor; return how many to keep (up to the event)."""
     finite = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(u), axis=1)
     k = mon.update(
-        t, attitude=euler_from_oa_states(x), z=x[:, 2], varpi=varpi_of_w(x[:, 18:22]),
-        omega=x[:, 15:18], det=det, cond=cond, finite=finite,
+        t,
+        attitude=euler_from_oa_states(x),
+        z=x[:, 2],
+        varpi=varpi_of_w(x[:, 18:22]),
+        omega=x[:, 15:18],
+        det=det,
+        cond=cond,
+        finite=finite,
         reference=np.zeros((len(t), 4)),
-    )  # fmt: skip
+    )
     return len(t) if k is None else k + 1
 
 
@@ -102,14 +109,18 @@ class FLLoop:
         h = ca.SX.sym("h")
         x_next = _rk4(lambda xx: self.closed_loop(xx, p)[0], x, h)
         self.step = ca.Function(
-            "oa_fl_rk4_step", [x, p, h], [x_next, ca.vertcat(u, det, cond)],
-            ["x", "p", "dt"], ["x_next", "out"],
-        )  # fmt: skip
+            "oa_fl_rk4_step",
+            [x, p, h],
+            [x_next, ca.vertcat(u, det, cond)],
+            ["x", "p", "dt"],
+            ["x_next", "out"],
+        )
         self._chunks: dict[int, ca.Function] = {}
         self._cvodes: dict[tuple, ca.Function] = {}
 
-    def parameters(self, gains: OAGains, weights: Sequence[float] | None = None,
-                   ref: Sequence[float] | None = None) -> np.ndarray:  # fmt: skip
+    def parameters(
+        self, gains: OAGains, weights: Sequence[float] | None = None, ref: Sequence[float] | None = None
+    ) -> np.ndarray:
         """Pack the reference (default zero), gains and allocation weights (default 1)."""
         n_y = self.law.n_y
         r = np.zeros(4 * n_y) if ref is None else np.asarray(ref, float).reshape(4 * n_y)
@@ -150,11 +161,16 @@ class FLLoop:
             x = ca.SX.sym("x", N_X)
             p = ca.SX.sym("p", self.n_p)
             xdot, _ = self.closed_loop(x, p)
-            opts = {"abstol": config.atol, "reltol": config.rtol, "max_num_steps": 500000,
-                    "disable_internal_warnings": True}  # fmt: skip
+            opts = {
+                "abstol": config.atol,
+                "reltol": config.rtol,
+                "max_num_steps": 500000,
+                "disable_internal_warnings": True,
+            }
             grid = [dt * (k + 1) for k in range(m)]
-            self._cvodes[key] = ca.integrator("oa_fl_cvodes", "cvodes", {"x": x, "p": p, "ode": xdot},
-                                              0.0, grid, opts)  # fmt: skip
+            self._cvodes[key] = ca.integrator(
+                "oa_fl_cvodes", "cvodes", {"x": x, "p": p, "ode": xdot}, 0.0, grid, opts
+            )
         return self._cvodes[key]
 
     def run(
@@ -238,8 +254,9 @@ class FLLoop:
         if record_every > 1:
             idx = np.unique(np.r_[np.arange(0, len(t_all), record_every), len(t_all) - 1])
             t_all, x_all, o_all = t_all[idx], x_all[idx], o_all[idx]
-        return OAFlight.from_states(name, config.integrator, t_all, x_all, o_all[:, 0:8],
-                                    o_all[:, 9], mon.verdict())  # fmt: skip
+        return OAFlight.from_states(
+            name, config.integrator, t_all, x_all, o_all[:, 0:8], o_all[:, 9], mon.verdict()
+        )
 
 
 @dataclass(frozen=True)
@@ -274,8 +291,9 @@ class SampledLoop:
     criteria : StabilityCriteria
     """
 
-    def __init__(self, vehicle: Vehicle = Vehicle(),
-                 criteria: StabilityCriteria = StabilityCriteria()) -> None:  # fmt: skip
+    def __init__(
+        self, vehicle: Vehicle = Vehicle(), criteria: StabilityCriteria = StabilityCriteria()
+    ) -> None:
         self.vehicle, self.criteria = vehicle, criteria
         self.model = build_oa_model(vehicle)
         x = ca.SX.sym("x", N_X)
@@ -297,13 +315,21 @@ class SampledLoop:
         if key not in self._cvodes:
             xs = ca.SX.sym("x", N_X)
             us = ca.SX.sym("u", N_U)
-            opts = {"abstol": config.atol, "reltol": config.rtol, "max_num_steps": 200000,
-                    "disable_internal_warnings": True}  # fmt: skip
+            opts = {
+                "abstol": config.atol,
+                "reltol": config.rtol,
+                "max_num_steps": 200000,
+                "disable_internal_warnings": True,
+            }
             grid = [config.dt * (k + 1) for k in range(m)]
             self._cvodes[key] = ca.integrator(
-                "oa_zoh_cvodes", "cvodes", {"x": xs, "p": us, "ode": self.model.plant(xs, us)},
-                0.0, grid, opts,
-            )  # fmt: skip
+                "oa_zoh_cvodes",
+                "cvodes",
+                {"x": xs, "p": us, "ode": self.model.plant(xs, us)},
+                0.0,
+                grid,
+                opts,
+            )
         return np.asarray(self._cvodes[key](x0=x, p=u)["xf"])
 
     def run(
@@ -355,12 +381,16 @@ class SampledLoop:
             if not cmd.ok or u is None or not np.all(np.isfinite(u)):
                 bad_run += 1
                 usable = u is not None and np.all(np.isfinite(u)) and bad_run <= MAX_FALLBACKS
-                faults.append({"step": k, "t": t0, "status": cmd.status,
-                               "action": "fallback" if usable else "stop"})  # fmt: skip
+                faults.append(
+                    {"step": k, "t": t0, "status": cmd.status, "action": "fallback" if usable else "stop"}
+                )
                 if not usable:
-                    mon.fail(SOLVER_FAILURE, t0,
-                             f"sample {k} (t = {t0:g} s): status {cmd.status!r}, "
-                             f"{bad_run} failed sample(s) in a row")  # fmt: skip
+                    mon.fail(
+                        SOLVER_FAILURE,
+                        t0,
+                        f"sample {k} (t = {t0:g} s): status {cmd.status!r}, "
+                        f"{bad_run} failed sample(s) in a row",
+                    )
                     break
             else:
                 bad_run = 0
@@ -394,7 +424,14 @@ class SampledLoop:
             idx = np.unique(np.r_[np.arange(0, len(t_all), record_every), len(t_all) - 1])
             t_all, x_all, u_all = t_all[idx], x_all[idx], u_all[idx]
         return OAFlight.from_states(
-            name, config.integrator, t_all, x_all, u_all, np.ones(len(t_all)), mon.verdict(),
-            sample_time=ts_ctrl, solve_ms=np.asarray(solve_ms), faults=faults,
-        )  # fmt: skip
-
+            name,
+            config.integrator,
+            t_all,
+            x_all,
+            u_all,
+            np.ones(len(t_all)),
+            mon.verdict(),
+            sample_time=ts_ctrl,
+            solve_ms=np.asarray(solve_ms),
+            faults=faults,
+        )
