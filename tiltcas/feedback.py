@@ -134,7 +134,9 @@ def _law(y, y1, y2, delta, ma, ref: ca.SX, gains: ca.SX) -> tuple[ca.SX, ca.SX, 
 
 
 @lru_cache(maxsize=16)
-def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> FeedbackLaw:
+def build_feedback(
+    vehicle: Vehicle = Vehicle(), drift: str = "derived", design: str = "paper", rotor_inertia: float = 0.0
+) -> FeedbackLaw:
     """Derive the feedback-linearization law for one vehicle.
 
     Parameters
@@ -148,6 +150,12 @@ def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> Feed
         [0 0 1] W_R hat(omega_B) F w / m (Eq. (7) kinematics; without the print's extra
         K_f, see errata), for sensitivity checks only: the command then no longer
         linearises the controller model exactly.
+    design : str
+        Design model the law is derived on: ``"paper"`` (default, Eqs. (1)-(6), (8)) or
+        ``"rigid"`` (Euler's equation with omega x (I_B omega), and the rotors' gyroscopic
+        torque when ``rotor_inertia`` > 0; :func:`tiltcas.model.controller_rates`).
+    rotor_inertia : float
+        Nominal J_r of each rotor, kg m^2 (rigid design only).
 
     Returns
     -------
@@ -161,6 +169,12 @@ def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> Feed
     """
     if drift not in ("derived", "printed"):
         raise ParameterError("drift", drift, "'derived' or 'printed'")
+    if design not in ("paper", "rigid"):
+        raise ParameterError("design", design, "'paper' or 'rigid'")
+    if not rotor_inertia >= 0:
+        raise ParameterError("rotor_inertia", rotor_inertia, "a rotor inertia >= 0, kg m^2")
+    if design == "paper":
+        rotor_inertia = 0.0  # the paper's design model has no rotor terms
     model = build_model(vehicle)
     x = ca.SX.sym("x", N_CTRL)
     u = ca.SX.sym("u", 4)
@@ -170,7 +184,11 @@ def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> Feed
     ref = ca.SX.sym("ref", 16)
     gains = ca.SX.sym("gains", 12)
     # Derive on generic allocation matrices: the gait enters only through F and tau.
-    xdot = model.controller_model_ft(x, u, Fm, Tm)
+    if design == "paper":
+        xdot = model.controller_model_ft(x, u, Fm, Tm)
+    else:
+        R_eta = rotation_zyx(x[0], x[1], x[2])
+        xdot = controller_rates(x, R_eta, u, Fm, Tm, vehicle, design, rotor_inertia)
     y, y1, y2, y3, delta, ma = _derive(x, xdot, u)
     w = signed_square(x[12:16])
 
@@ -196,7 +214,8 @@ def build_feedback(vehicle: Vehicle = Vehicle(), drift: str = "derived") -> Feed
     trig = ca.SX.sym("trig", 6)
     xa = ca.vertcat(x, trig)
     xa_dot = ca.vertcat(
-        controller_rates(x, rotation_from_trig(trig), u, Fm, Tm, vehicle), trig_rates(trig, x[9:12])
+        controller_rates(x, rotation_from_trig(trig), u, Fm, Tm, vehicle, design, rotor_inertia),
+        trig_rates(trig, x[9:12]),
     )
     ya, ya1, ya2, _, delta_a, ma_a = _derive(xa, xa_dot, u)
     ma_a = used_drift(ma_a, rotation_from_trig(trig))

@@ -38,6 +38,7 @@ import numpy as np
 from tiltcas.errors import ParameterError, TiltcasError
 from tiltcas.families import Case
 from tiltcas.params import Gains, SimulationConfig, StabilityCriteria, Vehicle, as_gait
+from tiltcas.vehicles import ControlTiming, PlantOptions
 
 __all__ = [
     "Direction",
@@ -217,6 +218,17 @@ class SweepConfig:
     batch : int
         Gaits simulated at once by one ``Simulator.run_batch`` call (CasADi ``map``);
         does not change any result, so it is not part of the key.
+    plant : PlantOptions
+        What flies (default: the paper's plant); :mod:`tiltcas.vehicles`.
+    design : str
+        Design model of the law, ``"paper"`` (default) or ``"rigid"``.
+    timing : ControlTiming
+        Continuous law (default) or a sampled one.
+
+    Notes
+    -----
+    ``plant``, ``design`` and ``timing`` enter :meth:`to_dict` (and so the key) only
+    when they differ from the paper's case, so the paper's results keep their keys.
     """
 
     start: str = "paper"
@@ -226,9 +238,17 @@ class SweepConfig:
     vehicle: Vehicle = field(default_factory=Vehicle)
     backend: str = "auto"
     batch: int = 8
+    plant: PlantOptions = field(default_factory=PlantOptions)
+    design: str = "paper"
+    timing: ControlTiming = field(default_factory=ControlTiming)
 
     def __post_init__(self) -> None:
         from tiltcas.simulate import START_KINDS
+        from tiltcas.vehicles import DESIGN_MODELS
+
+        if self.design not in DESIGN_MODELS:
+            raise ParameterError("design", self.design, "one of " + ", ".join(DESIGN_MODELS))
+        self.timing.check_flight(self.simulation.duration)
 
         if self.start not in START_KINDS:
             raise ParameterError("start", self.start, "one of " + ", ".join(START_KINDS))
@@ -256,6 +276,12 @@ class SweepConfig:
             "vehicle": dataclasses.asdict(self.vehicle),
             "backend": self.backend,
         }
+        if not self.plant.is_paper:
+            d["plant"] = self.plant.to_dict()
+        if self.design != "paper":
+            d["design"] = self.design
+        if self.timing.discrete:
+            d["timing"] = self.timing.to_dict()
         return json.loads(json.dumps(d))  # tuples -> lists
 
     def key(self) -> str:
@@ -267,8 +293,14 @@ class SweepConfig:
     def label(self) -> str:
         """Short description, e.g. ``start=paper kp=(1,1,1) T=20s``."""
         g = self.gains
+        extra = ""
+        if not self.plant.is_paper or self.design != "paper" or self.timing.discrete:
+            extra = f" plant={self.plant.model} design={self.design}"
+            if self.timing.discrete:
+                extra += f" rate={self.timing.rate:g}Hz"
         return (
             f"start={self.start} kp=({g.kp1[0]:g},{g.kp2[0]:g},{g.kp3[0]:g}) T={self.simulation.duration:g}s"
+            + extra
         )
 
 
@@ -333,9 +365,17 @@ def _simulator(config: SweepConfig):
     """A cached :class:`~tiltcas.simulate.Simulator` for the configuration (one per process)."""
     from tiltcas.simulate import Simulator
 
-    key = (config.vehicle, config.criteria, config.backend)
+    key = (config.vehicle, config.criteria, config.backend, config.plant, config.design, config.timing)
     if key not in _SIMULATORS:
-        _SIMULATORS[key] = Simulator(config.vehicle, None, config.criteria, backend=config.backend)
+        _SIMULATORS[key] = Simulator(
+            config.vehicle,
+            None,
+            config.criteria,
+            backend=config.backend,
+            plant=config.plant,
+            design=config.design,
+            timing=config.timing,
+        )
     return _SIMULATORS[key]
 
 

@@ -47,6 +47,8 @@ __all__ = [
     "trig_rates",
     "euler_yaw_rate",
     "controller_rates",
+    "rotor_axes",
+    "body_acceleration",
 ]
 
 #: Plant state names, units.
@@ -357,7 +359,84 @@ def _rotational(tau: ca.SX, w: ca.SX, vehicle: Vehicle) -> ca.SX:
     return inv_inertia @ tau @ w
 
 
-def controller_rates(x: ca.SX, R: ca.SX, u: ca.SX, F: ca.SX, tau: ca.SX, vehicle: Vehicle) -> ca.SX:
+def rotor_axes(F: ca.SX, kf: float | ca.SX) -> ca.SX:
+    """Unit spin axes n_i of the rotors (columns), from the thrust matrix of Eq. (3).
+
+    Column i of F(alpha) is K_f times the axis of rotor i tilted by alpha_i about its arm,
+    signed so that F w is the thrust; with the required spin signs s = (-1, 1, -1, 1) the
+    spin vector of rotor i is varpi_i n_i, n_i = s_i F[:, i] / K_f (n_i = e_z at
+    alpha = 0 for every rotor; the pairs spin opposite ways through the signs of varpi).
+
+    Parameters
+    ----------
+    F : casadi.SX
+        3x4 thrust matrix.
+    kf : float or casadi.SX
+        Thrust coefficient the matrix was built with.
+
+    Returns
+    -------
+    casadi.SX
+        3x4 matrix N with the spin vectors varpi_i N[:, i].
+    """
+    from tiltcas.params import REQUIRED_SIGNS
+
+    return F @ ca.diag(ca.DM(REQUIRED_SIGNS)) / kf
+
+
+def body_acceleration(
+    omega: ca.SX,
+    torque: ca.SX,
+    inertia: ca.SX | tuple[float, float, float],
+    rigid: bool,
+    momentum: ca.SX | None = None,
+    momentum_rate: ca.SX | None = None,
+) -> ca.SX:
+    """omega_B' from Eq. (4), or from Euler's rigid-body equation with spinning rotors.
+
+    I_B omega' = torque - [rigid] omega x (I_B omega) - omega x h - h', with h the rotors'
+    angular momentum relative to the body (sum of J_r varpi_i n_i) and h' its rate with
+    the body (sum of J_r U_i n_i, the reaction torque of the motors).
+
+    Parameters
+    ----------
+    omega : casadi.SX
+        Body rates (3), rad/s.
+    torque : casadi.SX
+        tau(alpha) w, the aerodynamic torque (3), N m.
+    inertia : casadi.SX or tuple
+        Principal moments (Ixx, Iyy, Izz), kg m^2.
+    rigid : bool
+        Include omega x (I_B omega) (False: Eq. (4) as printed).
+    momentum, momentum_rate : casadi.SX, optional
+        h and h' (3 each), N m s and N m; None: massless rotors / no reaction torque.
+
+    Returns
+    -------
+    casadi.SX
+        omega_B' (3), rad/s^2.
+    """
+    inertia = ca.vertcat(*[inertia[i] for i in range(3)])
+    rhs = torque
+    if rigid:
+        rhs = rhs - ca.cross(omega, inertia * omega)
+    if momentum is not None:
+        rhs = rhs - ca.cross(omega, momentum)
+    if momentum_rate is not None:
+        rhs = rhs - momentum_rate
+    return rhs / inertia
+
+
+def controller_rates(
+    x: ca.SX,
+    R: ca.SX,
+    u: ca.SX,
+    F: ca.SX,
+    tau: ca.SX,
+    vehicle: Vehicle,
+    design: str = "paper",
+    rotor_inertia: float = 0.0,
+) -> ca.SX:
     """Right-hand side of the controller model, Eqs. (1), (4), (6), (8), for a given W_R.
 
     Parameters
@@ -372,6 +451,13 @@ def controller_rates(x: ca.SX, R: ca.SX, u: ca.SX, F: ca.SX, tau: ca.SX, vehicle
     F, tau : casadi.SX
         Allocation matrices (Eqs. (3), (5)).
     vehicle : Vehicle
+    design : str
+        ``"paper"``: Eq. (4); ``"rigid"``: Euler's equation with omega x (I_B omega) and,
+        when ``rotor_inertia`` > 0, the rotors' gyroscopic torque omega x h (the reaction
+        torque h' is left out: it depends on U directly and would lower the relative
+        degree of the attitude outputs to 2).
+    rotor_inertia : float
+        J_r of each rotor, kg m^2 (used by the rigid design only).
 
     Returns
     -------
@@ -379,11 +465,18 @@ def controller_rates(x: ca.SX, R: ca.SX, u: ca.SX, F: ca.SX, tau: ca.SX, vehicle
         x' (16).
     """
     w = signed_square(x[12:16])
+    if design == "paper":
+        omega_dot = _rotational(tau, w, vehicle)
+    else:
+        h = None
+        if rotor_inertia > 0:
+            h = rotor_inertia * rotor_axes(F, vehicle.Kf) @ x[12:16]
+        omega_dot = body_acceleration(x[9:12], tau @ w, vehicle.inertia, True, h)
     return ca.vertcat(
         x[9:12],  # Eq. (8): (phi, theta, psi)' = omega_B
         x[6:9],
         _translational(R, F, w, vehicle),
-        _rotational(tau, w, vehicle),
+        omega_dot,
         u,
     )
 

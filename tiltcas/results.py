@@ -52,6 +52,10 @@ class FlightResult:
     config : SimulationConfig
     criteria : StabilityCriteria
     reference_name : str
+    vehicle_info : dict or None
+        The ``plant`` and ``design`` blocks: what flew and what the law was designed on
+        (:class:`tiltcas.vehicles.PlantOptions`), with the seconds each motor bound was
+        active (``plant.bound_time``, per bound and rotor; None without limits).
     """
 
     gait: tuple[float, float, float, float]
@@ -72,6 +76,7 @@ class FlightResult:
     config: SimulationConfig = field(default_factory=SimulationConfig)
     criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
     reference_name: str = "constant"
+    vehicle_info: dict | None = None
 
     @property
     def stable(self) -> bool:
@@ -91,7 +96,7 @@ class FlightResult:
             Keys ``gait``, ``verdict``, ``cause``, ``detail``, ``t_fail``, ``final``,
             ``max_abs_attitude``, ``min_abs_varpi``, ``sign_change``, ``gain_analysis``,
             ``integrator``, ``dt``, ``duration``, ``t_end``, ``min_abs_det_delta``,
-            ``max_cond_delta``.
+            ``max_cond_delta``, and ``plant`` and ``design`` when the simulator recorded them.
         """
         final = {
             "phi": float(self.attitude[-1, 0]),
@@ -121,4 +126,5 @@ class FlightResult:
             "t_end": float(self.t[-1]),
             "min_abs_det_delta": float(finite_det.min()) if finite_det.size else None,
             "max_cond_delta": float(finite_cond.max()) if finite_cond.size else None,
+            **(self.vehicle_info or {}),
         }

@@ -37,6 +37,7 @@ from tiltcas.results import FlightResult
 from tiltcas.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
 from tiltcas.stability import BatchMonitor, Verdict
 from tiltcas.starts import START_KINDS, initial_state, paper_initial_state
+from tiltcas.vehicles import DESIGN_MODELS, ControlTiming, PlantOptions
 
 __all__ = [
     "FlightResult",
@@ -116,6 +117,18 @@ class Simulator:
     drift : str
         Drift term of the law, ``"derived"`` (default) or ``"printed"`` (Eq. (12) as
         printed, a sensitivity check; :func:`tiltcas.feedback.build_feedback`).
+    plant : PlantOptions
+        What flies (default: the paper's plant, Eqs. (1)-(7)); see :mod:`tiltcas.plant`.
+    design : str
+        Design model of the law, ``"paper"`` (default) or ``"rigid"``.
+    timing : ControlTiming
+        Continuous law (default) or a sampled one with ZOH, delay and noise.
+
+    Notes
+    -----
+    The paper's case (all three defaults) uses the formulation below, unchanged; any
+    other case the pipeline of :class:`tiltcas.closed_loop.ExtendedLoop` with the same
+    chunk, batch and backend machinery.
     """
 
     def __init__(
@@ -125,18 +138,39 @@ class Simulator:
         criteria: StabilityCriteria = StabilityCriteria(),
         backend: str = "sx",
         drift: str = "derived",
+        plant: PlantOptions = PlantOptions(),
+        design: str = "paper",
+        timing: ControlTiming = ControlTiming(),
     ) -> None:
         if backend not in ("sx", "compiled"):
             raise ParameterError("backend", backend, "'sx' or 'compiled'")
+        if design not in DESIGN_MODELS:
+            raise ParameterError("design", design, "one of " + ", ".join(DESIGN_MODELS))
+        if not isinstance(plant, PlantOptions):
+            raise ParameterError("plant", plant, "a PlantOptions")
+        if not isinstance(timing, ControlTiming):
+            raise ParameterError("timing", timing, "a ControlTiming")
         self.drift = drift
         self.backend = backend
         self.vehicle = vehicle
+        self.plant, self.design, self.timing = plant, design, timing
         self.reference = reference if reference is not None else Reference.constant()
         self.criteria = criteria
         self.model = build_model(vehicle)
-        self.law = build_feedback(vehicle, drift)
-        self.closed_loop, self.closed_loop_ft = self._build_closed_loop()
-        self.step = self._build_rk4_step()
+        jr = plant.rotor_inertia if design == "rigid" else 0.0
+        self.law = build_feedback(vehicle, drift, design, jr)
+        self._loop = None
+        if plant.is_paper and design == "paper" and not timing.discrete:
+            self.closed_loop, self.closed_loop_ft = self._build_closed_loop()
+            self.step = self._build_rk4_step()
+        else:
+            from tiltcas.closed_loop import ExtendedLoop
+
+            self._loop = ExtendedLoop(vehicle, self.model, self.law, plant, timing, self.reference)
+            self.closed_loop = None
+            self.closed_loop_ft = self._loop.closed_loop_ft
+            self.step = self._build_rk4_step()
+            self._steps: dict[int, ca.Function] = {}
         self._chunks: dict[tuple[int, int, int], ca.Function] = {}
         self._cvodes: dict[tuple[int, float, float, float], ca.Function] = {}
         self._maps: dict[tuple[str, int], ca.Function] = {}
@@ -216,7 +250,9 @@ class Simulator:
             ["z_next", "sample"],
         )
 
-    def chunk_function(self, n_steps: int, batch: int, threads: int = 1) -> ca.Function:
+    def chunk_function(
+        self, n_steps: int, batch: int, threads: int = 1, step: ca.Function | None = None
+    ) -> ca.Function:
         """``n_steps`` RK4 steps for ``batch`` flights at once (``mapaccum`` + ``map``).
 
         Parameters
@@ -227,6 +263,9 @@ class Simulator:
             Number of flights (columns).
         threads : int
             Threads of the ``map`` (1: serial).
+        step : casadi.Function, optional
+            The step to repeat (default :attr:`step`; a sampled controller passes its
+            control-period step).
 
         Returns
         -------
@@ -237,13 +276,14 @@ class Simulator:
             closed-loop state (23), U (4), det, cond, (phi, theta, psi). Flight-major and
             then component-major, so ``S.T.reshape(B, 32, n)`` is a view.
         """
-        key = (n_steps, batch, threads)
+        step = self.step if step is None else step
+        key = (n_steps, batch, threads) if step is self.step else (n_steps, batch, threads, step.name())
         if key not in self._chunks and self.backend == "compiled":
             from tiltcas.codegen import compiled_chunk  # same layout, NumPy in and out
 
-            self._chunks[key] = compiled_chunk(self.step, n_steps, batch, threads)
+            self._chunks[key] = compiled_chunk(step, n_steps, batch, threads)
         if key not in self._chunks:
-            fn = rk4_chunk(self.step, n_steps)
+            fn = rk4_chunk(step, n_steps)
             if batch > 1:
                 mode = "thread" if threads > 1 else "serial"
                 fn = fn.map(batch, mode, threads) if mode == "thread" else fn.map(batch)
@@ -255,8 +295,15 @@ class Simulator:
         if key not in self._cvodes:
             t = ca.SX.sym("t")
             x = ca.SX.sym("x", N_CL)
-            p = ca.SX.sym("p", 4 + 12 + 4 + 1)  # alpha, gains, offset, t0
-            xdot, _ = self.closed_loop(p[20] + t, x, p[0:4], p[4:16], p[16:20])
+            if self._loop is None:
+                p = ca.SX.sym("p", 4 + 12 + 4 + 1)  # alpha, gains, offset, t0
+                xdot, _ = self.closed_loop(p[20] + t, x, p[0:4], p[4:16], p[16:20])
+            else:  # the per-flight vector in place of alpha
+                na = self._loop.n_alloc
+                p = ca.SX.sym("p", na + 12 + 4 + 1)
+                xdot, _ = self.closed_loop_ft(
+                    p[na + 16] + t, x, p[0:na], p[na : na + 12], p[na + 12 : na + 16]
+                )
             grid = [dt * (k + 1) for k in range(n_steps)]
             opts = {
                 "abstol": config.atol,
@@ -360,6 +407,10 @@ class Simulator:
             raise ParameterError(
                 "reference", offset_v.tolist(), "finite values with |phi_r|, |theta_r| < pi/2"
             )
+        if self.timing.discrete and config.integrator != "rk4":
+            raise ParameterError("integrator", config.integrator, "'rk4' with a sampled controller")
+        if self._loop is not None:
+            self._loop.grid(config)  # a sampled controller must fit the flight
         if config.integrator == "rk4":
             series = self._run_rk4(gaits_t, gain_list, x0_arr, config, offset_v, threads, int(record_every))
         else:
@@ -374,10 +425,21 @@ class Simulator:
     # ------------------------------------------------------------------ internals
     def _run_rk4(self, gaits, gain_list, x0_arr, config, offset, threads, record_every):
         n, dt, n_total = len(gaits), config.dt, config.n_steps
+        step = self.step
+        loop = self._loop
+        if loop is not None:
+            dt, n_total = loop.grid(config)
+            if self.timing.discrete:
+                step = self._period_step(loop.substeps(config))
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
         threads = threads or os.cpu_count() or 1
         z = np.vstack([np.zeros((1, n)), _closed_loop_state(x0_arr).T])
         alloc = self._allocations(gaits)
+        if loop is not None:
+            alloc = loop.flight_parameters(alloc, gaits)
+            if self.timing.discrete:
+                z = np.vstack([z, loop.extra_state(gaits)])
+        bounds = _BoundClock(self.plant.limits, n, dt) if self.plant.limits.active else None
         gmat = np.array([k.as_vector() for k in gain_list]).T
         offs = np.tile(offset.reshape(4, 1), (1, n))
         mon = BatchMonitor(self.criteria, n_total * dt, n)
@@ -389,23 +451,38 @@ class Simulator:
                 break
             m = min(n_chunk, n_total - done_steps)
             b = alive.size
-            fn = self.chunk_function(m, b, min(threads, b))
+            fn = self.chunk_function(m, b, min(threads, b), step)
             z_end, samples = fn(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
             # Flight-major, then component-major: a (b, 32, m) view for the compiled backend
             # (Fortran-ordered output), one copy for the DM of the SX backend.
             samples = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, m)
             t = done_steps * dt + dt * np.arange(m)
-            rec.add(done_steps, alive, t, samples, *self._feed_batch(mon, alive, t, samples, offset))
+            ref_keep = self._feed_batch(mon, alive, t, samples, offset)
+            rec.add(done_steps, alive, t, samples, *ref_keep)
+            if bounds is not None:
+                bounds.add(alive, samples, ref_keep[1])
             z[:, alive] = np.asarray(z_end)
             done_steps += m
         alive = np.flatnonzero(~mon.done)
-        if alive.size:  # the final sample, t = duration
+        if alive.size and loop is not None and self.timing.discrete:  # the sample at t = duration
+            t_end = np.array([float(n_total * dt)])
+            final = self._mapped(step, alive.size)
+            outs = final(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)[1]
+            samples = np.asarray(outs).T[:, :, None].copy()
+            rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
+        elif alive.size:  # the final sample, t = duration
             t_end = np.array([float(n_total * dt)])
             final = self._mapped(self.closed_loop_ft, alive.size)
-            outs = final(t_end[0], z[1:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
-            samples = np.concatenate([z[1:, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
+            outs = final(t_end[0], z[1 : 1 + N_CL, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
+            samples = np.concatenate([z[1 : 1 + N_CL, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
             rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
-        return [(rec.series(i), _Single(mon, i)) for i in range(n)]
+        return [(rec.series(i), _Single(mon, i, bounds)) for i in range(n)]
+
+    def _period_step(self, substeps: int) -> ca.Function:
+        """The sampled controller's control-period step with ``substeps`` RK4 steps (cached)."""
+        if substeps not in self._steps:
+            self._steps[substeps] = self._loop.discrete_step(substeps)
+        return self._steps[substeps]
 
     def _allocations(self, gaits: Sequence[Sequence[float]]) -> np.ndarray:
         """:meth:`allocation` of many gaits, one column each (16 x n), in one mapped call."""
@@ -457,7 +534,14 @@ class Simulator:
         one = np.array([0])
         gv = gains.as_vector()
         x = _closed_loop_state(np.asarray(x0, dtype=float))
-        _, out0 = self.closed_loop(0.0, x, gait, gv, offset)
+        cl, par = self.closed_loop, np.asarray(gait, dtype=float)
+        if self._loop is not None:
+            cl, par = (
+                self.closed_loop_ft,
+                self._loop.flight_parameters(self._allocations([gait]), [gait])[:, 0],
+            )
+        bounds = _BoundClock(self.plant.limits, 1, dt) if self.plant.limits.active else None
+        _, out0 = cl(0.0, x, par, gv, offset)
         t0 = np.array([0.0])
         first = np.concatenate([x, np.asarray(out0).ravel()])[None, :, None]
         rec.add(0, one, t0, first, *self._feed_batch(mon, one, t0, first, offset))
@@ -467,7 +551,7 @@ class Simulator:
             integ = self._cvodes_function(m, dt, config)
             t_start = done_steps * dt
             try:
-                xs = np.asarray(integ(x0=x, p=np.concatenate([gait, gv, offset, [t_start]]))["xf"])
+                xs = np.asarray(integ(x0=x, p=np.concatenate([par, gv, offset, [t_start]]))["xf"])
             except RuntimeError as exc:
                 if m > 1:  # localise the failure: retry this stretch in shorter chunks
                     n_chunk = max(1, m // 8)
@@ -476,12 +560,15 @@ class Simulator:
                 mon.fail(0, "integrator_failure", t_start, f"CVODES gave up after t = {t_start:g} s: {msg}")
                 break
             t = t_start + dt * np.arange(1, m + 1)
-            outs = np.asarray(self._mapped(self.closed_loop, m)(t[None, :], xs, gait, gv, offset)[1])
+            outs = np.asarray(self._mapped(cl, m)(t[None, :], xs, par, gv, offset)[1])
             samples = np.concatenate([xs, outs])[None]
-            rec.add(done_steps + 1, one, t, samples, *self._feed_batch(mon, one, t, samples, offset))
+            ref_keep = self._feed_batch(mon, one, t, samples, offset)
+            rec.add(done_steps + 1, one, t, samples, *ref_keep)
+            if bounds is not None:
+                bounds.add(one, samples, ref_keep[1])
             x = xs[:, -1]
             done_steps += m
-        return rec.series(0), _Single(mon, 0)
+        return rec.series(0), _Single(mon, 0, bounds)
 
     def _mapped(self, fn: ca.Function, n: int) -> ca.Function:
         """``fn.map(n)``, built once per (function, n)."""
@@ -489,6 +576,27 @@ class Simulator:
         if key not in self._maps:
             self._maps[key] = fn.map(n)
         return self._maps[key]
+
+    def _vehicle_info(self, bound_time: dict | None) -> dict:
+        """The ``plant`` and ``design`` blocks of a result: what flew, and the time at each bound."""
+        from dataclasses import asdict
+
+        from tiltcas.vehicles import com_offset, perturbed_vehicle
+
+        plant = self.plant.to_dict()
+        plant["effective"] = {
+            **asdict(perturbed_vehicle(self.vehicle, self.plant.errors)),
+            "com_offset": list(com_offset(self.vehicle, self.plant.errors)),
+        }
+        plant["bound_time"] = bound_time
+        design = {
+            "nominal": asdict(self.vehicle),
+            "model": self.design,
+            "rotor_inertia": self.plant.rotor_inertia if self.design == "rigid" else 0.0,
+            "drift": self.drift,
+            "timing": self.timing.to_dict(),
+        }
+        return {"plant": plant, "design": design}
 
     def _result(self, gait, gains, config, s: dict, mon: _Single) -> FlightResult:
         return FlightResult(
@@ -506,6 +614,7 @@ class Simulator:
             max_abs_attitude=mon.max_abs_attitude,
             min_abs_varpi=mon.min_abs_varpi,
             sign_change=mon.sign_change,
+            vehicle_info=self._vehicle_info(mon.bound_time),
             gains=gains,
             config=config,
             criteria=self.criteria,
@@ -513,14 +622,38 @@ class Simulator:
         )
 
 
+class _BoundClock:
+    """Seconds each motor bound was active, per flight (on every sample up to the event)."""
+
+    def __init__(self, limits, n: int, dt: float) -> None:
+        from tiltcas.actuators import BOUNDS
+
+        self.limits, self.dt, self.names = limits, dt, BOUNDS
+        self.counts = np.zeros((n, len(BOUNDS), 4), dtype=np.int64)
+
+    def add(self, flights: np.ndarray, samples: np.ndarray, keep: np.ndarray) -> None:
+        from tiltcas.actuators import bound_activity
+        from tiltcas.samples import U
+
+        varpi = samples[:, VARPI, :].transpose(0, 2, 1)  # (b, n, 4)
+        u = samples[:, U, :].transpose(0, 2, 1)
+        active = bound_activity(varpi, u, self.limits)  # (b, n, 3, 4)
+        kept = np.arange(samples.shape[2])[None, :] < np.asarray(keep)[:, None]
+        self.counts[flights] += (active & kept[:, :, None, None]).sum(axis=1)
+
+    def seconds(self, i: int) -> dict[str, list[float]]:
+        return {b: [float(c * self.dt) for c in self.counts[i, k]] for k, b in enumerate(self.names)}
+
+
 class _Single:
     """One flight's view of a :class:`BatchMonitor`, with the interface of :class:`Monitor`."""
 
-    def __init__(self, mon: BatchMonitor, i: int) -> None:
+    def __init__(self, mon: BatchMonitor, i: int, bounds: _BoundClock | None = None) -> None:
         self.max_abs_attitude = mon.max_abs_attitude[i].copy()
         self.min_abs_varpi = mon.min_abs_varpi[i].copy()
         self.sign_change = bool(mon.sign_change[i])
         self._verdict = mon.verdict(i)
+        self.bound_time = None if bounds is None else bounds.seconds(i)
 
     def verdict(self) -> Verdict:
         return self._verdict
@@ -574,6 +707,8 @@ def simulate_controller_model(
     dt: float = 0.01,
     vehicle: Vehicle = Vehicle(),
     tol: float = 1e-12,
+    design: str = "paper",
+    rotor_inertia: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fly the FL law on its own design model (Eq. (8) in place of Eq. (7)).
 
@@ -593,6 +728,12 @@ def simulate_controller_model(
     vehicle : Vehicle
     tol : float
         CVODES relative and absolute tolerance.
+    design : str
+        Design model (and model flown): ``"paper"`` (Eqs. (1)-(6), (8)) or ``"rigid"``
+        (with omega x I_B omega and, for ``rotor_inertia`` > 0, the rotors' gyroscopic
+        torque; :func:`tiltcas.model.controller_rates`).
+    rotor_inertia : float
+        J_r of each rotor, kg m^2 (rigid design only).
 
     Returns
     -------
@@ -607,15 +748,28 @@ def simulate_controller_model(
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (16,) or not np.all(np.isfinite(x0)):
         raise ParameterError("x0", x0.shape, "16 finite controller-model states")
-    model, law = build_model(vehicle), build_feedback(vehicle)
+    model = build_model(vehicle)
+    law = (
+        build_feedback(vehicle)
+        if design == "paper"
+        else build_feedback(vehicle, "derived", design, rotor_inertia)
+    )
     x = ca.SX.sym("x", 16)
     u = law.control(x, ca.DM.zeros(16), gait, gains.as_vector())[0]
+    if design == "paper":
+        ode = model.controller_model(x, u, gait)
+    else:
+        from tiltcas.model import controller_rates, rotation_zyx
+
+        Fa, Ta = model.F(ca.DM(gait)), model.tau(ca.DM(gait))
+        R = rotation_zyx(x[0], x[1], x[2])
+        ode = controller_rates(x, R, u, ca.SX(Fa), ca.SX(Ta), vehicle, design, rotor_inertia)
     n = int(round(duration / dt))
     grid = [dt * (k + 1) for k in range(n)]
     integ = ca.integrator(
         "controller_model_cl",
         "cvodes",
-        {"x": x, "ode": model.controller_model(x, u, gait)},
+        {"x": x, "ode": ode},
         0.0,
         grid,
         {"abstol": tol, "reltol": tol, "max_num_steps": 200000},

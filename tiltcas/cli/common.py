@@ -24,6 +24,8 @@ __all__ = [
     "add_simulation_options",
     "config_from_args",
     "print_json",
+    "add_plant_options",
+    "vehicle_spec_from_args",
 ]
 
 
@@ -158,3 +160,111 @@ def print_json(obj: Any) -> None:
 
     json.dump(clean(json.loads(json.dumps(obj, default=_default))), sys.stdout, indent=2)
     sys.stdout.write("\n")
+
+
+def add_plant_options(parser: argparse.ArgumentParser) -> None:
+    """The real-vehicle options: plant, design model, motor limits, parameter error, timing.
+
+    Every option defaults to the paper's case (or to the ``--vehicle`` file's value);
+    see ``docs/vehicle.md``.
+    """
+    from tiltcas.vehicles import DESIGN_MODELS, ERROR_KEYS, PLANT_MODELS
+
+    g = parser.add_argument_group("vehicle (docs/vehicle.md; default: the paper's idealised vehicle)")
+    g.add_argument(
+        "--vehicle", metavar="FILE", help="vehicle file (TOML or JSON); the options below override it"
+    )
+    g.add_argument(
+        "--plant",
+        choices=PLANT_MODELS,
+        help="plant that flies: paper (Eq. (4)) or rigid (Euler's equation with omega x I omega) "
+        "(default: paper)",
+    )
+    g.add_argument(
+        "--design",
+        choices=DESIGN_MODELS,
+        help="design model of the FL law: paper or rigid (default: paper)",
+    )
+    g.add_argument(
+        "--rotor-inertia",
+        type=finite_float,
+        metavar="J",
+        help="rotor inertia J_r about each tilted spin axis, kg m^2 (default: 0)",
+    )
+    g.add_argument(
+        "--motor-limits",
+        nargs=2,
+        type=finite_float,
+        metavar=("VMIN", "VMAX"),
+        help="bounds of each |varpi_i|, rad/s, spin sign fixed (default: none)",
+    )
+    g.add_argument(
+        "--motor-accel-max",
+        type=finite_float,
+        metavar="A",
+        help="bound of |varpi_i'|, rad/s^2 (default: none)",
+    )
+    g.add_argument(
+        "--param-error",
+        nargs="+",
+        metavar="KEY=REL",
+        help="plant parameter errors, KEY one of " + ", ".join(ERROR_KEYS) + " (e.g. m=0.1 Kf=-5%%)",
+    )
+    g.add_argument(
+        "--control-rate",
+        type=finite_float,
+        metavar="HZ",
+        help="sampled controller with zero-order hold at this rate, Hz (default: continuous)",
+    )
+    g.add_argument("--delay-steps", type=int, metavar="K", help="delay of the command, samples (default: 0)")
+    g.add_argument(
+        "--noise",
+        type=finite_float,
+        metavar="SIGMA",
+        help="Gaussian measurement noise, rad, rad/s, m, m/s (default: 0)",
+    )
+    g.add_argument("--seed", type=int, metavar="S", help="seed of the noise (default: 0)")
+
+
+def vehicle_spec_from_args(args: argparse.Namespace):
+    """The :class:`tiltcas.vehicles.VehicleSpec` of ``--vehicle`` and the plant options.
+
+    Raises
+    ------
+    tiltcas.errors.ParameterError
+        On a bad file or value (before any computation).
+    """
+    from dataclasses import replace
+
+    from tiltcas.vehicles import (
+        ActuatorLimits,
+        ControlTiming,
+        ParameterErrors,
+        VehicleSpec,
+        load_vehicle,
+        parse_key_values,
+    )
+
+    spec = load_vehicle(args.vehicle) if getattr(args, "vehicle", None) else VehicleSpec()
+    plant, timing = spec.plant, spec.timing
+    if args.plant is not None:
+        plant = replace(plant, model=args.plant)
+    if args.rotor_inertia is not None:
+        plant = replace(plant, rotor_inertia=args.rotor_inertia)
+    if args.motor_limits is not None or args.motor_accel_max is not None:
+        lim = plant.limits
+        speed = tuple(args.motor_limits) if args.motor_limits is not None else lim.speed
+        accel = args.motor_accel_max if args.motor_accel_max is not None else lim.accel_max
+        plant = replace(plant, limits=ActuatorLimits(speed, accel))
+    if args.param_error:
+        plant = replace(plant, errors=ParameterErrors(parse_key_values(args.param_error, "param_error")))
+    t = {
+        "rate": args.control_rate,
+        "delay_steps": args.delay_steps,
+        "noise": args.noise,
+        "seed": args.seed,
+    }
+    t = {k: v for k, v in t.items() if v is not None}
+    if t:
+        timing = ControlTiming(**{**timing.to_dict(), **t})
+    return VehicleSpec(spec.vehicle, plant, args.design or spec.design, timing)

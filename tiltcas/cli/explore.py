@@ -13,6 +13,7 @@ import time
 from tiltcas.cli.common import (
     add_criteria_options,
     add_gain_options,
+    add_plant_options,
     add_simulation_options,
     config_from_args,
     criteria_from_args,
@@ -21,6 +22,7 @@ from tiltcas.cli.common import (
     positive_float,
     positive_int,
     print_json,
+    vehicle_spec_from_args,
 )
 
 __all__ = ["register", "add_sweep_options", "cases_from_args", "sweep_config_from_args", "open_sweep"]
@@ -55,6 +57,7 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
     add_simulation_options(c)
     add_gain_options(c)
     add_criteria_options(p)
+    add_plant_options(p)
     from tiltcas.executors import EXECUTORS
 
     e = p.add_argument_group("execution and results store (docs/sweeps.md)")
@@ -130,13 +133,18 @@ def sweep_config_from_args(args: argparse.Namespace):
     """The :class:`tiltcas.gait.SweepConfig` of the options."""
     from tiltcas.gait import SweepConfig
 
+    spec = vehicle_spec_from_args(args)
     return SweepConfig(
         start=args.start,
         gains=gains_from_args(args),
         simulation=config_from_args(args),
         criteria=criteria_from_args(args),
+        vehicle=spec.vehicle,
         backend=args.backend,
         batch=args.batch,
+        plant=spec.plant,
+        design=spec.design,
+        timing=spec.timing,
     )
 
 

@@ -7,12 +7,14 @@ import argparse
 from tiltcas.cli.common import (
     add_criteria_options,
     add_gain_options,
+    add_plant_options,
     add_simulation_options,
     config_from_args,
     criteria_from_args,
     finite_float,
     gains_from_args,
     print_json,
+    vehicle_spec_from_args,
 )
 from tiltcas.params import as_gait
 
@@ -65,6 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_simulation_options(p)
     add_gain_options(p)
     add_criteria_options(p)
+    add_plant_options(p)
     p.add_argument(
         "--backend",
         choices=("sx", "compiled"),
@@ -89,7 +92,16 @@ def run(args: argparse.Namespace) -> int:
     gait = as_gait(args.gait)
     config = config_from_args(args)
     gains = gains_from_args(args)
-    sim = Simulator(criteria=criteria_from_args(args), backend=args.backend)
+    spec = vehicle_spec_from_args(args)
+    spec.timing.check_flight(config.duration)
+    sim = Simulator(
+        spec.vehicle,
+        criteria=criteria_from_args(args),
+        backend=args.backend,
+        plant=spec.plant,
+        design=spec.design,
+        timing=spec.timing,
+    )
     x0 = initial_state(args.start, gait, sim.vehicle)
     result = sim.run(gait, gains, x0, config, offset=args.reference)
     if args.plot:
