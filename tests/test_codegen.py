@@ -157,7 +157,7 @@ def test_export_failures_leave_nothing_half_written(tmp_path, monkeypatch):
         (directory / "README.md").write_text("half")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(codegen, "_write_export", broken)
+    monkeypatch.setattr(codegen.export, "_write_export", broken)  # where it is defined and called
     with pytest.raises(codegen.ExportError, match="No space left"):
         codegen.export_controller(tmp_path / "ctl", n_tests=100, seed=5)
     assert {p.name: p.read_bytes() for p in good.directory.iterdir()} == before

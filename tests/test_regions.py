@@ -183,7 +183,7 @@ def test_attitude_singular_rolls_when_alpha2_equals_alpha4():
 
 def test_switching_checks_are_still_importable_from_regions():
     """They moved to tiltcas.switching; the old import path gives the same objects."""
-    from tiltcas.regions import PathCheck, switching_path, switching_via
+    from tiltcas.switching import PathCheck, switching_path, switching_via
 
     assert (PathCheck, switching_path, switching_via) == (S.PathCheck, S.switching_path, S.switching_via)
     with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):

@@ -572,12 +572,3 @@ def attitude_singular_set(gait: Sequence[float], n: int = 721, vehicle: Vehicle 
         if abs(p) < dist:
             nearest, dist = (float(p), 0.0), abs(float(p))
     return AttitudeSet(g, sl, phis, theta, lines, nearest, dist)
-
-
-def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute
-    """The gait-switching checks moved to :mod:`tiltcas.switching`; still importable here."""
-    if name in ("PathCheck", "switching_path", "switching_via"):
-        from tiltcas import switching
-
-        return getattr(switching, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

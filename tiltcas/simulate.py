@@ -34,6 +34,7 @@ from tiltcas.params import (
 )
 from tiltcas.reference import Reference
 from tiltcas.results import FlightResult
+from tiltcas.rk4 import rk4_chunk
 from tiltcas.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
 from tiltcas.stability import BatchMonitor, Verdict
 from tiltcas.starts import START_KINDS, initial_state, paper_initial_state
@@ -60,37 +61,6 @@ SIMULATOR_REVISION = 2
 def _unwrap_near(psi_wrapped, psi_cont, floor=np.floor):
     """The branch of ``psi_wrapped`` (mod 2 pi) nearest to the continuous ``psi_cont``."""
     return psi_wrapped + 2 * np.pi * floor((psi_cont - psi_wrapped) / (2 * np.pi) + 0.5)
-
-
-def rk4_chunk(step: ca.Function, n_steps: int, prefix: str = "rk4_chunk") -> ca.Function:
-    """``n_steps`` calls of ``step`` as one Function: the last state and every sample.
-
-    Parameters
-    ----------
-    step : casadi.Function
-        ``(z[24], alloc, gains, offset, dt) -> (z_next, sample[32])``, as
-        :meth:`Simulator._build_rk4_step` makes it.
-    n_steps : int
-        Steps per call (>= 1).
-    prefix : str
-        The Function is named ``<prefix>_<n_steps>``.
-
-    Returns
-    -------
-    casadi.Function
-        ``(z, alloc, gains, offset, dt) -> (z_end[24], S[n x 32])``: sample j is row j
-        (component-major in memory, so each quantity's series is contiguous). The
-        per-flight constants are single columns, repeated inside (mapping the
-        ``mapaccum`` directly would make CasADi repeat them over the n steps).
-    """
-    if int(n_steps) != n_steps or n_steps < 1:
-        raise ParameterError("n_steps", n_steps, "an integer >= 1")
-    n = int(n_steps)
-    name = f"{prefix}_{n}"
-    acc = step.mapaccum(f"{name}_acc", n)
-    args = [ca.MX.sym(nm, step.size1_in(i)) for i, nm in enumerate(step.name_in())]
-    z_all, samples = acc.call(args)
-    return ca.Function(name, args, [z_all[:, n - 1], samples.T], step.name_in(), ["z_end", "S"])
 
 
 def _closed_loop_state(x0: np.ndarray) -> np.ndarray:

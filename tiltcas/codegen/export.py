@@ -198,7 +198,7 @@ def export_controller(
         cg = ca.CodeGenerator(f"{CONTROLLER_NAME}.c", {"with_header": True})
         cg.add(fn)
         cg.generate(str(tmp) + os.sep)
-        files = _writer()(tmp, fn, vehicle, g, vectors, digest, seed)
+        files = _write_export(tmp, fn, vehicle, g, vectors, digest, seed)
         _replace_dir(tmp, target)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -208,17 +208,6 @@ def export_controller(
         raise
     names = tuple(sorted([f"{CONTROLLER_NAME}.c", f"{CONTROLLER_NAME}.h", *files]))
     return ExportResult(target, names, g, int(n_tests), digest)
-
-
-def _writer():
-    """:func:`_write_export` as :mod:`tiltcas.codegen` exposes it.
-
-    Looked up there at call time, so that replacing ``tiltcas.codegen._write_export``
-    (as the tests do, to simulate a crash half-way through writing) takes effect.
-    """
-    import tiltcas.codegen as package
-
-    return package._write_export
 
 
 def _replace_dir(new: Path, target: Path) -> None:

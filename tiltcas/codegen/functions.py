@@ -16,6 +16,7 @@ from tiltcas.errors import ParameterError
 from tiltcas.feedback import build_feedback
 from tiltcas.model import build_model
 from tiltcas.params import Vehicle, as_gait
+from tiltcas.rk4 import rk4_chunk
 
 __all__ = ["CONTROLLER_NAME", "with_cse", "controller_function", "chunk_function"]
 
@@ -81,7 +82,7 @@ def chunk_function(step: ca.Function, n_steps: int) -> ca.Function:
     """``n_steps`` RK4 steps as one Function, the loop to be generated in C.
 
     The formulation of :meth:`tiltcas.simulate.Simulator.chunk_function` for one flight
-    (:func:`tiltcas.simulate.rk4_chunk`), built on the CSE'd step.
+    (:func:`tiltcas.rk4.rk4_chunk`), built on the CSE'd step.
 
     Parameters
     ----------
@@ -95,6 +96,4 @@ def chunk_function(step: ca.Function, n_steps: int) -> ca.Function:
     casadi.Function
         ``tiltcas_rk4_chunk_<n>(z, alloc, gains, offset, dt) -> (z_end[24], S[n x 32])``.
     """
-    from tiltcas.simulate import rk4_chunk  # the simulator's own layout, one definition
-
     return rk4_chunk(with_cse(step, "tiltcas_rk4_step"), n_steps, "tiltcas_rk4_chunk")
