@@ -86,8 +86,12 @@ def bound_activity(varpi: np.ndarray, u: np.ndarray, limits: ActuatorLimits) -> 
     return out
 
 
-def noise_seed(seed: int, key: str) -> float:
-    """A flight's start state of the generator, in [1, 2^31 - 2], from a seed and its gait key."""
+def noise_seed(seed: int, gait) -> float:
+    """A flight's start state of the generator, in [1, 2^31 - 2], from a seed and its gait.
+
+    The gait enters rounded to 1e-12 rad, so batching and executors never change it.
+    """
+    key = ",".join(f"{round(float(a), 12) + 0.0:.12f}" for a in gait)
     h = int(hashlib.sha256(f"{int(seed)}:{key}".encode()).hexdigest()[:12], 16)
     return float(1 + h % (int(LCG_MODULUS) - 1))
 

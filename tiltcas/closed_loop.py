@@ -225,10 +225,8 @@ class ExtendedLoop:
 
     def extra_state(self, gaits: Sequence[Sequence[float]]) -> np.ndarray:
         """Initial delay line (zero U: the motors hold their speed) and noise state, (n_extra x n)."""
-        from tiltcas.gait import gait_key
-
         n = len(gaits)
         rows = [np.zeros((self.n_delay, n))]
         if self.timing.noise > 0:
-            rows.append(np.array([[noise_seed(self.timing.seed, gait_key(g)) for g in gaits]]))
+            rows.append(np.array([[noise_seed(self.timing.seed, g) for g in gaits]]))
         return np.vstack(rows) if rows else np.zeros((0, n))
