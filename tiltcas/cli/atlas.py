@@ -53,6 +53,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also export this configuration's stored flights to Parquet (needs pyarrow)",
     )
     add_sweep_options(p)
+    r = p.add_argument_group("robust atlas (docs/vehicle.md)")
+    r.add_argument(
+        "--robust",
+        type=int,
+        metavar="N",
+        help="fly N quasi-random plant variants per gait and record the fraction stable (needs --spread)",
+    )
+    r.add_argument(
+        "--spread",
+        nargs="+",
+        metavar="KEY=REL",
+        help="relative spread of plant parameters, e.g. m=0.1 I=0.1 Kf=0.05 (keys as --param-error)",
+    )
+    r.add_argument(
+        "--robust-seed", type=int, default=0, metavar="S", help="seed of the variants (default: 0)"
+    )
     p.set_defaults(func=run)
 
 
@@ -65,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.margin < 0:
         raise ParameterError("margin", args.margin, "a number >= 0")
+    if args.robust is not None or args.spread:
+        return run_robust(args)
     cases = cases_from_args(args)
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -127,6 +145,88 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{s['computed']} flights simulated, {s['from_store']} from the store, {seconds:.1f} s; "
         f"files in {out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def run_robust(args: argparse.Namespace) -> int:
+    """``tiltcas atlas --robust N --spread KEY=REL ...``: fraction of stable plant variants per gait."""
+    from tiltcas.cli.explore import sweep_config_from_args
+    from tiltcas.errors import ParameterError
+    from tiltcas.executors import Runner, make_executor
+    from tiltcas.experiments.vehicle import robust_figure
+    from tiltcas.robust import robust_atlas, variant_configs
+    from tiltcas.store import ResultStore
+    from tiltcas.vehicles import Spread, parse_key_values
+
+    if args.robust is None or not args.spread:
+        raise ParameterError("robust", args.robust, "--robust N together with --spread KEY=REL ...")
+    spread = Spread(parse_key_values(args.spread, "spread"))
+    base = sweep_config_from_args(args)
+    configs = variant_configs(base, spread, args.robust, args.robust_seed)  # validated before any flight
+    cases = cases_from_args(args)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    store = None if args.no_store else ResultStore(args.store)
+    executor = make_executor(args.executor, args.workers, args.dask_address, args.threads)
+    runners: list[Runner] = []
+
+    def evaluate_for(config):
+        runner = Runner(config, executor, store, args.chunk, progress=not args.no_progress, desc="robust")
+        runners.append(runner)
+        return runner
+
+    try:
+        grid = robust_atlas(cases, evaluate_for, configs, args.resolution, args.margin)
+    finally:
+        for runner in runners:
+            runner.close()
+        executor.close()
+        if store is not None:
+            store.close()
+    seconds = time.perf_counter() - t0
+    files = []
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "robust.csv"
+    with csv_path.open("w") as fh:
+        fh.write("family,alpha1,alpha3,alpha2,alpha4,fraction_stable,top_cause\n")
+        for g in grid:
+            for (a2, a4), f, c in zip(g.points, g.fraction, g.top_cause, strict=True):
+                fh.write(f"{g.case.family},{g.case.alpha1},{g.case.alpha3},{a2},{a4},{f},{c or ''}\n")
+    files.append(csv_path)
+    if not args.no_figures:
+        for fam in dict.fromkeys(c.family for c in cases):
+            part = [g for g in grid if g.case.family == fam]
+            title = f"robust atlas, {fam}: fraction of {args.robust} variants stable ({dict(spread.values)})"
+            files += robust_figure(part, out / f"robust_{fam}", title, formats=args.formats)
+    computed = sum(r.computed for r in runners)
+    reused = sum(r.reused for r in runners)
+    summary = {
+        "config": base.to_dict(),
+        "robust": args.robust,
+        "spread": dict(spread.values),
+        "robust_seed": args.robust_seed,
+        "variant_keys": [c.key() for c in configs],
+        "resolution": args.resolution,
+        "margin": args.margin,
+        "seconds": seconds,
+        "computed": computed,
+        "from_store": reused,
+        "cases": [g.to_dict() for g in grid],
+        "files": [str(f) for f in files],
+    }
+    (out / "robust.json").write_text(json.dumps(summary, indent=1))
+    if args.json:
+        print_json(summary)
+        return 0
+    for g in grid:
+        print(
+            f"{g.case.label:<26} {int((g.fraction == 1).sum())}/{len(g.points)} gaits stable on all "
+            f"{g.n_variants} variants; mean fraction {g.fraction.mean():.3f}"
+        )
+    print(
+        f"{computed} flights simulated, {reused} from the store, {seconds:.1f} s; files in {out}",
         file=sys.stderr,
     )
     return 0

@@ -1,0 +1,116 @@
+"""The robust atlas: seeded plant variants, fraction stable, resumable (issue 13)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tiltcas.cli import main
+from tiltcas.errors import ParameterError
+from tiltcas.families import Case
+from tiltcas.gait import Outcome, SweepConfig
+from tiltcas.robust import draw_variants, robust_atlas, variant_configs
+from tiltcas.vehicles import ParameterErrors, PlantOptions, Spread
+
+SPREAD = Spread((("m", 0.1), ("I", 0.1), ("Kf", 0.05)))
+
+
+def test_variants_are_seeded_and_within_the_spread():
+    a = draw_variants(SPREAD, 16, seed=3)
+    assert a == draw_variants(SPREAD, 16, seed=3)
+    assert a != draw_variants(SPREAD, 16, seed=4)
+    vals = np.array([[v.get(k) for k in ("m", "I", "Kf")] for v in a])
+    assert np.all(np.abs(vals) <= [0.1, 0.1, 0.05]) and vals.shape == (16, 3)
+    # Quasi-random: every half of each interval holds between 6 and 10 of the 16 draws.
+    assert np.all((vals > 0).sum(axis=0) >= 6) and np.all((vals > 0).sum(axis=0) <= 10)
+    # The configuration's own error is the centre of the spread.
+    b = draw_variants(SPREAD, 16, seed=3, base=ParameterErrors.of(m=0.2, L=0.01))
+    np.testing.assert_allclose([v.get("m") - 0.2 for v in b], vals[:, 0], atol=1e-15)
+    assert all(v.get("L") == 0.01 for v in b)
+
+
+def test_impossible_variants_are_refused_before_any_flight():
+    base = SweepConfig(backend="sx")
+    with pytest.raises(ParameterError, match="variant"):
+        variant_configs(base, Spread((("Izz", 0.5),)), 8)  # Izz > Ixx + Iyy on some variant
+    with pytest.raises(ParameterError):
+        draw_variants(SPREAD, 0)
+    with pytest.raises(ParameterError):
+        draw_variants(Spread(), 4)
+
+
+def test_fraction_and_top_cause_per_gait():
+    base = SweepConfig(backend="sx", plant=PlantOptions("rigid"))
+    configs = variant_configs(base, SPREAD, 3)
+    assert len({c.key() for c in configs}) == 3 and all(c.plant.model == "rigid" for c in configs)
+    causes = [None, "sign_change", "attitude_limit"]  # variant i fails its gaits with causes[i]
+
+    def evaluate_for(config):
+        i = configs.index(config)
+
+        def evaluate(gaits):
+            out = []
+            for g in gaits:
+                bad = causes[i] is not None and g[1] > 0  # alpha2 > 0 fails on variants 1, 2
+                bad = bad or (i == 2 and g[3] > 0.9)  # and high alpha4 on variant 2 as well
+                out.append(Outcome(tuple(g), not bad, causes[i] if bad else None))
+            return out
+
+        return evaluate
+
+    case = Case("custom", 0.1, 0.2)
+    (res,) = robust_atlas([case], evaluate_for, configs, resolution=0.5, margin=0.0)
+    for (a2, a4), f, c in zip(res.points, res.fraction, res.top_cause, strict=True):
+        n_bad = (a2 > 0) * 2 if a4 <= 0.9 else (a2 > 0) + 1
+        assert f == pytest.approx((3 - n_bad) / 3)
+        if n_bad == 0:
+            assert c is None
+        elif a2 > 0 and a4 <= 0.9:
+            assert c == "sign_change"  # a tie (1 each): the first cause in CAUSES
+        elif a2 <= 0:
+            assert c == "attitude_limit"
+
+
+def test_cli_robust_atlas_is_resumable_and_executor_independent(tmp_path, capsys):
+    args = [
+        "atlas",
+        "--robust",
+        "2",
+        "--spread",
+        "m=0.05",
+        "Kf=0.05",
+        "--case",
+        "0.1",
+        "0.2",
+        "--resolution",
+        "1.0",
+        "--margin",
+        "0",
+        "--duration",
+        "3",
+        "--backend",
+        "sx",
+        "--no-progress",
+        "--no-figures",
+        "--json",
+    ]
+    store = str(tmp_path / "s.sqlite")
+    first = [*args, "--executor", "serial", "--store", store, "--out", str(tmp_path / "a")]
+    assert main(first) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert a["computed"] > 0 and a["robust"] == 2 and len(a["variant_keys"]) == 2
+    assert main(first) == 0  # resumed: everything from the store
+    b = json.loads(capsys.readouterr().out)
+    assert b["computed"] == 0 and b["from_store"] == a["computed"]
+    assert b["cases"] == a["cases"]
+    other = [*args, "--executor", "processes", "--workers", "2", "--no-store", "--out", str(tmp_path / "c")]
+    assert main(other) == 0
+    c = json.loads(capsys.readouterr().out)
+    assert c["cases"] == a["cases"]
+    assert (tmp_path / "a" / "robust.csv").read_text().count("\n") == 1 + a["cases"][0]["n_grid"]
+
+
+def test_cli_robust_needs_a_spread(capsys):
+    assert main(["atlas", "--robust", "4", "--case", "0.1", "0.2"]) == 2
+    assert "spread" in capsys.readouterr().err
+    assert main(["atlas", "--robust", "4", "--spread", "m=1.5", "--case", "0.1", "0.2"]) == 2
