@@ -282,3 +282,60 @@ def test_timing_must_fit_the_flight():
         Simulator(timing=ControlTiming(10.0)).run(
             GAIT_1, config=SimulationConfig(duration=2.0, integrator="cvodes")
         )
+
+
+# --------------------------------------------------------------------------- an established simulator
+def test_rigid_plant_matches_rotorpy_at_zero_tilt():
+    """rotorpy's Multirotor (aerodynamics off) against our rigid plant at alpha = 0.
+
+    rotorpy has no rotor inertia, takes positive rotor speeds with a yaw direction per
+    rotor and a first-order motor model: our speeds varpi = s |varpi| map to its rotor
+    speeds |varpi|, our drag reaction to rotor_directions (+1, -1, +1, -1), and our U to
+    the command |varpi| + tau_m s U (so its rotor acceleration is our U).
+    """
+    rotorpy = pytest.importorskip("rotorpy.vehicles.multirotor")
+    from scipy.spatial.transform import Rotation
+
+    veh = Vehicle(g=9.81)  # rotorpy's gravity
+    L = veh.L
+    params = {
+        "mass": veh.m,
+        "Ixx": veh.inertia[0],
+        "Iyy": veh.inertia[1],
+        "Izz": veh.inertia[2],
+        "Ixy": 0.0,
+        "Ixz": 0.0,
+        "Iyz": 0.0,
+        "num_rotors": 4,
+        "rotor_pos": {f"r{i + 1}": L * ARMS[i] for i in range(4)},
+        "rotor_directions": np.array([1, -1, 1, -1]),
+        "rotor_speed_min": 0.0,
+        "rotor_speed_max": 1.0e4,
+        "k_eta": veh.Kf,
+        "k_m": veh.Km,
+        "tau_m": 0.05,
+    }
+    quad = rotorpy.Multirotor(params, aero=False)
+    fn = build_plant("rigid", False, veh.g)
+    p = plant_parameters(veh, PlantOptions("rigid"), [(0.0, 0.0, 0.0, 0.0)])[:, 0]
+    rng = np.random.default_rng(11)
+    s = np.array(REQUIRED_SIGNS, float)
+    for _ in range(5):
+        x, u = _random_state(rng), rng.normal(scale=50, size=4)
+        R = x[6:15].reshape(3, 3, order="F")
+        speeds = np.abs(x[18:22])
+        state = {
+            "x": x[0:3],
+            "v": x[3:6],
+            "q": Rotation.from_matrix(R).as_quat(),
+            "w": x[15:18],
+            "wind": np.zeros(3),
+            "rotor_speeds": speeds,
+        }
+        d = quad.statedot(state, {"cmd_motor_speeds": speeds + params["tau_m"] * s * u}, 0.01)
+        ours = np.asarray(fn(x, u, p)).ravel()
+        np.testing.assert_allclose(ours[3:6], d["vdot"], rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(ours[15:18], d["wdot"], rtol=1e-10, atol=1e-9)
+        # ...and the paper plant differs from it by omega x I omega (what the issue found).
+        paper = np.asarray(build_plant("paper", False, veh.g)(x, u, p)).ravel()
+        assert np.abs(paper[15:18] - d["wdot"]).max() > 1e-3
