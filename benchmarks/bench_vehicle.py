@@ -1,8 +1,10 @@
 """Real-vehicle targets of issue 13: full plant vs paper plant, and the robust atlas time.
 
 1. Per flight in batch, compiled backend: the full plant (rigid body + rotor inertia +
-   motor limits, rigid design) against the paper plant (paper design), the same 64
-   gaits of 20 s, RK4 dt = 0.01 s. Target: at most 1.5x. Interleaved pairs (one paper
+   motor limits) against the paper plant, the same 64 gaits of 20 s, RK4 dt = 0.01 s,
+   under the paper's design (the target: the plant's cost) and under the rigid design
+   (whose law also cancels omega x I omega and the rotors' gyroscopic torque). Target:
+   at most 1.5x. Interleaved pairs (one paper
    batch, one full batch), the median of the per-pair ratios, so drifts of the machine's
    speed cancel; the first call of each (compilation or cache load) is not timed.
 2. The robust atlas at the default resolution (0.05 rad, margin 0.1) with N = 16
@@ -37,31 +39,37 @@ def flights(batch: int) -> list[tuple[float, ...]]:
     return [tuple(g) for g in base + rng.uniform(-0.05, 0.05, base.shape)]
 
 
+def _pairs(a: Simulator, b: Simulator, gaits, cfg, repeat: int) -> tuple[float, float, float]:
+    """Median times of a and b and the median of the interleaved per-pair ratios b / a."""
+    ta, tb, ratios = [], [], []
+    for _ in range(repeat):
+        w0 = time.perf_counter()
+        a.run_batch(gaits, HURWITZ, config=cfg, threads=2, record_every=cfg.n_steps + 1)
+        w1 = time.perf_counter()
+        b.run_batch(gaits, HURWITZ, config=cfg, threads=2, record_every=cfg.n_steps + 1)
+        w2 = time.perf_counter()
+        ta.append(w1 - w0)
+        tb.append(w2 - w1)
+        ratios.append((w2 - w1) / (w1 - w0))
+    return statistics.median(ta), statistics.median(tb), statistics.median(ratios)
+
+
 def bench_plant(repeat: int, batch: int) -> None:
     cfg = SimulationConfig(duration=20.0, dt=0.01)
     gaits = flights(batch)
     paper = Simulator(backend="compiled")
-    full = Simulator(backend="compiled", plant=FULL, design="rigid")
-    for sim in (paper, full):  # compile (or load from the cache) outside the timing
-        sim.run_batch(gaits, HURWITZ, config=cfg, record_every=cfg.n_steps + 1)
-    ratios, tp, tf = [], [], []
-    for _ in range(repeat):
-        w0 = time.perf_counter()
-        rp = paper.run_batch(gaits, HURWITZ, config=cfg, threads=2, record_every=cfg.n_steps + 1)
-        w1 = time.perf_counter()
-        rf = full.run_batch(gaits, HURWITZ, config=cfg, threads=2, record_every=cfg.n_steps + 1)
-        w2 = time.perf_counter()
-        tp.append(w1 - w0)
-        tf.append(w2 - w1)
-        ratios.append((w2 - w1) / (w1 - w0))
-    steps_p = sum(len(r.t) for r in rp)  # flights stop at their first event: compare per step too
-    steps_f = sum(len(r.t) for r in rf)
-    print(f"paper plant, {batch} flights: median {statistics.median(tp) * 1e3:.1f} ms ({steps_p} samples)")
-    print(f"full plant,  {batch} flights: median {statistics.median(tf) * 1e3:.1f} ms ({steps_f} samples)")
-    r = statistics.median(ratios)
-    per_step = r * steps_p / steps_f
-    print(f"ratio full / paper per batch (median of {repeat} interleaved pairs): {r:.2f}x (target <= 1.5x)")
-    print(f"ratio per simulated sample: {per_step:.2f}x")
+    full = Simulator(backend="compiled", plant=FULL)  # the plant alone: same (paper) design
+    full_rigid = Simulator(backend="compiled", plant=FULL, design="rigid")  # and the law that cancels it
+    for sim in (paper, full, full_rigid):  # compile (or load from the cache) outside the timing
+        r = sim.run_batch(gaits, HURWITZ, config=cfg, record_every=cfg.n_steps + 1)
+        n_full = sum(x.verdict.t_fail is None or x.verdict.t_fail >= cfg.duration for x in r)
+        print(f"{sim.plant.model:6s} plant, {sim.design} design: {n_full}/{batch} flights run the full 20 s")
+    for name, sim in (("full plant, paper design", full), ("full plant, rigid design", full_rigid)):
+        tp, tf, r = _pairs(paper, sim, gaits, cfg, repeat)
+        print(
+            f"{name}: {batch} flights {tf * 1e3:.0f} ms vs paper plant {tp * 1e3:.0f} ms; "
+            f"ratio (median of {repeat} interleaved pairs) {r:.2f}x (target <= 1.5x)"
+        )
 
 
 def bench_robust(n_cases: int) -> None:

@@ -3,7 +3,7 @@
 The paper's plant (Eqs. (1)-(7), :func:`tiltcas.model.build_model`) stays the default.
 :func:`build_plant` builds the generalised plant of a :class:`~tiltcas.vehicles.PlantOptions`
 structure as one named :class:`casadi.Function` whose *numbers* (the plant's F(alpha),
-tau(alpha), rotor axes, m, I_B and J_r) are an input vector, :func:`plant_parameters`,
+tau(alpha), centre-of-mass offset, m, I_B and J_r) are an input vector, :func:`plant_parameters`,
 one column per flight: the plant of a parameter error or of a robust-atlas variant is the
 same formulation (and the same compiled code) with another column.
 
@@ -16,15 +16,16 @@ Equations (body frame, plant state of :data:`tiltcas.model.PLANT_STATES`)::
                  - omega x (J_r N varpi) - J_r N U_applied             Eq. (4) + Euler
     varpi'   = U_applied                                               Eq. (6)
 
-with w = varpi |varpi|, N the spin axes (:func:`tiltcas.model.rotor_axes`) and
-tau_p = tau(alpha) - hat(c) F(alpha) for a centre-of-mass offset c (arms measured from
-the centre of mass).
+with w = varpi |varpi|, N the spin axes (:func:`tiltcas.model.rotor_axes`,
+N = F_p diag(s) / K_f) and tau_p w = tau(alpha) w - c x (F_p w) for a centre-of-mass
+offset c (arms measured from the centre of mass).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import lru_cache
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -35,20 +36,29 @@ from tiltcas.vehicles import PlantOptions, com_offset, perturbed_vehicle
 
 __all__ = ["N_PLANT_PARAMS", "build_plant", "plant_parameters"]
 
-#: Entries of the per-flight plant vector: F_p (12), tau_p (12), N (12), m, I_B (3), J_r.
-N_PLANT_PARAMS = 41
+#: Entries of the per-flight plant vector: the structural nonzeros of F_p (8) and tau_p (8)
+#: of Eqs. (3), (5) with the plant's K_f, K_m, L; the centre-of-mass offset c (3); m;
+#: I_B (3); J_r / K_f (the spin axes are the columns of F_p up to sign and K_f).
+N_PLANT_PARAMS = 24
+
+
+@lru_cache(maxsize=1)
+def _sparsity() -> tuple[ca.Sparsity, ca.Sparsity]:
+    a = ca.SX.sym("alpha", 4)
+    v = Vehicle()
+    return ca.sparsify(thrust_matrix(a, v)).sparsity(), ca.sparsify(torque_matrix(a, v)).sparsity()
 
 
 def _unpack(p: ca.SX) -> tuple[ca.SX, ...]:
-    F = ca.reshape(p[0:12], 3, 4)
-    T = ca.reshape(p[12:24], 3, 4)
-    N = ca.reshape(p[24:36], 3, 4)
-    return F, T, N, p[36], p[37:40], p[40]
+    sp_f, sp_t = _sparsity()
+    F = ca.SX(sp_f, p[0:8])
+    T = ca.SX(sp_t, p[8:16])
+    return F, T, p[16:19], p[19], p[20:23], p[23]
 
 
 @lru_cache(maxsize=16)
 def build_plant(model: str, rotor: bool, g: float) -> ca.Function:
-    """The generalised plant as ``plant_full(x[22], u[4], p[41]) -> xdot[22]``.
+    """The generalised plant as ``plant_full(x[22], u[4], p[24]) -> xdot[22]``.
 
     Parameters
     ----------
@@ -67,21 +77,41 @@ def build_plant(model: str, rotor: bool, g: float) -> ca.Function:
     x = ca.SX.sym("x", N_PLANT)
     u = ca.SX.sym("u", 4)
     p = ca.SX.sym("p", N_PLANT_PARAMS)
-    F, T, N, m, inertia, jr = _unpack(p)
+    F, T, c, m, inertia, jk = _unpack(p)
     R = ca.reshape(x[6:15], 3, 3)
     omega, varpi = x[15:18], x[18:22]
     w = signed_square(varpi)
+    thrust = F @ w
+    torque = T @ w - ca.cross(c, thrust)  # arms measured from the centre of mass
     h = h_dot = None
     if rotor:
-        h, h_dot = jr * (N @ varpi), jr * (N @ u)
+        s = ca.DM(REQUIRED_SIGNS)
+        h, h_dot = jk * (F @ (s * varpi)), jk * (F @ (s * u))  # J_r sum varpi_i n_i, J_r sum U_i n_i
     xdot = ca.vertcat(
         x[3:6],
-        ca.vertcat(0, 0, -g) + R @ F @ w / m,
+        ca.vertcat(0, 0, -g) + R @ thrust / m,
         ca.vec(R @ hat(omega)),
-        body_acceleration(omega, T @ w, inertia, model == "rigid", h, h_dot),
+        body_acceleration(omega, torque, inertia, model == "rigid", h, h_dot),
         u,
     )
     return ca.Function("plant_full", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
+
+
+@lru_cache(maxsize=1)
+def _allocation() -> ca.Function:
+    """Structural nonzeros of F(alpha), tau(alpha) for symbolic K_f, K_m, L."""
+    a, kf, km, arm = ca.SX.sym("alpha", 4), ca.SX.sym("Kf"), ca.SX.sym("Km"), ca.SX.sym("L")
+    v = SimpleNamespace(Kf=kf, Km=km, L=arm)
+    sp_f, sp_t = _sparsity()
+    F, T = thrust_matrix(a, v), torque_matrix(a, v)
+    nz = ca.vertcat(*[F[i, j] for j, i in _pairs(sp_f)], *[T[i, j] for j, i in _pairs(sp_t)])
+    return ca.Function("plant_allocation", [a, kf, km, arm], [nz])
+
+
+def _pairs(sp: ca.Sparsity) -> list[tuple[int, int]]:
+    """(column, row) of each structural nonzero, in CasADi's (column-major) order."""
+    rows, cols = sp.get_triplet()
+    return list(zip(cols, rows, strict=True))
 
 
 def plant_parameters(vehicle: Vehicle, plant: PlantOptions, gaits: Sequence[Sequence[float]]) -> np.ndarray:
@@ -98,25 +128,10 @@ def plant_parameters(vehicle: Vehicle, plant: PlantOptions, gaits: Sequence[Sequ
 
     Returns
     -------
-    ndarray (41, n)
+    ndarray (24, n)
     """
     pv = perturbed_vehicle(vehicle, plant.errors)
-    c = ca.DM(com_offset(vehicle, plant.errors))
-    signs = ca.diag(ca.DM(REQUIRED_SIGNS))
-    cols = []
-    for gait in gaits:
-        a = ca.DM(np.asarray(gait, float))
-        F = ca.evalf(thrust_matrix(a, pv))
-        T = ca.evalf(torque_matrix(a, pv)) - ca.evalf(hat(c)) @ F
-        N = F @ signs / pv.Kf
-        cols.append(
-            np.concatenate(
-                [
-                    np.asarray(ca.vec(F)).ravel(),
-                    np.asarray(ca.vec(T)).ravel(),
-                    np.asarray(ca.vec(N)).ravel(),
-                    [pv.m, *pv.inertia, plant.rotor_inertia],
-                ]
-            )
-        )
-    return np.array(cols, dtype=float).T.reshape(N_PLANT_PARAMS, len(cols))
+    n = len(gaits)
+    alloc = np.asarray(_allocation().map(n)(np.asarray(gaits, float).T, pv.Kf, pv.Km, pv.L)).reshape(16, n)
+    rest = np.array([*com_offset(vehicle, plant.errors), pv.m, *pv.inertia, plant.rotor_inertia / pv.Kf])
+    return np.vstack([alloc, np.tile(rest[:, None], (1, n))])
