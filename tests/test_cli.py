@@ -74,7 +74,8 @@ def test_plot_errors_are_one_line(tmp_path, capsys):
     blocker.write_text("")
     code = main(["simulate", *GAIT1, "--duration", "1", "--plot", str(blocker / "sub" / "g.png")])
     err = capsys.readouterr().err.strip()
-    assert code == 1 and len(err.splitlines()) == 1 and "Traceback" not in err
+    # An unwritable output is bad input: refused before the flight, status 2 (docs/cli.md).
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err and "is a file" in err
 
 
 def test_reference_and_step_count_are_validated(capsys):

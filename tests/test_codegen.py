@@ -108,6 +108,7 @@ def test_export_folder_is_complete(tmp_path):
         "reference_data.h",
         "bench_controller.c",
         codegen.EXPORT_MANIFEST,
+        ".tiltcas-manifest.json",  # tiltcas.outputs: which files of the folder are tiltcas's
     }
     assert names == expected == set(res.files)
     manifest = json.loads((res.directory / codegen.EXPORT_MANIFEST).read_text())
@@ -157,7 +158,9 @@ def test_export_failures_leave_nothing_half_written(tmp_path, monkeypatch):
         (directory / "README.md").write_text("half")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(codegen, "_write_export", broken)
+    import tiltcas.codegen.export as export_module
+
+    monkeypatch.setattr(export_module, "_write_export", broken)
     with pytest.raises(codegen.ExportError, match="No space left"):
         codegen.export_controller(tmp_path / "ctl", n_tests=100, seed=5)
     assert {p.name: p.read_bytes() for p in good.directory.iterdir()} == before

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiltcas.errors import ParameterError, TiltcasError
-from tiltcas.families import REGION_22, TRIANGLE_62, Case
+from tiltcas.families import REGION_22, TRIANGLE_62, Case, all_cases
 from tiltcas.gait import GAIT_DECIMALS, Evaluate, Exploration, Outcome
 
 __all__ = [
@@ -60,6 +60,10 @@ def in_triangle(points: np.ndarray, triangle: Sequence[Sequence[float]], tol: fl
     return inside | (_triangle_distance(p, (a, b, c)) <= tol)
 
 
+#: Largest grid :func:`atlas_points` builds (its bounding box; about 2 GB of arrays).
+MAX_GRID_POINTS: float = 5e7
+
+
 def atlas_points(
     resolution: float = 0.05, margin: float = 0.1, triangle: Sequence[Sequence[float]] = REGION_22
 ) -> np.ndarray:
@@ -87,6 +91,15 @@ def atlas_points(
     if not (math.isfinite(margin) and margin >= 0):
         raise ParameterError("margin", margin, "a finite number >= 0")
     tri = np.asarray(triangle, float)
+    from tiltcas.budget import grid_points_upper_bound
+
+    n_box = grid_points_upper_bound(resolution, margin, tri.tolist())
+    if not n_box <= MAX_GRID_POINTS:
+        raise ParameterError(
+            "resolution, margin",
+            (resolution, margin),
+            f"a grid of at most {MAX_GRID_POINTS:.0e} points (this one would have {n_box:.3g})",
+        )
     lo = np.floor((tri.min(axis=0) - margin) / resolution - 1e-9).astype(int)
     hi = np.ceil((tri.max(axis=0) + margin) / resolution + 1e-9).astype(int)
     a2, a4 = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), indexing="ij")
@@ -155,8 +168,18 @@ def atlas(
 
 
 # --------------------------------------------------------------------------- Section 6.2
-def paper_expects_triangle(case: Case) -> bool:
-    """Section 6.2: every case but (alpha1, alpha3) = (0.2, 0.4) is stable on the triangle."""
+def paper_expects_triangle(case: Case) -> bool | None:
+    """Section 6.2: every case but (alpha1, alpha3) = (0.2, 0.4) is stable on the triangle.
+
+    Returns
+    -------
+    bool or None
+        None for a case that is not one of the paper's 20 (the paper says nothing of it).
+    """
+    if not any(
+        abs(c.alpha1 - case.alpha1) < 1e-9 and abs(c.alpha3 - case.alpha3) < 1e-9 for c in all_cases()
+    ):
+        return None
     return not (abs(case.alpha1 - 0.2) < 1e-9 and abs(case.alpha3 - 0.4) < 1e-9)
 
 
@@ -185,9 +208,9 @@ class TriangleCheck:
         Grid points within or on the triangle (-1.3, 1.3), (1.3, -1.3), (1, 1), and how
         many of them are stable.
     contains : bool
-        All of them stable.
-    expected : bool
-        What the paper says (:func:`paper_expects_triangle`).
+        All of them stable (False if no grid point falls in the triangle).
+    expected : bool or None
+        What the paper says (:func:`paper_expects_triangle`); None for a case not in the paper.
     causes : dict of str to int
         Reasons (cause and propeller) of the unstable points in the triangle.
     nearest_failure : Outcome or None
@@ -198,14 +221,18 @@ class TriangleCheck:
     n_points: int
     n_stable: int
     contains: bool
-    expected: bool
+    expected: bool | None
     causes: dict[str, int]
     nearest_failure: Outcome | None
 
     @property
     def agrees(self) -> bool:
-        """Whether our verdict on the triangle equals the paper's."""
-        return self.contains == self.expected
+        """Whether our verdict on the triangle equals the paper's.
+
+        False when there is nothing to compare: no grid point in the triangle (0/0 is not
+        agreement) or a case the paper does not state.
+        """
+        return self.expected is not None and self.n_points > 0 and self.contains == self.expected
 
     def to_dict(self) -> dict:
         """JSON-ready summary."""
@@ -241,7 +268,7 @@ def check_triangle(result: AtlasCase, triangle: Sequence[Sequence[float]] = TRIA
         result.case,
         len(inside),
         len(inside) - len(bad),
-        not bad,
+        bool(inside) and not bad,
         paper_expects_triangle(result.case),
         causes,
         nearest,

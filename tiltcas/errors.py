@@ -64,7 +64,23 @@ class CompileError(CodegenError):
         )
 
 
-class ExportError(CodegenError):
+class OutputError(TiltcasError):
+    """An output path (``--out``, ``--plot``, ``--store``) cannot or may not be written.
+
+    Raised before any computation: the path is unwritable, is a file where a folder is
+    expected, or holds files tiltcas did not write (see :mod:`tiltcas.outputs`).
+    """
+
+
+class BudgetError(TiltcasError):
+    """The work or memory a command is about to spend exceeds its limit.
+
+    The message names the estimate, the limit and the option that raises the limit
+    (see :mod:`tiltcas.budget`).
+    """
+
+
+class ExportError(CodegenError, OutputError):
     """The export folder cannot be written (or would overwrite something else)."""
 
 

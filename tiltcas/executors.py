@@ -48,6 +48,38 @@ EXECUTORS: tuple[str, ...] = ("serial", "processes", "dask")
 Chunk = list[tuple[float, float, float, float]]
 
 
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: end this process when the process that started it ends.
+
+    On Linux the kernel sends SIGKILL at the parent's death (``PR_SET_PDEATHSIG`` through
+    :mod:`ctypes`), so a sweep killed even by SIGKILL leaves no orphaned workers; where that
+    is not available, a daemon thread polls the parent's pid.
+    """
+    import signal
+    import threading
+    import time
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(1, int(signal.SIGKILL), 0, 0, 0) == 0:  # 1 = PR_SET_PDEATHSIG
+                if os.getppid() != parent:  # the parent died before the prctl call
+                    os._exit(1)
+                return
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(1.0)
+
+    threading.Thread(target=watch, name="tiltcas-parent-watch", daemon=True).start()
+
+
 def simulate_chunk(gaits: Chunk, config: SweepConfig) -> list[Outcome]:
     """The task every executor runs: one chunk of gaits, one thread (module level: picklable)."""
     return simulate_gaits(gaits, config, threads=1)
@@ -131,7 +163,16 @@ class ProcessExecutor:
         )
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return ProcessPoolExecutor(
+            self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_die_with_parent,
+            initargs=(os.getpid(),),
+        )
+
+    def worker_pids(self) -> list[int]:
+        """Process ids of the pool's live workers (for monitoring and tests)."""
+        return sorted(getattr(self._pool, "_processes", None) or {})
 
     def close(self) -> None:
         """Shut the pool down."""
@@ -183,8 +224,9 @@ class DaskExecutor:
                     silence_logs=40,
                 )
                 self._client = Client(self._cluster)
-        except OSError as exc:
-            raise TiltcasError(f"cannot connect to the Dask scheduler {address!r}: {exc}") from None
+        except Exception as exc:  # noqa: BLE001 - dask raises OSError, ValueError, TimeoutError...
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise TiltcasError(f"cannot connect to the Dask scheduler {address!r}: {first}") from None
         info = self._client.scheduler_info()
         self.workers = max(1, len(info.get("workers", {})))
 
@@ -285,6 +327,8 @@ class Runner:
         self.store = store
         self.chunk = int(chunk)
         self.key = store.register(config) if store is not None else config.key()
+        if store is not None:  # a second run of this configuration waits, then reuses our flights
+            store.lock_config(self.key, notify=lambda m: print(f"tiltcas: {m}", file=sys.stderr))
         self.computed = 0
         self.reused = 0
         self._memory: dict[str, Outcome] = {}

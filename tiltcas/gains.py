@@ -10,10 +10,12 @@ excited error neither grows nor decays.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from tiltcas.errors import ParameterError
 from tiltcas.params import Gains
 
 __all__ = ["LoopAnalysis", "analyse_loop", "analyse_gains"]
@@ -69,7 +71,23 @@ def routh_verdict(k1: float, k2: float, k3: float) -> str:
     -------
     str
         ``"hurwitz"``, ``"marginal"`` or ``"unstable"``.
+
+    Raises
+    ------
+    ParameterError
+        If a coefficient is not finite.
     """
+    k3_orig = k3
+    for name, k in (("k1", k1), ("k2", k2), ("k3", k3)):
+        if not math.isfinite(k):
+            raise ParameterError(name, k, "a finite coefficient")
+    # The verdict only depends on the half-plane of the roots, which s = c sigma (c > 0)
+    # preserves: scale the coefficients to at most 1 so k1 k2 cannot overflow (gains of
+    # 1e155 and more were called marginal through inf - inf).
+    c = max(abs(k1), math.sqrt(abs(k2)), abs(k3) ** (1.0 / 3.0), 1.0)
+    k1, k2, k3 = k1 / c, k2 / c**2, (0.0 if k3 == 0 else k3 / c**3)
+    if k3 == 0.0 and k3_orig != 0.0:
+        k3 = math.copysign(5e-324, k3_orig)  # underflow: keep its sign, it is not a root at 0
     margin = k1 * k2 - k3
     scale = max(abs(k1 * k2), abs(k3), 1e-300)
     on_boundary = abs(margin) <= BOUNDARY_RTOL * scale

@@ -102,6 +102,10 @@ def gait_key(gait: Sequence[float]) -> str:
 
 
 # --------------------------------------------------------------------------- directions
+#: Most resolution steps of one direction (a finer step is refused before any list is built).
+MAX_DIRECTION_STEPS: int = 10_000_000
+
+
 @dataclass(frozen=True)
 class Direction:
     """One direction of exploration, Eqs. (23)-(25).
@@ -138,7 +142,15 @@ class Direction:
         """
         if not (math.isfinite(resolution) and resolution > 0):
             raise ParameterError("resolution", resolution, "a finite number > 0")
-        n = round(self.length / resolution)
+        steps = self.length / resolution
+        if not steps <= MAX_DIRECTION_STEPS:
+            raise ParameterError(
+                "resolution",
+                resolution,
+                f"a step giving at most {MAX_DIRECTION_STEPS} points on {self.equation} "
+                f"(this one gives {steps:.3g})",
+            )
+        n = round(steps)
         if n < 1 or abs(n * resolution - self.length) > 1e-9:
             raise ParameterError(
                 "resolution", resolution, f"a step dividing the length {self.length:g} of {self.equation}"

@@ -31,6 +31,7 @@ __all__ = [
     "PAPER_INITIAL_SPEED",
     "REQUIRED_SIGNS",
     "as_gait",
+    "as_vector",
 ]
 
 #: Gait 1 of Section 6.1, (alpha1, alpha2, alpha3, alpha4) in rad.
@@ -44,6 +45,8 @@ REQUIRED_SIGNS: tuple[int, int, int, int] = (-1, 1, -1, 1)
 
 
 def _finite(name: str, value: float) -> float:
+    if isinstance(value, (str, bytes, bool)):
+        raise ParameterError(name, value, "a finite real number")
     try:
         x = float(value)
     except (TypeError, ValueError):
@@ -68,6 +71,10 @@ def _nonnegative(name: str, value: float) -> float:
 
 
 def _vector(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
+    # An ordered sequence only: a string ("1234"), a set or a mapping has no order of
+    # entries the caller could have meant.
+    if isinstance(value, (str, bytes, set, frozenset, dict)) or hasattr(value, "keys"):
+        raise ParameterError(name, value, f"a sequence of {n} finite numbers")
     try:
         items = tuple(value)
     except TypeError:
@@ -75,6 +82,18 @@ def _vector(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
     if len(items) != n:
         raise ParameterError(name, value, f"a sequence of {n} finite numbers")
     return tuple(_finite(f"{name}[{i}]", v) for i, v in enumerate(items))
+
+
+def as_vector(value: Sequence[float], n: int, name: str = "value") -> tuple[float, ...]:
+    """Validate an ordered sequence of ``n`` finite numbers and return it as a tuple.
+
+    Raises
+    ------
+    ParameterError
+        If ``value`` is not a sequence (a string, set or mapping is not), has another
+        length, or holds a non-finite or non-numeric entry.
+    """
+    return _vector(name, value, n)
 
 
 def as_gait(value: Sequence[float], name: str = "gait") -> tuple[float, float, float, float]:
@@ -136,6 +155,15 @@ class Vehicle:
             if v <= 0.0:
                 raise ParameterError(
                     f"inertia[{i}]", v, "a positive moment of inertia (I_B positive definite)"
+                )
+        for i in range(3):  # principal moments of a rigid body: each at most the sum of the others
+            others = inertia[(i + 1) % 3] + inertia[(i + 2) % 3]
+            if inertia[i] > others * (1 + 1e-12):
+                raise ParameterError(
+                    "inertia",
+                    inertia,
+                    "principal moments a body can have (triangle inequality: each at most the sum "
+                    f"of the other two; inertia[{i}] = {inertia[i]:g} > {others:g})",
                 )
         object.__setattr__(self, "inertia", inertia)
         object.__setattr__(self, "Kf", _positive("Kf", self.Kf))
@@ -312,6 +340,14 @@ class SimulationConfig:
                 self.dt,
                 f"a step giving at most {self.MAX_STEPS} steps over duration = "
                 f"{self.duration:g} s (got {self.duration / self.dt:.3g})",
+            )
+        n = round(self.duration / self.dt)
+        if abs(n * self.dt - self.duration) > 1e-9 * max(1.0, self.duration):
+            raise ParameterError(
+                "dt",
+                self.dt,
+                f"a step dividing duration = {self.duration:g} s (the flight would last "
+                f"{n * self.dt:g} s); e.g. dt = {self.duration / max(n, 1):g}",
             )
 
     #: Largest number of fixed steps of one flight (about 2 GB of stored samples).

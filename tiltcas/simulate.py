@@ -31,6 +31,7 @@ from tiltcas.params import (
     StabilityCriteria,
     Vehicle,
     as_gait,
+    as_vector,
 )
 from tiltcas.reference import Reference
 from tiltcas.results import FlightResult
@@ -98,6 +99,21 @@ def _closed_loop_state(x0: np.ndarray) -> np.ndarray:
     return np.concatenate([x0, np.arctan2(x0[..., 7], x0[..., 6])[..., None]], axis=-1)
 
 
+def _check_rotations(x0_arr: np.ndarray, tol: float = 1e-6) -> None:
+    """Each initial W_R (entries 6..14, column-major) is a rotation: R^T R = I, det R = +1."""
+    R = x0_arr[:, 6:15].reshape(-1, 3, 3).transpose(0, 2, 1)
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = np.flatnonzero((err > tol) | (det <= 0))
+    if bad.size:
+        i = int(bad[0])
+        raise ParameterError(
+            f"x0s[{i}] W_R",
+            np.round(R[i], 6).tolist(),
+            f"a rotation matrix (|R^T R - I| <= {tol:g}, det R = +1)",
+        )
+
+
 class Simulator:
     """Closed-loop simulator of one vehicle and one reference, built once.
 
@@ -128,6 +144,10 @@ class Simulator:
     ) -> None:
         if backend not in ("sx", "compiled"):
             raise ParameterError("backend", backend, "'sx' or 'compiled'")
+        if not isinstance(vehicle, Vehicle):
+            raise ParameterError("vehicle", vehicle, "a tiltcas.params.Vehicle")
+        if not isinstance(criteria, StabilityCriteria):
+            raise ParameterError("criteria", criteria, "a tiltcas.params.StabilityCriteria")
         self.drift = drift
         self.backend = backend
         self.vehicle = vehicle
@@ -353,9 +373,10 @@ class Simulator:
                 raise ParameterError("x0s", x0_arr.shape, f"shape ({n}, {N_PLANT})")
             if not np.all(np.isfinite(x0_arr)):
                 raise ParameterError("x0s", "non-finite entries", "finite initial states")
+            _check_rotations(x0_arr)
         if int(record_every) < 1:
             raise ParameterError("record_every", record_every, "an integer >= 1")
-        offset_v = np.asarray(offset, dtype=float).reshape(4)
+        offset_v = np.asarray(as_vector(offset, 4, "reference"), dtype=float)
         if not np.all(np.isfinite(offset_v)) or np.any(np.abs(offset_v[0:2]) >= np.pi / 2):
             raise ParameterError(
                 "reference", offset_v.tolist(), "finite values with |phi_r|, |theta_r| < pi/2"

@@ -19,22 +19,43 @@ Outcomes with a transient cause (:data:`tiltcas.gait.TRANSIENT_CAUSES`: the simu
 raised, which says nothing about the gait) are never written, and rows with such a
 cause written by an older version are ignored on lookup, so a rerun simulates them again.
 
-Only one process writes (the one running the sweep; workers return their outcomes to
-it), so no locking between writers is needed.
+Concurrency
+-----------
+Within one run only one process writes (the one running the sweep; workers return their
+outcomes to it). Several runs may share one store:
+
+* creating a brand-new store is atomic: the schema is written to a temporary file in the
+  same folder, which is then hard-linked into place (the first run wins, the others open
+  its file), and every connection waits up to :data:`BUSY_TIMEOUT` s for a lock;
+* a run of a configuration holds an exclusive lock on that configuration
+  (:meth:`ResultStore.lock_config`, a POSIX record lock on ``<store>.lock``): a second run of
+  the same configuration on the same store waits until the first ends, then finds its
+  flights stored and computes only what is missing. The kernel drops the lock of a
+  killed run, so unfinished work is taken over, never duplicated or lost. Runs of other
+  configurations do not wait.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import math
+import os
 import sqlite3
+import sys
+import tempfile
+import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from tiltcas.errors import TiltcasError
 from tiltcas.gait import TRANSIENT_CAUSES, Outcome, SweepConfig, gait_key, is_transient
 
-__all__ = ["ResultStore", "StoreError", "COLUMNS"]
+__all__ = ["ResultStore", "StoreError", "COLUMNS", "BUSY_TIMEOUT"]
+
+#: Seconds a connection waits for another run's lock on the store before failing.
+BUSY_TIMEOUT: float = 120.0
 
 #: Columns of the ``flights`` table, in order.
 COLUMNS: tuple[str, ...] = (
@@ -115,6 +136,75 @@ def _outcome(r: Sequence) -> Outcome:
     )
 
 
+def _retry(action, seconds: float = BUSY_TIMEOUT):
+    """Run ``action`` again while SQLite says the database is locked or busy."""
+    deadline = time.monotonic() + seconds
+    delay = 0.01
+    while True:
+        try:
+            return action()
+        except sqlite3.OperationalError as exc:
+            if ("locked" not in str(exc) and "busy" not in str(exc)) or time.monotonic() > deadline:
+                raise
+            time.sleep(delay)
+            delay = min(0.5, delay * 2)
+
+
+def _create_atomically(path: Path, replace_empty: bool = False) -> None:
+    """Write a new store (schema, WAL mode) to a temporary file and link it into place.
+
+    If another run created the store meanwhile, its file is kept and ours discarded.
+    """
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".new", dir=path.parent)
+    os.close(fd)
+    try:
+        db = sqlite3.connect(tmp)
+        try:
+            db.executescript(_SCHEMA)
+            db.execute("PRAGMA journal_mode=WAL")
+            db.commit()
+        finally:
+            db.close()
+        if replace_empty:  # an empty file (e.g. made by touch) is an empty store: fill it
+            with contextlib.suppress(OSError):
+                if path.stat().st_size == 0:
+                    os.replace(tmp, path)
+                    return
+        with contextlib.suppress(FileExistsError):
+            os.link(tmp, path)  # atomic, and never replaces an existing file
+    finally:
+        for f in (tmp, tmp + "-wal", tmp + "-shm"):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(f)
+
+
+def _check_is_store(path: Path) -> None:
+    """An existing file is opened only if it is a tiltcas store (never someone else's database)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except OSError as exc:
+        raise StoreError(f"cannot read results store {str(path)!r}: {exc.strerror}") from None
+    if head != b"SQLite format 3\x00":
+        raise StoreError(
+            f"{str(path)!r} exists and is not a tiltcas results store (not SQLite); choose another --store"
+        )
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=BUSY_TIMEOUT)
+    try:
+        tables = {
+            r[0]
+            for r in _retry(
+                lambda: db.execute("SELECT name FROM sqlite_master WHERE type='table'").fetchall()
+            )
+        }
+    finally:
+        db.close()
+    if not {"configs", "flights"} <= tables:
+        raise StoreError(
+            f"{str(path)!r} is an SQLite file but not a tiltcas results store; choose another --store"
+        )
+
+
 class ResultStore:
     """Outcomes of flights in an SQLite file (created if missing).
 
@@ -130,20 +220,74 @@ class ResultStore:
     """
 
     def __init__(self, path: str | Path) -> None:
-        self.path = str(path)
+        self.path = os.fspath(path)
+        if not self.path.strip():
+            raise StoreError("the results store path is empty: expected a file path (or ':memory:')")
+        self._lock_fd: int | None = None
         try:
             if self.path != ":memory:":
-                Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-            self._db = sqlite3.connect(self.path, timeout=60.0)
-            self._db.execute("PRAGMA journal_mode=WAL")
+                p = Path(self.path)
+                if p.is_dir():
+                    raise StoreError(f"results store {self.path!r} is a folder, expected a file")
+                p.parent.mkdir(parents=True, exist_ok=True)
+                if not p.exists() or p.stat().st_size == 0:
+                    _create_atomically(p, replace_empty=p.exists())
+                _check_is_store(p)
+            self._db = _retry(lambda: sqlite3.connect(self.path, timeout=BUSY_TIMEOUT))
+            self._db.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT * 1000)}")
+            if self.path == ":memory:":
+                self._db.executescript(_SCHEMA)
+            else:
+                _retry(lambda: self._db.execute("PRAGMA journal_mode=WAL"))
             self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
         except (sqlite3.Error, OSError) as exc:
             raise StoreError(f"cannot open results store {self.path!r}: {exc}") from None
 
+    def lock_config(self, config_key: str, wait: bool = True, notify=None) -> bool:
+        """Take the exclusive lock of one configuration in this store (held until :meth:`close`).
+
+        Parameters
+        ----------
+        config_key : str
+            The configuration.
+        wait : bool
+            Wait for another run holding it (True) or return False at once.
+        notify : callable, optional
+            Called with a one-line message once if the lock is held by another run.
+
+        Returns
+        -------
+        bool
+            True if the lock is held now (always True with ``wait``; True without any lock
+            on platforms without POSIX record locks, and for ``:memory:``).
+        """
+        if self.path == ":memory:" or sys.platform == "win32":
+            return True
+        import fcntl
+
+        if self._lock_fd is None:
+            self._lock_fd = os.open(self.path + ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        offset = int.from_bytes(hashlib.sha256(config_key.encode()).digest()[:4], "big")
+        try:
+            fcntl.lockf(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB, 1, offset)
+            return True
+        except OSError:
+            if not wait:
+                return False
+        if notify is not None:
+            notify(
+                f"another run of configuration {config_key} is using {self.path}; waiting for it "
+                "(its flights will be reused)"
+            )
+        fcntl.lockf(self._lock_fd, fcntl.LOCK_EX, 1, offset)
+        return True
+
     def close(self) -> None:
-        """Close the file."""
+        """Close the file (and release the configuration locks of this store object)."""
         self._db.close()
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # closing the descriptor drops its record locks
+            self._lock_fd = None
 
     def __enter__(self) -> ResultStore:
         return self

@@ -14,12 +14,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 from collections.abc import Sequence
 
 from tiltcas.errors import TiltcasError
 
-__all__ = ["COMMANDS", "build_parser", "main"]
+__all__ = ["COMMANDS", "EXIT_STATUS", "build_parser", "main"]
 
 #: Command modules, in the order of ``tiltcas --help``.
 COMMANDS: tuple[str, ...] = (
@@ -34,10 +35,32 @@ COMMANDS: tuple[str, ...] = (
 )
 
 
+#: Exit statuses of every command (docs/cli.md).
+EXIT_STATUS: dict[int, str] = {
+    0: "success",
+    1: "the task failed after it started (e.g. a build or an output write failed, out of memory)",
+    2: "bad input, refused before any work: a bad value, an unwritable or foreign output path, "
+    "or work beyond --max-flights / --memory-limit",
+    130: "interrupted (Ctrl-C)",
+}
+
+# A negative number in any float spelling (-1, -.5, -1e-3, -1E+2, -inf, -nan) is a value,
+# not an option: argparse's own pattern misses e-notation ("expected 4 arguments").
+_NEGATIVE_NUMBER = re.compile(r"^-(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan)$", re.IGNORECASE)
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are one line on stderr and exit status 2."""
+    """ArgumentParser whose errors are one line on stderr and exit status 2.
+
+    Negative numbers in e-notation (``-1e-3``) are read as values, not options.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str) -> None:  # noqa: D102
+        message = " ".join(message.split())
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
@@ -51,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="tiltcas",
         description="Tilt-rotor gait analysis and control with CasADi.",
+        epilog="Exit status: "
+        + "; ".join(f"{k} {v}" for k, v in EXIT_STATUS.items())
+        + ". `tiltcas COMMAND --help` lists a command's options.",
     )
     from tiltcas import __version__
 
@@ -73,15 +99,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 success, 1 failure of the task, 2 bad input.
+        Exit status, one of :data:`EXIT_STATUS`: 0 success, 1 failure of the task,
+        2 bad input (refused before any work), 130 interrupted.
     """
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv:  # bare `tiltcas`: the usage and the command list, not an error
+        parser.print_help(sys.stdout)
+        return 0
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except TiltcasError as exc:
-        print(f"tiltcas {args.command}: error: {exc}", file=sys.stderr)
+        print(f"tiltcas {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print(
+            f"tiltcas {args.command}: error: out of memory; lower the problem size or --memory-limit",
+            file=sys.stderr,
+        )
+        return 1
     except BrokenPipeError:  # output piped into a reader that stopped early (e.g. head)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
@@ -95,6 +132,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"tiltcas {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _one_line(exc: BaseException) -> str:
+    """The first line of an error message (multi-line details belong to --json or logs)."""
+    text = str(exc).strip() or type(exc).__name__
+    lines = text.splitlines()
+    return lines[0] + (f" ({len(lines) - 1} more lines)" if len(lines) > 1 else "")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -8,10 +8,13 @@ import sys
 import time
 from pathlib import Path
 
-from tiltcas.cli.common import positive_float, print_json
+from tiltcas.cli.common import nonnegative_float, positive_float, print_json
 from tiltcas.cli.explore import add_sweep_options, cases_from_args, open_sweep
 
-__all__ = ["register"]
+__all__ = ["register", "FIGURE_FORMATS"]
+
+#: Figure formats ``--formats`` accepts (written by matplotlib).
+FIGURE_FORMATS: tuple[str, ...] = ("png", "pdf", "svg", "eps", "ps")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,65 +31,113 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--margin",
-        type=float,
+        type=nonnegative_float,
         default=0.1,
         metavar="M",
-        help="how far the grid reaches beyond region (22), rad (default: 0.1)",
+        help="how far the grid reaches beyond region (22), rad, >= 0 (default: 0.1)",
     )
     p.add_argument(
         "--out",
         default="out/atlas",
         metavar="DIR",
-        help="directory of the grid (CSV), summary (JSON) and figures (default: out/atlas)",
+        help="directory of the grid (CSV), summary (JSON) and figures; must be new, empty or "
+        "written by tiltcas before (default: out/atlas)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a non-empty folder tiltcas did not write (new files only; nothing of "
+        "yours is replaced or deleted) (default: off)",
     )
     p.add_argument(
         "--formats",
         nargs="+",
         default=["png", "pdf"],
+        choices=FIGURE_FORMATS,
         metavar="FMT",
-        help="figure formats (default: png pdf)",
+        help="figure formats: " + ", ".join(FIGURE_FORMATS) + " (default: png pdf)",
     )
-    p.add_argument("--no-figures", action="store_true", help="write the data only")
+    p.add_argument("--no-figures", action="store_true", help="write the data only (default: off)")
     p.add_argument(
         "--parquet",
         action="store_true",
-        help="also export this configuration's stored flights to Parquet (needs pyarrow)",
+        help="also export this configuration's stored flights to Parquet (needs pyarrow and "
+        "the store, so not with --no-store) (default: off)",
     )
     add_sweep_options(p)
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Execute ``tiltcas atlas``."""
-    from tiltcas.atlas import atlas, check_triangle
-    from tiltcas.errors import ParameterError
-    from tiltcas.experiments.admissible import atlas_figure, write_atlas_csv
+def _figure_names(cases) -> list[tuple[str, list, str]]:
+    """(family, its cases, file stem) of each figure, in a fixed order."""
     from tiltcas.families import FAMILIES
 
-    if args.margin < 0:
-        raise ParameterError("margin", args.margin, "a number >= 0")
+    out = []
+    for fam in dict.fromkeys(c.family for c in cases):
+        num = FAMILIES[fam].figures[3] if fam in FAMILIES else None
+        out.append((fam, num, f"fig{num}_admissible_{fam}" if num else f"atlas_{fam}"))
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``tiltcas atlas``."""
+    from tiltcas.atlas import atlas, atlas_points, check_triangle
+    from tiltcas.budget import grid_points_upper_bound
+    from tiltcas.cli.explore import check_sweep_budget, sweep_config_from_args
+    from tiltcas.errors import OutputError, ParameterError
+    from tiltcas.experiments.admissible import atlas_figure, write_atlas_csv
+    from tiltcas.families import REGION_22
+    from tiltcas.outputs import prepare_dir
+
     cases = cases_from_args(args)
-    out = Path(args.out)
+    sweep_config_from_args(args)  # validates every option before any work
+    if args.parquet and args.no_store:
+        raise OutputError("--parquet exports the store's flights: it needs the store (drop --no-store)")
+    # Work and outputs are checked before anything is computed or written.
+    bound = grid_points_upper_bound(args.resolution, args.margin, REGION_22) * len(cases)
+    what = f"atlas of {len(cases)} cases at {args.resolution:g} rad, margin {args.margin:g} rad"
+    check_sweep_budget(args, what, bound)
+    n_points = len(atlas_points(args.resolution, args.margin))
+    check_sweep_budget(args, what, n_points * len(cases))
+    if n_points < 2:
+        raise ParameterError(
+            "--resolution",
+            args.resolution,
+            f"a step giving a grid of 2 or more points (this gives {n_points})",
+        )
+    out = prepare_dir(args.out, force=args.force, option="--out")
+    figures = [] if args.no_figures else _figure_names(cases)
+    names = ["atlas.csv", "atlas.json"] + (["flights.parquet"] if args.parquet else [])
+    names += [f"{stem}.{fmt}" for _, _, stem in figures for fmt in args.formats]
+    for name in names:
+        out.check_name(name)
     t0 = time.perf_counter()
     runner, close = open_sweep(args, "atlas")
+    files = []
     try:
         grid = atlas(cases, runner, args.resolution, args.margin)
         if args.parquet and runner.store is not None:
-            runner.store.export_parquet(out / "flights.parquet", runner.key)
+            out.path.mkdir(parents=True, exist_ok=True)
+            with out.writing("flights.parquet") as tmp:
+                runner.store.export_parquet(tmp, runner.key)
+            files.append(out.path / "flights.parquet")
     finally:
         close()
     seconds = time.perf_counter() - t0
-    files = [write_atlas_csv(out / "atlas.csv", grid)]
-    if not args.no_figures:
-        for fam in {c.family for c in cases}:
-            part = [g for g in grid if g.case.family == fam]
-            num = FAMILIES[fam].figures[3] if fam in FAMILIES else None
-            name = f"fig{num}_admissible_{fam}" if num else f"atlas_{fam}"
-            title = (
-                f"{'Fig. ' + str(num) + ': ' if num else ''}admissible (alpha2, alpha4), {fam} - "
-                f"{runner.config.label}"
-            )
-            files += atlas_figure(part, out / name, title, formats=args.formats)
+    out.path.mkdir(parents=True, exist_ok=True)
+    with out.writing("atlas.csv") as tmp:
+        write_atlas_csv(tmp, grid)
+    files.insert(0, out.path / "atlas.csv")
+    for fam, num, stem in figures:
+        part = [g for g in grid if g.case.family == fam]
+        title = (
+            f"{'Fig. ' + str(num) + ': ' if num else ''}admissible (alpha2, alpha4), {fam} - "
+            f"{runner.config.label}"
+        )
+        written = atlas_figure(part, out.path / stem, title, formats=args.formats)
+        for f in written:
+            out.adopt(Path(f).name)
+        files += written
     checks = [check_triangle(g) for g in grid]
     summary = {
         "config": runner.config.to_dict(),
@@ -97,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
         "seconds": seconds,
         "agree": sum(c.agrees for c in checks),
         "n_cases": len(checks),
+        "n_paper_cases": sum(c.expected is not None for c in checks),
         "cases": [
             {
                 "family": c.case.family,
@@ -111,22 +163,27 @@ def run(args: argparse.Namespace) -> int:
         ],
         "files": [str(f) for f in files],
     }
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "atlas.json").write_text(json.dumps(summary, indent=1))
+    out.write_text("atlas.json", json.dumps(summary, indent=1))
+    out.finish()
     if args.json:
         print_json(summary)
         return 0
     for c, g in zip(checks, grid, strict=True):
+        paper = (
+            "not a paper case"
+            if c.expected is None
+            else f"paper: {'contains' if c.expected else 'does not'}; "
+            + ("agrees" if c.agrees else ("no grid point in it" if c.n_points == 0 else "DIFFERS"))
+        )
         print(
             f"{c.case.label:<26} grid {int(g.stable.sum())}/{len(g.points)} stable; 6.2 triangle "
-            f"{c.n_stable}/{c.n_points} (paper: {'contains' if c.expected else 'does not'}) "
-            f"{'agrees' if c.agrees else 'DIFFERS'}"
+            f"{c.n_stable}/{c.n_points} ({paper})"
             + (f"; {', '.join(f'{k} x{v}' for k, v in list(c.causes.items())[:3])}" if c.causes else "")
         )
     s = runner.describe()
     print(
         f"{s['computed']} flights simulated, {s['from_store']} from the store, {seconds:.1f} s; "
-        f"files in {out}",
+        f"files in {out.path}",
         file=sys.stderr,
     )
     return 0

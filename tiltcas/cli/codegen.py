@@ -6,7 +6,7 @@ import argparse
 import shlex
 import sys
 
-from tiltcas.cli.common import finite_float, positive_int, print_json
+from tiltcas.cli.common import finite_float, int_in, print_json, seed_int
 
 __all__ = ["register"]
 
@@ -26,30 +26,45 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--out",
         required=True,
         metavar="DIR",
-        help="folder to create (must be empty, absent, or a previous export)",
+        help="folder to write (absent, empty, or written by tiltcas before; no default)",
     )
     p.add_argument(
         "--gait",
         nargs=4,
         type=finite_float,
         metavar=("A1", "A2", "A3", "A4"),
-        help="bake these tilt angles (rad) in as constants; without it alpha is an input of the C function",
+        help="bake these tilt angles (rad) in as constants (default: none, alpha is an input "
+        "of the C function)",
     )
     p.add_argument(
         "--tests",
-        type=positive_int,
+        type=int_in(1, 1_000_000),
         default=200,
         metavar="N",
-        help="number of random reference vectors in the C test (default: 200)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of the reference vectors (default: 0)")
-    p.add_argument(
-        "--force", action="store_true", help="replace a non-empty folder that is not a previous export"
+        help="number of random reference vectors in the C test, 1..1000000 (default: 200)",
     )
     p.add_argument(
-        "--check", action="store_true", help="run `make -C DIR test` after exporting (needs cc and make)"
+        "--seed",
+        type=seed_int,
+        default=0,
+        metavar="S",
+        help="seed of the reference vectors, an integer in [0, 2**63) (default: 0)",
     )
-    p.add_argument("--json", action="store_true", help="print what was written as JSON")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a non-empty folder tiltcas did not write: only the export's files are "
+        "added, nothing of yours is replaced or deleted (default: off)",
+    )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="run `make -C DIR test` after exporting (needs cc and make) (default: off)",
+    )
+    from tiltcas.budget import add_budget_options
+
+    add_budget_options(p, flights=False)
+    p.add_argument("--json", action="store_true", help="print what was written as JSON (default: text)")
     p.set_defaults(func=run)
 
 
@@ -62,8 +77,10 @@ def run(args: argparse.Namespace) -> int:
         0 on success; 1 if ``--check`` found no compiler or the build or test failed
         (one message on stderr); bad input raises and exits with 2.
     """
+    from tiltcas.budget import check, export_estimate
     from tiltcas.codegen import CompileError, CompilerNotFoundError, export_controller, run_make
 
+    check(export_estimate(args.tests), memory_limit=args.memory_limit)
     result = export_controller(args.out, gait=args.gait, n_tests=args.tests, seed=args.seed, force=args.force)
     out = result.to_dict()
     status = 0

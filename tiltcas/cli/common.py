@@ -16,6 +16,9 @@ from tiltcas.params import Gains, SimulationConfig, StabilityCriteria
 __all__ = [
     "finite_float",
     "positive_float",
+    "nonnegative_float",
+    "seed_int",
+    "int_in",
     "positive_int",
     "add_gain_options",
     "gains_from_args",
@@ -57,6 +60,41 @@ def positive_float(text: str) -> float:
     return x
 
 
+def nonnegative_float(text: str) -> float:
+    """Argparse type: a finite number >= 0."""
+    x = finite_float(text)
+    if x < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return x
+
+
+def int_in(lo: int, hi: int):
+    """Argparse type factory: an integer in [lo, hi]."""
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} must be an integer in [{lo}, {hi}]")
+        return n
+
+    parse.__name__ = f"integer in [{lo}, {hi}]"
+    return parse
+
+
+def seed_int(text: str) -> int:
+    """Argparse type: a random seed, an integer in [0, 2**63)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= n < 2**63:
+        raise argparse.ArgumentTypeError(f"{text!r}: a seed is an integer in [0, 2**63)")
+    return n
+
+
 def add_gain_options(parser: argparse.ArgumentParser) -> None:
     """``--kp K1 K2 K3`` (attitude, all axes) and ``--kpz K1 K2 K3`` (altitude)."""
     g = Gains()
@@ -85,17 +123,40 @@ def gains_from_args(args: argparse.Namespace) -> Gains:
     return Gains((k1,) * 3, (k2,) * 3, (k3,) * 3, *args.kpz)
 
 
+#: Meaning and unit of each :class:`StabilityCriteria` field, for the option help.
+CRITERIA_HELP: dict[str, tuple[str, str]] = {
+    "varpi_min": ("unstable once a propeller speed |varpi_i| falls to or below this", "rad/s"),
+    "cond_max": ("unstable once the condition number of the decoupling matrix exceeds this", "-"),
+    "attitude_max": ("unstable once |phi| or |theta| exceeds this (at most pi/2)", "rad"),
+    "varpi_max": ("diverged once a propeller speed |varpi_i| exceeds this", "rad/s"),
+    "omega_max": ("diverged once a body rate exceeds this", "rad/s"),
+    "z_max": ("diverged once the altitude error |Z - Z_r| exceeds this", "m"),
+    "settle_window": ("stable only if settled over the last this-many seconds", "s"),
+    "attitude_tol": ("settling tolerance of each attitude error", "rad"),
+    "z_tol": ("settling tolerance of the altitude error", "m"),
+}
+
+
 def add_criteria_options(parser: argparse.ArgumentParser) -> None:
     """One option per :class:`StabilityCriteria` field, ``--varpi-min`` etc."""
-    group = parser.add_argument_group("stability criterion (docs/stability.md)")
+    group = parser.add_argument_group(
+        "stability criterion (docs/stability.md)",
+        "A flight is unstable at the first sample where a propeller speed touches zero, the "
+        "decoupling matrix is ill-conditioned or the attitude leaves its range, diverged where a "
+        "speed, rate or altitude error grows past its bound, and stable if none happens and "
+        "every output settles within its tolerance over the final window.",
+    )
     for f in fields(StabilityCriteria):
+        text, unit = CRITERIA_HELP.get(f.name, (f.name.replace("_", " "), ""))
         group.add_argument(
             "--" + f.name.replace("_", "-"),
             type=finite_float,
             default=f.default,
             dest=f"crit_{f.name}",
             metavar="X",
-            help=f"(default: {f.default:g})",
+            help=f"{text}, {unit} (default: {f.default:g})"
+            if unit != "-"
+            else f"{text} (default: {f.default:g})",
         )
 
 
@@ -119,13 +180,13 @@ def add_simulation_options(parser: argparse.ArgumentParser) -> None:
         type=finite_float,
         default=c.dt,
         metavar="DT",
-        help=f"fixed step and output sample time, s (default: {c.dt:g})",
+        help=f"fixed step and output sample time, s; must divide --duration (default: {c.dt:g})",
     )
     parser.add_argument(
         "--integrator",
         choices=("rk4", "cvodes"),
         default=c.integrator,
-        help=f"integrator (default: {c.integrator})",
+        help=f"integrator: rk4 (fixed step) or cvodes (adaptive, the reference) (default: {c.integrator})",
     )
 
 

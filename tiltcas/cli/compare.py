@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tiltcas.cli.common import positive_float, print_json
+from tiltcas.cli.common import int_in, positive_float, print_json
 
 __all__ = ["register"]
 
@@ -49,22 +49,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--horizon",
-        type=int,
+        type=int_in(1, 100_000),
         default=n.horizon,
         metavar="N",
-        help=f"NMPC shooting intervals (default: {n.horizon})",
+        help=f"NMPC shooting intervals, 1..100000 (memory checked against --memory-limit) "
+        f"(default: {n.horizon})",
     )
     p.add_argument(
         "--sample-time",
         type=positive_float,
         default=n.sample_time,
         metavar="TS",
-        help=f"NMPC sample time, s (default: {n.sample_time:g})",
+        help=f"NMPC sample time, s, at most --duration (default: {n.sample_time:g})",
     )
     p.add_argument(
-        "--compiled", action="store_true", help="compile the NMPC derivatives to C (needs a compiler; cached)"
+        "--compiled",
+        action="store_true",
+        help="compile the NMPC derivatives to C (needs a compiler; cached) (default: off)",
     )
-    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    if not any("--no-progress" in a.option_strings for a in p._actions):
+        p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: off)")
+    from tiltcas.budget import add_budget_options
+
+    add_budget_options(p)
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON (default: text)")
     p.set_defaults(func=run)
 
 
@@ -93,6 +101,29 @@ def _row(m) -> dict:
     return out
 
 
+#: Size of the NMPC's prediction model for the estimate: states (plant and tilt
+#: angles) and inputs (propeller accelerations and tilt rates), an upper bound.
+NMPC_STATES, NMPC_INPUTS = 26, 8
+#: Smallest control period of the controllers flown (the QP allocation's 1 ms), s.
+SMALLEST_PERIOD = 1.0e-3
+
+
+def _check_budget(args: argparse.Namespace) -> None:
+    """Refuse, before any work, flights or NMPC problems beyond the limits."""
+    from tiltcas.budget import check, nmpc_estimate, sweep_estimate
+
+    n = len(args.controllers) * len(args.starts) * len(args.integrators)
+    what = f"comparison of {n} flights of {args.duration:g} s"
+    check(
+        sweep_estimate(what, n, args.duration, SMALLEST_PERIOD, batch=1, workers=1),
+        max_flights=args.max_flights,
+        memory_limit=args.memory_limit,
+    )
+    if any(c.startswith("nmpc") for c in args.controllers):
+        est = nmpc_estimate(args.horizon, NMPC_STATES, NMPC_INPUTS, args.duration, args.sample_time)
+        check(est, memory_limit=args.memory_limit)
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas compare``."""
     from dataclasses import replace
@@ -103,7 +134,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.horizon < 1:
         raise ParameterError("horizon", args.horizon, "an integer >= 1")
+    if args.sample_time > args.duration:
+        raise ParameterError("--sample-time", args.sample_time, f"at most --duration = {args.duration:g} s")
     conf = replace(NMPCConfig(), horizon=args.horizon, sample_time=args.sample_time)
+    _check_budget(args)
     runs = Comparison(nmpc_config=conf, compiled=args.compiled).run(
         args.controllers, args.starts, args.integrators, args.duration
     )

@@ -18,12 +18,20 @@ from tiltcas.cli.common import (
     criteria_from_args,
     finite_float,
     gains_from_args,
+    int_in,
     positive_float,
-    positive_int,
     print_json,
 )
 
-__all__ = ["register", "add_sweep_options", "cases_from_args", "sweep_config_from_args", "open_sweep"]
+__all__ = [
+    "register",
+    "add_sweep_options",
+    "cases_from_args",
+    "sweep_config_from_args",
+    "open_sweep",
+    "check_sweep_budget",
+    "explore_flights_upper_bound",
+]
 
 DEFAULT_STORE = "out/store/sweeps.sqlite"
 
@@ -66,18 +74,19 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
     )
     e.add_argument(
         "--workers",
-        type=positive_int,
+        type=int_in(1, 512),
         metavar="N",
-        help="processes or local Dask workers (default: all cores)",
+        help="processes or local Dask workers, 1..512 (default: all cores)",
     )
     e.add_argument(
         "--dask-address",
         metavar="ADDR",
+        type=dask_address,
         help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)",
     )
     e.add_argument(
         "--threads",
-        type=positive_int,
+        type=int_in(1, 256),
         default=1,
         metavar="N",
         help="CasADi map threads of the serial executor (default: 1)",
@@ -90,14 +99,14 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
     )
     e.add_argument(
         "--batch",
-        type=positive_int,
+        type=int_in(1, 4096),
         default=8,
         metavar="N",
         help="gaits per Simulator.run_batch call (default: 8; no effect on results)",
     )
     e.add_argument(
         "--chunk",
-        type=positive_int,
+        type=int_in(1, 100_000),
         default=16,
         metavar="N",
         help="largest number of gaits per task (default: 16)",
@@ -106,11 +115,55 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
         "--store",
         default=DEFAULT_STORE,
         metavar="PATH",
-        help=f"SQLite results store; finished flights are reused (default: {DEFAULT_STORE})",
+        help="SQLite results store; finished flights are reused, and a second run of the same "
+        f"configuration on it waits for the first (default: {DEFAULT_STORE})",
     )
-    e.add_argument("--no-store", action="store_true", help="keep results in memory only")
-    e.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    e.add_argument("--no-store", action="store_true", help="keep results in memory only (default: off)")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: off)")
+    from tiltcas.budget import add_budget_options
+
+    add_budget_options(p)
+    p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
+
+
+def dask_address(text: str) -> str:
+    """Argparse type: a Dask scheduler address, ``[scheme://]host:port``."""
+    import re
+
+    if not re.fullmatch(r"(?:[a-z][a-z0-9+.-]*://)?[A-Za-z0-9_.\-\[\]:]*[A-Za-z0-9\]]:\d{1,5}", text):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a scheduler address like tcp://host:8786")
+    port = int(text.rsplit(":", 1)[1])
+    if not 0 < port < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r}: port {port} is not in 1..65535")
+    return text
+
+
+def explore_flights_upper_bound(n_steps: int, method: str, coarse: int) -> int:
+    """Most flights the search of one direction of ``n_steps`` steps can take (Eq. (26))."""
+    if method == "scan":
+        return n_steps + 1
+    return n_steps // coarse + 2 + max(1, coarse).bit_length()
+
+
+def check_sweep_budget(args: argparse.Namespace, what: str, flights: float):
+    """Refuse a sweep beyond ``--max-flights`` / ``--memory-limit`` (before any work).
+
+    Also checks the store option: ``--store`` must not be empty.
+
+    Returns
+    -------
+    tiltcas.budget.Estimate
+    """
+    import os
+
+    from tiltcas.budget import check, sweep_estimate
+    from tiltcas.errors import OutputError
+
+    if not args.no_store and not str(args.store).strip():
+        raise OutputError("--store is empty: expected a path (or --no-store)")
+    workers = 1 if args.executor == "serial" else (args.workers or os.cpu_count() or 1)
+    est = sweep_estimate(what, flights, args.duration, args.dt, batch=args.batch, workers=workers)
+    return check(est, max_flights=args.max_flights, memory_limit=args.memory_limit)
 
 
 def cases_from_args(args: argparse.Namespace):
@@ -195,7 +248,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--coarse",
-        type=positive_int,
+        type=int_in(1, 1_000_000),
         default=5,
         metavar="N",
         help="stride of the coarse pass, in resolution steps (default: 5)",
@@ -211,9 +264,14 @@ def run(args: argparse.Namespace) -> int:
     from tiltcas.gait import DIRECTIONS, direction, explore
 
     dirs = [direction(d) for d in args.direction] if args.direction else list(DIRECTIONS)
-    for d in dirs:
-        d.n_steps(args.resolution)  # validate before starting workers
+    steps = [d.n_steps(args.resolution) for d in dirs]  # validate before starting workers
     cases = cases_from_args(args)
+    config = sweep_config_from_args(args)  # validates every option before any work
+    bound = sum(explore_flights_upper_bound(n, args.method, args.coarse) for n in steps) * len(cases)
+    check_sweep_budget(
+        args, f"explore of {len(cases)} cases x {len(dirs)} directions at {args.resolution:g} rad", bound
+    )
+    del config
     t0 = time.perf_counter()
     runner, close = open_sweep(args, "explore")
     try:

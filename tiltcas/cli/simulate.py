@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from tiltcas.cli.common import (
     add_criteria_options,
@@ -44,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=finite_float,
         required=True,
         metavar=("A1", "A2", "A3", "A4"),
-        help="tilt angles alpha1..alpha4, rad",
+        help="tilt angles alpha1..alpha4, rad (required)",
     )
     from tiltcas.simulate import START_KINDS
 
@@ -67,18 +68,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_criteria_options(p)
     p.add_argument(
         "--backend",
-        choices=("sx", "compiled"),
-        default="sx",
-        help="RK4 in CasADi's SX virtual machine or in generated, compiled C "
-        "(needs a C compiler; cached, see docs/codegen.md) (default: sx)",
+        choices=("auto", "sx", "compiled"),
+        default="auto",
+        help="RK4 in CasADi's SX virtual machine (sx) or in generated, compiled C (compiled: "
+        "needs a C compiler; cached, see docs/codegen.md); auto: compiled if a compiler is "
+        "found, as explore and atlas (default: auto)",
     )
     p.add_argument(
         "--plot",
         metavar="FILE",
         type=plot_file,
-        help="write the attitude/altitude/speed histories (.png, .pdf or .svg)",
+        help="write the attitude/altitude/speed histories (.png, .pdf or .svg); a new file or "
+        "one tiltcas wrote (default: no figure)",
     )
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 
 
@@ -89,13 +92,33 @@ def run(args: argparse.Namespace) -> int:
     gait = as_gait(args.gait)
     config = config_from_args(args)
     gains = gains_from_args(args)
-    sim = Simulator(criteria=criteria_from_args(args), backend=args.backend)
+    criteria = criteria_from_args(args)
+    plot = None
+    if args.plot:  # checked before the flight: a bad path fails at once
+        from tiltcas.outputs import check_file
+
+        plot = check_file(args.plot, option="--plot")
+    backend = args.backend
+    if backend == "auto":  # as the sweeps do: compiled C if a compiler is found
+        from tiltcas.codegen import find_compiler
+        from tiltcas.errors import TiltcasError
+
+        try:
+            find_compiler()
+            backend = "compiled"
+        except TiltcasError:
+            backend = "sx"
+    sim = Simulator(criteria=criteria, backend=backend)
     x0 = initial_state(args.start, gait, sim.vehicle)
     result = sim.run(gait, gains, x0, config, offset=args.reference)
-    if args.plot:
+    if plot is not None:
         from tiltcas.plots import save_flight
 
-        save_flight(result, args.plot)
+        out, name = plot
+        with out.writing(name) as tmp:
+            save_flight(result, tmp)
+        out.finish()
+        print(f"tiltcas simulate: wrote the plot to {out.path / name}", file=sys.stderr)
     if args.json:
         out = result.to_dict()
         out["start"] = args.start

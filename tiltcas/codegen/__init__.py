@@ -24,7 +24,7 @@ The exceptions live in :mod:`tiltcas.errors` and are re-exported here. See
 from __future__ import annotations
 
 # Re-exported with "as" but not in __all__, as before: CODEGEN_REVISION, EXPORT_MANIFEST,
-# EXPORT_TOLERANCE, and _write_export (the tests replace it here; see export._writer).
+# EXPORT_TOLERANCE.
 from tiltcas.codegen.backend import SIMULATOR_FLAGS, NumpyCaller, compiled_chunk, compiled_step
 from tiltcas.codegen.builder import (
     BUILD_DIR_ENV,
@@ -46,7 +46,6 @@ from tiltcas.codegen.export import (
     random_controller_inputs,
     run_make,
 )
-from tiltcas.codegen.export import _write_export as _write_export
 from tiltcas.codegen.functions import CONTROLLER_NAME, chunk_function, controller_function, with_cse
 from tiltcas.errors import (
     ArtifactMismatchError,

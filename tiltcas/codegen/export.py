@@ -24,8 +24,16 @@ import numpy as np
 from tiltcas.codegen.builder import INSTALL_HINT, find_compiler
 from tiltcas.codegen.functions import CONTROLLER_NAME, controller_function
 from tiltcas.codegen.templates import BENCH_C, MAIN_C, MAKEFILE, README, TEST_C, WRAPPER_C, WRAPPER_H
-from tiltcas.errors import CodegenError, CompileError, CompilerNotFoundError, ExportError, ParameterError
+from tiltcas.errors import (
+    CodegenError,
+    CompileError,
+    CompilerNotFoundError,
+    ExportError,
+    OutputError,
+    ParameterError,
+)
 from tiltcas.feedback import build_feedback
+from tiltcas.outputs import MANIFEST_NAME, OutputDir, prepare_dir
 from tiltcas.params import Vehicle, as_gait
 
 __all__ = [
@@ -39,6 +47,17 @@ __all__ = [
 
 #: File that marks a finished export folder (written last, inside the temporary folder).
 EXPORT_MANIFEST = "tiltcas_export.json"
+#: Files of an export besides the CasADi sources and the manifest.
+EXPORT_FILES: tuple[str, ...] = (
+    "tiltcas_controller.h",
+    "tiltcas_controller.c",
+    "main.c",
+    "test_controller.c",
+    "bench_controller.c",
+    "reference_data.h",
+    "Makefile",
+    "README.md",
+)
 #: Tolerance of the exported C test: max relative error against the SX reference.
 EXPORT_TOLERANCE = 1e-12
 
@@ -145,14 +164,15 @@ def export_controller(
     ``tiltcas_controller.c/.h``, ``README.md`` (signature, units, layouts), a
     ``Makefile`` (``make``, ``make test``, ``make bench``), ``main.c``,
     ``test_controller.c`` with ``reference_data.h`` (outputs of the SX Function
-    ``fl_control`` at export time) and ``bench_controller.c``. It is written into a
-    temporary sibling and renamed into place: it is complete or absent.
+    ``fl_control`` at export time) and ``bench_controller.c``. A new folder is written
+    into a temporary sibling and renamed into place: it is complete or absent.
 
     Parameters
     ----------
     out : path
-        Folder to create. If it exists it must be empty or a previous export
-        (it is then replaced).
+        Folder to write. If it exists it must be empty or a previous export (its
+        files are then updated in place, never the folder renamed or removed: ``out``
+        may be the working directory).
     vehicle : Vehicle
         Physical parameters, baked in.
     gait : sequence of 4 float, optional
@@ -162,7 +182,8 @@ def export_controller(
     seed : int
         Seed of the reference inputs.
     force : bool
-        Replace a non-empty folder that is not a previous export.
+        Also write into a non-empty folder that is not a previous export. Even then no
+        file tiltcas did not write is replaced or deleted (:mod:`tiltcas.outputs`).
 
     Returns
     -------
@@ -175,65 +196,64 @@ def export_controller(
     """
     if int(n_tests) != n_tests or n_tests < 1:
         raise ParameterError("n_tests", n_tests, "an integer >= 1")
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2**63:
+        raise ParameterError("seed", seed, "an integer in [0, 2**63)")
     g = None if gait is None else as_gait(gait)
-    target = Path(out).expanduser().resolve()
-    if target.exists():
-        if not target.is_dir():
-            raise ExportError(f"{target} exists and is not a directory")
-        previous = (target / EXPORT_MANIFEST).is_file()
-        if any(target.iterdir()) and not (previous or force):
-            raise ExportError(f"{target} is not empty and not a previous export; choose another --out")
+    try:
+        out_dir = prepare_dir(out, force=force, option="--out")
+    except OutputError as exc:
+        raise ExportError(str(exc)) from None
+    target = out_dir.path.resolve()
+    names = sorted([f"{CONTROLLER_NAME}.c", f"{CONTROLLER_NAME}.h", *EXPORT_FILES, EXPORT_MANIFEST])
+    try:
+        for name in names:  # before any work: nothing of the user's would be replaced
+            out_dir.check_name(name)
+    except OutputError as exc:
+        raise ExportError(str(exc)) from None
     fn = controller_function(vehicle, g)
     digest = hashlib.sha256(fn.serialize().encode()).hexdigest()
     vectors = _reference_vectors(fn, vehicle, g, int(n_tests), seed)
+    fresh = not target.exists()
+    # Stage everything first: a crash while writing leaves the folder as it was. A new
+    # folder is staged as a sibling and renamed into place (complete or absent); an
+    # existing one (possibly the caller's working directory) is never renamed or removed:
+    # the files are staged inside it and moved into place one by one, manifest last.
     try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+        stage_parent = target.parent if fresh else target
+        stage_parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=stage_parent))
     except OSError as exc:
         raise ExportError(
-            f"cannot write to {target.parent}: {exc.strerror}; choose a writable --out"
+            f"cannot write to {stage_parent}: {exc.strerror}; choose a writable --out"
         ) from None
     try:
         tmp.chmod(0o755)  # mkdtemp makes it private; an export is meant to be shared
         cg = ca.CodeGenerator(f"{CONTROLLER_NAME}.c", {"with_header": True})
         cg.add(fn)
         cg.generate(str(tmp) + os.sep)
-        files = _writer()(tmp, fn, vehicle, g, vectors, digest, seed)
-        _replace_dir(tmp, target)
+        _write_export(tmp, fn, vehicle, g, vectors, digest, seed)
+        if fresh:
+            staged = OutputDir(tmp, {}, False, "--out")
+            for name in names:
+                staged.adopt(name)
+            staged.finish()
+            os.rename(tmp, target)
+        else:
+            for name in names:
+                out_dir.check_name(name)
+                os.replace(tmp / name, target / name)
+                out_dir.adopt(name)
+            out_dir.finish(remove_stale=True)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         raise ExportError(f"cannot write the export to {target}: {exc.strerror or exc}") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    names = tuple(sorted([f"{CONTROLLER_NAME}.c", f"{CONTROLLER_NAME}.h", *files]))
-    return ExportResult(target, names, g, int(n_tests), digest)
-
-
-def _writer():
-    """:func:`_write_export` as :mod:`tiltcas.codegen` exposes it.
-
-    Looked up there at call time, so that replacing ``tiltcas.codegen._write_export``
-    (as the tests do, to simulate a crash half-way through writing) takes effect.
-    """
-    import tiltcas.codegen as package
-
-    return package._write_export
-
-
-def _replace_dir(new: Path, target: Path) -> None:
-    """Move a finished folder into place, replacing an old one, never leaving a mix."""
-    if target.exists():
-        old = target.with_name(f".{target.name}.old-{os.getpid()}")
-        os.rename(target, old)
-        try:
-            os.rename(new, target)
-        except OSError:
-            os.rename(old, target)
-            raise
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.rename(new, target)
+    if not fresh:
+        shutil.rmtree(tmp, ignore_errors=True)  # the (now empty) staging folder, ours
+    names_out = tuple(sorted([*names, MANIFEST_NAME]))
+    return ExportResult(target, names_out, g, int(n_tests), digest)
 
 
 def run_make(directory: Path | str, target: str = "test", timeout: float = 600.0) -> str:

@@ -1,0 +1,307 @@
+"""Output folders and files that never remove or replace what tiltcas did not write.
+
+Every folder tiltcas writes into (``codegen --out``, ``atlas --out``, ``reproduce --out``,
+the folder of ``simulate --plot``) carries a manifest, :data:`MANIFEST_NAME`, listing
+the files tiltcas wrote there with their SHA-256. The rules:
+
+* a folder may be written if it is absent, empty, or carries the manifest;
+* any other folder needs ``force=True`` (``--force``), and even then only *new* names
+  are written: a file that exists and is not in the manifest is never replaced, and
+  nothing outside the manifest is ever deleted;
+* a file in the manifest whose content was changed since tiltcas wrote it counts as the
+  user's (replaced only with ``force=True``);
+* every file is written to a temporary sibling and renamed into place
+  (:func:`os.replace`), so it is complete or absent, and the manifest is updated last.
+
+Checks run before any computation (:func:`prepare_dir`, :func:`check_file`) and raise
+:class:`tiltcas.errors.OutputError` (CLI exit status 2).
+
+Use from a command::
+
+    out = prepare_dir(args.out, force=args.force, option="--out")   # before the work
+    ...                                                              # the work
+    out.write_text("summary.json", text)
+    with out.writing("fig.png") as tmp:                              # a temporary path
+        figure.savefig(tmp)
+    out.finish()                                                     # writes the manifest
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from tiltcas.errors import OutputError
+
+__all__ = ["MANIFEST_NAME", "OutputDir", "prepare_dir", "check_file", "read_manifest", "write_file"]
+
+#: Name of the manifest tiltcas keeps in every folder it writes into.
+MANIFEST_NAME = ".tiltcas-manifest.json"
+#: Older manifests that also mark a folder as tiltcas's (``codegen`` exports before 0.2).
+LEGACY_MANIFESTS: tuple[str, ...] = ("tiltcas_export.json",)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_manifest(directory: str | Path) -> dict[str, str | None] | None:
+    """Files tiltcas recorded in a folder, ``{name: sha256 or None}``; None if no manifest.
+
+    A legacy ``tiltcas_export.json`` (a list of names, no digests) gives ``None`` digests.
+    """
+    d = Path(directory)
+    m = d / MANIFEST_NAME
+    if m.is_file():
+        try:
+            data = json.loads(m.read_text(encoding="utf-8"))
+            files = data["files"]
+            return {str(k): (None if v is None else str(v)) for k, v in files.items()}
+        except (OSError, ValueError, KeyError, AttributeError, TypeError):
+            raise OutputError(f"{m} is not a tiltcas manifest; remove it or choose another folder") from None
+    for name in LEGACY_MANIFESTS:
+        legacy = d / name
+        if legacy.is_file():
+            try:
+                names = json.loads(legacy.read_text(encoding="utf-8"))["files"]
+                return {str(n): None for n in names} | {name: None}
+            except (OSError, ValueError, KeyError, TypeError):
+                return {name: None}
+    return None
+
+
+def _check_path_text(path: str | Path, option: str) -> Path:
+    text = os.fspath(path)
+    if not str(text).strip():
+        raise OutputError(f"{option} is empty: expected a path")
+    if "\x00" in str(text):
+        raise OutputError(f"{option} {text!r} contains a NUL character")
+    return Path(text).expanduser()
+
+
+def _writable_ancestor(p: Path, option: str) -> None:
+    """The nearest existing ancestor of ``p`` is a folder this process can write into."""
+    a = p.absolute()
+    while not a.exists():
+        if a.parent == a:
+            break
+        a = a.parent
+    if not a.is_dir():
+        raise OutputError(f"cannot write {option} {str(p)!r}: {a} is a file, not a folder")
+    if not os.access(a, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write {option} {str(p)!r}: no permission to write into {a}")
+
+
+class OutputDir:
+    """A folder checked for writing by :func:`prepare_dir`; write files through it.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The folder (absolute; created on the first write).
+    force : bool
+        The folder was accepted although it holds files tiltcas did not write.
+    written : dict
+        Files written through this object, ``{name: sha256}``.
+    """
+
+    def __init__(self, path: Path, owned: dict[str, str | None], force: bool, option: str) -> None:
+        self.path = path
+        self.force = force
+        self.option = option
+        self._owned = dict(owned)
+        self.written: dict[str, str] = {}
+
+    def _target(self, name: str) -> Path:
+        rel = Path(name)
+        if rel.is_absolute() or ".." in rel.parts or not rel.parts:
+            raise OutputError(f"output name {name!r} must be a relative path inside {self.path}")
+        return self.path / rel
+
+    def check_name(self, name: str) -> Path:
+        """Path of ``name`` in the folder; raise if writing it would replace a file not ours.
+
+        Raises
+        ------
+        OutputError
+            If the file exists and is not in the manifest (or was changed since tiltcas
+            wrote it, unless ``force``).
+        """
+        target = self._target(name)
+        key = Path(name).as_posix()
+        if target.is_dir():
+            raise OutputError(f"{target} is a folder; tiltcas will not replace it")
+        if target.exists() and key not in self.written:
+            if key not in self._owned:
+                raise OutputError(
+                    f"{target} exists and was not written by tiltcas; it is never replaced "
+                    f"(move it or choose another {self.option})"
+                )
+            digest = self._owned[key]
+            if digest is not None and not self.force and _sha256(target) != digest:
+                raise OutputError(
+                    f"{target} was changed since tiltcas wrote it; use --force to replace it "
+                    f"or choose another {self.option}"
+                )
+        return target
+
+    @contextlib.contextmanager
+    def writing(self, name: str) -> Iterator[Path]:
+        """Context giving a temporary path to write ``name`` to; renamed into place on success.
+
+        The temporary file keeps the suffix of ``name`` (matplotlib picks the format by it).
+        """
+        target = self.check_name(name)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{target.name}.", suffix=target.suffix or ".tmp", dir=target.parent
+        )
+        os.close(fd)
+        tmp_path = Path(tmp)
+        try:
+            yield tmp_path
+            os.chmod(tmp_path, 0o644)
+            os.replace(tmp_path, target)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                tmp_path.unlink()
+            raise
+        self.written[Path(name).as_posix()] = _sha256(target)
+
+    def write_text(self, name: str, text: str) -> Path:
+        """Write a text file (UTF-8) atomically; return its path."""
+        with self.writing(name) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+        return self._target(name)
+
+    def write_bytes(self, name: str, data: bytes) -> Path:
+        """Write a binary file atomically; return its path."""
+        with self.writing(name) as tmp:
+            tmp.write_bytes(data)
+        return self._target(name)
+
+    def adopt(self, name: str) -> None:
+        """Record a file written into the folder by other means (e.g. a code generator)."""
+        self.written[Path(name).as_posix()] = _sha256(self._target(name))
+
+    def finish(self, remove_stale: bool = False) -> Path:
+        """Write the manifest (old entries still present, plus every file written now).
+
+        Parameters
+        ----------
+        remove_stale : bool
+            Delete files of the previous manifest that were not written again, but only
+            those whose content is still what tiltcas wrote (for folders that are one
+            unit, like a C export).
+
+        Returns
+        -------
+        pathlib.Path
+            The manifest.
+        """
+        files: dict[str, str | None] = {}
+        for name, digest in self._owned.items():
+            if name in self.written or name == MANIFEST_NAME or not self._target(name).is_file():
+                continue
+            if remove_stale and digest is not None and _sha256(self._target(name)) == digest:
+                self._target(name).unlink()
+                continue
+            files[name] = digest
+        files.update(self.written)
+        self.path.mkdir(parents=True, exist_ok=True)
+        text = json.dumps({"tool": "tiltcas", "files": dict(sorted(files.items()))}, indent=1) + "\n"
+        fd, tmp = tempfile.mkstemp(prefix=".tiltcas-manifest.", dir=self.path)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, self.path / MANIFEST_NAME)
+        self._owned = dict(files)
+        self.written = {}
+        return self.path / MANIFEST_NAME
+
+
+def prepare_dir(path: str | Path, force: bool = False, option: str = "--out") -> OutputDir:
+    """Check, before any work, that tiltcas may write into the folder ``path``.
+
+    Creates nothing. The folder may be absent (its nearest existing ancestor must be a
+    writable folder), empty, or carry a tiltcas manifest; any other folder needs
+    ``force`` (and even then no existing file that tiltcas did not write is replaced).
+
+    Parameters
+    ----------
+    path : str or Path
+        The folder.
+    force : bool
+        Accept a non-empty folder without a manifest (new names only).
+    option : str
+        Name of the option, for the messages.
+
+    Returns
+    -------
+    OutputDir
+
+    Raises
+    ------
+    OutputError
+        If the path is empty, a file, not writable, or a foreign folder without ``force``.
+    """
+    p = _check_path_text(path, option)
+    a = p.absolute()
+    if a.exists() and not a.is_dir():
+        raise OutputError(f"{option} {str(p)!r} is a file, not a folder")
+    _writable_ancestor(a, option)
+    owned: dict[str, str | None] = {}
+    if a.is_dir():
+        found = read_manifest(a)
+        if found is not None:
+            owned = found
+        elif any(a.iterdir()) and not force:
+            raise OutputError(
+                f"{option} {str(p)!r} is not empty and was not written by tiltcas (no {MANIFEST_NAME}); "
+                "choose another folder, or --force to add files (nothing of yours is replaced)"
+            )
+    return OutputDir(a, owned, force, option)
+
+
+def check_file(path: str | Path, option: str = "--plot") -> tuple[OutputDir, str]:
+    """Check, before any work, that the single file ``path`` may be written.
+
+    The file must be absent or recorded in its folder's manifest.
+
+    Returns
+    -------
+    tuple
+        ``(OutputDir of the folder, file name)``: write with ``out.writing(name)`` and
+        call ``out.finish()``.
+
+    Raises
+    ------
+    OutputError
+        If the path is empty, a folder, unwritable, or an existing file tiltcas did not write.
+    """
+    p = _check_path_text(path, option)
+    a = p.absolute()
+    if a.is_dir():
+        raise OutputError(f"{option} {str(p)!r} is a folder, expected a file")
+    owned = read_manifest(a.parent) if a.parent.is_dir() else None
+    out = OutputDir(a.parent, owned or {}, False, option)
+    _writable_ancestor(a.parent, option)
+    out.check_name(a.name)
+    return out, a.name
+
+
+def write_file(path: str | Path, text: str, option: str = "--out") -> Path:
+    """Check and write one text file with its folder's manifest (a small convenience)."""
+    out, name = check_file(path, option)
+    out.write_text(name, text)
+    out.finish()
+    return out.path / name
