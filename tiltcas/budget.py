@@ -40,6 +40,7 @@ __all__ = [
     "default_memory_limit",
     "grid_points_upper_bound",
     "sweep_estimate",
+    "flights_estimate",
     "nmpc_estimate",
     "export_estimate",
     "check",
@@ -181,6 +182,22 @@ def sweep_estimate(
     total = BASE_BYTES * (1 + workers) + flights * FLIGHT_RECORD_BYTES + in_flight
     f = flights if math.isfinite(flights) else float(2**62)
     return Estimate(what, int(min(f, 2**62)), int(min(total, 2**62)))
+
+
+def flights_estimate(what: str, flights: int, duration: float, dt: float) -> Estimate:
+    """Memory of ``flights`` flights run in this process whose histories are all kept.
+
+    Parameters
+    ----------
+    what : str
+        Description for the message.
+    flights : int
+        Number of flights.
+    duration, dt : float
+        Flight length and the smallest step or sample time, s.
+    """
+    total = BASE_BYTES + flights * (duration / dt) * SAMPLE_BYTES
+    return Estimate(what, int(flights), int(min(total, 2**62)))
 
 
 def nmpc_estimate(

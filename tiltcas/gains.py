@@ -85,7 +85,7 @@ def routh_verdict(k1: float, k2: float, k3: float) -> str:
     # preserves: scale the coefficients to at most 1 so k1 k2 cannot overflow (gains of
     # 1e155 and more were called marginal through inf - inf).
     c = max(abs(k1), math.sqrt(abs(k2)), abs(k3) ** (1.0 / 3.0), 1.0)
-    k1, k2, k3 = k1 / c, k2 / c**2, (0.0 if k3 == 0 else k3 / c**3)
+    k1, k2, k3 = k1 / c, k2 / c / c, (0.0 if k3 == 0 else k3 / c / c / c)
     if k3 == 0.0 and k3_orig != 0.0:
         k3 = math.copysign(5e-324, k3_orig)  # underflow: keep its sign, it is not a root at 0
     margin = k1 * k2 - k3

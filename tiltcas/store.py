@@ -189,16 +189,17 @@ def _check_is_store(path: Path) -> None:
         raise StoreError(
             f"{str(path)!r} exists and is not a tiltcas results store (not SQLite); choose another --store"
         )
-    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=BUSY_TIMEOUT)
     try:
-        tables = {
-            r[0]
-            for r in _retry(
-                lambda: db.execute("SELECT name FROM sqlite_master WHERE type='table'").fetchall()
-            )
-        }
-    finally:
-        db.close()
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=BUSY_TIMEOUT)
+        try:
+            rows = _retry(lambda: db.execute("SELECT name FROM sqlite_master WHERE type='table'").fetchall())
+        finally:
+            db.close()
+    except sqlite3.DatabaseError as exc:
+        raise StoreError(
+            f"{str(path)!r} exists and is not a tiltcas results store ({exc}); choose another --store"
+        ) from None
+    tables = {r[0] for r in rows}
     if not {"configs", "flights"} <= tables:
         raise StoreError(
             f"{str(path)!r} is an SQLite file but not a tiltcas results store; choose another --store"

@@ -110,12 +110,12 @@ SMALLEST_PERIOD = 1.0e-3
 
 def _check_budget(args: argparse.Namespace) -> None:
     """Refuse, before any work, flights or NMPC problems beyond the limits."""
-    from tiltcas.budget import check, nmpc_estimate, sweep_estimate
+    from tiltcas.budget import check, flights_estimate, nmpc_estimate
 
     n = len(args.controllers) * len(args.starts) * len(args.integrators)
     what = f"comparison of {n} flights of {args.duration:g} s"
     check(
-        sweep_estimate(what, n, args.duration, SMALLEST_PERIOD, batch=1, workers=1),
+        flights_estimate(what, n, args.duration, SMALLEST_PERIOD),
         max_flights=args.max_flights,
         memory_limit=args.memory_limit,
     )

@@ -19,16 +19,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(coefficient of c1*c2*c3*s4*stheta = 1) or Eq. (19) (c1*c2*c3*c4 = 4), and list "
         "every printed term that differs.",
     )
-    p.add_argument("--hover", action="store_true", help="Condition (19): phi = theta = 0 (Eqs. (20), (21))")
+    p.add_argument(
+        "--hover",
+        action="store_true",
+        help="Condition (19): phi = theta = 0 (Eqs. (20), (21)) (default: off, Condition (17))",
+    )
     p.add_argument(
         "--printed",
         metavar="FILE",
         help="transcription to compare with (default: tiltcas/data/printed_conditions.json)",
     )
     p.add_argument(
-        "--no-meanings", action="store_true", help="skip the symbolic meaning of the coefficients (faster)"
+        "--no-meanings",
+        action="store_true",
+        help="skip the symbolic meaning of the coefficients (faster) (default: off)",
     )
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 
 

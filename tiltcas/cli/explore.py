@@ -43,7 +43,11 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
 
     g = p.add_argument_group("cases (Section 5.1; default: all 20)")
     g.add_argument(
-        "--family", nargs="+", choices=list(FAMILIES), metavar="NAME", help="families: " + ", ".join(FAMILIES)
+        "--family",
+        nargs="+",
+        choices=list(FAMILIES),
+        metavar="NAME",
+        help="families: " + ", ".join(FAMILIES) + " (default: all, unless --case is given)",
     )
     g.add_argument(
         "--case",
@@ -51,7 +55,8 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
         type=finite_float,
         action="append",
         metavar=("A1", "A3"),
-        help="one (alpha1, alpha3) case, rad (repeatable)",
+        help="one (alpha1, alpha3) case, rad (repeatable; a pair not among the paper's 20 is a "
+        "custom case, with no paper claim to compare) (default: none)",
     )
     c = p.add_argument_group("configuration (recorded with the results)")
     c.add_argument(

@@ -22,13 +22,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", default="out/reproduce", metavar="DIR", help="output directory (default: out/reproduce)"
     )
-    p.add_argument("--quick", action="store_true", help="reduced resolution (CI)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="reduced resolution, for CI (default: off, the paper's resolution)",
+    )
     p.add_argument(
         "--only",
         nargs="+",
         choices=STAGES,
         metavar="STAGE",
-        help="run only these stages: " + ", ".join(STAGES),
+        help="run only these stages: " + ", ".join(STAGES) + " (default: all)",
     )
     p.set_defaults(func=run)
 

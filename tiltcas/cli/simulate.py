@@ -81,6 +81,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="write the attitude/altitude/speed histories (.png, .pdf or .svg); a new file or "
         "one tiltcas wrote (default: no figure)",
     )
+    from tiltcas.budget import add_budget_options
+
+    add_budget_options(p, flights=False)
     p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 
@@ -93,6 +96,10 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     gains = gains_from_args(args)
     criteria = criteria_from_args(args)
+    from tiltcas.budget import check, flights_estimate
+
+    what = f"flight of {config.duration:g} s at dt = {config.dt:g} s ({config.n_steps} steps)"
+    check(flights_estimate(what, 1, config.duration, config.dt), memory_limit=args.memory_limit)
     plot = None
     if args.plot:  # checked before the flight: a bad path fails at once
         from tiltcas.outputs import check_file

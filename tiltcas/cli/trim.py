@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar=("PHI", "THETA"),
         help="roll and pitch in (-pi/2, pi/2), rad (default: 0 0)",
     )
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 
 

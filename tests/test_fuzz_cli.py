@@ -1,0 +1,291 @@
+"""Property-based fuzzing of every command's parser and entry point (issue 12, item 5).
+
+Hypothesis draws, for a command, some of its options (read from the parser itself, so a
+new option is fuzzed without editing this file) and values for them: numbers of every
+magnitude and sign (0, -0, 5e-324, 1e308, negative e-notation, huge integers), NaN, inf,
+empty strings, text, and paths (absent, a file, a folder, unwritable, "."). Each
+invocation runs in a forked child of a fuzz server (a clean process with tiltcas loaded)
+under an address-space limit and a time limit; the property:
+
+* no traceback, the child is not killed (time or memory limit);
+* the exit status is one of :data:`tiltcas.cli.EXIT_STATUS` (0, 1, 2);
+* a failure says so in exactly one line on stderr.
+
+Valid inputs do run: each command gets cheap base options (one case, the serial executor,
+small ``--max-flights`` / ``--memory-limit``) that the fuzzed options may override, so the
+work limits are part of what is tested.
+
+Profiles: ``ci`` (default, under a minute) and ``long`` (``TILTCAS_FUZZ=long``, about
+twenty times as many invocations); ``TILTCAS_FUZZ_EXAMPLES=N`` sets the count directly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from tiltcas.cli import EXIT_STATUS, build_parser  # noqa: E402
+
+PROFILE = os.environ.get("TILTCAS_FUZZ", "ci")
+EXAMPLES = int(os.environ.get("TILTCAS_FUZZ_EXAMPLES", 2000 if PROFILE == "long" else 80))
+#: Per-invocation limits: seconds, and address space beyond the server's own (bytes).
+TIME_LIMIT = 60 if PROFILE == "long" else 30
+MEMORY_HEADROOM = 3 * 2**30
+
+SERVER = r"""
+import json, os, resource, signal, sys, tempfile, traceback
+import matplotlib
+matplotlib.use("Agg")
+from tiltcas.cli import build_parser, main
+import tiltcas.simulate, tiltcas.gait, tiltcas.store, tiltcas.executors, tiltcas.codegen  # warm
+build_parser()
+out = os.fdopen(os.dup(1), "w")
+os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+time_limit, headroom = int(sys.argv[1]), int(sys.argv[2])
+def vm_bytes():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+out.write("ready\n"); out.flush()
+for line in sys.stdin:
+    req = json.loads(line)
+    err = tempfile.TemporaryFile()
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.chdir(req["cwd"])
+            os.dup2(err.fileno(), 2)
+            os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+            limit = vm_bytes() + headroom
+            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+            signal.alarm(time_limit)
+            try:
+                code = main(req["argv"])
+            except SystemExit as e:
+                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+            except BaseException:
+                traceback.print_exc()
+                code = 99
+            sys.stderr.flush()
+        finally:
+            os._exit(code if isinstance(code, int) and 0 <= code < 256 else 98)
+    _, status, usage = os.wait4(pid, 0)
+    err.seek(0)
+    text = err.read().decode("utf-8", "replace")
+    err.close()
+    res = {
+        "code": os.WEXITSTATUS(status) if os.WIFEXITED(status) else None,
+        "signal": os.WTERMSIG(status) if os.WIFSIGNALED(status) else None,
+        "stderr": text[-4000:],
+        "maxrss_kb": usage.ru_maxrss,
+    }
+    out.write(json.dumps(res) + "\n"); out.flush()
+"""
+
+#: Cheap base options per command; the fuzzed options come after and may override them.
+BASE: dict[str, list[str]] = {
+    "simulate": ["--gait", "-0.1", "0.1", "-0.2", "0.1", "--duration", "0.2", "--backend", "sx"],
+    "reproduce": ["--quick", "--only", "derivation", "--out", "{tmp}/reproduce"],
+    "codegen": ["--out", "{tmp}/export", "--tests", "100"],
+    "conditions": ["--no-meanings", "--hover"],
+    "trim": ["--gait", "-0.1", "0.1", "-0.2", "0.1"],
+    "explore": ["--case", "0", "0", "--direction", "23", "--resolution", "0.5", "--duration", "0.2"],
+    "atlas": ["--case", "0", "0", "--resolution", "0.75", "--margin", "0", "--duration", "0.2"],
+    "compare": ["--controllers", "gait1", "--starts", "paper", "--integrators", "rk4", "--duration", "0.2"],
+}
+SWEEP_BASE = ["--executor", "serial", "--no-progress", "--store", "{tmp}/store.sqlite", "--backend", "sx"]
+LIMITS = ["--max-flights", "20", "--memory-limit", "900M"]
+for _name in ("explore", "atlas"):
+    BASE[_name] += (
+        SWEEP_BASE + LIMITS + (["--no-figures", "--out", "{tmp}/atlas"] if _name == "atlas" else [])
+    )
+BASE["compare"] += LIMITS
+BASE["simulate"] += ["--memory-limit", "600M"]
+
+
+def _options() -> dict[str, list[argparse.Action]]:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {
+        name: [a for a in p._actions if a.option_strings and not isinstance(a, argparse._HelpAction)]
+        for name, p in sub.choices.items()
+    }
+
+
+OPTIONS = _options()
+SPECIAL_NUMBERS = [
+    "0",
+    "-0",
+    "-0.0",
+    "1",
+    "-1",
+    "5e-324",
+    "-5e-324",
+    "1e-300",
+    "1e308",
+    "-1e308",
+    "1e309",
+    "2e-9",
+    "-1e-3",
+    "1e3",
+    "1e6",
+    "99999999999999999999999",
+    "-99999999999999999999999",
+    "nan",
+    "-nan",
+    "inf",
+    "-inf",
+    "NaN",
+    "Infinity",
+    "0x10",
+    "1_000",
+    "1e",
+    "--",
+    "-",
+    "0.5",
+    "3",
+    "-7",
+]
+PATHS = [
+    "",
+    ".",
+    "..",
+    "/",
+    "/proc/version",
+    "/dev/null",
+    "/nonexistent/dir/x",
+    "{tmp}/file",
+    "{tmp}/file/x",
+    "{tmp}/dir",
+    "{tmp}/new/deep/x",
+    "{tmp}/ro/x",
+    "{tmp}/x.png",
+    "{tmp}/x.xyz",
+    "~",
+    "a\nb",
+]
+
+
+def _token() -> st.SearchStrategy[str]:
+    floats = st.floats(allow_nan=True, allow_infinity=True).map(repr)
+    ints = st.integers(min_value=-(10**30), max_value=10**30).map(str)
+    text = st.text(st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=12)
+    return st.one_of(
+        st.sampled_from(SPECIAL_NUMBERS),
+        floats,
+        ints,
+        st.sampled_from(PATHS),
+        text.filter(lambda t: "\0" not in t),
+    )
+
+
+@st.composite
+def invocation(draw) -> list[str]:
+    """One command line: a command, its base options, then fuzzed options."""
+    name = draw(st.sampled_from(sorted(OPTIONS)))
+    argv = [name] + BASE.get(name, [])
+    if draw(st.integers(0, 9)) == 0:  # sometimes anything at all, for the parser
+        return argv + draw(st.lists(_token(), max_size=6))
+    actions = draw(st.lists(st.sampled_from(OPTIONS[name]), min_size=1, max_size=3, unique_by=id))
+    for a in actions:
+        argv.append(draw(st.sampled_from(a.option_strings)))
+        if a.nargs == 0:
+            continue
+        # Valid stages of reproduce other than the base's quick one run for minutes: legitimate
+        # work, not what this test is about, so its choices are fuzzed with bad values only.
+        if a.choices is not None and name != "reproduce" and draw(st.integers(0, 2)) > 0:
+            pool = st.sampled_from([str(c) for c in a.choices])
+        else:
+            pool = _token()
+        n = (
+            a.nargs
+            if isinstance(a.nargs, int)
+            else (1 if a.nargs in (None, "?") else draw(st.integers(0, 3)))
+        )
+        if draw(st.integers(0, 7)) == 0:
+            n = max(0, n + draw(st.sampled_from([-1, 1])))  # a wrong count now and then
+        argv += [draw(pool) for _ in range(n)]
+    return argv
+
+
+@pytest.fixture(scope="module")
+def fuzz_server(tmp_path_factory):
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SERVER, str(TIME_LIMIT), str(MEMORY_HEADROOM)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout.readline().strip() == "ready"
+    tmp = tmp_path_factory.mktemp("fuzz")
+    yield proc, tmp
+    proc.stdin.close()
+    proc.wait(30)
+
+
+def _prepare(tmp) -> None:
+    (tmp / "file").write_text("a file")
+    (tmp / "dir").mkdir(exist_ok=True)
+    (tmp / "dir" / "mine.txt").write_text("the user's")
+    ro = tmp / "ro"
+    ro.mkdir(exist_ok=True)
+    ro.chmod(0o555)
+
+
+STATS = {"invocations": 0, "max_rss_kb": 0, "codes": {}, "seconds": 0.0}
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork, /proc and RLIMIT_AS")
+def test_every_command_survives_fuzzed_arguments(fuzz_server, capsys):
+    proc, tmp = fuzz_server
+    _prepare(tmp)
+    t0 = time.perf_counter()
+
+    @settings(
+        max_examples=EXAMPLES,
+        deadline=None,
+        database=None,
+        derandomize=PROFILE != "long",
+        suppress_health_check=list(HealthCheck),
+    )
+    @given(invocation())
+    def check(argv):
+        argv = [a.replace("{tmp}", str(tmp)) for a in argv]
+        proc.stdin.write(json.dumps({"argv": argv, "cwd": str(tmp / "dir")}) + "\n")
+        proc.stdin.flush()
+        t = time.perf_counter()
+        res = json.loads(proc.stdout.readline())
+        STATS["slowest"] = max(STATS.get("slowest", (0.0, [])), (time.perf_counter() - t, argv))
+        STATS["invocations"] += 1
+        STATS["max_rss_kb"] = max(STATS["max_rss_kb"], res["maxrss_kb"])
+        STATS["codes"][str(res["code"])] = STATS["codes"].get(str(res["code"]), 0) + 1
+        err = res["stderr"]
+        where = f"tiltcas {' '.join(map(repr, argv))}\n{err}"
+        assert res["signal"] is None, f"killed by signal {res['signal']} (time or memory limit): {where}"
+        assert "Traceback" not in err, where
+        assert res["code"] in EXIT_STATUS and res["code"] != 130, where
+        if res["code"] != 0:
+            lines = [ln for ln in err.splitlines() if ln.strip()]
+            assert len(lines) == 1, where
+        assert (tmp / "dir" / "mine.txt").read_text() == "the user's", where  # never removed or replaced
+
+    try:
+        check()
+    finally:
+        (tmp / "ro").chmod(0o755)
+        STATS["seconds"] = time.perf_counter() - t0
+        with capsys.disabled():
+            print(
+                f"\nfuzz ({PROFILE}): {STATS['invocations']} invocations in {STATS['seconds']:.1f} s, "
+                f"exit statuses {dict(sorted(STATS['codes'].items()))}, largest peak memory of a call "
+                f"{STATS['max_rss_kb'] / 1024:.0f} MiB; slowest {STATS.get('slowest')}"
+            )

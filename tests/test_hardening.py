@@ -1,0 +1,409 @@
+"""Issue 12: each defect found by trying bad inputs, fixed, with its regression test.
+
+Every CLI case here must be refused *before* any work (the sweeps would otherwise run
+for minutes or take the machine's memory), with exit status 2 and one line on stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tiltcas import budget
+from tiltcas.cli import main
+from tiltcas.errors import BudgetError, OutputError, ParameterError
+
+SWEEP = ["--case", "0", "0", "--executor", "serial", "--no-progress"]
+
+
+def refused(capsys, argv, needle):
+    """Run the CLI in-process; it must exit 2 with one line naming ``needle``."""
+    t0 = time.perf_counter()
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert needle in err, err
+    return err, time.perf_counter() - t0
+
+
+# ------------------------------------------------------------------ tracebacks of the issue
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["codegen", "--seed", "-1", "--out", "{tmp}/cg"], "seed"),
+        (["compare", "--sample-time", "1e308", "--controllers", "gait1"], "--sample-time"),
+        (["explore", "--resolution", "1e-300", *SWEEP, "--no-store"], "resolution"),
+        (["explore", "--executor", "dask", "--dask-address", "garbage", "--case", "0", "0"], "address"),
+        (["atlas", "--formats", "bogus", *SWEEP, "--no-store", "--out", "{tmp}/atlas"], "bogus"),
+    ],
+)
+def test_former_tracebacks_are_one_line_errors(argv, needle, capsys, tmp_path):
+    refused(capsys, [a.replace("{tmp}", str(tmp_path)) for a in argv], needle)
+    assert not (tmp_path / "atlas").exists() and not (tmp_path / "cg").exists()
+
+
+# ------------------------------------------------------------------ runaway work
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["explore", "--resolution", "1e-9", *SWEEP, "--no-store"], "resolution"),
+        (["atlas", "--resolution", "1e-4", *SWEEP, "--no-store"], "--max-flights"),
+        (["atlas", "--margin", "1e308", *SWEEP, "--no-store"], "--max-flights"),
+        (["compare", "--horizon", "100000", "--controllers", "nmpc"], "--memory-limit"),
+        (["explore", "--resolution", "1e-5", "--max-flights", "1000", *SWEEP, "--no-store"], "1000"),
+        (["atlas", "--memory-limit", "1M", *SWEEP, "--no-store"], "memory"),
+        (["codegen", "--tests", "1000000", "--memory-limit", "1G", "--out", "{tmp}/c"], "memory"),
+    ],
+)
+def test_runaway_work_is_refused_before_it_starts(argv, needle, capsys, tmp_path):
+    err, seconds = refused(capsys, [a.replace("{tmp}", str(tmp_path)) for a in argv], needle)
+    assert "limit" in err or "at most" in err  # the message names the limit
+
+
+def test_estimates_count_what_would_run():
+    from tiltcas.atlas import atlas_points
+    from tiltcas.cli.explore import explore_flights_upper_bound
+    from tiltcas.families import REGION_22
+    from tiltcas.gait import plan_direction
+
+    # The grid bound is an upper bound of the grid actually built, and not a loose one.
+    for res, margin in [(0.05, 0.1), (0.25, 0.0), (0.1, 0.5)]:
+        n = len(atlas_points(res, margin))
+        bound = budget.grid_points_upper_bound(res, margin, REGION_22)
+        assert n <= bound <= 3 * n + 100
+    # The exploration bound holds for the worst search (every point stable, then bisection).
+    for method, coarse, n in [("scan", 1, 30), ("bisect", 5, 150), ("bisect", 7, 40)]:
+        for first_bad in (None, 1, n // 2, n):
+            known: dict[int, bool] = {}
+            while True:
+                plan = plan_direction(n, known, method, coarse)
+                if plan.done:
+                    break
+                for k in plan.need:
+                    known[k] = first_bad is None or k < first_bad
+            assert len(known) <= explore_flights_upper_bound(n, method, coarse)
+    assert budget.parse_size("4G") == 4 * 2**30 and budget.parse_size("512M") == 512 * 2**20
+    for bad in ("", "-1G", "lots", "nan", "1e400"):
+        with pytest.raises(BudgetError):
+            budget.parse_size(bad)
+    with pytest.raises(BudgetError, match="200 flights would exceed the limit of 100"):
+        budget.check(budget.Estimate("x", 200, 0), max_flights=100)
+
+
+# ------------------------------------------------------------------ data loss
+def test_codegen_out_dot_never_replaces_the_working_directory(tmp_path, monkeypatch, capsys):
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "mine.txt").write_text("my notes")
+    monkeypatch.chdir(work)
+    refused(capsys, ["codegen", "--out", "."], "not written by tiltcas")
+    refused(capsys, ["codegen", "--out", ""], "empty")
+    # --force adds the export beside the user's file: the folder stays, the file stays.
+    inode = os.stat(".").st_ino
+    assert main(["codegen", "--out", ".", "--force", "--tests", "100"]) == 0
+    assert os.getcwd() == str(work) and os.stat(".").st_ino == inode
+    assert (work / "mine.txt").read_text() == "my notes" and (work / "Makefile").is_file()
+    manifest = json.loads((work / ".tiltcas-manifest.json").read_text())["files"]
+    assert "mine.txt" not in manifest and "Makefile" in manifest
+
+
+def test_exporting_again_keeps_the_users_files(tmp_path, capsys):
+    out = tmp_path / "ctl"
+    assert main(["codegen", "--out", str(out), "--tests", "100"]) == 0
+    (out / "my_main.c").write_text("int main(void) { return 0; }\n")
+    (out / "README.md").write_text("edited by me")  # a tiltcas file the user changed
+    refused(capsys, ["codegen", "--out", str(out), "--tests", "100", "--seed", "3"], "changed since")
+    assert main(["codegen", "--out", str(out), "--tests", "100", "--seed", "3"] + ["--force"]) == 0
+    assert (out / "my_main.c").read_text() == "int main(void) { return 0; }\n"
+    assert "edited by me" not in (out / "README.md").read_text()
+    # A file of the user's with a name the export uses is never replaced, even with --force.
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "Makefile").write_text("all:\n")
+    refused(capsys, ["codegen", "--out", str(other), "--force"], "never replaced")
+    assert (other / "Makefile").read_text() == "all:\n" and len(list(other.iterdir())) == 1
+
+
+def test_outputs_module_rules(tmp_path):
+    from tiltcas.outputs import MANIFEST_NAME, check_file, prepare_dir
+
+    d = prepare_dir(tmp_path / "new")
+    assert not (tmp_path / "new").exists()  # nothing created by the check
+    d.write_text("a.txt", "1")
+    d.finish()
+    assert set(json.loads((tmp_path / "new" / MANIFEST_NAME).read_text())["files"]) == {"a.txt"}
+    d = prepare_dir(tmp_path / "new")  # a folder with the manifest is ours
+    d.write_text("a.txt", "2")
+    d.finish()
+    assert (tmp_path / "new" / "a.txt").read_text() == "2"
+    (tmp_path / "mine.png").write_text("not a figure")
+    with pytest.raises(OutputError, match="not written by tiltcas"):
+        check_file(tmp_path / "mine.png")
+    with pytest.raises(OutputError, match="relative path"):
+        d.check_name("../escape.txt")
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["simulate", "--gait", "0", "0", "0", "0", "--plot", "{file}/x.png"], "is a file"),
+        (["atlas", *SWEEP, "--out", "{file}/atlas"], "is a file"),
+        (["explore", *SWEEP, "--store", "{file}/s.sqlite"], "store"),
+        (["explore", *SWEEP, "--store", ""], "--store is empty"),
+        (["explore", *SWEEP, "--store", "{notstore}"], "not a tiltcas results store"),
+        (["atlas", *SWEEP, "--parquet", "--no-store", "--out", "{tmp}/a"], "--no-store"),
+    ],
+)
+def test_unwritable_outputs_fail_before_the_work_with_status_2(argv, needle, capsys, tmp_path):
+    (tmp_path / "f").write_text("x")
+    (tmp_path / "notes.db").write_text("SQLite format 3\0 is how my file starts, but it is mine")
+    subst = {"{file}": str(tmp_path / "f"), "{tmp}": str(tmp_path), "{notstore}": str(tmp_path / "notes.db")}
+    args = []
+    for a in argv:
+        for k, v in subst.items():
+            a = a.replace(k, v)
+        args.append(a)
+    refused(capsys, args, needle)
+    assert (tmp_path / "notes.db").read_text().endswith("but it is mine")
+
+
+# ------------------------------------------------------------------ silently wrong
+def test_negative_numbers_in_e_notation_are_values():
+    from tiltcas.cli import build_parser
+
+    args = build_parser().parse_args(
+        ["trim", "--gait", "-1e-3", "-.5", "-2E+0", "0", "--attitude", "-1e-2", "0"]
+    )
+    assert args.gait == [-1e-3, -0.5, -2.0, 0.0] and args.attitude == [-1e-2, 0.0]
+
+
+def test_dt_must_divide_duration(capsys):
+    from tiltcas.params import SimulationConfig
+
+    refused(capsys, ["simulate", "--gait", "0", "0", "0", "0", "--duration", "1", "--dt", "0.6"], "dividing")
+    with pytest.raises(ParameterError, match="1.2 s"):
+        SimulationConfig(duration=1.0, dt=0.6)
+    assert SimulationConfig(duration=1.0, dt=0.1).n_steps * 0.1 == pytest.approx(1.0, abs=1e-12)
+
+
+def test_routh_verdict_does_not_overflow():
+    from tiltcas.gains import routh_verdict
+
+    # s^3 + K s^2 + K s + 1 is Hurwitz for every K > 1 (K * K > 1): by hand.
+    for k in (1e3, 1e155, 1e200, 1e300):
+        assert routh_verdict(k, k, 1.0) == "hurwitz"
+    # (s + a)(s^2 + b) = s^3 + a s^2 + b s + a b: marginal; doubling a b makes it unstable.
+    a, b = 1e200, 1e100
+    assert routh_verdict(a, b, a * b) == "marginal"
+    assert routh_verdict(a, b, 2 * a * b) == "unstable"
+    assert routh_verdict(1.0, 1.0, 1.0) == "marginal" and routh_verdict(1.0, 2.0, 1e-300) == "hurwitz"
+    with pytest.raises(ParameterError):
+        routh_verdict(math.inf, 1.0, 1.0)
+
+
+def test_no_agreement_from_nothing_and_custom_cases_are_not_paper_cases():
+    from tiltcas.atlas import AtlasCase, check_triangle, paper_expects_triangle
+    from tiltcas.families import Case, all_cases
+    from tiltcas.gait import Outcome
+
+    custom = Case("custom", 0.3, 0.31)
+    assert paper_expects_triangle(custom) is None
+    assert [paper_expects_triangle(c) for c in all_cases()].count(False) == 1
+    paper = all_cases()[0]
+    far = np.array([[5.0, 5.0]])  # one grid point, outside the Section 6.2 triangle
+    res = AtlasCase(paper, far, (Outcome(paper.gait(5.0, 5.0), True),), 1.0)
+    chk = check_triangle(res)
+    assert chk.n_points == 0 and not chk.contains and not chk.agrees
+    assert not check_triangle(AtlasCase(custom, far, (Outcome(custom.gait(5.0, 5.0), True),), 1.0)).agrees
+
+
+# ------------------------------------------------------------------ API
+@pytest.mark.parametrize("bad", ["1234", {0.1, 0.2, 0.3, 0.4}, {0: 0.1, 1: 0.2, 2: 0.3, 3: 0.4}, b"1234"])
+def test_a_gait_is_an_ordered_sequence_of_numbers(bad):
+    from tiltcas.params import as_gait
+
+    with pytest.raises(ParameterError, match="sequence of 4"):
+        as_gait(bad)
+    assert as_gait(np.array([0.1, 0.2, 0.3, 0.4])) == (0.1, 0.2, 0.3, 0.4)
+
+
+def test_inertia_of_a_body_and_rotation_of_the_start():
+    from tiltcas.params import Vehicle
+    from tiltcas.simulate import Simulator
+    from tiltcas.starts import paper_initial_state
+
+    with pytest.raises(ParameterError, match="triangle inequality"):
+        Vehicle(inertia=(1e-3, 1e-3, 1.0))
+    Vehicle(inertia=(1e-3, 1e-3, 2e-3))  # a thin plate: the equality case is a body
+    with pytest.raises(ParameterError, match="criteria"):
+        Simulator(criteria="x")
+    sim = Simulator()
+    with pytest.raises(ParameterError, match="reference"):
+        sim.run((0.0, 0.0, 0.0, 0.0), offset=(0, 0, 0))
+    x0 = np.array(paper_initial_state(), float)
+    x0[6:15] *= 2.0  # 2 I is not a rotation
+    with pytest.raises(ParameterError, match="rotation"):
+        sim.run((0.0, 0.0, 0.0, 0.0), x0=x0)
+    x0[6:15] = np.diag([1.0, 1.0, -1.0]).ravel(order="F")  # orthogonal, det -1: a reflection
+    with pytest.raises(ParameterError, match="rotation"):
+        sim.run((0.0, 0.0, 0.0, 0.0), x0=x0)
+
+
+def test_bare_tiltcas_prints_usage(capsys):
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: tiltcas") and "simulate" in out and "Exit status" in out
+
+
+def test_every_option_has_help_with_a_default():
+    """Item 5 of issue 11: every option of every command says what it is and its default."""
+    import argparse
+
+    from tiltcas.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    missing = []
+    for name, p in sub.choices.items():
+        for a in p._actions:
+            if isinstance(a, argparse._HelpAction) or not a.option_strings:
+                continue
+            h = a.help or ""
+            if not h or ("default" not in h and "required" not in h and not a.required):
+                missing.append(f"{name} {a.option_strings[0]}")
+    assert not missing, missing
+    simulate = sub.choices["simulate"]
+    assert next(a for a in simulate._actions if a.dest == "backend").default == "auto"
+    assert any("--no-progress" in a.option_strings for a in sub.choices["compare"]._actions)
+
+
+# ------------------------------------------------------------------ processes and stores
+WORKERS_SCRIPT = r"""
+import sys, time
+from tiltcas.executors import ProcessExecutor
+if __name__ == "__main__":
+    ex = ProcessExecutor(2)
+    futures = [ex._pool.submit(time.sleep, 60) for _ in range(2)]
+    deadline = time.time() + 60
+    while len(ex.worker_pids()) < 2 and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)  # let both workers run their initializer
+    print(*ex.worker_pids(), flush=True)
+    time.sleep(60)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            state = next(line for line in f if line.startswith("State:"))
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return "Z" not in state.split()[1]  # a zombie has ended; only its exit status is left
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_killed_processes_run_leaves_no_live_workers(tmp_path):
+    script = tmp_path / "run.py"
+    script.write_text(WORKERS_SCRIPT)
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        pids = [int(p) for p in parent.stdout.readline().split()]
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+    deadline = time.time() + 15
+    while any(_alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in pids)
+
+
+def _open_store(path, barrier, queue):
+    from tiltcas.store import ResultStore
+
+    barrier.wait()
+    try:
+        with ResultStore(path) as s:
+            s.count()
+        queue.put("ok")
+    except Exception as exc:  # noqa: BLE001 - reported to the parent
+        queue.put(repr(exc))
+
+
+def test_brand_new_store_opened_by_many_runs_at_once(tmp_path):
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    results = []
+    for trial in range(4):
+        path = str(tmp_path / f"s{trial}" / "store.sqlite")
+        barrier, queue = ctx.Barrier(8), ctx.Queue()
+        procs = [ctx.Process(target=_open_store, args=(path, barrier, queue)) for _ in range(8)]
+        for p in procs:
+            p.start()
+        results += [queue.get(timeout=60) for _ in procs]
+        for p in procs:
+            p.join(30)
+    assert results == ["ok"] * 32
+
+
+def _hold_config(path, key, outcomes, ready, hold):
+    from tiltcas.store import ResultStore
+
+    s = ResultStore(path)
+    s.lock_config(key)
+    ready.set()
+    time.sleep(hold)  # the first run is still computing ...
+    s.put_many(key, outcomes)  # ... and stores its flights before it ends
+    s.close()
+
+
+def test_second_run_of_a_configuration_waits_and_reuses(tmp_path, capsys):
+    import multiprocessing as mp
+
+    from tiltcas.executors import Runner
+    from tiltcas.gait import Outcome, SweepConfig
+    from tiltcas.store import ResultStore
+
+    config = SweepConfig(backend="sx")
+    gaits = [(0.0, 0.01 * i, 0.0, 0.0) for i in range(5)]
+    outcomes = [Outcome(g, True, None, None, "", (0.0,) * 3, (300.0,) * 4) for g in gaits]
+    path = str(tmp_path / "store.sqlite")
+    ResultStore(path).close()
+    ctx = mp.get_context("fork")
+    ready = ctx.Event()
+    first = ctx.Process(target=_hold_config, args=(path, config.key(), outcomes, ready, 1.5))
+    first.start()
+    assert ready.wait(30)
+
+    class NoWork:
+        workers = 1
+
+        def run(self, chunks, config):
+            raise AssertionError(f"recomputed {sum(map(len, chunks))} flights the first run owns")
+
+        def describe(self):
+            return {}
+
+    store = ResultStore(path)
+    t0 = time.perf_counter()
+    runner = Runner(config, NoWork(), store, progress=False)  # waits for the first run
+    waited = time.perf_counter() - t0
+    got = runner(gaits)
+    store.close()
+    first.join(30)
+    assert [o.gait for o in got] == gaits and runner.computed == 0 and runner.reused == 5
+    assert waited > 0.5 and "waiting" in capsys.readouterr().err
