@@ -24,7 +24,7 @@ The exceptions live in :mod:`tiltcas.errors` and are re-exported here. See
 from __future__ import annotations
 
 # Re-exported with "as" but not in __all__, as before: CODEGEN_REVISION, EXPORT_MANIFEST,
-# EXPORT_TOLERANCE.
+# and EXPORT_TOLERANCE.
 from tiltcas.codegen.backend import SIMULATOR_FLAGS, NumpyCaller, compiled_chunk, compiled_step
 from tiltcas.codegen.builder import (
     BUILD_DIR_ENV,
