@@ -103,13 +103,13 @@ BASE: dict[str, list[str]] = {
     "compare": ["--controllers", "gait1", "--starts", "paper", "--integrators", "rk4", "--duration", "0.2"],
 }
 SWEEP_BASE = ["--executor", "serial", "--no-progress", "--store", "{tmp}/store.sqlite", "--backend", "sx"]
-LIMITS = ["--max-flights", "20", "--memory-limit", "900M"]
+LIMITS = ["--max-flights", "20", "--memory-limit", "700M"]
 for _name in ("explore", "atlas"):
     BASE[_name] += (
         SWEEP_BASE + LIMITS + (["--no-figures", "--out", "{tmp}/atlas"] if _name == "atlas" else [])
     )
 BASE["compare"] += LIMITS
-BASE["simulate"] += ["--memory-limit", "600M"]
+BASE["simulate"] += ["--memory-limit", "400M"]
 
 
 def _options() -> dict[str, list[argparse.Action]]:

@@ -57,10 +57,12 @@ FLIGHT_RECORD_BYTES: int = 4096
 #: Bytes of one output sample of one flight in flight (32 outputs + 24 states of float64,
 #: and the copies numpy makes of them), per integration step.
 SAMPLE_BYTES: int = 1024
-#: Fixed memory of a tiltcas process with CasADi, numpy and matplotlib loaded, bytes.
-BASE_BYTES: int = 400 * 2**20
-#: Memory of one NMPC shooting interval (symbolic graph, solver, QP matrices), bytes.
-NMPC_INTERVAL_BYTES: int = 256 * 2**10
+#: Fixed memory of a tiltcas process with CasADi, numpy and matplotlib loaded, bytes
+#: (measured about 100 MB peak for ``compare --controllers nmpc --horizon 10``).
+BASE_BYTES: int = 256 * 2**20
+#: Memory of one NMPC shooting interval (symbolic graph, solver, QP matrices), bytes
+#: (measured: ``--horizon 400`` passed 1.5 GB while still building, about 3.7 MB per interval).
+NMPC_INTERVAL_BYTES: int = 4 * 2**20
 #: Largest number of NMPC solves of one flight (duration / sample time).
 MAX_NMPC_STEPS: int = 1_000_000
 #: Memory of one reference vector of a C export (inputs, outputs and their C text), bytes.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tiltcas.cli.common import int_in, positive_float, print_json
+from tiltcas.cli.common import positive_float, print_json
 
 __all__ = ["register"]
 
@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--horizon",
-        type=int_in(1, 100_000),
+        type=int,
         default=n.horizon,
         metavar="N",
         help=f"NMPC shooting intervals, 1..100000 (memory checked against --memory-limit) "
@@ -132,8 +132,8 @@ def run(args: argparse.Namespace) -> int:
     from tiltcas.overactuated.compare import Comparison
     from tiltcas.overactuated.config import NMPCConfig
 
-    if args.horizon < 1:
-        raise ParameterError("horizon", args.horizon, "an integer >= 1")
+    if not 1 <= args.horizon <= 100_000:
+        raise ParameterError("horizon", args.horizon, "an integer in [1, 100000]")
     if args.sample_time > args.duration:
         raise ParameterError("--sample-time", args.sample_time, f"at most --duration = {args.duration:g} s")
     conf = replace(NMPCConfig(), horizon=args.horizon, sample_time=args.sample_time)
