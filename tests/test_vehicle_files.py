@@ -112,7 +112,22 @@ def test_vehicle_show_prints_a_valid_vehicle_file(tmp_path, capsys):
 
 
 def test_simulate_json_has_plant_and_design_blocks(capsys):
-    args = ["simulate", "--gait", "-0.1", "0.1", "-0.2", "0.1", "--kp", "3", "3", "1", "--duration", "2"]
+    args = [
+        "simulate",
+        "--gait",
+        "-0.1",
+        "0.1",
+        "-0.2",
+        "0.1",
+        "--kp",
+        "3",
+        "3",
+        "1",
+        "--duration",
+        "2",
+        "--backend",
+        "sx",
+    ]
     assert main([*args, "--json"]) == 0
     paper = json.loads(capsys.readouterr().out)
     assert paper["plant"]["model"] == "paper" and paper["design"]["model"] == "paper"
@@ -156,3 +171,14 @@ def test_cli_exit_status_2_in_a_subprocess():
     cmd = [sys.executable, "-m", "tiltcas", "simulate", "--gait", "0", "0", "0", "0", "--control-rate", "-3"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "control_rate" in p.stderr
+
+
+def test_work_bounds_of_the_new_options(capsys):
+    base = ["simulate", "--gait", "0", "0", "0", "0", "--duration", "1", "--backend", "sx"]
+    assert main([*base, "--control-rate", "1e300"]) == 2  # too many samples
+    assert main([*base, "--control-rate", "2", "--dt", "1e-4"]) == 2  # too many unrolled RK4 steps
+    err = capsys.readouterr().err
+    assert "samples per flight" in err and "integration steps" in err
+    robust = ["atlas", "--case", "0.1", "0.2", "--spread", "m=0.1", "--no-store", "--executor", "serial"]
+    assert main([*robust, "--robust", str(10**9)]) == 2
+    assert "variants" in capsys.readouterr().err

@@ -339,3 +339,32 @@ def test_rigid_plant_matches_rotorpy_at_zero_tilt():
         # ...and the paper plant differs from it by omega x I omega (what the issue found).
         paper = np.asarray(build_plant("paper", False, veh.g)(x, u, p)).ravel()
         assert np.abs(paper[15:18] - d["wdot"]).max() > 1e-3
+
+
+# --------------------------------------------------------------------------- compiled backend
+def _have_cc() -> bool:
+    from tiltcas.codegen import find_compiler
+    from tiltcas.errors import TiltcasError
+
+    try:
+        find_compiler()
+    except TiltcasError:
+        return False
+    return True
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@pytest.mark.skipif(not _have_cc(), reason="no C compiler on PATH")
+def test_compiled_backend_flies_the_real_vehicle_like_sx():
+    """Sampled controller, rigid plant with rotors, motor limits and noise: generated C = SX VM."""
+    plant = PlantOptions("rigid", 2e-5, ActuatorLimits((250.0, 350.0), 300.0), ParameterErrors.of(m=0.02))
+    kw = dict(plant=plant, design="rigid", timing=ControlTiming(200.0, 1, 1e-3, 5))
+    cfg = SimulationConfig(duration=2.0, chunk=1.0)
+    gaits = [GAIT_1, (-0.15, -0.1, 0.3, -0.1)]
+    sx = Simulator(**kw).run_batch(gaits, HURWITZ, config=cfg)
+    cc = Simulator(backend="compiled", **kw).run_batch(gaits, HURWITZ, config=cfg)
+    for a, b in zip(sx, cc, strict=True):
+        np.testing.assert_allclose(b.x, a.x, rtol=1e-9, atol=1e-9)
+        assert a.verdict == b.verdict
+        assert a.vehicle_info["plant"]["bound_time"] == b.vehicle_info["plant"]["bound_time"]

@@ -145,6 +145,7 @@ class ExtendedLoop:
     # ------------------------------------------------------------------ sampled control
     def substeps(self, config: SimulationConfig) -> int:
         """RK4 steps per control period: the fewest with a step no longer than ``config.dt``."""
+        self.timing.check_flight(config.duration, config.dt)
         period = 1.0 / float(self.timing.rate)  # type: ignore[arg-type]
         return max(1, math.ceil(period / config.dt - 1e-9))
 

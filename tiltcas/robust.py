@@ -28,7 +28,10 @@ from tiltcas.gait import Evaluate, Outcome, SweepConfig
 from tiltcas.stability import CAUSES
 from tiltcas.vehicles import ParameterErrors, Spread, perturbed_vehicle
 
-__all__ = ["draw_variants", "variant_configs", "RobustCase", "robust_atlas"]
+__all__ = ["MAX_VARIANTS", "draw_variants", "variant_configs", "RobustCase", "robust_atlas"]
+
+#: Largest number of plant variants of a robust atlas.
+MAX_VARIANTS = 4096
 
 
 def draw_variants(
@@ -53,8 +56,8 @@ def draw_variants(
     """
     from scipy.stats import qmc
 
-    if isinstance(n, bool) or int(n) != n or n < 1:
-        raise ParameterError("robust", n, "a number of variants >= 1")
+    if isinstance(n, bool) or int(n) != n or not 1 <= n <= MAX_VARIANTS:
+        raise ParameterError("robust", n, f"a number of variants in [1, {MAX_VARIANTS}]")
     if not spread.values:
         raise ParameterError("spread", (), "at least one KEY=REL for --robust")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:

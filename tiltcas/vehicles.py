@@ -333,10 +333,30 @@ class ControlTiming:
         """Whether the controller is sampled."""
         return self.rate is not None
 
-    def check_flight(self, duration: float) -> None:
-        """Raise ParameterError if the timing does not fit a flight of ``duration`` s."""
+    #: Largest number of control samples of one flight (as SimulationConfig.MAX_STEPS).
+    MAX_SAMPLES = 10_000_000
+
+    #: Largest number of RK4 steps per control period (they are unrolled in the step).
+    MAX_SUBSTEPS = 200
+
+    def check_flight(self, duration: float, dt: float | None = None) -> None:
+        """Raise ParameterError if the timing does not fit a flight of ``duration`` s (step ``dt``)."""
         if self.rate is None:
             return
+        if dt is not None and 1.0 / (self.rate * dt) > self.MAX_SUBSTEPS + 1e-9:
+            raise ParameterError(
+                "control_rate",
+                self.rate,
+                f"a control period of at most {self.MAX_SUBSTEPS} integration steps of dt = {dt:g} s "
+                f"(a rate >= {1 / (self.MAX_SUBSTEPS * dt):g} Hz, or a larger dt)",
+            )
+        if self.rate * duration > self.MAX_SAMPLES:
+            raise ParameterError(
+                "control_rate",
+                self.rate,
+                f"at most {self.MAX_SAMPLES} samples per flight of {duration:g} s "
+                f"(a rate <= {self.MAX_SAMPLES / duration:g} Hz)",
+            )
         if self.rate * duration < 1:
             raise ParameterError(
                 "control_rate", self.rate, f"at least one sample per flight ({1 / duration:g} Hz)"
