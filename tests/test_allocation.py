@@ -1,0 +1,197 @@
+"""The cbf-qp allocation: exactness, solver agreement with a KKT check, bad input, flights."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tiltcas.allocation import (
+    CasadiAllocator,
+    CbfLimits,
+    CvxpyReference,
+    OsqpAllocator,
+    cbf_bounds,
+    cbf_qp_function,
+    qp_matrices,
+)
+from tiltcas.codegen.export import random_controller_inputs
+from tiltcas.errors import ParameterError
+from tiltcas.feedback import build_feedback
+from tiltcas.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, SimulationConfig
+
+#: Tolerances: solver agreement (relative to the box scale) and the KKT check.
+TOL = {"agree": 1e-5, "kkt_grad": 1e-5, "kkt_bound": 1e-7, "exact": 1e-9}
+#: Bounds of the random instances: infeasible when s varpi < 70 or > 530 rad/s.
+LIMITS = CbfLimits(varpi_min=100.0, varpi_max=500.0, u_max=300.0, gamma=10.0)
+
+
+@pytest.fixture(scope="module")
+def cbf_simulator():
+    from tiltcas.allocation_flight import CbfSimulator
+
+    return CbfSimulator()
+
+
+def _instances(n: int, seed: int):
+    """Delta, v - Ma and U_fl of the law at random states; speeds around the band."""
+    law = build_feedback()
+    d = random_controller_inputs(n, seed)
+    u, _, _, v = law.control.map(n)(d["x"].T, d["ref"].T, d["alpha"].T, d["gains"].T)
+    delta, ma = law.decoupling.map(n)(d["x"].T, d["alpha"].T)
+    delta = np.asarray(delta).reshape(4, n, 4).transpose(1, 0, 2)  # (n, 4, 4)
+    rhs = (np.asarray(v) - np.asarray(ma)).T
+    u = np.asarray(u).T
+    rhs[::3] *= 0.05  # a third with small commands, mostly inside the box
+    u[::3] *= 0.05
+    rng = np.random.default_rng(seed + 1)
+    varpi = rng.uniform(60.0, 540.0, (n, 4)) * np.asarray(REQUIRED_SIGNS)
+    return delta, rhs, u, varpi
+
+
+def _kkt(u, delta, rhs, lo, hi, limits):
+    """Check the KKT conditions of the stage-2 QP at u (a box QP: bounds and signs of the gradient)."""
+    h, g = qp_matrices(delta, rhs, limits)
+    grad = h @ u + g
+    scale = 1.0 + np.maximum(np.abs(lo), np.abs(hi))
+    gscale = 1.0 + np.abs(h).sum(axis=1) * np.abs(u).max() + np.abs(g)
+    assert np.all(u >= lo - TOL["kkt_bound"] * scale) and np.all(u <= hi + TOL["kkt_bound"] * scale)
+    at_lo = np.abs(u - lo) <= 1e-6 * scale
+    at_hi = np.abs(u - hi) <= 1e-6 * scale
+    free = ~at_lo & ~at_hi
+    r = grad / gscale
+    # Stationarity with multipliers of the right sign: free components have zero gradient,
+    # at a lower bound the gradient points inwards (>= 0), at an upper bound (<= 0).
+    assert np.all(np.abs(r[free]) <= TOL["kkt_grad"]), r
+    assert np.all(r[at_lo & ~at_hi] >= -TOL["kkt_grad"]), r
+    assert np.all(r[at_hi & ~at_lo] <= TOL["kkt_grad"]), r
+
+
+def test_exact_fl_when_no_bound_is_active():
+    """Wide bounds: the allocation returns today's law to 1e-9 (bit for bit when U_fl is passed)."""
+    delta, rhs, u_law, varpi = _instances(200, 3)
+    wide = CbfLimits(varpi_min=1.0, varpi_max=1e5, u_max=1e9, gamma=1e4)
+    fn = cbf_qp_function()
+    osqp_alloc = OsqpAllocator(wide)
+    for i in range(200):
+        u, flags = fn(u_law[i], delta[i], rhs[i], np.abs(varpi[i]) * REQUIRED_SIGNS, wide.vector())
+        assert np.array_equal(np.asarray(u).ravel(), u_law[i])
+        assert int(np.asarray(flags)[12, 0]) == 0  # status "exact"
+        sol = osqp_alloc.allocate(delta[i], rhs[i], np.abs(varpi[i]) * REQUIRED_SIGNS)
+        assert sol.status == "exact"
+        np.testing.assert_allclose(sol.u, u_law[i], rtol=TOL["exact"], atol=TOL["exact"])
+
+
+def test_eps_would_bias_a_one_stage_filter():
+    """Why two stages: the ridge minimiser with eps > 0 is not the exact FL (the bias is real)."""
+    delta, rhs, u_law, _ = _instances(20, 4)
+    lim = CbfLimits(eps=1e-2)
+    h, g = qp_matrices(delta[0], rhs[0], lim)
+    ridge = np.linalg.solve(h, -g)
+    assert np.max(np.abs(ridge - u_law[0])) > 1e-6 * np.max(np.abs(u_law[0]))
+
+
+def test_solvers_agree_and_pass_kkt_on_random_instances():
+    """cvxpy (Clarabel), OSQP, DAQP and the SX enumeration on 240 instances, infeasible ones included."""
+    n = 240
+    delta, rhs, u_law, varpi = _instances(n, 11)
+    ref, paths = CvxpyReference(LIMITS), (OsqpAllocator(LIMITS), CasadiAllocator(LIMITS, "daqp"))
+    paths += (CasadiAllocator(LIMITS),)  # the SX enumeration, the flight's and the C path
+    assert ref.problem.is_dpp()
+    counts = {"exact": 0, "solved": 0, "infeasible": 0}
+    for i in range(n):
+        sols = [s.allocate(delta[i], rhs[i], varpi[i], u_law[i]) for s in (ref, *paths)]
+        statuses = {s.status for s in sols}
+        assert len(statuses) == 1, (i, [s.status for s in sols])
+        status = sols[0].status
+        counts[status] += 1
+        lo, hi = cbf_bounds(varpi[i], LIMITS)
+        if status == "infeasible":
+            assert np.any(lo > hi)
+            assert all(np.all(np.isnan(s.u)) for s in sols)
+            continue
+        scale = 1.0 + np.maximum(np.abs(lo), np.abs(hi))
+        for s in sols[1:]:
+            assert np.all(np.abs(s.u - sols[0].u) <= TOL["agree"] * scale), (i, s.u, sols[0].u)
+        for s in sols:
+            if status == "exact":
+                np.testing.assert_allclose(delta[i] @ s.u, rhs[i], rtol=1e-9, atol=1e-9)
+            else:
+                _kkt(s.u, delta[i], rhs[i], lo, hi, LIMITS)
+    # The instance set exercises every branch.
+    assert counts["infeasible"] >= 20 and counts["solved"] >= 50 and counts["exact"] >= 20, counts
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"varpi_min": 500.0, "varpi_max": 400.0}, "varpi_max"),
+        ({"varpi_min": 400.0, "varpi_max": 400.0}, "varpi_max"),
+        ({"varpi_min": 0.0}, "varpi_min"),
+        ({"u_max": 0.0}, "u_max"),
+        ({"u_max": -5.0}, "u_max"),
+        ({"gamma": 0.0}, "gamma"),
+        ({"gamma": float("nan")}, "gamma"),
+        ({"eps": -1.0}, "eps"),
+        ({"weights": (1.0, 1.0, 0.0, 1.0)}, "weights"),
+    ],
+)
+def test_bad_limits_name_the_field(kwargs, field):
+    with pytest.raises(ParameterError) as exc:
+        CbfLimits(**kwargs)
+    assert exc.value.field == field
+
+
+def test_start_outside_the_bounds_is_refused_before_the_flight():
+    from tiltcas.allocation_flight import CbfSimulator
+
+    cs = CbfSimulator()
+    with pytest.raises(ParameterError, match="start varpi1"):
+        cs.run(GAIT_1, CbfLimits(varpi_min=350.0, varpi_max=1000.0))  # the paper starts at 300 rad/s
+    with pytest.raises(ParameterError, match="rk4"):
+        cs.run(GAIT_1, CbfLimits(), config=SimulationConfig(duration=1.0, integrator="cvodes"))
+
+
+def test_flight_with_inactive_bounds_is_the_exact_fl_flight(cbf_simulator):
+    sim = cbf_simulator.sim
+    cfg = SimulationConfig(duration=2.0)
+    exact = sim.run(GAIT_1, config=cfg)
+    wide = CbfLimits(varpi_min=1.0, varpi_max=1e5, u_max=1e9, gamma=1e4)
+    flight = cbf_simulator.run(GAIT_1, wide, config=cfg)
+    np.testing.assert_allclose(flight.result.x, exact.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(flight.result.u, exact.u, rtol=0, atol=1e-9)
+    assert flight.result.verdict == exact.verdict
+    assert flight.allocation.qp_steps == 0 and flight.allocation.failures == []
+
+
+def test_gait2_bounds_hold_and_are_reported(cbf_simulator):
+    """Gait 2's exact FL drives a propeller through zero; the filter keeps s varpi >= varpi_min."""
+    cfg = SimulationConfig(duration=6.0)
+    exact = cbf_simulator.sim.run(GAIT_2, config=cfg)
+    assert exact.verdict.cause in ("propeller_zero", "sign_change")
+    lim = CbfLimits()
+    flight = cbf_simulator.run(GAIT_2, lim, config=cfg)
+    w = flight.result.varpi * np.asarray(REQUIRED_SIGNS)
+    # Bounds hold at every recorded sample up to the discretisation of the barrier.
+    assert w.min() >= lim.varpi_min - 1.0
+    rep = flight.allocation
+    assert rep.qp_steps > 0 and sum(rep.active_steps.values()) > 0
+    assert rep.max_varpi_violation == pytest.approx(
+        max(0.0, lim.varpi_min - w.min(), w.max() - lim.varpi_max)
+    )
+    json.dumps(flight.to_dict())
+
+
+def test_an_infeasible_qp_ends_the_flight_and_keeps_the_samples(cbf_simulator):
+    """gamma dt = 20 makes the sampled barrier overshoot until the box is empty."""
+    lim = CbfLimits(varpi_min=290.0, varpi_max=310.0, u_max=50.0, gamma=2000.0)
+    cfg = SimulationConfig(duration=3.0)
+    flight = cbf_simulator.run(GAIT_1, lim, config=cfg)
+    v = flight.result.verdict
+    assert v.cause == "allocation_failure"
+    fail = flight.allocation.failures
+    assert len(fail) == 1 and fail[0]["status"] in ("infeasible", "failure at a later RK4 stage")
+    assert fail[0]["t"] == pytest.approx(v.t_fail)
+    # Every step before the failure is recorded, and nothing after it.
+    assert len(flight.result.t) == fail[0]["step"]
+    assert flight.result.t[-1] == pytest.approx(v.t_fail - cfg.dt)
+    assert np.all(np.isfinite(flight.result.x))
