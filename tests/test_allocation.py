@@ -195,3 +195,20 @@ def test_an_infeasible_qp_ends_the_flight_and_keeps_the_samples(cbf_simulator):
     assert len(flight.result.t) == fail[0]["step"]
     assert flight.result.t[-1] == pytest.approx(v.t_fail - cfg.dt)
     assert np.all(np.isfinite(flight.result.x))
+
+
+def test_cli_simulate_cbf_qp_json_and_bad_input(capsys):
+    from tiltcas.cli import main
+
+    args = ["simulate", "--gait", *map(str, GAIT_2), "--duration", "1", "--json"]
+    assert main([*args, "--allocation", "cbf-qp", "--u-max", "5000", "--cbf-gamma", "20"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    block = out["allocation"]
+    assert block["allocation"] == "cbf-qp" and block["limits"]["u_max"] == 5000.0
+    assert block["limits"]["gamma"] == 20.0 and block["steps"] == 100 and block["failures"] == []
+    assert set(block["solve_time"]) >= {"median", "p95", "max"}
+    assert main(args) == 0 and "allocation" not in json.loads(capsys.readouterr().out)
+    for bad in (["--varpi-bounds", "400", "300"], ["--u-max", "0"], ["--cbf-gamma", "-1"]):
+        assert main([*args, "--allocation", "cbf-qp", *bad]) == 2
+        err = capsys.readouterr().err
+        assert "is not allowed" in err and "Traceback" not in err

@@ -77,9 +77,11 @@ class AllocationReport:
         rad/s (0 when never).
     max_u_violation : float
         Largest |U_i| - U_max at a sample, rad/s^2 (0 when never).
-    step_time : dict
-        Wall time per control step and flight (QP at four RK4 stages, the law and the
-        plant), amortised over each chunk call: ``median``, ``p95``, ``max``, s.
+    solve_time : dict
+        Wall time per control step and flight, amortised over each chunk call:
+        ``median``, ``p95``, ``max`` (s) and ``per``. The QP runs inside the generated
+        step (at its four RK4 stages, with the law and the plant), so a lone QP solve is
+        not timed in a flight; ``benchmarks/bench_allocation.py`` times that.
     failures : list of dict
         QP failures: ``step``, ``t``, ``status`` (at most one: a failure ends the flight).
     """
@@ -91,7 +93,7 @@ class AllocationReport:
     active_steps: dict
     max_varpi_violation: float
     max_u_violation: float
-    step_time: dict
+    solve_time: dict
     failures: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -104,7 +106,7 @@ class AllocationReport:
             "active_steps": dict(self.active_steps),
             "max_varpi_violation": self.max_varpi_violation,
             "max_u_violation": self.max_u_violation,
-            "step_time": dict(self.step_time),
+            "solve_time": dict(self.solve_time),
             "failures": list(self.failures),
         }
 
@@ -169,7 +171,12 @@ class _Stats:
             {name: int(c) for name, c in zip(CONSTRAINTS, self.active[i], strict=True)},
             float(self.vio_w[i]),
             float(self.vio_u[i]),
-            {"median": float(np.median(t)), "p95": float(np.percentile(t, 95)), "max": float(t.max())},
+            {
+                "per": "control step of one flight (QP at 4 RK4 stages, law, plant), chunk-amortised",
+                "median": float(np.median(t)),
+                "p95": float(np.percentile(t, 95)),
+                "max": float(t.max()),
+            },
             self.failures[i],
         )
 
@@ -183,10 +190,12 @@ class CbfSimulator:
         Supplies the plant, the law, the reference and the criterion (default: a new
         ``Simulator()``); its ``backend`` (``"sx"`` or ``"compiled"``) is used too.
     solver : str
-        CasADi conic plugin of the QP (default ``"qrqp"``, the one that generates C).
+        Stage-2 solver of :func:`tiltcas.allocation.cbf_qp_function` (default ``"enum"``,
+        the exact SX enumeration; a conic plugin such as ``"daqp"`` for comparison, SX
+        backend only).
     """
 
-    def __init__(self, simulator: Simulator | None = None, solver: str = "qrqp") -> None:
+    def __init__(self, simulator: Simulator | None = None, solver: str = "enum") -> None:
         self.sim = simulator if simulator is not None else Simulator()
         self.solver = solver
         self.allocation = cbf_qp_function(solver)
@@ -222,13 +231,11 @@ class CbfSimulator:
             model.plant_ft(xp, u, model.F(alpha), model.tau(alpha)), euler_yaw_rate(trig, xp[15:18])
         )
         post = ca.Function("cbf_post", [x, alpha, u], [xdot], ["x", "alpha", "u"], ["xdot"])
-        tm, xm = ca.MX.sym("t"), ca.MX.sym("x", N_CL)
-        am, gm, om, lm = (
-            ca.MX.sym("alpha", 4),
-            ca.MX.sym("gains", 12),
-            ca.MX.sym("offset", 4),
-            ca.MX.sym("limits", N_LIMITS),
-        )
+        # All SX with the default (enumeration) solver: one expression graph, CSE'd when
+        # compiled; MX around a conic plugin.
+        sym = ca.SX.sym if self.allocation.is_a("SXFunction") else ca.MX.sym
+        tm, xm = sym("t"), sym("x", N_CL)
+        am, gm, om, lm = sym("alpha", 4), sym("gains", 12), sym("offset", 4), sym("limits", N_LIMITS)
         u_fl_m, delta_m, rhs_m, varpi_m, out_m = pre(tm, xm, am, gm, om)
         u_m, flags_m = self.allocation(u_fl_m, delta_m, rhs_m, varpi_m, lm)
         return ca.Function(
@@ -240,9 +247,10 @@ class CbfSimulator:
         )
 
     def _build_step(self) -> ca.Function:
-        z = ca.MX.sym("z", 1 + N_CL)
-        alpha, gains, offset = ca.MX.sym("alpha", 4), ca.MX.sym("gains", 12), ca.MX.sym("offset", 4)
-        lim, h = ca.MX.sym("limits", N_LIMITS), ca.MX.sym("dt")
+        sym = ca.SX.sym if self.allocation.is_a("SXFunction") else ca.MX.sym
+        z = sym("z", 1 + N_CL)
+        alpha, gains, offset = sym("alpha", 4), sym("gains", 12), sym("offset", 4)
+        lim, h = sym("limits", N_LIMITS), sym("dt")
         t, x = z[0], z[1:]
 
         def f(tt, xx):

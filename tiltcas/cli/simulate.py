@@ -65,6 +65,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_simulation_options(p)
     add_gain_options(p)
     add_criteria_options(p)
+    from tiltcas.cli.allocation_options import add_allocation_options
+
+    add_allocation_options(p)
     p.add_argument(
         "--backend",
         choices=("sx", "compiled"),
@@ -86,12 +89,22 @@ def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas simulate``."""
     from tiltcas.simulate import Simulator, initial_state
 
+    from tiltcas.cli.allocation_options import limits_from_args
+
     gait = as_gait(args.gait)
+    limits = limits_from_args(args) if args.allocation == "cbf-qp" else None  # validated first
     config = config_from_args(args)
     gains = gains_from_args(args)
     sim = Simulator(criteria=criteria_from_args(args), backend=args.backend)
     x0 = initial_state(args.start, gait, sim.vehicle)
-    result = sim.run(gait, gains, x0, config, offset=args.reference)
+    flight = None
+    if limits is not None:
+        from tiltcas.allocation_flight import CbfSimulator
+
+        flight = CbfSimulator(sim).run(gait, limits, gains, x0, config, offset=args.reference)
+        result = flight.result
+    else:
+        result = sim.run(gait, gains, x0, config, offset=args.reference)
     if args.plot:
         from tiltcas.plots import save_flight
 
@@ -100,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
         out = result.to_dict()
         out["start"] = args.start
         out["reference"] = list(args.reference)
+        if flight is not None:
+            out["allocation"] = flight.allocation.to_dict()
         print_json(out)
     else:
         d = result.to_dict()
@@ -112,4 +127,8 @@ def run(args: argparse.Namespace) -> int:
         print("min |varpi|: " + " ".join(f"{v:.1f}" for v in d["min_abs_varpi"]) + " rad/s")
         for loop, a in d["gain_analysis"].items():
             print(f"loop {loop}: {a['verdict']}")
+        if flight is not None:
+            a = flight.allocation
+            active = ", ".join(f"{k} {n}" for k, n in a.active_steps.items() if n) or "none"
+            print(f"cbf-qp: QP in {a.qp_steps} of {a.steps} steps; active: {active}; failures: {len(a.failures)}")
     return 0
