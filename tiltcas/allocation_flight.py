@@ -5,9 +5,10 @@ law Eqs. (9)-(15), measured attitude, continuous yaw) with the allocation stage
 swapped: the law's v and Delta go through the two-stage QP filter instead of
 U = Delta^-1 (v - Ma). The filter is evaluated wherever the law is, at each of the four
 RK4 stages, so with no bound active a ``cbf-qp`` flight *is* the exact-FL flight (to
-round-off: the law is the same Function). The QP is CasADi's ``qrqp`` inside the step
-Function, so whole chunks of steps still run without a Python loop over steps (SX/MX
-virtual machine, or generated and compiled C with ``backend="compiled"``).
+round-off: the law is the same Function). The QP solver is the exact SX enumeration of
+:func:`tiltcas.allocation.box_qp_function` inside the step Function, so whole chunks of
+steps still run without a Python loop over steps (SX virtual machine, or generated and
+compiled C with ``backend="compiled"``).
 
 Every step also reports, at its first stage, which bounds were active and the QP status;
 a step in which any stage's QP failed (empty box, or a result failing the KKT check)
@@ -30,15 +31,9 @@ from tiltcas.errors import ParameterError
 from tiltcas.model import N_PLANT, euler_yaw_rate, trig_from_rotation
 from tiltcas.params import REQUIRED_SIGNS, Gains, SimulationConfig, as_gait
 from tiltcas.results import FlightResult
+from tiltcas.rk4 import rk4_chunk
 from tiltcas.samples import N_CL, N_SAMPLE, VARPI, SeriesRecorder
-from tiltcas.simulate import (
-    Simulator,
-    _closed_loop_state,
-    _Single,
-    _unwrap_near,
-    paper_initial_state,
-    rk4_chunk,
-)
+from tiltcas.simulate import Simulator, _closed_loop_state, _Single, _unwrap_near, paper_initial_state
 from tiltcas.stability import BatchMonitor
 
 __all__ = ["ALLOCATION_FAILURE", "AllocationReport", "CbfFlight", "CbfSimulator", "N_FLAGS"]

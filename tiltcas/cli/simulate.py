@@ -87,9 +87,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas simulate``."""
-    from tiltcas.simulate import Simulator, initial_state
-
     from tiltcas.cli.allocation_options import limits_from_args
+    from tiltcas.simulate import Simulator, initial_state
 
     gait = as_gait(args.gait)
     limits = limits_from_args(args) if args.allocation == "cbf-qp" else None  # validated first
@@ -130,5 +129,6 @@ def run(args: argparse.Namespace) -> int:
         if flight is not None:
             a = flight.allocation
             active = ", ".join(f"{k} {n}" for k, n in a.active_steps.items() if n) or "none"
-            print(f"cbf-qp: QP in {a.qp_steps} of {a.steps} steps; active: {active}; failures: {len(a.failures)}")
+            n_fail = len(a.failures)
+            print(f"cbf-qp: QP in {a.qp_steps} of {a.steps} steps; active: {active}; failures: {n_fail}")
     return 0
