@@ -55,6 +55,7 @@ __all__ = [
     "N_LIMITS",
     "cbf_bounds_function",
     "cbf_bounds",
+    "cbf_inside_function",
     "cbf_qp_function",
     "box_qp_function",
     "KKT_TOL",
@@ -203,6 +204,18 @@ def cbf_bounds_function() -> ca.Function:
         ["varpi", "limits"],
         ["lo", "hi", "kind_lo", "kind_hi"],
     )
+
+
+@lru_cache(maxsize=1)
+def cbf_inside_function() -> ca.Function:
+    """``cbf_inside(u_fl[4], varpi[4], limits[9]) -> inside``: stage 1's test, 1 if U_fl is in the box.
+
+    A NaN U_fl (singular Delta) and an empty box are not inside.
+    """
+    u, varpi, lim = ca.SX.sym("u_fl", 4), ca.SX.sym("varpi", 4), ca.SX.sym("limits", N_LIMITS)
+    lo, hi, _, _ = cbf_bounds_function()(varpi, lim)
+    inside = ca.sum1(u >= lo) + ca.sum1(u <= hi) == 8
+    return ca.Function("cbf_inside", [u, varpi, lim], [inside], ["u_fl", "varpi", "limits"], ["inside"])
 
 
 def cbf_bounds(varpi: np.ndarray, limits: CbfLimits) -> tuple[np.ndarray, np.ndarray]:

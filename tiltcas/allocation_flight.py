@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from tiltcas.allocation import N_LIMITS, STATUS_NAMES, CbfLimits, cbf_qp_function
+from tiltcas.allocation import N_LIMITS, STATUS_NAMES, CbfLimits, cbf_inside_function, cbf_qp_function
 from tiltcas.errors import ParameterError
 from tiltcas.model import N_PLANT, euler_yaw_rate, trig_from_rotation
 from tiltcas.params import REQUIRED_SIGNS, Gains, SimulationConfig, as_gait
@@ -226,13 +226,21 @@ class CbfSimulator:
             model.plant_ft(xp, u, model.F(alpha), model.tau(alpha)), euler_yaw_rate(trig, xp[15:18])
         )
         post = ca.Function("cbf_post", [x, alpha, u], [xdot], ["x", "alpha", "u"], ["xdot"])
-        # All SX with the default (enumeration) solver: one expression graph, CSE'd when
-        # compiled; MX around a conic plugin.
-        sym = ca.SX.sym if self.allocation.is_a("SXFunction") else ca.MX.sym
+        # "sx": one SX graph, the QP evaluated at every stage (branch-free). "compiled": an
+        # MX graph whose QP branch is skipped when stage 1 holds (a short-circuit switch
+        # in the generated C), the common case.
+        short = self.sim.backend == "compiled" or not self.allocation.is_a("SXFunction")
+        sym = ca.MX.sym if short else ca.SX.sym
         tm, xm = sym("t"), sym("x", N_CL)
         am, gm, om, lm = sym("alpha", 4), sym("gains", 12), sym("offset", 4), sym("limits", N_LIMITS)
         u_fl_m, delta_m, rhs_m, varpi_m, out_m = pre(tm, xm, am, gm, om)
-        u_m, flags_m = self.allocation(u_fl_m, delta_m, rhs_m, varpi_m, lm)
+        if short:
+            inside = cbf_inside_function()(u_fl_m, varpi_m, lm)
+            qp_out = ca.vertcat(*self.allocation(u_fl_m, delta_m, rhs_m, varpi_m, lm))
+            both = ca.if_else(inside, ca.vertcat(u_fl_m, ca.DM.zeros(13)), qp_out, True)
+            u_m, flags_m = both[0:4], both[4:17]
+        else:
+            u_m, flags_m = self.allocation(u_fl_m, delta_m, rhs_m, varpi_m, lm)
         return ca.Function(
             "cbf_closed_loop",
             [tm, xm, am, gm, om, lm],
@@ -242,7 +250,7 @@ class CbfSimulator:
         )
 
     def _build_step(self) -> ca.Function:
-        sym = ca.SX.sym if self.allocation.is_a("SXFunction") else ca.MX.sym
+        sym = ca.SX.sym if self.closed_loop.is_a("SXFunction") else ca.MX.sym
         z = sym("z", 1 + N_CL)
         alpha, gains, offset = sym("alpha", 4), sym("gains", 12), sym("offset", 4)
         lim, h = sym("limits", N_LIMITS), sym("dt")
