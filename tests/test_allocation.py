@@ -14,9 +14,8 @@ from tiltcas.allocation import (
     cbf_qp_function,
     qp_matrices,
 )
-from tiltcas.codegen.export import random_controller_inputs
+from tiltcas.allocation_codegen import random_instances
 from tiltcas.errors import ParameterError
-from tiltcas.feedback import build_feedback
 from tiltcas.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, SimulationConfig
 
 #: Tolerances: solver agreement (relative to the box scale) and the KKT check.
@@ -33,19 +32,8 @@ def cbf_simulator():
 
 
 def _instances(n: int, seed: int):
-    """Delta, v - Ma and U_fl of the law at random states; speeds around the band."""
-    law = build_feedback()
-    d = random_controller_inputs(n, seed)
-    u, _, _, v = law.control.map(n)(d["x"].T, d["ref"].T, d["alpha"].T, d["gains"].T)
-    delta, ma = law.decoupling.map(n)(d["x"].T, d["alpha"].T)
-    delta = np.asarray(delta).reshape(4, n, 4).transpose(1, 0, 2)  # (n, 4, 4)
-    rhs = (np.asarray(v) - np.asarray(ma)).T
-    u = np.asarray(u).T
-    rhs[::3] *= 0.05  # a third with small commands, mostly inside the box
-    u[::3] *= 0.05
-    rng = np.random.default_rng(seed + 1)
-    varpi = rng.uniform(60.0, 540.0, (n, 4)) * np.asarray(REQUIRED_SIGNS)
-    return delta, rhs, u, varpi
+    d = random_instances(n, seed)
+    return d["delta"], d["rhs"], d["u_fl"], d["varpi"]
 
 
 def _kkt(u, delta, rhs, lo, hi, limits):
@@ -212,3 +200,30 @@ def test_cli_simulate_cbf_qp_json_and_bad_input(capsys):
         assert main([*args, "--allocation", "cbf-qp", *bad]) == 2
         err = capsys.readouterr().err
         assert "is not allowed" in err and "Traceback" not in err
+
+
+@pytest.mark.compiler
+def test_exported_c_matches_python(tmp_path):
+    """`make test` of the exported allocation: C against the Python Function on 200 instances."""
+    import os
+    import shutil
+    import subprocess
+
+    from tiltcas.allocation_codegen import export_allocation
+
+    if shutil.which("cc") is None or shutil.which("make") is None:
+        pytest.skip("needs cc and make")
+    exp = export_allocation(tmp_path / "cbf_qp", n_tests=200)
+    assert exp.n_tests == 200 and min(exp.statuses[k] for k in ("exact", "solved", "infeasible")) >= 10
+    env = dict(os.environ, CFLAGS="-O1 -std=c99")  # the Makefile's CFLAGS ?= -O3; -O1 compiles faster
+    run = subprocess.run(
+        ["make", "-s", "-C", str(exp.directory), "test"], capture_output=True, text=True, env=env
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "PASSED" in run.stdout and "200 instances" in run.stdout
+    from tiltcas.errors import ExportError
+
+    with pytest.raises(ExportError, match="not empty"):
+        (tmp_path / "other").mkdir()
+        (tmp_path / "other" / "x.txt").write_text("keep")
+        export_allocation(tmp_path / "other")

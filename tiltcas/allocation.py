@@ -416,12 +416,12 @@ def box_qp_function() -> ca.Function:
                 for j, i in enumerate(fixed):
                     parts[i] = xb[k][j]
                 x = ca.vertcat(*[parts[i] for i in range(4)])
-                grad = ca.mtimes(h, x) + g
                 terms = []
-                for i in free:
+                for i in free:  # the free gradient is 0 by construction: check the box
                     terms += [(lo[i] - x[i]) / xscale[i], (x[i] - hi[i]) / xscale[i]]
-                for i, c in zip(fixed, ch, strict=True):
-                    terms.append((-grad[i] if c == 0 else grad[i]) / gscale[i])
+                for i, c in zip(fixed, ch, strict=True):  # and the multipliers' signs
+                    grad_i = ca.dot(h[i, :].T, x) + g[i]
+                    terms.append((-grad_i if c == 0 else grad_i) / gscale[i])
                 v = ca.fmax(ca.mmax(ca.vertcat(*terms)), 0)
                 better = v < best_v  # NaN (singular H_FF) is never better
                 best_x = ca.if_else(better, x, best_x)

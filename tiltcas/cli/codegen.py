@@ -49,6 +49,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--check", action="store_true", help="run `make -C DIR test` after exporting (needs cc and make)"
     )
+    p.add_argument(
+        "--allocation",
+        choices=("exact", "cbf-qp"),
+        default="exact",
+        help="cbf-qp: also export the QP safety filter (docs/allocation.md) into DIR/cbf_qp "
+        "(its own make test / make bench) (default: exact, the controller alone)",
+    )
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
     p.set_defaults(func=run)
 
@@ -67,9 +74,18 @@ def run(args: argparse.Namespace) -> int:
     result = export_controller(args.out, gait=args.gait, n_tests=args.tests, seed=args.seed, force=args.force)
     out = result.to_dict()
     status = 0
+    alloc_dir = None
+    if getattr(args, "allocation", "exact") == "cbf-qp":
+        from tiltcas.allocation_codegen import export_allocation
+
+        alloc = export_allocation(result.directory / "cbf_qp", n_tests=max(args.tests, 200), seed=args.seed)
+        out["allocation"] = alloc.to_dict()
+        alloc_dir = alloc.directory
     if args.check:
         try:
             out["check"] = run_make(result.directory, "test").strip().splitlines()[-2:]
+            if alloc_dir is not None:
+                out["allocation_check"] = run_make(alloc_dir, "test").strip().splitlines()[-2:]
         except (CompilerNotFoundError, CompileError) as exc:
             print(
                 f"tiltcas codegen: exported to {result.directory}, but the check failed: {exc}",
@@ -83,7 +99,9 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"exported the FL controller to {result.directory} ({mode}, {result.n_tests} reference vectors)"
         )
-        for line in out.get("check", []):
+        for line in out.get("check", []) + out.get("allocation_check", []):
             print(line)
         print(f"build and test: make -C {shlex.quote(str(result.directory))} test")
+        if alloc_dir is not None:
+            print(f"cbf-qp allocation: make -C {shlex.quote(str(alloc_dir))} test (make bench: ns per call)")
     return status
