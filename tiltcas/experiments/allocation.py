@@ -1,0 +1,291 @@
+"""Saturation-aware allocation (issue 14): Gaits 1 and 2 and the Section 6.2 triangle with cbf-qp.
+
+Not a claim of the paper: the paper names saturation (the non-negative thrust and the
+motor's upper bound) as the first risk of feedback linearization, and its Gait 2 fails
+when a propeller speed crosses zero. This stage asks what the QP safety filter of
+:mod:`tiltcas.allocation` does there, with its default bounds
+(:class:`~tiltcas.allocation.CbfLimits`), from the paper's start:
+
+* Gaits 1 and 2, paper gains and the Hurwitz diagnostic set (3, 3, 1): verdict, cause,
+  settling time and peak errors, exact FL beside cbf-qp, and how often the filter acted;
+* the Section 6.2 triangle: a grid of (alpha2, alpha4) inside it for the cases of
+  Section 5.1, stable counts with each allocation (does the filter widen the
+  admissible region?).
+
+Rows are written as claims with the verdict "reproduced" only where the exact-FL rows
+agree with the paper's statement about them; the cbf-qp rows are our findings (their
+verdict says whether the statement "the filter keeps every propeller on its side of
+zero" held), never tuned.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tiltcas.allocation import CbfLimits
+from tiltcas.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Gains, SimulationConfig
+from tiltcas.report import Claim, StageResult
+from tiltcas.stability import wrap_angle
+
+__all__ = ["run", "tracking_metrics"]
+
+#: Diagnostic attitude gains (not the paper's): (s + 1)^3 on each axis (as the admissible stage).
+HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+
+
+def tracking_metrics(result) -> dict:
+    """Settling time and peak errors of a flight (settled: every error within the criterion's tolerances).
+
+    Returns
+    -------
+    dict
+        ``settling_time`` (s, None if the errors never stay within tolerance up to the
+        end), ``peak_attitude_error`` (rad, largest of |phi|, |theta|, |psi| errors),
+        ``peak_z_error`` (m).
+    """
+    crit = result.criteria
+    err_att = np.abs(wrap_angle(result.attitude - result.reference[:, 0:3])).max(axis=1)
+    err_z = np.abs(result.z - result.reference[:, 3])
+    ok = (err_att <= crit.attitude_tol) & (err_z <= crit.z_tol)
+    settled = None
+    if result.stable or (ok.size and ok[-1]):
+        bad = np.flatnonzero(~ok)
+        settled = float(result.t[bad[-1] + 1]) if bad.size else 0.0
+    return {
+        "settling_time": settled,
+        "peak_attitude_error": float(err_att.max()),
+        "peak_z_error": float(err_z.max()),
+    }
+
+
+def _row(name, gait, gains_name, alloc, result, report=None) -> dict:
+    d = {
+        "gait": name,
+        "alpha": list(gait),
+        "gains": gains_name,
+        "allocation": alloc,
+        "verdict": result.verdict.label,
+        "cause": result.verdict.cause,
+        "t_fail": result.verdict.t_fail,
+        "min_s_varpi": float((result.varpi * np.asarray(REQUIRED_SIGNS)).min()),
+        **tracking_metrics(result),
+    }
+    if report is not None:
+        d["qp_steps"], d["steps"] = report.qp_steps, report.steps
+        d["active"] = {k: v for k, v in report.active_steps.items() if v}
+        d["failures"] = report.failures
+    return d
+
+
+def _triangle_grid(step: float) -> np.ndarray:
+    from tiltcas.atlas import in_triangle
+    from tiltcas.families import TRIANGLE_62
+
+    tri = np.asarray(TRIANGLE_62, dtype=float)
+    lo, hi = tri.min(axis=0), tri.max(axis=0)
+    a2, a4 = np.meshgrid(np.arange(lo[0], hi[0] + 1e-9, step), np.arange(lo[1], hi[1] + 1e-9, step))
+    pts = np.column_stack([a2.ravel(), a4.ravel()])
+    return pts[in_triangle(pts, tri)]
+
+
+def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) -> StageResult:
+    """Fly the comparisons and write ``allocation.json`` with the claims rows.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output directory.
+    quick : bool
+        Coarse triangle grid and two cases (CI); the full run uses every case.
+    duration : float
+        Flight time, s.
+
+    Returns
+    -------
+    StageResult
+    """
+    from tiltcas.allocation_flight import CbfSimulator
+    from tiltcas.families import all_cases
+    from tiltcas.simulate import Simulator
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = StageResult("allocation", "Saturation-aware allocation: the cbf-qp safety filter (issue 14)")
+    sim = Simulator()
+    cs = CbfSimulator(sim)
+    lim = CbfLimits()
+    cfg = SimulationConfig(duration=duration)
+    rows, gait2 = [], {}
+    for gname, gains in (("paper", Gains()), ("hurwitz", HURWITZ)):
+        gaits = [("Gait 1", GAIT_1), ("Gait 2", GAIT_2)]
+        exact = sim.run_batch([g for _, g in gaits], gains, config=cfg)
+        filt = cs.run_batch([g for _, g in gaits], lim, gains, config=cfg)
+        for (name, g), e, f in zip(gaits, exact, filt, strict=True):
+            rows.append(_row(name, g, gname, "exact", e))
+            rows.append(_row(name, g, gname, "cbf-qp", f.result, f.allocation))
+        gait2[gname] = (exact[1], filt[1].result)
+    res.figures.extend(_figure(gait2["paper"], lim, out))
+    # Section 6.2 triangle, the Hurwitz gains (the paper's are marginal: nothing settles).
+    step = 0.65 if quick else 0.26
+    cases = all_cases()[:1] if quick else all_cases()
+    pts = _triangle_grid(step)
+    tri_rows = []
+    for case in cases:
+        gaits = [case.gait(a2, a4) for a2, a4 in pts]
+        ex = sim.run_batch(gaits, HURWITZ, config=cfg, record_every=50)
+        fl = cs.run_batch(gaits, lim, HURWITZ, config=cfg, record_every=50)
+        tri_rows.append(
+            {
+                "case": case.label,
+                "points": len(gaits),
+                "stable_exact": sum(r.stable for r in ex),
+                "stable_cbf_qp": sum(f.result.stable for f in fl),
+                "gained": sum((not r.stable) and f.result.stable for r, f in zip(ex, fl, strict=True)),
+                "lost": sum(r.stable and not f.result.stable for r, f in zip(ex, fl, strict=True)),
+                "causes_exact": _count(r.verdict.cause for r in ex),
+                "causes_cbf_qp": _count(f.result.verdict.cause for f in fl),
+            }
+        )
+    data = {"limits": lim.to_dict(), "duration": duration, "flights": rows, "triangle": tri_rows}
+    path = out / "allocation.json"
+    path.write_text(json.dumps(data, indent=2) + "\n")
+    res.data.append(path)
+    res.claims.extend(_claims(rows, tri_rows, lim, quick))
+    res.markdown = _markdown(rows, tri_rows, lim, step, duration)
+    res.seconds = time.perf_counter() - t0
+    return res
+
+
+def _figure(pair, lim, out: Path) -> list[Path]:
+    """s_i varpi_i of Gait 2 (paper gains) under each allocation, with the bounds."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharey=True)
+    for ax, r, title in zip(axes, pair, ("exact FL", "cbf-qp"), strict=True):
+        w = r.varpi * np.asarray(REQUIRED_SIGNS)
+        for i in range(4):
+            ax.plot(r.t, w[:, i], label=f"s{i + 1} varpi{i + 1}")
+        for b in (lim.varpi_min, lim.varpi_max):
+            ax.axhline(b, color="k", lw=0.8, ls="--")
+        ax.set_title(f"Gait 2, {title}: {r.verdict.cause or 'stable'}")
+        ax.set_xlabel("t [s]")
+    axes[0].set_ylabel("s_i varpi_i [rad/s]")
+    axes[0].set_ylim(-200, 1100)
+    axes[1].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    paths = [out / "allocation_gait2.png", out / "allocation_gait2.pdf"]
+    for p in paths:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return paths
+
+
+def _count(items) -> dict:
+    out: dict = {}
+    for c in items:
+        key = c or "stable"
+        out[key] = out.get(key, 0) + 1
+    return out
+
+
+def _find(rows, gait, gains, alloc):
+    return next(r for r in rows if r["gait"] == gait and r["gains"] == gains and r["allocation"] == alloc)
+
+
+def _claims(rows, tri_rows, lim, quick) -> list[Claim]:
+    claims = []
+    e2 = _find(rows, "Gait 2", "paper", "exact")
+    f2 = _find(rows, "Gait 2", "paper", "cbf-qp")
+    crossed = e2["cause"] in ("propeller_zero", "sign_change")
+    claims.append(
+        Claim(
+            "Gait 2 fails when a propeller speed crosses zero (exact FL)",
+            "Section 6.1, Figs. 17-19",
+            f"exact FL: {e2['cause']} at t = {e2['t_fail']:.2f} s, "
+            f"min s_i varpi_i = {e2['min_s_varpi']:.1f} rad/s",
+            "paper start and gains, RK4 dt = 0.01 s",
+            "reproduced" if crossed else "differs",
+            "" if crossed else f"the exact-FL flight ended by {e2['cause']}, not a zero crossing",
+        )
+    )
+    kept = f2["min_s_varpi"] >= lim.varpi_min - 1.0
+    claims.append(
+        Claim(
+            "issue 14: the cbf-qp filter keeps every propeller on its side of zero (Gait 2)",
+            "not in the paper (issue 14)",
+            f"cbf-qp: min s_i varpi_i = {f2['min_s_varpi']:.1f} rad/s (bound {lim.varpi_min:g}); verdict "
+            f"{f2['verdict']} ({f2['cause']}, t = {f2['t_fail']:.2f} s); QP in {f2.get('qp_steps')} steps",
+            f"paper start and gains, bounds [{lim.varpi_min:g}, {lim.varpi_max:g}] rad/s, "
+            f"U_max {lim.u_max:g}, gamma {lim.gamma:g}",
+            "reproduced" if kept else "differs",
+            "" if kept else "a propeller left the band: the sampled barrier is not exact",
+        )
+    )
+    gained = sum(t["gained"] for t in tri_rows)
+    lost = sum(t["lost"] for t in tri_rows)
+    n = sum(t["points"] for t in tri_rows)
+    widened = gained > 0 and lost == 0
+    claims.append(
+        Claim(
+            "issue 14: does cbf-qp widen the admissible region (Section 6.2 triangle)?",
+            "not in the paper (issue 14)",
+            f"{n} gaits in {len(tri_rows)} cases: stable exact {sum(t['stable_exact'] for t in tri_rows)}, "
+            f"cbf-qp {sum(t['stable_cbf_qp'] for t in tri_rows)} ({gained} gained, {lost} lost)",
+            f"Hurwitz gains (3, 3, 1), paper start{', quick grid' if quick else ''}",
+            "reproduced" if widened else "differs",
+            ""
+            if widened
+            else "the filter does not widen it here: flights it saves from a zero crossing "
+            "still leave the admissible set by another cause (see the stage text)",
+        )
+    )
+    return claims
+
+
+def _fmt(v, spec=".3g"):
+    return "-" if v is None else format(v, spec)
+
+
+def _markdown(rows, tri_rows, lim, step, duration) -> str:
+    lines = [
+        f"Bounds: s_i varpi_i in [{lim.varpi_min:g}, {lim.varpi_max:g}] rad/s, "
+        f"|U_i| <= {lim.u_max:g} rad/s^2, "
+        f"gamma = {lim.gamma:g} 1/s; paper start, {duration:g} s flights, RK4 dt = 0.01 s.",
+        "",
+        "| gait | gains | allocation | verdict | cause | t_fail | settling time | peak att. err. | "
+        "peak Z err. | min s varpi | QP steps |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['gait']} | {r['gains']} | {r['allocation']} | {r['verdict']} | {r['cause'] or '-'} | "
+            f"{_fmt(r['t_fail'])} | {_fmt(r['settling_time'])} | {_fmt(r['peak_attitude_error'])} | "
+            f"{_fmt(r['peak_z_error'])} | {r['min_s_varpi']:.1f} | {r.get('qp_steps', '-')} |"
+        )
+    lines += [
+        "",
+        f"Section 6.2 triangle, grid step {step:g} rad, Hurwitz gains:",
+        "",
+        "| case | gaits | stable (exact) | stable (cbf-qp) | gained | lost | causes (exact) "
+        "| causes (cbf-qp) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for t in tri_rows:
+        lines.append(
+            f"| {t['case']} | {t['points']} | {t['stable_exact']} | {t['stable_cbf_qp']} | {t['gained']} | "
+            f"{t['lost']} | {json.dumps(t['causes_exact'])} | {json.dumps(t['causes_cbf_qp'])} |"
+        )
+    lines += [
+        "",
+        "![Gait 2 propeller speeds, exact FL and cbf-qp](allocation_gait2.png)",
+        "",
+        "The eight-input QP allocation of Section 6.3 (stage `overactuated`) is a different "
+        "problem: it has the tilt rates as four more inputs, so it can meet v exactly while "
+        "respecting bounds; the four-input filter here can only trade tracking for the bounds.",
+    ]
+    return "\n".join(lines) + "\n"
