@@ -6,4 +6,11 @@ repository's ``experiments/`` folder are thin command-line wrappers around them.
 """
 
 #: Stage modules, in the order of the paper.
-STAGES: tuple[str, ...] = ("derivation", "conditions", "flight_history", "admissible", "overactuated")
+STAGES: tuple[str, ...] = (
+    "derivation",
+    "conditions",
+    "flight_history",
+    "admissible",
+    "overactuated",
+    "allocation",  # issue 14: the cbf-qp safety filter (not a claim of the paper)
+)
