@@ -392,8 +392,9 @@ def box_qp_function() -> ca.Function:
 
     h, g = ca.SX.sym("H", 4, 4), ca.SX.sym("g", 4)
     lo, hi = ca.SX.sym("lo", 4), ca.SX.sym("hi", 4)
-    xscale = 1.0 + ca.fmax(ca.fabs(lo), ca.fabs(hi))
-    gscale = 1.0 + ca.mtimes(ca.fabs(h), xscale) + ca.fabs(g)
+    # Reciprocal scales, computed once: the 81 candidates then multiply instead of divide.
+    inv_x = 1.0 / (1.0 + ca.fmax(ca.fabs(lo), ca.fabs(hi)))
+    inv_g = 1.0 / (1.0 + ca.mtimes(ca.fabs(h), 1.0 / inv_x) + ca.fabs(g))
     best_x, best_v = ca.SX.nan(4), ca.SX(ca.inf)
     for n_free in range(4, -1, -1):
         for free in itertools.combinations(range(4), n_free):
@@ -418,10 +419,10 @@ def box_qp_function() -> ca.Function:
                 x = ca.vertcat(*[parts[i] for i in range(4)])
                 terms = []
                 for i in free:  # the free gradient is 0 by construction: check the box
-                    terms += [(lo[i] - x[i]) / xscale[i], (x[i] - hi[i]) / xscale[i]]
+                    terms += [(lo[i] - x[i]) * inv_x[i], (x[i] - hi[i]) * inv_x[i]]
                 for i, c in zip(fixed, ch, strict=True):  # and the multipliers' signs
                     grad_i = ca.dot(h[i, :].T, x) + g[i]
-                    terms.append((-grad_i if c == 0 else grad_i) / gscale[i])
+                    terms.append((-grad_i if c == 0 else grad_i) * inv_g[i])
                 v = ca.fmax(ca.mmax(ca.vertcat(*terms)), 0)
                 better = v < best_v  # NaN (singular H_FF) is never better
                 best_x = ca.if_else(better, x, best_x)

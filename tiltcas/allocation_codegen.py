@@ -192,13 +192,14 @@ int main(void) {{
 }}
 """
 
-BENCH_C = """/* ns per call of the exported cbf-qp allocation, over the reference instances. */
+BENCH_C = """/* ns per call of the exported cbf-qp allocation, over the reference instances.
+ * Wall time and process CPU time (the CPU time is what a loaded machine does not inflate). */
 #define _POSIX_C_SOURCE 199309L
 #include <time.h>
 {common}
-static double now(void) {{
+static double clock_s(clockid_t id) {{
   struct timespec t;
-  clock_gettime(CLOCK_MONOTONIC, &t);
+  clock_gettime(id, &t);
   return t.tv_sec + 1e-9 * t.tv_nsec;
 }}
 
@@ -208,18 +209,20 @@ int main(void) {{
   for (int i = 0; i < N_TESTS; ++i) qp += REF_STATUS[i] == 1;
   for (int pass = 0; pass < 2; ++pass) {{ /* pass 0: all instances; pass 1: QP-solved ones */
     long calls = 0;
-    double t0 = now(), t1 = t0;
-    while (t1 - t0 < 0.5) {{
+    double w0 = clock_s(CLOCK_MONOTONIC), c0 = clock_s(CLOCK_PROCESS_CPUTIME_ID), c1 = c0;
+    while (c1 - c0 < 0.5) {{
       for (int i = 0; i < N_TESTS; ++i) {{
         if (pass == 1 && REF_STATUS[i] != 1) continue;
         call(i, u, flags);
         sink += u[0] == u[0] ? u[0] : 0.0;
         ++calls;
       }}
-      t1 = now();
+      c1 = clock_s(CLOCK_PROCESS_CPUTIME_ID);
     }}
-    printf("%s: %.0f ns per call (%ld calls)\\n", pass == 0 ? "all instances" : "QP-solved instances",
-           1e9 * (t1 - t0) / calls, calls);
+    double w1 = clock_s(CLOCK_MONOTONIC);
+    printf("%s: %.0f ns per call CPU, %.0f ns wall (%ld calls)\\n",
+           pass == 0 ? "all instances" : "QP-solved instances", 1e9 * (c1 - c0) / calls,
+           1e9 * (w1 - w0) / calls, calls);
   }}
   printf("(%d of %d instances need the QP; checksum %g)\\n", qp, N_TESTS, sink);
   return 0;
