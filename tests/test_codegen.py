@@ -108,6 +108,7 @@ def test_export_folder_is_complete(tmp_path):
         "reference_data.h",
         "bench_controller.c",
         codegen.EXPORT_MANIFEST,
+        ".tiltcas-manifest.json",  # tiltcas.outputs: which files of the folder are tiltcas's
     }
     assert names == expected == set(res.files)
     manifest = json.loads((res.directory / codegen.EXPORT_MANIFEST).read_text())
