@@ -13,4 +13,5 @@ STAGES: tuple[str, ...] = (
     "admissible",
     "overactuated",
     "vehicle",  # issue 13: the same claims on a real vehicle
+    "allocation",  # issue 14: the cbf-qp safety filter (not a claim of the paper)
 )
