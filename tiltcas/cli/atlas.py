@@ -70,13 +70,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--robust",
         type=int,
         metavar="N",
-        help="fly N quasi-random plant variants per gait and record the fraction stable (needs --spread)",
+        help="fly N quasi-random plant variants per gait and record the fraction stable (needs --spread) "
+        "(default: off)",
     )
     r.add_argument(
         "--spread",
         nargs="+",
         metavar="KEY=REL",
-        help="relative spread of plant parameters, e.g. m=0.1 I=0.1 Kf=0.05 (keys as --param-error)",
+        help="relative spread of plant parameters, e.g. m=0.1 I=0.1 Kf=0.05 (keys as --param-error) "
+        "(default: none)",
     )
     r.add_argument(
         "--robust-seed", type=int, default=0, metavar="S", help="seed of the variants (default: 0)"

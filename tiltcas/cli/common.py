@@ -233,7 +233,9 @@ def add_plant_options(parser: argparse.ArgumentParser) -> None:
 
     g = parser.add_argument_group("vehicle (docs/vehicle.md; default: the paper's idealised vehicle)")
     g.add_argument(
-        "--vehicle", metavar="FILE", help="vehicle file (TOML or JSON); the options below override it"
+        "--vehicle",
+        metavar="FILE",
+        help="vehicle file (TOML or JSON); the options below override it (default: the paper's vehicle)",
     )
     g.add_argument(
         "--plant",
@@ -269,7 +271,9 @@ def add_plant_options(parser: argparse.ArgumentParser) -> None:
         "--param-error",
         nargs="+",
         metavar="KEY=REL",
-        help="plant parameter errors, KEY one of " + ", ".join(ERROR_KEYS) + " (e.g. m=0.1 Kf=-5%%)",
+        help="plant parameter errors, KEY one of "
+        + ", ".join(ERROR_KEYS)
+        + " (e.g. m=0.1 Kf=-5%%) (default: none)",
     )
     g.add_argument(
         "--control-rate",

@@ -21,7 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--show", action="store_true", help="print the effective vehicle (the default action)")
     add_plant_options(p)
-    p.add_argument("--json", action="store_true", help="print JSON only (the vehicle-file layout)")
+    p.add_argument(
+        "--json", action="store_true", help="print JSON only (the vehicle-file layout) (default: text)"
+    )
     p.set_defaults(func=run)
 
 
