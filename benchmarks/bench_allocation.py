@@ -101,25 +101,29 @@ def bench_flights(batch, duration, repeat):
     lim = CbfLimits()
     sim.run_batch(gaits, config=cfg)  # compile and warm up both
     cs.run_batch(gaits, lim, config=cfg)
-    te, tc, qp_steps, steps = [], [], 0, 0
+    te, tc, ce, cc = [], [], [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        sim.run_batch(gaits, config=cfg)
+        t0, c0 = time.perf_counter(), time.process_time()
+        exact = sim.run_batch(gaits, config=cfg)
         te.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        ce.append(time.process_time() - c0)
+        t0, c0 = time.perf_counter(), time.process_time()
         flights = cs.run_batch(gaits, lim, config=cfg)
         tc.append(time.perf_counter() - t0)
+        cc.append(time.process_time() - c0)
     qp_steps = sum(f.allocation.qp_steps for f in flights)
-    steps = sum(f.allocation.steps for f in flights)
-    e, c = float(np.median(te)), float(np.median(tc))
+    steps_c = sum(f.allocation.steps for f in flights)
+    steps_e = sum(len(r.t) for r in exact)  # the flights end at different times: compare per step
+    e, c = float(np.median(te)) / steps_e, float(np.median(tc)) / steps_c
+    ecpu, ccpu = float(np.median(ce)) / steps_e, float(np.median(cc)) / steps_c
     print(
-        f"flights (compiled, batch {batch}, {duration:g} s): exact {e:.3f} s, cbf-qp {c:.3f} s, "
-        f"ratio {c / e:.2f} (target <= 3); QP at {qp_steps} of {steps} steps"
+        f"flights (compiled, batch {batch}, {duration:g} s): per control step and flight, exact "
+        f"{1e6 * e:.2f} us, cbf-qp {1e6 * c:.2f} us wall (ratio {c / e:.2f}); CPU {1e6 * ecpu:.2f} vs "
+        f"{1e6 * ccpu:.2f} us (ratio {ccpu / ecpu:.2f}; target <= 3); QP at {qp_steps} of {steps_c} steps"
     )
-    extra = (c - e) / max(steps, 1)
     print(
-        f"  extra per control step and flight (4 allocations): {1e6 * extra:.2f} us "
-        "(target <= 20 us per solve)"
+        f"  extra per control step (4 allocations, QP only where U_fl leaves the box): "
+        f"{1e6 * (c - e):.2f} us wall, {1e6 * (ccpu - ecpu):.2f} us CPU (target <= 20 us per solve)"
     )
     return e, c
 

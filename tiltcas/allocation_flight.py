@@ -214,13 +214,16 @@ class CbfSimulator:
         trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
         u_fl, det, cond, v = law.control_trig(xc, trig, ref, model.F(alpha), model.tau(alpha), gains)
         delta, ma = law.decoupling(xc, alpha)
+        # Two Functions: the law (always needed) and Delta, v - Ma (only by stage 2, so the
+        # compiled backend's short-circuit skips their evaluation too).
         pre = ca.Function(
             "cbf_pre",
             [t, x, alpha, gains, offset],
-            [u_fl, delta, v - ma, xp[18:22], ca.vertcat(det, cond, xc[0], xc[1], psi)],
+            [u_fl, v, xp[18:22], ca.vertcat(det, cond, xc[0], xc[1], psi)],
             ["t", "x", "alpha", "gains", "offset"],
-            ["u_fl", "delta", "rhs", "varpi", "out"],
+            ["u_fl", "v", "varpi", "out"],
         )
+        dec = ca.Function("cbf_decoupling", [x, alpha], [delta, ma], ["x", "alpha"], ["delta", "ma"])
         u = ca.SX.sym("u", 4)
         xdot = ca.vertcat(
             model.plant_ft(xp, u, model.F(alpha), model.tau(alpha)), euler_yaw_rate(trig, xp[15:18])
@@ -233,7 +236,9 @@ class CbfSimulator:
         sym = ca.MX.sym if short else ca.SX.sym
         tm, xm = sym("t"), sym("x", N_CL)
         am, gm, om, lm = sym("alpha", 4), sym("gains", 12), sym("offset", 4), sym("limits", N_LIMITS)
-        u_fl_m, delta_m, rhs_m, varpi_m, out_m = pre(tm, xm, am, gm, om)
+        u_fl_m, v_m, varpi_m, out_m = pre(tm, xm, am, gm, om)
+        delta_m, ma_m = dec(xm, am)
+        rhs_m = v_m - ma_m
         if short:
             inside = cbf_inside_function()(u_fl_m, varpi_m, lm)
             qp_out = ca.vertcat(*self.allocation(u_fl_m, delta_m, rhs_m, varpi_m, lm))
