@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from tiltcas.cli.common import positive_float, print_json
 
@@ -64,6 +65,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--compiled", action="store_true", help="compile the NMPC derivatives to C (needs a compiler; cached)"
     )
+    p.add_argument(
+        "--no-sensitivity",
+        action="store_true",
+        help="skip the round-off reruns (every configuration again from its start perturbed at "
+        "1e-12, and the RK4 stability check along the fixed-step runs)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed offset of the round-off perturbations (default: 0)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (it goes to stderr)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run)
 
@@ -93,21 +104,60 @@ def _row(m) -> dict:
     return out
 
 
+def _run_row(r) -> dict:
+    out = _row(r.metrics)
+    out["faults"] = [
+        {"step": int(f["step"]), "t": float(f["t"]), "status": str(f["status"]), "action": f["action"]}
+        for f in r.flight.faults
+    ]
+    if r.sensitivity is not None:
+        out["sensitivity"] = r.sensitivity
+    if r.stiffness is not None:
+        out["stiffness"] = r.stiffness.to_dict()
+        out["fixed_step_trusted"] = r.stiffness.fixed_step_trusted
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas compare``."""
     from dataclasses import replace
 
+    from tqdm import tqdm
+
     from tiltcas.errors import ParameterError
-    from tiltcas.overactuated.compare import Comparison
+    from tiltcas.overactuated.compare import Comparison, validate_plan
     from tiltcas.overactuated.config import NMPCConfig
 
     if args.horizon < 1:
         raise ParameterError("horizon", args.horizon, "an integer >= 1")
     conf = replace(NMPCConfig(), horizon=args.horizon, sample_time=args.sample_time)
-    runs = Comparison(nmpc_config=conf, compiled=args.compiled).run(
-        args.controllers, args.starts, args.integrators, args.duration
-    )
-    rows = [_row(r.metrics) for r in runs]
+    validate_plan(args.controllers, args.starts, args.integrators, args.duration, conf)
+    sens = not args.no_sensitivity
+    n_flights = len(args.controllers) * len(args.starts) * len(args.integrators) * (2 if sens else 1)
+    bar = tqdm(total=n_flights, desc="compare", unit="flight", file=sys.stderr, disable=args.no_progress)
+
+    started = []
+
+    def progress(label: str) -> None:  # called before each flight: count the previous one
+        if started:
+            bar.update(1)
+        started.append(label)
+        bar.set_postfix_str(label)
+
+    try:
+        runs = Comparison(nmpc_config=conf, compiled=args.compiled).run(
+            args.controllers,
+            args.starts,
+            args.integrators,
+            args.duration,
+            progress=progress,
+            sensitivity=sens,
+            seed=args.seed,
+        )
+        bar.update(1 if started else 0)
+    finally:
+        bar.close()
+    rows = [_run_row(r) for r in runs]
     if args.json:
         print_json({"duration": args.duration, "runs": rows})
         return 0
@@ -124,4 +174,21 @@ def run(args: argparse.Namespace) -> int:
             f"{'-' if st is None else f'{st:.3g} s'}, max|alpha| {m.max_abs_alpha:.3g} rad, "
             f"max|alpha-dot| {m.max_abs_alpha_dot:.3g} rad/s, travel {m.tilt_travel:.3g} rad{extra}"
         )
+    for r in runs:
+        if r.sensitivity is None:
+            continue
+        sh = r.sensitivity["shift"]
+        line = (
+            f"  round-off {r.start}/{r.controller}/{r.integrator}: max|alpha-dot| moved "
+            f"{sh['max_abs_alpha_dot']:.3g} rad/s, attitude {r.sensitivity['max_attitude_deviation']:.3g} rad"
+            f"{', VERDICT CHANGED' if sh['verdict_changed'] else ''}"
+        )
+        if r.stiffness is not None:
+            st = r.stiffness
+            line += (
+                f"; max|h lambda| {st.max_abs_h_lambda:.3g} at t = {st.t_max_abs_h_lambda:.3g} s "
+                f"(RK4 bound {st.rk4_bound:.3g}), fixed step "
+                f"{'trusted' if st.fixed_step_trusted else 'NOT trusted'}"
+            )
+        print(line)
     return 0

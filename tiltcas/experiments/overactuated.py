@@ -241,6 +241,31 @@ def _speed_claim(runs: list[Run], duration: float) -> Claim:
     )
 
 
+def _roundoff_text(rk: Run, cv: Run) -> str:
+    """What the round-off reruns and the RK4 stiffness check say about a tilt-rate peak."""
+    if rk.sensitivity is None or cv.sensitivity is None or rk.stiffness is None:
+        return ""
+    st = rk.stiffness
+    moved_rk = rk.sensitivity["shift"]["max_abs_alpha_dot"]
+    moved_cv = cv.sensitivity["shift"]["max_abs_alpha_dot"]
+    peak = rk.metrics.max_abs_alpha_dot
+    rel = moved_rk / peak if peak > 0 else float("nan")
+    text = (
+        f"; round-off check (start perturbed at {rk.sensitivity['perturbation']:.0e}): the RK4 "
+        f"max|alpha-dot| moved by {moved_rk:.3g} rad/s ({100 * rel:.3g} % of it), the CVODES one by "
+        f"{moved_cv:.3g} rad/s; along the RK4 run the largest |h lambda| is {st.max_abs_h_lambda:.3g} "
+        f"(t = {st.t_max_abs_h_lambda:.3g} s) against RK4's bound {st.rk4_bound:.4g} in its direction, "
+        f"largest amplification per step {st.max_amplification:.3g}: the fixed step is "
+        f"{'inside' if st.fixed_step_trusted else 'outside'} RK4's stability region"
+    )
+    if not st.fixed_step_trusted:
+        text += (
+            ", so the fixed-step tilt rates are not a resolved solution of the closed loop (the "
+            "figure's peak is a property of the integrator); the CVODES run carries the claim"
+        )
+    return text
+
+
 def _tilt_claims(runs: list[Run], duration: float) -> list[Claim]:
     claims = []
     for s in ("perturbed", "paper"):
@@ -255,7 +280,7 @@ def _tilt_claims(runs: list[Run], duration: float) -> list[Claim]:
             f"max|alpha-dot| {m.max_abs_alpha_dot:.3g} rad/s at the 1e-4 s samples "
             f"(CVODES {mc.max_abs_alpha_dot:.3g}), tilt travel {m.tilt_travel:.3g} rad, "
             f"final max|alpha| {final:.3g} rad"
-        )
+        ) + _roundoff_text(rk, cv)
         if s == "paper":
             reason = (
                 "Our paper start is exactly symmetric (equal |varpi|, zero tilt, level): the "
@@ -310,7 +335,7 @@ def run(
     out = Path(out)
     duration = duration if duration is not None else (2.0 if quick else AUTHORS_DURATION)
     res = StageResult("overactuated", "Section 6.3: the eight-input comparison controllers (Figs. 24-27)")
-    runs = Comparison().run(controllers, duration=duration)
+    runs = Comparison().run(controllers, duration=duration, sensitivity=True)
     rk4 = [r for r in runs if r.integrator == "rk4"]
     for fig, name in (
         (fig_attitude(rk4), "fig24_attitude"),

@@ -18,9 +18,11 @@ configuration (``rk4``) and with CVODES (``cvodes``), both judged by the one cri
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
@@ -28,7 +30,15 @@ from tiltcas.model import plant_state
 from tiltcas.overactuated.config import AUTHORS_DT, AllocationLimits, NMPCConfig, OAGains
 from tiltcas.overactuated.flight import OAFlight
 from tiltcas.overactuated.metrics import FlightMetrics, flight_metrics
-from tiltcas.overactuated.model import oa_state
+from tiltcas.overactuated.model import N_X, build_oa_model, oa_state
+from tiltcas.overactuated.sensitivity import (
+    PERTURBATION,
+    StiffnessReport,
+    metric_shift,
+    perturb_start,
+    sample_indices,
+    stiffness_along,
+)
 from tiltcas.params import (
     GAIT_1,
     GAIT_2,
@@ -39,6 +49,7 @@ from tiltcas.params import (
     StabilityCriteria,
     Vehicle,
 )
+from tiltcas.stability import wrap_angle
 
 __all__ = [
     "CONTROLLERS",
@@ -49,6 +60,8 @@ __all__ = [
     "Comparison",
     "GAIT_DT",
     "QP_SAMPLE_TIME",
+    "NMPC_CONTROLLERS",
+    "validate_plan",
 ]
 
 #: Initial attitude (phi, theta, psi) of the perturbed start, rad.
@@ -66,6 +79,14 @@ CONTROLLERS: dict[str, str] = {
     "nmpc": "NMPC, RTI (sqpmethod + OSQP, Gauss-Newton), 20 ms sample",
     "nmpc_sqp": "NMPC, sqpmethod + OSQP to convergence",
     "nmpc_ipopt": "NMPC, Ipopt to convergence",
+    "nmpc_hpipm": "NMPC, RTI with HPIPM (Riccati interior point) and generated C, 20 ms sample",
+}
+#: NMPC solver of each NMPC controller name.
+NMPC_CONTROLLERS: dict[str, str] = {
+    "nmpc": "rti",
+    "nmpc_sqp": "sqp",
+    "nmpc_ipopt": "ipopt",
+    "nmpc_hpipm": "rti_hpipm",
 }
 #: Controllers of ``tiltcas compare`` and of the reproduce stage by default.
 DEFAULT_CONTROLLERS: tuple[str, ...] = (
@@ -85,13 +106,30 @@ QP_SAMPLE_TIME: float = 1.0e-3
 
 @dataclass(frozen=True)
 class Run:
-    """One flight of the comparison and its metrics."""
+    """One flight of the comparison and its metrics.
+
+    Attributes
+    ----------
+    controller, start, integrator : str
+    flight : OAFlight
+    metrics : FlightMetrics
+    sensitivity : dict or None
+        The round-off rerun (:meth:`Comparison.run` with ``sensitivity=True``):
+        ``perturbation``, ``seed``, ``shift`` (:func:`~.sensitivity.metric_shift`),
+        ``max_attitude_deviation`` (rad, largest |difference| of the attitude over the
+        common samples) and the rerun's ``verdict`` and ``cause``.
+    stiffness : StiffnessReport or None
+        For the fixed-step (``rk4``) runs with ``sensitivity=True``:
+        :func:`~.sensitivity.stiffness_along` the flown states.
+    """
 
     controller: str
     start: str
     integrator: str
     flight: OAFlight
     metrics: FlightMetrics
+    sensitivity: dict | None = None
+    stiffness: StiffnessReport | None = None
 
 
 def _gait_x0(start: str) -> np.ndarray:
@@ -137,7 +175,13 @@ class Comparison:
             self._cache[key] = factory()
         return self._cache[key]
 
-    def fly(self, controller: str, start: str, integrator: str, duration: float) -> OAFlight:
+    def start_state(self, controller: str, start: str) -> np.ndarray:
+        """The initial state of a flight (22 plant states for the gait FL, else 26)."""
+        return _gait_x0(start) if controller in ("gait1", "gait2") else _oa_x0(start)
+
+    def fly(
+        self, controller: str, start: str, integrator: str, duration: float, x0: np.ndarray | None = None
+    ) -> OAFlight:
         """One flight.
 
         Parameters
@@ -150,6 +194,8 @@ class Comparison:
             ``rk4`` or ``cvodes``.
         duration : float
             s.
+        x0 : ndarray, optional
+            Initial state instead of the start's (:meth:`start_state`; the round-off rerun).
 
         Returns
         -------
@@ -159,15 +205,15 @@ class Comparison:
             raise ParameterError("controller", controller, "one of " + ", ".join(CONTROLLERS))
         if start not in STARTS:
             raise ParameterError("start", start, "one of " + ", ".join(STARTS))
+        x0 = self.start_state(controller, start) if x0 is None else np.asarray(x0, float)
         if controller in ("gait1", "gait2"):
             from tiltcas.simulate import Simulator
 
             sim = self._get("gait", lambda: Simulator(self.vehicle, None, self.criteria))
             cfg = SimulationConfig(duration=duration, dt=GAIT_DT, integrator=integrator)
             gait = GAIT_1 if controller == "gait1" else GAIT_2
-            return OAFlight.from_gait(controller, sim.run(gait, Gains(), _gait_x0(start), cfg))
+            return OAFlight.from_gait(controller, sim.run(gait, Gains(), x0, cfg))
         cfg = SimulationConfig(duration=duration, dt=AUTHORS_DT, integrator=integrator, chunk=0.5)
-        x0 = _oa_x0(start)
         if controller.startswith("oafl") and controller != "oafl_qp":
             from tiltcas.overactuated.simulate import FLLoop
 
@@ -187,11 +233,102 @@ class Comparison:
         else:
             from tiltcas.overactuated.nmpc import NMPC
 
-            solver = {"nmpc": "rti", "nmpc_sqp": "sqp", "nmpc_ipopt": "ipopt"}[controller]
+            solver = NMPC_CONTROLLERS[controller]
             conf = replace(self.nmpc_config, solver=solver)
-            compiled = self.compiled and solver != "ipopt"
-            ctrl = self._get(controller, lambda: NMPC(self.vehicle, conf, compiled))
+            if solver == "rti_hpipm":
+                from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+
+                ctrl = self._get(controller, lambda: StructuredRTI(self.vehicle, conf))
+            else:
+                compiled = self.compiled and solver != "ipopt"
+                ctrl = self._get(controller, lambda: NMPC(self.vehicle, conf, compiled))
         return loop.run(ctrl, x0, cfg, name=controller)
+
+    def jacobians(self, controller: str, flight: OAFlight, idx: np.ndarray) -> np.ndarray:
+        """Closed-loop Jacobians d xdot / d x of the ODE the integrator steps, at samples.
+
+        The gait FL and the eight-input FL laws are evaluated inside the ODE, so this is
+        the Jacobian of the plant under the law. The sampled controllers (QP allocation,
+        NMPC) hold their command between samples: the integrator steps the plant with the
+        held input, whose Jacobian this is.
+
+        Parameters
+        ----------
+        controller : str
+        flight : OAFlight
+            With ``states`` and ``inputs``.
+        idx : ndarray of int
+            Sample indices.
+
+        Returns
+        -------
+        ndarray (len(idx), n, n)
+        """
+        x = flight.states[idx]
+        if controller in ("gait1", "gait2"):
+            from tiltcas.simulate import Simulator
+
+            sim = self._get("gait", lambda: Simulator(self.vehicle, None, self.criteria))
+
+            def factory():
+                xs = ca.SX.sym("x", sim.closed_loop.size1_in(1))
+                a, gv = ca.SX.sym("alpha", 4), ca.SX.sym("gains", 12)
+                xdot = sim.closed_loop(0.0, xs, a, gv, ca.DM.zeros(4))[0]
+                return ca.Function("gait_cl_jac", [xs, a, gv], [ca.jacobian(xdot, xs)])
+
+            fn = self._get("jac_gait", factory)
+            gait = np.asarray(GAIT_1 if controller == "gait1" else GAIT_2, float)
+            args = (x.T, gait, Gains().as_vector())
+        elif controller.startswith("oafl") and controller != "oafl_qp":
+            from tiltcas.overactuated.simulate import FLLoop
+
+            outputs = "position_attitude" if controller == "oafl" else "attitude_altitude"
+            loop = self._get(f"fl_{outputs}", lambda: FLLoop(self.vehicle, outputs, "authors", self.criteria))
+
+            def factory():
+                xs, ps = ca.SX.sym("x", N_X), ca.SX.sym("p", loop.n_p)
+                return ca.Function("oa_fl_jac", [xs, ps], [ca.jacobian(loop.closed_loop(xs, ps)[0], xs)])
+
+            fn = self._get(f"jac_{outputs}", factory)
+            gains = OAGains.from_gait_gains(Gains()) if controller.endswith("gait_gains") else OAGains()
+            args = (x.T, loop.parameters(gains))
+        else:
+
+            def factory():
+                model = build_oa_model(self.vehicle)
+                xs, us = ca.SX.sym("x", N_X), ca.SX.sym("u", 8)
+                return ca.Function("oa_plant_jac", [xs, us], [ca.jacobian(model.plant(xs, us), xs)])
+
+            fn = self._get("jac_plant", factory)
+            u = np.nan_to_num(flight.inputs[idx], nan=0.0)
+            args = (x.T, u.T)
+        n = x.shape[1]
+        jac = np.asarray(fn.map(len(idx))(*args))  # (n, n * len(idx)), blocks side by side
+        return jac.reshape(n, len(idx), n).transpose(1, 0, 2)
+
+    def _rerun(self, c: str, start: str, integ: str, duration: float, base: Run, seed: int) -> Run:
+        """The round-off rerun of one flight, and the stiffness along the fixed-step one."""
+        s = (zlib.crc32(f"{c}/{start}".encode()) + seed) % 2**32
+        x0p = perturb_start(self.start_state(c, start), s)
+        fp = self.fly(c, start, integ, duration, x0=x0p)
+        mp = flight_metrics(fp, start, self.criteria)
+        n = min(len(base.flight.t), len(fp.t))
+        dev = np.abs(wrap_angle(fp.attitude[:n] - base.flight.attitude[:n]))
+        sens = {
+            "perturbation": PERTURBATION,
+            "seed": int(s),
+            "shift": metric_shift(base.metrics, mp),
+            "max_attitude_deviation": float(np.nanmax(dev)) if n else float("nan"),
+            "verdict": mp.verdict,
+            "cause": mp.cause,
+        }
+        stiff = None
+        if integ == "rk4":
+            f = base.flight
+            idx = sample_indices(len(f.t))
+            h = GAIT_DT if c in ("gait1", "gait2") else AUTHORS_DT
+            stiff = stiffness_along(self.jacobians(c, f, idx), f.t[idx], h)
+        return replace(base, sensitivity=sens, stiffness=stiff)
 
     def run(
         self,
@@ -200,6 +337,8 @@ class Comparison:
         integrators: Sequence[str] = ("rk4", "cvodes"),
         duration: float = 6.0,
         progress=None,
+        sensitivity: bool = False,
+        seed: int = 0,
     ) -> list[Run]:
         """Fly every combination; return the runs with their metrics.
 
@@ -210,11 +349,19 @@ class Comparison:
             s.
         progress : callable, optional
             Called with a short label before each flight.
+        sensitivity : bool
+            Also fly every configuration from its start perturbed at the round-off level
+            (:mod:`~.sensitivity`) and check the fixed step along the ``rk4`` runs
+            (:attr:`Run.sensitivity`, :attr:`Run.stiffness`).
+        seed : int
+            Added to each configuration's seed (crc32 of ``controller/start``), so that
+            both integrators of a configuration get the same perturbed start.
 
         Returns
         -------
         list of Run
         """
+        validate_plan(controllers, starts, integrators, duration, self.nmpc_config)
         runs = []
         for start in starts:
             for c in controllers:
@@ -222,5 +369,46 @@ class Comparison:
                     if progress is not None:
                         progress(f"{c}/{start}/{integ}")
                     f = self.fly(c, start, integ, duration)
-                    runs.append(Run(c, start, integ, f, flight_metrics(f, start, self.criteria)))
+                    run = Run(c, start, integ, f, flight_metrics(f, start, self.criteria))
+                    if sensitivity:
+                        if progress is not None:
+                            progress(f"{c}/{start}/{integ} perturbed")
+                        run = self._rerun(c, start, integ, duration, run, seed)
+                    runs.append(run)
         return runs
+
+
+def validate_plan(
+    controllers: Sequence[str],
+    starts: Sequence[str],
+    integrators: Sequence[str],
+    duration: float,
+    nmpc_config: NMPCConfig,
+) -> None:
+    """Check a comparison before anything is built (names, duration, NMPC sample time).
+
+    Raises
+    ------
+    ParameterError
+        Naming the bad value: an unknown controller, start or integrator, a duration
+        that is not a positive number, an NMPC sample time longer than the flight or
+        not a multiple of the plant step :data:`~.config.AUTHORS_DT`.
+    """
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ParameterError("controller", c, "one of " + ", ".join(CONTROLLERS))
+    for s in starts:
+        if s not in STARTS:
+            raise ParameterError("start", s, "one of " + ", ".join(STARTS))
+    for i in integrators:
+        if i not in ("rk4", "cvodes"):
+            raise ParameterError("integrator", i, "'rk4' or 'cvodes'")
+    if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
+        raise ParameterError("duration", duration, "a finite flight time > 0 s")
+    if any(c in NMPC_CONTROLLERS for c in controllers):
+        ts = nmpc_config.sample_time
+        if ts > duration:
+            raise ParameterError("sample_time", ts, f"at most the flight time {duration:g} s")
+        m = round(ts / AUTHORS_DT)
+        if m < 1 or abs(m * AUTHORS_DT - ts) > 1e-9 * ts:
+            raise ParameterError("sample_time", ts, f"a multiple of the plant step {AUTHORS_DT:g} s")

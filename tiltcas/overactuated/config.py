@@ -19,12 +19,26 @@ import numpy as np
 from tiltcas.errors import ParameterError
 from tiltcas.params import Vehicle, _finite, _positive, _vector
 
-__all__ = ["OAGains", "AllocationLimits", "NMPCConfig", "AUTHORS_DT", "AUTHORS_DURATION"]
+__all__ = [
+    "OAGains",
+    "AllocationLimits",
+    "NMPCConfig",
+    "AUTHORS_DT",
+    "AUTHORS_DURATION",
+    "NMPC_SOLVERS",
+    "MAX_NMPC_VARIABLES",
+]
 
 #: Fixed step of the authors' over-actuated simulation, s.
 AUTHORS_DT: float = 1.0e-4
 #: Flight time of the authors' over-actuated simulation, s.
 AUTHORS_DURATION: float = 6.0
+#: NMPC solvers (:attr:`NMPCConfig.solver`).
+NMPC_SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "rti", "rti_hpipm")
+#: Largest NLP (decision variables) an NMPC may have. The symbolic build, the dense
+#: Hessian blocks and the generated C grow with the horizon; 40000 variables (N = 1175)
+#: already take minutes and gigabytes to build, far beyond any real-time use.
+MAX_NMPC_VARIABLES: int = 40000
 
 
 def _positive_or_inf(name: str, value: float) -> float:
@@ -158,8 +172,10 @@ class NMPCConfig:
         RK4 steps per interval in the prediction model.
     solver : str
         ``"ipopt"`` (exact Hessian, interior point), ``"sqp"`` (sqpmethod with OSQP,
-        Gauss-Newton Hessian, iterated to convergence) or ``"rti"`` (the same, one SQP
-        iteration per sample: real-time iteration).
+        Gauss-Newton Hessian, iterated to convergence), ``"rti"`` (the same, one SQP
+        iteration per sample: real-time iteration) or ``"rti_hpipm"`` (the same
+        real-time iteration with the structure-exploiting QP solver HPIPM and generated
+        C for every derivative: :mod:`tiltcas.overactuated.nmpc_hpipm`).
     max_iter : int
         Iteration limit of ``ipopt`` and ``sqp``.
     qp_tol : float
@@ -208,8 +224,16 @@ class NMPCConfig:
         object.__setattr__(self, "max_iter", int(self.max_iter))
         object.__setattr__(self, "sample_time", _positive("sample_time", self.sample_time))
         object.__setattr__(self, "qp_tol", _positive("qp_tol", self.qp_tol))
-        if self.solver not in ("ipopt", "sqp", "rti"):
-            raise ParameterError("solver", self.solver, "'ipopt', 'sqp' or 'rti'")
+        if self.solver not in NMPC_SOLVERS:
+            raise ParameterError("solver", self.solver, "one of " + ", ".join(repr(s) for s in NMPC_SOLVERS))
+        n_vars = self.horizon * (26 + 8) + 26
+        if n_vars > MAX_NMPC_VARIABLES:
+            raise ParameterError(
+                "horizon",
+                self.horizon,
+                f"at most {(MAX_NMPC_VARIABLES - 26) // 34} intervals (the NLP would have {n_vars} "
+                f"variables, more than MAX_NMPC_VARIABLES = {MAX_NMPC_VARIABLES})",
+            )
         for name in ("q_position", "q_velocity", "q_attitude", "q_rate"):
             v = _vector(name, getattr(self, name), 3)
             if min(v) < 0:

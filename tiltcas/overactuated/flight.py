@@ -64,6 +64,11 @@ class OAFlight:
         Wall time of each controller solve, ms (empty for the FL laws).
     faults : list of dict
         Solver faults: step, time, status, action taken.
+    states : ndarray (N, n) or None
+        The full states (26 for the eight-input loops; the 22 plant states and the
+        continuous yaw for the gait FL), for the stiffness check along the run.
+    inputs : ndarray (N, m) or None
+        The inputs held at the samples (8, or the gait FL's 4).
     """
 
     controller: str
@@ -81,6 +86,8 @@ class OAFlight:
     sample_time: float = 0.0
     solve_ms: np.ndarray = field(default_factory=lambda: np.empty(0))
     faults: list = field(default_factory=list)
+    states: np.ndarray | None = None
+    inputs: np.ndarray | None = None
 
     @property
     def z(self) -> np.ndarray:
@@ -116,7 +123,7 @@ class OAFlight:
             u[:, 4:8],
             verdict,
             cond,
-            **kw,
+            **{"states": x, "inputs": u, **kw},
         )
 
     @classmethod
@@ -136,4 +143,6 @@ class OAFlight:
             np.zeros((n, 4)),
             r.verdict,
             r.cond_delta,
+            states=np.column_stack([r.x, r.attitude[:, 2]]),
+            inputs=r.u,
         )

@@ -51,13 +51,14 @@ ACCEPTED_STATUS: dict[str, tuple[str, ...]] = {
     "ipopt": ("Solve_Succeeded", "Solved_To_Acceptable_Level"),
     "sqp": ("Solve_Succeeded",),
     "rti": ("Solve_Succeeded", "Maximum_Iterations_Exceeded"),
+    "rti_hpipm": ("Solve_Succeeded",),
 }
 
 #: Largest primal residual (shooting defects and bound violations, scaled units) of an
 #: accepted solution. The solver status alone does not reveal an infeasible QP inside
 #: ``sqpmethod`` (it then reports the iteration limit); RTI returns a one-step iterate whose
 #: defects are of second order in the step, hence its looser bound.
-FEASIBILITY_TOL: dict[str, float] = {"ipopt": 1e-6, "sqp": 1e-5, "rti": 1e-2}
+FEASIBILITY_TOL: dict[str, float] = {"ipopt": 1e-6, "sqp": 1e-5, "rti": 1e-2, "rti_hpipm": 1e-2}
 
 
 @dataclass
@@ -139,7 +140,16 @@ class NMPC:
             parts += [np.sqrt(c.r_w_rate) * u[0:4], np.sqrt(c.r_alpha_rate) * u[4:8]]
         return ca.vertcat(*parts)
 
-    def _build(self) -> None:
+    def _formulate(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+        """The NLP of the module docstring; sets the bounds and sizes.
+
+        Returns
+        -------
+        w, x0, f, g, r : casadi.SX
+            Decision variables ``[X0 U0 X1 ... X_N]``, measured state (parameter), cost,
+            constraints ``[X0 - x0, Phi(X_k, U_k) - X_{k+1} ...]`` and the stacked
+            least-squares residual (``f = 1/2 ||r||^2``).
+        """
         c, lim = self.config, self.config.limits
         n = c.horizon
         phi = self._scaled_dynamics()
@@ -176,6 +186,14 @@ class NMPC:
         # the QP infeasible when the measured state is (slightly) outside them.
         self.lbw[:N_X], self.ubw[:N_X] = -np.inf, np.inf
         self._idx_u0 = np.arange(N_X, N_X + N_U)
+        self._lbg = np.zeros(self.n_g)
+        self._g = ca.Function("nmpc_g", [w, x0], [g])
+        return w, x0, f, g, r
+
+    def _build(self) -> None:
+        c = self.config
+        n = c.horizon
+        w, x0, f, g, r = self._formulate()
         nlp = {"x": w, "p": x0, "f": f, "g": g}
         if c.solver == "ipopt":
             opts = {
@@ -243,8 +261,6 @@ class NMPC:
             if c.solver == "rti":
                 opts_full = dict(opts, max_iter=c.max_iter)
                 self._first = ca.nlpsol("nmpc_rti_init", "sqpmethod", nlp, opts_full)
-        self._lbg = np.zeros(self.n_g)
-        self._g = ca.Function("nmpc_g", [w, x0], [g])
 
     # ------------------------------------------------------------------ running
     def reset(self) -> None:

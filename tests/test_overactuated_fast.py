@@ -1,0 +1,145 @@
+"""HPIPM real-time iteration, round-off reruns, RK4 stiffness along a run, compare --json."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tiltcas.cli import main
+from tiltcas.cli.compare import _run_row
+from tiltcas.errors import ParameterError
+from tiltcas.overactuated.compare import Comparison, _oa_x0
+from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
+from tiltcas.overactuated.nmpc import NMPC
+from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+from tiltcas.overactuated.sensitivity import (
+    RK4_REAL_BOUND,
+    metric_shift,
+    perturb_start,
+    rk4_amplification,
+    rk4_boundary_radius,
+    stiffness_along,
+)
+from tiltcas.overactuated.simulate import FLLoop, SampledLoop
+from tiltcas.params import SimulationConfig
+
+#: Named tolerances of this file.
+TOL = {
+    # first input, relative to its largest entry: HPIPM (1e-8 residuals) vs sqpmethod+OSQP at 1e-7
+    "hpipm_vs_sqp_u": 1e-4,
+    # rad, attitude of the two RTI closed loops (same QP, HPIPM vs OSQP at 1e-4) over 0.3 s
+    "hpipm_vs_osqp_attitude": 1e-6,
+}
+
+SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
+
+
+@pytest.fixture(scope="module")
+def x0():
+    return _oa_x0("perturbed")
+
+
+def test_rk4_stability_boundary_closed_forms():
+    # real axis: the real root of 1 + z + z^2/2 + z^3/6 + z^4/24 = -1 ... i.e. |R| = 1 at z = -2.7853
+    assert RK4_REAL_BOUND == pytest.approx(2.785293563405282, rel=1e-12)
+    assert rk4_amplification(-RK4_REAL_BOUND) == pytest.approx(1.0, abs=1e-12)
+    # imaginary axis: |R(iy)|^2 = 1 - y^6/72 + y^8/576 = 1 at y = 2 sqrt(2)
+    assert rk4_boundary_radius(np.pi / 2 + 1e-15) == pytest.approx(2 * np.sqrt(2), rel=1e-9)
+    for theta in (0.6 * np.pi, 0.75 * np.pi, 0.9 * np.pi):
+        rho = rk4_boundary_radius(theta)
+        e = np.exp(1j * theta)
+        assert rk4_amplification(rho * e) == pytest.approx(1.0, abs=1e-10)
+        assert rk4_amplification(0.99 * rho * e) < 1.0 < rk4_amplification(1.01 * rho * e)
+
+
+def test_stiffness_along_flags_a_step_outside_the_region():
+    h = 1e-3
+    t = np.array([0.0, 1.0])
+    inside = np.array([np.diag([-2000.0, -1.0, 5.0]), np.diag([-100.0, -1.0, 5.0])])
+    rep = stiffness_along(inside, t, h)
+    assert rep.fixed_step_trusted and rep.max_abs_h_lambda == pytest.approx(2.0)
+    assert rep.t_max_abs_h_lambda == 0.0 and rep.rk4_bound == pytest.approx(RK4_REAL_BOUND)
+    assert rep.max_abs_h_lambda_growing == pytest.approx(5e-3)  # the growing mode is not judged
+    outside = inside.copy()
+    outside[1, 0, 0] = -3000.0  # later in the run, not at t = 0
+    rep = stiffness_along(outside, t, h)
+    assert not rep.fixed_step_trusted and rep.t_max_amplification == 1.0
+    assert rep.max_amplification == pytest.approx(rk4_amplification(-3.0))
+
+
+def test_perturbed_start_is_seeded_and_relative(x0):
+    a, b = perturb_start(x0, 7), perturb_start(x0, 7)
+    np.testing.assert_array_equal(a, b)
+    d = np.abs(a - x0) / np.maximum(np.abs(x0), 1.0)
+    assert 0 < d.max() < 1e-11 and np.count_nonzero(d) == x0.size  # every state moved
+    assert not np.array_equal(perturb_start(x0, 8), a)
+
+
+def test_hpipm_first_solve_is_the_converged_sqp_solution(x0):
+    u_sq, st, _ = NMPC(config=replace(SMALL, solver="sqp", qp_tol=1e-7)).solve_once(x0)
+    u_hp, st_hp, traj = StructuredRTI(config=SMALL, compiled=False).solve_once(x0)
+    assert st == "Solve_Succeeded" and st_hp == "Solve_Succeeded"
+    scale = np.r_[np.full(4, np.abs(u_sq[:4]).max()), np.full(4, np.abs(u_sq[4:]).max())]
+    np.testing.assert_allclose(u_hp / scale, u_sq / scale, atol=TOL["hpipm_vs_sqp_u"])
+    np.testing.assert_allclose(traj[0], x0, rtol=1e-9, atol=1e-9)
+
+
+def test_hpipm_and_osqp_rti_fly_the_same_closed_loop(x0):
+    cfg = SimulationConfig(duration=0.3, dt=1e-3)
+    f_hp = SampledLoop().run(StructuredRTI(config=SMALL, compiled=False), x0, cfg, name="hpipm")
+    f_os = SampledLoop().run(NMPC(config=replace(SMALL, solver="rti")), x0, cfg, name="rti")
+    assert not f_hp.faults and not f_os.faults and len(f_hp.t) == len(f_os.t)
+    np.testing.assert_allclose(f_hp.attitude, f_os.attitude, atol=TOL["hpipm_vs_osqp_attitude"])
+    assert np.abs(f_hp.attitude[-1]).max() < np.abs(f_hp.attitude[0]).max()  # regulating
+
+
+def test_compare_json_sensitivity_stiffness_and_progress(capsys):
+    args = ["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--duration", "0.05"]
+    assert main([*args, "--json"]) == 0
+    out = capsys.readouterr()
+    data = json.loads(out.out)
+    assert "compare" in out.err  # the tqdm bar is on stderr
+    runs = {(r["controller"], r["integrator"]): r for r in data["runs"]}
+    for r in runs.values():
+        assert r["faults"] == [] and r["sensitivity"]["perturbation"] == 1e-12
+        assert set(r["sensitivity"]["shift"]) >= {"max_abs_alpha_dot", "overshoot", "verdict_changed"}
+    assert "stiffness" not in runs[("oafl", "cvodes")]
+    # the gait FL at 1e-2 s is inside RK4's region; the pinv loop at 1e-4 s is not (|lambda| ~ 1e12)
+    assert runs[("gait1", "rk4")]["fixed_step_trusted"] is True
+    st = runs[("oafl", "rk4")]["stiffness"]
+    assert runs[("oafl", "rk4")]["fixed_step_trusted"] is False
+    ev = FLLoop().eigenvalues(_oa_x0("perturbed"))  # independent evaluation at t = 0
+    assert st["max_abs_h_lambda"] >= 1e-4 * np.abs(ev[ev.real < 0]).max() * (1 - 1e-9)
+    assert main([*args, "--no-sensitivity", "--no-progress", "--json"]) == 0
+    out = capsys.readouterr()
+    assert out.err == "" and all("sensitivity" not in r for r in json.loads(out.out)["runs"])
+
+
+def test_compare_json_lists_each_failure():
+    lim = AllocationLimits(varpi_min=340.0, w_rate_max=1e4)  # unreachable at the first sample
+    runs = Comparison(nmpc_config=replace(SMALL, limits=lim)).run(["nmpc"], ["perturbed"], ["rk4"], 0.1)
+    row = _run_row(runs[0])
+    assert row["n_faults"] == 1 and len(row["faults"]) == 1
+    f = row["faults"][0]
+    assert f["step"] == 0 and f["t"] == 0.0 and f["action"] == "stop" and "Solve_Succeeded" not in f["status"]
+
+
+def test_metric_shift_is_zero_for_the_same_flight():
+    runs = Comparison().run(["gait1"], ["perturbed"], ["rk4"], 0.05)
+    sh = metric_shift(runs[0].metrics, runs[0].metrics)
+    assert sh["max_abs_alpha_dot"] == 0.0 and sh["overshoot"]["phi"] == 0.0 and not sh["verdict_changed"]
+
+
+def test_bad_horizon_sample_time_and_weights_fail_before_building(capsys):
+    with pytest.raises(ParameterError, match="horizon"):
+        NMPCConfig(horizon=100000)
+    with pytest.raises(ParameterError, match="q_rate"):
+        NMPCConfig(q_rate=(1.0, -1.0, 1.0))
+    base = ["compare", "--controllers", "nmpc", "--duration", "0.01", "--no-progress"]
+    assert main([*base, "--sample-time", "0.02"]) == 2  # longer than the flight
+    assert "sample_time" in capsys.readouterr().err
+    assert main([*base, "--sample-time", "0.00015"]) == 2  # not a multiple of the plant step
+    assert main([*base, "--horizon", "100000"]) == 2
