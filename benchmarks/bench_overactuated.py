@@ -1,6 +1,12 @@
 """Benchmark of the eight-input controllers: NMPC solve time per step, FL time per step.
 
-Usage: ``python benchmarks/bench_overactuated.py [--duration T] [--repeat R] [--compiled]``
+Usage: ``python benchmarks/bench_overactuated.py [--duration T] [--repeat R] [--compiled]
+[--horizons 10 20 40] [--hpipm-only]``
+
+* RTI step of the NMPC with HPIPM (:mod:`tiltcas.overactuated.nmpc_hpipm`, generated C)
+  against the RTI with OSQP, N = 10, 20, 40: median, p95 and max of the thread CPU
+  time and of the wall time per step (after the first), the ratio, and how far the
+  two closed loops differ (target: median <= 0.5 ms at N = 10, Ts = 0.02 s).
 
 * NMPC: closed loop from the perturbed start (Section 6.3 comparison), one solve per
   sample; per solver the median, 95th percentile and maximum of the solve time after
@@ -62,6 +68,91 @@ def bench_nmpc(solvers, duration, compiled):
     return stats
 
 
+class _Timed:
+    """A sampled controller that records the wall and the thread CPU time of each step."""
+
+    def __init__(self, ctrl):
+        self.ctrl, self.sample_time = ctrl, ctrl.sample_time
+        self.wall, self.cpu = [], []
+
+    def reset(self):
+        self.ctrl.reset()
+        self.wall, self.cpu = [], []
+
+    def command(self, t, x):
+        c0, w0 = time.thread_time(), time.perf_counter()
+        cmd = self.ctrl.command(t, x)
+        self.wall.append(1e3 * (time.perf_counter() - w0))
+        self.cpu.append(1e3 * (time.thread_time() - c0))
+        return cmd
+
+
+def _stats(ms):
+    ms = np.asarray(ms[1:])  # the first sample is iterated to convergence
+    return {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)), "max": float(ms.max())}
+
+
+def bench_hpipm(horizons, duration, compiled_osqp):
+    """RTI step time: HPIPM (structure-exploiting, generated C) against OSQP, N = 10, 20, 40."""
+    from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+
+    x0 = _oa_x0("perturbed")
+    cfg = SimulationConfig(duration=duration, dt=1e-3)
+    out = {}
+    for n in horizons:
+        conf = NMPCConfig(horizon=n)
+        t0 = time.perf_counter()
+        hp = _Timed(StructuredRTI(config=conf))
+        b_hp = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        os_ = _Timed(NMPC(config=replace(conf, solver="rti"), compiled=compiled_osqp))
+        b_os = time.perf_counter() - t0
+        f_hp = SampledLoop().run(hp, x0, cfg, name="rti_hpipm")
+        f_os = SampledLoop().run(os_, x0, cfg, name="rti")
+        k = min(len(f_hp.t), len(f_os.t))
+        dev = float(np.abs(f_hp.attitude[:k] - f_os.attitude[:k]).max())
+        row = {
+            "hpipm_wall": _stats(hp.wall),
+            "hpipm_cpu": _stats(hp.cpu),
+            "osqp_wall": _stats(os_.wall),
+            "osqp_cpu": _stats(os_.cpu),
+            "max_attitude_difference": dev,
+            "build_s": (b_hp, b_os),
+            "faults": (len(f_hp.faults), len(f_os.faults)),
+        }
+        out[n] = row
+        for kind in ("cpu", "wall"):
+            a, b = row[f"hpipm_{kind}"], row[f"osqp_{kind}"]
+            print(
+                f"RTI N={n:2d} Ts={conf.sample_time:g}s {kind:4s}: HPIPM median {a['median']:.3f} ms, "
+                f"p95 {a['p95']:.3f}, max {a['max']:.3f} | OSQP median {b['median']:.3f} ms, "
+                f"p95 {b['p95']:.3f}, max {b['max']:.3f} | ratio OSQP/HPIPM {b['median'] / a['median']:.2f}"
+            )
+        print(
+            f"  closed loops agree to {dev:.2e} rad (attitude), faults HPIPM/OSQP {row['faults']}, "
+            f"build {b_hp:.1f} s / {b_os:.1f} s"
+        )
+    return out
+
+
+def bench_compare(duration, controllers):
+    """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x)."""
+    from tiltcas.overactuated.compare import Comparison
+
+    out = {}
+    for sens in (False, True):
+        w0, c0 = time.perf_counter(), time.process_time()
+        runs = Comparison().run(controllers, duration=duration, sensitivity=sens)
+        out[sens] = (time.perf_counter() - w0, time.process_time() - c0, len(runs))
+    (wa, ca_, n), (wb, cb, _) = out[False], out[True]
+    print(
+        f"compare {duration:g} s, {n} runs ({' '.join(controllers)}): without reruns {wa:.1f} s wall / "
+        f"{ca_:.1f} s CPU, with the 1e-12 reruns and the RK4 check {wb:.1f} s / {cb:.1f} s: "
+        f"ratio {wb / wa:.2f} wall, {cb / ca_:.2f} CPU (target <= 2)"
+    )
+    return out
+
+
 def _time_calls(fn, args, n, repeat):
     per = []
     for _ in range(repeat):
@@ -119,8 +210,21 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--compiled", action="store_true", help="also compile to C (slow first build)")
     parser.add_argument("--solvers", nargs="+", default=["rti", "sqp", "ipopt"])
+    parser.add_argument("--horizons", nargs="+", type=int, default=[10, 20, 40], help="HPIPM scaling")
+    parser.add_argument("--hpipm-only", action="store_true", help="only the HPIPM/OSQP RTI scaling")
+    parser.add_argument(
+        "--compare-duration", type=float, default=0.0, help="also time compare with/without reruns (s)"
+    )
     args = parser.parse_args()
+    if args.compare_duration > 0:
+        from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS
+
+        bench_compare(args.compare_duration, DEFAULT_CONTROLLERS)
     print("note: shared 2-core machine, other jobs running: numbers are noisy; medians reported")
+    print("-- RTI step: HPIPM (generated C) vs OSQP, thread CPU time and wall time per step --")
+    bench_hpipm(args.horizons, args.duration, args.compiled)
+    if args.hpipm_only:
+        return
     bench_fl(args.repeat, args.compiled)
     bench_nmpc(args.solvers, args.duration, False)
     if args.compiled:
