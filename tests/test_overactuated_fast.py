@@ -135,11 +135,23 @@ def test_metric_shift_is_zero_for_the_same_flight():
 
 def test_bad_horizon_sample_time_and_weights_fail_before_building(capsys):
     with pytest.raises(ParameterError, match="horizon"):
-        NMPCConfig(horizon=100000)
+        NMPCConfig(horizon=0)
     with pytest.raises(ParameterError, match="q_rate"):
         NMPCConfig(q_rate=(1.0, -1.0, 1.0))
     base = ["compare", "--controllers", "nmpc", "--duration", "0.01", "--no-progress"]
     assert main([*base, "--sample-time", "0.02"]) == 2  # longer than the flight
     assert "sample_time" in capsys.readouterr().err
     assert main([*base, "--sample-time", "0.00015"]) == 2  # not a multiple of the plant step
-    assert main([*base, "--horizon", "100000"]) == 2
+    assert main([*base, "--horizon", "100000"]) == 2  # the memory estimate (tiltcas.budget)
+
+
+def test_fig27_claim_states_the_roundoff_numbers():
+    from tiltcas.experiments.overactuated import _tilt_claims
+
+    runs = Comparison().run(["oafl"], ["perturbed"], ["rk4", "cvodes"], 0.05, sensitivity=True)
+    (claim,) = _tilt_claims(runs, 0.05)
+    rk = runs[0]
+    assert f"{rk.stiffness.max_abs_h_lambda:.3g}" in claim.ours
+    assert f"{rk.sensitivity['shift']['max_abs_alpha_dot']:.3g} rad/s" in claim.ours
+    # the pinv loop at 1e-4 s is outside RK4's region at the start: the claim says so
+    assert not rk.stiffness.fixed_step_trusted and "outside RK4's stability region" in claim.ours

@@ -335,7 +335,9 @@ def run(
     out = Path(out)
     duration = duration if duration is not None else (2.0 if quick else AUTHORS_DURATION)
     res = StageResult("overactuated", "Section 6.3: the eight-input comparison controllers (Figs. 24-27)")
-    runs = Comparison().run(controllers, duration=duration, sensitivity=True)
+    # Round-off reruns of every configuration; --quick reruns only the authors' FL (the
+    # Fig. 27 claim's runs) to keep the quick reproduction short.
+    runs = Comparison().run(controllers, duration=duration, sensitivity=("oafl",) if quick else True)
     rk4 = [r for r in runs if r.integrator == "rk4"]
     for fig, name in (
         (fig_attitude(rk4), "fig24_attitude"),

@@ -337,7 +337,7 @@ class Comparison:
         integrators: Sequence[str] = ("rk4", "cvodes"),
         duration: float = 6.0,
         progress=None,
-        sensitivity: bool = False,
+        sensitivity: bool | Sequence[str] = False,
         seed: int = 0,
     ) -> list[Run]:
         """Fly every combination; return the runs with their metrics.
@@ -349,10 +349,11 @@ class Comparison:
             s.
         progress : callable, optional
             Called with a short label before each flight.
-        sensitivity : bool
+        sensitivity : bool or sequence of str
             Also fly every configuration from its start perturbed at the round-off level
             (:mod:`~.sensitivity`) and check the fixed step along the ``rk4`` runs
-            (:attr:`Run.sensitivity`, :attr:`Run.stiffness`).
+            (:attr:`Run.sensitivity`, :attr:`Run.stiffness`); a sequence of controller
+            names restricts this to their configurations.
         seed : int
             Added to each configuration's seed (crc32 of ``controller/start``), so that
             both integrators of a configuration get the same perturbed start.
@@ -370,7 +371,7 @@ class Comparison:
                         progress(f"{c}/{start}/{integ}")
                     f = self.fly(c, start, integ, duration)
                     run = Run(c, start, integ, f, flight_metrics(f, start, self.criteria))
-                    if sensitivity:
+                    if sensitivity is True or (not isinstance(sensitivity, bool) and c in sensitivity):
                         if progress is not None:
                             progress(f"{c}/{start}/{integ} perturbed")
                         run = self._rerun(c, start, integ, duration, run, seed)

@@ -26,7 +26,6 @@ __all__ = [
     "AUTHORS_DT",
     "AUTHORS_DURATION",
     "NMPC_SOLVERS",
-    "MAX_NMPC_VARIABLES",
 ]
 
 #: Fixed step of the authors' over-actuated simulation, s.
@@ -35,10 +34,6 @@ AUTHORS_DT: float = 1.0e-4
 AUTHORS_DURATION: float = 6.0
 #: NMPC solvers (:attr:`NMPCConfig.solver`).
 NMPC_SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "rti", "rti_hpipm")
-#: Largest NLP (decision variables) an NMPC may have. The symbolic build, the dense
-#: Hessian blocks and the generated C grow with the horizon; 40000 variables (N = 1175)
-#: already take minutes and gigabytes to build, far beyond any real-time use.
-MAX_NMPC_VARIABLES: int = 40000
 
 
 def _positive_or_inf(name: str, value: float) -> float:
@@ -226,14 +221,6 @@ class NMPCConfig:
         object.__setattr__(self, "qp_tol", _positive("qp_tol", self.qp_tol))
         if self.solver not in NMPC_SOLVERS:
             raise ParameterError("solver", self.solver, "one of " + ", ".join(repr(s) for s in NMPC_SOLVERS))
-        n_vars = self.horizon * (26 + 8) + 26
-        if n_vars > MAX_NMPC_VARIABLES:
-            raise ParameterError(
-                "horizon",
-                self.horizon,
-                f"at most {(MAX_NMPC_VARIABLES - 26) // 34} intervals (the NLP would have {n_vars} "
-                f"variables, more than MAX_NMPC_VARIABLES = {MAX_NMPC_VARIABLES})",
-            )
         for name in ("q_position", "q_velocity", "q_attitude", "q_rate"):
             v = _vector(name, getattr(self, name), 3)
             if min(v) < 0:
