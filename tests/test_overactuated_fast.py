@@ -140,7 +140,7 @@ def test_bad_horizon_sample_time_and_weights_fail_before_building(capsys):
         NMPCConfig(q_rate=(1.0, -1.0, 1.0))
     base = ["compare", "--controllers", "nmpc", "--duration", "0.01", "--no-progress"]
     assert main([*base, "--sample-time", "0.02"]) == 2  # longer than the flight
-    assert "sample_time" in capsys.readouterr().err
+    assert "sample-time" in capsys.readouterr().err
     assert main([*base, "--sample-time", "0.00015"]) == 2  # not a multiple of the plant step
     assert main([*base, "--horizon", "100000"]) == 2  # the memory estimate (tiltcas.budget)
 

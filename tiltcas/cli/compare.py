@@ -72,7 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--no-sensitivity",
         action="store_true",
         help="skip the round-off reruns (every configuration again from its start perturbed at "
-        "1e-12, and the RK4 stability check along the fixed-step runs)",
+        "1e-12, and the RK4 stability check along the fixed-step runs) (default: off, the reruns run)",
     )
     p.add_argument(
         "--seed", type=int, default=0, help="seed offset of the round-off perturbations (default: 0)"
