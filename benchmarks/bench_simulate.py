@@ -5,7 +5,10 @@ with the hand-derived NumPy right-hand side of :mod:`tiltcas.baseline`, at *matc
 accuracy*: the loosest tolerance whose largest state error against a tight CVODES
 reference (rtol = atol = 1e-12) is no worse than the RK4 simulator's.
 Candidate: :class:`tiltcas.simulate.Simulator` (RK4, dt = 0.01 s), one flight, and a
-batch of many gaits at once (CasADi ``map`` over threads), with each available backend.
+batch of many gaits at once, with each available backend side by side: ``sx`` (CasADi's
+virtual machine), ``compiled`` (CasADi's scalar C under a ``map`` over threads) and
+``vector`` (the batch-vectorised C of :mod:`tiltcas.codegen.vectorize`, lanes of SIMD
+registers, bit-identical). The headline pair uses the last one.
 
 Run: ``python benchmarks/bench_simulate.py [--repeat 9] [--batch 64]``. Prints medians
 and ratios; CPU time is process time (all threads), wall time is elapsed time. The
@@ -16,6 +19,7 @@ median of the per-pair ratios, so that drifts of the machine's speed cancel.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -36,10 +40,36 @@ def timed(fn, repeat):
     return statistics.median(walls), statistics.median(cpus), out
 
 
+class Policy:
+    """A simulator run under one ``$TILTCAS_VECTORIZE`` policy (read when a chunk is built)."""
+
+    def __init__(self, sim: Simulator, policy: str | None) -> None:
+        self.sim, self.policy = sim, policy
+
+    def _call(self, method, *args, **kwargs):
+        old = os.environ.get("TILTCAS_VECTORIZE")
+        try:
+            if self.policy is not None:
+                os.environ["TILTCAS_VECTORIZE"] = self.policy
+            return getattr(self.sim, method)(*args, **kwargs)
+        finally:
+            if old is None:
+                os.environ.pop("TILTCAS_VECTORIZE", None)
+            else:
+                os.environ["TILTCAS_VECTORIZE"] = old
+
+    def run(self, *args, **kwargs):
+        return self._call("run", *args, **kwargs)
+
+    def run_batch(self, *args, **kwargs):
+        return self._call("run_batch", *args, **kwargs)
+
+
 def backends():
-    yield "sx", Simulator()
+    yield "sx", Policy(Simulator(), None)
     try:
-        yield "compiled", Simulator(backend="compiled")
+        yield "compiled", Policy(Simulator(backend="compiled"), "off")  # CasADi's scalar C, map
+        yield "vector", Policy(Simulator(backend="compiled"), "on")  # batch-vectorised C
     except TypeError:  # backend not available in this version
         return
     except Exception as exc:  # noqa: BLE001 - report and go on (e.g. no C compiler)
@@ -123,7 +153,9 @@ def main() -> None:
     )
     print(
         f"targets: >= 100x faster (wall): {'met' if ratio_w >= 100 else 'NOT met'}; "
-        f"<= 5 ms CPU per flight: {'met' if cpu_flight <= 5e-3 else 'NOT met'}"
+        f"<= 5 ms CPU per flight: {'met' if cpu_flight <= 5e-3 else 'NOT met'}; "
+        f"issue 17: <= 0.7 ms CPU per flight: {'met' if cpu_flight <= 0.7e-3 else 'NOT met'}, "
+        f">= 300x CPU: {'met' if ratio_c >= 300 else 'NOT met'}"
     )
 
 

@@ -31,6 +31,8 @@ COMMANDS: tuple[str, ...] = (
     "explore",
     "atlas",
     "compare",
+    "atlas4d",
+    "query",
 )
 
 

@@ -6,6 +6,7 @@ are built and cached by :func:`tiltcas.codegen.builder.build`.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import casadi as ca
@@ -15,7 +16,26 @@ from tiltcas.codegen.builder import DEFAULT_FLAGS, Artifact, CompilerOptions, bu
 from tiltcas.codegen.functions import chunk_function, with_cse
 from tiltcas.errors import CodegenError, CompileError, CompilerNotFoundError, ParameterError
 
-__all__ = ["NumpyCaller", "compiled_step", "compiled_chunk", "SIMULATOR_FLAGS"]
+__all__ = [
+    "NumpyCaller",
+    "compiled_step",
+    "compiled_chunk",
+    "SIMULATOR_FLAGS",
+    "VECTORIZE_ENV",
+    "VECTOR_MIN_BATCH",
+    "vectorize_policy",
+]
+
+#: Environment variable choosing the batch-vectorised C (:mod:`tiltcas.codegen.vectorize`)
+#: for the compiled chunk: ``auto`` (default: when the batch has at least
+#: :data:`VECTOR_MIN_BATCH` flights), ``on`` (always) or ``off`` (never: CasADi's scalar C).
+VECTORIZE_ENV = "TILTCAS_VECTORIZE"
+#: Smallest batch for which ``auto`` takes the vectorised chunk. The vectorised chunk is
+#: faster from a full block of lanes on (``benchmarks/bench_simulate.py``,
+#: docs/codegen.md), but its library takes about a minute of CPU to compile once per
+#: formulation (three instruction sets): small batches (tests, the sweeps' default of 8)
+#: keep CasADi's scalar C; the 4-D atlas (batch 64) and large batches take it.
+VECTOR_MIN_BATCH = 16
 
 #: Flags of the simulator's libraries: the builder's defaults and
 #: ``-fno-semantic-interposition``. CasADi's generated helpers (``casadi_sq``,
@@ -123,6 +143,16 @@ def compiled_step(
     return _build([fn], "tiltcas_rk4_step", options, build_dir).load(fn.name())
 
 
+def vectorize_policy() -> str:
+    """``auto``, ``on`` or ``off``: the value of ``$TILTCAS_VECTORIZE`` (default ``auto``)."""
+    value = os.environ.get(VECTORIZE_ENV, "auto").strip().lower() or "auto"
+    aliases = {"1": "on", "true": "on", "yes": "on", "0": "off", "false": "off", "no": "off"}
+    value = aliases.get(value, value)
+    if value not in ("auto", "on", "off"):
+        raise ParameterError(VECTORIZE_ENV, value, "auto, on or off")
+    return value
+
+
 def compiled_chunk(
     step: ca.Function,
     n_steps: int,
@@ -130,7 +160,8 @@ def compiled_chunk(
     threads: int = 1,
     options: CompilerOptions | None = None,
     build_dir: Path | str | None = None,
-) -> NumpyCaller:
+    vectorize: bool | None = None,
+):
     """The compiled counterpart of :meth:`tiltcas.simulate.Simulator.chunk_function`.
 
     The whole chunk (``n_steps`` RK4 steps of the closed loop, loop included) is
@@ -147,12 +178,39 @@ def compiled_chunk(
         Default: :data:`SIMULATOR_FLAGS` (falling back to the builder's defaults).
     build_dir : path, optional
 
+    vectorize : bool, optional
+        Take the batch-vectorised C (:func:`tiltcas.codegen.vectorize.vector_chunk`,
+        bit-identical results) instead of CasADi's scalar C under a ``map``. Default:
+        :func:`vectorize_policy` (``auto``: for a batch of at least
+        :data:`VECTOR_MIN_BATCH`). With ``options`` given, the vectorised library is
+        compiled with those flags plus ``-ffp-contract=off``.
+
     Returns
     -------
-    NumpyCaller
+    NumpyCaller or VectorChunk
         ``(z0[24 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt) -> (z_end[24 x B],
         S[n x 32 B])`` as NumPy arrays, the layout of the SX chunk function.
     """
+    if vectorize is None:
+        policy = vectorize_policy()
+        vectorize = policy == "on" or (policy == "auto" and batch >= VECTOR_MIN_BATCH)
+    if vectorize:
+        from tiltcas.codegen.vectorize import VECTOR_FLAGS, vector_chunk
+
+        opts = options
+        if opts is not None and "-ffp-contract=off" not in opts.flags:
+            opts = CompilerOptions(opts.cc, (*opts.flags, "-ffp-contract=off"), opts.libs)
+        try:
+            return vector_chunk(with_cse(step, "tiltcas_rk4_step"), n_steps, threads, options=opts, build_dir=build_dir)
+        except CompileError:
+            if opts is not None:
+                raise
+            # a compiler without target_clones or one of the flags: the portable subset
+            flags = tuple(f for f in VECTOR_FLAGS if f != "-fno-semantic-interposition")
+            return vector_chunk(
+                with_cse(step, "tiltcas_rk4_step"), n_steps, threads,
+                options=CompilerOptions(flags=flags), build_dir=build_dir,
+            )
     chunk = chunk_function(step, n_steps)
     ext = _build([chunk], chunk.name(), options, build_dir).load(chunk.name())
     if batch > 1:

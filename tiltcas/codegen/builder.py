@@ -23,7 +23,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -50,6 +50,8 @@ __all__ = [
     "formulation_digest",
     "formulation_key",
     "build",
+    "source_key",
+    "build_source",
 ]
 
 #: Environment variable naming the build (cache) directory of compiled artifacts.
@@ -372,6 +374,19 @@ def build(
         if entry is None:
             raise CompilerNotFoundError(f"{exc} (no cached {name} of this formulation in {root})") from None
         return Artifact(name, entry[0], entry[1], names, cached=True)
+    return _build_entry(root, name, key, digest, names, options, lambda d: _generate(functions, name, d, digest))
+
+
+def _build_entry(
+    root: Path,
+    name: str,
+    key: str,
+    digest: str,
+    names: tuple[str, ...],
+    options: CompilerOptions,
+    write: Callable[[Path], None],
+) -> Artifact:
+    """The cache entry ``<root>/<name>-<digest16>``: found, or written by ``write(tmp)`` and compiled."""
     final = root / f"{name}-{digest[:16]}"
     manifest = final / "manifest.json"
     if manifest.is_file():
@@ -390,7 +405,7 @@ def build(
             f"set ${BUILD_DIR_ENV} to a writable directory"
         ) from None
     try:
-        _generate(functions, name, tmp, digest)
+        write(tmp)
         cc = find_compiler(options.cc)
         command = [
             cc,
@@ -418,3 +433,67 @@ def build(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return Artifact(name, final, digest, names, cached=False)
+
+
+def source_key(source: str, options: CompilerOptions) -> str:
+    """SHA-256 of a C source, the flags and libraries and :data:`CODEGEN_REVISION`.
+
+    The :func:`formulation_key` of a library that tiltcas writes itself
+    (:mod:`tiltcas.codegen.vectorize`) rather than through ``casadi.CodeGenerator``.
+
+    Parameters
+    ----------
+    source : str
+    options : CompilerOptions
+
+    Returns
+    -------
+    str
+    """
+    h = hashlib.sha256()
+    header = {"revision": CODEGEN_REVISION, "flags": list(options.flags), "libs": list(options.libs)}
+    h.update(json.dumps(header, sort_keys=True).encode())
+    h.update(source.encode())
+    return h.hexdigest()
+
+
+def build_source(
+    source: str,
+    name: str,
+    options: CompilerOptions = CompilerOptions(),
+    build_dir: Path | str | None = None,
+) -> Artifact:
+    """Compile and cache a C source as ``lib<name>.so``, the cache rules of :func:`build`.
+
+    Parameters
+    ----------
+    source : str
+        Complete C source (the digest symbol is appended).
+    name : str
+        Base name (a C identifier).
+    options : CompilerOptions
+    build_dir : path, optional
+
+    Returns
+    -------
+    Artifact
+        ``functions`` is empty: the library is loaded with ctypes, not ``casadi.external``.
+    """
+    if not name.isidentifier():
+        raise ParameterError("name", name, "a C identifier")
+    root = Path(build_dir).resolve() if build_dir is not None else default_build_dir()
+    key = source_key(source, options)
+    try:
+        cc = find_compiler(options.cc)
+        header = {"formulation": key, "cc": cc, "cc_version": _compiler_identity(cc)}
+        digest = hashlib.sha256(json.dumps(header, sort_keys=True).encode()).hexdigest()
+    except CompilerNotFoundError as exc:
+        entry = None if (options.cc or os.environ.get("CC")) else _cached_without_compiler(root, name, key)
+        if entry is None:
+            raise CompilerNotFoundError(f"{exc} (no cached {name} of this source in {root})") from None
+        return Artifact(name, entry[0], entry[1], (), cached=True)
+
+    def write(directory: Path) -> None:
+        (directory / f"{name}.c").write_text(source + DIGEST_FUNCTION.format(name=name, digest=digest))
+
+    return _build_entry(root, name, key, digest, (), options, write)

@@ -1,0 +1,131 @@
+"""``tiltcas atlas4d``: the verdict of every gait (alpha1..alpha4) of a grid, streamed to Parquet."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from tiltcas.cli.common import (
+    add_criteria_options,
+    add_gain_options,
+    add_simulation_options,
+    config_from_args,
+    criteria_from_args,
+    finite_float,
+    gains_from_args,
+    positive_float,
+    positive_int,
+    print_json,
+)
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``atlas4d`` command."""
+    from tiltcas.atlas4d import DEFAULT_MAX_FLIGHTS
+    from tiltcas.simulate import START_KINDS
+
+    p = sub.add_parser(
+        "atlas4d",
+        help="4-D gait atlas over (alpha1..alpha4), partitioned Parquet, resumable",
+        description="Simulate every gait of a grid over a box of (alpha1, alpha2, alpha3, alpha4) "
+        "with early-exit verdicts and the hover trim of each gait, streamed to a hive-partitioned "
+        "Parquet dataset (DIR/data) that pandas, pyarrow and dask.dataframe open directly. Run the "
+        "same command again to resume after any interruption. See docs/atlas4d.md.",
+    )
+    p.add_argument(
+        "--resolution", type=positive_float, default=0.1, metavar="R", help="grid step, rad (default: 0.1)"
+    )
+    p.add_argument(
+        "--box",
+        nargs=8,
+        type=finite_float,
+        default=[-1.5, 1.5] * 4,
+        metavar=("A1MIN", "A1MAX", "A2MIN", "A2MAX", "A3MIN", "A3MAX", "A4MIN", "A4MAX"),
+        help="box of the grid, rad, inside (-pi/2, pi/2) (default: [-1.5, 1.5]^4)",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="atlas directory (created, or resumed)")
+    c = p.add_argument_group("configuration (recorded in DIR/atlas4d.json)")
+    c.add_argument(
+        "--start",
+        choices=START_KINDS,
+        default="paper",
+        help="initial condition: paper (Section 5.3) or trim (hover trim of the gait) (default: paper)",
+    )
+    add_simulation_options(c)
+    add_gain_options(c)
+    add_criteria_options(p)
+    e = p.add_argument_group("execution (no effect on results)")
+    e.add_argument(
+        "--executor",
+        choices=("serial", "processes", "dask"),
+        default="processes",
+        help="serial, processes (local pool) or dask (default: processes)",
+    )
+    e.add_argument("--workers", type=positive_int, metavar="N", help="processes or local Dask workers")
+    e.add_argument(
+        "--dask-address", metavar="ADDR", help="Dask scheduler, e.g. tcp://host:8786 (default: a LocalCluster)"
+    )
+    e.add_argument(
+        "--backend",
+        choices=("auto", "sx", "compiled"),
+        default="auto",
+        help="simulator: auto (compiled C if a compiler is found), sx or compiled (default: auto)",
+    )
+    e.add_argument(
+        "--batch", type=positive_int, default=64, metavar="N", help="gaits per simulator batch (default: 64)"
+    )
+    e.add_argument(
+        "--max-flights",
+        type=positive_int,
+        default=DEFAULT_MAX_FLIGHTS,
+        metavar="N",
+        help=f"refuse a grid of more gaits (default: {DEFAULT_MAX_FLIGHTS})",
+    )
+    e.add_argument(
+        "--max-tiles", type=positive_int, metavar="N", help="stop after N new tiles (a timed partial run)"
+    )
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``tiltcas atlas4d``."""
+    from tiltcas.atlas4d import Grid4D, run_atlas4d
+    from tiltcas.gait import SweepConfig
+
+    grid = Grid4D(args.resolution, tuple(args.box))
+    config = SweepConfig(
+        start=args.start,
+        gains=gains_from_args(args),
+        simulation=config_from_args(args),
+        criteria=criteria_from_args(args),
+        backend=args.backend,
+        batch=args.batch,
+    )
+    res = run_atlas4d(
+        args.out,
+        grid,
+        config,
+        executor=args.executor,
+        workers=args.workers,
+        address=args.dask_address,
+        max_flights=args.max_flights,
+        progress=not args.no_progress,
+        max_tiles=args.max_tiles,
+    )
+    summary = res.to_dict()
+    if args.json:
+        print_json(summary)
+        return 0
+    left = res.n_tiles - res.tiles_done_before - res.tiles_computed
+    print(
+        f"{res.n_gaits} gaits ({' x '.join(map(str, grid.shape))}), {res.n_tiles} tiles: "
+        f"{res.tiles_done_before} found, {res.tiles_computed} computed ({res.flights} flights, "
+        f"{res.n_stable} stable, {res.seconds:.1f} s), {left} left; data in {res.directory}/data"
+    )
+    if left:
+        print("run the same command again to continue", file=sys.stderr)
+    return 0

@@ -1,0 +1,467 @@
+"""Batch-vectorised C of an SX step Function: the batch innermost, lanes of a SIMD register.
+
+CasADi's code generator writes one flight's arithmetic as scalar C; a core's vector
+units (4 doubles with AVX2, 8 with AVX-512) then sit idle. This module reads the
+algorithm of an SX Function instruction by instruction (``n_instructions``,
+``instruction_id``, ``instruction_input``, ``instruction_output``,
+``instruction_constant``) and writes the same algorithm over a block of ``lanes``
+flights at once, in structure-of-arrays layout: every work variable is ``lanes``
+doubles, every instruction a loop over the lanes, which the compiler turns into vector
+instructions. A driver loops over blocks and over the steps of a chunk (the RK4 loop
+of :func:`tiltcas.simulate.rk4_chunk`), in the memory layout of
+:func:`tiltcas.codegen.backend.compiled_chunk`.
+
+Bit-identity with the scalar path (CasADi's SX virtual machine and its generated C)
+holds by construction: every lane performs the same IEEE operations in the same order
+(the C expression of each operation is the one of CasADi's ``casadi_math``), the
+transcendental functions are the same libm calls per lane, and the flags forbid what
+could change a rounding: no ``-ffast-math``, ``-ffp-contract=off`` (no fused
+multiply-add contraction). :data:`VECTOR_FLAGS` says why each flag is there. The
+tests check the identity on flights, including flights that end early.
+
+Generic over the step Function: any SX Function ``step(z, p1, ..., pk, dt) ->
+(z_next, sample)`` with dense vector inputs and outputs, ``z_next`` of the size of
+``z`` and a scalar ``dt`` (the plant options of :mod:`tiltcas.simulate` change the
+sizes, not this code).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.codegen.builder import DEFAULT_FLAGS, CompilerOptions, build_source
+from tiltcas.errors import ArtifactMismatchError, CodegenError, ParameterError
+
+__all__ = [
+    "DEFAULT_LANES",
+    "VECTOR_FLAGS",
+    "vector_source",
+    "VectorChunk",
+    "vector_chunk",
+]
+
+#: Flights per block (lanes of every work variable): one AVX-512 register, two AVX2 ones.
+DEFAULT_LANES = 8
+
+#: Flags of the vectorised library. ``-O3`` turns on gcc's loop vectoriser;
+#: ``-ffp-contract=off`` forbids fusing a multiply and an add into one FMA (one rounding
+#: instead of two: not the scalar path's result); ``-fno-math-errno`` lets ``sqrt`` be
+#: the vector instruction (IEEE, correctly rounded, same value) rather than a libm call
+#: kept for ``errno``; ``-fno-semantic-interposition`` as for the scalar library. No
+#: ``-march=native``: a library in a shared cache must run on every machine of a
+#: cluster. The instruction set is chosen at load time instead: the evaluation is
+#: compiled for AVX-512, AVX2 and the x86-64 baseline (``target_clones``) and the
+#: loader picks the best one the CPU has; none of them changes a rounding.
+VECTOR_FLAGS: tuple[str, ...] = (
+    *DEFAULT_FLAGS,
+    "-ffp-contract=off",
+    "-fno-math-errno",
+    "-fno-semantic-interposition",
+)
+
+# C expression of each operation, as in CasADi's casadi_math (calc.hpp): x, y are
+# the operands. Only operations whose scalar semantics is stated here are accepted.
+_UNARY = {
+    "OP_ASSIGN": "{x}",
+    "OP_NEG": "-{x}",
+    "OP_EXP": "exp({x})",
+    "OP_LOG": "log({x})",
+    "OP_SQRT": "sqrt({x})",
+    "OP_SQ": "{x}*{x}",
+    "OP_TWICE": "2.*{x}",
+    "OP_INV": "1./{x}",
+    "OP_SIN": "sin({x})",
+    "OP_COS": "cos({x})",
+    "OP_TAN": "tan({x})",
+    "OP_ASIN": "asin({x})",
+    "OP_ACOS": "acos({x})",
+    "OP_ATAN": "atan({x})",
+    "OP_SINH": "sinh({x})",
+    "OP_COSH": "cosh({x})",
+    "OP_TANH": "tanh({x})",
+    "OP_ASINH": "asinh({x})",
+    "OP_ACOSH": "acosh({x})",
+    "OP_ATANH": "atanh({x})",
+    "OP_ERF": "erf({x})",
+    "OP_LOG1P": "log1p({x})",
+    "OP_EXPM1": "expm1({x})",
+    "OP_FLOOR": "floor({x})",
+    "OP_CEIL": "ceil({x})",
+    "OP_FABS": "fabs({x})",
+    "OP_SIGN": "({x}<0 ? -1. : ({x}>0 ? 1. : {x}))",
+    "OP_NOT": "(double)(!{x})",
+}
+_BINARY = {
+    "OP_ADD": "{x}+{y}",
+    "OP_SUB": "{x}-{y}",
+    "OP_MUL": "{x}*{y}",
+    "OP_DIV": "{x}/{y}",
+    "OP_POW": "pow({x},{y})",
+    "OP_CONSTPOW": "pow({x},{y})",
+    "OP_ATAN2": "atan2({x},{y})",
+    "OP_FMIN": "fmin({x},{y})",
+    "OP_FMAX": "fmax({x},{y})",
+    "OP_FMOD": "fmod({x},{y})",
+    "OP_HYPOT": "hypot({x},{y})",
+    "OP_COPYSIGN": "copysign({x},{y})",
+    "OP_LT": "(double)({x}<{y})",
+    "OP_LE": "(double)({x}<={y})",
+    "OP_EQ": "(double)({x}=={y})",
+    "OP_NE": "(double)({x}!={y})",
+    "OP_AND": "(double)({x}&&{y})",
+    "OP_OR": "(double)({x}||{y})",
+    "OP_IF_ELSE_ZERO": "({x}==0 ? 0. : {y})",
+}
+
+
+def _op_tables() -> tuple[dict[int, str], dict[int, str]]:
+    un = {getattr(ca, k): v for k, v in _UNARY.items() if hasattr(ca, k)}
+    bi = {getattr(ca, k): v for k, v in _BINARY.items() if hasattr(ca, k)}
+    return un, bi
+
+
+def _op_name(op: int) -> str:
+    for k in dir(ca):
+        if k.startswith("OP_") and getattr(ca, k) == op:
+            return k
+    return str(op)
+
+
+def _c_double(v: float) -> str:
+    """A C literal of exactly the double ``v`` (shortest round-trip repr, or a macro)."""
+    v = float(v)
+    if math.isnan(v):
+        return "NAN"
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    return repr(v)
+
+
+def _check_step(step: ca.Function) -> tuple[int, list[int], int]:
+    """Sizes (nx, parameter sizes, n_sample) of a step ``(z, p..., dt) -> (z_next, sample)``."""
+    if not step.is_a("SXFunction"):
+        raise ParameterError("step", step.name(), "an SX Function (the vectoriser reads its instructions)")
+    if step.n_in() < 2 or step.n_out() != 2:
+        raise ParameterError(
+            "step", f"{step.n_in()} inputs, {step.n_out()} outputs", "(z, p..., dt) -> (z_next, sample)"
+        )
+    for i in range(step.n_in()):
+        if not step.sparsity_in(i).is_dense() or step.size2_in(i) != 1:
+            raise ParameterError(f"{step.name()}.{step.name_in(i)}", step.size_in(i), "a dense column")
+    for i in range(2):
+        if not step.sparsity_out(i).is_dense() or step.size2_out(i) != 1:
+            raise ParameterError(f"{step.name()}.{step.name_out(i)}", step.size_out(i), "a dense column")
+    nx = step.nnz_in(0)
+    if step.nnz_out(0) != nx:
+        raise ParameterError(f"{step.name()}.{step.name_out(0)}", step.nnz_out(0), f"{nx} entries, as z")
+    if step.nnz_in(step.n_in() - 1) != 1:
+        raise ParameterError(f"{step.name()}.{step.name_in(step.n_in() - 1)}", step.size_in(step.n_in() - 1), "a scalar")
+    return nx, [step.nnz_in(i) for i in range(1, step.n_in() - 1)], step.nnz_out(1)
+
+
+def _body(fn: ca.Function) -> list[str]:
+    """One C statement per instruction of ``fn``: a loop over the lanes ``l`` of ``w[.][l]``.
+
+    ``w`` is CasADi's own work vector (``fn.sz_w()`` slots, reused as in its scalar
+    code), each slot ``LANES`` doubles wide. Every loop has a constant trip count and no
+    dependence between lanes, which gcc's loop vectoriser turns into one vector
+    operation per register width; libm calls (``atan2``, ...) stay one call per lane.
+    """
+    un, bi = _op_tables()
+    lines = []
+    for k in range(fn.n_instructions()):
+        op = fn.instruction_id(k)
+        if op == ca.OP_INPUT:
+            o = fn.instruction_output(k)[0]
+            i, nz = fn.instruction_input(k)
+            lines.append(f"L_ w[{o}][l] = a{i}[{nz}*LANES+l];")
+        elif op == ca.OP_OUTPUT:
+            (a,) = fn.instruction_input(k)
+            i, nz = fn.instruction_output(k)
+            lines.append(f"L_ r{i}[{nz}*LANES+l] = w[{a}][l];")
+        elif op == ca.OP_CONST:
+            o = fn.instruction_output(k)[0]
+            lines.append(f"L_ w[{o}][l] = {_c_double(fn.instruction_constant(k))};")
+        elif op in bi:
+            o = fn.instruction_output(k)[0]
+            a, b = fn.instruction_input(k)
+            lines.append(f"L_ w[{o}][l] = " + bi[op].format(x=f"w[{a}][l]", y=f"w[{b}][l]") + ";")
+        elif op in un:
+            o = fn.instruction_output(k)[0]
+            a = fn.instruction_input(k)[0]
+            lines.append(f"L_ w[{o}][l] = " + un[op].format(x=f"w[{a}][l]") + ";")
+        else:
+            raise CodegenError(
+                f"{fn.name()}: instruction {k} is {_op_name(op)}, which the vectoriser does not "
+                "translate; use the scalar compiled backend"
+            )
+    return lines
+
+
+_TEMPLATE = """\
+/* Batch-vectorised RK4 chunk, generated by tiltcas.codegen.vectorize from {fname}
+ * ({n_instr} instructions, {sz_w} work variables, {lanes} lanes). Do not edit. */
+#include <math.h>
+#include <string.h>
+#include <stddef.h>
+
+#define LANES {lanes}
+#define NX {nx}
+#define NS {ns}
+#define NP {np}
+#define L_ for (l = 0; l < LANES; ++l)
+
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define TILTCAS_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+#else
+#define TILTCAS_CLONES
+#endif
+
+static const int p_sizes[NP > 0 ? NP : 1] = {{{p_sizes}}};
+
+/* One step of {lanes} flights: inputs and outputs component-major, lanes innermost. */
+TILTCAS_CLONES
+static void step_block({args}, {ress}) {{
+  double w[{sz_w}][LANES];
+  int l;
+{body}
+}}
+
+/* Steps n_steps RK4 steps of `batch` flights (columns), the layout of the compiled
+ * chunk: z0 and z_end are NX x batch, params[i] is p_sizes[i] x batch (column-major),
+ * S is n_steps x (NS batch) column-major (flight-major, then component, then step). */
+int {name}_chunk(const double* z0, const double* const* params, double dt,
+                 int batch, int n_steps, double* z_end, double* S) {{
+  double zb[2][NX * LANES], pb[NP > 0 ? NP : 1][{p_max} * LANES], dtb[LANES];
+  double sb[NS * LANES];
+  int b0, l, k, i, j, cur;
+  size_t m = (size_t)n_steps;
+  if (batch < 0 || n_steps < 1) return 1;
+  for (l = 0; l < LANES; ++l) dtb[l] = dt;
+  for (b0 = 0; b0 < batch; b0 += LANES) {{
+    int nl = batch - b0 < LANES ? batch - b0 : LANES;
+    for (l = 0; l < LANES; ++l) {{
+      int c = b0 + (l < nl ? l : nl - 1); /* pad lanes repeat the last flight */
+      for (k = 0; k < NX; ++k) zb[0][k * LANES + l] = z0[(size_t)c * NX + k];
+      for (i = 0; i < NP; ++i)
+        for (k = 0; k < p_sizes[i]; ++k) pb[i][k * LANES + l] = params[i][(size_t)c * p_sizes[i] + k];
+    }}
+    cur = 0;
+    for (j = 0; j < n_steps; ++j) {{
+      step_block({call_args}, zb[1 - cur], sb);
+      for (l = 0; l < nl; ++l)
+        for (k = 0; k < NS; ++k) S[(size_t)j + m * ((size_t)NS * (b0 + l) + k)] = sb[k * LANES + l];
+      cur = 1 - cur;
+    }}
+    for (l = 0; l < nl; ++l)
+      for (k = 0; k < NX; ++k) z_end[(size_t)(b0 + l) * NX + k] = zb[cur][k * LANES + l];
+  }}
+  return 0;
+}}
+
+int {name}_lanes(void) {{ return LANES; }}
+"""
+
+
+def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> str:
+    """C source of the batch-vectorised chunk of an SX step Function.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        SX ``(z, p1, ..., pk, dt) -> (z_next, sample)`` (dense columns, scalar ``dt``),
+        e.g. the CSE'd ``rk4_step`` of :class:`tiltcas.simulate.Simulator`.
+    name : str
+        Prefix of the C symbols (``<name>_chunk``, ``<name>_lanes``).
+    lanes : int
+        Flights per block (>= 1).
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ParameterError
+        If the step does not have that signature.
+    CodegenError
+        If it contains an operation the vectoriser does not translate.
+    """
+    if int(lanes) != lanes or lanes < 1:
+        raise ParameterError("lanes", lanes, "an integer >= 1")
+    if not name.isidentifier():
+        raise ParameterError("name", name, "a C identifier")
+    nx, psz, ns = _check_step(step)
+    n_in = step.n_in()
+    args = ", ".join(f"const double* restrict a{i}" for i in range(n_in))
+    ress = "double* restrict r0, double* restrict r1"
+    call = ["zb[cur]", *[f"pb[{i}]" for i in range(len(psz))], "dtb"]
+    return _TEMPLATE.format(
+        fname=step.name(),
+        n_instr=step.n_instructions(),
+        sz_w=max(1, step.sz_w()),
+        lanes=int(lanes),
+        nx=nx,
+        ns=ns,
+        np=len(psz),
+        p_sizes=", ".join(map(str, psz)) or "0",
+        p_max=max(psz, default=1),
+        args=args,
+        ress=ress,
+        body="\n".join("  " + ln for ln in _body(step)),
+        name=name,
+        call_args=", ".join(call),
+    )
+
+
+class VectorChunk:
+    """The loaded vectorised chunk, called like :class:`tiltcas.codegen.backend.NumpyCaller`.
+
+    ``(z0[nx x B], p1[. x B], ..., dt) -> (z_end[nx x B], S[n x ns B])``, NumPy arrays in
+    the layout of the scalar compiled chunk. A batch is split over ``threads`` threads
+    (contiguous column ranges; ctypes releases the GIL during the call), which changes
+    no number.
+
+    Parameters
+    ----------
+    library : path
+        The shared library.
+    name : str
+        Symbol prefix.
+    nx, p_sizes, ns, n_steps : int
+        Sizes of the step and steps per call.
+    threads : int
+        Threads per call.
+    """
+
+    def __init__(
+        self, library: Path, name: str, nx: int, p_sizes: list[int], ns: int, n_steps: int, threads: int = 1
+    ) -> None:
+        self.library = Path(library)
+        self._lib = ctypes.CDLL(str(library))
+        self._fn = getattr(self._lib, f"{name}_chunk")
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_double,
+            ctypes.c_int,
+            ctypes.c_int,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+        ]
+        self.lanes = int(getattr(self._lib, f"{name}_lanes")())
+        self.nx, self.p_sizes, self.ns, self.n_steps = nx, list(p_sizes), ns, int(n_steps)
+        self.threads = max(1, int(threads))
+
+    def __repr__(self) -> str:
+        return f"VectorChunk({self.library.name}, n_steps={self.n_steps}, lanes={self.lanes})"
+
+    def _col(self, a: object, rows: int, batch: int, what: str) -> np.ndarray:
+        x = np.asarray(a, dtype=float)
+        if x.ndim == 1 and x.size == rows:
+            x = x.reshape(rows, 1)
+        if x.shape == (rows, 1) and batch > 1:
+            x = np.repeat(x, batch, axis=1)
+        if x.shape != (rows, batch):
+            raise ParameterError(what, x.shape, f"({rows}, {batch})")
+        return np.asfortranarray(x)
+
+    def __call__(self, z0: object, *rest: object) -> tuple[np.ndarray, np.ndarray]:
+        """Run ``n_steps`` steps of every column; returns ``(z_end, S)``."""
+        if len(rest) != len(self.p_sizes) + 1:
+            raise ParameterError("args", 1 + len(rest), f"{len(self.p_sizes) + 2} inputs")
+        z = np.asarray(z0, dtype=float)
+        batch = 1 if z.ndim == 1 else z.shape[1]
+        z = self._col(z, self.nx, batch, "z0")
+        ps = [self._col(p, n, batch, f"p{i + 1}") for i, (p, n) in enumerate(zip(rest[:-1], self.p_sizes))]
+        dt = float(np.asarray(rest[-1], dtype=float).reshape(-1)[0])
+        z_end = np.empty((self.nx, batch), order="F")
+        S = np.empty((self.n_steps, self.ns * batch), order="F")
+        n_thr = max(1, min(self.threads, batch // self.lanes))
+        bounds = np.linspace(0, batch, n_thr + 1).astype(int)
+        bounds = [int(self.lanes * round(b / self.lanes)) for b in bounds[:-1]] + [batch]
+
+        def run(lo: int, hi: int) -> int:
+            if hi <= lo:
+                return 0
+            ptrs = (ctypes.c_void_p * max(1, len(ps)))(*[p[:, lo:hi].ctypes.data for p in ps])
+            return self._fn(
+                z[:, lo:hi].ctypes.data,
+                ptrs,
+                dt,
+                hi - lo,
+                self.n_steps,
+                z_end[:, lo:hi].ctypes.data,
+                S[:, self.ns * lo : self.ns * hi].ctypes.data,
+            )
+
+        pairs = list(zip(bounds[:-1], bounds[1:]))
+        if len(pairs) == 1:
+            status = [run(*pairs[0])]
+        else:
+            with ThreadPoolExecutor(len(pairs)) as pool:
+                status = list(pool.map(lambda p: run(*p), pairs))
+        if any(status):
+            raise CodegenError(f"{self.library.name}: chunk returned error status {max(status)}")
+        return z_end, S
+
+
+def vector_chunk(
+    step: ca.Function,
+    n_steps: int,
+    threads: int = 1,
+    lanes: int = DEFAULT_LANES,
+    options: CompilerOptions | None = None,
+    build_dir: Path | str | None = None,
+) -> VectorChunk:
+    """Generate, compile (cached by content) and load the vectorised chunk of a step.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        SX ``(z, p..., dt) -> (z_next, sample)`` (see :func:`vector_source`); the caller
+        passes the CSE'd step (:func:`tiltcas.codegen.functions.with_cse`).
+    n_steps : int
+        Steps per call (a run-time argument of the C; the library serves every length).
+    threads : int
+        Threads per call.
+    lanes : int
+        Flights per block.
+    options : CompilerOptions, optional
+        Default: :data:`VECTOR_FLAGS`.
+    build_dir : path, optional
+
+    Returns
+    -------
+    VectorChunk
+    """
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ParameterError("n_steps", n_steps, "an integer >= 1")
+    name = "tiltcas_vec"
+    source = vector_source(step, name, lanes)
+    opts = options or CompilerOptions(flags=VECTOR_FLAGS)
+    art = build_source(source, name, opts, build_dir)
+    found = art.embedded_digest()
+    if found != art.digest:
+        raise ArtifactMismatchError(
+            f"{art.library} was built for digest {found[:16]}, expected {art.digest[:16]}; "
+            f"delete {art.directory} to rebuild"
+        )
+    nx, psz, ns = _check_step(step)
+    return VectorChunk(art.library, name, nx, psz, ns, int(n_steps), threads)
+
+
+def cpu_count() -> int:
+    """Cores available to this process (affinity-aware where the OS says)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
