@@ -29,6 +29,7 @@ nav:
   - Invertibility conditions: conditions.md
   - Stability criterion: stability.md
   - Gait sweeps: sweeps.md
+  - 4-D atlas and clusters: atlas4d.md
   - Over-actuated comparison: overactuated.md
   - Code generation: codegen.md
   - Reproduction report: reproduction.md

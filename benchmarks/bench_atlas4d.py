@@ -85,7 +85,10 @@ def main() -> None:
         ) as cluster:
             timed_run(tiles[:1], grid, config, "dask", address=cluster.scheduler_address)  # warm workers
             walls[w], r = timed_run(tiles, grid, config, "dask", address=cluster.scheduler_address)
-        print(f"dask LocalCluster {w} worker(s): {walls[w]:.1f} s, {r.flights / walls[w] / w:.0f} flights per core-second")
+        print(
+            f"dask LocalCluster {w} worker(s): {walls[w]:.1f} s, "
+            f"{r.flights / walls[w] / w:.0f} flights per core-second"
+        )
     speedup = walls[1] / walls[2]
     per_core = n / walls[2] / 2
     print(

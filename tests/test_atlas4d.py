@@ -25,14 +25,17 @@ from tiltcas.atlas4d import AtlasDirectoryError, Grid4D, hover_trim_batch, run_a
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError, TiltcasError
 from tiltcas.gait import SweepConfig
-from tiltcas.params import SimulationConfig
+from tiltcas.params import Gains
 from tiltcas.simulate import Simulator
 from tiltcas.trim import hover_trim
 
-# A small atlas: 3 x 2 x 3 x 3 = 54 gaits in 6 tiles, 2 s flights (some end early).
-BOX = (-0.2, 0.2, 0.5, 0.7, -1.4, 1.4, -1.4, 1.4)
-RES = 0.2
-CONFIG = SweepConfig(simulation=SimulationConfig(duration=2.0, dt=0.01), batch=16)
+# A small atlas: 3 x 2 x 3 x 3 = 54 gaits in 6 tiles, 20 s flights with Hurwitz gains
+# (some stable, some ending early).
+BOX = (-0.7, 0.7, 0.0, 0.7, -0.7, 0.7, -0.7, 0.7)
+RES = 0.7
+HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+CONFIG = SweepConfig(gains=HURWITZ, batch=16)
+CLI_CONFIG = ["--kp", "3", "3", "1", "--batch", "16"]
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +122,9 @@ def test_unreachable_scheduler_is_a_clear_error(monkeypatch, tmp_path, capsys):
 
 # ------------------------------------------------------------------ results
 def test_hover_trim_batch_matches_hover_trim():
-    gaits = np.array([[0.0, 0.0, 0.0, 0.0], [0.2, 0.6, -0.4, 1.0], [-1.2, 1.3, 0.7, -0.9], [0.5, -0.5, 0.5, -0.5]])
+    gaits = np.array(
+        [[0.0, 0.0, 0.0, 0.0], [0.2, 0.6, -0.4, 1.0], [-1.2, 1.3, 0.7, -0.9], [0.5, -0.5, 0.5, -0.5]]
+    )
     b = hover_trim_batch(gaits)
     for k, g in enumerate(gaits):
         try:
@@ -140,7 +145,8 @@ def test_atlas_verdicts_match_single_flights_and_open_in_pandas_pyarrow_dask(ser
     assert len(df) == 54 and set(df["i1"]) == {0, 1, 2}
     sim = Simulator(backend=CONFIG.backend)
     rows = df.to_dict("records")
-    flights = sim.run_batch([(r["alpha1"], r["alpha2"], r["alpha3"], r["alpha4"]) for r in rows], config=CONFIG.simulation, threads=1)
+    gaits = [(r["alpha1"], r["alpha2"], r["alpha3"], r["alpha4"]) for r in rows]
+    flights = [sim.run(g, HURWITZ, config=CONFIG.simulation) for g in gaits]
     for r, f in zip(rows, flights, strict=True):
         assert r["stable"] == f.verdict.stable
         assert (r["cause"] or None) == f.verdict.cause
@@ -149,7 +155,7 @@ def test_atlas_verdicts_match_single_flights_and_open_in_pandas_pyarrow_dask(ser
         else:
             assert r["t_fail"] == f.verdict.t_fail
     assert df["stable"].any() and (~df["stable"]).any()
-    assert (df["t_fail"] < 2.0).any()  # early-exit verdicts are recorded
+    assert (df["t_fail"] < 10.0).any()  # early-exit verdicts are recorded
     import pyarrow.dataset as ds
 
     assert ds.dataset(d / "data", partitioning="hive").count_rows() == 54
@@ -176,9 +182,11 @@ def test_killed_run_resumes(tmp_path, serial_atlas):
     """SIGKILL the CLI (processes executor) once a tile is written; the rerun completes it."""
     d = tmp_path / "killed"
     argv = [sys.executable, "-m", "tiltcas", "atlas4d", "--box", *map(str, BOX), "--resolution", str(RES)]
-    argv += ["--duration", "2", "--batch", "16", "--executor", "processes", "--workers", "2"]
+    argv += [*CLI_CONFIG, "--executor", "processes", "--workers", "2"]
     argv += ["--out", str(d), "--no-progress"]
-    proc = subprocess.Popen(argv, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        argv, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         deadline = time.time() + 240
         while time.time() < deadline and not list((d / "data").glob("i1=*/*.parquet")):
@@ -216,12 +224,19 @@ def test_query_margins_neighbours_and_filters(serial_atlas):
     assert full.complete and full.n_cells == 54
     assert full.n_admissible == int((df["stable"] & ~df["singular"]).sum()) == full.n_matching
     margin = brute_margin(df, RES)
-    by_gait = {tuple(np.round(g, 9)): m for g, m in zip(df[["alpha1", "alpha2", "alpha3", "alpha4"]].to_numpy(), margin, strict=True)}
+    by_gait = {
+        tuple(np.round(g, 9)): m
+        for g, m in zip(df[["alpha1", "alpha2", "alpha3", "alpha4"]].to_numpy(), margin, strict=True)
+    }
     for g in full.gaits:
         assert g["margin"] == pytest.approx(by_gait[tuple(np.round(g["alpha"], 9))], abs=1e-12)
         assert sum(g["neighbours"].values()) == 8
-        row = df[(np.abs(df[["alpha1", "alpha2", "alpha3", "alpha4"]] - g["alpha"]).max(axis=1) < 1e-9)].iloc[0]
-        np.testing.assert_array_equal(g["trim_varpi"], row[[f"trim_varpi{k}" for k in range(1, 5)]].to_numpy(float))
+        row = df[(np.abs(df[["alpha1", "alpha2", "alpha3", "alpha4"]] - g["alpha"]).max(axis=1) < 1e-9)].iloc[
+            0
+        ]
+        np.testing.assert_array_equal(
+            g["trim_varpi"], row[[f"trim_varpi{k}" for k in range(1, 5)]].to_numpy(float)
+        )
     margins = [g["margin"] for g in full.gaits]
     assert margins == sorted(margins, reverse=True)
     m = sorted(margins)[len(margins) // 2]
@@ -233,7 +248,7 @@ def test_query_margins_neighbours_and_filters(serial_atlas):
     c = query(d, contains=tuple(bad[["alpha1", "alpha2", "alpha3", "alpha4"]])).contains
     assert c["admissible"] is False and c["verdict"] == bad["cause"] and c["margin"] == 0.0
     with pytest.raises(ParameterError, match="within the atlas box"):
-        query(d, contains=(1.0, 0.6, 0.0, 0.0))
+        query(d, contains=(1.2, 0.6, 0.0, 0.0))
     with pytest.raises(AtlasDirectoryError, match="no 4-D atlas"):
         query(d / "data")
 
@@ -241,20 +256,48 @@ def test_query_margins_neighbours_and_filters(serial_atlas):
 def test_cli_query_json_and_figures(serial_atlas, capsys, tmp_path):
     d, _ = serial_atlas
     fig = tmp_path / "s.png"
-    argv = ["query", str(d), "--min-margin", "0", "--json", "--slice", "0", "0.6", "0", "0", "--figure", str(fig)]
+    argv = [
+        "query",
+        str(d),
+        "--min-margin",
+        "0",
+        "--json",
+        "--slice",
+        "0",
+        "0.6",
+        "0",
+        "0",
+        "--figure",
+        str(fig),
+    ]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["n_cells"] == 54 and fig.is_file() and fig.stat().st_size > 1000
     for g in out["gaits"]:
         assert {"alpha", "margin", "margin_bound", "trim_varpi", "neighbours"} <= set(g)
-    assert main(["query", str(d), "--projection", "--axes", "3", "4", "--figure", str(tmp_path / "p.png"), "--json"]) == 0
+    assert (
+        main(
+            [
+                "query",
+                str(d),
+                "--projection",
+                "--axes",
+                "3",
+                "4",
+                "--figure",
+                str(tmp_path / "p.png"),
+                "--json",
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "p.png").is_file()
     assert main(["query", str(tmp_path), "--json"]) == 2
     from tiltcas.atlas4d_plots import projection, slice_labels
 
-    x, y, labels, fixed = slice_labels(d, (0.0, 0.6, 0.0, 0.0), (3, 4))
+    x, y, labels, fixed = slice_labels(d, (0.0, 0.6, 0.0, 0.0), (3, 4))  # nearest cell: alpha2 = 0.7
     df = read(d)
-    part = df[(df["alpha1"].abs() < 1e-9) & ((df["alpha2"] - 0.6).abs() < 1e-9)]
+    part = df[(df["alpha1"].abs() < 1e-9) & ((df["alpha2"] - 0.7).abs() < 1e-9)]
     assert (labels == "stable").sum() == int((part["stable"] & ~part["singular"]).sum())
     x, y, frac = projection(d, (1, 2))
     adm = (df["stable"] & ~df["singular"]).groupby([df["alpha1"], df["alpha2"]]).mean().to_numpy()
@@ -263,18 +306,18 @@ def test_cli_query_json_and_figures(serial_atlas, capsys, tmp_path):
 
 # ------------------------------------------------------------------ Dask
 @pytest.mark.slow
-def test_dask_local_cluster_two_workers_identical_to_serial(tmp_path, serial_atlas, small_grid, capsys):
+def test_dask_local_cluster_two_workers_identical_to_serial(tmp_path, serial_atlas, small_grid, capfd):
     """A LocalCluster of two worker processes; the scheduler address is the only change."""
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
     ) as cluster:
         d = tmp_path / "dask"
-        argv = ["atlas4d", "--box", *map(str, BOX), "--resolution", str(RES), "--duration", "2"]
-        argv += ["--batch", "16", "--executor", "dask", "--dask-address", cluster.scheduler_address]
+        argv = ["atlas4d", "--box", *map(str, BOX), "--resolution", str(RES), *CLI_CONFIG]
+        argv += ["--executor", "dask", "--dask-address", cluster.scheduler_address]
         argv += ["--out", str(d), "--json"]
         assert main(argv) == 0
-        out = json.loads(capsys.readouterr().out)
+        out = json.loads(capfd.readouterr().out)
         assert out["executor"]["workers"] == 2 and out["executor"]["address"] == cluster.scheduler_address
         assert out["tiles_computed"] == 6
     a, b = read(d), read(serial_atlas[0])

@@ -19,7 +19,7 @@ from tiltcas.codegen import with_cse
 from tiltcas.codegen.backend import VECTORIZE_ENV, compiled_chunk, vectorize_policy
 from tiltcas.codegen.vectorize import VectorChunk, vector_chunk, vector_source
 from tiltcas.errors import CodegenError, ParameterError
-from tiltcas.params import Gains, SimulationConfig
+from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig
 from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state, rk4_chunk
 
 HAVE_CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
@@ -124,12 +124,13 @@ def test_rk4_chunk_bit_identical_to_sx_on_random_states():
 def test_flights_bit_identical_to_the_sx_backend_including_early_exits(monkeypatch):
     monkeypatch.setenv(VECTORIZE_ENV, "on")
     rng = np.random.default_rng(11)
-    gaits = [tuple(g) for g in rng.uniform(-1.5, 1.5, size=(40, 4))] + [(0.0, 0.0, 0.0, 0.0)]
+    gaits = [tuple(g) for g in rng.uniform(-1.5, 1.5, size=(20, 4))]
+    gaits += [tuple(g) for g in rng.uniform(-0.4, 0.4, size=(20, 4))] + [GAIT_1, GAIT_2]
     config = SimulationConfig(duration=3.0, dt=0.01, chunk=0.5)
-    sx = Simulator(backend="sx").run_batch(gaits, config=config, threads=1)
-    vec = Simulator(backend="compiled").run_batch(gaits, config=config, threads=2)
-    early = [r.verdict.t_fail for r in sx if r.verdict.t_fail is not None and r.verdict.t_fail < 3.0]
-    assert len(early) >= 5 and any(r.verdict.stable for r in sx)  # both kinds are exercised
+    sx = Simulator(backend="sx").run_batch(gaits, HURWITZ, config=config, threads=1)
+    vec = Simulator(backend="compiled").run_batch(gaits, HURWITZ, config=config, threads=2)
+    ends = [3.0 if r.verdict.t_fail is None else r.verdict.t_fail for r in sx]
+    assert sum(t < 2.5 for t in ends) >= 5 and sum(t >= 3.0 - 1e-9 for t in ends) >= 5  # both kinds
     for a, b in zip(sx, vec, strict=True):
         assert a.verdict == b.verdict
         np.testing.assert_array_equal(a.t, b.t)

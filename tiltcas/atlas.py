@@ -20,12 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# The 4-D atlas's queries live in their own module (tiltcas.atlas_query); re-exported here.
+from tiltcas.atlas_query import QueryResult, load_atlas, query
 from tiltcas.errors import ParameterError, TiltcasError
 from tiltcas.families import REGION_22, TRIANGLE_62, Case
 from tiltcas.gait import GAIT_DECIMALS, Evaluate, Exploration, Outcome
-
-# The 4-D atlas's queries live in their own module (tiltcas.atlas_query); re-exported here.
-from tiltcas.atlas_query import QueryResult, load_atlas, query  # noqa: E402
 
 __all__ = [
     "in_triangle",

@@ -340,18 +340,25 @@ def done_tiles(directory: str | Path, grid: Grid4D) -> set[tuple[int, int]]:
 
 
 # --------------------------------------------------------------------------- executors
+class _Done:
+    """A finished task of the serial executor (hashable by identity, like a future)."""
+
+    def __init__(self, value: object) -> None:
+        self.value = value
+
+
 class _Serial:
     workers = 1
 
     def submit(self, fn: Callable, *args):
-        return ("done", fn(*args))
+        return _Done(fn(*args))
 
     def wait_any(self, futures: list) -> tuple[list, list]:
         return list(futures), []
 
     @staticmethod
     def result(f):
-        return f[1]
+        return f.value
 
     def close(self) -> None:
         pass
@@ -407,7 +414,9 @@ class _Dask:
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError:
-            raise TiltcasError("the dask executor needs dask.distributed: pip install 'tiltcas[sweeps]'") from None
+            raise TiltcasError(
+                "the dask executor needs dask.distributed: pip install 'tiltcas[sweeps]'"
+            ) from None
         self.address = address
         self._cluster = None
         try:
@@ -426,8 +435,10 @@ class _Dask:
             raise TiltcasError(
                 f"cannot connect to the Dask scheduler {address!r} within {timeout:g} s: {exc}"
             ) from None
-        self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
-        self.dashboard = getattr(self._client, "dashboard_link", None) if address else None
+        info = self._client.scheduler_info()
+        self.workers = max(1, len(info.get("workers", {})))
+        has_dashboard = "dashboard" in info.get("services", {})
+        self.dashboard = getattr(self._client, "dashboard_link", None) if has_dashboard else None
 
     def submit(self, fn: Callable, *args):
         return self._client.submit(fn, *args, pure=False, retries=3)
@@ -590,7 +601,9 @@ def run_atlas4d(
     try:
         import pyarrow  # noqa: F401
     except ImportError:
-        raise TiltcasError("the 4-D atlas writes Parquet and needs pyarrow: pip install 'tiltcas[sweeps]'") from None
+        raise TiltcasError(
+            "the 4-D atlas writes Parquet and needs pyarrow: pip install 'tiltcas[sweeps]'"
+        ) from None
     d = Path(directory)
     _open_directory(d, grid, config)
     before = done_tiles(d, grid)
@@ -599,7 +612,9 @@ def run_atlas4d(
         wanted = {(int(i), int(j)) for i, j in tiles}
         unknown = wanted - set(grid.tiles())
         if unknown:
-            raise ParameterError("tiles", sorted(unknown)[:3], f"(i1, i2) indices of the {grid.shape[:2]} tiles")
+            raise ParameterError(
+                "tiles", sorted(unknown)[:3], f"(i1, i2) indices of the {grid.shape[:2]} tiles"
+            )
         todo = [t for t in todo if t in wanted]
     if max_tiles is not None:
         todo = todo[: max(0, int(max_tiles))]
@@ -616,7 +631,7 @@ def run_atlas4d(
         dynamic_ncols=True,
     )
     if getattr(ex, "dashboard", None):
-        bar.write(f"Dask dashboard: {ex.dashboard}")
+        bar.write(f"Dask dashboard: {ex.dashboard}", file=sys.stderr)
     try:
         submit = lambda t: ex.submit(run_tile, grid, t[0], t[1], config)  # noqa: E731
         for (i1, i2), cols in _stream(ex, todo, submit, window=2 * ex.workers + 1):

@@ -64,7 +64,10 @@ def slice_labels(directory: str | Path, point: Sequence[float], axes: Sequence[i
 
 
 def slice_figure(
-    directory: str | Path, point: Sequence[float], axes: Sequence[int] = (2, 4), path: str | Path = "slice.png"
+    directory: str | Path,
+    point: Sequence[float],
+    axes: Sequence[int] = (2, 4),
+    path: str | Path = "slice.png",
 ) -> Path:
     """Draw the 2-D slice through ``point`` (verdict of every cell) and save it to ``path``."""
     x, y, labels, fixed = slice_labels(directory, point, axes)
@@ -72,8 +75,16 @@ def slice_figure(
     cats = sorted(set(labels.ravel()), key=lambda c: (c != "stable", c))
     code = np.vectorize({c: k for k, c in enumerate(cats)}.get)(labels)
     base = ["#2ca02c", "#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"]
-    colours = [base[0] if c == "stable" else "#dddddd" if c == "not_computed" else "#000000"
-               if c == "singular" else base[1 + k % (len(base) - 1)] for k, c in enumerate(cats)]
+    colours = [
+        base[0]
+        if c == "stable"
+        else "#dddddd"
+        if c == "not_computed"
+        else "#000000"
+        if c == "singular"
+        else base[1 + k % (len(base) - 1)]
+        for k, c in enumerate(cats)
+    ]
     fig, ax = plt.subplots(figsize=(6, 5))
     r = x[1] - x[0] if len(x) > 1 else 0.1
     s = y[1] - y[0] if len(y) > 1 else 0.1
@@ -119,7 +130,9 @@ def projection(directory: str | Path, axes: Sequence[int] = (2, 4)):
     return a.axes[i], a.axes[j], frac if i < j else frac.T
 
 
-def projection_figure(directory: str | Path, axes: Sequence[int] = (2, 4), path: str | Path = "projection.png") -> Path:
+def projection_figure(
+    directory: str | Path, axes: Sequence[int] = (2, 4), path: str | Path = "projection.png"
+) -> Path:
     """Draw :func:`projection` and save it to ``path``."""
     x, y, frac = projection(directory, axes)
     i, j = _axes_pair(axes)

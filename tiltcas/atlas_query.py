@@ -105,7 +105,9 @@ class AtlasData:
         for a in range(4):
             lo, hi = box[2 * a], box[2 * a + 1]
             if not (lo - r / 2 <= g[a] <= hi + r / 2):
-                raise ParameterError(f"{what}[{a}]", g[a], f"alpha{a + 1} within the atlas box [{lo:g}, {hi:g}]")
+                raise ParameterError(
+                    f"{what}[{a}]", g[a], f"alpha{a + 1} within the atlas box [{lo:g}, {hi:g}]"
+                )
             idx.append(int(np.argmin(np.abs(self.axes[a] - g[a]))))
         return tuple(idx)  # type: ignore[return-value]
 
@@ -162,7 +164,9 @@ def load_atlas(directory: str | Path) -> AtlasData:
     trim = np.full((*shape, 4), np.nan)
     causes = ["stable"]
     if (d / "data").is_dir():
-        cols = ["i1", "i2", "i3", "i4", "stable", "cause", "singular"] + [f"trim_varpi{k}" for k in range(1, 5)]
+        cols = ["i1", "i2", "i3", "i4", "stable", "cause", "singular"] + [
+            f"trim_varpi{k}" for k in range(1, 5)
+        ]
         t = ds.dataset(d / "data", format="parquet", partitioning="hive").to_table(columns=cols)
         if t.num_rows:
             idx = tuple(np.asarray(t[c].to_numpy(), dtype=np.int64) for c in ("i1", "i2", "i3", "i4"))

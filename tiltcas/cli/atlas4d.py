@@ -65,7 +65,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     e.add_argument("--workers", type=positive_int, metavar="N", help="processes or local Dask workers")
     e.add_argument(
-        "--dask-address", metavar="ADDR", help="Dask scheduler, e.g. tcp://host:8786 (default: a LocalCluster)"
+        "--dask-address",
+        metavar="ADDR",
+        help="Dask scheduler, e.g. tcp://host:8786 (default: a LocalCluster)",
     )
     e.add_argument(
         "--backend",

@@ -42,7 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar=("I", "J"),
         help="the two angles of the figure, 1-4 (default: 2 4)",
     )
-    f.add_argument("--figure", metavar="PATH", help="figure file (default: DIR/slice.png or DIR/projection.png)")
+    f.add_argument(
+        "--figure", metavar="PATH", help="figure file (default: DIR/slice.png or DIR/projection.png)"
+    )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
@@ -73,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
     )
     if res.contains is not None:
         c = res.contains
-        print(f"cell {c['alpha']}: {c['verdict']}, margin {c['margin']:.3g} rad; neighbours {c['neighbours']}")
+        print(
+            f"cell {c['alpha']}: {c['verdict']}, margin {c['margin']:.3g} rad; neighbours {c['neighbours']}"
+        )
     for g in res.gaits:
         print(
             f"  {g['alpha']}  margin {g['margin']:.3g} rad ({g['margin_bound']})  trim varpi "

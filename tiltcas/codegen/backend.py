@@ -201,15 +201,20 @@ def compiled_chunk(
         if opts is not None and "-ffp-contract=off" not in opts.flags:
             opts = CompilerOptions(opts.cc, (*opts.flags, "-ffp-contract=off"), opts.libs)
         try:
-            return vector_chunk(with_cse(step, "tiltcas_rk4_step"), n_steps, threads, options=opts, build_dir=build_dir)
+            return vector_chunk(
+                with_cse(step, "tiltcas_rk4_step"), n_steps, threads, options=opts, build_dir=build_dir
+            )
         except CompileError:
             if opts is not None:
                 raise
             # a compiler without target_clones or one of the flags: the portable subset
             flags = tuple(f for f in VECTOR_FLAGS if f != "-fno-semantic-interposition")
             return vector_chunk(
-                with_cse(step, "tiltcas_rk4_step"), n_steps, threads,
-                options=CompilerOptions(flags=flags), build_dir=build_dir,
+                with_cse(step, "tiltcas_rk4_step"),
+                n_steps,
+                threads,
+                options=CompilerOptions(flags=flags),
+                build_dir=build_dir,
             )
     chunk = chunk_function(step, n_steps)
     ext = _build([chunk], chunk.name(), options, build_dir).load(chunk.name())

@@ -374,7 +374,9 @@ def build(
         if entry is None:
             raise CompilerNotFoundError(f"{exc} (no cached {name} of this formulation in {root})") from None
         return Artifact(name, entry[0], entry[1], names, cached=True)
-    return _build_entry(root, name, key, digest, names, options, lambda d: _generate(functions, name, d, digest))
+    return _build_entry(
+        root, name, key, digest, names, options, lambda d: _generate(functions, name, d, digest)
+    )
 
 
 def _build_entry(

@@ -162,7 +162,9 @@ def _check_step(step: ca.Function) -> tuple[int, list[int], int]:
     if step.nnz_out(0) != nx:
         raise ParameterError(f"{step.name()}.{step.name_out(0)}", step.nnz_out(0), f"{nx} entries, as z")
     if step.nnz_in(step.n_in() - 1) != 1:
-        raise ParameterError(f"{step.name()}.{step.name_in(step.n_in() - 1)}", step.size_in(step.n_in() - 1), "a scalar")
+        raise ParameterError(
+            f"{step.name()}.{step.name_in(step.n_in() - 1)}", step.size_in(step.n_in() - 1), "a scalar"
+        )
     return nx, [step.nnz_in(i) for i in range(1, step.n_in() - 1)], step.nnz_out(1)
 
 
@@ -381,7 +383,10 @@ class VectorChunk:
         z = np.asarray(z0, dtype=float)
         batch = 1 if z.ndim == 1 else z.shape[1]
         z = self._col(z, self.nx, batch, "z0")
-        ps = [self._col(p, n, batch, f"p{i + 1}") for i, (p, n) in enumerate(zip(rest[:-1], self.p_sizes))]
+        ps = [
+            self._col(p, n, batch, f"p{i + 1}")
+            for i, (p, n) in enumerate(zip(rest[:-1], self.p_sizes, strict=True))
+        ]
         dt = float(np.asarray(rest[-1], dtype=float).reshape(-1)[0])
         z_end = np.empty((self.nx, batch), order="F")
         S = np.empty((self.n_steps, self.ns * batch), order="F")
@@ -403,7 +408,7 @@ class VectorChunk:
                 S[:, self.ns * lo : self.ns * hi].ctypes.data,
             )
 
-        pairs = list(zip(bounds[:-1], bounds[1:]))
+        pairs = list(zip(bounds[:-1], bounds[1:], strict=True))
         if len(pairs) == 1:
             status = [run(*pairs[0])]
         else:
