@@ -57,9 +57,12 @@ def main() -> None:
     cores = len(os.sched_getaffinity(0))
     print(f"grid {grid.shape} = {grid.size} gaits; sample {len(tiles)} tiles = {n} gaits; {cores} cores")
     # warm the compiled libraries (one build per formulation, shared cache)
-    timed_run(tiles[:1], Grid4D(0.1, (-1.5, -1.5, 0.0, 0.0, -0.1, 0.1, -0.1, 0.1)), config, "serial")
+    timed_run(None, Grid4D(0.1, (-1.5, -1.5, 0.0, 0.0, -0.1, 0.1, -0.1, 0.1)), config, "serial")
 
+    ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall, res = timed_run(tiles, grid, config, "processes", cores)
+    ch1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the pool has exited: its CPU time is here
+    cpu_children = (ch1.ru_utime + ch1.ru_stime) - (ch0.ru_utime + ch0.ru_stime)
     fps = res.flights / wall
     peak_parent = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     peak_child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
@@ -70,31 +73,47 @@ def main() -> None:
         f"({stable:.1%} stable); projected full grid {full / 60:.1f} min on this machine "
         f"(target <= 30 min: {'met' if full <= 1800 else 'NOT met'})"
     )
+    per_cpu = res.flights / cpu_children
+    full_cpu = grid.size / per_cpu / cores
+    print(
+        f"workers' CPU {cpu_children:.1f} s = {cpu_children / res.flights * 1e3:.2f} ms per flight "
+        f"({per_cpu:.0f} flights per CPU-second); full grid from CPU time on {cores} idle cores: "
+        f"{full_cpu / 60:.1f} min (target <= 30 min: {'met' if full_cpu <= 1800 else 'NOT met'})"
+    )
     print(
         f"peak RSS: parent {peak_parent:.0f} MiB, largest worker {peak_child:.0f} MiB "
         f"(target < 2 GiB total: {'met' if peak_parent + cores * peak_child < 2048 else 'NOT met'})"
     )
     if args.skip_dask:
         return
-    from dask.distributed import LocalCluster
+    from dask.distributed import Client, LocalCluster
 
-    walls = {}
+    walls, cpus = {}, {}
     for w in (1, 2):
-        with LocalCluster(
-            n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
-        ) as cluster:
+        with (
+            LocalCluster(
+                n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+            ) as cluster,
+            Client(cluster.scheduler_address) as client,
+        ):
             timed_run(tiles[:1], grid, config, "dask", address=cluster.scheduler_address)  # warm workers
+            c0 = sum(client.run(time.process_time).values())
             walls[w], r = timed_run(tiles, grid, config, "dask", address=cluster.scheduler_address)
+            cpus[w] = sum(client.run(time.process_time).values()) - c0
         print(
-            f"dask LocalCluster {w} worker(s): {walls[w]:.1f} s, "
-            f"{r.flights / walls[w] / w:.0f} flights per core-second"
+            f"dask LocalCluster {w} worker(s): wall {walls[w]:.1f} s, workers' CPU {cpus[w]:.1f} s; "
+            f"{r.flights / walls[w] / w:.0f} flights per core-second (wall), "
+            f"{r.flights / cpus[w]:.0f} per CPU-second"
         )
     speedup = walls[1] / walls[2]
     per_core = n / walls[2] / 2
+    per_cpu = n / cpus[2]
     print(
-        f"dask 1 -> 2 workers: {speedup:.2f}x (target >= 1.8x: {'met' if speedup >= 1.8 else 'NOT met'}); "
-        f"{per_core:.0f} flights per core-second; projected full grid on 64 cores (perfect scaling "
-        f"assumed): {grid.size / per_core / 64 / 60:.1f} min"
+        f"dask 1 -> 2 workers: {speedup:.2f}x wall "
+        f"(target >= 1.8x: {'met' if speedup >= 1.8 else 'NOT met'}); "
+        f"{per_core:.0f} flights per core-second (wall), {per_cpu:.0f} per worker CPU-second; projected "
+        f"full grid on 64 cores (perfect scaling assumed): {grid.size / per_core / 64 / 60:.1f} min from "
+        f"wall, {grid.size / per_cpu / 64 / 60:.1f} min from CPU time"
     )
 
 
