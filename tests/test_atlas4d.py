@@ -23,7 +23,7 @@ from tiltcas import atlas4d
 from tiltcas.atlas import query
 from tiltcas.atlas4d import AtlasDirectoryError, Grid4D, hover_trim_batch, run_atlas4d
 from tiltcas.cli import main
-from tiltcas.errors import ParameterError, TiltcasError
+from tiltcas.errors import BudgetError, ParameterError, TiltcasError
 from tiltcas.gait import SweepConfig
 from tiltcas.params import Gains
 from tiltcas.simulate import Simulator
@@ -86,7 +86,7 @@ def no_flight(*args, **kwargs):
 def test_bad_input_is_reported_before_any_flight(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(atlas4d, "run_tile", no_flight)
     monkeypatch.setattr(atlas4d, "simulate_gaits", no_flight)
-    with pytest.raises(ParameterError, match="max-flights 1000 .*923521"):
+    with pytest.raises(BudgetError, match="923521 gaits \\(--max-flights 1000\\)"):
         run_atlas4d(tmp_path / "a", Grid4D(), CONFIG, "serial", max_flights=1000, progress=False)
     assert not (tmp_path / "a").exists()
     argv = ["atlas4d", "--resolution", "0.1", "--max-flights", "1000", "--out", str(tmp_path / "b")]

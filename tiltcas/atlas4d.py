@@ -589,15 +589,26 @@ def run_atlas4d(
 
     from tqdm import tqdm
 
+    from tiltcas import budget
+
     if int(max_flights) < 1:
         raise ParameterError("max_flights", max_flights, "an integer >= 1")
-    if grid.size > max_flights:
-        raise ParameterError(
-            "resolution",
-            grid.resolution,
-            f"a grid of at most --max-flights {max_flights} gaits (this box gives {grid.size} = "
-            f"{' x '.join(map(str, grid.shape))}); coarsen it, shrink the box or raise --max-flights",
-        )
+    # Streamed: memory is one window of tiles, not the grid (tiltcas.budget's per-flight
+    # and per-sample constants, for 2 x workers + 1 tiles and their batches' chunks).
+    per_tile = grid.shape[2] * grid.shape[3]
+    window = 2 * int(workers or os.cpu_count() or 1) + 1
+    chunk_steps = max(1.0, config.simulation.chunk / config.simulation.dt)
+    held = (
+        window * per_tile * budget.FLIGHT_RECORD_BYTES
+        + window * config.batch * chunk_steps * budget.SAMPLE_BYTES
+    )
+    what = (
+        f"atlas4d at {grid.resolution:g} rad over the box: {' x '.join(map(str, grid.shape))} = "
+        f"{grid.size} gaits (--max-flights {int(max_flights)})"
+    )
+    budget.check(
+        budget.Estimate(what, grid.size, int(budget.BASE_BYTES + held)), max_flights=int(max_flights)
+    )
     try:
         import pyarrow  # noqa: F401
     except ImportError:
@@ -620,7 +631,6 @@ def run_atlas4d(
         todo = todo[: max(0, int(max_tiles))]
     t0 = time.perf_counter()
     ex = _executor(executor, workers, address)
-    per_tile = grid.shape[2] * grid.shape[3]
     flights = n_stable = computed = 0
     bar = tqdm(
         total=len(todo) * per_tile,
