@@ -109,6 +109,11 @@ for _name in ("explore", "atlas"):
         SWEEP_BASE + LIMITS + (["--no-figures", "--out", "{tmp}/atlas"] if _name == "atlas" else [])
     )
 BASE["compare"] += LIMITS
+# atlas4d: 2 x 2 x 1 x 1 gaits of 0.2 s in a fresh directory; query: that directory.
+BASE["atlas4d"] = ["--resolution", "0.75", "--box", "-0.75", "0", "-0.75", "0", "0", "0", "0", "0"]
+BASE["atlas4d"] += ["--duration", "0.2", "--executor", "serial", "--backend", "sx", "--no-progress"]
+BASE["atlas4d"] += ["--max-flights", "20", "--out", "{tmp}/atlas4d"]
+BASE["query"] = ["{tmp}/atlas4d"]
 BASE["simulate"] += ["--memory-limit", "400M"]
 
 

@@ -63,7 +63,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="processes",
         help="serial, processes (local pool) or dask (default: processes)",
     )
-    e.add_argument("--workers", type=positive_int, metavar="N", help="processes or local Dask workers")
+    e.add_argument(
+        "--workers",
+        type=positive_int,
+        metavar="N",
+        help="processes or local Dask workers (default: all cores)",
+    )
     e.add_argument(
         "--dask-address",
         metavar="ADDR",
@@ -86,10 +91,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=f"refuse a grid of more gaits (default: {DEFAULT_MAX_FLIGHTS})",
     )
     e.add_argument(
-        "--max-tiles", type=positive_int, metavar="N", help="stop after N new tiles (a timed partial run)"
+        "--max-tiles",
+        type=positive_int,
+        metavar="N",
+        help="stop after N new tiles, a timed partial run (default: all tiles)",
     )
-    e.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: off)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON (default: text)")
     p.set_defaults(func=run)
 
 

@@ -23,16 +23,36 @@ def register(sub: argparse._SubParsersAction) -> None:
         "neighbours. Optionally draw a 2-D slice through a point or a projection.",
     )
     p.add_argument("directory", metavar="DIR", help="atlas directory")
-    p.add_argument("--contains", nargs=4, type=finite_float, metavar=_G, help="report the cell of this gait")
-    p.add_argument("--min-margin", type=finite_float, metavar="M", help="only gaits of margin >= M rad")
-    p.add_argument("--near", nargs=4, type=finite_float, metavar=_G, help="sort by distance to this gait")
+    p.add_argument(
+        "--contains",
+        nargs=4,
+        type=finite_float,
+        metavar=_G,
+        help="report the cell of this gait (default: none)",
+    )
+    p.add_argument(
+        "--min-margin", type=finite_float, metavar="M", help="only gaits of margin >= M rad (default: all)"
+    )
+    p.add_argument(
+        "--near",
+        nargs=4,
+        type=finite_float,
+        metavar=_G,
+        help="sort by distance to this gait (default: by margin)",
+    )
     p.add_argument("--limit", type=int, default=20, metavar="N", help="gaits listed (default: 20)")
     f = p.add_argument_group("figures")
     f.add_argument(
-        "--slice", nargs=4, type=finite_float, metavar=_G, help="draw the 2-D slice through this gait"
+        "--slice",
+        nargs=4,
+        type=finite_float,
+        metavar=_G,
+        help="draw the 2-D slice through this gait (default: no slice)",
     )
     f.add_argument(
-        "--projection", action="store_true", help="draw the fraction of admissible gaits over the other axes"
+        "--projection",
+        action="store_true",
+        help="draw the fraction of admissible gaits over the other axes (default: off)",
     )
     f.add_argument(
         "--axes",
@@ -45,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument(
         "--figure", metavar="PATH", help="figure file (default: DIR/slice.png or DIR/projection.png)"
     )
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 
 
