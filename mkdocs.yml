@@ -31,6 +31,7 @@ nav:
   - Gait sweeps: sweeps.md
   - 4-D atlas and clusters: atlas4d.md
   - Over-actuated comparison: overactuated.md
+  - Allocation (cbf-qp): allocation.md
   - Code generation: codegen.md
   - Reproduction report: reproduction.md
   - Errata: errata.md
