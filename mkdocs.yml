@@ -29,6 +29,7 @@ nav:
   - Invertibility conditions: conditions.md
   - Stability criterion: stability.md
   - Gait sweeps: sweeps.md
+  - 4-D atlas and clusters: atlas4d.md
   - Over-actuated comparison: overactuated.md
   - A real vehicle: vehicle.md
   - Allocation (cbf-qp): allocation.md

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# The 4-D atlas's queries live in their own module (tiltcas.atlas_query); re-exported here.
+from tiltcas.atlas_query import QueryResult, load_atlas, query
 from tiltcas.errors import ParameterError, TiltcasError
 from tiltcas.families import REGION_22, TRIANGLE_62, Case, all_cases
 from tiltcas.gait import GAIT_DECIMALS, Evaluate, Exploration, Outcome
@@ -33,6 +35,9 @@ __all__ = [
     "TriangleCheck",
     "check_triangle",
     "exploration_covers_triangle",
+    "query",
+    "QueryResult",
+    "load_atlas",
 ]
 
 

@@ -33,6 +33,8 @@ COMMANDS: tuple[str, ...] = (
     "atlas",
     "compare",
     "vehicle",
+    "atlas4d",
+    "query",
 )
 
 
