@@ -31,6 +31,7 @@ COMMANDS: tuple[str, ...] = (
     "explore",
     "atlas",
     "compare",
+    "track",
 )
 
 

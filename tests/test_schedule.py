@@ -1,0 +1,204 @@
+"""Schedules, the dynamic-gait FL law and Condition (17) along a moving gait."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from scipy.interpolate import PchipInterpolator
+from scipy.linalg import expm
+
+from tiltcas.dynamic_feedback import build_dynamic_feedback
+from tiltcas.errors import ParameterError
+from tiltcas.feedback import build_feedback
+from tiltcas.model import build_model
+from tiltcas.params import GAIT_1, GAIT_2, Gains
+from tiltcas.schedule import Constant, Periodic, Piecewise, Transition, from_csv
+from tiltcas.schedule_check import certify_flown, certify_schedule, condition_17_cached
+from tiltcas.trim import hover_trim
+
+SCHEDULES = {
+    "transition": Transition((0.0, 0.0, 0.0, 0.0), GAIT_1, 1.5, 0.5),
+    "periodic": Periodic((0.0, 0.05, 0.0, -0.05), 2.0, ((0.1, 0.1, -0.1, 0.05),), ((0.0, 0.05, 0.0, 0.1),)),
+    "piecewise": Piecewise(
+        (0.0, 1.0, 2.5, 4.0), ((0,) * 4, (0.1, 0.2, 0, 0), (0, 0, 0.3, -0.1), (0.05,) * 4)
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SCHEDULES))
+def test_schedule_rates_are_derivatives(name, tol):
+    s = SCHEDULES[name]
+    t = np.array([0.3, 0.77, 1.31, 1.9, 2.2, 3.3])  # off the knots and the switch ends
+    h = 1e-6
+    a, a1, a2 = s.evaluate(t)
+    ap, a1p, _ = s.evaluate(t + h)
+    am, a1m, _ = s.evaluate(t - h)
+    np.testing.assert_allclose((ap - am) / (2 * h), a1, atol=1e-8)
+    np.testing.assert_allclose((a1p - a1m) / (2 * h), a2, atol=1e-7)
+
+
+def test_transition_closed_form():
+    s = Transition(GAIT_1, GAIT_2, 2.0, 1.0)
+    a, a1, a2 = s.evaluate(np.array([0.0, 1.0, 2.0, 3.0, 4.0]))
+    np.testing.assert_allclose(a[[0, 1]], [GAIT_1, GAIT_1], atol=1e-15)
+    np.testing.assert_allclose(a[[3, 4]], [GAIT_2, GAIT_2], atol=1e-15)
+    np.testing.assert_allclose(a[2], 0.5 * (np.array(GAIT_1) + np.array(GAIT_2)), atol=1e-15)
+    # peak rate 15/8 |d| / T at the middle; zero rate and acceleration at both ends
+    np.testing.assert_allclose(a1[2], 15 / 8 * (np.array(GAIT_2) - np.array(GAIT_1)) / 2.0, rtol=1e-14)
+    assert np.all(a1[[0, 1, 3, 4]] == 0) and np.all(np.abs(a2[[1, 3]]) < 1e-12)
+
+
+def test_piecewise_is_scipy_pchip_and_stays_in_range(tmp_path):
+    s = SCHEDULES["piecewise"]
+    t = np.linspace(0, 4, 401)
+    ref = PchipInterpolator(np.array(s.times), np.array(s.gaits), axis=0)(t)
+    np.testing.assert_allclose(s.evaluate(t)[0], ref, atol=1e-14)
+    g = np.array(s.gaits)
+    a = s.evaluate(t)[0]
+    assert np.all(a <= g.max(axis=0) + 1e-15) and np.all(a >= g.min(axis=0) - 1e-15)
+    f = tmp_path / "s.csv"
+    f.write_text(
+        "t,a1,a2,a3,a4\n"
+        + "\n".join(",".join(map(str, [tk, *gk])) for tk, gk in zip(s.times, s.gaits, strict=True))
+    )
+    np.testing.assert_allclose(from_csv(f).evaluate(t)[0], a, atol=1e-15)
+
+
+def test_periodic_is_periodic():
+    s = SCHEDULES["periodic"]
+    t = np.linspace(0, 2, 17)
+    for x, y in zip(s.evaluate(t), s.evaluate(t + 2.0), strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-12)
+
+
+def test_bad_schedules_rejected(tmp_path):
+    with pytest.raises(ParameterError, match="pi/2"):
+        Constant((0.0, 1.6, 0.0, 0.0))
+    with pytest.raises(ParameterError, match="pi/2"):
+        Transition((0.0,) * 4, (0.0, 0.0, -1.58, 0.0), 1.0)
+    with pytest.raises(ParameterError, match="periodic"):
+        Periodic((1.0, 0, 0, 0), 1.0, ((0.6, 0, 0, 0),))
+    with pytest.raises(ParameterError, match="duration"):
+        Transition((0.0,) * 4, GAIT_1, 0.0)
+    with pytest.raises(ParameterError, match="strictly increasing"):
+        Piecewise((0.0, 1.0, 1.0), ((0,) * 4,) * 3)
+    f = tmp_path / "bad.csv"
+    f.write_text("t,a1,a2,a3,a4\n0,0,0,0,0\n,0.1,0,0,0\n")
+    with pytest.raises(ParameterError, match="row 3"):
+        from_csv(f)
+    f.write_text("0,0,0,0,0\n2,0.1,0,0,0\n1,0,0,0,0\n")
+    with pytest.raises(ParameterError, match="strictly increasing"):
+        from_csv(f)
+    with pytest.raises(ParameterError, match="existing CSV"):
+        from_csv(tmp_path / "missing.csv")
+
+
+def test_dynamic_law_structure(tol):
+    """Delta is the fixed-gait decoupling matrix; Gamma alpha' is the alpha-part of y'''."""
+    dyn, fix = build_dynamic_feedback(), build_feedback()
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=16) * 0.2
+    x[12:16] = [-300, 310, -290, 305]
+    a, ad, u = rng.normal(size=4) * 0.2, rng.normal(size=4), rng.normal(size=4) * 50
+    y, y1, y2, D, Ma, G = (np.asarray(v) for v in dyn.derivatives(x, a, ad))
+    D0, Ma0 = (np.asarray(v) for v in fix.decoupling(x, a))
+    np.testing.assert_allclose(D, D0, rtol=tol["symbolic_vs_hand"], atol=0)
+    np.testing.assert_allclose(Ma, Ma0, rtol=tol["symbolic_vs_hand"], atol=1e-9)
+    # y''' by central differences of y'' along (x', alpha')
+    xd = np.asarray(build_model().controller_model(x, u, a)).ravel()
+    h = 1e-6
+    y2p = np.asarray(dyn.derivatives(x + h * xd, a + h * ad, ad)[2]).ravel()
+    y2m = np.asarray(dyn.derivatives(x - h * xd, a - h * ad, ad)[2]).ravel()
+    y3 = np.asarray(dyn.ydddot(x, u, a, ad)).ravel()
+    np.testing.assert_allclose((y2p - y2m) / (2 * h), y3, rtol=1e-6, atol=1e-6 * np.abs(y3).max())
+    np.testing.assert_allclose(y3, (D @ u).ravel() + Ma.ravel() + (G @ ad).ravel(), rtol=1e-12, atol=1e-9)
+    assert np.abs(G @ ad).max() > 1e-3 * np.abs(Ma).max()  # the alpha' terms are not negligible
+
+
+def _fly_design_model(schedule, law: str, gains: Gains, duration: float = 4.0, dt: float = 0.05):
+    model, dyn, fix = build_model(), build_dynamic_feedback(), build_feedback()
+    t, x = ca.SX.sym("t"), ca.SX.sym("x", 16)
+    a, ad, _ = schedule.expressions(t)
+    if law == "dynamic":
+        u = dyn.control(x, ca.DM.zeros(16), a, ad, gains.as_vector())[0]
+    else:  # the fixed-gait law, blind to alpha'
+        u = fix.control(x, ca.DM.zeros(16), a, gains.as_vector())[0]
+    grid = list(np.arange(1, int(round(duration / dt)) + 1) * dt)
+    integ = ca.integrator(
+        "dm",
+        "cvodes",
+        {"t": t, "x": x, "ode": model.controller_model(x, u, a)},
+        0.0,
+        grid,
+        {"abstol": 1e-12, "reltol": 1e-12},
+    )
+    a0 = schedule.evaluate(np.array([0.0]))[0][0]
+    x0 = np.zeros(16)
+    x0[0:3], x0[5], x0[9:12] = (0.05, -0.04, 0.03), 0.1, (0.02, -0.01, 0.03)
+    x0[12:16] = hover_trim(tuple(a0)).varpi
+    xs = np.vstack([x0, np.asarray(integ(x0=x0)["xf"]).T])
+    ts = np.concatenate([[0.0], grid])
+    return ts, xs, a0, x0
+
+
+@pytest.mark.parametrize("name", ["transition", "periodic"])
+def test_error_dynamics_exact_on_design_model(name, tol):
+    """With alpha(t) moving, each output error obeys e''' + k1 e'' + k2 e' + k3 e = 0 exactly."""
+    s = SCHEDULES[name]
+    gains = Gains((6.0,) * 3, (12.0,) * 3, (8.0,) * 3, 10.0, 5.0, 10.0)
+    ts, xs, a0, x0 = _fly_design_model(s, "dynamic", gains)
+    dyn = build_dynamic_feedback()
+    _, ad0, _ = s.evaluate(np.array([0.0]))
+    y, y1, y2, *_ = (np.asarray(v).ravel() for v in dyn.derivatives(x0, a0, ad0[0]))
+    idx = [0, 1, 2, 5]
+    for j, (k1, k2, k3) in enumerate(gains.loops().values()):
+        A = np.array([[0, 1, 0], [0, 0, 1], [-k3, -k2, -k1]])
+        E0 = -np.array([y[j], y1[j], y2[j]])
+        e_closed = np.array([(expm(A * tk) @ E0)[0] for tk in ts])
+        np.testing.assert_allclose(-xs[:, idx[j]], e_closed, atol=tol["error_dynamics"])
+    # the fixed-gait law, which ignores alpha', does not follow them (by far more than the tolerance)
+    _, xs_fix, _, _ = _fly_design_model(s, "fixed", gains)
+    worst = 0.0
+    for j, (k1, k2, k3) in enumerate(gains.loops().values()):
+        A = np.array([[0, 1, 0], [0, 0, 1], [-k3, -k2, -k1]])
+        e_closed = np.array([(expm(A * tk) @ -np.array([y[j], y1[j], y2[j]]))[0] for tk in ts])
+        worst = max(worst, float(np.max(np.abs(-xs_fix[:, idx[j]] - e_closed))))
+    assert worst > 100 * tol["error_dynamics"]
+
+
+def test_certify_schedule_matches_straight_switch():
+    """A minimum-jerk transition runs along the straight segment of Section 7: same minimum."""
+    s = Transition(GAIT_1, GAIT_2, 2.0, 0.0)
+    cert = certify_schedule(s, 2.0)
+    assert cert.certified and not cert.crossings
+    exp = condition_17_cached()
+    u = np.linspace(0, 1, 20001)[:, None]
+    seg = np.array(GAIT_1) + u * (np.array(GAIT_2) - np.array(GAIT_1))
+    f = exp.evaluate(np.hstack([seg, np.zeros((u.size, 2))]))
+    assert cert.min_abs == pytest.approx(np.min(np.abs(f)), rel=1e-6)
+    assert 0 < cert.lower_bound <= np.min(np.abs(f))
+
+
+def test_certify_schedule_finds_crossing():
+    s = Transition((0.0,) * 4, (0.5, 0.0, 0.5, 0.0), 2.0, 0.0)
+    cert = certify_schedule(s, 2.0)
+    assert not cert.certified and len(cert.crossings) == 1
+    g = cert.crossings[0]["gait"]
+    assert abs(condition_17_cached().evaluate(np.array([[*g, 0.0, 0.0]]))[0]) < 1e-9
+    # the crossing, where s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 reaches the zero of f(0.5 u, 0, 0.5 u, 0)
+    assert 0 < cert.crossings[0]["t"] < 2.0
+
+
+def test_certify_flown_segment_bound():
+    t = np.linspace(0, 1, 11)
+    alpha = np.outer(t, [0.1, -0.1, 0.1, 0.05])
+    att = np.zeros((11, 2))
+    c = certify_flown(t, alpha, att)
+    exp = condition_17_cached()
+    dense = exp.evaluate(
+        np.hstack([np.outer(np.linspace(0, 1, 5001), [0.1, -0.1, 0.1, 0.05]), np.zeros((5001, 2))])
+    )
+    assert c.certified and c.lower_bound <= np.min(np.abs(dense)) and math.isclose(c.min_at["t"], 1.0)

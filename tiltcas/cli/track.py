@@ -1,0 +1,251 @@
+"""``tiltcas track``: track a position reference with a moving gait and a level body."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from tiltcas.cli.common import (
+    add_criteria_options,
+    criteria_from_args,
+    finite_float,
+    positive_float,
+    print_json,
+)
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``track`` command."""
+    from tiltcas.gait_position import GaitRegion, PositionGains
+    from tiltcas.params import GAIT_1, SimulationConfig
+    from tiltcas.track import GAIT_LAWS, HURWITZ_GAINS
+
+    c, r, pg = SimulationConfig(), GaitRegion(), PositionGains()
+    p = sub.add_parser(
+        "track",
+        help="track an X-Y-Z reference by moving the tilts while the FL holds the body level",
+        description="Dynamic gaits (docs/dynamic_gaits.md): the FL of Eqs. (9)-(15) with alpha(t) and "
+        "alpha'(t) known, the gait given by a schedule or chosen by an outer position loop within a "
+        "tilt-rate bound. Condition (17) is certified along the planned gaits before flight and along the "
+        "flown ones after. Starts from the level hover trim with Hurwitz attitude gains by default.",
+    )
+    p.add_argument(
+        "--reference",
+        nargs="+",
+        default=["hover"],
+        metavar="SPEC",
+        help="hover | step X Y Z | circle R PERIOD | figure8 R PERIOD | FILE (CSV t,X,Y,Z) (default: hover)",
+    )
+    p.add_argument("--gait-law", choices=GAIT_LAWS, default="position", help="gait law (default: position)")
+    p.add_argument(
+        "--tilt-rate-max",
+        type=finite_float,
+        default=pg.rate_max,
+        metavar="R",
+        help=f"bound of every |alpha_i'| of the position law, rad/s (default: {pg.rate_max:g})",
+    )
+    p.add_argument(
+        "--tilt-max",
+        type=finite_float,
+        default=r.tilt_max,
+        metavar="A",
+        help=f"half-width of the admissible box of the position law, rad (default: {r.tilt_max:g})",
+    )
+    p.add_argument(
+        "--gait",
+        nargs=4,
+        type=finite_float,
+        default=list(r.center),
+        metavar=("A1", "A2", "A3", "A4"),
+        help="gait at t = 0: the box centre of the position law, the fixed gait, the start of a "
+        "transition, the mean of the periodic gait, rad (default: 0 0 0 0)",
+    )
+    p.add_argument(
+        "--gait-end",
+        nargs=4,
+        type=finite_float,
+        default=list(GAIT_1),
+        metavar=("A1", "A2", "A3", "A4"),
+        help="end gait of --gait-law transition, rad (default: Gait 1)",
+    )
+    p.add_argument(
+        "--transition-time",
+        type=positive_float,
+        default=2.0,
+        metavar="T",
+        help="length of the switch, s (default: 2)",
+    )
+    p.add_argument(
+        "--transition-start",
+        type=finite_float,
+        default=1.0,
+        metavar="T0",
+        help="start of the switch, s (default: 1)",
+    )
+    p.add_argument(
+        "--amplitude",
+        type=finite_float,
+        default=0.1,
+        metavar="A",
+        help="amplitude of the periodic gait on theta_x, rad (default: 0.1)",
+    )
+    p.add_argument(
+        "--period",
+        type=positive_float,
+        default=4.0,
+        metavar="P",
+        help="period of the periodic gait, s (default: 4)",
+    )
+    p.add_argument("--schedule-file", metavar="FILE", help="CSV t,alpha1..alpha4 of --gait-law piecewise")
+    p.add_argument(
+        "--duration",
+        type=finite_float,
+        default=c.duration,
+        metavar="T",
+        help=f"simulated time, s (default: {c.duration:g})",
+    )
+    p.add_argument(
+        "--dt", type=finite_float, default=c.dt, metavar="DT", help=f"RK4 step, s (default: {c.dt:g})"
+    )
+    p.add_argument(
+        "--start",
+        choices=("trim", "paper"),
+        default="trim",
+        help="initial condition: the level hover trim of the start gait, or Section 5.3 (default: trim)",
+    )
+    g = HURWITZ_GAINS
+    p.add_argument(
+        "--kp",
+        nargs=3,
+        type=finite_float,
+        default=[g.kp1[0], g.kp2[0], g.kp3[0]],
+        metavar=("KP1", "KP2", "KP3"),
+        help=f"attitude gains of Eq. (14), every axis (default: {g.kp1[0]:g} {g.kp2[0]:g} {g.kp3[0]:g}, "
+        "(s + 4)^3; the paper's marginal gains are 1 1 1)",
+    )
+    p.add_argument(
+        "--kpz",
+        nargs=3,
+        type=finite_float,
+        default=[g.kpz1, g.kpz2, g.kpz3],
+        metavar=("KPZ1", "KPZ2", "KPZ3"),
+        help=f"altitude gains of Eq. (15) (default: {g.kpz1:g} {g.kpz2:g} {g.kpz3:g})",
+    )
+    p.add_argument(
+        "--kpos",
+        nargs=3,
+        type=finite_float,
+        default=list(pg.k),
+        metavar=("K1", "K2", "K3"),
+        help="gains of the outer position loop (default: "
+        + " ".join(f"{k:g}" for k in pg.k)
+        + ", (s + 1.5)^3)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("sx", "compiled"),
+        default="sx",
+        help="RK4 in CasADi's VM or compiled C (default: sx)",
+    )
+    add_criteria_options(p)
+    p.add_argument(
+        "--plot", metavar="FILE", help="write the X-Y path, error, tilts and attitude (.png, .pdf or .svg)"
+    )
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run)
+
+
+def build_schedule(args: argparse.Namespace):  # noqa: ANN201
+    """The schedule of ``--gait-law`` (fixed, transition, periodic, piecewise)."""
+    from tiltcas.errors import ParameterError
+    from tiltcas.schedule import Constant, Periodic, Transition, from_csv
+
+    gait = tuple(args.gait)
+    if args.gait_law == "transition":
+        return Transition(gait, tuple(args.gait_end), args.transition_time, args.transition_start)
+    if args.gait_law == "periodic":
+        a = args.amplitude
+        return Periodic(gait, args.period, (), ((0.0, a, 0.0, -a),))
+    if args.gait_law == "piecewise":
+        if not args.schedule_file:
+            raise ParameterError(
+                "--schedule-file", None, "a CSV file t,alpha1..alpha4 for --gait-law piecewise"
+            )
+        return from_csv(args.schedule_file)
+    return Constant(gait)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``tiltcas track``."""
+    from tiltcas.errors import ParameterError
+    from tiltcas.gait_position import GaitRegion, PositionGains
+    from tiltcas.params import Gains, SimulationConfig
+    from tiltcas.starts import paper_initial_state
+    from tiltcas.track import Tracker
+    from tiltcas.track_reference import position_reference
+
+    if args.plot:
+        from tiltcas.cli.simulate import plot_file
+
+        try:
+            plot_file(args.plot)
+        except argparse.ArgumentTypeError as exc:
+            raise ParameterError("--plot", args.plot, "a file ending in .png, .pdf or .svg") from exc
+    config = SimulationConfig(duration=args.duration, dt=args.dt)
+    reference = position_reference(args.reference)
+    pgains = PositionGains(tuple(args.kpos), args.tilt_rate_max)
+    region = GaitRegion(tuple(args.gait), args.tilt_max)
+    k1, k2, k3 = args.kp
+    gains = Gains((k1,) * 3, (k2,) * 3, (k3,) * 3, *args.kpz)
+    schedule = None if args.gait_law == "position" else build_schedule(args)
+    tracker = Tracker(
+        reference,
+        args.gait_law,
+        schedule,
+        region,
+        pgains,
+        criteria=criteria_from_args(args),
+        backend=args.backend,
+    )
+    pre = tracker.preflight(config.duration)
+    if not pre.certified:
+        where = pre.crossings[0] if pre.crossings else pre.min_at
+        print(
+            f"tiltcas track: warning: the planned gaits are not proved invertible (Condition (17)): "
+            f"{len(pre.crossings)} crossing(s) of the singular set, first at {where}; flying anyway",
+            file=sys.stderr,
+        )
+    x0 = paper_initial_state() if args.start == "paper" else None
+    result = tracker.run(gains, x0, config, preflight=pre)
+    if args.plot:
+        from tiltcas.track_plots import save_track
+
+        save_track(result, args.plot)
+    d = result.to_dict()
+    if args.json:
+        d["start"] = args.start
+        d["gait_law"] = args.gait_law
+        d["tilt_rate_max"] = args.tilt_rate_max
+        print_json(d)
+    else:
+        print(
+            f"{args.gait_law} / {d['reference']}: {d['verdict']}"
+            + (f" ({d['cause']} at t = {d['t_fail']:.3f} s: {d['detail']})" if d["cause"] else "")
+        )
+        print(
+            f"position error rms {d['rms_position_error']:.4g} m, max {d['max_position_error']:.4g} m, "
+            f"final {d['final_position_error']:.4g} m"
+        )
+        print(
+            f"attitude rms {d['rms_attitude']:.3g} rad, max {d['max_abs_attitude']:.3g} rad; "
+            f"max |alpha| {d['max_abs_alpha']:.3g} rad, max |alpha'| {d['max_abs_alpha_dot']:.3g} rad/s, "
+            f"tilt travel {d['tilt_travel']:.3g} rad"
+        )
+        print(
+            f"Condition (17): min |f| flown {d['min_abs_det']:.4g} "
+            f"at t = {d['min_abs_det_at'].get('t', float('nan')):.3f} s; "
+            f"planned {'certified' if pre.certified else 'NOT certified'} (lower bound {pre.lower_bound:.3g})"
+        )
+    return 0

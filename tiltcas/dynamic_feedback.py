@@ -1,0 +1,160 @@
+"""Feedback linearization with a moving gait: alpha(t) and alpha'(t) known to the law.
+
+The law of :mod:`tiltcas.feedback` (Eqs. (9)-(15)) treats the gait as a constant. When
+the tilt angles follow a schedule (:mod:`tiltcas.schedule`) or an outer loop, alpha is a
+state of the controller model with a known rate: CasADi derives y''' along the model
+augmented by ``alpha' = alpha_dot``,
+
+    y''' = Delta(x, alpha) U + Ma(x, alpha) + Gamma(x, alpha) alpha',
+
+where Delta is the decoupling matrix of Eq. (12) (unchanged: alpha' does not enter it)
+and Gamma = d y'' / d alpha the new drift terms. y' does not depend on alpha and y'' does
+not depend on alpha', so the relative degree stays (3, 3, 3, 3) and alpha'' is not
+needed. The law is U = Delta^-1 (v - Ma - Gamma alpha') with the same PD of Eqs. (14),
+(15); with alpha' = 0 it is the fixed-gait law. Nothing here is transcribed: every term
+is derived from the builders of :mod:`tiltcas.model`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+
+from tiltcas.feedback import condition_number_1, output_indices
+from tiltcas.model import (
+    N_CTRL,
+    build_model,
+    controller_rates,
+    rotation_from_trig,
+    thrust_matrix,
+    torque_matrix,
+    trig_rates,
+)
+from tiltcas.params import Vehicle
+
+__all__ = ["DynamicFeedbackLaw", "build_dynamic_feedback", "pd_command"]
+
+
+@dataclass(frozen=True)
+class DynamicFeedbackLaw:
+    """CasADi functions of the dynamic-gait FL law.
+
+    Attributes
+    ----------
+    vehicle : Vehicle
+    derivatives : casadi.Function
+        ``dfl_derivatives(x, alpha, alpha_dot) -> (y, y1, y2, Delta, Ma, Gamma)``: y of
+        Eq. (9), its first two derivatives, the decoupling matrix of Eq. (12), the drift at
+        alpha' = 0 and Gamma = d y''' / d alpha'.
+    ydddot : casadi.Function
+        ``dfl_ydddot(x, u, alpha, alpha_dot) -> y3`` along the augmented controller model.
+    control : casadi.Function
+        ``dfl_control(x, ref, alpha, alpha_dot, gains) -> (u, det_delta, cond_delta, v)``.
+    control_trig : casadi.Function
+        ``dfl_control_trig(x, trig, ref, alpha, alpha_dot, gains)``: the same law derived
+        with the sines and cosines of the Euler angles as extra states (the plant closed
+        loop reads them off W_R without trigonometric calls).
+    """
+
+    vehicle: Vehicle
+    derivatives: ca.Function
+    ydddot: ca.Function
+    control: ca.Function
+    control_trig: ca.Function
+
+
+def pd_command(y: ca.SX, y1: ca.SX, y2: ca.SX, ref: ca.SX, gains: ca.SX) -> ca.SX:
+    """The PD command v = y_r''' + K1 (y_r'' - y'') + K2 (y_r' - y') + K3 (y_r - y), Eqs. (14), (15).
+
+    ``ref`` is [y_r, y_r', y_r'', y_r'''] (16), ``gains`` the 12-vector of
+    :meth:`tiltcas.params.Gains.as_vector`.
+    """
+    r0, r1, r2, r3 = ref[0:4], ref[4:8], ref[8:12], ref[12:16]
+    k1 = ca.vertcat(gains[0:3], gains[9])
+    k2 = ca.vertcat(gains[3:6], gains[10])
+    k3 = ca.vertcat(gains[6:9], gains[11])
+    return r3 + k1 * (r2 - y2) + k2 * (r1 - y1) + k3 * (r0 - y)
+
+
+def _derive(xa: ca.SX, xa_dot: ca.SX, u: ca.SX, alpha_dot: ca.SX) -> tuple[ca.SX, ...]:
+    y = ca.vertcat(*[xa[i] for i in output_indices])
+    y1 = ca.jtimes(y, xa, xa_dot)
+    y2 = ca.jtimes(y1, xa, xa_dot)
+    for order, expr in ((1, y1), (2, y2)):
+        if ca.depends_on(expr, ca.vertcat(u, alpha_dot)):
+            raise RuntimeError(f"y derivative of order {order} depends on U or alpha': relative degree < 3")
+    y3 = ca.jtimes(y2, xa, xa_dot)
+    delta = ca.jacobian(y3, u)
+    gamma = ca.jacobian(y3, alpha_dot)
+    ma = ca.substitute(y3, ca.vertcat(u, alpha_dot), ca.DM.zeros(8))
+    if ca.depends_on(ca.vertcat(delta, gamma), ca.vertcat(u, alpha_dot)):
+        raise RuntimeError("y''' is not affine in U and alpha'")
+    return y, y1, y2, y3, delta, ma, gamma
+
+
+def _law(parts: tuple[ca.SX, ...], ref: ca.SX, alpha_dot: ca.SX, gains: ca.SX) -> list[ca.SX]:
+    y, y1, y2, _, delta, ma, gamma = parts
+    v = pd_command(y, y1, y2, ref, gains)
+    sol = ca.solve(delta, ca.horzcat(v - ma - gamma @ alpha_dot, ca.DM.eye(4)))
+    return [sol[:, 0], ca.det(delta), condition_number_1(delta, sol[:, 1:5]), v]
+
+
+@lru_cache(maxsize=16)
+def build_dynamic_feedback(vehicle: Vehicle = Vehicle()) -> DynamicFeedbackLaw:
+    """Derive the dynamic-gait FL law for one vehicle (cached).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+
+    Returns
+    -------
+    DynamicFeedbackLaw
+    """
+    model = build_model(vehicle)
+    x = ca.SX.sym("x", N_CTRL)
+    u = ca.SX.sym("u", 4)
+    alpha = ca.SX.sym("alpha", 4)
+    alpha_dot = ca.SX.sym("alpha_dot", 4)
+    ref = ca.SX.sym("ref", 16)
+    gains = ca.SX.sym("gains", 12)
+
+    xa = ca.vertcat(x, alpha)
+    xa_dot = ca.vertcat(model.controller_model(x, u, alpha), alpha_dot)
+    parts = _derive(xa, xa_dot, u, alpha_dot)
+    y, y1, y2, y3, delta, ma, gamma = parts
+    derivatives = ca.Function(
+        "dfl_derivatives",
+        [x, alpha, alpha_dot],
+        [y, y1, y2, delta, ma, gamma],
+        ["x", "alpha", "alpha_dot"],
+        ["y", "y1", "y2", "Delta", "Ma", "Gamma"],
+    )
+    ydddot = ca.Function(
+        "dfl_ydddot", [x, u, alpha, alpha_dot], [y3], ["x", "u", "alpha", "alpha_dot"], ["y3"]
+    )
+    control = ca.Function(
+        "dfl_control",
+        [x, ref, alpha, alpha_dot, gains],
+        _law(parts, ref, alpha_dot, gains),
+        ["x", "ref", "alpha", "alpha_dot", "gains"],
+        ["u", "det_delta", "cond_delta", "v"],
+    )
+
+    trig = ca.SX.sym("trig", 6)
+    xt = ca.vertcat(x, trig, alpha)
+    F, T = thrust_matrix(alpha, vehicle), torque_matrix(alpha, vehicle)
+    xt_dot = ca.vertcat(
+        controller_rates(x, rotation_from_trig(trig), u, F, T, vehicle), trig_rates(trig, x[9:12]), alpha_dot
+    )
+    parts_t = _derive(xt, xt_dot, u, alpha_dot)
+    control_trig = ca.Function(
+        "dfl_control_trig",
+        [x, trig, ref, alpha, alpha_dot, gains],
+        _law(parts_t, ref, alpha_dot, gains),
+        ["x", "trig", "ref", "alpha", "alpha_dot", "gains"],
+        ["u", "det_delta", "cond_delta", "v"],
+    )
+    return DynamicFeedbackLaw(vehicle, derivatives, ydddot, control, control_trig)

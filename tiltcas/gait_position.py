@@ -1,0 +1,219 @@
+"""Position through the gait: an outer loop that moves the tilts to translate a level body.
+
+While the FL (:mod:`tiltcas.dynamic_feedback`) holds phi = theta = psi = 0 and the
+altitude, the propeller speeds are those of the level hover trim of the current gait
+(:mod:`tiltcas.trim`): tau(alpha) w = 0 and [0 0 1] F(alpha) w = m g, so the horizontal
+acceleration is a function of the gait alone,
+
+    (X'', Y'') = Rz(psi) a(alpha),   a(alpha) = [F(alpha) w_trim(alpha)]_xy / m   (Eqs. (1), (3)).
+
+The gait moves on the two-parameter pattern alpha = c + B theta: theta_x tilts rotors 2
+and 4 (the x force of Eq. (3)), theta_y rotors 1 and 3 (the y force), each rotor by one
+parameter, so |alpha_i'| <= r is |theta'| <= r. Position has relative degree three in
+theta': p''' = Rz J(theta) theta' with J = da/dtheta (CasADi derives it), and the outer
+loop is the third-order PD of Eq. (14) on the slow gait dynamics,
+
+    nu = p_r''' + k1 (p_r'' - p'') + k2 (p_r' - p') + k3 (p_r - p),
+
+realised by the small QP  min |J theta' - Rz^T nu|^2 + eps |theta'|^2  subject to the
+tilt-rate bound |theta'| <= r and the admissible box |theta| <= theta_max, the latter as
+theta' in [k_b (-theta_max - theta), k_b (theta_max - theta)] (the box is invariant). The
+QP has two variables and box constraints only; :func:`box_qp_2` solves it exactly in
+closed form (interior optimum or the best of the four edges), as one CasADi expression,
+so the loop compiles with the flight. It is checked against OSQP in the tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.errors import ParameterError
+from tiltcas.model import thrust_matrix, torque_matrix
+from tiltcas.params import Vehicle, _positive, _vector, as_gait
+
+__all__ = [
+    "TILT_PATTERN",
+    "GaitRegion",
+    "PositionGains",
+    "gait_of",
+    "box_qp_2",
+    "build_gait_acceleration",
+    "outer_law",
+]
+
+#: B of alpha = c + B theta: columns theta_x (rotors 2, 4) and theta_y (rotors 1, 3).
+TILT_PATTERN: np.ndarray = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class GaitRegion:
+    """The admissible box of gaits {c + B theta : |theta_j| <= tilt_max}.
+
+    Attributes
+    ----------
+    center : tuple of 4 float
+        The gait c at theta = 0, rad (default the untilted gait).
+    tilt_max : float
+        Half-width of the box in theta, rad (> 0).
+    """
+
+    center: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    tilt_max: float = 0.3
+
+    def __post_init__(self) -> None:
+        c = as_gait(self.center, "center")
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "tilt_max", _positive("tilt_max", self.tilt_max))
+        if max(abs(v) for v in c) + self.tilt_max >= math.pi / 2:
+            raise ParameterError(
+                "tilt_max", self.tilt_max, f"a box inside (-pi/2, pi/2) around the center {c}"
+            )
+
+
+@dataclass(frozen=True)
+class PositionGains:
+    """Gains and bounds of the outer position loop.
+
+    Attributes
+    ----------
+    k : tuple of 3 float
+        (k1, k2, k3) of nu, 1/s, 1/s^2, 1/s^3 (Hurwitz: default (s + 1.5)^3).
+    rate_max : float
+        Tilt-rate bound r on every alpha_i', rad/s (a servo's speed; default 2).
+    barrier : float
+        k_b of the box constraint, 1/s.
+    eps : float
+        Weight of |theta'|^2 in the QP, (m/s^3)^2 / (rad/s)^2.
+    """
+
+    k: tuple[float, float, float] = (4.5, 6.75, 3.375)
+    rate_max: float = 2.0
+    barrier: float = 10.0
+    eps: float = 1e-4
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "k", _vector("k", self.k, 3))
+        object.__setattr__(self, "rate_max", _positive("tilt_rate_max", self.rate_max))
+        object.__setattr__(self, "barrier", _positive("barrier", self.barrier))
+        object.__setattr__(self, "eps", _positive("eps", self.eps))
+
+    def as_vector(self) -> np.ndarray:
+        """[k1, k2, k3, rate_max, barrier, eps]."""
+        return np.array([*self.k, self.rate_max, self.barrier, self.eps])
+
+
+def gait_of(theta: np.ndarray, center) -> np.ndarray:
+    """The gait alpha = c + B theta for numeric theta (..., 2)."""
+    return np.asarray(center, float) + np.asarray(theta, float) @ TILT_PATTERN.T
+
+
+def box_qp_2(H: ca.SX, g: ca.SX, lo: ca.SX, hi: ca.SX) -> ca.SX:
+    """Exact solution of min 1/2 x^T H x + g^T x subject to lo <= x <= hi, x in R^2, H > 0.
+
+    The unconstrained minimiser if it is feasible; otherwise the optimum lies on an edge of
+    the box, and on each edge the one-dimensional problem is solved by clipping, so the
+    best of the four edge solutions is the optimum.
+
+    Returns
+    -------
+    casadi.SX (2,)
+    """
+
+    def cost(x: ca.SX) -> ca.SX:
+        return 0.5 * ca.dot(x, H @ x) + ca.dot(g, x)
+
+    det = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+    xu = ca.vertcat(-(H[1, 1] * g[0] - H[0, 1] * g[1]) / det, -(H[0, 0] * g[1] - H[1, 0] * g[0]) / det)
+    feasible = ca.logic_and(
+        ca.logic_and(xu[0] >= lo[0], xu[0] <= hi[0]), ca.logic_and(xu[1] >= lo[1], xu[1] <= hi[1])
+    )
+
+    def clip(v: ca.SX, a: ca.SX, b: ca.SX) -> ca.SX:
+        return ca.fmin(ca.fmax(v, a), b)
+
+    edges = []
+    for b0 in (lo[0], hi[0]):  # x0 fixed on a bound
+        edges.append(ca.vertcat(b0, clip(-(g[1] + H[1, 0] * b0) / H[1, 1], lo[1], hi[1])))
+    for b1 in (lo[1], hi[1]):  # x1 fixed on a bound
+        edges.append(ca.vertcat(clip(-(g[0] + H[0, 1] * b1) / H[0, 0], lo[0], hi[0]), b1))
+    best, best_cost = edges[0], cost(edges[0])
+    for e in edges[1:]:
+        c = cost(e)
+        better = c < best_cost
+        best = ca.if_else(better, e, best)
+        best_cost = ca.if_else(better, c, best_cost)
+    return ca.if_else(feasible, xu, best)
+
+
+@lru_cache(maxsize=16)
+def build_gait_acceleration(vehicle: Vehicle = Vehicle()) -> ca.Function:
+    """``gait_acceleration(theta, center) -> (a, J, w)`` at the level hover trim.
+
+    a (2) = [F(alpha) w]_xy / m with w the trim of :mod:`tiltcas.trim` (tau w = 0,
+    [0 0 1] F w = m g at level attitude), J = da/dtheta (2x2, derived by CasADi), w (4).
+    """
+    theta = ca.SX.sym("theta", 2)
+    center = ca.SX.sym("center", 4)
+    alpha = center + ca.DM(TILT_PATTERN) @ theta
+    F, T = thrust_matrix(alpha, vehicle), torque_matrix(alpha, vehicle)
+    M = ca.vertcat(T, F[2, :])
+    w = ca.solve(M, ca.DM([0.0, 0.0, 0.0, vehicle.m * vehicle.g]))
+    a = (F[0:2, :] @ w) / vehicle.m
+    return ca.Function(
+        "gait_acceleration",
+        [theta, center],
+        [a, ca.jacobian(a, theta), w],
+        ["theta", "center"],
+        ["a", "J", "w"],
+    )
+
+
+def outer_law(
+    vehicle: Vehicle,
+    p: ca.SX,
+    v: ca.SX,
+    acc: ca.SX,
+    psi: ca.SX,
+    theta: ca.SX,
+    pref: tuple[ca.SX, ca.SX, ca.SX, ca.SX],
+    center: ca.SX,
+    tilt_max: ca.SX,
+    pgains: ca.SX,
+) -> tuple[ca.SX, ca.SX]:
+    """The rate theta' of the outer loop (the QP of the module docstring) and the commanded nu.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    p, v, acc : casadi.SX (2,)
+        Horizontal position, velocity and acceleration (inertial), m, m/s, m/s^2.
+    psi : casadi.SX
+        Yaw, rad.
+    theta : casadi.SX (2,)
+        Current gait parameters.
+    pref : 4 casadi.SX (2,)
+        p_r, p_r', p_r'', p_r''' (horizontal).
+    center : casadi.SX (4,)
+    tilt_max : casadi.SX
+    pgains : casadi.SX (6,)
+        :meth:`PositionGains.as_vector`.
+
+    Returns
+    -------
+    theta_dot, nu : casadi.SX (2,)
+    """
+    k1, k2, k3, rate, kb, eps = (pgains[i] for i in range(6))
+    nu = pref[3] + k1 * (pref[2] - acc) + k2 * (pref[1] - v) + k3 * (pref[0] - p)
+    c, s = ca.cos(psi), ca.sin(psi)
+    nu_b = ca.vertcat(c * nu[0] + s * nu[1], -s * nu[0] + c * nu[1])  # Rz(psi)^T nu
+    _, J, _ = build_gait_acceleration(vehicle)(theta, center)
+    H = J.T @ J + eps * ca.DM.eye(2)
+    g = -J.T @ nu_b
+    lo = ca.fmax(-rate, kb * (-tilt_max - theta))
+    hi = ca.fmin(rate, kb * (tilt_max - theta))
+    return box_qp_2(H, g, lo, hi), nu

@@ -1,0 +1,408 @@
+"""Tracking flights with a moving gait: the plant (Eqs. (1)-(7)) under the dynamic-gait FL.
+
+A gait law gives alpha(t) and alpha'(t) to the law of :mod:`tiltcas.dynamic_feedback`:
+
+* ``fixed``, ``transition``, ``periodic``, ``piecewise``: a schedule of
+  :mod:`tiltcas.schedule`, open loop in position;
+* ``position``: the outer loop of :mod:`tiltcas.gait_position` chooses theta' (alpha =
+  c + B theta) from the X-Y reference, within the tilt-rate bound and the admissible box.
+
+The closed loop is one ODE (plant state, the controller's continuous yaw, the gait) with
+the outer loop inside it, integrated by fixed-step RK4 in chunks (CasADi ``mapaccum``;
+``backend="compiled"`` generates and compiles the chunk in C via :mod:`tiltcas.codegen`).
+Each chunk is judged by the one criterion of :mod:`tiltcas.stability` (the attitude
+reference is level, the altitude reference Z_r(t)); a flight that meets a singular gait
+ends with that verdict, it does not raise. Condition (17) is certified along the planned
+schedule or region before flight and along the samples flown after
+(:mod:`tiltcas.schedule_check`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.conditions import build_conditions
+from tiltcas.dynamic_feedback import build_dynamic_feedback
+from tiltcas.errors import ParameterError
+from tiltcas.gait_position import TILT_PATTERN, GaitRegion, PositionGains, outer_law
+from tiltcas.model import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
+from tiltcas.params import Gains, SimulationConfig, StabilityCriteria, Vehicle
+from tiltcas.schedule import Constant, Schedule
+from tiltcas.schedule_check import (
+    PathCertificate,
+    certify_flown,
+    certify_region,
+    certify_schedule,
+    condition_17_cached,
+)
+from tiltcas.simulate import _unwrap_near, rk4_chunk
+from tiltcas.stability import Monitor, Verdict
+from tiltcas.track_reference import PositionReference, hover
+
+__all__ = ["HURWITZ_GAINS", "TrackResult", "Tracker", "GAIT_LAWS", "JSON_KEYS"]
+
+#: Default gains of ``tiltcas track``: attitude loops (s + 4)^3 (Hurwitz; the paper's
+#: K = (1, 1, 1) is marginal, k1 k2 = k3), the paper's altitude gains.
+HURWITZ_GAINS = Gains((12.0,) * 3, (48.0,) * 3, (64.0,) * 3, 10.0, 5.0, 10.0)
+#: Gait laws of ``tiltcas track --gait-law``.
+GAIT_LAWS: tuple[str, ...] = ("fixed", "transition", "periodic", "piecewise", "position")
+#: Keys of the JSON result (the public contract of ``tiltcas track --json``).
+JSON_KEYS: tuple[str, ...] = (
+    "rms_position_error",
+    "max_position_error",
+    "final_position_error",
+    "rms_attitude",
+    "max_abs_attitude",
+    "max_abs_alpha",
+    "max_abs_alpha_dot",
+    "tilt_travel",
+    "min_abs_det",
+    "verdict",
+    "cause",
+    "t_fail",
+)
+
+N_Z = N_PLANT + 1 + 4  # plant state, continuous yaw, gait
+#: Sample layout: closed-loop state (27), alpha' (4), U (4), det, cond, (phi, theta, psi), f17.
+S_ALPHA = slice(N_PLANT + 1, N_Z)
+S_ALPHA_DOT = slice(N_Z, N_Z + 4)
+S_U = slice(N_Z + 4, N_Z + 8)
+S_DET, S_COND = N_Z + 8, N_Z + 9
+S_ATT = slice(N_Z + 10, N_Z + 13)
+S_F17 = N_Z + 13
+N_S = N_Z + 14
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One tracking flight.
+
+    Attributes
+    ----------
+    law : str
+        Gait law.
+    reference_name : str
+    t : ndarray (N,)
+        Sample times, s (up to the first event).
+    position, reference : ndarray (N, 3)
+        Flown and reference position, m.
+    attitude : ndarray (N, 3)
+        (phi, theta, psi) measured, rad.
+    alpha, alpha_dot : ndarray (N, 4)
+        Tilt angles and rates, rad, rad/s.
+    varpi, u : ndarray (N, 4)
+    det_delta, cond_delta, f17 : ndarray (N,)
+        det and cond_1 of Delta (Eq. (12)) and the left side of Condition (17).
+    verdict : Verdict
+    preflight : PathCertificate
+        Condition (17) along the planned schedule or over the admissible box.
+    flown : PathCertificate
+        Condition (17) along the samples flown.
+    """
+
+    law: str
+    reference_name: str
+    t: np.ndarray
+    position: np.ndarray
+    reference: np.ndarray
+    attitude: np.ndarray
+    alpha: np.ndarray
+    alpha_dot: np.ndarray
+    varpi: np.ndarray
+    u: np.ndarray
+    det_delta: np.ndarray
+    cond_delta: np.ndarray
+    f17: np.ndarray
+    verdict: Verdict
+    preflight: PathCertificate
+    flown: PathCertificate
+    extra: dict = field(default_factory=dict)
+
+    def metrics(self) -> dict:
+        """The tracking metrics of :data:`JSON_KEYS` (errors in m, angles in rad)."""
+        ok = np.all(np.isfinite(self.position), axis=1) & np.all(np.isfinite(self.alpha), axis=1)
+        e = np.linalg.norm(self.position[ok] - self.reference[ok], axis=1)
+        att = self.attitude[ok][:, 0:2]
+        ad = self.alpha_dot[ok]
+        t = self.t[ok]
+        travel = float(np.sum(np.trapezoid(np.abs(ad), t, axis=0))) if t.size > 1 else 0.0
+        v = self.verdict
+        return {
+            "rms_position_error": float(np.sqrt(np.mean(e**2))) if e.size else math.nan,
+            "max_position_error": float(np.max(e)) if e.size else math.nan,
+            "final_position_error": float(e[-1]) if e.size else math.nan,
+            "rms_attitude": float(np.sqrt(np.mean(np.sum(att**2, axis=1)))) if e.size else math.nan,
+            "max_abs_attitude": float(np.max(np.abs(att))) if e.size else math.nan,
+            "max_abs_alpha": float(np.max(np.abs(self.alpha[ok]))) if e.size else math.nan,
+            "max_abs_alpha_dot": float(np.max(np.abs(ad))) if e.size else math.nan,
+            "tilt_travel": travel,
+            "min_abs_det": self.flown.min_abs,
+            "verdict": "stable" if v.stable else "unstable",
+            "cause": v.cause,
+            "t_fail": v.t_fail,
+        }
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict: :meth:`metrics` first, then the certificates and context."""
+        d = self.metrics()
+        d.update(
+            {
+                "law": self.law,
+                "reference": self.reference_name,
+                "detail": self.verdict.detail,
+                "min_abs_det_at": self.flown.min_at,
+                "min_abs_det_delta": float(np.nanmin(np.abs(self.det_delta))) if self.t.size else math.nan,
+                "preflight": self.preflight.to_dict(),
+                "flown": self.flown.to_dict(),
+                "final_position": self.position[-1].tolist() if self.t.size else [],
+                **self.extra,
+            }
+        )
+        return d
+
+
+class Tracker:
+    """Closed loop of one vehicle, one position reference and one gait law, built once.
+
+    Parameters
+    ----------
+    reference : PositionReference, optional
+        Default :func:`tiltcas.track_reference.hover`.
+    law : str
+        One of :data:`GAIT_LAWS`; ``position`` uses ``region`` and ``pgains``, every
+        other law the ``schedule``.
+    schedule : Schedule, optional
+        The gait schedule (default the constant untilted gait).
+    region : GaitRegion, optional
+        Admissible box of the position law (default :class:`GaitRegion`).
+    pgains : PositionGains, optional
+        Gains and tilt-rate bound of the position law (default :class:`PositionGains`).
+    vehicle, criteria : as in :class:`tiltcas.simulate.Simulator`.
+    backend : str
+        ``"sx"`` or ``"compiled"``.
+    """
+
+    def __init__(
+        self,
+        reference: PositionReference | None = None,
+        law: str = "position",
+        schedule: Schedule | None = None,
+        region: GaitRegion | None = None,
+        pgains: PositionGains | None = None,
+        vehicle: Vehicle = Vehicle(),
+        criteria: StabilityCriteria = StabilityCriteria(),
+        backend: str = "sx",
+    ) -> None:
+        if law not in GAIT_LAWS:
+            raise ParameterError("gait_law", law, "one of " + ", ".join(GAIT_LAWS))
+        if backend not in ("sx", "compiled"):
+            raise ParameterError("backend", backend, "'sx' or 'compiled'")
+        self.law, self.backend = law, backend
+        region = region if region is not None else GaitRegion()
+        pgains = pgains if pgains is not None else PositionGains()
+        self.reference = reference if reference is not None else hover()
+        self.schedule = schedule if schedule is not None else Constant(region.center)
+        self.region, self.pgains = region, pgains
+        self.vehicle, self.criteria = vehicle, criteria
+        self.step = self._build_step()
+        self._chunks: dict[int, ca.Function] = {}
+        self._preflight: dict[float, PathCertificate] = {}
+
+    def start_gait(self) -> np.ndarray:
+        """alpha(0)."""
+        if self.law == "position":
+            return np.array(self.region.center)
+        return self.schedule.evaluate(np.array([0.0]))[0][0]
+
+    def trim_start(self) -> np.ndarray:
+        """The level hover trim of alpha(0) (:func:`tiltcas.trim.trim_state`), computed once."""
+        if "_x0" not in self.__dict__:
+            from tiltcas.trim import trim_state
+
+            self._x0 = trim_state(tuple(self.start_gait()), self.vehicle)
+        return self._x0.copy()
+
+    def _build_step(self) -> ca.Function:
+        model = build_model(self.vehicle)
+        law = build_dynamic_feedback(self.vehicle)
+        f17 = build_conditions(self.vehicle).det_reduced
+        scale17 = condition_17_cached(self.vehicle).scale
+        t = ca.SX.sym("t")
+        x = ca.SX.sym("x", N_Z)
+        P = ca.SX.sym("params", 12 + 6 + 4 + 1)  # gains, position gains, center, tilt_max
+        gains, pg, center, tmax = P[0:12], P[12:18], P[18:22], P[22]
+        xp, psi_c, alpha_s = x[0:N_PLANT], x[N_PLANT], x[N_PLANT + 1 : N_Z]
+        xc = model.measure(xp)
+        psi = _unwrap_near(xc[2], psi_c, ca.floor)
+        xc = ca.vertcat(xc[0:2], psi, xc[3:])
+        trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
+        pr = self.reference.function(t)
+        if self.law == "position":
+            alpha = alpha_s
+            theta = ca.DM(TILT_PATTERN).T @ (alpha - center) / 2
+            R = ca.reshape(xp[6:15], 3, 3)
+            w = xp[18:22] * ca.fabs(xp[18:22])
+            acc = (R @ model.F(alpha) @ w)[0:2] / self.vehicle.m
+            theta_dot, _ = outer_law(
+                self.vehicle, xp[0:2], xp[3:5], acc, psi, theta, tuple(p[0:2] for p in pr), center, tmax, pg
+            )
+            alpha_dot = ca.DM(TILT_PATTERN) @ theta_dot
+        else:
+            alpha, alpha_dot, _ = self.schedule.expressions(t)
+        ref = ca.vertcat(0, 0, 0, pr[0][2], 0, 0, 0, pr[1][2], 0, 0, 0, pr[2][2], 0, 0, 0, pr[3][2])
+        u, det, cond, _ = law.control_trig(xc, trig, ref, alpha, alpha_dot, gains)
+        xdot = ca.vertcat(model.plant(xp, u, alpha), euler_yaw_rate(trig, xp[15:18]), alpha_dot)
+        f = f17(ca.vertcat(alpha, xc[0], xc[1])) / scale17
+        out = ca.vertcat(alpha_dot, u, det, cond, xc[0], xc[1], psi, f)
+        cl = ca.Function("track_closed_loop", [t, x, P], [xdot, out])
+
+        z = ca.SX.sym("z", 1 + N_Z)
+        h = ca.SX.sym("dt")
+        tt, xx = z[0], z[1:]
+        k1, o = cl(tt, xx, P)
+        k2, _ = cl(tt + h / 2, xx + h / 2 * k1, P)
+        k3, _ = cl(tt + h / 2, xx + h / 2 * k2, P)
+        k4, _ = cl(tt + h, xx + h * k3, P)
+        x_next = xx + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        sample = ca.vertcat(xx, o)
+        if self.law != "position":  # the gait is the schedule's, not its integral
+            x_next[N_PLANT + 1 : N_Z] = self.schedule.expressions(tt + h)[0]
+            sample[N_PLANT + 1 : N_Z] = self.schedule.expressions(tt)[0]
+        return ca.Function(
+            "track_rk4_step",
+            [z, P, h],
+            [ca.vertcat(tt + h, x_next), sample],
+            ["z", "params", "dt"],
+            ["z_next", "sample"],
+        )
+
+    def chunk(self, n: int) -> ca.Function:
+        """``n`` RK4 steps as one Function (compiled for ``backend="compiled"``)."""
+        if n not in self._chunks:
+            if self.backend == "compiled":
+                from tiltcas.codegen import compiled_chunk
+
+                self._chunks[n] = compiled_chunk(self.step, n)
+            else:
+                self._chunks[n] = rk4_chunk(self.step, n, "track_chunk")
+        return self._chunks[n]
+
+    def preflight(self, duration: float) -> PathCertificate:
+        """Condition (17) along the planned gaits at level attitude, before flight."""
+        key = 0.0 if self.law == "position" else float(duration)
+        if key not in self._preflight:  # depends on the plan only: computed once
+            if self.law == "position":
+                self._preflight[key] = certify_region(self.region, vehicle=self.vehicle)
+            else:
+                self._preflight[key] = certify_schedule(self.schedule, duration, vehicle=self.vehicle)
+        return self._preflight[key]
+
+    def run(
+        self,
+        gains: Gains = HURWITZ_GAINS,
+        x0: np.ndarray | None = None,
+        config: SimulationConfig = SimulationConfig(),
+        preflight: PathCertificate | None = None,
+    ) -> TrackResult:
+        """Fly once.
+
+        Parameters
+        ----------
+        gains : Gains
+            FL gains (default :data:`HURWITZ_GAINS`).
+        x0 : ndarray (22,), optional
+            Initial plant state; default the level hover trim of alpha(0).
+        config : SimulationConfig
+            Duration and step (RK4 only).
+        preflight : PathCertificate, optional
+            A certificate computed already (default: :meth:`preflight`).
+
+        Returns
+        -------
+        TrackResult
+        """
+        if config.integrator != "rk4":
+            raise ParameterError(
+                "integrator", config.integrator, "'rk4' (tracking flights use fixed-step RK4)"
+            )
+        a0 = self.start_gait()
+        if x0 is None:
+            x0 = self.trim_start()
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (N_PLANT,) or not np.all(np.isfinite(x0)):
+            raise ParameterError("x0", x0.shape, f"{N_PLANT} finite plant states")
+        pre = preflight if preflight is not None else self.preflight(config.duration)
+        P = np.concatenate(
+            [gains.as_vector(), self.pgains.as_vector(), np.array(self.region.center), [self.region.tilt_max]]
+        )
+        z = np.concatenate([[0.0], x0, [math.atan2(x0[7], x0[6])], a0])
+        dt, n_total = config.dt, config.n_steps
+        n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
+        mon = Monitor(self.criteria, n_total * dt)
+        blocks, times = [], []
+        done = 0
+        while done < n_total and not mon.done:
+            m = min(n_chunk, n_total - done)
+            z_end, S = self.chunk(m)(z, P, dt)
+            S = np.asarray(S).reshape(m, N_S)
+            tk = done * dt + dt * np.arange(m)
+            stop = self._judge(mon, tk, S)
+            keep = m if stop is None else stop + 1
+            blocks.append(S[:keep])
+            times.append(tk[:keep])
+            z = np.asarray(z_end).ravel()
+            done += m
+        if not mon.done:  # the sample at t = duration
+            zz = z.copy()
+            _, S1 = self.chunk(1)(zz, P, dt)
+            S1 = np.asarray(S1).reshape(1, N_S)
+            S1[0, 0:N_Z] = z[1:]  # the state at the end; outputs from the last step's start
+            tk = np.array([n_total * dt])
+            self._judge(mon, tk, S1)
+            blocks.append(S1)
+            times.append(tk)
+        S = np.vstack(blocks)
+        t = np.concatenate(times)
+        att = S[:, S_ATT]
+        flown = certify_flown(t, S[:, S_ALPHA], att[:, 0:2], self.vehicle, values=S[:, S_F17])
+        return TrackResult(
+            self.law,
+            self.reference.name,
+            t,
+            S[:, 0:3],
+            self.reference.evaluate(t),
+            att,
+            S[:, S_ALPHA],
+            S[:, S_ALPHA_DOT],
+            S[:, 18:22],
+            S[:, S_U],
+            S[:, S_DET],
+            S[:, S_COND],
+            S[:, S_F17],
+            mon.verdict(),
+            pre,
+            flown,
+            {"schedule": self.schedule.name if self.law != "position" else "position"},
+        )
+
+    def _judge(self, mon: Monitor, t: np.ndarray, S: np.ndarray) -> int | None:
+        zr = self.reference.evaluate(t)[:, 2]
+        ref = np.zeros((t.size, 4))
+        ref[:, 3] = zr
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = np.isfinite(S.sum(axis=1))
+        return mon.update(
+            t,
+            attitude=S[:, S_ATT],
+            z=S[:, 2],
+            varpi=S[:, 18:22],
+            omega=S[:, 15:18],
+            det=S[:, S_DET],
+            cond=S[:, S_COND],
+            finite=finite,
+            reference=ref,
+        )
