@@ -30,6 +30,7 @@ nav:
   - Stability criterion: stability.md
   - Gait sweeps: sweeps.md
   - Over-actuated comparison: overactuated.md
+  - Dynamic gaits: dynamic_gaits.md
   - Code generation: codegen.md
   - Reproduction report: reproduction.md
   - Errata: errata.md

@@ -126,15 +126,29 @@ def test_bad_input():
         position_reference(["figure8", "-1", "10"])
 
 
-def test_cli_json_contract(capsys):
+def test_cli_json_contract(capsys, tmp_path):
     rc = main(
-        ["track", "--reference", "circle", "0.5", "10", "--gait-law", "position", "--duration", "2", "--json"]
+        [
+            "track",
+            "--reference",
+            "circle",
+            "0.5",
+            "10",
+            "--gait-law",
+            "position",
+            "--duration",
+            "2",
+            "--json",
+            "--plot",
+            str(tmp_path / "t.png"),
+        ]
     )
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
     for k in JSON_KEYS:
         assert k in d
     assert d["verdict"] == "stable" and d["max_abs_alpha_dot"] <= 2.0 + 1e-9
+    assert (tmp_path / "t.png").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize(

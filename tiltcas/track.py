@@ -31,6 +31,7 @@ from tiltcas.errors import ParameterError
 from tiltcas.gait_position import TILT_PATTERN, GaitRegion, PositionGains, outer_law
 from tiltcas.model import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.params import Gains, SimulationConfig, StabilityCriteria, Vehicle
+from tiltcas.rk4 import rk4_chunk
 from tiltcas.schedule import Constant, Schedule
 from tiltcas.schedule_check import (
     PathCertificate,
@@ -39,7 +40,6 @@ from tiltcas.schedule_check import (
     certify_schedule,
     condition_17_cached,
 )
-from tiltcas.simulate import _unwrap_near, rk4_chunk
 from tiltcas.stability import Monitor, Verdict
 from tiltcas.track_reference import PositionReference, hover
 
@@ -65,6 +65,12 @@ JSON_KEYS: tuple[str, ...] = (
     "cause",
     "t_fail",
 )
+
+
+def _unwrap_near(psi_wrapped: ca.SX, psi_cont: ca.SX) -> ca.SX:
+    """The branch of ``psi_wrapped`` (mod 2 pi) nearest the integrated yaw (as :mod:`tiltcas.simulate`)."""
+    return psi_wrapped + 2 * np.pi * ca.floor((psi_cont - psi_wrapped) / (2 * np.pi) + 0.5)
+
 
 N_Z = N_PLANT + 1 + 4  # plant state, continuous yaw, gait
 #: Sample layout: closed-loop state (27), alpha' (4), U (4), det, cond, (phi, theta, psi), f17.
@@ -237,7 +243,7 @@ class Tracker:
         gains, pg, center, tmax = P[0:12], P[12:18], P[18:22], P[22]
         xp, psi_c, alpha_s = x[0:N_PLANT], x[N_PLANT], x[N_PLANT + 1 : N_Z]
         xc = model.measure(xp)
-        psi = _unwrap_near(xc[2], psi_c, ca.floor)
+        psi = _unwrap_near(xc[2], psi_c)
         xc = ca.vertcat(xc[0:2], psi, xc[3:])
         trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
         pr = self.reference.function(t)

@@ -89,7 +89,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=finite_float,
         default=0.1,
         metavar="A",
-        help="amplitude of the periodic gait on theta_x, rad (default: 0.1)",
+        help="amplitude a of the periodic gait a cos(2 pi t / P) on theta_x "
+        "(alpha2 = +a, alpha4 = -a), rad (default: 0.1)",
     )
     p.add_argument(
         "--period",
@@ -167,7 +168,7 @@ def build_schedule(args: argparse.Namespace):  # noqa: ANN201
         return Transition(gait, tuple(args.gait_end), args.transition_time, args.transition_start)
     if args.gait_law == "periodic":
         a = args.amplitude
-        return Periodic(gait, args.period, (), ((0.0, a, 0.0, -a),))
+        return Periodic(gait, args.period, ((0.0, a, 0.0, -a),))
     if args.gait_law == "piecewise":
         if not args.schedule_file:
             raise ParameterError(
