@@ -164,3 +164,21 @@ def test_cli_json_contract(capsys, tmp_path):
 def test_cli_bad_input_exit_2(argv, capsys):
     assert main(["track", "--duration", "0.1", *argv]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_oafl_tracking_loop_matches_compare_loop():
+    """The eight-input FL with a trajectory reference, at a constant one, is the loop of ``compare``."""
+    from tiltcas.experiments.dynamic_gaits import OA_DECIMATION, fly_oafl
+    from tiltcas.overactuated.compare import _oa_x0
+    from tiltcas.overactuated.config import AUTHORS_DT
+    from tiltcas.overactuated.simulate import FLLoop
+    from tiltcas.track_reference import hover
+
+    x0 = _oa_x0("perturbed")
+    mine = fly_oafl(hover(), 0.02, x0=x0, series=True)
+    ref = FLLoop().run(x0, config=SimulationConfig(duration=0.02, dt=AUTHORS_DT))
+    k = np.searchsorted(ref.t, mine["t"] - 1e-12)
+    np.testing.assert_allclose(mine["position"], ref.position[k], atol=1e-12)
+    assert mine["max_abs_alpha_dot"] == pytest.approx(
+        np.max(np.abs(ref.alpha_dot[: 2 * OA_DECIMATION])), rel=1e-9
+    )
