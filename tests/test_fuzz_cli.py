@@ -110,6 +110,7 @@ for _name in ("explore", "atlas"):
     )
 BASE["compare"] += LIMITS
 BASE["simulate"] += ["--memory-limit", "400M"]
+BASE["track"] = ["--duration", "0.2", "--memory-limit", "400M"]
 
 
 def _options() -> dict[str, list[argparse.Action]]:

@@ -376,7 +376,13 @@ def read_csv_rows(path: str | Path, n_columns: int, layout: str) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise ParameterError("file", str(p), f"an existing CSV file with columns {layout}")
-    rows = [r for r in csv.reader(p.read_text().splitlines()) if r and any(c.strip() for c in r)]
+    try:
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError(
+            "file", str(p), f"a readable UTF-8 CSV file with columns {layout} ({exc})"
+        ) from None
+    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
     out = []
     for k, row in enumerate(rows):
         try:

@@ -154,6 +154,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--plot", metavar="FILE", help="write the X-Y path, error, tilts and attitude (.png, .pdf or .svg)"
     )
+    from tiltcas.budget import add_budget_options
+
+    add_budget_options(p, flights=False)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
@@ -187,14 +190,21 @@ def run(args: argparse.Namespace) -> int:
     from tiltcas.track import Tracker
     from tiltcas.track_reference import position_reference
 
-    if args.plot:
+    plot = None
+    if args.plot:  # checked before the flight: a bad path fails at once
         from tiltcas.cli.simulate import plot_file
+        from tiltcas.outputs import check_file
 
         try:
             plot_file(args.plot)
         except argparse.ArgumentTypeError as exc:
             raise ParameterError("--plot", args.plot, "a file ending in .png, .pdf or .svg") from exc
+        plot = check_file(args.plot, option="--plot")
     config = SimulationConfig(duration=args.duration, dt=args.dt)
+    from tiltcas.budget import check, flights_estimate
+
+    what = f"track flight of {config.duration:g} s at dt = {config.dt:g} s ({config.n_steps} steps)"
+    check(flights_estimate(what, 1, config.duration, config.dt), memory_limit=args.memory_limit)
     reference = position_reference(args.reference)
     pgains = PositionGains(tuple(args.kpos), args.tilt_rate_max)
     region = GaitRegion(tuple(args.gait), args.tilt_max)
@@ -210,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
         criteria=criteria_from_args(args),
         backend=args.backend,
     )
+    x0 = paper_initial_state() if args.start == "paper" else tracker.trim_start()  # may refuse: before output
     pre = tracker.preflight(config.duration)
     if not pre.certified:
         where = pre.crossings[0] if pre.crossings else pre.min_at
@@ -218,12 +229,14 @@ def run(args: argparse.Namespace) -> int:
             f"{len(pre.crossings)} crossing(s) of the singular set, first at {where}; flying anyway",
             file=sys.stderr,
         )
-    x0 = paper_initial_state() if args.start == "paper" else None
     result = tracker.run(gains, x0, config, preflight=pre)
-    if args.plot:
+    if plot is not None:
         from tiltcas.track_plots import save_track
 
-        save_track(result, args.plot)
+        out, name = plot
+        with out.writing(name) as tmp:
+            save_track(result, tmp)
+        out.finish()
     d = result.to_dict()
     if args.json:
         d["start"] = args.start
