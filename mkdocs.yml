@@ -31,6 +31,7 @@ nav:
   - Gait sweeps: sweeps.md
   - Over-actuated comparison: overactuated.md
   - Dynamic gaits: dynamic_gaits.md
+  - Allocation (cbf-qp): allocation.md
   - Code generation: codegen.md
   - Reproduction report: reproduction.md
   - Errata: errata.md
