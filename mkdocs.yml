@@ -32,6 +32,7 @@ nav:
   - 4-D atlas and clusters: atlas4d.md
   - Over-actuated comparison: overactuated.md
   - A real vehicle: vehicle.md
+  - Dynamic gaits: dynamic_gaits.md
   - Allocation (cbf-qp): allocation.md
   - Code generation: codegen.md
   - Reproduction report: reproduction.md

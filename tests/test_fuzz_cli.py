@@ -115,6 +115,7 @@ BASE["atlas4d"] += ["--duration", "0.2", "--executor", "serial", "--backend", "s
 BASE["atlas4d"] += ["--max-flights", "20", "--out", "{tmp}/atlas4d"]
 BASE["query"] = ["{tmp}/atlas4d"]
 BASE["simulate"] += ["--memory-limit", "400M"]
+BASE["track"] = ["--duration", "0.2", "--memory-limit", "400M"]
 
 
 def _options() -> dict[str, list[argparse.Action]]:

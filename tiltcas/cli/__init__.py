@@ -35,6 +35,7 @@ COMMANDS: tuple[str, ...] = (
     "vehicle",
     "atlas4d",
     "query",
+    "track",
 )
 
 
