@@ -176,7 +176,9 @@ def atlas_figure(
     n = len(results)
     ncol = min(n, 3)
     nrow = math.ceil(n / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 4.0 * nrow + 0.8), squeeze=False)
+    fig, axes = plt.subplots(
+        nrow, ncol, figsize=(4.2 * ncol, 4.1 * nrow + 1.0), squeeze=False, layout="constrained"
+    )
     used: set[str] = set()
     names = list(CAUSE_COLOURS)
     cmap = ListedColormap([CAUSE_COLOURS[k] for k in names])
@@ -218,9 +220,8 @@ def atlas_figure(
         plt.Line2D([], [], color="c", label="trim feasibility boundary"),
         plt.Line2D([], [], marker="D", color="w", mec="k", ls="", label=r"$\alpha_{2M}$, Eq. (26)"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), fontsize=8)
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.07, 1, 0.96))
     return save_figure(fig, path, formats)
 
 

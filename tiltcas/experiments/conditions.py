@@ -23,7 +23,7 @@ from tiltcas.conditions import condition_17, identity_check, symmetry_check
 from tiltcas.conditions_print import printed_expansion, report
 from tiltcas.families import FAMILIES, REGION_22, Case, all_cases
 from tiltcas.params import GAIT_1, GAIT_2, PAPER_INITIAL_SPEED, Vehicle
-from tiltcas.plots import save_figure
+from tiltcas.plots import SERIES_STYLES, save_figure
 from tiltcas.regions import (
     WINDOW,
     attitude_singular_set,
@@ -80,9 +80,9 @@ def _family_title(name: str) -> str:
     }[name]
 
 
-def _draw_curves(ax, curves, color, label=None) -> None:
+def _draw_curves(ax, curves, color, label=None, ls="-") -> None:
     for k, c in enumerate(curves):
-        ax.plot(c[:, 0], c[:, 1], color=color, lw=1.2, label=label if k == 0 else None)
+        ax.plot(c[:, 0], c[:, 1], color=color, lw=1.2, ls=ls, label=label if k == 0 else None)
 
 
 def _triangle(ax, **kw) -> None:
@@ -114,29 +114,65 @@ def _family_figures(
     fam = FAMILIES[name]
     f_surf, f_zero, f_tri, _ = fam.figures
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(cases)))
-    # Surfaces (Figs. 2, 4, 6, 8). The five surfaces of a family nearly coincide, so the 3-D
-    # view (as in the paper) hides most of them; the right panel shows their sections
-    # through alpha4 = 0, where the cases can be told apart. The surfaces are symmetric
-    # about alpha2 = alpha4 (conditions.symmetry_check), so the section through alpha2 = 0
-    # is the same curve; it is drawn only for a surface that is not.
-    fig = plt.figure(figsize=(11.5, 5.2))
-    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
-    ax2 = fig.add_subplot(1, 2, 2)
-    fig.subplots_adjust(wspace=0.3)
+    # Surfaces (Figs. 2, 4, 6, 8). The five surfaces of a family nearly coincide, so one 3-D
+    # view (as in the paper) hides most of them: each case gets its own panel (top row), the
+    # surface drawn as a map on one shared, zero-centred colour scale with its zero curve in
+    # black, and the bottom panel shows their sections through alpha4 = 0, where the cases
+    # can be told apart. The surfaces are symmetric about alpha2 = alpha4
+    # (conditions.symmetry_check), so the section through alpha2 = 0 is the same curve; it
+    # is drawn only for a surface that is not. A case whose surface equals an earlier one
+    # (the mirror symmetries) is named as that case's twin and its section drawn dashed.
+    from matplotlib.colors import TwoSlopeNorm
+
+    fig = plt.figure(figsize=(2.9 * len(cases) + 1.2, 7.8), layout="constrained")
+    gs = fig.add_gridspec(2, len(cases), height_ratios=(1.0, 1.25))
+    ax2 = fig.add_subplot(gs[1, :])
     arrays: dict[str, np.ndarray] = {}
     seen: list[tuple[Case, np.ndarray]] = []
+    surfaces = [surface(case, n=n_surf) for case in cases]
+    zlo = min(float(np.nanmin(s.values)) for s in surfaces)
+    zhi = max(float(np.nanmax(s.values)) for s in surfaces)
+    norm = TwoSlopeNorm(0.0, min(zlo, -1e-9), max(zhi, 1e-9))
     symmetric = True
-    for k, (case, col) in enumerate(zip(cases, colors, strict=True)):
-        s = surface(case, n=n_surf)
+    twins: dict[str, str] = {}
+    maps = []
+    for k, (case, col, s) in enumerate(zip(cases, colors, surfaces, strict=True)):
         A2, A4 = np.meshgrid(s.alpha2, s.alpha4)
-        ax3.plot_surface(A2, A4, s.values, color=col, alpha=0.55, linewidth=0, label=case.label)
+        axm = fig.add_subplot(gs[0, k], sharey=maps[0] if maps else None)
+        mesh = axm.pcolormesh(A2, A4, s.values, cmap="RdBu_r", norm=norm, shading="auto")
+        if np.nanmin(s.values) < 0 < np.nanmax(s.values):
+            axm.contour(A2, A4, s.values, levels=[0.0], colors="k", linewidths=1.0)
+        axm.set_aspect("equal")
+        axm.set_xlabel(r"$\alpha_2$ [rad]", fontsize=8)
+        if maps:
+            axm.tick_params(labelleft=False)
+        else:
+            axm.set_ylabel(r"$\alpha_4$ [rad]", fontsize=8)
+        axm.tick_params(labelsize=7)
+        maps.append(axm)
         i2, i4 = np.argmin(np.abs(s.alpha2)), np.argmin(np.abs(s.alpha4))
         atol = 1e-12 * max(np.abs(s.values).max(), 1.0)
         twin = next((c for c, v in seen if np.allclose(v, s.values, rtol=0, atol=atol)), None)
         seen.append((case, s.values))
         label = case.label if twin is None else f"{case.label} = ({twin.alpha1:g}, {twin.alpha3:g})"
+        if twin is not None:
+            twins[case.label] = f"({twin.alpha1:g}, {twin.alpha3:g})"
+        axm.set_title(label, fontsize=8)
+        style = {
+            "color": col,
+            "marker": SERIES_STYLES[k % len(SERIES_STYLES)]["marker"],
+            "ms": 4,
+            "mfc": "none",
+        }
+        every = max(1, len(s.alpha2) // 10)
         ax2.plot(
-            s.alpha2, s.values[i4, :], color=col, lw=1.4, ls="-" if twin is None else (0, (4, 3)), label=label
+            s.alpha2,
+            s.values[i4, :],
+            lw=1.4,
+            ls="-" if twin is None else (0, (4, 3)),
+            markevery=(k * every // len(cases), every),
+            label=label,
+            **style,
         )
         if not np.allclose(s.values, s.values.T, rtol=0, atol=atol):
             symmetric = False
@@ -151,21 +187,23 @@ def _family_figures(
         arrays[f"case{k}_values"] = s.values
         arrays[f"case{k}_alpha13"] = np.array([case.alpha1, case.alpha3])
         arrays["alpha2"], arrays["alpha4"] = s.alpha2, s.alpha4
-    ax3.set_xlabel(r"$\alpha_2$")
-    ax3.set_ylabel(r"$\alpha_4$")
-    ax3.set_zlabel("left side of (19)")
-    ax3.set_title(f"Fig. {f_surf}: surfaces of the determinant ({_family_title(name)})", fontsize=9)
-    ax3.legend(fontsize=7, loc="upper left")
+    fig.colorbar(mesh, ax=maps, label="left side of (19) [-]\n(black: zero curve)", shrink=0.9, pad=0.02)
     ax2.axhline(0.0, color="k", lw=0.8)
     at4 = f"{s.alpha4[i4]:.3g}" if abs(s.alpha4[i4]) > 1e-12 else "0"
-    ax2.set_xlabel(rf"$\alpha_2$ [rad], at $\alpha_4 = {at4}$")
-    ax2.set_ylabel("left side of (19)")
+    ax2.set_xlabel(rf"$\alpha_2$ [rad], at $\alpha_4 = {at4}$ rad")
+    ax2.set_ylabel("left side of (19) [-]")
     ax2.set_title(
         r"sections (every surface is symmetric about $\alpha_2 = \alpha_4$)" if symmetric else "sections",
         fontsize=9,
     )
     ax2.grid(True, alpha=0.3)
-    ax2.legend(fontsize=7, loc="lower right")
+    note = "dashed: identical to the case named\n(the mirror symmetries)" if twins else None
+    ax2.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title=note, title_fontsize=7)
+    fig.suptitle(
+        rf"Fig. {f_surf}: surfaces of the left side of Condition (19) over $(\alpha_2, \alpha_4)$, "
+        f"{_family_title(name)}; one map per $(\\alpha_1, \\alpha_3)$",
+        fontsize=10,
+    )
     res.figures += save_figure(fig, out / f"fig{f_surf:02d}_surfaces_{name}", FORMATS)
     data = out / "data" / f"fig{f_surf:02d}_surfaces_{name}.npz"
     data.parent.mkdir(parents=True, exist_ok=True)
@@ -187,7 +225,7 @@ def _family_figures(
         )
     )
     for number, with_triangle in ((f_zero, False), (f_tri, True)):
-        fig, ax = plt.subplots(figsize=(5.6, 5.2))
+        fig, ax = plt.subplots(figsize=(7.4, 5.2), layout="constrained")
         if with_triangle:
             tri = np.array(REGION_22)
             free = all(certs[c.label].verdict == "free" for c in cases)
@@ -200,9 +238,22 @@ def _family_figures(
             )
             _triangle(ax, color="k", lw=1)
         for case, col in zip(cases, colors, strict=True):
-            _draw_curves(ax, curves_of[case.label], col, case.label)
+            twin = twins.get(case.label)
+            _draw_curves(
+                ax,
+                curves_of[case.label],
+                col,
+                case.label if twin is None else f"{case.label} = {twin}",
+                ls="-" if twin is None else (0, (4, 3)),
+            )
         _square(ax)
-        ax.legend(fontsize=7, loc="lower left")
+        ax.legend(
+            fontsize=7,
+            loc="upper left",
+            bbox_to_anchor=(1.02, 1.0),
+            title="dashed: same curve as the case named" if twins else None,
+            title_fontsize=7,
+        )
         what = (
             "interested invertible triangular region"
             if with_triangle
@@ -215,7 +266,7 @@ def _family_figures(
 
 
 def _attitude_figure(out: Path, res: StageResult, n: int) -> list[str]:
-    fig, axes = plt.subplots(2, 2, figsize=(9, 8.4))
+    fig, axes = plt.subplots(2, 2, figsize=(9, 8.8), layout="constrained")
     lines = []
     half = math.pi / 2
     grid = np.linspace(-half, half, n)
@@ -230,7 +281,7 @@ def _attitude_figure(out: Path, res: StageResult, n: int) -> list[str]:
         ax.contourf(P, Th, np.sign(vals), levels=[-1.5, 0, 1.5], colors=["#f4c7c3", "#c9e7c9"], alpha=0.8)
         for k in range(aset.theta.shape[1]):
             ok = np.isfinite(aset.theta[:, k])
-            ax.plot(aset.phi[ok], aset.theta[ok, k], "k.", ms=1.5)
+            ax.plot(aset.phi[ok], aset.theta[ok, k], "k.", ms=1.5, label="violates (17)" if k == 0 else None)
             rows += [[name, float(p), float(t)] for p, t in zip(aset.phi[ok], aset.theta[ok, k], strict=True)]
         for p in aset.singular_rolls:
             ax.axvline(p, color="k", lw=1.5)
@@ -242,17 +293,23 @@ def _attitude_figure(out: Path, res: StageResult, n: int) -> list[str]:
         ax.set_xlabel(r"$\phi$ [rad]")
         ax.set_ylabel(r"$\theta$ [rad]")
         near = "none" if aset.nearest is None else f"({aset.nearest[0]:.3f}, {aset.nearest[1]:.3f})"
-        ax.set_title(f"{name}: nearest singular attitude {near}", fontsize=8)
+        where = "none in the window" if aset.nearest is None else f"{near} rad"
+        ax.set_title(f"{name}\nnearest singular attitude {where}", fontsize=8)
         lines.append(
             f"| {name} {tuple(gait)} | {near} | {aset.distance:.3f} | "
             + (", ".join(f"{p:.4f}" for p in aset.singular_rolls) or "-")
             + " |"
         )
-    fig.suptitle(
-        "Remark 2: attitudes (phi, theta) violating Condition (17) (black); sign of det(M): "
-        "green > 0, red < 0",
-        fontsize=9,
-    )
+    from matplotlib.patches import Patch
+
+    handles = [
+        plt.Line2D([], [], color="k", lw=1.5, label="violates Condition (17)"),
+        plt.Line2D([], [], color="r", marker="*", ls="", ms=9, label="nearest singular attitude"),
+        Patch(color="#c9e7c9", label="det(M) > 0"),
+        Patch(color="#f4c7c3", label="det(M) < 0"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8)
+    fig.suptitle("Remark 2: attitudes (phi, theta) violating Condition (17), four gaits", fontsize=10)
     res.figures += save_figure(fig, out / "attitude_singular_set", FORMATS)
     res.data.append(_write_csv(out / "data" / "attitude_singular_set.csv", ["gait", "phi", "theta"], rows))
     return lines
@@ -264,7 +321,9 @@ def _trim_figures(out: Path, res: StageResult, n: int, curves: dict) -> tuple[li
     arrays = {}
     for name, fam in FAMILIES.items():
         cases = fam.cases()
-        fig, axes = plt.subplots(1, len(cases), figsize=(3.3 * len(cases), 3.6), sharey=True)
+        fig, axes = plt.subplots(
+            1, len(cases), figsize=(3.3 * len(cases), 4.0), sharey=True, layout="constrained"
+        )
         for k, (ax, case) in enumerate(zip(axes, cases, strict=True)):
             reg = trim_region(case, n=n)
             A2, A4 = np.meshgrid(reg.alpha2, reg.alpha4)
