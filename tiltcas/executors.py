@@ -84,7 +84,7 @@ class SerialExecutor:
 
 
 class ProcessExecutor:
-    """A pool of local worker processes (``spawn``ed, so no CasADi state is forked).
+    """A pool of local worker processes (started with ``spawn``: no CasADi state is forked).
 
     Parameters
     ----------

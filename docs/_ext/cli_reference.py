@@ -1,8 +1,10 @@
-"""MkDocs hook: fill ``cli.md`` with the help of every command, taken from the CLI itself."""
+"""Sphinx extension: fill ``cli.md`` with the help of every command, taken from the CLI."""
 
 from __future__ import annotations
 
 import argparse
+
+from sphinx.application import Sphinx
 
 MARKER = "<!-- cli-reference -->"
 
@@ -19,8 +21,12 @@ def _help_text() -> str:
     return "\n".join(parts)
 
 
-def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 - MkDocs API
-    """Replace the marker with the generated reference."""
-    if MARKER in markdown:
-        return markdown.replace(MARKER, _help_text())
-    return markdown
+def _fill(app: Sphinx, docname: str, source: list[str]) -> None:
+    if MARKER in source[0]:
+        source[0] = source[0].replace(MARKER, _help_text())
+
+
+def setup(app: Sphinx) -> dict:
+    """Connect the replacement to ``source-read``."""
+    app.connect("source-read", _fill)
+    return {"parallel_read_safe": True, "parallel_write_safe": True}
