@@ -10,9 +10,10 @@ Layout
 ------
 ``configs(config_key TEXT PRIMARY KEY, json TEXT)``
     The configuration of each key (:meth:`tiltcas.gait.SweepConfig.to_dict`).
-``flights(config_key, gait_key, alpha1..alpha4, stable, cause, t_fail, detail, max_phi, max_theta, max_psi, min_varpi1..4, sign_change)``
-    One :class:`tiltcas.gait.Outcome` per gait and configuration; primary key
-    ``(config_key, gait_key)``.
+``flights(config_key, gait_key, ...)``
+    One :class:`tiltcas.gait.Outcome` per gait and configuration, primary key
+    ``(config_key, gait_key)``; the other columns are ``alpha1..alpha4, stable, cause,
+    t_fail, detail, max_phi, max_theta, max_psi, min_varpi1..4, sign_change``.
 
 Outcomes with a transient cause (:data:`tiltcas.gait.TRANSIENT_CAUSES`: the simulator
 raised, which says nothing about the gait) are never written, and rows with such a
