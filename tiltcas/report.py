@@ -1,161 +1,79 @@
 """Reproduction report: claims of the paper set beside our numbers.
 
-Each experiment stage returns a :class:`StageResult` (figures, data files, claims and
-a Markdown section); :func:`write_report` assembles them into ``report.md`` and
-``report.html`` in the output directory.
+Each experiment stage returns a :class:`StageResult` (figures, data files, claims and a
+Markdown section; see :mod:`tiltcas.claims` for the claim registry that builds the
+claims); :func:`write_report` renders them with the Jinja2 templates of
+``tiltcas/templates`` into ``report.md``, ``report.html`` (self-contained and offline:
+headline table, collapsible details, MathML formulas, figure thumbnails linking to the
+full-size PNG and PDF) and ``claims.json``. ``python -m tiltcas.report DIR`` prints the
+docs page ``docs/reproduction.md`` of a run.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import html
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["Claim", "StageResult", "write_report", "VERDICTS"]
+from tiltcas.claims import VERDICTS, Claim, Configuration, StageResult, count_verdicts
 
-#: Allowed verdicts of a claim row.
-VERDICTS: tuple[str, ...] = ("reproduced", "differs")
+__all__ = ["Claim", "Configuration", "StageResult", "write_report", "docs_page", "VERDICTS"]
 
 
 @dataclass(frozen=True)
-class Claim:
-    """One row of the claims table.
-
-    Attributes
-    ----------
-    claim : str
-        What the paper says.
-    source : str
-        Where (section, equation or figure).
-    ours : str
-        What we measured.
-    config : str
-        The configuration that produced our number.
-    verdict : str
-        ``"reproduced"`` or ``"differs"``.
-    reason : str
-        Why it differs (required for ``"differs"``): typo in the print, ambiguity,
-        modelling choice, or genuine disagreement, with the evidence.
-    """
-
-    claim: str
-    source: str
-    ours: str
-    config: str
-    verdict: str
-    reason: str = ""
-
-    def __post_init__(self) -> None:
-        if self.verdict not in VERDICTS:
-            raise ValueError(f"verdict = {self.verdict!r}: expected one of {VERDICTS}")
-        if self.verdict == "differs" and not self.reason.strip():
-            raise ValueError(f"claim {self.claim!r} differs but gives no reason")
+class _Figure:
+    stem: str
+    png: str
+    pdf: str | None
 
 
-@dataclass
-class StageResult:
-    """What one experiment stage produced.
-
-    Attributes
-    ----------
-    name : str
-        Stage name (module name in :mod:`tiltcas.experiments`).
-    title : str
-        Section title in the report.
-    figures : list of Path
-        Figure files written (PNG and PDF).
-    data : list of Path
-        Data files behind the figures (CSV, NPZ, JSON).
-    claims : list of Claim
-        Rows for the claims table.
-    markdown : str
-        Body of the report section (Markdown; figures referenced relative to the
-        output directory).
-    seconds : float
-        Wall time of the stage.
-    """
-
-    name: str
-    title: str
-    figures: list[Path] = field(default_factory=list)
-    data: list[Path] = field(default_factory=list)
-    claims: list[Claim] = field(default_factory=list)
-    markdown: str = ""
-    seconds: float = 0.0
-
-
-def _table_md(claims: list[Claim]) -> str:
-    head = "| Claim | Source | Ours | Configuration | Verdict | Reason |\n|---|---|---|---|---|---|\n"
-    rows = [
-        "| "
-        + " | ".join(
-            s.replace("|", "\\|").replace("\n", " ")
-            for s in (c.claim, c.source, c.ours, c.config, f"**{c.verdict}**", c.reason)
-        )
-        + " |"
-        for c in claims
-    ]
-    return head + "\n".join(rows) + "\n"
-
-
-def _inline(text: str) -> str:
-    """Escape a line of Markdown and render its inline marks (bold, code, escaped pipes)."""
-    import re
-
-    s = html.escape(text).replace("\\|", "|")
-    s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
-    s = re.sub(r"(?<![\w*])\*([^*\s][^*]*)\*(?![\w*])", r"<em>\1</em>", s)
-    s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
-    return re.sub(r"(?<![\w])_([^_]+)_(?![\w])", r"<em>\1</em>", s)
-
-
-def _md_to_html(md: str) -> str:
-    """Minimal Markdown rendering (headings, images, tables, lists, paragraphs) for the report."""
-    out: list[str] = []
-    lines = md.splitlines()
-    i = 0
-    while i < len(lines):
-        line = lines[i]
-        if line.startswith("#"):
-            level = len(line) - len(line.lstrip("#"))
-            out.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
-        elif line.startswith("!["):
-            alt, src = line[2:].split("](", 1)
-            out.append(
-                f'<p><img src="{html.escape(src.rstrip(")"))}" alt="{html.escape(alt)}" '
-                'style="max-width:48%"></p>'
-            )
-        elif line.startswith("|"):
-            rows = []
-            while i < len(lines) and lines[i].startswith("|"):
-                rows.append(lines[i])
-                i += 1
-            cells = [[c.strip() for c in r.strip().strip("|").split(" | ")] for r in rows]
-            body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in cells[2:])
-            header = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
-            out.append(f"<table><tr>{header}</tr>{body}</table>")
+def _figures(stage: StageResult, out: Path) -> list[_Figure]:
+    """The PNG figures of a stage (paths relative to ``out``) with their PDF twins."""
+    figs = []
+    for f in stage.figures:
+        if f.suffix != ".png":
             continue
-        elif line.startswith("- "):
-            items = []
-            while i < len(lines) and lines[i].startswith("- "):
-                items.append(f"<li>{_inline(lines[i][2:])}</li>")
-                i += 1
-            out.append("<ul>" + "".join(items) + "</ul>")
-            continue
-        elif line.strip():
-            out.append(f"<p>{_inline(line)}</p>")
-        i += 1
-    style = (
-        "body{font-family:sans-serif;max-width:1100px;margin:auto;line-height:1.4}"
-        "table{border-collapse:collapse}td,th{border:1px solid #999;padding:4px;"
-        "font-size:13px;vertical-align:top}code{background:#f3f3f3}"
-    )
-    return (
-        f"<!doctype html><html><head><meta charset='utf-8'><title>tiltcas report</title>"
-        f"<style>{style}</style></head><body>{''.join(out)}</body></html>\n"
-    )
+        rel = f.relative_to(out) if f.is_relative_to(out) else f
+        pdf = f.with_suffix(".pdf")
+        has_pdf = pdf in stage.figures or pdf.exists()
+        figs.append(_Figure(f.stem, rel.as_posix(), rel.with_suffix(".pdf").as_posix() if has_pdf else None))
+    return figs
+
+
+def _context(out: Path, stages: list[StageResult], total_seconds: float) -> dict:
+    claims = [c for s in stages for c in s.claims]
+    return {
+        "generated": f"{_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M UTC}",
+        "total_seconds": total_seconds,
+        "claims": claims,
+        "counts": count_verdicts(claims),
+        "stages": [
+            {
+                "name": s.name,
+                "title": s.title,
+                "markdown": s.markdown,
+                "seconds": s.seconds,
+                "claims": s.claims,
+                "figures": _figures(s, out),
+            }
+            for s in stages
+        ],
+    }
+
+
+def render_markdown(out: str | Path, stages: list[StageResult], total_seconds: float) -> str:
+    """``report.md``: the headline table, each claim in detail, then the stages."""
+    from tiltcas.report_render import environment
+
+    return environment().get_template("report.md.j2").render(**_context(Path(out), stages, total_seconds))
+
+
+def render_html(out: str | Path, stages: list[StageResult], total_seconds: float) -> str:
+    """``report.html``: self-contained, offline (inline CSS, MathML, relative figure links)."""
+    from tiltcas.report_render import environment
+
+    return environment().get_template("report.html.j2").render(**_context(Path(out), stages, total_seconds))
 
 
 def write_report(out: str | Path, stages: list[StageResult], total_seconds: float) -> list[Path]:
@@ -172,32 +90,20 @@ def write_report(out: str | Path, stages: list[StageResult], total_seconds: floa
     Returns
     -------
     list of Path
+        ``[report.md, report.html, claims.json]``.
     """
     out = Path(out)
     claims = [c for s in stages for c in s.claims]
-    parts = [
-        "# tiltcas reproduction report",
-        "",
-        "Z. Shen and T. Tsuchiya, *Gait Analysis for a Tiltrotor: The Dynamic Invertible Gait*.",
-        f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M UTC} in {total_seconds:.1f} s.",
-        "",
-        "## Claims of the paper and our numbers",
-        "",
-        _table_md(claims),
-    ]
-    for s in stages:
-        parts += ["", f"## {s.title}", "", s.markdown.strip(), ""]
-        pngs = [f for f in s.figures if f.suffix == ".png"]
-        for f in pngs:
-            rel = f.relative_to(out) if f.is_relative_to(out) else f
-            parts.append(f"![{f.stem}]({rel.as_posix()})")
-        parts.append(f"\n_Stage `{s.name}`: {s.seconds:.1f} s._")
-    md = "\n".join(parts) + "\n"
     paths = [out / "report.md", out / "report.html", out / "claims.json"]
-    paths[0].write_text(md)
-    paths[1].write_text(_md_to_html(md))
-    paths[2].write_text(json.dumps([asdict(c) for c in claims], indent=2))
+    paths[0].write_text(render_markdown(out, stages, total_seconds))
+    paths[1].write_text(render_html(out, stages, total_seconds))
+    paths[2].write_text(json.dumps([c.to_dict() for c in claims], indent=2, default=str))
     return paths
+
+
+def load_claims(out: str | Path) -> list[Claim]:
+    """The claims of a ``tiltcas reproduce`` directory (its ``claims.json``)."""
+    return [Claim.from_dict(c) for c in json.loads((Path(out) / "claims.json").read_text())]
 
 
 def docs_page(out: str | Path) -> str:
@@ -211,30 +117,14 @@ def docs_page(out: str | Path) -> str:
     Returns
     -------
     str
-        Markdown: how to reproduce, then the claims table of that run.
+        Markdown: how to reproduce, how claims are counted and added, then the
+        headline table and the details of that run's claims.
     """
-    claims = [Claim(**c) for c in json.loads((Path(out) / "claims.json").read_text())]
-    n_diff = sum(c.verdict == "differs" for c in claims)
+    from tiltcas.report_render import environment
+
+    claims = load_claims(out)
     return (
-        "\n".join(
-            [
-                "# Reproduction report",
-                "",
-                "`tiltcas reproduce --out DIR` (embedded defaults, all cores, no network) writes every",
-                "figure of the paper (Figs. 2-27, PNG and PDF, numbered as in the paper), the data",
-                "behind each (`DIR/data/`), and `report.md` / `report.html`: the claims table below",
-                "followed by one section per stage with its figures. `--quick` runs the same stages",
-                "at reduced resolution (CI runs it). The report is rewritten after every stage, so an",
-                "interrupted run keeps what it finished.",
-                "",
-                f"The table below is the one of the full default run ({len(claims)} claims, "
-                f"{len(claims) - n_diff} reproduced, {n_diff} differ); regenerate this page with",
-                "`python -m tiltcas.report DIR > docs/reproduction.md`.",
-                "",
-                _table_md(claims),
-            ]
-        )
-        + "\n"
+        environment().get_template("reproduction.md.j2").render(claims=claims, counts=count_verdicts(claims))
     )
 
 

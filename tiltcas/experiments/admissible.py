@@ -18,11 +18,11 @@ gains or the Hurwitz diagnostic set (3, 3, 1)) we
   (1.3, -1.3), (1, 1).
 
 The claim is about the paper's set-up, whose start is |varpi| = 300 rad/s
-(Section 5.3), so the claims table has one row per configuration with the paper's
-start. From the hover trim every flight starts at its own gait's equilibrium, which
-makes the check close to tautological (it tests where a trim with the required signs
-exists and is held); what the trim configurations show is reported in the stage's
-text and in the reason of the paper-start row with the same gains and flight time.
+(Section 5.3): it is ONE claim (:mod:`tiltcas.experiments.admissible_claims`) whose
+verdict is the paper configuration's, with every configuration as a sub-row with its
+own verdict. From the hover trim every flight starts at its own gait's equilibrium,
+which makes the check close to tautological (it tests where a trim with the required
+signs exists and is held); the trim sub-rows say so, and the paper-start rows cite them.
 
 Nothing is tuned: thresholds, gains and starts are those of the configuration. All
 flights go through the results store in ``<out>/store/admissible.sqlite``, so a rerun
@@ -35,19 +35,25 @@ import csv
 import json
 import math
 import time
-from collections import Counter
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from tiltcas.atlas import AtlasCase, TriangleCheck, atlas, check_triangle, exploration_covers_triangle
 from tiltcas.executors import Runner, make_executor
+from tiltcas.experiments.admissible_claims import (
+    CLAIMS,
+    AdmissibleContext,
+    ConfigurationOutcome,
+    case_failures,
+    trim_caveat,
+)
 from tiltcas.families import FAMILIES, REGION_22, TRIANGLE_62, Case, all_cases
-from tiltcas.gains import analyse_gains
 from tiltcas.gait import Exploration, Outcome, SweepConfig, explore
 from tiltcas.params import Gains, SimulationConfig
-from tiltcas.report import Claim, StageResult
+from tiltcas.report import StageResult
 from tiltcas.store import ResultStore
 
 __all__ = [
@@ -281,109 +287,6 @@ def _examples(outcomes: Sequence[tuple[str, Outcome]]) -> list[str]:
     return list(seen.values())
 
 
-def _trim_caveat(checks: Sequence[TriangleCheck]) -> str:
-    """What a trim start means for the verdicts, with the evidence of the failing case."""
-    bad = [c for c in checks if not c.contains and c.nearest_failure is not None]
-    text = (
-        "; caveat: from the trim every flight starts at its gait's closed-loop equilibrium, so this "
-        "checks where a hover trim with varpi_1,3 < 0, varpi_2,4 > 0 exists (and is held), not "
-        "convergence from a disturbed start"
-    )
-    for c in bad[:2]:
-        example = c.nearest_failure.detail.split(": gait ")[-1][:170]
-        text += f"; {c.case.label} has no such trim, e.g. gait {example}"
-    return text
-
-
-def _case_failures(checks: Sequence[TriangleCheck]) -> str:
-    """e.g. ``half (0.2, 0.4): start_failed x441/441``, for the cases that fail the triangle."""
-    parts = []
-    for c in checks:
-        if not c.contains:
-            top = ", ".join(f"{k} x{v}" for k, v in list(c.causes.items())[:2])
-            parts.append(f"{c.case.label}: {top} of {c.n_points} triangle gaits")
-    return "; ".join(parts) or "none"
-
-
-def _trim_note(name: str, config: SweepConfig, checks: Sequence[TriangleCheck], paper_contains: int) -> str:
-    """What the trim configuration with the same gains and flight time shows, for a paper-start row."""
-    n = sum(c.contains for c in checks)
-    agree = sum(c.agrees for c in checks)
-    no_trim = [c for c in checks if not c.contains and all(k.startswith("start_failed") for k in c.causes)]
-    text = (
-        f"From the hover trim instead (configuration `{name}`, same gains and flight time) "
-        f"{n}/{len(checks)} cases hold the whole triangle (agreeing with Section 6.2 on "
-        f"{agree}/{len(checks)})"
-    )
-    for c in no_trim:
-        text += (
-            f"; {c.case.label} has no feasible hover trim (start_failed) at "
-            f"{c.n_points - c.n_stable} of its {c.n_points} triangle gaits, its only cause"
-        )
-    others = [c for c in checks if not c.contains and c not in no_trim]
-    if others:
-        text += "; failing from the trim: " + _case_failures(others)
-    text += (
-        ". Each trim flight starts at its gait's closed-loop equilibrium, so this shows where a trim "
-        "with varpi_1,3 < 0 < varpi_2,4 exists and is held, not convergence"
-    )
-    if n > paper_contains:
-        loops = {a.verdict for k, a in analyse_gains(config.gains).items() if k != "Z"}
-        what = (
-            "the start's excitation of the marginal attitude loops"
-            if loops == {"marginal"}
-            else "the transient the start excites"
-        )
-        text += (
-            f": with the same gains, gaits and criterion, the failures from the paper start "
-            f"(|varpi| = 300 rad/s) come from {what}, not from the gaits' equilibria"
-        )
-    return text + "."
-
-
-def _why(config: SweepConfig, checks: Sequence[TriangleCheck], explorations: Sequence[Exploration]) -> str:
-    """Why our atlas differs from Section 6.2, from the configuration and the recorded causes."""
-    causes: Counter = Counter()
-    for c in checks:
-        causes.update(c.causes)
-    top = ", ".join(f"{k} x{v}" for k, v in causes.most_common(4))
-    first = Counter(e.first_unstable.reason for e in explorations if e.first_unstable is not None)
-    if config.start == "trim":
-        note = (
-            "From the hover trim every flight starts at the closed-loop equilibrium of its gait, so a "
-            "gait with a feasible trim holds it; the cells that fail have no trim with the sign pattern "
-            "varpi_1,3 < 0, varpi_2,4 > 0 (start_failed)."
-        )
-    elif config.gains == Gains():
-        note = (
-            "With the paper's gains the attitude error loops are (s + 1)(s^2 + 1), only marginally "
-            "stable: the initial angular acceleration of a tilted gait at the paper's equal "
-            "|varpi| = 300 rad/s leaves an undamped 1 rad/s oscillation (not_settled, mostly in psi), "
-            "which on the plant grows through the Euler-rate approximation of Eq. (8) until a "
-            "propeller speed crosses zero (sign_change) or the attitude reaches pi/2 (attitude_limit)."
-        )
-    else:
-        k = config.gains.loops()["Z"]
-        slow = min((p for p in np.roots([1.0, *k])), key=lambda p: -p.real)
-        slow_z = (
-            (
-                f", so after {config.simulation.duration:g} s |Z error| can still exceed z_tol = "
-                f"{config.criteria.z_tol:g} m (not_settled)"
-            )
-            if "not_settled" in causes | first
-            else ""
-        )
-        note = (
-            f"With Hurwitz attitude gains the attitude loops converge. The altitude loop is slow (poles "
-            f"{slow.real:.2f} +- {abs(slow.imag):.2f}j for K_PZ = {k}){slow_z}. Away from the origin "
-            "propeller speeds are driven through zero or diverge and attitudes reach pi/2."
-        )
-    return (
-        f"{note} Unstable gaits inside the triangle fail by: {top or 'none'}; the first unstable gait "
-        "along Eqs. (23)-(25) by: " + ", ".join(f"{k} x{v}" for k, v in first.most_common(4)) + "."
-    )
-
-
 def run(
     out: str | Path = "out",
     quick: bool = False,
@@ -443,15 +346,15 @@ def run(
         "(k = 0, 1, 2, ... until the first unstable gait, Eq. (26) as written); the coarse-pass + bisection "
         "search (`tiltcas explore --method bisect`, which assumes no unstable gait between stable coarse "
         "points) was also run on each configuration, and each section says how often it gave the scan's "
-        "alpha2M. The claims table has one row per paper-start configuration; the trim configurations "
-        "are reported below and in the reason of those rows. Cells coloured by verdict or cause; "
+        "alpha2M. The Section 6.2 claim is one claim with a sub-row per configuration; its verdict is "
+        "the paper configuration's. Cells coloured by verdict or cause; "
         "blue: the Section 6.2 triangle; dashed: region (22); black: Condition (19) = 0; cyan: trim "
         "feasibility boundary. Configurations: paper or trim start, paper gains or the Hurwitz "
         "diagnostic set (3, 3, 1) (poles (s + 1)^3), and a 40 s flight as a check of the settling test.",
         "",
     ]
     summary: dict[str, dict] = {}
-    done: dict[str, tuple] = {}
+    ctx = AdmissibleContext(explore_resolution=expl_res)
     store = ResultStore(out / "store" / "admissible.sqlite")
     ex = make_executor(executor, workers)
     try:
@@ -459,163 +362,19 @@ def run(
             if names and name not in names:
                 continue
             atlas_res = paper_res if name == "paper" else other_res
-            tc = time.perf_counter()
-            runner = Runner(config, ex, store, progress=progress, desc=f"admissible {name}")
-            try:
-                expl = explore(cases, runner, expl_res, method="scan")
-                t_expl = time.perf_counter() - tc
-                n_scan = runner.computed + runner.reused
-                bisect = explore(cases, runner, expl_res, method="bisect")  # measured comparison only
-                grid = atlas(cases, runner, atlas_res, margin)
-            finally:
-                runner.close()
-            secs = time.perf_counter() - tc
-            checks = [check_triangle(g) for g in grid]
-            by_case = {c: [e for e in expl if e.case == c] for c in cases}
-            suffix = "" if name == "paper" else f"_{name}"
-            for fam in FAMILIES.values():
-                part = [g for g in grid if g.case.family == fam.name]
-                num = fam.figures[3]
-                title = (
-                    f"Fig. {num}: admissible (alpha2, alpha4), {fam.name} family (alpha1 = "
-                    f"{fam.ratio:g} alpha3) - configuration {name}: {config.label}"
-                )
-                res.figures += atlas_figure(
-                    part,
-                    out / f"fig{num}_admissible_{fam.name}{suffix}",
-                    title,
-                    expl,
-                    overlay_points=81 if quick else 161,
-                )
-            res.data.append(write_atlas_csv(out / "data" / f"fig20_23_atlas_{name}.csv", grid))
-            agree = [c for c in checks if c.agrees]
-            differ = [c for c in checks if not c.agrees]
-            covers = {c: exploration_covers_triangle(by_case[c]) for c in cases}
-            same = [a.alpha2M == b.alpha2M for a, b in zip(expl, bisect, strict=True)]
-            missed = [(a, b) for a, b, ok in zip(expl, bisect, same, strict=True) if not ok]
-            compare = {
-                "directions": len(same),
-                "same_alpha2M": sum(same),
-                "scan_gaits": sum(e.n_evaluated for e in expl),
-                "bisect_gaits": sum(e.n_evaluated for e in bisect),
-                "differ": [
-                    {
-                        "case": a.case.label,
-                        "direction": a.direction.name,
-                        "scan": a.alpha2M,
-                        "bisect": b.alpha2M,
-                    }
-                    for a, b in missed
-                ],
-            }
-            summary[name] = {
-                "config": config.to_dict(),
-                "config_key": runner.key,
-                "resolution": atlas_res,
-                "seconds": secs,
-                "explore_seconds": t_expl,
-                "simulations": runner.describe(),
-                "explore_method": "scan",
-                "bisect_comparison": compare,
-                "cases": [
-                    {
-                        "label": c.case.label,
-                        **c.to_dict(),
-                        "exploration_covers": covers[c.case],
-                        "explorations": [e.to_dict() for e in by_case[c.case]],
-                    }
-                    for c in checks
-                ],
-            }
-            lines += [
-                f"### Configuration `{name}`: {config.label}",
-                "",
-                f"Atlas at {atlas_res:g} rad. {runner.computed} flights simulated, {runner.reused} from the "
-                f"store, {secs:.1f} s (scan exploration {t_expl:.1f} s, {n_scan} flights). Our atlas agrees "
-                f"with Section 6.2 on {len(agree)} of {len(checks)} cases.",
-                "",
-                f"Bisection (coarse pass every 5 steps) against the scan, measured here: the same alpha2M on "
-                f"{sum(same)} of {len(same)} directions, with {compare['bisect_gaits']} gaits looked at "
-                f"instead of {compare['scan_gaits']}"
-                + (
-                    ""
-                    if not missed
-                    else "; it differs on "
-                    + ", ".join(
-                        f"{a.case.label} Eq. ({a.direction.name}) (scan {_fmt(a.alpha2M)}, bisect "
-                        f"{_fmt(b.alpha2M)})"
-                        for a, b in missed[:6]
-                    )
-                    + (" ..." if len(missed) > 6 else "")
-                )
-                + ". The table uses the scan.",
-                "",
-                "| case | alpha2M (23) | (24) | (25) | first failure along (23) / (24) / (25) | triangle "
-                "stable | contains | paper | agrees | causes in the triangle |",
-                "|---|---|---|---|---|---|---|---|---|---|",
-            ]
-            for c in checks:
-                ex3 = by_case[c.case]
-                first = " / ".join(e.first_unstable.reason if e.first_unstable else "-" for e in ex3)
-                lines.append(
-                    f"| {c.case.label} | "
-                    + " | ".join(_fmt(e.alpha2M) for e in ex3)
-                    + f" | {first} | {c.n_stable}/{c.n_points} | {c.contains} | {c.expected} | "
-                    f"{'yes' if c.agrees else '**no**'} | "
-                    + ", ".join(f"{k} x{v}" for k, v in list(c.causes.items())[:3])
-                    + " |"
-                )
-            failures = [
-                (e.case.label + f" along Eq. ({e.direction.name})", e.first_unstable)
-                for e in expl
-                if e.first_unstable is not None
-            ]
-            failures += [
-                (c.case.label + " in the triangle", c.nearest_failure)
-                for c in checks
-                if c.nearest_failure is not None
-            ]
-            lines += ["", "What fails, one example per cause (cause and detail of the verdict):", ""]
-            lines += [f"- {x}" for x in _examples(failures)] + [""]
-            ours = (
-                f"{sum(c.contains for c in checks)}/20 cases stable on the whole triangle; agrees on "
-                f"{len(agree)}/20"
-                + (f"; differs on {', '.join(c.case.label for c in differ)}" if differ else "")
-                + "; exploration (Eq. 26, scan) reaches all three vertices for "
-                f"{sum(covers.values())}/20 cases"
+            flown = _fly(name, config, cases, ex, store, progress, expl_res, atlas_res, margin)
+            _figures(res, out, name, config, flown, quick)
+            res.data.append(write_atlas_csv(out / "data" / f"fig20_23_atlas_{name}.csv", flown.grid))
+            outcome = ConfigurationOutcome(
+                config, flown.checks, flown.explorations, sum(flown.covers.values()), atlas_res
             )
-            if config.start == "trim":
-                lines += [
-                    f"Not a row of the claims table (the claim is about the paper's start): {ours}"
-                    f"{_trim_caveat(checks)}. Cases failing the triangle: {_case_failures(checks)}.",
-                    "",
-                ]
-            done[name] = (config, checks, differ, expl, ours, atlas_res)
+            ctx.outcomes[name] = outcome
+            summary[name] = _summary(flown, config, atlas_res)
+            lines += _section(name, flown, outcome)
     finally:
         ex.close()
         store.close()
-    for name, (config, checks, differ, expl, ours, atlas_res) in done.items():
-        if config.start == "trim":
-            continue
-        trim = [
-            (n, d)
-            for n, d in done.items()
-            if d[0].start == "trim" and d[0].gains == config.gains and d[0].simulation == config.simulation
-        ]
-        notes = [_trim_note(n, d[0], d[1], sum(c.contains for c in checks)) for n, d in trim]
-        reason = " ".join(([_why(config, differ, expl)] if differ else []) + notes)
-        res.claims.append(
-            Claim(
-                claim="All 20 cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
-                "(-1.3, 1.3), (1.3, -1.3), (1, 1)",
-                source="Section 6.2, Figs. 20-23",
-                ours=ours,
-                config=f"{name}: {config.label}, atlas {atlas_res:g} rad, exploration {expl_res:g} "
-                "rad (scan)",
-                verdict="reproduced" if not differ else "differs",
-                reason=reason,
-            )
-        )
+    res.claims = CLAIMS.evaluate(ctx)
     data = out / "data" / "fig20_23_admissible.json"
     data.parent.mkdir(parents=True, exist_ok=True)
     data.write_text(json.dumps(summary, indent=1, default=str))
@@ -623,3 +382,176 @@ def run(
     res.markdown = "\n".join(lines)
     res.seconds = time.perf_counter() - t0
     return res
+
+
+@dataclass(frozen=True)
+class _Flown:
+    """The flights of one configuration: explorations (scan and bisect), atlas, checks."""
+
+    explorations: list[Exploration]
+    bisect: list[Exploration]
+    grid: list[AtlasCase]
+    checks: list[TriangleCheck]
+    covers: dict[Case, bool]
+    key: str
+    simulations: dict
+    computed: int
+    reused: int
+    n_scan: int
+    seconds: float
+    explore_seconds: float
+
+    def by_case(self, case: Case) -> list[Exploration]:
+        return [e for e in self.explorations if e.case == case]
+
+
+def _fly(name, config, cases, ex, store, progress, expl_res, atlas_res, margin) -> _Flown:
+    """Explore (scan, then bisect for comparison) and map one configuration."""
+    tc = time.perf_counter()
+    runner = Runner(config, ex, store, progress=progress, desc=f"admissible {name}")
+    try:
+        expl = explore(cases, runner, expl_res, method="scan")
+        t_expl = time.perf_counter() - tc
+        n_scan = runner.computed + runner.reused
+        bisect = explore(cases, runner, expl_res, method="bisect")  # measured comparison only
+        grid = atlas(cases, runner, atlas_res, margin)
+    finally:
+        runner.close()
+    covers = {c: exploration_covers_triangle([e for e in expl if e.case == c]) for c in cases}
+    return _Flown(
+        expl,
+        bisect,
+        grid,
+        [check_triangle(g) for g in grid],
+        covers,
+        runner.key,
+        runner.describe(),
+        runner.computed,
+        runner.reused,
+        n_scan,
+        time.perf_counter() - tc,
+        t_expl,
+    )
+
+
+def _figures(res: StageResult, out: Path, name: str, config: SweepConfig, flown: _Flown, quick: bool) -> None:
+    """Figs. 20-23 of one configuration (suffixed by its name unless it is the paper's)."""
+    suffix = "" if name == "paper" else f"_{name}"
+    for fam in FAMILIES.values():
+        part = [g for g in flown.grid if g.case.family == fam.name]
+        num = fam.figures[3]
+        title = (
+            f"Fig. {num}: admissible (alpha2, alpha4), {fam.name} family (alpha1 = "
+            f"{fam.ratio:g} alpha3) - configuration {name}: {config.label}"
+        )
+        res.figures += atlas_figure(
+            part,
+            out / f"fig{num}_admissible_{fam.name}{suffix}",
+            title,
+            flown.explorations,
+            overlay_points=81 if quick else 161,
+        )
+
+
+def _bisect_comparison(flown: _Flown) -> dict:
+    """How often the bisection search gave the scan's alpha2M, and at what cost."""
+    pairs = list(zip(flown.explorations, flown.bisect, strict=True))
+    missed = [(a, b) for a, b in pairs if a.alpha2M != b.alpha2M]
+    return {
+        "directions": len(pairs),
+        "same_alpha2M": len(pairs) - len(missed),
+        "scan_gaits": sum(e.n_evaluated for e in flown.explorations),
+        "bisect_gaits": sum(e.n_evaluated for e in flown.bisect),
+        "differ": [
+            {"case": a.case.label, "direction": a.direction.name, "scan": a.alpha2M, "bisect": b.alpha2M}
+            for a, b in missed
+        ],
+    }
+
+
+def _summary(flown: _Flown, config: SweepConfig, atlas_res: float) -> dict:
+    """The JSON entry of one configuration in ``fig20_23_admissible.json``."""
+    return {
+        "config": config.to_dict(),
+        "config_key": flown.key,
+        "resolution": atlas_res,
+        "seconds": flown.seconds,
+        "explore_seconds": flown.explore_seconds,
+        "simulations": flown.simulations,
+        "explore_method": "scan",
+        "bisect_comparison": _bisect_comparison(flown),
+        "cases": [
+            {
+                "label": c.case.label,
+                **c.to_dict(),
+                "exploration_covers": flown.covers[c.case],
+                "explorations": [e.to_dict() for e in flown.by_case(c.case)],
+            }
+            for c in flown.checks
+        ],
+    }
+
+
+def _section(name: str, flown: _Flown, outcome: ConfigurationOutcome) -> list[str]:
+    """The report section of one configuration: counts, bisection, the per-case table."""
+    checks, expl = flown.checks, flown.explorations
+    compare = _bisect_comparison(flown)
+    missed = compare["differ"]
+    config = outcome.config
+    lines = [
+        f"### Configuration `{name}`: {config.label}",
+        "",
+        f"Atlas at {outcome.atlas_resolution:g} rad. {flown.computed} flights simulated, {flown.reused} "
+        f"from the store, {flown.seconds:.1f} s (scan exploration {flown.explore_seconds:.1f} s, "
+        f"{flown.n_scan} flights). Our atlas agrees with Section 6.2 on "
+        f"{len(checks) - len(outcome.differ)} of {len(checks)} cases.",
+        "",
+        f"Bisection (coarse pass every 5 steps) against the scan, measured here: the same alpha2M on "
+        f"{compare['same_alpha2M']} of {compare['directions']} directions, with {compare['bisect_gaits']} "
+        f"gaits looked at instead of {compare['scan_gaits']}"
+        + (
+            ""
+            if not missed
+            else "; it differs on "
+            + ", ".join(
+                f"{m['case']} Eq. ({m['direction']}) (scan {_fmt(m['scan'])}, bisect {_fmt(m['bisect'])})"
+                for m in missed[:6]
+            )
+            + (" ..." if len(missed) > 6 else "")
+        )
+        + ". The table uses the scan.",
+        "",
+        "| case | alpha2M (23) | (24) | (25) | first failure along (23) / (24) / (25) | triangle "
+        "stable | contains | paper | agrees | causes in the triangle |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in checks:
+        ex3 = flown.by_case(c.case)
+        first = " / ".join(e.first_unstable.reason if e.first_unstable else "-" for e in ex3)
+        lines.append(
+            f"| {c.case.label} | "
+            + " | ".join(_fmt(e.alpha2M) for e in ex3)
+            + f" | {first} | {c.n_stable}/{c.n_points} | {c.contains} | {c.expected} | "
+            f"{'yes' if c.agrees else '**no**'} | "
+            + ", ".join(f"{k} x{v}" for k, v in list(c.causes.items())[:3])
+            + " |"
+        )
+    failures = [
+        (e.case.label + f" along Eq. ({e.direction.name})", e.first_unstable)
+        for e in expl
+        if e.first_unstable is not None
+    ]
+    failures += [
+        (c.case.label + " in the triangle", c.nearest_failure)
+        for c in checks
+        if c.nearest_failure is not None
+    ]
+    lines += ["", "What fails, one example per cause (cause and detail of the verdict):", ""]
+    lines += [f"- {x}" for x in _examples(failures)] + [""]
+    if config.start == "trim":
+        lines += [
+            f"A sub-row of the Section 6.2 claim (its verdict is the paper start's): {outcome.ours()}"
+            f"{trim_caveat(checks)}. Cases failing the triangle: {case_failures(checks)}.",
+            "",
+        ]
+    return lines

@@ -20,9 +20,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from tiltcas.conditions import condition_17, identity_check, symmetry_check
-from tiltcas.conditions_print import printed_expansion, report
+from tiltcas.conditions_print import report
+from tiltcas.experiments.conditions_claims import CLAIMS, TOLERANCES, ConditionsContext, Switching
 from tiltcas.families import FAMILIES, REGION_22, Case, all_cases
-from tiltcas.params import GAIT_1, GAIT_2, PAPER_INITIAL_SPEED, Vehicle
+from tiltcas.params import GAIT_1, GAIT_2, Vehicle
 from tiltcas.plots import save_figure
 from tiltcas.regions import (
     WINDOW,
@@ -33,33 +34,13 @@ from tiltcas.regions import (
     surface,
     zero_curves,
 )
-from tiltcas.report import Claim, StageResult
+from tiltcas.report import StageResult
 from tiltcas.switching import switching_path, switching_via
 from tiltcas.trim import hover_trim, trim_region
 
 __all__ = ["run", "TOLERANCES"]
 
 FORMATS = ("png", "pdf")
-#: Tolerances of the numerical checks that decide the verdicts of this stage: relative
-#: error of det(Delta) = k(varpi) det(M18) and of Delta = P M Q at random states, largest
-#: coefficient difference between two derived expansions, and the rounding of the
-#: print (4 significant digits) when two printed conditions are compared.
-TOLERANCES: dict[str, float] = {
-    "det_rel": 1e-11,
-    "matrix_rel": 1e-13,
-    "coefficient": 1e-9,
-    "print_rounding": 1e-3,
-}
-
-
-def _span(values) -> str:
-    """``98`` or ``97-99`` (percent, of fractions)."""
-    lo, hi = f"{100 * min(values):.0f}", f"{100 * max(values):.0f}"
-    return lo if lo == hi else f"{lo}-{hi}"
-
-
-def _ordinal(n: int) -> str:
-    return f"{n}{'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')}"
 
 
 #: Gaits of the attitude-dependence figure: the paper's two, a generic one, the untilted one.
@@ -325,136 +306,35 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(r.to_dict(), indent=2))
         res.data.append(path)
-    claims: list[Claim] = []
-    ident_bad = [
-        f"{what} {err:.1e} > {TOLERANCES[key]:g}"
-        for what, err, key in (
-            ("det(Delta) relative error", ident.max_rel_error_det, "det_rel"),
-            ("Delta = P M Q relative error", ident.max_rel_error_matrix, "matrix_rel"),
-            ("expansion coefficient difference", ident.max_coefficient_difference, "coefficient"),
-        )
-        if not err <= TOLERANCES[key]
-    ]
-    claims.append(
-        Claim(
-            claim="Proposition 1: the decoupling matrix is invertible iff Condition (17) holds (Eq. (16)), "
-            "provided every propeller speed varpi_i is nonzero (implicit in the paper)",
-            source="Section 4, Eqs. (16)-(18)",
-            ours=f"det(Delta) = {ident.factor_expression} * det(M18), max rel. error "
-            f"{ident.max_rel_error_det:.1e} "
-            f"at {ident.n_points} random states; Delta = P M Q to {ident.max_rel_error_matrix:.1e}; "
-            "the factor vanishes when any varpi_i = 0, so Delta is then singular whatever Condition (17) "
-            "says",
-            config="CasADi Delta of Eq. (12) (tiltcas.feedback) vs. the matrix of Eq. (18); tolerances "
-            f"{TOLERANCES['det_rel']:g} (det), {TOLERANCES['matrix_rel']:g} (P M Q)",
-            verdict="reproduced" if not ident_bad else "differs",
-            reason="" if not ident_bad else "the identity check fails: " + "; ".join(ident_bad),
-        )
+    certs, t_cert = _certify(out, res)
+    switching = _switching(out, res)
+    curves = {}
+    for name, fam in FAMILIES.items():
+        curves.update(_family_figures(name, fam.cases(), out, n_surf, n_curve, res, certs))
+    att_lines = _attitude_figure(out, res, n_att)
+    trim_lines, share22 = _trim_figures(out, res, n_trim, curves)
+    ctx = ConditionsContext(
+        vehicle=veh,
+        r17=r17,
+        r19=r19,
+        identity=ident,
+        e17=condition_17(veh),
+        certificates=certs,
+        switching=switching,
+        symmetries=symmetry_check(veh),
+        hover_margin=hover_trim((0.0, 0.0, 0.0, 0.0)).margin,
+        nearest_gait1=attitude_singular_set(GAIT_1).nearest,
+        trim_share_22=share22,
+        trim_grid=n_trim,
     )
-    n17 = len(r17.printed.terms)
-    disc17 = "; ".join(d.describe() for d in r17.discrepancies)
-    claims.append(
-        Claim(
-            claim="Condition (17) as printed (31 terms)",
-            source="Eq. (17)",
-            ours=f"{n17 - len(r17.discrepancies)} of {n17} printed terms agree within the print's rounding; "
-            + (disc17 or "no discrepancy"),
-            config="exact monomial expansion of the CasADi det of Eq. (18), normalised c1 c2 c3 s4 "
-            "s_theta = 1",
-            verdict="differs" if r17.discrepancies else "reproduced",
-            reason=""
-            if not r17.discrepancies
-            else (
-                "Typos in the print (see docs/errata.md): a factor s_theta printed where the "
-                "derivation (and the "
-                "print's own Eq. (19), whose 4.000 c1 c2 c3 c4 must come from it) has c_theta, and "
-                "a factor s2 "
-                "dropped. Independent sympy expansion agrees with ours to 1e-10 (tests/test_conditions.py)."
-            ),
-        )
-    )
-    claims.append(
-        Claim(
-            claim="Condition (19) as printed (15 terms, coefficients 4.000, 5.592, 0.9716, 2.000, 0.1687)",
-            source="Eq. (19)",
-            ours=f"{len(r19.printed.terms) - len(r19.discrepancies)} of {len(r19.printed.terms)} agree; "
-            "5.592 = rho - 2/rho, 0.9716 = 1 - 1/rho^2, 0.1687 = 1/rho with rho = L Kf / Km",
-            config="exact expansion of det(M18) at phi = theta = 0, normalised c1 c2 c3 c4 = 4",
-            verdict="differs" if r19.discrepancies else "reproduced",
-            reason="" if not r19.discrepancies else "; ".join(d.describe() for d in r19.discrepancies),
-        )
-    )
-    e17 = condition_17(veh)
-    hov = e17.restrict({4: 0.0, 5: 0.0})
-    monos = {t.monomial for t in hov.terms} | {t.monomial for t in r19.derived.terms}
-    diff = max(abs(hov.coefficient(m) - r19.derived.coefficient(m)) for m in monos)
-    derived_ok = diff <= TOLERANCES["coefficient"]
-    p17 = printed_expansion(r17.printed).restrict({4: 0.0, 5: 0.0})
-    p19 = printed_expansion(r19.printed)
-    pmonos = sorted({t.monomial for t in p17.terms} | {t.monomial for t in p19.terms})
-    off = [
-        (m, p17.coefficient(m), p19.coefficient(m))
-        for m in pmonos
-        if abs(p17.coefficient(m) - p19.coefficient(m)) > TOLERANCES["print_rounding"]
-    ]
-    printed_ok = not off
-    # Misprints of (17) that survive theta = phi = 0 (derived monomial without sphi, stheta).
-    order = [t.monomial for t in r17.printed.terms]
-    culprits = [
-        f"its {_ordinal(order.index(d.printed.monomial) + 1)} term, printed "
-        f"{d.printed.coefficient:+.4g} {d.printed.monomial} where the derivation has "
-        f"{d.derived.coefficient:+.4g} {d.derived.monomial}"
-        for d in r17.discrepancies
-        if d.printed is not None
-        and d.derived is not None
-        and d.printed.monomial in order
-        and not {"sphi", "stheta"} & set(d.derived.monomial.split("*"))
-    ]
-    printed_text = (
-        "the printed (17) at zero attitude gives the printed (19)"
-        if printed_ok
-        else "the printed (17) at zero attitude does not give the printed (19): it "
-        + ", ".join(
-            f"lacks its term {b:+.4g} {m}" if a == 0 else f"has {a:+.4g} {m} where (19) has {b:+.4g}"
-            for m, a, b in off
-        )
-        + (" because of " + "; ".join(culprits) if culprits else "")
-    )
-    claims.append(
-        Claim(
-            claim="Substituting theta = 0, phi = 0 (Eqs. (20), (21)) into Condition (17) yields "
-            "Condition (19)",
-            source="Proof of Proposition 2",
-            ours=f"derived (17) at zero attitude vs derived (19): max coefficient difference {diff:.1e} over "
-            f"{len(monos)} monomials; {printed_text}",
-            config="restriction of the derived Eq. (17) expansion vs. the independent Eq. (19) expansion; "
-            f"tolerance {TOLERANCES['coefficient']:g}; printed ones compared to "
-            f"{TOLERANCES['print_rounding']:g}",
-            verdict="reproduced" if derived_ok else "differs",
-            reason=(
-                ""
-                if printed_ok
-                else "The derivation holds; the print's (17) misprint (docs/errata.md) "
-                "breaks it for the printed equations."
-            )
-            if derived_ok
-            else (f"the derived (17) at zero attitude differs from the derived (19) by {diff:.1e}"),
-        )
-    )
-    zero = e17.restrict({0: 0.0, 1: 0.0, 2: 0.0, 3: 0.0})
-    zero_terms = " + ".join(f"{t.coefficient:g}*{t.monomial}" for t in zero.terms)
-    claims.append(
-        Claim(
-            claim="The decoupling matrix of the gait (0, 0, 0, 0) is always invertible",
-            source="Section 7",
-            ours=f"Condition (17) at alpha = 0 is {zero_terms}, nonzero for |phi|, |theta| < pi/2 "
-            "(with nonzero propeller speeds); the printed (17) would give 4 cphi stheta, zero at level",
-            config="derived expansion restricted to alpha = 0",
-            verdict="reproduced" if [t.monomial for t in zero.terms] == ["cphi*ctheta"] else "differs",
-            reason="" if [t.monomial for t in zero.terms] == ["cphi*ctheta"] else "other terms survive",
-        )
-    )
-    # Region (22): certified for all 20 cases.
+    res.claims = CLAIMS.evaluate(ctx)
+    res.markdown = _markdown(ctx, t_cert, att_lines, trim_lines)
+    res.seconds = time.perf_counter() - t0
+    return res
+
+
+def _certify(out: Path, res: StageResult) -> tuple[dict, float]:
+    """Region (22) certified for each of the 20 cases; the certificates as CSV."""
     certs = {}
     rows = []
     t_cert = time.perf_counter()
@@ -482,29 +362,15 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
             rows,
         )
     )
-    n_free = sum(c.verdict == "free" for c in certs.values())
-    closest = min(certs.values(), key=lambda c: c.min_sampled)
-    claims.append(
-        Claim(
-            claim="Any (alpha2, alpha4) within or on the triangle of region (22) satisfies Condition (19), "
-            "in each of the 20 cases",
-            source="Section 5.2.1, Eq. (22), Figs. 10-13",
-            ours=f"proved free for {n_free} of 20 cases (certified Taylor bound, "
-            f"{sum(c.cells for c in certs.values())} cells in all); the "
-            f"smallest |det| seen is {closest.min_sampled:.3f} ({closest.label}), the normalised det is "
-            "4 at the origin",
-            config="branch-and-bound over the triangle, |f(x) - f(c)| <= (|f_2| + |f_4|) h + 2 S h^2",
-            verdict="reproduced" if n_free == 20 else "differs",
-            reason=""
-            if n_free == 20
-            else "some case is not proved free: "
-            + ", ".join(f"{k}: {c.verdict}" for k, c in certs.items() if c.verdict != "free"),
-        )
-    )
-    # Gait switching (Sections 5.2 and 7).
+    return certs, t_cert
+
+
+def _switching(out: Path, res: StageResult) -> Switching:
+    """The switch (1, 1) -> (-1, -1) of every case, straight and via (0, 0, 0, 0), as CSV."""
     rows = []
     direct, via, unavoidable = [], [], []
-    for case in all_cases():
+    cases = all_cases()
+    for case in cases:
         p = switching_path(case.gait(1, 1), case.gait(-1, -1))
         v = switching_via(case.gait(1, 1), case.gait(-1, -1))
         direct.append(p.crosses)
@@ -524,144 +390,25 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
                 v[1].crosses,
             ]
         )
-    res.data.append(
-        _write_csv(
-            out / "data" / "gait_switching.csv",
-            [
-                "family",
-                "alpha1",
-                "alpha3",
-                "direct_crosses",
-                "n_crossings",
-                "t",
-                "lower_bound",
-                "unavoidable",
-                "via0_leg1_crosses",
-                "via0_leg2_crosses",
-            ],
-            rows,
-        )
-    )
-    symmetries = symmetry_check(veh)
-    no_cross_cases = [c for c, d in zip(all_cases(), direct, strict=True) if not d]
-    no_cross = [c.label for c in no_cross_cases]
-    pairs = {(c.alpha1, c.alpha3) for c in no_cross_cases}
-    mirrored = sorted(p for p in pairs if p[0] < p[1] and (p[1], p[0]) in pairs)
-    mirror_note = (
-        " "
-        + ", ".join(f"({a:g}, {b:g}) and ({b:g}, {a:g})" for a, b in mirrored)
-        + " are one case: the exchange alpha1 <-> alpha3 leaves Condition (19) unchanged "
-        "(docs/conditions.md, mirror symmetries)."
-        if mirrored and all(c.holds for c in symmetries)
-        else ""
-    )
-    claims.append(
-        Claim(
-            claim="Switching from (alpha2, alpha4) = (1, 1) to (-1, -1) violates Condition (19) for any case",
-            source="Section 5.2",
-            ours=f"the straight switch crosses a singular curve in {sum(direct)} of 20 cases; not in "
-            + (", ".join(no_cross) or "none"),
-            config="certified 1-D bound along the segment (tiltcas.switching.switching_path)",
-            verdict="reproduced" if all(direct) else "differs",
-            reason=""
-            if all(direct)
-            else (
-                "Genuine disagreement for the listed cases: det stays positive along the whole "
-                "segment (proved "
-                "lower bound in data/gait_switching.csv); there (1, 1) and (-1, -1) lie in the same region "
-                "of Fig. 7. The paper's statement holds for the other cases." + mirror_note
-            ),
-        )
-    )
-    claims.append(
-        Claim(
-            claim="Returning to the gait (0, 0, 0, 0) as a middle step may avoid crossing the "
-            "singular curves",
-            source="Section 7",
-            ours=f"for the paper's example switch (1, 1) -> (-1, -1) the route via (0, 0, 0, 0) "
-            "still crosses in "
-            f"{sum(via)} of 20 cases; in {sum(unavoidable)} cases det has opposite signs at the two gaits, "
-            "so every continuous switch crosses",
-            config="two certified straight legs; sign of det at both ends",
-            verdict="reproduced" if not any(via) else "differs",
-            reason=""
-            if not any(via)
-            else (
-                "The sign of det(M) cannot change along a switch that avoids singular gaits "
-                "(intermediate value "
-                "theorem), so no intermediate gait, (0, 0, 0, 0) included, helps between gaits of "
-                "opposite sign; "
-                "the remedy can only join regions of the same sign. The paper's example is of "
-                "opposite sign in "
-                f"{sum(unavoidable)} of 20 cases."
-            ),
-        )
-    )
-    # Section 5.3 and trim.
-    t0g = hover_trim((0.0, 0.0, 0.0, 0.0))
-    frac = (4 * veh.Kf * PAPER_INITIAL_SPEED**2) / (veh.m * veh.g)
-    claims.append(
-        Claim(
-            claim="|varpi| = 300 rad/s is not sufficient to compensate gravity, even for the gait "
-            "(0, 0, 0, 0)",
-            source="Section 5.3",
-            ours=f"hover trim of (0, 0, 0, 0): |varpi| = {t0g.margin:.1f} rad/s; 300 rad/s gives "
-            f"{100 * frac:.0f} % of m g",
-            config="tiltcas.trim.hover_trim at zero attitude",
-            verdict="reproduced" if t0g.margin > PAPER_INITIAL_SPEED else "differs",
-            reason="" if t0g.margin > PAPER_INITIAL_SPEED else "the trim speed is below 300 rad/s",
-        )
-    )
-    # Figures.
-    curves = {}
-    for name, fam in FAMILIES.items():
-        curves.update(_family_figures(name, fam.cases(), out, n_surf, n_curve, res, certs))
-    att_lines = _attitude_figure(out, res, n_att)
-    a1 = attitude_singular_set(GAIT_1)
-    claims.append(
-        Claim(
-            claim="A gait can violate Condition (17) at specific attitudes (Remark 2)",
-            source="Section 4, Remark 2",
-            ours=f"Gait 1 is singular at roll {a1.nearest[0]:.4f} rad for every pitch (alpha2 = "
-            "alpha4 cancels "
-            "the s_theta terms); see attitude_singular_set.png"
-            if a1.nearest
-            else "no singular attitude",
-            config="closed-form zero set of the derived Eq. (17) over (phi, theta) in (-pi/2, pi/2)^2",
-            verdict="reproduced" if a1.nearest else "differs",
-            reason="" if a1.nearest else "Gait 1 has no singular attitude",
-        )
-    )
-    trim_lines, share22 = _trim_figures(out, res, n_trim, curves)
-    worst = min(share22, key=share22.get)
-    others = [v for k, v in share22.items() if k != worst]
-    exceptional = worst == "half (0.2, 0.4)" and share22[worst] == 0.0 and min(others) > 0.0
-    claims.append(
-        Claim(
-            claim="(alpha1, alpha3) = (0.2, 0.4) is the exceptional case of the 20 (Section 6.2 "
-            "singles it out "
-            "as the only one that led to instability)",
-            source="Section 6.2",
-            ours=f"hover trim (zero attitude, required signs) is feasible on {100 * share22[worst]:.0f} % of "
-            f"region (22) for {worst}, and on {_span(others)} % for each of the 19 others"
-            + (
-                ": (0.2, 0.4) is the only case with no feasible hover trim anywhere in region (22) (on the "
-                "grid). Trim feasibility is a necessary-condition proxy, not a flight: whether the other 19 "
-                "share a stable triangle is the admissible stage's claim"
-                if exceptional
-                else ""
-            ),
-            config=f"tiltcas.trim.trim_region, {n_trim} x {n_trim} grid of the window, points in region (22)",
-            verdict="reproduced" if exceptional else "differs",
-            reason=""
-            if exceptional
-            else (
-                f"proxy, not a flight, and it does not single out (0.2, 0.4) alone: the trim's worst case is "
-                f"{worst} ({100 * share22[worst]:.0f} % feasible), "
-                f"the others {100 * min(others):.0f} % or more"
-            ),
-        )
-    )
+    header = [
+        "family",
+        "alpha1",
+        "alpha3",
+        "direct_crosses",
+        "n_crossings",
+        "t",
+        "lower_bound",
+        "unavoidable",
+        "via0_leg1_crosses",
+        "via0_leg2_crosses",
+    ]
+    res.data.append(_write_csv(out / "data" / "gait_switching.csv", header, rows))
+    return Switching(tuple(cases), tuple(direct), tuple(via), tuple(unavoidable))
+
+
+def _markdown(ctx: ConditionsContext, t_cert: float, att_lines: list[str], trim_lines: list[str]) -> str:
+    """The body of the stage's report section."""
+    r17, r19, ident, certs, symmetries = ctx.r17, ctx.r19, ctx.identity, ctx.certificates, ctx.symmetries
     trims = [(n, hover_trim(g)) for n, g in (("Gait 1", GAIT_1), ("Gait 2", GAIT_2))]
     md = [
         "Every condition here is derived by CasADi from the model; the print is only compared.",
@@ -724,7 +471,4 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
         "|---|---|---|",
         *trim_lines,
     ]
-    res.claims = claims
-    res.markdown = "\n".join(md)
-    res.seconds = time.perf_counter() - t0
-    return res
+    return "\n".join(md)

@@ -10,10 +10,46 @@ import json
 import time
 from pathlib import Path
 
-from tiltcas.errata import model_errata
-from tiltcas.report import Claim, StageResult
+from tiltcas.claims import Claim, ClaimRegistry, first_sentence
+from tiltcas.errata import Erratum, model_errata
+from tiltcas.report import StageResult
 
-__all__ = ["run"]
+__all__ = ["run", "CLAIMS"]
+
+#: The claims of the derivation stage: one per printed equation of the FL design.
+CLAIMS = ClaimRegistry("derivation")
+
+#: Equations of the FL design checked against the print (prefix of ``Erratum.equation``).
+EQUATIONS: tuple[tuple[str, str], ...] = (
+    ("eq10", "Eq. (10)"),
+    ("eq11", "Eq. (11)"),
+    ("eq12_drift", "Eq. (12)"),
+    ("eq15", "Eq. (15)"),
+)
+
+
+def _equation_claim(key: str, prefix: str):
+    def claim(errata: list[Erratum]) -> Claim | None:
+        e = next((e for e in errata if e.equation.startswith(prefix)), None)
+        if e is None:  # model_errata found nothing to report for this equation
+            return None
+        return Claim(
+            claim=f"{e.equation} as printed: {e.printed}",
+            source=e.equation,
+            ours=e.derived,
+            config="CasADi derivation along the controller model (Eqs. (1)-(6), (8))",
+            verdict="differs",
+            reason=f"{e.kind}: {e.evidence}",
+            summary=f"{e.kind}: " + first_sentence(e.evidence, 130),
+        )
+
+    claim.__name__ = key
+    claim.__doc__ = f"{prefix} as printed against the CasADi derivation."
+    return claim
+
+
+for _key, _prefix in EQUATIONS:
+    CLAIMS.register(_equation_claim(_key, _prefix))
 
 
 def run(out: str | Path = "out", quick: bool = False) -> StageResult:
@@ -36,18 +72,7 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
     data = out / "data" / "errata_model.json"
     data.parent.mkdir(parents=True, exist_ok=True)
     data.write_text(json.dumps([e.to_dict() for e in errata], indent=2))
-    claims = [
-        Claim(
-            claim=f"{e.equation} as printed: {e.printed}",
-            source=e.equation,
-            ours=e.derived,
-            config="CasADi derivation along the controller model (Eqs. (1)-(6), (8))",
-            verdict="differs",
-            reason=f"{e.kind}: {e.evidence}",
-        )
-        for e in errata
-        if e.equation.startswith("Eq.")
-    ]
+    claims = CLAIMS.evaluate(errata)
     lines = ["| where | printed | derived | kind |", "|---|---|---|---|"]
     lines += [f"| {e.equation} | {e.printed} | {e.derived} | {e.kind} |" for e in errata]
     md = (

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from tiltcas.experiments.flight_history_claims import CLAIMS, FlightContext, GaitFlight, summary
 from tiltcas.feedback import build_feedback
 from tiltcas.gains import analyse_gains
 from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig
 from tiltcas.plots import flight_figures
-from tiltcas.report import Claim, StageResult
-from tiltcas.simulate import FlightResult, Simulator, paper_initial_state, simulate_controller_model
+from tiltcas.report import StageResult
+from tiltcas.simulate import Simulator, paper_initial_state, simulate_controller_model
 
 __all__ = ["run", "HURWITZ_DIAGNOSTIC_GAINS"]
 
@@ -34,13 +35,6 @@ def initial_output_acceleration(gait) -> np.ndarray:
     x = np.zeros(16)
     x[12:16] = paper_initial_state()[18:22]
     return np.asarray(build_feedback().outputs(x, gait)[2]).ravel()
-
-
-def _summary(r: FlightResult) -> str:
-    v = r.verdict
-    if v.stable:
-        return "stable"
-    return f"unstable: {v.cause} at t = {v.t_fail:.2f} s ({v.detail})"
 
 
 def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) -> StageResult:
@@ -82,7 +76,7 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
             f"| {poles} | {a.verdict} |"
         )
     lines.append("")
-    claims: list[Claim] = []
+    flights: list[GaitFlight] = []
     arrays: dict[str, np.ndarray] = {}
     gaits = (("Gait 1", GAIT_1, (14, 15, 16)), ("Gait 2", GAIT_2, (17, 18, 19)))
     for name, gait, numbers in gaits:
@@ -109,12 +103,11 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
         cm_late = np.abs(xc[tc > duration / 2, 0:3]).max(axis=0)
         arrays[f"{key}_controller_model_t"] = tc
         arrays[f"{key}_controller_model_attitude"] = xc[:, 0:3]
-        touched = bool(np.any(r.min_abs_varpi <= sim.criteria.varpi_min) or r.sign_change)
         lines += [
             f"### {name} {gait}",
             "",
-            f"- RK4 (dt = {cfg.dt:g} s): **{_summary(r)}**; CVODES (rtol = atol = "
-            f"{cfg_ref.rtol:g}): {_summary(ref)}; largest relative state deviation between "
+            f"- RK4 (dt = {cfg.dt:g} s): **{summary(r)}**; CVODES (rtol = atol = "
+            f"{cfg_ref.rtol:g}): {summary(ref)}; largest relative state deviation between "
             f"the two up to t = {t_cmp:.2f} s: {dev:.2e}.",
             f"- Largest |phi|, |theta|, |psi|: {', '.join(f'{v:.3f}' for v in r.max_abs_attitude)} rad; "
             f"smallest |varpi_i|: {', '.join(f'{v:.1f}' for v in r.min_abs_varpi)} rad/s.",
@@ -127,77 +120,33 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
             "the exact decoupling leaves a pure marginal oscillation, which the plant's kinematics "
             "then distort.",
             f"- Sensitivity to our choice of drift (Eq. (12), see errata): with the drift as "
-            f"printed (Eq. (7) kinematics) the same flight is {_summary(printed)}.",
+            f"printed (Eq. (7) kinematics) the same flight is {summary(printed)}.",
             f"- Diagnostic, not the paper's gains: with attitude gains (3, 3, 1), poles (s + 1)^3, "
-            f"the same flight is **{_summary(diag)}**.",
+            f"the same flight is **{summary(diag)}**.",
             "",
         ]
-        claims.append(
-            Claim(
-                claim=f"{name} {gait} is stable (attitude and altitude regulated to zero)",
-                source="Section 6.1, Figs. 14-19",
-                ours=_summary(r),
-                config=f"paper gains and start, RK4 dt = {cfg.dt:g} s, {duration:g} s; CVODES: "
-                f"{ref.verdict.label} ({ref.verdict.cause}), max rel. deviation from RK4 {dev:.1e} "
-                f"up to t = {t_cmp:.2f} s",
-                verdict="reproduced" if r.stable else "differs",
-                reason=""
-                if r.stable
-                else (
-                    "Genuine disagreement explained by the gains: with K_P1 = K_P2 = K_P3 = 1 the "
-                    "attitude error loops are (s + 1)(s^2 + 1), marginally stable (poles +-j). The "
-                    "tilted rotors at equal |varpi| = 300 rad/s give a nonzero initial angular "
-                    f"acceleration ({acc[0]:.2f}, {acc[1]:.2f}, {acc[2]:.2f}) rad/s^2, which the loops "
-                    "turn into an undamped oscillation of predicted amplitude "
-                    f"({amp[0]:.2f}, {amp[1]:.2f}, {amp[2]:.2f}) rad; on the design model (Eq. (8)) the "
-                    f"simulated amplitudes are ({cm_late[0]:.2f}, {cm_late[1]:.2f}, {cm_late[2]:.2f}) rad, "
-                    "and on the plant (Eq. (7)) the Euler-rate approximation couples the axes at such "
-                    f"angles. With Hurwitz attitude gains (3, 3, 1) the flight is {_summary(diag)}."
-                ),
+        flights.append(
+            GaitFlight(
+                name,
+                tuple(gait),
+                r,
+                ref,
+                dev,
+                t_cmp,
+                min_varpi_before,
+                diag,
+                HURWITZ_DIAGNOSTIC_GAINS.loops()["phi"],
+                printed,
+                acc,
+                amp,
+                cm_late,
             )
         )
-        claims.append(
-            Claim(
-                claim=f"{name}: no propeller speed touches 0",
-                source="Section 6.1",
-                ours=f"min |varpi_i| = {r.min_abs_varpi.min():.1f} rad/s, sign change: {r.sign_change}"
-                + ("" if r.stable else f" (up to t = {r.t[-1]:.2f} s)"),
-                config=f"paper gains and start, RK4 dt = {cfg.dt:g} s",
-                verdict="differs" if touched else "reproduced",
-                reason=(
-                    f"The speeds stay above {min_varpi_before:.0f} rad/s in magnitude until "
-                    f"t = {t_cmp:.2f} s; the sign change comes with the failure itself, when the "
-                    "attitude approaches pi/2 and the command U explodes."
-                    if touched
-                    else ""
-                ),
-            )
-        )
-    att = loops["phi"]
-    claims.insert(
-        0,
-        Claim(
-            claim="The third-order PD controllers of Eqs. (14)-(15) with the Section 3.2 gains stabilise "
-            "the linearised outputs",
-            source="Section 3.2",
-            ours=f"attitude loops {att.verdict} (poles "
-            + ", ".join(f"{p.real:+.2f}{p.imag:+.2f}j" for p in att.poles)
-            + f"); altitude loop {loops['Z'].verdict}",
-            config="Routh-Hurwitz on s^3 + k1 s^2 + k2 s + k3",
-            verdict="reproduced" if att.verdict == "hurwitz" else "differs",
-            reason=""
-            if att.verdict == "hurwitz"
-            else (
-                "k1 k2 = k3 = 1 puts two poles on the imaginary axis: the attitude errors are only "
-                "marginally stable, never asymptotically."
-            ),
-        ),
-    )
     data = out / "data" / "fig14_19_flight_history.npz"
     data.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(data, **arrays)
     res.data.append(data)
-    res.claims = claims
+    res.claims = CLAIMS.evaluate(FlightContext(loops, tuple(flights), cfg, sim.criteria.varpi_min))
     res.markdown = "\n".join(lines)
     res.seconds = time.perf_counter() - t0
     return res

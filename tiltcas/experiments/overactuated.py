@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tiltcas.experiments.overactuated_claims import CLAIMS, FAST_TILT_RATE, OAContext, fmt
 from tiltcas.gains import analyse_loop
 from tiltcas.overactuated.compare import (
     DEFAULT_CONTROLLERS,
@@ -28,24 +29,12 @@ from tiltcas.overactuated.compare import (
     Run,
     _oa_x0,
 )
-from tiltcas.overactuated.config import AUTHORS_DURATION, AllocationLimits, OAGains
+from tiltcas.overactuated.config import AUTHORS_DURATION, OAGains
 from tiltcas.overactuated.simulate import FLLoop
 from tiltcas.params import Gains
-from tiltcas.report import Claim, StageResult
+from tiltcas.report import StageResult
 
 __all__ = ["run", "metrics_table", "FAST_TILT_RATE"]
-
-#: A tilt rate above this is "over-rapid": the tilt-rate limit of the bounded
-#: allocation and the NMPC (a fast hobby servo turns about 5-10 rad/s), rad/s.
-FAST_TILT_RATE: float = AllocationLimits().alpha_rate_max
-
-
-def _fmt(v, digits: int = 3) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{digits}g}"
-    return str(v)
 
 
 def metrics_table(runs: list[Run]) -> str:
@@ -60,9 +49,9 @@ def metrics_table(runs: list[Run]) -> str:
     rows = []
     for r in runs:
         m = r.metrics
-        st = "/".join(_fmt(m.settling_time[k]) for k in ("phi", "theta", "psi", "Z"))
-        ov = "/".join(_fmt(m.overshoot[k], 2) for k in ("phi", "theta", "psi", "Z"))
-        ex = "/".join(_fmt(m.excursion[k], 2) for k in ("phi", "theta", "psi", "Z"))
+        st = "/".join(fmt(m.settling_time[k]) for k in ("phi", "theta", "psi", "Z"))
+        ov = "/".join(fmt(m.overshoot[k], 2) for k in ("phi", "theta", "psi", "Z"))
+        ex = "/".join(fmt(m.excursion[k], 2) for k in ("phi", "theta", "psi", "Z"))
         verdict = m.verdict + ("" if m.cause is None else f" ({m.cause} at {m.t_fail:.3g} s)")
         sm = (
             "-"
@@ -71,8 +60,8 @@ def metrics_table(runs: list[Run]) -> str:
         )
         rows.append(
             f"| {m.start} | {m.controller} | {m.integrator} | {verdict} | {st} | {ov} | {ex} | "
-            f"{_fmt(m.max_abs_alpha)} | {_fmt(m.max_abs_alpha_dot)} | {_fmt(m.tilt_travel)} | "
-            f"{_fmt(m.control_effort, 4)} | {sm} |"
+            f"{fmt(m.max_abs_alpha)} | {fmt(m.max_abs_alpha_dot)} | {fmt(m.tilt_travel)} | "
+            f"{fmt(m.control_effort, 4)} | {sm} |"
         )
     return head + "\n".join(rows) + "\n"
 
@@ -135,149 +124,6 @@ def _write_data(out: Path, runs: list[Run]) -> list[Path]:
     js = data_dir / "fig24_27_metrics.json"
     js.write_text(json.dumps([r.metrics.to_dict() for r in runs], indent=1, default=float))
     return [npz, csv_path, js]
-
-
-def _get(runs: list[Run], c: str, s: str, i: str = "rk4") -> Run | None:
-    return next((r for r in runs if (r.controller, r.start, r.integrator) == (c, s, i)), None)
-
-
-def _pole(p: complex) -> str:
-    """e.g. ``-1.25+-0.72j`` (parts below 1e-9 of the modulus shown as 0)."""
-    tiny = 1e-9 * max(abs(p), 1.0)
-    re = 0.0 if abs(p.real) < tiny else p.real
-    return f"{re:.3g}" + ("" if abs(p.imag) < tiny else f"+-{abs(p.imag):.2g}j")
-
-
-def _dominant(k: tuple[float, float, float]) -> complex:
-    """The slowest pole (largest real part) of s^3 + k1 s^2 + k2 s + k3 (:func:`analyse_loop`)."""
-    return max(analyse_loop("", *k).poles, key=lambda p: (p.real, abs(p.imag)))
-
-
-def _loops_text() -> str:
-    """The loops behind the speed comparison, poles from :func:`tiltcas.gains.analyse_loop`."""
-    g, gait = OAGains(), Gains().loops()
-    att, alt = analyse_loop("phi", *gait["phi"]), analyse_loop("Z", *gait["Z"])
-    authors = [analyse_loop(n, *k) for n, k in (("position", g.position), ("attitude", g.attitude))]
-    verdicts = "/".join(sorted({a.verdict for a in authors}))
-    return (
-        f"the authors' loops are {verdicts} with dominant poles {_pole(_dominant(g.position))} "
-        f"(position) and {_pole(_dominant(g.attitude))} (attitude); the gait gains give {att.verdict} "
-        f"attitude loops (poles {', '.join(_pole(p) for p in att.poles if p.imag >= 0)}) and a "
-        f"{alt.verdict} altitude loop whose dominant pair is {_pole(_dominant(gait['Z']))}"
-    )
-
-
-def _speed_claim(runs: list[Run], duration: float) -> Claim:
-    parts, ok, unsettled, neither, n = [], True, 0, 0, 0
-    for s in ("paper", "perturbed"):
-        oa = _get(runs, "oafl", s)
-        for g in ("gait1", "gait2"):
-            gr = _get(runs, g, s)
-            if oa is None or gr is None:
-                continue
-            mo, mg = oa.metrics, gr.metrics
-            so, sg = mo.settling_time["all"], mg.settling_time["all"]
-
-            def worst(m):
-                return {k: max(m.overshoot[k], m.excursion[k]) for k in ("phi", "theta", "psi", "Z")}
-
-            wo, wg = worst(mo), worst(mg)
-            faster = so is not None and (sg is None or so < sg)
-            less = all(wo[k] <= wg[k] + 1e-12 for k in wo)
-            ok &= faster and less
-            n += 1
-            cause = "" if mg.cause is None else ", " + mg.cause
-            if so is not None and sg is None:
-                unsettled += 1
-                speed = (
-                    f"the over-actuated FL settles (5% band) in {_fmt(so)} s where the gait controller "
-                    f"does not settle ({mg.verdict}{cause})"
-                )
-            elif so is None and sg is None:
-                neither += 1
-                speed = (
-                    f"neither settles (5% band) within the {duration:g} s flight (over-actuated FL: "
-                    f"{mo.verdict}; gait controller: {mg.verdict}{cause})"
-                )
-            elif so is None:
-                speed = (
-                    f"the over-actuated FL does not settle within the {duration:g} s flight "
-                    f"({mo.verdict}), the gait controller settles in {_fmt(sg)} s"
-                )
-            else:
-                speed = f"settling (5% band) {_fmt(so)} s vs {_fmt(sg)} s ({mg.verdict}{cause})"
-            parts.append(
-                f"{s} vs {g}: {speed}; worst overshoot/excursion attitude "
-                f"{max(list(wo.values())[:3]):.2g} vs {max(list(wg.values())[:3]):.2g} rad, "
-                f"Z {wo['Z']:.2g} vs {wg['Z']:.2g} m"
-            )
-    gg = _get(runs, "oafl_attalt_gait_gains", "perturbed", "cvodes")
-    why = (
-        "The speed comes from the gains, not from the four extra inputs: " + _loops_text() + "; the "
-        "eight-input FL on the gait outputs with the gait gains "
-        + (f"is {gg.metrics.verdict} ({gg.metrics.cause}) like the gait FL." if gg else "was not flown.")
-    )
-    if neither:
-        what = "any" if neither == n else f"{neither} of {n}"
-        why = (
-            f"No settling time to compare in {what} comparison: neither controller settles within the "
-            f"{duration:g} s flight, so 'faster' is not shown. " + why
-        )
-    if unsettled:
-        what = "every" if unsettled == n else f"{unsettled} of {n}"
-        why = (
-            f"'Faster' in {what} comparison means only that the over-actuated FL settles within "
-            f"{duration:g} s where the gait controller does not settle at all; no two settling times "
-            "are compared there. " + why
-        )
-    return Claim(
-        claim="The over-actuated controller answers faster, with less overshoot, than the gait FL",
-        source="Section 6.3, Section 7, Figs. 24-25",
-        ours="; ".join(parts),
-        config=f"authors' FL (pinv, 1e-4 s RK4) vs gait FL (paper gains, 1e-2 s RK4), {duration:g} s; "
-        "CVODES agrees on every output metric",
-        verdict="reproduced" if ok else "differs",
-        reason=why if ok else "At least one comparison is not faster or has more overshoot. " + why,
-    )
-
-
-def _tilt_claims(runs: list[Run], duration: float) -> list[Claim]:
-    claims = []
-    for s in ("perturbed", "paper"):
-        rk, cv = _get(runs, "oafl", s, "rk4"), _get(runs, "oafl", s, "cvodes")
-        if rk is None or cv is None:
-            continue
-        m, mc = rk.metrics, cv.metrics
-        fast = mc.max_abs_alpha_dot > FAST_TILT_RATE and m.max_abs_alpha_dot > FAST_TILT_RATE
-        final = np.abs(cv.flight.alpha[-1]).max()
-        ours = (
-            f"{s} start: max|alpha| {m.max_abs_alpha:.3g} rad (CVODES {mc.max_abs_alpha:.3g}), "
-            f"max|alpha-dot| {m.max_abs_alpha_dot:.3g} rad/s at the 1e-4 s samples "
-            f"(CVODES {mc.max_abs_alpha_dot:.3g}), tilt travel {m.tilt_travel:.3g} rad, "
-            f"final max|alpha| {final:.3g} rad"
-        )
-        if s == "paper":
-            reason = (
-                "Our paper start is exactly symmetric (equal |varpi|, zero tilt, level): the "
-                "tilt columns of Delta produce no net force or torque there and the pinv never "
-                "commands a tilt rate (exactly zero with RK4; CVODES round-off below 1e-6 rad). "
-                "The paper's Fig. 27 shows tilts moving, so its model or start breaks this "
-                "symmetry in a way the paper does not state. The perturbed start reproduces it."
-            )
-        else:
-            reason = "" if fast else "The tilt rates stay below the servo-like limit."
-        claims.append(
-            Claim(
-                claim="The over-actuated controller's tilt angles change over-rapidly and intensively",
-                source="Section 6.3, Section 7, Fig. 27",
-                ours=ours,
-                config=f"authors' FL, RK4 1e-4 s and CVODES, {duration:g} s; 'over-rapid' = above "
-                f"{FAST_TILT_RATE:g} rad/s",
-                verdict="reproduced" if (fast and s == "perturbed") else "differs",
-                reason=reason if (s == "paper" or not fast) else "",
-            )
-        )
-    return claims
 
 
 def run(
@@ -360,7 +206,7 @@ def run(
             "steps of the fixed-step runs are not resolved."
         )
     lines += ["", metrics_table(runs)]
-    res.claims = [_speed_claim(runs, duration), *_tilt_claims(runs, duration)]
+    res.claims = CLAIMS.evaluate(OAContext(runs, duration))
     res.markdown = "\n".join(lines)
     res.seconds = time.perf_counter() - t0
     return res
