@@ -104,7 +104,11 @@ def test_json_round_trip():
 
 
 def test_first_sentence():
-    assert first_sentence("Typo in the print: x. More text.") == "Typo in the print"
+    assert first_sentence("Typo in the print: x. More text.") == "Typo in the print: x"
+    assert (
+        first_sentence("as printed (Eq. (13) cannot use it); next") == "as printed (Eq. (13) cannot use it)"
+    )
+    assert first_sentence("see Figs. 2-9, e.g. here. Then") == "see Figs. 2-9, e.g. here"
     assert first_sentence("det 1.5e-12 is small. Next") == "det 1.5e-12 is small"
     long = "word " * 100
     s = first_sentence(long, limit=40)

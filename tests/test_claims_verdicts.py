@@ -174,3 +174,44 @@ def test_gait_verdicts_follow_the_gain_analysis(claims):
     assert "marginal" in claims["paper_gains_stabilise"].ours
     # A marginal loop cannot regulate the errors to zero: both gaits differ from "stable".
     assert claims["gait1_stable"].verdict == claims["gait2_stable"].verdict == "differs"
+
+
+def _trim_signs_ok(alpha1, alpha3, a2, a4) -> np.ndarray:
+    """Hover trim at zero attitude, typed from Eqs. (1), (3), (5): w solves tau w = 0, F_z w = m g.
+
+    Returns, per point, whether varpi = sign(w) sqrt|w| has the paper's signs
+    (varpi_1,3 < 0 < varpi_2,4).
+    """
+    a, b = VEH.L * VEH.Kf, VEH.Km
+    s1, c1, s3, c3 = np.sin(alpha1), np.cos(alpha1), np.sin(alpha3), np.cos(alpha3)
+    ok = np.zeros(len(a2), dtype=bool)
+    for k, (x2, x4) in enumerate(zip(a2, a4, strict=True)):
+        s2, c2, s4, c4 = np.sin(x2), np.cos(x2), np.sin(x4), np.cos(x4)
+        M = np.array(
+            [
+                [0, a * c2 - b * s2, 0, -a * c4 + b * s4],
+                [a * c1 + b * s1, 0, -a * c3 - b * s3, 0],
+                [a * s1 - b * c1, -a * s2 - b * c2, a * s3 - b * c3, -a * s4 - b * c4],
+                [-VEH.Kf * c1, VEH.Kf * c2, -VEH.Kf * c3, VEH.Kf * c4],
+            ]
+        )
+        w = np.linalg.solve(M, [0.0, 0.0, 0.0, VEH.m * VEH.g])
+        ok[k] = w[0] < 0 < w[1] and w[2] < 0 < w[3]
+    return ok
+
+
+def test_exceptional_case_matches_an_independent_trim(claims):
+    """Section 6.2's exceptional case by the trim proxy: (0.2, 0.4) has no feasible trim in (22).
+
+    Independent of tiltcas.trim: the 4 x 4 trim system typed here, on a barycentric grid of
+    the closed triangle (a different grid from the stage's). This is also the independent
+    check behind the trim-start regression snapshot ``agree == 5`` of tests/test_executors.py.
+    """
+    pts = _barycentric(24)
+    c = claims["exceptional_case"]
+    share = c.numbers["trim_share_22"]
+    for case in all_cases():
+        mine = float(np.mean(_trim_signs_ok(case.alpha1, case.alpha3, pts[:, 0], pts[:, 1])))
+        assert (mine == 0.0) == (share[case.label] == 0.0), (case.label, mine, share[case.label])
+        assert mine == pytest.approx(share[case.label], abs=0.15), case.label  # two grids, same region
+    assert c.numbers["worst"] == "half (0.2, 0.4)" and c.verdict == "reproduced"

@@ -81,6 +81,13 @@ def _check_verdict(what: str, verdict: str, reason: str) -> None:
         raise ValueError(f"{what} differs but gives no reason")
 
 
+#: The end of a sentence: a period or semicolon after a word, a number or a bracket, not
+#: after an abbreviation of the paper's (Eq., Eqs., Fig., Figs., e.g., i.e., vs.).
+_SENTENCE_END = re.compile(
+    r"(?<!\bEq)(?<!\bEqs)(?<!\bFig)(?<!\bFigs)(?<!\be\.g)(?<!\bi\.e)(?<!\bvs)(?<=[A-Za-z0-9)\]%])[.;](\s|$)"
+)
+
+
 def first_sentence(text: str, limit: int = 160) -> str:
     """The first sentence of ``text`` (up to ``limit`` characters, cut at a word).
 
@@ -95,8 +102,8 @@ def first_sentence(text: str, limit: int = 160) -> str:
     str
     """
     text = " ".join(text.split())
-    m = re.search(r"(?<=[a-z0-9)\]%])[.;:](\s|$)", text)
-    s = text[: m.start() + 1].rstrip(".;:") if m else text
+    m = _SENTENCE_END.search(text)
+    s = text[: m.start() + 1].rstrip(".;") if m else text
     if len(s) <= limit:
         return s
     cut = s[:limit].rsplit(" ", 1)[0]

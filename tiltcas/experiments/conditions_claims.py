@@ -469,4 +469,5 @@ def exceptional_case(ctx: ConditionsContext) -> Claim:
         ),
         summary=f"trim feasible on {100 * share[worst]:.0f} % of region (22) for {worst}, "
         f"{_span(others)} % for the others",
+        numbers={"trim_share_22": dict(share), "worst": worst},
     )

@@ -25,6 +25,7 @@ EQUATIONS: tuple[tuple[str, str], ...] = (
     ("eq11", "Eq. (11)"),
     ("eq12_drift", "Eq. (12)"),
     ("eq15", "Eq. (15)"),
+    ("eq2_text", "Eq. (2), text"),
 )
 
 
