@@ -10,6 +10,7 @@ from Eqs. (2), (3), (5) and expanded by sympy, and the print as transcribed in
 from __future__ import annotations
 
 import json
+import math
 from importlib import resources
 
 import numpy as np
@@ -159,7 +160,7 @@ def test_region22_certified_for_20_of_20(claims, det18):
             "cphi": 1.0,
             "ctheta": 1.0,
         }
-        f = sum(v / scale * np.prod([trig[x] for x in m.split("*")], axis=0) for m, v in hover.items())
+        f = sum(v / scale * math.prod(trig[x] for x in m.split("*")) for m, v in hover.items())
         sign = c.numbers["sign"][case.label]
         assert np.all(np.sign(f) == sign), case.label  # no zero curve in the triangle
         # A proved lower bound cannot exceed what any sample shows.

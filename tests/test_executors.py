@@ -219,4 +219,6 @@ def test_sweep_killed_with_sigkill_resumes_and_recomputes_nothing(tmp_path, caps
     assert main(_atlas_cmd(store, out)) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["simulations"]["computed"] == 0 and d["simulations"]["from_store"] == total
+    # Regression snapshot (the code's own output). Independent check of its reason, (0.2, 0.4) has
+    # no feasible hover trim in the triangle: tests/test_claims_verdicts.py, trim typed from Eqs. (1)-(5).
     assert d["agree"] == 5  # trim start: (0.2, 0.4) has no feasible trim, the others hold the triangle

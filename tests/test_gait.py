@@ -264,12 +264,24 @@ def test_simulate_gaits_matches_the_simulator_and_the_known_gait_2_failure():
     config = SweepConfig(backend="sx")
     out = simulate_gaits([GAIT_2, (0.0, 0.0, 0.0, 0.0)], config)
     assert not out[0].stable
+    # Regression snapshot: 4.65 s is the code's own output (RK4, dt = 0.01 s, paper start), not a
+    # printed value. The independent check beside it: a second integrator, test below.
     assert out[0].t_fail == pytest.approx(4.65, abs=0.011)  # Gait 2 fails at 4.65 s (paper start)
     assert out[1].stable and out[1].cause is None
     r = Simulator(backend="sx").run(GAIT_2, Gains(), None, config.simulation)
     v = r.verdict
     assert (out[0].cause, out[0].t_fail, out[0].detail) == (v.cause, v.t_fail, v.detail)
     np.testing.assert_allclose(out[0].min_abs_varpi, r.min_abs_varpi, rtol=0, atol=0)
+
+
+def test_gait_2_failure_time_agrees_with_a_second_integrator():
+    """Independent check of the snapshot above: adaptive CVODES fails within 0.05 s of RK4."""
+    rk4 = Simulator(backend="sx").run(GAIT_2, Gains(), None, SimulationConfig(duration=6.0))
+    cv = Simulator(backend="sx").run(
+        GAIT_2, Gains(), None, SimulationConfig(duration=6.0, integrator="cvodes")
+    )
+    assert not rk4.stable and not cv.stable
+    assert abs(cv.t[-1] - rk4.verdict.t_fail) < 0.05, (cv.verdict, rk4.verdict)
 
 
 def test_failed_starts_and_simulations_are_recorded_not_raised(monkeypatch):
