@@ -22,6 +22,9 @@ def test_monomials_and_greek_become_latex_outside_code():
     # Code spans, existing math, link targets and words that merely contain the names stay.
     for text in ("`c1*c2`", "$c_1$", "[x](fig_phi.png)", "philosophy, alphabet, cos1", "alpha2M(x)"):
         assert to_latex(text).count("$") == text.count("$") or text == "alpha2M(x)"
+    assert to_latex("varpi_i' = 1, varpi_1,3 < 0, varpi_2,4 > 0") == (
+        r"$\varpi_i$' = 1, $\varpi_{1,3}$ < 0, $\varpi_{2,4}$ > 0"
+    )
     assert code_monomials("a c1*c2*cphi b `c3*c4`") == "a `c1*c2*cphi` b `c3*c4`"
 
 

@@ -30,10 +30,10 @@ _FACTOR = r"[cs](?:_?(?:phi|theta|psi)|_?[1-4])"
 _MONOMIAL = re.compile(rf"(?<![\w$\\]){_FACTOR}(?:\s?\*\s?{_FACTOR})*(?![\w'])")
 _GREEK = re.compile(
     r"(?<![\w$\\])(alpha|varpi|omega|phi|theta|psi|rho|Delta|lambda|pi)"
-    r"(?:([0-9][0-9A-Za-z]*)|_([A-Za-z0-9]+(?:,[0-9]+)*))?(?![\w'(])"
+    r"(?:([0-9][0-9A-Za-z]*)|_([A-Za-z0-9]+(?:,[0-9]+)*))?(?![\w(])"
 )
 #: Spans left alone: code, existing math, link targets, HTML tags.
-_PROTECTED = re.compile(r"(`+[^`]*`+|\$[^$\n]+\$|\]\([^)]*\)|<[^>\n]+>)")
+_PROTECTED = re.compile(r"(`+[^`]*`+|\$[^$\n]+\$|\]\([^)]*\)|</?[A-Za-z][^<>\n]*>)")
 
 
 def _factor(f: str) -> str:

@@ -288,8 +288,8 @@ def zero_gait_invertible(ctx: ConditionsContext) -> Claim:
     """Section 7: the gait (0, 0, 0, 0) is always invertible."""
     zero = ctx.e17.restrict({0: 0.0, 1: 0.0, 2: 0.0, 3: 0.0})
     pzero = printed_expansion(ctx.r17.printed).restrict({0: 0.0, 1: 0.0, 2: 0.0, 3: 0.0})
-    terms = " + ".join(f"{t.coefficient:g}*{t.monomial}" for t in zero.terms) or "0"
-    pterms = " + ".join(f"{t.coefficient:g}*{t.monomial}" for t in pzero.terms) or "0"
+    terms = " + ".join(f"{t.coefficient:g} {t.monomial}" for t in zero.terms) or "0"
+    pterms = " + ".join(f"{t.coefficient:g} {t.monomial}" for t in pzero.terms) or "0"
     only = [t.monomial for t in zero.terms] == ["cphi*ctheta"]
     return Claim(
         claim="The decoupling matrix of the gait (0, 0, 0, 0) is always invertible",
