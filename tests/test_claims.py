@@ -103,6 +103,14 @@ def test_json_round_trip():
     assert back == c and back.numbers == {"n": [1, 2]}
 
 
+def test_numbers_are_plain_json():
+    import numpy as np
+
+    c = Claim("c", "s", "o", "cfg", "reproduced", numbers={"sign": np.int64(-1), "x": np.array([1.5, 2.0])})
+    d = json.loads(json.dumps(c.to_dict()))
+    assert d["numbers"] == {"sign": -1, "x": [1.5, 2.0]}
+
+
 def test_first_sentence():
     assert first_sentence("Typo in the print: x. More text.") == "Typo in the print: x"
     assert (

@@ -256,6 +256,7 @@ class Claim:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (the keys of ``claims.json``, plus ``headline``)."""
         d = asdict(self)
+        d["numbers"] = _jsonable(self.numbers)
         d["headline"] = self.headline
         return d
 
@@ -266,6 +267,17 @@ class Claim:
         kw = {k: v for k, v in d.items() if k in known}
         kw["configurations"] = tuple(Configuration(**c) for c in kw.get("configurations", ()))
         return cls(**kw)
+
+
+def _jsonable(v: Any) -> Any:
+    """Plain Python of ``v`` (numpy scalars and arrays, tuples) for ``json.dumps``."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if hasattr(v, "tolist"):  # numpy scalar or array
+        return v.tolist()
+    return v
 
 
 ClaimFunction = Callable[[Any], "Claim | None"]
