@@ -46,14 +46,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="reduced resolution: coarser grids and shorter comparison flights (CI; default: off)",
+        help="reduced resolution: coarser grids and shorter comparison flights, for CI (default: off, "
+        "the paper's resolution)",
     )
     p.add_argument(
         "--only",
         nargs="+",
         choices=STAGES,
         metavar="STAGE",
-        help="run only these stages (default: all, in this order): " + ", ".join(STAGES),
+        help="run only these stages: " + ", ".join(STAGES) + " (default: all, in this order)",
     )
     p.add_argument(
         "--no-progress",
