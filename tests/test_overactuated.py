@@ -255,14 +255,15 @@ def _run(controller, start, settling, overshoot_value, verdict="stable", cause=N
 
 
 def test_speed_claim_says_when_the_gait_controller_does_not_settle():
-    from tiltcas.experiments.overactuated import _speed_claim
+    from tiltcas.experiments.overactuated_claims import CLAIMS, OAContext
 
     runs = [
         _run("oafl", "paper", 3.35, 0.0),
         _run("gait1", "paper", None, 2.3, "unstable", "not_settled"),
         _run("gait2", "paper", 5.0, 0.5),
     ]
-    c = _speed_claim(runs, 6.0)
+    (c,) = CLAIMS.evaluate(OAContext(runs, 6.0), only=["faster_response"])
+    assert [k.name for k in c.configurations] == ["paper start"]  # only the paper start was flown
     assert c.verdict == "reproduced"
     assert (
         "settles (5% band) in 3.35 s where the gait controller does not settle (unstable, not_settled)"
