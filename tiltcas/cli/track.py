@@ -99,7 +99,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="P",
         help="period of the periodic gait, s (default: 4)",
     )
-    p.add_argument("--schedule-file", metavar="FILE", help="CSV t,alpha1..alpha4 of --gait-law piecewise")
+    p.add_argument(
+        "--schedule-file",
+        metavar="FILE",
+        help="CSV t,alpha1..alpha4 of --gait-law piecewise (default: none; required by piecewise)",
+    )
     p.add_argument(
         "--duration",
         type=finite_float,
@@ -152,12 +156,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_criteria_options(p)
     p.add_argument(
-        "--plot", metavar="FILE", help="write the X-Y path, error, tilts and attitude (.png, .pdf or .svg)"
+        "--plot",
+        metavar="FILE",
+        help="write the X-Y path, error, tilts and attitude (.png, .pdf or .svg) (default: no figure)",
     )
     from tiltcas.budget import add_budget_options
 
     add_budget_options(p, flights=False)
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 
 
