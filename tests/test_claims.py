@@ -121,3 +121,32 @@ def test_first_sentence():
     long = "word " * 100
     s = first_sentence(long, limit=40)
     assert len(s) <= 44 and s.endswith("...")
+
+
+def _tilt_run(start, integrator, rate, alpha):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    m = SimpleNamespace(max_abs_alpha=alpha, max_abs_alpha_dot=rate, tilt_travel=alpha)
+    flight = SimpleNamespace(alpha=np.full((3, 4), alpha))
+    return SimpleNamespace(controller="oafl", start=start, integrator=integrator, metrics=m, flight=flight)
+
+
+def test_tilt_claim_wording_follows_both_integrators():
+    """Fig. 27: one claim, paper start first; the reason quotes both integrators' rates."""
+    from tiltcas.experiments.overactuated_claims import CLAIMS, FAST_TILT_RATE, OAContext
+
+    runs = [
+        _tilt_run("paper", "rk4", 0.0, 0.0),
+        _tilt_run("paper", "cvodes", 44.0, 2e-7),  # round-off: a fast rate at a tiny tilt
+        _tilt_run("perturbed", "rk4", 30.0, 0.4),
+        _tilt_run("perturbed", "cvodes", 35.0, 0.4),
+    ]
+    (c,) = CLAIMS.evaluate(OAContext(runs, 6.0), only=["tilt_over_rapid"])
+    assert [k.name for k in c.configurations] == ["paper start", "perturbed start"]
+    assert c.verdict == "differs" and c.configurations[1].verdict == "reproduced"
+    assert (
+        f"not above {FAST_TILT_RATE:g} rad/s with both integrators (RK4 0 rad/s, CVODES 44 rad/s)" in c.reason
+    )
+    assert "round-off" in c.reason and "perturbed start: reproduced" in c.headline

@@ -194,18 +194,17 @@ def _tilt_row(ctx: OAContext, start: str) -> Configuration | None:
     )
     reason = ""
     if not fast:
-        still = max(m.max_abs_alpha_dot, mc.max_abs_alpha_dot)
-        rk_rate = "exactly 0" if m.max_abs_alpha_dot == 0.0 else f"{m.max_abs_alpha_dot:.1e} rad/s"
+        rates = f"RK4 {m.max_abs_alpha_dot:.2g} rad/s, CVODES {mc.max_abs_alpha_dot:.2g} rad/s"
         reason = (
-            f"The tilt rates stay below {FAST_TILT_RATE:g} rad/s (at most {still:.2g} rad/s; RK4 {rk_rate}, "
-            f"CVODES tilts at most {mc.max_abs_alpha:.1e} rad)."
+            f"The tilt rates are not above {FAST_TILT_RATE:g} rad/s with both integrators ({rates}); "
+            f"the tilts stay within {max(m.max_abs_alpha, mc.max_abs_alpha):.1e} rad."
         )
-        if start == "paper" and still < 1e-3 * FAST_TILT_RATE:
+        if start == "paper" and max(m.max_abs_alpha, mc.max_abs_alpha) < 1e-3:
             reason += (
                 " The paper start is symmetric (equal |varpi|, zero tilt, level): the tilt columns of "
-                "Delta produce no net force or torque there, so the pinv commands no tilt rate. The "
-                "paper's Fig. 27 shows tilts moving, so its model or start breaks this symmetry in a way "
-                "the paper does not state."
+                "Delta produce no net force or torque there, so the pinv commands no tilt; a rate seen "
+                "at such tiny tilts is integrator round-off differentiated. The paper's Fig. 27 shows "
+                "tilts moving, so its model or start breaks this symmetry in a way the paper does not state."
             )
     return Configuration(
         name=f"{start} start",
