@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import xml.etree.ElementTree as ET
 
@@ -89,7 +90,8 @@ def test_write_report_structure(tmp_path):
     assert md.startswith("# tiltcas reproduction report")
     assert "| 2 | All 20 cases but (0.2, 0.4) are stable | Section 6.2 | **differs** |" in md
     assert "`c1*c2*c3*c4`" in md and "[PDF](fig99_demo.pdf)" in md
-    assert '"key": "tri"' in js_path.read_text()
+    keys = [c["key"] for c in json.loads(js_path.read_text())]
+    assert keys == ["demo-1", "tri"]  # a claim built outside a registry is keyed by its stage
 
 
 def test_browser_check_sees_console_errors_and_blank_pages(tmp_path, browser_check):

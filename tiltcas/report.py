@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from tiltcas.claims import VERDICTS, Claim, Configuration, StageResult, count_verdicts
@@ -39,6 +39,16 @@ def _figures(stage: StageResult, out: Path) -> list[_Figure]:
         has_pdf = pdf in stage.figures or pdf.exists()
         figs.append(_Figure(f.stem, rel.as_posix(), rel.with_suffix(".pdf").as_posix() if has_pdf else None))
     return figs
+
+
+def _keyed(stages: list[StageResult]) -> list[StageResult]:
+    """The stages with every claim keyed: a claim built outside a registry gets ``stage-n``."""
+    return [
+        replace(
+            s, claims=[c if c.key else replace(c, key=f"{s.name}-{i}") for i, c in enumerate(s.claims, 1)]
+        )
+        for s in stages
+    ]
 
 
 def _context(out: Path, stages: list[StageResult], total_seconds: float) -> dict:
@@ -93,6 +103,7 @@ def write_report(out: str | Path, stages: list[StageResult], total_seconds: floa
         ``[report.md, report.html, claims.json]``.
     """
     out = Path(out)
+    stages = _keyed(stages)
     claims = [c for s in stages for c in s.claims]
     paths = [out / "report.md", out / "report.html", out / "claims.json"]
     paths[0].write_text(render_markdown(out, stages, total_seconds))
