@@ -181,7 +181,10 @@ def faster_response(ctx: OAContext) -> Claim | None:
 
 def _roundoff_text(rk: Run, cv: Run) -> str:
     """What the round-off reruns and the RK4 stiffness check say about a tilt-rate peak."""
-    if rk.sensitivity is None or cv.sensitivity is None or rk.stiffness is None:
+    # Runs without the round-off reruns (compare --no-sensitivity) carry no such fields.
+    if any(
+        getattr(r, k, None) is None for r, k in ((rk, "sensitivity"), (cv, "sensitivity"), (rk, "stiffness"))
+    ):
         return ""
     st = rk.stiffness
     moved_rk = rk.sensitivity["shift"]["max_abs_alpha_dot"]
