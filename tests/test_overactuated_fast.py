@@ -146,12 +146,13 @@ def test_bad_horizon_sample_time_and_weights_fail_before_building(capsys):
 
 
 def test_fig27_claim_states_the_roundoff_numbers():
-    from tiltcas.experiments.overactuated import _tilt_claims
+    from tiltcas.experiments.overactuated_claims import CLAIMS, OAContext
 
     runs = Comparison().run(["oafl"], ["perturbed"], ["rk4", "cvodes"], 0.05, sensitivity=True)
-    (claim,) = _tilt_claims(runs, 0.05)
+    (claim,) = CLAIMS.evaluate(OAContext(runs, 0.05), only=["tilt_over_rapid"])
+    text = " ".join([claim.ours, *(c.ours for c in claim.configurations)])
     rk = runs[0]
-    assert f"{rk.stiffness.max_abs_h_lambda:.3g}" in claim.ours
-    assert f"{rk.sensitivity['shift']['max_abs_alpha_dot']:.3g} rad/s" in claim.ours
+    assert f"{rk.stiffness.max_abs_h_lambda:.3g}" in text
+    assert f"{rk.sensitivity['shift']['max_abs_alpha_dot']:.3g} rad/s" in text
     # the pinv loop at 1e-4 s is outside RK4's region at the start: the claim says so
-    assert not rk.stiffness.fixed_step_trusted and "outside RK4's stability region" in claim.ours
+    assert not rk.stiffness.fixed_step_trusted and "outside RK4's stability region" in text
