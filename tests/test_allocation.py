@@ -183,6 +183,12 @@ def test_an_infeasible_qp_ends_the_flight_and_keeps_the_samples(cbf_simulator):
     assert len(flight.result.t) == fail[0]["step"]
     assert flight.result.t[-1] == pytest.approx(v.t_fail - cfg.dt)
     assert np.all(np.isfinite(flight.result.x))
+    # The kept samples are the flight's own: a flight of the same bounds that ends before
+    # the failed step (independent run, no failure in it) has the same samples.
+    step = fail[0]["step"]
+    short = cbf_simulator.run(GAIT_1, lim, config=SimulationConfig(duration=(step - 1) * cfg.dt))
+    np.testing.assert_array_equal(short.result.x[:step], flight.result.x)
+    np.testing.assert_array_equal(short.result.u[:step], flight.result.u)
 
 
 def test_cli_simulate_cbf_qp_json_and_bad_input(capsys):

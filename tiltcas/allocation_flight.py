@@ -38,7 +38,7 @@ from tiltcas.stability import BatchMonitor
 
 __all__ = ["ALLOCATION_FAILURE", "AllocationReport", "CbfFlight", "CbfSimulator", "N_FLAGS"]
 
-#: Verdict cause of a flight whose QP failed.
+#: Verdict cause of a flight whose QP failed (one of :data:`tiltcas.stability.CAUSES`).
 ALLOCATION_FAILURE = "allocation_failure"
 #: Extra rows of a cbf-qp sample: the 13 flags of the first stage, then "some stage failed".
 N_FLAGS = 14

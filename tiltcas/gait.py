@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tiltcas.allocation import ALLOCATIONS, CbfLimits
 from tiltcas.errors import ParameterError, TiltcasError
 from tiltcas.families import Case
 from tiltcas.params import Gains, SimulationConfig, StabilityCriteria, Vehicle, as_gait
@@ -73,6 +74,7 @@ SWEEP_CAUSES: tuple[str, ...] = (
     "diverged",
     "not_settled",
     "integrator_failure",
+    "allocation_failure",
     "start_failed",
     "simulation_error",
 )
@@ -236,11 +238,19 @@ class SweepConfig:
         Design model of the law, ``"paper"`` (default) or ``"rigid"``.
     timing : ControlTiming
         Continuous law (default) or a sampled one.
+    allocation : str
+        ``"exact"`` (default, U = Delta^-1 (v - Ma), Eq. (13)) or ``"cbf-qp"``, the QP
+        safety filter of :mod:`tiltcas.allocation` (RK4, the paper's plant and design).
+    limits : CbfLimits, optional
+        Bounds of ``cbf-qp`` (default :class:`~tiltcas.allocation.CbfLimits`); must be
+        None with ``exact``.
 
     Notes
     -----
-    ``plant``, ``design`` and ``timing`` enter :meth:`to_dict` (and so the key) only
-    when they differ from the paper's case, so the paper's results keep their keys.
+    ``plant``, ``design``, ``timing`` and the allocation enter :meth:`to_dict` (and so
+    the key) only when they differ from the paper's case, so the paper's results keep
+    their keys, and a ``cbf-qp`` sweep never reuses exact-FL flights (nor one of other
+    bounds).
     """
 
     start: str = "paper"
@@ -253,10 +263,14 @@ class SweepConfig:
     plant: PlantOptions = field(default_factory=PlantOptions)
     design: str = "paper"
     timing: ControlTiming = field(default_factory=ControlTiming)
+    allocation: str = "exact"
+    limits: CbfLimits | None = None
 
     def __post_init__(self) -> None:
         from tiltcas.simulate import START_KINDS
         from tiltcas.vehicles import DESIGN_MODELS
+
+        self._check_allocation()
 
         if self.design not in DESIGN_MODELS:
             raise ParameterError("design", self.design, "one of " + ", ".join(DESIGN_MODELS))
@@ -270,6 +284,36 @@ class SweepConfig:
             raise ParameterError("backend", self.backend, "'auto', 'sx' or 'compiled'")
         if not isinstance(self.batch, int) or self.batch < 1:
             raise ParameterError("batch", self.batch, "an integer >= 1")
+
+    def _check_allocation(self) -> None:
+        """Refuse a ``cbf-qp`` configuration the cbf-qp flight cannot fly (before any flight)."""
+        if self.allocation not in ALLOCATIONS:
+            raise ParameterError("allocation", self.allocation, "one of " + ", ".join(ALLOCATIONS))
+        if self.allocation == "exact":
+            if self.limits is not None:
+                raise ParameterError("limits", self.limits, "None with allocation 'exact'")
+            return
+        if self.limits is None:
+            object.__setattr__(self, "limits", CbfLimits())
+        if not isinstance(self.limits, CbfLimits):
+            raise ParameterError("limits", self.limits, "a CbfLimits")
+        if self.simulation.integrator != "rk4":
+            raise ParameterError(
+                "integrator",
+                self.simulation.integrator,
+                "'rk4' (the cbf-qp allocation runs in the fixed-step loop)",
+            )
+        if not self.plant.is_paper or self.design != "paper" or self.timing.discrete:
+            raise ParameterError(
+                "allocation",
+                "cbf-qp",
+                "the paper's plant, design and continuous law (the cbf-qp flight "
+                "does not take the plant options)",
+            )
+        if self.start == "paper":  # the same start for every gait: check it once, here
+            from tiltcas.starts import paper_initial_state
+
+            self.limits.check_start(paper_initial_state()[18:22])
 
     def to_dict(self) -> dict:
         """JSON-ready description (every field except ``batch``).
@@ -294,6 +338,8 @@ class SweepConfig:
             d["design"] = self.design
         if self.timing.discrete:
             d["timing"] = self.timing.to_dict()
+        if self.allocation != "exact":
+            d["allocation"] = {"allocation": self.allocation, "limits": self.limits.to_dict()}
         return json.loads(json.dumps(d))  # tuples -> lists
 
     def key(self) -> str:
@@ -310,6 +356,12 @@ class SweepConfig:
             extra = f" plant={self.plant.model} design={self.design}"
             if self.timing.discrete:
                 extra += f" rate={self.timing.rate:g}Hz"
+        if self.allocation != "exact":
+            lim = self.limits
+            extra += (
+                f" allocation=cbf-qp varpi=[{lim.varpi_min:g},{lim.varpi_max:g}]"
+                f" u_max={lim.u_max:g} gamma={lim.gamma:g}"
+            )
         return (
             f"start={self.start} kp=({g.kp1[0]:g},{g.kp2[0]:g},{g.kp3[0]:g}) T={self.simulation.duration:g}s"
             + extra
@@ -388,7 +440,32 @@ def _simulator(config: SweepConfig):
             design=config.design,
             timing=config.timing,
         )
+    if config.allocation == "cbf-qp":
+        from tiltcas.allocation_flight import CbfSimulator
+
+        ckey = (*key, "cbf-qp")
+        if ckey not in _SIMULATORS:
+            _SIMULATORS[ckey] = CbfSimulator(_SIMULATORS[key])
+        return _SIMULATORS[ckey]
     return _SIMULATORS[key]
+
+
+def _run_batch(sim, config: SweepConfig, gaits, x0s, threads: int, record_every: int):
+    """``run_batch`` of the configuration's allocation; the flight results."""
+    if config.allocation == "cbf-qp":
+        flights = sim.run_batch(
+            gaits,
+            config.limits,
+            config.gains,
+            x0s,
+            config.simulation,
+            threads=threads,
+            record_every=record_every,
+        )
+        return [f.result for f in flights]
+    return sim.run_batch(
+        gaits, config.gains, x0s, config.simulation, threads=threads, record_every=record_every
+    )
 
 
 def _failed(gait: Gait, cause: str, exc: BaseException) -> Outcome:
@@ -425,7 +502,10 @@ def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, thread
     for i, g in enumerate(gaits):
         gait = as_gait(g)
         try:
-            todo.append((i, gait, np.asarray(initial_state(config.start, gait, config.vehicle), float)))
+            x0 = np.asarray(initial_state(config.start, gait, config.vehicle), float)
+            if config.limits is not None:  # cbf-qp: a start outside the bounds cannot be flown
+                config.limits.check_start(x0[18:22])
+            todo.append((i, gait, x0))
         except Exception as exc:  # noqa: BLE001 - any failure of the start is recorded
             out[i] = _failed(gait, "start_failed", exc)
     # The whole simulation length is one chunk of samples kept: only the summaries are needed.
@@ -433,25 +513,12 @@ def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, thread
     for j in range(0, len(todo), config.batch):
         part = todo[j : j + config.batch]
         try:
-            results = sim.run_batch(
-                [p[1] for p in part],
-                config.gains,
-                [p[2] for p in part],
-                config.simulation,
-                threads=threads,
-                record_every=keep,
-            )
+            results = _run_batch(sim, config, [p[1] for p in part], [p[2] for p in part], threads, keep)
         except Exception:  # noqa: BLE001 - retry one by one to isolate the failing gait
             results = None
         for n, (i, gait, x0) in enumerate(part):
             try:
-                r = (
-                    results[n]
-                    if results is not None
-                    else sim.run_batch(
-                        [gait], config.gains, [x0], config.simulation, threads=1, record_every=keep
-                    )[0]
-                )
+                r = results[n] if results is not None else _run_batch(sim, config, [gait], [x0], 1, keep)[0]
             except Exception as exc:  # noqa: BLE001 - recorded, the sweep goes on
                 out[i] = _failed(gait, "simulation_error", exc)
                 continue

@@ -19,7 +19,10 @@ If no event occurs, the flight is **stable** when, over the final ``settle_windo
 seconds, |phi - phi_r|, |theta - theta_r|, |psi - psi_r| (wrapped to (-pi, pi]) stay
 below ``attitude_tol`` and |Z - Z_r| below ``z_tol``; otherwise it is unstable with cause
 ``not_settled`` (at the end time). A seventh cause, ``integrator_failure``, is given by
-the simulator when the adaptive integrator gives up.
+the simulator when the adaptive integrator gives up, and an eighth,
+``allocation_failure``, by a ``cbf-qp`` flight (:mod:`tiltcas.allocation_flight`) whose
+QP safety filter found no command (empty box or a result failing its KKT check): the
+flight ends before the failed step, every sample before it is kept.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ CAUSES: tuple[str, ...] = (
     "diverged",
     "not_settled",
     "integrator_failure",
+    "allocation_failure",
 )
 
 
@@ -311,7 +315,7 @@ class BatchMonitor:
         return keep
 
     def fail(self, i: int, cause: str, t: float, detail: str) -> None:
-        """Record an event of flight ``i`` found outside the samples (``integrator_failure``)."""
+        """Record an event of flight ``i`` found outside the samples (``integrator_failure``, ...)."""
         if self.events[i] is None:
             self.events[i] = Verdict(False, cause, float(t), int(self.n_seen[i]), detail)
 

@@ -1,7 +1,8 @@
 """CLI options of the allocation stage (``--allocation exact|cbf-qp`` and its bounds).
 
-Shared by the commands that fly the gait FL (``simulate``); defaults and help come from
-:class:`tiltcas.allocation.CbfLimits`. See ``docs/allocation.md``.
+Shared by the commands that fly the gait FL (``simulate``, ``explore``, ``atlas``,
+``compare``); defaults and help come from :class:`tiltcas.allocation.CbfLimits`. See
+``docs/allocation.md``.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import argparse
 
 from tiltcas.cli.common import finite_float
 
-__all__ = ["add_allocation_options", "limits_from_args"]
+__all__ = ["add_allocation_options", "limits_from_args", "sweep_allocation_block"]
 
 
 def add_allocation_options(parser: argparse.ArgumentParser) -> None:
@@ -56,3 +57,41 @@ def limits_from_args(args: argparse.Namespace):
 
     vmin, vmax = args.varpi_bounds
     return CbfLimits(varpi_min=vmin, varpi_max=vmax, u_max=args.u_max, gamma=args.cbf_gamma)
+
+
+def sweep_allocation_block(runner) -> dict:
+    """The ``allocation`` block of a sweep's JSON (``explore``, ``atlas``); empty for ``exact``.
+
+    A sweep keeps one :class:`~tiltcas.gait.Outcome` per gait (what the store holds), not
+    the per-step statistics of ``simulate``'s block; so the sweep's block aggregates the
+    verdicts of every gait the sweep judged: how many, how many ended by
+    ``allocation_failure``, and the count of each cause.
+
+    Parameters
+    ----------
+    runner : tiltcas.executors.Runner
+        The sweep's runner, after the sweep.
+
+    Returns
+    -------
+    dict
+        ``{}`` or ``{"allocation": {...}}``.
+    """
+    config = runner.config
+    if config.allocation == "exact":
+        return {}
+    outcomes = list(runner._memory.values())  # every gait judged (computed or from the store)
+    causes: dict[str, int] = {}
+    for o in outcomes:
+        key = "stable" if o.stable else str(o.cause)
+        causes[key] = causes.get(key, 0) + 1
+    return {
+        "allocation": {
+            "allocation": config.allocation,
+            "limits": config.limits.to_dict(),
+            "flights": len(outcomes),
+            "allocation_failures": causes.get("allocation_failure", 0),
+            "causes": dict(sorted(causes.items())),
+            "per_flight_statistics": "simulate --allocation cbf-qp --json (a sweep stores verdicts only)",
+        }
+    }

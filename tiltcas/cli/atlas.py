@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from tiltcas.cli.allocation_options import sweep_allocation_block
 from tiltcas.cli.common import nonnegative_float, positive_float, print_json
 from tiltcas.cli.explore import add_sweep_options, cases_from_args, open_sweep
 
@@ -182,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
             for c, g in zip(checks, grid, strict=True)
         ],
         "files": [str(f) for f in files],
+        **sweep_allocation_block(runner),
     }
     out.write_text("atlas.json", json.dumps(summary, indent=1))
     out.finish()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 from tiltcas.cli.common import positive_float, print_json
@@ -27,9 +28,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--controllers",
         nargs="+",
         choices=list(CONTROLLERS),
-        default=list(DEFAULT_CONTROLLERS),
+        default=None,
         metavar="NAME",
-        help="controllers to fly (default: " + " ".join(DEFAULT_CONTROLLERS) + ")",
+        help="controllers to fly (default: " + " ".join(DEFAULT_CONTROLLERS) + "; with --allocation "
+        "cbf-qp: gait1 gait2 oafl_qp)",
     )
     p.add_argument(
         "--starts", nargs="+", choices=STARTS, default=list(STARTS), help="initial conditions (default: both)"
@@ -38,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--integrators",
         nargs="+",
         choices=("rk4", "cvodes"),
-        default=["rk4", "cvodes"],
-        help="integrators (default: both)",
+        default=None,
+        help="integrators (default: both; with --allocation cbf-qp: rk4)",
     )
     p.add_argument(
         "--duration",
@@ -82,6 +84,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     from tiltcas.budget import add_budget_options
 
     add_budget_options(p)
+    from tiltcas.cli.allocation_options import add_allocation_options
+
+    add_allocation_options(p)  # docs/allocation.md: what they mean for each controller
     p.add_argument("--json", action="store_true", help="print the metrics as JSON (default: text)")
     p.set_defaults(func=run)
 
@@ -125,6 +130,20 @@ def _run_row(r) -> dict:
     return out
 
 
+def _add_allocation(rows: list, runs: list, comparison, limits) -> None:
+    """The ``allocation`` block of each run under ``--allocation cbf-qp`` (docs/allocation.md)."""
+    from tiltcas.allocation_compare import bound_activity
+
+    for row, r in zip(rows, runs, strict=True):
+        block = {"bound_activity": bound_activity(r.flight, limits.varpi_min, limits.varpi_max)}
+        if r.controller in ("gait1", "gait2"):
+            block.update(comparison.reports[(r.controller, r.start)].to_dict())
+        else:  # oafl_qp: its own QP allocation, with the same speed band
+            block["allocation"] = "eight-input QP (OSQP)"
+            block["limits"] = dataclasses.asdict(comparison.limits)
+        row["allocation"] = block
+
+
 #: Size of the NMPC's prediction model for the estimate: states (plant and tilt
 #: angles) and inputs (propeller accelerations and tilt rates), an upper bound.
 NMPC_STATES, NMPC_INPUTS = 26, 8
@@ -154,10 +173,17 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from tiltcas.cli.allocation_options import limits_from_args
     from tiltcas.errors import ParameterError
-    from tiltcas.overactuated.compare import Comparison, validate_plan
+    from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS, Comparison, validate_plan
     from tiltcas.overactuated.config import NMPCConfig
 
+    cbf = args.allocation == "cbf-qp"
+    limits = limits_from_args(args) if cbf else None  # validated before any work
+    if args.controllers is None:
+        args.controllers = ["gait1", "gait2", "oafl_qp"] if cbf else list(DEFAULT_CONTROLLERS)
+    if args.integrators is None:
+        args.integrators = ["rk4"] if cbf else ["rk4", "cvodes"]
     if not 1 <= args.horizon <= 100_000:
         raise ParameterError("horizon", args.horizon, "an integer in [1, 100000]")
     if args.sample_time > args.duration:
@@ -165,8 +191,22 @@ def run(args: argparse.Namespace) -> int:
     conf = replace(NMPCConfig(), horizon=args.horizon, sample_time=args.sample_time)
     _check_budget(args)
     validate_plan(args.controllers, args.starts, args.integrators, args.duration, conf)
+    if cbf:
+        from tiltcas.allocation_compare import CbfComparison, check_cbf_plan
+
+        check_cbf_plan(args.controllers, args.integrators)
+        comparison = CbfComparison(limits, nmpc_config=conf, compiled=args.compiled)
+    else:
+        comparison = Comparison(nmpc_config=conf, compiled=args.compiled)
     sens = not args.no_sensitivity
-    n_flights = len(args.controllers) * len(args.starts) * len(args.integrators) * (2 if sens else 1)
+    # cbf-qp: the round-off reruns of the gait-FL runs would need the Jacobian through the QP's
+    # active-set switch; they are made for the eight-input runs only (docs/allocation.md).
+    sens_for = [c for c in args.controllers if c not in ("gait1", "gait2")] if cbf and sens else sens
+    n_runs = len(args.controllers) * len(args.starts) * len(args.integrators)
+    n_sens = (
+        len(sens_for) * len(args.starts) * len(args.integrators) if isinstance(sens_for, list) else n_runs
+    )
+    n_flights = n_runs + (n_sens if sens else 0)
     bar = tqdm(total=n_flights, desc="compare", unit="flight", file=sys.stderr, disable=args.no_progress)
 
     started = []
@@ -178,19 +218,21 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(label)
 
     try:
-        runs = Comparison(nmpc_config=conf, compiled=args.compiled).run(
+        runs = comparison.run(
             args.controllers,
             args.starts,
             args.integrators,
             args.duration,
             progress=progress,
-            sensitivity=sens,
+            sensitivity=sens_for,
             seed=args.seed,
         )
         bar.update(1 if started else 0)
     finally:
         bar.close()
     rows = [_run_row(r) for r in runs]
+    if cbf:
+        _add_allocation(rows, runs, comparison, limits)
     if args.json:
         print_json({"duration": args.duration, "runs": rows})
         return 0

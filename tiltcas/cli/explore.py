@@ -10,6 +10,7 @@ import argparse
 import sys
 import time
 
+from tiltcas.cli.allocation_options import sweep_allocation_block
 from tiltcas.cli.common import (
     add_criteria_options,
     add_gain_options,
@@ -71,6 +72,9 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
     add_gain_options(c)
     add_criteria_options(p)
     add_plant_options(p)
+    from tiltcas.cli.allocation_options import add_allocation_options
+
+    add_allocation_options(p)
     from tiltcas.executors import EXECUTORS
 
     e = p.add_argument_group("execution and results store (docs/sweeps.md)")
@@ -189,10 +193,14 @@ def cases_from_args(args: argparse.Namespace):
 
 def sweep_config_from_args(args: argparse.Namespace):
     """The :class:`tiltcas.gait.SweepConfig` of the options."""
+    from tiltcas.cli.allocation_options import limits_from_args
     from tiltcas.gait import SweepConfig
 
     spec = vehicle_spec_from_args(args)
+    limits = limits_from_args(args) if args.allocation == "cbf-qp" else None  # validated first
     return SweepConfig(
+        allocation=args.allocation,
+        limits=limits,
         start=args.start,
         gains=gains_from_args(args),
         simulation=config_from_args(args),
@@ -317,6 +325,7 @@ def run(args: argparse.Namespace) -> int:
                 "simulations": runner.describe(),
                 "seconds": seconds,
                 "cases": per_case,
+                **sweep_allocation_block(runner),
             }
         )
         return 0

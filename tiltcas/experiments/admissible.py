@@ -91,6 +91,7 @@ CAUSE_COLOURS: dict[str, str] = {
     "delta_ill_conditioned": "#000000",
     "not_finite": "#8c564b",
     "integrator_failure": "#e377c2",
+    "allocation_failure": "#bcbd22",
     "start_failed": "#dddddd",
     "simulation_error": "#17becf",
 }
