@@ -167,3 +167,61 @@ def test_cli_compare_with_cbf_qp(capsys):
         assert main([*base, *lim, *bad]) == 2
         err = capsys.readouterr().err
         assert "is not allowed" in err and "Traceback" not in err
+
+
+def test_reproduce_allocation_stage_claims_come_from_the_registry(reproduced_quick):
+    """The stage's claims are the registry's, and the 6.3 row follows from the stage's own numbers."""
+    from tiltcas.experiments.allocation_claims import CLAIMS
+
+    claims = [
+        c for c in json.loads((reproduced_quick / "claims.json").read_text()) if c["key"] in CLAIMS.keys
+    ]
+    assert [c["key"] for c in claims] == list(CLAIMS.keys)
+    data = json.loads((reproduced_quick / "allocation.json").read_text())
+    runs = data["comparison_63"]["runs"]
+    assert {(r["controller"], r["allocation"]) for r in runs} == {
+        ("gait1", "exact"),
+        ("gait1", "cbf-qp"),
+        ("gait2", "exact"),
+        ("gait2", "cbf-qp"),
+        ("oafl_qp", "qp"),
+    }
+    row = next(c for c in claims if c["key"] == "cbf_qp_against_eight_input_qp")
+    paper = [r for r in runs if r["start"] == "paper"]
+    as_good = all(r["verdict"] == "stable" for r in paper if r["allocation"] in ("cbf-qp", "qp"))
+    assert row["verdict"] == ("reproduced" if as_good else "differs")
+    vmin = data["limits"]["varpi_min"]
+    for r in runs:  # every bounded run stayed in the band (sampled: 1 rad/s of slack)
+        if r["allocation"] != "exact":
+            assert r["bound_activity"]["min_s_varpi"] >= vmin - 1.0
+    assert (reproduced_quick / "allocation_compare63.png").stat().st_size > 0
+
+
+def test_eight_input_comparison_claim_names_the_failing_gait():
+    """The 6.3 claim on made-up rows: a cbf-qp failure makes it differ, naming the gait and cause."""
+    from tiltcas.experiments.allocation_claims import AllocationContext, cbf_qp_against_eight_input_qp
+
+    def row(c, a, verdict="stable", cause=None, t_fail=None):
+        ba = {"fraction": 0.25, "min_s_varpi": 31.0}
+        return {
+            "controller": c,
+            "allocation": a,
+            "start": "paper",
+            "verdict": verdict,
+            "cause": cause,
+            "t_fail": t_fail,
+            "settling_time": 3.0 if verdict == "stable" else None,
+            "peak_attitude_error": 0.1,
+            "peak_z_error": 0.01,
+            "bound_activity": ba,
+        }
+
+    rows = [row("gait1", "exact"), row("gait1", "cbf-qp"), row("gait2", "exact"), row("oafl_qp", "qp")]
+    ok = AllocationContext([], [], CbfLimits(), True, [*rows, row("gait2", "cbf-qp")], 6.0)
+    assert cbf_qp_against_eight_input_qp(ok).verdict == "reproduced"
+    bad = AllocationContext(
+        [], [], CbfLimits(), True, [*rows, row("gait2", "cbf-qp", "unstable", "x_y", 4.5)], 6.0
+    )
+    c = cbf_qp_against_eight_input_qp(bad)
+    assert c.verdict == "differs" and "gait2 (x_y at 4.50 s)" in c.reason and "25.0 %" in c.ours
+    assert cbf_qp_against_eight_input_qp(AllocationContext([], [], CbfLimits(), True)) is None

@@ -10,12 +10,15 @@ when a propeller speed crosses zero. This stage asks what the QP safety filter o
   settling time and peak errors, exact FL beside cbf-qp, and how often the filter acted;
 * the Section 6.2 triangle: a grid of (alpha2, alpha4) inside it for the cases of
   Section 5.1, stable counts with each allocation (does the filter widen the
-  admissible region?).
+  admissible region?);
+* the Section 6.3 task (paper and perturbed starts) flown by the gait FL of Gaits 1
+  and 2 with each allocation and by the eight-input QP allocation ``oafl_qp`` with the
+  same speed band (:mod:`tiltcas.allocation_compare`): settling time, peak errors and
+  how often each sat at a speed bound.
 
-Rows are written as claims with the verdict "reproduced" only where the exact-FL rows
-agree with the paper's statement about them; the cbf-qp rows are our findings (their
-verdict says whether the statement "the filter keeps every propeller on its side of
-zero" held), never tuned.
+The claims are :data:`tiltcas.experiments.allocation_claims.CLAIMS`, built from these
+numbers: "reproduced" only where the exact-FL rows agree with the paper's statement
+about them; the cbf-qp rows are our findings, never tuned.
 """
 
 from __future__ import annotations
@@ -27,11 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from tiltcas.allocation import CbfLimits
+from tiltcas.experiments.allocation_claims import CLAIMS, AllocationContext
 from tiltcas.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Gains, SimulationConfig
-from tiltcas.report import Claim, StageResult
+from tiltcas.report import StageResult
 from tiltcas.stability import wrap_angle
 
-__all__ = ["run", "tracking_metrics"]
+__all__ = ["run", "tracking_metrics", "comparison_rows"]
 
 #: Diagnostic attitude gains (not the paper's): (s + 1)^3 on each axis (as the admissible stage).
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
@@ -151,12 +155,28 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
                 "causes_cbf_qp": _count(f.result.verdict.cause for f in fl),
             }
         )
-    data = {"limits": lim.to_dict(), "duration": duration, "flights": rows, "triangle": tri_rows}
+    # Section 6.3: the same task for the gait FL (both allocations) and the eight-input QP.
+    from tiltcas.overactuated.config import AUTHORS_DURATION
+
+    cmp_duration = 0.5 if quick else AUTHORS_DURATION
+    starts = ("paper",) if quick else ("paper", "perturbed")
+    cmp_rows, cmp_flights = comparison_rows(lim, starts, cmp_duration)
+    res.figures.extend(_comparison_figure(cmp_flights, lim, out))
+    data = {
+        "limits": lim.to_dict(),
+        "duration": duration,
+        "flights": rows,
+        "triangle": tri_rows,
+        "comparison_63": {"duration": cmp_duration, "runs": cmp_rows},
+    }
     path = out / "allocation.json"
     path.write_text(json.dumps(data, indent=2) + "\n")
     res.data.append(path)
-    res.claims.extend(_claims(rows, tri_rows, lim, quick))
-    res.markdown = _markdown(rows, tri_rows, lim, step, duration)
+    ctx = AllocationContext(rows, tri_rows, lim, quick, cmp_rows, cmp_duration)
+    res.claims.extend(CLAIMS.evaluate(ctx))
+    res.markdown = _markdown(rows, tri_rows, lim, step, duration) + _comparison_markdown(
+        cmp_rows, lim, cmp_duration
+    )
     res.seconds = time.perf_counter() - t0
     return res
 
@@ -185,66 +205,149 @@ def _figure(pair, lim, out: Path) -> list[Path]:
     return paths
 
 
+def comparison_rows(limits: CbfLimits, starts=("paper", "perturbed"), duration: float = 6.0):
+    """The Section 6.3 task flown by the gait FL (exact and cbf-qp) and the eight-input QP allocation.
+
+    Parameters
+    ----------
+    limits : CbfLimits
+        The filter's bounds; their speed band is also ``oafl_qp``'s
+        (:func:`tiltcas.allocation_compare.oa_limits`).
+    starts : sequence of str
+        Initial conditions of :data:`tiltcas.overactuated.compare.STARTS`.
+    duration : float
+        Flight time, s (RK4; the gait FL at 0.01 s, ``oafl_qp`` at its 1 ms sample).
+
+    Returns
+    -------
+    rows : list of dict
+        Per start and controller: ``controller``, ``allocation`` (``exact``, ``cbf-qp``
+        or ``qp``), ``start``, ``verdict``, ``cause``, ``t_fail``, ``settling_time`` (s,
+        5 % band of the peak error, all outputs; None if not settled),
+        ``settling_time_abs`` (the criterion's tolerances), ``peak_error`` (per output),
+        ``peak_attitude_error`` (rad), ``peak_z_error`` (m), ``bound_activity``
+        (:func:`tiltcas.allocation_compare.bound_activity`) and, for cbf-qp,
+        ``qp_steps`` and ``active``.
+    flights : dict
+        The flights, keyed ``(start, controller, allocation)``.
+    """
+    from tiltcas.allocation_compare import CbfComparison, bound_activity
+    from tiltcas.overactuated.compare import Comparison
+    from tiltcas.overactuated.metrics import flight_metrics
+
+    plain, cbf = Comparison(), CbfComparison(limits)
+    rows, flights = [], {}
+    for start in starts:
+        for controller, alloc, comp in (
+            ("gait1", "exact", plain),
+            ("gait1", "cbf-qp", cbf),
+            ("gait2", "exact", plain),
+            ("gait2", "cbf-qp", cbf),
+            ("oafl_qp", "qp", cbf),
+        ):
+            f = comp.fly(controller, start, "rk4", duration)
+            m = flight_metrics(f, start, comp.criteria)
+            row = {
+                "controller": controller,
+                "allocation": alloc,
+                "start": start,
+                "verdict": m.verdict,
+                "cause": m.cause,
+                "t_fail": m.t_fail,
+                "settling_time": m.settling_time["all"],
+                "settling_time_abs": m.settling_time_abs["all"],
+                "peak_error": dict(m.peak_error),
+                "peak_attitude_error": float(max(m.peak_error[k] for k in ("phi", "theta", "psi"))),
+                "peak_z_error": float(m.peak_error["Z"]),
+                "bound_activity": bound_activity(f, limits.varpi_min, limits.varpi_max),
+            }
+            if alloc == "cbf-qp":
+                rep = cbf.reports[(controller, start)]
+                row["qp_steps"], row["active"] = (
+                    rep.qp_steps,
+                    {k: v for k, v in rep.active_steps.items() if v},
+                )
+            rows.append(row)
+            flights[(start, controller, alloc)] = f
+    return rows, flights
+
+
+_LABELS = {
+    ("gait1", "exact"): "Gait 1, exact FL",
+    ("gait1", "cbf-qp"): "Gait 1, cbf-qp",
+    ("gait2", "exact"): "Gait 2, exact FL",
+    ("gait2", "cbf-qp"): "Gait 2, cbf-qp",
+    ("oafl_qp", "qp"): "eight-input QP (oafl_qp)",
+}
+
+
+def _comparison_figure(flights: dict, lim: CbfLimits, out: Path) -> list[Path]:
+    """Per start: largest attitude error and the extreme s_i varpi_i over time, each controller."""
+    import matplotlib.pyplot as plt
+
+    starts = list(dict.fromkeys(k[0] for k in flights))
+    fig, axes = plt.subplots(len(starts), 2, figsize=(10, 3.3 * len(starts)), squeeze=False)
+    styles = {"exact": "--", "cbf-qp": "-", "qp": "-"}
+    for row, start in zip(axes, starts, strict=True):
+        for (s, c, a), f in flights.items():
+            if s != start:
+                continue
+            err = np.abs(wrap_angle(f.attitude)).max(axis=1)
+            w = f.varpi * np.asarray(REQUIRED_SIGNS)
+            kw = {"ls": styles[a], "lw": 1.0, "label": _LABELS[(c, a)]}
+            row[0].semilogy(f.t, np.maximum(err, 1e-12), **kw)
+            line = row[1].plot(f.t, w.min(axis=1), **kw)[0]
+            row[1].plot(f.t, w.max(axis=1), ls=styles[a], lw=0.6, color=line.get_color())
+        for b in (lim.varpi_min, lim.varpi_max):
+            row[1].axhline(b, color="k", lw=0.8, ls=":")
+        row[0].set_title(f"{start} start: largest |attitude error|")
+        row[1].set_title(f"{start} start: min and max of s_i varpi_i (band dotted)")
+        row[0].set_ylabel("error [rad]")
+        row[1].set_ylabel("s_i varpi_i [rad/s]")
+        for ax in row:
+            ax.set_xlabel("t [s]")
+    axes[0][0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    paths = [out / "allocation_compare63.png", out / "allocation_compare63.pdf"]
+    for p in paths:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return paths
+
+
+def _comparison_markdown(rows, lim, duration) -> str:
+    lines = [
+        "",
+        f"Section 6.3 task, RK4, {duration:g} s: the gait FL (paper gains) with each allocation and the "
+        f"eight-input QP allocation `oafl_qp` with the same speed band [{lim.varpi_min:g}, "
+        f"{lim.varpi_max:g}] rad/s (`tiltcas compare --allocation cbf-qp`):",
+        "",
+        "| start | controller | allocation | verdict | cause | t_fail | settling time | peak att. err. | "
+        "peak Z err. | samples at a speed bound | min s varpi | QP steps |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ba = r["bound_activity"]
+        lines.append(
+            f"| {r['start']} | {r['controller']} | {r['allocation']} | {r['verdict']} | "
+            f"{r['cause'] or '-'} | "
+            f"{_fmt(r['t_fail'])} | {_fmt(r['settling_time'])} | {_fmt(r['peak_attitude_error'])} | "
+            f"{_fmt(r['peak_z_error'])} | {100 * ba['fraction']:.1f} % | {ba['min_s_varpi']:.1f} | "
+            f"{r.get('qp_steps', '-')} |"
+        )
+    lines += [
+        "",
+        "![Section 6.3 task: gait FL with each allocation and the eight-input QP](allocation_compare63.png)",
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def _count(items) -> dict:
     out: dict = {}
     for c in items:
         key = c or "stable"
         out[key] = out.get(key, 0) + 1
     return out
-
-
-def _find(rows, gait, gains, alloc):
-    return next(r for r in rows if r["gait"] == gait and r["gains"] == gains and r["allocation"] == alloc)
-
-
-def _claims(rows, tri_rows, lim, quick) -> list[Claim]:
-    claims = []
-    e2 = _find(rows, "Gait 2", "paper", "exact")
-    f2 = _find(rows, "Gait 2", "paper", "cbf-qp")
-    crossed = e2["cause"] in ("propeller_zero", "sign_change")
-    claims.append(
-        Claim(
-            "Gait 2 fails when a propeller speed crosses zero (exact FL)",
-            "Section 6.1, Figs. 17-19",
-            f"exact FL: {e2['cause']} at t = {e2['t_fail']:.2f} s, "
-            f"min s_i varpi_i = {e2['min_s_varpi']:.1f} rad/s",
-            "paper start and gains, RK4 dt = 0.01 s",
-            "reproduced" if crossed else "differs",
-            "" if crossed else f"the exact-FL flight ended by {e2['cause']}, not a zero crossing",
-        )
-    )
-    kept = f2["min_s_varpi"] >= lim.varpi_min - 1.0
-    claims.append(
-        Claim(
-            "issue 14: the cbf-qp filter keeps every propeller on its side of zero (Gait 2)",
-            "not in the paper (issue 14)",
-            f"cbf-qp: min s_i varpi_i = {f2['min_s_varpi']:.1f} rad/s (bound {lim.varpi_min:g}); verdict "
-            f"{f2['verdict']} ({f2['cause']}, t = {f2['t_fail']:.2f} s); QP in {f2.get('qp_steps')} steps",
-            f"paper start and gains, bounds [{lim.varpi_min:g}, {lim.varpi_max:g}] rad/s, "
-            f"U_max {lim.u_max:g}, gamma {lim.gamma:g}",
-            "reproduced" if kept else "differs",
-            "" if kept else "a propeller left the band: the sampled barrier is not exact",
-        )
-    )
-    gained = sum(t["gained"] for t in tri_rows)
-    lost = sum(t["lost"] for t in tri_rows)
-    n = sum(t["points"] for t in tri_rows)
-    widened = gained > 0 and lost == 0
-    claims.append(
-        Claim(
-            "issue 14: does cbf-qp widen the admissible region (Section 6.2 triangle)?",
-            "not in the paper (issue 14)",
-            f"{n} gaits in {len(tri_rows)} cases: stable exact {sum(t['stable_exact'] for t in tri_rows)}, "
-            f"cbf-qp {sum(t['stable_cbf_qp'] for t in tri_rows)} ({gained} gained, {lost} lost)",
-            f"Hurwitz gains (3, 3, 1), paper start{', quick grid' if quick else ''}",
-            "reproduced" if widened else "differs",
-            ""
-            if widened
-            else "the filter does not widen it here: flights it saves from a zero crossing "
-            "still leave the admissible set by another cause (see the stage text)",
-        )
-    )
-    return claims
 
 
 def _fmt(v, spec=".3g"):
