@@ -26,6 +26,7 @@ from tiltcas.allocation import (
     CbfLimits,
     CvxpyReference,
     OsqpAllocator,
+    box_qp_function,
     cbf_qp_function,
 )
 from tiltcas.allocation_codegen import TEST_LIMITS, random_instances
@@ -76,17 +77,23 @@ def bench_c(inst, qp, repeat):
         TEST_LIMITS.vector(),
     )
     ext(*args)
-    times = []
+    times, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(20):
             ext(*args)
         times.append((time.perf_counter() - t0) / (20 * n))
-    t = float(np.median(times))
+        cpu.append((time.process_time() - c0) / (20 * n))
+    t, c = float(np.median(times)), float(np.median(cpu))
     print(
-        f"C enumeration (compiled, mapped over {n} QP instances): {1e9 * t:.0f} ns per solve (target <= 5000)"
+        f"C enumeration (compiled, mapped over {n} QP instances): {1e9 * t:.0f} ns wall, "
+        f"{1e9 * c:.0f} ns CPU per solve (target <= 5000; ratio to target {c / 5e-6:.2f} CPU)"
     )
-    return t
+    print(
+        f"  SX instructions: QP Function {cbf_qp_function().n_instructions()}, of which the enumeration "
+        f"{box_qp_function().n_instructions()}"
+    )
+    return c
 
 
 def bench_flights(batch, duration, repeat):
@@ -120,6 +127,14 @@ def bench_flights(batch, duration, repeat):
         f"flights (compiled, batch {batch}, {duration:g} s): per control step and flight, exact "
         f"{1e6 * e:.2f} us, cbf-qp {1e6 * c:.2f} us wall (ratio {c / e:.2f}); CPU {1e6 * ecpu:.2f} vs "
         f"{1e6 * ccpu:.2f} us (ratio {ccpu / ecpu:.2f}; target <= 3); QP at {qp_steps} of {steps_c} steps"
+    )
+    n_exact = sim.step.n_instructions()
+    n_qp = cbf_qp_function().n_instructions()
+    share = qp_steps / max(steps_c, 1)
+    print(
+        f"  instruction count: exact step {n_exact} (4 RK4 stages); cbf-qp adds {n_qp} per QP call, 4 calls "
+        f"per QP step at {100 * share:.0f} % of steps: a floor of {1 + 4 * share * n_qp / n_exact:.2f}x "
+        "from the QP alone"
     )
     print(
         f"  extra per control step (4 allocations, QP only where U_fl leaves the box): "

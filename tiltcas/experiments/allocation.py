@@ -300,14 +300,15 @@ def _comparison_figure(flights: dict, lim: CbfLimits, out: Path) -> list[Path]:
             row[1].plot(f.t, w.max(axis=1), ls=styles[a], lw=0.6, color=line.get_color())
         for b in (lim.varpi_min, lim.varpi_max):
             row[1].axhline(b, color="k", lw=0.8, ls=":")
-        row[0].set_title(f"{start} start: largest |attitude error|")
+        row[0].set_title(f"{start} start: largest |attitude error| (floor 1e-12)")
         row[1].set_title(f"{start} start: min and max of s_i varpi_i (band dotted)")
         row[0].set_ylabel("error [rad]")
         row[1].set_ylabel("s_i varpi_i [rad/s]")
         for ax in row:
             ax.set_xlabel("t [s]")
-    axes[0][0].legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=len(labels), frameon=False)
+    fig.tight_layout(rect=(0, 0.07 / len(starts), 1, 1))
     paths = [out / "allocation_compare63.png", out / "allocation_compare63.pdf"]
     for p in paths:
         fig.savefig(p, dpi=120)
