@@ -257,6 +257,39 @@ def test_exported_folder_make_test_passes(tmp_path, gait):
     assert example == "" and (res.directory / "example").is_file()
 
 
+def test_rotation_measurement_is_the_same_law_read_off_w_r():
+    """``measurement="rotation"`` takes the plant state with W_R = R(phi, theta, psi)
+    (Eq. (2)) and gives the Euler-angle law's U: equal in exact arithmetic, so to 1e-9
+    relative in floating point (cond(Delta) < 1e6 on these states)."""
+    from tiltcas.model import build_model
+
+    fn = codegen.controller_function(measurement="rotation")
+    assert fn.name_in() == ["xp", "ref", "alpha", "gains"]
+    ref = sx_reference(100, seed=5)
+    model = build_model()
+    x = ref["x"]
+    R = np.stack([np.asarray(model.W_R(*row[0:3])) for row in x])
+    xp = np.concatenate([x[:, 3:9], R.transpose(0, 2, 1).reshape(-1, 9), x[:, 9:16]], axis=1)
+    u, det, _ = fn.map(100)(xp.T, ref["ref"].T, ref["alpha"].T, ref["gains"].T)
+    assert rel_err(u, ref["u"]) <= 1e-9
+    assert np.max(np.abs(np.asarray(det) - ref["det"]) / np.abs(ref["det"])) <= 1e-9
+    with pytest.raises(ParameterError, match="measurement"):
+        codegen.controller_function(measurement="quaternion")
+
+
+@pytest.mark.compiler
+@needs_make
+def test_cli_exports_the_rotation_controller(tmp_path, capsys):
+    out = tmp_path / "wr"
+    argv = ["codegen", "--out", str(out), "--measurement", "rotation", "--tests", "100", "--check", "--json"]
+    assert main(argv) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["measurement"] == "rotation" and got["check"][-1] == "PASS"
+    assert "#define TILTCAS_MEASUREMENT_ROTATION 1" in (out / "tiltcas_controller.h").read_text()
+    assert "const double xp[22]" in (out / "tiltcas_controller.h").read_text()
+    assert json.loads((out / "tiltcas_export.json").read_text())["measurement"] == "rotation"
+
+
 @pytest.mark.compiler
 @needs_make
 def test_exported_test_detects_a_wrong_reference(tmp_path):

@@ -3,9 +3,14 @@
 ``tiltcas codegen`` writes the gait FL law (Eqs. (13)-(15)) as C99. Point checks against
 the SX Function exist in ``tests/test_codegen.py``; here the generated source is compiled
 into a shared library, loaded with ``casadi.external`` and called at every RK4 stage of a
-20 s Gait 1 flight on the plant (Eqs. (1)-(7)). It must match the same loop with the SX
-Function to 1e-12, and :class:`tiltcas.simulate.Simulator` (same RK4, same step) to 1e-9
-over the first 0.1 s and to 2e-7 over 20 s (the two laws are written differently; see the test).
+20 s Gait 1 flight on the plant (Eqs. (1)-(7)).
+
+- ``--measurement rotation`` exports the formulation :class:`tiltcas.simulate.Simulator`
+  flies (plant state with W_R in, sin/cos read off W_R): the C flight matches the
+  simulator to 1e-9 over all 20 s (measured: bit for bit).
+- The default Euler-angle export matches the same loop with its SX Function to 1e-12, and
+  the simulator to 1e-9 over the first 0.1 s and to 2e-7 over 20 s (the two laws are
+  written differently; see the test).
 """
 
 from __future__ import annotations
@@ -28,8 +33,8 @@ pytestmark = [
 ]
 
 
-def _load_exported_controller(tmp_path) -> ca.Function:
-    res = codegen.export_controller(tmp_path / "ctl", n_tests=100)
+def _load_exported_controller(tmp_path, measurement: str = "euler") -> ca.Function:
+    res = codegen.export_controller(tmp_path / "ctl", n_tests=100, measurement=measurement)
     src = res.directory / f"{codegen.CONTROLLER_NAME}.c"
     lib = tmp_path / "libtiltcas_fl.so"
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -45,7 +50,8 @@ def _fly(
     t = ca.MX.sym("t")
     alpha = np.asarray(GAIT_1, dtype=float)
     F, tau = sim.model.F(alpha), sim.model.tau(alpha)
-    u = controller(sim.model.measure(xp), sim.reference.function(t, np.zeros(4)), alpha, gains.as_vector())[0]
+    state = xp if controller.name_in(0) == "xp" else sim.model.measure(xp)
+    u = controller(state, sim.reference.function(t, np.zeros(4)), alpha, gains.as_vector())[0]
     f = ca.Function("f", [t, xp], [sim.model.plant_ft(xp, u, F, tau)])
     k1 = f(t, xp)
     k2 = f(t + dt / 2, xp + dt / 2 * k1)
@@ -92,3 +98,26 @@ def test_a_flight_with_the_exported_c_controller_matches_the_simulator(tmp_path,
     assert np.abs(result.attitude[:, 2]).max() < 3.0
     # A real flight, not a trivial one: the speeds move by tens of rad/s.
     assert np.ptp(result.varpi, axis=0).min() > 10.0
+
+
+@pytest.mark.parametrize(
+    "gains",
+    [Gains(), Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)],
+    ids=["paper-gains", "hurwitz-gains"],
+)
+def test_the_exported_rotation_controller_flies_the_simulators_flight_to_1e9(tmp_path, gains):
+    """``--measurement rotation`` exports the simulator's own formulation (W_R in, sin/cos
+    read off W_R): flown in C, the whole 20 s flight matches ``Simulator`` to 1e-9."""
+    ctl = _load_exported_controller(tmp_path, "rotation")
+    assert ctl.name_in() == ["xp", "ref", "alpha", "gains"]
+    sim = Simulator(backend="sx")
+    dt = 0.01
+    result = sim.run(GAIT_1, gains, config=SimulationConfig(duration=20.0, dt=dt))
+    n = result.x.shape[0]
+    x_c = _fly(ctl, sim, gains, result.x[0], n, dt)
+    scale = np.maximum(np.abs(result.x).max(axis=0), 1.0)
+    err = (np.abs(x_c - result.x) / scale).max(axis=1)
+    assert err.max() < 1e-9, f"largest scaled difference {err.max():.2e} at sample {err.argmax()}"
+    print(f"rotation export vs Simulator over 20 s: {err.max():.2e}")
+    assert np.abs(result.attitude[:, 2]).max() < 3.0  # psi never near +-pi: plain atan2 branch
+    assert np.ptp(result.varpi, axis=0).min() > 10.0  # a real flight

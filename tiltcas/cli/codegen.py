@@ -37,6 +37,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "of the C function)",
     )
     p.add_argument(
+        "--measurement",
+        choices=("euler", "rotation"),
+        default="euler",
+        help="what the C function reads: euler = controller-model state x[16] with the Euler "
+        "angles; rotation = plant state xp[22] with the rotation matrix W_R (column-major), "
+        "sin/cos read off W_R, the formulation the simulator flies (default: euler)",
+    )
+    p.add_argument(
         "--tests",
         type=int_in(1, 1_000_000),
         default=200,
@@ -88,8 +96,16 @@ def run(args: argparse.Namespace) -> int:
     from tiltcas.codegen import CompileError, CompilerNotFoundError, export_controller, run_make
 
     check(export_estimate(args.tests), memory_limit=args.memory_limit)
-    result = export_controller(args.out, gait=args.gait, n_tests=args.tests, seed=args.seed, force=args.force)
+    result = export_controller(
+        args.out,
+        gait=args.gait,
+        n_tests=args.tests,
+        seed=args.seed,
+        force=args.force,
+        measurement=args.measurement,
+    )
     out = result.to_dict()
+    out["measurement"] = args.measurement
     status = 0
     alloc_dir = None
     if getattr(args, "allocation", "exact") == "cbf-qp":

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.codegen.builder import INSTALL_HINT, find_compiler
-from tiltcas.codegen.functions import CONTROLLER_NAME, controller_function
+from tiltcas.codegen.functions import CONTROLLER_NAME, MEASUREMENTS, controller_function
 from tiltcas.codegen.templates import BENCH_C, MAIN_C, MAKEFILE, README, TEST_C, WRAPPER_C, WRAPPER_H
 from tiltcas.errors import (
     CodegenError,
@@ -33,6 +33,7 @@ from tiltcas.errors import (
     ParameterError,
 )
 from tiltcas.feedback import build_feedback
+from tiltcas.model import build_model
 from tiltcas.outputs import MANIFEST_NAME, OutputDir, prepare_dir
 from tiltcas.params import Vehicle, as_gait
 
@@ -136,11 +137,37 @@ class ExportResult:
         }
 
 
-def _reference_vectors(fn: ca.Function, vehicle: Vehicle, gait, n: int, seed: int) -> dict:
-    """Inputs and outputs of the foundation's SX ``fl_control`` on random inputs."""
+def _reference_vectors(
+    fn: ca.Function, vehicle: Vehicle, gait, n: int, seed: int, measurement: str = "euler"
+) -> dict:
+    """Inputs and outputs of the foundation's SX law on random inputs.
+
+    ``fl_control`` for the Euler-angle input; for ``measurement="rotation"`` the state is
+    carried to the plant layout (W_R = R(phi, theta, psi), Eq. (2)) and the reference is
+    ``fl_control_trig`` on ``measure`` and ``trig_from_rotation``, the simulator's law.
+    """
     law = build_feedback(vehicle)
     data = random_controller_inputs(4 * n, seed, gait)
-    u, det, cond, _ = law.control.map(4 * n)(data["x"].T, data["ref"].T, data["alpha"].T, data["gains"].T)
+    if measurement == "rotation":
+        from tiltcas.model import N_PLANT, trig_from_rotation
+
+        model = build_model(vehicle)
+        xp = ca.SX.sym("xp", N_PLANT)
+        ref, alpha, gains = ca.SX.sym("ref", 16), ca.SX.sym("alpha", 4), ca.SX.sym("gains", 12)
+        trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
+        F, tau = model.F(alpha), model.tau(alpha)
+        law_fn = ca.Function(
+            "ref_law", [xp, ref, alpha, gains], law.control_trig(model.measure(xp), trig, ref, F, tau, gains)
+        )
+        x = data["x"]
+        R = np.stack([np.asarray(model.W_R(*row[0:3])) for row in x])  # (n, 3, 3)
+        xp_num = np.concatenate(
+            [x[:, 3:9], R.transpose(0, 2, 1).reshape(-1, 9), x[:, 9:16]], axis=1
+        )  # column-major W_R
+        data["x"] = xp_num
+        u, det, cond, _ = law_fn.map(4 * n)(xp_num.T, data["ref"].T, data["alpha"].T, data["gains"].T)
+    else:
+        u, det, cond, _ = law.control.map(4 * n)(data["x"].T, data["ref"].T, data["alpha"].T, data["gains"].T)
     det, cond = np.asarray(det).ravel(), np.asarray(cond).ravel()
     keep = np.flatnonzero(np.isfinite(cond) & (cond < 1e6))[:n]
     if keep.size < n:
@@ -157,6 +184,7 @@ def export_controller(
     n_tests: int = 200,
     seed: int = 0,
     force: bool = False,
+    measurement: str = "euler",
 ) -> ExportResult:
     """Write a self-contained C99 folder of the gait FL controller.
 
@@ -184,6 +212,10 @@ def export_controller(
     force : bool
         Also write into a non-empty folder that is not a previous export. Even then no
         file tiltcas did not write is replaced or deleted (:mod:`tiltcas.outputs`).
+    measurement : {"euler", "rotation"}
+        What the C function reads (:func:`tiltcas.codegen.controller_function`): the
+        controller-model state ``x[16]`` (default) or the plant state ``xp[22]`` with
+        W_R, the formulation the simulator flies.
 
     Returns
     -------
@@ -199,6 +231,8 @@ def export_controller(
     if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2**63:
         raise ParameterError("seed", seed, "an integer in [0, 2**63)")
     g = None if gait is None else as_gait(gait)
+    if measurement not in MEASUREMENTS:
+        raise ParameterError("measurement", measurement, f"one of {MEASUREMENTS}")
     try:
         out_dir = prepare_dir(out, force=force, option="--out")
     except OutputError as exc:
@@ -210,9 +244,9 @@ def export_controller(
             out_dir.check_name(name)
     except OutputError as exc:
         raise ExportError(str(exc)) from None
-    fn = controller_function(vehicle, g)
+    fn = controller_function(vehicle, g, measurement)
     digest = hashlib.sha256(fn.serialize().encode()).hexdigest()
-    vectors = _reference_vectors(fn, vehicle, g, int(n_tests), seed)
+    vectors = _reference_vectors(fn, vehicle, g, int(n_tests), seed, measurement)
     fresh = not target.exists()
     # Stage everything first: a crash while writing leaves the folder as it was. A new
     # folder is staged as a sibling and renamed into place (complete or absent); an
@@ -291,7 +325,7 @@ _REF_UNITS = ("rad", "rad", "rad", "m")
 
 def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[str, int, str]]]:
     """(name, size, layout with units) of each controller input and output."""
-    from tiltcas.model import CONTROLLER_STATES
+    from tiltcas.model import CONTROLLER_STATES, PLANT_STATES
 
     deriv, prime = ("", "/s", "/s^2", "/s^3"), "'"
     describe = {
@@ -305,6 +339,10 @@ def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[s
             )
             for k in range(4)
         ),
+        "xp": "plant state of Eqs. (1)-(7): "
+        + ", ".join(f"{n} [{u}]" for n, u in PLANT_STATES)
+        + " (W_R column-major; the law reads sin/cos of the Euler angles off W_R, "
+        "psi = atan2(R21, R11))",
         "alpha": "tilt angles alpha1..alpha4 [rad] (the gait, Eqs. (3), (5))",
         "gains": "kp1 (phi, theta, psi) [1/s], kp2 (3) [1/s^2], kp3 (3) [1/s^3], "
         "kpz1 [1/s], kpz2 [1/s^2], kpz3 [1/s^3] (Eqs. (14), (15))",
@@ -339,6 +377,7 @@ def _write_export(
 
     ins, outs = _io_table(fn)
     has_alpha = "alpha" in fn.name_in()
+    rotation = "xp" in fn.name_in()
     params = _c_params(fn)
     sizes = {
         "sz_arg": max(1, fn.sz_arg()),
@@ -355,6 +394,7 @@ def _write_export(
     files["tiltcas_controller.h"] = WRAPPER_H.format(
         version=tiltcas_version,
         fixed=int(not has_alpha),
+        rotation=int(rotation),
         gait=gait_c,
         params=params,
         stack=8 * (sizes["sz_w"] + sizes["sz_iw"] + sizes["sz_arg"] + sizes["sz_res"]),
@@ -362,11 +402,27 @@ def _write_export(
     )
     files["tiltcas_controller.c"] = WRAPPER_C.format(params=params, assign="\n".join(assign))
     example_alpha = "  const double alpha[4] = {-0.1, 0.1, -0.2, 0.1}; /* Gait 1 */\n" if has_alpha else ""
+    if rotation:  # W_R = R(0.05, -0.02, 0.1), column-major
+        R = np.asarray(build_model(vehicle).W_R(0.05, -0.02, 0.1))
+        w_r = ", ".join(repr(float(v)) for v in R.T.ravel())
+        state = (
+            "  /* xp = [X Y Z, vX vY vZ, W_R column-major (9), p q r, varpi1..4] (m, m/s, -, "
+            "rad/s); W_R = R(0.05, -0.02, 0.1) */\n"
+            f"  const double xp[22] = {{0, 0, 1, 0, 0, 0, {w_r}, 0, 0, 0, -300, 300, -300, 300}};\n"
+        )
+    else:
+        state = (
+            "  /* x = [phi theta psi, X Y Z, vX vY vZ, p q r, varpi1..4] (rad, m, m/s, rad/s) */\n"
+            "  const double x[16] = {0.05, -0.02, 0.1, 0, 0, 1, 0, 0, 0, 0, 0, 0, -300, 300, -300, 300};\n"
+        )
     files["main.c"] = MAIN_C.format(
+        state=state,
         alpha=example_alpha,
         gains="1, 1, 1, 1, 1, 1, 1, 1, 1, 10, 5, 10",
         call=", ".join(
-            ["x", "ref"] + (["alpha"] if has_alpha else []) + ["gains", "u", "&det_delta", "&cond_delta"]
+            ["xp" if rotation else "x", "ref"]
+            + (["alpha"] if has_alpha else [])
+            + ["gains", "u", "&det_delta", "&cond_delta"]
         ),
     )
     files["test_controller.c"] = TEST_C.format(call=call)
@@ -379,7 +435,7 @@ def _write_export(
         f"#define TILTCAS_TOLERANCE {EXPORT_TOLERANCE!r}",
     ]
     arrays = [
-        ("REF_X", "x", 16),
+        ("REF_X", "x", 22 if rotation else 16),
         ("REF_REF", "ref", 16),
         ("REF_ALPHA", "alpha", 4),
         ("REF_GAINS", "gains", 12),
@@ -434,6 +490,7 @@ def _write_export(
         "casadi": ca.__version__,
         "digest": digest,
         "gait": None if gait is None else list(gait),
+        "measurement": "rotation" if rotation else "euler",
         "vehicle": vehicle.__dict__ | {},
         "n_tests": n,
         "seed": seed,

@@ -40,6 +40,7 @@ extern "C" {{
 #endif
 
 #define TILTCAS_GAIT_FIXED {fixed}  /* 1: alpha baked in ({gait}); 0: alpha is an input */
+#define TILTCAS_MEASUREMENT_ROTATION {rotation}  /* 1: state is xp[22] with W_R; 0: x[16], Euler angles */
 #define TILTCAS_SZ_ARG {sz_arg}
 #define TILTCAS_SZ_RES {sz_res}
 #define TILTCAS_SZ_IW {sz_iw}
@@ -76,9 +77,7 @@ MAIN_C = """\
 #include "tiltcas_controller.h"
 
 int main(void) {{
-  /* x = [phi theta psi, X Y Z, vX vY vZ, p q r, varpi1..4] (rad, m, m/s, rad/s) */
-  const double x[16] = {{0.05, -0.02, 0.1, 0, 0, 1, 0, 0, 0, 0, 0, 0, -300, 300, -300, 300}};
-  /* ref = [y_r, y_r', y_r'', y_r'''] with y = (phi, theta, psi, Z) */
+{state}  /* ref = [y_r, y_r', y_r'', y_r'''] with y = (phi, theta, psi, Z) */
   const double ref[16] = {{0, 0, 0, 1}};
 {alpha}  const double gains[12] = {{{gains}}};
   double u[4], det_delta, cond_delta;
