@@ -5,11 +5,14 @@ Usage: ``python benchmarks/bench_allocation.py [--instances N] [--batch B] [--du
 * Python paths on the same random instances (stage 2, the QP itself): the cvxpy
   reference (Clarabel), OSQP directly (warm-started), DAQP through ``casadi.conic`` and
   the SX enumeration in CasADi's virtual machine; median time per call.
-* C: the SX enumeration generated and compiled (:func:`tiltcas.codegen.build`), called
-  on N instances in one mapped call: ns per solve (target: <= 5 us).
-* Flights (compiled backend, same batch of gaits): exact FL and cbf-qp; the ratio
-  (target: <= 3x) and the extra time per control step and flight, amortised over the
-  batch (target: <= 20 us per solve).
+* C: the two-stage allocation generated and compiled (:func:`tiltcas.codegen.build`),
+  called on N instances in one mapped call, with the flat enumeration (baseline) and
+  the tiered one (:mod:`tiltcas.allocation_tiered`, what the compiled flights use),
+  interleaved: ns per solve (target: <= 5 us) and their ratio.
+* Flights (compiled backend, same batch of gaits): exact FL (vectorised C, what a batch
+  of 16 gets) and cbf-qp; the ratio (target: <= 3x), the ratio to the exact FL in
+  scalar C, and the extra time per control step and flight, amortised over the batch
+  (target: <= 20 us per solve).
 
 Timings on a shared machine are noisy: medians over repeats are printed.
 """
@@ -63,12 +66,10 @@ def _args(inst, i):
 
 
 def bench_c(inst, qp, repeat):
+    """The two-stage allocation in C, mapped over the QP instances: flat and tiered enumeration."""
     from tiltcas.codegen import build
 
     n = len(qp)
-    fn = cbf_qp_function().map(n)
-    art = build([fn], "bench_cbf_qp_map")
-    ext = art.load(fn.name())
     args = (
         inst["u_fl"][qp].T,
         np.hstack([inst["delta"][i] for i in qp]),
@@ -76,39 +77,59 @@ def bench_c(inst, qp, repeat):
         inst["varpi"][qp].T,
         TEST_LIMITS.vector(),
     )
-    ext(*args)
-    times, cpu = [], []
+    exts = {}
+    for solver in ("enum", "tiered"):
+        fn = cbf_qp_function(solver).map(n)
+        exts[solver] = build([fn], f"bench_cbf_qp_{solver}_map").load(fn.name())
+        exts[solver](*args)
+    same = np.array_equal(*(np.asarray(e(*args)[0]) for e in exts.values()), equal_nan=True)
+    wall = {k: [] for k in exts}
+    cpu = {k: [] for k in exts}
     for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.process_time()
-        for _ in range(20):
-            ext(*args)
-        times.append((time.perf_counter() - t0) / (20 * n))
-        cpu.append((time.process_time() - c0) / (20 * n))
-    t, c = float(np.median(times)), float(np.median(cpu))
-    print(
-        f"C enumeration (compiled, mapped over {n} QP instances): {1e9 * t:.0f} ns wall, "
-        f"{1e9 * c:.0f} ns CPU per solve (target <= 5000; ratio to target {c / 5e-6:.2f} CPU)"
-    )
+        for k, ext in exts.items():  # interleaved: the same load for both
+            t0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(20):
+                ext(*args)
+            wall[k].append((time.perf_counter() - t0) / (20 * n))
+            cpu[k].append((time.process_time() - c0) / (20 * n))
+    for k in exts:
+        t, c = float(np.median(wall[k])), float(np.median(cpu[k]))
+        print(
+            f"C allocation, {k:6s} enumeration (compiled, mapped over {n} QP instances): "
+            f"{1e9 * t:.0f} ns wall, "
+            f"{1e9 * c:.0f} ns CPU per solve (target <= 5000: ratio {c / 5e-6:.2f})"
+        )
+    flat, tiered = float(np.median(cpu["enum"])), float(np.median(cpu["tiered"]))
+    print(f"  tiered / flat CPU: {tiered / flat:.2f} (same commands bit for bit on these instances: {same})")
     print(
         f"  SX instructions: QP Function {cbf_qp_function().n_instructions()}, of which the enumeration "
         f"{box_qp_function().n_instructions()}"
     )
-    return c
+    return tiered
 
 
 def bench_flights(batch, duration, repeat):
+    import os
+
     from tiltcas.allocation_flight import CbfSimulator
     from tiltcas.simulate import Simulator
 
     sim = Simulator(backend="compiled")
     cs = CbfSimulator(sim)
+    scalar = Simulator(backend="compiled")  # the exact FL in CasADi's scalar C (no vectorisation)
     rng = np.random.default_rng(0)
     gaits = [tuple(g) for g in rng.uniform(-0.3, 0.3, (batch, 4))]
     cfg = SimulationConfig(duration=duration)
     lim = CbfLimits()
-    sim.run_batch(gaits, config=cfg)  # compile and warm up both
+    sim.run_batch(gaits, config=cfg)  # compile and warm up all three
     cs.run_batch(gaits, lim, config=cfg)
-    te, tc, ce, cc = [], [], [], []
+    old = os.environ.get("TILTCAS_VECTORIZE")
+    os.environ["TILTCAS_VECTORIZE"] = "off"  # read when the scalar chunks are built (now)
+    try:
+        scalar.run_batch(gaits, config=cfg)
+    finally:
+        os.environ.pop("TILTCAS_VECTORIZE") if old is None else os.environ.update(TILTCAS_VECTORIZE=old)
+    te, tc, ce, cc, cs_cpu = [], [], [], [], []
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
         exact = sim.run_batch(gaits, config=cfg)
@@ -118,6 +139,9 @@ def bench_flights(batch, duration, repeat):
         flights = cs.run_batch(gaits, lim, config=cfg)
         tc.append(time.perf_counter() - t0)
         cc.append(time.process_time() - c0)
+        c0 = time.process_time()
+        scalar.run_batch(gaits, config=cfg)
+        cs_cpu.append(time.process_time() - c0)
     qp_steps = sum(f.allocation.qp_steps for f in flights)
     steps_c = sum(f.allocation.steps for f in flights)
     steps_e = sum(len(r.t) for r in exact)  # the flights end at different times: compare per step
@@ -128,13 +152,18 @@ def bench_flights(batch, duration, repeat):
         f"{1e6 * e:.2f} us, cbf-qp {1e6 * c:.2f} us wall (ratio {c / e:.2f}); CPU {1e6 * ecpu:.2f} vs "
         f"{1e6 * ccpu:.2f} us (ratio {ccpu / ecpu:.2f}; target <= 3); QP at {qp_steps} of {steps_c} steps"
     )
+    scpu = float(np.median(cs_cpu)) / steps_e
+    print(
+        f"  exact FL in scalar C (what the cbf-qp step is built from): {1e6 * scpu:.2f} us CPU per step; "
+        f"cbf-qp / scalar exact {ccpu / scpu:.2f}, vectorised / scalar exact {ecpu / scpu:.2f}"
+    )
     n_exact = sim.step.n_instructions()
     n_qp = cbf_qp_function().n_instructions()
     share = qp_steps / max(steps_c, 1)
     print(
         f"  instruction count: exact step {n_exact} (4 RK4 stages); cbf-qp adds {n_qp} per QP call, 4 calls "
         f"per QP step at {100 * share:.0f} % of steps: a floor of {1 + 4 * share * n_qp / n_exact:.2f}x "
-        "from the QP alone"
+        "from the flat enumeration alone (the tiered one stops early)"
     )
     print(
         f"  extra per control step (4 allocations, QP only where U_fl leaves the box): "

@@ -45,6 +45,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from tiltcas.allocation_enum import box_qp_function, box_qp_level
 from tiltcas.errors import ParameterError
 from tiltcas.params import REQUIRED_SIGNS
 
@@ -58,6 +59,7 @@ __all__ = [
     "cbf_inside_function",
     "cbf_qp_function",
     "box_qp_function",
+    "box_qp_level",
     "KKT_TOL",
     "STATUS_NAMES",
     "CasadiAllocator",
@@ -366,70 +368,6 @@ class OsqpAllocator(_TwoStage):
         return AllocationSolution(u, "solved", *_active(u, lo, hi))
 
 
-@lru_cache(maxsize=1)
-def box_qp_function() -> ca.Function:
-    """An exact solver of the 4-variable box QP min 1/2 x^T H x + g^T x, lo <= x <= hi (SX).
-
-    Every strictly convex box QP has one KKT point, and with four variables there are only
-    3^4 = 81 candidate active sets (each variable free, at its lower or at its upper
-    bound). For each subset F of free variables one linear solve with H_FF gives the
-    candidates of all 2^(4 - |F|) bound choices at once; the candidate that violates the
-    KKT conditions least (free entries inside the box, the gradient >= 0 at a lower and
-    <= 0 at an upper bound, scaled) is returned with its violation. Branch-free: the same
-    arithmetic for every input, so it maps, generates C and vectorises like the law.
-
-    Why not a library: CasADi's code-generating active-set solver ``qrqp`` returns
-    "success" with bound-violating points on about 2 % of the random instances of the
-    tests (cond(H) ~ 1e3), and the ``daqp`` plugin's generated C needs DAQP's headers.
-
-    Returns
-    -------
-    casadi.Function
-        ``box_qp(H[4x4], g[4], lo[4], hi[4]) -> (x[4], violation)``; ``violation`` is
-        0 at the exact optimum (round-off aside) and NaN when H_FF is singular everywhere.
-    """
-    import itertools
-
-    h, g = ca.SX.sym("H", 4, 4), ca.SX.sym("g", 4)
-    lo, hi = ca.SX.sym("lo", 4), ca.SX.sym("hi", 4)
-    # Reciprocal scales, computed once: the 81 candidates then multiply instead of divide.
-    inv_x = 1.0 / (1.0 + ca.fmax(ca.fabs(lo), ca.fabs(hi)))
-    inv_g = 1.0 / (1.0 + ca.mtimes(ca.fabs(h), 1.0 / inv_x) + ca.fabs(g))
-    best_x, best_v = ca.SX.nan(4), ca.SX(ca.inf)
-    for n_free in range(4, -1, -1):
-        for free in itertools.combinations(range(4), n_free):
-            fixed = [i for i in range(4) if i not in free]
-            choices = list(itertools.product((0, 1), repeat=len(fixed)))  # 0: at lo, 1: at hi
-            xb = [
-                ca.vertcat(*[lo[i] if c == 0 else hi[i] for i, c in zip(fixed, ch, strict=True)])
-                for ch in choices
-            ]
-            if free:
-                hff = h[list(free), list(free)]
-                rhs = ca.horzcat(
-                    *[-g[list(free)] - (ca.mtimes(h[list(free), fixed], b) if fixed else 0) for b in xb]
-                )
-                sol = ca.solve(hff, rhs)
-            for k, ch in enumerate(choices):
-                parts = {}
-                for j, i in enumerate(free):
-                    parts[i] = sol[j, k]
-                for j, i in enumerate(fixed):
-                    parts[i] = xb[k][j]
-                x = ca.vertcat(*[parts[i] for i in range(4)])
-                terms = []
-                for i in free:  # the free gradient is 0 by construction: check the box
-                    terms += [(lo[i] - x[i]) * inv_x[i], (x[i] - hi[i]) * inv_x[i]]
-                for i, c in zip(fixed, ch, strict=True):  # and the multipliers' signs
-                    grad_i = ca.dot(h[i, :].T, x) + g[i]
-                    terms.append((-grad_i if c == 0 else grad_i) * inv_g[i])
-                v = ca.fmax(ca.mmax(ca.vertcat(*terms)), 0)
-                better = v < best_v  # NaN (singular H_FF) is never better
-                best_x = ca.if_else(better, x, best_x)
-                best_v = ca.if_else(better, v, best_v)
-    return ca.Function("box_qp", [h, g, lo, hi], [best_x, best_v], ["H", "g", "lo", "hi"], ["x", "violation"])
-
-
 #: KKT violation (scaled) above which the stage-2 result counts as a solver failure.
 KKT_TOL = 1e-8
 
@@ -442,8 +380,10 @@ def cbf_qp_function(solver: str = "enum") -> ca.Function:
     ----------
     solver : str
         ``"enum"`` (default): the exact active-set enumeration :func:`box_qp_function`,
-        an SX Function (maps, generates C); or a CasADi conic plugin (``"daqp"``,
-        ``"qrqp"``, ``"osqp"``), an MX Function around it.
+        an SX Function (maps, generates C); ``"tiered"``: the same enumeration level by
+        level with an early exit (:mod:`tiltcas.allocation_tiered`, an MX Function whose
+        generated C skips the levels it does not need); or a CasADi conic plugin
+        (``"daqp"``, ``"qrqp"``, ``"osqp"``), an MX Function around it.
 
     Returns
     -------
@@ -469,6 +409,13 @@ def cbf_qp_function(solver: str = "enum") -> ca.Function:
     lo_s, hi_s = ca.if_else(infeasible, ca.fmin(lo, mid), lo), ca.if_else(infeasible, ca.fmax(hi, mid), hi)
     if solver == "enum":
         u_qp, _ = box_qp_function()(h, g, lo_s, hi_s)
+    elif solver == "tiered":
+        from tiltcas.allocation_tiered import box_qp_tiered_function
+
+        # Stage 2 only when needed (short-circuit): U_fl inside the box, or an empty box,
+        # decide the status below whatever u_qp is.
+        skip = ca.logic_or(infeasible, ca.sum1(u_fl >= lo) + ca.sum1(u_fl <= hi) == 8)
+        u_qp = ca.if_else(skip, mid, box_qp_tiered_function()(h, g, lo_s, hi_s)[0], True)
     else:
         opts: dict = {"error_on_fail": False}
         if solver == "qrqp":

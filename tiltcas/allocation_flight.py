@@ -186,14 +186,18 @@ class CbfSimulator:
         ``Simulator()``); its ``backend`` (``"sx"`` or ``"compiled"``) is used too.
     solver : str
         Stage-2 solver of :func:`tiltcas.allocation.cbf_qp_function` (default ``"enum"``,
-        the exact SX enumeration; a conic plugin such as ``"daqp"`` for comparison, SX
+        the exact SX enumeration, run level by level with early exits, ``"tiered"``, in
+        the compiled backend; a conic plugin such as ``"daqp"`` for comparison, SX
         backend only).
     """
 
     def __init__(self, simulator: Simulator | None = None, solver: str = "enum") -> None:
         self.sim = simulator if simulator is not None else Simulator()
         self.solver = solver
-        self.allocation = cbf_qp_function(solver)
+        # Compiled: the same enumeration level by level, whose C skips the levels it does
+        # not need (tiltcas.allocation_tiered; the same command, see there).
+        tiered = solver == "enum" and self.sim.backend == "compiled"
+        self.allocation = cbf_qp_function("tiered" if tiered else solver)
         self.closed_loop = self._build_closed_loop()
         self.step = self._build_step()
         self._chunks: dict[tuple[int, int, int], object] = {}

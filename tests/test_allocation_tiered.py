@@ -1,0 +1,75 @@
+"""The level-by-level enumeration (tiltcas.allocation_tiered) against the branch-free one."""
+
+import numpy as np
+
+from tiltcas.allocation import CbfLimits, box_qp_function, cbf_bounds, cbf_qp_function, qp_matrices
+from tiltcas.allocation_codegen import random_instances
+from tiltcas.allocation_tiered import box_qp_tiered_function
+
+#: Bounds of the random instances: many active bounds (up to all four) and infeasible ones.
+LIMITS = CbfLimits(varpi_min=100.0, varpi_max=500.0, u_max=300.0, gamma=10.0)
+
+
+def _box_problems(n: int, seed: int):
+    d = random_instances(n, seed)
+    out = []
+    for i in range(n):
+        h, g = qp_matrices(d["delta"][i], d["rhs"][i], LIMITS)
+        lo, hi = cbf_bounds(d["varpi"][i], LIMITS)
+        if np.all(lo <= hi):
+            out.append((h, g, lo, hi))
+    return out, d
+
+
+def test_without_early_exit_it_is_the_enumeration_bit_for_bit():
+    """tol < 0 never exits early: every level runs, so the result is box_qp's exactly."""
+    probs, _ = _box_problems(150, 21)
+    flat, tiered = box_qp_function(), box_qp_tiered_function(-1.0)
+    for h, g, lo, hi in probs:
+        a, b = flat(h, g, lo, hi), tiered(h, g, lo, hi)
+        assert np.array_equal(np.asarray(a[0]), np.asarray(b[0]))
+        assert float(a[1]) == float(b[1])
+
+
+def test_early_exit_gives_the_same_allocation():
+    """Default early exit: the cbf-qp allocation's command and flags as with the enumeration."""
+    _, d = _box_problems(300, 22)
+    flat, tiered = cbf_qp_function("enum"), cbf_qp_function("tiered")
+    lim = LIMITS.vector()
+    same_bits = 0
+    for i in range(300):
+        args = (d["u_fl"][i], d["delta"][i], d["rhs"][i], d["varpi"][i], lim)
+        (ua, fa), (ub, fb) = flat(*args), tiered(*args)
+        ua, ub = np.asarray(ua).ravel(), np.asarray(ub).ravel()
+        np.testing.assert_array_equal(np.asarray(fa), np.asarray(fb))  # status and active sets
+        lo, hi = cbf_bounds(d["varpi"][i], LIMITS)
+        scale = 1.0 + np.maximum(np.abs(lo), np.abs(hi))
+        if np.all(np.isnan(ua)):
+            assert np.all(np.isnan(ub))
+            continue
+        assert np.all(np.abs(ua - ub) <= 1e-12 * scale), (i, ua, ub)
+        same_bits += np.array_equal(ua, ub)
+    assert same_bits > 0
+
+
+def test_the_compiled_flight_step_uses_the_tiered_solver_and_agrees():
+    """The MX step of the compiled backend (tiered QP) against the SX step, at states where the QP acts."""
+    from tiltcas.allocation_flight import CbfSimulator
+    from tiltcas.params import GAIT_2, Gains
+    from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state
+
+    sx = CbfSimulator(Simulator())
+    mx = CbfSimulator(Simulator(backend="compiled"))  # builds the MX step; compiles nothing here
+    assert not mx.step.is_a("SXFunction") and sx.step.is_a("SXFunction")
+    lim = CbfLimits(varpi_min=290.0, varpi_max=305.0, u_max=400.0, gamma=20.0)  # the QP acts at once
+    z = np.r_[0.0, _closed_loop_state(paper_initial_state()[None, :])[0]]
+    args = (np.asarray(GAIT_2), Gains().as_vector(), np.zeros(4), lim.vector(), 0.01)
+    qp_steps = 0
+    for _ in range(30):
+        za, sa = (np.asarray(a).ravel() for a in sx.step(z, *args))
+        zb, sb = (np.asarray(a).ravel() for a in mx.step(z, *args))
+        np.testing.assert_allclose(zb, za, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(sb, sa, rtol=1e-12, atol=1e-12)
+        qp_steps += int(sa[-2] == 1)  # status of the first RK4 stage: the QP gave the command
+        z = za
+    assert qp_steps > 0
