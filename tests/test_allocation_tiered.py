@@ -73,3 +73,45 @@ def test_the_compiled_flight_step_uses_the_tiered_solver_and_agrees():
         qp_steps += int(sa[-2] == 1)  # status of the first RK4 stage: the QP gave the command
         z = za
     assert qp_steps > 0
+
+
+def test_the_fast_step_is_the_filtered_step_where_no_bound_is_active():
+    """Compiled backend: the step tried with U = U_fl is the filtered step bit for bit when inside."""
+    from tiltcas.allocation_flight import CbfSimulator
+    from tiltcas.params import GAIT_1, Gains
+    from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state
+
+    mx = CbfSimulator(Simulator(backend="compiled"))
+    full, fast = mx._build_rk4_step(), mx._build_fast_step()  # the filtered step alone, the first try
+    z = np.r_[0.0, _closed_loop_state(paper_initial_state()[None, :])[0]]
+    wide = (np.asarray(GAIT_1), Gains().as_vector(), np.zeros(4), CbfLimits().vector(), 0.01)
+    for _ in range(5):
+        a, b = mx.step(z, *wide), full(z, *wide)
+        assert float(fast(z, *wide)[2]) == 1.0  # the first try was kept
+        for p, q in zip(a, b, strict=True):
+            np.testing.assert_array_equal(np.asarray(p), np.asarray(q))
+        z = np.asarray(a[0]).ravel()
+
+
+def test_batched_statistics_are_the_per_flight_ones():
+    """_Stats.add_many (one call per chunk) against _Stats.add per flight, with NaNs and partial chunks."""
+    from tiltcas.allocation_flight import N_FLAGS, _Stats
+    from tiltcas.samples import N_SAMPLE
+
+    rng = np.random.default_rng(3)
+    b, k = 6, 40
+    part = rng.normal(0.0, 400.0, (b, N_SAMPLE + N_FLAGS, k))
+    part[:, N_SAMPLE : N_SAMPLE + 12, :] = rng.random((b, 12, k)) < 0.3  # active bounds and kinds
+    part[:, N_SAMPLE + 12, :] = rng.integers(0, 2, (b, k))  # status exact / solved
+    part[1, 20, 5] = np.nan
+    part[2, 18:22, :] = np.nan  # a flight whose speeds are all NaN
+    keep = np.array([40, 0, 17, 40, 3, 25])
+    flights = np.array([4, 0, 2, 5, 1, 3])
+    lim = CbfLimits(varpi_min=100.0, varpi_max=500.0, u_max=300.0)
+    one, many = _Stats(7, lim), _Stats(7, lim)
+    for j, i in enumerate(flights):
+        one.add(int(i), part[j, :, : keep[j]].T)
+    many.add_many(flights, part, keep)
+    for name in ("steps", "qp_steps", "active", "vio_w", "vio_u"):
+        np.testing.assert_array_equal(getattr(many, name), getattr(one, name), err_msg=name)
+    assert one.vio_w.max() > 0 and one.active.sum() > 0 and one.qp_steps.sum() > 0

@@ -156,6 +156,41 @@ class _Stats:
         self.vio_w[i] = max(self.vio_w[i], float(vw) if np.isfinite(vw) else 0.0, 0.0)
         self.vio_u[i] = max(self.vio_u[i], float(vu) if np.isfinite(vu) else 0.0, 0.0)
 
+    def add_many(self, flights: np.ndarray, part: np.ndarray, keep: np.ndarray) -> None:
+        """:meth:`add` for many flights: ``part`` (b, width, k), the first ``keep[j]`` samples of row j.
+
+        The same statistics as calling :meth:`add` per flight (tested), without a Python
+        loop over the flights.
+        """
+        keep = np.asarray(keep, dtype=int)
+        b, _, k = part.shape
+        if b == 0 or k == 0:
+            return
+        mask = np.arange(k)[None, :] < keep[:, None]  # (b, k): samples that were applied
+        flags = part[:, N_SAMPLE : N_SAMPLE + 13, :]
+        lim = self.limits
+        np.add.at(self.steps, flights, keep)
+        np.add.at(self.qp_steps, flights, np.sum((flags[:, 12, :] == 1) & mask, axis=1))
+        act_lo, act_hi, kind = flags[:, 0:4, :] > 0.5, flags[:, 4:8, :] > 0.5, flags[:, 8:12, :] > 0.5
+        pos = (np.asarray(REQUIRED_SIGNS) > 0)[None, :, None]
+        m = mask[:, None, :]
+        cbf_min = (np.where(pos, act_lo, act_hi) & ~kind & m).sum(axis=2)
+        cbf_max = (np.where(pos, act_hi, act_lo) & ~kind & m).sum(axis=2)
+        u_max = ((act_lo | act_hi) & kind & m).sum(axis=2)
+        np.add.at(self.active, flights, np.concatenate([cbf_min, cbf_max, u_max], axis=1))
+        w = part[:, VARPI, :] * np.asarray(REQUIRED_SIGNS)[None, :, None]
+        u = part[:, N_CL : N_CL + 4, :]
+        with np.errstate(invalid="ignore"):
+            vw = np.where(m, np.maximum(lim.varpi_min - w, w - lim.varpi_max), -np.inf)
+            vu = np.where(m, np.abs(u) - lim.u_max, -np.inf)
+            vw = np.nanmax(np.where(np.isnan(vw), -np.inf, vw), axis=(1, 2))
+            vu = np.nanmax(np.where(np.isnan(vu), -np.inf, vu), axis=(1, 2))
+        vw = np.where(np.isfinite(vw), vw, 0.0)
+        vu = np.where(np.isfinite(vu), vu, 0.0)
+        for j, i in enumerate(flights):  # a flight appears once per call: plain maxima
+            self.vio_w[i] = max(self.vio_w[i], float(vw[j]), 0.0)
+            self.vio_u[i] = max(self.vio_u[i], float(vu[j]), 0.0)
+
     def report(self, i: int) -> AllocationReport:
         t = np.asarray(self.times) if self.times else np.full(1, np.nan)
         return AllocationReport(
@@ -233,6 +268,7 @@ class CbfSimulator:
             model.plant_ft(xp, u, model.F(alpha), model.tau(alpha)), euler_yaw_rate(trig, xp[15:18])
         )
         post = ca.Function("cbf_post", [x, alpha, u], [xdot], ["x", "alpha", "u"], ["xdot"])
+        self._pre, self._post = pre, post
         # "sx": one SX graph, the QP evaluated at every stage (branch-free). "compiled": an
         # MX graph whose QP branch is skipped when stage 1 holds (a short-circuit switch
         # in the generated C), the common case.
@@ -259,6 +295,53 @@ class CbfSimulator:
         )
 
     def _build_step(self) -> ca.Function:
+        full = self._build_rk4_step()
+        if full.is_a("SXFunction"):
+            return full
+        # MX (compiled): try the step with U = U_fl first, one fused SX Function; only if
+        # some RK4 stage's U_fl leaves the box is the step taken again with the filter.
+        # Where every stage is inside, the filter returns U_fl at each of them, so the two
+        # give the same numbers (the same operations on the same values).
+        fast = self._build_fast_step()
+        names = ["z", "alpha", "gains", "offset", "limits", "dt"]
+        args = [ca.MX.sym(n, *fast.size_in(i)) for i, n in enumerate(names)]
+        zf, sf = ca.MX.sym("z_fast", *fast.size_out(0)), ca.MX.sym("sample_fast", *fast.size_out(1))
+        keep = ca.Function("cbf_rk4_keep", [*args, zf, sf], [ca.vertcat(zf, sf)])
+        redo = ca.Function("cbf_rk4_redo", [*args, zf, sf], [ca.vertcat(*full(*args))])
+        switch = ca.Function.if_else("cbf_rk4_switch", keep, redo)
+        z_fast, s_fast, ok = fast(*args)
+        out = switch(ok, *args, z_fast, s_fast)
+        nz = fast.size1_out(0)
+        return ca.Function("cbf_rk4_step", args, [out[0:nz], out[nz:]], names, ["z_next", "sample"])
+
+    def _build_fast_step(self) -> ca.Function:
+        """The RK4 step with U = U_fl at every stage, and whether U_fl was inside the box at all four (SX)."""
+        z = ca.SX.sym("z", 1 + N_CL)
+        alpha, gains, offset = ca.SX.sym("alpha", 4), ca.SX.sym("gains", 12), ca.SX.sym("offset", 4)
+        lim, h = ca.SX.sym("limits", N_LIMITS), ca.SX.sym("dt")
+        t, x = z[0], z[1:]
+        inside_fn = cbf_inside_function()
+
+        def f(tt, xx):
+            u_fl, _, varpi, out = self._pre(tt, xx, alpha, gains, offset)
+            return self._post(xx, alpha, u_fl), ca.vertcat(u_fl, out), inside_fn(u_fl, varpi, lim)
+
+        k1, out, i1 = f(t, x)
+        k2, _, i2 = f(t + h / 2, x + h / 2 * k1)
+        k3, _, i3 = f(t + h / 2, x + h / 2 * k2)
+        k4, _, i4 = f(t + h, x + h * k3)
+        ok = ca.logic_and(ca.logic_and(i1, i2), ca.logic_and(i3, i4))
+        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function(
+            "cbf_rk4_fast",
+            [z, alpha, gains, offset, lim, h],
+            [ca.vertcat(t + h, x_next), ca.vertcat(x, out, ca.DM.zeros(13), 0), ok],
+            ["z", "alpha", "gains", "offset", "limits", "dt"],
+            ["z_next", "sample", "inside"],
+            {"cse": True},
+        )
+
+    def _build_rk4_step(self) -> ca.Function:
         sym = ca.SX.sym if self.closed_loop.is_a("SXFunction") else ca.MX.sym
         z = sym("z", 1 + N_CL)
         alpha, gains, offset = sym("alpha", 4), sym("gains", 12), sym("offset", 4)
@@ -432,8 +515,7 @@ class CbfSimulator:
                     part = samples[rows, :, :k]
                     keep = sim._feed_batch(mon, flights, t[:k], part[:, :N_SAMPLE], offset)
                     rec.add(done_steps, flights, t[:k], part[:, :N_SAMPLE], *keep)
-                    for r, i, kk in zip(rows, flights, keep[1], strict=True):
-                        stats.add(int(i), samples[r, :, :kk].T)
+                    stats.add_many(flights, part, keep[1])
                 if k < m:  # the QP failed during step k: end the flight before applying it
                     i, r = int(flights[0]), int(rows[0])
                     code = int(samples[r, _STATUS_ROW, k])
