@@ -54,6 +54,9 @@ __all__ = [
     "START_KINDS",
 ]
 
+#: CVODES's bound on internal steps per output interval (see ``_cvodes_function``).
+CVODES_MAX_STEPS = 20000
+
 #: Revision of the closed-loop formulation; results stores include it in their keys so
 #: that a change of the simulated equations never reuses results of the old ones.
 #: 2: the controller's yaw is continuous across +-pi (unwrapped), not atan2's branch.
@@ -295,10 +298,15 @@ class Simulator:
                     p[na + 16] + t, x, p[0:na], p[na : na + 12], p[na + 12 : na + 16]
                 )
             grid = [dt * (k + 1) for k in range(n_steps)]
+            # max_num_steps bounds CVODES's internal steps per output interval (dt,
+            # 0.01 s by default): 20000 means a step below dt / 20000 (5e-7 s), which only
+            # a flight already past its failure needs. A larger bound changes nothing before
+            # the failure and costs up to ten times more CPU in each failing attempt of the
+            # localisation below (Gait 2: 47 s with 200000, 4 s with 20000, same t_fail).
             opts = {
                 "abstol": config.atol,
                 "reltol": config.rtol,
-                "max_num_steps": 200000,
+                "max_num_steps": CVODES_MAX_STEPS,
                 "print_stats": False,
                 "disable_internal_warnings": True,
             }
