@@ -277,7 +277,10 @@ def test_cli_conditions_bad_file_exits_2(capsys):
 
 
 @pytest.mark.slow
-def test_stage_writes_figures_2_to_13(tmp_path):
+def test_stage_writes_figures_2_to_13(tmp_path, reproduced_quick):
+    import json
+
+    from tiltcas.claims import Claim
     from tiltcas.experiments import conditions as stage
 
     res = stage.run(tmp_path, quick=True)
@@ -290,9 +293,21 @@ def test_stage_writes_figures_2_to_13(tmp_path):
     # The stage's verdict on Eq. (17) follows the comparison, whatever it finds.
     n_disc = len(CP.compare(CP.load_printed()["17"], C.condition_17(VEH)))
     assert by_source["Eq. (17)"].verdict == ("differs" if n_disc else "reproduced")
-    # Same inputs, same claims (no run time in them): a second run in another directory.
-    again = stage.run(tmp_path / "again", quick=True)
-    assert again.claims == res.claims
+
+    # Same inputs, same claims (no run time in them): the shared ``reproduce --quick`` run
+    # made the same stage in another directory, in another order of stages.
+    def as_json(c: Claim) -> dict:
+        return json.loads(json.dumps(c.to_dict(), default=str))
+
+    shared = {
+        (d["claim"], d["source"]): d for d in json.loads((reproduced_quick / "claims.json").read_text())
+    }
+    assert len(res.claims) >= 5
+    for c in res.claims:
+        d = as_json(c)
+        assert (d["claim"], d["source"]) in shared, d["claim"]
+        other = shared[d["claim"], d["source"]]
+        assert {k: v for k, v in d.items() if k != "key"} == {k: v for k, v in other.items() if k != "key"}
 
 
 OTHER_VEHICLE = Vehicle(L=0.31, Kf=3.1e-5, Km=7.7e-7, inertia=(0.02, 0.03, 0.05), m=1.7)
