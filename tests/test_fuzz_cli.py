@@ -40,6 +40,9 @@ PROFILE = os.environ.get("TILTCAS_FUZZ", "ci")
 EXAMPLES = int(os.environ.get("TILTCAS_FUZZ_EXAMPLES", 2000 if PROFILE == "long" else 80))
 #: Per-invocation limits: seconds, and address space beyond the server's own (bytes).
 TIME_LIMIT = 60 if PROFILE == "long" else 30
+#: Record every failing invocation and fail once at the end (the long profile's default: it
+#: counts all the defects of one run) instead of stopping and shrinking at the first.
+COLLECT = os.environ.get("TILTCAS_FUZZ_COLLECT", "1" if PROFILE == "long" else "0") == "1"
 MEMORY_HEADROOM = 3 * 2**30
 
 SERVER = r"""
@@ -248,6 +251,25 @@ def _prepare(tmp) -> None:
 
 
 STATS = {"invocations": 0, "max_rss_kb": 0, "codes": {}, "seconds": 0.0}
+FAILURES: dict[str, str] = {}  # with COLLECT: one example per distinct failure
+
+
+def _failure_key(err: str, code) -> str:
+    """A failure's identity: the last line of its traceback (or its status and message)."""
+    lines = [ln.strip() for ln in err.splitlines() if ln.strip()]
+    where = [ln for ln in lines if ln.startswith('File "')]
+    return f"{code}: {where[-1] if where else ''} {lines[-1] if lines else ''}"
+
+
+def _check_result(res: dict, err: str, where: str, tmp) -> None:
+    """The property of one invocation (see the module docstring)."""
+    assert res["signal"] is None, f"killed by signal {res['signal']} (time or memory limit): {where}"
+    assert "Traceback" not in err, where
+    assert res["code"] in EXIT_STATUS and res["code"] != 130, where
+    if res["code"] != 0:
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1, where
+    assert (tmp / "dir" / "mine.txt").read_text() == "the user's", where  # never removed or replaced
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork, /proc and RLIMIT_AS")
@@ -276,16 +298,17 @@ def test_every_command_survives_fuzzed_arguments(fuzz_server, capsys):
         STATS["codes"][str(res["code"])] = STATS["codes"].get(str(res["code"]), 0) + 1
         err = res["stderr"]
         where = f"tiltcas {' '.join(map(repr, argv))}\n{err}"
-        assert res["signal"] is None, f"killed by signal {res['signal']} (time or memory limit): {where}"
-        assert "Traceback" not in err, where
-        assert res["code"] in EXIT_STATUS and res["code"] != 130, where
-        if res["code"] != 0:
-            lines = [ln for ln in err.splitlines() if ln.strip()]
-            assert len(lines) == 1, where
-        assert (tmp / "dir" / "mine.txt").read_text() == "the user's", where  # never removed or replaced
+        if COLLECT:
+            try:
+                _check_result(res, err, where, tmp)
+            except AssertionError as exc:
+                FAILURES.setdefault(_failure_key(err, res["code"]), str(exc))
+            return
+        _check_result(res, err, where, tmp)
 
     try:
         check()
+        assert not FAILURES, f"{len(FAILURES)} distinct failures:\n" + "\n\n".join(FAILURES.values())
     finally:
         (tmp / "ro").chmod(0o755)
         STATS["seconds"] = time.perf_counter() - t0
@@ -293,5 +316,6 @@ def test_every_command_survives_fuzzed_arguments(fuzz_server, capsys):
             print(
                 f"\nfuzz ({PROFILE}): {STATS['invocations']} invocations in {STATS['seconds']:.1f} s, "
                 f"exit statuses {dict(sorted(STATS['codes'].items()))}, largest peak memory of a call "
-                f"{STATS['max_rss_kb'] / 1024:.0f} MiB; slowest {STATS.get('slowest')}"
+                f"{STATS['max_rss_kb'] / 1024:.0f} MiB; slowest {STATS.get('slowest')}; "
+                f"distinct failures {len(FAILURES)}"
             )

@@ -9,9 +9,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -164,6 +161,9 @@ def test_outputs_module_rules(tmp_path):
         (["explore", *SWEEP, "--store", ""], "--store is empty"),
         (["explore", *SWEEP, "--store", "{notstore}"], "not a tiltcas results store"),
         (["atlas", *SWEEP, "--parquet", "--no-store", "--out", "{tmp}/a"], "--no-store"),
+        # found by the long fuzz profile: "~name" of no user raised RuntimeError in expanduser
+        (["reproduce", "--only", "derivation", "--out", "~no-such-user-\u00dc/x"], "no such home folder"),
+        (["atlas", *SWEEP, "--out", "~no-such-user-\u00dc"], "no such home folder"),
     ],
 )
 def test_unwritable_outputs_fail_before_the_work_with_status_2(argv, needle, capsys, tmp_path):
@@ -290,45 +290,7 @@ def test_every_option_has_help_with_a_default():
 
 
 # ------------------------------------------------------------------ processes and stores
-WORKERS_SCRIPT = r"""
-import sys, time
-from tiltcas.executors import ProcessExecutor
-if __name__ == "__main__":
-    ex = ProcessExecutor(2)
-    futures = [ex._pool.submit(time.sleep, 60) for _ in range(2)]
-    deadline = time.time() + 60
-    while len(ex.worker_pids()) < 2 and time.time() < deadline:
-        time.sleep(0.05)
-    time.sleep(1.0)  # let both workers run their initializer
-    print(*ex.worker_pids(), flush=True)
-    time.sleep(60)
-"""
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            state = next(line for line in f if line.startswith("State:"))
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return "Z" not in state.split()[1]  # a zombie has ended; only its exit status is left
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_killed_processes_run_leaves_no_live_workers(tmp_path):
-    script = tmp_path / "run.py"
-    script.write_text(WORKERS_SCRIPT)
-    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
-    try:
-        pids = [int(p) for p in parent.stdout.readline().split()]
-        assert len(pids) == 2 and all(_alive(p) for p in pids)
-    finally:
-        parent.send_signal(signal.SIGKILL)
-        parent.wait(10)
-    deadline = time.time() + 15
-    while any(_alive(p) for p in pids) and time.time() < deadline:
-        time.sleep(0.1)
-    assert not any(_alive(p) for p in pids)
+# Killed runs and runs sharing a store, with real processes: tests/test_hardening_processes.py.
 
 
 def _open_store(path, barrier, queue):
@@ -358,52 +320,3 @@ def test_brand_new_store_opened_by_many_runs_at_once(tmp_path):
         for p in procs:
             p.join(30)
     assert results == ["ok"] * 32
-
-
-def _hold_config(path, key, outcomes, ready, hold):
-    from tiltcas.store import ResultStore
-
-    s = ResultStore(path)
-    s.lock_config(key)
-    ready.set()
-    time.sleep(hold)  # the first run is still computing ...
-    s.put_many(key, outcomes)  # ... and stores its flights before it ends
-    s.close()
-
-
-def test_second_run_of_a_configuration_waits_and_reuses(tmp_path, capsys):
-    import multiprocessing as mp
-
-    from tiltcas.executors import Runner
-    from tiltcas.gait import Outcome, SweepConfig
-    from tiltcas.store import ResultStore
-
-    config = SweepConfig(backend="sx")
-    gaits = [(0.0, 0.01 * i, 0.0, 0.0) for i in range(5)]
-    outcomes = [Outcome(g, True, None, None, "", (0.0,) * 3, (300.0,) * 4) for g in gaits]
-    path = str(tmp_path / "store.sqlite")
-    ResultStore(path).close()
-    ctx = mp.get_context("fork")
-    ready = ctx.Event()
-    first = ctx.Process(target=_hold_config, args=(path, config.key(), outcomes, ready, 1.5))
-    first.start()
-    assert ready.wait(30)
-
-    class NoWork:
-        workers = 1
-
-        def run(self, chunks, config):
-            raise AssertionError(f"recomputed {sum(map(len, chunks))} flights the first run owns")
-
-        def describe(self):
-            return {}
-
-    store = ResultStore(path)
-    t0 = time.perf_counter()
-    runner = Runner(config, NoWork(), store, progress=False)  # waits for the first run
-    waited = time.perf_counter() - t0
-    got = runner(gaits)
-    store.close()
-    first.join(30)
-    assert [o.gait for o in got] == gaits and runner.computed == 0 and runner.reused == 5
-    assert waited > 0.5 and "waiting" in capsys.readouterr().err

@@ -157,3 +157,23 @@ def test_sigkill_leaves_only_whole_batches(tmp_path):
         n = st.count("k")
         assert n >= 500 and n % 50 == 0
         assert st._db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_provenance_counts_each_runs_writes_and_older_stores_get_it(tmp_path):
+    path = tmp_path / "s.sqlite"
+    with ResultStore(path) as a:
+        a.put_many("k", OUTCOMES[:2])
+        a.put_many("other", OUTCOMES[:1])
+    with ResultStore(path) as b:
+        b.put_many("k", OUTCOMES[1:3])  # OUTCOMES[1] a second time
+        runs = b.writes_by_run("k")
+        assert {r: w["flights"] for r, w in runs.items()} == {a.run: 2, b.run: 2} and a.run != b.run
+        assert all(w["pid"] == os.getpid() for w in runs.values())
+        assert b.written_twice("k") == [gait_key(OUTCOMES[1].gait)] and b.written_twice("other") == []
+        assert b.count("k") == 3  # the flights table holds each gait once
+        with b._db:
+            b._db.execute("DROP TABLE writes")  # as a store of an older version
+    with ResultStore(path) as c:  # the table is added on opening, the flights are kept
+        assert c.count("k") == 3 and c.writes_by_run("k") == {}
+        c.put_many("k", OUTCOMES[3:])
+        assert {r: w["flights"] for r, w in c.writes_by_run("k").items()} == {c.run: 1}

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from tiltcas.errors import ParameterError, TiltcasError
-from tiltcas.gait import GAIT_DECIMALS, SweepConfig, simulate_gaits
+from tiltcas.gait import GAIT_DECIMALS, MAX_DIRECTION_STEPS, SweepConfig, simulate_gaits
 
 __all__ = [
     "FORMAT",
@@ -137,6 +137,15 @@ class Grid4D:
                 raise ParameterError(
                     f"box alpha{a + 1}", box[2 * a : 2 * a + 2], "min <= max (A{a}MIN A{a}MAX)"
                 )
+        if r < 10.0**-GAIT_DECIMALS:  # grid values are rounded to GAIT_DECIMALS: finer steps merge
+            raise ParameterError("resolution", r, f"a step of at least 1e-{GAIT_DECIMALS} rad")
+        widest = max(box[2 * a + 1] - box[2 * a] for a in range(4)) / r
+        if not widest <= MAX_DIRECTION_STEPS:  # checked before any axis is built
+            raise ParameterError(
+                "resolution",
+                r,
+                f"a step giving at most {MAX_DIRECTION_STEPS} points per axis (this gives {widest:.3g})",
+            )
         object.__setattr__(self, "resolution", float(r))
         object.__setattr__(self, "box", box)
         if any(len(ax) == 0 for ax in self.axes):

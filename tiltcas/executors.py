@@ -326,9 +326,12 @@ class Runner:
         self.executor = executor
         self.store = store
         self.chunk = int(chunk)
-        self.key = store.register(config) if store is not None else config.key()
-        if store is not None:  # a second run of this configuration waits, then reuses our flights
+        self.key = config.key()
+        if store is not None:
+            # A second run of this configuration waits here, then reuses our flights. The lock
+            # comes first: waiting needs no SQLite lock that a stopped first run might hold.
             store.lock_config(self.key, notify=lambda m: print(f"tiltcas: {m}", file=sys.stderr))
+            store.register(config)
         self.computed = 0
         self.reused = 0
         self._memory: dict[str, Outcome] = {}
@@ -391,4 +394,5 @@ class Runner:
             "from_store": self.reused,
             "config_key": self.key,
             "store": None if self.store is None else self.store.path,
+            "run": None if self.store is None else self.store.run,
         }

@@ -32,6 +32,7 @@ import contextlib
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -85,7 +86,10 @@ def _check_path_text(path: str | Path, option: str) -> Path:
         raise OutputError(f"{option} is empty: expected a path")
     if "\x00" in str(text):
         raise OutputError(f"{option} {text!r} contains a NUL character")
-    return Path(text).expanduser()
+    try:
+        return Path(text).expanduser()
+    except RuntimeError:  # "~name" of no user on this machine (or no home folder at all)
+        raise OutputError(f"{option} {text!r} starts with ~ but no such home folder exists") from None
 
 
 def _writable_ancestor(p: Path, option: str) -> None:
@@ -192,6 +196,76 @@ class OutputDir:
     def adopt(self, name: str) -> None:
         """Record a file written into the folder by other means (e.g. a code generator)."""
         self.written[Path(name).as_posix()] = _sha256(self._target(name))
+
+    def owns(self, name: str) -> bool:
+        """Whether ``name`` is in the folder's manifest or was written through this object."""
+        key = Path(name).as_posix()
+        return key in self._owned or key in self.written
+
+    def record(self, name: str) -> None:
+        """Record a file tiltcas keeps changing in place (a results store): no digest.
+
+        Such a file counts as tiltcas's whatever its content (it is never replaced by a
+        write through this object, only opened by its owner, e.g. :class:`tiltcas.store.ResultStore`).
+        """
+        self._target(name)
+        self._owned[Path(name).as_posix()] = None
+
+    def changed_files(self) -> list[str]:
+        """Files of the manifest whose content differs from what tiltcas wrote (the user's now)."""
+        return sorted(
+            name
+            for name, digest in self._owned.items()
+            if digest is not None and self._target(name).is_file() and _sha256(self._target(name)) != digest
+        )
+
+    @contextlib.contextmanager
+    def staging(self) -> Iterator[Path]:
+        """A new private folder inside this one, for work whose file names are not known before.
+
+        Write there, then :meth:`publish` the files into this folder; the staging folder
+        (tiltcas's own, ``.tiltcas-partial-*``) and whatever is left in it are removed on exit.
+        Creates this folder if it does not exist.
+        """
+        self.path.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".tiltcas-partial-", dir=self.path))
+        try:
+            yield tmp
+        finally:
+            for link in [p for p in tmp.rglob("*") if p.is_symlink()]:
+                link.unlink()  # never follow a link out of the staging folder
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    def publish(self, staging: str | Path, skip: tuple[str, ...] = ()) -> list[str]:
+        """Move every file of a staging folder (see :meth:`staging`) to the same name here.
+
+        Each file goes through :meth:`check_name`: one that would replace a file tiltcas did
+        not write (or changed by the user, without ``force``) stays in the staging folder and
+        its name is returned. Symbolic links and the top-level names in ``skip`` are not moved.
+
+        Returns
+        -------
+        list of str
+            Names (relative, POSIX) that were not published.
+        """
+        root = Path(staging)
+        refused: list[str] = []
+        for path in sorted(root.rglob("*")):
+            rel = path.relative_to(root)
+            if rel.parts[0] in skip or path.is_symlink() or not path.is_file():
+                continue
+            if any(p.is_symlink() for p in path.parents if p != root and root in p.parents):
+                continue
+            name = rel.as_posix()
+            try:
+                target = self.check_name(name)
+            except OutputError:
+                refused.append(name)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(path, target)
+            self.written[name] = _sha256(target)
+        return refused
 
     def finish(self, remove_stale: bool = False) -> Path:
         """Write the manifest (old entries still present, plus every file written now).

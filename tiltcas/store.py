@@ -14,6 +14,11 @@ Layout
     One :class:`tiltcas.gait.Outcome` per gait and configuration, primary key
     ``(config_key, gait_key)``; the other columns are ``alpha1..alpha4, stable, cause,
     t_fail, detail, max_phi, max_theta, max_psi, min_varpi1..4, sign_change``.
+``writes(config_key, gait_key, run, pid, host, at)``
+    Provenance: one row per flight each time a run writes it (never replaced), with the
+    run's id (:attr:`ResultStore.run`), process id, host and time. :meth:`ResultStore.writes_by_run`
+    and :meth:`ResultStore.written_twice` read it: how many flights each run computed, and
+    whether any flight was computed more than once. Added to older stores on opening.
 
 Outcomes with a transient cause (:data:`tiltcas.gait.TRANSIENT_CAUSES`: the simulator
 raised, which says nothing about the gait) are never written, and rows with such a
@@ -42,10 +47,12 @@ import hashlib
 import json
 import math
 import os
+import socket
 import sqlite3
 import sys
 import tempfile
 import time
+import uuid
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -90,7 +97,14 @@ CREATE TABLE IF NOT EXISTS flights (
     sign_change INTEGER,
     PRIMARY KEY (config_key, gait_key)
 );
+CREATE TABLE IF NOT EXISTS writes (
+    config_key TEXT NOT NULL, gait_key TEXT NOT NULL, run TEXT NOT NULL, pid INTEGER, host TEXT, at REAL
+);
 """
+
+_WRITES = """CREATE TABLE IF NOT EXISTS writes (
+    config_key TEXT NOT NULL, gait_key TEXT NOT NULL, run TEXT NOT NULL, pid INTEGER, host TEXT, at REAL
+)"""
 
 
 _INSERT = f"INSERT OR REPLACE INTO flights VALUES ({','.join('?' * len(COLUMNS))})"
@@ -225,6 +239,8 @@ class ResultStore:
         if not self.path.strip():
             raise StoreError("the results store path is empty: expected a file path (or ':memory:')")
         self._lock_fd: int | None = None
+        #: Id of this store object's writes in the ``writes`` table (one per run).
+        self.run = uuid.uuid4().hex
         try:
             if self.path != ":memory:":
                 p = Path(self.path)
@@ -240,6 +256,10 @@ class ResultStore:
                 self._db.executescript(_SCHEMA)
             else:
                 _retry(lambda: self._db.execute("PRAGMA journal_mode=WAL"))
+                q = "SELECT 1 FROM sqlite_master WHERE type='table' AND name='writes'"
+                if self._db.execute(q).fetchone() is None:  # a store of an older version
+                    _retry(lambda: self._db.execute(_WRITES))
+                    self._db.commit()
             self._db.execute("PRAGMA synchronous=NORMAL")
         except (sqlite3.Error, OSError) as exc:
             raise StoreError(f"cannot open results store {self.path!r}: {exc}") from None
@@ -334,9 +354,30 @@ class ResultStore:
         not counted.
         """
         rows = [_row(config_key, o) for o in outcomes if not is_transient(o)]
+        at, host = time.time(), socket.gethostname()
         with self._db:
             self._db.executemany(_INSERT, rows)
+            self._db.executemany(
+                "INSERT INTO writes VALUES (?, ?, ?, ?, ?, ?)",
+                [(config_key, r[1], self.run, os.getpid(), host, at) for r in rows],
+            )
         return len(rows)
+
+    def writes_by_run(self, config_key: str) -> dict[str, dict]:
+        """Flights of one configuration written by each run: ``{run: {"pid", "host", "flights"}}``.
+
+        A flight written twice (by two runs, or twice by one) counts twice.
+        """
+        q = "SELECT run, pid, host, COUNT(*) FROM writes WHERE config_key = ? GROUP BY run, pid, host"
+        return {
+            r: {"pid": pid, "host": host, "flights": n}
+            for r, pid, host, n in self._db.execute(q, (config_key,))
+        }
+
+    def written_twice(self, config_key: str) -> list[str]:
+        """Gait keys of one configuration that were written more than once (computed twice)."""
+        q = "SELECT gait_key FROM writes WHERE config_key = ? GROUP BY gait_key HAVING COUNT(*) > 1"
+        return sorted(r[0] for r in self._db.execute(q, (config_key,)))
 
     def count(self, config_key: str | None = None) -> int:
         """Number of stored flights (of one configuration, or all)."""

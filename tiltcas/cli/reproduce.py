@@ -57,11 +57,62 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run only these stages: " + ", ".join(STAGES) + " (default: all, in this order)",
     )
     p.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a non-empty folder tiltcas did not write, or replace report files you "
+        "changed (new files only in a foreign folder; nothing of yours is replaced or deleted) "
+        "(default: off)",
+    )
+    p.add_argument(
         "--no-progress",
         action="store_true",
         help="no progress bars on stderr (default: shown)",
     )
     p.set_defaults(func=run)
+
+
+#: Results stores the stages keep in ``DIR/store`` (reused by a rerun, changed in place).
+STORE_DIR = "store"
+#: Files :func:`tiltcas.report.write_report` writes after every stage.
+REPORT_FILES = ("report.md", "report.html", "claims.json")
+
+
+def _prepare_out(args: argparse.Namespace):
+    """Check ``--out`` before any work (:mod:`tiltcas.outputs`); return it and the foreign store files.
+
+    The folder must be absent, empty or tiltcas's (its manifest), else ``--force``; files of
+    an earlier run that the user changed since need ``--force``; ``DIR/store`` must be a
+    folder whose files not written by tiltcas are results stores or are left alone.
+    """
+    from tiltcas.errors import OutputError
+    from tiltcas.outputs import prepare_dir
+
+    out = prepare_dir(args.out, force=args.force, option="--out")
+    for name in REPORT_FILES:
+        out.check_name(name)
+    changed = out.changed_files()
+    if changed and not args.force:
+        raise OutputError(
+            f"{out.path / changed[0]} was changed since tiltcas wrote it"
+            + (f" (and {len(changed) - 1} more)" if len(changed) > 1 else "")
+            + "; use --force to replace it or choose another --out"
+        )
+    store = out.path / STORE_DIR
+    if store.exists() and not store.is_dir():
+        raise OutputError(f"{store} is a file; reproduce keeps its results stores in that folder")
+    foreign = set()
+    if store.is_dir():
+        foreign = {f.name for f in store.iterdir() if not out.owns(f"{STORE_DIR}/{f.name}")}
+    return out, foreign
+
+
+def _record_stores(out, foreign: set[str]) -> None:
+    """Enter the stores the stages created in ``DIR/store`` in the manifest (never the user's files)."""
+    store = out.path / STORE_DIR
+    if store.is_dir():
+        for f in store.iterdir():
+            if f.name not in foreign and f.is_file() and not f.is_symlink():
+                out.record(f"{STORE_DIR}/{f.name}")
 
 
 def _run_stage(name: str, out: Path, quick: bool, progress: bool):
@@ -81,20 +132,36 @@ def run(args: argparse.Namespace) -> int:
     from tiltcas.experiments import STAGES
     from tiltcas.report import write_report
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out, foreign = _prepare_out(args)  # before any work: exit 2 if --out may not be written
     stages = args.only or list(STAGES)
     progress = not getattr(args, "no_progress", False)
     t0 = time.perf_counter()
     results = []
-    bar = tqdm(stages, desc="reproduce", unit="stage", file=sys.stderr, disable=not progress)
-    for name in bar:
-        bar.set_postfix_str(name)
-        results.append(_run_stage(name, out, args.quick, progress))
-        # Rewrite the report after each stage: an interrupted run keeps what it finished.
-        write_report(out, results, time.perf_counter() - t0)
-    total = time.perf_counter() - t0
-    paths = write_report(out, results, total)
+    refused: list[str] = []
+    # The stages write into a private staging folder inside DIR, and their files are then
+    # moved into DIR one by one (never over a file tiltcas did not write); the stores stay
+    # in DIR/store (linked into the staging folder), so a rerun reuses their flights.
+    store_dir = out.path / STORE_DIR
+    new_store_dir = not store_dir.exists()
+    with out.staging() as staging:
+        store_dir.mkdir(exist_ok=True)
+        (staging / STORE_DIR).symlink_to(out.path / STORE_DIR, target_is_directory=True)
+        bar = tqdm(stages, desc="reproduce", unit="stage", file=sys.stderr, disable=not progress)
+        for name in bar:
+            bar.set_postfix_str(name)
+            results.append(_run_stage(name, staging, args.quick, progress))
+            # Rewrite the report after each stage: an interrupted run keeps what it finished.
+            write_report(staging, results, time.perf_counter() - t0)
+            refused += out.publish(staging, skip=(STORE_DIR,))
+            _record_stores(out, foreign)
+            out.finish()
+        total = time.perf_counter() - t0
+        write_report(staging, results, total)
+        refused += out.publish(staging, skip=(STORE_DIR,))
+        out.finish()
+    if new_store_dir and not any(store_dir.iterdir()):
+        store_dir.rmdir()  # made by this run for stages that kept no store
+    paths = [out.path / name for name in REPORT_FILES]
     counts = count_verdicts(c for r in results for c in r.claims)
     n_fig = sum(len(r.figures) for r in results)
     print(
@@ -102,4 +169,13 @@ def run(args: argparse.Namespace) -> int:
         f"{counts['differs']} differ), report: {paths[0]} and {paths[1]}"
     )
     print(f"total time: {total:.1f} s")
+    refused = sorted(set(refused))
+    if refused:
+        print(
+            f"tiltcas reproduce: error: {len(refused)} files not written, to keep files that tiltcas "
+            f"did not write (or that you changed; --force replaces those): {', '.join(refused[:5])}"
+            + (" ..." if len(refused) > 5 else ""),
+            file=sys.stderr,
+        )
+        return 1
     return 0
