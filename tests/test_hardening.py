@@ -44,11 +44,14 @@ def refused(capsys, argv, needle):
         (["explore", "--resolution", "1e-300", *SWEEP, "--no-store"], "resolution"),
         (["explore", "--executor", "dask", "--dask-address", "garbage", "--case", "0", "0"], "address"),
         (["atlas", "--formats", "bogus", *SWEEP, "--no-store", "--out", "{tmp}/atlas"], "bogus"),
+        # found by the long fuzz profile: a step below 1e-9 rad overflowed building the axes
+        (["atlas4d", "--resolution", "5e-324", "--executor", "serial", "--out", "{tmp}/a4"], "resolution"),
+        (["atlas4d", "--resolution", "1e-8", "--executor", "serial", "--out", "{tmp}/a4"], "per axis"),
     ],
 )
 def test_former_tracebacks_are_one_line_errors(argv, needle, capsys, tmp_path):
     refused(capsys, [a.replace("{tmp}", str(tmp_path)) for a in argv], needle)
-    assert not (tmp_path / "atlas").exists() and not (tmp_path / "cg").exists()
+    assert not any((tmp_path / d).exists() for d in ("atlas", "cg", "a4"))
 
 
 # ------------------------------------------------------------------ runaway work

@@ -270,3 +270,65 @@ def test_three_runs_of_one_configuration_on_one_store_compute_each_flight_once(t
     assert by_run[took_over["run"]]["flights"] == took_over["computed"] == n - n_first
     assert took_over["from_store"] == n_first and sum(by_pid.values()) == n
     assert waited["computed"] == 0 and waited["from_store"] == n and waited["run"] not in by_run
+
+
+_SCHEDULER = r"""
+import time
+from dask.distributed import LocalCluster
+
+if __name__ == "__main__":
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None, silence_logs=40)
+    print(cluster.scheduler_address, flush=True)
+    time.sleep(600)
+"""
+
+_CLIENT = r"""
+import sys, time
+from tiltcas.executors import DaskExecutor
+
+if __name__ == "__main__":
+    ex = DaskExecutor(address=sys.argv[1])  # the user's cluster
+    futures = ex._client.map(time.sleep, [5.0] * 20, pure=False)
+    while sum(f.status == "finished" for f in futures) < 1:
+        time.sleep(0.05)
+    print("running", flush=True)
+    time.sleep(600)
+"""
+
+
+@pytest.mark.skipif(
+    os.environ.get("TILTCAS_DASK_EXTERNAL") != "1", reason="about 30 s; TILTCAS_DASK_EXTERNAL=1 runs it"
+)
+def test_a_killed_client_of_an_external_cluster_leaves_the_cluster_and_drops_its_tasks(tmp_path):
+    """What docs/cli.md says of --dask-address, checked: the cluster lives on, the tasks go."""
+    pytest.importorskip("dask.distributed")
+    from dask.distributed import Client
+
+    (tmp_path / "scheduler.py").write_text(_SCHEDULER)
+    (tmp_path / "client.py").write_text(_CLIENT)
+    cluster = subprocess.Popen(
+        [sys.executable, str(tmp_path / "scheduler.py")], stdout=subprocess.PIPE, text=True
+    )
+    tracked = Tracked([])
+    try:
+        address = _readline(cluster.stdout, START_DEADLINE).strip()
+        run = subprocess.Popen(
+            [sys.executable, str(tmp_path / "client.py"), address], stdout=subprocess.PIPE, text=True
+        )
+        assert _readline(run.stdout, START_DEADLINE).strip() == "running"
+        tracked = Tracked([cluster.pid, *_children(cluster.pid)])
+        with Client(address, timeout="60s") as observer:
+
+            def tasks(dask_scheduler):
+                return len(dask_scheduler.tasks)
+
+            assert observer.run_on_scheduler(tasks) >= 19
+            run.kill()
+            run.wait(EXIT_DEADLINE)
+            _wait_for(lambda: observer.run_on_scheduler(tasks) == 0, EXIT_DEADLINE)
+            assert set(tracked.alive()) == set(tracked.ids)  # the scheduler and its worker live on
+    finally:
+        cluster.kill()
+        cluster.wait(EXIT_DEADLINE)
+        tracked.wait_gone(EXIT_DEADLINE)
+        tracked.kill()
