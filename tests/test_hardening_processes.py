@@ -88,8 +88,12 @@ class Tracked:
 
 
 def _readline(stream, timeout: float) -> str:
-    with ThreadPoolExecutor(1) as pool:
+    """One line of a child's output, or TimeoutError (the reader thread ends when the child does)."""
+    pool = ThreadPoolExecutor(1)
+    try:
         return pool.submit(stream.readline).result(timeout)
+    finally:
+        pool.shutdown(wait=False)
 
 
 # ------------------------------------------------------------------ killed runs: no live workers

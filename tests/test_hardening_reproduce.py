@@ -53,7 +53,7 @@ def _fake_stage(calls: list):
         (out / "data" / "numbers.csv").write_text("a,b\n1,2\n")
         (out / "fig99_fake.png").write_bytes(b"\x89PNG fake")
         with ResultStore(out / "store" / "fake.sqlite") as st:
-            calls.append(st.count("k"))
+            calls.append(st.path)  # the path a stage reports with its results
             st.put_many("k", [])
             st._db.execute("INSERT INTO configs VALUES (?, ?)", (f"run{len(calls)}", "{}"))
             st._db.commit()
@@ -154,6 +154,7 @@ def test_stores_stay_in_the_folder_and_are_reused(tmp_path, capsys, monkeypatch)
     assert _run(capsys, argv)[0] == 0
     with ResultStore(store) as st:
         assert set(st.configs()) == {"run1", "run2"}  # the second run opened the first's store
+    assert calls == [str(store.resolve())] * 2  # the real folder, not the staging link
     assert "store/mine.db" not in _manifest(out)
     assert (out / "store" / "mine.db").read_text() == "a user's file beside the stores"
     assert not list(out.glob(".tiltcas-partial-*"))
@@ -171,3 +172,6 @@ def test_the_quick_run_is_all_in_its_manifest(reproduced_quick):
     assert not list(reproduced_quick.glob(".tiltcas-partial-*"))
     stores = {n for n in files if n.startswith("store/") and n.endswith(".sqlite")}
     assert stores and all(files[n] is None for n in stores)
+    texts = [n for n in on_disk if n.rsplit(".", 1)[-1] in ("json", "md", "html", "csv")]
+    leaked = [n for n in texts if ".tiltcas-partial-" in (reproduced_quick / n).read_text(errors="replace")]
+    assert texts and not leaked  # no path into the (removed) staging folder is reported

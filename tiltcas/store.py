@@ -238,6 +238,10 @@ class ResultStore:
         self.path = os.fspath(path)
         if not self.path.strip():
             raise StoreError("the results store path is empty: expected a file path (or ':memory:')")
+        if self.path != ":memory:" and Path(self.path).parent.is_symlink():
+            # Reached through a link to its folder (e.g. reproduce's staging folder): name the
+            # store by its real folder, so the path reported with the results stays valid.
+            self.path = os.fspath(Path(self.path).parent.resolve() / Path(self.path).name)
         self._lock_fd: int | None = None
         #: Id of this store object's writes in the ``writes`` table (one per run).
         self.run = uuid.uuid4().hex

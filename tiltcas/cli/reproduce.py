@@ -24,6 +24,9 @@ and embedded defaults, on all cores, without network access, and write into DIR:
                      detail, one section per stage with its figures; the HTML report is
                      self-contained and offline (MathML formulas)
   store/             the results store of the sweeps (a rerun reuses finished flights)
+  .tiltcas-manifest.json  the files tiltcas wrote there: DIR must be new, empty or
+                     tiltcas's; --force adds to another folder, and nothing of yours is
+                     ever replaced or deleted (docs/cli.md, "Outputs")
 
 The report is rewritten after every stage, so an interrupted run keeps what it
 finished. A full run takes a few minutes on 2 cores; --quick runs the same stages at
