@@ -164,14 +164,16 @@ SPECIAL_NUMBERS = [
     "3",
     "-7",
 ]
+# Every path stays harmless when the tests run as root (as in a CI container): a folder
+# nobody can write into stands for "/", "~" is a fresh home folder inside the fuzz folder.
 PATHS = [
     "",
     ".",
     "..",
-    "/",
+    "/proc",
     "/proc/version",
     "/dev/null",
-    "/nonexistent/dir/x",
+    "/proc/nonexistent/dir/x",
     "{tmp}/file",
     "{tmp}/file/x",
     "{tmp}/dir",
@@ -226,16 +228,29 @@ def invocation(draw) -> list[str]:
     return argv
 
 
+def _server_env(home) -> dict[str, str]:
+    """The environment of the fuzz server: a fresh HOME, the same compiled-code and font caches."""
+    import matplotlib
+
+    from tiltcas.codegen.builder import BUILD_DIR_ENV, default_build_dir
+
+    env = {**os.environ, "HOME": str(home), "MPLCONFIGDIR": matplotlib.get_cachedir()}
+    env[BUILD_DIR_ENV] = str(default_build_dir())
+    return env
+
+
 @pytest.fixture(scope="module")
 def fuzz_server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fuzz")
+    (tmp / "home").mkdir()
     proc = subprocess.Popen(
         [sys.executable, "-c", SERVER, str(TIME_LIMIT), str(MEMORY_HEADROOM)],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
+        env=_server_env(tmp / "home"),
     )
     assert proc.stdout.readline().strip() == "ready"
-    tmp = tmp_path_factory.mktemp("fuzz")
     yield proc, tmp
     proc.stdin.close()
     proc.wait(30)

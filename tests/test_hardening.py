@@ -167,12 +167,20 @@ def test_outputs_module_rules(tmp_path):
         # found by the long fuzz profile: "~name" of no user raised RuntimeError in expanduser
         (["reproduce", "--only", "derivation", "--out", "~no-such-user-\u00dc/x"], "no such home folder"),
         (["atlas", *SWEEP, "--out", "~no-such-user-\u00dc"], "no such home folder"),
+        # query --figure replaced any file (found by the fuzz: /dev/null.png, as root)
+        (["query", "{tmp}", "--slice", "0", "0", "0", "0", "--figure", "{png}"], "not written by tiltcas"),
+        (["query", "{tmp}", "--projection", "--figure", "{tmp}/x"], ".png, .pdf or .svg"),
+        # a store path that is a device or a FIFO (size 0) was "filled" by replacing it
+        (["explore", *SWEEP, "--store", "{fifo}"], "not a regular file"),
     ],
 )
 def test_unwritable_outputs_fail_before_the_work_with_status_2(argv, needle, capsys, tmp_path):
     (tmp_path / "f").write_text("x")
+    (tmp_path / "mine.png").write_text("my figure")
+    os.mkfifo(tmp_path / "fifo")
     (tmp_path / "notes.db").write_text("SQLite format 3\0 is how my file starts, but it is mine")
     subst = {"{file}": str(tmp_path / "f"), "{tmp}": str(tmp_path), "{notstore}": str(tmp_path / "notes.db")}
+    subst |= {"{png}": str(tmp_path / "mine.png"), "{fifo}": str(tmp_path / "fifo")}
     args = []
     for a in argv:
         for k, v in subst.items():
@@ -180,6 +188,7 @@ def test_unwritable_outputs_fail_before_the_work_with_status_2(argv, needle, cap
         args.append(a)
     refused(capsys, args, needle)
     assert (tmp_path / "notes.db").read_text().endswith("but it is mine")
+    assert (tmp_path / "mine.png").read_text() == "my figure" and (tmp_path / "fifo").is_fifo()
 
 
 # ------------------------------------------------------------------ silently wrong

@@ -181,7 +181,7 @@ def _create_atomically(path: Path, replace_empty: bool = False) -> None:
             db.close()
         if replace_empty:  # an empty file (e.g. made by touch) is an empty store: fill it
             with contextlib.suppress(OSError):
-                if path.stat().st_size == 0:
+                if path.is_file() and not path.is_symlink() and path.stat().st_size == 0:
                     os.replace(tmp, path)
                     return
         with contextlib.suppress(FileExistsError):
@@ -250,6 +250,8 @@ class ResultStore:
                 p = Path(self.path)
                 if p.is_dir():
                     raise StoreError(f"results store {self.path!r} is a folder, expected a file")
+                if p.exists() and not p.is_file():  # a device (/dev/null), a FIFO, a socket
+                    raise StoreError(f"results store {self.path!r} is not a regular file, expected a file")
                 p.parent.mkdir(parents=True, exist_ok=True)
                 if not p.exists() or p.stat().st_size == 0:
                     _create_atomically(p, replace_empty=p.exists())

@@ -69,22 +69,42 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _figure_targets(args: argparse.Namespace) -> dict:
+    """The figures to write, each checked by :func:`tiltcas.outputs.check_file` (exit 2 if not)."""
+    from tiltcas.errors import ParameterError
+    from tiltcas.outputs import check_file
+
+    paths = {}
+    if args.slice is not None:
+        paths["slice"] = Path(args.figure or Path(args.directory) / "slice.png")
+    if args.projection:
+        path = Path(args.figure or Path(args.directory) / "projection.png")
+        if args.slice is not None and args.figure:
+            path = path.with_name(path.stem + "_projection" + path.suffix)
+        paths["projection"] = path
+    for path in paths.values():
+        if path.suffix.lower() not in (".png", ".pdf", ".svg"):
+            raise ParameterError("--figure", str(path), "a file ending in .png, .pdf or .svg")
+    return {kind: check_file(path, option="--figure") for kind, path in paths.items()}
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas query``."""
     from tiltcas.atlas import query
     from tiltcas.atlas4d_plots import projection_figure, slice_figure
 
+    targets = _figure_targets(args)  # before any work: a figure never replaces a file of yours
     res = query(args.directory, args.contains, args.min_margin, args.near, args.limit)
     out = res.to_dict()
     files = []
-    if args.slice is not None:
-        path = Path(args.figure or Path(args.directory) / "slice.png")
-        files.append(str(slice_figure(args.directory, args.slice, tuple(args.axes), path)))
-    if args.projection:
-        path = Path(args.figure or Path(args.directory) / "projection.png")
-        if args.slice is not None and args.figure:
-            path = path.with_name(path.stem + "_projection" + path.suffix)
-        files.append(str(projection_figure(args.directory, tuple(args.axes), path)))
+    for kind, (folder, name) in targets.items():
+        with folder.writing(name) as tmp:
+            if kind == "slice":
+                slice_figure(args.directory, args.slice, tuple(args.axes), tmp)
+            else:
+                projection_figure(args.directory, tuple(args.axes), tmp)
+        folder.finish()
+        files.append(str(folder.path / name))
     out["files"] = files
     if args.json:
         print_json(out)
