@@ -134,7 +134,9 @@ if __name__ == "__main__":
     from tiltcas.executors import DaskExecutor
 
     ex = DaskExecutor(workers=2)  # a LocalCluster that tiltcas starts itself
-    futures = [ex._client.submit(hold, sys.argv[1], pure=False) for _ in range(2)]
+    ex._client.wait_for_workers(2)
+    workers = sorted(ex._client.scheduler_info()["workers"])
+    futures = [ex._client.submit(hold, sys.argv[1], pure=False, workers=[w]) for w in workers]
     wait_for(sys.argv[1], 2)
     print(*sorted(ex._client.run(os.getpid).values()), flush=True)
     time.sleep(600)
