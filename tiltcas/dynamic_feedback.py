@@ -22,12 +22,14 @@ from functools import lru_cache
 
 import casadi as ca
 
+from tiltcas.errors import ParameterError
 from tiltcas.feedback import condition_number_1, output_indices
 from tiltcas.model import (
     N_CTRL,
     build_model,
     controller_rates,
     rotation_from_trig,
+    rotation_zyx,
     thrust_matrix,
     torque_matrix,
     trig_rates,
@@ -102,17 +104,39 @@ def _law(parts: tuple[ca.SX, ...], ref: ca.SX, alpha_dot: ca.SX, gains: ca.SX) -
 
 
 @lru_cache(maxsize=16)
-def build_dynamic_feedback(vehicle: Vehicle = Vehicle()) -> DynamicFeedbackLaw:
-    """Derive the dynamic-gait FL law for one vehicle (cached).
+def build_dynamic_feedback(
+    vehicle: Vehicle = Vehicle(), design: str = "paper", rotor_inertia: float = 0.0
+) -> DynamicFeedbackLaw:
+    """Derive the dynamic-gait FL law for one vehicle and design model (cached).
 
     Parameters
     ----------
     vehicle : Vehicle
+    design : str
+        ``"paper"`` (default): the controller model of Eqs. (1)-(6), (8). ``"rigid"``:
+        Euler's equation with omega x (I_B omega) and, when ``rotor_inertia`` > 0, the
+        rotors' gyroscopic torque omega x h(alpha, varpi)
+        (:func:`tiltcas.model.controller_rates`; the reaction torque h' is left out, as
+        in :func:`tiltcas.feedback.build_feedback`, since it depends on U). CasADi
+        derives the law on that model with alpha a state of rate alpha'; if the relative
+        degree were not (3, 3, 3, 3) the derivation raises.
+    rotor_inertia : float
+        Nominal J_r of each rotor, kg m^2 (rigid design only).
 
     Returns
     -------
     DynamicFeedbackLaw
+
+    Raises
+    ------
+    ParameterError
+        On an unknown design model or a negative rotor inertia.
     """
+    if design not in ("paper", "rigid"):
+        raise ParameterError("design", design, "'paper' or 'rigid'")
+    if not rotor_inertia >= 0:
+        raise ParameterError("rotor_inertia", rotor_inertia, "a rotor inertia >= 0, kg m^2")
+    jr = float(rotor_inertia) if design == "rigid" else 0.0
     model = build_model(vehicle)
     x = ca.SX.sym("x", N_CTRL)
     u = ca.SX.sym("u", 4)
@@ -122,7 +146,13 @@ def build_dynamic_feedback(vehicle: Vehicle = Vehicle()) -> DynamicFeedbackLaw:
     gains = ca.SX.sym("gains", 12)
 
     xa = ca.vertcat(x, alpha)
-    xa_dot = ca.vertcat(model.controller_model(x, u, alpha), alpha_dot)
+    if design == "paper":
+        x_dot = model.controller_model(x, u, alpha)
+    else:
+        R = rotation_zyx(x[0], x[1], x[2])
+        F, T = thrust_matrix(alpha, vehicle), torque_matrix(alpha, vehicle)
+        x_dot = controller_rates(x, R, u, F, T, vehicle, design, jr)
+    xa_dot = ca.vertcat(x_dot, alpha_dot)
     parts = _derive(xa, xa_dot, u, alpha_dot)
     y, y1, y2, y3, delta, ma, gamma = parts
     derivatives = ca.Function(
@@ -147,7 +177,9 @@ def build_dynamic_feedback(vehicle: Vehicle = Vehicle()) -> DynamicFeedbackLaw:
     xt = ca.vertcat(x, trig, alpha)
     F, T = thrust_matrix(alpha, vehicle), torque_matrix(alpha, vehicle)
     xt_dot = ca.vertcat(
-        controller_rates(x, rotation_from_trig(trig), u, F, T, vehicle), trig_rates(trig, x[9:12]), alpha_dot
+        controller_rates(x, rotation_from_trig(trig), u, F, T, vehicle, design, jr),
+        trig_rates(trig, x[9:12]),
+        alpha_dot,
     )
     parts_t = _derive(xt, xt_dot, u, alpha_dot)
     control_trig = ca.Function(

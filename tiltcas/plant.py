@@ -34,7 +34,7 @@ from tiltcas.model import N_PLANT, body_acceleration, hat, signed_square, thrust
 from tiltcas.params import REQUIRED_SIGNS, Vehicle
 from tiltcas.vehicles import PlantOptions, com_offset, perturbed_vehicle
 
-__all__ = ["N_PLANT_PARAMS", "build_plant", "plant_parameters"]
+__all__ = ["N_PLANT_PARAMS", "build_plant", "plant_parameters", "plant_vector_of", "spin_momentum"]
 
 #: Entries of the per-flight plant vector: the structural nonzeros of F_p (8) and tau_p (8)
 #: of Eqs. (3), (5) with the plant's K_f, K_m, L; the centre-of-mass offset c (3); m;
@@ -135,3 +135,48 @@ def plant_parameters(vehicle: Vehicle, plant: PlantOptions, gaits: Sequence[Sequ
     alloc = np.asarray(_allocation().map(n)(np.asarray(gaits, float).T, pv.Kf, pv.Km, pv.L)).reshape(16, n)
     rest = np.array([*com_offset(vehicle, plant.errors), pv.m, *pv.inertia, plant.rotor_inertia / pv.Kf])
     return np.vstack([alloc, np.tile(rest[:, None], (1, n))])
+
+
+def plant_vector_of(vehicle: Vehicle, plant: PlantOptions, alpha: ca.SX) -> ca.SX:
+    """The plant vector of :func:`plant_parameters` as an expression of a *moving* gait alpha.
+
+    The same numbers as :func:`plant_parameters` (F_p, tau_p nonzeros of the perturbed
+    vehicle, centre-of-mass offset, m, I_B, J_r / K_f), but F_p(alpha), tau_p(alpha) are
+    built symbolically, so a flight whose tilt angles follow alpha(t) gets the plant's
+    allocation at every instant.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Nominal parameters (``plant.errors`` applied as in :func:`plant_parameters`).
+    plant : PlantOptions
+    alpha : casadi.SX
+        Tilt angles (4), rad.
+
+    Returns
+    -------
+    casadi.SX
+        (24,), the layout of :data:`N_PLANT_PARAMS`.
+    """
+    pv = perturbed_vehicle(vehicle, plant.errors)
+    rest = [*com_offset(vehicle, plant.errors), pv.m, *pv.inertia, plant.rotor_inertia / pv.Kf]
+    return ca.vertcat(_allocation()(alpha, pv.Kf, pv.Km, pv.L), ca.DM(rest))
+
+
+def spin_momentum(p: ca.SX, varpi: ca.SX) -> ca.SX:
+    """The rotors' spin momentum h = J_r sum varpi_i n_i(alpha) in the body frame, from a plant vector.
+
+    Parameters
+    ----------
+    p : casadi.SX
+        Plant vector (24) of :func:`plant_parameters` or :func:`plant_vector_of`.
+    varpi : casadi.SX
+        Propeller speeds (4), rad/s.
+
+    Returns
+    -------
+    casadi.SX
+        (3,), N m s; the term :func:`build_plant` uses with ``rotor=True``.
+    """
+    F, _, _, _, _, jk = _unpack(p)
+    return jk * (F @ (ca.DM(REQUIRED_SIGNS) * varpi))

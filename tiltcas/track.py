@@ -41,7 +41,9 @@ from tiltcas.schedule_check import (
     condition_17_cached,
 )
 from tiltcas.stability import Monitor, Verdict
+from tiltcas.track_plant import bound_seconds, control_grid, moving_gait_plant, substeps, vehicle_blocks
 from tiltcas.track_reference import PositionReference, hover
+from tiltcas.vehicles import DESIGN_MODELS, ControlTiming, PlantOptions
 
 __all__ = ["HURWITZ_GAINS", "TrackResult", "Tracker", "GAIT_LAWS", "JSON_KEYS"]
 
@@ -190,6 +192,16 @@ class Tracker:
     vehicle, criteria : as in :class:`tiltcas.simulate.Simulator`.
     backend : str
         ``"sx"`` or ``"compiled"``.
+    plant : PlantOptions
+        What flies (default the paper's plant); the allocation F_p(alpha), tau_p(alpha)
+        follows the moving gait (:mod:`tiltcas.track_plant`).
+    design : str
+        Design model of the dynamic-gait law, ``"paper"`` or ``"rigid"``
+        (:func:`tiltcas.dynamic_feedback.build_dynamic_feedback`).
+    timing : ControlTiming
+        Continuous law (default) or sampled with ZOH, delay and seeded noise: the law and
+        the outer loop act every 1/rate s and their commands (U, and alpha' of the
+        position law) are held; a scheduled gait moves continuously.
     """
 
     def __init__(
@@ -202,7 +214,16 @@ class Tracker:
         vehicle: Vehicle = Vehicle(),
         criteria: StabilityCriteria = StabilityCriteria(),
         backend: str = "sx",
+        plant: PlantOptions = PlantOptions(),
+        design: str = "paper",
+        timing: ControlTiming = ControlTiming(),
     ) -> None:
+        if not isinstance(plant, PlantOptions):
+            raise ParameterError("plant", plant, "a PlantOptions")
+        if not isinstance(timing, ControlTiming):
+            raise ParameterError("timing", timing, "a ControlTiming")
+        if design not in DESIGN_MODELS:
+            raise ParameterError("design", design, "one of " + ", ".join(DESIGN_MODELS))
         if law not in GAIT_LAWS:
             raise ParameterError("gait_law", law, "one of " + ", ".join(GAIT_LAWS))
         if backend not in ("sx", "compiled"):
@@ -214,8 +235,13 @@ class Tracker:
         self.schedule = schedule if schedule is not None else Constant(region.center)
         self.region, self.pgains = region, pgains
         self.vehicle, self.criteria = vehicle, criteria
-        self.step = self._build_step()
-        self._chunks: dict[int, ca.Function] = {}
+        self.plant, self.design, self.timing = plant, design, timing
+        self.n_cmd = 8 if law == "position" else 4  # a sampled controller holds U (and theta')
+        self.n_delay = self.n_cmd * timing.delay_steps
+        self.n_extra = self.n_delay + (1 if timing.noise > 0 else 0)
+        self._steps: dict[int, ca.Function] = {}
+        self.step = self._build_step() if not timing.discrete else None
+        self._chunks: dict[tuple[int, str], ca.Function] = {}
         self._preflight: dict[float, PathCertificate] = {}
 
     def start_gait(self) -> np.ndarray:
@@ -232,15 +258,33 @@ class Tracker:
             self._x0 = trim_state(tuple(self.start_gait()), self.vehicle)
         return self._x0.copy()
 
+    def _law(self):  # noqa: ANN202
+        """The dynamic-gait law on the design model (rigid: with the nominal J_r)."""
+        jr = self.plant.rotor_inertia if self.design == "rigid" else 0.0
+        return build_dynamic_feedback(self.vehicle, self.design, jr)
+
+    def _outer(self, model, xp: ca.SX, psi: ca.SX, alpha: ca.SX, pr, P: ca.SX) -> ca.SX:
+        """The alpha' of the position law (:func:`tiltcas.gait_position.outer_law`) at one instant."""
+        pg, center, tmax = P[12:18], P[18:22], P[22]
+        theta = ca.DM(TILT_PATTERN).T @ (alpha - center) / 2
+        R = ca.reshape(xp[6:15], 3, 3)
+        w = xp[18:22] * ca.fabs(xp[18:22])
+        acc = (R @ model.F(alpha) @ w)[0:2] / self.vehicle.m
+        theta_dot, _ = outer_law(
+            self.vehicle, xp[0:2], xp[3:5], acc, psi, theta, tuple(p[0:2] for p in pr), center, tmax, pg
+        )
+        return ca.DM(TILT_PATTERN) @ theta_dot
+
     def _build_step(self) -> ca.Function:
         model = build_model(self.vehicle)
-        law = build_dynamic_feedback(self.vehicle)
+        law = self._law()
+        plant = moving_gait_plant(self.vehicle, self.plant)
         f17 = build_conditions(self.vehicle).det_reduced
         scale17 = condition_17_cached(self.vehicle).scale
         t = ca.SX.sym("t")
         x = ca.SX.sym("x", N_Z)
         P = ca.SX.sym("params", 12 + 6 + 4 + 1)  # gains, position gains, center, tilt_max
-        gains, pg, center, tmax = P[0:12], P[12:18], P[18:22], P[22]
+        gains = P[0:12]
         xp, psi_c, alpha_s = x[0:N_PLANT], x[N_PLANT], x[N_PLANT + 1 : N_Z]
         xc = model.measure(xp)
         psi = _unwrap_near(xc[2], psi_c)
@@ -249,19 +293,13 @@ class Tracker:
         pr = self.reference.function(t)
         if self.law == "position":
             alpha = alpha_s
-            theta = ca.DM(TILT_PATTERN).T @ (alpha - center) / 2
-            R = ca.reshape(xp[6:15], 3, 3)
-            w = xp[18:22] * ca.fabs(xp[18:22])
-            acc = (R @ model.F(alpha) @ w)[0:2] / self.vehicle.m
-            theta_dot, _ = outer_law(
-                self.vehicle, xp[0:2], xp[3:5], acc, psi, theta, tuple(p[0:2] for p in pr), center, tmax, pg
-            )
-            alpha_dot = ca.DM(TILT_PATTERN) @ theta_dot
+            alpha_dot = self._outer(model, xp, psi, alpha, pr, P)
         else:
             alpha, alpha_dot, _ = self.schedule.expressions(t)
         ref = ca.vertcat(0, 0, 0, pr[0][2], 0, 0, 0, pr[1][2], 0, 0, 0, pr[2][2], 0, 0, 0, pr[3][2])
         u, det, cond, _ = law.control_trig(xc, trig, ref, alpha, alpha_dot, gains)
-        xdot = ca.vertcat(model.plant(xp, u, alpha), euler_yaw_rate(trig, xp[15:18]), alpha_dot)
+        xp_dot = model.plant(xp, u, alpha) if self.plant.is_paper else plant(xp, u, alpha, alpha_dot)
+        xdot = ca.vertcat(xp_dot, euler_yaw_rate(trig, xp[15:18]), alpha_dot)
         f = f17(ca.vertcat(alpha, xc[0], xc[1])) / scale17
         out = ca.vertcat(alpha_dot, u, det, cond, xc[0], xc[1], psi, f)
         cl = ca.Function("track_closed_loop", [t, x, P], [xdot, out])
@@ -286,16 +324,112 @@ class Tracker:
             ["z_next", "sample"],
         )
 
-    def chunk(self, n: int) -> ca.Function:
-        """``n`` RK4 steps as one Function (compiled for ``backend="compiled"``)."""
-        if n not in self._chunks:
+    def period_step(self, n_sub: int) -> ca.Function:
+        """One period of the sampled controller: sample (with noise), law and outer loop, delay, ZOH.
+
+        The same stages as :meth:`tiltcas.closed_loop.ExtendedLoop.discrete_step`, with the
+        gait as a state: ``z = [t; closed-loop state (27); delay line (n_cmd per sample);
+        noise state]``, ``n_sub`` RK4 steps of the plant over one period ``dt`` with the
+        held commands. A scheduled gait moves continuously (the servos follow the
+        schedule); the position law's alpha' is a command, held like U. The sample has
+        the layout of :meth:`_build_step`'s: state at the period's start, the alpha' and
+        U applied over it, det and cond of Delta, the noise-free attitude, f17.
+        """
+        if n_sub not in self._steps:
+            self._steps[n_sub] = self._build_period_step(n_sub)
+        return self._steps[n_sub]
+
+    def _build_period_step(self, n_sub: int) -> ca.Function:
+        from tiltcas.actuators import gaussian_noise
+        from tiltcas.closed_loop import NOISY_STATES
+
+        tm = self.timing
+        model = build_model(self.vehicle)
+        law = self._law()
+        plant = moving_gait_plant(self.vehicle, self.plant)
+        f17 = build_conditions(self.vehicle).det_reduced
+        scale17 = condition_17_cached(self.vehicle).scale
+        z = ca.SX.sym("z", 1 + N_Z + self.n_extra)
+        P = ca.SX.sym("params", 12 + 6 + 4 + 1)
+        period = ca.SX.sym("dt")
+        t, x = z[0], z[1 : 1 + N_Z]
+        buf = z[1 + N_Z : 1 + N_Z + self.n_delay]
+        xp, psi_c, alpha_s = x[0:N_PLANT], x[N_PLANT], x[N_PLANT + 1 : N_Z]
+        xc = model.measure(xp)
+        psi = _unwrap_near(xc[2], psi_c)
+        xc_true = ca.vertcat(xc[0:2], psi, xc[3:])
+        trig_true = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
+        xc, trig, extra_next = xc_true, trig_true, []
+        if tm.noise > 0:
+            noise, s_next = gaussian_noise(z[1 + N_Z + self.n_delay], len(NOISY_STATES))
+            add = ca.SX.zeros(16)
+            for j, i in enumerate(NOISY_STATES):
+                add[i] = tm.noise * noise[j]
+            xc = xc_true + add
+            trig = ca.vertcat(*[f(xc[k]) for k in range(3) for f in (ca.sin, ca.cos)])
+            extra_next = [s_next]
+        pr = self.reference.function(t)
+        if self.law == "position":  # the outer loop reads X-Y (not noisy) and the measured yaw
+            alpha = alpha_s
+            alpha_dot = self._outer(model, xp, xc[2], alpha, pr, P)
+        else:
+            alpha, alpha_dot, _ = self.schedule.expressions(t)
+        ref = ca.vertcat(0, 0, 0, pr[0][2], 0, 0, 0, pr[1][2], 0, 0, 0, pr[2][2], 0, 0, 0, pr[3][2])
+        u_new, det, cond, _ = law.control_trig(xc, trig, ref, alpha, alpha_dot, P[0:12])
+        cmd = ca.vertcat(u_new, alpha_dot) if self.law == "position" else u_new
+        if tm.delay_steps:
+            hold, buf_next = buf[0 : self.n_cmd], ca.vertcat(buf[self.n_cmd :], cmd)
+        else:
+            hold, buf_next = cmd, ca.SX(0, 1)
+        u_hold = hold[0:4]
+
+        def rates(tt: ca.SX, xs: ca.SX) -> ca.SX:
+            xps = xs[0:N_PLANT]
+            if self.law == "position":
+                a, ad = xs[N_PLANT + 1 : N_Z], hold[4:8]
+            else:
+                a, ad, _ = self.schedule.expressions(tt)
+            tr = trig_from_rotation(ca.reshape(xps[6:15], 3, 3))
+            return ca.vertcat(plant(xps, u_hold, a, ad), euler_yaw_rate(tr, xps[15:18]), ad)
+
+        h = period / n_sub
+        xs = x
+        for k in range(n_sub):
+            tk = t + k * h
+            k1 = rates(tk, xs)
+            k2 = rates(tk + h / 2, xs + h / 2 * k1)
+            k3 = rates(tk + h / 2, xs + h / 2 * k2)
+            k4 = rates(tk + h, xs + h * k3)
+            xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        sample_x = x
+        ad_applied = hold[4:8] if self.law == "position" else alpha_dot
+        if self.law != "position":  # the gait is the schedule's, not its integral
+            xs[N_PLANT + 1 : N_Z] = self.schedule.expressions(t + period)[0]
+            sample_x = ca.vertcat(x[0 : N_PLANT + 1], alpha)
+        f = f17(ca.vertcat(alpha, xc_true[0], xc_true[1])) / scale17
+        sample = ca.vertcat(sample_x, ad_applied, u_hold, det, cond, xc_true[0], xc_true[1], psi, f)
+        return ca.Function(
+            f"track_period_{n_sub}",
+            [z, P, period],
+            [ca.vertcat(t + period, xs, buf_next, *extra_next), sample],
+            ["z", "params", "dt"],
+            ["z_next", "sample"],
+        )
+
+    def chunk(self, n: int, config: SimulationConfig | None = None) -> ca.Function:
+        """``n`` RK4 steps (or control periods) as one Function (compiled for ``backend="compiled"``)."""
+        step = self.step
+        if self.timing.discrete:
+            step = self.period_step(substeps(self.timing, (config or SimulationConfig()).dt))
+        key = (n, step.name())
+        if key not in self._chunks:
             if self.backend == "compiled":
                 from tiltcas.codegen import compiled_chunk
 
-                self._chunks[n] = compiled_chunk(self.step, n)
+                self._chunks[key] = compiled_chunk(step, n)
             else:
-                self._chunks[n] = rk4_chunk(self.step, n, "track_chunk")
-        return self._chunks[n]
+                self._chunks[key] = rk4_chunk(step, n, "track_chunk")
+        return self._chunks[key]
 
     def preflight(self, duration: float) -> PathCertificate:
         """Condition (17) along the planned gaits at level attitude, before flight."""
@@ -345,15 +479,20 @@ class Tracker:
         P = np.concatenate(
             [gains.as_vector(), self.pgains.as_vector(), np.array(self.region.center), [self.region.tilt_max]]
         )
-        z = np.concatenate([[0.0], x0, [math.atan2(x0[7], x0[6])], a0])
-        dt, n_total = config.dt, config.n_steps
+        dt, n_total = control_grid(self.timing, config)
+        extra = [np.zeros(self.n_delay)]
+        if self.timing.noise > 0:
+            from tiltcas.actuators import noise_seed
+
+            extra.append([noise_seed(self.timing.seed, a0)])
+        z = np.concatenate([[0.0], x0, [math.atan2(x0[7], x0[6])], a0, *extra])
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
         mon = Monitor(self.criteria, n_total * dt)
         blocks, times = [], []
         done = 0
         while done < n_total and not mon.done:
             m = min(n_chunk, n_total - done)
-            z_end, S = self.chunk(m)(z, P, dt)
+            z_end, S = self.chunk(m, config)(z, P, dt)
             S = np.asarray(S).reshape(m, N_S)
             tk = done * dt + dt * np.arange(m)
             stop = self._judge(mon, tk, S)
@@ -364,9 +503,10 @@ class Tracker:
             done += m
         if not mon.done:  # the sample at t = duration
             zz = z.copy()
-            _, S1 = self.chunk(1)(zz, P, dt)
+            _, S1 = self.chunk(1, config)(zz, P, dt)
             S1 = np.asarray(S1).reshape(1, N_S)
-            S1[0, 0:N_Z] = z[1:]  # the state at the end; outputs from the last step's start
+            if self.law == "position":  # the state at the end (a schedule's gait is already alpha(T))
+                S1[0, 0:N_Z] = z[1 : 1 + N_Z]
             tk = np.array([n_total * dt])
             self._judge(mon, tk, S1)
             blocks.append(S1)
@@ -374,6 +514,7 @@ class Tracker:
         S = np.vstack(blocks)
         t = np.concatenate(times)
         att = S[:, S_ATT]
+        held = t < (n_total - 0.5) * dt  # each sample holds for dt (the one at t = duration does not)
         flown = certify_flown(t, S[:, S_ALPHA], att[:, 0:2], self.vehicle, values=S[:, S_F17])
         return TrackResult(
             self.law,
@@ -392,7 +533,16 @@ class Tracker:
             mon.verdict(),
             pre,
             flown,
-            {"schedule": self.schedule.name if self.law != "position" else "position"},
+            {
+                "schedule": self.schedule.name if self.law != "position" else "position",
+                **vehicle_blocks(
+                    self.vehicle,
+                    self.plant,
+                    self.design,
+                    self.timing,
+                    bound_seconds(self.plant, S[held, 18:22], S[held, S_U], dt),
+                ),
+            },
         )
 
     def _judge(self, mon: Monitor, t: np.ndarray, S: np.ndarray) -> int | None:

@@ -7,10 +7,12 @@ import sys
 
 from tiltcas.cli.common import (
     add_criteria_options,
+    add_plant_options,
     criteria_from_args,
     finite_float,
     positive_float,
     print_json,
+    vehicle_spec_from_args,
 )
 
 __all__ = ["register"]
@@ -155,6 +157,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="RK4 in CasADi's VM or compiled C (default: sx)",
     )
     add_criteria_options(p)
+    add_plant_options(p)
     p.add_argument(
         "--plot",
         metavar="FILE",
@@ -211,6 +214,10 @@ def run(args: argparse.Namespace) -> int:
 
     what = f"track flight of {config.duration:g} s at dt = {config.dt:g} s ({config.n_steps} steps)"
     check(flights_estimate(what, 1, config.duration, config.dt), memory_limit=args.memory_limit)
+    spec = vehicle_spec_from_args(args)  # a bad vehicle fails before any computation
+    from tiltcas.track_plant import control_grid
+
+    control_grid(spec.timing, config)  # the timing must fit the flight
     reference = position_reference(args.reference)
     pgains = PositionGains(tuple(args.kpos), args.tilt_rate_max)
     region = GaitRegion(tuple(args.gait), args.tilt_max)
@@ -223,8 +230,12 @@ def run(args: argparse.Namespace) -> int:
         schedule,
         region,
         pgains,
+        vehicle=spec.vehicle,
         criteria=criteria_from_args(args),
         backend=args.backend,
+        plant=spec.plant,
+        design=spec.design,
+        timing=spec.timing,
     )
     x0 = paper_initial_state() if args.start == "paper" else tracker.trim_start()  # may refuse: before output
     pre = tracker.preflight(config.duration)
