@@ -14,4 +14,5 @@ STAGES: tuple[str, ...] = (
     "overactuated",
     "vehicle",  # issue 13: the same claims on a real vehicle
     "allocation",  # issue 14: the cbf-qp safety filter (not a claim of the paper)
+    "dynamic_gaits",  # issue 15: moving gaits against the eight-input controllers
 )

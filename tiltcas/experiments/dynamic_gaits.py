@@ -10,11 +10,16 @@ Two ways to translate a level tilt-rotor:
   [p_r, p_r', p_r'', p_r'''] with a level attitude reference, flown with the authors'
   1e-4 s RK4 step.
 
-Both start from the level hover at the untilted gait (equal propeller speeds, the trim of
+* ``oafl_qp``: the same FL outputs and gains with the bounded QP allocation of
+  ``compare`` (OSQP, 1 ms sample; its tilt-rate bound is ``AllocationLimits``'), the
+  reference at each sample (:class:`tiltcas.overactuated.tracking.TrackingQPFL`);
+* ``nmpc``: the NMPC of ``compare`` (RTI, 20 ms sample, horizon 10) with the reference
+  over the horizon as parameters (:class:`tiltcas.overactuated.tracking.TrackingNMPC`).
+
+All start from the level hover at the untilted gait (equal propeller speeds, the trim of
 (0, 0, 0, 0)) and fly the tasks of :data:`TASKS`; the table reports tracking error
 against tilt rate and tilt travel (sum over the rotors of the integral of |alpha_i'|).
-The QP allocation and the NMPC of ``compare`` regulate to a constant reference only (their
-interfaces take no trajectory), so they are not in this table.
+The claims are built by the registry :data:`CLAIMS` from the rows flown.
 """
 
 from __future__ import annotations
@@ -27,15 +32,28 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from tiltcas.claims import Claim, ClaimRegistry, StageResult
 from tiltcas.overactuated.config import AUTHORS_DT, OAGains
 from tiltcas.overactuated.model import N_X, oa_state
 from tiltcas.params import REQUIRED_SIGNS, SimulationConfig, Vehicle
-from tiltcas.report import Claim, StageResult
 from tiltcas.rk4 import rk4_chunk
 from tiltcas.track import Tracker
 from tiltcas.track_reference import PositionReference, position_reference
 
-__all__ = ["TASKS", "fly_oafl", "fly_gait", "compare", "run", "table_markdown"]
+__all__ = [
+    "TASKS",
+    "CONTROLLERS",
+    "CLAIMS",
+    "fly_oafl",
+    "fly_gait",
+    "fly_sampled",
+    "compare",
+    "run",
+    "table_markdown",
+]
+
+#: The claims of the dynamic_gaits stage (built from the rows of :func:`compare`).
+CLAIMS = ClaimRegistry("dynamic_gaits")
 
 #: The tracking tasks: name -> ``--reference`` words.
 TASKS: dict[str, list[str]] = {
@@ -43,6 +61,21 @@ TASKS: dict[str, list[str]] = {
     "circle 1 10": ["circle", "1", "10"],
     "figure8 1 20": ["figure8", "1", "20"],
 }
+#: The controllers of the table, in its order.
+CONTROLLERS: tuple[str, ...] = ("gait_position", "oafl", "oafl_qp", "nmpc")
+#: Their labels.
+LABELS: dict[str, str] = {
+    "gait_position": "gait position law (4 inputs, |alpha'| <= 2 rad/s)",
+    "oafl": "eight-input FL, pinv (oafl)",
+    "oafl_qp": "eight-input FL, QP allocation (oafl_qp)",
+    "nmpc": "NMPC, RTI (nmpc)",
+}
+#: The quick run (CI): one task, short flights.
+QUICK_TASKS: dict[str, list[str]] = {"circle 1 10": ["circle", "1", "10"]}
+QUICK_DURATION = 0.3
+#: Controllers of the quick run: the NMPC's build and first converged solve cost seconds,
+#: so it flies in the default run only.
+QUICK_CONTROLLERS: tuple[str, ...] = ("gait_position", "oafl", "oafl_qp")
 #: Samples of the eight-input flight are kept every this many RK4 steps (0.01 s).
 OA_DECIMATION = 100
 
@@ -166,16 +199,66 @@ def fly_gait(reference: PositionReference, duration: float, rate_max: float = 2.
     return d
 
 
-def compare(duration: float = 20.0, tasks: dict[str, list[str]] | None = None) -> list[dict]:
+def fly_sampled(controller: str, reference: PositionReference, duration: float) -> dict:
+    """Fly ``oafl_qp`` or ``nmpc`` (the settings of ``compare``) on a position reference; metrics.
+
+    The plant is integrated with the authors' 1e-4 s RK4 step under the zero-order hold
+    of :class:`tiltcas.overactuated.simulate.SampledLoop`; the metrics are those of
+    :func:`fly_oafl`, on every plant step up to the end or the first event, with
+    ``verdict``, ``cause`` and the number of solver faults.
+    """
+    from tiltcas.overactuated.compare import QP_SAMPLE_TIME
+    from tiltcas.overactuated.simulate import SampledLoop
+    from tiltcas.overactuated.tracking import TrackingNMPC, TrackingQPFL
+
+    t0 = time.perf_counter()
+    vehicle = Vehicle()
+    if controller == "oafl_qp":
+        ctrl = TrackingQPFL(reference, vehicle, sample_time=QP_SAMPLE_TIME)
+    elif controller == "nmpc":
+        ctrl = TrackingNMPC(reference, vehicle)
+    else:
+        raise ValueError(f"controller = {controller!r}, expected 'oafl_qp' or 'nmpc'")
+    x0 = oa_state(tuple(s * vehicle.hover_speed() for s in REQUIRED_SIGNS))
+    cfg = SimulationConfig(duration=duration, dt=AUTHORS_DT, chunk=0.5)
+    f = SampledLoop(vehicle).run(ctrl, x0, cfg, name=controller)
+    ok = np.all(np.isfinite(f.position), axis=1) & np.all(np.isfinite(f.alpha_dot), axis=1)
+    e = np.linalg.norm(f.position[ok] - reference.evaluate(f.t[ok]), axis=1)
+    ad = np.abs(f.alpha_dot[ok])
+    return {
+        "rms_position_error": float(np.sqrt(np.mean(e**2))),
+        "max_position_error": float(np.max(e)),
+        "final_position_error": float(e[-1]),
+        "max_abs_attitude": float(np.max(np.abs(f.attitude[ok][:, 0:2]))),
+        "max_abs_alpha": float(np.max(np.abs(f.alpha[ok]))),
+        "max_abs_alpha_dot": float(np.max(ad)),
+        "tilt_travel": float(np.sum(np.trapezoid(ad, f.t[ok], axis=0))),
+        "finite": bool(np.all(ok)),
+        "verdict": "stable" if f.verdict.stable else "unstable",
+        "cause": f.verdict.cause,
+        "t_end": float(f.t[ok][-1]),
+        "faults": len(f.faults),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def compare(
+    duration: float = 20.0,
+    tasks: dict[str, list[str]] | None = None,
+    controllers: tuple[str, ...] = CONTROLLERS,
+) -> list[dict]:
     """One row per task and controller: ``task``, ``controller`` and the metrics."""
+    fly = {
+        "gait_position": lambda rr: fly_gait(rr, duration),
+        "oafl": lambda rr: fly_oafl(rr, duration),
+        "oafl_qp": lambda rr: fly_sampled("oafl_qp", rr, duration),
+        "nmpc": lambda rr: fly_sampled("nmpc", rr, duration),
+    }
     rows = []
     for name, spec in (tasks or TASKS).items():
         ref = position_reference(spec)
-        for ctrl, fly in (
-            ("gait_position (r = 2 rad/s)", lambda rr: fly_gait(rr, duration)),
-            ("oafl", lambda rr: fly_oafl(rr, duration)),
-        ):
-            rows.append({"task": name, "controller": ctrl, **fly(ref)})
+        for ctrl in controllers:
+            rows.append({"task": name, "controller": ctrl, **fly[ctrl](ref)})
     return rows
 
 
@@ -183,41 +266,119 @@ def table_markdown(rows: list[dict]) -> str:
     """Tracking error against tilt rate and tilt travel, one row per flight."""
     head = (
         "| task | controller | rms error [m] | final error [m] | max abs attitude [rad] | "
-        "max abs alpha [rad] | max abs alpha-dot [rad/s] | tilt travel [rad] |\n"
-        "|---|---|---|---|---|---|---|---|\n"
+        "max abs alpha [rad] | max abs alpha-dot [rad/s] | tilt travel [rad] | verdict |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
     )
 
     def f(v: float) -> str:
         return f"{v:.3g}" if isinstance(v, float) and math.isfinite(v) else str(v)
 
+    def verdict(r: dict) -> str:
+        v = r.get("verdict", "finite" if r.get("finite") else "not finite")
+        return v + (f" ({r['cause']})" if r.get("cause") else "")
+
     return head + "".join(
         f"| {r['task']} | {r['controller']} | {f(r['rms_position_error'])} | "
         f"{f(r['final_position_error'])} | {f(r['max_abs_attitude'])} | {f(r['max_abs_alpha'])} | "
-        f"{f(r['max_abs_alpha_dot'])} | {f(r['tilt_travel'])} |\n"
+        f"{f(r['max_abs_alpha_dot'])} | {f(r['tilt_travel'])} | {verdict(r)} |\n"
         for r in rows
     )
 
 
 def fig_comparison(rows: list[dict]):  # noqa: ANN201 - matplotlib Figure
-    """Tracking error against the largest tilt rate and the tilt travel (log axes)."""
+    """Tracking error against the largest tilt rate and the tilt travel (log axes), per controller."""
     from tiltcas.plots import plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4.2))
     markers = {"step 1 1 0": "s", "circle 1 10": "o", "figure8 1 20": "^"}
+    colors = {c: f"C{k}" for k, c in enumerate(CONTROLLERS)}
     for r in rows:
-        c = "C0" if r["controller"].startswith("gait") else "C3"
+        c = colors.get(r["controller"], "k")
         m = markers.get(r["task"], "x")
-        ax[0].loglog(r["max_abs_alpha_dot"], r["rms_position_error"], m, color=c, ms=8)
-        ax[1].loglog(r["tilt_travel"], r["rms_position_error"], m, color=c, ms=8)
+        ax[0].loglog(max(r["max_abs_alpha_dot"], 1e-6), r["rms_position_error"], m, color=c, ms=8)
+        ax[1].loglog(max(r["tilt_travel"], 1e-6), r["rms_position_error"], m, color=c, ms=8)
     ax[0].set(xlabel="max |alpha'| (rad/s)", ylabel="rms position error (m)", title="error vs tilt rate")
     ax[1].set(xlabel="tilt travel (rad)", ylabel="rms position error (m)", title="error vs tilt travel")
-    handles = [
-        plt.Line2D([], [], color="C0", marker="o", ls=""),
-        plt.Line2D([], [], color="C3", marker="o", ls=""),
-    ]
-    ax[0].legend(handles, ["gait position law", "eight-input FL (oafl)"], fontsize=8)
-    fig.tight_layout()
+    flown = [c for c in CONTROLLERS if any(r["controller"] == c for r in rows)]
+    handles = [plt.Line2D([], [], color=colors[c], marker="o", ls="") for c in flown]
+    handles += [plt.Line2D([], [], color="0.4", marker=m, ls="") for t, m in markers.items()]
+    labels = [LABELS[c] for c in flown] + [t for t in markers]
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=4, frameon=False)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     return fig
+
+
+class DynamicGaitsContext:
+    """The rows of :func:`compare` and the run's settings, for :data:`CLAIMS`."""
+
+    def __init__(self, rows: list[dict], duration: float, quick: bool) -> None:
+        self.rows, self.duration, self.quick = rows, duration, quick
+
+    def of(self, controller: str) -> list[dict]:
+        """The rows of one controller."""
+        return [r for r in self.rows if r["controller"] == controller]
+
+
+@CLAIMS.register
+def level_translation(ctx: DynamicGaitsContext) -> Claim | None:
+    """The position gait law translates a level body with servo-speed tilt rates."""
+    gait = ctx.of("gait_position")
+    if not gait:
+        return None
+    rate = max(r["max_abs_alpha_dot"] for r in gait)
+    level = max(r["max_abs_attitude"] for r in gait)
+    ok = rate <= 2.0 + 1e-9 and level < 1e-6 and all(r["verdict"] == "stable" for r in gait)
+    errs = ", ".join(f"{r['task']} {r['rms_position_error']:.3g} m" for r in gait)
+    return Claim(
+        claim="A moving gait translates the vehicle with a level body (the dynamic gait the paper's "
+        "last sentence announces), with tilt rates within a servo's bound",
+        source="Section 7 (last sentence: a periodical gait to track a more complicated reference)",
+        ours=f"position law, {ctx.duration:g} s flights: max |alpha'| {rate:.3g} rad/s (bound 2), "
+        f"max |phi|, |theta| {level:.2g} rad, rms error {errs}",
+        config="tiltcas track --gait-law position, defaults" + (" (quick run)" if ctx.quick else ""),
+        verdict="reproduced" if ok else "differs",
+        reason="" if ok else "the rate bound, the level attitude or stability was not kept",
+        summary=f"level translation, max |alpha'| {rate:.2g} rad/s",
+        numbers={"max_abs_alpha_dot": rate, "max_abs_attitude": level},
+    )
+
+
+@CLAIMS.register
+def eight_input_tilt_rates(ctx: DynamicGaitsContext) -> Claim | None:
+    """Section 6.3: the eight-input controllers move the tilts over-rapidly, on the tracking tasks too."""
+    gait = ctx.of("gait_position")
+    others = [c for c in ("oafl", "oafl_qp", "nmpc") if ctx.of(c)]
+    if not gait or not others:
+        return None
+    g_travel = max(r["tilt_travel"] for r in gait)
+    g_rate = max(r["max_abs_alpha_dot"] for r in gait)
+    parts, fast = [], []
+    for c in others:
+        rows = ctx.of(c)
+        rate = max(r["max_abs_alpha_dot"] for r in rows)
+        travel = max(r["tilt_travel"] for r in rows)
+        err = max(r["rms_position_error"] for r in rows)
+        parts.append(
+            f"{c}: max |alpha'| {rate:.3g} rad/s, tilt travel up to {travel:.3g} rad, "
+            f"rms error up to {err:.3g} m"
+        )
+        fast.append((c, rate > 2.0 and travel > g_travel))
+    ok = all(f for _, f in fast)
+    slow = [c for c, f in fast if not f]
+    return Claim(
+        claim="The eight-input controllers move the tilts over-rapidly and intensively",
+        source="Section 6.3",
+        ours="; ".join(parts)
+        + f" (position gait law: {g_rate:.3g} rad/s, {g_travel:.3g} rad), {ctx.duration:g} s flights",
+        config="compare's settings: pinv 1e-4 s RK4, QP 1 ms, NMPC RTI 20 ms; time-varying reference",
+        verdict="reproduced" if ok else "differs",
+        reason=""
+        if ok
+        else ", ".join(slow) + " stayed within 2 rad/s or moved the tilts less than the gait law",
+        summary="eight-input tilt rates "
+        + ", ".join(f"{c} {max(r['max_abs_alpha_dot'] for r in ctx.of(c)):.3g}" for c in others)
+        + " rad/s",
+    )
 
 
 def run(out: str | Path = "out/dynamic_gaits", quick: bool = False) -> StageResult:
@@ -228,7 +389,8 @@ def run(out: str | Path = "out/dynamic_gaits", quick: bool = False) -> StageResu
     out : path
         Output directory.
     quick : bool
-        2 s flights instead of 20 s.
+        One task (:data:`QUICK_TASKS`), :data:`QUICK_DURATION` s flights of
+        :data:`QUICK_CONTROLLERS`, instead of :data:`TASKS` over 20 s by every controller.
 
     Returns
     -------
@@ -239,44 +401,11 @@ def run(out: str | Path = "out/dynamic_gaits", quick: bool = False) -> StageResu
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    duration = 2.0 if quick else 20.0
-    rows = compare(duration)
+    duration = QUICK_DURATION if quick else 20.0
+    rows = compare(duration, *((QUICK_TASKS, QUICK_CONTROLLERS) if quick else (TASKS, CONTROLLERS)))
     data = out / "dynamic_gaits.json"
     data.write_text(json.dumps(rows, indent=2))
     figs = save_figure(fig_comparison(rows), out / "dynamic_gaits_comparison", ("png", "pdf"))
-    gait = [r for r in rows if r["controller"].startswith("gait")]
-    oa = [r for r in rows if r["controller"] == "oafl"]
-    slow = all(r["max_abs_alpha_dot"] <= 2.0 + 1e-9 for r in gait)
-    level = max(r["max_abs_attitude"] for r in gait)
-    claims = [
-        Claim(
-            "A moving gait translates the vehicle with a level body (the dynamic gait the paper's "
-            "last sentence announces), with tilt rates within a servo's bound",
-            "Section 7 (last sentence: a periodical gait to track a more complicated reference)",
-            f"position law, {duration:g} s: max |alpha'| "
-            f"{max(r['max_abs_alpha_dot'] for r in gait):.3g} rad/s "
-            f"(bound 2), max |phi|, |theta| {level:.2g} rad, rms error "
-            + ", ".join(f"{r['task']} {r['rms_position_error']:.3g} m" for r in gait),
-            "tiltcas track --gait-law position, defaults",
-            "reproduced" if slow and level < 1e-6 else "differs",
-            "" if slow and level < 1e-6 else "the rate bound or the level attitude was not kept",
-        ),
-        Claim(
-            "The eight-input controller moves the tilts over-rapidly and intensively",
-            "Section 6.3",
-            "oafl on the same tasks: max |alpha'| "
-            + ", ".join(f"{r['task']} {r['max_abs_alpha_dot']:.3g} rad/s" for r in oa)
-            + "; tilt travel "
-            + ", ".join(f"{r['tilt_travel']:.3g}" for r in oa)
-            + " rad (position law: "
-            + ", ".join(f"{r['tilt_travel']:.3g}" for r in gait)
-            + " rad)",
-            "authors' gains, pinv, 1e-4 s RK4, time-varying position reference",
-            "reproduced" if all(o["max_abs_alpha_dot"] > 2.0 for o in oa) else "differs",
-            ""
-            if all(o["max_abs_alpha_dot"] > 2.0 for o in oa)
-            else "the eight-input FL stayed within 2 rad/s here",
-        ),
-    ]
-    md = "## Dynamic gaits against the eight-input FL\n\n" + table_markdown(rows)
+    claims = CLAIMS.evaluate(DynamicGaitsContext(rows, duration, quick))
+    md = "## Dynamic gaits against the eight-input controllers\n\n" + table_markdown(rows)
     return StageResult("dynamic_gaits", "Dynamic gaits", figs, [data], claims, md, time.perf_counter() - t0)
