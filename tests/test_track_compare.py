@@ -80,8 +80,9 @@ def test_stage_rows_and_claims(reproduced_quick):
     gait = rows[0]
     assert gait["max_abs_alpha_dot"] <= 2.0 + 1e-9 and gait["max_abs_attitude"] < 1e-6
     claims = [Claim.from_dict(c) for c in json.loads((reproduced_quick / "claims.json").read_text())]
-    mine = {c.key.rsplit(".", 1)[-1]: c for c in claims if "level_translation" in c.key or "eight_input" in c.key}
-    assert set(mine) == {"level_translation", "eight_input_tilt_rates"}
+    wanted = ("level_translation", "eight_input_tilt_rates")
+    mine = {k: c for c in claims for k in wanted if c.key.endswith(k)}
+    assert set(mine) == set(wanted)
     rate = max(row["max_abs_alpha_dot"] for row in rows if row["controller"] == "oafl")
     assert f"{rate:.3g} rad/s" in mine["eight_input_tilt_rates"].ours
     assert (reproduced_quick / "dynamic_gaits_comparison.png").stat().st_size > 5_000
