@@ -487,6 +487,7 @@ class Tracker:
             extra.append([noise_seed(self.timing.seed, a0)])
         z = np.concatenate([[0.0], x0, [math.atan2(x0[7], x0[6])], a0, *extra])
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
+        p_ref = self.reference.evaluate(dt * np.arange(n_total + 1))  # once: the samples are on this grid
         mon = Monitor(self.criteria, n_total * dt)
         blocks, times = [], []
         done = 0
@@ -495,7 +496,7 @@ class Tracker:
             z_end, S = self.chunk(m, config)(z, P, dt)
             S = np.asarray(S).reshape(m, N_S)
             tk = done * dt + dt * np.arange(m)
-            stop = self._judge(mon, tk, S)
+            stop = self._judge(mon, tk, S, p_ref[done : done + m, 2])
             keep = m if stop is None else stop + 1
             blocks.append(S[:keep])
             times.append(tk[:keep])
@@ -508,7 +509,7 @@ class Tracker:
             if self.law == "position":  # the state at the end (a schedule's gait is already alpha(T))
                 S1[0, 0:N_Z] = z[1 : 1 + N_Z]
             tk = np.array([n_total * dt])
-            self._judge(mon, tk, S1)
+            self._judge(mon, tk, S1, p_ref[n_total:, 2])
             blocks.append(S1)
             times.append(tk)
         S = np.vstack(blocks)
@@ -521,7 +522,7 @@ class Tracker:
             self.reference.name,
             t,
             S[:, 0:3],
-            self.reference.evaluate(t),
+            p_ref[: t.size],
             att,
             S[:, S_ALPHA],
             S[:, S_ALPHA_DOT],
@@ -545,8 +546,7 @@ class Tracker:
             },
         )
 
-    def _judge(self, mon: Monitor, t: np.ndarray, S: np.ndarray) -> int | None:
-        zr = self.reference.evaluate(t)[:, 2]
+    def _judge(self, mon: Monitor, t: np.ndarray, S: np.ndarray, zr: np.ndarray) -> int | None:
         ref = np.zeros((t.size, 4))
         ref[:, 3] = zr
         with np.errstate(invalid="ignore", over="ignore"):
