@@ -135,6 +135,76 @@ def bench_hpipm(horizons, duration, compiled_osqp):
     return out
 
 
+class _Clock:
+    """Wraps one callable of the RTI step and records the thread CPU time of each call, ms."""
+
+    def __init__(self, fn):
+        self.fn, self.ms = fn, []
+
+    def __call__(self, *args, **kwargs):
+        c0 = time.thread_time()
+        out = self.fn(*args, **kwargs)
+        self.ms.append(1e3 * (time.thread_time() - c0))
+        return out
+
+    def stats(self, *args):
+        return self.fn.stats(*args)
+
+
+def bench_rti_profile(horizons, duration):
+    """Where the HPIPM RTI step spends its time: QP data (C), HPIPM, residual check, Python.
+
+    Each step after the first is one call of each piece; the HPIPM interior-point
+    iterations are read from the solver's stats after each call.
+    """
+    from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+
+    x0 = _oa_x0("perturbed")
+    cfg = SimulationConfig(duration=duration, dt=1e-3)
+    out = {}
+    for n in horizons:
+        rti = StructuredRTI(config=NMPCConfig(horizon=n))
+        data, qp, resid = _Clock(rti._qp_data), _Clock(rti.qp), _Clock(rti._resid)
+        iters = []
+        status = rti._qp_status
+
+        def counted(qp=qp, iters=iters, status=status):
+            iters.append(qp.stats()["iter_count"])
+            return status()
+
+        rti._qp_data, rti.qp, rti._resid, rti._qp_status = data, qp, resid, counted
+        timed = _Timed(rti)
+        SampledLoop().run(timed, x0, cfg, name="rti_hpipm")
+        k = len(timed.cpu) - 1  # steps after the first (which iterates to convergence)
+        step = np.asarray(timed.cpu[1:])
+        parts = {name: np.asarray(c.ms[-k:]) for name, c in (("qp_data", data), ("hpipm", qp), ("residual", resid))}
+        it = np.asarray(iters[-k:], float)
+        rest = step - sum(parts.values())
+        row = {name: float(np.median(v)) for name, v in parts.items()}
+        row.update(
+            step=float(np.median(step)),
+            python=float(np.median(rest)),
+            hpipm_iterations=float(np.median(it)),
+            hpipm_ms_per_iteration=float(np.median(parts["hpipm"] / it)),
+        )
+        out[n] = row
+        print(
+            f"RTI+HPIPM N={n:2d} CPU per step (median): total {row['step']:.3f} ms = QP data (C) "
+            f"{row['qp_data']:.3f} + HPIPM {row['hpipm']:.3f} ({row['hpipm_iterations']:.0f} iterations, "
+            f"{row['hpipm_ms_per_iteration']:.3f} ms each) + residual check (C) {row['residual']:.3f} "
+            f"+ Python {row['python']:.3f}"
+        )
+    base = out[horizons[0]]
+    for n in horizons[1:]:
+        r = out[n]
+        print(
+            f"  N={n} / N={horizons[0]}: step {r['step'] / base['step']:.2f}x, HPIPM per iteration "
+            f"{r['hpipm_ms_per_iteration'] / base['hpipm_ms_per_iteration']:.2f}x, QP data "
+            f"{r['qp_data'] / base['qp_data']:.2f}x (horizon {n / horizons[0]:.0f}x)"
+        )
+    return out
+
+
 def bench_compare(duration, controllers):
     """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x)."""
     from tiltcas.overactuated.compare import Comparison
@@ -223,6 +293,8 @@ def main() -> None:
     print("note: shared 2-core machine, other jobs running: numbers are noisy; medians reported")
     print("-- RTI step: HPIPM (generated C) vs OSQP, thread CPU time and wall time per step --")
     bench_hpipm(args.horizons, args.duration, args.compiled)
+    print("-- RTI step with HPIPM: where the time goes --")
+    bench_rti_profile(args.horizons, args.duration)
     if args.hpipm_only:
         return
     bench_fl(args.repeat, args.compiled)

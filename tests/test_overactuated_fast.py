@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 from dataclasses import replace
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 
 from tiltcas.cli import main
 from tiltcas.cli.compare import _run_row
-from tiltcas.errors import ParameterError
+from tiltcas.errors import BudgetError, ParameterError
 from tiltcas.overactuated.compare import Comparison, _oa_x0
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.nmpc import NMPC
@@ -30,8 +31,13 @@ from tiltcas.params import SimulationConfig
 TOL = {
     # first input, relative to its largest entry: HPIPM (1e-8 residuals) vs sqpmethod+OSQP at 1e-7
     "hpipm_vs_sqp_u": 1e-4,
-    # rad, attitude of the two RTI closed loops (same QP, HPIPM vs OSQP at 1e-4) over 0.3 s
+    # rad, attitude of the two RTI closed loops (same QP, HPIPM vs OSQP at 1e-4) over 0.2 s
     "hpipm_vs_osqp_attitude": 1e-6,
+    # rad, Ipopt (tol 1e-8) vs Gauss-Newton sqpmethod (OSQP 1e-7, tol_pr 1e-6), converged each sample
+    "converged_attitude": 1e-6,
+    # rad, RTI (one Gauss-Newton step per sample from the shifted plan) against the converged
+    # loops over 0.2 s from a 0.2 rad start: the per-sample SQP error accumulates to ~1e-4
+    "rti_vs_converged_attitude": 5e-4,
 }
 
 SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
@@ -87,13 +93,35 @@ def test_hpipm_first_solve_is_the_converged_sqp_solution(x0):
     np.testing.assert_allclose(traj[0], x0, rtol=1e-9, atol=1e-9)
 
 
-def test_hpipm_and_osqp_rti_fly_the_same_closed_loop(x0):
-    cfg = SimulationConfig(duration=0.3, dt=1e-3)
-    f_hp = SampledLoop().run(StructuredRTI(config=SMALL, compiled=False), x0, cfg, name="hpipm")
-    f_os = SampledLoop().run(NMPC(config=replace(SMALL, solver="rti")), x0, cfg, name="rti")
-    assert not f_hp.faults and not f_os.faults and len(f_hp.t) == len(f_os.t)
-    np.testing.assert_allclose(f_hp.attitude, f_os.attitude, atol=TOL["hpipm_vs_osqp_attitude"])
-    assert np.abs(f_hp.attitude[-1]).max() < np.abs(f_hp.attitude[0]).max()  # regulating
+@pytest.fixture(scope="module")
+def four_loops(x0):
+    """The same OCP flown 0.2 s (10 samples) by the four NMPC solvers, one build each."""
+    cfg = SimulationConfig(duration=0.2, dt=1e-3)
+    ctrls = {
+        "ipopt": NMPC(config=replace(SMALL, solver="ipopt")),
+        "sqp": NMPC(config=replace(SMALL, solver="sqp", qp_tol=1e-7)),
+        "rti": NMPC(config=replace(SMALL, solver="rti")),
+        "rti_hpipm": StructuredRTI(config=SMALL, compiled=False),
+    }
+    return {name: SampledLoop().run(c, x0, cfg, name=name) for name, c in ctrls.items()}
+
+
+def test_ipopt_sqp_rti_and_hpipm_fly_the_same_closed_loop(four_loops):
+    """Every variant of the NMPC flies the same closed loop, to the accuracy of its solver."""
+    f = four_loops
+    for flight in f.values():
+        assert not flight.faults and len(flight.t) == len(f["ipopt"].t)
+
+    def dev(a, b):
+        return float(np.abs(f[a].attitude - f[b].attitude).max())
+
+    assert dev("ipopt", "sqp") < TOL["converged_attitude"]  # two solvers of one NLP
+    assert dev("rti_hpipm", "rti") < TOL["hpipm_vs_osqp_attitude"]  # one QP, two QP solvers
+    assert dev("rti", "sqp") < TOL["rti_vs_converged_attitude"]
+    assert dev("rti_hpipm", "ipopt") < TOL["rti_vs_converged_attitude"]
+    # the RTI loops are one Gauss-Newton step per sample, not the converged solution
+    assert dev("rti", "sqp") > 10 * TOL["converged_attitude"]
+    assert np.abs(f["ipopt"].attitude[-1]).max() < np.abs(f["ipopt"].attitude[0]).max()  # regulating
 
 
 def test_compare_json_sensitivity_stiffness_and_progress(capsys):
@@ -133,11 +161,48 @@ def test_metric_shift_is_zero_for_the_same_flight():
     assert sh["max_abs_alpha_dot"] == 0.0 and sh["overshoot"]["phi"] == 0.0 and not sh["verdict_changed"]
 
 
-def test_bad_horizon_sample_time_and_weights_fail_before_building(capsys):
-    with pytest.raises(ParameterError, match="horizon"):
-        NMPCConfig(horizon=0)
-    with pytest.raises(ParameterError, match="q_rate"):
-        NMPCConfig(q_rate=(1.0, -1.0, 1.0))
+WEIGHTS = {
+    "q_position": (1.0, -1.0, 1.0),
+    "q_velocity": (-1.0, 1.0, 1.0),
+    "q_attitude": (1.0, 1.0, -0.5),
+    "q_rate": (1.0, -1.0, 1.0),
+    "q_thrust": -1.0,
+    "q_alpha": -2.0,
+    "r_w_rate": -0.1,
+    "r_alpha_rate": -1e-9,
+    "terminal_factor": -3.0,
+}
+
+
+@pytest.mark.parametrize("name", list(WEIGHTS))
+def test_negative_weight_is_refused_by_name(name):
+    with pytest.raises(ParameterError, match=name):
+        NMPCConfig(**{name: WEIGHTS[name]})
+
+
+def test_bad_horizon_sample_time_and_weights_fail_before_building(capsys, monkeypatch):
+    for bad in (0, -3, 2.5):
+        with pytest.raises(ParameterError, match="horizon"):
+            NMPCConfig(horizon=bad)
+    for bad in (0.0, -0.02, np.nan):
+        with pytest.raises(ParameterError, match="sample_time"):
+            NMPCConfig(sample_time=bad)
+
+    def no_build(self):  # the refusal must come before any solver is built
+        raise AssertionError("built")
+
+    monkeypatch.setattr(NMPC, "_build", no_build)
+    monkeypatch.setattr(StructuredRTI, "_build", no_build)
+    with pytest.raises(BudgetError, match="horizon 100000"):
+        NMPC(config=NMPCConfig(horizon=100_000))
+    with pytest.raises(BudgetError, match="horizon 100000"):
+        StructuredRTI(config=NMPCConfig(horizon=100_000))
+    with pytest.raises(ParameterError, match="sample_time"):  # Python API: longer than the flight
+        Comparison().run(["nmpc"], ["perturbed"], ["rk4"], 0.01)
+    monkeypatch.undo()
+    held = SimpleNamespace(sample_time=0.02, reset=lambda: None)  # never asked for a command
+    with pytest.raises(ParameterError, match="at most the flight time"):
+        SampledLoop().run(held, _oa_x0("perturbed"), SimulationConfig(duration=0.01, dt=1e-3))
     base = ["compare", "--controllers", "nmpc", "--duration", "0.01", "--no-progress"]
     assert main([*base, "--sample-time", "0.02"]) == 2  # longer than the flight
     assert "sample-time" in capsys.readouterr().err

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from tiltcas.errors import ParameterError
 from tiltcas.overactuated.config import NMPCConfig
 from tiltcas.overactuated.fl import attitude_error
 from tiltcas.overactuated.model import N_U, N_X, build_oa_model
@@ -59,6 +60,13 @@ ACCEPTED_STATUS: dict[str, tuple[str, ...]] = {
 #: ``sqpmethod`` (it then reports the iteration limit); RTI returns a one-step iterate whose
 #: defects are of second order in the step, hence its looser bound.
 FEASIBILITY_TOL: dict[str, float] = {"ipopt": 1e-6, "sqp": 1e-5, "rti": 1e-2, "rti_hpipm": 1e-2}
+
+
+def _check_memory(horizon: int) -> None:
+    """Refuse a horizon whose problem would not fit in memory, before building it."""
+    from tiltcas.budget import check, nmpc_estimate
+
+    check(nmpc_estimate(horizon, N_X, N_U, 1.0, 1.0))
 
 
 @dataclass
@@ -91,12 +99,21 @@ class NMPC:
         Closed-loop sample time (= ``config.sample_time``), s.
     solver : casadi.Function
         The NLP solver.
+
+    Raises
+    ------
+    BudgetError
+        Before anything is built, if the horizon would not fit in memory
+        (:func:`tiltcas.budget.nmpc_estimate` against the default memory limit).
     """
 
     def __init__(
         self, vehicle: Vehicle = Vehicle(), config: NMPCConfig | None = None, compiled: bool = False
     ) -> None:
         config = NMPCConfig() if config is None else config
+        if not isinstance(config, NMPCConfig):
+            raise ParameterError("config", type(config).__name__, "an NMPCConfig")
+        _check_memory(config.horizon)
         self.vehicle, self.config, self.compiled = vehicle, config, bool(compiled)
         self.sample_time = config.sample_time
         lim = config.limits

@@ -42,14 +42,18 @@ from tiltcas.params import Vehicle
 __all__ = ["StructuredRTI", "HPIPM_OPTIONS", "CONVERGED_STEP"]
 
 #: HPIPM settings (``casadi.conic(..., "hpipm", {"hpipm": ...})``): the ``balance`` mode
-#: with absolute residual tolerances well below the RTI feasibility bound.
+#: with absolute residual tolerances well below the RTI feasibility bound. The
+#: complementarity tolerance is 1e-7: from the cold start at N = 20 and 40 HPIPM reaches
+#: the QP solution (to 1e-12 against OSQP polished at 1e-9) but its complementarity
+#: residual stalls above 1e-8 and it stops at ``iter_max`` with status 1; at 1e-7 it
+#: converges in 6 to 8 iterations, within 2e-9 of that solution.
 HPIPM_OPTIONS: dict = {
     "mode": "balance",
     "iter_max": 50,
     "res_g_max": 1e-7,
     "res_b_max": 1e-8,
     "res_d_max": 1e-8,
-    "res_m_max": 1e-8,
+    "res_m_max": 1e-7,
 }
 #: The first sample stops iterating when the largest step entry (scaled units) is below this.
 CONVERGED_STEP: float = 1e-8

@@ -367,6 +367,8 @@ class SampledLoop:
         m = int(round(ts_ctrl / config.dt))
         if m < 1 or abs(m * config.dt - ts_ctrl) > 1e-9 * ts_ctrl:
             raise ParameterError("sample_time", ts_ctrl, f"a multiple of dt = {config.dt:g}")
+        if ts_ctrl > config.duration * (1 + 1e-12):
+            raise ParameterError("sample_time", ts_ctrl, f"at most the flight time {config.duration:g} s")
         n_total = config.n_steps
         n_samples = int(np.ceil(n_total / m))
         mon = Monitor(self.criteria, n_total * config.dt)
