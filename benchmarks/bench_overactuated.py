@@ -136,26 +136,35 @@ def bench_hpipm(horizons, duration, compiled_osqp):
 
 
 class _Clock:
-    """Wraps one callable of the RTI step and records the thread CPU time of each call, ms."""
+    """Wraps a callable and records its arguments and the thread CPU time of each call, ms."""
 
     def __init__(self, fn):
-        self.fn, self.ms = fn, []
+        self.fn, self.ms, self.args = fn, [], []
 
-    def __call__(self, *args, **kwargs):
+    def __call__(self, *args):
         c0 = time.thread_time()
-        out = self.fn(*args, **kwargs)
+        out = self.fn(*args)
         self.ms.append(1e3 * (time.thread_time() - c0))
+        self.args.append(tuple(np.array(a, float) for a in args))
         return out
 
-    def stats(self, *args):
-        return self.fn.stats(*args)
+
+def _cpu_ms(fn, repeat=5):
+    best = np.inf
+    for _ in range(repeat):
+        c0 = time.thread_time()
+        out = fn()
+        best = min(best, 1e3 * (time.thread_time() - c0))
+    return best, out
 
 
 def bench_rti_profile(horizons, duration):
-    """Where the HPIPM RTI step spends its time: QP data (C), HPIPM, residual check, Python.
+    """Where the HPIPM RTI step spends its time: QP data (C), HPIPM, residual check, glue, Python.
 
-    Each step after the first is one call of each piece; the HPIPM interior-point
-    iterations are read from the solver's stats after each call.
+    The closed loop runs with the one-call step (:func:`~.nmpc_hpipm.step_function`);
+    at each recorded iterate the same step is then taken in pieces (QP data, HPIPM,
+    residual; minimum of 5 calls each) and HPIPM's interior-point iterations are read
+    from its stats.
     """
     from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 
@@ -164,35 +173,43 @@ def bench_rti_profile(horizons, duration):
     out = {}
     for n in horizons:
         rti = StructuredRTI(config=NMPCConfig(horizon=n))
-        data, qp, resid = _Clock(rti._qp_data), _Clock(rti.qp), _Clock(rti._resid)
-        iters = []
-        status = rti._qp_status
-
-        def counted(qp=qp, iters=iters, status=status):
-            iters.append(qp.stats()["iter_count"])
-            return status()
-
-        rti._qp_data, rti.qp, rti._resid, rti._qp_status = data, qp, resid, counted
+        step = _Clock(rti._step)
+        rti._step = step
         timed = _Timed(rti)
         SampledLoop().run(timed, x0, cfg, name="rti_hpipm")
-        k = len(timed.cpu) - 1  # steps after the first (which iterates to convergence)
-        step = np.asarray(timed.cpu[1:])
-        parts = {name: np.asarray(c.ms[-k:]) for name, c in (("qp_data", data), ("hpipm", qp), ("residual", resid))}
-        it = np.asarray(iters[-k:], float)
-        rest = step - sum(parts.values())
-        row = {name: float(np.median(v)) for name, v in parts.items()}
+        k = len(timed.cpu) - 1  # samples after the first (which iterates to convergence)
+        calls = np.asarray(step.ms[-k:])
+        pieces = {"qp_data": [], "hpipm": [], "residual": [], "iterations": []}
+        for w, xs in step.args[-k:]:
+            t_d, (h, g, a, b, lo, hi) = _cpu_ms(lambda w=w, xs=xs: rti._qp_data(w, xs))
+            t_q, sol = _cpu_ms(
+                lambda h=h, g=g, a=a, b=b, lo=lo, hi=hi: rti.qp(h=h, g=g, a=a, lba=b, uba=b, lbx=lo, ubx=hi)
+            )
+            pieces["iterations"].append(rti.qp.stats()["iter_count"])
+            wn = w + np.asarray(sol["x"]).ravel()
+            t_r, _ = _cpu_ms(lambda wn=wn, xs=xs: rti._resid(wn, xs))
+            pieces["qp_data"].append(t_d)
+            pieces["hpipm"].append(t_q)
+            pieces["residual"].append(t_r)
+        pc = {key: np.asarray(v, float) for key, v in pieces.items()}
+        total = np.asarray(timed.cpu[1:])
+        row = {key: float(np.median(v)) for key, v in pc.items()}
         row.update(
-            step=float(np.median(step)),
-            python=float(np.median(rest)),
-            hpipm_iterations=float(np.median(it)),
-            hpipm_ms_per_iteration=float(np.median(parts["hpipm"] / it)),
+            step=float(np.median(total)),
+            p95=float(np.percentile(total, 95)),
+            max=float(total.max()),
+            one_call=float(np.median(calls)),
+            glue=float(np.median(calls - pc["qp_data"] - pc["hpipm"] - pc["residual"])),
+            python=float(np.median(total - calls)),
+            hpipm_ms_per_iteration=float(np.median(pc["hpipm"] / pc["iterations"])),
         )
         out[n] = row
         print(
-            f"RTI+HPIPM N={n:2d} CPU per step (median): total {row['step']:.3f} ms = QP data (C) "
-            f"{row['qp_data']:.3f} + HPIPM {row['hpipm']:.3f} ({row['hpipm_iterations']:.0f} iterations, "
-            f"{row['hpipm_ms_per_iteration']:.3f} ms each) + residual check (C) {row['residual']:.3f} "
-            f"+ Python {row['python']:.3f}"
+            f"RTI+HPIPM N={n:2d} CPU per step: median {row['step']:.3f} ms (p95 {row['p95']:.3f}, max "
+            f"{row['max']:.3f}) = one-call step {row['one_call']:.3f} + Python {row['python']:.3f}; the step "
+            f"in pieces: QP data (C) {row['qp_data']:.3f} + HPIPM {row['hpipm']:.3f} ({row['iterations']:.0f} "
+            f"iterations, {row['hpipm_ms_per_iteration']:.3f} ms each) + residual (C) {row['residual']:.3f} "
+            f"+ glue {row['glue']:.3f}"
         )
     base = out[horizons[0]]
     for n in horizons[1:]:

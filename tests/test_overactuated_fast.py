@@ -93,6 +93,23 @@ def test_hpipm_first_solve_is_the_converged_sqp_solution(x0):
     np.testing.assert_allclose(traj[0], x0, rtol=1e-9, atol=1e-9)
 
 
+def test_hpipm_one_call_step_is_the_separate_calls_and_reads_the_status(x0):
+    rti = StructuredRTI(config=SMALL, compiled=False)
+    xs = x0 / rti.x_scale
+    w = rti._guess(xs)
+    out = rti._step(w, xs)
+    w_sep, step_sep, status = rti.rti_step(w, xs)  # QP data, HPIPM and residual called one by one
+    np.testing.assert_allclose(np.asarray(out[0]).ravel(), w_sep, rtol=0, atol=1e-13)
+    assert float(out[1]) == pytest.approx(step_sep, rel=1e-12)
+    assert float(out[2]) == pytest.approx(float(rti._resid(w_sep, xs)), rel=1e-12, abs=1e-15)
+    assert rti._qp_status(rti._step_qp.stats(rti._step_mem)) == status == "Solve_Succeeded"
+    # an infeasible first QP: HPIPM's failure is read from the one-call step's memory
+    lim = AllocationLimits(varpi_min=340.0, w_rate_max=1e4)
+    bad = StructuredRTI(config=replace(SMALL, limits=lim), compiled=False)
+    cmd = bad.command(0.0, x0)
+    assert not cmd.ok and cmd.u is None and cmd.status.startswith("failed: HPIPM status")
+
+
 @pytest.fixture(scope="module")
 def four_loops(x0):
     """The same OCP flown 0.2 s (10 samples) by the four NMPC solvers, one build each."""

@@ -20,7 +20,8 @@ that the initial-state equality is a box here (the form HPIPM takes).
 
 Every derivative (the QP data) and the primal residual check are generated C
 (:mod:`tiltcas.codegen`, cached by content hash); one real-time step is one call of a
-CasADi Function that evaluates the compiled QP data, calls HPIPM and adds the step.
+CasADi Function (:func:`step_function`) that evaluates the compiled QP data, calls
+HPIPM, adds the step and checks the residual.
 The first sample iterates the step to convergence (full Gauss-Newton SQP, at most
 ``config.max_iter`` steps), the later samples take one step each.
 """
@@ -39,7 +40,7 @@ from tiltcas.overactuated.nmpc import FEASIBILITY_TOL, NMPC, _Plan
 from tiltcas.overactuated.simulate import Command
 from tiltcas.params import Vehicle
 
-__all__ = ["StructuredRTI", "HPIPM_OPTIONS", "CONVERGED_STEP"]
+__all__ = ["StructuredRTI", "HPIPM_OPTIONS", "CONVERGED_STEP", "step_function"]
 
 #: HPIPM settings (``casadi.conic(..., "hpipm", {"hpipm": ...})``): the ``balance`` mode
 #: with absolute residual tolerances well below the RTI feasibility bound. The
@@ -173,6 +174,45 @@ def residual_function(nmpc: NMPC, lbw: np.ndarray, ubw: np.ndarray) -> ca.Functi
     return ca.Function("nmpc_hpipm_residual", [w, x0], [res], ["w", "x0"], ["res"])
 
 
+def step_function(data: ca.Function, resid: ca.Function, qp: ca.Function) -> ca.Function:
+    """One real-time iteration as one CasADi Function: QP data, HPIPM, step, residual check.
+
+    Parameters
+    ----------
+    data, resid : casadi.Function
+        :func:`qp_data_function` and :func:`residual_function` (compiled or not).
+    qp : casadi.Function
+        The HPIPM conic (``error_on_fail=False``). This Function has no status output:
+        HPIPM's status of a call is in ``qp.stats(mem)`` of the memory this Function
+        checked out (:class:`StructuredRTI` reads it after every step).
+
+    Returns
+    -------
+    casadi.Function
+        ``nmpc_hpipm_rti_step(w, x0) -> (w_next, step, res, ...)``: the new iterate, the
+        largest |entry| of the step and the primal residual of the new iterate.
+
+    Notes
+    -----
+    Every output of the conic is an output of this Function. CasADi 3.8's HPIPM
+    interface writes all its outputs without checking whether the caller asked for
+    them; inside an MX Function an unused output is a NULL pointer, and the write
+    segfaults (found here: the same graph with only ``x`` used crashes, with all four
+    outputs used it returns the same numbers as the separate calls).
+    """
+    w, x0 = ca.MX.sym("w", data.size1_in(0)), ca.MX.sym("x0", data.size1_in(1))
+    h, g, a, b, lo, hi = data(w, x0)
+    sol = qp(h=h, g=g, a=a, lba=b, uba=b, lbx=lo, ubx=hi)
+    w_next = w + sol["x"]
+    return ca.Function(
+        "nmpc_hpipm_rti_step",
+        [w, x0],
+        [w_next, ca.mmax(ca.fabs(sol["x"])), resid(w_next, x0), sol["cost"], sol["lam_a"], sol["lam_x"]],
+        ["w", "x0"],
+        ["w_next", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x"],
+    )
+
+
 class StructuredRTI(NMPC):
     """The NMPC of :class:`~.nmpc.NMPC` by real-time iterations with HPIPM (built once).
 
@@ -224,6 +264,12 @@ class StructuredRTI(NMPC):
         }
         self.qp = ca.conic("nmpc_hpipm", "hpipm", {"h": h_sp, "a": a_sp}, opts)
         self.solver = self.qp
+        # The one-call step has its own HPIPM instance; the step Function checks out one
+        # memory of it, whose stats then describe each call (HPIPM's status per step).
+        self._step_qp = ca.conic("nmpc_hpipm_in_step", "hpipm", {"h": h_sp, "a": a_sp}, opts)
+        self._step_mem = self._step_qp.checkout()
+        self._step_qp.release(self._step_mem)
+        self._step = step_function(data, resid, self._step_qp)
 
     def rti_step(self, w: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, float, str]:
         """One Gauss-Newton step from ``w`` at the scaled measured state ``xs``.
@@ -241,8 +287,8 @@ class StructuredRTI(NMPC):
         d = np.asarray(sol["x"]).ravel()
         return w + d, float(np.max(np.abs(d))), self._qp_status()
 
-    def _qp_status(self) -> str:
-        st = self.qp.stats()
+    def _qp_status(self, st: dict | None = None) -> str:
+        st = self.qp.stats() if st is None else st
         if st.get("success", False):
             return "Solve_Succeeded"
         return f"failed: HPIPM status {st.get('return_status', '?')} ({st.get('unified_return_status', '?')})"
@@ -254,12 +300,14 @@ class StructuredRTI(NMPC):
         w0 = self._guess(xs) if first else self._shifted_plan_w(self._plan)
         t0 = time.perf_counter()
         status, ok, wv = "unknown", False, w0
+        residual = np.inf
         try:
             for _it in range(self.config.max_iter if first else 1):
-                wv, step, status = self.rti_step(wv, xs)
+                out = self._step(wv, xs)
+                wv, step, residual = np.asarray(out[0]).ravel(), float(out[1]), float(out[2])
+                status = self._qp_status(self._step_qp.stats(self._step_mem))
                 if status.startswith("failed") or step < CONVERGED_STEP:
                     break
-            residual = float(self._resid(wv, xs))
             ok = (
                 not status.startswith("failed")
                 and np.all(np.isfinite(wv))
