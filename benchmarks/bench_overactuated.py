@@ -158,6 +158,39 @@ def _cpu_ms(fn, repeat=5):
     return best, out
 
 
+def blasfeo_in_use():
+    """Path of the BLASFEO library HPIPM runs on, and whether it has SIMD (AVX2) kernels.
+
+    CasADi's wheel ships a BLASFEO built for the GENERIC target (plain C, no SIMD
+    kernels). Its libhpipm finds BLASFEO through RUNPATH $ORIGIN, which
+    ``LD_LIBRARY_PATH`` precedes: a BLASFEO built for this CPU (same version,
+    ``TARGET=X64_INTEL_HASWELL``, ``LA=HIGH_PERFORMANCE``) on that path replaces it.
+    """
+    import ctypes
+
+    path = "?"
+    with open("/proc/self/maps") as fh:
+        for line in fh:
+            if "libblasfeo" in line:
+                path = line.split()[-1]
+                break
+    simd = False
+    if path != "?":
+        lib = ctypes.CDLL(path)
+        simd = hasattr(lib, "kernel_dgemm_nt_8x4_lib4")  # absent from the GENERIC target
+    return path, simd
+
+
+def _step_in_pieces(rti, w, xs):
+    """CPU ms of the QP data, HPIPM and residual calls of one step, and HPIPM's iterations."""
+    t_d, (h, g, a, b, lo, hi) = _cpu_ms(lambda: rti._qp_data(w, xs))
+    t_q, sol = _cpu_ms(lambda: rti.qp(h=h, g=g, a=a, lba=b, uba=b, lbx=lo, ubx=hi))
+    iterations = rti.qp.stats()["iter_count"]
+    wn = w + np.asarray(sol["x"]).ravel()
+    t_r, _ = _cpu_ms(lambda: rti._resid(wn, xs))
+    return {"qp_data": t_d, "hpipm": t_q, "residual": t_r, "iterations": iterations}
+
+
 def bench_rti_profile(horizons, duration):
     """Where the HPIPM RTI step spends its time: QP data (C), HPIPM, residual check, glue, Python.
 
@@ -179,19 +212,8 @@ def bench_rti_profile(horizons, duration):
         SampledLoop().run(timed, x0, cfg, name="rti_hpipm")
         k = len(timed.cpu) - 1  # samples after the first (which iterates to convergence)
         calls = np.asarray(step.ms[-k:])
-        pieces = {"qp_data": [], "hpipm": [], "residual": [], "iterations": []}
-        for w, xs in step.args[-k:]:
-            t_d, (h, g, a, b, lo, hi) = _cpu_ms(lambda w=w, xs=xs: rti._qp_data(w, xs))
-            t_q, sol = _cpu_ms(
-                lambda h=h, g=g, a=a, b=b, lo=lo, hi=hi: rti.qp(h=h, g=g, a=a, lba=b, uba=b, lbx=lo, ubx=hi)
-            )
-            pieces["iterations"].append(rti.qp.stats()["iter_count"])
-            wn = w + np.asarray(sol["x"]).ravel()
-            t_r, _ = _cpu_ms(lambda wn=wn, xs=xs: rti._resid(wn, xs))
-            pieces["qp_data"].append(t_d)
-            pieces["hpipm"].append(t_q)
-            pieces["residual"].append(t_r)
-        pc = {key: np.asarray(v, float) for key, v in pieces.items()}
+        rows = [_step_in_pieces(rti, w, xs) for w, xs in step.args[-k:]]
+        pc = {key: np.asarray([r[key] for r in rows], float) for key in rows[0]}
         total = np.asarray(timed.cpu[1:])
         row = {key: float(np.median(v)) for key, v in pc.items()}
         row.update(
@@ -207,9 +229,9 @@ def bench_rti_profile(horizons, duration):
         print(
             f"RTI+HPIPM N={n:2d} CPU per step: median {row['step']:.3f} ms (p95 {row['p95']:.3f}, max "
             f"{row['max']:.3f}) = one-call step {row['one_call']:.3f} + Python {row['python']:.3f}; the step "
-            f"in pieces: QP data (C) {row['qp_data']:.3f} + HPIPM {row['hpipm']:.3f} ({row['iterations']:.0f} "
-            f"iterations, {row['hpipm_ms_per_iteration']:.3f} ms each) + residual (C) {row['residual']:.3f} "
-            f"+ glue {row['glue']:.3f}"
+            f"in pieces: QP data (C) {row['qp_data']:.3f} + HPIPM {row['hpipm']:.3f} "
+            f"({row['iterations']:.0f} iterations, {row['hpipm_ms_per_iteration']:.3f} ms each) "
+            f"+ residual (C) {row['residual']:.3f} + glue {row['glue']:.3f}"
         )
     base = out[horizons[0]]
     for n in horizons[1:]:
@@ -312,6 +334,8 @@ def main() -> None:
     bench_hpipm(args.horizons, args.duration, args.compiled)
     print("-- RTI step with HPIPM: where the time goes --")
     bench_rti_profile(args.horizons, args.duration)
+    path, simd = blasfeo_in_use()
+    print(f"  BLASFEO: {path} ({'SIMD (AVX2) kernels' if simd else 'GENERIC target, no SIMD kernels'})")
     if args.hpipm_only:
         return
     bench_fl(args.repeat, args.compiled)
