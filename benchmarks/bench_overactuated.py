@@ -135,6 +135,115 @@ def bench_hpipm(horizons, duration, compiled_osqp):
     return out
 
 
+class _Clock:
+    """Wraps a callable and records its arguments and the thread CPU time of each call, ms."""
+
+    def __init__(self, fn):
+        self.fn, self.ms, self.args = fn, [], []
+
+    def __call__(self, *args):
+        c0 = time.thread_time()
+        out = self.fn(*args)
+        self.ms.append(1e3 * (time.thread_time() - c0))
+        self.args.append(tuple(np.array(a, float) for a in args))
+        return out
+
+
+def _cpu_ms(fn, repeat=5):
+    best = np.inf
+    for _ in range(repeat):
+        c0 = time.thread_time()
+        out = fn()
+        best = min(best, 1e3 * (time.thread_time() - c0))
+    return best, out
+
+
+def blasfeo_in_use():
+    """Path of the BLASFEO library HPIPM runs on, and whether it has SIMD (AVX2) kernels.
+
+    CasADi's wheel ships a BLASFEO built for the GENERIC target (plain C, no SIMD
+    kernels). Its libhpipm finds BLASFEO through RUNPATH $ORIGIN, which
+    ``LD_LIBRARY_PATH`` precedes: a BLASFEO built for this CPU (same version,
+    ``TARGET=X64_INTEL_HASWELL``, ``LA=HIGH_PERFORMANCE``) on that path replaces it.
+    """
+    import ctypes
+
+    path = "?"
+    with open("/proc/self/maps") as fh:
+        for line in fh:
+            if "libblasfeo" in line:
+                path = line.split()[-1]
+                break
+    simd = False
+    if path != "?":
+        lib = ctypes.CDLL(path)
+        simd = hasattr(lib, "kernel_dgemm_nt_8x4_lib4")  # absent from the GENERIC target
+    return path, simd
+
+
+def _step_in_pieces(rti, w, xs):
+    """CPU ms of the QP data, HPIPM and residual calls of one step, and HPIPM's iterations."""
+    t_d, (h, g, a, b, lo, hi) = _cpu_ms(lambda: rti._qp_data(w, xs))
+    t_q, sol = _cpu_ms(lambda: rti.qp(h=h, g=g, a=a, lba=b, uba=b, lbx=lo, ubx=hi))
+    iterations = rti.qp.stats()["iter_count"]
+    wn = w + np.asarray(sol["x"]).ravel()
+    t_r, _ = _cpu_ms(lambda: rti._resid(wn, xs))
+    return {"qp_data": t_d, "hpipm": t_q, "residual": t_r, "iterations": iterations}
+
+
+def bench_rti_profile(horizons, duration):
+    """Where the HPIPM RTI step spends its time: QP data (C), HPIPM, residual check, glue, Python.
+
+    The closed loop runs with the one-call step (:func:`~.nmpc_hpipm.step_function`);
+    at each recorded iterate the same step is then taken in pieces (QP data, HPIPM,
+    residual; minimum of 5 calls each) and HPIPM's interior-point iterations are read
+    from its stats.
+    """
+    from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+
+    x0 = _oa_x0("perturbed")
+    cfg = SimulationConfig(duration=duration, dt=1e-3)
+    out = {}
+    for n in horizons:
+        rti = StructuredRTI(config=NMPCConfig(horizon=n))
+        step = _Clock(rti._step)
+        rti._step = step
+        timed = _Timed(rti)
+        SampledLoop().run(timed, x0, cfg, name="rti_hpipm")
+        k = len(timed.cpu) - 1  # samples after the first (which iterates to convergence)
+        calls = np.asarray(step.ms[-k:])
+        rows = [_step_in_pieces(rti, w, xs) for w, xs in step.args[-k:]]
+        pc = {key: np.asarray([r[key] for r in rows], float) for key in rows[0]}
+        total = np.asarray(timed.cpu[1:])
+        row = {key: float(np.median(v)) for key, v in pc.items()}
+        row.update(
+            step=float(np.median(total)),
+            p95=float(np.percentile(total, 95)),
+            max=float(total.max()),
+            one_call=float(np.median(calls)),
+            glue=float(np.median(calls - pc["qp_data"] - pc["hpipm"] - pc["residual"])),
+            python=float(np.median(total - calls)),
+            hpipm_ms_per_iteration=float(np.median(pc["hpipm"] / pc["iterations"])),
+        )
+        out[n] = row
+        print(
+            f"RTI+HPIPM N={n:2d} CPU per step: median {row['step']:.3f} ms (p95 {row['p95']:.3f}, max "
+            f"{row['max']:.3f}) = one-call step {row['one_call']:.3f} + Python {row['python']:.3f}; the step "
+            f"in pieces: QP data (C) {row['qp_data']:.3f} + HPIPM {row['hpipm']:.3f} "
+            f"({row['iterations']:.0f} iterations, {row['hpipm_ms_per_iteration']:.3f} ms each) "
+            f"+ residual (C) {row['residual']:.3f} + glue {row['glue']:.3f}"
+        )
+    base = out[horizons[0]]
+    for n in horizons[1:]:
+        r = out[n]
+        print(
+            f"  N={n} / N={horizons[0]}: step {r['step'] / base['step']:.2f}x, HPIPM per iteration "
+            f"{r['hpipm_ms_per_iteration'] / base['hpipm_ms_per_iteration']:.2f}x, QP data "
+            f"{r['qp_data'] / base['qp_data']:.2f}x (horizon {n / horizons[0]:.0f}x)"
+        )
+    return out
+
+
 def bench_compare(duration, controllers):
     """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x)."""
     from tiltcas.overactuated.compare import Comparison
@@ -223,6 +332,10 @@ def main() -> None:
     print("note: shared 2-core machine, other jobs running: numbers are noisy; medians reported")
     print("-- RTI step: HPIPM (generated C) vs OSQP, thread CPU time and wall time per step --")
     bench_hpipm(args.horizons, args.duration, args.compiled)
+    print("-- RTI step with HPIPM: where the time goes --")
+    bench_rti_profile(args.horizons, args.duration)
+    path, simd = blasfeo_in_use()
+    print(f"  BLASFEO: {path} ({'SIMD (AVX2) kernels' if simd else 'GENERIC target, no SIMD kernels'})")
     if args.hpipm_only:
         return
     bench_fl(args.repeat, args.compiled)
