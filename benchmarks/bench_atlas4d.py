@@ -56,8 +56,10 @@ def main() -> None:
     n = len(tiles) * grid.shape[2] * grid.shape[3]
     cores = len(os.sched_getaffinity(0))
     print(f"grid {grid.shape} = {grid.size} gaits; sample {len(tiles)} tiles = {n} gaits; {cores} cores")
-    # warm the compiled libraries (one build per formulation, shared cache)
-    timed_run(None, Grid4D(0.1, (-1.5, -1.5, 0.0, 0.0, -0.1, 0.1, -0.1, 0.1)), config, "serial")
+    # Warm the compiled libraries (one build per formulation, shared cache) with a whole tile:
+    # a tile's batch takes the vectorised chunk, whose first build is a minute of compiler
+    # time that must not be timed as flights (a smaller warm-up builds only the scalar one).
+    timed_run(tiles[:1], grid, config, "serial")
 
     ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall, res = timed_run(tiles, grid, config, "processes", cores)

@@ -26,7 +26,7 @@ from tiltcas.cli import main
 from tiltcas.errors import BudgetError, ParameterError, TiltcasError
 from tiltcas.gait import SweepConfig
 from tiltcas.params import Gains
-from tiltcas.simulate import Simulator
+from tiltcas.simulate import SimulationConfig, Simulator
 from tiltcas.trim import hover_trim
 
 # A small atlas: 3 x 2 x 3 x 3 = 54 gaits in 6 tiles, 20 s flights with Hurwitz gains
@@ -322,3 +322,40 @@ def test_dask_local_cluster_two_workers_identical_to_serial(tmp_path, serial_atl
         assert out["tiles_computed"] == 6
     a, b = read(d), read(serial_atlas[0])
     assert a.drop(columns="i1").equals(b.drop(columns="i1"))
+
+
+def test_plant_options_fly_the_plant_and_separate_the_atlas(tmp_path, capsys):
+    """``atlas4d`` with plant options: each verdict is the one of ``Simulator`` flown with that plant.
+
+    Reference: :meth:`Simulator.run` gait by gait with the same :class:`PlantOptions` (no
+    batching, executor or Parquet). The manifest records the plant, so the same directory
+    refuses a run of the paper's plant.
+    """
+    from tiltcas.vehicles import ActuatorLimits, PlantOptions
+
+    d = tmp_path / "rigid"
+    box = ["0", "0", "0", "0.7", "-0.7", "0.7", "0", "0"]
+    argv = ["atlas4d", "--resolution", "0.7", "--box", *box, "--out", str(d), "--duration", "3"]
+    argv += ["--kp", "3", "3", "1", "--executor", "serial", "--backend", "sx", "--no-progress"]
+    plant_argv = ["--plant", "rigid", "--motor-limits", "50", "1000", "--rotor-inertia", "2e-5"]
+    assert main([*argv, *plant_argv, "--json"]) == 0
+    capsys.readouterr()
+    manifest = json.loads((d / "atlas4d.json").read_text())
+    assert manifest["config"]["plant"]["model"] == "rigid"
+    df = read(d)
+    assert len(df) == 6
+    plant = PlantOptions("rigid", 2e-5, ActuatorLimits((50.0, 1000.0), None))
+    sim = Simulator(backend="sx", plant=plant)
+    paper = Simulator(backend="sx")
+    cfg = SimulationConfig(duration=3.0, dt=0.01)
+    differ = 0
+    for r in df.to_dict("records"):
+        g = (r["alpha1"], r["alpha2"], r["alpha3"], r["alpha4"])
+        f = sim.run(g, HURWITZ, config=cfg)
+        assert r["stable"] == f.verdict.stable and (r["cause"] or None) == f.verdict.cause
+        assert r["max_phi"] == pytest.approx(f.max_abs_attitude[0], rel=1e-9, abs=1e-12)
+        ref = paper.run(g, HURWITZ, config=cfg).max_abs_attitude[0]
+        differ += r["max_phi"] != pytest.approx(ref, rel=1e-6)
+    assert differ > 0  # the rigid plant is not the paper's: some flight moved
+    assert main([*argv, "--json"]) == 2
+    assert "another atlas" in capsys.readouterr().err

@@ -420,30 +420,10 @@ class _Dask:
     """A ``dask.distributed`` client: of the scheduler at ``address``, or of a LocalCluster."""
 
     def __init__(self, address: str | None, workers: int | None, timeout: float = 10.0) -> None:
-        try:
-            from dask.distributed import Client, LocalCluster
-        except ImportError:
-            raise TiltcasError(
-                "the dask executor needs dask.distributed: pip install 'tiltcas[sweeps]'"
-            ) from None
+        from tiltcas.executors import connect_dask
+
         self.address = address
-        self._cluster = None
-        try:
-            if address:
-                self._client = Client(address, timeout=f"{timeout:g}s")
-            else:
-                self._cluster = LocalCluster(
-                    n_workers=int(workers or os.cpu_count() or 1),
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    silence_logs=40,
-                )
-                self._client = Client(self._cluster)
-        except (OSError, TimeoutError) as exc:
-            raise TiltcasError(
-                f"cannot connect to the Dask scheduler {address!r} within {timeout:g} s: {exc}"
-            ) from None
+        self._client, self._cluster = connect_dask(address, workers, timeout)
         info = self._client.scheduler_info()
         self.workers = max(1, len(info.get("workers", {})))
         has_dashboard = "dashboard" in info.get("services", {})

@@ -38,6 +38,7 @@ __all__ = [
     "ProcessExecutor",
     "DaskExecutor",
     "make_executor",
+    "connect_dask",
     "Runner",
     "simulate_chunk",
 ]
@@ -83,6 +84,62 @@ def _die_with_parent(parent: int) -> None:
 def simulate_chunk(gaits: Chunk, config: SweepConfig) -> list[Outcome]:
     """The task every executor runs: one chunk of gaits, one thread (module level: picklable)."""
     return simulate_gaits(gaits, config, threads=1)
+
+
+#: Seconds to wait for an external Dask scheduler before the run fails with a clear error.
+DASK_TIMEOUT = 30.0
+
+
+def connect_dask(address: str | None, workers: int | None, timeout: float = DASK_TIMEOUT):
+    """A ``dask.distributed`` client of the scheduler at ``address``, or of a new LocalCluster.
+
+    Shared by :class:`DaskExecutor` and the 4-D atlas (:mod:`tiltcas.atlas4d`).
+
+    Parameters
+    ----------
+    address : str, optional
+        Scheduler address (e.g. ``tcp://10.0.0.1:8786``). Without one a ``LocalCluster`` of
+        ``workers`` single-threaded worker processes is started (closed with the client).
+    workers : int, optional
+        Workers of the local cluster (default: all cores).
+    timeout : float
+        Seconds to wait for the scheduler.
+
+    Returns
+    -------
+    tuple
+        ``(client, cluster)``; ``cluster`` is None for an external scheduler (never stopped).
+
+    Raises
+    ------
+    TiltcasError
+        If ``dask.distributed`` is not installed or the scheduler cannot be reached.
+    """
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise TiltcasError(
+            "the dask executor needs dask.distributed: pip install 'tiltcas[sweeps]'"
+        ) from None
+    cluster = None
+    try:
+        if address:
+            return Client(address, timeout=f"{timeout:g}s"), None
+        cluster = LocalCluster(
+            n_workers=int(workers or os.cpu_count() or 1),
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=40,
+        )
+        return Client(cluster), cluster
+    except Exception as exc:  # noqa: BLE001 - dask raises OSError, ValueError, TimeoutError...
+        if cluster is not None:
+            cluster.close()
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise TiltcasError(
+            f"cannot connect to the Dask scheduler {address!r} within {timeout:g} s: {first}"
+        ) from None
 
 
 class SerialExecutor:
@@ -203,30 +260,8 @@ class DaskExecutor:
     name = "dask"
 
     def __init__(self, address: str | None = None, workers: int | None = None) -> None:
-        try:
-            from dask.distributed import Client, LocalCluster
-        except ImportError:
-            raise TiltcasError(
-                "the dask executor needs dask.distributed: pip install 'tiltcas[sweeps]'"
-            ) from None
         self.address = address
-        self._cluster = None
-        try:
-            if address:
-                self._client = Client(address, timeout="30s")
-            else:
-                n = workers or os.cpu_count() or 1
-                self._cluster = LocalCluster(
-                    n_workers=int(n),
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    silence_logs=40,
-                )
-                self._client = Client(self._cluster)
-        except Exception as exc:  # noqa: BLE001 - dask raises OSError, ValueError, TimeoutError...
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise TiltcasError(f"cannot connect to the Dask scheduler {address!r}: {first}") from None
+        self._client, self._cluster = connect_dask(address, workers, DASK_TIMEOUT)
         info = self._client.scheduler_info()
         self.workers = max(1, len(info.get("workers", {})))
 

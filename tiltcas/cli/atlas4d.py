@@ -7,8 +7,11 @@ import sys
 
 from tiltcas.cli.common import (
     add_criteria_options,
+    add_execution_options,
     add_gain_options,
+    add_plant_options,
     add_simulation_options,
+    add_start_option,
     config_from_args,
     criteria_from_args,
     finite_float,
@@ -16,6 +19,7 @@ from tiltcas.cli.common import (
     positive_float,
     positive_int,
     print_json,
+    vehicle_spec_from_args,
 )
 
 __all__ = ["register"]
@@ -24,7 +28,6 @@ __all__ = ["register"]
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``atlas4d`` command."""
     from tiltcas.atlas4d import DEFAULT_MAX_FLIGHTS
-    from tiltcas.simulate import START_KINDS
 
     p = sub.add_parser(
         "atlas4d",
@@ -47,42 +50,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True, metavar="DIR", help="atlas directory (created, or resumed)")
     c = p.add_argument_group("configuration (recorded in DIR/atlas4d.json)")
-    c.add_argument(
-        "--start",
-        choices=START_KINDS,
-        default="paper",
-        help="initial condition: paper (Section 5.3) or trim (hover trim of the gait) (default: paper)",
+    add_start_option(
+        c, "initial condition: paper (Section 5.3) or trim (hover trim of the gait) (default: paper)"
     )
     add_simulation_options(c)
     add_gain_options(c)
     add_criteria_options(p)
+    add_plant_options(p)
     e = p.add_argument_group("execution (no effect on results)")
-    e.add_argument(
-        "--executor",
-        choices=("serial", "processes", "dask"),
-        default="processes",
-        help="serial, processes (local pool) or dask (default: processes)",
-    )
-    e.add_argument(
-        "--workers",
-        type=positive_int,
-        metavar="N",
-        help="processes or local Dask workers (default: all cores)",
-    )
-    e.add_argument(
-        "--dask-address",
-        metavar="ADDR",
-        help="Dask scheduler, e.g. tcp://host:8786 (default: a LocalCluster)",
-    )
-    e.add_argument(
-        "--backend",
-        choices=("auto", "sx", "compiled"),
-        default="auto",
-        help="simulator: auto (compiled C if a compiler is found), sx or compiled (default: auto)",
-    )
-    e.add_argument(
-        "--batch", type=positive_int, default=64, metavar="N", help="gaits per simulator batch (default: 64)"
-    )
+    add_execution_options(e, batch_default=64, batch_help="gaits per simulator batch")
     e.add_argument(
         "--max-flights",
         type=positive_int,
@@ -107,8 +83,13 @@ def run(args: argparse.Namespace) -> int:
     from tiltcas.gait import SweepConfig
 
     grid = Grid4D(args.resolution, tuple(args.box))
+    spec = vehicle_spec_from_args(args)  # a bad vehicle fails before any flight
     config = SweepConfig(
         start=args.start,
+        vehicle=spec.vehicle,
+        plant=spec.plant,
+        design=spec.design,
+        timing=spec.timing,
         gains=gains_from_args(args),
         simulation=config_from_args(args),
         criteria=criteria_from_args(args),

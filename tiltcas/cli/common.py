@@ -28,6 +28,9 @@ __all__ = [
     "config_from_args",
     "print_json",
     "add_plant_options",
+    "add_start_option",
+    "add_execution_options",
+    "dask_address",
     "vehicle_spec_from_args",
 ]
 
@@ -221,6 +224,80 @@ def print_json(obj: Any) -> None:
 
     json.dump(clean(json.loads(json.dumps(obj, default=_default))), sys.stdout, indent=2)
     sys.stdout.write("\n")
+
+
+def dask_address(text: str) -> str:
+    """Argparse type: a Dask scheduler address, ``[scheme://]host:port``."""
+    import re
+
+    if not re.fullmatch(r"(?:[a-z][a-z0-9+.-]*://)?[A-Za-z0-9_.\-\[\]:]*[A-Za-z0-9\]]:\d{1,5}", text):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a scheduler address like tcp://host:8786")
+    port = int(text.rsplit(":", 1)[1])
+    if not 0 < port < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r}: port {port} is not in 1..65535")
+    return text
+
+
+def add_start_option(group: argparse._ArgumentGroup | argparse.ArgumentParser, help: str) -> None:
+    """``--start`` (an initial condition of :data:`tiltcas.simulate.START_KINDS`, default paper)."""
+    from tiltcas.simulate import START_KINDS
+
+    group.add_argument("--start", choices=START_KINDS, default="paper", help=help)
+
+
+def add_execution_options(
+    group: argparse._ArgumentGroup | argparse.ArgumentParser,
+    *,
+    batch_default: int,
+    batch_help: str,
+    threads: bool = False,
+) -> None:
+    """Where flights run: ``--executor --workers --dask-address [--threads] --backend --batch``.
+
+    Shared by the sweep commands (``explore``, ``atlas``, ``atlas4d``); none of these
+    options changes a result (docs/sweeps.md).
+    """
+    from tiltcas.executors import EXECUTORS
+
+    group.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default="processes",
+        help="serial, processes (local pool) or dask (default: processes)",
+    )
+    group.add_argument(
+        "--workers",
+        type=int_in(1, 512),
+        metavar="N",
+        help="processes or local Dask workers, 1..512 (default: all cores)",
+    )
+    group.add_argument(
+        "--dask-address",
+        metavar="ADDR",
+        type=dask_address,
+        help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)",
+    )
+    if threads:
+        group.add_argument(
+            "--threads",
+            type=int_in(1, 256),
+            default=1,
+            metavar="N",
+            help="CasADi map threads of the serial executor (default: 1)",
+        )
+    group.add_argument(
+        "--backend",
+        choices=("auto", "sx", "compiled"),
+        default="auto",
+        help="simulator: auto (compiled C if a compiler is found), sx or compiled (default: auto)",
+    )
+    group.add_argument(
+        "--batch",
+        type=int_in(1, 4096),
+        default=batch_default,
+        metavar="N",
+        help=f"{batch_help} (default: {batch_default}; no effect on results)",
+    )
 
 
 def add_plant_options(parser: argparse.ArgumentParser) -> None:

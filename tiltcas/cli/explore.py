@@ -13,9 +13,11 @@ import time
 from tiltcas.cli.allocation_options import sweep_allocation_block
 from tiltcas.cli.common import (
     add_criteria_options,
+    add_execution_options,
     add_gain_options,
     add_plant_options,
     add_simulation_options,
+    add_start_option,
     config_from_args,
     criteria_from_args,
     finite_float,
@@ -42,7 +44,6 @@ DEFAULT_STORE = "out/store/sweeps.sqlite"
 def add_sweep_options(p: argparse.ArgumentParser) -> None:
     """Cases, configuration, executor and store options shared by the sweep commands."""
     from tiltcas.families import FAMILIES
-    from tiltcas.simulate import START_KINDS
 
     g = p.add_argument_group("cases (Section 5.1; default: all 20)")
     g.add_argument(
@@ -62,11 +63,8 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
         "custom case, with no paper claim to compare) (default: none)",
     )
     c = p.add_argument_group("configuration (recorded with the results)")
-    c.add_argument(
-        "--start",
-        choices=START_KINDS,
-        default="paper",
-        help="initial condition: paper (Section 5.3, |varpi| = 300 rad/s) or trim (default: paper)",
+    add_start_option(
+        c, "initial condition: paper (Section 5.3, |varpi| = 300 rad/s) or trim (default: paper)"
     )
     add_simulation_options(c)
     add_gain_options(c)
@@ -75,47 +73,8 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
     from tiltcas.cli.allocation_options import add_allocation_options
 
     add_allocation_options(p)
-    from tiltcas.executors import EXECUTORS
-
     e = p.add_argument_group("execution and results store (docs/sweeps.md)")
-    e.add_argument(
-        "--executor",
-        choices=EXECUTORS,
-        default="processes",
-        help="serial, processes (local pool) or dask (default: processes)",
-    )
-    e.add_argument(
-        "--workers",
-        type=int_in(1, 512),
-        metavar="N",
-        help="processes or local Dask workers, 1..512 (default: all cores)",
-    )
-    e.add_argument(
-        "--dask-address",
-        metavar="ADDR",
-        type=dask_address,
-        help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)",
-    )
-    e.add_argument(
-        "--threads",
-        type=int_in(1, 256),
-        default=1,
-        metavar="N",
-        help="CasADi map threads of the serial executor (default: 1)",
-    )
-    e.add_argument(
-        "--backend",
-        choices=("auto", "sx", "compiled"),
-        default="auto",
-        help="simulator: auto (compiled C if a compiler is found), sx or compiled (default: auto)",
-    )
-    e.add_argument(
-        "--batch",
-        type=int_in(1, 4096),
-        default=8,
-        metavar="N",
-        help="gaits per Simulator.run_batch call (default: 8; no effect on results)",
-    )
+    add_execution_options(e, batch_default=8, batch_help="gaits per Simulator.run_batch call", threads=True)
     e.add_argument(
         "--chunk",
         type=int_in(1, 100_000),
@@ -136,18 +95,6 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
 
     add_budget_options(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
-
-
-def dask_address(text: str) -> str:
-    """Argparse type: a Dask scheduler address, ``[scheme://]host:port``."""
-    import re
-
-    if not re.fullmatch(r"(?:[a-z][a-z0-9+.-]*://)?[A-Za-z0-9_.\-\[\]:]*[A-Za-z0-9\]]:\d{1,5}", text):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a scheduler address like tcp://host:8786")
-    port = int(text.rsplit(":", 1)[1])
-    if not 0 < port < 65536:
-        raise argparse.ArgumentTypeError(f"{text!r}: port {port} is not in 1..65535")
-    return text
 
 
 def explore_flights_upper_bound(n_steps: int, method: str, coarse: int) -> int:
