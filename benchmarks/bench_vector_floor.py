@@ -1,0 +1,162 @@
+"""Where the batch-vectorised flight spends its time, and the floor that bit-identity sets.
+
+Issue 17 asks for at most 0.7 ms of CPU per 20 s flight (2000 RK4 steps) in batch, with
+the vectorised C bit-identical to the scalar path. This benchmark runs the raw chunk (no
+Python monitor: one C call of 2000 steps for a batch of flights of Gait 1 with Hurwitz
+gains, the paper's plant) in three builds of the *same* instruction list, interleaved:
+
+* ``exact``: :func:`tiltcas.codegen.vectorize.vector_chunk`, what the simulator runs;
+* ``no-atan2``: the same source with every ``atan2(y, x)`` replaced by ``y / x`` (a
+  vector division): its numbers are wrong, it exists only to time the rest;
+* the libm ``atan2`` calls alone: the same arguments (taken from a flight) in a C loop.
+
+Bit-identity with CasADi's SX virtual machine (issue 17 item 1) means one call of the C
+library's scalar ``atan2`` per lane and per instruction: a vector ``atan2`` (glibc's
+libmvec, SLEEF) rounds differently. The printout compares the target with that floor.
+
+Run: ``python benchmarks/bench_vector_floor.py [--batch 64] [--repeat 7]``. CPU time is
+process time; the machine's load is printed with the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import statistics
+import time
+from unittest import mock
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.codegen import vectorize
+from tiltcas.codegen.builder import CompilerOptions, build_source
+from tiltcas.codegen.functions import with_cse
+from tiltcas.params import GAIT_1, Gains
+from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state
+
+HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+N_STEPS = 2000
+DT = 0.01
+
+_ATAN2_LOOP = r"""
+#include <math.h>
+double tiltcas_atan2_loop(const double* y, const double* x, int n, int repeat) {
+  volatile double s = 0.;
+  for (int r = 0; r < repeat; ++r)
+    for (int i = 0; i < n; ++i) s += atan2(y[i], x[i]);
+  return s;
+}
+"""
+
+
+def chunk_inputs(sim: Simulator, batch: int):
+    rng = np.random.default_rng(0)
+    gaits = np.array(GAIT_1) + rng.uniform(-0.02, 0.02, (batch, 4))
+    x0 = np.tile(paper_initial_state(), (batch, 1))
+    z = np.vstack([np.zeros((1, batch)), _closed_loop_state(x0).T])
+    alloc = sim._allocations([tuple(g) for g in gaits])  # noqa: SLF001 - the simulator's own inputs
+    gmat = np.tile(HURWITZ.as_vector().reshape(-1, 1), (1, batch))
+    offs = np.zeros((4, batch))
+    return z, alloc, gmat, offs
+
+
+def cpu_of(fn, repeat: int) -> list[float]:
+    out = []
+    for _ in range(repeat):
+        c0 = time.process_time()
+        fn()
+        out.append(time.process_time() - c0)
+    return out
+
+
+def atan2_arguments(step: ca.Function, z, alloc, gmat, offs) -> tuple[np.ndarray, np.ndarray]:
+    """The (y, x) of every atan2 of one flight's first 200 steps (SX VM, instruction by instruction)."""
+    # Rebuild the step's expression graph instruction by instruction and keep the operands
+    # of each atan2 as outputs of a second Function, evaluated along the flight.
+    sx_in = step.sx_in()
+    exprs = []
+    alg = step
+    w = [None] * alg.sz_w()
+    vals = []
+    for k in range(alg.n_instructions()):
+        op = alg.instruction_id(k)
+        if op == ca.OP_INPUT:
+            o = alg.instruction_output(k)[0]
+            i, nz = alg.instruction_input(k)
+            w[o] = sx_in[i].nz[nz]
+        elif op == ca.OP_OUTPUT:
+            continue
+        elif op == ca.OP_CONST:
+            w[alg.instruction_output(k)[0]] = ca.SX(alg.instruction_constant(k))
+        else:
+            ins = [w[a] for a in alg.instruction_input(k)]
+            o = alg.instruction_output(k)[0]
+            if op == ca.OP_ATAN2:
+                exprs.append((ins[0], ins[1]))
+            w[o] = ca.SX.binary(op, ins[0], ins[1]) if len(ins) == 2 else ca.SX.unary(op, ins[0])
+    pairs = ca.Function("atan2_args", sx_in, [ca.vertcat(*[ca.vertcat(a, b) for a, b in exprs])])
+    zz = z[:, :1].copy()
+    for _ in range(200):
+        vals.append(np.asarray(pairs(zz, alloc[:, :1], gmat[:, :1], offs[:, :1], DT)).ravel())
+        zz = np.asarray(step(zz, alloc[:, :1], gmat[:, :1], offs[:, :1], DT)[0])
+    v = np.concatenate(vals)
+    ys, xs = v[0::2].copy(), v[1::2].copy()
+    return ys, xs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--repeat", type=int, default=7)
+    args = ap.parse_args()
+    sim = Simulator(backend="compiled")
+    step = with_cse(sim.step, "tiltcas_rk4_step")
+    n_atan2 = sum(step.instruction_id(k) == ca.OP_ATAN2 for k in range(step.n_instructions()))
+    exact = vectorize.vector_chunk(step, N_STEPS)
+    table = dict(vectorize._BINARY)  # noqa: SLF001 - a timing variant, never a result
+    table["OP_ATAN2"] = "({x}/{y})"
+    with mock.patch.object(vectorize, "_BINARY", table):
+        cheap = vectorize.vector_chunk(step, N_STEPS)
+    z, alloc, gmat, offs = chunk_inputs(sim, args.batch)
+    exact(z, alloc, gmat, offs, DT)
+    cheap(z, alloc, gmat, offs, DT)
+    ce, cc = [], []
+    for _ in range(args.repeat):  # interleaved
+        ce += cpu_of(lambda: exact(z, alloc, gmat, offs, DT), 1)
+        cc += cpu_of(lambda: cheap(z, alloc, gmat, offs, DT), 1)
+    per_e = statistics.median(ce) / args.batch
+    per_c = statistics.median(cc) / args.batch
+
+    ys, xs = atan2_arguments(step, z, alloc, gmat, offs)
+    art = build_source(_ATAN2_LOOP, "tiltcas_atan2_loop", CompilerOptions(flags=("-O2", "-fPIC", "-shared")))
+    lib = ctypes.CDLL(str(art.library))
+    lib.tiltcas_atan2_loop.restype = ctypes.c_double
+    lib.tiltcas_atan2_loop.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
+    reps = 20
+    ca_ = cpu_of(lambda: lib.tiltcas_atan2_loop(ys.ctypes.data, xs.ctypes.data, ys.size, reps), args.repeat)
+    ns_atan2 = statistics.median(ca_) / (ys.size * reps) * 1e9
+    floor = n_atan2 * N_STEPS * ns_atan2 * 1e-9
+
+    load = os.getloadavg()[0]
+    print(f"load average {load:.2f}; batch {args.batch}, {N_STEPS} steps, lanes {exact.lanes}")
+    print(f"step: {step.n_instructions()} instructions, {n_atan2} atan2 (libm, one call per lane)")
+    print(f"vectorised chunk, exact        : {per_e * 1e3:.3f} ms CPU per 20 s flight (raw C, no monitor)")
+    print(f"same chunk, atan2 -> division  : {per_c * 1e3:.3f} ms CPU per flight (timing only)")
+    print(
+        f"  atan2's share: {(per_e - per_c) * 1e3:.3f} ms per flight "
+        f"({(per_e - per_c) / per_e:.0%} of the exact chunk)"
+    )
+    print(
+        f"libm atan2 alone on the flight's own arguments: {ns_atan2:.1f} ns per call; "
+        f"{n_atan2} x {N_STEPS} calls = {floor * 1e3:.3f} ms per flight"
+    )
+    print(
+        f"target <= 0.7 ms per flight: {'met' if per_e <= 7e-4 else 'NOT met'} by the raw chunk; "
+        f"the bit-identical atan2 calls alone take {floor / 7e-4:.0%} of that budget"
+    )
+
+
+if __name__ == "__main__":
+    main()
