@@ -39,7 +39,14 @@ from pathlib import Path
 import numpy as np
 
 from tiltcas.errors import ParameterError, TiltcasError
-from tiltcas.gait import GAIT_DECIMALS, MAX_DIRECTION_STEPS, SweepConfig, simulate_gaits
+from tiltcas.gait import (
+    GAIT_COLUMNS,
+    GAIT_DECIMALS,
+    MAX_DIRECTION_STEPS,
+    OUTCOME_COLUMNS,
+    SweepConfig,
+    simulate_gaits,
+)
 
 __all__ = [
     "FORMAT",
@@ -64,25 +71,11 @@ HALF_PI = math.pi / 2
 
 #: Columns of every tile, in order (the hive partition adds ``i1``).
 COLUMNS: tuple[str, ...] = (
-    "alpha1",
-    "alpha2",
-    "alpha3",
-    "alpha4",
+    *GAIT_COLUMNS,
     "i2",
     "i3",
     "i4",
-    "stable",
-    "cause",
-    "t_fail",
-    "detail",
-    "max_phi",
-    "max_theta",
-    "max_psi",
-    "min_varpi1",
-    "min_varpi2",
-    "min_varpi3",
-    "min_varpi4",
-    "sign_change",
+    *OUTCOME_COLUMNS,
     "trim_varpi1",
     "trim_varpi2",
     "trim_varpi3",

@@ -58,9 +58,30 @@ __all__ = [
     "explore",
     "propeller_of",
     "GAIT_DECIMALS",
+    "GAIT_COLUMNS",
+    "OUTCOME_COLUMNS",
 ]
 
 Gait = tuple[float, float, float, float]
+
+#: Column names of a gait's four tilt angles in the results store and the 4-D atlas.
+GAIT_COLUMNS: tuple[str, ...] = ("alpha1", "alpha2", "alpha3", "alpha4")
+#: Column names of an :class:`Outcome`'s verdict and summary, flattened (the results store
+#: and the 4-D atlas keep them in this order).
+OUTCOME_COLUMNS: tuple[str, ...] = (
+    "stable",
+    "cause",
+    "t_fail",
+    "detail",
+    "max_phi",
+    "max_theta",
+    "max_psi",
+    "min_varpi1",
+    "min_varpi2",
+    "min_varpi3",
+    "min_varpi4",
+    "sign_change",
+)
 Evaluate = Callable[[Sequence[Gait]], Sequence["Outcome"]]
 
 #: Causes a sweep can record: those of the criterion and two for a flight that could

@@ -57,7 +57,15 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from tiltcas.errors import TiltcasError
-from tiltcas.gait import TRANSIENT_CAUSES, Outcome, SweepConfig, gait_key, is_transient
+from tiltcas.gait import (
+    GAIT_COLUMNS,
+    OUTCOME_COLUMNS,
+    TRANSIENT_CAUSES,
+    Outcome,
+    SweepConfig,
+    gait_key,
+    is_transient,
+)
 
 __all__ = ["ResultStore", "StoreError", "COLUMNS", "BUSY_TIMEOUT"]
 
@@ -65,26 +73,7 @@ __all__ = ["ResultStore", "StoreError", "COLUMNS", "BUSY_TIMEOUT"]
 BUSY_TIMEOUT: float = 120.0
 
 #: Columns of the ``flights`` table, in order.
-COLUMNS: tuple[str, ...] = (
-    "config_key",
-    "gait_key",
-    "alpha1",
-    "alpha2",
-    "alpha3",
-    "alpha4",
-    "stable",
-    "cause",
-    "t_fail",
-    "detail",
-    "max_phi",
-    "max_theta",
-    "max_psi",
-    "min_varpi1",
-    "min_varpi2",
-    "min_varpi3",
-    "min_varpi4",
-    "sign_change",
-)
+COLUMNS: tuple[str, ...] = ("config_key", "gait_key", *GAIT_COLUMNS, *OUTCOME_COLUMNS)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS configs (config_key TEXT PRIMARY KEY, json TEXT NOT NULL);
