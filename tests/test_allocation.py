@@ -79,11 +79,12 @@ def test_eps_would_bias_a_one_stage_filter():
 
 
 def test_solvers_agree_and_pass_kkt_on_random_instances():
-    """cvxpy (Clarabel), OSQP, DAQP and the SX enumeration on 240 instances, infeasible ones included."""
+    """cvxpy (Clarabel), OSQP, DAQP, the enumeration and PDAS on 240 instances, infeasible ones included."""
     n = 240
     delta, rhs, u_law, varpi = _instances(n, 11)
     ref, paths = CvxpyReference(LIMITS), (OsqpAllocator(LIMITS), CasadiAllocator(LIMITS, "daqp"))
-    paths += (CasadiAllocator(LIMITS),)  # the SX enumeration, the flight's and the C path
+    paths += (CasadiAllocator(LIMITS),)  # the SX enumeration, the SX flight's path
+    paths += (CasadiAllocator(LIMITS, "pdas"),)  # PDAS + enumeration fallback: the compiled flights and C
     assert ref.problem.is_dpp()
     counts = {"exact": 0, "solved": 0, "infeasible": 0}
     for i in range(n):

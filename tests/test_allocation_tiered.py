@@ -1,6 +1,7 @@
 """The level-by-level enumeration (tiltcas.allocation_tiered) against the branch-free one."""
 
 import numpy as np
+import pytest
 
 from tiltcas.allocation import CbfLimits, box_qp_function, cbf_bounds, cbf_qp_function, qp_matrices
 from tiltcas.allocation_codegen import random_instances
@@ -52,15 +53,17 @@ def test_early_exit_gives_the_same_allocation():
     assert same_bits > 0
 
 
-def test_the_compiled_flight_step_uses_the_tiered_solver_and_agrees():
-    """The MX step of the compiled backend (tiered QP) against the SX step, at states where the QP acts."""
+@pytest.mark.parametrize("solver", ["enum", "tiered"])
+def test_the_compiled_flight_step_agrees_with_the_sx_step(solver):
+    """The MX step of the compiled backend (default PDAS, or tiered) against the SX step where the QP acts."""
     from tiltcas.allocation_flight import CbfSimulator
     from tiltcas.params import GAIT_2, Gains
     from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state
 
     sx = CbfSimulator(Simulator())
-    mx = CbfSimulator(Simulator(backend="compiled"))  # builds the MX step; compiles nothing here
+    mx = CbfSimulator(Simulator(backend="compiled"), solver)  # builds the MX step; compiles nothing here
     assert not mx.step.is_a("SXFunction") and sx.step.is_a("SXFunction")
+    assert mx.allocation is cbf_qp_function("pdas" if solver == "enum" else solver)
     lim = CbfLimits(varpi_min=290.0, varpi_max=305.0, u_max=400.0, gamma=20.0)  # the QP acts at once
     z = np.r_[0.0, _closed_loop_state(paper_initial_state()[None, :])[0]]
     args = (np.asarray(GAIT_2), Gains().as_vector(), np.zeros(4), lim.vector(), 0.01)

@@ -372,7 +372,55 @@ class OsqpAllocator(_TwoStage):
 KKT_TOL = 1e-8
 
 
-@lru_cache(maxsize=4)
+def _qp_front(u_fl, delta, rhs, varpi, lim):
+    """Stage 2's data from the allocation's inputs (SX or MX): box, H, g, and what decides the status.
+
+    Returns ``(h, g, lo_s, hi_s, mid, lo, hi, kind_lo, kind_hi, infeasible, inside)``:
+    ``lo_s``, ``hi_s`` is the box handed to the solver (an empty box is replaced by a
+    feasible one; the infeasibility is reported through the status).
+    """
+    lo, hi, kind_lo, kind_hi = cbf_bounds_function()(varpi, lim)
+    wd = ca.diag(lim[5:9]) @ delta
+    h = 2.0 * (ca.mtimes(delta.T, wd) + lim[4] * ca.DM.eye(4))
+    g = -2.0 * ca.mtimes(wd.T, rhs)
+    infeasible = ca.mmax(lo - hi) > 0
+    mid = (lo + hi) / 2
+    lo_s, hi_s = ca.if_else(infeasible, ca.fmin(lo, mid), lo), ca.if_else(infeasible, ca.fmax(hi, mid), hi)
+    # Elementwise comparisons: a NaN U_fl (singular Delta) is not inside the box.
+    inside = ca.sum1(u_fl >= lo) + ca.sum1(u_fl <= hi) == 8
+    return h, g, lo_s, hi_s, mid, lo, hi, kind_lo, kind_hi, infeasible, inside
+
+
+def _qp_back(u_fl, u_qp, h, g, lo, hi, kind_lo, kind_hi, infeasible, inside):
+    """The command and the 13 flags from stage 2's result ``u_qp`` (SX or MX), with the KKT check.
+
+    The check is independent of the solver: inside the box, and the gradient's sign
+    right at each bound and ~0 where free (scaled as in :func:`box_qp_function`).
+    """
+    xscale = 1.0 + ca.fmax(ca.fabs(lo), ca.fabs(hi))
+    gscale = 1.0 + ca.mtimes(ca.fabs(h), xscale) + ca.fabs(g)
+    grad = (ca.mtimes(h, u_qp) + g) / gscale
+    at_lo = ca.fabs(u_qp - lo) <= 1e-7 * xscale
+    at_hi = ca.fabs(u_qp - hi) <= 1e-7 * xscale
+    outside = ca.fmax((lo - u_qp) / xscale, (u_qp - hi) / xscale)
+    dual = ca.if_else(at_lo, -grad, ca.if_else(at_hi, grad, ca.fabs(grad)))
+    violation = ca.fmax(ca.mmax(outside), ca.mmax(dual))
+    failed = ca.logic_not(violation <= KKT_TOL)  # NaN fails too
+    exact = ca.logic_and(ca.logic_not(infeasible), inside)
+    status = ca.if_else(exact, 0, ca.if_else(infeasible, 2, ca.if_else(failed, 3, 1)))
+    nan = ca.DM.nan(4)
+    u = ca.if_else(exact, u_fl, ca.if_else(status == 1, u_qp, nan))
+    act_lo = ca.logic_and(status == 1, at_lo)
+    act_hi = ca.logic_and(status == 1, ca.logic_and(at_hi, ca.logic_not(at_lo)))
+    kind = ca.if_else(act_lo, kind_lo, ca.if_else(act_hi, kind_hi, 0))
+    return u, ca.vertcat(act_lo, act_hi, kind, status)
+
+
+#: Stage-2 solvers of :func:`cbf_qp_function` besides the CasADi conic plugins.
+QP_SOLVERS: tuple[str, ...] = ("enum", "tiered", "pdas")
+
+
+@lru_cache(maxsize=8)
 def cbf_qp_function(solver: str = "enum") -> ca.Function:
     """The two-stage ``cbf-qp`` allocation as one CasADi Function.
 
@@ -380,10 +428,14 @@ def cbf_qp_function(solver: str = "enum") -> ca.Function:
     ----------
     solver : str
         ``"enum"`` (default): the exact active-set enumeration :func:`box_qp_function`,
-        an SX Function (maps, generates C); ``"tiered"``: the same enumeration level by
-        level with an early exit (:mod:`tiltcas.allocation_tiered`, an MX Function whose
-        generated C skips the levels it does not need); or a CasADi conic plugin
-        (``"daqp"``, ``"qrqp"``, ``"osqp"``), an MX Function around it.
+        an SX Function (maps, generates C, branch-free); ``"tiered"``: the same
+        enumeration level by level with an early exit (:mod:`tiltcas.allocation_tiered`,
+        an MX Function whose generated C skips the levels it does not need); ``"pdas"``:
+        a few primal-dual active-set steps warm-started from U_fl, with the tiered
+        enumeration as the fallback where their result fails its KKT check
+        (:mod:`tiltcas.allocation_pdas`, MX; the compiled flights' and the exported C's
+        solver); or a CasADi conic plugin (``"daqp"``, ``"qrqp"``, ``"osqp"``), an MX
+        Function around it.
 
     Returns
     -------
@@ -395,18 +447,16 @@ def cbf_qp_function(solver: str = "enum") -> ca.Function:
         active bound (4: 0 CBF, 1 U_max), then a status code: 0 exact, 1 QP solved,
         2 infeasible, 3 solver failure (:data:`STATUS_NAMES`).
     """
+    if solver == "pdas":
+        from tiltcas.allocation_pdas import cbf_qp_pdas_function
+
+        return cbf_qp_pdas_function()
     sym = ca.SX.sym if solver == "enum" else ca.MX.sym
     u_fl, delta = sym("u_fl", 4), sym("delta", 4, 4)
     rhs, varpi, lim = sym("rhs", 4), sym("varpi", 4), sym("limits", N_LIMITS)
-    lo, hi, kind_lo, kind_hi = cbf_bounds_function()(varpi, lim)
-    wd = ca.diag(lim[5:9]) @ delta
-    h = 2.0 * (ca.mtimes(delta.T, wd) + lim[4] * ca.DM.eye(4))
-    g = -2.0 * ca.mtimes(wd.T, rhs)
-    # An empty box would hand the solver lo > hi: give it a feasible box instead and
-    # report the infeasibility through the status (the command is NaN then).
-    infeasible = ca.mmax(lo - hi) > 0
-    mid = (lo + hi) / 2
-    lo_s, hi_s = ca.if_else(infeasible, ca.fmin(lo, mid), lo), ca.if_else(infeasible, ca.fmax(hi, mid), hi)
+    h, g, lo_s, hi_s, mid, lo, hi, kind_lo, kind_hi, infeasible, inside = _qp_front(
+        u_fl, delta, rhs, varpi, lim
+    )
     if solver == "enum":
         u_qp, _ = box_qp_function()(h, g, lo_s, hi_s)
     elif solver == "tiered":
@@ -414,7 +464,7 @@ def cbf_qp_function(solver: str = "enum") -> ca.Function:
 
         # Stage 2 only when needed (short-circuit): U_fl inside the box, or an empty box,
         # decide the status below whatever u_qp is.
-        skip = ca.logic_or(infeasible, ca.sum1(u_fl >= lo) + ca.sum1(u_fl <= hi) == 8)
+        skip = ca.logic_or(infeasible, inside)
         u_qp = ca.if_else(skip, mid, box_qp_tiered_function()(h, g, lo_s, hi_s)[0], True)
     else:
         opts: dict = {"error_on_fail": False}
@@ -426,30 +476,11 @@ def cbf_qp_function(solver: str = "enum") -> ca.Function:
             f"cbf_qp_{solver}", solver, {"h": ca.Sparsity.dense(4, 4), "a": ca.Sparsity(0, 4)}, opts
         )
         u_qp = qp(h=h, g=g, lbx=lo_s, ubx=hi_s)["x"]
-    # KKT check of the result, independent of the solver: inside the box, and the
-    # gradient's sign right at each bound and ~0 where free (scaled as in box_qp).
-    xscale = 1.0 + ca.fmax(ca.fabs(lo), ca.fabs(hi))
-    gscale = 1.0 + ca.mtimes(ca.fabs(h), xscale) + ca.fabs(g)
-    grad = (ca.mtimes(h, u_qp) + g) / gscale
-    at_lo = ca.fabs(u_qp - lo) <= 1e-7 * xscale
-    at_hi = ca.fabs(u_qp - hi) <= 1e-7 * xscale
-    outside = ca.fmax((lo - u_qp) / xscale, (u_qp - hi) / xscale)
-    dual = ca.if_else(at_lo, -grad, ca.if_else(at_hi, grad, ca.fabs(grad)))
-    violation = ca.fmax(ca.mmax(outside), ca.mmax(dual))
-    failed = ca.logic_not(violation <= KKT_TOL)  # NaN fails too
-    # Elementwise comparisons: a NaN U_fl (singular Delta) is not inside the box.
-    inside = ca.sum1(u_fl >= lo) + ca.sum1(u_fl <= hi) == 8
-    exact = ca.logic_and(ca.logic_not(infeasible), inside)
-    status = ca.if_else(exact, 0, ca.if_else(infeasible, 2, ca.if_else(failed, 3, 1)))
-    nan = ca.DM.nan(4)
-    u = ca.if_else(exact, u_fl, ca.if_else(status == 1, u_qp, nan))
-    act_lo = ca.logic_and(status == 1, at_lo)
-    act_hi = ca.logic_and(status == 1, ca.logic_and(at_hi, ca.logic_not(at_lo)))
-    kind = ca.if_else(act_lo, kind_lo, ca.if_else(act_hi, kind_hi, 0))
+    u, flags = _qp_back(u_fl, u_qp, h, g, lo, hi, kind_lo, kind_hi, infeasible, inside)
     return ca.Function(
         "cbf_qp_allocation",
         [u_fl, delta, rhs, varpi, lim],
-        [u, ca.vertcat(act_lo, act_hi, kind, status)],
+        [u, flags],
         ["u_fl", "delta", "rhs", "varpi", "limits"],
         ["u", "flags"],
     )

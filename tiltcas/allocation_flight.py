@@ -220,19 +220,21 @@ class CbfSimulator:
         Supplies the plant, the law, the reference and the criterion (default: a new
         ``Simulator()``); its ``backend`` (``"sx"`` or ``"compiled"``) is used too.
     solver : str
-        Stage-2 solver of :func:`tiltcas.allocation.cbf_qp_function` (default ``"enum"``,
-        the exact SX enumeration, run level by level with early exits, ``"tiered"``, in
-        the compiled backend; a conic plugin such as ``"daqp"`` for comparison, SX
-        backend only).
+        Stage-2 solver of :func:`tiltcas.allocation.cbf_qp_function` (default ``"enum"``:
+        the exact SX enumeration in the SX backend, and in the compiled backend PDAS
+        warm-started from U_fl with the enumeration as its fallback, ``"pdas"``; the
+        tiered enumeration ``"tiered"`` or a conic plugin such as ``"daqp"`` (SX backend
+        only) for comparison).
     """
 
     def __init__(self, simulator: Simulator | None = None, solver: str = "enum") -> None:
         self.sim = simulator if simulator is not None else Simulator()
         self.solver = solver
-        # Compiled: the same enumeration level by level, whose C skips the levels it does
-        # not need (tiltcas.allocation_tiered; the same command, see there).
-        tiered = solver == "enum" and self.sim.backend == "compiled"
-        self.allocation = cbf_qp_function("tiered" if tiered else solver)
+        # Compiled: a few PDAS steps warm-started from U_fl, the enumeration only where
+        # they fail the KKT check; its C branches (tiltcas.allocation_pdas; the same
+        # optimum, see there).
+        pdas = solver == "enum" and self.sim.backend == "compiled"
+        self.allocation = cbf_qp_function("pdas" if pdas else solver)
         self.closed_loop = self._build_closed_loop()
         self.step = self._build_step()
         self._chunks: dict[tuple[int, int, int], object] = {}
@@ -277,15 +279,25 @@ class CbfSimulator:
         tm, xm = sym("t"), sym("x", N_CL)
         am, gm, om, lm = sym("alpha", 4), sym("gains", 12), sym("offset", 4), sym("limits", N_LIMITS)
         u_fl_m, v_m, varpi_m, out_m = pre(tm, xm, am, gm, om)
-        delta_m, ma_m = dec(xm, am)
-        rhs_m = v_m - ma_m
         if short:
+            # Function.if_else hands the law's outputs to the chosen case: the QP case
+            # gets U_fl, v and varpi as arguments and evaluates only Delta, Ma and the QP
+            # (ca.if_else(..., True) would lift the law into the case and evaluate it twice).
             inside = cbf_inside_function()(u_fl_m, varpi_m, lm)
-            qp_out = ca.vertcat(*self.allocation(u_fl_m, delta_m, rhs_m, varpi_m, lm))
-            both = ca.if_else(inside, ca.vertcat(u_fl_m, ca.DM.zeros(13)), qp_out, True)
+            cx, cal, cu = ca.MX.sym("x", N_CL), ca.MX.sym("alpha", 4), ca.MX.sym("u_fl", 4)
+            cv, cw, cl = ca.MX.sym("v", 4), ca.MX.sym("varpi", 4), ca.MX.sym("limits", N_LIMITS)
+            case_in = [cx, cal, cu, cv, cw, cl]
+            keep = ca.Function("cbf_alloc_keep", case_in, [ca.vertcat(cu, ca.DM.zeros(13))])
+            d_c, ma_c = dec(cx, cal)
+            qp_case = ca.Function(
+                "cbf_alloc_qp", case_in, [ca.vertcat(*self.allocation(cu, d_c, cv - ma_c, cw, cl))]
+            )
+            switch = ca.Function.if_else("cbf_alloc_switch", keep, qp_case)
+            both = switch(inside, xm, am, u_fl_m, v_m, varpi_m, lm)
             u_m, flags_m = both[0:4], both[4:17]
         else:
-            u_m, flags_m = self.allocation(u_fl_m, delta_m, rhs_m, varpi_m, lm)
+            delta_m, ma_m = dec(xm, am)
+            u_m, flags_m = self.allocation(u_fl_m, delta_m, v_m - ma_m, varpi_m, lm)
         return ca.Function(
             "cbf_closed_loop",
             [tm, xm, am, gm, om, lm],
