@@ -3,16 +3,22 @@
 Usage: ``python benchmarks/bench_allocation.py [--instances N] [--batch B] [--duration T] [--repeat R]``
 
 * Python paths on the same random instances (stage 2, the QP itself): the cvxpy
-  reference (Clarabel), OSQP directly (warm-started), DAQP through ``casadi.conic`` and
-  the SX enumeration in CasADi's virtual machine; median time per call.
+  reference (Clarabel), OSQP directly (warm-started), DAQP through ``casadi.conic``,
+  the SX enumeration and PDAS (:mod:`tiltcas.allocation_pdas`) in CasADi's virtual
+  machines; median time per call (Python call overhead included).
 * C: the two-stage allocation generated and compiled (:func:`tiltcas.codegen.build`),
-  called on N instances in one mapped call, with the flat enumeration (baseline) and
-  the tiered one (:mod:`tiltcas.allocation_tiered`, what the compiled flights use),
-  interleaved: ns per solve (target: <= 5 us) and their ratio.
+  mapped over the N instances that need the QP, with the flat enumeration (baseline),
+  the tiered one (:mod:`tiltcas.allocation_tiered`, the previous default) and PDAS with
+  the enumeration as its fallback (what the compiled flights and ``codegen --allocation
+  cbf-qp`` use), interleaved: ns per solve (target: <= 5 us) and the ratios to the flat
+  enumeration. The C call is timed through preset buffers (``Function.buffer``); the
+  NumPy-to-DM conversion of an ordinary call, which costs more than the solve, is
+  printed apart.
 * Flights (compiled backend, same batch of gaits): exact FL (vectorised C, what a batch
-  of 16 gets) and cbf-qp; the ratio (target: <= 3x), the ratio to the exact FL in
-  scalar C, and the extra time per control step and flight, amortised over the batch
-  (target: <= 20 us per solve).
+  of 16 gets) and cbf-qp with the tiered enumeration and with PDAS, interleaved; the
+  ratio to the exact FL (target: <= 3x), the ratio to the exact FL in scalar C, the
+  extra time per control step and flight, amortised over the batch (target: <= 20 us
+  per solve), and whether the two cbf-qp paths fly the same flights.
 
 Timings on a shared machine are noisy: medians over repeats are printed.
 """
@@ -45,6 +51,7 @@ def bench_paths(inst, n_max_cvxpy=100):
         "osqp (direct, warm)": OsqpAllocator(lim),
         "daqp (casadi.conic)": CasadiAllocator(lim, "daqp"),
         "enumeration (SX VM)": CasadiAllocator(lim),
+        "pdas (MX VM)": CasadiAllocator(lim, "pdas"),
     }
     # Only the instances that need the QP (stage 2), as each path sees them.
     qp = [i for i in range(n) if paths["osqp (direct, warm)"].allocate(*_args(inst, i)).status == "solved"]

@@ -187,15 +187,16 @@ def box_qp_pdas_fallback_function(solves: int = PDAS_SOLVES, tol: float = PDAS_T
     )
 
 
-@lru_cache(maxsize=1)
-def cbf_qp_pdas_function() -> ca.Function:
+@lru_cache(maxsize=4)
+def cbf_qp_pdas_function(solves: int = PDAS_SOLVES) -> ca.Function:
     """The two-stage ``cbf-qp`` allocation with the PDAS solver: ``cbf_qp_function("pdas")``.
 
     Three SX Functions (CSE'd) joined by short-circuiting switches (MX): the front
     (bounds, H, g; :func:`tiltcas.allocation._qp_front`), stage 2 only when U_fl left a
     non-empty box (:func:`box_qp_pdas_fallback_function`), and the back (the KKT check,
     the status and the flags; :func:`tiltcas.allocation._qp_back`). The signature and
-    the meaning of every output are those of :func:`tiltcas.allocation.cbf_qp_function`.
+    the meaning of every output are those of :func:`tiltcas.allocation.cbf_qp_function`;
+    ``solves`` is that of :func:`box_qp_pdas_function`.
     """
     from tiltcas.allocation import N_LIMITS, _qp_back, _qp_front
 
@@ -224,7 +225,7 @@ def cbf_qp_pdas_function() -> ca.Function:
     h, g, lo_s, hi_s, skip, lo, hi, kind_lo, kind_hi, infeasible, inside = front(*mx)
     qp_in = [ca.MX.sym(n, *s) for n, s in (("H", (4, 4)), ("g", (4, 1)), ("lo", (4, 1)), ("hi", (4, 1)))]
     qp_in.append(ca.MX.sym("x0", 4))
-    solve = ca.Function("cbf_qp_stage2", qp_in, [box_qp_pdas_fallback_function()(*qp_in)[0]])
+    solve = ca.Function("cbf_qp_stage2", qp_in, [box_qp_pdas_fallback_function(solves)(*qp_in)[0]])
     none = ca.Function("cbf_qp_skip", qp_in, [qp_in[2]])  # U_fl inside or an empty box: no QP
     x = ca.Function.if_else("cbf_qp_stage2_switch", none, solve)(skip, h, g, lo_s, hi_s, mx[0])
     u, flags = back(mx[0], x, h, g, lo, hi, kind_lo, kind_hi, infeasible, inside)
