@@ -223,7 +223,9 @@ def bench_flights(batch, duration, repeat):
             f"{steps_c} steps; extra per step over the exact FL {1e6 * (ccpu - ecpu):.2f} us CPU "
             "(4 allocations; target <= 20 us per solve)"
         )
-    ref, new = flights[FLIGHT_SOLVERS[0]], flights[FLIGHT_SOLVERS[-1]]
+    a, b = FLIGHT_SOLVERS[0], FLIGHT_SOLVERS[-1]
+    print(f"  cbf-qp CPU per step, {b} / {a}: {out[b] / out[a]:.2f}")
+    ref, new = flights[a], flights[b]
     dx = max(
         float(np.max(np.abs(a.result.x - b.result.x))) if a.result.x.shape == b.result.x.shape else np.inf
         for a, b in zip(ref, new, strict=True)

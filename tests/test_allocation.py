@@ -58,12 +58,13 @@ def test_exact_fl_when_no_bound_is_active():
     """Wide bounds: the allocation returns today's law to 1e-9 (bit for bit when U_fl is passed)."""
     delta, rhs, u_law, varpi = _instances(200, 3)
     wide = CbfLimits(varpi_min=1.0, varpi_max=1e5, u_max=1e9, gamma=1e4)
-    fn = cbf_qp_function()
+    fns = (cbf_qp_function(), cbf_qp_function("pdas"))  # the SX flights', the compiled flights' and C's
     osqp_alloc = OsqpAllocator(wide)
     for i in range(200):
-        u, flags = fn(u_law[i], delta[i], rhs[i], np.abs(varpi[i]) * REQUIRED_SIGNS, wide.vector())
-        assert np.array_equal(np.asarray(u).ravel(), u_law[i])
-        assert int(np.asarray(flags)[12, 0]) == 0  # status "exact"
+        for fn in fns:
+            u, flags = fn(u_law[i], delta[i], rhs[i], np.abs(varpi[i]) * REQUIRED_SIGNS, wide.vector())
+            assert np.array_equal(np.asarray(u).ravel(), u_law[i])
+            assert int(np.asarray(flags)[12, 0]) == 0  # status "exact"
         sol = osqp_alloc.allocate(delta[i], rhs[i], np.abs(varpi[i]) * REQUIRED_SIGNS)
         assert sol.status == "exact"
         np.testing.assert_allclose(sol.u, u_law[i], rtol=TOL["exact"], atol=TOL["exact"])

@@ -29,10 +29,13 @@ negligible for the default eps = 1e-9 (Delta's singular values are O(0.1-1) here
 **Solvers.** The QP is stated once in cvxpy (DPP, parameters Delta, v - Ma and varpi:
 :class:`CvxpyReference`, solved by Clarabel, the reference). OSQP solves it directly,
 warm-started (:class:`OsqpAllocator`); DAQP, a dense dual active-set solver, through
-CasADi's conic interface (:class:`CasadiAllocator` with ``solver="daqp"``); and an exact
+CasADi's conic interface (:class:`CasadiAllocator` with ``solver="daqp"``); an exact
 active-set enumeration written as an SX Function (:func:`box_qp_function`, the default
-of :func:`cbf_qp_function`) runs inside the flight's RK4 step
-(:mod:`tiltcas.allocation_flight`) and is the exported C
+of :func:`cbf_qp_function`) runs inside the SX flight's RK4 step; and a few
+primal-dual active-set steps warm-started from U_fl, with the enumeration as the
+fallback where they fail the KKT check (``solver="pdas"``,
+:mod:`tiltcas.allocation_pdas`), run inside the compiled flights
+(:mod:`tiltcas.allocation_flight`) and are the exported C
 (:mod:`tiltcas.allocation_codegen`). ``benchmarks/bench_allocation.py`` times them.
 """
 

@@ -4,7 +4,8 @@ The stage-2 QP of :mod:`tiltcas.allocation` has four variables and box constrain
 its one KKT point is among 3^4 = 81 candidate active sets. :func:`box_qp_level` builds
 the candidates with a given number of free variables; :func:`box_qp_function` chains
 the five levels branch-free (the flights' SX step, the vectorisable and exported form);
-:mod:`tiltcas.allocation_tiered` chains them with early exits for generated C.
+:mod:`tiltcas.allocation_tiered` chains them with early exits for generated C, the
+fallback of the PDAS solver (:mod:`tiltcas.allocation_pdas`).
 """
 
 from __future__ import annotations

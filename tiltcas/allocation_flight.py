@@ -5,10 +5,12 @@ law Eqs. (9)-(15), measured attitude, continuous yaw) with the allocation stage
 swapped: the law's v and Delta go through the two-stage QP filter instead of
 U = Delta^-1 (v - Ma). The filter is evaluated wherever the law is, at each of the four
 RK4 stages, so with no bound active a ``cbf-qp`` flight *is* the exact-FL flight (to
-round-off: the law is the same Function). The QP solver is the exact SX enumeration of
-:func:`tiltcas.allocation.box_qp_function` inside the step Function, so whole chunks of
-steps still run without a Python loop over steps (SX virtual machine, or generated and
-compiled C with ``backend="compiled"``).
+round-off: the law is the same Function). The QP solver runs inside the step Function,
+so whole chunks of steps still run without a Python loop over steps: the exact SX
+enumeration of :func:`tiltcas.allocation.box_qp_function` in the SX virtual machine,
+and in generated and compiled C (``backend="compiled"``) PDAS warm-started from U_fl
+with the enumeration as its fallback (:mod:`tiltcas.allocation_pdas`, the same
+optimum).
 
 Every step also reports, at its first stage, which bounds were active and the QP status;
 a step in which any stage's QP failed (empty box, or a result failing the KKT check)
