@@ -126,6 +126,10 @@ def test_breakdowns_fall_back(case):
         )
 
 
-def test_bad_solve_count():
-    with pytest.raises(ValueError, match="solves"):
-        box_qp_pdas_function(0)
+@pytest.mark.parametrize("bad", [0, -1, 2.5, "3"])
+def test_bad_solve_count_is_refused(bad):
+    from tiltcas.errors import ParameterError
+
+    with pytest.raises(ParameterError) as exc:
+        box_qp_pdas_function(bad)
+    assert exc.value.field == "solves"

@@ -36,10 +36,12 @@ from functools import lru_cache
 import casadi as ca
 
 from tiltcas.allocation_enum import _box_scales
+from tiltcas.errors import ParameterError
 
 __all__ = ["PDAS_SOLVES", "PDAS_TOL", "box_qp_pdas_function", "box_qp_pdas_fallback_function"]
 
-#: Active-set solves of one PDAS run (measured: enough for every flight QP of the benchmark).
+#: Active-set solves of one PDAS run: three settle 92 % of the tests' random QPs (2.2 active
+#: bounds on average; five settle all), and 2, 3, 4 or 6 gave the same flight times within noise.
 PDAS_SOLVES = 3
 #: Scaled KKT violation at which the PDAS result is accepted (as the tiered early exit).
 PDAS_TOL = 1e-12
@@ -124,14 +126,14 @@ def box_qp_pdas_function(solves: int = PDAS_SOLVES) -> ca.Function:
         optimum, round-off aside; NaN when a solve broke down, e.g. H_FF singular).
         Requires lo <= hi.
     """
-    if int(solves) != solves or solves < 1:
-        raise ValueError(f"solves must be an integer >= 1, got {solves!r}")
+    if not isinstance(solves, int) or solves < 1:
+        raise ParameterError("solves", solves, "an integer >= 1")
     h, g = ca.SX.sym("H", 4, 4), ca.SX.sym("g", 4)
     lo, hi, x0 = ca.SX.sym("lo", 4), ca.SX.sym("hi", 4), ca.SX.sym("x0", 4)
     at_lo = [x0[i] < lo[i] for i in range(4)]  # NaN guess: both false, all free
     at_hi = [x0[i] > hi[i] for i in range(4)]
     x, inv_diag = None, [1.0 / h[i, i] for i in range(4)]
-    for k in range(int(solves)):
+    for k in range(solves):
         if k:
             at_lo, at_hi = _update(h, g, lo, hi, x, inv_diag)
         x = _masked_solve(h, g, lo, hi, at_lo, at_hi)
