@@ -419,10 +419,6 @@ def _qp_back(u_fl, u_qp, h, g, lo, hi, kind_lo, kind_hi, infeasible, inside):
     return u, ca.vertcat(act_lo, act_hi, kind, status)
 
 
-#: Stage-2 solvers of :func:`cbf_qp_function` besides the CasADi conic plugins.
-QP_SOLVERS: tuple[str, ...] = ("enum", "tiered", "pdas")
-
-
 @lru_cache(maxsize=8)
 def cbf_qp_function(solver: str = "enum") -> ca.Function:
     """The two-stage ``cbf-qp`` allocation as one CasADi Function.
