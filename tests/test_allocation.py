@@ -58,12 +58,13 @@ def test_exact_fl_when_no_bound_is_active():
     """Wide bounds: the allocation returns today's law to 1e-9 (bit for bit when U_fl is passed)."""
     delta, rhs, u_law, varpi = _instances(200, 3)
     wide = CbfLimits(varpi_min=1.0, varpi_max=1e5, u_max=1e9, gamma=1e4)
-    fn = cbf_qp_function()
+    fns = (cbf_qp_function(), cbf_qp_function("pdas"))  # the SX flights', the compiled flights' and C's
     osqp_alloc = OsqpAllocator(wide)
     for i in range(200):
-        u, flags = fn(u_law[i], delta[i], rhs[i], np.abs(varpi[i]) * REQUIRED_SIGNS, wide.vector())
-        assert np.array_equal(np.asarray(u).ravel(), u_law[i])
-        assert int(np.asarray(flags)[12, 0]) == 0  # status "exact"
+        for fn in fns:
+            u, flags = fn(u_law[i], delta[i], rhs[i], np.abs(varpi[i]) * REQUIRED_SIGNS, wide.vector())
+            assert np.array_equal(np.asarray(u).ravel(), u_law[i])
+            assert int(np.asarray(flags)[12, 0]) == 0  # status "exact"
         sol = osqp_alloc.allocate(delta[i], rhs[i], np.abs(varpi[i]) * REQUIRED_SIGNS)
         assert sol.status == "exact"
         np.testing.assert_allclose(sol.u, u_law[i], rtol=TOL["exact"], atol=TOL["exact"])
@@ -79,11 +80,12 @@ def test_eps_would_bias_a_one_stage_filter():
 
 
 def test_solvers_agree_and_pass_kkt_on_random_instances():
-    """cvxpy (Clarabel), OSQP, DAQP and the SX enumeration on 240 instances, infeasible ones included."""
+    """cvxpy (Clarabel), OSQP, DAQP, the enumeration and PDAS on 240 instances, infeasible ones included."""
     n = 240
     delta, rhs, u_law, varpi = _instances(n, 11)
     ref, paths = CvxpyReference(LIMITS), (OsqpAllocator(LIMITS), CasadiAllocator(LIMITS, "daqp"))
-    paths += (CasadiAllocator(LIMITS),)  # the SX enumeration, the flight's and the C path
+    paths += (CasadiAllocator(LIMITS),)  # the SX enumeration, the SX flight's path
+    paths += (CasadiAllocator(LIMITS, "pdas"),)  # PDAS + enumeration fallback: the compiled flights and C
     assert ref.problem.is_dpp()
     counts = {"exact": 0, "solved": 0, "infeasible": 0}
     for i in range(n):
