@@ -15,6 +15,7 @@ from tiltcas.errors import BudgetError, ParameterError
 from tiltcas.overactuated.compare import Comparison, _oa_x0
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.nmpc import NMPC
+from tiltcas.overactuated.nmpc_condensed import CondensedRTI
 from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 from tiltcas.overactuated.sensitivity import (
     RK4_REAL_BOUND,
@@ -33,6 +34,8 @@ TOL = {
     "hpipm_vs_sqp_u": 1e-4,
     # rad, attitude of the two RTI closed loops (same QP, HPIPM vs OSQP at 1e-4) over 0.2 s
     "hpipm_vs_osqp_attitude": 1e-6,
+    # rad, the condensed QP (qpOASES, exact active set) against HPIPM (1e-8 residuals) over 0.2 s
+    "condensed_vs_hpipm_attitude": 1e-7,
     # rad, Ipopt (tol 1e-8) vs Gauss-Newton sqpmethod (OSQP 1e-7, tol_pr 1e-6), converged each sample
     "converged_attitude": 1e-6,
     # rad, RTI (one Gauss-Newton step per sample from the shifted plan) against the converged
@@ -112,13 +115,14 @@ def test_hpipm_one_call_step_is_the_separate_calls_and_reads_the_status(x0):
 
 @pytest.fixture(scope="module")
 def four_loops(x0):
-    """The same OCP flown 0.2 s (10 samples) by the four NMPC solvers, one build each."""
+    """The same OCP flown 0.2 s (10 samples) by the five NMPC solvers, one build each."""
     cfg = SimulationConfig(duration=0.2, dt=1e-3)
     ctrls = {
         "ipopt": NMPC(config=replace(SMALL, solver="ipopt")),
         "sqp": NMPC(config=replace(SMALL, solver="sqp", qp_tol=1e-7)),
         "rti": NMPC(config=replace(SMALL, solver="rti")),
         "rti_hpipm": StructuredRTI(config=SMALL, compiled=False),
+        "rti_condensed": CondensedRTI(config=SMALL, compiled=False),
     }
     return {name: SampledLoop().run(c, x0, cfg, name=name) for name, c in ctrls.items()}
 
@@ -134,6 +138,7 @@ def test_ipopt_sqp_rti_and_hpipm_fly_the_same_closed_loop(four_loops):
 
     assert dev("ipopt", "sqp") < TOL["converged_attitude"]  # two solvers of one NLP
     assert dev("rti_hpipm", "rti") < TOL["hpipm_vs_osqp_attitude"]  # one QP, two QP solvers
+    assert dev("rti_condensed", "rti_hpipm") < TOL["condensed_vs_hpipm_attitude"]  # one QP, condensed
     assert dev("rti", "sqp") < TOL["rti_vs_converged_attitude"]
     assert dev("rti_hpipm", "ipopt") < TOL["rti_vs_converged_attitude"]
     # the RTI loops are one Gauss-Newton step per sample, not the converged solution

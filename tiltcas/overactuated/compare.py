@@ -80,6 +80,7 @@ CONTROLLERS: dict[str, str] = {
     "nmpc_sqp": "NMPC, sqpmethod + OSQP to convergence",
     "nmpc_ipopt": "NMPC, Ipopt to convergence",
     "nmpc_hpipm": "NMPC, RTI with HPIPM (Riccati interior point) and generated C, 20 ms sample",
+    "nmpc_condensed": "NMPC, RTI on the condensed QP (states eliminated in generated C), qpOASES hot start",
 }
 #: NMPC solver of each NMPC controller name.
 NMPC_CONTROLLERS: dict[str, str] = {
@@ -87,6 +88,7 @@ NMPC_CONTROLLERS: dict[str, str] = {
     "nmpc_sqp": "sqp",
     "nmpc_ipopt": "ipopt",
     "nmpc_hpipm": "rti_hpipm",
+    "nmpc_condensed": "rti_condensed",
 }
 #: Controllers of ``tiltcas compare`` and of the reproduce stage by default.
 DEFAULT_CONTROLLERS: tuple[str, ...] = (
@@ -239,6 +241,10 @@ class Comparison:
                 from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 
                 ctrl = self._get(controller, lambda: StructuredRTI(self.vehicle, conf))
+            elif solver == "rti_condensed":
+                from tiltcas.overactuated.nmpc_condensed import CondensedRTI
+
+                ctrl = self._get(controller, lambda: CondensedRTI(self.vehicle, conf))
             else:
                 compiled = self.compiled and solver != "ipopt"
                 ctrl = self._get(controller, lambda: NMPC(self.vehicle, conf, compiled))

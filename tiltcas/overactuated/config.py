@@ -33,7 +33,7 @@ AUTHORS_DT: float = 1.0e-4
 #: Flight time of the authors' over-actuated simulation, s.
 AUTHORS_DURATION: float = 6.0
 #: NMPC solvers (:attr:`NMPCConfig.solver`).
-NMPC_SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "rti", "rti_hpipm")
+NMPC_SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "rti", "rti_hpipm", "rti_condensed")
 
 
 def _positive_or_inf(name: str, value: float) -> float:
@@ -170,7 +170,10 @@ class NMPCConfig:
         Gauss-Newton Hessian, iterated to convergence), ``"rti"`` (the same, one SQP
         iteration per sample: real-time iteration) or ``"rti_hpipm"`` (the same
         real-time iteration with the structure-exploiting QP solver HPIPM and generated
-        C for every derivative: :mod:`tiltcas.overactuated.nmpc_hpipm`).
+        C for every derivative: :mod:`tiltcas.overactuated.nmpc_hpipm`) or
+        ``"rti_condensed"`` (the same real-time iteration on the condensed QP, states
+        eliminated in generated C, solved by hot-started qpOASES:
+        :mod:`tiltcas.overactuated.nmpc_condensed`).
     max_iter : int
         Iteration limit of ``ipopt`` and ``sqp``.
     qp_tol : float

@@ -53,13 +53,20 @@ ACCEPTED_STATUS: dict[str, tuple[str, ...]] = {
     "sqp": ("Solve_Succeeded",),
     "rti": ("Solve_Succeeded", "Maximum_Iterations_Exceeded"),
     "rti_hpipm": ("Solve_Succeeded",),
+    "rti_condensed": ("Solve_Succeeded",),
 }
 
 #: Largest primal residual (shooting defects and bound violations, scaled units) of an
 #: accepted solution. The solver status alone does not reveal an infeasible QP inside
 #: ``sqpmethod`` (it then reports the iteration limit); RTI returns a one-step iterate whose
 #: defects are of second order in the step, hence its looser bound.
-FEASIBILITY_TOL: dict[str, float] = {"ipopt": 1e-6, "sqp": 1e-5, "rti": 1e-2, "rti_hpipm": 1e-2}
+FEASIBILITY_TOL: dict[str, float] = {
+    "ipopt": 1e-6,
+    "sqp": 1e-5,
+    "rti": 1e-2,
+    "rti_hpipm": 1e-2,
+    "rti_condensed": 1e-2,
+}
 
 
 def _check_memory(horizon: int) -> None:

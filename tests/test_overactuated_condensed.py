@@ -1,0 +1,117 @@
+"""Condensed RTI (states eliminated, qpOASES): the same QP as HPIPM's, hot start, statuses, CLI."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tiltcas.cli import main
+from tiltcas.overactuated.compare import _oa_x0
+from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
+from tiltcas.overactuated.model import N_U, N_X
+from tiltcas.overactuated.nmpc_condensed import CondensedRTI, _expansion
+from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+from tiltcas.overactuated.simulate import SampledLoop
+from tiltcas.params import SimulationConfig
+
+#: Named tolerances of this file.
+TOL = {
+    # relative: the condensed cost and constraints against the sparse QP's at the expanded step
+    # (an identity in exact arithmetic; round-off of the 80 x 80 products)
+    "condensing_identity": 1e-10,
+    # scaled units, the Gauss-Newton step of qpOASES (exact active set) against HPIPM's
+    # interior point (residuals 1e-8, complementarity 1e-7)
+    "step_vs_hpipm": 1e-6,
+}
+
+SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
+
+
+@pytest.fixture(scope="module")
+def x0():
+    return _oa_x0("perturbed")
+
+
+@pytest.fixture(scope="module")
+def point(x0):
+    """A linearisation point off the dynamics (defects and a start mismatch), fixed seed."""
+    cond = CondensedRTI(config=SMALL, compiled=False)
+    xs = x0 / cond.x_scale
+    w = cond._guess(xs) + 1e-3 * np.random.default_rng(3).standard_normal(cond.n_w)
+    return cond, w, xs
+
+
+def test_condensed_qp_is_the_sparse_qp_at_the_expanded_step(point):
+    """For any input step: condensed cost = sparse cost, condensed rows = sparse state bounds."""
+    cond, w, xs = point
+    sparse = StructuredRTI(config=SMALL, compiled=False)
+    h, g, a, b, lo, hi = (np.asarray(v) for v in sparse._qp_data(w, xs))
+    hc, gc, ac, lba, uba, lbx, ubx, gx, cx = (np.asarray(v) for v in cond._qp_data(w, xs))
+    n, nb = SMALL.horizon, N_X + N_U
+    rng = np.random.default_rng(4)
+    costs = []
+    for _ in range(3):
+        du = rng.standard_normal(n * N_U)
+        d = np.concatenate([xs - w[:N_X], du, (gx @ du + cx.ravel())])[_expansion(n)]
+        # the expanded step satisfies the linearised dynamics of the sparse QP
+        np.testing.assert_allclose(a @ d, b.ravel(), atol=TOL["condensing_identity"] * np.abs(d).max())
+        sparse_cost = 0.5 * d @ h @ d + g.ravel() @ d
+        costs.append((0.5 * du @ hc @ du + gc.ravel() @ du, sparse_cost))
+        # bounded-state rows: the sparse step bounds minus the condensed rows are the same slack
+        rows = ac @ du
+        sel = np.flatnonzero(np.isfinite(lo.ravel()[nb : nb + N_X]))
+        xs_steps = np.stack([d[k * nb : k * nb + N_X][sel] for k in range(1, n + 1)]).ravel()
+        lo_x = np.stack([lo.ravel()[k * nb : k * nb + N_X][sel] for k in range(1, n + 1)]).ravel()
+        np.testing.assert_allclose(rows - lba.ravel(), xs_steps - lo_x, atol=1e-10)
+    c = np.array(costs)
+    # the two costs differ by a constant (the terms without du): their differences agree
+    diff = c[:, 0] - c[:, 1]
+    assert np.ptp(diff) <= TOL["condensing_identity"] * np.abs(c).max()
+    # input bounds are the sparse QP's box on the inputs
+    u_idx = (np.arange(n)[:, None] * nb + N_X + np.arange(N_U)[None, :]).ravel()
+    np.testing.assert_array_equal(lbx.ravel(), lo.ravel()[u_idx])
+    np.testing.assert_array_equal(ubx.ravel(), hi.ravel()[u_idx])
+
+
+def test_condensed_step_is_hpipms_step_and_the_one_call_step(point):
+    cond, w, xs = point
+    w_c, step_c, st_c = cond.rti_step(w, xs)
+    w_h, step_h, st_h = StructuredRTI(config=SMALL, compiled=False).rti_step(w, xs)
+    assert st_c == st_h == "Solve_Succeeded"
+    np.testing.assert_allclose(w_c, w_h, rtol=0, atol=TOL["step_vs_hpipm"])
+    assert step_c == pytest.approx(step_h, rel=1e-4)
+    out = cond._step_first.call([w, xs])
+    np.testing.assert_allclose(np.asarray(out[0]).ravel(), w_c, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(out[1]).ravel(), w_c[N_X : N_X + N_U] * cond.u_scale, rtol=1e-15)
+    assert float(out[3]) == pytest.approx(float(cond._resid(w_c, xs)), rel=1e-12, abs=1e-15)
+
+
+def test_condensed_flights_do_not_depend_on_earlier_flights(x0):
+    """reset() drops qpOASES's working set: a second flight with the same object is the first."""
+    cond = CondensedRTI(config=SMALL, compiled=False)
+    cfg = SimulationConfig(duration=0.1, dt=1e-3)
+    a = SampledLoop().run(cond, x0, cfg, name="a")
+    SampledLoop().run(cond, x0 * (1 + 1e-3), cfg, name="other")
+    b = SampledLoop().run(cond, x0, cfg, name="b")
+    assert not a.faults and len(a.t) == len(b.t)
+    np.testing.assert_array_equal(a.attitude, b.attitude)
+
+
+def test_condensed_reports_an_infeasible_qp(x0):
+    lim = AllocationLimits(varpi_min=340.0, w_rate_max=1e4)  # w must jump from 9e4 to 1.16e5
+    bad = CondensedRTI(config=replace(SMALL, limits=lim), compiled=False)
+    cmd = bad.command(0.0, x0)
+    assert not cmd.ok and cmd.u is None and cmd.status.startswith("failed: qpOASES status")
+
+
+def test_cli_compare_condensed_json_is_clean(capsys):
+    """qpOASES prints a banner on stdout for every new memory: --json output must stay JSON."""
+    args = ["compare", "--controllers", "nmpc_condensed", "--starts", "perturbed", "--integrators", "rk4"]
+    rc = main([*args, "--duration", "0.06", "--horizon", "2", "--no-sensitivity", "--json", "--no-progress"])
+    assert rc == 0
+    data = json.loads(capsys.readouterr().out)
+    (run,) = data["runs"]
+    assert run["controller"] == "nmpc_condensed" and run["faults"] == []
