@@ -3,6 +3,9 @@
 Usage: ``python benchmarks/bench_overactuated.py [--duration T] [--repeat R] [--compiled]
 [--horizons 10 20 40] [--hpipm-only]``
 
+* RTI step of the NMPC on the condensed QP (:mod:`tiltcas.overactuated.nmpc_condensed`:
+  states eliminated in generated C, qpOASES hot-started) against HPIPM, the pieces of
+  its step (QP data with condensing, qpOASES, residual check, Python), agreement.
 * RTI step of the NMPC with HPIPM (:mod:`tiltcas.overactuated.nmpc_hpipm`, generated C)
   against the RTI with OSQP, N = 10, 20, 40: median, p95 and max of the thread CPU
   time and of the wall time per step (after the first), the ratio, and how far the
@@ -101,6 +104,7 @@ def bench_hpipm(horizons, duration, compiled_osqp):
     out = {}
     for n in horizons:
         conf = NMPCConfig(horizon=n)
+        bench_condensed(conf, x0, cfg)
         t0 = time.perf_counter()
         hp = _Timed(StructuredRTI(config=conf))
         b_hp = time.perf_counter() - t0
@@ -135,6 +139,46 @@ def bench_hpipm(horizons, duration, compiled_osqp):
     return out
 
 
+def bench_condensed(conf, x0, cfg):
+    """The condensed RTI (qpOASES) against HPIPM on the same OCP: per-step CPU/wall, pieces, agreement."""
+    from tiltcas.overactuated.nmpc_condensed import CondensedRTI
+    from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+
+    t0 = time.perf_counter()
+    cond = CondensedRTI(config=conf)
+    build = time.perf_counter() - t0
+    tc, th = _Timed(cond), _Timed(StructuredRTI(config=conf))
+    f_c = SampledLoop().run(tc, x0, cfg, name="rti_condensed")
+    f_h = SampledLoop().run(th, x0, cfg, name="rti_hpipm")
+    k = min(len(f_c.t), len(f_h.t))
+    dev = float(np.abs(f_c.attitude[:k] - f_h.attitude[:k]).max())
+    for kind in ("cpu", "wall"):
+        a, b = _stats(getattr(tc, kind)), _stats(getattr(th, kind))
+        print(
+            f"RTI N={conf.horizon:2d} {kind:4s}: condensed+qpOASES median {a['median']:.3f} ms, p95 "
+            f"{a['p95']:.3f}, max {a['max']:.3f} | HPIPM median {b['median']:.3f} ms | ratio "
+            f"HPIPM/condensed {b['median'] / a['median']:.2f} (target: median <= 0.5 ms at N = 10)"
+        )
+    # the pieces at the last iterate (minimum of 20 calls each, thread CPU time)
+    cond._materialise()
+    w, xs = cond._plan.w, x0 / cond.x_scale
+    wd, xd = ca.DM(w), ca.DM(xs)
+    t_step, _ = _cpu_ms(lambda: cond._step.call([wd, xd]), 20)
+    t_data, qp_in = _cpu_ms(lambda: cond._qp_data.call([wd, xd]), 20)
+    h, g, a, lba, uba, lbx, ubx, _, _ = qp_in
+    qp_args = {"h": h, "g": g, "a": a, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
+    t_qp, _ = _cpu_ms(lambda: cond.qp.call(qp_args), 20)
+    t_res, _ = _cpu_ms(lambda: cond._resid.call([wd, xd]), 20)
+    step_med = _stats(tc.cpu)["median"]
+    print(
+        f"  pieces (C calls, CasADi DM in/out): QP data with condensing {t_data:.3f} ms + qpOASES "
+        f"(hot start, unchanged data) {t_qp:.3f} + residual {t_res:.3f} = {t_data + t_qp + t_res:.3f}; "
+        f"one-call step {t_step:.3f}; Python and conversions {step_med - t_step:.3f} (of the median)"
+    )
+    print(f"  closed loops agree to {dev:.2e} rad (attitude), faults {len(f_c.faults)}, build {build:.1f} s")
+    return {"condensed_cpu": _stats(tc.cpu), "hpipm_cpu": _stats(th.cpu), "dev": dev}
+
+
 class _Clock:
     """Wraps a callable and records its arguments and the thread CPU time of each call, ms."""
 
@@ -150,6 +194,7 @@ class _Clock:
 
 
 def _cpu_ms(fn, repeat=5):
+    """Smallest thread CPU time of ``repeat`` calls, ms, and the last output."""
     best = np.inf
     for _ in range(repeat):
         c0 = time.thread_time()

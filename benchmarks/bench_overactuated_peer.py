@@ -9,7 +9,8 @@ cost ``lterm = 1/2 ||r(x, u)||^2`` and terminal cost ``mterm = 1/2 c_N ||r_N(x)|
 :mod:`tiltcas.overactuated.nmpc` (do-mpc's objective is sum_{k<N} lterm + mterm, no
 r-term), the same bounds on the states and inputs, the same horizon and sample time.
 do-mpc solves it with its default solver (Ipopt, MUMPS, warm-started from its previous
-solution); tiltcas with Ipopt, sqpmethod+OSQP, RTI+OSQP and RTI+HPIPM. Every
+solution); tiltcas with Ipopt, sqpmethod+OSQP, RTI+OSQP, RTI+HPIPM and the condensed
+RTI (qpOASES, the fastest variant). Every
 controller flies the same closed loop (:class:`~tiltcas.overactuated.simulate.SampledLoop`,
 RK4 plant steps of 1 ms, perturbed start of the comparison) in this one process.
 
@@ -122,7 +123,10 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--compiled", action="store_true", help="compile the OSQP variants' derivatives too")
     parser.add_argument(
-        "--solvers", nargs="+", default=["rti_hpipm", "rti", "sqp", "ipopt"], help="tiltcas solvers"
+        "--solvers",
+        nargs="+",
+        default=["rti_condensed", "rti_hpipm", "rti", "sqp", "ipopt"],
+        help="tiltcas solvers",
     )
     args = parser.parse_args()
     conf = NMPCConfig(horizon=args.horizon)
@@ -135,6 +139,10 @@ def main() -> None:
             from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 
             ctrls["tiltcas rti_hpipm"] = StructuredRTI(config=conf)
+        elif s == "rti_condensed":
+            from tiltcas.overactuated.nmpc_condensed import CondensedRTI
+
+            ctrls["tiltcas rti_condensed"] = CondensedRTI(config=conf)
         else:
             ctrls[f"tiltcas {s}"] = NMPC(
                 config=replace(conf, solver=s), compiled=args.compiled and s != "ipopt"
@@ -163,6 +171,13 @@ def main() -> None:
         print(
             f"{name:20s} {w[0]:8.3f}/{w[1]:7.3f}/{w[2]:7.3f} {c[0]:8.3f}/{c[1]:7.3f}/{c[2]:7.3f} "
             f"{d_wall / w[0]:13.1f} {d_cpu / c[0]:6.1f} {dev:12.2e}{ok} {len(f.faults)}"
+        )
+    mine = {k: _stats(v.cpu)[0] for k, v in timed.items() if k != "do-mpc"}
+    if mine:
+        best = min(mine, key=mine.get)
+        print(
+            f"fastest tiltcas variant: {best}, do-mpc / it per step {d_cpu / mine[best]:.1f}x CPU, "
+            f"{d_wall / _stats(timed[best].wall)[0]:.1f}x wall (target >= 20x)"
         )
 
 

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from tiltcas.cli import main
 from tiltcas.overactuated.compare import _oa_x0
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.model import N_U, N_X
@@ -89,6 +87,21 @@ def test_condensed_step_is_hpipms_step_and_the_one_call_step(point):
     assert float(out[3]) == pytest.approx(float(cond._resid(w_c, xs)), rel=1e-12, abs=1e-15)
 
 
+def test_hessian_kernel_is_casadis_product(point):
+    """The C kernel (row-wise rank-1 updates over the non-zero columns) against CasADi's mtimes."""
+    from tiltcas.overactuated.nmpc_condensed import hessian_function, hessian_kernel
+
+    cond, w, xs = point
+    jt, rc = cond._parts.call([w, xs])[:2]
+    ref = hessian_function(SMALL.horizon).call([jt, rc])
+    got = hessian_kernel(SMALL.horizon).call([jt, rc])
+    for a, b in zip(got, ref, strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max())
+    h = np.asarray(got[0])
+    np.testing.assert_array_equal(h, h.T)  # mirrored exactly
+
+
 def test_condensed_flights_do_not_depend_on_earlier_flights(x0):
     """reset() drops qpOASES's working set: a second flight with the same object is the first."""
     cond = CondensedRTI(config=SMALL, compiled=False)
@@ -107,11 +120,11 @@ def test_condensed_reports_an_infeasible_qp(x0):
     assert not cmd.ok and cmd.u is None and cmd.status.startswith("failed: qpOASES status")
 
 
-def test_cli_compare_condensed_json_is_clean(capsys):
-    """qpOASES prints a banner on stdout for every new memory: --json output must stay JSON."""
-    args = ["compare", "--controllers", "nmpc_condensed", "--starts", "perturbed", "--integrators", "rk4"]
-    rc = main([*args, "--duration", "0.06", "--horizon", "2", "--no-sensitivity", "--json", "--no-progress"])
-    assert rc == 0
-    data = json.loads(capsys.readouterr().out)
-    (run,) = data["runs"]
-    assert run["controller"] == "nmpc_condensed" and run["faults"] == []
+def test_qpoases_banner_does_not_reach_stdout(x0, capfd):
+    """qpOASES prints a banner on stdout for every new memory: ``compare --json`` must stay JSON."""
+    capfd.readouterr()
+    cond = CondensedRTI(config=SMALL, compiled=False)
+    SampledLoop().run(cond, x0, SimulationConfig(duration=0.04, dt=1e-3), name="quiet")
+    cond.reset()
+    out = capfd.readouterr().out
+    assert out == ""

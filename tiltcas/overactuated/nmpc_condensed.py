@@ -49,7 +49,15 @@ from tiltcas.overactuated.nmpc_hpipm import CONVERGED_STEP, StructuredRTI, _spli
 from tiltcas.overactuated.simulate import Command
 from tiltcas.params import Vehicle
 
-__all__ = ["CondensedRTI", "QPOASES_OPTIONS", "condensed_qp_function", "residual_stage_functions"]
+__all__ = [
+    "CondensedRTI",
+    "QPOASES_OPTIONS",
+    "condensed_qp_function",
+    "condensing_function",
+    "hessian_function",
+    "hessian_kernel",
+    "residual_stage_functions",
+]
 
 #: qpOASES settings (``casadi.conic(..., "qpoases", opts)``): quiet, the ``MPC``
 #: preset of qpOASES (its options for fast online solves), a working-set-recalculation
@@ -96,14 +104,19 @@ def residual_stage_functions(nmpc) -> tuple[ca.Function, ca.Function]:
     return stage, terminal
 
 
+#: Rows of one stage residual (p, v, e_R, omega: 12; w, alpha: 8; the inputs: 8) and of the
+#: terminal one (the state rows).
+N_R, N_R_TERMINAL = 28, 20
+
+
 def _bounded_states(lbw: np.ndarray, ubw: np.ndarray) -> np.ndarray:
     """Indices (within one state) of the states with a finite bound at stage 1."""
     lo, hi = lbw[N_X + N_U : 2 * N_X + N_U], ubw[N_X + N_U : 2 * N_X + N_U]
     return np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))
 
 
-def condensed_qp_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
-    """The condensed Gauss-Newton QP at a linearisation point (module docstring).
+def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
+    """The condensed Gauss-Newton least-squares problem at a linearisation point (module docstring).
 
     Parameters
     ----------
@@ -115,10 +128,11 @@ def condensed_qp_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function
     Returns
     -------
     casadi.Function
-        ``nmpc_cond_qp_data(w, x0) -> (h, g, a, lba, uba, lbx, ubx, gx, cx)``: the
-        condensed Hessian J_c^T J_c (N n_u square), gradient, bounded-state rows S G_k,
-        their bounds, the input-step bounds, and the state steps' map
-        ``[dx_1; ...; dx_N] = gx du + cx``.
+        ``nmpc_cond_parts(w, x0) -> (jt, rc, a, lba, uba, lbx, ubx, gx, cx)``: the
+        condensed residual Jacobian transposed, J_c^T (dense, N n_u x rows), the condensed
+        residual r_c, the bounded-state rows S G_k, their bounds, the input-step bounds,
+        and the state steps' map ``[dx_1; ...; dx_N] = gx du + cx``. The QP's Hessian
+        and gradient are ``J_c^T J_c`` and ``J_c^T r_c`` (:func:`hessian_function`).
     """
     n = nmpc.config.horizon
     nu = n * N_U
@@ -150,17 +164,15 @@ def condensed_qp_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function
         hi.append(ca.DM(ubw[off + sel]) - xbar - c_k[sel.tolist()])
     jc.append(jrn @ g_k)
     rc.append(rn + jrn @ c_k)
-    jc_all, rc_all = ca.vertcat(*jc), ca.vertcat(*rc)
-    h = ca.mtimes(jc_all.T, jc_all)
-    grad = ca.mtimes(jc_all.T, rc_all)
+    jt = ca.densify(ca.vertcat(*jc).T)
     u_idx = (np.arange(n)[:, None] * nb + N_X + np.arange(N_U)[None, :]).ravel()
     ubar = w[u_idx.tolist()]
     return ca.Function(
-        "nmpc_cond_qp_data",
+        "nmpc_cond_parts",
         [w, x0],
         [
-            h,
-            grad,
+            jt,
+            ca.vertcat(*rc),
             ca.vertcat(*a_rows),
             ca.vertcat(*lo),
             ca.vertcat(*hi),
@@ -169,6 +181,92 @@ def condensed_qp_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function
             ca.vertcat(*gx),
             ca.vertcat(*cx),
         ],
+        ["w", "x0"],
+        ["jt", "rc", "a", "lba", "uba", "lbx", "ubx", "gx", "cx"],
+    )
+
+
+def _row_columns(n: int) -> np.ndarray:
+    """Columns of J_c that can be non-zero in each row: stage k's rows depend on du_0..du_k."""
+    per = [np.full(N_R, min((k + 1) * N_U, n * N_U)) for k in range(n)]
+    return np.concatenate([*per, np.full(N_R_TERMINAL, n * N_U)])
+
+
+def hessian_function(n: int) -> ca.Function:
+    """``(jt, rc) -> (J_c^T J_c, J_c^T r_c)`` with CasADi's matrix products (the reference)."""
+    rows = int(_row_columns(n).size)
+    jt, rc = ca.MX.sym("jt", n * N_U, rows), ca.MX.sym("rc", rows)
+    return ca.Function(
+        "nmpc_cond_hess", [jt, rc], [ca.mtimes(jt, jt.T), ca.mtimes(jt, rc)], ["jt", "rc"], ["h", "g"]
+    )
+
+
+#: C of :func:`hessian_kernel` (``{nc}``, ``{nr}``, ``{ncols}`` filled in): the row-wise
+#: symmetric rank-1 updates H += j_r j_r^T, g += j_r r_r over the non-zero columns of each
+#: row, in a fixed order (no reassociation: the same numbers as the loops read).
+HESSIAN_KERNEL_C = """
+#define casadi_int long long int
+#define casadi_real double
+#define NC {nc}
+#define NR {nr}
+static const int ncols[NR] = {{{ncols}}};
+static const casadi_int sp_jt[3] = {{NC, NR, 1}}, sp_rc[3] = {{NR, 1, 1}};
+static const casadi_int sp_h[3] = {{NC, NC, 1}}, sp_g[3] = {{NC, 1, 1}};
+casadi_int nmpc_cond_hess_n_in(void) {{ return 2; }}
+casadi_int nmpc_cond_hess_n_out(void) {{ return 2; }}
+const casadi_int* nmpc_cond_hess_sparsity_in(casadi_int i) {{ return i == 0 ? sp_jt : sp_rc; }}
+const casadi_int* nmpc_cond_hess_sparsity_out(casadi_int i) {{ return i == 0 ? sp_h : sp_g; }}
+int nmpc_cond_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  const casadi_real* jt = arg[0];
+  const casadi_real* rc = arg[1];
+  casadi_real* h = res[0];
+  casadi_real* g = res[1];
+  int i, j, r;
+  for (i = 0; i < NC * NC; ++i) h[i] = 0.0;
+  for (i = 0; i < NC; ++i) g[i] = 0.0;
+  for (r = 0; r < NR; ++r) {{
+    const casadi_real* x = jt + (casadi_int)NC * r;
+    const int m = ncols[r];
+    const casadi_real b = rc[r];
+    for (j = 0; j < m; ++j) {{
+      const casadi_real a = x[j];
+      casadi_real* hj = h + (casadi_int)NC * j;
+      for (i = j; i < m; ++i) hj[i] += a * x[i];
+      g[j] += a * b;
+    }}
+  }}
+  for (j = 0; j < NC; ++j)
+    for (i = 0; i < j; ++i) h[i + (casadi_int)NC * j] = h[j + (casadi_int)NC * i];
+  return 0;
+}}
+"""
+
+
+def hessian_kernel(n: int) -> ca.Function:
+    """:func:`hessian_function` as a small C kernel (dense loops over the non-zero columns).
+
+    CasADi's generated matrix product walks sparse index arrays: at N = 10 the product
+    J_c^T J_c (about 0.5 M multiply-adds) took 1.1 ms of the 1.3 ms of the QP data. The
+    kernel (compiled with the default flags, cached by :mod:`tiltcas.codegen`) runs the
+    same multiply-adds in plain loops.
+    """
+    from tiltcas.codegen.builder import build_source
+
+    cols = _row_columns(n)
+    src = HESSIAN_KERNEL_C.format(nc=n * N_U, nr=cols.size, ncols=", ".join(str(int(c)) for c in cols))
+    art = build_source(src, f"tiltcas_nmpc_cond_hess_n{n}")
+    return ca.external("nmpc_cond_hess", str(art.library))
+
+
+def condensed_qp_function(parts: ca.Function, hess: ca.Function) -> ca.Function:
+    """The condensed QP data: ``nmpc_cond_qp_data(w, x0) -> (h, g, a, lba, uba, lbx, ubx, gx, cx)``."""
+    w, x0 = ca.MX.sym("w", parts.size1_in(0)), ca.MX.sym("x0", parts.size1_in(1))
+    jt, rc, *rest = parts(w, x0)
+    h, g = hess(jt, rc)
+    return ca.Function(
+        "nmpc_cond_qp_data",
+        [w, x0],
+        [h, g, *rest],
         ["w", "x0"],
         ["h", "g", "a", "lba", "uba", "lbx", "ubx", "gx", "cx"],
     )
@@ -280,13 +378,17 @@ class CondensedRTI(StructuredRTI):
     def _build(self) -> None:
         n = self.config.horizon
         self._formulate()
-        data = condensed_qp_function(self, self.lbw, self.ubw)
+        parts = condensing_function(self, self.lbw, self.ubw)
         resid = residual_function(self, self.lbw, self.ubw)
+        hess = hessian_function(n)
         if self.compiled:
             from tiltcas import codegen
 
-            art = codegen.build([data, resid], f"tiltcas_nmpc_cond_n{n}")
-            data, resid = art.load("nmpc_cond_qp_data"), art.load("nmpc_hpipm_residual")
+            art = codegen.build([parts, resid], f"tiltcas_nmpc_cond_n{n}")
+            parts, resid = art.load("nmpc_cond_parts"), art.load("nmpc_hpipm_residual")
+            hess = hessian_kernel(n)
+        data = condensed_qp_function(parts, hess)
+        self._parts, self._hess = parts, hess
         self._qp_data, self._resid = data, resid
         self._qp_sparsity = {"h": data.sparsity_out("h"), "a": data.sparsity_out("a")}
         with _quiet_stdout():
