@@ -173,7 +173,8 @@ def bench_condensed(conf, x0, cfg):
     print(
         f"  pieces (C calls, CasADi DM in/out): QP data with condensing {t_data:.3f} ms + qpOASES "
         f"(hot start, unchanged data) {t_qp:.3f} + residual {t_res:.3f} = {t_data + t_qp + t_res:.3f}; "
-        f"one-call step {t_step:.3f}; Python and conversions {step_med - t_step:.3f} (of the median)"
+        f"one-call step {t_step:.3f}; the loop's median exceeds it by {step_med - t_step:.3f} (Python, "
+        "conversions, caches cold after the plant steps)"
     )
     print(f"  closed loops agree to {dev:.2e} rad (attitude), faults {len(f_c.faults)}, build {build:.1f} s")
     return {"condensed_cpu": _stats(tc.cpu), "hpipm_cpu": _stats(th.cpu), "dev": dev}
