@@ -291,20 +291,33 @@ def bench_rti_profile(horizons, duration):
 
 
 def bench_compare(duration, controllers):
-    """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x)."""
+    """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x).
+
+    The reruns are timed both ways in this one run: in this process after each base run,
+    and in one worker process beside the base runs (``workers=2``). CPU is this process's
+    plus its finished children's (the worker's).
+    """
+    import resource
+
     from tiltcas.overactuated.compare import Comparison
 
+    def cpu():
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + kids.ru_utime + kids.ru_stime
+
     out = {}
-    for sens in (False, True):
-        w0, c0 = time.perf_counter(), time.process_time()
-        runs = Comparison().run(controllers, duration=duration, sensitivity=sens)
-        out[sens] = (time.perf_counter() - w0, time.process_time() - c0, len(runs))
-    (wa, ca_, n), (wb, cb, _) = out[False], out[True]
-    print(
-        f"compare {duration:g} s, {n} runs ({' '.join(controllers)}): without reruns {wa:.1f} s wall / "
-        f"{ca_:.1f} s CPU, with the 1e-12 reruns and the RK4 check {wb:.1f} s / {cb:.1f} s: "
-        f"ratio {wb / wa:.2f} wall, {cb / ca_:.2f} CPU (target <= 2)"
-    )
+    for label, sens, workers in (("none", False, 1), ("serial", True, 1), ("worker", True, 2)):
+        w0, c0 = time.perf_counter(), cpu()
+        runs = Comparison().run(controllers, duration=duration, sensitivity=sens, workers=workers)
+        out[label] = (time.perf_counter() - w0, cpu() - c0, len(runs))
+    wa, ca_, n = out["none"]
+    for label in ("serial", "worker"):
+        wb, cb, _ = out[label]
+        print(
+            f"compare {duration:g} s, {n} runs ({' '.join(controllers)}): without reruns {wa:.1f} s wall / "
+            f"{ca_:.1f} s CPU, with the 1e-12 reruns ({label}) and the RK4 check {wb:.1f} s / {cb:.1f} s: "
+            f"ratio {wb / wa:.2f} wall, {cb / ca_:.2f} CPU (target <= 2)"
+        )
     return out
 
 
@@ -370,11 +383,14 @@ def main() -> None:
     parser.add_argument(
         "--compare-duration", type=float, default=0.0, help="also time compare with/without reruns (s)"
     )
+    parser.add_argument("--compare-only", action="store_true", help="with --compare-duration: only that")
     args = parser.parse_args()
     if args.compare_duration > 0:
         from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS
 
         bench_compare(args.compare_duration, DEFAULT_CONTROLLERS)
+        if args.compare_only:
+            return
     print("note: shared 2-core machine, other jobs running: numbers are noisy; medians reported")
     print("-- RTI step: HPIPM (generated C) vs OSQP, thread CPU time and wall time per step --")
     bench_hpipm(args.horizons, args.duration, args.compiled)

@@ -243,3 +243,18 @@ def test_fig27_claim_states_the_roundoff_numbers():
     assert f"{rk.sensitivity['shift']['max_abs_alpha_dot']:.3g} rad/s" in text
     # the pinv loop at 1e-4 s is outside RK4's region at the start: the claim says so
     assert not rk.stiffness.fixed_step_trusted and "outside RK4's stability region" in text
+
+
+def test_reruns_in_a_worker_process_are_the_serial_reruns():
+    """workers=2 flies the perturbed reruns in a spawned process: the same numbers as serially."""
+    args = (["gait1", "oafl"], ["perturbed"], ["rk4"], 0.05)
+    serial = Comparison().run(*args, sensitivity=True)
+    parallel = Comparison().run(*args, sensitivity=True, workers=2)
+    assert [r.controller for r in parallel] == ["gait1", "oafl"]
+    for a, b in zip(serial, parallel, strict=True):
+        np.testing.assert_array_equal(a.flight.attitude, b.flight.attitude)
+        assert a.sensitivity == b.sensitivity and a.sensitivity["max_attitude_deviation"] > 0
+        assert a.stiffness.to_dict() == b.stiffness.to_dict()
+    with pytest.raises(ParameterError):
+        Comparison().run(*args, sensitivity=True, workers=0)
+    assert main(["compare", "--controllers", "oafl", "--duration", "0.05", "--rerun-workers", "-1"]) == 2

@@ -79,6 +79,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--seed", type=int, default=0, help="seed offset of the round-off perturbations (default: 0)"
     )
+    p.add_argument(
+        "--rerun-workers",
+        type=int,
+        default=0,
+        help="worker processes that fly the round-off reruns beside the base runs (same results; "
+        "each builds its own controllers) (default: 0, the reruns run in this process)",
+    )
     if not any("--no-progress" in a.option_strings for a in p._actions):
         p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: off)")
     from tiltcas.budget import add_budget_options
@@ -188,6 +195,8 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError("horizon", args.horizon, "an integer in [1, 100000]")
     if args.sample_time > args.duration:
         raise ParameterError("--sample-time", args.sample_time, f"at most --duration = {args.duration:g} s")
+    if not 0 <= args.rerun_workers <= 64:
+        raise ParameterError("--rerun-workers", args.rerun_workers, "an integer in [0, 64]")
     conf = replace(NMPCConfig(), horizon=args.horizon, sample_time=args.sample_time)
     _check_budget(args)
     validate_plan(args.controllers, args.starts, args.integrators, args.duration, conf)
@@ -226,6 +235,7 @@ def run(args: argparse.Namespace) -> int:
             progress=progress,
             sensitivity=sens_for,
             seed=args.seed,
+            workers=1 + args.rerun_workers,
         )
         bar.update(1 if started else 0)
     finally:

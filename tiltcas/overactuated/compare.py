@@ -172,6 +172,12 @@ class Comparison:
         self.limits = AllocationLimits() if limits is None else limits
         self._cache: dict[str, object] = {}
 
+    def __getstate__(self) -> dict:
+        """Pickled without the built controllers (a worker process builds its own)."""
+        state = dict(self.__dict__)
+        state["_cache"] = {}
+        return state
+
     def _get(self, key: str, factory):
         if key not in self._cache:
             self._cache[key] = factory()
@@ -312,11 +318,20 @@ class Comparison:
         jac = np.asarray(fn.map(len(idx))(*args))  # (n, n * len(idx)), blocks side by side
         return jac.reshape(n, len(idx), n).transpose(1, 0, 2)
 
-    def _rerun(self, c: str, start: str, integ: str, duration: float, base: Run, seed: int) -> Run:
-        """The round-off rerun of one flight, and the stiffness along the fixed-step one."""
+    def _perturbed(self, c: str, start: str, seed: int) -> tuple[int, np.ndarray]:
+        """The seed and the perturbed start of a configuration's round-off rerun."""
         s = (zlib.crc32(f"{c}/{start}".encode()) + seed) % 2**32
-        x0p = perturb_start(self.start_state(c, start), s)
-        fp = self.fly(c, start, integ, duration, x0=x0p)
+        return int(s), perturb_start(self.start_state(c, start), s)
+
+    def _rerun(
+        self, c: str, start: str, integ: str, duration: float, base: Run, seed: int, flown=None
+    ) -> Run:
+        """The round-off rerun of one flight, and the stiffness along the fixed-step one.
+
+        ``flown``: the perturbed flight if it was flown elsewhere (a worker process).
+        """
+        s, x0p = self._perturbed(c, start, seed)
+        fp = self.fly(c, start, integ, duration, x0=x0p) if flown is None else flown
         mp = flight_metrics(fp, start, self.criteria)
         n = min(len(base.flight.t), len(fp.t))
         dev = np.abs(wrap_angle(fp.attitude[:n] - base.flight.attitude[:n]))
@@ -345,6 +360,7 @@ class Comparison:
         progress=None,
         sensitivity: bool | Sequence[str] = False,
         seed: int = 0,
+        workers: int = 1,
     ) -> list[Run]:
         """Fly every combination; return the runs with their metrics.
 
@@ -363,26 +379,84 @@ class Comparison:
         seed : int
             Added to each configuration's seed (crc32 of ``controller/start``), so that
             both integrators of a configuration get the same perturbed start.
+        workers : int
+            With 2 or more, the perturbed reruns are flown in ``workers - 1`` worker
+            processes (``spawn``; each builds its own controllers) while this process flies
+            the base runs; the results are the same as serial ones (tested).
 
         Returns
         -------
         list of Run
         """
         validate_plan(controllers, starts, integrators, duration, self.nmpc_config)
-        runs = []
-        for start in starts:
-            for c in controllers:
-                for integ in integrators:
-                    if progress is not None:
-                        progress(f"{c}/{start}/{integ}")
-                    f = self.fly(c, start, integ, duration)
-                    run = Run(c, start, integ, f, flight_metrics(f, start, self.criteria))
-                    if sensitivity is True or (not isinstance(sensitivity, bool) and c in sensitivity):
+        if int(workers) != workers or workers < 1:
+            raise ParameterError("workers", workers, "an integer >= 1")
+        pool = _rerun_pool(self, int(workers) - 1) if workers > 1 and sensitivity is not False else None
+        runs, pending = [], []
+        try:
+            for start in starts:
+                for c in controllers:
+                    for integ in integrators:
                         if progress is not None:
-                            progress(f"{c}/{start}/{integ} perturbed")
-                        run = self._rerun(c, start, integ, duration, run, seed)
-                    runs.append(run)
+                            progress(f"{c}/{start}/{integ}")
+                        rerun = sensitivity is True or (
+                            not isinstance(sensitivity, bool) and c in sensitivity
+                        )
+                        future = None
+                        if rerun and pool is not None:
+                            x0p = self._perturbed(c, start, seed)[1]
+                            future = pool.submit(_fly_in_worker, c, start, integ, duration, x0p)
+                        f = self.fly(c, start, integ, duration)
+                        run = Run(c, start, integ, f, flight_metrics(f, start, self.criteria))
+                        if rerun and pool is None:
+                            if progress is not None:
+                                progress(f"{c}/{start}/{integ} perturbed")
+                            run = self._rerun(c, start, integ, duration, run, seed)
+                        elif rerun:
+                            pending.append((len(runs), future))
+                        runs.append(run)
+            for i, future in pending:
+                r = runs[i]
+                if progress is not None:
+                    progress(f"{r.controller}/{r.start}/{r.integrator} perturbed")
+                runs[i] = self._rerun(
+                    r.controller, r.start, r.integrator, duration, r, seed, flown=future.result()
+                )
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
         return runs
+
+
+#: The comparison of a rerun worker process (set by its initializer).
+_WORKER_COMPARISON: Comparison | None = None
+
+
+def _init_rerun_worker(parent: int, comparison: Comparison) -> None:
+    from tiltcas.executors import _die_with_parent
+
+    global _WORKER_COMPARISON
+    _die_with_parent(parent)
+    _WORKER_COMPARISON = comparison
+
+
+def _fly_in_worker(c: str, start: str, integ: str, duration: float, x0: np.ndarray) -> OAFlight:
+    assert _WORKER_COMPARISON is not None
+    return _WORKER_COMPARISON.fly(c, start, integ, duration, x0=x0)
+
+
+def _rerun_pool(comparison: Comparison, n: int):
+    """Worker processes for the perturbed reruns (``spawn``: no CasADi state is forked)."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(
+        n,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_rerun_worker,
+        initargs=(os.getpid(), comparison),
+    )
 
 
 def validate_plan(
