@@ -391,7 +391,17 @@ class Comparison:
         validate_plan(controllers, starts, integrators, duration, self.nmpc_config)
         if int(workers) != workers or workers < 1:
             raise ParameterError("workers", workers, "an integer >= 1")
-        pool = _rerun_pool(self, int(workers) - 1) if workers > 1 and sensitivity is not False else None
+        n_reruns = (
+            len(starts)
+            * len(integrators)
+            * sum(
+                1
+                for c in controllers
+                if sensitivity is True or (not isinstance(sensitivity, bool) and c in sensitivity)
+            )
+        )
+        n_pool = min(int(workers) - 1, n_reruns)
+        pool = _rerun_pool(self, n_pool) if n_pool > 0 else None
         runs, pending = [], []
         try:
             for start in starts:
