@@ -22,11 +22,15 @@ rows of the bounded states (propeller w and tilt angles: 8 per stage). It has th
 solution as the sparse QP (exactly, in exact arithmetic): the elimination is an identity.
 
 The QP data (stage Jacobians, condensing, bounds) is one CasADi Function generated as C
-(:mod:`tiltcas.codegen`); the QP is solved by qpOASES through ``casadi.conic``, whose
+(:mod:`tiltcas.codegen`), with J_c^T J_c and J_c^T r_c in a small C kernel
+(:func:`hessian_kernel`); the QP is solved by qpOASES through ``casadi.conic``, whose
 memory keeps the previous working set and hot-starts from it (an online active-set
 method: a step whose active set did not change costs one factorisation). One real-time
 step is one call of a CasADi Function: QP data, qpOASES, expansion of the state steps
 (``dx = G du + c``), new iterate and its primal residual.
+
+The condensing costs O(N^2) and the dense factorisation O(N^3), against HPIPM's O(N):
+this variant is the faster one at N = 10, not at N = 20 (docs/overactuated.md).
 """
 
 from __future__ import annotations
@@ -423,7 +427,6 @@ class CondensedRTI(StructuredRTI):
                 self._step_first = fn
             else:
                 self._step = fn
-        self._step_plain = step
 
     def reset(self) -> None:
         """Forget the last plan and qpOASES's working set (call before a new flight)."""
