@@ -3,6 +3,9 @@
 Usage: ``python benchmarks/bench_overactuated.py [--duration T] [--repeat R] [--compiled]
 [--horizons 10 20 40] [--hpipm-only]``
 
+* RTI step of the NMPC on the condensed QP (:mod:`tiltcas.overactuated.nmpc_condensed`:
+  states eliminated in generated C, qpOASES hot-started) against HPIPM, the pieces of
+  its step (QP data with condensing, qpOASES, residual check, Python), agreement.
 * RTI step of the NMPC with HPIPM (:mod:`tiltcas.overactuated.nmpc_hpipm`, generated C)
   against the RTI with OSQP, N = 10, 20, 40: median, p95 and max of the thread CPU
   time and of the wall time per step (after the first), the ratio, and how far the
@@ -101,6 +104,7 @@ def bench_hpipm(horizons, duration, compiled_osqp):
     out = {}
     for n in horizons:
         conf = NMPCConfig(horizon=n)
+        bench_condensed(conf, x0, cfg)
         t0 = time.perf_counter()
         hp = _Timed(StructuredRTI(config=conf))
         b_hp = time.perf_counter() - t0
@@ -135,6 +139,47 @@ def bench_hpipm(horizons, duration, compiled_osqp):
     return out
 
 
+def bench_condensed(conf, x0, cfg):
+    """The condensed RTI (qpOASES) against HPIPM on the same OCP: per-step CPU/wall, pieces, agreement."""
+    from tiltcas.overactuated.nmpc_condensed import CondensedRTI
+    from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+
+    t0 = time.perf_counter()
+    cond = CondensedRTI(config=conf)
+    build = time.perf_counter() - t0
+    tc, th = _Timed(cond), _Timed(StructuredRTI(config=conf))
+    f_c = SampledLoop().run(tc, x0, cfg, name="rti_condensed")
+    f_h = SampledLoop().run(th, x0, cfg, name="rti_hpipm")
+    k = min(len(f_c.t), len(f_h.t))
+    dev = float(np.abs(f_c.attitude[:k] - f_h.attitude[:k]).max())
+    for kind in ("cpu", "wall"):
+        a, b = _stats(getattr(tc, kind)), _stats(getattr(th, kind))
+        print(
+            f"RTI N={conf.horizon:2d} {kind:4s}: condensed+qpOASES median {a['median']:.3f} ms, p95 "
+            f"{a['p95']:.3f}, max {a['max']:.3f} | HPIPM median {b['median']:.3f} ms | ratio "
+            f"HPIPM/condensed {b['median'] / a['median']:.2f} (target: median <= 0.5 ms at N = 10)"
+        )
+    # the pieces at the last iterate (minimum of 20 calls each, thread CPU time)
+    cond._materialise()
+    w, xs = cond._plan.w, x0 / cond.x_scale
+    wd, xd = ca.DM(w), ca.DM(xs)
+    t_step, _ = _cpu_ms(lambda: cond._step.call([wd, xd]), 20)
+    t_data, qp_in = _cpu_ms(lambda: cond._qp_data.call([wd, xd]), 20)
+    h, g, a, lba, uba, lbx, ubx, _, _ = qp_in
+    qp_args = {"h": h, "g": g, "a": a, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
+    t_qp, _ = _cpu_ms(lambda: cond.qp.call(qp_args), 20)
+    t_res, _ = _cpu_ms(lambda: cond._resid.call([wd, xd]), 20)
+    step_med = _stats(tc.cpu)["median"]
+    print(
+        f"  pieces (C calls, CasADi DM in/out): QP data with condensing {t_data:.3f} ms + qpOASES "
+        f"(hot start, unchanged data) {t_qp:.3f} + residual {t_res:.3f} = {t_data + t_qp + t_res:.3f}; "
+        f"one-call step {t_step:.3f}; the loop's median exceeds it by {step_med - t_step:.3f} (Python, "
+        "conversions, caches cold after the plant steps)"
+    )
+    print(f"  closed loops agree to {dev:.2e} rad (attitude), faults {len(f_c.faults)}, build {build:.1f} s")
+    return {"condensed_cpu": _stats(tc.cpu), "hpipm_cpu": _stats(th.cpu), "dev": dev}
+
+
 class _Clock:
     """Wraps a callable and records its arguments and the thread CPU time of each call, ms."""
 
@@ -150,6 +195,7 @@ class _Clock:
 
 
 def _cpu_ms(fn, repeat=5):
+    """Smallest thread CPU time of ``repeat`` calls, ms, and the last output."""
     best = np.inf
     for _ in range(repeat):
         c0 = time.thread_time()
@@ -245,20 +291,33 @@ def bench_rti_profile(horizons, duration):
 
 
 def bench_compare(duration, controllers):
-    """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x)."""
+    """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x).
+
+    The reruns are timed both ways in this one run: in this process after each base run,
+    and in one worker process beside the base runs (``workers=2``). CPU is this process's
+    plus its finished children's (the worker's).
+    """
+    import resource
+
     from tiltcas.overactuated.compare import Comparison
 
+    def cpu():
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + kids.ru_utime + kids.ru_stime
+
     out = {}
-    for sens in (False, True):
-        w0, c0 = time.perf_counter(), time.process_time()
-        runs = Comparison().run(controllers, duration=duration, sensitivity=sens)
-        out[sens] = (time.perf_counter() - w0, time.process_time() - c0, len(runs))
-    (wa, ca_, n), (wb, cb, _) = out[False], out[True]
-    print(
-        f"compare {duration:g} s, {n} runs ({' '.join(controllers)}): without reruns {wa:.1f} s wall / "
-        f"{ca_:.1f} s CPU, with the 1e-12 reruns and the RK4 check {wb:.1f} s / {cb:.1f} s: "
-        f"ratio {wb / wa:.2f} wall, {cb / ca_:.2f} CPU (target <= 2)"
-    )
+    for label, sens, workers in (("none", False, 1), ("serial", True, 1), ("worker", True, 2)):
+        w0, c0 = time.perf_counter(), cpu()
+        runs = Comparison().run(controllers, duration=duration, sensitivity=sens, workers=workers)
+        out[label] = (time.perf_counter() - w0, cpu() - c0, len(runs))
+    wa, ca_, n = out["none"]
+    for label in ("serial", "worker"):
+        wb, cb, _ = out[label]
+        print(
+            f"compare {duration:g} s, {n} runs ({' '.join(controllers)}): without reruns {wa:.1f} s wall / "
+            f"{ca_:.1f} s CPU, with the 1e-12 reruns ({label}) and the RK4 check {wb:.1f} s / {cb:.1f} s: "
+            f"ratio {wb / wa:.2f} wall, {cb / ca_:.2f} CPU (target <= 2)"
+        )
     return out
 
 
@@ -324,11 +383,14 @@ def main() -> None:
     parser.add_argument(
         "--compare-duration", type=float, default=0.0, help="also time compare with/without reruns (s)"
     )
+    parser.add_argument("--compare-only", action="store_true", help="with --compare-duration: only that")
     args = parser.parse_args()
     if args.compare_duration > 0:
         from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS
 
         bench_compare(args.compare_duration, DEFAULT_CONTROLLERS)
+        if args.compare_only:
+            return
     print("note: shared 2-core machine, other jobs running: numbers are noisy; medians reported")
     print("-- RTI step: HPIPM (generated C) vs OSQP, thread CPU time and wall time per step --")
     bench_hpipm(args.horizons, args.duration, args.compiled)
