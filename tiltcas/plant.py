@@ -34,7 +34,14 @@ from tiltcas.model import N_PLANT, body_acceleration, hat, signed_square, thrust
 from tiltcas.params import REQUIRED_SIGNS, Vehicle
 from tiltcas.vehicles import PlantOptions, com_offset, perturbed_vehicle
 
-__all__ = ["N_PLANT_PARAMS", "build_plant", "plant_parameters", "plant_vector_of", "spin_momentum"]
+__all__ = [
+    "N_PLANT_PARAMS",
+    "build_plant",
+    "plant_parameters",
+    "plant_vector_of",
+    "spin_momentum",
+    "unpack_plant_vector",
+]
 
 #: Entries of the per-flight plant vector: the structural nonzeros of F_p (8) and tau_p (8)
 #: of Eqs. (3), (5) with the plant's K_f, K_m, L; the centre-of-mass offset c (3); m;
@@ -49,7 +56,8 @@ def _sparsity() -> tuple[ca.Sparsity, ca.Sparsity]:
     return ca.sparsify(thrust_matrix(a, v)).sparsity(), ca.sparsify(torque_matrix(a, v)).sparsity()
 
 
-def _unpack(p: ca.SX) -> tuple[ca.SX, ...]:
+def unpack_plant_vector(p: ca.SX) -> tuple[ca.SX, ...]:
+    """Split a plant vector (:data:`N_PLANT_PARAMS`) into (F_p, tau_p, c, m, I_B, J_r / K_f)."""
     sp_f, sp_t = _sparsity()
     F = ca.SX(sp_f, p[0:8])
     T = ca.SX(sp_t, p[8:16])
@@ -77,7 +85,7 @@ def build_plant(model: str, rotor: bool, g: float) -> ca.Function:
     x = ca.SX.sym("x", N_PLANT)
     u = ca.SX.sym("u", 4)
     p = ca.SX.sym("p", N_PLANT_PARAMS)
-    F, T, c, m, inertia, jk = _unpack(p)
+    F, T, c, m, inertia, jk = unpack_plant_vector(p)
     R = ca.reshape(x[6:15], 3, 3)
     omega, varpi = x[15:18], x[18:22]
     w = signed_square(varpi)
@@ -178,5 +186,5 @@ def spin_momentum(p: ca.SX, varpi: ca.SX) -> ca.SX:
     casadi.SX
         (3,), N m s; the term :func:`build_plant` uses with ``rotor=True``.
     """
-    F, _, _, _, _, jk = _unpack(p)
+    F, _, _, _, _, jk = unpack_plant_vector(p)
     return jk * (F @ (ca.DM(REQUIRED_SIGNS) * varpi))

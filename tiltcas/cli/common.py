@@ -223,11 +223,12 @@ def print_json(obj: Any) -> None:
     sys.stdout.write("\n")
 
 
-def add_plant_options(parser: argparse.ArgumentParser) -> None:
+def add_plant_options(parser: argparse.ArgumentParser, seed: bool = True) -> None:
     """The real-vehicle options: plant, design model, motor limits, parameter error, timing.
 
     Every option defaults to the paper's case (or to the ``--vehicle`` file's value);
-    see ``docs/vehicle.md``.
+    see ``docs/vehicle.md``. ``seed=False`` leaves out ``--seed`` for a command that has
+    its own (``compare``: one seed for the round-off reruns and the noise).
     """
     from tiltcas.vehicles import DESIGN_MODELS, ERROR_KEYS, PLANT_MODELS
 
@@ -288,7 +289,8 @@ def add_plant_options(parser: argparse.ArgumentParser) -> None:
         metavar="SIGMA",
         help="Gaussian measurement noise, rad, rad/s, m, m/s (default: 0)",
     )
-    g.add_argument("--seed", type=int, metavar="S", help="seed of the noise (default: 0)")
+    if seed:
+        g.add_argument("--seed", type=int, metavar="S", help="seed of the noise (default: 0)")
 
 
 def vehicle_spec_from_args(args: argparse.Namespace):

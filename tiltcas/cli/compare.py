@@ -77,7 +77,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "1e-12, and the RK4 stability check along the fixed-step runs) (default: off, the reruns run)",
     )
     p.add_argument(
-        "--seed", type=int, default=0, help="seed offset of the round-off perturbations (default: 0)"
+        "--seed",
+        type=int,
+        default=0,
+        help="seed offset of the round-off perturbations, and seed of the measurement noise with "
+        "--noise (default: 0)",
     )
     if not any("--no-progress" in a.option_strings for a in p._actions):
         p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: off)")
@@ -87,6 +91,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     from tiltcas.cli.allocation_options import add_allocation_options
 
     add_allocation_options(p)  # docs/allocation.md: what they mean for each controller
+    from tiltcas.cli.common import add_plant_options
+
+    add_plant_options(p, seed=False)  # docs/vehicle.md: what they mean for each controller
     p.add_argument("--json", action="store_true", help="print the metrics as JSON (default: text)")
     p.set_defaults(func=run)
 
@@ -151,6 +158,15 @@ NMPC_STATES, NMPC_INPUTS = 26, 8
 SMALLEST_PERIOD = 1.0e-3
 
 
+def _vehicle_spec(args: argparse.Namespace):
+    """The vehicle of ``--vehicle`` and the plant options (``--seed`` seeds the noise with ``--noise``)."""
+    from tiltcas.cli.common import vehicle_spec_from_args
+
+    ns = argparse.Namespace(**vars(args))
+    ns.seed = args.seed if args.noise is not None else None
+    return vehicle_spec_from_args(ns)
+
+
 def _check_budget(args: argparse.Namespace) -> None:
     """Refuse, before any work, flights or NMPC problems beyond the limits."""
     from tiltcas.budget import check, flights_estimate, nmpc_estimate
@@ -175,15 +191,21 @@ def run(args: argparse.Namespace) -> int:
 
     from tiltcas.cli.allocation_options import limits_from_args
     from tiltcas.errors import ParameterError
-    from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS, Comparison, validate_plan
+    from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS, GAIT_DT, Comparison, validate_plan
     from tiltcas.overactuated.config import NMPCConfig
+    from tiltcas.overactuated.vehicle_compare import check_plan
 
     cbf = args.allocation == "cbf-qp"
     limits = limits_from_args(args) if cbf else None  # validated before any work
+    spec = _vehicle_spec(args)  # a bad vehicle fails before any computation
+    if cbf and not spec.is_paper:
+        raise ParameterError(
+            "allocation", "cbf-qp", "the paper's vehicle (the cbf-qp flight does not take the plant options)"
+        )
     if args.controllers is None:
         args.controllers = ["gait1", "gait2", "oafl_qp"] if cbf else list(DEFAULT_CONTROLLERS)
     if args.integrators is None:
-        args.integrators = ["rk4"] if cbf else ["rk4", "cvodes"]
+        args.integrators = ["rk4"] if cbf or spec.timing.discrete else ["rk4", "cvodes"]
     if not 1 <= args.horizon <= 100_000:
         raise ParameterError("horizon", args.horizon, "an integer in [1, 100000]")
     if args.sample_time > args.duration:
@@ -191,13 +213,14 @@ def run(args: argparse.Namespace) -> int:
     conf = replace(NMPCConfig(), horizon=args.horizon, sample_time=args.sample_time)
     _check_budget(args)
     validate_plan(args.controllers, args.starts, args.integrators, args.duration, conf)
+    check_plan(spec, args.controllers, args.integrators, args.duration, conf, GAIT_DT)
     if cbf:
         from tiltcas.allocation_compare import CbfComparison, check_cbf_plan
 
         check_cbf_plan(args.controllers, args.integrators)
         comparison = CbfComparison(limits, nmpc_config=conf, compiled=args.compiled)
     else:
-        comparison = Comparison(nmpc_config=conf, compiled=args.compiled)
+        comparison = Comparison(nmpc_config=conf, compiled=args.compiled, spec=spec)
     sens = not args.no_sensitivity
     # cbf-qp: the round-off reruns of the gait-FL runs would need the Jacobian through the QP's
     # active-set switch; they are made for the eight-input runs only (docs/allocation.md).
@@ -233,8 +256,13 @@ def run(args: argparse.Namespace) -> int:
     rows = [_run_row(r) for r in runs]
     if cbf:
         _add_allocation(rows, runs, comparison, limits)
+    from tiltcas.overactuated.vehicle_compare import vehicle_blocks_of
+
+    blocks = [vehicle_blocks_of(spec, r, GAIT_DT) for r in runs]
+    for row, b in zip(rows, blocks, strict=True):
+        row.update(b)
     if args.json:
-        print_json({"duration": args.duration, "runs": rows})
+        print_json({"duration": args.duration, "vehicle": spec.to_dict(), "runs": rows})
         return 0
     for m in (r.metrics for r in runs):
         st = m.settling_time["all"]
@@ -266,4 +294,9 @@ def run(args: argparse.Namespace) -> int:
                 f"{'trusted' if st.fixed_step_trusted else 'NOT trusted'}"
             )
         print(line)
+    for r, b in zip(runs, blocks, strict=True):
+        bt = b["plant"]["bound_time"]
+        if bt is not None:
+            text = ", ".join(f"{k} {max(v):.3g} s" for k, v in bt.items())
+            print(f"  motor bounds {r.start}/{r.controller}/{r.integrator} (longest rotor): {text}")
     return 0

@@ -30,7 +30,7 @@ from tiltcas.model import plant_state
 from tiltcas.overactuated.config import AUTHORS_DT, AllocationLimits, NMPCConfig, OAGains
 from tiltcas.overactuated.flight import OAFlight
 from tiltcas.overactuated.metrics import FlightMetrics, flight_metrics
-from tiltcas.overactuated.model import N_X, build_oa_model, oa_state
+from tiltcas.overactuated.model import N_X, oa_state
 from tiltcas.overactuated.sensitivity import (
     PERTURBATION,
     StiffnessReport,
@@ -155,6 +155,10 @@ class Comparison:
         Bounds of the QP allocation (default :class:`AllocationLimits`).
     compiled : bool
         Compile the NMPC derivatives (see :class:`~.nmpc.NMPC`).
+    spec : VehicleSpec, optional
+        A real vehicle (:mod:`tiltcas.vehicles`): its plant flies every controller, its
+        design model is the gait FL's, its timing samples the controllers (see
+        :mod:`~.vehicle_compare`). Default: the paper's vehicle (``vehicle`` above).
     """
 
     def __init__(
@@ -164,7 +168,12 @@ class Comparison:
         nmpc_config: NMPCConfig | None = None,
         limits: AllocationLimits | None = None,
         compiled: bool = False,
+        spec=None,
     ) -> None:
+        from tiltcas.overactuated.vehicle_compare import resolve_spec
+
+        self.spec = resolve_spec(spec, vehicle)
+        vehicle = self.spec.vehicle
         self.vehicle, self.criteria, self.compiled = vehicle, criteria, compiled
         self.nmpc_config = NMPCConfig() if nmpc_config is None else nmpc_config
         self.limits = AllocationLimits() if limits is None else limits
@@ -174,6 +183,33 @@ class Comparison:
         if key not in self._cache:
             self._cache[key] = factory()
         return self._cache[key]
+
+    def _gait_options(self) -> dict:
+        """The real-vehicle options of the gait FL's :class:`~tiltcas.simulate.Simulator`."""
+        s = self.spec
+        return {"plant": s.plant, "design": s.design, "timing": s.timing}
+
+    def _oa_plant(self) -> ca.Function:
+        """The eight-input plant that flies (:func:`~.plant.build_oa_plant`)."""
+        from tiltcas.overactuated.plant import build_oa_plant
+
+        return build_oa_plant(self.vehicle, self.spec.plant)
+
+    def _fl_loop(self, controller: str):
+        from tiltcas.overactuated.simulate import FLLoop
+
+        outputs = "position_attitude" if controller == "oafl" else "attitude_altitude"
+        plant = None if self.spec.plant.is_paper else self._oa_plant()
+        return self._get(
+            f"fl_{outputs}", lambda: FLLoop(self.vehicle, outputs, "authors", self.criteria, plant=plant)
+        )
+
+    def _sampled_loop(self):
+        from tiltcas.overactuated.simulate import SampledLoop
+
+        plant = None if self.spec.plant.is_paper else self._oa_plant()
+        timing = self.spec.timing if self.spec.timing.discrete else None
+        return self._get("sampled", lambda: SampledLoop(self.vehicle, self.criteria, plant, timing))
 
     def start_state(self, controller: str, start: str) -> np.ndarray:
         """The initial state of a flight (22 plant states for the gait FL, else 26)."""
@@ -209,27 +245,28 @@ class Comparison:
         if controller in ("gait1", "gait2"):
             from tiltcas.simulate import Simulator
 
-            sim = self._get("gait", lambda: Simulator(self.vehicle, None, self.criteria))
+            sim = self._get(
+                "gait", lambda: Simulator(self.vehicle, None, self.criteria, **self._gait_options())
+            )
             cfg = SimulationConfig(duration=duration, dt=GAIT_DT, integrator=integrator)
             gait = GAIT_1 if controller == "gait1" else GAIT_2
             return OAFlight.from_gait(controller, sim.run(gait, Gains(), x0, cfg))
         cfg = SimulationConfig(duration=duration, dt=AUTHORS_DT, integrator=integrator, chunk=0.5)
         if controller.startswith("oafl") and controller != "oafl_qp":
-            from tiltcas.overactuated.simulate import FLLoop
-
-            outputs = "position_attitude" if controller == "oafl" else "attitude_altitude"
-            loop = self._get(f"fl_{outputs}", lambda: FLLoop(self.vehicle, outputs, "authors", self.criteria))
+            loop = self._fl_loop(controller)
             gains = OAGains.from_gait_gains(Gains()) if controller.endswith("gait_gains") else OAGains()
-            return loop.run(x0, gains, cfg, name=controller)
-        from tiltcas.overactuated.simulate import SampledLoop
+            if self.spec.timing.discrete:  # the law sampled at the control rate, U held
+                from tiltcas.overactuated.plant import SampledFL
 
-        loop = self._get("sampled", lambda: SampledLoop(self.vehicle, self.criteria))
+                ctrl = SampledFL(loop, loop.parameters(gains), 1.0 / self.spec.timing.rate)
+                return self._sampled_loop().run(ctrl, x0, cfg, name=controller)
+            return loop.run(x0, gains, cfg, name=controller)
+        loop = self._sampled_loop()
         if controller == "oafl_qp":
             from tiltcas.overactuated.allocation import QPFLController
 
-            ctrl = self._get(
-                "qp", lambda: QPFLController(self.vehicle, limits=self.limits, sample_time=QP_SAMPLE_TIME)
-            )
+            ts = QP_SAMPLE_TIME if not self.spec.timing.discrete else 1.0 / self.spec.timing.rate
+            ctrl = self._get("qp", lambda: QPFLController(self.vehicle, limits=self.limits, sample_time=ts))
         else:
             from tiltcas.overactuated.nmpc import NMPC
 
@@ -268,7 +305,13 @@ class Comparison:
         if controller in ("gait1", "gait2"):
             from tiltcas.simulate import Simulator
 
-            sim = self._get("gait", lambda: Simulator(self.vehicle, None, self.criteria))
+            sim = self._get(
+                "gait", lambda: Simulator(self.vehicle, None, self.criteria, **self._gait_options())
+            )
+            if sim.closed_loop is None:  # a real vehicle: the extended loop's Jacobian
+                from tiltcas.overactuated.vehicle_compare import gait_jacobians
+
+                return gait_jacobians(sim, controller, flight, idx)
 
             def factory():
                 xs = ca.SX.sym("x", sim.closed_loop.size1_in(1))
@@ -279,11 +322,9 @@ class Comparison:
             fn = self._get("jac_gait", factory)
             gait = np.asarray(GAIT_1 if controller == "gait1" else GAIT_2, float)
             args = (x.T, gait, Gains().as_vector())
-        elif controller.startswith("oafl") and controller != "oafl_qp":
-            from tiltcas.overactuated.simulate import FLLoop
-
+        elif controller.startswith("oafl") and controller != "oafl_qp" and not self.spec.timing.discrete:
             outputs = "position_attitude" if controller == "oafl" else "attitude_altitude"
-            loop = self._get(f"fl_{outputs}", lambda: FLLoop(self.vehicle, outputs, "authors", self.criteria))
+            loop = self._fl_loop(controller)
 
             def factory():
                 xs, ps = ca.SX.sym("x", N_X), ca.SX.sym("p", loop.n_p)
@@ -295,9 +336,9 @@ class Comparison:
         else:
 
             def factory():
-                model = build_oa_model(self.vehicle)
+                plant = self._oa_plant()
                 xs, us = ca.SX.sym("x", N_X), ca.SX.sym("u", 8)
-                return ca.Function("oa_plant_jac", [xs, us], [ca.jacobian(model.plant(xs, us), xs)])
+                return ca.Function("oa_plant_jac", [xs, us], [ca.jacobian(plant(xs, us), xs)])
 
             fn = self._get("jac_plant", factory)
             u = np.nan_to_num(flight.inputs[idx], nan=0.0)
@@ -327,6 +368,11 @@ class Comparison:
             f = base.flight
             idx = sample_indices(len(f.t))
             h = GAIT_DT if c in ("gait1", "gait2") else AUTHORS_DT
+            if c in ("gait1", "gait2") and self.spec.timing.discrete:  # the RK4 substep of a period
+                from tiltcas.track_plant import substeps
+
+                period = 1.0 / self.spec.timing.rate
+                h = period / substeps(self.spec.timing, GAIT_DT)
             stiff = stiffness_along(self.jacobians(c, f, idx), f.t[idx], h)
         return replace(base, sensitivity=sens, stiffness=stiff)
 
@@ -363,6 +409,9 @@ class Comparison:
         list of Run
         """
         validate_plan(controllers, starts, integrators, duration, self.nmpc_config)
+        from tiltcas.overactuated.vehicle_compare import check_plan
+
+        check_plan(self.spec, controllers, integrators, duration, self.nmpc_config, GAIT_DT)
         runs = []
         for start in starts:
             for c in controllers:

@@ -84,6 +84,10 @@ class FLLoop:
     chain : str
         Attitude derivative chain (see :func:`~.fl.build_oa_feedback`).
     criteria : StabilityCriteria
+    plant : casadi.Function, optional
+        The plant that flies, ``(x[26], u[8]) -> xdot`` (default: the paper's,
+        :func:`~.model.build_oa_model`; a real vehicle: :func:`~.plant.build_oa_plant`).
+        The law stays the one derived on the paper's model.
     """
 
     def __init__(
@@ -92,16 +96,18 @@ class FLLoop:
         outputs: str = "position_attitude",
         chain: str = "authors",
         criteria: StabilityCriteria = StabilityCriteria(),
+        plant: ca.Function | None = None,
     ) -> None:
         self.vehicle, self.criteria = vehicle, criteria
         self.law = build_oa_feedback(vehicle, outputs, chain)
         self.model = build_oa_model(vehicle)
+        self.plant = self.model.plant if plant is None else plant
         n_y = self.law.n_y
         x = ca.SX.sym("x", N_X)
         p = ca.SX.sym("p", 4 * n_y + 6 + N_U)  # ref, gains, weights
         ref, gains, weights = p[0 : 4 * n_y], p[4 * n_y : 4 * n_y + 6], p[4 * n_y + 6 :]
         u, det, cond, _ = self.law.control(x, ref, gains, weights)
-        xdot = self.model.plant(x, u)
+        xdot = self.plant(x, u)
         self.n_p = p.numel()
         self.closed_loop = ca.Function(
             "oa_fl_closed_loop", [x, p], [xdot, ca.vertcat(u, det, cond)], ["x", "p"], ["xdot", "out"]
@@ -274,12 +280,16 @@ class Command:
         The solver's status string.
     solve_ms : float
         Wall time of the solve, ms.
+    cond : float
+        Condition number of the matrix the controller inverted (1: none; a sampled FL
+        law gives its Gram matrix's, for the ``delta_ill_conditioned`` event).
     """
 
     u: np.ndarray | None
     ok: bool
     status: str
     solve_ms: float
+    cond: float = 1.0
 
 
 class SampledLoop:
@@ -289,17 +299,35 @@ class SampledLoop:
     ----------
     vehicle : Vehicle
     criteria : StabilityCriteria
+    plant : casadi.Function, optional
+        The plant that flies (default: the paper's; see :class:`FLLoop`).
+    timing : ControlTiming, optional
+        Delay and measurement noise of the sampled controller (its rate is the
+        controller's ``sample_time``): the command computed at sample k is applied from
+        sample k + ``delay_steps`` (zero input before: the motors and tilts hold), and the
+        controller sees the state through :func:`~.plant.noisy_measurement` when
+        ``noise`` > 0. Default: none of them.
+    noise_key : sequence of float
+        What the noise stream is seeded with besides ``timing.seed``
+        (:func:`tiltcas.actuators.noise_seed`).
     """
 
     def __init__(
-        self, vehicle: Vehicle = Vehicle(), criteria: StabilityCriteria = StabilityCriteria()
+        self,
+        vehicle: Vehicle = Vehicle(),
+        criteria: StabilityCriteria = StabilityCriteria(),
+        plant: ca.Function | None = None,
+        timing=None,
+        noise_key: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
     ) -> None:
         self.vehicle, self.criteria = vehicle, criteria
         self.model = build_oa_model(vehicle)
+        self.plant = self.model.plant if plant is None else plant
+        self.timing, self.noise_key = timing, tuple(noise_key)
         x = ca.SX.sym("x", N_X)
         u = ca.SX.sym("u", N_U)
         h = ca.SX.sym("h")
-        x_next = _rk4(lambda xx: self.model.plant(xx, u), x, h)
+        x_next = _rk4(lambda xx: self.plant(xx, u), x, h)
         self.step = ca.Function("oa_zoh_rk4_step", [x, u, h], [x_next], ["x", "u", "dt"], ["x_next"])
         self._chunks: dict[int, ca.Function] = {}
         self._cvodes: dict[tuple, ca.Function] = {}
@@ -325,7 +353,7 @@ class SampledLoop:
             self._cvodes[key] = ca.integrator(
                 "oa_zoh_cvodes",
                 "cvodes",
-                {"x": xs, "p": us, "ode": self.model.plant(xs, us)},
+                {"x": xs, "p": us, "ode": self.plant(xs, us)},
                 0.0,
                 grid,
                 opts,
@@ -373,11 +401,22 @@ class SampledLoop:
         n_samples = int(np.ceil(n_total / m))
         mon = Monitor(self.criteria, n_total * config.dt)
         controller.reset()
-        ts, xs, us, solve_ms, faults = [], [], [], [], []
+        ts, xs, us, cs, solve_ms, faults = [], [], [], [], [], []
         bad_run = 0
+        delay, sigma = (0, 0.0) if self.timing is None else (self.timing.delay_steps, self.timing.noise)
+        waiting = [np.zeros(N_U)] * delay  # commands in the delay line
+        if sigma > 0:
+            from tiltcas.actuators import noise_seed
+            from tiltcas.overactuated.plant import noisy_measurement
+
+            measure, s_noise = noisy_measurement(), noise_seed(self.timing.seed, self.noise_key)
         for k in range(n_samples):
             t0 = k * m * config.dt
-            cmd: Command = controller.command(t0, x)
+            x_meas = x
+            if sigma > 0:
+                xm, s_noise = measure(x, s_noise, sigma)
+                x_meas, s_noise = np.asarray(xm).ravel(), float(s_noise)
+            cmd: Command = controller.command(t0, x_meas)
             solve_ms.append(cmd.solve_ms)
             u = cmd.u
             if not cmd.ok or u is None or not np.all(np.isfinite(u)):
@@ -396,6 +435,10 @@ class SampledLoop:
                     break
             else:
                 bad_run = 0
+            cond = cmd.cond
+            if delay:
+                waiting.append(u)
+                u = waiting.pop(0)
             steps = min(m, n_total - k * m)
             try:
                 xk = self._advance(x, u, steps, config)
@@ -406,32 +449,35 @@ class SampledLoop:
             t = t0 + config.dt * np.arange(steps)
             states = np.column_stack([x, xk[:, : steps - 1]]).T
             uu = np.tile(u, (steps, 1))
-            keep = _feed(mon, t, states, uu, np.ones(steps), np.ones(steps))
+            keep = _feed(mon, t, states, uu, np.ones(steps), np.full(steps, cond))
             ts.append(t[:keep])
             xs.append(states[:keep])
             us.append(uu[:keep])
+            cs.append(np.full(keep, cond))
             x = xk[:, steps - 1]
             if mon.done:
                 break
         if not mon.done and ts:
             t = np.array([n_total * config.dt])
-            keep = _feed(mon, t, x[None, :], us[-1][-1:], np.ones(1), np.ones(1))
+            keep = _feed(mon, t, x[None, :], us[-1][-1:], np.ones(1), cs[-1][-1:])
             ts.append(t[:keep])
             xs.append(x[None, :][:keep])
             us.append(us[-1][-1:][:keep])
+            cs.append(cs[-1][-1:][:keep])
         if not ts:  # stopped at the very first sample
-            ts, xs, us = [np.array([0.0])], [x[None, :]], [np.full((1, N_U), np.nan)]
+            ts, xs, us, cs = [np.array([0.0])], [x[None, :]], [np.full((1, N_U), np.nan)], [np.ones(1)]
         t_all, x_all, u_all = np.concatenate(ts), np.concatenate(xs), np.concatenate(us)
+        c_all = np.concatenate(cs)
         if record_every > 1:
             idx = np.unique(np.r_[np.arange(0, len(t_all), record_every), len(t_all) - 1])
-            t_all, x_all, u_all = t_all[idx], x_all[idx], u_all[idx]
+            t_all, x_all, u_all, c_all = t_all[idx], x_all[idx], u_all[idx], c_all[idx]
         return OAFlight.from_states(
             name,
             config.integrator,
             t_all,
             x_all,
             u_all,
-            np.ones(len(t_all)),
+            c_all,
             mon.verdict(),
             sample_time=ts_ctrl,
             solve_ms=np.asarray(solve_ms),
