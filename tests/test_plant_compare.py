@@ -1,0 +1,217 @@
+"""``tiltcas compare`` on a real vehicle: the eight-input plant options (issue 13, item 4).
+
+The eight-input plant is checked against a model written here from the geometry (rotor i
+at L times its arm direction, its axis e_z rotated by alpha_i about the arm, thrust along
+the axis, drag reaction opposite the spin, spin momentum J_r varpi_i n_i(alpha_i) whose
+rate has the term of the turning axis, Euler's rigid-body equation), not from
+tiltcas.model; the paper's case against the comparison made before the options existed
+(tests/data/make_compare_paper.py).
+"""
+
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tiltcas.cli import main
+from tiltcas.overactuated.compare import Comparison
+from tiltcas.overactuated.config import AUTHORS_DT
+from tiltcas.overactuated.model import build_oa_model
+from tiltcas.overactuated.plant import build_oa_plant, noisy_measurement
+from tiltcas.overactuated.simulate import Command, SampledLoop
+from tiltcas.params import REQUIRED_SIGNS, SimulationConfig, Vehicle
+from tiltcas.vehicles import (
+    ActuatorLimits,
+    ControlTiming,
+    ParameterErrors,
+    PlantOptions,
+    VehicleSpec,
+    com_offset,
+    perturbed_vehicle,
+)
+
+DATA = Path(__file__).parent / "data"
+V = Vehicle()
+ARMS = np.array([[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], float)  # rotors 1..4
+
+
+def _rot(axis, angle):
+    """Rodrigues rotation matrix about a unit axis."""
+    k = np.asarray(axis, float)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def euler_rates(x, u, veh, rigid, jr, com):
+    """x' of the eight-input layout (w = varpi |varpi| and alpha as states) from first principles."""
+    R = x[6:15].reshape(3, 3, order="F")
+    omega, w, alpha = x[15:18], x[18:22], x[22:26]
+    dw, dalpha = u[0:4], u[4:8]
+    varpi = np.sign(w) * np.sqrt(np.abs(w))
+    eps = np.array(REQUIRED_SIGNS, float)
+    force, torque, h, h_dot = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+    for i in range(4):
+        n = _rot(ARMS[i], alpha[i]) @ np.array([0.0, 0.0, 1.0])
+        n_dot = np.cross(ARMS[i], n) * dalpha[i]  # the axis turns about the arm
+        thrust = veh.Kf * eps[i] * w[i] * n
+        drag = -veh.Km * abs(varpi[i]) * varpi[i] * n
+        force += thrust
+        torque += np.cross(veh.L * ARMS[i] - np.asarray(com), thrust) + drag
+        h += jr * varpi[i] * n
+        h_dot += jr * (dw[i] / (2 * abs(varpi[i])) * n + varpi[i] * n_dot)
+    inertia = np.asarray(veh.inertia)
+    rhs = torque - np.cross(omega, h) - h_dot - (np.cross(omega, inertia * omega) if rigid else 0.0)
+    hat = np.array([[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
+    acc = np.array([0, 0, -veh.g]) + R @ force / veh.m
+    return np.concatenate([x[3:6], acc, (R @ hat).ravel(order="F"), rhs / inertia, dw, dalpha])
+
+
+def _random_state(rng):
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.linalg.det(q))
+    varpi = np.array(REQUIRED_SIGNS) * rng.uniform(150, 500, 4)
+    return np.concatenate(
+        [rng.normal(size=6), q.ravel(order="F"), rng.normal(scale=2.0, size=3), varpi * np.abs(varpi)]
+        + [rng.uniform(-1.2, 1.2, 4)]
+    )
+
+
+def _cli_json(args):
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(args) == 0
+    return json.loads(buf.getvalue())
+
+
+@pytest.mark.parametrize("model,jr", [("paper", 4.0e-5), ("rigid", 0.0), ("rigid", 4.0e-5)])
+def test_oa_plant_matches_euler_equation_at_random_states(model, jr):
+    rng = np.random.default_rng(63)
+    errors = ParameterErrors.of(
+        m=0.07, Iyy=-0.04, Izz=0.03, Kf=0.05, Km=-0.08, L=0.02, com_y=0.03, com_z=-0.04
+    )
+    plant = PlantOptions(model, jr, errors=errors)
+    fn = build_oa_plant(V, plant)
+    pv, com = perturbed_vehicle(V, errors), com_offset(V, errors)
+    for _ in range(6):
+        x = _random_state(rng)
+        u = np.r_[rng.normal(scale=3e4, size=4), rng.normal(scale=5.0, size=4)]
+        got = np.asarray(fn(x, u)).ravel()
+        want = euler_rates(x, u, pv, model == "rigid", jr, com)
+        np.testing.assert_allclose(
+            got[15:18], want[15:18], rtol=1e-11, atol=1e-11 * np.abs(want[15:18]).max()
+        )
+        np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.abs(want).max())
+
+
+def test_paper_options_give_the_paper_plant_and_the_old_numbers():
+    assert build_oa_plant(V, PlantOptions()) is build_oa_model(V).plant
+    ref = json.loads((DATA / "compare_paper.json").read_text())
+    got = _cli_json(ref["args"])
+    assert got["vehicle"] == VehicleSpec().to_dict()
+    for old, new in zip(ref["runs"], got["runs"], strict=True):
+        assert new["plant"]["bound_time"] is None and new["design"]["model"] == "paper"
+        for k, v in old.items():
+            assert new[k] == v, (old["controller"], old["integrator"], k)  # bit for bit
+
+
+def test_motor_limits_hold_on_the_eight_input_plant_and_their_time_is_recorded():
+    a_max = 2.0e4
+    spec = VehicleSpec(plant=PlantOptions("rigid", limits=ActuatorLimits((100.0, 1000.0), a_max)))
+    comp = Comparison(spec=spec)
+    f = comp.fly("oafl", "perturbed", "rk4", 0.01)
+    # the applied speed rate, from the states, never exceeds the bound the command does
+    applied = np.abs(np.diff(f.varpi, axis=0)) / AUTHORS_DT
+    assert applied.max() <= a_max * (1 + 1e-6)
+    assert np.abs(f.varpi_dot).max() > 2 * a_max  # the law asked for more
+    (run,) = comp.run(["oafl"], ["perturbed"], ["rk4"], 0.01)
+    from tiltcas.overactuated.vehicle_compare import vehicle_blocks_of
+
+    bt = vehicle_blocks_of(spec, run, 1e-2)["plant"]["bound_time"]
+    asked = (np.abs(f.varpi_dot) > a_max).sum(axis=0) * AUTHORS_DT
+    np.testing.assert_allclose(bt["accel_max"], asked, rtol=0, atol=1e-15)
+    assert max(bt["accel_max"]) > 0 and max(bt["varpi_max"]) == 0
+
+
+class _Ramp:
+    """A controller whose k-th command is k * 1e-3 on every input; records what it sees."""
+
+    sample_time = 2e-3
+
+    def reset(self):
+        self.k, self.seen = 0, []
+
+    def command(self, t, x):
+        self.seen.append(np.array(x))
+        self.k += 1
+        return Command(np.full(8, (self.k - 1) * 1e-3), True, "solved", 0.0)
+
+
+def test_sampled_loop_delay_and_seeded_noise():
+    from tiltcas.overactuated.compare import _oa_x0
+
+    x0 = _oa_x0("perturbed")
+    cfg = SimulationConfig(duration=0.02, dt=AUTHORS_DT)
+    runs = {}
+    for key, tm in {
+        "plain": None,
+        "delay": ControlTiming(rate=500.0, delay_steps=2),
+        "noise": ControlTiming(rate=500.0, noise=1e-2, seed=4),
+        "noise_again": ControlTiming(rate=500.0, noise=1e-2, seed=4),
+        "noise_other": ControlTiming(rate=500.0, noise=1e-2, seed=5),
+    }.items():
+        c = _Ramp()
+        runs[key] = (SampledLoop(V, timing=tm).run(c, x0, cfg), c)
+    held = lambda f: f.inputs[:-1:20, 0]  # noqa: E731  (one sample of 2 ms = 20 plant steps)
+    np.testing.assert_array_equal(held(runs["plain"][0]), np.arange(10) * 1e-3)
+    np.testing.assert_array_equal(held(runs["delay"][0]), np.r_[0.0, 0.0, np.arange(8) * 1e-3])
+    # noise: what the controller saw differs from the state by N(0, sigma) on p, q, r and Z
+    f, c = runs["noise"]
+    seen, true = np.array(c.seen), f.states[:-1:20]
+    d = np.r_[(seen - true)[:, 15:18].ravel(), (seen - true)[:, 2]]
+    assert 0.4e-2 < d.std() < 1.8e-2 and np.abs(d).max() < 6e-2
+    np.testing.assert_array_equal(seen[:, 22:26], true[:, 22:26])  # tilts and w are not perturbed
+    np.testing.assert_array_equal(seen, np.array(runs["noise_again"][1].seen))
+    assert not np.array_equal(seen, np.array(runs["noise_other"][1].seen))
+    # the measured attitude is still a rotation
+    R = seen[3, 6:15].reshape(3, 3, order="F")
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+    assert noisy_measurement().name() == "oa_noisy_measurement"
+
+
+def test_discrete_compare_flies_the_sampled_laws_and_echoes_the_vehicle():
+    args = ["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--duration", "0.02"]
+    args += ["--no-progress", "--no-sensitivity", "--json", "--plant", "rigid", "--control-rate", "500"]
+    args += ["--delay-steps", "1", "--noise", "1e-3", "--seed", "7", "--rotor-inertia", "3e-6"]
+    got = _cli_json(args)
+    assert [r["integrator"] for r in got["runs"]] == ["rk4", "rk4"]  # sampled: RK4 only
+    for r in got["runs"]:
+        assert r["plant"]["model"] == "rigid" and r["plant"]["rotor_inertia"] == 3e-6
+        assert r["design"]["timing"] == {"rate": 500.0, "delay_steps": 1, "noise": 1e-3, "seed": 7}
+        assert r["design"]["sample_time"] == pytest.approx(2e-3, rel=1e-12)
+    assert got["vehicle"]["plant"]["model"] == "rigid"
+
+
+@pytest.mark.parametrize(
+    "extra, names",
+    [
+        (["--delay-steps", "1"], "control_rate"),
+        (["--control-rate", "0"], "control_rate"),
+        (["--control-rate", "0.5"], "control_rate"),  # slower than one sample per 1 s flight
+        (["--control-rate", "300"], "control_rate"),  # 1/300 s is not a whole number of 1e-4 s
+        (["--control-rate", "500", "--delay-steps", "500"], "delay_steps"),
+        (["--control-rate", "500", "--integrators", "cvodes"], "integrator"),
+        (["--control-rate", "500", "--controllers", "nmpc"], "control_rate"),
+        (["--plant", "rigid", "--allocation", "cbf-qp"], "allocation"),
+        (["--param-error", "m=1.5"], "param_error"),
+        (["--motor-limits", "900", "100"], "varpi_min"),
+        (["--rotor-inertia", "-1"], "rotor_inertia"),
+    ],
+)
+def test_bad_vehicle_options_exit_2_before_any_flight(extra, names, capsys):
+    base = ["compare", "--controllers", "gait1", "oafl", "--duration", "1", "--no-progress"]
+    assert main(base + extra) == 2
+    err = capsys.readouterr().err
+    assert names in err
