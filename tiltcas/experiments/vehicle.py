@@ -33,10 +33,11 @@ import numpy as np
 
 from tiltcas.atlas import in_triangle, paper_expects_triangle
 from tiltcas.executors import Runner, make_executor
+from tiltcas.experiments.vehicle_claims import CLAIMS, CONDITIONS, ConditionResult, VehicleContext, gait_text
 from tiltcas.families import REGION_22, TRIANGLE_62, all_cases
 from tiltcas.gait import SweepConfig
 from tiltcas.params import GAIT_1, GAIT_2, SimulationConfig
-from tiltcas.report import Claim, StageResult
+from tiltcas.report import StageResult
 from tiltcas.robust import RobustCase, robust_atlas, variant_configs
 from tiltcas.store import ResultStore
 from tiltcas.vehicles import ActuatorLimits, ControlTiming, PlantOptions, Spread
@@ -47,14 +48,6 @@ __all__ = ["CONDITIONS", "SPREAD_D", "LIMITS_C", "conditions", "robust_figure", 
 LIMITS_C = ActuatorLimits((100.0, 1000.0), 1.0e4)
 #: Parameter spread of condition (d): 10 % on m, I_B, K_f, K_m, L.
 SPREAD_D = Spread((("m", 0.1), ("I", 0.1), ("Kf", 0.1), ("Km", 0.1), ("L", 0.1)))
-#: (key, label) of the conditions, in the order of the issue.
-CONDITIONS: tuple[tuple[str, str], ...] = (
-    ("a", "(a) rigid plant, paper design"),
-    ("b", "(b) rigid plant, rigid design"),
-    ("c", "(c) motor limits [100, 1000] rad/s, 1e4 rad/s^2"),
-    ("d", "(d) 10 % parameter spread"),
-    ("e", "(e) 500 Hz sampled controller, 1 sample delay"),
-)
 
 
 def conditions(base: SweepConfig, n_variants: int, seed: int = 0) -> dict[str, list[SweepConfig]]:
@@ -112,17 +105,6 @@ def robust_figure(
 
 
 # --------------------------------------------------------------------------- stage
-def _gait_text(outs) -> str:
-    ok = sum(o.stable for o in outs)
-    bad = [o for o in outs if not o.stable]
-    text = f"stable on {ok}/{len(outs)} plant variant{'s' if len(outs) > 1 else ''}"
-    if bad:
-        o = bad[0]
-        t = "" if o.t_fail is None else f" at t = {o.t_fail:.2f} s"
-        text += f"; {o.reason}{t} ({o.detail})"
-    return text
-
-
 def _triangle(results: Sequence[RobustCase]) -> tuple[int, int, list[str]]:
     """Cases stable on the whole triangle on every variant, agreement with the paper, failures."""
     contains, agree, notes = 0, 0, []
@@ -235,64 +217,31 @@ def run(
         store.close()
 
     ideal = found["ideal"]
-    c0, a0, _ = _triangle(ideal["grid"])
+    c0, a0, n0 = _triangle(ideal["grid"])
     lines = [
         f"Gaits 1 and 2 and an atlas over region (22) at {step:g} rad ({len(cases)} cases), paper start, "
         f"gains (3, 3, 1), 20 s flights, one condition at a time; (d) flies {nv} plant variants "
         f"(scrambled Halton, seed {seed}) and colours each gait by the fraction of them that is stable. "
-        f"Idealised vehicle (reference): Gait 1 {_gait_text(ideal['gait1'])}, Gait 2 "
-        f"{_gait_text(ideal['gait2'])}; triangle stable for {c0}/{len(cases)} cases, agrees with the "
+        f"Idealised vehicle (reference): Gait 1 {gait_text(ideal['gait1'])}, Gait 2 "
+        f"{gait_text(ideal['gait2'])}; triangle stable for {c0}/{len(cases)} cases, agrees with the "
         f"paper on {a0}/{len(cases)}.",
         "",
         "| condition | Gait 1 | Gait 2 | cases stable on the triangle | agree with Section 6.2 | grid gaits "
         "that lose / gain stability vs idealised | time |",
         "|---|---|---|---|---|---|---|",
     ]
-    summary = {}
+    summary, results = {}, {}
     for key, label in CONDITIONS:
         f = found[key]
         contains, agree, notes = _triangle(f["grid"])
         lost, gained, total = _changes(f["grid"], ideal["grid"])
-        g1, g2 = _gait_text(f["gait1"]), _gait_text(f["gait2"])
+        g1, g2 = gait_text(f["gait1"]), gait_text(f["gait2"])
         lines.append(
             f"| {label} | {g1} | {g2} | {contains}/{len(cases)} | {agree}/{len(cases)} | {lost} / {gained} "
             f"of {total} | {f['seconds']:.0f} s |"
         )
-        change = (
-            f"Against the idealised vehicle ({a0}/{len(cases)} cases agree there), {lost} of {total} grid "
-            f"gaits lose stability and {gained} gain it under {label[4:]}."
-        )
-        config = f"{label}; paper start, gains (3, 3, 1), 20 s; atlas {step:g} rad over region (22)"
-        for name, outs, txt in (("Gait 1", f["gait1"], g1), ("Gait 2", f["gait2"], g2)):
-            ok = all(o.stable for o in outs)
-            res.claims.append(
-                Claim(
-                    claim=f"{name} is stable - on a real vehicle, {label}",
-                    source="Section 6.1 (issue 13: real vehicle)",
-                    ours=txt,
-                    config=config,
-                    verdict="reproduced" if ok else "differs",
-                    reason=""
-                    if ok
-                    else f"The idealised vehicle gives: {_gait_text(ideal[name.lower().replace(' ', '')])}; "
-                    f"with {label[4:]} the criterion reports {txt.split('; ', 1)[-1]}. A property of the "
-                    "vehicle, not a tuning: nothing was changed to make it agree.",
-                )
-            )
-        ok = agree == len(cases)
-        res.claims.append(
-            Claim(
-                claim="All cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
-                f"(-1.3, 1.3), (1.3, -1.3), (1, 1) - on a real vehicle, {label}",
-                source="Section 6.2 (issue 13: real vehicle)",
-                ours=f"{contains}/{len(cases)} cases stable on the whole triangle (every variant); agrees "
-                f"on {agree}/{len(cases)} (idealised vehicle: {a0}/{len(cases)})",
-                config=config + ("" if not quick else " (quick: one case)"),
-                verdict="reproduced" if ok else "differs",
-                reason=""
-                if ok
-                else change + " Failing cases: " + "; ".join(notes[:4]) + (" ..." if len(notes) > 4 else ""),
-            )
+        results[key] = ConditionResult(
+            label, f["gait1"], f["gait2"], contains, agree, notes, lost, gained, total
         )
         summary[key] = {
             "label": label,
@@ -306,6 +255,14 @@ def run(
             "seconds": f["seconds"],
             "cases": [g.to_dict() for g in f["grid"]],
         }
+    ctx = VehicleContext(
+        ConditionResult(labels["ideal"], ideal["gait1"], ideal["gait2"], c0, a0, n0),
+        results,
+        len(cases),
+        step,
+        quick,
+    )
+    res.claims.extend(CLAIMS.evaluate(ctx))
     lines += ["", "Figures: `vehicle_<condition>_atlas.png`, each gait coloured by the fraction stable.", ""]
     data = out / "data" / "vehicle_conditions.json"
     data.parent.mkdir(parents=True, exist_ok=True)
