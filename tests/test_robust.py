@@ -1,6 +1,10 @@
 """The robust atlas: seeded plant variants, fraction stable, resumable (issue 13)."""
 
+import contextlib
+import io
 import json
+import shutil
+import sqlite3
 
 import numpy as np
 import pytest
@@ -71,46 +75,96 @@ def test_fraction_and_top_cause_per_gait():
             assert c == "attitude_limit"
 
 
-def test_cli_robust_atlas_is_resumable_and_executor_independent(tmp_path, capsys):
-    args = [
-        "atlas",
-        "--robust",
-        "2",
-        "--spread",
-        "m=0.05",
-        "Kf=0.05",
-        "--case",
-        "0.1",
-        "0.2",
-        "--resolution",
-        "1.0",
-        "--margin",
-        "0",
-        "--duration",
-        "3",
-        "--backend",
-        "sx",
-        "--no-progress",
-        "--no-figures",
-        "--json",
-    ]
-    store = str(tmp_path / "s.sqlite")
-    first = [*args, "--executor", "serial", "--store", store, "--out", str(tmp_path / "a")]
-    assert main(first) == 0
-    a = json.loads(capsys.readouterr().out)
+ROBUST_ARGS = [
+    "atlas",
+    "--robust",
+    "2",
+    "--spread",
+    "m=0.05",
+    "Kf=0.05",
+    "--case",
+    "0.1",
+    "0.2",
+    "--resolution",
+    "1.0",
+    "--margin",
+    "0",
+    "--duration",
+    "3",
+    "--backend",
+    "sx",
+    "--no-progress",
+    "--no-figures",
+    "--json",
+]
+
+
+def _atlas_json(args) -> dict:
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(args) == 0
+    return json.loads(buf.getvalue())
+
+
+@pytest.fixture(scope="module")
+def serial_robust(tmp_path_factory):
+    """One serial robust atlas with a store: (its JSON, the store, the output folder)."""
+    tmp = tmp_path_factory.mktemp("robust")
+    store = tmp / "s.sqlite"
+    a = _atlas_json([*ROBUST_ARGS, "--executor", "serial", "--store", str(store), "--out", str(tmp / "a")])
+    return a, store, tmp / "a"
+
+
+def test_cli_robust_atlas_is_resumable_and_executor_independent(serial_robust, tmp_path):
+    a, store, out_a = serial_robust
     assert a["computed"] > 0 and a["robust"] == 2 and len(a["variant_keys"]) == 2
-    assert main(first) == 0  # resumed: everything from the store
-    b = json.loads(capsys.readouterr().out)
+    first = [*ROBUST_ARGS, "--executor", "serial", "--store", str(store), "--out", str(tmp_path / "b")]
+    b = _atlas_json(first)  # resumed: everything from the store
     assert b["computed"] == 0 and b["from_store"] == a["computed"]
     assert b["cases"] == a["cases"]
-    other = [*args, "--executor", "processes", "--workers", "2", "--no-store", "--out", str(tmp_path / "c")]
-    assert main(other) == 0
-    c = json.loads(capsys.readouterr().out)
+    other = [
+        *ROBUST_ARGS,
+        "--executor",
+        "processes",
+        "--workers",
+        "2",
+        "--no-store",
+        "--out",
+        str(tmp_path / "c"),
+    ]
+    c = _atlas_json(other)
     assert c["cases"] == a["cases"]
-    assert (tmp_path / "a" / "robust.csv").read_text().count("\n") == 1 + a["cases"][0]["n_grid"]
+    assert (out_a / "robust.csv").read_text().count("\n") == 1 + a["cases"][0]["n_grid"]
 
 
 def test_cli_robust_needs_a_spread(capsys):
     assert main(["atlas", "--robust", "4", "--case", "0.1", "0.2"]) == 2
     assert "spread" in capsys.readouterr().err
     assert main(["atlas", "--robust", "4", "--spread", "m=1.5", "--case", "0.1", "0.2"]) == 2
+
+
+def test_cli_robust_atlas_resumes_on_a_dask_local_cluster_with_the_serial_numbers(serial_robust, tmp_path):
+    """Half the serial flights forgotten: a Dask LocalCluster flies them again, the rest from the store."""
+    pytest.importorskip("dask.distributed")
+    a, store, _ = serial_robust
+    part = tmp_path / "part.sqlite"
+    shutil.copy(store, part)
+    with sqlite3.connect(part) as db:
+        n_all = db.execute("SELECT COUNT(*) FROM flights").fetchone()[0]
+        db.execute("DELETE FROM flights WHERE rowid % 2 = 0")
+        n_kept = db.execute("SELECT COUNT(*) FROM flights").fetchone()[0]
+    assert n_all == a["computed"] and 0 < n_kept < n_all
+    dask = [
+        *ROBUST_ARGS,
+        "--executor",
+        "dask",
+        "--workers",
+        "1",
+        "--store",
+        str(part),
+        "--out",
+        str(tmp_path / "d"),
+    ]
+    d = _atlas_json(dask)
+    assert d["computed"] == n_all - n_kept and d["from_store"] == n_kept
+    assert d["cases"] == a["cases"]  # the same fraction and top cause at every gait
