@@ -264,6 +264,16 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json({"duration": args.duration, "vehicle": spec.to_dict(), "runs": rows})
         return 0
+    if not spec.is_paper:
+        pl, tm = spec.plant, spec.timing
+        clock = (
+            "continuous" if not tm.discrete else f"{tm.rate:g} Hz, delay {tm.delay_steps}, noise {tm.noise:g}"
+        )
+        print(
+            f"vehicle: plant {pl.model}, J_r {pl.rotor_inertia:g}, limits {pl.limits.to_dict()}, "
+            f"errors {dict(pl.errors.values)}; design: gait FL {spec.design}, eight-input controllers "
+            f"paper; controller {clock}"
+        )
     for m in (r.metrics for r in runs):
         st = m.settling_time["all"]
         extra = (
