@@ -12,7 +12,8 @@
    store: measured on ``--cases`` cases (default 1) and extrapolated linearly to the
    20 cases of the paper. Target: at most 5 minutes on 2 cores for all 20.
 
-Run: ``python benchmarks/bench_vehicle.py [--repeat 5] [--batch 64] [--cases 1] [--skip-atlas]``.
+Run: ``python benchmarks/bench_vehicle.py [--repeat 5] [--batch 64] [--cases 1] [--skip-atlas]
+[--skip-plant]``.
 """
 
 from __future__ import annotations
@@ -108,8 +109,10 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--cases", type=int, default=1)
     ap.add_argument("--skip-atlas", action="store_true")
+    ap.add_argument("--skip-plant", action="store_true", help="time the robust atlas only")
     args = ap.parse_args()
-    bench_plant(args.repeat, args.batch)
+    if not args.skip_plant:
+        bench_plant(args.repeat, args.batch)
     if not args.skip_atlas:
         bench_robust(args.cases)
 

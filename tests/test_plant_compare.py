@@ -199,7 +199,8 @@ def test_discrete_compare_flies_the_sampled_laws_and_echoes_the_vehicle():
     [
         (["--delay-steps", "1"], "control_rate"),
         (["--control-rate", "0"], "control_rate"),
-        (["--control-rate", "0.5"], "control_rate"),  # slower than one sample per 1 s flight
+        (["--control-rate", "0.5"], "control_rate"),
+        (["--control-rate", "5e-324"], "control_rate"),  # slower than one sample per 1 s flight
         (["--control-rate", "300"], "control_rate"),  # 1/300 s is not a whole number of 1e-4 s
         (["--control-rate", "500", "--delay-steps", "500"], "delay_steps"),
         (["--control-rate", "500", "--integrators", "cvodes"], "integrator"),

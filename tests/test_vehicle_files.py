@@ -154,6 +154,7 @@ def test_simulate_json_has_plant_and_design_blocks(capsys):
     [
         ["--control-rate", "0"],
         ["--control-rate", "0.1"],
+        ["--control-rate", "5e-324"],  # rate * dt underflows to 0: refused, no ZeroDivisionError
         ["--control-rate", "10", "--delay-steps", "100"],
         ["--motor-limits", "400", "300"],
         ["--param-error", "m=1.2"],

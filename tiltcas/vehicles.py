@@ -343,7 +343,7 @@ class ControlTiming:
         """Raise ParameterError if the timing does not fit a flight of ``duration`` s (step ``dt``)."""
         if self.rate is None:
             return
-        if dt is not None and 1.0 / (self.rate * dt) > self.MAX_SUBSTEPS + 1e-9:
+        if dt is not None and 1.0 / self.rate / dt > self.MAX_SUBSTEPS + 1e-9:  # no underflow of rate * dt
             raise ParameterError(
                 "control_rate",
                 self.rate,

@@ -94,7 +94,7 @@ def check_plan(
         control_grid(tm, SimulationConfig(duration=duration, dt=gait_dt))
     tm.check_flight(duration)
     if any(c not in GAIT_CONTROLLERS for c in controllers):
-        m = round(1.0 / (rate * AUTHORS_DT))
+        m = round(1.0 / rate / AUTHORS_DT)
         if m < 1 or abs(m * AUTHORS_DT * rate - 1.0) > 1e-9:
             raise ParameterError(
                 "control_rate", rate, f"a period that is a whole number of plant steps {AUTHORS_DT:g} s"
