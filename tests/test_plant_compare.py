@@ -126,7 +126,9 @@ def test_motor_limits_hold_on_the_eight_input_plant_and_their_time_is_recorded()
     applied = np.abs(np.diff(f.varpi, axis=0)) / AUTHORS_DT
     assert applied.max() <= a_max * (1 + 1e-6)
     assert np.abs(f.varpi_dot).max() > 2 * a_max  # the law asked for more
-    (run,) = comp.run(["oafl"], ["perturbed"], ["rk4"], 0.01)
+    gait_run, run = comp.run(["gait1", "oafl"], ["perturbed"], ["rk4"], 0.01, sensitivity=True)
+    for r in (gait_run, run):  # the stiffness check along the runs uses the real plant's Jacobian
+        assert r.stiffness is not None and np.isfinite(r.stiffness.max_abs_h_lambda)
     from tiltcas.overactuated.vehicle_compare import vehicle_blocks_of
 
     bt = vehicle_blocks_of(spec, run, 1e-2)["plant"]["bound_time"]
@@ -183,7 +185,7 @@ def test_sampled_loop_delay_and_seeded_noise():
 
 def test_discrete_compare_flies_the_sampled_laws_and_echoes_the_vehicle():
     args = ["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--duration", "0.02"]
-    args += ["--no-progress", "--no-sensitivity", "--json", "--plant", "rigid", "--control-rate", "500"]
+    args += ["--no-progress", "--json", "--plant", "rigid", "--control-rate", "500"]
     args += ["--delay-steps", "1", "--noise", "1e-3", "--seed", "7", "--rotor-inertia", "3e-6"]
     got = _cli_json(args)
     assert [r["integrator"] for r in got["runs"]] == ["rk4", "rk4"]  # sampled: RK4 only
@@ -191,6 +193,7 @@ def test_discrete_compare_flies_the_sampled_laws_and_echoes_the_vehicle():
         assert r["plant"]["model"] == "rigid" and r["plant"]["rotor_inertia"] == 3e-6
         assert r["design"]["timing"] == {"rate": 500.0, "delay_steps": 1, "noise": 1e-3, "seed": 7}
         assert r["design"]["sample_time"] == pytest.approx(2e-3, rel=1e-12)
+        assert r["fixed_step_trusted"] in (True, False) and r["sensitivity"]["seed"] >= 0
     assert got["vehicle"]["plant"]["model"] == "rigid"
 
 
