@@ -142,9 +142,10 @@ def noisy_measurement() -> ca.Function:
     Standard normal numbers from the seeded generator of
     :func:`tiltcas.actuators.gaussian_noise` (one per quantity of
     :data:`tiltcas.closed_loop.NOISY_STATES`: phi, theta, psi, Z, vZ, p, q, r, the quantities
-    the gait loop perturbs) are added with unit standard deviation; the caller scales them
-    through ``sigma``: the attitude is perturbed on its Euler angles and W_R rebuilt from
-    them (Eq. (2)), so the measurement stays a rotation.
+    the gait loop perturbs), times ``sigma``, are added to the state: the attitude is
+    perturbed on its Euler angles and W_R rebuilt from them (Eq. (2)), so the measurement
+    stays a rotation; w and alpha are measured exactly (as the gait loop measures varpi).
+    ``s`` is the generator's state (:func:`tiltcas.actuators.noise_seed` starts it).
     """
     x = ca.SX.sym("x", N_X)
     s = ca.SX.sym("s")
