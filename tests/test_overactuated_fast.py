@@ -246,10 +246,19 @@ def test_fig27_claim_states_the_roundoff_numbers():
 
 
 def test_reruns_in_a_worker_process_are_the_serial_reruns():
-    """workers=2 flies the perturbed reruns in a spawned process: the same numbers as serially."""
+    """workers=2 flies the perturbed reruns in a spawned process: the same numbers as serially.
+
+    On a real vehicle (rigid plant, motor limits), so the worker's pickled comparison must
+    carry the vehicle: a worker flying the paper's plant would give other numbers.
+    """
+    from tiltcas.vehicles import ActuatorLimits, PlantOptions, VehicleSpec
+
+    spec = VehicleSpec(plant=PlantOptions("rigid", 0.0, ActuatorLimits((50.0, 2000.0), None)))
     args = (["gait1", "oafl"], ["perturbed"], ["rk4"], 0.05)
-    serial = Comparison().run(*args, sensitivity=True)
-    parallel = Comparison().run(*args, sensitivity=True, workers=2)
+    serial = Comparison(spec=spec).run(*args, sensitivity=True)
+    parallel = Comparison(spec=spec).run(*args, sensitivity=True, workers=2)
+    paper = Comparison().run(["oafl"], ["perturbed"], ["rk4"], 0.05)
+    assert not np.array_equal(paper[0].flight.attitude, serial[1].flight.attitude)
     assert [r.controller for r in parallel] == ["gait1", "oafl"]
     for a, b in zip(serial, parallel, strict=True):
         np.testing.assert_array_equal(a.flight.attitude, b.flight.attitude)
