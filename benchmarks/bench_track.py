@@ -36,9 +36,10 @@ def timed(fn, repeat):
 
 
 def bench_flight(repeat: int) -> None:
+    from tiltcas.codegen.functions import with_cse
     from tiltcas.params import GAIT_1, SimulationConfig
     from tiltcas.simulate import Simulator, paper_initial_state
-    from tiltcas.track import Tracker
+    from tiltcas.track import HURWITZ_GAINS, Tracker
     from tiltcas.track_reference import figure8
 
     cfg = SimulationConfig(duration=20.0, dt=0.01)
@@ -48,6 +49,16 @@ def bench_flight(repeat: int) -> None:
         tr.run(config=cfg)  # build / compile / load once
         w, c, r = timed(lambda tr=tr: tr.run(config=cfg), repeat)
         rows.append((backend, w, c, r.metrics()))
+    # the compiled chunk alone (the whole flight in one call, no judging or certificates)
+    tr = Tracker(figure8(1.0, 20.0), "position", backend="compiled")
+    chunk = tr.chunk(cfg.n_steps + 1, cfg)
+    z0 = np.concatenate([[0.0], tr.trim_start(), [0.0], tr.start_gait()])
+    P = np.concatenate(
+        [HURWITZ_GAINS.as_vector(), tr.pgains.as_vector(), np.array(tr.region.center), [tr.region.tilt_max]]
+    )
+    chunk(z0, P, cfg.dt)
+    wc, cc, _ = timed(lambda: chunk(z0, P, cfg.dt), repeat)
+    n_sx, n_cse = tr.step.n_instructions(), with_cse(tr.step).n_instructions()
     sim = Simulator(backend="compiled")
     sim.run(GAIT_1, x0=paper_initial_state(), config=cfg)
     wg, cg, _ = timed(lambda: sim.run(GAIT_1, x0=paper_initial_state(), config=cfg), repeat)
@@ -57,6 +68,10 @@ def bench_flight(repeat: int) -> None:
             f"  {backend:9s} wall {w * 1e3:8.2f} ms  CPU {c * 1e3:8.2f} ms  "
             f"(rms error {m['rms_position_error']:.4f} m, verdict {m['verdict']})"
         )
+    print(
+        f"  the compiled chunk alone ({cfg.n_steps + 1} RK4 steps, one call): CPU {cc * 1e3:.2f} ms; "
+        f"{n_sx} SX instructions per step ({n_cse} with CSE)"
+    )
     print(
         f"  fixed-gait compiled flight of Gait 1 (tiltcas simulate): "
         f"CPU {cg * 1e3:.2f} ms, wall {wg * 1e3:.2f} ms"

@@ -182,3 +182,48 @@ def test_oafl_tracking_loop_matches_compare_loop():
     assert mine["max_abs_alpha_dot"] == pytest.approx(
         np.max(np.abs(ref.alpha_dot[: 2 * OA_DECIMATION])), rel=1e-9
     )
+
+
+def test_trim_solve_and_jacobian_against_pivoted_lu():
+    """Cramer's rule for the trim and J = (da/dalpha) B against NumPy's LU and the implicit-function J."""
+    from tiltcas.gait_position import TILT_PATTERN, build_trim_acceleration, gait_of
+    from tiltcas.model import thrust_matrix, torque_matrix
+    from tiltcas.params import Vehicle
+
+    v = Vehicle()
+    alpha, w = ca.SX.sym("alpha", 4), ca.SX.sym("w", 4)
+    F, T = thrust_matrix(alpha, v), torque_matrix(alpha, v)
+    M = ca.vertcat(T, F[2, :])
+    dM, dF = ca.jacobian(M @ w, alpha), ca.jacobian(F[0:2, :] @ w, alpha)
+    parts = ca.Function("parts", [alpha, w], [M, dM, dF, F])
+    trim = build_trim_acceleration(v)
+    old = build_gait_acceleration(v)  # J = jacobian(a(c + B theta), theta)
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        c, th = rng.uniform(-0.4, 0.4, 4), rng.uniform(-0.3, 0.3, 2)
+        a_gait = gait_of(th, c)
+        Mn = np.asarray(parts(a_gait, np.zeros(4))[0])
+        wn = np.linalg.solve(Mn, [0.0, 0.0, 0.0, v.m * v.g])
+        _, dM, dF, Fn = (np.asarray(q) for q in parts(a_gait, wn))
+        # implicit function theorem: w' = -M^-1 M' w, so J = (F_xy' w + F_xy w') B / m
+        Jn = (dF - Fn[0:2] @ np.linalg.solve(Mn, dM)) @ TILT_PATTERN / v.m
+        a, J, wc = (np.asarray(q) for q in trim(a_gait))
+        scale = np.linalg.cond(Mn) * 1e-15
+        np.testing.assert_allclose(wc.ravel(), wn, rtol=max(scale, 1e-13))
+        np.testing.assert_allclose(a.ravel(), Fn[0:2] @ wn / v.m, atol=1e-12)
+        np.testing.assert_allclose(J, Jn, atol=max(scale, 1e-13) * np.abs(Jn).max())
+        np.testing.assert_allclose(J, np.asarray(old(th, c)[1]), atol=1e-9 * np.abs(Jn).max())
+
+
+def test_chunking_and_reference_samples():
+    """The samples do not depend on how the flight is cut into calls; p_r is the reference's."""
+    from tiltcas.track_reference import figure8
+
+    tr = Tracker(figure8(0.5, 4.0), "position")
+    one = tr.run(config=SimulationConfig(duration=0.6, chunk=10.0))
+    cut = tr.run(config=SimulationConfig(duration=0.6, chunk=0.25))
+    assert tr.samples_per_call(61, 0.01, SimulationConfig(duration=0.6, chunk=0.25)) == 25
+    for f in ("t", "position", "alpha", "alpha_dot", "u", "det_delta", "f17", "reference"):
+        np.testing.assert_array_equal(getattr(one, f), getattr(cut, f))
+    assert one.t.size == 61 and one.verdict == cut.verdict
+    np.testing.assert_allclose(one.reference, tr.reference.evaluate(one.t), atol=1e-12)

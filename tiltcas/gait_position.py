@@ -21,6 +21,11 @@ theta' in [k_b (-theta_max - theta), k_b (theta_max - theta)] (the box is invari
 QP has two variables and box constraints only; :func:`box_qp_2` solves it exactly in
 closed form (interior optimum or the best of the four edges), as one CasADi expression,
 so the loop compiles with the flight. It is checked against OSQP in the tests.
+
+The trim w(alpha) is solved by Cramer's rule (:func:`trim_solve`) and J is derived at the
+gait alpha itself (:func:`build_trim_acceleration`), so inside a flight the loop shares
+F(alpha) with the law: a third of the instructions of a tracking step went to a symbolic
+QR and its Jacobian before (7229 -> 5448 instructions per RK4 step; 6141 -> 4112 with CSE).
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ __all__ = [
     "box_qp_2",
     "build_gait_acceleration",
     "outer_law",
+    "build_trim_acceleration",
+    "trim_solve",
 ]
 
 #: B of alpha = c + B theta: columns theta_x (rotors 2, 4) and theta_y (rotors 1, 3).
@@ -150,6 +157,55 @@ def box_qp_2(H: ca.SX, g: ca.SX, lo: ca.SX, hi: ca.SX) -> ca.SX:
     return ca.if_else(feasible, xu, best)
 
 
+def trim_solve(M: ca.SX, weight: float) -> ca.SX:
+    """The solution w of M w = (0, 0, 0, weight) for a symbolic 4x4 M, by Cramer's rule.
+
+    w = weight adj(M)[:, 3] / det(M), with det(M) expanded along the last row on the
+    same four cofactors: about 60 operations, against several hundred for the symbolic
+    QR of ``casadi.solve``, whose Jacobian (which the outer loop needs) costs three
+    times as much again. Checked against NumPy's pivoted LU (the Jacobian of a, relative
+    error): on the default box (c = 0, |theta| <= 0.3, cond(M) <= 34) the cofactors give
+    9e-16 and the QR 2e-13; at gaits with cond(M) up to 2.5e4, 2e-13 and 3e-10.
+
+    Parameters
+    ----------
+    M : casadi.SX (4, 4)
+        [tau(alpha); [0 0 1] F(alpha)] of Eqs. (3), (5).
+    weight : float
+        m g, N.
+
+    Returns
+    -------
+    casadi.SX (4,)
+    """
+    c = ca.adj(M)[:, 3]
+    return weight * c / ca.dot(M[3, :].T, c)
+
+
+@lru_cache(maxsize=16)
+def build_trim_acceleration(vehicle: Vehicle = Vehicle()) -> ca.Function:
+    """``trim_acceleration(alpha) -> (a, J, w)``: the level hover trim of the gait ``alpha``.
+
+    a (2) = [F(alpha) w]_xy / m with w the trim of :mod:`tiltcas.trim` (tau w = 0,
+    [0 0 1] F w = m g at level attitude, Eqs. (3), (5)); J (2x2) is da/dtheta along the
+    pattern alpha = c + B theta, derived by CasADi (``jtimes`` along the columns of B).
+    Taking the gait itself (not theta and c), a closed loop that integrates alpha
+    shares F(alpha), and the sines and cosines of alpha, with the law.
+    """
+    alpha = ca.SX.sym("alpha", 4)
+    F, T = thrust_matrix(alpha, vehicle), torque_matrix(alpha, vehicle)
+    M = ca.vertcat(T, F[2, :])
+    w = trim_solve(M, vehicle.m * vehicle.g)
+    a = (F[0:2, :] @ w) / vehicle.m
+    return ca.Function(
+        "trim_acceleration",
+        [alpha],
+        [a, ca.jtimes(a, alpha, ca.DM(TILT_PATTERN)), w],
+        ["alpha"],
+        ["a", "J", "w"],
+    )
+
+
 @lru_cache(maxsize=16)
 def build_gait_acceleration(vehicle: Vehicle = Vehicle()) -> ca.Function:
     """``gait_acceleration(theta, center) -> (a, J, w)`` at the level hover trim.
@@ -160,10 +216,7 @@ def build_gait_acceleration(vehicle: Vehicle = Vehicle()) -> ca.Function:
     theta = ca.SX.sym("theta", 2)
     center = ca.SX.sym("center", 4)
     alpha = center + ca.DM(TILT_PATTERN) @ theta
-    F, T = thrust_matrix(alpha, vehicle), torque_matrix(alpha, vehicle)
-    M = ca.vertcat(T, F[2, :])
-    w = ca.solve(M, ca.DM([0.0, 0.0, 0.0, vehicle.m * vehicle.g]))
-    a = (F[0:2, :] @ w) / vehicle.m
+    a, _, w = build_trim_acceleration(vehicle)(alpha)
     return ca.Function(
         "gait_acceleration",
         [theta, center],
@@ -184,6 +237,8 @@ def outer_law(
     center: ca.SX,
     tilt_max: ca.SX,
     pgains: ca.SX,
+    yaw_trig: tuple[ca.SX, ca.SX] | None = None,
+    alpha: ca.SX | None = None,
 ) -> tuple[ca.SX, ca.SX]:
     """The rate theta' of the outer loop (the QP of the module docstring) and the commanded nu.
 
@@ -202,6 +257,12 @@ def outer_law(
     tilt_max : casadi.SX
     pgains : casadi.SX (6,)
         :meth:`PositionGains.as_vector`.
+    yaw_trig : (sin psi, cos psi), optional
+        If known (a closed loop reads them off W_R, :func:`tiltcas.model.trig_from_rotation`),
+        used in place of ``sin(psi)``, ``cos(psi)`` (then ``psi`` is not read).
+    alpha : casadi.SX (4,), optional
+        The gait c + B theta if the caller has it (a closed loop integrates alpha): J is
+        then evaluated at it, sharing F(alpha) with the law (equal on the pattern).
 
     Returns
     -------
@@ -209,9 +270,11 @@ def outer_law(
     """
     k1, k2, k3, rate, kb, eps = (pgains[i] for i in range(6))
     nu = pref[3] + k1 * (pref[2] - acc) + k2 * (pref[1] - v) + k3 * (pref[0] - p)
-    c, s = ca.cos(psi), ca.sin(psi)
+    s, c = yaw_trig if yaw_trig is not None else (ca.sin(psi), ca.cos(psi))
     nu_b = ca.vertcat(c * nu[0] + s * nu[1], -s * nu[0] + c * nu[1])  # Rz(psi)^T nu
-    _, J, _ = build_gait_acceleration(vehicle)(theta, center)
+    if alpha is None:
+        alpha = center + ca.DM(TILT_PATTERN) @ theta
+    _, J, _ = build_trim_acceleration(vehicle)(alpha)
     H = J.T @ J + eps * ca.DM.eye(2)
     g = -J.T @ nu_b
     lo = ca.fmax(-rate, kb * (-tilt_max - theta))

@@ -75,14 +75,18 @@ def _unwrap_near(psi_wrapped: ca.SX, psi_cont: ca.SX) -> ca.SX:
 
 
 N_Z = N_PLANT + 1 + 4  # plant state, continuous yaw, gait
-#: Sample layout: closed-loop state (27), alpha' (4), U (4), det, cond, (phi, theta, psi), f17.
+#: Sample layout: closed-loop state (27), alpha' (4), U (4), det, cond, (phi, theta, psi), f17,
+#: the reference position p_r(t) (3).
 S_ALPHA = slice(N_PLANT + 1, N_Z)
 S_ALPHA_DOT = slice(N_Z, N_Z + 4)
 S_U = slice(N_Z + 4, N_Z + 8)
 S_DET, S_COND = N_Z + 8, N_Z + 9
 S_ATT = slice(N_Z + 10, N_Z + 13)
 S_F17 = N_Z + 13
-N_S = N_Z + 14
+S_REF = slice(N_Z + 14, N_Z + 17)
+N_S = N_Z + 17
+#: Most samples the compiled backend computes in one call (200 s at dt = 0.01 s).
+COMPILED_CALL_MAX = 20_000
 
 
 @dataclass(frozen=True)
@@ -263,15 +267,30 @@ class Tracker:
         jr = self.plant.rotor_inertia if self.design == "rigid" else 0.0
         return build_dynamic_feedback(self.vehicle, self.design, jr)
 
-    def _outer(self, model, xp: ca.SX, psi: ca.SX, alpha: ca.SX, pr, P: ca.SX) -> ca.SX:
-        """The alpha' of the position law (:func:`tiltcas.gait_position.outer_law`) at one instant."""
+    def _outer(self, model, xp: ca.SX, trig: ca.SX, alpha: ca.SX, pr, P: ca.SX) -> ca.SX:
+        """The alpha' of the position law (:func:`tiltcas.gait_position.outer_law`) at one instant.
+
+        ``trig`` is (sin phi, cos phi, sin theta, cos theta, sin psi, cos psi) of the
+        measured attitude: the loop rotates nu by the yaw through sin psi, cos psi.
+        """
         pg, center, tmax = P[12:18], P[18:22], P[22]
         theta = ca.DM(TILT_PATTERN).T @ (alpha - center) / 2
         R = ca.reshape(xp[6:15], 3, 3)
         w = xp[18:22] * ca.fabs(xp[18:22])
         acc = (R @ model.F(alpha) @ w)[0:2] / self.vehicle.m
         theta_dot, _ = outer_law(
-            self.vehicle, xp[0:2], xp[3:5], acc, psi, theta, tuple(p[0:2] for p in pr), center, tmax, pg
+            self.vehicle,
+            xp[0:2],
+            xp[3:5],
+            acc,
+            ca.SX.nan(),
+            theta,
+            tuple(p[0:2] for p in pr),
+            center,
+            tmax,
+            pg,
+            yaw_trig=(trig[4], trig[5]),
+            alpha=alpha,
         )
         return ca.DM(TILT_PATTERN) @ theta_dot
 
@@ -293,7 +312,7 @@ class Tracker:
         pr = self.reference.function(t)
         if self.law == "position":
             alpha = alpha_s
-            alpha_dot = self._outer(model, xp, psi, alpha, pr, P)
+            alpha_dot = self._outer(model, xp, trig, alpha, pr, P)
         else:
             alpha, alpha_dot, _ = self.schedule.expressions(t)
         ref = ca.vertcat(0, 0, 0, pr[0][2], 0, 0, 0, pr[1][2], 0, 0, 0, pr[2][2], 0, 0, 0, pr[3][2])
@@ -301,7 +320,7 @@ class Tracker:
         xp_dot = model.plant(xp, u, alpha) if self.plant.is_paper else plant(xp, u, alpha, alpha_dot)
         xdot = ca.vertcat(xp_dot, euler_yaw_rate(trig, xp[15:18]), alpha_dot)
         f = f17(ca.vertcat(alpha, xc[0], xc[1])) / scale17
-        out = ca.vertcat(alpha_dot, u, det, cond, xc[0], xc[1], psi, f)
+        out = ca.vertcat(alpha_dot, u, det, cond, xc[0], xc[1], psi, f, pr[0])
         cl = ca.Function("track_closed_loop", [t, x, P], [xdot, out])
 
         z = ca.SX.sym("z", 1 + N_Z)
@@ -333,7 +352,7 @@ class Tracker:
         held commands. A scheduled gait moves continuously (the servos follow the
         schedule); the position law's alpha' is a command, held like U. The sample has
         the layout of :meth:`_build_step`'s: state at the period's start, the alpha' and
-        U applied over it, det and cond of Delta, the noise-free attitude, f17.
+        U applied over it, det and cond of Delta, the noise-free attitude, f17, p_r.
         """
         if n_sub not in self._steps:
             self._steps[n_sub] = self._build_period_step(n_sub)
@@ -371,7 +390,7 @@ class Tracker:
         pr = self.reference.function(t)
         if self.law == "position":  # the outer loop reads X-Y (not noisy) and the measured yaw
             alpha = alpha_s
-            alpha_dot = self._outer(model, xp, xc[2], alpha, pr, P)
+            alpha_dot = self._outer(model, xp, trig, alpha, pr, P)
         else:
             alpha, alpha_dot, _ = self.schedule.expressions(t)
         ref = ca.vertcat(0, 0, 0, pr[0][2], 0, 0, 0, pr[1][2], 0, 0, 0, pr[2][2], 0, 0, 0, pr[3][2])
@@ -407,7 +426,7 @@ class Tracker:
             xs[N_PLANT + 1 : N_Z] = self.schedule.expressions(t + period)[0]
             sample_x = ca.vertcat(x[0 : N_PLANT + 1], alpha)
         f = f17(ca.vertcat(alpha, xc_true[0], xc_true[1])) / scale17
-        sample = ca.vertcat(sample_x, ad_applied, u_hold, det, cond, xc_true[0], xc_true[1], psi, f)
+        sample = ca.vertcat(sample_x, ad_applied, u_hold, det, cond, xc_true[0], xc_true[1], psi, f, pr[0])
         return ca.Function(
             f"track_period_{n_sub}",
             [z, P, period],
@@ -486,34 +505,24 @@ class Tracker:
 
             extra.append([noise_seed(self.timing.seed, a0)])
         z = np.concatenate([[0.0], x0, [math.atan2(x0[7], x0[6])], a0, *extra])
-        n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
-        p_ref = self.reference.evaluate(dt * np.arange(n_total + 1))  # once: the samples are on this grid
+        n_samples = n_total + 1  # t = 0, dt, ..., duration: the last call makes one step more
+        per_call = self.samples_per_call(n_samples, dt, config)
         mon = Monitor(self.criteria, n_total * dt)
         blocks, times = [], []
         done = 0
-        while done < n_total and not mon.done:
-            m = min(n_chunk, n_total - done)
+        while done < n_samples and not mon.done:
+            m = min(per_call, n_samples - done)
             z_end, S = self.chunk(m, config)(z, P, dt)
             S = np.asarray(S).reshape(m, N_S)
-            tk = done * dt + dt * np.arange(m)
-            stop = self._judge(mon, tk, S, p_ref[done : done + m, 2])
+            tk = dt * np.arange(done, done + m)
+            stop = self._judge(mon, tk, S)
             keep = m if stop is None else stop + 1
             blocks.append(S[:keep])
             times.append(tk[:keep])
             z = np.asarray(z_end).ravel()
             done += m
-        if not mon.done:  # the sample at t = duration
-            zz = z.copy()
-            _, S1 = self.chunk(1, config)(zz, P, dt)
-            S1 = np.asarray(S1).reshape(1, N_S)
-            if self.law == "position":  # the state at the end (a schedule's gait is already alpha(T))
-                S1[0, 0:N_Z] = z[1 : 1 + N_Z]
-            tk = np.array([n_total * dt])
-            self._judge(mon, tk, S1, p_ref[n_total:, 2])
-            blocks.append(S1)
-            times.append(tk)
-        S = np.vstack(blocks)
-        t = np.concatenate(times)
+        S = blocks[0] if len(blocks) == 1 else np.vstack(blocks)
+        t = times[0] if len(times) == 1 else np.concatenate(times)
         att = S[:, S_ATT]
         held = t < (n_total - 0.5) * dt  # each sample holds for dt (the one at t = duration does not)
         flown = certify_flown(t, S[:, S_ALPHA], att[:, 0:2], self.vehicle, values=S[:, S_F17])
@@ -522,7 +531,7 @@ class Tracker:
             self.reference.name,
             t,
             S[:, 0:3],
-            p_ref[: t.size],
+            S[:, S_REF],
             att,
             S[:, S_ALPHA],
             S[:, S_ALPHA_DOT],
@@ -546,9 +555,23 @@ class Tracker:
             },
         )
 
-    def _judge(self, mon: Monitor, t: np.ndarray, S: np.ndarray, zr: np.ndarray) -> int | None:
+    def samples_per_call(self, n_samples: int, dt: float, config: SimulationConfig) -> int:
+        """Samples computed per call of the chunk.
+
+        The compiled backend computes the whole flight in one call (up to
+        :data:`COMPILED_CALL_MAX` samples) and judges it once: a failing flight then
+        costs no more than a stable one, and the judging, whose cost per call is fixed,
+        is paid once. The ``sx`` backend runs chunks of ``config.chunk`` seconds and stops
+        after the chunk of the first event. Either way the samples are the same numbers
+        (the same step, called in a loop).
+        """
+        if self.backend == "compiled":
+            return min(n_samples, COMPILED_CALL_MAX)
+        return max(1, min(int(round(config.chunk / dt)), n_samples))
+
+    def _judge(self, mon: Monitor, t: np.ndarray, S: np.ndarray) -> int | None:
         ref = np.zeros((t.size, 4))
-        ref[:, 3] = zr
+        ref[:, 3] = S[:, S_REF.start + 2]
         with np.errstate(invalid="ignore", over="ignore"):
             finite = np.isfinite(S.sum(axis=1))
         return mon.update(
