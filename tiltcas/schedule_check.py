@@ -44,6 +44,12 @@ def condition_17_cached(vehicle: Vehicle = Vehicle()) -> Expansion:
     return condition_17(vehicle)
 
 
+@lru_cache(maxsize=16)
+def _abs_sum_cached(vehicle: Vehicle) -> float:
+    """S, the sum of |coefficients| of Condition (17) (f's Lipschitz constant in |.|_1), once per vehicle."""
+    return condition_17_cached(vehicle).abs_sum()
+
+
 @dataclass(frozen=True)
 class PathCertificate:
     """Condition (17) along a path of gaits (and attitudes).
@@ -269,7 +275,7 @@ def certify_flown(
     PathCertificate
     """
     exp = condition_17_cached(vehicle)
-    S = exp.abs_sum()
+    S = _abs_sum_cached(vehicle)
     A = np.hstack([np.asarray(alpha, float), np.asarray(attitude, float)])
     ok_rows = np.all(np.isfinite(A), axis=1)
     A, t = A[ok_rows], np.asarray(t)[ok_rows]

@@ -19,7 +19,9 @@ schedule or region before flight and along the samples flown after
 
 from __future__ import annotations
 
+import copy
 import math
+import threading
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -27,7 +29,7 @@ import numpy as np
 
 from tiltcas.conditions import build_conditions
 from tiltcas.dynamic_feedback import build_dynamic_feedback
-from tiltcas.errors import ParameterError
+from tiltcas.errors import CodegenError, ParameterError
 from tiltcas.gait_position import TILT_PATTERN, GaitRegion, PositionGains, outer_law
 from tiltcas.model import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.params import Gains, SimulationConfig, StabilityCriteria, Vehicle
@@ -175,6 +177,38 @@ class TrackResult:
             }
         )
         return d
+
+
+class _BufferedCall:
+    """Call a loaded chunk on NumPy arrays, reusing one CasADi work buffer per thread.
+
+    :class:`tiltcas.codegen.backend.NumpyCaller` makes a new ``Function.buffer()`` per
+    call; for a whole flight (2001 steps) that buffer holds about 475,000 doubles, and
+    allocating it cost about 0.8 ms per call, near a tenth of the flight. The buffer
+    is kept per thread (a tracker may be shared by threads); the outputs are fresh
+    arrays, as with ``NumpyCaller``.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self._out = [(function.size1_out(i), function.size2_out(i)) for i in range(function.n_out())]
+        self._local = threading.local()
+
+    def __call__(self, z: np.ndarray, params: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        local = self._local
+        if not hasattr(local, "buffer"):
+            local.buffer = self.function.buffer()
+        buf, evaluate = local.buffer
+        ins = [np.ascontiguousarray(a, dtype=float).ravel() for a in (z, params, [dt])]
+        outs = [np.empty(shape, order="F") for shape in self._out]
+        for i, a in enumerate(ins):
+            buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(outs):
+            buf.set_res(i, memoryview(a.reshape(-1, order="F")))
+        evaluate()
+        if buf.ret() != 0:
+            raise CodegenError(f"{self.function.name()} returned error status {buf.ret()}")
+        return outs[0], outs[1]
 
 
 class Tracker:
@@ -445,7 +479,7 @@ class Tracker:
             if self.backend == "compiled":
                 from tiltcas.codegen import compiled_chunk
 
-                self._chunks[key] = compiled_chunk(step, n)
+                self._chunks[key] = _BufferedCall(compiled_chunk(step, n).function)
             else:
                 self._chunks[key] = rk4_chunk(step, n, "track_chunk")
         return self._chunks[key]
@@ -545,15 +579,17 @@ class Tracker:
             flown,
             {
                 "schedule": self.schedule.name if self.law != "position" else "position",
-                **vehicle_blocks(
-                    self.vehicle,
-                    self.plant,
-                    self.design,
-                    self.timing,
-                    bound_seconds(self.plant, S[held, 18:22], S[held, S_U], dt),
-                ),
+                **self._blocks(bound_seconds(self.plant, S[held, 18:22], S[held, S_U], dt)),
             },
         )
+
+    def _blocks(self, bound_time: dict | None) -> dict:
+        """:func:`tiltcas.track_plant.vehicle_blocks`, its fixed part built once per tracker."""
+        if "_blocks_fixed" not in self.__dict__:
+            self._blocks_fixed = vehicle_blocks(self.vehicle, self.plant, self.design, self.timing, None)
+        d = copy.deepcopy(self._blocks_fixed)
+        d["plant"]["bound_time"] = bound_time
+        return d
 
     def samples_per_call(self, n_samples: int, dt: float, config: SimulationConfig) -> int:
         """Samples computed per call of the chunk.
