@@ -227,3 +227,29 @@ def test_chunking_and_reference_samples():
         np.testing.assert_array_equal(getattr(one, f), getattr(cut, f))
     assert one.t.size == 61 and one.verdict == cut.verdict
     np.testing.assert_allclose(one.reference, tr.reference.evaluate(one.t), atol=1e-12)
+
+
+@pytest.mark.compiler
+def test_compiled_flight_is_the_sx_flight_in_one_call():
+    """The compiled backend (one call per flight, its work buffer reused per thread) flies the SX flight."""
+    import shutil
+    import threading
+
+    if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")):
+        pytest.skip("no C compiler on PATH")
+    from tiltcas.track_reference import figure8
+
+    cfg = SimulationConfig(duration=0.3)
+    ref = Tracker(figure8(0.5, 4.0), "position").run(config=cfg)
+    tr = Tracker(figure8(0.5, 4.0), "position", backend="compiled")
+    assert tr.samples_per_call(31, 0.01, cfg) == 31
+    first, again = tr.run(config=cfg), tr.run(config=cfg)
+    in_thread = []
+    th = threading.Thread(target=lambda: in_thread.append(tr.run(config=cfg)))
+    th.start()
+    th.join()
+    for f in ("position", "alpha", "u", "reference"):
+        np.testing.assert_allclose(getattr(first, f), getattr(ref, f), rtol=0, atol=1e-10)
+        np.testing.assert_array_equal(getattr(first, f), getattr(again, f))
+        np.testing.assert_array_equal(getattr(first, f), getattr(in_thread[0], f))
+    assert first.verdict == ref.verdict

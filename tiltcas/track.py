@@ -9,9 +9,10 @@ A gait law gives alpha(t) and alpha'(t) to the law of :mod:`tiltcas.dynamic_feed
 
 The closed loop is one ODE (plant state, the controller's continuous yaw, the gait) with
 the outer loop inside it, integrated by fixed-step RK4 in chunks (CasADi ``mapaccum``;
-``backend="compiled"`` generates and compiles the chunk in C via :mod:`tiltcas.codegen`).
-Each chunk is judged by the one criterion of :mod:`tiltcas.stability` (the attitude
-reference is level, the altitude reference Z_r(t)); a flight that meets a singular gait
+``backend="compiled"`` generates and compiles the chunk in C via :mod:`tiltcas.codegen`,
+and flies the whole flight in one call, :meth:`Tracker.samples_per_call`). Each chunk is
+judged by the one criterion of :mod:`tiltcas.stability` (the attitude reference is level,
+the altitude reference Z_r(t), a sample output); a flight that meets a singular gait
 ends with that verdict, it does not raise. Condition (17) is certified along the planned
 schedule or region before flight and along the samples flown after
 (:mod:`tiltcas.schedule_check`).
