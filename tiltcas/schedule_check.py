@@ -277,7 +277,8 @@ def certify_flown(
     exp = condition_17_cached(vehicle)
     S = _abs_sum_cached(vehicle)
     A = np.hstack([np.asarray(alpha, float), np.asarray(attitude, float)])
-    ok_rows = np.all(np.isfinite(A), axis=1)
+    ones = np.ones(A.shape[1])  # row sums by a product: numpy's reductions over a short axis are slow
+    ok_rows = np.isfinite(A) @ ones == A.shape[1]
     A, t = A[ok_rows], np.asarray(t)[ok_rows]
     if values is not None:
         values = np.asarray(values, float)[ok_rows]
@@ -293,7 +294,7 @@ def certify_flown(
         for i in np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)
     ]
     if A.shape[0] > 1:
-        seg = 0.5 * (np.abs(vals[:-1]) + np.abs(vals[1:]) - S * np.abs(np.diff(A, axis=0)).sum(axis=1))
+        seg = 0.5 * (np.abs(vals[:-1]) + np.abs(vals[1:]) - S * (np.abs(np.diff(A, axis=0)) @ ones))
         lower = float(np.min(seg))
     else:
         lower = float(abs(vals[0]))
