@@ -86,3 +86,9 @@ def test_stage_rows_and_claims(reproduced_quick):
     rate = max(row["max_abs_alpha_dot"] for row in rows if row["controller"] == "oafl")
     assert f"{rate:.3g} rad/s" in mine["eight_input_tilt_rates"].ours
     assert (reproduced_quick / "dynamic_gaits_comparison.png").stat().st_size > 5_000
+    # one figure per task: each controller's X-Y path against p_r and its tilts
+    from tiltcas.experiments.dynamic_gaits import QUICK_TASKS, task_slug
+
+    for task in QUICK_TASKS:
+        for ext, size in (("png", 20_000), ("pdf", 5_000)):
+            assert (reproduced_quick / f"dynamic_gaits_paths_{task_slug(task)}.{ext}").stat().st_size > size

@@ -8,7 +8,7 @@ from pathlib import Path
 from tiltcas.plots import plt, save_figure
 from tiltcas.track import TrackResult
 
-__all__ = ["save_track", "fig_track"]
+__all__ = ["save_track", "fig_track", "fig_controller_paths"]
 
 
 def fig_track(result: TrackResult):  # noqa: ANN201 - matplotlib Figure
@@ -41,3 +41,43 @@ def save_track(result: TrackResult, path: str | Path, formats: Sequence[str] | N
     """Write :func:`fig_track` to ``path`` (format from the suffix, ``.png`` if none)."""
     p = Path(path)
     return save_figure(fig_track(result), p, formats or ((p.suffix.lstrip(".") or "png"),))
+
+
+def fig_controller_paths(task: str, reference: dict, flights: dict[str, dict]):  # noqa: ANN201 - Figure
+    """One column per controller: the X-Y path against the reference, and the tilts over time.
+
+    Parameters
+    ----------
+    task : str
+        Title of the figure.
+    reference : dict
+        ``t`` (M,) and ``position`` (M, 3): p_r, m.
+    flights : dict
+        Column title -> ``t`` (N,), ``position`` (N, 3), ``alpha`` (N, 4) of one flight
+        (NaN rows, after a failure, are not drawn).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import numpy as np
+
+    n = max(len(flights), 1)
+    fig, ax = plt.subplots(2, n, figsize=(3.4 * n, 6.2), squeeze=False)
+    pr = np.asarray(reference["position"])
+    for j, (title, f) in enumerate(flights.items()):
+        p, a, t = np.asarray(f["position"]), np.asarray(f["alpha"]), np.asarray(f["t"])
+        top, bottom = ax[0, j], ax[1, j]
+        top.plot(pr[:, 0], pr[:, 1], "k--", lw=1, label="reference")
+        top.plot(p[:, 0], p[:, 1], lw=1.3, label="flown")
+        top.set(xlabel="X (m)", ylabel="Y (m)", title=title)
+        top.set_aspect("equal", adjustable="datalim")
+        top.title.set_fontsize(8)
+        for i in range(a.shape[1]):
+            bottom.plot(t, a[:, i], lw=1, label=f"alpha{i + 1}")
+        bottom.set(xlabel="t (s)", ylabel="tilt (rad)")
+    ax[0, 0].legend(fontsize=7, loc="best")
+    ax[1, 0].legend(fontsize=7, ncol=2, loc="best")
+    fig.suptitle(task)
+    fig.tight_layout()
+    return fig

@@ -48,6 +48,8 @@ __all__ = [
     "fly_gait",
     "fly_sampled",
     "compare",
+    "compare_flights",
+    "task_slug",
     "run",
     "table_markdown",
 ]
@@ -138,7 +140,7 @@ def fly_oafl(
         ``rms_position_error``, ``max_position_error``, ``final_position_error`` (m),
         ``max_abs_attitude`` (rad, from W_R), ``max_abs_alpha`` (rad), ``max_abs_alpha_dot``
         (rad/s, over every RK4 step), ``tilt_travel`` (rad), ``finite``, ``seconds``; with
-        ``series``, also ``t`` and ``position`` every :data:`OA_DECIMATION` steps.
+        ``series``, also ``t``, ``position`` and ``alpha`` every :data:`OA_DECIMATION` steps.
         ``x0`` (26 states, :func:`~tiltcas.overactuated.model.oa_state`) defaults to the
         level hover at the untilted gait.
     """
@@ -170,7 +172,7 @@ def fly_oafl(
     e = np.linalg.norm(pos - reference.evaluate(t), axis=1)[ok]
     phi = np.arctan2(R[:, 2, 1], R[:, 2, 2])[ok]
     theta = np.arcsin(np.clip(-R[:, 2, 0], -1, 1))[ok]
-    extra = {"t": t, "position": pos} if series else {}
+    extra = {"t": t, "position": pos, "alpha": S[:, 23:27]} if series else {}
     return {
         **extra,
         "rms_position_error": float(np.sqrt(np.mean(e**2))),
@@ -185,8 +187,13 @@ def fly_oafl(
     }
 
 
-def fly_gait(reference: PositionReference, duration: float, rate_max: float = 2.0) -> dict:
-    """Fly the position gait law (:class:`tiltcas.track.Tracker`); its metrics."""
+def fly_gait(
+    reference: PositionReference, duration: float, rate_max: float = 2.0, series: bool = False
+) -> dict:
+    """Fly the position gait law (:class:`tiltcas.track.Tracker`); its metrics.
+
+    With ``series``, also ``t``, ``position`` and ``alpha`` of the samples.
+    """
     from tiltcas.gait_position import PositionGains
 
     t0 = time.perf_counter()
@@ -196,16 +203,19 @@ def fly_gait(reference: PositionReference, duration: float, rate_max: float = 2.
     d = r.metrics()
     d["finite"] = bool(np.all(np.isfinite(r.position)))
     d["seconds"] = time.perf_counter() - t0
+    if series:
+        d.update({"t": r.t, "position": r.position, "alpha": r.alpha})
     return d
 
 
-def fly_sampled(controller: str, reference: PositionReference, duration: float) -> dict:
+def fly_sampled(controller: str, reference: PositionReference, duration: float, series: bool = False) -> dict:
     """Fly ``oafl_qp`` or ``nmpc`` (the settings of ``compare``) on a position reference; metrics.
 
     The plant is integrated with the authors' 1e-4 s RK4 step under the zero-order hold
     of :class:`tiltcas.overactuated.simulate.SampledLoop`; the metrics are those of
     :func:`fly_oafl`, on every plant step up to the end or the first event, with
-    ``verdict``, ``cause`` and the number of solver faults.
+    ``verdict``, ``cause`` and the number of solver faults (with ``series``: ``t``,
+    ``position``, ``alpha`` of the plant samples kept).
     """
     from tiltcas.overactuated.compare import QP_SAMPLE_TIME
     from tiltcas.overactuated.simulate import SampledLoop
@@ -225,7 +235,9 @@ def fly_sampled(controller: str, reference: PositionReference, duration: float) 
     ok = np.all(np.isfinite(f.position), axis=1) & np.all(np.isfinite(f.alpha_dot), axis=1)
     e = np.linalg.norm(f.position[ok] - reference.evaluate(f.t[ok]), axis=1)
     ad = np.abs(f.alpha_dot[ok])
+    extra = {"t": f.t, "position": f.position, "alpha": f.alpha} if series else {}
     return {
+        **extra,
         "rms_position_error": float(np.sqrt(np.mean(e**2))),
         "max_position_error": float(np.max(e)),
         "final_position_error": float(e[-1]),
@@ -248,18 +260,45 @@ def compare(
     controllers: tuple[str, ...] = CONTROLLERS,
 ) -> list[dict]:
     """One row per task and controller: ``task``, ``controller`` and the metrics."""
+    return compare_flights(duration, tasks, controllers)[0]
+
+
+#: Keys of a flight's time series (kept out of the rows and the JSON).
+SERIES_KEYS: tuple[str, ...] = ("t", "position", "alpha")
+
+
+def compare_flights(
+    duration: float = 20.0,
+    tasks: dict[str, list[str]] | None = None,
+    controllers: tuple[str, ...] = CONTROLLERS,
+) -> tuple[list[dict], dict[str, dict[str, dict]]]:
+    """The rows of :func:`compare` and, per task and controller, the series flown.
+
+    Returns
+    -------
+    rows : list of dict
+    series : dict
+        ``series[task][controller]`` has ``t`` (N,), ``position`` (N, 3), ``alpha`` (N, 4),
+        and ``series[task]["reference"]`` p_r on the gait law's samples (or the first
+        controller's).
+    """
     fly = {
-        "gait_position": lambda rr: fly_gait(rr, duration),
-        "oafl": lambda rr: fly_oafl(rr, duration),
-        "oafl_qp": lambda rr: fly_sampled("oafl_qp", rr, duration),
-        "nmpc": lambda rr: fly_sampled("nmpc", rr, duration),
+        "gait_position": lambda rr: fly_gait(rr, duration, series=True),
+        "oafl": lambda rr: fly_oafl(rr, duration, series=True),
+        "oafl_qp": lambda rr: fly_sampled("oafl_qp", rr, duration, series=True),
+        "nmpc": lambda rr: fly_sampled("nmpc", rr, duration, series=True),
     }
-    rows = []
+    rows, series = [], {}
     for name, spec in (tasks or TASKS).items():
         ref = position_reference(spec)
+        per = series.setdefault(name, {})
         for ctrl in controllers:
-            rows.append({"task": name, "controller": ctrl, **fly[ctrl](ref)})
-    return rows
+            d = fly[ctrl](ref)
+            per[ctrl] = {k: np.asarray(d.pop(k)) for k in SERIES_KEYS}
+            rows.append({"task": name, "controller": ctrl, **d})
+        t_ref = np.linspace(0.0, duration, 401)
+        per["reference"] = {"t": t_ref, "position": ref.evaluate(t_ref)}
+    return rows, series
 
 
 def table_markdown(rows: list[dict]) -> str:
@@ -306,6 +345,11 @@ def fig_comparison(rows: list[dict]):  # noqa: ANN201 - matplotlib Figure
     fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=4, frameon=False)
     fig.tight_layout(rect=(0, 0.14, 1, 1))
     return fig
+
+
+def task_slug(task: str) -> str:
+    """File-name part of a task: ``"figure8 1 20"`` -> ``"figure8_1_20"``."""
+    return "_".join(task.split()).replace(".", "p").replace("-", "m")
 
 
 class DynamicGaitsContext:
@@ -382,7 +426,11 @@ def eight_input_tilt_rates(ctx: DynamicGaitsContext) -> Claim | None:
 
 
 def run(out: str | Path = "out/dynamic_gaits", quick: bool = False) -> StageResult:
-    """The comparison stage: table, figure, claims.
+    """The comparison stage: table, figures, claims.
+
+    The figures: tracking error against tilt rate and travel (``dynamic_gaits_comparison``),
+    and per task the X-Y path and the tilts of each controller
+    (``dynamic_gaits_paths_<task>``).
 
     Parameters
     ----------
@@ -402,10 +450,19 @@ def run(out: str | Path = "out/dynamic_gaits", quick: bool = False) -> StageResu
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     duration = QUICK_DURATION if quick else 20.0
-    rows = compare(duration, *((QUICK_TASKS, QUICK_CONTROLLERS) if quick else (TASKS, CONTROLLERS)))
+    rows, series = compare_flights(
+        duration, *((QUICK_TASKS, QUICK_CONTROLLERS) if quick else (TASKS, CONTROLLERS))
+    )
     data = out / "dynamic_gaits.json"
     data.write_text(json.dumps(rows, indent=2))
     figs = save_figure(fig_comparison(rows), out / "dynamic_gaits_comparison", ("png", "pdf"))
+    from tiltcas.track_plots import fig_controller_paths
+
+    for task, per in series.items():
+        rates = {r["controller"]: r["max_abs_alpha_dot"] for r in rows if r["task"] == task}
+        flown = {LABELS[c] + f"\nmax |alpha'| {rates[c]:.3g} rad/s": per[c] for c in per if c != "reference"}
+        fig = fig_controller_paths(task, per["reference"], flown)
+        figs += save_figure(fig, out / f"dynamic_gaits_paths_{task_slug(task)}", ("png", "pdf"))
     claims = CLAIMS.evaluate(DynamicGaitsContext(rows, duration, quick))
     md = "## Dynamic gaits against the eight-input controllers\n\n" + table_markdown(rows)
     return StageResult("dynamic_gaits", "Dynamic gaits", figs, [data], claims, md, time.perf_counter() - t0)
