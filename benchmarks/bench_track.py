@@ -62,6 +62,12 @@ def bench_flight(repeat: int) -> None:
     sim = Simulator(backend="compiled")
     sim.run(GAIT_1, x0=paper_initial_state(), config=cfg)
     wg, cg, _ = timed(lambda: sim.run(GAIT_1, x0=paper_initial_state(), config=cfg), repeat)
+    # the ratio to the fixed-gait flight, the two flown in turn (robust to a changing load)
+    track_c, gait_c = [], []
+    for _ in range(repeat):
+        track_c.append(timed(lambda: tr.run(config=cfg), 1)[1])
+        gait_c.append(timed(lambda: sim.run(GAIT_1, x0=paper_initial_state(), config=cfg), 1)[1])
+    ratio = statistics.median(track_c) / statistics.median(gait_c)
     print("20 s figure-eight (R = 1 m, period 20 s), position gait law, dt = 0.01 s")
     for backend, w, c, m in rows:
         print(
@@ -75,6 +81,11 @@ def bench_flight(repeat: int) -> None:
     print(
         f"  fixed-gait compiled flight of Gait 1 (tiltcas simulate): "
         f"CPU {cg * 1e3:.2f} ms, wall {wg * 1e3:.2f} ms"
+    )
+    print(
+        f"  flown in turn: figure-eight {statistics.median(track_c) * 1e3:.2f} ms, Gait 1 "
+        f"{statistics.median(gait_c) * 1e3:.2f} ms CPU; ratio {ratio:.2f} "
+        "(times a quiet machine's Gait 1 flight estimates the figure-eight there)"
     )
     print(
         f"  ratio sx / compiled (CPU): {rows[0][2] / rows[1][2]:.1f}x; target compiled CPU <= 10 ms: "
