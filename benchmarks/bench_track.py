@@ -36,9 +36,10 @@ def timed(fn, repeat):
 
 
 def bench_flight(repeat: int) -> None:
+    from tiltcas.codegen.functions import with_cse
     from tiltcas.params import GAIT_1, SimulationConfig
     from tiltcas.simulate import Simulator, paper_initial_state
-    from tiltcas.track import Tracker
+    from tiltcas.track import HURWITZ_GAINS, Tracker
     from tiltcas.track_reference import figure8
 
     cfg = SimulationConfig(duration=20.0, dt=0.01)
@@ -48,9 +49,25 @@ def bench_flight(repeat: int) -> None:
         tr.run(config=cfg)  # build / compile / load once
         w, c, r = timed(lambda tr=tr: tr.run(config=cfg), repeat)
         rows.append((backend, w, c, r.metrics()))
+    # the compiled chunk alone (the whole flight in one call, no judging or certificates)
+    tr = Tracker(figure8(1.0, 20.0), "position", backend="compiled")
+    chunk = tr.chunk(cfg.n_steps + 1, cfg)
+    z0 = np.concatenate([[0.0], tr.trim_start(), [0.0], tr.start_gait()])
+    P = np.concatenate(
+        [HURWITZ_GAINS.as_vector(), tr.pgains.as_vector(), np.array(tr.region.center), [tr.region.tilt_max]]
+    )
+    chunk(z0, P, cfg.dt)
+    wc, cc, _ = timed(lambda: chunk(z0, P, cfg.dt), repeat)
+    n_sx, n_cse = tr.step.n_instructions(), with_cse(tr.step).n_instructions()
     sim = Simulator(backend="compiled")
     sim.run(GAIT_1, x0=paper_initial_state(), config=cfg)
     wg, cg, _ = timed(lambda: sim.run(GAIT_1, x0=paper_initial_state(), config=cfg), repeat)
+    # the ratio to the fixed-gait flight, the two flown in turn (robust to a changing load)
+    track_c, gait_c = [], []
+    for _ in range(repeat):
+        track_c.append(timed(lambda: tr.run(config=cfg), 1)[1])
+        gait_c.append(timed(lambda: sim.run(GAIT_1, x0=paper_initial_state(), config=cfg), 1)[1])
+    ratio = statistics.median(track_c) / statistics.median(gait_c)
     print("20 s figure-eight (R = 1 m, period 20 s), position gait law, dt = 0.01 s")
     for backend, w, c, m in rows:
         print(
@@ -58,8 +75,17 @@ def bench_flight(repeat: int) -> None:
             f"(rms error {m['rms_position_error']:.4f} m, verdict {m['verdict']})"
         )
     print(
+        f"  the compiled chunk alone ({cfg.n_steps + 1} RK4 steps, one call): CPU {cc * 1e3:.2f} ms; "
+        f"{n_sx} SX instructions per step ({n_cse} with CSE)"
+    )
+    print(
         f"  fixed-gait compiled flight of Gait 1 (tiltcas simulate): "
         f"CPU {cg * 1e3:.2f} ms, wall {wg * 1e3:.2f} ms"
+    )
+    print(
+        f"  flown in turn: figure-eight {statistics.median(track_c) * 1e3:.2f} ms, Gait 1 "
+        f"{statistics.median(gait_c) * 1e3:.2f} ms CPU; ratio {ratio:.2f} "
+        "(times a quiet machine's Gait 1 flight estimates the figure-eight there)"
     )
     print(
         f"  ratio sx / compiled (CPU): {rows[0][2] / rows[1][2]:.1f}x; target compiled CPU <= 10 ms: "

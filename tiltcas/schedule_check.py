@@ -44,6 +44,12 @@ def condition_17_cached(vehicle: Vehicle = Vehicle()) -> Expansion:
     return condition_17(vehicle)
 
 
+@lru_cache(maxsize=16)
+def _abs_sum_cached(vehicle: Vehicle) -> float:
+    """S, the sum of |coefficients| of Condition (17) (f's Lipschitz constant in |.|_1), once per vehicle."""
+    return condition_17_cached(vehicle).abs_sum()
+
+
 @dataclass(frozen=True)
 class PathCertificate:
     """Condition (17) along a path of gaits (and attitudes).
@@ -269,9 +275,10 @@ def certify_flown(
     PathCertificate
     """
     exp = condition_17_cached(vehicle)
-    S = exp.abs_sum()
+    S = _abs_sum_cached(vehicle)
     A = np.hstack([np.asarray(alpha, float), np.asarray(attitude, float)])
-    ok_rows = np.all(np.isfinite(A), axis=1)
+    ones = np.ones(A.shape[1])  # row sums by a product: numpy's reductions over a short axis are slow
+    ok_rows = np.isfinite(A) @ ones == A.shape[1]
     A, t = A[ok_rows], np.asarray(t)[ok_rows]
     if values is not None:
         values = np.asarray(values, float)[ok_rows]
@@ -287,7 +294,7 @@ def certify_flown(
         for i in np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)
     ]
     if A.shape[0] > 1:
-        seg = 0.5 * (np.abs(vals[:-1]) + np.abs(vals[1:]) - S * np.abs(np.diff(A, axis=0)).sum(axis=1))
+        seg = 0.5 * (np.abs(vals[:-1]) + np.abs(vals[1:]) - S * (np.abs(np.diff(A, axis=0)) @ ones))
         lower = float(np.min(seg))
     else:
         lower = float(abs(vals[0]))
