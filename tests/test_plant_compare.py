@@ -114,7 +114,26 @@ def test_paper_options_give_the_paper_plant_and_the_old_numbers():
     for old, new in zip(ref["runs"], got["runs"], strict=True):
         assert new["plant"]["bound_time"] is None and new["design"]["model"] == "paper"
         for k, v in old.items():
-            assert new[k] == v, (old["controller"], old["integrator"], k)  # bit for bit
+            # Equal to round-off (measured bit for bit on the machine that made the file; a
+            # change of the plant moves these metrics by far more). The round-off shifts of
+            # the perturbed reruns are themselves round-off: equal to 1e-9 in absolute terms.
+            _assert_close(new[k], v, 1e-9 if k == "sensitivity" else 0.0, (old["controller"], k))
+
+
+def _assert_close(new, old, atol: float, where) -> None:
+    """``new == old`` in structure, with floats equal to rel 1e-9 (plus ``atol``)."""
+    if isinstance(old, dict):
+        assert isinstance(new, dict) and new.keys() == old.keys(), where
+        for k in old:
+            _assert_close(new[k], old[k], atol, (*where, k))
+    elif isinstance(old, list):
+        assert isinstance(new, list) and len(new) == len(old), where
+        for a, b in zip(new, old, strict=True):
+            _assert_close(a, b, atol, where)
+    elif isinstance(old, float) and not isinstance(old, bool):
+        assert new == pytest.approx(old, rel=1e-9, abs=atol + 1e-300), where
+    else:
+        assert new == old, where
 
 
 def test_motor_limits_hold_on_the_eight_input_plant_and_their_time_is_recorded():
