@@ -36,6 +36,7 @@ from functools import lru_cache
 import casadi as ca
 
 from tiltcas.allocation_enum import _box_scales
+from tiltcas.allocation_stages import N_LIMITS, _qp_back, _qp_front
 from tiltcas.errors import ParameterError
 
 __all__ = ["PDAS_SOLVES", "PDAS_TOL", "box_qp_pdas_function", "box_qp_pdas_fallback_function"]
@@ -194,14 +195,12 @@ def cbf_qp_pdas_function(solves: int = PDAS_SOLVES) -> ca.Function:
     """The two-stage ``cbf-qp`` allocation with the PDAS solver: ``cbf_qp_function("pdas")``.
 
     Three SX Functions (CSE'd) joined by short-circuiting switches (MX): the front
-    (bounds, H, g; :func:`tiltcas.allocation._qp_front`), stage 2 only when U_fl left a
+    (bounds, H, g; :func:`tiltcas.allocation_stages._qp_front`), stage 2 only when U_fl left a
     non-empty box (:func:`box_qp_pdas_fallback_function`), and the back (the KKT check,
-    the status and the flags; :func:`tiltcas.allocation._qp_back`). The signature and
+    the status and the flags; :func:`tiltcas.allocation_stages._qp_back`). The signature and
     the meaning of every output are those of :func:`tiltcas.allocation.cbf_qp_function`;
     ``solves`` is that of :func:`box_qp_pdas_function`.
     """
-    from tiltcas.allocation import N_LIMITS, _qp_back, _qp_front
-
     names = ["u_fl", "delta", "rhs", "varpi", "limits"]
     shapes = [(4, 1), (4, 4), (4, 1), (4, 1), (N_LIMITS, 1)]
     sx = [ca.SX.sym(n, *s) for n, s in zip(names, shapes, strict=True)]

@@ -264,7 +264,7 @@ class Comparison:
             loop = self._fl_loop(controller)
             gains = OAGains.from_gait_gains(Gains()) if controller.endswith("gait_gains") else OAGains()
             if self.spec.timing.discrete:  # the law sampled at the control rate, U held
-                from tiltcas.overactuated.plant import SampledFL
+                from tiltcas.overactuated.simulate import SampledFL
 
                 ctrl = SampledFL(loop, loop.parameters(gains), 1.0 / self.spec.timing.rate)
                 return self._sampled_loop().run(ctrl, x0, cfg, name=controller)

@@ -24,14 +24,14 @@ The paper's plant (:attr:`~tiltcas.vehicles.PlantOptions.is_paper`) is
 :func:`~tiltcas.overactuated.model.build_oa_model`'s ``plant`` itself, so the paper's
 comparison is the same formulation as before these options existed.
 
-:func:`noisy_measurement` and :class:`SampledFL` are the discrete controller of a
+:func:`noisy_measurement` is the measurement of the discrete controller of a
 :class:`~tiltcas.vehicles.ControlTiming` for the eight-input loops (sampling, zero-order
-hold, delay and seeded noise live in :class:`~tiltcas.overactuated.simulate.SampledLoop`).
+hold, delay and seeded noise live in :class:`~tiltcas.overactuated.simulate.SampledLoop`,
+the sampled FL law in :class:`~tiltcas.overactuated.simulate.SampledFL`).
 """
 
 from __future__ import annotations
 
-import time
 from functools import lru_cache
 
 import casadi as ca
@@ -46,7 +46,7 @@ from tiltcas.plant import plant_vector_of, spin_momentum, unpack_plant_vector
 from tiltcas.track_plant import bound_seconds
 from tiltcas.vehicles import ActuatorLimits, PlantOptions
 
-__all__ = ["build_oa_plant", "saturate_w", "oa_bound_seconds", "noisy_measurement", "SampledFL"]
+__all__ = ["build_oa_plant", "saturate_w", "oa_bound_seconds", "noisy_measurement"]
 
 
 def saturate_w(dw: ca.SX, w: ca.SX, limits: ActuatorLimits) -> ca.SX:
@@ -169,41 +169,3 @@ def noisy_measurement() -> ca.Function:
     return ca.Function(
         "oa_noisy_measurement", [x, s, sigma], [xm, s_next], ["x", "s", "sigma"], ["x_meas", "s_next"]
     )
-
-
-class SampledFL:
-    """A continuous eight-input FL law of :class:`~.simulate.FLLoop` sampled at a control rate.
-
-    At each sample the law of the loop is evaluated at the (measured) state and its U is
-    held (zero-order hold) by :class:`~.simulate.SampledLoop`.
-
-    Parameters
-    ----------
-    loop : FLLoop
-        Gives the law (``closed_loop``'s ``out``: u, det, cond).
-    p : ndarray
-        The loop's parameter vector (:meth:`FLLoop.parameters`).
-    sample_time : float
-        s.
-    """
-
-    def __init__(self, loop, p: np.ndarray, sample_time: float) -> None:
-        self.sample_time = float(sample_time)
-        x = ca.SX.sym("x", N_X)
-        out = loop.closed_loop(x, ca.DM(p))[1]
-        self._fn = ca.Function("oa_fl_sampled", [x], [out[0:N_U], out[N_U + 1]], ["x"], ["u", "cond"])
-
-    def reset(self) -> None:
-        """Nothing to forget (the law has no memory)."""
-
-    def command(self, t: float, x: np.ndarray):
-        """The law's U at the measured state x, and the condition number of its Gram matrix."""
-        from tiltcas.overactuated.simulate import Command
-
-        t0 = time.perf_counter()
-        u, cond = self._fn(x)
-        u = np.asarray(u, float).ravel()
-        ok = bool(np.all(np.isfinite(u)))
-        return Command(
-            u, ok, "solved" if ok else "non-finite U", 1e3 * (time.perf_counter() - t0), float(cond)
-        )

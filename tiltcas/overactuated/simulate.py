@@ -22,6 +22,7 @@ NMPC inverts nothing and reports 1.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -36,7 +37,7 @@ from tiltcas.overactuated.model import N_U, N_X, build_oa_model, varpi_of_w
 from tiltcas.params import SimulationConfig, StabilityCriteria, Vehicle
 from tiltcas.stability import Monitor
 
-__all__ = ["FLLoop", "SampledLoop", "Command", "SOLVER_FAILURE", "MAX_FALLBACKS"]
+__all__ = ["FLLoop", "SampledLoop", "SampledFL", "Command", "SOLVER_FAILURE", "MAX_FALLBACKS"]
 
 #: Extra verdict cause of the sampled loops: the controller produced no usable command
 #: (solver failure, infeasible problem or NaN) for more than MAX_FALLBACKS samples in a
@@ -482,4 +483,40 @@ class SampledLoop:
             sample_time=ts_ctrl,
             solve_ms=np.asarray(solve_ms),
             faults=faults,
+        )
+
+
+class SampledFL:
+    """A continuous eight-input FL law of :class:`FLLoop` sampled at a control rate.
+
+    At each sample the law of the loop is evaluated at the (measured) state and its U is
+    held (zero-order hold) by :class:`SampledLoop`.
+
+    Parameters
+    ----------
+    loop : FLLoop
+        Gives the law (``closed_loop``'s ``out``: u, det, cond).
+    p : ndarray
+        The loop's parameter vector (:meth:`FLLoop.parameters`).
+    sample_time : float
+        s.
+    """
+
+    def __init__(self, loop, p: np.ndarray, sample_time: float) -> None:
+        self.sample_time = float(sample_time)
+        x = ca.SX.sym("x", N_X)
+        out = loop.closed_loop(x, ca.DM(p))[1]
+        self._fn = ca.Function("oa_fl_sampled", [x], [out[0:N_U], out[N_U + 1]], ["x"], ["u", "cond"])
+
+    def reset(self) -> None:
+        """Nothing to forget (the law has no memory)."""
+
+    def command(self, t: float, x: np.ndarray):
+        """The law's U at the measured state x, and the condition number of its Gram matrix."""
+        t0 = time.perf_counter()
+        u, cond = self._fn(x)
+        u = np.asarray(u, float).ravel()
+        ok = bool(np.all(np.isfinite(u)))
+        return Command(
+            u, ok, "solved" if ok else "non-finite U", 1e3 * (time.perf_counter() - t0), float(cond)
         )
