@@ -277,14 +277,27 @@ def test_cli_conditions_bad_file_exits_2(capsys):
 
 
 @pytest.mark.slow
-def test_stage_writes_figures_2_to_13(tmp_path, reproduced_quick):
+def test_stage_writes_figures_2_to_13(tmp_path, reproduced_quick, monkeypatch):
     import json
+    from pathlib import Path
+
+    import matplotlib.figure
 
     from tiltcas.claims import Claim
     from tiltcas.experiments import conditions as stage
 
+    # The shared ``reproduce --quick`` run rendered every figure; a real PNG/PDF is there.
+    written = {p.name: p for p in reproduced_quick.iterdir() if p.suffix in (".png", ".pdf")}
+    for n in range(2, 14):
+        for ext in (".png", ".pdf"):
+            hits = [p for k, p in written.items() if k.startswith(f"fig{n:02d}_") and k.endswith(ext)]
+            assert hits and all(p.stat().st_size > 1000 for p in hits), (n, ext)
+    # A second run of the stage recomputes everything; only the rendering is skipped (it is
+    # most of the stage's time and the figures were checked above): savefig touches its file.
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda self, fname, *a, **k: Path(fname).touch())
     res = stage.run(tmp_path, quick=True)
     names = {p.name for p in res.figures}
+    assert {n for n in names if n.startswith("fig")} <= set(written)
     for n in range(2, 14):
         assert any(x.startswith(f"fig{n:02d}_") and x.endswith(".png") for x in names), n
         assert any(x.startswith(f"fig{n:02d}_") and x.endswith(".pdf") for x in names), n
