@@ -12,8 +12,12 @@
    store: measured on ``--cases`` cases (default 1) and extrapolated linearly to the
    20 cases of the paper. Target: at most 5 minutes on 2 cores for all 20.
 
+   The atlas runs with the ``tiltcas atlas`` defaults of ``--batch`` and ``--chunk`` (64 and
+   64); ``--baseline`` also runs it with ``explore``'s (8 and 16), prints the ratio and checks
+   that both give the same fractions and causes.
+
 Run: ``python benchmarks/bench_vehicle.py [--repeat 5] [--batch 64] [--cases 1] [--skip-atlas]
-[--skip-plant]``.
+[--skip-plant] [--baseline]``.
 """
 
 from __future__ import annotations
@@ -73,15 +77,18 @@ def bench_plant(repeat: int, batch: int) -> None:
         )
 
 
-def bench_robust(n_cases: int) -> None:
+def bench_robust(n_cases: int, batch: int | None = None, chunk: int | None = None):
+    from tiltcas.cli.atlas import ATLAS_BATCH, ATLAS_CHUNK
     from tiltcas.executors import Runner, make_executor
     from tiltcas.families import all_cases
     from tiltcas.gait import SweepConfig
     from tiltcas.robust import robust_atlas, variant_configs
     from tiltcas.store import ResultStore
 
+    batch = ATLAS_BATCH if batch is None else batch
+    chunk = ATLAS_CHUNK if chunk is None else chunk
     spread = Spread((("m", 0.1), ("I", 0.1), ("Kf", 0.1), ("Km", 0.1), ("L", 0.1)))
-    base = SweepConfig(gains=HURWITZ, backend="compiled")
+    base = SweepConfig(gains=HURWITZ, backend="compiled", batch=batch)
     configs = variant_configs(base, spread, 16, 0)
     cases = all_cases()[:n_cases]
     with tempfile.TemporaryDirectory() as tmp:
@@ -89,7 +96,7 @@ def bench_robust(n_cases: int) -> None:
         ex = make_executor("processes", 2)
 
         def evaluate_for(config):
-            return Runner(config, ex, store, progress=False)
+            return Runner(config, ex, store, chunk, progress=False)
 
         try:
             t0 = time.perf_counter()
@@ -99,8 +106,12 @@ def bench_robust(n_cases: int) -> None:
             ex.close()
             store.close()
     n = sum(len(g.points) for g in grid) * 16
-    print(f"robust atlas N = 16, {n_cases} case(s), {n} flights: {secs:.1f} s ({n / secs:.0f} flights/s)")
+    print(
+        f"robust atlas N = 16, {n_cases} case(s), batch {batch}, chunk {chunk}, {n} flights: "
+        f"{secs:.1f} s ({n / secs:.0f} flights/s)"
+    )
     print(f"extrapolated to 20 cases: {secs * 20 / n_cases / 60:.1f} min (target <= 5 min on 2 cores)")
+    return secs, grid
 
 
 def main() -> None:
@@ -110,11 +121,20 @@ def main() -> None:
     ap.add_argument("--cases", type=int, default=1)
     ap.add_argument("--skip-atlas", action="store_true")
     ap.add_argument("--skip-plant", action="store_true", help="time the robust atlas only")
+    ap.add_argument("--baseline", action="store_true", help="also time the atlas with batch 8 / chunk 16")
     args = ap.parse_args()
     if not args.skip_plant:
         bench_plant(args.repeat, args.batch)
     if not args.skip_atlas:
-        bench_robust(args.cases)
+        secs, grid = bench_robust(args.cases)  # the atlas command's batch and chunk
+        if args.baseline:  # explore's defaults (batch 8, chunk 16): the same numbers, slower
+            base_secs, base_grid = bench_robust(args.cases, 8, 16)
+            same = all(
+                np.array_equal(a.fraction, b.fraction) and a.top_cause == b.top_cause
+                for a, b in zip(grid, base_grid, strict=True)
+            )
+            ratio = base_secs / secs
+            print(f"batch 8 / chunk 16 over the atlas defaults: {ratio:.2f}x; identical results: {same}")
 
 
 if __name__ == "__main__":

@@ -72,3 +72,14 @@ def test_measure_reads_euler_angles_of_the_plant(attitude):
     x = plant_state((-300.0, 300.0, -300.0, 300.0), attitude=attitude)
     xc = np.asarray(m.measure(x)).ravel()
     np.testing.assert_allclose(xc[0:3], attitude, atol=1e-14)
+
+
+def test_plant_state_rotation_equals_casadi_bit_for_bit():
+    """plant_state's numeric W_R is the CasADi expression of Eq. (2), evaluated: same bits."""
+    rng = np.random.default_rng(7)
+    eta = ca.SX.sym("eta", 3)
+    rot = ca.Function("rot", [eta], [ca.vec(rotation_zyx(eta[0], eta[1], eta[2]))])
+    for attitude in [(0.0, 0.0, 0.0), *rng.uniform(-3.0, 3.0, (200, 3))]:
+        x = plant_state((-300.0, 300.0, -300.0, 300.0), attitude=tuple(attitude))
+        expected = np.asarray(rot(attitude)).ravel()
+        assert np.array_equal(np.array(x[6:15]), expected), attitude

@@ -22,6 +22,7 @@ The rotation matrix is stored column-major (CasADi's ``vec``). The input is
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -584,6 +585,15 @@ def plant_state(
     list of float
         The 22 entries of the plant layout.
     """
-    eta = ca.DM(attitude)
-    R = ca.evalf(rotation_zyx(eta[0], eta[1], eta[2]))
-    return [*position, *velocity, *ca.vec(R).full().ravel().tolist(), *omega, *varpi]
+    # Numerically: the products of rotation_from_trig in its order, on libm's sine and
+    # cosine (those CasADi calls), so the entries equal the CasADi-evaluated W_R bit for bit
+    # (tests/test_model.py) at a hundredth of the cost of DM arithmetic, once per flight.
+    phi, theta, psi = (float(a) for a in attitude)
+    sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+    sp, cp = math.sin(psi), math.cos(psi)
+    columns = (  # vec(W_R): column-major
+        (ct * cp, ct * sp, -st),
+        (sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct),
+        (cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct),
+    )
+    return [*position, *velocity, *(r for col in columns for r in col), *omega, *varpi]

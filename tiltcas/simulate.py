@@ -165,6 +165,7 @@ class Simulator:
             self.step = self._build_rk4_step()
             self._steps: dict[int, ca.Function] = {}
         self._chunks: dict[tuple[int, int, int], ca.Function] = {}
+        self._info: tuple[dict, dict] | None = None  # the static plant and design blocks
         self._cvodes: dict[tuple[int, float, float, float], ca.Function] = {}
         self._maps: dict[tuple[str, int], ca.Function] = {}
 
@@ -579,24 +580,32 @@ class Simulator:
         return self._maps[key]
 
     def _vehicle_info(self, bound_time: dict | None) -> dict:
-        """The ``plant`` and ``design`` blocks of a result: what flew, and the time at each bound."""
-        from dataclasses import asdict
+        """The ``plant`` and ``design`` blocks of a result: what flew, and the time at each bound.
 
-        from tiltcas.vehicles import com_offset, perturbed_vehicle
+        The blocks are the same for every flight of this simulator but ``bound_time``: they
+        are built once (``dataclasses.asdict`` per flight was a tenth of a sweep's CPU) and
+        each result gets its own copy of the dictionaries.
+        """
+        if self._info is None:
+            from dataclasses import asdict
 
-        plant = self.plant.to_dict()
-        plant["effective"] = {
-            **asdict(perturbed_vehicle(self.vehicle, self.plant.errors)),
-            "com_offset": list(com_offset(self.vehicle, self.plant.errors)),
-        }
+            from tiltcas.vehicles import com_offset, perturbed_vehicle
+
+            plant = self.plant.to_dict()
+            plant["effective"] = {
+                **asdict(perturbed_vehicle(self.vehicle, self.plant.errors)),
+                "com_offset": list(com_offset(self.vehicle, self.plant.errors)),
+            }
+            design = {
+                "nominal": asdict(self.vehicle),
+                "model": self.design,
+                "rotor_inertia": self.plant.rotor_inertia if self.design == "rigid" else 0.0,
+                "drift": self.drift,
+                "timing": self.timing.to_dict(),
+            }
+            self._info = (plant, design)
+        plant, design = (_copy_tree(b) for b in self._info)
         plant["bound_time"] = bound_time
-        design = {
-            "nominal": asdict(self.vehicle),
-            "model": self.design,
-            "rotor_inertia": self.plant.rotor_inertia if self.design == "rigid" else 0.0,
-            "drift": self.drift,
-            "timing": self.timing.to_dict(),
-        }
         return {"plant": plant, "design": design}
 
     def _result(self, gait, gains, config, s: dict, mon: _Single) -> FlightResult:
@@ -621,6 +630,18 @@ class Simulator:
             criteria=self.criteria,
             reference_name=self.reference.name,
         )
+
+
+def _copy_tree(obj):
+    """A copy of nested dicts and lists whose leaves (immutable) are shared.
+
+    deepcopy's result on the JSON-like blocks of a result, at a fifth of its cost.
+    """
+    if isinstance(obj, dict):
+        return {k: _copy_tree(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_copy_tree(v) for v in obj]
+    return obj
 
 
 class _BoundClock:

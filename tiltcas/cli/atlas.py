@@ -12,10 +12,18 @@ from tiltcas.cli.allocation_options import sweep_allocation_block
 from tiltcas.cli.common import nonnegative_float, positive_float, print_json
 from tiltcas.cli.explore import add_sweep_options, cases_from_args, open_sweep
 
-__all__ = ["register", "FIGURE_FORMATS"]
+__all__ = ["register", "FIGURE_FORMATS", "ATLAS_BATCH", "ATLAS_CHUNK"]
 
 #: Figure formats ``--formats`` accepts (written by matplotlib).
 FIGURE_FORMATS: tuple[str, ...] = ("png", "pdf", "svg", "eps", "ps")
+
+#: Defaults of ``atlas --batch`` and ``--chunk``: an atlas asks for thousands of gaits at once,
+#: so a task of 64 gaits flies as one batch, which takes the batch-vectorised C of the
+#: compiled backend (:data:`tiltcas.codegen.backend.VECTOR_MIN_BATCH`) and shares the
+#: Python work of each chunk among 64 flights: 1.5x fewer CPU seconds per flight than
+#: ``explore``'s 8 and 16 (``benchmarks/bench_vehicle.py``), the same outcomes bit for bit.
+ATLAS_BATCH = 64
+ATLAS_CHUNK = 64
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -65,7 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also export this configuration's stored flights to Parquet (needs pyarrow and "
         "the store, so not with --no-store) (default: off)",
     )
-    add_sweep_options(p)
+    add_sweep_options(p, batch_default=ATLAS_BATCH, chunk_default=ATLAS_CHUNK)
     r = p.add_argument_group("robust atlas (docs/vehicle.md)")
     r.add_argument(
         "--robust",

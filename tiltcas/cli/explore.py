@@ -41,8 +41,13 @@ __all__ = [
 DEFAULT_STORE = "out/store/sweeps.sqlite"
 
 
-def add_sweep_options(p: argparse.ArgumentParser) -> None:
-    """Cases, configuration, executor and store options shared by the sweep commands."""
+def add_sweep_options(p: argparse.ArgumentParser, batch_default: int = 8, chunk_default: int = 16) -> None:
+    """Cases, configuration, executor and store options shared by the sweep commands.
+
+    ``batch_default`` and ``chunk_default`` are the command's defaults of ``--batch`` and
+    ``--chunk`` (neither changes a result): ``explore`` asks for a few gaits at a time,
+    ``atlas`` for thousands at once (:data:`tiltcas.cli.atlas.ATLAS_BATCH`).
+    """
     from tiltcas.families import FAMILIES
 
     g = p.add_argument_group("cases (Section 5.1; default: all 20)")
@@ -74,13 +79,15 @@ def add_sweep_options(p: argparse.ArgumentParser) -> None:
 
     add_allocation_options(p)
     e = p.add_argument_group("execution and results store (docs/sweeps.md)")
-    add_execution_options(e, batch_default=8, batch_help="gaits per Simulator.run_batch call", threads=True)
+    add_execution_options(
+        e, batch_default=batch_default, batch_help="gaits per Simulator.run_batch call", threads=True
+    )
     e.add_argument(
         "--chunk",
         type=int_in(1, 100_000),
-        default=16,
+        default=chunk_default,
         metavar="N",
-        help="largest number of gaits per task (default: 16)",
+        help=f"largest number of gaits per task (default: {chunk_default}; no effect on results)",
     )
     e.add_argument(
         "--store",
