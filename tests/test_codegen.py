@@ -64,6 +64,14 @@ def test_build_dir_is_absolute(monkeypatch, tmp_path):
     assert codegen.default_build_dir() == (tmp_path / "xdg" / "tiltcas" / "codegen").resolve()
 
 
+def test_build_dir_of_an_unknown_user_is_a_clear_error(monkeypatch):
+    from tiltcas.errors import ParameterError
+
+    monkeypatch.setenv(codegen.BUILD_DIR_ENV, "~no_such_user_tiltcas/cache")
+    with pytest.raises(ParameterError, match=r"TILTCAS_BUILD_DIR = '~no_such_user_tiltcas/cache'"):
+        codegen.default_build_dir()
+
+
 def test_options_and_backend_are_validated():
     with pytest.raises(ParameterError, match="flags"):
         codegen.CompilerOptions(flags="-O3 -fPIC")

@@ -267,3 +267,14 @@ def test_reruns_in_a_worker_process_are_the_serial_reruns():
     with pytest.raises(ParameterError):
         Comparison().run(*args, sensitivity=True, workers=0)
     assert main(["compare", "--controllers", "oafl", "--duration", "0.05", "--rerun-workers", "-1"]) == 2
+
+
+def test_peak_of_samples_that_are_all_nan_is_nan_without_a_warning():
+    import warnings
+
+    from tiltcas.overactuated.metrics import _peak
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # NumPy's "All-NaN slice" would raise here
+        assert np.isnan(_peak(np.full((1, 4), np.nan)))
+        assert _peak(np.array([[np.nan, -3.0], [2.0, np.nan]])) == 3.0

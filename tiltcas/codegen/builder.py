@@ -80,10 +80,19 @@ def default_build_dir() -> Path:
     pathlib.Path
     """
     env = os.environ.get(BUILD_DIR_ENV)
-    if env:
-        return Path(env).expanduser().resolve()
-    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return (Path(cache).expanduser() / "tiltcas" / "codegen").resolve()
+    name, value = BUILD_DIR_ENV, env
+    try:
+        if env:
+            return Path(env).expanduser().resolve()
+        name, value = "XDG_CACHE_HOME", os.environ.get("XDG_CACHE_HOME")
+        cache = value or str(Path.home() / ".cache")
+        return (Path(cache).expanduser() / "tiltcas" / "codegen").resolve()
+    except RuntimeError as exc:  # "~user" of no such user, or no home directory at all
+        raise ParameterError(
+            f"${name}" if value else "home directory",
+            value if value else str(exc),
+            f"a directory for the compiled-code cache (set ${BUILD_DIR_ENV} to an absolute path)",
+        ) from None
 
 
 def find_compiler(cc: str | None = None) -> str:

@@ -41,6 +41,16 @@ from tiltcas.overactuated.flight import OAFlight
 from tiltcas.params import StabilityCriteria
 from tiltcas.stability import wrap_angle
 
+
+def _peak(a) -> float:
+    """Largest |a| over the samples that are not NaN; NaN (without NumPy's warning) if none is.
+
+    E.g. the tilt rate of a flight that stopped at its first sample.
+    """
+    a = np.abs(np.asarray(a, dtype=float))
+    return float(np.nanmax(a)) if np.any(~np.isnan(a)) else float("nan")
+
+
 __all__ = [
     "FlightMetrics",
     "flight_metrics",
@@ -190,7 +200,7 @@ def flight_metrics(
     st: dict[str, float | None] = {}
     st_abs: dict[str, float | None] = {}
     for name, e in errors.items():
-        peak = float(np.nanmax(np.abs(e)))
+        peak = _peak(e)
         band = max(SETTLING_FRACTION * peak, SETTLING_FLOOR)
         st[name] = None if failed_event else settling_time(t, e, band)
         st_abs[name] = None if failed_event else settling_time(t, e, tols[name])
@@ -207,10 +217,10 @@ def flight_metrics(
             settling_time=st,
             settling_time_abs=st_abs,
             overshoot={n: overshoot(e) for n, e in errors.items()},
-            peak_error={n: float(np.nanmax(np.abs(e))) for n, e in errors.items()},
-            excursion={n: float(max(0.0, np.nanmax(np.abs(e)) - abs(e[0]))) for n, e in errors.items()},
-            max_abs_alpha=float(np.nanmax(np.abs(flight.alpha))),
-            max_abs_alpha_dot=float(np.nanmax(np.abs(flight.alpha_dot))),
+            peak_error={n: _peak(e) for n, e in errors.items()},
+            excursion={n: float(max(0.0, _peak(e) - abs(e[0]))) for n, e in errors.items()},
+            max_abs_alpha=_peak(flight.alpha),
+            max_abs_alpha_dot=_peak(flight.alpha_dot),
             tilt_travel=travel,
             control_effort=effort,
             verdict=v.label,
