@@ -332,3 +332,34 @@ def test_brand_new_store_opened_by_many_runs_at_once(tmp_path):
         for p in procs:
             p.join(30)
     assert results == ["ok"] * 32
+
+
+def test_staging_folder_of_a_killed_process_is_removed_by_the_next_one(tmp_path):
+    """A SIGKILLed run leaves its staging folder; the next staging in that folder removes it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tiltcas.outputs import prepare_dir
+
+    code = (
+        "import os, sys, time\n"
+        "from tiltcas.outputs import prepare_dir\n"
+        "with prepare_dir(sys.argv[1]).staging() as tmp:\n"
+        "    (tmp / 'half.txt').write_text('half')\n"
+        "    print(tmp, flush=True)\n"
+        "    time.sleep(60)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    left = Path(proc.stdout.readline().strip())
+    proc.kill()
+    proc.wait()
+    assert left.is_dir() and left.name.startswith(".tiltcas-partial-")
+    other = tmp_path / ".tiltcas-partial-elsewhere-1-x"  # another host's: never touched
+    other.mkdir()
+    with prepare_dir(tmp_path, force=True).staging() as tmp:
+        assert tmp.is_dir()
+        assert not left.exists()
+        live = sorted(p.name for p in tmp_path.glob(".tiltcas-partial-*"))
+        assert live == sorted([tmp.name, other.name])  # our own live folder stays
+    assert other.is_dir()

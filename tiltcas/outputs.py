@@ -33,6 +33,7 @@ import hashlib
 import json
 import os
 import shutil
+import socket
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -103,6 +104,33 @@ def _writable_ancestor(p: Path, option: str) -> None:
         raise OutputError(f"cannot write {option} {str(p)!r}: {a} is a file, not a folder")
     if not os.access(a, os.W_OK | os.X_OK):
         raise OutputError(f"cannot write {option} {str(p)!r}: no permission to write into {a}")
+
+
+def _staging_prefix(pid: int) -> str:
+    """Name prefix of a staging folder of process ``pid`` on this host."""
+    host = "".join(c if c.isalnum() else "_" for c in socket.gethostname()) or "host"
+    return f".tiltcas-partial-{host}-{pid}-"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # exists (another user's), or cannot tell: keep it
+        return True
+    return True
+
+
+def _remove_dead_staging(folder: Path) -> None:
+    """Remove the staging folders in ``folder`` left by processes of this host that are gone."""
+    mine = _staging_prefix(0)[: -len("0-")]  # ".tiltcas-partial-<host>-"
+    for path in folder.glob(mine + "*"):
+        pid = path.name[len(mine) :].split("-", 1)[0]
+        if pid.isdigit() and path.is_dir() and not path.is_symlink() and not _pid_alive(int(pid)):
+            for link in [p for p in path.rglob("*") if p.is_symlink()]:
+                link.unlink()
+            shutil.rmtree(path, ignore_errors=True)
 
 
 class OutputDir:
@@ -224,11 +252,14 @@ class OutputDir:
         """A new private folder inside this one, for work whose file names are not known before.
 
         Write there, then :meth:`publish` the files into this folder; the staging folder
-        (tiltcas's own, ``.tiltcas-partial-*``) and whatever is left in it are removed on exit.
+        (tiltcas's own, ``.tiltcas-partial-<host>-<pid>-*``) and whatever is left in it are
+        removed on exit. A process killed outright (SIGKILL) cannot remove its own: the next
+        staging folder made in this folder removes those of this host whose process is gone.
         Creates this folder if it does not exist.
         """
         self.path.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".tiltcas-partial-", dir=self.path))
+        _remove_dead_staging(self.path)
+        tmp = Path(tempfile.mkdtemp(prefix=_staging_prefix(os.getpid()), dir=self.path))
         try:
             yield tmp
         finally:
