@@ -79,6 +79,36 @@ def test_stiffness_along_flags_a_step_outside_the_region():
     assert rep.max_amplification == pytest.approx(rk4_amplification(-3.0))
 
 
+def test_stiffness_time_of_a_tie_along_marginal_modes_is_the_first_sample():
+    """Modes that are zero but for rounding give |R| = 1 to the last bit or two at every sample;
+    the time reported is the first, whichever sample rounds highest (CPU-independent)."""
+    t = np.array([0.0, 0.01, 0.02])
+    for tiny in ((-1e-16, -1e-18, -1e-17), (-1e-18, -1e-16, -1e-17)):
+        jac = np.array([np.diag([-5.0, e]) for e in tiny])
+        rep = stiffness_along(jac, t, 0.01)
+        assert rep.max_amplification == pytest.approx(1.0, abs=1e-15)
+        assert rep.t_max_amplification == 0.0 and rep.fixed_step_trusted
+
+
+def test_marginal_modes_are_judged_the_same_whatever_sign_rounding_gives_them():
+    """An oscillation whose real part is +-1e-18 (rounding) is marginal: judged by RK4's bound on
+    the imaginary axis, 2 sqrt(2), whichever sign LAPACK returns on this CPU."""
+    assert rk4_boundary_radius(np.pi / 2) == pytest.approx(2.0 * np.sqrt(2.0), rel=1e-12)
+    assert rk4_boundary_radius(-np.pi / 2) == pytest.approx(2.0 * np.sqrt(2.0), rel=1e-12)
+    t, h, w = np.array([0.0]), 0.01, 50.0
+    reports = []
+    for re in (1e-18, -1e-18, 0.0):
+        jac = np.array([[[re, w, 0.0], [-w, re, 0.0], [0.0, 0.0, -3.0]]])
+        reports.append(stiffness_along(jac, t, h).to_dict())
+    assert reports[0] == reports[1] == reports[2]
+    r = reports[0]
+    assert tuple(r["lambda_max"]) == (0.0, pytest.approx(w, rel=1e-12))
+    assert r["max_abs_h_lambda_growing"] == 0.0
+    assert r["rk4_bound"] == pytest.approx(2.0 * np.sqrt(2.0), rel=1e-12)
+    assert r["max_abs_h_lambda"] == pytest.approx(h * w, rel=1e-12)
+    assert r["max_amplification"] == pytest.approx(float(rk4_amplification(1j * h * w)), rel=1e-12)
+
+
 def test_perturbed_start_is_seeded_and_relative(x0):
     a, b = perturb_start(x0, 7), perturb_start(x0, 7)
     np.testing.assert_array_equal(a, b)
@@ -278,3 +308,16 @@ def test_peak_of_samples_that_are_all_nan_is_nan_without_a_warning():
         warnings.simplefilter("error")  # NumPy's "All-NaN slice" would raise here
         assert np.isnan(_peak(np.full((1, 4), np.nan)))
         assert _peak(np.array([[np.nan, -3.0], [2.0, np.nan]])) == 3.0
+
+
+def test_rerun_workers_auto_takes_one_worker_only_where_it_pays():
+    from tiltcas.cli.compare import AUTO_RERUN_SECONDS, rerun_workers
+
+    long = 28 * 6.0  # the default comparison: 28 runs of the authors' 6 s
+    assert rerun_workers("auto", 28, long, cores=2) == 1
+    assert rerun_workers("auto", 28, long, cores=1) == 0  # no second core to fly them on
+    assert rerun_workers("auto", 0, long, cores=8) == 0  # --no-sensitivity: nothing to rerun
+    assert rerun_workers("auto", 4, 0.9 * AUTO_RERUN_SECONDS, cores=8) == 0  # a smoke run
+    assert rerun_workers(3, 28, long, cores=1) == 3  # a number is taken as given
+    with pytest.raises(SystemExit):
+        main(["compare", "--controllers", "oafl", "--rerun-workers", "two"])

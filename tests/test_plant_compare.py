@@ -116,8 +116,11 @@ def test_paper_options_give_the_paper_plant_and_the_old_numbers():
         for k, v in old.items():
             # Equal to round-off (measured bit for bit on the machine that made the file; a
             # change of the plant moves these metrics by far more). The round-off shifts of
-            # the perturbed reruns are themselves round-off: equal to 1e-9 in absolute terms.
-            _assert_close(new[k], v, 1e-9 if k == "sensitivity" else 0.0, (old["controller"], k))
+            # the perturbed reruns are themselves round-off, and so are the eigenvalues that
+            # are zero but for rounding in the RK4 check (LAPACK on another CPU gives -3e-18
+            # for -1e-18): both equal to 1e-9 in absolute terms.
+            atol = 1e-9 if k in ("sensitivity", "stiffness") else 0.0
+            _assert_close(new[k], v, atol, (old["controller"], k))
 
 
 def _assert_close(new, old, atol: float, where) -> None:

@@ -17,8 +17,10 @@ Two questions about one flight of :mod:`tiltcas.overactuated.compare`:
    the boundary along its direction. :func:`stiffness_along` evaluates the closed-loop
    Jacobian at the flown states (the whole run, not only t = 0) and reports the largest
    |h lambda|, the bound in its direction and the largest amplification |R(h lambda)|
-   over the decaying modes (Re lambda < 0: a growing mode is physics, not the
-   integrator). ``fixed_step_trusted`` is True iff that amplification never exceeds 1.
+   over the decaying and marginal modes (Re lambda <= 0: a growing mode is physics, not
+   the integrator; a real part within round-off of zero, sqrt(eps) ||J||, counts as zero,
+   since its sign is rounding that differs between CPUs). ``fixed_step_trusted`` is True
+   iff that amplification never exceeds 1.
 """
 
 from __future__ import annotations
@@ -78,6 +80,9 @@ def rk4_boundary_radius(theta: float) -> float:
         for k in range(5):
             p[j + k] += (c[j] * np.conj(c[k])).real
     p[0] -= 1.0
+    # Coefficients that are zero but for the rounding of e (p_1..p_5 on the imaginary axis,
+    # where |R(i s)|^2 - 1 = s^8/576 - s^6/72): left in, they give spurious roots near 0.
+    p[np.abs(p) < 1e-14] = 0.0
     roots = np.roots(p[::-1])
     pos = [r.real for r in roots if abs(r.imag) < 1e-9 * max(1.0, abs(r)) and r.real > 1e-9]
     if not pos:
@@ -121,26 +126,28 @@ class StiffnessReport:
     h : float
         The fixed step, s.
     max_abs_h_lambda : float
-        Largest |h lambda| over the evaluated samples and the decaying modes
-        (Re lambda < 0; 0 if there is none).
+        Largest |h lambda| over the evaluated samples and the decaying and marginal
+        modes (Re lambda <= 0 after round-off; 0 if there is none).
     t_max_abs_h_lambda : float
         When, s.
     lambda_max : tuple of 2 float
-        That eigenvalue (real, imaginary part), 1/s.
+        That eigenvalue (real, imaginary part >= 0: of a conjugate pair the upper one), 1/s.
     rk4_bound : float
         RK4's boundary radius in that eigenvalue's direction (2.785 on the negative
         real axis, 2 sqrt(2) on the imaginary axis).
     max_abs_h_lambda_growing : float
-        Largest |h lambda| of the modes with Re lambda >= 0 (physical growth or
-        neutral modes, which no stable integrator damps; for information).
+        Largest |h lambda| of the growing modes, Re lambda > sqrt(eps) ||J|| (physical
+        growth, which no stable integrator damps; for information).
     max_amplification : float
-        Largest |R(h lambda)| over the decaying modes (Re lambda < 0).
+        Largest |R(h lambda)| over the decaying and marginal modes (Re lambda <= 0).
     t_max_amplification : float
-        When, s.
+        When, s: the first sample whose largest |R| is within 1e-9 of it (so that a tie
+        along marginal modes does not depend on how the CPU rounds).
     n_samples : int
         Samples at which the Jacobian was evaluated.
     fixed_step_trusted : bool
-        ``max_amplification <= 1``: every decaying mode is damped by the step.
+        ``max_amplification <= 1`` (to 1e-9): no decaying or marginal mode is amplified
+        by the step.
     """
 
     h: float
@@ -194,14 +201,22 @@ def stiffness_along(jacobians: np.ndarray, t: np.ndarray, h: float) -> Stiffness
         nan = float("nan")
         return StiffnessReport(h, nan, nan, (nan, nan), nan, nan, nan, nan, 0, False)
     lam = np.linalg.eigvals(jac)  # (n, nx)
+    # A real part within round-off of zero is zero: the sign LAPACK gives a marginal mode
+    # (an oscillation, a free integrator) is rounding and differs between CPUs. The floor
+    # sqrt(eps) ||J|| also covers the larger error of an eigenvalue of a Jordan block.
+    floor = np.sqrt(np.finfo(float).eps) * np.maximum(1.0, np.abs(jac).sum(axis=2).max(axis=1))
+    lam = np.where(np.abs(lam.real) <= floor[:, None], 1j * lam.imag, lam)
     hl = h * lam
-    decaying = lam.real < 0
+    decaying = lam.real <= 0  # decaying or marginal: RK4 must not amplify these
     grow = np.where(decaying, 0.0, np.abs(hl))
     k, j = np.unravel_index(int(np.argmax(np.where(decaying, np.abs(hl), -1.0))), hl.shape)
-    lmax = lam[k, j]
+    lmax = complex(lam[k, j].real, abs(lam[k, j].imag))  # of a conjugate pair, the upper one
     amp = np.where(decaying, rk4_amplification(hl), 0.0)
-    ka, _ = np.unravel_index(int(np.argmax(amp)), amp.shape)
     max_amp = float(amp.max())
+    # When: the first sample within round-off of the largest. Along a run whose modes are all
+    # marginal (|R| = 1 - O(1e-17) for an eigenvalue that is zero but for rounding) the exact
+    # argmax is a tie that another CPU's eigenvalue rounding breaks differently.
+    ka = int(np.flatnonzero(amp.max(axis=1) >= max_amp - _AMPLIFICATION_TOL)[0])
     return StiffnessReport(
         h=float(h),
         max_abs_h_lambda=float(np.abs(hl[k, j])) if decaying[k, j] else 0.0,
