@@ -8,7 +8,52 @@ import sys
 
 from tiltcas.cli.common import positive_float, print_json
 
-__all__ = ["register"]
+__all__ = ["register", "AUTO_RERUN_SECONDS", "rerun_workers"]
+
+#: ``--rerun-workers auto`` takes a worker only when the base flights add up to at least this
+#: much flight time: a worker's start and its own controller build cost a few seconds, which
+#: short comparisons (tests, smoke runs) would only lose.
+AUTO_RERUN_SECONDS = 10.0
+
+
+def _rerun_workers(text: str) -> int | str:
+    """``--rerun-workers``: ``auto`` or an integer (range checked with the other options)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer or auto") from None
+
+
+def rerun_workers(value: int | str, n_reruns: int, flight_seconds: float, cores: int | None = None) -> int:
+    """Worker processes of the round-off reruns: ``value``, or what ``auto`` means here.
+
+    ``auto``: one worker, beside the base runs in this process, when there is a rerun, the
+    machine has 2 or more cores and the base flights add up to :data:`AUTO_RERUN_SECONDS`
+    of flight time or more; else none. The numbers do not depend on it (tested).
+
+    Parameters
+    ----------
+    value : int or "auto"
+    n_reruns : int
+        Round-off reruns planned.
+    flight_seconds : float
+        Flight time of all base runs together, s.
+    cores : int, optional
+        Cores of this process (default: its CPU affinity).
+
+    Returns
+    -------
+    int
+    """
+    if value != "auto":
+        return int(value)
+    if cores is None:
+        from tiltcas.codegen.vectorize import cpu_count
+
+        cores = cpu_count()
+    return 1 if n_reruns > 0 and cores >= 2 and flight_seconds >= AUTO_RERUN_SECONDS else 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -85,10 +130,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--rerun-workers",
-        type=int,
-        default=0,
+        type=_rerun_workers,
+        default="auto",
+        metavar="N|auto",
         help="worker processes that fly the round-off reruns beside the base runs (same results; "
-        "each builds its own controllers) (default: 0, the reruns run in this process)",
+        "each builds its own controllers; 0: in this process) (default: auto, one worker when "
+        f"this machine has 2 or more cores and the flights add up to at least {AUTO_RERUN_SECONDS:g} "
+        "s of flight time, else 0)",
     )
     if not any("--no-progress" in a.option_strings for a in p._actions):
         p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: off)")
@@ -217,8 +265,8 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError("horizon", args.horizon, "an integer in [1, 100000]")
     if args.sample_time > args.duration:
         raise ParameterError("--sample-time", args.sample_time, f"at most --duration = {args.duration:g} s")
-    if not 0 <= args.rerun_workers <= 64:
-        raise ParameterError("--rerun-workers", args.rerun_workers, "an integer in [0, 64]")
+    if args.rerun_workers != "auto" and not 0 <= args.rerun_workers <= 64:
+        raise ParameterError("--rerun-workers", args.rerun_workers, "an integer in [0, 64] or auto")
     conf = replace(NMPCConfig(), horizon=args.horizon, sample_time=args.sample_time)
     _check_budget(args)
     validate_plan(args.controllers, args.starts, args.integrators, args.duration, conf)
@@ -249,6 +297,7 @@ def run(args: argparse.Namespace) -> int:
         started.append(label)
         bar.set_postfix_str(label)
 
+    n_workers = rerun_workers(args.rerun_workers, n_sens if sens else 0, n_runs * args.duration)
     try:
         runs = comparison.run(
             args.controllers,
@@ -258,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
             progress=progress,
             sensitivity=sens_for,
             seed=args.seed,
-            workers=1 + args.rerun_workers,
+            workers=1 + n_workers,
         )
         bar.update(1 if started else 0)
     finally:
@@ -272,7 +321,9 @@ def run(args: argparse.Namespace) -> int:
     for row, b in zip(rows, blocks, strict=True):
         row.update(b)
     if args.json:
-        print_json({"duration": args.duration, "vehicle": spec.to_dict(), "runs": rows})
+        print_json(
+            {"duration": args.duration, "vehicle": spec.to_dict(), "rerun_workers": n_workers, "runs": rows}
+        )
         return 0
     if not spec.is_paper:
         pl, tm = spec.plant, spec.timing
