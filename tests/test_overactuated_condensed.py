@@ -128,3 +128,20 @@ def test_qpoases_banner_does_not_reach_stdout(x0, capfd):
     cond.reset()
     out = capfd.readouterr().out
     assert out == ""
+
+
+def test_building_sets_qpoases_blas_to_one_thread():
+    """qpOASES's BLAS (CasADi's OpenBLAS) runs one thread once a CondensedRTI is built."""
+    from tiltcas.errors import ParameterError
+    from tiltcas.overactuated.nmpc_condensed import _casadi_openblas, limit_blas_threads
+
+    lib = _casadi_openblas()
+    if lib is None:
+        pytest.skip("this CasADi build ships no OpenBLAS")
+    lib.openblas_set_num_threads(2)  # (capped at the cores: a 1-core machine keeps 1)
+    CondensedRTI(config=SMALL, compiled=False)
+    assert lib.openblas_get_num_threads() == 1
+    assert limit_blas_threads(1) == 1
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ParameterError, match="threads"):
+            limit_blas_threads(bad)

@@ -41,6 +41,7 @@ import io
 import os
 import sys
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -60,6 +61,7 @@ __all__ = [
     "condensing_function",
     "hessian_function",
     "hessian_kernel",
+    "limit_blas_threads",
     "residual_stage_functions",
 ]
 
@@ -73,6 +75,50 @@ QPOASES_OPTIONS: dict = {
     "nWSR": 2000,
     "error_on_fail": False,
 }
+
+
+def _casadi_openblas() -> ctypes.CDLL | None:
+    """The OpenBLAS shipped with CasADi (``libcasadi-tp-openblas``), which qpOASES calls, if any."""
+    found = sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas*"))
+    for path in found:
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError:
+            continue
+        if hasattr(lib, "openblas_set_num_threads") and hasattr(lib, "openblas_get_num_threads"):
+            return lib
+    return None
+
+
+def limit_blas_threads(threads: int = 1) -> int | None:
+    """Set the number of threads of CasADi's OpenBLAS (process-wide); return the previous one.
+
+    qpOASES calls ``dgemm``, ``dpotrf`` and ``dtrtrs`` of the OpenBLAS that CasADi ships,
+    which starts one thread per core. On an 80 x 80 QP the threads cost more than they
+    save: the calling thread waits for the others, and on a loaded machine for a core
+    (measured on 2 cores at load 2.8, N = 10: 3.06 ms wall per condensed step against
+    0.94 ms of the calling thread's CPU time; with one thread 0.70 ms wall and CPU).
+    The setting is process-wide: every CasADi plugin calling that OpenBLAS is affected
+    (NumPy's own BLAS is not).
+
+    Parameters
+    ----------
+    threads : int
+        Threads from now on (>= 1).
+
+    Returns
+    -------
+    int or None
+        The previous number of threads; None if this CasADi build has no OpenBLAS.
+    """
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ParameterError("threads", threads, "an integer >= 1")
+    lib = _casadi_openblas()
+    if lib is None:
+        return None
+    previous = int(lib.openblas_get_num_threads())
+    lib.openblas_set_num_threads(int(threads))
+    return previous
 
 
 def residual_stage_functions(nmpc) -> tuple[ca.Function, ca.Function]:
@@ -368,6 +414,8 @@ class CondensedRTI(StructuredRTI):
     0.1-0.2 ms each way). qpOASES hot-starts from the working set of its previous call;
     :meth:`reset` (called before every flight) builds a fresh QP instance, so a flight's
     numbers do not depend on the flights flown before it with the same object.
+    Building one sets CasADi's OpenBLAS (qpOASES's BLAS) to one thread, process-wide
+    (:func:`limit_blas_threads`).
     """
 
     solver_name = "rti_condensed"
@@ -395,6 +443,7 @@ class CondensedRTI(StructuredRTI):
         self._parts, self._hess = parts, hess
         self._qp_data, self._resid = data, resid
         self._qp_sparsity = {"h": data.sparsity_out("h"), "a": data.sparsity_out("a")}
+        limit_blas_threads(1)  # qpOASES's BLAS: one thread (see limit_blas_threads)
         with _quiet_stdout():
             self.qp = ca.conic("nmpc_cond", "qpoases", self._qp_sparsity, dict(QPOASES_OPTIONS))
             self.qp.release(self.qp.checkout())
