@@ -160,10 +160,11 @@ def bench_condensed(conf, x0, cfg):
             f"HPIPM/condensed {b['median'] / a['median']:.2f} (target: median <= 0.5 ms at N = 10)"
         )
     # the pieces at the last iterate (minimum of 20 calls each, thread CPU time)
-    cond._materialise()
     w, xs = cond._plan.w, x0 / cond.x_scale
     wd, xd = ca.DM(w), ca.DM(xs)
     t_step, _ = _cpu_ms(lambda: cond._step.call([wd, xd]), 20)
+    cond._call.inputs[0][:], cond._call.inputs[1][:] = w, xs
+    t_bound, _ = _cpu_ms(cond._call, 20)
     t_data, qp_in = _cpu_ms(lambda: cond._qp_data.call([wd, xd]), 20)
     h, g, a, lba, uba, lbx, ubx, _, _ = qp_in
     qp_args = {"h": h, "g": g, "a": a, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
@@ -173,8 +174,9 @@ def bench_condensed(conf, x0, cfg):
     print(
         f"  pieces (C calls, CasADi DM in/out): QP data with condensing {t_data:.3f} ms + qpOASES "
         f"(hot start, unchanged data) {t_qp:.3f} + residual {t_res:.3f} = {t_data + t_qp + t_res:.3f}; "
-        f"one-call step {t_step:.3f}; the loop's median exceeds it by {step_med - t_step:.3f} (Python, "
-        "conversions, caches cold after the plant steps)"
+        f"one-call step {t_step:.3f} (DM in/out), {t_bound:.3f} (bound arrays, as in the loop); the "
+        f"loop's median exceeds the latter by {step_med - t_bound:.3f} (Python, caches cold after the "
+        "plant steps)"
     )
     print(f"  closed loops agree to {dev:.2e} rad (attitude), faults {len(f_c.faults)}, build {build:.1f} s")
     return {"condensed_cpu": _stats(tc.cpu), "hpipm_cpu": _stats(th.cpu), "dev": dev}

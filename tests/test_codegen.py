@@ -315,6 +315,28 @@ def test_numpy_caller_broadcasts_like_casadi():
         call(np.ones(5), 0.0)
 
 
+def test_bound_call_evaluates_in_place_on_its_arrays():
+    from tiltcas.codegen.backend import BoundCall
+
+    x, y = ca.SX.sym("x", 2, 2), ca.SX.sym("y")
+    diag = ca.diag(ca.vertcat(x[0, 0], x[1, 1])) * y  # a sparse output: 2 non-zeros
+    f = ca.Function("f", [x, y], [x @ x, diag, ca.sum1(ca.sum2(x))], ["x", "y"], ["p", "d", "s"])
+    call = BoundCall(f)
+    assert [a.size for a in call.inputs] == [4, 1] and [a.size for a in call.outputs] == [4, 2, 1]
+    x_in, y_in = call.inputs
+    outputs = call.outputs
+    rng = np.random.default_rng(0)
+    for _ in range(2):  # new values written in place into the same arrays
+        m, s = rng.standard_normal((2, 2)), float(rng.standard_normal())
+        x_in[:] = m.ravel(order="F")
+        y_in[0] = s
+        assert call() == 0
+        assert call.outputs is outputs
+        np.testing.assert_allclose(outputs[0].reshape(2, 2, order="F"), m @ m, rtol=1e-15, atol=1e-15)
+        np.testing.assert_allclose(outputs[1], np.diag(m) * s, rtol=1e-15)
+        assert outputs[2][0] == pytest.approx(m.sum(), rel=1e-15, abs=1e-15)
+
+
 def test_compiled_backend_without_compiler_is_one_line(monkeypatch, tmp_path, capsys):
     monkeypatch.setenv("CC", "no-such-cc-tiltcas")
     monkeypatch.setenv(codegen.BUILD_DIR_ENV, str(tmp_path))

@@ -87,6 +87,29 @@ def test_condensed_step_is_hpipms_step_and_the_one_call_step(point):
     assert float(out[3]) == pytest.approx(float(cond._resid(w_c, xs)), rel=1e-12, abs=1e-15)
 
 
+def test_bound_command_is_the_dm_calls_of_the_step_functions(x0):
+    """command (bound arrays, shift in the step) against the step Functions called on DMs."""
+    import casadi as ca
+
+    cond, ref = CondensedRTI(config=SMALL, compiled=False), CondensedRTI(config=SMALL, compiled=False)
+    xs = x0 / ref.x_scale
+    w = ca.DM(ref._guess(xs))
+    for _ in range(SMALL.max_iter):  # the first sample: the unshifted step to convergence
+        out = ref._step_first.call([w, xs])
+        w = out[0]
+        if float(out[2]) < 1e-8:
+            break
+    states = [x0, x0 * (1 + 1e-3), x0 * (1 - 2e-3)]
+    for k, x in enumerate(states):
+        if k:  # later samples: one shifted step from the last plan
+            out = ref._step.call([w, x / ref.x_scale])
+            w = out[0]
+        cmd = cond.command(0.02 * k, x)
+        assert cmd.ok and cmd.status == "Solve_Succeeded"
+        np.testing.assert_allclose(cmd.u, np.asarray(out[1]).ravel(), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(cond._plan.w, np.asarray(w).ravel(), rtol=0, atol=1e-12)
+
+
 def test_hessian_kernel_is_casadis_product(point):
     """The C kernel (row-wise rank-1 updates over the non-zero columns) against CasADi's mtimes."""
     from tiltcas.overactuated.nmpc_condensed import hessian_function, hessian_kernel

@@ -17,6 +17,7 @@ from tiltcas.codegen.functions import chunk_function, with_cse
 from tiltcas.errors import CodegenError, CompileError, CompilerNotFoundError, ParameterError
 
 __all__ = [
+    "BoundCall",
     "NumpyCaller",
     "compiled_step",
     "compiled_chunk",
@@ -116,6 +117,51 @@ class NumpyCaller:
         if buf.ret() != 0:
             raise CodegenError(f"{self.function.name()} returned error status {buf.ret()}")
         return tuple(outs)
+
+
+class BoundCall:
+    """Evaluate a CasADi Function in place on NumPy arrays bound to one reused work buffer.
+
+    :class:`NumpyCaller` converts its arguments and makes a new ``Function.buffer()`` on
+    every call. For a function called every control sample with the same shapes, this
+    class creates the buffer once and binds it to arrays that live as long as it does:
+    write the inputs into :attr:`inputs` in place, call, read :attr:`outputs`. No
+    conversion, no allocation per call.
+
+    Parameters
+    ----------
+    function : casadi.Function
+        Any Function (compiled, external, or an MX graph calling plugins).
+
+    Attributes
+    ----------
+    inputs, outputs : tuple of ndarray
+        One 1-D array per input and output: its non-zeros in CasADi's (column-major)
+        order, i.e. all its entries for a dense one. Overwrite the inputs in place
+        (``a[:] = ...``, ``np.copyto``, ``out=``); rebinding the attribute has no effect.
+
+    Notes
+    -----
+    Not thread-safe: one buffer (one work memory of ``function``) per object.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self.inputs = tuple(np.zeros(function.nnz_in(i)) for i in range(function.n_in()))
+        self.outputs = tuple(np.zeros(function.nnz_out(i)) for i in range(function.n_out()))
+        self._buf, self._evaluate = function.buffer()
+        for i, a in enumerate(self.inputs):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.outputs):
+            self._buf.set_res(i, memoryview(a))
+
+    def __repr__(self) -> str:
+        return f"BoundCall({self.function})"
+
+    def __call__(self) -> int:
+        """Evaluate on the bound inputs into the bound outputs; return the status (0: success)."""
+        self._evaluate()
+        return int(self._buf.ret())
 
 
 def compiled_step(

@@ -408,10 +408,10 @@ class CondensedRTI(StructuredRTI):
 
     Notes
     -----
-    The iterate stays a ``casadi.DM`` between samples and the shift is part of the
-    step Function (:meth:`command` converts only the measured state in and the first
-    input out: converting the 366 entries of w between numpy and CasADi costs about
-    0.1-0.2 ms each way). qpOASES hot-starts from the working set of its previous call;
+    One sample is one evaluation of a step Function on NumPy arrays bound once to its
+    work buffer (:class:`~tiltcas.codegen.backend.BoundCall`): no DM, no conversion, no
+    allocation per sample. The iterate stays in the bound input between samples and the
+    shift is part of the step Function. qpOASES hot-starts from the working set of its previous call;
     :meth:`reset` (called before every flight) builds a fresh QP instance, so a flight's
     numbers do not depend on the flights flown before it with the same object.
     Building one sets CasADi's OpenBLAS (qpOASES's BLAS) to one thread, process-wide
@@ -452,6 +452,8 @@ class CondensedRTI(StructuredRTI):
 
     def _new_step(self) -> None:
         """A fresh qpOASES instance (cold first solve) and the one-call steps around it."""
+        from tiltcas.codegen.backend import BoundCall
+
         with _quiet_stdout():
             self._step_qp = ca.conic("nmpc_cond_in_step", "qpoases", self._qp_sparsity, dict(QPOASES_OPTIONS))
             self._step_mem = self._step_qp.checkout()
@@ -476,6 +478,9 @@ class CondensedRTI(StructuredRTI):
                 self._step_first = fn
             else:
                 self._step = fn
+        # Each step Function evaluated on arrays bound once to one work buffer: the
+        # accepted iterate stays in the shifted call's input ``w`` between samples.
+        self._call_first, self._call = BoundCall(self._step_first), BoundCall(self._step)
 
     def reset(self) -> None:
         """Forget the last plan and qpOASES's working set (call before a new flight)."""
@@ -500,60 +505,59 @@ class CondensedRTI(StructuredRTI):
         )
 
     def command(self, t: float, x: np.ndarray) -> Command:
-        """One real-time iteration at the measured state (see :meth:`NMPC.command`)."""
-        xs = np.asarray(x, float) / self.x_scale
-        first = self._plan is None
+        """One real-time iteration at the measured state (see :meth:`NMPC.command`).
+
+        The first sample iterates the unshifted step from the initial guess (at most
+        ``max_iter`` steps, until the step is below :data:`CONVERGED_STEP`); the later
+        ones take one step of the shifted previous plan. Both run in place on the bound
+        arrays of their :class:`~tiltcas.codegen.backend.BoundCall`.
+        """
         t0 = time.perf_counter()
-        status, ok, u = "unknown", False, None
+        first = self._plan is None
+        call = self._call_first if first else self._call
+        w_in, x_in = call.inputs
+        w_next, u0, step_out, res_out = call.outputs[:4]
+        np.divide(np.asarray(x, float), self.x_scale, out=x_in)
+        if first:
+            w_in[:] = self._guess(x_in)
+        status, ok, step, residual = "unknown", False, np.inf, np.inf
         try:
-            xd = ca.DM(xs)
-            if first:
-                wd, fn, iters = ca.DM(self._guess(xs)), self._step_first, self.config.max_iter
-            else:
-                wd, fn, iters = self._plan.extra["w"], self._step, 1
-            for _it in range(iters):
-                out = fn.call([wd, xd])
-                wd, step, residual = out[0], float(out[2]), float(out[3])
+            for it in range(self.config.max_iter if first else 1):
+                if it:
+                    np.copyto(w_in, w_next)
+                ret = call()
                 status = self._qp_status(self._step_qp.stats(self._step_mem))
-                fn = self._step_first
+                if ret != 0 and not status.startswith("failed"):
+                    status = f"failed: step evaluation returned {ret}"
+                step, residual = float(step_out[0]), float(res_out[0])
                 if status.startswith("failed") or step < CONVERGED_STEP:
                     break
-            u = np.asarray(out[1]).ravel()
             ok = (
                 not status.startswith("failed")
                 and np.isfinite(step)
-                and np.all(np.isfinite(u))
+                and np.all(np.isfinite(u0))
                 and np.isfinite(residual)
                 and residual <= FEASIBILITY_TOL["rti"]
             )
             if not status.startswith("failed") and not ok:
                 status = f"{status} (primal residual {residual:.3g})"
         except RuntimeError as exc:
-            # Inside an MX Function a failed qpOASES solve fails the evaluation (the flag
-            # propagates despite error_on_fail=False): its status is in the memory's stats.
+            # A failed qpOASES solve may fail the evaluation (the flag propagates despite
+            # error_on_fail=False): its status is in the memory's stats.
             status = self._qp_status(self._step_qp.stats(self._step_mem))
             if not status.startswith("failed"):
                 status = f"exception: {str(exc).strip().splitlines()[-1][-120:]}"
-        ms = 1e3 * (time.perf_counter() - t0)
         if ok:
-            self._plan = _Plan(None, None, None, used=1, extra={"w": wd})
-            return Command(u, True, status, ms)
-        return Command(self._fallback(), False, status, ms)
-
-    def _materialise(self) -> None:
-        """Give the plan its numpy iterate (for the fallback and :meth:`solve_once`)."""
-        if self._plan is not None and self._plan.w is None:
-            self._plan.w = np.asarray(self._plan.extra["w"]).ravel()
-
-    def _fallback(self) -> np.ndarray | None:
-        self._materialise()
-        return super()._fallback()
+            np.copyto(self._call.inputs[0], w_next)  # the plan the next sample shifts
+            self._plan = _Plan(w_next.copy(), None, None, used=1)
+            u = u0.copy()
+            return Command(u, True, status, 1e3 * (time.perf_counter() - t0))
+        return Command(self._fallback(), False, status, 1e3 * (time.perf_counter() - t0))
 
     def solve_once(self, x: np.ndarray) -> tuple[np.ndarray, str, np.ndarray]:
         """Solve from a cold start at ``x`` (see :meth:`NMPC.solve_once`)."""
         self.reset()
         cmd = self.command(0.0, x)
-        self._materialise()
         nb = N_X + N_U
         wv = self._plan.w if self._plan is not None else np.full(self.n_w, np.nan)
         states = np.array([wv[k * nb : k * nb + N_X] * self.x_scale for k in range(self.config.horizon + 1)])
