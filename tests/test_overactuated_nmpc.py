@@ -174,3 +174,19 @@ def test_cli_compare_bad_input(capsys):
         main(["compare", "--duration", "0"])
     assert exc.value.code == 2
     assert main(["compare", "--horizon", "0", "--controllers", "oafl", "--duration", "0.1"]) == 2
+
+
+@pytest.mark.parametrize("solver", ["rti_hpipm", "rti_condensed"])
+def test_nmpc_refuses_the_rti_classes_solvers_before_building(solver, monkeypatch):
+    """NMPC builds ipopt/sqp/rti only: an RTI class's solver is refused, not replaced by sqpmethod."""
+    import casadi as ca
+
+    from tiltcas.errors import ParameterError
+
+    def no_nlpsol(*args, **kwargs):
+        raise AssertionError("an NLP solver was built")
+
+    monkeypatch.setattr(ca, "nlpsol", no_nlpsol)
+    cls = "StructuredRTI" if solver == "rti_hpipm" else "CondensedRTI"
+    with pytest.raises(ParameterError, match=rf"solver = '{solver}'.*{cls}"):
+        NMPC(config=NMPCConfig(solver=solver))

@@ -45,7 +45,12 @@ from tiltcas.overactuated.model import N_U, N_X, build_oa_model
 from tiltcas.overactuated.simulate import Command
 from tiltcas.params import REQUIRED_SIGNS, Vehicle
 
-__all__ = ["NMPC", "ACCEPTED_STATUS", "FEASIBILITY_TOL"]
+__all__ = ["NMPC", "ACCEPTED_STATUS", "FEASIBILITY_TOL", "NLP_SOLVERS"]
+
+#: The solvers :class:`NMPC` itself builds (through ``casadi.nlpsol``). The real-time
+#: iterations ``rti_hpipm`` and ``rti_condensed`` are their own classes:
+#: :class:`~.nmpc_hpipm.StructuredRTI` and :class:`~.nmpc_condensed.CondensedRTI`.
+NLP_SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "rti")
 
 #: Solver statuses accepted as a usable solution, per solver setting.
 ACCEPTED_STATUS: dict[str, tuple[str, ...]] = {
@@ -112,6 +117,10 @@ class NMPC:
     BudgetError
         Before anything is built, if the horizon would not fit in memory
         (:func:`tiltcas.budget.nmpc_estimate` against the default memory limit).
+    ParameterError
+        Before anything is built, if ``config.solver`` is not one of
+        :data:`NLP_SOLVERS` (``rti_hpipm`` and ``rti_condensed`` are built by their own
+        classes: this one would otherwise build another solver than the one asked for).
     """
 
     def __init__(
@@ -216,6 +225,14 @@ class NMPC:
 
     def _build(self) -> None:
         c = self.config
+        if c.solver not in NLP_SOLVERS:
+            raise ParameterError(
+                "solver",
+                c.solver,
+                f"one of {', '.join(NLP_SOLVERS)} for NMPC; build 'rti_hpipm' with StructuredRTI "
+                "(tiltcas.overactuated.nmpc_hpipm) and 'rti_condensed' with CondensedRTI "
+                "(tiltcas.overactuated.nmpc_condensed)",
+            )
         n = c.horizon
         w, x0, f, g, r = self._formulate()
         nlp = {"x": w, "p": x0, "f": f, "g": g}
