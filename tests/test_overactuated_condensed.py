@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from tiltcas.errors import ParameterError
 from tiltcas.overactuated.compare import _oa_x0
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.model import N_U, N_X
@@ -111,18 +112,29 @@ def test_bound_command_is_the_dm_calls_of_the_step_functions(x0):
 
 
 def test_hessian_kernel_is_casadis_product(point):
-    """The C kernel (row-wise rank-1 updates over the non-zero columns) against CasADi's mtimes."""
-    from tiltcas.overactuated.nmpc_condensed import hessian_function, hessian_kernel
+    """The C kernel (blocked rank-k updates over the non-zero columns) against CasADi's mtimes."""
+    from tiltcas.overactuated.nmpc_condensed import condensing, hessian_function, hessian_kernel
 
     cond, w, xs = point
-    jt, rc = cond._parts.call([w, xs])[:2]
-    ref = hessian_function(SMALL.horizon).call([jt, rc])
-    got = hessian_kernel(SMALL.horizon).call([jt, rc])
+    parts, lo, hi = condensing(cond, cond.lbw, cond.ubw)
+    jt, rc = parts.call([w, xs])[:2]
+    n_cols, n_rows = np.asarray(jt).shape
+    assert n_cols == SMALL.horizon * N_U and lo.size == hi.size == n_rows
+    # the ranges hold every non-zero of J_c at this (random) point, and skip something
+    j = np.asarray(jt).T
+    cols = np.arange(n_cols)
+    outside = (cols[None, :] < lo[:, None]) | (cols[None, :] >= hi[:, None])
+    assert np.all(j[outside] == 0.0) and np.count_nonzero(j[~outside]) > 0
+    assert outside.mean() > 0.4  # stage k's state rows need du_0..du_{k-1} only, its input rows du_k
+    ref = hessian_function(n_cols, n_rows).call([jt, rc])
+    got = hessian_kernel(n_cols, lo, hi).call([jt, rc])
     for a, b in zip(got, ref, strict=True):
         a, b = np.asarray(a), np.asarray(b)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max())
     h = np.asarray(got[0])
     np.testing.assert_array_equal(h, h.T)  # mirrored exactly
+    with pytest.raises(ParameterError, match="lo, hi"):
+        hessian_kernel(n_cols, lo, hi + n_cols)
 
 
 def test_condensed_flights_do_not_depend_on_earlier_flights(x0):
@@ -155,7 +167,6 @@ def test_qpoases_banner_does_not_reach_stdout(x0, capfd):
 
 def test_building_sets_qpoases_blas_to_one_thread():
     """qpOASES's BLAS (CasADi's OpenBLAS) runs one thread once a CondensedRTI is built."""
-    from tiltcas.errors import ParameterError
     from tiltcas.overactuated.nmpc_condensed import _casadi_openblas, limit_blas_threads
 
     lib = _casadi_openblas()

@@ -58,9 +58,11 @@ __all__ = [
     "CondensedRTI",
     "QPOASES_OPTIONS",
     "condensed_qp_function",
+    "condensing",
     "condensing_function",
     "hessian_function",
     "hessian_kernel",
+    "row_ranges",
     "limit_blas_threads",
     "residual_stage_functions",
 ]
@@ -154,11 +156,6 @@ def residual_stage_functions(nmpc) -> tuple[ca.Function, ca.Function]:
     return stage, terminal
 
 
-#: Rows of one stage residual (p, v, e_R, omega: 12; w, alpha: 8; the inputs: 8) and of the
-#: terminal one (the state rows).
-N_R, N_R_TERMINAL = 28, 20
-
-
 def _bounded_states(lbw: np.ndarray, ubw: np.ndarray) -> np.ndarray:
     """Indices (within one state) of the states with a finite bound at stage 1."""
     lo, hi = lbw[N_X + N_U : 2 * N_X + N_U], ubw[N_X + N_U : 2 * N_X + N_U]
@@ -167,6 +164,28 @@ def _bounded_states(lbw: np.ndarray, ubw: np.ndarray) -> np.ndarray:
 
 def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
     """The condensed Gauss-Newton least-squares problem at a linearisation point (module docstring).
+
+    See :func:`condensing` (this is its Function alone).
+    """
+    return condensing(nmpc, lbw, ubw)[0]
+
+
+def row_ranges(sparsity: ca.Sparsity) -> tuple[np.ndarray, np.ndarray]:
+    """First and one-past-last structurally non-zero column of each row (0, 0 for an empty row)."""
+    rows, cols = np.asarray(sparsity.get_triplet()[0]), np.asarray(sparsity.get_triplet()[1])
+    lo, hi = np.zeros(sparsity.size1(), int), np.zeros(sparsity.size1(), int)
+    if rows.size:
+        first = np.full(sparsity.size1(), np.iinfo(int).max)
+        np.minimum.at(first, rows, cols)
+        last = np.full(sparsity.size1(), -1)
+        np.maximum.at(last, rows, cols)
+        full = last >= 0
+        lo[full], hi[full] = first[full], last[full] + 1
+    return lo, hi
+
+
+def condensing(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """The condensed Gauss-Newton least-squares problem, and where its Jacobian's rows are non-zero.
 
     Parameters
     ----------
@@ -183,6 +202,11 @@ def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
         residual r_c, the bounded-state rows S G_k, their bounds, the input-step bounds,
         and the state steps' map ``[dx_1; ...; dx_N] = gx du + cx``. The QP's Hessian
         and gradient are ``J_c^T J_c`` and ``J_c^T r_c`` (:func:`hessian_function`).
+    lo, hi : ndarray of int
+        Per row of J_c, the first and one-past-last column that can be non-zero: the
+        structural sparsity CasADi derives for J_c (stage k's state residuals depend on
+        du_0 ... du_{k-1}, its input residuals on du_k alone), which
+        :func:`hessian_kernel` skips.
     """
     n = nmpc.config.horizon
     nu = n * N_U
@@ -214,10 +238,12 @@ def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
         hi.append(ca.DM(ubw[off + sel]) - xbar - c_k[sel.tolist()])
     jc.append(jrn @ g_k)
     rc.append(rn + jrn @ c_k)
-    jt = ca.densify(ca.vertcat(*jc).T)
+    jc_all = ca.vertcat(*jc)
+    lo_cols, hi_cols = row_ranges(jc_all.sparsity())
+    jt = ca.densify(jc_all.T)
     u_idx = (np.arange(n)[:, None] * nb + N_X + np.arange(N_U)[None, :]).ravel()
     ubar = w[u_idx.tolist()]
-    return ca.Function(
+    parts = ca.Function(
         "nmpc_cond_parts",
         [w, x0],
         [
@@ -234,55 +260,83 @@ def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
         ["w", "x0"],
         ["jt", "rc", "a", "lba", "uba", "lbx", "ubx", "gx", "cx"],
     )
+    return parts, lo_cols, hi_cols
 
 
-def _row_columns(n: int) -> np.ndarray:
-    """Columns of J_c that can be non-zero in each row: stage k's rows depend on du_0..du_k."""
-    per = [np.full(N_R, min((k + 1) * N_U, n * N_U)) for k in range(n)]
-    return np.concatenate([*per, np.full(N_R_TERMINAL, n * N_U)])
+def hessian_function(n_cols: int, n_rows: int) -> ca.Function:
+    """``(jt, rc) -> (J_c^T J_c, J_c^T r_c)`` with CasADi's matrix products (the reference).
 
-
-def hessian_function(n: int) -> ca.Function:
-    """``(jt, rc) -> (J_c^T J_c, J_c^T r_c)`` with CasADi's matrix products (the reference)."""
-    rows = int(_row_columns(n).size)
-    jt, rc = ca.MX.sym("jt", n * N_U, rows), ca.MX.sym("rc", rows)
+    ``jt`` is J_c^T (``n_cols`` x ``n_rows``, dense), ``rc`` the residual (``n_rows``).
+    """
+    jt, rc = ca.MX.sym("jt", n_cols, n_rows), ca.MX.sym("rc", n_rows)
     return ca.Function(
         "nmpc_cond_hess", [jt, rc], [ca.mtimes(jt, jt.T), ca.mtimes(jt, rc)], ["jt", "rc"], ["h", "g"]
     )
 
 
-#: C of :func:`hessian_kernel` (``{nc}``, ``{nr}``, ``{ncols}`` filled in): the row-wise
-#: symmetric rank-1 updates H += j_r j_r^T, g += j_r r_r over the non-zero columns of each
-#: row, in a fixed order (no reassociation: the same numbers as the loops read).
+#: C of :func:`hessian_kernel` (``{nc}``, ``{nr}``, ``{nb}`` and the block tables filled
+#: in): symmetric rank-k updates H += sum_r j_r j_r^T, g += sum_r j_r r_r, the rows taken
+#: in blocks of up to four rows that share their non-zero columns [lo, hi) (one pass over
+#: H per block instead of one per row), in a fixed order (the same numbers on every call
+#: and every machine: no FMA contraction, ``-ffp-contract=off``). The instruction set is
+#: chosen at load time (``target_clones``: AVX2 where the CPU has it, else the baseline);
+#: neither changes a rounding.
 HESSIAN_KERNEL_C = """
 #define casadi_int long long int
 #define casadi_real double
 #define NC {nc}
 #define NR {nr}
-static const int ncols[NR] = {{{ncols}}};
+#define NB {nb}
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define TILTCAS_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define TILTCAS_CLONES
+#endif
+static const int b_row[NB] = {{{b_row}}};
+static const int b_cnt[NB] = {{{b_cnt}}};
+static const int b_lo[NB] = {{{b_lo}}};
+static const int b_hi[NB] = {{{b_hi}}};
 static const casadi_int sp_jt[3] = {{NC, NR, 1}}, sp_rc[3] = {{NR, 1, 1}};
 static const casadi_int sp_h[3] = {{NC, NC, 1}}, sp_g[3] = {{NC, 1, 1}};
 casadi_int nmpc_cond_hess_n_in(void) {{ return 2; }}
 casadi_int nmpc_cond_hess_n_out(void) {{ return 2; }}
 const casadi_int* nmpc_cond_hess_sparsity_in(casadi_int i) {{ return i == 0 ? sp_jt : sp_rc; }}
 const casadi_int* nmpc_cond_hess_sparsity_out(casadi_int i) {{ return i == 0 ? sp_h : sp_g; }}
+TILTCAS_CLONES
 int nmpc_cond_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
   const casadi_real* jt = arg[0];
   const casadi_real* rc = arg[1];
-  casadi_real* h = res[0];
-  casadi_real* g = res[1];
-  int i, j, r;
+  casadi_real* restrict h = res[0];
+  casadi_real* restrict g = res[1];
+  int i, j, b;
   for (i = 0; i < NC * NC; ++i) h[i] = 0.0;
   for (i = 0; i < NC; ++i) g[i] = 0.0;
-  for (r = 0; r < NR; ++r) {{
-    const casadi_real* x = jt + (casadi_int)NC * r;
-    const int m = ncols[r];
-    const casadi_real b = rc[r];
-    for (j = 0; j < m; ++j) {{
-      const casadi_real a = x[j];
-      casadi_real* hj = h + (casadi_int)NC * j;
-      for (i = j; i < m; ++i) hj[i] += a * x[i];
-      g[j] += a * b;
+  for (b = 0; b < NB; ++b) {{
+    const int r = b_row[b], lo = b_lo[b], hi = b_hi[b];
+    const casadi_real* restrict x0 = jt + (casadi_int)NC * r;
+    if (b_cnt[b] == 4) {{
+      const casadi_real* restrict x1 = x0 + NC;
+      const casadi_real* restrict x2 = x1 + NC;
+      const casadi_real* restrict x3 = x2 + NC;
+      const casadi_real r0 = rc[r], r1 = rc[r + 1], r2 = rc[r + 2], r3 = rc[r + 3];
+      for (j = lo; j < hi; ++j) {{
+        const casadi_real a0 = x0[j], a1 = x1[j], a2 = x2[j], a3 = x3[j];
+        casadi_real* restrict hj = h + (casadi_int)NC * j;
+        for (i = j; i < hi; ++i) hj[i] += ((a0 * x0[i] + a1 * x1[i]) + a2 * x2[i]) + a3 * x3[i];
+        g[j] += ((a0 * r0 + a1 * r1) + a2 * r2) + a3 * r3;
+      }}
+    }} else {{
+      int k;
+      for (k = 0; k < b_cnt[b]; ++k) {{
+        const casadi_real* restrict x = x0 + (casadi_int)NC * k;
+        const casadi_real rr = rc[r + k];
+        for (j = lo; j < hi; ++j) {{
+          const casadi_real a = x[j];
+          casadi_real* restrict hj = h + (casadi_int)NC * j;
+          for (i = j; i < hi; ++i) hj[i] += a * x[i];
+          g[j] += a * rr;
+        }}
+      }}
     }}
   }}
   for (j = 0; j < NC; ++j)
@@ -291,20 +345,64 @@ int nmpc_cond_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, c
 }}
 """
 
+#: Flags of :func:`hessian_kernel`'s library: the builder's defaults and no FMA
+#: contraction (the same roundings in the AVX2 clone and the baseline).
+HESSIAN_KERNEL_FLAGS: tuple[str, ...] = ("-O3", "-fPIC", "-shared", "-ffp-contract=off")
 
-def hessian_kernel(n: int) -> ca.Function:
-    """:func:`hessian_function` as a small C kernel (dense loops over the non-zero columns).
 
+def _row_blocks(lo: np.ndarray, hi: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Blocks ``(first row, rows, lo, hi)`` of at most 4 consecutive non-empty rows with equal ranges."""
+    blocks, r, n = [], 0, len(lo)
+    while r < n:
+        if hi[r] <= lo[r]:
+            r += 1
+            continue
+        k = 1
+        while k < 4 and r + k < n and lo[r + k] == lo[r] and hi[r + k] == hi[r]:
+            k += 1
+        blocks.append((r, k, int(lo[r]), int(hi[r])))
+        r += k
+    return blocks
+
+
+def hessian_kernel(n_cols: int, lo: np.ndarray, hi: np.ndarray) -> ca.Function:
+    """:func:`hessian_function` as a small C kernel over each row's non-zero columns.
+
+    Parameters
+    ----------
+    n_cols : int
+        Columns of J_c (the QP's variables, N n_u).
+    lo, hi : ndarray of int
+        Per row of J_c, the first and one-past-last column that can be non-zero
+        (:func:`condensing`). Entries outside are taken as zero.
+
+    Returns
+    -------
+    casadi.Function
+        ``nmpc_cond_hess(jt, rc) -> (h, g)``, loaded with :func:`casadi.external`.
+
+    Notes
+    -----
     CasADi's generated matrix product walks sparse index arrays: at N = 10 the product
-    J_c^T J_c (about 0.5 M multiply-adds) took 1.1 ms of the 1.3 ms of the QP data. The
-    kernel (compiled with the default flags, cached by :mod:`tiltcas.codegen`) runs the
-    same multiply-adds in plain loops.
+    J_c^T J_c took 1.1 ms of the 1.3 ms of the QP data (at a load of 7). The kernel runs
+    the multiply-adds in plain loops, skips the columns that are structurally zero, and
+    takes four rows per pass over H (compiled with :data:`HESSIAN_KERNEL_FLAGS`, cached
+    by :mod:`tiltcas.codegen`).
     """
-    from tiltcas.codegen.builder import build_source
+    from tiltcas.codegen.builder import CompilerOptions, build_source
 
-    cols = _row_columns(n)
-    src = HESSIAN_KERNEL_C.format(nc=n * N_U, nr=cols.size, ncols=", ".join(str(int(c)) for c in cols))
-    art = build_source(src, f"tiltcas_nmpc_cond_hess_n{n}")
+    lo, hi = np.asarray(lo, int), np.asarray(hi, int)
+    if lo.shape != hi.shape or lo.ndim != 1 or np.any(lo < 0) or np.any(hi > n_cols):
+        raise ParameterError("lo, hi", (lo.shape, hi.shape), f"equal 1-D ranges within [0, {n_cols}]")
+    blocks = _row_blocks(lo, hi) or [(0, 0, 0, 0)]
+
+    def table(i: int) -> str:
+        return ", ".join(str(b[i]) for b in blocks)
+
+    src = HESSIAN_KERNEL_C.format(
+        nc=n_cols, nr=lo.size, nb=len(blocks), b_row=table(0), b_cnt=table(1), b_lo=table(2), b_hi=table(3)
+    )
+    art = build_source(src, f"tiltcas_nmpc_cond_hess_n{n_cols}", CompilerOptions(flags=HESSIAN_KERNEL_FLAGS))
     return ca.external("nmpc_cond_hess", str(art.library))
 
 
@@ -430,15 +528,16 @@ class CondensedRTI(StructuredRTI):
     def _build(self) -> None:
         n = self.config.horizon
         self._formulate()
-        parts = condensing_function(self, self.lbw, self.ubw)
+        parts, lo, hi = condensing(self, self.lbw, self.ubw)
         resid = residual_function(self, self.lbw, self.ubw)
-        hess = hessian_function(n)
+        n_cols, n_rows = parts.size1_out("jt"), parts.size2_out("jt")
+        hess = hessian_function(n_cols, n_rows)
         if self.compiled:
             from tiltcas import codegen
 
             art = codegen.build([parts, resid], f"tiltcas_nmpc_cond_n{n}")
             parts, resid = art.load("nmpc_cond_parts"), art.load("nmpc_hpipm_residual")
-            hess = hessian_kernel(n)
+            hess = hessian_kernel(n_cols, lo, hi)
         data = condensed_qp_function(parts, hess)
         self._parts, self._hess = parts, hess
         self._qp_data, self._resid = data, resid
