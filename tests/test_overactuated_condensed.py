@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -24,6 +25,11 @@ TOL = {
     # scaled units, the Gauss-Newton step of qpOASES (exact active set) against HPIPM's
     # interior point (residuals 1e-8, complementarity 1e-7)
     "step_vs_hpipm": 1e-6,
+    # relative to each output's largest entry (or 1): the C condensing kernel against the
+    # MX recursion (same products, summed in another order)
+    "kernel_vs_mx": 1e-13,
+    # rad, 0.1 s closed loop: compiled (C kernels) against the CasADi VM (round-off only)
+    "compiled_vs_vm_attitude": 1e-12,
 }
 
 SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
@@ -179,3 +185,43 @@ def test_building_sets_qpoases_blas_to_one_thread():
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ParameterError, match="threads"):
             limit_blas_threads(bad)
+
+
+HAVE_CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_condensing_kernel_is_the_mx_condensing(point):
+    """The C recursion on the stage Jacobians' non-zeros gives condensing()'s outputs."""
+    from tiltcas.overactuated.nmpc_condensed import (
+        condensing,
+        condensing_kernel,
+        condensing_with_kernel,
+        residual_stage_functions,
+    )
+
+    cond, w, xs = point
+    ref_fn = condensing(cond, cond.lbw, cond.ubw)[0]
+    stage, terminal = residual_stage_functions(cond)
+    kernel = condensing_kernel(cond, cond.lbw, cond.ubw)
+    fn = condensing_with_kernel(cond, cond.lbw, cond.ubw, stage.map(SMALL.horizon), terminal, kernel)
+    assert fn.name_out() == ref_fn.name_out()
+    for name, a, b in zip(fn.name_out(), fn.call([w, xs]), ref_fn.call([w, xs]), strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(
+            a, b, rtol=0, atol=TOL["kernel_vs_mx"] * max(np.abs(b).max(), 1.0), err_msg=name
+        )
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_compiled_condensed_flies_the_vm_loop(x0):
+    cfg = SimulationConfig(duration=0.1, dt=1e-3)
+    fast = SampledLoop().run(CondensedRTI(config=SMALL), x0, cfg, name="compiled")
+    ref = SampledLoop().run(CondensedRTI(config=SMALL, compiled=False), x0, cfg, name="vm")
+    assert not fast.faults and not ref.faults and len(fast.t) == len(ref.t)
+    dev = np.abs(fast.attitude - ref.attitude).max()
+    assert dev < TOL["compiled_vs_vm_attitude"]

@@ -406,6 +406,229 @@ def hessian_kernel(n_cols: int, lo: np.ndarray, hi: np.ndarray) -> ca.Function:
     return ca.external("nmpc_cond_hess", str(art.library))
 
 
+#: C of :func:`condensing_kernel` (the tables and sizes filled in). The recursion of the
+#: module docstring on the non-zeros of the stage Jacobians (their CasADi sparsity, fixed
+#: for the formulation): with G_k kept row-major (row i holds d dx_k,i / d du over the
+#: columns 0 .. k n_u that can be non-zero), every product is an axpy over a contiguous
+#: row, which the compiler vectorises (AVX2 clone where the CPU has it, chosen at load
+#: time; no FMA contraction, so both clones round alike).
+CONDENSING_KERNEL_C = """
+#define casadi_int long long int
+#define casadi_real double
+#define N {n}
+#define NX {nx}
+#define NU {nu}
+#define NZ (NX + NU)
+#define NC (N * NU)
+#define NRS {nrs}
+#define NRT {nrt}
+#define NR (N * NRS + NRT)
+#define NS {ns}
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define TILTCAS_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define TILTCAS_CLONES
+#endif
+static const casadi_int sp_jr[] = {{{sp_jr}}};
+static const casadi_int sp_r[3] = {{NRS, N, 1}};
+static const casadi_int sp_j[] = {{{sp_j}}};
+static const casadi_int sp_d[3] = {{NX, N, 1}};
+static const casadi_int sp_jrn[] = {{{sp_jrn}}};
+static const casadi_int sp_rn[3] = {{NRT, 1, 1}};
+static const casadi_int sp_dx0[3] = {{NX, 1, 1}};
+static const casadi_int sp_jt[3] = {{NC, NR, 1}};
+static const casadi_int sp_rc[3] = {{NR, 1, 1}};
+static const casadi_int sp_a[3] = {{N * NS, NC, 1}};
+static const casadi_int sp_gx[3] = {{N * NX, NC, 1}};
+static const casadi_int sp_cx[3] = {{N * NX, 1, 1}};
+static const int sel[NS > 0 ? NS : 1] = {{{sel}}};
+static const casadi_int* sp_ins[7] = {{sp_jr, sp_r, sp_j, sp_d, sp_jrn, sp_rn, sp_dx0}};
+static const casadi_int* sp_outs[5] = {{sp_jt, sp_rc, sp_a, sp_gx, sp_cx}};
+casadi_int nmpc_cond_kernel_n_in(void) {{ return 7; }}
+casadi_int nmpc_cond_kernel_n_out(void) {{ return 5; }}
+const casadi_int* nmpc_cond_kernel_sparsity_in(casadi_int i) {{ return sp_ins[i]; }}
+const casadi_int* nmpc_cond_kernel_sparsity_out(casadi_int i) {{ return sp_outs[i]; }}
+int nmpc_cond_kernel_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  *sz_arg = 7; *sz_res = 5; *sz_iw = 0; *sz_w = 2 * NX * NC + 2 * NX;
+  return 0;
+}}
+
+/* J_c rows of one residual block: jc[r, :] = sum_j jr[r, j] z[j, :], z = [G (ncol columns); E_k]. */
+static void residual_rows(const casadi_int* sp, casadi_int col0, const casadi_real* v, int nzc,
+                          const casadi_real* g, int ncol, int k, const casadi_real* c, const casadi_real* r,
+                          casadi_real* jt, casadi_real* rc) {{
+  const casadi_int nrow = sp[0];
+  const casadi_int* colind = sp + 2;
+  const casadi_int* row = colind + sp[1] + 1;
+  casadi_int j, p;
+  int i;
+  for (i = 0; i < nrow; ++i) rc[i] = r[i];
+  for (j = 0; j < nzc; ++j) {{
+    for (p = colind[col0 + j]; p < colind[col0 + j + 1]; ++p) {{
+      const casadi_real a = v[p - colind[col0]];
+      casadi_real* restrict out = jt + (casadi_int)NC * row[p];
+      if (j < NX) {{
+        const casadi_real* restrict gj = g + (casadi_int)NC * j;
+        for (i = 0; i < ncol; ++i) out[i] += a * gj[i];
+        rc[row[p]] += a * c[j];
+      }} else {{
+        out[k * NU + (j - NX)] += a;
+      }}
+    }}
+  }}
+}}
+
+TILTCAS_CLONES
+int nmpc_cond_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  const casadi_real* jr = arg[0];
+  const casadi_real* r = arg[1];
+  const casadi_real* jd = arg[2];
+  const casadi_real* d = arg[3];
+  const casadi_real* jrn = arg[4];
+  const casadi_real* rn = arg[5];
+  const casadi_real* dx0 = arg[6];
+  casadi_real* jt = res[0];
+  casadi_real* rc = res[1];
+  casadi_real* a = res[2];
+  casadi_real* gx = res[3];
+  casadi_real* cx = res[4];
+  casadi_real* g = w;              /* G_k, row-major NX x NC */
+  casadi_real* gn = w + NX * NC;   /* G_{{k+1}} */
+  casadi_real* c = w + 2 * NX * NC;
+  casadi_real* cn = c + NX;
+  const casadi_int* jd_colind = sp_j + 2;
+  const casadi_int* jd_row = jd_colind + sp_j[1] + 1;
+  casadi_int i, q, p;
+  int k, m;
+  for (i = 0; i < (casadi_int)NC * NR; ++i) jt[i] = 0.0;
+  for (i = 0; i < (casadi_int)N * NS * NC; ++i) a[i] = 0.0;
+  for (i = 0; i < (casadi_int)N * NX * NC; ++i) gx[i] = 0.0;
+  for (i = 0; i < NX * NC; ++i) g[i] = 0.0;
+  for (i = 0; i < NX; ++i) c[i] = dx0[i];
+  for (k = 0; k < N; ++k) {{
+    const int ncol = k * NU;  /* columns of G_k that can be non-zero */
+    casadi_real* tmp;
+    residual_rows(sp_jr, (casadi_int)k * NZ, jr + sp_jr[2 + k * NZ], NZ, g, ncol, k, c, r + NRS * k,
+                  jt + (casadi_int)NC * NRS * k, rc + NRS * k);
+    /* G_{{k+1}} = A_k G_k + B_k E_k,  c_{{k+1}} = A_k c_k + d_k */
+    for (i = 0; i < NX * NC; ++i) gn[i] = 0.0;
+    for (i = 0; i < NX; ++i) cn[i] = d[NX * k + i];
+    for (q = 0; q < NZ; ++q) {{
+      const casadi_int col = (casadi_int)k * NZ + q;
+      for (p = jd_colind[col]; p < jd_colind[col + 1]; ++p) {{
+        const casadi_real v = jd[p];
+        const casadi_int row = jd_row[p];
+        if (q < NX) {{
+          casadi_real* restrict out = gn + (casadi_int)NC * row;
+          const casadi_real* restrict gq = g + (casadi_int)NC * q;
+          for (m = 0; m < ncol; ++m) out[m] += v * gq[m];
+          cn[row] += v * c[q];
+        }} else {{
+          gn[(casadi_int)NC * row + ncol + (q - NX)] += v;
+        }}
+      }}
+    }}
+    tmp = g; g = gn; gn = tmp;
+    tmp = c; c = cn; cn = tmp;
+    /* outputs of stage k + 1: gx, cx (column-major) and the bounded rows */
+    for (i = 0; i < NX; ++i) {{
+      const casadi_real* gi = g + (casadi_int)NC * i;
+      for (m = 0; m < ncol + NU; ++m) gx[(casadi_int)NX * k + i + (casadi_int)N * NX * m] = gi[m];
+      cx[NX * k + i] = c[i];
+    }}
+    for (i = 0; i < NS; ++i) {{
+      const casadi_real* gi = g + (casadi_int)NC * sel[i];
+      for (m = 0; m < ncol + NU; ++m) a[(casadi_int)NS * k + i + (casadi_int)N * NS * m] = gi[m];
+    }}
+  }}
+  residual_rows(sp_jrn, 0, jrn, NX, g, NC, N, c, rn, jt + (casadi_int)NC * NRS * N, rc + NRS * N);
+  return 0;
+}}
+"""
+
+
+def _c_list(values) -> str:
+    return ", ".join(str(int(v)) for v in values)
+
+
+def condensing_kernel(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
+    """The condensing recursion of :func:`condensing` as a C kernel on the stage Jacobians' non-zeros.
+
+    Parameters
+    ----------
+    nmpc : NMPC
+        The formulation (its stage Functions give the sparsity the kernel is built for).
+    lbw, ubw : ndarray
+        Bounds on w (which states are bounded: the rows of ``a``).
+
+    Returns
+    -------
+    casadi.Function
+        ``nmpc_cond_kernel(jr, r, j, d, jrn, rn, dx0) -> (jt, rc, a, gx, cx)``: the mapped
+        stage outputs of :func:`residual_stage_functions` (``jr``, ``r``, ``j``, ``d`` of all
+        stages side by side; their sparsity), the terminal ``jr`` and ``r`` and
+        dx_0 = x(t) - x_0, to the outputs of the same names of :func:`condensing` (dense).
+    """
+    from tiltcas.codegen.builder import CompilerOptions, build_source
+
+    n = nmpc.config.horizon
+    stage, terminal = residual_stage_functions(nmpc)
+    mapped = stage.map(n)
+    sp_jr, sp_j = mapped.sparsity_out("jr"), mapped.sparsity_out("j")
+    sp_jrn = terminal.sparsity_out("jr")
+    sel = _bounded_states(lbw, ubw)
+    src = CONDENSING_KERNEL_C.format(
+        n=n,
+        nx=N_X,
+        nu=N_U,
+        nrs=sp_jr.size1(),
+        nrt=sp_jrn.size1(),
+        ns=sel.size,
+        sp_jr=_c_list(sp_jr.compress()),
+        sp_j=_c_list(sp_j.compress()),
+        sp_jrn=_c_list(sp_jrn.compress()),
+        sel=_c_list(sel) if sel.size else "0",
+    )
+    art = build_source(src, f"tiltcas_nmpc_cond_kernel_n{n}", CompilerOptions(flags=HESSIAN_KERNEL_FLAGS))
+    return ca.external("nmpc_cond_kernel", str(art.library))
+
+
+def condensing_with_kernel(
+    nmpc, lbw: np.ndarray, ubw: np.ndarray, stage_map: ca.Function, terminal: ca.Function, kernel: ca.Function
+) -> ca.Function:
+    """:func:`condensing_function` from the (compiled) stage Functions and :func:`condensing_kernel`."""
+    n = nmpc.config.horizon
+    nb = N_X + N_U
+    w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
+    xs, us, _ = _split(w, n)
+    jrs, rs, js, ds = stage_map(xs[:, :n], us, xs[:, 1:])
+    jrn, rn = terminal(xs[:, n])
+    jt, rc, a, gx, cx = kernel(jrs, rs, js, ds, jrn, rn, x0 - w[:N_X])
+    sel = _bounded_states(lbw, ubw)
+    idx = (np.arange(1, n + 1)[:, None] * nb + sel[None, :]).ravel()
+    c_sel = cx[(np.arange(n)[:, None] * N_X + sel[None, :]).ravel().tolist()]
+    xbar = w[idx.tolist()]
+    u_idx = (np.arange(n)[:, None] * nb + N_X + np.arange(N_U)[None, :]).ravel()
+    ubar = w[u_idx.tolist()]
+    return ca.Function(
+        "nmpc_cond_parts",
+        [w, x0],
+        [
+            jt,
+            rc,
+            a,
+            ca.DM(lbw[idx]) - xbar - c_sel,
+            ca.DM(ubw[idx]) - xbar - c_sel,
+            ca.DM(lbw[u_idx]) - ubar,
+            ca.DM(ubw[u_idx]) - ubar,
+            gx,
+            cx,
+        ],
+        ["w", "x0"],
+        ["jt", "rc", "a", "lba", "uba", "lbx", "ubx", "gx", "cx"],
+    )
+
+
 def condensed_qp_function(parts: ca.Function, hess: ca.Function) -> ca.Function:
     """The condensed QP data: ``nmpc_cond_qp_data(w, x0) -> (h, g, a, lba, uba, lbx, ubx, gx, cx)``."""
     w, x0 = ca.MX.sym("w", parts.size1_in(0)), ca.MX.sym("x0", parts.size1_in(1))
@@ -534,9 +757,18 @@ class CondensedRTI(StructuredRTI):
         hess = hessian_function(n_cols, n_rows)
         if self.compiled:
             from tiltcas import codegen
+            from tiltcas.codegen.backend import SIMULATOR_FLAGS
 
-            art = codegen.build([parts, resid], f"tiltcas_nmpc_cond_n{n}")
-            parts, resid = art.load("nmpc_cond_parts"), art.load("nmpc_hpipm_residual")
+            stage, terminal = residual_stage_functions(self)
+            pieces = [stage.map(n), terminal, resid]
+            name = f"tiltcas_nmpc_cond_n{n}"
+            try:  # -fno-semantic-interposition: CasADi's helpers inlined (codegen.backend)
+                art = codegen.build(pieces, name, codegen.CompilerOptions(flags=SIMULATOR_FLAGS))
+            except codegen.CompileError:
+                art = codegen.build(pieces, name)
+            stage_map, terminal, resid = (art.load(f.name()) for f in pieces)
+            kernel = condensing_kernel(self, self.lbw, self.ubw)
+            parts = condensing_with_kernel(self, self.lbw, self.ubw, stage_map, terminal, kernel)
             hess = hessian_kernel(n_cols, lo, hi)
         data = condensed_qp_function(parts, hess)
         self._parts, self._hess = parts, hess
