@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from dataclasses import replace
 
@@ -171,16 +172,29 @@ def test_qpoases_banner_does_not_reach_stdout(x0, capfd):
     assert out == ""
 
 
-def test_building_sets_qpoases_blas_to_one_thread():
-    """qpOASES's BLAS (CasADi's OpenBLAS) runs one thread once a CondensedRTI is built."""
-    from tiltcas.overactuated.nmpc_condensed import _casadi_openblas, limit_blas_threads
+def _mapped_casadi_openblas() -> list[str]:
+    """Files of CasADi's OpenBLAS mapped into this process (Linux: /proc/self/maps)."""
+    with open("/proc/self/maps") as fh:
+        return sorted({line.split()[-1] for line in fh if "libcasadi-tp-openblas" in line})
 
-    lib = _casadi_openblas()
-    if lib is None:
-        pytest.skip("this CasADi build ships no OpenBLAS")
-    lib.openblas_set_num_threads(2)  # (capped at the cores: a 1-core machine keeps 1)
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs /proc/self/maps")
+def test_building_sets_qpoases_blas_to_one_thread():
+    """Every loaded copy of CasADi's OpenBLAS (the one qpOASES calls) runs one thread once built."""
+    import ctypes
+
+    from tiltcas.overactuated.nmpc_condensed import limit_blas_threads
+
     CondensedRTI(config=SMALL, compiled=False)
-    assert lib.openblas_get_num_threads() == 1
+    mapped = _mapped_casadi_openblas()
+    if not mapped:
+        pytest.skip("this CasADi build ships no OpenBLAS")
+    libs = [ctypes.CDLL(p) for p in mapped]  # already loaded: the same objects
+    for lib in libs:
+        lib.openblas_set_num_threads(2)
+    CondensedRTI(config=SMALL, compiled=False)
+    assert [lib.openblas_get_num_threads() for lib in libs] == [1] * len(libs)
+    assert _mapped_casadi_openblas() == mapped  # no other copy was loaded
     assert limit_blas_threads(1) == 1
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ParameterError, match="threads"):

@@ -79,17 +79,27 @@ QPOASES_OPTIONS: dict = {
 }
 
 
-def _casadi_openblas() -> ctypes.CDLL | None:
-    """The OpenBLAS shipped with CasADi (``libcasadi-tp-openblas``), which qpOASES calls, if any."""
-    found = sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas*"))
-    for path in found:
+def _loaded_casadi_openblas() -> list[ctypes.CDLL]:
+    """The copies of CasADi's OpenBLAS (``libcasadi-tp-openblas*``) already loaded in this process.
+
+    A CasADi wheel carries the library under several names as separate files (no
+    symbolic links in wheels): ``.so``, ``.so.0``, ``.so.0.3``. The plugins load the one
+    their ``DT_NEEDED`` names; opening another file would load a second, unused copy.
+    ``RTLD_NOLOAD`` returns a handle only for a file that is already loaded, and loads
+    nothing.
+    """
+    mode = getattr(os, "RTLD_NOLOAD", 0)
+    if not mode:
+        return []
+    found = []
+    for path in sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas*")):
         try:
-            lib = ctypes.CDLL(str(path))
+            lib = ctypes.CDLL(str(path), mode=mode | getattr(os, "RTLD_LOCAL", 0))
         except OSError:
             continue
         if hasattr(lib, "openblas_set_num_threads") and hasattr(lib, "openblas_get_num_threads"):
-            return lib
-    return None
+            found.append(lib)
+    return found
 
 
 def limit_blas_threads(threads: int = 1) -> int | None:
@@ -97,11 +107,13 @@ def limit_blas_threads(threads: int = 1) -> int | None:
 
     qpOASES calls ``dgemm``, ``dpotrf`` and ``dtrtrs`` of the OpenBLAS that CasADi ships,
     which starts one thread per core. On an 80 x 80 QP the threads cost more than they
-    save: the calling thread waits for the others, and on a loaded machine for a core
-    (measured on 2 cores at load 2.8, N = 10: 3.06 ms wall per condensed step against
-    0.94 ms of the calling thread's CPU time; with one thread 0.70 ms wall and CPU).
-    The setting is process-wide: every CasADi plugin calling that OpenBLAS is affected
-    (NumPy's own BLAS is not).
+    save: the calling thread spins waiting for the others, and on a loaded machine for
+    a core (measured on 2 cores at load 2.8, N = 10, with ``OPENBLAS_NUM_THREADS`` unset
+    and set to 1: 3.06 ms wall per condensed step against 0.94 ms of the calling
+    thread's CPU time, and 0.70 ms wall and CPU). The setting is process-wide: every
+    CasADi plugin calling that OpenBLAS is affected (NumPy's own BLAS is not). Only the
+    copies already loaded are set (call it after the plugin is loaded, e.g. after
+    ``casadi.conic(..., "qpoases", ...)``).
 
     Parameters
     ----------
@@ -111,15 +123,17 @@ def limit_blas_threads(threads: int = 1) -> int | None:
     Returns
     -------
     int or None
-        The previous number of threads; None if this CasADi build has no OpenBLAS.
+        The previous number of threads (the largest over the loaded copies); None if
+        no copy of CasADi's OpenBLAS is loaded.
     """
     if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
         raise ParameterError("threads", threads, "an integer >= 1")
-    lib = _casadi_openblas()
-    if lib is None:
+    libs = _loaded_casadi_openblas()
+    if not libs:
         return None
-    previous = int(lib.openblas_get_num_threads())
-    lib.openblas_set_num_threads(int(threads))
+    previous = max(int(lib.openblas_get_num_threads()) for lib in libs)
+    for lib in libs:
+        lib.openblas_set_num_threads(int(threads))
     return previous
 
 
@@ -774,10 +788,10 @@ class CondensedRTI(StructuredRTI):
         self._parts, self._hess = parts, hess
         self._qp_data, self._resid = data, resid
         self._qp_sparsity = {"h": data.sparsity_out("h"), "a": data.sparsity_out("a")}
-        limit_blas_threads(1)  # qpOASES's BLAS: one thread (see limit_blas_threads)
         with _quiet_stdout():
             self.qp = ca.conic("nmpc_cond", "qpoases", self._qp_sparsity, dict(QPOASES_OPTIONS))
             self.qp.release(self.qp.checkout())
+        limit_blas_threads(1)  # qpOASES's BLAS (loaded with the plugin): one thread
         self.solver = self.qp
         self._new_step()
 
