@@ -21,16 +21,21 @@ with ``N n_u = 80`` variables at N = 10 (against 366 in the sparse QP) and ``S``
 rows of the bounded states (propeller w and tilt angles: 8 per stage). It has the same
 solution as the sparse QP (exactly, in exact arithmetic): the elimination is an identity.
 
-The QP data (stage Jacobians, condensing, bounds) is one CasADi Function generated as C
-(:mod:`tiltcas.codegen`), with J_c^T J_c and J_c^T r_c in a small C kernel
-(:func:`hessian_kernel`); the QP is solved by qpOASES through ``casadi.conic``, whose
-memory keeps the previous working set and hot-starts from it (an online active-set
-method: a step whose active set did not change costs one factorisation). One real-time
-step is one call of a CasADi Function: QP data, qpOASES, expansion of the state steps
-(``dx = G du + c``), new iterate and its primal residual.
+Compiled (the default), the QP data is three pieces: the stage Jacobians and residuals
+(CasADi's generated C, mapped over the horizon), the condensing recursion in a C kernel
+on their non-zeros (:func:`condensing_kernel`; the MX recursion :func:`condensing` is
+its reference and the ``compiled=False`` path), and J_c^T J_c, J_c^T r_c in a second C
+kernel over the structurally non-zero columns of each row (:func:`hessian_kernel`).
+The QP is solved by qpOASES through ``casadi.conic``, whose memory keeps the previous
+working set and hot-starts from it (an online active-set method: a step whose active
+set did not change costs one factorisation); its BLAS runs on one thread
+(:func:`limit_blas_threads`). One real-time step is one evaluation of a CasADi
+Function (QP data, qpOASES, expansion of the state steps ``dx = G du + c``, new
+iterate and its primal residual) on NumPy arrays bound once to its work buffer
+(:class:`~tiltcas.codegen.backend.BoundCall`).
 
-The condensing costs O(N^2) and the dense factorisation O(N^3), against HPIPM's O(N):
-this variant is the faster one at N = 10, not at N = 20 (docs/overactuated.md).
+The condensing costs O(N^2) and the dense factorisation O(N^3), against HPIPM's O(N)
+(docs/overactuated.md has the measured horizon scaling).
 """
 
 from __future__ import annotations
