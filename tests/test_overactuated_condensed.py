@@ -155,11 +155,25 @@ def test_condensed_flights_do_not_depend_on_earlier_flights(x0):
     np.testing.assert_array_equal(a.attitude, b.attitude)
 
 
+def test_condensed_refuses_a_state_of_the_wrong_shape(x0):
+    cond = CondensedRTI(config=SMALL, compiled=False)
+    for bad in (x0[:-1], np.r_[x0, 0.0], x0.reshape(2, -1)):
+        with pytest.raises(ParameterError, match=r"x = .* plant state of shape \(26,\)"):
+            cond.command(0.0, bad)
+
+
 def test_condensed_reports_an_infeasible_qp(x0):
     lim = AllocationLimits(varpi_min=340.0, w_rate_max=1e4)  # w must jump from 9e4 to 1.16e5
     bad = CondensedRTI(config=replace(SMALL, limits=lim), compiled=False)
     cmd = bad.command(0.0, x0)
     assert not cmd.ok and cmd.u is None and cmd.status.startswith("failed: qpOASES status")
+    # a shifted step that fails: reachable w at the first sample, then w below the bound
+    reach = x0.copy()
+    reach[18:22] *= 1.2e5 / np.abs(reach[18:22])
+    assert bad.command(0.0, reach).ok
+    cmd = bad.command(SMALL.sample_time, x0)
+    assert not cmd.ok and cmd.status.startswith("failed: qpOASES status")
+    np.testing.assert_array_equal(cmd.u, bad._plan.w[N_X + N_X + N_U : 2 * (N_X + N_U)] * bad.u_scale)
 
 
 def test_qpoases_banner_does_not_reach_stdout(x0, capfd):

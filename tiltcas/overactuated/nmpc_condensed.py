@@ -867,7 +867,10 @@ class CondensedRTI(StructuredRTI):
         call = self._call_first if first else self._call
         w_in, x_in = call.inputs
         w_next, u0, step_out, res_out = call.outputs[:4]
-        np.divide(np.asarray(x, float), self.x_scale, out=x_in)
+        x = np.asarray(x, float)
+        if x.shape != (N_X,):
+            raise ParameterError("x", x.shape, f"a plant state of shape ({N_X},)")
+        np.divide(x, self.x_scale, out=x_in)
         if first:
             w_in[:] = self._guess(x_in)
         status, ok, step, residual = "unknown", False, np.inf, np.inf
