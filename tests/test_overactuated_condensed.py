@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from tiltcas.errors import ParameterError
 from tiltcas.overactuated.compare import _oa_x0
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.model import N_U, N_X
@@ -23,6 +26,11 @@ TOL = {
     # scaled units, the Gauss-Newton step of qpOASES (exact active set) against HPIPM's
     # interior point (residuals 1e-8, complementarity 1e-7)
     "step_vs_hpipm": 1e-6,
+    # relative to each output's largest entry (or 1): the C condensing kernel against the
+    # MX recursion (same products, summed in another order)
+    "kernel_vs_mx": 1e-13,
+    # rad, 0.1 s closed loop: compiled (C kernels) against the CasADi VM (round-off only)
+    "compiled_vs_vm_attitude": 1e-12,
 }
 
 SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
@@ -87,19 +95,53 @@ def test_condensed_step_is_hpipms_step_and_the_one_call_step(point):
     assert float(out[3]) == pytest.approx(float(cond._resid(w_c, xs)), rel=1e-12, abs=1e-15)
 
 
+def test_bound_command_is_the_dm_calls_of_the_step_functions(x0):
+    """command (bound arrays, shift in the step) against the step Functions called on DMs."""
+    import casadi as ca
+
+    cond, ref = CondensedRTI(config=SMALL, compiled=False), CondensedRTI(config=SMALL, compiled=False)
+    xs = x0 / ref.x_scale
+    w = ca.DM(ref._guess(xs))
+    for _ in range(SMALL.max_iter):  # the first sample: the unshifted step to convergence
+        out = ref._step_first.call([w, xs])
+        w = out[0]
+        if float(out[2]) < 1e-8:
+            break
+    states = [x0, x0 * (1 + 1e-3), x0 * (1 - 2e-3)]
+    for k, x in enumerate(states):
+        if k:  # later samples: one shifted step from the last plan
+            out = ref._step.call([w, x / ref.x_scale])
+            w = out[0]
+        cmd = cond.command(0.02 * k, x)
+        assert cmd.ok and cmd.status == "Solve_Succeeded"
+        np.testing.assert_allclose(cmd.u, np.asarray(out[1]).ravel(), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(cond._plan.w, np.asarray(w).ravel(), rtol=0, atol=1e-12)
+
+
 def test_hessian_kernel_is_casadis_product(point):
-    """The C kernel (row-wise rank-1 updates over the non-zero columns) against CasADi's mtimes."""
-    from tiltcas.overactuated.nmpc_condensed import hessian_function, hessian_kernel
+    """The C kernel (blocked rank-k updates over the non-zero columns) against CasADi's mtimes."""
+    from tiltcas.overactuated.nmpc_condensed import condensing, hessian_function, hessian_kernel
 
     cond, w, xs = point
-    jt, rc = cond._parts.call([w, xs])[:2]
-    ref = hessian_function(SMALL.horizon).call([jt, rc])
-    got = hessian_kernel(SMALL.horizon).call([jt, rc])
+    parts, lo, hi = condensing(cond, cond.lbw, cond.ubw)
+    jt, rc = parts.call([w, xs])[:2]
+    n_cols, n_rows = np.asarray(jt).shape
+    assert n_cols == SMALL.horizon * N_U and lo.size == hi.size == n_rows
+    # the ranges hold every non-zero of J_c at this (random) point, and skip something
+    j = np.asarray(jt).T
+    cols = np.arange(n_cols)
+    outside = (cols[None, :] < lo[:, None]) | (cols[None, :] >= hi[:, None])
+    assert np.all(j[outside] == 0.0) and np.count_nonzero(j[~outside]) > 0
+    assert outside.mean() > 0.4  # stage k's state rows need du_0..du_{k-1} only, its input rows du_k
+    ref = hessian_function(n_cols, n_rows).call([jt, rc])
+    got = hessian_kernel(n_cols, lo, hi).call([jt, rc])
     for a, b in zip(got, ref, strict=True):
         a, b = np.asarray(a), np.asarray(b)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max())
     h = np.asarray(got[0])
     np.testing.assert_array_equal(h, h.T)  # mirrored exactly
+    with pytest.raises(ParameterError, match="lo, hi"):
+        hessian_kernel(n_cols, lo, hi + n_cols)
 
 
 def test_condensed_flights_do_not_depend_on_earlier_flights(x0):
@@ -113,11 +155,25 @@ def test_condensed_flights_do_not_depend_on_earlier_flights(x0):
     np.testing.assert_array_equal(a.attitude, b.attitude)
 
 
+def test_condensed_refuses_a_state_of_the_wrong_shape(x0):
+    cond = CondensedRTI(config=SMALL, compiled=False)
+    for bad in (x0[:-1], np.r_[x0, 0.0], x0.reshape(2, -1)):
+        with pytest.raises(ParameterError, match=r"x = .* plant state of shape \(26,\)"):
+            cond.command(0.0, bad)
+
+
 def test_condensed_reports_an_infeasible_qp(x0):
     lim = AllocationLimits(varpi_min=340.0, w_rate_max=1e4)  # w must jump from 9e4 to 1.16e5
     bad = CondensedRTI(config=replace(SMALL, limits=lim), compiled=False)
     cmd = bad.command(0.0, x0)
     assert not cmd.ok and cmd.u is None and cmd.status.startswith("failed: qpOASES status")
+    # a shifted step that fails: reachable w at the first sample, then w below the bound
+    reach = x0.copy()
+    reach[18:22] *= 1.2e5 / np.abs(reach[18:22])
+    assert bad.command(0.0, reach).ok
+    cmd = bad.command(SMALL.sample_time, x0)
+    assert not cmd.ok and cmd.status.startswith("failed: qpOASES status")
+    np.testing.assert_array_equal(cmd.u, bad._plan.w[N_X + N_X + N_U : 2 * (N_X + N_U)] * bad.u_scale)
 
 
 def test_qpoases_banner_does_not_reach_stdout(x0, capfd):
@@ -128,3 +184,72 @@ def test_qpoases_banner_does_not_reach_stdout(x0, capfd):
     cond.reset()
     out = capfd.readouterr().out
     assert out == ""
+
+
+def _mapped_casadi_openblas() -> list[str]:
+    """Files of CasADi's OpenBLAS mapped into this process (Linux: /proc/self/maps)."""
+    with open("/proc/self/maps") as fh:
+        return sorted({line.split()[-1] for line in fh if "libcasadi-tp-openblas" in line})
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs /proc/self/maps")
+def test_building_sets_qpoases_blas_to_one_thread():
+    """Every loaded copy of CasADi's OpenBLAS (the one qpOASES calls) runs one thread once built."""
+    import ctypes
+
+    from tiltcas.overactuated.nmpc_condensed import limit_blas_threads
+
+    CondensedRTI(config=SMALL, compiled=False)
+    mapped = _mapped_casadi_openblas()
+    if not mapped:
+        pytest.skip("this CasADi build ships no OpenBLAS")
+    libs = [ctypes.CDLL(p) for p in mapped]  # already loaded: the same objects
+    for lib in libs:
+        lib.openblas_set_num_threads(2)
+    CondensedRTI(config=SMALL, compiled=False)
+    assert [lib.openblas_get_num_threads() for lib in libs] == [1] * len(libs)
+    assert _mapped_casadi_openblas() == mapped  # no other copy was loaded
+    assert limit_blas_threads(1) == 1
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ParameterError, match="threads"):
+            limit_blas_threads(bad)
+
+
+HAVE_CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_condensing_kernel_is_the_mx_condensing(point):
+    """The C recursion on the stage Jacobians' non-zeros gives condensing()'s outputs."""
+    from tiltcas.overactuated.nmpc_condensed import (
+        condensing,
+        condensing_kernel,
+        condensing_with_kernel,
+        residual_stage_functions,
+    )
+
+    cond, w, xs = point
+    ref_fn = condensing(cond, cond.lbw, cond.ubw)[0]
+    stage, terminal = residual_stage_functions(cond)
+    kernel = condensing_kernel(cond, cond.lbw, cond.ubw)
+    fn = condensing_with_kernel(cond, cond.lbw, cond.ubw, stage.map(SMALL.horizon), terminal, kernel)
+    assert fn.name_out() == ref_fn.name_out()
+    for name, a, b in zip(fn.name_out(), fn.call([w, xs]), ref_fn.call([w, xs]), strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(
+            a, b, rtol=0, atol=TOL["kernel_vs_mx"] * max(np.abs(b).max(), 1.0), err_msg=name
+        )
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_compiled_condensed_flies_the_vm_loop(x0):
+    cfg = SimulationConfig(duration=0.1, dt=1e-3)
+    fast = SampledLoop().run(CondensedRTI(config=SMALL), x0, cfg, name="compiled")
+    ref = SampledLoop().run(CondensedRTI(config=SMALL, compiled=False), x0, cfg, name="vm")
+    assert not fast.faults and not ref.faults and len(fast.t) == len(ref.t)
+    dev = np.abs(fast.attitude - ref.attitude).max()
+    assert dev < TOL["compiled_vs_vm_attitude"]

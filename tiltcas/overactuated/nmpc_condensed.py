@@ -21,16 +21,21 @@ with ``N n_u = 80`` variables at N = 10 (against 366 in the sparse QP) and ``S``
 rows of the bounded states (propeller w and tilt angles: 8 per stage). It has the same
 solution as the sparse QP (exactly, in exact arithmetic): the elimination is an identity.
 
-The QP data (stage Jacobians, condensing, bounds) is one CasADi Function generated as C
-(:mod:`tiltcas.codegen`), with J_c^T J_c and J_c^T r_c in a small C kernel
-(:func:`hessian_kernel`); the QP is solved by qpOASES through ``casadi.conic``, whose
-memory keeps the previous working set and hot-starts from it (an online active-set
-method: a step whose active set did not change costs one factorisation). One real-time
-step is one call of a CasADi Function: QP data, qpOASES, expansion of the state steps
-(``dx = G du + c``), new iterate and its primal residual.
+Compiled (the default), the QP data is three pieces: the stage Jacobians and residuals
+(CasADi's generated C, mapped over the horizon), the condensing recursion in a C kernel
+on their non-zeros (:func:`condensing_kernel`; the MX recursion :func:`condensing` is
+its reference and the ``compiled=False`` path), and J_c^T J_c, J_c^T r_c in a second C
+kernel over the structurally non-zero columns of each row (:func:`hessian_kernel`).
+The QP is solved by qpOASES through ``casadi.conic``, whose memory keeps the previous
+working set and hot-starts from it (an online active-set method: a step whose active
+set did not change costs one factorisation); its BLAS runs on one thread
+(:func:`limit_blas_threads`). One real-time step is one evaluation of a CasADi
+Function (QP data, qpOASES, expansion of the state steps ``dx = G du + c``, new
+iterate and its primal residual) on NumPy arrays bound once to its work buffer
+(:class:`~tiltcas.codegen.backend.BoundCall`).
 
-The condensing costs O(N^2) and the dense factorisation O(N^3), against HPIPM's O(N):
-this variant is the faster one at N = 10, not at N = 20 (docs/overactuated.md).
+The condensing costs O(N^2) and the dense factorisation O(N^3), against HPIPM's O(N)
+(docs/overactuated.md has the measured horizon scaling).
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ import io
 import os
 import sys
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -57,9 +63,12 @@ __all__ = [
     "CondensedRTI",
     "QPOASES_OPTIONS",
     "condensed_qp_function",
+    "condensing",
     "condensing_function",
     "hessian_function",
     "hessian_kernel",
+    "row_ranges",
+    "limit_blas_threads",
     "residual_stage_functions",
 ]
 
@@ -73,6 +82,64 @@ QPOASES_OPTIONS: dict = {
     "nWSR": 2000,
     "error_on_fail": False,
 }
+
+
+def _loaded_casadi_openblas() -> list[ctypes.CDLL]:
+    """The copies of CasADi's OpenBLAS (``libcasadi-tp-openblas*``) already loaded in this process.
+
+    A CasADi wheel carries the library under several names as separate files (no
+    symbolic links in wheels): ``.so``, ``.so.0``, ``.so.0.3``. The plugins load the one
+    their ``DT_NEEDED`` names; opening another file would load a second, unused copy.
+    ``RTLD_NOLOAD`` returns a handle only for a file that is already loaded, and loads
+    nothing.
+    """
+    mode = getattr(os, "RTLD_NOLOAD", 0)
+    if not mode:
+        return []
+    found = []
+    for path in sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas*")):
+        try:
+            lib = ctypes.CDLL(str(path), mode=mode | getattr(os, "RTLD_LOCAL", 0))
+        except OSError:
+            continue
+        if hasattr(lib, "openblas_set_num_threads") and hasattr(lib, "openblas_get_num_threads"):
+            found.append(lib)
+    return found
+
+
+def limit_blas_threads(threads: int = 1) -> int | None:
+    """Set the number of threads of CasADi's OpenBLAS (process-wide); return the previous one.
+
+    qpOASES calls ``dgemm``, ``dpotrf`` and ``dtrtrs`` of the OpenBLAS that CasADi ships,
+    which starts one thread per core. On an 80 x 80 QP the threads cost more than they
+    save: the calling thread spins waiting for the others, and on a loaded machine for
+    a core (measured on 2 cores at load 2.8, N = 10, with ``OPENBLAS_NUM_THREADS`` unset
+    and set to 1: 3.06 ms wall per condensed step against 0.94 ms of the calling
+    thread's CPU time, and 0.70 ms wall and CPU). The setting is process-wide: every
+    CasADi plugin calling that OpenBLAS is affected (NumPy's own BLAS is not). Only the
+    copies already loaded are set (call it after the plugin is loaded, e.g. after
+    ``casadi.conic(..., "qpoases", ...)``).
+
+    Parameters
+    ----------
+    threads : int
+        Threads from now on (>= 1).
+
+    Returns
+    -------
+    int or None
+        The previous number of threads (the largest over the loaded copies); None if
+        no copy of CasADi's OpenBLAS is loaded.
+    """
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ParameterError("threads", threads, "an integer >= 1")
+    libs = _loaded_casadi_openblas()
+    if not libs:
+        return None
+    previous = max(int(lib.openblas_get_num_threads()) for lib in libs)
+    for lib in libs:
+        lib.openblas_set_num_threads(int(threads))
+    return previous
 
 
 def residual_stage_functions(nmpc) -> tuple[ca.Function, ca.Function]:
@@ -108,11 +175,6 @@ def residual_stage_functions(nmpc) -> tuple[ca.Function, ca.Function]:
     return stage, terminal
 
 
-#: Rows of one stage residual (p, v, e_R, omega: 12; w, alpha: 8; the inputs: 8) and of the
-#: terminal one (the state rows).
-N_R, N_R_TERMINAL = 28, 20
-
-
 def _bounded_states(lbw: np.ndarray, ubw: np.ndarray) -> np.ndarray:
     """Indices (within one state) of the states with a finite bound at stage 1."""
     lo, hi = lbw[N_X + N_U : 2 * N_X + N_U], ubw[N_X + N_U : 2 * N_X + N_U]
@@ -121,6 +183,28 @@ def _bounded_states(lbw: np.ndarray, ubw: np.ndarray) -> np.ndarray:
 
 def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
     """The condensed Gauss-Newton least-squares problem at a linearisation point (module docstring).
+
+    See :func:`condensing` (this is its Function alone).
+    """
+    return condensing(nmpc, lbw, ubw)[0]
+
+
+def row_ranges(sparsity: ca.Sparsity) -> tuple[np.ndarray, np.ndarray]:
+    """First and one-past-last structurally non-zero column of each row (0, 0 for an empty row)."""
+    rows, cols = np.asarray(sparsity.get_triplet()[0]), np.asarray(sparsity.get_triplet()[1])
+    lo, hi = np.zeros(sparsity.size1(), int), np.zeros(sparsity.size1(), int)
+    if rows.size:
+        first = np.full(sparsity.size1(), np.iinfo(int).max)
+        np.minimum.at(first, rows, cols)
+        last = np.full(sparsity.size1(), -1)
+        np.maximum.at(last, rows, cols)
+        full = last >= 0
+        lo[full], hi[full] = first[full], last[full] + 1
+    return lo, hi
+
+
+def condensing(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """The condensed Gauss-Newton least-squares problem, and where its Jacobian's rows are non-zero.
 
     Parameters
     ----------
@@ -137,6 +221,11 @@ def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
         residual r_c, the bounded-state rows S G_k, their bounds, the input-step bounds,
         and the state steps' map ``[dx_1; ...; dx_N] = gx du + cx``. The QP's Hessian
         and gradient are ``J_c^T J_c`` and ``J_c^T r_c`` (:func:`hessian_function`).
+    lo, hi : ndarray of int
+        Per row of J_c, the first and one-past-last column that can be non-zero: the
+        structural sparsity CasADi derives for J_c (stage k's state residuals depend on
+        du_0 ... du_{k-1}, its input residuals on du_k alone), which
+        :func:`hessian_kernel` skips.
     """
     n = nmpc.config.horizon
     nu = n * N_U
@@ -168,10 +257,12 @@ def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
         hi.append(ca.DM(ubw[off + sel]) - xbar - c_k[sel.tolist()])
     jc.append(jrn @ g_k)
     rc.append(rn + jrn @ c_k)
-    jt = ca.densify(ca.vertcat(*jc).T)
+    jc_all = ca.vertcat(*jc)
+    lo_cols, hi_cols = row_ranges(jc_all.sparsity())
+    jt = ca.densify(jc_all.T)
     u_idx = (np.arange(n)[:, None] * nb + N_X + np.arange(N_U)[None, :]).ravel()
     ubar = w[u_idx.tolist()]
-    return ca.Function(
+    parts = ca.Function(
         "nmpc_cond_parts",
         [w, x0],
         [
@@ -188,55 +279,83 @@ def condensing_function(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
         ["w", "x0"],
         ["jt", "rc", "a", "lba", "uba", "lbx", "ubx", "gx", "cx"],
     )
+    return parts, lo_cols, hi_cols
 
 
-def _row_columns(n: int) -> np.ndarray:
-    """Columns of J_c that can be non-zero in each row: stage k's rows depend on du_0..du_k."""
-    per = [np.full(N_R, min((k + 1) * N_U, n * N_U)) for k in range(n)]
-    return np.concatenate([*per, np.full(N_R_TERMINAL, n * N_U)])
+def hessian_function(n_cols: int, n_rows: int) -> ca.Function:
+    """``(jt, rc) -> (J_c^T J_c, J_c^T r_c)`` with CasADi's matrix products (the reference).
 
-
-def hessian_function(n: int) -> ca.Function:
-    """``(jt, rc) -> (J_c^T J_c, J_c^T r_c)`` with CasADi's matrix products (the reference)."""
-    rows = int(_row_columns(n).size)
-    jt, rc = ca.MX.sym("jt", n * N_U, rows), ca.MX.sym("rc", rows)
+    ``jt`` is J_c^T (``n_cols`` x ``n_rows``, dense), ``rc`` the residual (``n_rows``).
+    """
+    jt, rc = ca.MX.sym("jt", n_cols, n_rows), ca.MX.sym("rc", n_rows)
     return ca.Function(
         "nmpc_cond_hess", [jt, rc], [ca.mtimes(jt, jt.T), ca.mtimes(jt, rc)], ["jt", "rc"], ["h", "g"]
     )
 
 
-#: C of :func:`hessian_kernel` (``{nc}``, ``{nr}``, ``{ncols}`` filled in): the row-wise
-#: symmetric rank-1 updates H += j_r j_r^T, g += j_r r_r over the non-zero columns of each
-#: row, in a fixed order (no reassociation: the same numbers as the loops read).
+#: C of :func:`hessian_kernel` (``{nc}``, ``{nr}``, ``{nb}`` and the block tables filled
+#: in): symmetric rank-k updates H += sum_r j_r j_r^T, g += sum_r j_r r_r, the rows taken
+#: in blocks of up to four rows that share their non-zero columns [lo, hi) (one pass over
+#: H per block instead of one per row), in a fixed order (the same numbers on every call
+#: and every machine: no FMA contraction, ``-ffp-contract=off``). The instruction set is
+#: chosen at load time (``target_clones``: AVX2 where the CPU has it, else the baseline);
+#: neither changes a rounding.
 HESSIAN_KERNEL_C = """
 #define casadi_int long long int
 #define casadi_real double
 #define NC {nc}
 #define NR {nr}
-static const int ncols[NR] = {{{ncols}}};
+#define NB {nb}
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define TILTCAS_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define TILTCAS_CLONES
+#endif
+static const int b_row[NB] = {{{b_row}}};
+static const int b_cnt[NB] = {{{b_cnt}}};
+static const int b_lo[NB] = {{{b_lo}}};
+static const int b_hi[NB] = {{{b_hi}}};
 static const casadi_int sp_jt[3] = {{NC, NR, 1}}, sp_rc[3] = {{NR, 1, 1}};
 static const casadi_int sp_h[3] = {{NC, NC, 1}}, sp_g[3] = {{NC, 1, 1}};
 casadi_int nmpc_cond_hess_n_in(void) {{ return 2; }}
 casadi_int nmpc_cond_hess_n_out(void) {{ return 2; }}
 const casadi_int* nmpc_cond_hess_sparsity_in(casadi_int i) {{ return i == 0 ? sp_jt : sp_rc; }}
 const casadi_int* nmpc_cond_hess_sparsity_out(casadi_int i) {{ return i == 0 ? sp_h : sp_g; }}
+TILTCAS_CLONES
 int nmpc_cond_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
   const casadi_real* jt = arg[0];
   const casadi_real* rc = arg[1];
-  casadi_real* h = res[0];
-  casadi_real* g = res[1];
-  int i, j, r;
+  casadi_real* restrict h = res[0];
+  casadi_real* restrict g = res[1];
+  int i, j, b;
   for (i = 0; i < NC * NC; ++i) h[i] = 0.0;
   for (i = 0; i < NC; ++i) g[i] = 0.0;
-  for (r = 0; r < NR; ++r) {{
-    const casadi_real* x = jt + (casadi_int)NC * r;
-    const int m = ncols[r];
-    const casadi_real b = rc[r];
-    for (j = 0; j < m; ++j) {{
-      const casadi_real a = x[j];
-      casadi_real* hj = h + (casadi_int)NC * j;
-      for (i = j; i < m; ++i) hj[i] += a * x[i];
-      g[j] += a * b;
+  for (b = 0; b < NB; ++b) {{
+    const int r = b_row[b], lo = b_lo[b], hi = b_hi[b];
+    const casadi_real* restrict x0 = jt + (casadi_int)NC * r;
+    if (b_cnt[b] == 4) {{
+      const casadi_real* restrict x1 = x0 + NC;
+      const casadi_real* restrict x2 = x1 + NC;
+      const casadi_real* restrict x3 = x2 + NC;
+      const casadi_real r0 = rc[r], r1 = rc[r + 1], r2 = rc[r + 2], r3 = rc[r + 3];
+      for (j = lo; j < hi; ++j) {{
+        const casadi_real a0 = x0[j], a1 = x1[j], a2 = x2[j], a3 = x3[j];
+        casadi_real* restrict hj = h + (casadi_int)NC * j;
+        for (i = j; i < hi; ++i) hj[i] += ((a0 * x0[i] + a1 * x1[i]) + a2 * x2[i]) + a3 * x3[i];
+        g[j] += ((a0 * r0 + a1 * r1) + a2 * r2) + a3 * r3;
+      }}
+    }} else {{
+      int k;
+      for (k = 0; k < b_cnt[b]; ++k) {{
+        const casadi_real* restrict x = x0 + (casadi_int)NC * k;
+        const casadi_real rr = rc[r + k];
+        for (j = lo; j < hi; ++j) {{
+          const casadi_real a = x[j];
+          casadi_real* restrict hj = h + (casadi_int)NC * j;
+          for (i = j; i < hi; ++i) hj[i] += a * x[i];
+          g[j] += a * rr;
+        }}
+      }}
     }}
   }}
   for (j = 0; j < NC; ++j)
@@ -245,21 +364,288 @@ int nmpc_cond_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, c
 }}
 """
 
+#: Flags of :func:`hessian_kernel`'s library: the builder's defaults and no FMA
+#: contraction (the same roundings in the AVX2 clone and the baseline).
+HESSIAN_KERNEL_FLAGS: tuple[str, ...] = ("-O3", "-fPIC", "-shared", "-ffp-contract=off")
 
-def hessian_kernel(n: int) -> ca.Function:
-    """:func:`hessian_function` as a small C kernel (dense loops over the non-zero columns).
 
+def _row_blocks(lo: np.ndarray, hi: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Blocks ``(first row, rows, lo, hi)`` of at most 4 consecutive non-empty rows with equal ranges."""
+    blocks, r, n = [], 0, len(lo)
+    while r < n:
+        if hi[r] <= lo[r]:
+            r += 1
+            continue
+        k = 1
+        while k < 4 and r + k < n and lo[r + k] == lo[r] and hi[r + k] == hi[r]:
+            k += 1
+        blocks.append((r, k, int(lo[r]), int(hi[r])))
+        r += k
+    return blocks
+
+
+def hessian_kernel(n_cols: int, lo: np.ndarray, hi: np.ndarray) -> ca.Function:
+    """:func:`hessian_function` as a small C kernel over each row's non-zero columns.
+
+    Parameters
+    ----------
+    n_cols : int
+        Columns of J_c (the QP's variables, N n_u).
+    lo, hi : ndarray of int
+        Per row of J_c, the first and one-past-last column that can be non-zero
+        (:func:`condensing`). Entries outside are taken as zero.
+
+    Returns
+    -------
+    casadi.Function
+        ``nmpc_cond_hess(jt, rc) -> (h, g)``, loaded with :func:`casadi.external`.
+
+    Notes
+    -----
     CasADi's generated matrix product walks sparse index arrays: at N = 10 the product
-    J_c^T J_c (about 0.5 M multiply-adds) took 1.1 ms of the 1.3 ms of the QP data. The
-    kernel (compiled with the default flags, cached by :mod:`tiltcas.codegen`) runs the
-    same multiply-adds in plain loops.
+    J_c^T J_c took 1.1 ms of the 1.3 ms of the QP data (at a load of 7). The kernel runs
+    the multiply-adds in plain loops, skips the columns that are structurally zero, and
+    takes four rows per pass over H (compiled with :data:`HESSIAN_KERNEL_FLAGS`, cached
+    by :mod:`tiltcas.codegen`).
     """
-    from tiltcas.codegen.builder import build_source
+    from tiltcas.codegen.builder import CompilerOptions, build_source
 
-    cols = _row_columns(n)
-    src = HESSIAN_KERNEL_C.format(nc=n * N_U, nr=cols.size, ncols=", ".join(str(int(c)) for c in cols))
-    art = build_source(src, f"tiltcas_nmpc_cond_hess_n{n}")
+    lo, hi = np.asarray(lo, int), np.asarray(hi, int)
+    if lo.shape != hi.shape or lo.ndim != 1 or np.any(lo < 0) or np.any(hi > n_cols):
+        raise ParameterError("lo, hi", (lo.shape, hi.shape), f"equal 1-D ranges within [0, {n_cols}]")
+    blocks = _row_blocks(lo, hi) or [(0, 0, 0, 0)]
+
+    def table(i: int) -> str:
+        return ", ".join(str(b[i]) for b in blocks)
+
+    src = HESSIAN_KERNEL_C.format(
+        nc=n_cols, nr=lo.size, nb=len(blocks), b_row=table(0), b_cnt=table(1), b_lo=table(2), b_hi=table(3)
+    )
+    art = build_source(src, f"tiltcas_nmpc_cond_hess_n{n_cols}", CompilerOptions(flags=HESSIAN_KERNEL_FLAGS))
     return ca.external("nmpc_cond_hess", str(art.library))
+
+
+#: C of :func:`condensing_kernel` (the tables and sizes filled in). The recursion of the
+#: module docstring on the non-zeros of the stage Jacobians (their CasADi sparsity, fixed
+#: for the formulation): with G_k kept row-major (row i holds d dx_k,i / d du over the
+#: columns 0 .. k n_u that can be non-zero), every product is an axpy over a contiguous
+#: row, which the compiler vectorises (AVX2 clone where the CPU has it, chosen at load
+#: time; no FMA contraction, so both clones round alike).
+CONDENSING_KERNEL_C = """
+#define casadi_int long long int
+#define casadi_real double
+#define N {n}
+#define NX {nx}
+#define NU {nu}
+#define NZ (NX + NU)
+#define NC (N * NU)
+#define NRS {nrs}
+#define NRT {nrt}
+#define NR (N * NRS + NRT)
+#define NS {ns}
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define TILTCAS_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define TILTCAS_CLONES
+#endif
+static const casadi_int sp_jr[] = {{{sp_jr}}};
+static const casadi_int sp_r[3] = {{NRS, N, 1}};
+static const casadi_int sp_j[] = {{{sp_j}}};
+static const casadi_int sp_d[3] = {{NX, N, 1}};
+static const casadi_int sp_jrn[] = {{{sp_jrn}}};
+static const casadi_int sp_rn[3] = {{NRT, 1, 1}};
+static const casadi_int sp_dx0[3] = {{NX, 1, 1}};
+static const casadi_int sp_jt[3] = {{NC, NR, 1}};
+static const casadi_int sp_rc[3] = {{NR, 1, 1}};
+static const casadi_int sp_a[3] = {{N * NS, NC, 1}};
+static const casadi_int sp_gx[3] = {{N * NX, NC, 1}};
+static const casadi_int sp_cx[3] = {{N * NX, 1, 1}};
+static const int sel[NS > 0 ? NS : 1] = {{{sel}}};
+static const casadi_int* sp_ins[7] = {{sp_jr, sp_r, sp_j, sp_d, sp_jrn, sp_rn, sp_dx0}};
+static const casadi_int* sp_outs[5] = {{sp_jt, sp_rc, sp_a, sp_gx, sp_cx}};
+casadi_int nmpc_cond_kernel_n_in(void) {{ return 7; }}
+casadi_int nmpc_cond_kernel_n_out(void) {{ return 5; }}
+const casadi_int* nmpc_cond_kernel_sparsity_in(casadi_int i) {{ return sp_ins[i]; }}
+const casadi_int* nmpc_cond_kernel_sparsity_out(casadi_int i) {{ return sp_outs[i]; }}
+int nmpc_cond_kernel_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  *sz_arg = 7; *sz_res = 5; *sz_iw = 0; *sz_w = 2 * NX * NC + 2 * NX;
+  return 0;
+}}
+
+/* J_c rows of one residual block: jc[r, :] = sum_j jr[r, j] z[j, :], z = [G (ncol columns); E_k]. */
+static void residual_rows(const casadi_int* sp, casadi_int col0, const casadi_real* v, int nzc,
+                          const casadi_real* g, int ncol, int k, const casadi_real* c, const casadi_real* r,
+                          casadi_real* jt, casadi_real* rc) {{
+  const casadi_int nrow = sp[0];
+  const casadi_int* colind = sp + 2;
+  const casadi_int* row = colind + sp[1] + 1;
+  casadi_int j, p;
+  int i;
+  for (i = 0; i < nrow; ++i) rc[i] = r[i];
+  for (j = 0; j < nzc; ++j) {{
+    for (p = colind[col0 + j]; p < colind[col0 + j + 1]; ++p) {{
+      const casadi_real a = v[p - colind[col0]];
+      casadi_real* restrict out = jt + (casadi_int)NC * row[p];
+      if (j < NX) {{
+        const casadi_real* restrict gj = g + (casadi_int)NC * j;
+        for (i = 0; i < ncol; ++i) out[i] += a * gj[i];
+        rc[row[p]] += a * c[j];
+      }} else {{
+        out[k * NU + (j - NX)] += a;
+      }}
+    }}
+  }}
+}}
+
+TILTCAS_CLONES
+int nmpc_cond_kernel(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  const casadi_real* jr = arg[0];
+  const casadi_real* r = arg[1];
+  const casadi_real* jd = arg[2];
+  const casadi_real* d = arg[3];
+  const casadi_real* jrn = arg[4];
+  const casadi_real* rn = arg[5];
+  const casadi_real* dx0 = arg[6];
+  casadi_real* jt = res[0];
+  casadi_real* rc = res[1];
+  casadi_real* a = res[2];
+  casadi_real* gx = res[3];
+  casadi_real* cx = res[4];
+  casadi_real* g = w;              /* G_k, row-major NX x NC */
+  casadi_real* gn = w + NX * NC;   /* G_{{k+1}} */
+  casadi_real* c = w + 2 * NX * NC;
+  casadi_real* cn = c + NX;
+  const casadi_int* jd_colind = sp_j + 2;
+  const casadi_int* jd_row = jd_colind + sp_j[1] + 1;
+  casadi_int i, q, p;
+  int k, m;
+  for (i = 0; i < (casadi_int)NC * NR; ++i) jt[i] = 0.0;
+  for (i = 0; i < (casadi_int)N * NS * NC; ++i) a[i] = 0.0;
+  for (i = 0; i < (casadi_int)N * NX * NC; ++i) gx[i] = 0.0;
+  for (i = 0; i < NX * NC; ++i) g[i] = 0.0;
+  for (i = 0; i < NX; ++i) c[i] = dx0[i];
+  for (k = 0; k < N; ++k) {{
+    const int ncol = k * NU;  /* columns of G_k that can be non-zero */
+    casadi_real* tmp;
+    residual_rows(sp_jr, (casadi_int)k * NZ, jr + sp_jr[2 + k * NZ], NZ, g, ncol, k, c, r + NRS * k,
+                  jt + (casadi_int)NC * NRS * k, rc + NRS * k);
+    /* G_{{k+1}} = A_k G_k + B_k E_k,  c_{{k+1}} = A_k c_k + d_k */
+    for (i = 0; i < NX * NC; ++i) gn[i] = 0.0;
+    for (i = 0; i < NX; ++i) cn[i] = d[NX * k + i];
+    for (q = 0; q < NZ; ++q) {{
+      const casadi_int col = (casadi_int)k * NZ + q;
+      for (p = jd_colind[col]; p < jd_colind[col + 1]; ++p) {{
+        const casadi_real v = jd[p];
+        const casadi_int row = jd_row[p];
+        if (q < NX) {{
+          casadi_real* restrict out = gn + (casadi_int)NC * row;
+          const casadi_real* restrict gq = g + (casadi_int)NC * q;
+          for (m = 0; m < ncol; ++m) out[m] += v * gq[m];
+          cn[row] += v * c[q];
+        }} else {{
+          gn[(casadi_int)NC * row + ncol + (q - NX)] += v;
+        }}
+      }}
+    }}
+    tmp = g; g = gn; gn = tmp;
+    tmp = c; c = cn; cn = tmp;
+    /* outputs of stage k + 1: gx, cx (column-major) and the bounded rows */
+    for (i = 0; i < NX; ++i) {{
+      const casadi_real* gi = g + (casadi_int)NC * i;
+      for (m = 0; m < ncol + NU; ++m) gx[(casadi_int)NX * k + i + (casadi_int)N * NX * m] = gi[m];
+      cx[NX * k + i] = c[i];
+    }}
+    for (i = 0; i < NS; ++i) {{
+      const casadi_real* gi = g + (casadi_int)NC * sel[i];
+      for (m = 0; m < ncol + NU; ++m) a[(casadi_int)NS * k + i + (casadi_int)N * NS * m] = gi[m];
+    }}
+  }}
+  residual_rows(sp_jrn, 0, jrn, NX, g, NC, N, c, rn, jt + (casadi_int)NC * NRS * N, rc + NRS * N);
+  return 0;
+}}
+"""
+
+
+def _c_list(values) -> str:
+    return ", ".join(str(int(v)) for v in values)
+
+
+def condensing_kernel(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
+    """The condensing recursion of :func:`condensing` as a C kernel on the stage Jacobians' non-zeros.
+
+    Parameters
+    ----------
+    nmpc : NMPC
+        The formulation (its stage Functions give the sparsity the kernel is built for).
+    lbw, ubw : ndarray
+        Bounds on w (which states are bounded: the rows of ``a``).
+
+    Returns
+    -------
+    casadi.Function
+        ``nmpc_cond_kernel(jr, r, j, d, jrn, rn, dx0) -> (jt, rc, a, gx, cx)``: the mapped
+        stage outputs of :func:`residual_stage_functions` (``jr``, ``r``, ``j``, ``d`` of all
+        stages side by side; their sparsity), the terminal ``jr`` and ``r`` and
+        dx_0 = x(t) - x_0, to the outputs of the same names of :func:`condensing` (dense).
+    """
+    from tiltcas.codegen.builder import CompilerOptions, build_source
+
+    n = nmpc.config.horizon
+    stage, terminal = residual_stage_functions(nmpc)
+    mapped = stage.map(n)
+    sp_jr, sp_j = mapped.sparsity_out("jr"), mapped.sparsity_out("j")
+    sp_jrn = terminal.sparsity_out("jr")
+    sel = _bounded_states(lbw, ubw)
+    src = CONDENSING_KERNEL_C.format(
+        n=n,
+        nx=N_X,
+        nu=N_U,
+        nrs=sp_jr.size1(),
+        nrt=sp_jrn.size1(),
+        ns=sel.size,
+        sp_jr=_c_list(sp_jr.compress()),
+        sp_j=_c_list(sp_j.compress()),
+        sp_jrn=_c_list(sp_jrn.compress()),
+        sel=_c_list(sel) if sel.size else "0",
+    )
+    art = build_source(src, f"tiltcas_nmpc_cond_kernel_n{n}", CompilerOptions(flags=HESSIAN_KERNEL_FLAGS))
+    return ca.external("nmpc_cond_kernel", str(art.library))
+
+
+def condensing_with_kernel(
+    nmpc, lbw: np.ndarray, ubw: np.ndarray, stage_map: ca.Function, terminal: ca.Function, kernel: ca.Function
+) -> ca.Function:
+    """:func:`condensing_function` from the (compiled) stage Functions and :func:`condensing_kernel`."""
+    n = nmpc.config.horizon
+    nb = N_X + N_U
+    w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
+    xs, us, _ = _split(w, n)
+    jrs, rs, js, ds = stage_map(xs[:, :n], us, xs[:, 1:])
+    jrn, rn = terminal(xs[:, n])
+    jt, rc, a, gx, cx = kernel(jrs, rs, js, ds, jrn, rn, x0 - w[:N_X])
+    sel = _bounded_states(lbw, ubw)
+    idx = (np.arange(1, n + 1)[:, None] * nb + sel[None, :]).ravel()
+    c_sel = cx[(np.arange(n)[:, None] * N_X + sel[None, :]).ravel().tolist()]
+    xbar = w[idx.tolist()]
+    u_idx = (np.arange(n)[:, None] * nb + N_X + np.arange(N_U)[None, :]).ravel()
+    ubar = w[u_idx.tolist()]
+    return ca.Function(
+        "nmpc_cond_parts",
+        [w, x0],
+        [
+            jt,
+            rc,
+            a,
+            ca.DM(lbw[idx]) - xbar - c_sel,
+            ca.DM(ubw[idx]) - xbar - c_sel,
+            ca.DM(lbw[u_idx]) - ubar,
+            ca.DM(ubw[u_idx]) - ubar,
+            gx,
+            cx,
+        ],
+        ["w", "x0"],
+        ["jt", "rc", "a", "lba", "uba", "lbx", "ubx", "gx", "cx"],
+    )
 
 
 def condensed_qp_function(parts: ca.Function, hess: ca.Function) -> ca.Function:
@@ -362,12 +748,14 @@ class CondensedRTI(StructuredRTI):
 
     Notes
     -----
-    The iterate stays a ``casadi.DM`` between samples and the shift is part of the
-    step Function (:meth:`command` converts only the measured state in and the first
-    input out: converting the 366 entries of w between numpy and CasADi costs about
-    0.1-0.2 ms each way). qpOASES hot-starts from the working set of its previous call;
+    One sample is one evaluation of a step Function on NumPy arrays bound once to its
+    work buffer (:class:`~tiltcas.codegen.backend.BoundCall`): no DM, no conversion, no
+    allocation per sample. The iterate stays in the bound input between samples and the
+    shift is part of the step Function. qpOASES hot-starts from the working set of its previous call;
     :meth:`reset` (called before every flight) builds a fresh QP instance, so a flight's
     numbers do not depend on the flights flown before it with the same object.
+    Building one sets CasADi's OpenBLAS (qpOASES's BLAS) to one thread, process-wide
+    (:func:`limit_blas_threads`).
     """
 
     solver_name = "rti_condensed"
@@ -382,15 +770,25 @@ class CondensedRTI(StructuredRTI):
     def _build(self) -> None:
         n = self.config.horizon
         self._formulate()
-        parts = condensing_function(self, self.lbw, self.ubw)
+        parts, lo, hi = condensing(self, self.lbw, self.ubw)
         resid = residual_function(self, self.lbw, self.ubw)
-        hess = hessian_function(n)
+        n_cols, n_rows = parts.size1_out("jt"), parts.size2_out("jt")
+        hess = hessian_function(n_cols, n_rows)
         if self.compiled:
             from tiltcas import codegen
+            from tiltcas.codegen.backend import SIMULATOR_FLAGS
 
-            art = codegen.build([parts, resid], f"tiltcas_nmpc_cond_n{n}")
-            parts, resid = art.load("nmpc_cond_parts"), art.load("nmpc_hpipm_residual")
-            hess = hessian_kernel(n)
+            stage, terminal = residual_stage_functions(self)
+            pieces = [stage.map(n), terminal, resid]
+            name = f"tiltcas_nmpc_cond_n{n}"
+            try:  # -fno-semantic-interposition: CasADi's helpers inlined (codegen.backend)
+                art = codegen.build(pieces, name, codegen.CompilerOptions(flags=SIMULATOR_FLAGS))
+            except codegen.CompileError:
+                art = codegen.build(pieces, name)
+            stage_map, terminal, resid = (art.load(f.name()) for f in pieces)
+            kernel = condensing_kernel(self, self.lbw, self.ubw)
+            parts = condensing_with_kernel(self, self.lbw, self.ubw, stage_map, terminal, kernel)
+            hess = hessian_kernel(n_cols, lo, hi)
         data = condensed_qp_function(parts, hess)
         self._parts, self._hess = parts, hess
         self._qp_data, self._resid = data, resid
@@ -398,11 +796,14 @@ class CondensedRTI(StructuredRTI):
         with _quiet_stdout():
             self.qp = ca.conic("nmpc_cond", "qpoases", self._qp_sparsity, dict(QPOASES_OPTIONS))
             self.qp.release(self.qp.checkout())
+        limit_blas_threads(1)  # qpOASES's BLAS (loaded with the plugin): one thread
         self.solver = self.qp
         self._new_step()
 
     def _new_step(self) -> None:
         """A fresh qpOASES instance (cold first solve) and the one-call steps around it."""
+        from tiltcas.codegen.backend import BoundCall
+
         with _quiet_stdout():
             self._step_qp = ca.conic("nmpc_cond_in_step", "qpoases", self._qp_sparsity, dict(QPOASES_OPTIONS))
             self._step_mem = self._step_qp.checkout()
@@ -427,6 +828,9 @@ class CondensedRTI(StructuredRTI):
                 self._step_first = fn
             else:
                 self._step = fn
+        # Each step Function evaluated on arrays bound once to one work buffer: the
+        # accepted iterate stays in the shifted call's input ``w`` between samples.
+        self._call_first, self._call = BoundCall(self._step_first), BoundCall(self._step)
 
     def reset(self) -> None:
         """Forget the last plan and qpOASES's working set (call before a new flight)."""
@@ -451,60 +855,62 @@ class CondensedRTI(StructuredRTI):
         )
 
     def command(self, t: float, x: np.ndarray) -> Command:
-        """One real-time iteration at the measured state (see :meth:`NMPC.command`)."""
-        xs = np.asarray(x, float) / self.x_scale
-        first = self._plan is None
+        """One real-time iteration at the measured state (see :meth:`NMPC.command`).
+
+        The first sample iterates the unshifted step from the initial guess (at most
+        ``max_iter`` steps, until the step is below :data:`CONVERGED_STEP`); the later
+        ones take one step of the shifted previous plan. Both run in place on the bound
+        arrays of their :class:`~tiltcas.codegen.backend.BoundCall`.
+        """
         t0 = time.perf_counter()
-        status, ok, u = "unknown", False, None
+        first = self._plan is None
+        call = self._call_first if first else self._call
+        w_in, x_in = call.inputs
+        w_next, u0, step_out, res_out = call.outputs[:4]
+        x = np.asarray(x, float)
+        if x.shape != (N_X,):
+            raise ParameterError("x", x.shape, f"a plant state of shape ({N_X},)")
+        np.divide(x, self.x_scale, out=x_in)
+        if first:
+            w_in[:] = self._guess(x_in)
+        status, ok, step, residual = "unknown", False, np.inf, np.inf
         try:
-            xd = ca.DM(xs)
-            if first:
-                wd, fn, iters = ca.DM(self._guess(xs)), self._step_first, self.config.max_iter
-            else:
-                wd, fn, iters = self._plan.extra["w"], self._step, 1
-            for _it in range(iters):
-                out = fn.call([wd, xd])
-                wd, step, residual = out[0], float(out[2]), float(out[3])
+            for it in range(self.config.max_iter if first else 1):
+                if it:
+                    np.copyto(w_in, w_next)
+                ret = call()
                 status = self._qp_status(self._step_qp.stats(self._step_mem))
-                fn = self._step_first
+                if ret != 0 and not status.startswith("failed"):
+                    status = f"failed: step evaluation returned {ret}"
+                step, residual = float(step_out[0]), float(res_out[0])
                 if status.startswith("failed") or step < CONVERGED_STEP:
                     break
-            u = np.asarray(out[1]).ravel()
             ok = (
                 not status.startswith("failed")
                 and np.isfinite(step)
-                and np.all(np.isfinite(u))
+                and np.all(np.isfinite(u0))
                 and np.isfinite(residual)
                 and residual <= FEASIBILITY_TOL["rti"]
             )
             if not status.startswith("failed") and not ok:
                 status = f"{status} (primal residual {residual:.3g})"
         except RuntimeError as exc:
-            # Inside an MX Function a failed qpOASES solve fails the evaluation (the flag
-            # propagates despite error_on_fail=False): its status is in the memory's stats.
+            # A failed qpOASES solve may fail the evaluation (the flag propagates despite
+            # error_on_fail=False): its status is in the memory's stats.
             status = self._qp_status(self._step_qp.stats(self._step_mem))
             if not status.startswith("failed"):
                 status = f"exception: {str(exc).strip().splitlines()[-1][-120:]}"
-        ms = 1e3 * (time.perf_counter() - t0)
         if ok:
-            self._plan = _Plan(None, None, None, used=1, extra={"w": wd})
-            return Command(u, True, status, ms)
-        return Command(self._fallback(), False, status, ms)
-
-    def _materialise(self) -> None:
-        """Give the plan its numpy iterate (for the fallback and :meth:`solve_once`)."""
-        if self._plan is not None and self._plan.w is None:
-            self._plan.w = np.asarray(self._plan.extra["w"]).ravel()
-
-    def _fallback(self) -> np.ndarray | None:
-        self._materialise()
-        return super()._fallback()
+            np.copyto(self._call.inputs[0], w_next)  # the plan the next sample shifts
+            self._plan = _Plan(w_next.copy(), None, None, used=1)
+            u = u0.copy()
+            return Command(u, True, status, 1e3 * (time.perf_counter() - t0))
+        return Command(self._fallback(), False, status, 1e3 * (time.perf_counter() - t0))
 
     def solve_once(self, x: np.ndarray) -> tuple[np.ndarray, str, np.ndarray]:
         """Solve from a cold start at ``x`` (see :meth:`NMPC.solve_once`)."""
         self.reset()
         cmd = self.command(0.0, x)
-        self._materialise()
         nb = N_X + N_U
         wv = self._plan.w if self._plan is not None else np.full(self.n_w, np.nan)
         states = np.array([wv[k * nb : k * nb + N_X] * self.x_scale for k in range(self.config.horizon + 1)])
