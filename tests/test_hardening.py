@@ -363,3 +363,33 @@ def test_staging_folder_of_a_killed_process_is_removed_by_the_next_one(tmp_path)
         live = sorted(p.name for p in tmp_path.glob(".tiltcas-partial-*"))
         assert live == sorted([tmp.name, other.name])  # our own live folder stays
     assert other.is_dir()
+
+
+def test_json_output_stays_clean_when_a_c_library_prints_to_stdout(tmp_path):
+    """A solver printing from C on descriptor 1 (qpOASES does on some failures) goes to stderr."""
+    import subprocess
+    import sys
+
+    code = (
+        "import ctypes, sys\n"
+        "from tiltcas import cli\n"
+        "from tiltcas.cli.common import print_json\n"
+        "def noisy(args):\n"
+        "    libc = ctypes.CDLL(None)\n"
+        "    libc.printf(b'ERROR: Premature homotopy termination\\n')\n"
+        "    print_json({'ok': 1})\n"
+        "    libc.printf(b'more C output, still buffered\\n')\n"
+        "    return 0\n"
+        "parser = cli.build_parser\n"
+        "def build():\n"
+        "    p = parser()\n"
+        "    parse = p.parse_args\n"
+        "    p.parse_args = lambda argv: setattr(a := parse(argv), 'func', noisy) or a\n"
+        "    return p\n"
+        "cli.build_parser = build\n"
+        "sys.exit(cli.main(['simulate', '--gait', '0', '0', '0', '0', '--json']))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == {"ok": 1}
+    assert "Premature homotopy termination" in out.stderr and "still buffered" in out.stderr

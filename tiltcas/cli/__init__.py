@@ -12,11 +12,12 @@ module's name in :data:`COMMANDS`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from tiltcas.errors import TiltcasError
 
@@ -113,7 +114,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with native_stdout_to_stderr(bool(getattr(args, "json", False))):
+            return int(args.func(args) or 0)
     except TiltcasError as exc:
         print(f"tiltcas {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
@@ -136,6 +138,51 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"tiltcas {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+@contextlib.contextmanager
+def native_stdout_to_stderr(active: bool = True) -> Iterator[None]:
+    """Keep what C libraries print off standard output while the JSON is written there.
+
+    qpOASES, IPOPT and other solvers print to file descriptor 1 from C (qpOASES despite
+    ``printLevel none`` on some failures), which would corrupt ``--json`` output read
+    by a program. Inside this context, descriptor 1 is standard error, while Python's
+    ``sys.stdout`` writes to the original standard output. Nothing changes when
+    ``sys.stdout`` is not descriptor 1 (e.g. captured by a test) or ``active`` is false.
+    """
+    try:
+        usable = active and sys.stdout.fileno() == 1
+    except (AttributeError, OSError, ValueError):  # a replaced stream without a descriptor
+        usable = False
+    if not usable:
+        yield
+        return
+    import ctypes
+    import io
+
+    original = sys.stdout
+    original.flush()
+    saved = os.dup(1)
+    sys.stdout = io.TextIOWrapper(
+        os.fdopen(saved, "wb", closefd=False),
+        encoding=original.encoding,
+        errors=original.errors,
+        line_buffering=True,
+    )
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        try:
+            sys.stdout.flush()
+        finally:
+            try:
+                ctypes.CDLL(None).fflush(None)  # what C buffered goes to stderr, before the switch back
+            except (OSError, AttributeError):  # pragma: no cover - no C library to ask
+                pass
+            os.dup2(saved, 1)
+            os.close(saved)
+            sys.stdout = original
 
 
 def _one_line(exc: BaseException) -> str:
