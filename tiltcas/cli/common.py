@@ -324,7 +324,9 @@ def add_plant_options(parser: argparse.ArgumentParser, seed: bool = True) -> Non
     g.add_argument(
         "--design",
         choices=DESIGN_MODELS,
-        help="design model of the FL law: paper or rigid (default: paper)",
+        help="design model of the FL law (in compare: of every controller, the NMPC's prediction "
+        "too): paper (Eq. (4)) or rigid (Euler's equation, with the rotors' gyroscopic torque "
+        "when --rotor-inertia > 0) (default: paper)",
     )
     g.add_argument(
         "--rotor-inertia",

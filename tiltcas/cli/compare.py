@@ -281,8 +281,7 @@ def run(args: argparse.Namespace) -> int:
         )
         print(
             f"vehicle: plant {pl.model}, J_r {pl.rotor_inertia:g}, limits {pl.limits.to_dict()}, "
-            f"errors {dict(pl.errors.values)}; design: gait FL {spec.design}, eight-input controllers "
-            f"paper; controller {clock}"
+            f"errors {dict(pl.errors.values)}; design {spec.design} (every controller); controller {clock}"
         )
     for m in (r.metrics for r in runs):
         st = m.settling_time["all"]

@@ -216,6 +216,11 @@ class QPFLController:
         Weights on the balanced inputs (see :class:`QPAllocator`).
     sample_time : float
         s.
+    design : str
+        Design model of the FL law whose (Delta, b) the QP allocates
+        (:func:`~.fl.build_oa_feedback`): ``"paper"`` or ``"rigid"``.
+    rotor_inertia : float
+        J_r of the rigid design model, kg m^2.
     """
 
     def __init__(
@@ -226,9 +231,12 @@ class QPFLController:
         limits: AllocationLimits | None = None,
         weights: Sequence[float] | None = None,
         sample_time: float = 1e-3,
+        design: str = "paper",
+        rotor_inertia: float = 0.0,
     ) -> None:
         self.sample_time = float(sample_time)
-        law = build_oa_feedback(vehicle, outputs)
+        law = build_oa_feedback(vehicle, outputs, "authors", design, rotor_inertia)
+        self.design, self.rotor_inertia = law.design, law.rotor_inertia
         gains = OAGains() if gains is None else gains
         x = ca.SX.sym("x", 26)
         _, _, _, v = law.control(x, ca.DM.zeros(4 * law.n_y), gains.as_vector(), ca.DM.ones(N_U))

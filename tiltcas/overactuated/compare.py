@@ -159,7 +159,7 @@ class Comparison:
         Compile the NMPC derivatives (see :class:`~.nmpc.NMPC`).
     spec : VehicleSpec, optional
         A real vehicle (:mod:`tiltcas.vehicles`): its plant flies every controller, its
-        design model is the gait FL's, its timing samples the controllers (see
+        design model is every controller's, its timing samples the controllers (see
         :mod:`~.vehicle_compare`). Default: the paper's vehicle (``vehicle`` above).
     """
 
@@ -197,6 +197,11 @@ class Comparison:
         s = self.spec
         return {"plant": s.plant, "design": s.design, "timing": s.timing}
 
+    def _oa_design(self) -> dict:
+        """The design model of the eight-input controllers: the spec's (rigid: with its J_r)."""
+        s = self.spec
+        return {"design": s.design, "rotor_inertia": s.plant.rotor_inertia if s.design == "rigid" else 0.0}
+
     def _oa_plant(self) -> ca.Function:
         """The eight-input plant that flies (:func:`~.plant.build_oa_plant`)."""
         from tiltcas.overactuated.plant import build_oa_plant
@@ -209,7 +214,8 @@ class Comparison:
         outputs = "position_attitude" if controller == "oafl" else "attitude_altitude"
         plant = None if self.spec.plant.is_paper else self._oa_plant()
         return self._get(
-            f"fl_{outputs}", lambda: FLLoop(self.vehicle, outputs, "authors", self.criteria, plant=plant)
+            f"fl_{outputs}",
+            lambda: FLLoop(self.vehicle, outputs, "authors", self.criteria, plant=plant, **self._oa_design()),
         )
 
     def _sampled_loop(self):
@@ -274,7 +280,10 @@ class Comparison:
             from tiltcas.overactuated.allocation import QPFLController
 
             ts = QP_SAMPLE_TIME if not self.spec.timing.discrete else 1.0 / self.spec.timing.rate
-            ctrl = self._get("qp", lambda: QPFLController(self.vehicle, limits=self.limits, sample_time=ts))
+            ctrl = self._get(
+                "qp",
+                lambda: QPFLController(self.vehicle, limits=self.limits, sample_time=ts, **self._oa_design()),
+            )
         else:
             from tiltcas.overactuated.nmpc import NMPC
 
@@ -283,14 +292,14 @@ class Comparison:
             if solver == "rti_hpipm":
                 from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 
-                ctrl = self._get(controller, lambda: StructuredRTI(self.vehicle, conf))
+                ctrl = self._get(controller, lambda: StructuredRTI(self.vehicle, conf, **self._oa_design()))
             elif solver == "rti_condensed":
                 from tiltcas.overactuated.nmpc_condensed import CondensedRTI
 
-                ctrl = self._get(controller, lambda: CondensedRTI(self.vehicle, conf))
+                ctrl = self._get(controller, lambda: CondensedRTI(self.vehicle, conf, **self._oa_design()))
             else:
                 compiled = self.compiled and solver != "ipopt"
-                ctrl = self._get(controller, lambda: NMPC(self.vehicle, conf, compiled))
+                ctrl = self._get(controller, lambda: NMPC(self.vehicle, conf, compiled, **self._oa_design()))
         return loop.run(ctrl, x0, cfg, name=controller)
 
     def jacobians(self, controller: str, flight: OAFlight, idx: np.ndarray) -> np.ndarray:

@@ -18,6 +18,12 @@ matrix with ``casadi.jacobian``. Two output choices:
 ``attitude_altitude`` (the outputs of the gait experiments, 4 outputs)
     y = (phi, theta, psi, Z) of Eq. (9) on the Euler model (Eq. (8)), eight inputs.
 
+Both are derived on the design model of :func:`~.model.build_oa_model`: the paper's
+Eq. (4) by default, or (``design="rigid"``) Euler's equation with omega x (I_B omega) and
+the rotors' gyroscopic torque omega x h, so that the law cancels what a rigid plant has
+(the rate h' of the spin momentum stays out: it is linear in u and would lower the
+relative degree of the attitude outputs, see :mod:`~.model`).
+
 For both, y''' = Delta(x) u + b(x) and the law is the weighted minimum-norm inverse
 
     u = W^-1 Delta^T (Delta W^-1 Delta^T)^-1 (v - b),
@@ -85,6 +91,10 @@ class OAFeedback:
         ``"authors"`` or ``"exact"`` (attitude derivatives of ``position_attitude``).
     n_y : int
         Number of outputs.
+    design : str
+        Design model the law is derived on (``"paper"`` or ``"rigid"``).
+    rotor_inertia : float
+        J_r of the rigid design model, kg m^2 (0 for the paper's).
     outputs : casadi.Function
         ``(x) -> (y, y1, y2)`` on the 26-state plant layout.
     decoupling : casadi.Function
@@ -103,6 +113,8 @@ class OAFeedback:
     name: str
     chain: str
     n_y: int
+    design: str
+    rotor_inertia: float
     outputs: ca.Function
     decoupling: ca.Function
     ydddot: ca.Function
@@ -121,7 +133,11 @@ def _no_input(exprs: list[ca.SX], u: ca.SX) -> None:
 
 @lru_cache(maxsize=16)
 def build_oa_feedback(
-    vehicle: Vehicle = Vehicle(), outputs: str = "position_attitude", chain: str = "authors"
+    vehicle: Vehicle = Vehicle(),
+    outputs: str = "position_attitude",
+    chain: str = "authors",
+    design: str = "paper",
+    rotor_inertia: float = 0.0,
 ) -> OAFeedback:
     """Derive an over-actuated FL law.
 
@@ -134,6 +150,11 @@ def build_oa_feedback(
         Attitude derivative chain of ``position_attitude``: ``"authors"`` (omega,
         omega' as the derivatives of a) or ``"exact"`` (Lie derivatives of a).
         Ignored for ``attitude_altitude``.
+    design : str
+        Design model (:func:`~.model.build_oa_model`): ``"paper"`` (Eq. (4)) or
+        ``"rigid"`` (Euler's equation and the rotors' gyroscopic torque).
+    rotor_inertia : float
+        J_r of each rotor in the rigid design model, kg m^2.
 
     Returns
     -------
@@ -142,7 +163,7 @@ def build_oa_feedback(
     Raises
     ------
     tiltcas.errors.ParameterError
-        For an unknown output choice or chain.
+        For an unknown output choice, chain or design, or a bad rotor inertia.
     RuntimeError
         If the relative degree is not three in every output (a modelling error).
     """
@@ -152,7 +173,7 @@ def build_oa_feedback(
         raise ParameterError("outputs", outputs, "one of " + ", ".join(OUTPUT_CHOICES))
     if chain not in ("authors", "exact"):
         raise ParameterError("chain", chain, "'authors' or 'exact'")
-    model = build_oa_model(vehicle)
+    model = build_oa_model(vehicle, design, rotor_inertia)
     u = ca.SX.sym("u", N_U)
     x = ca.SX.sym("x", N_X)
     if outputs == "position_attitude":
@@ -214,7 +235,7 @@ def build_oa_feedback(
             return expr
         return ca.substitute([expr], [xc], [x_ctrl])[0]
 
-    prefix = f"oa_{outputs}"
+    prefix = f"oa_{outputs}" + ("_rigid" if design == "rigid" else "")  # the paper's names unchanged
     f_out = ca.Function(
         f"{prefix}_outputs", [x], [on_plant(y), on_plant(y1), on_plant(y2)], ["x"], ["y", "y1", "y2"]
     )
@@ -227,4 +248,4 @@ def build_oa_feedback(
         ["x", "ref", "gains", "weights"],
         ["u", "det_gram", "cond_gram", "v"],
     )
-    return OAFeedback(outputs, chain, n_y, f_out, f_dec, f_y3, f_ctl)
+    return OAFeedback(outputs, chain, n_y, model.design, model.rotor_inertia, f_out, f_dec, f_y3, f_ctl)

@@ -17,6 +17,20 @@ State and input layouts::
 The *euler* model replaces Eq. (7) by the approximation of Eq. (8)
 (d(phi, theta, psi)/dt = omega_B): it is the controller model of the gait experiments
 with eight inputs, used by the attitude-altitude output choice.
+
+Design models (``design``, :data:`tiltcas.vehicles.DESIGN_MODELS`): ``"paper"`` is
+Eq. (4) as printed; ``"rigid"`` replaces it, in both layouts, by Euler's equation
+
+    I_B omega' = tau(alpha) w - omega x (I_B omega) - omega x h,   h = J_r sum varpi_i n_i(alpha_i)
+
+(:func:`tiltcas.model.body_acceleration`; n_i the spin axis of rotor i tilted by alpha_i,
+:func:`tiltcas.model.rotor_axes`), the rigid design of the gait FL
+(:func:`tiltcas.model.controller_rates`) in the eight-input variables. The rate h' of the
+spin momentum (the motors' reaction torque and the turning of the axes) is *not* in it:
+h' is linear in u = (w', alpha'), so omega' would depend on u and the attitude outputs
+would lose their relative degree 3 (the law of :mod:`~.fl` could not be derived). The
+plant of :func:`tiltcas.overactuated.plant.build_oa_plant` has h'; the NMPC, which needs
+no relative degree, predicts with that plant (:func:`~.nmpc.prediction_plant`).
 """
 
 from __future__ import annotations
@@ -27,8 +41,19 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from tiltcas.model import PLANT_STATES, euler_zyx, hat, rotation_zyx, thrust_matrix, torque_matrix
+from tiltcas.errors import ParameterError
+from tiltcas.model import (
+    PLANT_STATES,
+    body_acceleration,
+    euler_zyx,
+    hat,
+    rotation_zyx,
+    rotor_axes,
+    thrust_matrix,
+    torque_matrix,
+)
 from tiltcas.params import Vehicle
+from tiltcas.vehicles import DESIGN_MODELS
 
 __all__ = [
     "STATES",
@@ -94,6 +119,10 @@ class OAModel:
     Attributes
     ----------
     vehicle : Vehicle
+    design : str
+        ``"paper"`` (Eq. (4)) or ``"rigid"`` (Euler's equation, gyroscopic rotor torque).
+    rotor_inertia : float
+        J_r of the rigid design's rotors, kg m^2 (0: massless; always 0 for ``"paper"``).
     plant : casadi.Function
         ``oa_plant(x, u) -> xdot`` on the 26-state layout (Eqs. (1), (4), (7)).
     euler_model : casadi.Function
@@ -106,24 +135,56 @@ class OAModel:
     """
 
     vehicle: Vehicle
+    design: str
+    rotor_inertia: float
     plant: ca.Function
     euler_model: ca.Function
     to_euler: ca.Function
     wrench: ca.Function
 
 
-@lru_cache(maxsize=8)
-def build_oa_model(vehicle: Vehicle = Vehicle()) -> OAModel:
-    """Build the eight-input model functions for one vehicle (cached).
+def _rigid_rates(omega: ca.SX, T: ca.SX, F: ca.SX, w: ca.SX, vehicle: Vehicle, jr: float) -> ca.SX:
+    """The body acceleration of the rigid design: Euler's equation with the rotors' gyroscopic torque."""
+    h = None
+    if jr > 0:
+        h = jr * rotor_axes(F, vehicle.Kf) @ varpi_of_w(w)
+    return body_acceleration(omega, T @ w, vehicle.inertia, True, h)
+
+
+@lru_cache(maxsize=16)
+def build_oa_model(
+    vehicle: Vehicle = Vehicle(), design: str = "paper", rotor_inertia: float = 0.0
+) -> OAModel:
+    """Build the eight-input model functions for one vehicle and design model (cached).
 
     Parameters
     ----------
     vehicle : Vehicle
+    design : str
+        ``"paper"`` (Eq. (4), the default) or ``"rigid"`` (Euler's equation with
+        omega x (I_B omega) and, for ``rotor_inertia`` > 0, the gyroscopic torque
+        omega x h of the spinning rotors about their tilted axes; see the module notes).
+    rotor_inertia : float
+        J_r of each rotor, kg m^2 (rigid design only).
 
     Returns
     -------
     OAModel
+
+    Raises
+    ------
+    ParameterError
+        For an unknown design, a negative or non-finite rotor inertia, or a rotor inertia
+        with the paper's design (Eq. (4) has no rotor terms).
     """
+    if design not in DESIGN_MODELS:
+        raise ParameterError("design", design, "one of " + ", ".join(DESIGN_MODELS))
+    jr = float(rotor_inertia)
+    if not np.isfinite(jr) or jr < 0:
+        raise ParameterError("rotor_inertia", rotor_inertia, "a rotor inertia >= 0, kg m^2")
+    if design == "paper" and jr != 0.0:
+        raise ParameterError("rotor_inertia", jr, "0 with the paper's design (Eq. (4) has no rotors)")
+    rigid = design == "rigid"
     inv_inertia = ca.diag(ca.DM([1.0 / i for i in vehicle.inertia]))
     gravity = ca.DM([0.0, 0.0, -vehicle.g])
     u = ca.SX.sym("u", N_U)
@@ -136,11 +197,12 @@ def build_oa_model(vehicle: Vehicle = Vehicle()) -> OAModel:
         x[VEL],
         gravity + R @ F @ w / vehicle.m,  # Eq. (1)
         ca.vec(R @ hat(omega)),  # Eq. (7)
-        inv_inertia @ T @ w,  # Eq. (4)
+        _rigid_rates(omega, T, F, w, vehicle, jr) if rigid else inv_inertia @ T @ w,  # Eq. (4)
         u[0:4],
         u[4:8],
     )
-    plant = ca.Function("oa_plant", [x, u], [xdot], ["x", "u"], ["xdot"])
+    tag = "_rigid" if rigid else ""  # the paper's names unchanged
+    plant = ca.Function(f"oa_plant{tag}", [x, u], [xdot], ["x", "u"], ["xdot"])
 
     xe = ca.SX.sym("x", N_XE)
     eta, vel, om, we, al = xe[0:3], xe[6:9], xe[9:12], xe[12:16], xe[16:20]
@@ -150,17 +212,17 @@ def build_oa_model(vehicle: Vehicle = Vehicle()) -> OAModel:
         om,  # Eq. (8)
         vel,
         gravity + Re @ Fe @ we / vehicle.m,
-        inv_inertia @ Te @ we,
+        _rigid_rates(om, Te, Fe, we, vehicle, jr) if rigid else inv_inertia @ Te @ we,
         u[0:4],
         u[4:8],
     )
-    euler_model = ca.Function("oa_euler_model", [xe, u], [xe_dot], ["x", "u"], ["xdot"])
+    euler_model = ca.Function(f"oa_euler_model{tag}", [xe, u], [xe_dot], ["x", "u"], ["xdot"])
     to_euler = ca.Function(
         "oa_to_euler", [x], [ca.vertcat(euler_zyx(R), x[0:6], omega, w, alpha)], ["x"], ["x_e"]
     )
     a = ca.SX.sym("alpha", 4)
     wrench = ca.Function("oa_wrench", [a], [wrench_matrix(a, vehicle)], ["alpha"], ["B"])
-    return OAModel(vehicle, plant, euler_model, to_euler, wrench)
+    return OAModel(vehicle, design, jr, plant, euler_model, to_euler, wrench)
 
 
 def oa_state(

@@ -10,7 +10,12 @@ Formulation (scaled variables, ``w~ = w / w_hover``, ``u~_w = (d w/dt) / w_rate_
 
 with the residual r = [sqrt(q) * (p, v, e_R, omega, s_i w~_i - 1, alpha), sqrt(r_u) * u~]
 (e_R = 1/2 vee(R^T - R), R_d = I; s_i the required signs) and r_N its state part.
-The plant model is :mod:`tiltcas.overactuated.model` (26 states, 8 inputs).
+The prediction model Phi integrates :func:`prediction_plant` (26 states, 8 inputs): the
+paper's eight-input model of :mod:`tiltcas.overactuated.model` by default; with
+``design="rigid"`` the eight-input plant of :func:`tiltcas.overactuated.plant.build_oa_plant`
+on the nominal vehicle with Euler's equation and, for J_r > 0, the rotors' gyroscopic and
+reaction torques about their tilted axes (the NMPC needs no relative degree, so h' stays
+in: the prediction has every term the rigid plant has, without its limits and errors).
 
 Solvers (:attr:`NMPCConfig.solver`):
 
@@ -45,7 +50,7 @@ from tiltcas.overactuated.model import N_U, N_X, build_oa_model
 from tiltcas.overactuated.simulate import Command
 from tiltcas.params import REQUIRED_SIGNS, Vehicle
 
-__all__ = ["NMPC", "ACCEPTED_STATUS", "FEASIBILITY_TOL"]
+__all__ = ["NMPC", "ACCEPTED_STATUS", "FEASIBILITY_TOL", "prediction_plant"]
 
 #: Solver statuses accepted as a usable solution, per solver setting.
 ACCEPTED_STATUS: dict[str, tuple[str, ...]] = {
@@ -67,6 +72,38 @@ FEASIBILITY_TOL: dict[str, float] = {
     "rti_hpipm": 1e-2,
     "rti_condensed": 1e-2,
 }
+
+
+def prediction_plant(vehicle: Vehicle, design: str = "paper", rotor_inertia: float = 0.0) -> ca.Function:
+    """The NMPC's prediction model ``(x[26], u[8]) -> xdot``, on a design model.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Nominal parameters.
+    design : str
+        ``"paper"``: :func:`~.model.build_oa_model`'s plant (Eq. (4)). ``"rigid"``:
+        :func:`~.plant.build_oa_plant` of ``PlantOptions("rigid", rotor_inertia)``
+        (Euler's equation, the rotors' gyroscopic torque omega x h and the rate h').
+    rotor_inertia : float
+        J_r of each rotor, kg m^2 (rigid design only).
+
+    Returns
+    -------
+    casadi.Function
+
+    Raises
+    ------
+    ParameterError
+        As :func:`~.model.build_oa_model` (unknown design, bad rotor inertia).
+    """
+    model = build_oa_model(vehicle, design, rotor_inertia)  # validates the design
+    if design == "paper":
+        return model.plant
+    from tiltcas.overactuated.plant import build_oa_plant
+    from tiltcas.vehicles import PlantOptions
+
+    return build_oa_plant(vehicle, PlantOptions("rigid", model.rotor_inertia))
 
 
 def _check_memory(horizon: int) -> None:
@@ -99,6 +136,10 @@ class NMPC:
         For the ``sqp`` and ``rti`` solvers: generate C for the constraint Jacobian and
         the Gauss-Newton Hessian and load them through :mod:`tiltcas.codegen` (cached
         in its build directory; needs a C compiler). Ipopt always runs the CasADi VM.
+    design : str
+        Design model of the prediction (:func:`prediction_plant`): ``"paper"`` or ``"rigid"``.
+    rotor_inertia : float
+        J_r of the rigid design model, kg m^2.
 
     Attributes
     ----------
@@ -115,11 +156,18 @@ class NMPC:
     """
 
     def __init__(
-        self, vehicle: Vehicle = Vehicle(), config: NMPCConfig | None = None, compiled: bool = False
+        self,
+        vehicle: Vehicle = Vehicle(),
+        config: NMPCConfig | None = None,
+        compiled: bool = False,
+        design: str = "paper",
+        rotor_inertia: float = 0.0,
     ) -> None:
         config = NMPCConfig() if config is None else config
         if not isinstance(config, NMPCConfig):
             raise ParameterError("config", type(config).__name__, "an NMPCConfig")
+        self._prediction = prediction_plant(vehicle, design, rotor_inertia)
+        self.design, self.rotor_inertia = design, float(rotor_inertia)
         _check_memory(config.horizon)
         self.vehicle, self.config, self.compiled = vehicle, config, bool(compiled)
         self.sample_time = config.sample_time
@@ -133,10 +181,9 @@ class NMPC:
 
     # ------------------------------------------------------------------ building
     def _scaled_dynamics(self) -> ca.Function:
-        model = build_oa_model(self.vehicle)
         xs, us = ca.SX.sym("x", N_X), ca.SX.sym("u", N_U)
         sx, su = ca.DM(self.x_scale), ca.DM(self.u_scale)
-        f = model.plant(xs * sx, us * su) / sx
+        f = self._prediction(xs * sx, us * su) / sx
         fc = ca.Function("nmpc_ode", [xs, us], [f])
         h = self.config.sample_time / self.config.substeps
         x = xs

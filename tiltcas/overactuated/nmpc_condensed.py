@@ -354,6 +354,8 @@ class CondensedRTI(StructuredRTI):
         Generate C for the condensed QP data and the residual check (default; needs a C
         compiler or a cached build). False runs the same Functions in CasADi's virtual
         machine.
+    design, rotor_inertia : str, float
+        Design model of the prediction (see :class:`~.nmpc.NMPC`).
 
     Raises
     ------
@@ -373,11 +375,16 @@ class CondensedRTI(StructuredRTI):
     solver_name = "rti_condensed"
 
     def __init__(
-        self, vehicle: Vehicle = Vehicle(), config: NMPCConfig | None = None, compiled: bool = True
+        self,
+        vehicle: Vehicle = Vehicle(),
+        config: NMPCConfig | None = None,
+        compiled: bool = True,
+        design: str = "paper",
+        rotor_inertia: float = 0.0,
     ) -> None:
         if not ca.has_conic("qpoases"):
             raise ParameterError("solver", "rti_condensed", "a CasADi build with the qpOASES plugin")
-        super(StructuredRTI, self).__init__(vehicle, config, compiled)
+        super(StructuredRTI, self).__init__(vehicle, config, compiled, design, rotor_inertia)
 
     def _build(self) -> None:
         n = self.config.horizon

@@ -225,6 +225,8 @@ class StructuredRTI(NMPC):
     compiled : bool
         Generate C for the QP data and the residual check (default; needs a C compiler
         or a cached build). False runs the same Functions in CasADi's virtual machine.
+    design, rotor_inertia : str, float
+        Design model of the prediction (see :class:`~.nmpc.NMPC`).
 
     Raises
     ------
@@ -235,11 +237,16 @@ class StructuredRTI(NMPC):
     solver_name = "rti_hpipm"
 
     def __init__(
-        self, vehicle: Vehicle = Vehicle(), config: NMPCConfig | None = None, compiled: bool = True
+        self,
+        vehicle: Vehicle = Vehicle(),
+        config: NMPCConfig | None = None,
+        compiled: bool = True,
+        design: str = "paper",
+        rotor_inertia: float = 0.0,
     ) -> None:
         if not ca.has_conic("hpipm"):
             raise ParameterError("solver", "rti_hpipm", "a CasADi build with the HPIPM plugin")
-        super().__init__(vehicle, config, compiled)
+        super().__init__(vehicle, config, compiled, design, rotor_inertia)
 
     def _build(self) -> None:
         c = self.config

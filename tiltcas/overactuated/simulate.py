@@ -88,7 +88,11 @@ class FLLoop:
     plant : casadi.Function, optional
         The plant that flies, ``(x[26], u[8]) -> xdot`` (default: the paper's,
         :func:`~.model.build_oa_model`; a real vehicle: :func:`~.plant.build_oa_plant`).
-        The law stays the one derived on the paper's model.
+    design : str
+        Design model of the law (:func:`~.fl.build_oa_feedback`): ``"paper"`` (Eq. (4))
+        or ``"rigid"`` (Euler's equation and the rotors' gyroscopic torque).
+    rotor_inertia : float
+        J_r of the rigid design model, kg m^2.
     """
 
     def __init__(
@@ -98,9 +102,11 @@ class FLLoop:
         chain: str = "authors",
         criteria: StabilityCriteria = StabilityCriteria(),
         plant: ca.Function | None = None,
+        design: str = "paper",
+        rotor_inertia: float = 0.0,
     ) -> None:
         self.vehicle, self.criteria = vehicle, criteria
-        self.law = build_oa_feedback(vehicle, outputs, chain)
+        self.law = build_oa_feedback(vehicle, outputs, chain, design, rotor_inertia)
         self.model = build_oa_model(vehicle)
         self.plant = self.model.plant if plant is None else plant
         n_y = self.law.n_y

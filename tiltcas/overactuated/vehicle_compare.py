@@ -7,9 +7,13 @@ the controllers as follows (docs/vehicle.md):
   controller. The gait FL flies :func:`tiltcas.plant.build_plant` through
   :class:`tiltcas.simulate.Simulator`; the eight-input controllers fly
   :func:`~.plant.build_oa_plant`, the same physics in the eight-input variables.
-* **design**: the gait FL's design model (``--design``). The eight-input controllers
-  (FL laws, QP allocation, NMPC) stay derived on the paper's model: the design block of
-  their runs says ``paper``.
+* **design** (``--design``): the design model of every controller. ``rigid`` derives the
+  gait FL (:func:`tiltcas.model.controller_rates`), the eight-input FL laws and the QP
+  allocation's (Delta, b) (:func:`~.fl.build_oa_feedback` on
+  :func:`~.model.build_oa_model`) on Euler's equation with the rotors' gyroscopic torque
+  omega x h (J_r > 0); the FL laws leave out the rate h' (it would lower the relative
+  degree). The NMPC predicts with :func:`~.nmpc.prediction_plant`, which has h' too.
+  :func:`rotor_terms_of` names, per run, the rotor terms its design model has.
 * **timing**: the gait FL and the eight-input FL laws (``oafl*`` but ``oafl_qp``) are
   sampled at the control rate with zero-order hold, delay and noise; ``oafl_qp`` samples
   at the control rate (instead of its 1 ms) with the same delay and noise; the NMPC
@@ -37,6 +41,7 @@ __all__ = [
     "resolve_spec",
     "check_plan",
     "design_of",
+    "rotor_terms_of",
     "vehicle_blocks_of",
     "gait_jacobians",
 ]
@@ -110,8 +115,26 @@ def check_plan(
 
 
 def design_of(spec: VehicleSpec, controller: str) -> str:
-    """The design model of a controller: the spec's for the gait FL, the paper's otherwise."""
-    return spec.design if controller in GAIT_CONTROLLERS else "paper"
+    """The design model of a controller: the spec's, for every controller of the comparison."""
+    if controller not in GAIT_CONTROLLERS and not controller.startswith(("oafl", "nmpc")):
+        raise ParameterError("controller", controller, "a controller of the comparison")
+    return spec.design
+
+
+def rotor_terms_of(spec: VehicleSpec, controller: str) -> list[str]:
+    """The rotor torques in a controller's design model (the ``design.rotor_terms`` of a run).
+
+    Returns
+    -------
+    list of str
+        ``[]`` for the paper's design or J_r = 0; ``["gyroscopic"]`` (omega x h) for the FL
+        laws (gait FL, ``oafl*``, ``oafl_qp``): the reaction h' depends on the input and
+        would lower their relative degree; ``["gyroscopic", "reaction"]`` for the NMPC,
+        whose prediction model has h' (motor accelerations and turning spin axes).
+    """
+    if design_of(spec, controller) != "rigid" or spec.plant.rotor_inertia == 0.0:
+        return []
+    return ["gyroscopic", "reaction"] if controller.startswith("nmpc") else ["gyroscopic"]
 
 
 def vehicle_blocks_of(spec: VehicleSpec, run, gait_dt: float) -> dict:
@@ -130,7 +153,9 @@ def vehicle_blocks_of(spec: VehicleSpec, run, gait_dt: float) -> dict:
     dict
         ``{"plant": ..., "design": ...}``; ``plant.bound_time`` holds the seconds each
         motor bound was active per rotor (None without limits), ``design.sample_time``
-        the controller's sample time (0: evaluated in the ODE).
+        the controller's sample time (0: evaluated in the ODE), ``design.model`` and
+        ``design.rotor_inertia`` the design model the controller was derived on and
+        ``design.rotor_terms`` its rotor torques (:func:`rotor_terms_of`).
     """
     from tiltcas.overactuated.plant import oa_bound_seconds
     from tiltcas.track_plant import vehicle_blocks
@@ -148,6 +173,7 @@ def vehicle_blocks_of(spec: VehicleSpec, run, gait_dt: float) -> dict:
     else:
         ts = float(f.sample_time)
     blocks["design"]["sample_time"] = ts
+    blocks["design"]["rotor_terms"] = rotor_terms_of(spec, run.controller)
     return blocks
 
 
