@@ -20,9 +20,15 @@ TOL = {
     "fd": 1e-6,  # central finite differences, relative
     # Delta u + b = v, relative to |v - b|: raw-unit cond(Delta) ~ 1e6 for position-attitude
     "linearization": {"position_attitude": 1e-6, "attitude_altitude": 1e-8},
+    # the same at the states of default_rng(31): the paper's law itself reaches 5.7e-6 there
+    # (measured; the rigid law 4.1e-6 at the same state), a matter of the state's conditioning
+    "linearization_rng31": {"position_attitude": 1e-5, "attitude_altitude": 1e-8},
     "pinv": 1e-9,  # QR-based law vs numpy.linalg.pinv on a well-conditioned state, relative
     "qp_vs_closed_form": 1e-6,  # OSQP (eps 1e-7) vs the weighted minimum norm, relative
     "qp_equality": 1e-5,  # residual of Delta u = rhs in the QP, relative
+    # d y^(k)/dt along the design model by central differences (step 1e-7 s) vs y^(k+1),
+    # relative to max |y^(k+1)|: rounding ~1e-16 |y^(k)| / 1e-7 s
+    "fd_chain": 1e-6,
 }
 
 RNG = np.random.default_rng(7)
@@ -118,6 +124,101 @@ def test_law_linearizes_exactly(outputs):
         r0, r1, r2, r3 = (ref[i * n : (i + 1) * n] for i in range(4))
         np.testing.assert_allclose(v, r3 + k1 * (r2 - y2) + k2 * (r1 - y1) + k3 * (r0 - y), rtol=1e-12)
         assert 1.0 <= cond < 1e8
+
+
+#: (outputs, chain) of the eight-input FL laws (the chain matters for position_attitude only).
+LAWS = [("position_attitude", "authors"), ("position_attitude", "exact"), ("attitude_altitude", "authors")]
+
+
+def _design_flow(model, outputs, x, u):
+    """The design model's rate along (x, u), on the layout the law's outputs are derived on.
+
+    Returns a function of a step ``h`` giving the 26-state x moved by ``h`` along the flow:
+    position_attitude is derived on the 26-state model; attitude_altitude on the Euler
+    model (Eq. (8)), whose state is mapped back to the 26-state layout through Eq. (2).
+    """
+    if outputs == "position_attitude":
+        xd = np.asarray(model.plant(x, u)).ravel()
+        return lambda h: x + h * xd
+    xe = np.asarray(model.to_euler(x)).ravel()
+    xed = np.asarray(model.euler_model(xe, u)).ravel()
+
+    def moved(h):
+        z = xe + h * xed
+        return oa_state(
+            tuple(varpi_of_w(z[12:16])),
+            tuple(z[16:20]),
+            tuple(z[3:6]),
+            tuple(z[6:9]),
+            tuple(z[0:3]),
+            tuple(z[9:12]),
+        )
+
+    return moved
+
+
+@pytest.mark.parametrize("jr", [0.0, 3.0e-6])
+@pytest.mark.parametrize("outputs,chain", LAWS)
+def test_rigid_design_law_linearizes_exactly_on_its_design_model(outputs, chain, jr):
+    """--design rigid: on its own model (Euler's equation, gyroscopic rotor torque) y3 = v.
+
+    At random states: Delta u + b = v (the law's algebra, as for the paper's law); and,
+    independently of Delta and b, each derivative of the law's chain is the time derivative
+    of the previous one along the design model's flow under the commanded u (central
+    differences): y' of y (of p only for the authors' chain, whose a' := omega is exact at
+    R = I only), y'' of y', and v of y''. The paper's law fails the y'' check on
+    the same rigid model by far more (its y'' has no omega x I omega, no gyroscopic torque).
+    """
+    fb = build_oa_feedback(VEH, outputs, chain, "rigid", jr)
+    paper = build_oa_feedback(VEH, outputs, chain)
+    model = build_oa_model(VEH, "rigid", jr)
+    assert (fb.design, fb.rotor_inertia, paper.design) == ("rigid", jr, "paper")
+    gains = OAGains().as_vector()
+    rng = np.random.default_rng(31)
+    h = 1e-7
+    paper_miss, rigid_miss = [], []
+    for _ in range(4):
+        x = random_state(rng)
+        ref = rng.normal(0, 0.1, 4 * fb.n_y)
+        for law in (fb, paper):
+            u, _, _, v = (np.asarray(a).ravel() for a in law.control(x, ref, gains, np.ones(8)))
+            if law is fb:
+                D, b = (np.asarray(a) for a in law.decoupling(x))
+                rhs = v - b.ravel()
+                atol = TOL["linearization_rng31"][outputs] * np.abs(rhs).max()
+                np.testing.assert_allclose(D @ u, rhs, atol=atol)
+            moved = _design_flow(model, outputs, x, u)
+            chain_now = [np.asarray(a).ravel() for a in law.outputs(x)] + [v]
+            miss = []
+            for order in range(3):
+                hi, lo = (np.asarray(law.outputs(moved(s))[order]).ravel() for s in (h, -h))
+                nxt = chain_now[order + 1]
+                # the authors' chain takes omega for a' (exact at R = I only): y' of y on p only
+                rows = (
+                    slice(0, 3)
+                    if (order, chain, outputs) == (0, "authors", "position_attitude")
+                    else slice(None)
+                )
+                d = ((hi - lo) / (2 * h) - nxt)[rows]
+                miss.append(np.abs(d).max() / np.abs(nxt[rows]).max())
+            if law is fb:  # v = Delta u + b up to the residual of the law's algebra
+                assert max(miss[:2]) < TOL["fd_chain"], miss
+                assert miss[2] < TOL["fd_chain"] + TOL["linearization_rng31"][outputs], miss
+                rigid_miss.append(miss[1])
+            else:
+                paper_miss.append(miss[1])
+    # the paper law's y'' misses the rigid model's by 1e-4 .. 6e-3 of |y''| (measured), the
+    # rigid law's by the differencing error (~1e-11): a hundred times its worst case is far off
+    assert min(paper_miss) > 100 * max(rigid_miss), (paper_miss, rigid_miss)
+
+
+def test_rigid_design_needs_a_known_design():
+    with pytest.raises(ParameterError, match="design"):
+        build_oa_feedback(VEH, "position_attitude", "authors", "euler")
+    with pytest.raises(ParameterError, match="rotor_inertia"):
+        build_oa_model(VEH, "paper", 1e-5)  # Eq. (4) has no rotors
+    with pytest.raises(ParameterError, match="rotor_inertia"):
+        build_oa_model(VEH, "rigid", -1e-5)
 
 
 def test_output_derivatives_by_finite_differences():

@@ -45,8 +45,11 @@ def _rot(axis, angle):
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
-def euler_rates(x, u, veh, rigid, jr, com):
-    """x' of the eight-input layout (w = varpi |varpi| and alpha as states) from first principles."""
+def euler_rates(x, u, veh, rigid, jr, com, reaction=True):
+    """x' of the eight-input layout (w = varpi |varpi| and alpha as states) from first principles.
+
+    ``reaction=False`` leaves out h' (the rigid design model of the FL laws).
+    """
     R = x[6:15].reshape(3, 3, order="F")
     omega, w, alpha = x[15:18], x[18:22], x[22:26]
     dw, dalpha = u[0:4], u[4:8]
@@ -63,7 +66,8 @@ def euler_rates(x, u, veh, rigid, jr, com):
         h += jr * varpi[i] * n
         h_dot += jr * (dw[i] / (2 * abs(varpi[i])) * n + varpi[i] * n_dot)
     inertia = np.asarray(veh.inertia)
-    rhs = torque - np.cross(omega, h) - h_dot - (np.cross(omega, inertia * omega) if rigid else 0.0)
+    rhs = torque - np.cross(omega, h) - (h_dot if reaction else 0.0)
+    rhs = rhs - (np.cross(omega, inertia * omega) if rigid else 0.0)
     hat = np.array([[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
     acc = np.array([0, 0, -veh.g]) + R @ force / veh.m
     return np.concatenate([x[3:6], acc, (R @ hat).ravel(order="F"), rhs / inertia, dw, dalpha])
@@ -104,6 +108,184 @@ def test_oa_plant_matches_euler_equation_at_random_states(model, jr):
             got[15:18], want[15:18], rtol=1e-11, atol=1e-11 * np.abs(want[15:18]).max()
         )
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("jr", [0.0, 4.0e-5])
+def test_rigid_design_models_have_the_plants_rigid_body_terms(jr):
+    """--design rigid: the eight-input design models against Euler's equation from the geometry.
+
+    The FL laws' model (both layouts) has omega x I omega and the gyroscopic torque
+    omega x h but not h'; the NMPC's prediction model has h' too, as the plant has.
+    """
+    from tiltcas.overactuated.nmpc import prediction_plant
+
+    rng = np.random.default_rng(64)
+    model = build_oa_model(V, "rigid", jr)
+    pred = prediction_plant(V, "rigid", jr)
+    assert prediction_plant(V) is build_oa_model(V).plant
+    for _ in range(6):
+        x = _random_state(rng)
+        u = np.r_[rng.normal(scale=3e4, size=4), rng.normal(scale=5.0, size=4)]
+        for fn, reaction in ((model.plant, False), (pred, True)):
+            got = np.asarray(fn(x, u)).ravel()
+            want = euler_rates(x, u, V, True, jr, (0.0, 0.0, 0.0), reaction)
+            np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.abs(want).max())
+        # the Euler-angle layout (Eq. (8)) has the same body acceleration
+        xe = np.asarray(model.to_euler(x)).ravel()
+        np.testing.assert_allclose(
+            np.asarray(model.euler_model(xe, u)).ravel()[9:12],
+            np.asarray(model.plant(x, u)).ravel()[15:18],
+            rtol=1e-12,
+            atol=1e-12,
+        )
+
+
+def _designed_response(y0, y1, y2, gains, t):
+    """y(t) of the designed error ODE (y''' + k1 y'' + k2 y' + k3 y = 0) per output, by expm.
+
+    ``t`` is a uniform grid from 0: the state is propagated by expm(A dt) step by step.
+    """
+    from scipy.linalg import expm
+
+    dt = t[1] - t[0]
+    np.testing.assert_allclose(np.diff(t), dt, rtol=1e-9)
+    out = np.empty((len(t), len(gains)))
+    for i, (k1, k2, k3) in enumerate(gains):
+        step = expm(np.array([[0, 1, 0], [0, 0, 1], [-k3, -k2, -k1]]) * dt)
+        z = np.array([y0[i], y1[i], y2[i]])
+        for k in range(len(t)):
+            out[k, i] = z[0]
+            z = step @ z
+    return out
+
+
+def _body_rate_start(speed=330.0, attitude=(0.05, -0.04, 0.03)):
+    from tiltcas.overactuated.model import oa_state
+
+    return oa_state(
+        tuple(s * speed for s in REQUIRED_SIGNS),
+        alpha=(0.1, -0.1, 0.05, 0.0),
+        attitude=attitude,
+        omega=(1.5, -1.5, 2.0),
+    )
+
+
+def test_rigid_design_follows_the_designed_dynamics_on_the_rigid_plant_where_the_paper_law_does_not():
+    """Rigid plant (J_r = 0), the same start with large body rates, both designs of one law.
+
+    The position-attitude law with the exact chain (its outputs p and a = 1/2 vee(R - R^T)
+    have exact Lie derivatives, so the designed error ODE holds in closed loop on the
+    design model) is flown with RK4 for 0.3 s; the outputs, read from the states, are
+    compared with the designed linear response (expm) from the same initial chain. With
+    the rigid design the plant is the design model: the attitude follows the design to the
+    integration error (the position rows, the same in both designs, show its size); the
+    paper's law does not. Measured (dt 1e-4 s): attitude deviation 4.0e-5, 9.5e-6, 8.2e-5
+    rad (rigid) against 4.5e-2, 7.8e-2, 1.9e-2 rad (paper); position 1e-5 .. 3e-4 m (both).
+    """
+    from tiltcas.overactuated.config import OAGains
+    from tiltcas.overactuated.simulate import FLLoop
+
+    x0 = _body_rate_start()
+    gains = OAGains()
+    plant = build_oa_plant(V, PlantOptions("rigid"))
+    dev = {}
+    for design in ("paper", "rigid"):
+        loop = FLLoop(V, "position_attitude", "exact", plant=plant, design=design)
+        f = loop.run(x0, gains, SimulationConfig(duration=0.3, dt=1e-4, chunk=0.1))
+        assert f.t[-1] == pytest.approx(0.3)  # flown to the end (no stability event cut it)
+        R = f.states[:, 6:15].reshape(-1, 3, 3, order="F")
+        a = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+        y0, y1, y2 = (np.asarray(v).ravel() for v in loop.law.outputs(x0))
+        want = _designed_response(y0, y1, y2, [gains.position] * 3 + [gains.attitude] * 3, f.t)
+        dev[design] = np.abs(np.c_[f.states[:, 0:3], a] - want).max(axis=0)
+    # the position chain is the same in both designs (no omega' in it)
+    np.testing.assert_allclose(dev["rigid"][:3], dev["paper"][:3], rtol=0.2)
+    assert np.all(dev["rigid"][3:] < dev["paper"][3:]), dev
+    # the rigid law's attitude is as close to the design as the position (integration error)
+    assert dev["rigid"][3:].max() < 10 * dev["rigid"][:3].max() < dev["paper"][3:].min(), dev
+
+
+def test_qp_allocation_of_the_rigid_design_cancels_the_rigid_plant():
+    """oafl_qp --design rigid: with no bound active its command makes the rigid plant's y''' = v.
+
+    At a state with body rates, the QP's command of each design is applied to the rigid
+    plant (J_r = 0). The plant's true y'' (acceleration and omega' of Euler's equation,
+    :func:`euler_rates` from the geometry) is differentiated along the plant's flow
+    (central differences): the rigid design achieves its v, the paper design misses its v.
+    """
+    from tiltcas.overactuated.allocation import QPFLController
+    from tiltcas.overactuated.config import AllocationLimits, OAGains
+    from tiltcas.overactuated.fl import build_oa_feedback
+
+    plant = build_oa_plant(V, PlantOptions("rigid"))
+    x = _body_rate_start(350.0, (0.01, -0.01, 0.01))
+
+    def y2_true(z):  # (p'', omega'): the authors' chain on the plant; no u in them at J_r = 0
+        r = euler_rates(z, np.zeros(8), V, True, 0.0, (0.0, 0.0, 0.0))
+        return np.r_[r[3:6], r[15:18]]
+
+    miss = {}
+    for design in ("paper", "rigid"):
+        qp = QPFLController(V, limits=AllocationLimits.none(), design=design)
+        cmd = qp.command(0.0, x)
+        assert cmd.ok and cmd.status == "solved"
+        law = build_oa_feedback(V, "position_attitude", "authors", design)
+        v = np.asarray(law.control(x, np.zeros(24), OAGains().as_vector(), np.ones(8))[3]).ravel()
+        xd = np.asarray(plant(x, cmd.u)).ravel()
+        h = 1e-7
+        y3 = (y2_true(x + h * xd) - y2_true(x - h * xd)) / (2 * h)
+        miss[design] = np.abs(y3 - v)[3:].max() / np.abs(v[3:]).max()
+    # OSQP's eps 1e-7 (balanced units) bounds the rigid design's miss; the paper's misses
+    # by the omega x I omega it leaves out
+    assert miss["rigid"] < 1e-5 < miss["paper"], miss
+
+
+@pytest.mark.parametrize("controller", ["oafl", "oafl_attalt", "oafl_qp", "nmpc", "nmpc_hpipm"])
+def test_compare_flies_each_eight_input_controller_on_the_rigid_design(controller):
+    """compare --plant rigid --rotor-inertia J --design rigid: the controller is the rigid one.
+
+    The first command of the comparison's flight is the rigid-design controller's (built
+    here directly) and differs from the paper-design comparison's; the run's design block
+    names the model and its rotor terms.
+    """
+    from tiltcas.overactuated.compare import _oa_x0
+    from tiltcas.overactuated.vehicle_compare import rotor_terms_of, vehicle_blocks_of
+
+    jr = 3e-6
+    spec = VehicleSpec(plant=PlantOptions("rigid", jr), design="rigid")
+    comp, paper = Comparison(spec=spec), Comparison(spec=VehicleSpec(plant=PlantOptions("rigid", jr)))
+    duration = 0.04 if controller.startswith("nmpc") else 0.01
+    f = comp.fly(controller, "perturbed", "rk4", duration)
+    g = paper.fly(controller, "perturbed", "rk4", duration)
+    x0 = _oa_x0("perturbed")
+    if controller.startswith("oafl") and controller != "oafl_qp":
+        from tiltcas.overactuated.config import OAGains
+        from tiltcas.overactuated.fl import build_oa_feedback
+
+        outputs = "position_attitude" if controller == "oafl" else "attitude_altitude"
+        law = build_oa_feedback(V, outputs, "authors", "rigid", jr)
+        ref = np.zeros(4 * law.n_y)
+        u0 = np.asarray(law.control(x0, ref, OAGains().as_vector(), np.ones(8))[0]).ravel()
+    elif controller == "oafl_qp":
+        from tiltcas.overactuated.allocation import QPFLController
+
+        u0 = QPFLController(V, design="rigid", rotor_inertia=jr).command(0.0, x0).u
+    else:
+        from tiltcas.overactuated.nmpc import NMPC
+        from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+
+        cls = NMPC if controller == "nmpc" else StructuredRTI
+        ctrl = cls(V, comp.nmpc_config, design="rigid", rotor_inertia=jr)
+        ctrl.reset()
+        u0 = ctrl.command(0.0, x0).u
+    np.testing.assert_allclose(f.inputs[0], u0, rtol=1e-9, atol=1e-9 * np.abs(u0).max())
+    n = min(len(f.t), len(g.t))
+    assert not np.allclose(f.inputs[:n], g.inputs[:n], rtol=1e-9, atol=0.0)  # the designs fly apart
+    run = comp.run([controller], ["perturbed"], ["rk4"], duration)[0]
+    design = vehicle_blocks_of(spec, run, 1e-2)["design"]
+    assert design["model"] == "rigid" and design["rotor_inertia"] == jr
+    want = ["gyroscopic", "reaction"] if controller.startswith("nmpc") else ["gyroscopic"]
+    assert design["rotor_terms"] == want == rotor_terms_of(spec, controller)
 
 
 def test_paper_options_give_the_paper_plant_and_the_old_numbers():

@@ -151,7 +151,6 @@ def _rigid_rates(omega: ca.SX, T: ca.SX, F: ca.SX, w: ca.SX, vehicle: Vehicle, j
     return body_acceleration(omega, T @ w, vehicle.inertia, True, h)
 
 
-@lru_cache(maxsize=16)
 def build_oa_model(
     vehicle: Vehicle = Vehicle(), design: str = "paper", rotor_inertia: float = 0.0
 ) -> OAModel:
@@ -184,6 +183,11 @@ def build_oa_model(
         raise ParameterError("rotor_inertia", rotor_inertia, "a rotor inertia >= 0, kg m^2")
     if design == "paper" and jr != 0.0:
         raise ParameterError("rotor_inertia", jr, "0 with the paper's design (Eq. (4) has no rotors)")
+    return _build_oa_model(vehicle, design, jr)  # one cache entry per model, however it is asked
+
+
+@lru_cache(maxsize=16)
+def _build_oa_model(vehicle: Vehicle, design: str, jr: float) -> OAModel:
     rigid = design == "rigid"
     inv_inertia = ca.diag(ca.DM([1.0 / i for i in vehicle.inertia]))
     gravity = ca.DM([0.0, 0.0, -vehicle.g])
