@@ -212,6 +212,24 @@ def test_rigid_design_law_linearizes_exactly_on_its_design_model(outputs, chain,
     assert min(paper_miss) > 100 * max(rigid_miss), (paper_miss, rigid_miss)
 
 
+def test_paper_design_is_the_formulation_of_before():
+    """design="paper" (what compare passes with no option set) builds the very same Functions."""
+    from tiltcas.overactuated.nmpc import prediction_plant
+
+    assert build_oa_model(VEH, "paper", 0.0) is build_oa_model(VEH)
+    assert prediction_plant(VEH, "paper") is build_oa_model(VEH).plant
+    for outputs, chain in LAWS:
+        old, new = (
+            build_oa_feedback(VEH, outputs, chain),
+            build_oa_feedback(VEH, outputs, chain, "paper", 0.0),
+        )
+        for name in ("outputs", "decoupling", "ydddot", "control"):
+            a, b = getattr(old, name), getattr(new, name)
+            assert a.name() == b.name() and a.serialize() == b.serialize()
+    rigid = build_oa_feedback(VEH, "position_attitude", "authors", "rigid")
+    assert rigid.control.name() == "oa_position_attitude_rigid_control"
+
+
 def test_rigid_design_needs_a_known_design():
     with pytest.raises(ParameterError, match="design"):
         build_oa_feedback(VEH, "position_attitude", "authors", "euler")
