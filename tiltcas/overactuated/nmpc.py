@@ -166,9 +166,9 @@ class NMPC:
         config = NMPCConfig() if config is None else config
         if not isinstance(config, NMPCConfig):
             raise ParameterError("config", type(config).__name__, "an NMPCConfig")
+        _check_memory(config.horizon)
         self._prediction = prediction_plant(vehicle, design, rotor_inertia)
         self.design, self.rotor_inertia = design, float(rotor_inertia)
-        _check_memory(config.horizon)
         self.vehicle, self.config, self.compiled = vehicle, config, bool(compiled)
         self.sample_time = config.sample_time
         lim = config.limits
