@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import casadi as ca
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from scipy.interpolate import PchipInterpolator
 from scipy.linalg import expm
 
-from tiltcas.dynamic_feedback import build_dynamic_feedback
+from tiltcas.dynamic_feedback import adjugate_solve, build_dynamic_feedback
 from tiltcas.errors import ParameterError
 from tiltcas.feedback import build_feedback
 from tiltcas.model import build_model
@@ -116,6 +117,76 @@ def test_dynamic_law_structure(tol):
     np.testing.assert_allclose((y2p - y2m) / (2 * h), y3, rtol=1e-6, atol=1e-6 * np.abs(y3).max())
     np.testing.assert_allclose(y3, (D @ u).ravel() + Ma.ravel() + (G @ ad).ravel(), rtol=1e-12, atol=1e-9)
     assert np.abs(G @ ad).max() > 1e-3 * np.abs(Ma).max()  # the alpha' terms are not negligible
+
+
+def _exact_solve(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    """A^-1 b and det A of a float matrix in exact rational arithmetic (Gauss-Jordan)."""
+    n = A.shape[0]
+    M = [[Fraction(float(v)) for v in row] + [Fraction(float(bi))] for row, bi in zip(A, b, strict=True)]
+    det = Fraction(1)
+    for k in range(n):
+        p = next(i for i in range(k, n) if M[i][k] != 0)
+        if p != k:
+            M[k], M[p] = M[p], M[k]
+            det = -det
+        det *= M[k][k]
+        for i in range(n):
+            if i != k and M[i][k] != 0:
+                f = M[i][k] / M[k][k]
+                M[i] = [a - f * c for a, c in zip(M[i], M[k], strict=True)]
+    return np.array([float(M[i][n] / M[i][i]) for i in range(n)]), float(det)
+
+
+def _rel_1(got, ref) -> float:
+    """Relative error in the entrywise 1-norm."""
+    got, ref = np.asarray(got, float), np.asarray(ref, float)
+    return float(np.abs(got - ref).sum() / np.abs(ref).sum())
+
+
+def test_adjugate_solve_accuracy():
+    """Delta^-1 rhs from the cofactors is within cond_1(Delta) eps of the exact solution.
+
+    On decoupling matrices of the law at random states and gaits, and on the same
+    matrices made near singular (the smallest singular value shrunk, cond_1 up to 1e8,
+    as at a gait on the singular set) and then badly scaled: the relative error
+    (entrywise 1-norm) of the solution and of the inverse stays below cond_1 eps
+    (eps = 2.2e-16, cond_1 of the unscaled matrix), as NumPy's pivoted LU; det below
+    4 cond_1 eps relative. The symbolic QR the law used before (``casadi.solve``) fails
+    it (5e4 cond_1 eps on the scaled matrices: it is not scale-invariant). The
+    exact reference is rational arithmetic on the same floats.
+    """
+    D, b = ca.SX.sym("D", 4, 4), ca.SX.sym("b", 4)
+    solve = ca.Function("adjugate_solve", [D, b], list(adjugate_solve(D, b)))
+    dyn = build_dynamic_feedback()
+    rng = np.random.default_rng(11)
+    eps = np.finfo(float).eps
+    worst = {"x": 0.0, "inv": 0.0, "det": 0.0, "lu": 0.0, "lu_scaled": 0.0}
+    conds = []
+    for k in range(240):
+        x = np.zeros(16)
+        x[0:3], x[9:12] = rng.uniform(-1.2, 1.2, 3), rng.normal(size=3)
+        x[12:16] = np.array([-1.0, 1.0, -1.0, 1.0]) * rng.uniform(50.0, 800.0, 4)
+        A = np.asarray(dyn.derivatives(x, rng.uniform(-1.5, 1.5, 4), np.zeros(4))[3])
+        if k % 3:  # shrink the smallest singular value: cond_1 up to ~1e8
+            U, s, Vt = np.linalg.svd(A)
+            s[3] = s[0] * 10.0 ** -rng.uniform(2.0, 8.0)
+            A = U @ np.diag(s) @ Vt
+        c1 = np.linalg.cond(A, 1)  # the bound: cond_1 before the scaling below
+        if k % 3 == 2:  # rows and columns in other units
+            A = np.diag(10.0 ** rng.uniform(-3, 3, 4)) @ A @ np.diag(10.0 ** rng.uniform(-2, 2, 4))
+        rhs = rng.normal(size=4) * np.abs(A).max() * 300.0
+        x_ref, det_ref = _exact_solve(A, rhs)
+        inv_ref = np.column_stack([_exact_solve(A, e)[0] for e in np.eye(4)])
+        xs, det, inv = (np.asarray(v) for v in solve(A, rhs))
+        conds.append(c1)
+        for key, got, ref in (("x", xs.ravel(), x_ref), ("inv", inv, inv_ref), ("det", det.item(), det_ref)):
+            worst[key] = max(worst[key], _rel_1(got, ref) / (c1 * eps))
+        key = "lu" if k % 3 < 2 else "lu_scaled"
+        worst[key] = max(worst[key], _rel_1(np.linalg.solve(A, rhs), x_ref) / (c1 * eps))
+    assert max(conds) > 1e7 and min(conds) < 1e3  # the range claimed
+    assert worst["x"] < 1.0 and worst["inv"] < 1.0 and worst["det"] < 4.0, worst
+    # NumPy's pivoted LU is within the same bound (0.03 and, scaled, 0.14; the adjugate 0.07)
+    assert worst["lu"] < 1.0 and worst["lu_scaled"] < 1.0
 
 
 def _fly_design_model(schedule, law: str, gains: Gains, duration: float = 4.0, dt: float = 0.05):
