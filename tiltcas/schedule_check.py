@@ -278,12 +278,14 @@ def certify_flown(
     S = _abs_sum_cached(vehicle)
     A = np.hstack([np.asarray(alpha, float), np.asarray(attitude, float)])
     ones = np.ones(A.shape[1])  # row sums by a product: numpy's reductions over a short axis are slow
+    t = np.asarray(t)
     ok_rows = np.isfinite(A) @ ones == A.shape[1]
-    A, t = A[ok_rows], np.asarray(t)[ok_rows]
     if values is not None:
-        values = np.asarray(values, float)[ok_rows]
-        ok_rows = np.isfinite(values)
-        A, t, values = A[ok_rows], t[ok_rows], values[ok_rows]
+        values = np.asarray(values, float)
+        ok_rows &= np.isfinite(values)
+    if not ok_rows.all():  # (a flight that ended finite, the common case, is not copied)
+        A, t = A[ok_rows], t[ok_rows]
+        values = values[ok_rows] if values is not None else None
     if A.shape[0] == 0:
         return PathCertificate("flown", False, 0.0, math.nan, {})
     vals = exp.evaluate(A) if values is None else values

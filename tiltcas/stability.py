@@ -269,24 +269,34 @@ class BatchMonitor:
             finite=finite,
             criteria=self.criteria,
         )
-        stacked = np.stack([masks[c] for c in CAUSES[:6]])  # (6, b, n)
-        first = np.where(stacked.any(axis=2), stacked.argmax(axis=2), n)  # (6, b)
-        k_event = first.min(axis=0)  # (b,)
+        events = [masks[c] for c in CAUSES[:6]]
+        any_event = events[0] | events[1] | events[2] | events[3] | events[4] | events[5]
+        if any_event.any():
+            stacked = np.stack(events)  # (6, b, n)
+            first = np.where(stacked.any(axis=2), stacked.argmax(axis=2), n)  # (6, b)
+            k_event = first.min(axis=0)  # (b,)
+        else:  # the common case: no event in this chunk (the stack and argmax are skipped)
+            k_event = np.full(len(idx), n)
         keep = np.minimum(k_event + 1, n)
-        all_valid = bool(np.all(keep == n))  # the common case: no event in this chunk
+        all_valid = bool(np.all(keep == n))
         valid = np.arange(n)[None, :] < keep[:, None]  # (b, n)
         with np.errstate(invalid="ignore"):
+            # fmax / fmin reductions ignore NaN as nanmax / nanmin do, without their copies
             att_abs = np.abs(attitude) if all_valid else np.where(valid[..., None], np.abs(attitude), 0.0)
-            self.max_abs_attitude[idx] = np.fmax(self.max_abs_attitude[idx], np.nanmax(att_abs, axis=1))
+            self.max_abs_attitude[idx] = np.fmax(self.max_abs_attitude[idx], np.fmax.reduce(att_abs, axis=1))
             vp_abs = np.abs(varpi) if all_valid else np.where(valid[..., None], np.abs(varpi), np.inf)
-            self.min_abs_varpi[idx] = np.fmin(self.min_abs_varpi[idx], np.nanmin(vp_abs, axis=1))
+            self.min_abs_varpi[idx] = np.fmin(self.min_abs_varpi[idx], np.fmin.reduce(vp_abs, axis=1))
             wrong = masks["sign_change"] if all_valid else masks["sign_change"] & valid
             self.sign_change[idx] |= np.any(wrong, axis=1)
             in_tail = (t >= self.t_end - self.criteria.settle_window - 1e-12)[None, :] & valid
-            if np.any(in_tail):
-                err = np.abs(wrap_angle(attitude - reference[None, :, 0:3]))
+            tail = np.flatnonzero(in_tail.any(axis=0))
+            if tail.size:
+                # the errors from the first tail sample on (outside the tail they count 0)
+                j0 = int(tail[0])
+                in_tail = in_tail[:, j0:]
+                err = np.abs(wrap_angle(attitude[:, j0:] - reference[None, j0:, 0:3]))
                 err_att = np.where(in_tail[..., None], err, 0.0).max(axis=1)
-                err_z = np.where(in_tail, np.abs(z_err), 0.0).max(axis=1)
+                err_z = np.where(in_tail, np.abs(z_err[:, j0:]), 0.0).max(axis=1)
                 self._tail_att[idx] = np.fmax(self._tail_att[idx], err_att)
                 self._tail_z[idx] = np.fmax(self._tail_z[idx], err_z)
                 self._tail_seen[idx] |= in_tail.any(axis=1)
