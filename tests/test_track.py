@@ -47,6 +47,33 @@ def test_box_qp_matches_osqp():
         np.testing.assert_allclose(x, ref, atol=1e-6)
 
 
+def test_box_qp_satisfies_kkt():
+    """The closed form meets the KKT conditions (sufficient: the QP is convex) on random boxes.
+
+    Boxes off the origin and inside or around the unconstrained minimiser, H up to
+    cond 1e4: feasible, and each gradient component is zero off the bounds, >= 0 at a
+    lower and <= 0 at an upper bound, to 1e-12 of |H x| + |g|.
+    """
+    H, g, lo, hi = ca.SX.sym("H", 2, 2), ca.SX.sym("g", 2), ca.SX.sym("lo", 2), ca.SX.sym("hi", 2)
+    n = 5000
+    f = ca.Function("qp", [H, g, lo, hi], [box_qp_2(H, g, lo, hi)]).map(n)
+    rng = np.random.default_rng(8)
+    Q = np.linalg.qr(rng.normal(size=(n, 2, 2)))[0]
+    Hn = Q @ (10.0 ** rng.uniform(-2, 2, (n, 2))[:, :, None] * Q.transpose(0, 2, 1))
+    gn = rng.normal(size=(n, 2)) * 3
+    lon = rng.normal(size=(n, 2))
+    hin = lon + rng.uniform(0.01, 2.0, (n, 2))
+    x = np.asarray(f(np.hstack(list(Hn)), gn.T, lon.T, hin.T)).T
+    grad = np.einsum("nij,nj->ni", Hn, x) + gn
+    scale = np.abs(np.einsum("nij,nj->ni", Hn, x)) + np.abs(gn)
+    assert np.all(x >= lon) and np.all(x <= hin)
+    at_lo, at_hi = x == lon, x == hin
+    free = ~(at_lo | at_hi)
+    assert np.all(np.abs(grad[free]) <= 1e-12 * scale[free])
+    assert np.all(grad[at_lo] >= -1e-12 * scale[at_lo]) and np.all(grad[at_hi] <= 1e-12 * scale[at_hi])
+    assert at_lo.any() and at_hi.any() and np.any((at_lo | at_hi).all(axis=1))  # corners too
+
+
 def test_gait_acceleration_is_trim_and_jacobian():
     from tiltcas.gait_position import gait_of
     from tiltcas.trim import hover_trim
