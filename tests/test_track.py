@@ -257,10 +257,16 @@ def test_chunking_and_reference_samples():
 
 
 @pytest.mark.compiler
-def test_compiled_flight_is_the_sx_flight_in_one_call():
-    """The compiled backend (one call per flight, its work buffer reused per thread) flies the SX flight."""
+def test_compiled_flight_is_the_sx_flight_in_one_call(monkeypatch):
+    """The compiled backend (one call per flight, thread-safe) flies the SX flight.
+
+    Its C loop around the step (:mod:`tiltcas.codegen.vectorize` at one lane) gives
+    CasADi's own C of the chunk (``$TILTCAS_VECTORIZE=off``) bit for bit.
+    """
     import shutil
     import threading
+
+    from tiltcas.codegen.vectorize import VectorChunk
 
     if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")):
         pytest.skip("no C compiler on PATH")
@@ -271,12 +277,20 @@ def test_compiled_flight_is_the_sx_flight_in_one_call():
     tr = Tracker(figure8(0.5, 4.0), "position", backend="compiled")
     assert tr.samples_per_call(31, 0.01, cfg) == 31
     first, again = tr.run(config=cfg), tr.run(config=cfg)
+    assert isinstance(tr.chunk(31, cfg), VectorChunk)
     in_thread = []
     th = threading.Thread(target=lambda: in_thread.append(tr.run(config=cfg)))
     th.start()
     th.join()
+    monkeypatch.setenv("TILTCAS_VECTORIZE", "off")
+    tr_casadi = Tracker(figure8(0.5, 4.0), "position", backend="compiled")
+    casadi_c = tr_casadi.run(config=cfg)
+    assert not isinstance(tr_casadi.chunk(31, cfg), VectorChunk)
     for f in ("position", "alpha", "u", "reference"):
         np.testing.assert_allclose(getattr(first, f), getattr(ref, f), rtol=0, atol=1e-10)
         np.testing.assert_array_equal(getattr(first, f), getattr(again, f))
         np.testing.assert_array_equal(getattr(first, f), getattr(in_thread[0], f))
-    assert first.verdict == ref.verdict
+    series = ("t", "position", "attitude", "alpha", "alpha_dot", "varpi", "u", "det_delta", "cond_delta")
+    for f in (*series, "f17"):
+        np.testing.assert_array_equal(getattr(first, f), getattr(casadi_c, f))
+    assert first.verdict == ref.verdict == casadi_c.verdict

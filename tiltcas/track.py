@@ -10,7 +10,8 @@ A gait law gives alpha(t) and alpha'(t) to the law of :mod:`tiltcas.dynamic_feed
 The closed loop is one ODE (plant state, the controller's continuous yaw, the gait) with
 the outer loop inside it, integrated by fixed-step RK4 in chunks (CasADi ``mapaccum``;
 ``backend="compiled"`` generates and compiles the chunk in C via :mod:`tiltcas.codegen`,
-and flies the whole flight in one call, :meth:`Tracker.samples_per_call`). Each chunk is
+a plain C loop around the step, and flies the whole flight in one call,
+:meth:`Tracker.samples_per_call`). Each chunk is
 judged by the one criterion of :mod:`tiltcas.stability` (the attitude reference is level,
 the altitude reference Z_r(t), a sample output); a flight that meets a singular gait
 ends with that verdict, it does not raise. Condition (17) is certified along the planned
@@ -20,7 +21,6 @@ schedule or region before flight and along the samples flown after
 
 from __future__ import annotations
 
-import copy
 import math
 import threading
 from dataclasses import dataclass, field
@@ -210,6 +210,51 @@ class _BufferedCall:
         if buf.ret() != 0:
             raise CodegenError(f"{self.function.name()} returned error status {buf.ret()}")
         return outs[0], outs[1]
+
+
+def _copy_tree(x: object) -> object:
+    """A deep copy of nested dicts, lists and tuples of immutable leaves (numbers, strings, None).
+
+    What ``copy.deepcopy`` gives for the JSON-like blocks of a result, at a tenth of its
+    cost (no memo: these trees share no nodes).
+    """
+    if isinstance(x, dict):
+        return {k: _copy_tree(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_copy_tree(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(_copy_tree(v) for v in x)
+    return x
+
+
+def _compiled_flight_chunk(step: ca.Function, n: int):  # noqa: ANN202 - VectorChunk or _BufferedCall
+    """``n`` steps of one flight in compiled C, the samples written where NumPy reads them.
+
+    The driver of :mod:`tiltcas.codegen.vectorize` at one lane: a plain C loop over the
+    steps around the CSE'd step, which writes each sample into the output array. CasADi's
+    C of the same chunk (:func:`tiltcas.codegen.compiled_chunk`, a ``mapaccum``) repeats
+    the parameters over the steps and copies the state history and the samples between
+    its nested accumulators and into the transposed output: for the 20 s figure-eight
+    that was about a fifth of the chunk (3.2 -> 2.6 ms). The numbers are the same bit for
+    bit (the same IEEE operations in the same order, no contraction into FMA; checked by
+    tests/test_track.py). CasADi's C is used instead when ``$TILTCAS_VECTORIZE`` is
+    ``off``, or when the driver cannot be built (an operation it does not translate, a
+    compiler without its flags or ``target_clones``).
+    """
+    from tiltcas.codegen import compiled_chunk
+    from tiltcas.codegen.backend import vectorize_policy
+    from tiltcas.codegen.functions import with_cse
+    from tiltcas.codegen.vectorize import vector_chunk
+    from tiltcas.errors import CompilerNotFoundError
+
+    if vectorize_policy() != "off":
+        try:
+            return vector_chunk(with_cse(step, "tiltcas_rk4_step"), n, lanes=1)
+        except CompilerNotFoundError:
+            raise
+        except CodegenError:
+            pass
+    return _BufferedCall(compiled_chunk(step, n).function)
 
 
 class Tracker:
@@ -478,9 +523,7 @@ class Tracker:
         key = (n, step.name())
         if key not in self._chunks:
             if self.backend == "compiled":
-                from tiltcas.codegen import compiled_chunk
-
-                self._chunks[key] = _BufferedCall(compiled_chunk(step, n).function)
+                self._chunks[key] = _compiled_flight_chunk(step, n)
             else:
                 self._chunks[key] = rk4_chunk(step, n, "track_chunk")
         return self._chunks[key]
@@ -559,7 +602,10 @@ class Tracker:
         S = blocks[0] if len(blocks) == 1 else np.vstack(blocks)
         t = times[0] if len(times) == 1 else np.concatenate(times)
         att = S[:, S_ATT]
-        held = t < (n_total - 0.5) * dt  # each sample holds for dt (the one at t = duration does not)
+        bound_time = None  # a plant without limits has none (and its samples are not copied)
+        if self.plant.limits.active:
+            held = t < (n_total - 0.5) * dt  # each sample holds for dt (the one at t = duration does not)
+            bound_time = bound_seconds(self.plant, S[held, 18:22], S[held, S_U], dt)
         flown = certify_flown(t, S[:, S_ALPHA], att[:, 0:2], self.vehicle, values=S[:, S_F17])
         return TrackResult(
             self.law,
@@ -580,7 +626,7 @@ class Tracker:
             flown,
             {
                 "schedule": self.schedule.name if self.law != "position" else "position",
-                **self._blocks(bound_seconds(self.plant, S[held, 18:22], S[held, S_U], dt)),
+                **self._blocks(bound_time),
             },
         )
 
@@ -588,7 +634,7 @@ class Tracker:
         """:func:`tiltcas.track_plant.vehicle_blocks`, its fixed part built once per tracker."""
         if "_blocks_fixed" not in self.__dict__:
             self._blocks_fixed = vehicle_blocks(self.vehicle, self.plant, self.design, self.timing, None)
-        d = copy.deepcopy(self._blocks_fixed)
+        d = _copy_tree(self._blocks_fixed)
         d["plant"]["bound_time"] = bound_time
         return d
 
