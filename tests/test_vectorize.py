@@ -102,6 +102,25 @@ def test_toy_step_bit_identical_to_sx_any_batch_and_threads(tmp_path):
 
 
 @needs_cc
+def test_fmin_fmax_bit_identical_to_casadi_on_special_values(tmp_path):
+    """fmin / fmax, written as selects, give CasADi's bits on signed zeros, infinities, NaN."""
+    z, h = ca.SX.sym("z", 2), ca.SX.sym("dt")
+    step = ca.Function(
+        "minmax",
+        [z, h],
+        [z + 0 * h, ca.vertcat(ca.fmin(z[0], z[1]), ca.fmax(z[0], z[1]))],
+        ["z", "dt"],
+        ["z_next", "sample"],
+    )
+    special = [0.0, -0.0, 1.0, -1.0, 5e-324, -5e-324, np.inf, -np.inf, np.nan, -np.nan]
+    pairs = np.array([(a, b) for a in special for b in special]).T  # (2, 100)
+    for lanes in (1, 4):
+        _, S = vector_chunk(step, 1, lanes=lanes, build_dir=tmp_path)(pairs, 0.0)
+        _, S_ref = sx_chunk(step, 1, pairs.shape[1])(pairs, 0.0)
+        np.testing.assert_array_equal(S.view(np.uint64), np.asarray(S_ref).view(np.uint64))
+
+
+@needs_cc
 def test_rk4_chunk_bit_identical_to_sx_on_random_states():
     sim = Simulator()
     rng = np.random.default_rng(7)

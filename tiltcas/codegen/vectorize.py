@@ -106,8 +106,14 @@ _BINARY = {
     "OP_POW": "pow({x},{y})",
     "OP_CONSTPOW": "pow({x},{y})",
     "OP_ATAN2": "atan2({x},{y})",
-    "OP_FMIN": "fmin({x},{y})",
-    "OP_FMAX": "fmax({x},{y})",
+    # fmin / fmax as selects that CasADi's SX virtual machine matches bit for bit (a tie
+    # of signed zeros gives x, NaN in x gives y, NaN in y gives x); libm's fmin / fmax,
+    # which CasADi's generated C calls, give y on a tie on glibc x86-64. Inlined (and
+    # vectorised) instead of a libm call per lane: the 20 s tracking flight's chunk, with
+    # 54 of them per step, 2.57 -> 2.41 ms. tests/test_vectorize.py compares the bits
+    # with the virtual machine on signed zeros, infinities and NaN.
+    "OP_FMIN": "({y}<{x} || {x}!={x} ? {y} : {x})",
+    "OP_FMAX": "({y}>{x} || {x}!={x} ? {y} : {x})",
     "OP_FMOD": "fmod({x},{y})",
     "OP_HYPOT": "hypot({x},{y})",
     "OP_COPYSIGN": "copysign({x},{y})",
