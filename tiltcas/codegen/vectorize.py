@@ -13,7 +13,8 @@ of :func:`tiltcas.simulate.rk4_chunk`), in the memory layout of
 
 Bit-identity with the scalar path (CasADi's SX virtual machine and its generated C)
 holds by construction: every lane performs the same IEEE operations in the same order
-(the C expression of each operation is the one of CasADi's ``casadi_math``), the
+(the C expression of each operation is the one of CasADi's ``casadi_math``; ``fmin``
+and ``fmax`` are selects with the bits of its virtual machine), the
 transcendental functions are the same libm calls per lane, and the flags forbid what
 could change a rounding: no ``-ffast-math``, ``-ffp-contract=off`` (no fused
 multiply-add contraction). :data:`VECTOR_FLAGS` says why each flag is there. The
