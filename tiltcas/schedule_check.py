@@ -276,27 +276,28 @@ def certify_flown(
     """
     exp = condition_17_cached(vehicle)
     S = _abs_sum_cached(vehicle)
-    A = np.hstack([np.asarray(alpha, float), np.asarray(attitude, float)])
-    ones = np.ones(A.shape[1])  # row sums by a product: numpy's reductions over a short axis are slow
+    # One row per angle (the samples along a row): the per-sample reductions run over
+    # six rows, not over a short last axis.
+    A = np.vstack([np.asarray(alpha, float).T, np.asarray(attitude, float).T])  # (6, N)
     t = np.asarray(t)
-    ok_rows = np.isfinite(A) @ ones == A.shape[1]
+    ok = np.isfinite(A).all(axis=0)
     if values is not None:
         values = np.asarray(values, float)
-        ok_rows &= np.isfinite(values)
-    if not ok_rows.all():  # (a flight that ended finite, the common case, is not copied)
-        A, t = A[ok_rows], t[ok_rows]
-        values = values[ok_rows] if values is not None else None
-    if A.shape[0] == 0:
+        ok &= np.isfinite(values)
+    if not ok.all():  # (a flight that ended finite, the common case, is not copied)
+        A, t = A[:, ok], t[ok]
+        values = values[ok] if values is not None else None
+    if A.shape[1] == 0:
         return PathCertificate("flown", False, 0.0, math.nan, {})
-    vals = exp.evaluate(A) if values is None else values
+    vals = exp.evaluate(A.T) if values is None else values
     k = int(np.argmin(np.abs(vals)))
-    where = {"t": float(t[k]), "gait": A[k, 0:4].tolist(), "attitude": A[k, 4:6].tolist()}
+    where = {"t": float(t[k]), "gait": A[0:4, k].tolist(), "attitude": A[4:6, k].tolist()}
     crossings = [
-        {"t": float(t[i]), "gait": A[i, 0:4].tolist()}
+        {"t": float(t[i]), "gait": A[0:4, i].tolist()}
         for i in np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)
     ]
-    if A.shape[0] > 1:
-        seg = 0.5 * (np.abs(vals[:-1]) + np.abs(vals[1:]) - S * (np.abs(np.diff(A, axis=0)) @ ones))
+    if A.shape[1] > 1:
+        seg = 0.5 * (np.abs(vals[:-1]) + np.abs(vals[1:]) - S * np.abs(np.diff(A, axis=1)).sum(axis=0))
         lower = float(np.min(seg))
     else:
         lower = float(abs(vals[0]))
