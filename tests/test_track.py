@@ -47,6 +47,33 @@ def test_box_qp_matches_osqp():
         np.testing.assert_allclose(x, ref, atol=1e-6)
 
 
+def test_box_qp_satisfies_kkt():
+    """The closed form meets the KKT conditions (sufficient: the QP is convex) on random boxes.
+
+    Boxes off the origin and inside or around the unconstrained minimiser, H up to
+    cond 1e4: feasible, and each gradient component is zero off the bounds, >= 0 at a
+    lower and <= 0 at an upper bound, to 1e-12 of |H x| + |g|.
+    """
+    H, g, lo, hi = ca.SX.sym("H", 2, 2), ca.SX.sym("g", 2), ca.SX.sym("lo", 2), ca.SX.sym("hi", 2)
+    n = 5000
+    f = ca.Function("qp", [H, g, lo, hi], [box_qp_2(H, g, lo, hi)]).map(n)
+    rng = np.random.default_rng(8)
+    Q = np.linalg.qr(rng.normal(size=(n, 2, 2)))[0]
+    Hn = Q @ (10.0 ** rng.uniform(-2, 2, (n, 2))[:, :, None] * Q.transpose(0, 2, 1))
+    gn = rng.normal(size=(n, 2)) * 3
+    lon = rng.normal(size=(n, 2))
+    hin = lon + rng.uniform(0.01, 2.0, (n, 2))
+    x = np.asarray(f(np.hstack(list(Hn)), gn.T, lon.T, hin.T)).T
+    grad = np.einsum("nij,nj->ni", Hn, x) + gn
+    scale = np.abs(np.einsum("nij,nj->ni", Hn, x)) + np.abs(gn)
+    assert np.all(x >= lon) and np.all(x <= hin)
+    at_lo, at_hi = x == lon, x == hin
+    free = ~(at_lo | at_hi)
+    assert np.all(np.abs(grad[free]) <= 1e-12 * scale[free])
+    assert np.all(grad[at_lo] >= -1e-12 * scale[at_lo]) and np.all(grad[at_hi] <= 1e-12 * scale[at_hi])
+    assert at_lo.any() and at_hi.any() and np.any((at_lo | at_hi).all(axis=1))  # corners too
+
+
 def test_gait_acceleration_is_trim_and_jacobian():
     from tiltcas.gait_position import gait_of
     from tiltcas.trim import hover_trim
@@ -230,10 +257,16 @@ def test_chunking_and_reference_samples():
 
 
 @pytest.mark.compiler
-def test_compiled_flight_is_the_sx_flight_in_one_call():
-    """The compiled backend (one call per flight, its work buffer reused per thread) flies the SX flight."""
+def test_compiled_flight_is_the_sx_flight_in_one_call(monkeypatch):
+    """The compiled backend (one call per flight, thread-safe) flies the SX flight.
+
+    Its C loop around the step (:mod:`tiltcas.codegen.vectorize` at one lane) gives
+    CasADi's own C of the chunk (``$TILTCAS_VECTORIZE=off``) bit for bit.
+    """
     import shutil
     import threading
+
+    from tiltcas.codegen.vectorize import VectorChunk
 
     if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")):
         pytest.skip("no C compiler on PATH")
@@ -244,12 +277,20 @@ def test_compiled_flight_is_the_sx_flight_in_one_call():
     tr = Tracker(figure8(0.5, 4.0), "position", backend="compiled")
     assert tr.samples_per_call(31, 0.01, cfg) == 31
     first, again = tr.run(config=cfg), tr.run(config=cfg)
+    assert isinstance(tr.chunk(31, cfg), VectorChunk)
     in_thread = []
     th = threading.Thread(target=lambda: in_thread.append(tr.run(config=cfg)))
     th.start()
     th.join()
+    monkeypatch.setenv("TILTCAS_VECTORIZE", "off")
+    tr_casadi = Tracker(figure8(0.5, 4.0), "position", backend="compiled")
+    casadi_c = tr_casadi.run(config=cfg)
+    assert not isinstance(tr_casadi.chunk(31, cfg), VectorChunk)
     for f in ("position", "alpha", "u", "reference"):
         np.testing.assert_allclose(getattr(first, f), getattr(ref, f), rtol=0, atol=1e-10)
         np.testing.assert_array_equal(getattr(first, f), getattr(again, f))
         np.testing.assert_array_equal(getattr(first, f), getattr(in_thread[0], f))
-    assert first.verdict == ref.verdict
+    series = ("t", "position", "attitude", "alpha", "alpha_dot", "varpi", "u", "det_delta", "cond_delta")
+    for f in (*series, "f17"):
+        np.testing.assert_array_equal(getattr(first, f), getattr(casadi_c, f))
+    assert first.verdict == ref.verdict == casadi_c.verdict
