@@ -343,6 +343,9 @@ def test_bound_call_evaluates_in_place_on_its_arrays():
         np.testing.assert_allclose(outputs[0].reshape(2, 2, order="F"), m @ m, rtol=1e-15, atol=1e-15)
         np.testing.assert_allclose(outputs[1], np.diag(m) * s, rtol=1e-15)
         assert outputs[2][0] == pytest.approx(m.sum(), rel=1e-15, abs=1e-15)
+    with pytest.raises(AttributeError):  # the buffer points into these arrays: never replaced
+        call.inputs = (np.ones(4), np.ones(1))
+    assert call.inputs[0] is x_in
 
 
 def test_compiled_backend_without_compiler_is_one_line(monkeypatch, tmp_path, capsys):

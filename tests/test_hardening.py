@@ -335,34 +335,55 @@ def test_brand_new_store_opened_by_many_runs_at_once(tmp_path):
 
 
 def test_staging_folder_of_a_killed_process_is_removed_by_the_next_one(tmp_path):
-    """A SIGKILLed run leaves its staging folder; the next staging in that folder removes it."""
+    """A SIGKILLed run leaves its staging folder; the next staging in that folder removes it,
+    but never a folder whose owner still holds its lock (another PID namespace sharing the
+    host name), one of another host, or one younger than a minute."""
     import subprocess
     import sys
     from pathlib import Path
 
-    from tiltcas.outputs import prepare_dir
+    from tiltcas.outputs import _staging_prefix, prepare_dir
 
     code = (
         "import os, sys, time\n"
         "from tiltcas.outputs import prepare_dir\n"
-        "with prepare_dir(sys.argv[1]).staging() as tmp:\n"
+        "with prepare_dir(sys.argv[1], force=True).staging() as tmp:\n"
         "    (tmp / 'half.txt').write_text('half')\n"
+        "    if len(sys.argv) > 2:  # named like a dead PID of this host, as in another container\n"
+        "        fake = tmp.with_name(sys.argv[2])\n"
+        "        os.rename(tmp, fake)\n"
+        "        tmp = fake\n"
         "    print(tmp, flush=True)\n"
         "    time.sleep(60)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
-    left = Path(proc.stdout.readline().strip())
-    proc.kill()
-    proc.wait()
-    assert left.is_dir() and left.name.startswith(".tiltcas-partial-")
+
+    def child(*extra):
+        p = subprocess.Popen(
+            [sys.executable, "-c", code, str(tmp_path), *extra], stdout=subprocess.PIPE, text=True
+        )
+        return p, Path(p.stdout.readline().strip())
+
+    old = 1_000_000_000  # 2001: long past the grace minute
+    killed, left = child()
+    killed.kill()
+    killed.wait()
+    alive, locked = child(_staging_prefix(2**22 + 12345) + "x")  # a PID that is not running here
     other = tmp_path / ".tiltcas-partial-elsewhere-1-x"  # another host's: never touched
-    other.mkdir()
-    with prepare_dir(tmp_path, force=True).staging() as tmp:
-        assert tmp.is_dir()
-        assert not left.exists()
-        live = sorted(p.name for p in tmp_path.glob(".tiltcas-partial-*"))
-        assert live == sorted([tmp.name, other.name])  # our own live folder stays
-    assert other.is_dir()
+    huge = tmp_path / (_staging_prefix(10**20) + "x")  # a PID no kill() accepts: lock free, removed
+    young = tmp_path / (_staging_prefix(2**22 + 12346) + "x")  # dead owner, but just made
+    for d in (other, huge, young):
+        d.mkdir()
+    for d in (left, locked, other, huge):
+        os.utime(d, (old, old))
+    try:
+        assert left.is_dir() and left.name.startswith(_staging_prefix(killed.pid))
+        with prepare_dir(tmp_path, force=True).staging() as tmp:
+            assert tmp.is_dir() and not left.exists() and not huge.exists()
+            kept = sorted(p.name for p in tmp_path.glob(".tiltcas-partial-*"))
+            assert kept == sorted(p.name for p in (tmp, locked, other, young))
+    finally:
+        alive.kill()
+        alive.wait()
 
 
 def test_json_output_stays_clean_when_a_c_library_prints_to_stdout(tmp_path):

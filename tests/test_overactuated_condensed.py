@@ -6,6 +6,7 @@ import os
 import shutil
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -140,8 +141,26 @@ def test_hessian_kernel_is_casadis_product(point):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max())
     h = np.asarray(got[0])
     np.testing.assert_array_equal(h, h.T)  # mirrored exactly
-    with pytest.raises(ParameterError, match="lo, hi"):
+    with pytest.raises(ParameterError, match=r"\(lo, hi\)\[\d+\] = \(\d+, \d+\)"):  # names the bad range
         hessian_kernel(n_cols, lo, hi + n_cols)
+    with pytest.raises(ParameterError, match="lo <= hi"):
+        hessian_kernel(n_cols, hi, lo)  # reversed ranges
+    # built without target_clones (the fallback for a C library without ifuncs): same bits
+    from tiltcas.codegen.builder import CompilerOptions, build_source
+    from tiltcas.overactuated import nmpc_condensed as nc
+
+    blocks = nc._row_blocks(lo, hi) or [(0, 0, 0, 0)]
+    src = nc.HESSIAN_KERNEL_C.format(
+        nc=n_cols,
+        nr=lo.size,
+        nb=len(blocks),
+        **{k: ", ".join(str(b[i]) for b in blocks) for i, k in enumerate(("b_row", "b_cnt", "b_lo", "b_hi"))},
+    )
+    flags = (*nc.HESSIAN_KERNEL_FLAGS, "-DTILTCAS_NO_CLONES")
+    plain = build_source(src, f"tiltcas_test_hess_plain_n{n_cols}", CompilerOptions(flags=flags))
+    got_plain = ca.external("nmpc_cond_hess", str(plain.library)).call([jt, rc])
+    for a, b in zip(got_plain, got, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_condensed_flights_do_not_depend_on_earlier_flights(x0):

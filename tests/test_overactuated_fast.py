@@ -79,15 +79,24 @@ def test_stiffness_along_flags_a_step_outside_the_region():
     assert rep.max_amplification == pytest.approx(rk4_amplification(-3.0))
 
 
-def test_stiffness_time_of_a_tie_along_marginal_modes_is_the_first_sample():
-    """Modes that are zero but for rounding give |R| = 1 to the last bit or two at every sample;
-    the time reported is the first, whichever sample rounds highest (CPU-independent)."""
+def test_stiffness_time_of_a_near_tie_is_the_first_sample_within_round_off():
+    """Amplifications that differ by less than 1e-9 (round-off of |R|) are a tie: the time
+    reported is the first such sample, not the one that happens to round highest."""
     t = np.array([0.0, 0.01, 0.02])
-    for tiny in ((-1e-16, -1e-18, -1e-17), (-1e-18, -1e-16, -1e-17)):
-        jac = np.array([np.diag([-5.0, e]) for e in tiny])
-        rep = stiffness_along(jac, t, 0.01)
-        assert rep.max_amplification == pytest.approx(1.0, abs=1e-15)
-        assert rep.t_max_amplification == 0.0 and rep.fixed_step_trusted
+    h = 0.01
+    # slow real modes well above the round-off floor (1e3 eps ||J|| ~ 1e-12): |R| = 1 - 2e-10,
+    # 1 - 1e-10, 1 - 1.5e-10 at the three samples; a plain argmax would say t = 0.01
+    jac = np.array([np.diag([-5.0, e]) for e in (-2e-8, -1e-8, -1.5e-8)])
+    amp = [float(rk4_amplification(h * e)) for e in (-2e-8, -1e-8, -1.5e-8)]
+    assert int(np.argmax(amp)) == 1 and max(amp) - amp[0] < 1e-9  # the case this test is about
+    rep = stiffness_along(jac, t, h)
+    assert rep.max_amplification == pytest.approx(max(amp), abs=1e-15)
+    assert rep.t_max_amplification == 0.0 and rep.fixed_step_trusted
+    far = jac.copy()
+    far[2, 0, 0] = -2.8e2  # h lambda = -2.8, just outside RK4's region: |R| = 1.022 at t = 0.02
+    rep = stiffness_along(far, t, h)
+    assert rep.t_max_amplification == 0.02 and not rep.fixed_step_trusted  # a real maximum wins
+    assert rep.max_amplification == pytest.approx(float(rk4_amplification(-2.8)), rel=1e-12)
 
 
 def test_marginal_modes_are_judged_the_same_whatever_sign_rounding_gives_them():

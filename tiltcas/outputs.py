@@ -117,17 +117,74 @@ def _pid_alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except (PermissionError, OSError):  # exists (another user's), or cannot tell: keep it
+    except (PermissionError, OSError, OverflowError, ValueError):  # exists, or cannot tell: keep
         return True
     return True
 
 
+#: A staging folder younger than this is never removed by another process: it may be in
+#: the instant between its creation and its owner's lock.
+_STAGING_GRACE_S = 60.0
+
+
+def _lock_staging(path: Path) -> int | None:
+    """Hold an exclusive ``flock`` on the staging folder for as long as its owner lives.
+
+    The kernel releases it when the process ends, however it ends (SIGKILL included), and
+    it is seen across PID namespaces (containers sharing a host name). None where the
+    platform or file system has no ``flock`` (then the PID check alone decides).
+    """
+    try:
+        import fcntl
+
+        fd = os.open(path, os.O_RDONLY)
+    except (ImportError, OSError):
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _owner_gone(path: Path, pid: int) -> bool:
+    """Whether the process that made a staging folder has ended (its lock is free)."""
+    try:
+        import fcntl
+
+        fd = os.open(path, os.O_RDONLY)
+    except (ImportError, OSError):
+        return not _pid_alive(pid)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False  # its owner holds the lock: alive, whatever its PID means here
+    except OSError:  # no flock on this file system
+        return not _pid_alive(pid)
+    finally:
+        os.close(fd)
+    return True
+
+
 def _remove_dead_staging(folder: Path) -> None:
-    """Remove the staging folders in ``folder`` left by processes of this host that are gone."""
+    """Remove the staging folders in ``folder`` left by processes of this host that are gone.
+
+    A folder is removed only if it is this host's (by name), older than a minute, and its
+    owner's lock is free (or, without ``flock``, its PID is not running).
+    """
+    import time
+
     mine = _staging_prefix(0)[: -len("0-")]  # ".tiltcas-partial-<host>-"
     for path in folder.glob(mine + "*"):
         pid = path.name[len(mine) :].split("-", 1)[0]
-        if pid.isdigit() and path.is_dir() and not path.is_symlink() and not _pid_alive(int(pid)):
+        if not (pid.isdigit() and path.is_dir() and not path.is_symlink()):
+            continue
+        try:
+            age = time.time() - path.stat().st_mtime
+        except OSError:
+            continue
+        if age > _STAGING_GRACE_S and _owner_gone(path, int(pid)):
             for link in [p for p in path.rglob("*") if p.is_symlink()]:
                 link.unlink()
             shutil.rmtree(path, ignore_errors=True)
@@ -254,15 +311,19 @@ class OutputDir:
         Write there, then :meth:`publish` the files into this folder; the staging folder
         (tiltcas's own, ``.tiltcas-partial-<host>-<pid>-*``) and whatever is left in it are
         removed on exit. A process killed outright (SIGKILL) cannot remove its own: the next
-        staging folder made in this folder removes those of this host whose process is gone.
+        staging folder made in this folder removes those of this host whose owner is gone
+        (its ``flock`` on the folder released) and that are more than a minute old.
         Creates this folder if it does not exist.
         """
         self.path.mkdir(parents=True, exist_ok=True)
         _remove_dead_staging(self.path)
         tmp = Path(tempfile.mkdtemp(prefix=_staging_prefix(os.getpid()), dir=self.path))
+        lock = _lock_staging(tmp)
         try:
             yield tmp
         finally:
+            if lock is not None:
+                os.close(lock)
             for link in [p for p in tmp.rglob("*") if p.is_symlink()]:
                 link.unlink()  # never follow a link out of the staging folder
             shutil.rmtree(tmp, ignore_errors=True)

@@ -138,7 +138,8 @@ class BoundCall:
     inputs, outputs : tuple of ndarray
         One 1-D array per input and output: its non-zeros in CasADi's (column-major)
         order, i.e. all its entries for a dense one. Overwrite the inputs in place
-        (``a[:] = ...``, ``np.copyto``, ``out=``); rebinding the attribute has no effect.
+        (``a[:] = ...``, ``np.copyto``, ``out=``). Read-only: the buffer holds raw pointers
+        into these arrays, so they must not be replaced (and cannot be).
 
     Notes
     -----
@@ -147,13 +148,23 @@ class BoundCall:
 
     def __init__(self, function: ca.Function) -> None:
         self.function = function
-        self.inputs = tuple(np.zeros(function.nnz_in(i)) for i in range(function.n_in()))
-        self.outputs = tuple(np.zeros(function.nnz_out(i)) for i in range(function.n_out()))
+        self._inputs = tuple(np.zeros(function.nnz_in(i)) for i in range(function.n_in()))
+        self._outputs = tuple(np.zeros(function.nnz_out(i)) for i in range(function.n_out()))
         self._buf, self._evaluate = function.buffer()
-        for i, a in enumerate(self.inputs):
+        for i, a in enumerate(self._inputs):
             self._buf.set_arg(i, memoryview(a))
-        for i, a in enumerate(self.outputs):
+        for i, a in enumerate(self._outputs):
             self._buf.set_res(i, memoryview(a))
+
+    @property
+    def inputs(self) -> tuple[np.ndarray, ...]:
+        """The bound input arrays (write into them in place)."""
+        return self._inputs
+
+    @property
+    def outputs(self) -> tuple[np.ndarray, ...]:
+        """The bound output arrays (read them after a call)."""
+        return self._outputs
 
     def __repr__(self) -> str:
         return f"BoundCall({self.function})"

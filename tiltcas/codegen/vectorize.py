@@ -11,14 +11,19 @@ instructions. A driver loops over blocks and over the steps of a chunk (the RK4 
 of :func:`tiltcas.simulate.rk4_chunk`), in the memory layout of
 :func:`tiltcas.codegen.backend.compiled_chunk`.
 
-Bit-identity with the scalar path (CasADi's SX virtual machine and its generated C)
-holds by construction: every lane performs the same IEEE operations in the same order
-(the C expression of each operation is the one of CasADi's ``casadi_math``; ``fmin``
-and ``fmax`` are selects with the bits of its virtual machine), the
-transcendental functions are the same libm calls per lane, and the flags forbid what
-could change a rounding: no ``-ffast-math``, ``-ffp-contract=off`` (no fused
-multiply-add contraction). :data:`VECTOR_FLAGS` says why each flag is there. The
-tests check the identity on flights, including flights that end early.
+Bit-identity with CasADi's SX virtual machine holds by construction: every lane
+performs the same IEEE operations in the same order (the C expression of each operation
+is the one of CasADi's ``casadi_math``; ``fmin`` and ``fmax`` are selects with the bits
+of its virtual machine), the transcendental functions are the same libm calls per lane,
+and the flags forbid what could change a rounding: no ``-ffast-math``,
+``-ffp-contract=off`` (no fused multiply-add contraction). :data:`VECTOR_FLAGS` says why
+each flag is there. The tests check the identity on flights, including flights that end
+early. With CasADi's *generated* C (the scalar compiled backend of batches below
+:data:`~tiltcas.codegen.backend.VECTOR_MIN_BATCH`) it is the same except where
+``fmin``/``fmax`` meet a tie of signed zeros (``fmin(0.0, -0.0)``): that C calls libm,
+which returns the second argument on glibc x86-64, where the virtual machine (and this
+code) returns the first. Only a sign-sensitive operation after such a tie (a division,
+``atan2``, ``copysign``) could then differ; no flight of the tests meets one.
 
 Generic over the step Function: any SX Function ``step(z, p1, ..., pk, dt) ->
 (z_next, sample)`` with dense vector inputs and outputs, ``z_next`` of the size of

@@ -306,7 +306,8 @@ HESSIAN_KERNEL_C = """
 #define NC {nc}
 #define NR {nr}
 #define NB {nb}
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) \\
+    && !defined(TILTCAS_NO_CLONES)
 #define TILTCAS_CLONES __attribute__((target_clones("avx2", "default")))
 #else
 #define TILTCAS_CLONES
@@ -408,11 +409,15 @@ def hessian_kernel(n_cols: int, lo: np.ndarray, hi: np.ndarray) -> ca.Function:
     takes four rows per pass over H (compiled with :data:`HESSIAN_KERNEL_FLAGS`, cached
     by :mod:`tiltcas.codegen`).
     """
-    from tiltcas.codegen.builder import CompilerOptions, build_source
-
     lo, hi = np.asarray(lo, int), np.asarray(hi, int)
-    if lo.shape != hi.shape or lo.ndim != 1 or np.any(lo < 0) or np.any(hi > n_cols):
-        raise ParameterError("lo, hi", (lo.shape, hi.shape), f"equal 1-D ranges within [0, {n_cols}]")
+    if lo.shape != hi.shape or lo.ndim != 1:
+        raise ParameterError("lo, hi", (lo.shape, hi.shape), "two 1-D arrays of the same length")
+    bad = np.flatnonzero((lo < 0) | (hi > n_cols) | (lo > hi))
+    if bad.size:
+        i = int(bad[0])
+        raise ParameterError(
+            f"(lo, hi)[{i}]", (int(lo[i]), int(hi[i])), f"a column range 0 <= lo <= hi <= {n_cols}"
+        )
     blocks = _row_blocks(lo, hi) or [(0, 0, 0, 0)]
 
     def table(i: int) -> str:
@@ -421,8 +426,23 @@ def hessian_kernel(n_cols: int, lo: np.ndarray, hi: np.ndarray) -> ca.Function:
     src = HESSIAN_KERNEL_C.format(
         nc=n_cols, nr=lo.size, nb=len(blocks), b_row=table(0), b_cnt=table(1), b_lo=table(2), b_hi=table(3)
     )
-    art = build_source(src, f"tiltcas_nmpc_cond_hess_n{n_cols}", CompilerOptions(flags=HESSIAN_KERNEL_FLAGS))
+    art = _build_kernel(src, f"tiltcas_nmpc_cond_hess_n{n_cols}")
     return ca.external("nmpc_cond_hess", str(art.library))
+
+
+def _build_kernel(src: str, name: str):
+    """Build a kernel with :data:`HESSIAN_KERNEL_FLAGS`; without ``target_clones`` if that fails.
+
+    ``target_clones`` needs gcc and a C library with ifuncs (glibc): on another (musl, an
+    old gcc) the kernel is built for the baseline instruction set alone, which rounds the
+    same (no FMA contraction either way).
+    """
+    from tiltcas.codegen.builder import CompileError, CompilerOptions, build_source
+
+    try:
+        return build_source(src, name, CompilerOptions(flags=HESSIAN_KERNEL_FLAGS))
+    except CompileError:
+        return build_source(src, name, CompilerOptions(flags=(*HESSIAN_KERNEL_FLAGS, "-DTILTCAS_NO_CLONES")))
 
 
 #: C of :func:`condensing_kernel` (the tables and sizes filled in). The recursion of the
@@ -443,7 +463,8 @@ CONDENSING_KERNEL_C = """
 #define NRT {nrt}
 #define NR (N * NRS + NRT)
 #define NS {ns}
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) \\
+    && !defined(TILTCAS_NO_CLONES)
 #define TILTCAS_CLONES __attribute__((target_clones("avx2", "default")))
 #else
 #define TILTCAS_CLONES
@@ -588,8 +609,6 @@ def condensing_kernel(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
         stages side by side; their sparsity), the terminal ``jr`` and ``r`` and
         dx_0 = x(t) - x_0, to the outputs of the same names of :func:`condensing` (dense).
     """
-    from tiltcas.codegen.builder import CompilerOptions, build_source
-
     n = nmpc.config.horizon
     stage, terminal = residual_stage_functions(nmpc)
     mapped = stage.map(n)
@@ -608,7 +627,7 @@ def condensing_kernel(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> ca.Function:
         sp_jrn=_c_list(sp_jrn.compress()),
         sel=_c_list(sel) if sel.size else "0",
     )
-    art = build_source(src, f"tiltcas_nmpc_cond_kernel_n{n}", CompilerOptions(flags=HESSIAN_KERNEL_FLAGS))
+    art = _build_kernel(src, f"tiltcas_nmpc_cond_kernel_n{n}")
     return ca.external("nmpc_cond_kernel", str(art.library))
 
 

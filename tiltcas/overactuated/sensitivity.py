@@ -18,7 +18,7 @@ Two questions about one flight of :mod:`tiltcas.overactuated.compare`:
    Jacobian at the flown states (the whole run, not only t = 0) and reports the largest
    |h lambda|, the bound in its direction and the largest amplification |R(h lambda)|
    over the decaying and marginal modes (Re lambda <= 0: a growing mode is physics, not
-   the integrator; a real part within round-off of zero, sqrt(eps) ||J||, counts as zero,
+   the integrator; a real part within round-off of zero, 1e3 eps ||J||, counts as zero,
    since its sign is rounding that differs between CPUs). ``fixed_step_trusted`` is True
    iff that amplification never exceeds 1.
 """
@@ -136,7 +136,7 @@ class StiffnessReport:
         RK4's boundary radius in that eigenvalue's direction (2.785 on the negative
         real axis, 2 sqrt(2) on the imaginary axis).
     max_abs_h_lambda_growing : float
-        Largest |h lambda| of the growing modes, Re lambda > sqrt(eps) ||J|| (physical
+        Largest |h lambda| of the growing modes, Re lambda > 1e3 eps ||J|| (physical
         growth, which no stable integrator damps; for information).
     max_amplification : float
         Largest |R(h lambda)| over the decaying and marginal modes (Re lambda <= 0).
@@ -202,9 +202,13 @@ def stiffness_along(jacobians: np.ndarray, t: np.ndarray, h: float) -> Stiffness
         return StiffnessReport(h, nan, nan, (nan, nan), nan, nan, nan, nan, 0, False)
     lam = np.linalg.eigvals(jac)  # (n, nx)
     # A real part within round-off of zero is zero: the sign LAPACK gives a marginal mode
-    # (an oscillation, a free integrator) is rounding and differs between CPUs. The floor
-    # sqrt(eps) ||J|| also covers the larger error of an eigenvalue of a Jordan block.
-    floor = np.sqrt(np.finfo(float).eps) * np.maximum(1.0, np.abs(jac).sum(axis=2).max(axis=1))
+    # (an oscillation, a free integrator) is rounding and differs between CPUs. The floor,
+    # 1e3 eps ||J||_inf, covers the rounding of an eigenvalue whose condition number is up
+    # to about 1e3 (not the eps^(1/k) error of a defective one, a Jordan block of size k:
+    # such a mode may still be reported growing on one CPU and decaying on another). A
+    # larger floor would hide a stiff mode of a Jacobian with a large norm (||J|| 1e13 in
+    # the authors' FL loop) from the check.
+    floor = 1e3 * np.finfo(float).eps * np.maximum(1.0, np.abs(jac).sum(axis=2).max(axis=1))
     lam = np.where(np.abs(lam.real) <= floor[:, None], 1j * lam.imag, lam)
     hl = h * lam
     decaying = lam.real <= 0  # decaying or marginal: RK4 must not amplify these
