@@ -18,6 +18,11 @@ Both plug into :class:`~tiltcas.overactuated.simulate.SampledLoop` (``sample_tim
 ``reset()``, ``command(t, x)``). Nothing in the existing controllers is changed: the QP
 controller only rebuilds its law terms with a reference input; the NMPC adds the
 parameters to its NLP and passes them at each solve.
+
+Both take the design model of ``compare`` (``design``, ``rotor_inertia``): the paper's
+Eq. (4) by default, or Euler's equation with the rotors' gyroscopic torque (``"rigid"``;
+the FL law's (Delta, b) of :func:`~tiltcas.overactuated.fl.build_oa_feedback`, the NMPC's
+prediction :func:`~tiltcas.overactuated.nmpc.prediction_plant`, which also has h').
 """
 
 from __future__ import annotations
@@ -52,7 +57,7 @@ class TrackingQPFL(QPFLController):
     Parameters
     ----------
     reference : PositionReference
-    vehicle, gains, limits, weights, sample_time :
+    vehicle, gains, limits, weights, sample_time, design, rotor_inertia :
         As :class:`~tiltcas.overactuated.allocation.QPFLController` (position-attitude outputs).
     """
 
@@ -64,9 +69,12 @@ class TrackingQPFL(QPFLController):
         limits: AllocationLimits | None = None,
         weights: Sequence[float] | None = None,
         sample_time: float = 1e-3,
+        design: str = "paper",
+        rotor_inertia: float = 0.0,
     ) -> None:
         self.sample_time = float(sample_time)
-        law = build_oa_feedback(vehicle, "position_attitude")
+        law = build_oa_feedback(vehicle, "position_attitude", "authors", design, rotor_inertia)
+        self.design, self.rotor_inertia = law.design, law.rotor_inertia
         gains = OAGains() if gains is None else gains
         x = ca.SX.sym("x", 26)
         t = ca.SX.sym("t")
@@ -109,7 +117,7 @@ class TrackingNMPC(NMPC):
     Parameters
     ----------
     reference : PositionReference
-    vehicle, config, compiled :
+    vehicle, config, compiled, design, rotor_inertia :
         As :class:`~tiltcas.overactuated.nmpc.NMPC` (``rti``, ``sqp`` or ``ipopt``).
     """
 
@@ -119,6 +127,8 @@ class TrackingNMPC(NMPC):
         vehicle: Vehicle = Vehicle(),
         config: NMPCConfig | None = None,
         compiled: bool = False,
+        design: str = "paper",
+        rotor_inertia: float = 0.0,
     ) -> None:
         config = NMPCConfig() if config is None else config
         if config.solver not in ("rti", "sqp", "ipopt"):
@@ -134,7 +144,7 @@ class TrackingNMPC(NMPC):
         self._ref_fn = ca.Function("nmpc_reference", [t], [ca.vec(stage.map(n + 1)(t + ks.T))])
         self._ref_now = np.asarray(self._ref_fn(0.0)).ravel()
         self._solve_t: float | None = None
-        super().__init__(vehicle, config, compiled)
+        super().__init__(vehicle, config, compiled, design, rotor_inertia)
         self.solver = _WithReference(self.solver, self)
         if hasattr(self, "_first"):
             self._first = _WithReference(self._first, self)
