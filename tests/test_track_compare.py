@@ -92,3 +92,172 @@ def test_stage_rows_and_claims(reproduced_quick):
     for task in QUICK_TASKS:
         for ext, size in (("png", 20_000), ("pdf", 5_000)):
             assert (reproduced_quick / f"dynamic_gaits_paths_{task_slug(task)}.{ext}").stat().st_size > size
+
+
+# --design rigid: the eight-input controllers of the comparison on the spec's design model
+
+JR = 3e-6
+
+
+def _rigid_spec(jr: float = JR, design: str = "rigid"):
+    from tiltcas.vehicles import PlantOptions, VehicleSpec
+
+    return VehicleSpec(plant=PlantOptions("rigid", jr), design=design)
+
+
+def test_rigid_design_builds_the_track_controllers_on_the_rigid_model():
+    """--plant rigid --design rigid: the QP FL, the NMPC and the pinv FL of the comparison are the rigid ones.
+
+    The QP FL's (Delta, rhs) are compare's rigid QP controller's at the shifted state (and
+    not the paper's); the NMPC predicts with the rigid plant of ``build_oa_plant`` (h'
+    included); the pinv FL flies as compare's rigid FL loop on the rigid plant.
+    """
+    from tiltcas.experiments.dynamic_gaits import fly_oafl
+    from tiltcas.overactuated.compare import _oa_x0
+    from tiltcas.overactuated.config import AUTHORS_DT
+    from tiltcas.overactuated.plant import build_oa_plant
+    from tiltcas.overactuated.simulate import FLLoop
+    from tiltcas.params import SimulationConfig
+    from tiltcas.track_reference import hover
+
+    spec = _rigid_spec()
+    v = Vehicle()
+    c = np.array([0.7, -0.4, 0.3])
+    x = _state()
+    shifted = x.copy()
+    shifted[0:3] -= c
+    rigid = TrackingQPFL(step(*c), design="rigid", rotor_inertia=JR)
+    assert (rigid.design, rigid.rotor_inertia) == ("rigid", JR)
+    got = [np.asarray(a) for a in rigid._terms_t(0.4, x)]
+    want = [np.asarray(a) for a in QPFLController(v, design="rigid", rotor_inertia=JR)._terms(shifted)]
+    paper = [np.asarray(a) for a in TrackingQPFL(step(*c))._terms_t(0.4, x)]
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12 * np.abs(w).max())
+    assert np.abs(got[1] - paper[1]).max() > 1e-6 * np.abs(paper[1]).max()  # omega x I omega at these rates
+
+    plant = build_oa_plant(v, spec.plant)
+    nmpc = TrackingNMPC(
+        step(*c), config=NMPCConfig(solver="sqp", horizon=3), design="rigid", rotor_inertia=JR
+    )
+    assert (nmpc.design, nmpc.rotor_inertia) == ("rigid", JR)
+    rng = np.random.default_rng(7)
+    for _ in range(4):
+        u = np.r_[rng.normal(scale=3e4, size=4), rng.normal(scale=5.0, size=4)]
+        xx = _state(int(rng.integers(100)))
+        want = np.asarray(plant(xx, u)).ravel()
+        np.testing.assert_allclose(
+            np.asarray(nmpc._prediction(xx, u)).ravel(), want, rtol=1e-12, atol=1e-12 * np.abs(want).max()
+        )
+
+    x0 = _oa_x0("perturbed")
+    mine = fly_oafl(hover(), 0.02, x0=x0, series=True, spec=spec)
+    ref = FLLoop(v, plant=plant, design="rigid", rotor_inertia=JR).run(
+        x0, config=SimulationConfig(duration=0.02, dt=AUTHORS_DT)
+    )
+    k = np.searchsorted(ref.t, mine["t"] - 1e-12)
+    np.testing.assert_allclose(mine["position"], ref.position[k], atol=1e-12)
+    on_paper = fly_oafl(hover(), 0.02, x0=x0, series=True, spec=_rigid_spec(JR, "paper"))
+    assert not np.allclose(on_paper["position"], mine["position"], rtol=0.0, atol=1e-12)
+
+
+def test_rigid_design_rows_name_their_model():
+    """Each row's ``design`` block has compare's keys; the table names a non-paper design."""
+    from tiltcas.experiments.dynamic_gaits import compare, design_block, table_markdown
+    from tiltcas.overactuated.vehicle_compare import rotor_terms_of
+
+    spec = _rigid_spec()
+    tasks = {"circle 1 10": ["circle", "1", "10"]}
+    rows = compare(0.05, tasks, ("gait_position", "oafl", "oafl_qp"), spec=spec)
+    for r in rows:
+        assert r["design"] == design_block(spec, r["controller"])
+        assert r["design"]["model"] == "rigid" and r["design"]["rotor_inertia"] == JR
+    assert [r["design"]["rotor_terms"] for r in rows] == [
+        rotor_terms_of(spec, c) for c in ("gait1", "oafl", "oafl_qp")
+    ]
+    assert rows[0]["design"]["rotor_terms"] == ["gyroscopic"]
+    assert "| design |" in table_markdown(rows) and "| rigid (gyroscopic) |" in table_markdown(rows)
+    paper = {**rows[1], "design": design_block(_rigid_spec(0.0, "paper"), "oafl")}
+    assert paper["design"] == {"model": "paper", "rotor_inertia": 0.0, "rotor_terms": []}
+    assert "| design |" not in table_markdown([paper])
+
+
+def test_comparison_refuses_a_sampled_timing_for_the_eight_input_controllers():
+    from dataclasses import replace
+
+    from tiltcas.errors import ParameterError
+    from tiltcas.experiments.dynamic_gaits import compare
+    from tiltcas.vehicles import ControlTiming
+
+    spec = replace(_rigid_spec(), timing=ControlTiming(rate=500.0))
+    with pytest.raises(ParameterError, match="control_rate.*oafl_qp"):
+        compare(0.05, {"circle 1 10": ["circle", "1", "10"]}, ("gait_position", "oafl_qp"), spec=spec)
+
+
+def _designed_residual(spec, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """y''' - v of the pinv FL at (x, t), y''' derived on the plant that flies; and the allocation's part.
+
+    The designed output error dynamics are e''' + k1 e'' + k2 e' + k3 e = 0 (e = y - y_r,
+    the gains of OAGains); here y'' and y''' are differentiated along
+    ``build_oa_plant(spec.plant)`` under the command u of the comparison's loop, so the
+    residual is zero where the law's design model is the plant, but for the round-off of
+    the law's pseudo-inverse, Delta u + b - v on its own (Delta, b) (returned second).
+    """
+    import casadi as ca
+
+    from tiltcas.experiments.dynamic_gaits import oa_loop
+    from tiltcas.overactuated.config import OAGains
+    from tiltcas.overactuated.fl import attitude_error
+    from tiltcas.overactuated.plant import build_oa_plant
+    from tiltcas.overactuated.tracking import reference_stack
+    from tiltcas.track_reference import circle
+
+    loop = oa_loop(spec=spec)
+    ref = np.asarray(reference_stack(circle(1.0, 10.0), 6)(t)).ravel()
+    gains = OAGains().as_vector()
+    u = np.asarray(loop.closed_loop(x, np.r_[ref, gains, np.ones(8)])[1]).ravel()[0:8]
+    plant = build_oa_plant(spec.vehicle, spec.plant)
+    xs, us = ca.SX.sym("x", 26), ca.SX.sym("u", 8)
+    f = plant(xs, us)
+    y = ca.vertcat(xs[0:3], -attitude_error(ca.reshape(xs[6:15], 3, 3)))
+    y1 = ca.vertcat(xs[3:6], xs[15:18])  # the authors' chain: omega for the attitude's rate
+    y2 = ca.jtimes(y1, xs, f)
+    assert not ca.depends_on(y2, us)
+    y3 = ca.jtimes(y2, xs, f)
+    fn = ca.Function("plant_outputs", [xs, us], [y, y1, y2, y3])
+    y, y1, y2, y3 = (np.asarray(a).ravel() for a in fn(x, u))
+    r0, r1, r2, r3 = ref.reshape(4, 6)
+    k = [gains[0:3] if j < 3 else gains[3:6] for j in range(6)]
+    v = np.array(
+        [
+            r3[j] + k[j][0] * (r2[j] - y2[j]) + k[j][1] * (r1[j] - y1[j]) + k[j][2] * (r0[j] - y[j])
+            for j in range(6)
+        ]
+    )
+    delta, b = (np.asarray(a) for a in loop.law.decoupling(x))
+    v_law = np.asarray(loop.law.control(x, ref, gains, np.ones(8))[3]).ravel()
+    return y3 - v, delta @ u + b.ravel() - v_law
+
+
+def test_rigid_design_tracks_as_designed_with_body_rates():
+    """With body rates on the rigid plant (J_r = 0: the rigid design model is the plant),
+    the rigid design's output errors follow the designed dynamics, the paper design's do not.
+
+    Measured at states with body rates up to 1.5 rad/s: the residual y''' - v of the
+    designed error dynamics, y''' differentiated along the plant. The rigid design's is
+    the round-off of its pseudo-inverse (Delta u + b - v, up to 1e-3 here, cond(Delta)
+    about 2e6 in raw units); the paper design's attitude rows miss omega x I omega
+    (hundreds of rad/s^3); the position rows are the pseudo-inverse's round-off for both
+    (their position chain is the same).
+    """
+    for seed in range(3):
+        x = _state(seed)
+        x[15:18] = np.random.default_rng(seed).uniform(-1.5, 1.5, 3)
+        rigid, alloc = _designed_residual(_rigid_spec(0.0), x, 0.3 * seed)
+        paper, alloc_p = _designed_residual(_rigid_spec(0.0, "paper"), x, 0.3 * seed)
+        atol = 1e-12 * np.abs(paper).max()
+        np.testing.assert_allclose(rigid, alloc, rtol=1e-6, atol=atol)
+        np.testing.assert_allclose(paper[0:3], alloc_p[0:3], rtol=1e-6, atol=atol)
+        assert np.abs(rigid[3:6]).max() <= np.abs(paper[3:6]).max()
+        assert (
+            np.abs(paper[3:6] - alloc_p[3:6]).max() > 100 * np.abs(alloc_p).max()
+        )  # the model's, not round-off

@@ -20,6 +20,15 @@ All start from the level hover at the untilted gait (equal propeller speeds, the
 (0, 0, 0, 0)) and fly the tasks of :data:`TASKS`; the table reports tracking error
 against tilt rate and tilt travel (sum over the rotors of the integral of |alpha_i'|).
 The claims are built by the registry :data:`CLAIMS` from the rows flown.
+
+A :class:`~tiltcas.vehicles.VehicleSpec` (``spec``; default: the paper's vehicle) acts
+as in ``compare`` (:mod:`tiltcas.overactuated.vehicle_compare`): its plant flies every
+controller (the eight-input ones :func:`~tiltcas.overactuated.plant.build_oa_plant`),
+and its design model is every controller's: with ``design="rigid"`` the eight-input FL,
+the QP allocation's (Delta, b) and the NMPC's prediction are derived on Euler's equation
+with the spec's rotor inertia, as the gait law's. Each row's ``design`` block names the
+model (``model``, ``rotor_inertia``, ``rotor_terms``). A sampled control timing flies
+the gait law only (:func:`check_spec`).
 """
 
 from __future__ import annotations
@@ -39,14 +48,19 @@ from tiltcas.params import REQUIRED_SIGNS, SimulationConfig, Vehicle
 from tiltcas.rk4 import rk4_chunk
 from tiltcas.track import Tracker
 from tiltcas.track_reference import PositionReference, position_reference
+from tiltcas.vehicles import VehicleSpec
 
 __all__ = [
     "TASKS",
     "CONTROLLERS",
     "CLAIMS",
     "fly_oafl",
+    "oa_loop",
     "fly_gait",
     "fly_sampled",
+    "check_spec",
+    "design_block",
+    "design_label",
     "compare",
     "compare_flights",
     "task_slug",
@@ -80,13 +94,100 @@ QUICK_DURATION = 0.3
 QUICK_CONTROLLERS: tuple[str, ...] = ("gait_position", "oafl", "oafl_qp")
 #: Samples of the eight-input flight are kept every this many RK4 steps (0.01 s).
 OA_DECIMATION = 100
+#: The controller of ``compare`` whose design model (and rotor terms) each controller has.
+COMPARE_NAMES: dict[str, str] = {
+    "gait_position": "gait1",
+    "oafl": "oafl",
+    "oafl_qp": "oafl_qp",
+    "nmpc": "nmpc",
+}
 
 
-def _oa_macro_step(vehicle: Vehicle, reference: PositionReference, dt: float) -> ca.Function:
-    """``OA_DECIMATION`` RK4 steps of the eight-input FL loop with a time-varying reference."""
+def _spec(spec: VehicleSpec | None) -> VehicleSpec:
+    """``spec``, or the paper's vehicle."""
+    from tiltcas.overactuated.vehicle_compare import resolve_spec
+
+    return resolve_spec(spec, Vehicle())
+
+
+def _oa_design(spec: VehicleSpec) -> dict:
+    """The design keywords of the eight-input controllers, as ``compare`` passes them."""
+    return {
+        "design": spec.design,
+        "rotor_inertia": spec.plant.rotor_inertia if spec.design == "rigid" else 0.0,
+    }
+
+
+def _oa_plant(spec: VehicleSpec) -> ca.Function | None:
+    """The eight-input plant that flies: None (the paper's, the loops' default) or the spec's."""
+    from tiltcas.overactuated.plant import build_oa_plant
+
+    return None if spec.plant.is_paper else build_oa_plant(spec.vehicle, spec.plant)
+
+
+def check_spec(spec: VehicleSpec, controllers: tuple[str, ...]) -> None:
+    """Refuse, before any flight, what the comparison cannot fly on ``spec``.
+
+    Raises
+    ------
+    ParameterError
+        For an unknown controller, or a sampled control timing with an eight-input
+        controller (their tracking loops here are continuous or sample at their own
+        rate; ``compare`` has the sampled ones).
+    """
+    from tiltcas.errors import ParameterError
+
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ParameterError("controller", c, "one of " + ", ".join(CONTROLLERS))
+    oa = [c for c in controllers if c != "gait_position"]
+    if spec.timing.discrete and oa:
+        raise ParameterError(
+            "control_rate",
+            spec.timing.rate,
+            "continuous control (no --control-rate) for the eight-input controllers of the tracking "
+            "comparison (" + ", ".join(oa) + "); the gait law alone flies a sampled timing",
+        )
+
+
+def design_block(spec: VehicleSpec, controller: str) -> dict:
+    """The design model a controller of the comparison was derived on (keys of ``compare``'s ``design``).
+
+    Returns
+    -------
+    dict
+        ``model`` (``"paper"`` or ``"rigid"``), ``rotor_inertia`` (J_r of the design
+        model, kg m^2; 0 for the paper's) and ``rotor_terms``
+        (:func:`~tiltcas.overactuated.vehicle_compare.rotor_terms_of` of the ``compare``
+        controller of :data:`COMPARE_NAMES`).
+    """
+    from tiltcas.errors import ParameterError
+    from tiltcas.overactuated.vehicle_compare import design_of, rotor_terms_of
+
+    if controller not in COMPARE_NAMES:
+        raise ParameterError("controller", controller, "one of " + ", ".join(COMPARE_NAMES))
+    name = COMPARE_NAMES[controller]
+    return {
+        "model": design_of(spec, name),
+        "rotor_inertia": _oa_design(spec)["rotor_inertia"],
+        "rotor_terms": rotor_terms_of(spec, name),
+    }
+
+
+def oa_loop(vehicle: Vehicle = Vehicle(), spec: VehicleSpec | None = None):  # noqa: ANN201 - FLLoop
+    """The loop :func:`fly_oafl` flies: the pinv FL (position-attitude outputs), spec's plant and design."""
     from tiltcas.overactuated.simulate import FLLoop
 
-    loop = FLLoop(vehicle, "position_attitude", "authors")
+    if spec is None:
+        return FLLoop(vehicle, "position_attitude", "authors")
+    return FLLoop(spec.vehicle, "position_attitude", "authors", plant=_oa_plant(spec), **_oa_design(spec))
+
+
+def _oa_macro_step(
+    vehicle: Vehicle, reference: PositionReference, dt: float, spec: VehicleSpec | None = None
+) -> ca.Function:
+    """``OA_DECIMATION`` RK4 steps of the eight-input FL loop with a time-varying reference."""
+    loop = oa_loop(vehicle, spec)
     n_y = loop.law.n_y
     z = ca.SX.sym("z", 1 + N_X)
     pw = ca.SX.sym("pw", 6 + 8)  # gains, allocation weights
@@ -131,21 +232,31 @@ def fly_oafl(
     gains: OAGains | None = None,
     x0: np.ndarray | None = None,
     series: bool = False,
+    spec: VehicleSpec | None = None,
 ) -> dict:
     """Fly the eight-input FL on a position reference; metrics as :meth:`TrackResult.metrics`.
+
+    ``spec`` (default: the paper's case of ``vehicle``) gives the plant that flies and
+    the law's design model (see the module notes).
 
     Returns
     -------
     dict
         ``rms_position_error``, ``max_position_error``, ``final_position_error`` (m),
-        ``max_abs_attitude`` (rad, from W_R), ``max_abs_alpha`` (rad), ``max_abs_alpha_dot``
-        (rad/s, over every RK4 step), ``tilt_travel`` (rad), ``finite``, ``seconds``; with
-        ``series``, also ``t``, ``position`` and ``alpha`` every :data:`OA_DECIMATION` steps.
+        ``rms_attitude`` and ``max_abs_attitude`` (rad, roll and pitch from W_R),
+        ``max_abs_alpha`` (rad), ``max_abs_alpha_dot`` (rad/s, over every RK4 step),
+        ``tilt_travel`` (rad), ``finite``, ``seconds``; with ``series``, also ``t``,
+        ``position`` and ``alpha`` every :data:`OA_DECIMATION` steps.
         ``x0`` (26 states, :func:`~tiltcas.overactuated.model.oa_state`) defaults to the
         level hover at the untilted gait.
     """
     t0 = time.perf_counter()
-    macro = _oa_macro_step(vehicle, reference, AUTHORS_DT)
+    if spec is not None:
+        from tiltcas.overactuated.vehicle_compare import resolve_spec
+
+        spec = resolve_spec(spec, vehicle)
+        vehicle = spec.vehicle
+    macro = _oa_macro_step(vehicle, reference, AUTHORS_DT, spec)
     n = int(round(duration / (AUTHORS_DT * OA_DECIMATION)))
     chunk = rk4_chunk(macro, min(n, 100), "oa_track_chunk")
     if x0 is None:
@@ -178,6 +289,7 @@ def fly_oafl(
         "rms_position_error": float(np.sqrt(np.mean(e**2))),
         "max_position_error": float(np.max(e)),
         "final_position_error": float(e[-1]),
+        "rms_attitude": float(np.sqrt(np.mean(phi**2 + theta**2))),
         "max_abs_attitude": float(max(np.max(np.abs(phi)), np.max(np.abs(theta)))),
         "max_abs_alpha": float(np.max(np.abs(S[ok, 23:27]))),
         "max_abs_alpha_dot": float(np.max(S[ok, -1])),
@@ -188,18 +300,31 @@ def fly_oafl(
 
 
 def fly_gait(
-    reference: PositionReference, duration: float, rate_max: float = 2.0, series: bool = False
+    reference: PositionReference,
+    duration: float,
+    rate_max: float = 2.0,
+    series: bool = False,
+    spec: VehicleSpec | None = None,
 ) -> dict:
     """Fly the position gait law (:class:`tiltcas.track.Tracker`); its metrics.
 
-    With ``series``, also ``t``, ``position`` and ``alpha`` of the samples.
+    With ``series``, also ``t``, ``position`` and ``alpha`` of the samples. ``spec``
+    (default: the paper's vehicle) gives the tracker's vehicle, plant, design and timing.
     """
     from tiltcas.gait_position import PositionGains
 
     t0 = time.perf_counter()
-    r = Tracker(reference, "position", pgains=PositionGains(rate_max=rate_max)).run(
-        config=SimulationConfig(duration=duration)
+    s = _spec(spec)
+    tracker = Tracker(
+        reference,
+        "position",
+        pgains=PositionGains(rate_max=rate_max),
+        vehicle=s.vehicle,
+        plant=s.plant,
+        design=s.design,
+        timing=s.timing,
     )
+    r = tracker.run(config=SimulationConfig(duration=duration))
     d = r.metrics()
     d["finite"] = bool(np.all(np.isfinite(r.position)))
     d["seconds"] = time.perf_counter() - t0
@@ -208,30 +333,42 @@ def fly_gait(
     return d
 
 
-def fly_sampled(controller: str, reference: PositionReference, duration: float, series: bool = False) -> dict:
+def fly_sampled(
+    controller: str,
+    reference: PositionReference,
+    duration: float,
+    series: bool = False,
+    spec: VehicleSpec | None = None,
+    x0: np.ndarray | None = None,
+) -> dict:
     """Fly ``oafl_qp`` or ``nmpc`` (the settings of ``compare``) on a position reference; metrics.
 
     The plant is integrated with the authors' 1e-4 s RK4 step under the zero-order hold
     of :class:`tiltcas.overactuated.simulate.SampledLoop`; the metrics are those of
     :func:`fly_oafl`, on every plant step up to the end or the first event, with
     ``verdict``, ``cause`` and the number of solver faults (with ``series``: ``t``,
-    ``position``, ``alpha`` of the plant samples kept).
+    ``position``, ``alpha`` of the plant samples kept). ``spec`` (default: the paper's
+    vehicle) gives the plant that flies and the controller's design model; ``x0`` (26
+    states) defaults to the level hover at the untilted gait.
     """
     from tiltcas.overactuated.compare import QP_SAMPLE_TIME
     from tiltcas.overactuated.simulate import SampledLoop
     from tiltcas.overactuated.tracking import TrackingNMPC, TrackingQPFL
 
     t0 = time.perf_counter()
-    vehicle = Vehicle()
+    s = _spec(spec)
+    check_spec(s, (controller,))
+    vehicle = s.vehicle
     if controller == "oafl_qp":
-        ctrl = TrackingQPFL(reference, vehicle, sample_time=QP_SAMPLE_TIME)
+        ctrl = TrackingQPFL(reference, vehicle, sample_time=QP_SAMPLE_TIME, **_oa_design(s))
     elif controller == "nmpc":
-        ctrl = TrackingNMPC(reference, vehicle)
+        ctrl = TrackingNMPC(reference, vehicle, **_oa_design(s))
     else:
         raise ValueError(f"controller = {controller!r}, expected 'oafl_qp' or 'nmpc'")
-    x0 = oa_state(tuple(s * vehicle.hover_speed() for s in REQUIRED_SIGNS))
+    if x0 is None:
+        x0 = oa_state(tuple(sg * vehicle.hover_speed() for sg in REQUIRED_SIGNS))
     cfg = SimulationConfig(duration=duration, dt=AUTHORS_DT, chunk=0.5)
-    f = SampledLoop(vehicle).run(ctrl, x0, cfg, name=controller)
+    f = SampledLoop(vehicle, plant=_oa_plant(s)).run(ctrl, np.asarray(x0, float), cfg, name=controller)
     ok = np.all(np.isfinite(f.position), axis=1) & np.all(np.isfinite(f.alpha_dot), axis=1)
     e = np.linalg.norm(f.position[ok] - reference.evaluate(f.t[ok]), axis=1)
     ad = np.abs(f.alpha_dot[ok])
@@ -241,6 +378,7 @@ def fly_sampled(controller: str, reference: PositionReference, duration: float, 
         "rms_position_error": float(np.sqrt(np.mean(e**2))),
         "max_position_error": float(np.max(e)),
         "final_position_error": float(e[-1]),
+        "rms_attitude": float(np.sqrt(np.mean(np.sum(f.attitude[ok][:, 0:2] ** 2, axis=1)))),
         "max_abs_attitude": float(np.max(np.abs(f.attitude[ok][:, 0:2]))),
         "max_abs_alpha": float(np.max(np.abs(f.alpha[ok]))),
         "max_abs_alpha_dot": float(np.max(ad)),
@@ -258,9 +396,10 @@ def compare(
     duration: float = 20.0,
     tasks: dict[str, list[str]] | None = None,
     controllers: tuple[str, ...] = CONTROLLERS,
+    spec: VehicleSpec | None = None,
 ) -> list[dict]:
-    """One row per task and controller: ``task``, ``controller`` and the metrics."""
-    return compare_flights(duration, tasks, controllers)[0]
+    """One row per task and controller: ``task``, ``controller``, the metrics and ``design``."""
+    return compare_flights(duration, tasks, controllers, spec)[0]
 
 
 #: Keys of a flight's time series (kept out of the rows and the JSON).
@@ -271,42 +410,71 @@ def compare_flights(
     duration: float = 20.0,
     tasks: dict[str, list[str]] | None = None,
     controllers: tuple[str, ...] = CONTROLLERS,
+    spec: VehicleSpec | None = None,
 ) -> tuple[list[dict], dict[str, dict[str, dict]]]:
     """The rows of :func:`compare` and, per task and controller, the series flown.
+
+    Parameters
+    ----------
+    duration : float
+        s.
+    tasks : dict, optional
+        Name -> ``--reference`` words (default :data:`TASKS`).
+    controllers : tuple of str
+        Of :data:`CONTROLLERS`.
+    spec : VehicleSpec, optional
+        The vehicle: its plant flies every controller, its design model is every
+        controller's (default: the paper's; see the module notes).
 
     Returns
     -------
     rows : list of dict
+        With ``design`` (:func:`design_block`): the design model the controller used.
     series : dict
         ``series[task][controller]`` has ``t`` (N,), ``position`` (N, 3), ``alpha`` (N, 4),
         and ``series[task]["reference"]`` p_r on the gait law's samples (or the first
         controller's).
     """
+    s = _spec(spec)
+    check_spec(s, controllers)  # before any flight
     fly = {
-        "gait_position": lambda rr: fly_gait(rr, duration, series=True),
-        "oafl": lambda rr: fly_oafl(rr, duration, series=True),
-        "oafl_qp": lambda rr: fly_sampled("oafl_qp", rr, duration, series=True),
-        "nmpc": lambda rr: fly_sampled("nmpc", rr, duration, series=True),
+        "gait_position": lambda rr: fly_gait(rr, duration, series=True, spec=s),
+        "oafl": lambda rr: fly_oafl(rr, duration, series=True, spec=s),
+        "oafl_qp": lambda rr: fly_sampled("oafl_qp", rr, duration, series=True, spec=s),
+        "nmpc": lambda rr: fly_sampled("nmpc", rr, duration, series=True, spec=s),
     }
     rows, series = [], {}
-    for name, spec in (tasks or TASKS).items():
-        ref = position_reference(spec)
+    for name, words in (tasks or TASKS).items():
+        ref = position_reference(words)
         per = series.setdefault(name, {})
         for ctrl in controllers:
             d = fly[ctrl](ref)
             per[ctrl] = {k: np.asarray(d.pop(k)) for k in SERIES_KEYS}
-            rows.append({"task": name, "controller": ctrl, **d})
+            rows.append({"task": name, "controller": ctrl, **d, "design": design_block(s, ctrl)})
         t_ref = np.linspace(0.0, duration, 401)
         per["reference"] = {"t": t_ref, "position": ref.evaluate(t_ref)}
     return rows, series
 
 
+def design_label(row: dict) -> str:
+    """A row's design model for the table: ``paper``, ``rigid`` or ``rigid (gyroscopic, ...)``."""
+    d = row.get("design") or {"model": "paper", "rotor_terms": []}
+    return d["model"] + (f" ({', '.join(d['rotor_terms'])})" if d["rotor_terms"] else "")
+
+
 def table_markdown(rows: list[dict]) -> str:
-    """Tracking error against tilt rate and tilt travel, one row per flight."""
+    """Tracking error against tilt rate and tilt travel, one row per flight.
+
+    When a row's design model is not the paper's, a ``design`` column names each row's
+    (:func:`design_label`); the paper's table keeps its columns.
+    """
+    shown = any(design_label(r) != "paper" for r in rows)
     head = (
-        "| task | controller | rms error [m] | final error [m] | max abs attitude [rad] | "
+        "| task | controller |"
+        + (" design |" if shown else "")
+        + " rms error [m] | final error [m] | max abs attitude [rad] | "
         "max abs alpha [rad] | max abs alpha-dot [rad/s] | tilt travel [rad] | verdict |\n"
-        "|---|---|---|---|---|---|---|---|---|\n"
+        "|---|---|" + ("---|" if shown else "") + "---|---|---|---|---|---|---|\n"
     )
 
     def f(v: float) -> str:
@@ -317,7 +485,9 @@ def table_markdown(rows: list[dict]) -> str:
         return v + (f" ({r['cause']})" if r.get("cause") else "")
 
     return head + "".join(
-        f"| {r['task']} | {r['controller']} | {f(r['rms_position_error'])} | "
+        f"| {r['task']} | {r['controller']} |"
+        + (f" {design_label(r)} |" if shown else "")
+        + f" {f(r['rms_position_error'])} | "
         f"{f(r['final_position_error'])} | {f(r['max_abs_attitude'])} | {f(r['max_abs_alpha'])} | "
         f"{f(r['max_abs_alpha_dot'])} | {f(r['tilt_travel'])} | {verdict(r)} |\n"
         for r in rows
