@@ -52,12 +52,10 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
-from tiltcas.overactuated.config import NMPCConfig
 from tiltcas.overactuated.model import N_U, N_X
 from tiltcas.overactuated.nmpc import FEASIBILITY_TOL, _Plan
 from tiltcas.overactuated.nmpc_hpipm import CONVERGED_STEP, StructuredRTI, _split, residual_function
 from tiltcas.overactuated.simulate import Command
-from tiltcas.params import Vehicle
 
 __all__ = [
     "CondensedRTI",
@@ -780,18 +778,7 @@ class CondensedRTI(StructuredRTI):
     """
 
     solver_name = "rti_condensed"
-
-    def __init__(
-        self,
-        vehicle: Vehicle = Vehicle(),
-        config: NMPCConfig | None = None,
-        compiled: bool = True,
-        design: str = "paper",
-        rotor_inertia: float = 0.0,
-    ) -> None:
-        if not ca.has_conic("qpoases"):
-            raise ParameterError("solver", "rti_condensed", "a CasADi build with the qpOASES plugin")
-        super(StructuredRTI, self).__init__(vehicle, config, compiled, design, rotor_inertia)
+    conic_plugin, conic_label = "qpoases", "qpOASES"
 
     def _build(self) -> None:
         n = self.config.horizon

@@ -235,6 +235,8 @@ class StructuredRTI(NMPC):
     """
 
     solver_name = "rti_hpipm"
+    #: CasADi conic plugin the QP is solved with, and its name in messages.
+    conic_plugin, conic_label = "hpipm", "HPIPM"
 
     def __init__(
         self,
@@ -244,8 +246,10 @@ class StructuredRTI(NMPC):
         design: str = "paper",
         rotor_inertia: float = 0.0,
     ) -> None:
-        if not ca.has_conic("hpipm"):
-            raise ParameterError("solver", "rti_hpipm", "a CasADi build with the HPIPM plugin")
+        if not ca.has_conic(self.conic_plugin):
+            raise ParameterError(
+                "solver", self.solver_name, f"a CasADi build with the {self.conic_label} plugin"
+            )
         super().__init__(vehicle, config, compiled, design, rotor_inertia)
 
     def _build(self) -> None:
