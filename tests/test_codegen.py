@@ -11,7 +11,7 @@ import pytest
 
 from tiltcas import codegen
 from tiltcas.cli import main
-from tiltcas.errors import ParameterError
+from tiltcas.errors import CodegenError, ParameterError
 from tiltcas.feedback import build_feedback
 from tiltcas.model import plant_state
 from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
@@ -467,3 +467,24 @@ def test_compiled_backend_runs_from_a_shared_cache_without_compiler(monkeypatch,
     without = Simulator(backend="compiled").run(GAIT_2, HURWITZ, config=config)
     np.testing.assert_array_equal(without.x, with_cc.x)
     assert without.verdict == with_cc.verdict
+
+
+@pytest.mark.compiler
+@needs_cc
+def test_compiled_fmin_fmax_have_the_virtual_machines_bits_on_ties_and_nan(build_dir):
+    """CasADi's generated C calls libm's fmin/fmax, which breaks a tie of signed zeros the
+    other way; the builder's C agrees with the SX virtual machine (and the vectorised C)."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    f = ca.Function("tiltcas_test_minmax", [x, y], [ca.vertcat(ca.fmin(x, y), ca.fmax(x, y))])
+    compiled = codegen.build([f], "tiltcas_test_minmax", build_dir=build_dir).load()
+    nan, inf = float("nan"), float("inf")
+    cases = [(0.0, -0.0), (-0.0, 0.0), (nan, 1.0), (1.0, nan), (-inf, inf), (2.0, 2.0), (-1.0, 3.0)]
+    for a, b in cases:
+        vm = np.asarray(f(a, b)).ravel()
+        c = np.asarray(compiled(a, b)).ravel()
+        assert np.array_equal(np.signbit(vm), np.signbit(c)) and np.array_equal(vm, c, equal_nan=True), (a, b)
+    assert np.signbit(np.asarray(f(0.0, -0.0)).ravel()).tolist() == [False, False]  # the VM keeps x
+    src = "casadi_real casadi_fmin(casadi_real x, casadi_real y) {\n  return fmin(x, y);\n}"
+    assert "fmin(x, y)" not in codegen.builder.vm_min_max(src)
+    with pytest.raises(CodegenError, match="casadi_fmin"):
+        codegen.builder.vm_min_max("casadi_real casadi_fmin(casadi_real x, casadi_real y) { return x; }")

@@ -43,6 +43,7 @@ __all__ = [
     "BUILD_DIR_ENV",
     "DEFAULT_FLAGS",
     "CODEGEN_REVISION",
+    "vm_min_max",
     "CompilerOptions",
     "Artifact",
     "default_build_dir",
@@ -60,7 +61,17 @@ BUILD_DIR_ENV = "TILTCAS_BUILD_DIR"
 DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-fPIC", "-shared")
 #: Bump when the generated layout or templates change: part of every digest.
 #: 2: manifests record the formulation key (libraries found without a compiler).
-CODEGEN_REVISION = 2
+#: 3: ``casadi_fmin``/``casadi_fmax`` with the SX virtual machine's bits (:func:`vm_min_max`).
+CODEGEN_REVISION = 3
+
+#: CasADi's generated helpers call libm's fmin/fmax, which on a tie of signed zeros return
+#: the second argument (glibc x86-64), where CasADi's SX virtual machine and the
+#: batch-vectorised C of :mod:`tiltcas.codegen.vectorize` return the first. These selects
+#: have the virtual machine's bits (a tie gives x, NaN in x gives y, NaN in y gives x).
+_LIBM_MIN_MAX = {
+    "  return fmin(x, y);": "  return (y<x || x!=x) ? y : x;",
+    "  return fmax(x, y);": "  return (y>x || x!=x) ? y : x;",
+}
 #: How to get a C compiler (ends every message about a missing one).
 INSTALL_HINT = (
     "install a C compiler (Debian/Ubuntu: apt-get install gcc make; Fedora: dnf install gcc "
@@ -311,13 +322,43 @@ class Artifact:
         return ca.external(fname, str(self.library))
 
 
+def vm_min_max(source: str) -> str:
+    """Generated C whose ``casadi_fmin`` and ``casadi_fmax`` give the SX virtual machine's bits.
+
+    So that the compiled backend, the batch-vectorised C and the virtual machine agree
+    on every input, ties of signed zeros included (a sweep's numbers must not depend on
+    its batch size). A source without those helpers is returned as it is.
+
+    Raises
+    ------
+    CodegenError
+        If a helper is there but its body is not the one this CasADi version is known
+        to write (a newer CasADi: the replacement needs checking).
+    """
+    for helper, (libm, select) in zip(("casadi_fmin", "casadi_fmax"), _LIBM_MIN_MAX.items(), strict=True):
+        if f"casadi_real {helper}(casadi_real x, casadi_real y)" not in source:
+            continue
+        if libm not in source:
+            raise CodegenError(
+                f"CasADi {ca.__version__} generated a {helper} this tiltcas does not know; "
+                "expected its body to call libm (tiltcas.codegen.builder.vm_min_max)"
+            )
+        source = source.replace(libm, select)
+    return source
+
+
 def _generate(functions: Sequence[ca.Function], name: str, directory: Path, digest: str) -> None:
-    """Write ``<name>.c`` and ``<name>.h`` with CasADi's CodeGenerator, digest symbol appended."""
+    """Write ``<name>.c`` and ``<name>.h`` with CasADi's CodeGenerator, digest symbol appended.
+
+    The C's fmin and fmax get the virtual machine's bits (:func:`vm_min_max`).
+    """
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
     for fn in functions:
         cg.add(fn)
     cg.generate(str(directory) + os.sep)
-    with open(directory / f"{name}.c", "a", encoding="utf-8") as f:
+    path = directory / f"{name}.c"
+    path.write_text(vm_min_max(path.read_text(encoding="utf-8")), encoding="utf-8")
+    with open(path, "a", encoding="utf-8") as f:
         f.write(DIGEST_FUNCTION.format(name=name, digest=digest))
     with open(directory / f"{name}.h", "a", encoding="utf-8") as f:
         f.write(DIGEST_DECLARATION.format(name=name))

@@ -18,12 +18,12 @@ of its virtual machine), the transcendental functions are the same libm calls pe
 and the flags forbid what could change a rounding: no ``-ffast-math``,
 ``-ffp-contract=off`` (no fused multiply-add contraction). :data:`VECTOR_FLAGS` says why
 each flag is there. The tests check the identity on flights, including flights that end
-early. With CasADi's *generated* C (the scalar compiled backend of batches below
-:data:`~tiltcas.codegen.backend.VECTOR_MIN_BATCH`) it is the same except where
-``fmin``/``fmax`` meet a tie of signed zeros (``fmin(0.0, -0.0)``): that C calls libm,
-which returns the second argument on glibc x86-64, where the virtual machine (and this
-code) returns the first. Only a sign-sensitive operation after such a tie (a division,
-``atan2``, ``copysign``) could then differ; no flight of the tests meets one.
+early. CasADi's *generated* C (the scalar compiled backend of batches below
+:data:`~tiltcas.codegen.backend.VECTOR_MIN_BATCH`) calls libm's ``fmin``/``fmax``, which
+on a tie of signed zeros (``fmin(0.0, -0.0)``) return the second argument on glibc
+x86-64, where the virtual machine returns the first: the builder rewrites those two
+helpers as the same selects (:func:`tiltcas.codegen.builder.vm_min_max`), so all three
+agree on every input and a sweep's numbers do not depend on its batch size.
 
 Generic over the step Function: any SX Function ``step(z, p1, ..., pk, dt) ->
 (z_next, sample)`` with dense vector inputs and outputs, ``z_next`` of the size of
@@ -114,7 +114,8 @@ _BINARY = {
     "OP_ATAN2": "atan2({x},{y})",
     # fmin / fmax as selects that CasADi's SX virtual machine matches bit for bit (a tie
     # of signed zeros gives x, NaN in x gives y, NaN in y gives x); libm's fmin / fmax,
-    # which CasADi's generated C calls, give y on a tie on glibc x86-64. Inlined (and
+    # which CasADi's generated C calls, give y on a tie on glibc x86-64 (the builder
+    # rewrites that C's helpers to these selects: codegen.builder.vm_min_max). Inlined (and
     # vectorised) instead of a libm call per lane: the 20 s tracking flight's chunk, with
     # 54 of them per step, 2.57 -> 2.41 ms. tests/test_vectorize.py compares the bits
     # with the virtual machine on signed zeros, infinities and NaN.
