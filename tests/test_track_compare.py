@@ -261,3 +261,29 @@ def test_rigid_design_tracks_as_designed_with_body_rates():
         assert (
             np.abs(paper[3:6] - alloc_p[3:6]).max() > 100 * np.abs(alloc_p).max()
         )  # the model's, not round-off
+
+
+def test_cli_track_compare_flies_the_comparison_of_the_stage(capsys):
+    """``tiltcas track --compare`` adds the stage's rows for the same reference and duration, on
+    the command's plant and design options, and refuses what the comparison cannot fly."""
+    import json
+
+    from tiltcas.cli import main
+    from tiltcas.experiments.dynamic_gaits import compare
+    from tiltcas.vehicles import PlantOptions, VehicleSpec
+
+    words = ["circle", "1", "10"]
+    base = ["track", "--reference", *words, "--duration", "0.3"]
+    assert main([*base, "--plant", "rigid", "--design", "rigid", "--compare", "oafl", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["rms_position_error"] > 0 and len(out["comparison"]) == 1  # the gait law's keys stay
+    (row,) = out["comparison"]
+    assert row["controller"] == "oafl" and row["task"] == "circle 1 10" and row["design"]["model"] == "rigid"
+    spec = VehicleSpec(plant=PlantOptions("rigid"), design="rigid")
+    (ref,) = compare(0.3, {"circle 1 10": words}, ("oafl",), spec)
+    assert row["rms_position_error"] == pytest.approx(ref["rms_position_error"], rel=1e-12)
+    assert main([*base, "--compare"]) == 0  # no name: all three, as a table after the gait law's lines
+    text = capsys.readouterr().out
+    assert all(f"| circle 1 10 | {c} |" in text for c in ("oafl", "oafl_qp", "nmpc"))
+    assert main([*base, "--control-rate", "500", "--compare", "nmpc"]) == 2  # before any flight
+    assert "control_rate" in capsys.readouterr().err

@@ -18,6 +18,10 @@ from tiltcas.cli.common import (
 __all__ = ["register"]
 
 
+#: The eight-input controllers ``--compare`` flies (those of the tracking comparison).
+EIGHT_INPUT: tuple[str, ...] = ("oafl", "oafl_qp", "nmpc")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``track`` command."""
     from tiltcas.gait_position import GaitRegion, PositionGains
@@ -163,6 +167,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="write the X-Y path, error, tilts and attitude (.png, .pdf or .svg) (default: no figure)",
     )
+    p.add_argument(
+        "--compare",
+        nargs="*",
+        choices=EIGHT_INPUT,
+        metavar="CONTROLLER",
+        help="also fly the same reference and duration with eight-input controllers of the tracking "
+        "comparison (" + ", ".join(EIGHT_INPUT) + "; all three when none is named), on the same plant "
+        "and design options, with their own gains, steps and start (docs/dynamic_gaits.md); the JSON "
+        "gains a 'comparison' list, the text a table (default: off)",
+    )
     from tiltcas.budget import add_budget_options
 
     add_budget_options(p, flights=False)
@@ -219,6 +233,12 @@ def run(args: argparse.Namespace) -> int:
 
     control_grid(spec.timing, config)  # the timing must fit the flight
     reference = position_reference(args.reference)
+    compared: tuple[str, ...] = ()
+    if args.compare is not None:
+        from tiltcas.experiments.dynamic_gaits import check_spec
+
+        compared = tuple(args.compare) or EIGHT_INPUT
+        check_spec(spec, compared)  # e.g. a sampled timing: refused before any flight
     pgains = PositionGains(tuple(args.kpos), args.tilt_rate_max)
     region = GaitRegion(tuple(args.gait), args.tilt_max)
     k1, k2, k3 = args.kp
@@ -255,10 +275,17 @@ def run(args: argparse.Namespace) -> int:
             save_track(result, tmp)
         out.finish()
     d = result.to_dict()
+    rows = None
+    if compared:
+        from tiltcas.experiments.dynamic_gaits import compare
+
+        rows = compare(config.duration, {" ".join(args.reference): list(args.reference)}, compared, spec)
     if args.json:
         d["start"] = args.start
         d["gait_law"] = args.gait_law
         d["tilt_rate_max"] = args.tilt_rate_max
+        if rows is not None:
+            d["comparison"] = rows
         print_json(d)
     else:
         print(
@@ -279,4 +306,9 @@ def run(args: argparse.Namespace) -> int:
             f"at t = {d['min_abs_det_at'].get('t', float('nan')):.3f} s; "
             f"planned {'certified' if pre.certified else 'NOT certified'} (lower bound {pre.lower_bound:.3g})"
         )
+        if rows is not None:
+            from tiltcas.experiments.dynamic_gaits import table_markdown
+
+            print("\neight-input controllers on the same reference (their own gains, steps and start):")
+            print(table_markdown(rows), end="")
     return 0
