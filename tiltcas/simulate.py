@@ -34,7 +34,7 @@ from tiltcas.params import (
     as_vector,
 )
 from tiltcas.reference import Reference
-from tiltcas.results import FlightResult
+from tiltcas.results import FlightResult, copy_blocks
 from tiltcas.rk4 import rk4_chunk
 from tiltcas.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
 from tiltcas.stability import BatchMonitor, Verdict
@@ -604,7 +604,7 @@ class Simulator:
                 "timing": self.timing.to_dict(),
             }
             self._info = (plant, design)
-        plant, design = (_copy_tree(b) for b in self._info)
+        plant, design = (copy_blocks(b) for b in self._info)
         plant["bound_time"] = bound_time
         return {"plant": plant, "design": design}
 
@@ -630,18 +630,6 @@ class Simulator:
             criteria=self.criteria,
             reference_name=self.reference.name,
         )
-
-
-def _copy_tree(obj):
-    """A copy of nested dicts and lists whose leaves (immutable) are shared.
-
-    deepcopy's result on the JSON-like blocks of a result, at a fifth of its cost.
-    """
-    if isinstance(obj, dict):
-        return {k: _copy_tree(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_copy_tree(v) for v in obj]
-    return obj
 
 
 class _BoundClock:

@@ -34,6 +34,7 @@ from tiltcas.errors import CodegenError, ParameterError
 from tiltcas.gait_position import TILT_PATTERN, GaitRegion, PositionGains, outer_law
 from tiltcas.model import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.params import Gains, SimulationConfig, StabilityCriteria, Vehicle
+from tiltcas.results import copy_blocks
 from tiltcas.rk4 import rk4_chunk
 from tiltcas.schedule import Constant, Schedule
 from tiltcas.schedule_check import (
@@ -210,21 +211,6 @@ class _BufferedCall:
         if buf.ret() != 0:
             raise CodegenError(f"{self.function.name()} returned error status {buf.ret()}")
         return outs[0], outs[1]
-
-
-def _copy_tree(x: object) -> object:
-    """A deep copy of nested dicts, lists and tuples of immutable leaves (numbers, strings, None).
-
-    What ``copy.deepcopy`` gives for the JSON-like blocks of a result, at a tenth of its
-    cost (no memo: these trees share no nodes).
-    """
-    if isinstance(x, dict):
-        return {k: _copy_tree(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_copy_tree(v) for v in x]
-    if isinstance(x, tuple):
-        return tuple(_copy_tree(v) for v in x)
-    return x
 
 
 def _compiled_flight_chunk(step: ca.Function, n: int):  # noqa: ANN202 - VectorChunk or _BufferedCall
@@ -634,7 +620,7 @@ class Tracker:
         """:func:`tiltcas.track_plant.vehicle_blocks`, its fixed part built once per tracker."""
         if "_blocks_fixed" not in self.__dict__:
             self._blocks_fixed = vehicle_blocks(self.vehicle, self.plant, self.design, self.timing, None)
-        d = _copy_tree(self._blocks_fixed)
+        d = copy_blocks(self._blocks_fixed)
         d["plant"]["bound_time"] = bound_time
         return d
 
