@@ -4,11 +4,11 @@ Usage: ``python benchmarks/bench_allocation.py [--instances N] [--batch B] [--du
 
 * Python paths on the same random instances (stage 2, the QP itself): the cvxpy
   reference (Clarabel), OSQP directly (warm-started), DAQP through ``casadi.conic``,
-  the SX enumeration and PDAS (:mod:`tiltcas.allocation_pdas`) in CasADi's virtual
+  the SX enumeration and PDAS (:mod:`tiltcas.allocation.pdas`) in CasADi's virtual
   machines; median time per call (Python call overhead included).
 * C: the two-stage allocation generated and compiled (:func:`tiltcas.codegen.build`),
   mapped over the N instances that need the QP, with the flat enumeration (baseline),
-  the tiered one (:mod:`tiltcas.allocation_tiered`, the previous default) and PDAS with
+  the tiered one (:mod:`tiltcas.allocation.tiered`, the previous default) and PDAS with
   the enumeration as its fallback (what the compiled flights and ``codegen --allocation
   cbf-qp`` use), interleaved: ns per solve (target: <= 5 us) and the ratios to the flat
   enumeration. The C call is timed through preset buffers (``Function.buffer``); the
@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from tiltcas.allocation import (
+from tiltcas.allocation.cbf_qp import (
     CasadiAllocator,
     CbfLimits,
     CvxpyReference,
@@ -39,8 +39,8 @@ from tiltcas.allocation import (
     cbf_bounds_function,
     cbf_qp_function,
 )
-from tiltcas.allocation_codegen import TEST_LIMITS, random_instances
-from tiltcas.params import SimulationConfig
+from tiltcas.allocation.export import TEST_LIMITS, random_instances
+from tiltcas.model.params import SimulationConfig
 
 
 def bench_paths(inst, n_max_cvxpy=100):
@@ -82,7 +82,7 @@ def bench_c(inst, qp, repeat):
 
     Returns the PDAS path's CPU time per solve (what ``codegen --allocation cbf-qp`` exports).
     """
-    from tiltcas.allocation_pdas import box_qp_pdas_function
+    from tiltcas.allocation.pdas import box_qp_pdas_function
     from tiltcas.codegen import build
 
     n = len(qp)
@@ -168,8 +168,8 @@ FLIGHT_SOLVERS = ("tiered", "pdas")
 def bench_flights(batch, duration, repeat):
     import os
 
-    from tiltcas.allocation_flight import CbfSimulator
-    from tiltcas.simulate import Simulator
+    from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.flight.simulator import Simulator
 
     sim = Simulator(backend="compiled")
     cbf = {k: CbfSimulator(sim, solver=k) for k in FLIGHT_SOLVERS}

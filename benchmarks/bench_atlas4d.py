@@ -25,8 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from tiltcas.atlas4d import Grid4D, run_atlas4d
-from tiltcas.gait import SweepConfig
+from tiltcas.sweep.atlas4d import Grid4D, run_atlas4d
+from tiltcas.sweep.explore import SweepConfig
 
 
 def sample(grid: Grid4D, n: int) -> list[tuple[int, int]]:

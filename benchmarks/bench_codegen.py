@@ -7,7 +7,7 @@ reference inputs of an export (random well-conditioned states):
 * Python through ``casadi.external``: one call at a time (Python overhead included)
   and amortised over a ``map`` of 1000 calls;
 * CasADi's SX virtual machine (``fl_control``): the same two ways;
-* the hand-written NumPy law of :mod:`tiltcas.baseline` (one call at a time).
+* the hand-written NumPy law of :mod:`tiltcas.model.numpy_oracle` (one call at a time).
 
 Part 2, batched closed-loop simulation (RK4, dt = 0.01 s, 20 s = 2000 steps, B flights of
 Gait 1 with Hurwitz gains, CasADi ``map`` over threads):
@@ -35,10 +35,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from tiltcas import baseline, codegen
-from tiltcas.feedback import build_feedback
-from tiltcas.params import GAIT_1, Gains, SimulationConfig, Vehicle
-from tiltcas.simulate import Simulator, paper_initial_state
+from tiltcas import codegen
+from tiltcas.flight.simulator import Simulator, paper_initial_state
+from tiltcas.model import numpy_oracle as baseline
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import GAIT_1, Gains, SimulationConfig, Vehicle
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 

@@ -23,7 +23,7 @@ import time
 
 COLD = (
     "import time; t0 = time.perf_counter(); import casadi, numpy, scipy; t1 = time.perf_counter();"
-    "from tiltcas.conditions import condition_17, condition_19;"
+    "from tiltcas.conditions.derived import condition_17, condition_19;"
     "condition_17(); condition_19(); t2 = time.perf_counter(); print(t1 - t0, t2 - t1)"
 )
 
@@ -39,9 +39,9 @@ def cold(repeat: int) -> tuple[float, float]:
 
 
 def warm_derivation(repeat: int) -> float:
-    from tiltcas import conditions as C
-    from tiltcas.feedback import build_feedback
-    from tiltcas.model import build_model
+    from tiltcas.conditions.derived import derived as C
+    from tiltcas.model.dynamics import build_model
+    from tiltcas.model.feedback import build_feedback
 
     times = []
     for _ in range(repeat):
@@ -55,9 +55,9 @@ def warm_derivation(repeat: int) -> float:
 
 
 def regions(repeat: int) -> tuple[float, float, int]:
-    from tiltcas.families import REGION_22, all_cases
-    from tiltcas.regions import case_slice_of, certify_polygon
-    from tiltcas.switching import switching_path
+    from tiltcas.conditions.families import REGION_22, all_cases
+    from tiltcas.conditions.regions import case_slice_of, certify_polygon
+    from tiltcas.conditions.switching import switching_path
 
     cases = all_cases()
     t_reg, t_path = [], []

@@ -5,7 +5,7 @@
    state deviation over the common samples.
 2. Throughput on 20 s flights of a sample of gaits that stay stable for the whole flight
    (Hurwitz gains (3, 3, 1), so nothing stops early): the serial SciPy baseline
-   (:func:`tiltcas.baseline.simulate_scipy`, RK45 at rtol = atol = 1e-8, one flight after
+   (:func:`tiltcas.model.numpy_oracle.simulate_scipy`, RK45 at rtol = atol = 1e-8, one flight after
    the other), then our runner with the ``serial`` executor (one thread) and with the
    ``processes`` executor (all cores); flights per second and speed-ups.
 3. End to end, no results store (everything simulated): the exploration of Eq. (26)
@@ -25,13 +25,13 @@ import time
 
 import numpy as np
 
-from tiltcas.atlas import atlas
-from tiltcas.baseline import simulate_scipy
-from tiltcas.executors import Runner, make_executor
-from tiltcas.families import all_cases
-from tiltcas.gait import SweepConfig, explore
-from tiltcas.params import Gains, SimulationConfig
-from tiltcas.simulate import Simulator, initial_state
+from tiltcas.conditions.families import all_cases
+from tiltcas.flight.simulator import Simulator, initial_state
+from tiltcas.model.numpy_oracle import simulate_scipy
+from tiltcas.model.params import Gains, SimulationConfig
+from tiltcas.sweep.atlas import atlas
+from tiltcas.sweep.executors import Runner, make_executor
+from tiltcas.sweep.explore import SweepConfig, explore
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 

@@ -30,16 +30,16 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 
-from tiltcas.overactuated.compare import _oa_x0
+from tiltcas.model.params import SimulationConfig
+from tiltcas.overactuated.compare import oa_start_state
 from tiltcas.overactuated.config import NMPCConfig, OAGains
 from tiltcas.overactuated.fl import build_oa_feedback
 from tiltcas.overactuated.nmpc import NMPC
 from tiltcas.overactuated.simulate import FLLoop, SampledLoop
-from tiltcas.params import SimulationConfig
 
 
 def bench_nmpc(solvers, duration, compiled):
-    x0 = _oa_x0("perturbed")
+    x0 = oa_start_state("perturbed")
     stats = {}
     for solver in solvers:
         conf = replace(NMPCConfig(), solver=solver)
@@ -99,7 +99,7 @@ def bench_hpipm(horizons, duration, compiled_osqp):
     """RTI step time: HPIPM (structure-exploiting, generated C) against OSQP, N = 10, 20, 40."""
     from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 
-    x0 = _oa_x0("perturbed")
+    x0 = oa_start_state("perturbed")
     cfg = SimulationConfig(duration=duration, dt=1e-3)
     out = {}
     for n in horizons:
@@ -249,7 +249,7 @@ def bench_rti_profile(horizons, duration):
     """
     from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 
-    x0 = _oa_x0("perturbed")
+    x0 = oa_start_state("perturbed")
     cfg = SimulationConfig(duration=duration, dt=1e-3)
     out = {}
     for n in horizons:
@@ -335,7 +335,7 @@ def _time_calls(fn, args, n, repeat):
 
 def bench_fl(repeat, compiled):
     law = build_oa_feedback(outputs="position_attitude")
-    x = _oa_x0("perturbed")
+    x = oa_start_state("perturbed")
     ref, gains, w = np.zeros(24), OAGains().as_vector(), np.ones(8)
     vm = _time_calls(law.control, (x, ref, gains, w), 2000, repeat)
     print(

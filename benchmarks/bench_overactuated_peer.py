@@ -31,12 +31,12 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 
-from tiltcas.overactuated.compare import _oa_x0
+from tiltcas.model.params import SimulationConfig
+from tiltcas.overactuated.compare import oa_start_state
 from tiltcas.overactuated.config import NMPCConfig
 from tiltcas.overactuated.model import N_U, N_X
 from tiltcas.overactuated.nmpc import NMPC
 from tiltcas.overactuated.simulate import Command, SampledLoop
-from tiltcas.params import SimulationConfig
 
 #: Largest closed-loop attitude/tilt difference (rad) from do-mpc of a converged tiltcas solver.
 AGREE_CONVERGED = 1e-5
@@ -130,7 +130,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     conf = NMPCConfig(horizon=args.horizon)
-    x0 = _oa_x0("perturbed")
+    x0 = oa_start_state("perturbed")
     cfg = SimulationConfig(duration=args.duration, dt=1e-3)
     print("note: shared 2-core machine, other jobs running: numbers are noisy; medians reported")
     ctrls = {"do-mpc": DoMPCController(conf)}

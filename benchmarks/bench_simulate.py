@@ -1,10 +1,10 @@
 """One 20 s closed-loop flight of Gait 1: compiled fixed-step simulator vs a SciPy baseline.
 
 Baseline: what a user would write without CasADi, ``scipy.integrate.solve_ivp`` (RK45)
-with the hand-derived NumPy right-hand side of :mod:`tiltcas.baseline`, at *matched
+with the hand-derived NumPy right-hand side of :mod:`tiltcas.model.numpy_oracle`, at *matched
 accuracy*: the loosest tolerance whose largest state error against a tight CVODES
 reference (rtol = atol = 1e-12) is no worse than the RK4 simulator's.
-Candidate: :class:`tiltcas.simulate.Simulator` (RK4, dt = 0.01 s), one flight, and a
+Candidate: :class:`tiltcas.flight.simulator.Simulator` (RK4, dt = 0.01 s), one flight, and a
 batch of many gaits at once, with each available backend side by side: ``sx`` (CasADi's
 virtual machine), ``compiled`` (CasADi's scalar C under a ``map`` over threads) and
 ``vector`` (the batch-vectorised C of :mod:`tiltcas.codegen.vectorize`, lanes of SIMD
@@ -25,9 +25,9 @@ import time
 
 import numpy as np
 
-from tiltcas.baseline import simulate_scipy
-from tiltcas.params import GAIT_1, SimulationConfig
-from tiltcas.simulate import Simulator, paper_initial_state
+from tiltcas.flight.simulator import Simulator, paper_initial_state
+from tiltcas.model.numpy_oracle import simulate_scipy
+from tiltcas.model.params import GAIT_1, SimulationConfig
 
 
 def timed(fn, repeat):

@@ -2,7 +2,7 @@
 
 Targets (issue 15): the 20 s figure-eight (R = 1 m, period 20 s, dt = 0.01 s) flown with
 the position gait law costs at most 10 ms of CPU with the compiled backend; the outer
-loop's solve (the two-variable box QP of :mod:`tiltcas.gait_position`, with its Jacobian
+loop's solve (the two-variable box QP of :mod:`tiltcas.track.position_loop`, with its Jacobian
 of the trim acceleration) at most 100 us median.
 
 Baselines in the same process, ratios printed:
@@ -37,10 +37,10 @@ def timed(fn, repeat):
 
 def bench_flight(repeat: int) -> None:
     from tiltcas.codegen.functions import with_cse
-    from tiltcas.params import GAIT_1, SimulationConfig
-    from tiltcas.simulate import Simulator, paper_initial_state
-    from tiltcas.track import HURWITZ_GAINS, Tracker
-    from tiltcas.track_reference import figure8
+    from tiltcas.flight.simulator import Simulator, paper_initial_state
+    from tiltcas.model.params import GAIT_1, SimulationConfig
+    from tiltcas.track.reference import figure8
+    from tiltcas.track.tracker import HURWITZ_GAINS, Tracker
 
     cfg = SimulationConfig(duration=20.0, dt=0.01)
     rows = []
@@ -100,8 +100,8 @@ def bench_solve(repeat: int) -> None:
 
     from tiltcas.codegen.backend import NumpyCaller
     from tiltcas.codegen.builder import CompilerOptions, build
-    from tiltcas.gait_position import PositionGains, build_gait_acceleration, outer_law
-    from tiltcas.params import Vehicle
+    from tiltcas.model.params import Vehicle
+    from tiltcas.track.position_loop import PositionGains, build_gait_acceleration, outer_law
 
     # One packed input: p, v, acc, theta (2 each), psi, the reference and its derivatives
     # (8), center (4), tilt_max, gains (6).

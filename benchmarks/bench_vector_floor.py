@@ -33,8 +33,8 @@ import numpy as np
 from tiltcas.codegen import vectorize
 from tiltcas.codegen.builder import CompilerOptions, build_source
 from tiltcas.codegen.functions import with_cse
-from tiltcas.params import GAIT_1, Gains
-from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state
+from tiltcas.flight.simulator import Simulator, closed_loop_state, paper_initial_state
+from tiltcas.model.params import GAIT_1, Gains
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 N_STEPS = 2000
@@ -55,7 +55,7 @@ def chunk_inputs(sim: Simulator, batch: int):
     rng = np.random.default_rng(0)
     gaits = np.array(GAIT_1) + rng.uniform(-0.02, 0.02, (batch, 4))
     x0 = np.tile(paper_initial_state(), (batch, 1))
-    z = np.vstack([np.zeros((1, batch)), _closed_loop_state(x0).T])
+    z = np.vstack([np.zeros((1, batch)), closed_loop_state(x0).T])
     alloc = sim._allocations([tuple(g) for g in gaits])  # noqa: SLF001 - the simulator's own inputs
     gmat = np.tile(HURWITZ.as_vector().reshape(-1, 1), (1, batch))
     offs = np.zeros((4, batch))

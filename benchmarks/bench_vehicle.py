@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig
-from tiltcas.simulate import Simulator
-from tiltcas.vehicles import ActuatorLimits, PlantOptions, Spread
+from tiltcas.flight.simulator import Simulator
+from tiltcas.flight.vehicles import ActuatorLimits, PlantOptions, Spread
+from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 FULL = PlantOptions("rigid", 2.0e-5, ActuatorLimits((100.0, 1000.0), 1.0e4))
@@ -79,11 +79,11 @@ def bench_plant(repeat: int, batch: int) -> None:
 
 def bench_robust(n_cases: int, batch: int | None = None, chunk: int | None = None):
     from tiltcas.cli.atlas import ATLAS_BATCH, ATLAS_CHUNK
-    from tiltcas.executors import Runner, make_executor
-    from tiltcas.families import all_cases
-    from tiltcas.gait import SweepConfig
-    from tiltcas.robust import robust_atlas, variant_configs
-    from tiltcas.store import ResultStore
+    from tiltcas.conditions.families import all_cases
+    from tiltcas.sweep.executors import Runner, make_executor
+    from tiltcas.sweep.explore import SweepConfig
+    from tiltcas.sweep.robust import robust_atlas, variant_configs
+    from tiltcas.sweep.store import ResultStore
 
     batch = ATLAS_BATCH if batch is None else batch
     chunk = ATLAS_CHUNK if chunk is None else chunk

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from tiltcas.allocation import (
+from tiltcas.allocation.cbf_qp import (
     CasadiAllocator,
     CbfLimits,
     CvxpyReference,
@@ -14,9 +14,9 @@ from tiltcas.allocation import (
     cbf_qp_function,
     qp_matrices,
 )
-from tiltcas.allocation_codegen import random_instances
+from tiltcas.allocation.export import random_instances
 from tiltcas.errors import ParameterError
-from tiltcas.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, SimulationConfig
+from tiltcas.model.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, SimulationConfig
 
 #: Tolerances: solver agreement (relative to the box scale) and the KKT check.
 TOL = {"agree": 1e-5, "kkt_grad": 1e-5, "kkt_bound": 1e-7, "exact": 1e-9}
@@ -26,7 +26,7 @@ LIMITS = CbfLimits(varpi_min=100.0, varpi_max=500.0, u_max=300.0, gamma=10.0)
 
 @pytest.fixture(scope="module")
 def cbf_simulator():
-    from tiltcas.allocation_flight import CbfSimulator
+    from tiltcas.allocation.flight import CbfSimulator
 
     return CbfSimulator()
 
@@ -132,7 +132,7 @@ def test_bad_limits_name_the_field(kwargs, field):
 
 
 def test_start_outside_the_bounds_is_refused_before_the_flight():
-    from tiltcas.allocation_flight import CbfSimulator
+    from tiltcas.allocation.flight import CbfSimulator
 
     cs = CbfSimulator()
     with pytest.raises(ParameterError, match="start varpi1"):
@@ -217,7 +217,7 @@ def test_exported_c_matches_python(tmp_path):
     import shutil
     import subprocess
 
-    from tiltcas.allocation_codegen import export_allocation
+    from tiltcas.allocation.export import export_allocation
 
     if shutil.which("cc") is None or shutil.which("make") is None:
         pytest.skip("needs cc and make")

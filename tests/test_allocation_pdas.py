@@ -1,16 +1,16 @@
-"""The PDAS solver of the cbf-qp box QP (tiltcas.allocation_pdas) against the exact enumeration."""
+"""The PDAS solver of the cbf-qp box QP (tiltcas.allocation.pdas) against the exact enumeration."""
 
 import numpy as np
 import pytest
 
-from tiltcas.allocation import CbfLimits, box_qp_function, cbf_bounds, cbf_qp_function, qp_matrices
-from tiltcas.allocation_codegen import random_instances
-from tiltcas.allocation_pdas import (
+from tiltcas.allocation.cbf_qp import CbfLimits, box_qp_function, cbf_bounds, cbf_qp_function, qp_matrices
+from tiltcas.allocation.export import random_instances
+from tiltcas.allocation.pdas import (
     PDAS_TOL,
     box_qp_pdas_fallback_function,
     box_qp_pdas_function,
 )
-from tiltcas.allocation_tiered import box_qp_tiered_function
+from tiltcas.allocation.tiered import box_qp_tiered_function
 
 #: Bounds of the random instances: many active bounds (up to all four) and infeasible ones.
 LIMITS = CbfLimits(varpi_min=100.0, varpi_max=500.0, u_max=300.0, gamma=10.0)

@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from tiltcas.allocation import CbfLimits
+from tiltcas.allocation.cbf_qp import CbfLimits
 from tiltcas.errors import ParameterError
-from tiltcas.gait import SWEEP_CAUSES, SweepConfig, simulate_gaits
-from tiltcas.params import GAIT_1, GAIT_2, SimulationConfig
-from tiltcas.stability import CAUSES
+from tiltcas.flight.stability import CAUSES
+from tiltcas.model.params import GAIT_1, GAIT_2, SimulationConfig
+from tiltcas.sweep.explore import SWEEP_CAUSES, SweepConfig, simulate_gaits
 
 #: Bounds that make Gait 1's QP infeasible within a few steps (gamma dt = 20 overshoots).
 INFEASIBLE = CbfLimits(varpi_min=290.0, varpi_max=310.0, u_max=50.0, gamma=2000.0)
@@ -63,8 +63,8 @@ def test_bad_sweep_configurations_are_refused(kw, field):
 
 def test_sweep_outcomes_are_the_cbf_flights_and_failures_are_verdicts():
     """simulate_gaits under cbf-qp gives the CbfSimulator's verdicts, allocation_failure included."""
-    from tiltcas.allocation_flight import CbfSimulator
-    from tiltcas.gait import _simulator
+    from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.sweep.explore import _simulator
 
     cfg = _cfg(allocation="cbf-qp", limits=INFEASIBLE, simulation=SimulationConfig(duration=3.0))
     cs = _simulator(cfg)
@@ -79,8 +79,8 @@ def test_sweep_outcomes_are_the_cbf_flights_and_failures_are_verdicts():
 
 
 def test_a_cbf_sweep_never_reuses_exact_flights(tmp_path):
-    from tiltcas.executors import Runner, SerialExecutor
-    from tiltcas.store import ResultStore
+    from tiltcas.sweep.executors import Runner, SerialExecutor
+    from tiltcas.sweep.store import ResultStore
 
     gaits = [GAIT_1, (0.0, 0.1, 0.0, -0.1)]
     store = ResultStore(tmp_path / "s.sqlite")

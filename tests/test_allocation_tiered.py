@@ -1,11 +1,11 @@
-"""The level-by-level enumeration (tiltcas.allocation_tiered) against the branch-free one."""
+"""The level-by-level enumeration (tiltcas.allocation.tiered) against the branch-free one."""
 
 import numpy as np
 import pytest
 
-from tiltcas.allocation import CbfLimits, box_qp_function, cbf_bounds, cbf_qp_function, qp_matrices
-from tiltcas.allocation_codegen import random_instances
-from tiltcas.allocation_tiered import box_qp_tiered_function
+from tiltcas.allocation.cbf_qp import CbfLimits, box_qp_function, cbf_bounds, cbf_qp_function, qp_matrices
+from tiltcas.allocation.export import random_instances
+from tiltcas.allocation.tiered import box_qp_tiered_function
 
 #: Bounds of the random instances: many active bounds (up to all four) and infeasible ones.
 LIMITS = CbfLimits(varpi_min=100.0, varpi_max=500.0, u_max=300.0, gamma=10.0)
@@ -56,16 +56,16 @@ def test_early_exit_gives_the_same_allocation():
 @pytest.mark.parametrize("solver", ["enum", "tiered"])
 def test_the_compiled_flight_step_agrees_with_the_sx_step(solver):
     """The MX step of the compiled backend (default PDAS, or tiered) against the SX step where the QP acts."""
-    from tiltcas.allocation_flight import CbfSimulator
-    from tiltcas.params import GAIT_2, Gains
-    from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state
+    from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.flight.simulator import Simulator, closed_loop_state, paper_initial_state
+    from tiltcas.model.params import GAIT_2, Gains
 
     sx = CbfSimulator(Simulator())
     mx = CbfSimulator(Simulator(backend="compiled"), solver)  # builds the MX step; compiles nothing here
     assert not mx.step.is_a("SXFunction") and sx.step.is_a("SXFunction")
     assert mx.allocation is cbf_qp_function("pdas" if solver == "enum" else solver)
     lim = CbfLimits(varpi_min=290.0, varpi_max=305.0, u_max=400.0, gamma=20.0)  # the QP acts at once
-    z = np.r_[0.0, _closed_loop_state(paper_initial_state()[None, :])[0]]
+    z = np.r_[0.0, closed_loop_state(paper_initial_state()[None, :])[0]]
     args = (np.asarray(GAIT_2), Gains().as_vector(), np.zeros(4), lim.vector(), 0.01)
     qp_steps = 0
     for _ in range(30):
@@ -80,13 +80,13 @@ def test_the_compiled_flight_step_agrees_with_the_sx_step(solver):
 
 def test_the_fast_step_is_the_filtered_step_where_no_bound_is_active():
     """Compiled backend: the step tried with U = U_fl is the filtered step bit for bit when inside."""
-    from tiltcas.allocation_flight import CbfSimulator
-    from tiltcas.params import GAIT_1, Gains
-    from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state
+    from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.flight.simulator import Simulator, closed_loop_state, paper_initial_state
+    from tiltcas.model.params import GAIT_1, Gains
 
     mx = CbfSimulator(Simulator(backend="compiled"))
     full, fast = mx._build_rk4_step(), mx._build_fast_step()  # the filtered step alone, the first try
-    z = np.r_[0.0, _closed_loop_state(paper_initial_state()[None, :])[0]]
+    z = np.r_[0.0, closed_loop_state(paper_initial_state()[None, :])[0]]
     wide = (np.asarray(GAIT_1), Gains().as_vector(), np.zeros(4), CbfLimits().vector(), 0.01)
     for _ in range(5):
         a, b = mx.step(z, *wide), full(z, *wide)
@@ -98,8 +98,8 @@ def test_the_fast_step_is_the_filtered_step_where_no_bound_is_active():
 
 def test_batched_statistics_are_the_per_flight_ones():
     """_Stats.add_many (one call per chunk) against _Stats.add per flight, with NaNs and partial chunks."""
-    from tiltcas.allocation_flight import N_FLAGS, _Stats
-    from tiltcas.samples import N_SAMPLE
+    from tiltcas.allocation.flight import N_FLAGS, _Stats
+    from tiltcas.flight.samples import N_SAMPLE
 
     rng = np.random.default_rng(3)
     b, k = 6, 40

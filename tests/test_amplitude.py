@@ -7,7 +7,7 @@ amplitude |c| / sqrt 2 once e^-t has decayed. The README and the reproduction re
 0.97 and 1.83 rad in theta and psi for Gait 1 on the design model (Eq. (8)).
 
 The reference value c = y''(0) is computed here by hand from the paper's Eqs. (4)-(5) and
-(8) with NumPy, not from :mod:`tiltcas.model`.
+(8) with NumPy, not from :mod:`tiltcas.model.dynamics`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from tiltcas.experiments.flight_history import initial_output_acceleration
-from tiltcas.params import GAIT_1, GAIT_2, Vehicle
-from tiltcas.simulate import simulate_controller_model
+from tiltcas.flight.simulator import simulate_controller_model
+from tiltcas.model.params import GAIT_1, GAIT_2, Vehicle
 
 
 def _yddot0_by_hand(gait) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 References: the verdicts are checked against :meth:`Simulator.run` flown gait by gait
 (a second path through the simulator, no batching, no executor, no Parquet); the hover
-trim against :func:`tiltcas.trim.hover_trim` (one gait at a time, its own solve); the
+trim against :func:`tiltcas.conditions.trim.hover_trim` (one gait at a time, its own solve); the
 margins against a brute-force nearest-failure search over all cells.
 """
 
@@ -19,15 +19,15 @@ import time
 import numpy as np
 import pytest
 
-from tiltcas import atlas4d
-from tiltcas.atlas import query
-from tiltcas.atlas4d import AtlasDirectoryError, Grid4D, hover_trim_batch, run_atlas4d
 from tiltcas.cli import main
+from tiltcas.conditions.trim import hover_trim
 from tiltcas.errors import BudgetError, ParameterError, TiltcasError
-from tiltcas.gait import SweepConfig
-from tiltcas.params import Gains
-from tiltcas.simulate import SimulationConfig, Simulator
-from tiltcas.trim import hover_trim
+from tiltcas.flight.simulator import SimulationConfig, Simulator
+from tiltcas.model.params import Gains
+from tiltcas.sweep import atlas4d
+from tiltcas.sweep.atlas import query
+from tiltcas.sweep.atlas4d import AtlasDirectoryError, Grid4D, hover_trim_batch, run_atlas4d
+from tiltcas.sweep.explore import SweepConfig
 
 # A small atlas: 3 x 2 x 3 x 3 = 54 gaits in 6 tiles, 20 s flights with Hurwitz gains
 # (some stable, some ending early).
@@ -293,7 +293,7 @@ def test_cli_query_json_and_figures(serial_atlas, capsys, tmp_path):
     )
     assert (tmp_path / "p.png").is_file()
     assert main(["query", str(tmp_path), "--json"]) == 2
-    from tiltcas.atlas4d_plots import projection, slice_labels
+    from tiltcas.sweep.atlas4d_plots import projection, slice_labels
 
     x, y, labels, fixed = slice_labels(d, (0.0, 0.6, 0.0, 0.0), (3, 4))  # nearest cell: alpha2 = 0.7
     df = read(d)
@@ -331,7 +331,7 @@ def test_plant_options_fly_the_plant_and_separate_the_atlas(tmp_path, capsys):
     batching, executor or Parquet). The manifest records the plant, so the same directory
     refuses a run of the paper's plant.
     """
-    from tiltcas.vehicles import ActuatorLimits, PlantOptions
+    from tiltcas.flight.vehicles import ActuatorLimits, PlantOptions
 
     d = tmp_path / "rigid"
     box = ["0", "0", "0", "0.7", "-0.7", "0.7", "0", "0"]

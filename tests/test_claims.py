@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from tiltcas.claims import (
+from tiltcas.report.claims import (
     VERDICTS,
     Claim,
     ClaimRegistry,

@@ -4,7 +4,7 @@ Each test reads the claim objects the registry produced in the quick reproduce r
 (``claims.json`` of the shared ``reproduced_quick`` fixture) and checks them against a
 computation made here, independently of tiltcas: the determinant of Eq. (18) typed
 from Eqs. (2), (3), (5) and expanded by sympy, and the print as transcribed in
-``tiltcas/data/printed_conditions.json`` (the paper's text, not a result).
+``tiltcas/conditions/data/printed_conditions.json`` (the paper's text, not a result).
 """
 
 from __future__ import annotations
@@ -16,14 +16,14 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from tiltcas.claims import Claim
-from tiltcas.families import REGION_22, all_cases
-from tiltcas.params import Vehicle
+from tiltcas.conditions.families import REGION_22, all_cases
+from tiltcas.model.params import Vehicle
+from tiltcas.report.claims import Claim
 
 sympy = pytest.importorskip("sympy")
 
 VEH = Vehicle()
-#: Factor order of a canonical monomial (the test's own, independent of tiltcas.expansion).
+#: Factor order of a canonical monomial (the test's own, independent of tiltcas.conditions.expansion).
 ORDER = ["s1", "c1", "s2", "c2", "s3", "c3", "s4", "c4", "sphi", "cphi", "stheta", "ctheta"]
 
 
@@ -204,7 +204,7 @@ def _trim_signs_ok(alpha1, alpha3, a2, a4) -> np.ndarray:
 def test_exceptional_case_matches_an_independent_trim(claims):
     """Section 6.2's exceptional case by the trim proxy: (0.2, 0.4) has no feasible trim in (22).
 
-    Independent of tiltcas.trim: the 4 x 4 trim system typed here, on a barycentric grid of
+    Independent of tiltcas.conditions.trim: the 4 x 4 trim system typed here, on a barycentric grid of
     the closed triangle (a different grid from the stage's). This is also the independent
     check behind the trim-start regression snapshot ``agree == 5`` of tests/test_executors.py.
     """

@@ -12,10 +12,10 @@ import pytest
 from tiltcas import codegen
 from tiltcas.cli import main
 from tiltcas.errors import CodegenError, ParameterError
-from tiltcas.feedback import build_feedback
-from tiltcas.model import plant_state
-from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
-from tiltcas.simulate import Simulator
+from tiltcas.flight.simulator import Simulator
+from tiltcas.model.dynamics import plant_state
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
 
 #: Tolerances of this file (relative error |a - b| / max(1, |b|) unless stated).
 TOL = {
@@ -269,7 +269,7 @@ def test_rotation_measurement_is_the_same_law_read_off_w_r():
     """``measurement="rotation"`` takes the plant state with W_R = R(phi, theta, psi)
     (Eq. (2)) and gives the Euler-angle law's U: equal in exact arithmetic, so to 1e-9
     relative in floating point (cond(Delta) < 1e6 on these states)."""
-    from tiltcas.model import build_model
+    from tiltcas.model.dynamics import build_model
 
     fn = codegen.controller_function(measurement="rotation")
     assert fn.name_in() == ["xp", "ref", "alpha", "gains"]

@@ -5,7 +5,7 @@ the SX Function exist in ``tests/test_codegen.py``; here the generated source is
 into a shared library, loaded with ``casadi.external`` and called at every RK4 stage of a
 20 s Gait 1 flight on the plant (Eqs. (1)-(7)).
 
-- ``--measurement rotation`` exports the formulation :class:`tiltcas.simulate.Simulator`
+- ``--measurement rotation`` exports the formulation :class:`tiltcas.flight.simulator.Simulator`
   flies (plant state with W_R in, sin/cos read off W_R): the C flight matches the
   simulator to 1e-9 over all 20 s (measured: bit for bit).
 - The default Euler-angle export matches the same loop with its SX Function to 1e-12, and
@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 
 from tiltcas import codegen
-from tiltcas.model import N_PLANT
-from tiltcas.params import GAIT_1, Gains, SimulationConfig
-from tiltcas.simulate import Simulator
+from tiltcas.flight.simulator import Simulator
+from tiltcas.model.dynamics import N_PLANT
+from tiltcas.model.params import GAIT_1, Gains, SimulationConfig
 
 pytestmark = [
     pytest.mark.compiler,

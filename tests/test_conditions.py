@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltcas import conditions as C
-from tiltcas import conditions_print as CP
-from tiltcas import expansion as E
 from tiltcas.cli import main as cli_main
+from tiltcas.conditions.derived import derived as C
+from tiltcas.conditions.derived import expansion as E
+from tiltcas.conditions.derived import printed as CP
 from tiltcas.errors import ParameterError
-from tiltcas.feedback import build_feedback
-from tiltcas.params import Vehicle
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import Vehicle
 
 sympy = pytest.importorskip("sympy")
 
@@ -120,7 +120,7 @@ def test_expansion_rejects_a_function_of_higher_degree():
 
 
 def _m18_numpy(alpha, phi, theta):
-    """Eq. (18) typed from the print with numpy (independent of tiltcas.model)."""
+    """Eq. (18) typed from the print with numpy (independent of tiltcas.model.dynamics)."""
     s, c = np.sin(alpha), np.cos(alpha)
     a, b = VEH.L * VEH.Kf, VEH.Km
     sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
@@ -283,8 +283,8 @@ def test_stage_writes_figures_2_to_13(tmp_path, reproduced_quick, monkeypatch):
 
     import matplotlib.figure
 
-    from tiltcas.claims import Claim
     from tiltcas.experiments import conditions as stage
+    from tiltcas.report.claims import Claim
 
     # The shared ``reproduce --quick`` run rendered every figure; a real PNG/PDF is there.
     written = {p.name: p for p in reproduced_quick.iterdir() if p.suffix in (".png", ".pdf")}
@@ -367,8 +367,8 @@ def test_substituted_expansion_evaluates_as_the_substitution():
 def test_symmetry_consequences_for_the_figures():
     """Figs. 2-9: each surface is symmetric about alpha2 = alpha4; in Fig. 6 (alpha1 = -alpha3)
     the cases (a, -a) and (-a, a) have the same surface, so five cases give three surfaces."""
-    from tiltcas.families import FAMILIES
-    from tiltcas.regions import surface
+    from tiltcas.conditions.families import FAMILIES
+    from tiltcas.conditions.regions import surface
 
     for fam in FAMILIES.values():
         for case in fam.cases():

@@ -40,7 +40,7 @@ def test_docs_build_strict(site):
     cli = (site / "cli.html").read_text()
     assert "tiltcas simulate" in cli and "--gait" in cli  # generated from build_parser()
     api = (site / "api.html").read_text()
-    assert 'id="tiltcas.simulate.Simulator"' in api  # numpydoc/autodoc reference
+    assert 'id="tiltcas.flight.simulator.Simulator"' in api  # numpydoc/autodoc reference
 
 
 def test_math_is_mathml_and_pages_are_offline(site):

@@ -2,7 +2,7 @@ from pathlib import Path
 
 import pytest
 
-from tiltcas.errata import model_errata
+from tiltcas.conditions.errata import model_errata
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "errata.md"
 

@@ -13,15 +13,15 @@ from collections import Counter
 
 import pytest
 
-from tiltcas import gait as gait_mod
-from tiltcas.atlas import atlas, atlas_points
 from tiltcas.cli import main
+from tiltcas.conditions.families import family
 from tiltcas.errors import ParameterError
-from tiltcas.executors import EXECUTORS, Runner, SerialExecutor, make_executor
-from tiltcas.families import family
-from tiltcas.gait import SweepConfig, explore, simulate_gaits
-from tiltcas.params import Gains, SimulationConfig
-from tiltcas.store import ResultStore
+from tiltcas.model.params import Gains, SimulationConfig
+from tiltcas.sweep import explore as gait_mod
+from tiltcas.sweep.atlas import atlas, atlas_points
+from tiltcas.sweep.executors import EXECUTORS, Runner, SerialExecutor, make_executor
+from tiltcas.sweep.explore import SweepConfig, explore, simulate_gaits
+from tiltcas.sweep.store import ResultStore
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 CASES = [*family("half").cases()[:2], family("negative").cases()[4]]

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from tiltcas import baseline
-from tiltcas.feedback import build_feedback
-from tiltcas.model import build_model
-from tiltcas.params import REQUIRED_SIGNS, Gains, Vehicle
-from tiltcas.simulate import simulate_controller_model
+from tiltcas.flight.simulator import simulate_controller_model
+from tiltcas.model.dynamics import build_model
+from tiltcas.model.dynamics import numpy_oracle as baseline
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import REQUIRED_SIGNS, Gains, Vehicle
 
 RNG = np.random.default_rng(7)
 V = Vehicle()
@@ -130,7 +130,7 @@ def test_trig_form_of_the_law_equals_the_angle_form(seed):
     """control_trig (sines/cosines as states, read off W_R) == control_ft (angles)."""
     import casadi as ca
 
-    from tiltcas.model import rotation_zyx, trig_from_rotation
+    from tiltcas.model.dynamics import rotation_zyx, trig_from_rotation
 
     rng = np.random.default_rng(100 + seed)
     fb = build_feedback(V)

@@ -50,7 +50,8 @@ import json, os, resource, signal, sys, tempfile, traceback
 import matplotlib
 matplotlib.use("Agg")
 from tiltcas.cli import build_parser, main
-import tiltcas.simulate, tiltcas.gait, tiltcas.store, tiltcas.executors, tiltcas.codegen  # warm
+import tiltcas.flight.simulator, tiltcas.sweep.explore, tiltcas.sweep.store  # warm
+import tiltcas.sweep.executors, tiltcas.codegen  # warm
 build_parser()
 out = os.fdopen(os.dup(1), "w")
 os.dup2(os.open(os.devnull, os.O_WRONLY), 1)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from tiltcas.gains import analyse_gains, analyse_loop, routh_verdict
-from tiltcas.params import Gains
+from tiltcas.model.gains import analyse_gains, analyse_loop, routh_verdict
+from tiltcas.model.params import Gains
 
 
 def test_paper_gains_attitude_marginal_altitude_hurwitz():

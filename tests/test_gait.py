@@ -1,4 +1,4 @@
-"""Exploration (Eqs. 23-26) of tiltcas.gait; atlas grid and the Section 6.2 check of tiltcas.atlas."""
+"""Exploration (Eqs. 23-26) of tiltcas.sweep.explore; atlas grid, Section 6.2 check of tiltcas.sweep.atlas."""
 
 from __future__ import annotations
 
@@ -8,8 +8,12 @@ import numpy as np
 import pytest
 from matplotlib.path import Path as MplPath
 
-from tiltcas import gait as gait_mod
-from tiltcas.atlas import (
+from tiltcas.conditions.families import REGION_22, TRIANGLE_62, Case, all_cases, family
+from tiltcas.errors import ParameterError
+from tiltcas.flight.simulator import Simulator, initial_state
+from tiltcas.model.params import GAIT_2, Gains, SimulationConfig, StabilityCriteria
+from tiltcas.sweep import explore as gait_mod
+from tiltcas.sweep.atlas import (
     atlas,
     atlas_points,
     check_triangle,
@@ -17,9 +21,7 @@ from tiltcas.atlas import (
     in_triangle,
     paper_expects_triangle,
 )
-from tiltcas.errors import ParameterError
-from tiltcas.families import REGION_22, TRIANGLE_62, Case, all_cases, family
-from tiltcas.gait import (
+from tiltcas.sweep.explore import (
     DIRECTIONS,
     Outcome,
     SweepConfig,
@@ -29,8 +31,6 @@ from tiltcas.gait import (
     plan_direction,
     simulate_gaits,
 )
-from tiltcas.params import GAIT_2, Gains, SimulationConfig, StabilityCriteria
-from tiltcas.simulate import Simulator, initial_state
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 
@@ -230,13 +230,15 @@ def test_paper_expects_the_triangle_for_19_of_20_cases():
 
 # ------------------------------------------------------------------ configuration and flights
 def test_sweep_config_key_includes_the_simulator_revision(monkeypatch):
-    import tiltcas.simulate
+    import tiltcas.flight.simulator
 
     base = SweepConfig(backend="sx")
-    assert base.to_dict()["simulator_revision"] == tiltcas.simulate.SIMULATOR_REVISION
+    assert base.to_dict()["simulator_revision"] == tiltcas.flight.simulator.SIMULATOR_REVISION
     before = base.key()
-    monkeypatch.setattr(tiltcas.simulate, "SIMULATOR_REVISION", tiltcas.simulate.SIMULATOR_REVISION + 1)
-    assert base.to_dict()["simulator_revision"] == tiltcas.simulate.SIMULATOR_REVISION
+    monkeypatch.setattr(
+        tiltcas.flight.simulator, "SIMULATOR_REVISION", tiltcas.flight.simulator.SIMULATOR_REVISION + 1
+    )
+    assert base.to_dict()["simulator_revision"] == tiltcas.flight.simulator.SIMULATOR_REVISION
     assert base.key() != before
     monkeypatch.undo()
     assert base.key() == before
@@ -286,7 +288,7 @@ def test_gait_2_failure_time_agrees_with_a_second_integrator():
 
 def test_failed_starts_and_simulations_are_recorded_not_raised(monkeypatch):
     config = SweepConfig(start="trim", simulation=SimulationConfig(duration=1.0), backend="sx")
-    no_trim = (-0.075, -1.5, -0.075, 1.5)  # its trim breaks the sign pattern (tiltcas.trim)
+    no_trim = (-0.075, -1.5, -0.075, 1.5)  # its trim breaks the sign pattern (tiltcas.conditions.trim)
     bad = (0.0, 0.1, 0.0, 0.1)
     sim = gait_mod._simulator(config)
     original = sim.run_batch

@@ -73,10 +73,10 @@ def test_runaway_work_is_refused_before_it_starts(argv, needle, capsys, tmp_path
 
 
 def test_estimates_count_what_would_run():
-    from tiltcas.atlas import atlas_points
     from tiltcas.cli.explore import explore_flights_upper_bound
-    from tiltcas.families import REGION_22
-    from tiltcas.gait import plan_direction
+    from tiltcas.conditions.families import REGION_22
+    from tiltcas.sweep.atlas import atlas_points
+    from tiltcas.sweep.explore import plan_direction
 
     # The grid bound is an upper bound of the grid actually built, and not a loose one.
     for res, margin in [(0.05, 0.1), (0.25, 0.0), (0.1, 0.5)]:
@@ -202,7 +202,7 @@ def test_negative_numbers_in_e_notation_are_values():
 
 
 def test_dt_must_divide_duration(capsys):
-    from tiltcas.params import SimulationConfig
+    from tiltcas.model.params import SimulationConfig
 
     refused(capsys, ["simulate", "--gait", "0", "0", "0", "0", "--duration", "1", "--dt", "0.6"], "dividing")
     with pytest.raises(ParameterError, match="1.2 s"):
@@ -211,7 +211,7 @@ def test_dt_must_divide_duration(capsys):
 
 
 def test_routh_verdict_does_not_overflow():
-    from tiltcas.gains import routh_verdict
+    from tiltcas.model.gains import routh_verdict
 
     # s^3 + K s^2 + K s + 1 is Hurwitz for every K > 1 (K * K > 1): by hand.
     for k in (1e3, 1e155, 1e200, 1e300):
@@ -226,9 +226,9 @@ def test_routh_verdict_does_not_overflow():
 
 
 def test_no_agreement_from_nothing_and_custom_cases_are_not_paper_cases():
-    from tiltcas.atlas import AtlasCase, check_triangle, paper_expects_triangle
-    from tiltcas.families import Case, all_cases
-    from tiltcas.gait import Outcome
+    from tiltcas.conditions.families import Case, all_cases
+    from tiltcas.sweep.atlas import AtlasCase, check_triangle, paper_expects_triangle
+    from tiltcas.sweep.explore import Outcome
 
     custom = Case("custom", 0.3, 0.31)
     assert paper_expects_triangle(custom) is None
@@ -244,7 +244,7 @@ def test_no_agreement_from_nothing_and_custom_cases_are_not_paper_cases():
 # ------------------------------------------------------------------ API
 @pytest.mark.parametrize("bad", ["1234", {0.1, 0.2, 0.3, 0.4}, {0: 0.1, 1: 0.2, 2: 0.3, 3: 0.4}, b"1234"])
 def test_a_gait_is_an_ordered_sequence_of_numbers(bad):
-    from tiltcas.params import as_gait
+    from tiltcas.model.params import as_gait
 
     with pytest.raises(ParameterError, match="sequence of 4"):
         as_gait(bad)
@@ -252,9 +252,9 @@ def test_a_gait_is_an_ordered_sequence_of_numbers(bad):
 
 
 def test_inertia_of_a_body_and_rotation_of_the_start():
-    from tiltcas.params import Vehicle
-    from tiltcas.simulate import Simulator
-    from tiltcas.starts import paper_initial_state
+    from tiltcas.flight.simulator import Simulator
+    from tiltcas.flight.starts import paper_initial_state
+    from tiltcas.model.params import Vehicle
 
     with pytest.raises(ParameterError, match="triangle inequality"):
         Vehicle(inertia=(1e-3, 1e-3, 1.0))
@@ -306,7 +306,7 @@ def test_every_option_has_help_with_a_default():
 
 
 def _open_store(path, barrier, queue):
-    from tiltcas.store import ResultStore
+    from tiltcas.sweep.store import ResultStore
 
     barrier.wait()
     try:

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from tiltcas.atlas import atlas_points
-from tiltcas.store import ResultStore
+from tiltcas.sweep.atlas import atlas_points
+from tiltcas.sweep.store import ResultStore
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc, SIGSTOP")
 
@@ -117,7 +117,7 @@ PROCESSES_SCRIPT = (
     _HOLD
     + r"""
 if __name__ == "__main__":
-    from tiltcas.executors import ProcessExecutor
+    from tiltcas.sweep.executors import ProcessExecutor
 
     ex = ProcessExecutor(2)
     futures = [ex._pool.submit(hold, sys.argv[1]) for _ in range(2)]  # one task per worker
@@ -131,7 +131,7 @@ DASK_SCRIPT = (
     _HOLD
     + r"""
 if __name__ == "__main__":
-    from tiltcas.executors import DaskExecutor
+    from tiltcas.sweep.executors import DaskExecutor
 
     ex = DaskExecutor(workers=2)  # a LocalCluster that tiltcas starts itself
     ex._client.wait_for_workers(2)
@@ -290,7 +290,7 @@ if __name__ == "__main__":
 
 _CLIENT = r"""
 import sys, time
-from tiltcas.executors import DaskExecutor
+from tiltcas.sweep.executors import DaskExecutor
 
 if __name__ == "__main__":
     ex = DaskExecutor(address=sys.argv[1])  # the user's cluster

@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 
 import tiltcas.cli.reproduce as reproduce_cli
-from tiltcas.claims import StageResult
 from tiltcas.cli import main
 from tiltcas.outputs import MANIFEST_NAME
-from tiltcas.store import ResultStore
+from tiltcas.report.claims import StageResult
+from tiltcas.sweep.store import ResultStore
 
 QUICK = ["reproduce", "--quick", "--only", "derivation", "--no-progress"]
 

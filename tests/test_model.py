@@ -2,8 +2,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tiltcas.model import build_model, euler_zyx, plant_state, rotation_zyx
-from tiltcas.params import Vehicle
+from tiltcas.model.dynamics import build_model, euler_zyx, plant_state, rotation_zyx
+from tiltcas.model.params import Vehicle
 
 RNG = np.random.default_rng(1)
 

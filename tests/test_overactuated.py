@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from tiltcas.errors import ParameterError
-from tiltcas.model import build_model, plant_state
+from tiltcas.model.dynamics import build_model, plant_state
+from tiltcas.model.params import Vehicle
 from tiltcas.overactuated.allocation import QPAllocator, input_scale, min_norm
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig, OAGains
 from tiltcas.overactuated.fl import build_oa_feedback
 from tiltcas.overactuated.metrics import overshoot, settling_time
 from tiltcas.overactuated.model import build_oa_model, from_gait_state, oa_state, varpi_of_w
-from tiltcas.params import Vehicle
 
 #: Named tolerances of this file.
 TOL = {
@@ -349,7 +349,7 @@ def test_configs_validate():
     lo, hi = AllocationLimits(varpi_min=10, varpi_max=20).w_bounds()
     np.testing.assert_array_equal(lo, [-400, 100, -400, 100])
     np.testing.assert_array_equal(hi, [-100, 400, -100, 400])
-    # validators shared with tiltcas.params; inf means "no bound" for the allocation limits
+    # validators shared with tiltcas.model.params; inf means "no bound" for the allocation limits
     assert AllocationLimits.none().alpha_rate_max == np.inf
     for bad in (-1.0, np.nan, "x"):
         with pytest.raises(ParameterError):

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from tiltcas.errors import ParameterError
-from tiltcas.overactuated.compare import _oa_x0
+from tiltcas.model.params import SimulationConfig
+from tiltcas.overactuated.compare import oa_start_state
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.model import N_U, N_X
 from tiltcas.overactuated.nmpc_condensed import CondensedRTI, _expansion
 from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 from tiltcas.overactuated.simulate import SampledLoop
-from tiltcas.params import SimulationConfig
 
 #: Named tolerances of this file.
 TOL = {
@@ -39,7 +39,7 @@ SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
 
 @pytest.fixture(scope="module")
 def x0():
-    return _oa_x0("perturbed")
+    return oa_start_state("perturbed")
 
 
 @pytest.fixture(scope="module")

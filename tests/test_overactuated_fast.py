@@ -12,7 +12,8 @@ import pytest
 from tiltcas.cli import main
 from tiltcas.cli.compare import _run_row
 from tiltcas.errors import BudgetError, ParameterError
-from tiltcas.overactuated.compare import Comparison, _oa_x0
+from tiltcas.model.params import SimulationConfig
+from tiltcas.overactuated.compare import Comparison, oa_start_state
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.nmpc import NMPC
 from tiltcas.overactuated.nmpc_condensed import CondensedRTI
@@ -26,7 +27,6 @@ from tiltcas.overactuated.sensitivity import (
     stiffness_along,
 )
 from tiltcas.overactuated.simulate import FLLoop, SampledLoop
-from tiltcas.params import SimulationConfig
 
 #: Named tolerances of this file.
 TOL = {
@@ -48,7 +48,7 @@ SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
 
 @pytest.fixture(scope="module")
 def x0():
-    return _oa_x0("perturbed")
+    return oa_start_state("perturbed")
 
 
 def test_rk4_stability_boundary_closed_forms():
@@ -200,7 +200,7 @@ def test_compare_json_sensitivity_stiffness_and_progress(capsys):
     assert runs[("gait1", "rk4")]["fixed_step_trusted"] is True
     st = runs[("oafl", "rk4")]["stiffness"]
     assert runs[("oafl", "rk4")]["fixed_step_trusted"] is False
-    ev = FLLoop().eigenvalues(_oa_x0("perturbed"))  # independent evaluation at t = 0
+    ev = FLLoop().eigenvalues(oa_start_state("perturbed"))  # independent evaluation at t = 0
     assert st["max_abs_h_lambda"] >= 1e-4 * np.abs(ev[ev.real < 0]).max() * (1 - 1e-9)
     assert main([*args, "--no-sensitivity", "--no-progress", "--json"]) == 0
     out = capsys.readouterr()
@@ -263,7 +263,7 @@ def test_bad_horizon_sample_time_and_weights_fail_before_building(capsys, monkey
     monkeypatch.undo()
     held = SimpleNamespace(sample_time=0.02, reset=lambda: None)  # never asked for a command
     with pytest.raises(ParameterError, match="at most the flight time"):
-        SampledLoop().run(held, _oa_x0("perturbed"), SimulationConfig(duration=0.01, dt=1e-3))
+        SampledLoop().run(held, oa_start_state("perturbed"), SimulationConfig(duration=0.01, dt=1e-3))
     base = ["compare", "--controllers", "nmpc", "--duration", "0.01", "--no-progress"]
     assert main([*base, "--sample-time", "0.02"]) == 2  # longer than the flight
     assert "sample-time" in capsys.readouterr().err
@@ -290,7 +290,7 @@ def test_reruns_in_a_worker_process_are_the_serial_reruns():
     On a real vehicle (rigid plant, motor limits), so the worker's pickled comparison must
     carry the vehicle: a worker flying the paper's plant would give other numbers.
     """
-    from tiltcas.vehicles import ActuatorLimits, PlantOptions, VehicleSpec
+    from tiltcas.flight.vehicles import ActuatorLimits, PlantOptions, VehicleSpec
 
     spec = VehicleSpec(plant=PlantOptions("rigid", 0.0, ActuatorLimits((50.0, 2000.0), None)))
     args = (["gait1", "oafl"], ["perturbed"], ["rk4"], 0.05)

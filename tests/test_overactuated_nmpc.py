@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from tiltcas.cli import main
-from tiltcas.overactuated.compare import Comparison, _oa_x0
+from tiltcas.model.params import SimulationConfig
+from tiltcas.overactuated.compare import Comparison, oa_start_state
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.model import N_X, build_oa_model
 from tiltcas.overactuated.nmpc import NMPC
 from tiltcas.overactuated.simulate import MAX_FALLBACKS, SOLVER_FAILURE, Command, SampledLoop
-from tiltcas.params import SimulationConfig
 
 #: Named tolerances of this file.
 TOL = {
@@ -29,7 +29,7 @@ SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
 
 @pytest.fixture(scope="module")
 def x0():
-    return _oa_x0("perturbed")
+    return oa_start_state("perturbed")
 
 
 def test_ipopt_and_gauss_newton_sqp_agree(x0):

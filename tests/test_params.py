@@ -3,7 +3,7 @@ import math
 import pytest
 
 from tiltcas.errors import ParameterError
-from tiltcas.params import Gains, SimulationConfig, StabilityCriteria, Vehicle, as_gait
+from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, Vehicle, as_gait
 
 
 def test_defaults_are_the_papers():

@@ -4,7 +4,7 @@ The eight-input plant is checked against a model written here from the geometry 
 at L times its arm direction, its axis e_z rotated by alpha_i about the arm, thrust along
 the axis, drag reaction opposite the spin, spin momentum J_r varpi_i n_i(alpha_i) whose
 rate has the term of the turning axis, Euler's rigid-body equation), not from
-tiltcas.model; the paper's case against the comparison made before the options existed
+tiltcas.model.dynamics; the paper's case against the comparison made before the options existed
 (tests/data/make_compare_paper.py).
 """
 
@@ -17,13 +17,7 @@ import numpy as np
 import pytest
 
 from tiltcas.cli import main
-from tiltcas.overactuated.compare import Comparison
-from tiltcas.overactuated.config import AUTHORS_DT
-from tiltcas.overactuated.model import build_oa_model
-from tiltcas.overactuated.plant import build_oa_plant, noisy_measurement
-from tiltcas.overactuated.simulate import Command, SampledLoop
-from tiltcas.params import REQUIRED_SIGNS, SimulationConfig, Vehicle
-from tiltcas.vehicles import (
+from tiltcas.flight.vehicles import (
     ActuatorLimits,
     ControlTiming,
     ParameterErrors,
@@ -32,6 +26,12 @@ from tiltcas.vehicles import (
     com_offset,
     perturbed_vehicle,
 )
+from tiltcas.model.params import REQUIRED_SIGNS, SimulationConfig, Vehicle
+from tiltcas.overactuated.compare import Comparison
+from tiltcas.overactuated.config import AUTHORS_DT
+from tiltcas.overactuated.model import build_oa_model
+from tiltcas.overactuated.plant import build_oa_plant, noisy_measurement
+from tiltcas.overactuated.simulate import Command, SampledLoop
 
 DATA = Path(__file__).parent / "data"
 V = Vehicle()
@@ -248,7 +248,7 @@ def test_compare_flies_each_eight_input_controller_on_the_rigid_design(controlle
     here directly) and differs from the paper-design comparison's; the run's design block
     names the model and its rotor terms.
     """
-    from tiltcas.overactuated.compare import _oa_x0
+    from tiltcas.overactuated.compare import oa_start_state
     from tiltcas.overactuated.vehicle_compare import rotor_terms_of, vehicle_blocks_of
 
     jr = 3e-6
@@ -257,7 +257,7 @@ def test_compare_flies_each_eight_input_controller_on_the_rigid_design(controlle
     duration = 0.04 if controller.startswith("nmpc") else 0.01
     f = comp.fly(controller, "perturbed", "rk4", duration)
     g = paper.fly(controller, "perturbed", "rk4", duration)
-    x0 = _oa_x0("perturbed")
+    x0 = oa_start_state("perturbed")
     if controller.startswith("oafl") and controller != "oafl_qp":
         from tiltcas.overactuated.config import OAGains
         from tiltcas.overactuated.fl import build_oa_feedback
@@ -356,9 +356,9 @@ class _Ramp:
 
 
 def test_sampled_loop_delay_and_seeded_noise():
-    from tiltcas.overactuated.compare import _oa_x0
+    from tiltcas.overactuated.compare import oa_start_state
 
-    x0 = _oa_x0("perturbed")
+    x0 = oa_start_state("perturbed")
     cfg = SimulationConfig(duration=0.02, dt=AUTHORS_DT)
     runs = {}
     for key, tm in {

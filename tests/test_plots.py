@@ -20,11 +20,11 @@ import pytest
 from matplotlib.text import Text
 from mpl_toolkits.mplot3d import Axes3D
 
+from tiltcas.flight.plots import coincident_groups, overlap_note
+from tiltcas.flight.stability import Verdict
 from tiltcas.overactuated.compare import Run
 from tiltcas.overactuated.flight import OAFlight
 from tiltcas.overactuated.plots import CONTROLLER_LABELS, fig_altitude, fig_attitude, fig_speeds, fig_tilt
-from tiltcas.plots import coincident_groups, overlap_note
-from tiltcas.stability import Verdict
 
 UNIT = re.compile(r"\[[^\]]+\]")
 
@@ -131,7 +131,7 @@ def all_problems(fig) -> list[str]:
 def capture(monkeypatch):
     """Figures passed to ``save_figure`` (by any module), checked instead of written."""
     import tiltcas.experiments.conditions as cond
-    import tiltcas.plots as plots
+    import tiltcas.flight.plots as plots
 
     figs: dict[str, object] = {}
 
@@ -161,14 +161,14 @@ def test_coincident_groups_against_closed_form():
 # --------------------------------------------------------------------------- Figs. 14-19
 @pytest.fixture(scope="module")
 def gait1_flight():
-    from tiltcas.params import GAIT_1, SimulationConfig, Vehicle
-    from tiltcas.simulate import simulate
+    from tiltcas.flight.simulator import simulate
+    from tiltcas.model.params import GAIT_1, SimulationConfig, Vehicle
 
     return simulate(GAIT_1, config=SimulationConfig(duration=4.0), vehicle=Vehicle())
 
 
 def test_flight_figures_units_legends_notes(gait1_flight, capture):
-    from tiltcas.plots import flight_figures
+    from tiltcas.flight.plots import flight_figures
 
     flight_figures(gait1_flight, (14, 15, 16), "unused", "Gait 1")
     assert set(capture) == {"fig14_attitude", "fig15_altitude", "fig16_speeds"}
@@ -285,7 +285,7 @@ def test_condition_figures(capture, tmp_path):
     from types import SimpleNamespace
 
     import tiltcas.experiments.conditions as cond
-    from tiltcas.families import FAMILIES
+    from tiltcas.conditions.families import FAMILIES
 
     cases = FAMILIES["negative"].cases()  # the family with mirror twins (Figs. 6, 7, 12)
     res = SimpleNamespace(figures=[], data=[])
@@ -310,10 +310,10 @@ def test_condition_figures(capture, tmp_path):
 
 
 def test_atlas_figure(capture):
-    from tiltcas.atlas import AtlasCase
-    from tiltcas.experiments.admissible import atlas_figure
-    from tiltcas.families import FAMILIES
-    from tiltcas.gait import Outcome
+    from tiltcas.conditions.families import FAMILIES
+    from tiltcas.sweep.atlas import AtlasCase
+    from tiltcas.sweep.atlas_plots import atlas_figure
+    from tiltcas.sweep.explore import Outcome
 
     results = []
     for case in FAMILIES["equal"].cases()[:4]:  # two rows: the x-labels meet the next titles

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from tiltcas import regions as R
-from tiltcas import switching as S
-from tiltcas.conditions import build_conditions, condition_17, condition_19
+from tiltcas.conditions.derived import build_conditions, condition_17, condition_19
+from tiltcas.conditions.derived import regions as R
+from tiltcas.conditions.derived import switching as S
+from tiltcas.conditions.families import REGION_22, all_cases, family
 from tiltcas.errors import ParameterError, SingularGaitError
-from tiltcas.families import REGION_22, all_cases, family
-from tiltcas.params import GAIT_1, Vehicle
+from tiltcas.model.params import GAIT_1, Vehicle
 
 VEH = Vehicle()
 
@@ -182,8 +182,8 @@ def test_attitude_singular_rolls_when_alpha2_equals_alpha4():
 
 
 def test_switching_checks_are_still_importable_from_regions():
-    """They moved to tiltcas.switching; the old import path gives the same objects."""
-    from tiltcas.switching import PathCheck, switching_path, switching_via
+    """They moved to tiltcas.conditions.switching; the old import path gives the same objects."""
+    from tiltcas.conditions.switching import PathCheck, switching_path, switching_via
 
     assert (PathCheck, switching_path, switching_via) == (S.PathCheck, S.switching_path, S.switching_via)
     with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):

@@ -9,9 +9,9 @@ import xml.etree.ElementTree as ET
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tiltcas.claims import Claim, Configuration, StageResult
 from tiltcas.report import write_report
-from tiltcas.report_render import code_monomials, inline_html, markdown_html, to_latex
+from tiltcas.report.claims import Claim, Configuration, StageResult
+from tiltcas.report.render import code_monomials, inline_html, markdown_html, to_latex
 
 
 def test_monomials_and_greek_become_latex_outside_code():

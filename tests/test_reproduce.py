@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from tiltcas.claims import Claim
 from tiltcas.experiments import STAGES
 from tiltcas.report import VERDICTS
+from tiltcas.report.claims import Claim
 
 
 @pytest.fixture(scope="module")

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from tiltcas.cli import main
+from tiltcas.conditions.families import Case
 from tiltcas.errors import ParameterError
-from tiltcas.families import Case
-from tiltcas.gait import Outcome, SweepConfig
-from tiltcas.robust import draw_variants, robust_atlas, variant_configs
-from tiltcas.vehicles import ParameterErrors, PlantOptions, Spread
+from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, Spread
+from tiltcas.sweep.explore import Outcome, SweepConfig
+from tiltcas.sweep.robust import draw_variants, robust_atlas, variant_configs
 
 SPREAD = Spread((("m", 0.1), ("I", 0.1), ("Kf", 0.05)))
 

@@ -11,14 +11,14 @@ import pytest
 from scipy.interpolate import PchipInterpolator
 from scipy.linalg import expm
 
-from tiltcas.dynamic_feedback import adjugate_solve, build_dynamic_feedback
+from tiltcas.conditions.trim import hover_trim
 from tiltcas.errors import ParameterError
-from tiltcas.feedback import build_feedback
-from tiltcas.model import build_model
-from tiltcas.params import GAIT_1, GAIT_2, Gains
-from tiltcas.schedule import Constant, Periodic, Piecewise, Transition, from_csv
-from tiltcas.schedule_check import certify_flown, certify_schedule, condition_17_cached
-from tiltcas.trim import hover_trim
+from tiltcas.model.dynamics import build_model
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import GAIT_1, GAIT_2, Gains
+from tiltcas.track.dynamic_feedback import adjugate_solve, build_dynamic_feedback
+from tiltcas.track.schedule import Constant, Periodic, Piecewise, Transition, from_csv
+from tiltcas.track.schedule_check import certify_flown, certify_schedule, condition_17_cached
 
 SCHEDULES = {
     "transition": Transition((0.0, 0.0, 0.0, 0.0), GAIT_1, 1.5, 0.5),

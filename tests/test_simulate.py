@@ -2,11 +2,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tiltcas import baseline
 from tiltcas.errors import ParameterError
-from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
-from tiltcas.reference import Reference
-from tiltcas.simulate import Simulator, paper_initial_state, simulate
+from tiltcas.flight.simulator import Simulator, paper_initial_state, simulate
+from tiltcas.model.dynamics import numpy_oracle as baseline
+from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
+from tiltcas.model.reference import Reference
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 
@@ -178,15 +178,15 @@ def test_yaw_is_continuous_across_pi_for_the_controller():
 
 def test_chunk_samples_are_the_steps_states_and_outputs(sim):
     """The chunk's sample block, read as the simulator reads it, against one step at a time."""
-    from tiltcas.model import euler_zyx
-    from tiltcas.samples import N_SAMPLE
-    from tiltcas.simulate import _closed_loop_state
+    from tiltcas.flight.samples import N_SAMPLE
+    from tiltcas.flight.simulator import closed_loop_state
+    from tiltcas.model.dynamics import euler_zyx
 
     n, b, dt = 7, 3, 0.01
     x0 = np.array([paper_initial_state()] * b)
     x0[1, 15:18] = (0.3, -0.2, 0.1)  # different flights, different samples
     x0[2, 18:22] *= 1.1
-    z = np.vstack([np.zeros((1, b)), _closed_loop_state(x0).T])
+    z = np.vstack([np.zeros((1, b)), closed_loop_state(x0).T])
     alloc = sim._allocations([GAIT_1, GAIT_2, GAIT_1])
     gains = np.column_stack([HURWITZ.as_vector()] * b)
     z_end, samples = sim.chunk_function(n, b)(z, alloc, gains, np.zeros((4, b)), dt)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from tiltcas.params import StabilityCriteria
-from tiltcas.stability import CAUSES, Monitor, assess, wrap_angle
+from tiltcas.flight.stability import CAUSES, Monitor, assess, wrap_angle
+from tiltcas.model.params import StabilityCriteria
 
 CRIT = StabilityCriteria()
 

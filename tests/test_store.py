@@ -12,9 +12,9 @@ import time
 
 import pytest
 
-from tiltcas.gait import Outcome, SweepConfig, gait_key
-from tiltcas.params import Gains
-from tiltcas.store import COLUMNS, ResultStore
+from tiltcas.model.params import Gains
+from tiltcas.sweep.explore import Outcome, SweepConfig, gait_key
+from tiltcas.sweep.store import COLUMNS, ResultStore
 
 
 def _plain(o: Outcome) -> tuple:
@@ -125,8 +125,8 @@ def test_parquet_export_has_the_rows_of_the_store(tmp_path):
 
 _WRITER = """
 import sys
-from tiltcas.gait import Outcome
-from tiltcas.store import ResultStore
+from tiltcas.sweep.explore import Outcome
+from tiltcas.sweep.store import ResultStore
 st = ResultStore(sys.argv[1])
 i = 0
 while True:

@@ -87,8 +87,8 @@ def _cycles(edges: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_scanner_sees_a_known_edge():
     edges = _edges(_modules())
-    assert "tiltcas.model" in edges["tiltcas.feedback"]
-    assert "tiltcas.rk4" in edges["tiltcas.codegen.functions"]
+    assert "tiltcas.model.dynamics" in edges["tiltcas.model.feedback"]
+    assert "tiltcas.model.rk4" in edges["tiltcas.codegen.functions"]
 
 
 def test_no_import_cycles_among_tiltcas_modules():

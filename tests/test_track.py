@@ -13,11 +13,11 @@ from scipy.linalg import expm
 
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError
-from tiltcas.gait_position import GaitRegion, PositionGains, box_qp_2, build_gait_acceleration
-from tiltcas.params import SimulationConfig
-from tiltcas.schedule import Transition
-from tiltcas.track import JSON_KEYS, Tracker
-from tiltcas.track_reference import position_reference, step
+from tiltcas.model.params import SimulationConfig
+from tiltcas.track.position_loop import GaitRegion, PositionGains, box_qp_2, build_gait_acceleration
+from tiltcas.track.reference import position_reference, step
+from tiltcas.track.schedule import Transition
+from tiltcas.track.tracker import JSON_KEYS, Tracker
 
 
 def test_box_qp_matches_osqp():
@@ -75,8 +75,8 @@ def test_box_qp_satisfies_kkt():
 
 
 def test_gait_acceleration_is_trim_and_jacobian():
-    from tiltcas.gait_position import gait_of
-    from tiltcas.trim import hover_trim
+    from tiltcas.conditions.trim import hover_trim
+    from tiltcas.track.position_loop import gait_of
 
     fn = build_gait_acceleration()
     th = np.array([0.12, -0.07])
@@ -195,13 +195,13 @@ def test_cli_bad_input_exit_2(argv, capsys):
 
 def test_oafl_tracking_loop_matches_compare_loop():
     """The eight-input FL with a trajectory reference, at a constant one, is the loop of ``compare``."""
-    from tiltcas.experiments.dynamic_gaits import OA_DECIMATION, fly_oafl
-    from tiltcas.overactuated.compare import _oa_x0
+    from tiltcas.overactuated.compare import oa_start_state
     from tiltcas.overactuated.config import AUTHORS_DT
     from tiltcas.overactuated.simulate import FLLoop
-    from tiltcas.track_reference import hover
+    from tiltcas.overactuated.track_compare import OA_DECIMATION, fly_oafl
+    from tiltcas.track.reference import hover
 
-    x0 = _oa_x0("perturbed")
+    x0 = oa_start_state("perturbed")
     mine = fly_oafl(hover(), 0.02, x0=x0, series=True)
     ref = FLLoop().run(x0, config=SimulationConfig(duration=0.02, dt=AUTHORS_DT))
     k = np.searchsorted(ref.t, mine["t"] - 1e-12)
@@ -213,9 +213,9 @@ def test_oafl_tracking_loop_matches_compare_loop():
 
 def test_trim_solve_and_jacobian_against_pivoted_lu():
     """Cramer's rule for the trim and J = (da/dalpha) B against NumPy's LU and the implicit-function J."""
-    from tiltcas.gait_position import TILT_PATTERN, build_trim_acceleration, gait_of
-    from tiltcas.model import thrust_matrix, torque_matrix
-    from tiltcas.params import Vehicle
+    from tiltcas.model.dynamics import thrust_matrix, torque_matrix
+    from tiltcas.model.params import Vehicle
+    from tiltcas.track.position_loop import TILT_PATTERN, build_trim_acceleration, gait_of
 
     v = Vehicle()
     alpha, w = ca.SX.sym("alpha", 4), ca.SX.sym("w", 4)
@@ -244,7 +244,7 @@ def test_trim_solve_and_jacobian_against_pivoted_lu():
 
 def test_chunking_and_reference_samples():
     """The samples do not depend on how the flight is cut into calls; p_r is the reference's."""
-    from tiltcas.track_reference import figure8
+    from tiltcas.track.reference import figure8
 
     tr = Tracker(figure8(0.5, 4.0), "position")
     one = tr.run(config=SimulationConfig(duration=0.6, chunk=10.0))
@@ -270,7 +270,7 @@ def test_compiled_flight_is_the_sx_flight_in_one_call(monkeypatch):
 
     if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")):
         pytest.skip("no C compiler on PATH")
-    from tiltcas.track_reference import figure8
+    from tiltcas.track.reference import figure8
 
     cfg = SimulationConfig(duration=0.3)
     ref = Tracker(figure8(0.5, 4.0), "position").run(config=cfg)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tiltcas.model.params import REQUIRED_SIGNS, Vehicle
 from tiltcas.overactuated.allocation import QPFLController
 from tiltcas.overactuated.config import NMPCConfig
 from tiltcas.overactuated.model import oa_state
 from tiltcas.overactuated.nmpc import NMPC
 from tiltcas.overactuated.tracking import TrackingNMPC, TrackingQPFL
-from tiltcas.params import REQUIRED_SIGNS, Vehicle
-from tiltcas.track_reference import circle, step
+from tiltcas.track.reference import circle, step
 
 
 def _state(seed: int = 2) -> np.ndarray:
@@ -72,8 +72,8 @@ def test_stage_rows_and_claims(reproduced_quick):
     """The quick stage in ``reproduce``: one row per controller, claims built on those rows."""
     import json
 
-    from tiltcas.claims import Claim
     from tiltcas.experiments.dynamic_gaits import QUICK_CONTROLLERS
+    from tiltcas.report.claims import Claim
 
     rows = json.loads((reproduced_quick / "dynamic_gaits.json").read_text())
     assert [row["controller"] for row in rows] == list(QUICK_CONTROLLERS)
@@ -87,7 +87,8 @@ def test_stage_rows_and_claims(reproduced_quick):
     assert f"{rate:.3g} rad/s" in mine["eight_input_tilt_rates"].ours
     assert (reproduced_quick / "dynamic_gaits_comparison.png").stat().st_size > 5_000
     # one figure per task: each controller's X-Y path against p_r and its tilts
-    from tiltcas.experiments.dynamic_gaits import QUICK_TASKS, task_slug
+    from tiltcas.experiments.dynamic_gaits import QUICK_TASKS
+    from tiltcas.overactuated.track_compare import task_slug
 
     for task in QUICK_TASKS:
         for ext, size in (("png", 20_000), ("pdf", 5_000)):
@@ -100,7 +101,7 @@ JR = 3e-6
 
 
 def _rigid_spec(jr: float = JR, design: str = "rigid"):
-    from tiltcas.vehicles import PlantOptions, VehicleSpec
+    from tiltcas.flight.vehicles import PlantOptions, VehicleSpec
 
     return VehicleSpec(plant=PlantOptions("rigid", jr), design=design)
 
@@ -112,13 +113,13 @@ def test_rigid_design_builds_the_track_controllers_on_the_rigid_model():
     not the paper's); the NMPC predicts with the rigid plant of ``build_oa_plant`` (h'
     included); the pinv FL flies as compare's rigid FL loop on the rigid plant.
     """
-    from tiltcas.experiments.dynamic_gaits import fly_oafl
-    from tiltcas.overactuated.compare import _oa_x0
+    from tiltcas.model.params import SimulationConfig
+    from tiltcas.overactuated.compare import oa_start_state
     from tiltcas.overactuated.config import AUTHORS_DT
     from tiltcas.overactuated.plant import build_oa_plant
     from tiltcas.overactuated.simulate import FLLoop
-    from tiltcas.params import SimulationConfig
-    from tiltcas.track_reference import hover
+    from tiltcas.overactuated.track_compare import fly_oafl
+    from tiltcas.track.reference import hover
 
     spec = _rigid_spec()
     v = Vehicle()
@@ -149,7 +150,7 @@ def test_rigid_design_builds_the_track_controllers_on_the_rigid_model():
             np.asarray(nmpc._prediction(xx, u)).ravel(), want, rtol=1e-12, atol=1e-12 * np.abs(want).max()
         )
 
-    x0 = _oa_x0("perturbed")
+    x0 = oa_start_state("perturbed")
     mine = fly_oafl(hover(), 0.02, x0=x0, series=True, spec=spec)
     ref = FLLoop(v, plant=plant, design="rigid", rotor_inertia=JR).run(
         x0, config=SimulationConfig(duration=0.02, dt=AUTHORS_DT)
@@ -162,7 +163,7 @@ def test_rigid_design_builds_the_track_controllers_on_the_rigid_model():
 
 def test_rigid_design_rows_name_their_model():
     """Each row's ``design`` block has compare's keys; the table names a non-paper design."""
-    from tiltcas.experiments.dynamic_gaits import compare, design_block, table_markdown
+    from tiltcas.overactuated.track_compare import compare, design_block, table_markdown
     from tiltcas.overactuated.vehicle_compare import rotor_terms_of
 
     spec = _rigid_spec()
@@ -185,8 +186,8 @@ def test_comparison_refuses_a_sampled_timing_for_the_eight_input_controllers():
     from dataclasses import replace
 
     from tiltcas.errors import ParameterError
-    from tiltcas.experiments.dynamic_gaits import compare
-    from tiltcas.vehicles import ControlTiming
+    from tiltcas.flight.vehicles import ControlTiming
+    from tiltcas.overactuated.track_compare import compare
 
     spec = replace(_rigid_spec(), timing=ControlTiming(rate=500.0))
     with pytest.raises(ParameterError, match="control_rate.*oafl_qp"):
@@ -204,12 +205,12 @@ def _designed_residual(spec, x: np.ndarray, t: float) -> tuple[np.ndarray, np.nd
     """
     import casadi as ca
 
-    from tiltcas.experiments.dynamic_gaits import oa_loop
     from tiltcas.overactuated.config import OAGains
     from tiltcas.overactuated.fl import attitude_error
     from tiltcas.overactuated.plant import build_oa_plant
+    from tiltcas.overactuated.track_compare import oa_loop
     from tiltcas.overactuated.tracking import reference_stack
-    from tiltcas.track_reference import circle
+    from tiltcas.track.reference import circle
 
     loop = oa_loop(spec=spec)
     ref = np.asarray(reference_stack(circle(1.0, 10.0), 6)(t)).ravel()
@@ -269,8 +270,8 @@ def test_cli_track_compare_flies_the_comparison_of_the_stage(capsys):
     import json
 
     from tiltcas.cli import main
-    from tiltcas.experiments.dynamic_gaits import compare
-    from tiltcas.vehicles import PlantOptions, VehicleSpec
+    from tiltcas.flight.vehicles import PlantOptions, VehicleSpec
+    from tiltcas.overactuated.track_compare import compare
 
     words = ["circle", "1", "10"]
     base = ["track", "--reference", *words, "--duration", "0.3"]

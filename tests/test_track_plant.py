@@ -10,16 +10,16 @@ import pytest
 from scipy.linalg import expm
 
 from tiltcas.cli import main
-from tiltcas.dynamic_feedback import build_dynamic_feedback
 from tiltcas.errors import ParameterError
-from tiltcas.model import controller_rates, rotation_zyx, thrust_matrix, torque_matrix
-from tiltcas.params import GAIT_1, REQUIRED_SIGNS, Gains, SimulationConfig, Vehicle
-from tiltcas.schedule import Constant, Transition
-from tiltcas.simulate import Simulator
-from tiltcas.track import HURWITZ_GAINS, Tracker
-from tiltcas.track_plant import moving_gait_plant
-from tiltcas.track_reference import figure8, hover
-from tiltcas.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions
+from tiltcas.flight.simulator import Simulator
+from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions
+from tiltcas.model.dynamics import controller_rates, rotation_zyx, thrust_matrix, torque_matrix
+from tiltcas.model.params import GAIT_1, REQUIRED_SIGNS, Gains, SimulationConfig, Vehicle
+from tiltcas.track.dynamic_feedback import build_dynamic_feedback
+from tiltcas.track.plant import moving_gait_plant
+from tiltcas.track.reference import figure8, hover
+from tiltcas.track.schedule import Constant, Transition
+from tiltcas.track.tracker import HURWITZ_GAINS, Tracker
 
 J_R = 2e-5  # the example vehicle file's rotor inertia (docs/vehicle.md), kg m^2
 
@@ -59,7 +59,7 @@ def test_rigid_and_rotor_torques_by_hand():
     np.testing.assert_allclose(
         (spin - rigid) * inertia, -np.cross(om, h(a, x[18:22])) - h_dot, rtol=1e-7, atol=1e-10
     )
-    # a fixed gait (alpha' = 0) leaves only the reaction torque of tiltcas.plant
+    # a fixed gait (alpha' = 0) leaves only the reaction torque of tiltcas.flight.plant
     spin0 = _omega_dot(PlantOptions(model="rigid", rotor_inertia=J_R), x, u, a, 0 * ad)
     h_dot0 = (h(a, x[18:22] + eps * u) - h(a, x[18:22] - eps * u)) / (2 * eps)
     np.testing.assert_allclose(
@@ -143,7 +143,7 @@ def test_rigid_design_error_dynamics_exact_on_its_model(tol):
     integ = ca.integrator(
         "rigid_dm", "cvodes", {"t": t, "x": x, "ode": ode}, 0.0, grid, {"abstol": 1e-12, "reltol": 1e-12}
     )
-    from tiltcas.trim import hover_trim
+    from tiltcas.conditions.trim import hover_trim
 
     x0 = np.zeros(16)
     x0[0:3], x0[5], x0[9:12] = (0.05, -0.04, 0.03), 0.1, (0.4, -0.3, 0.5)

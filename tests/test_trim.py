@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-from tiltcas import trim as T
 from tiltcas.cli import main as cli_main
+from tiltcas.conditions.derived import trim as T
+from tiltcas.conditions.families import family
+from tiltcas.conditions.switching import switching_path
 from tiltcas.errors import ParameterError, SingularGaitError
-from tiltcas.families import family
-from tiltcas.model import build_model, plant_state
-from tiltcas.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Vehicle
-from tiltcas.simulate import initial_state
-from tiltcas.switching import switching_path
+from tiltcas.flight.simulator import initial_state
+from tiltcas.model.dynamics import build_model, plant_state
+from tiltcas.model.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Vehicle
 
 VEH = Vehicle()
 HELD = [5, 15, 16, 17]  # vZ', p', q', r' in the plant layout

@@ -19,8 +19,8 @@ from tiltcas.codegen import with_cse
 from tiltcas.codegen.backend import VECTORIZE_ENV, compiled_chunk, vectorize_policy
 from tiltcas.codegen.vectorize import VectorChunk, vector_chunk, vector_source
 from tiltcas.errors import CodegenError, ParameterError
-from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig
-from tiltcas.simulate import Simulator, _closed_loop_state, paper_initial_state, rk4_chunk
+from tiltcas.flight.simulator import Simulator, closed_loop_state, paper_initial_state, rk4_chunk
+from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig
 
 HAVE_CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler on PATH")
@@ -127,7 +127,7 @@ def test_rk4_chunk_bit_identical_to_sx_on_random_states():
     batch = 11
     gaits = rng.uniform(-1.4, 1.4, size=(batch, 4))
     x0 = np.tile(paper_initial_state(), (batch, 1)) + rng.normal(scale=0.05, size=(batch, 22))
-    z = np.vstack([np.full((1, batch), 0.3), _closed_loop_state(x0).T])
+    z = np.vstack([np.full((1, batch), 0.3), closed_loop_state(x0).T])
     alloc = sim._allocations([tuple(g) for g in gaits])
     gains = np.tile(HURWITZ.as_vector()[:, None], (1, batch))
     offs = rng.normal(scale=0.1, size=(4, batch))

@@ -2,8 +2,8 @@
 
 from types import SimpleNamespace
 
-from tiltcas.claims import ClaimRegistry
 from tiltcas.experiments.vehicle_claims import CLAIMS, CONDITIONS, ConditionResult, VehicleContext
+from tiltcas.report.claims import ClaimRegistry
 
 
 def _out(stable, reason="stable", t_fail=None, detail=""):

@@ -8,9 +8,7 @@ import pytest
 
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError
-from tiltcas.gait import SweepConfig
-from tiltcas.params import Vehicle
-from tiltcas.vehicles import (
+from tiltcas.flight.vehicles import (
     ActuatorLimits,
     ControlTiming,
     ParameterErrors,
@@ -20,6 +18,8 @@ from tiltcas.vehicles import (
     load_vehicle,
     parse_key_values,
 )
+from tiltcas.model.params import Vehicle
+from tiltcas.sweep.explore import SweepConfig
 
 TOML = """
 design = "rigid"

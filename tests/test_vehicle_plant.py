@@ -3,7 +3,7 @@
 The rigid plant is checked against a model written here from the geometry (rotor i at
 L times its arm direction, its axis e_z rotated by alpha_i about the arm, thrust along
 the axis, drag reaction opposite the spin, Euler's rigid-body equation with spinning
-rotors), not from tiltcas.model.
+rotors), not from tiltcas.model.dynamics.
 """
 
 import json
@@ -15,14 +15,14 @@ import pytest
 from scipy.linalg import expm
 from scipy.stats import kstest
 
-from tiltcas.actuators import gaussian_noise
 from tiltcas.errors import ParameterError
-from tiltcas.feedback import build_feedback
-from tiltcas.model import build_model, trig_from_rotation
-from tiltcas.params import GAIT_1, REQUIRED_SIGNS, Gains, SimulationConfig, Vehicle
-from tiltcas.plant import build_plant, plant_parameters
-from tiltcas.simulate import Simulator, simulate_controller_model
-from tiltcas.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions
+from tiltcas.flight.actuators import gaussian_noise
+from tiltcas.flight.plant import build_plant, plant_parameters
+from tiltcas.flight.simulator import Simulator, simulate_controller_model
+from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions
+from tiltcas.model.dynamics import build_model, trig_from_rotation
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import GAIT_1, REQUIRED_SIGNS, Gains, SimulationConfig, Vehicle
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 DATA = Path(__file__).parent / "data"
@@ -89,7 +89,7 @@ def test_plant_matches_the_geometric_model(model, jr):
     errors = ParameterErrors.of(m=0.07, Ixx=0.05, Izz=0.02, Kf=0.04, Km=-0.1, L=0.03, com_x=0.02, com_z=-0.05)
     plant = PlantOptions(model, jr, errors=errors)
     fn = build_plant(model, jr > 0, V.g)
-    from tiltcas.vehicles import com_offset, perturbed_vehicle
+    from tiltcas.flight.vehicles import com_offset, perturbed_vehicle
 
     pv, com = perturbed_vehicle(V, errors), com_offset(V, errors)
     for _ in range(5):
@@ -102,7 +102,7 @@ def test_plant_matches_the_geometric_model(model, jr):
 
 
 def test_paper_structure_is_the_paper_plant():
-    """build_plant('paper') with the nominal vector equals Eqs. (1)-(7) of tiltcas.model."""
+    """build_plant('paper') with the nominal vector equals Eqs. (1)-(7) of tiltcas.model.dynamics."""
     rng = np.random.default_rng(3)
     m = build_model(V)
     fn = build_plant("paper", False, V.g)
@@ -163,7 +163,7 @@ def test_rigid_design_cancels_the_rigid_plant_better():
     """Rigid plant at large body rates: the rigid design keeps the outputs closer to the linear design."""
     cfg = SimulationConfig(duration=4.0)
     x0 = Simulator().model  # noqa: F841 - built once
-    from tiltcas.model import plant_state
+    from tiltcas.model.dynamics import plant_state
 
     start = plant_state((-300, 300, -300, 300), omega=(1.5, -1.5, 2.0))
     errs = {}

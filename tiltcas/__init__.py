@@ -4,19 +4,19 @@ The package reproduces and extends "Gait Analysis for a Tiltrotor: The Dynamic
 Invertible Gait". One module per concept; the data flow one way, from the parameters to
 the reports:
 
-* :mod:`tiltcas.params`, :mod:`tiltcas.model`: vehicle, gains, the plant of Eqs. (1)-(7)
+* :mod:`tiltcas.model.params`, :mod:`tiltcas.model.dynamics`: vehicle, gains, the plant of Eqs. (1)-(7)
   and the controller model of Eq. (8), as CasADi Functions;
-* :mod:`tiltcas.feedback`, :mod:`tiltcas.gains`: the feedback-linearization law of
+* :mod:`tiltcas.model.feedback`, :mod:`tiltcas.model.gains`: the feedback-linearization law of
   Eqs. (9)-(15), derived by CasADi, and its gain analysis;
-* :mod:`tiltcas.simulate`, :mod:`tiltcas.stability`: the closed loop (RK4 or CVODES) and
+* :mod:`tiltcas.flight.simulator`, :mod:`tiltcas.flight.stability`: the closed loop (RK4 or CVODES) and
   the one stability criterion;
-* :mod:`tiltcas.conditions`, :mod:`tiltcas.regions`, :mod:`tiltcas.switching`,
-  :mod:`tiltcas.trim`: the invertibility conditions of Eqs. (16)-(22);
-* :mod:`tiltcas.gait`, :mod:`tiltcas.atlas`: the sweeps of Eqs. (23)-(26);
+* :mod:`tiltcas.conditions.derived`, :mod:`tiltcas.conditions.regions`, :mod:`tiltcas.conditions.switching`,
+  :mod:`tiltcas.conditions.trim`: the invertibility conditions of Eqs. (16)-(22);
+* :mod:`tiltcas.sweep.explore`, :mod:`tiltcas.sweep.atlas`: the sweeps of Eqs. (23)-(26);
 * :mod:`tiltcas.overactuated`: the eight-input comparison of Section 6.3;
 * :mod:`tiltcas.codegen`: generated C code; :mod:`tiltcas.cli`: the ``tiltcas`` command.
 
-Submodules are imported on use (``from tiltcas.simulate import Simulator``), so that
+Submodules are imported on use (``from tiltcas.flight.simulator import Simulator``), so that
 ``import tiltcas`` stays cheap.
 """
 

@@ -291,7 +291,7 @@ class OutputDir:
         """Record a file tiltcas keeps changing in place (a results store): no digest.
 
         Such a file counts as tiltcas's whatever its content (it is never replaced by a
-        write through this object, only opened by its owner, e.g. :class:`tiltcas.store.ResultStore`).
+        write through this object, only opened by its owner, e.g. :class:`tiltcas.sweep.store.ResultStore`).
         """
         self._target(name)
         self._owned[Path(name).as_posix()] = None

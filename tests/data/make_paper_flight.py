@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltcas.params import GAIT_1, Gains
-from tiltcas.simulate import Simulator
+from tiltcas.flight.simulator import Simulator
+from tiltcas.model.params import GAIT_1, Gains
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 

@@ -1,7 +1,7 @@
 """Command-line interface: ``tiltcas <command> ...``.
 
 A thin layer: each command module parses its options, calls the library and prints
-(JSON with ``--json``). Defaults and help texts come from :mod:`tiltcas.params`.
+(JSON with ``--json``). Defaults and help texts come from :mod:`tiltcas.model.params`.
 Bad input exits with status 2 and one line on stderr, never a traceback.
 
 To add a command, write a module in this package with ``register(subparsers)`` that
@@ -21,7 +21,7 @@ from collections.abc import Iterator, Sequence
 
 from tiltcas.errors import TiltcasError
 
-__all__ = ["COMMANDS", "EXIT_STATUS", "build_parser", "main"]
+__all__ = ["COMMANDS", "EXIT_STATUS", "build_parser", "main", "use_file_backend"]
 
 #: Command modules, in the order of ``tiltcas --help``.
 COMMANDS: tuple[str, ...] = (
@@ -93,6 +93,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def use_file_backend() -> None:
+    """Draw with matplotlib's non-interactive Agg backend: the commands only write files.
+
+    The library chooses no backend (a notebook keeps its own); the command chooses one for
+    itself, before any figure is made.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI.
 
@@ -113,6 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stdout)
         return 0
     args = parser.parse_args(argv)
+    use_file_backend()
     try:
         with native_stdout_to_stderr(bool(getattr(args, "json", False))):
             return int(args.func(args) or 0)

@@ -1,7 +1,7 @@
 """CLI options of the allocation stage (``--allocation exact|cbf-qp`` and its bounds).
 
 Shared by the commands that fly the gait FL (``simulate``, ``explore``, ``atlas``,
-``compare``); defaults and help come from :class:`tiltcas.allocation.CbfLimits`. See
+``compare``); defaults and help come from :class:`tiltcas.allocation.cbf_qp.CbfLimits`. See
 ``docs/allocation.md``.
 """
 
@@ -16,7 +16,7 @@ __all__ = ["add_allocation_options", "limits_from_args", "sweep_allocation_block
 
 def add_allocation_options(parser: argparse.ArgumentParser) -> None:
     """``--allocation``, ``--varpi-bounds VMIN VMAX``, ``--u-max A``, ``--cbf-gamma G``."""
-    from tiltcas.allocation import ALLOCATIONS, CbfLimits
+    from tiltcas.allocation.cbf_qp import ALLOCATIONS, CbfLimits
 
     d = CbfLimits()
     group = parser.add_argument_group("allocation (docs/allocation.md)")
@@ -52,8 +52,8 @@ def add_allocation_options(parser: argparse.ArgumentParser) -> None:
 
 
 def limits_from_args(args: argparse.Namespace):
-    """The :class:`~tiltcas.allocation.CbfLimits` of the options (validated: bad bounds raise)."""
-    from tiltcas.allocation import CbfLimits
+    """The :class:`~tiltcas.allocation.cbf_qp.CbfLimits` of the options (validated: bad bounds raise)."""
+    from tiltcas.allocation.cbf_qp import CbfLimits
 
     vmin, vmax = args.varpi_bounds
     return CbfLimits(varpi_min=vmin, varpi_max=vmax, u_max=args.u_max, gamma=args.cbf_gamma)
@@ -62,14 +62,14 @@ def limits_from_args(args: argparse.Namespace):
 def sweep_allocation_block(runner) -> dict:
     """The ``allocation`` block of a sweep's JSON (``explore``, ``atlas``); empty for ``exact``.
 
-    A sweep keeps one :class:`~tiltcas.gait.Outcome` per gait (what the store holds), not
+    A sweep keeps one :class:`~tiltcas.sweep.explore.Outcome` per gait (what the store holds), not
     the per-step statistics of ``simulate``'s block; so the sweep's block aggregates the
     verdicts of every gait the sweep judged: how many, how many ended by
     ``allocation_failure``, and the count of each cause.
 
     Parameters
     ----------
-    runner : tiltcas.executors.Runner
+    runner : tiltcas.sweep.executors.Runner
         The sweep's runner, after the sweep.
 
     Returns

@@ -97,7 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _figure_names(cases) -> list[tuple[str, list, str]]:
     """(family, its cases, file stem) of each figure, in a fixed order."""
-    from tiltcas.families import FAMILIES
+    from tiltcas.conditions.families import FAMILIES
 
     out = []
     for fam in dict.fromkeys(c.family for c in cases):
@@ -108,13 +108,13 @@ def _figure_names(cases) -> list[tuple[str, list, str]]:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas atlas``."""
-    from tiltcas.atlas import atlas, atlas_points, check_triangle
     from tiltcas.budget import grid_points_upper_bound
     from tiltcas.cli.explore import check_sweep_budget, sweep_config_from_args
+    from tiltcas.conditions.families import REGION_22
     from tiltcas.errors import OutputError, ParameterError
-    from tiltcas.experiments.admissible import atlas_figure, write_atlas_csv
-    from tiltcas.families import REGION_22
     from tiltcas.outputs import prepare_dir
+    from tiltcas.sweep.atlas import atlas, atlas_points, check_triangle
+    from tiltcas.sweep.atlas_plots import atlas_figure, write_atlas_csv
 
     if args.robust is not None or args.spread:
         return run_robust(args)
@@ -223,16 +223,16 @@ def run_robust(args: argparse.Namespace) -> int:
     """``tiltcas atlas --robust N --spread KEY=REL ...``: fraction of stable plant variants per gait."""
     from tiltcas.cli.explore import sweep_config_from_args
     from tiltcas.errors import ParameterError
-    from tiltcas.executors import Runner, make_executor
-    from tiltcas.experiments.vehicle import robust_figure
-    from tiltcas.robust import robust_atlas, variant_configs
-    from tiltcas.store import ResultStore
-    from tiltcas.vehicles import Spread, parse_key_values
+    from tiltcas.flight.vehicles import Spread, parse_key_values
+    from tiltcas.sweep.atlas_plots import robust_figure
+    from tiltcas.sweep.executors import Runner, make_executor
+    from tiltcas.sweep.robust import robust_atlas, variant_configs
+    from tiltcas.sweep.store import ResultStore
 
     if args.robust is None or not args.spread:
         raise ParameterError("robust", args.robust, "--robust N together with --spread KEY=REL ...")
-    from tiltcas.atlas import atlas_points
     from tiltcas.cli.explore import check_sweep_budget
+    from tiltcas.sweep.atlas import atlas_points
 
     spread = Spread(parse_key_values(args.spread, "spread"))
     base = sweep_config_from_args(args)

@@ -27,7 +27,7 @@ __all__ = ["register"]
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``atlas4d`` command."""
-    from tiltcas.atlas4d import DEFAULT_MAX_FLIGHTS
+    from tiltcas.sweep.atlas4d import DEFAULT_MAX_FLIGHTS
 
     p = sub.add_parser(
         "atlas4d",
@@ -79,8 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas atlas4d``."""
-    from tiltcas.atlas4d import Grid4D, run_atlas4d
-    from tiltcas.gait import SweepConfig
+    from tiltcas.sweep.atlas4d import Grid4D, run_atlas4d
+    from tiltcas.sweep.explore import SweepConfig
 
     grid = Grid4D(args.resolution, tuple(args.box))
     spec = vehicle_spec_from_args(args)  # a bad vehicle fails before any flight

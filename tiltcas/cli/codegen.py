@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     status = 0
     alloc_dir = None
     if getattr(args, "allocation", "exact") == "cbf-qp":
-        from tiltcas.allocation_codegen import export_allocation
+        from tiltcas.allocation.export import export_allocation
 
         alloc = export_allocation(result.directory / "cbf_qp", n_tests=max(args.tests, 200), seed=args.seed)
         out["allocation"] = alloc.to_dict()

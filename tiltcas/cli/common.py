@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from tiltcas.params import Gains, SimulationConfig, StabilityCriteria
+from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
 
 __all__ = [
     "finite_float",
@@ -239,8 +239,8 @@ def dask_address(text: str) -> str:
 
 
 def add_start_option(group: argparse._ArgumentGroup | argparse.ArgumentParser, help: str) -> None:
-    """``--start`` (an initial condition of :data:`tiltcas.simulate.START_KINDS`, default paper)."""
-    from tiltcas.simulate import START_KINDS
+    """``--start`` (an initial condition of :data:`tiltcas.flight.simulator.START_KINDS`, default paper)."""
+    from tiltcas.flight.simulator import START_KINDS
 
     group.add_argument("--start", choices=START_KINDS, default="paper", help=help)
 
@@ -257,7 +257,7 @@ def add_execution_options(
     Shared by the sweep commands (``explore``, ``atlas``, ``atlas4d``); none of these
     options changes a result (docs/sweeps.md).
     """
-    from tiltcas.executors import EXECUTORS
+    from tiltcas.sweep.executors import EXECUTORS
 
     group.add_argument(
         "--executor",
@@ -307,7 +307,7 @@ def add_plant_options(parser: argparse.ArgumentParser, seed: bool = True) -> Non
     see ``docs/vehicle.md``. ``seed=False`` leaves out ``--seed`` for a command that has
     its own (``compare``: one seed for the round-off reruns and the noise).
     """
-    from tiltcas.vehicles import DESIGN_MODELS, ERROR_KEYS, PLANT_MODELS
+    from tiltcas.flight.vehicles import DESIGN_MODELS, ERROR_KEYS, PLANT_MODELS
 
     g = parser.add_argument_group("vehicle (docs/vehicle.md; default: the paper's idealised vehicle)")
     g.add_argument(
@@ -373,7 +373,7 @@ def add_plant_options(parser: argparse.ArgumentParser, seed: bool = True) -> Non
 
 
 def vehicle_spec_from_args(args: argparse.Namespace):
-    """The :class:`tiltcas.vehicles.VehicleSpec` of ``--vehicle`` and the plant options.
+    """The :class:`tiltcas.flight.vehicles.VehicleSpec` of ``--vehicle`` and the plant options.
 
     Raises
     ------
@@ -382,7 +382,7 @@ def vehicle_spec_from_args(args: argparse.Namespace):
     """
     from dataclasses import replace
 
-    from tiltcas.vehicles import (
+    from tiltcas.flight.vehicles import (
         ActuatorLimits,
         ControlTiming,
         ParameterErrors,

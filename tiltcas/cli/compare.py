@@ -194,7 +194,7 @@ def _run_row(r) -> dict:
 
 def _add_allocation(rows: list, runs: list, comparison, limits) -> None:
     """The ``allocation`` block of each run under ``--allocation cbf-qp`` (docs/allocation.md)."""
-    from tiltcas.allocation_compare import bound_activity
+    from tiltcas.overactuated.cbf_compare import bound_activity
 
     for row, r in zip(rows, runs, strict=True):
         block = {"bound_activity": bound_activity(r.flight, limits.varpi_min, limits.varpi_max)}
@@ -272,7 +272,7 @@ def run(args: argparse.Namespace) -> int:
     validate_plan(args.controllers, args.starts, args.integrators, args.duration, conf)
     check_plan(spec, args.controllers, args.integrators, args.duration, conf, GAIT_DT)
     if cbf:
-        from tiltcas.allocation_compare import CbfComparison, check_cbf_plan
+        from tiltcas.overactuated.cbf_compare import CbfComparison, check_cbf_plan
 
         check_cbf_plan(args.controllers, args.integrators)
         comparison = CbfComparison(limits, nmpc_config=conf, compiled=args.compiled)

@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--printed",
         metavar="FILE",
-        help="transcription to compare with (default: tiltcas/data/printed_conditions.json)",
+        help="transcription to compare with (default: tiltcas/conditions/data/printed_conditions.json)",
     )
     p.add_argument(
         "--no-meanings",
@@ -40,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas conditions``."""
-    from tiltcas.conditions import identity_check
-    from tiltcas.conditions_print import report
+    from tiltcas.conditions.derived import identity_check
+    from tiltcas.conditions.printed import report
 
     rep = report(hover=args.hover, printed_path=args.printed, meanings=not args.no_meanings)
     if args.json:

@@ -48,7 +48,7 @@ def add_sweep_options(p: argparse.ArgumentParser, batch_default: int = 8, chunk_
     ``--chunk`` (neither changes a result): ``explore`` asks for a few gaits at a time,
     ``atlas`` for thousands at once (:data:`tiltcas.cli.atlas.ATLAS_BATCH`).
     """
-    from tiltcas.families import FAMILIES
+    from tiltcas.conditions.families import FAMILIES
 
     g = p.add_argument_group("cases (Section 5.1; default: all 20)")
     g.add_argument(
@@ -134,7 +134,7 @@ def check_sweep_budget(args: argparse.Namespace, what: str, flights: float):
 
 def cases_from_args(args: argparse.Namespace):
     """The cases selected by ``--family`` and ``--case`` (default: all 20)."""
-    from tiltcas.families import Case, all_cases, family
+    from tiltcas.conditions.families import Case, all_cases, family
 
     if not args.family and not args.case:
         return all_cases()
@@ -146,9 +146,9 @@ def cases_from_args(args: argparse.Namespace):
 
 
 def sweep_config_from_args(args: argparse.Namespace):
-    """The :class:`tiltcas.gait.SweepConfig` of the options."""
+    """The :class:`tiltcas.sweep.explore.SweepConfig` of the options."""
     from tiltcas.cli.allocation_options import limits_from_args
-    from tiltcas.gait import SweepConfig
+    from tiltcas.sweep.explore import SweepConfig
 
     spec = vehicle_spec_from_args(args)
     limits = limits_from_args(args) if args.allocation == "cbf-qp" else None  # validated first
@@ -176,8 +176,8 @@ def open_sweep(args: argparse.Namespace, desc: str):
     tuple
         ``(runner, close)``.
     """
-    from tiltcas.executors import Runner, make_executor
-    from tiltcas.store import ResultStore
+    from tiltcas.sweep.executors import Runner, make_executor
+    from tiltcas.sweep.store import ResultStore
 
     config = sweep_config_from_args(args)
     store = None if args.no_store else ResultStore(args.store)
@@ -234,9 +234,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas explore``."""
-    from tiltcas.atlas import exploration_covers_triangle as covers
-    from tiltcas.atlas import paper_expects_triangle as expects
-    from tiltcas.gait import DIRECTIONS, direction, explore
+    from tiltcas.sweep.atlas import exploration_covers_triangle as covers
+    from tiltcas.sweep.atlas import paper_expects_triangle as expects
+    from tiltcas.sweep.explore import DIRECTIONS, direction, explore
 
     dirs = [direction(d) for d in args.direction] if args.direction else list(DIRECTIONS)
     steps = [d.n_steps(args.resolution) for d in dirs]  # validate before starting workers

@@ -131,9 +131,9 @@ def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas reproduce``."""
     from tqdm import tqdm
 
-    from tiltcas.claims import count_verdicts
     from tiltcas.experiments import STAGES
     from tiltcas.report import write_report
+    from tiltcas.report.claims import count_verdicts
 
     out, foreign = _prepare_out(args)  # before any work: exit 2 if --out may not be written
     stages = args.only or list(STAGES)

@@ -17,7 +17,7 @@ from tiltcas.cli.common import (
     print_json,
     vehicle_spec_from_args,
 )
-from tiltcas.params import as_gait
+from tiltcas.model.params import as_gait
 
 __all__ = ["register"]
 
@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar=("A1", "A2", "A3", "A4"),
         help="tilt angles alpha1..alpha4, rad (required)",
     )
-    from tiltcas.simulate import START_KINDS
+    from tiltcas.flight.simulator import START_KINDS
 
     p.add_argument(
         "--start",
@@ -97,7 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas simulate``."""
     from tiltcas.cli.allocation_options import limits_from_args
-    from tiltcas.simulate import Simulator, initial_state
+    from tiltcas.flight.simulator import Simulator, initial_state
 
     gait = as_gait(args.gait)
     limits = limits_from_args(args) if args.allocation == "cbf-qp" else None  # validated first
@@ -142,14 +142,14 @@ def run(args: argparse.Namespace) -> int:
     x0 = initial_state(args.start, gait, sim.vehicle)
     flight = None
     if limits is not None:
-        from tiltcas.allocation_flight import CbfSimulator
+        from tiltcas.allocation.flight import CbfSimulator
 
         flight = CbfSimulator(sim).run(gait, limits, gains, x0, config, offset=args.reference)
         result = flight.result
     else:
         result = sim.run(gait, gains, x0, config, offset=args.reference)
     if plot is not None:
-        from tiltcas.plots import save_flight
+        from tiltcas.flight.plots import save_flight
 
         out, name = plot
         with out.writing(name) as tmp:

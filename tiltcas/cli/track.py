@@ -24,9 +24,9 @@ EIGHT_INPUT: tuple[str, ...] = ("oafl", "oafl_qp", "nmpc")
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``track`` command."""
-    from tiltcas.gait_position import GaitRegion, PositionGains
-    from tiltcas.params import GAIT_1, SimulationConfig
-    from tiltcas.track import GAIT_LAWS, HURWITZ_GAINS
+    from tiltcas.model.params import GAIT_1, SimulationConfig
+    from tiltcas.track.position_loop import GaitRegion, PositionGains
+    from tiltcas.track.tracker import GAIT_LAWS, HURWITZ_GAINS
 
     c, r, pg = SimulationConfig(), GaitRegion(), PositionGains()
     p = sub.add_parser(
@@ -187,7 +187,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def build_schedule(args: argparse.Namespace):  # noqa: ANN201
     """The schedule of ``--gait-law`` (fixed, transition, periodic, piecewise)."""
     from tiltcas.errors import ParameterError
-    from tiltcas.schedule import Constant, Periodic, Transition, from_csv
+    from tiltcas.track.schedule import Constant, Periodic, Transition, from_csv
 
     gait = tuple(args.gait)
     if args.gait_law == "transition":
@@ -207,11 +207,11 @@ def build_schedule(args: argparse.Namespace):  # noqa: ANN201
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas track``."""
     from tiltcas.errors import ParameterError
-    from tiltcas.gait_position import GaitRegion, PositionGains
-    from tiltcas.params import Gains, SimulationConfig
-    from tiltcas.starts import paper_initial_state
-    from tiltcas.track import Tracker
-    from tiltcas.track_reference import position_reference
+    from tiltcas.flight.starts import paper_initial_state
+    from tiltcas.model.params import Gains, SimulationConfig
+    from tiltcas.track.position_loop import GaitRegion, PositionGains
+    from tiltcas.track.reference import position_reference
+    from tiltcas.track.tracker import Tracker
 
     plot = None
     if args.plot:  # checked before the flight: a bad path fails at once
@@ -229,13 +229,13 @@ def run(args: argparse.Namespace) -> int:
     what = f"track flight of {config.duration:g} s at dt = {config.dt:g} s ({config.n_steps} steps)"
     check(flights_estimate(what, 1, config.duration, config.dt), memory_limit=args.memory_limit)
     spec = vehicle_spec_from_args(args)  # a bad vehicle fails before any computation
-    from tiltcas.track_plant import control_grid
+    from tiltcas.flight.timing import control_grid
 
     control_grid(spec.timing, config)  # the timing must fit the flight
     reference = position_reference(args.reference)
     compared: tuple[str, ...] = ()
     if args.compare is not None:
-        from tiltcas.experiments.dynamic_gaits import check_spec
+        from tiltcas.overactuated.track_compare import check_spec
 
         compared = tuple(args.compare) or EIGHT_INPUT
         check_spec(spec, compared)  # e.g. a sampled timing: refused before any flight
@@ -268,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
         )
     result = tracker.run(gains, x0, config, preflight=pre)
     if plot is not None:
-        from tiltcas.track_plots import save_track
+        from tiltcas.track.plots import save_track
 
         out, name = plot
         with out.writing(name) as tmp:
@@ -277,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
     d = result.to_dict()
     rows = None
     if compared:
-        from tiltcas.experiments.dynamic_gaits import compare
+        from tiltcas.overactuated.track_compare import compare
 
         rows = compare(config.duration, {" ".join(args.reference): list(args.reference)}, compared, spec)
     if args.json:
@@ -307,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
             f"planned {'certified' if pre.certified else 'NOT certified'} (lower bound {pre.lower_bound:.3g})"
         )
         if rows is not None:
-            from tiltcas.experiments.dynamic_gaits import table_markdown
+            from tiltcas.overactuated.track_compare import table_markdown
 
             print("\neight-input controllers on the same reference (their own gains, steps and start):")
             print(table_markdown(rows), end="")

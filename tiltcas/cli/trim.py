@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from tiltcas.cli.common import finite_float, print_json
-from tiltcas.params import REQUIRED_SIGNS
+from tiltcas.model.params import REQUIRED_SIGNS
 
 __all__ = ["register"]
 
@@ -40,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas trim``."""
-    from tiltcas.params import as_gait
-    from tiltcas.trim import hover_trim
+    from tiltcas.conditions.trim import hover_trim
+    from tiltcas.model.params import as_gait
 
     t = hover_trim(as_gait(args.gait), tuple(args.attitude))
     if args.json:

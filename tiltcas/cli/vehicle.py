@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas vehicle``."""
-    from tiltcas.vehicles import com_offset, perturbed_vehicle
+    from tiltcas.flight.vehicles import com_offset, perturbed_vehicle
 
     spec = vehicle_spec_from_args(args)
     data = spec.to_dict()

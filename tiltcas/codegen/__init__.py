@@ -10,7 +10,7 @@ The only part of tiltcas that writes C, calls a compiler or loads a library. Mod
   (:func:`controller_function`, :func:`chunk_function`, :func:`with_cse`);
 * :mod:`~tiltcas.codegen.backend`: the compiled simulator backend
   (:func:`compiled_step`, :func:`compiled_chunk`, :class:`NumpyCaller`), used by
-  :class:`tiltcas.simulate.Simulator` with ``backend="compiled"``;
+  :class:`tiltcas.flight.simulator.Simulator` with ``backend="compiled"``;
 * :mod:`~tiltcas.codegen.export`: :func:`export_controller`, a self-contained C99 folder
   (sources, header, README, Makefile, example, test program with reference vectors from
   the SX Functions, benchmark) that needs no Python to build or run (``tiltcas

@@ -1,6 +1,6 @@
 """Compiled backend of the simulator: the RK4 step and chunk as loaded C libraries.
 
-Used by :class:`tiltcas.simulate.Simulator` with ``backend="compiled"``; the libraries
+Used by :class:`tiltcas.flight.simulator.Simulator` with ``backend="compiled"``; the libraries
 are built and cached by :func:`tiltcas.codegen.builder.build`.
 """
 
@@ -186,7 +186,7 @@ def compiled_step(
     ----------
     step : casadi.Function
         The SX ``rk4_step(z[24], alloc[16], gains[12], offset[4], dt) -> (z_next, sample[32])``
-        of :class:`tiltcas.simulate.Simulator` (plant Eqs. (1)-(7) under Eqs. (13)-(15)).
+        of :class:`tiltcas.flight.simulator.Simulator` (plant Eqs. (1)-(7) under Eqs. (13)-(15)).
     options : CompilerOptions, optional
         Default: :data:`SIMULATOR_FLAGS` (falling back to the builder's defaults).
     build_dir : path, optional
@@ -219,7 +219,7 @@ def compiled_chunk(
     build_dir: Path | str | None = None,
     vectorize: bool | None = None,
 ):
-    """The compiled counterpart of :meth:`tiltcas.simulate.Simulator.chunk_function`.
+    """The compiled counterpart of :meth:`tiltcas.flight.simulator.Simulator.chunk_function`.
 
     The whole chunk (``n_steps`` RK4 steps of the closed loop, loop included) is
     generated in C and compiled once per ``(formulation, n_steps, flags)``; the batch is

@@ -32,10 +32,10 @@ from tiltcas.errors import (
     OutputError,
     ParameterError,
 )
-from tiltcas.feedback import build_feedback
-from tiltcas.model import build_model
+from tiltcas.model.dynamics import build_model
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import Vehicle, as_gait
 from tiltcas.outputs import MANIFEST_NAME, OutputDir, prepare_dir
-from tiltcas.params import Vehicle, as_gait
 
 __all__ = [
     "EXPORT_MANIFEST",
@@ -149,7 +149,7 @@ def _reference_vectors(
     law = build_feedback(vehicle)
     data = random_controller_inputs(4 * n, seed, gait)
     if measurement == "rotation":
-        from tiltcas.model import N_PLANT, trig_from_rotation
+        from tiltcas.model.dynamics import N_PLANT, trig_from_rotation
 
         model = build_model(vehicle)
         xp = ca.SX.sym("xp", N_PLANT)
@@ -325,7 +325,7 @@ _REF_UNITS = ("rad", "rad", "rad", "m")
 
 def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[str, int, str]]]:
     """(name, size, layout with units) of each controller input and output."""
-    from tiltcas.model import CONTROLLER_STATES, PLANT_STATES
+    from tiltcas.model.dynamics import CONTROLLER_STATES, PLANT_STATES
 
     deriv, prime = ("", "/s", "/s^2", "/s^3"), "'"
     describe = {

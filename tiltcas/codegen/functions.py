@@ -13,10 +13,10 @@ from collections.abc import Sequence
 import casadi as ca
 
 from tiltcas.errors import ParameterError
-from tiltcas.feedback import build_feedback
-from tiltcas.model import N_PLANT, build_model, trig_from_rotation
-from tiltcas.params import Vehicle, as_gait
-from tiltcas.rk4 import rk4_chunk
+from tiltcas.model.dynamics import N_PLANT, build_model, trig_from_rotation
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import Vehicle, as_gait
+from tiltcas.model.rk4 import rk4_chunk
 
 __all__ = ["CONTROLLER_NAME", "MEASUREMENTS", "with_cse", "controller_function", "chunk_function"]
 
@@ -24,7 +24,7 @@ __all__ = ["CONTROLLER_NAME", "MEASUREMENTS", "with_cse", "controller_function",
 CONTROLLER_NAME = "tiltcas_fl_control"
 #: What the exported controller reads: ``"euler"`` the controller-model state (Euler
 #: angles first, ``x[16]``); ``"rotation"`` the plant state of Eqs. (1)-(7) with W_R
-#: (``xp[22]``), the formulation :class:`tiltcas.simulate.Simulator` flies.
+#: (``xp[22]``), the formulation :class:`tiltcas.flight.simulator.Simulator` flies.
 MEASUREMENTS = ("euler", "rotation")
 
 
@@ -66,9 +66,9 @@ def controller_function(
         ``"rotation"``: the input is the plant state ``xp[22]`` of Eqs. (1)-(7), with the
         rotation matrix W_R column-major (what an attitude estimator gives); the law reads
         the sines and cosines of the Euler angles off W_R algebraically
-        (``fl_control_trig`` with :func:`tiltcas.model.trig_from_rotation`, no sin/cos of
+        (``fl_control_trig`` with :func:`tiltcas.model.dynamics.trig_from_rotation`, no sin/cos of
         the attitude) and psi = atan2(R21, R11) in (-pi, pi]: the formulation that
-        :class:`tiltcas.simulate.Simulator` flies (whose yaw additionally follows the
+        :class:`tiltcas.flight.simulator.Simulator` flies (whose yaw additionally follows the
         integrated branch across +-pi; a caller near psi = +-pi keeps ``ref`` on the same
         branch).
 
@@ -110,8 +110,8 @@ def controller_function(
 def chunk_function(step: ca.Function, n_steps: int) -> ca.Function:
     """``n_steps`` RK4 steps as one Function, the loop to be generated in C.
 
-    The formulation of :meth:`tiltcas.simulate.Simulator.chunk_function` for one flight
-    (:func:`tiltcas.rk4.rk4_chunk`), built on the CSE'd step.
+    The formulation of :meth:`tiltcas.flight.simulator.Simulator.chunk_function` for one flight
+    (:func:`tiltcas.model.rk4.rk4_chunk`), built on the CSE'd step.
 
     Parameters
     ----------

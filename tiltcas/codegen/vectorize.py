@@ -8,7 +8,7 @@ algorithm of an SX Function instruction by instruction (``n_instructions``,
 flights at once, in structure-of-arrays layout: every work variable is ``lanes``
 doubles, every instruction a loop over the lanes, which the compiler turns into vector
 instructions. A driver loops over blocks and over the steps of a chunk (the RK4 loop
-of :func:`tiltcas.simulate.rk4_chunk`), in the memory layout of
+of :func:`tiltcas.flight.simulator.rk4_chunk`), in the memory layout of
 :func:`tiltcas.codegen.backend.compiled_chunk`.
 
 Bit-identity with CasADi's SX virtual machine holds by construction: every lane
@@ -27,7 +27,7 @@ agree on every input and a sweep's numbers do not depend on its batch size.
 
 Generic over the step Function: any SX Function ``step(z, p1, ..., pk, dt) ->
 (z_next, sample)`` with dense vector inputs and outputs, ``z_next`` of the size of
-``z`` and a scalar ``dt`` (the plant options of :mod:`tiltcas.simulate` change the
+``z`` and a scalar ``dt`` (the plant options of :mod:`tiltcas.flight.simulator` change the
 sizes, not this code).
 """
 
@@ -292,7 +292,7 @@ def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> s
     ----------
     step : casadi.Function
         SX ``(z, p1, ..., pk, dt) -> (z_next, sample)`` (dense columns, scalar ``dt``),
-        e.g. the CSE'd ``rk4_step`` of :class:`tiltcas.simulate.Simulator`.
+        e.g. the CSE'd ``rk4_step`` of :class:`tiltcas.flight.simulator.Simulator`.
     name : str
         Prefix of the C symbols (``<name>_chunk``, ``<name>_lanes``).
     lanes : int

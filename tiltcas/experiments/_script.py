@@ -20,6 +20,9 @@ def main(stage: str, argv: list[str] | None = None) -> None:
     parser.add_argument("--out", default=f"out/{stage}", help="output directory")
     parser.add_argument("--quick", action="store_true", help="reduced resolution")
     args = parser.parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")  # a script that only writes files chooses its backend itself
     module = importlib.import_module(f"tiltcas.experiments.{stage}")
     result = module.run(out=args.out, quick=args.quick)
     for c in result.claims:

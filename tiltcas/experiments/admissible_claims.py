@@ -2,9 +2,9 @@
 
 The stage :mod:`tiltcas.experiments.admissible` flies the atlases and explorations of
 each configuration and passes them here as an :class:`AdmissibleContext`; the claim
-function of :data:`CLAIMS` turns them into one :class:`~tiltcas.claims.Claim` whose
+function of :data:`CLAIMS` turns them into one :class:`~tiltcas.report.claims.Claim` whose
 sub-rows are the configurations (its verdict is the paper configuration's, see
-:mod:`tiltcas.claims`). Every sentence is built from the recorded verdicts and causes.
+:mod:`tiltcas.report.claims`). Every sentence is built from the recorded verdicts and causes.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from tiltcas.atlas import TriangleCheck
-from tiltcas.claims import Claim, ClaimRegistry, Configuration
-from tiltcas.gains import analyse_gains
-from tiltcas.gait import Exploration, SweepConfig
+from tiltcas.model.gains import analyse_gains
+from tiltcas.report.claims import Claim, ClaimRegistry, Configuration
+from tiltcas.sweep.atlas import TriangleCheck
+from tiltcas.sweep.explore import Exploration, SweepConfig
 
 __all__ = ["CLAIMS", "AdmissibleContext", "ConfigurationOutcome"]
 

@@ -3,8 +3,8 @@
 Not a claim of the paper: the paper names saturation (the non-negative thrust and the
 motor's upper bound) as the first risk of feedback linearization, and its Gait 2 fails
 when a propeller speed crosses zero. This stage asks what the QP safety filter of
-:mod:`tiltcas.allocation` does there, with its default bounds
-(:class:`~tiltcas.allocation.CbfLimits`), from the paper's start:
+:mod:`tiltcas.allocation.cbf_qp` does there, with its default bounds
+(:class:`~tiltcas.allocation.cbf_qp.CbfLimits`), from the paper's start:
 
 * Gaits 1 and 2, paper gains and the Hurwitz diagnostic set (3, 3, 1): verdict, cause,
   settling time and peak errors, exact FL beside cbf-qp, and how often the filter acted;
@@ -13,7 +13,7 @@ when a propeller speed crosses zero. This stage asks what the QP safety filter o
   admissible region?);
 * the Section 6.3 task (paper and perturbed starts) flown by the gait FL of Gaits 1
   and 2 with each allocation and by the eight-input QP allocation ``oafl_qp`` with the
-  same speed band (:mod:`tiltcas.allocation_compare`): settling time, peak errors and
+  same speed band (:mod:`tiltcas.overactuated.cbf_compare`): settling time, peak errors and
   how often each sat at a speed bound.
 
 The claims are :data:`tiltcas.experiments.allocation_claims.CLAIMS`, built from these
@@ -29,11 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltcas.allocation import CbfLimits
+from tiltcas.allocation.cbf_qp import CbfLimits
 from tiltcas.experiments.allocation_claims import CLAIMS, AllocationContext
-from tiltcas.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Gains, SimulationConfig
+from tiltcas.flight.stability import wrap_angle
+from tiltcas.model.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Gains, SimulationConfig
 from tiltcas.report import StageResult
-from tiltcas.stability import wrap_angle
 
 __all__ = ["run", "tracking_metrics", "comparison_rows"]
 
@@ -86,8 +86,8 @@ def _row(name, gait, gains_name, alloc, result, report=None) -> dict:
 
 
 def _triangle_grid(step: float) -> np.ndarray:
-    from tiltcas.atlas import in_triangle
-    from tiltcas.families import TRIANGLE_62
+    from tiltcas.conditions.families import TRIANGLE_62
+    from tiltcas.sweep.atlas import in_triangle
 
     tri = np.asarray(TRIANGLE_62, dtype=float)
     lo, hi = tri.min(axis=0), tri.max(axis=0)
@@ -112,9 +112,9 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
     -------
     StageResult
     """
-    from tiltcas.allocation_flight import CbfSimulator
-    from tiltcas.families import all_cases
-    from tiltcas.simulate import Simulator
+    from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.conditions.families import all_cases
+    from tiltcas.flight.simulator import Simulator
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -212,7 +212,7 @@ def comparison_rows(limits: CbfLimits, starts=("paper", "perturbed"), duration: 
     ----------
     limits : CbfLimits
         The filter's bounds; their speed band is also ``oafl_qp``'s
-        (:func:`tiltcas.allocation_compare.oa_limits`).
+        (:func:`tiltcas.overactuated.cbf_compare.oa_limits`).
     starts : sequence of str
         Initial conditions of :data:`tiltcas.overactuated.compare.STARTS`.
     duration : float
@@ -226,12 +226,12 @@ def comparison_rows(limits: CbfLimits, starts=("paper", "perturbed"), duration: 
         5 % band of the peak error, all outputs; None if not settled),
         ``settling_time_abs`` (the criterion's tolerances), ``peak_error`` (per output),
         ``peak_attitude_error`` (rad), ``peak_z_error`` (m), ``bound_activity``
-        (:func:`tiltcas.allocation_compare.bound_activity`) and, for cbf-qp,
+        (:func:`tiltcas.overactuated.cbf_compare.bound_activity`) and, for cbf-qp,
         ``qp_steps`` and ``active``.
     flights : dict
         The flights, keyed ``(start, controller, allocation)``.
     """
-    from tiltcas.allocation_compare import CbfComparison, bound_activity
+    from tiltcas.overactuated.cbf_compare import CbfComparison, bound_activity
     from tiltcas.overactuated.compare import Comparison
     from tiltcas.overactuated.metrics import flight_metrics
 

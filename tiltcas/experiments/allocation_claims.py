@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from tiltcas.allocation import CbfLimits
-from tiltcas.claims import Claim, ClaimRegistry, Configuration
+from tiltcas.allocation.cbf_qp import CbfLimits
+from tiltcas.report.claims import Claim, ClaimRegistry, Configuration
 
 __all__ = ["CLAIMS", "AllocationContext"]
 

@@ -19,13 +19,10 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tiltcas.conditions import condition_17, identity_check, symmetry_check
-from tiltcas.conditions_print import report
-from tiltcas.experiments.conditions_claims import CLAIMS, TOLERANCES, ConditionsContext, Switching
-from tiltcas.families import FAMILIES, REGION_22, Case, all_cases
-from tiltcas.params import GAIT_1, GAIT_2, Vehicle
-from tiltcas.plots import SERIES_STYLES, save_figure
-from tiltcas.regions import (
+from tiltcas.conditions.derived import condition_17, identity_check, symmetry_check
+from tiltcas.conditions.families import FAMILIES, REGION_22, Case, all_cases
+from tiltcas.conditions.printed import report
+from tiltcas.conditions.regions import (
     WINDOW,
     attitude_singular_set,
     case_slice_of,
@@ -34,9 +31,12 @@ from tiltcas.regions import (
     surface,
     zero_curves,
 )
+from tiltcas.conditions.switching import switching_path, switching_via
+from tiltcas.conditions.trim import hover_trim, trim_region
+from tiltcas.experiments.conditions_claims import CLAIMS, TOLERANCES, ConditionsContext, Switching
+from tiltcas.flight.plots import SERIES_STYLES, save_figure
+from tiltcas.model.params import GAIT_1, GAIT_2, Vehicle
 from tiltcas.report import StageResult
-from tiltcas.switching import switching_path, switching_via
-from tiltcas.trim import hover_trim, trim_region
 
 __all__ = ["run", "TOLERANCES"]
 

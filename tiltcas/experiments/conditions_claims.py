@@ -12,12 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from tiltcas.claims import Claim, ClaimRegistry
-from tiltcas.conditions import IdentityCheck, SymmetryCheck
-from tiltcas.conditions_print import ConditionReport, printed_expansion
-from tiltcas.expansion import Expansion
-from tiltcas.families import Case
-from tiltcas.params import PAPER_INITIAL_SPEED, Vehicle
+from tiltcas.conditions.derived import IdentityCheck, SymmetryCheck
+from tiltcas.conditions.expansion import Expansion
+from tiltcas.conditions.families import Case
+from tiltcas.conditions.printed import ConditionReport, printed_expansion
+from tiltcas.model.params import PAPER_INITIAL_SPEED, Vehicle
+from tiltcas.report.claims import Claim, ClaimRegistry
 
 __all__ = ["CLAIMS", "ConditionsContext", "Switching", "TOLERANCES", "ordinal"]
 
@@ -71,7 +71,7 @@ class ConditionsContext:
     e17 : Expansion
         The derived Condition (17).
     certificates : dict
-        Case label -> certificate of region (22) (:func:`tiltcas.regions.certify_polygon`).
+        Case label -> certificate of region (22) (:func:`tiltcas.conditions.regions.certify_polygon`).
     switching : Switching
     symmetries : list of SymmetryCheck
     hover_margin : float
@@ -138,7 +138,7 @@ def proposition_1(ctx: ConditionsContext) -> Claim:
         f"{ident.max_rel_error_det:.1e} at {ident.n_points} random states; Delta = P M Q to "
         f"{ident.max_rel_error_matrix:.1e}; the factor vanishes when any varpi_i = 0, so Delta is then "
         "singular whatever Condition (17) says",
-        config="CasADi Delta of Eq. (12) (tiltcas.feedback) vs. the matrix of Eq. (18); tolerances "
+        config="CasADi Delta of Eq. (12) (tiltcas.model.feedback) vs. the matrix of Eq. (18); tolerances "
         f"{TOLERANCES['det_rel']:g} (det), {TOLERANCES['matrix_rel']:g} (P M Q)",
         verdict="reproduced" if not bad else "differs",
         reason="" if not bad else "the identity check fails: " + "; ".join(bad),
@@ -357,7 +357,7 @@ def switching_crosses(ctx: ConditionsContext) -> Claim:
         source="Section 5.2",
         ours=f"the straight switch crosses a singular curve in {sum(sw.direct)} of {n} cases; not in "
         + (", ".join(no_cross) or "none"),
-        config="certified 1-D bound along the segment (tiltcas.switching.switching_path)",
+        config="certified 1-D bound along the segment (tiltcas.conditions.switching.switching_path)",
         verdict="reproduced" if ok else "differs",
         reason=""
         if ok
@@ -412,7 +412,7 @@ def hover_speed_insufficient(ctx: ConditionsContext) -> Claim:
         source="Section 5.3",
         ours=f"hover trim of (0, 0, 0, 0): |varpi| = {ctx.hover_margin:.1f} rad/s; "
         f"{PAPER_INITIAL_SPEED:g} rad/s gives {100 * frac:.0f} % of m g",
-        config="tiltcas.trim.hover_trim at zero attitude",
+        config="tiltcas.conditions.trim.hover_trim at zero attitude",
         verdict="reproduced" if ok else "differs",
         reason="" if ok else f"the trim speed {ctx.hover_margin:.1f} rad/s is below {PAPER_INITIAL_SPEED:g}",
         summary=f"hover needs {ctx.hover_margin:.1f} rad/s; {PAPER_INITIAL_SPEED:g} rad/s gives "
@@ -458,8 +458,8 @@ def exceptional_case(ctx: ConditionsContext) -> Claim:
             if exceptional
             else ""
         ),
-        config=f"tiltcas.trim.trim_region, {ctx.trim_grid} x {ctx.trim_grid} grid of the window, points in "
-        "region (22)",
+        config=f"tiltcas.conditions.trim.trim_region, {ctx.trim_grid} x {ctx.trim_grid} grid of the window, "
+        "points in region (22)",
         verdict="reproduced" if exceptional else "differs",
         reason=""
         if exceptional

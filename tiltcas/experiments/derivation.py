@@ -1,7 +1,7 @@
 """The derivation checked against the print: Eqs. (10)-(15) errata as claims.
 
 Every printed equation of the FL design that differs from the CasADi derivation becomes a
-claims-table row with the evidence of :func:`tiltcas.errata.model_errata`.
+claims-table row with the evidence of :func:`tiltcas.conditions.errata.model_errata`.
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import json
 import time
 from pathlib import Path
 
-from tiltcas.claims import Claim, ClaimRegistry, first_sentence
-from tiltcas.errata import Erratum, model_errata
+from tiltcas.conditions.errata import Erratum, model_errata
 from tiltcas.report import StageResult
+from tiltcas.report.claims import Claim, ClaimRegistry, first_sentence
 
 __all__ = ["run", "CLAIMS"]
 
@@ -78,7 +78,7 @@ def run(out: str | Path = "out", quick: bool = False) -> StageResult:
     lines += [f"| {e.equation} | {e.printed} | {e.derived} | {e.kind} |" for e in errata]
     md = (
         "tiltcas derives y', y'', y''', Delta and Ma with CasADi; the printed equations are "
-        "evaluated beside the derivation (`tiltcas.errata`). Full list with evidence: "
+        "evaluated beside the derivation (`tiltcas.conditions.errata`). Full list with evidence: "
         "`data/errata_model.json` and docs/errata.md.\n\n" + "\n".join(lines)
     )
     return StageResult(

@@ -2,7 +2,7 @@
 
 The paper reports both gaits stable with no propeller speed touching zero. We fly them
 with the paper's gains and start, judge them with the one criterion of
-:mod:`tiltcas.stability`, cross-check each flight with CVODES, and explain what we see
+:mod:`tiltcas.flight.stability`, cross-check each flight with CVODES, and explain what we see
 from the gain analysis: with K_P1 = K_P2 = K_P3 = 1 every attitude error obeys
 e''' + e'' + e' + e = (s + 1)(s^2 + 1) e = 0, so the angular acceleration that the
 tilted rotors produce at the start (equal |varpi|, unequal lever arms) leaves an
@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from tiltcas.experiments.flight_history_claims import CLAIMS, FlightContext, GaitFlight, summary
-from tiltcas.feedback import build_feedback
-from tiltcas.gains import analyse_gains
-from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig
-from tiltcas.plots import flight_figures
+from tiltcas.flight.plots import flight_figures
+from tiltcas.flight.simulator import Simulator, paper_initial_state, simulate_controller_model
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.gains import analyse_gains
+from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig
 from tiltcas.report import StageResult
-from tiltcas.simulate import Simulator, paper_initial_state, simulate_controller_model
 
 __all__ = ["run", "HURWITZ_DIAGNOSTIC_GAINS"]
 

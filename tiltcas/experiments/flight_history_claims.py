@@ -2,7 +2,7 @@
 
 :mod:`tiltcas.experiments.flight_history` flies both gaits and passes the flights here as
 a :class:`FlightContext`; each function of :data:`CLAIMS` builds one claim from them.
-Every explanation is built from the gain analysis (:func:`tiltcas.gains.analyse_gains`)
+Every explanation is built from the gain analysis (:func:`tiltcas.model.gains.analyse_gains`)
 and the recorded flights.
 """
 
@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiltcas.claims import Claim, ClaimRegistry
-from tiltcas.gains import LoopAnalysis
-from tiltcas.params import PAPER_INITIAL_SPEED, SimulationConfig
-from tiltcas.simulate import FlightResult
+from tiltcas.flight.simulator import FlightResult
+from tiltcas.model.gains import LoopAnalysis
+from tiltcas.model.params import PAPER_INITIAL_SPEED, SimulationConfig
+from tiltcas.report.claims import Claim, ClaimRegistry
 
 __all__ = ["CLAIMS", "FlightContext", "GaitFlight", "summary"]
 

@@ -21,17 +21,17 @@ from pathlib import Path
 import numpy as np
 
 from tiltcas.experiments.overactuated_claims import CLAIMS, FAST_TILT_RATE, OAContext, fmt
-from tiltcas.gains import analyse_loop
+from tiltcas.model.gains import analyse_loop
+from tiltcas.model.params import Gains
 from tiltcas.overactuated.compare import (
     DEFAULT_CONTROLLERS,
     PERTURBED_ATTITUDE,
     Comparison,
     Run,
-    _oa_x0,
+    oa_start_state,
 )
 from tiltcas.overactuated.config import AUTHORS_DURATION, OAGains
 from tiltcas.overactuated.simulate import FLLoop
-from tiltcas.params import Gains
 from tiltcas.report import StageResult
 
 __all__ = ["run", "metrics_table", "FAST_TILT_RATE"]
@@ -149,8 +149,8 @@ def run(
     -------
     StageResult
     """
+    from tiltcas.flight.plots import save_figure
     from tiltcas.overactuated.plots import fig_altitude, fig_attitude, fig_speeds, fig_tilt
-    from tiltcas.plots import save_figure
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -182,7 +182,7 @@ def run(
         f"perturbed attitude {PERTURBED_ATTITUDE} rad (same speeds). Metrics and definitions: "
         "`docs/overactuated.md`. Every flight is judged by the one stability criterion.",
         "",
-        "Error polynomials s^3 + k1 s^2 + k2 s + k3 (Routh-Hurwitz, `tiltcas.gains.analyse_loop`):",
+        "Error polynomials s^3 + k1 s^2 + k2 s + k3 (Routh-Hurwitz, `tiltcas.model.gains.analyse_loop`):",
         "",
         "| loop | (k1, k2, k3) | poles | verdict |",
         "|---|---|---|---|",
@@ -200,7 +200,7 @@ def run(
     ]
     # Stiffness of the pinv closed loop at the start (the source of the RK4/CVODES differences).
     for outputs, label in (("position_attitude", "oafl"), ("attitude_altitude", "oafl_attalt")):
-        ev = FLLoop(outputs=outputs).eigenvalues(_oa_x0("perturbed"))
+        ev = FLLoop(outputs=outputs).eigenvalues(oa_start_state("perturbed"))
         lam = ev[np.argmax(np.abs(ev))]
         lines.append(
             f"- {label}: largest closed-loop eigenvalue at the perturbed start {lam.real:.3g} "

@@ -4,7 +4,7 @@
 as an :class:`OAContext`; each function of :data:`CLAIMS` builds one claim from the
 flights' metrics. Each claim is checked from two starts, the paper's (|varpi| = 300 rad/s,
 zero tilt, level) and a perturbed attitude; they are sub-rows of one claim whose verdict
-is the paper start's (:mod:`tiltcas.claims`).
+is the paper start's (:mod:`tiltcas.report.claims`).
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiltcas.claims import Claim, ClaimRegistry, Configuration
-from tiltcas.gains import analyse_loop
+from tiltcas.model.gains import analyse_loop
+from tiltcas.model.params import Gains
 from tiltcas.overactuated.compare import Run
 from tiltcas.overactuated.config import AllocationLimits, OAGains
-from tiltcas.params import Gains
+from tiltcas.report.claims import Claim, ClaimRegistry, Configuration
 
 __all__ = ["CLAIMS", "OAContext", "FAST_TILT_RATE", "fmt"]
 
@@ -73,7 +73,7 @@ def _dominant(k: tuple[float, float, float]) -> complex:
 
 
 def _loops_text() -> str:
-    """The loops behind the speed comparison, poles from :func:`tiltcas.gains.analyse_loop`."""
+    """The loops behind the speed comparison, poles from :func:`tiltcas.model.gains.analyse_loop`."""
     g, gait = OAGains(), Gains().loops()
     att, alt = analyse_loop("phi", *gait["phi"]), analyse_loop("Z", *gait["Z"])
     authors = [analyse_loop(n, *k) for n, k in (("position", g.position), ("attitude", g.attitude))]

@@ -8,7 +8,7 @@ flown again on vehicles that depart from the paper's idealisation, one departure
 (b) rigid plant with the rigid design (the law cancels omega x I omega);
 (c) motor limits: |varpi_i| in [100, 1000] rad/s, |varpi_i'| <= 1e4 rad/s^2;
 (d) 10 % parameter spread on m, I_B (all moments together), K_f, K_m, L: N seeded
-    plant variants (:mod:`tiltcas.robust`);
+    plant variants (:mod:`tiltcas.sweep.robust`);
 (e) a 500 Hz sampled controller (zero-order hold) with one sample of delay.
 
 Every condition uses the paper's start and the Hurwitz diagnostic gains (3, 3, 1)
@@ -23,7 +23,6 @@ says how, with the cause the stability criterion names.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -31,18 +30,19 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltcas.atlas import in_triangle, paper_expects_triangle
-from tiltcas.executors import Runner, make_executor
+from tiltcas.conditions.families import TRIANGLE_62, all_cases
 from tiltcas.experiments.vehicle_claims import CLAIMS, CONDITIONS, ConditionResult, VehicleContext, gait_text
-from tiltcas.families import REGION_22, TRIANGLE_62, all_cases
-from tiltcas.gait import SweepConfig
-from tiltcas.params import GAIT_1, GAIT_2, SimulationConfig
+from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, PlantOptions, Spread
+from tiltcas.model.params import GAIT_1, GAIT_2, SimulationConfig
 from tiltcas.report import StageResult
-from tiltcas.robust import RobustCase, robust_atlas, variant_configs
-from tiltcas.store import ResultStore
-from tiltcas.vehicles import ActuatorLimits, ControlTiming, PlantOptions, Spread
+from tiltcas.sweep.atlas import in_triangle, paper_expects_triangle
+from tiltcas.sweep.atlas_plots import robust_figure
+from tiltcas.sweep.executors import Runner, make_executor
+from tiltcas.sweep.explore import SweepConfig
+from tiltcas.sweep.robust import RobustCase, robust_atlas, variant_configs
+from tiltcas.sweep.store import ResultStore
 
-__all__ = ["CONDITIONS", "SPREAD_D", "LIMITS_C", "conditions", "robust_figure", "run"]
+__all__ = ["CONDITIONS", "SPREAD_D", "LIMITS_C", "conditions", "run"]
 
 #: Motor limits of condition (c) (our assumption, see the module docstring).
 LIMITS_C = ActuatorLimits((100.0, 1000.0), 1.0e4)
@@ -59,49 +59,6 @@ def conditions(base: SweepConfig, n_variants: int, seed: int = 0) -> dict[str, l
         "d": variant_configs(base, SPREAD_D, n_variants, seed),
         "e": [replace(base, timing=ControlTiming(500.0, 1))],
     }
-
-
-# --------------------------------------------------------------------------- figure
-def robust_figure(
-    results: Sequence[RobustCase], path: str | Path, title: str, formats: Sequence[str] = ("png", "pdf")
-) -> list[Path]:
-    """A panel per case: each grid gait coloured by the fraction of stable variants (Figs. 20-23 style).
-
-    Region (22) dashed, the Section 6.2 triangle blue; 1 (green) is stable on every
-    variant, 0 (red) on none.
-    """
-    import matplotlib.pyplot as plt
-
-    from tiltcas.plots import save_figure
-
-    n = len(results)
-    ncol = min(n, 4)
-    nrow = math.ceil(n / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 3.4 * nrow + 0.8), squeeze=False)
-    mesh = None
-    for ax, res in zip(axes.flat, results, strict=False):
-        r = res.resolution
-        idx = np.round(res.points / r).astype(int)
-        lo, hi = idx.min(axis=0), idx.max(axis=0)
-        img = np.full((hi[1] - lo[1] + 1, hi[0] - lo[0] + 1), np.nan)
-        for (i, j), f in zip(idx - lo, res.fraction, strict=True):
-            img[j, i] = f
-        x = (np.arange(lo[0], hi[0] + 2) - 0.5) * r
-        y = (np.arange(lo[1], hi[1] + 2) - 0.5) * r
-        mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(img), cmap="RdYlGn", vmin=0.0, vmax=1.0)
-        for tri, style in ((REGION_22, "k--"), (TRIANGLE_62, "b-")):
-            t = np.array([*tri, tri[0]])
-            ax.plot(t[:, 0], t[:, 1], style, lw=1.2)
-        ax.set_title(res.case.label, fontsize=9)
-        ax.set_xlabel(r"$\alpha_2$ (rad)")
-        ax.set_ylabel(r"$\alpha_4$ (rad)")
-        ax.set_aspect("equal")
-    for ax in list(axes.flat)[n:]:
-        ax.axis("off")
-    if mesh is not None:
-        fig.colorbar(mesh, ax=axes.ravel().tolist(), shrink=0.8, label="fraction of variants stable")
-    fig.suptitle(title, fontsize=10)
-    return save_figure(fig, path, formats)
 
 
 # --------------------------------------------------------------------------- stage
@@ -156,7 +113,7 @@ def run(
         CI: one case, atlas at 1.3 rad (the triangle's vertices and the origin), 2 variants,
         the SX backend.
     executor, workers
-        See :func:`tiltcas.executors.make_executor`.
+        See :func:`tiltcas.sweep.executors.make_executor`.
     resolution : float, optional
         Atlas grid step over region (22), rad (default 0.1; quick 1.3).
     n_variants : int, optional

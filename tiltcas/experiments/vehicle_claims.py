@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-from tiltcas.claims import Claim, ClaimRegistry
+from tiltcas.report.claims import Claim, ClaimRegistry
 
 __all__ = ["CLAIMS", "CONDITIONS", "ConditionResult", "VehicleContext", "gait_text"]
 

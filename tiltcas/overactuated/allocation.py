@@ -33,11 +33,11 @@ import osqp
 import scipy.sparse as sp
 
 from tiltcas.errors import ParameterError
+from tiltcas.model.params import Vehicle
 from tiltcas.overactuated.config import AllocationLimits, OAGains
 from tiltcas.overactuated.fl import build_oa_feedback
 from tiltcas.overactuated.model import N_U
 from tiltcas.overactuated.simulate import Command
-from tiltcas.params import Vehicle
 
 __all__ = ["min_norm", "input_scale", "QPAllocator", "QPFLController", "SOFT_PENALTY"]
 

@@ -8,7 +8,7 @@ Task: regulate attitude and altitude to zero (Section 5.3) from
   paper's start is symmetric (equal speeds, zero tilt) and never excites the tilt
   channels of the eight-input controllers, this one does.
 
-Controllers (:data:`CONTROLLERS`): the gait FL of :mod:`tiltcas.simulate` with the
+Controllers (:data:`CONTROLLERS`): the gait FL of :mod:`tiltcas.flight.simulator` with the
 paper's gains (Gaits 1 and 2), the authors' over-actuated FL (position-attitude,
 Moore-Penrose pseudo-inverse), the eight-input FL on the attitude-altitude outputs
 (with the authors' gains, and with the paper's gait gains), the FL with the bounded
@@ -26,7 +26,18 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
-from tiltcas.model import plant_state
+from tiltcas.flight.stability import wrap_angle
+from tiltcas.model.dynamics import plant_state
+from tiltcas.model.params import (
+    GAIT_1,
+    GAIT_2,
+    PAPER_INITIAL_SPEED,
+    REQUIRED_SIGNS,
+    Gains,
+    SimulationConfig,
+    StabilityCriteria,
+    Vehicle,
+)
 from tiltcas.overactuated.config import AUTHORS_DT, AllocationLimits, NMPCConfig, OAGains
 from tiltcas.overactuated.flight import OAFlight
 from tiltcas.overactuated.metrics import FlightMetrics, flight_metrics
@@ -39,17 +50,6 @@ from tiltcas.overactuated.sensitivity import (
     sample_indices,
     stiffness_along,
 )
-from tiltcas.params import (
-    GAIT_1,
-    GAIT_2,
-    PAPER_INITIAL_SPEED,
-    REQUIRED_SIGNS,
-    Gains,
-    SimulationConfig,
-    StabilityCriteria,
-    Vehicle,
-)
-from tiltcas.stability import wrap_angle
 
 __all__ = [
     "CONTROLLERS",
@@ -139,7 +139,8 @@ def _gait_x0(start: str) -> np.ndarray:
     return np.array(plant_state(tuple(s * PAPER_INITIAL_SPEED for s in REQUIRED_SIGNS), attitude=att))
 
 
-def _oa_x0(start: str) -> np.ndarray:
+def oa_start_state(start: str) -> np.ndarray:
+    """The eight-input state of a comparison's start: ``"paper"`` (level) or ``"perturbed"``."""
     att = PERTURBED_ATTITUDE if start == "perturbed" else (0.0, 0.0, 0.0)
     return oa_state(tuple(s * PAPER_INITIAL_SPEED for s in REQUIRED_SIGNS), attitude=att)
 
@@ -158,7 +159,7 @@ class Comparison:
     compiled : bool
         Compile the NMPC derivatives (see :class:`~.nmpc.NMPC`).
     spec : VehicleSpec, optional
-        A real vehicle (:mod:`tiltcas.vehicles`): its plant flies every controller, its
+        A real vehicle (:mod:`tiltcas.flight.vehicles`): its plant flies every controller, its
         design model is every controller's, its timing samples the controllers (see
         :mod:`~.vehicle_compare`). Default: the paper's vehicle (``vehicle`` above).
     """
@@ -193,7 +194,7 @@ class Comparison:
         return self._cache[key]
 
     def _gait_options(self) -> dict:
-        """The real-vehicle options of the gait FL's :class:`~tiltcas.simulate.Simulator`."""
+        """The real-vehicle options of the gait FL's :class:`~tiltcas.flight.simulator.Simulator`."""
         s = self.spec
         return {"plant": s.plant, "design": s.design, "timing": s.timing}
 
@@ -227,7 +228,7 @@ class Comparison:
 
     def start_state(self, controller: str, start: str) -> np.ndarray:
         """The initial state of a flight (22 plant states for the gait FL, else 26)."""
-        return _gait_x0(start) if controller in ("gait1", "gait2") else _oa_x0(start)
+        return _gait_x0(start) if controller in ("gait1", "gait2") else oa_start_state(start)
 
     def fly(
         self, controller: str, start: str, integrator: str, duration: float, x0: np.ndarray | None = None
@@ -257,7 +258,7 @@ class Comparison:
             raise ParameterError("start", start, "one of " + ", ".join(STARTS))
         x0 = self.start_state(controller, start) if x0 is None else np.asarray(x0, float)
         if controller in ("gait1", "gait2"):
-            from tiltcas.simulate import Simulator
+            from tiltcas.flight.simulator import Simulator
 
             sim = self._get(
                 "gait", lambda: Simulator(self.vehicle, None, self.criteria, **self._gait_options())
@@ -324,7 +325,7 @@ class Comparison:
         """
         x = flight.states[idx]
         if controller in ("gait1", "gait2"):
-            from tiltcas.simulate import Simulator
+            from tiltcas.flight.simulator import Simulator
 
             sim = self._get(
                 "gait", lambda: Simulator(self.vehicle, None, self.criteria, **self._gait_options())
@@ -399,7 +400,7 @@ class Comparison:
             idx = sample_indices(len(f.t))
             h = GAIT_DT if c in ("gait1", "gait2") else AUTHORS_DT
             if c in ("gait1", "gait2") and self.spec.timing.discrete:  # the RK4 substep of a period
-                from tiltcas.track_plant import substeps
+                from tiltcas.flight.timing import substeps
 
                 period = 1.0 / self.spec.timing.rate
                 h = period / substeps(self.spec.timing, GAIT_DT)
@@ -501,10 +502,10 @@ _WORKER_COMPARISON: Comparison | None = None
 
 
 def _init_rerun_worker(parent: int, comparison: Comparison) -> None:
-    from tiltcas.executors import _die_with_parent
+    from tiltcas.processes import die_with_parent
 
     global _WORKER_COMPARISON
-    _die_with_parent(parent)
+    die_with_parent(parent)
     _WORKER_COMPARISON = comparison
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from tiltcas.errors import ParameterError
-from tiltcas.params import Vehicle, _finite, _positive, _vector
+from tiltcas.model.params import Vehicle, check_finite, check_positive, check_vector
 
 __all__ = [
     "OAGains",
@@ -37,13 +37,13 @@ NMPC_SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "rti", "rti_hpipm", "rti_conden
 
 
 def _positive_or_inf(name: str, value: float) -> float:
-    """A number > 0 where +inf means "no bound" (:func:`tiltcas.params._positive` otherwise)."""
+    """A number > 0 where +inf means "no bound" (:func:`tiltcas.model.params._positive` otherwise)."""
     try:
         if float(value) == math.inf:
             return math.inf
     except (TypeError, ValueError):
-        pass  # _positive raises the ParameterError
-    return _positive(name, value)
+        pass  # check_positive raises the ParameterError
+    return check_positive(name, value)
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class OAGains:
     """Third-order gains of the over-actuated FL law.
 
     Each output error e = y_r - y obeys e''' + k1 e'' + k2 e' + k3 e = 0 (the same
-    convention as :class:`tiltcas.params.Gains`: k1 on the second derivative).
+    convention as :class:`tiltcas.model.params.Gains`: k1 on the second derivative).
 
     Attributes
     ----------
@@ -66,8 +66,8 @@ class OAGains:
     attitude: tuple[float, float, float] = (750.0, 1500.0, 2577.3)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position", _vector("position", self.position, 3))
-        object.__setattr__(self, "attitude", _vector("attitude", self.attitude, 3))
+        object.__setattr__(self, "position", check_vector("position", self.position, 3))
+        object.__setattr__(self, "attitude", check_vector("attitude", self.attitude, 3))
 
     @classmethod
     def from_gait_gains(cls, gains) -> OAGains:
@@ -75,7 +75,7 @@ class OAGains:
 
         Parameters
         ----------
-        gains : tiltcas.params.Gains
+        gains : tiltcas.model.params.Gains
             Gait gains; only axis 0 of the attitude gains is used (they are equal in
             the paper).
 
@@ -118,7 +118,7 @@ class AllocationLimits:
     def __post_init__(self) -> None:
         for f in fields(self):
             if f.name == "varpi_min":
-                x = _finite(f.name, self.varpi_min)
+                x = check_finite(f.name, self.varpi_min)
                 if x < 0:
                     raise ParameterError(f.name, x, "a number >= 0")
                 object.__setattr__(self, f.name, x)
@@ -140,7 +140,7 @@ class AllocationLimits:
         -------
         (lower, upper) : tuple of ndarray (4,)
         """
-        from tiltcas.params import REQUIRED_SIGNS
+        from tiltcas.model.params import REQUIRED_SIGNS
 
         lo, hi = self.varpi_min**2, self.varpi_max**2
         signs = np.asarray(REQUIRED_SIGNS, float)
@@ -220,17 +220,17 @@ class NMPCConfig:
         if int(self.max_iter) != self.max_iter or self.max_iter < 1:
             raise ParameterError("max_iter", self.max_iter, "an integer >= 1")
         object.__setattr__(self, "max_iter", int(self.max_iter))
-        object.__setattr__(self, "sample_time", _positive("sample_time", self.sample_time))
-        object.__setattr__(self, "qp_tol", _positive("qp_tol", self.qp_tol))
+        object.__setattr__(self, "sample_time", check_positive("sample_time", self.sample_time))
+        object.__setattr__(self, "qp_tol", check_positive("qp_tol", self.qp_tol))
         if self.solver not in NMPC_SOLVERS:
             raise ParameterError("solver", self.solver, "one of " + ", ".join(repr(s) for s in NMPC_SOLVERS))
         for name in ("q_position", "q_velocity", "q_attitude", "q_rate"):
-            v = _vector(name, getattr(self, name), 3)
+            v = check_vector(name, getattr(self, name), 3)
             if min(v) < 0:
                 raise ParameterError(name, v, "non-negative weights")
             object.__setattr__(self, name, v)
         for name in ("q_thrust", "q_alpha", "r_w_rate", "r_alpha_rate", "terminal_factor"):
-            v = _finite(name, getattr(self, name))
+            v = check_finite(name, getattr(self, name))
             if v < 0:
                 raise ParameterError(name, v, "a non-negative weight")
             object.__setattr__(self, name, v)

@@ -1,7 +1,7 @@
 """Over-actuated feedback linearization: all eight inputs (Section 6.3).
 
 Derived by CasADi from :mod:`tiltcas.overactuated.model`, in the pattern of
-:mod:`tiltcas.feedback`: Lie derivatives with ``casadi.jtimes``, the decoupling
+:mod:`tiltcas.model.feedback`: Lie derivatives with ``casadi.jtimes``, the decoupling
 matrix with ``casadi.jacobian``. Two output choices:
 
 ``position_attitude`` (the authors' reference configuration, 6 outputs)
@@ -40,9 +40,9 @@ from functools import lru_cache
 
 import casadi as ca
 
-from tiltcas.feedback import condition_number_1
+from tiltcas.model.feedback import condition_number_1
+from tiltcas.model.params import Vehicle
 from tiltcas.overactuated.model import N_U, N_X, N_XE, OMEGA, POS, ROT, build_oa_model
-from tiltcas.params import Vehicle
 
 __all__ = ["OUTPUT_CHOICES", "OUTPUT_NAMES", "OAFeedback", "build_oa_feedback", "vee", "attitude_error"]
 

@@ -1,6 +1,6 @@
 """The result of one comparison flight, common to every controller of Section 6.3.
 
-A gait-FL flight (:class:`tiltcas.simulate.FlightResult`, four inputs, fixed tilt
+A gait-FL flight (:class:`tiltcas.flight.simulator.FlightResult`, four inputs, fixed tilt
 angles) is converted to the same form, so metrics and figures treat all controllers
 alike.
 """
@@ -11,15 +11,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tiltcas.flight.simulator import FlightResult
+from tiltcas.flight.stability import Verdict
 from tiltcas.overactuated.model import varpi_of_w
-from tiltcas.simulate import FlightResult
-from tiltcas.stability import Verdict
 
 __all__ = ["OAFlight", "euler_from_oa_states"]
 
 
 def euler_from_oa_states(x: np.ndarray) -> np.ndarray:
-    """(phi, theta, psi) from 26-entry states (N, 26), as :func:`tiltcas.model.euler_zyx`."""
+    """(phi, theta, psi) from 26-entry states (N, 26), as :func:`tiltcas.model.dynamics.euler_zyx`."""
     r11, r21, r31, r32, r33 = x[:, 6], x[:, 7], x[:, 8], x[:, 11], x[:, 14]
     phi = np.arctan2(r32, r33)
     theta = np.arctan2(-r31, np.sqrt(r32**2 + r33**2))
@@ -54,7 +54,7 @@ class OAFlight:
     varpi_dot, alpha_dot : ndarray (N, 4)
         Propeller accelerations (rad/s^2) and tilt rates (rad/s) commanded at the samples.
     verdict : Verdict
-        The one stability criterion of :mod:`tiltcas.stability` (plus the
+        The one stability criterion of :mod:`tiltcas.flight.stability` (plus the
         ``solver_failure`` event of :mod:`tiltcas.overactuated.simulate`).
     cond : ndarray (N,)
         Condition number of the inverted matrix (1 where nothing is inverted).

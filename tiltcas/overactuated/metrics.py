@@ -37,9 +37,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from tiltcas.flight.stability import wrap_angle
+from tiltcas.model.params import StabilityCriteria
 from tiltcas.overactuated.flight import OAFlight
-from tiltcas.params import StabilityCriteria
-from tiltcas.stability import wrap_angle
 
 
 def _peak(a) -> float:

@@ -1,6 +1,6 @@
 """Eight-input model of the tilt-rotor: the tilt angles become states (Section 6.3).
 
-The same physics as :mod:`tiltcas.model` (Eqs. (1)-(5), (7); no gyroscopic term),
+The same physics as :mod:`tiltcas.model.dynamics` (Eqs. (1)-(5), (7); no gyroscopic term),
 with two changes of variables that the authors' over-actuated simulator makes:
 
 * the thrust-producing quantities w_i = varpi_i |varpi_i| are states, with inputs
@@ -18,14 +18,14 @@ The *euler* model replaces Eq. (7) by the approximation of Eq. (8)
 (d(phi, theta, psi)/dt = omega_B): it is the controller model of the gait experiments
 with eight inputs, used by the attitude-altitude output choice.
 
-Design models (``design``, :data:`tiltcas.vehicles.DESIGN_MODELS`): ``"paper"`` is
+Design models (``design``, :data:`tiltcas.flight.vehicles.DESIGN_MODELS`): ``"paper"`` is
 Eq. (4) as printed; ``"rigid"`` replaces it, in both layouts, by Euler's equation
 
     I_B omega' = tau(alpha) w - omega x (I_B omega) - omega x h,   h = J_r sum varpi_i n_i(alpha_i)
 
-(:func:`tiltcas.model.body_acceleration`; n_i the spin axis of rotor i tilted by alpha_i,
-:func:`tiltcas.model.rotor_axes`), the rigid design of the gait FL
-(:func:`tiltcas.model.controller_rates`) in the eight-input variables. The rate h' of the
+(:func:`tiltcas.model.dynamics.body_acceleration`; n_i the spin axis of rotor i tilted by alpha_i,
+:func:`tiltcas.model.dynamics.rotor_axes`), the rigid design of the gait FL
+(:func:`tiltcas.model.dynamics.controller_rates`) in the eight-input variables. The rate h' of the
 spin momentum (the motors' reaction torque and the turning of the axes) is *not* in it:
 h' is linear in u = (w', alpha'), so omega' would depend on u and the attitude outputs
 would lose their relative degree 3 (the law of :mod:`~.fl` could not be derived). The
@@ -42,7 +42,8 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
-from tiltcas.model import (
+from tiltcas.flight.vehicles import DESIGN_MODELS
+from tiltcas.model.dynamics import (
     PLANT_STATES,
     body_acceleration,
     euler_zyx,
@@ -52,8 +53,7 @@ from tiltcas.model import (
     thrust_matrix,
     torque_matrix,
 )
-from tiltcas.params import Vehicle
-from tiltcas.vehicles import DESIGN_MODELS
+from tiltcas.model.params import Vehicle
 
 __all__ = [
     "STATES",
@@ -246,7 +246,7 @@ def oa_state(
     alpha : tuple of 4 float
         Tilt angles, rad.
     position, velocity, attitude, omega : tuple of 3 float
-        As in :func:`tiltcas.model.plant_state`; attitude (phi, theta, psi) by Eq. (2).
+        As in :func:`tiltcas.model.dynamics.plant_state`; attitude (phi, theta, psi) by Eq. (2).
 
     Returns
     -------
@@ -264,7 +264,7 @@ def from_gait_state(x22: np.ndarray, alpha) -> np.ndarray:
     Parameters
     ----------
     x22 : array_like (22,)
-        State in the layout of :data:`tiltcas.model.PLANT_STATES`.
+        State in the layout of :data:`tiltcas.model.dynamics.PLANT_STATES`.
     alpha : array_like (4,)
         Tilt angles, rad.
 

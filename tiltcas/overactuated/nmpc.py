@@ -44,11 +44,11 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
+from tiltcas.model.params import REQUIRED_SIGNS, Vehicle
 from tiltcas.overactuated.config import NMPCConfig
 from tiltcas.overactuated.fl import attitude_error
 from tiltcas.overactuated.model import N_U, N_X, build_oa_model
 from tiltcas.overactuated.simulate import Command
-from tiltcas.params import REQUIRED_SIGNS, Vehicle
 
 __all__ = ["NMPC", "ACCEPTED_STATUS", "FEASIBILITY_TOL", "NLP_SOLVERS", "prediction_plant"]
 
@@ -105,8 +105,8 @@ def prediction_plant(vehicle: Vehicle, design: str = "paper", rotor_inertia: flo
     model = build_oa_model(vehicle, design, rotor_inertia)  # validates the design
     if design == "paper":
         return model.plant
+    from tiltcas.flight.vehicles import PlantOptions
     from tiltcas.overactuated.plant import build_oa_plant
-    from tiltcas.vehicles import PlantOptions
 
     return build_oa_plant(vehicle, PlantOptions("rigid", model.rotor_inertia))
 
@@ -119,7 +119,7 @@ def _check_memory(horizon: int) -> None:
 
 
 @dataclass
-class _Plan:
+class Plan:
     """The last accepted primal-dual solution (for warm start and fallback)."""
 
     w: np.ndarray
@@ -186,7 +186,7 @@ class NMPC:
         self.x_scale[18:22] = self.w_hover
         self.u_scale = np.r_[np.full(4, lim.w_rate_max), np.ones(4)]
         self._build()
-        self._plan: _Plan | None = None
+        self._plan: Plan | None = None
 
     # ------------------------------------------------------------------ building
     def _scaled_dynamics(self) -> ca.Function:
@@ -363,7 +363,7 @@ class NMPC:
         blocks.append(xs)
         return np.concatenate(blocks)
 
-    def _shifted_plan(self, plan: _Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _shifted_plan(self, plan: Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         nb = N_X + N_U
         # [X1 U1 ... X_N] + [U_{N-1}] + [X_N]: drop the first stage, repeat the last.
         tail = slice(-(N_U + N_X), -N_X)
@@ -441,7 +441,7 @@ class NMPC:
         else:
             ok, u = False, None
         if ok:
-            self._plan = _Plan(wv, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(), used=1)
+            self._plan = Plan(wv, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(), used=1)
             return Command(u, True, status, ms)
         return Command(self._fallback(), False, status, ms)
 

@@ -53,8 +53,8 @@ import numpy as np
 
 from tiltcas.errors import ParameterError
 from tiltcas.overactuated.model import N_U, N_X
-from tiltcas.overactuated.nmpc import FEASIBILITY_TOL, _Plan
-from tiltcas.overactuated.nmpc_hpipm import CONVERGED_STEP, StructuredRTI, _split, residual_function
+from tiltcas.overactuated.nmpc import FEASIBILITY_TOL, Plan
+from tiltcas.overactuated.nmpc_hpipm import CONVERGED_STEP, StructuredRTI, residual_function, split_stages
 from tiltcas.overactuated.simulate import Command
 
 __all__ = [
@@ -230,7 +230,7 @@ def condensing(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> tuple[ca.Function, np.
     nb = N_X + N_U
     stage, terminal = residual_stage_functions(nmpc)
     w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
-    xs, us, _ = _split(w, n)
+    xs, us, _ = split_stages(w, n)
     jrs, rs, js, ds = stage.map(n)(xs[:, :n], us, xs[:, 1:])
     jrn, rn = terminal(xs[:, n])
     sel = _bounded_states(lbw, ubw)
@@ -636,7 +636,7 @@ def condensing_with_kernel(
     n = nmpc.config.horizon
     nb = N_X + N_U
     w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
-    xs, us, _ = _split(w, n)
+    xs, us, _ = split_stages(w, n)
     jrs, rs, js, ds = stage_map(xs[:, :n], us, xs[:, 1:])
     jrn, rn = terminal(xs[:, n])
     jt, rc, a, gx, cx = kernel(jrs, rs, js, ds, jrn, rn, x0 - w[:N_X])
@@ -915,7 +915,7 @@ class CondensedRTI(StructuredRTI):
                 status = f"exception: {str(exc).strip().splitlines()[-1][-120:]}"
         if ok:
             np.copyto(self._call.inputs[0], w_next)  # the plan the next sample shifts
-            self._plan = _Plan(w_next.copy(), None, None, used=1)
+            self._plan = Plan(w_next.copy(), None, None, used=1)
             u = u0.copy()
             return Command(u, True, status, 1e3 * (time.perf_counter() - t0))
         return Command(self._fallback(), False, status, 1e3 * (time.perf_counter() - t0))

@@ -34,11 +34,11 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
+from tiltcas.model.params import Vehicle
 from tiltcas.overactuated.config import NMPCConfig
 from tiltcas.overactuated.model import N_U, N_X
-from tiltcas.overactuated.nmpc import FEASIBILITY_TOL, NMPC, _Plan
+from tiltcas.overactuated.nmpc import FEASIBILITY_TOL, NMPC, Plan
 from tiltcas.overactuated.simulate import Command
-from tiltcas.params import Vehicle
 
 __all__ = ["StructuredRTI", "HPIPM_OPTIONS", "CONVERGED_STEP", "step_function"]
 
@@ -102,7 +102,7 @@ def stage_functions(nmpc: NMPC) -> tuple[ca.Function, ca.Function, ca.Function]:
     return stage, terminal, defect
 
 
-def _split(w: ca.MX, n: int) -> tuple[ca.MX, ca.MX, ca.MX]:
+def split_stages(w: ca.MX, n: int) -> tuple[ca.MX, ca.MX, ca.MX]:
     """States (26 x N+1) and inputs (8 x N) of w = [x_0 u_0 ... x_N] as matrices."""
     nb = N_X + N_U
     body = ca.reshape(w[: n * nb], nb, n)
@@ -130,7 +130,7 @@ def qp_data_function(nmpc: NMPC, lbw: np.ndarray, ubw: np.ndarray) -> ca.Functio
     n = nmpc.config.horizon
     stage, terminal, _ = stage_functions(nmpc)
     w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
-    xs, us, _ = _split(w, n)
+    xs, us, _ = split_stages(w, n)
     hs, gs, js, ds = stage.map(n)(xs[:, :n], us, xs[:, 1:])
     hn, gn = terminal(xs[:, n])
     nb = N_X + N_U
@@ -163,7 +163,7 @@ def residual_function(nmpc: NMPC, lbw: np.ndarray, ubw: np.ndarray) -> ca.Functi
     n = nmpc.config.horizon
     _, _, defect = stage_functions(nmpc)
     w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
-    xs, us, _ = _split(w, n)
+    xs, us, _ = split_stages(w, n)
     parts = [ca.vec(ca.fabs(defect.map(n)(xs[:, :n], us, xs[:, 1:]))), ca.fabs(w[:N_X] - x0)]
     fin_lo, fin_hi = np.flatnonzero(np.isfinite(lbw)), np.flatnonzero(np.isfinite(ubw))
     if fin_lo.size:
@@ -331,11 +331,11 @@ class StructuredRTI(NMPC):
             status = f"exception: {str(exc).strip().splitlines()[-1][-120:]}"
         ms = 1e3 * (time.perf_counter() - t0)
         if ok:
-            self._plan = _Plan(wv, np.zeros(self.n_w), np.zeros(self.n_g), used=1)
+            self._plan = Plan(wv, np.zeros(self.n_w), np.zeros(self.n_g), used=1)
             return Command(wv[self._idx_u0] * self.u_scale, True, status, ms)
         return Command(self._fallback(), False, status, ms)
 
-    def _shifted_plan_w(self, plan: _Plan) -> np.ndarray:
+    def _shifted_plan_w(self, plan: Plan) -> np.ndarray:
         nb = N_X + N_U
         tail = slice(-(N_U + N_X), -N_X)
         return np.concatenate([plan.w[nb:], plan.w[tail], plan.w[-N_X:]])

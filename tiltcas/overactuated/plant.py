@@ -3,9 +3,9 @@
 :func:`tiltcas.overactuated.model.build_oa_model` is the paper's eight-input plant: states
 w_i = varpi_i |varpi_i| and alpha_i, inputs d w_i/dt and d alpha_i/dt, and Eq. (4) without
 omega x (I omega). :func:`build_oa_plant` builds the same layout with the options of a
-:class:`~tiltcas.vehicles.PlantOptions`, from the pieces of :mod:`tiltcas.plant` (the plant
-vector of :func:`~tiltcas.plant.plant_vector_of`, evaluated at the *state* alpha, and
-:func:`~tiltcas.model.body_acceleration`)::
+:class:`~tiltcas.flight.vehicles.PlantOptions`, from the pieces of :mod:`tiltcas.flight.plant` (the plant
+vector of :func:`~tiltcas.flight.plant.plant_vector_of`, evaluated at the *state* alpha, and
+:func:`~tiltcas.model.dynamics.body_acceleration`)::
 
     v'         = -g e_z + W_R F_p(alpha) w / m_p                        Eq. (1)
     W_R'       = W_R hat(omega)                                         Eq. (7)
@@ -14,18 +14,18 @@ vector of :func:`~tiltcas.plant.plant_vector_of`, evaluated at the *state* alpha
     w'         = sat(d w/dt),   alpha' = d alpha/dt
 
 with tau_p w = tau(alpha) w - c x (F_p w) (centre-of-mass offset c), h = J_r sum varpi_i
-n_i(alpha_i) the rotors' spin momentum (:func:`~tiltcas.plant.spin_momentum`) and h' its
+n_i(alpha_i) the rotors' spin momentum (:func:`~tiltcas.flight.plant.spin_momentum`) and h' its
 rate along the state, derived by CasADi (``jtimes`` of h along (w', alpha'): the reaction
 torque of the motors *and* the turning of the spin axes with alpha_i). ``sat`` is the
 motors (:func:`saturate_w`): the speed bounds act on |varpi_i| with the spin sign fixed,
 the acceleration bound on |varpi_i'| = |w_i'| / (2 |varpi_i|).
 
-The paper's plant (:attr:`~tiltcas.vehicles.PlantOptions.is_paper`) is
+The paper's plant (:attr:`~tiltcas.flight.vehicles.PlantOptions.is_paper`) is
 :func:`~tiltcas.overactuated.model.build_oa_model`'s ``plant`` itself, so the paper's
 comparison is the same formulation as before these options existed.
 
 :func:`noisy_measurement` is the measurement of the discrete controller of a
-:class:`~tiltcas.vehicles.ControlTiming` for the eight-input loops (sampling, zero-order
+:class:`~tiltcas.flight.vehicles.ControlTiming` for the eight-input loops (sampling, zero-order
 hold, delay and seeded noise live in :class:`~tiltcas.overactuated.simulate.SampledLoop`,
 the sampled FL law in :class:`~tiltcas.overactuated.simulate.SampledFL`).
 """
@@ -37,14 +37,14 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from tiltcas.actuators import gaussian_noise, saturate
-from tiltcas.closed_loop import NOISY_STATES
-from tiltcas.model import body_acceleration, euler_zyx, hat, rotation_zyx
+from tiltcas.flight.actuators import gaussian_noise, saturate
+from tiltcas.flight.closed_loop import NOISY_STATES
+from tiltcas.flight.plant import plant_vector_of, spin_momentum, unpack_plant_vector
+from tiltcas.flight.timing import bound_seconds
+from tiltcas.flight.vehicles import ActuatorLimits, PlantOptions
+from tiltcas.model.dynamics import body_acceleration, euler_zyx, hat, rotation_zyx
+from tiltcas.model.params import Vehicle
 from tiltcas.overactuated.model import ALPHA, N_U, N_X, OMEGA, ROT, VEL, W, build_oa_model, varpi_of_w
-from tiltcas.params import Vehicle
-from tiltcas.plant import plant_vector_of, spin_momentum, unpack_plant_vector
-from tiltcas.track_plant import bound_seconds
-from tiltcas.vehicles import ActuatorLimits, PlantOptions
 
 __all__ = ["build_oa_plant", "saturate_w", "oa_bound_seconds", "noisy_measurement"]
 
@@ -52,7 +52,7 @@ __all__ = ["build_oa_plant", "saturate_w", "oa_bound_seconds", "noisy_measuremen
 def saturate_w(dw: ca.SX, w: ca.SX, limits: ActuatorLimits) -> ca.SX:
     """The d w/dt the motors apply for a commanded d w/dt (w_i = varpi_i |varpi_i|).
 
-    The rule of :func:`tiltcas.actuators.saturate` in the eight-input variables: w' = 2
+    The rule of :func:`tiltcas.flight.actuators.saturate` in the eight-input variables: w' = 2
     |varpi| varpi', so |varpi'| <= U_max is |w'| <= 2 |varpi| U_max, and w' has the sign of
     varpi' (the speed bounds stop the part that would leave [varpi_min, varpi_max]).
 
@@ -140,12 +140,12 @@ def noisy_measurement() -> ca.Function:
     """``oa_noisy_measurement(x[26], s) -> (x_meas[26], s_next)``: the sampled controller's view.
 
     Standard normal numbers from the seeded generator of
-    :func:`tiltcas.actuators.gaussian_noise` (one per quantity of
-    :data:`tiltcas.closed_loop.NOISY_STATES`: phi, theta, psi, Z, vZ, p, q, r, the quantities
+    :func:`tiltcas.flight.actuators.gaussian_noise` (one per quantity of
+    :data:`tiltcas.flight.closed_loop.NOISY_STATES`: phi, theta, psi, Z, vZ, p, q, r, the quantities
     the gait loop perturbs), times ``sigma``, are added to the state: the attitude is
     perturbed on its Euler angles and W_R rebuilt from them (Eq. (2)), so the measurement
     stays a rotation; w and alpha are measured exactly (as the gait loop measures varpi).
-    ``s`` is the generator's state (:func:`tiltcas.actuators.noise_seed` starts it).
+    ``s`` is the generator's state (:func:`tiltcas.flight.actuators.noise_seed` starts it).
     """
     x = ca.SX.sym("x", N_X)
     s = ca.SX.sym("s")

@@ -1,7 +1,7 @@
 """Figures 24-27 of the comparison: attitude, altitude, propeller speeds, tilt angles.
 
 Plotting only (no simulation): each function takes :class:`~.compare.Run` objects and
-returns a matplotlib Figure; files are written by :func:`tiltcas.plots.save_figure`.
+returns a matplotlib Figure; files are written by :func:`tiltcas.flight.plots.save_figure`.
 Columns are the starts, lines (or rows) the controllers. Controllers appear under the
 human labels of :data:`CONTROLLER_LABELS`; lines that coincide are drawn with distinct
 dashes and markers and named in a note; legends sit outside the axes.
@@ -16,9 +16,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from tiltcas.model import OUTPUTS
+from tiltcas.flight.plots import coincident_groups, series_style
+from tiltcas.model.dynamics import OUTPUTS
 from tiltcas.overactuated.compare import Run
-from tiltcas.plots import coincident_groups, series_style
 
 __all__ = [
     "fig_attitude",

@@ -4,7 +4,7 @@ Two kinds of loop:
 
 * **continuous FL** (:class:`FLLoop`): the over-actuated FL law of
   :mod:`tiltcas.overactuated.fl` is evaluated inside the ODE (as the gait simulator of
-  :mod:`tiltcas.simulate` does), so the closed loop is one ODE. ``rk4`` compiles a
+  :mod:`tiltcas.flight.simulator` does), so the closed loop is one ODE. ``rk4`` compiles a
   chunk of fixed steps into one ``mapaccum`` Function; ``cvodes`` integrates the same
   ODE adaptively (BDF, tight tolerances) as the accuracy reference.
 * **sampled controllers** (:class:`SampledLoop`): a controller that solves a QP or an
@@ -12,7 +12,7 @@ Two kinds of loop:
   time (zero-order hold); the plant is integrated between samples by RK4 steps of
   ``config.dt`` (one compiled ``mapaccum`` per sample) or by CVODES.
 
-Every flight is judged by the one criterion of :mod:`tiltcas.stability` on samples
+Every flight is judged by the one criterion of :mod:`tiltcas.flight.stability` on samples
 spaced ``config.dt``, with varpi = sign(w) sqrt(|w|), and stops at the first event.
 One event is added for the sampled controllers: ``solver_failure`` (documented in
 :data:`SOLVER_FAILURE`). The FL laws feed the ``delta_ill_conditioned`` event with the
@@ -30,12 +30,12 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
+from tiltcas.flight.stability import Monitor
+from tiltcas.model.params import SimulationConfig, StabilityCriteria, Vehicle
 from tiltcas.overactuated.config import OAGains
 from tiltcas.overactuated.fl import build_oa_feedback
 from tiltcas.overactuated.flight import OAFlight, euler_from_oa_states
 from tiltcas.overactuated.model import N_U, N_X, build_oa_model, varpi_of_w
-from tiltcas.params import SimulationConfig, StabilityCriteria, Vehicle
-from tiltcas.stability import Monitor
 
 __all__ = ["FLLoop", "SampledLoop", "SampledFL", "Command", "SOLVER_FAILURE", "MAX_FALLBACKS"]
 
@@ -316,7 +316,7 @@ class SampledLoop:
         ``noise`` > 0. Default: none of them.
     noise_key : sequence of float
         What the noise stream is seeded with besides ``timing.seed``
-        (:func:`tiltcas.actuators.noise_seed`).
+        (:func:`tiltcas.flight.actuators.noise_seed`).
     """
 
     def __init__(
@@ -413,7 +413,7 @@ class SampledLoop:
         delay, sigma = (0, 0.0) if self.timing is None else (self.timing.delay_steps, self.timing.noise)
         waiting = [np.zeros(N_U)] * delay  # commands in the delay line
         if sigma > 0:
-            from tiltcas.actuators import noise_seed
+            from tiltcas.flight.actuators import noise_seed
             from tiltcas.overactuated.plant import noisy_measurement
 
             measure, s_noise = noisy_measurement(), noise_seed(self.timing.seed, self.noise_key)

@@ -2,7 +2,7 @@
 
 ``compare`` regulates to a constant reference (Section 5.3). The tracking tasks of
 :mod:`tiltcas.experiments.dynamic_gaits` give every controller the same reference
-p_r(t) (:mod:`tiltcas.track_reference`) with a level attitude reference:
+p_r(t) (:mod:`tiltcas.track.reference`) with a level attitude reference:
 
 * :class:`TrackingQPFL`: the authors' FL outputs (position, attitude) and gains, with
   the bounded QP allocation of :class:`~tiltcas.overactuated.allocation.QPAllocator`;
@@ -32,13 +32,13 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from tiltcas.model.params import Vehicle
 from tiltcas.overactuated.allocation import AllocationLimits, QPAllocator, QPFLController
 from tiltcas.overactuated.config import NMPCConfig, OAGains
 from tiltcas.overactuated.fl import build_oa_feedback
 from tiltcas.overactuated.model import N_U
 from tiltcas.overactuated.nmpc import NMPC
-from tiltcas.params import Vehicle
-from tiltcas.track_reference import PositionReference
+from tiltcas.track.reference import PositionReference
 
 __all__ = ["TrackingQPFL", "TrackingNMPC", "reference_stack"]
 

@@ -1,14 +1,14 @@
 """The comparison of Section 6.3 on a real vehicle: what each plant option means per controller.
 
-A :class:`~tiltcas.vehicles.VehicleSpec` given to :class:`~.compare.Comparison` acts on
+A :class:`~tiltcas.flight.vehicles.VehicleSpec` given to :class:`~.compare.Comparison` acts on
 the controllers as follows (docs/vehicle.md):
 
 * **plant** (rigid body, rotor inertia, motor limits, parameter error): flies every
-  controller. The gait FL flies :func:`tiltcas.plant.build_plant` through
-  :class:`tiltcas.simulate.Simulator`; the eight-input controllers fly
+  controller. The gait FL flies :func:`tiltcas.flight.plant.build_plant` through
+  :class:`tiltcas.flight.simulator.Simulator`; the eight-input controllers fly
   :func:`~.plant.build_oa_plant`, the same physics in the eight-input variables.
 * **design** (``--design``): the design model of every controller. ``rigid`` derives the
-  gait FL (:func:`tiltcas.model.controller_rates`), the eight-input FL laws and the QP
+  gait FL (:func:`tiltcas.model.dynamics.controller_rates`), the eight-input FL laws and the QP
   allocation's (Delta, b) (:func:`~.fl.build_oa_feedback` on
   :func:`~.model.build_oa_model`) on Euler's equation with the rotors' gyroscopic torque
   omega x h (J_r > 0); the FL laws leave out the rate h' (it would lower the relative
@@ -32,9 +32,9 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
+from tiltcas.flight.vehicles import VehicleSpec
+from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
 from tiltcas.overactuated.config import AUTHORS_DT, NMPCConfig
-from tiltcas.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
-from tiltcas.vehicles import VehicleSpec
 
 __all__ = [
     "GAIT_CONTROLLERS",
@@ -61,7 +61,7 @@ def resolve_spec(spec: VehicleSpec | None, vehicle: Vehicle) -> VehicleSpec:
     if spec is None:
         return VehicleSpec(vehicle=vehicle)
     if not isinstance(spec, VehicleSpec):
-        raise ParameterError("spec", type(spec).__name__, "a tiltcas.vehicles.VehicleSpec")
+        raise ParameterError("spec", type(spec).__name__, "a tiltcas.flight.vehicles.VehicleSpec")
     if vehicle != Vehicle() and vehicle != spec.vehicle:
         raise ParameterError("vehicle", vehicle, "the spec's nominal vehicle (give one of them)")
     return spec
@@ -94,7 +94,7 @@ def check_plan(
             raise ParameterError("integrator", i, "'rk4' with a sampled controller")
     rate = float(tm.rate)  # type: ignore[arg-type]
     if any(c in GAIT_CONTROLLERS for c in controllers):
-        from tiltcas.track_plant import control_grid
+        from tiltcas.flight.timing import control_grid
 
         control_grid(tm, SimulationConfig(duration=duration, dt=gait_dt))
     tm.check_flight(duration)
@@ -157,8 +157,8 @@ def vehicle_blocks_of(spec: VehicleSpec, run, gait_dt: float) -> dict:
         ``design.rotor_inertia`` the design model the controller was derived on and
         ``design.rotor_terms`` its rotor torques (:func:`rotor_terms_of`).
     """
+    from tiltcas.flight.timing import vehicle_blocks
     from tiltcas.overactuated.plant import oa_bound_seconds
-    from tiltcas.track_plant import vehicle_blocks
 
     f = run.flight
     if run.controller in GAIT_CONTROLLERS:
@@ -181,7 +181,7 @@ def gait_jacobians(sim, controller: str, flight, idx: np.ndarray) -> np.ndarray:
     """Jacobians of the ODE the integrator steps for a gait-FL run on a real vehicle.
 
     Continuous law: d xdot / d x of the extended closed loop
-    (:attr:`tiltcas.closed_loop.ExtendedLoop.closed_loop_ft`). Sampled law: the plant
+    (:attr:`tiltcas.flight.closed_loop.ExtendedLoop.closed_loop_ft`). Sampled law: the plant
     under the held U of each sample (the RK4 substeps of a control period).
 
     Returns

@@ -1,0 +1,146 @@
+"""The typed result of one closed-loop flight (:class:`FlightResult`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tiltcas.flight.stability import Verdict
+from tiltcas.model.gains import LoopAnalysis, analyse_gains
+from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
+
+__all__ = ["FlightResult", "copy_blocks"]
+
+
+def copy_blocks(x: object) -> object:
+    """A deep copy of nested dicts, lists and tuples of immutable leaves (numbers, strings, None).
+
+    What ``copy.deepcopy`` gives for the JSON-like ``plant``/``design`` blocks of a result,
+    at a tenth of its cost (no memo: these trees share no nodes). A simulator builds its
+    blocks once and gives each result its own copy.
+    """
+    if isinstance(x, dict):
+        return {k: copy_blocks(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [copy_blocks(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(copy_blocks(v) for v in x)
+    return x
+
+
+@dataclass(frozen=True)
+class FlightResult:
+    """Time series and verdict of one closed-loop flight.
+
+    The series stop at the sample of the first stability event (included).
+
+    Attributes
+    ----------
+    gait : tuple of 4 float
+        Tilt angles, rad.
+    t : ndarray (N,)
+        Sample times, s.
+    x : ndarray (N, 22)
+        Plant states (layout of :data:`tiltcas.model.dynamics.PLANT_STATES`).
+    attitude : ndarray (N, 3)
+        (phi, theta, psi) extracted from W_R, rad.
+    z : ndarray (N,)
+        Altitude Z, m.
+    varpi : ndarray (N, 4)
+        Propeller speeds, rad/s.
+    u : ndarray (N, 4)
+        Command U = d varpi / dt, rad/s^2.
+    det_delta, cond_delta : ndarray (N,)
+        Determinant and 1-norm condition number of Delta at the samples.
+    reference : ndarray (N, 4)
+        y_r at the samples.
+    verdict : Verdict
+        Outcome of the stability criterion (on every integration sample, even when
+        the stored series is decimated).
+    max_abs_attitude : ndarray (3,)
+        Largest |phi|, |theta|, |psi| up to the event, rad.
+    min_abs_varpi : ndarray (4,)
+        Smallest |varpi_i| up to the event, rad/s.
+    sign_change : bool
+        Whether some varpi_i left the required sign pattern.
+    gains : Gains
+    config : SimulationConfig
+    criteria : StabilityCriteria
+    reference_name : str
+    vehicle_info : dict or None
+        The ``plant`` and ``design`` blocks: what flew and what the law was designed on
+        (:class:`tiltcas.flight.vehicles.PlantOptions`), with the seconds each motor bound was
+        active (``plant.bound_time``, per bound and rotor; None without limits).
+    """
+
+    gait: tuple[float, float, float, float]
+    t: np.ndarray
+    x: np.ndarray
+    attitude: np.ndarray
+    z: np.ndarray
+    varpi: np.ndarray
+    u: np.ndarray
+    det_delta: np.ndarray
+    cond_delta: np.ndarray
+    reference: np.ndarray
+    verdict: Verdict
+    max_abs_attitude: np.ndarray
+    min_abs_varpi: np.ndarray
+    sign_change: bool
+    gains: Gains = field(default_factory=Gains)
+    config: SimulationConfig = field(default_factory=SimulationConfig)
+    criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
+    reference_name: str = "constant"
+    vehicle_info: dict | None = None
+
+    @property
+    def stable(self) -> bool:
+        """Shortcut for ``verdict.stable``."""
+        return self.verdict.stable
+
+    def gain_analysis(self) -> dict[str, LoopAnalysis]:
+        """Poles and verdict of each error loop for the gains of this flight."""
+        return analyse_gains(self.gains)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the contract of ``tiltcas simulate --json``).
+
+        Returns
+        -------
+        dict
+            Keys ``gait``, ``verdict``, ``cause``, ``detail``, ``t_fail``, ``final``,
+            ``max_abs_attitude``, ``min_abs_varpi``, ``sign_change``, ``gain_analysis``,
+            ``integrator``, ``dt``, ``duration``, ``t_end``, ``min_abs_det_delta``,
+            ``max_cond_delta``, and ``plant`` and ``design`` when the simulator recorded them.
+        """
+        final = {
+            "phi": float(self.attitude[-1, 0]),
+            "theta": float(self.attitude[-1, 1]),
+            "psi": float(self.attitude[-1, 2]),
+            "Z": float(self.z[-1]),
+        }
+        with np.errstate(invalid="ignore"):
+            finite_det = np.abs(self.det_delta[np.isfinite(self.det_delta)])
+            finite_cond = self.cond_delta[np.isfinite(self.cond_delta)]
+        return {
+            "gait": list(self.gait),
+            "verdict": self.verdict.label,
+            "cause": self.verdict.cause,
+            "detail": self.verdict.detail,
+            "t_fail": self.verdict.t_fail,
+            "final": final,
+            "max_abs_attitude": dict(
+                zip(("phi", "theta", "psi"), map(float, self.max_abs_attitude), strict=True)
+            ),
+            "min_abs_varpi": [float(v) for v in self.min_abs_varpi],
+            "sign_change": bool(self.sign_change),
+            "gain_analysis": {k: a.to_dict() for k, a in self.gain_analysis().items()},
+            "integrator": self.config.integrator,
+            "dt": self.config.dt,
+            "duration": self.config.duration,
+            "t_end": float(self.t[-1]),
+            "min_abs_det_delta": float(finite_det.min()) if finite_det.size else None,
+            "max_cond_delta": float(finite_cond.max()) if finite_cond.size else None,
+            **(self.vehicle_info or {}),
+        }

@@ -1,0 +1,784 @@
+"""Closed-loop simulation: plant (Eqs. (1)-(7)) under the gait FL law (Eqs. (9)-(15)).
+
+The closed loop is one continuous-time ODE: at every evaluation the controller
+measures the plant state (Euler angles extracted from W_R), applies the law of
+:mod:`tiltcas.model.feedback` and the plant integrates ``U``. Two integrators solve it:
+
+* ``rk4``: classical fixed-step Runge-Kutta, one step a CasADi Function, whole chunks
+  of steps one ``mapaccum`` Function and many gaits at once one ``map`` over threads:
+  no Python loop over steps;
+* ``cvodes``: SUNDIALS' adaptive BDF through :func:`casadi.integrator`, tight
+  tolerances, the accuracy reference.
+
+A flight is judged by the one criterion of :mod:`tiltcas.flight.stability`; the simulation
+stops at the first event, reports it, and never raises on a bad trajectory.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from tiltcas.errors import ParameterError
+from tiltcas.flight.closed_loop import unwrap_near
+from tiltcas.flight.results import FlightResult, copy_blocks
+from tiltcas.flight.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
+from tiltcas.flight.stability import BatchMonitor, Verdict
+from tiltcas.flight.starts import START_KINDS, initial_state, paper_initial_state
+from tiltcas.flight.vehicles import DESIGN_MODELS, ControlTiming, PlantOptions
+from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
+from tiltcas.model.feedback import build_feedback
+from tiltcas.model.params import (
+    Gains,
+    SimulationConfig,
+    StabilityCriteria,
+    Vehicle,
+    as_gait,
+    as_vector,
+)
+from tiltcas.model.reference import Reference
+from tiltcas.model.rk4 import rk4_chunk
+
+__all__ = [
+    "FlightResult",
+    "Simulator",
+    "paper_initial_state",
+    "simulate",
+    "simulate_controller_model",
+    "SIMULATOR_REVISION",
+    "rk4_chunk",
+    # re-exported from tiltcas.flight.starts and tiltcas.flight.results for convenience
+    "initial_state",
+    "START_KINDS",
+]
+
+#: CVODES's bound on internal steps per output interval (see ``_cvodes_function``).
+CVODES_MAX_STEPS = 20000
+
+#: Revision of the closed-loop formulation; results stores include it in their keys so
+#: that a change of the simulated equations never reuses results of the old ones.
+#: 2: the controller's yaw is continuous across +-pi (unwrapped), not atan2's branch.
+SIMULATOR_REVISION = 2
+
+
+def closed_loop_state(x0: np.ndarray) -> np.ndarray:
+    """Append the initial continuous yaw (atan2 of W_R) to plant states (..., 22)."""
+    return np.concatenate([x0, np.arctan2(x0[..., 7], x0[..., 6])[..., None]], axis=-1)
+
+
+def _check_rotations(x0_arr: np.ndarray, tol: float = 1e-6) -> None:
+    """Each initial W_R (entries 6..14, column-major) is a rotation: R^T R = I, det R = +1."""
+    R = x0_arr[:, 6:15].reshape(-1, 3, 3).transpose(0, 2, 1)
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = np.flatnonzero((err > tol) | (det <= 0))
+    if bad.size:
+        i = int(bad[0])
+        raise ParameterError(
+            f"x0s[{i}] W_R",
+            np.round(R[i], 6).tolist(),
+            f"a rotation matrix (|R^T R - I| <= {tol:g}, det R = +1)",
+        )
+
+
+class Simulator:
+    """Closed-loop simulator of one vehicle and one reference, built once.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Physical parameters.
+    reference : Reference, optional
+        Reference trajectory; default the constant reference (Section 5.3: zero).
+    criteria : StabilityCriteria
+        Thresholds of the stability criterion.
+    backend : str
+        ``"sx"``: RK4 chunks run in CasADi's SX virtual machine; ``"compiled"``: the
+        chunks are generated in C, compiled and cached by :mod:`tiltcas.codegen`
+        (needs a C compiler; see ``docs/codegen.md``). Results agree to round-off.
+    drift : str
+        Drift term of the law, ``"derived"`` (default) or ``"printed"`` (Eq. (12) as
+        printed, a sensitivity check; :func:`tiltcas.model.feedback.build_feedback`).
+    plant : PlantOptions
+        What flies (default: the paper's plant, Eqs. (1)-(7)); see :mod:`tiltcas.flight.plant`.
+    design : str
+        Design model of the law, ``"paper"`` (default) or ``"rigid"``.
+    timing : ControlTiming
+        Continuous law (default) or a sampled one with ZOH, delay and noise.
+
+    Notes
+    -----
+    The paper's case (all three defaults) uses the formulation below, unchanged; any
+    other case the pipeline of :class:`tiltcas.flight.closed_loop.ExtendedLoop` with the same
+    chunk, batch and backend machinery.
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle = Vehicle(),
+        reference: Reference | None = None,
+        criteria: StabilityCriteria = StabilityCriteria(),
+        backend: str = "sx",
+        drift: str = "derived",
+        plant: PlantOptions = PlantOptions(),
+        design: str = "paper",
+        timing: ControlTiming = ControlTiming(),
+    ) -> None:
+        if backend not in ("sx", "compiled"):
+            raise ParameterError("backend", backend, "'sx' or 'compiled'")
+        if not isinstance(vehicle, Vehicle):
+            raise ParameterError("vehicle", vehicle, "a tiltcas.model.params.Vehicle")
+        if not isinstance(criteria, StabilityCriteria):
+            raise ParameterError("criteria", criteria, "a tiltcas.model.params.StabilityCriteria")
+        if design not in DESIGN_MODELS:
+            raise ParameterError("design", design, "one of " + ", ".join(DESIGN_MODELS))
+        if not isinstance(plant, PlantOptions):
+            raise ParameterError("plant", plant, "a PlantOptions")
+        if not isinstance(timing, ControlTiming):
+            raise ParameterError("timing", timing, "a ControlTiming")
+        self.drift = drift
+        self.backend = backend
+        self.vehicle = vehicle
+        self.plant, self.design, self.timing = plant, design, timing
+        self.reference = reference if reference is not None else Reference.constant()
+        self.criteria = criteria
+        self.model = build_model(vehicle)
+        jr = plant.rotor_inertia if design == "rigid" else 0.0
+        self.law = build_feedback(vehicle, drift, design, jr)
+        self._loop = None
+        if plant.is_paper and design == "paper" and not timing.discrete:
+            self.closed_loop, self.closed_loop_ft = self._build_closed_loop()
+            self.step = self._build_rk4_step()
+        else:
+            from tiltcas.flight.closed_loop import ExtendedLoop
+
+            self._loop = ExtendedLoop(vehicle, self.model, self.law, plant, timing, self.reference)
+            self.closed_loop = None
+            self.closed_loop_ft = self._loop.closed_loop_ft
+            self.step = self._build_rk4_step()
+            self._steps: dict[int, ca.Function] = {}
+        self._chunks: dict[tuple[int, int, int], ca.Function] = {}
+        self._info: tuple[dict, dict] | None = None  # the static plant and design blocks
+        self._cvodes: dict[tuple[int, float, float, float], ca.Function] = {}
+        self._maps: dict[tuple[str, int], ca.Function] = {}
+
+    # ------------------------------------------------------------------ building
+    def _build_closed_loop(self) -> tuple[ca.Function, ca.Function]:
+        t = ca.SX.sym("t")
+        x = ca.SX.sym("x", N_CL)  # plant state (Eqs. (1)-(7)) and the continuous yaw
+        xp, psi_c = x[0:N_PLANT], x[N_PLANT]
+        alpha = ca.SX.sym("alpha", 4)
+        sp_f, sp_t = self.model.F.sparsity_out(0), self.model.tau.sparsity_out(0)
+        nf, nt = sp_f.nnz(), sp_t.nnz()
+        alloc = ca.SX.sym("alloc", nf + nt)  # nonzeros of F(alpha), then of tau(alpha)
+        gains = ca.SX.sym("gains", 12)
+        offset = ca.SX.sym("offset", 4)
+        Fm, Tm = ca.SX(sp_f, alloc[0:nf]), ca.SX(sp_t, alloc[nf : nf + nt])
+        xc = self.model.measure(xp)
+        # The controller's yaw y3 must be continuous: atan2 of W_R jumps by 2 pi at +-pi,
+        # which would make U jump by 2 pi K_P3. Take the branch nearest the integrated yaw.
+        psi = unwrap_near(xc[2], psi_c)
+        xc = ca.vertcat(xc[0:2], psi, xc[3:])
+        ref = self.reference.function(t, offset)
+        # The sines and cosines of the measured Euler angles, read off W_R algebraically
+        # (no sin/cos of atan2): same values as control_ft, a third fewer transcendentals.
+        trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
+        u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
+        xdot = ca.vertcat(self.model.plant_ft(xp, u, Fm, Tm), euler_yaw_rate(trig, xp[15:18]))
+        names = ["t", "x", "alloc", "gains", "offset"]
+        # The sample outputs carry the attitude the controller measured (phi, theta as
+        # euler_zyx, psi on the integrated yaw's branch): read off here, not recomputed.
+        out = ca.vertcat(u, det, cond, xc[0], xc[1], psi)
+        cl_ft = ca.Function(
+            "closed_loop_ft",
+            [t, x, alloc, gains, offset],
+            [xdot, out],
+            names,
+            ["xdot", "out"],
+        )
+        alloc_a = ca.vertcat(self.model.F(alpha).nz[:], self.model.tau(alpha).nz[:])
+        cl = ca.Function(
+            "closed_loop",
+            [t, x, alpha, gains, offset],
+            cl_ft(t, x, alloc_a, gains, offset),
+            ["t", "x", "alpha", "gains", "offset"],
+            ["xdot", "out"],
+        )
+        return cl, cl_ft
+
+    def allocation(self, gait: Sequence[float]) -> np.ndarray:
+        """The structural nonzeros of F(alpha) and tau(alpha) of a gait (Eqs. (3), (5)), 16 values."""
+        return self._allocations([gait])[:, 0]
+
+    def _build_rk4_step(self) -> ca.Function:
+        z = ca.SX.sym("z", 1 + N_CL)  # [t; x; psi_c]
+        alloc = ca.SX.sym("alloc", self.closed_loop_ft.size1_in(2))
+        gains = ca.SX.sym("gains", 12)
+        offset = ca.SX.sym("offset", 4)
+        h = ca.SX.sym("dt")
+        t, x = z[0], z[1:]
+
+        def f(tt: ca.SX, xx: ca.SX) -> tuple[ca.SX, ca.SX]:
+            xdot, out = self.closed_loop_ft(tt, xx, alloc, gains, offset)
+            return xdot, out
+
+        k1, out = f(t, x)
+        k2, _ = f(t + h / 2, x + h / 2 * k1)
+        k3, _ = f(t + h / 2, x + h / 2 * k2)
+        k4, _ = f(t + h, x + h * k3)
+        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        # The sample at the start of the step: its state and the outputs there, one column,
+        # so that a chunk's samples come out as one (N_SAMPLE x n) block per flight.
+        return ca.Function(
+            "rk4_step",
+            [z, alloc, gains, offset, h],
+            [ca.vertcat(t + h, x_next), ca.vertcat(x, out)],
+            ["z", "alloc", "gains", "offset", "dt"],
+            ["z_next", "sample"],
+        )
+
+    def chunk_function(
+        self, n_steps: int, batch: int, threads: int = 1, step: ca.Function | None = None
+    ) -> ca.Function:
+        """``n_steps`` RK4 steps for ``batch`` flights at once (``mapaccum`` + ``map``).
+
+        Parameters
+        ----------
+        n_steps : int
+            Steps per call.
+        batch : int
+            Number of flights (columns).
+        threads : int
+            Threads of the ``map`` (1: serial).
+        step : casadi.Function, optional
+            The step to repeat (default :attr:`step`; a sampled controller passes its
+            control-period step).
+
+        Returns
+        -------
+        casadi.Function
+            ``(z0[24 x B], alloc[16 x B], gains[12 x B], offset[4 x B], dt)`` to
+            ``(z_end[24 x B], S[n x 32 B])``: per flight, [t; plant state; yaw] after the
+            last step, and the n samples at the start of each step, one row each:
+            closed-loop state (23), U (4), det, cond, (phi, theta, psi). Flight-major and
+            then component-major, so ``S.T.reshape(B, 32, n)`` is a view.
+        """
+        step = self.step if step is None else step
+        key = (n_steps, batch, threads) if step is self.step else (n_steps, batch, threads, step.name())
+        if key not in self._chunks and self.backend == "compiled":
+            from tiltcas.codegen import compiled_chunk  # same layout, NumPy in and out
+
+            self._chunks[key] = compiled_chunk(step, n_steps, batch, threads)
+        if key not in self._chunks:
+            fn = rk4_chunk(step, n_steps)
+            if batch > 1:
+                mode = "thread" if threads > 1 else "serial"
+                fn = fn.map(batch, mode, threads) if mode == "thread" else fn.map(batch)
+            self._chunks[key] = fn
+        return self._chunks[key]
+
+    def _cvodes_function(self, n_steps: int, dt: float, config: SimulationConfig) -> ca.Function:
+        key = (n_steps, dt, config.rtol, config.atol)
+        if key not in self._cvodes:
+            t = ca.SX.sym("t")
+            x = ca.SX.sym("x", N_CL)
+            if self._loop is None:
+                p = ca.SX.sym("p", 4 + 12 + 4 + 1)  # alpha, gains, offset, t0
+                xdot, _ = self.closed_loop(p[20] + t, x, p[0:4], p[4:16], p[16:20])
+            else:  # the per-flight vector in place of alpha
+                na = self._loop.n_alloc
+                p = ca.SX.sym("p", na + 12 + 4 + 1)
+                xdot, _ = self.closed_loop_ft(
+                    p[na + 16] + t, x, p[0:na], p[na : na + 12], p[na + 12 : na + 16]
+                )
+            grid = [dt * (k + 1) for k in range(n_steps)]
+            # max_num_steps bounds CVODES's internal steps per output interval (dt,
+            # 0.01 s by default): 20000 means a step below dt / 20000 (5e-7 s), which only
+            # a flight already past its failure needs. A larger bound changes nothing before
+            # the failure and costs up to ten times more CPU in each failing attempt of the
+            # localisation below (Gait 2: 47 s with 200000, 4 s with 20000, same t_fail).
+            opts = {
+                "abstol": config.atol,
+                "reltol": config.rtol,
+                "max_num_steps": CVODES_MAX_STEPS,
+                "print_stats": False,
+                "disable_internal_warnings": True,
+            }
+            self._cvodes[key] = ca.integrator(
+                "cvodes_chunk", "cvodes", {"t": t, "x": x, "p": p, "ode": xdot}, 0.0, grid, opts
+            )
+        return self._cvodes[key]
+
+    # ------------------------------------------------------------------ running
+    def run(
+        self,
+        gait: Sequence[float],
+        gains: Gains = Gains(),
+        x0: Sequence[float] | None = None,
+        config: SimulationConfig = SimulationConfig(),
+        offset: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        record_every: int = 1,
+    ) -> FlightResult:
+        """Simulate one flight.
+
+        Parameters
+        ----------
+        gait : sequence of 4 float
+            Tilt angles, rad.
+        gains : Gains
+            Controller gains.
+        x0 : sequence of 22 float, optional
+            Initial plant state; default :func:`paper_initial_state`.
+        config : SimulationConfig
+            Duration, step and integrator.
+        offset : sequence of 4 float
+            Constant part of the reference (phi_r, theta_r, psi_r, Z_r).
+        record_every : int
+            Keep every k-th sample in the result (the verdict uses all).
+
+        Returns
+        -------
+        FlightResult
+        """
+        return self.run_batch(
+            [gait], gains, None if x0 is None else [x0], config, offset, record_every=record_every
+        )[0]
+
+    def run_batch(
+        self,
+        gaits: Sequence[Sequence[float]],
+        gains: Gains | Sequence[Gains] = Gains(),
+        x0s: Sequence[Sequence[float]] | None = None,
+        config: SimulationConfig = SimulationConfig(),
+        offset: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        threads: int | None = None,
+        record_every: int = 1,
+    ) -> list[FlightResult]:
+        """Simulate many flights at once (same duration and step).
+
+        Parameters
+        ----------
+        gaits : sequence of gaits
+            One gait (4 tilt angles, rad) per flight.
+        gains : Gains or sequence of Gains
+            One gain set for all, or one per flight.
+        x0s : sequence of initial states, optional
+            One 22-entry plant state per flight; default the paper's start for all.
+        config : SimulationConfig
+            Duration, step and integrator.
+        offset : sequence of 4 float
+            Constant part of the reference.
+        threads : int, optional
+            Threads for the RK4 ``map`` (default: all cores); results do not depend on it.
+        record_every : int
+            Keep every k-th sample in the results.
+
+        Returns
+        -------
+        list of FlightResult
+        """
+        gaits_t = [as_gait(g, f"gaits[{i}]") for i, g in enumerate(gaits)]
+        n = len(gaits_t)
+        if n == 0:
+            return []
+        gain_list = list(gains) if not isinstance(gains, Gains) else [gains] * n
+        if len(gain_list) != n:
+            raise ParameterError("gains", len(gain_list), f"one Gains or {n} of them")
+        if x0s is None:
+            x0_arr = np.tile(paper_initial_state(), (n, 1))
+        else:
+            x0_arr = np.asarray(x0s, dtype=float)
+            if x0_arr.shape != (n, N_PLANT):
+                raise ParameterError("x0s", x0_arr.shape, f"shape ({n}, {N_PLANT})")
+            if not np.all(np.isfinite(x0_arr)):
+                raise ParameterError("x0s", "non-finite entries", "finite initial states")
+            _check_rotations(x0_arr)
+        if int(record_every) < 1:
+            raise ParameterError("record_every", record_every, "an integer >= 1")
+        offset_v = np.asarray(as_vector(offset, 4, "reference"), dtype=float)
+        if not np.all(np.isfinite(offset_v)) or np.any(np.abs(offset_v[0:2]) >= np.pi / 2):
+            raise ParameterError(
+                "reference", offset_v.tolist(), "finite values with |phi_r|, |theta_r| < pi/2"
+            )
+        if self.timing.discrete and config.integrator != "rk4":
+            raise ParameterError("integrator", config.integrator, "'rk4' with a sampled controller")
+        if self._loop is not None:
+            self._loop.grid(config)  # a sampled controller must fit the flight
+            if self.timing.discrete:
+                self._loop.substeps(config)
+        if config.integrator == "rk4":
+            series = self._run_rk4(gaits_t, gain_list, x0_arr, config, offset_v, threads, int(record_every))
+        else:
+            series = [
+                self._run_cvodes(g, k, x0, config, offset_v, int(record_every))
+                for g, k, x0 in zip(gaits_t, gain_list, x0_arr, strict=True)
+            ]
+        return [
+            self._result(g, k, config, s, m) for g, k, (s, m) in zip(gaits_t, gain_list, series, strict=True)
+        ]
+
+    # ------------------------------------------------------------------ internals
+    def _run_rk4(self, gaits, gain_list, x0_arr, config, offset, threads, record_every):
+        n, dt, n_total = len(gaits), config.dt, config.n_steps
+        step = self.step
+        loop = self._loop
+        if loop is not None:
+            dt, n_total = loop.grid(config)
+            if self.timing.discrete:
+                step = self._period_step(loop.substeps(config))
+        n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
+        threads = threads or os.cpu_count() or 1
+        z = np.vstack([np.zeros((1, n)), closed_loop_state(x0_arr).T])
+        alloc = self._allocations(gaits)
+        if loop is not None:
+            alloc = loop.flight_parameters(alloc, gaits)
+            if self.timing.discrete:
+                z = np.vstack([z, loop.extra_state(gaits)])
+        bounds = _BoundClock(self.plant.limits, n, dt) if self.plant.limits.active else None
+        gmat = np.array([k.as_vector() for k in gain_list]).T
+        offs = np.tile(offset.reshape(4, 1), (1, n))
+        mon = BatchMonitor(self.criteria, n_total * dt, n)
+        rec = SeriesRecorder(n, n_total + 1, record_every)
+        done_steps = 0
+        while done_steps < n_total:
+            alive = np.flatnonzero(~mon.done)
+            if alive.size == 0:
+                break
+            m = min(n_chunk, n_total - done_steps)
+            b = alive.size
+            fn = self.chunk_function(m, b, min(threads, b), step)
+            z_end, samples = fn(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
+            # Flight-major, then component-major: a (b, 32, m) view for the compiled backend
+            # (Fortran-ordered output), one copy for the DM of the SX backend.
+            samples = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, m)
+            t = done_steps * dt + dt * np.arange(m)
+            ref_keep = self._feed_batch(mon, alive, t, samples, offset)
+            rec.add(done_steps, alive, t, samples, *ref_keep)
+            if bounds is not None:
+                bounds.add(alive, samples, ref_keep[1])
+            z[:, alive] = np.asarray(z_end)
+            done_steps += m
+        alive = np.flatnonzero(~mon.done)
+        if alive.size and loop is not None and self.timing.discrete:  # the sample at t = duration
+            t_end = np.array([float(n_total * dt)])
+            final = self._mapped(step, alive.size)
+            outs = final(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)[1]
+            samples = np.asarray(outs).T[:, :, None].copy()
+            rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
+        elif alive.size:  # the final sample, t = duration
+            t_end = np.array([float(n_total * dt)])
+            final = self._mapped(self.closed_loop_ft, alive.size)
+            outs = final(t_end[0], z[1 : 1 + N_CL, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
+            samples = np.concatenate([z[1 : 1 + N_CL, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
+            rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
+        return [(rec.series(i), SingleMonitor(mon, i, bounds)) for i in range(n)]
+
+    def _period_step(self, substeps: int) -> ca.Function:
+        """The sampled controller's control-period step with ``substeps`` RK4 steps (cached)."""
+        if substeps not in self._steps:
+            self._steps[substeps] = self._loop.discrete_step(substeps)
+        return self._steps[substeps]
+
+    def _allocations(self, gaits: Sequence[Sequence[float]]) -> np.ndarray:
+        """:meth:`allocation` of many gaits, one column each (16 x n), in one mapped call."""
+        key = ("allocation", len(gaits))
+        if key not in self._maps:
+            alpha = ca.SX.sym("alpha", 4)
+            nz = ca.vertcat(self.model.F(alpha).nz[:], self.model.tau(alpha).nz[:])
+            self._maps[key] = ca.Function("allocation", [alpha], [nz]).map(len(gaits))
+        return np.asarray(self._maps[key](np.asarray(gaits, dtype=float).T))
+
+    def _feed_batch(
+        self, mon: BatchMonitor, flights: np.ndarray, t: np.ndarray, samples: np.ndarray, offset: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Judge the samples (b, 32, n) of a chunk: closed-loop state, U, det, cond, attitude.
+
+        Returns the reference y_r at ``t`` (n, 4; shared by all flights) and, per flight,
+        how many samples to keep (up to its first event).
+        """
+        ref = self.reference.evaluate(t, offset)[:, 0:4]
+        # A NaN or an infinity anywhere in a sample makes the sum of its entries non-finite
+        # (the states are bounded by the divergence thresholds long before a sum overflows).
+        # (einsum, not a matmul: OpenBLAS's threads would spin against the C map's.)
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = np.isfinite(np.einsum("bkn->bn", samples))  # (b, n)
+
+        # (b, n, k) views of the component-major rows: each component is contiguous.
+        def vec(cols: slice) -> np.ndarray:
+            return samples[:, cols, :].transpose(0, 2, 1)
+
+        keep = mon.update(
+            t,
+            flights,
+            attitude=vec(ATTITUDE),
+            z=samples[:, Z, :],
+            varpi=vec(VARPI),
+            omega=vec(OMEGA),
+            det=samples[:, DET, :],
+            cond=samples[:, COND, :],
+            finite=finite,
+            reference=ref,
+        )
+        return ref, keep
+
+    def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
+        dt, n_total = config.dt, config.n_steps
+        n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
+        mon = BatchMonitor(self.criteria, n_total * dt, 1)
+        rec = SeriesRecorder(1, n_total + 1, record_every)
+        one = np.array([0])
+        gv = gains.as_vector()
+        x = closed_loop_state(np.asarray(x0, dtype=float))
+        cl, par = self.closed_loop, np.asarray(gait, dtype=float)
+        if self._loop is not None:
+            cl, par = (
+                self.closed_loop_ft,
+                self._loop.flight_parameters(self._allocations([gait]), [gait])[:, 0],
+            )
+        bounds = _BoundClock(self.plant.limits, 1, dt) if self.plant.limits.active else None
+        _, out0 = cl(0.0, x, par, gv, offset)
+        t0 = np.array([0.0])
+        first = np.concatenate([x, np.asarray(out0).ravel()])[None, :, None]
+        rec.add(0, one, t0, first, *self._feed_batch(mon, one, t0, first, offset))
+        done_steps = 0
+        while done_steps < n_total and not mon.done[0]:
+            m = min(n_chunk, n_total - done_steps)
+            integ = self._cvodes_function(m, dt, config)
+            t_start = done_steps * dt
+            try:
+                xs = np.asarray(integ(x0=x, p=np.concatenate([par, gv, offset, [t_start]]))["xf"])
+            except RuntimeError as exc:
+                if m > 1:  # localise the failure: retry this stretch in shorter chunks
+                    n_chunk = max(1, m // 8)
+                    continue
+                msg = str(exc).strip().splitlines()[-1][-200:]
+                mon.fail(0, "integrator_failure", t_start, f"CVODES gave up after t = {t_start:g} s: {msg}")
+                break
+            t = t_start + dt * np.arange(1, m + 1)
+            outs = np.asarray(self._mapped(cl, m)(t[None, :], xs, par, gv, offset)[1])
+            samples = np.concatenate([xs, outs])[None]
+            ref_keep = self._feed_batch(mon, one, t, samples, offset)
+            rec.add(done_steps + 1, one, t, samples, *ref_keep)
+            if bounds is not None:
+                bounds.add(one, samples, ref_keep[1])
+            x = xs[:, -1]
+            done_steps += m
+        return rec.series(0), SingleMonitor(mon, 0, bounds)
+
+    def _mapped(self, fn: ca.Function, n: int) -> ca.Function:
+        """``fn.map(n)``, built once per (function, n)."""
+        key = (fn.name(), n)
+        if key not in self._maps:
+            self._maps[key] = fn.map(n)
+        return self._maps[key]
+
+    def _vehicle_info(self, bound_time: dict | None) -> dict:
+        """The ``plant`` and ``design`` blocks of a result: what flew, and the time at each bound.
+
+        The blocks are the same for every flight of this simulator but ``bound_time``: they
+        are built once (``dataclasses.asdict`` per flight was a tenth of a sweep's CPU) and
+        each result gets its own copy of the dictionaries.
+        """
+        if self._info is None:
+            from dataclasses import asdict
+
+            from tiltcas.flight.vehicles import com_offset, perturbed_vehicle
+
+            plant = self.plant.to_dict()
+            plant["effective"] = {
+                **asdict(perturbed_vehicle(self.vehicle, self.plant.errors)),
+                "com_offset": list(com_offset(self.vehicle, self.plant.errors)),
+            }
+            design = {
+                "nominal": asdict(self.vehicle),
+                "model": self.design,
+                "rotor_inertia": self.plant.rotor_inertia if self.design == "rigid" else 0.0,
+                "drift": self.drift,
+                "timing": self.timing.to_dict(),
+            }
+            self._info = (plant, design)
+        plant, design = (copy_blocks(b) for b in self._info)
+        plant["bound_time"] = bound_time
+        return {"plant": plant, "design": design}
+
+    def _result(self, gait, gains, config, s: dict, mon: SingleMonitor) -> FlightResult:
+        return FlightResult(
+            gait=gait,
+            t=s["t"],
+            x=s["x"],
+            attitude=s["attitude"],
+            z=s["z"],
+            varpi=s["varpi"],
+            u=s["u"],
+            det_delta=s["det"],
+            cond_delta=s["cond"],
+            reference=s["reference"],
+            verdict=mon.verdict(),
+            max_abs_attitude=mon.max_abs_attitude,
+            min_abs_varpi=mon.min_abs_varpi,
+            sign_change=mon.sign_change,
+            vehicle_info=self._vehicle_info(mon.bound_time),
+            gains=gains,
+            config=config,
+            criteria=self.criteria,
+            reference_name=self.reference.name,
+        )
+
+
+class _BoundClock:
+    """Seconds each motor bound was active, per flight (on every sample up to the event)."""
+
+    def __init__(self, limits, n: int, dt: float) -> None:
+        from tiltcas.flight.actuators import BOUNDS
+
+        self.limits, self.dt, self.names = limits, dt, BOUNDS
+        self.counts = np.zeros((n, len(BOUNDS), 4), dtype=np.int64)
+
+    def add(self, flights: np.ndarray, samples: np.ndarray, keep: np.ndarray) -> None:
+        from tiltcas.flight.actuators import bound_activity
+        from tiltcas.flight.samples import U
+
+        varpi = samples[:, VARPI, :].transpose(0, 2, 1)  # (b, n, 4)
+        u = samples[:, U, :].transpose(0, 2, 1)
+        active = bound_activity(varpi, u, self.limits)  # (b, n, 3, 4)
+        kept = np.arange(samples.shape[2])[None, :] < np.asarray(keep)[:, None]
+        self.counts[flights] += (active & kept[:, :, None, None]).sum(axis=1)
+
+    def seconds(self, i: int) -> dict[str, list[float]]:
+        return {b: [float(c * self.dt) for c in self.counts[i, k]] for k, b in enumerate(self.names)}
+
+
+class SingleMonitor:
+    """One flight's view of a :class:`BatchMonitor`, with the interface of :class:`Monitor`."""
+
+    def __init__(self, mon: BatchMonitor, i: int, bounds: _BoundClock | None = None) -> None:
+        self.max_abs_attitude = mon.max_abs_attitude[i].copy()
+        self.min_abs_varpi = mon.min_abs_varpi[i].copy()
+        self.sign_change = bool(mon.sign_change[i])
+        self._verdict = mon.verdict(i)
+        self.bound_time = None if bounds is None else bounds.seconds(i)
+
+    def verdict(self) -> Verdict:
+        return self._verdict
+
+
+_DEFAULT: dict[tuple[Vehicle, StabilityCriteria], Simulator] = {}
+
+
+def simulate(
+    gait: Sequence[float],
+    gains: Gains = Gains(),
+    x0: Sequence[float] | None = None,
+    config: SimulationConfig = SimulationConfig(),
+    vehicle: Vehicle = Vehicle(),
+    criteria: StabilityCriteria = StabilityCriteria(),
+) -> FlightResult:
+    """Simulate one flight with the constant zero reference of Section 5.3.
+
+    Convenience wrapper around a cached :class:`Simulator`.
+
+    Parameters
+    ----------
+    gait : sequence of 4 float
+        Tilt angles, rad.
+    gains : Gains
+        Controller gains.
+    x0 : sequence of 22 float, optional
+        Initial plant state (default: Section 5.3).
+    config : SimulationConfig
+        Duration, step, integrator.
+    vehicle : Vehicle
+        Physical parameters.
+    criteria : StabilityCriteria
+        Thresholds of the verdict.
+
+    Returns
+    -------
+    FlightResult
+    """
+    key = (vehicle, criteria)
+    if key not in _DEFAULT:
+        _DEFAULT[key] = Simulator(vehicle, None, criteria)
+    return _DEFAULT[key].run(gait, gains, x0, config)
+
+
+def simulate_controller_model(
+    gait: Sequence[float],
+    gains: Gains = Gains(),
+    x0: Sequence[float] | None = None,
+    duration: float = 20.0,
+    dt: float = 0.01,
+    vehicle: Vehicle = Vehicle(),
+    tol: float = 1e-12,
+    design: str = "paper",
+    rotor_inertia: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fly the FL law on its own design model (Eq. (8) in place of Eq. (7)).
+
+    On this model the decoupling is exact, so each output error follows the designed
+    linear error dynamics; comparing with the plant isolates what the Euler-rate
+    approximation of Eq. (8) does. Integrated with CVODES at tolerance ``tol``.
+
+    Parameters
+    ----------
+    gait : sequence of 4 float
+        Tilt angles, rad.
+    gains : Gains
+    x0 : sequence of 16 float, optional
+        Controller-model state (default: the start of Section 5.3).
+    duration, dt : float
+        Flight time and output sample time, s.
+    vehicle : Vehicle
+    tol : float
+        CVODES relative and absolute tolerance.
+    design : str
+        Design model (and model flown): ``"paper"`` (Eqs. (1)-(6), (8)) or ``"rigid"``
+        (with omega x I_B omega and, for ``rotor_inertia`` > 0, the rotors' gyroscopic
+        torque; :func:`tiltcas.model.dynamics.controller_rates`).
+    rotor_inertia : float
+        J_r of each rotor, kg m^2 (rigid design only).
+
+    Returns
+    -------
+    t : ndarray (N,)
+    x : ndarray (N, 16)
+        Controller-model states (phi, theta, psi, X, Y, Z, vX, vY, vZ, p, q, r, varpi1..4).
+    """
+    gait = as_gait(gait)
+    if x0 is None:
+        x0 = np.zeros(16)
+        x0[12:16] = paper_initial_state()[18:22]
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape != (16,) or not np.all(np.isfinite(x0)):
+        raise ParameterError("x0", x0.shape, "16 finite controller-model states")
+    model = build_model(vehicle)
+    law = (
+        build_feedback(vehicle)
+        if design == "paper"
+        else build_feedback(vehicle, "derived", design, rotor_inertia)
+    )
+    x = ca.SX.sym("x", 16)
+    u = law.control(x, ca.DM.zeros(16), gait, gains.as_vector())[0]
+    if design == "paper":
+        ode = model.controller_model(x, u, gait)
+    else:
+        from tiltcas.model.dynamics import controller_rates, rotation_zyx
+
+        Fa, Ta = model.F(ca.DM(gait)), model.tau(ca.DM(gait))
+        R = rotation_zyx(x[0], x[1], x[2])
+        ode = controller_rates(x, R, u, ca.SX(Fa), ca.SX(Ta), vehicle, design, rotor_inertia)
+    n = int(round(duration / dt))
+    grid = [dt * (k + 1) for k in range(n)]
+    integ = ca.integrator(
+        "controller_model_cl",
+        "cvodes",
+        {"x": x, "ode": ode},
+        0.0,
+        grid,
+        {"abstol": tol, "reltol": tol, "max_num_steps": 200000},
+    )
+    xs = np.asarray(integ(x0=x0)["xf"]).T
+    return np.concatenate([[0.0], np.asarray(grid)]), np.vstack([x0, xs])

@@ -1,0 +1,402 @@
+"""Executors of the sweeps: serial, local processes or a Dask cluster, and the runner.
+
+The science (:mod:`tiltcas.sweep.explore`) asks for the outcomes of a list of gaits; a
+:class:`Runner` answers from the results store (:mod:`tiltcas.sweep.store`) what it can and
+sends the rest, in chunks, to an executor:
+
+* ``serial``: in this process (optionally with the simulator's CasADi ``map`` threads);
+* ``processes``: a pool of local worker processes (default: all cores), one thread each;
+* ``dask``: a ``dask.distributed`` client, connected to the scheduler at a given address
+  or to a ``LocalCluster`` started for the run: the path for sweeps too big for one
+  machine (see ``docs/sweeps.md``).
+
+Every chunk is simulated by :func:`tiltcas.sweep.explore.simulate_gaits`, and each flight is
+independent of the others and of the batching, so the three executors give identical
+outcomes. The runner writes each chunk to the store as soon as it is back, and keeps a
+tqdm progress bar. A flight whose simulation raised (cause ``simulation_error``, see
+:data:`tiltcas.sweep.explore.TRANSIENT_CAUSES`) is returned to the sweep but neither stored nor
+remembered, so the next call or run simulates it again.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+
+from tiltcas.errors import ParameterError, TiltcasError
+from tiltcas.processes import die_with_parent
+from tiltcas.sweep.explore import Outcome, SweepConfig, gait_key, is_transient, simulate_gaits
+from tiltcas.sweep.store import ResultStore
+
+__all__ = [
+    "EXECUTORS",
+    "SerialExecutor",
+    "ProcessExecutor",
+    "DaskExecutor",
+    "make_executor",
+    "connect_dask",
+    "Runner",
+    "simulate_chunk",
+]
+
+#: Names accepted by :func:`make_executor` (and ``--executor``).
+EXECUTORS: tuple[str, ...] = ("serial", "processes", "dask")
+
+Chunk = list[tuple[float, float, float, float]]
+
+
+def simulate_chunk(gaits: Chunk, config: SweepConfig) -> list[Outcome]:
+    """The task every executor runs: one chunk of gaits, one thread (module level: picklable)."""
+    return simulate_gaits(gaits, config, threads=1)
+
+
+#: Seconds to wait for an external Dask scheduler before the run fails with a clear error.
+DASK_TIMEOUT = 30.0
+
+
+def connect_dask(address: str | None, workers: int | None, timeout: float = DASK_TIMEOUT):
+    """A ``dask.distributed`` client of the scheduler at ``address``, or of a new LocalCluster.
+
+    Shared by :class:`DaskExecutor` and the 4-D atlas (:mod:`tiltcas.sweep.atlas4d`).
+
+    Parameters
+    ----------
+    address : str, optional
+        Scheduler address (e.g. ``tcp://10.0.0.1:8786``). Without one a ``LocalCluster`` of
+        ``workers`` single-threaded worker processes is started (closed with the client).
+    workers : int, optional
+        Workers of the local cluster (default: all cores).
+    timeout : float
+        Seconds to wait for the scheduler.
+
+    Returns
+    -------
+    tuple
+        ``(client, cluster)``; ``cluster`` is None for an external scheduler (never stopped).
+
+    Raises
+    ------
+    TiltcasError
+        If ``dask.distributed`` is not installed or the scheduler cannot be reached.
+    """
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise TiltcasError(
+            "the dask executor needs dask.distributed: pip install 'tiltcas[sweeps]'"
+        ) from None
+    cluster = None
+    try:
+        if address:
+            return Client(address, timeout=f"{timeout:g}s"), None
+        cluster = LocalCluster(
+            n_workers=int(workers or os.cpu_count() or 1),
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=40,
+        )
+        return Client(cluster), cluster
+    except Exception as exc:  # noqa: BLE001 - dask raises OSError, ValueError, TimeoutError...
+        if cluster is not None:
+            cluster.close()
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise TiltcasError(
+            f"cannot connect to the Dask scheduler {address!r} within {timeout:g} s: {first}"
+        ) from None
+
+
+class SerialExecutor:
+    """Simulate the chunks one after the other in this process.
+
+    Parameters
+    ----------
+    threads : int
+        Threads of the simulator's CasADi ``map`` over a batch (1: fully serial).
+    """
+
+    name = "serial"
+
+    def __init__(self, threads: int = 1) -> None:
+        if threads < 1:
+            raise ParameterError("threads", threads, "an integer >= 1")
+        self.threads = int(threads)
+        self.workers = 1
+
+    def run(self, chunks: Sequence[Chunk], config: SweepConfig) -> Iterator[tuple[int, list[Outcome]]]:
+        """Yield ``(chunk index, outcomes)`` for each chunk."""
+        for i, c in enumerate(chunks):
+            yield i, simulate_gaits(c, config, threads=self.threads)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def describe(self) -> dict:
+        """JSON-ready description."""
+        return {"executor": self.name, "workers": 1, "threads": self.threads}
+
+
+class ProcessExecutor:
+    """A pool of local worker processes (started with ``spawn``: no CasADi state is forked).
+
+    Parameters
+    ----------
+    workers : int, optional
+        Number of processes (default: all cores).
+    """
+
+    name = "processes"
+
+    def __init__(self, workers: int | None = None) -> None:
+        n = workers or os.cpu_count() or 1
+        if n < 1:
+            raise ParameterError("workers", workers, "an integer >= 1")
+        self.workers = int(n)
+        self._pool = self._new_pool()
+
+    def run(self, chunks: Sequence[Chunk], config: SweepConfig) -> Iterator[tuple[int, list[Outcome]]]:
+        """Yield ``(chunk index, outcomes)`` as chunks complete.
+
+        A chunk whose worker failed (e.g. the process died) is simulated again here.
+        """
+        futures = self._submit(chunks, config)
+        try:
+            for f in as_completed(futures):
+                i = futures[f]
+                try:
+                    yield i, f.result()
+                except Exception:  # noqa: BLE001 - lost worker: compute the chunk here
+                    yield i, simulate_chunk(chunks[i], config)
+        finally:
+            for f in futures:
+                f.cancel()
+
+    def _submit(self, chunks: Sequence[Chunk], config: SweepConfig) -> dict[Future, int]:
+        for _ in range(2):
+            try:
+                return {self._pool.submit(simulate_chunk, c, config): i for i, c in enumerate(chunks)}
+            except BrokenProcessPool:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = self._new_pool()
+        raise TiltcasError(
+            "the worker processes cannot start; a script that runs a sweep with the processes "
+            "executor must guard its entry point with: if __name__ == '__main__':"
+        )
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=die_with_parent,
+            initargs=(os.getpid(),),
+        )
+
+    def worker_pids(self) -> list[int]:
+        """Process ids of the pool's live workers (for monitoring and tests)."""
+        return sorted(getattr(self._pool, "_processes", None) or {})
+
+    def close(self) -> None:
+        """Shut the pool down."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def describe(self) -> dict:
+        """JSON-ready description."""
+        return {"executor": self.name, "workers": self.workers}
+
+
+class DaskExecutor:
+    """Chunks as tasks of a ``dask.distributed`` cluster.
+
+    Parameters
+    ----------
+    address : str, optional
+        Scheduler address (e.g. ``tcp://10.0.0.1:8786``). Without one a
+        ``LocalCluster`` of ``workers`` single-threaded processes is started for the run.
+    workers : int, optional
+        Workers of the local cluster (default: all cores).
+
+    Raises
+    ------
+    TiltcasError
+        If ``dask.distributed`` is not installed or the scheduler cannot be reached.
+    """
+
+    name = "dask"
+
+    def __init__(self, address: str | None = None, workers: int | None = None) -> None:
+        self.address = address
+        self._client, self._cluster = connect_dask(address, workers, DASK_TIMEOUT)
+        info = self._client.scheduler_info()
+        self.workers = max(1, len(info.get("workers", {})))
+
+    def run(self, chunks: Sequence[Chunk], config: SweepConfig) -> Iterator[tuple[int, list[Outcome]]]:
+        """Yield ``(chunk index, outcomes)`` as tasks complete."""
+        from dask.distributed import as_completed as dask_completed
+
+        futures = self._client.map(simulate_chunk, list(chunks), config=config, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for f in dask_completed(futures):
+                i = index[f.key]
+                try:
+                    yield i, f.result()
+                except Exception:  # noqa: BLE001 - lost worker: compute the chunk here
+                    yield i, simulate_chunk(chunks[i], config)
+        finally:
+            self._client.cancel(futures)
+
+    def close(self) -> None:
+        """Close the client (and the local cluster, if this executor started one)."""
+        self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+    def describe(self) -> dict:
+        """JSON-ready description."""
+        return {"executor": self.name, "workers": self.workers, "address": self.address or "LocalCluster"}
+
+
+def make_executor(name: str, workers: int | None = None, address: str | None = None, threads: int = 1):
+    """Build an executor by name (one of :data:`EXECUTORS`).
+
+    Parameters
+    ----------
+    name : str
+        ``serial``, ``processes`` or ``dask``.
+    workers : int, optional
+        Processes (``processes``) or local Dask workers (default: all cores).
+    address : str, optional
+        Dask scheduler address (``dask`` only; default: a LocalCluster).
+    threads : int
+        CasADi ``map`` threads of the ``serial`` executor.
+
+    Raises
+    ------
+    ParameterError
+        If the name is unknown.
+    """
+    if name == "serial":
+        return SerialExecutor(threads)
+    if name == "processes":
+        return ProcessExecutor(workers)
+    if name == "dask":
+        return DaskExecutor(address, workers)
+    raise ParameterError("executor", name, "one of " + ", ".join(EXECUTORS))
+
+
+class Runner:
+    """The ``evaluate`` callable of the sweeps: store first, executor for the rest.
+
+    Parameters
+    ----------
+    config : SweepConfig
+        Configuration of every flight.
+    executor : SerialExecutor, ProcessExecutor or DaskExecutor
+        Where missing flights are simulated.
+    store : ResultStore, optional
+        Where outcomes are looked up and written (None: kept in memory only).
+    chunk : int
+        Largest number of gaits per task.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+    desc : str
+        Label of the progress bar.
+
+    Attributes
+    ----------
+    computed : int
+        Flights simulated by this runner.
+    reused : int
+        Flights found in the store (or memory) instead.
+    """
+
+    def __init__(
+        self,
+        config: SweepConfig,
+        executor,
+        store: ResultStore | None = None,
+        chunk: int = 16,
+        progress: bool = True,
+        desc: str = "flights",
+    ) -> None:
+        if chunk < 1:
+            raise ParameterError("chunk", chunk, "an integer >= 1")
+        self.config = config
+        self.executor = executor
+        self.store = store
+        self.chunk = int(chunk)
+        self.key = config.key()
+        if store is not None:
+            # A second run of this configuration waits here, then reuses our flights. The lock
+            # comes first: waiting needs no SQLite lock that a stopped first run might hold.
+            store.lock_config(self.key, notify=lambda m: print(f"tiltcas: {m}", file=sys.stderr))
+            store.register(config)
+        self.computed = 0
+        self.reused = 0
+        self._memory: dict[str, Outcome] = {}
+        self._bar = None
+        self._progress = progress
+        self._desc = desc
+
+    def _progress_bar(self):
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(
+                total=0,
+                desc=self._desc,
+                unit="flight",
+                file=sys.stderr,
+                disable=not self._progress,
+                dynamic_ncols=True,
+            )
+        return self._bar
+
+    def __call__(self, gaits: Sequence[Sequence[float]]) -> list[Outcome]:
+        """Outcomes of the gaits, in order (duplicates simulated once)."""
+        keys = [gait_key(g) for g in gaits]
+        unique = dict(zip(keys, gaits, strict=True))
+        known = {k: self._memory[k] for k in unique if k in self._memory}
+        rest = [g for k, g in unique.items() if k not in known]
+        if self.store is not None and rest:
+            known.update(self.store.get_many(self.key, rest))
+        missing = [g for k, g in unique.items() if k not in known]
+        self.reused += len(unique) - len(missing)
+        bar = self._progress_bar()
+        if missing:
+            bar.total += len(missing)
+            bar.refresh()
+            size = max(1, min(self.chunk, math.ceil(len(missing) / (4 * self.executor.workers))))
+            chunks = [list(missing[i : i + size]) for i in range(0, len(missing), size)]
+            for _, outs in self.executor.run(chunks, self.config):
+                if self.store is not None:
+                    self.store.put_many(self.key, [o for o in outs if not is_transient(o)])
+                for o in outs:
+                    known[gait_key(o.gait)] = o
+                self.computed += len(outs)
+                bar.update(len(outs))
+                bar.set_postfix(stored=self.reused, refresh=False)
+        self._memory.update({k: o for k, o in known.items() if not is_transient(o)})
+        return [known[k] for k in keys]
+
+    def close(self) -> None:
+        """Close the progress bar (the executor and store belong to the caller)."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+    def describe(self) -> dict:
+        """JSON-ready summary of what this runner did."""
+        return {
+            **self.executor.describe(),
+            "computed": self.computed,
+            "from_store": self.reused,
+            "config_key": self.key,
+            "store": None if self.store is None else self.store.path,
+            "run": None if self.store is None else self.store.run,
+        }

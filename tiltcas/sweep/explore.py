@@ -1,0 +1,760 @@
+"""Gait exploration along the directions (23)-(25) to alpha2M of Eq. (26) (Section 5.2.2).
+
+For each (alpha1, alpha3) case of Section 5.1 (:mod:`tiltcas.conditions.families`) the paper walks
+three *directions of exploration* in the (alpha2, alpha4) plane outwards from
+|alpha2| = 0,
+
+* Eq. (23): alpha4 = -alpha2, alpha2 in [-3/2, 0];
+* Eq. (24): alpha4 = -alpha2, alpha2 in [0, 3/2];
+* Eq. (25): alpha4 = alpha2,  alpha2 in [0, 1];
+
+and stops at the critical alpha2M of Eq. (26): the largest |alpha2| such that every gait
+with a smaller or equal |alpha2| on that direction is stable. Section 6.2 then reports
+that for 19 of the 20 cases the admissible set contains the triangle (-1.3, 1.3),
+(1.3, -1.3), (1, 1) (:data:`tiltcas.conditions.families.TRIANGLE_62`), the exception being
+(alpha1, alpha3) = (0.2, 0.4); the grid over region (22) and that check are
+:mod:`tiltcas.sweep.atlas`, built on the configuration and outcomes defined here.
+
+This module is the science and stays serial: the searches are pure functions of the
+outcomes known so far (:func:`plan_direction`), and every sweep takes an ``evaluate``
+callable that turns gaits into :class:`Outcome` s. Running the simulations in parallel
+and keeping them in a results store is the business of :mod:`tiltcas.sweep.executors` and
+:mod:`tiltcas.sweep.store`, which build such a callable. :func:`simulate_gaits` is the
+serial evaluator (one process, one :class:`~tiltcas.flight.simulator.Simulator`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tiltcas.allocation.cbf_qp import ALLOCATIONS, CbfLimits
+from tiltcas.conditions.families import Case
+from tiltcas.errors import ParameterError, TiltcasError
+from tiltcas.flight.vehicles import ControlTiming, PlantOptions
+from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, Vehicle, as_gait
+
+__all__ = [
+    "Direction",
+    "DIRECTIONS",
+    "direction",
+    "SweepConfig",
+    "Outcome",
+    "SWEEP_CAUSES",
+    "TRANSIENT_CAUSES",
+    "is_transient",
+    "gait_key",
+    "simulate_gaits",
+    "DirectionPlan",
+    "plan_direction",
+    "Exploration",
+    "explore",
+    "propeller_of",
+    "GAIT_DECIMALS",
+    "GAIT_COLUMNS",
+    "OUTCOME_COLUMNS",
+]
+
+Gait = tuple[float, float, float, float]
+
+#: Column names of a gait's four tilt angles in the results store and the 4-D atlas.
+GAIT_COLUMNS: tuple[str, ...] = ("alpha1", "alpha2", "alpha3", "alpha4")
+#: Column names of an :class:`Outcome`'s verdict and summary, flattened (the results store
+#: and the 4-D atlas keep them in this order).
+OUTCOME_COLUMNS: tuple[str, ...] = (
+    "stable",
+    "cause",
+    "t_fail",
+    "detail",
+    "max_phi",
+    "max_theta",
+    "max_psi",
+    "min_varpi1",
+    "min_varpi2",
+    "min_varpi3",
+    "min_varpi4",
+    "sign_change",
+)
+Evaluate = Callable[[Sequence[Gait]], Sequence["Outcome"]]
+
+#: Causes a sweep can record: those of the criterion and two for a flight that could
+#: not be simulated (the start could not be built, or the simulator raised).
+SWEEP_CAUSES: tuple[str, ...] = (
+    "not_finite",
+    "propeller_zero",
+    "sign_change",
+    "delta_ill_conditioned",
+    "attitude_limit",
+    "diverged",
+    "not_settled",
+    "integrator_failure",
+    "allocation_failure",
+    "start_failed",
+    "simulation_error",
+)
+
+#: Causes that say nothing about the gait, only that this attempt to simulate it failed
+#: (the simulator raised: a compile, disk or memory error, ...). An outcome with such a
+#: cause is reported by the sweep that met it but never stored nor reused
+#: (:mod:`tiltcas.sweep.store`, :class:`tiltcas.sweep.executors.Runner`): a rerun simulates the gait again.
+TRANSIENT_CAUSES: tuple[str, ...] = ("simulation_error",)
+
+
+def is_transient(outcome: Outcome) -> bool:
+    """Whether an outcome records a failed attempt (:data:`TRANSIENT_CAUSES`), not a verdict."""
+    return outcome.cause in TRANSIENT_CAUSES
+
+
+#: Gaits are rounded to this many decimals (1e-9 rad), so grid values compare exactly.
+GAIT_DECIMALS = 9
+
+
+def _round(x: float) -> float:
+    return round(float(x), GAIT_DECIMALS) + 0.0  # + 0.0 turns -0.0 into 0.0
+
+
+def gait_key(gait: Sequence[float]) -> str:
+    """Canonical text key of a gait (rounded to 1e-9 rad), used by the results store."""
+    return ",".join(f"{_round(a):.9f}" for a in as_gait(gait))
+
+
+# --------------------------------------------------------------------------- directions
+#: Most resolution steps of one direction (a finer step is refused before any list is built).
+MAX_DIRECTION_STEPS: int = 10_000_000
+
+
+@dataclass(frozen=True)
+class Direction:
+    """One direction of exploration, Eqs. (23)-(25).
+
+    Attributes
+    ----------
+    name : str
+        ``"23"``, ``"24"`` or ``"25"`` (the equation number).
+    sign : int
+        Sign of alpha2 along the direction.
+    ratio : float
+        alpha4 = ratio * alpha2.
+    length : float
+        Largest |alpha2| of the direction, rad.
+    """
+
+    name: str
+    sign: int
+    ratio: float
+    length: float
+
+    @property
+    def equation(self) -> str:
+        """e.g. ``"Eq. (23)"``."""
+        return f"Eq. ({self.name})"
+
+    def n_steps(self, resolution: float) -> int:
+        """Number of resolution steps from |alpha2| = 0 to the end of the direction.
+
+        Raises
+        ------
+        ParameterError
+            If the resolution is not positive or does not divide the length (to 1e-9).
+        """
+        if not (math.isfinite(resolution) and resolution > 0):
+            raise ParameterError("resolution", resolution, "a finite number > 0")
+        steps = self.length / resolution
+        if not steps <= MAX_DIRECTION_STEPS:
+            raise ParameterError(
+                "resolution",
+                resolution,
+                f"a step giving at most {MAX_DIRECTION_STEPS} points on {self.equation} "
+                f"(this one gives {steps:.3g})",
+            )
+        n = round(steps)
+        if n < 1 or abs(n * resolution - self.length) > 1e-9:
+            raise ParameterError(
+                "resolution", resolution, f"a step dividing the length {self.length:g} of {self.equation}"
+            )
+        return int(n)
+
+    def alpha2(self, k: int, resolution: float) -> float:
+        """alpha2 of the k-th point (|alpha2| = k * resolution)."""
+        return _round(self.sign * k * resolution)
+
+    def gait(self, case: Case, k: int, resolution: float) -> Gait:
+        """The gait of the k-th point of this direction for a case."""
+        a2 = self.alpha2(k, resolution)
+        return as_gait((case.alpha1, a2, case.alpha3, _round(self.ratio * a2)))
+
+
+#: The three directions of exploration, Eqs. (23), (24), (25).
+DIRECTIONS: tuple[Direction, ...] = (
+    Direction("23", -1, -1.0, 1.5),
+    Direction("24", +1, -1.0, 1.5),
+    Direction("25", +1, +1.0, 1.0),
+)
+
+
+def direction(name: str) -> Direction:
+    """Look up a direction by its equation number (``"23"``, ``"24"``, ``"25"``).
+
+    Raises
+    ------
+    ParameterError
+        If the name is unknown.
+    """
+    for d in DIRECTIONS:
+        if d.name == str(name):
+            return d
+    raise ParameterError("direction", name, "one of " + ", ".join(d.name for d in DIRECTIONS))
+
+
+# --------------------------------------------------------------------------- configuration
+def _default_backend() -> str:
+    """``"compiled"`` if a C compiler is available, else ``"sx"``."""
+    try:
+        from tiltcas.codegen import find_compiler
+
+        find_compiler()
+    except (ImportError, TiltcasError):
+        return "sx"
+    return "compiled"
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """Everything a flight's verdict depends on apart from the gait.
+
+    Recorded with every result and hashed into the key of the results store (together
+    with the simulator's formulation revision, see :meth:`to_dict`), so results of
+    different configurations never mix.
+
+    Attributes
+    ----------
+    start : str
+        Initial condition, a name of :data:`tiltcas.flight.simulator.START_KINDS` (``"paper"``:
+        Section 5.3, |varpi| = 300 rad/s; ``"trim"``: hover trim of the gait).
+    gains : Gains
+        Controller gains (default: the paper's, Section 3.2).
+    simulation : SimulationConfig
+        Duration, step and integrator.
+    criteria : StabilityCriteria
+        Thresholds of the one stability criterion.
+    vehicle : Vehicle
+        Physical parameters.
+    backend : str
+        Simulator backend: ``"sx"`` (CasADi virtual machine), ``"compiled"`` (generated C,
+        :mod:`tiltcas.codegen`) or ``"auto"`` (compiled if a C compiler is found),
+        resolved on construction, so the key records the backend actually used.
+    batch : int
+        Gaits simulated at once by one ``Simulator.run_batch`` call (CasADi ``map``);
+        does not change any result, so it is not part of the key.
+    plant : PlantOptions
+        What flies (default: the paper's plant); :mod:`tiltcas.flight.vehicles`.
+    design : str
+        Design model of the law, ``"paper"`` (default) or ``"rigid"``.
+    timing : ControlTiming
+        Continuous law (default) or a sampled one.
+    allocation : str
+        ``"exact"`` (default, U = Delta^-1 (v - Ma), Eq. (13)) or ``"cbf-qp"``, the QP
+        safety filter of :mod:`tiltcas.allocation.cbf_qp` (RK4, the paper's plant and design).
+    limits : CbfLimits, optional
+        Bounds of ``cbf-qp`` (default :class:`~tiltcas.allocation.cbf_qp.CbfLimits`); must be
+        None with ``exact``.
+
+    Notes
+    -----
+    ``plant``, ``design``, ``timing`` and the allocation enter :meth:`to_dict` (and so
+    the key) only when they differ from the paper's case, so the paper's results keep
+    their keys, and a ``cbf-qp`` sweep never reuses exact-FL flights (nor one of other
+    bounds).
+    """
+
+    start: str = "paper"
+    gains: Gains = field(default_factory=Gains)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    backend: str = "auto"
+    batch: int = 8
+    plant: PlantOptions = field(default_factory=PlantOptions)
+    design: str = "paper"
+    timing: ControlTiming = field(default_factory=ControlTiming)
+    allocation: str = "exact"
+    limits: CbfLimits | None = None
+
+    def __post_init__(self) -> None:
+        from tiltcas.flight.simulator import START_KINDS
+        from tiltcas.flight.vehicles import DESIGN_MODELS
+
+        self._check_allocation()
+
+        if self.design not in DESIGN_MODELS:
+            raise ParameterError("design", self.design, "one of " + ", ".join(DESIGN_MODELS))
+        self.timing.check_flight(self.simulation.duration, self.simulation.dt)
+
+        if self.start not in START_KINDS:
+            raise ParameterError("start", self.start, "one of " + ", ".join(START_KINDS))
+        if self.backend == "auto":
+            object.__setattr__(self, "backend", _default_backend())
+        if self.backend not in ("sx", "compiled"):
+            raise ParameterError("backend", self.backend, "'auto', 'sx' or 'compiled'")
+        if not isinstance(self.batch, int) or self.batch < 1:
+            raise ParameterError("batch", self.batch, "an integer >= 1")
+
+    def _check_allocation(self) -> None:
+        """Refuse a ``cbf-qp`` configuration the cbf-qp flight cannot fly (before any flight)."""
+        if self.allocation not in ALLOCATIONS:
+            raise ParameterError("allocation", self.allocation, "one of " + ", ".join(ALLOCATIONS))
+        if self.allocation == "exact":
+            if self.limits is not None:
+                raise ParameterError("limits", self.limits, "None with allocation 'exact'")
+            return
+        if self.limits is None:
+            object.__setattr__(self, "limits", CbfLimits())
+        if not isinstance(self.limits, CbfLimits):
+            raise ParameterError("limits", self.limits, "a CbfLimits")
+        if self.simulation.integrator != "rk4":
+            raise ParameterError(
+                "integrator",
+                self.simulation.integrator,
+                "'rk4' (the cbf-qp allocation runs in the fixed-step loop)",
+            )
+        if not self.plant.is_paper or self.design != "paper" or self.timing.discrete:
+            raise ParameterError(
+                "allocation",
+                "cbf-qp",
+                "the paper's plant, design and continuous law (the cbf-qp flight "
+                "does not take the plant options)",
+            )
+        if self.start == "paper":  # the same start for every gait: check it once, here
+            from tiltcas.flight.starts import paper_initial_state
+
+            self.limits.check_start(paper_initial_state()[18:22])
+
+    def to_dict(self) -> dict:
+        """JSON-ready description (every field except ``batch``).
+
+        It also records :data:`tiltcas.flight.simulator.SIMULATOR_REVISION`, the revision of the
+        closed-loop formulation, so results of an older formulation get another key.
+        """
+        from tiltcas.flight import simulator as simulate
+
+        d = {
+            "simulator_revision": int(simulate.SIMULATOR_REVISION),
+            "start": self.start,
+            "gains": dataclasses.asdict(self.gains),
+            "simulation": dataclasses.asdict(self.simulation),
+            "criteria": dataclasses.asdict(self.criteria),
+            "vehicle": dataclasses.asdict(self.vehicle),
+            "backend": self.backend,
+        }
+        if not self.plant.is_paper:
+            d["plant"] = self.plant.to_dict()
+        if self.design != "paper":
+            d["design"] = self.design
+        if self.timing.discrete:
+            d["timing"] = self.timing.to_dict()
+        if self.allocation != "exact":
+            d["allocation"] = {"allocation": self.allocation, "limits": self.limits.to_dict()}
+        return json.loads(json.dumps(d))  # tuples -> lists
+
+    def key(self) -> str:
+        """Content hash of :meth:`to_dict` (16 hex digits), the store's configuration key."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def label(self) -> str:
+        """Short description, e.g. ``start=paper kp=(1,1,1) T=20s``."""
+        g = self.gains
+        extra = ""
+        if not self.plant.is_paper or self.design != "paper" or self.timing.discrete:
+            extra = f" plant={self.plant.model} design={self.design}"
+            if self.timing.discrete:
+                extra += f" rate={self.timing.rate:g}Hz"
+        if self.allocation != "exact":
+            lim = self.limits
+            extra += (
+                f" allocation=cbf-qp varpi=[{lim.varpi_min:g},{lim.varpi_max:g}]"
+                f" u_max={lim.u_max:g} gamma={lim.gamma:g}"
+            )
+        return (
+            f"start={self.start} kp=({g.kp1[0]:g},{g.kp2[0]:g},{g.kp3[0]:g}) T={self.simulation.duration:g}s"
+            + extra
+        )
+
+
+# --------------------------------------------------------------------------- outcomes
+@dataclass(frozen=True)
+class Outcome:
+    """Summary of one gait's flight, what the results store keeps.
+
+    Attributes
+    ----------
+    gait : tuple of 4 float
+        Tilt angles, rad.
+    stable : bool
+        Verdict of the criterion.
+    cause : str or None
+        One of :data:`SWEEP_CAUSES`, None when stable.
+    t_fail : float or None
+        Time of the first event, s.
+    detail : str
+        Which propeller or output failed, with its value.
+    max_abs_attitude : tuple of 3 float
+        Largest |phi|, |theta|, |psi| up to the event, rad (NaN if not simulated).
+    min_abs_varpi : tuple of 4 float
+        Smallest |varpi_i| up to the event, rad/s (NaN if not simulated).
+    sign_change : bool
+        Whether a propeller speed left the required sign pattern.
+    """
+
+    gait: Gait
+    stable: bool
+    cause: str | None = None
+    t_fail: float | None = None
+    detail: str = ""
+    max_abs_attitude: tuple[float, float, float] = (math.nan,) * 3
+    min_abs_varpi: tuple[float, float, float, float] = (math.nan,) * 4
+    sign_change: bool = False
+
+    @property
+    def propeller(self) -> int | None:
+        """The propeller (1-4) named by the verdict's detail, if any."""
+        return propeller_of(self.detail)
+
+    @property
+    def reason(self) -> str:
+        """``"stable"`` or e.g. ``"sign_change (varpi3)"``."""
+        if self.stable:
+            return "stable"
+        p = self.propeller
+        return f"{self.cause}" + (f" (varpi{p})" if p else "")
+
+
+def propeller_of(detail: str) -> int | None:
+    """The propeller number in a verdict detail such as ``"varpi3 = -12 rad/s"``."""
+    m = re.search(r"varpi(\d)", detail or "")
+    return int(m.group(1)) if m else None
+
+
+_SIMULATORS: dict[tuple, object] = {}
+
+
+def _simulator(config: SweepConfig):
+    """A cached :class:`~tiltcas.flight.simulator.Simulator` for the configuration (one per process)."""
+    from tiltcas.flight.simulator import Simulator
+
+    key = (config.vehicle, config.criteria, config.backend, config.plant, config.design, config.timing)
+    if key not in _SIMULATORS:
+        _SIMULATORS[key] = Simulator(
+            config.vehicle,
+            None,
+            config.criteria,
+            backend=config.backend,
+            plant=config.plant,
+            design=config.design,
+            timing=config.timing,
+        )
+    if config.allocation == "cbf-qp":
+        from tiltcas.allocation.flight import CbfSimulator
+
+        ckey = (*key, "cbf-qp")
+        if ckey not in _SIMULATORS:
+            _SIMULATORS[ckey] = CbfSimulator(_SIMULATORS[key])
+        return _SIMULATORS[ckey]
+    return _SIMULATORS[key]
+
+
+def _run_batch(sim, config: SweepConfig, gaits, x0s, threads: int, record_every: int):
+    """``run_batch`` of the configuration's allocation; the flight results."""
+    if config.allocation == "cbf-qp":
+        flights = sim.run_batch(
+            gaits,
+            config.limits,
+            config.gains,
+            x0s,
+            config.simulation,
+            threads=threads,
+            record_every=record_every,
+        )
+        return [f.result for f in flights]
+    return sim.run_batch(
+        gaits, config.gains, x0s, config.simulation, threads=threads, record_every=record_every
+    )
+
+
+def _failed(gait: Gait, cause: str, exc: BaseException) -> Outcome:
+    return Outcome(gait, False, cause, None, f"{type(exc).__name__}: {exc}"[:500])
+
+
+def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, threads: int = 1) -> list[Outcome]:
+    """Simulate gaits serially (in batches of ``config.batch``) and summarise each flight.
+
+    A gait whose start cannot be built (e.g. no hover trim) is recorded with cause
+    ``start_failed``, one whose simulation raises with ``simulation_error``; neither
+    stops the others. ``simulation_error`` is transient (:data:`TRANSIENT_CAUSES`):
+    it is returned, so the sweep reports it, but never stored.
+
+    Parameters
+    ----------
+    gaits : sequence of gaits
+        Tilt angles (alpha1..alpha4), rad.
+    config : SweepConfig
+        Start, gains, duration, thresholds.
+    threads : int
+        Threads of the simulator's ``map`` (1 inside worker processes).
+
+    Returns
+    -------
+    list of Outcome
+        One per gait, in order.
+    """
+    from tiltcas.flight.simulator import initial_state
+
+    sim = _simulator(config)
+    todo: list[tuple[int, Gait, np.ndarray]] = []
+    out: list[Outcome | None] = [None] * len(gaits)
+    for i, g in enumerate(gaits):
+        gait = as_gait(g)
+        try:
+            x0 = np.asarray(initial_state(config.start, gait, config.vehicle), float)
+            if config.limits is not None:  # cbf-qp: a start outside the bounds cannot be flown
+                config.limits.check_start(x0[18:22])
+            todo.append((i, gait, x0))
+        except Exception as exc:  # noqa: BLE001 - any failure of the start is recorded
+            out[i] = _failed(gait, "start_failed", exc)
+    # The whole simulation length is one chunk of samples kept: only the summaries are needed.
+    keep = config.simulation.n_steps + 1
+    for j in range(0, len(todo), config.batch):
+        part = todo[j : j + config.batch]
+        try:
+            results = _run_batch(sim, config, [p[1] for p in part], [p[2] for p in part], threads, keep)
+        except Exception:  # noqa: BLE001 - retry one by one to isolate the failing gait
+            results = None
+        for n, (i, gait, x0) in enumerate(part):
+            try:
+                r = results[n] if results is not None else _run_batch(sim, config, [gait], [x0], 1, keep)[0]
+            except Exception as exc:  # noqa: BLE001 - recorded, the sweep goes on
+                out[i] = _failed(gait, "simulation_error", exc)
+                continue
+            v = r.verdict
+            out[i] = Outcome(
+                gait,
+                bool(v.stable),
+                v.cause,
+                None if v.t_fail is None else float(v.t_fail),
+                v.detail,
+                tuple(float(a) for a in r.max_abs_attitude),
+                tuple(float(a) for a in r.min_abs_varpi),
+                bool(r.sign_change),
+            )
+    return [o for o in out if o is not None]
+
+
+# --------------------------------------------------------------------------- Eq. (26)
+@dataclass(frozen=True)
+class DirectionPlan:
+    """State of the search along one direction, given the outcomes known so far.
+
+    Attributes
+    ----------
+    done : bool
+        Whether alpha2M is determined.
+    last_stable : int or None
+        Index k (|alpha2| = k * resolution) of alpha2M; None if alpha2 = 0 is unstable.
+    first_unstable : int or None
+        Index of the unstable gait that ends the search; None if the whole direction is stable.
+    need : tuple of int
+        Indices to evaluate next (empty when done).
+    """
+
+    done: bool
+    last_stable: int | None
+    first_unstable: int | None
+    need: tuple[int, ...] = ()
+
+
+def plan_direction(
+    n: int, known: Mapping[int, bool], method: str = "bisect", coarse: int = 5, lookahead: int = 1
+) -> DirectionPlan:
+    """Next step of the search for alpha2M on one direction (Eq. (26)); a pure function.
+
+    ``method="scan"`` evaluates k = 0, 1, 2, ... until the first unstable gait, exactly
+    as Eq. (26) reads. ``method="bisect"`` scans every ``coarse``-th index (and the last)
+    and bisects between the last stable and the first unstable coarse point. It assumes
+    no unstable gait hides between two stable coarse points; where that holds it gives
+    the scan's answer with fewer flights (``tests/test_gait.py`` checks it does).
+
+    Parameters
+    ----------
+    n : int
+        Last index of the direction (its length / resolution).
+    known : mapping of int to bool
+        Stability of the indices evaluated so far (others are ignored).
+    method : str
+        ``"scan"`` or ``"bisect"``.
+    coarse : int
+        Stride of the coarse pass, in resolution steps (bisect only).
+    lookahead : int
+        Points requested at a time by the scans (more: fewer rounds, maybe wasted flights).
+
+    Returns
+    -------
+    DirectionPlan
+    """
+    if method not in ("scan", "bisect"):
+        raise ParameterError("method", method, "'scan' or 'bisect'")
+    if coarse < 1 or lookahead < 1:
+        raise ParameterError("coarse/lookahead", (coarse, lookahead), "integers >= 1")
+    stride = 1 if method == "scan" else coarse
+    points = list(range(0, n + 1, stride))
+    if points[-1] != n:
+        points.append(n)
+    for pos, k in enumerate(points):
+        if k not in known:
+            return DirectionPlan(False, None, None, tuple(points[pos : pos + lookahead]))
+        if not known[k]:
+            break
+    else:
+        return DirectionPlan(True, n, None)
+    if pos == 0:
+        return DirectionPlan(True, None, 0)
+    lo, hi = points[pos - 1], k
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if mid not in known:
+            return DirectionPlan(False, None, None, (mid,))
+        lo, hi = (mid, hi) if known[mid] else (lo, mid)
+    return DirectionPlan(True, lo, hi)
+
+
+@dataclass(frozen=True)
+class Exploration:
+    """Result of the search along one direction for one case (Eq. (26)).
+
+    Attributes
+    ----------
+    case : Case
+    direction : Direction
+    resolution : float
+        Step of |alpha2|, rad.
+    method : str
+        ``"scan"`` or ``"bisect"``.
+    alpha2M : float or None
+        The critical alpha2 of Eq. (26) (signed); None if alpha2 = 0 is already unstable.
+    first_unstable : Outcome or None
+        The unstable gait that ends the search (its cause says why); None if the whole
+        direction is stable.
+    n_evaluated : int
+        Distinct gaits the search looked at.
+    """
+
+    case: Case
+    direction: Direction
+    resolution: float
+    method: str
+    alpha2M: float | None
+    first_unstable: Outcome | None
+    n_evaluated: int
+
+    @property
+    def alpha4M(self) -> float | None:
+        """alpha4 at alpha2M."""
+        return None if self.alpha2M is None else _round(self.direction.ratio * self.alpha2M)
+
+    @property
+    def reached_end(self) -> bool:
+        """True if every gait of the direction is stable."""
+        return self.first_unstable is None
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the contract of ``tiltcas explore --json``)."""
+        u = self.first_unstable
+        return {
+            "direction": self.direction.name,
+            "equation": self.direction.equation,
+            "alpha2M": self.alpha2M,
+            "alpha4M": self.alpha4M,
+            "reached_end": self.reached_end,
+            "first_unstable_alpha2": None if u is None else u.gait[1],
+            "cause": None if u is None else u.cause,
+            "propeller": None if u is None else u.propeller,
+            "t_fail": None if u is None else u.t_fail,
+            "detail": "" if u is None else u.detail,
+            "n_evaluated": self.n_evaluated,
+        }
+
+
+def explore(
+    cases: Sequence[Case],
+    evaluate: Evaluate,
+    resolution: float = 0.01,
+    directions: Sequence[Direction] = DIRECTIONS,
+    method: str = "bisect",
+    coarse: int = 5,
+    lookahead: int = 1,
+) -> list[Exploration]:
+    """alpha2M of Eq. (26) for every case and direction, searched in rounds.
+
+    Each round asks every unfinished search for its next gaits (:func:`plan_direction`),
+    evaluates all of them with one call of ``evaluate`` (so an executor can run them in
+    parallel), and feeds the outcomes back.
+
+    Parameters
+    ----------
+    cases : sequence of Case
+        (alpha1, alpha3) cases, e.g. :func:`tiltcas.conditions.families.all_cases`.
+    evaluate : callable
+        Gaits to outcomes (e.g. ``lambda g: simulate_gaits(g, config)`` or a
+        :class:`tiltcas.sweep.executors.Runner`).
+    resolution : float
+        Step of |alpha2|, rad (default 0.01).
+    directions : sequence of Direction
+        Default: Eqs. (23)-(25).
+    method, coarse, lookahead :
+        See :func:`plan_direction`.
+
+    Returns
+    -------
+    list of Exploration
+        Case by case, direction by direction.
+    """
+    searches = [(c, d, d.n_steps(resolution)) for c in cases for d in directions]
+    known: list[dict[int, Outcome]] = [{} for _ in searches]
+    while True:
+        plans = [
+            plan_direction(n, {k: o.stable for k, o in kn.items()}, method, coarse, lookahead)
+            for (_, _, n), kn in zip(searches, known, strict=True)
+        ]
+        asks = [
+            (i, k, searches[i][1].gait(searches[i][0], k, resolution))
+            for i, p in enumerate(plans)
+            for k in p.need
+        ]
+        if not asks:
+            break
+        outcomes = list(evaluate([g for _, _, g in asks]))
+        if len(outcomes) != len(asks):
+            raise TiltcasError(f"evaluate returned {len(outcomes)} outcomes for {len(asks)} gaits")
+        for (i, k, _), o in zip(asks, outcomes, strict=True):
+            known[i][k] = o
+    results = []
+    for (case, d, _), kn, p in zip(searches, known, plans, strict=True):
+        results.append(
+            Exploration(
+                case,
+                d,
+                float(resolution),
+                method,
+                None if p.last_stable is None else d.alpha2(p.last_stable, resolution),
+                None if p.first_unstable is None else kn[p.first_unstable],
+                len(kn),
+            )
+        )
+    return results
