@@ -39,7 +39,7 @@ def cold(repeat: int) -> tuple[float, float]:
 
 
 def warm_derivation(repeat: int) -> float:
-    from tiltcas.conditions.derived import derived as C
+    from tiltcas.conditions import derived as C
     from tiltcas.model.dynamics import build_model
     from tiltcas.model.feedback import build_feedback
 

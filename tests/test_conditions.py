@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from tiltcas.cli import main as cli_main
-from tiltcas.conditions.derived import derived as C
-from tiltcas.conditions.derived import expansion as E
-from tiltcas.conditions.derived import printed as CP
+from tiltcas.conditions import derived as C
+from tiltcas.conditions import expansion as E
+from tiltcas.conditions import printed as CP
 from tiltcas.errors import ParameterError
 from tiltcas.model.feedback import build_feedback
 from tiltcas.model.params import Vehicle

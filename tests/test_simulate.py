@@ -4,7 +4,7 @@ import pytest
 
 from tiltcas.errors import ParameterError
 from tiltcas.flight.simulator import Simulator, paper_initial_state, simulate
-from tiltcas.model.dynamics import numpy_oracle as baseline
+from tiltcas.model import numpy_oracle as baseline
 from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
 from tiltcas.model.reference import Reference
 

@@ -10,7 +10,7 @@ import pytest
 from scipy.optimize import fsolve
 
 from tiltcas.cli import main as cli_main
-from tiltcas.conditions.derived import trim as T
+from tiltcas.conditions import trim as T
 from tiltcas.conditions.families import family
 from tiltcas.conditions.switching import switching_path
 from tiltcas.errors import ParameterError, SingularGaitError
