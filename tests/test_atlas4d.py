@@ -25,7 +25,7 @@ from tiltcas.errors import BudgetError, ParameterError, TiltcasError
 from tiltcas.flight.simulator import SimulationConfig, Simulator
 from tiltcas.model.params import Gains
 from tiltcas.sweep import atlas4d
-from tiltcas.sweep.atlas import query
+from tiltcas.sweep.query import query
 from tiltcas.sweep.atlas4d import AtlasDirectoryError, Grid4D, hover_trim_batch, run_atlas4d
 from tiltcas.sweep.explore import SweepConfig
 

@@ -90,7 +90,7 @@ def _figure_targets(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas query``."""
-    from tiltcas.sweep.atlas import query
+    from tiltcas.sweep.query import query
     from tiltcas.sweep.atlas4d_plots import projection_figure, slice_figure
 
     targets = _figure_targets(args)  # before any work: a figure never replaces a file of yours

@@ -24,8 +24,6 @@ from tiltcas.conditions.families import REGION_22, TRIANGLE_62, Case, all_cases
 from tiltcas.errors import ParameterError, TiltcasError
 from tiltcas.sweep.explore import GAIT_DECIMALS, Evaluate, Exploration, Outcome
 
-# The 4-D atlas's queries live in their own module (tiltcas.sweep.query); re-exported here.
-from tiltcas.sweep.query import QueryResult, load_atlas, query
 
 __all__ = [
     "in_triangle",
@@ -36,9 +34,6 @@ __all__ = [
     "TriangleCheck",
     "check_triangle",
     "exploration_covers_triangle",
-    "query",
-    "QueryResult",
-    "load_atlas",
 ]
 
 

@@ -7,8 +7,6 @@ that is not admissible (unstable, or singular), computed exactly on the grid wit
 :func:`scipy.ndimage.distance_transform_edt`; where the box of the atlas ends closer
 than any such cell, the margin is the distance to the first grid point outside the box
 and is flagged ``margin_bound = "box"`` (a lower bound: nothing is known beyond).
-
-Re-exported by :mod:`tiltcas.sweep.atlas` (``tiltcas.sweep.atlas.query``).
 """
 
 from __future__ import annotations
