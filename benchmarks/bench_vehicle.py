@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from tiltcas.flight.simulator import Simulator
-from tiltcas.flight.vehicles import ActuatorLimits, PlantOptions, Spread
+from tiltcas.flight.vehicles import ActuatorLimits, PlantOptions, Spread, VehicleSpec
 from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
@@ -63,8 +63,10 @@ def bench_plant(repeat: int, batch: int) -> None:
     cfg = SimulationConfig(duration=20.0, dt=0.01)
     gaits = flights(batch)
     paper = Simulator(backend="compiled")
-    full = Simulator(backend="compiled", plant=FULL)  # the plant alone: same (paper) design
-    full_rigid = Simulator(backend="compiled", plant=FULL, design="rigid")  # and the law that cancels it
+    full = Simulator(VehicleSpec(plant=FULL), backend="compiled")  # the plant alone: same (paper) design
+    full_rigid = Simulator(
+        VehicleSpec(plant=FULL, design="rigid"), backend="compiled"
+    )  # and the law that cancels it
     for sim in (paper, full, full_rigid):  # compile (or load from the cache) outside the timing
         r = sim.run_batch(gaits, HURWITZ, config=cfg, record_every=cfg.n_steps + 1)
         n_full = sum(x.verdict.t_fail is None or x.verdict.t_fail >= cfg.duration for x in r)

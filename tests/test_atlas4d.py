@@ -23,11 +23,12 @@ from tiltcas.cli import main
 from tiltcas.conditions.trim import hover_trim
 from tiltcas.errors import BudgetError, ParameterError, TiltcasError
 from tiltcas.flight.simulator import SimulationConfig, Simulator
+from tiltcas.flight.vehicles import VehicleSpec
 from tiltcas.model.params import Gains
 from tiltcas.sweep import atlas4d
-from tiltcas.sweep.query import query
 from tiltcas.sweep.atlas4d import AtlasDirectoryError, Grid4D, hover_trim_batch, run_atlas4d
 from tiltcas.sweep.explore import SweepConfig
+from tiltcas.sweep.query import query
 
 # A small atlas: 3 x 2 x 3 x 3 = 54 gaits in 6 tiles, 20 s flights with Hurwitz gains
 # (some stable, some ending early).
@@ -345,7 +346,7 @@ def test_plant_options_fly_the_plant_and_separate_the_atlas(tmp_path, capsys):
     df = read(d)
     assert len(df) == 6
     plant = PlantOptions("rigid", 2e-5, ActuatorLimits((50.0, 1000.0), None))
-    sim = Simulator(backend="sx", plant=plant)
+    sim = Simulator(VehicleSpec(plant=plant), backend="sx")
     paper = Simulator(backend="sx")
     cfg = SimulationConfig(duration=3.0, dt=0.01)
     differ = 0

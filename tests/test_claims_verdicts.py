@@ -65,7 +65,9 @@ def det18():
 
 def _printed(eq: str) -> list[tuple[str, float, float]]:
     """(canonical monomial, coefficient, half a unit of the last digit) in printed order."""
-    raw = json.loads(resources.files("tiltcas.conditions").joinpath("data/printed_conditions.json").read_text())
+    raw = json.loads(
+        resources.files("tiltcas.conditions").joinpath("data/printed_conditions.json").read_text()
+    )
     out = []
     for g in raw[f"eq{eq}"]["groups"]:
         text = g["coefficient"].strip()

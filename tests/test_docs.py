@@ -64,3 +64,27 @@ def test_broken_link_fails_the_build(tmp_path):
     p = _build(src, tmp_path / "site")
     assert p.returncode != 0
     assert "cross-reference target not found: 'alpha'" in p.stderr
+
+
+def _public_modules() -> set[str]:
+    """Every module of the installed package whose dotted path has no private part."""
+    import tiltcas
+
+    pkg = Path(tiltcas.__file__).resolve().parent
+    out = set()
+    for path in pkg.rglob("*.py"):
+        parts = list(path.relative_to(pkg.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        if not any(p.startswith("_") for p in parts[1:]):
+            out.add(".".join(parts))
+    return out
+
+
+def test_the_api_page_documents_every_public_module():
+    documented = re.findall(r"^\.\. automodule:: (\S+)", (DOCS / "api.md").read_text(), re.M)
+    assert len(documented) == len(set(documented)), "a module is documented twice"
+    mods = _public_modules()
+    assert {"tiltcas", "tiltcas.flight.simulator", "tiltcas.overactuated.controllers"} <= mods
+    assert sorted(mods - set(documented)) == [], "public modules missing from docs/api.md"
+    assert sorted(set(documented) - mods) == [], "docs/api.md names modules that do not exist"

@@ -6,8 +6,8 @@ import pytest
 from scipy.linalg import expm
 
 from tiltcas.flight.simulator import simulate_controller_model
-from tiltcas.model.dynamics import build_model
 from tiltcas.model import numpy_oracle as baseline
+from tiltcas.model.dynamics import build_model
 from tiltcas.model.feedback import build_feedback
 from tiltcas.model.params import REQUIRED_SIGNS, Gains, Vehicle
 

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from tiltcas.conditions.derived import build_conditions, condition_17, condition_19
 from tiltcas.conditions import regions as R
 from tiltcas.conditions import switching as S
+from tiltcas.conditions.derived import build_conditions, condition_17, condition_19
 from tiltcas.conditions.families import REGION_22, all_cases, family
 from tiltcas.errors import ParameterError, SingularGaitError
 from tiltcas.model.params import GAIT_1, Vehicle

@@ -12,7 +12,7 @@ import pytest
 from tiltcas.cli import main
 from tiltcas.conditions.families import Case
 from tiltcas.errors import ParameterError
-from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, Spread
+from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, Spread, VehicleSpec
 from tiltcas.sweep.explore import Outcome, SweepConfig
 from tiltcas.sweep.robust import draw_variants, robust_atlas, variant_configs
 
@@ -44,7 +44,7 @@ def test_impossible_variants_are_refused_before_any_flight():
 
 
 def test_fraction_and_top_cause_per_gait():
-    base = SweepConfig(backend="sx", plant=PlantOptions("rigid"))
+    base = SweepConfig(backend="sx", spec=VehicleSpec(plant=PlantOptions("rigid")))
     configs = variant_configs(base, SPREAD, 3)
     assert len({c.key() for c in configs}) == 3 and all(c.plant.model == "rigid" for c in configs)
     causes = [None, "sign_change", "attitude_limit"]  # variant i fails its gaits with causes[i]

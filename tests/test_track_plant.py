@@ -12,7 +12,7 @@ from scipy.linalg import expm
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError
 from tiltcas.flight.simulator import Simulator
-from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions
+from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions, VehicleSpec
 from tiltcas.model.dynamics import controller_rates, rotation_zyx, thrust_matrix, torque_matrix
 from tiltcas.model.params import GAIT_1, REQUIRED_SIGNS, Gains, SimulationConfig, Vehicle
 from tiltcas.track.dynamic_feedback import build_dynamic_feedback
@@ -85,7 +85,9 @@ def test_general_plant_path_equals_paper_path():
     cfg = SimulationConfig(duration=2.0)
     ref = figure8(1.0, 10.0)
     a = Tracker(ref, "position").run(config=cfg)
-    b = Tracker(ref, "position", plant=PlantOptions(limits=ActuatorLimits((1.0, 1e4)))).run(config=cfg)
+    b = Tracker(ref, "position", spec=VehicleSpec(plant=PlantOptions(limits=ActuatorLimits((1.0, 1e4))))).run(
+        config=cfg
+    )
     np.testing.assert_allclose(b.position, a.position, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.alpha, a.alpha, rtol=0, atol=1e-12)
     assert np.abs(a.alpha_dot).max() > 0.1  # the gait moves
@@ -107,11 +109,11 @@ def test_fixed_schedule_equals_simulate(name):
     """A constant schedule with the plant options is ``tiltcas simulate`` with the same options."""
     kw = CASES[name]
     cfg = SimulationConfig(duration=1.5)
-    tr = Tracker(hover(), "fixed", Constant(GAIT_1), **kw)
+    tr = Tracker(hover(), "fixed", Constant(GAIT_1), spec=VehicleSpec(**kw))
     x0 = tr.trim_start()
     x0[15:18] = (0.3, -0.2, 0.1)  # a disturbed start, so the bounds and the noise matter
     r = tr.run(HURWITZ_GAINS, x0, cfg)
-    s = Simulator(**kw).run(GAIT_1, HURWITZ_GAINS, x0, cfg)
+    s = Simulator(VehicleSpec(**kw)).run(GAIT_1, HURWITZ_GAINS, x0, cfg)
     assert r.t.size == s.t.size and np.allclose(r.t, s.t, atol=1e-12)
     np.testing.assert_allclose(r.position, s.x[:, 0:3], rtol=0, atol=1e-9)
     np.testing.assert_allclose(r.attitude, s.attitude, rtol=0, atol=1e-9)
@@ -167,12 +169,12 @@ def test_rigid_design_error_dynamics_exact_on_its_model(tol):
 
 def test_bad_plant_input():
     with pytest.raises(ParameterError, match="design"):
-        Tracker(hover(), "position", design="exact")
+        Tracker(hover(), "position", spec=VehicleSpec(design="exact"))
     with pytest.raises(ParameterError, match="plant"):
-        Tracker(hover(), "position", plant="rigid")
+        Tracker(hover(), "position", spec=VehicleSpec(plant="rigid"))
     with pytest.raises(ParameterError, match="design"):
         build_dynamic_feedback(Vehicle(), "exact")
-    tr = Tracker(hover(), "position", timing=ControlTiming(rate=100.0))
+    tr = Tracker(hover(), "position", spec=VehicleSpec(timing=ControlTiming(rate=100.0)))
     with pytest.raises(ParameterError, match="duration"):
         tr.run(config=SimulationConfig(duration=0.105))
 

@@ -93,11 +93,14 @@ def test_key_value_parsing_and_spreads():
 def test_paper_sweep_keys_are_unchanged_by_the_new_fields():
     base = SweepConfig(backend="sx")
     assert "plant" not in base.to_dict() and "design" not in base.to_dict()
-    assert base.key() == SweepConfig(backend="sx", plant=PlantOptions(), timing=ControlTiming()).key()
-    rigid = SweepConfig(backend="sx", plant=PlantOptions("rigid"))
+    assert (
+        base.key()
+        == SweepConfig(backend="sx", spec=VehicleSpec(plant=PlantOptions(), timing=ControlTiming())).key()
+    )
+    rigid = SweepConfig(backend="sx", spec=VehicleSpec(plant=PlantOptions("rigid")))
     assert rigid.key() != base.key() and rigid.to_dict()["plant"]["model"] == "rigid"
     with pytest.raises(ParameterError, match="delay_steps"):
-        SweepConfig(backend="sx", timing=ControlTiming(10.0, 500))
+        SweepConfig(backend="sx", spec=VehicleSpec(timing=ControlTiming(10.0, 500)))
 
 
 def test_vehicle_show_prints_a_valid_vehicle_file(tmp_path, capsys):

@@ -19,7 +19,7 @@ from tiltcas.errors import ParameterError
 from tiltcas.flight.actuators import gaussian_noise
 from tiltcas.flight.plant import build_plant, plant_parameters
 from tiltcas.flight.simulator import Simulator, simulate_controller_model
-from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions
+from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions, VehicleSpec
 from tiltcas.model.dynamics import build_model, trig_from_rotation
 from tiltcas.model.feedback import build_feedback
 from tiltcas.model.params import GAIT_1, REQUIRED_SIGNS, Gains, SimulationConfig, Vehicle
@@ -130,7 +130,10 @@ def test_rigid_plant_differs_from_the_paper_by_the_gyroscopic_term():
 def test_paper_case_is_bit_identical_to_before():
     """Gait 1 flown before the vehicle options existed (tests/data/make_paper_flight.py)."""
     ref = json.loads((DATA / "paper_gait1_flight.json").read_text())
-    for sim in (Simulator(), Simulator(plant=PlantOptions(), design="paper", timing=ControlTiming())):
+    for sim in (
+        Simulator(),
+        Simulator(VehicleSpec(plant=PlantOptions(), design="paper", timing=ControlTiming())),
+    ):
         r = sim.run(GAIT_1, HURWITZ)
         keep = np.arange(0, len(r.t), 100)
         np.testing.assert_array_equal(r.x[keep], np.array(ref["x"]))
@@ -168,7 +171,9 @@ def test_rigid_design_cancels_the_rigid_plant_better():
     start = plant_state((-300, 300, -300, 300), omega=(1.5, -1.5, 2.0))
     errs = {}
     for design in ("paper", "rigid"):
-        r = Simulator(plant=PlantOptions("rigid"), design=design).run(GAIT_1, HURWITZ, start, cfg)
+        r = Simulator(VehicleSpec(plant=PlantOptions("rigid"), design=design)).run(
+            GAIT_1, HURWITZ, start, cfg
+        )
         errs[design] = np.abs(r.attitude[:, 0:2]).max()
     paper_plant = Simulator().run(GAIT_1, HURWITZ, start, cfg)
     # On the paper plant the paper law's peak attitude is the benchmark of the linear design.
@@ -179,7 +184,7 @@ def test_rigid_design_cancels_the_rigid_plant_better():
 # --------------------------------------------------------------------------- motor limits
 def test_motor_limits_hold_and_their_active_time_is_recorded():
     lim = ActuatorLimits((280.0, 320.0), 400.0)
-    sim = Simulator(plant=PlantOptions("rigid", limits=lim), design="rigid")
+    sim = Simulator(VehicleSpec(plant=PlantOptions("rigid", limits=lim), design="rigid"))
     r = sim.run(GAIT_1, HURWITZ, config=SimulationConfig(duration=5.0, dt=0.005))
     mag = np.array(REQUIRED_SIGNS) * r.varpi
     # RK4 may step past a bound by at most one step's worth of acceleration.
@@ -190,7 +195,7 @@ def test_motor_limits_hold_and_their_active_time_is_recorded():
     assert set(bt) == {"varpi_min", "varpi_max", "accel_max"}
     assert max(bt["accel_max"]) > 0.0 and all(0.0 <= s <= 5.0 for v in bt.values() for s in v)
     # Without limits the same flight needs more than 400 rad/s^2 (so the bound did act).
-    free = Simulator(plant=PlantOptions("rigid"), design="rigid").run(
+    free = Simulator(VehicleSpec(plant=PlantOptions("rigid"), design="rigid")).run(
         GAIT_1, HURWITZ, config=SimulationConfig(duration=5.0, dt=0.005)
     )
     assert np.abs(free.u).max() > 400.0
@@ -199,7 +204,7 @@ def test_motor_limits_hold_and_their_active_time_is_recorded():
 # --------------------------------------------------------------------------- sampled controller
 def test_delay_line_applies_the_command_of_the_previous_sample():
     tm = ControlTiming(rate=100.0, delay_steps=1)
-    sim = Simulator(plant=PlantOptions("rigid"), design="rigid", timing=tm)
+    sim = Simulator(VehicleSpec(plant=PlantOptions("rigid"), design="rigid", timing=tm))
     r = sim.run(GAIT_1, HURWITZ, config=SimulationConfig(duration=1.0, dt=0.01))
     assert len(r.t) == 101 and np.allclose(np.diff(r.t), 0.01)
     np.testing.assert_array_equal(r.u[0], np.zeros(4))  # nothing commanded before the first sample
@@ -220,10 +225,12 @@ def test_delay_line_applies_the_command_of_the_previous_sample():
 
 def test_fast_sampling_approaches_the_continuous_law():
     cfg = SimulationConfig(duration=3.0, dt=0.001)
-    cont = Simulator(plant=PlantOptions("rigid"), design="rigid").run(GAIT_1, HURWITZ, config=cfg)
+    cont = Simulator(VehicleSpec(plant=PlantOptions("rigid"), design="rigid")).run(
+        GAIT_1, HURWITZ, config=cfg
+    )
     errs = []
     for rate in (250.0, 1000.0):
-        sim = Simulator(plant=PlantOptions("rigid"), design="rigid", timing=ControlTiming(rate))
+        sim = Simulator(VehicleSpec(plant=PlantOptions("rigid"), design="rigid", timing=ControlTiming(rate)))
         r = sim.run(GAIT_1, HURWITZ, config=cfg)
         k = np.searchsorted(cont.t, r.t[-1])
         step = int(round(1000.0 / rate))
@@ -235,9 +242,9 @@ def test_fast_sampling_approaches_the_continuous_law():
 def test_noise_is_seeded_and_gaussian():
     tm = ControlTiming(500.0, 0, 1e-3, 7)
     cfg = SimulationConfig(duration=1.0)
-    a = Simulator(timing=tm).run(GAIT_1, HURWITZ, config=cfg)
-    b = Simulator(timing=tm).run(GAIT_1, HURWITZ, config=cfg)
-    c = Simulator(timing=ControlTiming(500.0, 0, 1e-3, 8)).run(GAIT_1, HURWITZ, config=cfg)
+    a = Simulator(VehicleSpec(timing=tm)).run(GAIT_1, HURWITZ, config=cfg)
+    b = Simulator(VehicleSpec(timing=tm)).run(GAIT_1, HURWITZ, config=cfg)
+    c = Simulator(VehicleSpec(timing=ControlTiming(500.0, 0, 1e-3, 8))).run(GAIT_1, HURWITZ, config=cfg)
     np.testing.assert_array_equal(a.x, b.x)
     assert np.abs(a.u - c.u).max() > 0
     s = ca.SX.sym("s")
@@ -264,7 +271,7 @@ def test_noise_is_seeded_and_gaussian():
         lambda: ControlTiming(None, 1),
         lambda: ControlTiming(100.0, -1),
         lambda: ControlTiming(100.0, 0, -0.1),
-        lambda: Simulator(design="exact"),
+        lambda: Simulator(VehicleSpec(design="exact")),
     ],
 )
 def test_bad_vehicle_options_raise(build):
@@ -275,11 +282,11 @@ def test_bad_vehicle_options_raise(build):
 def test_timing_must_fit_the_flight():
     cfg = SimulationConfig(duration=2.0)
     with pytest.raises(ParameterError, match="control_rate"):
-        Simulator(timing=ControlTiming(0.2)).run(GAIT_1, config=cfg)
+        Simulator(VehicleSpec(timing=ControlTiming(0.2))).run(GAIT_1, config=cfg)
     with pytest.raises(ParameterError, match="delay_steps"):
-        Simulator(timing=ControlTiming(10.0, 20)).run(GAIT_1, config=cfg)
+        Simulator(VehicleSpec(timing=ControlTiming(10.0, 20))).run(GAIT_1, config=cfg)
     with pytest.raises(ParameterError, match="integrator"):
-        Simulator(timing=ControlTiming(10.0)).run(
+        Simulator(VehicleSpec(timing=ControlTiming(10.0))).run(
             GAIT_1, config=SimulationConfig(duration=2.0, integrator="cvodes")
         )
 
@@ -362,8 +369,8 @@ def test_compiled_backend_flies_the_real_vehicle_like_sx():
     kw = dict(plant=plant, design="rigid", timing=ControlTiming(200.0, 1, 1e-3, 5))
     cfg = SimulationConfig(duration=2.0, chunk=1.0)
     gaits = [GAIT_1, (-0.15, -0.1, 0.3, -0.1)]
-    sx = Simulator(**kw).run_batch(gaits, HURWITZ, config=cfg)
-    cc = Simulator(backend="compiled", **kw).run_batch(gaits, HURWITZ, config=cfg)
+    sx = Simulator(VehicleSpec(**kw)).run_batch(gaits, HURWITZ, config=cfg)
+    cc = Simulator(VehicleSpec(**kw), backend="compiled").run_batch(gaits, HURWITZ, config=cfg)
     for a, b in zip(sx, cc, strict=True):
         np.testing.assert_allclose(b.x, a.x, rtol=1e-9, atol=1e-9)
         assert a.verdict == b.verdict

@@ -91,7 +91,50 @@ _FACE: dict[str, str] = {
     "ParameterError": "tiltcas.errors",
 }
 
-__all__ = ["__version__", *_FACE]
+__all__ = [
+    "__version__",
+    "Vehicle",
+    "Gains",
+    "SimulationConfig",
+    "StabilityCriteria",
+    "GAIT_1",
+    "GAIT_2",
+    "VehicleSpec",
+    "PlantOptions",
+    "ControlTiming",
+    "ActuatorLimits",
+    "ParameterErrors",
+    "Spread",
+    "load_vehicle",
+    "build_model",
+    "build_feedback",
+    "analyse_gains",
+    "build_conditions",
+    "hover_trim",
+    "Simulator",
+    "FlightResult",
+    "CbfLimits",
+    "CbfSimulator",
+    "Tracker",
+    "TrackResult",
+    "position_reference",
+    "SweepConfig",
+    "explore",
+    "atlas",
+    "robust_atlas",
+    "Grid4D",
+    "run_atlas4d",
+    "load_atlas",
+    "query",
+    "Comparison",
+    "CONTROLLERS",
+    "export_controller",
+    "export_allocation",
+    "write_report",
+    "docs_page",
+    "TiltcasError",
+    "ParameterError",
+]
 
 
 def __getattr__(name: str) -> object:
@@ -140,4 +183,4 @@ if TYPE_CHECKING:  # the same names for type checkers and IDEs, never imported a
     from tiltcas.sweep.query import load_atlas, query
     from tiltcas.sweep.robust import robust_atlas
     from tiltcas.track.reference import position_reference
-    from tiltcas.track.tracker import TrackResult, Tracker
+    from tiltcas.track.tracker import Tracker, TrackResult

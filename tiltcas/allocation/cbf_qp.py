@@ -4,7 +4,7 @@ The law of Eq. (13) asks for the third output derivative v; the *allocation* tur
 into the command U = d varpi / dt. Two implementations share one interface:
 
 * ``exact``: U = Delta^-1 (v - Ma), Eq. (13), as :mod:`tiltcas.model.feedback` computes it;
-* ``cbf-qp``: the quadratic program
+* ``cbf-qp``: the quadratic program::
 
       min_U  ||Delta U - (v - Ma)||_W^2 + eps ||U||^2
       s.t.   |U_i| <= U_max,

@@ -33,10 +33,15 @@ from tiltcas.errors import ParameterError
 from tiltcas.flight.closed_loop import unwrap_near
 from tiltcas.flight.results import FlightResult
 from tiltcas.flight.samples import N_CL, N_SAMPLE, VARPI, SeriesRecorder
-from tiltcas.flight.simulator import Simulator, SingleMonitor, closed_loop_state, paper_initial_state
+from tiltcas.flight.simulator import (
+    Simulator,
+    SingleMonitor,
+    batch_inputs,
+    closed_loop_state,
+)
 from tiltcas.flight.stability import BatchMonitor
 from tiltcas.model.dynamics import N_PLANT, euler_yaw_rate, trig_from_rotation
-from tiltcas.model.params import REQUIRED_SIGNS, Gains, SimulationConfig, as_gait
+from tiltcas.model.params import REQUIRED_SIGNS, Gains, SimulationConfig
 from tiltcas.model.rk4 import rk4_chunk
 
 __all__ = ["ALLOCATION_FAILURE", "AllocationReport", "CbfFlight", "CbfSimulator", "N_FLAGS"]
@@ -465,24 +470,10 @@ class CbfSimulator:
             raise ParameterError(
                 "integrator", config.integrator, "'rk4' (the cbf-qp allocation runs in the fixed-step loop)"
             )
-        gaits_t = [as_gait(g, f"gaits[{i}]") for i, g in enumerate(gaits)]
-        n = len(gaits_t)
-        if n == 0:
+        gaits_t, gain_list, x0_arr, offset_v = batch_inputs(gaits, gains, x0s, offset, record_every)
+        if not gaits_t:
             return []
-        gain_list = list(gains) if not isinstance(gains, Gains) else [gains] * n
-        if len(gain_list) != n:
-            raise ParameterError("gains", len(gain_list), f"one Gains or {n} of them")
-        x0_arr = np.tile(paper_initial_state(), (n, 1)) if x0s is None else np.asarray(x0s, dtype=float)
-        if x0_arr.shape != (n, N_PLANT) or not np.all(np.isfinite(x0_arr)):
-            raise ParameterError("x0s", x0_arr.shape, f"finite states of shape ({n}, {N_PLANT})")
         limits.check_start(x0_arr[:, VARPI])
-        if int(record_every) < 1:
-            raise ParameterError("record_every", record_every, "an integer >= 1")
-        offset_v = np.asarray(offset, dtype=float).reshape(4)
-        if not np.all(np.isfinite(offset_v)) or np.any(np.abs(offset_v[0:2]) >= np.pi / 2):
-            raise ParameterError(
-                "reference", offset_v.tolist(), "finite values with |phi_r|, |theta_r| < pi/2"
-            )
         rec, mon, stats = self._run(
             gaits_t, gain_list, x0_arr, config, offset_v, limits, threads, int(record_every)
         )

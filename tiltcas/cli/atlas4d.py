@@ -86,15 +86,12 @@ def run(args: argparse.Namespace) -> int:
     spec = vehicle_spec_from_args(args)  # a bad vehicle fails before any flight
     config = SweepConfig(
         start=args.start,
-        vehicle=spec.vehicle,
-        plant=spec.plant,
-        design=spec.design,
-        timing=spec.timing,
         gains=gains_from_args(args),
         simulation=config_from_args(args),
         criteria=criteria_from_args(args),
         backend=args.backend,
         batch=args.batch,
+        spec=spec,
     )
     res = run_atlas4d(
         args.out,

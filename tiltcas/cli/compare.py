@@ -7,6 +7,7 @@ import dataclasses
 import sys
 
 from tiltcas.cli.common import positive_float, print_json
+from tiltcas.overactuated.controllers import controller, names
 
 __all__ = ["register", "AUTO_RERUN_SECONDS", "rerun_workers"]
 
@@ -58,8 +59,9 @@ def rerun_workers(value: int | str, n_reruns: int, flight_seconds: float, cores:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``compare`` command."""
-    from tiltcas.overactuated.compare import CONTROLLERS, DEFAULT_CONTROLLERS, STARTS
+    from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS, STARTS
     from tiltcas.overactuated.config import AUTHORS_DURATION, NMPCConfig
+    from tiltcas.overactuated.controllers import CONTROLLERS
 
     n = NMPCConfig()
     p = sub.add_parser(
@@ -67,12 +69,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="fly the gait FL and the eight-input controllers on the same task (Section 6.3)",
         description="Attitude-altitude regulation from the start of Section 5.3 and a perturbed "
         "attitude; every flight with RK4 and CVODES, judged by the one stability criterion. "
-        "Controllers: " + "; ".join(f"{k}: {v}" for k, v in CONTROLLERS.items()),
+        "Controllers: " + "; ".join(f"{k}: {CONTROLLERS[k].description}" for k in names("compare")),
     )
     p.add_argument(
         "--controllers",
         nargs="+",
-        choices=list(CONTROLLERS),
+        choices=list(names("compare")),
         default=None,
         metavar="NAME",
         help="controllers to fly (default: " + " ".join(DEFAULT_CONTROLLERS) + "; with --allocation "
@@ -198,7 +200,7 @@ def _add_allocation(rows: list, runs: list, comparison, limits) -> None:
 
     for row, r in zip(rows, runs, strict=True):
         block = {"bound_activity": bound_activity(r.flight, limits.varpi_min, limits.varpi_max)}
-        if r.controller in ("gait1", "gait2"):
+        if controller(r.controller).family == "gait":  # the cbf-qp filter's report
             block.update(comparison.reports[(r.controller, r.start)].to_dict())
         else:  # oafl_qp: its own QP allocation, with the same speed band
             block["allocation"] = "eight-input QP (OSQP)"
@@ -233,7 +235,7 @@ def _check_budget(args: argparse.Namespace) -> None:
         max_flights=args.max_flights,
         memory_limit=args.memory_limit,
     )
-    if any(c.startswith("nmpc") for c in args.controllers):
+    if any(controller(c).family == "nmpc" for c in args.controllers):
         est = nmpc_estimate(args.horizon, NMPC_STATES, NMPC_INPUTS, args.duration, args.sample_time)
         check(est, memory_limit=args.memory_limit)
 
@@ -258,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
             "allocation", "cbf-qp", "the paper's vehicle (the cbf-qp flight does not take the plant options)"
         )
     if args.controllers is None:
-        args.controllers = ["gait1", "gait2", "oafl_qp"] if cbf else list(DEFAULT_CONTROLLERS)
+        args.controllers = list(names("compare", "cbf-qp")) if cbf else list(DEFAULT_CONTROLLERS)
     if args.integrators is None:
         args.integrators = ["rk4"] if cbf or spec.timing.discrete else ["rk4", "cvodes"]
     if not 1 <= args.horizon <= 100_000:
@@ -281,7 +283,7 @@ def run(args: argparse.Namespace) -> int:
     sens = not args.no_sensitivity
     # cbf-qp: the round-off reruns of the gait-FL runs would need the Jacobian through the QP's
     # active-set switch; they are made for the eight-input runs only (docs/allocation.md).
-    sens_for = [c for c in args.controllers if c not in ("gait1", "gait2")] if cbf and sens else sens
+    sens_for = [c for c in args.controllers if controller(c).family != "gait"] if cbf and sens else sens
     n_runs = len(args.controllers) * len(args.starts) * len(args.integrators)
     n_sens = (
         len(sens_for) * len(args.starts) * len(args.integrators) if isinstance(sens_for, list) else n_runs

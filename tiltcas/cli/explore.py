@@ -159,12 +159,9 @@ def sweep_config_from_args(args: argparse.Namespace):
         gains=gains_from_args(args),
         simulation=config_from_args(args),
         criteria=criteria_from_args(args),
-        vehicle=spec.vehicle,
         backend=args.backend,
         batch=args.batch,
-        plant=spec.plant,
-        design=spec.design,
-        timing=spec.timing,
+        spec=spec,
     )
 
 

@@ -90,8 +90,8 @@ def _figure_targets(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas query``."""
-    from tiltcas.sweep.query import query
     from tiltcas.sweep.atlas4d_plots import projection_figure, slice_figure
+    from tiltcas.sweep.query import query
 
     targets = _figure_targets(args)  # before any work: a figure never replaces a file of yours
     res = query(args.directory, args.contains, args.min_margin, args.near, args.limit)

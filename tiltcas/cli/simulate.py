@@ -131,14 +131,7 @@ def run(args: argparse.Namespace) -> int:
             backend = "compiled"
         except TiltcasError:
             backend = "sx"
-    sim = Simulator(
-        spec.vehicle,
-        criteria=criteria,
-        backend=backend,
-        plant=spec.plant,
-        design=spec.design,
-        timing=spec.timing,
-    )
+    sim = Simulator(spec, criteria=criteria, backend=backend)
     x0 = initial_state(args.start, gait, sim.vehicle)
     flight = None
     if limits is not None:

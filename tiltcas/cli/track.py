@@ -14,12 +14,13 @@ from tiltcas.cli.common import (
     print_json,
     vehicle_spec_from_args,
 )
+from tiltcas.overactuated.controllers import CONTROLLERS, names
 
 __all__ = ["register"]
 
 
-#: The eight-input controllers ``--compare`` flies (those of the tracking comparison).
-EIGHT_INPUT: tuple[str, ...] = ("oafl", "oafl_qp", "nmpc")
+#: The eight-input controllers ``--compare`` flies: those of the registry that fly in ``track``.
+EIGHT_INPUT: tuple[str, ...] = tuple(n for n in names("track") if CONTROLLERS[n].eight_input)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -250,12 +251,9 @@ def run(args: argparse.Namespace) -> int:
         schedule,
         region,
         pgains,
-        vehicle=spec.vehicle,
         criteria=criteria_from_args(args),
         backend=args.backend,
-        plant=spec.plant,
-        design=spec.design,
-        timing=spec.timing,
+        spec=spec,
     )
     x0 = paper_initial_state() if args.start == "paper" else tracker.trim_start()  # may refuse: before output
     pre = tracker.preflight(config.duration)

@@ -143,7 +143,7 @@ def run(
     duration : float, optional
         Flight time, s (default: the authors' 6 s, or 2 s with ``quick``).
     controllers : tuple of str
-        Keys of :data:`tiltcas.overactuated.compare.CONTROLLERS`.
+        Names of :data:`tiltcas.overactuated.controllers.CONTROLLERS` that fly in ``compare``.
 
     Returns
     -------

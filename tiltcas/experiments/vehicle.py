@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,11 +52,11 @@ SPREAD_D = Spread((("m", 0.1), ("I", 0.1), ("Kf", 0.1), ("Km", 0.1), ("L", 0.1))
 def conditions(base: SweepConfig, n_variants: int, seed: int = 0) -> dict[str, list[SweepConfig]]:
     """The sweep configurations of each condition (one, or the variants of (d))."""
     return {
-        "a": [replace(base, plant=PlantOptions("rigid"))],
-        "b": [replace(base, plant=PlantOptions("rigid"), design="rigid")],
-        "c": [replace(base, plant=PlantOptions(limits=LIMITS_C))],
+        "a": [base.with_spec(plant=PlantOptions("rigid"))],
+        "b": [base.with_spec(plant=PlantOptions("rigid"), design="rigid")],
+        "c": [base.with_spec(plant=PlantOptions(limits=LIMITS_C))],
         "d": variant_configs(base, SPREAD_D, n_variants, seed),
-        "e": [replace(base, timing=ControlTiming(500.0, 1))],
+        "e": [base.with_spec(timing=ControlTiming(500.0, 1))],
     }
 
 

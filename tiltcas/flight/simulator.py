@@ -28,7 +28,7 @@ from tiltcas.flight.results import FlightResult, copy_blocks
 from tiltcas.flight.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
 from tiltcas.flight.stability import BatchMonitor, Verdict
 from tiltcas.flight.starts import START_KINDS, initial_state, paper_initial_state
-from tiltcas.flight.vehicles import DESIGN_MODELS, ControlTiming, PlantOptions
+from tiltcas.flight.vehicles import ControlTiming, PlantOptions, VehicleSpec, check_spec
 from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.model.feedback import build_feedback
 from tiltcas.model.params import (
@@ -43,6 +43,7 @@ from tiltcas.model.reference import Reference
 from tiltcas.model.rk4 import rk4_chunk
 
 __all__ = [
+    "batch_inputs",
     "FlightResult",
     "Simulator",
     "paper_initial_state",
@@ -84,13 +85,66 @@ def _check_rotations(x0_arr: np.ndarray, tol: float = 1e-6) -> None:
         )
 
 
+def batch_inputs(
+    gaits: Sequence[Sequence[float]],
+    gains: Gains | Sequence[Gains],
+    x0s: Sequence[Sequence[float]] | None,
+    offset: Sequence[float],
+    record_every: int,
+) -> tuple[list, list, np.ndarray, np.ndarray]:
+    """The checked inputs of a batch of flights (every engine's ``run_batch`` starts here).
+
+    Returns
+    -------
+    gaits : list of 4-tuples
+    gains : list of Gains
+        One per flight.
+    x0 : ndarray (n, 22)
+        Default the start of Section 5.3 for every flight.
+    offset : ndarray (4,)
+        The constant part of the reference.
+
+    Raises
+    ------
+    ParameterError
+        Naming the bad value: a gait, the count of gains, the shape, finiteness or the
+        rotation matrices of the starts, ``record_every`` < 1, or a reference offset that
+        is not finite or has |phi_r|, |theta_r| >= pi/2.
+    """
+    gaits_t = [as_gait(g, f"gaits[{i}]") for i, g in enumerate(gaits)]
+    n = len(gaits_t)
+    if n == 0:  # nothing to fly: nothing else is checked
+        return [], [], np.zeros((0, N_PLANT)), np.zeros(4)
+    gain_list = list(gains) if not isinstance(gains, Gains) else [gains] * n
+    if len(gain_list) != n:
+        raise ParameterError("gains", len(gain_list), f"one Gains or {n} of them")
+    if x0s is None:
+        x0_arr = np.tile(paper_initial_state(), (n, 1))
+    else:
+        x0_arr = np.asarray(x0s, dtype=float)
+        if x0_arr.shape != (n, N_PLANT):
+            raise ParameterError("x0s", x0_arr.shape, f"shape ({n}, {N_PLANT})")
+        if not np.all(np.isfinite(x0_arr)):
+            raise ParameterError("x0s", "non-finite entries", "finite initial states")
+        _check_rotations(x0_arr)
+    if int(record_every) < 1:
+        raise ParameterError("record_every", record_every, "an integer >= 1")
+    offset_v = np.asarray(as_vector(offset, 4, "reference"), dtype=float)
+    if not np.all(np.isfinite(offset_v)) or np.any(np.abs(offset_v[0:2]) >= np.pi / 2):
+        raise ParameterError("reference", offset_v.tolist(), "finite values with |phi_r|, |theta_r| < pi/2")
+    return gaits_t, gain_list, x0_arr, offset_v
+
+
 class Simulator:
     """Closed-loop simulator of one vehicle and one reference, built once.
 
     Parameters
     ----------
-    vehicle : Vehicle
-        Physical parameters.
+    spec : VehicleSpec
+        The vehicle, whole: nominal parameters (what the law is designed with), the plant
+        that flies, the design model of the law and the control timing (default: the
+        paper's case, :class:`~tiltcas.flight.vehicles.VehicleSpec`). Its parts are read
+        back as the properties ``vehicle``, ``plant``, ``design`` and ``timing``.
     reference : Reference, optional
         Reference trajectory; default the constant reference (Section 5.3: zero).
     criteria : StabilityCriteria
@@ -102,47 +156,30 @@ class Simulator:
     drift : str
         Drift term of the law, ``"derived"`` (default) or ``"printed"`` (Eq. (12) as
         printed, a sensitivity check; :func:`tiltcas.model.feedback.build_feedback`).
-    plant : PlantOptions
-        What flies (default: the paper's plant, Eqs. (1)-(7)); see :mod:`tiltcas.flight.plant`.
-    design : str
-        Design model of the law, ``"paper"`` (default) or ``"rigid"``.
-    timing : ControlTiming
-        Continuous law (default) or a sampled one with ZOH, delay and noise.
 
     Notes
     -----
-    The paper's case (all three defaults) uses the formulation below, unchanged; any
+    The paper's case (the default spec) uses the formulation below, unchanged; any
     other case the pipeline of :class:`tiltcas.flight.closed_loop.ExtendedLoop` with the same
     chunk, batch and backend machinery.
     """
 
     def __init__(
         self,
-        vehicle: Vehicle = Vehicle(),
+        spec: VehicleSpec = VehicleSpec(),
         reference: Reference | None = None,
         criteria: StabilityCriteria = StabilityCriteria(),
         backend: str = "sx",
         drift: str = "derived",
-        plant: PlantOptions = PlantOptions(),
-        design: str = "paper",
-        timing: ControlTiming = ControlTiming(),
     ) -> None:
         if backend not in ("sx", "compiled"):
             raise ParameterError("backend", backend, "'sx' or 'compiled'")
-        if not isinstance(vehicle, Vehicle):
-            raise ParameterError("vehicle", vehicle, "a tiltcas.model.params.Vehicle")
+        self.spec = check_spec(spec)
         if not isinstance(criteria, StabilityCriteria):
             raise ParameterError("criteria", criteria, "a tiltcas.model.params.StabilityCriteria")
-        if design not in DESIGN_MODELS:
-            raise ParameterError("design", design, "one of " + ", ".join(DESIGN_MODELS))
-        if not isinstance(plant, PlantOptions):
-            raise ParameterError("plant", plant, "a PlantOptions")
-        if not isinstance(timing, ControlTiming):
-            raise ParameterError("timing", timing, "a ControlTiming")
+        vehicle, plant, design, timing = spec.vehicle, spec.plant, spec.design, spec.timing
         self.drift = drift
         self.backend = backend
-        self.vehicle = vehicle
-        self.plant, self.design, self.timing = plant, design, timing
         self.reference = reference if reference is not None else Reference.constant()
         self.criteria = criteria
         self.model = build_model(vehicle)
@@ -164,6 +201,26 @@ class Simulator:
         self._info: tuple[dict, dict] | None = None  # the static plant and design blocks
         self._cvodes: dict[tuple[int, float, float, float], ca.Function] = {}
         self._maps: dict[tuple[str, int], ca.Function] = {}
+
+    @property
+    def vehicle(self) -> Vehicle:
+        """The spec's nominal vehicle (what the law is designed with)."""
+        return self.spec.vehicle
+
+    @property
+    def plant(self) -> PlantOptions:
+        """The spec's plant options (what flies)."""
+        return self.spec.plant
+
+    @property
+    def design(self) -> str:
+        """The spec's design model of the law."""
+        return self.spec.design
+
+    @property
+    def timing(self) -> ControlTiming:
+        """The spec's control timing."""
+        return self.spec.timing
 
     # ------------------------------------------------------------------ building
     def _build_closed_loop(self) -> tuple[ca.Function, ca.Function]:
@@ -380,29 +437,9 @@ class Simulator:
         -------
         list of FlightResult
         """
-        gaits_t = [as_gait(g, f"gaits[{i}]") for i, g in enumerate(gaits)]
-        n = len(gaits_t)
-        if n == 0:
+        gaits_t, gain_list, x0_arr, offset_v = batch_inputs(gaits, gains, x0s, offset, record_every)
+        if not gaits_t:
             return []
-        gain_list = list(gains) if not isinstance(gains, Gains) else [gains] * n
-        if len(gain_list) != n:
-            raise ParameterError("gains", len(gain_list), f"one Gains or {n} of them")
-        if x0s is None:
-            x0_arr = np.tile(paper_initial_state(), (n, 1))
-        else:
-            x0_arr = np.asarray(x0s, dtype=float)
-            if x0_arr.shape != (n, N_PLANT):
-                raise ParameterError("x0s", x0_arr.shape, f"shape ({n}, {N_PLANT})")
-            if not np.all(np.isfinite(x0_arr)):
-                raise ParameterError("x0s", "non-finite entries", "finite initial states")
-            _check_rotations(x0_arr)
-        if int(record_every) < 1:
-            raise ParameterError("record_every", record_every, "an integer >= 1")
-        offset_v = np.asarray(as_vector(offset, 4, "reference"), dtype=float)
-        if not np.all(np.isfinite(offset_v)) or np.any(np.abs(offset_v[0:2]) >= np.pi / 2):
-            raise ParameterError(
-                "reference", offset_v.tolist(), "finite values with |phi_r|, |theta_r| < pi/2"
-            )
         if self.timing.discrete and config.integrator != "rk4":
             raise ParameterError("integrator", config.integrator, "'rk4' with a sampled controller")
         if self._loop is not None:
@@ -701,7 +738,7 @@ def simulate(
     """
     key = (vehicle, criteria)
     if key not in _DEFAULT:
-        _DEFAULT[key] = Simulator(vehicle, None, criteria)
+        _DEFAULT[key] = Simulator(VehicleSpec(vehicle), None, criteria)
     return _DEFAULT[key].run(gait, gains, x0, config)
 
 

@@ -32,6 +32,7 @@ __all__ = [
     "ControlTiming",
     "Spread",
     "VehicleSpec",
+    "check_spec",
     "check_inertia",
     "perturbed_vehicle",
     "com_offset",
@@ -447,6 +448,10 @@ class VehicleSpec:
     timing: ControlTiming = field(default_factory=ControlTiming)
 
     def __post_init__(self) -> None:
+        for name, kind in (("vehicle", Vehicle), ("plant", PlantOptions), ("timing", ControlTiming)):
+            value = getattr(self, name)
+            if not isinstance(value, kind):
+                raise ParameterError(name, type(value).__name__, f"a {kind.__module__}.{kind.__name__}")
         if self.design not in DESIGN_MODELS:
             raise ParameterError("design", self.design, "one of " + ", ".join(DESIGN_MODELS))
         check_inertia(self.vehicle.inertia, "inertia")
@@ -519,6 +524,18 @@ class VehicleSpec:
         plant = PlantOptions(limits=limits, errors=ParameterErrors(tuple(err.items())), **p)
         design = data.get("design", "paper")
         return cls(Vehicle(**v), plant, design, ControlTiming(**t))
+
+
+def check_spec(spec: object, name: str = "spec") -> VehicleSpec:
+    """``spec`` if it is a :class:`VehicleSpec`, else a :class:`ParameterError` saying how to make one.
+
+    Every engine (:class:`~tiltcas.flight.simulator.Simulator`, the tracker, the sweep
+    configuration, the comparison) takes the vehicle whole, as one spec.
+    """
+    if isinstance(spec, VehicleSpec):
+        return spec
+    hint = " (VehicleSpec(vehicle=...) wraps a Vehicle)" if isinstance(spec, Vehicle) else ""
+    raise ParameterError(name, type(spec).__name__, "a tiltcas.flight.vehicles.VehicleSpec" + hint)
 
 
 def load_vehicle(path: str | Path) -> VehicleSpec:

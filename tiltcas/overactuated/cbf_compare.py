@@ -29,9 +29,12 @@ import numpy as np
 
 from tiltcas.allocation.cbf_qp import CbfLimits
 from tiltcas.errors import ParameterError
-from tiltcas.model.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Gains, SimulationConfig
+from tiltcas.flight.vehicles import VehicleSpec
+from tiltcas.model.params import REQUIRED_SIGNS, Gains, SimulationConfig
 from tiltcas.overactuated.compare import GAIT_DT, Comparison
 from tiltcas.overactuated.config import AllocationLimits
+from tiltcas.overactuated.controllers import controller as controller_entry
+from tiltcas.overactuated.controllers import names
 from tiltcas.overactuated.flight import OAFlight
 
 __all__ = [
@@ -42,8 +45,9 @@ __all__ = [
     "oa_limits",
 ]
 
-#: Controllers of ``compare`` to which the allocation options apply (default with cbf-qp).
-CBF_CONTROLLERS: tuple[str, ...] = ("gait1", "gait2", "oafl_qp")
+#: Controllers of ``compare`` to which the allocation options apply (default with cbf-qp):
+#: those of the registry that take the ``cbf-qp`` option.
+CBF_CONTROLLERS: tuple[str, ...] = names("compare", "cbf-qp")
 #: Distance to a speed bound counted as "at the bound" by :func:`bound_activity`, rad/s.
 AT_BOUND_TOL: float = 1.0
 
@@ -83,7 +87,7 @@ def check_cbf_plan(controllers: Sequence[str], integrators: Sequence[str]) -> No
                 "with --allocation cbf-qp one of " + ", ".join(CBF_CONTROLLERS) + f" ({c} has no bounded "
                 "allocation the options apply to; see docs/allocation.md)",
             )
-    if "cvodes" in integrators and any(c in ("gait1", "gait2") for c in controllers):
+    if "cvodes" in integrators and any(controller_entry(c).family == "gait" for c in controllers):
         raise ParameterError(
             "integrators",
             "cvodes",
@@ -120,16 +124,18 @@ class CbfComparison(Comparison):
         self, controller: str, start: str, integrator: str, duration: float, x0: np.ndarray | None = None
     ) -> OAFlight:
         """One flight; ``gait1`` and ``gait2`` with the ``cbf-qp`` filter (RK4 only)."""
-        if controller not in ("gait1", "gait2"):
+        entry = controller_entry(controller, "compare")
+        if entry.family != "gait":
             return super().fly(controller, start, integrator, duration, x0)
         from tiltcas.allocation.flight import CbfSimulator
         from tiltcas.flight.simulator import Simulator
 
         x0 = self.start_state(controller, start) if x0 is None else np.asarray(x0, float)
-        cs = self._get("gait_cbf", lambda: CbfSimulator(Simulator(self.vehicle, None, self.criteria)))
+        cs = self._get(
+            "gait_cbf", lambda: CbfSimulator(Simulator(VehicleSpec(self.vehicle), None, self.criteria))
+        )
         cfg = SimulationConfig(duration=duration, dt=GAIT_DT, integrator=integrator)
-        gait = GAIT_1 if controller == "gait1" else GAIT_2
-        flight = cs.run(gait, self.cbf_limits, Gains(), x0, cfg)
+        flight = cs.run(entry.gait, self.cbf_limits, Gains(), x0, cfg)
         self.reports[(controller, start)] = flight.allocation
         return OAFlight.from_gait(controller, flight.result)
 

@@ -8,7 +8,8 @@ Task: regulate attitude and altitude to zero (Section 5.3) from
   paper's start is symmetric (equal speeds, zero tilt) and never excites the tilt
   channels of the eight-input controllers, this one does.
 
-Controllers (:data:`CONTROLLERS`): the gait FL of :mod:`tiltcas.flight.simulator` with the
+Controllers (those of :data:`tiltcas.overactuated.controllers.CONTROLLERS` that fly in
+``compare``): the gait FL of :mod:`tiltcas.flight.simulator` with the
 paper's gains (Gaits 1 and 2), the authors' over-actuated FL (position-attitude,
 Moore-Penrose pseudo-inverse), the eight-input FL on the attitude-altitude outputs
 (with the authors' gains, and with the paper's gait gains), the FL with the bounded
@@ -27,10 +28,9 @@ import numpy as np
 
 from tiltcas.errors import ParameterError
 from tiltcas.flight.stability import wrap_angle
+from tiltcas.flight.vehicles import VehicleSpec, check_spec
 from tiltcas.model.dynamics import plant_state
 from tiltcas.model.params import (
-    GAIT_1,
-    GAIT_2,
     PAPER_INITIAL_SPEED,
     REQUIRED_SIGNS,
     Gains,
@@ -38,7 +38,9 @@ from tiltcas.model.params import (
     StabilityCriteria,
     Vehicle,
 )
-from tiltcas.overactuated.config import AUTHORS_DT, AllocationLimits, NMPCConfig, OAGains
+from tiltcas.overactuated.config import AUTHORS_DT, AllocationLimits, NMPCConfig
+from tiltcas.overactuated.controllers import BuildContext, Controller
+from tiltcas.overactuated.controllers import controller as controller_entry
 from tiltcas.overactuated.flight import OAFlight
 from tiltcas.overactuated.metrics import FlightMetrics, flight_metrics
 from tiltcas.overactuated.model import N_X, oa_state
@@ -52,15 +54,12 @@ from tiltcas.overactuated.sensitivity import (
 )
 
 __all__ = [
-    "CONTROLLERS",
     "DEFAULT_CONTROLLERS",
     "STARTS",
     "PERTURBED_ATTITUDE",
     "Run",
     "Comparison",
     "GAIT_DT",
-    "QP_SAMPLE_TIME",
-    "NMPC_CONTROLLERS",
     "validate_plan",
 ]
 
@@ -68,28 +67,6 @@ __all__ = [
 PERTURBED_ATTITUDE: tuple[float, float, float] = (0.2, -0.15, 0.1)
 #: Names of the initial conditions.
 STARTS: tuple[str, ...] = ("paper", "perturbed")
-#: Every controller the comparison knows, with a one-line description.
-CONTROLLERS: dict[str, str] = {
-    "gait1": "gait FL, Gait 1 (-0.1, 0.1, -0.2, 0.1), paper gains (4 inputs)",
-    "gait2": "gait FL, Gait 2 (-0.15, -0.1, 0.3, -0.1), paper gains (4 inputs)",
-    "oafl": "authors' over-actuated FL: position-attitude, pinv, gains 750/1875/1562 and 750/1500/2577.3",
-    "oafl_attalt": "eight-input FL on (phi, theta, psi, Z), pinv, authors' gains",
-    "oafl_attalt_gait_gains": "eight-input FL on (phi, theta, psi, Z), pinv, the paper's gait gains",
-    "oafl_qp": "authors' FL outputs and gains, bounded QP allocation (OSQP), 1 ms sample",
-    "nmpc": "NMPC, RTI (sqpmethod + OSQP, Gauss-Newton), 20 ms sample",
-    "nmpc_sqp": "NMPC, sqpmethod + OSQP to convergence",
-    "nmpc_ipopt": "NMPC, Ipopt to convergence",
-    "nmpc_hpipm": "NMPC, RTI with HPIPM (Riccati interior point) and generated C, 20 ms sample",
-    "nmpc_condensed": "NMPC, RTI on the condensed QP (states eliminated in generated C), qpOASES hot start",
-}
-#: NMPC solver of each NMPC controller name.
-NMPC_CONTROLLERS: dict[str, str] = {
-    "nmpc": "rti",
-    "nmpc_sqp": "sqp",
-    "nmpc_ipopt": "ipopt",
-    "nmpc_hpipm": "rti_hpipm",
-    "nmpc_condensed": "rti_condensed",
-}
 #: Controllers of ``tiltcas compare`` and of the reproduce stage by default.
 DEFAULT_CONTROLLERS: tuple[str, ...] = (
     "gait1",
@@ -102,8 +79,6 @@ DEFAULT_CONTROLLERS: tuple[str, ...] = (
 )
 #: Fixed step of the gait-FL runs (the configuration of the gait experiments), s.
 GAIT_DT: float = 1.0e-2
-#: Sample time of the QP-allocation FL, s.
-QP_SAMPLE_TIME: float = 1.0e-3
 
 
 @dataclass(frozen=True)
@@ -150,7 +125,11 @@ class Comparison:
 
     Parameters
     ----------
-    vehicle : Vehicle
+    spec : VehicleSpec
+        The vehicle, whole (:mod:`tiltcas.flight.vehicles`; default: the paper's case): its
+        plant flies every controller, its design model is every controller's, its timing
+        samples the controllers (see :mod:`~.vehicle_compare`). Its nominal vehicle is
+        read back as ``vehicle``.
     criteria : StabilityCriteria
     nmpc_config : NMPCConfig, optional
         Formulation of the NMPC (its ``solver`` is overridden by the controller name).
@@ -158,29 +137,26 @@ class Comparison:
         Bounds of the QP allocation (default :class:`AllocationLimits`).
     compiled : bool
         Compile the NMPC derivatives (see :class:`~.nmpc.NMPC`).
-    spec : VehicleSpec, optional
-        A real vehicle (:mod:`tiltcas.flight.vehicles`): its plant flies every controller, its
-        design model is every controller's, its timing samples the controllers (see
-        :mod:`~.vehicle_compare`). Default: the paper's vehicle (``vehicle`` above).
     """
 
     def __init__(
         self,
-        vehicle: Vehicle = Vehicle(),
+        spec: VehicleSpec = VehicleSpec(),
         criteria: StabilityCriteria = StabilityCriteria(),
         nmpc_config: NMPCConfig | None = None,
         limits: AllocationLimits | None = None,
         compiled: bool = False,
-        spec=None,
     ) -> None:
-        from tiltcas.overactuated.vehicle_compare import resolve_spec
-
-        self.spec = resolve_spec(spec, vehicle)
-        vehicle = self.spec.vehicle
-        self.vehicle, self.criteria, self.compiled = vehicle, criteria, compiled
+        self.spec = check_spec(spec)
+        self.criteria, self.compiled = criteria, compiled
         self.nmpc_config = NMPCConfig() if nmpc_config is None else nmpc_config
         self.limits = AllocationLimits() if limits is None else limits
         self._cache: dict[str, object] = {}
+
+    @property
+    def vehicle(self) -> Vehicle:
+        """The spec's nominal vehicle."""
+        return self.spec.vehicle
 
     def __getstate__(self) -> dict:
         """Pickled without the built controllers (a worker process builds its own)."""
@@ -193,42 +169,25 @@ class Comparison:
             self._cache[key] = factory()
         return self._cache[key]
 
-    def _gait_options(self) -> dict:
-        """The real-vehicle options of the gait FL's :class:`~tiltcas.flight.simulator.Simulator`."""
-        s = self.spec
-        return {"plant": s.plant, "design": s.design, "timing": s.timing}
+    def context(self) -> BuildContext:
+        """What the registry's factories build a controller with: the spec and these settings."""
+        return BuildContext(self.spec, self.criteria, self.nmpc_config, self.limits, self.compiled)
 
-    def _oa_design(self) -> dict:
-        """The design model of the eight-input controllers: the spec's (rigid: with its J_r)."""
-        s = self.spec
-        return {"design": s.design, "rotor_inertia": s.plant.rotor_inertia if s.design == "rigid" else 0.0}
-
-    def _oa_plant(self) -> ca.Function:
-        """The eight-input plant that flies (:func:`~.plant.build_oa_plant`)."""
-        from tiltcas.overactuated.plant import build_oa_plant
-
-        return build_oa_plant(self.vehicle, self.spec.plant)
-
-    def _fl_loop(self, controller: str):
-        from tiltcas.overactuated.simulate import FLLoop
-
-        outputs = "position_attitude" if controller == "oafl" else "attitude_altitude"
-        plant = None if self.spec.plant.is_paper else self._oa_plant()
-        return self._get(
-            f"fl_{outputs}",
-            lambda: FLLoop(self.vehicle, outputs, "authors", self.criteria, plant=plant, **self._oa_design()),
-        )
+    def built(self, entry: Controller) -> object:
+        """The controller of ``entry``, built once (:meth:`Controller.build`; alike ones shared)."""
+        return self._get(entry.cache_key, lambda: entry.build("compare", self.context()))
 
     def _sampled_loop(self):
         from tiltcas.overactuated.simulate import SampledLoop
 
-        plant = None if self.spec.plant.is_paper else self._oa_plant()
+        plant = self.context().oa_plant()
         timing = self.spec.timing if self.spec.timing.discrete else None
         return self._get("sampled", lambda: SampledLoop(self.vehicle, self.criteria, plant, timing))
 
     def start_state(self, controller: str, start: str) -> np.ndarray:
         """The initial state of a flight (22 plant states for the gait FL, else 26)."""
-        return _gait_x0(start) if controller in ("gait1", "gait2") else oa_start_state(start)
+        gait = controller_entry(controller, "compare").family == "gait"
+        return _gait_x0(start) if gait else oa_start_state(start)
 
     def fly(
         self, controller: str, start: str, integrator: str, duration: float, x0: np.ndarray | None = None
@@ -238,7 +197,7 @@ class Comparison:
         Parameters
         ----------
         controller : str
-            A key of :data:`CONTROLLERS`.
+            A controller of ``compare`` in :data:`tiltcas.overactuated.controllers.CONTROLLERS`.
         start : str
             One of :data:`STARTS`.
         integrator : str
@@ -252,24 +211,18 @@ class Comparison:
         -------
         OAFlight
         """
-        if controller not in CONTROLLERS:
-            raise ParameterError("controller", controller, "one of " + ", ".join(CONTROLLERS))
+        entry = controller_entry(controller, "compare")
         if start not in STARTS:
             raise ParameterError("start", start, "one of " + ", ".join(STARTS))
         x0 = self.start_state(controller, start) if x0 is None else np.asarray(x0, float)
-        if controller in ("gait1", "gait2"):
-            from tiltcas.flight.simulator import Simulator
-
-            sim = self._get(
-                "gait", lambda: Simulator(self.vehicle, None, self.criteria, **self._gait_options())
-            )
+        if entry.family == "gait":
+            sim = self.built(entry)
             cfg = SimulationConfig(duration=duration, dt=GAIT_DT, integrator=integrator)
-            gait = GAIT_1 if controller == "gait1" else GAIT_2
-            return OAFlight.from_gait(controller, sim.run(gait, Gains(), x0, cfg))
+            return OAFlight.from_gait(controller, sim.run(entry.gait, Gains(), x0, cfg))
         cfg = SimulationConfig(duration=duration, dt=AUTHORS_DT, integrator=integrator, chunk=0.5)
-        if controller.startswith("oafl") and controller != "oafl_qp":
-            loop = self._fl_loop(controller)
-            gains = OAGains.from_gait_gains(Gains()) if controller.endswith("gait_gains") else OAGains()
+        if entry.family == "fl":
+            loop = self.built(entry)
+            gains = entry.oa_gains()
             if self.spec.timing.discrete:  # the law sampled at the control rate, U held
                 from tiltcas.overactuated.simulate import SampledFL
 
@@ -277,30 +230,7 @@ class Comparison:
                 return self._sampled_loop().run(ctrl, x0, cfg, name=controller)
             return loop.run(x0, gains, cfg, name=controller)
         loop = self._sampled_loop()
-        if controller == "oafl_qp":
-            from tiltcas.overactuated.allocation import QPFLController
-
-            ts = QP_SAMPLE_TIME if not self.spec.timing.discrete else 1.0 / self.spec.timing.rate
-            ctrl = self._get(
-                "qp",
-                lambda: QPFLController(self.vehicle, limits=self.limits, sample_time=ts, **self._oa_design()),
-            )
-        else:
-            from tiltcas.overactuated.nmpc import NMPC
-
-            solver = NMPC_CONTROLLERS[controller]
-            conf = replace(self.nmpc_config, solver=solver)
-            if solver == "rti_hpipm":
-                from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
-
-                ctrl = self._get(controller, lambda: StructuredRTI(self.vehicle, conf, **self._oa_design()))
-            elif solver == "rti_condensed":
-                from tiltcas.overactuated.nmpc_condensed import CondensedRTI
-
-                ctrl = self._get(controller, lambda: CondensedRTI(self.vehicle, conf, **self._oa_design()))
-            else:
-                compiled = self.compiled and solver != "ipopt"
-                ctrl = self._get(controller, lambda: NMPC(self.vehicle, conf, compiled, **self._oa_design()))
+        ctrl = self.built(entry)  # the QP allocation's FL or the NMPC, sampled
         return loop.run(ctrl, x0, cfg, name=controller)
 
     def jacobians(self, controller: str, flight: OAFlight, idx: np.ndarray) -> np.ndarray:
@@ -324,12 +254,9 @@ class Comparison:
         ndarray (len(idx), n, n)
         """
         x = flight.states[idx]
-        if controller in ("gait1", "gait2"):
-            from tiltcas.flight.simulator import Simulator
-
-            sim = self._get(
-                "gait", lambda: Simulator(self.vehicle, None, self.criteria, **self._gait_options())
-            )
+        entry = controller_entry(controller, "compare")
+        if entry.family == "gait":
+            sim = self.built(entry)
             if sim.closed_loop is None:  # a real vehicle: the extended loop's Jacobian
                 from tiltcas.overactuated.vehicle_compare import gait_jacobians
 
@@ -342,23 +269,23 @@ class Comparison:
                 return ca.Function("gait_cl_jac", [xs, a, gv], [ca.jacobian(xdot, xs)])
 
             fn = self._get("jac_gait", factory)
-            gait = np.asarray(GAIT_1 if controller == "gait1" else GAIT_2, float)
+            gait = np.asarray(entry.gait, float)
             args = (x.T, gait, Gains().as_vector())
-        elif controller.startswith("oafl") and controller != "oafl_qp" and not self.spec.timing.discrete:
-            outputs = "position_attitude" if controller == "oafl" else "attitude_altitude"
-            loop = self._fl_loop(controller)
+        elif entry.family == "fl" and not self.spec.timing.discrete:
+            loop = self.built(entry)
 
             def factory():
                 xs, ps = ca.SX.sym("x", N_X), ca.SX.sym("p", loop.n_p)
                 return ca.Function("oa_fl_jac", [xs, ps], [ca.jacobian(loop.closed_loop(xs, ps)[0], xs)])
 
-            fn = self._get(f"jac_{outputs}", factory)
-            gains = OAGains.from_gait_gains(Gains()) if controller.endswith("gait_gains") else OAGains()
-            args = (x.T, loop.parameters(gains))
+            fn = self._get(f"jac_{entry.outputs}", factory)
+            args = (x.T, loop.parameters(entry.oa_gains()))
         else:
 
             def factory():
-                plant = self._oa_plant()
+                from tiltcas.overactuated.plant import build_oa_plant
+
+                plant = build_oa_plant(self.vehicle, self.spec.plant)
                 xs, us = ca.SX.sym("x", N_X), ca.SX.sym("u", 8)
                 return ca.Function("oa_plant_jac", [xs, us], [ca.jacobian(plant(xs, us), xs)])
 
@@ -398,8 +325,9 @@ class Comparison:
         if integ == "rk4":
             f = base.flight
             idx = sample_indices(len(f.t))
-            h = GAIT_DT if c in ("gait1", "gait2") else AUTHORS_DT
-            if c in ("gait1", "gait2") and self.spec.timing.discrete:  # the RK4 substep of a period
+            gait = controller_entry(c, "compare").family == "gait"
+            h = GAIT_DT if gait else AUTHORS_DT
+            if gait and self.spec.timing.discrete:  # the RK4 substep of a period
                 from tiltcas.flight.timing import substeps
 
                 period = 1.0 / self.spec.timing.rate
@@ -544,9 +472,7 @@ def validate_plan(
         that is not a positive number, an NMPC sample time longer than the flight or
         not a multiple of the plant step :data:`~.config.AUTHORS_DT`.
     """
-    for c in controllers:
-        if c not in CONTROLLERS:
-            raise ParameterError("controller", c, "one of " + ", ".join(CONTROLLERS))
+    entries = [controller_entry(c, "compare") for c in controllers]
     for s in starts:
         if s not in STARTS:
             raise ParameterError("start", s, "one of " + ", ".join(STARTS))
@@ -555,7 +481,7 @@ def validate_plan(
             raise ParameterError("integrator", i, "'rk4' or 'cvodes'")
     if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
         raise ParameterError("duration", duration, "a finite flight time > 0 s")
-    if any(c in NMPC_CONTROLLERS for c in controllers):
+    if any(e.family == "nmpc" for e in entries):
         ts = nmpc_config.sample_time
         if ts > duration:
             raise ParameterError("sample_time", ts, f"at most the flight time {duration:g} s")

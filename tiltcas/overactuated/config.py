@@ -25,6 +25,7 @@ __all__ = [
     "NMPCConfig",
     "AUTHORS_DT",
     "AUTHORS_DURATION",
+    "QP_SAMPLE_TIME",
     "NMPC_SOLVERS",
 ]
 
@@ -32,12 +33,14 @@ __all__ = [
 AUTHORS_DT: float = 1.0e-4
 #: Flight time of the authors' over-actuated simulation, s.
 AUTHORS_DURATION: float = 6.0
+#: Sample time of the QP-allocation FL (``oafl_qp``), s.
+QP_SAMPLE_TIME: float = 1.0e-3
 #: NMPC solvers (:attr:`NMPCConfig.solver`).
 NMPC_SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "rti", "rti_hpipm", "rti_condensed")
 
 
 def _positive_or_inf(name: str, value: float) -> float:
-    """A number > 0 where +inf means "no bound" (:func:`tiltcas.model.params._positive` otherwise)."""
+    """A number > 0 where +inf means "no bound" (:func:`tiltcas.model.params.check_positive` otherwise)."""
     try:
         if float(value) == math.inf:
             return math.inf

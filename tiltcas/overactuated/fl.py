@@ -22,7 +22,7 @@ Both are derived on the design model of :func:`~.model.build_oa_model`: the pape
 Eq. (4) by default, or (``design="rigid"``) Euler's equation with omega x (I_B omega) and
 the rotors' gyroscopic torque omega x h, so that the law cancels what a rigid plant has
 (the rate h' of the spin momentum stays out: it is linear in u and would lower the
-relative degree of the attitude outputs, see :mod:`~.model`).
+relative degree of the attitude outputs, see :mod:`~tiltcas.overactuated.model`).
 
 For both, y''' = Delta(x) u + b(x) and the law is the weighted minimum-norm inverse
 

@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from tiltcas.flight.plots import coincident_groups, series_style
 from tiltcas.model.dynamics import OUTPUTS
 from tiltcas.overactuated.compare import Run
+from tiltcas.overactuated.controllers import controller
 
 __all__ = [
     "fig_attitude",
@@ -31,7 +32,7 @@ __all__ = [
     "NO_MOTION",
 ]
 
-#: The one mapping from controller code names (:data:`~.compare.CONTROLLERS`) to the
+#: The one mapping from controller names (:data:`~.controllers.CONTROLLERS`) to the
 #: labels a reader sees in Figs. 24-27.
 CONTROLLER_LABELS: dict[str, str] = {
     "gait1": "gait FL, Gait 1",
@@ -258,7 +259,7 @@ def fig_tilt(runs: Sequence[Run]) -> Figure:
     linear inside that range and logarithmic beyond, and its peak in the panel title.
     """
     starts, ctrls = _grid(runs)
-    fixed = [c for c in ctrls if c.startswith("gait")]
+    fixed = [c for c in ctrls if controller(c).family == "gait"]  # no tilt to draw
     rows = [c for c in ctrls if c not in fixed] or ctrls
     fig, axes = plt.subplots(
         len(rows),

@@ -40,12 +40,15 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.flight.vehicles import VehicleSpec
-from tiltcas.model.params import REQUIRED_SIGNS, SimulationConfig, Vehicle
+from tiltcas.flight.vehicles import check_spec as check_vehicle_spec
+from tiltcas.model.params import REQUIRED_SIGNS, SimulationConfig
 from tiltcas.model.rk4 import rk4_chunk
 from tiltcas.overactuated.config import AUTHORS_DT, OAGains
+from tiltcas.overactuated.controllers import CONTROLLERS as CONTROLLERS_REGISTRY
+from tiltcas.overactuated.controllers import BuildContext, names
+from tiltcas.overactuated.controllers import controller as controller_entry
 from tiltcas.overactuated.model import N_X, oa_state
 from tiltcas.track.reference import PositionReference, position_reference
-from tiltcas.track.tracker import Tracker
 
 __all__ = [
     "TASKS",
@@ -72,8 +75,9 @@ TASKS: dict[str, list[str]] = {
     "circle 1 10": ["circle", "1", "10"],
     "figure8 1 20": ["figure8", "1", "20"],
 }
-#: The controllers of the table, in its order.
-CONTROLLERS: tuple[str, ...] = ("gait_position", "oafl", "oafl_qp", "nmpc")
+#: The controllers of the table, in its order: those of the registry that fly in ``track``
+#: (:data:`tiltcas.overactuated.controllers.CONTROLLERS`).
+CONTROLLERS: tuple[str, ...] = names("track")
 #: Their labels.
 LABELS: dict[str, str] = {
     "gait_position": "gait position law (4 inputs, |alpha'| <= 2 rad/s)",
@@ -81,37 +85,10 @@ LABELS: dict[str, str] = {
     "oafl_qp": "eight-input FL, QP allocation (oafl_qp)",
     "nmpc": "NMPC, RTI (nmpc)",
 }
+#: The controllers of the table that sample (:func:`fly_sampled`).
+SAMPLED: tuple[str, ...] = tuple(c for c in CONTROLLERS if CONTROLLERS_REGISTRY[c].family in ("qp", "nmpc"))
 #: Samples of the eight-input flight are kept every this many RK4 steps (0.01 s).
 OA_DECIMATION = 100
-#: The controller of ``compare`` whose design model (and rotor terms) each controller has.
-COMPARE_NAMES: dict[str, str] = {
-    "gait_position": "gait1",
-    "oafl": "oafl",
-    "oafl_qp": "oafl_qp",
-    "nmpc": "nmpc",
-}
-
-
-def _spec(spec: VehicleSpec | None) -> VehicleSpec:
-    """``spec``, or the paper's vehicle."""
-    from tiltcas.overactuated.vehicle_compare import resolve_spec
-
-    return resolve_spec(spec, Vehicle())
-
-
-def _oa_design(spec: VehicleSpec) -> dict:
-    """The design keywords of the eight-input controllers, as ``compare`` passes them."""
-    return {
-        "design": spec.design,
-        "rotor_inertia": spec.plant.rotor_inertia if spec.design == "rigid" else 0.0,
-    }
-
-
-def _oa_plant(spec: VehicleSpec) -> ca.Function | None:
-    """The eight-input plant that flies: None (the paper's, the loops' default) or the spec's."""
-    from tiltcas.overactuated.plant import build_oa_plant
-
-    return None if spec.plant.is_paper else build_oa_plant(spec.vehicle, spec.plant)
 
 
 def check_spec(spec: VehicleSpec, controllers: tuple[str, ...]) -> None:
@@ -126,10 +103,8 @@ def check_spec(spec: VehicleSpec, controllers: tuple[str, ...]) -> None:
     """
     from tiltcas.errors import ParameterError
 
-    for c in controllers:
-        if c not in CONTROLLERS:
-            raise ParameterError("controller", c, "one of " + ", ".join(CONTROLLERS))
-    oa = [c for c in controllers if c != "gait_position"]
+    entries = [controller_entry(c, "track") for c in controllers]
+    oa = [e.name for e in entries if not e.takes("timing", "track")]
     if spec.timing.discrete and oa:
         raise ParameterError(
             "control_rate",
@@ -147,36 +122,24 @@ def design_block(spec: VehicleSpec, controller: str) -> dict:
     dict
         ``model`` (``"paper"`` or ``"rigid"``), ``rotor_inertia`` (J_r of the design
         model, kg m^2; 0 for the paper's) and ``rotor_terms``
-        (:func:`~tiltcas.overactuated.vehicle_compare.rotor_terms_of` of the ``compare``
-        controller of :data:`COMPARE_NAMES`).
+        (:meth:`~tiltcas.overactuated.controllers.Controller.rotor_terms`).
     """
-    from tiltcas.errors import ParameterError
-    from tiltcas.overactuated.vehicle_compare import design_of, rotor_terms_of
-
-    if controller not in COMPARE_NAMES:
-        raise ParameterError("controller", controller, "one of " + ", ".join(COMPARE_NAMES))
-    name = COMPARE_NAMES[controller]
+    entry = controller_entry(controller, "track")
     return {
-        "model": design_of(spec, name),
-        "rotor_inertia": _oa_design(spec)["rotor_inertia"],
-        "rotor_terms": rotor_terms_of(spec, name),
+        "model": spec.design,
+        "rotor_inertia": BuildContext(spec).oa_design()["rotor_inertia"],
+        "rotor_terms": entry.rotor_terms(spec),
     }
 
 
-def oa_loop(vehicle: Vehicle = Vehicle(), spec: VehicleSpec | None = None):  # noqa: ANN201 - FLLoop
+def oa_loop(spec: VehicleSpec = VehicleSpec()):  # noqa: ANN201 - FLLoop
     """The loop :func:`fly_oafl` flies: the pinv FL (position-attitude outputs), spec's plant and design."""
-    from tiltcas.overactuated.simulate import FLLoop
-
-    if spec is None:
-        return FLLoop(vehicle, "position_attitude", "authors")
-    return FLLoop(spec.vehicle, "position_attitude", "authors", plant=_oa_plant(spec), **_oa_design(spec))
+    return controller_entry("oafl", "track").build("track", BuildContext(check_vehicle_spec(spec)))
 
 
-def _oa_macro_step(
-    vehicle: Vehicle, reference: PositionReference, dt: float, spec: VehicleSpec | None = None
-) -> ca.Function:
+def _oa_macro_step(reference: PositionReference, dt: float, spec: VehicleSpec) -> ca.Function:
     """``OA_DECIMATION`` RK4 steps of the eight-input FL loop with a time-varying reference."""
-    loop = oa_loop(vehicle, spec)
+    loop = oa_loop(spec)
     n_y = loop.law.n_y
     z = ca.SX.sym("z", 1 + N_X)
     pw = ca.SX.sym("pw", 6 + 8)  # gains, allocation weights
@@ -217,16 +180,15 @@ def _oa_macro_step(
 def fly_oafl(
     reference: PositionReference,
     duration: float,
-    vehicle: Vehicle = Vehicle(),
     gains: OAGains | None = None,
     x0: np.ndarray | None = None,
     series: bool = False,
-    spec: VehicleSpec | None = None,
+    spec: VehicleSpec = VehicleSpec(),
 ) -> dict:
     """Fly the eight-input FL on a position reference; metrics as :meth:`TrackResult.metrics`.
 
-    ``spec`` (default: the paper's case of ``vehicle``) gives the plant that flies and
-    the law's design model (see the module notes).
+    ``spec`` (default: the paper's case) gives the nominal vehicle, the plant that flies
+    and the law's design model (see the module notes).
 
     Returns
     -------
@@ -240,12 +202,8 @@ def fly_oafl(
         level hover at the untilted gait.
     """
     t0 = time.perf_counter()
-    if spec is not None:
-        from tiltcas.overactuated.vehicle_compare import resolve_spec
-
-        spec = resolve_spec(spec, vehicle)
-        vehicle = spec.vehicle
-    macro = _oa_macro_step(vehicle, reference, AUTHORS_DT, spec)
+    vehicle = check_vehicle_spec(spec).vehicle
+    macro = _oa_macro_step(reference, AUTHORS_DT, spec)
     n = int(round(duration / (AUTHORS_DT * OA_DECIMATION)))
     chunk = rk4_chunk(macro, min(n, 100), "oa_track_chunk")
     if x0 is None:
@@ -293,26 +251,16 @@ def fly_gait(
     duration: float,
     rate_max: float = 2.0,
     series: bool = False,
-    spec: VehicleSpec | None = None,
+    spec: VehicleSpec = VehicleSpec(),
 ) -> dict:
     """Fly the position gait law (:class:`tiltcas.track.tracker.Tracker`); its metrics.
 
     With ``series``, also ``t``, ``position`` and ``alpha`` of the samples. ``spec``
     (default: the paper's vehicle) gives the tracker's vehicle, plant, design and timing.
     """
-    from tiltcas.track.position_loop import PositionGains
-
     t0 = time.perf_counter()
-    s = _spec(spec)
-    tracker = Tracker(
-        reference,
-        "position",
-        pgains=PositionGains(rate_max=rate_max),
-        vehicle=s.vehicle,
-        plant=s.plant,
-        design=s.design,
-        timing=s.timing,
-    )
+    ctx = BuildContext(check_vehicle_spec(spec), reference=reference, tilt_rate_max=rate_max)
+    tracker = controller_entry("gait_position", "track").build("track", ctx)
     r = tracker.run(config=SimulationConfig(duration=duration))
     d = r.metrics()
     d["finite"] = bool(np.all(np.isfinite(r.position)))
@@ -327,7 +275,7 @@ def fly_sampled(
     reference: PositionReference,
     duration: float,
     series: bool = False,
-    spec: VehicleSpec | None = None,
+    spec: VehicleSpec = VehicleSpec(),
     x0: np.ndarray | None = None,
 ) -> dict:
     """Fly ``oafl_qp`` or ``nmpc`` (the settings of ``compare``) on a position reference; metrics.
@@ -340,24 +288,22 @@ def fly_sampled(
     vehicle) gives the plant that flies and the controller's design model; ``x0`` (26
     states) defaults to the level hover at the untilted gait.
     """
-    from tiltcas.overactuated.compare import QP_SAMPLE_TIME
+    from tiltcas.errors import ParameterError
     from tiltcas.overactuated.simulate import SampledLoop
-    from tiltcas.overactuated.tracking import TrackingNMPC, TrackingQPFL
 
     t0 = time.perf_counter()
-    s = _spec(spec)
+    s = check_vehicle_spec(spec)
     check_spec(s, (controller,))
+    entry = controller_entry(controller, "track")
+    if entry.family not in ("qp", "nmpc"):
+        raise ParameterError("controller", controller, "a sampled controller of track: " + ", ".join(SAMPLED))
+    ctx = BuildContext(s, reference=reference)
+    ctrl = entry.build("track", ctx)
     vehicle = s.vehicle
-    if controller == "oafl_qp":
-        ctrl = TrackingQPFL(reference, vehicle, sample_time=QP_SAMPLE_TIME, **_oa_design(s))
-    elif controller == "nmpc":
-        ctrl = TrackingNMPC(reference, vehicle, **_oa_design(s))
-    else:
-        raise ValueError(f"controller = {controller!r}, expected 'oafl_qp' or 'nmpc'")
     if x0 is None:
         x0 = oa_state(tuple(sg * vehicle.hover_speed() for sg in REQUIRED_SIGNS))
     cfg = SimulationConfig(duration=duration, dt=AUTHORS_DT, chunk=0.5)
-    f = SampledLoop(vehicle, plant=_oa_plant(s)).run(ctrl, np.asarray(x0, float), cfg, name=controller)
+    f = SampledLoop(vehicle, plant=ctx.oa_plant()).run(ctrl, np.asarray(x0, float), cfg, name=controller)
     ok = np.all(np.isfinite(f.position), axis=1) & np.all(np.isfinite(f.alpha_dot), axis=1)
     e = np.linalg.norm(f.position[ok] - reference.evaluate(f.t[ok]), axis=1)
     ad = np.abs(f.alpha_dot[ok])
@@ -385,7 +331,7 @@ def compare(
     duration: float = 20.0,
     tasks: dict[str, list[str]] | None = None,
     controllers: tuple[str, ...] = CONTROLLERS,
-    spec: VehicleSpec | None = None,
+    spec: VehicleSpec = VehicleSpec(),
 ) -> list[dict]:
     """One row per task and controller: ``task``, ``controller``, the metrics and ``design``."""
     return compare_flights(duration, tasks, controllers, spec)[0]
@@ -399,7 +345,7 @@ def compare_flights(
     duration: float = 20.0,
     tasks: dict[str, list[str]] | None = None,
     controllers: tuple[str, ...] = CONTROLLERS,
-    spec: VehicleSpec | None = None,
+    spec: VehicleSpec = VehicleSpec(),
 ) -> tuple[list[dict], dict[str, dict[str, dict]]]:
     """The rows of :func:`compare` and, per task and controller, the series flown.
 
@@ -424,20 +370,23 @@ def compare_flights(
         and ``series[task]["reference"]`` p_r on the gait law's samples (or the first
         controller's).
     """
-    s = _spec(spec)
+    s = check_vehicle_spec(spec)
     check_spec(s, controllers)  # before any flight
-    fly = {
-        "gait_position": lambda rr: fly_gait(rr, duration, series=True, spec=s),
-        "oafl": lambda rr: fly_oafl(rr, duration, series=True, spec=s),
-        "oafl_qp": lambda rr: fly_sampled("oafl_qp", rr, duration, series=True, spec=s),
-        "nmpc": lambda rr: fly_sampled("nmpc", rr, duration, series=True, spec=s),
-    }
+
+    def fly(name: str, rr: PositionReference) -> dict:
+        family = controller_entry(name, "track").family
+        if family == "gait_position":
+            return fly_gait(rr, duration, series=True, spec=s)
+        if family == "fl":
+            return fly_oafl(rr, duration, series=True, spec=s)
+        return fly_sampled(name, rr, duration, series=True, spec=s)
+
     rows, series = [], {}
     for name, words in (tasks or TASKS).items():
         ref = position_reference(words)
         per = series.setdefault(name, {})
         for ctrl in controllers:
-            d = fly[ctrl](ref)
+            d = fly(ctrl, ref)
             per[ctrl] = {k: np.asarray(d.pop(k)) for k in SERIES_KEYS}
             rows.append({"task": name, "controller": ctrl, **d, "design": design_block(s, ctrl)})
         t_ref = np.linspace(0.0, duration, 401)

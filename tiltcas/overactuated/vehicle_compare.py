@@ -33,38 +33,17 @@ import numpy as np
 
 from tiltcas.errors import ParameterError
 from tiltcas.flight.vehicles import VehicleSpec
-from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig, Vehicle
+from tiltcas.model.params import Gains, SimulationConfig
 from tiltcas.overactuated.config import AUTHORS_DT, NMPCConfig
+from tiltcas.overactuated.controllers import controller as controller_entry
 
 __all__ = [
-    "GAIT_CONTROLLERS",
-    "resolve_spec",
     "check_plan",
     "design_of",
     "rotor_terms_of",
     "vehicle_blocks_of",
     "gait_jacobians",
 ]
-
-#: The four-input controllers of the comparison (the gait FL).
-GAIT_CONTROLLERS: tuple[str, ...] = ("gait1", "gait2")
-
-
-def resolve_spec(spec: VehicleSpec | None, vehicle: Vehicle) -> VehicleSpec:
-    """The vehicle of a comparison: ``spec``, or the paper's case of ``vehicle``.
-
-    Raises
-    ------
-    ParameterError
-        If ``spec`` is not a VehicleSpec, or a non-default ``vehicle`` contradicts it.
-    """
-    if spec is None:
-        return VehicleSpec(vehicle=vehicle)
-    if not isinstance(spec, VehicleSpec):
-        raise ParameterError("spec", type(spec).__name__, "a tiltcas.flight.vehicles.VehicleSpec")
-    if vehicle != Vehicle() and vehicle != spec.vehicle:
-        raise ParameterError("vehicle", vehicle, "the spec's nominal vehicle (give one of them)")
-    return spec
 
 
 def check_plan(
@@ -93,18 +72,19 @@ def check_plan(
         if i != "rk4":
             raise ParameterError("integrator", i, "'rk4' with a sampled controller")
     rate = float(tm.rate)  # type: ignore[arg-type]
-    if any(c in GAIT_CONTROLLERS for c in controllers):
+    entries = [controller_entry(c, "compare") for c in controllers]
+    if any(e.family == "gait" for e in entries):
         from tiltcas.flight.timing import control_grid
 
         control_grid(tm, SimulationConfig(duration=duration, dt=gait_dt))
     tm.check_flight(duration)
-    if any(c not in GAIT_CONTROLLERS for c in controllers):
+    if any(e.eight_input for e in entries):
         m = round(1.0 / rate / AUTHORS_DT)
         if m < 1 or abs(m * AUTHORS_DT * rate - 1.0) > 1e-9:
             raise ParameterError(
                 "control_rate", rate, f"a period that is a whole number of plant steps {AUTHORS_DT:g} s"
             )
-    if any(c.startswith("nmpc") for c in controllers):
+    if any(e.family == "nmpc" for e in entries):
         ts = nmpc_config.sample_time
         if abs(rate * ts - 1.0) > 1e-9:
             raise ParameterError(
@@ -116,8 +96,7 @@ def check_plan(
 
 def design_of(spec: VehicleSpec, controller: str) -> str:
     """The design model of a controller: the spec's, for every controller of the comparison."""
-    if controller not in GAIT_CONTROLLERS and not controller.startswith(("oafl", "nmpc")):
-        raise ParameterError("controller", controller, "a controller of the comparison")
+    controller_entry(controller)  # a controller of the registry, or a ParameterError
     return spec.design
 
 
@@ -127,14 +106,9 @@ def rotor_terms_of(spec: VehicleSpec, controller: str) -> list[str]:
     Returns
     -------
     list of str
-        ``[]`` for the paper's design or J_r = 0; ``["gyroscopic"]`` (omega x h) for the FL
-        laws (gait FL, ``oafl*``, ``oafl_qp``): the reaction h' depends on the input and
-        would lower their relative degree; ``["gyroscopic", "reaction"]`` for the NMPC,
-        whose prediction model has h' (motor accelerations and turning spin axes).
+        :meth:`tiltcas.overactuated.controllers.Controller.rotor_terms` of the controller.
     """
-    if design_of(spec, controller) != "rigid" or spec.plant.rotor_inertia == 0.0:
-        return []
-    return ["gyroscopic", "reaction"] if controller.startswith("nmpc") else ["gyroscopic"]
+    return controller_entry(controller).rotor_terms(spec)
 
 
 def vehicle_blocks_of(spec: VehicleSpec, run, gait_dt: float) -> dict:
@@ -161,14 +135,15 @@ def vehicle_blocks_of(spec: VehicleSpec, run, gait_dt: float) -> dict:
     from tiltcas.overactuated.plant import oa_bound_seconds
 
     f = run.flight
-    if run.controller in GAIT_CONTROLLERS:
+    gait = controller_entry(run.controller).family == "gait"
+    if gait:
         dt = gait_dt if not spec.timing.discrete else 1.0 / float(spec.timing.rate)  # type: ignore[arg-type]
     else:
         dt = AUTHORS_DT
     bound_time = oa_bound_seconds(spec.plant, f.varpi, f.varpi_dot, dt)
     design = design_of(spec, run.controller)
     blocks = vehicle_blocks(spec.vehicle, spec.plant, design, spec.timing, bound_time)
-    if run.controller in GAIT_CONTROLLERS:
+    if gait:
         ts = 0.0 if not spec.timing.discrete else dt
     else:
         ts = float(f.sample_time)
@@ -189,7 +164,7 @@ def gait_jacobians(sim, controller: str, flight, idx: np.ndarray) -> np.ndarray:
     ndarray (len(idx), 23, 23)
     """
     loop = sim._loop
-    gait = GAIT_1 if controller == "gait1" else GAIT_2
+    gait = controller_entry(controller).gait
     alloc = loop.flight_parameters(sim._allocations([gait]), [gait])[:, 0]
     x = flight.states[idx]
     n = x.shape[1]

@@ -24,7 +24,6 @@ from tiltcas.conditions.families import REGION_22, TRIANGLE_62, Case, all_cases
 from tiltcas.errors import ParameterError, TiltcasError
 from tiltcas.sweep.explore import GAIT_DECIMALS, Evaluate, Exploration, Outcome
 
-
 __all__ = [
     "in_triangle",
     "atlas_points",

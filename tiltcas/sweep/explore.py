@@ -38,7 +38,7 @@ import numpy as np
 from tiltcas.allocation.cbf_qp import ALLOCATIONS, CbfLimits
 from tiltcas.conditions.families import Case
 from tiltcas.errors import ParameterError, TiltcasError
-from tiltcas.flight.vehicles import ControlTiming, PlantOptions
+from tiltcas.flight.vehicles import ControlTiming, PlantOptions, VehicleSpec, check_spec
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, Vehicle, as_gait
 
 __all__ = [
@@ -244,8 +244,10 @@ class SweepConfig:
         Duration, step and integrator.
     criteria : StabilityCriteria
         Thresholds of the one stability criterion.
-    vehicle : Vehicle
-        Physical parameters.
+    spec : VehicleSpec
+        The vehicle, whole (default: the paper's case): nominal parameters, the plant that
+        flies (:mod:`tiltcas.flight.vehicles`), the design model of the law and the control
+        timing; read back as the properties ``vehicle``, ``plant``, ``design``, ``timing``.
     backend : str
         Simulator backend: ``"sx"`` (CasADi virtual machine), ``"compiled"`` (generated C,
         :mod:`tiltcas.codegen`) or ``"auto"`` (compiled if a C compiler is found),
@@ -253,12 +255,6 @@ class SweepConfig:
     batch : int
         Gaits simulated at once by one ``Simulator.run_batch`` call (CasADi ``map``);
         does not change any result, so it is not part of the key.
-    plant : PlantOptions
-        What flies (default: the paper's plant); :mod:`tiltcas.flight.vehicles`.
-    design : str
-        Design model of the law, ``"paper"`` (default) or ``"rigid"``.
-    timing : ControlTiming
-        Continuous law (default) or a sampled one.
     allocation : str
         ``"exact"`` (default, U = Delta^-1 (v - Ma), Eq. (13)) or ``"cbf-qp"``, the QP
         safety filter of :mod:`tiltcas.allocation.cbf_qp` (RK4, the paper's plant and design).
@@ -268,7 +264,7 @@ class SweepConfig:
 
     Notes
     -----
-    ``plant``, ``design``, ``timing`` and the allocation enter :meth:`to_dict` (and so
+    The spec's ``plant``, ``design``, ``timing`` and the allocation enter :meth:`to_dict` (and so
     the key) only when they differ from the paper's case, so the paper's results keep
     their keys, and a ``cbf-qp`` sweep never reuses exact-FL flights (nor one of other
     bounds).
@@ -278,23 +274,17 @@ class SweepConfig:
     gains: Gains = field(default_factory=Gains)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
-    vehicle: Vehicle = field(default_factory=Vehicle)
+    spec: VehicleSpec = field(default_factory=VehicleSpec)
     backend: str = "auto"
     batch: int = 8
-    plant: PlantOptions = field(default_factory=PlantOptions)
-    design: str = "paper"
-    timing: ControlTiming = field(default_factory=ControlTiming)
     allocation: str = "exact"
     limits: CbfLimits | None = None
 
     def __post_init__(self) -> None:
         from tiltcas.flight.simulator import START_KINDS
-        from tiltcas.flight.vehicles import DESIGN_MODELS
 
+        check_spec(self.spec)
         self._check_allocation()
-
-        if self.design not in DESIGN_MODELS:
-            raise ParameterError("design", self.design, "one of " + ", ".join(DESIGN_MODELS))
         self.timing.check_flight(self.simulation.duration, self.simulation.dt)
 
         if self.start not in START_KINDS:
@@ -305,6 +295,30 @@ class SweepConfig:
             raise ParameterError("backend", self.backend, "'auto', 'sx' or 'compiled'")
         if not isinstance(self.batch, int) or self.batch < 1:
             raise ParameterError("batch", self.batch, "an integer >= 1")
+
+    @property
+    def vehicle(self) -> Vehicle:
+        """The spec's nominal vehicle."""
+        return self.spec.vehicle
+
+    @property
+    def plant(self) -> PlantOptions:
+        """The spec's plant options (what flies)."""
+        return self.spec.plant
+
+    @property
+    def design(self) -> str:
+        """The spec's design model of the law."""
+        return self.spec.design
+
+    @property
+    def timing(self) -> ControlTiming:
+        """The spec's control timing."""
+        return self.spec.timing
+
+    def with_spec(self, **changes: object) -> SweepConfig:
+        """A copy with the spec's fields changed (``plant=``, ``design=``, ...)."""
+        return dataclasses.replace(self, spec=dataclasses.replace(self.spec, **changes))
 
     def _check_allocation(self) -> None:
         """Refuse a ``cbf-qp`` configuration the cbf-qp flight cannot fly (before any flight)."""
@@ -450,17 +464,9 @@ def _simulator(config: SweepConfig):
     """A cached :class:`~tiltcas.flight.simulator.Simulator` for the configuration (one per process)."""
     from tiltcas.flight.simulator import Simulator
 
-    key = (config.vehicle, config.criteria, config.backend, config.plant, config.design, config.timing)
+    key = (config.spec, config.criteria, config.backend)
     if key not in _SIMULATORS:
-        _SIMULATORS[key] = Simulator(
-            config.vehicle,
-            None,
-            config.criteria,
-            backend=config.backend,
-            plant=config.plant,
-            design=config.design,
-            timing=config.timing,
-        )
+        _SIMULATORS[key] = Simulator(config.spec, None, config.criteria, backend=config.backend)
     if config.allocation == "cbf-qp":
         from tiltcas.allocation.flight import CbfSimulator
 

@@ -92,7 +92,7 @@ def variant_configs(base: SweepConfig, spread: Spread, n: int, seed: int = 0) ->
             raise ParameterError(
                 "spread", dict(spread.values), f"variants that can exist (variant {i}: {exc})"
             ) from None
-        configs.append(replace(base, plant=replace(base.plant, errors=errors)))
+        configs.append(base.with_spec(plant=replace(base.plant, errors=errors)))
     return configs
 
 

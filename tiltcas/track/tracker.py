@@ -34,7 +34,7 @@ from tiltcas.flight.closed_loop import unwrap_near
 from tiltcas.flight.results import copy_blocks
 from tiltcas.flight.stability import Monitor, Verdict
 from tiltcas.flight.timing import bound_seconds, control_grid, substeps, vehicle_blocks
-from tiltcas.flight.vehicles import DESIGN_MODELS, ControlTiming, PlantOptions
+from tiltcas.flight.vehicles import ControlTiming, PlantOptions, VehicleSpec, check_spec
 from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, Vehicle
 from tiltcas.model.rk4 import rk4_chunk
@@ -256,19 +256,19 @@ class Tracker:
         Admissible box of the position law (default :class:`GaitRegion`).
     pgains : PositionGains, optional
         Gains and tilt-rate bound of the position law (default :class:`PositionGains`).
-    vehicle, criteria : as in :class:`tiltcas.flight.simulator.Simulator`.
+    spec : VehicleSpec
+        The vehicle, whole, as in :class:`tiltcas.flight.simulator.Simulator` (default: the
+        paper's case). Its plant flies, with the allocation F_p(alpha), tau_p(alpha)
+        following the moving gait (:mod:`tiltcas.track.plant`); its design model is the
+        dynamic-gait law's (:func:`tiltcas.track.dynamic_feedback.build_dynamic_feedback`);
+        a sampled timing (ZOH, delay, seeded noise) runs the law and the outer loop every
+        1/rate s and holds their commands (U, and alpha' of the position law), while a
+        scheduled gait moves continuously. Read back as ``vehicle``, ``plant``,
+        ``design``, ``timing``.
+    criteria : StabilityCriteria
+        As in :class:`tiltcas.flight.simulator.Simulator`.
     backend : str
         ``"sx"`` or ``"compiled"``.
-    plant : PlantOptions
-        What flies (default the paper's plant); the allocation F_p(alpha), tau_p(alpha)
-        follows the moving gait (:mod:`tiltcas.track.plant`).
-    design : str
-        Design model of the dynamic-gait law, ``"paper"`` or ``"rigid"``
-        (:func:`tiltcas.track.dynamic_feedback.build_dynamic_feedback`).
-    timing : ControlTiming
-        Continuous law (default) or sampled with ZOH, delay and seeded noise: the law and
-        the outer loop act every 1/rate s and their commands (U, and alpha' of the
-        position law) are held; a scheduled gait moves continuously.
     """
 
     def __init__(
@@ -278,19 +278,12 @@ class Tracker:
         schedule: Schedule | None = None,
         region: GaitRegion | None = None,
         pgains: PositionGains | None = None,
-        vehicle: Vehicle = Vehicle(),
+        spec: VehicleSpec = VehicleSpec(),
         criteria: StabilityCriteria = StabilityCriteria(),
         backend: str = "sx",
-        plant: PlantOptions = PlantOptions(),
-        design: str = "paper",
-        timing: ControlTiming = ControlTiming(),
     ) -> None:
-        if not isinstance(plant, PlantOptions):
-            raise ParameterError("plant", plant, "a PlantOptions")
-        if not isinstance(timing, ControlTiming):
-            raise ParameterError("timing", timing, "a ControlTiming")
-        if design not in DESIGN_MODELS:
-            raise ParameterError("design", design, "one of " + ", ".join(DESIGN_MODELS))
+        self.spec = check_spec(spec)
+        timing = spec.timing
         if law not in GAIT_LAWS:
             raise ParameterError("gait_law", law, "one of " + ", ".join(GAIT_LAWS))
         if backend not in ("sx", "compiled"):
@@ -301,8 +294,7 @@ class Tracker:
         self.reference = reference if reference is not None else hover()
         self.schedule = schedule if schedule is not None else Constant(region.center)
         self.region, self.pgains = region, pgains
-        self.vehicle, self.criteria = vehicle, criteria
-        self.plant, self.design, self.timing = plant, design, timing
+        self.criteria = criteria
         self.n_cmd = 8 if law == "position" else 4  # a sampled controller holds U (and theta')
         self.n_delay = self.n_cmd * timing.delay_steps
         self.n_extra = self.n_delay + (1 if timing.noise > 0 else 0)
@@ -310,6 +302,26 @@ class Tracker:
         self.step = self._build_step() if not timing.discrete else None
         self._chunks: dict[tuple[int, str], ca.Function] = {}
         self._preflight: dict[float, PathCertificate] = {}
+
+    @property
+    def vehicle(self) -> Vehicle:
+        """The spec's nominal vehicle."""
+        return self.spec.vehicle
+
+    @property
+    def plant(self) -> PlantOptions:
+        """The spec's plant options (what flies)."""
+        return self.spec.plant
+
+    @property
+    def design(self) -> str:
+        """The spec's design model of the law."""
+        return self.spec.design
+
+    @property
+    def timing(self) -> ControlTiming:
+        """The spec's control timing."""
+        return self.spec.timing
 
     def start_gait(self) -> np.ndarray:
         """alpha(0)."""
