@@ -8,6 +8,7 @@ import pytest
 from tiltcas.allocation.cbf_qp import CbfLimits
 from tiltcas.errors import ParameterError
 from tiltcas.flight.stability import CAUSES
+from tiltcas.flight.vehicles import VehicleSpec
 from tiltcas.model.params import GAIT_1, GAIT_2, SimulationConfig
 from tiltcas.sweep.explore import SWEEP_CAUSES, SweepConfig, simulate_gaits
 
@@ -52,7 +53,7 @@ def test_keys_separate_allocations_and_keep_the_paper_key():
             "integrator",
         ),
         ({"allocation": "cbf-qp", "limits": CbfLimits(varpi_min=350.0)}, "start varpi1"),  # paper start: 300
-        ({"allocation": "cbf-qp", "design": "rigid"}, "allocation"),
+        ({"allocation": "cbf-qp", "spec": VehicleSpec(design="rigid")}, "allocation"),
     ],
 )
 def test_bad_sweep_configurations_are_refused(kw, field):
