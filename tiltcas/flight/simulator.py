@@ -28,7 +28,7 @@ from tiltcas.flight.results import FlightResult, copy_blocks
 from tiltcas.flight.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
 from tiltcas.flight.stability import BatchMonitor, Verdict
 from tiltcas.flight.starts import START_KINDS, initial_state, paper_initial_state
-from tiltcas.flight.vehicles import ControlTiming, PlantOptions, VehicleSpec, check_spec
+from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
 from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.model.feedback import build_feedback
 from tiltcas.model.params import (
@@ -135,7 +135,7 @@ def batch_inputs(
     return gaits_t, gain_list, x0_arr, offset_v
 
 
-class Simulator:
+class Simulator(SpecParts):
     """Closed-loop simulator of one vehicle and one reference, built once.
 
     Parameters
@@ -201,26 +201,6 @@ class Simulator:
         self._info: tuple[dict, dict] | None = None  # the static plant and design blocks
         self._cvodes: dict[tuple[int, float, float, float], ca.Function] = {}
         self._maps: dict[tuple[str, int], ca.Function] = {}
-
-    @property
-    def vehicle(self) -> Vehicle:
-        """The spec's nominal vehicle (what the law is designed with)."""
-        return self.spec.vehicle
-
-    @property
-    def plant(self) -> PlantOptions:
-        """The spec's plant options (what flies)."""
-        return self.spec.plant
-
-    @property
-    def design(self) -> str:
-        """The spec's design model of the law."""
-        return self.spec.design
-
-    @property
-    def timing(self) -> ControlTiming:
-        """The spec's control timing."""
-        return self.spec.timing
 
     # ------------------------------------------------------------------ building
     def _build_closed_loop(self) -> tuple[ca.Function, ca.Function]:

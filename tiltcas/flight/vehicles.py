@@ -32,6 +32,7 @@ __all__ = [
     "ControlTiming",
     "Spread",
     "VehicleSpec",
+    "SpecParts",
     "check_spec",
     "check_inertia",
     "perturbed_vehicle",
@@ -524,6 +525,36 @@ class VehicleSpec:
         plant = PlantOptions(limits=limits, errors=ParameterErrors(tuple(err.items())), **p)
         design = data.get("design", "paper")
         return cls(Vehicle(**v), plant, design, ControlTiming(**t))
+
+
+class SpecParts:
+    """The parts of ``self.spec`` as read-only properties.
+
+    For the engines that take a :class:`VehicleSpec` whole (the simulator, the tracker,
+    the sweep configuration): they hold the spec and read its parts back from it.
+    """
+
+    spec: VehicleSpec
+
+    @property
+    def vehicle(self) -> Vehicle:
+        """The spec's nominal vehicle (what the law is designed with)."""
+        return self.spec.vehicle
+
+    @property
+    def plant(self) -> PlantOptions:
+        """The spec's plant options (what flies)."""
+        return self.spec.plant
+
+    @property
+    def design(self) -> str:
+        """The spec's design model of the law."""
+        return self.spec.design
+
+    @property
+    def timing(self) -> ControlTiming:
+        """The spec's control timing."""
+        return self.spec.timing
 
 
 def check_spec(spec: object, name: str = "spec") -> VehicleSpec:

@@ -38,8 +38,8 @@ import numpy as np
 from tiltcas.allocation.cbf_qp import ALLOCATIONS, CbfLimits
 from tiltcas.conditions.families import Case
 from tiltcas.errors import ParameterError, TiltcasError
-from tiltcas.flight.vehicles import ControlTiming, PlantOptions, VehicleSpec, check_spec
-from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, Vehicle, as_gait
+from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
+from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, as_gait
 
 __all__ = [
     "Direction",
@@ -226,7 +226,7 @@ def _default_backend() -> str:
 
 
 @dataclass(frozen=True)
-class SweepConfig:
+class SweepConfig(SpecParts):
     """Everything a flight's verdict depends on apart from the gait.
 
     Recorded with every result and hashed into the key of the results store (together
@@ -295,26 +295,6 @@ class SweepConfig:
             raise ParameterError("backend", self.backend, "'auto', 'sx' or 'compiled'")
         if not isinstance(self.batch, int) or self.batch < 1:
             raise ParameterError("batch", self.batch, "an integer >= 1")
-
-    @property
-    def vehicle(self) -> Vehicle:
-        """The spec's nominal vehicle."""
-        return self.spec.vehicle
-
-    @property
-    def plant(self) -> PlantOptions:
-        """The spec's plant options (what flies)."""
-        return self.spec.plant
-
-    @property
-    def design(self) -> str:
-        """The spec's design model of the law."""
-        return self.spec.design
-
-    @property
-    def timing(self) -> ControlTiming:
-        """The spec's control timing."""
-        return self.spec.timing
 
     def with_spec(self, **changes: object) -> SweepConfig:
         """A copy with the spec's fields changed (``plant=``, ``design=``, ...)."""

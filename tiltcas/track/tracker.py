@@ -34,9 +34,9 @@ from tiltcas.flight.closed_loop import unwrap_near
 from tiltcas.flight.results import copy_blocks
 from tiltcas.flight.stability import Monitor, Verdict
 from tiltcas.flight.timing import bound_seconds, control_grid, substeps, vehicle_blocks
-from tiltcas.flight.vehicles import ControlTiming, PlantOptions, VehicleSpec, check_spec
+from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
 from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
-from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, Vehicle
+from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
 from tiltcas.model.rk4 import rk4_chunk
 from tiltcas.track.dynamic_feedback import build_dynamic_feedback
 from tiltcas.track.plant import moving_gait_plant
@@ -240,7 +240,7 @@ def _compiled_flight_chunk(step: ca.Function, n: int):  # noqa: ANN202 - VectorC
     return _BufferedCall(compiled_chunk(step, n).function)
 
 
-class Tracker:
+class Tracker(SpecParts):
     """Closed loop of one vehicle, one position reference and one gait law, built once.
 
     Parameters
@@ -302,26 +302,6 @@ class Tracker:
         self.step = self._build_step() if not timing.discrete else None
         self._chunks: dict[tuple[int, str], ca.Function] = {}
         self._preflight: dict[float, PathCertificate] = {}
-
-    @property
-    def vehicle(self) -> Vehicle:
-        """The spec's nominal vehicle."""
-        return self.spec.vehicle
-
-    @property
-    def plant(self) -> PlantOptions:
-        """The spec's plant options (what flies)."""
-        return self.spec.plant
-
-    @property
-    def design(self) -> str:
-        """The spec's design model of the law."""
-        return self.spec.design
-
-    @property
-    def timing(self) -> ControlTiming:
-        """The spec's control timing."""
-        return self.spec.timing
 
     def start_gait(self) -> np.ndarray:
         """alpha(0)."""
