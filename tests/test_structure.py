@@ -114,7 +114,7 @@ def test_the_cycle_finder_finds_a_planted_cycle():
 #: The layers of docs/architecture.md, from the ground up: a subpackage imports only lower rows.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),
-    ("outputs", "budget", "processes"),
+    ("outputs", "budget", "processes", "version"),
     ("model",),
     ("conditions",),
     ("codegen",),
@@ -146,7 +146,7 @@ def _upward(edges: dict[str, set[str]]) -> list[tuple[str, str]]:
         if a == "tiltcas":
             continue
         for b in targets:
-            if b == "tiltcas":  # only ``from tiltcas import __version__`` is allowed, checked below
+            if b == "tiltcas":  # the face: no module imports it (checked below)
                 continue
             if a.split(".")[1] != b.split(".")[1] and _layer_of(b) >= _layer_of(a):
                 bad.append((a, b))
@@ -175,15 +175,13 @@ def _imports(path: Path) -> list[ast.ImportFrom]:
     return [n for n in ast.walk(ast.parse(path.read_text(), str(path))) if isinstance(n, ast.ImportFrom)]
 
 
-def test_the_face_is_imported_for_its_version_only():
+def test_no_module_imports_the_face():
     mods = _modules()
     for mod, path in mods.items():
         for node in _imports(path):
             if node.module == "tiltcas" and node.level == 0:
-                names = [
-                    a.name for a in node.names if f"tiltcas.{a.name}" not in mods
-                ]  # subpackages are fine
-                assert names in ([], ["__version__"]), f"{mod} imports {names} from the face"
+                names = [a.name for a in node.names if f"tiltcas.{a.name}" not in mods]  # not subpackages
+                assert names == [], f"{mod} imports {names} from the face (import them from their modules)"
 
 
 # --------------------------------------------------------------------------- private names

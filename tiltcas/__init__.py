@@ -31,13 +31,9 @@ The implementation lives in subpackages by role, each importing only those below
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
 
-try:
-    __version__ = version("tiltcas")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0+unknown"
+from tiltcas.version import __version__
 
 #: Each public name of the face -> the module that defines it.
 _FACE: dict[str, str] = {

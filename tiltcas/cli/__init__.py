@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
         + "; ".join(f"{k} {v}" for k, v in EXIT_STATUS.items())
         + ". `tiltcas COMMAND --help` lists a command's options.",
     )
-    from tiltcas import __version__
+    from tiltcas.version import __version__
 
     parser.add_argument("--version", action="version", version=f"tiltcas {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)

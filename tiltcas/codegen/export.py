@@ -373,7 +373,7 @@ def _write_export(
     directory: Path, fn: ca.Function, vehicle: Vehicle, gait, vectors: dict, digest: str, seed: int
 ) -> list[str]:
     """Write everything but the CasADi sources into ``directory``; return the file names."""
-    from tiltcas import __version__ as tiltcas_version
+    from tiltcas.version import __version__ as tiltcas_version
 
     ins, outs = _io_table(fn)
     has_alpha = "alpha" in fn.name_in()
