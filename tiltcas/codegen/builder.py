@@ -36,6 +36,7 @@ from tiltcas.errors import (
     CodegenError,
     CompileError,
     CompilerNotFoundError,
+    OutputError,
     ParameterError,
 )
 
@@ -47,6 +48,8 @@ __all__ = [
     "CompilerOptions",
     "Artifact",
     "default_build_dir",
+    "casadi_path",
+    "generate_sources",
     "find_compiler",
     "formulation_digest",
     "formulation_key",
@@ -92,18 +95,64 @@ def default_build_dir() -> Path:
     """
     env = os.environ.get(BUILD_DIR_ENV)
     name, value = BUILD_DIR_ENV, env
+    expected = f"a directory for the compiled-code cache (set ${BUILD_DIR_ENV} to an absolute path)"
     try:
         if env:
-            return Path(env).expanduser().resolve()
-        name, value = "XDG_CACHE_HOME", os.environ.get("XDG_CACHE_HOME")
-        cache = value or str(Path.home() / ".cache")
-        return (Path(cache).expanduser() / "tiltcas" / "codegen").resolve()
+            root = Path(env).expanduser().resolve()
+        else:
+            name, value = "XDG_CACHE_HOME", os.environ.get("XDG_CACHE_HOME")
+            cache = value or str(Path.home() / ".cache")
+            root = (Path(cache).expanduser() / "tiltcas" / "codegen").resolve()
     except RuntimeError as exc:  # "~user" of no such user, or no home directory at all
         raise ParameterError(
-            f"${name}" if value else "home directory",
-            value if value else str(exc),
-            f"a directory for the compiled-code cache (set ${BUILD_DIR_ENV} to an absolute path)",
+            f"${name}" if value else "home directory", value if value else str(exc), expected
         ) from None
+    if not _utf8(root):
+        what = f"${name}" if value else "home directory"
+        raise ParameterError(what, str(root), expected + " named in UTF-8")
+    return root
+
+
+def _utf8(path: Path | str) -> bool:
+    """Whether a path can be handed to CasADi, which takes file names as UTF-8 text."""
+    try:
+        os.fspath(path).encode("utf-8")
+    except UnicodeEncodeError:  # bytes of no UTF-8 character, decoded by Python as surrogates
+        return False
+    return True
+
+
+def casadi_path(path: Path | str, option: str) -> Path:
+    """``path`` made absolute, checked to be a path CasADi's code generator can write into.
+
+    ``casadi.CodeGenerator.generate(prefix)`` silently drops a prefix that is not valid
+    UTF-8 and writes into the working directory instead; such a path is refused here,
+    before any work, so generated files are only ever written inside the folder given.
+
+    Raises
+    ------
+    OutputError
+        If the absolute path (the working directory included) is not valid UTF-8.
+    """
+    a = Path(path).absolute()
+    if not _utf8(a):
+        raise OutputError(
+            f"{option} {os.fspath(path)!r}: the path {str(a)!r} is not valid UTF-8, and CasADi's "
+            "code generator can only write into a folder named in UTF-8; choose another path"
+        )
+    return a
+
+
+def generate_sources(cg: ca.CodeGenerator, directory: Path | str) -> None:
+    """Write the sources of ``cg`` into ``directory`` (never elsewhere, see :func:`casadi_path`).
+
+    Raises
+    ------
+    OutputError
+        If the folder's path is not valid UTF-8.
+    """
+    casadi_path(directory, "the folder")
+    cg.generate(os.fspath(directory) + os.sep)
 
 
 def find_compiler(cc: str | None = None) -> str:
@@ -355,7 +404,7 @@ def _generate(functions: Sequence[ca.Function], name: str, directory: Path, dige
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
     for fn in functions:
         cg.add(fn)
-    cg.generate(str(directory) + os.sep)
+    generate_sources(cg, directory)
     path = directory / f"{name}.c"
     path.write_text(vm_min_max(path.read_text(encoding="utf-8")), encoding="utf-8")
     with open(path, "a", encoding="utf-8") as f:
@@ -412,7 +461,7 @@ def build(
     """
     if not name.isidentifier():
         raise ParameterError("name", name, "a C identifier")
-    root = Path(build_dir).resolve() if build_dir is not None else default_build_dir()
+    root = default_build_dir() if build_dir is None else casadi_path(Path(build_dir).resolve(), "build_dir")
     names = tuple(fn.name() for fn in functions)
     key = formulation_key(functions, options)
     try:

@@ -21,7 +21,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from tiltcas.codegen.builder import INSTALL_HINT, find_compiler
+from tiltcas.codegen.builder import INSTALL_HINT, casadi_path, find_compiler, generate_sources
 from tiltcas.codegen.functions import CONTROLLER_NAME, MEASUREMENTS, controller_function
 from tiltcas.codegen.templates import BENCH_C, MAIN_C, MAKEFILE, README, TEST_C, WRAPPER_C, WRAPPER_H
 from tiltcas.errors import (
@@ -235,6 +235,7 @@ def export_controller(
         raise ParameterError("measurement", measurement, f"one of {MEASUREMENTS}")
     try:
         out_dir = prepare_dir(out, force=force, option="--out")
+        casadi_path(out_dir.path.resolve(), "--out")  # else CasADi writes into the working directory
     except OutputError as exc:
         raise ExportError(str(exc)) from None
     target = out_dir.path.resolve()
@@ -264,7 +265,7 @@ def export_controller(
         tmp.chmod(0o755)  # mkdtemp makes it private; an export is meant to be shared
         cg = ca.CodeGenerator(f"{CONTROLLER_NAME}.c", {"with_header": True})
         cg.add(fn)
-        cg.generate(str(tmp) + os.sep)
+        generate_sources(cg, tmp)
         _write_export(tmp, fn, vehicle, g, vectors, digest, seed)
         if fresh:
             staged = OutputDir(tmp, {}, False, "--out")
