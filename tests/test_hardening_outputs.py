@@ -84,3 +84,77 @@ def test_bad_build_dir_leaves_no_generated_file(value, tmp_path, monkeypatch):
     else:  # pragma: no cover - the defect
         pytest.fail("a bad build dir was accepted")
     assert listing(cwd) == [] and listing(tmp_path) == ["file", "work"]
+
+
+# ------------------------------------------------------------------ codegen --allocation cbf-qp
+def cbf_export(capsys, out, *extra):
+    return run_cli(capsys, ["codegen", "--out", out, "--tests", "2", "--allocation", "cbf-qp", *extra])
+
+
+def test_cbf_qp_rerun_keeps_the_users_files_and_lists_every_file_in_its_manifest(tmp_path, capsys):
+    from tiltcas.outputs import MANIFEST_NAME, read_manifest
+
+    exp = tmp_path / "exp"
+    code, err = cbf_export(capsys, exp)
+    assert code == 0, err
+    alloc = exp / "cbf_qp"
+    written = listing(alloc)
+    assert sorted(read_manifest(alloc)) == [n for n in written if n != MANIFEST_NAME]
+    before = {n: (alloc / n).read_bytes() for n in written if n != MANIFEST_NAME}
+    (alloc / "notes.txt").write_text("mine\n")
+    (alloc / "mine").mkdir()
+    (alloc / "mine" / "data.c").write_text("int x;\n")
+    code, err = cbf_export(capsys, exp)
+    assert code == 0, err
+    assert (alloc / "notes.txt").read_text() == "mine\n"
+    assert (alloc / "mine" / "data.c").read_text() == "int x;\n"
+    assert listing(alloc) == sorted([*written, "notes.txt", "mine", "mine/data.c"])
+    assert {n: (alloc / n).read_bytes() for n in before} == before  # the same export again
+
+
+def test_cbf_qp_rerun_refuses_to_overwrite_an_edited_file(tmp_path, capsys):
+    exp = tmp_path / "exp"
+    assert cbf_export(capsys, exp)[0] == 0
+    readme = exp / "cbf_qp" / "README.md"
+    readme.write_text(readme.read_text() + "my notes\n")
+    fl_inode = (exp / "tiltcas_fl_control.c").stat().st_ino
+    code, err = cbf_export(capsys, exp)
+    assert code == 2 and "README.md" in err and "Traceback" not in err, err
+    assert readme.read_text().endswith("my notes\n")
+    assert (exp / "tiltcas_fl_control.c").stat().st_ino == fl_inode  # refused before the FL export too
+    code, err = cbf_export(capsys, exp, "--force")  # --force replaces it, as for the FL export
+    assert code == 0, err
+    assert not readme.read_text().endswith("my notes\n")
+
+
+def test_cbf_qp_folder_that_is_a_symlink_is_refused_not_emptied(tmp_path, capsys):
+    exp = tmp_path / "exp"
+    assert cbf_export(capsys, exp)[0] == 0
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "precious.txt").write_text("keep\n")
+    for name in [p.name for p in (exp / "cbf_qp").iterdir()]:
+        (exp / "cbf_qp" / name).unlink()
+    (exp / "cbf_qp").rmdir()
+    (exp / "cbf_qp").symlink_to(elsewhere, target_is_directory=True)
+    code, err = cbf_export(capsys, exp)
+    assert code == 2 and "symbolic link" in err, err
+    assert listing(elsewhere) == ["precious.txt"] and (elsewhere / "precious.txt").read_text() == "keep\n"
+
+
+def test_cbf_qp_export_of_before_the_manifest_is_updated_without_loss(tmp_path, capsys):
+    """An export with only tiltcas_cbf_qp.json (no digests): its own names replaced, nothing else."""
+    from tiltcas.allocation.export import export_allocation
+    from tiltcas.outputs import MANIFEST_NAME
+
+    alloc = tmp_path / "cbf_qp"
+    export_allocation(alloc, n_tests=20)
+    (alloc / MANIFEST_NAME).unlink()
+    (alloc / "notes.txt").write_text("mine\n")
+    result = export_allocation(alloc, n_tests=20)
+    assert (alloc / "notes.txt").read_text() == "mine\n"
+    assert MANIFEST_NAME in result.files and (alloc / MANIFEST_NAME).is_file()
+    (alloc / "other").mkdir()
+    (alloc / "other" / "x").write_text("x")
+    with pytest.raises(OutputError, match="not empty"):  # a foreign folder stays refused
+        export_allocation(alloc / "other", n_tests=20)

@@ -23,14 +23,17 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.allocation.cbf_qp import STATUS_NAMES, CbfLimits, cbf_qp_function
-from tiltcas.errors import ExportError, ParameterError
+from tiltcas.codegen.builder import generate_sources
+from tiltcas.errors import ExportError, OutputError, ParameterError
 from tiltcas.model.params import REQUIRED_SIGNS
+from tiltcas.outputs import MANIFEST_NAME, OutputDir, prepare_dir, read_manifest
 
 __all__ = [
     "ALLOCATION_NAME",
     "ALLOCATION_TOLERANCE",
     "AllocationExport",
     "export_allocation",
+    "prepare_allocation_dir",
     "random_instances",
 ]
 
@@ -261,22 +264,89 @@ steps warm-started from U_fl; where their result fails the KKT check, by enumera
 """
 
 
+#: Files of an allocation export besides the CasADi sources and the manifests.
+ALLOCATION_FILES: tuple[str, ...] = (
+    "Makefile",
+    "README.md",
+    "bench_cbf_qp.c",
+    "reference_cbf_qp.h",
+    "test_cbf_qp.c",
+)
+
+
+def _export_names() -> list[str]:
+    """Every file an allocation export writes but the manifest of :mod:`tiltcas.outputs`."""
+    return sorted([f"{ALLOCATION_NAME}.c", f"{ALLOCATION_NAME}.h", *ALLOCATION_FILES, ALLOCATION_MANIFEST])
+
+
+def prepare_allocation_dir(out: Path | str, force: bool = False) -> OutputDir:
+    """Check, before any work, that an allocation export may be written into ``out``.
+
+    The rules of :mod:`tiltcas.outputs`, as for the FL export: ``out`` is absent, empty or
+    a previous export (``force``: any folder, new names only); none of the export's files
+    would replace a file tiltcas did not write or one changed since. ``out`` must not be
+    a symbolic link (it is written as ``DIR/cbf_qp`` beside the FL export: a link would
+    send the files out of ``DIR``). An export written before the manifest of digests (only
+    ``tiltcas_cbf_qp.json``) counts as tiltcas's: its files of the export's names are
+    replaced, nothing else.
+
+    Returns
+    -------
+    OutputDir
+
+    Raises
+    ------
+    ExportError
+        Naming the folder or the file refused.
+    """
+    from tiltcas.codegen.builder import casadi_path
+
+    try:
+        try:
+            given = Path(out).expanduser()
+        except RuntimeError:  # "~name" of no user: prepare_dir says so
+            given = Path(out)
+        if given.is_symlink():
+            raise OutputError(
+                f"{given} is a symbolic link; tiltcas writes the cbf-qp export only into a real "
+                "folder (remove the link or choose another --out)"
+            )
+        path = Path(os.path.abspath(given))
+        legacy = path.is_dir() and read_manifest(path) is None and (path / ALLOCATION_MANIFEST).is_file()
+        if legacy:
+            out_dir = OutputDir(path, {name: None for name in _export_names()}, force, "--out")
+        else:
+            out_dir = prepare_dir(path, force=force, option="--out")
+        casadi_path(out_dir.path.resolve(), "--out")
+        for name in _export_names():
+            out_dir.check_name(name)
+    except OutputError as exc:
+        raise ExportError(str(exc)) from None
+    return out_dir
+
+
 def export_allocation(
     out: Path | str, n_tests: int = 200, seed: int = 0, force: bool = False
 ) -> AllocationExport:
     """Write the C folder of the ``cbf-qp`` allocation.
 
+    Every file written is in the folder's manifest (:mod:`tiltcas.outputs`): a rerun
+    replaces only the export's own files that are unchanged, never a file or folder it did
+    not write, and never removes or renames the folder. A new folder is written into a
+    temporary sibling and renamed into place: it is complete or absent.
+
     Parameters
     ----------
     out : path
-        Folder to create; if it exists it must be empty, a previous allocation export,
-        or ``force`` must be set (it is then replaced).
+        Folder to write: absent, empty or a previous export (see
+        :func:`prepare_allocation_dir`; not a symbolic link).
     n_tests : int
         Reference instances in the C test (>= 200 recommended).
     seed : int
         Seed of the instances.
     force : bool
-        Replace a non-empty folder that is not a previous export.
+        Also write into a non-empty folder that is not a previous export, and replace the
+        export's files changed since; nothing else of the folder is replaced or deleted.
 
     Returns
     -------
@@ -288,12 +358,9 @@ def export_allocation(
     """
     if int(n_tests) != n_tests or n_tests < 1:
         raise ParameterError("n_tests", n_tests, "an integer >= 1")
-    target = Path(out).expanduser().resolve()
-    if target.exists():
-        if not target.is_dir():
-            raise ExportError(f"{target} exists and is not a directory")
-        if any(target.iterdir()) and not ((target / ALLOCATION_MANIFEST).is_file() or force):
-            raise ExportError(f"{target} is not empty and not a previous cbf-qp export")
+    out_dir = prepare_allocation_dir(out, force=force)
+    target = out_dir.path.resolve()
+    names = _export_names()
     fn = allocation_c_function()
     inst = random_instances(int(n_tests), seed)
     lim = TEST_LIMITS.vector()
@@ -345,25 +412,45 @@ def export_allocation(
             ]
         ),
     }
+    fresh = not target.exists()
+    # As the FL export (tiltcas.codegen.export): a new folder is staged as a sibling and
+    # renamed into place; an existing one is never renamed or removed, its files are
+    # staged inside it and moved into place one by one, the manifest last.
     try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+        stage_parent = target.parent if fresh else target
+        stage_parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=stage_parent))
     except OSError as exc:
-        raise ExportError(f"cannot write to {target.parent}: {exc.strerror}") from None
+        raise ExportError(
+            f"cannot write to {stage_parent}: {exc.strerror}; choose a writable --out"
+        ) from None
     try:
         tmp.chmod(0o755)
         cg = ca.CodeGenerator(f"{ALLOCATION_NAME}.c", {"with_header": True})
         cg.add(fn)
-        cg.generate(str(tmp) + os.sep)
+        generate_sources(cg, tmp)
         for fname, text in files.items():
             (tmp / fname).write_text(text, encoding="utf-8")
         manifest = {"casadi": ca.__version__, "n_tests": n, "seed": seed, "statuses": counts}
         (tmp / ALLOCATION_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        if target.exists():
-            shutil.rmtree(target)
-        os.rename(tmp, target)
+        if fresh:
+            staged = OutputDir(tmp, {}, False, "--out")
+            for name in names:
+                staged.adopt(name)
+            staged.finish()
+            os.rename(tmp, target)
+        else:
+            for name in names:
+                out_dir.check_name(name)
+                os.replace(tmp / name, target / name)
+                out_dir.adopt(name)
+            out_dir.finish(remove_stale=True)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise ExportError(f"cannot write the export to {target}: {exc.strerror or exc}") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    names = tuple(sorted([*files, f"{ALLOCATION_NAME}.c", f"{ALLOCATION_NAME}.h", ALLOCATION_MANIFEST]))
-    return AllocationExport(target, names, n, counts)
+    if not fresh:
+        shutil.rmtree(tmp, ignore_errors=True)  # the (now empty) staging folder, ours
+    return AllocationExport(target, tuple(sorted([*names, MANIFEST_NAME])), n, counts)

@@ -96,6 +96,13 @@ def run(args: argparse.Namespace) -> int:
     from tiltcas.codegen import CompileError, CompilerNotFoundError, export_controller, run_make
 
     check(export_estimate(args.tests), memory_limit=args.memory_limit)
+    allocation = getattr(args, "allocation", "exact") == "cbf-qp"
+    if allocation:  # both folders are checked before either export writes anything
+        from tiltcas.allocation.export import prepare_allocation_dir
+        from tiltcas.outputs import prepare_dir
+
+        fl_dir = prepare_dir(args.out, force=args.force, option="--out").path.resolve()
+        prepare_allocation_dir(fl_dir / "cbf_qp", force=args.force)
     result = export_controller(
         args.out,
         gait=args.gait,
@@ -108,10 +115,12 @@ def run(args: argparse.Namespace) -> int:
     out["measurement"] = args.measurement
     status = 0
     alloc_dir = None
-    if getattr(args, "allocation", "exact") == "cbf-qp":
+    if allocation:
         from tiltcas.allocation.export import export_allocation
 
-        alloc = export_allocation(result.directory / "cbf_qp", n_tests=max(args.tests, 200), seed=args.seed)
+        alloc = export_allocation(
+            result.directory / "cbf_qp", n_tests=max(args.tests, 200), seed=args.seed, force=args.force
+        )
         out["allocation"] = alloc.to_dict()
         alloc_dir = alloc.directory
     if args.check:
