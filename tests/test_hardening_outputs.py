@@ -158,3 +158,61 @@ def test_cbf_qp_export_of_before_the_manifest_is_updated_without_loss(tmp_path, 
     (alloc / "other" / "x").write_text("x")
     with pytest.raises(OutputError, match="not empty"):  # a foreign folder stays refused
         export_allocation(alloc / "other", n_tests=20)
+
+
+# ------------------------------------------------------------------ atlas --robust
+ROBUST = [
+    "atlas", "--robust", "2", "--spread", "m=0.1", "--resolution", "1.3", "--duration", "0.5",
+    "--backend", "sx", "--case", "0", "0", "--executor", "serial", "--no-progress", "--no-figures",
+]  # fmt: skip
+
+
+def robust(capsys, tmp_path, out, *extra):
+    return run_cli(capsys, [*ROBUST, "--store", tmp_path / "store.db", "--out", out, *extra])
+
+
+def test_robust_refuses_a_users_file_before_the_first_flight(tmp_path, capsys):
+    from tiltcas.outputs import prepare_dir
+
+    out = tmp_path / "atlas"
+    tool = prepare_dir(out)  # a folder tiltcas wrote before (e.g. a plain atlas), manifest and all
+    tool.write_text("atlas.json", "{}")
+    tool.finish()
+    (out / "robust.csv").write_text("my data\n")
+    code, err = robust(capsys, tmp_path, out)
+    assert code == 2 and "robust.csv" in err and "Traceback" not in err, err
+    assert (out / "robust.csv").read_text() == "my data\n"
+    assert not (tmp_path / "store.db").exists()  # refused before any flight
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "robust.json").write_text("my summary\n")
+    assert robust(capsys, tmp_path, mine)[0] == 2  # a foreign folder, as for the plain atlas
+    code, err = robust(capsys, tmp_path, mine, "--force")  # --force adds files, replaces none
+    assert code == 2 and "robust.json" in err, err
+    assert (mine / "robust.json").read_text() == "my summary\n" and not (mine / "robust.csv").exists()
+    assert not (tmp_path / "store.db").exists()
+
+
+def test_robust_out_that_cannot_be_written_is_refused_before_the_flights(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    code, err = robust(capsys, tmp_path, tmp_path / "file")
+    assert code == 2 and "file" in err, err
+    code, err = robust(capsys, tmp_path, tmp_path / "file" / "out")
+    assert code == 2 and "not a folder" in err, err
+    assert not (tmp_path / "store.db").exists()
+
+
+def test_robust_rerun_replaces_its_own_files_not_edited_ones(tmp_path, capsys):
+    from tiltcas.outputs import read_manifest
+
+    out = tmp_path / "atlas"
+    code, err = robust(capsys, tmp_path, out, "--formats", "svg")
+    assert code == 0, err
+    assert sorted(read_manifest(out)) == ["robust.csv", "robust.json"]
+    code, err = run_cli(capsys, [*ROBUST[:-1], "--no-store", "--out", out, "--formats", "svg"])
+    assert code == 0, err  # the figure too, now
+    assert sorted(read_manifest(out)) == ["robust.csv", "robust.json", "robust_equal.svg"]
+    (out / "robust.csv").write_text("edited\n")
+    code, err = robust(capsys, tmp_path, out)
+    assert code == 2 and "robust.csv" in err and "changed" in err, err
+    assert (out / "robust.csv").read_text() == "edited\n"

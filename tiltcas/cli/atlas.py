@@ -224,6 +224,7 @@ def run_robust(args: argparse.Namespace) -> int:
     from tiltcas.cli.explore import sweep_config_from_args
     from tiltcas.errors import ParameterError
     from tiltcas.flight.vehicles import Spread, parse_key_values
+    from tiltcas.outputs import prepare_dir
     from tiltcas.sweep.atlas_plots import robust_figure
     from tiltcas.sweep.executors import Runner, make_executor
     from tiltcas.sweep.robust import robust_atlas, variant_configs
@@ -241,7 +242,14 @@ def run_robust(args: argparse.Namespace) -> int:
     what = f"robust atlas of {len(cases)} cases, {args.robust} variants, at {args.resolution:g} rad"
     configs = variant_configs(base, spread, args.robust, args.robust_seed)  # validated before any flight
     check_sweep_budget(args, what, n_points * len(cases) * len(configs))
-    out = Path(args.out)
+    # The outputs are checked before the first flight, as for the plain atlas.
+    out_dir = prepare_dir(args.out, force=args.force, option="--out")
+    families = [] if args.no_figures else list(dict.fromkeys(c.family for c in cases))
+    names = ["robust.csv", "robust.json"]
+    names += [f"robust_{fam}.{fmt}" for fam in families for fmt in args.formats]
+    for name in names:
+        out_dir.check_name(name)
+    out = Path(args.out)  # as given, in the summary and the messages
     t0 = time.perf_counter()
     store = None if args.no_store else ResultStore(args.store)
     executor = make_executor(args.executor, args.workers, args.dask_address, args.threads)
@@ -262,19 +270,19 @@ def run_robust(args: argparse.Namespace) -> int:
             store.close()
     seconds = time.perf_counter() - t0
     files = []
-    out.mkdir(parents=True, exist_ok=True)
-    csv_path = out / "robust.csv"
-    with csv_path.open("w") as fh:
+    out_dir.path.mkdir(parents=True, exist_ok=True)
+    with out_dir.writing("robust.csv") as tmp, tmp.open("w") as fh:
         fh.write("family,alpha1,alpha3,alpha2,alpha4,fraction_stable,top_cause\n")
         for g in grid:
             for (a2, a4), f, c in zip(g.points, g.fraction, g.top_cause, strict=True):
                 fh.write(f"{g.case.family},{g.case.alpha1},{g.case.alpha3},{a2},{a4},{f},{c or ''}\n")
-    files.append(csv_path)
-    if not args.no_figures:
-        for fam in dict.fromkeys(c.family for c in cases):
-            part = [g for g in grid if g.case.family == fam]
-            title = f"robust atlas, {fam}: fraction of {args.robust} variants stable ({dict(spread.values)})"
-            files += robust_figure(part, out / f"robust_{fam}", title, formats=args.formats)
+    files.append(out / "robust.csv")
+    for fam in families:
+        part = [g for g in grid if g.case.family == fam]
+        title = f"robust atlas, {fam}: fraction of {args.robust} variants stable ({dict(spread.values)})"
+        for f in robust_figure(part, out_dir.path / f"robust_{fam}", title, formats=args.formats):
+            out_dir.adopt(Path(f).name)
+            files.append(out / Path(f).name)
     computed = sum(r.computed for r in runners)
     reused = sum(r.reused for r in runners)
     summary = {
@@ -291,7 +299,8 @@ def run_robust(args: argparse.Namespace) -> int:
         "cases": [g.to_dict() for g in grid],
         "files": [str(f) for f in files],
     }
-    (out / "robust.json").write_text(json.dumps(summary, indent=1))
+    out_dir.write_text("robust.json", json.dumps(summary, indent=1))
+    out_dir.finish()
     if args.json:
         print_json(summary)
         return 0
