@@ -34,8 +34,11 @@ def listing(folder):
 
 
 # ------------------------------------------------------------------ codegen: paths CasADi cannot take
+@pytest.mark.parametrize("extra", [[], ["--allocation", "cbf-qp"]])
 @pytest.mark.parametrize("where", ["out", "cwd"])
-def test_codegen_out_not_utf8_writes_nothing_in_the_working_directory(where, tmp_path, monkeypatch, capsys):
+def test_codegen_out_not_utf8_writes_nothing_in_the_working_directory(
+    where, extra, tmp_path, monkeypatch, capsys
+):
     """CasADi drops a prefix that is not UTF-8 and wrote the sources into the working directory."""
     cwd = tmp_path / (NOT_UTF8 if where == "cwd" else "work")
     cwd.mkdir()
@@ -43,8 +46,9 @@ def test_codegen_out_not_utf8_writes_nothing_in_the_working_directory(where, tmp
     mine.write_text("my own file\n")
     monkeypatch.chdir(cwd)
     out = NOT_UTF8 if where == "out" else "exp"
-    code, err = run_cli(capsys, ["codegen", "--out", out, "--tests", "2"])
+    code, err = run_cli(capsys, ["codegen", "--out", out, "--tests", "2", *extra])
     assert code == 2 and "UTF-8" in err and "Traceback" not in err, err
+    assert "cbf_qp" not in err  # the folder given is named
     assert mine.read_text() == "my own file\n"
     assert listing(cwd) == ["tiltcas_fl_control.c"]
 

@@ -99,9 +99,10 @@ def run(args: argparse.Namespace) -> int:
     allocation = getattr(args, "allocation", "exact") == "cbf-qp"
     if allocation:  # both folders are checked before either export writes anything
         from tiltcas.allocation.export import prepare_allocation_dir
+        from tiltcas.codegen.builder import casadi_path
         from tiltcas.outputs import prepare_dir
 
-        fl_dir = prepare_dir(args.out, force=args.force, option="--out").path.resolve()
+        fl_dir = casadi_path(prepare_dir(args.out, force=args.force, option="--out").path.resolve(), "--out")
         prepare_allocation_dir(fl_dir / "cbf_qp", force=args.force)
     result = export_controller(
         args.out,
