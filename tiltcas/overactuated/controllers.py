@@ -29,6 +29,7 @@ from tiltcas.errors import ParameterError
 from tiltcas.flight.vehicles import VehicleSpec
 from tiltcas.model.params import GAIT_1, GAIT_2, Gains, StabilityCriteria
 from tiltcas.overactuated.config import QP_SAMPLE_TIME, AllocationLimits, NMPCConfig, OAGains
+from tiltcas.track.reference import PositionReference
 
 __all__ = [
     "COMMANDS",
@@ -82,7 +83,7 @@ class BuildContext:
     nmpc_config: NMPCConfig = field(default_factory=NMPCConfig)
     limits: AllocationLimits = field(default_factory=AllocationLimits)
     compiled: bool = False
-    reference: object = None
+    reference: PositionReference | None = None
     tilt_rate_max: float = 2.0
 
     def oa_design(self) -> dict:
