@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from tiltcas.errors import ParameterError
+from tiltcas.inputs import parse_json, parse_toml, read_text
 from tiltcas.model.params import Vehicle
 
 __all__ = [
@@ -56,11 +58,18 @@ def _number(name: str, value: object) -> float:
         raise ParameterError(name, value, "a finite real number")
     try:
         x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ParameterError(name, value, "a finite real number") from None
     if not math.isfinite(x):
         raise ParameterError(name, value, "a finite real number")
     return x
+
+
+def _is_integer(value: object) -> bool:
+    """Whether ``value`` is an integral number (not a bool, string, None, NaN or infinity)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return False
+    return math.isfinite(value) and int(value) == value
 
 
 def check_inertia(inertia: Iterable[float], name: str = "inertia") -> tuple[float, float, float]:
@@ -313,16 +322,14 @@ class ControlTiming:
             if r <= 0:
                 raise ParameterError("control_rate", r, "a control rate > 0, Hz")
             object.__setattr__(self, "rate", r)
-        if isinstance(self.delay_steps, bool) or int(self.delay_steps) != self.delay_steps:
-            raise ParameterError("delay_steps", self.delay_steps, "an integer >= 0")
-        if self.delay_steps < 0:
+        if not _is_integer(self.delay_steps) or self.delay_steps < 0:
             raise ParameterError("delay_steps", self.delay_steps, "an integer >= 0")
         object.__setattr__(self, "delay_steps", int(self.delay_steps))
         s = _number("noise", self.noise)
         if s < 0:
             raise ParameterError("noise", s, "a standard deviation >= 0")
         object.__setattr__(self, "noise", s)
-        if isinstance(self.seed, bool) or int(self.seed) != self.seed or not 0 <= self.seed < 2**31:
+        if not _is_integer(self.seed) or not 0 <= self.seed < 2**31:
             raise ParameterError("seed", self.seed, "an integer in [0, 2**31)")
         object.__setattr__(self, "seed", int(self.seed))
         if self.rate is None and (self.delay_steps or self.noise):
@@ -505,7 +512,8 @@ class VehicleSpec:
             v["inertia"] = tuple(v["inertia"]) if isinstance(v["inertia"], (list, tuple)) else v["inertia"]
         p = table("plant", ["model", "rotor_inertia", "motor_limits", "param_error"])
         t = table("timing", [f.name for f in fields(ControlTiming)])
-        lim = p.pop("motor_limits", {}) or {}
+        lim = p.pop("motor_limits", None)
+        lim = {} if lim is None else lim  # JSON null: no limits
         if not isinstance(lim, Mapping):
             raise ParameterError(f"{source}: plant.motor_limits", lim, "a table")
         for k in lim:
@@ -518,13 +526,28 @@ class VehicleSpec:
             raise ParameterError(
                 f"{source}: plant.motor_limits", dict(lim), "both varpi_min and varpi_max, or neither"
             )
-        limits = ActuatorLimits(None if lo is None else (lo, hi), lim.get("accel_max"))
-        err = p.pop("param_error", {}) or {}
+        err = p.pop("param_error", None)
+        err = {} if err is None else err
         if not isinstance(err, Mapping):
             raise ParameterError(f"{source}: plant.param_error", err, "a table KEY = REL")
-        plant = PlantOptions(limits=limits, errors=ParameterErrors(tuple(err.items())), **p)
-        design = data.get("design", "paper")
-        return cls(Vehicle(**v), plant, design, ControlTiming(**t))
+        # A bad value is named with the file and its section (``v.toml: timing.seed``).
+        try:
+            vehicle = Vehicle(**v)
+        except ParameterError as exc:
+            raise ParameterError(f"{source}: vehicle.{exc.field}", exc.value, exc.allowed) from None
+        try:
+            limits = ActuatorLimits(None if lo is None else (lo, hi), lim.get("accel_max"))
+            plant = PlantOptions(limits=limits, errors=ParameterErrors(tuple(err.items())), **p)
+        except ParameterError as exc:
+            raise ParameterError(f"{source}: plant.{exc.field}", exc.value, exc.allowed) from None
+        try:
+            timing = ControlTiming(**t)
+        except ParameterError as exc:
+            raise ParameterError(f"{source}: timing.{exc.field}", exc.value, exc.allowed) from None
+        try:
+            return cls(vehicle, plant, data.get("design", "paper"), timing)
+        except ParameterError as exc:
+            raise ParameterError(f"{source}: {exc.field}", exc.value, exc.allowed) from None
 
 
 class SpecParts:
@@ -589,19 +612,9 @@ def load_vehicle(path: str | Path) -> VehicleSpec:
     p = Path(path)
     if p.suffix.lower() not in (".toml", ".json"):
         raise ParameterError("vehicle", str(path), "a .toml or .json file")
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ParameterError("vehicle", str(path), f"a readable file ({exc.strerror})") from None
-    try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            try:
-                import tomllib
-            except ModuleNotFoundError:  # Python 3.10
-                import tomli as tomllib  # type: ignore[no-redef]
-            data = tomllib.loads(text)
-    except ValueError as exc:
-        raise ParameterError("vehicle", str(path), f"valid {p.suffix[1:].upper()} ({exc})") from None
+    text = read_text(p, "vehicle")
+    if p.suffix.lower() == ".json":
+        data = parse_json(text, "vehicle", str(path))
+    else:
+        data = parse_toml(text, "vehicle", str(path))
     return VehicleSpec.from_dict(data, source=str(path))

@@ -53,7 +53,7 @@ def check_finite(name: str, value: float) -> float:
         raise ParameterError(name, value, "a finite real number")
     try:
         x = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond float range
         raise ParameterError(name, value, "a finite real number") from None
     if not math.isfinite(x):
         raise ParameterError(name, value, "a finite real number")
