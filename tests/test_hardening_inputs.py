@@ -108,3 +108,80 @@ def test_vehicle_bad_file_on_the_cli_is_one_line(tmp_path, capsys):
     assert code == 2 and "seed" in err and str(f) in err and "Traceback" not in err, err
     assert len(err.splitlines()) == 1
     assert isinstance(ParameterError("a", 1, "b"), TiltcasError)
+
+
+# ----------------------------------------------------------------------------- printed conditions
+GOOD_GROUP = {"coefficient": "+1.000", "terms": ["+s1"]}
+PRINTED_FILES = [
+    ("binary", b"\x00\xff\x00", "NUL byte"),
+    ("nested", b"[" * 100_000, "nested"),
+    ("list", b"[1, 2]", "a JSON object"),
+    (
+        "groups-not-a-list",
+        json.dumps({"eq17": {"groups": 5}, "eq19": {"groups": []}}).encode(),
+        "eq17.groups",
+    ),
+    ("eq-not-an-object", json.dumps({"eq17": [], "eq19": {"groups": []}}).encode(), "eq17.groups"),
+    (
+        "group-not-an-object",
+        json.dumps({"eq17": {"groups": [[]]}, "eq19": {"groups": []}}).encode(),
+        r"eq17.groups\[0\]",
+    ),
+    (
+        "term-not-a-string",
+        json.dumps(
+            {"eq17": {"groups": [{"coefficient": "1", "terms": [3]}]}, "eq19": {"groups": []}}
+        ).encode(),
+        r"terms\[0\] = 3",
+    ),
+    (
+        "terms-not-a-list",
+        json.dumps(
+            {"eq17": {"groups": [{"coefficient": "1", "terms": "s1"}]}, "eq19": {"groups": []}}
+        ).encode(),
+        r"groups\[0\].terms",
+    ),
+    (
+        "coefficient-nan",
+        json.dumps(
+            {"eq17": {"groups": [{"coefficient": "nan", "terms": ["s1"]}]}, "eq19": {"groups": []}}
+        ).encode(),
+        "finite",
+    ),
+    (
+        "bad-monomial",
+        json.dumps(
+            {"eq17": {"groups": [GOOD_GROUP]}, "eq19": {"groups": [{"coefficient": 1, "terms": ["x*y"]}]}}
+        ).encode(),
+        r"eq19.groups\[0\].terms\[0\] = 'x\*y'",
+    ),
+]
+
+
+@pytest.mark.parametrize("name, content, match", PRINTED_FILES, ids=[p[0] for p in PRINTED_FILES])
+def test_printed_conditions_file_errors_name_the_file(tmp_path, name, content, match):
+    from tiltcas.conditions.printed import load_printed
+
+    f = tmp_path / f"{name}.json"
+    f.write_bytes(content)
+    with pytest.raises(ParameterError, match=match) as info:
+        load_printed(f)
+    assert f.name in str(info.value)
+
+
+def test_printed_conditions_cli_bad_file_and_fifo_exit_2(tmp_path, capsys):
+    f = tmp_path / "p.json"
+    f.write_bytes(b"[" * 100_000)
+    code, err = run_cli(capsys, ["conditions", "--printed", f])
+    assert code == 2 and str(f) in err and "Traceback" not in err, err
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)
+    code, err = run_cli(capsys, ["conditions", "--printed", fifo])
+    assert code == 2 and "regular file" in err, err
+
+
+def test_printed_conditions_shipped_file_unchanged():
+    from tiltcas.conditions.printed import load_printed
+
+    printed = load_printed()
+    assert set(printed) == {"17", "19"} and all(p.terms for p in printed.values())

@@ -24,7 +24,7 @@ MAX_INPUT_BYTES: int = 2**20
 MAX_NESTING: int = 16
 
 
-def read_text(path: str | Path, what: str, limit: int = MAX_INPUT_BYTES) -> str:
+def read_text(path: str | Path, what: str, limit: int = MAX_INPUT_BYTES, kind: str = "") -> str:
     """The text of a regular UTF-8 file of at most ``limit`` bytes.
 
     Parameters
@@ -35,6 +35,8 @@ def read_text(path: str | Path, what: str, limit: int = MAX_INPUT_BYTES) -> str:
         What the file is, for the message (e.g. ``"vehicle"``).
     limit : int
         Largest size, bytes.
+    kind : str
+        The format, for the message (``"JSON"``: "expected a readable JSON file").
 
     Raises
     ------
@@ -48,7 +50,7 @@ def read_text(path: str | Path, what: str, limit: int = MAX_INPUT_BYTES) -> str:
         fd = os.open(name, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except (OSError, ValueError) as exc:
         reason = getattr(exc, "strerror", None) or str(exc)
-        raise ParameterError(what, name, f"a readable file ({reason})") from None
+        raise ParameterError(what, name, f"a readable {kind + ' ' if kind else ''}file ({reason})") from None
     try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):

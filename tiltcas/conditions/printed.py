@@ -13,6 +13,7 @@ comparison and the meaning of its coefficients: the contract of
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from tiltcas.conditions.derived import (
 )
 from tiltcas.conditions.expansion import Expansion, Term, from_coefficients, monomial_name, parse_monomial
 from tiltcas.errors import ParameterError
+from tiltcas.inputs import parse_json, read_text
 from tiltcas.model.params import Vehicle
 
 __all__ = [
@@ -92,21 +94,40 @@ def _canonical(text: str) -> str:
     return monomial_name(parse_monomial(text))
 
 
-def _printed_from_dict(equation: str, data: dict) -> PrintedCondition:
+def _printed_from_dict(equation: str, data: dict, source: str = "") -> PrintedCondition:
     terms: list[PrintedTerm] = []
     seen: set[str] = set()
     dups: list[str] = []
-    for gi, group in enumerate(data["groups"]):
+    where = f"{source}: eq{equation}" if source else f"eq{equation}"
+    groups = data["groups"]
+    if not isinstance(groups, list):
+        raise ParameterError(f"{where}.groups", groups, "a list of groups")
+    for gi, group in enumerate(groups):
+        if not isinstance(group, dict) or "coefficient" not in group or "terms" not in group:
+            raise ParameterError(f"{where}.groups[{gi}]", group, "an object with coefficient and terms")
+        if isinstance(group["coefficient"], bool) or not isinstance(group["coefficient"], (str, int, float)):
+            raise ParameterError(f"{where}.groups[{gi}].coefficient", group["coefficient"], "a number")
         ctext = str(group["coefficient"]).strip()
         try:
             coeff = float(ctext)
         except ValueError:
-            raise ParameterError(f"eq{equation}.groups[{gi}].coefficient", ctext, "a number") from None
-        for mono in group["terms"]:
+            raise ParameterError(f"{where}.groups[{gi}].coefficient", ctext, "a number") from None
+        if not math.isfinite(coeff):
+            raise ParameterError(f"{where}.groups[{gi}].coefficient", ctext, "a finite number")
+        if not isinstance(group["terms"], list):
+            raise ParameterError(f"{where}.groups[{gi}].terms", group["terms"], "a list of monomials")
+        for ti, mono in enumerate(group["terms"]):
+            if not isinstance(mono, str):
+                raise ParameterError(f"{where}.groups[{gi}].terms[{ti}]", mono, "a monomial string")
             m = str(mono).strip()
             sign = -1.0 if m.startswith("-") else 1.0
             body = m.lstrip("+-").strip()
-            canon = _canonical(body)
+            try:
+                canon = _canonical(body)
+            except ParameterError as exc:
+                raise ParameterError(
+                    f"{where}.groups[{gi}].terms[{ti}]", mono, f"a monomial ({exc.field} {exc.allowed})"
+                ) from None
             if canon in seen:
                 dups.append(canon)
                 continue
@@ -135,20 +156,22 @@ def load_printed(path: str | Path | None = None) -> dict[str, PrintedCondition]:
     ParameterError
         If the file is missing, not JSON, or a term is malformed.
     """
-    try:
-        if path is None:
-            text = (Path(__file__).parent / "data" / "printed_conditions.json").read_text()
-        else:
-            text = Path(path).read_text()
-        raw = json.loads(text)
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ParameterError("printed conditions file", str(path), f"a readable JSON file ({exc})") from None
+    what = "printed conditions file"
+    if path is None:
+        file = Path(__file__).parent / "data" / "printed_conditions.json"
+        raw = json.loads(file.read_text())
+    else:
+        raw = parse_json(read_text(path, what, kind="JSON"), what, str(path))
+    if not isinstance(raw, dict):
+        raise ParameterError(
+            what, str(path), f"a JSON object with eq17 and eq19 (got a {type(raw).__name__})"
+        )
     out = {}
     for eq in ("17", "19"):
         key = f"eq{eq}"
-        if key not in raw or "groups" not in raw[key]:
-            raise ParameterError("printed conditions file", str(path), f"an object with {key}.groups")
-        out[eq] = _printed_from_dict(eq, raw[key])
+        if key not in raw or not isinstance(raw[key], dict) or "groups" not in raw[key]:
+            raise ParameterError(what, str(path), f"an object with {key}.groups")
+        out[eq] = _printed_from_dict(eq, raw[key], "" if path is None else str(path))
     return out
 
 
