@@ -185,3 +185,96 @@ def test_printed_conditions_shipped_file_unchanged():
 
     printed = load_printed()
     assert set(printed) == {"17", "19"} and all(p.terms for p in printed.values())
+
+
+# ----------------------------------------------------------------------------- 4-D atlas query
+def tiny_atlas(d):
+    """A 3 x 2 x 3 x 3 atlas written by hand (every gait stable), in the layout of atlas4d."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from tiltcas.sweep.atlas4d import FORMAT, Grid4D
+
+    g = Grid4D(0.7, (-0.7, 0.7, 0.0, 0.7, -0.7, 0.7, -0.7, 0.7))
+    (d / "data").mkdir(parents=True)
+    (d / "atlas4d.json").write_text(json.dumps({"format": FORMAT, "grid": g.to_dict()}))
+    for i1, i2 in g.tiles():
+        gaits, ij = g.tile_gaits(i1, i2)
+        n = len(gaits)
+        cols = {"i2": np.full(n, i2), "i3": ij[:, 0], "i4": ij[:, 1], "stable": np.ones(n, bool)}
+        cols |= {"cause": pa.array([""] * n, pa.string()), "singular": np.zeros(n, bool)}
+        cols |= {f"trim_varpi{k}": np.full(n, 300.0) for k in range(1, 5)}
+        (d / "data" / f"i1={i1}").mkdir(exist_ok=True)
+        pq.write_table(pa.table(cols), tile(d, i1, i2))
+    return d
+
+
+def tile(d, i1=1, i2=1):
+    return d / "data" / f"i1={i1}" / f"i2-{i2:04d}.parquet"
+
+
+def _rewrite(d, column, values):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(tile(d), partitioning=None)
+    pq.write_table(t.set_column(t.column_names.index(column), column, pa.array(values)), tile(d))
+
+
+def _other_table(d):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    pq.write_table(pa.table({"x": [1]}), tile(d))
+
+
+def _manifest(d, text):
+    (d / "atlas4d.json").write_text(text)
+
+
+ATLAS_DEFECTS = [
+    ("garbage-tile", lambda d: tile(d).write_bytes(b"garbage" * 10), "i2-0001.parquet is not a tile"),
+    ("garbage-first-tile", lambda d: tile(d, 0, 0).write_bytes(b"garbage"), "i2-0000.parquet is not a tile"),
+    ("column-less-tile", lambda d: _other_table(d), "i2-0001.parquet is not a tile"),
+    ("index-too-large", lambda d: _rewrite(d, "i4", [99] * 9), "i4 = 99 outside the grid"),
+    ("index-negative", lambda d: _rewrite(d, "i3", [-1] * 9), "i3 = -1 outside the grid"),
+    ("stable-as-text", lambda d: _rewrite(d, "stable", ["x"] * 9), "column stable is of type string"),
+    ("manifest-list", lambda d: _manifest(d, "[1]"), "atlas4d.json holds a JSON list"),
+    ("manifest-no-grid", lambda d: _manifest(d, '{"format": "tiltcas-atlas4d/1"}'), "grid = None"),
+    (
+        "manifest-bad-resolution",
+        lambda d: _manifest(d, '{"format": "tiltcas-atlas4d/1", "grid": {"resolution": "x", "box": [0]}}'),
+        "grid.resolution",
+    ),
+    (
+        "manifest-binary",
+        lambda d: (d / "atlas4d.json").write_bytes(b"\0\xff"),
+        "atlas4d.json: expected a text",
+    ),
+]
+
+
+@pytest.mark.parametrize("name, spoil, match", ATLAS_DEFECTS, ids=[a[0] for a in ATLAS_DEFECTS])
+def test_query_on_a_spoilt_atlas_names_the_file(tmp_path, capsys, name, spoil, match):
+    d = tiny_atlas(tmp_path / "atlas")
+    spoil(d)
+    code, err = run_cli(capsys, ["query", d, "--limit", "1"])
+    assert code == 2 and "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert match in err, err
+
+
+def test_query_on_a_sound_atlas_is_unchanged(tmp_path):
+    from tiltcas.sweep.query import query
+
+    res = query(tiny_atlas(tmp_path / "atlas"), limit=3)
+    assert res.complete and res.n_cells == 54 and res.n_admissible == 54 and len(res.gaits) == 3
+
+
+def test_query_refuses_a_grid_too_large_for_memory(tmp_path):
+    from tiltcas.errors import BudgetError
+    from tiltcas.sweep.query import load_atlas
+
+    d = tiny_atlas(tmp_path / "atlas")
+    with pytest.raises(BudgetError, match="54 cells"):
+        load_atlas(d, memory_limit=2**20)

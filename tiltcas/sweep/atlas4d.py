@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from tiltcas.errors import ParameterError, TiltcasError
+from tiltcas.inputs import parse_json, read_text
 from tiltcas.sweep.explore import (
     GAIT_COLUMNS,
     GAIT_DECIMALS,
@@ -284,12 +285,15 @@ def read_manifest(directory: str | Path) -> dict:
         If the directory holds no atlas (or an unreadable manifest).
     """
     path = Path(directory) / "atlas4d.json"
+    if not os.path.lexists(path):
+        raise AtlasDirectoryError(f"{directory} holds no 4-D atlas (no atlas4d.json)")
+    # A regular UTF-8 JSON file of at most 1 MiB (a manifest is about 2 kB).
     try:
-        info = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise AtlasDirectoryError(f"{directory} holds no 4-D atlas (no atlas4d.json)") from None
-    except (OSError, ValueError) as exc:
-        raise AtlasDirectoryError(f"cannot read {path}: {exc}") from None
+        info = parse_json(read_text(path, "atlas manifest", kind="JSON"), "atlas manifest", str(path))
+    except ParameterError as exc:
+        raise AtlasDirectoryError(f"cannot read {path}: expected {exc.allowed}") from None
+    if not isinstance(info, dict):
+        raise AtlasDirectoryError(f"{path} holds a JSON {type(info).__name__}, expected an object")
     if info.get("format") != FORMAT:
         raise AtlasDirectoryError(f"{path} has format {info.get('format')!r}, expected {FORMAT!r}")
     return info

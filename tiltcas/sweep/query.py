@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tiltcas.budget import BASE_BYTES, Estimate, check
 from tiltcas.errors import ParameterError
 
 __all__ = ["AtlasData", "load_atlas", "QueryResult", "query"]
@@ -139,22 +140,97 @@ def _gait(g: Sequence[float] | None, what: str) -> tuple[float, ...]:
     return v
 
 
-def load_atlas(directory: str | Path) -> AtlasData:
+#: Memory of one grid cell of a loaded atlas and its margins, bytes (arrays of
+#: :class:`AtlasData`, 4 trim speeds, the distance transforms and their temporaries).
+CELL_BYTES: int = 160
+
+
+def _manifest_grid(d: Path, info: dict):
+    """The grid of a manifest, or an :class:`AtlasDirectoryError` naming the file."""
+    from tiltcas.sweep.atlas4d import AtlasDirectoryError, Grid4D
+
+    g = info.get("grid")
+    if not isinstance(g, dict) or "resolution" not in g or not isinstance(g.get("box"), list):
+        raise AtlasDirectoryError(
+            f"{d / 'atlas4d.json'}: grid = {g!r} is not allowed: expected an object with resolution and box"
+        )
+    try:
+        return Grid4D(g["resolution"], tuple(g["box"]))
+    except ParameterError as exc:
+        raise AtlasDirectoryError(f"{d / 'atlas4d.json'}: grid.{exc}") from None
+
+
+def _table_problem(t, shape: tuple[int, ...]) -> str | None:
+    """What is wrong with a table of tile rows (types, nulls, indices outside the grid), or None."""
+    import pyarrow as pa
+
+    kinds = {"stable": pa.types.is_boolean, "singular": pa.types.is_boolean, "cause": pa.types.is_string}
+    for name in t.column_names:
+        typ = t.schema.field(name).type
+        ok = kinds.get(name, pa.types.is_integer if name[0] == "i" else pa.types.is_floating)(typ)
+        if not ok:
+            return f"column {name} is of type {typ}"
+        if t[name].null_count:
+            return f"column {name} has {t[name].null_count} missing values"
+    for a, c in enumerate(("i1", "i2", "i3", "i4")):
+        if c in t.column_names and t.num_rows:
+            v = np.asarray(t[c].to_numpy())
+            lo, hi = int(v.min()), int(v.max())
+            if lo < 0 or hi >= shape[a]:
+                return f"index {c} = {lo if lo < 0 else hi} outside the grid (0 .. {shape[a] - 1})"
+    return None
+
+
+def _bad_tile(data: Path, cols: list[str], shape: tuple[int, ...]) -> str | None:
+    """The first tile file that is not a tile of this atlas, and why (None if none is found)."""
+    import pyarrow.parquet as pq
+
+    files = sorted(p for p in data.rglob("*") if p.is_file() and not p.name.startswith((".", "_")))
+    for path in files:
+        try:
+            t = pq.read_table(path, columns=[c for c in cols if c != "i1"], partitioning=None)
+        except Exception as exc:  # noqa: BLE001 - any reader error means: not a tile
+            return f"{path} is not a tile of a 4-D atlas ({str(exc).splitlines()[0]})"
+        problem = _table_problem(t, (1, *shape[1:]))
+        part = path.parent.name.partition("=")
+        if problem is None and (part[0] != "i1" or not part[2].isdigit() or int(part[2]) >= shape[0]):
+            problem = f"folder {path.parent.name} is not i1=<index 0 .. {shape[0] - 1}>"
+        if problem is not None:
+            return f"{path} is not a tile of this 4-D atlas: {problem}"
+    return None
+
+
+def load_atlas(directory: str | Path, memory_limit: int | None = None) -> AtlasData:
     """Read an atlas directory into 4-D arrays (the columns a query needs).
+
+    Parameters
+    ----------
+    directory : path
+    memory_limit : int, optional
+        Largest memory of the arrays, bytes (default :func:`tiltcas.budget.default_memory_limit`).
 
     Raises
     ------
     AtlasDirectoryError
-        If the directory holds no 4-D atlas.
+        If the directory holds no 4-D atlas, its manifest has no valid grid, or a tile
+        is not a tile of it (unreadable, a column missing or of another type, an index
+        outside the grid); the message names the file.
+    BudgetError
+        If the atlas's arrays would not fit in ``memory_limit``.
     """
+    import pyarrow as pa
     import pyarrow.dataset as ds
 
-    from tiltcas.sweep.atlas4d import Grid4D, read_manifest
+    from tiltcas.sweep.atlas4d import AtlasDirectoryError, read_manifest
 
     d = Path(directory)
     info = read_manifest(d)
-    grid = Grid4D(info["grid"]["resolution"], tuple(info["grid"]["box"]))
+    grid = _manifest_grid(d, info)
     shape = grid.shape
+    check(
+        Estimate(f"query of a 4-D atlas of {grid.size} cells", 0, int(BASE_BYTES + grid.size * CELL_BYTES)),
+        memory_limit=memory_limit,
+    )
     known = np.zeros(shape, bool)
     stable = np.zeros(shape, bool)
     singular = np.zeros(shape, bool)
@@ -165,7 +241,13 @@ def load_atlas(directory: str | Path) -> AtlasData:
         cols = ["i1", "i2", "i3", "i4", "stable", "cause", "singular"] + [
             f"trim_varpi{k}" for k in range(1, 5)
         ]
-        t = ds.dataset(d / "data", format="parquet", partitioning="hive").to_table(columns=cols)
+        try:
+            t = ds.dataset(d / "data", format="parquet", partitioning="hive").to_table(columns=cols)
+            problem = _table_problem(t, shape)
+        except (pa.ArrowException, OSError, ValueError) as exc:
+            problem = str(exc).splitlines()[0]
+        if problem is not None:
+            raise AtlasDirectoryError(_bad_tile(d / "data", cols, shape) or f"{d / 'data'}: {problem}")
         if t.num_rows:
             idx = tuple(np.asarray(t[c].to_numpy(), dtype=np.int64) for c in ("i1", "i2", "i3", "i4"))
             known[idx] = True
