@@ -278,3 +278,72 @@ def test_query_refuses_a_grid_too_large_for_memory(tmp_path):
     d = tiny_atlas(tmp_path / "atlas")
     with pytest.raises(BudgetError, match="54 cells"):
         load_atlas(d, memory_limit=2**20)
+
+
+# ----------------------------------------------------------------------------- track
+TRACK = ["track", "--duration", "0.1", "--dt", "0.01"]
+
+
+def _csv(tmp_path, name, text):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("t,X,Y,Z\n0,0,0,0\n1,1e308,0,0\n2,0,0,0\n", "knots t = 0 and 1"),
+        ("t,X,Y,Z\n0,0,0,0\n1e-300,1,0,0\n2,0,0,0\n", "knots t = 0 and 1e-300"),
+        ("t,X,Y,Z\n0,0,0,0\n1," + "1" * 140_000 + ",0,0\n", "line 3"),
+    ],
+    ids=["value-1e308", "times-1e-300-apart", "field-over-131072"],
+)
+def test_track_reference_csv_overflow_and_long_field_exit_2(tmp_path, capsys, text, match):
+    f = _csv(tmp_path, "ref.csv", text)
+    code, err = run_cli(capsys, [*TRACK, "--reference", f])
+    assert code == 2 and match in err and "ref.csv" in err and "Traceback" not in err, err
+    assert len(err) < 1000  # the long field is not echoed whole
+
+
+def test_track_reference_csv_size_and_rows_are_limited_before_reading(tmp_path):
+    from tiltcas.track.reference import from_csv
+    from tiltcas.track.schedule import MAX_CSV_BYTES, MAX_CSV_ROWS
+
+    huge = tmp_path / "huge.csv"
+    with open(huge, "wb") as fh:  # sparse: 10^7 rows' worth of size, nothing to read
+        fh.truncate(MAX_CSV_BYTES + 1)
+    with pytest.raises(ParameterError, match=f"at most {MAX_CSV_BYTES} bytes"):
+        from_csv(huge)
+    many = _csv(tmp_path, "many.csv", "".join(f"{k},0,0,0\n" for k in range(MAX_CSV_ROWS + 2)))
+    with pytest.raises(ParameterError, match=f"at most {MAX_CSV_ROWS} rows"):
+        from_csv(many)
+    fifo = tmp_path / "fifo.csv"
+    os.mkfifo(fifo)
+    with pytest.raises(ParameterError, match="existing CSV file"):  # and it does not hang
+        from_csv(fifo)
+
+
+def test_schedule_csv_knots_too_close_is_refused(tmp_path):
+    from tiltcas.track.schedule import Piecewise, from_csv
+
+    f = _csv(tmp_path, "s.csv", "0,0,0,0,0\n1e-310,0.1,0,0,0\n")
+    with pytest.raises(ParameterError, match="times"):
+        from_csv(f)
+    assert Piecewise((0.0, 1.0), ((0.0,) * 4, (0.1, 0, 0, 0))).rate_bound() > 0
+
+
+def test_track_periodic_period_that_overflows_exit_2(capsys):
+    code, err = run_cli(capsys, [*TRACK, "--gait-law", "periodic", "--period", "1e-300"])
+    assert code == 2 and "period = 1e-300" in err and "Traceback" not in err, err
+
+
+def test_track_valid_reference_csv_still_reads(tmp_path):
+    from tiltcas.track.reference import from_csv
+    from tiltcas.track.schedule import Periodic
+
+    ref = from_csv(_csv(tmp_path, "ok.csv", "t,X,Y,Z\r\n0,0,0,0\r\n\r\n1,0.5,0,0\r\n2,1,0,0\r\n"))
+    import numpy as np
+
+    assert np.allclose(ref.evaluate(np.array([0.0, 1.0, 2.0]))[:, 0], [0.0, 0.5, 1.0])
+    assert Periodic((0.0,) * 4, 1e-3, ((0.0, 0.1, 0.0, -0.1),)).period == 1e-3

@@ -98,7 +98,7 @@ def from_csv(path: str | Path) -> PositionReference:
     """
     from scipy.interpolate import PchipInterpolator
 
-    from tiltcas.track.schedule import pchip_expressions, read_csv_rows
+    from tiltcas.track.schedule import check_knots, pchip_expressions, read_csv_rows
 
     rows = read_csv_rows(path, 4, "t,X,Y,Z")
     tk, pk = rows[:, 0], rows[:, 1:]
@@ -110,7 +110,9 @@ def from_csv(path: str | Path) -> PositionReference:
         raise ParameterError(
             "reference file times", f"t = {tk[k]:g} then {tk[k + 1]:g}", "strictly increasing times"
         )
+    check_knots(f"reference file {Path(path).name}", tk, pk, np.zeros_like(pk))  # PCHIP fails on overflow
     slopes = PchipInterpolator(tk, pk, axis=0).derivative()(tk)
+    check_knots(f"reference file {Path(path).name}", tk, pk, slopes)
     t = ca.SX.sym("t")
     p, p1, p2 = pchip_expressions(t, tk, pk, slopes)
     # The third derivative of a cubic segment is piecewise constant; the PCHIP is C^1 only,

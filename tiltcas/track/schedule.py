@@ -23,6 +23,7 @@ raises :class:`tiltcas.errors.ParameterError` before anything is flown.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
+from tiltcas.inputs import read_text
 from tiltcas.model.params import as_gait, check_finite, check_positive
 
 __all__ = [
@@ -42,11 +44,40 @@ __all__ = [
     "from_csv",
     "pchip_expressions",
     "read_csv_rows",
+    "check_knots",
     "TILT_LIMIT",
+    "MAX_CSV_BYTES",
+    "MAX_CSV_ROWS",
 ]
 
 #: Every tilt angle must stay strictly inside (-TILT_LIMIT, TILT_LIMIT), rad.
 TILT_LIMIT: float = math.pi / 2
+#: Largest CSV file of knots (schedule or reference), bytes: checked before it is read.
+MAX_CSV_BYTES: int = 16 * 2**20
+#: Largest number of CSV rows (knots): 10^5 knots build in about 6 s and 300 MB, and
+#: every knot is a segment of the piecewise expression evaluated at each step.
+MAX_CSV_ROWS: int = 100_000
+
+
+def check_knots(name: str, tk: np.ndarray, y: np.ndarray, m: np.ndarray) -> None:
+    """Refuse knots whose cubic segments overflow (values too large, or times too close).
+
+    The Hermite coefficients of :func:`pchip_expressions` divide value differences by the
+    knot gaps and their squares; they must all be finite.
+    """
+    h = np.diff(tk)[:, None]
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        d = (y[1:] - y[:-1]) / h
+        coeffs = (d, (3 * d - 2 * m[:-1] - m[1:]) / h, (m[:-1] + m[1:] - 2 * d) / h**2, m)
+    for c in coeffs:
+        bad = np.flatnonzero(~np.isfinite(c).all(axis=-1))
+        if bad.size:
+            k = int(min(bad[0], tk.size - 2))
+            raise ParameterError(
+                name,
+                f"knots t = {tk[k]:g} and {tk[k + 1]:g}",
+                "knots whose slopes and curvatures are finite (values not that large, times not that close)",
+            )
 
 
 def _inside(name: str, values: np.ndarray) -> None:
@@ -199,6 +230,15 @@ class Periodic(Schedule):
         b += ((0.0,) * 4,) * (n - len(b))
         object.__setattr__(self, "cos", a)
         object.__setattr__(self, "sin", b)
+        # alpha'' has the terms (k w)^2 a_k, computed as floats: (n w)^2 must be finite
+        # (a period of 1e-300 s overflows it).
+        w = 2 * math.pi / self.period
+        if not (math.isfinite(w) and math.isfinite((n * w) * (n * w))):
+            raise ParameterError(
+                "period",
+                self.period,
+                "a period long enough that the rates and accelerations of the gait are finite floats, s",
+            )
         # Range check on a grid fine enough that, with the Lipschitz bound of the series,
         # the sampled maximum plus the slack between samples decides (-pi/2, pi/2).
         lip = self._lipschitz()
@@ -293,9 +333,12 @@ class Piecewise(Schedule):
             )
         g = np.array([as_gait(v, f"gaits[{k}]") for k, v in enumerate(self.gaits)])
         _inside("gaits", g)
+        check_knots("times", t, g, np.zeros_like(g))  # before PCHIP, which fails on overflow
+        slopes = PchipInterpolator(t, g, axis=0).derivative()(t)
+        check_knots("times", t, g, slopes)
         object.__setattr__(self, "times", tuple(t.tolist()))
         object.__setattr__(self, "gaits", tuple(tuple(r) for r in g.tolist()))
-        object.__setattr__(self, "_slopes", PchipInterpolator(t, g, axis=0).derivative()(t))
+        object.__setattr__(self, "_slopes", slopes)
 
     def expressions(self, t: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:  # noqa: D102
         return pchip_expressions(t, np.asarray(self.times), np.asarray(self.gaits), self._slopes)
@@ -352,6 +395,11 @@ def pchip_expressions(t: ca.SX, tk: np.ndarray, y: np.ndarray, m: np.ndarray) ->
     return ca.vertcat(*a0), ca.vertcat(*a1), ca.vertcat(*a2)
 
 
+def _short(row: list[str], width: int = 80) -> list[str]:
+    """A CSV row for a message: each field cut to ``width`` characters."""
+    return [c if len(c) <= width else c[:width] + f"... ({len(c)} characters)" for c in row]
+
+
 def read_csv_rows(path: str | Path, n_columns: int, layout: str) -> np.ndarray:
     """Numeric rows of a CSV file (an optional non-numeric header row is skipped).
 
@@ -376,13 +424,18 @@ def read_csv_rows(path: str | Path, n_columns: int, layout: str) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise ParameterError("file", str(p), f"an existing CSV file with columns {layout}")
+    # A regular UTF-8 file of at most MAX_CSV_BYTES, its size checked before it is read.
+    text = read_text(p, "file", MAX_CSV_BYTES, kind="CSV")
+    reader = csv.reader(io.StringIO(text))  # lines one at a time: the row limit bounds memory
+    rows = []
     try:
-        text = p.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParameterError(
-            "file", str(p), f"a readable UTF-8 CSV file with columns {layout} ({exc})"
-        ) from None
-    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
+        for r in reader:
+            if r and any(c.strip() for c in r):
+                rows.append(r)
+                if len(rows) > MAX_CSV_ROWS + 1:  # + 1: a header
+                    raise ParameterError("file", str(p), f"a CSV file of at most {MAX_CSV_ROWS} rows")
+    except csv.Error as exc:  # e.g. a field over csv.field_size_limit() (131,072 characters)
+        raise ParameterError(f"{p.name} line {reader.line_num}", str(exc), f"a CSV row {layout}") from None
     out = []
     for k, row in enumerate(rows):
         try:
@@ -390,9 +443,11 @@ def read_csv_rows(path: str | Path, n_columns: int, layout: str) -> np.ndarray:
         except ValueError:
             if k == 0:
                 continue  # header
-            raise ParameterError(f"{p.name} row {k + 1}", row, f"{n_columns} numbers {layout}") from None
+            raise ParameterError(
+                f"{p.name} row {k + 1}", _short(row), f"{n_columns} numbers {layout}"
+            ) from None
         if len(vals) != n_columns or not all(math.isfinite(v) for v in vals):
-            raise ParameterError(f"{p.name} row {k + 1}", row, f"{n_columns} finite numbers {layout}")
+            raise ParameterError(f"{p.name} row {k + 1}", _short(row), f"{n_columns} finite numbers {layout}")
         out.append(vals)
     if not out:
         raise ParameterError("file", str(p), f"a CSV file with at least one row {layout}")
