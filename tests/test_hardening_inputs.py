@@ -347,3 +347,28 @@ def test_track_valid_reference_csv_still_reads(tmp_path):
 
     assert np.allclose(ref.evaluate(np.array([0.0, 1.0, 2.0]))[:, 0], [0.0, 0.5, 1.0])
     assert Periodic((0.0,) * 4, 1e-3, ((0.0, 0.1, 0.0, -0.1),)).period == 1e-3
+
+
+# ----------------------------------------------------------------------------- cbf-qp, infeasible
+CBF_FLIGHT = ["--allocation", "cbf-qp", "--u-max", "1e-8", "--duration", "0.1"]
+
+
+def test_cbf_qp_failing_in_the_first_step_is_a_verdict_with_the_start_sample():
+    from tiltcas.allocation.cbf_qp import CbfLimits
+    from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.model.params import GAIT_1, SimulationConfig
+
+    f = CbfSimulator().run(GAIT_1, CbfLimits(u_max=1e-8), config=SimulationConfig(duration=0.1))
+    v = f.result.verdict
+    assert (v.cause, v.t_fail, v.index) == ("allocation_failure", 0.0, 0)
+    assert f.result.t.tolist() == [0.0] and f.result.to_dict()["final"]["Z"] == 0.0
+    d = f.to_dict()["allocation"]
+    assert d["steps"] == 0 and d["failures"][0]["step"] == 0, d
+
+
+def test_cli_simulate_and_compare_cbf_qp_infeasible_give_the_verdict(capsys):
+    code = main(["simulate", "--gait", "-0.1", "0.1", "-0.2", "0.1", *CBF_FLIGHT, "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["cause"] == "allocation_failure", out
+    code = main(["compare", *CBF_FLIGHT, "--controllers", "gait1", "--no-progress"])
+    assert code == 0 and "allocation_failure" in capsys.readouterr().out

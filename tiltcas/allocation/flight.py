@@ -15,7 +15,8 @@ optimum).
 Every step also reports, at its first stage, which bounds were active and the QP status;
 a step in which any stage's QP failed (empty box, or a result failing the KKT check)
 ends the flight with the verdict cause ``allocation_failure``: the samples before that
-step are kept, the failed step is not applied.
+step are kept (a failure in the first step keeps the start sample), the failed step is
+not applied.
 """
 
 from __future__ import annotations
@@ -517,13 +518,21 @@ class CbfSimulator:
             groups = [(alive[ok], np.flatnonzero(ok), m)] if ok.any() else []
             groups += [(alive[[j]], np.array([j]), int(k_fail[j])) for j in np.flatnonzero(~ok)]
             for flights, rows, k in groups:
-                if k > 0:
-                    part = samples[rows, :, :k]
-                    keep = sim._feed_batch(mon, flights, t[:k], part[:, :N_SAMPLE], offset)
-                    rec.add(done_steps, flights, t[:k], part[:, :N_SAMPLE], *keep)
-                    stats.add_many(flights, part, keep[1])
+                # A QP failing in the very first step still leaves the start sample (t = 0,
+                # its command not applied, as the final sample of a full flight): every
+                # flight's history holds at least one sample, so its result is well formed.
+                kept = 1 if k == 0 and done_steps == 0 else k
+                if kept > 0:
+                    part = samples[rows, :, :kept]
+                    keep = sim._feed_batch(mon, flights, t[:kept], part[:, :N_SAMPLE], offset)
+                    rec.add(done_steps, flights, t[:kept], part[:, :N_SAMPLE], *keep)
+                    if k > 0:  # the failed step's flags are no step of the flight
+                        stats.add_many(flights, part, keep[1])
                 if k < m:  # the QP failed during step k: end the flight before applying it
                     i, r = int(flights[0]), int(rows[0])
+                    if kept > k:  # the start sample's command is the failed QP's (not finite):
+                        mon.events[i] = None  # the flight ends on the QP, not on a state
+                        mon.n_seen[i] = k  # the event is at sample 0 (as a later failure's index is k)
                     code = int(samples[r, _STATUS_ROW, k])
                     status = STATUS_NAMES[code] if code >= 2 else "failure at a later RK4 stage"
                     if not mon.done[i]:
