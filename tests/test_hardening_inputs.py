@@ -372,3 +372,18 @@ def test_cli_simulate_and_compare_cbf_qp_infeasible_give_the_verdict(capsys):
     assert code == 0 and out["cause"] == "allocation_failure", out
     code = main(["compare", *CBF_FLIGHT, "--controllers", "gait1", "--no-progress"])
     assert code == 0 and "allocation_failure" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- --omega-max
+def test_omega_max_whose_square_overflows_is_refused_by_the_criteria():
+    from tiltcas.model.params import StabilityCriteria
+
+    with pytest.raises(ParameterError, match="omega_max = 1e[+]200"):
+        StabilityCriteria(omega_max=1e200)
+    assert StabilityCriteria(omega_max=1e150).omega_max == 1e150  # the largest accepted
+
+
+@pytest.mark.parametrize("command", [["simulate", "--gait", "-0.1", "0.1", "-0.2", "0.1"], ["track"]])
+def test_cli_omega_max_1e200_exit_2_before_the_flight(capsys, command):
+    code, err = run_cli(capsys, [*command, "--duration", "0.1", "--omega-max", "1e200"])
+    assert code == 2 and "omega_max = 1e+200" in err and "Traceback" not in err, err

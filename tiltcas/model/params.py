@@ -297,6 +297,15 @@ class StabilityCriteria:
             raise ParameterError("varpi_max", self.varpi_max, f"a number > varpi_min = {self.varpi_min}")
         if self.attitude_max > math.pi / 2:
             raise ParameterError("attitude_max", self.attitude_max, "a number in (0, pi/2]")
+        if self.omega_max > self.OMEGA_MAX_LIMIT:  # |omega|^2 is compared with omega_max^2
+            raise ParameterError(
+                "omega_max",
+                self.omega_max,
+                f"a number in (0, {self.OMEGA_MAX_LIMIT:g}] rad/s (its square must be a finite float)",
+            )
+
+    #: Largest ``omega_max``, rad/s: the criterion compares |omega|^2 with omega_max^2.
+    OMEGA_MAX_LIMIT = 1e150
 
     def as_tuple(self) -> tuple[float, ...]:
         """All thresholds in field order (used as part of a results key)."""
