@@ -27,6 +27,7 @@ flight ends before the failed step, every sample before it is kept.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,10 +142,18 @@ def event_masks(
             "attitude_limit": (np.abs(attitude[..., 0]) >= lim) | (np.abs(attitude[..., 1]) >= lim),
             "diverged": (
                 (av_max > criteria.varpi_max)
-                | (omega2 > criteria.omega_max**2)
+                | (omega2 > _square(criteria.omega_max))
                 | (np.abs(z_error) > criteria.z_max)
             ),
         }
+
+
+def _square(x: float) -> float:
+    """x**2, or inf where it overflows (a threshold such as ``omega_max`` = 1e300 means no limit)."""
+    try:
+        return x**2
+    except OverflowError:
+        return math.inf
 
 
 def _describe(
