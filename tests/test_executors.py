@@ -20,7 +20,7 @@ from tiltcas.model.params import Gains, SimulationConfig
 from tiltcas.sweep import explore as gait_mod
 from tiltcas.sweep.atlas import atlas, atlas_points
 from tiltcas.sweep.executors import EXECUTORS, Runner, SerialExecutor, make_executor
-from tiltcas.sweep.explore import SweepConfig, explore, simulate_gaits
+from tiltcas.sweep.explore import FlightError, SweepConfig, explore, simulate_gaits
 from tiltcas.sweep.store import ResultStore
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
@@ -88,11 +88,15 @@ def test_a_simulation_error_is_reported_not_stored_and_the_rerun_recomputes_it(t
     monkeypatch.setattr(sim, "run_batch", flaky)
     with ResultStore(tmp_path / "s.sqlite") as st:
         r1 = Runner(config, SerialExecutor(), st, progress=False)
-        first = r1(gaits)
-        assert [o.cause for o in first][1] == "simulation_error" and "transient" in first[1].detail
-        assert first[0].cause != "simulation_error" and first[2].cause != "simulation_error"
+        with pytest.raises(FlightError, match=r"1 of 3 flights .* MemoryError: transient"):
+            r1(gaits)  # an error, reported once every flight was tried
         assert r1.computed == 3 and st.count(r1.key) == 2  # reported, not stored
         assert simulated == Counter({gaits[0]: 1, gaits[2]: 1})
+        stored = st.get_many(r1.key, gaits)
+        first = [stored.get(gait_mod.gait_key(g)) for g in gaits]
+        assert (
+            first[1] is None and first[0].cause != "simulation_error" and first[2].cause != "simulation_error"
+        )
         broken["on"] = False  # the error was transient
         r2 = Runner(config, SerialExecutor(), st, progress=False)
         again = r2(gaits)

@@ -9,13 +9,127 @@ settings: one case, resolution 1.3, 1 s flights, the ``sx`` backend, the serial 
 
 from __future__ import annotations
 
+import json
+
+import pytest
+
+from tiltcas.cli import main
+from tiltcas.errors import ParameterError
+from tiltcas.flight import simulator as simulator_mod
+from tiltcas.flight.simulator import Simulator
 from tiltcas.model.params import SimulationConfig, StabilityCriteria
-from tiltcas.sweep.explore import SweepConfig, simulate_gaits
+from tiltcas.sweep.explore import SweepConfig, direction, explore, simulate_gaits
 
 BAD = (0.0, 0.0, 0.0, 0.0)  # the gait whose flight raises
+FAST = ["--duration", "1", "--settle-window", "1", "--backend", "sx", "--executor", "serial", "--no-progress"]
 ONE_SECOND = SweepConfig(
     simulation=SimulationConfig(duration=1.0), criteria=StabilityCriteria(settle_window=1.0), backend="sx"
 )
+
+
+@pytest.fixture
+def broken(monkeypatch):
+    """Make every batch that holds ``BAD`` raise, as a bug or a broken environment does."""
+    original = Simulator.run_batch
+    state = {"on": True, "flown": []}
+
+    def run_batch(self, gaits, *a, **k):
+        if state["on"] and any(tuple(map(float, g)) == BAD for g in gaits):
+            raise RuntimeError("injected fault\nsecond line")
+        state["flown"] += [tuple(map(float, g)) for g in gaits]
+        return original(self, gaits, *a, **k)
+
+    monkeypatch.setattr(Simulator, "run_batch", run_batch)
+    return state
+
+
+def run_cli(capsys, argv):
+    code = main(argv)
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def test_an_error_in_an_atlas_exits_1_stores_the_verdicts_and_the_rerun_computes_it(tmp_path, capsys, broken):
+    store = str(tmp_path / "s.sqlite")
+    argv = ["atlas", "--case", "0", "0", "--resolution", "1.3", "--no-figures", "--store", store, *FAST]
+    code, out, err = run_cli(capsys, [*argv, "--out", str(tmp_path / "a")])
+    assert code == 1, err
+    assert "tiltcas atlas: error: 1 of 5 flights raised an error" in err
+    assert "the first: RuntimeError: injected fault second line" in err and "\n" not in err.strip()
+    assert out == "" and not (tmp_path / "a" / "atlas.json").exists()  # no verdict built on it
+    from tiltcas.sweep.store import ResultStore
+
+    with ResultStore(store) as st:
+        assert st.count() == 4 and all(r[7] != "simulation_error" for r in st.rows())
+    broken["on"], broken["flown"] = False, []  # the environment is fixed
+    code, out, err = run_cli(capsys, [*argv, "--out", str(tmp_path / "b"), "--json"])
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["simulations"]["computed"] == 1 and summary["simulations"]["from_store"] == 4
+    assert broken["flown"] == [BAD]
+    assert "simulation_error" not in (tmp_path / "b" / "atlas.csv").read_text()
+
+
+def test_an_error_in_atlas4d_leaves_its_tile_unwritten_and_the_resume_computes_it(tmp_path, capsys, broken):
+    import pyarrow.parquet as pq
+
+    from tiltcas.sweep.atlas4d import Grid4D, _tile_path, done_tiles
+
+    d = tmp_path / "a4"
+    box = ["0", "0", "0", "1.3", "0", "0", "0", "0"]  # two tiles of one gait: alpha2 = 0, 1.3
+    argv = ["atlas4d", "--resolution", "1.3", "--box", *box, "--out", str(d), *FAST]
+    code, out, err = run_cli(capsys, argv)
+    assert code == 1, err
+    assert "tiltcas atlas4d: error: 1 of 2 flights raised an error" in err
+    assert "1 tiles holding them not written, 1 tiles written" in err and "RuntimeError: injected" in err
+    grid = Grid4D(1.3, (0, 0, 0, 1.3, 0, 0, 0, 0))
+    assert done_tiles(d, grid) == {(0, 1)} and not _tile_path(d, 0, 0).exists()
+    broken["on"], broken["flown"] = False, []
+    code, out, err = run_cli(capsys, [*argv, "--json"])
+    assert code == 0, err
+    res = json.loads(out)
+    assert (res["tiles_done_before"], res["tiles_computed"], res["flights"]) == (1, 1, 1)
+    assert broken["flown"] == [BAD]
+    causes = {
+        c for i, j in grid.tiles() for c in pq.read_table(_tile_path(d, i, j)).column("cause").to_pylist()
+    }
+    assert "simulation_error" not in causes
+    # A tile holding an error row (written by an older version) or unreadable is not done.
+    table = pq.read_table(_tile_path(d, 0, 1))
+    cause = table.column("cause").to_pylist()
+    pq.write_table(
+        table.set_column(table.column_names.index("cause"), "cause", [["simulation_error"] * len(cause)]),
+        _tile_path(d, 0, 1),
+    )
+    _tile_path(d, 0, 0).write_bytes(b"not parquet")
+    assert done_tiles(d, grid) == set()
+    code, out, err = run_cli(capsys, [*argv, "--json"])
+    assert code == 0 and json.loads(out)["tiles_computed"] == 2, err
+
+
+def test_explore_raises_a_flight_error_instead_of_a_search_built_on_it(broken):
+    from tiltcas.conditions.families import Case
+    from tiltcas.sweep.explore import FlightError
+
+    evaluate = lambda g: simulate_gaits(g, ONE_SECOND)  # noqa: E731 - the serial evaluator
+    with pytest.raises(FlightError, match=r"1 of 1 flights .* RuntimeError: injected") as info:
+        explore([Case("equal", 0.0, 0.0)], evaluate, 0.5, [direction("25")])
+    assert info.value.count == 1 and info.value.total == 1
+    assert broken["flown"] == []
+
+
+def test_a_start_fails_as_a_verdict_only_when_the_gait_has_no_start(monkeypatch):
+    def raising(exc):
+        def initial_state(*a, **k):
+            raise exc
+
+        return initial_state
+
+    monkeypatch.setattr(simulator_mod, "initial_state", raising(ParameterError("start", "trim", "a trim")))
+    assert simulate_gaits([BAD], ONE_SECOND)[0].cause == "start_failed"
+    monkeypatch.setattr(simulator_mod, "initial_state", raising(MemoryError("no memory")))
+    (out,) = simulate_gaits([BAD], ONE_SECOND)
+    assert out.cause == "simulation_error" and out.detail == "MemoryError: no memory"
 
 
 def test_an_omega_max_of_1e300_is_a_threshold_not_an_overflow():

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tiltcas.cli.allocation_options import sweep_allocation_block
 from tiltcas.cli.common import nonnegative_float, positive_float, print_json
-from tiltcas.cli.explore import add_sweep_options, cases_from_args, open_sweep
+from tiltcas.cli.explore import add_sweep_options, cases_from_args, flight_errors_exit_1, open_sweep
 
 __all__ = ["register", "FIGURE_FORMATS", "ATLAS_BATCH", "ATLAS_CHUNK"]
 
@@ -106,6 +106,7 @@ def _figure_names(cases) -> list[tuple[str, list, str]]:
     return out
 
 
+@flight_errors_exit_1
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas atlas``."""
     from tiltcas.budget import grid_points_upper_bound

@@ -21,6 +21,7 @@ from tiltcas.cli.common import (
     print_json,
     vehicle_spec_from_args,
 )
+from tiltcas.cli.explore import flight_errors_exit_1
 
 __all__ = ["register"]
 
@@ -77,6 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+@flight_errors_exit_1
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas atlas4d``."""
     from tiltcas.sweep.atlas4d import Grid4D, run_atlas4d

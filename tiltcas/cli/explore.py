@@ -7,8 +7,10 @@ results store), which ``tiltcas atlas`` reuses.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
+from collections.abc import Callable
 
 from tiltcas.cli.allocation_options import sweep_allocation_block
 from tiltcas.cli.common import (
@@ -36,9 +38,31 @@ __all__ = [
     "open_sweep",
     "check_sweep_budget",
     "explore_flights_upper_bound",
+    "flight_errors_exit_1",
 ]
 
 DEFAULT_STORE = "out/store/sweeps.sqlite"
+
+
+def flight_errors_exit_1(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Wrap a sweep command so that flights that raised end it with exit 1.
+
+    A :class:`tiltcas.sweep.explore.FlightError` (the task failed after it started) gives one
+    line on stderr with the count and the first message; the verdicts of the other
+    flights are stored already.
+    """
+
+    @functools.wraps(run)
+    def wrapped(args: argparse.Namespace) -> int:
+        from tiltcas.sweep.explore import FlightError
+
+        try:
+            return run(args)
+        except FlightError as exc:
+            print(f"tiltcas {args.command}: error: {exc}", file=sys.stderr)
+            return 1
+
+    return wrapped
 
 
 def add_sweep_options(p: argparse.ArgumentParser, batch_default: int = 8, chunk_default: int = 16) -> None:
@@ -229,6 +253,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+@flight_errors_exit_1
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas explore``."""
     from tiltcas.sweep.atlas import exploration_covers_triangle as covers

@@ -22,7 +22,7 @@ import numpy as np
 
 from tiltcas.conditions.families import REGION_22, TRIANGLE_62, Case, all_cases
 from tiltcas.errors import ParameterError, TiltcasError
-from tiltcas.sweep.explore import GAIT_DECIMALS, Evaluate, Exploration, Outcome
+from tiltcas.sweep.explore import GAIT_DECIMALS, Evaluate, Exploration, Outcome, check_outcomes
 
 __all__ = [
     "in_triangle",
@@ -160,6 +160,7 @@ def atlas(
     outcomes = list(evaluate(gaits))
     if len(outcomes) != len(gaits):
         raise TiltcasError(f"evaluate returned {len(outcomes)} outcomes for {len(gaits)} gaits")
+    check_outcomes(outcomes)  # no grid (nor claim) is built on an error
     n = len(pts)
     return [
         AtlasCase(c, pts, tuple(outcomes[i * n : (i + 1) * n]), float(resolution))

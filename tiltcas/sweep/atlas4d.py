@@ -16,7 +16,10 @@ Layout of an atlas directory (:func:`run_atlas4d`)::
 ``pyarrow.dataset.dataset`` and ``dask.dataframe.read_parquet`` open it directly. A tile
 is written to a hidden temporary file and renamed into place, so it is complete or
 absent; a run killed at any moment (or whose workers die) is resumed by running the
-same command again: only the missing tiles are simulated. Tiles are submitted in a
+same command again: only the missing tiles are simulated. A flight that raises (an
+error, not a verdict: :class:`tiltcas.sweep.explore.FlightError`) keeps its tile from being
+written, so the next run computes it again; a tile holding such a row (written by an older
+version) or that cannot be read counts as missing. Tiles are submitted in a
 bounded window and written as they return, so memory does not grow with the grid.
 
 The tile task (:func:`run_tile`) is a module-level function of small arguments (the
@@ -44,6 +47,8 @@ from tiltcas.sweep.explore import (
     GAIT_DECIMALS,
     MAX_DIRECTION_STEPS,
     OUTCOME_COLUMNS,
+    TRANSIENT_CAUSES,
+    FlightError,
     SweepConfig,
     simulate_gaits,
 )
@@ -335,10 +340,30 @@ def _write_tile(directory: Path, i1: int, i2: int, cols: dict[str, np.ndarray]) 
     os.replace(tmp, path)
 
 
+def _tile_done(path: Path) -> bool:
+    """Whether a tile file holds verdicts only.
+
+    A tile with an error row (``simulation_error``, written by an older version) or that
+    cannot be read counts as missing: it is computed again.
+    """
+    if not path.is_file():
+        return False
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    try:
+        cause = pq.read_table(path, columns=["cause"]).column("cause")
+        errors = pc.is_in(cause, value_set=pa.array(list(TRANSIENT_CAUSES), type=pa.string()))
+        return not pc.any(errors).as_py()
+    except Exception:  # noqa: BLE001 - pyarrow raises OSError, ArrowInvalid, KeyError...
+        return False
+
+
 def done_tiles(directory: str | Path, grid: Grid4D) -> set[tuple[int, int]]:
-    """The tiles already written (complete files only)."""
+    """The tiles already written (complete files of verdicts only, see :func:`_tile_done`)."""
     d = Path(directory)
-    return {(i, j) for i, j in grid.tiles() if _tile_path(d, i, j).is_file()}
+    return {(i, j) for i, j in grid.tiles() if _tile_done(_tile_path(d, i, j))}
 
 
 # --------------------------------------------------------------------------- executors
@@ -566,6 +591,12 @@ def run_atlas4d(
     Returns
     -------
     Atlas4DResult
+
+    Raises
+    ------
+    FlightError
+        If some flight raised instead of giving a verdict: every tile is tried, those
+        of verdicts only are written, the others are left for the next run.
     """
     import sys
 
@@ -624,19 +655,35 @@ def run_atlas4d(
     )
     if getattr(ex, "dashboard", None):
         bar.write(f"Dask dashboard: {ex.dashboard}", file=sys.stderr)
+    n_errors = n_tried = bad_tiles = 0
+    first_error = ""
     try:
         submit = lambda t: ex.submit(run_tile, grid, t[0], t[1], config)  # noqa: E731
         for (i1, i2), cols in _stream(ex, todo, submit, window=2 * ex.workers + 1):
+            bar.update(len(cols["stable"]))
+            n_tried += len(cols["stable"])
+            errors = np.isin(cols["cause"].astype(str), TRANSIENT_CAUSES)
+            if errors.any():  # an error is not a verdict: the tile is not written, a rerun computes it
+                n_errors += int(errors.sum())
+                bad_tiles += 1
+                first_error = first_error or str(cols["detail"][np.flatnonzero(errors)[0]])
+                continue
             _write_tile(d, i1, i2, cols)
             computed += 1
             flights += len(cols["stable"])
             n_stable += int(cols["stable"].sum())
-            bar.update(len(cols["stable"]))
             bar.set_postfix(tiles=f"{len(before) + computed}/{len(grid.tiles())}", refresh=False)
     finally:
         bar.close()
         desc = ex.describe()
         ex.close()
+    if n_errors:
+        raise FlightError(
+            n_errors,
+            n_tried,
+            first_error,
+            f"{bad_tiles} tiles holding them not written, {computed} tiles written",
+        )
     return Atlas4DResult(
         d,
         grid,

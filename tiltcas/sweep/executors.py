@@ -14,8 +14,10 @@ Every chunk is simulated by :func:`tiltcas.sweep.explore.simulate_gaits`, and ea
 independent of the others and of the batching, so the three executors give identical
 outcomes. The runner writes each chunk to the store as soon as it is back, and keeps a
 tqdm progress bar. A flight whose simulation raised (cause ``simulation_error``, see
-:data:`tiltcas.sweep.explore.TRANSIENT_CAUSES`) is returned to the sweep but neither stored nor
-remembered, so the next call or run simulates it again.
+:data:`tiltcas.sweep.explore.TRANSIENT_CAUSES`) is an error, not a verdict: it is neither stored
+nor remembered, so the next call or run simulates it again, and once every flight of the
+call has been tried (and every verdict stored) the runner raises
+:class:`tiltcas.sweep.explore.FlightError` with their count and the first message.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 from tiltcas.errors import ParameterError, TiltcasError
 from tiltcas.processes import die_with_parent
-from tiltcas.sweep.explore import Outcome, SweepConfig, gait_key, is_transient, simulate_gaits
+from tiltcas.sweep.explore import Outcome, SweepConfig, check_outcomes, gait_key, is_transient, simulate_gaits
 from tiltcas.sweep.store import ResultStore
 
 __all__ = [
@@ -358,7 +360,13 @@ class Runner:
         return self._bar
 
     def __call__(self, gaits: Sequence[Sequence[float]]) -> list[Outcome]:
-        """Outcomes of the gaits, in order (duplicates simulated once)."""
+        """Outcomes of the gaits, in order (duplicates simulated once).
+
+        Raises
+        ------
+        FlightError
+            If some flight raised instead of giving a verdict (after the others are stored).
+        """
         keys = [gait_key(g) for g in gaits]
         unique = dict(zip(keys, gaits, strict=True))
         known = {k: self._memory[k] for k in unique if k in self._memory}
@@ -382,6 +390,8 @@ class Runner:
                 bar.update(len(outs))
                 bar.set_postfix(stored=self.reused, refresh=False)
         self._memory.update({k: o for k, o in known.items() if not is_transient(o)})
+        # Every flight was tried and every verdict stored: now an error ends the sweep.
+        check_outcomes([known[k] for k in unique], "the verdicts are stored" if self.store else "")
         return [known[k] for k in keys]
 
     def close(self) -> None:

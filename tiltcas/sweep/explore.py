@@ -37,7 +37,7 @@ import numpy as np
 
 from tiltcas.allocation.cbf_qp import ALLOCATIONS, CbfLimits
 from tiltcas.conditions.families import Case
-from tiltcas.errors import ParameterError, TiltcasError
+from tiltcas.errors import ParameterError, SingularGaitError, TiltcasError
 from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, as_gait
 
@@ -50,6 +50,9 @@ __all__ = [
     "SWEEP_CAUSES",
     "TRANSIENT_CAUSES",
     "is_transient",
+    "FlightError",
+    "check_outcomes",
+    "START_VERDICTS",
     "gait_key",
     "simulate_gaits",
     "DirectionPlan",
@@ -110,6 +113,45 @@ TRANSIENT_CAUSES: tuple[str, ...] = ("simulation_error",)
 def is_transient(outcome: Outcome) -> bool:
     """Whether an outcome records a failed attempt (:data:`TRANSIENT_CAUSES`), not a verdict."""
     return outcome.cause in TRANSIENT_CAUSES
+
+
+class FlightError(TiltcasError):
+    """Flights of a sweep raised an error instead of giving a verdict (a bug or the environment).
+
+    Raised by the sweeps once every flight of the call has been tried and every verdict
+    stored, so a rerun computes only the failed flights (docs/stability.md).
+
+    Attributes
+    ----------
+    count : int
+        Flights that raised.
+    total : int
+        Flights tried.
+    first : str
+        The first error, ``"Type: message"``.
+    """
+
+    def __init__(self, count: int, total: int, first: str, kept: str = "") -> None:
+        self.count, self.total, self.first = int(count), int(total), " ".join(str(first).split())
+        super().__init__(
+            f"{self.count} of {self.total} flights raised an error instead of giving a verdict "
+            f"(not stored: a rerun simulates them again{'; ' + kept if kept else ''}); "
+            f"the first: {self.first}"
+        )
+
+
+def check_outcomes(outcomes: Sequence[Outcome], kept: str = "") -> None:
+    """Raise :class:`FlightError` if some outcome records an error (:func:`is_transient`).
+
+    Parameters
+    ----------
+    outcomes : sequence of Outcome
+    kept : str
+        What the caller kept of the others, said in the message.
+    """
+    errors = [o for o in outcomes if is_transient(o)]
+    if errors:
+        raise FlightError(len(errors), len(outcomes), errors[0].detail, kept)
 
 
 #: Gaits are rounded to this many decimals (1e-9 rad), so grid values compare exactly.
@@ -479,13 +521,21 @@ def _failed(gait: Gait, cause: str, exc: BaseException) -> Outcome:
     return Outcome(gait, False, cause, None, f"{type(exc).__name__}: {exc}"[:500])
 
 
+#: Exceptions of a start that are a verdict on the gait (``start_failed``): the start is
+#: refused (no hover trim with the required signs, a start outside the cbf-qp bounds) or
+#: its trim matrix is singular. Any other exception of a start is an error (a bug or the
+#: environment), recorded as ``simulation_error`` like one raised by the simulator.
+START_VERDICTS: tuple[type[BaseException], ...] = (ParameterError, SingularGaitError, np.linalg.LinAlgError)
+
+
 def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, threads: int = 1) -> list[Outcome]:
     """Simulate gaits serially (in batches of ``config.batch``) and summarise each flight.
 
     A gait whose start cannot be built (e.g. no hover trim) is recorded with cause
-    ``start_failed``, one whose simulation raises with ``simulation_error``; neither
-    stops the others. ``simulation_error`` is transient (:data:`TRANSIENT_CAUSES`):
-    it is returned, so the sweep reports it, but never stored.
+    ``start_failed`` (a verdict, :data:`START_VERDICTS`), one whose simulation (or start)
+    raises any other exception with ``simulation_error``; neither stops the others.
+    ``simulation_error`` is an error, not a verdict (:data:`TRANSIENT_CAUSES`): it is
+    returned, so the sweep reports it (:func:`check_outcomes`), but never stored.
 
     Parameters
     ----------
@@ -513,8 +563,10 @@ def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, thread
             if config.limits is not None:  # cbf-qp: a start outside the bounds cannot be flown
                 config.limits.check_start(x0[18:22])
             todo.append((i, gait, x0))
-        except Exception as exc:  # noqa: BLE001 - any failure of the start is recorded
+        except START_VERDICTS as exc:  # the gait has no start: a verdict
             out[i] = _failed(gait, "start_failed", exc)
+        except Exception as exc:  # noqa: BLE001 - an error, reported by the sweep, never stored
+            out[i] = _failed(gait, "simulation_error", exc)
     # The whole simulation length is one chunk of samples kept: only the summaries are needed.
     keep = config.simulation.n_steps + 1
     for j in range(0, len(todo), config.batch):
@@ -728,6 +780,7 @@ def explore(
         outcomes = list(evaluate([g for _, _, g in asks]))
         if len(outcomes) != len(asks):
             raise TiltcasError(f"evaluate returned {len(outcomes)} outcomes for {len(asks)} gaits")
+        check_outcomes(outcomes)  # no alpha2M is built on an error
         for (i, k, _), o in zip(asks, outcomes, strict=True):
             known[i][k] = o
     results = []
