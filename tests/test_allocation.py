@@ -196,7 +196,8 @@ def test_an_infeasible_qp_ends_the_flight_and_keeps_the_samples(cbf_simulator):
 def test_cli_simulate_cbf_qp_json_and_bad_input(capsys):
     from tiltcas.cli import main
 
-    args = ["simulate", "--gait", *map(str, GAIT_2), "--duration", "1", "--backend", "sx", "--json"]
+    args = ["simulate", "--gait", *map(str, GAIT_2), "--duration", "1", "--settle-window", "1"]
+    args += ["--backend", "sx", "--json"]
     assert main([*args, "--allocation", "cbf-qp", "--u-max", "5000", "--cbf-gamma", "20"]) == 0
     out = json.loads(capsys.readouterr().out)
     block = out["allocation"]

@@ -9,7 +9,7 @@ from tiltcas.allocation.cbf_qp import CbfLimits
 from tiltcas.errors import ParameterError
 from tiltcas.flight.stability import CAUSES
 from tiltcas.flight.vehicles import VehicleSpec
-from tiltcas.model.params import GAIT_1, GAIT_2, SimulationConfig
+from tiltcas.model.params import GAIT_1, GAIT_2, SimulationConfig, StabilityCriteria
 from tiltcas.sweep.explore import SWEEP_CAUSES, SweepConfig, simulate_gaits
 
 #: Bounds that make Gait 1's QP infeasible within a few steps (gamma dt = 20 overshoots).
@@ -18,7 +18,12 @@ SHORT = SimulationConfig(duration=1.0)
 
 
 def _cfg(**kw) -> SweepConfig:
-    return SweepConfig(simulation=kw.pop("simulation", SHORT), backend="sx", **kw)
+    simulation = kw.pop("simulation", SHORT)
+    # A flight shorter than the settling window is refused: the short ones are judged over
+    # their whole length, as they were before the refusal (longer ones keep the default).
+    window = min(StabilityCriteria().settle_window, simulation.duration)
+    kw.setdefault("criteria", StabilityCriteria(settle_window=window))
+    return SweepConfig(simulation=simulation, backend="sx", **kw)
 
 
 def test_allocation_failure_is_a_documented_cause():
@@ -116,6 +121,8 @@ def _explore_args(*extra):
         "scan",
         "--duration",
         "1",
+        "--settle-window",  # judged over the whole 1 s flight (a shorter flight than the window is refused)
+        "1",
         "--executor",
         "serial",
         "--backend",
@@ -143,6 +150,7 @@ def test_cli_explore_and_atlas_take_the_allocation_options(capsys, tmp_path):
         assert main(_explore_args("--allocation", "cbf-qp", *bad)) == 2
         assert "Traceback" not in capsys.readouterr().err
     args = ["atlas", "--case", "0", "0", "--resolution", "1.2", "--margin", "0", "--duration", "1"]
+    args += ["--settle-window", "1"]  # judged over the whole flight, as explore above
     args += ["--executor", "serial", "--backend", "sx", "--no-store", "--no-progress", "--no-figures"]
     assert main([*args, *lim, "--out", str(tmp_path / "a"), "--json"]) == 0
     atlas = json.loads(capsys.readouterr().out)

@@ -351,8 +351,8 @@ def test_bound_call_evaluates_in_place_on_its_arrays():
 def test_compiled_backend_without_compiler_is_one_line(monkeypatch, tmp_path, capsys):
     monkeypatch.setenv("CC", "no-such-cc-tiltcas")
     monkeypatch.setenv(codegen.BUILD_DIR_ENV, str(tmp_path))
-    argv = ["simulate", "--gait", *map(str, GAIT_1), "--duration", "0.1", "--backend", "compiled"]
-    assert main(argv) == 2
+    argv = ["simulate", "--gait", *map(str, GAIT_1), "--duration", "0.1", "--settle-window", "0.1"]
+    assert main([*argv, "--backend", "compiled"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no C compiler found" in err and "apt-get install gcc" in err
 

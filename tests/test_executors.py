@@ -16,7 +16,7 @@ import pytest
 from tiltcas.cli import main
 from tiltcas.conditions.families import family
 from tiltcas.errors import ParameterError
-from tiltcas.model.params import Gains, SimulationConfig
+from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
 from tiltcas.sweep import explore as gait_mod
 from tiltcas.sweep.atlas import atlas, atlas_points
 from tiltcas.sweep.executors import EXECUTORS, Runner, SerialExecutor, make_executor
@@ -70,7 +70,8 @@ def test_runner_reuses_the_store_and_simulates_duplicates_once(tmp_path):
 
 
 def test_a_simulation_error_is_reported_not_stored_and_the_rerun_recomputes_it(tmp_path, monkeypatch):
-    config = SweepConfig(simulation=SimulationConfig(duration=1.0), backend="sx")
+    short = StabilityCriteria(settle_window=1.0)  # judged over the whole 1 s flight
+    config = SweepConfig(simulation=SimulationConfig(duration=1.0), criteria=short, backend="sx")
     gaits = [(0.0, 0.0, 0.0, 0.0), (0.0, 0.1, 0.0, 0.1), (0.1, 0.0, 0.2, 0.0)]
     bad = gaits[1]
     sim = gait_mod._simulator(config)

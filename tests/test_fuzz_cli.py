@@ -98,6 +98,7 @@ for line in sys.stdin:
 #: Cheap base options per command; the fuzzed options come after and may override them.
 BASE: dict[str, list[str]] = {
     "simulate": ["--gait", "-0.1", "0.1", "-0.2", "0.1", "--duration", "0.2", "--backend", "sx"],
+    # (the 0.2 s flights get a settling window of 0.2 s below: a longer window is refused)
     "reproduce": ["--quick", "--only", "derivation", "--out", "{tmp}/reproduce"],
     "codegen": ["--out", "{tmp}/export", "--tests", "100"],
     "conditions": ["--no-meanings", "--hover"],
@@ -113,9 +114,12 @@ for _name in ("explore", "atlas"):
         SWEEP_BASE + LIMITS + (["--no-figures", "--out", "{tmp}/atlas"] if _name == "atlas" else [])
     )
 BASE["compare"] += LIMITS
+for _name in ("simulate", "explore", "atlas"):
+    BASE[_name] += ["--settle-window", "0.2"]
 # atlas4d: 2 x 2 x 1 x 1 gaits of 0.2 s in a fresh directory; query: that directory.
 BASE["atlas4d"] = ["--resolution", "0.75", "--box", "-0.75", "0", "-0.75", "0", "0", "0", "0", "0"]
-BASE["atlas4d"] += ["--duration", "0.2", "--executor", "serial", "--backend", "sx", "--no-progress"]
+BASE["atlas4d"] += ["--duration", "0.2", "--settle-window", "0.2", "--executor", "serial", "--backend", "sx"]
+BASE["atlas4d"] += ["--no-progress"]
 BASE["atlas4d"] += ["--max-flights", "20", "--out", "{tmp}/atlas4d"]
 BASE["query"] = ["{tmp}/atlas4d"]
 BASE["simulate"] += ["--memory-limit", "400M"]

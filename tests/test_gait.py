@@ -287,7 +287,10 @@ def test_gait_2_failure_time_agrees_with_a_second_integrator():
 
 
 def test_failed_starts_and_simulations_are_recorded_not_raised(monkeypatch):
-    config = SweepConfig(start="trim", simulation=SimulationConfig(duration=1.0), backend="sx")
+    short = StabilityCriteria(settle_window=1.0)  # judged over the whole 1 s flight
+    config = SweepConfig(
+        start="trim", simulation=SimulationConfig(duration=1.0), criteria=short, backend="sx"
+    )
     no_trim = (-0.075, -1.5, -0.075, 1.5)  # its trim breaks the sign pattern (tiltcas.conditions.trim)
     bad = (0.0, 0.1, 0.0, 0.1)
     sim = gait_mod._simulator(config)

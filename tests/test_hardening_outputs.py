@@ -167,7 +167,8 @@ def test_cbf_qp_export_of_before_the_manifest_is_updated_without_loss(tmp_path, 
 # ------------------------------------------------------------------ atlas --robust
 ROBUST = [
     "atlas", "--robust", "2", "--spread", "m=0.1", "--resolution", "1.3", "--duration", "0.5",
-    "--backend", "sx", "--case", "0", "0", "--executor", "serial", "--no-progress", "--no-figures",
+    "--settle-window", "0.5", "--backend", "sx", "--case", "0", "0", "--executor", "serial",
+    "--no-progress", "--no-figures",
 ]  # fmt: skip
 
 

@@ -142,3 +142,26 @@ def test_an_omega_max_of_1e300_is_a_threshold_not_an_overflow():
     assert out.cause != "simulation_error", out.detail
     (ref,) = simulate_gaits([BAD], ONE_SECOND)
     assert (out.stable, out.cause, out.t_fail) == (ref.stable, ref.cause, ref.t_fail)
+
+
+def test_a_flight_shorter_than_the_settling_window_is_refused_before_it_flies(capsys, monkeypatch):
+    flown = []
+    monkeypatch.setattr(Simulator, "run", lambda self, *a, **k: flown.append(a))
+    monkeypatch.setattr(Simulator, "run_batch", lambda self, *a, **k: flown.append(a))
+    code, out, err = run_cli(capsys, ["simulate", "--gait", "0", "0", "0", "0", "--duration", "0.05"])
+    assert code == 2 and out == "" and flown == []
+    assert "duration = 0.05 is not allowed" in err and "settle_window = 2 s" in err
+    code, out, err = run_cli(
+        capsys, ["atlas", "--case", "0", "0", "--resolution", "1.3", "--no-store", *FAST[:2]]
+    )
+    assert (
+        code == 2 and "duration = 1.0 is not allowed" in err and "settle_window = 2 s" in err and flown == []
+    )
+    with pytest.raises(ParameterError, match=r"duration = 0\.5 .*settle_window = 2 s"):
+        SweepConfig(simulation=SimulationConfig(duration=0.5))
+    # A flight as long as its window is judged; so is a short one with a window to match.
+    SweepConfig(simulation=SimulationConfig(duration=2.0))
+    monkeypatch.undo()
+    assert (
+        main(["simulate", "--gait", "0", "0", "0", "0", "--duration", "0.05", "--settle-window", "0.05"]) == 0
+    )

@@ -121,6 +121,9 @@ def run(args: argparse.Namespace) -> int:
         from tiltcas.outputs import check_file
 
         plot = check_file(args.plot, option="--plot")
+    from tiltcas.flight.stability import check_judgeable
+
+    check_judgeable(criteria, config.duration)  # a flight shorter than the settling window is refused
     backend = args.backend
     if backend == "auto":  # as the sweeps do: compiled C if a compiler is found
         from tiltcas.codegen import find_compiler

@@ -32,9 +32,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiltcas.errors import ParameterError
 from tiltcas.model.params import REQUIRED_SIGNS, StabilityCriteria
 
-__all__ = ["Verdict", "CAUSES", "Monitor", "BatchMonitor", "assess", "event_masks", "wrap_angle"]
+__all__ = [
+    "Verdict",
+    "CAUSES",
+    "Monitor",
+    "BatchMonitor",
+    "assess",
+    "event_masks",
+    "wrap_angle",
+    "check_judgeable",
+]
 
 #: Every cause a verdict can name, in the order of precedence.
 CAUSES: tuple[str, ...] = (
@@ -146,6 +156,35 @@ def event_masks(
                 | (np.abs(z_error) > criteria.z_max)
             ),
         }
+
+
+def check_judgeable(criteria: StabilityCriteria, duration: float) -> None:
+    """Refuse a flight too short to be judged: shorter than the settling window.
+
+    Settling is judged over the final ``settle_window`` seconds; a shorter flight has
+    no such stretch, and without an event it would be called stable however its outputs
+    were heading. The sweeps (:class:`tiltcas.sweep.explore.SweepConfig`) and ``tiltcas
+    simulate`` call this before any flight (docs/stability.md).
+
+    Parameters
+    ----------
+    criteria : StabilityCriteria
+    duration : float
+        Planned length of the flight, s.
+
+    Raises
+    ------
+    ParameterError
+        Naming the duration and the settling window.
+    """
+    window = float(criteria.settle_window)
+    if float(duration) < window - 1e-9:
+        raise ParameterError(
+            "duration",
+            duration,
+            f"at least the settling window settle_window = {window:g} s: settling is judged over "
+            f"the last {window:g} s of a flight (fly longer, or lower --settle-window)",
+        )
 
 
 def _square(x: float) -> float:

@@ -324,10 +324,12 @@ class SweepConfig(SpecParts):
 
     def __post_init__(self) -> None:
         from tiltcas.flight.simulator import START_KINDS
+        from tiltcas.flight.stability import check_judgeable
 
         check_spec(self.spec)
         self._check_allocation()
         self.timing.check_flight(self.simulation.duration, self.simulation.dt)
+        check_judgeable(self.criteria, self.simulation.duration)  # no verdict without a settling window
 
         if self.start not in START_KINDS:
             raise ParameterError("start", self.start, "one of " + ", ".join(START_KINDS))
