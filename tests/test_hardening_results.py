@@ -165,3 +165,25 @@ def test_a_flight_shorter_than_the_settling_window_is_refused_before_it_flies(ca
     assert (
         main(["simulate", "--gait", "0", "0", "0", "0", "--duration", "0.05", "--settle-window", "0.05"]) == 0
     )
+
+
+def test_a_tile_task_that_raises_is_retried_then_reported_not_resubmitted_forever(
+    tmp_path, capsys, monkeypatch
+):
+    from tiltcas.sweep import atlas4d
+
+    calls = []
+
+    def broken_trim(*a, **k):
+        calls.append(a)
+        raise RuntimeError("trim broke")
+
+    monkeypatch.setattr(atlas4d, "hover_trim_batch", broken_trim)
+    box = ["0", "0", "0", "0", "0", "0", "0", "0"]  # one tile of one gait
+    argv = ["atlas4d", "--resolution", "1.3", "--box", *box, "--out", str(tmp_path / "a4"), *FAST]
+    code, out, err = run_cli(capsys, argv)
+    assert code == 1 and "1 of 1 flights raised an error" in err and "RuntimeError: trim broke" in err
+    assert len(calls) == 3 and "Traceback" not in err  # three attempts, then an error
+    monkeypatch.undo()
+    code, out, err = run_cli(capsys, [*argv, "--json"])
+    assert code == 0 and json.loads(out)["tiles_computed"] == 1, err

@@ -370,21 +370,27 @@ def done_tiles(directory: str | Path, grid: Grid4D) -> set[tuple[int, int]]:
 class _Done:
     """A finished task of the serial executor (hashable by identity, like a future)."""
 
-    def __init__(self, value: object) -> None:
+    def __init__(self, value: object, error: Exception | None = None) -> None:
         self.value = value
+        self.error = error
 
 
 class _Serial:
     workers = 1
 
     def submit(self, fn: Callable, *args):
-        return _Done(fn(*args))
+        try:
+            return _Done(fn(*args))
+        except Exception as exc:  # noqa: BLE001 - raised by result(), as a future does
+            return _Done(None, exc)
 
     def wait_any(self, futures: list) -> tuple[list, list]:
         return list(futures), []
 
     @staticmethod
     def result(f):
+        if f.error is not None:
+            raise f.error
         return f.value
 
     def close(self) -> None:
@@ -479,9 +485,19 @@ def _executor(name: str, workers: int | None, address: str | None):
     raise ParameterError("executor", name, "one of serial, processes, dask")
 
 
+#: Times a tile is submitted when its task raises (a lost worker, a killed pool, or an
+#: error of the task itself); then the exception is its result.
+_TILE_ATTEMPTS = 3
+
+
 def _stream(ex, tasks: Sequence[tuple[int, int]], submit: Callable, window: int) -> Iterator[tuple]:
-    """Yield ``(task, result)`` with at most ``window`` tasks in flight."""
+    """Yield ``(task, result)`` with at most ``window`` tasks in flight.
+
+    A task that raises is submitted again, :data:`_TILE_ATTEMPTS` times in all; then its
+    result is the exception (a bug or the environment, not a lost worker).
+    """
     pending: dict = {}
+    attempts: dict = {}
     it = iter(tasks)
     exhausted = False
     while True:
@@ -498,9 +514,12 @@ def _stream(ex, tasks: Sequence[tuple[int, int]], submit: Callable, window: int)
             t = pending.pop(f)
             try:
                 r = ex.result(f)
-            except Exception:  # noqa: BLE001 - lost worker (killed, broken pool): submit again
-                pending[submit(t)] = t
-                continue
+            except Exception as exc:  # noqa: BLE001 - lost worker (killed, broken pool): submit again
+                attempts[t] = attempts.get(t, 1) + 1
+                if attempts[t] <= _TILE_ATTEMPTS:
+                    pending[submit(t)] = t
+                    continue
+                r = exc
             yield t, r
 
 
@@ -660,6 +679,13 @@ def run_atlas4d(
     try:
         submit = lambda t: ex.submit(run_tile, grid, t[0], t[1], config)  # noqa: E731
         for (i1, i2), cols in _stream(ex, todo, submit, window=2 * ex.workers + 1):
+            if isinstance(cols, Exception):  # the tile's task itself raised, every time
+                bar.update(per_tile)
+                n_tried += per_tile
+                n_errors += per_tile
+                bad_tiles += 1
+                first_error = first_error or f"{type(cols).__name__}: {cols}"[:500]
+                continue
             bar.update(len(cols["stable"]))
             n_tried += len(cols["stable"])
             errors = np.isin(cols["cause"].astype(str), TRANSIENT_CAUSES)
