@@ -187,3 +187,27 @@ def test_a_tile_task_that_raises_is_retried_then_reported_not_resubmitted_foreve
     monkeypatch.undo()
     code, out, err = run_cli(capsys, [*argv, "--json"])
     assert code == 0 and json.loads(out)["tiles_computed"] == 1, err
+
+
+def test_a_bad_tiltcas_vectorize_is_refused_before_any_flight_of_a_compiled_sweep(
+    tmp_path, capsys, monkeypatch
+):
+    monkeypatch.setenv("TILTCAS_VECTORIZE", "bogus")
+    with pytest.raises(ParameterError, match="TILTCAS_VECTORIZE = 'bogus'"):
+        SweepConfig(backend="compiled")
+    SweepConfig(backend="sx")  # the sx backend does not read it
+    d = tmp_path / "a4"
+    argv = [
+        "atlas4d",
+        "--resolution",
+        "1.3",
+        "--box",
+        *["0"] * 8,
+        "--out",
+        str(d),
+        *FAST,
+        "--backend",
+        "compiled",
+    ]
+    code, out, err = run_cli(capsys, argv)
+    assert code == 2 and "TILTCAS_VECTORIZE = 'bogus' is not allowed" in err and not d.exists()

@@ -337,6 +337,10 @@ class SweepConfig(SpecParts):
             object.__setattr__(self, "backend", _default_backend())
         if self.backend not in ("sx", "compiled"):
             raise ParameterError("backend", self.backend, "'auto', 'sx' or 'compiled'")
+        if self.backend == "compiled":  # a bad $TILTCAS_VECTORIZE fails here, not in every flight
+            from tiltcas.codegen.backend import vectorize_policy
+
+            vectorize_policy()
         if not isinstance(self.batch, int) or self.batch < 1:
             raise ParameterError("batch", self.batch, "an integer >= 1")
 
