@@ -154,6 +154,11 @@ def atlas(
     Returns
     -------
     list of AtlasCase
+
+    Raises
+    ------
+    FlightError
+        If a flight raised instead of giving a verdict (no grid is built on it).
     """
     pts = atlas_points(resolution, margin)
     gaits = [c.gait(a2, a4) for c in cases for a2, a4 in pts]

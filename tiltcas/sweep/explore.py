@@ -768,6 +768,11 @@ def explore(
     -------
     list of Exploration
         Case by case, direction by direction.
+
+    Raises
+    ------
+    FlightError
+        If a flight raised instead of giving a verdict (no alpha2M is built on it).
     """
     searches = [(c, d, d.n_steps(resolution)) for c in cases for d in directions]
     known: list[dict[int, Outcome]] = [{} for _ in searches]

@@ -170,6 +170,12 @@ def robust_atlas(
     Returns
     -------
     list of RobustCase
+
+    Raises
+    ------
+    FlightError
+        If a flight of a variant raised instead of giving a verdict (the variants after
+        it are not flown; the verdicts before it are stored by their runners).
     """
     if not configs:
         raise ParameterError("robust", 0, "at least one variant")
