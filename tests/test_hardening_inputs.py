@@ -367,7 +367,10 @@ def test_cbf_qp_failing_in_the_first_step_is_a_verdict_with_the_start_sample():
 
 
 def test_cli_simulate_and_compare_cbf_qp_infeasible_give_the_verdict(capsys):
-    code = main(["simulate", "--gait", "-0.1", "0.1", "-0.2", "0.1", *CBF_FLIGHT, "--json"])
+    # simulate judges a flight at least as long as its settling window
+    code = main(
+        ["simulate", "--gait", "-0.1", "0.1", "-0.2", "0.1", *CBF_FLIGHT, "--settle-window", "0.1", "--json"]
+    )
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["cause"] == "allocation_failure", out
     code = main(["compare", *CBF_FLIGHT, "--controllers", "gait1", "--no-progress"])

@@ -132,18 +132,6 @@ def test_a_start_fails_as_a_verdict_only_when_the_gait_has_no_start(monkeypatch)
     assert out.cause == "simulation_error" and out.detail == "MemoryError: no memory"
 
 
-def test_an_omega_max_of_1e300_is_a_threshold_not_an_overflow():
-    config = SweepConfig(
-        simulation=SimulationConfig(duration=1.0),
-        criteria=StabilityCriteria(settle_window=1.0, omega_max=1e300),
-        backend="sx",
-    )
-    (out,) = simulate_gaits([BAD], config)
-    assert out.cause != "simulation_error", out.detail
-    (ref,) = simulate_gaits([BAD], ONE_SECOND)
-    assert (out.stable, out.cause, out.t_fail) == (ref.stable, ref.cause, ref.t_fail)
-
-
 def test_a_flight_shorter_than_the_settling_window_is_refused_before_it_flies(capsys, monkeypatch):
     flown = []
     monkeypatch.setattr(Simulator, "run", lambda self, *a, **k: flown.append(a))

@@ -27,7 +27,6 @@ flight ends before the failed step, every sample before it is kept.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,7 +151,7 @@ def event_masks(
             "attitude_limit": (np.abs(attitude[..., 0]) >= lim) | (np.abs(attitude[..., 1]) >= lim),
             "diverged": (
                 (av_max > criteria.varpi_max)
-                | (omega2 > _square(criteria.omega_max))
+                | (omega2 > criteria.omega_max**2)
                 | (np.abs(z_error) > criteria.z_max)
             ),
         }
@@ -185,14 +184,6 @@ def check_judgeable(criteria: StabilityCriteria, duration: float) -> None:
             f"at least the settling window settle_window = {window:g} s: settling is judged over "
             f"the last {window:g} s of a flight (fly longer, or lower --settle-window)",
         )
-
-
-def _square(x: float) -> float:
-    """x**2, or inf where it overflows (a threshold such as ``omega_max`` = 1e300 means no limit)."""
-    try:
-        return x**2
-    except OverflowError:
-        return math.inf
 
 
 def _describe(
