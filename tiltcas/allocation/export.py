@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +22,7 @@ import numpy as np
 
 from tiltcas.allocation.cbf_qp import STATUS_NAMES, CbfLimits, cbf_qp_function
 from tiltcas.codegen.builder import generate_sources
+from tiltcas.codegen.export import write_staged
 from tiltcas.errors import ExportError, OutputError, ParameterError
 from tiltcas.model.params import REQUIRED_SIGNS
 from tiltcas.outputs import MANIFEST_NAME, OutputDir, prepare_dir, read_manifest
@@ -412,20 +411,8 @@ def export_allocation(
             ]
         ),
     }
-    fresh = not target.exists()
-    # As the FL export (tiltcas.codegen.export): a new folder is staged as a sibling and
-    # renamed into place; an existing one is never renamed or removed, its files are
-    # staged inside it and moved into place one by one, the manifest last.
-    try:
-        stage_parent = target.parent if fresh else target
-        stage_parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=stage_parent))
-    except OSError as exc:
-        raise ExportError(
-            f"cannot write to {stage_parent}: {exc.strerror}; choose a writable --out"
-        ) from None
-    try:
-        tmp.chmod(0o755)
+
+    def write(tmp: Path) -> None:  # as the FL export: tiltcas.codegen.export.write_staged
         cg = ca.CodeGenerator(f"{ALLOCATION_NAME}.c", {"with_header": True})
         cg.add(fn)
         generate_sources(cg, tmp)
@@ -433,24 +420,6 @@ def export_allocation(
             (tmp / fname).write_text(text, encoding="utf-8")
         manifest = {"casadi": ca.__version__, "n_tests": n, "seed": seed, "statuses": counts}
         (tmp / ALLOCATION_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        if fresh:
-            staged = OutputDir(tmp, {}, False, "--out")
-            for name in names:
-                staged.adopt(name)
-            staged.finish()
-            os.rename(tmp, target)
-        else:
-            for name in names:
-                out_dir.check_name(name)
-                os.replace(tmp / name, target / name)
-                out_dir.adopt(name)
-            out_dir.finish(remove_stale=True)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise ExportError(f"cannot write the export to {target}: {exc.strerror or exc}") from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if not fresh:
-        shutil.rmtree(tmp, ignore_errors=True)  # the (now empty) staging folder, ours
+
+    write_staged(out_dir, names, write)
     return AllocationExport(target, tuple(sorted([*names, MANIFEST_NAME])), n, counts)

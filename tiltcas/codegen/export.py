@@ -14,7 +14,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +38,7 @@ from tiltcas.model.params import Vehicle, as_gait
 from tiltcas.outputs import MANIFEST_NAME, OutputDir, prepare_dir
 
 __all__ = [
+    "write_staged",
     "EXPORT_MANIFEST",
     "EXPORT_TOLERANCE",
     "ExportResult",
@@ -177,6 +178,56 @@ def _reference_vectors(
     return out
 
 
+def write_staged(out_dir: OutputDir, names: Sequence[str], write: Callable[[Path], None]) -> None:
+    """Write an export folder's files so that a crash leaves the folder as it was.
+
+    ``write(tmp)`` writes the files ``names`` into a staging folder. A new folder is staged
+    as a sibling and renamed into place (complete or absent). An existing one (possibly
+    the caller's working directory) is never renamed or removed: the files are staged
+    inside it and moved into place one by one, each checked by ``out_dir`` (a user's file
+    is never replaced), and the manifest is written last. Every export of tiltcas (the FL
+    law, the cbf-qp allocation) writes through here.
+
+    Raises
+    ------
+    ExportError
+        If the folder cannot be written.
+    """
+    target = out_dir.path.resolve()
+    fresh = not target.exists()
+    try:
+        stage_parent = target.parent if fresh else target
+        stage_parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=stage_parent))
+    except OSError as exc:
+        raise ExportError(
+            f"cannot write to {stage_parent}: {exc.strerror}; choose a writable --out"
+        ) from None
+    try:
+        tmp.chmod(0o755)  # mkdtemp makes it private; an export is meant to be shared
+        write(tmp)
+        if fresh:
+            staged = OutputDir(tmp, {}, False, "--out")
+            for name in names:
+                staged.adopt(name)
+            staged.finish()
+            os.rename(tmp, target)
+        else:
+            for name in names:
+                out_dir.check_name(name)
+                os.replace(tmp / name, target / name)
+                out_dir.adopt(name)
+            out_dir.finish(remove_stale=True)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise ExportError(f"cannot write the export to {target}: {exc.strerror or exc}") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if not fresh:
+        shutil.rmtree(tmp, ignore_errors=True)  # the (now empty) staging folder, ours
+
+
 def export_controller(
     out: Path | str,
     vehicle: Vehicle = Vehicle(),
@@ -248,45 +299,14 @@ def export_controller(
     fn = controller_function(vehicle, g, measurement)
     digest = hashlib.sha256(fn.serialize().encode()).hexdigest()
     vectors = _reference_vectors(fn, vehicle, g, int(n_tests), seed, measurement)
-    fresh = not target.exists()
-    # Stage everything first: a crash while writing leaves the folder as it was. A new
-    # folder is staged as a sibling and renamed into place (complete or absent); an
-    # existing one (possibly the caller's working directory) is never renamed or removed:
-    # the files are staged inside it and moved into place one by one, manifest last.
-    try:
-        stage_parent = target.parent if fresh else target
-        stage_parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=stage_parent))
-    except OSError as exc:
-        raise ExportError(
-            f"cannot write to {stage_parent}: {exc.strerror}; choose a writable --out"
-        ) from None
-    try:
-        tmp.chmod(0o755)  # mkdtemp makes it private; an export is meant to be shared
+
+    def write(tmp: Path) -> None:
         cg = ca.CodeGenerator(f"{CONTROLLER_NAME}.c", {"with_header": True})
         cg.add(fn)
         generate_sources(cg, tmp)
         _write_export(tmp, fn, vehicle, g, vectors, digest, seed)
-        if fresh:
-            staged = OutputDir(tmp, {}, False, "--out")
-            for name in names:
-                staged.adopt(name)
-            staged.finish()
-            os.rename(tmp, target)
-        else:
-            for name in names:
-                out_dir.check_name(name)
-                os.replace(tmp / name, target / name)
-                out_dir.adopt(name)
-            out_dir.finish(remove_stale=True)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise ExportError(f"cannot write the export to {target}: {exc.strerror or exc}") from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if not fresh:
-        shutil.rmtree(tmp, ignore_errors=True)  # the (now empty) staging folder, ours
+
+    write_staged(out_dir, names, write)
     names_out = tuple(sorted([*names, MANIFEST_NAME]))
     return ExportResult(target, names_out, g, int(n_tests), digest)
 
