@@ -390,3 +390,48 @@ def test_omega_max_whose_square_overflows_is_refused_by_the_criteria():
 def test_cli_omega_max_1e200_exit_2_before_the_flight(capsys, command):
     code, err = run_cli(capsys, [*command, "--duration", "0.1", "--omega-max", "1e200"])
     assert code == 2 and "omega_max = 1e+200" in err and "Traceback" not in err, err
+
+
+# ----------------------------------------------------------------------------- --param-error
+def test_a_key_given_twice_is_refused_not_silently_overwritten(capsys):
+    from tiltcas.flight.vehicles import parse_key_values
+
+    assert parse_key_values(["m=0.1", "Kf=-5%"], "param_error") == (("m", 0.1), ("Kf", -0.05))
+    with pytest.raises(ParameterError, match="m is given twice") as exc:
+        parse_key_values(["m=0.1", "Kf=0.02", "m=0.2"], "param_error")
+    assert exc.value.field == "param_error"
+    code = main(["simulate", "--gait", "0", "0", "0", "0", "--param-error", "m=0.1", "m=0.2"])
+    err = capsys.readouterr().err
+    assert code == 2 and "m=0.2" in err and "given twice" in err
+
+
+# ----------------------------------------------------------------------------- run_batch memory
+def test_a_batch_that_would_not_fit_in_memory_is_refused_before_it_flies(monkeypatch):
+    from tiltcas.budget import BASE_BYTES, batch_estimate
+    from tiltcas.errors import BudgetError
+    from tiltcas.flight.samples import N_SAMPLE, SeriesRecorder
+    from tiltcas.flight.simulator import Simulator
+    from tiltcas.model.params import GAIT_1, SimulationConfig
+
+    class Flown(Exception):
+        pass
+
+    def fly(self, *args):
+        flown.append(args)
+        raise Flown  # the flight itself is not what is tested
+
+    cfg = SimulationConfig(duration=20.0)
+    flown = []
+    monkeypatch.setattr(Simulator, "_run_rk4", fly)
+    sim = Simulator()
+    with pytest.raises(BudgetError, match="8000 flights") as exc:
+        sim.run_batch([GAIT_1] * 8000, config=cfg, memory_limit=2**30)  # 4.1 GB of samples
+    assert flown == [] and "--memory-limit" in str(exc.value)
+    # Keeping every 10th sample fits in the same limit.
+    with pytest.raises(Flown):
+        sim.run_batch([GAIT_1] * 8000, config=cfg, memory_limit=2**30, record_every=10)
+    assert len(flown) == 1
+    # The estimate covers what the recorder allocates, for every record_every.
+    for every in (1, 3, 10):
+        est = batch_estimate("x", 64, cfg.n_steps + 1, every, N_SAMPLE)
+        assert SeriesRecorder(64, cfg.n_steps + 1, every).samples.nbytes <= est.bytes - BASE_BYTES

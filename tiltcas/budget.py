@@ -41,6 +41,7 @@ __all__ = [
     "grid_points_upper_bound",
     "sweep_estimate",
     "flights_estimate",
+    "batch_estimate",
     "nmpc_estimate",
     "export_estimate",
     "check",
@@ -199,6 +200,31 @@ def flights_estimate(what: str, flights: int, duration: float, dt: float) -> Est
         Flight length and the smallest step or sample time, s.
     """
     total = BASE_BYTES + flights * (duration / dt) * SAMPLE_BYTES
+    return Estimate(what, int(flights), int(min(total, 2**62)))
+
+
+def batch_estimate(what: str, flights: int, samples: int, every: int, width: int) -> Estimate:
+    """Memory of one batch of flights flown at once, every recorded sample kept.
+
+    Each flight keeps ``(samples - 1) // every + 2`` recorded samples (the grid and one
+    off-grid last sample, as :class:`tiltcas.flight.samples.SeriesRecorder` allocates them)
+    of ``width`` numbers, and a few more per sample for its result.
+
+    Parameters
+    ----------
+    what : str
+        Description for the message.
+    flights : int
+        Flights of the batch.
+    samples : int
+        Samples of one flight (steps + 1).
+    every : int
+        Every how many samples one is kept.
+    width : int
+        Numbers per sample.
+    """
+    slots = (int(samples) - 1) // int(every) + 2
+    total = BASE_BYTES + int(flights) * slots * (int(width) + 4) * 8
     return Estimate(what, int(flights), int(min(total, 2**62)))
 
 

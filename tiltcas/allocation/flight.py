@@ -38,6 +38,7 @@ from tiltcas.flight.simulator import (
     Simulator,
     SingleMonitor,
     batch_inputs,
+    check_batch_memory,
     closed_loop_state,
 )
 from tiltcas.flight.stability import BatchMonitor
@@ -475,6 +476,7 @@ class CbfSimulator:
         if not gaits_t:
             return []
         limits.check_start(x0_arr[:, VARPI])
+        check_batch_memory(len(gaits_t), config.n_steps + 1, int(record_every), N_SAMPLE + N_FLAGS)
         rec, mon, stats = self._run(
             gaits_t, gain_list, x0_arr, config, offset_v, limits, threads, int(record_every)
         )

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from tiltcas.budget import batch_estimate, check
 from tiltcas.errors import ParameterError
 from tiltcas.flight.closed_loop import unwrap_near
 from tiltcas.flight.results import FlightResult, copy_blocks
@@ -44,6 +45,7 @@ from tiltcas.model.rk4 import rk4_chunk
 
 __all__ = [
     "batch_inputs",
+    "check_batch_memory",
     "FlightResult",
     "Simulator",
     "paper_initial_state",
@@ -133,6 +135,22 @@ def batch_inputs(
     if not np.all(np.isfinite(offset_v)) or np.any(np.abs(offset_v[0:2]) >= np.pi / 2):
         raise ParameterError("reference", offset_v.tolist(), "finite values with |phi_r|, |theta_r| < pi/2")
     return gaits_t, gain_list, x0_arr, offset_v
+
+
+def check_batch_memory(
+    flights: int, samples: int, record_every: int, width: int, memory_limit: int | None = None
+) -> None:
+    """Refuse, before it flies, a batch whose recorded samples would not fit in memory.
+
+    Raises
+    ------
+    tiltcas.errors.BudgetError
+        Naming the batch, the estimate and the limit (:func:`tiltcas.budget.batch_estimate`).
+    """
+    est = batch_estimate(
+        f"a batch of {flights} flights of {samples} samples", flights, samples, record_every, width
+    )
+    check(est, max_flights=flights, memory_limit=memory_limit)
 
 
 class Simulator(SpecParts):
@@ -393,6 +411,7 @@ class Simulator(SpecParts):
         offset: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
         threads: int | None = None,
         record_every: int = 1,
+        memory_limit: int | None = None,
     ) -> list[FlightResult]:
         """Simulate many flights at once (same duration and step).
 
@@ -413,6 +432,11 @@ class Simulator(SpecParts):
         record_every : int
             Keep every k-th sample in the results.
 
+        memory_limit : int, optional
+            Largest memory of the batch's recorded samples, bytes (default
+            :func:`tiltcas.budget.default_memory_limit`); a larger batch is refused before it
+            flies (fly it in parts, or keep fewer samples with ``record_every``).
+
         Returns
         -------
         list of FlightResult
@@ -422,10 +446,12 @@ class Simulator(SpecParts):
             return []
         if self.timing.discrete and config.integrator != "rk4":
             raise ParameterError("integrator", config.integrator, "'rk4' with a sampled controller")
+        n_steps = config.n_steps
         if self._loop is not None:
-            self._loop.grid(config)  # a sampled controller must fit the flight
+            n_steps = self._loop.grid(config)[1]  # a sampled controller must fit the flight
             if self.timing.discrete:
                 self._loop.substeps(config)
+        check_batch_memory(len(gaits_t), n_steps + 1, int(record_every), N_SAMPLE, memory_limit)
         if config.integrator == "rk4":
             series = self._run_rk4(gaits_t, gain_list, x0_arr, config, offset_v, threads, int(record_every))
         else:

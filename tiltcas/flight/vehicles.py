@@ -419,7 +419,8 @@ def parse_key_values(items: Iterable[str] | None, name: str) -> tuple[tuple[str,
     Raises
     ------
     ParameterError
-        On a malformed item or an unknown key.
+        On a malformed item, an unknown key, or a key given twice (which value was meant
+        is not known, so neither is kept silently).
     """
     out: dict[str, float] = {}
     for text in items or ():
@@ -427,6 +428,8 @@ def parse_key_values(items: Iterable[str] | None, name: str) -> tuple[tuple[str,
         key = key.strip()
         if not sep or key not in ERROR_KEYS:
             raise ParameterError(name, text, "KEY=REL with KEY one of " + ", ".join(ERROR_KEYS))
+        if key in out:
+            raise ParameterError(name, text, f"each KEY once ({key} is given twice)")
         val = val.strip()
         scale = 0.01 if val.endswith("%") else 1.0
         try:
