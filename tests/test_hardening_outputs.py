@@ -221,3 +221,38 @@ def test_robust_rerun_replaces_its_own_files_not_edited_ones(tmp_path, capsys):
     code, err = robust(capsys, tmp_path, out)
     assert code == 2 and "robust.csv" in err and "changed" in err, err
     assert (out / "robust.csv").read_text() == "edited\n"
+
+
+# ----------------------------------------------------------------------------- unwritable --out
+ATLAS_TINY = ["atlas", "--case", "0", "0", "--resolution", "1.3", "--duration", "2", "--backend", "sx"]
+ATLAS_TINY += ["--no-store", "--no-progress"]
+
+
+@pytest.mark.parametrize(
+    "out, said",
+    [
+        ("/proc/tiltcas-out", "cannot write --out"),  # root may "write" by the mode bits; /proc refuses
+        ("a" * 300, "has 300 bytes, more than the"),  # a name longer than the file system allows
+    ],
+)
+def test_an_output_path_that_cannot_be_written_is_refused_before_any_flight(
+    capsys, monkeypatch, tmp_path, out, said
+):
+    from tiltcas.flight.simulator import Simulator
+
+    def no_flight(*args, **kwargs):
+        raise AssertionError("a flight was flown before the output path was checked")
+
+    monkeypatch.setattr(Simulator, "run_batch", no_flight)
+    monkeypatch.chdir(tmp_path)
+    code, err = run_cli(capsys, [*ATLAS_TINY, "--out", out])
+    assert code == 2 and said in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_write_probe_leaves_nothing_behind(tmp_path):
+    from tiltcas.outputs import prepare_dir
+
+    prepare_dir(tmp_path / "new" / "folder")
+    prepare_dir(tmp_path)
+    assert list(tmp_path.iterdir()) == []

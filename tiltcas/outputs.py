@@ -104,6 +104,32 @@ def _writable_ancestor(p: Path, option: str) -> None:
         raise OutputError(f"cannot write {option} {str(p)!r}: {a} is a file, not a folder")
     if not os.access(a, os.W_OK | os.X_OK):
         raise OutputError(f"cannot write {option} {str(p)!r}: no permission to write into {a}")
+    # Permission bits do not tell everything (root, /proc, an immutable or read-only mounted
+    # folder): create and remove one empty file there, so a path that cannot be written is
+    # refused before the work, not after it.
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".tiltcas-probe-", dir=a)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OutputError(f"cannot write {option} {str(p)!r}: {exc.strerror or exc} in {a}") from None
+
+
+def _check_name_lengths(p: Path, option: str) -> None:
+    """Every name of the path fits the file system's limit (255 bytes on most), before any work."""
+    a = p.absolute()
+    try:
+        name_max = os.pathconf(next((q for q in a.parents if q.is_dir()), Path("/")), "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    for part in a.parts[1:]:
+        n = len(os.fsencode(part))
+        if n > name_max:
+            short = part if len(part) <= 40 else part[:37] + "..."
+            raise OutputError(
+                f"cannot write {option}: the name {short!r} has {n} bytes, more than the {name_max} "
+                "this file system allows; choose a shorter name"
+            )
 
 
 def _staging_prefix(pid: int) -> str:
@@ -422,6 +448,7 @@ def prepare_dir(path: str | Path, force: bool = False, option: str = "--out") ->
     """
     p = _check_path_text(path, option)
     a = p.absolute()
+    _check_name_lengths(a, option)  # first: a name too long makes even exists() raise
     if a.exists() and not a.is_dir():
         raise OutputError(f"{option} {str(p)!r} is a file, not a folder")
     _writable_ancestor(a, option)
@@ -456,6 +483,7 @@ def check_file(path: str | Path, option: str = "--plot") -> tuple[OutputDir, str
     """
     p = _check_path_text(path, option)
     a = p.absolute()
+    _check_name_lengths(a, option)  # first: a name too long makes even is_dir() raise
     if a.is_dir():
         raise OutputError(f"{option} {str(p)!r} is a folder, expected a file")
     owned = read_manifest(a.parent) if a.parent.is_dir() else None
