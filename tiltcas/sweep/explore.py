@@ -38,6 +38,7 @@ import numpy as np
 from tiltcas.allocation.cbf_qp import ALLOCATIONS, CbfLimits
 from tiltcas.conditions.families import Case
 from tiltcas.errors import ParameterError, SingularGaitError, TiltcasError
+from tiltcas.flight.stability import CAUSES
 from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, as_gait
 
@@ -89,19 +90,7 @@ Evaluate = Callable[[Sequence[Gait]], Sequence["Outcome"]]
 
 #: Causes a sweep can record: those of the criterion and two for a flight that could
 #: not be simulated (the start could not be built, or the simulator raised).
-SWEEP_CAUSES: tuple[str, ...] = (
-    "not_finite",
-    "propeller_zero",
-    "sign_change",
-    "delta_ill_conditioned",
-    "attitude_limit",
-    "diverged",
-    "not_settled",
-    "integrator_failure",
-    "allocation_failure",
-    "start_failed",
-    "simulation_error",
-)
+SWEEP_CAUSES: tuple[str, ...] = (*CAUSES, "start_failed", "simulation_error")
 
 #: Causes that say nothing about the gait, only that this attempt to simulate it failed
 #: (the simulator raised: a compile, disk or memory error, ...). An outcome with such a
