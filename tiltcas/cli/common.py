@@ -22,6 +22,8 @@ __all__ = [
     "positive_int",
     "add_gain_options",
     "gains_from_args",
+    "add_law_options",
+    "law_from_args",
     "add_criteria_options",
     "criteria_from_args",
     "add_simulation_options",
@@ -108,24 +110,114 @@ def add_gain_options(parser: argparse.ArgumentParser) -> None:
         nargs=3,
         type=finite_float,
         metavar=("KP1", "KP2", "KP3"),
-        default=[g.kp1[0], g.kp2[0], g.kp3[0]],
+        default=None,
         help="attitude gains K_P1 K_P2 K_P3 of Eq. (14), same on every axis "
-        f"(default: {g.kp1[0]:g} {g.kp2[0]:g} {g.kp3[0]:g}, Section 3.2)",
+        f"(default: {g.kp1[0]:g} {g.kp2[0]:g} {g.kp3[0]:g}, Section 3.2; with --law integral or indi "
+        "the pole placement of docs/laws.md)",
     )
     parser.add_argument(
         "--kpz",
         nargs=3,
         type=finite_float,
         metavar=("KPZ1", "KPZ2", "KPZ3"),
-        default=[g.kpz1, g.kpz2, g.kpz3],
-        help=f"altitude gains of Eq. (15) (default: {g.kpz1:g} {g.kpz2:g} {g.kpz3:g})",
+        default=None,
+        help=f"altitude gains of Eq. (15) (default: {g.kpz1:g} {g.kpz2:g} {g.kpz3:g}; with --law "
+        "integral or indi the pole placement of docs/laws.md)",
     )
 
 
 def gains_from_args(args: argparse.Namespace) -> Gains:
-    """The :class:`Gains` given by :func:`add_gain_options`."""
-    k1, k2, k3 = args.kp
-    return Gains((k1,) * 3, (k2,) * 3, (k3,) * 3, *args.kpz)
+    """The :class:`Gains` given by :func:`add_gain_options` (and :func:`add_law_options`).
+
+    Without ``--kp``/``--kpz`` the gains are the gains file's (``--gains``), else the
+    law's defaults: the paper's for the paper law, the pole placement's for the others.
+    """
+    return law_from_args(args)[1]
+
+
+def add_law_options(parser: argparse.ArgumentParser) -> None:
+    """``--law``, ``--ki``, ``--indi-cutoff``, ``--gains FILE`` (docs/laws.md)."""
+    from tiltcas.model.laws import DEFAULT_CUTOFF_HZ, LAW_NAMES
+
+    g = parser.add_argument_group(
+        "gait law (docs/laws.md)",
+        "The paper's feedback linearization (default), the same with integral action, or "
+        "its incremental form (INDI) on measured output derivatives.",
+    )
+    g.add_argument(
+        "--law",
+        choices=LAW_NAMES,
+        default=None,
+        help="gait control law (default: paper, or the --gains file's)",
+    )
+    g.add_argument(
+        "--ki",
+        nargs=2,
+        type=nonnegative_float,
+        metavar=("KI", "KIZ"),
+        default=None,
+        help="integral gains of --law integral: attitude (every axis) and altitude, 1/s^4 "
+        "(default: the pole placement's, 1 1)",
+    )
+    g.add_argument(
+        "--indi-cutoff",
+        type=positive_float,
+        metavar="HZ",
+        default=None,
+        help=f"cut-off of the INDI filters, Hz; below half the control rate (default: {DEFAULT_CUTOFF_HZ:g})",
+    )
+    g.add_argument(
+        "--gains",
+        metavar="FILE",
+        default=None,
+        dest="gains_file",
+        help="a gains file (.toml or .json, as tiltcas tune writes): the law and its gains; "
+        "--law, --kp, --kpz, --ki, --indi-cutoff given beside it override it",
+    )
+
+
+def law_from_args(args: argparse.Namespace):
+    """The :class:`~tiltcas.model.laws.ControlLaw` and :class:`Gains` of the command line.
+
+    Raises
+    ------
+    tiltcas.errors.ParameterError
+        A bad gains file, or an option that does not apply to the law (``--ki`` without
+        ``--law integral``, ``--indi-cutoff`` without ``--law indi``).
+    """
+    from dataclasses import replace
+
+    from tiltcas.errors import ParameterError
+    from tiltcas.model.laws import ControlLaw, default_gains
+
+    law, gains = ControlLaw(), None
+    if getattr(args, "gains_file", None):
+        from tiltcas.model.gains_file import load_gains
+
+        law, gains = load_gains(args.gains_file)
+    name = getattr(args, "law", None)
+    if name is not None and name != law.name:
+        law, gains = ControlLaw(name), None  # another law: the file's gains do not apply
+    defaults, ki_default = default_gains(law.name)
+    if gains is None:
+        gains = defaults
+        if law.name == "integral" and law.ki is None:
+            law = replace(law, ki=ki_default)
+    if getattr(args, "ki", None) is not None:
+        if law.name != "integral":
+            raise ParameterError("ki", list(args.ki), "--law integral (the other laws have no integrator)")
+        ki, kiz = args.ki
+        law = replace(law, ki=(ki, ki, ki, kiz))
+    if getattr(args, "indi_cutoff", None) is not None:
+        if law.name != "indi":
+            raise ParameterError("indi_cutoff", args.indi_cutoff, "--law indi (only INDI has a filter)")
+        law = replace(law, cutoff=args.indi_cutoff)
+    if getattr(args, "kp", None) is not None:
+        k1, k2, k3 = args.kp
+        gains = replace(gains, kp1=(k1,) * 3, kp2=(k2,) * 3, kp3=(k3,) * 3)
+    if getattr(args, "kpz", None) is not None:
+        gains = replace(gains, kpz1=args.kpz[0], kpz2=args.kpz[1], kpz3=args.kpz[2])
+    return law, gains
 
 
 #: Meaning and unit of each :class:`StabilityCriteria` field, for the option help.

@@ -8,12 +8,13 @@ import sys
 from tiltcas.cli.common import (
     add_criteria_options,
     add_gain_options,
+    add_law_options,
     add_plant_options,
     add_simulation_options,
     config_from_args,
     criteria_from_args,
     finite_float,
-    gains_from_args,
+    law_from_args,
     print_json,
     vehicle_spec_from_args,
 )
@@ -67,6 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_simulation_options(p)
     add_gain_options(p)
+    add_law_options(p)
     add_criteria_options(p)
     add_plant_options(p)
     from tiltcas.cli.allocation_options import add_allocation_options
@@ -102,10 +104,15 @@ def run(args: argparse.Namespace) -> int:
     gait = as_gait(args.gait)
     limits = limits_from_args(args) if args.allocation == "cbf-qp" else None  # validated first
     config = config_from_args(args)
-    gains = gains_from_args(args)
+    law, gains = law_from_args(args)
     criteria = criteria_from_args(args)
     spec = vehicle_spec_from_args(args)  # a bad vehicle fails before any computation
     spec.timing.check_flight(config.duration, config.dt)
+    law.check_rate(spec.timing.rate)
+    if limits is not None and law.name != "paper":
+        from tiltcas.errors import ParameterError
+
+        raise ParameterError("law", law.name, "'paper' with --allocation cbf-qp")
     if limits is not None and not spec.is_paper:
         from tiltcas.errors import ParameterError
 
@@ -134,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             backend = "compiled"
         except TiltcasError:
             backend = "sx"
-    sim = Simulator(spec, criteria=criteria, backend=backend)
+    sim = Simulator(spec, criteria=criteria, backend=backend, law=law)
     x0 = initial_state(args.start, gait, sim.vehicle)
     flight = None
     if limits is not None:
@@ -166,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
             + (f" ({d['cause']} at t = {d['t_fail']:.3f} s: {d['detail']})" if d["cause"] else "")
         )
         f = d["final"]
+        if law.name != "paper":
+            print("law: " + " ".join(f"{k}={v}" for k, v in law.to_dict().items()))
         print(f"final phi={f['phi']:.4g} theta={f['theta']:.4g} psi={f['psi']:.4g} rad, Z={f['Z']:.4g} m")
         print("min |varpi|: " + " ".join(f"{v:.1f}" for v in d["min_abs_varpi"]) + " rad/s")
         for loop, a in d["gain_analysis"].items():

@@ -209,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas track``."""
     from tiltcas.errors import ParameterError
     from tiltcas.flight.starts import paper_initial_state
-    from tiltcas.model.params import Gains, SimulationConfig
+    from tiltcas.model.params import SimulationConfig
     from tiltcas.track.position_loop import GaitRegion, PositionGains
     from tiltcas.track.reference import position_reference
     from tiltcas.track.tracker import Tracker
@@ -242,8 +242,9 @@ def run(args: argparse.Namespace) -> int:
         check_spec(spec, compared)  # e.g. a sampled timing: refused before any flight
     pgains = PositionGains(tuple(args.kpos), args.tilt_rate_max)
     region = GaitRegion(tuple(args.gait), args.tilt_max)
-    k1, k2, k3 = args.kp
-    gains = Gains((k1,) * 3, (k2,) * 3, (k3,) * 3, *args.kpz)
+    from tiltcas.cli.common import gains_from_args
+
+    gains = gains_from_args(args)
     schedule = None if args.gait_law == "position" else build_schedule(args)
     tracker = Tracker(
         reference,

@@ -15,9 +15,12 @@ the law's v to U), and the per-flight vector ``alloc`` (controller allocation, t
 plant parameters) is the slot for a schedule's data.
 
 Per-flight inputs: ``alloc = [F, tau nonzeros of the *nominal* vehicle (16), plant
-vector (41, :func:`tiltcas.flight.plant.plant_parameters`)]``. The state of a sampled loop
-carries, after the closed-loop state, the commands waiting in the delay line (4 per
-sample of delay) and the noise generator's state.
+vector (41, :func:`tiltcas.flight.plant.plant_parameters`), the law's run-time numbers
+(:meth:`tiltcas.model.laws.ControlLaw.params`)]``. The law's own states (the integral
+law's integrators, the incremental law's filters; :mod:`tiltcas.model.laws`) follow the
+closed-loop state: ODE states of the continuous loop, updated once a sample by a sampled
+controller. The state of a sampled loop carries after them the commands waiting in the
+delay line (4 per sample of delay) and the noise generator's state.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from tiltcas.flight.samples import N_CL
 from tiltcas.flight.vehicles import ControlTiming, PlantOptions
 from tiltcas.model.dynamics import Model, euler_yaw_rate, trig_from_rotation
 from tiltcas.model.feedback import FeedbackLaw
+from tiltcas.model.laws import ControlLaw, filter_rates, filter_step, indi_command, integral_command
 from tiltcas.model.params import SimulationConfig, Vehicle
 from tiltcas.model.reference import Reference
 
@@ -63,12 +67,16 @@ class ExtendedLoop:
     plant : PlantOptions
     timing : ControlTiming
     reference : Reference
+    control_law : ControlLaw
+        The gait law (default the paper's).
 
     Attributes
     ----------
     closed_loop_ft : casadi.Function
-        ``(t, x[23], alloc, gains, offset) -> (xdot, out[9])`` of the continuous law
+        ``(t, x[23 + n_law], alloc, gains, offset) -> (xdot, out[9])`` of the continuous law
         (also used for the outputs of a sampled loop's measurement).
+    n_law : int
+        The law's internal states (after the 23 of the closed loop).
     n_alloc : int
         Size of ``alloc``.
     n_extra : int
@@ -83,25 +91,30 @@ class ExtendedLoop:
         plant: PlantOptions,
         timing: ControlTiming,
         reference: Reference,
+        control_law: ControlLaw = ControlLaw(),
     ) -> None:
         self.vehicle, self.model, self.law = vehicle, model, law
         self.plant, self.timing, self.reference = plant, timing, reference
+        self.control_law = control_law
+        control_law.check_rate(timing.rate)
+        self.n_law = control_law.n_states
         self.plant_fn = build_plant(plant.model, plant.rotor_inertia > 0, vehicle.g)
         sp_f, sp_t = model.F.sparsity_out(0), model.tau.sparsity_out(0)
         self._sp = (sp_f, sp_t)
         self.n_ctrl = sp_f.nnz() + sp_t.nnz()
-        self.n_alloc = self.n_ctrl + N_PLANT_PARAMS
+        self.n_alloc = self.n_ctrl + N_PLANT_PARAMS + control_law.n_params
         self.n_delay = 4 * timing.delay_steps
         self.n_extra = self.n_delay + (1 if timing.noise > 0 else 0)
         self.closed_loop_ft = self._continuous()
 
     # ------------------------------------------------------------------ stages
-    def _split(self, alloc: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    def _split(self, alloc: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
         sp_f, sp_t = self._sp
         nf = sp_f.nnz()
         Fm = ca.SX(sp_f, alloc[0:nf])
         Tm = ca.SX(sp_t, alloc[nf : self.n_ctrl])
-        return Fm, Tm, alloc[self.n_ctrl : self.n_alloc]
+        n_plant = self.n_ctrl + N_PLANT_PARAMS
+        return Fm, Tm, alloc[self.n_ctrl : n_plant], alloc[n_plant : self.n_alloc]
 
     def _measure(self, xp: ca.SX, psi_c: ca.SX) -> tuple[ca.SX, ca.SX]:
         """The controller's state (Euler angles of W_R, yaw on the integrated branch) and trig."""
@@ -121,19 +134,73 @@ class ExtendedLoop:
         trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
         return ca.vertcat(self.plant_fn(xp, u_applied, p_plant), euler_yaw_rate(trig, xp[15:18]))
 
+    def _vertical_acceleration(self, xp: ca.SX, p_plant: ca.SX) -> ca.SX:
+        """Z'' of the plant: what the accelerometer's specific force, rotated, plus gravity gives.
+
+        It does not depend on U (the thrust is set by the rotor speeds, a state).
+        """
+        return self.plant_fn(xp, ca.DM.zeros(4), p_plant)[5]
+
+    def _law_continuous(self, xc, trig, ref, Fm, Tm, gains, s, p_law, xp, p_plant):
+        """The law's command (with det, cond of Delta) and the rates of its own states."""
+        name = self.control_law.name
+        if name == "paper":
+            u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
+            return u, det, cond, ca.SX(0, 1)
+        y, y1, y2, delta, ma = self.law.parts_trig(xc, trig, Fm, Tm)
+        if name == "integral":
+            u, det, cond, _, e = integral_command(y, y1, y2, delta, ma, ref, gains, p_law, s)
+            return u, det, cond, self._clamped(e, u, xp)
+        wc, zeta = p_law[0], p_law[1]
+        s_f, s_d, a_f, a_d, u_f, u_d = s[0:3], s[3:6], s[6], s[7], s[8:12], s[12:16]
+        sig, acc = y1[0:3], self._vertical_acceleration(xp, p_plant)
+        s_f1, s_d1 = filter_rates(s_f, s_d, sig, wc, zeta)
+        a_f1, a_d1 = filter_rates(a_f, a_d, acc, wc, zeta)
+        y2m, y3m = ca.vertcat(s_d, a_f), ca.vertcat(s_d1, a_d)
+        u, det, cond, _ = indi_command(y, y1, y2m, y3m, delta, u_f, ref, gains)
+        u_f1, u_d1 = filter_rates(u_f, u_d, saturate(u, xp[18:22], self.plant.limits), wc, zeta)
+        return u, det, cond, ca.vertcat(s_f1, s_d1, a_f1, a_d1, u_f1, u_d1)
+
+    def _clamped(self, e: ca.SX, u: ca.SX, xp: ca.SX) -> ca.SX:
+        """Conditional integration: e, or 0 on every loop while a motor limit changes the command."""
+        if not self.plant.limits.active:
+            return e
+        u_applied = saturate(u, xp[18:22], self.plant.limits)
+        return ca.if_else(ca.mmax(ca.fabs(u_applied - u)) > 0, ca.DM.zeros(4), e)
+
+    def law_initial_state(self) -> ca.Function:
+        """``law_init(x[23], alloc) -> s0``: the law's states at the start of a flight.
+
+        Integrators start at zero; the INDI filters at rest on the first measurement
+        (H y' = y', H Z'' = Z'', derivatives zero) and U_f = 0 (the motors hold their speed).
+        """
+        x = ca.SX.sym("x", N_CL)
+        alloc = ca.SX.sym("alloc", self.n_alloc)
+        name = self.control_law.name
+        if name != "indi":
+            s0 = ca.SX.zeros(self.n_law, 1)
+        else:
+            xp = x[0 : N_CL - 1]
+            Fm, Tm, p_plant, _ = self._split(alloc)
+            xc, trig = self._measure(xp, x[N_CL - 1])
+            y1 = self.law.parts_trig(xc, trig, Fm, Tm)[1]
+            acc = self._vertical_acceleration(xp, p_plant)
+            s0 = ca.vertcat(y1[0:3], ca.SX.zeros(3), acc, ca.SX.zeros(9))
+        return ca.Function("law_init", [x, alloc], [s0], ["x", "alloc"], ["s0"])
+
     def _continuous(self) -> ca.Function:
         t = ca.SX.sym("t")
-        x = ca.SX.sym("x", N_CL)
+        x = ca.SX.sym("x", N_CL + self.n_law)
         alloc = ca.SX.sym("alloc", self.n_alloc)
         gains = ca.SX.sym("gains", 12)
         offset = ca.SX.sym("offset", 4)
-        xp, psi_c = x[0 : N_CL - 1], x[N_CL - 1]
-        Fm, Tm, p_plant = self._split(alloc)
+        xp, psi_c, s = x[0 : N_CL - 1], x[N_CL - 1], x[N_CL:]
+        Fm, Tm, p_plant, p_law = self._split(alloc)
         xc, trig = self._measure(xp, psi_c)
         ref = self.reference.function(t, offset)
-        u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
+        u, det, cond, s_dot = self._law_continuous(xc, trig, ref, Fm, Tm, gains, s, p_law, xp, p_plant)
         u = self.allocate(u)
-        xdot = self._rates(xp, u, p_plant)
+        xdot = ca.vertcat(self._rates(xp, u, p_plant), s_dot)
         out = ca.vertcat(u, det, cond, xc[0], xc[1], xc[2])
         return ca.Function(
             "closed_loop_full",
@@ -170,33 +237,39 @@ class ExtendedLoop:
         -------
         casadi.Function
             ``rk4_period(z, alloc, gains, offset, dt) -> (z_next, sample[32])`` with
-            ``z = [t; closed-loop state (23); delay line; noise state]`` and ``dt`` the
+            ``z = [t; closed-loop state (23); law states; delay line; noise state]`` and ``dt`` the
             control period; the sample holds the state at the period's start, the U
             applied over it, det and cond of Delta at the sample and the noise-free
             measured attitude.
         """
         tm = self.timing
-        z = ca.SX.sym("z", 1 + N_CL + self.n_extra)
+        nl = self.n_law
+        z = ca.SX.sym("z", 1 + N_CL + nl + self.n_extra)
         alloc = ca.SX.sym("alloc", self.n_alloc)
         gains = ca.SX.sym("gains", 12)
         offset = ca.SX.sym("offset", 4)
         period = ca.SX.sym("dt")
         t, x = z[0], z[1 : 1 + N_CL]
-        buf = z[1 + N_CL : 1 + N_CL + self.n_delay]
+        s = z[1 + N_CL : 1 + N_CL + nl]
+        buf = z[1 + N_CL + nl : 1 + N_CL + nl + self.n_delay]
         xp, psi_c = x[0 : N_CL - 1], x[N_CL - 1]
-        Fm, Tm, p_plant = self._split(alloc)
+        Fm, Tm, p_plant, p_law = self._split(alloc)
         xc_true, trig = self._measure(xp, psi_c)
         xc, extra_next = xc_true, []
+        acc = self._vertical_acceleration(xp, p_plant) if self.control_law.name == "indi" else None
         if tm.noise > 0:
-            noise, s_next = gaussian_noise(z[1 + N_CL + self.n_delay], len(NOISY_STATES))
+            n_draw = len(NOISY_STATES) + (1 if acc is not None else 0)
+            noise, s_next = gaussian_noise(z[1 + N_CL + nl + self.n_delay], n_draw)
             add = ca.SX.zeros(16)
             for j, i in enumerate(NOISY_STATES):
                 add[i] = tm.noise * noise[j]
             xc = xc_true + add
             trig = ca.vertcat(*[f(xc[k]) for k in range(3) for f in (ca.sin, ca.cos)])
+            if acc is not None:  # the accelerometer, with the same standard deviation (m/s^2)
+                acc = acc + tm.noise * noise[len(NOISY_STATES)]
             extra_next = [s_next]
         ref = self.reference.function(t, offset)
-        u_new, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
+        u_new, det, cond, law_update = self._law_sampled(xc, trig, ref, Fm, Tm, gains, s, p_law, acc, period)
         u_new = self.allocate(u_new)
         if tm.delay_steps:
             u_hold, buf_next = buf[0:4], ca.vertcat(buf[4:], u_new)
@@ -210,7 +283,8 @@ class ExtendedLoop:
             k3 = self._rates((xs + h / 2 * k2)[0 : N_CL - 1], u_hold, p_plant)
             k4 = self._rates((xs + h * k3)[0 : N_CL - 1], u_hold, p_plant)
             xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        z_next = ca.vertcat(t + period, xs, buf_next, *extra_next)
+        law_next = law_update(saturate(u_hold, xp[18:22], self.plant.limits))
+        z_next = ca.vertcat(t + period, xs, law_next, buf_next, *extra_next)
         sample = ca.vertcat(x, u_hold, det, cond, xc_true[0], xc_true[1], xc_true[2])
         return ca.Function(
             f"rk4_period_{substeps}",
@@ -220,10 +294,49 @@ class ExtendedLoop:
             ["z_next", "sample"],
         )
 
+    def _law_sampled(self, xc, trig, ref, Fm, Tm, gains, s, p_law, acc, T):
+        """The law at a sample: the command, det, cond, and the update of its states.
+
+        The update is a function of the U applied over the period (after the delay line
+        and the motor limits): the integral law's clamping and the INDI filter of the
+        actuator signal need it.
+        """
+        name = self.control_law.name
+        if name == "paper":
+            u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
+            return u, det, cond, lambda u_applied: ca.SX(0, 1)
+        y, y1, y2, delta, ma = self.law.parts_trig(xc, trig, Fm, Tm)
+        if name == "integral":
+            u, det, cond, _, e = integral_command(y, y1, y2, delta, ma, ref, gains, p_law, s)
+
+            def update_integral(u_applied: ca.SX) -> ca.SX:
+                if not self.plant.limits.active:
+                    return s + T * e
+                bound = ca.mmax(ca.fabs(u_applied - u)) > 0
+                return s + T * ca.if_else(bound, ca.DM.zeros(4), e)
+
+            return u, det, cond, update_integral
+        wc, zeta = p_law[0], p_law[1]
+        s_f, s_d, a_f, a_d, u_f, u_d = s[0:3], s[3:6], s[6], s[7], s[8:12], s[12:16]
+        sig = y1[0:3]
+        y2m = ca.vertcat(s_d, a_f)
+        y3m = ca.vertcat(filter_rates(s_f, s_d, sig, wc, zeta)[1], a_d)
+        u, det, cond, _ = indi_command(y, y1, y2m, y3m, delta, u_f, ref, gains)
+
+        def update_indi(u_applied: ca.SX) -> ca.SX:
+            return ca.vertcat(
+                *filter_step(s_f, s_d, sig, wc, zeta, T),
+                *filter_step(a_f, a_d, acc, wc, zeta, T),
+                *filter_step(u_f, u_d, u_applied, wc, zeta, T),
+            )
+
+        return u, det, cond, update_indi
+
     # ------------------------------------------------------------------ per-flight data
     def flight_parameters(self, ctrl_alloc: np.ndarray, gaits: Sequence[Sequence[float]]) -> np.ndarray:
-        """``alloc`` columns: nominal allocation (16 x n) stacked on the plant vectors."""
-        return np.vstack([ctrl_alloc, plant_parameters(self.vehicle, self.plant, gaits)])
+        """``alloc`` columns: nominal allocation (16 x n), the plant vectors, the law's numbers."""
+        law = np.tile(self.control_law.params().reshape(-1, 1), (1, len(gaits)))
+        return np.vstack([ctrl_alloc, plant_parameters(self.vehicle, self.plant, gaits), law])
 
     def extra_state(self, gaits: Sequence[Sequence[float]]) -> np.ndarray:
         """Initial delay line (zero U: the motors hold their speed) and noise state, (n_extra x n)."""

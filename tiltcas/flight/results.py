@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tiltcas.flight.stability import Verdict
-from tiltcas.model.gains import LoopAnalysis, analyse_gains
+from tiltcas.model.gains import LoopAnalysis
+from tiltcas.model.laws import ControlLaw, analyse_law
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
 
 __all__ = ["FlightResult", "copy_blocks"]
@@ -68,6 +69,8 @@ class FlightResult:
     config : SimulationConfig
     criteria : StabilityCriteria
     reference_name : str
+    law : ControlLaw
+        The gait law that flew (:mod:`tiltcas.model.laws`; default the paper's).
     vehicle_info : dict or None
         The ``plant`` and ``design`` blocks: what flew and what the law was designed on
         (:class:`tiltcas.flight.vehicles.PlantOptions`), with the seconds each motor bound was
@@ -93,6 +96,7 @@ class FlightResult:
     criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
     reference_name: str = "constant"
     vehicle_info: dict | None = None
+    law: ControlLaw = field(default_factory=ControlLaw)
 
     @property
     def stable(self) -> bool:
@@ -100,8 +104,8 @@ class FlightResult:
         return self.verdict.stable
 
     def gain_analysis(self) -> dict[str, LoopAnalysis]:
-        """Poles and verdict of each error loop for the gains of this flight."""
-        return analyse_gains(self.gains)
+        """Poles and verdict of each error loop for the gains (and the law) of this flight."""
+        return analyse_law(self.law, self.gains)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (the contract of ``tiltcas simulate --json``).
@@ -136,6 +140,7 @@ class FlightResult:
             "min_abs_varpi": [float(v) for v in self.min_abs_varpi],
             "sign_change": bool(self.sign_change),
             "gain_analysis": {k: a.to_dict() for k, a in self.gain_analysis().items()},
+            "law": self.law.to_dict(),
             "integrator": self.config.integrator,
             "dt": self.config.dt,
             "duration": self.config.duration,

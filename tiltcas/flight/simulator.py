@@ -32,6 +32,7 @@ from tiltcas.flight.starts import START_KINDS, initial_state, paper_initial_stat
 from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
 from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.model.feedback import build_feedback
+from tiltcas.model.laws import ControlLaw
 from tiltcas.model.params import (
     Gains,
     SimulationConfig,
@@ -174,6 +175,11 @@ class Simulator(SpecParts):
     drift : str
         Drift term of the law, ``"derived"`` (default) or ``"printed"`` (Eq. (12) as
         printed, a sensitivity check; :func:`tiltcas.model.feedback.build_feedback`).
+    law : ControlLaw
+        The gait law: the paper's (default), ``integral`` or ``indi``
+        (:mod:`tiltcas.model.laws`); a law other than the paper's flies on the pipeline of
+        :class:`~tiltcas.flight.closed_loop.ExtendedLoop` with its states after the
+        closed-loop state.
 
     Notes
     -----
@@ -189,6 +195,7 @@ class Simulator(SpecParts):
         criteria: StabilityCriteria = StabilityCriteria(),
         backend: str = "sx",
         drift: str = "derived",
+        law: ControlLaw = ControlLaw(),
     ) -> None:
         if backend not in ("sx", "compiled"):
             raise ParameterError("backend", backend, "'sx' or 'compiled'")
@@ -196,7 +203,10 @@ class Simulator(SpecParts):
         if not isinstance(criteria, StabilityCriteria):
             raise ParameterError("criteria", criteria, "a tiltcas.model.params.StabilityCriteria")
         vehicle, plant, design, timing = spec.vehicle, spec.plant, spec.design, spec.timing
+        if not isinstance(law, ControlLaw):
+            raise ParameterError("law", law, "a tiltcas.model.laws.ControlLaw")
         self.drift = drift
+        self.control_law = law
         self.backend = backend
         self.reference = reference if reference is not None else Reference.constant()
         self.criteria = criteria
@@ -204,13 +214,13 @@ class Simulator(SpecParts):
         jr = plant.rotor_inertia if design == "rigid" else 0.0
         self.law = build_feedback(vehicle, drift, design, jr)
         self._loop = None
-        if plant.is_paper and design == "paper" and not timing.discrete:
+        if plant.is_paper and design == "paper" and not timing.discrete and law.name == "paper":
             self.closed_loop, self.closed_loop_ft = self._build_closed_loop()
             self.step = self._build_rk4_step()
         else:
             from tiltcas.flight.closed_loop import ExtendedLoop
 
-            self._loop = ExtendedLoop(vehicle, self.model, self.law, plant, timing, self.reference)
+            self._loop = ExtendedLoop(vehicle, self.model, self.law, plant, timing, self.reference, law)
             self.closed_loop = None
             self.closed_loop_ft = self._loop.closed_loop_ft
             self.step = self._build_rk4_step()
@@ -269,7 +279,7 @@ class Simulator(SpecParts):
         return self._allocations([gait])[:, 0]
 
     def _build_rk4_step(self) -> ca.Function:
-        z = ca.SX.sym("z", 1 + N_CL)  # [t; x; psi_c]
+        z = ca.SX.sym("z", 1 + self.closed_loop_ft.size1_in(1))  # [t; x; psi_c; law states]
         alloc = ca.SX.sym("alloc", self.closed_loop_ft.size1_in(2))
         gains = ca.SX.sym("gains", 12)
         offset = ca.SX.sym("offset", 4)
@@ -290,7 +300,7 @@ class Simulator(SpecParts):
         return ca.Function(
             "rk4_step",
             [z, alloc, gains, offset, h],
-            [ca.vertcat(t + h, x_next), ca.vertcat(x, out)],
+            [ca.vertcat(t + h, x_next), ca.vertcat(x[0:N_CL], out)],
             ["z", "alloc", "gains", "offset", "dt"],
             ["z_next", "sample"],
         )
@@ -339,7 +349,7 @@ class Simulator(SpecParts):
         key = (n_steps, dt, config.rtol, config.atol)
         if key not in self._cvodes:
             t = ca.SX.sym("t")
-            x = ca.SX.sym("x", N_CL)
+            x = ca.SX.sym("x", self.closed_loop_ft.size1_in(1))
             if self._loop is None:
                 p = ca.SX.sym("p", 4 + 12 + 4 + 1)  # alpha, gains, offset, t0
                 xdot, _ = self.closed_loop(p[20] + t, x, p[0:4], p[4:16], p[16:20])
@@ -478,6 +488,7 @@ class Simulator(SpecParts):
         alloc = self._allocations(gaits)
         if loop is not None:
             alloc = loop.flight_parameters(alloc, gaits)
+            z = np.vstack([z, self._law_start(z[1:], alloc)])
             if self.timing.discrete:
                 z = np.vstack([z, loop.extra_state(gaits)])
         bounds = _BoundClock(self.plant.limits, n, dt) if self.plant.limits.active else None
@@ -514,10 +525,21 @@ class Simulator(SpecParts):
         elif alive.size:  # the final sample, t = duration
             t_end = np.array([float(n_total * dt)])
             final = self._mapped(self.closed_loop_ft, alive.size)
-            outs = final(t_end[0], z[1 : 1 + N_CL, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
+            n_x = self.closed_loop_ft.size1_in(1)
+            outs = final(t_end[0], z[1 : 1 + n_x, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
             samples = np.concatenate([z[1 : 1 + N_CL, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
             rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
         return [(rec.series(i), SingleMonitor(mon, i, bounds)) for i in range(n)]
+
+    def _law_start(self, x_cl: np.ndarray, alloc: np.ndarray) -> np.ndarray:
+        """The law's initial states (n_law x n) for closed-loop states (23 x n)."""
+        n_law, n = self._loop.n_law, x_cl.shape[1]
+        if n_law == 0:
+            return np.zeros((0, n))
+        key = ("law_init", n)
+        if key not in self._maps:
+            self._maps[key] = self._loop.law_initial_state().map(n)
+        return np.asarray(self._maps[key](x_cl, alloc)).reshape(n_law, n)
 
     def _period_step(self, substeps: int) -> ca.Function:
         """The sampled controller's control-period step with ``substeps`` RK4 steps (cached)."""
@@ -581,10 +603,11 @@ class Simulator(SpecParts):
                 self.closed_loop_ft,
                 self._loop.flight_parameters(self._allocations([gait]), [gait])[:, 0],
             )
+            x = np.concatenate([x, self._law_start(x[:, None], par[:, None])[:, 0]])
         bounds = _BoundClock(self.plant.limits, 1, dt) if self.plant.limits.active else None
         _, out0 = cl(0.0, x, par, gv, offset)
         t0 = np.array([0.0])
-        first = np.concatenate([x, np.asarray(out0).ravel()])[None, :, None]
+        first = np.concatenate([x[0:N_CL], np.asarray(out0).ravel()])[None, :, None]
         rec.add(0, one, t0, first, *self._feed_batch(mon, one, t0, first, offset))
         done_steps = 0
         while done_steps < n_total and not mon.done[0]:
@@ -602,7 +625,7 @@ class Simulator(SpecParts):
                 break
             t = t_start + dt * np.arange(1, m + 1)
             outs = np.asarray(self._mapped(cl, m)(t[None, :], xs, par, gv, offset)[1])
-            samples = np.concatenate([xs, outs])[None]
+            samples = np.concatenate([xs[0:N_CL], outs])[None]
             ref_keep = self._feed_batch(mon, one, t, samples, offset)
             rec.add(done_steps + 1, one, t, samples, *ref_keep)
             if bounds is not None:
@@ -641,6 +664,7 @@ class Simulator(SpecParts):
                 "rotor_inertia": self.plant.rotor_inertia if self.design == "rigid" else 0.0,
                 "drift": self.drift,
                 "timing": self.timing.to_dict(),
+                "law": self.control_law.to_dict(),
             }
             self._info = (plant, design)
         plant, design = (copy_blocks(b) for b in self._info)
@@ -668,6 +692,7 @@ class Simulator(SpecParts):
             config=config,
             criteria=self.criteria,
             reference_name=self.reference.name,
+            law=self.control_law,
         )
 
 

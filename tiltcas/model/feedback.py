@@ -89,6 +89,11 @@ class FeedbackLaw:
         ``fl_control_trig(x, trig, ref, F, tau, gains)``: the same law derived with
         trig = (sin phi, cos phi, sin theta, cos theta, sin psi, cos psi) as extra states
         of the controller model; equal to ``control_ft`` when trig is consistent with x.
+    parts_trig : casadi.Function
+        ``fl_parts_trig(x, trig, F, tau) -> (y, y1, y2, Delta, Ma)``: the pieces of the
+        law on the same trig-extended derivation, for the laws beside the paper's
+        (:mod:`tiltcas.model.laws`: the integral law adds an integral of the error to v,
+        the incremental law replaces y2 and the drift by measurements).
     """
 
     vehicle: Vehicle
@@ -98,6 +103,7 @@ class FeedbackLaw:
     control: ca.Function
     control_ft: ca.Function
     control_trig: ca.Function
+    parts_trig: ca.Function
 
 
 def _lie(expr: ca.SX, x: ca.SX, xdot: ca.SX) -> ca.SX:
@@ -219,6 +225,13 @@ def build_feedback(
     )
     ya, ya1, ya2, _, delta_a, ma_a = _derive(xa, xa_dot, u)
     ma_a = used_drift(ma_a, rotation_from_trig(trig))
+    parts_trig = ca.Function(
+        "fl_parts_trig",
+        [x, trig, Fm, Tm],
+        [ya, ya1, ya2, delta_a, ma_a],
+        ["x", "trig", "F", "tau"],
+        ["y", "y1", "y2", "Delta", "Ma"],
+    )
     control_trig = ca.Function(
         "fl_control_trig",
         [x, trig, ref, Fm, Tm, gains],
@@ -255,4 +268,4 @@ def build_feedback(
         ["x", "ref", "alpha", "gains"],
         ["u", "det_delta", "cond_delta", "v"],
     )
-    return FeedbackLaw(vehicle, outputs, decoupling, ydddot, control, control_ft, control_trig)
+    return FeedbackLaw(vehicle, outputs, decoupling, ydddot, control, control_ft, control_trig, parts_trig)

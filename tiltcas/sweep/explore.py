@@ -40,6 +40,7 @@ from tiltcas.conditions.families import Case
 from tiltcas.errors import ParameterError, SingularGaitError, TiltcasError
 from tiltcas.flight.stability import CAUSES
 from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
+from tiltcas.model.laws import ControlLaw
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, as_gait
 
 __all__ = [
@@ -292,6 +293,9 @@ class SweepConfig(SpecParts):
     limits : CbfLimits, optional
         Bounds of ``cbf-qp`` (default :class:`~tiltcas.allocation.cbf_qp.CbfLimits`); must be
         None with ``exact``.
+    law : ControlLaw
+        The gait law (default the paper's; :mod:`tiltcas.model.laws`). Enters the key only
+        when it is not the paper's.
 
     Notes
     -----
@@ -310,12 +314,16 @@ class SweepConfig(SpecParts):
     batch: int = 8
     allocation: str = "exact"
     limits: CbfLimits | None = None
+    law: ControlLaw = field(default_factory=ControlLaw)
 
     def __post_init__(self) -> None:
         from tiltcas.flight.simulator import START_KINDS
         from tiltcas.flight.stability import check_judgeable
 
         check_spec(self.spec)
+        if not isinstance(self.law, ControlLaw):
+            raise ParameterError("law", self.law, "a tiltcas.model.laws.ControlLaw")
+        self.law.check_rate(self.timing.rate)
         self._check_allocation()
         self.timing.check_flight(self.simulation.duration, self.simulation.dt)
         check_judgeable(self.criteria, self.simulation.duration)  # no verdict without a settling window
@@ -345,6 +353,8 @@ class SweepConfig(SpecParts):
             if self.limits is not None:
                 raise ParameterError("limits", self.limits, "None with allocation 'exact'")
             return
+        if self.law.name != "paper":
+            raise ParameterError("law", self.law.name, "'paper' with the cbf-qp allocation")
         if self.limits is None:
             object.__setattr__(self, "limits", CbfLimits())
         if not isinstance(self.limits, CbfLimits):
@@ -392,6 +402,8 @@ class SweepConfig(SpecParts):
             d["timing"] = self.timing.to_dict()
         if self.allocation != "exact":
             d["allocation"] = {"allocation": self.allocation, "limits": self.limits.to_dict()}
+        if self.law.name != "paper":
+            d["law"] = self.law.to_dict()
         return json.loads(json.dumps(d))  # tuples -> lists
 
     def key(self) -> str:
@@ -408,6 +420,8 @@ class SweepConfig(SpecParts):
             extra = f" plant={self.plant.model} design={self.design}"
             if self.timing.discrete:
                 extra += f" rate={self.timing.rate:g}Hz"
+        if self.law.name != "paper":
+            extra += f" law={self.law.name}"
         if self.allocation != "exact":
             lim = self.limits
             extra += (
@@ -481,9 +495,11 @@ def _simulator(config: SweepConfig):
     """A cached :class:`~tiltcas.flight.simulator.Simulator` for the configuration (one per process)."""
     from tiltcas.flight.simulator import Simulator
 
-    key = (config.spec, config.criteria, config.backend)
+    key = (config.spec, config.criteria, config.backend, config.law)
     if key not in _SIMULATORS:
-        _SIMULATORS[key] = Simulator(config.spec, None, config.criteria, backend=config.backend)
+        _SIMULATORS[key] = Simulator(
+            config.spec, None, config.criteria, backend=config.backend, law=config.law
+        )
     if config.allocation == "cbf-qp":
         from tiltcas.allocation.flight import CbfSimulator
 
