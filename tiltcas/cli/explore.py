@@ -17,14 +17,15 @@ from tiltcas.cli.common import (
     add_criteria_options,
     add_execution_options,
     add_gain_options,
+    add_law_options,
     add_plant_options,
     add_simulation_options,
     add_start_option,
     config_from_args,
     criteria_from_args,
     finite_float,
-    gains_from_args,
     int_in,
+    law_from_args,
     positive_float,
     print_json,
     vehicle_spec_from_args,
@@ -97,6 +98,7 @@ def add_sweep_options(p: argparse.ArgumentParser, batch_default: int = 8, chunk_
     )
     add_simulation_options(c)
     add_gain_options(c)
+    add_law_options(p)
     add_criteria_options(p)
     add_plant_options(p)
     from tiltcas.cli.allocation_options import add_allocation_options
@@ -176,11 +178,13 @@ def sweep_config_from_args(args: argparse.Namespace):
 
     spec = vehicle_spec_from_args(args)
     limits = limits_from_args(args) if args.allocation == "cbf-qp" else None  # validated first
+    law, gains = law_from_args(args)
     return SweepConfig(
         allocation=args.allocation,
         limits=limits,
         start=args.start,
-        gains=gains_from_args(args),
+        gains=gains,
+        law=law,
         simulation=config_from_args(args),
         criteria=criteria_from_args(args),
         backend=args.backend,

@@ -36,7 +36,7 @@ from tiltcas.flight.actuators import gaussian_noise, noise_seed, saturate
 from tiltcas.flight.plant import N_PLANT_PARAMS, build_plant, plant_parameters
 from tiltcas.flight.samples import N_CL
 from tiltcas.flight.vehicles import ControlTiming, PlantOptions
-from tiltcas.model.dynamics import Model, euler_yaw_rate, trig_from_rotation
+from tiltcas.model.dynamics import Model, euler_rates, euler_yaw_rate, trig_from_rotation
 from tiltcas.model.feedback import FeedbackLaw
 from tiltcas.model.laws import ControlLaw, filter_rates, filter_step, indi_command, integral_command
 from tiltcas.model.params import SimulationConfig, Vehicle
@@ -153,13 +153,25 @@ class ExtendedLoop:
             return u, det, cond, self._clamped(e, u, xp)
         wc, zeta = p_law[0], p_law[1]
         s_f, s_d, a_f, a_d, u_f, u_d = s[0:3], s[3:6], s[6], s[7], s[8:12], s[12:16]
-        sig, acc = y1[0:3], self._vertical_acceleration(xp, p_plant)
+        sig, y1m = self._measured_rates(xc, trig)
+        acc = self._vertical_acceleration(xp, p_plant)
         s_f1, s_d1 = filter_rates(s_f, s_d, sig, wc, zeta)
         a_f1, a_d1 = filter_rates(a_f, a_d, acc, wc, zeta)
         y2m, y3m = ca.vertcat(s_d, a_f), ca.vertcat(s_d1, a_d)
-        u, det, cond, _ = indi_command(y, y1, y2m, y3m, delta, u_f, ref, gains)
+        u, det, cond, _ = indi_command(y, y1m, y2m, y3m, delta, u_f, ref, gains)
         u_f1, u_d1 = filter_rates(u_f, u_d, saturate(u, xp[18:22], self.plant.limits), wc, zeta)
         return u, det, cond, ca.vertcat(s_f1, s_d1, a_f1, a_d1, u_f1, u_d1)
+
+    @staticmethod
+    def _measured_rates(xc: ca.SX, trig: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """INDI's y': the Euler rates of the gyro's body rates (exact kinematics), and vZ.
+
+        Returns (Euler rates, y' of the four outputs). The design model's y' is the
+        approximation of Eq. (8), (phi, theta, psi)' = omega_B; measured second and third
+        derivatives of that approximation would not be the outputs' derivatives.
+        """
+        sig = euler_rates(trig, xc[9:12])
+        return sig, ca.vertcat(sig, xc[8])
 
     def _clamped(self, e: ca.SX, u: ca.SX, xp: ca.SX) -> ca.SX:
         """Conditional integration: e, or 0 on every loop while a motor limit changes the command."""
@@ -183,9 +195,9 @@ class ExtendedLoop:
             xp = x[0 : N_CL - 1]
             Fm, Tm, p_plant, _ = self._split(alloc)
             xc, trig = self._measure(xp, x[N_CL - 1])
-            y1 = self.law.parts_trig(xc, trig, Fm, Tm)[1]
+            sig = self._measured_rates(xc, trig)[0]
             acc = self._vertical_acceleration(xp, p_plant)
-            s0 = ca.vertcat(y1[0:3], ca.SX.zeros(3), acc, ca.SX.zeros(9))
+            s0 = ca.vertcat(sig, ca.SX.zeros(3), acc, ca.SX.zeros(9))
         return ca.Function("law_init", [x, alloc], [s0], ["x", "alloc"], ["s0"])
 
     def _continuous(self) -> ca.Function:
@@ -318,10 +330,10 @@ class ExtendedLoop:
             return u, det, cond, update_integral
         wc, zeta = p_law[0], p_law[1]
         s_f, s_d, a_f, a_d, u_f, u_d = s[0:3], s[3:6], s[6], s[7], s[8:12], s[12:16]
-        sig = y1[0:3]
+        sig, y1m = self._measured_rates(xc, trig)
         y2m = ca.vertcat(s_d, a_f)
         y3m = ca.vertcat(filter_rates(s_f, s_d, sig, wc, zeta)[1], a_d)
-        u, det, cond, _ = indi_command(y, y1, y2m, y3m, delta, u_f, ref, gains)
+        u, det, cond, _ = indi_command(y, y1m, y2m, y3m, delta, u_f, ref, gains)
 
         def update_indi(u_applied: ca.SX) -> ca.SX:
             return ca.vertcat(

@@ -274,6 +274,11 @@ class Simulator(SpecParts):
         )
         return cl, cl_ft
 
+    @property
+    def extended_loop(self):
+        """The :class:`~tiltcas.flight.closed_loop.ExtendedLoop` that flies (None: the paper's case)."""
+        return self._loop
+
     def allocation(self, gait: Sequence[float]) -> np.ndarray:
         """The structural nonzeros of F(alpha) and tau(alpha) of a gait (Eqs. (3), (5)), 16 values."""
         return self._allocations([gait])[:, 0]

@@ -47,6 +47,7 @@ __all__ = [
     "trig_from_rotation",
     "trig_rates",
     "euler_yaw_rate",
+    "euler_rates",
     "controller_rates",
     "rotor_axes",
     "body_acceleration",
@@ -245,6 +246,30 @@ def euler_yaw_rate(trig: ca.SX, omega: ca.SX) -> ca.SX:
         psi', rad/s.
     """
     return (omega[1] * trig[0] + omega[2] * trig[1]) / trig[3]
+
+
+def euler_rates(trig: ca.SX, omega: ca.SX) -> ca.SX:
+    """Rates of the Z-Y-X Euler angles of W_R, the exact kinematics of Eq. (7).
+
+    phi' = p + (q sin phi + r cos phi) tan theta, theta' = q cos phi - r sin phi,
+    psi' = (q sin phi + r cos phi) / cos theta: what a gyro and an attitude estimate give
+    for y' (Eq. (8) approximates it by omega_B, exact only at phi = theta = 0).
+
+    Parameters
+    ----------
+    trig : casadi.SX
+        (sin phi, cos phi, sin theta, cos theta, sin psi, cos psi).
+    omega : casadi.SX
+        Body rates (p, q, r), rad/s.
+
+    Returns
+    -------
+    casadi.SX
+        (phi', theta', psi'), rad/s.
+    """
+    sf, cf, st, ct = trig[0], trig[1], trig[2], trig[3]
+    w = omega[1] * sf + omega[2] * cf
+    return ca.vertcat(omega[0] + w * st / ct, omega[1] * cf - omega[2] * sf, w / ct)
 
 
 def trig_rates(trig: ca.SX, omega: ca.SX) -> ca.SX:
