@@ -1,0 +1,243 @@
+"""Stage ``robust_laws``: gait laws that fly on an uncertain vehicle.
+
+The robust atlas of the vehicle stage answers "no" for the paper's law: with a 10 %
+parameter spread no grid gait stays stable on every variant. This stage flies the same
+question for the three laws of :mod:`tiltcas.model.laws` (paper, integral, INDI), each from
+the level hover trim of the nominal vehicle (the ``trim`` start: the model error is the only
+disturbance), with the same designed closed-loop pole for all three: the paper law the
+Hurwitz diagnostic gains (3, 3, 1) = (s + 1)^3 on the attitude (altitude (10, 5, 10), the
+paper's), the new laws the pole placement of :func:`tiltcas.model.laws.default_gains` at
+s = -1 for every loop. Nothing is tuned per gait.
+
+Conditions, each on the same N variants (scrambled Halton, seed 0) of a 10 % spread of
+m, I, K_f, K_m, L on the paper's plant: continuous control; a 250 Hz sampled controller
+with one sample of delay and measurement noise of 0.002 (rad, m, rad/s); motor limits
+[100, 1000] rad/s and 1e4 rad/s^2. The reference of each law is its own idealised flight:
+the claims count the grid gaits a law flies stably on the idealised vehicle and how many
+of them stay stable on every variant. Gaits 1 and 2 are also flown on a rigid vehicle with
++10 % mass and -10 % K_f.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from tiltcas.conditions.families import all_cases
+from tiltcas.experiments.robust_laws_claims import CLAIMS, CONDITIONS, LAWS, LawCondition, LawsContext
+from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions, Spread
+from tiltcas.model.laws import ControlLaw, default_gains
+from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig
+from tiltcas.report import StageResult
+from tiltcas.sweep.atlas_plots import robust_figure
+from tiltcas.sweep.executors import Runner, make_executor
+from tiltcas.sweep.explore import SweepConfig
+from tiltcas.sweep.robust import robust_atlas, variant_configs
+from tiltcas.sweep.store import ResultStore
+
+__all__ = ["SPREAD", "TIMING", "LIMITS", "law_config", "run"]
+
+#: The parameter spread of every condition.
+SPREAD = Spread((("m", 0.1), ("I", 0.1), ("Kf", 0.1), ("Km", 0.1), ("L", 0.1)))
+#: The sampled controller of condition ``sampled``.
+TIMING = ControlTiming(250.0, 1, 0.002, 0)
+#: The motor limits of condition ``limits`` (those of the vehicle stage).
+LIMITS = ActuatorLimits((100.0, 1000.0), 1.0e4)
+#: The paper law's gains here: the vehicle stage's Hurwitz diagnostic gains.
+PAPER_GAINS = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+
+
+def _gains_text(law: str) -> str:
+    if law == "paper":
+        return "(3, 3, 1), altitude (10, 5, 10)"
+    g, ki = default_gains(law)
+    text = f"({g.kp1[0]:g}, {g.kp2[0]:g}, {g.kp3[0]:g})"
+    return text + (f", ki {ki[0]:g}" if ki else "") + " on every loop (poles at -1)"
+
+
+def law_config(law: str, backend: str) -> SweepConfig:
+    """The idealised-vehicle configuration of a law (trim start, 20 s)."""
+    gains, ki = (PAPER_GAINS, None) if law == "paper" else default_gains(law)
+    return SweepConfig(
+        start="trim",
+        gains=gains,
+        simulation=SimulationConfig(duration=20.0),
+        backend=backend,
+        law=ControlLaw(law, ki=ki),
+    )
+
+
+def _condition(base: SweepConfig, key: str, n: int, seed: int) -> list[SweepConfig]:
+    if key == "sampled":
+        base = base.with_spec(timing=TIMING)
+    elif key == "limits":
+        base = base.with_spec(plant=PlantOptions(limits=LIMITS))
+    return variant_configs(base, SPREAD, n, seed)
+
+
+def _summary(ideal, grid) -> LawCondition:
+    stable = robust = no_trim = total = 0
+    causes: Counter = Counter()
+    for i, g in zip(ideal, grid, strict=True):
+        was = i.fraction == 1.0
+        now = g.fraction == 1.0
+        trim = np.array([c == "start_failed" for c in i.top_cause])
+        stable += int(np.sum(was))
+        robust += int(np.sum(was & now))
+        no_trim += int(np.sum(trim))
+        total += len(was)
+        causes.update(str(c) for c, w, n_ in zip(g.top_cause, was, now, strict=True) if w and not n_)
+    return LawCondition(stable, robust, no_trim, total, dict(causes))
+
+
+def run(
+    out: str | Path = "out",
+    quick: bool = False,
+    executor: str = "processes",
+    workers: int | None = None,
+    resolution: float | None = None,
+    n_variants: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> StageResult:
+    """Claim rows per law: the robust grid under three conditions, Gaits 1 and 2 on a heavier vehicle.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output directory (figures, data, store ``store/robust_laws.sqlite``: resumable).
+    quick : bool
+        CI: one case, the grid at 1.3 rad, 2 variants, the SX backend.
+    executor, workers
+        See :func:`tiltcas.sweep.executors.make_executor`.
+    resolution : float, optional
+        Grid step over region (22), rad (default 0.25; quick 1.3).
+    n_variants : int, optional
+        Plant variants (default 16; quick 2).
+    seed : int
+        Seed of the variants.
+    progress : bool
+        Progress bars.
+
+    Returns
+    -------
+    StageResult
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    res = StageResult("robust_laws", "Gait laws that fly on an uncertain vehicle")
+    step = resolution or (1.3 if quick else 0.25)
+    nv = n_variants or (2 if quick else 16)
+    cases = all_cases()[:1] if quick else all_cases()
+    backend = "sx" if quick else "auto"
+    store = ResultStore(out / "store" / "robust_laws.sqlite")
+    ex = make_executor(executor, workers)
+    runners: list[Runner] = []
+    grid: dict = {}
+    gaits: dict = {}
+    seconds: dict = {}
+    atlases: dict = {}
+
+    def evaluate_for(config: SweepConfig) -> Runner:
+        r = Runner(config, ex, store, progress=progress, desc=f"laws {desc}")
+        runners.append(r)
+        return r
+
+    try:
+        for law, law_label in LAWS:
+            base = law_config(law, backend)
+            tl = time.perf_counter()
+            desc = f"{law} ideal"
+            ideal = robust_atlas(cases, evaluate_for, [base], step, 0.0)
+            for key, label in CONDITIONS:
+                desc = f"{law} {key}"
+                configs = _condition(base, key, nv, seed)
+                atlas = robust_atlas(cases, evaluate_for, configs, step, 0.0)
+                grid[(law, key)] = _summary(ideal, atlas)
+                atlases[(law, key)] = atlas
+                if key == "spread" or not quick:  # a quick run draws one figure per law
+                    title = f"{law_label}: fraction of {nv} plant variants stable - {label}; trim start"
+                    res.figures += robust_figure(atlas, out / f"robust_laws_{law}_{key}", title)
+            desc = f"{law} gaits"
+            heavy = base.with_spec(
+                plant=PlantOptions("rigid", errors=ParameterErrors({"m": 0.1, "Kf": -0.1}))
+            )
+            gaits[law] = evaluate_for(heavy)([GAIT_1, GAIT_2])
+            seconds[law] = time.perf_counter() - tl
+    finally:
+        for r in runners:
+            r.close()
+        ex.close()
+        store.close()
+
+    gains_text = {law: _gains_text(law) for law, _ in LAWS}
+    ctx = LawsContext(grid, gaits, gains_text, nv, len(cases), step, quick)
+    res.claims.extend(CLAIMS.evaluate(ctx))
+    lines = [
+        f"Three gait laws on the region (22) grid at {step:g} rad ({len(cases)} cases), trim start, 20 s "
+        f"flights, each on the idealised vehicle and on {nv} plant variants of a 10 % spread of m, I, K_f, "
+        "K_m, L (scrambled Halton, seed 0). Per law and condition: the grid gaits it flies stably on the "
+        "idealised vehicle, and how many of them stay stable on every variant (gaits without a level hover "
+        "trim counted apart).",
+        "",
+        "| law | gains | condition | stable on the idealised vehicle | of those, stable on every variant "
+        "| no trim | time |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for law, law_label in LAWS:
+        for key, label in CONDITIONS:
+            c = grid[(law, key)]
+            frac = "-" if c.fraction is None else f"{100 * c.fraction:.1f} %"
+            lines.append(
+                f"| {law_label} | {gains_text[law]} | {label} | {c.ideal_stable}/{c.total} | {c.robust} "
+                f"({frac}) | {c.no_trim} | {seconds[law]:.0f} s (law total) |"
+            )
+    lines += [
+        "",
+        "Gaits 1 and 2 on a rigid vehicle with +10 % mass and -10 % K_f: "
+        + "; ".join(
+            f"{label}: " + ", ".join("stable" if o.stable else o.reason for o in gaits[law])
+            for law, label in LAWS
+        )
+        + ".",
+        "",
+        "Figures: `robust_laws_<law>_<condition>.png`, each gait coloured by the fraction of variants "
+        "stable (a quick run draws the spread condition only).",
+        "",
+    ]
+    data = out / "data" / "robust_laws.json"
+    data.parent.mkdir(parents=True, exist_ok=True)
+    summary = {
+        "resolution": step,
+        "n_variants": nv,
+        "cases": len(cases),
+        "laws": {
+            law: {
+                "gains": gains_text[law],
+                "seconds": seconds[law],
+                "gaits": [o.reason for o in gaits[law]],
+                "conditions": {
+                    key: {
+                        "ideal_stable": grid[(law, key)].ideal_stable,
+                        "robust": grid[(law, key)].robust,
+                        "no_trim": grid[(law, key)].no_trim,
+                        "total": grid[(law, key)].total,
+                        "fraction": grid[(law, key)].fraction,
+                        "causes": grid[(law, key)].causes,
+                        "configs": [c.to_dict() for c in _condition(law_config(law, backend), key, nv, seed)],
+                    }
+                    for key, _ in CONDITIONS
+                },
+            }
+            for law, _ in LAWS
+        },
+    }
+    data.write_text(json.dumps(summary, indent=1, default=str))
+    res.data.append(data)
+    res.markdown = "\n".join(lines)
+    res.seconds = time.perf_counter() - t0
+    return res

@@ -1,0 +1,180 @@
+"""The claims of the robust-laws stage: which gait law keeps gaits stable on an uncertain vehicle.
+
+:mod:`tiltcas.experiments.robust_laws` flies the paper's law, the integral law and INDI
+(:mod:`tiltcas.model.laws`) on the region (22) grid of every case, on the idealised
+vehicle and on N plant variants of a 10 % parameter spread under three conditions, and
+Gaits 1 and 2 on a heavier vehicle with weaker rotors. These are our targets, not the
+paper's claims: a row that misses its target says by how much, with the failure causes
+the unchanged stability criterion names. Keys ``laws-1`` .. ``laws-12``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+from tiltcas.report.claims import Claim, ClaimRegistry
+
+__all__ = ["CLAIMS", "LAWS", "CONDITIONS", "TARGET", "LawCondition", "LawsContext"]
+
+#: The claims of the stage.
+CLAIMS = ClaimRegistry("robust_laws")
+#: (key, label) of the laws, in the order of the report.
+LAWS: tuple[tuple[str, str], ...] = (
+    ("paper", "paper law (Eqs. (13)-(15))"),
+    ("integral", "integral law"),
+    ("indi", "INDI"),
+)
+#: (key, label) of the conditions every variant flies under.
+CONDITIONS: tuple[tuple[str, str], ...] = (
+    ("spread", "10 % spread of m, I, K_f, K_m, L"),
+    ("sampled", "the same, 250 Hz sampled controller, 1 sample delay, noise 0.002"),
+    ("limits", "the same, motor limits [100, 1000] rad/s, 1e4 rad/s^2"),
+)
+#: The fraction of the gaits stable on the idealised vehicle that must stay stable on every variant.
+TARGET = 0.9
+
+
+@dataclass(frozen=True)
+class LawCondition:
+    """One (law, condition) of the grid.
+
+    Attributes
+    ----------
+    ideal_stable : int
+        Grid gaits the law flies stably on the idealised vehicle.
+    robust : int
+        Of those, the gaits stable on every variant.
+    no_trim : int
+        Grid gaits without a level hover trim (the trim start fails; counted apart).
+    total : int
+        Grid gaits (summed over the cases).
+    causes : dict
+        Most frequent failure cause of the gaits that lost stability, counted.
+    """
+
+    ideal_stable: int
+    robust: int
+    no_trim: int
+    total: int
+    causes: dict
+
+    @property
+    def fraction(self) -> float | None:
+        """The share robust / ideal_stable (None when no gait is stable on the idealised vehicle)."""
+        return self.robust / self.ideal_stable if self.ideal_stable else None
+
+
+@dataclass(frozen=True)
+class LawsContext:
+    """What the stage computed.
+
+    Attributes
+    ----------
+    grid : dict
+        ``{(law, condition): LawCondition}``.
+    gaits : dict
+        ``{law: (gait 1 outcome, gait 2 outcome)}`` on the heavier vehicle (outcomes with
+        ``stable``, ``reason``, ``t_fail``, ``detail``).
+    gains : dict
+        ``{law: text}`` the gains each law flew.
+    n_variants, n_cases : int
+    step : float
+    quick : bool
+    """
+
+    grid: dict
+    gaits: dict
+    gains: dict
+    n_variants: int
+    n_cases: int
+    step: float
+    quick: bool = False
+
+
+def _law_label(key: str) -> str:
+    return dict(LAWS)[key]
+
+
+def _grid_claim(ctx: LawsContext, law: str, cond: str) -> Claim | None:
+    c = ctx.grid.get((law, cond))
+    if c is None:
+        return None
+    label = dict(CONDITIONS)[cond]
+    frac = c.fraction
+    ok = frac is not None and frac >= TARGET
+    ours = (
+        f"{c.robust} of the {c.ideal_stable} grid gaits stable on the idealised vehicle stay stable on all "
+        f"{ctx.n_variants} variants ({'-' if frac is None else f'{100 * frac:.1f} %'}); {c.no_trim} of "
+        f"{c.total} grid gaits have no level hover trim (counted apart)"
+    )
+    causes = ", ".join(f"{k} {v}" for k, v in sorted(c.causes.items(), key=lambda kv: -kv[1])) or "none"
+    return Claim(
+        claim=f"With the {_law_label(law)}, at least {100 * TARGET:.0f} % of the grid gaits of region (22) "
+        f"that it flies stably on the idealised vehicle stay stable on all {ctx.n_variants} plant variants "
+        f"- {label}; trim start, gains {ctx.gains[law]}",
+        source="robust gait laws (target of tiltcas, not a claim of the paper)",
+        ours=ours,
+        config=f"{_law_label(law)}, gains {ctx.gains[law]}; trim start, 20 s; {label}; "
+        f"{ctx.n_cases} cases at {ctx.step:g} rad" + (" (quick)" if ctx.quick else ""),
+        verdict="reproduced" if ok else "differs",
+        reason=""
+        if ok
+        else f"Below the target: the gaits that lost stability on some variant failed by {causes} (the "
+        "most frequent cause per gait). Nothing was tuned to change it.",
+        numbers={
+            "ideal_stable": c.ideal_stable,
+            "robust": c.robust,
+            "no_trim": c.no_trim,
+            "total": c.total,
+            "fraction": frac,
+            "causes": dict(c.causes),
+        },
+    )
+
+
+def _outcome_text(o) -> str:
+    if o.stable:
+        return "stable"
+    t = "" if o.t_fail is None else f" at t = {o.t_fail:.2f} s"
+    return f"{o.reason}{t} ({o.detail})"
+
+
+def _gaits_claim(ctx: LawsContext, law: str) -> Claim | None:
+    outs: Sequence | None = ctx.gaits.get(law)
+    if outs is None:
+        return None
+    ok = all(o.stable for o in outs)
+    ours = f"Gait 1 {_outcome_text(outs[0])}; Gait 2 {_outcome_text(outs[1])}"
+    return Claim(
+        claim=f"With the {_law_label(law)}, Gaits 1 and 2 settle every output to its tolerance (0.02 rad, "
+        f"0.02 m) within 20 s on a rigid vehicle with +10 % mass and -10 % K_f; trim start, gains "
+        f"{ctx.gains[law]}",
+        source="robust gait laws (target of tiltcas, not a claim of the paper)",
+        ours=ours,
+        config=f"{_law_label(law)}, gains {ctx.gains[law]}; rigid plant, m +10 %, K_f -10 %; "
+        "trim start, 20 s",
+        verdict="reproduced" if ok else "differs",
+        reason=""
+        if ok
+        else "The law cancels the nominal model exactly and has no integral action: the heavier vehicle "
+        "keeps a steady error (the stability criterion's settling test fails). Nothing was tuned.",
+        numbers={"stable": [bool(o.stable) for o in outs], "reasons": [o.reason for o in outs]},
+    )
+
+
+def _register(number: int, law: str, cond: str | None) -> None:
+    def claim(ctx: LawsContext) -> Claim | None:
+        c = _gaits_claim(ctx, law) if cond is None else _grid_claim(ctx, law, cond)
+        return None if c is None else replace(c, key=f"laws-{number}")
+
+    claim.__name__ = claim.__qualname__ = f"{law}_{cond or 'gaits'}"
+    claim.__doc__ = f"laws-{number}: the {law} law, {cond or 'Gaits 1 and 2 on the heavier vehicle'}."
+    CLAIMS.register(claim)
+
+
+_n = 0
+for _law, _ in LAWS:
+    for _cond in (*[k for k, _ in CONDITIONS], None):
+        _n += 1
+        _register(_n, _law, _cond)
