@@ -55,6 +55,9 @@ _FACE: dict[str, str] = {
     "build_model": "tiltcas.model.dynamics",
     "build_feedback": "tiltcas.model.feedback",
     "analyse_gains": "tiltcas.model.gains",
+    "ControlLaw": "tiltcas.model.laws",
+    "default_gains": "tiltcas.model.laws",
+    "load_gains": "tiltcas.model.gains_file",
     "build_conditions": "tiltcas.conditions.derived",
     "hover_trim": "tiltcas.conditions.trim",
     # flights
@@ -70,6 +73,7 @@ _FACE: dict[str, str] = {
     "explore": "tiltcas.sweep.explore",
     "atlas": "tiltcas.sweep.atlas",
     "robust_atlas": "tiltcas.sweep.robust",
+    "tune": "tiltcas.sweep.tune",
     "Grid4D": "tiltcas.sweep.atlas4d",
     "run_atlas4d": "tiltcas.sweep.atlas4d",
     "load_atlas": "tiltcas.sweep.query",
@@ -105,6 +109,9 @@ __all__ = [
     "build_model",
     "build_feedback",
     "analyse_gains",
+    "ControlLaw",
+    "default_gains",
+    "load_gains",
     "build_conditions",
     "hover_trim",
     "Simulator",
@@ -118,6 +125,7 @@ __all__ = [
     "explore",
     "atlas",
     "robust_atlas",
+    "tune",
     "Grid4D",
     "run_atlas4d",
     "load_atlas",
@@ -169,6 +177,8 @@ if TYPE_CHECKING:  # the same names for type checkers and IDEs, never imported a
     from tiltcas.model.dynamics import build_model
     from tiltcas.model.feedback import build_feedback
     from tiltcas.model.gains import analyse_gains
+    from tiltcas.model.gains_file import load_gains
+    from tiltcas.model.laws import ControlLaw, default_gains
     from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig, StabilityCriteria, Vehicle
     from tiltcas.overactuated.compare import Comparison
     from tiltcas.overactuated.controllers import CONTROLLERS
@@ -178,5 +188,6 @@ if TYPE_CHECKING:  # the same names for type checkers and IDEs, never imported a
     from tiltcas.sweep.explore import SweepConfig, explore
     from tiltcas.sweep.query import load_atlas, query
     from tiltcas.sweep.robust import robust_atlas
+    from tiltcas.sweep.tune import tune
     from tiltcas.track.reference import position_reference
     from tiltcas.track.tracker import Tracker, TrackResult
