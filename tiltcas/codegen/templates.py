@@ -17,6 +17,11 @@ __all__ = [
     "BENCH_C",
     "MAKEFILE",
     "README",
+    "STARTUP_C",
+    "LINKER_LD",
+    "PROBE_C",
+    "CROSS_MAKEFILE",
+    "CROSS_README",
 ]
 
 #: Appended to every compiled library's C source.
@@ -46,8 +51,11 @@ extern "C" {{
 #define TILTCAS_SZ_IW {sz_iw}
 #define TILTCAS_SZ_W {sz_w}
 
-/* Evaluate Eqs. (13)-(15). Returns 0 on success. Reentrant (work arrays on the stack,
- * {stack} bytes). Check det_delta / cond_delta before applying u. */
+#define TILTCAS_PRECISION_SINGLE {single}  /* 1: every array is float; 0: double */
+
+/* Evaluate Eqs. (13)-(15). Returns 0 on success. Reentrant, no heap, no global state
+ * (work arrays on the stack, {stack} bytes). Check det_delta / cond_delta before
+ * applying u. */
 int tiltcas_controller({params});
 
 #ifdef __cplusplus
@@ -78,15 +86,16 @@ MAIN_C = """\
 
 int main(void) {{
 {state}  /* ref = [y_r, y_r', y_r'', y_r'''] with y = (phi, theta, psi, Z) */
-  const double ref[16] = {{0, 0, 0, 1}};
-{alpha}  const double gains[12] = {{{gains}}};
-  double u[4], det_delta, cond_delta;
+  const {real} ref[16] = {{0, 0, 0, 1}};
+{alpha}  const {real} gains[12] = {{{gains}}};
+  {real} u[4], det_delta, cond_delta;
   if (tiltcas_controller({call}) != 0) {{
     fprintf(stderr, "evaluation failed\\n");
     return 1;
   }}
-  printf("U = [%.9g, %.9g, %.9g, %.9g] rad/s^2\\n", u[0], u[1], u[2], u[3]);
-  printf("det(Delta) = %.6g, cond_1(Delta) = %.6g\\n", det_delta, cond_delta);
+  printf("U = [%.9g, %.9g, %.9g, %.9g] rad/s^2\\n", (double)u[0], (double)u[1], (double)u[2],
+         (double)u[3]);
+  printf("det(Delta) = %.6g, cond_1(Delta) = %.6g\\n", (double)det_delta, (double)cond_delta);
   if (!(cond_delta < 1e8)) printf("warning: Delta is (nearly) singular, do not apply U\\n");
   return 0;
 }}
@@ -94,8 +103,8 @@ int main(void) {{
 
 TEST_C = """\
 /* Compares the compiled controller with reference vectors computed at export time by
- * the CasADi SX Function fl_control. Error: |a - b| / max(1, |b|) for u and cond_delta,
- * |a - b| / |b| for det_delta (never 0 in the vectors). Exit status 0 iff all pass. */
+ * the CasADi SX Function fl_control in double precision{refnote}. Error: {errnote}
+ * NaN counts as failure. Exit status 0 iff all pass. */
 #include <math.h>
 #include <stdio.h>
 #include "tiltcas_controller.h"
@@ -107,14 +116,16 @@ static double rel(double a, double b, double floor) {{
   return fabs(a - b) / s;
 }}
 
-static void worse(double e, double* worst, int* bad) {{
-  if (!(e <= TILTCAS_TOLERANCE)) *bad = 1; /* also catches NaN */
+/* Error e against tolerance tol: keep the worst error and the worst e / tol. */
+static void worse(double e, double tol, double* worst, double* ratio, int* bad) {{
+  if (!(e <= tol)) *bad = 1; /* also catches NaN */
   if (e > *worst || e != e) *worst = e;
+  if (e / tol > *ratio || e != e) *ratio = e / tol;
 }}
 
 int main(void) {{
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
-  double eu = 0.0, ed = 0.0, ec = 0.0;
+  double eu = 0.0, ed = 0.0, ec = 0.0, ru = 0.0, rd = 0.0, rc = 0.0;
   int i, k, bad = 0;
   tiltcas_fl_control_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   if (sz_arg > TILTCAS_SZ_ARG || sz_res > TILTCAS_SZ_RES || sz_iw > TILTCAS_SZ_IW
@@ -123,17 +134,23 @@ int main(void) {{
     return 1;
   }}
   for (i = 0; i < TILTCAS_N_TESTS; ++i) {{
-    double u[4], det_delta, cond_delta;
+    {real} u[4], det_delta, cond_delta;
+    double cond = REF_COND[i], scale = 1.0;
     if (tiltcas_controller({call}) != 0) {{
       printf("FAIL: evaluation %d returned an error\\n", i);
       return 1;
     }}
-    for (k = 0; k < 4; ++k) worse(rel(u[k], REF_U[i][k], 1.0), &eu, &bad);
-    worse(rel(det_delta, REF_DET[i], 0.0), &ed, &bad);
-    worse(rel(cond_delta, REF_COND[i], 1.0), &ec, &bad);
+    for (k = 0; k < 4; ++k)
+      if (TILTCAS_NORMWISE && fabs(REF_U[i][k]) > scale) scale = fabs(REF_U[i][k]);
+    for (k = 0; k < 4; ++k)
+      worse(rel((double)u[k], REF_U[i][k], scale), TILTCAS_TOLERANCE + TILTCAS_TOL_U * cond, &eu, &ru, &bad);
+    worse(rel((double)det_delta, REF_DET[i], 0.0), TILTCAS_TOLERANCE + TILTCAS_TOL_DET * cond, &ed, &rd,
+          &bad);
+    worse(rel((double)cond_delta, cond, 1.0), TILTCAS_TOLERANCE + TILTCAS_TOL_COND * cond, &ec, &rc, &bad);
   }}
   printf("%d reference vectors: max relative error u %.3e, det_delta %.3e, cond_delta %.3e "
-         "(tolerance %.0e)\\n", TILTCAS_N_TESTS, eu, ed, ec, TILTCAS_TOLERANCE);
+         "(tolerance {tol_text})\\n", TILTCAS_N_TESTS, eu, ed, ec);
+  printf("largest error / tolerance: u %.3g, det_delta %.3g, cond_delta %.3g\\n", ru, rd, rc);
   printf(bad ? "FAIL\\n" : "PASS\\n");
   return bad;
 }}
@@ -171,10 +188,10 @@ int main(int argc, char** argv) {{
   for (r = 0; r < REPEATS; ++r) {{
     double t0 = now();
     for (c = 0; c < n; ++c) {{
-      double u[4], det_delta, cond_delta;
+      {real} u[4], det_delta, cond_delta;
       i = (int)(c % TILTCAS_N_TESTS);
       tiltcas_controller({call});
-      sink += u[0];
+      sink += (double)u[0];
     }}
     t[r] = (now() - t0) / (double)n * 1e9;
   }}
@@ -221,6 +238,7 @@ bench: bench_controller
 
 clean:
 \trm -f *.o example test_controller bench_controller
+\trm -rf arm
 
 .PHONY: all test bench clean
 """
@@ -243,12 +261,12 @@ I_B = diag({inertia}) kg m^2, Kf = {Kf} N s^2, Km = {Km} N m s^2.
 
 ```sh
 make            # ./example: one call at a hover-like state
-make test       # {n_tests} reference vectors from the CasADi SX Function, tolerance {tol:g}
+make test       # {n_tests} reference vectors from the CasADi SX Function, tolerance {tol_text}
 make bench      # nanoseconds per call
 ```
 
 `CC`, `CFLAGS`, `LDLIBS` can be overridden (`make test CC=clang`). The test's error is
-|a - b| / max(1, |b|) for `u` and `cond_delta`, and |a - b| / |b| for `det_delta`.
+{err_text}
 
 ## Signature
 
@@ -257,8 +275,9 @@ make bench      # nanoseconds per call
 int tiltcas_controller({params});
 ```
 
-Returns 0 on success. All arrays are `double`, dense, in the order below. Reentrant:
-the work arrays ({sz_w} doubles) live on the stack. The CasADi-level function
+Returns 0 on success. All arrays are `{real}` ({precision} precision), dense, in the
+order below. Reentrant, no heap, no global mutable state: the work arrays ({sz_w}
+values) live on the stack. The CasADi-level function
 `{name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem)`
 (`{name}.h`, with `{name}_work` for the work sizes) is also available.
 
@@ -290,5 +309,263 @@ the attitude as (phi, theta, psi) of W_R = Rz(psi) Ry(theta) Rx(phi) (Eq. (2)).
 | `main.c` | example |
 | `test_controller.c`, `reference_data.h` | reference test ({n_tests} random states, seed {seed}) |
 | `bench_controller.c` | timing loop |
-| `{manifest}` | what was exported, by which versions |
+| `{manifest}` | what was exported, by which versions{manifest_more} |
+{files_more}
+{target_text}"""
+
+STARTUP_C = """\
+/* Bare-metal startup of the tiltcas test images (generated): vector table, reset handler
+ * (FPU on, .data copied, .bss zeroed), main, exit through semihosting (SYS_EXIT: status 0
+ * for main() == 0, else 1). With -DTILTCAS_STDIO, newlib's rdimon (--specs=rdimon.specs)
+ * carries stdio over semihosting. No heap is used by this file. */
+#include <stdint.h>
+#ifdef TILTCAS_STDIO
+#include <stdio.h>
+extern void initialise_monitor_handles(void);
+#endif
+
+extern int main(void);
+extern uint32_t __data_load__, __data_start__, __data_end__, __bss_start__, __bss_end__, __stack_top__;
+void Reset_Handler(void);
+int tiltcas_semihost(int op, const void *arg);
+
+int tiltcas_semihost(int op, const void *arg) {
+  register int r0 __asm__("r0") = op;
+  register const void *r1 __asm__("r1") = arg;
+  __asm__ volatile("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
+  return r0;
+}
+
+static void tiltcas_exit(int status) {
+  /* ADP_Stopped_ApplicationExit (QEMU exits 0) or ADP_Stopped_RunTimeErrorUnknown (1) */
+  tiltcas_semihost(0x18, (const void *)(uintptr_t)(status == 0 ? 0x20026u : 0x20023u));
+  for (;;) {
+  }
+}
+
+static void Fault_Handler(void) {
+  tiltcas_semihost(0x04, "FAIL: processor fault\\n");
+  tiltcas_exit(1);
+}
+
+__attribute__((section(".vectors"), used)) static void (*const vectors[16])(void) = {
+    (void (*)(void))(&__stack_top__), Reset_Handler, Fault_Handler, Fault_Handler,
+    Fault_Handler, Fault_Handler, Fault_Handler, 0, 0, 0, 0, Fault_Handler, Fault_Handler, 0,
+    Fault_Handler, Fault_Handler};
+
+void Reset_Handler(void) {
+  uint32_t *src = &__data_load__, *dst = &__data_start__;
+  int status;
+#if defined(__ARM_FP)
+  *(volatile uint32_t *)0xE000ED88u |= 0xFu << 20; /* CPACR: CP10, CP11 full access */
+  __asm__ volatile("dsb\\n\\tisb" ::: "memory");
+#endif
+  while (dst < &__data_end__) *dst++ = *src++;
+  for (dst = &__bss_start__; dst < &__bss_end__;) *dst++ = 0u;
+#ifdef TILTCAS_STDIO
+  initialise_monitor_handles();
+#endif
+  status = main();
+#ifdef TILTCAS_STDIO
+  fflush(stdout);
+#endif
+  tiltcas_exit(status);
+}
+"""
+
+LINKER_LD = """\
+/* Memory of the MPS2 board models of QEMU (AN386 Cortex-M4, AN500 Cortex-M7): 4 MiB of
+ * SSRAM at 0 for code, 4 MiB at 0x20000000 for data and stack (generated by tiltcas). */
+MEMORY
+{
+  CODE (rx) : ORIGIN = 0x00000000, LENGTH = 4M
+  RAM (rwx) : ORIGIN = 0x20000000, LENGTH = 4M
+}
+ENTRY(Reset_Handler)
+SECTIONS
+{
+  .text : { KEEP(*(.vectors)) *(.text*) *(.rodata*) . = ALIGN(4); } > CODE
+  .ARM.exidx : { *(.ARM.exidx*) } > CODE
+  .data : { __data_start__ = .; *(.data*) . = ALIGN(4); __data_end__ = .; } > RAM AT > CODE
+  __data_load__ = LOADADDR(.data);
+  .bss (NOLOAD) : { __bss_start__ = .; *(.bss*) *(COMMON) . = ALIGN(4); __bss_end__ = .; } > RAM
+  end = __bss_end__;  /* only newlib's rdimon (the test image's stdio) grows a heap from here */
+  __stack_top__ = ORIGIN(RAM) + LENGTH(RAM);
+}
+"""
+
+PROBE_C = """\
+/* Probe of the exported law on the board model (generated by tiltcas): no stdio, no heap.
+ * 1. Instructions per call: under qemu-system-arm -icount shift=0 one instruction is one
+ *    ns of virtual time, read through the SysTick (the board's 25 MHz clock); a loop of a
+ *    known instruction count calibrates instructions per tick. An estimate: QEMU models
+ *    no pipeline, caches, wait states or FPU latencies.
+ * 2. Stack: {paint_kib} KiB below the stack pointer are painted, the calls run, and the
+ *    deepest word written is the stack one call used (libm included).
+ * Prints one line, tiltcas-probe key=value ..., through semihosting (SYS_WRITE0). */
+#include <stdint.h>
+{includes}
+#include "{reference}"
+
+int tiltcas_semihost(int op, const void *arg);
+
+#define SYST ((volatile uint32_t *)0xE000E010u)
+#define PAINT_WORDS ({paint_kib}u * 256u)
+#define PATTERN 0xA5A5A5A5u
+#define REPEATS 3
+#define CAL_LOOPS 250000u
+
+static void put_text(char *b, int *n, const char *s) {{
+  while (*s) b[(*n)++] = *s++;
+}}
+
+static void put_uint(char *b, int *n, uint32_t v) {{
+  char d[12];
+  int k = 0;
+  do {{
+    d[k++] = (char)('0' + v % 10u);
+    v /= 10u;
+  }} while (v);
+  while (k) b[(*n)++] = d[--k];
+}}
+
+static uint32_t elapsed(uint32_t t0, uint32_t t1) {{ return (t0 - t1) & 0xFFFFFFu; }} /* counts down */
+
+__attribute__((noinline)) static void spin(uint32_t n) {{
+  __asm__ volatile("1: subs %0, %0, #1\\n\\tbne 1b" : "+r"(n) : : "cc");
+}}
+
+__attribute__((noinline)) static int one(int i) {{
+{setup}
+  return {call};
+}}
+
+__attribute__((noinline)) static int none(int i) {{ return i < 0; }}
+
+static uint32_t stack_pointer(void) {{
+  uint32_t sp;
+  __asm__ volatile("mov %0, sp" : "=r"(sp));
+  return sp;
+}}
+
+int main(void) {{
+  uint32_t ticks = 0u, empty = 0u, cal, t0, top;
+  volatile uint32_t *p, *lo; /* volatile: the painting stays a loop here, not a memset call */
+  char b[256];
+  int r, i, n = 0, bad = 0;
+  SYST[1] = 0xFFFFFFu; /* reload */
+  SYST[2] = 0u;
+  SYST[0] = 5u; /* enabled, processor clock, no interrupt */
+  t0 = SYST[2];
+  spin(CAL_LOOPS);
+  cal = elapsed(t0, SYST[2]);
+  top = stack_pointer() & ~3u;
+  lo = (volatile uint32_t *)(top - 4u * PAINT_WORDS);
+  for (p = lo; p < (volatile uint32_t *)top; ++p) *p = PATTERN;
+  for (r = 0; r < REPEATS; ++r) {{
+    t0 = SYST[2];
+    for (i = 0; i < {n_tests}; ++i) bad |= one(i);
+    ticks += elapsed(t0, SYST[2]);
+    t0 = SYST[2];
+    for (i = 0; i < {n_tests}; ++i) bad |= none(i);
+    empty += elapsed(t0, SYST[2]);
+  }}
+  for (p = lo; p < (volatile uint32_t *)top && *p == PATTERN; ++p) {{
+  }}
+  put_text(b, &n, "tiltcas-probe calls=");
+  put_uint(b, &n, (uint32_t)(REPEATS * {n_tests}));
+  put_text(b, &n, " ticks=");
+  put_uint(b, &n, ticks);
+  put_text(b, &n, " empty_ticks=");
+  put_uint(b, &n, empty);
+  put_text(b, &n, " cal_insns=");
+  put_uint(b, &n, 2u * CAL_LOOPS);
+  put_text(b, &n, " cal_ticks=");
+  put_uint(b, &n, cal);
+  put_text(b, &n, " stack=");
+  put_uint(b, &n, top - (uint32_t)(uintptr_t)p);
+  put_text(b, &n, " painted=");
+  put_uint(b, &n, 4u * PAINT_WORDS);
+  put_text(b, &n, " status=");
+  put_uint(b, &n, (uint32_t)bad);
+  put_text(b, &n, "\\n");
+  b[n] = 0;
+  tiltcas_semihost(0x04, b);
+  return bad || p == lo; /* p == lo: the painted region was too small */
+}}
+"""
+
+CROSS_MAKEFILE = """
+# ---- cross build for {target}: {board}, {precision} precision ----
+#   make cross       arm/test.elf (the reference test) and arm/probe.elf (the law alone)
+#   make qemu-test   the reference test on qemu-system-arm -machine {machine} (semihosting)
+#   make qemu-probe  instructions per call under QEMU -icount (an estimate), stack depth
+#   make memory      arm-none-eabi-size of the law's objects and their -fstack-usage
+# Needs arm-none-eabi-gcc, newlib and qemu-system-arm (Debian/Ubuntu:
+#   apt-get install -y gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)
+XPREFIX ?= arm-none-eabi-
+XCC = $(XPREFIX)gcc
+XSIZE = $(XPREFIX)size
+QEMU ?= qemu-system-arm
+QEMU_MACHINE = {machine}
+XARCH = {arch}
+XWARN = {warn}
+XOPT ?= -O2
+XCFLAGS = $(XARCH) $(XOPT) -std=c99 -ffp-contract=off -ffunction-sections -fdata-sections $(XWARN)
+XLDFLAGS = $(XARCH) -nostartfiles -T mps2.ld -Wl,--gc-sections
+XLAW = {law_objs}
+QEMU_RUN = $(QEMU) -machine $(QEMU_MACHINE) -nographic -monitor none -serial none -semihosting
+
+arm:
+\tmkdir -p arm
+
+arm/%.o: %.c {headers} {reference} | arm
+\t$(XCC) $(XCFLAGS) -fstack-usage -fcallgraph-info=su -c -o $@ $<
+
+arm/startup_stdio.o: startup.c | arm
+\t$(XCC) $(XCFLAGS) -DTILTCAS_STDIO -c -o $@ startup.c
+
+arm/test.elf: arm/startup_stdio.o arm/{test}.o $(XLAW) mps2.ld
+\t$(XCC) $(XLDFLAGS) --specs=rdimon.specs -Wl,-Map=arm/test.map -o $@ arm/startup_stdio.o arm/{test}.o $(XLAW) -lm
+
+arm/probe.elf: arm/startup.o arm/probe.o $(XLAW) mps2.ld
+\t$(XCC) $(XLDFLAGS) -Wl,-Map=arm/probe.map -o $@ arm/startup.o arm/probe.o $(XLAW) -lm
+
+cross: arm/test.elf arm/probe.elf
+
+qemu-test: arm/test.elf
+\t$(QEMU_RUN) -kernel arm/test.elf
+
+qemu-probe: arm/probe.elf
+\t$(QEMU_RUN) -icount shift=0 -kernel arm/probe.elf 2>&1  # SYS_WRITE0 goes to stderr
+
+memory: $(XLAW)
+\t$(XSIZE) $(XLAW)
+\tcat $(XLAW:.o=.su)
+
+cross-clean:
+\trm -rf arm
+
+.PHONY: cross qemu-test qemu-probe memory cross-clean
+"""
+
+CROSS_README = """
+## On the flight controller: {target} ({precision} precision)
+
+Board model: {board} (`qemu-system-arm -machine {machine}`); FPU: {fpu}.
+Needs `arm-none-eabi-gcc`, newlib and `qemu-system-arm` (Debian/Ubuntu:
+`{apt}`).
+
+```sh
+make cross        # arm/test.elf and arm/probe.elf, {flags}
+make qemu-test    # the reference test above, run on the board model (semihosting)
+make qemu-probe   # instructions per call under QEMU -icount (an estimate) and stack depth
+make memory       # arm-none-eabi-size and -fstack-usage of the law's objects
+```
+
+`startup.c` (vector table, reset handler) and `mps2.ld` (linker script) make the
+bare-metal images; `probe.c` calls the law without stdio. The test image prints through
+newlib's rdimon (`--specs=rdimon.specs`), whose stdio brings a heap; the law does not.
+
+{measured}
 """
