@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,8 +22,10 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.allocation.cbf_qp import STATUS_NAMES, CbfLimits, cbf_qp_function
+from tiltcas.codegen import targets as tg
 from tiltcas.codegen.builder import generate_sources
-from tiltcas.codegen.export import write_staged
+from tiltcas.codegen.export import CROSS_FILES, cross_files, cross_readme, write_staged
+from tiltcas.codegen.templates import PROBE_C
 from tiltcas.errors import ExportError, OutputError, ParameterError
 from tiltcas.model.params import REQUIRED_SIGNS
 from tiltcas.outputs import MANIFEST_NAME, OutputDir, prepare_dir, read_manifest
@@ -30,6 +33,8 @@ from tiltcas.outputs import MANIFEST_NAME, OutputDir, prepare_dir, read_manifest
 __all__ = [
     "ALLOCATION_NAME",
     "ALLOCATION_TOLERANCE",
+    "ALLOCATION_PRECISIONS",
+    "allocation_build",
     "AllocationExport",
     "export_allocation",
     "prepare_allocation_dir",
@@ -42,6 +47,44 @@ ALLOCATION_NAME = "tiltcas_cbf_qp"
 ALLOCATION_TOLERANCE = 1e-9
 #: Marks a finished allocation export.
 ALLOCATION_MANIFEST = "tiltcas_cbf_qp.json"
+#: Precisions the allocation is exported in: double only. Its PDAS result is accepted by
+#: a KKT check at a relative 1e-12 (:data:`tiltcas.allocation.pdas.PDAS_TOL`) and its
+#: active sets are decided by comparisons at that scale, which float32 (unit roundoff
+#: 6e-8) cannot resolve: a single-precision filter would be another algorithm.
+ALLOCATION_PRECISIONS: tuple[str, ...] = ("double",)
+
+
+def allocation_build(fn: ca.Function) -> tg.LawBuild:
+    """The cross build of the allocation, as data.
+
+    One object, one entry point; the probe calls the CasADi-level function with static
+    work arrays (the caller's, as in the test).
+    """
+    sizes = (("w", fn.sz_w()), ("iw", fn.sz_iw()), ("arg", fn.sz_arg()), ("res", fn.sz_res()))
+    sz = {k: max(1, v) for k, v in sizes}
+    setup = "\n".join(
+        [
+            f"  static casadi_real w[{sz['w']}];",
+            f"  static casadi_int iw[{sz['iw']}];",
+            f"  static const casadi_real *arg[{sz['arg']}];",
+            f"  static casadi_real *res[{sz['res']}];",
+            "  static double u[4], flags[13];",
+            "  arg[0] = REF_UFL[i]; arg[1] = REF_DELTA[i]; arg[2] = REF_RHS[i]; arg[3] = REF_VARPI[i];",
+            "  arg[4] = LIMITS;",
+            "  res[0] = u; res[1] = flags;",
+        ]
+    )
+    return tg.LawBuild(
+        sources=(ALLOCATION_NAME,),
+        headers=(f"{ALLOCATION_NAME}.h",),
+        entries=(ALLOCATION_NAME,),
+        test="test_cbf_qp",
+        reference="reference_cbf_qp.h",
+        n_tests="N_TESTS",
+        probe_setup=setup,
+        probe_call=f"{ALLOCATION_NAME}(arg, res, iw, w, 0)",
+        work_bytes=8 * (sz["w"] + sz["iw"]) + 4 * (sz["arg"] + sz["res"]),
+    )
 
 
 def random_instances(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -101,6 +144,13 @@ class AllocationExport:
     files: tuple[str, ...]
     n_tests: int
     statuses: dict
+    target: str = "host"
+    precision: str = "double"
+
+    @property
+    def target_build(self) -> dict | None:
+        """The cross build's record in ``tiltcas_cbf_qp.json`` (None if not built)."""
+        return json.loads((self.directory / ALLOCATION_MANIFEST).read_text()).get("target_build")
 
     def to_dict(self) -> dict:
         """JSON-ready summary."""
@@ -109,6 +159,8 @@ class AllocationExport:
             "files": list(self.files),
             "n_tests": self.n_tests,
             "statuses": dict(self.statuses),
+            "target": self.target,
+            "precision": self.precision,
         }
 
 
@@ -140,6 +192,7 @@ bench: bench_cbf_qp
 
 clean:
 \trm -f test_cbf_qp bench_cbf_qp
+\trm -rf arm
 
 .PHONY: all test bench clean
 """
@@ -273,12 +326,15 @@ ALLOCATION_FILES: tuple[str, ...] = (
 )
 
 
-def _export_names() -> list[str]:
+def _export_names(cross: bool = False) -> list[str]:
     """Every file an allocation export writes but the manifest of :mod:`tiltcas.outputs`."""
-    return sorted([f"{ALLOCATION_NAME}.c", f"{ALLOCATION_NAME}.h", *ALLOCATION_FILES, ALLOCATION_MANIFEST])
+    extra = CROSS_FILES if cross else ()
+    return sorted(
+        [f"{ALLOCATION_NAME}.c", f"{ALLOCATION_NAME}.h", *ALLOCATION_FILES, *extra, ALLOCATION_MANIFEST]
+    )
 
 
-def prepare_allocation_dir(out: Path | str, force: bool = False) -> OutputDir:
+def prepare_allocation_dir(out: Path | str, force: bool = False, cross: bool = False) -> OutputDir:
     """Check, before any work, that an allocation export may be written into ``out``.
 
     The rules of :mod:`tiltcas.outputs`, as for the FL export: ``out`` is absent, empty or
@@ -317,7 +373,7 @@ def prepare_allocation_dir(out: Path | str, force: bool = False) -> OutputDir:
         else:
             out_dir = prepare_dir(path, force=force, option="--out")
         casadi_path(out_dir.path.resolve(), "--out")
-        for name in _export_names():
+        for name in _export_names(cross):
             out_dir.check_name(name)
     except OutputError as exc:
         raise ExportError(str(exc)) from None
@@ -325,7 +381,13 @@ def prepare_allocation_dir(out: Path | str, force: bool = False) -> OutputDir:
 
 
 def export_allocation(
-    out: Path | str, n_tests: int = 200, seed: int = 0, force: bool = False
+    out: Path | str,
+    n_tests: int = 200,
+    seed: int = 0,
+    force: bool = False,
+    target: str = "host",
+    precision: str | None = None,
+    build: bool | None = None,
 ) -> AllocationExport:
     """Write the C folder of the ``cbf-qp`` allocation.
 
@@ -346,6 +408,15 @@ def export_allocation(
     force : bool
         Also write into a non-empty folder that is not a previous export, and replace the
         export's files changed since; nothing else of the folder is replaced or deleted.
+    target : {"host", "cortex-m7", "cortex-m4f"}
+        As for :func:`tiltcas.codegen.export_controller`: a Cortex-M target adds the cross
+        build (``make cross``, ``qemu-test``, ``qemu-probe``, ``memory``).
+    precision : {"double"}, optional
+        Double only (:data:`ALLOCATION_PRECISIONS`); on the Cortex-M4F the double
+        arithmetic is emulated in software.
+    build : bool, optional
+        As for :func:`tiltcas.codegen.export_controller`: measure the cross build at
+        export (None: when the tools are installed; True: required; False: never).
 
     Returns
     -------
@@ -353,13 +424,24 @@ def export_allocation(
 
     Raises
     ------
-    ParameterError, ExportError
+    ParameterError, ExportError, CompilerNotFoundError
     """
     if int(n_tests) != n_tests or n_tests < 1:
         raise ParameterError("n_tests", n_tests, "an integer >= 1")
-    out_dir = prepare_allocation_dir(out, force=force)
-    target = out_dir.path.resolve()
-    names = _export_names()
+    tgt = tg.get_target(target)
+    prec = "double" if precision is None else tg.check_precision(precision, tgt)
+    if prec not in ALLOCATION_PRECISIONS:
+        raise ParameterError(
+            "precision of the cbf-qp allocation",
+            prec,
+            "double (its PDAS KKT check works at a relative 1e-12, below float32's resolution)",
+        )
+    if build:
+        tg.require_tools(tgt)
+    do_build = tgt.cross and (build if build is not None else not tg.missing_tools())
+    out_dir = prepare_allocation_dir(out, force=force, cross=tgt.cross)
+    target_dir = out_dir.path.resolve()
+    names = _export_names(tgt.cross)
     fn = allocation_c_function()
     inst = random_instances(int(n_tests), seed)
     lim = TEST_LIMITS.vector()
@@ -378,8 +460,12 @@ def export_allocation(
         "sz_iw": max(1, fn.sz_iw()),
         "sz_w": max(1, fn.sz_w()),
     }
+    law = allocation_build(fn)
+    makefile = MAKEFILE.format(name=ALLOCATION_NAME)
+    if tgt.cross:
+        makefile += tg.cross_makefile(tgt, prec, law)
     files = {
-        "Makefile": MAKEFILE.format(name=ALLOCATION_NAME),
+        "Makefile": makefile,
         "test_cbf_qp.c": TEST_C.format(common=COMMON_C.format(name=ALLOCATION_NAME, **sizes)),
         "bench_cbf_qp.c": BENCH_C.format(common=COMMON_C.format(name=ALLOCATION_NAME, **sizes)),
         "README.md": README.format(
@@ -412,14 +498,43 @@ def export_allocation(
         ),
     }
 
+    if tgt.cross:
+        files.update(cross_files(prec))
+        files["probe.c"] = PROBE_C.format(
+            paint_kib=16,
+            includes=f'#include "{ALLOCATION_NAME}.h"',
+            reference=law.reference,
+            setup=law.probe_setup,
+            call=law.probe_call,
+            n_tests=law.n_tests,
+        )
+    readme = files.pop("README.md")
+
     def write(tmp: Path) -> None:  # as the FL export: tiltcas.codegen.export.write_staged
         cg = ca.CodeGenerator(f"{ALLOCATION_NAME}.c", {"with_header": True})
         cg.add(fn)
         generate_sources(cg, tmp)
+        tg.prepare_source(tmp / f"{ALLOCATION_NAME}.c", prec)
         for fname, text in files.items():
             (tmp / fname).write_text(text, encoding="utf-8")
-        manifest = {"casadi": ca.__version__, "n_tests": n, "seed": seed, "statuses": counts}
+        record = None
+        if do_build:
+            try:
+                record = tg.measure(tmp, tgt, law)
+            finally:
+                shutil.rmtree(tmp / "arm", ignore_errors=True)
+        text = readme + (cross_readme(tgt, prec, record) if tgt.cross else "")
+        (tmp / "README.md").write_text(text, encoding="utf-8")
+        manifest = {
+            "casadi": ca.__version__,
+            "n_tests": n,
+            "seed": seed,
+            "statuses": counts,
+            "target": tgt.name,
+            "precision": prec,
+            "target_build": record,
+        }
         (tmp / ALLOCATION_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
 
     write_staged(out_dir, names, write)
-    return AllocationExport(target, tuple(sorted([*names, MANIFEST_NAME])), n, counts)
+    return AllocationExport(target_dir, tuple(sorted([*names, MANIFEST_NAME])), n, counts, tgt.name, prec)

@@ -67,7 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--check",
         action="store_true",
-        help="run `make -C DIR test` after exporting (needs cc and make) (default: off)",
+        help="run `make -C DIR test` after exporting (needs cc and make); with a cortex-m "
+        "--target also build, test and measure on QEMU (a missing cross tool is an error "
+        "before any work) (default: off)",
     )
     from tiltcas.budget import add_budget_options
 
@@ -78,6 +80,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="exact",
         help="cbf-qp: also export the QP safety filter (docs/allocation.md) into DIR/cbf_qp "
         "(its own make test / make bench) (default: exact, the controller alone)",
+    )
+    p.add_argument(
+        "--target",
+        choices=("host", "cortex-m7", "cortex-m4f"),
+        default="host",
+        help="where the C is to run: host, or a flight controller: cortex-m7 (double-precision "
+        "FPU, QEMU board mps2-an500) or cortex-m4f (single-precision FPU, mps2-an386), which add "
+        "make cross / qemu-test / qemu-probe / memory and record sizes, stack and instructions per "
+        "call when arm-none-eabi-gcc and qemu-system-arm are installed (default: host)",
+    )
+    p.add_argument(
+        "--precision",
+        choices=("double", "single"),
+        default=None,
+        help="floating-point type of the generated C and of every array of the interface "
+        "(default: double, single for cortex-m4f; the cbf-qp allocation is double only)",
     )
     p.add_argument("--json", action="store_true", help="print what was written as JSON (default: text)")
     p.set_defaults(func=run)
@@ -94,16 +112,30 @@ def run(args: argparse.Namespace) -> int:
     """
     from tiltcas.budget import check, export_estimate
     from tiltcas.codegen import CompileError, CompilerNotFoundError, export_controller, run_make
+    from tiltcas.codegen import targets as tg
 
     check(export_estimate(args.tests), memory_limit=args.memory_limit)
+    target = tg.get_target(getattr(args, "target", "host"))
+    precision = tg.check_precision(getattr(args, "precision", None), target)
+    build = True if (args.check and target.cross) else None
     allocation = getattr(args, "allocation", "exact") == "cbf-qp"
+    if build:  # before any work: a build was asked for and needs the cross tools
+        tg.require_tools(target)
     if allocation:  # both folders are checked before either export writes anything
-        from tiltcas.allocation.export import prepare_allocation_dir
+        from tiltcas.allocation.export import ALLOCATION_PRECISIONS, prepare_allocation_dir
         from tiltcas.codegen.builder import casadi_path
+        from tiltcas.errors import ParameterError
         from tiltcas.outputs import prepare_dir
 
+        if precision not in ALLOCATION_PRECISIONS:
+            raise ParameterError(
+                "--precision with --allocation cbf-qp",
+                precision,
+                "double (the cbf-qp filter's PDAS KKT check works at a relative 1e-12, below "
+                "float32's resolution); export the FL law alone in single precision",
+            )
         fl_dir = casadi_path(prepare_dir(args.out, force=args.force, option="--out").path.resolve(), "--out")
-        prepare_allocation_dir(fl_dir / "cbf_qp", force=args.force)
+        prepare_allocation_dir(fl_dir / "cbf_qp", force=args.force, cross=target.cross)
     result = export_controller(
         args.out,
         gait=args.gait,
@@ -111,6 +143,9 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         force=args.force,
         measurement=args.measurement,
+        target=target.name,
+        precision=precision,
+        build=build,
     )
     out = result.to_dict()
     out["measurement"] = args.measurement
@@ -120,10 +155,18 @@ def run(args: argparse.Namespace) -> int:
         from tiltcas.allocation.export import export_allocation
 
         alloc = export_allocation(
-            result.directory / "cbf_qp", n_tests=max(args.tests, 200), seed=args.seed, force=args.force
+            result.directory / "cbf_qp",
+            n_tests=max(args.tests, 200),
+            seed=args.seed,
+            force=args.force,
+            target=target.name,
+            precision=precision,
+            build=build,
         )
         out["allocation"] = alloc.to_dict()
+        out["allocation"]["target_build"] = alloc.target_build
         alloc_dir = alloc.directory
+    out["target_build"] = result.target_build
     if args.check:
         try:
             out["check"] = run_make(result.directory, "test").strip().splitlines()[-2:]
@@ -140,11 +183,35 @@ def run(args: argparse.Namespace) -> int:
     else:
         mode = "alpha is an input" if result.gait is None else f"gait {tuple(result.gait)} baked in"
         print(
-            f"exported the FL controller to {result.directory} ({mode}, {result.n_tests} reference vectors)"
+            f"exported the FL controller to {result.directory} ({mode}, {result.n_tests} reference "
+            f"vectors, {target.name}, {precision} precision)"
         )
         for line in out.get("check", []) + out.get("allocation_check", []):
             print(line)
+        for what, record in (
+            ("FL law", out["target_build"]),
+            ("cbf-qp", (out.get("allocation") or {}).get("target_build")),
+        ):
+            if record:
+                print(_summary(what, record))
         print(f"build and test: make -C {shlex.quote(str(result.directory))} test")
+        if target.cross:
+            where = shlex.quote(str(result.directory))
+            print(f"on the board model: make -C {where} qemu-test (and qemu-probe, memory)")
+            if result.target_build is None:
+                print(f"not measured: {', '.join(tg.missing_tools())} missing ({tg.APT_LINE})")
         if alloc_dir is not None:
             print(f"cbf-qp allocation: make -C {shlex.quote(str(alloc_dir))} test (make bench: ns per call)")
     return status
+
+
+def _summary(what: str, record: dict) -> str:
+    """One line of what the cross build measured."""
+    stack = ", ".join(f"{e} {v['bytes']} B" for e, v in record["stack"].items())
+    probe = record.get("qemu_probe") or {}
+    test = (record.get("qemu_test") or ["not run"])[-1]
+    return (
+        f"{what} on {record['target']}: text {record['law_text']} B, data+bss {record['law_data_bss']} B, "
+        f"worst-case stack {stack} (measured {probe.get('measured_stack_bytes', '-')} B), "
+        f"~{probe.get('insns_per_call', 0):.0f} instructions per call (QEMU estimate), qemu-test {test}"
+    )

@@ -233,7 +233,10 @@ def _reference_vectors(
     else:
         law_fn = law.control
     if precision == "single":  # a baked-in gait is no input: its alpha stays as it is
-        data = {k: v if (k == "alpha" and gait is not None) else v.astype(np.float32).astype(float) for k, v in data.items()}
+        data = {
+            k: v if (k == "alpha" and gait is not None) else v.astype(np.float32).astype(float)
+            for k, v in data.items()
+        }
     u, det, cond, _ = law_fn.map(4 * n)(data["x"].T, data["ref"].T, data["alpha"].T, data["gains"].T)
     det, cond = np.asarray(det).ravel(), np.asarray(cond).ravel()
     keep = np.flatnonzero(np.isfinite(cond) & (cond < 1e6))[:n]
@@ -570,7 +573,9 @@ def _write_export(
         )
     files["main.c"] = MAIN_C.format(
         state=state,
-        alpha=example_alpha.replace("-0.1, 0.1, -0.2, 0.1", "-0.1f, 0.1f, -0.2f, 0.1f") if single else example_alpha,
+        alpha=example_alpha.replace("-0.1, 0.1, -0.2, 0.1", "-0.1f, 0.1f, -0.2f, 0.1f")
+        if single
+        else example_alpha,
         real=real,
         gains="1, 1, 1, 1, 1, 1, 1, 1, 1, 10, 5, 10",
         call=", ".join(
@@ -613,7 +618,8 @@ def _write_export(
         if key == "alpha" and not has_alpha:
             continue
         data.append(
-            f"static const {real} {cname}[TILTCAS_N_TESTS][{width}] = {{\n{_c_array(vectors[key], single)}\n}};"
+            f"static const {real} {cname}[TILTCAS_N_TESTS][{width}] = "
+            f"{{\n{_c_array(vectors[key], single)}\n}};"
         )
     data.append(f"static const double REF_U[TILTCAS_N_TESTS][4] = {{\n{_c_array(vectors['u'])}\n}};")
     for cname, key in (("REF_DET", "det_delta"), ("REF_COND", "cond_delta")):
@@ -674,7 +680,9 @@ def _write_export(
         outputs=rows(outs),
         seed=seed,
         manifest=EXPORT_MANIFEST,
-        manifest_more=" and, for a Cortex-M target, the measured sizes, stack and cost" if target.cross else "",
+        manifest_more=" and, for a Cortex-M target, the measured sizes, stack and cost"
+        if target.cross
+        else "",
         files_more=(
             "| `startup.c`, `mps2.ld`, `probe.c` | bare-metal startup, linker script, probe "
             "(instructions per call, stack) |"

@@ -526,7 +526,9 @@ def measure(directory: Path | str, target: Target, law: LawBuild, run_qemu: bool
     objs = [f"arm/{s}.o" for s in law.sources]
     xsize = shutil.which("arm-none-eabi-size") or "arm-none-eabi-size"
     sizes = parse_size(
-        subprocess.run([xsize, *objs, "arm/probe.elf"], cwd=d, capture_output=True, text=True, check=True).stdout
+        subprocess.run(
+            [xsize, *objs, "arm/probe.elf"], cwd=d, capture_output=True, text=True, check=True
+        ).stdout
     )
     law_sizes = {k: v for k, v in sizes.items() if k.endswith(".o")}
     frames, calls = parse_callgraph([(d / f"arm/{s}.ci").read_text() for s in law.sources])
@@ -580,7 +582,6 @@ def fmt_bytes(n: int | None) -> str:
     return f"{n} B ({n / 1024:.2f} KiB)"
 
 
-
 def report_markdown(record: dict | None) -> str:
     """What :func:`measure` recorded, as the Markdown table of an export's README."""
     if record is None:
@@ -606,9 +607,10 @@ def report_markdown(record: dict | None) -> str:
     if record.get("caller_work_bytes"):
         lines.append(f"| work arrays the caller provides | {fmt_bytes(record['caller_work_bytes'])} |")
     image = record.get("probe_image") or {}
+    heap = ", ".join(record["heap_symbols_in_probe_map"]) or "none"
     lines += [
         f"| recursion in the call graph | {' -> '.join(record['recursion']) or 'none'} |",
-        f"| heap symbols in the probe's link map | {', '.join(record['heap_symbols_in_probe_map']) or 'none'} |",
+        f"| heap symbols in the probe's link map | {heap} |",
         f"| probe image (law + libm + startup): text / data / bss | {image.get('text')} / "
         f"{image.get('data')} / {image.get('bss')} B |",
     ]

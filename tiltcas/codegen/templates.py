@@ -526,7 +526,8 @@ arm/startup_stdio.o: startup.c | arm
 \t$(XCC) $(XCFLAGS) -DTILTCAS_STDIO -c -o $@ startup.c
 
 arm/test.elf: arm/startup_stdio.o arm/{test}.o $(XLAW) mps2.ld
-\t$(XCC) $(XLDFLAGS) --specs=rdimon.specs -Wl,-Map=arm/test.map -o $@ arm/startup_stdio.o arm/{test}.o $(XLAW) -lm
+\t$(XCC) $(XLDFLAGS) --specs=rdimon.specs -Wl,-Map=arm/test.map -o $@ \\
+\t  arm/startup_stdio.o arm/{test}.o $(XLAW) -lm
 
 arm/probe.elf: arm/startup.o arm/probe.o $(XLAW) mps2.ld
 \t$(XCC) $(XLDFLAGS) -Wl,-Map=arm/probe.map -o $@ arm/startup.o arm/probe.o $(XLAW) -lm
