@@ -128,11 +128,15 @@ def run(args: argparse.Namespace) -> int:
         from tiltcas.outputs import prepare_dir
 
         if precision not in ALLOCATION_PRECISIONS:
+            given = getattr(args, "precision", None) is not None
             raise ParameterError(
-                "--precision with --allocation cbf-qp",
+                "--precision with --allocation cbf-qp"
+                if given
+                else f"--precision (the default of --target {target.name}) with --allocation cbf-qp",
                 precision,
                 "double (the cbf-qp filter's PDAS KKT check works at a relative 1e-12, below "
-                "float32's resolution); export the FL law alone in single precision",
+                "float32's resolution); pass --precision double, or export the FL law alone in single "
+                "precision",
             )
         fl_dir = casadi_path(prepare_dir(args.out, force=args.force, option="--out").path.resolve(), "--out")
         prepare_allocation_dir(fl_dir / "cbf_qp", force=args.force, cross=target.cross)
