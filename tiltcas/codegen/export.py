@@ -680,9 +680,7 @@ def _write_export(
         outputs=rows(outs),
         seed=seed,
         manifest=EXPORT_MANIFEST,
-        manifest_more=" and, for a Cortex-M target, the measured sizes, stack and cost"
-        if target.cross
-        else "",
+        manifest_more=", and the sizes, stack and cost measured on the target" if target.cross else "",
         files_more=(
             "| `startup.c`, `mps2.ld`, `probe.c` | bare-metal startup, linker script, probe "
             "(instructions per call, stack) |"
