@@ -62,9 +62,8 @@ def main() -> int:
     ok = True
     for name, limit in TARGETS.items():
         ratio = statistics.median([t / b for t, b in zip(times[name], base, strict=True)])
-        print(
-            f"  {name:8s} {statistics.median(times[name]) * 1e3:.3f} ms, ratio {ratio:.2f} (target <= {limit})"
-        )
+        ms = statistics.median(times[name]) * 1e3
+        print(f"  {name:8s} {ms:.3f} ms, ratio {ratio:.2f} (target <= {limit})")
         ok &= ratio <= limit
     print("targets met" if ok else "a target is missed")
     del stable
