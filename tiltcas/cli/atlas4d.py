@@ -9,13 +9,14 @@ from tiltcas.cli.common import (
     add_criteria_options,
     add_execution_options,
     add_gain_options,
+    add_law_options,
     add_plant_options,
     add_simulation_options,
     add_start_option,
     config_from_args,
     criteria_from_args,
     finite_float,
-    gains_from_args,
+    law_from_args,
     positive_float,
     positive_int,
     print_json,
@@ -56,6 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_simulation_options(c)
     add_gain_options(c)
+    add_law_options(p)
     add_criteria_options(p)
     add_plant_options(p)
     e = p.add_argument_group("execution (no effect on results)")
@@ -86,9 +88,11 @@ def run(args: argparse.Namespace) -> int:
 
     grid = Grid4D(args.resolution, tuple(args.box))
     spec = vehicle_spec_from_args(args)  # a bad vehicle fails before any flight
+    law, gains = law_from_args(args)
     config = SweepConfig(
         start=args.start,
-        gains=gains_from_args(args),
+        gains=gains,
+        law=law,
         simulation=config_from_args(args),
         criteria=criteria_from_args(args),
         backend=args.backend,
