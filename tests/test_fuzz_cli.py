@@ -124,6 +124,8 @@ BASE["atlas4d"] += ["--max-flights", "20", "--out", "{tmp}/atlas4d"]
 BASE["query"] = ["{tmp}/atlas4d"]
 BASE["simulate"] += ["--memory-limit", "400M"]
 BASE["track"] = ["--duration", "0.2", "--memory-limit", "400M"]
+BASE["rotorpy"] = ["--gait", "-0.1", "0.1", "-0.2", "0.1", "--duration", "0.2", "--settle-window", "0.2"]
+BASE["rotorpy"] += ["--control-rate", "100", "--max-steps", "2000"]
 
 
 def _options() -> dict[str, list[argparse.Action]]:

@@ -37,6 +37,7 @@ COMMANDS: tuple[str, ...] = (
     "atlas4d",
     "query",
     "track",
+    "rotorpy",
 )
 
 
