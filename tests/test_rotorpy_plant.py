@@ -243,6 +243,10 @@ def test_missing_rotorpy_is_a_parameter_error_naming_it(monkeypatch, capsys):
         (["--duration", "3.0011"], "duration"),
         (["--law", "indi"], "--law"),
         (["--param-error", "m=2"], "param_error"),
+        (["--aero-coefficient", "k_x=1"], "aero_coefficient"),
+        (["--aero-coefficient", "k_d=-1"], "aero_coefficient[k_d]"),
+        (["--no-aero", "--aero-coefficient", "k_d=0"], "aero_coefficient"),
+        (["--vehicle", "/proc/nonexistent.toml"], "vehicle"),
     ],
 )
 def test_cli_bad_input_exits_2_before_work(extra, needle, capsys, monkeypatch):
@@ -322,3 +326,22 @@ def test_gait1_on_rotorpy_converges_to_tiltcas_simulator_with_the_control_period
         assert 1.8 < ratio < 2.2, f"quantity {k}: ratio {ratio:.3f}, errors {errs}"
     att, z, _ = errs[500.0]
     assert att < 4e-3 and z < 4e-3, errs
+
+
+@pytest.mark.compiler
+@pytest.mark.skipif(not _have_cc(), reason="no C compiler on PATH")
+def test_cli_json_has_the_keys_of_simulate(capsys):
+    import json
+
+    from tiltcas.cli import main
+
+    short = ["--gait", "-0.1", "0.1", "-0.2", "0.1", "--duration", "0.2", "--settle-window", "0.2", "--json"]
+    assert main(["simulate", *short, "--backend", "sx"]) == 0
+    sim = json.loads(capsys.readouterr().out)
+    assert main(["rotorpy", *short, "--control-rate", "100", "--wind", "1", "0", "0"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert set(sim) <= set(got), set(sim) - set(got)
+    assert got["dt"] == 0.01 and got["t_end"] == pytest.approx(0.2) and got["integrator"] == "rotorpy:RK45"
+    assert got["rotorpy"]["tau_m"] == 0.005 and got["rotorpy"]["wind"] == [1.0, 0.0, 0.0]
+    assert got["plant"]["model"] == "rotorpy" and got["design"]["timing"]["rate"] == 100.0
+    assert got["verdict"] in ("stable", "unstable") and got["start"] == "paper"

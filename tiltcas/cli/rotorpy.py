@@ -86,6 +86,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="switch off RotorPy's parasitic drag, rotor drag, inflow, lift and flapping (default: on)",
     )
     r.add_argument(
+        "--aero-coefficient",
+        nargs="+",
+        metavar="KEY=VALUE",
+        help="replace RotorPy's default aerodynamic coefficients, KEY one of c_Dx c_Dy c_Dz k_d k_z "
+        "k_h k_flap (RotorPy's units, e.g. k_d=0 k_h=0) (default: RotorPy's)",
+    )
+    r.add_argument(
         "--wind",
         nargs=3,
         type=finite_float,
@@ -140,6 +147,25 @@ def _spec(args: argparse.Namespace):
     return VehicleSpec(spec.vehicle, replace(plant, model="rigid"), spec.design, spec.timing)
 
 
+def _coefficients(items: list[str] | None) -> tuple[tuple[str, float], ...]:
+    """``KEY=VALUE`` pairs of ``--aero-coefficient`` (each key once)."""
+    from tiltcas.errors import ParameterError
+
+    out: dict[str, float] = {}
+    for text in items or ():
+        key, sep, val = text.partition("=")
+        key = key.strip()
+        if not sep:
+            raise ParameterError("aero_coefficient", text, "KEY=VALUE, e.g. k_d=0")
+        if key in out:
+            raise ParameterError("aero_coefficient", text, f"each KEY once ({key} is given twice)")
+        try:
+            out[key] = float(val)
+        except ValueError:
+            raise ParameterError("aero_coefficient", text, "KEY=VALUE with VALUE a number") from None
+    return tuple(out.items())
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas rotorpy``."""
     from tiltcas.flight.rotorpy_flight import RotorpyOptions, fly_rotorpy
@@ -149,7 +175,9 @@ def run(args: argparse.Namespace) -> int:
     gait = as_gait(args.gait)
     gains = gains_from_args(args)
     criteria = criteria_from_args(args)
-    options = RotorpyOptions(args.motor_time_constant, not args.no_aero, tuple(args.wind))
+    options = RotorpyOptions(
+        args.motor_time_constant, not args.no_aero, tuple(args.wind), _coefficients(args.aero_coefficient)
+    )
     spec = _spec(args)
     require_rotorpy()  # before the trim start, which takes a moment
     x0 = initial_state(args.start, gait, spec.vehicle)

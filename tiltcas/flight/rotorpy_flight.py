@@ -211,6 +211,9 @@ class RotorpyOptions:
         flapping) with its default coefficients, on tilted rotors.
     wind : tuple of 3 float
         Constant wind velocity, world frame, m/s (RotorPy's ``ConstantWind``).
+    coefficients : tuple of (str, float)
+        Aerodynamic coefficients that replace RotorPy's defaults (keys
+        :data:`tiltcas.flight.rotorpy_plant.AERO_KEYS`, values >= 0), with ``aero`` on.
     method : str
         ``solve_ivp`` method of RotorPy's ``step`` (RotorPy's default RK45).
     rtol, atol : float
@@ -220,6 +223,7 @@ class RotorpyOptions:
     motor_time_constant: float | None = None
     aero: bool = True
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    coefficients: tuple[tuple[str, float], ...] = ()
     method: str = "RK45"
     rtol: float = 1e-9
     atol: float = 1e-9
@@ -237,6 +241,19 @@ class RotorpyOptions:
         if not isinstance(self.aero, bool):
             raise ParameterError("aero", self.aero, "True or False")
         object.__setattr__(self, "wind", as_vector(self.wind, 3, "wind"))
+        from tiltcas.flight.rotorpy_plant import AERO_KEYS
+
+        coeffs = dict(self.coefficients)
+        for k, v in coeffs.items():
+            if k not in AERO_KEYS:
+                raise ParameterError("aero_coefficient", k, "one of " + ", ".join(AERO_KEYS))
+            x = check_finite(f"aero_coefficient[{k}]", v)
+            if x < 0:
+                raise ParameterError(f"aero_coefficient[{k}]", v, "a coefficient >= 0")
+            coeffs[k] = x
+        if coeffs and not self.aero:
+            raise ParameterError("aero_coefficient", coeffs, "no coefficient when the aerodynamics are off")
+        object.__setattr__(self, "coefficients", tuple(sorted(coeffs.items())))
         if self.method not in METHODS:
             raise ParameterError("method", self.method, "one of " + ", ".join(METHODS))
         object.__setattr__(self, "rtol", check_positive("rtol", self.rtol))
@@ -244,7 +261,7 @@ class RotorpyOptions:
 
     def to_dict(self) -> dict:
         """JSON-ready description."""
-        return {**asdict(self), "wind": list(self.wind)}
+        return {**asdict(self), "wind": list(self.wind), "coefficients": dict(self.coefficients)}
 
 
 @dataclass(frozen=True)
@@ -421,7 +438,7 @@ def fly_rotorpy(
     _, _, x0_arr, offset_v = batch_inputs([alpha], gains, x0s, offset, 1)  # shape, rotation, reference
     x0_v = x0_arr[0]
     require_rotorpy()
-    qp = quad_params_of(spec.vehicle, spec.plant, options.motor_time_constant, None if options.aero else {})
+    qp = quad_params_of(spec.vehicle, spec.plant, options.motor_time_constant, _aero(options))
     ctl = controller if controller is not None else law_controller(law, spec.vehicle)
 
     from rotorpy.wind.default_winds import ConstantWind
@@ -500,6 +517,16 @@ def fly_rotorpy(
         vehicle_info=_vehicle_info(spec, qp, options, rate, law),
     )
     return RotorpyFlight(result, law, options, rate, qp, ctl.digest)
+
+
+def _aero(options: RotorpyOptions) -> dict[str, float]:
+    """The aerodynamic coefficients flown: RotorPy's defaults with the overrides, or none."""
+    if not options.aero:
+        return {}
+    from tiltcas.flight.rotorpy_plant import AERO_KEYS, rotorpy_defaults
+
+    defaults = rotorpy_defaults()
+    return {**{k: defaults[k] for k in AERO_KEYS}, **dict(options.coefficients)}
 
 
 def _euler(xp: np.ndarray, psi_prev: float | None) -> np.ndarray:
