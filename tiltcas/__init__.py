@@ -62,6 +62,8 @@ _FACE: dict[str, str] = {
     "FlightResult": "tiltcas.flight.results",
     "CbfLimits": "tiltcas.allocation.cbf_qp",
     "CbfSimulator": "tiltcas.allocation.flight",
+    "fly_rotorpy": "tiltcas.flight.rotorpy_flight",
+    "RotorpyOptions": "tiltcas.flight.rotorpy_flight",
     "Tracker": "tiltcas.track.tracker",
     "TrackResult": "tiltcas.track.tracker",
     "position_reference": "tiltcas.track.reference",
@@ -111,6 +113,8 @@ __all__ = [
     "FlightResult",
     "CbfLimits",
     "CbfSimulator",
+    "fly_rotorpy",
+    "RotorpyOptions",
     "Tracker",
     "TrackResult",
     "position_reference",
@@ -156,6 +160,7 @@ if TYPE_CHECKING:  # the same names for type checkers and IDEs, never imported a
     from tiltcas.conditions.trim import hover_trim
     from tiltcas.errors import ParameterError, TiltcasError
     from tiltcas.flight.results import FlightResult
+    from tiltcas.flight.rotorpy_flight import RotorpyOptions, fly_rotorpy
     from tiltcas.flight.simulator import Simulator
     from tiltcas.flight.vehicles import (
         ActuatorLimits,
