@@ -121,7 +121,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=200_000,
         metavar="N",
         help="refuse a flight of more than N control periods (each one solve_ivp call in Python, "
-        "2-3 ms) (default: 200000)",
+        "3-10 ms) (default: 200000)",
     )
     p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)

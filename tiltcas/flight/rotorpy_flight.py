@@ -382,7 +382,7 @@ def fly_rotorpy(
         Default :func:`law_controller` (``law``, ``spec.vehicle``).
     max_steps : int
         Refuse a flight of more control periods (each is one ``solve_ivp`` call in
-        Python, 2-3 ms: the default is about ten minutes of work).
+        Python, 3-10 ms: the default is 10-30 minutes of work).
 
     Returns
     -------
@@ -428,7 +428,7 @@ def fly_rotorpy(
     if n > max_steps:
         raise BudgetError(
             f"a RotorPy flight of {n} control periods ({duration:g} s at {rate:g} Hz) exceeds "
-            f"--max-steps {max_steps} (each period is one solve_ivp call, 2-3 ms); raise --max-steps "
+            f"--max-steps {max_steps} (each period is one solve_ivp call, 3-10 ms); raise --max-steps "
             "or fly shorter or slower"
         )
     check_judgeable(criteria, duration)
