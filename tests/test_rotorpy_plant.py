@@ -233,6 +233,22 @@ def test_missing_rotorpy_is_a_parameter_error_naming_it(monkeypatch, capsys):
     assert len(err.splitlines()) == 1 and "rotorpy" in err and "pip install rotorpy" in err
 
 
+def test_the_modules_import_without_rotorpy():
+    """rotorpy is imported inside the functions only."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['rotorpy'] = None\n"
+        "import tiltcas.flight.rotorpy_plant, tiltcas.flight.rotorpy_flight, tiltcas.cli.rotorpy\n"
+        "from tiltcas.cli import build_parser; build_parser()\n"
+        "assert 'scipy.integrate' not in sys.modules\n"
+        "print('ok')"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr
+
+
 @pytest.mark.parametrize(
     "extra, needle",
     [
