@@ -38,6 +38,7 @@ COMMANDS: tuple[str, ...] = (
     "query",
     "track",
     "tune",
+    "rotorpy",
 )
 
 
