@@ -295,7 +295,7 @@ class ExtendedLoop:
             k3 = self._rates((xs + h / 2 * k2)[0 : N_CL - 1], u_hold, p_plant)
             k4 = self._rates((xs + h * k3)[0 : N_CL - 1], u_hold, p_plant)
             xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        law_next = law_update(saturate(u_hold, xp[18:22], self.plant.limits))
+        law_next = law_update(u_hold, saturate(u_hold, xp[18:22], self.plant.limits))
         z_next = ca.vertcat(t + period, xs, law_next, buf_next, *extra_next)
         sample = ca.vertcat(x, u_hold, det, cond, xc_true[0], xc_true[1], xc_true[2])
         return ca.Function(
@@ -306,25 +306,25 @@ class ExtendedLoop:
             ["z_next", "sample"],
         )
 
-    def _law_sampled(self, xc, trig, ref, Fm, Tm, gains, s, p_law, acc, T):
+    def _law_sampled(self, xc, trig, ref, Fm, Tm, gains, s, p_law, acc, T, clamp: bool | None = None):
         """The law at a sample: the command, det, cond, and the update of its states.
 
-        The update is a function of the U applied over the period (after the delay line
-        and the motor limits): the integral law's clamping and the INDI filter of the
-        actuator signal need it.
+        The update is a function of the U held over the period (after the delay line) and
+        of the U the motors applied (after their limits): the integral law stops
+        integrating where they differ (clamping), the INDI filter reads the applied one.
         """
         name = self.control_law.name
         if name == "paper":
             u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
-            return u, det, cond, lambda u_applied: ca.SX(0, 1)
+            return u, det, cond, lambda u_held, u_applied: ca.SX(0, 1)
         y, y1, y2, delta, ma = self.law.parts_trig(xc, trig, Fm, Tm)
         if name == "integral":
             u, det, cond, _, e = integral_command(y, y1, y2, delta, ma, ref, gains, p_law, s)
 
-            def update_integral(u_applied: ca.SX) -> ca.SX:
-                if not self.plant.limits.active:
+            def update_integral(u_held: ca.SX, u_applied: ca.SX) -> ca.SX:
+                if not (self.plant.limits.active if clamp is None else clamp):
                     return s + T * e
-                bound = ca.mmax(ca.fabs(u_applied - u)) > 0
+                bound = ca.mmax(ca.fabs(u_applied - u_held)) > 0
                 return s + T * ca.if_else(bound, ca.DM.zeros(4), e)
 
             return u, det, cond, update_integral
@@ -335,7 +335,7 @@ class ExtendedLoop:
         y3m = ca.vertcat(filter_rates(s_f, s_d, sig, wc, zeta)[1], a_d)
         u, det, cond, _ = indi_command(y, y1m, y2m, y3m, delta, u_f, ref, gains)
 
-        def update_indi(u_applied: ca.SX) -> ca.SX:
+        def update_indi(u_held: ca.SX, u_applied: ca.SX) -> ca.SX:
             return ca.vertcat(
                 *filter_step(s_f, s_d, sig, wc, zeta, T),
                 *filter_step(a_f, a_d, acc, wc, zeta, T),
@@ -343,6 +343,49 @@ class ExtendedLoop:
             )
 
         return u, det, cond, update_indi
+
+    def law_step_functions(self) -> tuple[ca.Function, ca.Function]:
+        """The sampled law as two Functions of its measurements (what an export runs).
+
+        Returns
+        -------
+        command : casadi.Function
+            ``law_command(xc[16], trig[6], acc, s[n_law], ref[16], F, tau, gains[12], p_law)
+            -> (u[4], det_delta, cond_delta)``: ``xc`` the measured controller-model state
+            (Euler angles, position, velocity, body rates, rotor speeds), ``trig`` the sines
+            and cosines of its Euler angles, ``acc`` the measured vertical acceleration Z''
+            (INDI; unused by the other laws), ``s`` the law's states, ``F``/``tau`` the
+            allocation matrices' structural nonzeros as in ``alloc``, ``p_law``
+            (:meth:`~tiltcas.model.laws.ControlLaw.params`).
+        update : casadi.Function
+            ``law_update(xc, trig, acc, s, ref, F, tau, gains, p_law, u_held[4], u_applied[4], dt)
+            -> s_next``: the law's states after one control period ``dt`` over which
+            ``u_held`` (the command out of the delay line) was held and ``u_applied`` (what the
+            motors made of it under their limits) acted. The integral law stops where they
+            differ (always compared here; the simulator compares them only with motor limits,
+            where they can differ).
+
+        Both are the expressions the simulator's sampled controller flies
+        (:meth:`discrete_step`).
+        """
+        sp_f, sp_t = self._sp
+        xc, trig, acc = ca.SX.sym("xc", 16), ca.SX.sym("trig", 6), ca.SX.sym("acc")
+        s, ref = ca.SX.sym("s", self.n_law), ca.SX.sym("ref", 16)
+        Fm, Tm = ca.SX.sym("F", sp_f), ca.SX.sym("tau", sp_t)
+        gains, p_law = ca.SX.sym("gains", 12), ca.SX.sym("p_law", self.control_law.n_params)
+        u_held, u_applied, T = ca.SX.sym("u_held", 4), ca.SX.sym("u_applied", 4), ca.SX.sym("dt")
+        u, det, cond, update = self._law_sampled(xc, trig, ref, Fm, Tm, gains, s, p_law, acc, T, clamp=True)
+        ins = [xc, trig, acc, s, ref, Fm, Tm, gains, p_law]
+        names = ["xc", "trig", "acc", "s", "ref", "F", "tau", "gains", "p_law"]
+        command = ca.Function("law_command", ins, [u, det, cond], names, ["u", "det_delta", "cond_delta"])
+        step = ca.Function(
+            "law_update",
+            [*ins, u_held, u_applied, T],
+            [update(u_held, u_applied)],
+            [*names, "u_held", "u_applied", "dt"],
+            ["s_next"],
+        )
+        return command, step
 
     # ------------------------------------------------------------------ per-flight data
     def flight_parameters(self, ctrl_alloc: np.ndarray, gaits: Sequence[Sequence[float]]) -> np.ndarray:
