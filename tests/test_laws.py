@@ -309,3 +309,19 @@ def test_cli_flies_the_laws_and_refuses_bad_law_options(tmp_path, capsys):
         assert _status([*base, *extra]) == 2, extra
         err = capsys.readouterr().err
         assert "error" in err and "Traceback" not in err
+
+
+def test_plant_variants_share_one_built_loop_and_fly_the_same_numbers():
+    """A robust sweep's variants differ in run-time numbers only: the shared simulator's
+    flight equals a freshly built one's, bit for bit, and reports the variant's plant."""
+    e1, e2 = ParameterErrors({"m": 0.05, "L": -0.02}), ParameterErrors({"Kf": -0.08, "I": 0.06})
+    law = ControlLaw("indi")
+    gains, _ = default_gains("indi")
+    cfg = SimulationConfig(duration=3.0)
+    shared = Simulator(VehicleSpec(plant=PlantOptions(errors=e1)), law=law).with_plant_errors(e2)
+    fresh = Simulator(VehicleSpec(plant=PlantOptions(errors=e2)), law=law)
+    a, b = shared.run(GAIT_2, gains, config=cfg), fresh.run(GAIT_2, gains, config=cfg)
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.to_dict()["plant"] == b.to_dict()["plant"]
+    with pytest.raises(ParameterError):
+        Simulator(VehicleSpec(), law=law).with_plant_errors(e2)  # no loop of a plant with errors to share

@@ -274,6 +274,37 @@ class Simulator(SpecParts):
         )
         return cl, cl_ft
 
+    def with_plant_errors(self, errors) -> Simulator:
+        """The same simulator on a plant that differs only in its parameter errors, sharing every Function.
+
+        The errors enter a flight as run-time numbers (the plant vector of ``alloc``,
+        :func:`tiltcas.flight.plant.plant_parameters`), never the closed loop's expressions,
+        so the plant variants of a robust sweep fly on one built (and compiled) loop. Only a
+        simulator whose plant already has errors (the extended pipeline) can be shared so.
+
+        Parameters
+        ----------
+        errors : ParameterErrors
+            Active errors (an empty set would be the paper's plant, another formulation).
+
+        Returns
+        -------
+        Simulator
+            A shallow copy: same Functions and caches, the spec's plant errors replaced.
+        """
+        import copy
+        from dataclasses import replace
+
+        if self._loop is None or not self.plant.errors.active or not errors.active:
+            raise ParameterError("errors", errors, "active errors, on a simulator of a plant with errors")
+        new = copy.copy(self)
+        plant = replace(self.plant, errors=errors)
+        new.spec = check_spec(replace(self.spec, plant=plant))
+        new._loop = copy.copy(self._loop)
+        new._loop.plant = plant
+        new._info = None
+        return new
+
     @property
     def extended_loop(self):
         """The :class:`~tiltcas.flight.closed_loop.ExtendedLoop` that flies (None: the paper's case)."""

@@ -39,7 +39,7 @@ from tiltcas.allocation.cbf_qp import ALLOCATIONS, CbfLimits
 from tiltcas.conditions.families import Case
 from tiltcas.errors import ParameterError, SingularGaitError, TiltcasError
 from tiltcas.flight.stability import CAUSES
-from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
+from tiltcas.flight.vehicles import ParameterErrors, SpecParts, VehicleSpec, check_spec
 from tiltcas.model.laws import ControlLaw
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria, as_gait
 
@@ -489,6 +489,8 @@ def propeller_of(detail: str) -> int | None:
 
 
 _SIMULATORS: dict[tuple, object] = {}
+#: The key of the simulators shared by plant variants (any active errors: see ``_simulator``).
+_ANY_ERRORS = ParameterErrors((("m", 1e-300),))
 
 
 def _simulator(config: SweepConfig):
@@ -497,9 +499,25 @@ def _simulator(config: SweepConfig):
 
     key = (config.spec, config.criteria, config.backend, config.law)
     if key not in _SIMULATORS:
-        _SIMULATORS[key] = Simulator(
-            config.spec, None, config.criteria, backend=config.backend, law=config.law
-        )
+        # Plant variants (a robust sweep) differ only in run-time numbers: one built loop
+        # serves them all (Simulator.with_plant_errors), built for the first variant seen.
+        shared = None
+        if config.plant.errors.active:
+            plant = dataclasses.replace(config.plant, errors=_ANY_ERRORS)
+            shared = (
+                dataclasses.replace(config.spec, plant=plant),
+                config.criteria,
+                config.backend,
+                config.law,
+            )
+        if shared is not None and shared in _SIMULATORS:
+            _SIMULATORS[key] = _SIMULATORS[shared].with_plant_errors(config.plant.errors)
+        else:
+            _SIMULATORS[key] = Simulator(
+                config.spec, None, config.criteria, backend=config.backend, law=config.law
+            )
+            if shared is not None:
+                _SIMULATORS[shared] = _SIMULATORS[key]
     if config.allocation == "cbf-qp":
         from tiltcas.allocation.flight import CbfSimulator
 
