@@ -325,3 +325,37 @@ def test_plant_variants_share_one_built_loop_and_fly_the_same_numbers():
     assert a.to_dict()["plant"] == b.to_dict()["plant"]
     with pytest.raises(ParameterError):
         Simulator(VehicleSpec(), law=law).with_plant_errors(e2)  # no loop of a plant with errors to share
+
+
+# ----------------------------------------------------------------------------- tune
+def test_decay_rate_of_the_nominal_integral_loop_is_its_designed_pole():
+    """At the hover trim the linearised closed loop is the designed one: (s + p)^4 on every
+    loop, so the decay rate is p (a quadruple root: eigenvalues to about eps^(1/4))."""
+    from tiltcas.sweep.tune import decay_rates
+
+    nominal = [ParameterErrors({"m": 1e-12})]
+    for p in (1.0, 2.0):
+        gains, ki = default_gains("integral", p, p)
+        (rate,) = decay_rates(GAIT_1, ControlLaw("integral", ki=ki), gains, nominal)
+        assert rate == pytest.approx(p, abs=2e-3 * p)
+
+
+def test_tune_cli_writes_a_gains_file_that_simulate_flies(tmp_path, capsys):
+    out = tmp_path / "g.json"
+    argv = ["tune", "--gait", *map(str, GAIT_1), "--law", "integral", "--robust", "2"]
+    argv += ["--spread", "m=0.1", "Kf=0.1", "--duration", "6", "--out", str(out), "--json"]
+    assert main(argv) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["after"]["worst_decay"] >= d["before"]["worst_decay"] > 0
+    assert d["params"]["at_bound"] == ["pole", "pole_z"]  # the continuous loop: the box's upper bound
+    law, gains = load_gains(out)
+    assert law.name == "integral" and gains.kp1[0] == pytest.approx(4 * d["params"]["pole"])
+    sim = ["simulate", "--gait", *map(str, GAIT_1), "--gains", str(out), "--duration", "6"]
+    assert main([*sim, "--backend", "sx", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["law"]["name"] == "integral"
+    for bad in (["--pole-box", "2", "1"], ["--robust", "0"], ["--spread", "q=0.1"], ["--law", "paper"]):
+        b = list(argv)
+        i = b.index(bad[0]) if bad[0] in b else None
+        b = b[:i] + bad + b[i + 1 + (len(bad) - 1) :] if i is not None else b + bad
+        assert _status([*b[:-3], "--json"] if "--out" in b[-3:] else b) == 2, bad
+        assert "Traceback" not in capsys.readouterr().err

@@ -322,12 +322,16 @@ def tune(
     w0, rates0 = worst(theta0)
     if not np.isfinite(w0):
         raise ParameterError("gait", list(g), "a gait with a level hover trim on some variant")
+    u0 = np.log(theta0)
+    # The first simplex spans a factor 2 in each parameter: scipy's default (5 % of each
+    # entry, 0.00025 for a zero entry, i.e. log 1) starts so small that it stops at once.
+    simplex = np.vstack([u0, u0 + np.log(2.0) * np.eye(len(u0))])
     res = minimize(
         objective,
-        np.log(theta0),
+        u0,
         method="Nelder-Mead",
         bounds=list(zip(np.log(lo), np.log(hi), strict=True)),
-        options={"maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-4},
+        options={"maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-4, "initial_simplex": simplex},
     )
     theta = np.clip(np.exp(res.x), lo, hi)
     w1, rates1 = worst(theta)
