@@ -121,6 +121,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("flight",),
     ("allocation",),
     ("track",),
+    ("identify",),
     ("sweep",),
     ("overactuated",),
     ("report",),

@@ -37,6 +37,8 @@ COMMANDS: tuple[str, ...] = (
     "atlas4d",
     "query",
     "track",
+    "excite",
+    "identify",
 )
 
 

@@ -493,10 +493,14 @@ class VehicleSpec:
         """
         if not isinstance(data, Mapping):
             raise ParameterError(source, type(data).__name__, "a table of sections")
-        known = {"vehicle", "plant", "design", "timing"}
+        known = {"vehicle", "plant", "design", "timing", "uncertainty"}
         for k in data:
             if k not in known:
                 raise ParameterError(f"{source}: section", k, "one of " + ", ".join(sorted(known)))
+        # ``uncertainty``: the intervals of an identified vehicle (tiltcas.identify.vehicle_file
+        # reads them); not a part of the spec.
+        if "uncertainty" in data and not isinstance(data["uncertainty"], Mapping):
+            raise ParameterError(f"{source}: uncertainty", data["uncertainty"], "a table")
 
         def table(name: str, allowed: Iterable[str]) -> dict:
             t = data.get(name, {})
