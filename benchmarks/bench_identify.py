@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from tiltcas.flight.vehicles import PlantOptions, VehicleSpec
-from tiltcas.identify.estimate import Settings, identify
+from tiltcas.identify.estimate import identify
 from tiltcas.identify.excite import fly_plan, multisine
 from tiltcas.model.params import GAIT_1, Vehicle
 
@@ -29,7 +29,16 @@ def main(n: int = 20) -> dict:
         Kf=v0.Kf * 1.08,
         Km=v0.Km * 0.88,
     )
-    truth = dict(Kf=tv.Kf, Km=tv.Km, Ixx=tv.inertia[0], Iyy=tv.inertia[1], Izz=tv.inertia[2], com_x=0.0, com_y=0.0, com_z=0.0)
+    truth = dict(
+        Kf=tv.Kf,
+        Km=tv.Km,
+        Ixx=tv.inertia[0],
+        Iyy=tv.inertia[1],
+        Izz=tv.inertia[2],
+        com_x=0.0,
+        com_y=0.0,
+        com_z=0.0,
+    )
     spec = VehicleSpec(tv, PlantOptions("rigid"), "rigid")
     _, ref = multisine(60.0)
     rows = []

@@ -31,7 +31,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(docs/identification.md).",
     )
     p.add_argument(
-        "--gait", nargs=4, type=finite_float, required=True, metavar=("A1", "A2", "A3", "A4"), help="tilt angles, rad"
+        "--gait",
+        nargs=4,
+        type=finite_float,
+        required=True,
+        metavar=("A1", "A2", "A3", "A4"),
+        help="tilt angles, rad",
     )
     p.add_argument("--duration", type=positive_float, default=60.0, help="plan length, s (default 60)")
     p.add_argument(
@@ -65,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas excite``."""
-    from tiltcas.cli.identify import _check_out
+    from tiltcas.cli.identify import check_out_file
     from tiltcas.errors import ParameterError
     from tiltcas.identify.excite import LogNoise, fly_plan, multisine, write_plan
     from tiltcas.identify.logs import write_csv_log
@@ -79,14 +84,19 @@ def run(args: argparse.Namespace) -> int:
     noise = LogNoise.parse(args.log_noise)
     spec = vehicle_spec_from_args(args) if args.fly else None
     gains = gains_from_args(args)
-    plan_out = _check_out(args.out, args.force, "--out")
-    log_out = _check_out(args.log_out, args.force, "--log-out") if args.fly else None
+    plan_out = check_out_file(args.out, args.force, "--out")
+    log_out = check_out_file(args.log_out, args.force, "--log-out") if args.fly else None
     plan, ref = multisine(args.duration, args.amplitudes, args.f_min, args.f_max, rate=args.rate)
     d, name = plan_out
     with d.writing(name) as tmp:
         write_plan(plan, tmp)
     d.finish()
-    summary = {"plan": str(args.out), "name": plan.name, "samples": int(plan.t.size), "duration": plan.duration}
+    summary = {
+        "plan": str(args.out),
+        "name": plan.name,
+        "samples": int(plan.t.size),
+        "duration": plan.duration,
+    }
     if args.fly:
         log, res = fly_plan(ref, spec, gait, args.duration, gains, noise, args.rate, args.seed or 0)
         ld, lname = log_out

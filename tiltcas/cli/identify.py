@@ -7,7 +7,7 @@ import sys
 
 from tiltcas.cli.common import finite_float, positive_float, print_json
 
-__all__ = ["register", "parse_known"]
+__all__ = ["register", "parse_known", "check_out_file"]
 
 
 def parse_known(items) -> dict[str, float]:
@@ -43,10 +43,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Every estimated parameter gets a 95 %% interval; a combination the log does not determine is "
         "refused with its name. Writes a vehicle file with an [uncertainty] section.",
     )
-    p.add_argument("--log", required=True, metavar="FILE", help="flight log: CSV (docs/identification.md) or PX4 ULog")
-    p.add_argument("--format", choices=("csv", "ulog"), help="log format (default: from the suffix; .ulg is ULog)")
     p.add_argument(
-        "--speed-unit", choices=("rad/s", "rpm"), default="rad/s", help="unit of the CSV motor speeds (default: rad/s)"
+        "--log", required=True, metavar="FILE", help="flight log: CSV (docs/identification.md) or PX4 ULog"
+    )
+    p.add_argument(
+        "--format", choices=("csv", "ulog"), help="log format (default: from the suffix; .ulg is ULog)"
+    )
+    p.add_argument(
+        "--speed-unit",
+        choices=("rad/s", "rpm"),
+        default="rad/s",
+        help="unit of the CSV motor speeds (default: rad/s)",
     )
     p.add_argument(
         "--motor-map",
@@ -54,7 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="ULog without esc_status: actuator_outputs -> motor speed (rad/s), an affine map",
     )
     p.add_argument(
-        "--motor-order", default="0,1,2,3", metavar="I1,I2,I3,I4", help="PX4 motor index of rotors 1..4 (default 0,1,2,3)"
+        "--motor-order",
+        default="0,1,2,3",
+        metavar="I1,I2,I3,I4",
+        help="PX4 motor index of rotors 1..4 (default 0,1,2,3)",
     )
     p.add_argument(
         "--gait",
@@ -68,14 +78,30 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         metavar="KEY=VALUE",
         help="a parameter given, SI units (m, Kf, Km, L, Ixx, Iyy, Izz, com_x, com_y, com_z, Jr); "
-        "repeat. Normally the mass and one length or inertia (the log fixes their scale only up to one factor)",
+        "repeat. Normally the mass and one length or inertia "
+        "(the log fixes their scale only up to one factor)",
     )
-    p.add_argument("--init", metavar="VEHICLE", help="vehicle file of the initial guess (default: the paper's vehicle)")
-    p.add_argument("--plant", choices=("rigid", "paper"), default=d.plant, help=f"plant model (default: {d.plant})")
-    p.add_argument("--rotor-inertia", action="store_true", help="estimate the rotor inertia J_r too")
-    p.add_argument("--cutoff", type=positive_float, default=d.cutoff, help=f"low-pass cut-off, Hz (default {d.cutoff:g})")
     p.add_argument(
-        "--horizon", type=positive_float, default=d.horizon, help=f"output-error segment, s (default {d.horizon:g})"
+        "--init", metavar="VEHICLE", help="vehicle file of the initial guess (default: the paper's vehicle)"
+    )
+    p.add_argument(
+        "--plant", choices=("rigid", "paper"), default=d.plant, help=f"plant model (default: {d.plant})"
+    )
+    p.add_argument("--rotor-inertia", action="store_true", help="estimate the rotor inertia J_r too")
+    p.add_argument(
+        "--cutoff", type=positive_float, default=d.cutoff, help=f"low-pass cut-off, Hz (default {d.cutoff:g})"
+    )
+    p.add_argument(
+        "--horizon",
+        type=positive_float,
+        default=d.horizon,
+        help=f"output-error segment, s (default {d.horizon:g})",
+    )
+    p.add_argument(
+        "--validation-horizon",
+        type=positive_float,
+        default=d.validation_horizon,
+        help=f"held-out prediction segment, s (default {d.validation_horizon:g})",
     )
     p.add_argument(
         "--holdout", type=float, default=d.holdout, help=f"held-out share at the end (default {d.holdout:g})"
@@ -87,16 +113,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=f"largest standard deviation of a scaled parameter combination (default {d.max_std:g} = 10 %%)",
     )
     p.add_argument(
-        "--covariance", choices=("robust", "gauss-newton"), default=d.covariance, help="interval estimate (default robust)"
+        "--covariance",
+        choices=("robust", "gauss-newton"),
+        default=d.covariance,
+        help="interval estimate (default robust)",
     )
-    p.add_argument("--out", required=True, metavar="VEHICLE.toml", help="vehicle file to write (.toml or .json)")
+    p.add_argument(
+        "--out", required=True, metavar="VEHICLE.toml", help="vehicle file to write (.toml or .json)"
+    )
     p.add_argument("--force", action="store_true", help="replace an existing --out that tiltcas wrote")
     p.add_argument("--plot", metavar="FIG.png", help="validation figure (png, pdf, svg)")
     p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 
 
-def _check_out(path: str, force: bool, option: str):
+def check_out_file(path: str, force: bool, option: str):
+    """Check an output file before the work: an existing file needs ``force`` (and tiltcas's manifest)."""
     from pathlib import Path
 
     from tiltcas.errors import OutputError
@@ -124,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
         rotor=args.rotor_inertia,
         cutoff=args.cutoff,
         horizon=args.horizon,
+        validation_horizon=args.validation_horizon,
         holdout=args.holdout,
         max_std=args.max_std,
         covariance=args.covariance,
@@ -138,8 +171,8 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         if Path(args.plot).suffix.lower() not in (".png", ".pdf", ".svg"):
             raise ParameterError("--plot", args.plot, "a file ending in .png, .pdf or .svg")
-        plot = _check_out(args.plot, args.force, "--plot")
-    out = _check_out(args.out, args.force, "--out")
+        plot = check_out_file(args.plot, args.force, "--plot")
+    out = check_out_file(args.out, args.force, "--out")
     ulog = {}
     if args.motor_map:
         ulog["motor_map"] = MotorMap.parse(args.motor_map)
@@ -154,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     ident = identify(log, gait, known, init, settings)
     from tiltcas.identify.vehicle_file import vehicle_file_text
 
-    g = (init.vehicle.g if init is not None else 9.8)
+    g = init.vehicle.g if init is not None else 9.8
     dirn, name = out
     dirn.write_text(name, vehicle_file_text(ident, args.out, g))
     dirn.finish()

@@ -15,4 +15,5 @@ STAGES: tuple[str, ...] = (
     "vehicle",  # issue 13: the same claims on a real vehicle
     "allocation",  # issue 14: the cbf-qp safety filter (not a claim of the paper)
     "dynamic_gaits",  # issue 15: moving gaits against the eight-input controllers
+    "identification",  # issue 27: a vehicle recovered from its own flight log
 )

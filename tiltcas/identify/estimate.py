@@ -27,7 +27,8 @@ Data (a :class:`~tiltcas.identify.logs.FlightLog` on a uniform grid of period dt
    standard deviation exceeds ``max_std`` (or which is singular) is refused with its
    combination named (:class:`UnidentifiableError`), before any number is reported.
 6. **Validation.** On the held-out last part of the log (``holdout``, default 20 %), with
-   the parameters fixed, the same segment prediction (only the initial rates fitted) and
+   the parameters fixed, the segment prediction over ``validation_horizon`` (default 0.1 s;
+   only the initial rates fitted) and
    the specific force; the RMS error per output beside the noise level of that output,
    estimated from the log (the RMS of signal minus its low-pass, corrected for the share
    of white noise the low-pass keeps).
@@ -45,7 +46,7 @@ import numpy as np
 
 from tiltcas.errors import ParameterError
 from tiltcas.identify.logs import FlightLog
-from tiltcas.identify.model import PARAMETERS, UNITS, Scaling, parameters_of, rate_and_force
+from tiltcas.identify.model import ADDITIVE, PARAMETERS, UNITS, Scaling, parameters_of, rate_and_force
 
 __all__ = [
     "Settings",
@@ -87,7 +88,9 @@ class Settings:
     cutoff : float
         Cut-off of the zero-phase low-pass, Hz.
     horizon : float
-        Length of an output-error segment, s.
+        Length of an output-error segment of the estimation, s.
+    validation_horizon : float
+        Length of a prediction segment of the validation, s.
     holdout : float
         Share of the log (at its end) kept out of the estimation for validation (0: none).
     max_std : float
@@ -103,8 +106,9 @@ class Settings:
     plant: str = "rigid"
     rotor: bool = False
     cutoff: float = 8.0
-    horizon: float = 0.1
+    horizon: float = 0.25
     holdout: float = 0.2
+    validation_horizon: float = 0.1
     max_std: float = 0.1
     covariance: str = "robust"
     iterations: int = 30
@@ -113,7 +117,7 @@ class Settings:
     def __post_init__(self) -> None:
         if self.plant not in ("rigid", "paper"):
             raise ParameterError("plant", self.plant, "'rigid' or 'paper'")
-        for name in ("cutoff", "horizon", "max_std"):
+        for name in ("cutoff", "horizon", "validation_horizon", "max_std"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ParameterError(name, v, "a finite number > 0")
@@ -278,13 +282,18 @@ def _theta_expr(z: ca.SX, free_idx: Sequence[int], fixed_z: np.ndarray, scales: 
 
 
 def _equation_error_fn(model: str, rotor: bool, g: float, p: int) -> ca.Function:
-    """Per-sample residual (6) and its Jacobian in the scaled free parameters; theta from (z, fixed, scales)."""
+    """Per-sample residual (6) and its Jacobian in the scaled free parameters.
+
+    theta = scales * (sel z + fixed).
+    """
     rf = rate_and_force(model, rotor, g)
     z = ca.SX.sym("z", p)
     sel = ca.SX.sym("sel", len(PARAMETERS), p)  # theta / scale = sel z + fixed
     fixed = ca.SX.sym("fixed", len(PARAMETERS))
     scales = ca.SX.sym("scales", len(PARAMETERS))
-    a, w, v, u, wd, f = (ca.SX.sym(n, k) for n, k in (("a", 4), ("w", 3), ("v", 4), ("u", 4), ("wd", 3), ("f", 3)))
+    a, w, v, u, wd, f = (
+        ca.SX.sym(n, k) for n, k in (("a", 4), ("w", 3), ("v", 4), ("u", 4), ("wd", 3), ("f", 3))
+    )
     theta = scales * (sel @ z + fixed)
     od, fm = rf(theta, a, w, v, u)
     r = ca.vertcat(wd - od, f - fm)
@@ -333,8 +342,15 @@ def _segment_fn(model: str, rotor: bool, g: float, p: int, n: int) -> ca.Functio
 
 
 # ----------------------------------------------------------------------------- helpers
-def _directions(H: np.ndarray, free: Sequence[str], max_std: float) -> list[dict]:
-    """Eigen-directions of H (scaled) whose standard deviation exceeds max_std, worst first."""
+def _directions(
+    H: np.ndarray, free: Sequence[str], max_std: float, z: np.ndarray, norm: np.ndarray | None = None
+) -> list[dict]:
+    """Eigen-directions of H whose standard deviation exceeds max_std, worst first.
+
+    H is in the scaled parameters z, or in z * norm when ``norm`` is given (a diagonal
+    normalisation). Each direction is reported as the relative change of each positive
+    parameter (dz / z) and the change of z itself for com_* and Jr, largest entry 1.
+    """
     lam, vec = np.linalg.eigh(0.5 * (H + H.T))
     lam_max = max(float(lam[-1]), 1e-300)
     out = []
@@ -342,7 +358,9 @@ def _directions(H: np.ndarray, free: Sequence[str], max_std: float) -> list[dict
         singular = lam[i] <= 1e-9 * lam_max
         std = math.inf if lam[i] <= 0 else 1.0 / math.sqrt(lam[i])
         if singular or std > max_std:
-            v = vec[:, i] / np.max(np.abs(vec[:, i]))
+            v = vec[:, i] if norm is None else vec[:, i] / norm
+            v = np.array([v[j] if free[j] in ADDITIVE else v[j] / z[j] for j in range(len(free))])
+            v = v / np.max(np.abs(v))
             v = v * np.sign(v[np.argmax(np.abs(v))])
             terms = {free[j]: round(float(v[j]), 3) for j in np.argsort(-np.abs(v)) if abs(v[j]) >= 0.05}
             out.append({"std": std, "singular": bool(singular), "direction": terms})
@@ -388,7 +406,10 @@ def _check_speed_units(log: FlightLog, vals: Mapping[str, float], alpha: np.ndar
     theta = [vals[k] for k in PARAMETERS]
     sub = slice(None, None, max(1, log.n // 500))
     fz_model = np.array(
-        [float(fn(theta, a, [0, 0, 0], v, [0, 0, 0, 0])[1][2]) for a, v in zip(alpha[sub], log.varpi[sub], strict=True)]
+        [
+            float(fn(theta, a, [0, 0, 0], v, [0, 0, 0, 0])[1][2])
+            for a, v in zip(alpha[sub], log.varpi[sub], strict=True)
+        ]
     )
     ratio = float(np.mean(log.force[sub, 2]) / np.mean(fz_model))
     rpm = (2 * math.pi / 60) ** 2
@@ -493,12 +514,13 @@ def identify(
     sigma = np.sqrt(np.mean(r**2, axis=1))
     H0 = np.einsum("cnp,cnq,c->pq", J, J, 1 / sigma**2)
     d0 = np.sqrt(np.diag(H0))
-    dirs = _directions(H0 / np.outer(d0, d0), free, 0.0)
+    dirs = _directions(H0 / np.outer(d0, d0), free, 0.0, z, d0)
     singular = [d for d in dirs if d["singular"]]
     if singular:
         _refuse(singular, settings.max_std, "equation error")
     it1 = 0
-    for it1 in range(1, settings.iterations + 1):
+    for k_it in range(1, settings.iterations + 1):
+        it1 = k_it
         w = 1 / sigma[:, None]
         Jw = (J * w[:, :, None]).reshape(-1, p)
         rw = (r * w).reshape(-1)
@@ -562,7 +584,8 @@ def identify(
         sig = np.sqrt(np.mean(r**2, axis=(0, 1)))
         mu = 1e-3
         cost = float(np.sum((r / sig) ** 2))
-        for it2 in range(1, settings.iterations + 1):
+        for k_it in range(1, settings.iterations + 1):
+            it2 = k_it
             Wt = 1 / sig**2
             A = np.einsum("snci,sncj,c->sij", J0, J0, Wt)
             B = np.einsum("snci,sncj,c->sij", J0, Jz, Wt)
@@ -612,7 +635,7 @@ def identify(
         gs = np.einsum("nci,nc,c->ni", Jn[:nn], rn[:nn], Wt).reshape(-1, nh, p).sum(axis=1)
         ns = gs.shape[0]
         resid_sigma = sigma
-    dirs = _directions(H, free, settings.max_std)
+    dirs = _directions(H, free, settings.max_std, z)
     if dirs:
         _refuse(dirs, settings.max_std, "output error" if settings.refine else "equation error")
     Hinv = np.linalg.inv(H)
@@ -639,6 +662,8 @@ def identify(
     # ---- validation on the held-out part
     validation, prediction = {}, {}
     if settings.holdout > 0:
+        nh = max(5, int(round(settings.validation_horizon / dt)))
+        seg = _segment_fn(settings.plant, settings.rotor, g, p, nh)
         nv, dval = segment_data(n_train, log.n)
         if nv >= 1:
             vmap = seg.map(nv)

@@ -46,6 +46,7 @@ __all__ = [
     "read_plan",
     "plan_reference",
     "fly_plan",
+    "log_from_result",
 ]
 
 _OUT = ("phi_r", "theta_r", "psi_r", "Z_r")
@@ -117,7 +118,9 @@ class LogNoise:
 def _check_amplitudes(amplitudes: Sequence[float], criteria: StabilityCriteria) -> tuple[float, ...]:
     amps = tuple(float(a) for a in amplitudes)
     if len(amps) != 4 or not all(math.isfinite(a) and a >= 0 for a in amps):
-        raise ParameterError("amplitudes", amplitudes, "four peak amplitudes >= 0: phi, theta, psi (rad), Z (m)")
+        raise ParameterError(
+            "amplitudes", amplitudes, "four peak amplitudes >= 0: phi, theta, psi (rad), Z (m)"
+        )
     lim = criteria.attitude_max / 4
     for i, name in enumerate(("phi", "theta")):
         if amps[i] > lim:
@@ -128,7 +131,9 @@ def _check_amplitudes(amplitudes: Sequence[float], criteria: StabilityCriteria) 
                 f"{criteria.attitude_max:.3g} rad with room for the tracking error)",
             )
     if amps[3] > criteria.z_max / 10:
-        raise ParameterError("amplitude[Z]", amps[3], f"a peak of at most z_max / 10 = {criteria.z_max / 10:g} m")
+        raise ParameterError(
+            "amplitude[Z]", amps[3], f"a peak of at most z_max / 10 = {criteria.z_max / 10:g} m"
+        )
     if not any(amps):
         raise ParameterError("amplitudes", amps, "at least one amplitude > 0 (a plan that excites something)")
     return amps
@@ -168,7 +173,9 @@ def multisine(
     """
     amps = _check_amplitudes(amplitudes, criteria)
     if not (math.isfinite(duration) and duration >= max(4 * fade, 1.0)):
-        raise ParameterError("duration", duration, f"a duration >= max(4 x fade, 1 s) = {max(4 * fade, 1.0):g} s")
+        raise ParameterError(
+            "duration", duration, f"a duration >= max(4 x fade, 1 s) = {max(4 * fade, 1.0):g} s"
+        )
     if not (0 < f_min < f_max) or not math.isfinite(f_max):
         raise ParameterError("f_max", f_max, f"a band 0 < f_min ({f_min:g}) < f_max")
     if not (isinstance(sines, int) and 1 <= sines <= 50):
@@ -196,7 +203,11 @@ def multisine(
 
 
 def _fade(t: ca.SX, duration: float, fade: float) -> ca.SX:
-    """Raised-cosine ramp 0 -> 1 over [0, fade] and 1 -> 0 over [duration - fade, duration]; smooth to y'''."""
+    """A ramp 0 -> 1 over [0, fade] and 1 -> 0 over [duration - fade, duration].
+
+    The polynomial s^4 (35 - 84 s + 70 s^2 - 20 s^3): its first three derivatives vanish at
+    both ends, so the third derivative of the faded multisine is continuous.
+    """
 
     def ramp(s):  # s in [0, 1]: 0 -> 1 with zero first three derivatives at the ends
         s = ca.fmin(ca.fmax(s, 0), 1)
@@ -209,7 +220,14 @@ def write_plan(plan: Plan, path: str | Path) -> Path:
     """Write a plan file (every column of :data:`PLAN_COLUMNS`)."""
     buf = io.StringIO()
     buf.write(f"# tiltcas excitation plan: {plan.name}\n")
-    np.savetxt(buf, np.column_stack([plan.t, plan.y]), delimiter=",", fmt="%.12g", header=",".join(PLAN_COLUMNS), comments="")
+    np.savetxt(
+        buf,
+        np.column_stack([plan.t, plan.y]),
+        delimiter=",",
+        fmt="%.12g",
+        header=",".join(PLAN_COLUMNS),
+        comments="",
+    )
     Path(path).write_text(buf.getvalue())
     return Path(path)
 
@@ -232,11 +250,15 @@ def read_plan(path: str | Path) -> Plan:
     header = [h.strip() for h in lines[0].split(",")]
     missing = [c for c in PLAN_COLUMNS[:5] if c not in header]
     if missing:
-        raise ParameterError(f"{name}: columns", ", ".join(missing), "the columns " + ", ".join(PLAN_COLUMNS[:5]))
+        raise ParameterError(
+            f"{name}: columns", ", ".join(missing), "the columns " + ", ".join(PLAN_COLUMNS[:5])
+        )
     try:
         data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
     except ValueError as exc:
-        raise ParameterError(f"{name}: values", str(exc).splitlines()[0][:160], "numbers in every column") from None
+        raise ParameterError(
+            f"{name}: values", str(exc).splitlines()[0][:160], "numbers in every column"
+        ) from None
     if data.shape[0] < 4 or not np.all(np.isfinite(data)):
         raise ParameterError(f"{name}: rows", data.shape[0], "at least 4 rows of finite numbers")
     t = data[:, header.index("t")]
@@ -245,7 +267,9 @@ def read_plan(path: str | Path) -> Plan:
         raise ParameterError(f"{name}: t[{i}]", float(t[i]), "strictly increasing time stamps")
     y0 = data[:, [header.index(c) for c in _OUT]]
     if np.any(np.abs(y0[:, 0:2]) >= np.pi / 2):
-        raise ParameterError(f"{name}: phi_r, theta_r", float(np.abs(y0[:, 0:2]).max()), "|phi_r|, |theta_r| < pi/2")
+        raise ParameterError(
+            f"{name}: phi_r, theta_r", float(np.abs(y0[:, 0:2]).max()), "|phi_r|, |theta_r| < pi/2"
+        )
     if all(c in header for c in PLAN_COLUMNS):
         y = data[:, [header.index(c) for c in PLAN_COLUMNS[1:]]]
     else:
@@ -261,7 +285,9 @@ def plan_reference(plan: Plan) -> Reference:
     interp = ca.interpolant("plan", "linear", [plan.t.tolist()], plan.y.T.ravel(order="F").tolist())
     cols = interp(tt)
     parts = [[cols[4 * k + j] for j in range(4)] for k in range(4)]
-    return Reference.from_derivatives(lambda s: [[ca.substitute(c, t, s) for c in p] for p in parts], plan.name)
+    return Reference.from_derivatives(
+        lambda s: [[ca.substitute(c, t, s) for c in p] for p in parts], plan.name
+    )
 
 
 def fly_plan(
@@ -306,7 +332,6 @@ def fly_plan(
     ParameterError
         If the flight fails the stability criterion before its end (the event named).
     """
-    from tiltcas.flight.plant import build_plant, plant_parameters
     from tiltcas.flight.simulator import Simulator
     from tiltcas.flight.starts import initial_state
     from tiltcas.model.params import Gains, SimulationConfig, as_gait
@@ -321,7 +346,9 @@ def fly_plan(
     n = int(round(duration * rate))
     gains = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3) if gains is None else gains
     sim = Simulator(spec, ref)
-    res = sim.run(gait, gains, initial_state(start, gait, spec.vehicle), SimulationConfig(duration=n * dt, dt=dt))
+    res = sim.run(
+        gait, gains, initial_state(start, gait, spec.vehicle), SimulationConfig(duration=n * dt, dt=dt)
+    )
     if not res.verdict.stable and res.verdict.cause != "not_settled":
         raise ParameterError(
             "plan",
@@ -329,25 +356,37 @@ def fly_plan(
             f"a plan the vehicle flies: the flight failed at t = {res.verdict.t_fail:.3g} s "
             f"({res.verdict.cause}: {res.verdict.detail}); lower the amplitudes or use other gains",
         )
+    return log_from_result(res, spec, noise, seed, ref.name), res
+
+
+def log_from_result(result, spec, noise: LogNoise = LogNoise(), seed: int = 0, name: str = "") -> FlightLog:
+    """The log a vehicle would write of a flown :class:`~tiltcas.flight.results.FlightResult`.
+
+    Motor speeds, body rates, attitude and the specific force at the centre of mass,
+    W_R^T (v' + g e_z) with v' from the plant's own right-hand side
+    (:func:`tiltcas.flight.plant.build_plant` with the spec's plant vector), each with
+    Gaussian noise (seeded), and the flight's gait as alpha columns. The samples are the
+    result's (every ``record_every``-th step).
+    """
+    from tiltcas.flight.plant import build_plant, plant_parameters
+
     plant = build_plant(spec.plant.model, spec.plant.rotor_inertia > 0, spec.vehicle.g)
-    p = plant_parameters(spec.vehicle, spec.plant, [gait])[:, 0]
-    xdot = np.asarray(plant.map(res.t.size)(res.x.T, res.u.T, p)).T
-    R = res.x[:, 6:15].reshape(-1, 3, 3).transpose(0, 2, 1)  # column-major vec -> R
+    p = plant_parameters(spec.vehicle, spec.plant, [result.gait])[:, 0]
+    xdot = np.asarray(plant.map(result.t.size)(result.x.T, result.u.T, p)).T
+    R = result.x[:, 6:15].reshape(-1, 3, 3).transpose(0, 2, 1)  # column-major vec -> R
     acc = xdot[:, 3:6] + np.array([0.0, 0.0, spec.vehicle.g])
     force = np.einsum("nji,nj->ni", R, acc)  # W_R^T (v' + g e_z)
     rng = np.random.default_rng(seed)
-    k = res.t.size
 
     def noisy(a, s):
         return a + s * rng.standard_normal(a.shape) if s > 0 else a.copy()
 
-    log = FlightLog(
-        t=res.t.copy(),
-        varpi=noisy(res.varpi, noise.motor),
-        omega=noisy(res.x[:, 15:18], noise.gyro),
+    return FlightLog(
+        t=result.t.copy(),
+        varpi=noisy(result.varpi, noise.motor),
+        omega=noisy(result.x[:, 15:18], noise.gyro),
         force=noisy(force, noise.accel),
-        attitude=noisy(np.unwrap(res.attitude, axis=0), noise.attitude),
-        alpha=np.tile(np.asarray(gait, float), (k, 1)),
-        source=f"synthetic: {ref.name}",
+        attitude=noisy(np.unwrap(result.attitude, axis=0), noise.attitude),
+        alpha=np.tile(np.asarray(result.gait, float), (result.t.size, 1)),
+        source=f"synthetic: {name or result.reference_name}",
     )
-    return log, res

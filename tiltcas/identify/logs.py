@@ -172,15 +172,24 @@ class MotorMap:
             vals = [float(v) for v in str(text).split(",")]
         except ValueError:
             vals = []
-        if len(vals) != 4 or not all(math.isfinite(v) for v in vals) or vals[1] <= vals[0] or vals[3] <= vals[2]:
+        if (
+            len(vals) != 4
+            or not all(math.isfinite(v) for v in vals)
+            or vals[1] <= vals[0]
+            or vals[3] <= vals[2]
+        ):
             raise ParameterError(
-                "motor_map", text, "OUT_MIN,OUT_MAX,SPEED_MIN,SPEED_MAX with OUT_MIN < OUT_MAX, SPEED_MIN < SPEED_MAX"
+                "motor_map",
+                text,
+                "OUT_MIN,OUT_MAX,SPEED_MIN,SPEED_MAX with OUT_MIN < OUT_MAX, SPEED_MIN < SPEED_MAX",
             )
         return cls(*vals)
 
     def speed(self, out: np.ndarray) -> np.ndarray:
         """Speed magnitudes, rad/s."""
-        return self.speed_min + (self.speed_max - self.speed_min) * (out - self.out_min) / (self.out_max - self.out_min)
+        return self.speed_min + (self.speed_max - self.speed_min) * (out - self.out_min) / (
+            self.out_max - self.out_min
+        )
 
 
 def euler_from_quaternion(q: np.ndarray) -> np.ndarray:
@@ -203,7 +212,9 @@ def _signed_speeds(varpi: np.ndarray, notes: list[str]) -> np.ndarray:
     if np.any(wrong):
         i = int(np.flatnonzero(wrong)[0]) + 1
         raise ParameterError(
-            f"varpi{i}", float(np.median(finite[:, i - 1])), "the sign of Eq. (1) (varpi_1,3 < 0, varpi_2,4 > 0)"
+            f"varpi{i}",
+            float(np.median(finite[:, i - 1])),
+            "the sign of Eq. (1) (varpi_1,3 < 0, varpi_2,4 > 0)",
         )
     return varpi
 
@@ -229,7 +240,9 @@ def prepare_log(
     t = np.asarray(t, float)
     n = t.size
     if n < 10:
-        raise ParameterError(f"{source}: samples", n, f"a log of at least {MIN_DURATION:g} s (it has {n} samples)")
+        raise ParameterError(
+            f"{source}: samples", n, f"a log of at least {MIN_DURATION:g} s (it has {n} samples)"
+        )
     if not np.all(np.isfinite(t)):
         i = int(np.flatnonzero(~np.isfinite(t))[0])
         raise ParameterError(f"{source}: t[{i}]", float(t[i]), "finite time stamps")
@@ -238,7 +251,9 @@ def prepare_log(
         i = int(np.flatnonzero(d <= 0)[0]) + 1
         what = "a duplicated time stamp" if d[i - 1] == 0 else "a time stamp that goes back"
         raise ParameterError(
-            f"{source}: t[{i}]", float(t[i]), f"strictly increasing time stamps ({what}: t[{i - 1}] = {t[i - 1]!r})"
+            f"{source}: t[{i}]",
+            float(t[i]),
+            f"strictly increasing time stamps ({what}: t[{i - 1}] = {t[i - 1]!r})",
         )
     cols = [np.asarray(varpi, float), np.asarray(omega, float), np.asarray(force, float)]
     extra = [None if a is None else np.asarray(a, float) for a in (attitude, alpha)]
@@ -249,7 +264,8 @@ def prepare_log(
         raise ParameterError(
             f"{source}: non-finite samples",
             f"{int(bad.sum())} of {n} ({100 * share:.1f} %)",
-            f"at most {100 * MAX_BAD_SHARE:g} % of the samples with a NaN or infinite entry (they are dropped)",
+            f"at most {100 * MAX_BAD_SHARE:g} % of the samples with a NaN or infinite entry "
+            "(they are dropped)",
         )
     if bad.any():
         notes.append(f"dropped {int(bad.sum())} of {n} samples with a NaN or infinite entry")
@@ -262,7 +278,9 @@ def prepare_log(
             f"{source}: gap", f"{gaps[i]:.3g} s after t = {tk[i]:.6g} s", f"gaps of at most {MAX_GAP:g} s"
         )
     if tk[-1] - tk[0] < MIN_DURATION:
-        raise ParameterError(f"{source}: duration", float(tk[-1] - tk[0]), f"a log of at least {MIN_DURATION:g} s")
+        raise ParameterError(
+            f"{source}: duration", float(tk[-1] - tk[0]), f"a log of at least {MIN_DURATION:g} s"
+        )
     dt = float(np.median(np.diff(t)))
     m = int(math.floor((tk[-1] - tk[0]) / dt + 1e-9)) + 1
     grid = tk[0] + dt * np.arange(m)
@@ -282,7 +300,9 @@ def prepare_log(
     if att is not None and att.shape[1] == 3:  # Euler angles: interpolate the unwrapped yaw
         pass
     varpi_g = _signed_speeds(on_grid(cols[0]), notes)
-    return FlightLog(grid, varpi_g, on_grid(cols[1]), on_grid(cols[2]), att, on_grid(extra[1]), source, tuple(notes))
+    return FlightLog(
+        grid, varpi_g, on_grid(cols[1]), on_grid(cols[2]), att, on_grid(extra[1]), source, tuple(notes)
+    )
 
 
 def read_csv_log(path: str | Path, speed_unit: str = "rad/s") -> FlightLog:
@@ -311,7 +331,9 @@ def read_csv_log(path: str | Path, speed_unit: str = "rad/s") -> FlightLog:
     missing = [c for c in CSV_COLUMNS if c not in header]
     if missing:
         raise ParameterError(
-            f"{name}: columns", ", ".join(missing), "the columns " + ", ".join(CSV_COLUMNS) + " (docs/identification.md)"
+            f"{name}: columns",
+            ", ".join(missing),
+            "the columns " + ", ".join(CSV_COLUMNS) + " (docs/identification.md)",
         )
     if len(set(header)) != len(header):
         dup = sorted({h for h in header if header.count(h) > 1})
@@ -319,9 +341,13 @@ def read_csv_log(path: str | Path, speed_unit: str = "rad/s") -> FlightLog:
     try:
         data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2, comments="#")
     except ValueError as exc:
-        raise ParameterError(f"{name}: values", str(exc).splitlines()[0][:160], "numbers in every column") from None
+        raise ParameterError(
+            f"{name}: values", str(exc).splitlines()[0][:160], "numbers in every column"
+        ) from None
     if data.shape[1] != len(header):
-        raise ParameterError(f"{name}: row width", data.shape[1], f"{len(header)} values per row (the header's)")
+        raise ParameterError(
+            f"{name}: row width", data.shape[1], f"{len(header)} values per row (the header's)"
+        )
 
     def col(names: Sequence[str]) -> np.ndarray:
         return data[:, [header.index(c) for c in names]]
@@ -340,7 +366,9 @@ def read_csv_log(path: str | Path, speed_unit: str = "rad/s") -> FlightLog:
     elif all(c in header for c in _EULER):
         attitude = col(_EULER)
     alpha = col(_ALPHA) if all(c in header for c in _ALPHA) else None
-    return prepare_log(col(["t"])[:, 0], varpi, col(["p", "q", "r"]), col(["fx", "fy", "fz"]), attitude, alpha, name, notes)
+    return prepare_log(
+        col(["t"])[:, 0], varpi, col(["p", "q", "r"]), col(["fx", "fy", "fz"]), attitude, alpha, name, notes
+    )
 
 
 def write_csv_log(log: FlightLog, path: str | Path) -> Path:
@@ -404,7 +432,9 @@ def read_ulog(
     try:
         ulog = ULog(name)
     except Exception as exc:  # noqa: BLE001 - pyulog raises bare exceptions on a bad file
-        raise ParameterError("log", name, f"a ULog file pyulog can read ({type(exc).__name__}: {exc})") from None
+        raise ParameterError(
+            "log", name, f"a ULog file pyulog can read ({type(exc).__name__}: {exc})"
+        ) from None
     flip = np.array([1.0, -1.0, -1.0])
     gyro = _ulog_field(ulog, "vehicle_angular_velocity", [f"xyz[{i}]" for i in range(3)])
     if gyro is None:
@@ -423,7 +453,8 @@ def read_ulog(
             raise ParameterError(
                 f"{name}: motor speeds",
                 "actuator_outputs only",
-                "esc_status in the log, or --motor-map OUT_MIN,OUT_MAX,SPEED_MIN,SPEED_MAX for actuator_outputs",
+                "esc_status in the log, or --motor-map OUT_MIN,OUT_MAX,SPEED_MIN,SPEED_MAX "
+                "for actuator_outputs",
             )
         motors = None if out is None else (out[0], motor_map.speed(out[1]))
         if out is not None:
@@ -465,7 +496,9 @@ def read_ulog(
     )
 
 
-def read_log(path: str | Path, fmt: str | None = None, speed_unit: str = "rad/s", **ulog_options) -> FlightLog:
+def read_log(
+    path: str | Path, fmt: str | None = None, speed_unit: str = "rad/s", **ulog_options
+) -> FlightLog:
     """Read a log by format (``"csv"`` or ``"ulog"``; default from the suffix: ``.ulg`` is ULog)."""
     if fmt is None:
         fmt = "ulog" if str(path).lower().endswith((".ulg", ".ulog")) else "csv"

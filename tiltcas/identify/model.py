@@ -36,6 +36,7 @@ __all__ = [
     "PARAMETERS",
     "UNITS",
     "JR_SCALE",
+    "ADDITIVE",
     "Scaling",
     "plant_vector",
     "rate_and_force",
@@ -62,7 +63,9 @@ UNITS: dict[str, str] = {
 }
 #: Scale of the rotor inertia in the scaled vector, kg m^2 (a small propeller's J_r is 1e-5 .. 1e-4).
 JR_SCALE = 1.0e-4
-_ADDITIVE = ("com_x", "com_y", "com_z", "Jr")
+#: Parameters that are additive (their scaled value is not relative): offsets and J_r.
+ADDITIVE: tuple[str, ...] = ("com_x", "com_y", "com_z", "Jr")
+_ADDITIVE = ADDITIVE
 
 
 @dataclass(frozen=True)
@@ -133,7 +136,9 @@ def rate_and_force(model: str, rotor: bool, g: float) -> ca.Function:
     """
     plant = build_plant(model, rotor, g)
     theta = ca.SX.sym("theta", len(PARAMETERS))
-    alpha, omega, varpi, u = (ca.SX.sym(n, k) for n, k in (("alpha", 4), ("omega", 3), ("varpi", 4), ("U", 4)))
+    alpha, omega, varpi, u = (
+        ca.SX.sym(n, k) for n, k in (("alpha", 4), ("omega", 3), ("varpi", 4), ("U", 4))
+    )
     x = ca.vertcat(ca.DM.zeros(6), ca.vec(ca.DM.eye(3)), omega, varpi)
     assert x.numel() == N_PLANT
     xdot = plant(x, u, plant_vector(theta, alpha))

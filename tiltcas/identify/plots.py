@@ -27,7 +27,10 @@ def validation_figure(ident, path: str | Path) -> Path:
             ax.plot(t, pred["measured"][:, j], lw=0.5, color="0.6", label="measured")
             ax.plot(t, pred["predicted"][:, j], lw=0.8, color="C0", label="predicted")
             v = ident.validation[name]
-            ax.set_title(f"{name}: rms error {v['rms']:.3g} {unit}, noise {v['noise']:.3g} ({v['ratio']:.2f}x)", fontsize=9)
+            ax.set_title(
+                f"{name}: rms error {v['rms']:.3g} {unit}, noise {v['noise']:.3g} ({v['ratio']:.2f}x)",
+                fontsize=9,
+            )
             ax.set_ylabel(f"{name}, {unit}")
         axes[0].legend(fontsize=8, loc="upper right")
         for ax in (axes[2], axes[5]):

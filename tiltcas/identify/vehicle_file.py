@@ -52,7 +52,9 @@ def identified_spec(ident, g: float = 9.8) -> VehicleSpec:
     v = ident.values
     vehicle = Vehicle(m=v["m"], L=v["L"], g=g, inertia=(v["Ixx"], v["Iyy"], v["Izz"]), Kf=v["Kf"], Km=v["Km"])
     com = {k: v[k] / v["L"] for k in ("com_x", "com_y", "com_z") if v[k] != 0.0}
-    plant = PlantOptions(ident.settings.plant, rotor_inertia=max(0.0, v["Jr"]), errors=ParameterErrors(tuple(com.items())))
+    plant = PlantOptions(
+        ident.settings.plant, rotor_inertia=max(0.0, v["Jr"]), errors=ParameterErrors(tuple(com.items()))
+    )
     return VehicleSpec(vehicle, plant, ident.settings.plant)
 
 
@@ -66,7 +68,7 @@ def vehicle_file_data(ident, g: float = 9.8) -> dict:
         "confidence": 0.95,
         "known": dict(ident.known),
     }
-    for i, k in enumerate(ident.free):
+    for k in ident.free:
         lo, hi = ident.interval(k)
         unc[k] = {"value": ident.values[k], "unit": UNITS[k], "std": ident.std[k], "low95": lo, "high95": hi}
     unc["correlation"] = {"names": list(ident.free), "matrix": np.round(ident.correlation(), 8).tolist()}
@@ -136,11 +138,17 @@ def read_uncertainty(path: str | Path) -> dict:
     """
     p = Path(path)
     text = read_text(p, "vehicle")
-    data = parse_json(text, "vehicle", str(p)) if p.suffix.lower() == ".json" else parse_toml(text, "vehicle", str(p))
+    data = (
+        parse_json(text, "vehicle", str(p))
+        if p.suffix.lower() == ".json"
+        else parse_toml(text, "vehicle", str(p))
+    )
     spec = VehicleSpec.from_dict(data, source=str(p))
     unc = data.get("uncertainty") if isinstance(data, Mapping) else None
     if not isinstance(unc, Mapping):
-        raise ParameterError(f"{p}: uncertainty", None, "an [uncertainty] section (a file written by tiltcas identify)")
+        raise ParameterError(
+            f"{p}: uncertainty", None, "an [uncertainty] section (a file written by tiltcas identify)"
+        )
     try:
         corr = unc["correlation"]
         names = [str(n) for n in corr["names"]]
@@ -148,9 +156,13 @@ def read_uncertainty(path: str | Path) -> dict:
         value = np.array([float(unc[n]["value"]) for n in names])
         std = np.array([float(unc[n]["std"]) for n in names])
     except (KeyError, TypeError, ValueError) as exc:
-        raise ParameterError(f"{p}: uncertainty", str(exc), "value and std per parameter and a correlation table") from None
+        raise ParameterError(
+            f"{p}: uncertainty", str(exc), "value and std per parameter and a correlation table"
+        ) from None
     if R.shape != (len(names), len(names)) or not np.all(np.isfinite(R)) or np.any(std < 0):
-        raise ParameterError(f"{p}: uncertainty.correlation", R.shape, f"a {len(names)}x{len(names)} finite matrix")
+        raise ParameterError(
+            f"{p}: uncertainty.correlation", R.shape, f"a {len(names)}x{len(names)} finite matrix"
+        )
     return {"spec": spec, "names": names, "value": value, "std": std, "correlation": R}
 
 

@@ -1,0 +1,382 @@
+"""System identification (issue 27): logs, the estimator on known vehicles, refusals, the vehicle file.
+
+References: the plant vector against tiltcas.flight.plant.plant_parameters (another code path),
+a noise-free log against the true parameters (exact recovery), noisy logs against the truth with
+the reported intervals, the ULog reader against the log it was written from.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tiltcas.errors import ParameterError
+from tiltcas.flight.plant import plant_parameters
+from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, VehicleSpec, load_vehicle
+from tiltcas.identify.estimate import Settings, UnidentifiableError, identify
+from tiltcas.identify.excite import LogNoise, fly_plan, multisine, plan_reference, read_plan, write_plan
+from tiltcas.identify.logs import FlightLog, MotorMap, prepare_log, read_csv_log, read_ulog, write_csv_log
+from tiltcas.identify.model import PARAMETERS, plant_vector
+from tiltcas.identify.vehicle_file import (
+    read_uncertainty,
+    spread_from_uncertainty,
+    variants_from_uncertainty,
+    vehicle_file_text,
+)
+from tiltcas.model.params import GAIT_1, GAIT_2, Vehicle
+
+V0 = Vehicle()
+#: The true vehicle: 7-12 % off the paper's.
+TRUE = Vehicle(
+    m=V0.m * 1.1,
+    L=V0.L * 0.93,
+    inertia=(V0.inertia[0] * 1.12, V0.inertia[1] * 0.9, V0.inertia[2] * 1.07),
+    Kf=V0.Kf * 1.08,
+    Km=V0.Km * 0.88,
+)
+TRUTH = {
+    "m": TRUE.m,
+    "Kf": TRUE.Kf,
+    "Km": TRUE.Km,
+    "L": TRUE.L,
+    "Ixx": TRUE.inertia[0],
+    "Iyy": TRUE.inertia[1],
+    "Izz": TRUE.inertia[2],
+    "com_x": 0.0,
+    "com_y": 0.0,
+    "com_z": 0.0,
+    "Jr": 0.0,
+}
+DURATION = 30.0
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return multisine(DURATION)[1]
+
+
+@pytest.fixture(scope="module")
+def noisy_log(reference):
+    spec = VehicleSpec(TRUE, PlantOptions("rigid"), "rigid")
+    return fly_plan(reference, spec, GAIT_1, duration=DURATION, seed=3)[0]
+
+
+@pytest.fixture(scope="module")
+def noisy_ident(noisy_log):
+    return identify(noisy_log, GAIT_1, {"m": TRUE.m, "L": TRUE.L})
+
+
+def test_plant_vector_is_the_plants():
+    errors = ParameterErrors.of(Kf=0.1, L=-0.05, Ixx=0.1, com_x=0.03, com_z=-0.02)
+    plant = PlantOptions("rigid", rotor_inertia=3e-5, errors=errors)
+    ref = plant_parameters(V0, plant, [GAIT_2])[:, 0]
+    from tiltcas.flight.vehicles import com_offset, perturbed_vehicle
+
+    pv, c = perturbed_vehicle(V0, errors), com_offset(V0, errors)
+    theta = [pv.m, pv.Kf, pv.Km, pv.L, *pv.inertia, *c, 3e-5]
+    th, a = ca.SX.sym("t", len(PARAMETERS)), ca.SX.sym("a", 4)
+    got = np.asarray(ca.Function("f", [th, a], [plant_vector(th, a)])(theta, GAIT_2)).ravel()
+    np.testing.assert_allclose(got, ref, rtol=1e-14, atol=0)
+
+
+def test_noise_free_log_gives_the_truth(reference):
+    spec = VehicleSpec(TRUE, PlantOptions("rigid"), "rigid")
+    log, _ = fly_plan(reference, spec, GAIT_1, duration=12.0, noise=LogNoise(0, 0, 0, 0))
+    r = identify(log, GAIT_1, {"m": TRUE.m, "L": TRUE.L}, settings=Settings(max_std=10.0))
+    for k in r.free:
+        scale = TRUTH[k] or TRUE.L
+        assert abs(r.values[k] - TRUTH[k]) / scale < 2e-4, k
+
+
+def test_noisy_log_within_two_percent_and_intervals(noisy_ident):
+    r = noisy_ident
+    assert set(r.free) == {"Kf", "Km", "Ixx", "Iyy", "Izz", "com_x", "com_y", "com_z"}
+    for k in ("Kf", "Km", "Ixx", "Iyy", "Izz"):
+        assert abs(r.values[k] / TRUTH[k] - 1) < 0.02, (k, r.values[k], TRUTH[k])
+    for k in r.free:  # one log: each truth within 4 sigma (the 20-seed coverage is in benchmarks/)
+        assert abs(r.values[k] - TRUTH[k]) < 4 * r.std[k], k
+    assert r.stages["cpu_seconds"] < 30
+
+
+def test_heldout_prediction_beside_noise(noisy_ident):
+    v = noisy_ident.validation
+    assert set(v) == {"p", "q", "r", "fx", "fy", "fz"}
+    for k, e in v.items():
+        assert e["ratio"] <= 2.0, (k, e)
+    # The noise estimate from the log is the simulated noise (0.005 rad/s, 0.05 m/s^2) within 5 %.
+    for k, s in (("p", 0.005), ("r", 0.005), ("fz", 0.05)):
+        assert abs(v[k]["noise"] / s - 1) < 0.05
+
+
+def test_scale_direction_refused(noisy_log):
+    with pytest.raises(UnidentifiableError) as exc:
+        identify(noisy_log, GAIT_1, {"m": TRUE.m}, settings=Settings(refine=False, holdout=0.0))
+    msg = str(exc.value)
+    for k in ("Ixx", "Iyy", "Izz", "L", "Km"):
+        assert k in msg
+    assert "--known" in msg
+    with pytest.raises(UnidentifiableError) as exc:
+        identify(noisy_log, GAIT_1, {"L": TRUE.L}, settings=Settings(refine=False, holdout=0.0))
+    assert "m" in str(exc.value) and "Kf" in str(exc.value)
+
+
+def test_paper_plant_and_inertia_given(reference):
+    spec = VehicleSpec(TRUE, PlantOptions("paper"), "paper")
+    log, _ = fly_plan(reference, spec, GAIT_1, duration=DURATION, seed=5)
+    r = identify(log, GAIT_1, {"m": TRUE.m, "Ixx": TRUE.inertia[0]}, settings=Settings(plant="paper"))
+    for k in ("Kf", "Km", "L", "Iyy", "Izz"):
+        assert abs(r.values[k] / TRUTH[k] - 1) < 0.02, k
+
+
+def test_rotor_inertia_estimated(reference):
+    spec = VehicleSpec(TRUE, PlantOptions("rigid", rotor_inertia=2e-5), "rigid")
+    log, _ = fly_plan(reference, spec, GAIT_1, duration=15.0, seed=7, noise=LogNoise(0.002, 0.02, 0.5))
+    r = identify(log, GAIT_1, {"m": TRUE.m, "L": TRUE.L}, settings=Settings(rotor=True))
+    assert abs(r.values["Jr"] - 2e-5) < max(4 * r.std["Jr"], 0.01 * 2e-5)
+    assert abs(r.values["Izz"] / TRUTH["Izz"] - 1) < 0.02
+
+
+# --------------------------------------------------------------------------- logs and bad input
+def test_csv_round_trip_and_bad_input(tmp_path, noisy_log):
+    p = tmp_path / "log.csv"
+    write_csv_log(noisy_log, p)
+    back = read_csv_log(p)
+    np.testing.assert_allclose(back.varpi, noisy_log.varpi, rtol=1e-9)
+    np.testing.assert_allclose(back.force, noisy_log.force, rtol=1e-9, atol=1e-12)
+    lines = p.read_text().splitlines()
+    head = lines[0].split(",")
+    # A missing column is named.
+    bad = tmp_path / "missing.csv"
+    j = head.index("fy")
+    bad.write_text("\n".join(",".join(c for i, c in enumerate(ln.split(",")) if i != j) for ln in lines[:50]))
+    with pytest.raises(ParameterError, match="fy"):
+        read_csv_log(bad)
+    # A duplicated time stamp is named with its index.
+    dup = tmp_path / "dup.csv"
+    dup.write_text("\n".join([lines[0], *lines[1:20], lines[20], *lines[20:3000]]))
+    with pytest.raises(ParameterError, match=r"t\[20\].*duplicated"):
+        read_csv_log(dup)
+    back_t = tmp_path / "back.csv"
+    back_t.write_text("\n".join([lines[0], *lines[1:20], lines[25], *lines[21:3000]]))
+    with pytest.raises(ParameterError, match="goes back"):
+        read_csv_log(back_t)
+
+
+def test_nan_share(noisy_log):
+    log = noisy_log
+    omega = log.omega.copy()
+    omega[100:120:2, 1] = np.nan  # 10 samples: dropped, counted
+    got = prepare_log(log.t, log.varpi, omega, log.force)
+    assert any("dropped 10 of" in n for n in got.notes)
+    assert got.n == log.n and np.all(np.isfinite(got.omega))
+    omega[::10, 0] = np.nan  # 10 %: refused
+    with pytest.raises(ParameterError, match="non-finite"):
+        prepare_log(log.t, log.varpi, omega, log.force)
+    with pytest.raises(ParameterError, match="at least 5 s"):
+        prepare_log(log.t[:1000], log.varpi[:1000], log.omega[:1000], log.force[:1000])
+
+
+def test_rpm_detected_and_quiet_log_refused(noisy_log):
+    rpm = FlightLog(
+        noisy_log.t,
+        noisy_log.varpi * 60 / (2 * math.pi),
+        noisy_log.omega,
+        noisy_log.force,
+        alpha=noisy_log.alpha,
+        source="rpm.csv",
+    )
+    with pytest.raises(ParameterError, match="rpm"):
+        identify(rpm, GAIT_1, {"m": TRUE.m, "L": TRUE.L})
+    spec = VehicleSpec(TRUE, PlantOptions("rigid"), "rigid")
+    from tiltcas.model.reference import Reference
+
+    quiet, _ = fly_plan(Reference.constant(), spec, GAIT_1, duration=10.0, seed=1)
+    with pytest.raises(ParameterError, match="too quiet"):
+        identify(quiet, GAIT_1, {"m": TRUE.m, "L": TRUE.L})
+
+
+# --------------------------------------------------------------------------- ULog
+def _ulog_bytes(topics: dict[str, tuple[list[tuple[str, str]], np.ndarray, np.ndarray]]) -> bytes:
+    """A minimal ULog (docs.px4.io "ULog File Format"): header, flag bits, formats, subscriptions, data."""
+    out = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0))
+
+    def msg(kind: str, payload: bytes) -> None:
+        out.extend(struct.pack("<HB", len(payload), ord(kind)) + payload)
+
+    msg("B", bytes(16) + struct.pack("<QQQ", 0, 0, 0))
+    codes = {"float": "f", "uint64_t": "Q", "int32_t": "i"}
+    for name, (fields, _, _) in topics.items():
+        msg("F", f"{name}:uint64_t timestamp;".encode() + "".join(f"{t} {f};" for t, f in fields).encode())
+    for mid, name in enumerate(topics):
+        msg("A", struct.pack("<BH", 0, mid) + name.encode())
+    rows = []
+    for mid, (fields, ts, values) in enumerate(topics.values()):
+        fmt = "<Q" + "".join(
+            codes[t.split("[")[0]] * (int(t.split("[")[1][:-1]) if "[" in t else 1) for t, _ in fields
+        )
+        for t, row in zip(ts, values, strict=True):
+            vals = [int(v) if fmt[-1] in "iQ" and not isinstance(v, float) else v for v in row]
+            rows.append((int(t), mid, struct.pack(fmt, int(t), *vals)))
+    for _, mid, data in sorted(rows, key=lambda r: (r[0], r[1])):
+        msg("D", struct.pack("<H", mid) + data)
+    return bytes(out)
+
+
+def test_ulog_reader_converts_px4_frames(tmp_path, noisy_log):
+    pytest.importorskip("pyulog")
+    log = noisy_log.slice(0, 2500)
+    ts = np.round(log.t * 1e6).astype(np.int64) + 1_000_000
+    flip = np.array([1.0, -1.0, -1.0])
+    rpm = np.abs(log.varpi) * 60 / (2 * math.pi)
+    esc_fields = []
+    for i in range(4):
+        esc_fields.append(("int32_t", f"esc[{i}].esc_rpm"))
+    topics = {
+        "vehicle_angular_velocity": ([("float[3]", "xyz")], ts, log.omega * flip),
+        "vehicle_acceleration": ([("float[3]", "xyz")], ts, log.force * flip),
+        "esc_status": (esc_fields, ts, np.round(rpm).astype(np.int64).tolist()),
+    }
+    p = tmp_path / "log.ulg"
+    p.write_bytes(_ulog_bytes(topics))
+    got = read_ulog(p)
+    assert got.n == log.n
+    np.testing.assert_allclose(got.omega, log.omega, atol=2e-6)  # float32 in the file
+    np.testing.assert_allclose(got.force, log.force, atol=1e-5)
+    np.testing.assert_allclose(got.varpi, log.varpi, atol=0.5 * 2 * math.pi / 60 + 1e-9)  # integer rpm
+    assert np.all(np.sign(got.varpi) == np.array([-1, 1, -1, 1]))
+    # Only actuator outputs: refused without a motor map, mapped with one.
+    pwm = 1000 + np.abs(log.varpi) / 1100 * 1000
+    topics2 = {k: v for k, v in topics.items() if k != "esc_status"}
+    topics2["actuator_outputs"] = ([("float[16]", "output")], ts, np.hstack([pwm, np.zeros((log.n, 12))]))
+    p2 = tmp_path / "out.ulg"
+    p2.write_bytes(_ulog_bytes(topics2))
+    with pytest.raises(ParameterError, match="motor-map"):
+        read_ulog(p2)
+    got2 = read_ulog(p2, MotorMap.parse("1000,2000,0,1100"))
+    np.testing.assert_allclose(got2.varpi, log.varpi, atol=1e-3)
+    # A topic missing is named.
+    p3 = tmp_path / "none.ulg"
+    p3.write_bytes(_ulog_bytes({k: v for k, v in topics.items() if k != "vehicle_acceleration"}))
+    with pytest.raises(ParameterError, match="specific force"):
+        read_ulog(p3)
+
+
+# --------------------------------------------------------------------------- vehicle file, spread
+def test_vehicle_file_with_uncertainty(tmp_path, noisy_ident):
+    r = noisy_ident
+    p = tmp_path / "v.toml"
+    p.write_text(vehicle_file_text(r, p))
+    spec = load_vehicle(p)
+    assert spec.vehicle.Kf == pytest.approx(r.values["Kf"], rel=1e-15)
+    assert spec.vehicle.inertia[1] == pytest.approx(r.values["Iyy"], rel=1e-15)
+    assert spec.plant.model == "rigid"
+    u = read_uncertainty(p)
+    assert u["names"] == list(r.free)
+    spread, skipped = spread_from_uncertainty(p)
+    d = dict(spread.values)
+    assert d["Kf"] == pytest.approx(1.959963984540054 * r.std["Kf"] / r.values["Kf"], rel=1e-12)
+    assert d["com_z"] == pytest.approx(1.959963984540054 * r.std["com_z"] / r.values["L"], rel=1e-12)
+    assert skipped == []
+    var = variants_from_uncertainty(p, 4000, seed=1)
+    ixx = np.array([dict(v.values).get("Ixx", 0.0) for v in var])
+    assert np.std(ixx) == pytest.approx(r.std["Ixx"] / r.values["Ixx"], rel=0.05)
+    pj = tmp_path / "v.json"
+    pj.write_text(vehicle_file_text(r, pj))
+    assert load_vehicle(pj) == spec
+
+
+def test_plan_file_round_trip(tmp_path):
+    plan, ref = multisine(12.0, fade=2.0)
+    p = tmp_path / "plan.csv"
+    write_plan(plan, p)
+    back = read_plan(p)
+    rr = plan_reference(back)
+    t = np.linspace(0.3, 11.7, 37)
+    err = np.abs(rr.evaluate(t) - ref.evaluate(t))  # linear between samples of 4 ms
+    assert np.all(err <= 5e-4 * np.abs(plan.y).max(axis=0)), err.max(axis=0)
+    with pytest.raises(ParameterError, match="attitude_max"):
+        multisine(12.0, amplitudes=(0.5, 0.1, 0.1, 0.03))
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "tiltcas", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def _main(args, monkeypatch, cwd, capsys):
+    from tiltcas.cli import main
+
+    monkeypatch.chdir(cwd)
+    code = main(list(args))
+    return code, capsys.readouterr().err
+
+
+def test_cli_identify_refusals(tmp_path, noisy_log, monkeypatch, capsys):
+    write_csv_log(noisy_log.slice(0, 100), tmp_path / "short.csv")
+    gait = [str(a) for a in GAIT_1]
+    code, err = _main(
+        ["identify", "--log", "short.csv", "--gait", *gait, "--out", "v.toml"], monkeypatch, tmp_path, capsys
+    )
+    assert code == 2 and "at least 5 s" in err
+    (tmp_path / "v.toml").write_text("# mine\n")
+    code, err = _main(
+        ["identify", "--log", "short.csv", "--gait", *gait, "--out", "v.toml"], monkeypatch, tmp_path, capsys
+    )
+    assert code == 2 and "exists" in err
+    assert (tmp_path / "v.toml").read_text() == "# mine\n"
+    args = ["identify", "--log", "short.csv", "--known", "m=1", "--known", "m=2", "--out", "w.toml"]
+    code, err = _main(args, monkeypatch, tmp_path, capsys)
+    assert code == 2 and "twice" in err
+
+
+@pytest.mark.slow
+def test_cli_excite_fly_identify_end_to_end(tmp_path):
+    """The pipeline a user runs: plan, fly and log, identify, read the vehicle file back."""
+    g = [str(a) for a in GAIT_1]
+    r = _cli(
+        "excite",
+        "--gait",
+        *g,
+        "--duration",
+        "30",
+        "--out",
+        "plan.csv",
+        "--fly",
+        "--log-out",
+        "log.csv",
+        "--plant",
+        "rigid",
+        "--design",
+        "rigid",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    r = _cli(
+        "identify",
+        "--log",
+        "log.csv",
+        "--gait",
+        *g,
+        "--known",
+        f"m={V0.m}",
+        "--known",
+        f"L={V0.L}",
+        "--out",
+        "v.toml",
+        "--plot",
+        "fig.png",
+        "--json",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    import json
+
+    out = json.loads(r.stdout)
+    assert abs(out["parameters"]["Kf"]["value"] / V0.Kf - 1) < 0.02
+    assert load_vehicle(tmp_path / "v.toml").plant.model == "rigid"
+    assert (tmp_path / "fig.png").stat().st_size > 10_000

@@ -1,0 +1,145 @@
+"""Stage ``identification``: a vehicle recovered from its own flight log (issue 27).
+
+A vehicle whose true parameters differ from the paper's by 7-12 % (m +10 %, L -7 %, Ixx +12 %,
+Iyy -10 %, Izz +7 %, K_f +8 %, K_m -12 %) flies the default excitation plan of ``tiltcas
+excite`` (a 0.1-2 Hz multisine) on the rigid plant with the rigid design, logged at 250 Hz with
+gyro noise 0.005 rad/s, accelerometer noise 0.05 m/s^2 and motor-speed noise 2 rad/s. ``tiltcas
+identify``'s estimator, started from the paper's vehicle with the mass and the arm length given,
+writes the vehicle file with its intervals; the same log without the arm length must be refused
+by name; Gait 1 is flown on plant variants drawn from the file's covariance.
+
+The full run flies 60 s and 8 variants (about 15 s on 2 cores); ``--quick`` flies 30 s and 2
+variants.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from tiltcas.experiments.identification_claims import CLAIMS, IdentificationContext
+from tiltcas.report import StageResult
+
+__all__ = ["TRUE_ERRORS", "run"]
+
+#: Relative departures of the true vehicle from the paper's.
+TRUE_ERRORS: dict[str, float] = {
+    "m": 0.10,
+    "L": -0.07,
+    "Ixx": 0.12,
+    "Iyy": -0.10,
+    "Izz": 0.07,
+    "Kf": 0.08,
+    "Km": -0.12,
+}
+
+
+def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageResult:
+    """Fly, identify, refuse, check variants; write the vehicle file, the figure and the data.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output directory.
+    quick : bool
+        CI: a 30 s log and 2 variants (else 60 s and 8).
+    seed : int
+        Seed of the log noise and the variants.
+
+    Returns
+    -------
+    StageResult
+    """
+    from tiltcas.flight.simulator import Simulator
+    from tiltcas.flight.starts import initial_state
+    from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, VehicleSpec, perturbed_vehicle
+    from tiltcas.identify.estimate import Settings, UnidentifiableError, identify
+    from tiltcas.identify.excite import fly_plan, multisine
+    from tiltcas.identify.plots import validation_figure
+    from tiltcas.identify.vehicle_file import variants_from_uncertainty, vehicle_file_text
+    from tiltcas.model.params import GAIT_1, Gains, SimulationConfig, Vehicle
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    res = StageResult("identification", "Your vehicle from its own flight log (issue 27)")
+    duration = 30.0 if quick else 60.0
+    n_var = 2 if quick else 8
+    true = perturbed_vehicle(Vehicle(), ParameterErrors(tuple(TRUE_ERRORS.items())))
+    truth = {
+        "m": true.m,
+        "Kf": true.Kf,
+        "Km": true.Km,
+        "L": true.L,
+        "Ixx": true.inertia[0],
+        "Iyy": true.inertia[1],
+        "Izz": true.inertia[2],
+        "com_x": 0.0,
+        "com_y": 0.0,
+        "com_z": 0.0,
+    }
+    spec = VehicleSpec(true, PlantOptions("rigid"), "rigid")
+    _, ref = multisine(duration)
+    log, _ = fly_plan(ref, spec, GAIT_1, duration=duration, seed=seed)
+    known = {"m": true.m, "L": true.L}
+    ident = identify(log, GAIT_1, known)
+    refusal = ""
+    try:
+        identify(log, GAIT_1, {"m": true.m}, settings=Settings(refine=False, holdout=0.0))
+    except UnidentifiableError as exc:
+        refusal = str(exc)
+    (out / "data").mkdir(parents=True, exist_ok=True)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    vfile = out / "data" / "identified_vehicle.toml"
+    vfile.write_text(vehicle_file_text(ident, vfile, true.g))
+    fig = validation_figure(ident, out / "figures" / "identification_validation.png")
+    variants = []
+    for errors in variants_from_uncertainty(vfile, n_var, seed):
+        from tiltcas.flight.vehicles import load_vehicle
+
+        base = load_vehicle(vfile)
+        vspec = VehicleSpec(base.vehicle, PlantOptions("rigid", errors=errors), "rigid")
+        sim = Simulator(vspec)
+        r = sim.run(
+            GAIT_1,
+            Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3),
+            initial_state("paper", GAIT_1, base.vehicle),
+            SimulationConfig(duration=20.0),
+        )
+        variants.append((bool(r.verdict.stable), r.verdict.cause))
+    ctx = IdentificationContext(
+        truth=truth,
+        values={k: ident.values[k] for k in ident.free},
+        std=dict(ident.std),
+        intervals={k: ident.interval(k) for k in ident.free},
+        validation=ident.validation,
+        cpu=ident.stages["cpu_seconds"],
+        refusal=refusal,
+        variants=variants,
+        label=f"{duration:g} s log at 250 Hz, rigid plant, noise 0.005 rad/s, 0.05 m/s^2, 2 rad/s; "
+        "m and L given",
+    )
+    res.claims.extend(CLAIMS.evaluate(ctx))
+    data = out / "data" / "identification.json"
+    summary = ident.to_dict()
+    summary["truth"] = truth
+    summary["variants"] = variants
+    data.write_text(json.dumps(summary, indent=1, default=float))
+    res.data.extend([vfile, data])
+    res.figures.append(fig)
+    rows = ["| parameter | truth | estimate | 95 % interval |", "|---|---|---|---|"]
+    for k in ident.free:
+        lo, hi = ident.interval(k)
+        rows.append(f"| {k} | {truth[k]:.5g} | {ident.values[k]:.5g} | {lo:.5g} .. {hi:.5g} |")
+    res.markdown = "\n".join(
+        [
+            "A vehicle 7-12 % off the paper's flies the default excitation plan; the estimator recovers it "
+            "from the noisy log with the mass and the arm length given (docs/identification.md).",
+            "",
+            *rows,
+            "",
+            "![held-out prediction](figures/identification_validation.png)",
+        ]
+    )
+    res.seconds = time.perf_counter() - t0
+    return res

@@ -1,0 +1,168 @@
+"""The claims of the identification stage (issue 27): a vehicle recovered from its own log.
+
+:mod:`tiltcas.experiments.identification` flies an excitation plan on a vehicle whose true
+parameters differ from the paper's by 7-12 %, identifies it from the noisy log and passes
+what it found here as an :class:`IdentificationContext`. Every claim's wording is built from
+those numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from tiltcas.report.claims import Claim, ClaimRegistry
+
+__all__ = ["CLAIMS", "IdentificationContext", "TOLERANCE", "CPU_LIMIT", "RATIO_LIMIT"]
+
+#: The issue's targets.
+TOLERANCE = 0.02
+RATIO_LIMIT = 2.0
+CPU_LIMIT = 30.0
+CLAIMS = ClaimRegistry("identification")
+_SOURCE = "issue 27 (identification targets)"
+
+
+@dataclass(frozen=True)
+class IdentificationContext:
+    """What the stage computed.
+
+    Attributes
+    ----------
+    truth : dict
+        The true parameters (physical units).
+    values, std : dict
+        Estimates and standard deviations of the free parameters.
+    intervals : dict
+        95 % interval per free parameter.
+    validation : dict
+        Held-out rms, noise, ratio per output.
+    cpu : float
+        CPU seconds of identify.
+    refusal : str
+        The message of the run without a length given ("" if it was not refused).
+    variants : list of (stable, cause)
+        Gait 1 flown on plant variants drawn from the vehicle file's intervals.
+    label : str
+        The configuration (log length, noise, given parameters).
+    """
+
+    truth: dict
+    values: dict
+    std: dict
+    intervals: dict
+    validation: dict
+    cpu: float
+    refusal: str
+    variants: list = field(default_factory=list)
+    label: str = ""
+
+
+def _rel(ctx: IdentificationContext, k: str) -> float:
+    return ctx.values[k] / ctx.truth[k] - 1.0
+
+
+@CLAIMS.register
+def parameters_within_tolerance(ctx: IdentificationContext) -> Claim:
+    keys = [k for k in ("Kf", "Km", "Ixx", "Iyy", "Izz", "L") if k in ctx.values]
+    errs = {k: _rel(ctx, k) for k in keys}
+    worst = max(errs, key=lambda k: abs(errs[k]))
+    ok = all(abs(e) <= TOLERANCE for e in errs.values())
+    ours = ", ".join(f"{k} {100 * e:+.2f} %" for k, e in errs.items())
+    return Claim(
+        claim=f"K_f, K_m and the inertias are recovered within {100 * TOLERANCE:g} % of the truth",
+        source=_SOURCE,
+        ours=ours,
+        config=ctx.label,
+        verdict="reproduced" if ok else "differs",
+        reason="" if ok else f"{worst} is off by {100 * errs[worst]:+.2f} %",
+        summary=f"worst {worst} {100 * errs[worst]:+.2f} %",
+        numbers={"relative_error": errs},
+    )
+
+
+@CLAIMS.register
+def truth_inside_intervals(ctx: IdentificationContext) -> Claim:
+    inside = {k: lo <= ctx.truth[k] <= hi for k, (lo, hi) in ctx.intervals.items()}
+    out = [k for k, v in inside.items() if not v]
+    ok = not out
+    return Claim(
+        claim="Every true parameter lies inside its reported 95 % interval",
+        source=_SOURCE,
+        ours=f"{sum(inside.values())} of {len(inside)} inside"
+        + ("" if ok else " (outside: " + ", ".join(out) + ")"),
+        config=ctx.label + "; one log (the 20-seed coverage: benchmarks/bench_identify.py)",
+        verdict="reproduced" if ok else "differs",
+        reason=""
+        if ok
+        else "a 95 % interval misses its truth in 1 of 20 logs by design; on this log "
+        + ", ".join(f"{k} by {abs(ctx.values[k] - ctx.truth[k]) / ctx.std[k]:.1f} sigma" for k in out),
+        numbers={"inside": inside},
+    )
+
+
+@CLAIMS.register
+def heldout_prediction(ctx: IdentificationContext) -> Claim:
+    ratios = {k: v["ratio"] for k, v in ctx.validation.items()}
+    worst = max(ratios, key=ratios.get)
+    ok = ratios[worst] <= RATIO_LIMIT
+    return Claim(
+        claim=f"The held-out prediction error is at most {RATIO_LIMIT:g}x the noise on every output",
+        source=_SOURCE,
+        ours=", ".join(f"{k} {r:.2f}x" for k, r in ratios.items()),
+        config=ctx.label + "; last 20 % of the log, rates over 0.1 s segments",
+        verdict="reproduced" if ok else "differs",
+        reason="" if ok else f"{worst}: {ratios[worst]:.2f}x its noise",
+        summary=f"worst {worst} {ratios[worst]:.2f}x",
+        numbers={"ratio": ratios},
+    )
+
+
+@CLAIMS.register
+def identify_cpu(ctx: IdentificationContext) -> Claim:
+    ok = ctx.cpu <= CPU_LIMIT
+    return Claim(
+        claim=f"identify takes at most {CPU_LIMIT:g} s of CPU on the log",
+        source=_SOURCE,
+        ours=f"{ctx.cpu:.1f} s CPU",
+        config=ctx.label,
+        verdict="reproduced" if ok else "differs",
+        reason="" if ok else f"{ctx.cpu:.1f} s on this machine (under load the CPU time grows little)",
+        numbers={"cpu": ctx.cpu},
+    )
+
+
+@CLAIMS.register
+def scale_refused(ctx: IdentificationContext) -> Claim:
+    named = all(k in ctx.refusal for k in ("Ixx", "Iyy", "Izz", "Km", "L"))
+    ok = bool(ctx.refusal) and named
+    return Claim(
+        claim="Without a length or a moment given, the common scale of (I_B, L, K_m) is refused by name",
+        source="issue 27 (an unidentifiable direction named, not a wrong number)",
+        ours=ctx.refusal[ctx.refusal.find("the combination") :][:160] if ctx.refusal else "not refused",
+        config="the same log, only m given",
+        verdict="reproduced" if ok else "differs",
+        reason="" if ok else "the run without L was not refused naming the scale direction",
+    )
+
+
+@CLAIMS.register
+def gait_flies_on_identified_variants(ctx: IdentificationContext) -> Claim | None:
+    if not ctx.variants:
+        return None
+    ok = all(s for s, _ in ctx.variants)
+    causes = sorted({c for s, c in ctx.variants if not s})
+    return Claim(
+        claim="Gait 1 is stable on every plant variant drawn from the identified vehicle's intervals",
+        source="issue 27 (log -> vehicle file -> robust check)",
+        ours=f"stable on {sum(s for s, _ in ctx.variants)}/{len(ctx.variants)} variants",
+        config="rigid plant and design, Hurwitz gains (3, 3, 1), 20 s, variants from the covariance",
+        verdict="reproduced" if ok else "differs",
+        reason=""
+        if ok
+        else "failure causes: "
+        + ", ".join(causes)
+        + " (the variants carry the identified centre-of-mass uncertainty, a few mm: the FL law has "
+        "no integral action, so an offset leaves a steady attitude error; not_settled means beyond the "
+        "criterion's 0.02 rad)",
+        numbers={"variants": [bool(s) for s, _ in ctx.variants]},
+    )
