@@ -192,11 +192,11 @@ def run(args: argparse.Namespace) -> int:
     dirn.write_text(name, vehicle_file_text(ident, args.out, g))
     dirn.finish()
     if plot is not None:
-        from tiltcas.identify.plots import validation_figure
+        from tiltcas.identify.plots import save_validation_figure
 
         pdir, pname = plot
         with pdir.writing(pname) as tmp:
-            validation_figure(ident, tmp)
+            save_validation_figure(ident, tmp)
         pdir.finish()
     result = ident.to_dict()
     result["out"] = str(args.out)

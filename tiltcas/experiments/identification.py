@@ -6,10 +6,11 @@ excite`` (a 0.1-2 Hz multisine) on the rigid plant with the rigid design, logged
 gyro noise 0.005 rad/s, accelerometer noise 0.05 m/s^2 and motor-speed noise 2 rad/s. ``tiltcas
 identify``'s estimator, started from the paper's vehicle with the mass and the arm length given,
 writes the vehicle file with its intervals; the same log without the arm length must be refused
-by name; Gait 1 is flown on plant variants drawn from the file's covariance.
+by name; Gait 1 is flown on plant variants drawn from the file's covariance, with and
+without the centre-of-mass offset's share.
 
-The full run flies 60 s and 8 variants (about 15 s on 2 cores); ``--quick`` flies 30 s and 2
-variants.
+The full run flies 60 s and 2 x 8 variants (about 20 s of CPU); ``--quick`` flies 30 s and
+2 x 2 variants.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
     -------
     StageResult
     """
+    from tiltcas.flight.plots import save_figure
     from tiltcas.flight.simulator import Simulator
     from tiltcas.flight.starts import initial_state
     from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, VehicleSpec, perturbed_vehicle
@@ -89,24 +91,26 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
     except UnidentifiableError as exc:
         refusal = str(exc)
     (out / "data").mkdir(parents=True, exist_ok=True)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
     vfile = out / "data" / "identified_vehicle.toml"
     vfile.write_text(vehicle_file_text(ident, vfile, true.g))
-    fig = validation_figure(ident, out / "figures" / "identification_validation.png")
-    variants = []
-    for errors in variants_from_uncertainty(vfile, n_var, seed):
-        from tiltcas.flight.vehicles import load_vehicle
+    figs = save_figure(validation_figure(ident), out / "identification_validation", ("png", "pdf"))
+    from tiltcas.flight.vehicles import load_vehicle
 
-        base = load_vehicle(vfile)
-        vspec = VehicleSpec(base.vehicle, PlantOptions("rigid", errors=errors), "rigid")
-        sim = Simulator(vspec)
-        r = sim.run(
-            GAIT_1,
-            Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3),
-            initial_state("paper", GAIT_1, base.vehicle),
-            SimulationConfig(duration=20.0),
-        )
-        variants.append((bool(r.verdict.stable), r.verdict.cause))
+    base = load_vehicle(vfile)
+    hurwitz = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+
+    def fly_variants(exclude: tuple[str, ...]) -> list[tuple[bool, str | None]]:
+        out = []
+        for errors in variants_from_uncertainty(vfile, n_var, seed, exclude):
+            sim = Simulator(VehicleSpec(base.vehicle, PlantOptions("rigid", errors=errors), "rigid"))
+            r = sim.run(
+                GAIT_1, hurwitz, initial_state("paper", GAIT_1, base.vehicle), SimulationConfig(duration=20.0)
+            )
+            out.append((bool(r.verdict.stable), r.verdict.cause))
+        return out
+
+    variants = fly_variants(())
+    variants_no_com = fly_variants(("com_x", "com_y", "com_z"))
     ctx = IdentificationContext(
         truth=truth,
         values={k: ident.values[k] for k in ident.free},
@@ -116,6 +120,7 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
         cpu=ident.stages["cpu_seconds"],
         refusal=refusal,
         variants=variants,
+        variants_no_com=variants_no_com,
         label=f"{duration:g} s log at 250 Hz, rigid plant, noise 0.005 rad/s, 0.05 m/s^2, 2 rad/s; "
         "m and L given",
     )
@@ -124,9 +129,10 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
     summary = ident.to_dict()
     summary["truth"] = truth
     summary["variants"] = variants
+    summary["variants_without_com"] = variants_no_com
     data.write_text(json.dumps(summary, indent=1, default=float))
     res.data.extend([vfile, data])
-    res.figures.append(fig)
+    res.figures.extend(figs)
     rows = ["| parameter | truth | estimate | 95 % interval |", "|---|---|---|---|"]
     for k in ident.free:
         lo, hi = ident.interval(k)
@@ -138,7 +144,7 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
             "",
             *rows,
             "",
-            "![held-out prediction](figures/identification_validation.png)",
+            "![held-out prediction](identification_validation.png)",
         ]
     )
     res.seconds = time.perf_counter() - t0

@@ -41,7 +41,9 @@ class IdentificationContext:
     refusal : str
         The message of the run without a length given ("" if it was not refused).
     variants : list of (stable, cause)
-        Gait 1 flown on plant variants drawn from the vehicle file's intervals.
+        Gait 1 flown on plant variants drawn from the vehicle file's covariance.
+    variants_no_com : list of (stable, cause)
+        The same without the centre-of-mass offset's share.
     label : str
         The configuration (log length, noise, given parameters).
     """
@@ -54,6 +56,7 @@ class IdentificationContext:
     cpu: float
     refusal: str
     variants: list = field(default_factory=list)
+    variants_no_com: list = field(default_factory=list)
     label: str = ""
 
 
@@ -145,24 +148,34 @@ def scale_refused(ctx: IdentificationContext) -> Claim:
     )
 
 
+def _variants_text(v: list) -> str:
+    return f"stable on {sum(s for s, _ in v)}/{len(v)} variants"
+
+
 @CLAIMS.register
 def gait_flies_on_identified_variants(ctx: IdentificationContext) -> Claim | None:
     if not ctx.variants:
         return None
     ok = all(s for s, _ in ctx.variants)
-    causes = sorted({c for s, c in ctx.variants if not s})
+    causes = sorted({str(c) for s, c in ctx.variants if not s})
+    no_com = _variants_text(ctx.variants_no_com) if ctx.variants_no_com else "not flown"
     return Claim(
         claim="Gait 1 is stable on every plant variant drawn from the identified vehicle's intervals",
         source="issue 27 (log -> vehicle file -> robust check)",
-        ours=f"stable on {sum(s for s, _ in ctx.variants)}/{len(ctx.variants)} variants",
-        config="rigid plant and design, Hurwitz gains (3, 3, 1), 20 s, variants from the covariance",
+        ours=f"{_variants_text(ctx.variants)}; without the centre-of-mass offset: {no_com}",
+        config="rigid plant and design, Hurwitz gains (3, 3, 1), 20 s, paper start, "
+        "variants from the covariance",
         verdict="reproduced" if ok else "differs",
         reason=""
         if ok
         else "failure causes: "
         + ", ".join(causes)
-        + " (the variants carry the identified centre-of-mass uncertainty, a few mm: the FL law has "
-        "no integral action, so an offset leaves a steady attitude error; not_settled means beyond the "
-        "criterion's 0.02 rad)",
-        numbers={"variants": [bool(s) for s, _ in ctx.variants]},
+        + f"; without the centre-of-mass offset (its estimate and its share) {no_com}. The variants carry "
+        "the identified centre-of-mass offset and its uncertainty (a few mm along z): the FL law has no "
+        "integral action, so an offset leaves a steady attitude error, beyond the criterion's 0.02 rad "
+        "when it says not_settled",
+        numbers={
+            "variants": [bool(s) for s, _ in ctx.variants],
+            "variants_no_com": [bool(s) for s, _ in ctx.variants_no_com],
+        },
     )

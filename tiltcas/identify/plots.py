@@ -6,10 +6,10 @@ from pathlib import Path
 
 from tiltcas.identify.estimate import OUTPUTS
 
-__all__ = ["validation_figure"]
+__all__ = ["validation_figure", "save_validation_figure"]
 
 
-def validation_figure(ident, path: str | Path) -> Path:
+def validation_figure(ident):
     """Six panels (p, q, r, fx, fy, fz): measured and predicted on the held-out part, with the errors.
 
     The panel titles give the RMS prediction error beside the output's noise level.
@@ -41,5 +41,10 @@ def validation_figure(ident, path: str | Path) -> Path:
             "specific force from the motor speeds",
             fontsize=10,
         )
-    fig.savefig(path, dpi=110)
+    return fig
+
+
+def save_validation_figure(ident, path: str | Path) -> Path:
+    """Write :func:`validation_figure` to ``path`` (the format from its suffix)."""
+    validation_figure(ident).savefig(path, dpi=110)
     return Path(path)

@@ -198,22 +198,28 @@ def spread_from_uncertainty(path: str | Path, width: float = _Z95) -> tuple[Spre
     return Spread(vals), skipped
 
 
-def variants_from_uncertainty(path: str | Path, n: int, seed: int = 0) -> list[ParameterErrors]:
+def variants_from_uncertainty(
+    path: str | Path, n: int, seed: int = 0, exclude: tuple[str, ...] = ()
+) -> list[ParameterErrors]:
     """N plant variants drawn from the file's Gaussian (mean 0, the covariance in relative terms).
 
     Each variant's errors are added to the file's own ``plant.param_error`` (the identified
-    centre-of-mass offset); draws are seeded (:func:`numpy.random.default_rng`).
+    centre-of-mass offset); draws are seeded (:func:`numpy.random.default_rng`). Parameters
+    named in ``exclude`` are neither drawn (their marginal is dropped from the Gaussian) nor
+    taken from the file's ``param_error``.
     """
     if isinstance(n, bool) or int(n) != n or not 1 <= n <= 4096:
         raise ParameterError("robust", n, "a number of variants in [1, 4096]")
     u = read_uncertainty(path)
     keys, rel, _ = _relative(u)
+    keep = [i for i, k in enumerate(keys) if k not in exclude]
+    keys, rel = [keys[i] for i in keep], rel[keep]
     idx = [u["names"].index(k) for k in keys]
     R = u["correlation"][np.ix_(idx, idx)]
     cov = R * np.outer(rel, rel)
     rng = np.random.default_rng(int(seed))
     draws = rng.multivariate_normal(np.zeros(len(keys)), cov, size=int(n), method="eigh")
-    base = dict(u["spec"].plant.errors.values)
+    base = {k: v for k, v in u["spec"].plant.errors.values if k not in exclude}
     out = []
     for row in draws:
         e = dict(base)
