@@ -380,3 +380,51 @@ def test_cli_excite_fly_identify_end_to_end(tmp_path):
     assert abs(out["parameters"]["Kf"]["value"] / V0.Kf - 1) < 0.02
     assert load_vehicle(tmp_path / "v.toml").plant.model == "rigid"
     assert (tmp_path / "fig.png").stat().st_size > 10_000
+
+
+def test_sampled_controller_with_motor_limits(reference):
+    """The estimator needs no knowledge of the controller: a 250 Hz sampled, noisy law with motor limits."""
+    from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming
+
+    spec = VehicleSpec(
+        TRUE,
+        PlantOptions("rigid", limits=ActuatorLimits((100.0, 1000.0), 1.0e4)),
+        "rigid",
+        ControlTiming(250.0, 1, 0.001, 3),
+    )
+    log, _ = fly_plan(reference, spec, GAIT_1, duration=20.0, seed=11)
+    r = identify(log, GAIT_1, {"m": TRUE.m, "L": TRUE.L})
+    for k in ("Kf", "Km", "Ixx", "Iyy", "Izz"):
+        assert abs(r.values[k] / TRUTH[k] - 1) < 0.02, k
+
+
+def test_spread_feeds_the_robust_atlas(tmp_path, noisy_ident):
+    from tiltcas.sweep.robust import draw_variants
+
+    p = tmp_path / "v.toml"
+    p.write_text(vehicle_file_text(noisy_ident, p))
+    spread, _ = spread_from_uncertainty(p)
+    variants = draw_variants(spread, 8, seed=2)
+    half = dict(spread.values)
+    for v in variants:
+        for k, rel in v.values:
+            assert abs(rel) <= half[k] + 1e-15
+
+
+def test_ulog_without_pyulog_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pyulog", None)
+    with pytest.raises(ParameterError, match="pip install 'tiltcas\\[ulog\\]'"):
+        read_ulog(tmp_path / "x.ulg")
+
+
+@pytest.mark.slow
+def test_identification_stage_quick(tmp_path):
+    from tiltcas.experiments.identification import run
+
+    res = run(tmp_path, quick=True)
+    keys = [c.key for c in res.claims]
+    assert "parameters_within_tolerance" in keys and "scale_refused" in keys
+    verdicts = {c.key: c.verdict for c in res.claims}
+    assert verdicts["parameters_within_tolerance"] == "reproduced"
+    assert verdicts["scale_refused"] == "reproduced"
+    assert all(f.stat().st_size > 5_000 for f in res.figures)

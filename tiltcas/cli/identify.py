@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="estimate the vehicle's parameters from a flight log and write a vehicle file",
         description="Equation error on low-passed derivatives, then output error on short segments of the "
         "rigid plant, from logged motor speeds, body rates and specific force (docs/identification.md). "
-        "Every estimated parameter gets a 95 %% interval; a combination the log does not determine is "
+        "Every estimated parameter gets a 95 % interval; a combination the log does not determine is "
         "refused with its name. Writes a vehicle file with an [uncertainty] section.",
     )
     p.add_argument(
