@@ -39,6 +39,8 @@ COMMANDS: tuple[str, ...] = (
     "track",
     "tune",
     "rotorpy",
+    "excite",
+    "identify",
 )
 
 

@@ -16,4 +16,5 @@ STAGES: tuple[str, ...] = (
     "allocation",  # issue 14: the cbf-qp safety filter (not a claim of the paper)
     "dynamic_gaits",  # issue 15: moving gaits against the eight-input controllers
     "robust_laws",  # the integral and INDI laws on an uncertain vehicle
+    "identification",  # issue 27: a vehicle recovered from its own flight log
 )
