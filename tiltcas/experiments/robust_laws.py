@@ -115,7 +115,7 @@ def run(
     executor, workers
         See :func:`tiltcas.sweep.executors.make_executor`.
     resolution : float, optional
-        Grid step over region (22), rad (default 0.25; quick 1.3).
+        Grid step over region (22), rad (default 0.5; quick 1.3).
     n_variants : int, optional
         Plant variants (default 16; quick 2).
     seed : int
@@ -130,7 +130,7 @@ def run(
     t0 = time.perf_counter()
     out = Path(out)
     res = StageResult("robust_laws", "Gait laws that fly on an uncertain vehicle")
-    step = resolution or (1.3 if quick else 0.25)
+    step = resolution or (1.3 if quick else 0.5)
     nv = n_variants or (2 if quick else 16)
     cases = all_cases()[:1] if quick else all_cases()
     backend = "sx" if quick else "auto"
