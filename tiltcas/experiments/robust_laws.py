@@ -7,14 +7,18 @@ the level hover trim of the nominal vehicle (the ``trim`` start: the model error
 disturbance), with the same designed closed-loop pole for all three: the paper law the
 Hurwitz diagnostic gains (3, 3, 1) = (s + 1)^3 on the attitude (altitude (10, 5, 10), the
 paper's), the new laws the pole placement of :func:`tiltcas.model.laws.default_gains` at
-s = -1 for every loop. Nothing is tuned per gait.
+s = -1 for every loop. A fourth row flies the integral law with the gains ``tiltcas tune``
+chooses for Gait 1 on the same variants (:func:`tiltcas.sweep.tune.tune`, continuous loop),
+applied to every gait: the pipeline a user would follow. Nothing is tuned per gait.
 
 Conditions, each on the same N variants (scrambled Halton, seed 0) of a 10 % spread of
 m, I, K_f, K_m, L on the paper's plant: continuous control; a 250 Hz sampled controller
 with one sample of delay and measurement noise of 0.002 (rad, m, rad/s); motor limits
 [100, 1000] rad/s and 1e4 rad/s^2. The reference of each law is its own idealised flight:
 the claims count the grid gaits a law flies stably on the idealised vehicle and how many
-of them stay stable on every variant. Gaits 1 and 2 are also flown on a rigid vehicle with
+of them stay stable on every variant, counting apart the gaits whose level hover trim some
+variant cannot hold (a reversed or stopped propeller, or a speed beyond the motor limits:
+no gait law holds that vehicle level). Gaits 1 and 2 are also flown on a rigid vehicle with
 +10 % mass and -10 % K_f.
 """
 
@@ -51,23 +55,35 @@ LIMITS = ActuatorLimits((100.0, 1000.0), 1.0e4)
 PAPER_GAINS = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 
 
-def _gains_text(law: str) -> str:
+def _gains_text(law: str, tuned=None) -> str:
     if law == "paper":
         return "(3, 3, 1), altitude (10, 5, 10)"
+    if law == "integral_tuned":
+        p = tuned.params
+        g, ki = tuned.gains, tuned.law.integral_gains
+        return (
+            f"attitude ({g.kp1[0]:.3g}, {g.kp2[0]:.3g}, {g.kp3[0]:.3g}), ki {ki[0]:.3g}; altitude "
+            f"({g.kpz1:.3g}, {g.kpz2:.3g}, {g.kpz3:.3g}), ki {ki[3]:.3g} (poles at -{p['pole']:.3g}, "
+            f"-{p['pole_z']:.3g}: tiltcas tune on Gait 1, {len(tuned.variants)} variants)"
+        )
     g, ki = default_gains(law)
     text = f"({g.kp1[0]:g}, {g.kp2[0]:g}, {g.kp3[0]:g})"
     return text + (f", ki {ki[0]:g}" if ki else "") + " on every loop (poles at -1)"
 
 
-def law_config(law: str, backend: str) -> SweepConfig:
-    """The idealised-vehicle configuration of a law (trim start, 20 s)."""
-    gains, ki = (PAPER_GAINS, None) if law == "paper" else default_gains(law)
+def law_config(law: str, backend: str, tuned=None) -> SweepConfig:
+    """The idealised-vehicle configuration of a law (trim start, 20 s); ``tuned``: a TuneResult."""
+    if law == "integral_tuned":
+        control, gains = tuned.law, tuned.gains
+    else:
+        gains, ki = (PAPER_GAINS, None) if law == "paper" else default_gains(law)
+        control = ControlLaw(law, ki=ki)
     return SweepConfig(
         start="trim",
         gains=gains,
         simulation=SimulationConfig(duration=20.0),
         backend=backend,
-        law=ControlLaw(law, ki=ki),
+        law=control,
     )
 
 
@@ -79,19 +95,53 @@ def _condition(base: SweepConfig, key: str, n: int, seed: int) -> list[SweepConf
     return variant_configs(base, SPREAD, n, seed)
 
 
-def _summary(ideal, grid) -> LawCondition:
+def trim_on_every_variant(case, points, configs) -> np.ndarray:
+    """Whether each grid gait has a feasible level hover trim on every variant (P,).
+
+    Feasible: the required propeller sign pattern, and inside the motor speed limits where
+    the variant has them. A vehicle whose hover needs a reversed (or stopped) propeller
+    cannot be held level by any gait law: such a gait is counted apart, not judged.
+    """
+    from tiltcas.conditions.trim import hover_trim
+    from tiltcas.errors import ParameterError, SingularGaitError
+    from tiltcas.flight.vehicles import perturbed_vehicle
+
+    out = np.ones(len(points), dtype=bool)
+    for config in configs:
+        veh = perturbed_vehicle(config.vehicle, config.plant.errors)
+        speed = config.plant.limits.speed
+        for k, (a2, a4) in enumerate(points):
+            if not out[k]:
+                continue
+            try:
+                t = hover_trim(case.gait(a2, a4), (0.0, 0.0), veh)
+            except (SingularGaitError, ParameterError):
+                out[k] = False
+                continue
+            mag = np.abs(np.asarray(t.varpi))
+            out[k] = bool(t.feasible) and (speed is None or bool(np.all((mag > speed[0]) & (mag < speed[1]))))
+    return out
+
+
+def _summary(ideal, grid, configs) -> LawCondition:
     stable = robust = no_trim = total = 0
+    judged = robust_judged = 0
     causes: Counter = Counter()
     for i, g in zip(ideal, grid, strict=True):
         was = i.fraction == 1.0
         now = g.fraction == 1.0
         trim = np.array([c == "start_failed" for c in i.top_cause])
+        every = trim_on_every_variant(i.case, i.points, configs)
         stable += int(np.sum(was))
         robust += int(np.sum(was & now))
+        judged += int(np.sum(was & every))
+        robust_judged += int(np.sum(was & every & now))
         no_trim += int(np.sum(trim))
         total += len(was)
-        causes.update(str(c) for c, w, n_ in zip(g.top_cause, was, now, strict=True) if w and not n_)
-    return LawCondition(stable, robust, no_trim, total, dict(causes))
+        causes.update(
+            str(c) for c, w, n_, e in zip(g.top_cause, was, now, every, strict=True) if w and e and not n_
+        )
+    return LawCondition(stable, robust, no_trim, total, dict(causes), judged, robust_judged)
 
 
 def run(
@@ -147,9 +197,13 @@ def run(
         runners.append(r)
         return r
 
+    from tiltcas.sweep.tune import tune
+
+    # The tuned row: tiltcas tune's gains for Gait 1 on the same spread (continuous loop).
+    tuned = tune(GAIT_1, "integral", SPREAD, nv, seed, config=SimulationConfig(duration=20.0))
     try:
         for law, law_label in LAWS:
-            base = law_config(law, backend)
+            base = law_config(law, backend, tuned)
             tl = time.perf_counter()
             desc = f"{law} ideal"
             ideal = robust_atlas(cases, evaluate_for, [base], step, 0.0)
@@ -157,7 +211,7 @@ def run(
                 desc = f"{law} {key}"
                 configs = _condition(base, key, nv, seed)
                 atlas = robust_atlas(cases, evaluate_for, configs, step, 0.0)
-                grid[(law, key)] = _summary(ideal, atlas)
+                grid[(law, key)] = _summary(ideal, atlas, configs)
                 atlases[(law, key)] = atlas
                 if key == "spread" or not quick:  # a quick run draws one figure per law
                     title = f"{law_label}: fraction of {nv} plant variants stable - {label}; trim start"
@@ -174,27 +228,28 @@ def run(
         ex.close()
         store.close()
 
-    gains_text = {law: _gains_text(law) for law, _ in LAWS}
+    gains_text = {law: _gains_text(law, tuned) for law, _ in LAWS}
     ctx = LawsContext(grid, gaits, gains_text, nv, len(cases), step, quick)
     res.claims.extend(CLAIMS.evaluate(ctx))
     lines = [
-        f"Three gait laws on the region (22) grid at {step:g} rad ({len(cases)} cases), trim start, 20 s "
+        f"The gait laws on the region (22) grid at {step:g} rad ({len(cases)} cases), trim start, 20 s "
         f"flights, each on the idealised vehicle and on {nv} plant variants of a 10 % spread of m, I, K_f, "
         "K_m, L (scrambled Halton, seed 0). Per law and condition: the grid gaits it flies stably on the "
-        "idealised vehicle, and how many of them stay stable on every variant (gaits without a level hover "
-        "trim counted apart).",
+        "idealised vehicle, those of them whose level hover trim every variant can hold, and how many of "
+        "those stay stable on every variant. The last law is the integral law with the gains tiltcas tune "
+        "chose for Gait 1 on the same variants.",
         "",
-        "| law | gains | condition | stable on the idealised vehicle | of those, stable on every variant "
-        "| no trim | time |",
-        "|---|---|---|---|---|---|---|",
+        "| law | gains | condition | stable on the idealised vehicle | of those, trim on every variant "
+        "| of those, stable on every variant | no trim | time |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for law, law_label in LAWS:
         for key, label in CONDITIONS:
             c = grid[(law, key)]
             frac = "-" if c.fraction is None else f"{100 * c.fraction:.1f} %"
             lines.append(
-                f"| {law_label} | {gains_text[law]} | {label} | {c.ideal_stable}/{c.total} | {c.robust} "
-                f"({frac}) | {c.no_trim} | {seconds[law]:.0f} s (law total) |"
+                f"| {law_label} | {gains_text[law]} | {label} | {c.ideal_stable}/{c.total} | {c.judged} | "
+                f"{c.robust_judged} ({frac}) | {c.no_trim} | {seconds[law]:.0f} s (law total) |"
             )
     lines += [
         "",
@@ -224,11 +279,15 @@ def run(
                     key: {
                         "ideal_stable": grid[(law, key)].ideal_stable,
                         "robust": grid[(law, key)].robust,
+                        "judged": grid[(law, key)].judged,
+                        "robust_judged": grid[(law, key)].robust_judged,
                         "no_trim": grid[(law, key)].no_trim,
                         "total": grid[(law, key)].total,
                         "fraction": grid[(law, key)].fraction,
                         "causes": grid[(law, key)].causes,
-                        "configs": [c.to_dict() for c in _condition(law_config(law, backend), key, nv, seed)],
+                        "configs": [
+                            c.to_dict() for c in _condition(law_config(law, backend, tuned), key, nv, seed)
+                        ],
                     }
                     for key, _ in CONDITIONS
                 },

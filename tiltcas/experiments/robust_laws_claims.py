@@ -5,7 +5,8 @@
 vehicle and on N plant variants of a 10 % parameter spread under three conditions, and
 Gaits 1 and 2 on a heavier vehicle with weaker rotors. These are our targets, not the
 paper's claims: a row that misses its target says by how much, with the failure causes
-the unchanged stability criterion names. Keys ``laws-1`` .. ``laws-12``.
+the unchanged stability criterion names. Keys ``laws-1`` .. ``laws-16`` (four per law, in the
+order of :data:`LAWS`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ LAWS: tuple[tuple[str, str], ...] = (
     ("paper", "paper law (Eqs. (13)-(15))"),
     ("integral", "integral law"),
     ("indi", "INDI"),
+    ("integral_tuned", "integral law with tuned gains"),
 )
 #: (key, label) of the conditions every variant flies under.
 CONDITIONS: tuple[tuple[str, str], ...] = (
@@ -50,7 +52,13 @@ class LawCondition:
     total : int
         Grid gaits (summed over the cases).
     causes : dict
-        Most frequent failure cause of the gaits that lost stability, counted.
+        Most frequent failure cause of the judged gaits that lost stability, counted.
+    judged : int
+        Of the gaits stable on the idealised vehicle, those with a feasible level hover
+        trim on every variant (the denominator of the target; the others need a reversed
+        or stopped propeller, or a speed beyond the motor limits, to hover on some variant).
+    robust_judged : int
+        Of those, the gaits stable on every variant.
     """
 
     ideal_stable: int
@@ -58,10 +66,17 @@ class LawCondition:
     no_trim: int
     total: int
     causes: dict
+    judged: int = 0
+    robust_judged: int = 0
 
     @property
     def fraction(self) -> float | None:
-        """The share robust / ideal_stable (None when no gait is stable on the idealised vehicle)."""
+        """The share robust_judged / judged (None when no gait is judged)."""
+        return self.robust_judged / self.judged if self.judged else None
+
+    @property
+    def fraction_all(self) -> float | None:
+        """The share robust / ideal_stable, every gait stable on the idealised vehicle counted."""
         return self.robust / self.ideal_stable if self.ideal_stable else None
 
 
@@ -103,16 +118,23 @@ def _grid_claim(ctx: LawsContext, law: str, cond: str) -> Claim | None:
     label = dict(CONDITIONS)[cond]
     frac = c.fraction
     ok = frac is not None and frac >= TARGET
+
+    def pct(v: float | None) -> str:
+        return "-" if v is None else f"{100 * v:.1f} %"
+
     ours = (
-        f"{c.robust} of the {c.ideal_stable} grid gaits stable on the idealised vehicle stay stable on all "
-        f"{ctx.n_variants} variants ({'-' if frac is None else f'{100 * frac:.1f} %'}); {c.no_trim} of "
-        f"{c.total} grid gaits have no level hover trim (counted apart)"
+        f"{c.robust_judged} of the {c.judged} grid gaits stable on the idealised vehicle and with a feasible "
+        f"hover trim on every variant stay stable on all {ctx.n_variants} variants ({pct(frac)}); counting "
+        f"the {c.ideal_stable - c.judged} whose trim some variant cannot hold, {c.robust} of "
+        f"{c.ideal_stable} ({pct(c.fraction_all)}); {c.no_trim} of {c.total} grid gaits have no level "
+        "hover trim at all"
     )
     causes = ", ".join(f"{k} {v}" for k, v in sorted(c.causes.items(), key=lambda kv: -kv[1])) or "none"
     return Claim(
         claim=f"With the {_law_label(law)}, at least {100 * TARGET:.0f} % of the grid gaits of region (22) "
         f"that it flies stably on the idealised vehicle stay stable on all {ctx.n_variants} plant variants "
-        f"- {label}; trim start, gains {ctx.gains[law]}",
+        f"(gaits whose hover trim some variant cannot hold counted apart) - {label}; trim start, gains "
+        f"{ctx.gains[law]}",
         source="robust gait laws (target of tiltcas, not a claim of the paper)",
         ours=ours,
         config=f"{_law_label(law)}, gains {ctx.gains[law]}; trim start, 20 s; {label}; "
@@ -128,6 +150,9 @@ def _grid_claim(ctx: LawsContext, law: str, cond: str) -> Claim | None:
             "no_trim": c.no_trim,
             "total": c.total,
             "fraction": frac,
+            "judged": c.judged,
+            "robust_judged": c.robust_judged,
+            "fraction_all": c.fraction_all,
             "causes": dict(c.causes),
         },
     )
