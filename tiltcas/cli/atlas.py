@@ -86,7 +86,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--spread",
         nargs="+",
         metavar="KEY=REL",
-        help="relative spread of plant parameters, e.g. m=0.1 I=0.1 Kf=0.05 (keys as --param-error) "
+        help="relative spread of plant parameters, e.g. m=0.1 I=0.1 Kf=0.05 (keys as --param-error), or "
+        "from-file: Gaussian variants of the --vehicle file's identified uncertainty (tiltcas identify) "
         "(default: none)",
     )
     r.add_argument(
@@ -220,6 +221,36 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _variants_from_file(args: argparse.Namespace, base):
+    """``--spread from-file``: N variants drawn from the ``--vehicle`` file's uncertainty section.
+
+    The draws are Gaussian with the file's correlations
+    (:func:`tiltcas.identify.vehicle_file.variants_from_uncertainty`, seeded by
+    ``--robust-seed``); the returned Spread (95 % half-widths) is what the summary reports.
+    """
+    from dataclasses import replace
+
+    from tiltcas.errors import ParameterError
+    from tiltcas.flight.vehicles import perturbed_vehicle
+    from tiltcas.identify.vehicle_file import spread_from_uncertainty, variants_from_uncertainty
+
+    if not getattr(args, "vehicle", None):
+        raise ParameterError(
+            "spread", "from-file", "--vehicle FILE with an uncertainty section (tiltcas identify)"
+        )
+    spread, _ = spread_from_uncertainty(args.vehicle)
+    configs = []
+    for i, errors in enumerate(variants_from_uncertainty(args.vehicle, args.robust, args.robust_seed)):
+        try:
+            perturbed_vehicle(base.vehicle, errors)
+        except ParameterError as exc:
+            raise ParameterError(
+                "spread", "from-file", f"variants that can exist (variant {i}: {exc})"
+            ) from None
+        configs.append(base.with_spec(plant=replace(base.plant, errors=errors)))
+    return spread, configs
+
+
 def run_robust(args: argparse.Namespace) -> int:
     """``tiltcas atlas --robust N --spread KEY=REL ...``: fraction of stable plant variants per gait."""
     from tiltcas.cli.explore import sweep_config_from_args
@@ -236,12 +267,15 @@ def run_robust(args: argparse.Namespace) -> int:
     from tiltcas.cli.explore import check_sweep_budget
     from tiltcas.sweep.atlas import atlas_points
 
-    spread = Spread(parse_key_values(args.spread, "spread"))
     base = sweep_config_from_args(args)
     cases = cases_from_args(args)
     n_points = len(atlas_points(args.resolution, args.margin))
     what = f"robust atlas of {len(cases)} cases, {args.robust} variants, at {args.resolution:g} rad"
-    configs = variant_configs(base, spread, args.robust, args.robust_seed)  # validated before any flight
+    if args.spread == ["from-file"]:  # the vehicle file's identified uncertainty (tiltcas identify)
+        spread, configs = _variants_from_file(args, base)
+    else:
+        spread = Spread(parse_key_values(args.spread, "spread"))
+        configs = variant_configs(base, spread, args.robust, args.robust_seed)  # validated before any flight
     check_sweep_budget(args, what, n_points * len(cases) * len(configs))
     # The outputs are checked before the first flight, as for the plain atlas.
     out_dir = prepare_dir(args.out, force=args.force, option="--out")

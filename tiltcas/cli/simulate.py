@@ -66,6 +66,25 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar=("PHI", "THETA", "PSI", "Z"),
         help="constant reference y_r, rad and m (default: 0 0 0 0, Section 5.3)",
     )
+    p.add_argument(
+        "--reference-file",
+        metavar="PLAN.csv",
+        help="a time-varying reference (y_r and its first three derivatives per output), e.g. the plan of "
+        "tiltcas excite; --reference is added to it, and it is held at its ends (default: none)",
+    )
+    p.add_argument(
+        "--log-out",
+        metavar="LOG.csv",
+        help="write the flight as a vehicle's log (motor speeds, body rates, attitude, specific force, "
+        "with --log-noise; the CSV tiltcas identify reads): a new file or one tiltcas wrote (default: none)",
+    )
+    p.add_argument(
+        "--log-noise",
+        action="append",
+        metavar="KEY=SIGMA",
+        help="noise of the --log-out signals: gyro (rad/s), accel (m/s^2), motor (rad/s), attitude (rad); "
+        "default gyro=0.005 accel=0.05 motor=2 attitude=0",
+    )
     add_simulation_options(p)
     add_gain_options(p)
     add_law_options(p)
@@ -128,6 +147,21 @@ def run(args: argparse.Namespace) -> int:
         from tiltcas.outputs import check_file
 
         plot = check_file(args.plot, option="--plot")
+    reference, log_out, log_noise = None, None, None
+    if args.reference_file:
+        from tiltcas.identify.excite import plan_reference, read_plan
+
+        reference = plan_reference(read_plan(args.reference_file))
+    if args.log_noise and not args.log_out:
+        from tiltcas.errors import ParameterError
+
+        raise ParameterError("--log-noise", args.log_noise, "--log-out LOG.csv with it")
+    if args.log_out:
+        from tiltcas.identify.excite import LogNoise
+        from tiltcas.outputs import check_file
+
+        log_noise = LogNoise.parse(args.log_noise)
+        log_out = check_file(args.log_out, option="--log-out")
     from tiltcas.flight.stability import check_judgeable
 
     check_judgeable(criteria, config.duration)  # a flight shorter than the settling window is refused
@@ -141,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
             backend = "compiled"
         except TiltcasError:
             backend = "sx"
-    sim = Simulator(spec, criteria=criteria, backend=backend, law=law)
+    sim = Simulator(spec, reference, criteria=criteria, backend=backend, law=law)
     x0 = initial_state(args.start, gait, sim.vehicle)
     flight = None
     if limits is not None:
@@ -151,6 +185,15 @@ def run(args: argparse.Namespace) -> int:
         result = flight.result
     else:
         result = sim.run(gait, gains, x0, config, offset=args.reference)
+    if log_out is not None:
+        from tiltcas.identify.excite import log_from_result
+        from tiltcas.identify.logs import write_csv_log
+
+        folder, name = log_out
+        with folder.writing(name) as tmp:
+            write_csv_log(log_from_result(result, spec, log_noise, args.seed or 0, sim.reference.name), tmp)
+        folder.finish()
+        print(f"tiltcas simulate: wrote the log to {folder.path / name}", file=sys.stderr)
     if plot is not None:
         from tiltcas.flight.plots import save_flight
 
