@@ -28,10 +28,24 @@ def test_fifteen_claims_with_the_stage_keys_in_report_order():
     assert [c.key for c in claims] == [f"vehicle-{i}" for i in range(1, 16)]
     for i, (_, label) in enumerate(CONDITIONS):
         g1, g2, tri = claims[3 * i : 3 * i + 3]
-        assert g1.claim == f"Gait 1 is stable - on a real vehicle, {label}"
-        assert g2.claim == f"Gait 2 is stable - on a real vehicle, {label}"
-        assert tri.claim.startswith("All cases but (alpha1, alpha3) = (0.2, 0.4)") and label in tri.claim
+        setup = f"with gains (3, 3, 1) from the paper start, {label}"
+        assert g1.claim == f"Gait 1 is stable on a real vehicle {setup}"
+        assert g2.claim == f"Gait 2 is stable on a real vehicle {setup}"
+        assert tri.claim.startswith("All cases but (alpha1, alpha3) = (0.2, 0.4)")
+        assert tri.claim.endswith(setup)
         assert g1.source.startswith("Section 6.1") and tri.source.startswith("Section 6.2")
+        assert "real-vehicle plant" in g1.source and "issue" not in g1.source + tri.source
+
+
+def test_the_statement_names_the_gains_and_start_flown():
+    """Claim 18 (paper gains) and these claims must not read as one statement with two verdicts."""
+    ctx = _context()
+    other = VehicleContext(
+        ctx.ideal, ctx.conditions, ctx.n_cases, ctx.step, gains=(1.0, 1.0, 1.0), start="trim"
+    )
+    c = CLAIMS.evaluate(other)[0]
+    assert "with gains (1, 1, 1) from the trim start" in c.claim
+    assert c.config.startswith(CONDITIONS[0][1] + "; trim start, gains (1, 1, 1), 20 s")
 
 
 def test_verdicts_and_reasons_follow_the_numbers():

@@ -12,7 +12,7 @@ STAGES: tuple[str, ...] = (
     "flight_history",
     "admissible",
     "overactuated",
-    "vehicle",  # issue 13: the same claims on a real vehicle
-    "allocation",  # issue 14: the cbf-qp safety filter (not a claim of the paper)
-    "dynamic_gaits",  # issue 15: moving gaits against the eight-input controllers
+    "vehicle",  # the same claims on a real vehicle
+    "allocation",  # the cbf-qp safety filter (not a claim of the paper)
+    "dynamic_gaits",  # moving gaits against the eight-input controllers
 )

@@ -1,4 +1,4 @@
-"""Saturation-aware allocation (issue 14): Gaits 1 and 2 and the Section 6.2 triangle with cbf-qp.
+"""Saturation-aware allocation: Gaits 1 and 2 and the Section 6.2 triangle with cbf-qp.
 
 Not a claim of the paper: the paper names saturation (the non-negative thrust and the
 motor's upper bound) as the first risk of feedback linearization, and its Gait 2 fails
@@ -119,7 +119,7 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    res = StageResult("allocation", "Saturation-aware allocation: the cbf-qp safety filter (issue 14)")
+    res = StageResult("allocation", "Saturation-aware allocation: the cbf-qp safety filter")
     sim = Simulator()
     cs = CbfSimulator(sim)
     lim = CbfLimits()

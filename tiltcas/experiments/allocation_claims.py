@@ -1,9 +1,11 @@
-"""The claims of the allocation stage (issue 14): the cbf-qp safety filter beside the exact FL.
+"""The claims of the allocation stage: the cbf-qp safety filter beside the exact FL.
 
 :mod:`tiltcas.experiments.allocation` flies the comparisons and passes their rows here
 as an :class:`AllocationContext`; each function of :data:`CLAIMS` builds one claim from
 them. Only :func:`gait2_exact_crosses_zero` is a statement of the paper; the others are
-the questions of issue 14, answered with the numbers found (never tuned).
+questions beyond it about the filter, answered with the numbers found (never tuned). Their
+statements name the configuration flown (gains, start, plant) and their source names the
+capability (:data:`SOURCE`).
 """
 
 from __future__ import annotations
@@ -13,10 +15,12 @@ from dataclasses import dataclass, field
 from tiltcas.allocation.cbf_qp import CbfLimits
 from tiltcas.report.claims import Claim, ClaimRegistry, Configuration
 
-__all__ = ["CLAIMS", "AllocationContext"]
+__all__ = ["CLAIMS", "SOURCE", "AllocationContext"]
 
 #: The claims of the allocation stage.
 CLAIMS = ClaimRegistry("allocation")
+#: Source of the claims beyond the paper: the capability they test.
+SOURCE = "not in the paper: tiltcas's cbf-qp safety filter (tiltcas.allocation)"
 #: Controllers of the Section 6.3 comparison rows (gait FL under each allocation, eight-input QP).
 COMPARED = (
     ("gait1", "exact"),
@@ -80,13 +84,14 @@ def gait2_exact_crosses_zero(ctx: AllocationContext) -> Claim:
 
 @CLAIMS.register
 def cbf_qp_keeps_sign(ctx: AllocationContext) -> Claim:
-    """Issue 14: the filter keeps every propeller on its side of zero on Gait 2."""
+    """Beyond the paper: the filter keeps every propeller on its side of zero on Gait 2."""
     lim = ctx.limits
     f2 = _find(ctx.rows, "Gait 2", "paper", "cbf-qp")
     kept = f2["min_s_varpi"] >= lim.varpi_min - 1.0
     return Claim(
-        claim="issue 14: the cbf-qp filter keeps every propeller on its side of zero (Gait 2)",
-        source="not in the paper (issue 14)",
+        claim="The cbf-qp filter keeps every propeller on its side of zero on Gait 2, with the paper's "
+        "gains from the paper start, idealised plant",
+        source=SOURCE,
         ours=f"cbf-qp: min s_i varpi_i = {f2['min_s_varpi']:.1f} rad/s (bound {lim.varpi_min:g}); verdict "
         f"{f2['verdict']} ({f2['cause']}, t = {_num(f2['t_fail'])} s); QP in {f2.get('qp_steps')} steps",
         config=f"paper start and gains, bounds [{lim.varpi_min:g}, {lim.varpi_max:g}] rad/s, "
@@ -99,15 +104,16 @@ def cbf_qp_keeps_sign(ctx: AllocationContext) -> Claim:
 
 @CLAIMS.register
 def cbf_qp_widens_triangle(ctx: AllocationContext) -> Claim:
-    """Issue 14: whether the filter widens the admissible region on the Section 6.2 triangle."""
+    """Beyond the paper: whether the filter widens the admissible region on the Section 6.2 triangle."""
     tri = ctx.triangle
     gained = sum(t["gained"] for t in tri)
     lost = sum(t["lost"] for t in tri)
     n = sum(t["points"] for t in tri)
     widened = gained > 0 and lost == 0
     return Claim(
-        claim="issue 14: does cbf-qp widen the admissible region (Section 6.2 triangle)?",
-        source="not in the paper (issue 14)",
+        claim="Does the cbf-qp filter widen the admissible region on the Section 6.2 triangle, with "
+        "gains (3, 3, 1) from the paper start, idealised plant?",
+        source=SOURCE,
         ours=f"{n} gaits in {len(tri)} cases: stable exact {sum(t['stable_exact'] for t in tri)}, "
         f"cbf-qp {sum(t['stable_cbf_qp'] for t in tri)} ({gained} gained, {lost} lost)",
         config=f"Hurwitz gains (3, 3, 1), paper start{', quick grid' if ctx.quick else ''}",
@@ -151,7 +157,7 @@ def _describe(r) -> str:
 
 @CLAIMS.register
 def cbf_qp_against_eight_input_qp(ctx: AllocationContext) -> Claim | None:
-    """Issue 14 item 5: the four-input filter beside the eight-input QP allocation of Section 6.3."""
+    """Beyond the paper: the four-input filter beside the eight-input QP allocation of Section 6.3."""
     rows = ctx.comparison
     if not rows:
         return None
@@ -188,10 +194,12 @@ def cbf_qp_against_eight_input_qp(ctx: AllocationContext) -> Claim | None:
             )
         )
         numbers[start] = {f"{r['controller']}/{r['allocation']}": r for r in rows if r["start"] == start}
+    starts = " and ".join(dict.fromkeys(r["start"] for r in rows))
     return Claim.from_configurations(
-        claim="issue 14: with the same speed band, the cbf-qp gait FL regulates the Section 6.3 task as "
-        "the eight-input QP allocation does",
-        source="not in the paper (issue 14, Section 6.3)",
+        claim="With the same speed band, the cbf-qp gait FL (paper gains) regulates the Section 6.3 task "
+        f"as the eight-input QP allocation does, from the {starts} start{'s' if ' and ' in starts else ''}, "
+        "idealised plant",
+        source=SOURCE + ", on the task of Section 6.3",
         configurations=configs,
         numbers=numbers,
     )

@@ -56,9 +56,14 @@ def level_translation(ctx: DynamicGaitsContext) -> Claim | None:
     level = max(r["max_abs_attitude"] for r in gait)
     ok = rate <= 2.0 + 1e-9 and level < 1e-6 and all(r["verdict"] == "stable" for r in gait)
     errs = ", ".join(f"{r['task']} {r['rms_position_error']:.3g} m" for r in gait)
+    from tiltcas.track.tracker import HURWITZ_GAINS
+
+    g = HURWITZ_GAINS
+    kp = f"({g.kp1[0]:g}, {g.kp2[0]:g}, {g.kp3[0]:g})"
     return Claim(
         claim="A moving gait translates the vehicle with a level body (the dynamic gait the paper's "
-        "last sentence announces), with tilt rates within a servo's bound",
+        "last sentence announces), with tilt rates within a servo's bound: position gait law with "
+        f"gains {kp} from the hover trim, idealised plant",
         source="Section 7 (last sentence: a periodical gait to track a more complicated reference)",
         ours=f"position law, {ctx.duration:g} s flights: max |alpha'| {rate:.3g} rad/s (bound 2), "
         f"max |phi|, |theta| {level:.2g} rad, rms error {errs}",

@@ -1,4 +1,4 @@
-"""Stage ``vehicle``: does the admissible region survive a real vehicle? (issue 13).
+"""Stage ``vehicle``: whether the admissible region survives a real vehicle.
 
 The paper's claims (Gaits 1 and 2 of Section 6.1 stable; Section 6.2: every case but
 (alpha1, alpha3) = (0.2, 0.4) stable on the triangle (-1.3, 1.3), (1.3, -1.3), (1, 1))
@@ -217,6 +217,9 @@ def run(
         len(cases),
         step,
         quick,
+        gains=(base.gains.kp1[0], base.gains.kp2[0], base.gains.kp3[0]),
+        start=base.start,
+        duration=base.simulation.duration,
     )
     res.claims.extend(CLAIMS.evaluate(ctx))
     lines += ["", "Figures: `vehicle_<condition>_atlas.png`, each gait coloured by the fraction stable.", ""]

@@ -1,4 +1,4 @@
-"""The claims of the vehicle stage (issue 13): the paper's claims flown on a real vehicle.
+"""The claims of the vehicle stage: the paper's claims flown on a real vehicle.
 
 :mod:`tiltcas.experiments.vehicle` flies each condition (a)-(e) and passes what it found
 here as a :class:`VehicleContext`; :data:`CLAIMS` holds three claim functions per
@@ -7,6 +7,10 @@ condition, in the order of the report: Gait 1 stable (Section 6.1), Gait 2 stabl
 (condition (a) gives 1-3, (b) 4-6, ... (e) 13-15), the keys the stage's claims have had
 in ``claims.json`` since the stage exists. Nothing here is tuned: a condition that fails
 says how, with the cause the stability criterion names.
+
+The statements name the configuration flown (gains, start, condition), since it is not the
+paper's: the paper's own Gait 1 claim (paper gains) is a claim of the ``flight_history``
+stage, and the two must not read as the same statement with opposite verdicts.
 """
 
 from __future__ import annotations
@@ -16,11 +20,11 @@ from dataclasses import dataclass, replace
 
 from tiltcas.report.claims import Claim, ClaimRegistry
 
-__all__ = ["CLAIMS", "CONDITIONS", "ConditionResult", "VehicleContext", "gait_text"]
+__all__ = ["CLAIMS", "CONDITIONS", "SOURCE", "ConditionResult", "VehicleContext", "gait_text", "setup_text"]
 
 #: The claims of the vehicle stage.
 CLAIMS = ClaimRegistry("vehicle")
-#: (key, label) of the conditions, in the order of the issue.
+#: (key, label) of the conditions, in the order of the report.
 CONDITIONS: tuple[tuple[str, str], ...] = (
     ("a", "(a) rigid plant, paper design"),
     ("b", "(b) rigid plant, rigid design"),
@@ -96,10 +100,27 @@ class VehicleContext:
     n_cases: int
     step: float
     quick: bool = False
+    gains: tuple[float, float, float] = (3.0, 3.0, 1.0)
+    start: str = "paper"
+    duration: float = 20.0
+
+
+#: Where the vehicle claims come from: the capability, not a statement of the paper.
+SOURCE = "{section}, flown on tiltcas's real-vehicle plant (beyond the paper)"
+
+
+def setup_text(ctx: VehicleContext, label: str) -> str:
+    """The configuration in a statement: ``with gains (3, 3, 1) from the paper start, (a) ...``."""
+    kp = ", ".join(f"{k:g}" for k in ctx.gains)
+    return f"with gains ({kp}) from the {ctx.start} start, {label}"
 
 
 def _config(ctx: VehicleContext, label: str) -> str:
-    return f"{label}; paper start, gains (3, 3, 1), 20 s; atlas {ctx.step:g} rad over region (22)"
+    kp = ", ".join(f"{k:g}" for k in ctx.gains)
+    return (
+        f"{label}; {ctx.start} start, gains ({kp}), {ctx.duration:g} s; atlas {ctx.step:g} rad "
+        "over region (22)"
+    )
 
 
 def _gait_claim(ctx: VehicleContext, key: str, gait: str) -> Claim | None:
@@ -112,8 +133,8 @@ def _gait_claim(ctx: VehicleContext, key: str, gait: str) -> Claim | None:
     txt = gait_text(outs)
     ok = all(o.stable for o in outs)
     return Claim(
-        claim=f"{name} is stable - on a real vehicle, {c.label}",
-        source="Section 6.1 (issue 13: real vehicle)",
+        claim=f"{name} is stable on a real vehicle {setup_text(ctx, c.label)}",
+        source=SOURCE.format(section="Section 6.1"),
         ours=txt,
         config=_config(ctx, c.label),
         verdict="reproduced" if ok else "differs",
@@ -140,8 +161,8 @@ def _triangle_claim(ctx: VehicleContext, key: str) -> Claim | None:
     notes = list(c.notes)
     return Claim(
         claim="All cases but (alpha1, alpha3) = (0.2, 0.4) are stable on the triangle "
-        f"(-1.3, 1.3), (1.3, -1.3), (1, 1) - on a real vehicle, {c.label}",
-        source="Section 6.2 (issue 13: real vehicle)",
+        f"(-1.3, 1.3), (1.3, -1.3), (1, 1) on a real vehicle {setup_text(ctx, c.label)}",
+        source=SOURCE.format(section="Section 6.2"),
         ours=f"{c.contains}/{n} cases stable on the whole triangle (every variant); agrees "
         f"on {c.agree}/{n} (idealised vehicle: {a0}/{n})",
         config=_config(ctx, c.label) + ("" if not ctx.quick else " (quick: one case)"),
