@@ -42,14 +42,18 @@ def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas trim``."""
     from tiltcas.conditions.trim import hover_trim
     from tiltcas.model.params import as_gait
+    from tiltcas.text import number
 
     t = hover_trim(as_gait(args.gait), tuple(args.attitude))
     if args.json:
         print_json(t.to_dict())
         return 0
-    print(f"gait {t.gait} at phi = {t.attitude[0]:g}, theta = {t.attitude[1]:g} rad:")
-    print("  varpi = (" + ", ".join(f"{v:.2f}" for v in t.varpi) + ") rad/s")
-    print(f"  feasible: {t.feasible} (required signs {REQUIRED_SIGNS}), margin {t.margin:.2f} rad/s")
+    gait = "(" + ", ".join(number(a, "") for a in t.gait) + ")"
+    print(f"gait {gait} at phi = {number(t.attitude[0])}, theta = {number(t.attitude[1])} rad:")
+    print("  varpi = (" + ", ".join(number(v, ".2f") for v in t.varpi) + ") rad/s")
+    print(
+        f"  feasible: {t.feasible} (required signs {REQUIRED_SIGNS}), margin {number(t.margin, '.2f')} rad/s"
+    )
     ax, ay = t.horizontal_acceleration
-    print(f"  horizontal acceleration not held: ({ax:.4g}, {ay:.4g}) m/s^2")
+    print(f"  horizontal acceleration not held: ({number(ax, '.4g')}, {number(ay, '.4g')}) m/s^2")
     return 0

@@ -9,6 +9,7 @@ import numpy as np
 from tiltcas.flight.stability import Verdict
 from tiltcas.model.gains import LoopAnalysis, analyse_gains
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
+from tiltcas.text import unsigned_zero
 
 __all__ = ["FlightResult", "copy_blocks"]
 
@@ -114,11 +115,11 @@ class FlightResult:
             ``integrator``, ``dt``, ``duration``, ``t_end``, ``min_abs_det_delta``,
             ``max_cond_delta``, and ``plant`` and ``design`` when the simulator recorded them.
         """
-        final = {
-            "phi": float(self.attitude[-1, 0]),
-            "theta": float(self.attitude[-1, 1]),
-            "psi": float(self.attitude[-1, 2]),
-            "Z": float(self.z[-1]),
+        final = {  # -0.0 (a level body's exact zero) would print as "-0" in text and JSON
+            "phi": unsigned_zero(self.attitude[-1, 0]),
+            "theta": unsigned_zero(self.attitude[-1, 1]),
+            "psi": unsigned_zero(self.attitude[-1, 2]),
+            "Z": unsigned_zero(self.z[-1]),
         }
         with np.errstate(invalid="ignore"):
             finite_det = np.abs(self.det_delta[np.isfinite(self.det_delta)])
