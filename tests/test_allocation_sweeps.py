@@ -162,12 +162,13 @@ def test_cli_compare_with_cbf_qp(capsys):
     """Gait FL under cbf-qp, oafl_qp with the same speed band; others refused by name."""
     from tiltcas.cli import main
 
-    base = ["compare", "--starts", "paper", "--duration", "0.05", "--no-progress", "--json"]
+    # at least the 2 s settling window: compare judges its flights (and has no --settle-window)
+    base = ["compare", "--starts", "paper", "--duration", "2", "--no-progress", "--json"]
     lim = ["--allocation", "cbf-qp", "--varpi-bounds", "40", "900"]
     assert main([*base, *lim, "--controllers", "gait2", "oafl_qp", "--no-sensitivity"]) == 0
     runs = {r["controller"]: r for r in json.loads(capsys.readouterr().out)["runs"]}
     g, q = runs["gait2"]["allocation"], runs["oafl_qp"]["allocation"]
-    assert g["allocation"] == "cbf-qp" and g["limits"]["varpi_min"] == 40.0 and g["steps"] == 5
+    assert g["allocation"] == "cbf-qp" and g["limits"]["varpi_min"] == 40.0 and g["steps"] == 200
     assert (q["limits"]["varpi_min"], q["limits"]["varpi_max"]) == (40.0, 900.0)
     for r in runs.values():
         ba = r["allocation"]["bound_activity"]

@@ -105,7 +105,8 @@ BASE: dict[str, list[str]] = {
     "trim": ["--gait", "-0.1", "0.1", "-0.2", "0.1"],
     "explore": ["--case", "0", "0", "--direction", "23", "--resolution", "0.5", "--duration", "0.2"],
     "atlas": ["--case", "0", "0", "--resolution", "0.75", "--margin", "0", "--duration", "0.2"],
-    "compare": ["--controllers", "gait1", "--starts", "paper", "--integrators", "rk4", "--duration", "0.2"],
+    # compare judges its flights over the 2 s settling window (it has no --settle-window)
+    "compare": ["--controllers", "gait1", "--starts", "paper", "--integrators", "rk4", "--duration", "2"],
 }
 SWEEP_BASE = ["--executor", "serial", "--no-progress", "--store", "{tmp}/store.sqlite", "--backend", "sx"]
 LIMITS = ["--max-flights", "20", "--memory-limit", "700M"]
@@ -123,7 +124,7 @@ BASE["atlas4d"] += ["--no-progress"]
 BASE["atlas4d"] += ["--max-flights", "20", "--out", "{tmp}/atlas4d"]
 BASE["query"] = ["{tmp}/atlas4d"]
 BASE["simulate"] += ["--memory-limit", "400M"]
-BASE["track"] = ["--duration", "0.2", "--memory-limit", "400M"]
+BASE["track"] = ["--duration", "0.2", "--settle-window", "0.2", "--memory-limit", "400M"]
 
 
 def _options() -> dict[str, list[argparse.Action]]:

@@ -373,7 +373,7 @@ def test_cli_simulate_and_compare_cbf_qp_infeasible_give_the_verdict(capsys):
     )
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["cause"] == "allocation_failure", out
-    code = main(["compare", *CBF_FLIGHT, "--controllers", "gait1", "--no-progress"])
+    code = main(["compare", *CBF_FLIGHT, "--duration", "2", "--controllers", "gait1", "--no-progress"])
     assert code == 0 and "allocation_failure" in capsys.readouterr().out
 
 

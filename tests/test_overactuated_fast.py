@@ -12,7 +12,7 @@ import pytest
 from tiltcas.cli import main
 from tiltcas.cli.compare import _run_row
 from tiltcas.errors import BudgetError, ParameterError
-from tiltcas.model.params import SimulationConfig
+from tiltcas.model.params import SimulationConfig, StabilityCriteria
 from tiltcas.overactuated.compare import Comparison, oa_start_state
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.nmpc import NMPC
@@ -44,6 +44,11 @@ TOL = {
 }
 
 SMALL = NMPCConfig(horizon=6, sample_time=0.02, max_iter=60)
+
+
+def whole(duration: float) -> StabilityCriteria:
+    """Criteria judging a short test flight over all of it (the 2 s window would refuse it)."""
+    return StabilityCriteria(settle_window=duration)
 
 
 @pytest.fixture(scope="module")
@@ -186,7 +191,8 @@ def test_ipopt_sqp_rti_and_hpipm_fly_the_same_closed_loop(four_loops):
 
 
 def test_compare_json_sensitivity_stiffness_and_progress(capsys):
-    args = ["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--duration", "0.05"]
+    # at least the 2 s settling window: compare judges its flights (and has no --settle-window)
+    args = ["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--duration", "2"]
     assert main([*args, "--json"]) == 0
     out = capsys.readouterr()
     data = json.loads(out.out)
@@ -209,7 +215,8 @@ def test_compare_json_sensitivity_stiffness_and_progress(capsys):
 
 def test_compare_json_lists_each_failure():
     lim = AllocationLimits(varpi_min=340.0, w_rate_max=1e4)  # unreachable at the first sample
-    runs = Comparison(nmpc_config=replace(SMALL, limits=lim)).run(["nmpc"], ["perturbed"], ["rk4"], 0.1)
+    runs = Comparison(criteria=whole(0.1), nmpc_config=replace(SMALL, limits=lim))
+    runs = runs.run(["nmpc"], ["perturbed"], ["rk4"], 0.1)
     row = _run_row(runs[0])
     assert row["n_faults"] == 1 and len(row["faults"]) == 1
     f = row["faults"][0]
@@ -217,7 +224,7 @@ def test_compare_json_lists_each_failure():
 
 
 def test_metric_shift_is_zero_for_the_same_flight():
-    runs = Comparison().run(["gait1"], ["perturbed"], ["rk4"], 0.05)
+    runs = Comparison(criteria=whole(0.05)).run(["gait1"], ["perturbed"], ["rk4"], 0.05)
     sh = metric_shift(runs[0].metrics, runs[0].metrics)
     assert sh["max_abs_alpha_dot"] == 0.0 and sh["overshoot"]["phi"] == 0.0 and not sh["verdict_changed"]
 
@@ -274,7 +281,9 @@ def test_bad_horizon_sample_time_and_weights_fail_before_building(capsys, monkey
 def test_fig27_claim_states_the_roundoff_numbers():
     from tiltcas.experiments.overactuated_claims import CLAIMS, OAContext
 
-    runs = Comparison().run(["oafl"], ["perturbed"], ["rk4", "cvodes"], 0.05, sensitivity=True)
+    runs = Comparison(criteria=whole(0.05)).run(
+        ["oafl"], ["perturbed"], ["rk4", "cvodes"], 0.05, sensitivity=True
+    )
     (claim,) = CLAIMS.evaluate(OAContext(runs, 0.05), only=["tilt_over_rapid"])
     text = " ".join([claim.ours, *(c.ours for c in claim.configurations)])
     rk = runs[0]
@@ -294,9 +303,9 @@ def test_reruns_in_a_worker_process_are_the_serial_reruns():
 
     spec = VehicleSpec(plant=PlantOptions("rigid", 0.0, ActuatorLimits((50.0, 2000.0), None)))
     args = (["gait1", "oafl"], ["perturbed"], ["rk4"], 0.05)
-    serial = Comparison(spec=spec).run(*args, sensitivity=True)
-    parallel = Comparison(spec=spec).run(*args, sensitivity=True, workers=2)
-    paper = Comparison().run(["oafl"], ["perturbed"], ["rk4"], 0.05)
+    serial = Comparison(spec=spec, criteria=whole(0.05)).run(*args, sensitivity=True)
+    parallel = Comparison(spec=spec, criteria=whole(0.05)).run(*args, sensitivity=True, workers=2)
+    paper = Comparison(criteria=whole(0.05)).run(["oafl"], ["perturbed"], ["rk4"], 0.05)
     assert not np.array_equal(paper[0].flight.attitude, serial[1].flight.attitude)
     assert [r.controller for r in parallel] == ["gait1", "oafl"]
     for a, b in zip(serial, parallel, strict=True):
@@ -304,7 +313,7 @@ def test_reruns_in_a_worker_process_are_the_serial_reruns():
         assert a.sensitivity == b.sensitivity and a.sensitivity["max_attitude_deviation"] > 0
         assert a.stiffness.to_dict() == b.stiffness.to_dict()
     with pytest.raises(ParameterError):
-        Comparison().run(*args, sensitivity=True, workers=0)
+        Comparison(criteria=whole(0.05)).run(*args, sensitivity=True, workers=0)
     assert main(["compare", "--controllers", "oafl", "--duration", "0.05", "--rerun-workers", "-1"]) == 2
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tiltcas.cli import main
-from tiltcas.model.params import SimulationConfig
+from tiltcas.model.params import SimulationConfig, StabilityCriteria
 from tiltcas.overactuated.compare import Comparison, oa_start_state
 from tiltcas.overactuated.config import AllocationLimits, NMPCConfig
 from tiltcas.overactuated.model import N_X, build_oa_model
@@ -127,7 +127,7 @@ def test_nmpc_closed_loop_keeps_its_bounds(x0):
 
 @pytest.mark.slow
 def test_authors_fl_rk4_and_cvodes_agree_on_the_outputs(x0):
-    cmp = Comparison()
+    cmp = Comparison(criteria=StabilityCriteria(settle_window=0.3))  # a short flight, judged whole
     rk = cmp.fly("oafl", "perturbed", "rk4", 0.3)
     cv = cmp.fly("oafl", "perturbed", "cvodes", 0.3)
     n = min(len(rk.t), len(cv.t))
@@ -138,7 +138,7 @@ def test_authors_fl_rk4_and_cvodes_agree_on_the_outputs(x0):
 
 def test_paper_start_never_tilts_the_authors_fl():
     """Symmetric start: the pinv commands no tilt rate (exactly, in exact-symmetry arithmetic)."""
-    f = Comparison().fly("oafl", "paper", "rk4", 0.05)
+    f = Comparison(criteria=StabilityCriteria(settle_window=0.05)).fly("oafl", "paper", "rk4", 0.05)
     assert np.abs(f.alpha).max() < 1e-12 and np.abs(f.alpha_dot).max() < 1e-9
     # and the model used is the eight-input one
     assert build_oa_model().plant.size1_in(0) == N_X
@@ -156,7 +156,7 @@ def test_cli_compare_json(capsys):
             "--integrators",
             "rk4",
             "--duration",
-            "0.1",
+            "2",  # at least the 2 s settling window: compare judges its flights (no --settle-window)
             "--json",
         ]
     )

@@ -26,7 +26,7 @@ from tiltcas.flight.vehicles import (
     com_offset,
     perturbed_vehicle,
 )
-from tiltcas.model.params import REQUIRED_SIGNS, SimulationConfig, Vehicle
+from tiltcas.model.params import REQUIRED_SIGNS, SimulationConfig, StabilityCriteria, Vehicle
 from tiltcas.overactuated.compare import Comparison
 from tiltcas.overactuated.config import AUTHORS_DT
 from tiltcas.overactuated.model import build_oa_model
@@ -253,8 +253,10 @@ def test_compare_flies_each_eight_input_controller_on_the_rigid_design(controlle
 
     jr = 3e-6
     spec = VehicleSpec(plant=PlantOptions("rigid", jr), design="rigid")
-    comp, paper = Comparison(spec=spec), Comparison(spec=VehicleSpec(plant=PlantOptions("rigid", jr)))
     duration = 0.04 if controller.startswith("nmpc") else 0.01
+    whole = StabilityCriteria(settle_window=duration)  # a short flight, judged whole
+    comp = Comparison(spec=spec, criteria=whole)
+    paper = Comparison(spec=VehicleSpec(plant=PlantOptions("rigid", jr)), criteria=whole)
     f = comp.fly(controller, "perturbed", "rk4", duration)
     g = paper.fly(controller, "perturbed", "rk4", duration)
     x0 = oa_start_state("perturbed")
@@ -324,7 +326,7 @@ def _assert_close(new, old, atol: float, where) -> None:
 def test_motor_limits_hold_on_the_eight_input_plant_and_their_time_is_recorded():
     a_max = 2.0e4
     spec = VehicleSpec(plant=PlantOptions("rigid", limits=ActuatorLimits((100.0, 1000.0), a_max)))
-    comp = Comparison(spec=spec)
+    comp = Comparison(spec=spec, criteria=StabilityCriteria(settle_window=0.01))  # short, judged whole
     f = comp.fly("oafl", "perturbed", "rk4", 0.01)
     # the applied speed rate, from the states, never exceeds the bound the command does
     applied = np.abs(np.diff(f.varpi, axis=0)) / AUTHORS_DT
@@ -388,7 +390,8 @@ def test_sampled_loop_delay_and_seeded_noise():
 
 
 def test_discrete_compare_flies_the_sampled_laws_and_echoes_the_vehicle():
-    args = ["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--duration", "0.02"]
+    # at least the 2 s settling window: compare judges its flights (and has no --settle-window)
+    args = ["compare", "--controllers", "gait1", "oafl", "--starts", "perturbed", "--duration", "2"]
     args += ["--no-progress", "--json", "--plant", "rigid", "--control-rate", "500"]
     args += ["--delay-steps", "1", "--noise", "1e-3", "--seed", "7", "--rotor-inertia", "3e-6"]
     got = _cli_json(args)

@@ -13,7 +13,7 @@ from scipy.linalg import expm
 
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError
-from tiltcas.model.params import SimulationConfig
+from tiltcas.model.params import SimulationConfig, StabilityCriteria
 from tiltcas.track.position_loop import GaitRegion, PositionGains, box_qp_2, build_gait_acceleration
 from tiltcas.track.reference import position_reference, step
 from tiltcas.track.schedule import Transition
@@ -246,7 +246,7 @@ def test_chunking_and_reference_samples():
     """The samples do not depend on how the flight is cut into calls; p_r is the reference's."""
     from tiltcas.track.reference import figure8
 
-    tr = Tracker(figure8(0.5, 4.0), "position")
+    tr = Tracker(figure8(0.5, 4.0), "position", criteria=StabilityCriteria(settle_window=0.6))
     one = tr.run(config=SimulationConfig(duration=0.6, chunk=10.0))
     cut = tr.run(config=SimulationConfig(duration=0.6, chunk=0.25))
     assert tr.samples_per_call(61, 0.01, SimulationConfig(duration=0.6, chunk=0.25)) == 25
@@ -273,8 +273,9 @@ def test_compiled_flight_is_the_sx_flight_in_one_call(monkeypatch):
     from tiltcas.track.reference import figure8
 
     cfg = SimulationConfig(duration=0.3)
-    ref = Tracker(figure8(0.5, 4.0), "position").run(config=cfg)
-    tr = Tracker(figure8(0.5, 4.0), "position", backend="compiled")
+    crit = StabilityCriteria(settle_window=0.3)  # a short flight, judged whole
+    ref = Tracker(figure8(0.5, 4.0), "position", criteria=crit).run(config=cfg)
+    tr = Tracker(figure8(0.5, 4.0), "position", backend="compiled", criteria=crit)
     assert tr.samples_per_call(31, 0.01, cfg) == 31
     first, again = tr.run(config=cfg), tr.run(config=cfg)
     assert isinstance(tr.chunk(31, cfg), VectorChunk)
@@ -283,7 +284,7 @@ def test_compiled_flight_is_the_sx_flight_in_one_call(monkeypatch):
     th.start()
     th.join()
     monkeypatch.setenv("TILTCAS_VECTORIZE", "off")
-    tr_casadi = Tracker(figure8(0.5, 4.0), "position", backend="compiled")
+    tr_casadi = Tracker(figure8(0.5, 4.0), "position", backend="compiled", criteria=crit)
     casadi_c = tr_casadi.run(config=cfg)
     assert not isinstance(tr_casadi.chunk(31, cfg), VectorChunk)
     for f in ("position", "alpha", "u", "reference"):

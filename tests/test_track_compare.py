@@ -168,7 +168,10 @@ def test_rigid_design_rows_name_their_model():
 
     spec = _rigid_spec()
     tasks = {"circle 1 10": ["circle", "1", "10"]}
-    rows = compare(0.05, tasks, ("gait_position", "oafl", "oafl_qp"), spec=spec)
+    from tiltcas.model.params import StabilityCriteria
+
+    whole = StabilityCriteria(settle_window=0.05)  # a short flight, judged whole
+    rows = compare(0.05, tasks, ("gait_position", "oafl", "oafl_qp"), spec=spec, criteria=whole)
     for r in rows:
         assert r["design"] == design_block(spec, r["controller"])
         assert r["design"]["model"] == "rigid" and r["design"]["rotor_inertia"] == JR
@@ -274,7 +277,7 @@ def test_cli_track_compare_flies_the_comparison_of_the_stage(capsys):
     from tiltcas.overactuated.track_compare import compare
 
     words = ["circle", "1", "10"]
-    base = ["track", "--reference", *words, "--duration", "0.3"]
+    base = ["track", "--reference", *words, "--duration", "0.3", "--settle-window", "0.3"]
     assert main([*base, "--plant", "rigid", "--design", "rigid", "--compare", "oafl", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["rms_position_error"] > 0 and len(out["comparison"]) == 1  # the gait law's keys stay

@@ -14,7 +14,7 @@ from tiltcas.errors import ParameterError
 from tiltcas.flight.simulator import Simulator
 from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions, VehicleSpec
 from tiltcas.model.dynamics import controller_rates, rotation_zyx, thrust_matrix, torque_matrix
-from tiltcas.model.params import GAIT_1, REQUIRED_SIGNS, Gains, SimulationConfig, Vehicle
+from tiltcas.model.params import GAIT_1, REQUIRED_SIGNS, Gains, SimulationConfig, StabilityCriteria, Vehicle
 from tiltcas.track.dynamic_feedback import build_dynamic_feedback
 from tiltcas.track.plant import moving_gait_plant
 from tiltcas.track.reference import figure8, hover
@@ -109,7 +109,8 @@ def test_fixed_schedule_equals_simulate(name):
     """A constant schedule with the plant options is ``tiltcas simulate`` with the same options."""
     kw = CASES[name]
     cfg = SimulationConfig(duration=1.5)
-    tr = Tracker(hover(), "fixed", Constant(GAIT_1), spec=VehicleSpec(**kw))
+    crit = StabilityCriteria(settle_window=1.5)  # judged whole by both engines
+    tr = Tracker(hover(), "fixed", Constant(GAIT_1), spec=VehicleSpec(**kw), criteria=crit)
     x0 = tr.trim_start()
     x0[15:18] = (0.3, -0.2, 0.1)  # a disturbed start, so the bounds and the noise matter
     r = tr.run(HURWITZ_GAINS, x0, cfg)
@@ -188,6 +189,8 @@ def test_cli_plant_options_json(capsys):
             "0.3",
             "10",
             "--duration",
+            "1",
+            "--settle-window",
             "1",
             "--plant",
             "rigid",

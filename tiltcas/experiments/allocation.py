@@ -32,7 +32,7 @@ import numpy as np
 from tiltcas.allocation.cbf_qp import CbfLimits
 from tiltcas.experiments.allocation_claims import CLAIMS, AllocationContext
 from tiltcas.flight.stability import wrap_angle
-from tiltcas.model.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Gains, SimulationConfig
+from tiltcas.model.params import GAIT_1, GAIT_2, REQUIRED_SIGNS, Gains, SimulationConfig, StabilityCriteria
 from tiltcas.report import StageResult
 
 __all__ = ["run", "tracking_metrics", "comparison_rows"]
@@ -160,7 +160,9 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
 
     cmp_duration = 0.5 if quick else AUTHORS_DURATION
     starts = ("paper",) if quick else ("paper", "perturbed")
-    cmp_rows, cmp_flights = comparison_rows(lim, starts, cmp_duration)
+    # quick: flights shorter than the default 2 s settling window, judged over the whole flight
+    crit = StabilityCriteria(settle_window=cmp_duration) if quick else StabilityCriteria()
+    cmp_rows, cmp_flights = comparison_rows(lim, starts, cmp_duration, crit)
     res.figures.extend(_comparison_figure(cmp_flights, lim, out))
     data = {
         "limits": lim.to_dict(),
@@ -205,7 +207,12 @@ def _figure(pair, lim, out: Path) -> list[Path]:
     return paths
 
 
-def comparison_rows(limits: CbfLimits, starts=("paper", "perturbed"), duration: float = 6.0):
+def comparison_rows(
+    limits: CbfLimits,
+    starts=("paper", "perturbed"),
+    duration: float = 6.0,
+    criteria: StabilityCriteria = StabilityCriteria(),
+):
     """The Section 6.3 task flown by the gait FL (exact and cbf-qp) and the eight-input QP allocation.
 
     Parameters
@@ -216,7 +223,10 @@ def comparison_rows(limits: CbfLimits, starts=("paper", "perturbed"), duration: 
     starts : sequence of str
         Initial conditions of :data:`tiltcas.overactuated.compare.STARTS`.
     duration : float
-        Flight time, s (RK4; the gait FL at 0.01 s, ``oafl_qp`` at its 1 ms sample).
+        Flight time, s (RK4; the gait FL at 0.01 s, ``oafl_qp`` at its 1 ms sample): at
+        least the settling window of ``criteria``.
+    criteria : StabilityCriteria
+        Judges every flight.
 
     Returns
     -------
@@ -235,7 +245,7 @@ def comparison_rows(limits: CbfLimits, starts=("paper", "perturbed"), duration: 
     from tiltcas.overactuated.compare import Comparison
     from tiltcas.overactuated.metrics import flight_metrics
 
-    plain, cbf = Comparison(), CbfComparison(limits)
+    plain, cbf = Comparison(criteria=criteria), CbfComparison(limits, criteria=criteria)
     rows, flights = [], {}
     for start in starts:
         for controller, alloc, comp in (

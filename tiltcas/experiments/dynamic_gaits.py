@@ -11,6 +11,7 @@ import json
 import time
 from pathlib import Path
 
+from tiltcas.model.params import StabilityCriteria
 from tiltcas.overactuated.track_compare import (
     CONTROLLERS,
     LABELS,
@@ -138,8 +139,11 @@ def run(out: str | Path = "out/dynamic_gaits", quick: bool = False) -> StageResu
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     duration = QUICK_DURATION if quick else 20.0
+    # The quick run's flights are shorter than the default 2 s settling window: judged over the
+    # whole flight, said so (the full run keeps the default criteria).
+    criteria = StabilityCriteria(settle_window=duration) if quick else StabilityCriteria()
     rows, series = compare_flights(
-        duration, *((QUICK_TASKS, QUICK_CONTROLLERS) if quick else (TASKS, CONTROLLERS))
+        duration, *((QUICK_TASKS, QUICK_CONTROLLERS) if quick else (TASKS, CONTROLLERS)), criteria=criteria
     )
     data = out / "dynamic_gaits.json"
     data.write_text(json.dumps(rows, indent=2))

@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
-from tiltcas.flight.stability import wrap_angle
+from tiltcas.flight.stability import check_judgeable, wrap_angle
 from tiltcas.flight.vehicles import VehicleSpec, check_spec
 from tiltcas.model.dynamics import plant_state
 from tiltcas.model.params import (
@@ -210,7 +210,14 @@ class Comparison:
         Returns
         -------
         OAFlight
+
+        Raises
+        ------
+        ParameterError
+            A ``duration`` shorter than the criteria's settling window (no verdict without one,
+            :func:`~tiltcas.flight.stability.check_judgeable`).
         """
+        check_judgeable(self.criteria, duration)
         entry = controller_entry(controller, "compare")
         if start not in STARTS:
             raise ParameterError("start", start, "one of " + ", ".join(STARTS))
@@ -376,6 +383,7 @@ class Comparison:
         from tiltcas.overactuated.vehicle_compare import check_plan
 
         check_plan(self.spec, controllers, integrators, duration, self.nmpc_config, GAIT_DT)
+        check_judgeable(self.criteria, duration)  # before any flight, as simulate and the sweeps
         if int(workers) != workers or workers < 1:
             raise ParameterError("workers", workers, "an integer >= 1")
         n_reruns = (

@@ -268,7 +268,13 @@ def _gait_position_track(entry: Controller, ctx: BuildContext) -> object:
     from tiltcas.track.position_loop import PositionGains
     from tiltcas.track.tracker import Tracker
 
-    return Tracker(ctx.reference, "position", pgains=PositionGains(rate_max=ctx.tilt_rate_max), spec=ctx.spec)
+    return Tracker(
+        ctx.reference,
+        "position",
+        pgains=PositionGains(rate_max=ctx.tilt_rate_max),
+        spec=ctx.spec,
+        criteria=ctx.criteria,
+    )
 
 
 #: Per family and command, the function that builds a controller: ``factory(entry, ctx)``.

@@ -41,7 +41,7 @@ import numpy as np
 
 from tiltcas.flight.vehicles import VehicleSpec
 from tiltcas.flight.vehicles import check_spec as check_vehicle_spec
-from tiltcas.model.params import REQUIRED_SIGNS, SimulationConfig
+from tiltcas.model.params import REQUIRED_SIGNS, SimulationConfig, StabilityCriteria
 from tiltcas.model.rk4 import rk4_chunk
 from tiltcas.overactuated.config import AUTHORS_DT, OAGains
 from tiltcas.overactuated.controllers import CONTROLLERS as CONTROLLERS_REGISTRY
@@ -252,14 +252,17 @@ def fly_gait(
     rate_max: float = 2.0,
     series: bool = False,
     spec: VehicleSpec = VehicleSpec(),
+    criteria: StabilityCriteria = StabilityCriteria(),
 ) -> dict:
     """Fly the position gait law (:class:`tiltcas.track.tracker.Tracker`); its metrics.
 
     With ``series``, also ``t``, ``position`` and ``alpha`` of the samples. ``spec``
-    (default: the paper's vehicle) gives the tracker's vehicle, plant, design and timing.
+    (default: the paper's vehicle) gives the tracker's vehicle, plant, design and timing;
+    ``criteria`` judges the flight (a ``duration`` shorter than its settling window is
+    refused).
     """
     t0 = time.perf_counter()
-    ctx = BuildContext(check_vehicle_spec(spec), reference=reference, tilt_rate_max=rate_max)
+    ctx = BuildContext(check_vehicle_spec(spec), criteria, reference=reference, tilt_rate_max=rate_max)
     tracker = controller_entry("gait_position", "track").build("track", ctx)
     r = tracker.run(config=SimulationConfig(duration=duration))
     d = r.metrics()
@@ -332,9 +335,10 @@ def compare(
     tasks: dict[str, list[str]] | None = None,
     controllers: tuple[str, ...] = CONTROLLERS,
     spec: VehicleSpec = VehicleSpec(),
+    criteria: StabilityCriteria = StabilityCriteria(),
 ) -> list[dict]:
     """One row per task and controller: ``task``, ``controller``, the metrics and ``design``."""
-    return compare_flights(duration, tasks, controllers, spec)[0]
+    return compare_flights(duration, tasks, controllers, spec, criteria)[0]
 
 
 #: Keys of a flight's time series (kept out of the rows and the JSON).
@@ -346,6 +350,7 @@ def compare_flights(
     tasks: dict[str, list[str]] | None = None,
     controllers: tuple[str, ...] = CONTROLLERS,
     spec: VehicleSpec = VehicleSpec(),
+    criteria: StabilityCriteria = StabilityCriteria(),
 ) -> tuple[list[dict], dict[str, dict[str, dict]]]:
     """The rows of :func:`compare` and, per task and controller, the series flown.
 
@@ -360,6 +365,9 @@ def compare_flights(
     spec : VehicleSpec, optional
         The vehicle: its plant flies every controller, its design model is every
         controller's (default: the paper's; see the module notes).
+    criteria : StabilityCriteria, optional
+        Judges the position gait law's flights (a ``duration`` shorter than its settling
+        window is refused).
 
     Returns
     -------
@@ -372,11 +380,15 @@ def compare_flights(
     """
     s = check_vehicle_spec(spec)
     check_spec(s, controllers)  # before any flight
+    if any(controller_entry(c, "track").family == "gait_position" for c in controllers):
+        from tiltcas.flight.stability import check_judgeable
+
+        check_judgeable(criteria, duration)  # the gait law's flights are judged, before any flight
 
     def fly(name: str, rr: PositionReference) -> dict:
         family = controller_entry(name, "track").family
         if family == "gait_position":
-            return fly_gait(rr, duration, series=True, spec=s)
+            return fly_gait(rr, duration, series=True, spec=s, criteria=criteria)
         if family == "fl":
             return fly_oafl(rr, duration, series=True, spec=s)
         return fly_sampled(name, rr, duration, series=True, spec=s)

@@ -32,7 +32,7 @@ from tiltcas.conditions.derived import build_conditions
 from tiltcas.errors import CodegenError, ParameterError
 from tiltcas.flight.closed_loop import unwrap_near
 from tiltcas.flight.results import copy_blocks
-from tiltcas.flight.stability import Monitor, Verdict
+from tiltcas.flight.stability import Monitor, Verdict, check_judgeable
 from tiltcas.flight.timing import bound_seconds, control_grid, substeps, vehicle_blocks
 from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
 from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
@@ -541,6 +541,8 @@ class Tracker(SpecParts):
             raise ParameterError(
                 "integrator", config.integrator, "'rk4' (tracking flights use fixed-step RK4)"
             )
+        dt, n_total = control_grid(self.timing, config)  # refuses a duration off the control grid
+        check_judgeable(self.criteria, config.duration)  # no verdict without a settling window
         a0 = self.start_gait()
         if x0 is None:
             x0 = self.trim_start()
@@ -551,7 +553,6 @@ class Tracker(SpecParts):
         P = np.concatenate(
             [gains.as_vector(), self.pgains.as_vector(), np.array(self.region.center), [self.region.tilt_max]]
         )
-        dt, n_total = control_grid(self.timing, config)
         extra = [np.zeros(self.n_delay)]
         if self.timing.noise > 0:
             from tiltcas.flight.actuators import noise_seed
