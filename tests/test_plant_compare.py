@@ -290,9 +290,18 @@ def test_compare_flies_each_eight_input_controller_on_the_rigid_design(controlle
     assert design["rotor_terms"] == want == rotor_terms_of(spec, controller)
 
 
-def test_paper_options_give_the_paper_plant_and_the_old_numbers():
+def test_paper_options_give_the_paper_plant_and_the_old_numbers(monkeypatch):
     assert build_oa_plant(V, PlantOptions()) is build_oa_model(V).plant
     ref = json.loads((DATA / "compare_paper.json").read_text())
+    # The reference flights (0.03 s) are shorter than the 2 s settling window, which compare now
+    # refuses; ``compare`` has no --settle-window, so its comparison judges them whole here, as
+    # when the file was made (the numbers are the point of this test, not the verdict rule).
+    init = Comparison.__init__
+
+    def judged_whole(self, *args, **kwargs):
+        init(self, *args, **{**kwargs, "criteria": StabilityCriteria(settle_window=0.03)})
+
+    monkeypatch.setattr(Comparison, "__init__", judged_whole)
     got = _cli_json(ref["args"])
     assert got["vehicle"] == VehicleSpec().to_dict()
     for old, new in zip(ref["runs"], got["runs"], strict=True):

@@ -16,6 +16,14 @@ the files tiltcas wrote there with their SHA-256. The rules:
 Checks run before any computation (:func:`prepare_dir`, :func:`check_file`) and raise
 :class:`tiltcas.errors.OutputError` (CLI exit status 2).
 
+A command whose work is long (``atlas``) also *claims* its folder before the work
+(``prepare_dir(..., claim=True)``, :meth:`OutputDir.claim`): a lock file,
+:data:`LOCK_NAME`, created with ``O_EXCL`` and naming the run's process. A second run
+on the same folder is refused at once, naming the first run's PID, instead of flying
+everything and then finding files it did not write. The lock is removed when the run
+finishes (or fails); a lock left by a killed run is recognised (its ``flock`` is free
+and its PID gone) and taken over.
+
 Use from a command::
 
     out = prepare_dir(args.out, force=args.force, option="--out")   # before the work
@@ -40,10 +48,21 @@ from pathlib import Path
 
 from tiltcas.errors import OutputError
 
-__all__ = ["MANIFEST_NAME", "OutputDir", "prepare_dir", "check_file", "read_manifest", "write_file"]
+__all__ = [
+    "LOCK_NAME",
+    "MANIFEST_NAME",
+    "OutputDir",
+    "prepare_dir",
+    "check_file",
+    "read_lock",
+    "read_manifest",
+    "write_file",
+]
 
 #: Name of the manifest tiltcas keeps in every folder it writes into.
 MANIFEST_NAME = ".tiltcas-manifest.json"
+#: Lock file of a run that is writing into a folder (:meth:`OutputDir.claim`).
+LOCK_NAME = ".tiltcas-lock"
 #: Older manifests that also mark a folder as tiltcas's (``codegen`` exports before 0.2).
 LEGACY_MANIFESTS: tuple[str, ...] = ("tiltcas_export.json",)
 
@@ -216,6 +235,82 @@ def _remove_dead_staging(folder: Path) -> None:
             shutil.rmtree(path, ignore_errors=True)
 
 
+def read_lock(directory: str | Path) -> dict | None:
+    """The run holding ``directory`` (``pid``, ``host``, ``started``, ``command``), or None.
+
+    None if there is no lock or if its run has ended (a lock left by a killed run: its
+    ``flock`` is free and, on this host, its PID is not running).
+    """
+    path = Path(directory) / LOCK_NAME
+    if not path.is_file() or path.is_symlink():
+        return None
+    info: dict = {}
+    for _ in range(20):  # a lock just created may not hold its text yet (at most ~0.2 s)
+        try:
+            info = json.loads(path.read_text(encoding="utf-8"))
+            break
+        except (OSError, ValueError):
+            import time
+
+            time.sleep(0.01)
+    if not isinstance(info, dict):
+        info = {}
+    if not _lock_free(path):
+        return info  # its run holds the flock: alive
+    pid = info.get("pid")
+    if isinstance(pid, int) and info.get("host") == socket.gethostname():
+        return None if not _pid_alive(pid) else info
+    try:  # no PID to check (text not written yet, or another host): only an old lock is dead
+        import time
+
+        old = time.time() - path.stat().st_mtime > _STAGING_GRACE_S
+    except OSError:
+        return None
+    return None if old and "pid" not in info else info
+
+
+def _lock_free(path: Path) -> bool:
+    """Whether nobody holds an ``flock`` on ``path`` (True where there is no ``flock``)."""
+    try:
+        import fcntl
+
+        fd = os.open(path, os.O_RDONLY)
+    except (ImportError, OSError):
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return True
+
+
+def _in_use(option: str, path: Path, info: dict) -> OutputError:
+    who = f"pid {info.get('pid', '?')}"
+    if info.get("host") and info.get("host") != socket.gethostname():
+        who += f" on {info['host']}"
+    what = f" ({info['command']})" if info.get("command") else ""
+    since = f", since {info['started']}" if info.get("started") else ""
+    return OutputError(
+        f"{option} {str(path)!r} is in use by another tiltcas run: {who}{what}{since}; wait for it "
+        f"to end or choose another folder (its lock: {path / LOCK_NAME})"
+    )
+
+
+def _release_lock(fd: int, path: Path, created: Path | None) -> None:
+    """Remove the lock ``path`` held through ``fd``; remove ``created`` if it is left empty."""
+    with contextlib.suppress(OSError):
+        os.unlink(path)
+    with contextlib.suppress(OSError):
+        os.close(fd)
+    if created is not None:
+        with contextlib.suppress(OSError):
+            created.rmdir()  # only if empty: nothing was written
+
+
 class OutputDir:
     """A folder checked for writing by :func:`prepare_dir`; write files through it.
 
@@ -235,6 +330,66 @@ class OutputDir:
         self.option = option
         self._owned = dict(owned)
         self.written: dict[str, str] = {}
+        self._lock = None  # weakref.finalize of the claim's lock (see claim)
+
+    def claim(self, command: str = "") -> None:
+        """Take the folder for this run: create :data:`LOCK_NAME` with ``O_EXCL``, before the work.
+
+        The lock holds this process's PID, host, start time and ``command``, and an
+        ``flock`` for as long as the process lives. It is removed by :meth:`finish` or
+        :meth:`release`, and when this object is dropped or the interpreter exits (a
+        command that fails). Creates the folder if needed (removed again, if still
+        empty, when the lock is released).
+
+        Raises
+        ------
+        OutputError
+            If another run holds the folder: names its PID (and host), its command and
+            when it started.
+        """
+        import time
+        import weakref
+
+        if self._lock is not None and self._lock.alive:
+            return
+        created = None
+        if not self.path.exists():
+            self.path.mkdir(parents=True, exist_ok=True)
+            created = self.path
+        lock = self.path / LOCK_NAME
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "command": command,
+        }
+        for _ in range(3):
+            try:
+                fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644)
+            except FileExistsError:
+                other = read_lock(self.path)
+                if other is not None:
+                    raise _in_use(self.option, self.path, other) from None
+                with contextlib.suppress(OSError):  # a killed run's lock: take it over
+                    os.unlink(lock)
+                continue
+            except OSError as exc:
+                raise OutputError(
+                    f"cannot write {self.option} {str(self.path)!r}: {exc.strerror or exc}"
+                ) from None
+            with contextlib.suppress(ImportError, OSError):
+                import fcntl
+
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            os.write(fd, (json.dumps(info) + "\n").encode())
+            self._lock = weakref.finalize(self, _release_lock, fd, lock, created)
+            return
+        raise _in_use(self.option, self.path, read_lock(self.path) or {})
+
+    def release(self) -> None:
+        """Remove this run's lock (:meth:`claim`); nothing if it holds none."""
+        if self._lock is not None:
+            self._lock()
 
     def _target(self, name: str) -> Path:
         rel = Path(name)
@@ -418,10 +573,13 @@ class OutputDir:
         os.replace(tmp, self.path / MANIFEST_NAME)
         self._owned = dict(files)
         self.written = {}
+        self.release()
         return self.path / MANIFEST_NAME
 
 
-def prepare_dir(path: str | Path, force: bool = False, option: str = "--out") -> OutputDir:
+def prepare_dir(
+    path: str | Path, force: bool = False, option: str = "--out", claim: str | None = None
+) -> OutputDir:
     """Check, before any work, that tiltcas may write into the folder ``path``.
 
     Creates nothing. The folder may be absent (its nearest existing ancestor must be a
@@ -436,6 +594,10 @@ def prepare_dir(path: str | Path, force: bool = False, option: str = "--out") ->
         Accept a non-empty folder without a manifest (new names only).
     option : str
         Name of the option, for the messages.
+    claim : str, optional
+        Also take the folder for this run (:meth:`OutputDir.claim`, the lock names this
+        command): a second run on it is refused now, not after its work. With a claim the
+        folder is created.
 
     Returns
     -------
@@ -444,7 +606,8 @@ def prepare_dir(path: str | Path, force: bool = False, option: str = "--out") ->
     Raises
     ------
     OutputError
-        If the path is empty, a file, not writable, or a foreign folder without ``force``.
+        If the path is empty, a file, not writable, a foreign folder without ``force``, or
+        (whether claimed or not) a folder another run holds.
     """
     p = _check_path_text(path, option)
     a = p.absolute()
@@ -454,15 +617,21 @@ def prepare_dir(path: str | Path, force: bool = False, option: str = "--out") ->
     _writable_ancestor(a, option)
     owned: dict[str, str | None] = {}
     if a.is_dir():
+        other = read_lock(a)
+        if other is not None:
+            raise _in_use(option, p, other)
         found = read_manifest(a)
         if found is not None:
             owned = found
-        elif any(a.iterdir()) and not force:
+        elif any(q.name != LOCK_NAME for q in a.iterdir()) and not force:  # a dead run's lock: ours
             raise OutputError(
                 f"{option} {str(p)!r} is not empty and was not written by tiltcas (no {MANIFEST_NAME}); "
                 "choose another folder, or --force to add files (nothing of yours is replaced)"
             )
-    return OutputDir(a, owned, force, option)
+    out = OutputDir(a, owned, force, option)
+    if claim is not None:
+        out.claim(claim)
+    return out
 
 
 def check_file(path: str | Path, option: str = "--plot") -> tuple[OutputDir, str]:

@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
             args.resolution,
             f"a step giving a grid of 2 or more points (this gives {n_points})",
         )
-    out = prepare_dir(args.out, force=args.force, option="--out")
+    out = prepare_dir(args.out, force=args.force, option="--out", claim="tiltcas atlas")
     figures = [] if args.no_figures else _figure_names(cases)
     names = ["atlas.csv", "atlas.json"] + (["flights.parquet"] if args.parquet else [])
     names += [f"{stem}.{fmt}" for _, _, stem in figures for fmt in args.formats]
@@ -244,7 +244,7 @@ def run_robust(args: argparse.Namespace) -> int:
     configs = variant_configs(base, spread, args.robust, args.robust_seed)  # validated before any flight
     check_sweep_budget(args, what, n_points * len(cases) * len(configs))
     # The outputs are checked before the first flight, as for the plain atlas.
-    out_dir = prepare_dir(args.out, force=args.force, option="--out")
+    out_dir = prepare_dir(args.out, force=args.force, option="--out", claim="tiltcas atlas --robust")
     families = [] if args.no_figures else list(dict.fromkeys(c.family for c in cases))
     names = ["robust.csv", "robust.json"]
     names += [f"robust_{fam}.{fmt}" for fam in families for fmt in args.formats]
