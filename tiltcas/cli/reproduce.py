@@ -146,16 +146,23 @@ def run(args: argparse.Namespace) -> int:
     # in DIR/store (linked into the staging folder), so a rerun reuses their flights.
     store_dir = out.path / STORE_DIR
     new_store_dir = not store_dir.exists()
+    # The manifest first, before anything else is written: a run interrupted (or killed) in its
+    # first stage leaves a folder that the next run recognises as its own and resumes in.
+    out.finish()
     with out.staging() as staging:
         store_dir.mkdir(exist_ok=True)
         (staging / STORE_DIR).symlink_to(out.path / STORE_DIR, target_is_directory=True)
         bar = tqdm(stages, desc="reproduce", unit="stage", file=sys.stderr, disable=not progress)
-        for name in bar:
-            bar.set_postfix_str(name)
-            results.append(_run_stage(name, staging, args.quick, progress))
-            # Rewrite the report after each stage: an interrupted run keeps what it finished.
-            write_report(staging, results, time.perf_counter() - t0)
-            refused += out.publish(staging, skip=(STORE_DIR,))
+        try:
+            for name in bar:
+                bar.set_postfix_str(name)
+                results.append(_run_stage(name, staging, args.quick, progress))
+                # Rewrite the report after each stage: an interrupted run keeps what it finished.
+                write_report(staging, results, time.perf_counter() - t0)
+                refused += out.publish(staging, skip=(STORE_DIR,))
+                _record_stores(out, foreign)
+                out.finish()
+        finally:  # interrupted in a stage: its stores are tiltcas's too (the resume reuses them)
             _record_stores(out, foreign)
             out.finish()
         total = time.perf_counter() - t0
