@@ -412,10 +412,9 @@ class _Processes:
         self._pool = self._new()
 
     def _new(self):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+        from tiltcas.processes import process_pool
 
-        return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return process_pool(self.workers)  # its workers die with this process (SIGKILL included)
 
     def submit(self, fn: Callable, *args):
         from concurrent.futures.process import BrokenProcessPool
@@ -471,9 +470,9 @@ class _Dask:
         return f.result()
 
     def close(self) -> None:
-        self._client.close()
-        if self._cluster is not None:
-            self._cluster.close()
+        from tiltcas.sweep.executors import close_dask
+
+        close_dask(self._client, self._cluster)
 
     def describe(self) -> dict:
         return {"executor": "dask", "workers": self.workers, "address": self.address or "LocalCluster"}

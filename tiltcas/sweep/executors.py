@@ -23,15 +23,16 @@ call has been tried (and every verdict stored) the runner raises
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
+import shutil
 import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
 from tiltcas.errors import ParameterError, TiltcasError
-from tiltcas.processes import die_with_parent
+from tiltcas.processes import ignoring_sigint, process_pool
 from tiltcas.sweep.explore import Outcome, SweepConfig, check_outcomes, gait_key, is_transient, simulate_gaits
 from tiltcas.sweep.store import ResultStore
 
@@ -42,6 +43,7 @@ __all__ = [
     "DaskExecutor",
     "make_executor",
     "connect_dask",
+    "close_dask",
     "Runner",
     "simulate_chunk",
 ]
@@ -92,25 +94,60 @@ def connect_dask(address: str | None, workers: int | None, timeout: float = DASK
         raise TiltcasError(
             "the dask executor needs dask.distributed: pip install 'tiltcas[sweeps]'"
         ) from None
-    cluster = None
+    cluster = scratch = None
     try:
         if address:
             return Client(address, timeout=f"{timeout:g}s"), None
-        cluster = LocalCluster(
-            n_workers=int(workers or os.cpu_count() or 1),
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=40,
-        )
+        # The cluster's scratch folder (worker folders and their lock files) is tiltcas's own,
+        # removed by close_dask; its worker processes ignore the terminal's Ctrl-C (which
+        # reaches the whole process group): this process closes them in order instead.
+        import dask
+
+        scratch = tempfile.mkdtemp(prefix="tiltcas-dask-")
+        with ignoring_sigint(), dask.config.set({"temporary-directory": scratch}):
+            cluster = LocalCluster(
+                n_workers=int(workers or os.cpu_count() or 1),
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=40,
+                local_directory=scratch,
+            )
+        cluster.tiltcas_scratch = scratch
         return Client(cluster), cluster
     except Exception as exc:  # noqa: BLE001 - dask raises OSError, ValueError, TimeoutError...
         if cluster is not None:
             cluster.close()
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise TiltcasError(
             f"cannot connect to the Dask scheduler {address!r} within {timeout:g} s: {first}"
         ) from None
+
+
+def close_dask(client, cluster) -> None:
+    """Close a client of :func:`connect_dask`, and the LocalCluster it started with its scratch folder.
+
+    An external cluster (``cluster`` None) is never stopped. Closing after Ctrl-C is quiet:
+    the workers ignored it, and the nanny's log of workers leaving is silenced for the close.
+    """
+    import logging
+
+    quiet = [logging.getLogger(n) for n in ("distributed.nanny", "distributed.worker", "distributed.core")]
+    levels = [lg.level for lg in quiet]
+    for lg in quiet:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    finally:
+        for lg, level in zip(quiet, levels, strict=True):
+            lg.setLevel(level)
+        scratch = getattr(cluster, "tiltcas_scratch", None)
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
 
 
 class SerialExecutor:
@@ -191,12 +228,7 @@ class ProcessExecutor:
         )
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=die_with_parent,
-            initargs=(os.getpid(),),
-        )
+        return process_pool(self.workers)  # spawn; the workers die with this process
 
     def worker_pids(self) -> list[int]:
         """Process ids of the pool's live workers (for monitoring and tests)."""
@@ -253,10 +285,8 @@ class DaskExecutor:
             self._client.cancel(futures)
 
     def close(self) -> None:
-        """Close the client (and the local cluster, if this executor started one)."""
-        self._client.close()
-        if self._cluster is not None:
-            self._cluster.close()
+        """Close the client (and the local cluster and its scratch folder, if this executor started one)."""
+        close_dask(self._client, self._cluster)
 
     def describe(self) -> dict:
         """JSON-ready description."""
