@@ -114,7 +114,7 @@ def test_the_cycle_finder_finds_a_planted_cycle():
 #: The layers of docs/architecture.md, from the ground up: a subpackage imports only lower rows.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),
-    ("outputs", "inputs", "budget", "processes", "text", "version"),
+    ("outputs", "inputs", "budget", "processes", "progress", "text", "version"),
     ("model",),
     ("conditions",),
     ("codegen",),

@@ -20,6 +20,7 @@ import sys
 from collections.abc import Iterator, Sequence
 
 from tiltcas.errors import TiltcasError
+from tiltcas.progress import shown as progress_shown
 
 __all__ = ["COMMANDS", "EXIT_STATUS", "build_parser", "main", "use_file_backend"]
 
@@ -126,7 +127,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     use_file_backend()
     try:
-        with native_stdout_to_stderr(bool(getattr(args, "json", False))):
+        with (
+            native_stdout_to_stderr(bool(getattr(args, "json", False))),
+            progress_shown(
+                not getattr(args, "no_progress", False)  # --no-progress: also a first compile's notice
+            ),
+        ):
             return int(args.func(args) or 0)
     except TiltcasError as exc:
         print(f"tiltcas {args.command}: error: {_one_line(exc)}", file=sys.stderr)

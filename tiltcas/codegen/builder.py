@@ -39,6 +39,7 @@ from tiltcas.errors import (
     OutputError,
     ParameterError,
 )
+from tiltcas.progress import slow_step
 
 __all__ = [
     "BUILD_DIR_ENV",
@@ -506,17 +507,19 @@ def _build_entry(
             f"set ${BUILD_DIR_ENV} to a writable directory"
         ) from None
     try:
-        write(tmp)
-        cc = find_compiler(options.cc)
-        command = [
-            cc,
-            *options.flags,
-            "-o",
-            str(tmp / f"lib{name}.so"),
-            str(tmp / f"{name}.c"),
-            *options.libs,
-        ]
-        _run(command)
+        # A first compile can take a minute: said on stderr once it takes more than a moment.
+        with slow_step(f"compiling {name} (first use, cached afterwards)"):
+            write(tmp)
+            cc = find_compiler(options.cc)
+            command = [
+                cc,
+                *options.flags,
+                "-o",
+                str(tmp / f"lib{name}.so"),
+                str(tmp / f"{name}.c"),
+                *options.libs,
+            ]
+            _run(command)
         info = {
             "digest": digest,
             "formulation_key": key,

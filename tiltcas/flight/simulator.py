@@ -42,6 +42,7 @@ from tiltcas.model.params import (
 )
 from tiltcas.model.reference import Reference
 from tiltcas.model.rk4 import rk4_chunk
+from tiltcas.progress import tick
 
 __all__ = [
     "batch_inputs",
@@ -504,6 +505,7 @@ class Simulator(SpecParts):
                 bounds.add(alive, samples, ref_keep[1])
             z[:, alive] = np.asarray(z_end)
             done_steps += m
+            tick(done_steps * dt, n_total * dt)  # a flight bar, if the command opened one
         alive = np.flatnonzero(~mon.done)
         if alive.size and loop is not None and self.timing.discrete:  # the sample at t = duration
             t_end = np.array([float(n_total * dt)])

@@ -38,6 +38,7 @@ from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
 from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
 from tiltcas.model.rk4 import rk4_chunk
+from tiltcas.progress import tick
 from tiltcas.track.dynamic_feedback import build_dynamic_feedback
 from tiltcas.track.plant import moving_gait_plant
 from tiltcas.track.position_loop import TILT_PATTERN, GaitRegion, PositionGains, outer_law
@@ -575,6 +576,7 @@ class Tracker(SpecParts):
             times.append(tk[:keep])
             z = np.asarray(z_end).ravel()
             done += m
+            tick(min(done, n_total) * dt, n_total * dt)  # a flight bar, if the command opened one
         S = blocks[0] if len(blocks) == 1 else np.vstack(blocks)
         t = times[0] if len(times) == 1 else np.concatenate(times)
         att = S[:, S_ATT]
