@@ -15,8 +15,17 @@ Valid inputs do run: each command gets cheap base options (one case, the serial 
 small ``--max-flights`` / ``--memory-limit``) that the fuzzed options may override, so the
 work limits are part of what is tested.
 
-Profiles: ``ci`` (default, under a minute) and ``long`` (``TILTCAS_FUZZ=long``, about
-twenty times as many invocations); ``TILTCAS_FUZZ_EXAMPLES=N`` sets the count directly.
+The input surfaces get invocations of their own (:data:`SURFACES`, a third of the draws):
+vehicle files (binary, not UTF-8, nested, over the size limit, fields of wrong types, a FIFO,
+a valid one), reference CSV files of ``track`` (values of 1e308, an over-long field, binary,
+empty, header only, NaN), printed-conditions files, 4-D atlas folders for ``query`` and
+``atlas4d --out`` (a garbage tile, a column-less tile, a manifest that is a list, has no grid,
+is not JSON, a valid atlas), and ``codegen --out`` folders holding user files, one with a
+tiltcas manifest and one whose ``cbf_qp`` is a symbolic link to the user's folder. The
+property also checks that every user file of those folders is left as it was.
+
+Profiles: ``ci`` (default, under a minute) and ``long`` (``TILTCAS_FUZZ=long``, 5,000
+invocations); ``TILTCAS_FUZZ_EXAMPLES=N`` sets the count directly.
 """
 
 from __future__ import annotations
@@ -37,7 +46,7 @@ from hypothesis import strategies as st  # noqa: E402
 from tiltcas.cli import EXIT_STATUS, build_parser  # noqa: E402
 
 PROFILE = os.environ.get("TILTCAS_FUZZ", "ci")
-EXAMPLES = int(os.environ.get("TILTCAS_FUZZ_EXAMPLES", 2000 if PROFILE == "long" else 80))
+EXAMPLES = int(os.environ.get("TILTCAS_FUZZ_EXAMPLES", 5000 if PROFILE == "long" else 80))
 #: Per-invocation limits: seconds, and address space beyond the server's own (bytes).
 TIME_LIMIT = 60 if PROFILE == "long" else 30
 #: Record every failing invocation and fail once at the end (the long profile's default: it
@@ -192,6 +201,76 @@ PATHS = [
 ]
 
 
+# ------------------------------------------------------------------ the input surfaces
+_NESTED = b"[" * 100_000 + b"]" * 100_000
+#: Vehicle files (``--vehicle``): name -> content (None: a FIFO, made by _prepare).
+VEHICLE_FILES: dict[str, bytes | None] = {
+    "veh_ok.toml": b'design = "rigid"\n[vehicle]\nm = 0.5\n[plant]\nmodel = "rigid"\nrotor_inertia = 2e-5\n'
+    b"[timing]\nrate = 500\ndelay_steps = 1\n",
+    "veh_binary.toml": b"\x00\x01\x02[vehicle]\nm = 1\n",
+    "veh_latin1.toml": "[vehicle]\n# masse \xe9\nm = 1\n".encode("latin-1"),
+    "veh_nested.json": _NESTED,
+    "veh_nested.toml": b"a = " + _NESTED + b"\n",
+    "veh_huge.json": b" " * (2**20 + 1) + b"{}",
+    "veh_types1.json": b'{"timing": {"delay_steps": "2"}}',
+    "veh_types2.json": b'{"timing": {"seed": NaN, "noise": null}}',
+    "veh_types3.json": b'{"timing": {"rate": Infinity}}',
+    "veh_types4.json": b'{"vehicle": {"m": [1, 2]}, "plant": {"motor_limits": false}}',
+    "veh_types5.json": b'{"vehicle": {"m": 1' + b"0" * 400 + b"}}",
+    "veh_list.json": b"[1, 2, 3]",
+    "veh_empty.toml": b"",
+    "veh_fifo.toml": None,
+}
+#: Reference CSV files of ``track --reference FILE``.
+CSV_FILES: dict[str, bytes] = {
+    "ref_ok.csv": b"t,X,Y,Z\n0,0,0,0\n1,0.1,0,0\n2,0,0.1,0\n",
+    "ref_1e308.csv": b"t,X,Y,Z\n0,0,0,0\n1,1e308,0,0\n2,0,0,0\n",
+    "ref_close.csv": b"t,X,Y,Z\n0,0,0,0\n1e-300,1,0,0\n2,0,0,0\n",
+    "ref_field.csv": b"t,X,Y,Z\n0,0,0,0\n1," + b"1" * 140_000 + b",0,0\n",
+    "ref_binary.csv": b"\x00\xff\xfe,t\n\x01,\x02\n",
+    "ref_empty.csv": b"",
+    "ref_header.csv": b"t,X,Y,Z\n",
+    "ref_nan.csv": b"t,X,Y,Z\n0,nan,0,0\n1,inf,0,0\n",
+    "ref_backwards.csv": b"t,X,Y,Z\n2,0,0,0\n1,0,0,0\n0,0,0,0\n",
+    "ref_columns.csv": b"a,b\n1,2\n",
+}
+#: Printed-conditions files of ``conditions --printed FILE``.
+PRINTED_FILES: dict[str, bytes] = {
+    "printed_binary.json": b"\x00\xff{",
+    "printed_nested.json": _NESTED,
+    "printed_list.json": b"[1, 2]",
+    "printed_types.json": b'{"17": 3, "19": [null]}',
+}
+#: 4-D atlas folders (``query DIR``, ``atlas4d --out DIR``), made by _prepare from one real atlas.
+ATLAS_DIRS = ("a4_ok", "a4_tile", "a4_colless", "a4_list", "a4_nogrid", "a4_notjson", "a4_outside")
+#: ``codegen --out`` folders with the user's files (and a symbolic link out of the folder).
+CODEGEN_DIRS = ("cg_user", "cg_owned", "cg_link", "cg_filelink")
+#: (option, files, commands that take it): a third of the draws exercise one of these.
+SURFACES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
+    (
+        "--vehicle",
+        tuple(VEHICLE_FILES),
+        ("simulate", "track", "compare", "vehicle", "atlas4d", "explore", "atlas"),
+    ),
+    ("--reference", tuple(CSV_FILES), ("track",)),
+    ("--printed", tuple(PRINTED_FILES), ("conditions",)),
+    ("DIR", ATLAS_DIRS, ("query",)),
+    ("--out", ATLAS_DIRS, ("atlas4d",)),
+    ("--out", CODEGEN_DIRS, ("codegen",)),
+]
+#: User files in the surfaces' folders: (path under the fuzz folder, content), checked after every call.
+USER_FILES: dict[str, str] = {
+    "cg_user/notes.txt": "the user's notes",
+    "cg_user/cbf_qp/user.c": "/* the user's */",
+    "cg_owned/notes.txt": "the user's notes",
+    "cg_owned/cbf_qp/user.c": "/* the user's */",
+    "cg_owned/cbf_qp/sub/more.txt": "the user's",
+    "cg_link/notes.txt": "the user's notes",
+    "cg_filelink/notes.txt": "the user's notes",
+    "linked/target.txt": "the user's, behind a link",
+}
+
+
 def _token() -> st.SearchStrategy[str]:
     floats = st.floats(allow_nan=True, allow_infinity=True).map(repr)
     ints = st.integers(min_value=-(10**30), max_value=10**30).map(str)
@@ -206,13 +285,31 @@ def _token() -> st.SearchStrategy[str]:
 
 
 @st.composite
+def _fuzzed_options(draw, name: str, argv: list[str], min_size: int = 1) -> list[str]:
+    actions = draw(st.lists(st.sampled_from(OPTIONS[name]), min_size=min_size, max_size=3, unique_by=id))
+    return _with_values(draw, name, argv, actions)
+
+
+@st.composite
 def invocation(draw) -> list[str]:
-    """One command line: a command, its base options, then fuzzed options."""
+    """One command line: a command, its base options, then fuzzed options (or an input surface)."""
+    if draw(st.integers(0, 2)) == 0:
+        option, files, commands = draw(st.sampled_from(SURFACES))
+        name = draw(st.sampled_from(commands))
+        path = "{tmp}/" + draw(st.sampled_from(files))
+        base = BASE.get(name, [])
+        argv = [name, path, *base[1:]] if option == "DIR" else [name, *base, option, path]
+        return draw(_fuzzed_options(name, argv, min_size=0))
     name = draw(st.sampled_from(sorted(OPTIONS)))
     argv = [name] + BASE.get(name, [])
     if draw(st.integers(0, 9)) == 0:  # sometimes anything at all, for the parser
         return argv + draw(st.lists(_token(), max_size=6))
     actions = draw(st.lists(st.sampled_from(OPTIONS[name]), min_size=1, max_size=3, unique_by=id))
+    return _with_values(draw, name, argv, actions)
+
+
+def _with_values(draw, name: str, argv: list[str], actions) -> list[str]:
+    """``argv`` and each of ``actions`` with drawn values."""
     for a in actions:
         argv.append(draw(st.sampled_from(a.option_strings)))
         if a.nargs == 0:
@@ -269,6 +366,57 @@ def _prepare(tmp) -> None:
     ro = tmp / "ro"
     ro.mkdir(exist_ok=True)
     ro.chmod(0o555)
+    _prepare_surfaces(tmp)
+
+
+def _prepare_surfaces(tmp) -> None:
+    """The files and folders of :data:`SURFACES` (made once per run, from real tiltcas outputs)."""
+    import shutil
+
+    from tiltcas.cli import main
+
+    if (tmp / "surfaces-ready").exists():
+        return
+    for files in (VEHICLE_FILES, CSV_FILES, PRINTED_FILES):
+        for name, content in files.items():
+            if content is None:
+                os.mkfifo(tmp / name)
+            else:
+                (tmp / name).write_bytes(content)
+    # 4-D atlas folders: one real (small) atlas, then each copy damaged in one way
+    a4 = [a.replace("{tmp}/atlas4d", str(tmp / "a4_ok")) for a in BASE["atlas4d"]]
+    assert main(["atlas4d", *a4]) == 0
+    tiles = sorted((tmp / "a4_ok" / "data").rglob("*.parquet"))
+    for name in ATLAS_DIRS[1:]:
+        shutil.copytree(tmp / "a4_ok", tmp / name)
+    first = tiles[0].relative_to(tmp / "a4_ok")
+    (tmp / "a4_tile" / first).write_bytes(b"garbage" * 10)
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    pq.write_table(pa.table({"x": [1]}), tmp / "a4_colless" / first)
+    (tmp / "a4_list" / "atlas4d.json").write_text("[1, 2]")
+    manifest = json.loads((tmp / "a4_ok" / "atlas4d.json").read_text())
+    (tmp / "a4_nogrid" / "atlas4d.json").write_text(
+        json.dumps({k: v for k, v in manifest.items() if k != "grid"})
+    )
+    (tmp / "a4_notjson" / "atlas4d.json").write_bytes(b"\xff{not json")
+    (tmp / "a4_outside" / "user.txt").write_text("the user's")
+    # codegen folders: the user's files beside a real export, and links out of the folder
+    (tmp / "linked").mkdir()
+    (tmp / "linked" / "target.txt").write_text(USER_FILES["linked/target.txt"])
+    (tmp / "cg_user" / "cbf_qp").mkdir(parents=True)
+    assert main(["codegen", "--out", str(tmp / "cg_owned"), "--tests", "100", "--allocation", "cbf-qp"]) == 0
+    shutil.copytree(tmp / "cg_owned", tmp / "cg_link", symlinks=True)
+    shutil.rmtree(tmp / "cg_link" / "cbf_qp")
+    (tmp / "cg_link" / "cbf_qp").symlink_to(tmp / "linked", target_is_directory=True)
+    shutil.copytree(tmp / "cg_owned", tmp / "cg_filelink", symlinks=True)
+    (tmp / "cg_filelink" / "main.c").unlink()
+    (tmp / "cg_filelink" / "main.c").symlink_to(tmp / "linked" / "target.txt")
+    for rel, text in USER_FILES.items():
+        (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp / rel).write_text(text)
+    (tmp / "surfaces-ready").write_text("")
 
 
 STATS = {"invocations": 0, "max_rss_kb": 0, "codes": {}, "seconds": 0.0}
@@ -291,6 +439,10 @@ def _check_result(res: dict, err: str, where: str, tmp) -> None:
         lines = [ln for ln in err.splitlines() if ln.strip()]
         assert len(lines) == 1, where
     assert (tmp / "dir" / "mine.txt").read_text() == "the user's", where  # never removed or replaced
+    for rel, text in USER_FILES.items():  # the user's files of the surfaces' folders, too
+        f = tmp / rel
+        assert f.is_file() and not f.is_symlink() and f.read_text() == text, f"{rel} changed: {where}"
+    assert (tmp / "cg_link" / "cbf_qp").is_symlink() and (tmp / "a4_outside" / "user.txt").is_file(), where
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork, /proc and RLIMIT_AS")
