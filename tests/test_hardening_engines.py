@@ -33,6 +33,13 @@ def test_comparison_refuses_a_flight_shorter_than_the_window_before_any_flight(m
         comp.run(["gait1"], ["paper"], ["rk4"], 1.99)
 
 
+def test_cbf_comparison_refuses_it_too():
+    from tiltcas.overactuated.cbf_compare import CbfComparison
+
+    with pytest.raises(ParameterError, match=MESSAGE):
+        CbfComparison().fly("gait1", "paper", "rk4", 0.5)
+
+
 def test_comparison_judges_with_its_criteria():
     """A window the flight covers is accepted: the same flight with settle_window = 0.5 flies."""
     f = Comparison(criteria=StabilityCriteria(settle_window=0.5)).fly("gait1", "paper", "rk4", 0.5)

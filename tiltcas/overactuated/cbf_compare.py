@@ -124,6 +124,9 @@ class CbfComparison(Comparison):
         self, controller: str, start: str, integrator: str, duration: float, x0: np.ndarray | None = None
     ) -> OAFlight:
         """One flight; ``gait1`` and ``gait2`` with the ``cbf-qp`` filter (RK4 only)."""
+        from tiltcas.flight.stability import check_judgeable
+
+        check_judgeable(self.criteria, duration)  # no verdict without a settling window
         entry = controller_entry(controller, "compare")
         if entry.family != "gait":
             return super().fly(controller, start, integrator, duration, x0)
