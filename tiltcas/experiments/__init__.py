@@ -12,9 +12,9 @@ STAGES: tuple[str, ...] = (
     "flight_history",
     "admissible",
     "overactuated",
-    "vehicle",  # issue 13: the same claims on a real vehicle
-    "allocation",  # issue 14: the cbf-qp safety filter (not a claim of the paper)
-    "dynamic_gaits",  # issue 15: moving gaits against the eight-input controllers
+    "vehicle",  # the same claims on a real vehicle
+    "allocation",  # the cbf-qp safety filter (not a claim of the paper)
+    "dynamic_gaits",  # moving gaits against the eight-input controllers
     "robust_laws",  # the integral and INDI laws on an uncertain vehicle
-    "identification",  # issue 27: a vehicle recovered from its own flight log
+    "identification",  # a vehicle recovered from its own flight log
 )
