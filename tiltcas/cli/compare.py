@@ -6,7 +6,7 @@ import argparse
 import dataclasses
 import sys
 
-from tiltcas.cli.common import positive_float, print_json
+from tiltcas.cli.common import add_criteria_options, criteria_from_args, positive_float, print_json
 from tiltcas.overactuated.controllers import controller, names
 
 __all__ = ["register", "AUTO_RERUN_SECONDS", "rerun_workers"]
@@ -145,6 +145,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     from tiltcas.budget import add_budget_options
 
     add_budget_options(p)
+    add_criteria_options(p)
     from tiltcas.cli.allocation_options import add_allocation_options
 
     add_allocation_options(p)  # docs/allocation.md: what they mean for each controller
@@ -277,9 +278,13 @@ def run(args: argparse.Namespace) -> int:
         from tiltcas.overactuated.cbf_compare import CbfComparison, check_cbf_plan
 
         check_cbf_plan(args.controllers, args.integrators)
-        comparison = CbfComparison(limits, nmpc_config=conf, compiled=args.compiled)
+        comparison = CbfComparison(
+            limits, nmpc_config=conf, compiled=args.compiled, criteria=criteria_from_args(args)
+        )
     else:
-        comparison = Comparison(nmpc_config=conf, compiled=args.compiled, spec=spec)
+        comparison = Comparison(
+            nmpc_config=conf, compiled=args.compiled, spec=spec, criteria=criteria_from_args(args)
+        )
     sens = not args.no_sensitivity
     # cbf-qp: the round-off reruns of the gait-FL runs would need the Jacobian through the QP's
     # active-set switch; they are made for the eight-input runs only (docs/allocation.md).

@@ -111,6 +111,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     from tiltcas.budget import add_budget_options
 
     add_budget_options(p, flights=False)
+    p.add_argument("--no-progress", action="store_true", help="no progress on stderr (default: off)")
     p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 
@@ -178,13 +179,16 @@ def run(args: argparse.Namespace) -> int:
     sim = Simulator(spec, reference, criteria=criteria, backend=backend, law=law)
     x0 = initial_state(args.start, gait, sim.vehicle)
     flight = None
-    if limits is not None:
-        from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.progress import flight_bar
 
-        flight = CbfSimulator(sim).run(gait, limits, gains, x0, config, offset=args.reference)
-        result = flight.result
-    else:
-        result = sim.run(gait, gains, x0, config, offset=args.reference)
+    with flight_bar(config.duration, "simulate"):
+        if limits is not None:
+            from tiltcas.allocation.flight import CbfSimulator
+
+            flight = CbfSimulator(sim).run(gait, limits, gains, x0, config, offset=args.reference)
+            result = flight.result
+        else:
+            result = sim.run(gait, gains, x0, config, offset=args.reference)
     if log_out is not None:
         from tiltcas.identify.excite import log_from_result
         from tiltcas.identify.logs import write_csv_log
@@ -218,7 +222,12 @@ def run(args: argparse.Namespace) -> int:
         f = d["final"]
         if law.name != "paper":
             print("law: " + " ".join(f"{k}={v}" for k, v in law.to_dict().items()))
-        print(f"final phi={f['phi']:.4g} theta={f['theta']:.4g} psi={f['psi']:.4g} rad, Z={f['Z']:.4g} m")
+        from tiltcas.text import number
+
+        print(
+            f"final phi={number(f['phi'], '.4g')} theta={number(f['theta'], '.4g')} "
+            f"psi={number(f['psi'], '.4g')} rad, Z={number(f['Z'], '.4g')} m"
+        )
         print("min |varpi|: " + " ".join(f"{v:.1f}" for v in d["min_abs_varpi"]) + " rad/s")
         for loop, a in d["gain_analysis"].items():
             print(f"loop {loop}: {a['verdict']}")

@@ -265,7 +265,10 @@ def run(args: argparse.Namespace) -> int:
             f"{len(pre.crossings)} crossing(s) of the singular set, first at {where}; flying anyway",
             file=sys.stderr,
         )
-    result = tracker.run(gains, x0, config, preflight=pre)
+    from tiltcas.progress import flight_bar
+
+    with flight_bar(config.duration, "track"):
+        result = tracker.run(gains, x0, config, preflight=pre)
     if plot is not None:
         from tiltcas.track.plots import save_track
 
@@ -278,7 +281,13 @@ def run(args: argparse.Namespace) -> int:
     if compared:
         from tiltcas.overactuated.track_compare import compare
 
-        rows = compare(config.duration, {" ".join(args.reference): list(args.reference)}, compared, spec)
+        rows = compare(
+            config.duration,
+            {" ".join(args.reference): list(args.reference)},
+            compared,
+            spec,
+            criteria_from_args(args),
+        )
     if args.json:
         d["start"] = args.start
         d["gait_law"] = args.gait_law

@@ -1,4 +1,4 @@
-"""Stage ``identification``: a vehicle recovered from its own flight log (issue 27).
+"""Stage ``identification``: a vehicle recovered from its own flight log.
 
 A vehicle whose true parameters differ from the paper's by 7-12 % (m +10 %, L -7 %, Ixx +12 %,
 Iyy -10 %, Izz +7 %, K_f +8 %, K_m -12 %) flies the default excitation plan of ``tiltcas
@@ -64,7 +64,7 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
 
     t0 = time.perf_counter()
     out = Path(out)
-    res = StageResult("identification", "Your vehicle from its own flight log (issue 27)")
+    res = StageResult("identification", "Your vehicle from its own flight log")
     duration = 30.0 if quick else 60.0
     n_var = 2 if quick else 8
     true = perturbed_vehicle(Vehicle(), ParameterErrors(tuple(TRUE_ERRORS.items())))

@@ -1,4 +1,4 @@
-"""The claims of the identification stage (issue 27): a vehicle recovered from its own log.
+"""The claims of the identification stage: a vehicle recovered from its own log.
 
 :mod:`tiltcas.experiments.identification` flies an excitation plan on a vehicle whose true
 parameters differ from the paper's by 7-12 %, identifies it from the noisy log and passes
@@ -19,7 +19,7 @@ TOLERANCE = 0.02
 RATIO_LIMIT = 2.0
 CPU_LIMIT = 30.0
 CLAIMS = ClaimRegistry("identification")
-_SOURCE = "issue 27 (identification targets)"
+_SOURCE = "identification from flight logs (targets of tiltcas, not a claim of the paper)"
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ def scale_refused(ctx: IdentificationContext) -> Claim:
     ok = bool(ctx.refusal) and named
     return Claim(
         claim="Without a length or a moment given, the common scale of (I_B, L, K_m) is refused by name",
-        source="issue 27 (an unidentifiable direction named, not a wrong number)",
+        source="identification from flight logs (an unidentifiable direction named, not a wrong number)",
         ours=ctx.refusal[ctx.refusal.find("the combination") :][:160] if ctx.refusal else "not refused",
         config="the same log, only m given",
         verdict="reproduced" if ok else "differs",
@@ -161,7 +161,7 @@ def gait_flies_on_identified_variants(ctx: IdentificationContext) -> Claim | Non
     no_com = _variants_text(ctx.variants_no_com) if ctx.variants_no_com else "not flown"
     return Claim(
         claim="Gait 1 is stable on every plant variant drawn from the identified vehicle's intervals",
-        source="issue 27 (log -> vehicle file -> robust check)",
+        source="identification from flight logs (log -> vehicle file -> robust check)",
         ours=f"{_variants_text(ctx.variants)}; without the centre-of-mass offset: {no_com}",
         config="rigid plant and design, Hurwitz gains (3, 3, 1), 20 s, paper start, "
         "variants from the covariance",

@@ -1,4 +1,4 @@
-"""System identification: the vehicle's parameters from its own flight log (issue 27).
+"""System identification: the vehicle's parameters from its own flight log.
 
 * :mod:`tiltcas.identify.logs`: the CSV schema, PX4 ULog through ``pyulog``, the checks;
 * :mod:`tiltcas.identify.model`: the plant of :mod:`tiltcas.flight.plant` with symbolic parameters;
