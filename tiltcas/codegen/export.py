@@ -61,6 +61,10 @@ __all__ = [
     "ExportResult",
     "random_controller_inputs",
     "export_controller",
+    "export_law",
+    "law_build",
+    "random_law_inputs",
+    "DEFAULT_LAW_RATE",
     "run_make",
 ]
 
@@ -99,6 +103,10 @@ FL_BUILD = tg.LawBuild(
     probe_setup="  {real} u[4], det_delta, cond_delta;",
     probe_call="tiltcas_controller({call})",
 )
+
+
+#: Control rate of the example of a sampled law's export (``--control-rate``), Hz.
+DEFAULT_LAW_RATE = 250.0
 
 
 def cross_files(precision: str) -> dict[str, str]:
@@ -304,10 +312,13 @@ def export_controller(
     n_tests: int = 200,
     seed: int = 0,
     force: bool = False,
-    measurement: str = "euler",
+    measurement: str | None = None,
     target: str = "host",
     precision: str | None = None,
     build: bool | None = None,
+    law=None,
+    law_functions: tuple[ca.Function, ca.Function] | None = None,
+    control_rate: float = DEFAULT_LAW_RATE,
 ) -> ExportResult:
     """Write a self-contained C99 folder of the gait FL controller.
 
@@ -338,10 +349,11 @@ def export_controller(
     force : bool
         Also write into a non-empty folder that is not a previous export. Even then no
         file tiltcas did not write is replaced or deleted (:mod:`tiltcas.outputs`).
-    measurement : {"euler", "rotation"}
+    measurement : {"euler", "rotation"}, optional
         What the C function reads (:func:`tiltcas.codegen.controller_function`): the
-        controller-model state ``x[16]`` (default) or the plant state ``xp[22]`` with
-        W_R, the formulation the simulator flies.
+        controller-model state ``x[16]`` (the paper law's default) or the plant state
+        ``xp[22]`` with W_R, the formulation the simulator flies (the only one, and the
+        default, of the other laws).
     target : {"host", "cortex-m7", "cortex-m4f"}
         Where the export is to run (:data:`tiltcas.codegen.targets.TARGETS`).
     precision : {"double", "single"}, optional
@@ -352,6 +364,18 @@ def export_controller(
         QEMU and record sizes, stack and instruction counts in ``tiltcas_export.json``
         and the README. None (default): when the tools are installed; True: required
         (a missing tool is an error before any work); False: never.
+    law : tiltcas.model.laws.ControlLaw, optional
+        The gait law; None or the paper's: the FL law of Eqs. (13)-(15), exported as
+        before. ``integral`` or ``indi``: the sampled law with its state as caller-owned
+        arrays (:func:`export_law`; docs/codegen.md, "Other laws"), which needs
+        ``law_functions``.
+    law_functions : (casadi.Function, casadi.Function), optional
+        ``law_command`` and ``law_update`` of
+        :meth:`tiltcas.flight.closed_loop.ExtendedLoop.law_step_functions` for ``law``
+        (built a layer above: :func:`tiltcas.flight.law_export.export_law_controller`
+        passes them).
+    control_rate : float
+        Other laws: the control rate of the example and of the cut-off check, Hz.
 
     Returns
     -------
@@ -370,6 +394,25 @@ def export_controller(
         raise ParameterError("n_tests", n_tests, "an integer >= 1")
     if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2**63:
         raise ParameterError("seed", seed, "an integer in [0, 2**63)")
+    if law is not None and getattr(law, "name", None) != "paper":
+        return export_law(
+            out,
+            law,
+            law_functions,
+            vehicle,
+            gait=gait,
+            n_tests=n_tests,
+            seed=seed,
+            force=force,
+            measurement=measurement,
+            target=target,
+            precision=precision,
+            build=build,
+            control_rate=control_rate,
+        )
+    if law_functions is not None:
+        raise ParameterError("law_functions", "given", "none for the paper's law (it has no state)")
+    measurement = "euler" if measurement is None else measurement
     g = None if gait is None else as_gait(gait)
     if measurement not in MEASUREMENTS:
         raise ParameterError("measurement", measurement, f"one of {MEASUREMENTS}")
@@ -441,12 +484,12 @@ def run_make(directory: Path | str, target: str = "test", timeout: float = 600.0
 _REF_UNITS = ("rad", "rad", "rad", "m")
 
 
-def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[str, int, str]]]:
-    """(name, size, layout with units) of each controller input and output."""
+def _descriptions() -> dict[str, str]:
+    """Layout with units of each input and output name of the exported Functions."""
     from tiltcas.model.dynamics import CONTROLLER_STATES, PLANT_STATES
 
     deriv, prime = ("", "/s", "/s^2", "/s^3"), "'"
-    describe = {
+    return {
         "x": "controller-model state: " + ", ".join(f"{n} [{u}]" for n, u in CONTROLLER_STATES),
         "ref": "reference and its derivatives [y_r, y_r', y_r'', y_r'''], each (phi, theta, "
         "psi, Z): "
@@ -470,6 +513,11 @@ def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[s
         "cond_delta": "1-norm condition number norm1(Delta) norm1(inv(Delta)) [-]; inf or huge "
         "means the command is not to be trusted",
     }
+
+
+def _io_table(fn: ca.Function) -> tuple[list[tuple[str, int, str]], list[tuple[str, int, str]]]:
+    """(name, size, layout with units) of each controller input and output."""
+    describe = _descriptions()
     ins = [(fn.name_in(i), fn.nnz_in(i), describe[fn.name_in(i)]) for i in range(fn.n_in())]
     outs = [(fn.name_out(i), fn.nnz_out(i), describe[fn.name_out(i)]) for i in range(fn.n_out())]
     return ins, outs
@@ -724,3 +772,566 @@ def cross_readme(target: tg.Target, precision: str, record: dict | None) -> str:
         flags=f"`{flags}`",
         measured=tg.report_markdown(record),
     )
+
+
+# ------------------------------------------------------------------ laws with state
+#: Files of a sampled law's export besides the CasADi sources and the manifest.
+LAW_EXPORT_FILES = EXPORT_FILES
+
+
+def random_law_inputs(
+    n: int,
+    seed: int,
+    law: str,
+    n_states: int,
+    vehicle: Vehicle = Vehicle(),
+    gait: Sequence[float] | None = None,
+) -> dict[str, np.ndarray]:
+    """Random inputs of a sampled law's export, the law's states included.
+
+    The state, reference, gait and gains of :func:`random_controller_inputs` (same seed),
+    carried to the plant layout ``xp`` (W_R = R(phi, theta, psi) column-major), and, from
+    a second stream: the law's states (integrators within 1; INDI filters: filtered Euler
+    rates within 1 rad/s and their rates within 5, filtered Z'' within 3 m/s^2 and its rate
+    within 20, filtered U within 500 rad/s^2 and its rate within 5000), the specific force
+    (0, 0, g) + 3 m/s^2 per axis, the law's numbers (ki in [0, 4]; a cut-off of 1-20 Hz in
+    rad/s and a damping of 0.5-1), U held within 800 rad/s^2, U applied equal to it on
+    every other vector and one rotor off by up to 300 rad/s^2 on the others (the clamping
+    of the integral law), and a period of 1-10 ms.
+
+    Returns
+    -------
+    dict
+        ``x`` (n, 16) the controller-model state, ``xp`` (n, 22), ``ref``, ``alpha``,
+        ``gains``, ``s`` (n, n_states), ``f_b`` (n, 3), ``p`` (n, 4 or 2), ``u_held``,
+        ``u_applied`` (n, 4), ``dt`` (n,).
+    """
+    data = random_controller_inputs(n, seed, gait)
+    x = data["x"]
+    model = build_model(vehicle)
+    R = np.stack([np.asarray(model.W_R(*row[0:3])) for row in x])
+    data["xp"] = np.concatenate([x[:, 3:9], R.transpose(0, 2, 1).reshape(-1, 9), x[:, 9:16]], axis=1)
+    rng = np.random.default_rng([seed, 24])
+    if law == "integral":
+        data["s"] = rng.uniform(-1.0, 1.0, (n, n_states))
+        data["p"] = rng.uniform(0.0, 4.0, (n, 4))
+    else:
+        scale = np.array([1.0] * 3 + [5.0] * 3 + [3.0, 20.0] + [500.0] * 4 + [5000.0] * 4)
+        data["s"] = rng.uniform(-1.0, 1.0, (n, n_states)) * scale
+        data["p"] = np.column_stack([2 * np.pi * rng.uniform(1.0, 20.0, n), rng.uniform(0.5, 1.0, n)])
+    data["f_b"] = rng.uniform(-3.0, 3.0, (n, 3)) + np.array([0.0, 0.0, vehicle.g])
+    data["u_held"] = rng.uniform(-800.0, 800.0, (n, 4))
+    applied = data["u_held"].copy()
+    rows = np.arange(1, n, 2)
+    applied[rows, rng.integers(0, 4, rows.size)] += rng.uniform(-300.0, 300.0, rows.size)
+    data["u_applied"] = applied
+    data["dt"] = rng.uniform(1e-3, 1e-2, n)
+    return data
+
+
+def _law_reference_vectors(
+    command: ca.Function, update: ca.Function, law: str, vehicle: Vehicle, gait, n: int, seed: int
+) -> dict:
+    """Inputs and outputs of the SX Functions ``law_command`` / ``law_update`` on random inputs.
+
+    The measurement is composed here from its definition (controller-model state and
+    sin/cos of the Euler angles off W_R, Z'' = (W_R f_b)_3 - g), evaluated by CasADi's
+    virtual machine; the initial state by its closed form in NumPy (exact Euler-rate
+    kinematics of the gyro's rates, Z'' of the accelerometer).
+    """
+    from tiltcas.model.dynamics import N_PLANT, trig_from_rotation
+
+    n_states = command.nnz_in(command.index_in("s"))
+    data = random_law_inputs(4 * n, seed, law, n_states, vehicle, gait)
+    model = build_model(vehicle)
+    xp, f_b, alpha = ca.SX.sym("xp", N_PLANT), ca.SX.sym("f_b", 3), ca.SX.sym("alpha", 4)
+    R = ca.reshape(xp[6:15], 3, 3)
+    acc = ca.mtimes(R[2, :], f_b) - vehicle.g
+    meas = ca.Function("meas", [xp, f_b], [model.measure(xp), trig_from_rotation(R), acc])
+    alloc = ca.Function("alloc", [alpha], [model.F(alpha), model.tau(alpha)])
+    N = 4 * n
+    xc, trig, a = meas.map(N)(data["xp"].T, data["f_b"].T)
+    F, tau = alloc.map(N)(data["alpha"].T)
+    args = [xc, trig, a, data["s"].T, data["ref"].T, F, tau, data["gains"].T, data["p"].T]
+    u, det, cond = command.map(N)(*args)
+    s_next = update.map(N)(*args, data["u_held"].T, data["u_applied"].T, data["dt"][None, :])
+    det, cond = np.asarray(det).ravel(), np.asarray(cond).ravel()
+    keep = np.flatnonzero(np.isfinite(cond) & (cond < 1e6))[:n]
+    if keep.size < n:
+        raise CodegenError(f"only {keep.size} of {N} random states are well conditioned")
+    out = {k: v[keep] for k, v in data.items()}
+    out.update(u=np.asarray(u).T[keep], det_delta=det[keep], cond_delta=cond[keep])
+    out["s_next"] = np.asarray(s_next).T[keep]
+    out["s0"] = law_initial_state_numpy(law, out["x"], out["f_b"], vehicle.g, n_states)
+    return out
+
+
+def law_initial_state_numpy(law: str, x: np.ndarray, f_b: np.ndarray, g: float, n_states: int) -> np.ndarray:
+    """The law's state at the first sample, by its closed form (the reference of ``tiltcas_law_init``).
+
+    Integral: 0. INDI: H y' = y' (the Euler rates of the body rates, exact kinematics),
+    H Z'' = Z'' = (W_R f_b)_3 - g, every derivative and U_f zero.
+    """
+    s0 = np.zeros((len(x), n_states))
+    if law == "indi":
+        phi, theta = x[:, 0], x[:, 1]
+        p, q, r = x[:, 9], x[:, 10], x[:, 11]
+        a = q * np.sin(phi) + r * np.cos(phi)
+        s0[:, 0] = p + a * np.tan(theta)
+        s0[:, 1] = q * np.cos(phi) - r * np.sin(phi)
+        s0[:, 2] = a / np.cos(theta)
+        psi = x[:, 2]
+        # third row of W_R = Rz(psi) Ry(theta) Rx(phi): (-s_theta, c_theta s_phi, c_theta c_phi)
+        row = np.column_stack([-np.sin(theta), np.cos(theta) * np.sin(phi), np.cos(theta) * np.cos(phi)])
+        del psi
+        s0[:, 6] = np.sum(row * f_b, axis=1) - g
+    return s0
+
+
+def law_build(symbol: str, command_call: str, update_call: str) -> tg.LawBuild:
+    """The cross build of a sampled law's export (:class:`tiltcas.codegen.targets.LawBuild`).
+
+    The probe's call of vector ``i`` is one control period: the command and the update.
+    """
+    return tg.LawBuild(
+        sources=(symbol, "tiltcas_controller"),
+        headers=(f"{symbol}.h", "tiltcas_controller.h"),
+        entries=("tiltcas_law_command", "tiltcas_law_update", "tiltcas_law_init"),
+        test="test_controller",
+        reference="reference_data.h",
+        n_tests="TILTCAS_N_TESTS",
+        probe_setup="  {real} u[4], det_delta, cond_delta, s_next[TILTCAS_N_STATES];",
+        probe_call=f"tiltcas_law_command({command_call}) | tiltcas_law_update({update_call})",
+    )
+
+
+_LAW_TEXT = {
+    "integral": "the paper's feedback linearization with integral action, "
+    "U = Delta^-1 (v + ki xi - Ma) with the PD v of Eqs. (14)-(15) and the integrators "
+    "xi_{k+1} = xi_k + dt (y_r - y), stopped on every loop while the applied U differs from "
+    "the held one (clamping).",
+    "indi": "incremental nonlinear dynamic inversion at the outputs' third derivative, "
+    "U = U_f + Delta^-1 (v - y'''_f), v the PD of Eqs. (14)-(15) on the measured y''; the "
+    "Euler rates of the gyro, the accelerometer's Z'' and the applied U through the same "
+    "second-order low-pass H (trapezoidal rule, input held over the period).",
+}
+
+_STATE_TEXT = {
+    "integral": "**The state `s[4]`** holds the integrals xi of the output errors (phi, theta, "
+    "psi [rad s], Z [m s]); `tiltcas_law_init` sets them to 0.",
+    "indi": "**The state `s[16]`** holds the filters H(s) = wc^2 / (s^2 + 2 zeta wc s + wc^2): "
+    "H y' and its rate for the Euler rates (s[0:3] rad/s, s[3:6] rad/s^2), H Z'' and its rate "
+    "(s[6] m/s^2, s[7] m/s^3), H U and its rate (s[8:12] rad/s^2, s[12:16] rad/s^3). "
+    "`tiltcas_law_init` starts them at rest on the first measurement (H y' = y', H Z'' = Z'', "
+    "rates 0, H U = 0: the motors hold their speed).\n\n**The accelerometer.** `f_b[3]` is its "
+    "specific force in the body frame, m/s^2 ((0, 0, g) at rest, level); the law uses the "
+    "vertical acceleration Z'' = (W_R f_b)_3 - g, the specific force rotated to the world "
+    "frame plus gravity (z up, g baked in).",
+}
+
+
+def _law_describe(name: str, law: str) -> str:
+    table = {
+        "f_b": "accelerometer specific force, body frame [m/s^2] ((0, 0, g) at rest, level)",
+        "s": "the law's state at this sample (see above), caller-owned",
+        "ki": "integral gains ki (phi, theta, psi, Z) [1/s^4]",
+        "indi_filter": "the filter's natural frequency wc = 2 pi f_c [rad/s] and damping zeta [-]; "
+        "f_c below half the control rate",
+        "u_held": "U held over the period that ends [rad/s^2]",
+        "u_applied": "U the motors applied over it [rad/s^2]",
+        "dt": "the control period [s]",
+        "s_next": "the law's state at the next sample (may be `s`)",
+        "s0": "the law's initial state",
+    }
+    return table[name] if name in table else _descriptions()[name]
+
+
+def _law_io(fn: ca.Function, real: str, law: str) -> tuple[str, str, list[tuple[str, int, str]], list]:
+    """(C parameters, arg/res assignments, inputs, outputs) of one entry point's wrapper."""
+    ins = [(fn.name_in(i), fn.nnz_in(i), _law_describe(fn.name_in(i), law)) for i in range(fn.n_in())]
+    outs = [(fn.name_out(i), fn.nnz_out(i), _law_describe(fn.name_out(i), law)) for i in range(fn.n_out())]
+    params = [f"{real} {n}" if n == "dt" else f"const {real} {n}[{k}]" for n, k, _ in ins]
+    params += [f"{real} {n}[{k}]" if k > 1 or n.startswith("s") else f"{real} *{n}" for n, k, _ in outs]
+    assign = []
+    for i, (nm, _, _) in enumerate(ins):
+        src = "&dt" if nm == "dt" else ("s_in" if nm == "s" and "s_next" in fn.name_out() else nm)
+        assign.append(f"  arg[{i}] = {src};")
+    assign += [f"  res[{i}] = {nm};" for i, (nm, _, _) in enumerate(outs)]
+    return ", ".join(params), "\n".join(assign), ins, outs
+
+
+def export_law(
+    out: Path | str,
+    law,
+    law_functions: tuple[ca.Function, ca.Function] | None,
+    vehicle: Vehicle = Vehicle(),
+    gait: Sequence[float] | None = None,
+    n_tests: int = 200,
+    seed: int = 0,
+    force: bool = False,
+    measurement: str | None = None,
+    target: str = "host",
+    precision: str | None = None,
+    build: bool | None = None,
+    control_rate: float = DEFAULT_LAW_RATE,
+) -> ExportResult:
+    """Write a self-contained C99 folder of a sampled law with state (``integral``, ``indi``).
+
+    Three entry points (``tiltcas_law_init``, ``tiltcas_law_command``,
+    ``tiltcas_law_update``, :func:`tiltcas.codegen.functions.law_functions`), the law's
+    state in arrays the caller owns; the folder's structure is that of
+    :func:`export_controller` (README, Makefile, example, reference test against the SX
+    Functions with random measurements and law states, bench; Cortex-M targets in double
+    precision). Parameters as :func:`export_controller`; ``law_functions`` is required.
+
+    Raises
+    ------
+    ParameterError
+        For a missing ``law_functions``, a measurement other than ``rotation``, single
+        precision, an unknown target, or an INDI cut-off not below half ``control_rate``.
+    """
+    from tiltcas.codegen.functions import law_functions as compose
+    from tiltcas.codegen.functions import law_symbol
+    from tiltcas.model.laws import ControlLaw
+
+    if not isinstance(law, ControlLaw):
+        raise ParameterError("law", law, "a tiltcas.model.laws.ControlLaw")
+    symbol = law_symbol(law.name)
+    if law_functions is None or len(law_functions) != 2:
+        raise ParameterError(
+            "law_functions",
+            law_functions,
+            "(law_command, law_update) of ExtendedLoop.law_step_functions "
+            "(tiltcas.flight.law_export.export_law_controller builds them)",
+        )
+    command, update = law_functions
+    if command.nnz_in(command.index_in("s")) != law.n_states:
+        raise ParameterError("law_functions", command.name(), f"the Functions of the {law.name} law")
+    if int(n_tests) != n_tests or n_tests < 1:
+        raise ParameterError("n_tests", n_tests, "an integer >= 1")
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2**63:
+        raise ParameterError("seed", seed, "an integer in [0, 2**63)")
+    if measurement not in (None, "rotation"):
+        raise ParameterError(
+            "measurement", measurement, f"rotation (the {law.name} law reads the plant state xp[22] with W_R)"
+        )
+    rate = float(control_rate)
+    if not (np.isfinite(rate) and rate > 0):
+        raise ParameterError("control_rate", control_rate, "a control rate > 0, Hz")
+    law.check_rate(rate)
+    g = None if gait is None else as_gait(gait)
+    tgt = tg.get_target(target)
+    prec = tg.check_precision(precision, tgt)
+    if prec != "double":
+        raise ParameterError(
+            "precision" if precision is not None else f"precision (the default of --target {tgt.name})",
+            prec,
+            f"double: the {law.name} law is exported in double precision only (pass --precision double)",
+        )
+    if build:
+        tg.require_tools(tgt)
+    do_build = tgt.cross and (build if build is not None else not tg.missing_tools())
+    try:
+        out_dir = prepare_dir(out, force=force, option="--out")
+        casadi_path(out_dir.path.resolve(), "--out")
+    except OutputError as exc:
+        raise ExportError(str(exc)) from None
+    resolved = out_dir.path.resolve()
+    extra = CROSS_FILES if tgt.cross else ()
+    names = sorted([f"{symbol}.c", f"{symbol}.h", *LAW_EXPORT_FILES, *extra, EXPORT_MANIFEST])
+    try:
+        for name in names:
+            out_dir.check_name(name)
+    except OutputError as exc:
+        raise ExportError(str(exc)) from None
+    fns = compose(command, update, law.name, vehicle, g)
+    digest = hashlib.sha256("".join(f.serialize() for f in fns).encode()).hexdigest()
+    vectors = _law_reference_vectors(command, update, law.name, vehicle, g, int(n_tests), seed)
+
+    def write(tmp: Path) -> None:
+        cg = ca.CodeGenerator(f"{symbol}.c", {"with_header": True})
+        for f in fns:
+            cg.add(f)
+        generate_sources(cg, tmp)
+        tg.prepare_source(tmp / f"{symbol}.c", prec)
+        _write_law_export(tmp, fns, law, vehicle, g, vectors, digest, seed, tgt, rate, do_build)
+
+    write_staged(out_dir, names, write)
+    names_out = tuple(sorted([*names, MANIFEST_NAME]))
+    return ExportResult(resolved, names_out, g, int(n_tests), digest, tgt.name, prec)
+
+
+def _write_law_export(
+    directory: Path,
+    fns: tuple[ca.Function, ca.Function, ca.Function],
+    law,
+    vehicle: Vehicle,
+    gait,
+    vectors: dict,
+    digest: str,
+    seed: int,
+    target: tg.Target,
+    rate: float,
+    build: bool,
+) -> list[str]:
+    """Write everything but the CasADi sources of a sampled law's export into ``directory``."""
+    from tiltcas.codegen.functions import LAW_PARAM_NAMES, law_symbol
+    from tiltcas.codegen.templates import (
+        LAW_BENCH_C,
+        LAW_MAIN_C,
+        LAW_MAKEFILE,
+        LAW_README,
+        LAW_TEST_C,
+        LAW_WRAPPER_C,
+        LAW_WRAPPER_H,
+    )
+    from tiltcas.version import __version__ as tiltcas_version
+
+    real = "double"
+    cmd, upd, init = fns
+    symbol, p_name = law_symbol(law.name), LAW_PARAM_NAMES[law.name]
+    has_fb = "f_b" in cmd.name_in()
+    has_alpha = "alpha" in cmd.name_in()
+    n_states, n_params = law.n_states, law.n_params
+    sizes = {k: max(1, *(getattr(f, k)() for f in fns)) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")}
+    init_p, init_a, init_in, init_out = _law_io(init, real, law.name)
+    cmd_p, cmd_a, cmd_in, cmd_out = _law_io(cmd, real, law.name)
+    upd_p, upd_a, upd_in, upd_out = _law_io(upd, real, law.name)
+
+    def calls(names: dict[str, str]) -> tuple[str, str, str]:
+        """The three call argument lists with the given expression per argument name."""
+
+        def one(fn: ca.Function, outs: list[str]) -> str:
+            return ", ".join([names.get(n, n) for n in fn.name_in()] + outs)
+
+        return (
+            one(init, [names.get("s0", "s0")]),
+            one(cmd, [names.get("u", "u"), "&det_delta", "&cond_delta"]),
+            one(upd, [names.get("s_next", "s_next")]),
+        )
+
+    ref_names = {
+        "xp": "REF_XP[i]",
+        "f_b": "REF_FB[i]",
+        "s": "REF_S[i]",
+        "ref": "REF_REF[i]",
+        "alpha": "REF_ALPHA[i]",
+        "gains": "REF_GAINS[i]",
+        p_name: "REF_P[i]",
+        "u_held": "REF_UH[i]",
+        "u_applied": "REF_UA[i]",
+        "dt": "REF_DT[i]",
+    }
+    t_init, t_cmd, t_upd = calls(ref_names)
+    inplace = calls({**ref_names, "s": "s", "s_next": "s"})[2]
+    p_default = ", ".join(repr(float(v)) for v in law.params())
+    files: dict[str, str] = {}
+    gait_c = "none" if gait is None else " ".join(f"{a:g}" for a in gait)
+    p_text = (
+        "integral gains (phi, theta, psi, Z) [1/s^4]" if law.name == "integral" else "wc [rad/s], zeta [-]"
+    )
+    files["tiltcas_controller.h"] = LAW_WRAPPER_H.format(
+        law=law.name,
+        LAW=law.name.upper(),
+        version=tiltcas_version,
+        n_states=n_states,
+        n_params=n_params,
+        p_name=p_name,
+        p_text=p_text,
+        fixed=int(not has_alpha),
+        gait=gait_c,
+        has_fb=int(has_fb),
+        single=0,
+        p_default=p_default,
+        init_params=init_p,
+        command_params=cmd_p,
+        update_params=upd_p,
+        **sizes,
+    )
+    files["tiltcas_controller.c"] = LAW_WRAPPER_C.format(
+        law=law.name,
+        symbol=symbol,
+        init_params=init_p,
+        init_assign=init_a,
+        command_params=cmd_p,
+        command_assign=cmd_a,
+        update_params=upd_p,
+        update_assign=upd_a,
+    )
+    R = np.asarray(build_model(vehicle).W_R(0.05, -0.02, 0.1))
+    w_r = ", ".join(repr(float(v)) for v in R.T.ravel())
+    # the example's accelerometer: at rest in hover, the specific force is W_R^T (0, 0, g)
+    f_rest = R.T @ np.array([0.0, 0.0, vehicle.g])
+    ex_names = {"s": "s", "s_next": "s", "u_held": "u", "u_applied": "u", "s0": "s"}
+    e_init, e_cmd, e_upd = calls(ex_names)
+    files["main.c"] = LAW_MAIN_C.format(
+        real=real,
+        w_r=w_r,
+        f_b=(
+            "  /* the accelerometer's specific force, body frame (m/s^2): W_R^T (0, 0, g) at rest */\n"
+            f"  const {real} f_b[3] = {{{', '.join(repr(float(v)) for v in f_rest)}}};\n"
+            if has_fb
+            else ""
+        ),
+        alpha=f"  const {real} alpha[4] = {{-0.1, 0.1, -0.2, 0.1}}; /* Gait 1 */\n" if has_alpha else "",
+        gains="1, 1, 1, 1, 1, 1, 1, 1, 1, 10, 5, 10",
+        p_name=p_name,
+        dt=repr(1.0 / rate),
+        rate=rate,
+        init_call=e_init,
+        command_call=e_cmd,
+        update_call=e_upd,
+    )
+    files["test_controller.c"] = LAW_TEST_C.format(
+        law=law.name,
+        symbol=symbol,
+        real=real,
+        command_call=t_cmd,
+        update_call=t_upd,
+        init_call=t_init,
+        inplace_call=inplace,
+    )
+    files["bench_controller.c"] = LAW_BENCH_C.format(real=real, command_call=t_cmd, update_call=t_upd)
+    n = len(vectors["det_delta"])
+    data = [
+        "/* Reference vectors: inputs and outputs of the CasADi SX Functions law_command and",
+        f" * law_update (tiltcas' sampled {law.name} law) at export time (seed {seed}).",
+        " * Generated by tiltcas; do not edit. */",
+        f"#define TILTCAS_N_TESTS {n}",
+        f"#define TILTCAS_TOLERANCE {EXPORT_TOLERANCE!r}",
+    ]
+    arrays = [
+        ("REF_XP", "xp", 22),
+        ("REF_FB", "f_b", 3),
+        ("REF_S", "s", n_states),
+        ("REF_REF", "ref", 16),
+        ("REF_ALPHA", "alpha", 4),
+        ("REF_GAINS", "gains", 12),
+        ("REF_P", "p", n_params),
+        ("REF_UH", "u_held", 4),
+        ("REF_UA", "u_applied", 4),
+        ("REF_U", "u", 4),
+        ("REF_S_NEXT", "s_next", n_states),
+        ("REF_S0", "s0", n_states),
+    ]
+    for cname, key, width in arrays:
+        if (key == "alpha" and not has_alpha) or (key == "f_b" and not has_fb):
+            continue
+        data.append(
+            f"static const {real} {cname}[TILTCAS_N_TESTS][{width}] = {{\n{_c_array(vectors[key])}\n}};"
+        )
+    for cname, key in (("REF_DT", "dt"), ("REF_DET", "det_delta"), ("REF_COND", "cond_delta")):
+        body = ",\n".join("  " + repr(float(v)) for v in vectors[key])
+        data.append(f"static const double {cname}[TILTCAS_N_TESTS] = {{\n{body}\n}};")
+    files["reference_data.h"] = "\n".join(data) + "\n"
+    files["Makefile"] = LAW_MAKEFILE.format(law=law.name, symbol=symbol)
+    lb = law_build(symbol, t_cmd, t_upd)
+    if target.cross:
+        files.update(cross_files("double"))
+        files["probe.c"] = PROBE_C.format(
+            paint_kib=16,
+            includes='#include "tiltcas_controller.h"',
+            reference=lb.reference,
+            setup=lb.probe_setup.format(real=real),
+            call=lb.probe_call,
+            n_tests=lb.n_tests,
+        )
+        files["Makefile"] += tg.cross_makefile(target, "double", lb)
+    for fname, text in files.items():
+        (directory / fname).write_text(text, encoding="utf-8")
+    record = None
+    if build:
+        try:
+            record = tg.measure(directory, target, lb)
+        finally:
+            shutil.rmtree(directory / "arm", ignore_errors=True)
+
+    def rows(items):
+        return "\n".join(f"| `{nm}` | {k} | {d} |" for nm, k, d in items)
+
+    seen: dict[str, tuple[str, int, str]] = {}
+    for item in [*init_in, *cmd_in, *upd_in]:
+        seen.setdefault(item[0], item)
+    gait_text = (
+        "alpha is an input (`alpha[4]`, rad)."
+        if gait is None
+        else f"alpha = ({', '.join(f'{a:g}' for a in gait)}) rad is baked in as constants "
+        "(F(alpha), tau(alpha) of Eqs. (3), (5) folded); there is no alpha input."
+    )
+    clamp = (
+        "The integrators stop (all four) while they differ: conditional integration."
+        if law.name == "integral"
+        else "The filter of U reads `u_applied`."
+    )
+    rate_text = (
+        f"The example runs at {rate:g} Hz. The filter's cut-off must stay below half the control "
+        f"rate (this export: {law.cutoff:g} Hz, checked against {rate:g} Hz; the C does not check it)."
+        if law.name == "indi"
+        else f"The example runs at {rate:g} Hz."
+    )
+    readme = LAW_README.format(
+        law=law.name,
+        version=tiltcas_version,
+        casadi=ca.__version__,
+        law_text=_LAW_TEXT[law.name],
+        digest=digest,
+        gait_text=gait_text,
+        m=vehicle.m,
+        L=vehicle.L,
+        g=vehicle.g,
+        inertia=", ".join(f"{v:g}" for v in vehicle.inertia),
+        Kf=vehicle.Kf,
+        Km=vehicle.Km,
+        n_tests=n,
+        tol=EXPORT_TOLERANCE,
+        real=real,
+        precision="double",
+        init_call=e_init,
+        command_call=e_cmd,
+        update_call=e_upd,
+        fb_note=" and f_b (the accelerometer)" if has_fb else "",
+        init_params=init_p,
+        command_params=cmd_p,
+        update_params=upd_p,
+        sz_w=sizes["sz_w"],
+        symbol=symbol,
+        state_text=_STATE_TEXT[law.name],
+        clamp_text=clamp,
+        rate_text=rate_text,
+        inputs=rows(seen.values()),
+        outputs=rows([*cmd_out, *upd_out, *init_out]),
+        seed=seed,
+        manifest=EXPORT_MANIFEST,
+        manifest_more=", and the sizes, stack and cost measured on the target" if target.cross else "",
+        files_more=(
+            "| `startup.c`, `mps2.ld`, `probe.c` | bare-metal startup, linker script, probe "
+            "(instructions per control period, stack) |"
+            if target.cross
+            else ""
+        ),
+        target_text=cross_readme(target, "double", record) if target.cross else "",
+    )
+    files["README.md"] = readme
+    (directory / "README.md").write_text(readme, encoding="utf-8")
+    manifest = {
+        "tiltcas": tiltcas_version,
+        "casadi": ca.__version__,
+        "digest": digest,
+        "law": law.to_dict(),
+        "n_states": n_states,
+        "entry_points": ["tiltcas_law_init", "tiltcas_law_command", "tiltcas_law_update"],
+        "gait": None if gait is None else list(gait),
+        "measurement": "rotation",
+        "accelerometer": has_fb,
+        "control_rate": rate,
+        "target": target.name,
+        "precision": "double",
+        "vehicle": vehicle.__dict__ | {},
+        "n_tests": n,
+        "seed": seed,
+        "tolerance": EXPORT_TOLERANCE,
+        "target_build": record,
+        "files": sorted([*files, f"{symbol}.c", f"{symbol}.h", EXPORT_MANIFEST]),
+    }
+    (directory / EXPORT_MANIFEST).write_text(json.dumps(manifest, indent=2, default=list) + "\n")
+    return [*files, EXPORT_MANIFEST]
