@@ -1,4 +1,8 @@
-"""``tiltcas codegen``: export the gait FL controller as a self-contained C99 folder."""
+"""``tiltcas codegen``: export a gait law as a self-contained C99 folder.
+
+The paper's FL law (default), or with ``--law integral|indi`` the sampled law with its
+state as caller-owned arrays (:func:`tiltcas.flight.law_export.export_law_controller`).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ import argparse
 import shlex
 import sys
 
-from tiltcas.cli.common import finite_float, int_in, print_json, seed_int
+from tiltcas.cli.common import add_law_options, finite_float, int_in, law_from_args, print_json, seed_int
 
 __all__ = ["register"]
 
@@ -39,10 +43,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--measurement",
         choices=("euler", "rotation"),
-        default="euler",
+        default=None,
         help="what the C function reads: euler = controller-model state x[16] with the Euler "
         "angles; rotation = plant state xp[22] with the rotation matrix W_R (column-major), "
-        "sin/cos read off W_R, the formulation the simulator flies (default: euler)",
+        "sin/cos read off W_R, the formulation the simulator flies (default: euler for the "
+        "paper law; the integral and indi laws read rotation only)",
+    )
+    add_law_options(p)
+    p.add_argument(
+        "--control-rate",
+        type=finite_float,
+        default=None,
+        metavar="HZ",
+        help="--law integral|indi: the control rate of the example main.c (dt = 1/HZ) and of the "
+        "check of --indi-cutoff (below half of it); dt stays an input of the C update "
+        "(default: 250)",
     )
     p.add_argument(
         "--tests",
@@ -119,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
     precision = tg.check_precision(getattr(args, "precision", None), target)
     build = True if (args.check and target.cross) else None
     allocation = getattr(args, "allocation", "exact") == "cbf-qp"
+    law, gains = law_from_args(args)
+    measurement = _check_law(args, law, target, precision, allocation)
     if build:  # before any work: a build was asked for and needs the cross tools
         tg.require_tools(target)
     if allocation:  # both folders are checked before either export writes anything
@@ -140,19 +157,27 @@ def run(args: argparse.Namespace) -> int:
             )
         fl_dir = casadi_path(prepare_dir(args.out, force=args.force, option="--out").path.resolve(), "--out")
         prepare_allocation_dir(fl_dir / "cbf_qp", force=args.force, cross=target.cross)
-    result = export_controller(
-        args.out,
+    kwargs = dict(
         gait=args.gait,
         n_tests=args.tests,
         seed=args.seed,
         force=args.force,
-        measurement=args.measurement,
+        measurement=measurement,
         target=target.name,
         precision=precision,
         build=build,
     )
+    if law.name == "paper":
+        result = export_controller(args.out, **kwargs)
+    else:
+        from tiltcas.codegen.export import DEFAULT_LAW_RATE
+        from tiltcas.flight.law_export import export_law_controller
+
+        rate = DEFAULT_LAW_RATE if args.control_rate is None else args.control_rate
+        result = export_law_controller(args.out, law, control_rate=rate, gains=gains, **kwargs)
     out = result.to_dict()
-    out["measurement"] = args.measurement
+    out["measurement"] = measurement
+    out["law"] = law.to_dict()
     status = 0
     alloc_dir = None
     if allocation:
@@ -186,8 +211,9 @@ def run(args: argparse.Namespace) -> int:
         print_json(out)
     else:
         mode = "alpha is an input" if result.gait is None else f"gait {tuple(result.gait)} baked in"
+        what = "the FL controller" if law.name == "paper" else f"the sampled {law.name} law"
         print(
-            f"exported the FL controller to {result.directory} ({mode}, {result.n_tests} reference "
+            f"exported {what} to {result.directory} ({mode}, {result.n_tests} reference "
             f"vectors, {target.name}, {precision} precision)"
         )
         for line in out.get("check", []) + out.get("allocation_check", []):
@@ -207,6 +233,42 @@ def run(args: argparse.Namespace) -> int:
         if alloc_dir is not None:
             print(f"cbf-qp allocation: make -C {shlex.quote(str(alloc_dir))} test (make bench: ns per call)")
     return status
+
+
+def _check_law(args: argparse.Namespace, law, target, precision: str, allocation: bool) -> str:
+    """The measurement of the export; refuse, before any work, what a law's export cannot do."""
+    from tiltcas.errors import ParameterError
+
+    rate = getattr(args, "control_rate", None)
+    if law.name == "paper":
+        if rate is not None:
+            raise ParameterError(
+                "control_rate", rate, "--law integral|indi (the paper law's export has no state, no period)"
+            )
+        return args.measurement or "euler"
+    if args.measurement == "euler":
+        raise ParameterError(
+            "measurement",
+            "euler",
+            f"rotation (the {law.name} law's export reads the plant state xp[22] with W_R)",
+        )
+    if rate is not None and not rate > 0:
+        raise ParameterError("control_rate", rate, "a control rate > 0, Hz")
+    from tiltcas.codegen.export import DEFAULT_LAW_RATE
+
+    law.check_rate(DEFAULT_LAW_RATE if rate is None else rate)
+    if allocation:
+        raise ParameterError(
+            "allocation", "cbf-qp", f"exact with --law {law.name} (cbf-qp flies the paper law only)"
+        )
+    if precision != "double":
+        given = getattr(args, "precision", None) is not None
+        raise ParameterError(
+            "precision" if given else f"precision (the default of --target {target.name})",
+            precision,
+            f"double with --law {law.name} (its export is double precision only); pass --precision double",
+        )
+    return "rotation"
 
 
 def _summary(what: str, record: dict) -> str:

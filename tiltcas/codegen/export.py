@@ -974,6 +974,7 @@ def export_law(
     precision: str | None = None,
     build: bool | None = None,
     control_rate: float = DEFAULT_LAW_RATE,
+    gains=None,
 ) -> ExportResult:
     """Write a self-contained C99 folder of a sampled law with state (``integral``, ``indi``).
 
@@ -983,6 +984,10 @@ def export_law(
     :func:`export_controller` (README, Makefile, example, reference test against the SX
     Functions with random measurements and law states, bench; Cortex-M targets in double
     precision). Parameters as :func:`export_controller`; ``law_functions`` is required.
+    ``gains`` (:class:`~tiltcas.model.params.Gains`, default the law's pole placement,
+    :func:`tiltcas.model.laws.default_gains`) and the law's numbers are the example's and
+    the header's defaults (``TILTCAS_DEFAULT_GAINS``, ``TILTCAS_DEFAULT_PARAMS``); both stay
+    inputs of the C functions.
 
     Raises
     ------
@@ -992,10 +997,15 @@ def export_law(
     """
     from tiltcas.codegen.functions import law_functions as compose
     from tiltcas.codegen.functions import law_symbol
-    from tiltcas.model.laws import ControlLaw
+    from tiltcas.model.laws import ControlLaw, default_gains
+    from tiltcas.model.params import Gains
 
     if not isinstance(law, ControlLaw):
         raise ParameterError("law", law, "a tiltcas.model.laws.ControlLaw")
+    if gains is None:
+        gains = default_gains(law.name)[0]
+    if not isinstance(gains, Gains):
+        raise ParameterError("gains", type(gains).__name__, "a tiltcas.model.params.Gains")
     symbol = law_symbol(law.name)
     if law_functions is None or len(law_functions) != 2:
         raise ParameterError(
@@ -1054,7 +1064,7 @@ def export_law(
             cg.add(f)
         generate_sources(cg, tmp)
         tg.prepare_source(tmp / f"{symbol}.c", prec)
-        _write_law_export(tmp, fns, law, vehicle, g, vectors, digest, seed, tgt, rate, do_build)
+        _write_law_export(tmp, fns, law, vehicle, g, vectors, digest, seed, tgt, rate, do_build, gains)
 
     write_staged(out_dir, names, write)
     names_out = tuple(sorted([*names, MANIFEST_NAME]))
@@ -1073,6 +1083,7 @@ def _write_law_export(
     target: tg.Target,
     rate: float,
     build: bool,
+    gains,
 ) -> list[str]:
     """Write everything but the CasADi sources of a sampled law's export into ``directory``."""
     from tiltcas.codegen.functions import LAW_PARAM_NAMES, law_symbol
@@ -1125,6 +1136,7 @@ def _write_law_export(
     t_init, t_cmd, t_upd = calls(ref_names)
     inplace = calls({**ref_names, "s": "s", "s_next": "s"})[2]
     p_default = ", ".join(repr(float(v)) for v in law.params())
+    g_default = ", ".join(repr(float(v)) for v in gains.as_vector())
     files: dict[str, str] = {}
     gait_c = "none" if gait is None else " ".join(f"{a:g}" for a in gait)
     p_text = (
@@ -1143,6 +1155,7 @@ def _write_law_export(
         has_fb=int(has_fb),
         single=0,
         p_default=p_default,
+        g_default=g_default,
         init_params=init_p,
         command_params=cmd_p,
         update_params=upd_p,
@@ -1174,7 +1187,6 @@ def _write_law_export(
             else ""
         ),
         alpha=f"  const {real} alpha[4] = {{-0.1, 0.1, -0.2, 0.1}}; /* Gait 1 */\n" if has_alpha else "",
-        gains="1, 1, 1, 1, 1, 1, 1, 1, 1, 10, 5, 10",
         p_name=p_name,
         dt=repr(1.0 / rate),
         rate=rate,
@@ -1318,6 +1330,7 @@ def _write_law_export(
         "casadi": ca.__version__,
         "digest": digest,
         "law": law.to_dict(),
+        "gains": [float(v) for v in gains.as_vector()],
         "n_states": n_states,
         "entry_points": ["tiltcas_law_init", "tiltcas_law_command", "tiltcas_law_update"],
         "gait": None if gait is None else list(gait),

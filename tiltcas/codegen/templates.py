@@ -606,6 +606,8 @@ extern "C" {{
 #define TILTCAS_PRECISION_SINGLE {single}  /* 1: every array is float; 0: double */
 /* The numbers {p_name} this export was made with (tiltcas codegen --law {law} ...). */
 #define TILTCAS_DEFAULT_PARAMS {{{p_default}}}
+/* ... and the gains (kp1 x3, kp2 x3, kp3 x3, kpz1, kpz2, kpz3). */
+#define TILTCAS_DEFAULT_GAINS {{{g_default}}}
 
 /* Once, at the first sample: the law's initial state s0 (as tiltcas' simulator starts it). */
 int tiltcas_law_init({init_params});
@@ -673,7 +675,7 @@ int main(void) {{
   const {real} xp[22] = {{0, 0, 1, 0, 0, 0, {w_r}, 0, 0, 0, -300, 300, -300, 300}};
 {f_b}  /* ref = [y_r, y_r', y_r'', y_r'''] with y = (phi, theta, psi, Z) */
   const {real} ref[16] = {{0, 0, 0, 1}};
-{alpha}  const {real} gains[12] = {{{gains}}};
+{alpha}  const {real} gains[12] = TILTCAS_DEFAULT_GAINS;
   const {real} {p_name}[TILTCAS_N_PARAMS] = TILTCAS_DEFAULT_PARAMS;
   const {real} dt = {dt}; /* s: the control period ({rate:g} Hz) */
   {real} s[TILTCAS_N_STATES], u[4], det_delta, cond_delta;

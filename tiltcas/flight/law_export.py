@@ -59,23 +59,23 @@ def sampled_law_functions(law: ControlLaw, vehicle: Vehicle = Vehicle()) -> tupl
 
 
 def export_law_controller(
-    out: Path | str, law: ControlLaw = ControlLaw(), vehicle: Vehicle = Vehicle(), **kwargs
+    out: Path | str, law: ControlLaw = ControlLaw(), vehicle: Vehicle = Vehicle(), gains=None, **kwargs
 ):
-    """:func:`tiltcas.codegen.export.export_controller` of any law (the paper's: unchanged).
+    """The C export of any law: the paper's by :func:`tiltcas.codegen.export.export_controller`
+    (unchanged), the others by :func:`tiltcas.codegen.export.export_law`.
 
     ``kwargs`` are those of ``export_controller`` (``gait``, ``n_tests``, ``seed``,
-    ``force``, ``measurement``, ``target``, ``precision``, ``build``).
+    ``force``, ``measurement``, ``target``, ``precision``, ``build``; ``control_rate`` for
+    the other laws). ``gains`` (other laws): the example's gains (default the law's).
 
     Returns
     -------
     tiltcas.codegen.export.ExportResult
     """
-    from tiltcas.codegen.export import export_controller
+    from tiltcas.codegen.export import export_controller, export_law
 
     if not isinstance(law, ControlLaw):
         raise ParameterError("law", law, "a tiltcas.model.laws.ControlLaw")
     if law.name == "paper":
         return export_controller(out, vehicle, **kwargs)
-    return export_controller(
-        out, vehicle, law=law, law_functions=sampled_law_functions(law, vehicle), **kwargs
-    )
+    return export_law(out, law, sampled_law_functions(law, vehicle), vehicle, gains=gains, **kwargs)
