@@ -219,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
         for line in out.get("check", []) + out.get("allocation_check", []):
             print(line)
         for what, record in (
-            ("FL law", out["target_build"]),
+            ("FL law" if law.name == "paper" else f"{law.name} law", out["target_build"]),
             ("cbf-qp", (out.get("allocation") or {}).get("target_build")),
         ):
             if record:

@@ -61,8 +61,10 @@ def sampled_law_functions(law: ControlLaw, vehicle: Vehicle = Vehicle()) -> tupl
 def export_law_controller(
     out: Path | str, law: ControlLaw = ControlLaw(), vehicle: Vehicle = Vehicle(), gains=None, **kwargs
 ):
-    """The C export of any law: the paper's by :func:`tiltcas.codegen.export.export_controller`
-    (unchanged), the others by :func:`tiltcas.codegen.export.export_law`.
+    """The C export of any law (the paper's unchanged; the others with their state).
+
+    The paper's by :func:`tiltcas.codegen.export.export_controller`, the others by
+    :func:`tiltcas.codegen.export.export_law`.
 
     ``kwargs`` are those of ``export_controller`` (``gait``, ``n_tests``, ``seed``,
     ``force``, ``measurement``, ``target``, ``precision``, ``build``; ``control_rate`` for

@@ -56,6 +56,7 @@ from tiltcas.model.params import (
 __all__ = [
     "LAWS",
     "CController",
+    "CLawController",
     "RotorpyOptions",
     "RotorpyFlight",
     "law_controller",
@@ -108,8 +109,11 @@ class CController:
         self._det = ctypes.c_double()
         self._cond = ctypes.c_double()
 
+    #: The paper's law reads no accelerometer.
+    needs_accelerometer = False
+
     def __call__(
-        self, xp: np.ndarray, ref: np.ndarray, alpha: np.ndarray, gains: np.ndarray
+        self, xp: np.ndarray, ref: np.ndarray, alpha: np.ndarray, gains: np.ndarray, f_b=None
     ) -> tuple[np.ndarray, float, float]:
         """U (4), det(Delta), cond_1(Delta); NaN if the C function reports a failure."""
         args = [np.ascontiguousarray(a, dtype=np.float64) for a in (xp, ref, alpha, gains)]
@@ -118,12 +122,99 @@ class CController:
             return np.full(4, np.nan), float("nan"), float("nan")
         return self._u.copy(), float(self._det.value), float(self._cond.value)
 
+    def start(self, xp: np.ndarray, f_b=None) -> None:
+        """The paper's law has no state: nothing to start."""
 
-def _build_library(export_dir: Path, name: str) -> Path:
+    def advance(self, u_held: np.ndarray, u_applied: np.ndarray, dt: float) -> None:
+        """The paper's law has no state: nothing to update."""
+
+
+class CLawController:
+    """A sampled law with state exported by :func:`tiltcas.codegen.export.export_law`, through ctypes.
+
+    The law's state ``s`` is this object's array (the C functions own none):
+    :meth:`start` fills it (``tiltcas_law_init``), a call returns the command
+    (``tiltcas_law_command``) and :meth:`advance` updates it in place over one period
+    (``tiltcas_law_update``) with the inputs of the last call.
+
+    Parameters
+    ----------
+    library : path
+        The shared library (the generated law and ``tiltcas_controller.c``).
+    law : ControlLaw
+        The law it implements; its run-time numbers (:meth:`~tiltcas.model.laws.ControlLaw.params`)
+        are passed at every call.
+    digest : str
+    keep : object, optional
+    """
+
+    def __init__(self, library: Path | str, law, digest: str, keep: object = None) -> None:
+        self.library = Path(library)
+        self.control_law = law
+        self.law = law.name
+        self.digest = digest
+        self._keep = keep
+        self.needs_accelerometer = law.name == "indi"
+        self._lib = ctypes.CDLL(str(self.library))
+        vec = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+        dbl, pdbl = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
+        n_meas = 2 if self.needs_accelerometer else 1  # xp (, f_b)
+        common = [vec] * n_meas + [vec] * 5  # s, ref, alpha, gains, p
+        self._init = self._lib.tiltcas_law_init
+        self._init.argtypes = [vec] * n_meas + [vec]
+        self._cmd = self._lib.tiltcas_law_command
+        self._cmd.argtypes = [*common, vec, pdbl, pdbl]
+        self._upd = self._lib.tiltcas_law_update
+        self._upd.argtypes = [*common, vec, vec, dbl, vec]
+        for f in (self._init, self._cmd, self._upd):
+            f.restype = ctypes.c_int
+        self.p = np.ascontiguousarray(law.params(), dtype=np.float64)
+        self.s = np.zeros(law.n_states)
+        self._u = np.zeros(4)
+        self._det, self._cond = ctypes.c_double(), ctypes.c_double()
+        self._last: list[np.ndarray] | None = None
+
+    def _meas(self, xp: np.ndarray, f_b) -> list[np.ndarray]:
+        out = [np.ascontiguousarray(xp, dtype=np.float64)]
+        if self.needs_accelerometer:
+            if f_b is None:
+                raise ParameterError("f_b", None, "the accelerometer's specific force (3) for the indi law")
+            out.append(np.ascontiguousarray(f_b, dtype=np.float64))
+        return out
+
+    def start(self, xp: np.ndarray, f_b=None) -> None:
+        """The law's state at the first sample (``tiltcas_law_init``)."""
+        self.s = np.zeros(self.control_law.n_states)
+        if self._init(*self._meas(xp, f_b), self.s) != 0:
+            self.s[:] = np.nan
+
+    def __call__(
+        self, xp: np.ndarray, ref: np.ndarray, alpha: np.ndarray, gains: np.ndarray, f_b=None
+    ) -> tuple[np.ndarray, float, float]:
+        """U (4), det(Delta), cond_1(Delta) at this sample; NaN if the C function reports a failure."""
+        rest = [np.ascontiguousarray(a, dtype=np.float64) for a in (ref, alpha, gains)]
+        self._last = [*self._meas(xp, f_b), self.s, *rest, self.p]
+        status = self._cmd(*self._last, self._u, ctypes.byref(self._det), ctypes.byref(self._cond))
+        if status != 0:
+            return np.full(4, np.nan), float("nan"), float("nan")
+        return self._u.copy(), float(self._det.value), float(self._cond.value)
+
+    def advance(self, u_held: np.ndarray, u_applied: np.ndarray, dt: float) -> None:
+        """Update the state in place over one period ``dt`` (inputs of the last call)."""
+        if self._last is None:
+            raise ParameterError("advance", "before a command", "a command at this sample first")
+        uh = np.ascontiguousarray(u_held, dtype=np.float64)
+        ua = np.ascontiguousarray(u_applied, dtype=np.float64)
+        if self._upd(*self._last, uh, ua, float(dt), self.s) != 0:
+            self.s[:] = np.nan
+
+
+def _build_library(export_dir: Path, name: str, generated: str | None = None) -> Path:
     """Compile the exported sources (generated law + plain-array wrapper) into a shared library."""
     from tiltcas.codegen.builder import find_compiler
     from tiltcas.codegen.functions import CONTROLLER_NAME
 
+    generated = generated or CONTROLLER_NAME
     cc = find_compiler()
     lib = export_dir / f"lib{name}.so"
     command = [
@@ -133,7 +224,7 @@ def _build_library(export_dir: Path, name: str) -> Path:
         "-fPIC",
         "-shared",
         "-ffp-contract=off",  # the rounding of CasADi's virtual machine (docs/codegen.md)
-        str(export_dir / f"{CONTROLLER_NAME}.c"),
+        str(export_dir / f"{generated}.c"),
         str(export_dir / "tiltcas_controller.c"),
         "-o",
         str(lib),
@@ -153,27 +244,49 @@ def _paper_law(vehicle: Vehicle, build: Path) -> CController:
     return CController(_build_library(res.directory, "tiltcas_rotorpy_paper"), "paper", res.digest)
 
 
-#: Laws :func:`law_controller` can export, build and load: name -> ``(vehicle, build folder) ->
-#: CController``. A new law with a C export is one entry here.
-LAWS: dict[str, Callable[[Vehicle, Path], CController]] = {"paper": _paper_law}
+def _sampled_law(name: str) -> Callable:
+    """The factory of a sampled law with state, exported by :func:`tiltcas.codegen.export.export_law`."""
+
+    def factory(vehicle: Vehicle, build: Path, law=None) -> CLawController:
+        from tiltcas.codegen.functions import law_symbol
+        from tiltcas.flight.law_export import export_law_controller
+        from tiltcas.model.laws import ControlLaw
+
+        law = law if law is not None else ControlLaw(name)
+        res = export_law_controller(build / name, law, vehicle, n_tests=16)
+        lib = _build_library(res.directory, f"tiltcas_rotorpy_{name}", law_symbol(name))
+        return CLawController(lib, law, res.digest)
+
+    factory.__doc__ = f"The {name} law, sampled, exported with its state as caller-owned arrays."
+    return factory
+
+
+#: Laws :func:`law_controller` can export, build and load: name -> ``(vehicle, build folder[,
+#: law]) -> controller``. A new law with a C export is one entry here.
+LAWS: dict[str, Callable[..., CController | CLawController]] = {
+    "paper": _paper_law,
+    "integral": _sampled_law("integral"),
+    "indi": _sampled_law("indi"),
+}
 
 
 @lru_cache(maxsize=8)
-def law_controller(law: str = "paper", vehicle: Vehicle = Vehicle()) -> CController:
+def law_controller(law="paper", vehicle: Vehicle = Vehicle()) -> CController | CLawController:
     """The exported C controller of ``law`` for ``vehicle``, built and loaded (cached per process).
 
     The export and the library live in a temporary folder removed with the controller.
 
     Parameters
     ----------
-    law : str
-        One of :data:`LAWS`.
+    law : str or ControlLaw
+        One of :data:`LAWS`, or a :class:`~tiltcas.model.laws.ControlLaw` (its ki or filter
+        are the run-time numbers of the stateful laws).
     vehicle : Vehicle
         The nominal parameters baked into the law.
 
     Returns
     -------
-    CController
+    CController or CLawController
 
     Raises
     ------
@@ -182,14 +295,20 @@ def law_controller(law: str = "paper", vehicle: Vehicle = Vehicle()) -> CControl
     tiltcas.errors.CodegenError
         If no C compiler is found or the build fails.
     """
-    if law not in LAWS:
-        raise ParameterError("law", law, "one of " + ", ".join(LAWS))
+    from tiltcas.model.laws import ControlLaw
+
+    name = law.name if isinstance(law, ControlLaw) else law
+    if name not in LAWS:
+        raise ParameterError("law", name, "one of " + ", ".join(LAWS))
     from tiltcas.codegen.builder import find_compiler
 
     find_compiler()  # say that a compiler is missing before exporting
     tmp = tempfile.TemporaryDirectory(prefix="tiltcas-rotorpy-")
     try:
-        ctl = LAWS[law](vehicle, Path(tmp.name))
+        if isinstance(law, ControlLaw) and name != "paper":
+            ctl = LAWS[name](vehicle, Path(tmp.name), law)
+        else:
+            ctl = LAWS[name](vehicle, Path(tmp.name))
     except BaseException:
         tmp.cleanup()
         raise
@@ -275,6 +394,7 @@ class RotorpyFlight:
         control period as ``dt`` (its ``integrator`` field does not apply: RotorPy's
         ``solve_ivp`` integrated, see ``options``).
     law : str
+        The law's name.
     options : RotorpyOptions
     control_rate : float
         Hz.
@@ -301,7 +421,8 @@ class RotorpyFlight:
         d["rotorpy"] = {
             "version": getattr(rotorpy, "__version__", None) or _dist_version("rotorpy"),
             "law": self.law,
-            "controller": "exported C (tiltcas.codegen.export, measurement rotation), ctypes",
+            "controller": "exported C (tiltcas.codegen.export, measurement rotation), ctypes"
+            + ("" if self.law == "paper" else "; the law's state in this runner's array"),
             "digest": self.digest,
             "control_rate": self.control_rate,
             **self.options.to_dict(),
@@ -337,7 +458,7 @@ def fly_rotorpy(
     gait: Sequence[float],
     gains: Gains = Gains(),
     *,
-    law: str = "paper",
+    law="paper",
     spec: VehicleSpec = VehicleSpec(plant=PlantOptions("rigid")),
     options: RotorpyOptions = RotorpyOptions(),
     duration: float = 20.0,
@@ -362,8 +483,13 @@ def fly_rotorpy(
     gait : sequence of 4 float
         Tilt angles, rad.
     gains : Gains
-    law : str
-        One of :data:`LAWS`.
+    law : str or ControlLaw
+        One of :data:`LAWS`, or a :class:`~tiltcas.model.laws.ControlLaw` (the integral
+        law's ki, INDI's cut-off, below half ``control_rate``). A law with state
+        (integral, INDI) is started at the first sample (``tiltcas_law_init``) and updated
+        after each command with the U sent (no delay line, no motor limit: held = applied);
+        INDI reads the specific force of RotorPy's state derivative (an ideal
+        accelerometer, :func:`_specific_force`).
     spec : VehicleSpec
         Nominal vehicle (the law's) and plant errors (RotorPy's vehicle); the plant must be
         ``"rigid"``, without rotor inertia or motor limits, the design ``"paper"``, the
@@ -409,8 +535,16 @@ def fly_rotorpy(
     alpha = np.asarray(as_gait(gait), dtype=float)
     if not isinstance(gains, Gains):
         raise ParameterError("gains", type(gains).__name__, "a tiltcas.model.params.Gains")
-    if law not in LAWS:
-        raise ParameterError("law", law, "one of " + ", ".join(LAWS))
+    from tiltcas.model.laws import ControlLaw
+
+    control_law = law if isinstance(law, ControlLaw) else None
+    if control_law is None:
+        if law not in LAWS:
+            raise ParameterError("law", law, "one of " + ", ".join(LAWS))
+        control_law = ControlLaw(law)
+    if control_law.name not in LAWS:
+        raise ParameterError("law", control_law.name, "one of " + ", ".join(LAWS))
+    law = control_law.name
     if not isinstance(options, RotorpyOptions):
         raise ParameterError("options", type(options).__name__, "a RotorpyOptions")
     if not isinstance(criteria, StabilityCriteria):
@@ -423,6 +557,7 @@ def fly_rotorpy(
     if n < 1 or abs(n - duration * rate) > 1e-6 * max(1.0, duration * rate):
         raise ParameterError("duration", duration, f"a whole number of control periods of 1/{rate:g} s")
     ControlTiming(rate).check_flight(duration)
+    control_law.check_rate(rate)
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ParameterError("max_steps", max_steps, "an integer >= 1")
     if n > max_steps:
@@ -439,7 +574,10 @@ def fly_rotorpy(
     x0_v = x0_arr[0]
     require_rotorpy()
     qp = quad_params_of(spec.vehicle, spec.plant, options.motor_time_constant, _aero(options))
-    ctl = controller if controller is not None else law_controller(law, spec.vehicle)
+    ctl = controller if controller is not None else law_controller(control_law, spec.vehicle)
+    if getattr(ctl, "law", law) != law:
+        raise ParameterError("controller", getattr(ctl, "law", None), f"a controller of the {law} law")
+    accelerometer = bool(getattr(ctl, "needs_accelerometer", False))
 
     from rotorpy.wind.default_winds import ConstantWind
 
@@ -468,7 +606,10 @@ def fly_rotorpy(
                 xp = plant_state_of(state)
             except ValueError:  # a quaternion gone non-finite: judged not_finite below
                 xp = np.full(22, np.nan)
-            u, det, cond = ctl(xp, ref16, alpha, gv)
+            f_b = _specific_force(quad, state, xp) if accelerometer else None
+            if k == 0:
+                ctl.start(xp, f_b)
+            u, det, cond = ctl(xp, ref16, alpha, gv, f_b)
             att = _euler(xp, psi_prev)
         psi_prev = att[2]
         finite = bool(np.all(np.isfinite(xp)) and np.all(np.isfinite(u)))
@@ -487,6 +628,7 @@ def fly_rotorpy(
         if mon.done or k == n:
             break
         omega_c = omega_c + u * period
+        ctl.advance(u, u, period)  # no delay line, no motor limit: held = applied = u
         state["wind"] = wind.update(t, state["x"])
         try:
             with np.errstate(all="ignore"):
@@ -514,9 +656,23 @@ def fly_rotorpy(
         config=SimulationConfig(duration=duration, dt=period),
         criteria=criteria,
         reference_name="constant",
-        vehicle_info=_vehicle_info(spec, qp, options, rate, law),
+        vehicle_info=_vehicle_info(spec, qp, options, rate, control_law),
+        law=control_law,
     )
     return RotorpyFlight(result, law, options, rate, qp, ctl.digest)
+
+
+def _specific_force(quad, state: dict, xp: np.ndarray) -> np.ndarray:
+    """What an ideal accelerometer reads: the specific force in the body frame, m/s^2.
+
+    f_b = W_R^T (v' - g_vec), g_vec = (0, 0, -g): RotorPy's total non-gravitational force
+    (thrust, rotor drag, frame drag) over the mass, with the acceleration v' of its own
+    state derivative (which does not depend on the speed command: the thrust follows the
+    rotor speeds, a state).
+    """
+    vdot = quad.statedot(state, {"cmd_motor_speeds": state["rotor_speeds"]}, 0.0)["vdot"]
+    R = xp[6:15].reshape(3, 3, order="F")
+    return R.T @ (np.asarray(vdot, dtype=float) + np.array([0.0, 0.0, quad.g]))
 
 
 def _aero(options: RotorpyOptions) -> dict[str, float]:
@@ -540,7 +696,7 @@ def _euler(xp: np.ndarray, psi_prev: float | None) -> np.ndarray:
     return np.array([phi, theta, psi])
 
 
-def _vehicle_info(spec: VehicleSpec, qp: dict, options: RotorpyOptions, rate: float, law: str) -> dict:
+def _vehicle_info(spec: VehicleSpec, qp: dict, options: RotorpyOptions, rate: float, law) -> dict:
     """The ``plant`` and ``design`` blocks of a result, as the simulator writes them."""
     plant = spec.plant.to_dict()
     plant["model"] = "rotorpy"
@@ -558,6 +714,6 @@ def _vehicle_info(spec: VehicleSpec, qp: dict, options: RotorpyOptions, rate: fl
         "rotor_inertia": 0.0,
         "drift": "derived",
         "timing": ControlTiming(rate).to_dict(),
-        "law": law,
+        "law": law.to_dict(),
     }
     return {"plant": plant, "design": design}
