@@ -7,9 +7,10 @@ import argparse
 from tiltcas.cli.common import (
     add_criteria_options,
     add_gain_options,
+    add_law_options,
     criteria_from_args,
     finite_float,
-    gains_from_args,
+    law_from_args,
     print_json,
 )
 from tiltcas.model.params import as_gait
@@ -22,12 +23,11 @@ DEFAULT_RATE = 500.0
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``rotorpy`` command."""
-    from tiltcas.flight.rotorpy_flight import LAWS
-
     p = sub.add_parser(
         "rotorpy",
         help="fly a gait's exported C controller on RotorPy's multirotor with tilted rotors",
-        description="Exports the gait FL law as C (tiltcas codegen), builds it as a shared library, "
+        description="Exports the gait law (--law: the paper's FL law, or the integral or INDI law with "
+        "its state) as C (tiltcas codegen), builds it as a shared library, "
         "and flies it at a control rate on RotorPy's Multirotor whose rotors are tilted by the "
         "gait (RotorPy's motor lag, rotor drag and wind kept); the flight is judged by tiltcas's "
         "stability criterion. Needs rotorpy and a C compiler. See docs/rotorpy.md.",
@@ -40,12 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar=("A1", "A2", "A3", "A4"),
         help="tilt angles alpha1..alpha4, rad (required)",
     )
-    p.add_argument(
-        "--law",
-        choices=tuple(LAWS),
-        default="paper",
-        help="the control law, exported as C (default: paper, Eqs. (13)-(15))",
-    )
+    add_law_options(p)  # --law paper|integral|indi, --ki, --indi-cutoff, --gains FILE: exported as C
     from tiltcas.flight.simulator import START_KINDS
 
     p.add_argument(
@@ -173,16 +168,18 @@ def run(args: argparse.Namespace) -> int:
     from tiltcas.flight.simulator import initial_state
 
     gait = as_gait(args.gait)
-    gains = gains_from_args(args)
+    law, gains = law_from_args(args)
     criteria = criteria_from_args(args)
     options = RotorpyOptions(
         args.motor_time_constant, not args.no_aero, tuple(args.wind), _coefficients(args.aero_coefficient)
     )
     spec = _spec(args)
+    if args.control_rate > 0:  # an INDI cut-off below half the rate (fly_rotorpy checks both too)
+        law.check_rate(args.control_rate)
     require_rotorpy()  # before the trim start, which takes a moment
     x0 = initial_state(args.start, gait, spec.vehicle)
     kwargs = dict(
-        law=args.law,
+        law=law,
         spec=spec,
         options=options,
         duration=args.duration,
@@ -202,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
         print_json(d)
         return 0
     print(
-        f"gait {tuple(gait)} on RotorPy ({args.law} law, exported C): {d['verdict']}"
+        f"gait {tuple(gait)} on RotorPy ({law.name} law, exported C): {d['verdict']}"
         + (f" ({d['cause']} at t = {d['t_fail']:.3f} s: {d['detail']})" if d["cause"] else "")
     )
     f = d["final"]
