@@ -257,7 +257,11 @@ def test_the_modules_import_without_rotorpy():
         (["--motor-time-constant", "-0.005"], "motor_time_constant"),
         (["--control-rate", "0"], "control_rate"),
         (["--duration", "3.0011"], "duration"),
-        (["--law", "indi"], "--law"),
+        (["--law", "bogus"], "--law"),
+        (["--law", "indi", "--indi-cutoff", "300"], "indi_cutoff"),  # half of 500 Hz is 250
+        (["--law", "indi", "--indi-cutoff", "60", "--control-rate", "100"], "indi_cutoff"),
+        (["--ki", "1", "1"], "ki"),  # the paper law has no integrator
+        (["--gains", "/proc/nonexistent.toml"], "nonexistent"),
         (["--param-error", "m=2"], "param_error"),
         (["--aero-coefficient", "k_x=1"], "aero_coefficient"),
         (["--aero-coefficient", "k_d=-1"], "aero_coefficient[k_d]"),
@@ -342,6 +346,88 @@ def test_gait1_on_rotorpy_converges_to_tiltcas_simulator_with_the_control_period
         assert 1.8 < ratio < 2.2, f"quantity {k}: ratio {ratio:.3f}, errors {errs}"
     att, z, _ = errs[500.0]
     assert att < 4e-3 and z < 4e-3, errs
+
+
+@pytest.mark.compiler
+@pytest.mark.skipif(not _have_cc(), reason="no C compiler on PATH")
+@pytest.mark.parametrize("name", ["integral", "indi"])
+def test_the_ctypes_library_of_a_law_with_state_is_the_exported_law(name):
+    """init, command and the in-place update through ctypes equal the SX Functions (1e-12)."""
+    from tiltcas.codegen.export import random_law_inputs
+    from tiltcas.codegen.functions import law_functions
+    from tiltcas.flight.law_export import sampled_law_functions
+    from tiltcas.flight.rotorpy_flight import law_controller
+    from tiltcas.model.laws import ControlLaw
+
+    law = ControlLaw(name, ki=(0.3, 0.4, 0.5, 0.6)) if name == "integral" else ControlLaw(name, cutoff=7.0)
+    ctl = law_controller(law, V)
+    assert ctl.law == name and ctl.needs_accelerometer == (name == "indi")
+    cmd, upd, init = law_functions(*sampled_law_functions(law, V), name, V)
+    d = random_law_inputs(20, 8, name, law.n_states, V)
+    p = law.params()
+    for i in range(20):
+        xp, f_b = d["xp"][i], d["f_b"][i]
+        meas = [xp, f_b] if name == "indi" else [xp]
+        ctl.start(xp, f_b)
+        np.testing.assert_allclose(ctl.s, np.asarray(init(*meas)).ravel(), rtol=1e-12, atol=1e-12)
+        ctl.s[:] = d["s"][i]  # any state: the C reads the runner's array
+        ins = [*meas, d["s"][i], d["ref"][i], d["alpha"][i], d["gains"][i], p]
+        u, det, cond = ctl(xp, d["ref"][i], d["alpha"][i], d["gains"][i], f_b)
+        want = [np.asarray(o).ravel() for o in cmd(*ins)]
+        np.testing.assert_allclose(u, want[0], rtol=1e-12, atol=1e-12 * max(1.0, np.abs(want[0]).max()))
+        assert det == pytest.approx(float(want[1][0]), rel=1e-12)
+        ctl.advance(d["u_held"][i], d["u_applied"][i], d["dt"][i])
+        s_next = np.asarray(upd(*ins, d["u_held"][i], d["u_applied"][i], d["dt"][i])).ravel()
+        np.testing.assert_allclose(ctl.s, s_next, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(s_next).max()))
+
+
+@pytest.mark.slow
+@pytest.mark.compiler
+@pytest.mark.skipif(not _have_cc(), reason="no C compiler on PATH")
+@pytest.mark.parametrize(
+    "name, att_tol, z_tol",
+    [("integral", 2.5e-3, 3e-3), ("indi", 5e-4, 4e-3)],
+)
+def test_gait1_with_a_law_with_state_on_rotorpy_converges_to_tiltcas_simulator(name, att_tol, z_tol):
+    """The integral and INDI laws, exported as C with their state, on RotorPy with ideal
+    motors and no drag or wind, against tiltcas's sampled Simulator (rigid plant, U held,
+    the same law in Python): the difference is the dynamic extension's staircase, O(T).
+
+    Measured over the first 2 s (the laws' pole-placement gains): integral, attitude
+    3.5e-3 / 1.75e-3 rad and Z 4.2e-3 / 2.1e-3 m at 250 / 500 Hz (ratio 2.00); INDI,
+    attitude 6.4e-4 / 3.0e-4 rad (2.11), Z 5.6e-3 / 2.8e-3 m (1.99), speeds 0.45 / 0.21 rad/s (2.15).
+    """
+    from tiltcas.flight.rotorpy_flight import RotorpyOptions, fly_rotorpy
+    from tiltcas.flight.simulator import Simulator
+    from tiltcas.flight.vehicles import ControlTiming, VehicleSpec
+    from tiltcas.model.laws import ControlLaw, default_gains
+    from tiltcas.model.params import SimulationConfig
+
+    law, gains = ControlLaw(name), default_gains(name)[0]
+    errs = {}
+    for rate in (250.0, 500.0):
+        f = fly_rotorpy(
+            GAIT_1, gains, law=law, options=RotorpyOptions(0.0, False), duration=2.0, control_rate=rate
+        )
+        ref = Simulator(VehicleSpec(plant=PlantOptions("rigid"), timing=ControlTiming(rate)), law=law).run(
+            GAIT_1, gains, config=SimulationConfig(duration=2.0, dt=1.0 / rate)
+        )
+        a = f.result
+        assert len(a.t) == len(ref.t) == int(2.0 * rate) + 1
+        errs[rate] = (
+            np.abs(a.attitude - ref.attitude).max(),
+            np.abs(a.z - ref.z).max(),
+            np.abs(a.varpi - ref.varpi).max(),
+        )
+        assert np.abs(ref.attitude).max() > 0.02 and np.ptp(ref.varpi, axis=0).min() > 20.0  # a real flight
+        d = f.to_dict()
+        assert set(ref.to_dict()) <= set(d) and d["law"] == law.to_dict() and d["rotorpy"]["law"] == name
+        assert a.verdict.cause == ref.verdict.cause
+    for k in range(3):
+        ratio = errs[250.0][k] / errs[500.0][k]
+        assert 1.8 < ratio < 2.3, f"quantity {k}: ratio {ratio:.3f}, errors {errs}"
+    att, z, _ = errs[500.0]
+    assert att < att_tol and z < z_tol, errs
 
 
 @pytest.mark.compiler
