@@ -3,7 +3,9 @@
 The controller is not the Python law: :func:`law_controller` exports the gait FL law of
 Eqs. (13)-(15) with :func:`tiltcas.codegen.export.export_controller` (the ``rotation``
 measurement, alpha an input), compiles the exported sources into a shared library and
-loads it with :mod:`ctypes` (:class:`CController`). :func:`fly_rotorpy` calls it once per
+loads it with :mod:`ctypes` (:class:`CController`); the integral and INDI laws are the
+sampled laws exported with their state (:func:`tiltcas.codegen.export.export_law`), loaded
+as a :class:`CLawController` that keeps the state in its own array. :func:`fly_rotorpy` calls it once per
 control period on the state of RotorPy's integrator
 (:func:`tiltcas.flight.rotorpy_plant.tilted_multirotor_class`, ``Multirotor.step``) and
 judges the flight with tiltcas's one stability criterion
