@@ -281,3 +281,75 @@ def test_export_law_refuses_what_it_cannot_export(tmp_path):
     with pytest.raises(ParameterError):
         sampled_law_functions(ControlLaw("paper"))
     assert not (tmp_path / "a").exists()
+
+
+# --------------------------------------------------------------------------- C quality, Cortex-M
+@pytest.mark.compiler
+def test_the_law_sources_compile_warning_free_and_the_test_is_not_vacuous(tmp_path):
+    """-Wall -Wextra -Werror (what the cross build asks) on the host; a reference state off
+    by 1e-10 makes ``make test`` fail."""
+    if not HAVE_CC or shutil.which("make") is None:
+        pytest.skip("no C compiler or make")
+    import subprocess
+
+    from tiltcas.codegen import CompileError, run_make
+    from tiltcas.codegen import targets as tg
+    from tiltcas.codegen.builder import find_compiler
+    from tiltcas.flight.law_export import export_law_controller
+
+    res = export_law_controller(tmp_path / "w", ControlLaw("indi"), V, n_tests=20, gait=GAIT_1)
+    flags = ["-std=c99", "-O2", *tg.TARGETS["cortex-m7"].warnings("double")]
+    for src in (
+        "tiltcas_indi.c",
+        "tiltcas_controller.c",
+        "test_controller.c",
+        "main.c",
+        "bench_controller.c",
+    ):
+        run = subprocess.run(
+            [find_compiler(), *flags, "-c", "-o", str(tmp_path / "x.o"), str(res.directory / src)],
+            capture_output=True,
+            text=True,
+        )
+        assert run.returncode == 0, src + run.stderr
+    path = res.directory / "reference_data.h"
+    text = path.read_text()
+    marker = "REF_S_NEXT[TILTCAS_N_TESTS][16] = {\n  {"
+    head, tail = text.split(marker, 1)
+    first, rest = tail.split(",", 1)
+    path.write_text(head + marker + repr(float(first) * (1 + 1e-10) + 1e-10) + "," + rest)
+    with pytest.raises(CompileError, match="FAIL"):
+        run_make(res.directory, "test")
+
+
+@pytest.mark.compiler
+@pytest.mark.parametrize("name", LAWS)
+def test_a_law_with_state_on_the_cortex_m7(tmp_path, name):
+    """The reference test on the board model, no mutable global, no heap, no recursion.
+
+    Measured (arm-none-eabi-gcc 12.2.1, QEMU 7.2): text 7660 B (integral) and 7837 B (INDI),
+    worst-case stack of the command 1424 B and 864 B, ~2155 and ~1846 instructions per
+    control period (command + update) under QEMU -icount.
+    """
+    from tiltcas.codegen import targets as tg
+    from tiltcas.flight.law_export import export_law_controller
+
+    missing = tg.missing_tools()
+    if missing:
+        pytest.skip(f"needs {', '.join(missing)} ({tg.APT_LINE})")
+    res = export_law_controller(
+        tmp_path / "m7", ControlLaw(name), V, n_tests=60, target="cortex-m7", build=True
+    )
+    rec = res.target_build
+    assert rec["qemu_test"][-1] == "PASS"
+    assert rec["law_data_bss"] == 0 and rec["recursion"] == [] and rec["heap_symbols_in_probe_map"] == []
+    assert set(rec["stack"]) == {"tiltcas_law_command", "tiltcas_law_update", "tiltcas_law_init"}
+    assert rec["stack"]["tiltcas_law_command"]["path"][:2] == [
+        "tiltcas_law_command",
+        f"tiltcas_{name}_command",
+    ]
+    assert rec["law_text"] <= 10 * 1024 and rec["stack"]["tiltcas_law_command"]["bytes"] <= 2048
+    probe = rec["qemu_probe"]
+    assert probe["insns_per_tick"] == pytest.approx(40.0, rel=1e-3)
+    assert 500 < probe["insns_per_call"] < 20000
+    assert max(v["bytes"] for v in rec["stack"].values()) <= probe["measured_stack_bytes"]
