@@ -447,3 +447,26 @@ def test_cli_json_has_the_keys_of_simulate(capsys):
     assert got["rotorpy"]["tau_m"] == 0.005 and got["rotorpy"]["wind"] == [1.0, 0.0, 0.0]
     assert got["plant"]["model"] == "rotorpy" and got["design"]["timing"]["rate"] == 100.0
     assert got["verdict"] in ("stable", "unstable") and got["start"] == "paper"
+
+
+@pytest.mark.compiler
+@pytest.mark.skipif(not _have_cc(), reason="no C compiler on PATH")
+def test_cli_with_a_law_with_state_has_the_keys_and_law_of_simulate(capsys):
+    import json
+
+    from tiltcas.cli import main
+
+    short = ["--gait", "-0.1", "0.1", "-0.2", "0.1", "--duration", "0.2", "--settle-window", "0.2", "--json"]
+    law = ["--law", "indi", "--indi-cutoff", "4", "--control-rate", "100"]
+    assert main(["simulate", *short, *law, "--plant", "rigid", "--backend", "sx"]) == 0
+    sim = json.loads(capsys.readouterr().out)
+    assert main(["rotorpy", *short, *law, "--motor-time-constant", "0", "--no-aero"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert set(sim) <= set(got), set(sim) - set(got)
+    assert (
+        got["law"] == sim["law"] == {"name": "indi", "cutoff_hz": 4.0, "damping": pytest.approx(0.70710678)}
+    )
+    assert got["design"]["law"] == sim["design"]["law"] and got["rotorpy"]["law"] == "indi"
+    assert got["gain_analysis"] == sim["gain_analysis"]
+    # the same law on a plant that differs by the dynamic extension's staircase only: close
+    assert got["final"]["Z"] == pytest.approx(sim["final"]["Z"], abs=5e-3)

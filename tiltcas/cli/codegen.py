@@ -19,9 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``codegen`` command."""
     p = sub.add_parser(
         "codegen",
-        help="export the FL controller as C99 sources with a Makefile and a reference test",
+        help="export a gait law as C99 sources with a Makefile and a reference test",
         description="Write a self-contained folder: the CasADi-generated controller "
-        "(Eqs. (13)-(15)), a plain-array wrapper, README (signature, units, layouts), "
+        "(Eqs. (13)-(15); with --law integral|indi the sampled law with its state as "
+        "caller-owned arrays), a plain-array wrapper, README (signature, units, layouts), "
         "Makefile, example main.c and a C test whose reference vectors come from the SX "
         "Functions now. Build and check it with `make -C DIR test` (no Python needed). "
         "See docs/codegen.md.",
