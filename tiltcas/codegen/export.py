@@ -942,6 +942,7 @@ def _law_describe(name: str, law: str) -> str:
         "dt": "the control period [s]",
         "s_next": "the law's state at the next sample (may be `s`)",
         "s0": "the law's initial state",
+        "u": "U = d varpi / dt, propellers 1..4 [rad/s^2]: the law's command at this sample",
     }
     return table[name] if name in table else _descriptions()[name]
 
