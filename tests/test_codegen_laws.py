@@ -98,7 +98,7 @@ def test_make_test_passes_and_the_folder_says_what_it_is(tmp_path, name):
     res = export_law_controller(tmp_path / "ex", law, V, n_tests=120, seed=5, control_rate=100.0)
     out = run_make(res.directory, "test")
     assert out.strip().splitlines()[-1] == "PASS"
-    line = out.strip().splitlines()[-2]
+    line = next(ln for ln in out.splitlines() if "reference vectors: max relative error" in ln)
     errs = [float(w.rstrip(",)")) for w in line.split() if w[0].isdigit() and "e" in w][:5]
     assert len(errs) == 5 and max(errs) <= 1e-12, line  # u, det, cond, s_next, s0
     manifest = json.loads((res.directory / "tiltcas_export.json").read_text())
@@ -228,8 +228,7 @@ def _bad_gains_file(tmp_path):
         (["--law", "indi", "--indi-cutoff", "60", "--control-rate", "100"], "indi_cutoff"),
         (["--law", "indi", "--control-rate", "0"], "control_rate"),
         (["--law", "integral", "--measurement", "euler"], "measurement"),
-        (["--law", "integral", "--target", "cortex-m4f"], "precision"),
-        (["--law", "indi", "--precision", "single"], "precision"),
+        (["--law", "integral", "--precision", "half"], "--precision"),
         (["--law", "integral", "--allocation", "cbf-qp"], "allocation"),
         (["--control-rate", "100"], "control_rate"),  # the paper law has no period
         (["--ki", "1", "1"], "ki"),  # the paper law has no integrator
@@ -324,12 +323,40 @@ def test_the_law_sources_compile_warning_free_and_the_test_is_not_vacuous(tmp_pa
 
 @pytest.mark.compiler
 @pytest.mark.parametrize("name", LAWS)
-def test_a_law_with_state_on_the_cortex_m7(tmp_path, name):
-    """The reference test on the board model, no mutable global, no heap, no recursion.
+def test_single_precision_host_export_meets_its_error_bound(tmp_path, name):
+    """float arithmetic against the double law at the rounded inputs: U within 256 cond 2^-24
+    (normwise), each state within 16 2^-24 (|J| |z|)_k. Measured on 3000 vectors per law and
+    seeds 0-3: at most 0.53 (U) and 0.23 (states) of the bound."""
+    if not HAVE_CC or shutil.which("make") is None:
+        pytest.skip("no C compiler or make")
+    from tiltcas.codegen import run_make
+    from tiltcas.flight.law_export import export_law_controller
 
-    Measured (arm-none-eabi-gcc 12.2.1, QEMU 7.2): text 7660 B (integral) and 7837 B (INDI),
-    worst-case stack of the command 1424 B and 864 B, ~2155 and ~1846 instructions per
-    control period (command + update) under QEMU -icount.
+    res = export_law_controller(tmp_path / "f", ControlLaw(name), V, n_tests=400, precision="single")
+    assert res.precision == "single"
+    out = run_make(res.directory, "test")
+    assert out.strip().splitlines()[-1] == "PASS", out
+    ratios = next(ln for ln in out.splitlines() if ln.startswith("largest error / tolerance"))
+    worst = max(float(w.rstrip(",")) for w in ratios.split()[5::2])
+    assert 0 < worst < 1  # errors are there (float) and inside the bound
+    header = (res.directory / "tiltcas_controller.h").read_text()
+    assert "#define TILTCAS_PRECISION_SINGLE 1" in header and "const float xp[22]" in header
+    manifest = json.loads((res.directory / "tiltcas_export.json").read_text())
+    assert manifest["precision"] == "single" and manifest["single_tolerance"]["state"] == 16.0
+
+
+@pytest.mark.compiler
+@pytest.mark.parametrize(
+    "name, target", [("integral", "cortex-m7"), ("indi", "cortex-m7"), ("indi", "cortex-m4f")]
+)
+def test_a_law_with_state_on_the_cortex_m7(tmp_path, name, target):
+    """The reference test on the board model, no mutable global, no heap, no recursion
+    (cortex-m4f: single precision, no double-precision helper or libm call).
+
+    Measured (arm-none-eabi-gcc 12.2.1, QEMU 7.2): M7 double, text 7660 B (integral) and
+    7837 B (INDI), worst-case stack of the command 1424 B and 864 B, ~2155 and ~1846
+    instructions per control period (command + update) under QEMU -icount; M4F single,
+    INDI 8177 B, 496 B, ~1978.
     """
     from tiltcas.codegen import targets as tg
     from tiltcas.flight.law_export import export_law_controller
@@ -353,3 +380,10 @@ def test_a_law_with_state_on_the_cortex_m7(tmp_path, name):
     assert probe["insns_per_tick"] == pytest.approx(40.0, rel=1e-3)
     assert 500 < probe["insns_per_call"] < 20000
     assert max(v["bytes"] for v in rec["stack"].values()) <= probe["measured_stack_bytes"]
+
+
+def test_float_literals_suffixes_exact_factors_only():
+    from tiltcas.codegen.targets import float_literals
+
+    src = "a=(2.*a39); b=(0.1*x); c=(1.5e+00*y); d=a2.*b; e=2.*c; f=(3.*"
+    assert float_literals(src) == "a=(2.f*a39); b=(0.1*x); c=(1.5e+00f*y); d=a2.*b; e=2.*c; f=(3.f*"

@@ -262,13 +262,6 @@ def _check_law(args: argparse.Namespace, law, target, precision: str, allocation
         raise ParameterError(
             "allocation", "cbf-qp", f"exact with --law {law.name} (cbf-qp flies the paper law only)"
         )
-    if precision != "double":
-        given = getattr(args, "precision", None) is not None
-        raise ParameterError(
-            "precision" if given else f"precision (the default of --target {target.name})",
-            precision,
-            f"double with --law {law.name} (its export is double precision only); pass --precision double",
-        )
     return "rotation"
 
 

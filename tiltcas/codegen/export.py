@@ -830,7 +830,15 @@ def random_law_inputs(
 
 
 def _law_reference_vectors(
-    command: ca.Function, update: ca.Function, law: str, vehicle: Vehicle, gait, n: int, seed: int
+    command: ca.Function,
+    update: ca.Function,
+    law: str,
+    vehicle: Vehicle,
+    gait,
+    n: int,
+    seed: int,
+    precision: str = "double",
+    fns: tuple[ca.Function, ca.Function, ca.Function] | None = None,
 ) -> dict:
     """Inputs and outputs of the SX Functions ``law_command`` / ``law_update`` on random inputs.
 
@@ -838,11 +846,21 @@ def _law_reference_vectors(
     sin/cos of the Euler angles off W_R, Z'' = (W_R f_b)_3 - g), evaluated by CasADi's
     virtual machine; the initial state by its closed form in NumPy (exact Euler-rate
     kinematics of the gyro's rates, Z'' of the accelerometer).
+
+    In single precision the inputs are rounded to float32 first (a baked-in gait is no
+    input) and the outputs are the double-precision law at the rounded inputs, as for the
+    FL law; ``fns`` (the exported Functions) then also give the magnitude of each state
+    component's computation, (|J| |z|)_k with J the Jacobian of ``s_next`` (of ``s0``) with
+    respect to all inputs z: the scale of the test's rounding tolerance.
     """
     from tiltcas.model.dynamics import N_PLANT, trig_from_rotation
 
     n_states = command.nnz_in(command.index_in("s"))
     data = random_law_inputs(4 * n, seed, law, n_states, vehicle, gait)
+    if precision == "single":
+        rounded = ("xp", "f_b", "s", "ref", "gains", "p", "u_held", "u_applied", "dt")
+        rounded += ("alpha",) if gait is None else ()
+        data = {k: (v.astype(np.float32).astype(float) if k in rounded else v) for k, v in data.items()}
     model = build_model(vehicle)
     xp, f_b, alpha = ca.SX.sym("xp", N_PLANT), ca.SX.sym("f_b", 3), ca.SX.sym("alpha", 4)
     R = ca.reshape(xp[6:15], 3, 3)
@@ -862,30 +880,84 @@ def _law_reference_vectors(
     out = {k: v[keep] for k, v in data.items()}
     out.update(u=np.asarray(u).T[keep], det_delta=det[keep], cond_delta=cond[keep])
     out["s_next"] = np.asarray(s_next).T[keep]
-    out["s0"] = law_initial_state_numpy(law, out["x"], out["f_b"], vehicle.g, n_states)
+    out["s0"] = law_initial_state_numpy(law, out["xp"], out["f_b"], vehicle.g, n_states)
+    if precision == "single":
+        out["s_mag"], out["s0_mag"] = _state_magnitudes(fns, out, law, gait)
     return out
 
 
-def law_initial_state_numpy(law: str, x: np.ndarray, f_b: np.ndarray, g: float, n_states: int) -> np.ndarray:
+def _state_magnitudes(fns, data: dict, law: str, gait) -> tuple[np.ndarray, np.ndarray]:
+    """(|J| |z|) of ``s_next`` and of ``s0``: each component's magnitude of computation.
+
+    For a map evaluated in floating point with unit roundoff u, the error of component k
+    is about c u (|J| |z|)_k (c a small multiple of the operations on the path; exact for a
+    linear map, to first order otherwise): the scale of the single-precision test.
+    """
+    cmd, upd, init = fns
+    out = []
+    for fn, extra in ((upd, ["u_held", "u_applied", "dt"]), (init, [])):
+        ins = fn.sx_in()
+        z = ca.vertcat(*[ca.vec(v) for v in ins])
+        J = ca.jacobian(fn.call(ins)[0], z)
+        mag = ca.Function("mag", ins, [ca.mtimes(ca.fabs(J), ca.fabs(z))])
+        keys = {"xp": "xp", "f_b": "f_b", "s": "s", "ref": "ref", "alpha": "alpha", "gains": "gains"}
+        keys |= {"ki": "p", "indi_filter": "p", "u_held": "u_held", "u_applied": "u_applied", "dt": "dt"}
+        args = []
+        for name in fn.name_in():
+            v = data[keys[name]]
+            args.append(v[None, :] if v.ndim == 1 else v.T)
+        out.append(np.asarray(mag.map(len(data["dt"]))(*args)).T)
+        del extra
+    return out[0], out[1]
+
+
+def law_initial_state_numpy(law: str, xp: np.ndarray, f_b: np.ndarray, g: float, n_states: int) -> np.ndarray:
     """The law's state at the first sample, by its closed form (the reference of ``tiltcas_law_init``).
 
-    Integral: 0. INDI: H y' = y' (the Euler rates of the body rates, exact kinematics),
-    H Z'' = Z'' = (W_R f_b)_3 - g, every derivative and U_f zero.
+    Integral: 0. INDI: H y' = y' (the Euler rates of the body rates, exact kinematics, with
+    NumPy's sin, cos and tan of the angles atan2 reads off W_R), H Z'' = Z'' =
+    (W_R f_b)_3 - g, every derivative and U_f zero.
     """
-    s0 = np.zeros((len(x), n_states))
+    s0 = np.zeros((len(xp), n_states))
     if law == "indi":
-        phi, theta = x[:, 0], x[:, 1]
-        p, q, r = x[:, 9], x[:, 10], x[:, 11]
+        R31, R32, R33 = xp[:, 8], xp[:, 11], xp[:, 14]  # the third row of W_R (column-major)
+        phi, theta = np.arctan2(R32, R33), np.arctan2(-R31, np.hypot(R32, R33))
+        p, q, r = xp[:, 15], xp[:, 16], xp[:, 17]
         a = q * np.sin(phi) + r * np.cos(phi)
         s0[:, 0] = p + a * np.tan(theta)
         s0[:, 1] = q * np.cos(phi) - r * np.sin(phi)
         s0[:, 2] = a / np.cos(theta)
-        psi = x[:, 2]
-        # third row of W_R = Rz(psi) Ry(theta) Rx(phi): (-s_theta, c_theta s_phi, c_theta c_phi)
-        row = np.column_stack([-np.sin(theta), np.cos(theta) * np.sin(phi), np.cos(theta) * np.cos(phi)])
-        del psi
-        s0[:, 6] = np.sum(row * f_b, axis=1) - g
+        s0[:, 6] = R31 * f_b[:, 0] + R32 * f_b[:, 1] + R33 * f_b[:, 2] - g
     return s0
+
+
+#: Tolerances of a law's single-precision test, as factors c of 2^-24: U, det_delta and
+#: cond_delta as the FL law's (x cond_1(Delta), :data:`SINGLE_TOLERANCE`), and every state
+#: component of s_next and s0 against c 2^-24 (|J| |z|)_k, the magnitude of its computation
+#: (:func:`_state_magnitudes`). Measured: see docs/codegen.md ("Other laws").
+LAW_SINGLE_TOLERANCE = {"u": 256.0, "det": 2.0, "cond": 2.0, "state": 16.0}
+
+
+def _c_number(v: float, single: bool) -> str:
+    """A C literal: 17 significant digits, or the float32 value with ``f``."""
+    return repr(float(np.float32(v))) + "f" if single else repr(float(v))
+
+
+def _law_tolerance_text(precision: str) -> str:
+    if precision == "double":
+        return (
+            f"{EXPORT_TOLERANCE:g}: |a - b| / max(1, |b|) for `u`, `cond_delta` and every state, "
+            "|a - b| / |b| for `det_delta`"
+        )
+    t = LAW_SINGLE_TOLERANCE
+    return (
+        f"in single precision, {t['u']:g} cond(Delta) 2^-24 for `u` (normwise, "
+        f"|u_f - u|_inf / max(1, |u|_inf)), {t['det']:g} cond(Delta) 2^-24 for `det_delta` and "
+        f"`cond_delta`, and |a - b| <= {t['state']:g} 2^-24 (|J| |z|)_k for every state component, "
+        "(|J| |z|)_k the magnitude of its computation (J the Jacobian of the state with respect "
+        "to all inputs z; the arrays REF_S_MAG, REF_S0_MAG); the reference is the double-precision "
+        "law at the inputs rounded to float32"
+    )
 
 
 def law_build(symbol: str, command_call: str, update_call: str) -> tg.LawBuild:
@@ -1033,12 +1105,6 @@ def export_law(
     g = None if gait is None else as_gait(gait)
     tgt = tg.get_target(target)
     prec = tg.check_precision(precision, tgt)
-    if prec != "double":
-        raise ParameterError(
-            "precision" if precision is not None else f"precision (the default of --target {tgt.name})",
-            prec,
-            f"double: the {law.name} law is exported in double precision only (pass --precision double)",
-        )
     if build:
         tg.require_tools(tgt)
     do_build = tgt.cross and (build if build is not None else not tg.missing_tools())
@@ -1057,15 +1123,16 @@ def export_law(
         raise ExportError(str(exc)) from None
     fns = compose(command, update, law.name, vehicle, g)
     digest = hashlib.sha256("".join(f.serialize() for f in fns).encode()).hexdigest()
-    vectors = _law_reference_vectors(command, update, law.name, vehicle, g, int(n_tests), seed)
+    vectors = _law_reference_vectors(command, update, law.name, vehicle, g, int(n_tests), seed, prec, fns)
+    options = {"with_header": True} | ({"casadi_real": "float"} if prec == "single" else {})
 
     def write(tmp: Path) -> None:
-        cg = ca.CodeGenerator(f"{symbol}.c", {"with_header": True})
+        cg = ca.CodeGenerator(f"{symbol}.c", options)
         for f in fns:
             cg.add(f)
         generate_sources(cg, tmp)
         tg.prepare_source(tmp / f"{symbol}.c", prec)
-        _write_law_export(tmp, fns, law, vehicle, g, vectors, digest, seed, tgt, rate, do_build, gains)
+        _write_law_export(tmp, fns, law, vehicle, g, vectors, digest, seed, tgt, rate, do_build, gains, prec)
 
     write_staged(out_dir, names, write)
     names_out = tuple(sorted([*names, MANIFEST_NAME]))
@@ -1085,6 +1152,7 @@ def _write_law_export(
     rate: float,
     build: bool,
     gains,
+    precision: str = "double",
 ) -> list[str]:
     """Write everything but the CasADi sources of a sampled law's export into ``directory``."""
     from tiltcas.codegen.functions import LAW_PARAM_NAMES, law_symbol
@@ -1099,7 +1167,9 @@ def _write_law_export(
     )
     from tiltcas.version import __version__ as tiltcas_version
 
-    real = "double"
+    real = tg.C_TYPE[precision]
+    single = precision == "single"
+    lit = "f" if single else ""
     cmd, upd, init = fns
     symbol, p_name = law_symbol(law.name), LAW_PARAM_NAMES[law.name]
     has_fb = "f_b" in cmd.name_in()
@@ -1136,8 +1206,8 @@ def _write_law_export(
     }
     t_init, t_cmd, t_upd = calls(ref_names)
     inplace = calls({**ref_names, "s": "s", "s_next": "s"})[2]
-    p_default = ", ".join(repr(float(v)) for v in law.params())
-    g_default = ", ".join(repr(float(v)) for v in gains.as_vector())
+    p_default = ", ".join(_c_number(v, single) for v in law.params())
+    g_default = ", ".join(_c_number(v, single) for v in gains.as_vector())
     files: dict[str, str] = {}
     gait_c = "none" if gait is None else " ".join(f"{a:g}" for a in gait)
     p_text = (
@@ -1154,7 +1224,7 @@ def _write_law_export(
         fixed=int(not has_alpha),
         gait=gait_c,
         has_fb=int(has_fb),
-        single=0,
+        single=int(single),
         p_default=p_default,
         g_default=g_default,
         init_params=init_p,
@@ -1173,7 +1243,7 @@ def _write_law_export(
         update_assign=upd_a,
     )
     R = np.asarray(build_model(vehicle).W_R(0.05, -0.02, 0.1))
-    w_r = ", ".join(repr(float(v)) for v in R.T.ravel())
+    w_r = ", ".join(_c_number(v, single) for v in R.T.ravel())
     # the example's accelerometer: at rest in hover, the specific force is W_R^T (0, 0, g)
     f_rest = R.T @ np.array([0.0, 0.0, vehicle.g])
     ex_names = {"s": "s", "s_next": "s", "u_held": "u", "u_applied": "u", "s0": "s"}
@@ -1183,13 +1253,18 @@ def _write_law_export(
         w_r=w_r,
         f_b=(
             "  /* the accelerometer's specific force, body frame (m/s^2): W_R^T (0, 0, g) at rest */\n"
-            f"  const {real} f_b[3] = {{{', '.join(repr(float(v)) for v in f_rest)}}};\n"
+            f"  const {real} f_b[3] = {{{', '.join(_c_number(v, single) for v in f_rest)}}};\n"
             if has_fb
             else ""
         ),
-        alpha=f"  const {real} alpha[4] = {{-0.1, 0.1, -0.2, 0.1}}; /* Gait 1 */\n" if has_alpha else "",
+        alpha=(
+            f"  const {real} alpha[4] = {{-0.1{lit}, 0.1{lit}, -0.2{lit}, 0.1{lit}}}; /* Gait 1 */\n"
+            if has_alpha
+            else ""
+        ),
+        lit=lit,
         p_name=p_name,
-        dt=repr(1.0 / rate),
+        dt=_c_number(1.0 / rate, single),
         rate=rate,
         init_call=e_init,
         command_call=e_cmd,
@@ -1206,12 +1281,19 @@ def _write_law_export(
     )
     files["bench_controller.c"] = LAW_BENCH_C.format(real=real, command_call=t_cmd, update_call=t_upd)
     n = len(vectors["det_delta"])
+    unit = tg.UNIT_ROUNDOFF["single"]
+    tol = {k: (LAW_SINGLE_TOLERANCE[k] * unit if single else 0.0) for k in LAW_SINGLE_TOLERANCE}
     data = [
         "/* Reference vectors: inputs and outputs of the CasADi SX Functions law_command and",
-        f" * law_update (tiltcas' sampled {law.name} law) at export time (seed {seed}).",
-        " * Generated by tiltcas; do not edit. */",
+        f" * law_update (tiltcas' sampled {law.name} law) at export time (seed {seed}), {precision}",
+        " * precision inputs. Generated by tiltcas; do not edit. */",
         f"#define TILTCAS_N_TESTS {n}",
-        f"#define TILTCAS_TOLERANCE {EXPORT_TOLERANCE!r}",
+        f"#define TILTCAS_TOLERANCE {0.0 if single else EXPORT_TOLERANCE!r}",
+        f"#define TILTCAS_TOL_U {tol['u']!r}  /* x cond_1(Delta) of the vector */",
+        f"#define TILTCAS_TOL_DET {tol['det']!r}",
+        f"#define TILTCAS_TOL_COND {tol['cond']!r}",
+        f"#define TILTCAS_TOL_STATE {tol['state']!r}  /* x (|J| |z|)_k, REF_S_MAG, REF_S0_MAG */",
+        f"#define TILTCAS_NORMWISE {int(single)}  /* 1: the error of u is normwise */",
     ]
     arrays = [
         ("REF_XP", "xp", 22),
@@ -1227,20 +1309,29 @@ def _write_law_export(
         ("REF_S_NEXT", "s_next", n_states),
         ("REF_S0", "s0", n_states),
     ]
+    inputs = {"xp", "f_b", "s", "ref", "alpha", "gains", "p", "u_held", "u_applied"}
+    if single:
+        arrays += [("REF_S_MAG", "s_mag", n_states), ("REF_S0_MAG", "s0_mag", n_states)]
     for cname, key, width in arrays:
         if (key == "alpha" and not has_alpha) or (key == "f_b" and not has_fb):
             continue
-        data.append(
-            f"static const {real} {cname}[TILTCAS_N_TESTS][{width}] = {{\n{_c_array(vectors[key])}\n}};"
-        )
-    for cname, key in (("REF_DT", "dt"), ("REF_DET", "det_delta"), ("REF_COND", "cond_delta")):
+        ctype = real if key in inputs else "double"
+        body = _c_array(vectors[key], single and key in inputs)
+        data.append(f"static const {ctype} {cname}[TILTCAS_N_TESTS][{width}] = {{\n{body}\n}};")
+    dts = ",\n".join("  " + _c_number(v, single) for v in vectors["dt"])
+    data.append(f"static const {real} REF_DT[TILTCAS_N_TESTS] = {{\n{dts}\n}};")
+    for cname, key in (("REF_DET", "det_delta"), ("REF_COND", "cond_delta")):
         body = ",\n".join("  " + repr(float(v)) for v in vectors[key])
         data.append(f"static const double {cname}[TILTCAS_N_TESTS] = {{\n{body}\n}};")
+    if not single:  # the state's error scale: max(1, |b|) in double, (|J| |z|)_k in single
+        data.append("#define S_SCALE(M, i, k, b) (fabs(b) > 1.0 ? fabs(b) : 1.0)")
+    else:
+        data.append("#define S_SCALE(M, i, k, b) ((M)[i][k] > 1e-30 ? (M)[i][k] : 1e-30)")
     files["reference_data.h"] = "\n".join(data) + "\n"
     files["Makefile"] = LAW_MAKEFILE.format(law=law.name, symbol=symbol)
     lb = law_build(symbol, t_cmd, t_upd)
     if target.cross:
-        files.update(cross_files("double"))
+        files.update(cross_files(precision))
         files["probe.c"] = PROBE_C.format(
             paint_kib=16,
             includes='#include "tiltcas_controller.h"',
@@ -1249,7 +1340,7 @@ def _write_law_export(
             call=lb.probe_call,
             n_tests=lb.n_tests,
         )
-        files["Makefile"] += tg.cross_makefile(target, "double", lb)
+        files["Makefile"] += tg.cross_makefile(target, precision, lb)
     for fname, text in files.items():
         (directory / fname).write_text(text, encoding="utf-8")
     record = None
@@ -1296,9 +1387,9 @@ def _write_law_export(
         Kf=vehicle.Kf,
         Km=vehicle.Km,
         n_tests=n,
-        tol=EXPORT_TOLERANCE,
+        tol_text=_law_tolerance_text(precision),
         real=real,
-        precision="double",
+        precision=precision,
         init_call=e_init,
         command_call=e_cmd,
         update_call=e_upd,
@@ -1322,7 +1413,7 @@ def _write_law_export(
             if target.cross
             else ""
         ),
-        target_text=cross_readme(target, "double", record) if target.cross else "",
+        target_text=cross_readme(target, precision, record) if target.cross else "",
     )
     files["README.md"] = readme
     (directory / "README.md").write_text(readme, encoding="utf-8")
@@ -1339,11 +1430,12 @@ def _write_law_export(
         "accelerometer": has_fb,
         "control_rate": rate,
         "target": target.name,
-        "precision": "double",
+        "precision": precision,
         "vehicle": vehicle.__dict__ | {},
         "n_tests": n,
         "seed": seed,
-        "tolerance": EXPORT_TOLERANCE,
+        "tolerance": EXPORT_TOLERANCE if not single else None,
+        "single_tolerance": None if not single else dict(LAW_SINGLE_TOLERANCE, unit_roundoff=unit),
         "target_build": record,
         "files": sorted([*files, f"{symbol}.c", f"{symbol}.h", EXPORT_MANIFEST]),
     }

@@ -29,6 +29,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import struct
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +49,7 @@ __all__ = [
     "require_tools",
     "prepare_source",
     "float_math",
+    "float_literals",
     "quiet_unused_parameters",
     "cross_makefile",
     "parse_size",
@@ -237,6 +239,26 @@ def float_math(source: str) -> str:
     return _LIBM_CALL.sub(lambda m: m.group(1) + "f(", source)
 
 
+_LITERAL_OPERAND = re.compile(r"(?<=\()(\d+\.\d*(?:[eE][+-]?\d+)?)(?=\*)")
+
+
+def float_literals(source: str) -> str:
+    """``source`` with ``f`` on each exact literal factor (``(2.*a)`` to ``(2.f*a)``).
+
+    CasADi writes its ``twice`` as ``(2.*a)``. In single precision a double literal in a
+    binary expression promotes the other operand to double (``-Wdouble-promotion``; in
+    software on a single-precision FPU). Only literals that float32 represents exactly are
+    rewritten, so no value changes.
+    """
+
+    def fix(m: re.Match) -> str:
+        text = m.group(1)
+        v = float(text)
+        return text + "f" if float(struct.unpack("f", struct.pack("f", v))[0]) == v else text
+
+    return _LITERAL_OPERAND.sub(fix, source)
+
+
 def quiet_unused_parameters(source: str) -> str:
     """``source`` with ``(void)p;`` for every parameter of every function it defines.
 
@@ -262,11 +284,12 @@ def prepare_source(path: Path, precision: str) -> None:
     """Rewrite CasADi's generated ``path`` in place for a warning-free cross build.
 
     Unused parameters are marked (:func:`quiet_unused_parameters`); in single precision the
-    libm calls take their ``float`` forms (:func:`float_math`).
+    libm calls take their ``float`` forms (:func:`float_math`) and exact literal operands
+    their ``f`` suffix (:func:`float_literals`).
     """
     text = quiet_unused_parameters(path.read_text(encoding="utf-8"))
     if precision == "single":
-        text = float_math(text)
+        text = float_literals(float_math(text))
     path.write_text(text, encoding="utf-8")
 
 

@@ -686,7 +686,7 @@ int main(void) {{
       fprintf(stderr, "evaluation failed\\n");
       return 1;
     }}
-    if (!(cond_delta < 1e8)) printf("warning: Delta is (nearly) singular, do not apply U\\n");
+    if (!(cond_delta < 1e8{lit})) printf("warning: Delta is (nearly) singular, do not apply U\\n");
     /* ... send u to the motors; here u is held and applied unchanged ... */
     if (tiltcas_law_update({update_call}) != 0) return 1; /* in place */
     printf("k = %d: U = [%.6g, %.6g, %.6g, %.6g] rad/s^2, s[0] = %.6g\\n", k, (double)u[0],
@@ -700,10 +700,10 @@ int main(void) {{
 LAW_TEST_C = """\
 /* Compares the compiled {law} law with reference vectors computed at export time by the
  * CasADi SX Functions law_command and law_update of tiltcas' sampled controller
- * (ExtendedLoop.law_step_functions, composed with the measurement) in double precision.
- * Error: |a - b| / max(1, |b|) for u, cond_delta and every state, |a - b| / |b| for
- * det_delta; NaN counts as failure. Also checks the in-place update (s_next == s) and the
- * initial state. Exit status 0 iff all pass. */
+ * (ExtendedLoop.law_step_functions, composed with the measurement) in double precision
+ * (single precision: at the inputs rounded to float32). Errors and tolerances: see
+ * README.md and reference_data.h. NaN counts as failure. Also checks the in-place update
+ * (s_next == s) and the initial state. Exit status 0 iff all pass. */
 #include <math.h>
 #include <stdio.h>
 #include "tiltcas_controller.h"
@@ -715,14 +715,18 @@ static double rel(double a, double b, double floor) {{
   return fabs(a - b) / s;
 }}
 
-static void worse(double e, double* worst, int* bad) {{
-  if (!(e <= TILTCAS_TOLERANCE)) *bad = 1; /* also catches NaN */
+/* Error e against tolerance tol: keep the worst error and the worst e / tol. */
+static void worse(double e, double tol, double* worst, double* ratio, int* bad) {{
+  if (!(e <= tol)) *bad = 1; /* also catches NaN */
   if (e > *worst || e != e) *worst = e;
+  if (e / tol > *ratio || e != e) *ratio = e / tol;
 }}
 
 int main(void) {{
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
   double eu = 0.0, ed = 0.0, ec = 0.0, es = 0.0, e0 = 0.0;
+  double ru = 0.0, rd = 0.0, rc = 0.0, rs = 0.0, r0 = 0.0;
+  double tol_s = TILTCAS_TOLERANCE + TILTCAS_TOL_STATE;
   int i, k, bad = 0, inplace = 0;
   {symbol}_command_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   if (sz_arg > TILTCAS_SZ_ARG || sz_res > TILTCAS_SZ_RES || sz_iw > TILTCAS_SZ_IW
@@ -739,17 +743,23 @@ int main(void) {{
   }}
   for (i = 0; i < TILTCAS_N_TESTS; ++i) {{
     {real} u[4], det_delta, cond_delta, s_next[TILTCAS_N_STATES], s[TILTCAS_N_STATES], s0[TILTCAS_N_STATES];
+    double cond = REF_COND[i], scale = 1.0;
     if (tiltcas_law_command({command_call}) != 0 || tiltcas_law_update({update_call}) != 0
         || tiltcas_law_init({init_call}) != 0) {{
       printf("FAIL: evaluation %d returned an error\\n", i);
       return 1;
     }}
-    for (k = 0; k < 4; ++k) worse(rel((double)u[k], REF_U[i][k], 1.0), &eu, &bad);
-    worse(rel((double)det_delta, REF_DET[i], 0.0), &ed, &bad);
-    worse(rel((double)cond_delta, REF_COND[i], 1.0), &ec, &bad);
+    for (k = 0; k < 4; ++k)
+      if (TILTCAS_NORMWISE && fabs(REF_U[i][k]) > scale) scale = fabs(REF_U[i][k]);
+    for (k = 0; k < 4; ++k)
+      worse(rel((double)u[k], REF_U[i][k], scale), TILTCAS_TOLERANCE + TILTCAS_TOL_U * cond, &eu, &ru, &bad);
+    worse(rel((double)det_delta, REF_DET[i], 0.0), TILTCAS_TOLERANCE + TILTCAS_TOL_DET * cond, &ed, &rd,
+          &bad);
+    worse(rel((double)cond_delta, cond, 1.0), TILTCAS_TOLERANCE + TILTCAS_TOL_COND * cond, &ec, &rc, &bad);
     for (k = 0; k < TILTCAS_N_STATES; ++k) {{
-      worse(rel((double)s_next[k], REF_S_NEXT[i][k], 1.0), &es, &bad);
-      worse(rel((double)s0[k], REF_S0[i][k], 1.0), &e0, &bad);
+      double b = REF_S_NEXT[i][k], b0 = REF_S0[i][k];
+      worse(fabs((double)s_next[k] - b) / S_SCALE(REF_S_MAG, i, k, b), tol_s, &es, &rs, &bad);
+      worse(fabs((double)s0[k] - b0) / S_SCALE(REF_S0_MAG, i, k, b0), tol_s, &e0, &r0, &bad);
       s[k] = REF_S[i][k];
     }}
     if (tiltcas_law_update({inplace_call}) != 0) return 1; /* s_next == s */
@@ -757,7 +767,9 @@ int main(void) {{
       if (!(s[k] == s_next[k])) inplace = 1;
   }}
   printf("%d reference vectors: max relative error u %.3e, det_delta %.3e, cond_delta %.3e, "
-         "s_next %.3e, s0 %.3e (tolerance %g)\\n", TILTCAS_N_TESTS, eu, ed, ec, es, e0, TILTCAS_TOLERANCE);
+         "s_next %.3e, s0 %.3e\\n", TILTCAS_N_TESTS, eu, ed, ec, es, e0);
+  printf("largest error / tolerance: u %.3g, det_delta %.3g, cond_delta %.3g, s_next %.3g, s0 %.3g\\n",
+         ru, rd, rc, rs, r0);
   if (inplace) printf("FAIL: the in-place update differs from the update into another array\\n");
   bad |= inplace;
   printf(bad ? "FAIL\\n" : "PASS\\n");
@@ -869,13 +881,12 @@ I_B = diag({inertia}) kg m^2, Kf = {Kf} N s^2, Km = {Km} N m s^2.
 
 ```sh
 make            # ./example: the calling sequence over five control periods
-make test       # {n_tests} reference vectors from the CasADi SX Functions, tolerance {tol:g}
+make test       # {n_tests} reference vectors from the CasADi SX Functions
 make bench      # nanoseconds per control period (command + update)
 ```
 
-`CC`, `CFLAGS`, `LDLIBS` can be overridden (`make test CC=clang`). The test's error is
-|a - b| / max(1, |b|) for `u`, `cond_delta` and every state, |a - b| / |b| for
-`det_delta`; it also checks that the in-place update (`s_next` = `s`) gives the same state
+`CC`, `CFLAGS`, `LDLIBS` can be overridden (`make test CC=clang`). The test's tolerance:
+{tol_text}. It also checks that the in-place update (`s_next` = `s`) gives the same state
 and the initial state of `tiltcas_law_init`.
 
 ## The calling sequence
