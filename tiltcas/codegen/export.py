@@ -889,13 +889,14 @@ def _law_reference_vectors(
 def _state_magnitudes(fns, data: dict, law: str, gait) -> tuple[np.ndarray, np.ndarray]:
     """(|J| |z|) of ``s_next`` and of ``s0``: each component's magnitude of computation.
 
-    For a map evaluated in floating point with unit roundoff u, the error of component k
-    is about c u (|J| |z|)_k (c a small multiple of the operations on the path; exact for a
-    linear map, to first order otherwise): the scale of the single-precision test.
+    The scale of the single-precision test: for a linear map with exact coefficients,
+    |fl(A z) - A z| <= gamma_n (|A| |z|) with gamma_n ~ n u; here the coefficients are
+    computed too and the maps are only linear to first order, so the factor c of the test
+    (c u (|J| |z|)_k) is measured, not derived.
     """
-    cmd, upd, init = fns
+    _, upd, init = fns
     out = []
-    for fn, extra in ((upd, ["u_held", "u_applied", "dt"]), (init, [])):
+    for fn in (upd, init):
         ins = fn.sx_in()
         z = ca.vertcat(*[ca.vec(v) for v in ins])
         J = ca.jacobian(fn.call(ins)[0], z)
@@ -907,7 +908,6 @@ def _state_magnitudes(fns, data: dict, law: str, gait) -> tuple[np.ndarray, np.n
             v = data[keys[name]]
             args.append(v[None, :] if v.ndim == 1 else v.T)
         out.append(np.asarray(mag.map(len(data["dt"]))(*args)).T)
-        del extra
     return out[0], out[1]
 
 
