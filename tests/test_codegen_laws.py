@@ -213,6 +213,69 @@ def test_a_closed_loop_flight_of_the_c_law_matches_the_sampled_simulator(tmp_pat
     assert np.ptp(res.varpi, axis=0).min() > 5.0  # a real flight: the rotors move
 
 
+@pytest.mark.parametrize("name", LAWS)
+def test_the_single_precision_law_flies_like_the_double_one(tmp_path, name):
+    """The float export (built for the host) in the loop of the test above, against the
+    double one: Gait 1, 20 s at 250 Hz, +10 % mass, -10 % K_f.
+
+    Measured (gcc 12.2), largest differences over the 5001 samples (integral / INDI):
+    attitude 1.5e-6 / 9.4e-7 rad, Z 2.6e-6 / 1.7e-6 m, U 5.6e-4 / 7.4e-4 rad/s^2. Bounds:
+    attitude 1e-4 rad (issue 26's bound for the FL law), Z 1e-5 m, U 5e-3 rad/s^2 (those of
+    the FL law's single-precision flight).
+    """
+    if not HAVE_CC:
+        pytest.skip("no C compiler")
+    import subprocess
+
+    from tiltcas.codegen.builder import find_compiler
+    from tiltcas.flight.law_export import export_law_controller
+    from tiltcas.flight.rotorpy_flight import CLawController, law_controller
+    from tiltcas.flight.simulator import Simulator
+    from tiltcas.flight.vehicles import ControlTiming, ParameterErrors, PlantOptions, VehicleSpec
+
+    law, gains = ControlLaw(name), default_gains(name)[0]
+    rate, duration = 250.0, 20.0
+    spec = VehicleSpec(
+        plant=PlantOptions("rigid", errors=ParameterErrors.of(m=0.1, Kf=-0.1)), timing=ControlTiming(rate)
+    )
+    sim = Simulator(spec, law=law)
+    res = sim.run(GAIT_1, gains, config=SimulationConfig(duration=duration, dt=1.0 / rate))
+    n = len(res.t)
+    ex = export_law_controller(tmp_path / "f", law, V, n_tests=4, precision="single")
+    lib = tmp_path / "libf.so"
+    src = [str(ex.directory / f"tiltcas_{name}.c"), str(ex.directory / "tiltcas_controller.c")]
+    cmd = [
+        find_compiler(),
+        "-O2",
+        "-std=c99",
+        "-fPIC",
+        "-shared",
+        "-ffp-contract=off",
+        *src,
+        "-o",
+        str(lib),
+        "-lm",
+    ]
+    subprocess.run(cmd, check=True)
+    single = CLawController(lib, law, ex.digest, precision="single")
+    xs, us, _ = _c_flight(single, sim, law, GAIT_1, gains, spec, res.x[0], n, 1.0 / rate)
+    xd, ud, _ = _c_flight(law_controller(law, V), sim, law, GAIT_1, gains, spec, res.x[0], n, 1.0 / rate)
+    R = xs[:, 6:15].reshape(n, 3, 3, order="F")
+    att_s = np.column_stack(
+        [np.arctan2(R[:, 2, 1], R[:, 2, 2]), -np.arcsin(R[:, 2, 0]), np.arctan2(R[:, 1, 0], R[:, 0, 0])]
+    )
+    R = xd[:, 6:15].reshape(n, 3, 3, order="F")
+    att_d = np.column_stack(
+        [np.arctan2(R[:, 2, 1], R[:, 2, 2]), -np.arcsin(R[:, 2, 0]), np.arctan2(R[:, 1, 0], R[:, 0, 0])]
+    )
+    d_att, d_z, d_u = np.abs(att_s - att_d).max(), np.abs(xs[:, 2] - xd[:, 2]).max(), np.abs(us - ud).max()
+    print(f"{name}: single vs double over 20 s: attitude {d_att:.2e} rad, Z {d_z:.2e} m, U {d_u:.2e} rad/s^2")
+    assert d_att <= 1e-4 and d_z <= 1e-5 and d_u <= 5e-3
+    assert d_u > 1e-6  # not vacuous: the float law differs, at float's scale
+    # both settle: the last 2 s within the criterion's tolerances (0.02 rad, 0.02 m)
+    assert np.abs(att_s[-500:]).max() < 0.02 and np.abs(xs[-500:, 2]).max() < 0.02
+
+
 # --------------------------------------------------------------------------- bad input
 def _bad_gains_file(tmp_path):
     f = tmp_path / "bad.toml"

@@ -148,9 +148,16 @@ class CLawController:
         are passed at every call.
     digest : str
     keep : object, optional
+    precision : {"double", "single"}
+        The export's precision (every array ``double`` or ``float``); results are returned
+        as float64.
     """
 
-    def __init__(self, library: Path | str, law, digest: str, keep: object = None) -> None:
+    def __init__(
+        self, library: Path | str, law, digest: str, keep: object = None, precision: str = "double"
+    ) -> None:
+        if precision not in ("double", "single"):
+            raise ParameterError("precision", precision, "double or single")
         self.library = Path(library)
         self.control_law = law
         self.law = law.name
@@ -158,8 +165,10 @@ class CLawController:
         self._keep = keep
         self.needs_accelerometer = law.name == "indi"
         self._lib = ctypes.CDLL(str(self.library))
-        vec = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-        dbl, pdbl = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
+        self._dtype = np.float64 if precision == "double" else np.float32
+        vec = np.ctypeslib.ndpointer(dtype=self._dtype, flags="C_CONTIGUOUS")
+        dbl = ctypes.c_double if precision == "double" else ctypes.c_float
+        pdbl = ctypes.POINTER(dbl)
         n_meas = 2 if self.needs_accelerometer else 1  # xp (, f_b)
         common = [vec] * n_meas + [vec] * 5  # s, ref, alpha, gains, p
         self._init = self._lib.tiltcas_law_init
@@ -170,23 +179,24 @@ class CLawController:
         self._upd.argtypes = [*common, vec, vec, dbl, vec]
         for f in (self._init, self._cmd, self._upd):
             f.restype = ctypes.c_int
-        self.p = np.ascontiguousarray(law.params(), dtype=np.float64)
-        self.s = np.zeros(law.n_states)
-        self._u = np.zeros(4)
-        self._det, self._cond = ctypes.c_double(), ctypes.c_double()
+        self.p = np.ascontiguousarray(law.params(), dtype=self._dtype)
+        self.s = np.zeros(law.n_states, dtype=self._dtype)
+        self._u = np.zeros(4, dtype=self._dtype)
+        self._det, self._cond = dbl(), dbl()
+        self._real = dbl
         self._last: list[np.ndarray] | None = None
 
     def _meas(self, xp: np.ndarray, f_b) -> list[np.ndarray]:
-        out = [np.ascontiguousarray(xp, dtype=np.float64)]
+        out = [np.ascontiguousarray(xp, dtype=self._dtype)]
         if self.needs_accelerometer:
             if f_b is None:
                 raise ParameterError("f_b", None, "the accelerometer's specific force (3) for the indi law")
-            out.append(np.ascontiguousarray(f_b, dtype=np.float64))
+            out.append(np.ascontiguousarray(f_b, dtype=self._dtype))
         return out
 
     def start(self, xp: np.ndarray, f_b=None) -> None:
         """The law's state at the first sample (``tiltcas_law_init``)."""
-        self.s = np.zeros(self.control_law.n_states)
+        self.s = np.zeros(self.control_law.n_states, dtype=self._dtype)
         if self._init(*self._meas(xp, f_b), self.s) != 0:
             self.s[:] = np.nan
 
@@ -194,20 +204,20 @@ class CLawController:
         self, xp: np.ndarray, ref: np.ndarray, alpha: np.ndarray, gains: np.ndarray, f_b=None
     ) -> tuple[np.ndarray, float, float]:
         """U (4), det(Delta), cond_1(Delta) at this sample; NaN if the C function reports a failure."""
-        rest = [np.ascontiguousarray(a, dtype=np.float64) for a in (ref, alpha, gains)]
+        rest = [np.ascontiguousarray(a, dtype=self._dtype) for a in (ref, alpha, gains)]
         self._last = [*self._meas(xp, f_b), self.s, *rest, self.p]
         status = self._cmd(*self._last, self._u, ctypes.byref(self._det), ctypes.byref(self._cond))
         if status != 0:
             return np.full(4, np.nan), float("nan"), float("nan")
-        return self._u.copy(), float(self._det.value), float(self._cond.value)
+        return self._u.astype(np.float64), float(self._det.value), float(self._cond.value)
 
     def advance(self, u_held: np.ndarray, u_applied: np.ndarray, dt: float) -> None:
         """Update the state in place over one period ``dt`` (inputs of the last call)."""
         if self._last is None:
             raise ParameterError("advance", "before a command", "a command at this sample first")
-        uh = np.ascontiguousarray(u_held, dtype=np.float64)
-        ua = np.ascontiguousarray(u_applied, dtype=np.float64)
-        if self._upd(*self._last, uh, ua, float(dt), self.s) != 0:
+        uh = np.ascontiguousarray(u_held, dtype=self._dtype)
+        ua = np.ascontiguousarray(u_applied, dtype=self._dtype)
+        if self._upd(*self._last, uh, ua, self._real(dt), self.s) != 0:
             self.s[:] = np.nan
 
 
