@@ -172,7 +172,7 @@ def add_law_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         dest="gains_file",
         help="a gains file (.toml or .json, as tiltcas tune writes): the law and its gains; "
-        "--law, --kp, --kpz, --ki, --indi-cutoff given beside it override it",
+        "--law, --kp, --kpz, --ki, --indi-cutoff given beside it override it (default: none)",
     )
 
 
