@@ -20,6 +20,7 @@ __all__ = [
     "seed_int",
     "int_in",
     "positive_int",
+    "add_gait_option",
     "add_gain_options",
     "gains_from_args",
     "add_law_options",
@@ -100,6 +101,18 @@ def seed_int(text: str) -> int:
     if not 0 <= n < 2**63:
         raise argparse.ArgumentTypeError(f"{text!r}: a seed is an integer in [0, 2**63)")
     return n
+
+
+def add_gait_option(parser: argparse.ArgumentParser, required: bool = True, help: str | None = None) -> None:
+    """``--gait A1 A2 A3 A4``: the four tilt angles, rad (finite)."""
+    parser.add_argument(
+        "--gait",
+        nargs=4,
+        type=finite_float,
+        required=required,
+        metavar=("A1", "A2", "A3", "A4"),
+        help=help or "tilt angles alpha1..alpha4, rad (required)",
+    )
 
 
 def add_gain_options(parser: argparse.ArgumentParser) -> None:

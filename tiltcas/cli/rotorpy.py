@@ -7,6 +7,7 @@ import argparse
 from tiltcas.cli.common import (
     add_criteria_options,
     add_gain_options,
+    add_gait_option,
     add_law_options,
     criteria_from_args,
     finite_float,
@@ -32,14 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "gait (RotorPy's motor lag, rotor drag and wind kept); the flight is judged by tiltcas's "
         "stability criterion. Needs rotorpy and a C compiler. See docs/rotorpy.md.",
     )
-    p.add_argument(
-        "--gait",
-        nargs=4,
-        type=finite_float,
-        required=True,
-        metavar=("A1", "A2", "A3", "A4"),
-        help="tilt angles alpha1..alpha4, rad (required)",
-    )
+    add_gait_option(p)
     add_law_options(p)  # --law paper|integral|indi, --ki, --indi-cutoff, --gains FILE: exported as C
     from tiltcas.flight.simulator import START_KINDS
 

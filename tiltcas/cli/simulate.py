@@ -8,6 +8,7 @@ import sys
 from tiltcas.cli.common import (
     add_criteria_options,
     add_gain_options,
+    add_gait_option,
     add_law_options,
     add_plant_options,
     add_simulation_options,
@@ -42,14 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Closed-loop flight from the initial condition of Section 5.3 "
         "(or another start) to the zero attitude-altitude reference.",
     )
-    p.add_argument(
-        "--gait",
-        nargs=4,
-        type=finite_float,
-        required=True,
-        metavar=("A1", "A2", "A3", "A4"),
-        help="tilt angles alpha1..alpha4, rad (required)",
-    )
+    add_gait_option(p)
     from tiltcas.flight.simulator import START_KINDS
 
     p.add_argument(

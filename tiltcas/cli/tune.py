@@ -7,12 +7,12 @@ import sys
 
 from tiltcas.cli.common import (
     add_criteria_options,
+    add_gait_option,
     add_plant_options,
     add_simulation_options,
     add_start_option,
     config_from_args,
     criteria_from_args,
-    finite_float,
     positive_float,
     print_json,
     vehicle_spec_from_args,
@@ -33,14 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "closed loop's linearisation at the equilibria of N plant variants (docs/laws.md). Every "
         "variant is also flown before and after, judged by the unchanged stability criterion.",
     )
-    p.add_argument(
-        "--gait",
-        nargs=4,
-        type=finite_float,
-        required=True,
-        metavar=("A1", "A2", "A3", "A4"),
-        help="tilt angles alpha1..alpha4, rad (required)",
-    )
+    add_gait_option(p)
     p.add_argument("--law", choices=("integral", "indi"), required=True, help="the law to tune (required)")
     p.add_argument(
         "--robust",
