@@ -26,10 +26,18 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PO
 SLOW = [sys.executable, "-m", "tiltcas", "reproduce", "--quick", "--only", "admissible", "--no-progress"]
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT as a terminal's shell leaves it (a test runner started in
+    the background inherits it ignored, and a program started with SIGINT ignored keeps it so)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _interrupt_in_first_stage(out, sig):
     """Start reproduce, wait until its first stage has created its store, send ``sig``; exit status."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    p = subprocess.Popen([*SLOW, "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [*SLOW, "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint
+    )
     try:
         deadline = time.monotonic() + 300
         while not any((out / "store").glob("*.sqlite")):

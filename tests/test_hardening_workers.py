@@ -83,11 +83,17 @@ def _kill(procs: dict[int, int]) -> None:
                 pass
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT as a terminal's shell leaves it (a test runner started in
+    the background inherits it ignored, and a program started with SIGINT ignored keeps it so)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(argv, tmp_path, **kw):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "TMPDIR": str(tmp_path / "tmp")}
     (tmp_path / "tmp").mkdir(exist_ok=True)
     cmd = [sys.executable, "-m", "tiltcas", *argv, "--out", str(tmp_path / "atlas")]
-    return subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint, **kw)
 
 
 def _wait_workers(p, n: int, match: str) -> dict[int, int]:

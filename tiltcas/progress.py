@@ -10,7 +10,7 @@ and is silent otherwise) and a single long flight (``simulate``, ``track``).
   ``TILTCAS_NO_PROGRESS=1`` in the environment switches progress off for library use.
 * :func:`slow_step` prints a line when a step (a compile) is still running after
   :data:`NOTICE_AFTER` seconds, and how long it took once done: a quick step prints nothing.
-* :func:`flight_bar` shows a bar over the simulated time of one flight; the engines report
+* :func:`flight_bar` shows a bar over the simulated time of one flight (on a terminal); the engines report
   through :func:`tick` (nothing to do where no bar is open).
 """
 
@@ -97,6 +97,13 @@ def slow_step(what: str, after: float | None = None) -> Iterator[None]:
             print(f"tiltcas: {what}: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
 
 
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
 @contextlib.contextmanager
 def flight_bar(duration: float, desc: str) -> Iterator[None]:
     """A tqdm bar on stderr over ``duration`` simulated seconds, advanced by the engines' :func:`tick`.
@@ -116,7 +123,9 @@ def flight_bar(duration: float, desc: str) -> Iterator[None]:
         unit="s",
         unit_scale=False,
         file=sys.stderr,
-        disable=not enabled(),
+        # On a terminal only: a single flight's bar in a log file or a pipe is noise between
+        # the lines a script reads there (its one-line errors).
+        disable=not enabled() or not _is_terminal(sys.stderr),
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s flown [{elapsed}<{remaining}]",
     )
 

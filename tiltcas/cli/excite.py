@@ -51,8 +51,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--f-max", type=positive_float, default=2.0, help="highest frequency, Hz (default 2)")
     p.add_argument("--rate", type=positive_float, default=250.0, help="plan and log rate, Hz (default 250)")
     p.add_argument("--out", required=True, metavar="PLAN.csv", help="plan file to write")
-    p.add_argument("--fly", action="store_true", help="fly the plan on the simulator and write --log-out")
-    p.add_argument("--log-out", metavar="LOG.csv", help="log of the flight (with --fly)")
+    p.add_argument(
+        "--fly", action="store_true", help="fly the plan on the simulator and write --log-out (default: off)"
+    )
+    p.add_argument("--log-out", metavar="LOG.csv", help="log of the flight (with --fly) (default: none)")
     p.add_argument(
         "--log-noise",
         action="append",
@@ -60,7 +62,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="log noise: gyro (rad/s), accel (m/s^2), motor (rad/s), attitude (rad); "
         "default gyro=0.005 accel=0.05 motor=2 attitude=0",
     )
-    p.add_argument("--force", action="store_true", help="replace existing outputs that tiltcas wrote")
+    p.add_argument(
+        "--force", action="store_true", help="replace existing outputs that tiltcas wrote (default: off)"
+    )
     add_gain_options(p)
     p.set_defaults(kp=[3.0, 3.0, 1.0])
     add_plant_options(p)

@@ -58,7 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--motor-map",
         metavar="OUT_MIN,OUT_MAX,SPEED_MIN,SPEED_MAX",
-        help="ULog without esc_status: actuator_outputs -> motor speed (rad/s), an affine map",
+        help="ULog without esc_status: actuator_outputs -> motor speed (rad/s), an affine map "
+        "(default: none)",
     )
     p.add_argument(
         "--motor-order",
@@ -79,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="a parameter given, SI units (m, Kf, Km, L, Ixx, Iyy, Izz, com_x, com_y, com_z, Jr); "
         "repeat. Normally the mass and one length or inertia "
-        "(the log fixes their scale only up to one factor)",
+        "(the log fixes their scale only up to one factor) (default: none)",
     )
     p.add_argument(
         "--init", metavar="VEHICLE", help="vehicle file of the initial guess (default: the paper's vehicle)"
@@ -87,7 +88,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--plant", choices=("rigid", "paper"), default=d.plant, help=f"plant model (default: {d.plant})"
     )
-    p.add_argument("--rotor-inertia", action="store_true", help="estimate the rotor inertia J_r too")
+    p.add_argument(
+        "--rotor-inertia", action="store_true", help="estimate the rotor inertia J_r too (default: off)"
+    )
     p.add_argument(
         "--cutoff", type=positive_float, default=d.cutoff, help=f"low-pass cut-off, Hz (default {d.cutoff:g})"
     )
@@ -121,8 +124,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", required=True, metavar="VEHICLE.toml", help="vehicle file to write (.toml or .json)"
     )
-    p.add_argument("--force", action="store_true", help="replace an existing --out that tiltcas wrote")
-    p.add_argument("--plot", metavar="FIG.png", help="validation figure (png, pdf, svg)")
+    p.add_argument(
+        "--force", action="store_true", help="replace an existing --out that tiltcas wrote (default: off)"
+    )
+    p.add_argument("--plot", metavar="FIG.png", help="validation figure (png, pdf, svg) (default: none)")
     p.add_argument("--json", action="store_true", help="print the result as JSON (default: text)")
     p.set_defaults(func=run)
 

@@ -73,5 +73,6 @@ def vehicle_blocks(
         "rotor_inertia": plant.rotor_inertia if design == "rigid" else 0.0,
         "drift": "derived",
         "timing": timing.to_dict(),
+        "law": {"name": "paper"},  # the engines of these blocks (tracker, comparisons) fly the paper law
     }
     return {"plant": p, "design": d}
