@@ -108,6 +108,11 @@ def test_a_flight_bar_follows_the_simulated_time(engine, capsys, monkeypatch):
     done = [d for d, _ in seen]
     assert done == sorted(done) and sorted(set(done)) == [0.5, 1.0, 1.5, 2.0], done  # per chunk, to the end
     assert all(t == pytest.approx(2.0) for _, t in seen)
+    capsys.readouterr()
+    with progress.flight_bar(2.0, "simulate"):  # not a terminal (captured): no bar
+        fly()
+    assert "flown" not in capsys.readouterr().err
+    monkeypatch.setattr(progress, "_is_terminal", lambda stream: True)
     with progress.flight_bar(2.0, "simulate"):
         fly()
     err = capsys.readouterr().err
