@@ -55,7 +55,15 @@ def _interrupt_in_first_stage(out, sig):
 def test_a_run_interrupted_in_its_first_stage_is_resumed_without_force(tmp_path, capsys, sig):
     out = tmp_path / "repro"
     code, err = _interrupt_in_first_stage(out, sig)
-    assert code == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
+    # Ctrl-C: exit status 130, or the end by SIGINT itself, which a shell reports as 128 + 2 = 130
+    # too (Python ends that way when the interrupt lands while the interpreter shuts down, after
+    # the one-line message); the message must be there and be one line.
+    if sig == signal.SIGINT:
+        assert code in (130, -signal.SIGINT), err
+        assert err.strip().splitlines()[-1] == "tiltcas reproduce: interrupted", err
+        assert "Traceback" not in err, err
+    else:
+        assert code == -signal.SIGKILL, err
     assert (out / MANIFEST_NAME).is_file()  # written before the first stage
     if sig == signal.SIGINT:  # the interrupted stage's store is tiltcas's, in the manifest
         files = json.loads((out / MANIFEST_NAME).read_text())["files"]
