@@ -21,6 +21,7 @@ __all__ = [
     "int_in",
     "positive_int",
     "add_gait_option",
+    "add_reference_option",
     "add_gain_options",
     "gains_from_args",
     "add_law_options",
@@ -112,6 +113,18 @@ def add_gait_option(parser: argparse.ArgumentParser, required: bool = True, help
         required=required,
         metavar=("A1", "A2", "A3", "A4"),
         help=help or "tilt angles alpha1..alpha4, rad (required)",
+    )
+
+
+def add_reference_option(parser: argparse.ArgumentParser) -> None:
+    """``--reference PHI THETA PSI Z``: the constant reference y_r (default zero, Section 5.3)."""
+    parser.add_argument(
+        "--reference",
+        nargs=4,
+        type=finite_float,
+        default=[0.0, 0.0, 0.0, 0.0],
+        metavar=("PHI", "THETA", "PSI", "Z"),
+        help="constant reference y_r, rad and m (default: 0 0 0 0, Section 5.3)",
     )
 
 

@@ -9,6 +9,8 @@ from tiltcas.cli.common import (
     add_gain_options,
     add_gait_option,
     add_law_options,
+    add_reference_option,
+    add_start_option,
     criteria_from_args,
     finite_float,
     law_from_args,
@@ -35,22 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_gait_option(p)
     add_law_options(p)  # --law paper|integral|indi, --ki, --indi-cutoff, --gains FILE: exported as C
-    from tiltcas.flight.simulator import START_KINDS
 
-    p.add_argument(
-        "--start",
-        choices=START_KINDS,
-        default="paper",
-        help="initial condition (default: paper)",
-    )
-    p.add_argument(
-        "--reference",
-        nargs=4,
-        type=finite_float,
-        default=[0.0, 0.0, 0.0, 0.0],
-        metavar=("PHI", "THETA", "PSI", "Z"),
-        help="constant reference y_r, rad and m (default: 0 0 0 0)",
-    )
+    add_start_option(p, "initial condition (default: paper)")
+    add_reference_option(p)
     p.add_argument(
         "--duration", type=finite_float, default=20.0, metavar="T", help="simulated time, s (default: 20)"
     )

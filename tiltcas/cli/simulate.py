@@ -11,10 +11,11 @@ from tiltcas.cli.common import (
     add_gait_option,
     add_law_options,
     add_plant_options,
+    add_reference_option,
     add_simulation_options,
+    add_start_option,
     config_from_args,
     criteria_from_args,
-    finite_float,
     law_from_args,
     print_json,
     vehicle_spec_from_args,
@@ -44,22 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(or another start) to the zero attitude-altitude reference.",
     )
     add_gait_option(p)
-    from tiltcas.flight.simulator import START_KINDS
 
-    p.add_argument(
-        "--start",
-        choices=START_KINDS,
-        default="paper",
-        help="initial condition (default: paper, Section 5.3)",
-    )
-    p.add_argument(
-        "--reference",
-        nargs=4,
-        type=finite_float,
-        default=[0.0, 0.0, 0.0, 0.0],
-        metavar=("PHI", "THETA", "PSI", "Z"),
-        help="constant reference y_r, rad and m (default: 0 0 0 0, Section 5.3)",
-    )
+    add_start_option(p, "initial condition (default: paper, Section 5.3)")
+    add_reference_option(p)
     p.add_argument(
         "--reference-file",
         metavar="PLAN.csv",
