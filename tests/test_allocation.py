@@ -236,3 +236,72 @@ def test_exported_c_matches_python(tmp_path):
         (tmp_path / "other").mkdir()
         (tmp_path / "other" / "x.txt").write_text("keep")
         export_allocation(tmp_path / "other")
+
+
+@pytest.fixture(scope="module")
+def law_cbf_simulators():
+    from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.flight.simulator import Simulator
+    from tiltcas.model.laws import ControlLaw
+
+    return {name: CbfSimulator(Simulator(law=ControlLaw(name))) for name in ("integral", "indi")}
+
+
+@pytest.mark.parametrize("name", ["integral", "indi"])
+def test_robust_law_with_inactive_bounds_is_the_law_s_own_flight(law_cbf_simulators, name):
+    """Stage 1 is the law's own command: with no bound active the flight is the Simulator's."""
+    from tiltcas.model.laws import default_gains
+
+    cs = law_cbf_simulators[name]
+    gains = default_gains(name)[0]
+    cfg = SimulationConfig(duration=2.0)
+    exact = cs.sim.run(GAIT_1, gains, config=cfg)
+    wide = CbfLimits(varpi_min=1.0, varpi_max=1e5, u_max=1e9, gamma=1e4)
+    flight = cs.run(GAIT_1, wide, gains, config=cfg)
+    np.testing.assert_allclose(flight.result.x, exact.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(flight.result.u, exact.u, rtol=0, atol=1e-9)
+    assert flight.allocation.qp_steps == 0
+    assert flight.to_dict()["law"]["name"] == name
+
+
+def test_integral_law_stops_integrating_while_the_filter_binds(law_cbf_simulators):
+    """Conditional integration: the integrators' rates are e when U = U_fl, zero when the QP changed U."""
+    cs = law_cbf_simulators["integral"]
+    post = cs._post
+    rng = np.random.default_rng(3)
+    x = np.concatenate([closed_state_of(GAIT_1), rng.normal(0, 0.1, 4)])
+    u_fl = rng.normal(0, 10, 4)
+    e = rng.normal(0, 0.1, 4)
+    free = np.asarray(post(x, GAIT_1, u_fl, u_fl, e)).ravel()
+    held = np.asarray(post(x, GAIT_1, u_fl + np.array([0, 0, 1e-3, 0]), u_fl, e)).ravel()
+    np.testing.assert_array_equal(free[-4:], e)
+    np.testing.assert_array_equal(held[-4:], np.zeros(4))
+    # The plant part is the plant's under the applied U in both.
+    assert not np.array_equal(free[:-4], held[:-4])
+
+
+def test_robust_laws_fly_gaits_1_and_2_under_a_binding_rate_bound(cbf_simulator, law_cbf_simulators):
+    """|U_i| <= 80 rad/s^2 binds in the first seconds of both gaits; both new laws still settle.
+
+    Under the paper law with its gains (3, 3, 1) neither gait is stable at this bound.
+    """
+    from tiltcas.model.laws import default_gains
+
+    cfg = SimulationConfig(duration=20.0)
+    lim = CbfLimits(u_max=80.0)
+    for gait in (GAIT_1, GAIT_2):
+        assert not cbf_simulator.run(gait, lim, config=cfg).result.verdict.stable
+    for name, cs in law_cbf_simulators.items():
+        for gait in (GAIT_1, GAIT_2):
+            flight = cs.run(gait, lim, default_gains(name)[0], config=cfg)
+            assert flight.result.verdict.stable, (name, gait, flight.result.verdict)
+            assert flight.allocation.qp_steps > 0
+            assert flight.allocation.failures == []
+            assert np.abs(flight.result.u).max() <= lim.u_max * (1 + 1e-9)
+
+
+def closed_state_of(gait):
+    from tiltcas.flight.simulator import closed_loop_state, initial_state
+    from tiltcas.model.params import Vehicle
+
+    return closed_loop_state(np.asarray([initial_state("paper", gait, Vehicle())]))[0]

@@ -42,7 +42,8 @@ from tiltcas.flight.simulator import (
     closed_loop_state,
 )
 from tiltcas.flight.stability import BatchMonitor
-from tiltcas.model.dynamics import N_PLANT, euler_yaw_rate, trig_from_rotation
+from tiltcas.model.dynamics import N_PLANT, euler_rates, euler_yaw_rate, trig_from_rotation
+from tiltcas.model.laws import filter_rates, indi_command, integral_command
 from tiltcas.model.params import REQUIRED_SIGNS, Gains, SimulationConfig
 from tiltcas.model.rk4 import rk4_chunk
 
@@ -227,8 +228,12 @@ class CbfSimulator:
     Parameters
     ----------
     simulator : Simulator, optional
-        Supplies the plant, the law, the reference and the criterion (default: a new
-        ``Simulator()``); its ``backend`` (``"sx"`` or ``"compiled"``) is used too.
+        Supplies the vehicle, the gait law (``Simulator(law=)``: the paper's, ``integral`` or
+        ``indi``), the reference and the criterion (default: a new ``Simulator()``); its
+        ``backend`` (``"sx"`` or ``"compiled"``) is used too. The flights fly the idealised
+        plant of the simulator's vehicle. With the integral law the integrators stop on
+        every loop while the filter changes the command (conditional integration); INDI's
+        actuator filter reads the filtered command.
     solver : str
         Stage-2 solver of :func:`tiltcas.allocation.cbf_qp.cbf_qp_function` (default ``"enum"``:
         the exact SX enumeration in the SX backend, and in the compiled backend PDAS
@@ -240,6 +245,9 @@ class CbfSimulator:
     def __init__(self, simulator: Simulator | None = None, solver: str = "enum") -> None:
         self.sim = simulator if simulator is not None else Simulator()
         self.solver = solver
+        #: The gait law the flights fly (the simulator's), and its own states after the 23.
+        self.control_law = self.sim.control_law
+        self.n_law = self.control_law.n_states
         # Compiled: a few PDAS steps warm-started from U_fl, the enumeration only where
         # they fail the KKT check; its C branches (tiltcas.allocation.pdas; the same
         # optimum, see there).
@@ -250,12 +258,18 @@ class CbfSimulator:
         self._chunks: dict[tuple[int, int, int], object] = {}
 
     # ------------------------------------------------------------------ building
-    def _build_closed_loop(self) -> ca.Function:
-        sim = self.sim
-        model, law = sim.model, sim.law
-        t, x = ca.SX.sym("t"), ca.SX.sym("x", N_CL)
-        alpha, gains, offset = ca.SX.sym("alpha", 4), ca.SX.sym("gains", 12), ca.SX.sym("offset", 4)
-        xp, psi_c = x[0:N_PLANT], x[N_PLANT]
+    def _law_terms(self, t: ca.SX, x: ca.SX, alpha: ca.SX, gains: ca.SX, offset: ca.SX) -> dict:
+        """The gait law's pieces on the closed-loop state ``x`` (23 + the law's own states).
+
+        ``u_fl`` the law's command by exact inversion; ``v`` and ``off`` with
+        Delta U_fl = v - off, what stage 2 matches: ``off`` is Ma for the paper and
+        integral laws, and y3_f - Delta U_f for INDI (its increment gives
+        Delta U = v - y3_f + Delta U_f, y3_f the filtered third output derivative);
+        ``sd`` what the rates of the law's states need besides the applied U.
+        """
+        sim, model, law = self.sim, self.sim.model, self.sim.law
+        name = self.control_law.name
+        xp, psi_c, s = x[0:N_PLANT], x[N_PLANT], x[N_CL:]
         xc = model.measure(xp)
         psi = unwrap_near(xc[2], psi_c)  # the continuous yaw, as in the Simulator
         xc = ca.vertcat(xc[0:2], psi, xc[3:])
@@ -263,38 +277,110 @@ class CbfSimulator:
         # The law exactly as the Simulator evaluates it (trig read off W_R), so that
         # stage 1 reproduces the exact-FL flight; Delta and Ma for stage 2.
         trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
-        u_fl, det, cond, v = law.control_trig(xc, trig, ref, model.F(alpha), model.tau(alpha), gains)
-        delta, ma = law.decoupling(xc, alpha)
+        Fm, Tm = model.F(alpha), model.tau(alpha)
+        out = {"xp": xp, "trig": trig, "xc": xc, "psi": psi}
+        if name == "paper":
+            u_fl, det, cond, v = law.control_trig(xc, trig, ref, Fm, Tm, gains)
+            return {**out, "u_fl": u_fl, "det": det, "cond": cond, "v": v, "sd": ca.SX(0, 1)}
+        p_law = ca.DM(self.control_law.params())
+        y, y1, y2, delta, ma = law.parts_trig(xc, trig, Fm, Tm)
+        if name == "integral":
+            u_fl, det, cond, v, e = integral_command(y, y1, y2, delta, ma, ref, gains, p_law, s)
+            return {**out, "u_fl": u_fl, "det": det, "cond": cond, "v": v, "delta": delta, "off": ma, "sd": e}
+        wc, zeta = p_law[0], p_law[1]
+        s_f, s_d, a_f, a_d, u_f = s[0:3], s[3:6], s[6], s[7], s[8:12]
+        sig = euler_rates(trig, xc[9:12])  # the gyro's rates through the exact kinematics
+        y1m = ca.vertcat(sig, xc[8])
+        acc = model.plant_ft(xp, ca.DM.zeros(4), Fm, Tm)[5]  # Z'', the accelerometer's (U-free)
+        s_f1, s_d1 = filter_rates(s_f, s_d, sig, wc, zeta)
+        a_f1, a_d1 = filter_rates(a_f, a_d, acc, wc, zeta)
+        y3m = ca.vertcat(s_d1, a_d)
+        u_fl, det, cond, v = indi_command(y, y1m, ca.vertcat(s_d, a_f), y3m, delta, u_f, ref, gains)
+        off = y3m - ca.mtimes(delta, u_f)
+        sd = ca.vertcat(s_f1, s_d1, a_f1, a_d1)
+        return {**out, "u_fl": u_fl, "det": det, "cond": cond, "v": v, "delta": delta, "off": off, "sd": sd}
+
+    def _law_rates(self, x: ca.SX, u: ca.SX, u_fl: ca.SX, sd: ca.SX) -> ca.SX:
+        """Rates of the law's own states under the applied U (the allocation's output).
+
+        The integral law integrates conditionally: every loop stops while the filter
+        changes the command (U != U_fl), as under motor limits, so the integrators do
+        not wind up against a bound the QP holds. INDI's actuator filter reads the
+        applied U: its increment is taken on what the motors were given.
+        """
+        name = self.control_law.name
+        if name == "paper":
+            return ca.SX(0, 1)
+        if name == "integral":
+            return ca.if_else(ca.mmax(ca.fabs(u - u_fl)) > 0, ca.DM.zeros(4), sd)
+        p = self.control_law.params()
+        s = x[N_CL:]
+        return ca.vertcat(sd, *filter_rates(s[8:12], s[12:16], u, float(p[0]), float(p[1])))
+
+    def law_start(self, x_cl: np.ndarray, gaits: Sequence[Sequence[float]]) -> np.ndarray:
+        """The law's states at the start of flights: (n_law, n) for the 23-row states ``x_cl``.
+
+        As the Simulator's: integrators at zero; INDI's filters at rest on the first
+        measurement (Euler rates, Z''), U_f = 0 (the motors hold their speed).
+        """
+        n = x_cl.shape[1]
+        if self.control_law.name != "indi":
+            return np.zeros((self.n_law, n))
+        x, alpha = ca.SX.sym("x", N_CL), ca.SX.sym("alpha", 4)
+        xp = x[0:N_PLANT]
+        trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
+        model = self.sim.model
+        sig = euler_rates(trig, model.measure(xp)[9:12])
+        acc = model.plant_ft(xp, ca.DM.zeros(4), model.F(alpha), model.tau(alpha))[5]
+        s0 = ca.vertcat(sig, ca.SX.zeros(3), acc, ca.SX.zeros(9))
+        fn = ca.Function("cbf_law_init", [x, alpha], [s0]).map(n)
+        return np.asarray(fn(x_cl, np.asarray(gaits, dtype=float).T)).reshape(self.n_law, n)
+
+    def _build_closed_loop(self) -> ca.Function:
+        n_x = N_CL + self.n_law
+        t, x = ca.SX.sym("t"), ca.SX.sym("x", n_x)
+        alpha, gains, offset = ca.SX.sym("alpha", 4), ca.SX.sym("gains", 12), ca.SX.sym("offset", 4)
+        lt = self._law_terms(t, x, alpha, gains, offset)
+        xp, trig, xc, psi, sd = lt["xp"], lt["trig"], lt["xc"], lt["psi"], lt["sd"]
         # Two Functions: the law (always needed) and Delta, v - Ma (only by stage 2, so the
         # compiled backend's short-circuit skips their evaluation too).
         pre = ca.Function(
             "cbf_pre",
             [t, x, alpha, gains, offset],
-            [u_fl, v, xp[18:22], ca.vertcat(det, cond, xc[0], xc[1], psi)],
+            [lt["u_fl"], lt["v"], xp[18:22], ca.vertcat(lt["det"], lt["cond"], xc[0], xc[1], psi), sd],
             ["t", "x", "alpha", "gains", "offset"],
-            ["u_fl", "v", "varpi", "out"],
+            ["u_fl", "v", "varpi", "out", "sd"],
         )
+        if self.control_law.name == "paper":
+            delta, ma = self.sim.law.decoupling(xc, alpha)
+        else:  # the reference and the gains do not enter Delta or the offset term
+            delta, ma = lt["delta"], lt["off"]
         dec = ca.Function("cbf_decoupling", [x, alpha], [delta, ma], ["x", "alpha"], ["delta", "ma"])
-        u = ca.SX.sym("u", 4)
+        u, u_law, sd_in = ca.SX.sym("u", 4), ca.SX.sym("u_fl", 4), ca.SX.sym("sd", sd.shape[0])
+        model = self.sim.model
         xdot = ca.vertcat(
-            model.plant_ft(xp, u, model.F(alpha), model.tau(alpha)), euler_yaw_rate(trig, xp[15:18])
+            model.plant_ft(xp, u, model.F(alpha), model.tau(alpha)),
+            euler_yaw_rate(trig, xp[15:18]),
+            self._law_rates(x, u, u_law, sd_in),
         )
-        post = ca.Function("cbf_post", [x, alpha, u], [xdot], ["x", "alpha", "u"], ["xdot"])
+        post = ca.Function(
+            "cbf_post", [x, alpha, u, u_law, sd_in], [xdot], ["x", "alpha", "u", "u_fl", "sd"], ["xdot"]
+        )
         self._pre, self._post = pre, post
         # "sx": one SX graph, the QP evaluated at every stage (branch-free). "compiled": an
         # MX graph whose QP branch is skipped when stage 1 holds (a short-circuit switch
         # in the generated C), the common case.
         short = self.sim.backend == "compiled" or not self.allocation.is_a("SXFunction")
         sym = ca.MX.sym if short else ca.SX.sym
-        tm, xm = sym("t"), sym("x", N_CL)
+        tm, xm = sym("t"), sym("x", n_x)
         am, gm, om, lm = sym("alpha", 4), sym("gains", 12), sym("offset", 4), sym("limits", N_LIMITS)
-        u_fl_m, v_m, varpi_m, out_m = pre(tm, xm, am, gm, om)
+        u_fl_m, v_m, varpi_m, out_m, sd_m = pre(tm, xm, am, gm, om)
         if short:
             # Function.if_else hands the law's outputs to the chosen case: the QP case
             # gets U_fl, v and varpi as arguments and evaluates only Delta, Ma and the QP
             # (ca.if_else(..., True) would lift the law into the case and evaluate it twice).
             inside = cbf_inside_function()(u_fl_m, varpi_m, lm)
-            cx, cal, cu = ca.MX.sym("x", N_CL), ca.MX.sym("alpha", 4), ca.MX.sym("u_fl", 4)
+            cx, cal, cu = ca.MX.sym("x", n_x), ca.MX.sym("alpha", 4), ca.MX.sym("u_fl", 4)
             cv, cw, cl = ca.MX.sym("v", 4), ca.MX.sym("varpi", 4), ca.MX.sym("limits", N_LIMITS)
             case_in = [cx, cal, cu, cv, cw, cl]
             keep = ca.Function("cbf_alloc_keep", case_in, [ca.vertcat(cu, ca.DM.zeros(13))])
@@ -311,7 +397,7 @@ class CbfSimulator:
         return ca.Function(
             "cbf_closed_loop",
             [tm, xm, am, gm, om, lm],
-            [post(xm, am, u_m), ca.vertcat(u_m, out_m), flags_m],
+            [post(xm, am, u_m, u_fl_m, sd_m), ca.vertcat(u_m, out_m), flags_m],
             ["t", "x", "alpha", "gains", "offset", "limits"],
             ["xdot", "out", "flags"],
         )
@@ -338,15 +424,16 @@ class CbfSimulator:
 
     def _build_fast_step(self) -> ca.Function:
         """The RK4 step with U = U_fl at every stage, and whether U_fl was inside the box at all four (SX)."""
-        z = ca.SX.sym("z", 1 + N_CL)
+        z = ca.SX.sym("z", 1 + N_CL + self.n_law)
         alpha, gains, offset = ca.SX.sym("alpha", 4), ca.SX.sym("gains", 12), ca.SX.sym("offset", 4)
         lim, h = ca.SX.sym("limits", N_LIMITS), ca.SX.sym("dt")
         t, x = z[0], z[1:]
         inside_fn = cbf_inside_function()
 
         def f(tt, xx):
-            u_fl, _, varpi, out = self._pre(tt, xx, alpha, gains, offset)
-            return self._post(xx, alpha, u_fl), ca.vertcat(u_fl, out), inside_fn(u_fl, varpi, lim)
+            u_fl, _, varpi, out, sd = self._pre(tt, xx, alpha, gains, offset)
+            xdot = self._post(xx, alpha, u_fl, u_fl, sd)
+            return xdot, ca.vertcat(u_fl, out), inside_fn(u_fl, varpi, lim)
 
         k1, out, i1 = f(t, x)
         k2, _, i2 = f(t + h / 2, x + h / 2 * k1)
@@ -357,7 +444,7 @@ class CbfSimulator:
         return ca.Function(
             "cbf_rk4_fast",
             [z, alpha, gains, offset, lim, h],
-            [ca.vertcat(t + h, x_next), ca.vertcat(x, out, ca.DM.zeros(13), 0), ok],
+            [ca.vertcat(t + h, x_next), ca.vertcat(x[0:N_CL], out, ca.DM.zeros(13), 0), ok],
             ["z", "alpha", "gains", "offset", "limits", "dt"],
             ["z_next", "sample", "inside"],
             {"cse": True},
@@ -365,7 +452,7 @@ class CbfSimulator:
 
     def _build_rk4_step(self) -> ca.Function:
         sym = ca.SX.sym if self.closed_loop.is_a("SXFunction") else ca.MX.sym
-        z = sym("z", 1 + N_CL)
+        z = sym("z", 1 + N_CL + self.n_law)
         alpha, gains, offset = sym("alpha", 4), sym("gains", 12), sym("offset", 4)
         lim, h = sym("limits", N_LIMITS), sym("dt")
         t, x = z[0], z[1:]
@@ -382,7 +469,7 @@ class CbfSimulator:
         return ca.Function(
             "cbf_rk4_step",
             [z, alpha, gains, offset, lim, h],
-            [ca.vertcat(t + h, x_next), ca.vertcat(x, out, flags, failed)],
+            [ca.vertcat(t + h, x_next), ca.vertcat(x[0:N_CL], out, flags, failed)],
             ["z", "alpha", "gains", "offset", "limits", "dt"],
             ["z_next", "sample"],
         )
@@ -490,7 +577,8 @@ class CbfSimulator:
         n, dt, n_total = len(gaits), config.dt, config.n_steps
         n_chunk = max(1, min(int(round(config.chunk / dt)), n_total))
         threads = threads or os.cpu_count() or 1
-        z = np.vstack([np.zeros((1, n)), closed_loop_state(x0_arr).T])
+        x_cl = closed_loop_state(x0_arr).T
+        z = np.vstack([np.zeros((1, n)), x_cl, self.law_start(x_cl, gaits)])
         alpha = np.asarray(gaits, dtype=float).T
         gmat = np.array([k.as_vector() for k in gain_list]).T
         offs = np.tile(offset.reshape(4, 1), (1, n))
@@ -554,9 +642,9 @@ class CbfSimulator:
             _, outs, flags = fin(
                 t_end[0], z[1:, alive], alpha[:, alive], gmat[:, alive], offs[:, alive], lim[:, alive]
             )
-            samples = np.concatenate([z[1:, alive].T, np.asarray(outs).T, np.asarray(flags).T], axis=1)[
-                :, :, None
-            ]
+            samples = np.concatenate(
+                [z[1 : 1 + N_CL, alive].T, np.asarray(outs).T, np.asarray(flags).T], axis=1
+            )[:, :, None]
             keep = sim._feed_batch(mon, alive, t_end, samples[:, :N_SAMPLE], offset)
             rec.add(n_total, alive, t_end, samples[:, :N_SAMPLE], *keep)
         return rec, mon, stats

@@ -111,10 +111,6 @@ def run(args: argparse.Namespace) -> int:
     spec = vehicle_spec_from_args(args)  # a bad vehicle fails before any computation
     spec.timing.check_flight(config.duration, config.dt)
     law.check_rate(spec.timing.rate)
-    if limits is not None and law.name != "paper":
-        from tiltcas.errors import ParameterError
-
-        raise ParameterError("law", law.name, "'paper' with --allocation cbf-qp")
     if limits is not None and not spec.is_paper:
         from tiltcas.errors import ParameterError
 
