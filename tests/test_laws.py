@@ -304,7 +304,7 @@ def test_cli_flies_the_laws_and_refuses_bad_law_options(tmp_path, capsys):
         ["--law", "integral", "--indi-cutoff", "5"],
         ["--gains", str(bad_file)],
         ["--gains", str(tmp_path / "missing.toml")],
-        ["--law", "integral", "--allocation", "cbf-qp"],
+        ["--law", "integral", "--allocation", "cbf-qp", "--u-max", "-1"],
     ):
         assert _status([*base, *extra]) == 2, extra
         err = capsys.readouterr().err
