@@ -19,12 +19,16 @@ the claims count the grid gaits a law flies stably on the idealised vehicle and 
 of them stay stable on every variant, counting apart the gaits whose level hover trim some
 variant cannot hold (a reversed or stopped propeller, or a speed beyond the motor limits:
 no gait law holds that vehicle level). Gaits 1 and 2 are also flown on a rigid vehicle with
-+10 % mass and -10 % K_f.
++10 % mass and -10 % K_f, and on a plant tiltcas did not write: RotorPy's multirotor with
+tilted rotors (:mod:`tiltcas.flight.rotorpy_flight`), its default motor time constant and
+aerodynamics, each law exported as C and flown at 250 Hz from the start of Section 5.3
+(a quick run: Gait 1 only).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections import Counter
 from pathlib import Path
@@ -32,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from tiltcas.conditions.families import all_cases
+from tiltcas.errors import TiltcasError
 from tiltcas.experiments.robust_laws_claims import CLAIMS, CONDITIONS, LAWS, LawCondition, LawsContext
 from tiltcas.flight.vehicles import ActuatorLimits, ControlTiming, ParameterErrors, PlantOptions, Spread
 from tiltcas.model.laws import ControlLaw, default_gains
@@ -43,7 +48,16 @@ from tiltcas.sweep.explore import SweepConfig
 from tiltcas.sweep.robust import robust_atlas, variant_configs
 from tiltcas.sweep.store import ResultStore
 
-__all__ = ["SPREAD", "TIMING", "LIMITS", "law_config", "run"]
+__all__ = [
+    "SPREAD",
+    "TIMING",
+    "LIMITS",
+    "ROTORPY_RATE",
+    "ROTORPY_TOLERANCES",
+    "law_config",
+    "rotorpy_rows",
+    "run",
+]
 
 #: The parameter spread of every condition.
 SPREAD = Spread((("m", 0.1), ("I", 0.1), ("Kf", 0.1), ("Km", 0.1), ("L", 0.1)))
@@ -53,6 +67,11 @@ TIMING = ControlTiming(250.0, 1, 0.002, 0)
 LIMITS = ActuatorLimits((100.0, 1000.0), 1.0e4)
 #: The paper law's gains here: the vehicle stage's Hurwitz diagnostic gains.
 PAPER_GAINS = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
+#: Control rate of the RotorPy flights, Hz.
+ROTORPY_RATE = 250.0
+#: (rtol, atol) of RotorPy's RK45 here: the final states differ from those at tiltcas's
+#: default (1e-9, 1e-9) by about 2e-6 on a 10 s INDI flight of Gait 1, at 2.5x less time.
+ROTORPY_TOLERANCES = (1e-6, 1e-8)
 
 
 def _gains_text(law: str, tuned=None) -> str:
@@ -93,6 +112,67 @@ def _condition(base: SweepConfig, key: str, n: int, seed: int) -> list[SweepConf
     elif key == "limits":
         base = base.with_spec(plant=PlantOptions(limits=LIMITS))
     return variant_configs(base, SPREAD, n, seed)
+
+
+def _rotorpy_flight(job: tuple) -> dict:
+    """One RotorPy flight of a law (a worker's task): its verdict and how long it took."""
+    from tiltcas.flight.rotorpy_flight import RotorpyOptions, fly_rotorpy
+
+    law, gains, gait = job
+    t0 = time.perf_counter()
+    rtol, atol = ROTORPY_TOLERANCES
+    f = fly_rotorpy(
+        gait, gains, law=law, control_rate=ROTORPY_RATE, options=RotorpyOptions(rtol=rtol, atol=atol)
+    )
+    v = f.result.verdict
+    return {
+        "stable": bool(v.stable),
+        "reason": "stable" if v.stable else str(v.cause),
+        "t_fail": v.t_fail,
+        "detail": v.detail,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def rotorpy_rows(jobs: dict, cache: Path, workers: int = 1) -> dict:
+    """RotorPy flights ``{key: (law, gains, gait)}`` -> ``{key: outcome}``, resumable.
+
+    Each outcome is written to ``cache`` (JSON) as it arrives, so an interrupted stage flies
+    only the rest when run again; keys whose law, gains or gait changed are flown again.
+    Flights run in ``workers`` processes tied to this one (each builds its C laws once).
+    """
+    done: dict = {}
+    if cache.exists():
+        try:
+            done = json.loads(cache.read_text())
+        except (OSError, ValueError):
+            done = {}
+    sig = {
+        k: repr((law.to_dict(), gains.as_vector().tolist(), list(gait)))
+        for k, (law, gains, gait) in jobs.items()
+    }
+    out = {k: done[k]["outcome"] for k in jobs if k in done and done[k].get("job") == sig[k]}
+    todo = [k for k in jobs if k not in out]
+
+    def keep(k: str, outcome: dict) -> None:
+        out[k] = outcome
+        done[k] = {"job": sig[k], "outcome": outcome}
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_suffix(".tmp")
+        tmp.write_text(json.dumps(done, indent=1, default=str))
+        tmp.replace(cache)
+
+    if workers > 1 and len(todo) > 1:
+        from tiltcas.processes import process_pool
+
+        with process_pool(min(workers, len(todo))) as pool:
+            futures = {k: pool.submit(_rotorpy_flight, jobs[k]) for k in todo}
+            for k, fut in futures.items():
+                keep(k, fut.result())
+    else:
+        for k in todo:
+            keep(k, _rotorpy_flight(jobs[k]))
+    return out
 
 
 def trim_on_every_variant(case, points, configs) -> np.ndarray:
@@ -228,8 +308,41 @@ def run(
         ex.close()
         store.close()
 
+    # Gaits 1 and 2 on RotorPy's plant, each law exported as C (the gains of its grid rows).
+    rp_gaits = [("Gait 1", GAIT_1)] if quick else [("Gait 1", GAIT_1), ("Gait 2", GAIT_2)]
+    jobs = {}
+    for law, _ in LAWS:
+        cfg = law_config(law, backend, tuned)
+        for name, gait in rp_gaits:
+            jobs[f"{law}/{name}"] = (cfg.law, cfg.gains, tuple(gait))
+    tr = time.perf_counter()
+    rotorpy_note = ""
+    try:
+        from tiltcas.codegen import find_compiler
+        from tiltcas.flight.rotorpy_plant import require_rotorpy
+
+        require_rotorpy()
+        find_compiler()
+        n_workers = 1 if executor == "serial" else (workers or os.cpu_count() or 1)
+        flown = rotorpy_rows(jobs, out / "store" / "robust_laws_rotorpy.json", n_workers)
+        rotorpy = {law: [flown[f"{law}/{name}"] for name, _ in rp_gaits] for law, _ in LAWS}
+    except TiltcasError as exc:  # no rotorpy or no C compiler: the rows say why
+        rotorpy, rotorpy_note = None, str(exc)
+    seconds["rotorpy"] = time.perf_counter() - tr
+
     gains_text = {law: _gains_text(law, tuned) for law, _ in LAWS}
-    ctx = LawsContext(grid, gaits, gains_text, nv, len(cases), step, quick)
+    ctx = LawsContext(
+        grid,
+        gaits,
+        gains_text,
+        nv,
+        len(cases),
+        step,
+        quick,
+        rotorpy,
+        tuple(n for n, _ in rp_gaits),
+        ROTORPY_RATE,
+    )
     res.claims.extend(CLAIMS.evaluate(ctx))
     lines = [
         f"The gait laws on the region (22) grid at {step:g} rad ({len(cases)} cases), trim start, 20 s "
@@ -260,6 +373,23 @@ def run(
         )
         + ".",
         "",
+        "RotorPy's multirotor with tilted rotors (its default motor time constant and aerodynamics), "
+        f"each law exported as C at {ROTORPY_RATE:g} Hz, 20 s from the start of Section 5.3 (RK45 at rtol "
+        f"{ROTORPY_TOLERANCES[0]:g}, atol {ROTORPY_TOLERANCES[1]:g}): "
+        + (
+            "; ".join(
+                f"{label}: "
+                + ", ".join(
+                    f"{name} " + ("stable" if o["stable"] else f"{o['reason']} at {o['t_fail']:.2f} s")
+                    for (name, _), o in zip(rp_gaits, rotorpy[law], strict=True)
+                )
+                for law, label in LAWS
+            )
+            + f" ({seconds['rotorpy']:.0f} s)."
+            if rotorpy is not None
+            else f"not flown: {rotorpy_note}."
+        ),
+        "",
         "Figures: `robust_laws_<law>_<condition>.png`, each gait coloured by the fraction of variants "
         "stable (a quick run draws the spread condition only).",
         "",
@@ -275,6 +405,7 @@ def run(
                 "gains": gains_text[law],
                 "seconds": seconds[law],
                 "gaits": [o.reason for o in gaits[law]],
+                "rotorpy": None if rotorpy is None else rotorpy[law],
                 "conditions": {
                     key: {
                         "ideal_stable": grid[(law, key)].ideal_stable,

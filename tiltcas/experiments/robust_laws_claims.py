@@ -6,7 +6,7 @@ vehicle and on N plant variants of a 10 % parameter spread under three condition
 Gaits 1 and 2 on a heavier vehicle with weaker rotors. These are our targets, not the
 paper's claims: a row that misses its target says by how much, with the failure causes
 the unchanged stability criterion names. Keys ``laws-1`` .. ``laws-16`` (four per law, in the
-order of :data:`LAWS`).
+order of :data:`LAWS`), then ``laws-17`` .. ``laws-20``: each law on RotorPy's plant.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ CLAIMS = ClaimRegistry("robust_laws")
 LAWS: tuple[tuple[str, str], ...] = (
     ("paper", "paper law (Eqs. (13)-(15))"),
     ("integral", "integral law"),
-    ("indi", "INDI"),
+    ("indi", "INDI law"),
     ("integral_tuned", "integral law with tuned gains"),
 )
 #: (key, label) of the conditions every variant flies under.
@@ -96,6 +96,13 @@ class LawsContext:
     n_variants, n_cases : int
     step : float
     quick : bool
+    rotorpy : dict, optional
+        ``{law: [outcome per gait]}`` on RotorPy's plant (outcomes: dicts with ``stable``,
+        ``reason``, ``t_fail``, ``detail``, ``seconds``); None when not flown.
+    rotorpy_gaits : tuple of str
+        The gaits of those outcomes ("Gait 1", "Gait 2").
+    rotorpy_rate : float
+        Their control rate, Hz.
     """
 
     grid: dict
@@ -105,6 +112,9 @@ class LawsContext:
     n_cases: int
     step: float
     quick: bool = False
+    rotorpy: dict | None = None
+    rotorpy_gaits: tuple[str, ...] = ()
+    rotorpy_rate: float = 250.0
 
 
 def _law_label(key: str) -> str:
@@ -188,6 +198,64 @@ def _gaits_claim(ctx: LawsContext, law: str) -> Claim | None:
     )
 
 
+def _rotorpy_claim(ctx: LawsContext, law: str) -> Claim | None:
+    if ctx.rotorpy is None:
+        return None
+    outs = ctx.rotorpy[law]
+    ok = all(o["stable"] for o in outs)
+
+    def text(o: dict) -> str:
+        if o["stable"]:
+            return "stable"
+        return f"{o['reason']} at t = {o['t_fail']:.2f} s ({o['detail']})"
+
+    names = " and ".join(ctx.rotorpy_gaits)
+    ours = "; ".join(f"{n} {text(o)}" for n, o in zip(ctx.rotorpy_gaits, outs, strict=True))
+    if ok:
+        reason = ""
+    elif law == "paper":
+        reason = (
+            "The law cancels tiltcas's model exactly; RotorPy's rotor drag, inflow and translational lift "
+            "grow with the airspeed as the gait accelerates sideways, and nothing in the law rejects them "
+            "(docs/rotorpy.md). Reported as it is: no target for the paper's law."
+        )
+    else:
+        reason = (
+            "The integrators reject a constant residual of the cancellation; RotorPy's aerodynamic wrench "
+            "grows with the airspeed and the loops at these gains do not follow it. Nothing was tuned to "
+            "change it here; the tuned gains are another row."
+        )
+    return Claim(
+        claim=f"With the {_law_label(law)}, {names} {'are' if len(outs) > 1 else 'is'} stable on RotorPy's multirotor with tilted rotors "
+        f"(its default motor time constant and aerodynamics), the law exported as C; start of Section 5.3, "
+        f"gains {ctx.gains[law]}",
+        source="robust gait laws on RotorPy's plant (target of tiltcas, not a claim of the paper)",
+        ours=ours,
+        config=f"{_law_label(law)} exported as C at {ctx.rotorpy_rate:g} Hz, gains {ctx.gains[law]}; RotorPy "
+        "Multirotor, default motor time constant and aerodynamics; start of Section 5.3, 20 s"
+        + (" (quick: Gait 1 only)" if ctx.quick else ""),
+        verdict="reproduced" if ok else "differs",
+        reason=reason,
+        numbers={
+            "gaits": list(ctx.rotorpy_gaits),
+            "stable": [bool(o["stable"]) for o in outs],
+            "reasons": [o["reason"] for o in outs],
+            "t_fail": [o["t_fail"] for o in outs],
+            "seconds": [o["seconds"] for o in outs],
+        },
+    )
+
+
+def _register_rotorpy(number: int, law: str) -> None:
+    def claim(ctx: LawsContext) -> Claim | None:
+        c = _rotorpy_claim(ctx, law)
+        return None if c is None else replace(c, key=f"laws-{number}")
+
+    claim.__name__ = claim.__qualname__ = f"{law}_rotorpy"
+    claim.__doc__ = f"laws-{number}: the {law} law, Gaits 1 and 2 on RotorPy's plant."
+    CLAIMS.register(claim)
+
+
 def _register(number: int, law: str, cond: str | None) -> None:
     def claim(ctx: LawsContext) -> Claim | None:
         c = _gaits_claim(ctx, law) if cond is None else _grid_claim(ctx, law, cond)
@@ -203,3 +271,6 @@ for _law, _ in LAWS:
     for _cond in (*[k for k, _ in CONDITIONS], None):
         _n += 1
         _register(_n, _law, _cond)
+for _law, _ in LAWS:
+    _n += 1
+    _register_rotorpy(_n, _law)
