@@ -38,7 +38,7 @@ from tiltcas.flight.samples import N_CL
 from tiltcas.flight.vehicles import ControlTiming, PlantOptions
 from tiltcas.model.dynamics import Model, euler_rates, euler_yaw_rate, trig_from_rotation
 from tiltcas.model.feedback import FeedbackLaw
-from tiltcas.model.laws import ControlLaw, filter_rates, filter_step, indi_command, integral_command
+from tiltcas.model.laws import ControlLaw, continuous_law, initial_law_state, sampled_law
 from tiltcas.model.params import SimulationConfig, Vehicle
 from tiltcas.model.reference import Reference
 
@@ -147,20 +147,16 @@ class ExtendedLoop:
         if name == "paper":
             u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
             return u, det, cond, ca.SX(0, 1)
-        y, y1, y2, delta, ma = self.law.parts_trig(xc, trig, Fm, Tm)
-        if name == "integral":
-            u, det, cond, _, e = integral_command(y, y1, y2, delta, ma, ref, gains, p_law, s)
-            return u, det, cond, self._clamped(e, u, xp)
-        wc, zeta = p_law[0], p_law[1]
-        s_f, s_d, a_f, a_d, u_f, u_d = s[0:3], s[3:6], s[6], s[7], s[8:12], s[12:16]
-        sig, y1m = self._measured_rates(xc, trig)
-        acc = self._vertical_acceleration(xp, p_plant)
-        s_f1, s_d1 = filter_rates(s_f, s_d, sig, wc, zeta)
-        a_f1, a_d1 = filter_rates(a_f, a_d, acc, wc, zeta)
-        y2m, y3m = ca.vertcat(s_d, a_f), ca.vertcat(s_d1, a_d)
-        u, det, cond, _ = indi_command(y, y1m, y2m, y3m, delta, u_f, ref, gains)
-        u_f1, u_d1 = filter_rates(u_f, u_d, saturate(u, xp[18:22], self.plant.limits), wc, zeta)
-        return u, det, cond, ca.vertcat(s_f1, s_d1, a_f1, a_d1, u_f1, u_d1)
+        parts = self.law.parts_trig(xc, trig, Fm, Tm)
+        sig, acc = self._measured_rates(xc, trig)[0], None
+        if name == "indi":
+            acc = self._vertical_acceleration(xp, p_plant)
+        limits = self.plant.limits
+
+        def applied(u: ca.SX) -> ca.SX:
+            return saturate(u, xp[18:22], limits)
+
+        return continuous_law(name, parts, ref, gains, p_law, s, sig, xc[8], acc, applied, limits.active)
 
     @staticmethod
     def _measured_rates(xc: ca.SX, trig: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -173,13 +169,6 @@ class ExtendedLoop:
         sig = euler_rates(trig, xc[9:12])
         return sig, ca.vertcat(sig, xc[8])
 
-    def _clamped(self, e: ca.SX, u: ca.SX, xp: ca.SX) -> ca.SX:
-        """Conditional integration: e, or 0 on every loop while a motor limit changes the command."""
-        if not self.plant.limits.active:
-            return e
-        u_applied = saturate(u, xp[18:22], self.plant.limits)
-        return ca.if_else(ca.mmax(ca.fabs(u_applied - u)) > 0, ca.DM.zeros(4), e)
-
     def law_initial_state(self) -> ca.Function:
         """``law_init(x[23], alloc) -> s0``: the law's states at the start of a flight.
 
@@ -189,15 +178,14 @@ class ExtendedLoop:
         x = ca.SX.sym("x", N_CL)
         alloc = ca.SX.sym("alloc", self.n_alloc)
         name = self.control_law.name
-        if name != "indi":
-            s0 = ca.SX.zeros(self.n_law, 1)
-        else:
+        sig = acc = None
+        if name == "indi":
             xp = x[0 : N_CL - 1]
-            Fm, Tm, p_plant, _ = self._split(alloc)
+            _, _, p_plant, _ = self._split(alloc)
             xc, trig = self._measure(xp, x[N_CL - 1])
             sig = self._measured_rates(xc, trig)[0]
             acc = self._vertical_acceleration(xp, p_plant)
-            s0 = ca.vertcat(sig, ca.SX.zeros(3), acc, ca.SX.zeros(9))
+        s0 = initial_law_state(name, sig, acc)
         return ca.Function("law_init", [x, alloc], [s0], ["x", "alloc"], ["s0"])
 
     def _continuous(self) -> ca.Function:
@@ -311,38 +299,17 @@ class ExtendedLoop:
 
         The update is a function of the U held over the period (after the delay line) and
         of the U the motors applied (after their limits): the integral law stops
-        integrating where they differ (clamping), the INDI filter reads the applied one.
+        integrating where they differ (clamping), the INDI filter reads the applied one
+        (:func:`tiltcas.model.laws.sampled_law`).
         """
         name = self.control_law.name
         if name == "paper":
             u, det, cond, _ = self.law.control_trig(xc, trig, ref, Fm, Tm, gains)
             return u, det, cond, lambda u_held, u_applied: ca.SX(0, 1)
-        y, y1, y2, delta, ma = self.law.parts_trig(xc, trig, Fm, Tm)
-        if name == "integral":
-            u, det, cond, _, e = integral_command(y, y1, y2, delta, ma, ref, gains, p_law, s)
-
-            def update_integral(u_held: ca.SX, u_applied: ca.SX) -> ca.SX:
-                if not (self.plant.limits.active if clamp is None else clamp):
-                    return s + T * e
-                bound = ca.mmax(ca.fabs(u_applied - u_held)) > 0
-                return s + T * ca.if_else(bound, ca.DM.zeros(4), e)
-
-            return u, det, cond, update_integral
-        wc, zeta = p_law[0], p_law[1]
-        s_f, s_d, a_f, a_d, u_f, u_d = s[0:3], s[3:6], s[6], s[7], s[8:12], s[12:16]
-        sig, y1m = self._measured_rates(xc, trig)
-        y2m = ca.vertcat(s_d, a_f)
-        y3m = ca.vertcat(filter_rates(s_f, s_d, sig, wc, zeta)[1], a_d)
-        u, det, cond, _ = indi_command(y, y1m, y2m, y3m, delta, u_f, ref, gains)
-
-        def update_indi(u_held: ca.SX, u_applied: ca.SX) -> ca.SX:
-            return ca.vertcat(
-                *filter_step(s_f, s_d, sig, wc, zeta, T),
-                *filter_step(a_f, a_d, acc, wc, zeta, T),
-                *filter_step(u_f, u_d, u_applied, wc, zeta, T),
-            )
-
-        return u, det, cond, update_indi
+        parts = self.law.parts_trig(xc, trig, Fm, Tm)
+        sig = self._measured_rates(xc, trig)[0]
+        clamp = self.plant.limits.active if clamp is None else clamp
+        return sampled_law(name, parts, ref, gains, p_law, s, sig, xc[8], acc, T, clamp)
 
     def law_step_functions(self) -> tuple[ca.Function, ca.Function]:
         """The sampled law as two Functions of its measurements (what an export runs).

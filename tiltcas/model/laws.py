@@ -72,6 +72,9 @@ __all__ = [
     "filter_rates",
     "filter_step",
     "solve_decoupled",
+    "continuous_law",
+    "sampled_law",
+    "initial_law_state",
 ]
 
 #: The laws a gait flight can fly, the paper's first (the default of every command).
@@ -328,6 +331,104 @@ def filter_step(q_f: ca.SX, q_d: ca.SX, q: ca.SX, wc: ca.SX, zeta: ca.SX, T: ca.
     r0 = q_f + h * q_d
     r1 = q_d + h * (-a * q_f - b * q_d) + T * a * q
     return ((1 + b * h) * r0 + h * r1) / det, (-a * h * r0 + r1) / det
+
+
+def continuous_law(name, parts, ref, gains, p_law, s, sig, vz, acc, applied, clamp: bool):
+    """The integral or INDI law in continuous time: command, det and cond of Delta, state rates.
+
+    One assembly for every closed loop that flies these laws (the fixed-gait loop of
+    :class:`tiltcas.flight.closed_loop.ExtendedLoop`, the moving-gait tracker of
+    :mod:`tiltcas.track.tracker`): they differ only in where ``parts`` come from.
+
+    Parameters
+    ----------
+    name : str
+        ``"integral"`` or ``"indi"``.
+    parts : tuple
+        (y, y1, y2, Delta, drift) of the design model: the outputs, their first two
+        derivatives, the decoupling matrix and the U-free part of the third derivative
+        (Ma; with a moving gait Ma + Gamma alpha_dot).
+    ref, gains, p_law, s
+        Reference (16), PD gains (12), the law's run-time numbers
+        (:meth:`ControlLaw.params`) and its states.
+    sig, vz, acc
+        INDI's measurements: Euler rates of the gyro (3, exact kinematics), the vertical
+        speed Z', the accelerometer's Z'' (unused by the integral law).
+    applied : callable
+        U -> the U the motors apply (after their limits).
+    clamp : bool
+        Whether the integral law clamps (a limit can make ``applied(u)`` differ from u).
+
+    Returns
+    -------
+    (u, det, cond, s_dot)
+    """
+    y, y1, y2, delta, drift = parts
+    if name == "integral":
+        u, det, cond, _, e = integral_command(y, y1, y2, delta, drift, ref, gains, p_law, s)
+        if clamp:
+            e = ca.if_else(ca.mmax(ca.fabs(applied(u) - u)) > 0, ca.DM.zeros(4), e)
+        return u, det, cond, e
+    wc, zeta = p_law[0], p_law[1]
+    s_f, s_d, a_f, a_d, u_f, u_d = s[0:3], s[3:6], s[6], s[7], s[8:12], s[12:16]
+    s_f1, s_d1 = filter_rates(s_f, s_d, sig, wc, zeta)
+    a_f1, a_d1 = filter_rates(a_f, a_d, acc, wc, zeta)
+    y2m, y3m = ca.vertcat(s_d, a_f), ca.vertcat(s_d1, a_d)
+    u, det, cond, _ = indi_command(y, ca.vertcat(sig, vz), y2m, y3m, delta, u_f, ref, gains)
+    u_f1, u_d1 = filter_rates(u_f, u_d, applied(u), wc, zeta)
+    return u, det, cond, ca.vertcat(s_f1, s_d1, a_f1, a_d1, u_f1, u_d1)
+
+
+def sampled_law(name, parts, ref, gains, p_law, s, sig, vz, acc, T, clamp: bool):
+    """The integral or INDI law at one sample of a sampled controller (see :func:`continuous_law`).
+
+    Returns
+    -------
+    (u, det, cond, update)
+        ``update(u_held, u_applied) -> s_next``: the law's states after one period ``T``
+        over which ``u_held`` (the command out of the delay line) was held and ``u_applied``
+        (what the motors made of it) acted. The integral law integrates by the Euler rule
+        and stops (``clamp``) where the two differ; INDI's filters take one trapezoidal step
+        (:func:`filter_step`), the actuator filter on ``u_applied``.
+    """
+    y, y1, y2, delta, drift = parts
+    if name == "integral":
+        u, det, cond, _, e = integral_command(y, y1, y2, delta, drift, ref, gains, p_law, s)
+
+        def update_integral(u_held: ca.SX, u_applied: ca.SX) -> ca.SX:
+            if not clamp:
+                return s + T * e
+            bound = ca.mmax(ca.fabs(u_applied - u_held)) > 0
+            return s + T * ca.if_else(bound, ca.DM.zeros(4), e)
+
+        return u, det, cond, update_integral
+    wc, zeta = p_law[0], p_law[1]
+    s_f, s_d, a_f, a_d, u_f, u_d = s[0:3], s[3:6], s[6], s[7], s[8:12], s[12:16]
+    y2m = ca.vertcat(s_d, a_f)
+    y3m = ca.vertcat(filter_rates(s_f, s_d, sig, wc, zeta)[1], a_d)
+    u, det, cond, _ = indi_command(y, ca.vertcat(sig, vz), y2m, y3m, delta, u_f, ref, gains)
+
+    def update_indi(u_held: ca.SX, u_applied: ca.SX) -> ca.SX:
+        return ca.vertcat(
+            *filter_step(s_f, s_d, sig, wc, zeta, T),
+            *filter_step(a_f, a_d, acc, wc, zeta, T),
+            *filter_step(u_f, u_d, u_applied, wc, zeta, T),
+        )
+
+    return u, det, cond, update_indi
+
+
+def initial_law_state(name: str, sig, acc) -> ca.SX:
+    """The law's states at the start of a flight: integrators at zero; INDI's filters at rest.
+
+    At rest on the first measurement: H y' = y' (``sig``, the Euler rates), H Z'' = Z''
+    (``acc``), derivatives zero, U_f = 0 (the motors hold their speed).
+    """
+    if name == "integral":
+        return ca.SX.zeros(4, 1)
+    if name == "indi":
+        return ca.vertcat(sig, ca.SX.zeros(3), acc, ca.SX.zeros(9))
+    return ca.SX(0, 1)
 
 
 def law_from_mapping(data: Mapping, source: str = "gains") -> ControlLaw:
