@@ -7,6 +7,7 @@ import sys
 
 from tiltcas.cli.common import (
     add_criteria_options,
+    add_law_options,
     add_plant_options,
     criteria_from_args,
     finite_float,
@@ -132,18 +133,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--kp",
         nargs=3,
         type=finite_float,
-        default=[g.kp1[0], g.kp2[0], g.kp3[0]],
+        default=None,
         metavar=("KP1", "KP2", "KP3"),
         help=f"attitude gains of Eq. (14), every axis (default: {g.kp1[0]:g} {g.kp2[0]:g} {g.kp3[0]:g}, "
-        "(s + 4)^3; the paper's marginal gains are 1 1 1)",
+        "(s + 4)^3; the paper's marginal gains are 1 1 1; with --law integral or indi the pole "
+        "placement at s = -4 on every loop)",
     )
     p.add_argument(
         "--kpz",
         nargs=3,
         type=finite_float,
-        default=[g.kpz1, g.kpz2, g.kpz3],
+        default=None,
         metavar=("KPZ1", "KPZ2", "KPZ3"),
-        help=f"altitude gains of Eq. (15) (default: {g.kpz1:g} {g.kpz2:g} {g.kpz3:g})",
+        help=f"altitude gains of Eq. (15) (default: {g.kpz1:g} {g.kpz2:g} {g.kpz3:g}; with --law "
+        "integral or indi the pole placement at s = -4)",
     )
     p.add_argument(
         "--kpos",
@@ -161,6 +164,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="sx",
         help="RK4 in CasADi's VM or compiled C (default: sx)",
     )
+    add_law_options(p)
     add_criteria_options(p)
     add_plant_options(p)
     p.add_argument(
@@ -205,6 +209,31 @@ def build_schedule(args: argparse.Namespace):  # noqa: ANN201
     return Constant(gait)
 
 
+def track_law_from_args(args: argparse.Namespace):
+    """The control law and gains of ``tiltcas track``.
+
+    Those of :func:`~tiltcas.cli.common.law_from_args`, with the tracker's defaults
+    (:func:`tiltcas.track.tracker.track_default_gains`) where neither a gains file nor
+    ``--kp``/``--kpz``/``--ki`` gives them.
+    """
+    from dataclasses import replace
+
+    from tiltcas.cli.common import law_from_args
+    from tiltcas.track.tracker import track_default_gains
+
+    law, gains = law_from_args(args)
+    if args.gains_file and (args.law is None or args.law == law.name):
+        return law, gains  # the file's gains, with the options given beside it
+    dg, dki = track_default_gains(law.name)
+    if args.kp is None:
+        gains = replace(gains, kp1=dg.kp1, kp2=dg.kp2, kp3=dg.kp3)
+    if args.kpz is None:
+        gains = replace(gains, kpz1=dg.kpz1, kpz2=dg.kpz2, kpz3=dg.kpz3)
+    if law.name == "integral" and args.ki is None:
+        law = replace(law, ki=dki)
+    return law, gains
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``tiltcas track``."""
     from tiltcas.errors import ParameterError
@@ -242,9 +271,7 @@ def run(args: argparse.Namespace) -> int:
         check_spec(spec, compared)  # e.g. a sampled timing: refused before any flight
     pgains = PositionGains(tuple(args.kpos), args.tilt_rate_max)
     region = GaitRegion(tuple(args.gait), args.tilt_max)
-    from tiltcas.cli.common import gains_from_args
-
-    gains = gains_from_args(args)
+    law, gains = track_law_from_args(args)
     schedule = None if args.gait_law == "position" else build_schedule(args)
     tracker = Tracker(
         reference,
@@ -255,6 +282,7 @@ def run(args: argparse.Namespace) -> int:
         criteria=criteria_from_args(args),
         backend=args.backend,
         spec=spec,
+        control_law=law,
     )
     x0 = paper_initial_state() if args.start == "paper" else tracker.trim_start()  # may refuse: before output
     pre = tracker.preflight(config.duration)
@@ -300,6 +328,8 @@ def run(args: argparse.Namespace) -> int:
             f"{args.gait_law} / {d['reference']}: {d['verdict']}"
             + (f" ({d['cause']} at t = {d['t_fail']:.3f} s: {d['detail']})" if d["cause"] else "")
         )
+        if law.name != "paper":
+            print("law: " + " ".join(f"{k}={v}" for k, v in law.to_dict().items()))
         print(
             f"position error rms {d['rms_position_error']:.4g} m, max {d['max_position_error']:.4g} m, "
             f"final {d['final_position_error']:.4g} m"

@@ -59,6 +59,10 @@ class DynamicFeedbackLaw:
         ``dfl_control_trig(x, trig, ref, alpha, alpha_dot, gains)``: the same law derived
         with the sines and cosines of the Euler angles as extra states (the plant closed
         loop reads them off W_R without trigonometric calls).
+    parts_trig : casadi.Function
+        ``dfl_parts_trig(x, trig, alpha, alpha_dot) -> (y, y1, y2, Delta, drift)`` on the
+        same states: drift = Ma + Gamma alpha', the U-free part of the third derivative
+        (what the integral and INDI laws of :mod:`tiltcas.model.laws` take).
     """
 
     vehicle: Vehicle
@@ -66,6 +70,7 @@ class DynamicFeedbackLaw:
     ydddot: ca.Function
     control: ca.Function
     control_trig: ca.Function
+    parts_trig: ca.Function | None = None
 
 
 def pd_command(y: ca.SX, y1: ca.SX, y2: ca.SX, ref: ca.SX, gains: ca.SX) -> ca.SX:
@@ -221,4 +226,12 @@ def build_dynamic_feedback(
         ["x", "trig", "ref", "alpha", "alpha_dot", "gains"],
         ["u", "det_delta", "cond_delta", "v"],
     )
-    return DynamicFeedbackLaw(vehicle, derivatives, ydddot, control, control_trig)
+    y_t, y1_t, y2_t, _, delta_t, ma_t, gamma_t = parts_t
+    parts_trig = ca.Function(
+        "dfl_parts_trig",
+        [x, trig, alpha, alpha_dot],
+        [y_t, y1_t, y2_t, delta_t, ma_t + gamma_t @ alpha_dot],
+        ["x", "trig", "alpha", "alpha_dot"],
+        ["y", "y1", "y2", "Delta", "drift"],
+    )
+    return DynamicFeedbackLaw(vehicle, derivatives, ydddot, control, control_trig, parts_trig)

@@ -30,12 +30,14 @@ import numpy as np
 
 from tiltcas.conditions.derived import build_conditions
 from tiltcas.errors import CodegenError, ParameterError
+from tiltcas.flight.actuators import saturate
 from tiltcas.flight.closed_loop import unwrap_near
 from tiltcas.flight.results import copy_blocks
 from tiltcas.flight.stability import Monitor, Verdict, check_judgeable
 from tiltcas.flight.timing import bound_seconds, control_grid, substeps, vehicle_blocks
 from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
-from tiltcas.model.dynamics import N_PLANT, build_model, euler_yaw_rate, trig_from_rotation
+from tiltcas.model.dynamics import N_PLANT, build_model, euler_rates, euler_yaw_rate, trig_from_rotation
+from tiltcas.model.laws import ControlLaw, continuous_law, default_gains, initial_law_state, sampled_law
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
 from tiltcas.model.rk4 import rk4_chunk
 from tiltcas.progress import tick
@@ -52,11 +54,36 @@ from tiltcas.track.schedule_check import (
     condition_17_cached,
 )
 
-__all__ = ["HURWITZ_GAINS", "TrackResult", "Tracker", "GAIT_LAWS", "JSON_KEYS"]
+__all__ = [
+    "HURWITZ_GAINS",
+    "TRACK_POLE",
+    "TrackResult",
+    "Tracker",
+    "GAIT_LAWS",
+    "JSON_KEYS",
+    "track_default_gains",
+]
 
 #: Default gains of ``tiltcas track``: attitude loops (s + 4)^3 (Hurwitz; the paper's
 #: K = (1, 1, 1) is marginal, k1 k2 = k3), the paper's altitude gains.
 HURWITZ_GAINS = Gains((12.0,) * 3, (48.0,) * 3, (64.0,) * 3, 10.0, 5.0, 10.0)
+#: The closed-loop pole of the default gains of the integral and INDI laws in tracking, rad/s:
+#: every loop (s + 4)^n, the attitude pole of :data:`HURWITZ_GAINS`. A position loop moves the
+#: gait under the law, so its loops must be faster than those of a hover (poles at -1).
+TRACK_POLE = 4.0
+
+
+def track_default_gains(name: str) -> tuple[Gains, tuple[float, float, float, float] | None]:
+    """Default (gains, ki) of a control law in tracking flights.
+
+    The paper's law: :data:`HURWITZ_GAINS`; the integral and INDI laws: the pole placement
+    :func:`tiltcas.model.laws.default_gains` at s = -:data:`TRACK_POLE` on every loop.
+    """
+    if name == "paper":
+        return HURWITZ_GAINS, None
+    return default_gains(name, TRACK_POLE)
+
+
 #: Gait laws of ``tiltcas track --gait-law``.
 GAIT_LAWS: tuple[str, ...] = ("fixed", "transition", "periodic", "piecewise", "position")
 #: Keys of the JSON result (the public contract of ``tiltcas track --json``).
@@ -270,6 +297,14 @@ class Tracker(SpecParts):
         As in :class:`tiltcas.flight.simulator.Simulator`.
     backend : str
         ``"sx"`` or ``"compiled"``.
+    control_law : ControlLaw
+        The attitude and altitude law under the gait (default the paper's, Eqs. (9)-(15) with
+        alpha' known): ``integral`` or ``indi`` of :mod:`tiltcas.model.laws`, on the moving
+        gait's Delta and drift Ma + Gamma alpha' (:func:`tiltcas.track.dynamic_feedback.
+        build_dynamic_feedback`, ``parts_trig``). Their states follow the closed-loop state
+        (continuous) or are updated once a period (sampled), as in
+        :class:`tiltcas.flight.closed_loop.ExtendedLoop`; INDI's accelerometer reads Z'' of
+        the plant that flies.
     """
 
     def __init__(
@@ -282,9 +317,15 @@ class Tracker(SpecParts):
         spec: VehicleSpec = VehicleSpec(),
         criteria: StabilityCriteria = StabilityCriteria(),
         backend: str = "sx",
+        control_law: ControlLaw = ControlLaw(),
     ) -> None:
         self.spec = check_spec(spec)
         timing = spec.timing
+        if not isinstance(control_law, ControlLaw):
+            raise ParameterError("control_law", control_law, "a tiltcas.model.laws.ControlLaw")
+        control_law.check_rate(timing.rate)
+        self.control_law = control_law
+        self.n_law = control_law.n_states
         if law not in GAIT_LAWS:
             raise ParameterError("gait_law", law, "one of " + ", ".join(GAIT_LAWS))
         if backend not in ("sx", "compiled"):
@@ -357,7 +398,7 @@ class Tracker(SpecParts):
         f17 = build_conditions(self.vehicle).det_reduced
         scale17 = condition_17_cached(self.vehicle).scale
         t = ca.SX.sym("t")
-        x = ca.SX.sym("x", N_Z)
+        x = ca.SX.sym("x", N_Z + self.n_law)  # closed-loop state, then the law's own states
         P = ca.SX.sym("params", 12 + 6 + 4 + 1)  # gains, position gains, center, tilt_max
         gains = P[0:12]
         xp, psi_c, alpha_s = x[0:N_PLANT], x[N_PLANT], x[N_PLANT + 1 : N_Z]
@@ -372,14 +413,28 @@ class Tracker(SpecParts):
         else:
             alpha, alpha_dot, _ = self.schedule.expressions(t)
         ref = ca.vertcat(0, 0, 0, pr[0][2], 0, 0, 0, pr[1][2], 0, 0, 0, pr[2][2], 0, 0, 0, pr[3][2])
-        u, det, cond, _ = law.control_trig(xc, trig, ref, alpha, alpha_dot, gains)
+        name = self.control_law.name
+        if name == "paper":
+            u, det, cond, _ = law.control_trig(xc, trig, ref, alpha, alpha_dot, gains)
+            s_dot = ca.SX(0, 1)
+        else:
+            parts, sig, acc = self._law_inputs(law, model, plant, xp, xc, trig, alpha, alpha_dot)
+            p_law = ca.DM(self.control_law.params())
+            limits = self.plant.limits
+
+            def applied(uc: ca.SX) -> ca.SX:
+                return saturate(uc, xp[18:22], limits)
+
+            u, det, cond, s_dot = continuous_law(
+                name, parts, ref, gains, p_law, x[N_Z:], sig, xc[8], acc, applied, limits.active
+            )
         xp_dot = model.plant(xp, u, alpha) if self.plant.is_paper else plant(xp, u, alpha, alpha_dot)
-        xdot = ca.vertcat(xp_dot, euler_yaw_rate(trig, xp[15:18]), alpha_dot)
+        xdot = ca.vertcat(xp_dot, euler_yaw_rate(trig, xp[15:18]), alpha_dot, s_dot)
         f = f17(ca.vertcat(alpha, xc[0], xc[1])) / scale17
         out = ca.vertcat(alpha_dot, u, det, cond, xc[0], xc[1], psi, f, pr[0])
         cl = ca.Function("track_closed_loop", [t, x, P], [xdot, out])
 
-        z = ca.SX.sym("z", 1 + N_Z)
+        z = ca.SX.sym("z", 1 + N_Z + self.n_law)
         h = ca.SX.sym("dt")
         tt, xx = z[0], z[1:]
         k1, o = cl(tt, xx, P)
@@ -387,7 +442,7 @@ class Tracker(SpecParts):
         k3, _ = cl(tt + h / 2, xx + h / 2 * k2, P)
         k4, _ = cl(tt + h, xx + h * k3, P)
         x_next = xx + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        sample = ca.vertcat(xx, o)
+        sample = ca.vertcat(xx[0:N_Z], o)
         if self.law != "position":  # the gait is the schedule's, not its integral
             x_next[N_PLANT + 1 : N_Z] = self.schedule.expressions(tt + h)[0]
             sample[N_PLANT + 1 : N_Z] = self.schedule.expressions(tt)[0]
@@ -398,6 +453,33 @@ class Tracker(SpecParts):
             ["z", "params", "dt"],
             ["z_next", "sample"],
         )
+
+    def _truth_acc(self, model, plant, xp: ca.SX, alpha: ca.SX) -> ca.SX:
+        """Z'' of the plant that flies (the accelerometer's, INDI): free of U and of alpha'."""
+        zero = ca.DM.zeros(4)
+        xd = model.plant(xp, zero, alpha) if self.plant.is_paper else plant(xp, zero, alpha, zero)
+        return xd[5]
+
+    def _law_inputs(self, law, model, plant, xp, xc, trig, alpha, alpha_dot):
+        """The design model's (y, y', y'', Delta, drift), the gyro's Euler rates, the accelerometer's Z''."""
+        parts = law.parts_trig(xc, trig, alpha, alpha_dot)
+        sig = euler_rates(trig, xc[9:12])
+        acc = self._truth_acc(model, plant, xp, alpha) if self.control_law.name == "indi" else None
+        return parts, sig, acc
+
+    def _law_start(self, x_cl: np.ndarray) -> np.ndarray:
+        """The law's states at the start (:func:`tiltcas.model.laws.initial_law_state`) for x (27)."""
+        if self.n_law == 0:
+            return np.zeros(0)
+        x = ca.SX.sym("x", N_Z)
+        xp, alpha = x[0:N_PLANT], x[N_PLANT + 1 : N_Z]
+        model = build_model(self.vehicle)
+        trig = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
+        sig = euler_rates(trig, model.measure(xp)[9:12])
+        plant = moving_gait_plant(self.vehicle, self.plant)
+        acc = self._truth_acc(model, plant, xp, alpha)
+        s0 = initial_law_state(self.control_law.name, sig, acc)
+        return np.asarray(ca.Function("track_law_init", [x], [s0])(x_cl)).ravel()
 
     def period_step(self, n_sub: int) -> ca.Function:
         """One period of the sampled controller: sample (with noise), law and outer loop, delay, ZOH.
@@ -424,33 +506,51 @@ class Tracker(SpecParts):
         plant = moving_gait_plant(self.vehicle, self.plant)
         f17 = build_conditions(self.vehicle).det_reduced
         scale17 = condition_17_cached(self.vehicle).scale
-        z = ca.SX.sym("z", 1 + N_Z + self.n_extra)
+        nl = self.n_law
+        z = ca.SX.sym("z", 1 + N_Z + nl + self.n_extra)
         P = ca.SX.sym("params", 12 + 6 + 4 + 1)
         period = ca.SX.sym("dt")
         t, x = z[0], z[1 : 1 + N_Z]
-        buf = z[1 + N_Z : 1 + N_Z + self.n_delay]
+        s_law = z[1 + N_Z : 1 + N_Z + nl]
+        buf = z[1 + N_Z + nl : 1 + N_Z + nl + self.n_delay]
         xp, psi_c, alpha_s = x[0:N_PLANT], x[N_PLANT], x[N_PLANT + 1 : N_Z]
         xc = model.measure(xp)
         psi = unwrap_near(xc[2], psi_c)
         xc_true = ca.vertcat(xc[0:2], psi, xc[3:])
         trig_true = trig_from_rotation(ca.reshape(xp[6:15], 3, 3))
         xc, trig, extra_next = xc_true, trig_true, []
+        name = self.control_law.name
+        if self.law == "position":  # the gait of the sample (the outer loop's alpha' comes below)
+            alpha = alpha_s
+        else:
+            alpha, alpha_dot, _ = self.schedule.expressions(t)
+        acc = self._truth_acc(model, plant, xp, alpha) if name == "indi" else None
         if tm.noise > 0:
-            noise, s_next = gaussian_noise(z[1 + N_Z + self.n_delay], len(NOISY_STATES))
+            n_draw = len(NOISY_STATES) + (1 if acc is not None else 0)
+            noise, s_next = gaussian_noise(z[1 + N_Z + nl + self.n_delay], n_draw)
             add = ca.SX.zeros(16)
             for j, i in enumerate(NOISY_STATES):
                 add[i] = tm.noise * noise[j]
             xc = xc_true + add
             trig = ca.vertcat(*[f(xc[k]) for k in range(3) for f in (ca.sin, ca.cos)])
+            if acc is not None:  # the accelerometer, with the same standard deviation (m/s^2)
+                acc = acc + tm.noise * noise[len(NOISY_STATES)]
             extra_next = [s_next]
         pr = self.reference.function(t)
         if self.law == "position":  # the outer loop reads X-Y (not noisy) and the measured yaw
-            alpha = alpha_s
             alpha_dot = self._outer(model, xp, trig, alpha, pr, P)
-        else:
-            alpha, alpha_dot, _ = self.schedule.expressions(t)
         ref = ca.vertcat(0, 0, 0, pr[0][2], 0, 0, 0, pr[1][2], 0, 0, 0, pr[2][2], 0, 0, 0, pr[3][2])
-        u_new, det, cond, _ = law.control_trig(xc, trig, ref, alpha, alpha_dot, P[0:12])
+        if name == "paper":
+            u_new, det, cond, _ = law.control_trig(xc, trig, ref, alpha, alpha_dot, P[0:12])
+            law_update = None
+        else:
+            parts = law.parts_trig(xc, trig, alpha, alpha_dot)
+            sig = euler_rates(trig, xc[9:12])
+            p_law = ca.DM(self.control_law.params())
+            clamp = self.plant.limits.active
+            u_new, det, cond, law_update = sampled_law(
+                name, parts, ref, P[0:12], p_law, s_law, sig, xc[8], acc, period, clamp
+            )
         cmd = ca.vertcat(u_new, alpha_dot) if self.law == "position" else u_new
         if tm.delay_steps:
             hold, buf_next = buf[0 : self.n_cmd], ca.vertcat(buf[self.n_cmd :], cmd)
@@ -483,10 +583,13 @@ class Tracker(SpecParts):
             sample_x = ca.vertcat(x[0 : N_PLANT + 1], alpha)
         f = f17(ca.vertcat(alpha, xc_true[0], xc_true[1])) / scale17
         sample = ca.vertcat(sample_x, ad_applied, u_hold, det, cond, xc_true[0], xc_true[1], psi, f, pr[0])
+        law_next = ca.SX(0, 1)
+        if law_update is not None:
+            law_next = law_update(u_hold, saturate(u_hold, xp[18:22], self.plant.limits))
         return ca.Function(
             f"track_period_{n_sub}",
             [z, P, period],
-            [ca.vertcat(t + period, xs, buf_next, *extra_next), sample],
+            [ca.vertcat(t + period, xs, law_next, buf_next, *extra_next), sample],
             ["z", "params", "dt"],
             ["z_next", "sample"],
         )
@@ -559,7 +662,8 @@ class Tracker(SpecParts):
             from tiltcas.flight.actuators import noise_seed
 
             extra.append([noise_seed(self.timing.seed, a0)])
-        z = np.concatenate([[0.0], x0, [math.atan2(x0[7], x0[6])], a0, *extra])
+        x_cl = np.concatenate([x0, [math.atan2(x0[7], x0[6])], a0])
+        z = np.concatenate([[0.0], x_cl, self._law_start(x_cl), *extra])
         n_samples = n_total + 1  # t = 0, dt, ..., duration: the last call makes one step more
         per_call = self.samples_per_call(n_samples, dt, config)
         mon = Monitor(self.criteria, n_total * dt)
@@ -604,6 +708,7 @@ class Tracker(SpecParts):
             flown,
             {
                 "schedule": self.schedule.name if self.law != "position" else "position",
+                "control_law": self.control_law.to_dict(),
                 **self._blocks(bound_time),
             },
         )
