@@ -178,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {n_fig} figure files, {counts['claims']} claims ({counts['reproduced']} reproduced, "
         f"{counts['differs']} differ), report: {paths[0]} and {paths[1]}"
     )
-    print(f"total time: {total:.1f} s")
+    print(f"total time: {total:.1f} s (" + ", ".join(f"{r.name} {r.seconds:.0f} s" for r in results) + ")")
     refused = sorted(set(refused))
     if refused:
         print(
