@@ -7,9 +7,10 @@ import sys
 
 from tiltcas.cli.common import (
     add_gain_options,
+    add_law_options,
     add_plant_options,
     finite_float,
-    gains_from_args,
+    law_from_args,
     positive_float,
     print_json,
     vehicle_spec_from_args,
@@ -67,6 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_gain_options(p)
     p.set_defaults(kp=[3.0, 3.0, 1.0])
+    add_law_options(p)
     add_plant_options(p)
     p.add_argument("--json", action="store_true", help="print a summary as JSON (default: text)")
     p.set_defaults(func=run)
@@ -87,7 +89,9 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError("--log-out", args.log_out, "--fly with it")
     noise = LogNoise.parse(args.log_noise)
     spec = vehicle_spec_from_args(args) if args.fly else None
-    gains = gains_from_args(args)
+    law, gains = law_from_args(args)
+    if args.fly:
+        law.check_rate(spec.timing.rate)
     plan_out = check_out_file(args.out, args.force, "--out")
     log_out = check_out_file(args.log_out, args.force, "--log-out") if args.fly else None
     plan, ref = multisine(args.duration, args.amplitudes, args.f_min, args.f_max, rate=args.rate)
@@ -102,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         "duration": plan.duration,
     }
     if args.fly:
-        log, res = fly_plan(ref, spec, gait, args.duration, gains, noise, args.rate, args.seed or 0)
+        log, res = fly_plan(ref, spec, gait, args.duration, gains, noise, args.rate, args.seed or 0, law=law)
         ld, lname = log_out
         with ld.writing(lname) as tmp:
             write_csv_log(log, tmp)
@@ -114,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
             "verdict": res.verdict.cause or "stable",
             "max_abs_attitude": [float(a) for a in res.max_abs_attitude],
             "plant": spec.to_dict(),
+            "law": law.to_dict(),
         }
     if args.json:
         print_json(summary)

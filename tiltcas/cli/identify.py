@@ -116,6 +116,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=f"largest standard deviation of a scaled parameter combination (default {d.max_std:g} = 10 %%)",
     )
     p.add_argument(
+        "--max-com-std",
+        type=positive_float,
+        default=d.max_com_std,
+        metavar="M",
+        help="largest standard deviation of the centre-of-mass offset along any direction, m "
+        f"(default {d.max_com_std:g}); the offset along the thrust line is the weak one "
+        "(docs/identification.md)",
+    )
+    p.add_argument(
         "--covariance",
         choices=("robust", "gauss-newton"),
         default=d.covariance,
@@ -149,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from tiltcas.errors import ParameterError
-    from tiltcas.identify.estimate import Settings, identify
+    from tiltcas.identify.estimate import Settings, UnidentifiableError, identify
     from tiltcas.identify.logs import MotorMap, read_log
     from tiltcas.model.params import as_gait
 
@@ -164,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
         validation_horizon=args.validation_horizon,
         holdout=args.holdout,
         max_std=args.max_std,
+        max_com_std=args.max_com_std,
         covariance=args.covariance,
     )
     gait = None if args.gait is None else as_gait(args.gait)
@@ -189,7 +199,12 @@ def run(args: argparse.Namespace) -> int:
     if fmt != "ulog" and not (fmt is None and str(args.log).lower().endswith((".ulg", ".ulog"))):
         ulog = {}
     log = read_log(args.log, fmt, args.speed_unit, **ulog)
-    ident = identify(log, gait, known, init, settings)
+    try:
+        ident = identify(log, gait, known, init, settings)
+    except UnidentifiableError as exc:
+        if args.json:  # the refused directions by name, for a program; the one-line error on stderr
+            print_json({**exc.to_dict(), "log": str(args.log), "known": known})
+        raise
     from tiltcas.identify.vehicle_file import vehicle_file_text
 
     g = init.vehicle.g if init is not None else 9.8

@@ -22,7 +22,7 @@ from pathlib import Path
 from tiltcas.experiments.identification_claims import CLAIMS, IdentificationContext
 from tiltcas.report import StageResult
 
-__all__ = ["TRUE_ERRORS", "run"]
+__all__ = ["TRUE_ERRORS", "TRUE_COM", "LOG_POLE", "LOG_CUTOFF", "offset_vehicle", "log_law", "run"]
 
 #: Relative departures of the true vehicle from the paper's.
 TRUE_ERRORS: dict[str, float] = {
@@ -34,6 +34,50 @@ TRUE_ERRORS: dict[str, float] = {
     "Kf": 0.08,
     "Km": -0.12,
 }
+#: The true centre-of-mass offset, body axes, m (from the arms' centre).
+TRUE_COM: dict[str, float] = {"com_x": 0.003, "com_y": -0.002, "com_z": 0.004}
+#: The law that flies the excitation log: INDI (the paper's law leaves the offset's moment
+#: uncancelled), all loops' poles at -LOG_POLE rad/s, its filters' cut-off LOG_CUTOFF Hz.
+LOG_POLE = 3.0
+LOG_CUTOFF = 20.0
+
+
+def offset_vehicle():
+    """The spec that flies the log, the true parameters and the true offset.
+
+    The law is designed on the paper's vehicle; the plant carries :data:`TRUE_ERRORS` and
+    :data:`TRUE_COM` (as ``param_error``, com_* in units of the paper's L).
+
+    Returns
+    -------
+    (VehicleSpec, dict)
+        The spec and the truth of every parameter of :data:`tiltcas.identify.model.PARAMETERS`.
+    """
+    from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, VehicleSpec, perturbed_vehicle
+    from tiltcas.model.params import Vehicle
+
+    v0 = Vehicle()
+    errors = ParameterErrors(tuple({**TRUE_ERRORS, **{k: c / v0.L for k, c in TRUE_COM.items()}}.items()))
+    true = perturbed_vehicle(v0, errors)
+    truth = {
+        "m": true.m,
+        "Kf": true.Kf,
+        "Km": true.Km,
+        "L": true.L,
+        "Ixx": true.inertia[0],
+        "Iyy": true.inertia[1],
+        "Izz": true.inertia[2],
+        **TRUE_COM,
+        "Jr": 0.0,
+    }
+    return VehicleSpec(v0, PlantOptions("rigid", errors=errors), "rigid"), truth
+
+
+def log_law():
+    """(ControlLaw, Gains) of the excitation flight: INDI, poles at -LOG_POLE, cut-off LOG_CUTOFF Hz."""
+    from tiltcas.model.laws import ControlLaw, default_gains
+
+    return ControlLaw("indi", cutoff=LOG_CUTOFF), default_gains("indi", LOG_POLE)[0]
 
 
 def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageResult:

@@ -25,7 +25,12 @@ Data (a :class:`~tiltcas.identify.logs.FlightLog` on a uniform grid of period dt
    scaled parameters (:class:`~tiltcas.identify.model.Scaling`: relative for positive
    parameters, units of the arm length for the centre-of-mass offset): a direction whose
    standard deviation exceeds ``max_std`` (or which is singular) is refused with its
-   combination named (:class:`UnidentifiableError`), before any number is reported.
+   combination named (:class:`UnidentifiableError`), before any number is reported. The
+   centre-of-mass offset has its own limit in metres (``max_com_std``) on the
+   eigen-directions of its covariance block: its moment is -m c x f (f the measured
+   specific force), so the offset along the thrust line is seen only through the variation
+   of the thrust direction, and is refused with that direction and its angle to the mean
+   specific force named (:func:`_check_com`).
 6. **Validation.** On the held-out last part of the log (``holdout``, default 20 %), with
    the parameters fixed, the segment prediction over ``validation_horizon`` (default 0.1 s;
    only the initial rates fitted) and
@@ -72,7 +77,32 @@ _Z95 = 1.959963984540054
 
 
 class UnidentifiableError(ParameterError):
-    """The log does not determine a combination of the free parameters (named in the message)."""
+    """The log does not determine a combination of the free parameters (named in the message).
+
+    Attributes
+    ----------
+    stage : str
+        Where it was found: ``"equation error"``, ``"output error"`` or ``"centre of mass"``.
+    directions : list of dict
+        Each refused combination: ``std`` (scaled, or m for the centre of mass),
+        ``singular``, ``direction`` (parameter -> coefficient, largest 1), ``give`` (the
+        parameters one of which fixes it), and for the centre of mass ``thrust_line`` (the
+        mean specific force direction, body axes) and ``angle_deg`` (between the two).
+    """
+
+    def __init__(self, field: str, value: object, allowed: str, stage: str = "", directions=()) -> None:
+        super().__init__(field, value, allowed)
+        self.stage = stage
+        self.directions = list(directions)
+
+    def to_dict(self) -> dict:
+        """JSON-ready: the stage, the refused directions and the message."""
+        return {
+            "refused": "unidentifiable",
+            "stage": self.stage,
+            "directions": self.directions,
+            "message": str(self),
+        }
 
 
 @dataclass(frozen=True)
@@ -95,6 +125,10 @@ class Settings:
         Share of the log (at its end) kept out of the estimation for validation (0: none).
     max_std : float
         Largest standard deviation of a scaled parameter direction (0.1: 10 % relative).
+    max_com_std : float
+        Largest standard deviation of the free centre-of-mass offset along any direction, m
+        (the eigen-directions of its covariance block; the weak one lies along the thrust
+        line, see :func:`identify`).
     covariance : str
         ``"robust"`` (cluster sandwich) or ``"gauss-newton"``.
     iterations : int
@@ -110,6 +144,7 @@ class Settings:
     holdout: float = 0.2
     validation_horizon: float = 0.1
     max_std: float = 0.1
+    max_com_std: float = 0.001
     covariance: str = "robust"
     iterations: int = 30
     refine: bool = True
@@ -117,7 +152,7 @@ class Settings:
     def __post_init__(self) -> None:
         if self.plant not in ("rigid", "paper"):
             raise ParameterError("plant", self.plant, "'rigid' or 'paper'")
-        for name in ("cutoff", "horizon", "validation_horizon", "max_std"):
+        for name in ("cutoff", "horizon", "validation_horizon", "max_std", "max_com_std"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ParameterError(name, v, "a finite number > 0")
@@ -379,11 +414,91 @@ _SCALING_NOTE = "relative changes; com_* in units of L, Jr in 1e-4 kg m^2"
 def _refuse(dirs: list[dict], max_std: float, stage: str) -> None:
     names = sorted({k for d in dirs for k in d["direction"]})
     parts = "; ".join(_direction_text(d, _SCALING_NOTE) for d in dirs)
+    for d in dirs:
+        d["give"] = list(d["direction"])
+    why = (
+        " (a centre-of-mass offset along the thrust makes no moment, tau = -m c x f: "
+        "see docs/identification.md)"
+        if any(k in _COM for k in names)
+        else ""
+    )
     raise UnidentifiableError(
         f"identify ({stage})",
         "unidentifiable parameters",
-        f"a log that determines every free parameter: {parts} (limit {max_std:g}); "
+        f"a log that determines every free parameter: {parts} (limit {max_std:g}){why}; "
         f"give one of {', '.join(names)} with --known KEY=VALUE, or excite the log more (tiltcas excite)",
+        stage,
+        dirs,
+    )
+
+
+_COM = ("com_x", "com_y", "com_z")
+
+
+def _check_com(cov: np.ndarray, free: Sequence[str], force: np.ndarray, max_com_std: float) -> None:
+    """Refuse a centre-of-mass offset the log does not pin down (its weak direction named).
+
+    The offset c enters only the moment equation, as the moment of the total rotor force
+    about the centre of mass: tau_c = -c x F = -m c x f, with f the specific force (body
+    axes) the accelerometer measures. An offset along f makes no moment, so the offset
+    along the thrust line (the mean of f) is determined only by how much the direction of
+    f varies during the log; with a fixed gait it varies little, and with untilted rotors
+    not at all (f stays along e_z: com_z is then singular). ``cov`` is the covariance of
+    the free parameters in metres for com_*.
+    """
+    idx = [i for i, k in enumerate(free) if k in _COM]
+    if not idx:
+        return
+    names = [free[i] for i in idx]
+    block = cov[np.ix_(idx, idx)]
+    lam, vec = np.linalg.eigh(0.5 * (block + block.T))
+    fbar = np.mean(force, axis=0)
+    fdir = fbar / max(np.linalg.norm(fbar), 1e-300)
+    dirs = []
+    for j in range(len(lam) - 1, -1, -1):
+        std = math.sqrt(max(float(lam[j]), 0.0))
+        if std <= max_com_std:
+            continue
+        v = vec[:, j] / np.max(np.abs(vec[:, j]))
+        v = v * np.sign(v[np.argmax(np.abs(v))])
+        full = np.zeros(3)
+        for k, c in zip(names, v, strict=True):
+            full[_COM.index(k)] = c
+        cos = abs(float(full @ fdir)) / max(np.linalg.norm(full), 1e-300)
+        angle = math.degrees(math.acos(min(1.0, cos)))
+        terms = {names[i]: round(float(v[i]), 3) for i in np.argsort(-np.abs(v)) if abs(v[i]) >= 0.005}
+        dirs.append(
+            {
+                "std": std,
+                "singular": False,
+                "direction": terms,
+                "give": [max(terms, key=lambda k: abs(terms[k]))],
+                "thrust_line": [round(float(x), 6) for x in fdir],
+                "angle_deg": angle,
+            }
+        )
+    if not dirs:
+        return
+    parts = "; ".join(
+        "the offset along [{}] has a standard deviation of {:.3g} mm, {:.1f} deg from the thrust line "
+        "(mean specific force direction [{}], body axes)".format(
+            " ".join(f"{c:+.3f} {k}" for k, c in d["direction"].items()),
+            1e3 * d["std"],
+            d["angle_deg"],
+            " ".join(f"{x:+.3f}" for x in d["thrust_line"]),
+        )
+        for d in dirs
+    )
+    give = sorted({k for d in dirs for k in d["give"]})
+    raise UnidentifiableError(
+        "identify (centre of mass)",
+        "unidentifiable centre-of-mass offset",
+        f"a log that determines the offset within {1e3 * max_com_std:g} mm (--max-com-std): {parts}. "
+        "An offset along the thrust makes no moment (tau = -m c x f), so only the variation of the "
+        f"thrust direction separates it; give {' or '.join(give)} with --known KEY=VALUE (measured, "
+        "e.g. by balancing the vehicle on an edge), or fly a gait with more tilt",
+        "centre of mass",
+        dirs,
     )
 
 
@@ -514,6 +629,13 @@ def identify(
     sigma = np.sqrt(np.mean(r**2, axis=1))
     H0 = np.einsum("cnp,cnq,c->pq", J, J, 1 / sigma**2)
     d0 = np.sqrt(np.diag(H0))
+    blind = [i for i in range(p) if not d0[i] > 1e-12 * np.max(d0)]
+    if blind:  # a parameter no equation sees (e.g. com_z with untilted rotors: f stays on e_z)
+        _refuse(
+            [{"std": math.inf, "singular": True, "direction": {free[i]: 1.0}} for i in blind],
+            settings.max_std,
+            "equation error",
+        )
     dirs = _directions(H0 / np.outer(d0, d0), free, 0.0, z, d0)
     singular = [d for d in dirs if d["singular"]]
     if singular:
@@ -656,6 +778,7 @@ def identify(
     values = scaling.to_physical(z_all)
     values.update({k: float(v) for k, v in known.items()})
     C_use = cov[settings.covariance]
+    _check_com(C_use, free, log.force[:n_train], settings.max_com_std)
     std = {k: float(math.sqrt(C_use[i, i])) for i, k in enumerate(free)}
     stages["equation_error"]["start"] = {k: float(z_eq[i] * s_free[i]) for i, k in enumerate(free)}
 

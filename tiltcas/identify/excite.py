@@ -300,6 +300,7 @@ def fly_plan(
     rate: float = 250.0,
     seed: int = 0,
     start: str = "trim",
+    law=None,
 ) -> tuple[FlightLog, object]:
     """Fly a plan on the Simulator and log it as a vehicle would (module docstring).
 
@@ -321,6 +322,10 @@ def fly_plan(
         Seed of the noise.
     start : str
         ``"trim"`` (level hover trim of the gait, the default) or ``"paper"``.
+    law : ControlLaw, optional
+        The gait law that flies (default the paper's; :mod:`tiltcas.model.laws`). A
+        vehicle whose centre of mass is off the arms' centre needs ``integral`` or ``indi``:
+        the paper's law leaves the offset's torque uncancelled.
 
     Returns
     -------
@@ -345,7 +350,7 @@ def fly_plan(
     dt = 1.0 / rate
     n = int(round(duration * rate))
     gains = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3) if gains is None else gains
-    sim = Simulator(spec, ref)
+    sim = Simulator(spec, ref) if law is None else Simulator(spec, ref, law=law)
     res = sim.run(
         gait, gains, initial_state(start, gait, spec.vehicle), SimulationConfig(duration=n * dt, dt=dt)
     )
