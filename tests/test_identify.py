@@ -69,7 +69,7 @@ def noisy_log(reference):
 
 @pytest.fixture(scope="module")
 def noisy_ident(noisy_log):
-    return identify(noisy_log, GAIT_1, {"m": TRUE.m, "L": TRUE.L})
+    return identify(noisy_log, GAIT_1, {"m": TRUE.m, "L": TRUE.L, "com_z": 0.0})
 
 
 def test_plant_vector_is_the_plants():
@@ -96,7 +96,7 @@ def test_noise_free_log_gives_the_truth(reference):
 
 def test_noisy_log_within_two_percent_and_intervals(noisy_ident):
     r = noisy_ident
-    assert set(r.free) == {"Kf", "Km", "Ixx", "Iyy", "Izz", "com_x", "com_y", "com_z"}
+    assert set(r.free) == {"Kf", "Km", "Ixx", "Iyy", "Izz", "com_x", "com_y"}
     for k in ("Kf", "Km", "Ixx", "Iyy", "Izz"):
         assert abs(r.values[k] / TRUTH[k] - 1) < 0.02, (k, r.values[k], TRUTH[k])
     for k in r.free:  # one log: each truth within 4 sigma (the 20-seed coverage is in benchmarks/)
@@ -129,17 +129,141 @@ def test_scale_direction_refused(noisy_log):
 def test_paper_plant_and_inertia_given(reference):
     spec = VehicleSpec(TRUE, PlantOptions("paper"), "paper")
     log, _ = fly_plan(reference, spec, GAIT_1, duration=DURATION, seed=5)
-    r = identify(log, GAIT_1, {"m": TRUE.m, "Ixx": TRUE.inertia[0]}, settings=Settings(plant="paper"))
-    for k in ("Kf", "Km", "L", "Iyy", "Izz"):
+    known = {"m": TRUE.m, "Ixx": TRUE.inertia[0], "com_z": 0.0}
+    r = identify(log, GAIT_1, known, settings=Settings(plant="paper"))
+    for k in ("Kf", "Km", "L", "Iyy", "Izz"):  # L from the moment scale that Ixx fixes
         assert abs(r.values[k] / TRUTH[k] - 1) < 0.02, k
+        lo, hi = r.interval(k)
+        assert lo <= TRUTH[k] <= hi, k
 
 
 def test_rotor_inertia_estimated(reference):
     spec = VehicleSpec(TRUE, PlantOptions("rigid", rotor_inertia=2e-5), "rigid")
     log, _ = fly_plan(reference, spec, GAIT_1, duration=15.0, seed=7, noise=LogNoise(0.002, 0.02, 0.5))
-    r = identify(log, GAIT_1, {"m": TRUE.m, "L": TRUE.L}, settings=Settings(rotor=True))
+    r = identify(log, GAIT_1, {"m": TRUE.m, "L": TRUE.L, "com_z": 0.0}, settings=Settings(rotor=True))
     assert abs(r.values["Jr"] - 2e-5) < max(4 * r.std["Jr"], 0.01 * 2e-5)
     assert abs(r.values["Izz"] / TRUTH["Izz"] - 1) < 0.02
+
+
+# --------------------------------------------------------------------------- centre-of-mass offset
+#: Seeds of the offset logs (30 s each, flown with INDI on the paper's design; about 7 s a seed).
+OFFSET_SEEDS = (0, 1, 2)
+
+
+@pytest.fixture(scope="module")
+def offset_logs():
+    """Logs of a vehicle with a (3, -2, 4) mm centre-of-mass offset and 7-12 % parameter errors.
+
+    The paper's law cannot fly it (the offset's moment is not cancelled); INDI designed on the
+    paper's vehicle does (tiltcas.experiments.identification.offset_vehicle, log_law).
+    """
+    from tiltcas.experiments.identification import log_law, offset_vehicle
+
+    spec, truth = offset_vehicle()
+    law, gains = log_law()
+    ref = multisine(DURATION)[1]
+    logs = [fly_plan(ref, spec, GAIT_1, DURATION, gains, seed=s, law=law)[0] for s in OFFSET_SEEDS]
+    return logs, truth
+
+
+@pytest.fixture(scope="module")
+def offset_idents(offset_logs):
+    logs, truth = offset_logs
+    return [identify(log, GAIT_1, {k: truth[k] for k in ("m", "L", "com_z")}) for log in logs]
+
+
+def test_offset_truth():
+    """The offset vehicle is what it says: a few mm of offset, every other parameter 5-15 % off."""
+    from tiltcas.experiments.identification import offset_vehicle
+
+    _, truth = offset_vehicle()
+    assert (truth["com_x"], truth["com_y"], truth["com_z"]) == pytest.approx(
+        (0.003, -0.002, 0.004), abs=1e-15
+    )
+    v0 = {"m": V0.m, "Kf": V0.Kf, "Km": V0.Km, "L": V0.L, "Ixx": V0.inertia[0], "Iyy": V0.inertia[1]}
+    for k, v in v0.items():
+        assert 0.05 <= abs(truth[k] / v - 1) <= 0.15, k
+
+
+def test_centre_of_mass_offset_recovered(offset_logs, offset_idents):
+    """With m, L and com_z given: com_x, com_y within 0.05 mm and inside their 95 % intervals
+    (3 logs); K_f, K_m and each inertia within 2 % and within 4 sigma."""
+    _, truth = offset_logs
+    for seed, r in zip(OFFSET_SEEDS, offset_idents, strict=True):
+        assert set(r.free) == {"Kf", "Km", "Ixx", "Iyy", "Izz", "com_x", "com_y"}
+        for k in ("com_x", "com_y"):
+            assert abs(r.values[k] - truth[k]) < 5e-5, (seed, k, r.values[k])
+            lo, hi = r.interval(k)
+            assert lo <= truth[k] <= hi, (seed, k, lo, hi)
+            assert r.std[k] < 5e-5, (seed, k)
+        for k in ("Kf", "Km", "Ixx", "Iyy", "Izz"):
+            assert abs(r.values[k] / truth[k] - 1) < 0.02, (seed, k)
+            assert abs(r.values[k] - truth[k]) < 4 * r.std[k], (seed, k)
+        for e in r.validation.values():
+            assert e["ratio"] <= 2.0
+
+
+def test_offset_along_the_thrust_line_refused(offset_logs):
+    """Without com_z the offset along the mean specific force (the thrust line) is refused,
+    named, with its angle to the log's own mean accelerometer reading under 1 degree."""
+    logs, truth = offset_logs
+    log = logs[0]
+    with pytest.raises(UnidentifiableError) as exc:
+        identify(log, GAIT_1, {"m": truth["m"], "L": truth["L"]})
+    e = exc.value
+    assert e.stage == "centre of mass" and len(e.directions) == 1
+    d = e.directions[0]
+    assert d["give"] == ["com_z"] and d["direction"]["com_z"] == 1.0
+    assert 1e-3 < d["std"] < 0.01  # a few mm: an offset the log does not pin down
+    v = np.array([d["direction"].get(k, 0.0) for k in ("com_x", "com_y", "com_z")])
+    f = np.mean(log.force, axis=0)  # independent of the estimator: the accelerometer's mean
+    angle = math.degrees(math.acos(abs(v @ f) / np.linalg.norm(v) / np.linalg.norm(f)))
+    assert angle < 1.0 and d["angle_deg"] < 1.0  # (the direction reported is rounded to 3 digits)
+    assert "com_z" in str(e) and "--known" in str(e) and "thrust" in str(e)
+    # A looser limit accepts it, and then the truth is inside the (wide) interval.
+    r = identify(log, GAIT_1, {"m": truth["m"], "L": truth["L"]}, settings=Settings(max_com_std=0.01))
+    lo, hi = r.interval("com_z")
+    assert lo <= truth["com_z"] <= hi and r.std["com_z"] > 1e-3
+
+
+def test_wrong_com_z_moves_the_offset_along_the_thrust_line(offset_logs, offset_idents):
+    """Given com_z = 0 where it is 4 mm: com_y moves by -dz f_y / f_z (the moment -m c x f is
+    unchanged), f from the log's mean accelerometer reading, within 5 %."""
+    logs, truth = offset_logs
+    r0 = identify(logs[0], GAIT_1, {"m": truth["m"], "L": truth["L"], "com_z": 0.0})
+    f = np.mean(logs[0].force, axis=0)
+    dz = 0.0 - truth["com_z"]
+    expect = dz * f[1] / f[2]
+    got = r0.values["com_y"] - offset_idents[0].values["com_y"]
+    assert abs(expect) > 5e-5  # a shift the test can see beside the noise
+    assert got == pytest.approx(expect, rel=0.05)
+    for k in ("Kf", "Km", "Ixx", "Iyy", "Izz"):  # the rest hardly moves (0.2 % at most)
+        assert abs(r0.values[k] / offset_idents[0].values[k] - 1) < 2e-3, k
+
+
+def test_inertia_given_recovers_arm_length(offset_logs):
+    """The other scale: m, Ixx and com_z given, L within 2 % and inside its 95 % interval."""
+    logs, truth = offset_logs
+    r = identify(logs[1], GAIT_1, {k: truth[k] for k in ("m", "Ixx", "com_z")})
+    assert abs(r.values["L"] / truth["L"] - 1) < 0.02
+    lo, hi = r.interval("L")
+    assert lo <= truth["L"] <= hi
+    for k in ("Kf", "Km", "Iyy", "Izz"):
+        assert abs(r.values[k] / truth[k] - 1) < 0.02, k
+
+
+def test_untilted_rotors_make_com_z_singular():
+    """With every tilt zero, the specific force stays on e_z, so c x f has no com_z term."""
+    spec = VehicleSpec(TRUE, PlantOptions("rigid"), "rigid")
+    log, _ = fly_plan(multisine(12.0)[1], spec, (0.0, 0.0, 0.0, 0.0), duration=12.0, seed=2)
+    with pytest.raises(UnidentifiableError) as exc:
+        identify(log, (0.0, 0.0, 0.0, 0.0), {"m": TRUE.m, "L": TRUE.L}, settings=Settings(holdout=0.0))
+    e = exc.value
+    assert e.stage == "equation error"
+    assert e.directions == [
+        {"std": math.inf, "singular": True, "direction": {"com_z": 1.0}, "give": ["com_z"]}
+    ]
+    assert "no moment" in str(e)
 
 
 # --------------------------------------------------------------------------- logs and bad input
@@ -334,6 +458,25 @@ def test_cli_identify_refusals(tmp_path, noisy_log, monkeypatch, capsys):
     assert code == 2 and "twice" in err
 
 
+def test_cli_json_names_the_scale_direction(tmp_path, noisy_log, monkeypatch, capsys):
+    """Nothing fixes the moment scale (only m given): exit 2, and --json names the direction."""
+    import json
+
+    from tiltcas.cli import main
+
+    write_csv_log(noisy_log, tmp_path / "log.csv")
+    monkeypatch.chdir(tmp_path)
+    args = ["identify", "--log", "log.csv", "--gait", *[str(a) for a in GAIT_1], "--known", f"m={TRUE.m}"]
+    assert main([*args, "--out", "v.toml", "--json"]) == 2
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    assert d["refused"] == "unidentifiable" and d["stage"] == "equation error"
+    (scale,) = [x for x in d["directions"] if x["singular"]]
+    assert set(scale["direction"]) == {"Ixx", "Iyy", "Izz", "L", "Km"}
+    assert all(c == pytest.approx(1.0, abs=2e-3) for c in scale["direction"].values())
+    assert "unidentifiable" in cap.err and not (tmp_path / "v.toml").exists()
+
+
 @pytest.mark.slow
 def test_cli_excite_fly_identify_end_to_end(tmp_path):
     """The pipeline a user runs: plan, fly and log, identify, read the vehicle file back."""
@@ -366,6 +509,8 @@ def test_cli_excite_fly_identify_end_to_end(tmp_path):
         f"m={V0.m}",
         "--known",
         f"L={V0.L}",
+        "--known",
+        "com_z=0",
         "--out",
         "v.toml",
         "--plot",
@@ -393,7 +538,7 @@ def test_sampled_controller_with_motor_limits(reference):
         ControlTiming(250.0, 1, 0.001, 3),
     )
     log, _ = fly_plan(reference, spec, GAIT_1, duration=20.0, seed=11)
-    r = identify(log, GAIT_1, {"m": TRUE.m, "L": TRUE.L})
+    r = identify(log, GAIT_1, {"m": TRUE.m, "L": TRUE.L, "com_z": 0.0})
     for k in ("Kf", "Km", "Ixx", "Iyy", "Izz"):
         assert abs(r.values[k] / TRUTH[k] - 1) < 0.02, k
 
