@@ -1,16 +1,18 @@
 """Stage ``identification``: a vehicle recovered from its own flight log.
 
 A vehicle whose true parameters differ from the paper's by 7-12 % (m +10 %, L -7 %, Ixx +12 %,
-Iyy -10 %, Izz +7 %, K_f +8 %, K_m -12 %) flies the default excitation plan of ``tiltcas
-excite`` (a 0.1-2 Hz multisine) on the rigid plant with the rigid design, logged at 250 Hz with
-gyro noise 0.005 rad/s, accelerometer noise 0.05 m/s^2 and motor-speed noise 2 rad/s. ``tiltcas
-identify``'s estimator, started from the paper's vehicle with the mass and the arm length given,
-writes the vehicle file with its intervals; the same log without the arm length must be refused
-by name; Gait 1 is flown on plant variants drawn from the file's covariance, with and
-without the centre-of-mass offset's share.
+Iyy -10 %, Izz +7 %, K_f +8 %, K_m -12 %) and whose centre of mass sits (3, -2, 4) mm off the
+arms' centre flies the default excitation plan of ``tiltcas excite`` (a 0.1-2 Hz multisine) on
+the rigid plant, with INDI designed on the paper's vehicle (the paper's law leaves the offset's
+moment uncancelled and fails), logged at 250 Hz with gyro noise 0.005 rad/s, accelerometer noise
+0.05 m/s^2 and motor-speed noise 2 rad/s. ``tiltcas identify``'s estimator, started from the
+paper's vehicle with the mass, the arm length and the offset's height com_z given, writes the
+vehicle file with its intervals; the same log without the arm length must be refused by name
+(the moment scale), and without com_z along the thrust line; with Ixx given in place of L, L is
+estimated. Gait 1 is flown with the same INDI on plant variants drawn from the file's
+covariance, with and without the centre-of-mass offset's share.
 
-The full run flies 60 s and 2 x 8 variants (about 20 s of CPU); ``--quick`` flies 30 s and
-2 x 2 variants.
+The full run flies 60 s and 2 x 8 variants; ``--quick`` flies 30 s and 2 x 2 variants.
 """
 
 from __future__ import annotations
@@ -99,62 +101,54 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
     from tiltcas.flight.plots import save_figure
     from tiltcas.flight.simulator import Simulator
     from tiltcas.flight.starts import initial_state
-    from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, VehicleSpec, perturbed_vehicle
+    from tiltcas.flight.vehicles import PlantOptions, VehicleSpec, load_vehicle
     from tiltcas.identify.estimate import Settings, UnidentifiableError, identify
     from tiltcas.identify.excite import fly_plan, multisine
     from tiltcas.identify.plots import validation_figure
     from tiltcas.identify.vehicle_file import variants_from_uncertainty, vehicle_file_text
-    from tiltcas.model.params import GAIT_1, Gains, SimulationConfig, Vehicle
+    from tiltcas.model.params import GAIT_1, SimulationConfig
 
     t0 = time.perf_counter()
     out = Path(out)
     res = StageResult("identification", "Your vehicle from its own flight log")
     duration = 30.0 if quick else 60.0
     n_var = 2 if quick else 8
-    true = perturbed_vehicle(Vehicle(), ParameterErrors(tuple(TRUE_ERRORS.items())))
-    truth = {
-        "m": true.m,
-        "Kf": true.Kf,
-        "Km": true.Km,
-        "L": true.L,
-        "Ixx": true.inertia[0],
-        "Iyy": true.inertia[1],
-        "Izz": true.inertia[2],
-        "com_x": 0.0,
-        "com_y": 0.0,
-        "com_z": 0.0,
-    }
-    spec = VehicleSpec(true, PlantOptions("rigid"), "rigid")
+    spec, truth = offset_vehicle()
+    law, gains = log_law()
     _, ref = multisine(duration)
-    log, _ = fly_plan(ref, spec, GAIT_1, duration=duration, seed=seed)
-    known = {"m": true.m, "L": true.L}
+    log, _ = fly_plan(ref, spec, GAIT_1, duration, gains, seed=seed, law=law)
+    known = {k: truth[k] for k in ("m", "L", "com_z")}
     ident = identify(log, GAIT_1, known)
     refusal = ""
     try:
-        identify(log, GAIT_1, {"m": true.m}, settings=Settings(refine=False, holdout=0.0))
+        identify(log, GAIT_1, {"m": truth["m"]}, settings=Settings(refine=False, holdout=0.0))
     except UnidentifiableError as exc:
         refusal = str(exc)
+    com_refusal = None
+    try:
+        identify(log, GAIT_1, {k: truth[k] for k in ("m", "L")})
+    except UnidentifiableError as exc:
+        com_refusal = {"stage": exc.stage, "directions": exc.directions, "message": str(exc)}
+    by_inertia = identify(log, GAIT_1, {k: truth[k] for k in ("m", "Ixx", "com_z")})
     (out / "data").mkdir(parents=True, exist_ok=True)
     vfile = out / "data" / "identified_vehicle.toml"
-    vfile.write_text(vehicle_file_text(ident, vfile, true.g))
+    vfile.write_text(vehicle_file_text(ident, vfile, spec.vehicle.g))
     figs = save_figure(validation_figure(ident), out / "identification_validation", ("png", "pdf"))
-    from tiltcas.flight.vehicles import load_vehicle
-
     base = load_vehicle(vfile)
-    hurwitz = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 
     def fly_variants(exclude: tuple[str, ...]) -> list[tuple[bool, str | None]]:
         out = []
         for errors in variants_from_uncertainty(vfile, n_var, seed, exclude):
-            sim = Simulator(VehicleSpec(base.vehicle, PlantOptions("rigid", errors=errors), "rigid"))
+            sim = Simulator(VehicleSpec(base.vehicle, PlantOptions("rigid", errors=errors), "rigid"), law=law)
             r = sim.run(
-                GAIT_1, hurwitz, initial_state("paper", GAIT_1, base.vehicle), SimulationConfig(duration=20.0)
+                GAIT_1, gains, initial_state("paper", GAIT_1, base.vehicle), SimulationConfig(duration=20.0)
             )
             out.append((bool(r.verdict.stable), r.verdict.cause))
         return out
 
     variants = fly_variants(())
     variants_no_com = fly_variants(("com_x", "com_y", "com_z"))
+    com_mm = ", ".join(f"{1e3 * c:g}" for c in TRUE_COM.values())
     ctx = IdentificationContext(
         truth=truth,
         values={k: ident.values[k] for k in ident.free},
@@ -165,15 +159,26 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
         refusal=refusal,
         variants=variants,
         variants_no_com=variants_no_com,
-        label=f"{duration:g} s log at 250 Hz, rigid plant, noise 0.005 rad/s, 0.05 m/s^2, 2 rad/s; "
-        "m and L given",
+        label=f"{duration:g} s log at 250 Hz, rigid plant, centre of mass off by ({com_mm}) mm, "
+        f"flown with INDI (poles -{LOG_POLE:g}, {LOG_CUTOFF:g} Hz) designed on the paper's vehicle; "
+        "noise 0.005 rad/s, 0.05 m/s^2, 2 rad/s; "
+        "m, L and com_z given",
+        com_refusal=com_refusal,
+        by_inertia={
+            "value": by_inertia.values["L"],
+            "interval": by_inertia.interval("L"),
+            "errors": {k: by_inertia.values[k] / truth[k] - 1 for k in ("Kf", "Km", "L", "Iyy", "Izz")},
+        },
     )
     res.claims.extend(CLAIMS.evaluate(ctx))
     data = out / "data" / "identification.json"
     summary = ident.to_dict()
     summary["truth"] = truth
+    summary["law"] = {**law.to_dict(), "pole": LOG_POLE}
     summary["variants"] = variants
     summary["variants_without_com"] = variants_no_com
+    summary["com_refusal"] = com_refusal
+    summary["with_Ixx_given"] = by_inertia.to_dict()["parameters"]
     data.write_text(json.dumps(summary, indent=1, default=float))
     res.data.extend([vfile, data])
     res.figures.extend(figs)
@@ -183,8 +188,10 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
         rows.append(f"| {k} | {truth[k]:.5g} | {ident.values[k]:.5g} | {lo:.5g} .. {hi:.5g} |")
     res.markdown = "\n".join(
         [
-            "A vehicle 7-12 % off the paper's flies the default excitation plan; the estimator recovers it "
-            "from the noisy log with the mass and the arm length given (docs/identification.md).",
+            "A vehicle 7-12 % off the paper's, its centre of mass a few mm off the arms' centre, flies the "
+            "default excitation plan with INDI (the paper's law does not hold it); the estimator recovers it "
+            "from the noisy log with the mass, the arm length and the offset's height com_z given "
+            "(docs/identification.md).",
             "",
             *rows,
             "",

@@ -12,10 +12,12 @@ from dataclasses import dataclass, field
 
 from tiltcas.report.claims import Claim, ClaimRegistry
 
-__all__ = ["CLAIMS", "IdentificationContext", "TOLERANCE", "CPU_LIMIT", "RATIO_LIMIT"]
+__all__ = ["CLAIMS", "IdentificationContext", "TOLERANCE", "COM_TOLERANCE", "CPU_LIMIT", "RATIO_LIMIT"]
 
 #: The issue's targets.
 TOLERANCE = 0.02
+#: Accuracy asked of com_x and com_y, m (0.05 mm: under 2 % of the stage's 2-3 mm offsets).
+COM_TOLERANCE = 5e-5
 RATIO_LIMIT = 2.0
 CPU_LIMIT = 30.0
 CLAIMS = ClaimRegistry("identification")
@@ -46,6 +48,12 @@ class IdentificationContext:
         The same without the centre-of-mass offset's share.
     label : str
         The configuration (log length, noise, given parameters).
+    com_refusal : dict or None
+        The run without com_z: ``stage``, ``directions`` (of the UnidentifiableError) and
+        ``message``; None if it was not refused.
+    by_inertia : dict
+        The run with Ixx given in place of L: ``value`` and ``interval`` of L, ``errors``
+        (relative, per parameter).
     """
 
     truth: dict
@@ -58,6 +66,8 @@ class IdentificationContext:
     variants: list = field(default_factory=list)
     variants_no_com: list = field(default_factory=list)
     label: str = ""
+    com_refusal: dict | None = None
+    by_inertia: dict = field(default_factory=dict)
 
 
 def _rel(ctx: IdentificationContext, k: str) -> float:
@@ -72,7 +82,8 @@ def parameters_within_tolerance(ctx: IdentificationContext) -> Claim:
     ok = all(abs(e) <= TOLERANCE for e in errs.values())
     ours = ", ".join(f"{k} {100 * e:+.2f} %" for k, e in errs.items())
     return Claim(
-        claim=f"K_f, K_m and the inertias are recovered within {100 * TOLERANCE:g} % of the truth",
+        claim=f"K_f, K_m and the inertias are recovered within {100 * TOLERANCE:g} % of the truth "
+        "(mass and arm length given)",
         source=_SOURCE,
         ours=ours,
         config=ctx.label,
@@ -153,6 +164,86 @@ def _variants_text(v: list) -> str:
 
 
 @CLAIMS.register
+def com_offset_recovered(ctx: IdentificationContext) -> Claim | None:
+    keys = [k for k in ("com_x", "com_y") if k in ctx.values]
+    if not keys:
+        return None
+    err = {k: ctx.values[k] - ctx.truth[k] for k in keys}
+    inside = {k: ctx.intervals[k][0] <= ctx.truth[k] <= ctx.intervals[k][1] for k in keys}
+    worst = max(err, key=lambda k: abs(err[k]))
+    ok = all(abs(e) <= COM_TOLERANCE for e in err.values()) and all(inside.values())
+    ours = ", ".join(
+        f"{k} {1e3 * ctx.values[k]:+.4f} mm (truth {1e3 * ctx.truth[k]:+g}, 95 % "
+        f"{1e3 * ctx.intervals[k][0]:+.4f} .. {1e3 * ctx.intervals[k][1]:+.4f})"
+        for k in keys
+    )
+    return Claim(
+        claim=f"A centre-of-mass offset of a few mm is recovered across the thrust within "
+        f"{1e3 * COM_TOLERANCE:g} mm, the truth inside its 95 % interval",
+        source=_SOURCE,
+        ours=ours,
+        config=ctx.label,
+        verdict="reproduced" if ok else "differs",
+        reason=""
+        if ok
+        else f"{worst} off by {1e3 * err[worst]:+.4f} mm; inside: "
+        + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in inside.items()),
+        summary=f"worst {worst} {1e3 * err[worst]:+.4f} mm",
+        numbers={"error_m": err, "inside": inside},
+    )
+
+
+@CLAIMS.register
+def com_thrust_line_refused(ctx: IdentificationContext) -> Claim:
+    r = ctx.com_refusal
+    d = r["directions"][0] if r and r.get("directions") else None
+    ok = bool(d) and r["stage"] == "centre of mass" and d["angle_deg"] < 1.0 and d["give"] == ["com_z"]
+    ours = (
+        f"refused: the offset along [{' '.join(f'{c:+.3f} {k}' for k, c in d['direction'].items())}], "
+        f"std {1e3 * d['std']:.3g} mm, {d['angle_deg']:.3f} deg from the mean specific force; give com_z"
+        if d
+        else "not refused"
+    )
+    return Claim(
+        claim="Without com_z given, the centre-of-mass offset along the thrust line (which makes no moment) "
+        "is refused by name",
+        source="identification from flight logs (an unidentifiable direction named, not a wrong number)",
+        ours=ours,
+        config="the same log, m and L given; limit 1 mm (--max-com-std)",
+        verdict="reproduced" if ok else "differs",
+        reason="" if ok else "the run without com_z was not refused along the thrust line",
+        numbers={"std_m": d["std"], "angle_deg": d["angle_deg"]} if d else {},
+    )
+
+
+@CLAIMS.register
+def arm_length_from_inertia(ctx: IdentificationContext) -> Claim | None:
+    b = ctx.by_inertia
+    if not b:
+        return None
+    errs = b["errors"]
+    inside = b["interval"][0] <= ctx.truth["L"] <= b["interval"][1]
+    worst = max(errs, key=lambda k: abs(errs[k]))
+    ok = all(abs(e) <= TOLERANCE for e in errs.values()) and inside
+    return Claim(
+        claim=f"With an inertia given in place of the arm length, L, K_f, K_m and the other inertias are "
+        f"recovered within {100 * TOLERANCE:g} %",
+        source=_SOURCE,
+        ours=", ".join(f"{k} {100 * e:+.2f} %" for k, e in errs.items())
+        + f"; L inside its 95 % interval: {'yes' if inside else 'no'}",
+        config="the same log, m, Ixx and com_z given",
+        verdict="reproduced" if ok else "differs",
+        reason="" if ok else f"{worst} off by {100 * errs[worst]:+.2f} %" + ("" if inside else ", L outside"),
+        summary=f"L {100 * errs['L']:+.2f} %",
+        numbers={"relative_error": errs, "L_inside": inside},
+    )
+
+
+def _variants_text(v: list) -> str:
+    return f"stable on {sum(s for s, _ in v)}/{len(v)} variants"
+
+
+@CLAIMS.register
 def gait_flies_on_identified_variants(ctx: IdentificationContext) -> Claim | None:
     if not ctx.variants:
         return None
@@ -163,17 +254,10 @@ def gait_flies_on_identified_variants(ctx: IdentificationContext) -> Claim | Non
         claim="Gait 1 is stable on every plant variant drawn from the identified vehicle's intervals",
         source="identification from flight logs (log -> vehicle file -> robust check)",
         ours=f"{_variants_text(ctx.variants)}; without the centre-of-mass offset: {no_com}",
-        config="rigid plant and design, Hurwitz gains (3, 3, 1), 20 s, paper start, "
-        "variants from the covariance",
+        config="rigid plant and design, the log's INDI law designed on the identified vehicle, 20 s, "
+        "paper start, variants from the covariance (with the identified offset)",
         verdict="reproduced" if ok else "differs",
-        reason=""
-        if ok
-        else "failure causes: "
-        + ", ".join(causes)
-        + f"; without the centre-of-mass offset (its estimate and its share) {no_com}. The variants carry "
-        "the identified centre-of-mass offset and its uncertainty (a few mm along z): the FL law has no "
-        "integral action, so an offset leaves a steady attitude error, beyond the criterion's 0.02 rad "
-        "when it says not_settled",
+        reason="" if ok else "failure causes: " + ", ".join(causes) + f"; without the offset {no_com}",
         numbers={
             "variants": [bool(s) for s, _ in ctx.variants],
             "variants_no_com": [bool(s) for s, _ in ctx.variants_no_com],
