@@ -405,7 +405,8 @@ def test_vehicle_file_with_uncertainty(tmp_path, noisy_ident):
     spread, skipped = spread_from_uncertainty(p)
     d = dict(spread.values)
     assert d["Kf"] == pytest.approx(1.959963984540054 * r.std["Kf"] / r.values["Kf"], rel=1e-12)
-    assert d["com_z"] == pytest.approx(1.959963984540054 * r.std["com_z"] / r.values["L"], rel=1e-12)
+    assert d["com_y"] == pytest.approx(1.959963984540054 * r.std["com_y"] / r.values["L"], rel=1e-12)
+    assert "com_z" not in d  # given, so not spread
     assert skipped == []
     var = variants_from_uncertainty(p, 4000, seed=1)
     ixx = np.array([dict(v.values).get("Ixx", 0.0) for v in var])

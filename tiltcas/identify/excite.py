@@ -359,7 +359,9 @@ def fly_plan(
             "plan",
             ref.name,
             f"a plan the vehicle flies: the flight failed at t = {res.verdict.t_fail:.3g} s "
-            f"({res.verdict.cause}: {res.verdict.detail}); lower the amplitudes or use other gains",
+            f"({res.verdict.cause}: {res.verdict.detail}); lower the amplitudes or use other gains, "
+            "or, for a vehicle the law's design does not match (e.g. a centre-of-mass offset), a robust law "
+            "(law=ControlLaw('indi'), --law indi)",
         )
     return log_from_result(res, spec, noise, seed, ref.name), res
 
