@@ -571,6 +571,13 @@ def test_identification_stage_quick(tmp_path):
     keys = [c.key for c in res.claims]
     assert "parameters_within_tolerance" in keys and "scale_refused" in keys
     verdicts = {c.key: c.verdict for c in res.claims}
-    assert verdicts["parameters_within_tolerance"] == "reproduced"
-    assert verdicts["scale_refused"] == "reproduced"
+    for key in (
+        "parameters_within_tolerance",
+        "scale_refused",
+        "com_offset_recovered",
+        "com_thrust_line_refused",
+        "arm_length_from_inertia",
+        "gait_flies_on_identified_variants",
+    ):
+        assert verdicts[key] == "reproduced", key
     assert all(f.stat().st_size > 5_000 for f in res.figures)
