@@ -480,7 +480,7 @@ def _check_com(cov: np.ndarray, free: Sequence[str], force: np.ndarray, max_com_
     if not dirs:
         return
     parts = "; ".join(
-        "the offset along [{}] has a standard deviation of {:.3g} mm, {:.1f} deg from the thrust line "
+        "the offset along [{}] has a standard deviation of {:.3g} mm, {:.2f} deg from the thrust line "
         "(mean specific force direction [{}], body axes)".format(
             " ".join(f"{c:+.3f} {k}" for k, c in d["direction"].items()),
             1e3 * d["std"],
@@ -495,7 +495,7 @@ def _check_com(cov: np.ndarray, free: Sequence[str], force: np.ndarray, max_com_
         "unidentifiable centre-of-mass offset",
         f"a log that determines the offset within {1e3 * max_com_std:g} mm (--max-com-std): {parts}. "
         "An offset along the thrust makes no moment (tau = -m c x f), so only the variation of the "
-        f"thrust direction separates it; give {' or '.join(give)} with --known KEY=VALUE (measured, "
+        f"thrust direction separates it; give {' or '.join(give)} with --known {give[0]}=VALUE (measured, "
         "e.g. by balancing the vehicle on an edge), or fly a gait with more tilt",
         "centre of mass",
         dirs,
