@@ -234,9 +234,16 @@ def save_figure(fig: Figure, path: str | Path, formats: Iterable[str] = ("png",)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     written = []
+    # Lay the figure out once (its layout engine and its tight box), then write every format
+    # with that layout and box: savefig(bbox_inches="tight") would run the layout engine
+    # twice and draw three times per format (a multi-panel figure's layout is most of it).
+    fig.draw_without_rendering()
+    bbox = fig.get_tightbbox().padded(plt.rcParams["savefig.pad_inches"])
+    if fig.get_layout_engine() is not None:
+        fig.set_layout_engine("none")  # keep the positions just computed
     for fmt in formats:
         target = path.with_suffix("." + fmt)
-        fig.savefig(target, dpi=130, bbox_inches="tight")
+        fig.savefig(target, dpi=130, bbox_inches=bbox)
         written.append(target)
     plt.close(fig)
     return written
