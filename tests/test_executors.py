@@ -52,6 +52,56 @@ def test_serial_processes_and_dask_store_identical_results(tmp_path):
         assert [g.causes for g in grid] == [g.causes for g in ref_grid]
 
 
+def test_compiled_rows_are_the_same_bits_for_any_batch_executor_and_worker_count(tmp_path):
+    """The vectorised C (batch >= VECTOR_MIN_BATCH) and CasADi's scalar C (small batches),
+    one process or two workers: every stored column the same (one atan2 for every path)."""
+    import shutil
+
+    import numpy as np
+
+    from tiltcas.codegen.backend import VECTOR_MIN_BATCH
+    from tiltcas.sweep.executors import ProcessExecutor
+
+    if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")):
+        pytest.skip("no C compiler on PATH")
+    rng = np.random.default_rng(4)
+    gaits = [tuple(float(a) for a in g) for g in rng.uniform(-1.0, 1.0, size=(36, 4))]
+    sim = SimulationConfig(duration=2.0)
+    crit = StabilityCriteria(settle_window=1.0)
+    runs = [
+        (
+            "serial, one batch of 36",
+            SweepConfig(gains=HURWITZ, simulation=sim, criteria=crit, backend="compiled", batch=36),
+            36,
+        ),
+        (
+            "serial, batches of 5",
+            SweepConfig(gains=HURWITZ, simulation=sim, criteria=crit, backend="compiled", batch=5),
+            36,
+        ),
+        (
+            "2 workers, batches of 18",
+            SweepConfig(gains=HURWITZ, simulation=sim, criteria=crit, backend="compiled", batch=18),
+            18,
+        ),
+    ]
+    assert runs[0][1].batch >= VECTOR_MIN_BATCH > runs[1][1].batch
+    found = []
+    for i, (name, config, chunk) in enumerate(runs):
+        executor = ProcessExecutor(2) if "workers" in name else SerialExecutor()
+        with ResultStore(tmp_path / f"{i}.sqlite") as st:
+            runner = Runner(config, executor, st, chunk=chunk, progress=False)
+            try:
+                outcomes = runner(gaits)
+            finally:
+                executor.close()
+            found.append((name, st.rows(runner.key), outcomes))
+    ends = [2.0 if o.t_fail is None else o.t_fail for o in found[0][2]]
+    assert sum(t < 1.5 for t in ends) >= 5 and sum(t >= 2.0 - 1e-9 for t in ends) >= 5  # both kinds
+    for name, rows, _ in found[1:]:
+        assert rows == found[0][1], name
+
+
 def test_runner_reuses_the_store_and_simulates_duplicates_once(tmp_path):
     config = SweepConfig(simulation=SimulationConfig(duration=2.0))
     gaits = [(0.0, 0.0, 0.0, 0.0), (0.0, 0.1, 0.0, -0.1), (0.0, -0.0, 0.0, 0.0), (0.1, 0.0, 0.2, 0.0)]

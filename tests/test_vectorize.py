@@ -1,10 +1,19 @@
-"""Batch-vectorised C of the RK4 step: bit-identical to CasADi's SX virtual machine.
+"""Batch-vectorised C of the RK4 step and the shared atan2 of every compiled path.
 
-The reference is CasADi itself evaluating the same SX algorithm (the SX backend of the
-simulator, and ``Function.map`` of a step), an independent implementation of every
-operation: the vectorised C must reproduce it bit for bit (``assert_array_equal``), on
-the simulator's step (flights that end early included) and on a synthetic step that
-exercises operations the plant does not use (genericity over the step Function).
+Two references:
+
+* every compiled path (the vectorised C at any lane count, batch, chunk and thread count,
+  and CasADi's own scalar C under a ``map``) must give the *same bits*
+  (``assert_array_equal``): they perform the same IEEE operations and call the same
+  ``tiltcas_atan2`` (:data:`tiltcas.codegen.builder.ATAN2_C`);
+* CasADi's SX virtual machine, an independent implementation of every operation, which
+  calls the C library's atan2: bit for bit on a step without atan2 (fmin / fmax on special
+  values), within :data:`tiltcas.codegen.backend.VM_TOLERANCE` and with the same verdicts
+  on flights (flights that end early included).
+
+The atan2 itself is checked against mpmath (200 bits) in ulp, on edge cases (signed zeros,
+infinities, NaN, subnormals, quadrant boundaries, the diagonal) and random points, and its
+coefficients are recomputed from their definition.
 """
 
 from __future__ import annotations
@@ -16,8 +25,16 @@ import numpy as np
 import pytest
 
 from tiltcas.codegen import with_cse
-from tiltcas.codegen.backend import VECTORIZE_ENV, compiled_chunk, vectorize_policy
-from tiltcas.codegen.vectorize import VectorChunk, vector_chunk, vector_source
+from tiltcas.codegen.backend import (
+    VECTOR_MIN_BATCH,
+    VECTORIZE_ENV,
+    VM_TOLERANCE,
+    NumpyCaller,
+    compiled_chunk,
+    vectorize_policy,
+)
+from tiltcas.codegen.builder import ATAN2_C, ATAN2_COEFFICIENTS, CompilerOptions, build_source, shared_atan2
+from tiltcas.codegen.vectorize import VECTOR_FLAGS, VectorChunk, vector_chunk, vector_source
 from tiltcas.errors import CodegenError, ParameterError
 from tiltcas.flight.simulator import Simulator, closed_loop_state, paper_initial_state, rk4_chunk
 from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig
@@ -41,6 +58,21 @@ def toy_step() -> ca.Function:
 
 def sx_chunk(step: ca.Function, n: int, batch: int) -> ca.Function:
     return rk4_chunk(step, n).map(batch)
+
+
+def casadi_c_chunk(step: ca.Function, n: int, batch: int, build_dir) -> NumpyCaller:
+    """CasADi's scalar generated C of the chunk, the compiled backend below VECTOR_MIN_BATCH."""
+    fn = compiled_chunk(step, n, batch, vectorize=False, build_dir=build_dir)
+    assert isinstance(fn, NumpyCaller)
+    return fn
+
+
+def rel_diff(a, b) -> float:
+    """Largest |a - b| / max(1, |b|) over the finite entries; NaN and infinities must match."""
+    a, b = np.asarray(a), np.asarray(b)
+    finite = np.isfinite(b)
+    np.testing.assert_array_equal(a[~finite], b[~finite])
+    return float((np.abs(a[finite] - b[finite]) / np.maximum(1.0, np.abs(b[finite]))).max())
 
 
 # ------------------------------------------------------------------ no compiler needed
@@ -87,7 +119,7 @@ def test_vectorize_policy(monkeypatch):
 
 # ------------------------------------------------------------------ compiled
 @needs_cc
-def test_toy_step_bit_identical_to_sx_any_batch_and_threads(tmp_path):
+def test_toy_step_same_bits_on_every_compiled_path_and_near_the_vm(tmp_path):
     step = toy_step()
     rng = np.random.default_rng(3)
     for batch, lanes, threads in [(1, 4, 1), (13, 4, 2), (8, 8, 1)]:
@@ -96,9 +128,11 @@ def test_toy_step_bit_identical_to_sx_any_batch_and_threads(tmp_path):
         vc = vector_chunk(step, 40, threads=threads, lanes=lanes, build_dir=tmp_path)
         assert isinstance(vc, VectorChunk) and vc.lanes == lanes
         z_end, S = vc(z, p, 0.05)
+        z_c, S_c = casadi_c_chunk(step, 40, batch, tmp_path)(z, p, 0.05)
+        np.testing.assert_array_equal(z_end, z_c)
+        np.testing.assert_array_equal(S, S_c)
         z_ref, S_ref = sx_chunk(step, 40, batch)(z, p, 0.05)
-        np.testing.assert_array_equal(z_end, np.asarray(z_ref))
-        np.testing.assert_array_equal(S, np.asarray(S_ref))
+        assert rel_diff(z_end, z_ref) <= 1e-13 and rel_diff(S, S_ref) <= 1e-13
 
 
 @needs_cc
@@ -121,7 +155,112 @@ def test_fmin_fmax_bit_identical_to_casadi_on_special_values(tmp_path):
 
 
 @needs_cc
-def test_rk4_chunk_bit_identical_to_sx_on_random_states():
+def test_atan2_special_values_on_every_compiled_path(tmp_path):
+    """Signed zeros, infinities, NaN, subnormals: C99 Annex F's values (glibc's bits), any lanes."""
+    z, h = ca.SX.sym("z", 2), ca.SX.sym("dt")
+    step = ca.Function("at2", [z, h], [z + 0 * h, ca.atan2(z[0], z[1])], ["z", "dt"], ["z_next", "sample"])
+    special = [0.0, -0.0, 1.0, -1.0, 5e-324, -5e-324, 2.2e-308, 1e308, -1e308, np.inf, -np.inf, np.nan]
+    pairs = np.array([(a, b) for a in special for b in special]).T  # (2, 144): y, x
+    outs = [vector_chunk(step, 1, lanes=lanes, build_dir=tmp_path)(pairs, 0.0)[1] for lanes in (1, 4, 8)]
+    outs.append(casadi_c_chunk(step, 1, pairs.shape[1], tmp_path)(pairs, 0.0)[1])
+    for o in outs[1:]:
+        np.testing.assert_array_equal(o.view(np.uint64), outs[0].view(np.uint64))
+    got, libm = outs[0].ravel(), np.arctan2(pairs[0], pairs[1])
+    nan = np.isnan(libm)
+    np.testing.assert_array_equal(np.isnan(got), nan)
+    exact = ~nan & (
+        np.isinf(pairs).any(axis=0) | (pairs == 0).any(axis=0) | (np.abs(pairs[0]) == np.abs(pairs[1]))
+    )
+    assert exact.sum() > 60
+    np.testing.assert_array_equal(got[exact].view(np.uint64), libm[exact].view(np.uint64))  # signs of 0 too
+    assert np.abs(got[~nan] - libm[~nan]).max() <= 2 * np.spacing(np.pi)
+
+
+def _edge_points(rng, n):
+    """(y, x) pairs: random magnitudes, the unit circle, the diagonal, subnormals, huge values."""
+    sign = lambda: rng.choice([-1.0, 1.0], n)  # noqa: E731
+    e = rng.uniform(-40, 40, n)
+    groups = [
+        (
+            sign() * rng.uniform(1, 2, n) * 2.0 ** np.round(e),
+            sign() * rng.uniform(1, 2, n) * 2.0 ** np.round(e + rng.normal(0, 4, n)),
+        ),
+        (np.sin(th := rng.uniform(-np.pi, np.pi, n)), np.cos(th)),
+        (sign() * rng.uniform(0.999, 1.001, n), sign() * 1.0),  # near |y| = |x| (the swap)
+        (sign() * rng.uniform(1e-9, 1e-6, n), sign() * 1.0),  # near the axes
+        (sign() * 2.0 ** rng.uniform(-1074, -1022, n), sign() * 2.0 ** rng.uniform(-1074, -1000, n)),
+        (sign() * 2.0 ** rng.uniform(-1074, -1022, n), sign() * rng.uniform(0.5, 2, n)),
+        (sign() * 2.0 ** rng.uniform(900, 1023.9, n), sign() * 2.0 ** rng.uniform(900, 1023.9, n)),
+        (sign() * 2.0 ** rng.uniform(-1000, 1000, n), sign() * 2.0 ** rng.uniform(-1000, 1000, n)),
+    ]
+    return np.concatenate([g[0] for g in groups]), np.concatenate([g[1] for g in groups])
+
+
+@needs_cc
+def test_atan2_error_against_mpmath_and_the_same_bits_scalar_and_vector(tmp_path):
+    """Measured: at most 1.28 ulp (2e5 points); bound checked: 1.5 ulp. glibc: 0.52 ulp."""
+    mp = pytest.importorskip("mpmath")
+    src = (
+        "#include <math.h>\n"
+        + ATAN2_C
+        + """
+void scalar(const double* y, const double* x, double* r, int n) {
+  for (int i = 0; i < n; ++i) { volatile double a = y[i], b = x[i]; r[i] = tiltcas_atan2(a, b); }
+}
+__attribute__((target_clones("avx2", "default")))
+void vec(const double* restrict y, const double* restrict x, double* restrict r, int n) {
+  for (int i = 0; i < n; ++i) r[i] = tiltcas_atan2(y[i], x[i]);
+}
+"""
+    )
+    import ctypes
+
+    lib = ctypes.CDLL(
+        str(build_source(src, "atan2_check", CompilerOptions(flags=VECTOR_FLAGS), tmp_path).library)
+    )
+    y, x = _edge_points(np.random.default_rng(5), 2500)
+
+    def run(name):
+        r = np.empty_like(y)
+        getattr(lib, name)(*(ctypes.c_void_p(a.ctypes.data) for a in (y, x, r)), ctypes.c_int(y.size))
+        return r
+
+    scalar, vec = run("scalar"), run("vec")
+    np.testing.assert_array_equal(scalar.view(np.uint64), vec.view(np.uint64))
+    mp.mp.prec = 200
+    worst = 0.0
+    for yi, xi, ri in zip(y, x, scalar, strict=True):
+        exact = mp.atan2(mp.mpf(yi), mp.mpf(xi))
+        ulp = np.spacing(abs(float(exact))) if float(exact) != 0 else 5e-324
+        worst = max(worst, float(abs(mp.mpf(ri) - exact)) / ulp)
+    assert 0.5 < worst <= 1.5
+
+
+def test_atan2_coefficients_are_the_chebyshev_interpolant():
+    """ATAN2_COEFFICIENTS: P(t) = (atan(sqrt t)/sqrt t - 1)/t interpolated at 22 Chebyshev nodes."""
+    mp = pytest.importorskip("mpmath")
+    mp.mp.dps = 60
+    n = len(ATAN2_COEFFICIENTS)
+    nodes = [(1 + mp.cos(mp.pi * (k + mp.mpf(1) / 2) / n)) / 2 for k in range(n)]
+    vals = [(mp.atan(mp.sqrt(t)) / mp.sqrt(t) - 1) / t for t in nodes]
+    c = mp.lu_solve(mp.matrix([[t**j for j in range(n)] for t in nodes]), mp.matrix(vals))
+    assert tuple(float(c[j]) for j in range(n)) == ATAN2_COEFFICIENTS
+    mp.mp.dps = 15
+
+
+def test_shared_atan2_rewrites_calls_not_other_names():
+    src = (
+        "#include <math.h>\ndouble f(double a, double b) { return atan2(a, b) + my_atan2(a) + x.atan2(b); }\n"
+    )
+    out = shared_atan2(src)
+    assert "tiltcas_atan2(a, b)" in out and "my_atan2(a)" in out and "x.atan2(b)" in out
+    assert out.count("static inline") == 1 and shared_atan2("int f(void);") == "int f(void);"
+    with pytest.raises(CodegenError, match="math.h"):
+        shared_atan2("double f(double a) { return atan2(a, a); }")
+
+
+@needs_cc
+def test_rk4_chunk_same_bits_vectorised_and_casadi_c_near_the_vm(tmp_path):
     sim = Simulator()
     rng = np.random.default_rng(7)
     batch = 11
@@ -134,25 +273,55 @@ def test_rk4_chunk_bit_identical_to_sx_on_random_states():
     vc = compiled_chunk(sim.step, 25, batch, threads=2, vectorize=True)
     assert isinstance(vc, VectorChunk)
     z_end, S = vc(z, alloc, gains, offs, 0.01)
+    z_c, S_c = casadi_c_chunk(sim.step, 25, batch, None)(z, alloc, gains, offs, 0.01)
+    np.testing.assert_array_equal(z_end, z_c)
+    np.testing.assert_array_equal(S, S_c)
     z_ref, S_ref = sx_chunk(sim.step, 25, batch)(z, alloc, gains, offs, 0.01)
-    np.testing.assert_array_equal(z_end, np.asarray(z_ref))
-    np.testing.assert_array_equal(S, np.asarray(S_ref))
+    assert rel_diff(z_end, z_ref) <= VM_TOLERANCE and rel_diff(S, S_ref) <= VM_TOLERANCE
+
+
+def _flights(backend, gaits, config, threads, monkeypatch, policy="auto"):
+    monkeypatch.setenv(VECTORIZE_ENV, policy)
+    return Simulator(backend=backend).run_batch(gaits, HURWITZ, config=config, threads=threads)
 
 
 @needs_cc
-def test_flights_bit_identical_to_the_sx_backend_including_early_exits(monkeypatch):
-    monkeypatch.setenv(VECTORIZE_ENV, "on")
+def test_flights_same_bits_for_any_batch_chunk_and_threads_and_the_vm_verdicts(monkeypatch):
+    """Batches below and above VECTOR_MIN_BATCH, two chunk lengths, 1 and 2 threads: one result."""
     rng = np.random.default_rng(11)
     gaits = [tuple(g) for g in rng.uniform(-1.5, 1.5, size=(20, 4))]
     gaits += [tuple(g) for g in rng.uniform(-0.4, 0.4, size=(20, 4))] + [GAIT_1, GAIT_2]
     config = SimulationConfig(duration=3.0, dt=0.01, chunk=0.5)
-    sx = Simulator(backend="sx").run_batch(gaits, HURWITZ, config=config, threads=1)
-    vec = Simulator(backend="compiled").run_batch(gaits, HURWITZ, config=config, threads=2)
-    ends = [3.0 if r.verdict.t_fail is None else r.verdict.t_fail for r in sx]
+    ref = _flights("compiled", gaits, config, 2, monkeypatch)  # one batch of 42: vectorised
+    assert len(gaits) >= VECTOR_MIN_BATCH
+    ends = [3.0 if r.verdict.t_fail is None else r.verdict.t_fail for r in ref]
     assert sum(t < 2.5 for t in ends) >= 5 and sum(t >= 3.0 - 1e-9 for t in ends) >= 5  # both kinds
-    for a, b in zip(sx, vec, strict=True):
+    other = SimulationConfig(duration=3.0, dt=0.01, chunk=0.37)
+    runs = {
+        "batches of 7, CasADi's C": [
+            r
+            for i in range(0, len(gaits), 7)
+            for r in _flights("compiled", gaits[i : i + 7], config, 1, monkeypatch)
+        ],
+        "one batch, CasADi's C": _flights("compiled", gaits, config, 2, monkeypatch, "off"),
+        "batches of 17, chunk 0.37 s, one thread": [
+            r
+            for i in range(0, len(gaits), 17)
+            for r in _flights("compiled", gaits[i : i + 17], other, 1, monkeypatch)
+        ],
+        "single flights, vectorised": [
+            _flights("compiled", [g], config, 1, monkeypatch, "on")[0] for g in gaits[:6]
+        ],
+    }
+    for name, results in runs.items():
+        for a, b in zip(ref, results, strict=False):
+            assert a.verdict == b.verdict, name
+            for f in ("t", "x", "u", "attitude", "det_delta", "cond_delta", "min_abs_varpi"):
+                np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{name}: {f}")
+    sx = _flights("sx", gaits, config, 1, monkeypatch)
+    worst = 0.0
+    for a, b in zip(ref, sx, strict=True):
         assert a.verdict == b.verdict
         np.testing.assert_array_equal(a.t, b.t)
-        np.testing.assert_array_equal(a.x, b.x)
-        np.testing.assert_array_equal(a.u, b.u)
-        np.testing.assert_array_equal(a.min_abs_varpi, b.min_abs_varpi)
+        worst = max(worst, rel_diff(a.x, b.x), rel_diff(a.u, b.u))
+    assert worst <= VM_TOLERANCE

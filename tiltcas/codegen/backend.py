@@ -24,6 +24,7 @@ __all__ = [
     "SIMULATOR_FLAGS",
     "VECTORIZE_ENV",
     "VECTOR_MIN_BATCH",
+    "VM_TOLERANCE",
     "vectorize_policy",
 ]
 
@@ -38,29 +39,47 @@ VECTORIZE_ENV = "TILTCAS_VECTORIZE"
 #: keep CasADi's scalar C; the 4-D atlas (batch 64) and large batches take it.
 VECTOR_MIN_BATCH = 16
 
+#: How far the compiled backend may be from the SX virtual machine: the largest
+#: |x_compiled - x_sx| / max(1, |x_sx|) over every state of every sample of a flight. The
+#: compiled paths (CasADi's scalar C and the vectorised C, any batch, chunk, thread or
+#: worker count) give each other the same bits; they call tiltcas's own atan2
+#: (:data:`tiltcas.codegen.builder.ATAN2_C`, within 1.3 ulp of the exact value), where the
+#: virtual machine calls the C library's. Measured over 800 flights of 20 s (400 gaits,
+#: paper and Hurwitz gains): at most 5.7e-12, and the same verdict (cause, time, sample)
+#: for all 800 (docs/codegen.md). The margin covers longer or more sensitive flights; a
+#: flight whose verdict sits on a threshold can still be judged differently.
+VM_TOLERANCE = 1e-10
+
 #: Flags of the simulator's libraries: the builder's defaults and
 #: ``-fno-semantic-interposition``. CasADi's generated helpers (``casadi_sq``,
 #: ``casadi_fabs``, ``casadi_sign``, ...) are global functions, and in a ``-fPIC`` library
 #: the compiler must assume that another library interposes them, so it calls each one
 #: through the PLT instead of inlining it. The flag lets it inline them: 18 % less CPU per
-#: RK4 step on gcc 12, with bit-identical results (``docs/benchmarks.md``). A compiler
-#: that rejects the flag gets the defaults alone.
-SIMULATOR_FLAGS: tuple[str, ...] = (*DEFAULT_FLAGS, "-fno-semantic-interposition")
+#: RK4 step on gcc 12, with bit-identical results (``docs/benchmarks.md``).
+#: ``-ffp-contract=off``, as for the vectorised C: no multiply-add fused into one rounding
+#: on a target with FMA, so the scalar and the vectorised chunk give the same bits (the
+#: x86-64 baseline has no FMA; other targets and ``-march`` defaults may).  A compiler
+#: that rejects a flag gets the defaults alone.
+SIMULATOR_FLAGS: tuple[str, ...] = (*DEFAULT_FLAGS, "-fno-semantic-interposition", "-ffp-contract=off")
 
 
 def _build(
     functions: list[ca.Function], name: str, options: CompilerOptions | None, build_dir: Path | str | None
 ) -> Artifact:
-    """``build`` with the given options, or with :data:`SIMULATOR_FLAGS` (then the defaults)."""
+    """``build`` with the given options, or with :data:`SIMULATOR_FLAGS` (then the defaults).
+
+    Always with the shared atan2 (:func:`tiltcas.codegen.builder.shared_atan2`): every
+    compiled path of the simulator calls the same ``tiltcas_atan2`` as the vectorised C.
+    """
     if options is not None:
-        return build(functions, name, options, build_dir)
+        return build(functions, name, options, build_dir, atan2=True)
     try:
-        return build(functions, name, CompilerOptions(flags=SIMULATOR_FLAGS), build_dir)
+        return build(functions, name, CompilerOptions(flags=SIMULATOR_FLAGS), build_dir, atan2=True)
     except CompileError:
-        return build(functions, name, CompilerOptions(), build_dir)
+        return build(functions, name, CompilerOptions(), build_dir, atan2=True)
     except CompilerNotFoundError as first:  # no compiler: a cached build with either flags serves
         try:
-            return build(functions, name, CompilerOptions(), build_dir)
+            return build(functions, name, CompilerOptions(), build_dir, atan2=True)
         except CompilerNotFoundError:
             raise first from None
 

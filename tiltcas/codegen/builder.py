@@ -20,6 +20,7 @@ import ctypes
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -46,6 +47,9 @@ __all__ = [
     "DEFAULT_FLAGS",
     "CODEGEN_REVISION",
     "vm_min_max",
+    "ATAN2_COEFFICIENTS",
+    "ATAN2_C",
+    "shared_atan2",
     "CompilerOptions",
     "Artifact",
     "default_build_dir",
@@ -66,7 +70,102 @@ DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-fPIC", "-shared")
 #: Bump when the generated layout or templates change: part of every digest.
 #: 2: manifests record the formulation key (libraries found without a compiler).
 #: 3: ``casadi_fmin``/``casadi_fmax`` with the SX virtual machine's bits (:func:`vm_min_max`).
+#: (The simulator's libraries carry :data:`ATAN2_C`: its text is hashed into their keys.)
 CODEGEN_REVISION = 3
+
+#: Coefficients c_0..c_21 of P(t) in atan(s) = s + s t P(t), t = s^2, s in [0, 1]: the
+#: polynomial interpolating (atan(sqrt t)/sqrt t - 1)/t at the 22 Chebyshev nodes of [0, 1],
+#: solved in 60 digits with mpmath and rounded to doubles (tests/test_vectorize.py
+#: recomputes them). Its relative error on [0, 1], coefficients rounded, is 2.3e-17.
+ATAN2_COEFFICIENTS: tuple[float, ...] = (
+    -0.3333333333333333,
+    0.1999999999999992,
+    -0.14285714285701234,
+    0.11111111110268297,
+    -0.0909090906193528,
+    0.07692307078827029,
+    -0.06666657934573768,
+    0.05882264416776449,
+    -0.052624922290256754,
+    0.04758080083637821,
+    -0.043306538430670664,
+    0.03938687540798632,
+    -0.035271331066871296,
+    0.030330719265790507,
+    -0.024191345810140718,
+    0.01718398172211335,
+    -0.010412153260359241,
+    0.005140912856746939,
+    -0.0019612554271685326,
+    0.0005376839297396244,
+    -9.371186345052626e-05,
+    7.767624330289919e-06,
+)
+
+
+def _atan2_c() -> str:
+    horner = f"{ATAN2_COEFFICIENTS[-1]!r}"
+    for c in reversed(ATAN2_COEFFICIENTS[:-1]):
+        horner = f"({horner})*t + {c!r}"
+    return f"""
+/* tiltcas_atan2: atan2 from IEEE-754 operations in a fixed order (tiltcas.codegen.builder).
+ * No libm call and no data-dependent branch (selects only), so that gcc's loop vectoriser
+ * turns a loop of calls into vector instructions and every vector width, and the scalar
+ * build, give the same bits. Needs -ffp-contract=off where the target has FMA (Dekker's
+ * product below must not be fused), and -fno-trapping-math for gcc to vectorise it (it
+ * then if-converts comparisons that may raise a flag; no value changes).
+ * Reduction: s = min(|x|,|y|)/max(|x|,|y|) in [0, 1],
+ * kept as s + e with e the division's remainder (Dekker's exact product); atan(s + e) =
+ * s + s t P(t) + e / (1 + t), t = s^2, P the interpolant of ATAN2_COEFFICIENTS; the result is
+ * b + g (s + lo), b in {{0, pi/2, pi}} (two doubles) and g = +-1, summed with Knuth's
+ * two-sum, and given the sign of y. Special values as C99 Annex F. */
+static inline __attribute__((always_inline)) double tiltcas_atan2(double y, double x) {{
+  /* every operation is done on every input and the result picked by selects: a division
+   * or an addition inside a branch would not be if-converted (it may raise a flag) */
+  const double ax = fabs(x), ay = fabs(y);
+  const int sw = ay > ax;
+  const double n0 = sw ? ax : ay, d0 = sw ? ay : ax;
+  /* scaled by a power of two (exact) so that Dekker's products neither underflow nor overflow */
+  /* (compared on |x| and |y|, not on n0 and d0: gcc would move a comparison of a select
+   * into branches, and a comparison that may raise a flag is not if-converted there) */
+  const int up = ((ax < 0x1p-900) | (ay < 0x1p-900)) & (ax < 0x1p400) & (ay < 0x1p400);
+  const int down = (ax > 0x1p900) | (ay > 0x1p900);
+  const double k = up ? 0x1p600 : (down ? 0x1p-600 : 1.);
+  const double n = n0 * k, d = d0 * k;
+  const int same = ax == ay, zero = ax == 0.;
+  const double q0 = n / d;
+  const double s = same ? (zero ? 0. : 1.) : q0;
+  const double cs = 134217729. * s, sh = cs - (cs - s), sl = s - sh;
+  const double cd = 134217729. * d, dh = cd - (cd - d), dl = d - dh;
+  const double p = s * d;
+  const double pe = ((sh * dh - p) + sh * dl + sl * dh) + sl * dl;
+  const double t = s * s;
+  /* atan(s + e) = atan(s) + e / (1 + t) + O(e^2), with e = ((n - p) - pe) / d */
+  const double e0 = ((n - p) - pe) / (d + d * t);
+  const int bad = same | (e0 - e0 != 0.);
+  const double e = bad ? 0. : e0;
+  const double q = {horner};
+  const double lo = (s * t) * q + e;
+  const double gx = copysign(1., x);
+  const int neg = gx < 0.;
+  const double g = (sw ? -1. : 1.) * gx;
+  const double bh = sw ? 1.5707963267948966 : (neg ? 3.141592653589793 : 0.);
+  const double bl = sw ? 6.123233995736766e-17 : (neg ? 1.2246467991473532e-16 : 0.);
+  const double gs = g * s, h = bh + gs, v = h - bh;
+  const double err = (bh - (h - v)) + (gs - v);
+  const double r = copysign(h + (err + (bl + g * lo)), y);
+  const double nan = x + y;
+  const int isnan_ = (x != x) | (y != y);
+  return isnan_ ? nan : r;
+}}
+"""
+
+
+#: C of ``tiltcas_atan2(y, x)``, the atan2 of every compiled simulator path (the scalar C of
+#: CasADi's generator, through :func:`shared_atan2`, and the batch-vectorised C of
+#: :mod:`tiltcas.codegen.vectorize`), so that their results are the same bits whatever the
+#: batch size or vector width. Needs ``<math.h>`` (``fabs``, ``copysign``).
+ATAN2_C = _atan2_c()
 
 #: CasADi's generated helpers call libm's fmin/fmax, which on a tie of signed zeros return
 #: the second argument (glibc x86-64), where CasADi's SX virtual machine and the
@@ -223,7 +322,7 @@ class CompilerOptions:
             raise ParameterError("cc", self.cc, "a compiler name or path")
 
 
-def formulation_key(functions: Sequence[ca.Function], options: CompilerOptions) -> str:
+def formulation_key(functions: Sequence[ca.Function], options: CompilerOptions, atan2: bool = False) -> str:
     """SHA-256 of the formulation alone: :func:`formulation_digest` without the compiler.
 
     The serialized Functions, the flags and libraries, the CasADi version and
@@ -235,6 +334,8 @@ def formulation_key(functions: Sequence[ca.Function], options: CompilerOptions) 
     ----------
     functions : sequence of casadi.Function
     options : CompilerOptions
+    atan2 : bool
+        Whether the C calls :data:`ATAN2_C` (:func:`shared_atan2`); its text is then hashed.
 
     Returns
     -------
@@ -248,6 +349,8 @@ def formulation_key(functions: Sequence[ca.Function], options: CompilerOptions) 
         "flags": list(options.flags),
         "libs": list(options.libs),
     }
+    if atan2:
+        header["atan2"] = hashlib.sha256(ATAN2_C.encode()).hexdigest()
     h.update(json.dumps(header, sort_keys=True).encode())
     for fn in functions:
         h.update(fn.name().encode() + b"\0" + fn.serialize().encode() + b"\0")
@@ -397,17 +500,47 @@ def vm_min_max(source: str) -> str:
     return source
 
 
-def _generate(functions: Sequence[ca.Function], name: str, directory: Path, digest: str) -> None:
+_ATAN2_CALL = re.compile(r"(?<![\w.])atan2\(")
+
+
+def shared_atan2(source: str) -> str:
+    """Generated C whose ``atan2`` calls are :data:`ATAN2_C`'s ``tiltcas_atan2``.
+
+    Libm's ``atan2`` is a scalar call whose bits depend on the C library and the CPU it
+    dispatches to; the batch-vectorised C cannot call it per lane at speed. The simulator's
+    compiled paths therefore all call this one function (defined after ``<math.h>``).
+
+    Raises
+    ------
+    CodegenError
+        If the source calls ``atan2`` but does not include ``<math.h>``.
+    """
+    if not _ATAN2_CALL.search(source):
+        return source
+    include = "#include <math.h>\n"
+    if include not in source:
+        raise CodegenError(
+            "generated C calls atan2 without including <math.h> (tiltcas.codegen.shared_atan2)"
+        )
+    source = _ATAN2_CALL.sub("tiltcas_atan2(", source)
+    return source.replace(include, include + ATAN2_C, 1)
+
+
+def _generate(
+    functions: Sequence[ca.Function], name: str, directory: Path, digest: str, atan2: bool = False
+) -> None:
     """Write ``<name>.c`` and ``<name>.h`` with CasADi's CodeGenerator, digest symbol appended.
 
-    The C's fmin and fmax get the virtual machine's bits (:func:`vm_min_max`).
+    The C's fmin and fmax get the virtual machine's bits (:func:`vm_min_max`); with
+    ``atan2``, its atan2 calls are :data:`ATAN2_C`'s (:func:`shared_atan2`).
     """
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
     for fn in functions:
         cg.add(fn)
     generate_sources(cg, directory)
     path = directory / f"{name}.c"
-    path.write_text(vm_min_max(path.read_text(encoding="utf-8")), encoding="utf-8")
+    text = vm_min_max(path.read_text(encoding="utf-8"))
+    path.write_text(shared_atan2(text) if atan2 else text, encoding="utf-8")
     with open(path, "a", encoding="utf-8") as f:
         f.write(DIGEST_FUNCTION.format(name=name, digest=digest))
     with open(directory / f"{name}.h", "a", encoding="utf-8") as f:
@@ -431,6 +564,7 @@ def build(
     name: str,
     options: CompilerOptions = CompilerOptions(),
     build_dir: Path | str | None = None,
+    atan2: bool = False,
 ) -> Artifact:
     """Generate, compile and cache a shared library of CasADi Functions.
 
@@ -451,6 +585,9 @@ def build(
         Compiler and flags.
     build_dir : path, optional
         Cache directory (default :func:`default_build_dir`); made absolute.
+    atan2 : bool
+        Replace libm's ``atan2`` by :data:`ATAN2_C` (:func:`shared_atan2`): the simulator's
+        libraries, whose results must not depend on which compiled path ran them.
 
     Returns
     -------
@@ -464,7 +601,7 @@ def build(
         raise ParameterError("name", name, "a C identifier")
     root = default_build_dir() if build_dir is None else casadi_path(Path(build_dir).resolve(), "build_dir")
     names = tuple(fn.name() for fn in functions)
-    key = formulation_key(functions, options)
+    key = formulation_key(functions, options, atan2)
     try:
         digest = formulation_digest(functions, options, key)
     except CompilerNotFoundError as exc:
@@ -475,7 +612,7 @@ def build(
             raise CompilerNotFoundError(f"{exc} (no cached {name} of this formulation in {root})") from None
         return Artifact(name, entry[0], entry[1], names, cached=True)
     return _build_entry(
-        root, name, key, digest, names, options, lambda d: _generate(functions, name, d, digest)
+        root, name, key, digest, names, options, lambda d: _generate(functions, name, d, digest, atan2)
     )
 
 

@@ -42,7 +42,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from tiltcas.codegen.builder import DEFAULT_FLAGS, CompilerOptions, build_source
+from tiltcas.codegen.builder import ATAN2_C, DEFAULT_FLAGS, CompilerOptions, build_source
 from tiltcas.errors import ArtifactMismatchError, CodegenError, ParameterError
 
 __all__ = [
@@ -60,7 +60,11 @@ DEFAULT_LANES = 8
 #: ``-ffp-contract=off`` forbids fusing a multiply and an add into one FMA (one rounding
 #: instead of two: not the scalar path's result); ``-fno-math-errno`` lets ``sqrt`` be
 #: the vector instruction (IEEE, correctly rounded, same value) rather than a libm call
-#: kept for ``errno``; ``-fno-semantic-interposition`` as for the scalar library. No
+#: kept for ``errno``; ``-fno-trapping-math`` lets gcc if-convert the selects of the shared
+#: atan2 (:data:`tiltcas.codegen.builder.ATAN2_C`), whose ordered comparisons may raise
+#: the invalid flag on NaN: without it the loop over the lanes keeps its branches and is
+#: not vectorised (floating-point traps are off in every process; no value changes);
+#: ``-fno-semantic-interposition`` as for the scalar library. No
 #: ``-march=native``: a library in a shared cache must run on every machine of a
 #: cluster. The instruction set is chosen at load time instead: the evaluation is
 #: compiled for AVX-512, AVX2 and the x86-64 baseline (``target_clones``) and the
@@ -69,6 +73,7 @@ VECTOR_FLAGS: tuple[str, ...] = (
     *DEFAULT_FLAGS,
     "-ffp-contract=off",
     "-fno-math-errno",
+    "-fno-trapping-math",
     "-fno-semantic-interposition",
 )
 
@@ -111,7 +116,9 @@ _BINARY = {
     "OP_DIV": "{x}/{y}",
     "OP_POW": "pow({x},{y})",
     "OP_CONSTPOW": "pow({x},{y})",
-    "OP_ATAN2": "atan2({x},{y})",
+    # The shared atan2 of every compiled path (codegen.builder.ATAN2_C): IEEE operations
+    # and selects, inlined and vectorised, in place of one libm call per lane.
+    "OP_ATAN2": "tiltcas_atan2({x},{y})",
     # fmin / fmax as selects that CasADi's SX virtual machine matches bit for bit (a tie
     # of signed zeros gives x, NaN in x gives y, NaN in y gives x); libm's fmin / fmax,
     # which CasADi's generated C calls, give y on a tie on glibc x86-64 (the builder
@@ -238,7 +245,7 @@ _TEMPLATE = """\
 #else
 #define TILTCAS_CLONES
 #endif
-
+{atan2}
 static const int p_sizes[NP > 0 ? NP : 1] = {{{p_sizes}}};
 
 /* One step of {lanes} flights: inputs and outputs component-major, lanes innermost. */
@@ -320,6 +327,7 @@ def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> s
     call = ["zb[cur]", *[f"pb[{i}]" for i in range(len(psz))], "dtb"]
     return _TEMPLATE.format(
         fname=step.name(),
+        atan2=ATAN2_C,
         n_instr=step.n_instructions(),
         sz_w=max(1, step.sz_w()),
         lanes=int(lanes),

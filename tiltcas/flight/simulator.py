@@ -66,7 +66,8 @@ CVODES_MAX_STEPS = 20000
 #: Revision of the closed-loop formulation; results stores include it in their keys so
 #: that a change of the simulated equations never reuses results of the old ones.
 #: 2: the controller's yaw is continuous across +-pi (unwrapped), not atan2's branch.
-SIMULATOR_REVISION = 2
+#: 3: the compiled backend's atan2 is tiltcas's own (:data:`tiltcas.codegen.builder.ATAN2_C`).
+SIMULATOR_REVISION = 3
 
 
 def closed_loop_state(x0: np.ndarray) -> np.ndarray:
@@ -545,7 +546,7 @@ class Simulator(SpecParts):
             # Flight-major, then component-major: a (b, 32, m) view for the compiled backend
             # (Fortran-ordered output), one copy for the DM of the SX backend.
             samples = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, m)
-            t = done_steps * dt + dt * np.arange(m)
+            t = (done_steps + np.arange(m)) * dt  # k dt: the same bits whatever the chunk length
             ref_keep = self._feed_batch(mon, alive, t, samples, offset)
             rec.add(done_steps, alive, t, samples, *ref_keep)
             if bounds is not None:
