@@ -107,3 +107,157 @@ def test_wrap_angle():
     np.testing.assert_allclose(
         wrap_angle([0.0, 2 * np.pi + 0.1, -np.pi - 0.1, np.pi]), [0.0, 0.1, np.pi - 0.1, np.pi], atol=1e-12
     )
+
+
+# ------------------------------------------------------------------ the monitor in C
+def _needs_cc():
+    import shutil
+
+    if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")):
+        pytest.skip("no C compiler on PATH")
+
+
+def _ramp_chunk(n_steps, lanes, tmp_path):
+    """A step whose sample is its state (32 entries) and whose state moves by dt * p."""
+    import casadi as ca
+
+    from tiltcas.codegen.vectorize import vector_chunk
+
+    z, p, h = ca.SX.sym("z", 32), ca.SX.sym("p", 32), ca.SX.sym("dt")
+    step = ca.Function("ramp", [z, p, h], [z + h * p, z], ["z", "p", "dt"], ["z_next", "sample"])
+    return vector_chunk(step, n_steps, lanes=lanes, build_dir=tmp_path)
+
+
+def _numpy_judged(mon, t, idx, samples, ref):
+    """BatchMonitor.update on (b, 32, n) samples, as the simulator feeds it."""
+    from tiltcas.flight.samples import ATTITUDE, COND, DET, OMEGA, VARPI, Z
+
+    with np.errstate(invalid="ignore", over="ignore"):
+        finite = np.isfinite(np.einsum("bkn->bn", samples))
+
+    def vec(cols):
+        return samples[:, cols, :].transpose(0, 2, 1)
+
+    return mon.update(
+        t,
+        idx,
+        attitude=vec(ATTITUDE),
+        z=samples[:, Z, :],
+        varpi=vec(VARPI),
+        omega=vec(OMEGA),
+        det=samples[:, DET, :],
+        cond=samples[:, COND, :],
+        finite=finite,
+        reference=ref,
+    )
+
+
+def test_monitor_in_c_judges_like_the_numpy_monitor(tmp_path):
+    """Ramps through every threshold (ties of causes, NaN, infinities, the settling window)."""
+    from tiltcas.flight.samples import ATTITUDE, COND, DET, OMEGA, VARPI, Z
+    from tiltcas.flight.stability import BatchMonitor
+
+    _needs_cc()
+    rng = np.random.default_rng(17)
+    batch, n, dt, chunks = 61, 40, 0.05, 3
+    crit = StabilityCriteria(settle_window=2.5)
+    t_end = (chunks * n - 1) * dt  # the last sample
+    z0 = np.zeros((32, batch))
+    z0[VARPI] = np.array([-300.0, 300.0, -300.0, 300.0])[:, None] * rng.uniform(0.1, 1.2, (1, batch))
+    z0[DET], z0[COND] = 1.0, 10.0
+    z0[ATTITUDE] = rng.normal(0, 0.01, (3, batch))
+    p = rng.normal(0, 1, (32, batch)) * 0.01
+    # each flight drifts towards one threshold, or none, at its own rate
+    target = rng.integers(0, 8, batch)
+    for j, kind in enumerate(target):
+        rate = rng.uniform(0.5, 3.0)
+        if kind == 0:
+            p[VARPI, j] = 0.0
+            p[VARPI.start + 1, j] = -300.0 * rate / 3  # varpi2 through zero (or below varpi_min)
+        elif kind == 1:
+            p[COND, j] = 1e8 * rate / 3
+        elif kind == 2:
+            p[ATTITUDE.start + rng.integers(2), j] = 1.6 * rate / 3 * rng.choice([-1, 1])
+        elif kind == 3:
+            p[OMEGA.start + rng.integers(3), j] = 100.0 * rate / 3
+        elif kind == 4:
+            p[Z, j] = -100.0 * rate / 3
+        elif kind == 5:
+            z0[rng.integers(32), j] = rng.choice([np.nan, np.inf, -np.inf])
+        elif kind == 6:
+            p[DET, j] = -1.0 / (rng.integers(1, 100) * dt)  # det through 0, maybe exactly
+        # 7: small drift, judged by the settling window (stable or not_settled)
+    quiet = target == 7
+    p[ATTITUDE, quiet] = 0.0
+    p[Z, quiet] = 0.0
+    p[ATTITUDE.start + 2, quiet] = rng.normal(0, 0.005, quiet.sum())  # some settle, some do not
+    z0[ATTITUDE, quiet] = 0.0
+    vc = _ramp_chunk(n, 4, tmp_path)
+    c_mon, py_mon = BatchMonitor(crit, t_end, batch), BatchMonitor(crit, t_end, batch)
+    z_c = z_py = z0
+    done = 0
+    for _ in range(chunks):
+        t = (done + np.arange(n)) * dt
+        ref = np.column_stack([rng.normal(0, 0.004, (n, 3)), np.full(n, 0.0)])
+        alive = np.flatnonzero(~c_mon.done)
+        assert np.array_equal(alive, np.flatnonzero(~py_mon.done))
+        if alive.size == 0:
+            break
+        z_end, S, k_event, cause, state = vc.judged(
+            z_c[:, alive], p[:, alive], dt, t=t, reference=ref, **c_mon.c_arguments(alive)
+        )
+        samples = S.T.reshape(alive.size, 32, n)
+        keep_c = c_mon.absorb(t, alive, k_event, cause, state, samples, ref)
+        z_p, S_p = vc(z_py[:, alive], p[:, alive], dt)  # the same samples, unjudged
+        samples_p = S_p.T.reshape(alive.size, 32, n)
+        for j, k in enumerate(keep_c):
+            np.testing.assert_array_equal(samples[j, :, :k], samples_p[j, :, :k])
+            assert not samples[j, :, k:].any()  # not stepped after the event
+        keep_py = _numpy_judged(py_mon, t, alive, samples_p, ref)
+        np.testing.assert_array_equal(keep_c, keep_py)
+        z_c, z_py = z_c.copy(), z_py.copy()
+        z_c[:, alive], z_py[:, alive] = z_end, z_p
+        done += n
+    causes = set()
+    for i in range(batch):
+        assert c_mon.verdict(i) == py_mon.verdict(i), i
+        causes.add(py_mon.verdict(i).cause)
+        for name in ("max_abs_attitude", "min_abs_varpi", "sign_change"):
+            np.testing.assert_array_equal(getattr(c_mon, name)[i], getattr(py_mon, name)[i])
+    assert causes >= {
+        None,
+        "not_finite",
+        "sign_change",
+        "delta_ill_conditioned",
+        "attitude_limit",
+        "diverged",
+    }
+
+
+def test_flights_judged_in_c_have_the_verdicts_of_the_numpy_monitor(monkeypatch):
+    """A corpus of judged flights (paper and Hurwitz gains, every cause), C vs NumPy monitor."""
+    from collections import Counter
+
+    import tiltcas.flight.simulator as simulator
+    from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig
+
+    _needs_cc()
+    monkeypatch.setenv("TILTCAS_VECTORIZE", "on")
+    rng = np.random.default_rng(23)
+    gaits = [tuple(g) for g in rng.uniform(-1.5, 1.5, size=(40, 4))]
+    gaits += [tuple(g) for g in rng.uniform(-0.4, 0.4, size=(40, 4))] + [GAIT_1, GAIT_2]
+    config = SimulationConfig(duration=20.0, chunk=0.7)
+    sim = simulator.Simulator(backend="compiled")
+    causes = Counter()
+    for gains in (Gains(), Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)):
+        monkeypatch.setattr(simulator, "C_MONITOR", True)
+        in_c = sim.run_batch(gaits, gains, config=config)
+        monkeypatch.setattr(simulator, "C_MONITOR", False)
+        in_numpy = sim.run_batch(gaits, gains, config=config)
+        for a, b in zip(in_c, in_numpy, strict=True):
+            assert a.verdict == b.verdict
+            for f in ("t", "x", "u", "max_abs_attitude", "min_abs_varpi"):
+                np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+            assert a.sign_change == b.sign_change
+            causes[b.verdict.cause] += 1
+    assert len(causes) >= 5 and causes[None] >= 5

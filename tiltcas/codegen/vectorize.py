@@ -256,11 +256,83 @@ static void step_block({args}, {ress}) {{
 {body}
 }}
 
+/* The stability monitor (tiltcas.flight.stability, events 1-6 and the running summaries),
+ * judged on each lane's sample after every step, so that a batch needs no Python per
+ * sample. crit: varpi_min, cond_max, attitude_max, varpi_max, omega_max^2, z_max, the first
+ * time of the settling window, the required signs of varpi 1..4; lay: where z, omega,
+ * varpi, det, cond and the attitude sit in a sample; ms: per flight, 13 summaries (max
+ * |attitude| 3, min |varpi| 4, sign changed, max settling error of the attitude 3 and of
+ * Z, window seen), updated in place. The expressions are those of the NumPy monitor, in
+ * its order (tests/test_vectorize.py compares the verdicts). */
+typedef struct {{
+  const double *ref, *t, *crit;
+  const int* lay;
+  double* ms;
+  int *k_event, *cause;
+}} monitor_t;
+
+/* np.minimum / np.maximum: NaN if either is */
+static double np_min(double a, double b) {{ return a != a ? a : (b != b ? b : (a < b ? a : b)); }}
+static double np_max(double a, double b) {{ return a != a ? a : (b != b ? b : (a > b ? a : b)); }}
+/* NumPy's float remainder (Python's sign convention), from the exact fmod */
+static double np_mod(double a, double b) {{
+  double m = fmod(a, b);
+  if (m != 0.) {{
+    if ((b < 0.) != (m < 0.)) m += b;
+  }} else m = copysign(0., b);
+  return m;
+}}
+static double wrap(double a) {{
+  return -(np_mod(-a + 3.141592653589793, 6.283185307179586) - 3.141592653589793);
+}}
+
+/* Judge sample v (entries v[k * stride]) at step j; returns the cause 0..5 or -1. */
+static int judge(const double* v, int stride, int j, const monitor_t* mo, double* st) {{
+  const double* c = mo->crit;
+  const int* ly = mo->lay;
+  const double* ref = mo->ref + 4 * (size_t)j;
+  double sum = 0., a[4], vp[4], att[3], w[3], amin, amax, zerr, w2, det, cond;
+  int k, wrong = 0, ev;
+  for (k = 0; k < ly[6]; ++k) sum += v[k * stride];
+  for (k = 0; k < 4; ++k) {{
+    vp[k] = v[(ly[2] + k) * stride];
+    a[k] = fabs(vp[k]);
+    wrong |= vp[k] * c[7 + k] < 0.;
+  }}
+  for (k = 0; k < 3; ++k) {{ w[k] = v[(ly[1] + k) * stride]; att[k] = v[(ly[5] + k) * stride]; }}
+  amin = np_min(np_min(a[0], a[1]), np_min(a[2], a[3]));
+  amax = np_max(np_max(a[0], a[1]), np_max(a[2], a[3]));
+  det = v[ly[3] * stride];
+  cond = v[ly[4] * stride];
+  zerr = v[ly[0] * stride] - ref[3];
+  w2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+  if (!(sum - sum == 0.)) ev = 0;
+  else if (amin <= c[0]) ev = 1;
+  else if (wrong) ev = 2;
+  else if (det == 0. || !(cond <= c[1])) ev = 3;
+  else if (fabs(att[0]) >= c[2] || fabs(att[1]) >= c[2]) ev = 4;
+  else if (amax > c[3] || w2 > c[4] || fabs(zerr) > c[5]) ev = 5;
+  else ev = -1;
+  /* the summaries count every sample up to and including the event */
+  for (k = 0; k < 3; ++k) st[k] = fmax(st[k], fabs(att[k]));
+  for (k = 0; k < 4; ++k) st[3 + k] = fmin(st[3 + k], a[k]);
+  if (wrong) st[7] = 1.;
+  if (mo->t[j] >= c[6]) {{
+    for (k = 0; k < 3; ++k) st[8 + k] = fmax(st[8 + k], fabs(wrap(att[k] - ref[k])));
+    st[11] = fmax(st[11], fabs(zerr));
+    st[12] = 1.;
+  }}
+  return ev;
+}}
+
 /* Steps n_steps RK4 steps of `batch` flights (columns), the layout of the compiled
  * chunk: z0 and z_end are NX x batch, params[i] is p_sizes[i] x batch (column-major),
- * S is n_steps x (NS batch) column-major (flight-major, then component, then step). */
-int {name}_chunk(const double* z0, const double* const* params, double dt,
-                 int batch, int n_steps, double* z_end, double* S) {{
+ * S is n_steps x (NS batch) column-major (flight-major, then component, then step).
+ * With a monitor, a flight is judged after each step and no longer stepped after its
+ * event (k_event: its step, n_steps if none; its later samples are zero), and a block
+ * of lanes stops once all its flights have had theirs. */
+static int run_chunk(const double* z0, const double* const* params, double dt, int batch, int n_steps,
+                     double* z_end, double* S, const monitor_t* mo) {{
   double zb[2][NX * LANES], pb[NP > 0 ? NP : 1][{p_max} * LANES], dtb[LANES];
   double sb[NS * LANES];
   int b0, l, k, i, j, cur;
@@ -268,24 +340,51 @@ int {name}_chunk(const double* z0, const double* const* params, double dt,
   if (batch < 0 || n_steps < 1) return 1;
   for (l = 0; l < LANES; ++l) dtb[l] = dt;
   for (b0 = 0; b0 < batch; b0 += LANES) {{
-    int nl = batch - b0 < LANES ? batch - b0 : LANES;
+    int nl = batch - b0 < LANES ? batch - b0 : LANES, live = nl;
+    int done[LANES];
     for (l = 0; l < LANES; ++l) {{
       int c = b0 + (l < nl ? l : nl - 1); /* pad lanes repeat the last flight */
+      done[l] = l >= nl;
       for (k = 0; k < NX; ++k) zb[0][k * LANES + l] = z0[(size_t)c * NX + k];
       for (i = 0; i < NP; ++i)
         for (k = 0; k < p_sizes[i]; ++k) pb[i][k * LANES + l] = params[i][(size_t)c * p_sizes[i] + k];
+      if (mo && l < nl) {{ mo->k_event[c] = n_steps; mo->cause[c] = -1; }}
     }}
     cur = 0;
-    for (j = 0; j < n_steps; ++j) {{
+    for (j = 0; j < n_steps && live > 0; ++j) {{
       step_block({call_args}, zb[1 - cur], sb);
-      for (l = 0; l < nl; ++l)
+      for (l = 0; l < nl; ++l) {{
+        if (done[l]) continue;
         for (k = 0; k < NS; ++k) S[(size_t)j + m * ((size_t)NS * (b0 + l) + k)] = sb[k * LANES + l];
+        if (mo) {{
+          int ev = judge(sb + l, LANES, j, mo, mo->ms + 13 * (size_t)(b0 + l));
+          if (ev >= 0) {{ done[l] = 1; --live; mo->k_event[b0 + l] = j; mo->cause[b0 + l] = ev; }}
+        }}
+      }}
       cur = 1 - cur;
     }}
+    if (mo) /* the samples a flight did not reach (after its event) */
+      for (l = 0; l < nl; ++l)
+        for (k = 0; k < NS; ++k)
+          for (i = mo->k_event[b0 + l] + 1; i < n_steps; ++i)
+            S[(size_t)i + m * ((size_t)NS * (b0 + l) + k)] = 0.;
     for (l = 0; l < nl; ++l)
       for (k = 0; k < NX; ++k) z_end[(size_t)(b0 + l) * NX + k] = zb[cur][k * LANES + l];
   }}
   return 0;
+}}
+
+int {name}_chunk(const double* z0, const double* const* params, double dt,
+                 int batch, int n_steps, double* z_end, double* S) {{
+  return run_chunk(z0, params, dt, batch, n_steps, z_end, S, NULL);
+}}
+
+int {name}_chunk_judged(const double* z0, const double* const* params, double dt, int batch, int n_steps,
+                        double* z_end, double* S, const double* ref, const double* t, const double* crit,
+                        const int* lay, double* ms, int* k_event, int* cause) {{
+  monitor_t mo;
+  mo.ref = ref; mo.t = t; mo.crit = crit; mo.lay = lay; mo.ms = ms; mo.k_event = k_event; mo.cause = cause;
+  return run_chunk(z0, params, dt, batch, n_steps, z_end, S, &mo);
 }}
 
 int {name}_lanes(void) {{ return LANES; }}
@@ -380,6 +479,9 @@ class VectorChunk:
             ctypes.c_void_p,
             ctypes.c_void_p,
         ]
+        self._judged = getattr(self._lib, f"{name}_chunk_judged")
+        self._judged.restype = ctypes.c_int
+        self._judged.argtypes = self._fn.argtypes + [ctypes.c_void_p] * 7
         self.lanes = int(getattr(self._lib, f"{name}_lanes")())
         self.nx, self.p_sizes, self.ns, self.n_steps = nx, list(p_sizes), ns, int(n_steps)
         self.threads = max(1, int(threads))
@@ -399,6 +501,71 @@ class VectorChunk:
 
     def __call__(self, z0: object, *rest: object) -> tuple[np.ndarray, np.ndarray]:
         """Run ``n_steps`` steps of every column; returns ``(z_end, S)``."""
+        return self._run(z0, rest, None)
+
+    def judged(
+        self,
+        z0: object,
+        *rest: object,
+        t: np.ndarray,
+        reference: np.ndarray,
+        criteria: np.ndarray,
+        layout: np.ndarray,
+        state: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Run the chunk with the stability monitor in C, judging every sample as it is made.
+
+        The arrays of the monitor are built by :class:`tiltcas.flight.stability.BatchMonitor`
+        (:meth:`~tiltcas.flight.stability.BatchMonitor.c_arguments`); a flight is not
+        stepped after its first event (its later samples are zero).
+
+        Parameters
+        ----------
+        z0, *rest
+            As for a call: ``z0``, the parameters, ``dt``.
+        t : ndarray (n_steps,)
+            Time of each step's sample.
+        reference : ndarray (n_steps, 4)
+            y_r at those times (the same for every flight).
+        criteria : ndarray (11,)
+            Thresholds (see the C).
+        layout : ndarray (7,) of int32
+            Indices of z, omega, varpi, det, cond, attitude in a sample, and its size.
+        state : ndarray (B, 13)
+            The monitor's running summaries of each flight; a copy is updated and returned.
+
+        Returns
+        -------
+        z_end, S : ndarray
+        k_event : ndarray (B,) of int
+            Step of each flight's first event (``n_steps``: none).
+        cause : ndarray (B,) of int
+            Its index in :data:`tiltcas.flight.stability.CAUSES` (-1: none).
+        state : ndarray (B, 13)
+        """
+        t = np.ascontiguousarray(t, dtype=float)
+        ref = np.ascontiguousarray(reference, dtype=float)
+        if t.shape != (self.n_steps,) or ref.shape != (self.n_steps, 4):
+            raise ParameterError(
+                "t, reference", (t.shape, ref.shape), f"({self.n_steps},), ({self.n_steps}, 4)"
+            )
+        crit = np.ascontiguousarray(criteria, dtype=float)
+        lay = np.ascontiguousarray(layout, dtype=np.int32)
+        if crit.shape != (11,) or lay.shape != (7,) or int(lay[6]) > self.ns or int(lay.min()) < 0:
+            raise ParameterError(
+                "criteria, layout", (crit.shape, lay.tolist()), f"11 thresholds, 7 indices <= {self.ns}"
+            )
+        ms = np.array(state, dtype=float, order="C")
+        batch = ms.shape[0]
+        if ms.shape != (batch, 13):
+            raise ParameterError("state", ms.shape, "(B, 13)")
+        k_event = np.empty(batch, dtype=np.int32)
+        cause = np.empty(batch, dtype=np.int32)
+        mon = (t, ref, crit, lay, ms, k_event, cause)
+        z_end, S = self._run(z0, rest, mon)
+        return z_end, S, k_event.astype(int), cause.astype(int), ms
+
+    def _run(self, z0: object, rest: tuple, mon: tuple | None) -> tuple[np.ndarray, np.ndarray]:
         if len(rest) != len(self.p_sizes) + 1:
             raise ParameterError("args", 1 + len(rest), f"{len(self.p_sizes) + 2} inputs")
         z = np.asarray(z0, dtype=float)
@@ -409,6 +576,8 @@ class VectorChunk:
             for i, (p, n) in enumerate(zip(rest[:-1], self.p_sizes, strict=True))
         ]
         dt = float(np.asarray(rest[-1], dtype=float).reshape(-1)[0])
+        if mon is not None and mon[4].shape[0] != batch:
+            raise ParameterError("state", mon[4].shape, f"({batch}, 13)")
         z_end = np.empty((self.nx, batch), order="F")
         S = np.empty((self.n_steps, self.ns * batch), order="F")
         n_thr = max(1, min(self.threads, batch // self.lanes))
@@ -419,7 +588,7 @@ class VectorChunk:
             if hi <= lo:
                 return 0
             ptrs = (ctypes.c_void_p * max(1, len(ps)))(*[p[:, lo:hi].ctypes.data for p in ps])
-            return self._fn(
+            args = (
                 z[:, lo:hi].ctypes.data,
                 ptrs,
                 dt,
@@ -427,6 +596,19 @@ class VectorChunk:
                 self.n_steps,
                 z_end[:, lo:hi].ctypes.data,
                 S[:, self.ns * lo : self.ns * hi].ctypes.data,
+            )
+            if mon is None:
+                return self._fn(*args)
+            t, ref, crit, lay, ms, k_event, cause = mon
+            return self._judged(
+                *args,
+                ref.ctypes.data,
+                t.ctypes.data,
+                crit.ctypes.data,
+                lay.ctypes.data,
+                ms[lo:hi].ctypes.data,
+                k_event[lo:hi].ctypes.data,
+                cause[lo:hi].ctypes.data,
             )
 
         pairs = list(zip(bounds[:-1], bounds[1:], strict=True))

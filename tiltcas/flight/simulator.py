@@ -60,6 +60,12 @@ __all__ = [
     "START_KINDS",
 ]
 
+#: Judge the samples of a vectorised compiled chunk in C, inside the chunk
+#: (:meth:`tiltcas.codegen.vectorize.VectorChunk.judged`), rather than with NumPy after it
+#: (:meth:`tiltcas.flight.stability.BatchMonitor.update`): the same verdicts and summaries
+#: (tests/test_vectorize.py), no Python per sample. False only to compare the two.
+C_MONITOR = True
+
 #: CVODES's bound on internal steps per output interval (see ``_cvodes_function``).
 CVODES_MAX_STEPS = 20000
 
@@ -542,12 +548,22 @@ class Simulator(SpecParts):
             m = min(n_chunk, n_total - done_steps)
             b = alive.size
             fn = self.chunk_function(m, b, min(threads, b), step)
-            z_end, samples = fn(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
-            # Flight-major, then component-major: a (b, 32, m) view for the compiled backend
-            # (Fortran-ordered output), one copy for the DM of the SX backend.
-            samples = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, m)
             t = (done_steps + np.arange(m)) * dt  # k dt: the same bits whatever the chunk length
-            ref_keep = self._feed_batch(mon, alive, t, samples, offset)
+            args = (z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
+            judged = getattr(fn, "judged", None) if C_MONITOR else None
+            if judged is not None:  # the vectorised C judges each sample as it makes it
+                ref = self.reference.evaluate(t, offset)[:, 0:4]
+                z_end, samples, k_event, cause, state = judged(
+                    *args, t=t, reference=ref, **mon.c_arguments(alive)
+                )
+                samples = np.asarray(samples).T.reshape(b, N_SAMPLE, m)  # a view, as below
+                ref_keep = ref, mon.absorb(t, alive, k_event, cause, state, samples, ref)
+            else:
+                z_end, samples = fn(*args)
+                # Flight-major, then component-major: a (b, 32, m) view for the compiled backend
+                # (Fortran-ordered output), one copy for the DM of the SX backend.
+                samples = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, m)
+                ref_keep = self._feed_batch(mon, alive, t, samples, offset)
             rec.add(done_steps, alive, t, samples, *ref_keep)
             if bounds is not None:
                 bounds.add(alive, samples, ref_keep[1])

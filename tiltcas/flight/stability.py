@@ -363,6 +363,116 @@ class BatchMonitor:
         self.last_t[idx] = t[keep - 1]
         return keep
 
+    def c_arguments(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """The arrays of the monitor in C for the flights ``idx`` (:meth:`absorb` takes its results).
+
+        The compiled vectorised chunk (:meth:`tiltcas.codegen.vectorize.VectorChunk.judged`)
+        judges every sample with the expressions of :meth:`update`, in their order; the
+        thresholds are computed here, in Python, as :meth:`update` computes them.
+
+        Returns
+        -------
+        dict
+            ``criteria`` (11 thresholds), ``layout`` (the sample's indices), ``state``
+            (b, 13): the running summaries of each flight.
+        """
+        from tiltcas.flight.samples import ATTITUDE, COND, DET, N_SAMPLE, OMEGA, VARPI, Z
+
+        c = self.criteria
+        criteria = np.array(
+            [
+                c.varpi_min,
+                c.cond_max,
+                c.attitude_max,
+                c.varpi_max,
+                c.omega_max**2,
+                c.z_max,
+                self.t_end - c.settle_window - 1e-12,
+                *REQUIRED_SIGNS,
+            ],
+            dtype=float,
+        )
+        layout = np.array([Z, OMEGA.start, VARPI.start, DET, COND, ATTITUDE.start, N_SAMPLE], dtype=np.int32)
+        idx = np.asarray(idx, dtype=int)
+        state = np.concatenate(
+            [
+                self.max_abs_attitude[idx],
+                self.min_abs_varpi[idx],
+                self.sign_change[idx, None].astype(float),
+                self._tail_att[idx],
+                self._tail_z[idx, None],
+                self._tail_seen[idx, None].astype(float),
+            ],
+            axis=1,
+        )
+        return {"criteria": criteria, "layout": layout, "state": state}
+
+    def absorb(
+        self,
+        t: np.ndarray,
+        idx: np.ndarray,
+        k_event: np.ndarray,
+        cause: np.ndarray,
+        state: np.ndarray,
+        samples: np.ndarray,
+        reference: np.ndarray,
+    ) -> np.ndarray:
+        """Take the judgement of the monitor in C on the next samples of the flights ``idx``.
+
+        The counterpart of :meth:`update` for samples already judged in C (the arguments
+        of :meth:`c_arguments`): the same summaries, events and verdicts.
+
+        Parameters
+        ----------
+        t : ndarray (n,)
+        idx : ndarray (b,) of int
+        k_event, cause : ndarray (b,) of int
+            Sample of each flight's first event (``n``: none) and its index in :data:`CAUSES`.
+        state : ndarray (b, 13)
+            The updated summaries.
+        samples : ndarray (b, 32, n)
+            The samples (to describe an event).
+        reference : ndarray (n, 4)
+
+        Returns
+        -------
+        ndarray (b,) of int
+            How many samples to keep, as :meth:`update`.
+        """
+        from tiltcas.flight.samples import ATTITUDE, COND, DET, OMEGA, VARPI, Z
+
+        idx = np.asarray(idx, dtype=int)
+        n = len(t)
+        self.max_abs_attitude[idx] = state[:, 0:3]
+        self.min_abs_varpi[idx] = state[:, 3:7]
+        self.sign_change[idx] = state[:, 7] != 0.0
+        self._tail_att[idx] = state[:, 8:11]
+        self._tail_z[idx] = state[:, 11]
+        self._tail_seen[idx] = state[:, 12] != 0.0
+        for j in np.flatnonzero(k_event < n):
+            k, i, name = int(k_event[j]), int(idx[j]), CAUSES[int(cause[j])]
+            v = samples[j, :, k]
+            self.events[i] = Verdict(
+                False,
+                name,
+                float(t[k]),
+                int(self.n_seen[i]) + k,
+                _describe(
+                    name,
+                    v[VARPI],
+                    v[ATTITUDE],
+                    v[OMEGA],
+                    float(v[Z] - reference[k, 3]),
+                    float(v[DET]),
+                    float(v[COND]),
+                    self.criteria,
+                ),
+            )
+        keep = np.minimum(np.asarray(k_event, dtype=int) + 1, n)
+        self.n_seen[idx] += keep
+        self.last_t[idx] = t[keep - 1]
+        return keep
+
     def fail(self, i: int, cause: str, t: float, detail: str) -> None:
         """Record an event of flight ``i`` found outside the samples (``integrator_failure``, ...)."""
         if self.events[i] is None:
