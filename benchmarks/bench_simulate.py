@@ -8,12 +8,15 @@ Candidate: :class:`tiltcas.flight.simulator.Simulator` (RK4, dt = 0.01 s), one f
 batch of many gaits at once, with each available backend side by side: ``sx`` (CasADi's
 virtual machine), ``compiled`` (CasADi's scalar C under a ``map`` over threads) and
 ``vector`` (the batch-vectorised C of :mod:`tiltcas.codegen.vectorize`, lanes of SIMD
-registers, bit-identical). The headline pair uses the last one.
+registers, the stability monitor in C). The two compiled paths give the same bits (one
+shared atan2, :data:`tiltcas.codegen.builder.ATAN2_C`); ``sx`` agrees with them within
+:data:`tiltcas.codegen.backend.VM_TOLERANCE`. The headline pair uses the last one.
 
 Run: ``python benchmarks/bench_simulate.py [--repeat 9] [--batch 64]``. Prints medians
 and ratios; CPU time is process time (all threads), wall time is elapsed time. The
 headline ratio comes from interleaved pairs (one baseline flight, then one batch), the
-median of the per-pair ratios, so that drifts of the machine's speed cancel.
+median of the per-pair ratios, so that drifts of the machine's speed cancel. The load
+average is printed with the numbers (the machine is often shared).
 """
 
 from __future__ import annotations
@@ -132,6 +135,8 @@ def main() -> None:
         wb, cb, res = timed(lambda s=s: s.run_batch(gaits, config=cfg), args.repeat)
         wb, cb = wb / args.batch, cb / args.batch
         same = np.array_equal(res[0].x, s.run(GAIT_1, config=cfg).x)
+        if name != "sx":
+            same = same and np.array_equal(res[0].x, runs[1][1].run(GAIT_1, config=cfg).x)
         print(
             f"{name:9s} one flight:            median wall {w1 * 1e3:8.2f} ms, cpu {c1 * 1e3:8.2f} ms"
             f"   speed-up over baseline (wall) {w_sp / w1:6.1f}x"
@@ -139,7 +144,7 @@ def main() -> None:
         print(
             f"{name:9s} batch of {args.batch}, per flight: median wall {wb * 1e3:8.2f} ms, "
             f"cpu {cb * 1e3:8.2f} ms   speed-up (wall) {w_sp / wb:6.1f}x, (cpu) {c_sp / cb:6.1f}x"
-            f"   batch == single: {same}"
+            f"   batch == single{' == compiled single' if name != 'sx' else ''}: {same}"
         )
 
     ratio_w = statistics.median(p[0] / p[2] for p in pairs)
@@ -151,10 +156,11 @@ def main() -> None:
         f"{ratio_w:.1f}x wall (pairs {lo:.0f}-{hi:.0f}x), {ratio_c:.1f}x CPU; "
         f"{cpu_flight * 1e3:.2f} ms CPU per flight"
     )
+    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(
         f"targets: >= 100x faster (wall): {'met' if ratio_w >= 100 else 'NOT met'}; "
         f"<= 5 ms CPU per flight: {'met' if cpu_flight <= 5e-3 else 'NOT met'}; "
-        f"issue 17: <= 0.7 ms CPU per flight: {'met' if cpu_flight <= 0.7e-3 else 'NOT met'}, "
+        f"issue 25: <= 0.7 ms CPU per flight: {'met' if cpu_flight <= 0.7e-3 else 'NOT met'}, "
         f">= 300x CPU: {'met' if ratio_c >= 300 else 'NOT met'}"
     )
 

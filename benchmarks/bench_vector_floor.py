@@ -1,18 +1,22 @@
-"""Where the batch-vectorised flight spends its time, and the floor that bit-identity sets.
+"""Where the batch-vectorised flight spends its time: the shared atan2, libm's, the monitor.
 
-Issue 17 asks for at most 0.7 ms of CPU per 20 s flight (2000 RK4 steps) in batch, with
-the vectorised C bit-identical to the scalar path. This benchmark runs the raw chunk (no
-Python monitor: one C call of 2000 steps for a batch of flights of Gait 1 with Hurwitz
-gains, the paper's plant) in three builds of the *same* instruction list, interleaved:
+Issue 25 asks for at most 0.7 ms of CPU per 20 s flight (2000 RK4 steps) in batch. This
+benchmark runs the raw chunk (one C call of 2000 steps for a batch of flights of Gait 1
+with Hurwitz gains, the paper's plant) in four builds of the *same* instruction list,
+interleaved:
 
-* ``exact``: :func:`tiltcas.codegen.vectorize.vector_chunk`, what the simulator runs;
-* ``no-atan2``: the same source with every ``atan2(y, x)`` replaced by ``y / x`` (a
-  vector division): its numbers are wrong, it exists only to time the rest;
-* the libm ``atan2`` calls alone: the same arguments (taken from a flight) in a C loop.
+* ``shared``: :func:`tiltcas.codegen.vectorize.vector_chunk`, what the simulator runs:
+  every ``atan2`` is tiltcas's own (:data:`tiltcas.codegen.builder.ATAN2_C`), inlined
+  and vectorised;
+* ``judged``: the same library with the stability monitor in C
+  (:meth:`~tiltcas.codegen.vectorize.VectorChunk.judged`), as ``Simulator.run_batch``
+  calls it;
+* ``libm``: the same source with one call of the C library's scalar ``atan2`` per lane
+  (what the vectorised C did before issue 25, to have the SX virtual machine's bits);
+* ``division``: every ``atan2(y, x)`` replaced by ``y / x``: its numbers are wrong, it
+  exists only to time the rest;
 
-Bit-identity with CasADi's SX virtual machine (issue 17 item 1) means one call of the C
-library's scalar ``atan2`` per lane and per instruction: a vector ``atan2`` (glibc's
-libmvec, SLEEF) rounds differently. The printout compares the target with that floor.
+and the libm ``atan2`` calls alone: the same arguments (taken from a flight) in a C loop.
 
 Run: ``python benchmarks/bench_vector_floor.py [--batch 64] [--repeat 7]``. CPU time is
 process time; the machine's load is printed with the numbers.
@@ -34,7 +38,8 @@ from tiltcas.codegen import vectorize
 from tiltcas.codegen.builder import CompilerOptions, build_source
 from tiltcas.codegen.functions import with_cse
 from tiltcas.flight.simulator import Simulator, closed_loop_state, paper_initial_state
-from tiltcas.model.params import GAIT_1, Gains
+from tiltcas.flight.stability import BatchMonitor
+from tiltcas.model.params import GAIT_1, Gains, StabilityCriteria
 
 HURWITZ = Gains((3.0,) * 3, (3.0,) * 3, (1.0,) * 3)
 N_STEPS = 2000
@@ -115,19 +120,25 @@ def main() -> None:
     step = with_cse(sim.step, "tiltcas_rk4_step")
     n_atan2 = sum(step.instruction_id(k) == ca.OP_ATAN2 for k in range(step.n_instructions()))
     exact = vectorize.vector_chunk(step, N_STEPS)
-    table = dict(vectorize._BINARY)  # noqa: SLF001 - a timing variant, never a result
-    table["OP_ATAN2"] = "({x}/{y})"
-    with mock.patch.object(vectorize, "_BINARY", table):
-        cheap = vectorize.vector_chunk(step, N_STEPS)
+    variants = {"shared": exact}
+    for label, expr in (("libm", "atan2({x},{y})"), ("division", "({x}/{y})")):
+        table = dict(vectorize._BINARY)  # noqa: SLF001 - a timing variant, never a result
+        table["OP_ATAN2"] = expr
+        with mock.patch.object(vectorize, "_BINARY", table):
+            variants[label] = vectorize.vector_chunk(step, N_STEPS)
     z, alloc, gmat, offs = chunk_inputs(sim, args.batch)
-    exact(z, alloc, gmat, offs, DT)
-    cheap(z, alloc, gmat, offs, DT)
-    ce, cc = [], []
+    mon = BatchMonitor(StabilityCriteria(), N_STEPS * DT, args.batch)
+    t = np.arange(N_STEPS) * DT
+    judge_args = {"t": t, "reference": np.zeros((N_STEPS, 4)), **mon.c_arguments(np.arange(args.batch))}
+    calls = {name: (lambda fn=fn: fn(z, alloc, gmat, offs, DT)) for name, fn in variants.items()}
+    calls["judged"] = lambda: exact.judged(z, alloc, gmat, offs, DT, **judge_args)
+    for fn in calls.values():
+        fn()
+    cpu = {name: [] for name in calls}
     for _ in range(args.repeat):  # interleaved
-        ce += cpu_of(lambda: exact(z, alloc, gmat, offs, DT), 1)
-        cc += cpu_of(lambda: cheap(z, alloc, gmat, offs, DT), 1)
-    per_e = statistics.median(ce) / args.batch
-    per_c = statistics.median(cc) / args.batch
+        for name, fn in calls.items():
+            cpu[name] += cpu_of(fn, 1)
+    per = {name: statistics.median(v) / args.batch for name, v in cpu.items()}
 
     ys, xs = atan2_arguments(step, z, alloc, gmat, offs)
     art = build_source(_ATAN2_LOOP, "tiltcas_atan2_loop", CompilerOptions(flags=("-O2", "-fPIC", "-shared")))
@@ -141,20 +152,26 @@ def main() -> None:
 
     load = os.getloadavg()[0]
     print(f"load average {load:.2f}; batch {args.batch}, {N_STEPS} steps, lanes {exact.lanes}")
-    print(f"step: {step.n_instructions()} instructions, {n_atan2} atan2 (libm, one call per lane)")
-    print(f"vectorised chunk, exact        : {per_e * 1e3:.3f} ms CPU per 20 s flight (raw C, no monitor)")
-    print(f"same chunk, atan2 -> division  : {per_c * 1e3:.3f} ms CPU per flight (timing only)")
+    print(f"step: {step.n_instructions()} instructions, {n_atan2} atan2 per step")
+    for name, label in (
+        ("shared", "shared atan2 (what flies)   "),
+        ("judged", "shared atan2 + monitor in C "),
+        ("libm", "libm atan2, one call a lane "),
+        ("division", "atan2 -> division (timing) "),
+    ):
+        print(f"vectorised chunk, {label}: {per[name] * 1e3:.3f} ms CPU per 20 s flight (raw C)")
     print(
-        f"  atan2's share: {(per_e - per_c) * 1e3:.3f} ms per flight "
-        f"({(per_e - per_c) / per_e:.0%} of the exact chunk)"
+        f"  atan2's share: shared {(per['shared'] - per['division']) * 1e3:.3f} ms, "
+        f"libm {(per['libm'] - per['division']) * 1e3:.3f} ms per flight; "
+        f"the monitor in C: {(per['judged'] - per['shared']) * 1e3:.3f} ms"
     )
     print(
         f"libm atan2 alone on the flight's own arguments: {ns_atan2:.1f} ns per call; "
         f"{n_atan2} x {N_STEPS} calls = {floor * 1e3:.3f} ms per flight"
     )
     print(
-        f"target <= 0.7 ms per flight: {'met' if per_e <= 7e-4 else 'NOT met'} by the raw chunk; "
-        f"the bit-identical atan2 calls alone take {floor / 7e-4:.0%} of that budget"
+        f"target <= 0.7 ms per flight by the judged raw chunk: "
+        f"{'met' if per['judged'] <= 7e-4 else 'NOT met'}"
     )
 
 
