@@ -127,7 +127,7 @@ def _estrin(coefficients: Sequence[float]) -> tuple[str, str]:
 #: Leading coefficients of P evaluated by Horner's rule around the Estrin tail: they carry
 #: most of the value, and Horner's last steps round least. Largest error measured on 2e5
 #: points (as tests/test_vectorize.py): Horner alone 1.28 ulp, Estrin alone 1.45, 6 leading
-#: Horner steps 1.25; 9.3, 6.4 and 7.0 ns per vectorised call under the same load.
+#: Horner steps 1.25 (1.34 on 5e5 points); 9.3, 6.4 and 7.0 ns per vectorised call, same load.
 _ATAN2_HORNER = 6
 
 
