@@ -286,43 +286,57 @@ static double wrap(double a) {{
   return -(np_mod(-a + 3.141592653589793, 6.283185307179586) - 3.141592653589793);
 }}
 
-/* Judge sample v (entries v[k * stride]) at step j; returns the cause 0..5 or -1. */
-static int judge(const double* v, int stride, int j, const monitor_t* mo, double* st) {{
+/* fmax / fmin as selects (the C99 functions on these operands: NaN gives the other) */
+#define SEL_MAX(a, b) ((a) != (a) ? (b) : ((b) != (b) ? (a) : ((a) > (b) ? (a) : (b))))
+#define SEL_MIN(a, b) ((a) != (a) ? (b) : ((b) != (b) ? (a) : ((a) < (b) ? (a) : (b))))
+
+/* Judge the samples sb of a block of lanes at step j: ev[l] = the cause 0..5 or -1; the
+ * summaries st[13][LANES] of the lanes still flying (live[l]) are updated, the sample of
+ * an event included. Lane loops of selects, which gcc vectorises like the step. */
+TILTCAS_CLONES
+static void judge_block(const double* restrict sb, int j, const monitor_t* mo, const int* restrict live,
+                        double st[13][LANES], int* restrict ev) {{
   const double* c = mo->crit;
   const int* ly = mo->lay;
   const double* ref = mo->ref + 4 * (size_t)j;
-  double sum = 0., a[4], vp[4], att[3], w[3], amin, amax, zerr, w2, det, cond;
-  int k, wrong = 0, ev;
-  for (k = 0; k < ly[6]; ++k) sum += v[k * stride];
-  for (k = 0; k < 4; ++k) {{
-    vp[k] = v[(ly[2] + k) * stride];
-    a[k] = fabs(vp[k]);
-    wrong |= vp[k] * c[7 + k] < 0.;
+  const double *vp0 = sb + ly[2] * LANES, *w0 = sb + ly[1] * LANES, *at = sb + ly[5] * LANES;
+  const double *zz = sb + ly[0] * LANES, *dd = sb + ly[3] * LANES, *cc = sb + ly[4] * LANES;
+  double sum[LANES];
+  int l, k;
+  for (l = 0; l < LANES; ++l) sum[l] = 0.;
+  for (k = 0; k < ly[6]; ++k)
+    for (l = 0; l < LANES; ++l) sum[l] += sb[k * LANES + l];
+  for (l = 0; l < LANES; ++l) {{
+    const double v0 = vp0[l], v1 = vp0[LANES + l], v2 = vp0[2 * LANES + l], v3 = vp0[3 * LANES + l];
+    const double a0 = fabs(v0), a1 = fabs(v1), a2 = fabs(v2), a3 = fabs(v3);
+    const int wrong = (v0 * c[7] < 0.) | (v1 * c[8] < 0.) | (v2 * c[9] < 0.) | (v3 * c[10] < 0.);
+    const double amin = np_min(np_min(a0, a1), np_min(a2, a3));
+    const double amax = np_max(np_max(a0, a1), np_max(a2, a3));
+    const double p = fabs(at[l]), q = fabs(at[LANES + l]), r = fabs(at[2 * LANES + l]);
+    const double zerr = zz[l] - ref[3];
+    const double w2 = w0[l] * w0[l] + w0[LANES + l] * w0[LANES + l] + w0[2 * LANES + l] * w0[2 * LANES + l];
+    const int e0 = !(sum[l] - sum[l] == 0.), e1 = amin <= c[0];
+    const int e3 = (dd[l] == 0.) | !(cc[l] <= c[1]), e4 = (p >= c[2]) | (q >= c[2]);
+    const int e5 = (amax > c[3]) | (w2 > c[4]) | (fabs(zerr) > c[5]);
+    const int e = e0 ? 0 : (e1 ? 1 : (wrong ? 2 : (e3 ? 3 : (e4 ? 4 : (e5 ? 5 : -1)))));
+    const int on = live[l];
+    ev[l] = on ? e : -1;
+    st[0][l] = on ? SEL_MAX(st[0][l], p) : st[0][l];
+    st[1][l] = on ? SEL_MAX(st[1][l], q) : st[1][l];
+    st[2][l] = on ? SEL_MAX(st[2][l], r) : st[2][l];
+    st[3][l] = on ? SEL_MIN(st[3][l], a0) : st[3][l];
+    st[4][l] = on ? SEL_MIN(st[4][l], a1) : st[4][l];
+    st[5][l] = on ? SEL_MIN(st[5][l], a2) : st[5][l];
+    st[6][l] = on ? SEL_MIN(st[6][l], a3) : st[6][l];
+    st[7][l] = on & wrong ? 1. : st[7][l];
   }}
-  for (k = 0; k < 3; ++k) {{ w[k] = v[(ly[1] + k) * stride]; att[k] = v[(ly[5] + k) * stride]; }}
-  amin = np_min(np_min(a[0], a[1]), np_min(a[2], a[3]));
-  amax = np_max(np_max(a[0], a[1]), np_max(a[2], a[3]));
-  det = v[ly[3] * stride];
-  cond = v[ly[4] * stride];
-  zerr = v[ly[0] * stride] - ref[3];
-  w2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
-  if (!(sum - sum == 0.)) ev = 0;
-  else if (amin <= c[0]) ev = 1;
-  else if (wrong) ev = 2;
-  else if (det == 0. || !(cond <= c[1])) ev = 3;
-  else if (fabs(att[0]) >= c[2] || fabs(att[1]) >= c[2]) ev = 4;
-  else if (amax > c[3] || w2 > c[4] || fabs(zerr) > c[5]) ev = 5;
-  else ev = -1;
-  /* the summaries count every sample up to and including the event */
-  for (k = 0; k < 3; ++k) st[k] = fmax(st[k], fabs(att[k]));
-  for (k = 0; k < 4; ++k) st[3 + k] = fmin(st[3 + k], a[k]);
-  if (wrong) st[7] = 1.;
-  if (mo->t[j] >= c[6]) {{
-    for (k = 0; k < 3; ++k) st[8 + k] = fmax(st[8 + k], fabs(wrap(att[k] - ref[k])));
-    st[11] = fmax(st[11], fabs(zerr));
-    st[12] = 1.;
-  }}
-  return ev;
+  if (mo->t[j] >= c[6]) /* the settling window: fmod is a libm call per lane */
+    for (l = 0; l < LANES; ++l) {{
+      if (!live[l]) continue;
+      for (k = 0; k < 3; ++k) st[8 + k][l] = fmax(st[8 + k][l], fabs(wrap(at[k * LANES + l] - ref[k])));
+      st[11][l] = fmax(st[11][l], fabs(zz[l] - ref[3]));
+      st[12][l] = 1.;
+    }}
 }}
 
 /* Steps n_steps RK4 steps of `batch` flights (columns), the layout of the compiled
@@ -341,10 +355,13 @@ static int run_chunk(const double* z0, const double* const* params, double dt, i
   for (l = 0; l < LANES; ++l) dtb[l] = dt;
   for (b0 = 0; b0 < batch; b0 += LANES) {{
     int nl = batch - b0 < LANES ? batch - b0 : LANES, live = nl;
-    int done[LANES];
+    int done[LANES], on[LANES], ev[LANES];
+    double st[13][LANES];
     for (l = 0; l < LANES; ++l) {{
       int c = b0 + (l < nl ? l : nl - 1); /* pad lanes repeat the last flight */
       done[l] = l >= nl;
+      if (mo)
+        for (k = 0; k < 13; ++k) st[k][l] = mo->ms[13 * (size_t)c + k];
       for (k = 0; k < NX; ++k) zb[0][k * LANES + l] = z0[(size_t)c * NX + k];
       for (i = 0; i < NP; ++i)
         for (k = 0; k < p_sizes[i]; ++k) pb[i][k * LANES + l] = params[i][(size_t)c * p_sizes[i] + k];
@@ -353,21 +370,29 @@ static int run_chunk(const double* z0, const double* const* params, double dt, i
     cur = 0;
     for (j = 0; j < n_steps && live > 0; ++j) {{
       step_block({call_args}, zb[1 - cur], sb);
+      if (mo) {{
+        for (l = 0; l < LANES; ++l) on[l] = !done[l];
+        judge_block(sb, j, mo, on, st, ev);
+      }}
       for (l = 0; l < nl; ++l) {{
         if (done[l]) continue;
         for (k = 0; k < NS; ++k) S[(size_t)j + m * ((size_t)NS * (b0 + l) + k)] = sb[k * LANES + l];
-        if (mo) {{
-          int ev = judge(sb + l, LANES, j, mo, mo->ms + 13 * (size_t)(b0 + l));
-          if (ev >= 0) {{ done[l] = 1; --live; mo->k_event[b0 + l] = j; mo->cause[b0 + l] = ev; }}
+        if (mo && ev[l] >= 0) {{
+          done[l] = 1;
+          --live;
+          mo->k_event[b0 + l] = j;
+          mo->cause[b0 + l] = ev[l];
         }}
       }}
       cur = 1 - cur;
     }}
-    if (mo) /* the samples a flight did not reach (after its event) */
-      for (l = 0; l < nl; ++l)
+    if (mo) /* the summaries, and the samples a flight did not reach (after its event) */
+      for (l = 0; l < nl; ++l) {{
+        for (k = 0; k < 13; ++k) mo->ms[13 * (size_t)(b0 + l) + k] = st[k][l];
         for (k = 0; k < NS; ++k)
           for (i = mo->k_event[b0 + l] + 1; i < n_steps; ++i)
             S[(size_t)i + m * ((size_t)NS * (b0 + l) + k)] = 0.;
+      }}
     for (l = 0; l < nl; ++l)
       for (k = 0; k < NX; ++k) z_end[(size_t)(b0 + l) * NX + k] = zb[cur][k * LANES + l];
   }}
