@@ -42,7 +42,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from tiltcas.codegen.builder import DEFAULT_FLAGS, CompilerOptions, build_source
+from tiltcas.codegen.builder import ATAN2_C, DEFAULT_FLAGS, CompilerOptions, build_source
 from tiltcas.errors import ArtifactMismatchError, CodegenError, ParameterError
 
 __all__ = [
@@ -60,7 +60,11 @@ DEFAULT_LANES = 8
 #: ``-ffp-contract=off`` forbids fusing a multiply and an add into one FMA (one rounding
 #: instead of two: not the scalar path's result); ``-fno-math-errno`` lets ``sqrt`` be
 #: the vector instruction (IEEE, correctly rounded, same value) rather than a libm call
-#: kept for ``errno``; ``-fno-semantic-interposition`` as for the scalar library. No
+#: kept for ``errno``; ``-fno-trapping-math`` lets gcc if-convert the selects of the shared
+#: atan2 (:data:`tiltcas.codegen.builder.ATAN2_C`), whose ordered comparisons may raise
+#: the invalid flag on NaN: without it the loop over the lanes keeps its branches and is
+#: not vectorised (floating-point traps are off in every process; no value changes);
+#: ``-fno-semantic-interposition`` as for the scalar library. No
 #: ``-march=native``: a library in a shared cache must run on every machine of a
 #: cluster. The instruction set is chosen at load time instead: the evaluation is
 #: compiled for AVX-512, AVX2 and the x86-64 baseline (``target_clones``) and the
@@ -69,6 +73,7 @@ VECTOR_FLAGS: tuple[str, ...] = (
     *DEFAULT_FLAGS,
     "-ffp-contract=off",
     "-fno-math-errno",
+    "-fno-trapping-math",
     "-fno-semantic-interposition",
 )
 
@@ -111,7 +116,9 @@ _BINARY = {
     "OP_DIV": "{x}/{y}",
     "OP_POW": "pow({x},{y})",
     "OP_CONSTPOW": "pow({x},{y})",
-    "OP_ATAN2": "atan2({x},{y})",
+    # The shared atan2 of every compiled path (codegen.builder.ATAN2_C): IEEE operations
+    # and selects, inlined and vectorised, in place of one libm call per lane.
+    "OP_ATAN2": "tiltcas_atan2({x},{y})",
     # fmin / fmax as selects that CasADi's SX virtual machine matches bit for bit (a tie
     # of signed zeros gives x, NaN in x gives y, NaN in y gives x); libm's fmin / fmax,
     # which CasADi's generated C calls, give y on a tie on glibc x86-64 (the builder
@@ -238,7 +245,7 @@ _TEMPLATE = """\
 #else
 #define TILTCAS_CLONES
 #endif
-
+{atan2}
 static const int p_sizes[NP > 0 ? NP : 1] = {{{p_sizes}}};
 
 /* One step of {lanes} flights: inputs and outputs component-major, lanes innermost. */
@@ -249,11 +256,97 @@ static void step_block({args}, {ress}) {{
 {body}
 }}
 
+/* The stability monitor (tiltcas.flight.stability, events 1-6 and the running summaries),
+ * judged on each lane's sample after every step, so that a batch needs no Python per
+ * sample. crit: varpi_min, cond_max, attitude_max, varpi_max, omega_max^2, z_max, the first
+ * time of the settling window, the required signs of varpi 1..4; lay: where z, omega,
+ * varpi, det, cond and the attitude sit in a sample; ms: per flight, 13 summaries (max
+ * |attitude| 3, min |varpi| 4, sign changed, max settling error of the attitude 3 and of
+ * Z, window seen), updated in place. The expressions are those of the NumPy monitor, in
+ * its order (tests/test_vectorize.py compares the verdicts). */
+typedef struct {{
+  const double *ref, *t, *crit;
+  const int* lay;
+  double* ms;
+  int *k_event, *cause;
+}} monitor_t;
+
+/* np.minimum / np.maximum: NaN if either is */
+static double np_min(double a, double b) {{ return a != a ? a : (b != b ? b : (a < b ? a : b)); }}
+static double np_max(double a, double b) {{ return a != a ? a : (b != b ? b : (a > b ? a : b)); }}
+/* NumPy's float remainder (Python's sign convention), from the exact fmod */
+static double np_mod(double a, double b) {{
+  double m = fmod(a, b);
+  if (m != 0.) {{
+    if ((b < 0.) != (m < 0.)) m += b;
+  }} else m = copysign(0., b);
+  return m;
+}}
+static double wrap(double a) {{
+  return -(np_mod(-a + 3.141592653589793, 6.283185307179586) - 3.141592653589793);
+}}
+
+/* fmax / fmin as selects (the C99 functions on these operands: NaN gives the other) */
+#define SEL_MAX(a, b) ((a) != (a) ? (b) : ((b) != (b) ? (a) : ((a) > (b) ? (a) : (b))))
+#define SEL_MIN(a, b) ((a) != (a) ? (b) : ((b) != (b) ? (a) : ((a) < (b) ? (a) : (b))))
+
+/* Judge the samples sb of a block of lanes at step j: ev[l] = the cause 0..5 or -1; the
+ * summaries st[13][LANES] of the lanes still flying (live[l]) are updated, the sample of
+ * an event included. Lane loops of selects, which gcc vectorises like the step. */
+TILTCAS_CLONES
+static void judge_block(const double* restrict sb, int j, const monitor_t* mo, const int* restrict live,
+                        double st[13][LANES], int* restrict ev) {{
+  const double* c = mo->crit;
+  const int* ly = mo->lay;
+  const double* ref = mo->ref + 4 * (size_t)j;
+  const double *vp0 = sb + ly[2] * LANES, *w0 = sb + ly[1] * LANES, *at = sb + ly[5] * LANES;
+  const double *zz = sb + ly[0] * LANES, *dd = sb + ly[3] * LANES, *cc = sb + ly[4] * LANES;
+  double sum[LANES];
+  int l, k;
+  for (l = 0; l < LANES; ++l) sum[l] = 0.;
+  for (k = 0; k < ly[6]; ++k)
+    for (l = 0; l < LANES; ++l) sum[l] += sb[k * LANES + l];
+  for (l = 0; l < LANES; ++l) {{
+    const double v0 = vp0[l], v1 = vp0[LANES + l], v2 = vp0[2 * LANES + l], v3 = vp0[3 * LANES + l];
+    const double a0 = fabs(v0), a1 = fabs(v1), a2 = fabs(v2), a3 = fabs(v3);
+    const int wrong = (v0 * c[7] < 0.) | (v1 * c[8] < 0.) | (v2 * c[9] < 0.) | (v3 * c[10] < 0.);
+    const double amin = np_min(np_min(a0, a1), np_min(a2, a3));
+    const double amax = np_max(np_max(a0, a1), np_max(a2, a3));
+    const double p = fabs(at[l]), q = fabs(at[LANES + l]), r = fabs(at[2 * LANES + l]);
+    const double zerr = zz[l] - ref[3];
+    const double w2 = w0[l] * w0[l] + w0[LANES + l] * w0[LANES + l] + w0[2 * LANES + l] * w0[2 * LANES + l];
+    const int e0 = !(sum[l] - sum[l] == 0.), e1 = amin <= c[0];
+    const int e3 = (dd[l] == 0.) | !(cc[l] <= c[1]), e4 = (p >= c[2]) | (q >= c[2]);
+    const int e5 = (amax > c[3]) | (w2 > c[4]) | (fabs(zerr) > c[5]);
+    const int e = e0 ? 0 : (e1 ? 1 : (wrong ? 2 : (e3 ? 3 : (e4 ? 4 : (e5 ? 5 : -1)))));
+    const int on = live[l];
+    ev[l] = on ? e : -1;
+    st[0][l] = on ? SEL_MAX(st[0][l], p) : st[0][l];
+    st[1][l] = on ? SEL_MAX(st[1][l], q) : st[1][l];
+    st[2][l] = on ? SEL_MAX(st[2][l], r) : st[2][l];
+    st[3][l] = on ? SEL_MIN(st[3][l], a0) : st[3][l];
+    st[4][l] = on ? SEL_MIN(st[4][l], a1) : st[4][l];
+    st[5][l] = on ? SEL_MIN(st[5][l], a2) : st[5][l];
+    st[6][l] = on ? SEL_MIN(st[6][l], a3) : st[6][l];
+    st[7][l] = on & wrong ? 1. : st[7][l];
+  }}
+  if (mo->t[j] >= c[6]) /* the settling window: fmod is a libm call per lane */
+    for (l = 0; l < LANES; ++l) {{
+      if (!live[l]) continue;
+      for (k = 0; k < 3; ++k) st[8 + k][l] = fmax(st[8 + k][l], fabs(wrap(at[k * LANES + l] - ref[k])));
+      st[11][l] = fmax(st[11][l], fabs(zz[l] - ref[3]));
+      st[12][l] = 1.;
+    }}
+}}
+
 /* Steps n_steps RK4 steps of `batch` flights (columns), the layout of the compiled
  * chunk: z0 and z_end are NX x batch, params[i] is p_sizes[i] x batch (column-major),
- * S is n_steps x (NS batch) column-major (flight-major, then component, then step). */
-int {name}_chunk(const double* z0, const double* const* params, double dt,
-                 int batch, int n_steps, double* z_end, double* S) {{
+ * S is n_steps x (NS batch) column-major (flight-major, then component, then step).
+ * With a monitor, a flight is judged after each step and no longer stepped after its
+ * event (k_event: its step, n_steps if none; its later samples are zero), and a block
+ * of lanes stops once all its flights have had theirs. */
+static int run_chunk(const double* z0, const double* const* params, double dt, int batch, int n_steps,
+                     double* z_end, double* S, const monitor_t* mo) {{
   double zb[2][NX * LANES], pb[NP > 0 ? NP : 1][{p_max} * LANES], dtb[LANES];
   double sb[NS * LANES];
   int b0, l, k, i, j, cur;
@@ -261,24 +354,62 @@ int {name}_chunk(const double* z0, const double* const* params, double dt,
   if (batch < 0 || n_steps < 1) return 1;
   for (l = 0; l < LANES; ++l) dtb[l] = dt;
   for (b0 = 0; b0 < batch; b0 += LANES) {{
-    int nl = batch - b0 < LANES ? batch - b0 : LANES;
+    int nl = batch - b0 < LANES ? batch - b0 : LANES, live = nl;
+    int done[LANES], on[LANES], ev[LANES];
+    double st[13][LANES];
     for (l = 0; l < LANES; ++l) {{
       int c = b0 + (l < nl ? l : nl - 1); /* pad lanes repeat the last flight */
+      done[l] = l >= nl;
+      if (mo)
+        for (k = 0; k < 13; ++k) st[k][l] = mo->ms[13 * (size_t)c + k];
       for (k = 0; k < NX; ++k) zb[0][k * LANES + l] = z0[(size_t)c * NX + k];
       for (i = 0; i < NP; ++i)
         for (k = 0; k < p_sizes[i]; ++k) pb[i][k * LANES + l] = params[i][(size_t)c * p_sizes[i] + k];
+      if (mo && l < nl) {{ mo->k_event[c] = n_steps; mo->cause[c] = -1; }}
     }}
     cur = 0;
-    for (j = 0; j < n_steps; ++j) {{
+    for (j = 0; j < n_steps && live > 0; ++j) {{
       step_block({call_args}, zb[1 - cur], sb);
-      for (l = 0; l < nl; ++l)
+      if (mo) {{
+        for (l = 0; l < LANES; ++l) on[l] = !done[l];
+        judge_block(sb, j, mo, on, st, ev);
+      }}
+      for (l = 0; l < nl; ++l) {{
+        if (done[l]) continue;
         for (k = 0; k < NS; ++k) S[(size_t)j + m * ((size_t)NS * (b0 + l) + k)] = sb[k * LANES + l];
+        if (mo && ev[l] >= 0) {{
+          done[l] = 1;
+          --live;
+          mo->k_event[b0 + l] = j;
+          mo->cause[b0 + l] = ev[l];
+        }}
+      }}
       cur = 1 - cur;
     }}
+    if (mo) /* the summaries, and the samples a flight did not reach (after its event) */
+      for (l = 0; l < nl; ++l) {{
+        for (k = 0; k < 13; ++k) mo->ms[13 * (size_t)(b0 + l) + k] = st[k][l];
+        for (k = 0; k < NS; ++k)
+          for (i = mo->k_event[b0 + l] + 1; i < n_steps; ++i)
+            S[(size_t)i + m * ((size_t)NS * (b0 + l) + k)] = 0.;
+      }}
     for (l = 0; l < nl; ++l)
       for (k = 0; k < NX; ++k) z_end[(size_t)(b0 + l) * NX + k] = zb[cur][k * LANES + l];
   }}
   return 0;
+}}
+
+int {name}_chunk(const double* z0, const double* const* params, double dt,
+                 int batch, int n_steps, double* z_end, double* S) {{
+  return run_chunk(z0, params, dt, batch, n_steps, z_end, S, NULL);
+}}
+
+int {name}_chunk_judged(const double* z0, const double* const* params, double dt, int batch, int n_steps,
+                        double* z_end, double* S, const double* ref, const double* t, const double* crit,
+                        const int* lay, double* ms, int* k_event, int* cause) {{
+  monitor_t mo;
+  mo.ref = ref; mo.t = t; mo.crit = crit; mo.lay = lay; mo.ms = ms; mo.k_event = k_event; mo.cause = cause;
+  return run_chunk(z0, params, dt, batch, n_steps, z_end, S, &mo);
 }}
 
 int {name}_lanes(void) {{ return LANES; }}
@@ -320,6 +451,7 @@ def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> s
     call = ["zb[cur]", *[f"pb[{i}]" for i in range(len(psz))], "dtb"]
     return _TEMPLATE.format(
         fname=step.name(),
+        atan2=ATAN2_C,
         n_instr=step.n_instructions(),
         sz_w=max(1, step.sz_w()),
         lanes=int(lanes),
@@ -372,6 +504,9 @@ class VectorChunk:
             ctypes.c_void_p,
             ctypes.c_void_p,
         ]
+        self._judged = getattr(self._lib, f"{name}_chunk_judged")
+        self._judged.restype = ctypes.c_int
+        self._judged.argtypes = self._fn.argtypes + [ctypes.c_void_p] * 7
         self.lanes = int(getattr(self._lib, f"{name}_lanes")())
         self.nx, self.p_sizes, self.ns, self.n_steps = nx, list(p_sizes), ns, int(n_steps)
         self.threads = max(1, int(threads))
@@ -391,6 +526,71 @@ class VectorChunk:
 
     def __call__(self, z0: object, *rest: object) -> tuple[np.ndarray, np.ndarray]:
         """Run ``n_steps`` steps of every column; returns ``(z_end, S)``."""
+        return self._run(z0, rest, None)
+
+    def judged(
+        self,
+        z0: object,
+        *rest: object,
+        t: np.ndarray,
+        reference: np.ndarray,
+        criteria: np.ndarray,
+        layout: np.ndarray,
+        state: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Run the chunk with the stability monitor in C, judging every sample as it is made.
+
+        The arrays of the monitor are built by :class:`tiltcas.flight.stability.BatchMonitor`
+        (:meth:`~tiltcas.flight.stability.BatchMonitor.c_arguments`); a flight is not
+        stepped after its first event (its later samples are zero).
+
+        Parameters
+        ----------
+        z0, *rest
+            As for a call: ``z0``, the parameters, ``dt``.
+        t : ndarray (n_steps,)
+            Time of each step's sample.
+        reference : ndarray (n_steps, 4)
+            y_r at those times (the same for every flight).
+        criteria : ndarray (11,)
+            Thresholds (see the C).
+        layout : ndarray (7,) of int32
+            Indices of z, omega, varpi, det, cond, attitude in a sample, and its size.
+        state : ndarray (B, 13)
+            The monitor's running summaries of each flight; a copy is updated and returned.
+
+        Returns
+        -------
+        z_end, S : ndarray
+        k_event : ndarray (B,) of int
+            Step of each flight's first event (``n_steps``: none).
+        cause : ndarray (B,) of int
+            Its index in :data:`tiltcas.flight.stability.CAUSES` (-1: none).
+        state : ndarray (B, 13)
+        """
+        t = np.ascontiguousarray(t, dtype=float)
+        ref = np.ascontiguousarray(reference, dtype=float)
+        if t.shape != (self.n_steps,) or ref.shape != (self.n_steps, 4):
+            raise ParameterError(
+                "t, reference", (t.shape, ref.shape), f"({self.n_steps},), ({self.n_steps}, 4)"
+            )
+        crit = np.ascontiguousarray(criteria, dtype=float)
+        lay = np.ascontiguousarray(layout, dtype=np.int32)
+        if crit.shape != (11,) or lay.shape != (7,) or int(lay[6]) > self.ns or int(lay.min()) < 0:
+            raise ParameterError(
+                "criteria, layout", (crit.shape, lay.tolist()), f"11 thresholds, 7 indices <= {self.ns}"
+            )
+        ms = np.array(state, dtype=float, order="C")
+        batch = ms.shape[0]
+        if ms.shape != (batch, 13):
+            raise ParameterError("state", ms.shape, "(B, 13)")
+        k_event = np.empty(batch, dtype=np.int32)
+        cause = np.empty(batch, dtype=np.int32)
+        mon = (t, ref, crit, lay, ms, k_event, cause)
+        z_end, S = self._run(z0, rest, mon)
+        return z_end, S, k_event.astype(int), cause.astype(int), ms
+
+    def _run(self, z0: object, rest: tuple, mon: tuple | None) -> tuple[np.ndarray, np.ndarray]:
         if len(rest) != len(self.p_sizes) + 1:
             raise ParameterError("args", 1 + len(rest), f"{len(self.p_sizes) + 2} inputs")
         z = np.asarray(z0, dtype=float)
@@ -401,6 +601,8 @@ class VectorChunk:
             for i, (p, n) in enumerate(zip(rest[:-1], self.p_sizes, strict=True))
         ]
         dt = float(np.asarray(rest[-1], dtype=float).reshape(-1)[0])
+        if mon is not None and mon[4].shape[0] != batch:
+            raise ParameterError("state", mon[4].shape, f"({batch}, 13)")
         z_end = np.empty((self.nx, batch), order="F")
         S = np.empty((self.n_steps, self.ns * batch), order="F")
         n_thr = max(1, min(self.threads, batch // self.lanes))
@@ -411,7 +613,7 @@ class VectorChunk:
             if hi <= lo:
                 return 0
             ptrs = (ctypes.c_void_p * max(1, len(ps)))(*[p[:, lo:hi].ctypes.data for p in ps])
-            return self._fn(
+            args = (
                 z[:, lo:hi].ctypes.data,
                 ptrs,
                 dt,
@@ -419,6 +621,19 @@ class VectorChunk:
                 self.n_steps,
                 z_end[:, lo:hi].ctypes.data,
                 S[:, self.ns * lo : self.ns * hi].ctypes.data,
+            )
+            if mon is None:
+                return self._fn(*args)
+            t, ref, crit, lay, ms, k_event, cause = mon
+            return self._judged(
+                *args,
+                ref.ctypes.data,
+                t.ctypes.data,
+                crit.ctypes.data,
+                lay.ctypes.data,
+                ms[lo:hi].ctypes.data,
+                k_event[lo:hi].ctypes.data,
+                cause[lo:hi].ctypes.data,
             )
 
         pairs = list(zip(bounds[:-1], bounds[1:], strict=True))
