@@ -6,7 +6,14 @@ import argparse
 import dataclasses
 import sys
 
-from tiltcas.cli.common import add_criteria_options, criteria_from_args, positive_float, print_json
+from tiltcas.cli.common import (
+    add_criteria_options,
+    add_law_options,
+    criteria_from_args,
+    law_from_args,
+    positive_float,
+    print_json,
+)
 from tiltcas.overactuated.controllers import controller, names
 
 __all__ = ["register", "AUTO_RERUN_SECONDS", "rerun_workers"]
@@ -145,6 +152,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     from tiltcas.budget import add_budget_options
 
     add_budget_options(p)
+    add_law_options(p)  # the gait rows' law; the eight-input controllers keep theirs
     add_criteria_options(p)
     from tiltcas.cli.allocation_options import add_allocation_options
 
@@ -255,6 +263,9 @@ def run(args: argparse.Namespace) -> int:
 
     cbf = args.allocation == "cbf-qp"
     limits = limits_from_args(args) if cbf else None  # validated before any work
+    law, gait_gains = law_from_args(args)
+    if cbf and law.name != "paper":
+        raise ParameterError("law", law.name, "'paper' with compare --allocation cbf-qp")
     spec = _vehicle_spec(args)  # a bad vehicle fails before any computation
     if cbf and not spec.is_paper:
         raise ParameterError(
@@ -283,7 +294,12 @@ def run(args: argparse.Namespace) -> int:
         )
     else:
         comparison = Comparison(
-            nmpc_config=conf, compiled=args.compiled, spec=spec, criteria=criteria_from_args(args)
+            nmpc_config=conf,
+            compiled=args.compiled,
+            spec=spec,
+            criteria=criteria_from_args(args),
+            law=law,
+            gait_gains=gait_gains,
         )
     sens = not args.no_sensitivity
     # cbf-qp: the round-off reruns of the gait-FL runs would need the Jacobian through the QP's
@@ -328,8 +344,15 @@ def run(args: argparse.Namespace) -> int:
     for row, b in zip(rows, blocks, strict=True):
         row.update(b)
     if args.json:
+        gait_law = {"law": law.to_dict(), "gains": dataclasses.asdict(gait_gains)}
         print_json(
-            {"duration": args.duration, "vehicle": spec.to_dict(), "rerun_workers": n_workers, "runs": rows}
+            {
+                "duration": args.duration,
+                "vehicle": spec.to_dict(),
+                "gait_law": gait_law,
+                "rerun_workers": n_workers,
+                "runs": rows,
+            }
         )
         return 0
     if not spec.is_paper:

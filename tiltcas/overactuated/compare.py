@@ -30,6 +30,7 @@ from tiltcas.errors import ParameterError
 from tiltcas.flight.stability import check_judgeable, wrap_angle
 from tiltcas.flight.vehicles import VehicleSpec, check_spec
 from tiltcas.model.dynamics import plant_state
+from tiltcas.model.laws import ControlLaw, default_gains
 from tiltcas.model.params import (
     PAPER_INITIAL_SPEED,
     REQUIRED_SIGNS,
@@ -137,6 +138,13 @@ class Comparison:
         Bounds of the QP allocation (default :class:`AllocationLimits`).
     compiled : bool
         Compile the NMPC derivatives (see :class:`~.nmpc.NMPC`).
+    law : ControlLaw
+        The law of the four-input gait rows (``gait1``, ``gait2``): the paper's (default),
+        ``integral`` or ``indi`` (:mod:`tiltcas.model.laws`). The eight-input controllers keep
+        their own laws.
+    gait_gains : Gains, optional
+        Gains of the gait rows (default: the paper's for the paper law, the pole placement
+        of :func:`tiltcas.model.laws.default_gains` for the others).
     """
 
     def __init__(
@@ -146,7 +154,13 @@ class Comparison:
         nmpc_config: NMPCConfig | None = None,
         limits: AllocationLimits | None = None,
         compiled: bool = False,
+        law: ControlLaw = ControlLaw(),
+        gait_gains: Gains | None = None,
     ) -> None:
+        if not isinstance(law, ControlLaw):
+            raise ParameterError("law", law, "a tiltcas.model.laws.ControlLaw")
+        self.law = law
+        self.gait_gains = default_gains(law.name)[0] if gait_gains is None else gait_gains
         self.spec = check_spec(spec)
         self.criteria, self.compiled = criteria, compiled
         self.nmpc_config = NMPCConfig() if nmpc_config is None else nmpc_config
@@ -171,7 +185,9 @@ class Comparison:
 
     def context(self) -> BuildContext:
         """What the registry's factories build a controller with: the spec and these settings."""
-        return BuildContext(self.spec, self.criteria, self.nmpc_config, self.limits, self.compiled)
+        return BuildContext(
+            self.spec, self.criteria, self.nmpc_config, self.limits, self.compiled, law=self.law
+        )
 
     def built(self, entry: Controller) -> object:
         """The controller of ``entry``, built once (:meth:`Controller.build`; alike ones shared)."""
@@ -225,7 +241,7 @@ class Comparison:
         if entry.family == "gait":
             sim = self.built(entry)
             cfg = SimulationConfig(duration=duration, dt=GAIT_DT, integrator=integrator)
-            return OAFlight.from_gait(controller, sim.run(entry.gait, Gains(), x0, cfg))
+            return OAFlight.from_gait(controller, sim.run(entry.gait, self.gait_gains, x0, cfg))
         cfg = SimulationConfig(duration=duration, dt=AUTHORS_DT, integrator=integrator, chunk=0.5)
         if entry.family == "fl":
             loop = self.built(entry)
@@ -277,7 +293,7 @@ class Comparison:
 
             fn = self._get("jac_gait", factory)
             gait = np.asarray(entry.gait, float)
-            args = (x.T, gait, Gains().as_vector())
+            args = (x.T, gait, self.gait_gains.as_vector())
         elif entry.family == "fl" and not self.spec.timing.discrete:
             loop = self.built(entry)
 
@@ -329,7 +345,11 @@ class Comparison:
             "cause": mp.cause,
         }
         stiff = None
-        if integ == "rk4":
+        own_states = controller_entry(c, "compare").family == "gait" and self.law.name != "paper"
+        # A gait row under the integral or INDI law: the law's own states (integrators,
+        # filters) are not in the flight's samples, so the Jacobian of the ODE the
+        # integrator steps is not formed here; the perturbed rerun is still flown.
+        if integ == "rk4" and not own_states:
             f = base.flight
             idx = sample_indices(len(f.t))
             gait = controller_entry(c, "compare").family == "gait"

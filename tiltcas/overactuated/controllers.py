@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 from tiltcas.errors import ParameterError
 from tiltcas.flight.vehicles import VehicleSpec
+from tiltcas.model.laws import ControlLaw
 from tiltcas.model.params import GAIT_1, GAIT_2, Gains, StabilityCriteria
 from tiltcas.overactuated.config import QP_SAMPLE_TIME, AllocationLimits, NMPCConfig, OAGains
 from tiltcas.track.reference import PositionReference
@@ -76,6 +77,8 @@ class BuildContext:
         The time-varying position reference of the tracking comparison.
     tilt_rate_max : float
         The position gait law's tilt-rate bound in the tracking comparison, rad/s.
+    law : ControlLaw
+        The law of the four-input gait rows (family ``gait``; default the paper's).
     """
 
     spec: VehicleSpec = field(default_factory=VehicleSpec)
@@ -85,6 +88,7 @@ class BuildContext:
     compiled: bool = False
     reference: PositionReference | None = None
     tilt_rate_max: float = 2.0
+    law: ControlLaw = field(default_factory=ControlLaw)
 
     def oa_design(self) -> dict:
         """The design keywords of the eight-input controllers: the spec's model (rigid: with its J_r)."""
@@ -208,7 +212,7 @@ class Controller:
 def _gait_compare(entry: Controller, ctx: BuildContext) -> object:
     from tiltcas.flight.simulator import Simulator
 
-    return Simulator(ctx.spec, None, ctx.criteria)
+    return Simulator(ctx.spec, None, ctx.criteria, law=ctx.law)
 
 
 def _fl_compare(entry: Controller, ctx: BuildContext) -> object:
