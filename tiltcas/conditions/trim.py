@@ -28,7 +28,17 @@ from tiltcas.errors import ParameterError, SingularGaitError
 from tiltcas.model.dynamics import build_model, plant_state
 from tiltcas.model.params import REQUIRED_SIGNS, Vehicle, as_gait
 
-__all__ = ["Trim", "hover_trim", "trim_state", "TrimRegion", "trim_region", "SINGULAR_RTOL"]
+__all__ = [
+    "Trim",
+    "hover_trim",
+    "trim_state",
+    "TrimBatch",
+    "hover_trims",
+    "hover_trim_feasible",
+    "TrimRegion",
+    "trim_region",
+    "SINGULAR_RTOL",
+]
 
 #: A trim matrix whose |det| / prod(row norms) (Hadamard ratio, in [0, 1]) is below this
 #: is treated as singular: the gait lies on a singular curve of Condition (17).
@@ -178,6 +188,163 @@ def trim_state(gait: Sequence[float], vehicle: Vehicle = Vehicle()) -> np.ndarra
             f"{REQUIRED_SIGNS} (margin {t.margin:.1f} rad/s)",
         )
     return np.array(plant_state(tuple(t.varpi)))
+
+
+@dataclass(frozen=True)
+class TrimBatch:
+    """Hover trims of P gaits at one attitude (:func:`hover_trims`).
+
+    Attributes
+    ----------
+    gaits : ndarray (P, 4)
+        Tilt angles, rad.
+    attitude : tuple of 2 float
+        (phi, theta), rad.
+    varpi : ndarray (P, 4)
+        Propeller speeds, rad/s; ``nan`` where ``singular``.
+    margin : ndarray (P,)
+        min_i s_i varpi_i, rad/s; ``nan`` where ``singular``.
+    singular : ndarray (P,) of bool
+        Hadamard ratio of the trim matrix below :data:`SINGULAR_RTOL`: :func:`hover_trim`
+        raises :class:`~tiltcas.errors.SingularGaitError` there.
+    hadamard : ndarray (P,)
+        |det| / prod(row norms) of each trim matrix.
+    """
+
+    gaits: np.ndarray
+    attitude: tuple[float, float]
+    varpi: np.ndarray
+    margin: np.ndarray
+    singular: np.ndarray
+    hadamard: np.ndarray
+
+    @property
+    def feasible(self) -> np.ndarray:
+        """(P,) bool: :attr:`Trim.feasible` of each gait (False where singular)."""
+        with np.errstate(invalid="ignore"):
+            return ~self.singular & (self.margin > 0)
+
+    def within(self, speed_limits: Sequence[float] | None) -> np.ndarray:
+        """(P,) bool: feasible and every |varpi_i| strictly inside (lo, hi) rad/s (None: no bound)."""
+        ok = self.feasible
+        if speed_limits is None:
+            return ok
+        lo, hi = _speed_limits(speed_limits)
+        mag = np.abs(self.varpi)
+        with np.errstate(invalid="ignore"):
+            return ok & np.all((mag > lo) & (mag < hi), axis=1)
+
+
+def _speed_limits(speed_limits: Sequence[float]) -> tuple[float, float]:
+    what = "(lo, hi) with 0 <= lo < hi, rad/s, or None"
+    try:
+        lo, hi = (float(v) for v in speed_limits)
+    except (TypeError, ValueError):
+        raise ParameterError("speed_limits", speed_limits, what) from None
+    if math.isnan(lo) or math.isnan(hi) or not 0 <= lo < hi:
+        raise ParameterError("speed_limits", speed_limits, what)
+    return lo, hi
+
+
+def _as_gaits(gaits: object) -> np.ndarray:
+    try:
+        G = np.array(gaits, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError("gaits", gaits, "an array of P gaits (P, 4), rad") from None
+    if G.ndim == 1 and G.size == 0:
+        G = G.reshape(0, 4)
+    if G.ndim != 2 or G.shape[1] != 4:
+        raise ParameterError("gaits", f"an array of shape {G.shape}", "an array of P gaits (P, 4), rad")
+    bad = np.flatnonzero(~np.all(np.isfinite(G), axis=1))
+    if bad.size:
+        raise ParameterError(f"gaits[{bad[0]}]", tuple(G[bad[0]]), "four finite angles, rad")
+    return G
+
+
+def hover_trims(
+    gaits: object, attitude: Sequence[float] = (0.0, 0.0), vehicle: Vehicle = Vehicle()
+) -> TrimBatch:
+    """:func:`hover_trim` of P gaits at once, vectorised: the speeds, margins and singular points.
+
+    The same trim matrix (the CasADi function of :func:`tiltcas.conditions.derived.build_conditions`,
+    mapped over the gaits, last row scaled by Kf), the same singularity test (Hadamard ratio
+    < :data:`SINGULAR_RTOL`) and one batched :func:`numpy.linalg.solve`: the speeds equal
+    :func:`hover_trim`'s gait by gait, and where :func:`hover_trim` raises
+    :class:`~tiltcas.errors.SingularGaitError` the batch marks the gait ``singular``. The
+    residual and the horizontal acceleration of :class:`Trim` are not computed.
+
+    Parameters
+    ----------
+    gaits : array (P, 4)
+        Tilt angles, rad (finite).
+    attitude : (phi, theta)
+        Roll and pitch, rad, in (-pi/2, pi/2).
+    vehicle : Vehicle
+
+    Returns
+    -------
+    TrimBatch
+
+    Raises
+    ------
+    ParameterError
+        Gaits not of shape (P, 4) or not finite (the first bad one is named), or a bad attitude.
+    """
+    G = _as_gaits(gaits)
+    try:
+        att = tuple(attitude)
+    except TypeError:
+        raise ParameterError("attitude", attitude, "(phi, theta) in (-pi/2, pi/2) rad") from None
+    if len(att) != 2:
+        raise ParameterError("attitude", attitude, "two angles (phi, theta) in (-pi/2, pi/2) rad")
+    phi, theta = check_attitude(*att)
+    P = len(G)
+    varpi = np.full((P, 4), np.nan)
+    margin = np.full(P, np.nan)
+    if P == 0:
+        return TrimBatch(G, (phi, theta), varpi, margin, np.zeros(0, dtype=bool), np.zeros(0))
+    fn = build_conditions(vehicle).reduced.map(P)
+    Ms = np.asarray(fn(G.T, phi, theta), dtype=float).reshape(4, P, 4).transpose(1, 0, 2).copy()
+    Ms[:, 3, :] *= vehicle.Kf
+    had = _hadamard(Ms)
+    sing = had < SINGULAR_RTOL
+    ok = ~sing
+    if np.any(ok):
+        b = np.array([0.0, 0.0, 0.0, vehicle.m * vehicle.g])
+        w = np.linalg.solve(Ms[ok], np.broadcast_to(b, (int(ok.sum()), 4))[..., None])[..., 0]
+        varpi[ok] = np.sign(w) * np.sqrt(np.abs(w))
+        margin[ok] = np.min(np.array(REQUIRED_SIGNS, dtype=float) * varpi[ok], axis=1)
+    return TrimBatch(G, (phi, theta), varpi, margin, sing, had)
+
+
+def hover_trim_feasible(
+    gaits: object,
+    attitude: Sequence[float] = (0.0, 0.0),
+    vehicle: Vehicle = Vehicle(),
+    speed_limits: Sequence[float] | None = None,
+) -> np.ndarray:
+    """(P,) bool: whether each gait has a feasible hover trim, vectorised.
+
+    Feasible as :attr:`Trim.feasible` (the trim exists and follows the required sign
+    pattern; False where :func:`hover_trim` raises SingularGaitError), and, with
+    ``speed_limits = (lo, hi)``, every |varpi_i| strictly inside (lo, hi) rad/s (the motor
+    speed bounds of :class:`tiltcas.flight.vehicles.ActuatorLimits`). About 5 us per gait
+    against 0.9 ms for :func:`hover_trim`, which also computes the residual.
+
+    Parameters
+    ----------
+    gaits : array (P, 4)
+    attitude : (phi, theta)
+    vehicle : Vehicle
+    speed_limits : (lo, hi), optional
+
+    Returns
+    -------
+    ndarray (P,) of bool
+    """
+    if speed_limits is not None:
+        _speed_limits(speed_limits)  # bad input is refused before the trims
+    return hover_trims(gaits, attitude, vehicle).within(speed_limits)
 
 
 @dataclass(frozen=True)

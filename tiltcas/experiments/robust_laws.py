@@ -45,7 +45,7 @@ from tiltcas.report import StageResult
 from tiltcas.sweep.atlas_plots import robust_figure
 from tiltcas.sweep.executors import Runner, make_executor
 from tiltcas.sweep.explore import SweepConfig
-from tiltcas.sweep.robust import robust_atlas, variant_configs
+from tiltcas.sweep.robust import robust_atlas, trim_on_every_variant, variant_configs
 from tiltcas.sweep.store import ResultStore
 
 __all__ = [
@@ -172,34 +172,6 @@ def rotorpy_rows(jobs: dict, cache: Path, workers: int = 1) -> dict:
     else:
         for k in todo:
             keep(k, _rotorpy_flight(jobs[k]))
-    return out
-
-
-def trim_on_every_variant(case, points, configs) -> np.ndarray:
-    """Whether each grid gait has a feasible level hover trim on every variant (P,).
-
-    Feasible: the required propeller sign pattern, and inside the motor speed limits where
-    the variant has them. A vehicle whose hover needs a reversed (or stopped) propeller
-    cannot be held level by any gait law: such a gait is counted apart, not judged.
-    """
-    from tiltcas.conditions.trim import hover_trim
-    from tiltcas.errors import ParameterError, SingularGaitError
-    from tiltcas.flight.vehicles import perturbed_vehicle
-
-    out = np.ones(len(points), dtype=bool)
-    for config in configs:
-        veh = perturbed_vehicle(config.vehicle, config.plant.errors)
-        speed = config.plant.limits.speed
-        for k, (a2, a4) in enumerate(points):
-            if not out[k]:
-                continue
-            try:
-                t = hover_trim(case.gait(a2, a4), (0.0, 0.0), veh)
-            except (SingularGaitError, ParameterError):
-                out[k] = False
-                continue
-            mag = np.abs(np.asarray(t.varpi))
-            out[k] = bool(t.feasible) and (speed is None or bool(np.all((mag > speed[0]) & (mag < speed[1]))))
     return out
 
 
