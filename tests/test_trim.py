@@ -118,3 +118,110 @@ def test_cli_trim(capsys):
     assert cli_main(["trim", "--gait", "0", "0", "0", "0", "--attitude", "2", "0"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "phi" in err
+
+
+# ---------------------------------------------------------------- batched trims
+
+
+def _pointwise(gaits, attitude, vehicle, limits=None):
+    """hover_trim gait by gait: (singular, feasible within limits, varpi) - the reference."""
+    sing, ok, varpi = [], [], []
+    for g in gaits:
+        try:
+            t = T.hover_trim(g, attitude, vehicle)
+        except SingularGaitError:
+            sing.append(True), ok.append(False), varpi.append(np.full(4, np.nan))
+            continue
+        inside = limits is None or bool(np.all((np.abs(t.varpi) > limits[0]) & (np.abs(t.varpi) < limits[1])))
+        sing.append(False), ok.append(bool(t.feasible) and inside), varpi.append(t.varpi)
+    return np.array(sing), np.array(ok), np.array(varpi)
+
+
+def _variants():
+    from tiltcas.flight.vehicles import ParameterErrors, perturbed_vehicle
+
+    return [
+        VEH,
+        perturbed_vehicle(VEH, ParameterErrors.of(m=0.1, Kf=-0.08, L=0.05, I=0.07, Km=-0.1)),
+        perturbed_vehicle(VEH, ParameterErrors.of(m=-0.06, Kf=0.1, Ixx=0.03, Km=0.2)),
+    ]
+
+
+@pytest.mark.parametrize("k", [0, 1, 2])
+def test_batched_trim_equals_hover_trim_on_random_gaits(k):
+    vehicle = _variants()[k]
+    rng = np.random.default_rng(10 + k)
+    gaits = rng.uniform(-math.pi / 2, math.pi / 2, (1200, 4))
+    attitude = (0.0, 0.0) if k < 2 else (0.2, -0.15)
+    b = T.hover_trims(gaits, attitude, vehicle)
+    sing, ok, varpi = _pointwise(gaits, attitude, vehicle)
+    np.testing.assert_array_equal(b.singular, sing)
+    np.testing.assert_array_equal(b.feasible, ok)
+    np.testing.assert_allclose(b.varpi, varpi, rtol=1e-12, atol=0.0)  # nan where singular
+    s = np.array(REQUIRED_SIGNS)
+    np.testing.assert_allclose(b.margin[~sing], np.min(s * varpi[~sing], axis=1), rtol=1e-12)
+    # Both verdicts occur: the comparison is not of a constant.
+    assert 200 < ok.sum() < 1000
+    np.testing.assert_array_equal(T.hover_trim_feasible(gaits, attitude, vehicle), ok)
+
+
+def test_batched_trim_equals_hover_trim_near_singular_gaits():
+    """Gaits within 1e-17..1e-6 rad of a singular curve: the singular flags agree on both sides."""
+    from scipy.optimize import brentq
+
+    rng = np.random.default_rng(5)
+    for vehicle in _variants()[:2]:
+        gaits = []
+        while len(gaits) < 300:
+            g = rng.uniform(-1.4, 1.4, 4)
+            ax = np.linspace(-1.5, 1.5, 61)
+
+            def det(a4, g=g, vehicle=vehicle):
+                return float(np.linalg.det(T._trim_matrix((g[0], g[1], g[2], a4), 0.0, 0.0, vehicle)))
+
+            d = np.array([det(a) for a in ax])
+            for i in np.flatnonzero(np.sign(d[:-1]) != np.sign(d[1:]))[:2]:
+                root = brentq(det, ax[i], ax[i + 1], xtol=1e-16, rtol=1e-15)
+                for e in 10.0 ** -np.arange(6, 18):
+                    gaits += [(g[0], g[1], g[2], root + e), (g[0], g[1], g[2], root - e)]
+        gaits = np.array(gaits)
+        b = T.hover_trims(gaits, (0.0, 0.0), vehicle)
+        sing, ok, varpi = _pointwise(gaits, (0.0, 0.0), vehicle)
+        np.testing.assert_array_equal(b.singular, sing)
+        np.testing.assert_array_equal(b.feasible, ok)
+        np.testing.assert_allclose(b.varpi, varpi, rtol=1e-12, atol=0.0)
+        # Both sides of the threshold are represented (Hadamard ratio about e * slope).
+        assert sing.sum() > 20 and (~sing).sum() > 100
+        assert np.all(b.hadamard[~sing] >= T.SINGULAR_RTOL) and np.all(b.hadamard[sing] < T.SINGULAR_RTOL)
+
+
+def test_batched_trim_speed_limits():
+    vehicle = _variants()[1]
+    gaits = np.random.default_rng(3).uniform(-1.2, 1.2, (600, 4))
+    limits = (120.0, 520.0)
+    _, ok, varpi = _pointwise(gaits, (0.0, 0.0), vehicle, limits)
+    got = T.hover_trim_feasible(gaits, (0.0, 0.0), vehicle, limits)
+    np.testing.assert_array_equal(got, ok)
+    # The bound removes some feasible trims and keeps others.
+    plain = T.hover_trim_feasible(gaits, (0.0, 0.0), vehicle)
+    assert 0 < got.sum() < plain.sum()
+    # An empty batch is a batch.
+    assert T.hover_trim_feasible(np.zeros((0, 4))).shape == (0,)
+
+
+@pytest.mark.parametrize(
+    "gaits,kwargs,match",
+    [
+        ([(0, 0, 0)], {}, "gaits"),
+        ([(0, 0, 0, 0), (0, float("nan"), 0, 0)], {}, r"gaits\[1\]"),
+        ("abc", {}, "gaits"),
+        ([(0, 0, 0, 0)], {"attitude": (2.0, 0.0)}, "phi"),
+        ([(0, 0, 0, 0)], {"attitude": (0.0,)}, "attitude"),
+        ([(0, 0, 0, 0)], {"speed_limits": (500.0, 100.0)}, "speed_limits"),
+        ([(0, 0, 0, 0)], {"speed_limits": (float("nan"), 100.0)}, "speed_limits"),
+        ([(0, 0, 0, 0)], {"speed_limits": 100.0}, "speed_limits"),
+    ],
+)
+def test_batched_trim_bad_input(gaits, kwargs, match):
+    with pytest.raises(ParameterError, match=match):
+        T.hover_trim_feasible(gaits, **kwargs)

@@ -251,6 +251,15 @@ def _variants_from_file(args: argparse.Namespace, base):
     return spread, configs
 
 
+def _judged_text(c: dict) -> str:
+    """The judged fraction in words: ideal-stable, judged, robust among judged, no trim."""
+    frac = "-" if c["fraction_judged"] is None else f"{100 * c['fraction_judged']:.1f} %"
+    return (
+        f"nominal: {c['ideal_stable']} stable, {c['judged']} of them with a trim on every variant, "
+        f"{c['robust_judged']} of those stable on all ({frac}); {c['no_trim']} without a nominal trim"
+    )
+
+
 def run_robust(args: argparse.Namespace) -> int:
     """``tiltcas atlas --robust N --spread KEY=REL ...``: fraction of stable plant variants per gait."""
     from tiltcas.cli.explore import sweep_config_from_args
@@ -259,7 +268,7 @@ def run_robust(args: argparse.Namespace) -> int:
     from tiltcas.outputs import prepare_dir
     from tiltcas.sweep.atlas_plots import robust_figure
     from tiltcas.sweep.executors import Runner, make_executor
-    from tiltcas.sweep.robust import robust_atlas, variant_configs
+    from tiltcas.sweep.robust import judged_counts, robust_atlas, variant_configs
     from tiltcas.sweep.store import ResultStore
 
     if args.robust is None or not args.spread:
@@ -276,7 +285,8 @@ def run_robust(args: argparse.Namespace) -> int:
     else:
         spread = Spread(parse_key_values(args.spread, "spread"))
         configs = variant_configs(base, spread, args.robust, args.robust_seed)  # validated before any flight
-    check_sweep_budget(args, what, n_points * len(cases) * len(configs))
+    # The nominal configuration (the variants' centre, without the spread's draws) flies too.
+    check_sweep_budget(args, what, n_points * len(cases) * (len(configs) + 1))
     # The outputs are checked before the first flight, as for the plain atlas.
     out_dir = prepare_dir(args.out, force=args.force, option="--out", claim="tiltcas atlas --robust")
     families = [] if args.no_figures else list(dict.fromkeys(c.family for c in cases))
@@ -296,7 +306,7 @@ def run_robust(args: argparse.Namespace) -> int:
         return runner
 
     try:
-        grid = robust_atlas(cases, evaluate_for, configs, args.resolution, args.margin)
+        grid = robust_atlas(cases, evaluate_for, configs, args.resolution, args.margin, nominal=base)
     finally:
         for runner in runners:
             runner.close()
@@ -307,10 +317,15 @@ def run_robust(args: argparse.Namespace) -> int:
     files = []
     out_dir.path.mkdir(parents=True, exist_ok=True)
     with out_dir.writing("robust.csv") as tmp, tmp.open("w") as fh:
-        fh.write("family,alpha1,alpha3,alpha2,alpha4,fraction_stable,top_cause\n")
+        # New columns go at the end, so readers of the first seven keep working.
+        fh.write(
+            "family,alpha1,alpha3,alpha2,alpha4,fraction_stable,top_cause,nominal_stable,trim_on_every_variant\n"
+        )
         for g in grid:
-            for (a2, a4), f, c in zip(g.points, g.fraction, g.top_cause, strict=True):
-                fh.write(f"{g.case.family},{g.case.alpha1},{g.case.alpha3},{a2},{a4},{f},{c or ''}\n")
+            rows = zip(g.points, g.fraction, g.top_cause, g.nominal_stable, g.trim_every, strict=True)
+            for (a2, a4), f, c, ns, te in rows:
+                case = f"{g.case.family},{g.case.alpha1},{g.case.alpha3}"
+                fh.write(f"{case},{a2},{a4},{f},{c or ''},{int(ns)},{int(te)}\n")
     files.append(out / "robust.csv")
     for fam in families:
         part = [g for g in grid if g.case.family == fam]
@@ -326,11 +341,13 @@ def run_robust(args: argparse.Namespace) -> int:
         "spread": dict(spread.values),
         "robust_seed": args.robust_seed,
         "variant_keys": [c.key() for c in configs],
+        "nominal_key": base.key(),
         "resolution": args.resolution,
         "margin": args.margin,
         "seconds": seconds,
         "computed": computed,
         "from_store": reused,
+        **judged_counts(grid),
         "cases": [g.to_dict() for g in grid],
         "files": [str(f) for f in files],
     }
@@ -342,8 +359,9 @@ def run_robust(args: argparse.Namespace) -> int:
     for g in grid:
         print(
             f"{g.case.label:<26} {int((g.fraction == 1).sum())}/{len(g.points)} gaits stable on all "
-            f"{g.n_variants} variants; mean fraction {g.fraction.mean():.3f}"
+            f"{g.n_variants} variants; mean fraction {g.fraction.mean():.3f}; {_judged_text(g.counts())}"
         )
+    print(f"{'all cases':<26} {_judged_text(judged_counts(grid))}")
     print(
         f"{computed} flights simulated, {reused} from the store, {seconds:.1f} s; files in {out}",
         file=sys.stderr,

@@ -14,8 +14,8 @@ parameter errors, without the spread's), the atlas also flies it and judges each
 as the robust-control target does: of the gaits stable on the nominal vehicle
 (``ideal_stable``), those whose level hover trim every variant can hold (``judged``,
 :func:`trim_on_every_variant`), and of those, the ones stable on every variant
-(``robust_judged``). Gaits without a feasible trim on the nominal plant are counted
-apart (``no_trim``).
+(``robust_judged``). Gaits with no level hover trim at all on the nominal plant (singular,
+or a reversed or stopped propeller) are counted apart (``no_trim``).
 
 Every variant is validated (e.g. the perturbed inertia must satisfy the triangle
 inequality) before the first flight.
@@ -113,18 +113,20 @@ def variant_configs(base: SweepConfig, spread: Spread, n: int, seed: int = 0) ->
     return configs
 
 
-def trim_feasible_on(gaits: object, config: SweepConfig) -> np.ndarray:
+def trim_feasible_on(gaits: object, config: SweepConfig, limits: bool = True) -> np.ndarray:
     """(P,) bool: whether the plant of ``config`` has a feasible level hover trim at each gait.
 
     The plant's parameters (:func:`~tiltcas.flight.vehicles.perturbed_vehicle` of the
     configuration's vehicle and errors), zero attitude, the required propeller sign pattern,
-    and every |varpi_i| strictly inside the motor speed limits where the plant has them
-    (:func:`tiltcas.conditions.trim.hover_trim_feasible`). A singular trim is not feasible.
+    and (``limits``) every |varpi_i| strictly inside the motor speed limits where the plant
+    has them (:func:`tiltcas.conditions.trim.hover_trim_feasible`). A singular trim is not
+    feasible.
     """
     from tiltcas.conditions.trim import hover_trim_feasible
 
     vehicle = perturbed_vehicle(config.vehicle, config.plant.errors)
-    return hover_trim_feasible(gaits, (0.0, 0.0), vehicle, config.plant.limits.speed)
+    speed = config.plant.limits.speed if limits else None
+    return hover_trim_feasible(gaits, (0.0, 0.0), vehicle, speed)
 
 
 def _trim_every(gaits: np.ndarray, configs: Sequence[SweepConfig]) -> np.ndarray:
@@ -188,7 +190,8 @@ class RobustCase:
     nominal_stable : ndarray (P,) of bool or None
         Stable on the nominal configuration (None: not flown).
     nominal_trim : ndarray (P,) of bool or None
-        A feasible level hover trim on the nominal plant (None: no nominal given).
+        A level hover trim with the required signs on the nominal plant, motor speed limits
+        not applied (None: no nominal given); ``no_trim`` counts where it is False.
     """
 
     case: Case
@@ -329,7 +332,8 @@ def robust_atlas(
     # The trims of every case at once: one trim matrix function per plant.
     gaits = np.concatenate([_grid_gaits(case, pts) for case in cases]) if cases else np.zeros((0, 4))
     every = _trim_every(gaits, configs)
-    nom_trim = None if nominal is None else trim_feasible_on(gaits, nominal)
+    # "No level hover trim at all": the sign pattern on the nominal plant, not its speed limits.
+    nom_trim = None if nominal is None else trim_feasible_on(gaits, nominal, limits=False)
     n = len(pts)
     out = []
     for j, case in enumerate(cases):
