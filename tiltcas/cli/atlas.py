@@ -79,8 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--robust",
         type=int,
         metavar="N",
-        help="fly N quasi-random plant variants per gait and record the fraction stable (needs --spread) "
-        "(default: off)",
+        help="fly N quasi-random plant variants per gait, and the nominal configuration, and record the "
+        "fraction stable and the judged fraction (docs/vehicle.md) (needs --spread) (default: off)",
     )
     r.add_argument(
         "--spread",
