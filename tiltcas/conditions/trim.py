@@ -328,8 +328,9 @@ def hover_trim_feasible(
     Feasible as :attr:`Trim.feasible` (the trim exists and follows the required sign
     pattern; False where :func:`hover_trim` raises SingularGaitError), and, with
     ``speed_limits = (lo, hi)``, every |varpi_i| strictly inside (lo, hi) rad/s (the motor
-    speed bounds of :class:`tiltcas.flight.vehicles.ActuatorLimits`). About 5 us per gait
-    against 0.9 ms for :func:`hover_trim`, which also computes the residual.
+    speed bounds of :class:`tiltcas.flight.vehicles.ActuatorLimits`). About 8 us per gait in
+    a batch of 30,000 (the CasADi functions of a new vehicle built once included), against
+    0.9 ms per call of :func:`hover_trim`, which also computes the residual.
 
     Parameters
     ----------
