@@ -292,6 +292,45 @@ def bench_rti_profile(horizons, duration):
     return out
 
 
+def bench_crossover(horizons, duration, rounds=3):
+    """Condensed RTI against HPIPM per horizon: thread CPU median per step, rounds interleaved.
+
+    Each round flies both controllers from the perturbed start at every horizon, one after
+    the other (condensed, then HPIPM), so load changes hit both alike; the medians over the
+    rounds of the per-flight medians are compared. The crossover is the first horizon at
+    which HPIPM is faster; :data:`tiltcas.overactuated.controllers.CONDENSED_MAX_HORIZON`
+    is the last horizon at which the condensed step is faster.
+    """
+    from tiltcas.overactuated.nmpc_condensed import CondensedRTI
+    from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
+
+    x0 = oa_start_state("perturbed")
+    cfg = SimulationConfig(duration=duration, dt=1e-3)
+    ctrls = {}
+    for n in horizons:
+        conf = NMPCConfig(horizon=n)
+        ctrls[n] = (_Timed(CondensedRTI(config=conf)), _Timed(StructuredRTI(config=conf)))
+    per = {n: ([], []) for n in horizons}
+    for _ in range(rounds):
+        for n in horizons:
+            for i, c in enumerate(ctrls[n]):
+                SampledLoop().run(c, x0, cfg, name=str(i))
+                per[n][i].append(_stats(c.cpu)["median"])
+    out, last = {}, None
+    for n in horizons:
+        c, h = float(np.median(per[n][0])), float(np.median(per[n][1]))
+        out[n] = (c, h)
+        if c < h:
+            last = n
+        print(
+            f"crossover N={n:3d}: condensed CPU median {c:.3f} ms, HPIPM {h:.3f} ms, "
+            f"HPIPM/condensed {h / c:.2f} ({'condensed' if c < h else 'HPIPM'} faster; "
+            f"rounds {' '.join(f'{a:.3f}/{b:.3f}' for a, b in zip(*per[n], strict=True))})"
+        )
+    print(f"  last horizon with the condensed step faster: {last}")
+    return out
+
+
 def bench_compare(duration, controllers):
     """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x).
 
@@ -385,8 +424,19 @@ def main() -> None:
     parser.add_argument(
         "--compare-duration", type=float, default=0.0, help="also time compare with/without reruns (s)"
     )
+    parser.add_argument(
+        "--crossover",
+        nargs="+",
+        type=int,
+        default=None,
+        metavar="N",
+        help="only the condensed-against-HPIPM crossover at these horizons",
+    )
     parser.add_argument("--compare-only", action="store_true", help="with --compare-duration: only that")
     args = parser.parse_args()
+    if args.crossover:
+        bench_crossover(args.crossover, args.duration)
+        return
     if args.compare_duration > 0:
         from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS
 

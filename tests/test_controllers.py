@@ -10,12 +10,15 @@ from tiltcas.model.params import GAIT_1, GAIT_2, Vehicle
 from tiltcas.overactuated.config import NMPC_SOLVERS, QP_SAMPLE_TIME
 from tiltcas.overactuated.controllers import (
     COMMANDS,
+    CONDENSED_MAX_HORIZON,
     CONTROLLERS,
     FACTORIES,
     FAMILIES,
+    FASTEST_RTI,
     OPTIONS,
     BuildContext,
     controller,
+    fastest_rti,
     names,
 )
 
@@ -29,6 +32,7 @@ COMPARE_NAMES = (
     "oafl_attalt_gait_gains",
     "oafl_qp",
     "nmpc",
+    "nmpc_rti_osqp",
     "nmpc_sqp",
     "nmpc_ipopt",
     "nmpc_hpipm",
@@ -56,12 +60,46 @@ def test_every_entry_is_consistent():
         assert (c.gait is not None) == (c.family == "gait")
         assert (c.solver is not None) == (c.family == "nmpc")
         if c.solver is not None:
-            assert c.solver in NMPC_SOLVERS
+            assert c.solver in (*NMPC_SOLVERS, FASTEST_RTI)
+            assert c.nmpc_solver(10) in NMPC_SOLVERS
         assert c.eight_input == (c.family in ("fl", "qp", "nmpc"))
     assert controller("gait1").gait == GAIT_1 and controller("gait2").gait == GAIT_2
-    assert {controller(n).solver for n in names("compare") if controller(n).family == "nmpc"} == set(
-        NMPC_SOLVERS
-    )
+    assert {controller(n).solver for n in names("compare") if controller(n).family == "nmpc"} == {
+        *NMPC_SOLVERS,
+        FASTEST_RTI,
+    }
+
+
+def test_nmpc_is_the_fastest_rti_for_the_horizon_and_the_others_keep_their_solver():
+    """``nmpc``: the condensed RTI up to the measured crossover, HPIPM beyond; the former
+    ``nmpc`` (sqpmethod + OSQP RTI) is ``nmpc_rti_osqp``; no other name changes meaning."""
+    from tiltcas.overactuated.controllers import _nmpc_config
+    from tiltcas.overactuated.nmpc_condensed import CondensedRTI
+    from tiltcas.overactuated.tracking import TrackingCondensedRTI
+    from tiltcas.track.reference import hover
+
+    assert 10 <= CONDENSED_MAX_HORIZON < 40  # benchmarks: 2.7x at N = 10, HPIPM 2x faster at 40
+    nmpc = controller("nmpc")
+    for n, want in ((1, "rti_condensed"), (10, "rti_condensed"), (CONDENSED_MAX_HORIZON, "rti_condensed")):
+        assert fastest_rti(n) == nmpc.nmpc_solver(n) == want
+    beyond = CONDENSED_MAX_HORIZON + 1
+    assert fastest_rti(beyond) == nmpc.nmpc_solver(beyond) == "rti_hpipm"
+    for n, solver in (
+        ("nmpc_rti_osqp", "rti"),
+        ("nmpc_sqp", "sqp"),
+        ("nmpc_ipopt", "ipopt"),
+        ("nmpc_hpipm", "rti_hpipm"),
+        ("nmpc_condensed", "rti_condensed"),
+    ):
+        assert controller(n).nmpc_solver(10) == controller(n).nmpc_solver(100) == solver
+    from tiltcas.overactuated.config import NMPCConfig
+
+    ctx = BuildContext(nmpc_config=NMPCConfig(horizon=CONDENSED_MAX_HORIZON + 1))
+    assert _nmpc_config(nmpc, ctx).solver == "rti_hpipm"  # what the factory builds beyond
+    small = BuildContext(nmpc_config=NMPCConfig(horizon=4), reference=hover())
+    assert isinstance(nmpc.build("compare", small), CondensedRTI)
+    assert isinstance(nmpc.build("track", small), TrackingCondensedRTI)
+    assert "nmpc_rti_osqp" not in names("track")  # the tracking table keeps its four columns
 
 
 def test_a_bad_name_is_refused_with_the_names_of_the_command():

@@ -273,10 +273,10 @@ def test_compare_flies_each_eight_input_controller_on_the_rigid_design(controlle
 
         u0 = QPFLController(V, design="rigid", rotor_inertia=jr).command(0.0, x0).u
     else:
-        from tiltcas.overactuated.nmpc import NMPC
+        from tiltcas.overactuated.nmpc_condensed import CondensedRTI
         from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 
-        cls = NMPC if controller == "nmpc" else StructuredRTI
+        cls = CondensedRTI if controller == "nmpc" else StructuredRTI  # nmpc: the condensed RTI at N = 10
         ctrl = cls(V, comp.nmpc_config, design="rigid", rotor_inertia=jr)
         ctrl.reset()
         u0 = ctrl.command(0.0, x0).u

@@ -10,7 +10,7 @@ from tiltcas.overactuated.allocation import QPFLController
 from tiltcas.overactuated.config import NMPCConfig
 from tiltcas.overactuated.model import oa_state
 from tiltcas.overactuated.nmpc import NMPC
-from tiltcas.overactuated.tracking import TrackingNMPC, TrackingQPFL
+from tiltcas.overactuated.tracking import TrackingCondensedRTI, TrackingNMPC, TrackingQPFL
 from tiltcas.track.reference import circle, step
 
 
@@ -59,6 +59,40 @@ def test_nmpc_reference_over_the_horizon():
     _, _, p0 = moving.solve_once(x, t=0.0)
     _, _, p1 = moving.solve_once(x, t=0.5)
     assert np.abs(p0[1:, 0:3] - p1[1:, 0:3]).max() > 1e-6
+
+
+def test_tracking_condensed_rti_solves_the_tracking_ocp():
+    """``nmpc`` of the tracking comparison (the condensed RTI, references as a parameter of its
+    compiled Functions): its converged first sample is Ipopt's solution of TrackingNMPC's NLP
+    (exact Hessian, another method) on a moving reference at two times; a constant reference
+    is the condensed regulator at the shifted state; compiled and VM Functions agree."""
+    from tiltcas.overactuated.nmpc_condensed import CondensedRTI
+
+    conf = NMPCConfig(horizon=6)
+    x = _state(4)
+    ref = circle(1.0, 2.0)
+    fast = TrackingCondensedRTI(ref, config=conf)
+    ipopt = TrackingNMPC(ref, config=NMPCConfig(horizon=6, solver="ipopt"))
+    plans = []
+    for t in (0.0, 0.5):
+        u, st, plan = fast.solve_once(x, t=t)
+        u_ip, st_ip, plan_ip = ipopt.solve_once(x, t=t)
+        assert st == st_ip == "Solve_Succeeded"
+        # both at the NLP's KKT point: Ipopt's tol 1e-8 against the RTI's converged Gauss-Newton steps
+        np.testing.assert_allclose(u, u_ip, rtol=1e-5, atol=1e-6 * np.abs(u_ip).max())
+        np.testing.assert_allclose(plan[:, 0:6], plan_ip[:, 0:6], atol=1e-6)
+        plans.append(plan)
+    assert np.abs(plans[0][1:, 0:3] - plans[1][1:, 0:3]).max() > 1e-3  # the reference moved the plan
+    c = np.array([0.3, -0.2, 0.1])
+    shifted = x.copy()
+    shifted[0:3] -= c
+    u_c, _, p_c = TrackingCondensedRTI(step(*c), config=conf).solve_once(x, t=1.0)
+    u_r, _, p_r = CondensedRTI(config=conf).solve_once(shifted)
+    np.testing.assert_allclose(u_c, u_r, rtol=1e-9, atol=1e-9 * np.abs(u_r).max())
+    np.testing.assert_allclose(p_c[:, 0:3] - c, p_r[:, 0:3], atol=1e-9)
+    u_vm, _, _ = TrackingCondensedRTI(ref, config=conf, compiled=False).solve_once(x, t=0.5)
+    u_cc, _, _ = fast.solve_once(x, t=0.5)
+    np.testing.assert_allclose(u_cc, u_vm, rtol=1e-9, atol=1e-9 * np.abs(u_vm).max())
 
 
 def test_tracking_nmpc_bad_solver():

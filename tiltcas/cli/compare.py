@@ -181,8 +181,14 @@ def _row(m) -> dict:
     return out
 
 
-def _run_row(r) -> dict:
+def _run_row(r, horizon: int | None = None) -> dict:
+    """A run's JSON row; ``horizon``: the NMPC's (default: :class:`NMPCConfig`'s)."""
     out = _row(r.metrics)
+    entry = controller(r.controller)
+    if entry.family == "nmpc":  # what flew: ``nmpc`` is the fastest RTI for the horizon
+        from tiltcas.overactuated.config import NMPCConfig
+
+        out["nmpc_solver"] = entry.nmpc_solver(NMPCConfig().horizon if horizon is None else horizon)
     out["faults"] = [
         {"step": int(f["step"]), "t": float(f["t"]), "status": str(f["status"]), "action": f["action"]}
         for f in r.flight.faults
@@ -319,7 +325,7 @@ def run(args: argparse.Namespace) -> int:
         bar.update(1 if started else 0)
     finally:
         bar.close()
-    rows = [_run_row(r) for r in runs]
+    rows = [_run_row(r, args.horizon) for r in runs]
     if cbf:
         _add_allocation(rows, runs, comparison, limits)
     from tiltcas.overactuated.vehicle_compare import vehicle_blocks_of

@@ -177,6 +177,11 @@ class Comparison:
         """The controller of ``entry``, built once (:meth:`Controller.build`; alike ones shared)."""
         return self._get(entry.cache_key, lambda: entry.build("compare", self.context()))
 
+    def build_all(self, controllers: Sequence[str]) -> None:
+        """Build the controllers of ``controllers`` now (each once; :meth:`built`)."""
+        for c in controllers:
+            self.built(controller_entry(c, "compare"))
+
     def _sampled_loop(self):
         from tiltcas.overactuated.simulate import SampledLoop
 
@@ -396,9 +401,17 @@ class Comparison:
             )
         )
         n_pool = min(int(workers) - 1, n_reruns)
-        pool = _rerun_pool(self, n_pool) if n_pool > 0 else None
+        pool = _rerun_pool(self, n_pool, controllers) if n_pool > 0 else None
         runs, pending = [], []
         try:
+            if pool is not None:
+                # Build here while the workers start and build theirs, and fly only once they
+                # are ready: a worker's start (imports, builds) beside the first flights took
+                # the CPU they were timed on (docs/overactuated.md, "start-dependent time").
+                ready = [pool.submit(_worker_ready) for _ in range(n_pool)]
+                self.build_all(controllers)
+                for r in ready:
+                    r.result()
             for start in starts:
                 for c in controllers:
                     for integ in integrators:
@@ -437,12 +450,18 @@ class Comparison:
 _WORKER_COMPARISON: Comparison | None = None
 
 
-def _init_rerun_worker(parent: int, comparison: Comparison) -> None:
+def _init_rerun_worker(parent: int, comparison: Comparison, controllers: tuple[str, ...] = ()) -> None:
     from tiltcas.processes import die_with_parent
 
     global _WORKER_COMPARISON
     die_with_parent(parent)
     _WORKER_COMPARISON = comparison
+    comparison.build_all(controllers)  # before the first task: the parent waits for it
+
+
+def _worker_ready() -> bool:
+    """A task that returns once the worker has started and built its controllers."""
+    return _WORKER_COMPARISON is not None
 
 
 def _fly_in_worker(c: str, start: str, integ: str, duration: float, x0: np.ndarray) -> OAFlight:
@@ -450,8 +469,11 @@ def _fly_in_worker(c: str, start: str, integ: str, duration: float, x0: np.ndarr
     return _WORKER_COMPARISON.fly(c, start, integ, duration, x0=x0)
 
 
-def _rerun_pool(comparison: Comparison, n: int):
-    """Worker processes for the perturbed reruns (``spawn``: no CasADi state is forked)."""
+def _rerun_pool(comparison: Comparison, n: int, controllers: Sequence[str] = ()):
+    """Worker processes for the perturbed reruns (``spawn``: no CasADi state is forked).
+
+    Each worker builds ``controllers`` in its initializer, before its first task.
+    """
     import multiprocessing
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -460,7 +482,7 @@ def _rerun_pool(comparison: Comparison, n: int):
         n,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_rerun_worker,
-        initargs=(os.getpid(), comparison),
+        initargs=(os.getpid(), comparison, tuple(controllers)),
     )
 
 

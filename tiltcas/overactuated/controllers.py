@@ -33,6 +33,8 @@ from tiltcas.track.reference import PositionReference
 
 __all__ = [
     "COMMANDS",
+    "CONDENSED_MAX_HORIZON",
+    "FASTEST_RTI",
     "FAMILIES",
     "OPTIONS",
     "BuildContext",
@@ -55,6 +57,23 @@ FAMILIES: tuple[str, ...] = ("gait", "gait_position", "fl", "qp", "nmpc")
 #: ...); ``limits``: the bounds of the QP allocation; ``cbf-qp``: the cbf-qp safety filter
 #: (``compare --allocation cbf-qp``); ``compiled``: compiled NMPC derivatives.
 OPTIONS: tuple[str, ...] = ("timing", "nmpc", "limits", "cbf-qp", "compiled")
+#: The ``solver`` of a registry entry that means "the fastest verified real-time iteration
+#: for the horizon" (:func:`fastest_rti`): the entry ``nmpc``.
+FASTEST_RTI: str = "rti_fastest"
+#: The longest horizon at which the condensed RTI (``rti_condensed``: qpOASES on the
+#: condensed QP) takes less time per step than HPIPM's (``rti_hpipm``); beyond it HPIPM's
+#: O(N) Riccati recursion wins over the O(N^2) condensing and O(N^3) dense factorisation.
+#: Measured by ``benchmarks/bench_overactuated.py --crossover`` (docs/overactuated.md,
+#: "Which variant for which horizon").
+CONDENSED_MAX_HORIZON: int = 24
+
+
+def fastest_rti(horizon: int) -> str:
+    """The fastest verified RTI solver for ``horizon``.
+
+    ``rti_condensed`` up to :data:`CONDENSED_MAX_HORIZON`, ``rti_hpipm`` beyond.
+    """
+    return "rti_condensed" if int(horizon) <= CONDENSED_MAX_HORIZON else "rti_hpipm"
 
 
 @dataclass(frozen=True)
@@ -127,7 +146,9 @@ class Controller:
         ``"authors"`` (the authors' eight-input gains) or ``"gait"`` (the paper's gait gains
         mapped, :meth:`OAGains.from_gait_gains`), family ``fl``.
     solver : str, optional
-        The NMPC solver (family ``nmpc``), a :attr:`NMPCConfig.solver`.
+        The NMPC solver (family ``nmpc``), a :attr:`NMPCConfig.solver`, or
+        :data:`FASTEST_RTI`: the fastest verified real-time iteration for the horizon
+        (:meth:`nmpc_solver`).
     """
 
     name: str
@@ -171,6 +192,13 @@ class Controller:
         if self.family == "fl":
             return f"fl_{self.outputs}"  # the gains are a parameter of the loop
         return self.name
+
+    def nmpc_solver(self, horizon: int) -> str | None:
+        """The :attr:`NMPCConfig.solver` that flies at ``horizon``.
+
+        :func:`fastest_rti` for :data:`FASTEST_RTI`; None outside the family ``nmpc``.
+        """
+        return fastest_rti(horizon) if self.solver == FASTEST_RTI else self.solver
 
     def oa_gains(self) -> OAGains:
         """The eight-input FL gains of a ``fl`` entry."""
@@ -240,28 +268,55 @@ def _qp_track(entry: Controller, ctx: BuildContext) -> object:
 def _nmpc_config(entry: Controller, ctx: BuildContext) -> NMPCConfig:
     from dataclasses import replace
 
-    return replace(ctx.nmpc_config, solver=entry.solver)
+    return replace(ctx.nmpc_config, solver=entry.nmpc_solver(ctx.nmpc_config.horizon))
 
 
 def _nmpc_compare(entry: Controller, ctx: BuildContext) -> object:
     conf, v, design = _nmpc_config(entry, ctx), ctx.spec.vehicle, ctx.oa_design()
-    if entry.solver == "rti_hpipm":
+    if conf.solver in ("rti_hpipm", "rti_condensed"):
+        from tiltcas import codegen
+        from tiltcas.overactuated.nmpc_condensed import CondensedRTI
         from tiltcas.overactuated.nmpc_hpipm import StructuredRTI
 
-        return StructuredRTI(v, conf, **design)
-    if entry.solver == "rti_condensed":
-        from tiltcas.overactuated.nmpc_condensed import CondensedRTI
-
-        return CondensedRTI(v, conf, **design)
+        cls = StructuredRTI if conf.solver == "rti_hpipm" else CondensedRTI
+        if entry.solver != FASTEST_RTI:
+            return cls(v, conf, **design)
+        try:  # the default controller flies without a C compiler too: the same Functions in the VM
+            return cls(v, conf, compiled=True, **design)
+        except codegen.CompileError as exc:
+            _no_compiler(entry, conf.solver, exc)
+            return cls(v, conf, compiled=False, **design)
     from tiltcas.overactuated.nmpc import NMPC
 
-    return NMPC(v, conf, ctx.compiled and entry.solver != "ipopt", **design)
+    return NMPC(v, conf, ctx.compiled and conf.solver != "ipopt", **design)
 
 
 def _nmpc_track(entry: Controller, ctx: BuildContext) -> object:
-    from tiltcas.overactuated.tracking import TrackingNMPC
+    from tiltcas.overactuated.tracking import TrackingCondensedRTI, TrackingNMPC
 
-    return TrackingNMPC(ctx.reference, ctx.spec.vehicle, **ctx.oa_design())
+    v, design = ctx.spec.vehicle, ctx.oa_design()
+    if entry.solver != FASTEST_RTI:
+        return TrackingNMPC(ctx.reference, v, _nmpc_config(entry, ctx), **design)
+    # The tracking comparison flies the default horizon (N = 10): the condensed RTI, the
+    # fastest there (a tracking HPIPM variant for N > CONDENSED_MAX_HORIZON is not built).
+    from tiltcas import codegen
+
+    conf = ctx.nmpc_config
+    try:
+        return TrackingCondensedRTI(ctx.reference, v, conf, compiled=True, **design)
+    except codegen.CompileError as exc:
+        _no_compiler(entry, "rti_condensed", exc)
+        return TrackingCondensedRTI(ctx.reference, v, conf, compiled=False, **design)
+
+
+def _no_compiler(entry: Controller, solver: str, exc: Exception) -> None:
+    import sys
+
+    print(
+        f"tiltcas: {entry.name}: no compiled {solver} ({exc}); "
+        "flying it in CasADi's virtual machine (slower)",
+        file=sys.stderr,
+    )
 
 
 def _gait_position_track(entry: Controller, ctx: BuildContext) -> object:
@@ -341,9 +396,17 @@ CONTROLLERS: dict[str, Controller] = {
         ),
         Controller(
             "nmpc",
-            "NMPC, RTI (sqpmethod + OSQP, Gauss-Newton), 20 ms sample",
+            f"NMPC, RTI, the fastest verified for the horizon: nmpc_condensed up to N = "
+            f"{CONDENSED_MAX_HORIZON}, nmpc_hpipm beyond (generated C), 20 ms sample",
             "nmpc",
-            {"compare": ("timing", "nmpc", "compiled"), "track": ()},
+            {"compare": ("timing", "nmpc"), "track": ()},
+            solver=FASTEST_RTI,
+        ),
+        Controller(
+            "nmpc_rti_osqp",
+            "NMPC, RTI (sqpmethod + OSQP, Gauss-Newton), 20 ms sample (the former nmpc)",
+            "nmpc",
+            {"compare": ("timing", "nmpc", "compiled")},
             solver="rti",
         ),
         Controller(

@@ -63,6 +63,8 @@ __all__ = [
     "condensed_qp_function",
     "condensing",
     "condensing_function",
+    "parameter_size",
+    "stage_reference_size",
     "hessian_function",
     "hessian_kernel",
     "row_ranges",
@@ -156,21 +158,56 @@ def residual_stage_functions(nmpc) -> tuple[ca.Function, ca.Function]:
     phi = nmpc._scaled_dynamics()
     x, u, xn = ca.SX.sym("x", N_X), ca.SX.sym("u", N_U), ca.SX.sym("x_next", N_X)
     z = ca.vertcat(x, u)
-    r = nmpc._residual(x, u)
+    n_ref = stage_reference_size(nmpc)
+    ref = ca.SX.sym("ref", n_ref)
+    extra, names = ([ref], ["ref"]) if n_ref else ([], [])
+    r = nmpc._stage_residual(x, u, ref) if n_ref else nmpc._residual(x, u)
     d = phi(x, u) - xn
+    tag = "_ref" if n_ref else ""  # distinct C symbols for the tracking formulation
     stage = ca.Function(
-        "nmpc_cond_stage",
-        [x, u, xn],
+        "nmpc_cond_stage" + tag,
+        [x, u, xn, *extra],
         [ca.jacobian(r, z), r, ca.jacobian(d, z), d],
-        ["x", "u", "x_next"],
+        ["x", "u", "x_next", *names],
         ["jr", "r", "j", "d"],
         {"cse": True},
     )
-    rn = np.sqrt(nmpc.config.terminal_factor) * nmpc._residual(x, None)
+    rn = np.sqrt(nmpc.config.terminal_factor) * (
+        nmpc._stage_residual(x, None, ref) if n_ref else nmpc._residual(x, None)
+    )
     terminal = ca.Function(
-        "nmpc_cond_terminal", [x], [ca.jacobian(rn, x), rn], ["x"], ["jr", "r"], {"cse": True}
+        "nmpc_cond_terminal" + tag,
+        [x, *extra],
+        [ca.jacobian(rn, x), rn],
+        ["x", *names],
+        ["jr", "r"],
+        {"cse": True},
     )
     return stage, terminal
+
+
+def stage_reference_size(nmpc) -> int:
+    """Reference values per stage of ``nmpc`` (its ``n_stage_reference``; 0: regulation).
+
+    A formulation with a time-varying reference (the tracking NMPC) has
+    ``n_stage_reference > 0`` and ``_stage_residual(x, u, ref)``; every Function of this
+    module then takes ``p = [x0; ref_0 ... ref_N]`` where the regulation takes ``x0``.
+    """
+    return int(getattr(nmpc, "n_stage_reference", 0))
+
+
+def parameter_size(nmpc) -> int:
+    """Size of the second input ``p`` of the condensed Functions: N_X, plus the references."""
+    return N_X + stage_reference_size(nmpc) * (nmpc.config.horizon + 1)
+
+
+def _stage_calls(nmpc, stage_map, terminal, xs, us, p):
+    """The mapped stage outputs and the terminal ones at ``w``'s stages and ``p``'s references."""
+    n, n_ref = nmpc.config.horizon, stage_reference_size(nmpc)
+    if not n_ref:
+        return stage_map(xs[:, :n], us, xs[:, 1:]), terminal(xs[:, n])
+    refs = ca.reshape(p[N_X:], n_ref, n + 1)
+    return stage_map(xs[:, :n], us, xs[:, 1:], refs[:, :n]), terminal(xs[:, n], refs[:, n])
 
 
 def _bounded_states(lbw: np.ndarray, ubw: np.ndarray) -> np.ndarray:
@@ -229,10 +266,10 @@ def condensing(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> tuple[ca.Function, np.
     nu = n * N_U
     nb = N_X + N_U
     stage, terminal = residual_stage_functions(nmpc)
-    w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
+    w, p = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", parameter_size(nmpc))
+    x0 = p[:N_X]
     xs, us, _ = split_stages(w, n)
-    jrs, rs, js, ds = stage.map(n)(xs[:, :n], us, xs[:, 1:])
-    jrn, rn = terminal(xs[:, n])
+    (jrs, rs, js, ds), (jrn, rn) = _stage_calls(nmpc, stage.map(n), terminal, xs, us, p)
     sel = _bounded_states(lbw, ubw)
     g_k = ca.MX(N_X, nu)  # d dx_k / d du (zero at k = 0)
     c_k = x0 - w[:N_X]  # dx_0 (fixed)
@@ -262,7 +299,7 @@ def condensing(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> tuple[ca.Function, np.
     ubar = w[u_idx.tolist()]
     parts = ca.Function(
         "nmpc_cond_parts",
-        [w, x0],
+        [w, p],
         [
             jt,
             ca.vertcat(*rc),
@@ -635,11 +672,10 @@ def condensing_with_kernel(
     """:func:`condensing_function` from the (compiled) stage Functions and :func:`condensing_kernel`."""
     n = nmpc.config.horizon
     nb = N_X + N_U
-    w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
+    w, p = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", parameter_size(nmpc))
     xs, us, _ = split_stages(w, n)
-    jrs, rs, js, ds = stage_map(xs[:, :n], us, xs[:, 1:])
-    jrn, rn = terminal(xs[:, n])
-    jt, rc, a, gx, cx = kernel(jrs, rs, js, ds, jrn, rn, x0 - w[:N_X])
+    (jrs, rs, js, ds), (jrn, rn) = _stage_calls(nmpc, stage_map, terminal, xs, us, p)
+    jt, rc, a, gx, cx = kernel(jrs, rs, js, ds, jrn, rn, p[:N_X] - w[:N_X])
     sel = _bounded_states(lbw, ubw)
     idx = (np.arange(1, n + 1)[:, None] * nb + sel[None, :]).ravel()
     c_sel = cx[(np.arange(n)[:, None] * N_X + sel[None, :]).ravel().tolist()]
@@ -648,7 +684,7 @@ def condensing_with_kernel(
     ubar = w[u_idx.tolist()]
     return ca.Function(
         "nmpc_cond_parts",
-        [w, x0],
+        [w, p],
         [
             jt,
             rc,
@@ -701,14 +737,14 @@ def condensed_step_function(data: ca.Function, resid: ca.Function, qp: ca.Functi
     h, g, a, lba, uba, lbx, ubx, gx, cx = data(w, x0)
     sol = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
     du = sol["x"]
-    dx0 = x0 - w[:N_X]
+    dx0 = x0[:N_X] - w[:N_X]
     full = ca.vertcat(dx0, du, ca.mtimes(gx, du) + cx)
     d = full[_expansion(n).tolist()]
     w_next = w + d
     return ca.Function(
         "nmpc_cond_rti_step",
         [w, x0],
-        [w_next, ca.mmax(ca.fabs(d)), resid(w_next, x0), sol["cost"], sol["lam_a"], sol["lam_x"]],
+        [w_next, ca.mmax(ca.fabs(d)), resid(w_next, x0[:N_X]), sol["cost"], sol["lam_a"], sol["lam_x"]],
         ["w", "x0"],
         ["w_next", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x"],
     )
@@ -793,7 +829,7 @@ class CondensedRTI(StructuredRTI):
 
             stage, terminal = residual_stage_functions(self)
             pieces = [stage.map(n), terminal, resid]
-            name = f"tiltcas_nmpc_cond_n{n}"
+            name = f"tiltcas_nmpc_cond{'_ref' if stage_reference_size(self) else ''}_n{n}"
             try:  # -fno-semantic-interposition: CasADi's helpers inlined (codegen.backend)
                 art = codegen.build(pieces, name, codegen.CompilerOptions(flags=SIMULATOR_FLAGS))
             except codegen.CompileError:
@@ -823,7 +859,7 @@ class CondensedRTI(StructuredRTI):
         self._step_qp.release(self._step_mem)
         n = self.config.horizon
         step = condensed_step_function(self._qp_data, self._resid, self._step_qp, n)
-        w, x0 = ca.MX.sym("w", self.n_w), ca.MX.sym("x0", N_X)
+        w, x0 = ca.MX.sym("w", self.n_w), ca.MX.sym("x0", parameter_size(self))
         u_scale = ca.DM(self.u_scale)
         for name, w_in in (
             ("nmpc_cond_rti_first", w),
@@ -855,7 +891,7 @@ class CondensedRTI(StructuredRTI):
         h, g, a, lba, uba, lbx, ubx, gx, cx = self._qp_data(w, xs)
         sol = self.qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
         du = np.asarray(sol["x"]).ravel()
-        full = np.concatenate([xs - w[:N_X], du, np.asarray(gx @ du + cx).ravel()])
+        full = np.concatenate([xs[:N_X] - w[:N_X], du, np.asarray(gx @ du + cx).ravel()])
         d = full[_expansion(self.config.horizon)]
         return w + d, float(np.max(np.abs(d))), self._qp_status()
 
@@ -883,9 +919,11 @@ class CondensedRTI(StructuredRTI):
         x = np.asarray(x, float)
         if x.shape != (N_X,):
             raise ParameterError("x", x.shape, f"a plant state of shape ({N_X},)")
-        np.divide(x, self.x_scale, out=x_in)
+        np.divide(x, self.x_scale, out=x_in[:N_X])
+        if x_in.size > N_X:  # the references over the horizon (the tracking NMPC)
+            x_in[N_X:] = self._stage_references(t)
         if first:
-            w_in[:] = self._guess(x_in)
+            w_in[:] = self._guess(x_in[:N_X])
         status, ok, step, residual = "unknown", False, np.inf, np.inf
         try:
             for it in range(self.config.max_iter if first else 1):
@@ -919,6 +957,10 @@ class CondensedRTI(StructuredRTI):
             u = u0.copy()
             return Command(u, True, status, 1e3 * (time.perf_counter() - t0))
         return Command(self._fallback(), False, status, 1e3 * (time.perf_counter() - t0))
+
+    def _stage_references(self, t: float) -> np.ndarray:
+        """``[ref_0 ... ref_N]`` at the sample time t (a formulation with references defines it)."""
+        raise NotImplementedError("a formulation with n_stage_reference > 0 defines _stage_references")
 
     def solve_once(self, x: np.ndarray) -> tuple[np.ndarray, str, np.ndarray]:
         """Solve from a cold start at ``x`` (see :meth:`NMPC.solve_once`)."""

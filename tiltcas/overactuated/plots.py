@@ -42,6 +42,7 @@ CONTROLLER_LABELS: dict[str, str] = {
     "oafl_attalt_gait_gains": "OA-FL, attitude-altitude, gait gains",
     "oafl_qp": "OA-FL, QP allocation (OSQP)",
     "nmpc": "NMPC (RTI)",
+    "nmpc_rti_osqp": "NMPC (RTI, OSQP)",
     "nmpc_sqp": "NMPC (SQP)",
     "nmpc_ipopt": "NMPC (Ipopt)",
 }

@@ -13,8 +13,10 @@ Two ways to translate a level tilt-rotor:
 * ``oafl_qp``: the same FL outputs and gains with the bounded QP allocation of
   ``compare`` (OSQP, 1 ms sample; its tilt-rate bound is ``AllocationLimits``'), the
   reference at each sample (:class:`tiltcas.overactuated.tracking.TrackingQPFL`);
-* ``nmpc``: the NMPC of ``compare`` (RTI, 20 ms sample, horizon 10) with the reference
-  over the horizon as parameters (:class:`tiltcas.overactuated.tracking.TrackingNMPC`).
+* ``nmpc``: the NMPC of ``compare`` (the condensed RTI, 20 ms sample, horizon 10) with the
+  reference over the horizon as a parameter
+  (:class:`tiltcas.overactuated.tracking.TrackingCondensedRTI`; the sqpmethod + OSQP RTI
+  that flew here before is :class:`~tiltcas.overactuated.tracking.TrackingNMPC`).
 
 All start from the level hover at the untilted gait (equal propeller speeds, the trim of
 (0, 0, 0, 0)) and fly the tasks of :data:`TASKS`; the table reports tracking error
@@ -83,7 +85,7 @@ LABELS: dict[str, str] = {
     "gait_position": "gait position law (4 inputs, |alpha'| <= 2 rad/s)",
     "oafl": "eight-input FL, pinv (oafl)",
     "oafl_qp": "eight-input FL, QP allocation (oafl_qp)",
-    "nmpc": "NMPC, RTI (nmpc)",
+    "nmpc": "NMPC, condensed RTI (nmpc)",
 }
 #: The controllers of the table that sample (:func:`fly_sampled`).
 SAMPLED: tuple[str, ...] = tuple(c for c in CONTROLLERS if CONTROLLERS_REGISTRY[c].family in ("qp", "nmpc"))

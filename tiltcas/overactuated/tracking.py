@@ -13,6 +13,10 @@ p_r(t) (:mod:`tiltcas.track.reference`) with a level attitude reference:
   p(t_k) - p_r(t + k T) and v(t_k) - p_r'(t + k T) (T the sample time), the other
   terms unchanged (level attitude, no rates, hover thrust, untilted rotors, input
   effort).
+* :class:`TrackingCondensedRTI`: the same OCP by the condensed real-time iteration of
+  :class:`~tiltcas.overactuated.nmpc_condensed.CondensedRTI` (generated C, qpOASES hot
+  start), the references as a parameter of its compiled Functions: ``nmpc`` of the
+  tracking comparison.
 
 Both plug into :class:`~tiltcas.overactuated.simulate.SampledLoop` (``sample_time``,
 ``reset()``, ``command(t, x)``). Nothing in the existing controllers is changed: the QP
@@ -38,9 +42,10 @@ from tiltcas.overactuated.config import NMPCConfig, OAGains
 from tiltcas.overactuated.fl import build_oa_feedback
 from tiltcas.overactuated.model import N_U
 from tiltcas.overactuated.nmpc import NMPC
+from tiltcas.overactuated.nmpc_condensed import CondensedRTI
 from tiltcas.track.reference import PositionReference
 
-__all__ = ["TrackingQPFL", "TrackingNMPC", "reference_stack"]
+__all__ = ["TrackingQPFL", "TrackingNMPC", "TrackingCondensedRTI", "reference_stack"]
 
 
 def reference_stack(reference: PositionReference, n_y: int) -> ca.Function:
@@ -177,6 +182,66 @@ class TrackingNMPC(NMPC):
     def solve_once(self, x: np.ndarray, t: float = 0.0):  # noqa: ANN201
         """As :meth:`NMPC.solve_once`, with the reference from ``t``."""
         self._solve_t = float(t)  # NMPC.solve_once calls command(0.0, x)
+        try:
+            return super().solve_once(x)
+        finally:
+            self._solve_t = None
+
+
+def _reference_over_horizon(reference: PositionReference, config: NMPCConfig) -> ca.Function:
+    """``nmpc_reference(t) -> [p_r, p_r'](t + k T), k = 0..N`` stacked stage by stage."""
+    t = ca.SX.sym("t")
+    pr = reference.function(t)
+    n = config.horizon
+    ks = ca.DM(np.arange(n + 1) * config.sample_time)
+    stage = ca.Function("ref_stage", [t], [ca.vertcat(pr[0], pr[1])])
+    return ca.Function("nmpc_reference", [t], [ca.vec(stage.map(n + 1)(t + ks.T))])
+
+
+class TrackingCondensedRTI(CondensedRTI):
+    """The tracking OCP of :class:`TrackingNMPC` by the condensed real-time iteration.
+
+    Stage k's residual is :class:`TrackingNMPC`'s (p - p_r(t + k T), v - p_r'(t + k T),
+    the other terms unchanged); the references enter the compiled condensed Functions as
+    the tail of their parameter ``p = [x0; ref_0 ... ref_N]``
+    (:func:`~.nmpc_condensed.stage_reference_size`), so one sample is still one call.
+
+    Parameters
+    ----------
+    reference : PositionReference
+    vehicle, config, compiled, design, rotor_inertia :
+        As :class:`~tiltcas.overactuated.nmpc_condensed.CondensedRTI`.
+    """
+
+    #: (p_r, p_r') per stage.
+    n_stage_reference = 6
+
+    def __init__(
+        self,
+        reference: PositionReference,
+        vehicle: Vehicle = Vehicle(),
+        config: NMPCConfig | None = None,
+        compiled: bool = True,
+        design: str = "paper",
+        rotor_inertia: float = 0.0,
+    ) -> None:
+        config = NMPCConfig() if config is None else config
+        self.reference = reference
+        self._ref_fn = _reference_over_horizon(reference, config)
+        self._solve_t: float | None = None
+        super().__init__(vehicle, config, compiled, design, rotor_inertia)
+
+    def _stage_residual(self, x: ca.SX, u: ca.SX | None, ref: ca.SX) -> ca.SX:
+        shifted = ca.vertcat(x[0:3] - ref[0:3], x[3:6] - ref[3:6], x[6:])
+        return self._residual(shifted, u)
+
+    def _stage_references(self, t: float) -> np.ndarray:
+        t = float(t) if self._solve_t is None else self._solve_t
+        return np.asarray(self._ref_fn(t)).ravel()
+
+    def solve_once(self, x: np.ndarray, t: float = 0.0):  # noqa: ANN201
+        """As :meth:`CondensedRTI.solve_once`, with the reference from ``t``."""
+        self._solve_t = float(t)
         try:
             return super().solve_once(x)
         finally:
