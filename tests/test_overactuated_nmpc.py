@@ -190,3 +190,63 @@ def test_nmpc_refuses_the_rti_classes_solvers_before_building(solver, monkeypatc
     cls = "StructuredRTI" if solver == "rti_hpipm" else "CondensedRTI"
     with pytest.raises(ParameterError, match=rf"solver = '{solver}'.*{cls}"):
         NMPC(config=NMPCConfig(solver=solver))
+
+
+class _FailsFrom:
+    """A controller that gives no command from sample ``k`` on (a stop at that sample)."""
+
+    def __init__(self, inner, k: int) -> None:
+        self.inner, self.k, self.sample_time, self.n = inner, k, inner.sample_time, 0
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.n = 0
+
+    def command(self, t, x):
+        self.n += 1
+        if self.n > self.k:
+            return Command(None, False, "gone", 0.0)
+        return self.inner.command(t, x)
+
+
+@pytest.mark.parametrize("case", ["settled", "event", "stop"])
+def test_batched_monitor_feed_flies_the_sample_by_sample_flight(x0, case):
+    """SampledLoop feeds the monitor every FEED_INTERVAL s: the same flight, verdict, solve
+    count and faults as feeding it every sample, for a flight that runs to the end, one that
+    ends at an event inside a batch (|omega| bound, at a time no batch edge is aimed at) and a
+    solver stop with samples pending."""
+    from tiltcas.overactuated.allocation import QPFLController
+    from tiltcas.overactuated.simulate import FEED_INTERVAL
+
+    crit = {
+        "settled": StabilityCriteria(settle_window=0.3),
+        "event": StabilityCriteria(settle_window=0.3, omega_max=0.0737),  # |omega| reaches it near 0.12 s
+        "stop": StabilityCriteria(settle_window=0.3),
+    }[case]
+    cfg = SimulationConfig(duration=0.3, dt=1e-4)
+    flights = []
+    for interval in (0.0, FEED_INTERVAL):
+        loop = SampledLoop(criteria=crit)
+        loop.feed_interval = interval
+        ctrl = QPFLController()
+        ctrl = _FailsFrom(ctrl, 77) if case == "stop" else ctrl
+        flights.append(loop.run(ctrl, x0, cfg, name="oafl_qp"))
+    a, b = flights
+    assert FEED_INTERVAL / 1e-3 >= 10  # batches of many samples
+    for name in ("t", "attitude", "position", "alpha", "alpha_dot", "varpi_dot", "cond", "states", "inputs"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.verdict.cause, a.verdict.t_fail, a.verdict.stable) == (
+        b.verdict.cause,
+        b.verdict.t_fail,
+        b.verdict.stable,
+    )
+    assert a.solve_ms.size == b.solve_ms.size == a.solve_cpu_ms.size and a.faults == b.faults
+    if case == "event":
+        assert a.verdict.cause == "diverged" and 0.0 < a.verdict.t_fail < 0.29
+        assert round(a.verdict.t_fail / 1e-3) % 50 not in (0, 49)  # inside a batch
+        assert a.solve_ms.size == int(np.floor(a.verdict.t_fail / 1e-3 + 1e-9)) + 1
+    elif case == "stop":
+        assert a.verdict.cause == SOLVER_FAILURE and a.faults[-1]["step"] == 77
+    else:
+        assert a.verdict.t_fail is None or a.verdict.cause == "not_settled"
+        assert a.solve_ms.size == 300

@@ -178,6 +178,8 @@ def _row(m) -> dict:
     }
     if m.solve_ms is not None:
         out["solve_ms"] = m.solve_ms
+    if m.solve_cpu_ms is not None:
+        out["solve_cpu_ms"] = m.solve_cpu_ms
     return out
 
 

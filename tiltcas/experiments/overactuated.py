@@ -43,7 +43,7 @@ def metrics_table(runs: list[Run]) -> str:
         "| start | controller | integrator | verdict | settling 5% phi/theta/psi/Z [s] | "
         "overshoot phi/theta/psi [rad], Z [m] | excursion phi/theta/psi/Z | max abs alpha [rad] | "
         "max abs alpha-dot [rad/s] | "
-        "tilt travel [rad] | effort [rad/s] | solve ms median/p95/max |\n"
+        "tilt travel [rad] | effort [rad/s] | solve ms median/p95/max (CPU median/p95) |\n"
         "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
@@ -58,6 +58,9 @@ def metrics_table(runs: list[Run]) -> str:
             if not m.solve_ms or "median" not in m.solve_ms
             else f"{m.solve_ms['median']:.2f}/{m.solve_ms['p95']:.2f}/{m.solve_ms['max']:.2f}"
         )
+        cpu = m.solve_cpu_ms or {}
+        if "median" in cpu:  # the thread's CPU time: the wall time less the waits for a core
+            sm += f" ({cpu['median']:.2f}/{cpu['p95']:.2f})"
         rows.append(
             f"| {m.start} | {m.controller} | {m.integrator} | {verdict} | {st} | {ov} | {ex} | "
             f"{fmt(m.max_abs_alpha)} | {fmt(m.max_abs_alpha_dot)} | {fmt(m.tilt_travel)} | "
@@ -95,13 +98,15 @@ def _write_data(out: Path, runs: list[Run]) -> list[Path]:
         "solve_ms_median",
         "solve_ms_p95",
         "solve_ms_max",
+        "solve_cpu_ms_median",
+        "solve_cpu_ms_p95",
     ]
     with open(csv_path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(fields)
         for r in runs:
             m = r.metrics
-            sm = m.solve_ms or {}
+            sm, cpu = m.solve_ms or {}, m.solve_cpu_ms or {}
             w.writerow(
                 [
                     m.start,
@@ -119,6 +124,8 @@ def _write_data(out: Path, runs: list[Run]) -> list[Path]:
                     sm.get("median"),
                     sm.get("p95"),
                     sm.get("max"),
+                    cpu.get("median"),
+                    cpu.get("p95"),
                 ]
             )
     js = data_dir / "fig24_27_metrics.json"

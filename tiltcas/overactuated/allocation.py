@@ -134,21 +134,20 @@ class QPAllocator:
         p_pat = sp.triu(_dense_csc(n, n), format="csc")
         self._soft.setup(p_pat, np.zeros(n), sp.eye(n, format="csc"), -np.ones(n), np.ones(n), **settings)
         self._triu = np.triu_indices(n)
+        self._w_bounds = limits.w_bounds()  # the limits are frozen: once
+        self._ones = np.ones((1, n))
 
     def box(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on u~ at state x: rate limits intersected with the one-sample state limits."""
         lim, T, D = self.limits, self.T, self.D
         w, alpha = x[18:22], x[22:26]
-        w_lo, w_hi = lim.w_bounds()
+        w_lo, w_hi = self._w_bounds
+        lo, hi = np.empty(N_U), np.empty(N_U)
         with np.errstate(invalid="ignore"):
-            lo = np.r_[
-                np.maximum(-lim.w_rate_max, (w_lo - w) / T),
-                np.maximum(-lim.alpha_rate_max, (-lim.alpha_max - alpha) / T),
-            ]
-            hi = np.r_[
-                np.minimum(lim.w_rate_max, (w_hi - w) / T),
-                np.minimum(lim.alpha_rate_max, (lim.alpha_max - alpha) / T),
-            ]
+            np.maximum(-lim.w_rate_max, (w_lo - w) / T, out=lo[:4])
+            np.maximum(-lim.alpha_rate_max, (-lim.alpha_max - alpha) / T, out=lo[4:])
+            np.minimum(lim.w_rate_max, (w_hi - w) / T, out=hi[:4])
+            np.minimum(lim.alpha_rate_max, (lim.alpha_max - alpha) / T, out=hi[4:])
         lo, hi = lo / D, hi / D
         # A state already beyond a limit: allow only the move back towards the range.
         lo = np.minimum(lo, np.where(hi < lo, hi, lo))
@@ -177,8 +176,8 @@ class QPAllocator:
         lo, hi = self.box(x)
         if not (np.all(np.isfinite(delta_s)) and np.all(np.isfinite(rhs))):
             return None, "failed:non-finite Delta or v - b"
-        ax = np.concatenate([np.concatenate([delta_s[:, j], [1.0]]) for j in range(N_U)])
-        self._hard.update(Ax=ax, l=np.r_[rhs, lo], u=np.r_[rhs, hi])
+        ax = np.vstack([delta_s, self._ones]).ravel(order="F")  # column j: Delta_j, then 1
+        self._hard.update(Ax=ax, l=np.concatenate((rhs, lo)), u=np.concatenate((rhs, hi)))
         res = self._hard.solve(raise_error=False)
         hard = str(res.info.status)
         if hard == "solved" and np.all(np.isfinite(res.x)):
@@ -245,16 +244,42 @@ class QPFLController:
         limits = AllocationLimits() if limits is None else limits
         self.allocator = QPAllocator(law.n_y, vehicle, limits, weights, sample_time)
         self._last: np.ndarray | None = None
+        self._bound = None
 
     def reset(self) -> None:
         """Forget the last command."""
         self._last = None
 
+    def _evaluate_terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Delta, v - b) at x: the terms Function on arrays bound once to its buffer.
+
+        The same evaluation as ``self._terms(x)`` (the same Function), without the DM
+        conversions of a Python call; a ``_terms`` that is not a Function (the tracking
+        controller's, of (t, x)) is called.
+        """
+        if not isinstance(self._terms, ca.Function):
+            delta, rhs = self._terms(x)
+            return np.asarray(delta), np.asarray(rhs).ravel()
+        if self._bound is None:
+            from tiltcas.codegen.backend import BoundCall
+
+            sp_d, sp_r = self._terms.sparsity_out(0), self._terms.sparsity_out(1)
+            call = BoundCall(self._terms)
+            self._bound = (call, sp_d.get_triplet(), sp_d.shape, sp_r.get_triplet(), sp_r.numel())
+        call, (dr, dc), d_shape, (rr, _), n_r = self._bound
+        call.inputs[0][:] = x
+        call()
+        delta = np.zeros(d_shape)
+        delta[dr, dc] = call.outputs[0]
+        rhs = np.zeros(n_r)
+        rhs[rr] = call.outputs[1]
+        return delta, rhs
+
     def command(self, t: float, x: np.ndarray) -> Command:
         """Allocate at the measured state x; see :class:`QPAllocator` for the statuses."""
         t0 = time.perf_counter()
-        delta, rhs = self._terms(x)
-        u, status = self.allocator.solve(np.asarray(delta), np.asarray(rhs).ravel(), x)
+        delta, rhs = self._evaluate_terms(np.asarray(x, float))
+        u, status = self.allocator.solve(delta, rhs, x)
         ms = 1e3 * (time.perf_counter() - t0)
         if u is None:
             return Command(self._last, False, status, ms)

@@ -62,6 +62,9 @@ class OAFlight:
         Controller sample time (0 for a continuous-time law evaluated in the ODE), s.
     solve_ms : ndarray
         Wall time of each controller solve, ms (empty for the FL laws).
+    solve_cpu_ms : ndarray
+        The calling thread's CPU time of each solve, ms (``time.thread_time``: without
+        the time the thread waited for a core; empty for the FL laws).
     faults : list of dict
         Solver faults: step, time, status, action taken.
     states : ndarray (N, n) or None
@@ -85,6 +88,7 @@ class OAFlight:
     cond: np.ndarray
     sample_time: float = 0.0
     solve_ms: np.ndarray = field(default_factory=lambda: np.empty(0))
+    solve_cpu_ms: np.ndarray = field(default_factory=lambda: np.empty(0))
     faults: list = field(default_factory=list)
     states: np.ndarray | None = None
     inputs: np.ndarray | None = None

@@ -136,7 +136,11 @@ class FlightMetrics:
     t_fail : float or None
     t_end : float
     solve_ms : dict or None
-        ``first``, ``median``, ``p95``, ``max`` (the last three after the first solve).
+        ``first``, ``median``, ``p95``, ``max`` (the last three after the first solve) of
+        the wall time per solve, ms.
+    solve_cpu_ms : dict or None
+        The same of the solving thread's CPU time, ms: on a loaded machine the wall time
+        also holds the time the thread waited for a core (preemption), this does not.
     n_faults : int
     """
 
@@ -158,6 +162,7 @@ class FlightMetrics:
     t_end: float
     solve_ms: dict | None = None
     n_faults: int = 0
+    solve_cpu_ms: dict | None = None
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -229,4 +234,5 @@ def flight_metrics(
             t_end=float(t[-1]),
             solve_ms=_solve_stats(flight.solve_ms),
             n_faults=len(flight.faults),
+            solve_cpu_ms=_solve_stats(flight.solve_cpu_ms),
         )

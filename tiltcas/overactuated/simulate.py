@@ -37,7 +37,15 @@ from tiltcas.overactuated.fl import build_oa_feedback
 from tiltcas.overactuated.flight import OAFlight, euler_from_oa_states
 from tiltcas.overactuated.model import N_U, N_X, build_oa_model, varpi_of_w
 
-__all__ = ["FLLoop", "SampledLoop", "SampledFL", "Command", "SOLVER_FAILURE", "MAX_FALLBACKS"]
+__all__ = [
+    "FLLoop",
+    "SampledLoop",
+    "SampledFL",
+    "Command",
+    "SOLVER_FAILURE",
+    "MAX_FALLBACKS",
+    "FEED_INTERVAL",
+]
 
 #: Extra verdict cause of the sampled loops: the controller produced no usable command
 #: (solver failure, infeasible problem or NaN) for more than MAX_FALLBACKS samples in a
@@ -45,6 +53,10 @@ __all__ = ["FLLoop", "SampledLoop", "SampledFL", "Command", "SOLVER_FAILURE", "M
 SOLVER_FAILURE = "solver_failure"
 #: Consecutive failed samples a sampled loop bridges with its fallback before stopping.
 MAX_FALLBACKS = 5
+#: Flight time :class:`SampledLoop` gives the stability monitor at once, s: one call per
+#: 50 samples of the 1 ms QP allocation instead of one per sample (the monitor's call
+#: costs about as much as the allocation's QP); the verdict and the flight are the same.
+FEED_INTERVAL: float = 0.05
 
 
 def _feed(
@@ -331,6 +343,8 @@ class SampledLoop:
         self.model = build_oa_model(vehicle)
         self.plant = self.model.plant if plant is None else plant
         self.timing, self.noise_key = timing, tuple(noise_key)
+        #: Flight time the monitor is fed at once, s (0: every sample; the result is the same).
+        self.feed_interval = FEED_INTERVAL
         x = ca.SX.sym("x", N_X)
         u = ca.SX.sym("u", N_U)
         h = ca.SX.sym("h")
@@ -342,10 +356,17 @@ class SampledLoop:
     def _advance(self, x: np.ndarray, u: np.ndarray, m: int, config: SimulationConfig) -> np.ndarray:
         """States after 1..m steps of ``config.dt`` under the held u, shape (26, m)."""
         if config.integrator == "rk4":
-            if m not in self._chunks:
-                fn = self.step.mapaccum(f"oa_zoh_chunk_{m}", m)
-                self._chunks[m] = fn
-            return np.asarray(self._chunks[m](x, u, config.dt))
+            if m not in self._chunks:  # evaluated on bound arrays: no DM conversion per sample
+                from tiltcas.codegen.backend import BoundCall
+
+                self._chunks[m] = BoundCall(self.step.mapaccum(f"oa_zoh_chunk_{m}", m))
+            call = self._chunks[m]
+            # mapaccum maps u and dt too: every step's column gets the held u and dt
+            call.inputs[0][:] = x
+            call.inputs[1].reshape(m, N_U)[:] = u
+            call.inputs[2][:] = config.dt
+            call()
+            return call.outputs[0].reshape(N_X, m, order="F").copy()
         key = (m, config.dt, config.rtol, config.atol)
         if key not in self._cvodes:
             xs = ca.SX.sym("x", N_X)
@@ -392,7 +413,8 @@ class SampledLoop:
         Returns
         -------
         OAFlight
-            With ``solve_ms`` (every sample) and ``faults`` (each failed sample: step,
+            With ``solve_ms`` (every sample; the controller's wall time), ``solve_cpu_ms``
+            (this thread's CPU time of each ``command`` call) and ``faults`` (each failed sample: step,
             t, status, action).
         """
         x = np.asarray(x0, dtype=float).reshape(-1)
@@ -409,6 +431,7 @@ class SampledLoop:
         mon = Monitor(self.criteria, n_total * config.dt)
         controller.reset()
         ts, xs, us, cs, solve_ms, faults = [], [], [], [], [], []
+        solve_cpu_ms: list[float] = []
         bad_run = 0
         delay, sigma = (0, 0.0) if self.timing is None else (self.timing.delay_steps, self.timing.noise)
         waiting = [np.zeros(N_U)] * delay  # commands in the delay line
@@ -417,13 +440,54 @@ class SampledLoop:
             from tiltcas.overactuated.plant import noisy_measurement
 
             measure, s_noise = noisy_measurement(), noise_seed(self.timing.seed, self.noise_key)
+        # The monitor is fed every ``batch`` samples (its verdict does not depend on how the
+        # samples are cut: it reads them in order and stops at the first event). Samples
+        # flown after an event in a batch are dropped with their solve times and faults,
+        # so the flight is the one fed sample by sample (tested).
+        batch = max(1, int(round(self.feed_interval / ts_ctrl)))
+        pending: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+
+        def flush() -> int | None:
+            """Feed the pending samples; the sample of the event (the last kept), else None."""
+            if not pending:
+                return None
+            t = np.concatenate([p[1] for p in pending])
+            states = np.concatenate([p[2] for p in pending])
+            uu = np.concatenate([p[3] for p in pending])
+            cc = np.concatenate([p[4] for p in pending])
+            keep = _feed(mon, t, states, uu, np.ones(len(t)), cc)
+            rest, event = keep, None
+            for k, tk, sk, uk, ck in pending:
+                take = min(len(tk), rest)
+                if take:
+                    ts.append(tk[:take])
+                    xs.append(sk[:take])
+                    us.append(uk[:take])
+                    cs.append(ck[:take])
+                rest -= take
+                if mon.done and rest == 0:
+                    event = k
+                    break
+            pending.clear()
+            if event is not None:  # the samples after the event's were not flown
+                del solve_ms[event + 1 :], solve_cpu_ms[event + 1 :]
+                faults[:] = [f for f in faults if f["step"] <= event]
+            return event
+
         for k in range(n_samples):
             t0 = k * m * config.dt
             x_meas = x
-            if sigma > 0:
-                xm, s_noise = measure(x, s_noise, sigma)
-                x_meas, s_noise = np.asarray(xm).ravel(), float(s_noise)
-            cmd: Command = controller.command(t0, x_meas)
+            try:
+                if sigma > 0:
+                    xm, s_noise = measure(x, s_noise, sigma)
+                    x_meas, s_noise = np.asarray(xm).ravel(), float(s_noise)
+                c0 = time.thread_time()
+                cmd: Command = controller.command(t0, x_meas)
+                solve_cpu_ms.append(1e3 * (time.thread_time() - c0))
+            except Exception:
+                if flush() is not None:  # a state past the event's: that flight has ended
+                    break
+                raise
             solve_ms.append(cmd.solve_ms)
             u = cmd.u
             if not cmd.ok or u is None or not np.all(np.isfinite(u)):
@@ -433,6 +497,8 @@ class SampledLoop:
                     {"step": k, "t": t0, "status": cmd.status, "action": "fallback" if usable else "stop"}
                 )
                 if not usable:
+                    if flush() is not None:
+                        break
                     mon.fail(
                         SOLVER_FAILURE,
                         t0,
@@ -450,19 +516,16 @@ class SampledLoop:
             try:
                 xk = self._advance(x, u, steps, config)
             except RuntimeError as exc:
+                if flush() is not None:
+                    break
                 msg = str(exc).strip().splitlines()[-1][-160:]
                 mon.fail("integrator_failure", t0, f"CVODES gave up after t = {t0:g} s: {msg}")
                 break
             t = t0 + config.dt * np.arange(steps)
             states = np.column_stack([x, xk[:, : steps - 1]]).T
-            uu = np.tile(u, (steps, 1))
-            keep = _feed(mon, t, states, uu, np.ones(steps), np.full(steps, cond))
-            ts.append(t[:keep])
-            xs.append(states[:keep])
-            us.append(uu[:keep])
-            cs.append(np.full(keep, cond))
+            pending.append((k, t, states, np.tile(u, (steps, 1)), np.full(steps, cond)))
             x = xk[:, steps - 1]
-            if mon.done:
+            if (len(pending) >= batch or k == n_samples - 1) and flush() is not None:
                 break
         if not mon.done and ts:
             t = np.array([n_total * config.dt])
@@ -488,6 +551,7 @@ class SampledLoop:
             mon.verdict(),
             sample_time=ts_ctrl,
             solve_ms=np.asarray(solve_ms),
+            solve_cpu_ms=np.asarray(solve_cpu_ms),
             faults=faults,
         )
 
