@@ -390,3 +390,26 @@ def test_speed_claim_says_when_the_gait_controller_does_not_settle():
     )
     assert "settling (5% band) 3.35 s vs 5 s" in c.ours
     assert "1 of 2 comparison" in c.reason and "-1.25+-0.72j" in c.reason  # poles from analyse_loop
+
+
+@pytest.mark.parametrize("outputs", ["position_attitude", "attitude_altitude"])
+def test_compiled_fl_chunks_fly_the_virtual_machine_bit_for_bit(outputs):
+    """FLLoop's rk4 chunks on the RK4 step compiled to C give the virtual machine's flight to
+    the last bit (same operations, same order, no FMA contraction), through a stiff transient
+    (the pinv loop's |h lambda| ~ 1e8 at the start) and across a chunk edge."""
+    from tiltcas.model.params import SimulationConfig, StabilityCriteria
+    from tiltcas.overactuated.compare import oa_start_state
+    from tiltcas.overactuated.simulate import FLLoop
+
+    crit = StabilityCriteria(settle_window=0.06)
+    cfg = SimulationConfig(duration=0.06, dt=1e-4, chunk=0.025)  # chunks of 250 steps and a tail of 100
+    flights = {}
+    for compiled in (False, True):
+        loop = FLLoop(outputs=outputs, criteria=crit, compiled=compiled)
+        flights[compiled] = loop.run(oa_start_state("perturbed"), config=cfg)
+        assert (loop.chunk_step() is loop.step) == (not compiled)
+    a, b = flights[False], flights[True]
+    for name in ("t", "states", "inputs", "cond"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.verdict == b.verdict
+    assert np.abs(a.alpha_dot).max() > 1.0  # the tilts move: not a trivial flight

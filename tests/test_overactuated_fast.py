@@ -217,7 +217,9 @@ def test_compare_json_lists_each_failure():
     lim = AllocationLimits(varpi_min=340.0, w_rate_max=1e4)  # unreachable at the first sample
     runs = Comparison(criteria=whole(0.1), nmpc_config=replace(SMALL, limits=lim))
     runs = runs.run(["nmpc"], ["perturbed"], ["rk4"], 0.1)
-    row = _run_row(runs[0])
+    row = _run_row(runs[0], SMALL.horizon)
+    assert row["nmpc_solver"] == "rti_condensed"  # nmpc: the fastest RTI at this horizon
+    assert set(row["solve_cpu_ms"]) == set(row["solve_ms"]) == {"first"}  # one solve, then the stop
     assert row["n_faults"] == 1 and len(row["faults"]) == 1
     f = row["faults"][0]
     assert f["step"] == 0 and f["t"] == 0.0 and f["action"] == "stop" and "Solve_Succeeded" not in f["status"]
@@ -339,3 +341,18 @@ def test_rerun_workers_auto_takes_one_worker_only_where_it_pays():
     assert rerun_workers(3, 28, long, cores=1) == 3  # a number is taken as given
     with pytest.raises(SystemExit):
         main(["compare", "--controllers", "oafl", "--rerun-workers", "two"])
+
+
+def test_a_rerun_worker_builds_the_plan_before_its_first_task(monkeypatch):
+    """The worker's initializer builds every controller of the plan (the parent waits for it
+    before the first timed flight, so no build overlaps a flight: docs/overactuated.md)."""
+    import tiltcas.overactuated.compare as cmp
+    import tiltcas.processes
+
+    monkeypatch.setattr(tiltcas.processes, "die_with_parent", lambda parent: None)
+    monkeypatch.setattr(cmp, "_WORKER_COMPARISON", None)
+    assert cmp._worker_ready() is False
+    comp = Comparison(criteria=whole(0.05))
+    cmp._init_rerun_worker(0, comp, ("gait1", "oafl", "oafl_attalt"))
+    assert cmp._worker_ready() is True and cmp._WORKER_COMPARISON is comp
+    assert set(comp._cache) == {"gait", "fl_position_attitude", "fl_attitude_altitude"}
