@@ -1,7 +1,12 @@
 """Benchmark of the eight-input controllers: NMPC solve time per step, FL time per step.
 
 Usage: ``python benchmarks/bench_overactuated.py [--duration T] [--repeat R] [--compiled]
-[--horizons 10 20 40] [--hpipm-only]``
+[--horizons 10 20 40] [--hpipm-only] [--crossover N ...] [--compare-nmpc R]``
+
+* ``--crossover N ...``: the condensed RTI against HPIPM per horizon (where ``nmpc``
+  switches, :data:`tiltcas.overactuated.controllers.CONDENSED_MAX_HORIZON`).
+* ``--compare-nmpc R``: the NMPC's solve time inside ``compare``, R rounds, ``nmpc``
+  against the former ``nmpc`` (``nmpc_rti_osqp``) in the same process.
 
 * RTI step of the NMPC on the condensed QP (:mod:`tiltcas.overactuated.nmpc_condensed`:
   states eliminated in generated C, qpOASES hot-started) against HPIPM, the pieces of
@@ -331,6 +336,31 @@ def bench_crossover(horizons, duration, rounds=3):
     return out
 
 
+def bench_compare_nmpc(rounds, controllers=("nmpc", "nmpc_rti_osqp")):
+    """The NMPC's solve time inside ``compare`` (what its JSON reports), several rounds.
+
+    Each round is one ``Comparison().run`` of ``controllers`` (default: ``nmpc``, and the
+    former ``nmpc`` as the baseline in the same process, ``nmpc_rti_osqp``), both starts and
+    integrators, 6 s, with the round-off reruns in one worker process (the CLI's default).
+    Per controller and start: the medians over rounds and integrators of the per-flight
+    median and p95 of ``solve_ms`` (wall) and ``solve_cpu_ms`` (thread CPU), ms
+    (target for ``nmpc``: median <= 0.5 ms, p95 <= 1 ms from both starts).
+    """
+    from tiltcas.overactuated.compare import Comparison
+
+    rows = {}
+    for _ in range(rounds):
+        for r in Comparison().run(list(controllers), sensitivity=True, workers=2):
+            key = (r.controller, r.start)
+            for kind in ("wall", "cpu"):
+                st = r.metrics.solve_ms if kind == "wall" else r.metrics.solve_cpu_ms
+                rows.setdefault(key + (kind,), []).append((st["median"], st["p95"]))
+    for (c, start, kind), v in sorted(rows.items()):
+        med, p95 = np.median([a for a, _ in v]), np.median([b for _, b in v])
+        print(f"compare {c:14s} {start:9s} {kind:4s}: median {med:.3f} ms, p95 {p95:.3f} ms ({len(v)} runs)")
+    return rows
+
+
 def bench_compare(duration, controllers):
     """Wall and CPU time of the comparison without and with the round-off reruns (target <= 2x).
 
@@ -432,10 +462,20 @@ def main() -> None:
         metavar="N",
         help="only the condensed-against-HPIPM crossover at these horizons",
     )
+    parser.add_argument(
+        "--compare-nmpc",
+        type=int,
+        default=0,
+        metavar="R",
+        help="only the NMPC's solve times inside compare, R rounds (nmpc and the former nmpc)",
+    )
     parser.add_argument("--compare-only", action="store_true", help="with --compare-duration: only that")
     args = parser.parse_args()
     if args.crossover:
         bench_crossover(args.crossover, args.duration)
+        return
+    if args.compare_nmpc:
+        bench_compare_nmpc(args.compare_nmpc)
         return
     if args.compare_duration > 0:
         from tiltcas.overactuated.compare import DEFAULT_CONTROLLERS
