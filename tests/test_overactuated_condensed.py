@@ -91,8 +91,11 @@ def test_condensed_step_is_hpipms_step_and_the_one_call_step(point):
     np.testing.assert_allclose(w_c, w_h, rtol=0, atol=TOL["step_vs_hpipm"])
     assert step_c == pytest.approx(step_h, rel=1e-4)
     out = cond._step_first.call([w, xs])
+    # the one-call step solved this QP by its feasible unconstrained minimizer (LDL^T), the
+    # separate calls by qpOASES: the same solution to round-off (1.4e-13 relative measured)
+    assert float(out[7]) == 0.0
     np.testing.assert_allclose(np.asarray(out[0]).ravel(), w_c, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(out[1]).ravel(), w_c[N_X : N_X + N_U] * cond.u_scale, rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(out[1]).ravel(), w_c[N_X : N_X + N_U] * cond.u_scale, rtol=1e-12)
     assert float(out[3]) == pytest.approx(float(cond._resid(w_c, xs)), rel=1e-12, abs=1e-15)
 
 
@@ -272,3 +275,34 @@ def test_compiled_condensed_flies_the_vm_loop(x0):
     assert not fast.faults and not ref.faults and len(fast.t) == len(ref.t)
     dev = np.abs(fast.attitude - ref.attitude).max()
     assert dev < TOL["compiled_vs_vm_attitude"]
+
+
+def test_feasible_unconstrained_minimizer_is_the_qp_solution_else_qpoases_solves(point):
+    """unconstrained_or_qp: where -H^-1 g satisfies every bound it is qpOASES's solution (the
+    convex QP's minimizer, multipliers zero) and qpOASES is not called; with a bound cutting
+    it, qpOASES solves (its solution and multipliers, a bound active)."""
+    from tiltcas.overactuated.nmpc_condensed import unconstrained_or_qp
+
+    cond, w, xs = point
+    h, g, a, lba, uba, lbx, ubx, _, _ = (np.asarray(v) for v in cond._qp_data(w, xs))
+    solve = unconstrained_or_qp(cond._qp_data, cond.qp)
+    free = np.linalg.solve(h, -g.ravel())  # NumPy's LU: an independent factorisation
+    assert np.all(free >= lbx.ravel()) and np.all(free <= ubx.ravel())
+    out = solve(h, g, a, lba, uba, lbx, ubx)
+    assert float(out[4]) == 0.0  # the minimizer was feasible: no qpOASES
+    ref = cond.qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+    scale = np.abs(free).max()
+    np.testing.assert_allclose(np.asarray(out[0]).ravel(), np.asarray(ref["x"]).ravel(), atol=1e-12 * scale)
+    np.testing.assert_allclose(np.asarray(out[0]).ravel(), free, atol=1e-12 * scale)
+    assert float(out[1]) == pytest.approx(float(ref["cost"]), rel=1e-12)
+    assert not np.any(np.asarray(out[2])) and not np.any(np.asarray(out[3]))
+    cut = ubx.copy().ravel()
+    i = int(np.argmax(np.abs(free)))
+    cut[i], lbx_cut = abs(free[i]) / 2, lbx.ravel().copy()
+    lbx_cut[i] = -abs(free[i]) / 2  # |du_i| <= half the unconstrained one: a bound is active
+    out = solve(h, g, a, lba, uba, lbx_cut, cut)
+    ref = cond.qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx_cut, ubx=cut)
+    assert float(out[4]) == 1.0 and cond.qp.stats()["success"]
+    np.testing.assert_allclose(np.asarray(out[0]).ravel(), np.asarray(ref["x"]).ravel(), atol=1e-9 * scale)
+    assert abs(abs(float(np.asarray(out[0]).ravel()[i])) - abs(free[i]) / 2) < 1e-9 * scale  # at the bound
+    assert np.abs(np.asarray(out[3])).max() > 0  # a bound multiplier

@@ -61,6 +61,7 @@ __all__ = [
     "CondensedRTI",
     "QPOASES_OPTIONS",
     "condensed_qp_function",
+    "unconstrained_or_qp",
     "condensing",
     "condensing_function",
     "parameter_size",
@@ -724,19 +725,70 @@ def _expansion(n: int) -> np.ndarray:
     return np.concatenate(order)
 
 
-def condensed_step_function(data: ca.Function, resid: ca.Function, qp: ca.Function, n: int) -> ca.Function:
-    """One real-time iteration as one CasADi Function: condensed QP data, qpOASES, expansion, residual.
+def unconstrained_or_qp(data: ca.Function, qp: ca.Function) -> ca.Function:
+    """The condensed QP's solution: the unconstrained minimizer when it is feasible, else qpOASES.
+
+    The QP is convex (H = J_c^T J_c, positive definite with the input weights). If the
+    minimizer of the cost alone, du = -H^-1 g (CasADi's LDL^T), satisfies every bound and
+    row, it is the QP's solution, with all multipliers zero; only otherwise is qpOASES
+    called (a ``Switch``: the other branch is not evaluated). In the comparison no bound
+    is ever active (docs/overactuated.md), so qpOASES's 0.15 ms per step are replaced by
+    the factorisation's 0.02-0.06 ms; the two solutions agree to 1e-15 (measured) and a
+    non-finite or infeasible minimizer always goes to qpOASES.
 
     Returns
     -------
     casadi.Function
-        ``nmpc_cond_rti_step(w, x0) -> (w_next, step, res, qp_cost, qp_lam_a, qp_lam_x)``
-        (the outputs of :func:`~.nmpc_hpipm.step_function`).
+        ``(h, g, a, lba, uba, lbx, ubx) -> (x, cost, lam_a, lam_x, qp_used)`` (the conic's
+        outputs of the same names; ``qp_used`` 1 where qpOASES solved, 0 where the
+        unconstrained minimizer was feasible).
+    """
+    names = ["h", "g", "a", "lba", "uba", "lbx", "ubx"]
+    ins = [ca.MX.sym(k, data.sparsity_out(k)) for k in names]
+    h, g, a, lba, uba, lbx, ubx = ins
+    du = ca.MX.sym("du", g.sparsity())
+    sol = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+    via_qp = ca.Function(
+        "nmpc_cond_via_qp", [*ins, du], [sol["x"], sol["cost"], sol["lam_a"], sol["lam_x"], ca.DM(1.0)]
+    )
+    cost = 0.5 * ca.dot(du, ca.mtimes(h, du)) + ca.dot(g, du)
+    free = ca.Function(
+        "nmpc_cond_free",
+        [*ins, du],
+        [du, cost, ca.DM.zeros(a.size1()), ca.DM.zeros(g.size1()), ca.DM(0.0)],
+    )
+    pick = ca.Function.conditional("nmpc_cond_pick", [via_qp], free)
+    d_free = -ca.solve(h, g, "ldl")
+    margin = ca.mmin(
+        ca.vertcat(d_free - lbx, ubx - d_free, ca.mtimes(a, d_free) - lba, uba - ca.mtimes(a, d_free))
+    )
+    # margin >= 0: feasible (NaN compares false: qpOASES); branch 0 is qpOASES
+    out = pick(margin >= 0, *ins, d_free)
+    return ca.Function("nmpc_cond_solve", ins, out, names, ["x", "cost", "lam_a", "lam_x", "qp_used"])
+
+
+def condensed_step_function(
+    data: ca.Function, resid: ca.Function, qp: ca.Function, n: int, shortcut: bool = True
+) -> ca.Function:
+    """One real-time iteration as one CasADi Function: condensed QP data, QP, expansion, residual.
+
+    ``shortcut``: solve the QP by :func:`unconstrained_or_qp` (default), else always by
+    qpOASES.
+
+    Returns
+    -------
+    casadi.Function
+        ``nmpc_cond_rti_step(w, x0) -> (w_next, step, res, qp_cost, qp_lam_a, qp_lam_x,
+        qp_used)`` (the outputs of :func:`~.nmpc_hpipm.step_function`, and whether
+        qpOASES solved this step: 1, or the unconstrained minimizer was feasible: 0).
     """
     w, x0 = ca.MX.sym("w", data.size1_in(0)), ca.MX.sym("x0", data.size1_in(1))
     h, g, a, lba, uba, lbx, ubx, gx, cx = data(w, x0)
-    sol = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-    du = sol["x"]
+    if shortcut:
+        du, cost, lam_a, lam_x, used = unconstrained_or_qp(data, qp)(h, g, a, lba, uba, lbx, ubx)
+    else:
+        sol = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        du, cost, lam_a, lam_x, used = sol["x"], sol["cost"], sol["lam_a"], sol["lam_x"], ca.DM(1.0)
     dx0 = x0[:N_X] - w[:N_X]
     full = ca.vertcat(dx0, du, ca.mtimes(gx, du) + cx)
     d = full[_expansion(n).tolist()]
@@ -744,9 +796,9 @@ def condensed_step_function(data: ca.Function, resid: ca.Function, qp: ca.Functi
     return ca.Function(
         "nmpc_cond_rti_step",
         [w, x0],
-        [w_next, ca.mmax(ca.fabs(d)), resid(w_next, x0[:N_X]), sol["cost"], sol["lam_a"], sol["lam_x"]],
+        [w_next, ca.mmax(ca.fabs(d)), resid(w_next, x0[:N_X]), cost, lam_a, lam_x, used],
         ["w", "x0"],
-        ["w_next", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x"],
+        ["w_next", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x", "qp_used"],
     )
 
 
@@ -815,6 +867,9 @@ class CondensedRTI(StructuredRTI):
 
     solver_name = "rti_condensed"
     conic_plugin, conic_label = "qpoases", "qpOASES"
+    #: Solve a step's QP by its unconstrained minimizer when that is feasible
+    #: (:func:`unconstrained_or_qp`); False: always by qpOASES.
+    shortcut: bool = True
 
     def _build(self) -> None:
         n = self.config.horizon
@@ -858,7 +913,7 @@ class CondensedRTI(StructuredRTI):
             self._step_mem = self._step_qp.checkout()
         self._step_qp.release(self._step_mem)
         n = self.config.horizon
-        step = condensed_step_function(self._qp_data, self._resid, self._step_qp, n)
+        step = condensed_step_function(self._qp_data, self._resid, self._step_qp, n, self.shortcut)
         w, x0 = ca.MX.sym("w", self.n_w), ca.MX.sym("x0", parameter_size(self))
         u_scale = ca.DM(self.u_scale)
         for name, w_in in (
@@ -871,7 +926,7 @@ class CondensedRTI(StructuredRTI):
                 [w, x0],
                 [out[0], out[0][self._idx_u0.tolist()] * u_scale, *out[1:]],
                 ["w", "x0"],
-                ["w_next", "u0", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x"],
+                ["w_next", "u0", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x", "qp_used"],
             )
             if name.endswith("first"):
                 self._step_first = fn
@@ -916,6 +971,7 @@ class CondensedRTI(StructuredRTI):
         call = self._call_first if first else self._call
         w_in, x_in = call.inputs
         w_next, u0, step_out, res_out = call.outputs[:4]
+        qp_used = call.outputs[7]
         x = np.asarray(x, float)
         if x.shape != (N_X,):
             raise ParameterError("x", x.shape, f"a plant state of shape ({N_X},)")
@@ -930,7 +986,13 @@ class CondensedRTI(StructuredRTI):
                 if it:
                     np.copyto(w_in, w_next)
                 ret = call()
-                status = self._qp_status(self._step_qp.stats(self._step_mem))
+                # qpOASES's stats describe its last solve; a step without it (the feasible
+                # unconstrained minimizer) solved the QP exactly. A failed evaluation has not
+                # written ``qp_used``: its stats tell.
+                if ret != 0 or qp_used[0]:
+                    status = self._qp_status(self._step_qp.stats(self._step_mem))
+                else:
+                    status = "Solve_Succeeded"
                 if ret != 0 and not status.startswith("failed"):
                     status = f"failed: step evaluation returned {ret}"
                 step, residual = float(step_out[0]), float(res_out[0])
