@@ -61,8 +61,11 @@ __all__ = [
     "CondensedRTI",
     "QPOASES_OPTIONS",
     "condensed_qp_function",
+    "unconstrained_or_qp",
     "condensing",
     "condensing_function",
+    "parameter_size",
+    "stage_reference_size",
     "hessian_function",
     "hessian_kernel",
     "row_ranges",
@@ -156,21 +159,56 @@ def residual_stage_functions(nmpc) -> tuple[ca.Function, ca.Function]:
     phi = nmpc._scaled_dynamics()
     x, u, xn = ca.SX.sym("x", N_X), ca.SX.sym("u", N_U), ca.SX.sym("x_next", N_X)
     z = ca.vertcat(x, u)
-    r = nmpc._residual(x, u)
+    n_ref = stage_reference_size(nmpc)
+    ref = ca.SX.sym("ref", n_ref)
+    extra, names = ([ref], ["ref"]) if n_ref else ([], [])
+    r = nmpc._stage_residual(x, u, ref) if n_ref else nmpc._residual(x, u)
     d = phi(x, u) - xn
+    tag = "_ref" if n_ref else ""  # distinct C symbols for the tracking formulation
     stage = ca.Function(
-        "nmpc_cond_stage",
-        [x, u, xn],
+        "nmpc_cond_stage" + tag,
+        [x, u, xn, *extra],
         [ca.jacobian(r, z), r, ca.jacobian(d, z), d],
-        ["x", "u", "x_next"],
+        ["x", "u", "x_next", *names],
         ["jr", "r", "j", "d"],
         {"cse": True},
     )
-    rn = np.sqrt(nmpc.config.terminal_factor) * nmpc._residual(x, None)
+    rn = np.sqrt(nmpc.config.terminal_factor) * (
+        nmpc._stage_residual(x, None, ref) if n_ref else nmpc._residual(x, None)
+    )
     terminal = ca.Function(
-        "nmpc_cond_terminal", [x], [ca.jacobian(rn, x), rn], ["x"], ["jr", "r"], {"cse": True}
+        "nmpc_cond_terminal" + tag,
+        [x, *extra],
+        [ca.jacobian(rn, x), rn],
+        ["x", *names],
+        ["jr", "r"],
+        {"cse": True},
     )
     return stage, terminal
+
+
+def stage_reference_size(nmpc) -> int:
+    """Reference values per stage of ``nmpc`` (its ``n_stage_reference``; 0: regulation).
+
+    A formulation with a time-varying reference (the tracking NMPC) has
+    ``n_stage_reference > 0`` and ``_stage_residual(x, u, ref)``; every Function of this
+    module then takes ``p = [x0; ref_0 ... ref_N]`` where the regulation takes ``x0``.
+    """
+    return int(getattr(nmpc, "n_stage_reference", 0))
+
+
+def parameter_size(nmpc) -> int:
+    """Size of the second input ``p`` of the condensed Functions: N_X, plus the references."""
+    return N_X + stage_reference_size(nmpc) * (nmpc.config.horizon + 1)
+
+
+def _stage_calls(nmpc, stage_map, terminal, xs, us, p):
+    """The mapped stage outputs and the terminal ones at ``w``'s stages and ``p``'s references."""
+    n, n_ref = nmpc.config.horizon, stage_reference_size(nmpc)
+    if not n_ref:
+        return stage_map(xs[:, :n], us, xs[:, 1:]), terminal(xs[:, n])
+    refs = ca.reshape(p[N_X:], n_ref, n + 1)
+    return stage_map(xs[:, :n], us, xs[:, 1:], refs[:, :n]), terminal(xs[:, n], refs[:, n])
 
 
 def _bounded_states(lbw: np.ndarray, ubw: np.ndarray) -> np.ndarray:
@@ -229,10 +267,10 @@ def condensing(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> tuple[ca.Function, np.
     nu = n * N_U
     nb = N_X + N_U
     stage, terminal = residual_stage_functions(nmpc)
-    w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
+    w, p = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", parameter_size(nmpc))
+    x0 = p[:N_X]
     xs, us, _ = split_stages(w, n)
-    jrs, rs, js, ds = stage.map(n)(xs[:, :n], us, xs[:, 1:])
-    jrn, rn = terminal(xs[:, n])
+    (jrs, rs, js, ds), (jrn, rn) = _stage_calls(nmpc, stage.map(n), terminal, xs, us, p)
     sel = _bounded_states(lbw, ubw)
     g_k = ca.MX(N_X, nu)  # d dx_k / d du (zero at k = 0)
     c_k = x0 - w[:N_X]  # dx_0 (fixed)
@@ -262,7 +300,7 @@ def condensing(nmpc, lbw: np.ndarray, ubw: np.ndarray) -> tuple[ca.Function, np.
     ubar = w[u_idx.tolist()]
     parts = ca.Function(
         "nmpc_cond_parts",
-        [w, x0],
+        [w, p],
         [
             jt,
             ca.vertcat(*rc),
@@ -635,11 +673,10 @@ def condensing_with_kernel(
     """:func:`condensing_function` from the (compiled) stage Functions and :func:`condensing_kernel`."""
     n = nmpc.config.horizon
     nb = N_X + N_U
-    w, x0 = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", N_X)
+    w, p = ca.MX.sym("w", nmpc.n_w), ca.MX.sym("x0", parameter_size(nmpc))
     xs, us, _ = split_stages(w, n)
-    jrs, rs, js, ds = stage_map(xs[:, :n], us, xs[:, 1:])
-    jrn, rn = terminal(xs[:, n])
-    jt, rc, a, gx, cx = kernel(jrs, rs, js, ds, jrn, rn, x0 - w[:N_X])
+    (jrs, rs, js, ds), (jrn, rn) = _stage_calls(nmpc, stage_map, terminal, xs, us, p)
+    jt, rc, a, gx, cx = kernel(jrs, rs, js, ds, jrn, rn, p[:N_X] - w[:N_X])
     sel = _bounded_states(lbw, ubw)
     idx = (np.arange(1, n + 1)[:, None] * nb + sel[None, :]).ravel()
     c_sel = cx[(np.arange(n)[:, None] * N_X + sel[None, :]).ravel().tolist()]
@@ -648,7 +685,7 @@ def condensing_with_kernel(
     ubar = w[u_idx.tolist()]
     return ca.Function(
         "nmpc_cond_parts",
-        [w, x0],
+        [w, p],
         [
             jt,
             rc,
@@ -688,29 +725,80 @@ def _expansion(n: int) -> np.ndarray:
     return np.concatenate(order)
 
 
-def condensed_step_function(data: ca.Function, resid: ca.Function, qp: ca.Function, n: int) -> ca.Function:
-    """One real-time iteration as one CasADi Function: condensed QP data, qpOASES, expansion, residual.
+def unconstrained_or_qp(data: ca.Function, qp: ca.Function) -> ca.Function:
+    """The condensed QP's solution: the unconstrained minimizer when it is feasible, else qpOASES.
+
+    The QP is convex (H = J_c^T J_c, positive definite with the input weights). If the
+    minimizer of the cost alone, du = -H^-1 g (CasADi's LDL^T), satisfies every bound and
+    row, it is the QP's solution, with all multipliers zero; only otherwise is qpOASES
+    called (a ``Switch``: the other branch is not evaluated). In the comparison no bound
+    is ever active (docs/overactuated.md), so qpOASES's 0.15 ms per step are replaced by
+    the factorisation's 0.02-0.06 ms; the two solutions agree to 1e-15 (measured) and a
+    non-finite or infeasible minimizer always goes to qpOASES.
 
     Returns
     -------
     casadi.Function
-        ``nmpc_cond_rti_step(w, x0) -> (w_next, step, res, qp_cost, qp_lam_a, qp_lam_x)``
-        (the outputs of :func:`~.nmpc_hpipm.step_function`).
+        ``(h, g, a, lba, uba, lbx, ubx) -> (x, cost, lam_a, lam_x, qp_used)`` (the conic's
+        outputs of the same names; ``qp_used`` 1 where qpOASES solved, 0 where the
+        unconstrained minimizer was feasible).
+    """
+    names = ["h", "g", "a", "lba", "uba", "lbx", "ubx"]
+    ins = [ca.MX.sym(k, data.sparsity_out(k)) for k in names]
+    h, g, a, lba, uba, lbx, ubx = ins
+    du = ca.MX.sym("du", g.sparsity())
+    sol = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+    via_qp = ca.Function(
+        "nmpc_cond_via_qp", [*ins, du], [sol["x"], sol["cost"], sol["lam_a"], sol["lam_x"], ca.DM(1.0)]
+    )
+    cost = 0.5 * ca.dot(du, ca.mtimes(h, du)) + ca.dot(g, du)
+    free = ca.Function(
+        "nmpc_cond_free",
+        [*ins, du],
+        [du, cost, ca.DM.zeros(a.size1()), ca.DM.zeros(g.size1()), ca.DM(0.0)],
+    )
+    pick = ca.Function.conditional("nmpc_cond_pick", [via_qp], free)
+    d_free = -ca.solve(h, g, "ldl")
+    margin = ca.mmin(
+        ca.vertcat(d_free - lbx, ubx - d_free, ca.mtimes(a, d_free) - lba, uba - ca.mtimes(a, d_free))
+    )
+    # margin >= 0: feasible (NaN compares false: qpOASES); branch 0 is qpOASES
+    out = pick(margin >= 0, *ins, d_free)
+    return ca.Function("nmpc_cond_solve", ins, out, names, ["x", "cost", "lam_a", "lam_x", "qp_used"])
+
+
+def condensed_step_function(
+    data: ca.Function, resid: ca.Function, qp: ca.Function, n: int, shortcut: bool = True
+) -> ca.Function:
+    """One real-time iteration as one CasADi Function: condensed QP data, QP, expansion, residual.
+
+    ``shortcut``: solve the QP by :func:`unconstrained_or_qp` (default), else always by
+    qpOASES.
+
+    Returns
+    -------
+    casadi.Function
+        ``nmpc_cond_rti_step(w, x0) -> (w_next, step, res, qp_cost, qp_lam_a, qp_lam_x,
+        qp_used)`` (the outputs of :func:`~.nmpc_hpipm.step_function`, and whether
+        qpOASES solved this step: 1, or the unconstrained minimizer was feasible: 0).
     """
     w, x0 = ca.MX.sym("w", data.size1_in(0)), ca.MX.sym("x0", data.size1_in(1))
     h, g, a, lba, uba, lbx, ubx, gx, cx = data(w, x0)
-    sol = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-    du = sol["x"]
-    dx0 = x0 - w[:N_X]
+    if shortcut:
+        du, cost, lam_a, lam_x, used = unconstrained_or_qp(data, qp)(h, g, a, lba, uba, lbx, ubx)
+    else:
+        sol = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        du, cost, lam_a, lam_x, used = sol["x"], sol["cost"], sol["lam_a"], sol["lam_x"], ca.DM(1.0)
+    dx0 = x0[:N_X] - w[:N_X]
     full = ca.vertcat(dx0, du, ca.mtimes(gx, du) + cx)
     d = full[_expansion(n).tolist()]
     w_next = w + d
     return ca.Function(
         "nmpc_cond_rti_step",
         [w, x0],
-        [w_next, ca.mmax(ca.fabs(d)), resid(w_next, x0), sol["cost"], sol["lam_a"], sol["lam_x"]],
+        [w_next, ca.mmax(ca.fabs(d)), resid(w_next, x0[:N_X]), cost, lam_a, lam_x, used],
         ["w", "x0"],
-        ["w_next", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x"],
+        ["w_next", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x", "qp_used"],
     )
 
 
@@ -779,6 +867,9 @@ class CondensedRTI(StructuredRTI):
 
     solver_name = "rti_condensed"
     conic_plugin, conic_label = "qpoases", "qpOASES"
+    #: Solve a step's QP by its unconstrained minimizer when that is feasible
+    #: (:func:`unconstrained_or_qp`); False: always by qpOASES.
+    shortcut: bool = True
 
     def _build(self) -> None:
         n = self.config.horizon
@@ -793,7 +884,7 @@ class CondensedRTI(StructuredRTI):
 
             stage, terminal = residual_stage_functions(self)
             pieces = [stage.map(n), terminal, resid]
-            name = f"tiltcas_nmpc_cond_n{n}"
+            name = f"tiltcas_nmpc_cond{'_ref' if stage_reference_size(self) else ''}_n{n}"
             try:  # -fno-semantic-interposition: CasADi's helpers inlined (codegen.backend)
                 art = codegen.build(pieces, name, codegen.CompilerOptions(flags=SIMULATOR_FLAGS))
             except codegen.CompileError:
@@ -822,8 +913,8 @@ class CondensedRTI(StructuredRTI):
             self._step_mem = self._step_qp.checkout()
         self._step_qp.release(self._step_mem)
         n = self.config.horizon
-        step = condensed_step_function(self._qp_data, self._resid, self._step_qp, n)
-        w, x0 = ca.MX.sym("w", self.n_w), ca.MX.sym("x0", N_X)
+        step = condensed_step_function(self._qp_data, self._resid, self._step_qp, n, self.shortcut)
+        w, x0 = ca.MX.sym("w", self.n_w), ca.MX.sym("x0", parameter_size(self))
         u_scale = ca.DM(self.u_scale)
         for name, w_in in (
             ("nmpc_cond_rti_first", w),
@@ -835,7 +926,7 @@ class CondensedRTI(StructuredRTI):
                 [w, x0],
                 [out[0], out[0][self._idx_u0.tolist()] * u_scale, *out[1:]],
                 ["w", "x0"],
-                ["w_next", "u0", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x"],
+                ["w_next", "u0", "step", "res", "qp_cost", "qp_lam_a", "qp_lam_x", "qp_used"],
             )
             if name.endswith("first"):
                 self._step_first = fn
@@ -855,7 +946,7 @@ class CondensedRTI(StructuredRTI):
         h, g, a, lba, uba, lbx, ubx, gx, cx = self._qp_data(w, xs)
         sol = self.qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
         du = np.asarray(sol["x"]).ravel()
-        full = np.concatenate([xs - w[:N_X], du, np.asarray(gx @ du + cx).ravel()])
+        full = np.concatenate([xs[:N_X] - w[:N_X], du, np.asarray(gx @ du + cx).ravel()])
         d = full[_expansion(self.config.horizon)]
         return w + d, float(np.max(np.abs(d))), self._qp_status()
 
@@ -880,19 +971,28 @@ class CondensedRTI(StructuredRTI):
         call = self._call_first if first else self._call
         w_in, x_in = call.inputs
         w_next, u0, step_out, res_out = call.outputs[:4]
+        qp_used = call.outputs[7]
         x = np.asarray(x, float)
         if x.shape != (N_X,):
             raise ParameterError("x", x.shape, f"a plant state of shape ({N_X},)")
-        np.divide(x, self.x_scale, out=x_in)
+        np.divide(x, self.x_scale, out=x_in[:N_X])
+        if x_in.size > N_X:  # the references over the horizon (the tracking NMPC)
+            x_in[N_X:] = self._stage_references(t)
         if first:
-            w_in[:] = self._guess(x_in)
+            w_in[:] = self._guess(x_in[:N_X])
         status, ok, step, residual = "unknown", False, np.inf, np.inf
         try:
             for it in range(self.config.max_iter if first else 1):
                 if it:
                     np.copyto(w_in, w_next)
                 ret = call()
-                status = self._qp_status(self._step_qp.stats(self._step_mem))
+                # qpOASES's stats describe its last solve; a step without it (the feasible
+                # unconstrained minimizer) solved the QP exactly. A failed evaluation has not
+                # written ``qp_used``: its stats tell.
+                if ret != 0 or qp_used[0]:
+                    status = self._qp_status(self._step_qp.stats(self._step_mem))
+                else:
+                    status = "Solve_Succeeded"
                 if ret != 0 and not status.startswith("failed"):
                     status = f"failed: step evaluation returned {ret}"
                 step, residual = float(step_out[0]), float(res_out[0])
@@ -919,6 +1019,10 @@ class CondensedRTI(StructuredRTI):
             u = u0.copy()
             return Command(u, True, status, 1e3 * (time.perf_counter() - t0))
         return Command(self._fallback(), False, status, 1e3 * (time.perf_counter() - t0))
+
+    def _stage_references(self, t: float) -> np.ndarray:
+        """``[ref_0 ... ref_N]`` at the sample time t (a formulation with references defines it)."""
+        raise NotImplementedError("a formulation with n_stage_reference > 0 defines _stage_references")
 
     def solve_once(self, x: np.ndarray) -> tuple[np.ndarray, str, np.ndarray]:
         """Solve from a cold start at ``x`` (see :meth:`NMPC.solve_once`)."""
