@@ -226,8 +226,9 @@ def _rotorpy_claim(ctx: LawsContext, law: str) -> Claim | None:
             "change it here; the tuned gains are another row."
         )
     return Claim(
-        claim=f"With the {_law_label(law)}, {names} {'are' if len(outs) > 1 else 'is'} stable on RotorPy's multirotor with tilted rotors "
-        f"(its default motor time constant and aerodynamics), the law exported as C; start of Section 5.3, "
+        claim=f"With the {_law_label(law)}, {names} {'are' if len(outs) > 1 else 'is'} stable on RotorPy's "
+        "multirotor with tilted rotors (its default motor time constant and aerodynamics), the law exported "
+        "as C; start of Section 5.3, "
         f"gains {ctx.gains[law]}",
         source="robust gait laws on RotorPy's plant (target of tiltcas, not a claim of the paper)",
         ours=ours,
