@@ -115,6 +115,17 @@ def _hadamard(M: np.ndarray) -> np.ndarray:
         return np.where(norms > 0, np.abs(np.linalg.det(M)) / np.where(norms > 0, norms, 1.0), 0.0)
 
 
+def _attitude(attitude: Sequence[float]) -> tuple[float, float]:
+    """(phi, theta) of a trim's attitude, checked in (-pi/2, pi/2) rad."""
+    try:
+        att = tuple(attitude)
+    except TypeError:
+        raise ParameterError("attitude", attitude, "(phi, theta) in (-pi/2, pi/2) rad") from None
+    if len(att) != 2:
+        raise ParameterError("attitude", attitude, "two angles (phi, theta) in (-pi/2, pi/2) rad")
+    return check_attitude(*att)
+
+
 def hover_trim(
     gait: Sequence[float], attitude: Sequence[float] = (0.0, 0.0), vehicle: Vehicle = Vehicle()
 ) -> Trim:
@@ -140,13 +151,7 @@ def hover_trim(
         If the gait violates Condition (17) at this attitude (no trim, or not unique).
     """
     g = as_gait(gait)
-    try:
-        att = tuple(attitude)
-    except TypeError:
-        raise ParameterError("attitude", attitude, "(phi, theta) in (-pi/2, pi/2) rad") from None
-    if len(att) != 2:
-        raise ParameterError("attitude", attitude, "two angles (phi, theta) in (-pi/2, pi/2) rad")
-    phi, theta = check_attitude(*att)
+    phi, theta = _attitude(attitude)
     M = _trim_matrix(g, phi, theta, vehicle)
     had = float(_hadamard(M))
     if had < SINGULAR_RTOL:
@@ -291,13 +296,7 @@ def hover_trims(
         Gaits not of shape (P, 4) or not finite (the first bad one is named), or a bad attitude.
     """
     G = _as_gaits(gaits)
-    try:
-        att = tuple(attitude)
-    except TypeError:
-        raise ParameterError("attitude", attitude, "(phi, theta) in (-pi/2, pi/2) rad") from None
-    if len(att) != 2:
-        raise ParameterError("attitude", attitude, "two angles (phi, theta) in (-pi/2, pi/2) rad")
-    phi, theta = check_attitude(*att)
+    phi, theta = _attitude(attitude)
     P = len(G)
     varpi = np.full((P, 4), np.nan)
     margin = np.full(P, np.nan)
