@@ -81,38 +81,44 @@ class SeriesRecorder:
         keep: np.ndarray,
     ) -> None:
         """Record samples ``k0, k0 + 1, ...`` (b, 32, n) of ``flights``, the first ``keep[j]`` of row j."""
-        n = len(t)
-        g = k0 + np.arange(n)  # global sample indices
-        grid = g % self.every == 0
-        slots = g[grid] // self.every
-        self.t[slots], self.reference[slots] = t[grid], ref[grid]
+        n, every = len(t), self.every
         # Basic slices (plain copies) where possible: all flights of a range, every sample.
         contiguous = flights[-1] - flights[0] + 1 == flights.size
         rows = slice(int(flights[0]), int(flights[-1]) + 1) if contiguous else flights
-        if self.every == 1:
+        if every == 1:
+            self.t[k0 : k0 + n], self.reference[k0 : k0 + n] = t, ref
             self.samples[rows, :, k0 : k0 + n] = samples
-        elif contiguous:
-            self.samples[rows, :, slots] = samples[:, :, grid]
         else:
-            # Two index arrays split by a slice: NumPy puts their (b, k) dimensions first.
-            self.samples[rows[:, None], :, slots[None, :]] = samples[:, :, grid].transpose(0, 2, 1)
+            first = -k0 % every  # the chunk's first grid sample (a sweep's chunks hold one or none)
+            if first < n:
+                grid = slice(first, n, every)
+                slots = slice((k0 + first) // every, (k0 + n - 1) // every + 1)
+                self.t[slots], self.reference[slots] = t[grid], ref[grid]
+                self.samples[rows, :, slots] = samples[:, :, grid]
         k_last = k0 + np.asarray(keep, dtype=int) - 1  # the last kept sample of each flight
-        n_grid = k_last // self.every + 1
-        off = k_last % self.every != 0
+        n_grid = k_last // every + 1
+        off = k_last % every != 0
         self.off_grid[flights] = off
         self.count[flights] = n_grid + off
-        for j in np.flatnonzero(off):  # an event between grid samples: keep it as well
-            i, loc = int(flights[j]), int(keep[j]) - 1
+        j = np.flatnonzero(off)  # an event between grid samples (or the last one): keep it as well
+        if j.size:
+            i, loc = flights[j], np.asarray(keep, dtype=int)[j] - 1
+            # Two index arrays split by a slice: NumPy puts their (b,) dimension first.
             self.samples[i, :, n_grid[j]] = samples[j, :, loc]
             self.last_t[i], self.last_reference[i] = t[loc], ref[loc]
 
-    def series(self, i: int) -> dict:
-        """The recorded series of flight ``i`` (views of the buffer, shared keys copied)."""
-        n = int(self.count[i])
-        t, ref = self.t[:n].copy(), self.reference[:n].copy()
-        if self.off_grid[i]:
-            t[n - 1], ref[n - 1] = self.last_t[i], self.last_reference[i]
-        s = self.samples[i, :, :n].T  # (n, 32) view
+    def all_series(self) -> list[dict]:
+        """:meth:`series` of every flight, in order."""
+        out = []
+        for i, (n, off) in enumerate(zip(self.count.tolist(), self.off_grid.tolist(), strict=True)):
+            t, ref = self.t[:n].copy(), self.reference[:n].copy()
+            if off:
+                t[n - 1], ref[n - 1] = self.last_t[i], self.last_reference[i]
+            out.append(self._views(t, ref, self.samples[i, :, :n].T))
+        return out
+
+    @staticmethod
+    def _views(t: np.ndarray, ref: np.ndarray, s: np.ndarray) -> dict:
         return {
             "t": t,
             "reference": ref,
@@ -124,3 +130,11 @@ class SeriesRecorder:
             "z": s[:, Z],
             "varpi": s[:, VARPI],
         }
+
+    def series(self, i: int) -> dict:
+        """The recorded series of flight ``i`` (views of the buffer, shared keys copied)."""
+        n = int(self.count[i])
+        t, ref = self.t[:n].copy(), self.reference[:n].copy()
+        if self.off_grid[i]:
+            t[n - 1], ref[n - 1] = self.last_t[i], self.last_reference[i]
+        return self._views(t, ref, self.samples[i, :, :n].T)  # (n, 32) view

@@ -25,7 +25,7 @@ import numpy as np
 from tiltcas.budget import batch_estimate, check
 from tiltcas.errors import ParameterError
 from tiltcas.flight.closed_loop import unwrap_near
-from tiltcas.flight.results import FlightResult, copy_blocks
+from tiltcas.flight.results import FlightResult, block_copier
 from tiltcas.flight.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
 from tiltcas.flight.stability import BatchMonitor, Verdict
 from tiltcas.flight.starts import START_KINDS, initial_state, paper_initial_state
@@ -65,6 +65,12 @@ __all__ = [
 #: (:meth:`tiltcas.flight.stability.BatchMonitor.update`): the same verdicts and summaries
 #: (tests/test_vectorize.py), no Python per sample. False only to compare the two.
 C_MONITOR = True
+
+#: Smallest batch that takes the vectorised C once it is loaded (:meth:`Simulator._vectorize`):
+#: one block of lanes runs whatever the batch, so from 3 flights on it costs less per flight
+#: than CasADi's scalar C (8 lanes: 0.18 against 0.22 ms per flight and 200 steps; 1 and 2
+#: flights: 0.53 and 0.26 against 0.25 and 0.23).
+VECTOR_SMALL_BATCH = 3
 
 #: CVODES's bound on internal steps per output interval (see ``_cvodes_function``).
 CVODES_MAX_STEPS = 20000
@@ -234,7 +240,8 @@ class Simulator(SpecParts):
             self.step = self._build_rk4_step()
             self._steps: dict[int, ca.Function] = {}
         self._chunks: dict[tuple[int, int, int], ca.Function] = {}
-        self._info: tuple[dict, dict] | None = None  # the static plant and design blocks
+        self._vector_chunks: dict[tuple[int, int, str], object] = {}  # loaded vectorised C (_vectorize)
+        self._info = None  # a copier of the static plant and design blocks (block_copier)
         self._cvodes: dict[tuple[int, float, float, float], ca.Function] = {}
         self._maps: dict[tuple[str, int], ca.Function] = {}
 
@@ -380,7 +387,14 @@ class Simulator(SpecParts):
         if key not in self._chunks and self.backend == "compiled":
             from tiltcas.codegen import compiled_chunk  # same layout, NumPy in and out
 
-            self._chunks[key] = compiled_chunk(step, n_steps, batch, threads)
+            vec = self._vectorize(step, batch)
+            # The vectorised chunk takes the batch at each call: one per length serves all sizes.
+            fn = self._vector_chunks.get((n_steps, threads, step.name())) if vec else None
+            if fn is None:
+                fn = compiled_chunk(step, n_steps, batch, threads, vectorize=vec)
+            if hasattr(fn, "judged"):
+                self._vector_chunks[(n_steps, threads, step.name())] = fn
+            self._chunks[key] = fn
         if key not in self._chunks:
             fn = rk4_chunk(step, n_steps)
             if batch > 1:
@@ -388,6 +402,25 @@ class Simulator(SpecParts):
                 fn = fn.map(batch, mode, threads) if mode == "thread" else fn.map(batch)
             self._chunks[key] = fn
         return self._chunks[key]
+
+    def _vectorize(self, step: ca.Function, batch: int) -> bool:
+        """Whether a compiled chunk of ``batch`` flights takes the vectorised C.
+
+        As :func:`tiltcas.codegen.backend.compiled_chunk` decides by its policy
+        (``$TILTCAS_VECTORIZE``: ``on``, ``off``, or ``auto``: a batch of at least
+        :data:`~tiltcas.codegen.backend.VECTOR_MIN_BATCH`, because the vectorised library
+        costs a compilation), except that under ``auto``, once this simulator has loaded that
+        library for the step (a sweep's batches of 64), the survivors of a batch whose other
+        flights ended (down to :data:`VECTOR_SMALL_BATCH`) take it too: the same bits, the
+        monitor in C, and less CPU per flight (``docs/benchmarks.md``).
+        """
+        from tiltcas.codegen.backend import VECTOR_MIN_BATCH, vectorize_policy
+
+        policy = vectorize_policy()
+        if policy != "auto":
+            return policy == "on"
+        loaded = any(k[2] == step.name() for k in self._vector_chunks)
+        return batch >= VECTOR_MIN_BATCH or (batch >= VECTOR_SMALL_BATCH and loaded)
 
     def _cvodes_function(self, n_steps: int, dt: float, config: SimulationConfig) -> ca.Function:
         key = (n_steps, dt, config.rtol, config.atol)
@@ -584,7 +617,7 @@ class Simulator(SpecParts):
             outs = final(t_end[0], z[1 : 1 + n_x, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
             samples = np.concatenate([z[1 : 1 + N_CL, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
             rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
-        return [(rec.series(i), SingleMonitor(mon, i, bounds)) for i in range(n)]
+        return list(zip(rec.all_series(), SingleMonitor.each(mon, bounds), strict=True))
 
     def _law_start(self, x_cl: np.ndarray, alloc: np.ndarray) -> np.ndarray:
         """The law's initial states (n_law x n) for closed-loop states (23 x n)."""
@@ -721,8 +754,8 @@ class Simulator(SpecParts):
                 "timing": self.timing.to_dict(),
                 "law": self.control_law.to_dict(),
             }
-            self._info = (plant, design)
-        plant, design = (copy_blocks(b) for b in self._info)
+            self._info = block_copier((plant, design))
+        plant, design = self._info()
         plant["bound_time"] = bound_time
         return {"plant": plant, "design": design}
 
@@ -783,6 +816,20 @@ class SingleMonitor:
         self.sign_change = bool(mon.sign_change[i])
         self._verdict = mon.verdict(i)
         self.bound_time = None if bounds is None else bounds.seconds(i)
+
+    @classmethod
+    def each(cls, mon: BatchMonitor, bounds: _BoundClock | None = None) -> list[SingleMonitor]:
+        """``SingleMonitor(mon, i, bounds)`` of every flight, the summaries copied once for all."""
+        att, varpi = mon.max_abs_attitude.copy(), mon.min_abs_varpi.copy()
+        sign = mon.sign_change.tolist()
+        out = []
+        for i in range(len(sign)):
+            m = cls.__new__(cls)
+            m.max_abs_attitude, m.min_abs_varpi, m.sign_change = att[i], varpi[i], bool(sign[i])
+            m._verdict = mon.verdict(i)
+            m.bound_time = None if bounds is None else bounds.seconds(i)
+            out.append(m)
+        return out
 
     def verdict(self) -> Verdict:
         return self._verdict
