@@ -1,3 +1,5 @@
+import shutil
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -207,3 +209,94 @@ def test_chunk_samples_are_the_steps_states_and_outputs(sim):
             assert abs(np.cos(out[31] - att[2]) - 1) < 1e-15  # psi on the continuous branch
             zi = z_next
         np.testing.assert_array_equal(np.asarray(z_end)[:, i], zi)
+
+
+#: Gaits of the atlas's equal family that end at different times under the paper's gains
+#: (sign change, attitude limit or divergence between about 0.3 and 5.6 s).
+EARLY = [
+    (-0.15, -1.6, -0.15, 1.5),
+    (-0.15, -1.5, -0.15, 1.4),
+    (-0.15, 0.1, -0.15, 0.3),
+    (-0.15, -0.6, -0.15, 0.5),
+    (-0.15, -0.3, -0.15, 0.3),
+    (-0.15, -0.5, -0.15, 0.4),
+    (0.075, 0.0, 0.075, 0.3),
+    (-0.15, -0.3, -0.15, 0.2),
+]
+SERIES = ("t", "x", "attitude", "z", "varpi", "u", "det_delta", "cond_delta", "reference")
+
+
+def assert_same_flight(a, b, idx=slice(None)):
+    """Two results of one flight agree bit for bit (``a``'s series taken at ``idx``)."""
+    for name in SERIES:
+        np.testing.assert_array_equal(getattr(b, name), getattr(a, name)[idx], err_msg=name)
+    np.testing.assert_array_equal(b.max_abs_attitude, a.max_abs_attitude)
+    np.testing.assert_array_equal(b.min_abs_varpi, a.min_abs_varpi)
+    assert b.verdict == a.verdict and b.sign_change == a.sign_change
+    if isinstance(idx, slice):
+        assert b.to_dict() == a.to_dict()
+
+
+def test_recorded_series_of_a_batch_are_the_full_series_decimated(sim):
+    """Flights that end in different chunks (so the batch shrinks to non-contiguous survivors),
+    on and off the recording grid: every k-th sample of the full record plus each flight's last."""
+    cfg = SimulationConfig(duration=6.0, chunk=1.0)
+    gaits = [GAIT_1, *EARLY, GAIT_2]
+    full = sim.run_batch(gaits, config=cfg)
+    ends = [r.t[-1] for r in full]
+    assert len(set(ends)) >= 8 and min(ends) < 1.0 and ends[0] == 6.0  # events in many chunks
+    for every in (2, 7, 100, cfg.n_steps + 1):
+        thin = sim.run_batch(gaits, config=cfg, record_every=every)
+        for a, b in zip(full, thin, strict=True):
+            n = len(a.t)
+            idx = np.unique(np.r_[np.arange(0, n, every), n - 1])
+            assert_same_flight(a, b, idx)
+            # The JSON reads the last sample and the verdict, and det/cond over the samples kept.
+            da, db = a.to_dict(), b.to_dict()
+            assert db.pop("max_cond_delta") == a.cond_delta[idx].max()
+            assert db.pop("min_abs_det_delta") == np.abs(a.det_delta[idx]).min()
+            assert db == {k: v for k, v in da.items() if k not in ("max_cond_delta", "min_abs_det_delta")}
+
+
+@pytest.mark.skipif(
+    not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")), reason="no C compiler"
+)
+def test_survivors_of_a_compiled_batch_take_the_vectorised_chunk_with_the_same_bits(monkeypatch):
+    """Once a batch of 16 or more has loaded the vectorised C, its survivors (3 to 15 flights)
+    fly on it too (monitor in C); against CasADi's scalar C and the NumPy monitor, bit for bit."""
+    from tiltcas.codegen.backend import VECTOR_MIN_BATCH, VECTORIZE_ENV
+    from tiltcas.flight.simulator import VECTOR_SMALL_BATCH
+
+    cfg = SimulationConfig(duration=6.0, chunk=1.0)
+    gaits = [*EARLY, *EARLY, GAIT_1, GAIT_1, (0.0, 0.0, 0.0, 0.0), GAIT_1]  # 20, shrinking
+    monkeypatch.setenv(VECTORIZE_ENV, "auto")
+    fast = Simulator(backend="compiled")
+    got = fast.run_batch(gaits, config=cfg, threads=1)
+    small = {k: f for k, f in fast._chunks.items() if k[1] < VECTOR_MIN_BATCH}
+    assert any(VECTOR_SMALL_BATCH <= k[1] for k in small)
+    assert all(hasattr(f, "judged") == (k[1] >= VECTOR_SMALL_BATCH) for k, f in small.items())
+    assert len({id(f) for f in fast._chunks.values() if hasattr(f, "judged")}) == len(
+        {(k[0], k[2]) for k, f in fast._chunks.items() if hasattr(f, "judged")}
+    )  # one loaded chunk per length and thread count, whatever the batch
+    monkeypatch.setenv(VECTORIZE_ENV, "off")
+    ref = Simulator(backend="compiled").run_batch(gaits, config=cfg, threads=1)
+    assert sum(r.t[-1] == 6.0 for r in ref) >= VECTOR_SMALL_BATCH and len({r.t[-1] for r in ref}) >= 8
+    for a, b in zip(ref, got, strict=True):
+        assert_same_flight(a, b)
+
+
+def test_block_copier_gives_independent_deep_copies_of_the_same_blocks():
+    from tiltcas.flight.results import block_copier, copy_blocks
+
+    blocks = ({"a": [1.5, -0.0, None], "b": (True, "x", {"c": 8.048e-06})}, {"d": [], "e": 3})
+    new = block_copier(blocks)
+    one, two = new(), new()
+    assert one == blocks == copy_blocks(blocks) and one is not blocks
+    assert type(one) is tuple and type(one[0]["b"]) is tuple and type(one[0]["a"]) is list
+    assert np.signbit(one[0]["a"][1]) and list(one[0]) == ["a", "b"]
+    one[0]["a"].append(1)
+    one[0]["b"][2]["c"] = 0
+    assert two == blocks and new() == blocks  # each call a copy of its own
+    odd = {"k": np.float64(0.5)}  # a NumPy scalar: not marshallable, copied by copy_blocks
+    c = block_copier(odd)()
+    assert c == odd and c is not odd and type(c["k"]) is np.float64
