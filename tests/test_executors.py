@@ -119,6 +119,34 @@ def test_runner_reuses_the_store_and_simulates_duplicates_once(tmp_path):
         assert summary == [(o.cause, o.t_fail, o.detail) for o in first[:2]]
 
 
+class _Reversed(SerialExecutor):
+    """Yields the chunks last first, as a pool that finishes them out of order."""
+
+    def run(self, chunks, config):
+        yield from reversed(list(super().run(chunks, config)))
+
+
+def test_runner_gives_each_gait_its_own_outcome_whatever_order_the_chunks_come_back(tmp_path):
+    config = SweepConfig(
+        simulation=SimulationConfig(duration=1.0), criteria=StabilityCriteria(settle_window=0.5), backend="sx"
+    )
+    gaits = [(0.0, 0.1 * k, 0.0, -0.05 * k) for k in range(7)] + [
+        (0.0, 0.1, 0.0, -0.05),
+        (0.0, 0.6, 0.0, -0.3),
+    ]
+    direct = {gait_mod.gait_key(o.gait): o for o in simulate_gaits(gaits, config)}
+    assert len({(o.cause, o.t_fail) for o in direct.values()}) >= 3  # outcomes that tell gaits apart
+    with ResultStore(tmp_path / "s.sqlite") as st:
+        st.put_many(
+            Runner(config, SerialExecutor(), st, progress=False).key, [direct[gait_mod.gait_key(gaits[2])]]
+        )
+        r = Runner(config, _Reversed(), st, chunk=2, progress=False)
+        out = r(gaits)
+        assert r.computed == 6 and r.reused == 1  # 7 distinct gaits, one of them stored
+    assert [gait_mod.gait_key(o.gait) for o in out] == [gait_mod.gait_key(g) for g in gaits]
+    assert out == [direct[gait_mod.gait_key(g)] for g in gaits]
+
+
 def test_a_simulation_error_is_reported_not_stored_and_the_rerun_recomputes_it(tmp_path, monkeypatch):
     short = StabilityCriteria(settle_window=1.0)  # judged over the whole 1 s flight
     config = SweepConfig(simulation=SimulationConfig(duration=1.0), criteria=short, backend="sx")

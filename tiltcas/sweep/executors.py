@@ -411,11 +411,15 @@ class Runner:
             bar.refresh()
             size = max(1, min(self.chunk, math.ceil(len(missing) / (4 * self.executor.workers))))
             chunks = [list(missing[i : i + size]) for i in range(0, len(missing), size)]
-            for _, outs in self.executor.run(chunks, self.config):
+            missing_keys = [k for k in unique if k not in known]  # the keys of `missing`, in order
+            for i, outs in self.executor.run(chunks, self.config):
                 if self.store is not None:
                     self.store.put_many(self.key, [o for o in outs if not is_transient(o)])
-                for o in outs:
-                    known[gait_key(o.gait)] = o
+                # One outcome per gait, in order (simulate_gaits): the chunk's keys are theirs.
+                ks = missing_keys[i * size : i * size + len(chunks[i])]
+                if len(outs) != len(ks):  # pragma: no cover - defensive: key each outcome itself
+                    ks = [gait_key(o.gait) for o in outs]
+                known.update(zip(ks, outs, strict=True))
                 self.computed += len(outs)
                 bar.update(len(outs))
                 bar.set_postfix(stored=self.reused, refresh=False)
