@@ -285,6 +285,33 @@ def test_survivors_of_a_compiled_batch_take_the_vectorised_chunk_with_the_same_b
         assert_same_flight(a, b)
 
 
+@pytest.mark.skipif(
+    not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")), reason="no C compiler"
+)
+def test_chunks_judged_in_c_grow_while_no_flight_ends_with_the_same_bits(monkeypatch):
+    """Chunks judged in C double while every flight survives, and fall back to the configured
+    length after an event; the flights (late events included) match fixed chunks in CasADi's
+    scalar C with the NumPy monitor, bit for bit, series and verdicts."""
+    from tiltcas.codegen.backend import VECTORIZE_ENV
+
+    cfg = SimulationConfig(duration=12.0, chunk=1.0)
+    late = [(0.075, 0.0, 0.075, 0.3), (-0.15, -0.3, -0.15, 0.2), (0.075, 0.4, 0.075, 0.6)]
+    gaits = [GAIT_1] * 9 + late + [GAIT_1] * 6
+    monkeypatch.setenv(VECTORIZE_ENV, "on")
+    fast = Simulator(backend="compiled")
+    got = fast.run_batch(gaits, config=cfg, threads=1, record_every=3)
+    lengths = sorted({k[0] for k in fast._chunks})
+    assert lengths[0] == 100 and max(lengths) >= 400  # grew from the configured 100 steps
+    ends = sorted({float(r.t[-1]) for r in got})
+    assert len(ends) == 4 and 4.0 < ends[0] < ends[2] < 12.0 == ends[3]  # events after growth
+    monkeypatch.setenv(VECTORIZE_ENV, "off")
+    slow = Simulator(backend="compiled")
+    ref = slow.run_batch(gaits, config=cfg, threads=1, record_every=3)
+    assert {k[0] for k in slow._chunks} == {100}
+    for a, b in zip(ref, got, strict=True):
+        assert_same_flight(a, b)
+
+
 def test_block_copier_gives_independent_deep_copies_of_the_same_blocks():
     from tiltcas.flight.results import block_copier, copy_blocks
 

@@ -72,6 +72,10 @@ C_MONITOR = True
 #: flights: 0.53 and 0.26 against 0.25 and 0.23).
 VECTOR_SMALL_BATCH = 3
 
+#: Largest sample block of a chunk that grows while no flight of its batch ended
+#: (:func:`_next_chunk`), bytes: 32 MiB, 2048 steps of 64 flights.
+JUDGED_CHUNK_BYTES = 32 * 2**20
+
 #: CVODES's bound on internal steps per output interval (see ``_cvodes_function``).
 CVODES_MAX_STEPS = 20000
 
@@ -573,12 +577,12 @@ class Simulator(SpecParts):
         offs = np.tile(offset.reshape(4, 1), (1, n))
         mon = BatchMonitor(self.criteria, n_total * dt, n)
         rec = SeriesRecorder(n, n_total + 1, record_every)
-        done_steps = 0
+        done_steps, n_next = 0, n_chunk
         while done_steps < n_total:
             alive = np.flatnonzero(~mon.done)
             if alive.size == 0:
                 break
-            m = min(n_chunk, n_total - done_steps)
+            m = min(n_next, n_total - done_steps)
             b = alive.size
             fn = self.chunk_function(m, b, min(threads, b), step)
             t = (done_steps + np.arange(m)) * dt  # k dt: the same bits whatever the chunk length
@@ -591,6 +595,7 @@ class Simulator(SpecParts):
                 )
                 samples = np.asarray(samples).T.reshape(b, N_SAMPLE, m)  # a view, as below
                 ref_keep = ref, mon.absorb(t, alive, k_event, cause, state, samples, ref)
+                n_next = _next_chunk(n_chunk, m, b, bool(np.all(k_event >= m)))
             else:
                 z_end, samples = fn(*args)
                 # Flight-major, then component-major: a (b, 32, m) view for the compiled backend
@@ -782,6 +787,22 @@ class Simulator(SpecParts):
             reference_name=self.reference.name,
             law=self.control_law,
         )
+
+
+def _next_chunk(n_chunk: int, m: int, b: int, no_event: bool) -> int:
+    """Steps of the next chunk judged in C, after one of ``m`` steps for ``b`` flights.
+
+    The chunk length (``SimulationConfig.chunk``) is when the batch returns to Python to drop
+    the flights that ended; a chunk whose flights are judged in C stops stepping each one at
+    its event anyway. So while no flight of the batch has ended, the next chunk doubles (its
+    sample block kept within :data:`JUDGED_CHUNK_BYTES`), which saves the fixed cost of a
+    call (about 1.6 ms for 64 flights here); after an event it is the configured length
+    again, so that the survivors are packed into full blocks of lanes soon. Chunks give the
+    same bits whatever their lengths (each sample's time is k dt).
+    """
+    if not no_event:
+        return n_chunk
+    return max(n_chunk, min(2 * m, JUDGED_CHUNK_BYTES // (8 * N_SAMPLE * max(b, 1))))
 
 
 class _BoundClock:
