@@ -147,6 +147,20 @@ def test_runner_gives_each_gait_its_own_outcome_whatever_order_the_chunks_come_b
     assert out == [direct[gait_mod.gait_key(g)] for g in gaits]
 
 
+def test_remembered_gait_keys_are_gait_key_and_bad_gaits_still_raise():
+    import numpy as np
+
+    from tiltcas.sweep.executors import _key
+
+    for g in [(0.1, -0.0, 0.3, 1.25), (0.1, 0.0, 0.3, 1.25), (1e-10, -2e-10, 0.5, -0.5)]:
+        assert _key(g) == _key(g) == gait_mod.gait_key(g) == gait_mod.gait_key(list(g))
+    assert _key(tuple(np.float64(a) for a in (0.1, 0.2, 0.3, 0.4))) == gait_mod.gait_key((0.1, 0.2, 0.3, 0.4))
+    for bad in [(True, 0.0, 0.0, 0.0), (float("nan"), 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), "0.1,0.2,0.3,0.4"]:
+        for _ in range(2):  # an error is never remembered as a key
+            with pytest.raises(ParameterError):
+                _key(bad)
+
+
 def test_a_simulation_error_is_reported_not_stored_and_the_rerun_recomputes_it(tmp_path, monkeypatch):
     short = StabilityCriteria(settle_window=1.0)  # judged over the whole 1 s flight
     config = SweepConfig(simulation=SimulationConfig(duration=1.0), criteria=short, backend="sx")

@@ -22,6 +22,7 @@ call has been tried (and every verdict stored) the runner raises
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import shutil
@@ -52,6 +53,23 @@ __all__ = [
 EXECUTORS: tuple[str, ...] = ("serial", "processes", "dask")
 
 Chunk = list[tuple[float, float, float, float]]
+
+
+@functools.lru_cache(maxsize=1 << 17)
+def _float_gait_key(gait: tuple[float, float, float, float]) -> str:
+    return gait_key(gait)
+
+
+def _key(gait: Sequence[float]) -> str:
+    """:func:`~tiltcas.sweep.explore.gait_key`, remembered for gaits of four plain floats.
+
+    A robust atlas asks every variant's runner for the same 26,741 gaits: their keys are
+    made once. Anything else (a list, NumPy numbers, a bool, a bad value) is keyed, and
+    checked, afresh each time.
+    """
+    if type(gait) is tuple and len(gait) == 4 and all(type(a) is float for a in gait):
+        return _float_gait_key(gait)
+    return gait_key(gait)
 
 
 def simulate_chunk(gaits: Chunk, config: SweepConfig) -> list[Outcome]:
@@ -397,7 +415,7 @@ class Runner:
         FlightError
             If some flight raised instead of giving a verdict (after the others are stored).
         """
-        keys = [gait_key(g) for g in gaits]
+        keys = [_key(g) for g in gaits]
         unique = dict(zip(keys, gaits, strict=True))
         known = {k: self._memory[k] for k in unique if k in self._memory}
         rest = [g for k, g in unique.items() if k not in known]
