@@ -55,24 +55,15 @@ def offset_vehicle():
     (VehicleSpec, dict)
         The spec and the truth of every parameter of :data:`tiltcas.identify.model.PARAMETERS`.
     """
-    from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, VehicleSpec, perturbed_vehicle
+    from tiltcas.flight.vehicles import ParameterErrors, PlantOptions, VehicleSpec
+    from tiltcas.identify.estimate import initial_values
     from tiltcas.model.params import Vehicle
 
     v0 = Vehicle()
     errors = ParameterErrors(tuple({**TRUE_ERRORS, **{k: c / v0.L for k, c in TRUE_COM.items()}}.items()))
-    true = perturbed_vehicle(v0, errors)
-    truth = {
-        "m": true.m,
-        "Kf": true.Kf,
-        "Km": true.Km,
-        "L": true.L,
-        "Ixx": true.inertia[0],
-        "Iyy": true.inertia[1],
-        "Izz": true.inertia[2],
-        **TRUE_COM,
-        "Jr": 0.0,
-    }
-    return VehicleSpec(v0, PlantOptions("rigid", errors=errors), "rigid"), truth
+    spec = VehicleSpec(v0, PlantOptions("rigid", errors=errors), "rigid")
+    # The parameters the plant flies with (the offset as the plant computes it from the errors).
+    return spec, initial_values(spec, {})
 
 
 def log_law():
