@@ -130,26 +130,7 @@ def _ramp_chunk(n_steps, lanes, tmp_path):
 
 def _numpy_judged(mon, t, idx, samples, ref):
     """BatchMonitor.update on (b, 32, n) samples, as the simulator feeds it."""
-    from tiltcas.flight.samples import ATTITUDE, COND, DET, OMEGA, VARPI, Z
-
-    with np.errstate(invalid="ignore", over="ignore"):
-        finite = np.isfinite(np.einsum("bkn->bn", samples))
-
-    def vec(cols):
-        return samples[:, cols, :].transpose(0, 2, 1)
-
-    return mon.update(
-        t,
-        idx,
-        attitude=vec(ATTITUDE),
-        z=samples[:, Z, :],
-        varpi=vec(VARPI),
-        omega=vec(OMEGA),
-        det=samples[:, DET, :],
-        cond=samples[:, COND, :],
-        finite=finite,
-        reference=ref,
-    )
+    return mon.update_samples(t, idx, samples, ref)
 
 
 def test_monitor_in_c_judges_like_the_numpy_monitor(tmp_path):

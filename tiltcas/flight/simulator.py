@@ -26,7 +26,7 @@ from tiltcas.budget import batch_estimate, check
 from tiltcas.errors import ParameterError
 from tiltcas.flight.closed_loop import unwrap_near
 from tiltcas.flight.results import FlightResult, block_copier
-from tiltcas.flight.samples import ATTITUDE, COND, DET, N_CL, N_SAMPLE, OMEGA, VARPI, SeriesRecorder, Z
+from tiltcas.flight.samples import N_CL, N_SAMPLE, VARPI, SeriesRecorder
 from tiltcas.flight.stability import BatchMonitor, Verdict
 from tiltcas.flight.starts import START_KINDS, initial_state, paper_initial_state
 from tiltcas.flight.vehicles import SpecParts, VehicleSpec, check_spec
@@ -658,29 +658,7 @@ class Simulator(SpecParts):
         how many samples to keep (up to its first event).
         """
         ref = self.reference.evaluate(t, offset)[:, 0:4]
-        # A NaN or an infinity anywhere in a sample makes the sum of its entries non-finite
-        # (the states are bounded by the divergence thresholds long before a sum overflows).
-        # (einsum, not a matmul: OpenBLAS's threads would spin against the C map's.)
-        with np.errstate(invalid="ignore", over="ignore"):
-            finite = np.isfinite(np.einsum("bkn->bn", samples))  # (b, n)
-
-        # (b, n, k) views of the component-major rows: each component is contiguous.
-        def vec(cols: slice) -> np.ndarray:
-            return samples[:, cols, :].transpose(0, 2, 1)
-
-        keep = mon.update(
-            t,
-            flights,
-            attitude=vec(ATTITUDE),
-            z=samples[:, Z, :],
-            varpi=vec(VARPI),
-            omega=vec(OMEGA),
-            det=samples[:, DET, :],
-            cond=samples[:, COND, :],
-            finite=finite,
-            reference=ref,
-        )
-        return ref, keep
+        return ref, mon.update_samples(t, flights, samples, ref)
 
     def _run_cvodes(self, gait, gains: Gains, x0, config, offset, record_every):
         dt, n_total = config.dt, config.n_steps

@@ -258,6 +258,34 @@ class BatchMonitor:
         """Boolean array: which flights have had an event."""
         return np.array([e is not None for e in self.events], dtype=bool)
 
+    def update_samples(self, t: np.ndarray, idx: np.ndarray, samples: np.ndarray, reference: np.ndarray):
+        """:meth:`update` on a chunk's samples (b, 32, n) in the layout of :mod:`tiltcas.flight.samples`.
+
+        A NaN or an infinity anywhere in a sample makes the sum of its entries non-finite
+        (the states are bounded by the divergence thresholds long before a sum overflows);
+        einsum, not a matmul, so that OpenBLAS's threads do not spin against a C map's.
+        """
+        from tiltcas.flight.samples import ATTITUDE, COND, DET, OMEGA, VARPI, Z
+
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = np.isfinite(np.einsum("bkn->bn", samples))  # (b, n)
+
+        def vec(cols: slice) -> np.ndarray:  # (b, n, k) views of the component-major rows
+            return samples[:, cols, :].transpose(0, 2, 1)
+
+        return self.update(
+            t,
+            idx,
+            attitude=vec(ATTITUDE),
+            z=samples[:, Z, :],
+            varpi=vec(VARPI),
+            omega=vec(OMEGA),
+            det=samples[:, DET, :],
+            cond=samples[:, COND, :],
+            finite=finite,
+            reference=reference,
+        )
+
     def update(
         self,
         t: np.ndarray,
