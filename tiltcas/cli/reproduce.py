@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+from tiltcas.figures import figures_in_background, wait_for_figures
+
 __all__ = ["register", "DESCRIPTION"]
 
 #: The description of ``tiltcas reproduce --help``.
@@ -124,7 +126,13 @@ def _run_stage(name: str, out: Path, quick: bool, progress: bool):
     kwargs = {"out": out, "quick": quick}
     if "progress" in inspect.signature(module.run).parameters:
         kwargs["progress"] = progress
-    return module.run(**kwargs)
+    result = module.run(**kwargs)
+    # The stage's figures are written by worker processes (figures_in_background) while it
+    # goes on; the report embeds them, so wait here, and count the wait as the stage's time.
+    t0 = time.perf_counter()
+    wait_for_figures()
+    result.seconds += time.perf_counter() - t0
+    return result
 
 
 def run(args: argparse.Namespace) -> int:
@@ -154,14 +162,15 @@ def run(args: argparse.Namespace) -> int:
         (staging / STORE_DIR).symlink_to(out.path / STORE_DIR, target_is_directory=True)
         bar = tqdm(stages, desc="reproduce", unit="stage", file=sys.stderr, disable=not progress)
         try:
-            for name in bar:
-                bar.set_postfix_str(name)
-                results.append(_run_stage(name, staging, args.quick, progress))
-                # Rewrite the report after each stage: an interrupted run keeps what it finished.
-                write_report(staging, results, time.perf_counter() - t0)
-                refused += out.publish(staging, skip=(STORE_DIR,))
-                _record_stores(out, foreign)
-                out.finish()
+            with figures_in_background():
+                for name in bar:
+                    bar.set_postfix_str(name)
+                    results.append(_run_stage(name, staging, args.quick, progress))
+                    # Rewrite the report after each stage: an interrupted run keeps what it finished.
+                    write_report(staging, results, time.perf_counter() - t0)
+                    refused += out.publish(staging, skip=(STORE_DIR,))
+                    _record_stores(out, foreign)
+                    out.finish()
         finally:  # interrupted in a stage: its stores are tiltcas's too (the resume reuses them)
             _record_stores(out, foreign)
             out.finish()

@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from tiltcas import figures
 from tiltcas.flight.simulator import FlightResult
 from tiltcas.model.dynamics import OUTPUTS
 
@@ -218,6 +219,9 @@ def plot_speeds(result: FlightResult, ax: Axes) -> Axes:
 def save_figure(fig: Figure, path: str | Path, formats: Iterable[str] = ("png",)) -> list[Path]:
     """Save a figure under ``path`` (suffix replaced per format) and close it.
 
+    Laid out once for every format; inside :func:`tiltcas.figures.figures_in_background` a
+    worker process writes it while this one goes on (:func:`tiltcas.figures.save_figure`).
+
     Parameters
     ----------
     fig : Figure
@@ -231,22 +235,7 @@ def save_figure(fig: Figure, path: str | Path, formats: Iterable[str] = ("png",)
     list of Path
         The files written.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    written = []
-    # Lay the figure out once (its layout engine and its tight box), then write every format
-    # with that layout and box: savefig(bbox_inches="tight") would run the layout engine
-    # twice and draw three times per format (a multi-panel figure's layout is most of it).
-    fig.draw_without_rendering()
-    bbox = fig.get_tightbbox().padded(plt.rcParams["savefig.pad_inches"])
-    if fig.get_layout_engine() is not None:
-        fig.set_layout_engine("none")  # keep the positions just computed
-    for fmt in formats:
-        target = path.with_suffix("." + fmt)
-        fig.savefig(target, dpi=130, bbox_inches=bbox)
-        written.append(target)
-    plt.close(fig)
-    return written
+    return figures.save_figure(fig, path, formats)
 
 
 def _title(result: FlightResult) -> str:
