@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -325,3 +327,32 @@ def test_cli_track_compare_flies_the_comparison_of_the_stage(capsys):
     assert all(f"| circle 1 10 | {c} |" in text for c in ("oafl", "oafl_qp", "nmpc"))
     assert main([*base, "--control-rate", "500", "--compare", "nmpc"]) == 2  # before any flight
     assert "control_rate" in capsys.readouterr().err
+
+
+def test_compare_flights_in_worker_processes_equal_the_serial_loop():
+    """Each (task, controller) flight is flown whole in one process: the same rows and series."""
+    from tiltcas.model.params import StabilityCriteria
+    from tiltcas.overactuated.track_compare import compare_flights
+
+    tasks = {"circle 1 10": ["circle", "1", "10"], "step 1 1 0": ["step", "1", "1", "0"]}
+    args = (0.3, tasks, ("gait_position", "oafl"))
+    crit = StabilityCriteria(settle_window=0.3)
+    serial, s_series = compare_flights(*args, criteria=crit)
+    parallel, p_series = compare_flights(*args, criteria=crit, workers=2)
+    assert [(r["task"], r["controller"]) for r in parallel] == [(r["task"], r["controller"]) for r in serial]
+    for a, b in zip(serial, parallel, strict=True):
+        a.pop("seconds"), b.pop("seconds")  # wall time, the one field that may differ
+        assert a == b
+    for task in tasks:
+        for ctrl in ("gait_position", "oafl", "reference"):
+            for key, value in s_series[task][ctrl].items():
+                np.testing.assert_array_equal(p_series[task][ctrl][key], value)
+
+
+def test_ordered_map_keeps_the_order_and_raises_the_first_failure():
+    from tiltcas.processes import ordered_map
+
+    assert ordered_map(math.sqrt, [4.0, 9.0, 16.0], workers=2) == [2.0, 3.0, 4.0]
+    assert ordered_map(math.sqrt, [4.0], workers=2) == [2.0]  # one task: this process
+    with pytest.raises(ValueError, match="math domain error"):
+        ordered_map(math.sqrt, [1.0, -1.0, 4.0], workers=2)

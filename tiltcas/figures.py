@@ -118,9 +118,14 @@ def _changed_rc() -> dict:
 
 
 def _worker_init() -> None:
+    import signal
+
     import matplotlib
 
     matplotlib.use("Agg")
+    # A terminal's Ctrl-C reaches the whole process group: the workers leave it to this
+    # process, which stops them in order (no traceback from each worker).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _save_pickled(blob: bytes, path: str, formats: tuple[str, ...], rc: dict) -> list[str]:

@@ -4,6 +4,8 @@
   ends when the process that started it ends, however it ends (SIGKILL included);
 * :func:`process_pool`, the pool every executor uses (``spawn``, workers tied to this
   process): one place, so no pool is started without the tie (the 4-D atlas's was);
+* :func:`ordered_map`, independent tasks over such a pool, results in the tasks' order
+  (the same numbers as a serial loop: each task is computed whole in one process);
 * :func:`ignoring_sigint`, for helper processes that this process stops itself (a Dask
   LocalCluster): started inside it, they ignore the terminal's Ctrl-C, which reaches the
   whole process group, and are closed in order by this process instead of dying with a
@@ -17,7 +19,7 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 
-__all__ = ["die_with_parent", "ignoring_sigint", "process_pool"]
+__all__ = ["die_with_parent", "ignoring_sigint", "ordered_map", "process_pool"]
 
 
 def die_with_parent(parent: int) -> None:
@@ -84,6 +86,38 @@ def process_pool(workers: int, initializer: Callable | None = None, initargs: tu
         initializer=_init_worker,
         initargs=(os.getpid(), initializer, tuple(initargs)),
     )
+
+
+def ordered_map(fn: Callable, tasks, workers: int = 1) -> list:
+    """``[fn(t) for t in tasks]``, over ``workers`` processes of :func:`process_pool` if more than one.
+
+    Each task runs whole in one process, so the results are those of the serial loop, in the
+    tasks' order, whatever ``workers`` is. ``fn`` and the tasks must pickle (``fn`` a module's
+    function). The first task to fail raises here, after the tasks already running end.
+
+    Parameters
+    ----------
+    fn : callable
+        Of one task.
+    tasks : iterable
+    workers : int
+        Processes (1, or a single task: this process, no pool).
+
+    Returns
+    -------
+    list
+    """
+    tasks = list(tasks)
+    if workers <= 1 or len(tasks) <= 1:
+        return [fn(t) for t in tasks]
+    with process_pool(min(workers, len(tasks))) as pool:
+        futures = [pool.submit(fn, t) for t in tasks]
+        try:
+            return [f.result() for f in futures]
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
 
 
 @contextlib.contextmanager

@@ -8,6 +8,7 @@ the figures and the rows, and builds the claims with the registry :data:`CLAIMS`
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -142,8 +143,12 @@ def run(out: str | Path = "out/dynamic_gaits", quick: bool = False) -> StageResu
     # The quick run's flights are shorter than the default 2 s settling window: judged over the
     # whole flight, said so (the full run keeps the default criteria).
     criteria = StabilityCriteria(settle_window=duration) if quick else StabilityCriteria()
+    # The (task, controller) flights side by side on every core (the same rows as one by one).
     rows, series = compare_flights(
-        duration, *((QUICK_TASKS, QUICK_CONTROLLERS) if quick else (TASKS, CONTROLLERS)), criteria=criteria
+        duration,
+        *((QUICK_TASKS, QUICK_CONTROLLERS) if quick else (TASKS, CONTROLLERS)),
+        criteria=criteria,
+        workers=os.cpu_count() or 1,
     )
     data = out / "dynamic_gaits.json"
     data.write_text(json.dumps(rows, indent=2))

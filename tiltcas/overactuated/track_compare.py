@@ -353,6 +353,7 @@ def compare_flights(
     controllers: tuple[str, ...] = CONTROLLERS,
     spec: VehicleSpec = VehicleSpec(),
     criteria: StabilityCriteria = StabilityCriteria(),
+    workers: int = 1,
 ) -> tuple[list[dict], dict[str, dict[str, dict]]]:
     """The rows of :func:`compare` and, per task and controller, the series flown.
 
@@ -370,6 +371,11 @@ def compare_flights(
     criteria : StabilityCriteria, optional
         Judges the position gait law's flights (a ``duration`` shorter than its settling
         window is refused).
+    workers : int, optional
+        Processes flying the (task, controller) pairs side by side (default 1: this
+        process); each flight is flown whole in one process, so the rows and series are
+        the same for any number. The NMPC's solve times are then measured beside another
+        flight.
 
     Returns
     -------
@@ -387,25 +393,34 @@ def compare_flights(
 
         check_judgeable(criteria, duration)  # the gait law's flights are judged, before any flight
 
-    def fly(name: str, rr: PositionReference) -> dict:
-        family = controller_entry(name, "track").family
-        if family == "gait_position":
-            return fly_gait(rr, duration, series=True, spec=s, criteria=criteria)
-        if family == "fl":
-            return fly_oafl(rr, duration, series=True, spec=s)
-        return fly_sampled(name, rr, duration, series=True, spec=s)
+    from tiltcas.processes import ordered_map
 
+    tasks = tasks or TASKS
+    jobs = [(ctrl, tuple(words), duration, s, criteria) for words in tasks.values() for ctrl in controllers]
+    flown = iter(ordered_map(_fly_task, jobs, workers))
     rows, series = [], {}
-    for name, words in (tasks or TASKS).items():
+    for name, words in tasks.items():
         ref = position_reference(words)
         per = series.setdefault(name, {})
         for ctrl in controllers:
-            d = fly(ctrl, ref)
+            d = next(flown)
             per[ctrl] = {k: np.asarray(d.pop(k)) for k in SERIES_KEYS}
             rows.append({"task": name, "controller": ctrl, **d, "design": design_block(s, ctrl)})
         t_ref = np.linspace(0.0, duration, 401)
         per["reference"] = {"t": t_ref, "position": ref.evaluate(t_ref)}
     return rows, series
+
+
+def _fly_task(job: tuple) -> dict:
+    """One (controller, task) flight of :func:`compare_flights`, with its series (a worker's task)."""
+    name, words, duration, spec, criteria = job
+    rr = position_reference(list(words))
+    family = controller_entry(name, "track").family
+    if family == "gait_position":
+        return fly_gait(rr, duration, series=True, spec=spec, criteria=criteria)
+    if family == "fl":
+        return fly_oafl(rr, duration, series=True, spec=spec)
+    return fly_sampled(name, rr, duration, series=True, spec=spec)
 
 
 def design_label(row: dict) -> str:
