@@ -129,7 +129,7 @@ def main() -> None:
         bench_plant(args.repeat, args.batch)
     if not args.skip_atlas:
         secs, grid = bench_robust(args.cases)  # the atlas command's batch and chunk
-        if args.baseline:  # explore's defaults (batch 8, chunk 16): the same numbers, slower
+        if args.baseline:  # the former explore defaults (batch 8, chunk 16): the same numbers, slower
             base_secs, base_grid = bench_robust(args.cases, 8, 16)
             same = all(
                 np.array_equal(a.fraction, b.fraction) and a.top_cause == b.top_cause

@@ -319,3 +319,27 @@ def test_sweep_killed_with_sigkill_resumes_and_recomputes_nothing(tmp_path, caps
     # Regression snapshot (the code's own output). Independent check of its reason, (0.2, 0.4) has
     # no feasible hover trim in the triangle: tests/test_claims_verdicts.py, trim typed from Eqs. (1)-(5).
     assert d["agree"] == 5  # trim start: (0.2, 0.4) has no feasible trim, the others hold the triangle
+
+
+@pytest.mark.parametrize("n", [1, 10, 15, 16, 17, 33, 60, 96, 130, 1000, 4097])
+@pytest.mark.parametrize("workers", [1, 2, 8])
+def test_chunk_bounds_cover_in_order_at_most_chunk_and_vector_wide(n, workers):
+    from tiltcas.codegen.backend import VECTOR_MIN_BATCH
+    from tiltcas.sweep.executors import chunk_bounds
+
+    bounds = chunk_bounds(n, 64, workers)
+    assert bounds[0][0] == 0 and bounds[-1][1] == n
+    assert all(a[1] == b[0] for a, b in zip(bounds[:-1], bounds[1:], strict=True))  # contiguous, in order
+    sizes = [b - a for a, b in bounds]
+    assert max(sizes) <= 64 and max(sizes) - min(sizes) <= 1
+    # As wide as the vectorised C needs wherever n allows it, and about four tasks a worker.
+    assert min(sizes) >= min(n, VECTOR_MIN_BATCH)
+    if n >= 4 * workers * 64:
+        assert len(bounds) >= 4 * workers
+
+
+def test_chunk_bounds_small_user_chunk():
+    from tiltcas.sweep.executors import chunk_bounds
+
+    assert [b - a for a, b in chunk_bounds(5, 3, 1)] == [2, 3]
+    assert chunk_bounds(0, 64, 2) == []

@@ -115,6 +115,7 @@ def test_the_cycle_finder_finds_a_planted_cycle():
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),
     ("outputs", "inputs", "budget", "processes", "progress", "text", "version"),
+    ("figures",),
     ("model",),
     ("conditions",),
     ("codegen",),

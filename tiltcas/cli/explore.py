@@ -66,12 +66,14 @@ def flight_errors_exit_1(run: Callable[[argparse.Namespace], int]) -> Callable[[
     return wrapped
 
 
-def add_sweep_options(p: argparse.ArgumentParser, batch_default: int = 8, chunk_default: int = 16) -> None:
+def add_sweep_options(p: argparse.ArgumentParser, batch_default: int = 64, chunk_default: int = 64) -> None:
     """Cases, configuration, executor and store options shared by the sweep commands.
 
     ``batch_default`` and ``chunk_default`` are the command's defaults of ``--batch`` and
-    ``--chunk`` (neither changes a result): ``explore`` asks for a few gaits at a time,
-    ``atlas`` for thousands at once (:data:`tiltcas.cli.atlas.ATLAS_BATCH`).
+    ``--chunk`` (neither changes a result): 64 for both commands, so a task flies as one
+    batch on the batch-vectorised C (:data:`tiltcas.cli.atlas.ATLAS_BATCH`); the runner
+    keeps tasks at 16 gaits or more where a round asks for that many
+    (:func:`tiltcas.sweep.executors.chunk_bounds`).
     """
     from tiltcas.conditions.families import FAMILIES
 

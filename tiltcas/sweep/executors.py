@@ -339,6 +339,38 @@ def make_executor(name: str, workers: int | None = None, address: str | None = N
     raise ParameterError("executor", name, "one of " + ", ".join(EXECUTORS))
 
 
+def chunk_bounds(n: int, chunk: int, workers: int) -> list[tuple[int, int]]:
+    """Split ``n`` gaits into tasks: ``[(start, stop), ...]``, in order, covering ``0..n``.
+
+    About four tasks per worker (so a worker that drew short flights takes another), each
+    at most ``chunk`` gaits but, where ``n`` allows, at least
+    :data:`tiltcas.codegen.backend.VECTOR_MIN_BATCH`: a smaller task would fly on the scalar
+    path instead of the batch-vectorised C (about twice the CPU per flight). Sizes differ
+    by at most one. Results never depend on the split.
+
+    Parameters
+    ----------
+    n : int
+        Gaits to fly.
+    chunk : int
+        Largest task.
+    workers : int
+        Workers of the executor.
+
+    Returns
+    -------
+    list of (int, int)
+    """
+    from tiltcas.codegen.backend import VECTOR_MIN_BATCH
+
+    if n <= 0:
+        return []
+    size = max(1, min(chunk, max(VECTOR_MIN_BATCH, math.ceil(n / (4 * max(1, workers))))))
+    tasks = max(1, n // size, math.ceil(n / max(1, chunk)))  # each >= size where n allows, <= chunk
+    edges = [i * n // tasks for i in range(tasks + 1)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
 class Runner:
     """The ``evaluate`` callable of the sweeps: store first, executor for the rest.
 
@@ -370,7 +402,7 @@ class Runner:
         config: SweepConfig,
         executor,
         store: ResultStore | None = None,
-        chunk: int = 16,
+        chunk: int = 64,
         progress: bool = True,
         desc: str = "flights",
     ) -> None:
@@ -427,14 +459,14 @@ class Runner:
         if missing:
             bar.total += len(missing)
             bar.refresh()
-            size = max(1, min(self.chunk, math.ceil(len(missing) / (4 * self.executor.workers))))
-            chunks = [list(missing[i : i + size]) for i in range(0, len(missing), size)]
+            bounds = chunk_bounds(len(missing), self.chunk, self.executor.workers)
+            chunks = [list(missing[a:b]) for a, b in bounds]
             missing_keys = [k for k in unique if k not in known]  # the keys of `missing`, in order
             for i, outs in self.executor.run(chunks, self.config):
                 if self.store is not None:
                     self.store.put_many(self.key, [o for o in outs if not is_transient(o)])
                 # One outcome per gait, in order (simulate_gaits): the chunk's keys are theirs.
-                ks = missing_keys[i * size : i * size + len(chunks[i])]
+                ks = missing_keys[bounds[i][0] : bounds[i][1]]
                 if len(outs) != len(ks):  # pragma: no cover - defensive: key each outcome itself
                     ks = [gait_key(o.gait) for o in outs]
                 known.update(zip(ks, outs, strict=True))

@@ -311,7 +311,7 @@ class SweepConfig(SpecParts):
     criteria: StabilityCriteria = field(default_factory=StabilityCriteria)
     spec: VehicleSpec = field(default_factory=VehicleSpec)
     backend: str = "auto"
-    batch: int = 8
+    batch: int = 64
     allocation: str = "exact"
     limits: CbfLimits | None = None
     law: ControlLaw = field(default_factory=ControlLaw)
