@@ -175,6 +175,51 @@ def rotorpy_rows(jobs: dict, cache: Path, workers: int = 1) -> dict:
     return out
 
 
+class _RotorpyRows:
+    """:func:`rotorpy_rows` in a thread of this process: ``result()`` waits for it.
+
+    Without rotorpy or a C compiler the rows are not flown and ``result()`` says why.
+    A daemon thread: an interrupted stage does not wait for RotorPy's flights (their
+    workers die with this process; the finished ones are in the cache).
+    """
+
+    def __init__(self, jobs: dict, gaits: list, cache: Path, workers: int) -> None:
+        import threading
+
+        self.gaits, self.seconds = gaits, 0.0
+        self._out: tuple = (None, "")
+        self._error: BaseException | None = None
+        t0 = time.perf_counter()
+        try:
+            from tiltcas.codegen import find_compiler
+            from tiltcas.flight.rotorpy_plant import require_rotorpy
+
+            require_rotorpy()
+            find_compiler()
+        except TiltcasError as exc:  # no rotorpy or no C compiler: the rows say why
+            self._out, self._thread = (None, str(exc)), None
+            return
+
+        def fly() -> None:
+            try:
+                flown = rotorpy_rows(jobs, cache, workers)
+                self._out = ({law: [flown[f"{law}/{n}"] for n, _ in gaits] for law, _ in LAWS}, "")
+            except BaseException as exc:  # noqa: BLE001 - raised again by result()
+                self._error = exc
+            self.seconds = time.perf_counter() - t0
+
+        self._thread = threading.Thread(target=fly, name="tiltcas-rotorpy-rows", daemon=True)
+        self._thread.start()
+
+    def result(self) -> tuple[dict | None, str]:
+        """``(rows by law, "")``, or ``(None, why they were not flown)``."""
+        if self._thread is not None:
+            self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._out
+
+
 def _summary(ideal, grid, configs) -> LawCondition:
     stable = robust = no_trim = total = 0
     judged = robust_judged = 0
@@ -253,6 +298,17 @@ def run(
 
     # The tuned row: tiltcas tune's gains for Gait 1 on the same spread (continuous loop).
     tuned = tune(GAIT_1, "integral", SPREAD, nv, seed, config=SimulationConfig(duration=20.0))
+    # Gaits 1 and 2 on RotorPy's plant, each law exported as C (the gains of its grid rows):
+    # started here, in worker processes beside the grid's flights (they need only the tuned
+    # gains); their outcomes are collected after the grid.
+    rp_gaits = [("Gait 1", GAIT_1)] if quick else [("Gait 1", GAIT_1), ("Gait 2", GAIT_2)]
+    jobs = {}
+    for law, _ in LAWS:
+        cfg = law_config(law, backend, tuned)
+        for name, gait in rp_gaits:
+            jobs[f"{law}/{name}"] = (cfg.law, cfg.gains, tuple(gait))
+    n_workers = 1 if executor == "serial" else (workers or os.cpu_count() or 1)
+    background = _RotorpyRows(jobs, rp_gaits, out / "store" / "robust_laws_rotorpy.json", n_workers)
     try:
         for law, law_label in LAWS:
             base = law_config(law, backend, tuned)
@@ -280,27 +336,8 @@ def run(
         ex.close()
         store.close()
 
-    # Gaits 1 and 2 on RotorPy's plant, each law exported as C (the gains of its grid rows).
-    rp_gaits = [("Gait 1", GAIT_1)] if quick else [("Gait 1", GAIT_1), ("Gait 2", GAIT_2)]
-    jobs = {}
-    for law, _ in LAWS:
-        cfg = law_config(law, backend, tuned)
-        for name, gait in rp_gaits:
-            jobs[f"{law}/{name}"] = (cfg.law, cfg.gains, tuple(gait))
-    tr = time.perf_counter()
-    rotorpy_note = ""
-    try:
-        from tiltcas.codegen import find_compiler
-        from tiltcas.flight.rotorpy_plant import require_rotorpy
-
-        require_rotorpy()
-        find_compiler()
-        n_workers = 1 if executor == "serial" else (workers or os.cpu_count() or 1)
-        flown = rotorpy_rows(jobs, out / "store" / "robust_laws_rotorpy.json", n_workers)
-        rotorpy = {law: [flown[f"{law}/{name}"] for name, _ in rp_gaits] for law, _ in LAWS}
-    except TiltcasError as exc:  # no rotorpy or no C compiler: the rows say why
-        rotorpy, rotorpy_note = None, str(exc)
-    seconds["rotorpy"] = time.perf_counter() - tr
+    rotorpy, rotorpy_note = background.result()  # the RotorPy flights started before the grid
+    seconds["rotorpy"] = background.seconds
 
     gains_text = {law: _gains_text(law, tuned) for law, _ in LAWS}
     ctx = LawsContext(
