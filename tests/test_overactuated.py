@@ -413,3 +413,22 @@ def test_compiled_fl_chunks_fly_the_virtual_machine_bit_for_bit(outputs):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert a.verdict == b.verdict
     assert np.abs(a.alpha_dot).max() > 1.0  # the tilts move: not a trivial flight
+
+
+def test_the_qp_allocation_flies_each_flight_from_the_same_solver_state():
+    """A flight of oafl_qp gives the same numbers whatever the allocator solved before.
+
+    OSQP keeps its warm start and its adapted rho between solves: without the reset at each
+    flight's start, the paper-start flight flown after a perturbed one differed from the same
+    flight flown first (the round-off reruns in a worker process then changed the base runs).
+    """
+    from tiltcas.model.params import StabilityCriteria
+    from tiltcas.overactuated.compare import Comparison
+
+    crit = StabilityCriteria(settle_window=0.5)
+    first = Comparison(criteria=crit).fly("oafl_qp", "paper", "rk4", 0.5)
+    other = Comparison(criteria=crit)
+    other.fly("oafl_qp", "perturbed", "rk4", 0.5)  # something else first, same controller
+    again = other.fly("oafl_qp", "paper", "rk4", 0.5)
+    for key in ("position", "attitude", "varpi", "alpha"):
+        np.testing.assert_array_equal(getattr(again, key), getattr(first, key))

@@ -165,7 +165,14 @@ def run(
     res = StageResult("overactuated", "Section 6.3: the eight-input comparison controllers (Figs. 24-27)")
     # Round-off reruns of every configuration; --quick reruns only the authors' FL (the
     # Fig. 27 claim's runs) to keep the quick reproduction short.
-    runs = Comparison().run(controllers, duration=duration, sensitivity=("oafl",) if quick else True)
+    # The full run flies the 28 reruns in a worker process beside the base runs (the same
+    # numbers, tested in the comparison's tests); the quick run's four are not worth a worker.
+    from tiltcas.codegen.vectorize import cpu_count
+
+    workers = 1 if quick else min(2, cpu_count())
+    runs = Comparison().run(
+        controllers, duration=duration, sensitivity=("oafl",) if quick else True, workers=workers
+    )
     rk4 = [r for r in runs if r.integrator == "rk4"]
     for fig, name in (
         (fig_attitude(rk4), "fig24_attitude"),

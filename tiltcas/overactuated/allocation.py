@@ -117,25 +117,45 @@ class QPAllocator:
         if w.shape != (N_U,) or np.any(~np.isfinite(w)) or np.any(w <= 0):
             raise ParameterError("weights", w.tolist(), "8 finite positive weights")
         self.W = w
-        settings = {"verbose": False, "eps_abs": tol, "eps_rel": tol, "polishing": True, "max_iter": 20000}
+        self._settings = {
+            "verbose": False,
+            "eps_abs": tol,
+            "eps_rel": tol,
+            "polishing": True,
+            "max_iter": 20000,
+        }
         n = N_U
-        a_pat = sp.vstack([_dense_csc(self.n_y, n), sp.eye(n)], format="csc")
-        self._a_pattern = a_pat
+        self._a_pattern = sp.vstack([_dense_csc(self.n_y, n), sp.eye(n)], format="csc")
+        self._p_pattern = sp.triu(_dense_csc(n, n), format="csc")
+        self.reset()
+        self._triu = np.triu_indices(n)
+        self._w_bounds = limits.w_bounds()  # the limits are frozen: once
+        self._ones = np.ones((1, n))
+
+    def reset(self) -> None:
+        """Set both OSQP solvers up afresh: each flight starts from the same solver state.
+
+        OSQP keeps its last iterate (warm start) and its adapted step size rho between
+        solves, so without this a flight's commands depended on the flights the same
+        allocator had solved before (within the tolerance, but enough to move a metric such
+        as the tilt travel of a flight from another start).
+        """
+        n, settings = N_U, self._settings
+        # Copies of the patterns: OSQP's setup may scale the arrays it is given in place, and
+        # its scaling (fixed at setup, from these values) must be the same at every reset.
         self._hard = osqp.OSQP()
         self._hard.setup(
-            sp.diags(w, format="csc"),
+            sp.diags(self.W, format="csc"),
             np.zeros(n),
-            a_pat,
+            self._a_pattern.copy(),
             -np.ones(self.n_y + n),
             np.ones(self.n_y + n),
             **settings,
         )
         self._soft = osqp.OSQP()
-        p_pat = sp.triu(_dense_csc(n, n), format="csc")
-        self._soft.setup(p_pat, np.zeros(n), sp.eye(n, format="csc"), -np.ones(n), np.ones(n), **settings)
-        self._triu = np.triu_indices(n)
-        self._w_bounds = limits.w_bounds()  # the limits are frozen: once
-        self._ones = np.ones((1, n))
+        self._soft.setup(
+            self._p_pattern.copy(), np.zeros(n), sp.eye(n, format="csc"), -np.ones(n), np.ones(n), **settings
+        )
 
     def box(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on u~ at state x: rate limits intersected with the one-sample state limits."""
@@ -247,8 +267,9 @@ class QPFLController:
         self._bound = None
 
     def reset(self) -> None:
-        """Forget the last command."""
+        """Forget the last command and the solvers' state (a new flight)."""
         self._last = None
+        self.allocator.reset()
 
     def _evaluate_terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(Delta, v - b) at x: the terms Function on arrays bound once to its buffer.
