@@ -21,7 +21,9 @@ import json
 import time
 from pathlib import Path
 
+from tiltcas.errors import TiltcasError
 from tiltcas.experiments.identification_claims import CLAIMS, IdentificationContext
+from tiltcas.processes import ordered_map
 from tiltcas.report import StageResult
 
 __all__ = ["TRUE_ERRORS", "TRUE_COM", "LOG_POLE", "LOG_CUTOFF", "offset_vehicle", "log_law", "run"]
@@ -73,6 +75,26 @@ def log_law():
     return ControlLaw("indi", cutoff=LOG_CUTOFF), default_gains("indi", LOG_POLE)[0]
 
 
+def _identify_task(job: tuple) -> tuple[str, object]:
+    """One identification (a worker's task): ``("ok", Identification)`` or ``("refused", dict)``."""
+    from tiltcas.identify.estimate import UnidentifiableError, identify
+
+    log, gait, known, settings = job
+    try:
+        kwargs = {} if settings is None else {"settings": settings}
+        return "ok", identify(log, gait, known, **kwargs)
+    except UnidentifiableError as exc:
+        return "refused", {"stage": exc.stage, "directions": exc.directions, "message": str(exc)}
+
+
+def _identified(done: tuple[str, object]):
+    """The Identification of a task that must not have been refused."""
+    kind, value = done
+    if kind != "ok":
+        raise TiltcasError(f"identification refused where the stage expects an estimate: {value['message']}")
+    return value
+
+
 def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageResult:
     """Fly, identify, refuse, check variants; write the vehicle file, the figure and the data.
 
@@ -93,7 +115,7 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
     from tiltcas.flight.simulator import Simulator
     from tiltcas.flight.starts import initial_state
     from tiltcas.flight.vehicles import PlantOptions, VehicleSpec, load_vehicle
-    from tiltcas.identify.estimate import Settings, UnidentifiableError, identify
+    from tiltcas.identify.estimate import Settings
     from tiltcas.identify.excite import fly_plan, multisine
     from tiltcas.identify.plots import validation_figure
     from tiltcas.identify.vehicle_file import variants_from_uncertainty, vehicle_file_text
@@ -108,19 +130,20 @@ def run(out: str | Path = "out", quick: bool = False, seed: int = 0) -> StageRes
     law, gains = log_law()
     _, ref = multisine(duration)
     log, _ = fly_plan(ref, spec, GAIT_1, duration, gains, seed=seed, law=law)
-    known = {k: truth[k] for k in ("m", "L", "com_z")}
-    ident = identify(log, GAIT_1, known)
-    refusal = ""
-    try:
-        identify(log, GAIT_1, {"m": truth["m"]}, settings=Settings(refine=False, holdout=0.0))
-    except UnidentifiableError as exc:
-        refusal = str(exc)
-    com_refusal = None
-    try:
-        identify(log, GAIT_1, {k: truth[k] for k in ("m", "L")})
-    except UnidentifiableError as exc:
-        com_refusal = {"stage": exc.stage, "directions": exc.directions, "message": str(exc)}
-    by_inertia = identify(log, GAIT_1, {k: truth[k] for k in ("m", "Ixx", "com_z")})
+    # The four identifications of the same log, side by side on the cores (each whole in one
+    # process: the same numbers as one after the other).
+    jobs = [
+        (log, GAIT_1, {k: truth[k] for k in ("m", "L", "com_z")}, None),
+        (log, GAIT_1, {"m": truth["m"]}, Settings(refine=False, holdout=0.0)),  # refused: scale
+        (log, GAIT_1, {k: truth[k] for k in ("m", "L")}, None),  # refused: com_z
+        (log, GAIT_1, {k: truth[k] for k in ("m", "Ixx", "com_z")}, None),
+    ]
+    from tiltcas.codegen.vectorize import cpu_count
+
+    done = ordered_map(_identify_task, jobs, min(2, cpu_count()))
+    ident, by_inertia = _identified(done[0]), _identified(done[3])
+    refusal = done[1][1]["message"] if done[1][0] == "refused" else ""
+    com_refusal = done[2][1] if done[2][0] == "refused" else None
     (out / "data").mkdir(parents=True, exist_ok=True)
     vfile = out / "data" / "identified_vehicle.toml"
     vfile.write_text(vehicle_file_text(ident, vfile, spec.vehicle.g))

@@ -166,10 +166,10 @@ def run(
     # Round-off reruns of every configuration; --quick reruns only the authors' FL (the
     # Fig. 27 claim's runs) to keep the quick reproduction short.
     # The full run flies the 28 reruns in a worker process beside the base runs (the same
-    # numbers, tested in the comparison's tests); the quick run's four are not worth a worker.
+    # numbers, tested in the comparison's tests); the quick run's four too (1.5 s less).
     from tiltcas.codegen.vectorize import cpu_count
 
-    workers = 1 if quick else min(2, cpu_count())
+    workers = min(2, cpu_count())
     runs = Comparison().run(
         controllers, duration=duration, sensitivity=("oafl",) if quick else True, workers=workers
     )
