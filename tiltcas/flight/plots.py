@@ -15,9 +15,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 
-from tiltcas import figures
+from tiltcas.figures import save_figure  # in this process, or in workers (tiltcas.figures)
 from tiltcas.flight.simulator import FlightResult
 from tiltcas.model.dynamics import OUTPUTS
 
@@ -214,28 +213,6 @@ def plot_speeds(result: FlightResult, ax: Axes) -> Axes:
     _mark_failure(ax, result)
     _legend_right(ax, overlap_note(coincident_groups(series), "rad/s"))
     return ax
-
-
-def save_figure(fig: Figure, path: str | Path, formats: Iterable[str] = ("png",)) -> list[Path]:
-    """Save a figure under ``path`` (suffix replaced per format) and close it.
-
-    Laid out once for every format; inside :func:`tiltcas.figures.figures_in_background` a
-    worker process writes it while this one goes on (:func:`tiltcas.figures.save_figure`).
-
-    Parameters
-    ----------
-    fig : Figure
-    path : str or Path
-        Target; its suffix is replaced by each format.
-    formats : iterable of str
-        e.g. ``("png", "pdf")``.
-
-    Returns
-    -------
-    list of Path
-        The files written.
-    """
-    return figures.save_figure(fig, path, formats)
 
 
 def _title(result: FlightResult) -> str:
