@@ -186,7 +186,7 @@ class _RotorpyRows:
     def __init__(self, jobs: dict, gaits: list, cache: Path, workers: int) -> None:
         import threading
 
-        self.gaits, self.seconds = gaits, 0.0
+        self.seconds = 0.0
         self._out: tuple = (None, "")
         self._error: BaseException | None = None
         t0 = time.perf_counter()
