@@ -15,6 +15,9 @@ interleaved:
   (what the vectorised C did before issue 25, to have the SX virtual machine's bits);
 * ``division``: every ``atan2(y, x)`` replaced by ``y / x``: its numbers are wrong, it
   exists only to time the rest;
+* ``8 lanes``: ``shared`` with blocks of 8 flights instead of
+  :data:`~tiltcas.codegen.vectorize.DEFAULT_LANES` (the same bits: each lane is a flight),
+  to keep the choice of the default measured;
 
 and the libm ``atan2`` calls alone: the same arguments (taken from a flight) in a C loop.
 
@@ -126,6 +129,8 @@ def main() -> None:
         table["OP_ATAN2"] = expr
         with mock.patch.object(vectorize, "_BINARY", table):
             variants[label] = vectorize.vector_chunk(step, N_STEPS)
+    if exact.lanes != 8:
+        variants["8 lanes"] = vectorize.vector_chunk(step, N_STEPS, lanes=8)
     z, alloc, gmat, offs = chunk_inputs(sim, args.batch)
     mon = BatchMonitor(StabilityCriteria(), N_STEPS * DT, args.batch)
     t = np.arange(N_STEPS) * DT
@@ -158,7 +163,10 @@ def main() -> None:
         ("judged", "shared atan2 + monitor in C "),
         ("libm", "libm atan2, one call a lane "),
         ("division", "atan2 -> division (timing) "),
+        ("8 lanes", "shared atan2, 8 lanes       "),
     ):
+        if name not in per:
+            continue
         print(f"vectorised chunk, {label}: {per[name] * 1e3:.3f} ms CPU per 20 s flight (raw C)")
     print(
         f"  atan2's share: shared {(per['shared'] - per['division']) * 1e3:.3f} ms, "

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from tiltcas.errors import ParameterError
 from tiltcas.flight.stability import CAUSES, Monitor, assess, wrap_angle
 from tiltcas.model.params import StabilityCriteria
 
@@ -213,6 +214,54 @@ def test_monitor_in_c_judges_like_the_numpy_monitor(tmp_path):
         "attitude_limit",
         "diverged",
     }
+
+
+def test_judged_chunk_writes_into_a_longer_buffer_the_same_samples(tmp_path):
+    """``out=``: the samples land in a caller's (b, 32, n) view of a longer buffer, same bits.
+
+    Flights end at different steps (their later samples zero, as in a block of its own);
+    the slots outside the view are not touched; two threads write their column ranges.
+    A buffer of another shape, dtype or layout is refused before anything is written.
+    """
+    from tiltcas.codegen.vectorize import VectorChunk
+    from tiltcas.flight.samples import COND, DET, VARPI
+    from tiltcas.flight.stability import BatchMonitor
+
+    _needs_cc()
+    rng = np.random.default_rng(5)
+    batch, n, dt = 21, 30, 0.05
+    z0 = np.zeros((32, batch))
+    z0[VARPI] = np.array([-300.0, 300.0, -300.0, 300.0])[:, None]
+    z0[DET], z0[COND] = 1.0, 10.0
+    p = rng.normal(0, 1, (32, batch)) * 0.01
+    p[VARPI.start + 1] = -rng.uniform(0.0, 400.0, batch)  # varpi2 through zero at its own time
+    lone = _ramp_chunk(n, 4, tmp_path)
+    vc = VectorChunk(lone.library, "tiltcas_vec", 32, [32], 32, n, threads=2)
+    t = np.arange(n) * dt
+    ref = np.zeros((n, 4))
+    mon = BatchMonitor(StabilityCriteria(), 10.0, batch)
+    z_a, S_a, k_a, c_a, st_a = vc.judged(z0, p, dt, t=t, reference=ref, **mon.c_arguments(np.arange(batch)))
+    buf = np.full((batch + 2, 32, n + 9), 7.0)
+    view = buf[1 : batch + 1, :, 4 : 4 + n]
+    z_b, S_b, k_b, c_b, st_b = vc.judged(
+        z0, p, dt, t=t, reference=ref, **mon.c_arguments(np.arange(batch)), out=view
+    )
+    assert S_b is view and 0 < k_a.min() < n and k_a.max() == n  # some flights end, some not
+    np.testing.assert_array_equal(view, S_a.T.reshape(batch, 32, n))
+    for x, y in ((z_a, z_b), (k_a, k_b), (c_a, c_b), (st_a, st_b)):
+        np.testing.assert_array_equal(x, y)
+    outside = np.ones(buf.shape, dtype=bool)
+    outside[1 : batch + 1, :, 4 : 4 + n] = False
+    assert np.all(buf[outside] == 7.0)
+    args = mon.c_arguments(np.arange(batch))
+    for bad in (
+        np.zeros((batch, 32, n + 1)),  # shape
+        np.zeros((batch, 32, n), dtype=np.float32),  # dtype
+        np.zeros((batch, 32, 2 * n))[:, :, ::2],  # last axis not contiguous
+        np.zeros((32, batch, n)).transpose(1, 0, 2),  # flights not ns * ld apart
+    ):
+        with pytest.raises(ParameterError, match="out"):
+            vc.judged(z0, p, dt, t=t, reference=ref, **args, out=bad)
 
 
 def test_flights_judged_in_c_have_the_verdicts_of_the_numpy_monitor(monkeypatch):

@@ -53,8 +53,15 @@ __all__ = [
     "vector_chunk",
 ]
 
-#: Flights per block (lanes of every work variable): one AVX-512 register, two AVX2 ones.
-DEFAULT_LANES = 8
+#: Flights per block (lanes of every work variable): one AVX2 register, half an AVX-512
+#: one. Every instruction of the step is a loop over the lanes through the work vector in
+#: memory, so a block's work vector (205 slots for the paper's step) stays in the level-1
+#: cache at 4 lanes (6.5 kB) better than at 8 (13 kB): on this 2-core AMD EPYC (AVX2), the
+#: raw 2000-step chunk of 64 flights took 0.75-0.91 ms of CPU per flight at 4 lanes
+#: against 1.05-1.17 at 8 (interleaved builds, ``benchmarks/bench_vector_floor.py``); 2
+#: lanes took 2.0-2.5 ms. The lanes change no number (each lane is its own flight). Not
+#: measured on an AVX-512 machine.
+DEFAULT_LANES = 4
 
 #: Flags of the vectorised library. ``-O3`` turns on gcc's loop vectoriser;
 #: ``-ffp-contract=off`` forbids fusing a multiply and an add into one FMA (one rounding
@@ -341,17 +348,19 @@ static void judge_block(const double* restrict sb, int j, const monitor_t* mo, c
 
 /* Steps n_steps RK4 steps of `batch` flights (columns), the layout of the compiled
  * chunk: z0 and z_end are NX x batch, params[i] is p_sizes[i] x batch (column-major),
- * S is n_steps x (NS batch) column-major (flight-major, then component, then step).
+ * S is ld x (NS batch) column-major (flight-major, then component, then step; ld >=
+ * n_steps: the series of one component of one flight are ld doubles apart, so that a
+ * caller's longer buffer takes the samples in place).
  * With a monitor, a flight is judged after each step and no longer stepped after its
  * event (k_event: its step, n_steps if none; its later samples are zero), and a block
  * of lanes stops once all its flights have had theirs. */
 static int run_chunk(const double* z0, const double* const* params, double dt, int batch, int n_steps,
-                     double* z_end, double* S, const monitor_t* mo) {{
+                     double* z_end, double* S, size_t ld, const monitor_t* mo) {{
   double zb[2][NX * LANES], pb[NP > 0 ? NP : 1][{p_max} * LANES], dtb[LANES];
   double sb[NS * LANES];
   int b0, l, k, i, j, cur;
-  size_t m = (size_t)n_steps;
-  if (batch < 0 || n_steps < 1) return 1;
+  const size_t m = ld;
+  if (batch < 0 || n_steps < 1 || ld < (size_t)n_steps) return 1;
   for (l = 0; l < LANES; ++l) dtb[l] = dt;
   for (b0 = 0; b0 < batch; b0 += LANES) {{
     int nl = batch - b0 < LANES ? batch - b0 : LANES, live = nl;
@@ -400,16 +409,16 @@ static int run_chunk(const double* z0, const double* const* params, double dt, i
 }}
 
 int {name}_chunk(const double* z0, const double* const* params, double dt,
-                 int batch, int n_steps, double* z_end, double* S) {{
-  return run_chunk(z0, params, dt, batch, n_steps, z_end, S, NULL);
+                 int batch, int n_steps, double* z_end, double* S, long ld) {{
+  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, NULL);
 }}
 
 int {name}_chunk_judged(const double* z0, const double* const* params, double dt, int batch, int n_steps,
-                        double* z_end, double* S, const double* ref, const double* t, const double* crit,
-                        const int* lay, double* ms, int* k_event, int* cause) {{
+                        double* z_end, double* S, long ld, const double* ref, const double* t,
+                        const double* crit, const int* lay, double* ms, int* k_event, int* cause) {{
   monitor_t mo;
   mo.ref = ref; mo.t = t; mo.crit = crit; mo.lay = lay; mo.ms = ms; mo.k_event = k_event; mo.cause = cause;
-  return run_chunk(z0, params, dt, batch, n_steps, z_end, S, &mo);
+  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, &mo);
 }}
 
 int {name}_lanes(void) {{ return LANES; }}
@@ -503,6 +512,7 @@ class VectorChunk:
             ctypes.c_int,
             ctypes.c_void_p,
             ctypes.c_void_p,
+            ctypes.c_long,
         ]
         self._judged = getattr(self._lib, f"{name}_chunk_judged")
         self._judged.restype = ctypes.c_int
@@ -537,6 +547,7 @@ class VectorChunk:
         criteria: np.ndarray,
         layout: np.ndarray,
         state: np.ndarray,
+        out: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Run the chunk with the stability monitor in C, judging every sample as it is made.
 
@@ -558,6 +569,10 @@ class VectorChunk:
             Indices of z, omega, varpi, det, cond, attitude in a sample, and its size.
         state : ndarray (B, 13)
             The monitor's running summaries of each flight; a copy is updated and returned.
+        out : ndarray (B, ns, n_steps), optional
+            Where to write the samples, in place of a new ``S``: a view of a longer buffer
+            (the series recorder's), its last axis contiguous and its first two evenly
+            strided (``out.strides[0] == ns * out.strides[1]``); then ``S`` is ``out``.
 
         Returns
         -------
@@ -587,10 +602,28 @@ class VectorChunk:
         k_event = np.empty(batch, dtype=np.int32)
         cause = np.empty(batch, dtype=np.int32)
         mon = (t, ref, crit, lay, ms, k_event, cause)
-        z_end, S = self._run(z0, rest, mon)
+        z_end, S = self._run(z0, rest, mon, out)
         return z_end, S, k_event.astype(int), cause.astype(int), ms
 
-    def _run(self, z0: object, rest: tuple, mon: tuple | None) -> tuple[np.ndarray, np.ndarray]:
+    def _samples_into(self, out: np.ndarray, batch: int) -> int:
+        """The leading dimension (doubles between a flight's components) of a caller's buffer."""
+        shape = (batch, self.ns, self.n_steps)
+        if not isinstance(out, np.ndarray) or out.dtype != np.float64 or out.shape != shape:
+            raise ParameterError(
+                "out", getattr(out, "shape", type(out).__name__), f"a float64 array of shape {shape}"
+            )
+        if not out.flags.writeable:
+            raise ParameterError("out", "a read-only array", "a writeable array")
+        s0, s1, s2 = out.strides
+        if s2 != 8 or s1 % 8 or s1 < 8 * self.n_steps or (batch > 1 and s0 != self.ns * s1):
+            raise ParameterError(
+                "out.strides", out.strides, "a contiguous last axis and flights ns * ld apart (ld >= n_steps)"
+            )
+        return s1 // 8
+
+    def _run(
+        self, z0: object, rest: tuple, mon: tuple | None, out: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         if len(rest) != len(self.p_sizes) + 1:
             raise ParameterError("args", 1 + len(rest), f"{len(self.p_sizes) + 2} inputs")
         z = np.asarray(z0, dtype=float)
@@ -604,7 +637,12 @@ class VectorChunk:
         if mon is not None and mon[4].shape[0] != batch:
             raise ParameterError("state", mon[4].shape, f"({batch}, 13)")
         z_end = np.empty((self.nx, batch), order="F")
-        S = np.empty((self.n_steps, self.ns * batch), order="F")
+        if out is None:
+            S = np.empty((self.n_steps, self.ns * batch), order="F")
+            ld, base = self.n_steps, S.ctypes.data
+        else:
+            ld = self._samples_into(out, batch)
+            S, base = out, out.ctypes.data
         n_thr = max(1, min(self.threads, batch // self.lanes))
         bounds = np.linspace(0, batch, n_thr + 1).astype(int)
         bounds = [int(self.lanes * round(b / self.lanes)) for b in bounds[:-1]] + [batch]
@@ -620,7 +658,8 @@ class VectorChunk:
                 hi - lo,
                 self.n_steps,
                 z_end[:, lo:hi].ctypes.data,
-                S[:, self.ns * lo : self.ns * hi].ctypes.data,
+                base + 8 * self.ns * ld * lo,
+                ld,
             )
             if mon is None:
                 return self._fn(*args)

@@ -71,6 +71,19 @@ class SeriesRecorder:
         self.count = np.zeros(batch, dtype=int)  # slots in use per flight
         self.off_grid = np.zeros(batch, dtype=bool)  # whether the last slot is off the grid
 
+    def in_place(self, k0: int, flights: np.ndarray, n: int) -> np.ndarray | None:
+        """The buffer's (b, 32, n) view for samples ``k0 ...`` of ``flights``, to be written in place.
+
+        For a chunk that keeps every sample (``every == 1``) of a contiguous range of
+        flights, the chunk can write its samples straight into the buffer (no block of
+        its own, no copy): :meth:`add` then finds them there. None otherwise.
+        """
+        if self.every != 1 or flights.size == 0 or flights[-1] - flights[0] + 1 != flights.size:
+            return None
+        if k0 < 0 or k0 + n > self.slots:
+            return None
+        return self.samples[int(flights[0]) : int(flights[-1]) + 1, :, k0 : k0 + n]
+
     def add(
         self,
         k0: int,
@@ -87,7 +100,9 @@ class SeriesRecorder:
         rows = slice(int(flights[0]), int(flights[-1]) + 1) if contiguous else flights
         if every == 1:
             self.t[k0 : k0 + n], self.reference[k0 : k0 + n] = t, ref
-            self.samples[rows, :, k0 : k0 + n] = samples
+            dest = self.samples[rows, :, k0 : k0 + n]
+            if not (isinstance(rows, slice) and _same_view(dest, samples)):  # written in place
+                self.samples[rows, :, k0 : k0 + n] = samples
         else:
             first = -k0 % every  # the chunk's first grid sample (a sweep's chunks hold one or none)
             if first < n:
@@ -138,3 +153,13 @@ class SeriesRecorder:
         if self.off_grid[i]:
             t[n - 1], ref[n - 1] = self.last_t[i], self.last_reference[i]
         return self._views(t, ref, self.samples[i, :, :n].T)  # (n, 32) view
+
+
+def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two arrays are the same view of the same memory (same start, shape, strides)."""
+    return (
+        isinstance(b, np.ndarray)
+        and a.shape == b.shape
+        and a.strides == b.strides
+        and a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
+    )

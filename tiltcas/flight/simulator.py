@@ -590,10 +590,12 @@ class Simulator(SpecParts):
             judged = getattr(fn, "judged", None) if C_MONITOR else None
             if judged is not None:  # the vectorised C judges each sample as it makes it
                 ref = self.reference.evaluate(t, offset)[:, 0:4]
+                out = rec.in_place(done_steps, alive, m)  # straight into the recorder, if it can
                 z_end, samples, k_event, cause, state = judged(
-                    *args, t=t, reference=ref, **mon.c_arguments(alive)
+                    *args, t=t, reference=ref, **mon.c_arguments(alive), out=out
                 )
-                samples = np.asarray(samples).T.reshape(b, N_SAMPLE, m)  # a view, as below
+                if out is None:
+                    samples = np.asarray(samples).T.reshape(b, N_SAMPLE, m)  # a view, as below
                 ref_keep = ref, mon.absorb(t, alive, k_event, cause, state, samples, ref)
                 n_next = _next_chunk(n_chunk, m, b, bool(np.all(k_event >= m)))
             else:
