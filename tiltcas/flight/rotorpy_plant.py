@@ -40,6 +40,7 @@ call without it raises :class:`tiltcas.errors.ParameterError` naming the package
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from types import ModuleType
 from typing import Any
@@ -319,6 +320,7 @@ def tilted_multirotor_class() -> type:
             """Tilt the rotors to ``alpha`` (rad)."""
             self.alpha = as_gait(alpha, "alpha")
             self.rotor_axes = rotor_axes_of(self.alpha, self.vehicle)  # (4, 3)
+            self._wrench_terms = None  # the constants of compute_body_wrench, as floats
 
         def step(self, state: dict, control: dict, t_step: float) -> dict:
             if self.ideal_motors:
@@ -336,33 +338,65 @@ def tilted_multirotor_class() -> type:
         def compute_body_wrench(
             self, body_rates: np.ndarray, rotor_speeds: np.ndarray, body_airspeed_vector: np.ndarray
         ) -> tuple[np.ndarray, np.ndarray]:
-            n = self.rotor_axes.T  # (3, 4): column i is n_i
-            local = (
-                body_airspeed_vector[:, np.newaxis] + Multirotor.hat_map(body_rates) @ self.rotor_geometry.T
-            )
-            thrust = self.k_eta * rotor_speeds**2 * n
-            if self.aero:
-                D = -Multirotor._norm(body_airspeed_vector) * self.drag_matrix @ body_airspeed_vector
-                axial = np.sum(n * local, axis=0)  # (4,) airspeed along each axis
-                inplane = local - n * axial
-                H = -rotor_speeds * (self.k_d * inplane + self.k_z * n * axial)
-                M_flap = -self.k_flap * rotor_speeds * _cross(local, n)
-                thrust = thrust + self.k_h * np.sum(inplane**2, axis=0) * n
-            else:
-                D = np.zeros(3)
-                H = np.zeros((3, self.num_rotors))
-                M_flap = np.zeros((3, self.num_rotors))
-            M_force = np.sum(_cross(self.rotor_geometry.T, thrust + H), axis=1)
-            M_yaw = self.rotor_dir * self.k_m * rotor_speeds**2 * n
-            return np.sum(thrust + H, axis=1) + D, M_force + np.sum(M_yaw + M_flap, axis=1)
+            """Body force and moment of the tilted rotors (RotorPy's formulas about each n_i).
+
+            Per rotor i at r_i, spinning at w_i about n_i, with local airspeed l_i = v + omega x r_i:
+            thrust k_eta w_i^2 n_i, and with aerodynamics the in-plane drag
+            -w_i (k_d l_perp + k_z n_i (n_i . l_i)), the flapping moment -k_flap w_i (l_i x n_i),
+            translational lift k_h |l_perp|^2 n_i and the body's parasitic drag
+            -|v| D v; the yaw moment d_i k_m w_i^2 n_i. Written on Python floats, rotor by rotor:
+            it is called at every stage of every step of a RotorPy flight (45,000 times in a 20 s
+            flight), where NumPy on (3, 4) arrays spent some 130 us a call in overheads (a
+            third of the flight); tests/test_rotorpy_plant.py checks it against RotorPy's formula
+            evaluated in each rotor's own frame.
+            """
+            if self._wrench_terms is None:
+                self._wrench_terms = (
+                    self.rotor_axes.tolist(),
+                    np.asarray(self.rotor_geometry, dtype=float).tolist(),
+                    np.asarray(self.rotor_dir, dtype=float).ravel().tolist(),
+                    np.asarray(self.drag_matrix, dtype=float).tolist() if self.aero else None,
+                )
+            axes, arms, dirs, drag = self._wrench_terms
+            p, q, r = (float(c) for c in body_rates)
+            vx, vy, vz = (float(c) for c in body_airspeed_vector)
+            k_eta, k_m = float(self.k_eta), float(self.k_m)
+            fx = fy = fz = mx = my = mz = 0.0
+            aero = bool(self.aero)
+            if aero:
+                k_d, k_z, k_flap, k_h = float(self.k_d), float(self.k_z), float(self.k_flap), float(self.k_h)
+            speeds = np.asarray(rotor_speeds, dtype=float).tolist()
+            for (nx, ny, nz), (rx, ry, rz), d, w in zip(axes, arms, dirs, speeds, strict=True):
+                w2 = w * w
+                t = k_eta * w2
+                gx, gy, gz = t * nx, t * ny, t * nz  # the rotor's force, thrust first
+                yx, yy, yz = d * k_m * w2 * nx, d * k_m * w2 * ny, d * k_m * w2 * nz  # its moment
+                if aero:
+                    lx, ly, lz = vx + (q * rz - r * ry), vy + (r * rx - p * rz), vz + (p * ry - q * rx)
+                    ax_ = nx * lx + ny * ly + nz * lz  # airspeed along the axis
+                    ix, iy, iz = lx - nx * ax_, ly - ny * ax_, lz - nz * ax_  # in the rotor's plane
+                    lift = k_h * (ix * ix + iy * iy + iz * iz)
+                    gx += lift * nx - w * (k_d * ix + k_z * nx * ax_)
+                    gy += lift * ny - w * (k_d * iy + k_z * ny * ax_)
+                    gz += lift * nz - w * (k_d * iz + k_z * nz * ax_)
+                    c = -k_flap * w
+                    yx += c * (ly * nz - lz * ny)
+                    yy += c * (lz * nx - lx * nz)
+                    yz += c * (lx * ny - ly * nx)
+                fx, fy, fz = fx + gx, fy + gy, fz + gz
+                mx += (ry * gz - rz * gy) + yx
+                my += (rz * gx - rx * gz) + yy
+                mz += (rx * gy - ry * gx) + yz
+            if aero:
+                speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+                (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = drag
+                fx -= speed * (d00 * vx + d01 * vy + d02 * vz)
+                fy -= speed * (d10 * vx + d11 * vy + d12 * vz)
+                fz -= speed * (d20 * vx + d21 * vy + d22 * vz)
+            return np.array([fx, fy, fz]), np.array([mx, my, mz])
 
     TiltedMultirotor.__module__ = __name__
     return TiltedMultirotor
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Column-wise cross products of two (3, n) arrays (np.cross costs ten times more here)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def __getattr__(name: str) -> Any:  # PEP 562: the class without importing rotorpy at import
