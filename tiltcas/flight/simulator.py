@@ -68,8 +68,9 @@ C_MONITOR = True
 
 #: Smallest batch that takes the vectorised C once it is loaded (:meth:`Simulator._vectorize`):
 #: one block of lanes runs whatever the batch, so from 3 flights on it costs less per flight
-#: than CasADi's scalar C (8 lanes: 0.18 against 0.22 ms per flight and 200 steps; 1 and 2
-#: flights: 0.53 and 0.26 against 0.25 and 0.23).
+#: than CasADi's scalar C (measured with blocks of 8 lanes: 0.18 against 0.22 ms per flight
+#: and 200 steps; 1 and 2 flights: 0.53 and 0.26 against 0.25 and 0.23; blocks are 4 lanes
+#: now, which only makes a small batch's padding cheaper).
 VECTOR_SMALL_BATCH = 3
 
 #: Largest sample block of a chunk that grows while no flight of its batch ended
