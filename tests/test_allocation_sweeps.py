@@ -235,3 +235,19 @@ def test_eight_input_comparison_claim_names_the_failing_gait():
     c = cbf_qp_against_eight_input_qp(bad)
     assert c.verdict == "differs" and "gait2 (x_y at 4.50 s)" in c.reason and "25.0 %" in c.ours
     assert cbf_qp_against_eight_input_qp(AllocationContext([], [], CbfLimits(), True)) is None
+
+
+def test_allocation_stage_flies_compiled_c_only_where_a_compiler_is_found(monkeypatch):
+    """The full stage's backend: compiled C with a compiler, the SX virtual machine without one."""
+    import tiltcas.codegen as codegen
+    from tiltcas.errors import CompilerNotFoundError
+    from tiltcas.experiments import allocation
+
+    monkeypatch.setattr(codegen, "find_compiler", lambda cc=None: "/usr/bin/cc")
+    assert allocation._backend() == "compiled"
+
+    def missing(cc=None):
+        raise CompilerNotFoundError("no C compiler found")
+
+    monkeypatch.setattr(codegen, "find_compiler", missing)
+    assert allocation._backend() == "sx"

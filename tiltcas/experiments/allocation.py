@@ -85,6 +85,18 @@ def _row(name, gait, gains_name, alloc, result, report=None) -> dict:
     return d
 
 
+def _backend() -> str:
+    """``"compiled"`` if a C compiler is found, else ``"sx"``."""
+    from tiltcas.codegen import find_compiler
+    from tiltcas.errors import TiltcasError
+
+    try:
+        find_compiler()
+    except TiltcasError:
+        return "sx"
+    return "compiled"
+
+
 def _triangle_grid(step: float) -> np.ndarray:
     from tiltcas.conditions.families import TRIANGLE_62
     from tiltcas.sweep.atlas import in_triangle
@@ -120,7 +132,11 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     res = StageResult("allocation", "Saturation-aware allocation: the cbf-qp safety filter")
-    sim = Simulator()
+    # The full run flies in compiled C where a compiler is found: the filter is then PDAS
+    # warm-started from U_fl (the same optimum as the SX enumeration, to round-off), some
+    # 20x less CPU a flight than the SX virtual machine; the quick run (CI) stays on the
+    # virtual machine, with no compilation of the filter's step.
+    sim = Simulator(backend="sx" if quick else _backend())
     cs = CbfSimulator(sim)
     lim = CbfLimits()
     cfg = SimulationConfig(duration=duration)
