@@ -120,7 +120,7 @@ def _family_figures(
     for k, (case, col, s) in enumerate(zip(cases, colors, surfaces, strict=True)):
         A2, A4 = np.meshgrid(s.alpha2, s.alpha4)
         axm = fig.add_subplot(gs[0, k], sharey=maps[0] if maps else None)
-        mesh = axm.pcolormesh(A2, A4, s.values, cmap="RdBu_r", norm=norm, shading="auto")
+        mesh = axm.pcolormesh(A2, A4, s.values, cmap="RdBu_r", norm=norm, shading="auto", rasterized=True)
         if np.nanmin(s.values) < 0 < np.nanmax(s.values):
             axm.contour(A2, A4, s.values, levels=[0.0], colors="k", linewidths=1.0)
         axm.set_aspect("equal")

@@ -92,6 +92,7 @@ def slice_figure(
         cmap=ListedColormap(colours),
         vmin=-0.5,
         vmax=len(cats) - 0.5,
+        rasterized=True,  # one image in the PDF, not a vector quad per cell
     )
     ax.plot([point[i]], [point[j]], "w*", ms=12, mec="k")
     for k, c in enumerate(cats):
@@ -137,7 +138,12 @@ def projection_figure(
     r = x[1] - x[0] if len(x) > 1 else 0.1
     s = y[1] - y[0] if len(y) > 1 else 0.1
     m = ax.pcolormesh(
-        np.append(x - r / 2, x[-1] + r / 2), np.append(y - s / 2, y[-1] + s / 2), frac.T, vmin=0, vmax=1
+        np.append(x - r / 2, x[-1] + r / 2),
+        np.append(y - s / 2, y[-1] + s / 2),
+        frac.T,
+        vmin=0,
+        vmax=1,
+        rasterized=True,
     )
     fig.colorbar(m, ax=ax, label="fraction admissible")
     ax.set_xlabel(f"alpha{i + 1} (rad)")

@@ -124,7 +124,11 @@ def atlas_figure(
     cmap = ListedColormap([CAUSE_COLOURS[k] for k in names])
     for ax, res in zip(axes.flat, results, strict=False):
         x, y, img, _ = _grid_image(res)
-        ax.pcolormesh(x, y, np.ma.masked_invalid(img), cmap=cmap, vmin=-0.5, vmax=len(names) - 0.5)
+        # rasterized: in the PDF the grid is one image (a vector quad per cell made the
+        # PDF most of the figure's time); the axes, curves and text stay vectors
+        ax.pcolormesh(
+            x, y, np.ma.masked_invalid(img), cmap=cmap, vmin=-0.5, vmax=len(names) - 0.5, rasterized=True
+        )
         used.update(res.causes)
         window = (float(min(x[0], y[0])), float(max(x[-1], y[-1])))
         for curve in _singular_curves(res.case, window, int(1.5 * overlay_points)):
@@ -230,7 +234,9 @@ def robust_figure(
             img[j, i] = f
         x = (np.arange(lo[0], hi[0] + 2) - 0.5) * r
         y = (np.arange(lo[1], hi[1] + 2) - 0.5) * r
-        mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(img), cmap="RdYlGn", vmin=0.0, vmax=1.0)
+        mesh = ax.pcolormesh(
+            x, y, np.ma.masked_invalid(img), cmap="RdYlGn", vmin=0.0, vmax=1.0, rasterized=True
+        )  # one image in the PDF, as in atlas_figure
         for tri, style in ((REGION_22, "k--"), (TRIANGLE_62, "b-")):
             t = np.array([*tri, tri[0]])
             ax.plot(t[:, 0], t[:, 1], style, lw=1.2)
