@@ -307,3 +307,21 @@ def test_failed_starts_and_simulations_are_recorded_not_raised(monkeypatch):
     assert out[0].stable and out[3].stable
     assert out[1].cause == "start_failed" and "trim" in out[1].detail
     assert out[2].cause == "simulation_error" and "boom" in out[2].detail
+
+
+def test_gait_key_of_a_float_tuple_is_the_key_of_the_validated_gait():
+    """The tuple fast path gives the general path's key (rounding ties, signed zeros, tiny values)."""
+    import random
+
+    from tiltcas.model.params import as_gait
+    from tiltcas.sweep.explore import GAIT_DECIMALS, gait_key
+
+    def general(g):
+        return ",".join(f"{round(float(a), GAIT_DECIMALS) + 0.0:.9f}" for a in as_gait(g))
+
+    rng = random.Random(1)
+    values = [-0.0, 0.0, 1e-10, -1e-10, 5e-10, -4.9999999e-10, 1.5e-9, 2.0000000005, -1.2345678905]
+    for _ in range(20000):
+        g = tuple(rng.choice([rng.uniform(-2, 2), round(rng.uniform(-2, 2), 3), *values]) for _ in range(4))
+        assert gait_key(g) == general(g) == gait_key(list(g)) == gait_key(np.array(g))
+    assert gait_key((-0.0, 0.0, -4e-10, 0.1)) == "0.000000000,0.000000000,0.000000000,0.100000000"

@@ -154,7 +154,15 @@ def _round(x: float) -> float:
 
 def gait_key(gait: Sequence[float]) -> str:
     """Canonical text key of a gait (rounded to 1e-9 rad), used by the results store."""
-    return ",".join(f"{_round(a):.9f}" for a in as_gait(gait))
+    # A tuple of four finite floats (what results carry) skips the general validation: the
+    # store keys every gait it reads and writes (234,000 keys in the vehicle stage), and
+    # as_gait's per-entry checks were most of a key's 7.5 us.
+    if not (
+        type(gait) is tuple and len(gait) == 4 and all(type(a) is float and math.isfinite(a) for a in gait)
+    ):
+        gait = as_gait(gait)
+    a1, a2, a3, a4 = (round(a, GAIT_DECIMALS) + 0.0 for a in gait)
+    return f"{a1:.9f},{a2:.9f},{a3:.9f},{a4:.9f}"
 
 
 # --------------------------------------------------------------------------- directions
