@@ -13,7 +13,9 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Sequence
+from functools import lru_cache
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -42,22 +44,36 @@ CAUSE_COLOURS: dict[str, str] = {
 
 
 # --------------------------------------------------------------------------- overlays
-def _singular_curves(case: Case, window: tuple[float, float], n: int = 241) -> list[np.ndarray]:
+# The overlays depend on the case and the window only, not on the sweep's configuration:
+# a stage that draws several configurations over the same cases (the admissible stage's
+# five) computes each once (they were a third of that stage's time in this process).
+@lru_cache(maxsize=64)
+def _singular_curves(case: Case, window: tuple[float, float], n: int = 241) -> tuple[np.ndarray, ...]:
     """Zero curves of Condition (19) for the case, if :mod:`tiltcas.conditions.regions` provides them."""
     try:
         from tiltcas.conditions.regions import case_slice_of, zero_curves
     except ImportError:
-        return []
-    return zero_curves(case_slice_of(case), window, n=n)
+        return ()
+    curves = zero_curves(case_slice_of(case), window, n=n)
+    for c in curves:
+        c.setflags(write=False)
+    return tuple(curves)
 
 
+@lru_cache(maxsize=64)
 def _trim_margin(case: Case, window: tuple[float, float], n: int = 161):
-    """Trim margin over the window from :mod:`tiltcas.conditions.trim` (its zero level is the boundary)."""
+    """Trim margin over the window from :mod:`tiltcas.conditions.trim` (its zero level is the boundary).
+
+    Only the axes and the margin are kept (read-only arrays, shared by the callers).
+    """
     try:
         from tiltcas.conditions.trim import trim_region
     except ImportError:
         return None
-    return trim_region(case, n=n, window=window)
+    t = trim_region(case, n=n, window=window)
+    for a in (t.alpha2, t.alpha4, t.margin):
+        a.setflags(write=False)
+    return SimpleNamespace(alpha2=t.alpha2, alpha4=t.alpha4, margin=t.margin)
 
 
 # --------------------------------------------------------------------------- figures
