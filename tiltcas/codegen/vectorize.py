@@ -57,10 +57,10 @@ __all__ = [
 #: one. Every instruction of the step is a loop over the lanes through the work vector in
 #: memory, so a block's work vector (205 slots for the paper's step) stays in the level-1
 #: cache at 4 lanes (6.5 kB) better than at 8 (13 kB): on this 2-core AMD EPYC (AVX2), the
-#: raw 2000-step chunk of 64 flights took 0.75-0.91 ms of CPU per flight at 4 lanes
-#: against 1.05-1.17 at 8 (interleaved builds, ``benchmarks/bench_vector_floor.py``); 2
-#: lanes took 2.0-2.5 ms. The lanes change no number (each lane is its own flight). Not
-#: measured on an AVX-512 machine.
+#: raw 2000-step chunk of 64 flights took 0.88 against 1.07 ms of CPU per flight (4 and 8
+#: lanes, interleaved builds, ``benchmarks/bench_vector_floor.py``) when the machine was
+#: slow, and 0.59-0.60 against 0.63 when it was fast; 2 lanes took twice as long. The lanes
+#: change no number (each lane is its own flight). Not measured on an AVX-512 machine.
 DEFAULT_LANES = 4
 
 #: Flags of the vectorised library. ``-O3`` turns on gcc's loop vectoriser;
