@@ -237,17 +237,10 @@ def test_eight_input_comparison_claim_names_the_failing_gait():
     assert cbf_qp_against_eight_input_qp(AllocationContext([], [], CbfLimits(), True)) is None
 
 
-def test_allocation_stage_flies_compiled_c_only_where_a_compiler_is_found(monkeypatch):
-    """The full stage's backend: compiled C with a compiler, the SX virtual machine without one."""
-    import tiltcas.codegen as codegen
-    from tiltcas.errors import CompilerNotFoundError
-    from tiltcas.experiments import allocation
+def test_auto_backend_is_compiled_c_only_where_a_compiler_is_found(monkeypatch):
+    """What the full allocation stage, the sweeps' and simulate's ``auto`` fly: C, or the SX VM."""
+    from tiltcas.codegen.backend import auto_backend
 
-    monkeypatch.setattr(codegen, "find_compiler", lambda cc=None: "/usr/bin/cc")
-    assert allocation._backend() == "compiled"
-
-    def missing(cc=None):
-        raise CompilerNotFoundError("no C compiler found")
-
-    monkeypatch.setattr(codegen, "find_compiler", missing)
-    assert allocation._backend() == "sx"
+    assert auto_backend() == "compiled"  # this machine has gcc (the suite's compiled tests need it)
+    monkeypatch.setenv("CC", "no-such-cc-tiltcas")  # a named compiler never falls back
+    assert auto_backend() == "sx"

@@ -146,14 +146,9 @@ def run(args: argparse.Namespace) -> int:
     check_judgeable(criteria, config.duration)  # a flight shorter than the settling window is refused
     backend = args.backend
     if backend == "auto":  # as the sweeps do: compiled C if a compiler is found
-        from tiltcas.codegen import find_compiler
-        from tiltcas.errors import TiltcasError
+        from tiltcas.codegen.backend import auto_backend
 
-        try:
-            find_compiler()
-            backend = "compiled"
-        except TiltcasError:
-            backend = "sx"
+        backend = auto_backend()
     sim = Simulator(spec, reference, criteria=criteria, backend=backend, law=law)
     x0 = initial_state(args.start, gait, sim.vehicle)
     flight = None

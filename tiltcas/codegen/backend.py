@@ -12,7 +12,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from tiltcas.codegen.builder import DEFAULT_FLAGS, Artifact, CompilerOptions, build
+from tiltcas.codegen.builder import DEFAULT_FLAGS, Artifact, CompilerOptions, build, find_compiler
 from tiltcas.codegen.functions import chunk_function, with_cse
 from tiltcas.errors import CodegenError, CompileError, CompilerNotFoundError, ParameterError
 
@@ -26,6 +26,7 @@ __all__ = [
     "VECTOR_MIN_BATCH",
     "VM_TOLERANCE",
     "vectorize_policy",
+    "auto_backend",
 ]
 
 #: Environment variable choosing the batch-vectorised C (:mod:`tiltcas.codegen.vectorize`)
@@ -217,6 +218,19 @@ def compiled_step(
     """
     fn = with_cse(step, "tiltcas_rk4_step")
     return _build([fn], "tiltcas_rk4_step", options, build_dir).load(fn.name())
+
+
+def auto_backend() -> str:
+    """The simulator backend ``auto`` stands for: ``"compiled"`` if a C compiler is found, else ``"sx"``.
+
+    The sweeps' ``backend="auto"``, ``tiltcas simulate --backend auto`` and the full
+    reproduction's allocation stage choose by it.
+    """
+    try:
+        find_compiler()
+    except CompilerNotFoundError:
+        return "sx"
+    return "compiled"
 
 
 def vectorize_policy() -> str:

@@ -85,18 +85,6 @@ def _row(name, gait, gains_name, alloc, result, report=None) -> dict:
     return d
 
 
-def _backend() -> str:
-    """``"compiled"`` if a C compiler is found, else ``"sx"``."""
-    from tiltcas.codegen import find_compiler
-    from tiltcas.errors import TiltcasError
-
-    try:
-        find_compiler()
-    except TiltcasError:
-        return "sx"
-    return "compiled"
-
-
 def _triangle_grid(step: float) -> np.ndarray:
     from tiltcas.conditions.families import TRIANGLE_62
     from tiltcas.sweep.atlas import in_triangle
@@ -125,6 +113,7 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
     StageResult
     """
     from tiltcas.allocation.flight import CbfSimulator
+    from tiltcas.codegen.backend import auto_backend
     from tiltcas.conditions.families import all_cases
     from tiltcas.flight.simulator import Simulator
 
@@ -136,7 +125,7 @@ def run(out: str | Path = "out", quick: bool = False, duration: float = 20.0) ->
     # warm-started from U_fl (the same optimum as the SX enumeration, to round-off), some
     # 20x less CPU a flight than the SX virtual machine; the quick run (CI) stays on the
     # virtual machine, with no compilation of the filter's step.
-    sim = Simulator(backend="sx" if quick else _backend())
+    sim = Simulator(backend="sx" if quick else auto_backend())
     cs = CbfSimulator(sim)
     lim = CbfLimits()
     cfg = SimulationConfig(duration=duration)

@@ -254,15 +254,6 @@ def direction(name: str) -> Direction:
 
 
 # --------------------------------------------------------------------------- configuration
-def _default_backend() -> str:
-    """``"compiled"`` if a C compiler is available, else ``"sx"``."""
-    try:
-        from tiltcas.codegen import find_compiler
-
-        find_compiler()
-    except (ImportError, TiltcasError):
-        return "sx"
-    return "compiled"
 
 
 @dataclass(frozen=True)
@@ -339,7 +330,9 @@ class SweepConfig(SpecParts):
         if self.start not in START_KINDS:
             raise ParameterError("start", self.start, "one of " + ", ".join(START_KINDS))
         if self.backend == "auto":
-            object.__setattr__(self, "backend", _default_backend())
+            from tiltcas.codegen.backend import auto_backend
+
+            object.__setattr__(self, "backend", auto_backend())
         if self.backend not in ("sx", "compiled"):
             raise ParameterError("backend", self.backend, "'auto', 'sx' or 'compiled'")
         if self.backend == "compiled":  # a bad $TILTCAS_VECTORIZE fails here, not in every flight
