@@ -348,7 +348,8 @@ def tilted_multirotor_class() -> type:
             it is called at every stage of every step of a RotorPy flight (45,000 times in a 20 s
             flight), where NumPy on (3, 4) arrays spent some 130 us a call in overheads (a
             third of the flight); tests/test_rotorpy_plant.py checks it against RotorPy's formula
-            evaluated in each rotor's own frame.
+            evaluated in each rotor's own frame. The axes, arms, rotor directions and drag
+            matrix are read into floats at the first call after :meth:`set_gait`.
             """
             if self._wrench_terms is None:
                 self._wrench_terms = (
