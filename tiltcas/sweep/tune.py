@@ -191,23 +191,36 @@ def _linear_simulator(spec: VehicleSpec, law: ControlLaw) -> Simulator:
     return Simulator(spec, law=law)
 
 
-def _rates(lin, g, law, gains, variants, spec) -> list[float | None]:
-    from tiltcas.conditions.trim import hover_trim
+def _rates(lin, g, law, gains, variants, spec, trims=None) -> list[float | None]:
+    """Decay rate of the linearised loop on each variant (None: no level hover trim there).
 
+    ``trims``: :func:`_variant_trims` of these variants, when the caller evaluates many gains
+    on the same variants (the trims depend on neither the law nor its gains).
+    """
     ctrl = _ctrl_alloc(g, spec)
     out: list[float | None] = []
-    for errors in variants:
+    for errors, varpi in zip(variants, trims or _variant_trims(g, variants, spec), strict=True):
+        if varpi is None:
+            out.append(None)
+            continue
         plant = replace(spec.plant, errors=errors)
+        alloc = np.concatenate([ctrl, plant_parameters(spec.vehicle, plant, [g])[:, 0], law.params()])
+        out.append(lin.decay(alloc, gains, varpi))
+    return out
+
+
+def _variant_trims(g, variants, spec) -> list[np.ndarray | None]:
+    """The level hover trim's propeller speeds on each variant (None: singular or infeasible)."""
+    from tiltcas.conditions.trim import hover_trim
+
+    out: list[np.ndarray | None] = []
+    for errors in variants:
         try:
             trim = hover_trim(g, (0.0, 0.0), perturbed_vehicle(spec.vehicle, errors))
         except (SingularGaitError, ParameterError):
             out.append(None)
             continue
-        if not trim.feasible:
-            out.append(None)
-            continue
-        alloc = np.concatenate([ctrl, plant_parameters(spec.vehicle, plant, [g])[:, 0], law.params()])
-        out.append(lin.decay(alloc, gains, np.asarray(trim.varpi)))
+        out.append(np.asarray(trim.varpi) if trim.feasible else None)
     return out
 
 
@@ -306,9 +319,11 @@ def tune(
     hi = np.array([pole_box[1], pole_box[1]] + ([cutoff_box[1]] if law == "indi" else []))
     evaluations = 0
 
+    trims = _variant_trims(g, variants, spec)  # once: every evaluation flies the same variants
+
     def worst(theta: np.ndarray) -> tuple[float, list]:
         lw, gains = _theta_to_law(law, theta)
-        rates = _rates(lin, g, lw, gains, variants, spec)
+        rates = _rates(lin, g, lw, gains, variants, spec, trims)
         judged = [r for r in rates if r is not None]
         return (min(judged) if judged else float("nan")), rates
 
