@@ -92,16 +92,19 @@ class SeriesRecorder:
         samples: np.ndarray,
         ref: np.ndarray,
         keep: np.ndarray,
+        written: bool = False,
     ) -> None:
-        """Record samples ``k0, k0 + 1, ...`` (b, 32, n) of ``flights``, the first ``keep[j]`` of row j."""
+        """Record samples ``k0, k0 + 1, ...`` (b, 32, n) of ``flights``, the first ``keep[j]`` of row j.
+
+        ``written``: the samples are already in the buffer, in the view :meth:`in_place` gave.
+        """
         n, every = len(t), self.every
         # Basic slices (plain copies) where possible: all flights of a range, every sample.
         contiguous = flights[-1] - flights[0] + 1 == flights.size
         rows = slice(int(flights[0]), int(flights[-1]) + 1) if contiguous else flights
         if every == 1:
             self.t[k0 : k0 + n], self.reference[k0 : k0 + n] = t, ref
-            dest = self.samples[rows, :, k0 : k0 + n]
-            if not (isinstance(rows, slice) and _same_view(dest, samples)):  # written in place
+            if not written:
                 self.samples[rows, :, k0 : k0 + n] = samples
         else:
             first = -k0 % every  # the chunk's first grid sample (a sweep's chunks hold one or none)
@@ -153,13 +156,3 @@ class SeriesRecorder:
         if self.off_grid[i]:
             t[n - 1], ref[n - 1] = self.last_t[i], self.last_reference[i]
         return self._views(t, ref, self.samples[i, :, :n].T)  # (n, 32) view
-
-
-def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether two arrays are the same view of the same memory (same start, shape, strides)."""
-    return (
-        isinstance(b, np.ndarray)
-        and a.shape == b.shape
-        and a.strides == b.strides
-        and a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
-    )

@@ -599,13 +599,15 @@ class Simulator(SpecParts):
                     samples = np.asarray(samples).T.reshape(b, N_SAMPLE, m)  # a view, as below
                 ref_keep = ref, mon.absorb(t, alive, k_event, cause, state, samples, ref)
                 n_next = _next_chunk(n_chunk, m, b, bool(np.all(k_event >= m)))
+                written = out is not None
             else:
                 z_end, samples = fn(*args)
                 # Flight-major, then component-major: a (b, 32, m) view for the compiled backend
                 # (Fortran-ordered output), one copy for the DM of the SX backend.
                 samples = np.ascontiguousarray(np.asarray(samples).T).reshape(b, N_SAMPLE, m)
                 ref_keep = self._feed_batch(mon, alive, t, samples, offset)
-            rec.add(done_steps, alive, t, samples, *ref_keep)
+                written = False
+            rec.add(done_steps, alive, t, samples, *ref_keep, written=written)
             if bounds is not None:
                 bounds.add(alive, samples, ref_keep[1])
             z[:, alive] = np.asarray(z_end)
