@@ -371,7 +371,8 @@ def tilted_multirotor_class() -> type:
                 w2 = w * w
                 t = k_eta * w2
                 gx, gy, gz = t * nx, t * ny, t * nz  # the rotor's force, thrust first
-                yx, yy, yz = d * k_m * w2 * nx, d * k_m * w2 * ny, d * k_m * w2 * nz  # its moment
+                y = d * k_m * w2
+                yx, yy, yz = y * nx, y * ny, y * nz  # its moment
                 if aero:
                     lx, ly, lz = vx + (q * rz - r * ry), vy + (r * rx - p * rz), vz + (p * ry - q * rx)
                     ax_ = nx * lx + ny * ly + nz * lz  # airspeed along the axis
