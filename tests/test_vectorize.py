@@ -18,6 +18,7 @@ coefficients are recomputed from their definition.
 
 from __future__ import annotations
 
+import re
 import shutil
 
 import casadi as ca
@@ -99,7 +100,13 @@ def test_source_refuses_an_operation_it_does_not_translate():
 def test_source_is_one_lane_loop_per_instruction_without_fast_math_flags():
     step = with_cse(Simulator().step, "tiltcas_rk4_step")
     src = vector_source(step, "v", lanes=4)
-    assert sum(ln.startswith("  L_ ") for ln in src.splitlines()) == step.n_instructions()
+    # one lane loop per operation and output; inputs and constants are read where used
+    ops = [step.instruction_id(k) for k in range(step.n_instructions())]
+    n_read = sum(op in (ca.OP_INPUT, ca.OP_CONST) for op in ops)
+    assert sum(ln.startswith("  L_ ") for ln in src.splitlines()) == len(ops) - n_read
+    n_w = int(re.search(r"double w\[(\d+)\]\[LANES\];", src).group(1))
+    used = {int(m) for m in re.findall(r"w\[(\d+)\]\[l\]", src)}
+    assert used == set(range(n_w)) and n_w <= step.sz_w()  # lowest free slot first: no gaps
     assert "#define LANES 4" in src
     from tiltcas.codegen.vectorize import VECTOR_FLAGS
 

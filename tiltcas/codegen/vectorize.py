@@ -34,6 +34,7 @@ sizes, not this code).
 from __future__ import annotations
 
 import ctypes
+import heapq
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -195,48 +196,88 @@ def _check_step(step: ca.Function) -> tuple[int, list[int], int]:
     return nx, [step.nnz_in(i) for i in range(1, step.n_in() - 1)], step.nnz_out(1)
 
 
-def _body(fn: ca.Function) -> list[str]:
-    """One C statement per instruction of ``fn``: a loop over the lanes ``l`` of ``w[.][l]``.
+def _body(fn: ca.Function) -> tuple[list[str], int]:
+    """One C statement per operation of ``fn``: a loop over the lanes ``l`` of ``w[.][l]``.
 
-    ``w`` is CasADi's own work vector (``fn.sz_w()`` slots, reused as in its scalar
-    code), each slot ``LANES`` doubles wide. Every loop has a constant trip count and no
-    dependence between lanes, which gcc's loop vectoriser turns into one vector
-    operation per register width; libm calls (``atan2``, ...) stay one call per lane.
+    The operations are CasADi's instructions in CasADi's order, but the values get work
+    slots of their own: the instruction list is read as a graph (each value is the
+    instruction that makes it), inputs and constants are read where they are used
+    (``a0[3*LANES+l]``, ``0.5``) instead of being copied into the work vector first, and
+    each value takes the lowest slot free at its instruction (a slot is freed after the
+    last use of its value); the outputs are written at the end. Every lane performs the
+    same IEEE operations on the same operands as CasADi's virtual machine, only the
+    storage differs, so the bits are the same. On this 2-core AMD EPYC (AVX2) the 2000-step
+    chunk of the paper's step took 0.59-0.60 against 0.66 ms of CPU per flight with
+    CasADi's own slots and input copies (``benchmarks/bench_vector_floor.py``, interleaved).
+    Every loop has a constant trip count and no dependence between lanes, which gcc's loop
+    vectoriser turns into one vector operation per register width; libm calls stay one
+    call per lane.
+
+    Returns
+    -------
+    lines : list of str
+    n_slots : int
+        Size of the work vector (values alive at once, at most).
     """
     un, bi = _op_tables()
-    lines = []
+    value_of: dict[int, int] = {}  # CasADi work slot -> the value (instruction index) it holds
+    ops: list[tuple[int, int, tuple[int, ...]]] = []  # (instruction, op, operand values)
+    operand: dict[int, str] = {}  # value -> C operand of an input or a constant
+    outputs: list[tuple[int, int, int]] = []  # (output, nonzero, value)
     for k in range(fn.n_instructions()):
         op = fn.instruction_id(k)
-        if op == ca.OP_INPUT:
-            o = fn.instruction_output(k)[0]
-            i, nz = fn.instruction_input(k)
-            lines.append(f"L_ w[{o}][l] = a{i}[{nz}*LANES+l];")
-        elif op == ca.OP_OUTPUT:
+        if op == ca.OP_OUTPUT:
             (a,) = fn.instruction_input(k)
             i, nz = fn.instruction_output(k)
-            lines.append(f"L_ r{i}[{nz}*LANES+l] = w[{a}][l];")
+            outputs.append((i, nz, value_of[a]))
+            continue
+        o = fn.instruction_output(k)[0]
+        if op == ca.OP_INPUT:
+            i, nz = fn.instruction_input(k)
+            operand[k] = f"a{i}[{nz}*LANES+l]"
         elif op == ca.OP_CONST:
-            o = fn.instruction_output(k)[0]
-            lines.append(f"L_ w[{o}][l] = {_c_double(fn.instruction_constant(k))};")
-        elif op in bi:
-            o = fn.instruction_output(k)[0]
-            a, b = fn.instruction_input(k)
-            lines.append(f"L_ w[{o}][l] = " + bi[op].format(x=f"w[{a}][l]", y=f"w[{b}][l]") + ";")
-        elif op in un:
-            o = fn.instruction_output(k)[0]
-            a = fn.instruction_input(k)[0]
-            lines.append(f"L_ w[{o}][l] = " + un[op].format(x=f"w[{a}][l]") + ";")
+            operand[k] = _c_double(fn.instruction_constant(k))
+        elif op in bi or op in un:
+            ops.append((k, op, tuple(value_of[a] for a in fn.instruction_input(k))))
         else:
             raise CodegenError(
                 f"{fn.name()}: instruction {k} is {_op_name(op)}, which the vectoriser does not "
                 "translate; use the scalar compiled backend"
             )
-    return lines
+        value_of[o] = k
+    last_use = {}
+    for j, (_, _, args) in enumerate(ops):
+        for a in args:
+            last_use[a] = j
+    for _, _, v in outputs:
+        last_use[v] = len(ops)  # alive until the outputs are written
+    free: list[int] = []
+    slot: dict[int, int] = {}
+    n_slots = 0
+    lines = []
+
+    def c_of(v: int) -> str:
+        return operand[v] if v in operand else f"w[{slot[v]}][l]"
+
+    for j, (k, op, args) in enumerate(ops):
+        xs = [c_of(a) for a in args]
+        for a in dict.fromkeys(args):  # a lane reads its operands before it writes the result
+            if a in slot and last_use[a] == j:
+                heapq.heappush(free, slot[a])
+        if free:
+            slot[k] = heapq.heappop(free)
+        else:
+            slot[k], n_slots = n_slots, n_slots + 1
+        expr = bi[op].format(x=xs[0], y=xs[1]) if len(args) == 2 else un[op].format(x=xs[0])
+        lines.append(f"L_ w[{slot[k]}][l] = {expr};")
+    for i, nz, v in outputs:
+        lines.append(f"L_ r{i}[{nz}*LANES+l] = {c_of(v)};")
+    return lines, n_slots
 
 
 _TEMPLATE = """\
 /* Batch-vectorised RK4 chunk, generated by tiltcas.codegen.vectorize from {fname}
- * ({n_instr} instructions, {sz_w} work variables, {lanes} lanes). Do not edit. */
+ * ({n_instr} instructions, {sz_w} work slots, {lanes} lanes). Do not edit. */
 #include <math.h>
 #include <string.h>
 #include <stddef.h>
@@ -458,11 +499,12 @@ def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> s
     args = ", ".join(f"const double* restrict a{i}" for i in range(n_in))
     ress = "double* restrict r0, double* restrict r1"
     call = ["zb[cur]", *[f"pb[{i}]" for i in range(len(psz))], "dtb"]
+    body, n_slots = _body(step)
     return _TEMPLATE.format(
         fname=step.name(),
         atan2=ATAN2_C,
         n_instr=step.n_instructions(),
-        sz_w=max(1, step.sz_w()),
+        sz_w=max(1, n_slots),
         lanes=int(lanes),
         nx=nx,
         ns=ns,
@@ -471,7 +513,7 @@ def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> s
         p_max=max(psz, default=1),
         args=args,
         ress=ress,
-        body="\n".join("  " + ln for ln in _body(step)),
+        body="\n".join("  " + ln for ln in body),
         name=name,
         call_args=", ".join(call),
     )
