@@ -18,6 +18,7 @@ coefficients are recomputed from their definition.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 
@@ -140,6 +141,29 @@ def test_toy_step_same_bits_on_every_compiled_path_and_near_the_vm(tmp_path):
         np.testing.assert_array_equal(S, S_c)
         z_ref, S_ref = sx_chunk(step, 40, batch)(z, p, 0.05)
         assert rel_diff(z_end, z_ref) <= 1e-13 and rel_diff(S, S_ref) <= 1e-13
+
+
+@needs_cc
+def test_callers_in_several_threads_share_the_part_threads_and_get_the_same_bits(tmp_path):
+    """Parts of a batch run in one pool per process; concurrent callers neither wait on
+    each other forever nor mix their flights (each result equals its own serial call)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tiltcas.codegen import vectorize
+
+    step = toy_step()
+    rng = np.random.default_rng(11)
+    vc = vector_chunk(step, 60, threads=3, lanes=4, build_dir=tmp_path)
+    serial = vector_chunk(step, 60, threads=1, lanes=4, build_dir=tmp_path)
+    cases = [(rng.normal(size=(3, 12 + k)), rng.normal(size=(2, 12 + k))) for k in range(6)]
+    want = [serial(z, p, 0.05) for z, p in cases]
+    with ThreadPoolExecutor(4) as callers:
+        got = list(callers.map(lambda c: vc(c[0], c[1], 0.05), cases))
+    for (z_end, S), (z_ref, S_ref) in zip(got, want, strict=True):
+        np.testing.assert_array_equal(z_end, z_ref)
+        np.testing.assert_array_equal(S, S_ref)
+    pid, size, pool = vectorize._POOL  # noqa: SLF001 - the pool outlives the calls
+    assert pid == os.getpid() and size >= 2 and vectorize._pool(2) is pool  # noqa: SLF001
 
 
 @needs_cc

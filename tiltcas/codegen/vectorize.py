@@ -37,6 +37,7 @@ import ctypes
 import heapq
 import math
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -718,14 +719,37 @@ class VectorChunk:
             )
 
         pairs = list(zip(bounds[:-1], bounds[1:], strict=True))
-        if len(pairs) == 1:
+        # The first part in the calling thread, the others in the shared pool; every part is
+        # waited for before anything returns or raises (the C writes into these arrays).
+        futures = [_pool(len(pairs) - 1).submit(run, *p) for p in pairs[1:]]
+        try:
             status = [run(*pairs[0])]
-        else:
-            with ThreadPoolExecutor(len(pairs)) as pool:
-                status = list(pool.map(lambda p: run(*p), pairs))
+        finally:
+            status_rest = [f.result() for f in futures]
+        status += status_rest
         if any(status):
             raise CodegenError(f"{self.library.name}: chunk returned error status {max(status)}")
         return z_end, S
+
+
+_POOL: tuple[int, int, ThreadPoolExecutor] | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool(n: int) -> ThreadPoolExecutor:
+    """The threads that run the parts of a batch: one pool per process, kept between calls.
+
+    Starting threads for every chunk cost the calling thread about 0.25 ms a call (a 20 s
+    batch makes four calls); the pool's threads only ever run a part's C call, which
+    submits nothing, so callers in several threads share it without deadlock. A process
+    forked from this one makes its own (its threads are not copied by ``fork``).
+    """
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL[0] != os.getpid() or _POOL[1] < n:
+            size = max(n, cpu_count())
+            _POOL = (os.getpid(), size, ThreadPoolExecutor(size, thread_name_prefix="tiltcas-vector"))
+        return _POOL[2]
 
 
 def vector_chunk(
