@@ -264,6 +264,57 @@ def test_judged_chunk_writes_into_a_longer_buffer_the_same_samples(tmp_path):
             vc.judged(z0, p, dt, t=t, reference=ref, **args, out=bad)
 
 
+def test_a_lane_whose_flight_ended_takes_the_next_flight_with_the_same_bits(tmp_path):
+    """Lanes are slots that flights pass through: a flight's judged samples, event, summaries
+    and end state are those of the same flight judged alone, whatever ended beside it,
+    for 1 and 2 threads; the end state of a flight that ended is its state after its event."""
+    from tiltcas.codegen.vectorize import VectorChunk
+    from tiltcas.flight.samples import COND, DET, VARPI
+    from tiltcas.flight.stability import BatchMonitor
+
+    _needs_cc()
+    rng = np.random.default_rng(23)
+    batch, n, dt = 23, 40, 0.05
+    z0 = np.zeros((32, batch))
+    z0[VARPI] = np.array([-300.0, 300.0, -300.0, 300.0])[:, None]
+    z0[DET], z0[COND] = 1.0, 10.0
+    others = np.setdiff1d(np.arange(32), np.r_[np.arange(32)[VARPI], DET, COND])
+    z0[others] = rng.normal(0, 1, (others.size, batch)) * 0.001
+    p = rng.normal(0, 1, (32, batch)) * 0.01
+    # varpi2 reaches zero at steps from 1 to never: ends early, late, and not at all, mixed
+    p[VARPI.start + 1] = -300.0 / (dt * rng.integers(1, 3 * n, batch))
+    lone = _ramp_chunk(n, 4, tmp_path)
+    t, ref = np.arange(n) * dt, np.zeros((n, 4))
+    mon = BatchMonitor(StabilityCriteria(), 10.0, batch)
+    one = VectorChunk(lone.library, "tiltcas_vec", 32, [32], 32, n, threads=1)
+    alone = [
+        one.judged(
+            z0[:, i : i + 1], p[:, i : i + 1], dt, t=t, reference=ref, **mon.c_arguments(np.array([i]))
+        )
+        for i in range(batch)
+    ]
+    k_alone = np.array([a[2][0] for a in alone])
+    assert (
+        k_alone.min() < 10
+        and 6 <= (k_alone < n).sum() <= batch - 3
+        and len(set(k_alone[k_alone < n] % 4)) > 1
+    )
+    for threads in (1, 2):
+        vc = VectorChunk(lone.library, "tiltcas_vec", 32, [32], 32, n, threads=threads)
+        z_end, S, k_event, cause, state = vc.judged(
+            z0, p, dt, t=t, reference=ref, **mon.c_arguments(np.arange(batch))
+        )
+        S = S.T.reshape(batch, 32, n)
+        for i, (z_1, S_1, k_1, c_1, st_1) in enumerate(alone):
+            np.testing.assert_array_equal(S[i], S_1.T.reshape(32, n))
+            np.testing.assert_array_equal(z_end[:, i], z_1[:, 0])
+            assert (k_event[i], cause[i]) == (k_1[0], c_1[0])
+            np.testing.assert_array_equal(state[i], st_1[0])
+    for i in np.flatnonzero(k_alone < n)[:4]:  # the state after the event step, unjudged
+        upto = VectorChunk(lone.library, "tiltcas_vec", 32, [32], 32, int(k_alone[i]) + 1, threads=1)
+        np.testing.assert_array_equal(alone[i][0][:, 0], upto(z0[:, i : i + 1], p[:, i : i + 1], dt)[0][:, 0])
+
+
 def test_flights_judged_in_c_have_the_verdicts_of_the_numpy_monitor(monkeypatch):
     """A corpus of judged flights (paper and Hurwitz gains, every cause), C vs NumPy monitor."""
     from collections import Counter

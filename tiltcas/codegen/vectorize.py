@@ -339,15 +339,14 @@ static double wrap(double a) {{
 #define SEL_MAX(a, b) ((a) != (a) ? (b) : ((b) != (b) ? (a) : ((a) > (b) ? (a) : (b))))
 #define SEL_MIN(a, b) ((a) != (a) ? (b) : ((b) != (b) ? (a) : ((a) < (b) ? (a) : (b))))
 
-/* Judge the samples sb of a block of lanes at step j: ev[l] = the cause 0..5 or -1; the
+/* Judge the samples sb of a block of lanes, lane l at step jl[l]: ev[l] = the cause 0..5 or -1; the
  * summaries st[13][LANES] of the lanes still flying (live[l]) are updated, the sample of
  * an event included. Lane loops of selects, which gcc vectorises like the step. */
 TILTCAS_CLONES
-static void judge_block(const double* restrict sb, int j, const monitor_t* mo, const int* restrict live,
-                        double st[13][LANES], int* restrict ev) {{
+static void judge_block(const double* restrict sb, const int* restrict jl, const monitor_t* mo,
+                        const int* restrict live, double st[13][LANES], int* restrict ev) {{
   const double* c = mo->crit;
   const int* ly = mo->lay;
-  const double* ref = mo->ref + 4 * (size_t)j;
   const double *vp0 = sb + ly[2] * LANES, *w0 = sb + ly[1] * LANES, *at = sb + ly[5] * LANES;
   const double *zz = sb + ly[0] * LANES, *dd = sb + ly[3] * LANES, *cc = sb + ly[4] * LANES;
   double sum[LANES];
@@ -356,6 +355,7 @@ static void judge_block(const double* restrict sb, int j, const monitor_t* mo, c
   for (k = 0; k < ly[6]; ++k)
     for (l = 0; l < LANES; ++l) sum[l] += sb[k * LANES + l];
   for (l = 0; l < LANES; ++l) {{
+    const double* ref = mo->ref + 4 * (size_t)jl[l];
     const double v0 = vp0[l], v1 = vp0[LANES + l], v2 = vp0[2 * LANES + l], v3 = vp0[3 * LANES + l];
     const double a0 = fabs(v0), a1 = fabs(v1), a2 = fabs(v2), a3 = fabs(v3);
     const int wrong = (v0 * c[7] < 0.) | (v1 * c[8] < 0.) | (v2 * c[9] < 0.) | (v3 * c[10] < 0.);
@@ -379,13 +379,13 @@ static void judge_block(const double* restrict sb, int j, const monitor_t* mo, c
     st[6][l] = on ? SEL_MIN(st[6][l], a3) : st[6][l];
     st[7][l] = on & wrong ? 1. : st[7][l];
   }}
-  if (mo->t[j] >= c[6]) /* the settling window: fmod is a libm call per lane */
-    for (l = 0; l < LANES; ++l) {{
-      if (!live[l]) continue;
-      for (k = 0; k < 3; ++k) st[8 + k][l] = fmax(st[8 + k][l], fabs(wrap(at[k * LANES + l] - ref[k])));
-      st[11][l] = fmax(st[11][l], fabs(zz[l] - ref[3]));
-      st[12][l] = 1.;
-    }}
+  for (l = 0; l < LANES; ++l) {{ /* the settling window: fmod is a libm call per lane */
+    const double* ref = mo->ref + 4 * (size_t)jl[l];
+    if (!live[l] || !(mo->t[jl[l]] >= c[6])) continue;
+    for (k = 0; k < 3; ++k) st[8 + k][l] = fmax(st[8 + k][l], fabs(wrap(at[k * LANES + l] - ref[k])));
+    st[11][l] = fmax(st[11][l], fabs(zz[l] - ref[3]));
+    st[12][l] = 1.;
+  }}
 }}
 
 /* Steps n_steps RK4 steps of `batch` flights (columns), the layout of the compiled
@@ -393,60 +393,69 @@ static void judge_block(const double* restrict sb, int j, const monitor_t* mo, c
  * S is ld x (NS batch) column-major (flight-major, then component, then step; ld >=
  * n_steps: the series of one component of one flight are ld doubles apart, so that a
  * caller's longer buffer takes the samples in place).
- * With a monitor, a flight is judged after each step and no longer stepped after its
- * event (k_event: its step, n_steps if none; its later samples are zero), and a block
- * of lanes stops once all its flights have had theirs. */
+ * The LANES lanes of a block are slots that flights pass through: each lane has its own
+ * flight and its own step, and a lane whose flight is done (n_steps steps, or, with a
+ * monitor, its first event) takes the next flight of the batch at its step 0. A flight's
+ * operations do not depend on its lane or on the flights beside it, so the bits are the
+ * same as in blocks of flights that start together, without lanes idling beside an
+ * ended flight. With a monitor, a flight is judged after each step and no longer stepped
+ * after its event (k_event: its step, n_steps if none; its later samples are zero; z_end:
+ * its state after that step). Lanes with no flight left repeat the last flight's start
+ * and record nothing. */
 static int run_chunk(const double* z0, const double* const* params, double dt, int batch, int n_steps,
                      double* z_end, double* S, size_t ld, const monitor_t* mo) {{
   double zb[2][NX * LANES], pb[NP > 0 ? NP : 1][{p_max} * LANES], dtb[LANES];
   double sb[NS * LANES];
-  int b0, l, k, i, j, cur;
+  double st[13][LANES];
+  int fl[LANES], jl[LANES], on[LANES], ev[LANES];
+  int l, k, i, cur = 0, next = 0, live = 0;
   const size_t m = ld;
   if (batch < 0 || n_steps < 1 || ld < (size_t)n_steps) return 1;
+  if (batch == 0) return 0;
   for (l = 0; l < LANES; ++l) dtb[l] = dt;
-  for (b0 = 0; b0 < batch; b0 += LANES) {{
-    int nl = batch - b0 < LANES ? batch - b0 : LANES, live = nl;
-    int done[LANES], on[LANES], ev[LANES];
-    double st[13][LANES];
+/* Put flight `next` (or the last flight's start, recording nothing) into lane L of zb[B]. */
+#define LOAD_LANE(L, B)                                                                         \
+  do {{                                                                                          \
+    const int c_ = next < batch ? next : batch - 1;                                             \
+    on[L] = next < batch;                                                                       \
+    if (on[L]) {{ ++next; ++live; }}                                                             \
+    fl[L] = c_; jl[L] = 0;                                                                      \
+    for (k = 0; k < NX; ++k) zb[B][k * LANES + (L)] = z0[(size_t)c_ * NX + k];                  \
+    for (i = 0; i < NP; ++i)                                                                    \
+      for (k = 0; k < p_sizes[i]; ++k) pb[i][k * LANES + (L)] = params[i][(size_t)c_ * p_sizes[i] + k]; \
+    if (mo) {{                                                                                   \
+      for (k = 0; k < 13; ++k) st[k][L] = mo->ms[13 * (size_t)c_ + k];                          \
+      if (on[L]) {{ mo->k_event[c_] = n_steps; mo->cause[c_] = -1; }}                            \
+    }}                                                                                           \
+  }} while (0)
+  for (l = 0; l < LANES; ++l) LOAD_LANE(l, 0);
+  while (live > 0) {{
+    step_block({call_args}, zb[1 - cur], sb);
+    if (mo) judge_block(sb, jl, mo, on, st, ev);
     for (l = 0; l < LANES; ++l) {{
-      int c = b0 + (l < nl ? l : nl - 1); /* pad lanes repeat the last flight */
-      done[l] = l >= nl;
+      int c, j, end;
+      if (!on[l]) continue;
+      c = fl[l];
+      j = jl[l];
+      for (k = 0; k < NS; ++k) S[(size_t)j + m * ((size_t)NS * c + k)] = sb[k * LANES + l];
+      end = ++jl[l] == n_steps;
+      if (mo && ev[l] >= 0) {{
+        mo->k_event[c] = j;
+        mo->cause[c] = ev[l];
+        end = 1;
+        for (k = 0; k < NS; ++k) /* the samples the flight did not reach */
+          for (i = j + 1; i < n_steps; ++i) S[(size_t)i + m * ((size_t)NS * c + k)] = 0.;
+      }}
+      if (!end) continue;
+      for (k = 0; k < NX; ++k) z_end[(size_t)c * NX + k] = zb[1 - cur][k * LANES + l];
       if (mo)
-        for (k = 0; k < 13; ++k) st[k][l] = mo->ms[13 * (size_t)c + k];
-      for (k = 0; k < NX; ++k) zb[0][k * LANES + l] = z0[(size_t)c * NX + k];
-      for (i = 0; i < NP; ++i)
-        for (k = 0; k < p_sizes[i]; ++k) pb[i][k * LANES + l] = params[i][(size_t)c * p_sizes[i] + k];
-      if (mo && l < nl) {{ mo->k_event[c] = n_steps; mo->cause[c] = -1; }}
+        for (k = 0; k < 13; ++k) mo->ms[13 * (size_t)c + k] = st[k][l];
+      --live;
+      LOAD_LANE(l, 1 - cur);
     }}
-    cur = 0;
-    for (j = 0; j < n_steps && live > 0; ++j) {{
-      step_block({call_args}, zb[1 - cur], sb);
-      if (mo) {{
-        for (l = 0; l < LANES; ++l) on[l] = !done[l];
-        judge_block(sb, j, mo, on, st, ev);
-      }}
-      for (l = 0; l < nl; ++l) {{
-        if (done[l]) continue;
-        for (k = 0; k < NS; ++k) S[(size_t)j + m * ((size_t)NS * (b0 + l) + k)] = sb[k * LANES + l];
-        if (mo && ev[l] >= 0) {{
-          done[l] = 1;
-          --live;
-          mo->k_event[b0 + l] = j;
-          mo->cause[b0 + l] = ev[l];
-        }}
-      }}
-      cur = 1 - cur;
-    }}
-    if (mo) /* the summaries, and the samples a flight did not reach (after its event) */
-      for (l = 0; l < nl; ++l) {{
-        for (k = 0; k < 13; ++k) mo->ms[13 * (size_t)(b0 + l) + k] = st[k][l];
-        for (k = 0; k < NS; ++k)
-          for (i = mo->k_event[b0 + l] + 1; i < n_steps; ++i)
-            S[(size_t)i + m * ((size_t)NS * (b0 + l) + k)] = 0.;
-      }}
-    for (l = 0; l < nl; ++l)
-      for (k = 0; k < NX; ++k) z_end[(size_t)(b0 + l) * NX + k] = zb[cur][k * LANES + l];
+    cur = 1 - cur;
   }}
+#undef LOAD_LANE
   return 0;
 }}
 

@@ -73,7 +73,7 @@ C_MONITOR = True
 #: now, which only makes a small batch's padding cheaper).
 VECTOR_SMALL_BATCH = 3
 
-#: Largest sample block of a chunk that grows while no flight of its batch ended
+#: Largest sample block of a chunk judged in C, which doubles from one call to the next
 #: (:func:`_next_chunk`), bytes: 32 MiB, 2048 steps of 64 flights.
 JUDGED_CHUNK_BYTES = 32 * 2**20
 
@@ -598,7 +598,7 @@ class Simulator(SpecParts):
                 if out is None:
                     samples = np.asarray(samples).T.reshape(b, N_SAMPLE, m)  # a view, as below
                 ref_keep = ref, mon.absorb(t, alive, k_event, cause, state, samples, ref)
-                n_next = _next_chunk(n_chunk, m, b, bool(np.all(k_event >= m)))
+                n_next = _next_chunk(n_chunk, m, b)
                 written = out is not None
             else:
                 z_end, samples = fn(*args)
@@ -772,19 +772,17 @@ class Simulator(SpecParts):
         )
 
 
-def _next_chunk(n_chunk: int, m: int, b: int, no_event: bool) -> int:
+def _next_chunk(n_chunk: int, m: int, b: int) -> int:
     """Steps of the next chunk judged in C, after one of ``m`` steps for ``b`` flights.
 
-    The chunk length (``SimulationConfig.chunk``) is when the batch returns to Python to drop
-    the flights that ended; a chunk whose flights are judged in C stops stepping each one at
-    its event anyway. So while no flight of the batch has ended, the next chunk doubles (its
-    sample block kept within :data:`JUDGED_CHUNK_BYTES`), which saves the fixed cost of a
-    call (about 1.6 ms for 64 flights here); after an event it is the configured length
-    again, so that the survivors are packed into full blocks of lanes soon. Chunks give the
-    same bits whatever their lengths (each sample's time is k dt).
+    The chunk length (``SimulationConfig.chunk``) is when the batch returns to Python (to
+    drop the flights that ended, tick a progress bar, see an interrupt). A chunk judged in
+    C needs no return to pack the survivors into full blocks of lanes: a lane whose flight
+    ended takes the next flight of the chunk (:mod:`tiltcas.codegen.vectorize`). So the
+    next chunk doubles (its sample block kept within :data:`JUDGED_CHUNK_BYTES`), which
+    saves the fixed cost of a call. Chunks give the same bits whatever their lengths (each
+    sample's time is k dt).
     """
-    if not no_event:
-        return n_chunk
     return max(n_chunk, min(2 * m, JUDGED_CHUNK_BYTES // (8 * N_SAMPLE * max(b, 1))))
 
 
