@@ -229,7 +229,7 @@ def _edge_points(rng, n):
 
 @needs_cc
 def test_atan2_error_against_mpmath_and_the_same_bits_scalar_and_vector(tmp_path):
-    """Measured: at most 1.34 ulp (5e5 points); bound checked: 1.5 ulp. glibc: 0.52 ulp."""
+    """Measured: at most 1.46 ulp (5e5 points), 1.28 on these; bound checked: 1.5 ulp. glibc: 0.52 ulp."""
     mp = pytest.importorskip("mpmath")
     src = (
         "#include <math.h>\n"

@@ -44,9 +44,9 @@ VECTOR_MIN_BATCH = 16
 #: |x_compiled - x_sx| / max(1, |x_sx|) over every state of every sample of a flight. The
 #: compiled paths (CasADi's scalar C and the vectorised C, any batch, chunk, thread or
 #: worker count) give each other the same bits; they call tiltcas's own atan2
-#: (:data:`tiltcas.codegen.builder.ATAN2_C`, within 1.35 ulp of the exact value), where the
+#: (:data:`tiltcas.codegen.builder.ATAN2_C`, within 1.46 ulp of the exact value), where the
 #: virtual machine calls the C library's. Measured over 800 flights of 20 s (400 gaits,
-#: paper and Hurwitz gains): at most 5.7e-12, and the same verdict (cause, time, sample)
+#: paper and Hurwitz gains): at most 1.7e-11, and the same verdict (cause, time, sample)
 #: for all 800 (docs/codegen.md). The margin covers longer or more sensitive flights; a
 #: flight whose verdict sits on a threshold can still be judged differently.
 VM_TOLERANCE = 1e-10

@@ -125,9 +125,13 @@ def _estrin(coefficients: Sequence[float]) -> tuple[str, str]:
 
 
 #: Leading coefficients of P evaluated by Horner's rule around the Estrin tail: they carry
-#: most of the value, and Horner's last steps round least. Largest error measured on 2e5
-#: points (as tests/test_vectorize.py): Horner alone 1.28 ulp, Estrin alone 1.45, 6 leading
-#: Horner steps 1.25 (1.34 on 5e5 points); 9.3, 6.4 and 7.0 ns per vectorised call, same load.
+#: most of the value, and Horner's last steps round least. Measured on 2e5 points (as
+#: tests/test_vectorize.py) with an earlier version that also corrected s by the division's
+#: remainder (Dekker's exact product and a second division): Horner alone 1.28 ulp, Estrin
+#: alone 1.45, 6 leading Horner steps 1.25 (1.34 on 5e5 points); 9.3, 6.4 and 7.0 ns per
+#: vectorised call. Without that correction the largest error is 1.46 ulp on 5e5 points
+#: (1.28 on the test's 2e4, mean 0.23, 95 % equal to glibc's), and the paper's 2000-step
+#: vectorised chunk took 0.56 against 0.60 ms of CPU per flight (interleaved builds).
 _ATAN2_HORNER = 6
 
 
@@ -139,12 +143,11 @@ def _atan2_c() -> str:
 /* tiltcas_atan2: atan2 from IEEE-754 operations in a fixed order (tiltcas.codegen.builder).
  * No libm call and no data-dependent branch (selects only), so that gcc's loop vectoriser
  * turns a loop of calls into vector instructions and every vector width, and the scalar
- * build, give the same bits. Needs -ffp-contract=off where the target has FMA (Dekker's
- * product below must not be fused), and -fno-trapping-math for gcc to vectorise it (it
+ * build, give the same bits. Needs -ffp-contract=off where the target has FMA (the
+ * two-sum below must not be fused), and -fno-trapping-math for gcc to vectorise it (it
  * then if-converts comparisons that may raise a flag; no value changes).
- * Reduction: s = min(|x|,|y|)/max(|x|,|y|) in [0, 1],
- * kept as s + e with e the division's remainder (Dekker's exact product); atan(s + e) =
- * s + s t P(t) + e / (1 + t), t = s^2, P the interpolant of ATAN2_COEFFICIENTS (evaluated
+ * Reduction: s = min(|x|,|y|)/max(|x|,|y|) in [0, 1], one correctly rounded division;
+ * atan(s) = s + s t P(t), t = s^2, P the interpolant of ATAN2_COEFFICIENTS (evaluated
  * by Estrin's scheme: a short dependency chain); the result is
  * b + g (s + lo), b in {{0, pi/2, pi}} (two doubles) and g = +-1, summed with Knuth's
  * two-sum, and given the sign of y. Special values as C99 Annex F. */
@@ -153,28 +156,13 @@ static inline __attribute__((always_inline)) double tiltcas_atan2(double y, doub
    * or an addition inside a branch would not be if-converted (it may raise a flag) */
   const double ax = fabs(x), ay = fabs(y);
   const int sw = ay > ax;
-  const double n0 = sw ? ax : ay, d0 = sw ? ay : ax;
-  /* scaled by a power of two (exact) so that Dekker's products neither underflow nor overflow */
-  /* (compared on |x| and |y|, not on n0 and d0: gcc would move a comparison of a select
-   * into branches, and a comparison that may raise a flag is not if-converted there) */
-  const int up = ((ax < 0x1p-900) | (ay < 0x1p-900)) & (ax < 0x1p400) & (ay < 0x1p400);
-  const int down = (ax > 0x1p900) | (ay > 0x1p900);
-  const double k = up ? 0x1p600 : (down ? 0x1p-600 : 1.);
-  const double n = n0 * k, d = d0 * k;
+  const double n = sw ? ax : ay, d = sw ? ay : ax;
   const int same = ax == ay, zero = ax == 0.;
   const double q0 = n / d;
   const double s = same ? (zero ? 0. : 1.) : q0;
-  const double cs = 134217729. * s, sh = cs - (cs - s), sl = s - sh;
-  const double cd = 134217729. * d, dh = cd - (cd - d), dl = d - dh;
-  const double p = s * d;
-  const double pe = ((sh * dh - p) + sh * dl + sl * dh) + sl * dl;
   const double t = s * s;
-  /* atan(s + e) = atan(s) + e / (1 + t) + O(e^2), with e = ((n - p) - pe) / d */
-  const double e0 = ((n - p) - pe) / (d + d * t);
-  const int bad = same | (e0 - e0 != 0.);
-  const double e = bad ? 0. : e0;
 {powers}  const double q = {poly};
-  const double lo = (s * t) * q + e;
+  const double lo = (s * t) * q;
   const double gx = copysign(1., x);
   const int neg = gx < 0.;
   const double g = (sw ? -1. : 1.) * gx;
