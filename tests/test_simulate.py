@@ -262,8 +262,9 @@ def test_recorded_series_of_a_batch_are_the_full_series_decimated(sim):
     not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")), reason="no C compiler"
 )
 def test_survivors_of_a_compiled_batch_take_the_vectorised_chunk_with_the_same_bits(monkeypatch):
-    """Once a batch of 16 or more has loaded the vectorised C, its survivors (3 to 15 flights)
-    fly on it too (monitor in C); against CasADi's scalar C and the NumPy monitor, bit for bit."""
+    """Once a batch of 16 or more has loaded the vectorised C, its survivors (down to one
+    flight) fly on it too (monitor in C); against CasADi's scalar C and the NumPy monitor,
+    bit for bit."""
     from tiltcas.codegen.backend import VECTOR_MIN_BATCH, VECTORIZE_ENV
     from tiltcas.flight.simulator import VECTOR_SMALL_BATCH
 
@@ -289,9 +290,9 @@ def test_survivors_of_a_compiled_batch_take_the_vectorised_chunk_with_the_same_b
     not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")), reason="no C compiler"
 )
 def test_chunks_judged_in_c_grow_while_no_flight_ends_with_the_same_bits(monkeypatch):
-    """Chunks judged in C double while every flight survives, and fall back to the configured
-    length after an event; the flights (late events included) match fixed chunks in CasADi's
-    scalar C with the NumPy monitor, bit for bit, series and verdicts."""
+    """Chunks judged in C double from the configured length on, events or not (a lane whose
+    flight ended takes the next one); the flights (late events included) match fixed chunks
+    in CasADi's scalar C with the NumPy monitor, bit for bit, series and verdicts."""
     from tiltcas.codegen.backend import VECTORIZE_ENV
 
     cfg = SimulationConfig(duration=12.0, chunk=1.0)

@@ -67,11 +67,13 @@ __all__ = [
 C_MONITOR = True
 
 #: Smallest batch that takes the vectorised C once it is loaded (:meth:`Simulator._vectorize`):
-#: one block of lanes runs whatever the batch, so from 3 flights on it costs less per flight
-#: than CasADi's scalar C (measured with blocks of 8 lanes: 0.18 against 0.22 ms per flight
-#: and 200 steps; 1 and 2 flights: 0.53 and 0.26 against 0.25 and 0.23; blocks are 4 lanes
-#: now, which only makes a small batch's padding cheaper).
-VECTOR_SMALL_BATCH = 3
+#: with blocks of 4 lanes whose lanes take the next flight when theirs ended, a batch of 1,
+#: 2 or 3 flights costs what CasADi's scalar C costs (``run_batch`` of 200 steps: 1.24, 0.68,
+#: 0.47 against 1.26, 0.67, 0.46 ms per flight, Hurwitz gains, interleaved), so a sweep's
+#: survivors stay on it to the last flight: the monitor in C, and no scalar chunk to compile
+#: for each new chunk length (with blocks of 8 lanes, 1 and 2 flights had cost 0.53 and 0.26
+#: against 0.25 and 0.23 ms, and this was 3).
+VECTOR_SMALL_BATCH = 1
 
 #: Largest sample block of a chunk judged in C, which doubles from one call to the next
 #: (:func:`_next_chunk`), bytes: 32 MiB, 2048 steps of 64 flights.
