@@ -167,7 +167,7 @@ def test_a_simulation_error_is_reported_not_stored_and_the_rerun_recomputes_it(t
     gaits = [(0.0, 0.0, 0.0, 0.0), (0.0, 0.1, 0.0, 0.1), (0.1, 0.0, 0.2, 0.0)]
     bad = gaits[1]
     sim = gait_mod._simulator(config)
-    original = sim.run_batch
+    original = sim.verdicts  # what a sweep flies its batches with
     simulated: Counter = Counter()
     broken = {"on": True}
 
@@ -178,7 +178,7 @@ def test_a_simulation_error_is_reported_not_stored_and_the_rerun_recomputes_it(t
         simulated.update(tuple(g) for g in batch)
         return out
 
-    monkeypatch.setattr(sim, "run_batch", flaky)
+    monkeypatch.setattr(sim, "verdicts", flaky)
     with ResultStore(tmp_path / "s.sqlite") as st:
         r1 = Runner(config, SerialExecutor(), st, progress=False)
         with pytest.raises(FlightError, match=r"1 of 3 flights .* MemoryError: transient"):

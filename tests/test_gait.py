@@ -294,14 +294,14 @@ def test_failed_starts_and_simulations_are_recorded_not_raised(monkeypatch):
     no_trim = (-0.075, -1.5, -0.075, 1.5)  # its trim breaks the sign pattern (tiltcas.conditions.trim)
     bad = (0.0, 0.1, 0.0, 0.1)
     sim = gait_mod._simulator(config)
-    original = sim.run_batch
+    original = sim.verdicts  # what a sweep flies its batches with
 
     def flaky(gaits, *a, **k):
         if any(tuple(g) == bad for g in gaits):
             raise RuntimeError("boom")
         return original(gaits, *a, **k)
 
-    monkeypatch.setattr(sim, "run_batch", flaky)
+    monkeypatch.setattr(sim, "verdicts", flaky)
     out = simulate_gaits([(0.0, 0.0, 0.0, 0.0), no_trim, bad, (0.0, 0.2, 0.0, 0.2)], config)
     assert [o.gait for o in out][1] == no_trim
     assert out[0].stable and out[3].stable

@@ -244,6 +244,7 @@ def test_an_output_path_that_cannot_be_written_is_refused_before_any_flight(
         raise AssertionError("a flight was flown before the output path was checked")
 
     monkeypatch.setattr(Simulator, "run_batch", no_flight)
+    monkeypatch.setattr(Simulator, "verdicts", no_flight)
     monkeypatch.chdir(tmp_path)
     code, err = run_cli(capsys, [*ATLAS_TINY, "--out", out])
     assert code == 2 and said in err

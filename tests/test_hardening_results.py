@@ -29,17 +29,21 @@ ONE_SECOND = SweepConfig(
 
 @pytest.fixture
 def broken(monkeypatch):
-    """Make every batch that holds ``BAD`` raise, as a bug or a broken environment does."""
-    original = Simulator.run_batch
+    """Make every batch that holds ``BAD`` raise, as a bug or a broken environment does
+    (whether it is flown for its results or, as sweeps fly, for its verdicts)."""
     state = {"on": True, "flown": []}
 
-    def run_batch(self, gaits, *a, **k):
-        if state["on"] and any(tuple(map(float, g)) == BAD for g in gaits):
-            raise RuntimeError("injected fault\nsecond line")
-        state["flown"] += [tuple(map(float, g)) for g in gaits]
-        return original(self, gaits, *a, **k)
+    def faulty(original):
+        def fly(self, gaits, *a, **k):
+            if state["on"] and any(tuple(map(float, g)) == BAD for g in gaits):
+                raise RuntimeError("injected fault\nsecond line")
+            state["flown"] += [tuple(map(float, g)) for g in gaits]
+            return original(self, gaits, *a, **k)
 
-    monkeypatch.setattr(Simulator, "run_batch", run_batch)
+        return fly
+
+    monkeypatch.setattr(Simulator, "run_batch", faulty(Simulator.run_batch))
+    monkeypatch.setattr(Simulator, "verdicts", faulty(Simulator.verdicts))
     return state
 
 
@@ -136,6 +140,7 @@ def test_a_flight_shorter_than_the_settling_window_is_refused_before_it_flies(ca
     flown = []
     monkeypatch.setattr(Simulator, "run", lambda self, *a, **k: flown.append(a))
     monkeypatch.setattr(Simulator, "run_batch", lambda self, *a, **k: flown.append(a))
+    monkeypatch.setattr(Simulator, "verdicts", lambda self, *a, **k: flown.append(a))
     code, out, err = run_cli(capsys, ["simulate", "--gait", "0", "0", "0", "0", "--duration", "0.05"])
     assert code == 2 and out == "" and flown == []
     assert "duration = 0.05 is not allowed" in err and "settle_window = 2 s" in err

@@ -328,3 +328,31 @@ def test_block_copier_gives_independent_deep_copies_of_the_same_blocks():
     odd = {"k": np.float64(0.5)}  # a NumPy scalar: not marshallable, copied by copy_blocks
     c = block_copier(odd)()
     assert c == odd and c is not odd and type(c["k"]) is np.float64
+
+
+@pytest.mark.parametrize("backend", ["sx", "compiled"])
+def test_verdicts_are_the_results_summaries_without_the_series(backend):
+    """``Simulator.verdicts``: per flight, the verdict, summaries and bound times of the
+    ``run_batch`` result of the same flight (early ends, survivors, a plant with motor
+    limits), in order."""
+    if backend == "compiled" and not (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")):
+        pytest.skip("no C compiler")
+    from tiltcas.flight.results import FlightSummary
+    from tiltcas.flight.vehicles import ActuatorLimits, PlantOptions, VehicleSpec
+
+    cfg = SimulationConfig(duration=6.0, chunk=1.0)
+    gaits = [*EARLY, GAIT_1, GAIT_2, (0.0, 0.0, 0.0, 0.0)]
+    limited = VehicleSpec(plant=PlantOptions("rigid", limits=ActuatorLimits((250.0, 1000.0), 2.0e3)))
+    causes = set()
+    for sim, gains in ((Simulator(backend=backend), Gains()), (Simulator(limited, backend=backend), HURWITZ)):
+        full = sim.run_batch(gaits, gains, config=cfg)
+        short = sim.verdicts(gaits, gains, config=cfg)
+        assert all(isinstance(s, FlightSummary) for s in short) and len(short) == len(gaits)
+        causes |= {r.verdict.cause for r in full}
+        for r, s in zip(full, short, strict=True):
+            assert s.gait == r.gait and s.verdict == r.verdict and s.sign_change == r.sign_change
+            np.testing.assert_array_equal(s.max_abs_attitude, r.max_abs_attitude)
+            np.testing.assert_array_equal(s.min_abs_varpi, r.min_abs_varpi)
+            assert s.bound_time == r.vehicle_info["plant"]["bound_time"]
+    assert len(causes) >= 3 and sim.verdicts([], gains, config=cfg) == []  # early ends and others
+    assert any(max(v) > 0 for f in short for v in f.bound_time.values())  # a bound was met

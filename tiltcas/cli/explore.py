@@ -108,7 +108,7 @@ def add_sweep_options(p: argparse.ArgumentParser, batch_default: int = 64, chunk
     add_allocation_options(p)
     e = p.add_argument_group("execution and results store (docs/sweeps.md)")
     add_execution_options(
-        e, batch_default=batch_default, batch_help="gaits per Simulator.run_batch call", threads=True
+        e, batch_default=batch_default, batch_help="gaits per Simulator.verdicts call", threads=True
     )
     e.add_argument(
         "--chunk",

@@ -14,7 +14,7 @@ from tiltcas.model.laws import ControlLaw, analyse_law
 from tiltcas.model.params import Gains, SimulationConfig, StabilityCriteria
 from tiltcas.text import unsigned_zero
 
-__all__ = ["FlightResult", "copy_blocks", "block_copier"]
+__all__ = ["FlightResult", "FlightSummary", "copy_blocks", "block_copier"]
 
 
 def copy_blocks(x: object) -> object:
@@ -48,6 +48,36 @@ def block_copier(blocks: object) -> Callable[[], object]:
     if marshal.loads(blob) != blocks:  # pragma: no cover - marshal round-trips these types
         return lambda: copy_blocks(blocks)
     return lambda: marshal.loads(blob)
+
+
+@dataclass(frozen=True)
+class FlightSummary:
+    """The verdict and running summaries of one flight, without its series.
+
+    What :meth:`tiltcas.flight.simulator.Simulator.verdicts` returns: the fields of a
+    :class:`FlightResult` that a sweep keeps, with the same values (the same flight).
+
+    Attributes
+    ----------
+    gait : tuple of 4 float
+        Tilt angles, rad.
+    verdict : Verdict
+    max_abs_attitude : ndarray (3,)
+        Largest |phi|, |theta|, |psi| up to the first event, rad.
+    min_abs_varpi : ndarray (4,)
+        Smallest |varpi_i| up to the first event, rad/s.
+    sign_change : bool
+        Whether a propeller speed left its required sign.
+    bound_time : dict or None
+        Seconds each motor bound was active (a plant with motor limits), else None.
+    """
+
+    gait: tuple[float, float, float, float]
+    verdict: Verdict
+    max_abs_attitude: np.ndarray
+    min_abs_varpi: np.ndarray
+    sign_change: bool
+    bound_time: dict | None = None
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ import numpy as np
 from tiltcas.budget import batch_estimate, check
 from tiltcas.errors import ParameterError
 from tiltcas.flight.closed_loop import unwrap_near
-from tiltcas.flight.results import FlightResult, block_copier
+from tiltcas.flight.results import FlightResult, FlightSummary, block_copier
 from tiltcas.flight.samples import N_CL, N_SAMPLE, VARPI, SeriesRecorder
 from tiltcas.flight.stability import BatchMonitor, Verdict
 from tiltcas.flight.starts import START_KINDS, initial_state, paper_initial_state
@@ -86,7 +86,8 @@ CVODES_MAX_STEPS = 20000
 #: that a change of the simulated equations never reuses results of the old ones.
 #: 2: the controller's yaw is continuous across +-pi (unwrapped), not atan2's branch.
 #: 3: the compiled backend's atan2 is tiltcas's own (:data:`tiltcas.codegen.builder.ATAN2_C`).
-SIMULATOR_REVISION = 3
+#: 4: that atan2 without its remainder correction (compiled flights differ in the last bits).
+SIMULATOR_REVISION = 4
 
 
 def closed_loop_state(x0: np.ndarray) -> np.ndarray:
@@ -535,6 +536,38 @@ class Simulator(SpecParts):
         -------
         list of FlightResult
         """
+        flown = self._fly(gaits, gains, x0s, config, offset, threads, record_every, memory_limit, True)
+        return [self._result(g, k, config, s, m) for g, k, s, m in flown]
+
+    def verdicts(
+        self,
+        gaits: Sequence[Sequence[float]],
+        gains: Gains | Sequence[Gains] = Gains(),
+        x0s: Sequence[Sequence[float]] | None = None,
+        config: SimulationConfig = SimulationConfig(),
+        offset: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        threads: int | None = None,
+    ) -> list[FlightSummary]:
+        """Fly a batch as :meth:`run_batch` does and keep only each flight's verdict and summaries.
+
+        The same flights (the same verdicts, summaries and bound times as the results of
+        :meth:`run_batch`), without their series: no sample is kept but the few the recorder
+        needs, and no :class:`FlightResult` is built, which is most of a sweep's Python per
+        flight. The parameters are those of :meth:`run_batch`.
+
+        Returns
+        -------
+        list of FlightSummary
+        """
+        every = config.n_steps + 1  # the first and each flight's last sample (a sampled grid has fewer)
+        flown = self._fly(gaits, gains, x0s, config, offset, threads, every, None, False)
+        return [
+            FlightSummary(g, m.verdict(), m.max_abs_attitude, m.min_abs_varpi, m.sign_change, m.bound_time)
+            for g, _, _, m in flown
+        ]
+
+    def _fly(self, gaits, gains, x0s, config, offset, threads, record_every, memory_limit, series):
+        """The checked inputs flown: (gait, gains, series or None, monitor) per flight."""
         gaits_t, gain_list, x0_arr, offset_v = batch_inputs(gaits, gains, x0s, offset, record_every)
         if not gaits_t:
             return []
@@ -547,18 +580,18 @@ class Simulator(SpecParts):
                 self._loop.substeps(config)
         check_batch_memory(len(gaits_t), n_steps + 1, int(record_every), N_SAMPLE, memory_limit)
         if config.integrator == "rk4":
-            series = self._run_rk4(gaits_t, gain_list, x0_arr, config, offset_v, threads, int(record_every))
+            flown = self._run_rk4(
+                gaits_t, gain_list, x0_arr, config, offset_v, threads, int(record_every), series
+            )
         else:
-            series = [
+            flown = [
                 self._run_cvodes(g, k, x0, config, offset_v, int(record_every))
                 for g, k, x0 in zip(gaits_t, gain_list, x0_arr, strict=True)
             ]
-        return [
-            self._result(g, k, config, s, m) for g, k, (s, m) in zip(gaits_t, gain_list, series, strict=True)
-        ]
+        return [(g, k, s, m) for g, k, (s, m) in zip(gaits_t, gain_list, flown, strict=True)]
 
     # ------------------------------------------------------------------ internals
-    def _run_rk4(self, gaits, gain_list, x0_arr, config, offset, threads, record_every):
+    def _run_rk4(self, gaits, gain_list, x0_arr, config, offset, threads, record_every, series=True):
         n, dt, n_total = len(gaits), config.dt, config.n_steps
         step = self.step
         loop = self._loop
@@ -629,7 +662,8 @@ class Simulator(SpecParts):
             outs = final(t_end[0], z[1 : 1 + n_x, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
             samples = np.concatenate([z[1 : 1 + N_CL, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
             rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
-        return list(zip(rec.all_series(), SingleMonitor.each(mon, bounds), strict=True))
+        kept = rec.all_series() if series else [None] * n
+        return list(zip(kept, SingleMonitor.each(mon, bounds), strict=True))
 
     def _law_start(self, x_cl: np.ndarray, alloc: np.ndarray) -> np.ndarray:
         """The law's initial states (n_law x n) for closed-loop states (23 x n)."""

@@ -284,7 +284,7 @@ class SweepConfig(SpecParts):
         :mod:`tiltcas.codegen`) or ``"auto"`` (compiled if a C compiler is found),
         resolved on construction, so the key records the backend actually used.
     batch : int
-        Gaits simulated at once by one ``Simulator.run_batch`` call (CasADi ``map``);
+        Gaits simulated at once by one ``Simulator.verdicts`` call (CasADi ``map``);
         does not change any result, so it is not part of the key.
     allocation : str
         ``"exact"`` (default, U = Delta^-1 (v - Ma), Eq. (13)) or ``"cbf-qp"``, the QP
@@ -530,7 +530,10 @@ def _simulator(config: SweepConfig):
 
 
 def _run_batch(sim, config: SweepConfig, gaits, x0s, threads: int, record_every: int):
-    """``run_batch`` of the configuration's allocation; the flight results."""
+    """The flights of the configuration's allocation: results (cbf-qp) or summaries.
+
+    Both have ``verdict``, ``max_abs_attitude``, ``min_abs_varpi`` and ``sign_change``.
+    """
     if config.allocation == "cbf-qp":
         flights = sim.run_batch(
             gaits,
@@ -542,6 +545,8 @@ def _run_batch(sim, config: SweepConfig, gaits, x0s, threads: int, record_every:
             record_every=record_every,
         )
         return [f.result for f in flights]
+    if hasattr(sim, "verdicts"):  # only the verdicts and summaries: no series, no FlightResult
+        return sim.verdicts(gaits, config.gains, x0s, config.simulation, threads=threads)
     return sim.run_batch(
         gaits, config.gains, x0s, config.simulation, threads=threads, record_every=record_every
     )
