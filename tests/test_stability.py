@@ -129,6 +129,16 @@ def _ramp_chunk(n_steps, lanes, tmp_path):
     return vector_chunk(step, n_steps, lanes=lanes, build_dir=tmp_path)
 
 
+def _spinning_start(batch):
+    """Ramp states (32 x batch) at rest but for propeller speeds of the required signs, det 1, cond 10."""
+    from tiltcas.flight.samples import COND, DET, VARPI
+
+    z0 = np.zeros((32, batch))
+    z0[VARPI] = np.array([-300.0, 300.0, -300.0, 300.0])[:, None]
+    z0[DET], z0[COND] = 1.0, 10.0
+    return z0
+
+
 def _numpy_judged(mon, t, idx, samples, ref):
     """BatchMonitor.update on (b, 32, n) samples, as the simulator feeds it."""
     return mon.update_samples(t, idx, samples, ref)
@@ -224,15 +234,13 @@ def test_judged_chunk_writes_into_a_longer_buffer_the_same_samples(tmp_path):
     A buffer of another shape, dtype or layout is refused before anything is written.
     """
     from tiltcas.codegen.vectorize import VectorChunk
-    from tiltcas.flight.samples import COND, DET, VARPI
+    from tiltcas.flight.samples import VARPI
     from tiltcas.flight.stability import BatchMonitor
 
     _needs_cc()
     rng = np.random.default_rng(5)
     batch, n, dt = 21, 30, 0.05
-    z0 = np.zeros((32, batch))
-    z0[VARPI] = np.array([-300.0, 300.0, -300.0, 300.0])[:, None]
-    z0[DET], z0[COND] = 1.0, 10.0
+    z0 = _spinning_start(batch)
     p = rng.normal(0, 1, (32, batch)) * 0.01
     p[VARPI.start + 1] = -rng.uniform(0.0, 400.0, batch)  # varpi2 through zero at its own time
     lone = _ramp_chunk(n, 4, tmp_path)
@@ -275,9 +283,7 @@ def test_a_lane_whose_flight_ended_takes_the_next_flight_with_the_same_bits(tmp_
     _needs_cc()
     rng = np.random.default_rng(23)
     batch, n, dt = 23, 40, 0.05
-    z0 = np.zeros((32, batch))
-    z0[VARPI] = np.array([-300.0, 300.0, -300.0, 300.0])[:, None]
-    z0[DET], z0[COND] = 1.0, 10.0
+    z0 = _spinning_start(batch)
     others = np.setdiff1d(np.arange(32), np.r_[np.arange(32)[VARPI], DET, COND])
     z0[others] = rng.normal(0, 1, (others.size, batch)) * 0.001
     p = rng.normal(0, 1, (32, batch)) * 0.01
