@@ -68,3 +68,27 @@ def test_changed_rc_reaches_the_workers(tmp_path):
     (plain,) = figures.save_now(_figure(3), tmp_path / "plain")
     assert back.read_bytes() == fore.read_bytes()
     assert plt.imread(plain).shape != plt.imread(fore).shape  # the pad changes the image
+
+
+def test_a_figure_without_a_layout_engine_is_cut_to_the_box_measured_after_a_draw(tmp_path):
+    """save_now measures such a figure's tight box without drawing it first: the same PNG bytes."""
+
+    def grid(seed):  # the robust atlases' shape: many panels, placed by hand, text outside them
+        rng = np.random.default_rng(seed)
+        fig, axes = plt.subplots(3, 4, figsize=(8, 6))
+        for k, ax in enumerate(axes.flat):
+            ax.imshow(rng.random((9, 9)), origin="lower", extent=(-1.5, 1.5, -1.5, 1.5))
+            ax.set_title(f"case {k}", fontsize=8)
+            ax.tick_params(labelsize=6, labelrotation=30)
+        fig.colorbar(axes[0, 0].images[0], ax=axes, shrink=0.6, label="fraction stable")
+        fig.suptitle("a title above the panels", y=1.04)
+        fig.text(0.5, -0.05, "a note below them", ha="center")
+        return fig
+
+    fig = grid(1)
+    assert fig.get_layout_engine() is None
+    (ours,) = figures.save_now(fig, tmp_path / "ours", ("png",))
+    ref = grid(1)
+    ref.draw_without_rendering()
+    ref.savefig(tmp_path / "ref.png", dpi=figures.DPI, bbox_inches=ref.get_tightbbox().padded(plt.rcParams["savefig.pad_inches"]))
+    assert ours.read_bytes() == (tmp_path / "ref.png").read_bytes()

@@ -15,7 +15,6 @@ import pytest
 
 from tiltcas.cli import main
 from tiltcas.errors import ParameterError
-from tiltcas.flight import simulator as simulator_mod
 from tiltcas.flight.simulator import Simulator
 from tiltcas.model.params import SimulationConfig, StabilityCriteria
 from tiltcas.sweep.explore import SweepConfig, direction, explore, simulate_gaits
@@ -123,17 +122,25 @@ def test_explore_raises_a_flight_error_instead_of_a_search_built_on_it(broken):
 
 
 def test_a_start_fails_as_a_verdict_only_when_the_gait_has_no_start(monkeypatch):
-    def raising(exc):
-        def initial_state(*a, **k):
+    from tiltcas.flight import starts as starts_mod
+
+    def handing_back(exc):  # the batch of starts hands each gait's error back
+        return lambda kind, gaits, vehicle: [exc for _ in gaits]
+
+    def raising(exc):  # the batch itself fails
+        def initial_states(*a, **k):
             raise exc
 
-        return initial_state
+        return initial_states
 
-    monkeypatch.setattr(simulator_mod, "initial_state", raising(ParameterError("start", "trim", "a trim")))
+    monkeypatch.setattr(starts_mod, "initial_states", handing_back(ParameterError("start", "trim", "a trim")))
     assert simulate_gaits([BAD], ONE_SECOND)[0].cause == "start_failed"
-    monkeypatch.setattr(simulator_mod, "initial_state", raising(MemoryError("no memory")))
+    monkeypatch.setattr(starts_mod, "initial_states", handing_back(MemoryError("no memory")))
     (out,) = simulate_gaits([BAD], ONE_SECOND)
     assert out.cause == "simulation_error" and out.detail == "MemoryError: no memory"
+    monkeypatch.setattr(starts_mod, "initial_states", raising(MemoryError("no memory")))
+    outs = simulate_gaits([BAD, BAD], ONE_SECOND)
+    assert [o.cause for o in outs] == ["simulation_error"] * 2 and outs[1].detail == "MemoryError: no memory"
 
 
 def test_a_flight_shorter_than_the_settling_window_is_refused_before_it_flies(capsys, monkeypatch):

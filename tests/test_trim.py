@@ -225,3 +225,35 @@ def test_batched_trim_speed_limits():
 def test_batched_trim_bad_input(gaits, kwargs, match):
     with pytest.raises(ParameterError, match=match):
         T.hover_trim_feasible(gaits, **kwargs)
+
+
+@pytest.mark.parametrize("k", [0, 1])
+def test_batched_starts_are_the_single_starts_bit_for_bit_with_their_errors(k):
+    """initial_states: per gait the state initial_state returns (same bits) or the error it raises."""
+    from tiltcas.flight.starts import initial_states
+
+    vehicle = _variants()[k]
+    rng = np.random.default_rng(40 + k)
+    gaits = [tuple(g) for g in rng.uniform(-1.5, 1.5, (400, 4))]
+    case = family("equal").cases()[2]
+    path = switching_path(case.gait(1, 1), case.gait(-1, -1), vehicle=vehicle)
+    gaits.append(tuple(path.crossings[0]["gait"]))  # a singular gait of this vehicle
+    batch = initial_states("trim", gaits, vehicle)
+    kinds = {"state": 0, "ParameterError": 0, "SingularGaitError": 0}
+    for g, got in zip(gaits, batch, strict=True):
+        try:
+            want = initial_state("trim", g, vehicle)
+        except (ParameterError, SingularGaitError) as exc:
+            assert type(got) is type(exc) and str(got) == str(exc), g
+            kinds[type(exc).__name__] += 1
+            continue
+        assert isinstance(got, np.ndarray) and got.tobytes() == want.tobytes(), g
+        kinds["state"] += 1
+    assert kinds["state"] > 100 and kinds["ParameterError"] > 100 and kinds["SingularGaitError"] == 1
+    paper = initial_states("paper", gaits[:3], vehicle)
+    assert all(p.tobytes() == initial_state("paper", g, vehicle).tobytes() for p, g in zip(paper, gaits, strict=False))
+    paper[0][0] = 1.0  # each state is an array of its own
+    assert paper[1][0] == 0.0
+    with pytest.raises(ParameterError, match="start"):
+        initial_states("hover", gaits[:1], vehicle)
+    assert initial_states("trim", [], vehicle) == []

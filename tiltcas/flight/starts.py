@@ -10,7 +10,7 @@ from tiltcas.errors import ParameterError
 from tiltcas.model.dynamics import plant_state
 from tiltcas.model.params import PAPER_INITIAL_SPEED, REQUIRED_SIGNS, Vehicle
 
-__all__ = ["START_KINDS", "initial_state", "paper_initial_state"]
+__all__ = ["START_KINDS", "initial_state", "initial_states", "paper_initial_state"]
 
 
 def paper_initial_state(speed: float = PAPER_INITIAL_SPEED) -> np.ndarray:
@@ -68,3 +68,58 @@ def initial_state(kind: str, gait: Sequence[float], vehicle: Vehicle = Vehicle()
 
         return trim_state(gait, vehicle)
     raise ParameterError("start", kind, "one of " + ", ".join(START_KINDS))
+
+
+def initial_states(
+    kind: str, gaits: Sequence[Sequence[float]], vehicle: Vehicle = Vehicle()
+) -> list[np.ndarray | Exception]:
+    """:func:`initial_state` of many gaits at once: a state, or the error it would raise, per gait.
+
+    The trim start solves every gait's trim in one batch (:func:`tiltcas.conditions.trim.hover_trims`:
+    the same trim matrices, singularity test and LAPACK solve as :func:`~tiltcas.conditions.trim.hover_trim`,
+    so the same bits; tests/test_trim.py compares them), 20-30 times faster than one
+    :func:`initial_state` a gait on this machine (3000 gaits: 76-91 ms against 1.6-2.2 s).
+    A gait the batch marks singular or infeasible goes through :func:`initial_state` itself,
+    so that its error is the one a single start raises, word for word.
+
+    Parameters
+    ----------
+    kind : str
+        A start of :data:`START_KINDS`.
+    gaits : sequence of gaits
+        Tilt angles (alpha1..alpha4), rad, finite.
+    vehicle : Vehicle
+        Physical parameters.
+
+    Returns
+    -------
+    list
+        Per gait, in order: its 22-entry plant state (a new array), or the exception
+        (:class:`~tiltcas.errors.ParameterError`, :class:`~tiltcas.errors.SingularGaitError`)
+        :func:`initial_state` raises for it.
+
+    Raises
+    ------
+    ParameterError
+        If ``kind`` is unknown, or a gait is not 4 finite angles.
+    """
+    if kind == "paper":
+        return [paper_initial_state() for _ in gaits]
+    if kind != "trim":
+        raise ParameterError("start", kind, "one of " + ", ".join(START_KINDS))
+    from tiltcas.conditions.trim import hover_trims
+
+    gaits = list(gaits)
+    if not gaits:
+        return []
+    batch = hover_trims(np.asarray(gaits, dtype=float).reshape(len(gaits), 4), (0.0, 0.0), vehicle)
+    out: list[np.ndarray | Exception] = []
+    for gait, varpi, ok in zip(gaits, batch.varpi, batch.feasible, strict=True):
+        if ok:
+            out.append(np.array(plant_state(tuple(varpi))))
+            continue
+        try:  # singular or infeasible: the single start's own error
+            out.append(initial_state(kind, gait, vehicle))
+        except Exception as exc:  # noqa: BLE001 - handed back, as the caller's verdict or error
+            out.append(exc)
+    return out

@@ -87,6 +87,9 @@ def check_vector(name: str, value: Sequence[float], n: int) -> tuple[float, ...]
         raise ParameterError(name, value, f"a sequence of {n} finite numbers") from None
     if len(items) != n:
         raise ParameterError(name, value, f"a sequence of {n} finite numbers")
+    # Python floats, all finite: already the answer (a sweep checks every gait of a batch).
+    if all(type(v) is float for v in items) and all(map(math.isfinite, items)):
+        return items
     return tuple(check_finite(f"{name}[{i}]", v) for i, v in enumerate(items))
 
 

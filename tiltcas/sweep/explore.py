@@ -586,15 +586,21 @@ def simulate_gaits(gaits: Sequence[Sequence[float]], config: SweepConfig, thread
     list of Outcome
         One per gait, in order.
     """
-    from tiltcas.flight.simulator import initial_state
+    from tiltcas.flight.starts import initial_states
 
     sim = _simulator(config)
     todo: list[tuple[int, Gait, np.ndarray]] = []
     out: list[Outcome | None] = [None] * len(gaits)
-    for i, g in enumerate(gaits):
-        gait = as_gait(g)
+    checked = [as_gait(g) for g in gaits]
+    try:  # every start in one batch (the trims solved together), each as initial_state gives it
+        starts: list = initial_states(config.start, checked, config.vehicle)
+    except Exception as exc:  # noqa: BLE001 - e.g. an unknown start: each gait records it, as before
+        starts = [exc] * len(checked)
+    for i, (gait, x0) in enumerate(zip(checked, starts, strict=True)):
         try:
-            x0 = np.asarray(initial_state(config.start, gait, config.vehicle), float)
+            if isinstance(x0, BaseException):
+                raise x0
+            x0 = np.asarray(x0, float)
             if config.limits is not None:  # cbf-qp: a start outside the bounds cannot be flown
                 config.limits.check_start(x0[18:22])
             todo.append((i, gait, x0))
