@@ -272,6 +272,46 @@ def test_judged_chunk_writes_into_a_longer_buffer_the_same_samples(tmp_path):
             vc.judged(z0, p, dt, t=t, reference=ref, **args, out=bad)
 
 
+def test_a_decimated_judged_chunk_writes_only_the_samples_a_decimated_series_keeps(tmp_path):
+    """``k0, every``: the samples of steps k0 + j that are multiples of ``every``, the chunk's
+    last and each event's, the same bits as a chunk that writes all; the others 0; the
+    judgement (end states, events, summaries) unchanged. Bad values are refused."""
+    from tiltcas.codegen.vectorize import VectorChunk
+    from tiltcas.flight.samples import VARPI
+    from tiltcas.flight.stability import BatchMonitor
+
+    _needs_cc()
+    rng = np.random.default_rng(8)
+    batch, n, dt = 19, 37, 0.05
+    z0 = _spinning_start(batch)
+    p = rng.normal(0, 1, (32, batch)) * 0.01
+    p[VARPI.start + 1] = -300.0 / (dt * rng.integers(1, 3 * n, batch))  # events at mixed steps
+    lone = _ramp_chunk(n, 4, tmp_path)
+    vc = VectorChunk(lone.library, "tiltcas_vec", 32, [32], 32, n, threads=2)
+    t, ref = np.arange(n) * dt, np.zeros((n, 4))
+    mon = BatchMonitor(StabilityCriteria(), 10.0, batch)
+    args = mon.c_arguments(np.arange(batch))
+    full = vc.judged(z0, p, dt, t=t, reference=ref, **args)
+    k_event = full[2]
+    assert 0 < k_event.min() and (k_event < n).sum() > 3 and (k_event == n).sum() > 3
+    S_full = full[1].T.reshape(batch, 32, n)
+    for k0, every in ((0, 1), (3, 5), (10, 4), (0, 100)):
+        part = vc.judged(z0, p, dt, t=t, reference=ref, **args, k0=k0, every=every)
+        for a, b in zip(full[0:1] + full[2:], part[0:1] + part[2:], strict=True):
+            np.testing.assert_array_equal(a, b)
+        S = part[1].T.reshape(batch, 32, n)
+        for i in range(batch):
+            kept = {j for j in range(n) if (k0 + j) % every == 0} | {n - 1}
+            if k_event[i] < n:
+                kept.add(int(k_event[i]))
+            kept = sorted(kept)
+            np.testing.assert_array_equal(S[i][:, kept], S_full[i][:, kept])
+            assert not np.any(np.delete(S[i], kept, axis=1)), (i, k0, every)
+    for k0, every in ((-1, 2), (0, 0), (0, 2.0), (True, 2)):
+        with pytest.raises(ParameterError, match="k0|every"):
+            vc.judged(z0, p, dt, t=t, reference=ref, **args, k0=k0, every=every)
+
+
 def test_a_lane_whose_flight_ended_takes_the_next_flight_with_the_same_bits(tmp_path):
     """Lanes are slots that flights pass through: a flight's judged samples, event, summaries
     and end state are those of the same flight judged alone, whatever ended beside it,

@@ -402,15 +402,19 @@ static void judge_block(const double* restrict sb, const int* restrict jl, const
  * after its event (k_event: its step, n_steps if none; its later samples are zero; z_end:
  * its state after that step). Lanes with no flight left repeat the last flight's start
  * and record nothing. */
+/* Rows of S written: every row (every == 1), else the rows of the steps k0 + j that are
+ * multiples of `every`, the chunk's last row and each flight's event row (the rows a
+ * decimated series keeps, tiltcas.flight.samples.SeriesRecorder). */
+#define KEEP_ROW(J) (every == 1 || (k0 + (J)) % every == 0 || (J) == n_steps - 1)
 static int run_chunk(const double* z0, const double* const* params, double dt, int batch, int n_steps,
-                     double* z_end, double* S, size_t ld, const monitor_t* mo) {{
+                     double* z_end, double* S, size_t ld, const monitor_t* mo, long k0, long every) {{
   double zb[2][NX * LANES], pb[NP > 0 ? NP : 1][{p_max} * LANES], dtb[LANES];
   double sb[NS * LANES];
   double st[13][LANES];
   int fl[LANES], jl[LANES], on[LANES], ev[LANES];
   int l, k, i, cur = 0, next = 0, live = 0;
   const size_t m = ld;
-  if (batch < 0 || n_steps < 1 || ld < (size_t)n_steps) return 1;
+  if (batch < 0 || n_steps < 1 || ld < (size_t)n_steps || k0 < 0 || every < 1) return 1;
   if (batch == 0) return 0;
   for (l = 0; l < LANES; ++l) dtb[l] = dt;
 /* Put flight `next` (or the last flight's start, recording nothing) into lane L of zb[B]. */
@@ -433,18 +437,21 @@ static int run_chunk(const double* z0, const double* const* params, double dt, i
     step_block({call_args}, zb[1 - cur], sb);
     if (mo) judge_block(sb, jl, mo, on, st, ev);
     for (l = 0; l < LANES; ++l) {{
-      int c, j, end;
+      int c, j, end, event;
       if (!on[l]) continue;
       c = fl[l];
       j = jl[l];
-      for (k = 0; k < NS; ++k) S[(size_t)j + m * ((size_t)NS * c + k)] = sb[k * LANES + l];
+      event = mo && ev[l] >= 0;
+      if (event || KEEP_ROW(j))
+        for (k = 0; k < NS; ++k) S[(size_t)j + m * ((size_t)NS * c + k)] = sb[k * LANES + l];
       end = ++jl[l] == n_steps;
-      if (mo && ev[l] >= 0) {{
+      if (event) {{
         mo->k_event[c] = j;
         mo->cause[c] = ev[l];
         end = 1;
         for (k = 0; k < NS; ++k) /* the samples the flight did not reach */
-          for (i = j + 1; i < n_steps; ++i) S[(size_t)i + m * ((size_t)NS * c + k)] = 0.;
+          for (i = j + 1; i < n_steps; ++i)
+            if (KEEP_ROW(i)) S[(size_t)i + m * ((size_t)NS * c + k)] = 0.;
       }}
       if (!end) continue;
       for (k = 0; k < NX; ++k) z_end[(size_t)c * NX + k] = zb[1 - cur][k * LANES + l];
@@ -458,18 +465,20 @@ static int run_chunk(const double* z0, const double* const* params, double dt, i
 #undef LOAD_LANE
   return 0;
 }}
+#undef KEEP_ROW
 
 int {name}_chunk(const double* z0, const double* const* params, double dt,
                  int batch, int n_steps, double* z_end, double* S, long ld) {{
-  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, NULL);
+  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, NULL, 0, 1);
 }}
 
 int {name}_chunk_judged(const double* z0, const double* const* params, double dt, int batch, int n_steps,
                         double* z_end, double* S, long ld, const double* ref, const double* t,
-                        const double* crit, const int* lay, double* ms, int* k_event, int* cause) {{
+                        const double* crit, const int* lay, double* ms, int* k_event, int* cause,
+                        long k0, long every) {{
   monitor_t mo;
   mo.ref = ref; mo.t = t; mo.crit = crit; mo.lay = lay; mo.ms = ms; mo.k_event = k_event; mo.cause = cause;
-  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, &mo);
+  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, &mo, k0, every);
 }}
 
 int {name}_lanes(void) {{ return LANES; }}
@@ -568,7 +577,7 @@ class VectorChunk:
         ]
         self._judged = getattr(self._lib, f"{name}_chunk_judged")
         self._judged.restype = ctypes.c_int
-        self._judged.argtypes = self._fn.argtypes + [ctypes.c_void_p] * 7
+        self._judged.argtypes = self._fn.argtypes + [ctypes.c_void_p] * 7 + [ctypes.c_long] * 2
         self.lanes = int(getattr(self._lib, f"{name}_lanes")())
         self.nx, self.p_sizes, self.ns, self.n_steps = nx, list(p_sizes), ns, int(n_steps)
         self.threads = max(1, int(threads))
@@ -600,6 +609,8 @@ class VectorChunk:
         layout: np.ndarray,
         state: np.ndarray,
         out: np.ndarray | None = None,
+        k0: int = 0,
+        every: int = 1,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Run the chunk with the stability monitor in C, judging every sample as it is made.
 
@@ -625,6 +636,13 @@ class VectorChunk:
             Where to write the samples, in place of a new ``S``: a view of a longer buffer
             (the series recorder's), its last axis contiguous and its first two evenly
             strided (``out.strides[0] == ns * out.strides[1]``); then ``S`` is ``out``.
+        k0, every : int
+            Which samples to write, for a decimated series: with ``every`` > 1 only those of
+            the steps ``k0 + j`` that are multiples of ``every``, the chunk's last one and
+            each flight's event sample (what :class:`tiltcas.flight.samples.SeriesRecorder`
+            keeps); the other samples of a new ``S`` are 0. Default: every sample. Storing
+            a sample costs about a tenth of a step (2000 steps of 256 flights on this 2-core
+            AMD EPYC: 0.64 against 0.57 ms of CPU per flight with two samples written).
 
         Returns
         -------
@@ -647,13 +665,17 @@ class VectorChunk:
             raise ParameterError(
                 "criteria, layout", (crit.shape, lay.tolist()), f"11 thresholds, 7 indices <= {self.ns}"
             )
+        if isinstance(k0, bool) or not isinstance(k0, (int, np.integer)) or k0 < 0:
+            raise ParameterError("k0", k0, "an integer >= 0")
+        if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+            raise ParameterError("every", every, "an integer >= 1")
         ms = np.array(state, dtype=float, order="C")
         batch = ms.shape[0]
         if ms.shape != (batch, 13):
             raise ParameterError("state", ms.shape, "(B, 13)")
         k_event = np.empty(batch, dtype=np.int32)
         cause = np.empty(batch, dtype=np.int32)
-        mon = (t, ref, crit, lay, ms, k_event, cause)
+        mon = (t, ref, crit, lay, ms, k_event, cause, int(k0), int(every))
         z_end, S = self._run(z0, rest, mon, out)
         return z_end, S, k_event.astype(int), cause.astype(int), ms
 
@@ -689,8 +711,9 @@ class VectorChunk:
         if mon is not None and mon[4].shape[0] != batch:
             raise ParameterError("state", mon[4].shape, f"({batch}, 13)")
         z_end = np.empty((self.nx, batch), order="F")
-        if out is None:
-            S = np.empty((self.n_steps, self.ns * batch), order="F")
+        if out is None:  # zeros where a decimated chunk writes nothing (calloc: no cost)
+            new = np.zeros if mon is not None and mon[8] > 1 else np.empty
+            S = new((self.n_steps, self.ns * batch), order="F")
             ld, base = self.n_steps, S.ctypes.data
         else:
             ld = self._samples_into(out, batch)
@@ -715,7 +738,7 @@ class VectorChunk:
             )
             if mon is None:
                 return self._fn(*args)
-            t, ref, crit, lay, ms, k_event, cause = mon
+            t, ref, crit, lay, ms, k_event, cause, k0, every = mon
             return self._judged(
                 *args,
                 ref.ctypes.data,
@@ -725,6 +748,8 @@ class VectorChunk:
                 ms[lo:hi].ctypes.data,
                 k_event[lo:hi].ctypes.data,
                 cause[lo:hi].ctypes.data,
+                k0,
+                every,
             )
 
         pairs = list(zip(bounds[:-1], bounds[1:], strict=True))

@@ -628,8 +628,11 @@ class Simulator(SpecParts):
             if judged is not None:  # the vectorised C judges each sample as it makes it
                 ref = self.reference.evaluate(t, offset)[:, 0:4]
                 out = rec.in_place(done_steps, alive, m)  # straight into the recorder, if it can
+                # A decimated series needs only its grid samples, each chunk's last and the
+                # events (the motor-limit clocks read every sample).
+                every = record_every if bounds is None else 1
                 z_end, samples, k_event, cause, state = judged(
-                    *args, t=t, reference=ref, **mon.c_arguments(alive), out=out
+                    *args, t=t, reference=ref, **mon.c_arguments(alive), out=out, k0=done_steps, every=every
                 )
                 if out is None:
                     samples = np.asarray(samples).T.reshape(b, N_SAMPLE, m)  # a view, as below
