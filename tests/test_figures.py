@@ -90,5 +90,6 @@ def test_a_figure_without_a_layout_engine_is_cut_to_the_box_measured_after_a_dra
     (ours,) = figures.save_now(fig, tmp_path / "ours", ("png",))
     ref = grid(1)
     ref.draw_without_rendering()
-    ref.savefig(tmp_path / "ref.png", dpi=figures.DPI, bbox_inches=ref.get_tightbbox().padded(plt.rcParams["savefig.pad_inches"]))
+    box = ref.get_tightbbox().padded(plt.rcParams["savefig.pad_inches"])
+    ref.savefig(tmp_path / "ref.png", dpi=figures.DPI, bbox_inches=box)
     assert ours.read_bytes() == (tmp_path / "ref.png").read_bytes()

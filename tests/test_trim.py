@@ -251,7 +251,8 @@ def test_batched_starts_are_the_single_starts_bit_for_bit_with_their_errors(k):
         kinds["state"] += 1
     assert kinds["state"] > 100 and kinds["ParameterError"] > 100 and kinds["SingularGaitError"] == 1
     paper = initial_states("paper", gaits[:3], vehicle)
-    assert all(p.tobytes() == initial_state("paper", g, vehicle).tobytes() for p, g in zip(paper, gaits, strict=False))
+    want = initial_state("paper", gaits[0], vehicle).tobytes()
+    assert all(p.tobytes() == want for p in paper)
     paper[0][0] = 1.0  # each state is an array of its own
     assert paper[1][0] == 0.0
     with pytest.raises(ParameterError, match="start"):
