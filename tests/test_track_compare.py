@@ -356,3 +356,46 @@ def test_ordered_map_keeps_the_order_and_raises_the_first_failure():
     assert ordered_map(math.sqrt, [4.0], workers=2) == [2.0]  # one task: this process
     with pytest.raises(ValueError, match="math domain error"):
         ordered_map(math.sqrt, [1.0, -1.0, 4.0], workers=2)
+
+
+@pytest.mark.parametrize("rigid", [False, True])
+def test_the_compiled_eight_input_flight_has_the_virtual_machines_bits(rigid):
+    """fly_oafl(compiled=True): its RK4 step in C, every output the same bits as the virtual machine's."""
+    from tiltcas.codegen import CompilerNotFoundError, find_compiler
+    from tiltcas.overactuated.compare import oa_start_state
+    from tiltcas.overactuated.track_compare import COMPILE_FROM, fly_oafl
+
+    try:
+        find_compiler()
+    except CompilerNotFoundError:
+        pytest.skip("no C compiler: the compiled step falls back to the virtual machine")
+    spec = _rigid_spec() if rigid else None
+    kw = {} if spec is None else {"spec": spec}
+    ref, x0 = circle(1.0, 4.0), oa_start_state("perturbed")
+    vm = fly_oafl(ref, 0.05, x0=x0, series=True, compiled=False, **kw)
+    c = fly_oafl(ref, 0.05, x0=x0, series=True, compiled=True, **kw)
+    assert vm.keys() == c.keys() and np.abs(vm["position"][-1] - vm["position"][0]).max() > 1e-6
+    for key in vm.keys() - {"seconds"}:
+        assert np.asarray(vm[key]).tobytes() == np.asarray(c[key]).tobytes(), key
+    assert COMPILE_FROM > 0.05  # the default for so short a flight: the virtual machine
+
+
+def test_the_sampled_loop_steps_its_plant_in_c_with_the_virtual_machines_bits():
+    """SampledLoop(compiled=True) (the default): the plant's RK4 between samples in C, same bits."""
+    from tiltcas.codegen import CompilerNotFoundError, find_compiler
+    from tiltcas.model.params import SimulationConfig
+    from tiltcas.overactuated.compare import oa_start_state
+    from tiltcas.overactuated.simulate import SampledLoop
+
+    try:
+        find_compiler()
+    except CompilerNotFoundError:
+        pytest.skip("no C compiler: the compiled step falls back to the virtual machine")
+    x0, cfg = oa_start_state("perturbed"), SimulationConfig(duration=0.05, dt=1e-4)
+    c_loop, vm_loop = SampledLoop(), SampledLoop(compiled=False)
+    assert c_loop.chunk_step() is not c_loop.step and vm_loop.chunk_step() is vm_loop.step
+    c = c_loop.run(QPFLController(Vehicle()), x0, cfg)
+    vm = vm_loop.run(QPFLController(Vehicle()), x0, cfg)
+    assert np.abs(vm.attitude[-1] - vm.attitude[0]).max() > 1e-6 and c.verdict == vm.verdict
+    for name in ("t", "states", "inputs", "attitude", "varpi", "alpha"):
+        assert getattr(c, name).tobytes() == getattr(vm, name).tobytes(), name

@@ -39,6 +39,7 @@ from tiltcas.overactuated.model import N_U, N_X, build_oa_model, varpi_of_w
 
 __all__ = [
     "FLLoop",
+    "compiled_like_vm",
     "SampledLoop",
     "SampledFL",
     "Command",
@@ -84,6 +85,39 @@ def _rk4(f: Callable, x: ca.SX, h: float | ca.SX) -> ca.SX:
     k3 = f(x + h / 2 * k2)
     k4 = f(x + h * k3)
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def compiled_like_vm(fn: ca.Function, name: str) -> ca.Function:
+    """An SX Function compiled to C so that it gives the virtual machine's bits, or ``fn`` itself.
+
+    Compiled with the simulator's flags (``codegen.backend.SIMULATOR_FLAGS``: no FMA
+    contraction, at the baseline instruction set) and the C library's atan2, as the
+    virtual machine calls it: the same operations in the same order, so the same bits
+    (tests/test_track_compare.py compares flights). Falls back to ``fn`` when no library
+    can be built or found (no compiler and nothing cached).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+    name : str
+        Name of the library in the compile cache.
+
+    Returns
+    -------
+    casadi.Function
+        With ``fn``'s signature.
+    """
+    from tiltcas import codegen
+    from tiltcas.codegen.backend import SIMULATOR_FLAGS
+
+    try:
+        try:
+            art = codegen.build([fn], name, codegen.CompilerOptions(flags=SIMULATOR_FLAGS))
+        except codegen.CompileError:
+            art = codegen.build([fn], name)
+        return art.load(fn.name())
+    except codegen.CodegenError:
+        return fn  # no compiler, no cached library: the virtual machine (same bits)
 
 
 class FLLoop:
@@ -199,18 +233,7 @@ class FLLoop:
         if self._chunk_step is None:
             self._chunk_step = self.step
             if self.compiled:
-                from tiltcas import codegen
-                from tiltcas.codegen.backend import SIMULATOR_FLAGS
-
-                try:
-                    try:
-                        opts = codegen.CompilerOptions(flags=SIMULATOR_FLAGS)
-                        art = codegen.build([self.step], "tiltcas_oa_fl_step", opts)
-                    except codegen.CompileError:
-                        art = codegen.build([self.step], "tiltcas_oa_fl_step")
-                    self._chunk_step = art.load(self.step.name())
-                except codegen.CodegenError:
-                    pass  # no compiler, no cached library: the virtual machine (same bits)
+                self._chunk_step = compiled_like_vm(self.step, "tiltcas_oa_fl_step")
         return self._chunk_step
 
     def _cvodes_fn(self, m: int, dt: float, config: SimulationConfig) -> ca.Function:
@@ -362,6 +385,12 @@ class SampledLoop:
     noise_key : sequence of float
         What the noise stream is seeded with besides ``timing.seed``
         (:func:`tiltcas.flight.actuators.noise_seed`).
+    compiled : bool
+        Step the plant between samples (``rk4``) on its RK4 step compiled to C
+        (:func:`compiled_like_vm`: the virtual machine's bits, tested) instead of the
+        virtual machine (a 0.5 s QP-FL flight from the perturbed start: 0.17 against 0.21 s
+        of CPU; the QP of each sample is most of it). Without a C compiler (and no cached
+        build) the virtual machine flies.
     """
 
     def __init__(
@@ -371,6 +400,7 @@ class SampledLoop:
         plant: ca.Function | None = None,
         timing=None,
         noise_key: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        compiled: bool = True,
     ) -> None:
         self.vehicle, self.criteria = vehicle, criteria
         self.model = build_oa_model(vehicle)
@@ -383,8 +413,18 @@ class SampledLoop:
         h = ca.SX.sym("h")
         x_next = _rk4(lambda xx: self.plant(xx, u), x, h)
         self.step = ca.Function("oa_zoh_rk4_step", [x, u, h], [x_next], ["x", "u", "dt"], ["x_next"])
+        self.compiled = bool(compiled)
+        self._chunk_step: ca.Function | None = None
         self._chunks: dict[int, ca.Function] = {}
         self._cvodes: dict[tuple, ca.Function] = {}
+
+    def chunk_step(self) -> ca.Function:
+        """The RK4 step between samples: :attr:`step` compiled (:func:`compiled_like_vm`) or itself."""
+        if self._chunk_step is None:
+            self._chunk_step = self.step
+            if self.compiled:
+                self._chunk_step = compiled_like_vm(self.step, "tiltcas_oa_zoh_step")
+        return self._chunk_step
 
     def _advance(self, x: np.ndarray, u: np.ndarray, m: int, config: SimulationConfig) -> np.ndarray:
         """States after 1..m steps of ``config.dt`` under the held u, shape (26, m)."""
@@ -392,7 +432,7 @@ class SampledLoop:
             if m not in self._chunks:  # evaluated on bound arrays: no DM conversion per sample
                 from tiltcas.codegen.backend import BoundCall
 
-                self._chunks[m] = BoundCall(self.step.mapaccum(f"oa_zoh_chunk_{m}", m))
+                self._chunks[m] = BoundCall(self.chunk_step().mapaccum(f"oa_zoh_chunk_{m}", m))
             call = self._chunks[m]
             # mapaccum maps u and dt too: every step's column gets the held u and dt
             call.inputs[0][:] = x

@@ -91,6 +91,8 @@ LABELS: dict[str, str] = {
 SAMPLED: tuple[str, ...] = tuple(c for c in CONTROLLERS if CONTROLLERS_REGISTRY[c].family in ("qp", "nmpc"))
 #: Samples of the eight-input flight are kept every this many RK4 steps (0.01 s).
 OA_DECIMATION = 100
+#: Flights at least this long (s) take the compiled step by default (:func:`fly_oafl`).
+COMPILE_FROM = 2.0
 
 
 def check_spec(spec: VehicleSpec, controllers: tuple[str, ...]) -> None:
@@ -139,8 +141,14 @@ def oa_loop(spec: VehicleSpec = VehicleSpec()):  # noqa: ANN201 - FLLoop
     return controller_entry("oafl", "track").build("track", BuildContext(check_vehicle_spec(spec)))
 
 
-def _oa_macro_step(reference: PositionReference, dt: float, spec: VehicleSpec) -> ca.Function:
-    """``OA_DECIMATION`` RK4 steps of the eight-input FL loop with a time-varying reference."""
+def _oa_macro_step(
+    reference: PositionReference, dt: float, spec: VehicleSpec, compiled: bool = False
+) -> ca.Function:
+    """``OA_DECIMATION`` RK4 steps of the eight-input FL loop with a time-varying reference.
+
+    ``compiled``: the RK4 step in C (:func:`~tiltcas.overactuated.simulate.compiled_like_vm`,
+    the virtual machine's bits), one library per reference and vehicle.
+    """
     loop = oa_loop(spec)
     n_y = loop.law.n_y
     z = ca.SX.sym("z", 1 + N_X)
@@ -170,6 +178,10 @@ def _oa_macro_step(reference: PositionReference, dt: float, spec: VehicleSpec) -
         ["z", "pw"],
         ["z_next", "rate"],
     )
+    if compiled:
+        from tiltcas.overactuated.simulate import compiled_like_vm
+
+        inner = compiled_like_vm(inner, "tiltcas_oa_track_step")
     acc = inner.mapaccum("oa_track_acc", OA_DECIMATION)
     zs, pws = ca.MX.sym("z", 1 + N_X), ca.MX.sym("pw", 14)
     z_all, rates = acc(zs, pws)
@@ -186,11 +198,16 @@ def fly_oafl(
     x0: np.ndarray | None = None,
     series: bool = False,
     spec: VehicleSpec = VehicleSpec(),
+    compiled: bool | None = None,
 ) -> dict:
     """Fly the eight-input FL on a position reference; metrics as :meth:`TrackResult.metrics`.
 
     ``spec`` (default: the paper's case) gives the nominal vehicle, the plant that flies
-    and the law's design model (see the module notes).
+    and the law's design model (see the module notes). ``compiled``: step in C (the
+    virtual machine's bits: the choice changes only the time), by default for flights of
+    at least :data:`COMPILE_FROM` seconds. On this 2-core AMD EPYC a 4 s circle took 1.37 s
+    in the virtual machine and 0.11 s compiled; its library (one per reference and
+    vehicle, cached) took 1-1.5 s to build.
 
     Returns
     -------
@@ -205,7 +222,9 @@ def fly_oafl(
     """
     t0 = time.perf_counter()
     vehicle = check_vehicle_spec(spec).vehicle
-    macro = _oa_macro_step(reference, AUTHORS_DT, spec)
+    if compiled is None:
+        compiled = duration >= COMPILE_FROM
+    macro = _oa_macro_step(reference, AUTHORS_DT, spec, bool(compiled))
     n = int(round(duration / (AUTHORS_DT * OA_DECIMATION)))
     chunk = rk4_chunk(macro, min(n, 100), "oa_track_chunk")
     if x0 is None:
