@@ -388,3 +388,70 @@ def test_flights_judged_in_c_have_the_verdicts_of_the_numpy_monitor(monkeypatch)
             assert a.sign_change == b.sign_change
             causes[b.verdict.cause] += 1
     assert len(causes) >= 5 and causes[None] >= 5
+
+
+def test_event_details_are_the_numpy_formulas_text():
+    """_describe on Python floats gives the text of the NumPy formulas it replaced:
+    first index of the smallest / largest |varpi| (ties included), |omega| summed in NumPy's
+    order, the same formatting, for arrays and lists alike."""
+    from tiltcas.flight.stability import _describe
+    from tiltcas.model.params import REQUIRED_SIGNS
+
+    crit = StabilityCriteria()
+
+    def numpy_text(cause, varpi, att, omega, z_err, det, cond):
+        varpi, omega = np.asarray(varpi), np.asarray(omega)
+        if cause == "propeller_zero":
+            i = int(np.argmin(np.abs(varpi)))
+            return f"varpi{i + 1} = {varpi[i]:.6g} rad/s"
+        if cause == "sign_change":
+            bad = np.flatnonzero(varpi * np.asarray(REQUIRED_SIGNS) < 0)
+            i = int(bad[0]) if bad.size else int(np.argmin(np.abs(varpi)))
+            return f"varpi{i + 1} = {varpi[i]:.6g} rad/s"
+        if cause == "diverged":
+            i = int(np.argmax(np.abs(varpi)))
+            if abs(varpi[i]) > crit.varpi_max:
+                return f"varpi{i + 1} = {varpi[i]:.6g} rad/s (limit {crit.varpi_max:g})"
+            w = float(np.sqrt(np.sum(omega**2)))
+            if w > crit.omega_max:
+                return f"|omega| = {w:.6g} rad/s (limit {crit.omega_max:g})"
+            return f"|Z - Z_r| = {abs(z_err):.6g} m (limit {crit.z_max:g})"
+        if cause == "delta_ill_conditioned":
+            return f"det = {det:.3e}, cond_1 = {cond:.3e} > {crit.cond_max:g}"
+        if cause == "attitude_limit":
+            return f"phi = {att[0]:.4f}, theta = {att[1]:.4f} rad (limit {crit.attitude_max:.4f})"
+        return "state or command not finite"
+
+    rng = np.random.default_rng(17)
+    causes = (
+        "propeller_zero",
+        "sign_change",
+        "diverged",
+        "delta_ill_conditioned",
+        "attitude_limit",
+        "not_finite",
+    )
+    seen = set()
+    for k in range(3000):
+        scale = [1.0, 50.0, 1e3, 3e4][k % 4]
+        varpi = rng.normal(0, scale, 4)
+        if k % 7 == 0:  # ties of |varpi|: the first index wins
+            varpi[2] = -varpi[0]
+        omega = rng.normal(0, [1.0, 30.0, 300.0][k % 3], 3)
+        args = (
+            varpi,
+            rng.normal(0, 1, 3),
+            omega,
+            float(rng.normal(0, 20)),
+            float(rng.normal()),
+            10 ** rng.uniform(0, 12),
+        )
+        for cause in causes:
+            want = numpy_text(cause, *args)
+            assert _describe(cause, *args, crit) == want
+            assert (
+                _describe(cause, args[0].tolist(), args[1].tolist(), args[2].tolist(), *args[3:], crit)
+                == want
+            )
+            seen.add(want.split(" = ")[0].split(" ")[0])
+    assert {"varpi1", "varpi3", "|omega|", "|Z", "det", "phi"} <= seen  # every branch was taken

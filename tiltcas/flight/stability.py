@@ -27,6 +27,8 @@ flight ends before the failed step, every sample before it is kept.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -188,27 +190,35 @@ def check_judgeable(criteria: StabilityCriteria, duration: float) -> None:
 
 def _describe(
     cause: str,
-    varpi: np.ndarray,
-    att: np.ndarray,
-    omega: np.ndarray,
+    varpi: Sequence[float],
+    att: Sequence[float],
+    omega: Sequence[float],
     z_err: float,
     det: float,
     cond: float,
     criteria: StabilityCriteria,
 ) -> str:
-    """Human-readable detail of an event at one sample."""
-    if cause == "propeller_zero":
-        i = int(np.argmin(np.abs(varpi)))
-        return f"varpi{i + 1} = {varpi[i]:.6g} rad/s"
-    if cause == "sign_change":
-        bad = np.flatnonzero(varpi * np.asarray(REQUIRED_SIGNS) < 0)
-        i = int(bad[0]) if bad.size else int(np.argmin(np.abs(varpi)))
-        return f"varpi{i + 1} = {varpi[i]:.6g} rad/s"
-    if cause == "diverged":
-        i = int(np.argmax(np.abs(varpi)))
-        if abs(varpi[i]) > criteria.varpi_max:
-            return f"varpi{i + 1} = {varpi[i]:.6g} rad/s (limit {criteria.varpi_max:g})"
-        w = float(np.sqrt(np.sum(omega**2)))
+    """Human-readable detail of an event at one sample.
+
+    On Python floats (a sweep describes most of its flights' events; NumPy's calls on
+    four numbers cost more than the arithmetic): the same first index of the smallest or
+    largest |varpi|, the same norm of omega summed in NumPy's order, the same text.
+    """
+    if cause in ("propeller_zero", "sign_change", "diverged"):
+        vp = [float(v) for v in varpi]
+        mags = [abs(v) for v in vp]
+        if cause == "propeller_zero":
+            i = mags.index(min(mags))
+            return f"varpi{i + 1} = {vp[i]:.6g} rad/s"
+        if cause == "sign_change":
+            bad = [k for k, (v, sgn) in enumerate(zip(vp, REQUIRED_SIGNS, strict=True)) if v * sgn < 0]
+            i = bad[0] if bad else mags.index(min(mags))
+            return f"varpi{i + 1} = {vp[i]:.6g} rad/s"
+        i = mags.index(max(mags))
+        if mags[i] > criteria.varpi_max:
+            return f"varpi{i + 1} = {vp[i]:.6g} rad/s (limit {criteria.varpi_max:g})"
+        o = [float(w) for w in omega]
+        w = math.sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2])
         if w > criteria.omega_max:
             return f"|omega| = {w:.6g} rad/s (limit {criteria.omega_max:g})"
         return f"|Z - Z_r| = {abs(z_err):.6g} m (limit {criteria.z_max:g})"
@@ -479,7 +489,7 @@ class BatchMonitor:
         self._tail_seen[idx] = state[:, 12] != 0.0
         for j in np.flatnonzero(k_event < n):
             k, i, name = int(k_event[j]), int(idx[j]), CAUSES[int(cause[j])]
-            v = samples[j, :, k]
+            v = samples[j, :, k].tolist()  # Python floats for _describe
             self.events[i] = Verdict(
                 False,
                 name,
