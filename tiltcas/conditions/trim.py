@@ -185,14 +185,29 @@ def trim_state(gait: Sequence[float], vehicle: Vehicle = Vehicle()) -> np.ndarra
     """
     t = hover_trim(gait, (0.0, 0.0), vehicle)
     if not t.feasible:
-        raise ParameterError(
-            "start",
-            "trim",
-            f"a gait with a feasible hover trim: gait {t.gait} needs varpi = "
-            f"({', '.join(f'{v:.1f}' for v in t.varpi)}) rad/s, which breaks the sign pattern "
-            f"{REQUIRED_SIGNS} (margin {t.margin:.1f} rad/s)",
-        )
+        raise infeasible_trim_error(t.gait, t.varpi, t.margin)
     return np.array(plant_state(tuple(t.varpi)))
+
+
+def infeasible_trim_error(gait: tuple, varpi: Sequence[float], margin: float) -> ParameterError:
+    """The error of :func:`trim_state` for a gait whose level trim breaks the sign pattern.
+
+    Parameters
+    ----------
+    gait : tuple of 4 float
+        The checked gait (:func:`~tiltcas.model.params.as_gait`).
+    varpi : sequence of 4 float
+        Its trim speeds, rad/s.
+    margin : float
+        min_i s_i varpi_i, rad/s (<= 0).
+    """
+    return ParameterError(
+        "start",
+        "trim",
+        f"a gait with a feasible hover trim: gait {gait} needs varpi = "
+        f"({', '.join(f'{v:.1f}' for v in varpi)}) rad/s, which breaks the sign pattern "
+        f"{REQUIRED_SIGNS} (margin {margin:.1f} rad/s)",
+    )
 
 
 @dataclass(frozen=True)

@@ -77,10 +77,12 @@ def initial_states(
 
     The trim start solves every gait's trim in one batch (:func:`tiltcas.conditions.trim.hover_trims`:
     the same trim matrices, singularity test and LAPACK solve as :func:`~tiltcas.conditions.trim.hover_trim`,
-    so the same bits; tests/test_trim.py compares them), 20-30 times faster than one
-    :func:`initial_state` a gait on this machine (3000 gaits: 76-91 ms against 1.6-2.2 s).
-    A gait the batch marks singular or infeasible goes through :func:`initial_state` itself,
-    so that its error is the one a single start raises, word for word.
+    so the same bits; tests/test_trim.py compares them): 3000 random gaits took 54 ms of CPU
+    against 1.04 s one :func:`initial_state` at a time on this 2-core AMD EPYC
+    (``benchmarks/bench_starts.py``).
+    A gait whose trim breaks the sign pattern gets :func:`~tiltcas.conditions.trim.trim_state`'s
+    error from the batch's numbers; a singular one goes through :func:`initial_state` itself;
+    either way the error is the one a single start raises, word for word.
 
     Parameters
     ----------
@@ -107,19 +109,24 @@ def initial_states(
         return [paper_initial_state() for _ in gaits]
     if kind != "trim":
         raise ParameterError("start", kind, "one of " + ", ".join(START_KINDS))
-    from tiltcas.conditions.trim import hover_trims
+    from tiltcas.conditions.trim import hover_trims, infeasible_trim_error
+    from tiltcas.model.params import as_gait
 
-    gaits = list(gaits)
+    gaits = [as_gait(g, f"gaits[{i}]") for i, g in enumerate(gaits)]
     if not gaits:
         return []
-    batch = hover_trims(np.asarray(gaits, dtype=float).reshape(len(gaits), 4), (0.0, 0.0), vehicle)
+    batch = hover_trims(np.asarray(gaits, dtype=float), (0.0, 0.0), vehicle)
     out: list[np.ndarray | Exception] = []
-    for gait, varpi, ok in zip(gaits, batch.varpi, batch.feasible, strict=True):
+    for gait, varpi, margin, ok, sing in zip(
+        gaits, batch.varpi, batch.margin, batch.feasible, batch.singular, strict=True
+    ):
         if ok:
             out.append(np.array(plant_state(tuple(varpi))))
-            continue
-        try:  # singular or infeasible: the single start's own error
-            out.append(initial_state(kind, gait, vehicle))
-        except Exception as exc:  # noqa: BLE001 - handed back, as the caller's verdict or error
-            out.append(exc)
+        elif not sing:  # a trim that breaks the sign pattern: trim_state's error
+            out.append(infeasible_trim_error(gait, varpi, float(margin)))
+        else:
+            try:  # singular: the single start's own error (its Hadamard ratio, in words)
+                out.append(initial_state(kind, gait, vehicle))
+            except Exception as exc:  # noqa: BLE001 - handed back, as the caller's verdict or error
+                out.append(exc)
     return out
