@@ -12,6 +12,10 @@ Baselines in the same process, ratios printed:
 * solve: the same QP solved by OSQP (warm, the data updated in place), the solver a
   short-horizon MPC would call, against the closed-form solve as one compiled call.
 
+The eight-input FL's tracking flight (:func:`tiltcas.overactuated.track_compare.fly_oafl`, a 4 s
+circle) with its RK4 step compiled to C against the virtual machine, interleaved pairs, the
+same bits checked.
+
 Run: ``python benchmarks/bench_track.py [--repeat 9]``. Prints medians (CPU = process time).
 """
 
@@ -178,12 +182,38 @@ def bench_solve(repeat: int) -> None:
     print(f"  ratio OSQP / one call: {os_med / single:.1f}x; target <= 100 us: {verdict}")
 
 
+def bench_eight_input(repeat: int) -> None:
+    """The eight-input FL's tracking flight (a 4 s circle): its step in C against the virtual machine."""
+    from tiltcas.overactuated.track_compare import fly_oafl
+    from tiltcas.track.reference import circle
+
+    ref = circle(1.0, 10.0)
+    for compiled in (False, True):
+        fly_oafl(ref, 0.05, compiled=compiled)  # build / compile / load once
+    pairs = []
+    for _ in range(max(3, repeat // 3)):
+        c0 = time.process_time()
+        vm = fly_oafl(ref, 4.0, series=True, compiled=False)
+        c1 = time.process_time()
+        cc = fly_oafl(ref, 4.0, series=True, compiled=True)
+        c2 = time.process_time()
+        pairs.append((c1 - c0, c2 - c1))
+    same = all(np.asarray(vm[k]).tobytes() == np.asarray(cc[k]).tobytes() for k in vm if k != "seconds")
+    vm_cpu = statistics.median(p[0] for p in pairs)
+    c_cpu = statistics.median(p[1] for p in pairs)
+    ratio = statistics.median(p[0] / p[1] for p in pairs)
+    print("eight-input FL tracking flight, 4 s circle (R = 1 m, period 10 s), interleaved pairs:")
+    print(f"  virtual machine: {vm_cpu * 1e3:8.1f} ms of CPU; compiled step: {c_cpu * 1e3:8.1f} ms")
+    print(f"  ratio {ratio:.1f}x; same bits: {same}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=9)
     a = ap.parse_args()
     bench_solve(a.repeat)
     bench_flight(a.repeat)
+    bench_eight_input(a.repeat)
 
 
 if __name__ == "__main__":
