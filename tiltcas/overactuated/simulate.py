@@ -183,6 +183,7 @@ class FLLoop:
             ["x_next", "out"],
         )
         self._chunks: dict[int, ca.Function] = {}
+        self._maps: dict[int, ca.Function] = {}  # the outputs along a CVODES chunk, per length
         self._cvodes: dict[tuple, ca.Function] = {}
 
     def parameters(
@@ -313,7 +314,9 @@ class FLLoop:
                     mon.fail("integrator_failure", t[0], f"CVODES gave up after t = {t[0]:g} s: {msg}")
                     break
                 states = np.column_stack([x, xk[:, : m - 1]]).T
-                out = np.asarray(self.closed_loop.map(m)(states.T, p)[1]).T
+                if m not in self._maps:
+                    self._maps[m] = self.closed_loop.map(m)
+                out = np.asarray(self._maps[m](states.T, p)[1]).T
                 x_last = xk[:, m - 1]
             keep = _feed(mon, t, states, out[:, 0:8], out[:, 8], out[:, 9])
             ts.append(t[:keep])
