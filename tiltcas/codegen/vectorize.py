@@ -711,9 +711,9 @@ class VectorChunk:
         if mon is not None and mon[4].shape[0] != batch:
             raise ParameterError("state", mon[4].shape, f"({batch}, 13)")
         z_end = np.empty((self.nx, batch), order="F")
+        every = 1 if mon is None else mon[-1]  # rows written: every one, or a decimated series'
         if out is None:  # zeros where a decimated chunk writes nothing (calloc: no cost)
-            new = np.zeros if mon is not None and mon[8] > 1 else np.empty
-            S = new((self.n_steps, self.ns * batch), order="F")
+            S = (np.zeros if every > 1 else np.empty)((self.n_steps, self.ns * batch), order="F")
             ld, base = self.n_steps, S.ctypes.data
         else:
             ld = self._samples_into(out, batch)
