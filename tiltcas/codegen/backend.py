@@ -285,7 +285,7 @@ def compiled_chunk(
         policy = vectorize_policy()
         vectorize = policy == "on" or (policy == "auto" and batch >= VECTOR_MIN_BATCH)
     if vectorize:
-        from tiltcas.codegen.vectorize import VECTOR_FLAGS, vector_chunk
+        from tiltcas.codegen.vectorize import GCC_ONLY_FLAGS, VECTOR_FLAGS, vector_chunk
 
         opts = options
         if opts is not None and "-ffp-contract=off" not in opts.flags:
@@ -298,7 +298,7 @@ def compiled_chunk(
             if opts is not None:
                 raise
             # a compiler without target_clones or one of the flags: the portable subset
-            flags = tuple(f for f in VECTOR_FLAGS if f != "-fno-semantic-interposition")
+            flags = tuple(f for f in VECTOR_FLAGS if f not in GCC_ONLY_FLAGS)
             return vector_chunk(
                 with_cse(step, "tiltcas_rk4_step"),
                 n_steps,

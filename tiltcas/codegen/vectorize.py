@@ -50,6 +50,7 @@ from tiltcas.errors import ArtifactMismatchError, CodegenError, ParameterError
 __all__ = [
     "DEFAULT_LANES",
     "VECTOR_FLAGS",
+    "GCC_ONLY_FLAGS",
     "vector_source",
     "VectorChunk",
     "vector_chunk",
@@ -73,7 +74,14 @@ DEFAULT_LANES = 4
 #: atan2 (:data:`tiltcas.codegen.builder.ATAN2_C`), whose ordered comparisons may raise
 #: the invalid flag on NaN: without it the loop over the lanes keeps its branches and is
 #: not vectorised (floating-point traps are off in every process; no value changes);
-#: ``-fno-semantic-interposition`` as for the scalar library. No
+#: ``-fno-semantic-interposition`` as for the scalar library; ``-fschedule-insns
+#: -fsched-pressure`` turn on gcc's instruction scheduling before register allocation
+#: (off by default on x86), mindful of register pressure: the step's values live in vector
+#: registers and its RK4 stages are long dependency chains, which the scheduler interleaves
+#: (it moves instructions, never changes one: the same bits, checked by the tests). On this
+#: 2-core AMD EPYC (AVX2) the paper's 2000-step judged chunk of 64 flights took 0.48 against
+#: 0.55 ms of CPU per flight (interleaved builds, three runs: -11 to -13 %); CasADi's scalar
+#: C gains nothing from it (1.98 against 1.97 ms), so the scalar flags stay as they are. No
 #: ``-march=native``: a library in a shared cache must run on every machine of a
 #: cluster. The instruction set is chosen at load time instead: the evaluation is
 #: compiled for AVX-512, AVX2 and the x86-64 baseline (``target_clones``) and the
@@ -84,7 +92,14 @@ VECTOR_FLAGS: tuple[str, ...] = (
     "-fno-math-errno",
     "-fno-trapping-math",
     "-fno-semantic-interposition",
+    "-fschedule-insns",
+    "-fsched-pressure",
 )
+
+#: The flags of :data:`VECTOR_FLAGS` that only gcc takes: a compiler that rejects one
+#: builds the chunk without them (:func:`tiltcas.codegen.compiled_chunk`); they change no
+#: number, only speed.
+GCC_ONLY_FLAGS: tuple[str, ...] = ("-fno-semantic-interposition", "-fschedule-insns", "-fsched-pressure")
 
 # C expression of each operation, as in CasADi's casadi_math (calc.hpp): x, y are
 # the operands. Only operations whose scalar semantics is stated here are accepted.
