@@ -308,7 +308,7 @@ def test_chunks_judged_in_c_grow_while_no_flight_ends_with_the_same_bits(monkeyp
     monkeypatch.setenv(VECTORIZE_ENV, "off")
     slow = Simulator(backend="compiled")
     ref = slow.run_batch(gaits, config=cfg, threads=1, record_every=3)
-    assert {k[0] for k in slow._chunks} == {100}
+    assert {k[0] for k in slow._chunks} == {100, 1}  # fixed chunks, and one step for the last sample
     for a, b in zip(ref, got, strict=True):
         assert_same_flight(a, b)
 

@@ -356,3 +356,30 @@ def test_flights_same_bits_for_any_batch_chunk_and_threads_and_the_vm_verdicts(m
         np.testing.assert_array_equal(a.t, b.t)
         worst = max(worst, rel_diff(a.x, b.x), rel_diff(a.u, b.u))
     assert worst <= VM_TOLERANCE
+
+
+@needs_cc
+@pytest.mark.parametrize("policy", ["off", "on"])
+def test_last_sample_of_a_compiled_flight_is_the_chunk_sample_of_a_longer_flight(monkeypatch, policy):
+    """The sample at t = duration comes from the compiled step, like every other sample.
+
+    A flight of 2 s and the same flight of 2.5 s: the 2 s flight's last sample (state, U,
+    det, cond, attitude) has the bits of the longer flight's sample at 2 s, which its chunk
+    wrote. A last sample from the virtual machine (the C library's atan2), as before,
+    differed from it in 14 of these 21 flights.
+    """
+    rng = np.random.default_rng(3)
+    gaits = [tuple(np.asarray(GAIT_1) + rng.uniform(-0.3, 0.3, 4)) for _ in range(24)]
+    short = _flights("compiled", gaits, SimulationConfig(duration=2.0, dt=0.01), 1, monkeypatch, policy)
+    longer = _flights("compiled", gaits, SimulationConfig(duration=2.5, dt=0.01), 1, monkeypatch, policy)
+    reached = 0
+    for a, b in zip(short, longer, strict=True):
+        n = len(a.t)
+        if n < 201:  # ended early: its last sample is its event's, written by the chunk
+            continue
+        reached += 1
+        assert b.t[n - 1] == a.t[-1] == 2.0
+        for f in ("x", "u", "attitude", "det_delta", "cond_delta"):
+            np.testing.assert_array_equal(getattr(a, f)[-1], getattr(b, f)[n - 1], err_msg=f)
+            np.testing.assert_array_equal(getattr(a, f)[:-1], getattr(b, f)[: n - 1], err_msg=f)
+    assert reached >= 8

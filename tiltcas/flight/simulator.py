@@ -87,7 +87,9 @@ CVODES_MAX_STEPS = 20000
 #: 2: the controller's yaw is continuous across +-pi (unwrapped), not atan2's branch.
 #: 3: the compiled backend's atan2 is tiltcas's own (:data:`tiltcas.codegen.builder.ATAN2_C`).
 #: 4: that atan2 without its remainder correction (compiled flights differ in the last bits).
-SIMULATOR_REVISION = 4
+#: 5: the last sample (t = duration) of a compiled flight comes from the compiled step too,
+#: not from the virtual machine (its last bits, and its law's time, that of the chunk's steps).
+SIMULATOR_REVISION = 5
 
 
 def closed_loop_state(x0: np.ndarray) -> np.ndarray:
@@ -653,7 +655,15 @@ class Simulator(SpecParts):
             done_steps += m
             tick(done_steps * dt, n_total * dt)  # a flight bar, if the command opened one
         alive = np.flatnonzero(~mon.done)
-        if alive.size and loop is not None and self.timing.discrete:  # the sample at t = duration
+        if alive.size and self.backend == "compiled":  # the sample at t = duration, in C
+            # The sample a chunk would write at the next step: one step of the same chunk
+            # (its state after that step is not kept), so every sample of a compiled flight,
+            # the last included, comes from the compiled step and its shared atan2.
+            t_end = np.array([float(n_total * dt)])
+            last_args = (z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
+            samples = self._next_samples(step, last_args)
+            rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
+        elif alive.size and loop is not None and self.timing.discrete:  # the sample at t = duration
             t_end = np.array([float(n_total * dt)])
             final = self._mapped(step, alive.size)
             outs = final(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)[1]
@@ -668,6 +678,25 @@ class Simulator(SpecParts):
             rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
         kept = rec.all_series() if series else [None] * n
         return list(zip(kept, SingleMonitor.each(mon, bounds), strict=True))
+
+    def _next_samples(self, step: ca.Function, args: tuple) -> np.ndarray:
+        """The samples (b, 32, 1) that the compiled chunk would write at its next step.
+
+        One step of a one-step chunk: the vectorised library if this simulator has loaded
+        it for ``step`` (whatever the batch size: the same bits as CasADi's scalar C, and
+        no second library to build), else the chunk :meth:`chunk_function` chooses.
+        """
+        b = args[0].shape[1]
+        if any(k[2] == step.name() for k in self._vector_chunks):
+            key = (1, 1, step.name())
+            if key not in self._vector_chunks:
+                from tiltcas.codegen import compiled_chunk
+
+                self._vector_chunks[key] = compiled_chunk(step, 1, b, 1, vectorize=True)
+            fn = self._vector_chunks[key]
+        else:
+            fn = self.chunk_function(1, b, 1, step)
+        return np.asarray(fn(*args)[1]).T.reshape(b, N_SAMPLE, 1).copy()
 
     def _law_start(self, x_cl: np.ndarray, alloc: np.ndarray) -> np.ndarray:
         """The law's initial states (n_law x n) for closed-loop states (23 x n)."""
