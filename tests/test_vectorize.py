@@ -383,3 +383,23 @@ def test_last_sample_of_a_compiled_flight_is_the_chunk_sample_of_a_longer_flight
             np.testing.assert_array_equal(getattr(a, f)[-1], getattr(b, f)[n - 1], err_msg=f)
             np.testing.assert_array_equal(getattr(a, f)[:-1], getattr(b, f)[: n - 1], err_msg=f)
     assert reached >= 8
+
+
+@needs_cc
+def test_with_steps_calls_the_same_library_for_another_length(tmp_path):
+    """A 2-step chunk made by with_steps gives the first two steps of the 5-step chunk's bits."""
+    step = with_cse(toy_step(), "toy")
+    five = vector_chunk(step, 5, build_dir=tmp_path)
+    two = five.with_steps(2)
+    assert two.library == five.library and two.n_steps == 2 and two.threads == five.threads
+    rng = np.random.default_rng(5)
+    z = rng.uniform(-1, 1, (step.nnz_in(0), 6))
+    params = [rng.uniform(0.5, 1.5, (step.nnz_in(i), 6)) for i in range(1, step.n_in() - 1)]
+    _, s5 = five(z, *params, 0.01)
+    _, s2 = two(z, *params, 0.01)
+    ns = step.nnz_out(1)
+    np.testing.assert_array_equal(
+        np.asarray(s2).T.reshape(6, ns, 2), np.asarray(s5).T.reshape(6, ns, 5)[:, :, :2]
+    )
+    with pytest.raises(ParameterError, match="n_steps"):
+        five.with_steps(0)

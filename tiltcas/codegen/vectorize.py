@@ -577,6 +577,7 @@ class VectorChunk:
         self, library: Path, name: str, nx: int, p_sizes: list[int], ns: int, n_steps: int, threads: int = 1
     ) -> None:
         self.library = Path(library)
+        self.name = name
         self._lib = ctypes.CDLL(str(library))
         self._fn = getattr(self._lib, f"{name}_chunk")
         self._fn.restype = ctypes.c_int
@@ -599,6 +600,17 @@ class VectorChunk:
 
     def __repr__(self) -> str:
         return f"VectorChunk({self.library.name}, n_steps={self.n_steps}, lanes={self.lanes})"
+
+    def with_steps(self, n_steps: int, threads: int | None = None) -> VectorChunk:
+        """The same loaded library, called for ``n_steps`` steps.
+
+        The C takes the length at run time, so no source is generated or looked up (unlike
+        :func:`vector_chunk`, about 40 ms for the paper's step).
+        """
+        if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 1:
+            raise ParameterError("n_steps", n_steps, "an integer >= 1")
+        threads = self.threads if threads is None else threads
+        return VectorChunk(self.library, self.name, self.nx, self.p_sizes, self.ns, int(n_steps), threads)
 
     def _col(self, a: object, rows: int, batch: int, what: str) -> np.ndarray:
         x = np.asarray(a, dtype=float)

@@ -687,12 +687,11 @@ class Simulator(SpecParts):
         no second library to build), else the chunk :meth:`chunk_function` chooses.
         """
         b = args[0].shape[1]
-        if any(k[2] == step.name() for k in self._vector_chunks):
+        loaded = [fn for k, fn in self._vector_chunks.items() if k[2] == step.name()]
+        if loaded:
             key = (1, 1, step.name())
             if key not in self._vector_chunks:
-                from tiltcas.codegen import compiled_chunk
-
-                self._vector_chunks[key] = compiled_chunk(step, 1, b, 1, vectorize=True)
+                self._vector_chunks[key] = loaded[0].with_steps(1, 1)
             fn = self._vector_chunks[key]
         else:
             fn = self.chunk_function(1, b, 1, step)
