@@ -386,6 +386,37 @@ def test_last_sample_of_a_compiled_flight_is_the_chunk_sample_of_a_longer_flight
 
 
 @needs_cc
+@pytest.mark.parametrize("policy", ["off", "on"])
+def test_last_sample_of_a_sampled_controller_flight_is_the_chunk_sample_of_a_longer_flight(
+    monkeypatch, policy
+):
+    """The same with a sampled controller (100 Hz, rigid plant): the chunk steps control periods.
+
+    Before, the last sample came from the virtual machine's period step and differed in 7
+    of these 15 flights that reach the end.
+    """
+    from tiltcas.flight.vehicles import ControlTiming, PlantOptions, VehicleSpec
+
+    monkeypatch.setenv(VECTORIZE_ENV, policy)
+    rng = np.random.default_rng(3)
+    gaits = [tuple(np.asarray(GAIT_1) + rng.uniform(-0.3, 0.3, 4)) for _ in range(20)]
+    spec = VehicleSpec(plant=PlantOptions("rigid"), design="rigid", timing=ControlTiming(100.0))
+    sim = Simulator(spec, backend="compiled")
+    short = sim.run_batch(gaits, config=SimulationConfig(duration=1.0, dt=0.01))
+    longer = sim.run_batch(gaits, config=SimulationConfig(duration=1.5, dt=0.01))
+    reached = 0
+    for a, b in zip(short, longer, strict=True):
+        n = len(a.t)
+        if n < 101:
+            continue
+        reached += 1
+        assert b.t[n - 1] == a.t[-1] == 1.0
+        for f in ("x", "u", "attitude", "det_delta", "cond_delta"):
+            np.testing.assert_array_equal(getattr(a, f)[-1], getattr(b, f)[n - 1], err_msg=f)
+    assert reached >= 8
+
+
+@needs_cc
 def test_with_steps_calls_the_same_library_for_another_length(tmp_path):
     """A 2-step chunk made by with_steps gives the first two steps of the 5-step chunk's bits."""
     step = with_cse(toy_step(), "toy")
