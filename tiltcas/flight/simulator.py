@@ -429,8 +429,12 @@ class Simulator(SpecParts):
         policy = vectorize_policy()
         if policy != "auto":
             return policy == "on"
-        loaded = any(k[2] == step.name() for k in self._vector_chunks)
+        loaded = self._loaded_vector_chunk(step) is not None
         return batch >= VECTOR_MIN_BATCH or (batch >= VECTOR_SMALL_BATCH and loaded)
+
+    def _loaded_vector_chunk(self, step: ca.Function):
+        """A vectorised chunk this simulator has loaded for ``step`` (any length), or None."""
+        return next((fn for k, fn in self._vector_chunks.items() if k[2] == step.name()), None)
 
     def _cvodes_function(self, n_steps: int, dt: float, config: SimulationConfig) -> ca.Function:
         key = (n_steps, dt, config.rtol, config.atol)
@@ -687,11 +691,11 @@ class Simulator(SpecParts):
         no second library to build), else the chunk :meth:`chunk_function` chooses.
         """
         b = args[0].shape[1]
-        loaded = [fn for k, fn in self._vector_chunks.items() if k[2] == step.name()]
-        if loaded:
+        loaded = self._loaded_vector_chunk(step)
+        if loaded is not None:
             key = (1, 1, step.name())
             if key not in self._vector_chunks:
-                self._vector_chunks[key] = loaded[0].with_steps(1, 1)
+                self._vector_chunks[key] = loaded.with_steps(1, 1)
             fn = self._vector_chunks[key]
         else:
             fn = self.chunk_function(1, b, 1, step)
