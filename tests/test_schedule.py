@@ -14,9 +14,9 @@ from scipy.linalg import expm
 from tiltcas.conditions.trim import hover_trim
 from tiltcas.errors import ParameterError
 from tiltcas.model.dynamics import build_model
-from tiltcas.model.feedback import build_feedback
+from tiltcas.model.feedback import adjugate_solve, build_feedback
 from tiltcas.model.params import GAIT_1, GAIT_2, Gains
-from tiltcas.track.dynamic_feedback import adjugate_solve, build_dynamic_feedback
+from tiltcas.track.dynamic_feedback import build_dynamic_feedback
 from tiltcas.track.schedule import Constant, Periodic, Piecewise, Transition, from_csv
 from tiltcas.track.schedule_check import certify_flown, certify_schedule, condition_17_cached
 

@@ -83,9 +83,15 @@ def test_batch_equals_single_runs_and_is_thread_count_independent(sim):
 
 
 def test_singular_gait_is_reported_not_raised(sim):
-    """All tilts at pi/2: F has a zero third row, Delta is singular from t = 0."""
+    """All tilts at pi/2: F has a zero third row, Delta is singular from t = 0.
+
+    det(Delta) is exactly 0 there (its cofactors cancel), so the command adj(Delta) rhs / det
+    is infinite and the first cause in the criterion's order is ``not_finite``; the detail
+    names the singular Delta.
+    """
     r = sim.run((np.pi / 2,) * 4, config=SimulationConfig(duration=1.0))
-    assert not r.stable and r.verdict.cause == "delta_ill_conditioned" and r.verdict.t_fail == 0.0
+    assert not r.stable and r.verdict.cause == "not_finite" and r.verdict.t_fail == 0.0
+    assert r.verdict.detail == "command not finite: det(Delta) = 0 (Delta singular)"
     r2 = sim.run((np.pi / 2,) * 4, config=SimulationConfig(duration=1.0, integrator="cvodes"))
     assert not r2.stable and r2.verdict.t_fail == 0.0
 

@@ -420,6 +420,8 @@ def test_event_details_are_the_numpy_formulas_text():
             return f"det = {det:.3e}, cond_1 = {cond:.3e} > {crit.cond_max:g}"
         if cause == "attitude_limit":
             return f"phi = {att[0]:.4f}, theta = {att[1]:.4f} rad (limit {crit.attitude_max:.4f})"
+        if det == 0.0:
+            return "command not finite: det(Delta) = 0 (Delta singular)"
         return "state or command not finite"
 
     rng = np.random.default_rng(17)
@@ -443,7 +445,7 @@ def test_event_details_are_the_numpy_formulas_text():
             rng.normal(0, 1, 3),
             omega,
             float(rng.normal(0, 20)),
-            float(rng.normal()),
+            float(rng.normal()) if k % 11 else 0.0,  # det = 0 now and then
             10 ** rng.uniform(0, 12),
         )
         for cause in causes:

@@ -127,18 +127,32 @@ def test_rigid_plant_differs_from_the_paper_by_the_gyroscopic_term():
 
 
 # --------------------------------------------------------------------------- paper case unchanged
-def test_paper_case_is_bit_identical_to_before():
-    """Gait 1 flown before the vehicle options existed (tests/data/make_paper_flight.py)."""
+def test_paper_case_is_the_flight_of_before():
+    """Gait 1 of the paper's case: the vehicle options' paper plant and design give the same
+    bits as the default simulator, and the flight of the code before the vehicle options
+    existed (tests/data/make_paper_flight.py, commit bc9ee64) within 1e-9.
+
+    That flight solved Delta by a symbolic QR; the law now solves it from its cofactors
+    (:func:`tiltcas.model.feedback.adjugate_solve`), which changes the last bits (largest
+    difference 2.2e-11 in the states, up to 4e2, and 1.9e-12 in U, up to 8e2): the stored
+    flight is a second solve of the same law, no longer a bit pattern to match.
+    """
     ref = json.loads((DATA / "paper_gait1_flight.json").read_text())
-    for sim in (
-        Simulator(),
-        Simulator(VehicleSpec(plant=PlantOptions(), design="paper", timing=ControlTiming())),
-    ):
-        r = sim.run(GAIT_1, HURWITZ)
-        keep = np.arange(0, len(r.t), 100)
-        np.testing.assert_array_equal(r.x[keep], np.array(ref["x"]))
-        np.testing.assert_array_equal(r.u[keep], np.array(ref["u"]))
-        assert r.verdict.label == ref["verdict"]
+    runs = [
+        sim.run(GAIT_1, HURWITZ)
+        for sim in (
+            Simulator(),
+            Simulator(VehicleSpec(plant=PlantOptions(), design="paper", timing=ControlTiming())),
+        )
+    ]
+    np.testing.assert_array_equal(runs[0].x, runs[1].x)
+    np.testing.assert_array_equal(runs[0].u, runs[1].u)
+    r = runs[0]
+    keep = np.arange(0, len(r.t), 100)
+    np.testing.assert_array_equal(r.t[keep], np.array(ref["t"]))
+    np.testing.assert_allclose(r.x[keep], np.array(ref["x"]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.u[keep], np.array(ref["u"]), rtol=1e-9, atol=1e-9)
+    assert r.verdict.label == runs[1].verdict.label == ref["verdict"]
 
 
 # --------------------------------------------------------------------------- rigid design

@@ -2,7 +2,9 @@
 
 Made with the simulator *before* the vehicle options existed (commit bc9ee64) so that
 tests/test_vehicle_plant.py can check that the paper plant and paper design still give
-bit-identical numbers. Regenerate only on purpose: ``python tests/data/make_paper_flight.py --regen``.
+the same flight (bit-identical until the law's Delta was solved from its cofactors instead
+of a symbolic QR; within 1e-9 since). Regenerate only on purpose:
+``python tests/data/make_paper_flight.py --regen``.
 """
 
 import json

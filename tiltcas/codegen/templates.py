@@ -300,9 +300,10 @@ values) live on the stack. The CasADi-level function
 |---|---|---|
 {outputs}
 
-**Singular commands.** Delta is inverted by a QR factorization without pivoting checks:
-if `det_delta` is 0 or `cond_delta` is huge (tiltcas' stability criterion uses 1e8) or
-not finite, `u` is meaningless; the caller must detect this and fall back.
+**Singular commands.** Delta is inverted from its cofactors (adj(Delta) / det) without
+any guard: if `det_delta` is 0 (then `u` is infinite or NaN) or `cond_delta` is huge
+(tiltcas' stability criterion uses 1e8) or not finite, `u` is meaningless; the caller must
+detect this and fall back.
 
 The controller model approximates the Euler rates by the body rates (Eq. (8)); pass
 the attitude as (phi, theta, psi) of W_R = Rz(psi) Ry(theta) Rx(phi) (Eq. (2)).
@@ -936,9 +937,10 @@ of it (after their limits; without limits, the same). {clamp_text}
 |---|---|---|
 {outputs}
 
-**Singular commands.** Delta is inverted by a QR factorization without pivoting checks:
-if `det_delta` is 0 or `cond_delta` is huge (tiltcas' stability criterion uses 1e8) or
-not finite, `u` is meaningless; the caller must detect this and fall back.
+**Singular commands.** Delta is inverted from its cofactors (adj(Delta) / det) without
+any guard: if `det_delta` is 0 (then `u` is infinite or NaN) or `cond_delta` is huge
+(tiltcas' stability criterion uses 1e8) or not finite, `u` is meaningless; the caller must
+detect this and fall back.
 
 The attitude is read off W_R (sines and cosines algebraically, psi = atan2(R21, R11) on
 its principal branch: a caller flying through psi = +-pi keeps `ref` on that branch).

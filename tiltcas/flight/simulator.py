@@ -89,7 +89,9 @@ CVODES_MAX_STEPS = 20000
 #: 4: that atan2 without its remainder correction (compiled flights differ in the last bits).
 #: 5: the last sample (t = duration) of a compiled flight comes from the compiled step too,
 #: not from the virtual machine (its last bits, and its law's time, that of the chunk's steps).
-SIMULATOR_REVISION = 5
+#: 6: Delta of every law solved from its cofactors (:func:`tiltcas.model.feedback.adjugate_solve`),
+#: not by a symbolic QR: every flight differs in its last bits.
+SIMULATOR_REVISION = 6
 
 
 def closed_loop_state(x0: np.ndarray) -> np.ndarray:

@@ -226,6 +226,8 @@ def _describe(
         return f"det = {det:.3e}, cond_1 = {cond:.3e} > {criteria.cond_max:g}"
     if cause == "attitude_limit":
         return f"phi = {att[0]:.4f}, theta = {att[1]:.4f} rad (limit {criteria.attitude_max:.4f})"
+    if det == 0.0:  # Delta exactly singular: the command adj(Delta) rhs / det is infinite
+        return "command not finite: det(Delta) = 0 (Delta singular)"
     return "state or command not finite"
 
 

@@ -54,6 +54,7 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
+from tiltcas.model.feedback import adjugate_solve, condition_number_1
 from tiltcas.model.gains import LoopAnalysis, analyse_gains, routh_verdict
 from tiltcas.model.params import Gains
 
@@ -266,14 +267,12 @@ def analyse_law(law: ControlLaw, gains: Gains) -> dict[str, LoopAnalysis]:
 
 
 def solve_decoupled(delta: ca.SX, rhs: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-    """Delta^-1 rhs, det Delta and the 1-norm condition number, from one solve."""
-    sol = ca.solve(delta, ca.horzcat(rhs, ca.DM.eye(4)))
-    inv = sol[:, 1:5]
+    """Delta^-1 rhs, det Delta and the 1-norm condition number, from Delta's cofactors.
 
-    def norm1(M: ca.SX) -> ca.SX:
-        return ca.mmax(ca.sum1(ca.fabs(M)))
-
-    return sol[:, 0], ca.det(delta), norm1(delta) * norm1(inv)
+    See :func:`tiltcas.model.feedback.adjugate_solve`.
+    """
+    x, det, inv = adjugate_solve(delta, rhs)
+    return x, det, condition_number_1(delta, inv)
 
 
 def _pd(y, y1, y2, ref: ca.SX, gains: ca.SX) -> ca.SX:

@@ -34,7 +34,7 @@ from tiltcas.model.dynamics import (
     torque_matrix,
     trig_rates,
 )
-from tiltcas.model.feedback import condition_number_1, output_indices
+from tiltcas.model.feedback import adjugate_solve, condition_number_1, output_indices
 from tiltcas.model.params import Vehicle
 
 __all__ = ["DynamicFeedbackLaw", "adjugate_solve", "build_dynamic_feedback", "pd_command"]
@@ -100,37 +100,6 @@ def _derive(xa: ca.SX, xa_dot: ca.SX, u: ca.SX, alpha_dot: ca.SX) -> tuple[ca.SX
     if ca.depends_on(ca.vertcat(delta, gamma), ca.vertcat(u, alpha_dot)):
         raise RuntimeError("y''' is not affine in U and alpha'")
     return y, y1, y2, y3, delta, ma, gamma
-
-
-def adjugate_solve(delta: ca.SX, rhs: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-    """Delta^-1 rhs, det(Delta) and Delta^-1 from the cofactors of Delta (4x4 symbolic).
-
-    adj(Delta) (CasADi's ``adj``) gives the determinant by the Laplace expansion along
-    the first row on the same cofactors, det = Delta[0, :] adj(Delta)[:, 0], and
-    Delta^-1 = adj(Delta) / det; the solution is adj(Delta) rhs / det. This replaces a
-    symbolic QR (``casadi.solve``) with five right-hand sides and a separate ``det``: a
-    tracking RK4 step solves Delta at each of its four stages (5448 -> 5252 SX
-    instructions per step, 4112 -> 3816 with CSE). It is as accurate as NumPy's pivoted LU on the decoupling
-    matrices of the law, and more accurate than the QR it replaces (tests/test_schedule.py:
-    relative error below cond_1(Delta) eps on random Delta of the law and on Delta made
-    near singular, cond_1 up to 1e8; the QR reached 20 cond_1 eps). The expansion is
-    invariant under row and column scaling up to rounding, so the units of the rows
-    (attitude and altitude) do not matter.
-
-    Parameters
-    ----------
-    delta : casadi.SX (4, 4)
-    rhs : casadi.SX (4, k)
-
-    Returns
-    -------
-    x, det, inverse : casadi.SX
-        (4, k), scalar, (4, 4).
-    """
-    adj = ca.adj(delta)
-    det = ca.dot(delta[0, :].T, adj[:, 0])
-    inv_det = 1 / det
-    return (adj @ rhs) * inv_det, det, adj * inv_det
 
 
 def _law(parts: tuple[ca.SX, ...], ref: ca.SX, alpha_dot: ca.SX, gains: ca.SX) -> list[ca.SX]:
