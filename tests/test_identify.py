@@ -581,3 +581,26 @@ def test_identification_stage_quick(tmp_path):
     ):
         assert verdicts[key] == "reproduced", key
     assert all(f.stat().st_size > 5_000 for f in res.figures)
+
+
+def test_direction_terms_that_print_alike_keep_the_parameter_order():
+    """A null direction with equal entries (+1.00 on each) is named in the order of the free
+    parameters, whatever the last bits the eigensolver gives each entry; larger entries first."""
+    from tiltcas.identify.estimate import _directions
+
+    free = ["Kf", "Km", "L", "Ixx"]
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        n = np.array([1.0, 1.0, 1.0, 1.0]) / 2.0
+        q, _ = np.linalg.qr(np.column_stack([n, rng.normal(size=(4, 3))]))
+        H = q @ np.diag([0.0, 1.0, 2.0, 3.0]) @ q.T
+        (d,) = _directions(H, free, 10.0, np.ones(4))
+        assert d["singular"] and list(d["direction"]) == free
+        assert all(abs(c - 1.0) < 1e-9 for c in d["direction"].values())
+    # Unequal entries: largest first.
+    n = np.array([0.5, 1.0, 0.25, 0.75])
+    n /= np.linalg.norm(n)
+    q, _ = np.linalg.qr(np.column_stack([n, rng.normal(size=(4, 3))]))
+    (d,) = _directions(q @ np.diag([0.0, 1.0, 2.0, 3.0]) @ q.T, free, 10.0, np.ones(4))
+    assert list(d["direction"]) == ["Km", "Ixx", "Kf", "L"]
+    assert d["direction"]["Kf"] == pytest.approx(0.5, abs=1e-3)

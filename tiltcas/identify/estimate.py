@@ -397,7 +397,10 @@ def _directions(
             v = np.array([v[j] if free[j] in ADDITIVE else v[j] / z[j] for j in range(len(free))])
             v = v / np.max(np.abs(v))
             v = v * np.sign(v[np.argmax(np.abs(v))])
-            terms = {free[j]: round(float(v[j]), 3) for j in np.argsort(-np.abs(v)) if abs(v[j]) >= 0.05}
+            # Largest first as printed (3 digits), ties in the order of ``free``: the text of
+            # a direction must not follow the last bits of entries that print the same.
+            order = sorted(range(len(free)), key=lambda j: (-round(abs(float(v[j])), 3), j))
+            terms = {free[j]: round(float(v[j]), 3) for j in order if abs(v[j]) >= 0.05}
             out.append({"std": std, "singular": bool(singular), "direction": terms})
     return out
 
