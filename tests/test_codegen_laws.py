@@ -218,7 +218,8 @@ def test_the_single_precision_law_flies_like_the_double_one(tmp_path, name):
     """The float export (built for the host) in the loop of the test above, against the
     double one: Gait 1, 20 s at 250 Hz, +10 % mass, -10 % K_f.
 
-    Measured (gcc 12.2), largest differences over the 5001 samples (integral / INDI):
+    Measured (gcc 12.2, with the QR solve of Delta before the cofactors), largest differences
+    over the 5001 samples (integral / INDI):
     attitude 1.5e-6 / 9.4e-7 rad, Z 2.6e-6 / 1.7e-6 m, U 5.6e-4 / 7.4e-4 rad/s^2. Bounds:
     attitude 1e-4 rad (issue 26's bound for the FL law), Z 1e-5 m, U 5e-3 rad/s^2 (those of
     the FL law's single-precision flight).

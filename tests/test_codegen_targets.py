@@ -365,11 +365,11 @@ def test_the_single_precision_law_flies_like_the_double_one(tmp_path, gait):
     built for the host) on the double plant against the double law in the same loop.
 
     Same verdicts (and both the simulator's). Largest differences over the 2001 samples,
-    measured with gcc 12.2 (Gait 1 / Gait 2): attitude 4.5e-6 / 1.2e-5 rad; Z 1.5e-6 /
-    1.7e-6 m; body rates 1.7e-6 / 3.4e-6 rad/s; propeller speeds 1.4e-4 / 6.3e-4 rad/s;
-    U 4.6e-4 / 7.4e-4 rad/s^2; X, Y 6.1e-3 / 1.7e-2 m of 195 / 286 m travelled (not
-    controlled: see below); velocity 7.1e-4 / 1.9e-3 m/s. Bounds: attitude 1e-4 rad (the
-    issue's), the others about 3-8 times their measurement.
+    measured with gcc 12.2 and the QR solve of Delta before the cofactors (Gait 1 / Gait 2):
+    attitude 4.5e-6 / 1.2e-5 rad; Z 1.5e-6 / 1.7e-6 m; body rates 1.7e-6 / 3.4e-6 rad/s;
+    propeller speeds 1.4e-4 / 6.3e-4 rad/s; U 4.6e-4 / 7.4e-4 rad/s^2; X, Y 6.1e-3 / 1.7e-2 m
+    of 195 / 286 m travelled (not controlled: see below); velocity 7.1e-4 / 1.9e-3 m/s.
+    Bounds: attitude 1e-4 rad (the issue's), the others about 3-8 times their measurement.
     """
     from tiltcas.flight.simulator import Simulator
     from tiltcas.flight.stability import assess
