@@ -661,26 +661,22 @@ class Simulator(SpecParts):
             done_steps += m
             tick(done_steps * dt, n_total * dt)  # a flight bar, if the command opened one
         alive = np.flatnonzero(~mon.done)
-        if alive.size and self.backend == "compiled":  # the sample at t = duration, in C
-            # The sample a chunk would write at the next step: one step of the same chunk
-            # (its state after that step is not kept), so every sample of a compiled flight,
-            # the last included, comes from the compiled step and its shared atan2.
+        if alive.size:  # the sample at t = duration
             t_end = np.array([float(n_total * dt)])
-            last_args = (z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
-            samples = self._next_samples(step, last_args)
-            rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
-        elif alive.size and loop is not None and self.timing.discrete:  # the sample at t = duration
-            t_end = np.array([float(n_total * dt)])
-            final = self._mapped(step, alive.size)
-            outs = final(z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)[1]
-            samples = np.asarray(outs).T[:, :, None].copy()
-            rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
-        elif alive.size:  # the final sample, t = duration
-            t_end = np.array([float(n_total * dt)])
-            final = self._mapped(self.closed_loop_ft, alive.size)
-            n_x = self.closed_loop_ft.size1_in(1)
-            outs = final(t_end[0], z[1 : 1 + n_x, alive], alloc[:, alive], gmat[:, alive], offs[:, alive])[1]
-            samples = np.concatenate([z[1 : 1 + N_CL, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
+            args = (z[:, alive], alloc[:, alive], gmat[:, alive], offs[:, alive], dt)
+            if self.backend == "compiled":
+                # The sample a chunk would write at the next step: one step of the same chunk
+                # (its state after that step is not kept), so every sample of a compiled
+                # flight, the last included, comes from the compiled step and its atan2.
+                samples = self._next_samples(step, args)
+            elif loop is not None and self.timing.discrete:
+                outs = self._mapped(step, alive.size)(*args)[1]
+                samples = np.asarray(outs).T[:, :, None].copy()
+            else:
+                n_x = self.closed_loop_ft.size1_in(1)
+                final = self._mapped(self.closed_loop_ft, alive.size)
+                outs = final(t_end[0], z[1 : 1 + n_x, alive], *args[1:4])[1]
+                samples = np.concatenate([z[1 : 1 + N_CL, alive].T, np.asarray(outs).T], axis=1)[:, :, None]
             rec.add(n_total, alive, t_end, samples, *self._feed_batch(mon, alive, t_end, samples, offset))
         kept = rec.all_series() if series else [None] * n
         return list(zip(kept, SingleMonitor.each(mon, bounds), strict=True))

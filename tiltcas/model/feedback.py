@@ -38,7 +38,14 @@ from tiltcas.model.dynamics import (
 )
 from tiltcas.model.params import Vehicle
 
-__all__ = ["FeedbackLaw", "adjugate_solve", "build_feedback", "output_indices", "condition_number_1"]
+__all__ = [
+    "FeedbackLaw",
+    "adjugate_solve",
+    "build_feedback",
+    "output_indices",
+    "condition_number_1",
+    "solve_decoupled",
+]
 
 #: Indices of y = (phi, theta, psi, Z) in the controller-model state.
 output_indices: tuple[int, int, int, int] = (0, 1, 2, 5)
@@ -101,6 +108,15 @@ def adjugate_solve(delta: ca.SX, rhs: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
     det = ca.dot(delta[0, :].T, adj[:, 0])
     inv_det = 1 / det
     return (adj @ rhs) * inv_det, det, adj * inv_det
+
+
+def solve_decoupled(delta: ca.SX, rhs: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """Delta^-1 rhs, det Delta and the 1-norm condition number, from Delta's cofactors.
+
+    What every law needs of Delta (:func:`adjugate_solve`, :func:`condition_number_1`).
+    """
+    x, det, inv = adjugate_solve(delta, rhs)
+    return x, det, condition_number_1(delta, inv)
 
 
 @dataclass(frozen=True)
@@ -173,9 +189,8 @@ def _law(y, y1, y2, delta, ma, ref: ca.SX, gains: ca.SX) -> tuple[ca.SX, ca.SX, 
     k2 = ca.vertcat(gains[3:6], gains[10])
     k3 = ca.vertcat(gains[6:9], gains[11])
     v = r3 + k1 * (r2 - y2) + k2 * (r1 - y1) + k3 * (r0 - y)  # Eqs. (14), (15)
-    # The cofactors of Delta give the command, det and the inverse (condition number).
-    u, det, inv = adjugate_solve(delta, v - ma)
-    return u, det, condition_number_1(delta, inv), v
+    u, det, cond = solve_decoupled(delta, v - ma)  # from the cofactors of Delta
+    return u, det, cond, v
 
 
 @lru_cache(maxsize=16)

@@ -54,7 +54,7 @@ import casadi as ca
 import numpy as np
 
 from tiltcas.errors import ParameterError
-from tiltcas.model.feedback import adjugate_solve, condition_number_1
+from tiltcas.model.feedback import solve_decoupled
 from tiltcas.model.gains import LoopAnalysis, analyse_gains, routh_verdict
 from tiltcas.model.params import Gains
 
@@ -264,15 +264,6 @@ def analyse_law(law: ControlLaw, gains: Gains) -> dict[str, LoopAnalysis]:
         poles = tuple(sorted((complex(p) for p in np.roots(poly)), key=lambda p: (p.real, p.imag)))
         out[loop] = LoopAnalysis(loop, (k1, k2, k3), poly, poles, hurwitz_verdict(poly[1:]))  # type: ignore[arg-type]
     return out
-
-
-def solve_decoupled(delta: ca.SX, rhs: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-    """Delta^-1 rhs, det Delta and the 1-norm condition number, from Delta's cofactors.
-
-    See :func:`tiltcas.model.feedback.adjugate_solve`.
-    """
-    x, det, inv = adjugate_solve(delta, rhs)
-    return x, det, condition_number_1(delta, inv)
 
 
 def _pd(y, y1, y2, ref: ca.SX, gains: ca.SX) -> ca.SX:
