@@ -79,6 +79,40 @@ def backends():
         print(f"compiled backend unavailable: {exc}")
 
 
+def core_pairs(baseline, sim, gaits, cfg, repeat):
+    """Per core: the baseline flight and the batch on one thread, both pinned to that core.
+
+    A shared machine's cores need not be equally fast (on this one, a virtual machine, one of
+    the two cores at a time has run throughput-bound code up to 1.75x slower than the other,
+    for minutes, invisible to the guest's scheduler), so the batch on two threads averages
+    the two. Pinned pairs on one core compare like with like. Returns ``{core: (median
+    baseline CPU s, median CPU s per flight, median pair ratio)}``; empty where the process
+    cannot be pinned (``os.sched_setaffinity`` missing, or one core).
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return {}
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        return {}
+    out = {}
+    try:
+        for cpu in cores:
+            os.sched_setaffinity(0, {cpu})  # this thread only; the batch runs in it (threads=1)
+            pairs = []
+            for _ in range(repeat):
+                _, cb, _ = timed(baseline, 1)
+                _, cc, _ = timed(lambda: sim.run_batch(gaits, config=cfg, threads=1), 1)
+                pairs.append((cb, cc / len(gaits)))
+            out[cpu] = (
+                statistics.median(p[0] for p in pairs),
+                statistics.median(p[1] for p in pairs),
+                statistics.median(p[0] / p[1] for p in pairs),
+            )
+    finally:
+        os.sched_setaffinity(0, set(cores))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=9)
@@ -156,13 +190,27 @@ def main() -> None:
         f"{ratio_w:.1f}x wall (pairs {lo:.0f}-{hi:.0f}x), {ratio_c:.1f}x CPU; "
         f"{cpu_flight * 1e3:.2f} ms CPU per flight"
     )
+    per_core = core_pairs(baseline, best[1], gaits, cfg, args.repeat)
+    for cpu, (c_base, c_flight, ratio) in per_core.items():
+        print(
+            f"{best[0]} batch of {args.batch} on one thread pinned to core {cpu}, {args.repeat} interleaved "
+            f"pairs with the baseline on the same core: {c_flight * 1e3:.2f} ms CPU per flight "
+            f"(baseline {c_base * 1e3:.0f} ms), {ratio:.1f}x CPU"
+        )
     print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(
         f"targets: >= 100x faster (wall): {'met' if ratio_w >= 100 else 'NOT met'}; "
         f"<= 5 ms CPU per flight: {'met' if cpu_flight <= 5e-3 else 'NOT met'}; "
-        f"issue 25: <= 0.7 ms CPU per flight: {'met' if cpu_flight <= 0.7e-3 else 'NOT met'}, "
+        f"batch on every core: <= 0.7 ms CPU per flight: {'met' if cpu_flight <= 0.7e-3 else 'NOT met'}, "
         f">= 300x CPU: {'met' if ratio_c >= 300 else 'NOT met'}"
     )
+    if per_core:
+        print(
+            "one thread, per core: <= 0.7 ms CPU per flight: "
+            + ", ".join(f"core {c} {'met' if v[1] <= 0.7e-3 else 'NOT met'}" for c, v in per_core.items())
+            + "; >= 300x CPU: "
+            + ", ".join(f"core {c} {'met' if v[2] >= 300 else 'NOT met'}" for c, v in per_core.items())
+        )
 
 
 if __name__ == "__main__":

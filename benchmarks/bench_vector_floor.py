@@ -1,6 +1,6 @@
 """Where the batch-vectorised flight spends its time: the shared atan2, libm's, the monitor.
 
-Issue 25 asks for at most 0.7 ms of CPU per 20 s flight (2000 RK4 steps) in batch. This
+The speed target is at most 0.7 ms of CPU per 20 s flight (2000 RK4 steps) in batch. This
 benchmark runs the raw chunk (one C call of 2000 steps for a batch of flights of Gait 1
 with Hurwitz gains, the paper's plant) in four builds of the *same* instruction list,
 interleaved:
@@ -12,7 +12,7 @@ interleaved:
   (:meth:`~tiltcas.codegen.vectorize.VectorChunk.judged`), as ``Simulator.run_batch``
   calls it;
 * ``libm``: the same source with one call of the C library's scalar ``atan2`` per lane
-  (what the vectorised C did before issue 25, to have the SX virtual machine's bits);
+  (what the vectorised C once did, to have the SX virtual machine's bits);
 * ``division``: every ``atan2(y, x)`` replaced by ``y / x``: its numbers are wrong, it
   exists only to time the rest;
 * ``8 lanes``: ``shared`` with blocks of 8 flights instead of

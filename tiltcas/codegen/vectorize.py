@@ -34,6 +34,7 @@ sizes, not this code).
 from __future__ import annotations
 
 import ctypes
+import functools
 import heapq
 import math
 import os
@@ -421,13 +422,25 @@ static void judge_block(const double* restrict sb, const int* restrict jl, const
  * multiples of `every`, the chunk's last row and each flight's event row (the rows a
  * decimated series keeps, tiltcas.flight.samples.SeriesRecorder). */
 #define KEEP_ROW(J) (every == 1 || (k0 + (J)) % every == 0 || (J) == n_steps - 1)
+/* The index of the next flight of the batch, counted up once per lane load. Threads that
+ * share one counter (shared_next) share the batch flight by flight: a thread on a faster
+ * or less loaded core takes more flights, and none waits for a fixed half. Which thread
+ * and lane a flight runs in changes none of its bits. */
+#if defined(__GNUC__) || defined(__clang__)
+#define TAKE_FLIGHT(P) __atomic_fetch_add((P), 1, __ATOMIC_RELAXED)
+#else
+#include <stdatomic.h>
+#define TAKE_FLIGHT(P) atomic_fetch_add_explicit((_Atomic int*)(P), 1, memory_order_relaxed)
+#endif
 static int run_chunk(const double* z0, const double* const* params, double dt, int batch, int n_steps,
-                     double* z_end, double* S, size_t ld, const monitor_t* mo, long k0, long every) {{
+                     double* z_end, double* S, size_t ld, const monitor_t* mo, long k0, long every,
+                     int* shared_next) {{
   double zb[2][NX * LANES], pb[NP > 0 ? NP : 1][{p_max} * LANES], dtb[LANES];
   double sb[NS * LANES];
   double st[13][LANES];
   int fl[LANES], jl[LANES], on[LANES], ev[LANES];
-  int l, k, i, cur = 0, next = 0, live = 0;
+  int l, k, i, cur = 0, own_next = 0, live = 0;
+  int* const next_flight = shared_next ? shared_next : &own_next;
   const size_t m = ld;
   if (batch < 0 || n_steps < 1 || ld < (size_t)n_steps || k0 < 0 || every < 1) return 1;
   if (batch == 0) return 0;
@@ -435,9 +448,10 @@ static int run_chunk(const double* z0, const double* const* params, double dt, i
 /* Put flight `next` (or the last flight's start, recording nothing) into lane L of zb[B]. */
 #define LOAD_LANE(L, B)                                                                         \
   do {{                                                                                          \
-    const int c_ = next < batch ? next : batch - 1;                                             \
-    on[L] = next < batch;                                                                       \
-    if (on[L]) {{ ++next; ++live; }}                                                             \
+    const int n_ = TAKE_FLIGHT(next_flight);                                                   \
+    const int c_ = n_ < batch ? n_ : batch - 1;                                                 \
+    on[L] = n_ < batch;                                                                         \
+    if (on[L]) ++live;                                                                          \
     fl[L] = c_; jl[L] = 0;                                                                      \
     for (k = 0; k < NX; ++k) zb[B][k * LANES + (L)] = z0[(size_t)c_ * NX + k];                  \
     for (i = 0; i < NP; ++i)                                                                    \
@@ -482,18 +496,21 @@ static int run_chunk(const double* z0, const double* const* params, double dt, i
 }}
 #undef KEEP_ROW
 
+/* next: NULL (this call steps every flight of the batch) or a counter shared by the calls
+ * of several threads on the same arrays, 0 before the first of them starts (each flight is
+ * then stepped by exactly one of the calls). */
 int {name}_chunk(const double* z0, const double* const* params, double dt,
-                 int batch, int n_steps, double* z_end, double* S, long ld) {{
-  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, NULL, 0, 1);
+                 int batch, int n_steps, double* z_end, double* S, long ld, int* next) {{
+  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, NULL, 0, 1, next);
 }}
 
 int {name}_chunk_judged(const double* z0, const double* const* params, double dt, int batch, int n_steps,
-                        double* z_end, double* S, long ld, const double* ref, const double* t,
+                        double* z_end, double* S, long ld, int* next, const double* ref, const double* t,
                         const double* crit, const int* lay, double* ms, int* k_event, int* cause,
                         long k0, long every) {{
   monitor_t mo;
   mo.ref = ref; mo.t = t; mo.crit = crit; mo.lay = lay; mo.ms = ms; mo.k_event = k_event; mo.cause = cause;
-  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, &mo, k0, every);
+  return ld < 0 ? 1 : run_chunk(z0, params, dt, batch, n_steps, z_end, S, (size_t)ld, &mo, k0, every, next);
 }}
 
 int {name}_lanes(void) {{ return LANES; }}
@@ -557,9 +574,10 @@ class VectorChunk:
     """The loaded vectorised chunk, called like :class:`tiltcas.codegen.backend.NumpyCaller`.
 
     ``(z0[nx x B], p1[. x B], ..., dt) -> (z_end[nx x B], S[n x ns B])``, NumPy arrays in
-    the layout of the scalar compiled chunk. A batch is split over ``threads`` threads
-    (contiguous column ranges; ctypes releases the GIL during the call), which changes
-    no number.
+    the layout of the scalar compiled chunk. A batch is shared by ``threads`` threads
+    flight by flight (one counter of the batch's flights that every thread's lanes take
+    the next flight from, so a thread on a slower core takes fewer; ctypes releases the
+    GIL during the call), which changes no number.
 
     Parameters
     ----------
@@ -590,6 +608,7 @@ class VectorChunk:
             ctypes.c_void_p,
             ctypes.c_void_p,
             ctypes.c_long,
+            ctypes.c_void_p,
         ]
         self._judged = getattr(self._lib, f"{name}_chunk_judged")
         self._judged.restype = ctypes.c_int
@@ -746,45 +765,36 @@ class VectorChunk:
             ld = self._samples_into(out, batch)
             S, base = out, out.ctypes.data
         n_thr = max(1, min(self.threads, batch // self.lanes))
-        bounds = np.linspace(0, batch, n_thr + 1).astype(int)
-        bounds = [int(self.lanes * round(b / self.lanes)) for b in bounds[:-1]] + [batch]
-
-        def run(lo: int, hi: int) -> int:
-            if hi <= lo:
-                return 0
-            ptrs = (ctypes.c_void_p * max(1, len(ps)))(*[p[:, lo:hi].ctypes.data for p in ps])
-            args = (
-                z[:, lo:hi].ctypes.data,
-                ptrs,
-                dt,
-                hi - lo,
-                self.n_steps,
-                z_end[:, lo:hi].ctypes.data,
-                base + 8 * self.ns * ld * lo,
-                ld,
-            )
-            if mon is None:
-                return self._fn(*args)
+        # One counter of flights for every thread's call: each lane that frees up takes the
+        # next flight of the whole batch, so a thread on a slower core steps fewer flights
+        # instead of holding the batch up with a fixed share (the bits of a flight do not
+        # depend on its thread or lane).
+        counter = np.zeros(1, dtype=np.int32)
+        ptrs = (ctypes.c_void_p * max(1, len(ps)))(*[p.ctypes.data for p in ps])
+        nxt = counter.ctypes.data
+        args = (z.ctypes.data, ptrs, dt, batch, self.n_steps, z_end.ctypes.data, base, ld, nxt)
+        if mon is None:
+            call = functools.partial(self._fn, *args)
+        else:
             t, ref, crit, lay, ms, k_event, cause, k0, every = mon
-            return self._judged(
+            call = functools.partial(
+                self._judged,
                 *args,
                 ref.ctypes.data,
                 t.ctypes.data,
                 crit.ctypes.data,
                 lay.ctypes.data,
-                ms[lo:hi].ctypes.data,
-                k_event[lo:hi].ctypes.data,
-                cause[lo:hi].ctypes.data,
+                ms.ctypes.data,
+                k_event.ctypes.data,
+                cause.ctypes.data,
                 k0,
                 every,
             )
-
-        pairs = list(zip(bounds[:-1], bounds[1:], strict=True))
-        # The first part in the calling thread, the others in the shared pool; every part is
+        # The first call in the calling thread, the others in the shared pool; every call is
         # waited for before anything returns or raises (the C writes into these arrays).
-        futures = [_pool(len(pairs) - 1).submit(run, *p) for p in pairs[1:]]
+        futures = [_pool(n_thr - 1).submit(call) for _ in range(n_thr - 1)]
         try:
-            status = [run(*pairs[0])]
+            status = [call()]
         finally:
             status_rest = [f.result() for f in futures]
         status += status_rest
