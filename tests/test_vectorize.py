@@ -130,7 +130,7 @@ def test_vectorize_policy(monkeypatch):
 def test_toy_step_same_bits_on_every_compiled_path_and_near_the_vm(tmp_path):
     step = toy_step()
     rng = np.random.default_rng(3)
-    for batch, lanes, threads in [(1, 4, 1), (13, 4, 2), (8, 8, 1)]:
+    for batch, lanes, threads in [(1, 4, 1), (13, 4, 2), (29, 4, 3), (8, 8, 1)]:
         z = rng.normal(size=(3, batch))
         p = rng.normal(size=(2, batch))
         vc = vector_chunk(step, 40, threads=threads, lanes=lanes, build_dir=tmp_path)
@@ -164,6 +164,41 @@ def test_callers_in_several_threads_share_the_part_threads_and_get_the_same_bits
         np.testing.assert_array_equal(S, S_ref)
     pid, size, pool = vectorize._POOL  # noqa: SLF001 - the pool outlives the calls
     assert pid == os.getpid() and size >= 2 and vectorize._pool(2) is pool  # noqa: SLF001
+
+
+@needs_cc
+def test_calls_sharing_a_flight_counter_step_each_flight_once(tmp_path):
+    """The threads of a batch share one counter: a call steps the flights from the counter's
+    value on, and a call that finds the counter spent steps none (writes nothing)."""
+    import ctypes
+
+    step = toy_step()
+    rng = np.random.default_rng(5)
+    batch, n = 11, 30
+    z = np.asfortranarray(rng.normal(size=(3, batch)))
+    p = np.asfortranarray(rng.normal(size=(2, batch)))
+    vc = vector_chunk(step, n, threads=1, lanes=4, build_dir=tmp_path)
+    z_ref, S_ref = vc(z, p, 0.05)
+
+    def call(counter):
+        z_end = np.full((3, batch), -7.0, order="F")
+        S = np.full((n, vc.ns * batch), -7.0, order="F")
+        ptrs = (ctypes.c_void_p * 1)(p.ctypes.data)
+        status = vc._fn(  # noqa: SLF001 - the C entry point itself
+            z.ctypes.data, ptrs, 0.05, batch, n, z_end.ctypes.data, S.ctypes.data, n, counter.ctypes.data
+        )
+        assert status == 0
+        return z_end, S
+
+    counter = np.array([4], dtype=np.int32)  # flights 0-3 taken by another call
+    z_end, S = call(counter)
+    np.testing.assert_array_equal(z_end[:, 4:], z_ref[:, 4:])
+    np.testing.assert_array_equal(S[:, 4 * vc.ns :], S_ref[:, 4 * vc.ns :])
+    assert (z_end[:, :4] == -7.0).all() and (S[:, : 4 * vc.ns] == -7.0).all()
+    # every lane load takes one number: 7 flights, then 4 empty lanes' loads
+    assert int(counter[0]) == batch + 4
+    z_end, S = call(counter)  # the counter is spent: nothing stepped, nothing written
+    assert (z_end == -7.0).all() and (S == -7.0).all()
 
 
 @needs_cc
