@@ -15,8 +15,10 @@ shared atan2, :data:`tiltcas.codegen.builder.ATAN2_C`); ``sx`` agrees with them 
 Run: ``python benchmarks/bench_simulate.py [--repeat 9] [--batch 64]``. Prints medians
 and ratios; CPU time is process time (all threads), wall time is elapsed time. The
 headline ratio comes from interleaved pairs (one baseline flight, then one batch), the
-median of the per-pair ratios, so that drifts of the machine's speed cancel. The load
-average is printed with the numbers (the machine is often shared).
+median of the per-pair ratios, so that drifts of the machine's speed cancel. Each round
+also pairs the baseline with a one-thread batch on each core in turn, both pinned to it
+(the cores of a shared machine need not run at one speed). The load average is printed
+with the numbers (the machine is often shared).
 """
 
 from __future__ import annotations
@@ -79,38 +81,29 @@ def backends():
         print(f"compiled backend unavailable: {exc}")
 
 
-def core_pairs(baseline, sim, gaits, cfg, repeat):
-    """Per core: the baseline flight and the batch on one thread, both pinned to that core.
+def pinnable_cores() -> list[int]:
+    """The cores this process may run on, if it can pin a thread to one (else ``[]``).
 
-    A shared machine's cores need not be equally fast (on this one, a virtual machine, one of
-    the two cores at a time has run throughput-bound code up to 1.75x slower than the other,
-    for minutes, invisible to the guest's scheduler), so the batch on two threads averages
-    the two. Pinned pairs on one core compare like with like. Returns ``{core: (median
-    baseline CPU s, median CPU s per flight, median pair ratio)}``; empty where the process
-    cannot be pinned (``os.sched_setaffinity`` missing, or one core).
+    A shared machine's cores need not be equally fast (on this one, a virtual machine, the
+    chunk has run up to 1.75x slower on one core than on the other for tens of seconds, and
+    both cores have moved between about 0.6 and 1.1 ms per flight within minutes, invisible
+    to the guest's scheduler), so a batch on two threads averages two speeds. A baseline
+    flight and a one-thread batch pinned to the same core compare like with like.
     """
     if not hasattr(os, "sched_setaffinity"):
-        return {}
+        return []
     cores = sorted(os.sched_getaffinity(0))
-    if len(cores) < 2:
-        return {}
-    out = {}
+    return cores if len(cores) >= 2 else []
+
+
+def pinned(cpu: int, fn):
+    """``fn()`` with this thread pinned to ``cpu`` (its affinity restored after)."""
+    old = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {cpu})  # this thread only; a one-thread batch runs in it
     try:
-        for cpu in cores:
-            os.sched_setaffinity(0, {cpu})  # this thread only; the batch runs in it (threads=1)
-            pairs = []
-            for _ in range(repeat):
-                _, cb, _ = timed(baseline, 1)
-                _, cc, _ = timed(lambda: sim.run_batch(gaits, config=cfg, threads=1), 1)
-                pairs.append((cb, cc / len(gaits)))
-            out[cpu] = (
-                statistics.median(p[0] for p in pairs),
-                statistics.median(p[1] for p in pairs),
-                statistics.median(p[0] / p[1] for p in pairs),
-            )
+        return fn()
     finally:
-        os.sched_setaffinity(0, set(cores))
-    return out
+        os.sched_setaffinity(0, old)
 
 
 def main() -> None:
@@ -153,12 +146,27 @@ def main() -> None:
     # The headline pair, interleaved: this VM's speed drifts by tens of per cent between
     # seconds, so each baseline flight is timed next to one batch and the ratio is taken
     # per pair; the median of the pair ratios is the speed-up.
+    # Each round also pairs the baseline and a one-thread batch pinned to each core, so that
+    # the two-thread batch and the cores alone are measured at the same moments.
     best = runs[-1]
-    pairs = []
+    cores = pinnable_cores()
+    pairs, core_rounds = [], {c: [] for c in cores}
     for _ in range(args.repeat):
         wb, cb, _ = timed(baseline, 1)
         wc, cc, _ = timed(lambda s=best[1]: s.run_batch(gaits, config=cfg), 1)
         pairs.append((wb, cb, wc / args.batch, cc / args.batch))
+        for cpu in cores:
+            _, cb1, _ = pinned(cpu, lambda: timed(baseline, 1))
+            _, cc1, _ = pinned(cpu, lambda: timed(lambda: best[1].run_batch(gaits, config=cfg, threads=1), 1))
+            core_rounds[cpu].append((cb1, cc1 / args.batch))
+    per_core = {
+        c: (
+            statistics.median(p[0] for p in v),
+            statistics.median(p[1] for p in v),
+            statistics.median(p[0] / p[1] for p in v),
+        )
+        for c, v in core_rounds.items()
+    }
     w_sp, c_sp = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
     print(
         f"baseline  scipy solve_ivp, one flight: median wall {w_sp * 1e3:8.2f} ms, cpu {c_sp * 1e3:8.2f} ms"
@@ -190,11 +198,10 @@ def main() -> None:
         f"{ratio_w:.1f}x wall (pairs {lo:.0f}-{hi:.0f}x), {ratio_c:.1f}x CPU; "
         f"{cpu_flight * 1e3:.2f} ms CPU per flight"
     )
-    per_core = core_pairs(baseline, best[1], gaits, cfg, args.repeat)
     for cpu, (c_base, c_flight, ratio) in per_core.items():
         print(
-            f"{best[0]} batch of {args.batch} on one thread pinned to core {cpu}, {args.repeat} interleaved "
-            f"pairs with the baseline on the same core: {c_flight * 1e3:.2f} ms CPU per flight "
+            f"{best[0]} batch of {args.batch} on one thread pinned to core {cpu}, {args.repeat} pairs "
+            f"with the baseline on the same core, in the same rounds: {c_flight * 1e3:.2f} ms CPU per flight "
             f"(baseline {c_base * 1e3:.0f} ms), {ratio:.1f}x CPU"
         )
     print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
