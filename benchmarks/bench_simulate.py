@@ -208,7 +208,7 @@ def main() -> None:
     print(
         f"targets: >= 100x faster (wall): {'met' if ratio_w >= 100 else 'NOT met'}; "
         f"<= 5 ms CPU per flight: {'met' if cpu_flight <= 5e-3 else 'NOT met'}; "
-        f"batch on every core: <= 0.7 ms CPU per flight: {'met' if cpu_flight <= 0.7e-3 else 'NOT met'}, "
+        f"on all cores: <= 0.7 ms CPU per flight: {'met' if cpu_flight <= 0.7e-3 else 'NOT met'}, "
         f">= 300x CPU: {'met' if ratio_c >= 300 else 'NOT met'}"
     )
     if per_core:
