@@ -15,9 +15,9 @@ interleaved:
   (what the vectorised C once did, to have the SX virtual machine's bits);
 * ``division``: every ``atan2(y, x)`` replaced by ``y / x``: its numbers are wrong, it
   exists only to time the rest;
-* ``8 lanes``: ``shared`` with blocks of 8 flights instead of
-  :data:`~tiltcas.codegen.vectorize.DEFAULT_LANES` (the same bits: each lane is a flight),
-  to keep the choice of the default measured;
+* ``other lanes``: ``shared`` with blocks of the other count of flights than
+  :func:`~tiltcas.codegen.vectorize.preferred_lanes` chose for this CPU (8 if it chose 4,
+  else 4; the same bits: each lane is a flight), to keep that choice measured;
 
 and the libm ``atan2`` calls alone: the same arguments (taken from a flight) in a C loop.
 
@@ -129,8 +129,8 @@ def main() -> None:
         table["OP_ATAN2"] = expr
         with mock.patch.object(vectorize, "_BINARY", table):
             variants[label] = vectorize.vector_chunk(step, N_STEPS)
-    if exact.lanes != 8:
-        variants["8 lanes"] = vectorize.vector_chunk(step, N_STEPS, lanes=8)
+    other = vectorize.AVX512_LANES if exact.lanes != vectorize.AVX512_LANES else vectorize.DEFAULT_LANES
+    variants["other lanes"] = vectorize.vector_chunk(step, N_STEPS, lanes=other)
     z, alloc, gmat, offs = chunk_inputs(sim, args.batch)
     mon = BatchMonitor(StabilityCriteria(), N_STEPS * DT, args.batch)
     t = np.arange(N_STEPS) * DT
@@ -156,14 +156,17 @@ def main() -> None:
     floor = n_atan2 * N_STEPS * ns_atan2 * 1e-9
 
     load = os.getloadavg()[0]
-    print(f"load average {load:.2f}; batch {args.batch}, {N_STEPS} steps, lanes {exact.lanes}")
+    print(
+        f"load average {load:.2f}; batch {args.batch}, {N_STEPS} steps, lanes {exact.lanes} "
+        f"(this CPU {'has' if vectorize.cpu_has_avx512() else 'has no'} AVX-512F)"
+    )
     print(f"step: {step.n_instructions()} instructions, {n_atan2} atan2 per step")
     for name, label in (
         ("shared", "shared atan2 (what flies)   "),
         ("judged", "shared atan2 + monitor in C "),
         ("libm", "libm atan2, one call a lane "),
         ("division", "atan2 -> division (timing) "),
-        ("8 lanes", "shared atan2, 8 lanes       "),
+        ("other lanes", f"shared atan2, {other} lanes       "),
     ):
         if name not in per:
             continue

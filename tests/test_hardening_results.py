@@ -189,7 +189,7 @@ def test_a_tile_task_that_raises_is_retried_then_reported_not_resubmitted_foreve
     assert code == 0 and json.loads(out)["tiles_computed"] == 1, err
 
 
-def test_a_bad_tiltcas_vectorize_is_refused_before_any_flight_of_a_compiled_sweep(
+def test_a_bad_tiltcas_vectorize_or_lanes_is_refused_before_any_flight_of_a_compiled_sweep(
     tmp_path, capsys, monkeypatch
 ):
     monkeypatch.setenv("TILTCAS_VECTORIZE", "bogus")
@@ -211,3 +211,9 @@ def test_a_bad_tiltcas_vectorize_is_refused_before_any_flight_of_a_compiled_swee
     ]
     code, out, err = run_cli(capsys, argv)
     assert code == 2 and "TILTCAS_VECTORIZE = 'bogus' is not allowed" in err and not d.exists()
+    monkeypatch.delenv("TILTCAS_VECTORIZE")
+    monkeypatch.setenv("TILTCAS_VECTOR_LANES", "0")  # flights per block of the vectorised C
+    with pytest.raises(ParameterError, match="TILTCAS_VECTOR_LANES = '0'.*1 to 64"):
+        SweepConfig(backend="compiled")
+    code, out, err = run_cli(capsys, argv)
+    assert code == 2 and "TILTCAS_VECTOR_LANES = '0' is not allowed" in err and not d.exists()

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tiltcas.codegen import with_cse
+from tiltcas.codegen import vectorize, with_cse
 from tiltcas.codegen.backend import (
     VECTOR_MIN_BATCH,
     VECTORIZE_ENV,
@@ -36,7 +36,14 @@ from tiltcas.codegen.backend import (
     vectorize_policy,
 )
 from tiltcas.codegen.builder import ATAN2_C, ATAN2_COEFFICIENTS, CompilerOptions, build_source, shared_atan2
-from tiltcas.codegen.vectorize import VECTOR_FLAGS, VectorChunk, vector_chunk, vector_source
+from tiltcas.codegen.vectorize import (
+    LANES_ENV,
+    VECTOR_FLAGS,
+    VectorChunk,
+    preferred_lanes,
+    vector_chunk,
+    vector_source,
+)
 from tiltcas.errors import CodegenError, ParameterError
 from tiltcas.flight.simulator import Simulator, closed_loop_state, paper_initial_state, rk4_chunk
 from tiltcas.model.params import GAIT_1, GAIT_2, Gains, SimulationConfig
@@ -123,6 +130,29 @@ def test_vectorize_policy(monkeypatch):
     monkeypatch.setenv(VECTORIZE_ENV, "sometimes")
     with pytest.raises(ParameterError, match=VECTORIZE_ENV):
         vectorize_policy()
+
+
+def test_preferred_lanes_from_the_cpu_flags_or_the_environment(monkeypatch, tmp_path):
+    monkeypatch.delenv(LANES_ENV, raising=False)
+    info = tmp_path / "cpuinfo"
+    monkeypatch.setattr(vectorize, "CPUINFO", str(info))
+    cases = [
+        ("processor\t: 0\nflags\t\t: fpu sse2 avx avx2 fma avx512f avx512dq\n", 8),
+        ("processor\t: 0\nflags\t\t: fpu sse2 avx avx2 fma avx512_vnni_x\n", 4),  # no avx512f token
+        ("processor\t: 0\nFeatures\t: fp asimd\n", 4),  # no flags line (aarch64)
+    ]
+    for text, lanes in cases:
+        info.write_text(text)
+        assert vectorize.cpu_has_avx512() == (lanes == 8)
+        assert preferred_lanes() == lanes
+    info.unlink()
+    assert preferred_lanes() == 4  # no such file (not Linux)
+    monkeypatch.setenv(LANES_ENV, " 6 ")
+    assert preferred_lanes() == 6
+    for bad in ("0", "65", "eight", "4.5"):
+        monkeypatch.setenv(LANES_ENV, bad)
+        with pytest.raises(ParameterError, match=rf"{LANES_ENV}.*{re.escape(bad)}.*1 to 64"):
+            preferred_lanes()
 
 
 # ------------------------------------------------------------------ compiled
@@ -391,6 +421,26 @@ def test_flights_same_bits_for_any_batch_chunk_and_threads_and_the_vm_verdicts(m
         np.testing.assert_array_equal(a.t, b.t)
         worst = max(worst, rel_diff(a.x, b.x), rel_diff(a.u, b.u))
     assert worst <= VM_TOLERANCE
+
+
+@needs_cc
+def test_flights_same_bits_at_four_and_eight_lanes(monkeypatch):
+    """The paper's step in blocks of 4 and of 8 flights (AVX2's and AVX-512's choice): one result."""
+    rng = np.random.default_rng(12)
+    gaits = [tuple(g) for g in rng.uniform(-1.5, 1.5, size=(12, 4))] + [GAIT_1, GAIT_2]
+    gaits += [tuple(g) for g in rng.uniform(-0.4, 0.4, size=(7, 4))]
+    config = SimulationConfig(duration=3.0, dt=0.01, chunk=0.5)
+    runs = {}
+    for lanes in (4, 8):
+        monkeypatch.setenv(LANES_ENV, str(lanes))
+        runs[lanes] = _flights("compiled", gaits, config, 2, monkeypatch, "on")
+        assert vector_chunk(with_cse(Simulator().step, "tiltcas_rk4_step"), 1).lanes == lanes
+    ends = [3.0 if r.verdict.t_fail is None else r.verdict.t_fail for r in runs[4]]
+    assert sum(t < 2.5 for t in ends) >= 3 and sum(t >= 3.0 - 1e-9 for t in ends) >= 3  # both kinds
+    for a, b in zip(runs[4], runs[8], strict=True):
+        assert a.verdict == b.verdict
+        for f in ("t", "x", "u", "attitude", "det_delta", "cond_delta", "min_abs_varpi"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
 
 
 @needs_cc

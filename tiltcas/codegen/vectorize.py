@@ -49,7 +49,12 @@ from tiltcas.codegen.builder import ATAN2_C, DEFAULT_FLAGS, CompilerOptions, bui
 from tiltcas.errors import ArtifactMismatchError, CodegenError, ParameterError
 
 __all__ = [
+    "AVX512_LANES",
     "DEFAULT_LANES",
+    "LANES_ENV",
+    "MAX_LANES",
+    "cpu_has_avx512",
+    "preferred_lanes",
     "VECTOR_FLAGS",
     "GCC_ONLY_FLAGS",
     "vector_source",
@@ -57,15 +62,77 @@ __all__ = [
     "vector_chunk",
 ]
 
-#: Flights per block (lanes of every work variable): one AVX2 register, half an AVX-512
-#: one. Every instruction of the step is a loop over the lanes through the work vector in
-#: memory, so a block's work vector (205 slots for the paper's step) stays in the level-1
-#: cache at 4 lanes (6.5 kB) better than at 8 (13 kB): on this 2-core AMD EPYC (AVX2), the
-#: raw 2000-step chunk of 64 flights took 0.88 against 1.07 ms of CPU per flight (4 and 8
-#: lanes, interleaved builds, ``benchmarks/bench_vector_floor.py``) when the machine was
-#: slow, and 0.59-0.60 against 0.63 when it was fast; 2 lanes took twice as long. The lanes
-#: change no number (each lane is its own flight). Not measured on an AVX-512 machine.
+#: Flights per block (lanes of every work variable) on a CPU without AVX-512: one AVX2
+#: register. Every instruction of the step is a loop over the lanes through the work vector
+#: in memory, so a block's work vector (205 slots for the paper's step) stays in the level-1
+#: cache at 4 lanes (6.5 kB) better than at 8 (13 kB): on a 2-core AMD EPYC with AVX2 (Zen
+#: 3), the raw 2000-step chunk of 64 flights took 0.88 against 1.07 ms of CPU per flight (4
+#: and 8 lanes, interleaved builds, ``benchmarks/bench_vector_floor.py``) when the machine
+#: was slow, and 0.59-0.60 against 0.63 when it was fast; 2 lanes took twice as long. The
+#: lanes change no number (each lane is its own flight; the tests compare 1, 4 and 8).
 DEFAULT_LANES = 4
+
+#: Flights per block where the CPU has AVX-512F: one 512-bit register. On a 2-core AMD EPYC
+#: with AVX-512 (Zen 5 class: ``avx512_vp2intersect``, ``avx512_bf16``), 8 lanes against 4:
+#: the raw 2000-step chunk of 64 flights 0.204 against 0.318 ms of CPU per flight, and
+#: ``Simulator.run_batch`` of 64 flights on 2 threads 0.326 against 0.458 ms (median of 15
+#: interleaved pair ratios 0.72); from 5 flights on 27 % less, for 1-3 flights 2-5 % more
+#: (one block of 8 lanes mostly empty). Its library takes about 1.4x as long to compile
+#: (15.6 against 10.9 s for the paper's step). Not measured on other AVX-512 CPUs (Zen 4
+#: splits a 512-bit operation in two; some Intel cores lower their clock): set
+#: :data:`LANES_ENV` to choose.
+AVX512_LANES = 8
+
+#: Environment variable that sets the flights per block of every vectorised chunk (an
+#: integer from 1 to :data:`MAX_LANES`), instead of :func:`preferred_lanes`'s choice.
+LANES_ENV = "TILTCAS_VECTOR_LANES"
+
+#: The most lanes :data:`LANES_ENV` may ask for (a block's work vector grows with them).
+MAX_LANES = 64
+
+#: Where :func:`cpu_has_avx512` reads the CPU's flags (Linux).
+CPUINFO = "/proc/cpuinfo"
+
+
+def cpu_has_avx512() -> bool:
+    """True if this CPU and OS run AVX-512F code (Linux's ``/proc/cpuinfo`` flags; else False).
+
+    The kernel lists ``avx512f`` only where it also saves the 512-bit registers, which is
+    what the ``target_clones`` loader of the library checks too.
+    """
+    try:
+        with open(CPUINFO, encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return "avx512f" in line.split(":", 1)[-1].split()
+    except OSError:
+        pass
+    return False
+
+
+def preferred_lanes() -> int:
+    """Flights per block of a vectorised chunk on this machine.
+
+    :data:`LANES_ENV` if set, else :data:`AVX512_LANES` where :func:`cpu_has_avx512`, else
+    :data:`DEFAULT_LANES`. The lanes change no number, only the time (and the library: each
+    count is its own build in the cache).
+
+    Raises
+    ------
+    ParameterError
+        If :data:`LANES_ENV` is not an integer from 1 to :data:`MAX_LANES`.
+    """
+    value = os.environ.get(LANES_ENV, "").strip()
+    if value:
+        try:
+            lanes = int(value)
+        except ValueError:
+            lanes = 0
+        if not 1 <= lanes <= MAX_LANES:
+            raise ParameterError(LANES_ENV, value, f"an integer from 1 to {MAX_LANES}")
+        return lanes
+    return AVX512_LANES if cpu_has_avx512() else DEFAULT_LANES
+
 
 #: Flags of the vectorised library. ``-O3`` turns on gcc's loop vectoriser;
 #: ``-ffp-contract=off`` forbids fusing a multiply and an add into one FMA (one rounding
@@ -517,7 +584,7 @@ int {name}_lanes(void) {{ return LANES; }}
 """
 
 
-def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> str:
+def vector_source(step: ca.Function, name: str, lanes: int | None = None) -> str:
     """C source of the batch-vectorised chunk of an SX step Function.
 
     Parameters
@@ -527,8 +594,8 @@ def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> s
         e.g. the CSE'd ``rk4_step`` of :class:`tiltcas.flight.simulator.Simulator`.
     name : str
         Prefix of the C symbols (``<name>_chunk``, ``<name>_lanes``).
-    lanes : int
-        Flights per block (>= 1).
+    lanes : int, optional
+        Flights per block (>= 1); default :func:`preferred_lanes`.
 
     Returns
     -------
@@ -541,7 +608,9 @@ def vector_source(step: ca.Function, name: str, lanes: int = DEFAULT_LANES) -> s
     CodegenError
         If it contains an operation the vectoriser does not translate.
     """
-    if int(lanes) != lanes or lanes < 1:
+    if lanes is None:
+        lanes = preferred_lanes()
+    if isinstance(lanes, bool) or int(lanes) != lanes or lanes < 1:
         raise ParameterError("lanes", lanes, "an integer >= 1")
     if not name.isidentifier():
         raise ParameterError("name", name, "a C identifier")
@@ -827,7 +896,7 @@ def vector_chunk(
     step: ca.Function,
     n_steps: int,
     threads: int = 1,
-    lanes: int = DEFAULT_LANES,
+    lanes: int | None = None,
     options: CompilerOptions | None = None,
     build_dir: Path | str | None = None,
 ) -> VectorChunk:
@@ -842,8 +911,9 @@ def vector_chunk(
         Steps per call (a run-time argument of the C; the library serves every length).
     threads : int
         Threads per call.
-    lanes : int
-        Flights per block.
+    lanes : int, optional
+        Flights per block; default :func:`preferred_lanes` (8 where the CPU has AVX-512F,
+        else 4, or ``$TILTCAS_VECTOR_LANES``).
     options : CompilerOptions, optional
         Default: :data:`VECTOR_FLAGS`.
     build_dir : path, optional

@@ -72,7 +72,9 @@ C_MONITOR = True
 #: 0.47 against 1.26, 0.67, 0.46 ms per flight, Hurwitz gains, interleaved), so a sweep's
 #: survivors stay on it to the last flight: the monitor in C, and no scalar chunk to compile
 #: for each new chunk length (with blocks of 8 lanes, 1 and 2 flights had cost 0.53 and 0.26
-#: against 0.25 and 0.23 ms, and this was 3).
+#: against 0.25 and 0.23 ms, and this was 3, on AVX2; where the CPU has AVX-512 the blocks
+#: are of 8 lanes, :func:`tiltcas.codegen.vectorize.preferred_lanes`, and 1-3 flights cost
+#: 2-5 % more than in blocks of 4, 5 and more 27 % less).
 VECTOR_SMALL_BATCH = 1
 
 #: Largest sample block of a chunk judged in C, which doubles from one call to the next

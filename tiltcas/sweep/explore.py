@@ -335,10 +335,12 @@ class SweepConfig(SpecParts):
             object.__setattr__(self, "backend", auto_backend())
         if self.backend not in ("sx", "compiled"):
             raise ParameterError("backend", self.backend, "'auto', 'sx' or 'compiled'")
-        if self.backend == "compiled":  # a bad $TILTCAS_VECTORIZE fails here, not in every flight
+        if self.backend == "compiled":  # a bad $TILTCAS_VECTORIZE or lanes fail here, not in every flight
             from tiltcas.codegen.backend import vectorize_policy
+            from tiltcas.codegen.vectorize import preferred_lanes
 
             vectorize_policy()
+            preferred_lanes()
         if not isinstance(self.batch, int) or self.batch < 1:
             raise ParameterError("batch", self.batch, "an integer >= 1")
 
