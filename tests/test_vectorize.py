@@ -134,18 +134,18 @@ def test_vectorize_policy(monkeypatch):
 
 def test_preferred_lanes_from_the_cpu_flags_or_the_environment(monkeypatch, tmp_path):
     monkeypatch.delenv(LANES_ENV, raising=False)
-    info = tmp_path / "cpuinfo"
-    monkeypatch.setattr(vectorize, "CPUINFO", str(info))
     cases = [
         ("processor\t: 0\nflags\t\t: fpu sse2 avx avx2 fma avx512f avx512dq\n", 8),
         ("processor\t: 0\nflags\t\t: fpu sse2 avx avx2 fma avx512_vnni_x\n", 4),  # no avx512f token
         ("processor\t: 0\nFeatures\t: fp asimd\n", 4),  # no flags line (aarch64)
     ]
-    for text, lanes in cases:
+    for i, (text, lanes) in enumerate(cases):
+        info = tmp_path / f"cpuinfo{i}"  # a new file each time: the flags are read once per path
+        monkeypatch.setattr(vectorize, "CPUINFO", str(info))
         info.write_text(text)
         assert vectorize.cpu_has_avx512() == (lanes == 8)
         assert preferred_lanes() == lanes
-    info.unlink()
+    monkeypatch.setattr(vectorize, "CPUINFO", str(tmp_path / "none"))
     assert preferred_lanes() == 4  # no such file (not Linux)
     monkeypatch.setenv(LANES_ENV, " 6 ")
     assert preferred_lanes() == 6

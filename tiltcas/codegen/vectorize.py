@@ -98,10 +98,15 @@ def cpu_has_avx512() -> bool:
     """True if this CPU and OS run AVX-512F code (Linux's ``/proc/cpuinfo`` flags; else False).
 
     The kernel lists ``avx512f`` only where it also saves the 512-bit registers, which is
-    what the ``target_clones`` loader of the library checks too.
+    what the ``target_clones`` loader of the library checks too. Read once per process.
     """
+    return _lists_avx512f(CPUINFO)
+
+
+@functools.lru_cache(maxsize=4)
+def _lists_avx512f(path: str) -> bool:
     try:
-        with open(CPUINFO, encoding="ascii", errors="replace") as f:
+        with open(path, encoding="ascii", errors="replace") as f:
             for line in f:
                 if line.startswith("flags"):
                     return "avx512f" in line.split(":", 1)[-1].split()
